@@ -1,0 +1,212 @@
+"""Scaled linear least squares for the force components.
+
+The columns of a force-state design differ by many orders of magnitude (x^3 with
+x ~ 1e-3 m is ~1e-9), which breaks naive normal equations.  Each column is
+divided by its RMS before an SVD-based solve (``numpy.linalg.lstsq``) and the
+coefficients are scaled back; the condition number reported is that of the
+scaled design.
+
+Terms with sign(x') (friction) are undefined at zero velocity and, for measured
+data, uncertain near it: :func:`sample_mask` drops samples with
+|x'| < ``sign_velocity_fraction`` * max|x'| (default 2 %) whenever such a term is
+in the model, and always drops the estimator's start-up transient.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from forcestate.errors import InputError
+from forcestate.forcemap import ForceStateMap, cell_index
+from forcestate.terms import get_term
+
+DEFAULT_SIGN_VELOCITY_FRACTION = 0.02
+
+
+@dataclass(frozen=True)
+class FitStatistics:
+    """Goodness of fit.
+
+    Attributes
+    ----------
+    rms_residual : float
+        RMS of the residual F_T - F_T,model [N].
+    r2 : float
+        Coefficient of determination.
+    normalised_residual : float
+        RMS residual over the RMS of the fitted F_T.
+    n_used : int
+        Rows (samples or cells) in the fit.
+    n_excluded : int
+        Rows left out (start-up transient, near-zero velocity, holes).
+    condition_number : float
+        Condition number of the column-scaled design.
+    on : str
+        ``"samples"`` or ``"map"``.
+    """
+
+    rms_residual: float
+    r2: float
+    normalised_residual: float
+    n_used: int
+    n_excluded: int
+    condition_number: float
+    on: str = "samples"
+
+    def to_dict(self) -> dict:
+        return {
+            "rms_residual": self.rms_residual,
+            "rms_residual_unit": "N",
+            "r2": self.r2,
+            "normalised_residual": self.normalised_residual,
+            "n_used": self.n_used,
+            "n_excluded": self.n_excluded,
+            "condition_number": self.condition_number,
+            "on": self.on,
+        }
+
+
+@dataclass(frozen=True)
+class LinearFit:
+    """Coefficients of a linear least-squares fit.
+
+    Attributes
+    ----------
+    names : tuple of str
+        Coefficient names, in column order.
+    coefficients : ndarray, shape (n_terms,)
+        Fitted values (SI units of each term).
+    residual : ndarray, shape (n_used,)
+        Target minus prediction on the used rows [N].
+    statistics : FitStatistics
+        Goodness of fit.
+    scale : ndarray, shape (n_terms,)
+        RMS of each design column (the scaling used).
+    rank : int
+        Numerical rank of the scaled design.
+    """
+
+    names: tuple
+    coefficients: np.ndarray
+    residual: np.ndarray
+    statistics: FitStatistics
+    scale: np.ndarray
+    rank: int
+
+    def as_dict(self) -> dict:
+        return dict(zip(self.names, (float(c) for c in self.coefficients), strict=True))
+
+
+def fit_statistics(target: np.ndarray, residual: np.ndarray, *, n_excluded: int,
+                   condition_number: float, on: str) -> FitStatistics:
+    """Goodness-of-fit figures of a residual against its target."""
+    rms = float(np.sqrt(np.mean(residual**2)))
+    centred = target - np.mean(target)
+    ss_tot = float(np.sum(centred**2))
+    r2 = 1.0 - float(np.sum(residual**2)) / ss_tot if ss_tot > 0 else float("nan")
+    rms_target = float(np.sqrt(np.mean(target**2)))
+    return FitStatistics(rms, r2, rms / rms_target if rms_target > 0 else float("nan"),
+                         int(target.size), int(n_excluded), float(condition_number), on)
+
+
+def fit_linear(design: np.ndarray, target: np.ndarray, names, *, weights=None,
+               n_excluded: int = 0, on: str = "samples") -> LinearFit:
+    """Column-scaled least squares ``design @ c ~ target``.
+
+    Parameters
+    ----------
+    design : ndarray, shape (n_rows, n_terms)
+        Basis columns.
+    target : ndarray, shape (n_rows,)
+        Transmitted force (or applied force) [N].
+    names : sequence of str
+        Names of the columns.
+    weights : ndarray, shape (n_rows,), optional
+        Row weights (multiplying the residual).
+    n_excluded : int
+        Rows already removed by the caller, for the statistics.
+    on : str
+        What the rows are (``"samples"`` or ``"map"``).
+
+    Returns
+    -------
+    LinearFit
+
+    Raises
+    ------
+    InputError
+        When there are fewer rows than terms or a column is identically zero.
+    """
+    design = np.asarray(design, dtype=float)
+    target = np.asarray(target, dtype=float)
+    names = tuple(names)
+    n_rows, n_terms = design.shape
+    if n_rows <= n_terms:
+        raise InputError(f"only {n_rows} usable rows for {n_terms} terms")
+    scale = np.sqrt(np.mean(design**2, axis=0))
+    zero = [names[i] for i in np.flatnonzero(scale == 0)]
+    if zero:
+        raise InputError(f"term(s) {', '.join(zero)} are zero on every used sample; "
+                         "the data cannot identify them")
+    scaled = design / scale
+    rhs = target
+    if weights is not None:
+        w = np.asarray(weights, dtype=float)
+        scaled = scaled * w[:, None]
+        rhs = target * w
+    solution, _, rank, singular = np.linalg.lstsq(scaled, rhs, rcond=None)
+    coefficients = solution / scale
+    residual = target - design @ coefficients
+    condition = float(singular[0] / singular[-1]) if singular[-1] > 0 else float("inf")
+    stats = fit_statistics(target, residual, n_excluded=n_excluded, condition_number=condition,
+                           on=on)
+    return LinearFit(names, coefficients, residual, stats, scale, int(rank))
+
+
+def sample_mask(velocity: np.ndarray, terms, *, settle_samples: int = 0, tail_samples: int = 0,
+                sign_velocity_fraction: float = DEFAULT_SIGN_VELOCITY_FRACTION) -> np.ndarray:
+    """Samples used by the fit, shape (n_samples,), dtype bool.
+
+    Drops the first ``settle_samples`` and last ``tail_samples`` (estimator transients),
+    and, when any term uses sign(x'), every sample with
+    |x'| < ``sign_velocity_fraction`` * max|x'|.
+    """
+    mask = np.ones(velocity.size, dtype=bool)
+    mask[:settle_samples] = False
+    if tail_samples:
+        mask[velocity.size - tail_samples:] = False
+    if any(get_term(name).uses_sign for name in terms):
+        if not 0.0 <= sign_velocity_fraction < 1.0:
+            raise InputError("sign_velocity_fraction must be in [0, 1)")
+        threshold = sign_velocity_fraction * np.max(np.abs(velocity[mask]))
+        mask &= np.abs(velocity) >= threshold
+    return mask
+
+
+def map_design(force_map: ForceStateMap, displacement, velocity, columns: np.ndarray,
+               target: np.ndarray) -> tuple:
+    """Cell means of the design columns and of the target for a fit on the map.
+
+    Each non-hole cell gives one row: the mean of every basis column over the samples
+    in that cell (exact for any term) and the mean transmitted force.
+
+    Returns
+    -------
+    design : ndarray, shape (n_cells_used, n_terms)
+    target : ndarray, shape (n_cells_used,)
+    n_holes : int
+    """
+    index = cell_index(displacement, velocity, force_map.displacement_edges,
+                       force_map.velocity_edges)
+    keep = index >= 0
+    size = force_map.count.size
+    count = np.bincount(index[keep], minlength=size)
+    used = count >= force_map.min_count
+    design = np.column_stack([
+        np.bincount(index[keep], weights=col[keep], minlength=size)[used] / count[used]
+        for col in columns.T
+    ])
+    means = np.bincount(index[keep], weights=target[keep], minlength=size)[used] / count[used]
+    return design, means, int((~used).sum())

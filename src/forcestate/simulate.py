@@ -1,0 +1,384 @@
+"""Ground-truth simulation of M x'' + F_T(x, x', q) = F(t) and the sensor model.
+
+Integrator
+----------
+Fixed-step classical Runge-Kutta (RK4) with sub-steps between samples, compiled
+with numba.  The sampled force is interpolated between samples by a 4-point cubic
+Lagrange polynomial (local error O(h^4) in the force).  The number of sub-steps
+is chosen per sample from the local stiffness of the model, so that the product
+of the sub-step and the local natural frequency stays below 0.05 rad and the
+product of the sub-step and the local rate of the velocity-dependent forces stays
+below 0.5; ``min_substeps`` sets a floor.  Against an analytic linear forced
+response the relative error is below 1e-6 (see ``tests/test_simulate.py``).
+
+Friction sticking
+-----------------
+Friction terms use a regularised sign, sign(x') ~ tanh(x' / v_reg), with the
+velocity scale ``friction_velocity`` = v_reg [m/s] (default 1e-5 m/s).  While
+the applied force is below the friction level the joint creeps at a velocity of
+order v_reg instead of sticking exactly; the integrator resolves the steep
+regularised law with its adaptive sub-steps.  Identification treats |x'| below a
+stated threshold (much larger than v_reg) as unreliable for sign terms.
+
+Memory
+------
+The linear memory state q obeys q' + p q = x' and starts at rest.
+
+Sensor model
+------------
+:func:`measure` turns a simulation into a :class:`~forcestate.recording.Recording`
+with per-channel white noise and bias (as fractions of the channel's RMS),
+quantisation (a step of ``resolution`` times the channel's full scale, e.g.
+1/40000) and an optional time delay per channel.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+import numba
+import numpy as np
+from scipy.interpolate import CubicSpline
+
+from forcestate.errors import InputError
+from forcestate.recording import Recording, Role, check_sample_rate, check_signal
+from forcestate.terms import StateData, evaluate, split_parameters
+
+
+class Slot(IntEnum):
+    """Position of each parameter in the compiled kernel's parameter vector."""
+
+    PRELOAD = 0
+    K1 = 1  # K1..K9 at 1..9
+    B1 = 10  # B1..B9 at 10..18
+    K_DB = 19
+    X_DB = 20
+    B_DB = 21
+    F_F = 22
+    G = 23
+    F_F_POS = 24
+    F_F_NEG = 25
+    F_S = 26
+    V_S = 27
+    KAPPA = 28
+    P = 29
+    FRICTION_VELOCITY = 30
+
+
+N_SLOTS = 31
+_K1, _B1 = int(Slot.K1), int(Slot.B1)
+_PRELOAD, _K_DB, _X_DB, _B_DB = int(Slot.PRELOAD), int(Slot.K_DB), int(Slot.X_DB), int(Slot.B_DB)
+_F_F, _G, _F_F_POS, _F_F_NEG = int(Slot.F_F), int(Slot.G), int(Slot.F_F_POS), int(Slot.F_F_NEG)
+_F_S, _V_S, _KAPPA, _P = int(Slot.F_S), int(Slot.V_S), int(Slot.KAPPA), int(Slot.P)
+_VREG = int(Slot.FRICTION_VELOCITY)
+
+
+def _slot_of(name: str) -> int:
+    if len(name) == 2 and name[0] in "kb" and name[1].isdigit():
+        base = _K1 if name[0] == "k" else _B1
+        return base + int(name[1]) - 1
+    return int(Slot[name.upper()])
+
+
+def pack_parameters(parameters: dict, friction_velocity: float) -> np.ndarray:
+    """Parameter vector of the compiled kernel from a name -> value mapping."""
+    coefficients, shape = split_parameters(parameters)
+    vector = np.zeros(N_SLOTS)
+    for name, value in {**coefficients, **shape}.items():
+        vector[_slot_of(name)] = value
+    vector[_VREG] = friction_velocity
+    return vector
+
+
+@numba.njit(cache=True)
+def _force_kernel(x, v, q, prm):
+    f = prm[_PRELOAD]
+    xn = x
+    vn = v
+    for n in range(9):
+        f += prm[_K1 + n] * xn + prm[_B1 + n] * vn
+        xn *= x
+        vn *= v
+    half = prm[_X_DB]
+    if x > half:
+        f += prm[_K_DB] * (x - half) + prm[_B_DB] * v
+    elif x < -half:
+        f += prm[_K_DB] * (x + half) + prm[_B_DB] * v
+    vreg = prm[_VREG]
+    sg = np.tanh(v / vreg) if vreg > 0.0 else np.sign(v)
+    f += (prm[_F_F] + prm[_G] * abs(x)) * sg
+    f += prm[_F_F_POS] * 0.5 * (1.0 + sg) - prm[_F_F_NEG] * 0.5 * (1.0 - sg)
+    if prm[_F_S] != 0.0:
+        f += prm[_F_S] * sg * np.exp(-((v / prm[_V_S]) ** 2))
+    f += prm[_KAPPA] * q
+    return f
+
+
+@numba.njit(cache=True)
+def _force_at(force, i, frac):
+    # 4-point cubic Lagrange interpolation between samples i and i+1
+    n = force.size
+    j = min(max(i - 1, 0), n - 4)
+    t = i + frac - j
+    f0, f1, f2, f3 = force[j], force[j + 1], force[j + 2], force[j + 3]
+    return (
+        -f0 * (t - 1.0) * (t - 2.0) * (t - 3.0) / 6.0
+        + f1 * t * (t - 2.0) * (t - 3.0) / 2.0
+        - f2 * t * (t - 1.0) * (t - 3.0) / 2.0
+        + f3 * t * (t - 1.0) * (t - 2.0) / 6.0
+    )
+
+
+@numba.njit(cache=True)
+def _rhs(x, v, q, f_applied, mass, prm):
+    return v, (f_applied - _force_kernel(x, v, q, prm)) / mass, v - prm[_P] * q
+
+
+@numba.njit(cache=True)
+def _integrate(force, mass, prm, dt, x0, v0, min_sub, max_sub):
+    n = force.size
+    xs = np.empty(n)
+    vs = np.empty(n)
+    qs = np.empty(n)
+    subs = np.empty(n, dtype=np.int64)
+    x, v, q = x0, v0, 0.0
+    xs[0], vs[0], qs[0] = x, v, q
+    subs[0] = 0
+    for i in range(n - 1):
+        # local stiffness and velocity rate of the model, by central differences
+        dx = 1e-7 * (abs(x) + 1e-6)
+        dv = max(1e-7 * abs(v), 0.05 * prm[_VREG], 1e-12)
+        kx = (_force_kernel(x + dx, v, q, prm) - _force_kernel(x - dx, v, q, prm)) / (2 * dx)
+        kv = (_force_kernel(x, v + dv, q, prm) - _force_kernel(x, v - dv, q, prm)) / (2 * dv)
+        kv_peak = abs(kv)
+        if prm[_VREG] > 0.0:
+            fr = abs(prm[_F_F]) + abs(prm[_G] * x) + abs(prm[_F_F_POS]) + abs(prm[_F_F_NEG])
+            fr += abs(prm[_F_S])
+            kv_peak = max(kv_peak, fr / prm[_VREG] * (1.0 - np.tanh(v / prm[_VREG]) ** 2))
+        omega = np.sqrt(abs(kx) / mass + abs(prm[_KAPPA]) / mass)
+        rate = max(kv_peak / mass, prm[_P])
+        m = int(np.ceil(max(dt * omega / 0.05, dt * rate / 0.5)))
+        m = min(max(m, min_sub), max_sub)
+        subs[i + 1] = m
+        h = dt / m
+        for s in range(m):
+            a = s / m
+            b = (s + 0.5) / m
+            c = (s + 1.0) / m
+            fa = _force_at(force, i, a)
+            fb = _force_at(force, i, b)
+            fc = _force_at(force, i, c)
+            k1x, k1v, k1q = _rhs(x, v, q, fa, mass, prm)
+            k2x, k2v, k2q = _rhs(x + 0.5 * h * k1x, v + 0.5 * h * k1v, q + 0.5 * h * k1q, fb,
+                                 mass, prm)
+            k3x, k3v, k3q = _rhs(x + 0.5 * h * k2x, v + 0.5 * h * k2v, q + 0.5 * h * k2q, fb,
+                                 mass, prm)
+            k4x, k4v, k4q = _rhs(x + h * k3x, v + h * k3v, q + h * k3q, fc, mass, prm)
+            x += h * (k1x + 2 * k2x + 2 * k3x + k4x) / 6.0
+            v += h * (k1v + 2 * k2v + 2 * k3v + k4v) / 6.0
+            q += h * (k1q + 2 * k2q + 2 * k3q + k4q) / 6.0
+        xs[i + 1], vs[i + 1], qs[i + 1] = x, v, q
+    return xs, vs, qs, subs
+
+
+@numba.njit(cache=True)
+def _transmitted_series(xs, vs, qs, prm):
+    out = np.empty(xs.size)
+    for i in range(xs.size):
+        out[i] = _force_kernel(xs[i], vs[i], qs[i], prm)
+    return out
+
+
+@dataclass(frozen=True)
+class Simulation:
+    """The true response of a simulated joint.
+
+    Attributes
+    ----------
+    sample_rate : float
+        Sample rate fs [Hz].
+    force : ndarray, shape (n_samples,)
+        Applied force F [N].
+    displacement, velocity, acceleration : ndarray, shape (n_samples,)
+        True states [m], [m/s], [m/s^2]; acceleration = (F - F_T) / M exactly.
+    transmitted_force : ndarray, shape (n_samples,)
+        F_T(x, x', q) [N].
+    memory_state : ndarray, shape (n_samples,)
+        Linear memory state q [m] (zeros without a memory term).
+    mass : float
+        M [kg].
+    parameters : dict
+        The model's coefficients and shape parameters by name.
+    friction_velocity : float
+        Regularisation velocity of the sign function [m/s].
+    substeps : ndarray, shape (n_samples,)
+        RK4 sub-steps used to reach each sample.
+    """
+
+    sample_rate: float
+    force: np.ndarray
+    displacement: np.ndarray
+    velocity: np.ndarray
+    acceleration: np.ndarray
+    transmitted_force: np.ndarray
+    memory_state: np.ndarray
+    mass: float
+    parameters: dict = field(default_factory=dict)
+    friction_velocity: float = 1e-5
+    substeps: np.ndarray | None = None
+
+    @property
+    def time(self) -> np.ndarray:
+        return np.arange(self.force.size) / self.sample_rate
+
+    def to_recording(self, roles=("force", "acceleration", "displacement")) -> Recording:
+        """The true signals as a noise-free :class:`Recording` with the given channels."""
+        data = {role: getattr(self, role) for role in roles}
+        return Recording.from_arrays(sample_rate=self.sample_rate, source="<simulation>", **data)
+
+
+def simulate(
+    parameters: dict,
+    mass: float,
+    force,
+    sample_rate: float,
+    *,
+    initial_displacement: float = 0.0,
+    initial_velocity: float = 0.0,
+    friction_velocity: float = 1e-5,
+    min_substeps: int = 8,
+    max_substeps: int = 200_000,
+) -> Simulation:
+    """Integrate M x'' + F_T(x, x', q) = F(t) from the given initial state.
+
+    Parameters
+    ----------
+    parameters : dict of str to float
+        Term coefficients and shape parameters by name (see :mod:`forcestate.terms`).
+    mass : float
+        M [kg].
+    force : array_like, shape (n_samples,)
+        Applied force F [N], sampled at ``sample_rate``.
+    sample_rate : float
+        Sample rate fs [Hz].
+    initial_displacement, initial_velocity : float
+        x(0) [m] and x'(0) [m/s].
+    friction_velocity : float
+        Regularisation velocity v_reg [m/s] of sign(x') ~ tanh(x'/v_reg).
+    min_substeps, max_substeps : int
+        Bounds of the RK4 sub-steps per sample.
+
+    Returns
+    -------
+    Simulation
+    """
+    sample_rate = check_sample_rate(sample_rate)
+    force = check_signal(force, name="force")
+    if force.size < 4:
+        raise InputError("the force needs at least 4 samples")
+    mass = float(mass)
+    if not np.isfinite(mass) or mass <= 0:
+        raise InputError(f"mass must be finite and positive, got {mass}")
+    if not friction_velocity > 0:
+        raise InputError("friction_velocity must be positive")
+    prm = pack_parameters(parameters, friction_velocity)
+    xs, vs, qs, subs = _integrate(force, mass, prm, 1.0 / sample_rate, float(initial_displacement),
+                                  float(initial_velocity), int(min_substeps), int(max_substeps))
+    if not (np.all(np.isfinite(xs)) and np.all(np.isfinite(vs))):
+        raise InputError("the simulation diverged (unstable model or too large a force)")
+    ft = _transmitted_series(xs, vs, qs, prm)
+    return Simulation(
+        sample_rate=sample_rate,
+        force=force,
+        displacement=xs,
+        velocity=vs,
+        acceleration=(force - ft) / mass,
+        transmitted_force=ft,
+        memory_state=qs,
+        mass=mass,
+        parameters=dict(parameters),
+        friction_velocity=friction_velocity,
+        substeps=subs,
+    )
+
+
+def transmitted_force_of(parameters: dict, displacement, velocity, memory_state=None,
+                         friction_velocity: float = 0.0) -> np.ndarray:
+    """The compiled kernel's F_T [N] on given states (cross-check of :func:`terms.evaluate`).
+
+    With ``friction_velocity=0`` the sign is exact.
+    """
+    x = np.asarray(displacement, dtype=float)
+    v = np.asarray(velocity, dtype=float)
+    q = np.zeros_like(x) if memory_state is None else np.asarray(memory_state, dtype=float)
+    return _transmitted_series(x, v, q, pack_parameters(parameters, friction_velocity))
+
+
+def measure(
+    simulation: Simulation,
+    *,
+    roles=("force", "acceleration", "displacement"),
+    noise: dict | None = None,
+    bias: dict | None = None,
+    resolution: float | None = None,
+    delay: dict | None = None,
+    rng: np.random.Generator | None = None,
+) -> Recording:
+    """Sensor model: the measured channels of a simulation.
+
+    Parameters
+    ----------
+    simulation : Simulation
+        The true response.
+    roles : tuple of str
+        Which channels are measured (``force`` plus any of the motion roles).
+    noise : dict of str to float, optional
+        White-noise standard deviation per channel as a fraction of its RMS.
+    bias : dict of str to float, optional
+        Constant offset per channel as a fraction of its RMS (accelerometer bias).
+    resolution : float, optional
+        Quantisation step as a fraction of each channel's full scale (max |value|),
+        e.g. 1/40000.
+    delay : dict of str to float, optional
+        Time delay per channel [s] (the channel records the signal at t - delay).
+    rng : numpy.random.Generator, optional
+        Source of noise; required when ``noise`` is given.
+
+    Returns
+    -------
+    Recording
+    """
+    noise, bias, delay = dict(noise or {}), dict(bias or {}), dict(delay or {})
+    for option in (noise, bias, delay):
+        for role in option:
+            if role not in roles:
+                raise InputError(f"sensor option for '{role}', which is not a measured channel")
+    if noise and rng is None:
+        raise InputError("noise needs a seeded numpy.random.Generator (rng)")
+    time = simulation.time
+    measured = {}
+    for role in roles:
+        Role(role)
+        true = np.asarray(getattr(simulation, role), dtype=float)
+        rms = float(np.sqrt(np.mean(true**2)))
+        values = true.copy()
+        if delay.get(role, 0.0):
+            values = CubicSpline(time, true)(np.clip(time - delay[role], 0.0, time[-1]))
+        if role in noise:
+            values = values + noise[role] * rms * rng.standard_normal(values.size)
+        values = values + bias.get(role, 0.0) * rms
+        if resolution:
+            step = resolution * float(np.max(np.abs(true)))
+            if step > 0:
+                values = step * np.round(values / step)
+        measured[role] = values
+    return Recording.from_arrays(sample_rate=simulation.sample_rate, source="<simulation>",
+                                 **measured)
+
+
+def reference_evaluate(parameters: dict, simulation: Simulation) -> np.ndarray:
+    """F_T of the registry's numpy bases on a simulation's states (exact sign)."""
+    state = StateData(simulation.displacement, simulation.velocity, simulation.sample_rate,
+                      memory_state=simulation.memory_state)
+    return evaluate(parameters, state)

@@ -1,0 +1,352 @@
+"""The force components of the transmitted force (Eq. 3 and Eq. 5 of the paper).
+
+This module is the only place a term is defined.  Each :class:`Term` has a stable
+``name`` used everywhere (API, CLI, JSON, plots), the SI ``unit`` of its linear
+coefficient, a ``basis`` that maps the state to the column multiplying that
+coefficient, and the names of the shape parameters the basis depends on
+(``x_db`` for the deadband terms, ``p`` for linear memory, ``v_s`` for Stribeck
+friction).  The transmitted force of a model is
+
+    F_T(x, x', q) = sum_j  c_j * basis_j(x, x', q; shape)
+
+so the coefficients enter linearly and the shape parameters nonlinearly.
+
+Term names
+----------
+=========== =============================================== ==============
+name        force component                                 unit
+=========== =============================================== ==============
+preload     C                                               N
+k1          K_1 x                                           N/m
+b1          B_1 x'                                          N s/m
+k{n}        K_n x^n, n = 2..9                               N/m^n
+b{n}        B_n x'^n, n = 2..9                              N s^n/m^n
+k_db        deadband spring k_db (x -+ x_db) outside |x|<x_db N/m
+b_db        deadband damper b_db x' outside |x| < x_db      N s/m
+f_f         Coulomb friction F_F sign(x')                   N
+g           displacement-dependent friction g |x| sign(x')  N/m
+f_f_pos     friction level for x' > 0                       N
+f_f_neg     friction level for x' < 0 (force -f_f_neg)      N
+f_s         Stribeck excess f_s sign(x') exp(-(x'/v_s)^2)   N
+kappa       linear memory kappa q, q' + p q = x'            N/m
+=========== =============================================== ==============
+
+Shape parameters: ``x_db`` [m] (deadband half-width), ``p`` [1/s] (memory inverse
+time constant), ``v_s`` [m/s] (Stribeck velocity).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass
+from enum import Enum
+
+import numpy as np
+from scipy import signal
+
+from forcestate.errors import InputError
+
+
+class Group(str, Enum):
+    """Families of terms, in the order a reconstruction adds them (Fig. 10)."""
+
+    PRELOAD = "preload"
+    STIFFNESS = "stiffness"
+    FRICTION = "friction"
+    DAMPING = "damping"
+    MEMORY = "memory"
+
+
+@dataclass(frozen=True)
+class ShapeParameter:
+    """A parameter that enters a basis nonlinearly.
+
+    Attributes
+    ----------
+    name : str
+        Stable name (``x_db``, ``p``, ``v_s``).
+    unit : str
+        SI unit.
+    description : str
+        What it is.
+    """
+
+    name: str
+    unit: str
+    description: str
+
+
+SHAPE_PARAMETERS = {
+    "x_db": ShapeParameter("x_db", "m", "deadband half-width"),
+    "p": ShapeParameter("p", "1/s", "inverse time constant of the linear memory state"),
+    "v_s": ShapeParameter("v_s", "m/s", "Stribeck velocity"),
+}
+
+
+@dataclass(frozen=True)
+class StateData:
+    """The state a basis is evaluated on.
+
+    Attributes
+    ----------
+    displacement : ndarray, shape (n_samples,)
+        Relative displacement across the joint [m].
+    velocity : ndarray, shape (n_samples,)
+        Relative velocity [m/s].
+    sample_rate : float or None
+        Sample rate fs [Hz]; needed only by memory terms, whose state is integrated.
+    memory_state : ndarray, shape (n_samples,) or None
+        The linear memory state q [m] when it is known (e.g. from a simulator);
+        otherwise it is computed from ``velocity`` and ``p``.
+    """
+
+    displacement: np.ndarray
+    velocity: np.ndarray
+    sample_rate: float | None = None
+    memory_state: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class Term:
+    """One superposable force component.
+
+    Attributes
+    ----------
+    name : str
+        Stable name of the coefficient.
+    unit : str
+        SI unit of the coefficient.
+    description : str
+        The formula in words.
+    group : Group
+        Family (stiffness, damping, friction, ...).
+    basis : callable
+        ``basis(state: StateData, shape: Mapping[str, float]) -> ndarray``, the column
+        multiplying the coefficient, shape (n_samples,).
+    shape : tuple of str
+        Names of the shape parameters the basis needs.
+    uses_sign : bool
+        True when the basis jumps at zero velocity (friction); such terms are fit
+        on samples away from zero velocity.
+    """
+
+    name: str
+    unit: str
+    description: str
+    group: Group
+    basis: Callable
+    shape: tuple = ()
+    uses_sign: bool = False
+
+
+def linear_memory_state(velocity: np.ndarray, inverse_time_constant: float,
+                        sample_rate: float) -> np.ndarray:
+    """Integrate the linear memory state q' + p q = x' from rest.
+
+    Parameters
+    ----------
+    velocity : ndarray, shape (n_samples,)
+        Relative velocity x' [m/s].
+    inverse_time_constant : float
+        p [1/s], positive.
+    sample_rate : float
+        Sample rate fs [Hz].
+
+    Returns
+    -------
+    ndarray, shape (n_samples,)
+        q [m], exact for a velocity that is linear between samples (first-order hold).
+    """
+    if sample_rate is None:
+        raise InputError("a memory term needs the sample rate")
+    p = float(inverse_time_constant)
+    if not p > 0.0:
+        raise InputError(f"memory inverse time constant p must be positive, got {p}")
+    h = 1.0 / sample_rate
+    decay = np.exp(-p * h)
+    # exact first-order-hold weights of 1/(s+p): q[n] = e q[n-1] + w0 v[n-1] + w1 v[n]
+    ph = p * h
+    w1 = (ph - 1.0 + decay) / (p * ph)
+    w0 = (1.0 - decay) / p - w1
+    return signal.lfilter([w1, w0], [1.0, -decay], velocity)
+
+
+def _power(n: int, which: str) -> Callable:
+    if which == "x":
+        return lambda s, shape: s.displacement**n
+    return lambda s, shape: s.velocity**n
+
+
+def _outside(s: StateData, shape: Mapping) -> np.ndarray:
+    return np.abs(s.displacement) > shape["x_db"]
+
+
+def _deadband_spring(s: StateData, shape: Mapping) -> np.ndarray:
+    x, half = s.displacement, shape["x_db"]
+    return np.where(x > half, x - half, np.where(x < -half, x + half, 0.0))
+
+
+def _memory(s: StateData, shape: Mapping) -> np.ndarray:
+    if s.memory_state is not None:
+        return s.memory_state
+    return linear_memory_state(s.velocity, shape["p"], s.sample_rate)
+
+
+def _stribeck(s: StateData, shape: Mapping) -> np.ndarray:
+    return np.sign(s.velocity) * np.exp(-((s.velocity / shape["v_s"]) ** 2))
+
+
+def _build_registry() -> dict:
+    terms = [
+        Term("preload", "N", "constant preload C", Group.PRELOAD,
+             lambda s, shape: np.ones_like(s.displacement)),
+        Term("k1", "N/m", "linear spring K_1 x", Group.STIFFNESS, _power(1, "x")),
+        Term("b1", "N s/m", "linear damper B_1 x'", Group.DAMPING, _power(1, "v")),
+    ]
+    for n in range(2, 10):
+        terms.append(Term(f"k{n}", f"N/m^{n}", f"power spring K_{n} x^{n}", Group.STIFFNESS,
+                          _power(n, "x")))
+    for n in range(2, 10):
+        terms.append(Term(f"b{n}", f"N s^{n}/m^{n}", f"power damper B_{n} x'^{n}", Group.DAMPING,
+                          _power(n, "v")))
+    terms += [
+        Term("k_db", "N/m", "deadband spring k_db (x - sign(x) x_db) for |x| > x_db",
+             Group.STIFFNESS, _deadband_spring, shape=("x_db",)),
+        Term("b_db", "N s/m", "deadband damper b_db x' for |x| > x_db", Group.DAMPING,
+             lambda s, shape: np.where(_outside(s, shape), s.velocity, 0.0), shape=("x_db",)),
+        Term("f_f", "N", "Coulomb friction F_F sign(x')", Group.FRICTION,
+             lambda s, shape: np.sign(s.velocity), uses_sign=True),
+        Term("g", "N/m", "displacement-dependent friction g |x| sign(x')", Group.FRICTION,
+             lambda s, shape: np.abs(s.displacement) * np.sign(s.velocity), uses_sign=True),
+        Term("f_f_pos", "N", "friction level for positive velocity", Group.FRICTION,
+             lambda s, shape: (s.velocity > 0).astype(float), uses_sign=True),
+        Term("f_f_neg", "N", "friction level for negative velocity (force -f_f_neg)",
+             Group.FRICTION, lambda s, shape: -(s.velocity < 0).astype(float), uses_sign=True),
+        Term("f_s", "N", "Stribeck excess friction f_s sign(x') exp(-(x'/v_s)^2)",
+             Group.FRICTION, _stribeck, shape=("v_s",), uses_sign=True),
+        Term("kappa", "N/m", "linear memory kappa q with q' + p q = x'", Group.MEMORY, _memory,
+             shape=("p",)),
+    ]
+    return {term.name: term for term in terms}
+
+
+TERMS = _build_registry()
+
+
+def get_term(name: str) -> Term:
+    """The registered term called ``name``.
+
+    Raises
+    ------
+    InputError
+        For an unknown name, listing the valid ones.
+    """
+    try:
+        return TERMS[name]
+    except KeyError:
+        valid = ", ".join(TERMS)
+        raise InputError(f"unknown term '{name}'; valid terms: {valid}") from None
+
+
+def parse_terms(spec: str | Iterable[str]) -> tuple:
+    """Parse ``"k1,b1,k3"`` (or an iterable of names) into validated term names.
+
+    Raises
+    ------
+    InputError
+        For an unknown, duplicated or empty term list.
+    """
+    names = [part.strip() for part in spec.split(",")] if isinstance(spec, str) else list(spec)
+    names = [name for name in names if name]
+    if not names:
+        raise InputError("the term list is empty")
+    seen = set()
+    for name in names:
+        get_term(name)
+        if name in seen:
+            raise InputError(f"term '{name}' is listed twice")
+        seen.add(name)
+    return tuple(names)
+
+
+def shape_names(terms: Iterable[str]) -> tuple:
+    """The shape parameters the given terms need, in first-use order."""
+    out = []
+    for name in terms:
+        for shape in get_term(name).shape:
+            if shape not in out:
+                out.append(shape)
+    return tuple(out)
+
+
+def unit_of(name: str) -> str:
+    """SI unit of a coefficient, a shape parameter or ``mass``."""
+    if name == "mass":
+        return "kg"
+    if name in SHAPE_PARAMETERS:
+        return SHAPE_PARAMETERS[name].unit
+    return get_term(name).unit
+
+
+def design_matrix(terms: Iterable[str], state: StateData, shape: Mapping | None = None):
+    """Columns of the given terms evaluated on ``state``.
+
+    Parameters
+    ----------
+    terms : iterable of str
+        Term names.
+    state : StateData
+        Displacement [m] and velocity [m/s], shape (n_samples,) each.
+    shape : mapping of str to float, optional
+        Values of the shape parameters the terms need.
+
+    Returns
+    -------
+    ndarray, shape (n_samples, n_terms)
+    """
+    shape = dict(shape or {})
+    names = tuple(terms)
+    missing = [s for s in shape_names(names) if s not in shape]
+    if missing:
+        raise InputError(f"shape parameter(s) {', '.join(missing)} needed but not given")
+    columns = [np.asarray(get_term(name).basis(state, shape), dtype=float) for name in names]
+    return np.column_stack(columns) if columns else np.empty((state.displacement.size, 0))
+
+
+def evaluate(parameters: Mapping, state: StateData) -> np.ndarray:
+    """Transmitted force [N] of a model with coefficients and shape values ``parameters``.
+
+    Parameters
+    ----------
+    parameters : mapping of str to float
+        Coefficients by term name plus the shape parameters they need.
+    state : StateData
+        The state to evaluate on.
+
+    Returns
+    -------
+    ndarray, shape (n_samples,)
+    """
+    names = [name for name in parameters if name in TERMS]
+    shape = {name: parameters[name] for name in parameters if name in SHAPE_PARAMETERS}
+    if not names:
+        return np.zeros_like(state.displacement)
+    matrix = design_matrix(names, state, shape)
+    return matrix @ np.array([parameters[name] for name in names], dtype=float)
+
+
+def split_parameters(parameters: Mapping) -> tuple:
+    """Split a flat mapping into (coefficients, shape values), rejecting unknown names."""
+    coefficients, shape = {}, {}
+    for name, value in parameters.items():
+        if name in TERMS:
+            coefficients[name] = float(value)
+        elif name in SHAPE_PARAMETERS:
+            shape[name] = float(value)
+        else:
+            valid = ", ".join([*TERMS, *SHAPE_PARAMETERS])
+            raise InputError(f"unknown parameter '{name}'; valid names: {valid}")
+    missing = [s for s in shape_names(coefficients) if s not in shape]
+    if missing:
+        raise InputError(f"shape parameter(s) {', '.join(missing)} needed but not given")
+    return coefficients, shape
