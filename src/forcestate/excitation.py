@@ -94,7 +94,7 @@ def modulated_sine(
             f"sample rate {sample_rate} Hz must exceed twice the frequency {frequency} Hz"
         )
     duration = cycles / frequency
-    n_samples = int(round(duration * sample_rate)) + 1
+    n_samples = round(duration * sample_rate) + 1
     time = np.arange(n_samples) / sample_rate
     envelope = np.sin(np.pi * np.clip(time / duration, 0.0, 1.0))
     force = amplitude * envelope * np.sin(2.0 * np.pi * frequency * time)
@@ -133,10 +133,10 @@ def sine_sweep(
         raise InputError("sample rate must exceed twice the highest sweep frequency")
     if not 0.0 <= taper < 1.0:
         raise InputError(f"taper must be in [0, 1), got {taper}")
-    n_samples = int(round(duration * sample_rate)) + 1
+    n_samples = round(duration * sample_rate) + 1
     time = np.arange(n_samples) / sample_rate
-    carrier = signal.chirp(time, start_frequency, duration, end_frequency, method="linear",
-                           phi=-90.0)
+    carrier = signal.chirp(
+        time, start_frequency, duration, end_frequency, method="linear", phi=-90.0
+    )
     window = signal.windows.tukey(n_samples, alpha=2 * taper) if taper > 0 else 1.0
-    return Excitation(amplitude * window * carrier, sample_rate, "sweep", end_frequency,
-                      amplitude)
+    return Excitation(amplitude * window * carrier, sample_rate, "sweep", end_frequency, amplitude)

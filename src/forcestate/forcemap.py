@@ -91,12 +91,19 @@ class ForceStateMap:
 
     def merged(self, other: ForceStateMap) -> ForceStateMap:
         """The map of two records on the same grid (sums add)."""
-        if not (np.array_equal(self.displacement_edges, other.displacement_edges)
-                and np.array_equal(self.velocity_edges, other.velocity_edges)):
+        if not (
+            np.array_equal(self.displacement_edges, other.displacement_edges)
+            and np.array_equal(self.velocity_edges, other.velocity_edges)
+        ):
             raise InputError("force-state maps on different grids cannot be merged")
-        return ForceStateMap(self.displacement_edges, self.velocity_edges,
-                             self.count + other.count, self.total + other.total,
-                             self.total_squares + other.total_squares, self.min_count)
+        return ForceStateMap(
+            self.displacement_edges,
+            self.velocity_edges,
+            self.count + other.count,
+            self.total + other.total,
+            self.total_squares + other.total_squares,
+            self.min_count,
+        )
 
     def to_rows(self) -> list:
         """One row per cell: x centre, v centre, count, mean, std, hole."""
@@ -104,25 +111,39 @@ class ForceStateMap:
         mean, std, holes = self.mean, self.std, self.holes
         for i, xc in enumerate(self.displacement_centres):
             for j, vc in enumerate(self.velocity_centres):
-                rows.append((float(xc), float(vc), int(self.count[i, j]), float(mean[i, j]),
-                             float(std[i, j]), bool(holes[i, j])))
+                rows.append(
+                    (
+                        float(xc),
+                        float(vc),
+                        int(self.count[i, j]),
+                        float(mean[i, j]),
+                        float(std[i, j]),
+                        bool(holes[i, j]),
+                    )
+                )
         return rows
 
     def to_dict(self) -> dict:
         return {
             "shape": list(self.count.shape),
-            "displacement_range": {"value": [float(self.displacement_edges[0]),
-                                             float(self.displacement_edges[-1])], "unit": "m"},
-            "velocity_range": {"value": [float(self.velocity_edges[0]),
-                                         float(self.velocity_edges[-1])], "unit": "m/s"},
+            "displacement_range": {
+                "value": [float(self.displacement_edges[0]), float(self.displacement_edges[-1])],
+                "unit": "m",
+            },
+            "velocity_range": {
+                "value": [float(self.velocity_edges[0]), float(self.velocity_edges[-1])],
+                "unit": "m/s",
+            },
             "min_count": self.min_count,
             "hole_fraction": self.hole_fraction,
         }
 
     def summary(self) -> str:
         nx, nv = self.count.shape
-        return (f"force-state map {nx} x {nv} cells, {int(self.count.sum())} samples, "
-                f"{100 * self.hole_fraction:.1f} % holes (cells with < {self.min_count} samples)")
+        return (
+            f"force-state map {nx} x {nv} cells, {int(self.count.sum())} samples, "
+            f"{100 * self.hole_fraction:.1f} % holes (cells with < {self.min_count} samples)"
+        )
 
 
 def grid_edges(displacement, velocity, bins=(25, 25), margin: float = 1e-9) -> tuple:
@@ -184,6 +205,7 @@ def force_state_map(
     size = nx * nv
     count = np.bincount(index[keep], minlength=size).reshape(nx, nv)
     total = np.bincount(index[keep], weights=transmitted[keep], minlength=size).reshape(nx, nv)
-    squares = np.bincount(index[keep], weights=transmitted[keep] ** 2,
-                          minlength=size).reshape(nx, nv)
+    squares = np.bincount(index[keep], weights=transmitted[keep] ** 2, minlength=size).reshape(
+        nx, nv
+    )
     return ForceStateMap(x_edges, v_edges, count, total, squares, min_count)

@@ -54,8 +54,14 @@ class Parameter:
         except (KeyError, TypeError, ValueError):
             raise InputError(f"parameter '{name}' has no numeric 'value'") from None
         ci = data.get("ci95")
-        return cls(name, value, data.get("unit", unit_of(name)), data.get("stderr"),
-                   tuple(ci) if ci is not None else None, bool(data.get("fixed", False)))
+        return cls(
+            name,
+            value,
+            data.get("unit", unit_of(name)),
+            data.get("stderr"),
+            tuple(ci) if ci is not None else None,
+            bool(data.get("fixed", False)),
+        )
 
 
 @dataclass(frozen=True)
@@ -82,14 +88,14 @@ class IdentifiedModel:
 
     def transmitted_force(self, displacement, velocity, sample_rate: float | None = None):
         """Model F_T [N] on given states, shape (n_samples,)."""
-        state = StateData(np.asarray(displacement, float), np.asarray(velocity, float),
-                          sample_rate)
+        state = StateData(np.asarray(displacement, float), np.asarray(velocity, float), sample_rate)
         return evaluate(self.values(), state)
 
     def applied_force(self, displacement, velocity, acceleration, sample_rate=None):
         """Model F = M x'' + F_T [N], shape (n_samples,)."""
         return self.mass.value * np.asarray(acceleration, float) + self.transmitted_force(
-            displacement, velocity, sample_rate)
+            displacement, velocity, sample_rate
+        )
 
     def to_dict(self) -> dict:
         return {
@@ -106,8 +112,9 @@ class IdentifiedModel:
             raw = data["parameters"]
             terms = tuple(data.get("terms", [n for n in raw if n not in SHAPE_PARAMETERS]))
         except (KeyError, TypeError):
-            raise InputError("not a forcestate model (needs 'mass' and 'parameters')",
-                             source=source) from None
+            raise InputError(
+                "not a forcestate model (needs 'mass' and 'parameters')", source=source
+            ) from None
         parameters = {name: Parameter.from_dict(name, value) for name, value in raw.items()}
         split_parameters({name: p.value for name, p in parameters.items()})
         return cls(mass, parameters, terms)

@@ -75,8 +75,9 @@ class Identification:
 
     def model_transmitted_force(self) -> np.ndarray:
         """F_T of the identified model on the estimated states [N]."""
-        return self.model.transmitted_force(self.states.displacement, self.states.velocity,
-                                            self.states.sample_rate)
+        return self.model.transmitted_force(
+            self.states.displacement, self.states.velocity, self.states.sample_rate
+        )
 
     def to_dict(self) -> dict:
         return {
@@ -95,14 +96,18 @@ class Identification:
         lines = [f"{'parameter':<10} {'value':>14} {'stderr':>11}  unit"]
         rows = [self.model.mass, *self.model.parameters.values()]
         for p in rows:
-            err = f"{p.stderr:11.4g}" if p.stderr is not None else f"{'fixed' if p.fixed else '':>11}"
+            err = (
+                f"{p.stderr:11.4g}" if p.stderr is not None else f"{'fixed' if p.fixed else '':>11}"
+            )
             lines.append(f"{p.name:<10} {p.value:14.6g} {err}  {p.unit}")
         f = self.fit
         lines.append("")
-        lines.append(f"fit on {f.n_used} {f.on} ({f.n_excluded} excluded): "
-                     f"RMS residual {f.rms_residual:.4g} N, R^2 {f.r2:.6f}, "
-                     f"normalised residual {f.normalised_residual:.3g}, "
-                     f"condition {f.condition_number:.3g}")
+        lines.append(
+            f"fit on {f.n_used} {f.on} ({f.n_excluded} excluded): "
+            f"RMS residual {f.rms_residual:.4g} N, R^2 {f.r2:.6f}, "
+            f"normalised residual {f.normalised_residual:.3g}, "
+            f"condition {f.condition_number:.3g}"
+        )
         lines.append(f"states: {self.states.estimator} from {', '.join(self.states.channels)}")
         lines.append(self.force_map.summary())
         lines += [f"warning: {w}" for w in self.warnings]
@@ -164,26 +169,40 @@ def identify(
     shape = dict(shape or {})
     missing = [s for s in shape_names(names) if s not in shape]
     if missing:
-        raise InputError(f"terms need shape parameter(s) {', '.join(missing)}; give them with "
-                         "--shape NAME=VALUE")
+        raise InputError(
+            f"terms need shape parameter(s) {', '.join(missing)}; give them with --shape NAME=VALUE"
+        )
     if states is None:
         states = estimate_states(recording, estimator, **(estimator_options or {}))
     ft = transmitted_force(recording.force, states.acceleration, mass)
-    used = sample_mask(states.velocity, names, settle_samples=states.settle_samples,
-                       tail_samples=states.settle_samples if states.estimator == "smoother"
-                       else 0, sign_velocity_fraction=sign_velocity_fraction)
-    fmap = force_state_map(states.displacement[used], states.velocity[used], ft[used],
-                           bins=map_bins, min_count=map_min_count)
+    used = sample_mask(
+        states.velocity,
+        names,
+        settle_samples=states.settle_samples,
+        tail_samples=states.settle_samples if states.estimator == "smoother" else 0,
+        sign_velocity_fraction=sign_velocity_fraction,
+        velocity_std=states.velocity_std,
+    )
+    fmap = force_state_map(
+        states.displacement[used],
+        states.velocity[used],
+        ft[used],
+        bins=map_bins,
+        min_count=map_min_count,
+    )
     state = StateData(states.displacement, states.velocity, states.sample_rate)
     columns = design_matrix(names, state, shape)
     if fit_on == "samples":
         fit = fit_linear(columns[used], ft[used], names, n_excluded=int((~used).sum()))
     else:
-        design, target, n_holes = map_design(fmap, states.displacement[used],
-                                             states.velocity[used], columns[used], ft[used])
+        design, target, n_holes = map_design(
+            fmap, states.displacement[used], states.velocity[used], columns[used], ft[used]
+        )
         fit = fit_linear(design, target, names, n_excluded=n_holes, on="map")
-    parameters = {name: Parameter(name, float(value), unit_of(name))
-                  for name, value in zip(names, fit.coefficients, strict=True)}
+    parameters = {
+        name: Parameter(name, float(value), unit_of(name))
+        for name, value in zip(names, fit.coefficients, strict=True)
+    }
     for name, value in shape.items():
         if name not in SHAPE_PARAMETERS:
             raise InputError(f"unknown shape parameter '{name}'")
@@ -191,11 +210,19 @@ def identify(
     model = IdentifiedModel(Parameter("mass", mass, "kg", fixed=True), parameters, names)
     warnings = [*recording.warnings, *states.warnings]
     if fit.rank < len(names):
-        warnings.append(f"the design is rank deficient ({fit.rank} of {len(names)}): some "
-                        "terms are not identifiable from these data")
-    options = {"terms": list(names), "estimator": states.estimator, "fit_on": fit_on,
-               "map_bins": list(np.broadcast_to(map_bins, (2,)).tolist()),
-               "map_min_count": map_min_count, "sign_velocity_fraction": sign_velocity_fraction,
-               "shape": shape}
-    return Identification(model, fit.statistics, states, ft, fmap, used, recording, options,
-                          tuple(warnings))
+        warnings.append(
+            f"the design is rank deficient ({fit.rank} of {len(names)}): some "
+            "terms are not identifiable from these data"
+        )
+    options = {
+        "terms": list(names),
+        "estimator": states.estimator,
+        "fit_on": fit_on,
+        "map_bins": list(np.broadcast_to(map_bins, (2,)).tolist()),
+        "map_min_count": map_min_count,
+        "sign_velocity_fraction": sign_velocity_fraction,
+        "shape": shape,
+    }
+    return Identification(
+        model, fit.statistics, states, ft, fmap, used, recording, options, tuple(warnings)
+    )

@@ -10,14 +10,14 @@ The sampling convention is one sample rate ``fs`` in Hz, checked by
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from enum import Enum
+from enum import StrEnum
 
 import numpy as np
 
 from forcestate.errors import InputError
 
 
-class Role(str, Enum):
+class Role(StrEnum):
     """What a channel measures, with its SI unit."""
 
     FORCE = "force"
@@ -66,8 +66,9 @@ def check_signal(
     except (TypeError, ValueError):
         raise InputError("contains non-numeric values", source=source, channel=name) from None
     if array.ndim != 1:
-        raise InputError(f"must be one-dimensional, got shape {array.shape}", source=source,
-                         channel=name)
+        raise InputError(
+            f"must be one-dimensional, got shape {array.shape}", source=source, channel=name
+        )
     bad = ~np.isfinite(array)
     if bad.any():
         where = np.flatnonzero(bad)

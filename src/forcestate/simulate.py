@@ -4,11 +4,12 @@ Integrator
 ----------
 Fixed-step classical Runge-Kutta (RK4) with sub-steps between samples, compiled
 with numba.  The sampled force is interpolated between samples by a 4-point cubic
-Lagrange polynomial (local error O(h^4) in the force).  The number of sub-steps
-is chosen per sample from the local stiffness of the model, so that the product
-of the sub-step and the local natural frequency stays below 0.05 rad and the
-product of the sub-step and the local rate of the velocity-dependent forces stays
-below 0.5; ``min_substeps`` sets a floor.  Against an analytic linear forced
+Lagrange polynomial (local error O(h^4) in the force).  The sub-steps adapt:
+the product of the sub-step and the local natural frequency stays below 0.05 rad,
+its product with the local rate of the velocity-dependent forces below 0.5, and
+``min_substeps`` sets a floor per sample.  With friction, each sub-step is also
+kept short enough that the velocity changes by at most a quarter of
+(|x'| + v_reg), so velocity reversals and sticking are resolved.  Against an analytic linear forced
 response the relative error is below 1e-6 (see ``tests/test_simulate.py``).
 
 Friction sticking
@@ -136,6 +137,30 @@ def _rhs(x, v, q, f_applied, mass, prm):
 
 
 @numba.njit(cache=True)
+def _friction_level(x, prm):
+    return (
+        abs(prm[_F_F]) + abs(prm[_G] * x) + abs(prm[_F_F_POS]) + abs(prm[_F_F_NEG]) + abs(prm[_F_S])
+    )
+
+
+@numba.njit(cache=True)
+def _rk4_step(x, v, q, t, h, i, dt, force, mass, prm):
+    fa = _force_at(force, i, t / dt)
+    fb = _force_at(force, i, (t + 0.5 * h) / dt)
+    fc = _force_at(force, i, (t + h) / dt)
+    k1x, k1v, k1q = _rhs(x, v, q, fa, mass, prm)
+    k2x, k2v, k2q = _rhs(x + 0.5 * h * k1x, v + 0.5 * h * k1v, q + 0.5 * h * k1q, fb, mass, prm)
+    k3x, k3v, k3q = _rhs(x + 0.5 * h * k2x, v + 0.5 * h * k2v, q + 0.5 * h * k2q, fb, mass, prm)
+    k4x, k4v, k4q = _rhs(x + h * k3x, v + h * k3v, q + h * k3q, fc, mass, prm)
+    return (
+        x + h * (k1x + 2 * k2x + 2 * k3x + k4x) / 6.0,
+        v + h * (k1v + 2 * k2v + 2 * k3v + k4v) / 6.0,
+        q + h * (k1q + 2 * k2q + 2 * k3q + k4q) / 6.0,
+        k1v,
+    )
+
+
+@numba.njit(cache=True)
 def _integrate(force, mass, prm, dt, x0, v0, min_sub, max_sub):
     n = force.size
     xs = np.empty(n)
@@ -145,39 +170,42 @@ def _integrate(force, mass, prm, dt, x0, v0, min_sub, max_sub):
     x, v, q = x0, v0, 0.0
     xs[0], vs[0], qs[0] = x, v, q
     subs[0] = 0
+    vreg = prm[_VREG]
+    h_min = dt / max_sub
     for i in range(n - 1):
-        # local stiffness and velocity rate of the model, by central differences
+        # local natural frequency and damping rate of the smooth part of the model
         dx = 1e-7 * (abs(x) + 1e-6)
-        dv = max(1e-7 * abs(v), 0.05 * prm[_VREG], 1e-12)
+        dv = max(1e-7 * abs(v), 1e-9)
         kx = (_force_kernel(x + dx, v, q, prm) - _force_kernel(x - dx, v, q, prm)) / (2 * dx)
         kv = (_force_kernel(x, v + dv, q, prm) - _force_kernel(x, v - dv, q, prm)) / (2 * dv)
-        kv_peak = abs(kv)
-        if prm[_VREG] > 0.0:
-            fr = abs(prm[_F_F]) + abs(prm[_G] * x) + abs(prm[_F_F_POS]) + abs(prm[_F_F_NEG])
-            fr += abs(prm[_F_S])
-            kv_peak = max(kv_peak, fr / prm[_VREG] * (1.0 - np.tanh(v / prm[_VREG]) ** 2))
         omega = np.sqrt(abs(kx) / mass + abs(prm[_KAPPA]) / mass)
-        rate = max(kv_peak / mass, prm[_P])
-        m = int(np.ceil(max(dt * omega / 0.05, dt * rate / 0.5)))
-        m = min(max(m, min_sub), max_sub)
-        subs[i + 1] = m
-        h = dt / m
-        for s in range(m):
-            a = s / m
-            b = (s + 0.5) / m
-            c = (s + 1.0) / m
-            fa = _force_at(force, i, a)
-            fb = _force_at(force, i, b)
-            fc = _force_at(force, i, c)
-            k1x, k1v, k1q = _rhs(x, v, q, fa, mass, prm)
-            k2x, k2v, k2q = _rhs(x + 0.5 * h * k1x, v + 0.5 * h * k1v, q + 0.5 * h * k1q, fb,
-                                 mass, prm)
-            k3x, k3v, k3q = _rhs(x + 0.5 * h * k2x, v + 0.5 * h * k2v, q + 0.5 * h * k2q, fb,
-                                 mass, prm)
-            k4x, k4v, k4q = _rhs(x + h * k3x, v + h * k3v, q + h * k3q, fc, mass, prm)
-            x += h * (k1x + 2 * k2x + 2 * k3x + k4x) / 6.0
-            v += h * (k1v + 2 * k2v + 2 * k3v + k4v) / 6.0
-            q += h * (k1q + 2 * k2q + 2 * k3q + k4q) / 6.0
+        rate = max(abs(kv) / mass, prm[_P])
+        h_smooth = dt / min_sub
+        if omega > 0.0:
+            h_smooth = min(h_smooth, 0.05 / omega)
+        if rate > 0.0:
+            h_smooth = min(h_smooth, 0.5 / rate)
+        t = 0.0
+        steps = 0
+        while t < dt * (1.0 - 1e-12):
+            h = min(h_smooth, dt - t)
+            if vreg > 0.0:
+                level = _friction_level(x, prm)
+                if level > 0.0:
+                    # resolve the regularised sign: its rate, and no step may carry the
+                    # velocity across zero by more than its own size plus v_reg
+                    sech2 = 1.0 - np.tanh(v / vreg) ** 2
+                    friction_rate = level / (mass * vreg) * sech2
+                    if friction_rate > 0.0:
+                        h = min(h, 0.5 / friction_rate)
+                    accel = abs(_rhs(x, v, q, _force_at(force, i, t / dt), mass, prm)[1])
+                    if accel > 0.0:
+                        h = min(h, 0.25 * (abs(v) + vreg) / accel)
+            h = max(h, min(h_min, dt - t))
+            x, v, q, _ = _rk4_step(x, v, q, t, h, i, dt, force, mass, prm)
+            t += h
+            steps += 1
+        subs[i + 1] = steps
         xs[i + 1], vs[i + 1], qs[i + 1] = x, v, q
     return xs, vs, qs, subs
 
@@ -283,8 +311,16 @@ def simulate(
     if not friction_velocity > 0:
         raise InputError("friction_velocity must be positive")
     prm = pack_parameters(parameters, friction_velocity)
-    xs, vs, qs, subs = _integrate(force, mass, prm, 1.0 / sample_rate, float(initial_displacement),
-                                  float(initial_velocity), int(min_substeps), int(max_substeps))
+    xs, vs, qs, subs = _integrate(
+        force,
+        mass,
+        prm,
+        1.0 / sample_rate,
+        float(initial_displacement),
+        float(initial_velocity),
+        int(min_substeps),
+        int(max_substeps),
+    )
     if not (np.all(np.isfinite(xs)) and np.all(np.isfinite(vs))):
         raise InputError("the simulation diverged (unstable model or too large a force)")
     ft = _transmitted_series(xs, vs, qs, prm)
@@ -303,8 +339,9 @@ def simulate(
     )
 
 
-def transmitted_force_of(parameters: dict, displacement, velocity, memory_state=None,
-                         friction_velocity: float = 0.0) -> np.ndarray:
+def transmitted_force_of(
+    parameters: dict, displacement, velocity, memory_state=None, friction_velocity: float = 0.0
+) -> np.ndarray:
     """The compiled kernel's F_T [N] on given states (cross-check of :func:`terms.evaluate`).
 
     With ``friction_velocity=0`` the sign is exact.
@@ -373,12 +410,17 @@ def measure(
             if step > 0:
                 values = step * np.round(values / step)
         measured[role] = values
-    return Recording.from_arrays(sample_rate=simulation.sample_rate, source="<simulation>",
-                                 **measured)
+    return Recording.from_arrays(
+        sample_rate=simulation.sample_rate, source="<simulation>", **measured
+    )
 
 
 def reference_evaluate(parameters: dict, simulation: Simulation) -> np.ndarray:
     """F_T of the registry's numpy bases on a simulation's states (exact sign)."""
-    state = StateData(simulation.displacement, simulation.velocity, simulation.sample_rate,
-                      memory_state=simulation.memory_state)
+    state = StateData(
+        simulation.displacement,
+        simulation.velocity,
+        simulation.sample_rate,
+        memory_state=simulation.memory_state,
+    )
     return evaluate(parameters, state)

@@ -39,7 +39,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
-from enum import Enum
+from enum import StrEnum
 
 import numpy as np
 from scipy import signal
@@ -47,7 +47,7 @@ from scipy import signal
 from forcestate.errors import InputError
 
 
-class Group(str, Enum):
+class Group(StrEnum):
     """Families of terms, in the order a reconstruction adds them (Fig. 10)."""
 
     PRELOAD = "preload"
@@ -139,8 +139,9 @@ class Term:
     uses_sign: bool = False
 
 
-def linear_memory_state(velocity: np.ndarray, inverse_time_constant: float,
-                        sample_rate: float) -> np.ndarray:
+def linear_memory_state(
+    velocity: np.ndarray, inverse_time_constant: float, sample_rate: float
+) -> np.ndarray:
     """Integrate the linear memory state q' + p q = x' from rest.
 
     Parameters
@@ -198,34 +199,96 @@ def _stribeck(s: StateData, shape: Mapping) -> np.ndarray:
 
 def _build_registry() -> dict:
     terms = [
-        Term("preload", "N", "constant preload C", Group.PRELOAD,
-             lambda s, shape: np.ones_like(s.displacement)),
+        Term(
+            "preload",
+            "N",
+            "constant preload C",
+            Group.PRELOAD,
+            lambda s, shape: np.ones_like(s.displacement),
+        ),
         Term("k1", "N/m", "linear spring K_1 x", Group.STIFFNESS, _power(1, "x")),
         Term("b1", "N s/m", "linear damper B_1 x'", Group.DAMPING, _power(1, "v")),
     ]
     for n in range(2, 10):
-        terms.append(Term(f"k{n}", f"N/m^{n}", f"power spring K_{n} x^{n}", Group.STIFFNESS,
-                          _power(n, "x")))
+        terms.append(
+            Term(f"k{n}", f"N/m^{n}", f"power spring K_{n} x^{n}", Group.STIFFNESS, _power(n, "x"))
+        )
     for n in range(2, 10):
-        terms.append(Term(f"b{n}", f"N s^{n}/m^{n}", f"power damper B_{n} x'^{n}", Group.DAMPING,
-                          _power(n, "v")))
+        terms.append(
+            Term(
+                f"b{n}",
+                f"N s^{n}/m^{n}",
+                f"power damper B_{n} x'^{n}",
+                Group.DAMPING,
+                _power(n, "v"),
+            )
+        )
     terms += [
-        Term("k_db", "N/m", "deadband spring k_db (x - sign(x) x_db) for |x| > x_db",
-             Group.STIFFNESS, _deadband_spring, shape=("x_db",)),
-        Term("b_db", "N s/m", "deadband damper b_db x' for |x| > x_db", Group.DAMPING,
-             lambda s, shape: np.where(_outside(s, shape), s.velocity, 0.0), shape=("x_db",)),
-        Term("f_f", "N", "Coulomb friction F_F sign(x')", Group.FRICTION,
-             lambda s, shape: np.sign(s.velocity), uses_sign=True),
-        Term("g", "N/m", "displacement-dependent friction g |x| sign(x')", Group.FRICTION,
-             lambda s, shape: np.abs(s.displacement) * np.sign(s.velocity), uses_sign=True),
-        Term("f_f_pos", "N", "friction level for positive velocity", Group.FRICTION,
-             lambda s, shape: (s.velocity > 0).astype(float), uses_sign=True),
-        Term("f_f_neg", "N", "friction level for negative velocity (force -f_f_neg)",
-             Group.FRICTION, lambda s, shape: -(s.velocity < 0).astype(float), uses_sign=True),
-        Term("f_s", "N", "Stribeck excess friction f_s sign(x') exp(-(x'/v_s)^2)",
-             Group.FRICTION, _stribeck, shape=("v_s",), uses_sign=True),
-        Term("kappa", "N/m", "linear memory kappa q with q' + p q = x'", Group.MEMORY, _memory,
-             shape=("p",)),
+        Term(
+            "k_db",
+            "N/m",
+            "deadband spring k_db (x - sign(x) x_db) for |x| > x_db",
+            Group.STIFFNESS,
+            _deadband_spring,
+            shape=("x_db",),
+        ),
+        Term(
+            "b_db",
+            "N s/m",
+            "deadband damper b_db x' for |x| > x_db",
+            Group.DAMPING,
+            lambda s, shape: np.where(_outside(s, shape), s.velocity, 0.0),
+            shape=("x_db",),
+        ),
+        Term(
+            "f_f",
+            "N",
+            "Coulomb friction F_F sign(x')",
+            Group.FRICTION,
+            lambda s, shape: np.sign(s.velocity),
+            uses_sign=True,
+        ),
+        Term(
+            "g",
+            "N/m",
+            "displacement-dependent friction g |x| sign(x')",
+            Group.FRICTION,
+            lambda s, shape: np.abs(s.displacement) * np.sign(s.velocity),
+            uses_sign=True,
+        ),
+        Term(
+            "f_f_pos",
+            "N",
+            "friction level for positive velocity",
+            Group.FRICTION,
+            lambda s, shape: (s.velocity > 0).astype(float),
+            uses_sign=True,
+        ),
+        Term(
+            "f_f_neg",
+            "N",
+            "friction level for negative velocity (force -f_f_neg)",
+            Group.FRICTION,
+            lambda s, shape: -(s.velocity < 0).astype(float),
+            uses_sign=True,
+        ),
+        Term(
+            "f_s",
+            "N",
+            "Stribeck excess friction f_s sign(x') exp(-(x'/v_s)^2)",
+            Group.FRICTION,
+            _stribeck,
+            shape=("v_s",),
+            uses_sign=True,
+        ),
+        Term(
+            "kappa",
+            "N/m",
+            "linear memory kappa q with q' + p q = x'",
+            Group.MEMORY,
+            _memory,
+            shape=("p",),
+        ),
     ]
     return {term.name: term for term in terms}
 

@@ -135,8 +135,11 @@ def observer_gains(
     """
     sample_rate = check_sample_rate(sample_rate)
     outputs = tuple(outputs)
-    if not outputs or outputs[0] != "displacement" or not set(outputs) <= {"displacement",
-                                                                          "velocity"}:
+    if (
+        not outputs
+        or outputs[0] != "displacement"
+        or not set(outputs) <= {"displacement", "velocity"}
+    ):
         raise InputError("the observer needs a displacement channel (velocity optional)")
     a, b, c = _matrices(augmented, outputs)
     n = a.shape[0]
@@ -166,8 +169,7 @@ def observer_gains(
         raise InputError("observer gains give unstable error dynamics")
     inputs = np.hstack([b, k])
     ad, bd, cd, dd, _ = signal.cont2discrete(
-        (closed, inputs, np.eye(n), np.zeros((n, inputs.shape[1]))), 1.0 / sample_rate,
-        method="foh"
+        (closed, inputs, np.eye(n), np.zeros((n, inputs.shape[1]))), 1.0 / sample_rate, method="foh"
     )
     return ObserverGains(k, poles, augmented, sample_rate, outputs, ad, bd, cd, dd)
 
@@ -246,8 +248,11 @@ def run_observer(
     n = gains.ad.shape[0]
     x0 = np.zeros(n)
     x0[0] = displacement[0]
-    x0[1] = velocity[0] if velocity is not None else (displacement[1] - displacement[0]) * \
-        gains.sample_rate
+    x0[1] = (
+        velocity[0]
+        if velocity is not None
+        else (displacement[1] - displacement[0]) * gains.sample_rate
+    )
     states = run_lti(gains.ad, gains.bd, gains.cd, gains.dd, inputs, x0)
     bias = states[:, 2] if gains.augmented else None
     return {

@@ -72,8 +72,9 @@ class States:
             "displacement_std": std(self.displacement_std, "m"),
             "velocity_std": std(self.velocity_std, "m/s"),
             "acceleration_std": std(self.acceleration_std, "m/s^2"),
-            "mean_bias": None if self.bias is None else {
-                "value": float(np.mean(self.bias[self.settle_samples:])), "unit": "m/s^2"},
+            "mean_bias": None
+            if self.bias is None
+            else {"value": float(np.mean(self.bias[self.settle_samples :])), "unit": "m/s^2"},
             "settle_samples": self.settle_samples,
             "warnings": list(self.warnings),
         }
@@ -89,21 +90,23 @@ def highest_test_frequency(force: np.ndarray, sample_rate: float, fraction: floa
     return float(freqs[min(np.searchsorted(cumulative, fraction), freqs.size - 1)]) or freqs[1]
 
 
-def _observer(recording: Recording, *, test_frequency=None, gains=None, augmented=True,
-              **_unused) -> States:
+def _observer(
+    recording: Recording, *, test_frequency=None, gains=None, augmented=True, **_unused
+) -> States:
     if recording.acceleration is None or recording.displacement is None:
         present = ", ".join(role.value for role in recording.motion_roles)
         raise InputError(
             f"the observer needs acceleration and displacement channels; found {present}",
             source=recording.source,
         )
-    outputs = ("displacement", "velocity") if recording.velocity is not None else (
-        "displacement",)
+    outputs = ("displacement", "velocity") if recording.velocity is not None else ("displacement",)
     f_max = test_frequency or highest_test_frequency(recording.force, recording.sample_rate)
-    design = observer_gains(f_max, recording.sample_rate, augmented=augmented, outputs=outputs,
-                            gains=gains)
-    result = run_observer(design, recording.acceleration, recording.displacement,
-                          recording.velocity)
+    design = observer_gains(
+        f_max, recording.sample_rate, augmented=augmented, outputs=outputs, gains=gains
+    )
+    result = run_observer(
+        design, recording.acceleration, recording.displacement, recording.velocity
+    )
     return States(
         displacement=result["displacement"],
         velocity=result["velocity"],
@@ -117,14 +120,24 @@ def _observer(recording: Recording, *, test_frequency=None, gains=None, augmente
 
 
 def _true(recording: Recording, **_unused) -> States:
-    missing = [r.value for r in (Role.DISPLACEMENT, Role.VELOCITY, Role.ACCELERATION)
-               if r not in recording.channels]
+    missing = [
+        r.value
+        for r in (Role.DISPLACEMENT, Role.VELOCITY, Role.ACCELERATION)
+        if r not in recording.channels
+    ]
     if missing:
-        raise InputError(f"estimator 'none' needs every state measured; missing {missing}",
-                         source=recording.source)
-    return States(recording.displacement, recording.velocity, recording.acceleration,
-                  recording.sample_rate, "none", channels=tuple(r.value for r in
-                                                                 recording.motion_roles))
+        raise InputError(
+            f"estimator 'none' needs every state measured; missing {missing}",
+            source=recording.source,
+        )
+    return States(
+        recording.displacement,
+        recording.velocity,
+        recording.acceleration,
+        recording.sample_rate,
+        "none",
+        channels=tuple(r.value for r in recording.motion_roles),
+    )
 
 
 ESTIMATORS = {
@@ -152,6 +165,7 @@ def estimate_states(recording: Recording, estimator: str = "observer", **options
     try:
         function = ESTIMATORS[estimator]
     except KeyError:
-        raise InputError(f"unknown estimator '{estimator}'; choose from "
-                         f"{', '.join(ESTIMATORS)}") from None
+        raise InputError(
+            f"unknown estimator '{estimator}'; choose from {', '.join(ESTIMATORS)}"
+        ) from None
     return function(recording, **options)

@@ -12,5 +12,11 @@ from forcestate.fit.linear import (
     sample_mask,
 )
 
-__all__ = ["FitStatistics", "LinearFit", "fit_linear", "fit_statistics", "map_design",
-           "sample_mask"]
+__all__ = [
+    "FitStatistics",
+    "LinearFit",
+    "fit_linear",
+    "fit_statistics",
+    "map_design",
+    "sample_mask",
+]

@@ -8,8 +8,12 @@ scaled design.
 
 Terms with sign(x') (friction) are undefined at zero velocity and, for measured
 data, uncertain near it: :func:`sample_mask` drops samples with
-|x'| < ``sign_velocity_fraction`` * max|x'| (default 2 %) whenever such a term is
-in the model, and always drops the estimator's start-up transient.
+|x'| < max(``sign_velocity_fraction`` * max|x'|, 3 * std(x'_estimate)) whenever
+such a term is in the model (default fraction 5 %; the standard deviation is the
+estimator's, when it reports one), and always drops the estimator's start-up
+transient.  With 1 % sensor noise a 2 % threshold lets sign errors of the
+estimated velocity leak friction into the damper (b1 biased by +40 %); 5 %
+keeps the bias within 3 %.
 """
 
 from __future__ import annotations
@@ -22,7 +26,8 @@ from forcestate.errors import InputError
 from forcestate.forcemap import ForceStateMap, cell_index
 from forcestate.terms import get_term
 
-DEFAULT_SIGN_VELOCITY_FRACTION = 0.02
+DEFAULT_SIGN_VELOCITY_FRACTION = 0.05
+NOISE_MULTIPLE = 3.0  # sign terms also skip |v| < 3 x the estimated velocity std
 
 
 @dataclass(frozen=True)
@@ -99,20 +104,35 @@ class LinearFit:
         return dict(zip(self.names, (float(c) for c in self.coefficients), strict=True))
 
 
-def fit_statistics(target: np.ndarray, residual: np.ndarray, *, n_excluded: int,
-                   condition_number: float, on: str) -> FitStatistics:
+def fit_statistics(
+    target: np.ndarray, residual: np.ndarray, *, n_excluded: int, condition_number: float, on: str
+) -> FitStatistics:
     """Goodness-of-fit figures of a residual against its target."""
     rms = float(np.sqrt(np.mean(residual**2)))
     centred = target - np.mean(target)
     ss_tot = float(np.sum(centred**2))
     r2 = 1.0 - float(np.sum(residual**2)) / ss_tot if ss_tot > 0 else float("nan")
     rms_target = float(np.sqrt(np.mean(target**2)))
-    return FitStatistics(rms, r2, rms / rms_target if rms_target > 0 else float("nan"),
-                         int(target.size), int(n_excluded), float(condition_number), on)
+    return FitStatistics(
+        rms,
+        r2,
+        rms / rms_target if rms_target > 0 else float("nan"),
+        int(target.size),
+        int(n_excluded),
+        float(condition_number),
+        on,
+    )
 
 
-def fit_linear(design: np.ndarray, target: np.ndarray, names, *, weights=None,
-               n_excluded: int = 0, on: str = "samples") -> LinearFit:
+def fit_linear(
+    design: np.ndarray,
+    target: np.ndarray,
+    names,
+    *,
+    weights=None,
+    n_excluded: int = 0,
+    on: str = "samples",
+) -> LinearFit:
     """Column-scaled least squares ``design @ c ~ target``.
 
     Parameters
@@ -148,8 +168,10 @@ def fit_linear(design: np.ndarray, target: np.ndarray, names, *, weights=None,
     scale = np.sqrt(np.mean(design**2, axis=0))
     zero = [names[i] for i in np.flatnonzero(scale == 0)]
     if zero:
-        raise InputError(f"term(s) {', '.join(zero)} are zero on every used sample; "
-                         "the data cannot identify them")
+        raise InputError(
+            f"term(s) {', '.join(zero)} are zero on every used sample; "
+            "the data cannot identify them"
+        )
     scaled = design / scale
     rhs = target
     if weights is not None:
@@ -160,33 +182,44 @@ def fit_linear(design: np.ndarray, target: np.ndarray, names, *, weights=None,
     coefficients = solution / scale
     residual = target - design @ coefficients
     condition = float(singular[0] / singular[-1]) if singular[-1] > 0 else float("inf")
-    stats = fit_statistics(target, residual, n_excluded=n_excluded, condition_number=condition,
-                           on=on)
+    stats = fit_statistics(
+        target, residual, n_excluded=n_excluded, condition_number=condition, on=on
+    )
     return LinearFit(names, coefficients, residual, stats, scale, int(rank))
 
 
-def sample_mask(velocity: np.ndarray, terms, *, settle_samples: int = 0, tail_samples: int = 0,
-                sign_velocity_fraction: float = DEFAULT_SIGN_VELOCITY_FRACTION) -> np.ndarray:
+def sample_mask(
+    velocity: np.ndarray,
+    terms,
+    *,
+    settle_samples: int = 0,
+    tail_samples: int = 0,
+    sign_velocity_fraction: float = DEFAULT_SIGN_VELOCITY_FRACTION,
+    velocity_std: float | None = None,
+) -> np.ndarray:
     """Samples used by the fit, shape (n_samples,), dtype bool.
 
     Drops the first ``settle_samples`` and last ``tail_samples`` (estimator transients),
     and, when any term uses sign(x'), every sample with
-    |x'| < ``sign_velocity_fraction`` * max|x'|.
+    |x'| < max(``sign_velocity_fraction`` * max|x'|, 3 * ``velocity_std``).
     """
     mask = np.ones(velocity.size, dtype=bool)
     mask[:settle_samples] = False
     if tail_samples:
-        mask[velocity.size - tail_samples:] = False
+        mask[velocity.size - tail_samples :] = False
     if any(get_term(name).uses_sign for name in terms):
         if not 0.0 <= sign_velocity_fraction < 1.0:
             raise InputError("sign_velocity_fraction must be in [0, 1)")
         threshold = sign_velocity_fraction * np.max(np.abs(velocity[mask]))
+        if velocity_std is not None:
+            threshold = max(threshold, NOISE_MULTIPLE * velocity_std)
         mask &= np.abs(velocity) >= threshold
     return mask
 
 
-def map_design(force_map: ForceStateMap, displacement, velocity, columns: np.ndarray,
-               target: np.ndarray) -> tuple:
+def map_design(
+    force_map: ForceStateMap, displacement, velocity, columns: np.ndarray, target: np.ndarray
+) -> tuple:
     """Cell means of the design columns and of the target for a fit on the map.
 
     Each non-hole cell gives one row: the mean of every basis column over the samples
@@ -198,15 +231,18 @@ def map_design(force_map: ForceStateMap, displacement, velocity, columns: np.nda
     target : ndarray, shape (n_cells_used,)
     n_holes : int
     """
-    index = cell_index(displacement, velocity, force_map.displacement_edges,
-                       force_map.velocity_edges)
+    index = cell_index(
+        displacement, velocity, force_map.displacement_edges, force_map.velocity_edges
+    )
     keep = index >= 0
     size = force_map.count.size
     count = np.bincount(index[keep], minlength=size)
     used = count >= force_map.min_count
-    design = np.column_stack([
-        np.bincount(index[keep], weights=col[keep], minlength=size)[used] / count[used]
-        for col in columns.T
-    ])
+    design = np.column_stack(
+        [
+            np.bincount(index[keep], weights=col[keep], minlength=size)[used] / count[used]
+            for col in columns.T
+        ]
+    )
     means = np.bincount(index[keep], weights=target[keep], minlength=size)[used] / count[used]
     return design, means, int((~used).sum())

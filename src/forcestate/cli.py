@@ -1,0 +1,254 @@
+"""The ``forcestate`` command line: parse, call, write.  No numerics here.
+
+Every user error is an :class:`~forcestate.errors.InputError`, printed as one
+line on stderr with exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from forcestate.errors import InputError
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors and exit code 2."""
+
+    def error(self, message):
+        raise InputError(f"{self.prog}: {message}")
+
+
+def _key_values(items, what: str) -> dict:
+    out = {}
+    for item in items or []:
+        name, sep, value = item.partition("=")
+        if not sep:
+            raise InputError(f"{what} '{item}' must be NAME=VALUE")
+        try:
+            out[name.strip()] = float(value)
+        except ValueError:
+            raise InputError(f"{what} '{item}': '{value}' is not a number") from None
+    return out
+
+
+def _write_recording(path: Path, recording, extra: dict | None = None) -> None:
+    from forcestate.io.atomic import atomic_write_bytes, write_csv_rows
+
+    columns = {"time": recording.time}
+    columns.update({role.value: ch.data for role, ch in recording.channels.items()})
+    columns.update(extra or {})
+    if path.suffix.lower() == ".npz":
+        import io
+
+        buffer = io.BytesIO()
+        np.savez(buffer, **columns)
+        atomic_write_bytes(path, buffer.getvalue())
+    else:
+        write_csv_rows(path, list(columns), zip(*columns.values(), strict=True))
+
+
+def cmd_simulate(args) -> int:
+    from forcestate.excitation import modulated_sine, sine_sweep
+    from forcestate.simulate import measure, simulate
+
+    parameters = _key_values(args.term, "--term")
+    if not parameters:
+        raise InputError("give at least one --term NAME=VALUE")
+    rate = args.sample_rate or 100.0 * args.frequency
+    if args.sweep_start is not None:
+        excitation = sine_sweep(
+            args.sweep_start, args.frequency, args.amplitude, args.cycles / args.frequency, rate
+        )
+    else:
+        excitation = modulated_sine(args.frequency, args.amplitude, args.cycles, rate)
+    sim = simulate(
+        parameters,
+        args.mass,
+        excitation.force,
+        excitation.sample_rate,
+        friction_velocity=args.friction_velocity,
+    )
+    roles = ["force", "acceleration", "displacement"] + (["velocity"] if args.velocity else [])
+    noisy = {role: args.noise for role in roles} if args.noise else {}
+    bias = {"acceleration": args.bias} if args.bias else {}
+    recording = measure(
+        sim,
+        roles=tuple(roles),
+        noise=noisy,
+        bias=bias,
+        resolution=args.resolution,
+        rng=np.random.default_rng(args.seed),
+    )
+    _write_recording(Path(args.out), recording)
+    if not args.quiet:
+        print(f"wrote {recording.n_samples} samples at {rate:g} Hz to {args.out}")
+    return 0
+
+
+def cmd_identify(args) -> int:
+    from forcestate.io import read_recording, write_csv_rows, write_json
+    from forcestate.pipeline import identify
+
+    recording = read_recording(
+        args.data, **({"sample_rate": args.sample_rate} if args.sample_rate else {})
+    )
+    result = identify(
+        recording,
+        mass=args.mass,
+        terms=args.terms,
+        shape=_key_values(args.shape, "--shape"),
+        estimator=args.estimator,
+        fit_on=args.fit_on,
+        map_bins=(args.bins, args.bins),
+        sign_velocity_fraction=args.sign_velocity_fraction,
+    )
+    if args.json:
+        write_json(args.json, result.to_dict())
+    if args.map_csv:
+        write_csv_rows(
+            args.map_csv,
+            [
+                "displacement",
+                "velocity",
+                "count",
+                "mean_transmitted_force",
+                "std_transmitted_force",
+                "hole",
+            ],
+            result.force_map.to_rows(),
+        )
+    if not args.quiet:
+        print(result.summary())
+    return 0
+
+
+def cmd_demo(args) -> int:
+    from forcestate.demo import holdout_study, table1_study
+    from forcestate.io import atomic_write_text, write_json
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    table = table1_study()
+    holdout = holdout_study(seed=args.seed)
+    text = table.summary() + "\n\n" + holdout.summary() + "\n"
+    atomic_write_text(out / "table1.txt", text)
+    write_json(out / "table1.json", {"table1": table.to_dict(), "holdout": holdout.to_dict()})
+    if not args.quiet:
+        print(text)
+        print(f"results written to {out}/")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="forcestate", description="Identify nonlinear joints by force-state mapping."
+    )
+    parser.add_argument("--version", action="store_true", help="print the version and exit")
+    sub = parser.add_subparsers(dest="command", parser_class=_Parser)
+
+    sim = sub.add_parser("simulate", help="simulate a joint under a modulated sine")
+    sim.add_argument("--mass", type=float, required=True, help="mass M [kg]")
+    sim.add_argument(
+        "--term",
+        action="append",
+        metavar="NAME=VALUE",
+        help="a term coefficient or shape parameter (repeat)",
+    )
+    sim.add_argument("--frequency", type=float, required=True, help="carrier frequency [Hz]")
+    sim.add_argument("--amplitude", type=float, required=True, help="peak force [N]")
+    sim.add_argument("--cycles", type=float, default=60, help="carrier cycles (default 60)")
+    sim.add_argument("--sample-rate", type=float, help="fs [Hz] (default 100 x frequency)")
+    sim.add_argument(
+        "--sweep-start",
+        type=float,
+        help="linear sweep from this frequency [Hz] up to --frequency instead",
+    )
+    sim.add_argument(
+        "--noise", type=float, default=0.0, help="white noise on every channel, fraction of its RMS"
+    )
+    sim.add_argument(
+        "--bias",
+        type=float,
+        default=0.0,
+        help="accelerometer bias, fraction of the acceleration RMS",
+    )
+    sim.add_argument(
+        "--resolution",
+        type=float,
+        default=None,
+        help="quantisation step, fraction of full scale (e.g. 2.5e-5)",
+    )
+    sim.add_argument("--velocity", action="store_true", help="also record a velocity channel")
+    sim.add_argument(
+        "--friction-velocity",
+        type=float,
+        default=1e-5,
+        help="regularisation velocity of sign(x') [m/s] (default 1e-5)",
+    )
+    sim.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
+    sim.add_argument("--out", required=True, help="output .csv or .npz")
+    sim.add_argument("--quiet", action="store_true")
+    sim.set_defaults(func=cmd_simulate)
+
+    ide = sub.add_parser("identify", help="identify a joint from a recording")
+    ide.add_argument("data", help="recording (.csv or .npz)")
+    ide.add_argument("--mass", type=float, required=True, help="mass M [kg]")
+    ide.add_argument("--terms", required=True, help="comma-separated term names, e.g. k1,b1,k3")
+    ide.add_argument(
+        "--shape",
+        action="append",
+        metavar="NAME=VALUE",
+        help="fixed shape parameter, e.g. x_db=0.001",
+    )
+    ide.add_argument("--estimator", default="observer", help="state estimator")
+    ide.add_argument("--fit-on", choices=("samples", "map"), default="samples")
+    ide.add_argument("--bins", type=int, default=25, help="map cells per axis (default 25)")
+    ide.add_argument(
+        "--sign-velocity-fraction",
+        type=float,
+        default=0.05,
+        help="friction fits skip |v| below this fraction of max |v| (0.05)",
+    )
+    ide.add_argument("--sample-rate", type=float, help="fs [Hz] when the file has no time")
+    ide.add_argument("--json", help="write the result as JSON")
+    ide.add_argument("--map-csv", help="write the force-state map as CSV")
+    ide.add_argument("--quiet", action="store_true")
+    ide.set_defaults(func=cmd_identify)
+
+    demo = sub.add_parser("demo", help="reproduce the paper's simulation study")
+    demo.add_argument("--out", default="demo-output", help="output folder")
+    demo.add_argument("--seed", type=int, default=1, help="seed of the noisy check")
+    demo.add_argument("--quiet", action="store_true")
+    demo.set_defaults(func=cmd_demo)
+    return parser
+
+
+def main(argv=None) -> int:
+    """Entry point of ``forcestate``; returns the exit code."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+        if args.version:
+            from forcestate import __version__
+
+            print(f"forcestate {__version__}")
+            return 0
+        if args.command is None:
+            parser.print_help()
+            return 2
+        return args.func(args)
+    except InputError as exc:
+        print(f"forcestate: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        name = f" '{exc.filename}'" if exc.filename else ""
+        print(f"forcestate: error:{name} {exc.strerror or exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
