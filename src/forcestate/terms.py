@@ -45,6 +45,7 @@ import numpy as np
 from scipy import signal
 
 from forcestate.errors import InputError
+from forcestate.signals import fourth_order_hold
 
 
 class Group(StrEnum):
@@ -156,7 +157,8 @@ def linear_memory_state(
     Returns
     -------
     ndarray, shape (n_samples,)
-        q [m], exact for a velocity that is linear between samples (first-order hold).
+        q [m]: the exact first-order-hold recursion, fed with the fourth-order
+        corrected velocity (:func:`forcestate.signals.fourth_order_hold`).
     """
     if sample_rate is None:
         raise InputError("a memory term needs the sample rate")
@@ -169,7 +171,10 @@ def linear_memory_state(
     ph = p * h
     w1 = (ph - 1.0 + decay) / (p * ph)
     w0 = (1.0 - decay) / p - w1
-    return signal.lfilter([w1, w0], [1.0, -decay], velocity)
+    velocity = fourth_order_hold(velocity)
+    # initial filter state chosen so that q = 0 at the first sample (start from rest)
+    state, _ = signal.lfilter([w1, w0], [1.0, -decay], velocity, zi=[-w1 * velocity[0]])
+    return state
 
 
 def _power(n: int, which: str) -> Callable:

@@ -36,6 +36,7 @@ from scipy import signal
 
 from forcestate.errors import InputError
 from forcestate.recording import check_sample_rate
+from forcestate.signals import fourth_order_hold
 
 
 @dataclass(frozen=True)
@@ -144,7 +145,10 @@ def observer_gains(
     a, b, c = _matrices(augmented, outputs)
     n = a.shape[0]
     if gains is not None:
-        k = np.asarray(gains, dtype=float).reshape(n, -1)
+        k = np.asarray(gains, dtype=float)
+        if k.size != n * len(outputs):
+            raise InputError(f"explicit observer gains must have shape ({n}, {len(outputs)})")
+        k = k.reshape(n, len(outputs))
         if k.shape != (n, len(outputs)):
             raise InputError(f"explicit observer gains must have shape ({n}, {len(outputs)})")
     else:
@@ -207,13 +211,6 @@ def run_lti(ad, bd, cd, dd, inputs: np.ndarray, initial_state: np.ndarray) -> np
     return out
 
 
-def fourth_order_input(values: np.ndarray) -> np.ndarray:
-    """Euler-Maclaurin pre-correction u_k - (u_{k+1} - 2 u_k + u_{k-1}) / 12 of a hold input."""
-    corrected = np.array(values, dtype=float)
-    corrected[1:-1] -= (values[2:] - 2.0 * values[1:-1] + values[:-2]) / 12.0
-    return corrected
-
-
 def run_observer(
     gains: ObserverGains,
     acceleration: np.ndarray,
@@ -244,7 +241,7 @@ def run_observer(
         if velocity is None:
             raise InputError("these observer gains need a velocity channel")
         columns.append(velocity)
-    inputs = np.column_stack([fourth_order_input(column) for column in columns])
+    inputs = np.column_stack([fourth_order_hold(column) for column in columns])
     n = gains.ad.shape[0]
     x0 = np.zeros(n)
     x0[0] = displacement[0]
@@ -253,7 +250,9 @@ def run_observer(
         if velocity is not None
         else (displacement[1] - displacement[0]) * gains.sample_rate
     )
-    states = run_lti(gains.ad, gains.bd, gains.cd, gains.dd, inputs, x0)
+    # the first-order-hold discretisation's internal state is x - Gamma2 u, and with
+    # C = I the feedthrough D equals Gamma2
+    states = run_lti(gains.ad, gains.bd, gains.cd, gains.dd, inputs, x0 - gains.dd @ inputs[0])
     bias = states[:, 2] if gains.augmented else None
     return {
         "displacement": states[:, 0],

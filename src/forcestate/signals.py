@@ -1,0 +1,25 @@
+"""Small signal-processing helpers shared by the pipeline steps."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def fourth_order_hold(values: np.ndarray) -> np.ndarray:
+    """Euler-Maclaurin pre-correction of a first-order-hold input, shape (n_samples,).
+
+    A first-order hold (linear interpolation between samples) integrates a sampled
+    sinusoid with a relative gain error of (omega h)^2 / 12.  Feeding a linear filter
+    u_k - (u_{k+1} - 2 u_k + u_{k-1}) / 12 instead of u_k cancels that term and leaves
+    an error of order (omega h)^4.  At the first and last samples the second
+    difference of the nearest three samples is used.
+    """
+    values = np.asarray(values, dtype=float)
+    corrected = values.copy()
+    if values.size < 3:
+        return corrected
+    second = values[2:] - 2.0 * values[1:-1] + values[:-2]
+    corrected[1:-1] -= second / 12.0
+    corrected[0] -= second[0] / 12.0
+    corrected[-1] -= second[-1] / 12.0
+    return corrected

@@ -1,0 +1,80 @@
+"""The pipeline end to end: exact recovery and a noisy holdout-style check."""
+
+import numpy as np
+import pytest
+
+from forcestate.demo import HOLDOUT_JOINT, holdout_study
+from forcestate.errors import InputError
+from forcestate.excitation import modulated_sine
+from forcestate.pipeline import identify
+from forcestate.simulate import simulate
+
+EXACT_CASES = {
+    "cubic": {"k1": 1.0e5, "b1": 20.0, "k3": 3.0e10},
+    "friction": {"preload": 2.0, "k1": 1.0e5, "b1": 20.0, "f_f": 5.0, "g": 2.0e3},
+    "powers": {"k1": 1.0e5, "k2": 4.0e7, "b1": 10.0, "b3": 3.0e3, "k5": 1.0e16},
+    "deadband": {"k_db": 2.0e5, "b_db": 15.0, "f_f": 3.0, "b1": 2.0},
+}
+
+
+@pytest.mark.parametrize("case", EXACT_CASES)
+def test_true_states_recover_parameters_to_1e8(case):
+    truth = EXACT_CASES[case]
+    shape = {"x_db": 2e-4} if "k_db" in truth else {}
+    ex = modulated_sine(10.0, 100.0, 30, 2000.0)
+    sim = simulate({**truth, **shape}, 0.9, ex.force, ex.sample_rate)
+    rec = sim.to_recording(("force", "displacement", "velocity", "acceleration"))
+    result = identify(rec, mass=0.9, terms=tuple(truth), shape=shape, estimator="none")
+    values = result.model.values()
+    for name, value in truth.items():
+        np.testing.assert_allclose(
+            values[name],
+            value,
+            rtol=1e-8,
+            atol=0,
+            err_msg=f"{case}: {name} [{result.parameters[name].unit}]",
+        )
+
+
+def test_fit_on_map_cells_recovers_a_linear_joint():
+    ex = modulated_sine(10.0, 100.0, 60, 1000.0)
+    sim = simulate({"k1": 1e5, "b1": 30.0}, 0.9, ex.force, ex.sample_rate)
+    result = identify(sim.to_recording(), mass=0.9, terms="k1,b1", fit_on="map")
+    assert result.fit.on == "map"
+    values = result.model.values()
+    np.testing.assert_allclose(values["k1"], 1e5, rtol=1e-4, atol=0, err_msg="k1 [N/m]")
+    np.testing.assert_allclose(values["b1"], 30.0, rtol=1e-2, atol=0, err_msg="b1 [N s/m]")
+    assert result.force_map.holes.any(), "the spiral leaves holes in the corners"
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_noisy_friction_joint_within_5_percent(seed):
+    # 1 % noise on force, acceleration and displacement, 1 % accelerometer bias
+    result = holdout_study(seed)
+    for name, value in HOLDOUT_JOINT.items():
+        np.testing.assert_allclose(
+            result.identified[name],
+            value,
+            rtol=0.05,
+            atol=0,
+            err_msg=f"{name} with 1 % noise, seed {seed}",
+        )
+
+
+def test_result_serialises_with_the_documented_keys():
+    ex = modulated_sine(10.0, 100.0, 20, 1000.0)
+    sim = simulate({"k1": 1e5, "b1": 30.0}, 0.9, ex.force, ex.sample_rate)
+    result = identify(sim.to_recording(), mass=0.9, terms="k1,b1")
+    data = result.to_dict()
+    assert data["mass"]["value"] == 0.9
+    assert data["parameters"]["k1"]["unit"] == "N/m"
+    assert data["terms"] == ["k1", "b1"]
+    assert {"rms_residual", "r2"} <= set(data["fit"])
+    assert "k1" in result.summary() and "N s/m" in result.summary()
+
+
+def test_missing_shape_parameter_is_explained():
+    ex = modulated_sine(10.0, 100.0, 20, 1000.0)
+    sim = simulate({"k1": 1e5}, 0.9, ex.force, ex.sample_rate)
+    with pytest.raises(InputError, match="x_db"):
+        identify(sim.to_recording(), mass=0.9, terms="k1,k_db")

@@ -1,0 +1,40 @@
+"""Recording validation."""
+
+import numpy as np
+import pytest
+
+from forcestate.errors import InputError
+from forcestate.recording import Recording, Role, check_sample_rate
+
+
+def test_from_arrays_and_accessors():
+    n = 100
+    rec = Recording.from_arrays(sample_rate=50.0, force=np.ones(n), displacement=np.zeros(n))
+    assert rec.n_samples == n
+    assert rec.motion_roles == (Role.DISPLACEMENT,)
+    assert rec.acceleration is None
+    np.testing.assert_allclose(
+        rec.time[-1], (n - 1) / 50.0, rtol=1e-12, atol=0, err_msg="time of the last sample [s]"
+    )
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"force": np.ones(100)}, "no motion channel"),
+        ({"force": np.ones(100), "displacement": np.ones(99)}, "99 samples"),
+        ({"force": np.r_[np.ones(99), np.nan], "displacement": np.ones(100)}, "non-finite"),
+        ({"force": np.ones(5), "displacement": np.ones(5)}, "at least 16"),
+    ],
+)
+def test_bad_recordings_raise_one_line_input_errors(kwargs, message):
+    with pytest.raises(InputError, match=message) as info:
+        Recording.from_arrays(sample_rate=10.0, **kwargs)
+    assert "\n" not in str(info.value)
+
+
+def test_sample_rate_validator():
+    assert check_sample_rate("1000") == 1000.0
+    for bad in (0, -1, float("nan"), "x"):
+        with pytest.raises(InputError):
+            check_sample_rate(bad)
