@@ -1,6 +1,14 @@
 """The force-state mapping pipeline in one call, like pvlib's ``ModelChain``.
 
 recording -> estimate_states -> transmitted_force -> force_state_map -> fit -> Identification
+
+The fit step solves F = M x'' + sum_j c_j basis_j(x, x'; theta) for the
+coefficients c (and M with ``fit_mass``) by scaled linear least squares, for the
+shape parameters theta not given by variable projection
+(:mod:`forcestate.fit.separable`), chooses the terms with ``terms="auto"``
+(:mod:`forcestate.fit.selection`), and attaches HAC standard errors, 95 %
+intervals and correlations (:mod:`forcestate.fit.uncertainty`) and the error
+analysis of :mod:`forcestate.planning`.
 """
 
 from __future__ import annotations
@@ -18,19 +26,27 @@ from forcestate.fit.linear import (
     map_design,
     sample_mask,
 )
+from forcestate.fit.selection import DEFAULT_LIBRARY, Selection, select_terms
+from forcestate.fit.separable import SeparableFit, default_shape_range, fit_separable
+from forcestate.fit.uncertainty import Uncertainty, hac_uncertainty, mass_sensitivity
 from forcestate.forcemap import ForceStateMap, force_state_map, transmitted_force
 from forcestate.model import IdentifiedModel, Parameter
+from forcestate.planning import ErrorAnalysis, natural_frequency
 from forcestate.recording import Recording
 from forcestate.terms import (
     SHAPE_PARAMETERS,
     StateData,
     design_matrix,
+    get_term,
     parse_terms,
     shape_names,
     unit_of,
 )
 
 __version__ = "0.1.0"
+
+CONDITION_WARNING = 1.0e4  # scaled-design condition number above which a warning is given
+CORRELATION_WARNING = 0.995
 
 
 @dataclass(frozen=True)
@@ -40,13 +56,13 @@ class Identification:
     Attributes
     ----------
     model : IdentifiedModel
-        Mass and parameters with units.
+        Mass and parameters with units (stderr and ci95 when estimated).
     fit : FitStatistics
         Goodness of fit.
     states : States
         The estimated states used.
     transmitted_force : ndarray, shape (n_samples,)
-        F_T = F - M x'' [N] from the estimated acceleration.
+        F_T = F - M x'' [N] from the estimated acceleration (and the fitted M).
     force_map : ForceStateMap
         The binned transmitted force.
     used : ndarray of bool, shape (n_samples,)
@@ -57,6 +73,14 @@ class Identification:
         The options the identification ran with.
     warnings : tuple of str
         Warnings from the data, the estimator and the fit.
+    uncertainty : Uncertainty or None
+        HAC covariance of the fitted quantities.
+    analysis : ErrorAnalysis or None
+        Mass-error propagation, inertial force ratio, natural frequency.
+    selection : Selection or None
+        The term selection, with ``terms="auto"``.
+    shape_fit : SeparableFit or None
+        The shape-parameter search, when one ran.
     """
 
     model: IdentifiedModel
@@ -68,6 +92,10 @@ class Identification:
     recording: Recording
     options: dict = field(default_factory=dict)
     warnings: tuple = ()
+    uncertainty: Uncertainty | None = None
+    analysis: ErrorAnalysis | None = None
+    selection: Selection | None = None
+    shape_fit: SeparableFit | None = None
 
     @property
     def parameters(self) -> dict:
@@ -80,7 +108,7 @@ class Identification:
         )
 
     def to_dict(self) -> dict:
-        return {
+        out = {
             "forcestate_version": __version__,
             **self.model.to_dict(),
             "fit": self.fit.to_dict(),
@@ -90,16 +118,26 @@ class Identification:
             "options": dict(self.options),
             "warnings": list(self.warnings),
         }
+        if self.uncertainty is not None:
+            out["uncertainty"] = self.uncertainty.to_dict()
+        if self.analysis is not None:
+            out["error_analysis"] = self.analysis.to_dict()
+        if self.selection is not None:
+            out["selection"] = self.selection.to_dict()
+        if self.shape_fit is not None:
+            out["shape_search"] = self.shape_fit.to_dict()
+        return out
 
     def summary(self) -> str:
-        """A readable parameter table with units and the fit statistics."""
-        lines = [f"{'parameter':<10} {'value':>14} {'stderr':>11}  unit"]
+        """A readable parameter table with units, intervals and the fit statistics."""
+        lines = [f"{'parameter':<10} {'value':>14} {'stderr':>11} {'95 % interval':>27}  unit"]
         rows = [self.model.mass, *self.model.parameters.values()]
         for p in rows:
             err = (
                 f"{p.stderr:11.4g}" if p.stderr is not None else f"{'fixed' if p.fixed else '':>11}"
             )
-            lines.append(f"{p.name:<10} {p.value:14.6g} {err}  {p.unit}")
+            ci = f"[{p.ci95[0]:.6g}, {p.ci95[1]:.6g}]" if p.ci95 is not None else ""
+            lines.append(f"{p.name:<10} {p.value:14.6g} {err} {ci:>27}  {p.unit}")
         f = self.fit
         lines.append("")
         lines.append(
@@ -110,16 +148,80 @@ class Identification:
         )
         lines.append(f"states: {self.states.estimator} from {', '.join(self.states.channels)}")
         lines.append(self.force_map.summary())
+        if self.uncertainty is not None:
+            lines.append(self.uncertainty.summary())
+        if self.analysis is not None:
+            lines.append(self.analysis.summary(self.model.values()))
+        if self.selection is not None:
+            lines.append(self.selection.summary())
         lines += [f"warning: {w}" for w in self.warnings]
         return "\n".join(lines)
+
+
+def _fit_rows(columns, target, used, fit_on, fmap, states):
+    """Design and target rows of the fit (samples, or map cell means)."""
+    if fit_on == "samples":
+        return columns[used], target[used], int((~used).sum())
+    return map_design(
+        fmap, states.displacement[used], states.velocity[used], columns[used], target[used]
+    )
+
+
+def _band_filter(recording, states):
+    """Zero-phase low-pass above the test band, applied to target and columns alike.
+
+    With the mass fitted, white accelerometer noise in the x'' column biases M
+    toward zero (errors in variables), most where x'' is nearly collinear with x.
+    Filtering F and every design column by the same linear filter keeps the
+    equation exact and removes the noise outside the band: a 4th-order
+    Butterworth at 10 x the frequency below which 99 % of the force power lies
+    (at most 0.4 fs).
+    """
+    from scipy import signal
+
+    from forcestate.estimation.states import highest_test_frequency
+
+    cutoff = 10.0 * highest_test_frequency(recording.force, recording.sample_rate)
+    if cutoff >= 0.4 * recording.sample_rate:
+        return None
+    sos = signal.butter(4, cutoff, fs=recording.sample_rate, output="sos")
+    start = states.settle_samples
+
+    def apply(values):
+        out = np.array(values, dtype=float, copy=True)
+        out[start:] = signal.sosfiltfilt(sos, out[start:], axis=0)
+        return out
+
+    return apply
+
+
+def _filtered(band, columns):
+    return columns if band is None else band(columns)
+
+
+def _velocity_reversals(velocity: np.ndarray, used: np.ndarray) -> int:
+    signs = np.sign(velocity[used])
+    return int(np.count_nonzero(np.diff(signs[signs != 0])))
+
+
+def _jacobian(build_rows, shape, free, coefficients, design):
+    """d(model)/d(coefficients, free shapes) on the fit rows."""
+    columns = [design]
+    for name in free:
+        step = 1e-4 * max(abs(shape[name]), 1e-12)
+        up = build_rows({**shape, name: shape[name] + step}) @ coefficients
+        down = build_rows({**shape, name: max(shape[name] - step, 0.0)}) @ coefficients
+        columns.append(((up - down) / (shape[name] + step - max(shape[name] - step, 0.0)))[:, None])
+    return np.hstack(columns)
 
 
 def identify(
     recording: Recording,
     *,
-    mass: float,
+    mass: float | None = None,
     terms="k1,b1",
     shape: dict | None = None,
+    fit_mass: bool = False,
     estimator: str = "observer",
     estimator_options: dict | None = None,
     fit_on: str = "samples",
@@ -127,19 +229,26 @@ def identify(
     map_min_count: int = 3,
     sign_velocity_fraction: float = DEFAULT_SIGN_VELOCITY_FRACTION,
     states: States | None = None,
+    uncertainty: bool = True,
+    mass_uncertainty: float = 0.02,
+    library=DEFAULT_LIBRARY,
 ) -> Identification:
-    """Identify the named force components of a joint from a recording.
+    """Identify the force components of a joint (and optionally its mass) from a recording.
 
     Parameters
     ----------
     recording : Recording
         Force plus motion channels.
-    mass : float
-        Effective mass M [kg].
+    mass : float, optional
+        Effective mass M [kg]; required unless ``fit_mass``.
     terms : str or sequence of str
-        Term names (``"k1,b1,k3"``).
+        Term names (``"k1,b1,k3"``), or ``"auto"`` to choose them from ``library``
+        by stepwise BIC.
     shape : dict, optional
-        Fixed values of shape parameters the terms need (``{"x_db": 1e-3}``).
+        Fixed values of shape parameters (``{"x_db": 1e-3}``); the others the terms
+        need are found by variable projection.
+    fit_mass : bool
+        Identify M [kg] with the coefficients (M multiplies the estimated x'').
     estimator : str
         State estimator (see :func:`forcestate.estimation.estimate_states`).
     estimator_options : dict, optional
@@ -152,29 +261,44 @@ def identify(
         Cells with fewer samples are holes.
     sign_velocity_fraction : float
         Samples with |x'| below this fraction of max |x'| are left out when a friction
-        term is in the model.
+        term is in the model (always with ``terms="auto"``).
     states : States, optional
         Already estimated states (skips estimation).
+    uncertainty : bool
+        Compute HAC standard errors, intervals and correlations.
+    mass_uncertainty : float
+        Relative uncertainty of a fixed mass propagated into the parameters (0.02).
+    library : sequence of str
+        Candidates of ``terms="auto"``.
 
     Returns
     -------
     Identification
     """
-    names = parse_terms(terms)
-    mass = float(mass)
-    if not np.isfinite(mass) or mass < 0:
-        raise InputError(f"mass must be finite and non-negative, got {mass}")
+    auto = isinstance(terms, str) and terms.strip() == "auto"
+    names = parse_terms(library if auto else terms)
+    if fit_mass:
+        if mass is not None:
+            raise InputError("give either a fixed mass or fit_mass, not both")
+        fixed_mass = 0.0
+    else:
+        if mass is None:
+            raise InputError("a mass is needed (give --mass KG, or --fit-mass to identify it)")
+        fixed_mass = float(mass)
+        if not np.isfinite(fixed_mass) or fixed_mass < 0:
+            raise InputError(f"mass must be finite and non-negative, got {fixed_mass}")
     if fit_on not in ("samples", "map"):
         raise InputError(f"fit_on must be 'samples' or 'map', got '{fit_on}'")
-    shape = dict(shape or {})
-    missing = [s for s in shape_names(names) if s not in shape]
-    if missing:
-        raise InputError(
-            f"terms need shape parameter(s) {', '.join(missing)}; give them with --shape NAME=VALUE"
-        )
+    shape = {name: float(value) for name, value in (shape or {}).items()}
+    for name in shape:
+        if name not in SHAPE_PARAMETERS:
+            raise InputError(f"unknown shape parameter '{name}'")
     if states is None:
         states = estimate_states(recording, estimator, **(estimator_options or {}))
-    ft = transmitted_force(recording.force, states.acceleration, mass)
+    acceleration = states.acceleration
+    target = transmitted_force(recording.force, acceleration, fixed_mass)
+    band = _band_filter(recording, states) if fit_mass else None
+    fit_target = target if band is None else band(target)
     used = sample_mask(
         states.velocity,
         names,
@@ -186,43 +310,194 @@ def identify(
     fmap = force_state_map(
         states.displacement[used],
         states.velocity[used],
-        ft[used],
+        target[used],
         bins=map_bins,
         min_count=map_min_count,
     )
     state = StateData(states.displacement, states.velocity, states.sample_rate)
-    columns = design_matrix(names, state, shape)
-    if fit_on == "samples":
-        fit = fit_linear(columns[used], ft[used], names, n_excluded=int((~used).sum()))
-    else:
-        design, target, n_holes = map_design(
-            fmap, states.displacement[used], states.velocity[used], columns[used], ft[used]
+    ranges = {
+        name: default_shape_range(
+            name, states.displacement[used], states.velocity[used], states.sample_rate
         )
-        fit = fit_linear(design, target, names, n_excluded=n_holes, on="map")
-    parameters = {
-        name: Parameter(name, float(value), unit_of(name))
-        for name, value in zip(names, fit.coefficients, strict=True)
+        for name in shape_names(names)
+        if name not in shape
     }
+    selection = None
+    if auto:
+        extra = None
+        if fit_mass:
+            extra = (acceleration if band is None else band(acceleration))[used]
+        if fit_on == "map":
+            raise InputError("terms='auto' fits on samples; use fit_on='samples'")
+        selection = select_terms(
+            lambda ns, sh: _filtered(band, design_matrix(ns, state, {**sh, **shape}))[used],
+            fit_target[used],
+            ranges,
+            library=names,
+            extra_column=extra,
+        )
+        names = selection.terms
+        if not names:
+            raise InputError("term selection found no term that explains the force")
+        ranges = {k: v for k, v in ranges.items() if k in shape_names(names)}
+    labels = (*names, *(("mass",) if fit_mass else ()))
+
+    def build_columns(values):
+        columns = design_matrix(names, state, values)
+        if fit_mass:
+            columns = np.column_stack([columns, acceleration])
+        return columns if band is None else band(columns)
+
+    def build_rows(values):
+        return _fit_rows(build_columns(values), fit_target, used, fit_on, fmap, states)[0]
+
+    shape_fit = None
+    on = "map" if fit_on == "map" else "samples"
+    if ranges:
+        _, rows_target, n_excl = _fit_rows(
+            build_columns({**shape, **{k: r.grid[0] for k, r in ranges.items()}}),
+            fit_target,
+            used,
+            fit_on,
+            fmap,
+            states,
+        )
+        shape_fit = fit_separable(
+            build_rows, rows_target, labels, ranges, fixed_shape=shape, n_excluded=n_excl
+        )
+        shape = dict(shape_fit.shape)
+        fit = shape_fit.linear
+        if on == "map":
+            fit = fit_linear(shape_fit.design, rows_target, labels, n_excluded=n_excl, on="map")
+    else:
+        design, rows_target, n_excl = _fit_rows(
+            build_columns(shape), fit_target, used, fit_on, fmap, states
+        )
+        fit = fit_linear(design, rows_target, labels, n_excluded=n_excl, on=on)
+    values = dict(zip(labels, (float(c) for c in fit.coefficients), strict=True))
+    fitted_mass = values.pop("mass") if fit_mass else fixed_mass
+    transmitted = transmitted_force(recording.force, acceleration, fitted_mass)
+    if fit_mass:
+        fmap = force_state_map(
+            states.displacement[used],
+            states.velocity[used],
+            transmitted[used],
+            bins=map_bins,
+            min_count=map_min_count,
+        )
+
+    free = tuple(ranges)
+    errors = None
+    analysis_sensitivity = {}
+    design_rows = build_rows(shape)
+    jacobian = _jacobian(build_rows, shape, free, fit.coefficients, design_rows)
+    all_names = (*labels, *free)
+    all_values = np.array([*fit.coefficients, *(shape[k] for k in free)])
+    if uncertainty:
+        if on == "samples":
+            index, total = np.flatnonzero(used), recording.n_samples
+            bandwidth = None
+        else:
+            index, total, bandwidth = np.arange(fit.residual.size), fit.residual.size, 0
+        errors = hac_uncertainty(
+            jacobian,
+            fit.residual,
+            all_values,
+            all_names,
+            sample_index=index,
+            n_total=total,
+            bandwidth=bandwidth,
+        )
+    if not fit_mass and on == "samples":
+        sens = mass_sensitivity(jacobian, acceleration[used])
+        analysis_sensitivity = dict(zip(all_names, (float(s) for s in sens), strict=True))
+
+    def param(name, value, fixed=False):
+        if errors is not None and name in errors.names:
+            se, ci = errors.of(name)
+            return Parameter(name, float(value), unit_of(name), se, ci, fixed)
+        return Parameter(name, float(value), unit_of(name), fixed=fixed)
+
+    parameters = {name: param(name, values[name]) for name in names}
     for name, value in shape.items():
-        if name not in SHAPE_PARAMETERS:
-            raise InputError(f"unknown shape parameter '{name}'")
-        parameters[name] = Parameter(name, float(value), unit_of(name), fixed=True)
-    model = IdentifiedModel(Parameter("mass", mass, "kg", fixed=True), parameters, names)
+        parameters[name] = param(name, value, fixed=name not in free)
+    mass_parameter = (
+        param("mass", fitted_mass) if fit_mass else Parameter("mass", fixed_mass, "kg", fixed=True)
+    )
+    model = IdentifiedModel(mass_parameter, parameters, tuple(names))
+
+    inertial = float(np.sqrt(np.mean((fitted_mass * acceleration[used]) ** 2)))
+    applied = float(np.sqrt(np.mean(recording.force[used] ** 2)))
+    from forcestate.fit.separable import dominant_frequency
+
+    analysis = ErrorAnalysis(
+        None if fit_mass else float(mass_uncertainty),
+        analysis_sensitivity,
+        inertial / applied if applied > 0 else float("nan"),
+        natural_frequency(values.get("k1"), fitted_mass),
+        dominant_frequency(states.displacement[used], states.sample_rate),
+        float(fitted_mass),
+    )
     warnings = [*recording.warnings, *states.warnings]
-    if fit.rank < len(names):
+    if fit.rank < len(labels):
         warnings.append(
-            f"the design is rank deficient ({fit.rank} of {len(names)}): some "
+            f"the design is rank deficient ({fit.rank} of {len(labels)}): some "
             "terms are not identifiable from these data"
         )
+    condition = fit.statistics.condition_number
+    if condition > CONDITION_WARNING:
+        warnings.append(
+            f"the design is ill-conditioned (condition number {condition:.3g} of the "
+            "column-scaled design): the coefficients trade off against each other"
+        )
+    reversals = _velocity_reversals(states.velocity, used)
+    sign_terms = [n for n in names if get_term(n).uses_sign]
+    if sign_terms and reversals < 2:
+        warnings.append(
+            f"friction term(s) {', '.join(sign_terms)} not identifiable: the fitted "
+            f"samples have {reversals} velocity reversal(s)"
+        )
+    if shape_fit is not None:
+        for search in shape_fit.searches:
+            if search.at_bound and not (search.name == "x_db" and search.value <= 0):
+                warnings.append(
+                    f"shape parameter {search.name} = {search.value:.4g} "
+                    f"{unit_of(search.name)} is at its search bound "
+                    f"[{search.lower:.4g}, {search.upper:.4g}]; it is poorly determined"
+                )
+    if errors is not None:
+        corr = errors.correlation
+        for i, a in enumerate(errors.names):
+            for j in range(i + 1, len(errors.names)):
+                if abs(corr[i, j]) > CORRELATION_WARNING:
+                    warnings.append(
+                        f"{a} and {errors.names[j]} are correlated {corr[i, j]:+.4f}: "
+                        "the data hardly separate them"
+                    )
+    warnings += analysis.warnings()
     options = {
-        "terms": list(names),
+        "terms": "auto" if auto else list(names),
         "estimator": states.estimator,
         "fit_on": fit_on,
+        "fit_mass": bool(fit_mass),
         "map_bins": list(np.broadcast_to(map_bins, (2,)).tolist()),
         "map_min_count": map_min_count,
         "sign_velocity_fraction": sign_velocity_fraction,
-        "shape": shape,
+        "shape": {k: v for k, v in shape.items() if k not in free},
+        "mass_uncertainty": mass_uncertainty,
     }
     return Identification(
-        model, fit.statistics, states, ft, fmap, used, recording, options, tuple(warnings)
+        model,
+        fit.statistics,
+        states,
+        transmitted,
+        fmap,
+        used,
+        recording,
+        options,
+        tuple(warnings),
+        errors,
+        analysis,
+        selection,
+        shape_fit,
     )

@@ -1,0 +1,349 @@
+"""Automatic term selection: forward-backward stepwise regression with BIC.
+
+Criterion
+---------
+For a candidate set with k fitted quantities (coefficients, free shape
+parameters, and the mass when it is fitted) and residual sum of squares RSS
+over n samples,
+
+    BIC = n_eff log(RSS / n) + k log(n_eff),      n_eff = n / tau,
+
+where tau is the integrated autocorrelation time of the residual (Geyer's
+initial positive sequence).  The residual of a force-state fit is strongly
+correlated (the estimator filters the noise), so the plain BIC with n_eff = n
+over-fits; tau is measured on the residual of the plain-BIC model, which
+contains every real term, and the search is then repeated with n_eff.
+
+Search
+------
+Forward: add the candidate that lowers the BIC most, while any does.
+Backward: remove the term whose removal lowers it most, while any does; the two
+alternate until neither changes the set.  A candidate with a new shape
+parameter is scored with that parameter found by variable projection
+(:mod:`forcestate.fit.separable`) and the other shape values held; once
+accepted, every shape value is re-optimised.
+
+Collinear alternatives
+----------------------
+On samples away from zero velocity, f_f_pos 1[x'>0] - f_f_neg 1[x'<0] spans the
+same functions as preload + f_f sign(x') (f_f_pos = C + F_F, f_f_neg = F_F - C),
+so the two pairs are mutually exclusive: the pair (f_f_pos, f_f_neg) is one
+candidate, offered only when neither preload nor f_f is in the model, and it
+is never preferred on a tie.  b_db needs x_db, shared with k_db.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from forcestate.fit.separable import ShapeRange, fit_separable
+from forcestate.terms import get_term, shape_names
+
+DEFAULT_LIBRARY = (
+    "preload",
+    "k1",
+    "k2",
+    "k3",
+    "k4",
+    "k5",
+    "b1",
+    "b2",
+    "b3",
+    "k_db",
+    "b_db",
+    "f_f",
+    "g",
+    "f_s",
+    "kappa",
+    "f_f_pos",
+    "f_f_neg",
+)
+PAIR = ("f_f_pos", "f_f_neg")
+PAIR_ALTERNATIVE = ("preload", "f_f")
+MAX_STEPS = 40
+
+
+@dataclass(frozen=True)
+class CandidateScore:
+    """Why a candidate is in or out.
+
+    Attributes
+    ----------
+    name : str
+        Term name (``f_f_pos+f_f_neg`` for the asymmetric friction pair).
+    included : bool
+        In the chosen set.
+    delta_bic : float
+        BIC change of toggling it on the chosen set (removing an included term,
+        adding an excluded one); positive means the choice is preferred by this much.
+    """
+
+    name: str
+    included: bool
+    delta_bic: float
+
+    def to_dict(self) -> dict:
+        return {"included": self.included, "delta_bic": self.delta_bic}
+
+
+@dataclass(frozen=True)
+class Selection:
+    """Result of the term selection.
+
+    Attributes
+    ----------
+    terms : tuple of str
+        The chosen terms, in library order.
+    shape : dict of str to float
+        Their shape values.
+    bic : float
+        BIC of the chosen set.
+    n_effective : float
+        n_eff used in the BIC.
+    autocorrelation_time : float
+        tau [samples].
+    scores : tuple of CandidateScore
+        Every candidate's score on the chosen set.
+    path : tuple of str
+        The steps taken (``+k3``, ``-b2``), both stages.
+    library : tuple of str
+        The candidates.
+    """
+
+    terms: tuple
+    shape: dict
+    bic: float
+    n_effective: float
+    autocorrelation_time: float
+    scores: tuple
+    path: tuple
+    library: tuple
+
+    def to_dict(self) -> dict:
+        return {
+            "criterion": "BIC with n_eff = n / tau",
+            "chosen": list(self.terms),
+            "shape": dict(self.shape),
+            "bic": self.bic,
+            "n_effective": self.n_effective,
+            "autocorrelation_time_samples": self.autocorrelation_time,
+            "scores": {s.name: s.to_dict() for s in self.scores},
+            "path": list(self.path),
+            "library": list(self.library),
+        }
+
+    def summary(self) -> str:
+        lines = [
+            f"term selection (BIC, n_eff = {self.n_effective:.0f}, tau = "
+            f"{self.autocorrelation_time:.1f} samples): {', '.join(self.terms)}",
+            f"  {'candidate':<16} {'in':>3} {'dBIC':>11}",
+        ]
+        for s in sorted(self.scores, key=lambda s: (not s.included, -s.delta_bic)):
+            lines.append(f"  {s.name:<16} {'yes' if s.included else '':>3} {s.delta_bic:11.4g}")
+        if set(PAIR_ALTERNATIVE) <= set(self.terms):
+            lines.append(
+                "  note: preload + f_f equals asymmetric friction "
+                "f_f_pos = C + F_F, f_f_neg = F_F - C"
+            )
+        return "\n".join(lines)
+
+
+def autocorrelation_time(residual: np.ndarray) -> float:
+    """Integrated autocorrelation time [samples], Geyer's initial positive sequence."""
+    r = np.asarray(residual, float) - np.mean(residual)
+    n = r.size
+    size = 1 << int(np.ceil(np.log2(2 * n)))
+    spectrum = np.fft.rfft(r, n=size)
+    acov = np.fft.irfft(spectrum * np.conj(spectrum), n=size)[:n] / n
+    if acov[0] <= 0:
+        return 1.0
+    rho = acov / acov[0]
+    tau = -1.0
+    for start in range(0, n - 1, 2):
+        pair = rho[start] + rho[start + 1]
+        if pair <= 0:
+            break
+        tau += 2.0 * pair
+    return float(max(tau, 1.0))
+
+
+class _Scorer:
+    """RSS of candidate sets, with cached columns (not part of the API)."""
+
+    def __init__(self, build, target, extra, ranges, library):
+        self.build = build
+        self.target = target
+        self.extra = extra
+        self.ranges = ranges
+        plain = [n for n in library if not get_term(n).shape]
+        self.plain = dict(zip(plain, build(tuple(plain), {}).T, strict=True)) if plain else {}
+
+    def columns(self, names, shape):
+        out = [self.plain[n] if n in self.plain else self.build((n,), shape)[:, 0] for n in names]
+        if self.extra is not None:
+            out.append(self.extra)
+        return np.column_stack(out) if out else np.empty((self.target.size, 0))
+
+    def fit(self, names, shape, search=()):
+        """(rss, shape, residual) with the shape parameters in ``search`` re-optimised."""
+        names = tuple(names)
+        needed = shape_names(names)
+        shape = {k: v for k, v in shape.items() if k in needed}
+        search = [s for s in needed if s in search or s not in shape]
+        labels = (*names, *(("mass",) if self.extra is not None else ()))
+        if search:
+            result = fit_separable(
+                lambda sh: self.columns(names, sh),
+                self.target,
+                labels,
+                {s: self.ranges[s] for s in search},
+                fixed_shape={k: v for k, v in shape.items() if k not in search},
+            )
+            residual = result.linear.residual
+            shape = {k: result.shape[k] for k in needed}
+        else:
+            design = self.columns(names, shape)
+            if design.shape[1] == 0:
+                residual = self.target.copy()
+            else:
+                scale = np.sqrt(np.mean(design**2, axis=0))
+                scale[scale == 0] = 1.0
+                solution = np.linalg.lstsq(design / scale, self.target, rcond=None)[0]
+                residual = self.target - (design / scale) @ solution
+        return float(residual @ residual), shape, residual
+
+
+def _count(names, has_extra) -> int:
+    return len(names) + len(shape_names(names)) + int(has_extra)
+
+
+def _moves(current: tuple, library: tuple):
+    """Candidate additions (tuples of names) allowed from ``current``."""
+    out = []
+    has_pair = any(n in current for n in PAIR)
+    has_alt = any(n in current for n in PAIR_ALTERNATIVE)
+    for name in library:
+        if name in current or name in PAIR:
+            continue
+        if name in PAIR_ALTERNATIVE and has_pair:
+            continue
+        out.append((name,))
+    if all(n in library for n in PAIR) and not has_pair and not has_alt:
+        out.append(PAIR)
+    return out
+
+
+def _removals(current: tuple):
+    out = []
+    for name in current:
+        if name in PAIR:
+            if (PAIR,) not in [tuple(o) for o in out] and all(n in current for n in PAIR):
+                out.append(PAIR)
+        else:
+            out.append((name,))
+    return out
+
+
+def _ordered(names, library) -> tuple:
+    return tuple(n for n in library if n in names)
+
+
+def _stepwise(scorer, library, n, n_eff, start, shape, path):
+    has_extra = scorer.extra is not None
+
+    def bic(rss, names):
+        return n_eff * np.log(max(rss, 1e-300) / n) + _count(names, has_extra) * np.log(n_eff)
+
+    current = _ordered(start, library)
+    rss, shape, _ = scorer.fit(current, shape, search=shape_names(current))
+    best = bic(rss, current)
+    for _ in range(MAX_STEPS):
+        changed = False
+        while True:  # forward
+            trials = []
+            for move in _moves(current, library):
+                names = _ordered((*current, *move), library)
+                new = [s for s in shape_names(names) if s not in shape]
+                r, sh, _ = scorer.fit(names, shape, search=new)
+                trials.append((bic(r, names), len(move), move, names, sh))
+            if not trials:
+                break
+            score, _, move, names, sh = min(trials, key=lambda t: (t[0], t[1]))
+            if score >= best:
+                break
+            rss, shape, _ = scorer.fit(names, sh, search=shape_names(names))
+            current, best, changed = names, bic(rss, names), True
+            path.append("+" + "+".join(move))
+        while current:  # backward
+            trials = []
+            for move in _removals(current):
+                names = tuple(n for n in current if n not in move)
+                r, sh, _ = scorer.fit(names, shape)
+                trials.append((bic(r, names), move, names, sh))
+            score, move, names, sh = min(trials, key=lambda t: t[0])
+            if score >= best:
+                break
+            rss, shape, _ = scorer.fit(names, sh, search=shape_names(names))
+            current, best, changed = names, bic(rss, names), True
+            path.append("-" + "+".join(move))
+        if not changed:
+            break
+    return current, shape, best, bic
+
+
+def select_terms(
+    build_design: Callable[[tuple, Mapping], np.ndarray],
+    target: np.ndarray,
+    ranges: Mapping,
+    *,
+    library=DEFAULT_LIBRARY,
+    extra_column: np.ndarray | None = None,
+) -> Selection:
+    """Choose the terms of a force-state model by stepwise BIC.
+
+    Parameters
+    ----------
+    build_design : callable
+        ``build_design(names, shape) -> ndarray (n_used, len(names))``: design columns
+        of the named terms on the fitted samples.
+    target : ndarray, shape (n_used,)
+        Fitted force [N] (F_T for a fixed mass, F when the mass is fitted).
+    ranges : mapping of str to ShapeRange
+        Search range of every shape parameter the library needs.
+    library : sequence of str
+        Candidate terms.
+    extra_column : ndarray, shape (n_used,), optional
+        A column always in the model (the acceleration, when the mass is fitted).
+
+    Returns
+    -------
+    Selection
+    """
+    library = tuple(library)
+    target = np.asarray(target, float)
+    ranges = {k: v for k, v in ranges.items() if isinstance(v, ShapeRange)}
+    scorer = _Scorer(build_design, target, extra_column, ranges, library)
+    n = target.size
+    path: list = []
+    stage1, shape1, _, _ = _stepwise(scorer, library, n, float(n), (), {}, path)
+    _, _, residual = scorer.fit(stage1, shape1)
+    tau = autocorrelation_time(residual)
+    n_eff = max(n / tau, 2.0 * len(library))
+    path.append(f"| tau = {tau:.2f}")
+    chosen, shape, best, bic = _stepwise(scorer, library, n, n_eff, stage1, shape1, path)
+    scores = []
+    for move in _removals(chosen):
+        names = tuple(x for x in chosen if x not in move)
+        r, _, _ = scorer.fit(names, shape)
+        scores.append(CandidateScore("+".join(move), True, float(bic(r, names) - best)))
+    for move in _moves(chosen, library):
+        names = _ordered((*chosen, *move), library)
+        new = [s for s in shape_names(names) if s not in shape]
+        r, _, _ = scorer.fit(names, shape, search=new)
+        scores.append(CandidateScore("+".join(move), False, float(bic(r, names) - best)))
+    return Selection(
+        chosen, dict(shape), float(best), float(n_eff), tau, tuple(scores), tuple(path), library
+    )

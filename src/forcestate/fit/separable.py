@@ -1,0 +1,297 @@
+"""Separable nonlinear least squares (variable projection) for shape parameters.
+
+A model F_T = sum_j c_j basis_j(x, x'; theta) is linear in the coefficients c and
+nonlinear in the few shape parameters theta (``x_db``, ``p``, ``v_s``).  For every
+trial theta the coefficients are solved exactly by the column-scaled least squares
+of :func:`forcestate.fit.linear.fit_linear`, so the search runs only over theta,
+on the profiled residual sum of squares RSS(theta) = |(I - P(theta)) y|^2.
+
+The search is bounded and starts from the data:
+
+* ``x_db`` [m]: a grid over quantiles of |x| (2 %..95 %), linear scale;
+* ``v_s`` [m/s]: a grid over quantiles of |x'| (2 %..90 %), log scale;
+* ``p`` [1/s]: a log grid from omega_0 / 30 to 30 omega_0 around the dominant
+  angular test frequency omega_0 (outside it the memory term is collinear with
+  the spring, p -> 0, or the damper, p -> inf).
+
+The best grid point brackets a bounded Brent search
+(``scipy.optimize.minimize_scalar``); several shape parameters are refined by
+cyclic coordinate searches until no value moves by more than 1e-7 of its range.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import minimize_scalar
+
+from forcestate.errors import InputError
+from forcestate.fit.linear import LinearFit, fit_linear
+
+GRID_POINTS = 24
+MAX_SWEEPS = 4
+
+
+@dataclass(frozen=True)
+class ShapeSearch:
+    """The bounded search of one shape parameter.
+
+    Attributes
+    ----------
+    name : str
+        Shape parameter name.
+    value : float
+        The optimum (SI unit of the parameter).
+    lower, upper : float
+        Search bounds.
+    log_scale : bool
+        Whether the search ran on log(value).
+    grid : ndarray, shape (n_grid,)
+        Start grid (SI).
+    profile : ndarray, shape (n_grid,)
+        RSS on the grid with the other shape parameters at their optimum [N^2].
+    at_bound : bool
+        True when the optimum lies within 1 % of the search range of a bound
+        (the shape parameter is then poorly determined by the data).
+    """
+
+    name: str
+    value: float
+    lower: float
+    upper: float
+    log_scale: bool
+    grid: np.ndarray
+    profile: np.ndarray
+    at_bound: bool
+
+    def to_dict(self) -> dict:
+        return {
+            "value": self.value,
+            "bounds": [self.lower, self.upper],
+            "log_scale": self.log_scale,
+            "at_bound": self.at_bound,
+        }
+
+
+@dataclass(frozen=True)
+class SeparableFit:
+    """Result of a variable-projection fit.
+
+    Attributes
+    ----------
+    linear : LinearFit
+        The coefficients at the optimal shape values.
+    shape : dict of str to float
+        Optimal shape values (plus any fixed ones).
+    searches : tuple of ShapeSearch
+        One per searched shape parameter.
+    design : ndarray, shape (n_rows, n_terms)
+        The design at the optimum.
+    evaluations : int
+        Linear solves performed.
+    """
+
+    linear: LinearFit
+    shape: dict
+    searches: tuple
+    design: np.ndarray
+    evaluations: int
+
+    def to_dict(self) -> dict:
+        return {
+            "shape": dict(self.shape),
+            "searches": {s.name: s.to_dict() for s in self.searches},
+            "evaluations": self.evaluations,
+        }
+
+
+@dataclass(frozen=True)
+class ShapeRange:
+    """Bounds and start grid of a shape parameter.
+
+    Attributes
+    ----------
+    lower, upper : float
+        Bounds (SI), 0 <= lower < upper (lower > 0 on a log scale).
+    grid : ndarray, shape (n_grid,)
+        Increasing start values within the bounds.
+    log_scale : bool
+        Search on log(value).
+    """
+
+    lower: float
+    upper: float
+    grid: np.ndarray
+    log_scale: bool
+
+
+def dominant_frequency(displacement: np.ndarray, sample_rate: float) -> float:
+    """Frequency [Hz] of the largest spectral peak of the displacement."""
+    spectrum = np.abs(np.fft.rfft(displacement - np.mean(displacement)))
+    freqs = np.fft.rfftfreq(displacement.size, 1.0 / sample_rate)
+    spectrum[0] = 0.0
+    return float(freqs[int(np.argmax(spectrum))]) or float(freqs[1])
+
+
+def default_shape_range(
+    name: str,
+    displacement: np.ndarray,
+    velocity: np.ndarray,
+    sample_rate: float | None,
+    n_grid: int = GRID_POINTS,
+) -> ShapeRange:
+    """Data-driven bounds and start grid of shape parameter ``name``.
+
+    Parameters
+    ----------
+    name : str
+        ``x_db``, ``v_s`` or ``p``.
+    displacement, velocity : ndarray, shape (n_used,)
+        States of the samples in the fit [m], [m/s].
+    sample_rate : float or None
+        fs [Hz], needed for ``p``.
+    n_grid : int
+        Points of the start grid.
+    """
+    if name == "x_db":
+        magnitude = np.abs(displacement)
+        grid = np.quantile(magnitude, np.linspace(0.02, 0.9, n_grid))
+        return ShapeRange(0.0, float(np.quantile(magnitude, 0.95)), np.unique(grid), False)
+    if name == "v_s":
+        magnitude = np.abs(velocity)
+        grid = np.quantile(magnitude, np.linspace(0.02, 0.9, n_grid))
+        lower = float(np.quantile(magnitude, 0.01))
+        return ShapeRange(max(lower, 1e-12), float(np.max(magnitude)), np.unique(grid), True)
+    if name == "p":
+        if sample_rate is None:
+            raise InputError("the memory term needs the sample rate")
+        omega = 2.0 * np.pi * dominant_frequency(displacement, sample_rate)
+        lower, upper = omega / 30.0, min(30.0 * omega, 0.5 * np.pi * sample_rate)
+        return ShapeRange(lower, upper, np.geomspace(lower, upper, n_grid)[1:-1], True)
+    raise InputError(f"no search range for shape parameter '{name}'")
+
+
+def _to_search(value, log_scale):
+    return np.log(value) if log_scale else value
+
+
+def _from_search(value, log_scale):
+    return float(np.exp(value)) if log_scale else float(value)
+
+
+def fit_separable(
+    build_design: Callable[[Mapping], np.ndarray],
+    target: np.ndarray,
+    names,
+    ranges: Mapping,
+    *,
+    fixed_shape: Mapping | None = None,
+    n_excluded: int = 0,
+) -> SeparableFit:
+    """Variable-projection fit of coefficients and shape parameters.
+
+    Parameters
+    ----------
+    build_design : callable
+        ``build_design(shape) -> ndarray (n_rows, n_terms)``: the design columns for a
+        mapping of every shape parameter to its value.
+    target : ndarray, shape (n_rows,)
+        Fitted force [N].
+    names : sequence of str
+        Column names.
+    ranges : mapping of str to ShapeRange
+        The shape parameters to search, with their bounds and start grids.
+    fixed_shape : mapping of str to float, optional
+        Shape parameters held at given values.
+    n_excluded : int
+        Rows removed by the caller, for the statistics.
+
+    Returns
+    -------
+    SeparableFit
+    """
+    target = np.asarray(target, dtype=float)
+    names = tuple(names)
+    shape = dict(fixed_shape or {})
+    counter = [0]
+
+    def rss(values: dict) -> float:
+        counter[0] += 1
+        design = build_design({**shape, **values})
+        scale = np.sqrt(np.mean(design**2, axis=0))
+        scale[scale == 0] = 1.0
+        solution = np.linalg.lstsq(design / scale, target, rcond=None)[0]
+        residual = target - (design / scale) @ solution
+        return float(residual @ residual)
+
+    free = list(ranges)
+    current = {}
+    for name in free:  # start: each grid's best point, the others at mid-grid
+        grid = ranges[name].grid
+        current[name] = float(grid[len(grid) // 2])
+    profiles = {}
+    spans = {
+        n: _to_search(ranges[n].upper, ranges[n].log_scale)
+        - _to_search(
+            max(ranges[n].lower, 1e-300) if ranges[n].log_scale else ranges[n].lower,
+            ranges[n].log_scale,
+        )
+        for n in free
+    }
+    for _sweep in range(MAX_SWEEPS if len(free) > 1 else 1):
+        moved = 0.0
+        for name in free:
+            rng_ = ranges[name]
+            grid = rng_.grid
+            profile = np.array([rss({**current, name: float(g)}) for g in grid])
+            profiles[name] = profile
+            best = int(np.argmin(profile))
+            lo = grid[best - 1] if best > 0 else rng_.lower
+            hi = grid[best + 1] if best < grid.size - 1 else rng_.upper
+            if rng_.log_scale:
+                lo = max(lo, rng_.lower, 1e-300)
+            a, b = _to_search(lo, rng_.log_scale), _to_search(hi, rng_.log_scale)
+            result = minimize_scalar(
+                lambda s, name=name, log=rng_.log_scale: rss(
+                    {**current, name: _from_search(s, log)}
+                ),
+                bounds=(a, b),
+                method="bounded",
+                options={"xatol": 1e-9 * max(spans[name], 1e-300)},
+            )
+            value = _from_search(result.x, rng_.log_scale)
+            if result.fun > profile[best]:
+                value = float(grid[best])
+            moved = max(
+                moved,
+                abs(_to_search(value, rng_.log_scale) - _to_search(current[name], rng_.log_scale))
+                / spans[name],
+            )
+            current[name] = value
+        if moved < 1e-7:
+            break
+    shape.update(current)
+    design = build_design(shape)
+    linear = fit_linear(design, target, names, n_excluded=n_excluded)
+    searches = []
+    for name in free:
+        rng_ = ranges[name]
+        pos = _to_search(current[name], rng_.log_scale)
+        low = _to_search(max(rng_.lower, 1e-300), rng_.log_scale) if rng_.log_scale else rng_.lower
+        high = _to_search(rng_.upper, rng_.log_scale)
+        at_bound = min(pos - low, high - pos) < 0.01 * spans[name]
+        searches.append(
+            ShapeSearch(
+                name,
+                current[name],
+                rng_.lower,
+                rng_.upper,
+                rng_.log_scale,
+                np.asarray(rng_.grid, float),
+                profiles[name],
+                bool(at_bound),
+            )
+        )
+    return SeparableFit(linear, shape, tuple(searches), design, counter[0])

@@ -1,0 +1,204 @@
+"""Parameter uncertainty that is honest for correlated residuals.
+
+The residual of a force-state fit is far from white: the state estimator filters
+the sensor noise, and unmodelled physics leaves periodic structure.  The
+covariance of the least-squares estimate is therefore the heteroskedasticity-
+and autocorrelation-consistent (HAC, Newey-West) sandwich
+
+    cov = (J^T J)^-1  [ sum_{|l| <= L} w_l Gamma_l ]  (J^T J)^-1,
+    Gamma_l = sum_t s_{t+l} s_t^T,   s_t = J_t r_t,   w_l = 1 - |l| / (L + 1),
+
+where J is the Jacobian of the model force with respect to every fitted
+parameter (the design columns for the coefficients and the mass, a central
+difference for shape parameters) and r the residual.  The scores are placed on
+the full time axis (zero at samples left out of the fit), so lags are true time
+lags.  The bandwidth L follows Andrews (1991): an AR(1) is fitted to each score
+column and L = 1.1447 (alpha n)^(1/3) for the Bartlett kernel, limited to n / 4.
+The 95 % interval is value +- 1.96 stderr.
+
+The same module propagates an uncertainty in a fixed mass: with
+F_T = F - M x'', a mass error dM changes the fitted parameters by
+-pinv(J) x'' dM.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+Z95 = 1.959963984540054
+
+
+@dataclass(frozen=True)
+class Uncertainty:
+    """Standard errors, intervals and correlations of fitted parameters.
+
+    Attributes
+    ----------
+    names : tuple of str
+        Parameters, in the order of the covariance.
+    values : ndarray, shape (n_params,)
+        Estimates (SI).
+    covariance : ndarray, shape (n_params, n_params)
+        HAC covariance (SI units squared).
+    bandwidth : int
+        Newey-West lag truncation L [samples].
+    method : str
+        ``"hac"``.
+    """
+
+    names: tuple
+    values: np.ndarray
+    covariance: np.ndarray
+    bandwidth: int
+    method: str = "hac"
+
+    @property
+    def stderr(self) -> np.ndarray:
+        return np.sqrt(np.maximum(np.diag(self.covariance), 0.0))
+
+    @property
+    def ci95(self) -> np.ndarray:
+        """Intervals, shape (n_params, 2)."""
+        se = self.stderr
+        return np.column_stack([self.values - Z95 * se, self.values + Z95 * se])
+
+    @property
+    def correlation(self) -> np.ndarray:
+        se = self.stderr
+        with np.errstate(invalid="ignore", divide="ignore"):
+            corr = self.covariance / np.outer(se, se)
+        return np.where(np.outer(se, se) > 0, corr, np.nan)
+
+    def of(self, name: str) -> tuple:
+        """(stderr, (low, high)) of one parameter."""
+        i = self.names.index(name)
+        return float(self.stderr[i]), (float(self.ci95[i, 0]), float(self.ci95[i, 1]))
+
+    def to_dict(self) -> dict:
+        corr = self.correlation
+        return {
+            "method": self.method,
+            "bandwidth_samples": self.bandwidth,
+            "correlations": {
+                a: {b: float(corr[i, j]) for j, b in enumerate(self.names) if j != i}
+                for i, a in enumerate(self.names)
+            },
+        }
+
+    def summary(self) -> str:
+        corr = self.correlation
+        pairs = [
+            f"{a}~{b} {corr[i, j]:+.3f}"
+            for i, a in enumerate(self.names)
+            for j, b in enumerate(self.names)
+            if j > i and abs(corr[i, j]) > 0.9
+        ]
+        text = f"uncertainty: HAC (Newey-West, L = {self.bandwidth} samples)"
+        return text + (f"; strong correlations: {', '.join(pairs)}" if pairs else "")
+
+
+def andrews_bandwidth(scores: np.ndarray) -> int:
+    """Andrews (1991) AR(1) plug-in bandwidth for the Bartlett kernel [samples].
+
+    Parameters
+    ----------
+    scores : ndarray, shape (n_samples, n_params)
+        Score series on the full time axis.
+    """
+    n = scores.shape[0]
+    numerator = denominator = 0.0
+    for column in scores.T:
+        a, b = column[1:], column[:-1]
+        bb = float(b @ b)
+        if bb <= 0:
+            continue
+        rho = float(np.clip(a @ b / bb, -0.999, 0.999))
+        sigma2 = float(np.mean((a - rho * b) ** 2))
+        numerator += 4 * rho**2 * sigma2**2 / ((1 - rho) ** 6 * (1 + rho) ** 2)
+        denominator += sigma2**2 / (1 - rho) ** 4
+    if denominator <= 0:
+        return 0
+    alpha = numerator / denominator
+    return int(min(np.ceil(1.1447 * (alpha * n) ** (1.0 / 3.0)), n // 4))
+
+
+def long_run_covariance(scores: np.ndarray, bandwidth: int) -> np.ndarray:
+    """Bartlett-weighted sum of the lagged score covariances, shape (n_params, n_params)."""
+    n, k = scores.shape
+    size = 1 << int(np.ceil(np.log2(2 * n)))
+    spectra = np.fft.rfft(scores, n=size, axis=0)
+    lags = np.arange(bandwidth + 1)
+    weights = 1.0 - lags / (bandwidth + 1.0)
+    out = np.empty((k, k))
+    for i in range(k):
+        cross = np.fft.irfft(spectra[:, i : i + 1] * np.conj(spectra), n=size, axis=0)
+        # cross[l, j] = sum_t s_i(t + l) s_j(t); negative lags at the end
+        positive = cross[lags] * weights[:, None]
+        negative = cross[(size - lags[1:]) % size] * weights[1:, None]
+        out[i] = positive.sum(axis=0) + negative.sum(axis=0)
+    return 0.5 * (out + out.T)
+
+
+def hac_uncertainty(
+    jacobian: np.ndarray,
+    residual: np.ndarray,
+    values: np.ndarray,
+    names,
+    *,
+    sample_index: np.ndarray,
+    n_total: int,
+    bandwidth: int | None = None,
+) -> Uncertainty:
+    """HAC covariance of a least-squares estimate.
+
+    Parameters
+    ----------
+    jacobian : ndarray, shape (n_used, n_params)
+        d(model force)/d(parameter) on the used samples.
+    residual : ndarray, shape (n_used,)
+        Target minus model [N].
+    values : ndarray, shape (n_params,)
+        The estimates.
+    names : sequence of str
+        Parameter names.
+    sample_index : ndarray of int, shape (n_used,)
+        Position of each used sample in the record.
+    n_total : int
+        Samples in the record.
+    bandwidth : int, optional
+        Lag truncation; Andrews' plug-in when None.
+
+    Returns
+    -------
+    Uncertainty
+    """
+    jacobian = np.asarray(jacobian, dtype=float)
+    scale = np.sqrt(np.mean(jacobian**2, axis=0))
+    scale[scale == 0] = 1.0
+    scaled = jacobian / scale
+    scores = np.zeros((n_total, scaled.shape[1]))
+    scores[sample_index] = scaled * np.asarray(residual, dtype=float)[:, None]
+    if bandwidth is None:
+        bandwidth = andrews_bandwidth(scores)
+    meat = long_run_covariance(scores, int(bandwidth))
+    bread = np.linalg.pinv(scaled.T @ scaled)
+    covariance = bread @ meat @ bread / np.outer(scale, scale)
+    return Uncertainty(tuple(names), np.asarray(values, float), covariance, int(bandwidth))
+
+
+def mass_sensitivity(jacobian: np.ndarray, acceleration: np.ndarray) -> np.ndarray:
+    """d(parameters)/dM for a fit of F_T = F - M x'' [SI per kg], shape (n_params,).
+
+    Parameters
+    ----------
+    jacobian : ndarray, shape (n_used, n_params)
+        d(model force)/d(parameter) on the used samples.
+    acceleration : ndarray, shape (n_used,)
+        Estimated acceleration x'' [m/s^2] on the used samples.
+    """
+    scale = np.sqrt(np.mean(jacobian**2, axis=0))
+    scale[scale == 0] = 1.0
+    solution = np.linalg.lstsq(jacobian / scale, -np.asarray(acceleration, float), rcond=None)[0]
+    return solution / scale
