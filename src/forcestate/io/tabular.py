@@ -1,159 +1,166 @@
-"""CSV and NPZ recordings with the columns time, force, acceleration, displacement[, velocity].
+"""CSV and NPZ recordings.
 
-CSV: a header row naming the columns, SI units, one sample per row; a ``time``
-column [s] (uniform, increasing) or an explicit ``sample_rate`` [Hz].
-NPZ: arrays with the same names (``time`` or a scalar ``sample_rate``).
+CSV: a header row naming the columns, one sample per row.  Headers are plain names
+(``time, force, acceleration, displacement[, velocity]``, SI) or carry units as
+``name [unit]`` or ``name (unit)`` (``displacement [mm]``, ``acceleration (g)``).
+Delimiters ``,``, ``;`` or tab; lines starting with ``#`` are comments.  A ``time``
+column [s] (uniform, increasing) or a stated sample rate [Hz].
+
+NPZ: arrays with the same names; a scalar ``sample_rate`` (or ``fs``) [Hz] instead of
+``time``; optional 0-d string arrays ``<name>_unit`` giving a channel's unit.
 """
 
 from __future__ import annotations
 
 import csv
-from pathlib import Path
+import re
+import zipfile
 
 import numpy as np
 
 from forcestate.errors import InputError
-from forcestate.recording import Channel, Recording, Role, check_sample_rate, check_signal
+from forcestate.io.raw import RawChannel, RawTable, finish
+from forcestate.recording import Recording
 
-ROLE_NAMES = {role.value: role for role in Role}
-TIME_RTOL = 1e-3  # allowed relative jitter of a time column's steps
+_HEADER = re.compile(r"^\s*(?P<name>.*?)\s*(?:[\[(](?P<unit>[^\])]*)[\])])?\s*$")
+RATE_NAMES = ("sample_rate", "fs", "sampling_rate")
 
 
-def _rate_from_time(time: np.ndarray, source: str) -> tuple:
-    if time.size < 2:
-        raise InputError("the time column has fewer than 2 samples", source=source, channel="time")
-    steps = np.diff(time)
-    if np.any(steps <= 0):
-        bad = int(np.flatnonzero(steps <= 0)[0]) + 1
-        raise InputError(f"time is not increasing at sample {bad}", source=source, channel="time")
-    step = float(np.median(steps))
-    jitter = np.abs(steps - step) > TIME_RTOL * step
-    if jitter.any():
-        bad = int(np.flatnonzero(jitter)[0]) + 1
+def split_header(cell: str) -> tuple:
+    """``"displacement [mm]"`` -> ``("displacement", "mm")``; plain names get unit ``""``."""
+    match = _HEADER.match(cell)
+    name, unit = match.group("name"), match.group("unit")
+    return (name or cell.strip()), (unit or "").strip()
+
+
+def _rows(path, source: str) -> list:
+    try:
+        with open(path, newline="", encoding="utf-8-sig") as stream:
+            text = stream.read()
+    except (OSError, UnicodeDecodeError) as exc:
         raise InputError(
-            f"time is not uniformly sampled (step at sample {bad} differs from "
-            f"the median {step:.6g} s by more than {TIME_RTOL:.0e})",
-            source=source,
-            channel="time",
-        )
-    return 1.0 / step, float(time[0])
+            f"cannot read file as UTF-8 text ({exc.__class__.__name__})", source=source
+        ) from None
+    if "\x00" in text:
+        raise InputError("is a binary file, not CSV text", source=source)
+    lines = [
+        line for line in text.splitlines() if line.strip() and not line.lstrip().startswith("#")
+    ]
+    if not lines:
+        raise InputError("the file is empty", source=source)
+    first = lines[0]
+    delimiter = max((",", ";", "\t"), key=first.count)
+    if first.count(delimiter) == 0:
+        delimiter = ","
+    try:
+        return list(csv.reader(lines, delimiter=delimiter))
+    except csv.Error as exc:
+        raise InputError(f"malformed CSV: {exc}", source=source) from None
 
 
-def _build(columns: dict, source: str, sample_rate=None) -> Recording:
-    time = columns.pop("time", None)
-    if time is not None:
-        rate, start = _rate_from_time(check_signal(time, name="time", source=source), source)
-        if sample_rate is not None and not np.isclose(rate, sample_rate, rtol=1e-3):
+def csv_table(path) -> RawTable:
+    """The raw columns of a CSV file (names and units from the header)."""
+    source = str(path)
+    rows = _rows(path, source)
+    header = [split_header(cell) for cell in rows[0]]
+    if any(not name for name, _ in header):
+        raise InputError("the header has an empty column name", source=source)
+    body = rows[1:]
+    if not body:
+        raise InputError("the file has a header but no data rows", source=source)
+    width = len(header)
+    for i, row in enumerate(body):
+        if len(row) != width:
             raise InputError(
-                f"time column gives {rate:.6g} Hz but sample rate {sample_rate} Hz was given",
-                source=source,
+                f"row {i + 2} has {len(row)} cells, the header has {width}", source=source
             )
-    elif sample_rate is not None:
-        rate, start = check_sample_rate(sample_rate, source=source), 0.0
-    else:
-        raise InputError("no time column and no sample rate given", source=source)
-    if "force" not in columns:
-        raise InputError("missing column 'force'", source=source)
-    if not any(name in columns for name in ("displacement", "velocity", "acceleration")):
-        raise InputError(
-            "missing motion column (need displacement, velocity or acceleration)", source=source
-        )
-    n = None
-    channels = {}
-    for name, values in columns.items():
-        role = ROLE_NAMES.get(name)
-        if role is None:
-            continue
-        data = check_signal(values, name=name, source=source, length=n)
-        n = data.size
-        channels[role] = Channel(name, role, data, role.si_unit)
-    if time is not None and np.size(time) != n:
-        raise InputError(
-            f"time has {np.size(time)} samples but force has {n}", source=source, channel="time"
-        )
-    return Recording(sample_rate=rate, channels=channels, start_time=start, source=source)
+    columns = []
+    for j, (name, unit) in enumerate(header):
+        values = np.empty(len(body))
+        for i, row in enumerate(body):
+            try:
+                values[i] = float(row[j])
+            except ValueError:
+                raise InputError(
+                    f"non-numeric cell '{row[j].strip()[:20]}' in row {i + 2}",
+                    source=source,
+                    channel=name,
+                ) from None
+        columns.append(RawChannel(name, values, unit))
+    return RawTable(tuple(columns), source)
 
 
-def read_csv(path, *, sample_rate: float | None = None) -> Recording:
-    """Read a CSV recording with a header row (see module docstring).
+def read_csv(path, **options) -> Recording:
+    """Read a CSV recording (see module docstring).
 
     Parameters
     ----------
     path : str or Path
         The file.
-    sample_rate : float, optional
-        Sample rate fs [Hz] when the file has no time column.
+    **options
+        ``sample_rate`` [Hz] when the file has no time column, ``channel_map``,
+        ``channels``, ``strict`` (see :func:`forcestate.io.raw.finish`).
 
     Returns
     -------
     Recording
     """
-    source = str(path)
-    try:
-        with open(path, newline="", encoding="utf-8") as stream:
-            rows = list(csv.reader(stream))
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"cannot read file: {exc.__class__.__name__}", source=source) from None
-    rows = [row for row in rows if any(cell.strip() for cell in row)]
-    if not rows:
-        raise InputError("the file is empty", source=source)
-    header = [cell.strip().lower() for cell in rows[0]]
-    if len(set(header)) != len(header):
-        dup = next(h for h in header if header.count(h) > 1)
-        raise InputError(f"duplicate column '{dup}'", source=source)
-    columns = {}
-    for j, name in enumerate(header):
-        values = np.empty(len(rows) - 1)
-        for i, row in enumerate(rows[1:]):
-            if j >= len(row):
-                raise InputError(
-                    f"row {i + 2} has {len(row)} cells, the header has {len(header)}", source=source
-                )
-            try:
-                values[i] = float(row[j])
-            except ValueError:
-                raise InputError(
-                    f"non-numeric cell '{row[j][:20]}' in row {i + 2}", source=source, channel=name
-                ) from None
-        columns[name] = values
-    return _build(columns, source, sample_rate)
+    return finish(csv_table(path), **options)
 
 
-def read_npz(path, *, sample_rate: float | None = None) -> Recording:
-    """Read an ``.npz`` recording with arrays named like the CSV columns."""
+def npz_table(path) -> RawTable:
+    """The raw arrays of an ``.npz`` file."""
     source = str(path)
     try:
         with np.load(path, allow_pickle=False) as archive:
-            columns = {key.lower(): archive[key] for key in archive.files}
-    except (OSError, ValueError, EOFError) as exc:
+            arrays = {key: archive[key] for key in archive.files}
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as exc:
         raise InputError(
             f"not a readable .npz file ({exc.__class__.__name__})", source=source
         ) from None
-    if "sample_rate" in columns:
-        rate = columns.pop("sample_rate")
-        sample_rate = sample_rate or float(np.asarray(rate).reshape(-1)[0])
-    for name, values in columns.items():
-        if np.asarray(values).dtype.kind not in "biuf":
+    except AttributeError:
+        raise InputError("not an .npz archive (a single .npy array?)", source=source) from None
+    units, rate = {}, None
+    for key in list(arrays):
+        value = arrays[key]
+        if key.lower().endswith("_unit") and value.dtype.kind in "US":
+            units[key[: -len("_unit")].lower()] = str(value.reshape(-1)[0]) if value.size else ""
+            del arrays[key]
+        elif key.lower() in RATE_NAMES:
+            if value.dtype.kind not in "iuf" or value.size != 1:
+                raise InputError(f"'{key}' must be a single number", source=source)
+            rate = float(value.reshape(-1)[0])
+            del arrays[key]
+    channels = []
+    for key, value in arrays.items():
+        if value.dtype.kind not in "biuf":
             raise InputError(
-                f"array has non-numeric dtype {np.asarray(values).dtype}",
-                source=source,
-                channel=name,
+                f"array has non-numeric dtype {value.dtype}", source=source, channel=key
             )
-    return _build(columns, source, sample_rate)
-
-
-READERS = {".csv": read_csv, ".txt": read_csv, ".npz": read_npz}
-
-
-def read_recording(path, **options) -> Recording:
-    """Read a recording, choosing the reader from the file's extension."""
-    path = Path(path)
-    if not path.is_file():
-        raise InputError("file not found", source=str(path))
-    reader = READERS.get(path.suffix.lower())
-    if reader is None:
-        raise InputError(
-            f"unsupported file type '{path.suffix}'; supported: {', '.join(READERS)}",
-            source=str(path),
+        if value.ndim != 1 and not (value.ndim == 2 and 1 in value.shape):
+            raise InputError(
+                f"must be one-dimensional, got shape {value.shape}", source=source, channel=key
+            )
+        channels.append(
+            RawChannel(key, value.astype(float).reshape(-1), units.get(key.lower(), ""))
         )
-    return reader(path, **options)
+    if rate is not None and rate != rate:
+        raise InputError("sample_rate is NaN", source=source)
+    return RawTable(tuple(channels), source, sample_rate=rate)
+
+
+def read_npz(path, **options) -> Recording:
+    """Read an ``.npz`` recording with arrays named like the CSV columns.
+
+    Parameters
+    ----------
+    path : str or Path
+        The file.
+    **options
+        As for :func:`read_csv`.
+
+    Returns
+    -------
+    Recording
+    """
+    return finish(npz_table(path), **options)

@@ -1,0 +1,308 @@
+"""From a file's raw channels to a validated SI :class:`~forcestate.recording.Recording`.
+
+Every format reader only extracts a :class:`RawTable` (named arrays with the units and
+time base the file states); :func:`assemble` then applies the channel map, converts to
+SI, validates and collects warnings, the same way for every format.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from forcestate.errors import InputError
+from forcestate.io import validate
+from forcestate.io.channelmap import ChannelMap, ChannelSpec
+from forcestate.io.units import normalise_unit, scale_to_si
+from forcestate.recording import MOTION_ROLES, Channel, Recording, Role, check_sample_rate
+
+TIME_NAMES = ("time", "t", "times")
+RATE_RTOL = 1e-3  # a stated rate and the file's time base must agree this well
+
+
+@dataclass(frozen=True)
+class RawChannel:
+    """One channel as stored in a file.
+
+    Attributes
+    ----------
+    name : str
+        Name in the file (for nested formats, the path, e.g. ``"group/force"``).
+    values : ndarray, shape (n_samples,)
+        The stored numbers (any unit; may hold NaN, checked later).
+    unit : str
+        Unit label stored with the channel (empty: unknown, taken as SI).
+    sample_rate : float or None
+        Rate [Hz] stored with the channel (waveform increment), if any.
+    start_time : float
+        Time of the first sample [s], when the file states it.
+    role_hint : str or None
+        Role the format itself declares (e.g. UFF ordinate data type 12 = acceleration).
+    description : str
+        What the format says about the channel (node, direction, ...).
+    """
+
+    name: str
+    values: np.ndarray
+    unit: str = ""
+    sample_rate: float | None = None
+    start_time: float = 0.0
+    role_hint: str | None = None
+    description: str = ""
+
+
+@dataclass(frozen=True)
+class RawTable:
+    """All channels of one file.
+
+    Attributes
+    ----------
+    channels : tuple of RawChannel
+        In file order.
+    source : str
+        The file.
+    sample_rate : float or None
+        A file-level rate [Hz] (attribute, scalar variable), if any.
+    warnings : tuple of str
+        Anything the reader noticed.
+    """
+
+    channels: tuple
+    source: str
+    sample_rate: float | None = None
+    warnings: tuple = field(default_factory=tuple)
+
+    def names(self) -> list:
+        return [ch.name for ch in self.channels]
+
+
+def _find(table: RawTable, name: str, role: str) -> RawChannel:
+    exact = [ch for ch in table.channels if ch.name == name]
+    if not exact:
+        exact = [ch for ch in table.channels if ch.name.strip().lower() == name.strip().lower()]
+    if not exact:
+        short = [ch for ch in table.channels if ch.name.rsplit("/", 1)[-1] == name]
+        exact = short
+    if len(exact) == 1:
+        return exact[0]
+    if len(exact) > 1:
+        raise InputError(
+            f"{len(exact)} channels are named '{name}' ({', '.join(c.name for c in exact)})",
+            source=table.source,
+            channel=role,
+        )
+    available = ", ".join(f"'{n}'" for n in table.names()[:12]) or "none"
+    raise InputError(
+        f"no channel '{name}' for {role}; the file has {available}",
+        source=table.source,
+        channel=role,
+    )
+
+
+def _default(table: RawTable, role: str) -> RawChannel | None:
+    names = (role,) if role != "time" else TIME_NAMES
+    by_name = [ch for ch in table.channels if ch.name.rsplit("/", 1)[-1].lower() in names]
+    if len(by_name) == 1:
+        return by_name[0]
+    if len(by_name) > 1:
+        raise InputError(
+            f"{len(by_name)} channels could be {role} ({', '.join(c.name for c in by_name)}); "
+            f"choose one with --channel {role}=NAME",
+            source=table.source,
+        )
+    hinted = [ch for ch in table.channels if ch.role_hint == role]
+    if len(hinted) == 1:
+        return hinted[0]
+    if len(hinted) > 1:
+        raise InputError(
+            f"{len(hinted)} channels are {role} ({', '.join(c.name for c in hinted)}); "
+            f"choose one with --channel {role}=NAME",
+            source=table.source,
+        )
+    return None
+
+
+def _check_duplicates(table: RawTable) -> None:
+    seen = set()
+    for name in table.names():
+        key = name.strip().lower()
+        if key in seen:
+            raise InputError(f"duplicate channel '{name}'", source=table.source)
+        seen.add(key)
+
+
+def _convert(raw: RawChannel, spec: ChannelSpec, role, source: str) -> tuple:
+    unit = spec.unit if spec.unit is not None else raw.unit
+    scale = spec.sign * scale_to_si(
+        unit,
+        role,
+        sensitivity=spec.sensitivity,
+        sensitivity_unit=spec.sensitivity_unit,
+        source=source,
+        channel=raw.name,
+    )
+    values = validate.finite_values(raw.values, source=source, channel=raw.name)
+    return (values - spec.offset) * scale, unit, scale
+
+
+def _time_base(table, chosen, time_raw, channel_map, n) -> tuple:
+    source = table.source
+    stated = None if channel_map is None else channel_map.sample_rate
+    warnings = []
+    if time_raw is not None:
+        spec = channel_map.get("time") if channel_map else None
+        spec = spec or ChannelSpec("time")
+        time, _, _ = _convert(time_raw, spec, "time", source)
+        if time.size != n:
+            raise InputError(
+                f"has {time.size} samples but force has {n}", source=source, channel=time_raw.name
+            )
+        rate, start, warnings = validate.time_base(time, source=source, channel=time_raw.name)
+        origin = f"the time column '{time_raw.name}'"
+    else:
+        rates = {ch.name: ch.sample_rate for ch in chosen if ch.sample_rate is not None}
+        if rates:
+            values = np.array(list(rates.values()))
+            if np.ptp(values) > RATE_RTOL * values.min():
+                listed = ", ".join(f"'{k}' {v:.6g} Hz" for k, v in rates.items())
+                raise InputError(f"channels have different sample rates: {listed}", source=source)
+            rate, origin = float(values[0]), "the file's channel metadata"
+            start = float(chosen[0].start_time)
+        elif table.sample_rate is not None:
+            rate, start, origin = table.sample_rate, 0.0, "the file's sample rate"
+        elif stated is not None:
+            return stated, 0.0, []
+        else:
+            raise InputError(
+                "no time column and no sample rate; give --sample-rate HZ "
+                "(or sample_rate in the channel map)",
+                source=source,
+            )
+    rate = check_sample_rate(rate, source=source)
+    if stated is not None and not np.isclose(rate, stated, rtol=RATE_RTOL):
+        raise InputError(
+            f"{origin} gives {rate:.6g} Hz but a sample rate of {stated:.6g} Hz was stated",
+            source=source,
+        )
+    return rate, start, warnings
+
+
+def assemble(
+    table: RawTable, channel_map: ChannelMap | None = None, *, strict: bool = True
+) -> Recording:
+    """Map, convert, validate: the :class:`Recording` of a file's raw channels.
+
+    Parameters
+    ----------
+    table : RawTable
+        What the reader extracted.
+    channel_map : ChannelMap, optional
+        Which channel is which role, in which unit.  Without one, channels named after
+        the roles (``force``, ``acceleration``, ...) or declared by the format are used.
+    strict : bool
+        When True, magnitudes and kinematic inconsistencies that suggest a wrong unit
+        are errors; when False they are warnings.
+
+    Returns
+    -------
+    Recording
+    """
+    source = table.source
+    _check_duplicates(table)
+    picked = {}
+    for role in ("time", *(r.value for r in Role)):
+        spec = channel_map.get(role) if channel_map else None
+        if spec is not None and spec.channel is not None:
+            picked[role] = _find(table, spec.channel, role)
+        else:
+            found = _default(table, role)
+            if found is not None:
+                picked[role] = found
+    if "force" not in picked:
+        raise InputError(
+            f"no force channel; the file has {', '.join(table.names()[:12]) or 'none'}; "
+            "name one with --channel force=NAME",
+            source=source,
+        )
+    if not any(r.value in picked for r in MOTION_ROLES):
+        raise InputError(
+            "no motion channel (displacement, velocity or acceleration); "
+            "name one with --channel ROLE=NAME",
+            source=source,
+        )
+    users = {}
+    for role, raw in picked.items():
+        if raw.name in users:
+            raise InputError(
+                f"is mapped to both {users[raw.name]} and {role}", source=source, channel=raw.name
+            )
+        users[raw.name] = role
+    time_raw = picked.pop("time", None)
+    channels = {}
+    n = None
+    for role_name, raw in picked.items():
+        role = Role(role_name)
+        spec = (channel_map.get(role_name) if channel_map else None) or ChannelSpec(role_name)
+        data, unit, scale = _convert(raw, spec, role, source)
+        if n is not None and data.size != n:
+            raise InputError(
+                f"has {data.size} samples but '{picked['force'].name}' has {n}",
+                source=source,
+                channel=raw.name,
+            )
+        n = data.size
+        label = unit if normalise_unit(unit) else role.si_unit
+        channels[role] = Channel(raw.name, role, data, label, scale, spec.offset * scale)
+    if n < 16:
+        raise InputError(f"only {n} samples; at least 16 are needed", source=source)
+    rate, start, warnings = _time_base(table, list(picked.values()), time_raw, channel_map, n)
+    warnings = [*table.warnings, *warnings]
+    for channel in channels.values():
+        validate.check_not_constant(channel.data, source=source, channel=channel.name)
+        warnings += validate.check_clipping(channel.data, source=source, channel=channel.name)
+    force = channels[Role.FORCE]
+    warnings += validate.check_cycles(force.data, source=source, channel=force.name)
+    by_role = {role.value: (ch.name, ch.data) for role, ch in channels.items()}
+    warnings += validate.check_magnitudes(by_role, source=source, strict=strict)
+    if Role.DISPLACEMENT in channels and Role.ACCELERATION in channels:
+        x, a = channels[Role.DISPLACEMENT], channels[Role.ACCELERATION]
+        warnings += validate.check_kinematics(
+            x.data, a.data, rate, source=source, names=(x.name, a.name), strict=strict
+        )
+    return Recording(
+        sample_rate=rate,
+        channels=channels,
+        start_time=start,
+        source=source,
+        warnings=tuple(dict.fromkeys(warnings)),
+    )
+
+
+def finish(
+    table: RawTable,
+    *,
+    sample_rate: float | None = None,
+    channel_map=None,
+    channels=(),
+    strict: bool = True,
+) -> Recording:
+    """Combine the reader options into a channel map and :func:`assemble` the table.
+
+    Parameters
+    ----------
+    table : RawTable
+        What the reader extracted.
+    sample_rate : float, optional
+        Stated fs [Hz] (checked against the file's time base when it has one).
+    channel_map : str, Path, dict or ChannelMap, optional
+        A TOML map file or an already parsed map.
+    channels : sequence of str or ChannelSpec
+        ``ROLE=NAME[:UNIT][,KEY=VALUE...]`` entries overriding the map.
+    strict : bool
+        See :func:`assemble`.
+    """
+    from forcestate.io.channelmap import build_channel_map
+
+    mapping = build_channel_map(channel_map, channels, sample_rate)
+    return assemble(table, mapping, strict=strict)

@@ -1,0 +1,65 @@
+"""Choosing a reader by file extension (or an explicit format)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from forcestate.errors import InputError
+from forcestate.io.hdf5 import read_hdf5
+from forcestate.io.matlab import read_mat
+from forcestate.io.tabular import read_csv, read_npz
+from forcestate.io.tdms import read_tdms
+from forcestate.io.uff import read_uff
+from forcestate.recording import Recording
+
+FORMATS = {
+    "csv": read_csv,
+    "npz": read_npz,
+    "hdf5": read_hdf5,
+    "mat": read_mat,
+    "uff": read_uff,
+    "tdms": read_tdms,
+}
+EXTENSIONS = {
+    ".csv": "csv",
+    ".txt": "csv",
+    ".tsv": "csv",
+    ".npz": "npz",
+    ".h5": "hdf5",
+    ".hdf5": "hdf5",
+    ".hdf": "hdf5",
+    ".mat": "mat",
+    ".uff": "uff",
+    ".unv": "uff",
+    ".uf": "uff",
+    ".tdms": "tdms",
+}
+
+
+def read_recording(path, *, format: str | None = None, **options) -> Recording:
+    """Read a recording, choosing the reader from the file's extension.
+
+    Parameters
+    ----------
+    path : str or Path
+        The file.
+    format : str, optional
+        One of ``csv, npz, hdf5, mat, uff, tdms``, overriding the extension.
+    **options
+        ``sample_rate`` [Hz], ``channel_map`` (TOML path, dict or ChannelMap),
+        ``channels`` (``ROLE=NAME[:UNIT]`` strings), ``strict``.
+
+    Returns
+    -------
+    Recording
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InputError("file not found", source=str(path))
+    name = format or EXTENSIONS.get(path.suffix.lower())
+    if name not in FORMATS:
+        raise InputError(
+            f"unsupported file type '{format or path.suffix}'; supported: {', '.join(EXTENSIONS)}",
+            source=str(path),
+        )
+    return FORMATS[name](path, **options)
