@@ -1,0 +1,239 @@
+"""Fig. 10 of the paper (progressive reconstruction) and the stiffness and damping curves."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from forcestate.plots._data import display_map, group_forces, settled
+from forcestate.plots._style import (
+    GROUP_COLOURS,
+    MEASURED_COLOUR,
+    engineering_scale,
+    label,
+    new_figure,
+)
+from forcestate.terms import TERMS, Group
+
+
+def _stages(identification, order: str) -> list:
+    """Cumulative reconstruction stages: (title, force on all samples, colour)."""
+    model, states = identification.model, identification.states
+    forces = group_forces(model, states.displacement, states.velocity, states.sample_rate)
+    stages, total, names = [], np.zeros(states.n_samples), []
+    if order == "group":
+        steps = []
+        for group, force in forces.items():
+            members = [n for n in model.terms if TERMS[n].group == group]
+            steps.append((group, members, force))
+        # the preload is an offset: it joins the first other family
+        if len(steps) > 1 and steps[0][0] == Group.PRELOAD:
+            first = steps.pop(0)
+            g, members, force = steps[0]
+            steps[0] = (g, first[1] + members, first[2] + force)
+    elif order == "importance":
+        steps = []
+        for name in model.terms:
+            single = {n: p for n, p in model.parameters.items() if n == name or n not in TERMS}
+            force = type(model)(model.mass, single, (name,)).transmitted_force(
+                states.displacement, states.velocity, states.sample_rate
+            )
+            steps.append((TERMS[name].group, [name], force))
+        keep = settled(identification)
+        steps.sort(key=lambda s: -float(np.sqrt(np.mean(s[2][keep] ** 2))))
+    else:
+        from forcestate.errors import InputError
+
+        raise InputError(f"order must be 'group' or 'importance', got '{order}'")
+    for group, members, force in steps:
+        total = total + force
+        names += members
+        prefix = "" if len(stages) == 0 else "+ "
+        stages.append((f"{prefix}{Group(group).value}: {', '.join(members)}", total, group))
+    return stages
+
+
+def reconstruction(identification, *, order: str = "group", max_points: int = 20000):
+    """Force-displacement projection, measured and rebuilt term family by family (Fig. 10).
+
+    Parameters
+    ----------
+    identification : Identification
+        Result of :func:`forcestate.pipeline.identify`.
+    order : {"group", "importance"}
+        ``"group"`` adds the families in the paper's order (springs, friction,
+        damping, memory; see :class:`~forcestate.terms.Group`); ``"importance"``
+        adds single terms by decreasing RMS force.
+    max_points : int
+        Longest line drawn per panel (the settled samples are decimated to it).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        First panel: the measured F_T against x.  Each further panel: the
+        measured projection (grey) and the reconstruction with the terms so far,
+        with the RMS of what is still unexplained.
+    """
+    keep = np.flatnonzero(settled(identification))
+    step = max(1, keep.size // max_points)
+    keep = keep[::step]
+    x = identification.states.displacement[keep]
+    measured = identification.transmitted_force[keep]
+    stages = _stages(identification, order)
+    fitted = identification.used
+    sx, ux = engineering_scale(x, "m")
+    n = len(stages) + 1
+    cols = min(n, 4) if n != 5 else 3
+    rows = int(np.ceil(n / cols))
+    fig = new_figure((3.6 * cols, 3.3 * rows + 0.4))
+    axes = np.atleast_1d(fig.subplots(rows, cols, sharex=True, sharey=True)).ravel()
+    axes[0].plot(sx * x, measured, color=MEASURED_COLOUR, linewidth=0.5)
+    axes[0].set_title("measured")
+    for ax, (title, force, group) in zip(axes[1:], stages, strict=False):
+        ax.plot(sx * x, measured, color="#c8c8c8", linewidth=0.8, label="measured")
+        ax.plot(
+            sx * x,
+            force[keep],
+            color=GROUP_COLOURS[Group(group)],
+            linewidth=0.5,
+            label="reconstructed",
+        )
+        rms = float(np.sqrt(np.mean((identification.transmitted_force - force)[fitted] ** 2)))
+        ax.set_title(title, fontsize=9)
+        ax.text(
+            0.03,
+            0.95,
+            f"RMS residual {rms:.3g} N\n(on the fitted samples)",
+            transform=ax.transAxes,
+            va="top",
+            fontsize=8,
+        )
+    for ax in axes[n:]:
+        ax.set_visible(False)
+    for ax in axes[:n]:
+        ax.grid(alpha=0.3)
+    for ax in axes[(rows - 1) * cols :]:
+        ax.set_xlabel(label("displacement x", ux))
+    for ax in axes[::cols]:
+        ax.set_ylabel(label("F_T", "N"))
+    if n > 1:
+        axes[1].legend(loc="lower right", fontsize=8)
+    fig.suptitle("Force-displacement projection: measured and reconstructed term by term")
+    return fig
+
+
+def _nearest_slices(centres, count: int = 2) -> list:
+    """Indices of the slice nearest zero on each side (or the single nearest one)."""
+    below = np.flatnonzero(centres < 0)
+    above = np.flatnonzero(centres >= 0)
+    out = []
+    if below.size:
+        out.append(int(below[-1]))
+    if above.size:
+        out.append(int(above[0]))
+    return out[:count]
+
+
+def stiffness_damping_curves(identification):
+    """Slices of the map near zero velocity (stiffness) and zero displacement (damping).
+
+    Parameters
+    ----------
+    identification : Identification
+        Result of :func:`forcestate.pipeline.identify`.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Left: mean F_T against x in the velocity columns either side of x' = 0,
+        with the model at the same velocity and its stiffness part alone.  Right:
+        mean F_T against x' in the displacement rows either side of x = 0, with the
+        model and its damping (and friction) parts.  Error bars: the cell's
+        standard deviation of F_T.
+    """
+    fmap = display_map(identification)
+    model = identification.model
+    mean, std = fmap.mean, fmap.std
+    xc, vc = fmap.displacement_centres, fmap.velocity_centres
+    sx, ux = engineering_scale(fmap.displacement_edges, "m")
+    sv, uv = engineering_scale(fmap.velocity_edges, "m/s")
+    fig = new_figure((11.0, 4.5))
+    left, right = fig.subplots(1, 2)
+    markers = ("o", "s")
+    x_fine = np.linspace(xc[0], xc[-1], 400)
+    for k, j in enumerate(_nearest_slices(vc)):
+        v = vc[j]
+        left.errorbar(
+            sx * xc,
+            mean[:, j],
+            yerr=std[:, j],
+            fmt=markers[k],
+            ms=4,
+            capsize=2,
+            color=MEASURED_COLOUR,
+            mfc="white" if k else MEASURED_COLOUR,
+            label=f"map at x' = {sv * v:+.2f} {uv}",
+        )
+        total = model.transmitted_force(x_fine, np.full_like(x_fine, v))
+        left.plot(
+            sx * x_fine,
+            total,
+            color="k",
+            linewidth=1.0,
+            linestyle="-" if k else "--",
+            label=f"model at x' = {sv * v:+.2f} {uv}",
+        )
+    parts = group_forces(model, x_fine, np.zeros_like(x_fine))
+    for group in (Group.PRELOAD, Group.STIFFNESS):
+        if group in parts:
+            left.plot(
+                sx * x_fine,
+                parts[group],
+                color=GROUP_COLOURS[group],
+                linewidth=2.0,
+                alpha=0.8,
+                label=f"{group.value} terms alone",
+            )
+    left.set_xlabel(label("displacement x", ux))
+    left.set_ylabel(label("F_T", "N"))
+    left.set_title("stiffness: slices near zero velocity")
+    v_fine = np.linspace(vc[0], vc[-1], 401)
+    for k, i in enumerate(_nearest_slices(xc)):
+        x = xc[i]
+        right.errorbar(
+            sv * vc,
+            mean[i, :],
+            yerr=std[i, :],
+            fmt=markers[k],
+            ms=4,
+            capsize=2,
+            color=MEASURED_COLOUR,
+            mfc="white" if k else MEASURED_COLOUR,
+            label=f"map at x = {sx * x:+.2f} {ux}",
+        )
+        total = model.transmitted_force(np.full_like(v_fine, x), v_fine)
+        right.plot(
+            sv * v_fine,
+            total,
+            color="k",
+            linewidth=1.0,
+            linestyle="-" if k else "--",
+            label=f"model at x = {sx * x:+.2f} {ux}",
+        )
+    parts = group_forces(model, np.zeros_like(v_fine), v_fine)
+    for group in (Group.FRICTION, Group.DAMPING):
+        if group in parts:
+            right.plot(
+                sv * v_fine,
+                parts[group],
+                color=GROUP_COLOURS[group],
+                linewidth=2.0,
+                alpha=0.8,
+                label=f"{group.value} terms alone",
+            )
+    right.set_xlabel(label("velocity x'", uv))
+    right.set_ylabel(label("F_T", "N"))
+    right.set_title("damping: slices near zero displacement")
+    for ax in (left, right):
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="upper left")
+    return fig
