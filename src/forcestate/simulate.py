@@ -9,8 +9,22 @@ the product of the sub-step and the local natural frequency stays below 0.05 rad
 its product with the local rate of the velocity-dependent forces below 0.5, and
 ``min_substeps`` sets a floor per sample.  With friction, each sub-step is also
 kept short enough that the velocity changes by at most a quarter of
-(|x'| + v_reg), so velocity reversals and sticking are resolved.  Against an analytic linear forced
-response the relative error is below 1e-6 (see ``tests/test_simulate.py``).
+(|x'| + v_reg), so velocity reversals and sticking are resolved.  Against an analytic
+linear forced response the relative error is below 1e-6, against a tight-tolerance
+``scipy.integrate.solve_ivp`` run of a nonlinear joint below 1e-5 (see
+``tests/test_simulate.py``).
+
+Measured forces
+---------------
+A measured record sampled at a few samples per period (the Silverbox: 9 per resonance
+period) is not well described by a cubic between samples.  ``interpolation="bandlimited"``
+first interpolates the force onto a grid ``upsample`` times finer with a Kaiser-windowed
+sinc (exact at the samples, flat to about 1e-4 up to 0.45 fs; the record is extended by
+odd reflection, so the first and last ~30 samples carry an end effect for content near
+the Nyquist frequency), then integrates on that grid as above.  With
+``min_substeps == max_substeps`` the sub-step is fixed and the response is a smooth
+function of the parameters, which :mod:`forcestate.refine` needs.  ``divergence_bound``
+stops a diverging simulation early (the rest is NaN) instead of raising.
 
 Friction sticking
 -----------------
@@ -40,6 +54,7 @@ from enum import IntEnum
 
 import numba
 import numpy as np
+from scipy import signal
 from scipy.interpolate import CubicSpline
 
 from forcestate.errors import InputError
@@ -161,7 +176,7 @@ def _rk4_step(x, v, q, t, h, i, dt, force, mass, prm):
 
 
 @numba.njit(cache=True)
-def _integrate(force, mass, prm, dt, x0, v0, min_sub, max_sub):
+def _integrate(force, mass, prm, dt, x0, v0, min_sub, max_sub, bound):
     n = force.size
     xs = np.empty(n)
     vs = np.empty(n)
@@ -207,6 +222,13 @@ def _integrate(force, mass, prm, dt, x0, v0, min_sub, max_sub):
             steps += 1
         subs[i + 1] = steps
         xs[i + 1], vs[i + 1], qs[i + 1] = x, v, q
+        if not abs(x) <= bound:
+            # diverged (or NaN): stop and mark the rest as undefined
+            xs[i + 1 :] = np.nan
+            vs[i + 1 :] = np.nan
+            qs[i + 1 :] = np.nan
+            subs[i + 1 :] = 0
+            break
     return xs, vs, qs, subs
 
 
@@ -266,6 +288,53 @@ class Simulation:
         return Recording.from_arrays(sample_rate=self.sample_rate, source="<simulation>", **data)
 
 
+INTERPOLATIONS = ("cubic", "bandlimited")
+BANDLIMITED_HALF_WIDTH = 32  # samples either side in the windowed-sinc interpolator
+BANDLIMITED_KAISER_BETA = 8.0
+
+
+def bandlimited_upsample(values, factor: int, *, half_width: int = BANDLIMITED_HALF_WIDTH):
+    """Band-limited interpolation of a sampled signal onto a grid ``factor`` times finer.
+
+    A Kaiser-windowed sinc (beta 8, ``half_width`` samples either side) applied by
+    polyphase filtering; the record is extended by odd reflection at both ends.  The
+    interpolator is exact at the original samples and flat (to about 1e-4) up to
+    0.45 times the sample rate.
+
+    Parameters
+    ----------
+    values : ndarray, shape (n_samples,)
+        Samples on the coarse grid.
+    factor : int
+        Fine samples per coarse sample (>= 1).
+    half_width : int
+        Half-length of the interpolating kernel [coarse samples].
+
+    Returns
+    -------
+    ndarray, shape ((n_samples - 1) * factor + 1,)
+        The interpolated signal; element ``k * factor`` equals ``values[k]``.
+    """
+    values = np.asarray(values, dtype=float)
+    factor = int(factor)
+    if factor < 1:
+        raise InputError(f"upsampling factor must be at least 1, got {factor}")
+    if factor == 1:
+        return values.copy()
+    offsets = np.arange(-half_width * factor, half_width * factor + 1)
+    taps = np.sinc(offsets / factor) * np.kaiser(offsets.size, BANDLIMITED_KAISER_BETA)
+    # odd reflection about the end samples keeps the value and slope continuous there
+    pad = min(half_width + 1, values.size - 1)
+    head = 2.0 * values[0] - values[pad:0:-1]
+    tail = 2.0 * values[-1] - values[-2 : -pad - 2 : -1]
+    extended = np.concatenate([head, values, tail])
+    # resample_poly scales the taps by ``factor`` itself
+    fine = signal.resample_poly(extended, factor, 1, window=taps / factor, padtype="constant")
+    fine = fine[pad * factor : (pad + values.size - 1) * factor + 1]
+    fine[::factor] = values  # exact at the samples (the sinc's zeros make it so to rounding)
+    return fine
+
+
 def simulate(
     parameters: dict,
     mass: float,
@@ -277,6 +346,9 @@ def simulate(
     friction_velocity: float = 1e-5,
     min_substeps: int = 8,
     max_substeps: int = 200_000,
+    interpolation: str = "cubic",
+    upsample: int = 8,
+    divergence_bound: float | None = None,
 ) -> Simulation:
     """Integrate M x'' + F_T(x, x', q) = F(t) from the given initial state.
 
@@ -295,7 +367,18 @@ def simulate(
     friction_velocity : float
         Regularisation velocity v_reg [m/s] of sign(x') ~ tanh(x'/v_reg).
     min_substeps, max_substeps : int
-        Bounds of the RK4 sub-steps per sample.
+        Bounds of the RK4 sub-steps per sample.  Equal values fix the sub-step (the
+        response is then a smooth function of the parameters, as an optimiser needs).
+    interpolation : str
+        How the force is known between samples: ``"cubic"`` (4-point Lagrange, for
+        signals with many samples per period) or ``"bandlimited"`` (windowed sinc onto a
+        grid ``upsample`` times finer, then cubic; for measured records sampled at a
+        few samples per period).
+    upsample : int
+        Fine samples per sample for ``"bandlimited"``.
+    divergence_bound : float, optional
+        Stop integrating once |x| exceeds this [m]; the rest of the response is NaN.
+        Without it, a diverging simulation raises InputError.
 
     Returns
     -------
@@ -310,18 +393,34 @@ def simulate(
         raise InputError(f"mass must be finite and positive, got {mass}")
     if not friction_velocity > 0:
         raise InputError("friction_velocity must be positive")
+    if interpolation not in INTERPOLATIONS:
+        raise InputError(
+            f"interpolation must be one of {', '.join(INTERPOLATIONS)}, got '{interpolation}'"
+        )
+    if int(min_substeps) < 1 or int(max_substeps) < int(min_substeps):
+        raise InputError("need 1 <= min_substeps <= max_substeps")
     prm = pack_parameters(parameters, friction_velocity)
+    factor = int(upsample) if interpolation == "bandlimited" else 1
+    drive = bandlimited_upsample(force, factor) if factor > 1 else force
+    bound = np.inf if divergence_bound is None else float(divergence_bound)
     xs, vs, qs, subs = _integrate(
-        force,
+        drive,
         mass,
         prm,
-        1.0 / sample_rate,
+        1.0 / (sample_rate * factor),
         float(initial_displacement),
         float(initial_velocity),
-        int(min_substeps),
-        int(max_substeps),
+        max(1, -(-int(min_substeps) // factor)),
+        max(1, -(-int(max_substeps) // factor)),
+        bound,
     )
-    if not (np.all(np.isfinite(xs)) and np.all(np.isfinite(vs))):
+    if factor > 1:
+        per_sample = np.concatenate(
+            [[0], np.add.reduceat(subs[1:], np.arange(0, subs.size - 1, factor))]
+        )
+        xs, vs, qs, subs = xs[::factor], vs[::factor], qs[::factor], per_sample
+    finite = bool(np.all(np.isfinite(xs)) and np.all(np.isfinite(vs)))
+    if not finite and divergence_bound is None:
         raise InputError("the simulation diverged (unstable model or too large a force)")
     ft = _transmitted_series(xs, vs, qs, prm)
     return Simulation(
