@@ -91,11 +91,10 @@ def cmd_simulate(args) -> int:
 
 def cmd_identify(args) -> int:
     from forcestate.io import read_recording, write_csv_rows, write_json
+    from forcestate.io.options import input_files, input_options
     from forcestate.pipeline import identify
 
-    recording = read_recording(
-        args.data, **({"sample_rate": args.sample_rate} if args.sample_rate else {})
-    )
+    recording = read_recording(args.data, **input_options(args))
     result = identify(
         recording,
         mass=args.mass,
@@ -107,7 +106,7 @@ def cmd_identify(args) -> int:
         sign_velocity_fraction=args.sign_velocity_fraction,
     )
     if args.json:
-        write_json(args.json, result.to_dict())
+        write_json(args.json, {**result.to_dict(), "inputs": input_files(args)})
     if args.map_csv:
         write_csv_rows(
             args.map_csv,
@@ -121,6 +120,36 @@ def cmd_identify(args) -> int:
             ],
             result.force_map.to_rows(),
         )
+    if not args.quiet:
+        print(result.summary())
+    return 0
+
+
+def cmd_reconstruct(args) -> int:
+    import json
+
+    from forcestate.io import read_recording, write_csv_rows, write_json
+    from forcestate.io.options import input_files, input_options
+    from forcestate.model import IdentifiedModel
+    from forcestate.reconstruct import reconstruct
+
+    try:
+        with open(args.model, encoding="utf-8") as stream:
+            saved = json.load(stream)
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(
+            f"not a JSON model ({exc.__class__.__name__})", source=args.model
+        ) from None
+    model = IdentifiedModel.from_dict(saved, source=args.model)
+    recording = read_recording(args.data, **input_options(args))
+    estimator = args.estimator or (saved.get("options") or {}).get("estimator") or "observer"
+    result = reconstruct(model, recording, estimator=estimator, identified_ranges=saved.get("map"))
+    if args.json:
+        inputs = input_files(args, ("model", args.model))
+        write_json(args.json, {**result.to_dict(), "inputs": inputs})
+    if args.out:
+        series = result.series()
+        write_csv_rows(args.out, list(series), zip(*series.values(), strict=True))
     if not args.quiet:
         print(result.summary())
     return 0
@@ -144,6 +173,8 @@ def cmd_demo(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from forcestate.io.options import add_input_options
+
     parser = _Parser(
         prog="forcestate", description="Identify nonlinear joints by force-state mapping."
     )
@@ -214,10 +245,22 @@ def build_parser() -> argparse.ArgumentParser:
         help="friction fits skip |v| below this fraction of max |v| (0.05)",
     )
     ide.add_argument("--sample-rate", type=float, help="fs [Hz] when the file has no time")
+    add_input_options(ide)
     ide.add_argument("--json", help="write the result as JSON")
     ide.add_argument("--map-csv", help="write the force-state map as CSV")
     ide.add_argument("--quiet", action="store_true")
     ide.set_defaults(func=cmd_identify)
+
+    rec = sub.add_parser("reconstruct", help="apply an identified model to another record")
+    rec.add_argument("model", help="model JSON written by 'identify --json'")
+    rec.add_argument("data", help="recording (.csv, .npz, .h5, .mat, .uff, .tdms)")
+    rec.add_argument("--estimator", help="state estimator (default: the model's)")
+    rec.add_argument("--sample-rate", type=float, help="fs [Hz] when the file has no time")
+    add_input_options(rec)
+    rec.add_argument("--json", help="write the errors and provenance as JSON")
+    rec.add_argument("--out", help="write the time series as CSV")
+    rec.add_argument("--quiet", action="store_true")
+    rec.set_defaults(func=cmd_reconstruct)
 
     demo = sub.add_parser("demo", help="reproduce the paper's simulation study")
     demo.add_argument("--out", default="demo-output", help="output folder")

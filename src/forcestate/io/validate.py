@@ -97,7 +97,7 @@ def time_base(time: np.ndarray, *, source: str, channel: str = "time") -> tuple:
             f"{source}: time jitters by up to {100 * worst:.1f} % of a step; "
             f"treated as uniform at {1.0 / step:.6g} Hz"
         )
-    return 1.0 / step, float(start), warnings
+    return 1.0 / step, float(time[0]), warnings
 
 
 def check_not_constant(values: np.ndarray, *, source: str, channel: str) -> None:
