@@ -132,7 +132,9 @@ def test_mat_v73_via_hdf5(tmp_path):
         rate = handle.create_dataset("sample_rate", data=np.array([[512.0]]))
         rate.attrs["MATLAB_class"] = np.bytes_("double")
     with open(path, "r+b") as stream:
-        stream.write(b"MATLAB 7.3 MAT-file, Platform: GLNXA64, Created by forcestate tests".ljust(116))
+        stream.write(
+            b"MATLAB 7.3 MAT-file, Platform: GLNXA64, Created by forcestate tests".ljust(116)
+        )
     assert_identifies(read_mat(path))
 
 
@@ -205,9 +207,7 @@ def test_uff58_roles_from_data_types_and_rate_recovered(tmp_path):
 @pytest.mark.parametrize("rate", [5120.0, 25600.0, 2048.0, 51.2, 3000.0, 44100.0, 1e4 / 3])
 def test_recover_rate_from_rounded_increment(rate):
     stored = float(f"{1.0 / rate:.5e}")  # what UFF's E13.5 keeps
-    np.testing.assert_allclose(
-        recover_rate(stored), rate, rtol=6e-6, atol=0, err_msg=f"{stored!r}"
-    )
+    np.testing.assert_allclose(recover_rate(stored), rate, rtol=6e-6, atol=0, err_msg=f"{stored!r}")
     if rate == int(rate):
         assert recover_rate(stored) == rate
 
@@ -223,7 +223,9 @@ def test_tdms_waveform_properties(tmp_path):
                 GroupObject("Rig"),
                 ChannelObject("Rig", "Load", sim.force / 1e3, {**props, "unit_string": "kN"}),
                 ChannelObject("Rig", "Acc", sim.acceleration / G, {**props, "unit_string": "g"}),
-                ChannelObject("Rig", "LVDT", sim.displacement * 1e3, {**props, "unit_string": "mm"}),
+                ChannelObject(
+                    "Rig", "LVDT", sim.displacement * 1e3, {**props, "unit_string": "mm"}
+                ),
             ]
         )
     channels = ["force=Load", "acceleration=Rig/Acc", "displacement=LVDT"]

@@ -263,13 +263,13 @@ def assemble(
         warnings += validate.check_clipping(channel.data, source=source, channel=channel.name)
     force = channels[Role.FORCE]
     warnings += validate.check_cycles(force.data, source=source, channel=force.name)
-    by_role = {role.value: (ch.name, ch.data) for role, ch in channels.items()}
-    warnings += validate.check_magnitudes(by_role, source=source, strict=strict)
     if Role.DISPLACEMENT in channels and Role.ACCELERATION in channels:
         x, a = channels[Role.DISPLACEMENT], channels[Role.ACCELERATION]
         warnings += validate.check_kinematics(
             x.data, a.data, rate, source=source, names=(x.name, a.name), strict=strict
         )
+    by_role = {role.value: (ch.name, ch.data) for role, ch in channels.items()}
+    warnings += validate.check_magnitudes(by_role, source=source, strict=strict)
     return Recording(
         sample_rate=rate,
         channels=channels,

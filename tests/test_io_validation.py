@@ -1,0 +1,175 @@
+"""Broken data are refused with one line naming file, channel and problem; odd data warn."""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+import pytest
+
+from forcestate import identify, modulated_sine, simulate
+from forcestate.cli import main
+from forcestate.errors import InputError
+from forcestate.io import read_csv, read_npz
+
+G = 9.80665
+
+
+@functools.lru_cache(maxsize=1)
+def known():
+    exc = modulated_sine(5.0, 10.0, 20, 512.0)
+    return simulate({"k1": 1000.0, "b1": 2.0}, 1.0, exc.force, exc.sample_rate)
+
+
+def columns(**changes):
+    sim = known()
+    out = {
+        "time": sim.time.copy(),
+        "force": sim.force.copy(),
+        "acceleration": sim.acceleration.copy(),
+        "displacement": sim.displacement.copy(),
+    }
+    out.update(changes)
+    return {k: v for k, v in out.items() if v is not None}
+
+
+def write_csv(path, cols, header=None):
+    names = header or list(cols)
+    rows = [",".join(names)]
+    for values in zip(*cols.values(), strict=True):
+        rows.append(",".join(v if isinstance(v, str) else repr(float(v)) for v in values))
+    path.write_text("\n".join(rows) + "\n")
+    return path
+
+
+def test_nan_and_inf_are_counted_and_located(tmp_path):
+    acc = known().acceleration.copy()
+    acc[[10, 11, 400]] = np.nan
+    acc[900] = np.inf
+    path = write_csv(tmp_path / "nan.csv", columns(acceleration=acc))
+    with pytest.raises(InputError) as info:
+        read_csv(path)
+    message = str(info.value)
+    assert "channel 'acceleration'" in message and str(path) in message
+    assert "3 NaN and 1 inf value(s)" in message and "10, 11, 400, 900" in message
+
+
+def test_non_numeric_cell_names_row_and_column(tmp_path):
+    force = [repr(float(v)) for v in known().force]
+    force[5] = "overload"
+    path = write_csv(tmp_path / "text.csv", columns(force=force))
+    with pytest.raises(InputError, match=r"channel 'force': non-numeric cell 'overload' in row 7"):
+        read_csv(path)
+
+
+def test_duplicate_and_missing_channels(tmp_path):
+    cols = columns()
+    path = write_csv(tmp_path / "dup.csv", cols, ["time", "force", "acceleration", "Force"])
+    with pytest.raises(InputError, match="duplicate channel 'Force'"):
+        read_csv(path)
+    path = write_csv(tmp_path / "nof.csv", columns(force=None))
+    with pytest.raises(InputError, match="no force channel"):
+        read_csv(path)
+    path = write_csv(tmp_path / "nom.csv", columns(acceleration=None, displacement=None))
+    with pytest.raises(InputError, match="no motion channel"):
+        read_csv(path)
+
+
+@pytest.mark.parametrize(
+    ("mutate", "match"),
+    [
+        (lambda t: np.concatenate([t[:100], t[99:-1]]), "not increasing at sample 100"),
+        (lambda t: np.concatenate([t[:300], t[301:], [t[-1] + 1]]), "gap"),
+        (lambda t: t + 0.4 * (t[1] - t[0]) * (np.arange(t.size) == 500), "not uniformly sampled"),
+    ],
+)
+def test_bad_time_columns(tmp_path, mutate, match):
+    path = write_csv(tmp_path / "time.csv", columns(time=mutate(known().time)))
+    with pytest.raises(InputError, match=match):
+        read_csv(path)
+
+
+def test_time_jitter_warns(tmp_path):
+    t = known().time
+    jitter = 0.05 * (t[1] - t[0]) * np.sin(np.arange(t.size))
+    recording = read_csv(write_csv(tmp_path / "jitter.csv", columns(time=t + jitter)))
+    assert any("jitters" in w for w in recording.warnings)
+
+
+def test_mismatched_lengths_and_too_few_samples(tmp_path):
+    sim = known()
+    path = tmp_path / "short.npz"
+    np.savez(path, force=sim.force, acceleration=sim.acceleration[:-3], sample_rate=512.0)
+    with pytest.raises(InputError, match="has 2046 samples but 'force' has 2049"):
+        read_npz(path)
+    np.savez(path, force=sim.force[:10], acceleration=sim.acceleration[:10], sample_rate=512.0)
+    with pytest.raises(InputError, match="only 10 samples"):
+        read_npz(path)
+
+
+def test_too_few_cycles(tmp_path):
+    sim = known()
+    n = 120  # about 1.2 cycles at 5 Hz
+    cols = {k: v[:n] for k, v in columns().items()}
+    with pytest.raises(InputError, match="excitation cycle"):
+        read_csv(write_csv(tmp_path / "few.csv", cols))
+    assert sim.force.size > n
+
+
+def test_constant_channel(tmp_path):
+    path = write_csv(tmp_path / "flat.csv", columns(displacement=np.full(known().force.size, 1e-3)))
+    with pytest.raises(InputError, match="channel 'displacement': is constant"):
+        read_csv(path)
+
+
+def test_clipped_channel_is_an_error_and_a_touch_is_a_warning(tmp_path):
+    acc = known().acceleration
+    limit = 0.6 * np.max(np.abs(acc))
+    path = write_csv(tmp_path / "clip.csv", columns(acceleration=np.clip(acc, -limit, limit)))
+    with pytest.raises(InputError, match="channel 'acceleration': is clipped"):
+        read_csv(path)
+    touched = acc.copy()
+    peak = int(np.argmax(touched))
+    touched[peak + 1] = touched[peak]
+    recording = read_csv(write_csv(tmp_path / "touch.csv", columns(acceleration=touched)))
+    assert any("may be clipped" in w for w in recording.warnings)
+
+
+def test_displacement_in_mm_read_as_metres(tmp_path):
+    path = write_csv(tmp_path / "mm.csv", columns(displacement=known().displacement * 1e3))
+    with pytest.raises(InputError, match=r"disagree in magnitude by a factor 0\.00099"):
+        read_csv(path)
+
+
+def test_acceleration_in_g_read_as_si_and_lenient_mode(tmp_path):
+    path = write_csv(tmp_path / "g.csv", columns(acceleration=known().acceleration / G))
+    with pytest.raises(InputError, match=r"near 0\.1 or 9\.8 g vs m/s"):
+        read_csv(path)
+    recording = read_csv(path, strict=False)
+    assert any("disagree in magnitude" in w for w in recording.warnings)
+    result = identify(recording, mass=1.0, terms="k1,b1")
+    assert any("disagree in magnitude" in w for w in result.warnings), "carried into the result"
+
+
+def test_inverted_sign_and_huge_displacement(tmp_path):
+    path = write_csv(tmp_path / "sign.csv", columns(acceleration=-known().acceleration))
+    with pytest.raises(InputError, match="opposite signs"):
+        read_csv(path)
+    path = write_csv(
+        tmp_path / "big.csv",
+        columns(displacement=known().displacement * 1e3, acceleration=None),
+    )
+    with pytest.raises(InputError, match="implausibly large"):
+        read_csv(path)
+
+
+def test_cli_prints_one_line_and_exits_2(tmp_path, capsys):
+    acc = known().acceleration.copy()
+    acc[7] = np.nan
+    path = write_csv(tmp_path / "nan.csv", columns(acceleration=acc))
+    out = tmp_path / "out.json"
+    code = main(["identify", str(path), "--mass", "1", "--terms", "k1,b1", "--json", str(out)])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.count("\n") == 1 and err.startswith("forcestate: error:") and "sample(s) 7" in err
+    assert not out.exists()
