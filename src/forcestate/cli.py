@@ -120,6 +120,14 @@ def cmd_identify(args) -> int:
             ],
             result.force_map.to_rows(),
         )
+    if args.plots:
+        from forcestate.plots import identification_figures, save_figures
+
+        save_figures(identification_figures(result), args.plots, ("png", args.plot_format))
+    if args.report:
+        from forcestate.report import write_report
+
+        write_report(args.report, identification=result)
     if not args.quiet:
         print(result.summary())
     return 0
@@ -166,9 +174,15 @@ def cmd_demo(args) -> int:
     text = table.summary() + "\n\n" + holdout.summary() + "\n"
     atomic_write_text(out / "table1.txt", text)
     write_json(out / "table1.json", {"table1": table.to_dict(), "holdout": holdout.to_dict()})
+    from forcestate.demo_figures import demo_report
+    from forcestate.report import Section
+
+    demo_report(
+        out, extra_sections=[Section("Table 1 and the noisy joint", text=text)], quiet=args.quiet
+    )
     if not args.quiet:
         print(text)
-        print(f"results written to {out}/")
+        print(f"results written to {out}/ (report: {out / 'report.html'})")
     return 0
 
 
@@ -248,6 +262,14 @@ def build_parser() -> argparse.ArgumentParser:
     add_input_options(ide)
     ide.add_argument("--json", help="write the result as JSON")
     ide.add_argument("--map-csv", help="write the force-state map as CSV")
+    ide.add_argument("--report", metavar="OUT.html", help="write a self-contained HTML report")
+    ide.add_argument("--plots", metavar="DIR", help="write every figure as PNG into DIR")
+    ide.add_argument(
+        "--plot-format",
+        choices=("png", "svg", "pdf"),
+        default="png",
+        help="also write the figures in this format (default png only)",
+    )
     ide.add_argument("--quiet", action="store_true")
     ide.set_defaults(func=cmd_identify)
 

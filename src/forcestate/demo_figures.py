@@ -1,7 +1,7 @@
 """The paper's figures reproduced by simulation and identification, as one HTML report.
 
-Four joints, each simulated under the modulated sine (100 samples per carrier
-cycle, quantised to 1 part in 40,000 of full scale) and identified through the
+Four joints, each simulated under the modulated sine (100 samples per carrier cycle, 200 for
+Fig. 10; quantised to 1 part in 40,000 of full scale) and identified through the
 pipeline from force, acceleration and displacement:
 
 * Fig. 1 - an ideal linear spring-damper: an inclined plane;
@@ -14,6 +14,7 @@ pipeline from force, acceleration and displacement:
 
 from __future__ import annotations
 
+import html
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -35,6 +36,7 @@ class DemoCase:
     frequency: float
     amplitude: float
     cycles: int = 60
+    samples_per_cycle: int = 100
     shape: dict = field(default_factory=dict)
 
 
@@ -55,14 +57,16 @@ def demo_cases() -> tuple:
         DemoCase(
             "fig2",
             "Fig. 2: deadband spring with Coulomb friction",
-            "k_db = 1e5 N/m outside |x| < x_db = 0.2 mm, F_F = 5 N, M = 0.9 kg, 10 Hz. "
+            "k_db = 1e5 N/m outside |x| < x_db = 0.4 mm, F_F = 5 N, M = 0.9 kg, 10 Hz, "
+            "120 cycles. "
             "Inside the deadband only friction acts (two flat levels, +F_F and -F_F); "
             "outside, the spring slopes start; the step at x' = 0 is the friction.",
             {"k_db": 1.0e5, "f_f": 5.0},
             0.9,
             10.0,
-            50.0,
-            shape={"x_db": 2.0e-4},
+            40.0,
+            cycles=120,
+            shape={"x_db": 4.0e-4},
         ),
         DemoCase(
             "fig4",
@@ -86,13 +90,16 @@ def demo_cases() -> tuple:
             0.9,
             10.0,
             100.0,
+            samples_per_cycle=200,
         ),
     )
 
 
 def run_case(case: DemoCase):
     """Simulate and identify one demo joint; returns the Identification."""
-    excitation = modulated_sine(case.frequency, case.amplitude, case.cycles, 100 * case.frequency)
+    excitation = modulated_sine(
+        case.frequency, case.amplitude, case.cycles, case.samples_per_cycle * case.frequency
+    )
     simulation = simulate(
         {**case.truth, **case.shape}, case.mass, excitation.force, excitation.sample_rate
     )
@@ -133,7 +140,7 @@ def demo_report(out_dir, *, extra_sections=(), quiet: bool = True, write_pngs: b
     from forcestate import plots
     from forcestate.plots._data import display_map
     from forcestate.progress import progress
-    from forcestate.report import Section, identification_sections, write_report
+    from forcestate.report import Html, Section, identification_sections, write_report
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -159,7 +166,14 @@ def demo_report(out_dir, *, extra_sections=(), quiet: bool = True, write_pngs: b
                 if stem not in ("map_surface", "reconstruction"):
                     figures[f"fig10_{stem}"] = item
         table = (("term", "true", "identified", "unit", "error"), _comparison_rows(case, result))
-        sections.append(Section(case.heading, text=case.description, table=table, figures=figures))
+        sections.append(
+            Section(
+                case.heading,
+                html=Html(f"<p>{html.escape(case.description)}</p>"),
+                table=table,
+                figures=figures,
+            )
+        )
         if case.key == "fig10":
             sections += identification_sections(result, prefix="Fig. 10 joint: ")
         all_figures.update(figures)

@@ -35,7 +35,7 @@ th { background: #f2f2f2; }
 figure { margin: 1.2em 0; }
 figure img { max-width: 100%; height: auto; border: 1px solid #eee; }
 figcaption { font-size: 0.92em; color: #444; margin-top: 0.3em; }
-pre { background: #f7f7f7; padding: 0.7em; overflow-x: auto; font-size: 0.88em; }
+pre { background: #f7f7f7; padding: 0.7em; white-space: pre-wrap; font-size: 0.88em; }
 .warning { color: #8a4b00; }
 .meta { color: #555; font-size: 0.92em; }
 nav ul { columns: 2; font-size: 0.95em; }
@@ -195,6 +195,8 @@ def _surface_html(title: str, fmap, include_js: bool) -> str:
         height=620,
         margin={"l": 0, "r": 0, "t": 40, "b": 0},
         scene={
+            "aspectmode": "cube",
+            "camera": {"eye": {"x": -1.6, "y": -1.6, "z": 1.1}},
             "xaxis": {"title": {"text": f"displacement x [{ux}]"}},
             "yaxis": {"title": {"text": f"velocity x' [{uv}]"}},
             "zaxis": {"title": {"text": "F_T [N]"}},

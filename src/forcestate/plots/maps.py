@@ -36,9 +36,11 @@ def _draw_surface(ax, fmap, values, norm, title):
         axis.set_major_locator(MaxNLocator(5))
     ax.set_xlabel(label("displacement x", ux), labelpad=6)
     ax.set_ylabel(label("velocity x'", uv), labelpad=6)
-    ax.set_zlabel(label("F_T", "N"), labelpad=6)
+    ax.zaxis.set_rotate_label(False)
+    ax.set_zlabel(label("F_T", "N"), labelpad=6, rotation=90)
     ax.set_zlim(norm.vmin, norm.vmax)
-    ax.view_init(elev=25, azim=-55)
+    # seen from negative x and x': the face of a surface rising with x and x' is in view
+    ax.view_init(elev=30, azim=-120)
     ax.set_title(title)
     ax.set_box_aspect(None, zoom=0.9)
     return surface
@@ -192,7 +194,7 @@ def map_comparison(identification, *, title: str | None = None):
     else:
         model_values = model_on_grid(identification.model, measured)
         model_values = np.where(measured.holes, np.nan, model_values)
-    fig = new_figure((15.0, 5.0))
+    fig = new_figure((15.5, 5.2))
     norm = _norm_of(measured.mean, model_values)
     ax1 = fig.add_subplot(1, 3, 1, projection="3d")
     surface = _draw_surface(ax1, measured, measured.mean, norm, "measured")

@@ -121,6 +121,10 @@ def reconstruction(identification, *, order: str = "group", max_points: int = 20
     return fig
 
 
+def _cell(edges, k: int, scale: float) -> str:
+    return f"[{scale * edges[k]:.2g}, {scale * edges[k + 1]:.2g}]"
+
+
 def _nearest_slices(centres, count: int = 2) -> list:
     """Indices of the slice nearest zero on each side (or the single nearest one)."""
     below = np.flatnonzero(centres < 0)
@@ -171,7 +175,7 @@ def stiffness_damping_curves(identification):
             capsize=2,
             color=MEASURED_COLOUR,
             mfc="white" if k else MEASURED_COLOUR,
-            label=f"map at x' = {sv * v:+.2f} {uv}",
+            label=f"map, x' in {_cell(fmap.velocity_edges, j, sv)} {uv}",
         )
         total = model.transmitted_force(x_fine, np.full_like(x_fine, v))
         left.plot(
@@ -180,7 +184,7 @@ def stiffness_damping_curves(identification):
             color="k",
             linewidth=1.0,
             linestyle="-" if k else "--",
-            label=f"model at x' = {sv * v:+.2f} {uv}",
+            label=f"model at x' = {sv * v:.2g} {uv}",
         )
     parts = group_forces(model, x_fine, np.zeros_like(x_fine))
     for group in (Group.PRELOAD, Group.STIFFNESS):
@@ -208,7 +212,7 @@ def stiffness_damping_curves(identification):
             capsize=2,
             color=MEASURED_COLOUR,
             mfc="white" if k else MEASURED_COLOUR,
-            label=f"map at x = {sx * x:+.2f} {ux}",
+            label=f"map, x in {_cell(fmap.displacement_edges, i, sx)} {ux}",
         )
         total = model.transmitted_force(np.full_like(v_fine, x), v_fine)
         right.plot(
@@ -217,7 +221,7 @@ def stiffness_damping_curves(identification):
             color="k",
             linewidth=1.0,
             linestyle="-" if k else "--",
-            label=f"model at x = {sx * x:+.2f} {ux}",
+            label=f"model at x = {sx * x:.2g} {ux}",
         )
     parts = group_forces(model, np.zeros_like(v_fine), v_fine)
     for group in (Group.FRICTION, Group.DAMPING):
