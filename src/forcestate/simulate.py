@@ -19,8 +19,8 @@ Measured forces
 A measured record sampled at a few samples per period (the Silverbox: 9 per resonance
 period) is not well described by a cubic between samples.  ``interpolation="bandlimited"``
 first interpolates the force onto a grid ``upsample`` times finer with a Kaiser-windowed
-sinc (exact at the samples, flat to about 1e-4 up to 0.45 fs; the record is extended by
-odd reflection, so the first and last ~30 samples carry an end effect for content near
+sinc (exact at the samples, accurate to about 1e-6 up to 0.45 fs; the record is extended by
+odd reflection, so the first and last ~50 samples carry an end effect for content near
 the Nyquist frequency), then integrates on that grid as above.  With
 ``min_substeps == max_substeps`` the sub-step is fixed and the response is a smooth
 function of the parameters, which :mod:`forcestate.refine` needs.  ``divergence_bound``
@@ -289,16 +289,16 @@ class Simulation:
 
 
 INTERPOLATIONS = ("cubic", "bandlimited")
-BANDLIMITED_HALF_WIDTH = 32  # samples either side in the windowed-sinc interpolator
-BANDLIMITED_KAISER_BETA = 8.0
+BANDLIMITED_HALF_WIDTH = 48  # samples either side in the windowed-sinc interpolator
+BANDLIMITED_KAISER_BETA = 12.0
 
 
 def bandlimited_upsample(values, factor: int, *, half_width: int = BANDLIMITED_HALF_WIDTH):
     """Band-limited interpolation of a sampled signal onto a grid ``factor`` times finer.
 
-    A Kaiser-windowed sinc (beta 8, ``half_width`` samples either side) applied by
+    A Kaiser-windowed sinc (beta 12, ``half_width`` samples either side) applied by
     polyphase filtering; the record is extended by odd reflection at both ends.  The
-    interpolator is exact at the original samples and flat (to about 1e-4) up to
+    interpolator is exact at the original samples and accurate to about 1e-6 up to
     0.45 times the sample rate.
 
     Parameters
