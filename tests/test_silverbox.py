@@ -1,0 +1,85 @@
+"""The Silverbox benchmark floors (skipped without the shared data folder)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from forcestate.errors import InputError
+from forcestate.refine import refine_simulation
+from forcestate.silverbox import (
+    default_cutoff,
+    fit_equation_error,
+    load_silverbox,
+    silverbox_segments,
+    simulation_errors,
+    spectral_states,
+)
+
+DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "silverbox" / "SNLS80mV.mat"
+TERMS = "preload,k1,b1,k2,k3"
+
+needs_data = pytest.mark.skipif(
+    not DATA.is_file(), reason=f"Silverbox data not found at {DATA} (shared/data beside the repo)"
+)
+
+
+def test_split_follows_the_readme():
+    segments = silverbox_segments()
+    assert segments["arrow"] == (100, 40575)
+    assert segments["arrow_no_extrapolation"] == (100, 32100)
+    assert segments["estimation"] == (40650, 40650 + int(0.75 * 86750))
+    assert segments["multisine_test"] == (segments["estimation"][1], 127400)
+
+
+def test_missing_file_is_an_input_error(tmp_path):
+    with pytest.raises(InputError, match="not found"):
+        load_silverbox(tmp_path / "none.mat")
+
+
+def test_spectral_states_differentiate_a_sine():
+    fs, n = 610.0, 8000
+    t = np.arange(n) / fs
+    w = 2 * np.pi * 61.0  # exactly periodic in the record: 800 periods
+    states = spectral_states(np.sin(w * t), fs, cutoff=250.0, edge_samples=100)
+    np.testing.assert_allclose(states.velocity, w * np.cos(w * t), rtol=0, atol=1e-9 * w)
+    np.testing.assert_allclose(
+        states.acceleration, -(w**2) * np.sin(w * t), rtol=0, atol=1e-8 * w**2
+    )
+
+
+@pytest.fixture(scope="module")
+def fitted():
+    if not DATA.is_file():
+        pytest.skip(f"Silverbox data not found at {DATA}")
+    data = load_silverbox(DATA)
+    force, displacement = data.segment("estimation")
+    cutoff = default_cutoff(force, data.sample_rate)
+    states = spectral_states(displacement, data.sample_rate, cutoff=cutoff)
+    model, _ = fit_equation_error(force, states, TERMS, cutoff=cutoff, weighting="compliance")
+    return data, model
+
+
+@needs_data
+def test_equation_error_fit_meets_the_floors(fitted):
+    data, model = fitted
+    errors = simulation_errors(model, data, ("arrow", "arrow_no_extrapolation", "multisine_test"))
+    assert errors.rms["arrow"] <= 1.2e-3, errors.to_dict()
+    assert errors.rms["arrow_no_extrapolation"] <= 0.8e-3, errors.to_dict()
+    assert errors.rms["multisine_test"] <= 0.8e-3, errors.to_dict()
+    assert 5e-6 < model.mass.value < 6e-6
+
+
+@needs_data
+def test_refinement_lowers_the_arrow_error(fitted):
+    data, model = fitted
+    force, displacement = data.segment("estimation")
+    result = refine_simulation(
+        model, force[:20000], displacement[:20000], data.sample_rate, max_evaluations=25
+    )
+    assert result.improved
+    before = simulation_errors(model, data, ("arrow",)).rms["arrow"]
+    after = simulation_errors(result.model, data, ("arrow",)).rms["arrow"]
+    assert after < before, (before, after)
