@@ -317,7 +317,7 @@ def periodic_dense_force(force, substeps: int, periods: int) -> np.ndarray:
     factor = 2 * int(substeps)
     spectrum = np.fft.rfft(force)
     fine = np.fft.irfft(spectrum, n * factor) * factor
-    return np.concatenate([np.tile(fine, int(periods)), fine[:1]])
+    return np.tile(fine, int(periods))[: factor * (n * int(periods) - 1) + 1]
 
 
 def derivatives_from_displacement(displacement, sample_rate: float, order: int = 8) -> tuple:

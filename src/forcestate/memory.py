@@ -1,0 +1,776 @@
+"""True memory: multi-test frequency and amplitude analysis (Eqs. 4-6 of the paper).
+
+A memoryless joint gives the same force-state map at every test frequency; a
+joint with linear memory (F_T = k1 x + b1 x' + kappa q, q' + p q = x') gives, at
+each frequency omega, a plane with the effective stiffness and damping
+
+    k_eff = k1 + kappa omega^2 / (omega^2 + p^2),   b_eff = b1 + kappa p / (omega^2 + p^2),
+
+and the augmented map (x, x', q) is frequency independent again.  Rate-independent
+hysteresis (Bouc-Wen, Iwan, plasticity) changes the map with amplitude, not with
+frequency.
+
+Per test record
+---------------
+* ``frequency_hz``: the peak of the Hann-windowed force spectrum, refined by
+  parabolic interpolation of the log magnitude.
+* ``amplitude``: half the peak-to-peak displacement over the used samples [m].
+* ``k_eff``, ``b_eff``: the plane F_T = k_eff x + b_eff x' + c0 (with the mass as a
+  fourth column of the estimated acceleration when it is fitted).  Their standard
+  errors use a heteroscedasticity-and-autocorrelation-consistent (Newey-West,
+  Bartlett) covariance: the estimated states are filtered, so the residual is
+  correlated over many samples and the ordinary least-squares errors would be
+  too small.  The bandwidth is twice the lag at which the residual's
+  autocorrelation first falls below 0.05.
+
+Tests
+-----
+* Frequency (across tests): chi^2 = sum_i (theta_i - theta_bar)' C_i^-1 (theta_i - theta_bar)
+  over theta = (k_eff, b_eff), with the precision-weighted mean theta_bar and
+  2 (n_tests - 1) degrees of freedom.
+* Amplitude (within each test): the record's used samples are split at the median
+  of the displacement envelope (Hilbert transform) and the coefficients of a
+  memoryless map (``amplitude_terms``, by default preload, k1, b1, k2, k3, b3, so a
+  polynomial spring or damper is not mistaken for memory) are compared between the
+  low- and high-amplitude halves; chi^2 summed over tests.
+* Linear memory model: fitted jointly over all tests (k1, b1, kappa and a
+  per-test offset linear, p by separable least squares on log p), each test
+  weighted by the inverse residual variance of its own plane; the memory state is
+  computed from each record's estimated velocity.  Its adequacy: the planes the
+  model predicts on each record against the measured planes, chi^2 with
+  2 n_tests - 4 degrees of freedom, and the per-test residual ratio
+  (joint-model RMS residual / the test's own plane RMS residual, ~1 when the
+  augmented map is frequency independent).
+
+Decision (``significance`` alpha, default 0.01): no significant frequency or
+amplitude dependence -> ``"none"``; frequency dependence explained by the linear
+memory model -> ``"linear"``; otherwise amplitude dependence -> ``"hysteretic"``;
+unexplained frequency dependence without amplitude dependence -> ``"linear"``
+with a warning.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import optimize, signal, stats
+
+from forcestate.errors import InputError
+from forcestate.estimation import ESTIMATORS, estimate_states
+from forcestate.forcemap import transmitted_force
+from forcestate.recording import Recording, check_sample_rate
+from forcestate.terms import StateData, design_matrix, linear_memory_state, parse_terms
+
+DEFAULT_SIGNIFICANCE = 0.01
+DEFAULT_AMPLITUDE_TERMS = ("preload", "k1", "b1", "k2", "k3", "b3")
+ACF_THRESHOLD = 0.05
+KINDS = ("none", "linear", "hysteretic")
+
+
+# ----------------------------------------------------------------------------- per record
+def forcing_frequency(force, sample_rate: float) -> float:
+    """Forcing frequency [Hz]: the peak of the Hann-windowed force spectrum.
+
+    Parameters
+    ----------
+    force : ndarray, shape (n_samples,)
+        Applied force [N].
+    sample_rate : float
+        fs [Hz].
+    """
+    sample_rate = check_sample_rate(sample_rate)
+    force = np.asarray(force, dtype=float)
+    spectrum = np.abs(np.fft.rfft((force - force.mean()) * np.hanning(force.size)))
+    if not np.any(spectrum[1:] > 0):
+        raise InputError("the force is constant; it has no forcing frequency")
+    peak = int(np.argmax(spectrum[1:])) + 1
+    shift = 0.0
+    if 1 <= peak < spectrum.size - 1 and np.all(spectrum[peak - 1 : peak + 2] > 0):
+        a, b, c = np.log(spectrum[peak - 1 : peak + 2])
+        denom = a - 2.0 * b + c
+        if denom < 0:
+            shift = 0.5 * (a - c) / denom
+    return float((peak + shift) * sample_rate / force.size)
+
+
+def hac_covariance(design: np.ndarray, residual: np.ndarray, lags: int | None = None):
+    """Newey-West (Bartlett) covariance of least-squares coefficients.
+
+    Parameters
+    ----------
+    design : ndarray, shape (n_rows, n_columns)
+        Regressors.
+    residual : ndarray, shape (n_rows,)
+        Least-squares residual.
+    lags : int, optional
+        Bandwidth; by default twice the lag where the residual's autocorrelation first
+        falls below 0.05 (at least 1, at most n_rows // 10).
+
+    Returns
+    -------
+    covariance : ndarray, shape (n_columns, n_columns)
+    lags : int
+    """
+    n = residual.size
+    if lags is None:
+        centred = residual - residual.mean()
+        spectrum = np.fft.rfft(centred, 2 * n)
+        acf = np.fft.irfft(np.abs(spectrum) ** 2)[:n]
+        acf = acf / acf[0] if acf[0] > 0 else acf
+        below = np.flatnonzero(acf < ACF_THRESHOLD)
+        first = int(below[0]) if below.size else n
+        lags = int(min(max(2 * first, 1), max(n // 10, 1)))
+    scores = design * residual[:, None]
+    meat = scores.T @ scores
+    for lag in range(1, lags + 1):
+        weight = 1.0 - lag / (lags + 1.0)
+        gamma = scores[lag:].T @ scores[:-lag]
+        meat += weight * (gamma + gamma.T)
+    bread = np.linalg.pinv(design.T @ design)
+    return bread @ meat @ bread, lags
+
+
+def _plane(columns: np.ndarray, target: np.ndarray) -> tuple:
+    scale = np.sqrt(np.mean(columns**2, axis=0))
+    scale[scale == 0] = 1.0
+    coef = np.linalg.lstsq(columns / scale, target, rcond=None)[0] / scale
+    residual = target - columns @ coef
+    cov, lags = hac_covariance(columns / scale, residual)
+    cov = cov / np.outer(scale, scale)
+    return coef, residual, cov, lags
+
+
+@dataclass(frozen=True)
+class TestAnalysis:
+    """The effective plane of one test record.
+
+    Attributes
+    ----------
+    file : str
+        Source of the record.
+    frequency_hz : float
+        Forcing frequency [Hz].
+    amplitude : float
+        Displacement amplitude, half the peak-to-peak over the used samples [m].
+    k_eff, b_eff : float
+        Effective stiffness [N/m] and damping [N s/m] of the plane.
+    k_eff_stderr, b_eff_stderr : float
+        Their HAC standard errors.
+    covariance : ndarray, shape (2, 2)
+        HAC covariance of (k_eff, b_eff).
+    mass : float
+        Mass used [kg] (given or fitted on this record).
+    mass_stderr : float or None
+        Standard error of a fitted mass [kg].
+    offset : float
+        Constant term of the plane [N].
+    rms_residual : float
+        RMS residual of the plane [N].
+    hac_lags : int
+        Bandwidth of the HAC covariance [samples].
+    n_used : int
+        Samples in the fit.
+    estimator : str
+        State estimator used.
+    """
+
+    file: str
+    frequency_hz: float
+    amplitude: float
+    k_eff: float
+    b_eff: float
+    k_eff_stderr: float
+    b_eff_stderr: float
+    covariance: np.ndarray
+    mass: float
+    mass_stderr: float | None
+    offset: float
+    rms_residual: float
+    hac_lags: int
+    n_used: int
+    estimator: str
+
+    def to_dict(self) -> dict:
+        return {
+            "file": self.file,
+            "frequency_hz": self.frequency_hz,
+            "amplitude": self.amplitude,
+            "amplitude_unit": "m",
+            "k_eff": self.k_eff,
+            "b_eff": self.b_eff,
+            "k_eff_stderr": self.k_eff_stderr,
+            "b_eff_stderr": self.b_eff_stderr,
+            "k_eff_unit": "N/m",
+            "b_eff_unit": "N s/m",
+            "mass": self.mass,
+            "mass_stderr": self.mass_stderr,
+            "offset": self.offset,
+            "rms_residual": self.rms_residual,
+            "hac_lags": self.hac_lags,
+            "n_used": self.n_used,
+            "estimator": self.estimator,
+        }
+
+
+@dataclass(frozen=True)
+class _Prepared:
+    """A record's estimated states and used samples (internal)."""
+
+    recording: Recording
+    displacement: np.ndarray
+    velocity: np.ndarray
+    acceleration: np.ndarray
+    used: np.ndarray
+    estimator: str
+
+
+def _default_estimator(recording: Recording) -> str:
+    if recording.acceleration is not None and recording.displacement is not None:
+        return "observer"
+    if "smoother" in ESTIMATORS:
+        return "smoother"
+    present = ", ".join(role.value for role in recording.motion_roles)
+    raise InputError(
+        f"needs acceleration and displacement channels (found {present}); "
+        "no estimator for partial measurements is available",
+        source=recording.source,
+    )
+
+
+def _prepare(recording: Recording, estimator: str | None, test_frequency: float) -> _Prepared:
+    name = estimator or _default_estimator(recording)
+    options = {"test_frequency": test_frequency} if name == "observer" else {}
+    states = estimate_states(recording, name, **options)
+    used = states.valid_mask()
+    if states.estimator == "smoother" and states.settle_samples:
+        used[-states.settle_samples :] = False
+    if used.sum() < 32:
+        raise InputError(
+            "fewer than 32 samples after the estimator transient", source=recording.source
+        )
+    return _Prepared(
+        recording, states.displacement, states.velocity, states.acceleration, used, name
+    )
+
+
+def analyse_test(
+    recording: Recording,
+    *,
+    mass: float | None = None,
+    estimator: str | None = None,
+    prepared: _Prepared | None = None,
+) -> TestAnalysis:
+    """Forcing frequency, amplitude and effective plane of one test record.
+
+    Parameters
+    ----------
+    recording : Recording
+        Force plus motion channels.
+    mass : float, optional
+        Mass M [kg]; None fits it as a coefficient of the estimated acceleration.
+    estimator : str, optional
+        State estimator; by default the observer when acceleration and displacement
+        are measured, else the smoother.
+
+    Returns
+    -------
+    TestAnalysis
+    """
+    frequency = forcing_frequency(recording.force, recording.sample_rate)
+    if prepared is None:
+        prepared = _prepare(recording, estimator, frequency)
+    u = prepared.used
+    x, v, a = prepared.displacement[u], prepared.velocity[u], prepared.acceleration[u]
+    force = recording.force[u]
+    ones = np.ones_like(x)
+    if mass is None:
+        coef, residual, cov, lags = _plane(np.column_stack([x, v, ones, a]), force)
+        mass_value, mass_err = float(coef[3]), float(np.sqrt(cov[3, 3]))
+    else:
+        mass_value = float(mass)
+        if not np.isfinite(mass_value) or mass_value < 0:
+            raise InputError(f"mass must be finite and non-negative, got {mass}")
+        target = transmitted_force(force, a, mass_value)
+        coef, residual, cov, lags = _plane(np.column_stack([x, v, ones]), target)
+        mass_err = None
+    return TestAnalysis(
+        file=recording.source,
+        frequency_hz=frequency,
+        amplitude=float(0.5 * (x.max() - x.min())),
+        k_eff=float(coef[0]),
+        b_eff=float(coef[1]),
+        k_eff_stderr=float(np.sqrt(cov[0, 0])),
+        b_eff_stderr=float(np.sqrt(cov[1, 1])),
+        covariance=cov[:2, :2].copy(),
+        mass=mass_value,
+        mass_stderr=mass_err,
+        offset=float(coef[2]),
+        rms_residual=float(np.sqrt(np.mean(residual**2))),
+        hac_lags=int(lags),
+        n_used=int(u.sum()),
+        estimator=prepared.estimator,
+    )
+
+
+# ----------------------------------------------------------------------------- statistics
+@dataclass(frozen=True)
+class DependenceTest:
+    """A chi-square test of whether differences exceed their uncertainties.
+
+    Attributes
+    ----------
+    name : str
+        ``"frequency"``, ``"amplitude"`` or ``"linear_memory_fit"``.
+    chi2 : float
+        Test statistic.
+    dof : int
+        Degrees of freedom.
+    p_value : float
+        Probability of a chi^2 at least this large when there is no dependence.
+    significant : bool
+        ``p_value < significance``.
+    """
+
+    name: str
+    chi2: float
+    dof: int
+    p_value: float
+    significant: bool
+
+    def to_dict(self) -> dict:
+        return {
+            "chi2": self.chi2,
+            "dof": self.dof,
+            "p_value": self.p_value,
+            "significant": self.significant,
+        }
+
+
+def _chi2_test(name: str, chi2: float, dof: int, significance: float) -> DependenceTest:
+    dof = int(max(dof, 1))
+    p_value = float(stats.chi2.sf(chi2, dof))
+    return DependenceTest(name, float(chi2), dof, p_value, bool(p_value < significance))
+
+
+def homogeneity_chi2(estimates, covariances) -> tuple:
+    """chi^2 of equal means: sum_i (theta_i - theta_bar)' C_i^-1 (theta_i - theta_bar).
+
+    Parameters
+    ----------
+    estimates : ndarray, shape (n_groups, n_parameters)
+    covariances : ndarray, shape (n_groups, n_parameters, n_parameters)
+
+    Returns
+    -------
+    chi2 : float
+    dof : int
+        (n_groups - 1) * n_parameters.
+    mean : ndarray, shape (n_parameters,)
+        Precision-weighted mean.
+    """
+    estimates = np.asarray(estimates, float)
+    precisions = [np.linalg.pinv(c) for c in np.asarray(covariances, float)]
+    total = np.sum(precisions, axis=0)
+    mean = np.linalg.pinv(total) @ np.sum(
+        [p @ e for p, e in zip(precisions, estimates, strict=True)], axis=0
+    )
+    chi2 = sum(
+        float((e - mean) @ p @ (e - mean)) for p, e in zip(precisions, estimates, strict=True)
+    )
+    return chi2, (estimates.shape[0] - 1) * estimates.shape[1], mean
+
+
+def amplitude_bands(displacement: np.ndarray, used: np.ndarray) -> np.ndarray:
+    """Label 0 (low) / 1 (high amplitude) per sample by the median displacement envelope."""
+    centred = displacement - np.mean(displacement[used])
+    envelope = np.abs(signal.hilbert(centred))
+    threshold = np.median(envelope[used])
+    return (envelope > threshold).astype(int)
+
+
+def _amplitude_chi2(prepared: _Prepared, mass: float, terms: tuple) -> tuple:
+    u = prepared.used
+    state = StateData(prepared.displacement, prepared.velocity, prepared.recording.sample_rate)
+    columns = design_matrix(terms, state)
+    target = transmitted_force(prepared.recording.force, prepared.acceleration, mass)
+    bands = amplitude_bands(prepared.displacement, u)
+    estimates, covariances = [], []
+    for band in (0, 1):
+        rows = u & (bands == band)
+        if rows.sum() <= 4 * len(terms):
+            return 0.0, 0
+        coef, _, cov, _ = _plane(columns[rows], target[rows])
+        estimates.append(coef)
+        covariances.append(cov)
+    chi2, dof, _ = homogeneity_chi2(estimates, covariances)
+    return chi2, dof
+
+
+# ----------------------------------------------------------------------------- linear memory
+@dataclass(frozen=True)
+class LinearMemoryModel:
+    """Joint linear-memory fit over all tests: F_T = k1 x + b1 x' + kappa q, q' + p q = x'.
+
+    Attributes
+    ----------
+    k1 : float
+        Spring [N/m].
+    b1 : float
+        Damper [N s/m].
+    kappa : float
+        Memory stiffness [N/m].
+    p : float
+        Inverse time constant of the memory state [1/s].
+    stderr : dict of str to float
+        Standard errors of k1, b1, kappa, p (inflated by the tests' HAC factors).
+    residual_ratio : tuple of float
+        Per test: RMS residual of the joint model over that of the test's own plane.
+    rms_residual : tuple of float
+        Per test: RMS residual of the joint model [N].
+    """
+
+    k1: float
+    b1: float
+    kappa: float
+    p: float
+    stderr: dict = field(default_factory=dict)
+    residual_ratio: tuple = ()
+    rms_residual: tuple = ()
+
+    def effective(self, frequency_hz) -> tuple:
+        """Steady-state (k_eff [N/m], b_eff [N s/m]) at the given frequencies [Hz]."""
+        w2 = (2.0 * np.pi * np.asarray(frequency_hz, float)) ** 2
+        k = self.k1 + self.kappa * w2 / (w2 + self.p**2)
+        b = self.b1 + self.kappa * self.p / (w2 + self.p**2)
+        return k, b
+
+    def to_dict(self) -> dict:
+        return {
+            "k1": self.k1,
+            "b1": self.b1,
+            "kappa": self.kappa,
+            "p": self.p,
+            "units": {"k1": "N/m", "b1": "N s/m", "kappa": "N/m", "p": "1/s"},
+            "stderr": dict(self.stderr),
+            "residual_ratio": list(self.residual_ratio),
+            "rms_residual": list(self.rms_residual),
+        }
+
+
+def _memory_design(prepared_list, p: float) -> list:
+    out = []
+    for prep in prepared_list:
+        q = linear_memory_state(prep.velocity, p, prep.recording.sample_rate)
+        u = prep.used
+        out.append(np.column_stack([prep.displacement[u], prep.velocity[u], q[u]]))
+    return out
+
+
+def _joint_solve(designs, targets, weights) -> tuple:
+    n_tests = len(designs)
+    blocks = []
+    for i, (design, w) in enumerate(zip(designs, weights, strict=True)):
+        offsets = np.zeros((design.shape[0], n_tests))
+        offsets[:, i] = 1.0
+        blocks.append(np.sqrt(w) * np.hstack([design, offsets]))
+    matrix = np.vstack(blocks)
+    rhs = np.concatenate([np.sqrt(w) * t for t, w in zip(targets, weights, strict=True)])
+    scale = np.sqrt(np.mean(matrix**2, axis=0))
+    scale[scale == 0] = 1.0
+    coef = np.linalg.lstsq(matrix / scale, rhs, rcond=None)[0] / scale
+    residual = rhs - matrix @ coef
+    return coef, residual, matrix
+
+
+def fit_linear_memory(prepared_list, masses, plane_residual_rms, frequencies) -> tuple:
+    """Joint fit of (k1, b1, kappa, p) with p by separable least squares on log p.
+
+    Returns
+    -------
+    model : LinearMemoryModel
+    coef : ndarray
+        (k1, b1, kappa, offsets...).
+    """
+    targets = [
+        transmitted_force(prep.recording.force, prep.acceleration, m)[prep.used]
+        for prep, m in zip(prepared_list, masses, strict=True)
+    ]
+    weights = [1.0 / max(r, 1e-300) ** 2 for r in plane_residual_rms]
+    omegas = 2.0 * np.pi * np.asarray(frequencies, float)
+
+    def cost(log_p):
+        _, residual, _ = _joint_solve(
+            _memory_design(prepared_list, np.exp(log_p)), targets, weights
+        )
+        return float(residual @ residual)
+
+    grid = np.linspace(np.log(omegas.min() / 30.0), np.log(omegas.max() * 30.0), 41)
+    costs = [cost(g) for g in grid]
+    best = int(np.argmin(costs))
+    lo, hi = grid[max(best - 1, 0)], grid[min(best + 1, grid.size - 1)]
+    result = optimize.minimize_scalar(
+        cost, bounds=(lo, hi), method="bounded", options={"xatol": 1e-7}
+    )
+    p = float(np.exp(result.x))
+    designs = _memory_design(prepared_list, p)
+    coef, residual, matrix = _joint_solve(designs, targets, weights)
+    # Gauss-Newton covariance of (k1, b1, kappa, p) with the offsets, numerical d/dp
+    step = 1e-4 * p
+    designs_plus = _memory_design(prepared_list, p + step)
+    dq = np.concatenate(
+        [
+            np.sqrt(w) * (dp[:, 2] - d[:, 2]) / step * coef[2]
+            for d, dp, w in zip(designs, designs_plus, weights, strict=True)
+        ]
+    )
+    jac = np.column_stack([matrix, dq])
+    dof = max(residual.size - jac.shape[1], 1)
+    sigma2 = float(residual @ residual) / dof
+    cov = sigma2 * np.linalg.pinv(jac.T @ jac)
+    ratios, rms = [], []
+    start = 0
+    for design, target, r_plane, i in zip(
+        designs, targets, plane_residual_rms, range(len(designs)), strict=True
+    ):
+        prediction = design @ coef[:3] + coef[3 + i]
+        test_rms = float(np.sqrt(np.mean((target - prediction) ** 2)))
+        rms.append(test_rms)
+        ratios.append(test_rms / r_plane if r_plane > 0 else float("nan"))
+        start += design.shape[0]
+    n_lin = 3 + len(designs)
+    errors = np.sqrt(np.abs(np.diag(cov)))
+    stderr = {
+        "k1": float(errors[0]),
+        "b1": float(errors[1]),
+        "kappa": float(errors[2]),
+        "p": float(errors[n_lin]),
+    }
+    model = LinearMemoryModel(
+        float(coef[0]), float(coef[1]), float(coef[2]), p, stderr, tuple(ratios), tuple(rms)
+    )
+    return model, coef
+
+
+def _model_planes(prepared_list, masses, model: LinearMemoryModel, coef) -> list:
+    """The plane (k_eff, b_eff) of the joint model's predicted F_T on each record."""
+    planes = []
+    for i, (prep, design) in enumerate(
+        zip(prepared_list, _memory_design(prepared_list, model.p), strict=True)
+    ):
+        prediction = design @ coef[:3] + coef[3 + i]
+        u = prep.used
+        x, v = prep.displacement[u], prep.velocity[u]
+        columns = np.column_stack([x, v, np.ones_like(x)])
+        planes.append(np.linalg.lstsq(columns, prediction, rcond=None)[0][:2])
+    return planes
+
+
+# ----------------------------------------------------------------------------- the analysis
+@dataclass(frozen=True)
+class MemoryAnalysis:
+    """Frequency and amplitude analysis of several test records.
+
+    Attributes
+    ----------
+    memory_detected : bool
+        Whether the map depends on frequency or amplitude beyond the uncertainties.
+    kind : str
+        ``"none"``, ``"linear"`` or ``"hysteretic"``.
+    tests : tuple of TestAnalysis
+        Per-record effective planes, in input order.
+    frequency_test : DependenceTest or None
+        Equality of (k_eff, b_eff) across tests (None for a single test).
+    amplitude_test : DependenceTest
+        Equality of the memoryless map between low- and high-amplitude halves.
+    linear_memory : LinearMemoryModel or None
+        The joint fit (when frequency dependence was found).
+    linear_memory_test : DependenceTest or None
+        The model's predicted planes against the measured ones.
+    significance : float
+        Level alpha of the tests.
+    warnings : tuple of str
+        Anything the user should know.
+    """
+
+    memory_detected: bool
+    kind: str
+    tests: tuple
+    frequency_test: DependenceTest | None
+    amplitude_test: DependenceTest
+    linear_memory: LinearMemoryModel | None
+    linear_memory_test: DependenceTest | None
+    significance: float
+    warnings: tuple = ()
+
+    def to_dict(self) -> dict:
+        out = {
+            "memory_detected": self.memory_detected,
+            "kind": self.kind,
+            "tests": [t.to_dict() for t in self.tests],
+            "statistics": {
+                "significance": self.significance,
+                "frequency": None if self.frequency_test is None else self.frequency_test.to_dict(),
+                "amplitude": self.amplitude_test.to_dict(),
+                "linear_memory_fit": None
+                if self.linear_memory_test is None
+                else self.linear_memory_test.to_dict(),
+            },
+            "warnings": list(self.warnings),
+        }
+        if self.memory_detected and self.kind == "linear" and self.linear_memory is not None:
+            out["memory_model"] = self.linear_memory.to_dict()
+        return out
+
+    def summary(self) -> str:
+        lines = [
+            f"{'file':<28} {'f [Hz]':>9} {'ampl [m]':>10} {'k_eff [N/m]':>13} {'+-':>9} "
+            f"{'b_eff [N s/m]':>13} {'+-':>9}"
+        ]
+        for t in self.tests:
+            name = t.file if len(t.file) <= 28 else "..." + t.file[-25:]
+            lines.append(
+                f"{name:<28} {t.frequency_hz:9.4g} {t.amplitude:10.3e} {t.k_eff:13.6g} "
+                f"{t.k_eff_stderr:9.2g} {t.b_eff:13.6g} {t.b_eff_stderr:9.2g}"
+            )
+        lines.append("")
+        for test in (self.frequency_test, self.amplitude_test, self.linear_memory_test):
+            if test is not None:
+                lines.append(
+                    f"{test.name} dependence: chi2 {test.chi2:.4g} on {test.dof} dof, "
+                    f"p = {test.p_value:.3g} "
+                    f"({'significant' if test.significant else 'not significant'})"
+                    if test.name != "linear_memory_fit"
+                    else f"linear memory model vs planes: chi2 {test.chi2:.4g} on {test.dof} dof, "
+                    f"p = {test.p_value:.3g}"
+                )
+        lines.append(f"memory: {self.kind}")
+        m = self.linear_memory
+        if m is not None:
+            lines.append(
+                f"joint linear memory fit: k1 {m.k1:.6g} +- {m.stderr['k1']:.2g} N/m, "
+                f"b1 {m.b1:.6g} +- {m.stderr['b1']:.2g} N s/m, kappa {m.kappa:.6g} +- "
+                f"{m.stderr['kappa']:.2g} N/m, p {m.p:.6g} +- {m.stderr['p']:.2g} 1/s"
+            )
+            lines.append(
+                "residual per test (joint augmented model / own plane): "
+                + ", ".join(f"{r:.3f}" for r in m.residual_ratio)
+            )
+        lines += [f"warning: {w}" for w in self.warnings]
+        return "\n".join(lines)
+
+
+def analyse_memory(
+    recordings,
+    *,
+    mass: float | None = None,
+    estimator: str | None = None,
+    significance: float = DEFAULT_SIGNIFICANCE,
+    amplitude_terms=DEFAULT_AMPLITUDE_TERMS,
+) -> MemoryAnalysis:
+    """Frequency and amplitude dependence of the force-state map over several tests.
+
+    Parameters
+    ----------
+    recordings : sequence of Recording
+        One record per test (force plus motion channels).
+    mass : float, optional
+        Mass M [kg]; None fits it (a coefficient of the estimated acceleration) per test
+        and uses the precision-weighted mean for the memory analysis.
+    estimator : str, optional
+        State estimator for every record (default: observer with acceleration and
+        displacement, else the smoother).
+    significance : float
+        Level alpha of every test (0 < alpha < 1).
+    amplitude_terms : str or sequence of str
+        Memoryless terms compared between amplitude halves.
+
+    Returns
+    -------
+    MemoryAnalysis
+    """
+    recordings = list(recordings)
+    if not recordings:
+        raise InputError("give at least one test record")
+    if not 0.0 < significance < 1.0:
+        raise InputError(f"significance must be in (0, 1), got {significance}")
+    terms = parse_terms(amplitude_terms)
+    prepared, tests = [], []
+    for rec in recordings:
+        frequency = forcing_frequency(rec.force, rec.sample_rate)
+        prep = _prepare(rec, estimator, frequency)
+        prepared.append(prep)
+        tests.append(analyse_test(rec, mass=mass, prepared=prep))
+    warnings = []
+    if mass is None:
+        masses = np.array([t.mass for t in tests])
+        errs = np.array([t.mass_stderr for t in tests])
+        joint_mass = float(np.sum(masses / errs**2) / np.sum(1.0 / errs**2))
+    else:
+        joint_mass = float(mass)
+    used_masses = [joint_mass] * len(tests)
+
+    freq_test = None
+    if len(tests) > 1:
+        chi2, dof, _ = homogeneity_chi2(
+            [[t.k_eff, t.b_eff] for t in tests], [t.covariance for t in tests]
+        )
+        freq_test = _chi2_test("frequency", chi2, dof, significance)
+        spread = max(t.frequency_hz for t in tests) / min(t.frequency_hz for t in tests)
+        if spread < 1.5:
+            warnings.append(
+                f"the test frequencies span only a factor {spread:.2g}; memory needs "
+                "tests at clearly different frequencies"
+            )
+    chi2_amp, dof_amp = 0.0, 0
+    for prep, m in zip(prepared, used_masses, strict=True):
+        c, d = _amplitude_chi2(prep, m, terms)
+        chi2_amp += c
+        dof_amp += d
+    amp_test = _chi2_test("amplitude", chi2_amp, dof_amp, significance)
+
+    model, model_test = None, None
+    if freq_test is not None and freq_test.significant and len(tests) >= 3:
+        # planes of the measured F_T with the joint mass, for a consistent comparison
+        plane_rms, measured, covariances = [], [], []
+        for prep, m in zip(prepared, used_masses, strict=True):
+            u = prep.used
+            x, v = prep.displacement[u], prep.velocity[u]
+            target = transmitted_force(prep.recording.force, prep.acceleration, m)[u]
+            coef, residual, cov, _ = _plane(np.column_stack([x, v, np.ones_like(x)]), target)
+            plane_rms.append(float(np.sqrt(np.mean(residual**2))))
+            measured.append(coef[:2])
+            covariances.append(cov[:2, :2])
+        model, coef = fit_linear_memory(
+            prepared, used_masses, plane_rms, [t.frequency_hz for t in tests]
+        )
+        predicted = _model_planes(prepared, used_masses, model, coef)
+        chi2 = sum(
+            float((mp - pp) @ np.linalg.pinv(c) @ (mp - pp))
+            for mp, pp, c in zip(measured, predicted, covariances, strict=True)
+        )
+        model_test = _chi2_test("linear_memory_fit", chi2, 2 * len(tests) - 4, significance)
+    elif freq_test is not None and freq_test.significant:
+        warnings.append("frequency dependence found; a linear memory fit needs at least 3 tests")
+
+    freq_dep = freq_test is not None and freq_test.significant
+    if not freq_dep and not amp_test.significant:
+        kind = "none"
+    elif freq_dep and model_test is not None and not model_test.significant:
+        kind = "linear"
+    elif amp_test.significant:
+        kind = "hysteretic"
+    else:
+        kind = "linear"
+        warnings.append("frequency dependence is not fully explained by one linear memory state")
+    return MemoryAnalysis(
+        memory_detected=kind != "none",
+        kind=kind,
+        tests=tuple(tests),
+        frequency_test=freq_test,
+        amplitude_test=amp_test,
+        linear_memory=model,
+        linear_memory_test=model_test,
+        significance=float(significance),
+        warnings=tuple(warnings),
+    )
