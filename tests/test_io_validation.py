@@ -51,7 +51,7 @@ def test_nan_and_inf_are_counted_and_located(tmp_path):
         read_csv(path)
     message = str(info.value)
     assert "channel 'acceleration'" in message and str(path) in message
-    assert "3 NaN and 1 inf value(s)" in message and "10, 11, 400, 900" in message
+    assert "4 non-finite value(s) (3 NaN, 1 inf)" in message and "10, 11, 400, 900" in message
 
 
 def test_non_numeric_cell_names_row_and_column(tmp_path):

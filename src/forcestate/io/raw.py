@@ -221,7 +221,8 @@ def assemble(
                 picked[role] = found
     if "force" not in picked:
         raise InputError(
-            f"no force channel; the file has {', '.join(table.names()[:12]) or 'none'}; "
+            "missing column 'force' (no force channel); the file has "
+            f"{', '.join(table.names()[:12]) or 'none'}; "
             "name one with --channel force=NAME",
             source=source,
         )

@@ -46,7 +46,8 @@ def finite_values(values, *, source: str, channel: str) -> np.ndarray:
     if nan.any() or inf.any():
         where = np.flatnonzero(nan | inf)
         raise InputError(
-            f"{int(nan.sum())} NaN and {int(inf.sum())} inf value(s) of {array.size}, "
+            f"{where.size} non-finite value(s) ({int(nan.sum())} NaN, {int(inf.sum())} inf) "
+            f"of {array.size}, "
             f"at sample(s) {_list_samples(where)} (counting from 0)",
             source=source,
             channel=channel,
