@@ -51,10 +51,67 @@ def _write_recording(path: Path, recording, extra: dict | None = None) -> None:
         write_csv_rows(path, list(columns), zip(*columns.values(), strict=True))
 
 
+def _simulate_model(args) -> int:
+    import json
+
+    from forcestate.freerun import read_force_file, simulate_model
+    from forcestate.io.atomic import write_csv_rows
+    from forcestate.model import IdentifiedModel
+
+    if not args.input:
+        raise InputError("--model needs --input FORCE_FILE")
+    try:
+        data = json.loads(Path(args.model).read_text(encoding="utf-8"))
+    except json.JSONDecodeError as exc:
+        raise InputError(f"not JSON ({exc.msg})", source=args.model) from None
+    model = IdentifiedModel.from_dict(data, source=args.model)
+    force, rate, measured = read_force_file(args.input, sample_rate=args.sample_rate)
+    initial = (args.initial or "rest").strip()
+    options = {"initial": "rest"}
+    if initial == "measured":
+        if measured is None:
+            raise InputError("--initial measured needs a displacement column", source=args.input)
+        options = {"initial": "measured", "measured_displacement": measured}
+    elif initial != "rest":
+        try:
+            x0, v0 = (float(v) for v in initial.split(","))
+        except ValueError:
+            raise InputError("--initial must be rest, measured or X0,V0 (m, m/s)") from None
+        options = {"initial_displacement": x0, "initial_velocity": v0}
+    sim = simulate_model(model, force, rate, **options)
+    columns = {
+        "time": sim.time,
+        "force": sim.force,
+        "displacement": sim.displacement,
+        "velocity": sim.velocity,
+        "acceleration": sim.acceleration,
+    }
+    write_csv_rows(args.out, list(columns), zip(*columns.values(), strict=True))
+    if not args.quiet:
+        print(f"simulated {force.size} samples at {rate:g} Hz; wrote {args.out}")
+    return 0
+
+
 def cmd_simulate(args) -> int:
     from forcestate.excitation import modulated_sine, sine_sweep
     from forcestate.simulate import measure, simulate
 
+    if args.model:
+        return _simulate_model(args)
+    missing = [
+        flag
+        for flag, value in (
+            ("--mass", args.mass),
+            ("--frequency", args.frequency),
+            ("--amplitude", args.amplitude),
+        )
+        if value is None
+    ]
+    if missing:
+        raise InputError(
+            f"give --model RESULT.json --input FORCE_FILE, or {', '.join(missing)} "
+            "with --term NAME=VALUE"
+        )
     parameters = _key_values(args.term, "--term")
     if not parameters:
         raise InputError("give at least one --term NAME=VALUE")
@@ -105,8 +162,20 @@ def cmd_identify(args) -> int:
         map_bins=(args.bins, args.bins),
         sign_velocity_fraction=args.sign_velocity_fraction,
     )
+    refinement = None
+    if args.refine == "simulation":
+        from forcestate.refine import refine_simulation
+
+        if recording.displacement is None:
+            raise InputError("--refine simulation needs a displacement channel")
+        refinement = refine_simulation(
+            result.model, recording.force, recording.displacement, recording.sample_rate
+        )
     if args.json:
-        write_json(args.json, {**result.to_dict(), "inputs": input_files(args)})
+        extra = {} if refinement is None else {"refinement": refinement.to_dict()}
+        if refinement is not None:
+            extra.update(refinement.model.to_dict())
+        write_json(args.json, {**result.to_dict(), **extra, "inputs": input_files(args)})
     if args.map_csv:
         write_csv_rows(
             args.map_csv,
@@ -130,6 +199,8 @@ def cmd_identify(args) -> int:
         write_report(args.report, identification=result)
     if not args.quiet:
         print(result.summary())
+        if refinement is not None:
+            print("\n" + refinement.summary())
     return 0
 
 
@@ -196,15 +267,21 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", parser_class=_Parser)
 
     sim = sub.add_parser("simulate", help="simulate a joint under a modulated sine")
-    sim.add_argument("--mass", type=float, required=True, help="mass M [kg]")
+    sim.add_argument("--model", help="identified model JSON (from identify --json)")
+    sim.add_argument("--input", help="force file (.csv/.npz: time, force[, displacement])")
+    sim.add_argument(
+        "--initial",
+        help="with --model: rest (default), measured (first 50 displacement samples) or X0,V0",
+    )
+    sim.add_argument("--mass", type=float, help="mass M [kg]")
     sim.add_argument(
         "--term",
         action="append",
         metavar="NAME=VALUE",
         help="a term coefficient or shape parameter (repeat)",
     )
-    sim.add_argument("--frequency", type=float, required=True, help="carrier frequency [Hz]")
-    sim.add_argument("--amplitude", type=float, required=True, help="peak force [N]")
+    sim.add_argument("--frequency", type=float, help="carrier frequency [Hz]")
+    sim.add_argument("--amplitude", type=float, help="peak force [N]")
     sim.add_argument("--cycles", type=float, default=60, help="carrier cycles (default 60)")
     sim.add_argument("--sample-rate", type=float, help="fs [Hz] (default 100 x frequency)")
     sim.add_argument(
@@ -260,6 +337,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ide.add_argument("--sample-rate", type=float, help="fs [Hz] when the file has no time")
     add_input_options(ide)
+    ide.add_argument(
+        "--refine",
+        choices=("simulation",),
+        help="then minimise the free-run displacement error (reports both fits)",
+    )
     ide.add_argument("--json", help="write the result as JSON")
     ide.add_argument("--map-csv", help="write the force-state map as CSV")
     ide.add_argument("--report", metavar="OUT.html", help="write a self-contained HTML report")
