@@ -257,6 +257,31 @@ def cmd_demo(args) -> int:
     return 0
 
 
+def cmd_memory(args) -> int:
+    from forcestate.io import atomic_write_text, read_recording, write_json
+    from forcestate.io.options import input_options
+    from forcestate.memory import analyse_memory, memory_report_html
+
+    if (args.mass is None) == (not args.fit_mass):
+        raise InputError("give exactly one of --mass KG and --fit-mass")
+    recordings = [read_recording(path, **input_options(args)) for path in args.data]
+    result = analyse_memory(
+        recordings,
+        mass=None if args.fit_mass else args.mass,
+        estimator=args.estimator,
+        significance=args.significance,
+    )
+    if args.json:
+        from forcestate import __version__
+
+        write_json(args.json, {"forcestate_version": __version__, **result.to_dict()})
+    if args.report:
+        atomic_write_text(args.report, memory_report_html(result))
+    if not args.quiet:
+        print(result.summary())
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from forcestate.io.options import add_input_options
 
@@ -365,6 +390,23 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--out", help="write the time series as CSV")
     rec.add_argument("--quiet", action="store_true")
     rec.set_defaults(func=cmd_reconstruct)
+
+    mem = sub.add_parser(
+        "memory", help="frequency/amplitude analysis of several tests: is there true memory?"
+    )
+    mem.add_argument("data", nargs="+", help="one recording per test")
+    mem.add_argument("--mass", type=float, help="mass M [kg]")
+    mem.add_argument("--fit-mass", action="store_true", help="fit the mass from the data")
+    mem.add_argument("--estimator", help="state estimator (default: observer, else smoother)")
+    mem.add_argument(
+        "--significance", type=float, default=0.01, help="level of the chi-square tests (0.01)"
+    )
+    mem.add_argument("--sample-rate", type=float, help="fs [Hz] when the files have no time")
+    add_input_options(mem)
+    mem.add_argument("--json", help="write the analysis as JSON")
+    mem.add_argument("--report", help="write an HTML report with k_eff, b_eff vs f and amplitude")
+    mem.add_argument("--quiet", action="store_true")
+    mem.set_defaults(func=cmd_memory)
 
     demo = sub.add_parser("demo", help="reproduce the paper's simulation study")
     demo.add_argument("--out", default="demo-output", help="output folder")
