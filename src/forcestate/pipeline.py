@@ -222,7 +222,7 @@ def identify(
     terms="k1,b1",
     shape: dict | None = None,
     fit_mass: bool = False,
-    estimator: str = "observer",
+    estimator: str = "smoother",
     estimator_options: dict | None = None,
     fit_on: str = "samples",
     map_bins=(25, 25),

@@ -119,6 +119,12 @@ def _observer(
     )
 
 
+def _smoother(recording: Recording, **options) -> States:
+    from forcestate.estimation.smoother import smoother_states
+
+    return smoother_states(recording, **options)
+
+
 def _true(recording: Recording, **_unused) -> States:
     missing = [
         r.value
@@ -142,11 +148,12 @@ def _true(recording: Recording, **_unused) -> States:
 
 ESTIMATORS = {
     "observer": _observer,
+    "smoother": _smoother,
     "none": _true,
 }
 
 
-def estimate_states(recording: Recording, estimator: str = "observer", **options) -> States:
+def estimate_states(recording: Recording, estimator: str = "smoother", **options) -> States:
     """Estimate (x, x', x'') from a recording's motion channels.
 
     Parameters
@@ -154,7 +161,8 @@ def estimate_states(recording: Recording, estimator: str = "observer", **options
     recording : Recording
         Measured channels; which ones are used is decided from those present.
     estimator : str
-        ``"observer"`` (the paper's filter) or ``"none"`` (all states measured).
+        ``"observer"`` (the paper's filter), ``"smoother"`` (steady-state Kalman filter and
+        RTS smoother, any channels) or ``"none"`` (all states measured).
     **options
         Passed to the estimator (``test_frequency`` [Hz], ``gains``, ``augmented``).
 

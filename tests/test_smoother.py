@@ -1,0 +1,174 @@
+"""The steady-state Kalman filter + RTS smoother (issue 3)."""
+
+from itertools import combinations, pairwise
+
+import numpy as np
+import pytest
+
+from forcestate.errors import InputError
+from forcestate.estimation import design_smoother, run_smoother, smooth_chunks, smoother_gains
+from forcestate.estimation.smoother import CHANNELS
+from forcestate.excitation import modulated_sine
+from forcestate.pipeline import identify
+from forcestate.simulate import measure, simulate
+
+SAMPLE_RATE = 1000.0
+
+
+def _rms(values):
+    return float(np.sqrt(np.mean(np.square(values))))
+
+
+def _motion(n_samples=8000, seed=0):
+    """Two-tone motion [m], [m/s], [m/s^2] and noisy measurements (1 % of each RMS)."""
+    time = np.arange(n_samples) / SAMPLE_RATE
+    amplitudes, omegas = (1e-3, 2e-4), (2 * np.pi * 5.0, 2 * np.pi * 23.0)
+    x = sum(a * np.sin(w * time) for a, w in zip(amplitudes, omegas, strict=True))
+    v = sum(a * w * np.cos(w * time) for a, w in zip(amplitudes, omegas, strict=True))
+    acc = sum(-a * w**2 * np.sin(w * time) for a, w in zip(amplitudes, omegas, strict=True))
+    truth = {"displacement": x, "velocity": v, "acceleration": acc}
+    rng = np.random.default_rng(seed)
+    noise = {name: 0.01 * _rms(values) for name, values in truth.items()}
+    measured = {
+        name: values + noise[name] * rng.standard_normal(n_samples)
+        for name, values in truth.items()
+    }
+    return truth, measured, noise
+
+
+def _reference_smoother(gains, measurements):
+    """Textbook time-varying Kalman filter + RTS smoother, one sample at a time."""
+    f, h, q = gains.transition, gains.observation, gains.process_covariance
+    r = np.diag(np.square(gains.noise_std))
+    n = gains.n_states
+    y = np.vstack([measurements[name] for name in gains.channels]).T
+    mean, cov = np.zeros(n), 100.0 * gains.predicted_covariance
+    filtered, filtered_cov, predicted, predicted_cov = [], [], [], []
+    for sample in y:
+        predicted.append(mean)
+        predicted_cov.append(cov)
+        gain = cov @ h.T @ np.linalg.inv(h @ cov @ h.T + r)
+        mean = mean + gain @ (sample - h @ mean)
+        cov = (np.eye(n) - gain @ h) @ cov
+        filtered.append(mean)
+        filtered_cov.append(cov)
+        mean, cov = f @ mean, f @ cov @ f.T + q
+    smoothed = [filtered[-1]]
+    for k in range(len(y) - 2, -1, -1):
+        g = filtered_cov[k] @ f.T @ np.linalg.inv(predicted_cov[k + 1])
+        smoothed.append(filtered[k] + g @ (smoothed[-1] - predicted[k + 1]))
+    return np.array(smoothed[::-1]).T
+
+
+@pytest.mark.parametrize("channels", [("displacement", "acceleration"), ("displacement",)])
+def test_steady_state_smoother_equals_time_varying_rts(channels):
+    truth, measured, noise = _motion()
+    gains = smoother_gains(
+        SAMPLE_RATE, {name: noise[name] for name in channels}, 1e2, bias_frequency=2.0
+    )
+    fast = run_smoother(gains, **{name: measured[name] for name in channels})
+    reference = _reference_smoother(gains, measured)
+    start = 4000  # the time-varying filter's start-up transient has decayed by here
+    for i, name in enumerate(CHANNELS):
+        np.testing.assert_allclose(
+            fast[name][start:],
+            reference[i, start:],
+            rtol=0,
+            atol=1e-8 * _rms(truth[name]),
+            err_msg=name,
+        )
+
+
+def test_constant_bias_leaves_no_steady_state_error():
+    gains = smoother_gains(
+        SAMPLE_RATE, {"displacement": 1e-5, "acceleration": 1e-2}, 1e2, bias_frequency=1.0
+    )
+    n_samples, bias = 20000, 0.3
+    out = run_smoother(
+        gains, displacement=np.zeros(n_samples), acceleration=np.full(n_samples, bias)
+    )
+    middle = slice(n_samples // 4, -n_samples // 4)
+    np.testing.assert_allclose(
+        out["displacement"][middle], 0.0, rtol=0, atol=1e-12, err_msg="displacement"
+    )
+    np.testing.assert_allclose(out["velocity"][middle], 0.0, rtol=0, atol=1e-10, err_msg="velocity")
+    np.testing.assert_allclose(
+        out["acceleration"][middle], 0.0, rtol=0, atol=1e-9, err_msg="acceleration"
+    )
+    np.testing.assert_allclose(out["bias"][middle], bias, rtol=1e-9, atol=0, err_msg="bias")
+
+
+SUBSETS = [c for k in (1, 2, 3) for c in combinations(CHANNELS, k)]
+
+
+@pytest.mark.parametrize("channels", SUBSETS, ids=["+".join(c) for c in SUBSETS])
+def test_every_sensor_subset(channels):
+    truth, measured, _ = _motion(n_samples=6000, seed=3)
+    gains = design_smoother(
+        SAMPLE_RATE,
+        bias_frequency=0.5,
+        drift_frequency=1.0,
+        **{name: measured[name] for name in channels},
+    )
+    assert gains.channels == channels
+    assert set(gains.estimated) == {*channels, "jerk_intensity"}
+    out = run_smoother(gains, **{name: measured[name] for name in channels})
+    keep = slice(1000, -1000)
+    for name in CHANNELS:
+        error = _rms(out[name][keep] - truth[name][keep]) / _rms(truth[name])
+        assert error < 0.06, f"{name} error {error:.3g} from {channels}"
+    assert all(value > 0 for value in gains.std.values())
+
+
+@pytest.mark.parametrize("channels", [("displacement", "acceleration"), ("acceleration",)])
+def test_chunked_equals_unchunked(channels):
+    _, measured, noise = _motion(n_samples=7000, seed=5)
+    gains = smoother_gains(
+        SAMPLE_RATE,
+        {name: noise[name] for name in channels},
+        1e2,
+        bias_frequency=1.0,
+        drift_frequency=1.0,
+    )
+    data = {name: measured[name] for name in channels}
+    whole = run_smoother(gains, **data)
+    edges = [0, 5, 1200, 1201, 4000, 7000]
+    chunks = [{name: values[a:b] for name, values in data.items()} for a, b in pairwise(edges)]
+    seen = []
+    for index, result in smooth_chunks(gains, chunks):
+        seen.append(index)
+        for name in CHANNELS:
+            piece = whole[name][edges[index] : edges[index + 1]]
+            np.testing.assert_allclose(
+                result[name], piece, rtol=0, atol=1e-12 * _rms(whole[name]), err_msg=name
+            )
+    assert seen == [4, 3, 2, 1, 0]
+
+
+def test_identification_from_displacement_and_force_only():
+    mass, truth = 1.0, {"k1": 1e4, "b1": 2.0, "k3": 1e10}
+    f0 = np.sqrt(truth["k1"] / mass) / (2 * np.pi)
+    excitation = modulated_sine(f0 / 6, 10.0, 20, 100 * f0 / 6)
+    simulation = simulate(truth, mass, excitation.force, excitation.sample_rate)
+    recording = measure(simulation, roles=("force", "displacement"))
+    result = identify(recording, mass=mass, terms="k1,b1,k3", estimator="smoother")
+    assert result.states.estimator == "smoother"
+    assert result.states.velocity_std is not None
+    for name, value in truth.items():
+        np.testing.assert_allclose(
+            result.parameters[name].value, value, rtol=5e-3, atol=0, err_msg=name
+        )
+
+
+def test_bad_inputs_raise_input_errors():
+    with pytest.raises(InputError):
+        smoother_gains(SAMPLE_RATE, {}, 1.0)
+    with pytest.raises(InputError):
+        smoother_gains(SAMPLE_RATE, {"displacement": 1e-6, "force": 1.0}, 1.0)
+    with pytest.raises(InputError):
+        smoother_gains(-1.0, {"displacement": 1e-6}, 1.0)
+    gains = smoother_gains(SAMPLE_RATE, {"displacement": 1e-6}, 1.0)
+    with pytest.raises(InputError):
+        run_smoother(gains, acceleration=np.zeros(100))
+    with pytest.raises(InputError):
+        design_smoother(SAMPLE_RATE)
