@@ -111,14 +111,98 @@ def _filter_block(u_ext, at_start, at_end, num, den, ad, cd, state, out):
     state[free : free + n] = fx
 
 
+@numba.njit(cache=True, nogil=True)
+def _filter_block_233(u_ext, at_start, at_end, num, den, state, out):
+    """:func:`_filter_block` for 2 inputs, 3 outputs and 3 delays, in registers."""
+    length = u_ext.shape[1] - 4
+    a1, a2, a3 = den[1], den[2], den[3]
+    b = num.reshape(6, 4)
+    z = state[:18].copy().reshape(6, 3)
+    p00, p01, p02 = z[0, 0], z[0, 1], z[0, 2]
+    p10, p11, p12 = z[1, 0], z[1, 1], z[1, 2]
+    p20, p21, p22 = z[2, 0], z[2, 1], z[2, 2]
+    q00, q01, q02 = z[3, 0], z[3, 1], z[3, 2]
+    q10, q11, q12 = z[4, 0], z[4, 1], z[4, 2]
+    q20, q21, q22 = z[5, 0], z[5, 1], z[5, 2]
+    for k in range(length):
+        c = k + 2
+        if at_start and k == 0:
+            c = 3
+        elif at_end and k == length - 1:
+            c = k + 1
+        x = u_ext[0, k + 2] - ((u_ext[0, c + 1] - 2.0 * u_ext[0, c]) + u_ext[0, c - 1]) / 12.0
+        w = u_ext[1, k + 2] - ((u_ext[1, c + 1] - 2.0 * u_ext[1, c]) + u_ext[1, c - 1]) / 12.0
+        y0 = p00 + b[0, 0] * x
+        p00 = p01 + x * b[0, 1] - y0 * a1
+        p01 = p02 + x * b[0, 2] - y0 * a2
+        p02 = x * b[0, 3] - y0 * a3
+        y1 = p10 + b[1, 0] * x
+        p10 = p11 + x * b[1, 1] - y1 * a1
+        p11 = p12 + x * b[1, 2] - y1 * a2
+        p12 = x * b[1, 3] - y1 * a3
+        y2 = p20 + b[2, 0] * x
+        p20 = p21 + x * b[2, 1] - y2 * a1
+        p21 = p22 + x * b[2, 2] - y2 * a2
+        p22 = x * b[2, 3] - y2 * a3
+        e0 = q00 + b[3, 0] * w
+        q00 = q01 + w * b[3, 1] - e0 * a1
+        q01 = q02 + w * b[3, 2] - e0 * a2
+        q02 = w * b[3, 3] - e0 * a3
+        e1 = q10 + b[4, 0] * w
+        q10 = q11 + w * b[4, 1] - e1 * a1
+        q11 = q12 + w * b[4, 2] - e1 * a2
+        q12 = w * b[4, 3] - e1 * a3
+        e2 = q20 + b[5, 0] * w
+        q20 = q21 + w * b[5, 1] - e2 * a1
+        q21 = q22 + w * b[5, 2] - e2 * a2
+        q22 = w * b[5, 3] - e2 * a3
+        out[k, 0] = (0.0 + y0) + e0
+        out[k, 1] = (0.0 + y1) + e1
+        out[k, 2] = (0.0 + y2) + e2
+    values = (p00, p01, p02, p10, p11, p12, p20, p21, p22)
+    values2 = (q00, q01, q02, q10, q11, q12, q20, q21, q22)
+    for i in range(9):
+        state[i] = values[i]
+        state[9 + i] = values2[i]
+
+
+@numba.njit(cache=True, nogil=True)
+def _free_response(ad, cd, state, free, out):
+    """Add the initial state's free response to ``out`` while it is active."""
+    n = ad.shape[0]
+    fx = state[free : free + n].copy()
+    nxt = np.empty(n)
+    for k in range(out.shape[0]):
+        if state[free + n + 1] == 0.0:
+            break
+        for i in range(cd.shape[0]):
+            acc = 0.0
+            for r in range(n):
+                acc += cd[i, r] * fx[r]
+            out[k, i] += acc
+        size = 0.0
+        for i in range(n):
+            acc = 0.0
+            for r in range(n):
+                acc += ad[i, r] * fx[r]
+            nxt[i] = acc
+            size = max(size, abs(acc))
+        fx[:] = nxt
+        if size < 1e-17 * state[free + n]:
+            state[free + n + 1] = 0.0
+    state[free : free + n] = fx
+
+
 @numba.njit(cache=True, nogil=True, inline="always")
 def _basis(code, x, v, x_db, v_s):
     if code == 0:
         return 1.0
-    if code <= 9:
-        return x**code
     if code <= 18:
-        return v ** (code - 9)
+        base = x if code <= 9 else v
+        value = base
+        for _ in range((code - 1) % 9):
+            value *= base
+        return value
     sg = 1.0 if v > 0.0 else (-1.0 if v < 0.0 else 0.0)
     if code == 19:
         return x - x_db if x > x_db else (x + x_db if x < -x_db else 0.0)
@@ -152,6 +236,8 @@ def _normal_equations(states, ft, first, threshold, codes, x_db, v_s, gram, cros
     row = np.empty(p)
     block_g = np.zeros((p, p))
     block_c = np.zeros(p)
+    count, total = 0, 0.0
+    x_lo, x_hi, v_lo, v_hi = sums[2], sums[3], sums[4], sums[5]
     in_block = 0
     for k in range(first, ft.size):
         x, v, y = states[k, 0], states[k, 1], ft[k]
@@ -163,12 +249,10 @@ def _normal_equations(states, ft, first, threshold, codes, x_db, v_s, gram, cros
             block_c[i] += row[i] * y
             for j in range(i + 1):
                 block_g[i, j] += row[i] * row[j]
-        sums[0] += 1.0
-        sums[1] += y
-        sums[2] = min(sums[2], x)
-        sums[3] = max(sums[3], x)
-        sums[4] = min(sums[4], v)
-        sums[5] = max(sums[5], v)
+        count += 1
+        total += y
+        x_lo, x_hi = min(x_lo, x), max(x_hi, x)
+        v_lo, v_hi = min(v_lo, v), max(v_hi, v)
         in_block += 1
         if in_block == _BLOCK:
             for i in range(p):
@@ -182,14 +266,18 @@ def _normal_equations(states, ft, first, threshold, codes, x_db, v_s, gram, cros
         cross[i] += block_c[i]
         for j in range(i + 1):
             gram[i, j] += block_g[i, j]
+    sums[0] += count
+    sums[1] += total
+    sums[2], sums[3], sums[4], sums[5] = x_lo, x_hi, v_lo, v_hi
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def _cell(value, edges):
+def _cell(value, edges, inverse_width):
     # largest i with edges[i] <= value, as searchsorted(side="right") - 1
     n = edges.size - 1
-    g = int((value - edges[0]) / (edges[n] - edges[0]) * n) if value >= edges[0] else -1
-    g = min(max(g, -1), n)
+    if value < edges[0]:
+        return -1
+    g = min(int((value - edges[0]) * inverse_width), n)
     while g >= 0 and edges[g] > value:
         g -= 1
     while g < n and edges[g + 1] <= value:
@@ -208,7 +296,11 @@ def _map_and_residual(
     """
     p = codes.size
     nx, nv = x_edges.size - 1, v_edges.size - 1
+    x_inv = nx / (x_edges[nx] - x_edges[0])
+    v_inv = nv / (v_edges[nv] - v_edges[0])
     row = np.empty(p)
+    a_r = np.zeros(p)
+    rr, ss, yy = 0.0, 0.0, 0.0
     for k in range(first, ft.size):
         x, v, y = states[k, 0], states[k, 1], ft[k]
         if abs(v) < threshold:
@@ -216,14 +308,13 @@ def _map_and_residual(
         r = y
         for j in range(p):
             row[j] = _basis(codes[j], x, v, x_db, v_s)
-        for j in range(p):
             r -= row[j] * coef[j]
-        resid[0] += r * r
-        resid[1] += (y - mean) * (y - mean)
-        resid[2] += y * y
+        rr += r * r
+        ss += (y - mean) * (y - mean)
+        yy += y * y
         for j in range(p):
-            resid[3 + j] += row[j] * r
-        ix, iv = _cell(x, x_edges), _cell(v, v_edges)
+            a_r[j] += row[j] * r
+        ix, iv = _cell(x, x_edges, x_inv), _cell(v, v_edges, v_inv)
         if ix < 0 or ix >= nx or iv < 0 or iv >= nv:
             continue
         c = ix * nv + iv
@@ -232,6 +323,11 @@ def _map_and_residual(
         cells[c, 2] += y * y
         for j in range(p):
             cells[c, 3 + j] += row[j]
+    resid[0] += rr
+    resid[1] += ss
+    resid[2] += yy
+    for j in range(p):
+        resid[3 + j] += a_r[j]
 
 
 # ----------------------------------------------------------------------------- sources
@@ -298,8 +394,8 @@ def open_source(path) -> ArraySource:
         raise InputError("streaming reads .h5, .hdf5 or .zarr records", source=str(path))
     missing = [role for role in ("force", "acceleration", "displacement") if role not in handle]
     if missing or "sample_rate" not in handle.attrs:
-        _close(handle)
         what = ", ".join(missing + ([] if "sample_rate" in handle.attrs else ["attr sample_rate"]))
+        _close(handle)
         raise InputError(f"the record lacks {what}", source=str(path))
     roles = ("force", "acceleration", "displacement", "velocity")
     source = ArraySource(
@@ -360,6 +456,10 @@ class FilterForm:
     ad: np.ndarray
     cd: np.ndarray
 
+    def __post_init__(self):
+        for name in ("num", "den", "ad", "cd"):
+            object.__setattr__(self, name, np.ascontiguousarray(getattr(self, name), float))
+
     @property
     def n_delays(self) -> int:
         return self.num.shape[0] * self.num.shape[1] * (self.num.shape[2] - 1)
@@ -381,7 +481,11 @@ def filter_form(gains: ObserverGains) -> FilterForm:
 def filter_chunk(form: FilterForm, u_ext, at_start, at_end, state) -> np.ndarray:
     """Observer outputs of one chunk, shape (n, n_outputs); ``state`` is advanced in place."""
     out = np.empty((u_ext.shape[1] - 4, form.cd.shape[0]))
-    _filter_block(u_ext, at_start, at_end, form.num, form.den, form.ad, form.cd, state, out)
+    if form.num.shape == (2, 3, 4):
+        _filter_block_233(u_ext, at_start, at_end, form.num, form.den, state, out)
+        _free_response(form.ad, form.cd, state, form.n_delays, out)
+    else:
+        _filter_block(u_ext, at_start, at_end, form.num, form.den, form.ad, form.cd, state, out)
     if not (np.isfinite(out[-1]).all() and np.isfinite(state).all()):
         raise InputError("the motion channels contain non-finite values (NaN or inf)")
     return out
@@ -688,7 +792,7 @@ def plan_identification(
 
 
 # ----------------------------------------------------------------------------- passes
-def chunk_states(source, plan: StreamPlan, index: int, state) -> tuple:
+def chunk_states(source, plan: StreamPlan, index: int, state, force: bool = True) -> tuple:
     """Observer outputs and F_T of chunk ``index`` started from ``state`` (a copy is used).
 
     Returns
@@ -701,6 +805,8 @@ def chunk_states(source, plan: StreamPlan, index: int, state) -> tuple:
     u_ext, at_start, at_end = chunk_inputs(source, start, stop, plan.channels)
     end = np.array(state, dtype=float)
     states = filter_chunk(plan.form, u_ext, at_start, at_end, end)
+    if not force:
+        return states, None, end
     return states, transmitted_chunk(source, plan.gains, start, stop, states, plan.mass), end
 
 
@@ -715,7 +821,7 @@ def velocity_extent(states, first: int, augmented: bool) -> np.ndarray:
 
 def pass_extent(source, plan, index, state) -> tuple:
     """Pass 1 on one chunk: (end state, velocity extent)."""
-    states, _, end = chunk_states(source, plan, index, state)
+    states, _, end = chunk_states(source, plan, index, state, force=False)
     return end, velocity_extent(states, plan.first_row(index), plan.gains.augmented)
 
 

@@ -1,0 +1,180 @@
+"""Chunked identification equals the in-memory pipeline (relative 1e-9)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from forcestate.errors import InputError
+from forcestate.excitation import modulated_sine
+from forcestate.pipeline import identify
+from forcestate.simulate import measure, simulate
+from forcestate.stream import (
+    TERM_CODES,
+    ArraySource,
+    _basis_rows,
+    empty_sums,
+    identify_arrays,
+    identify_stream,
+)
+from forcestate.terms import StateData, design_matrix
+
+TRUTH = {"k1": 1.0e5, "b1": 20.0, "k3": 3.0e10, "f_f": 5.0}
+TERMS = "k1,b1,k3,f_f"
+RTOL = 1e-9
+
+
+@pytest.fixture(scope="module")
+def noisy_recording():
+    ex = modulated_sine(10.0, 100.0, 30, 1000.0)
+    sim = simulate(TRUTH, 0.9, ex.force, ex.sample_rate)
+    noise = {"force": 0.01, "acceleration": 0.01, "displacement": 0.01, "velocity": 0.01}
+    roles = ("force", "acceleration", "displacement", "velocity")
+    return measure(sim, roles=roles, noise=noise, rng=np.random.default_rng(3))
+
+
+def _without_velocity(recording):
+    from forcestate.recording import Recording
+
+    return Recording.from_arrays(
+        sample_rate=recording.sample_rate,
+        force=recording.force,
+        acceleration=recording.acceleration,
+        displacement=recording.displacement,
+    )
+
+
+def _assert_same(reference, streamed, *, err):
+    expected = reference.model.values()
+    got = streamed.model.values()
+    for name, value in expected.items():
+        np.testing.assert_allclose(got[name], value, rtol=RTOL, atol=0, err_msg=f"{err} {name}")
+    for field in ("rms_residual", "r2", "normalised_residual", "condition_number"):
+        np.testing.assert_allclose(
+            getattr(streamed.fit, field),
+            getattr(reference.fit, field),
+            rtol=RTOL,
+            atol=0,
+            err_msg=f"{err} {field}",
+        )
+    assert streamed.fit.n_used == reference.fit.n_used, err
+    assert streamed.fit.n_excluded == reference.fit.n_excluded, err
+    np.testing.assert_array_equal(streamed.force_map.count, reference.force_map.count, err_msg=err)
+    for attr in ("total", "total_squares", "displacement_edges", "velocity_edges"):
+        np.testing.assert_allclose(
+            getattr(streamed.force_map, attr),
+            getattr(reference.force_map, attr),
+            rtol=RTOL,
+            atol=1e-12 * np.max(np.abs(getattr(reference.force_map, attr))),
+            err_msg=f"{err} map {attr}",
+        )
+
+
+@pytest.mark.parametrize("fit_on", ["samples", "map"])
+@pytest.mark.parametrize("chunk_size", [17, 1000, 1 << 20])
+def test_stream_equals_in_memory(noisy_recording, fit_on, chunk_size):
+    recording = _without_velocity(noisy_recording)
+    reference = identify(
+        recording, mass=0.9, terms=TERMS, fit_on=fit_on, estimator="observer", uncertainty=False
+    )
+    streamed = identify_arrays(
+        recording.force,
+        recording.acceleration,
+        recording.displacement,
+        sample_rate=recording.sample_rate,
+        mass=0.9,
+        terms=TERMS,
+        fit_on=fit_on,
+        chunk_size=chunk_size,
+    )
+    _assert_same(reference, streamed, err=f"{fit_on}/{chunk_size}")
+
+
+@pytest.mark.parametrize("augmented", [True, False])
+def test_stream_with_velocity_channel_and_without_bias_state(noisy_recording, augmented):
+    rec = noisy_recording
+    options = {"test_frequency": 12.0, "augmented": augmented}
+    reference = identify(
+        rec,
+        mass=0.9,
+        terms=TERMS,
+        estimator="observer",
+        estimator_options=options,
+        uncertainty=False,
+    )
+    streamed = identify_arrays(
+        rec.force,
+        rec.acceleration,
+        rec.displacement,
+        velocity=rec.velocity,
+        sample_rate=rec.sample_rate,
+        mass=0.9,
+        terms=TERMS,
+        chunk_size=333,
+        **options,
+    )
+    _assert_same(reference, streamed, err=f"velocity, augmented={augmented}")
+
+
+def test_hdf5_record_streams_like_arrays(noisy_recording, tmp_path):
+    h5py = pytest.importorskip("h5py")
+    rec = _without_velocity(noisy_recording)
+    path = tmp_path / "record.h5"
+    with h5py.File(path, "w") as handle:
+        handle.attrs["sample_rate"] = rec.sample_rate
+        for role in ("force", "acceleration", "displacement"):
+            handle.create_dataset(role, data=getattr(rec, role), chunks=(256,))
+    from_file = identify_stream(path, mass=0.9, terms=TERMS, chunk_size=500)
+    in_memory = identify_arrays(
+        rec.force,
+        rec.acceleration,
+        rec.displacement,
+        sample_rate=rec.sample_rate,
+        mass=0.9,
+        terms=TERMS,
+        chunk_size=500,
+    )
+    assert from_file.model.values() == in_memory.model.values()
+    assert from_file.to_dict()["recording"]["n_samples"] == rec.n_samples
+    assert "k3" in from_file.summary()
+
+
+def test_compiled_bases_match_the_term_registry():
+    rng = np.random.default_rng(0)
+    x = rng.uniform(-2e-3, 2e-3, 500)
+    v = rng.uniform(-0.1, 0.1, 500)
+    v[:5] = 0.0
+    names = tuple(TERM_CODES)
+    codes = np.array([TERM_CODES[n] for n in names], dtype=np.int64)
+    shape = {"x_db": 5e-4, "v_s": 0.02}
+    compiled = _basis_rows(x, v, codes, shape["x_db"], shape["v_s"])
+    reference = design_matrix(names, StateData(x, v, 1000.0), shape)
+    for j, name in enumerate(names):
+        np.testing.assert_allclose(
+            compiled[:, j], reference[:, j], rtol=1e-14, atol=0, err_msg=f"basis {name}"
+        )
+
+
+def test_fit_sums_merge_adds_rows():
+    a = empty_sums(("k1",))
+    merged = a.merged(a)
+    assert merged.n_used == 0
+    with pytest.raises(InputError, match="different term lists"):
+        a.merged(empty_sums(("b1",)))
+
+
+def test_user_errors_are_input_errors(tmp_path):
+    n = 200
+    source = ArraySource(100.0, np.ones(n), np.zeros(n), np.zeros(n))
+    with pytest.raises(InputError, match="kappa"):
+        identify_stream(source, mass=1.0, terms="k1,kappa", shape={"p": 1.0}, test_frequency=1)
+    with pytest.raises(InputError, match="chunk size"):
+        identify_stream(source, mass=1.0, terms="k1", chunk_size=4, test_frequency=1.0)
+    with pytest.raises(InputError, match=r"\.h5"):
+        identify_stream(tmp_path / "record.csv", mass=1.0, terms="k1")
+    h5py = pytest.importorskip("h5py")
+    path = tmp_path / "partial.h5"
+    with h5py.File(path, "w") as handle:
+        handle.create_dataset("force", data=np.ones(n))
+    with pytest.raises(InputError, match="lacks"):
+        identify_stream(path, mass=1.0, terms="k1")
