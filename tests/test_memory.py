@@ -1,0 +1,167 @@
+"""Multi-test memory analysis: planes, HAC errors, chi-square tests, joint linear-memory fit."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from forcestate.cli import main
+from forcestate.errors import InputError
+from forcestate.excitation import modulated_sine
+from forcestate.memory import (
+    LinearMemoryModel,
+    analyse_memory,
+    forcing_frequency,
+    hac_covariance,
+    homogeneity_chi2,
+)
+from forcestate.recording import Recording
+from forcestate.simulate import measure, simulate
+
+MASS = 1.0
+MEMORY = {"k1": 1e5, "b1": 5.0, "kappa": 5e4, "p": 2.0 * np.pi * 2.0}
+PLAIN = {"k1": 1e5, "b1": 5.0}
+FREQUENCIES = (0.2, 2.0, 20.0)
+NOISE = {"force": 0.004, "acceleration": 0.004, "displacement": 0.004}
+
+
+def records(parameters, seed, frequencies=FREQUENCIES, amplitude=100.0):
+    rng = np.random.default_rng(seed)
+    out = []
+    for f in frequencies:
+        ex = modulated_sine(f, amplitude, 20, 100.0 * f)
+        sim = simulate(parameters, MASS, ex.force, ex.sample_rate)
+        out.append(measure(sim, noise=NOISE, rng=rng))
+    return out
+
+
+@pytest.fixture(scope="module")
+def memory_records():
+    return records(MEMORY, 3)
+
+
+@pytest.fixture(scope="module")
+def plain_records():
+    return records(PLAIN, 4)
+
+
+def test_forcing_frequency_between_bins():
+    fs = 1000.0
+    t = np.arange(4000) / fs
+    value = forcing_frequency(np.sin(2 * np.pi * 12.34 * t), fs)
+    np.testing.assert_allclose(value, 12.34, rtol=2e-3, err_msg="spectral peak")
+
+
+def test_hac_errors_grow_for_correlated_residuals():
+    rng = np.random.default_rng(0)
+    n = 20000
+    x = np.sin(np.linspace(0, 60, n))
+    design = np.column_stack([x, np.ones(n)])
+    white = rng.standard_normal(n)
+    coloured = np.convolve(white, np.ones(50) / np.sqrt(50), mode="same")
+    cov_white, _ = hac_covariance(design, white)
+    cov_col, lags = hac_covariance(design, coloured)
+    assert lags > 20
+    # the OLS covariance of the coloured residual would be ~ the white one
+    assert cov_col[0, 0] > 10 * cov_white[0, 0]
+
+
+def test_homogeneity_chi2_of_equal_estimates_is_zero():
+    cov = np.eye(2)[None].repeat(3, axis=0)
+    chi2, dof, mean = homogeneity_chi2([[1.0, 2.0]] * 3, cov)
+    assert dof == 4
+    np.testing.assert_allclose(chi2, 0.0, atol=1e-12, err_msg="chi2")
+    np.testing.assert_allclose(mean, [1.0, 2.0], rtol=1e-12, err_msg="mean")
+
+
+def test_linear_memory_model_effective_limits():
+    model = LinearMemoryModel(k1=100.0, b1=1.0, kappa=50.0, p=10.0)
+    k, b = model.effective([1e-6, 1e6])
+    np.testing.assert_allclose(k, [100.0, 150.0], rtol=1e-6, err_msg="k_eff limits")
+    np.testing.assert_allclose(b, [1.0 + 5.0, 1.0], rtol=1e-6, err_msg="b_eff limits")
+
+
+def test_memory_joint_detected_and_identified(memory_records):
+    result = analyse_memory(memory_records, mass=MASS)
+    assert result.memory_detected and result.kind == "linear", result.summary()
+    model = result.linear_memory
+    np.testing.assert_allclose(model.kappa, MEMORY["kappa"], rtol=0.05, err_msg="kappa")
+    np.testing.assert_allclose(model.p, MEMORY["p"], rtol=0.05, err_msg="p")
+    np.testing.assert_allclose(model.k1, MEMORY["k1"], rtol=0.02, err_msg="k1")
+    # the augmented map fits every test at least as well as that test's own plane
+    assert max(model.residual_ratio) < 1.1
+    data = result.to_dict()
+    assert set(data["memory_model"]) >= {"k1", "b1", "kappa", "p"}
+    # k_eff rises with frequency from k1 towards k1 + kappa
+    k_eff = [t.k_eff for t in result.tests]
+    assert k_eff[0] < k_eff[1] < k_eff[2]
+
+
+def test_plain_joint_has_no_memory_and_consistent_planes(plain_records):
+    result = analyse_memory(plain_records, mass=MASS)
+    assert not result.memory_detected and result.kind == "none", result.summary()
+    assert "memory_model" not in result.to_dict()
+    k = np.array([t.k_eff for t in result.tests])
+    dk = np.array([t.k_eff_stderr for t in result.tests])
+    assert np.all(np.abs(k - PLAIN["k1"]) < 4 * dk + 1e-3 * PLAIN["k1"])
+    assert result.frequency_test.p_value > 0.01
+
+
+def test_amplitude_dependent_hysteresis_is_hysteretic():
+    # an elastoplastic-like memory: Bouc-Wen force added through the applied force is
+    # not available in the simulator, so use records of the Bouc-Wen integrator
+    from forcestate.hysteresis import BoucWenParameters, simulate_boucwen
+
+    params = BoucWenParameters.from_classic(1.0, 5.0, 5e4, 5e4, 1e3, 0.8, -1.1)
+    rng = np.random.default_rng(5)
+    recs = []
+    for f in (1.0, 3.0, 9.0):
+        ex = modulated_sine(f, 150.0, 20, 100.0 * f)
+        sim = simulate_boucwen(params, ex.force, ex.sample_rate, substeps=4)
+        x = sim.displacement
+        a = np.gradient(sim.velocity, 1.0 / ex.sample_rate)
+        recs.append(
+            Recording.from_arrays(
+                sample_rate=ex.sample_rate,
+                force=ex.force + 0.004 * np.std(ex.force) * rng.standard_normal(x.size),
+                displacement=x + 0.004 * np.std(x) * rng.standard_normal(x.size),
+                acceleration=a + 0.004 * np.std(a) * rng.standard_normal(x.size),
+            )
+        )
+    result = analyse_memory(recs, mass=params.m)
+    assert result.memory_detected and result.kind == "hysteretic", result.summary()
+    assert result.amplitude_test.significant
+
+
+def test_input_errors():
+    with pytest.raises(InputError):
+        analyse_memory([])
+    with pytest.raises(InputError):
+        analyse_memory(records(PLAIN, 0, frequencies=(2.0,)), mass=1.0, significance=2.0)
+
+
+def test_cli_memory_json_contract(tmp_path, memory_records):
+    paths = []
+    for i, rec in enumerate(memory_records):
+        path = tmp_path / f"test{i}.npz"
+        np.savez(path, time=rec.time, **{r.value: ch.data for r, ch in rec.channels.items()})
+        paths.append(str(path))
+    out = tmp_path / "memory.json"
+    assert main(["memory", *paths, "--mass", "1", "--json", str(out), "--quiet"]) == 0
+    data = json.loads(out.read_text())
+    assert data["memory_detected"] is True and data["kind"] == "linear"
+    assert [t["file"] for t in data["tests"]] == paths
+    for test in data["tests"]:
+        assert {
+            "frequency_hz",
+            "amplitude",
+            "k_eff",
+            "b_eff",
+            "k_eff_stderr",
+            "b_eff_stderr",
+        } <= set(test)
+    assert {"k1", "b1", "kappa", "p"} <= set(data["memory_model"])
+    assert main(["memory", *paths, "--quiet"]) == 2
+    assert main(["memory", *paths, "--mass", "1", "--fit-mass", "--quiet"]) == 2
