@@ -1,0 +1,319 @@
+"""Dask execution: many records in parallel, and one large record in parallel chunks.
+
+Dask is optional (``pip install forcestate[dask]``); this module imports it only
+when a function runs, so ``import forcestate`` works without it.
+
+Batch mode (:func:`identify_batch`): one ``dask.delayed`` task per record runs
+:func:`forcestate.stream.identify_stream`; the per-record sufficient statistics
+(:class:`forcestate.stream.FitSums`) are reduced into a pooled fit of all records.
+
+One large record (:func:`identify_dask`): the record is a set of ``dask.array``
+chunks and the estimation filter's state is carried between them exactly by three
+passes over the linear recursion
+
+1. per-chunk zero-state runs, each returning only its final filter delays;
+2. a serial scan of those small boundary states on the client,
+   S_{c+1} = T^{L_c} S_c + Z_c (T the delay-transition matrix of the filter, L_c the
+   chunk length, Z_c the zero-state end state), plus the free response of the
+   initial state while it lasts;
+3. per-chunk runs from the corrected start states S_c, which then reduce the
+   velocity range, the normal equations and the map/residual sums, as
+   :func:`forcestate.stream.run_plan` does serially.
+
+The results equal the in-memory path to a relative 1e-9 (``tests/test_distributed.py``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from forcestate.errors import InputError
+from forcestate.stream import (
+    DEFAULT_CHUNK_SIZE,
+    ArraySource,
+    FitSums,
+    StreamIdentification,
+    StreamPlan,
+    _free_response,
+    combine_extents,
+    edges_of,
+    empty_sums,
+    finish,
+    identify_stream,
+    initial_fit,
+    initial_state,
+    open_source,
+    pass_extent,
+    pass_map,
+    pass_sums,
+    plan_identification,
+    threshold_of,
+)
+
+ROLES = ("force", "acceleration", "displacement", "velocity")
+
+
+def _dask():
+    try:
+        import dask
+        import dask.array
+    except ImportError:
+        raise InputError(
+            "the Dask engine needs the optional extra: pip install 'forcestate[dask]'"
+        ) from None
+    return dask
+
+
+class WindowSource(ArraySource):
+    """Samples lo:hi of a longer record, addressed by their global indices."""
+
+    def __init__(self, sample_rate, n_samples, lo, windows: dict, name=""):
+        self.sample_rate = float(sample_rate)
+        self.n_samples = int(n_samples)
+        self.lo = int(lo)
+        self.arrays = windows
+        self.name = name
+
+    def read(self, role: str, start: int, stop: int) -> np.ndarray:
+        return np.asarray(self.arrays[role][start - self.lo : stop - self.lo], dtype=float)
+
+
+def _window(plan: StreamPlan, index: int, *blocks) -> WindowSource:
+    lo = max(plan.chunks[index][0] - 2, 0)
+    roles = [r for r in ROLES if r in ("force", *plan.channels)]
+    return WindowSource(
+        plan.sample_rate, plan.n_samples, lo, dict(zip(roles, blocks, strict=True)), plan.source
+    )
+
+
+def _zero_state_end(plan, index, *blocks) -> np.ndarray:
+    source = _window(plan, index, *blocks)
+    state = np.zeros(plan.form.n_delays + plan.form.ad.shape[0] + 2)
+    end, _ = pass_extent(source, plan, index, state)
+    return end[: plan.form.n_delays]
+
+
+def _task_extent(plan, index, state, *blocks):
+    return pass_extent(_window(plan, index, *blocks), plan, index, state)[1]
+
+
+def _task_sums(plan, index, state, threshold, *blocks):
+    return pass_sums(_window(plan, index, *blocks), plan, index, state, threshold)
+
+
+def _task_map(plan, index, state, threshold, coef, mean, edges, *blocks):
+    return pass_map(_window(plan, index, *blocks), plan, index, state, threshold, coef, mean, edges)
+
+
+def delay_transition(den: np.ndarray) -> np.ndarray:
+    """Matrix T with z_{k+1} = T z_k of one direct-form-II-transposed filter at zero input."""
+    nz = den.size - 1
+    transition = np.zeros((nz, nz))
+    transition[:-1, 1:] = np.eye(nz - 1)
+    transition[:, 0] -= den[1:]
+    return transition
+
+
+def scan_states(plan: StreamPlan, first_state: np.ndarray, zero_ends) -> list:
+    """Exact start state of every chunk from the zero-state chunk ends (pass 2 of 3)."""
+    form = plan.form
+    nz = form.den.size - 1
+    transition = delay_transition(form.den)
+    n = form.ad.shape[0]
+    states = [np.array(first_state, dtype=float)]
+    for index, zero_end in enumerate(zero_ends[:-1]):
+        start, stop = plan.chunks[index]
+        current = states[-1]
+        power = np.linalg.matrix_power(transition, stop - start)
+        delays = current[: form.n_delays].reshape(-1, nz) @ power.T + zero_end.reshape(-1, nz)
+        nxt = current.copy()
+        nxt[: form.n_delays] = delays.ravel()
+        if nxt[form.n_delays + n + 1] > 0.0:
+            _free_response(form.ad, form.cd, nxt, form.n_delays, np.zeros((stop - start, n)))
+        states.append(nxt)
+    return states
+
+
+def _channel_arrays(source, chunk_size: int) -> dict:
+    dask = _dask()
+    return {
+        role: dask.array.from_array(source.arrays[role], chunks=chunk_size)
+        for role in ROLES
+        if role in source.arrays
+    }
+
+
+def identify_dask(
+    source, *, mass: float, terms="k1,b1", chunk_size: int = DEFAULT_CHUNK_SIZE, **options
+) -> StreamIdentification:
+    """Identify one record as parallel ``dask.array`` chunks with exactly carried filter state.
+
+    Parameters
+    ----------
+    source : str, Path or ArraySource
+        An HDF5/Zarr record (see :func:`forcestate.stream.open_source`) or arrays.
+    mass : float
+        Effective mass M [kg].
+    terms : str or sequence of str
+        Term names.
+    chunk_size : int
+        Samples per chunk (and per ``dask.array`` block).
+    **options
+        As :func:`forcestate.stream.identify_stream`.  Computation uses the active
+        Dask scheduler (a ``distributed.Client`` when one is running).
+
+    Returns
+    -------
+    StreamIdentification
+    """
+    dask = _dask()
+    opened = not isinstance(source, ArraySource)
+    record = open_source(source) if opened else source
+    try:
+        plan = plan_identification(record, mass=mass, terms=terms, chunk_size=chunk_size, **options)
+        arrays = _channel_arrays(record, chunk_size)
+        roles = [r for r in ROLES if r in ("force", *plan.channels)]
+        first = initial_state(plan.form, record, plan.sample_rate, plan.channels, plan.gains.dd)
+        blocks = []
+        for start, stop in plan.chunks:
+            lo, hi = max(start - 2, 0), min(stop + 2, plan.n_samples)
+            blocks.append([arrays[role][lo:hi] for role in roles])
+        delayed = dask.delayed
+        zero_ends = dask.compute(
+            *[delayed(_zero_state_end)(plan, i, *b) for i, b in enumerate(blocks)]
+        )
+        starts = scan_states(plan, first, list(zero_ends))
+        extents = dask.compute(
+            *[delayed(_task_extent)(plan, i, starts[i], *b) for i, b in enumerate(blocks)]
+        )
+        vmax, mean_bias = combine_extents(extents)
+        threshold = threshold_of(plan, vmax)
+        parts = dask.compute(
+            *[delayed(_task_sums)(plan, i, starts[i], threshold, *b) for i, b in enumerate(blocks)]
+        )
+        sums = empty_sums(plan.names)
+        for part in parts:
+            sums = sums.merged(part)
+        coef, mean = initial_fit(sums)
+        edges = edges_of(plan, sums)
+        maps = dask.compute(
+            *[
+                delayed(_task_map)(plan, i, starts[i], threshold, coef, mean, edges, *b)
+                for i, b in enumerate(blocks)
+            ]
+        )
+        cells = sum(m[0] for m in maps)
+        resid = sum(m[1] for m in maps)
+        return finish(plan, vmax, mean_bias, sums, coef, cells, resid, len(plan.chunks), "dask")
+    finally:
+        if opened:
+            record.close()
+
+
+@dataclass(frozen=True)
+class BatchIdentification:
+    """Per-record identifications and the pooled fit of all records.
+
+    Attributes
+    ----------
+    records : tuple of StreamIdentification
+        One result per input record, in input order.
+    pooled : FitSums
+        The records' sufficient statistics added together.
+    coefficients : dict of str to float
+        The pooled least-squares coefficients (SI units of each term).
+    condition_number : float
+        Condition number of the pooled column-scaled design.
+    """
+
+    records: tuple
+    pooled: FitSums
+    coefficients: dict
+    condition_number: float
+
+    def to_dict(self) -> dict:
+        from forcestate.terms import unit_of
+
+        return {
+            "records": [r.to_dict() for r in self.records],
+            "pooled": {
+                "parameters": {
+                    name: {"value": value, "unit": unit_of(name)}
+                    for name, value in self.coefficients.items()
+                },
+                "n_used": self.pooled.n_used,
+                "condition_number": self.condition_number,
+            },
+        }
+
+    def summary(self) -> str:
+        lines = [f"{len(self.records)} records, {self.pooled.n_used} samples pooled"]
+        for name, value in self.coefficients.items():
+            values = [r.model.values()[name] for r in self.records]
+            lines.append(
+                f"{name:<8} pooled {value:14.6g}   per record "
+                f"{min(values):.6g} .. {max(values):.6g}"
+            )
+        return "\n".join(lines)
+
+
+def identify_batch(
+    sources, *, mass: float, terms="k1,b1", chunk_size: int = DEFAULT_CHUNK_SIZE, **options
+) -> BatchIdentification:
+    """Identify many records in parallel (one ``dask.delayed`` task each) and pool them.
+
+    Parameters
+    ----------
+    sources : sequence of str, Path or ArraySource
+        The records (see :func:`forcestate.stream.identify_stream`).
+    mass, terms, chunk_size, **options
+        As :func:`forcestate.stream.identify_stream`; the same for every record.
+
+    Returns
+    -------
+    BatchIdentification
+    """
+    dask = _dask()
+    sources = list(sources)
+    if not sources:
+        raise InputError("no records to identify")
+    tasks = [
+        dask.delayed(identify_stream)(
+            source, mass=mass, terms=terms, chunk_size=chunk_size, **options
+        )
+        for source in sources
+    ]
+    records = dask.compute(*tasks)
+    pooled = records[0].sums
+    for record in records[1:]:
+        pooled = pooled.merged(record.sums)
+    coefficients, singular = pooled.solve()
+    condition = float(singular[0] / singular[-1]) if singular[-1] > 0 else float("inf")
+    return BatchIdentification(
+        tuple(records),
+        pooled,
+        dict(zip(pooled.names, (float(c) for c in coefficients), strict=True)),
+        condition,
+    )
+
+
+def connect(scheduler_address: str | None):
+    """A ``distributed.Client`` for an address (``None``/empty: a local 2-worker cluster).
+
+    The caller closes it (``with connect(...) as client:``).
+    """
+    _dask()
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError:
+        raise InputError("--dask needs dask.distributed: pip install 'forcestate[dask]'") from None
+    if scheduler_address:
+        try:
+            return Client(scheduler_address, timeout=10)
+        except OSError as exc:
+            raise InputError(
+                f"cannot reach the Dask scheduler {scheduler_address}: {exc}"
+            ) from None
+    return Client(LocalCluster(n_workers=2, threads_per_worker=1, processes=False))

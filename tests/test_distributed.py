@@ -1,0 +1,77 @@
+"""Dask engine on a 2-worker LocalCluster equals the in-memory path (relative 1e-9)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("dask")
+distributed = pytest.importorskip("distributed")
+
+from forcestate.excitation import modulated_sine  # noqa: E402
+from forcestate.pipeline import identify  # noqa: E402
+from forcestate.recording import Recording  # noqa: E402
+from forcestate.simulate import measure, simulate  # noqa: E402
+from forcestate.stream import ArraySource, identify_arrays  # noqa: E402
+
+TERMS = "k1,b1,k3,f_f"
+
+
+@pytest.fixture(scope="module")
+def client():
+    cluster = distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None
+    )
+    with distributed.Client(cluster) as connected:
+        yield connected
+    cluster.close()
+
+
+@pytest.fixture(scope="module")
+def recordings():
+    out = []
+    for seed, amplitude in ((1, 100.0), (2, 80.0)):
+        ex = modulated_sine(10.0, amplitude, 30, 1000.0)
+        sim = simulate({"k1": 1.0e5, "b1": 20.0, "k3": 3.0e10, "f_f": 5.0}, 0.9, ex.force, 1000.0)
+        noise = {"force": 0.01, "acceleration": 0.01, "displacement": 0.01}
+        out.append(measure(sim, noise=noise, rng=np.random.default_rng(seed)))
+    return out
+
+
+def _source(rec: Recording) -> ArraySource:
+    return ArraySource(rec.sample_rate, rec.force, rec.acceleration, rec.displacement)
+
+
+def test_large_record_in_chunks_equals_in_memory(client, recordings):
+    from forcestate.distributed import identify_dask
+
+    rec = recordings[0]
+    reference = identify(rec, mass=0.9, terms=TERMS, estimator="observer", uncertainty=False)
+    result = identify_dask(_source(rec), mass=0.9, terms=TERMS, chunk_size=400)
+    assert result.options["n_chunks"] == 8
+    got = result.model.values()
+    for name, value in reference.model.values().items():
+        np.testing.assert_allclose(got[name], value, rtol=1e-9, atol=0, err_msg=name)
+    np.testing.assert_allclose(
+        result.fit.rms_residual, reference.fit.rms_residual, rtol=1e-9, atol=0, err_msg="rms"
+    )
+    np.testing.assert_array_equal(result.force_map.count, reference.force_map.count)
+
+
+def test_batch_pools_sufficient_statistics(client, recordings):
+    from forcestate.distributed import identify_batch
+
+    batch = identify_batch([_source(r) for r in recordings], mass=0.9, terms=TERMS, chunk_size=700)
+    for rec, result in zip(recordings, batch.records, strict=True):
+        alone = identify_arrays(
+            rec.force,
+            rec.acceleration,
+            rec.displacement,
+            sample_rate=rec.sample_rate,
+            mass=0.9,
+            terms=TERMS,
+        )
+        assert result.model.values() == pytest.approx(alone.model.values(), rel=1e-12)
+    assert batch.pooled.n_used == sum(r.fit.n_used for r in batch.records)
+    np.testing.assert_allclose(batch.coefficients["k1"], 1.0e5, rtol=0.02, atol=0, err_msg="k1")
+    assert "pooled" in batch.summary()
