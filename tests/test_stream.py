@@ -178,3 +178,35 @@ def test_user_errors_are_input_errors(tmp_path):
         handle.create_dataset("force", data=np.ones(n))
     with pytest.raises(InputError, match="lacks"):
         identify_stream(path, mass=1.0, terms="k1")
+
+
+def test_cli_identify_chunk_size_and_dask(noisy_recording, tmp_path, capsys):
+    h5py = pytest.importorskip("h5py")
+    from forcestate.cli import main
+
+    rec = _without_velocity(noisy_recording)
+    path = tmp_path / "record.h5"
+    with h5py.File(path, "w") as handle:
+        handle.attrs["sample_rate"] = rec.sample_rate
+        for role in ("force", "acceleration", "displacement"):
+            handle.create_dataset(role, data=getattr(rec, role))
+    args = ["identify", str(path), "--mass", "0.9", "--terms", TERMS, "--chunk-size", "700"]
+    assert main([*args, "--json", str(tmp_path / "out.json")]) == 0
+    assert "k3" in capsys.readouterr().out
+    assert (tmp_path / "out.json").is_file()
+    assert main([*args, "--quiet", "--dask"]) == 0
+    assert (
+        main(
+            [
+                "identify",
+                str(tmp_path / "x.csv"),
+                "--mass",
+                "1",
+                "--terms",
+                "k1",
+                "--chunk-size",
+                "100",
+            ]
+        )
+        == 2
+    )
