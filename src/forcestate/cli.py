@@ -146,11 +146,47 @@ def cmd_simulate(args) -> int:
     return 0
 
 
+def _identify_chunked(args) -> int:
+    """``identify --chunk-size N`` / ``--dask [ADDRESS]``: the streaming or Dask engine."""
+    from forcestate.io import write_csv_rows, write_json
+    from forcestate.stream import DEFAULT_CHUNK_SIZE, identify_stream
+
+    if Path(args.data).suffix.lower() not in (".h5", ".hdf5", ".zarr"):
+        raise InputError("--chunk-size and --dask read .h5, .hdf5 or .zarr records")
+    options = {
+        "mass": args.mass,
+        "terms": args.terms,
+        "shape": _key_values(args.shape, "--shape"),
+        "fit_on": args.fit_on,
+        "map_bins": (args.bins, args.bins),
+        "sign_velocity_fraction": args.sign_velocity_fraction,
+        "chunk_size": args.chunk_size or DEFAULT_CHUNK_SIZE,
+    }
+    if args.dask is None:
+        result = identify_stream(args.data, **options)
+    else:
+        from forcestate.distributed import connect, identify_dask
+
+        with connect(args.dask or None):
+            result = identify_dask(args.data, **options)
+    if args.json:
+        write_json(args.json, result.to_dict())
+    if args.map_csv:
+        header = ["displacement", "velocity", "count", "mean_transmitted_force"]
+        header += ["std_transmitted_force", "hole"]
+        write_csv_rows(args.map_csv, header, result.force_map.to_rows())
+    if not args.quiet:
+        print(result.summary())
+    return 0
+
+
 def cmd_identify(args) -> int:
     from forcestate.io import read_recording, write_csv_rows, write_json
     from forcestate.io.options import input_files, input_options
     from forcestate.pipeline import identify
 
+    if args.chunk_size is not None or args.dask is not None:
+        return _identify_chunked(args)
     recording = read_recording(args.data, **input_options(args))
     result = identify(
         recording,
@@ -376,6 +412,19 @@ def build_parser() -> argparse.ArgumentParser:
         choices=("png", "svg", "pdf"),
         default="png",
         help="also write the figures in this format (default png only)",
+    )
+    ide.add_argument(
+        "--chunk-size",
+        type=int,
+        metavar="N",
+        help="stream an .h5/.hdf5/.zarr record N samples at a time (observer estimator)",
+    )
+    ide.add_argument(
+        "--dask",
+        nargs="?",
+        const="",
+        metavar="SCHEDULER_ADDRESS",
+        help="run the chunks on Dask (a local 2-worker cluster without an address)",
     )
     ide.add_argument("--quiet", action="store_true")
     ide.set_defaults(func=cmd_identify)
