@@ -188,9 +188,12 @@ def cmd_identify(args) -> int:
     if args.chunk_size is not None or args.dask is not None:
         return _identify_chunked(args)
     recording = read_recording(args.data, **input_options(args))
+    if args.mass is None and not args.fit_mass:
+        raise InputError("give --mass KG, or --fit-mass to identify the mass")
     result = identify(
         recording,
         mass=args.mass,
+        fit_mass=args.fit_mass,
         terms=args.terms,
         shape=_key_values(args.shape, "--shape"),
         estimator=args.estimator,
@@ -267,6 +270,18 @@ def cmd_reconstruct(args) -> int:
         write_csv_rows(args.out, list(series), zip(*series.values(), strict=True))
     if not args.quiet:
         print(result.summary())
+    return 0
+
+
+def cmd_plan(args) -> int:
+    from forcestate.io import write_json
+    from forcestate.planning import plan_test
+
+    plan = plan_test(args.mass, args.stiffness, args.max_displacement)
+    if args.json:
+        write_json(args.json, plan.to_dict())
+    if not args.quiet:
+        print(plan.summary())
     return 0
 
 
@@ -379,8 +394,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     ide = sub.add_parser("identify", help="identify a joint from a recording")
     ide.add_argument("data", help="recording (.csv or .npz)")
-    ide.add_argument("--mass", type=float, required=True, help="mass M [kg]")
-    ide.add_argument("--terms", required=True, help="comma-separated term names, e.g. k1,b1,k3")
+    ide.add_argument("--mass", type=float, help="mass M [kg] (required unless --fit-mass)")
+    ide.add_argument(
+        "--fit-mass", action="store_true", help="identify the mass M with the coefficients"
+    )
+    ide.add_argument(
+        "--terms",
+        required=True,
+        help="comma-separated term names, e.g. k1,b1,k3, or 'auto' to select them",
+    )
     ide.add_argument(
         "--shape",
         action="append",
@@ -456,6 +478,21 @@ def build_parser() -> argparse.ArgumentParser:
     mem.add_argument("--report", help="write an HTML report with k_eff, b_eff vs f and amplitude")
     mem.add_argument("--quiet", action="store_true")
     mem.set_defaults(func=cmd_memory)
+
+    plan = sub.add_parser("plan", help="recommend a modulated-sine test for a joint")
+    plan.add_argument("--mass", type=float, required=True, help="mass M [kg]")
+    plan.add_argument(
+        "--stiffness", type=float, required=True, help="approximate stiffness k [N/m]"
+    )
+    plan.add_argument(
+        "--max-displacement",
+        type=float,
+        default=1e-3,
+        help="wanted peak displacement [m] (default 0.001)",
+    )
+    plan.add_argument("--json", help="write the plan as JSON")
+    plan.add_argument("--quiet", action="store_true")
+    plan.set_defaults(func=cmd_plan)
 
     demo = sub.add_parser("demo", help="reproduce the paper's simulation study")
     demo.add_argument("--out", default="demo-output", help="output folder")
