@@ -124,7 +124,9 @@ def test_hdf5_record_streams_like_arrays(noisy_recording, tmp_path):
         handle.attrs["sample_rate"] = rec.sample_rate
         for role in ("force", "acceleration", "displacement"):
             handle.create_dataset(role, data=getattr(rec, role), chunks=(256,))
-    from_file = identify_stream(path, mass=0.9, terms=TERMS, chunk_size=500)
+    from_file = identify_stream(
+        path, mass=0.9, terms=TERMS, chunk_size=500, cache_bytes=0, workers=2
+    )
     in_memory = identify_arrays(
         rec.force,
         rec.acceleration,

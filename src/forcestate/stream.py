@@ -47,6 +47,7 @@ from forcestate.recording import check_sample_rate
 from forcestate.terms import SHAPE_PARAMETERS, parse_terms, shape_names, unit_of
 
 DEFAULT_CHUNK_SIZE = 1 << 18
+DEFAULT_CACHE_BYTES = 64 << 20  # estimated states kept between passes (32 bytes a sample)
 EXACT_SPECTRUM_LIMIT = 1 << 22
 SPECTRUM_SEGMENT = 1 << 16
 _BLOCK = 2048  # rows per partial sum of the normal equations
@@ -825,15 +826,15 @@ def pass_extent(source, plan, index, state) -> tuple:
     return end, velocity_extent(states, plan.first_row(index), plan.gains.augmented)
 
 
-def pass_sums(source, plan, index, state, threshold) -> FitSums:
+def pass_sums(source, plan, index, state, threshold, cached=None) -> FitSums:
     """Pass 2 on one chunk: the normal equations and data range of its used rows."""
-    states, ft, _ = chunk_states(source, plan, index, state)
+    states, ft, _ = cached or chunk_states(source, plan, index, state)
     return sums_of_chunk(states, ft, plan.first_row(index), threshold, plan.names, plan.shape)
 
 
-def pass_map(source, plan, index, state, threshold, coef, mean, edges) -> tuple:
+def pass_map(source, plan, index, state, threshold, coef, mean, edges, cached=None) -> tuple:
     """Pass 3 on one chunk: map cells and residual sums."""
-    states, ft, _ = chunk_states(source, plan, index, state)
+    states, ft, _ = cached or chunk_states(source, plan, index, state)
     first = plan.first_row(index)
     return map_of_chunk(states, ft, first, threshold, plan.names, plan.shape, coef, mean, edges)
 
@@ -1039,25 +1040,57 @@ def finish(
     )
 
 
-def run_plan(source: ArraySource, plan: StreamPlan) -> StreamIdentification:
-    """The three passes over the chunks, serially, in memory bounded by the chunk size."""
+def run_plan(
+    source: ArraySource, plan: StreamPlan, *, cache_bytes: int = 0, workers: int = 1
+) -> StreamIdentification:
+    """The three passes over the chunks, in memory bounded by the chunk size.
+
+    Parameters
+    ----------
+    source : ArraySource
+        The record.
+    plan : StreamPlan
+        From :func:`plan_identification`.
+    cache_bytes : int
+        Keep the estimated states of the first chunks of pass 1, up to this many
+        bytes, for passes 2 and 3 instead of recomputing them (same numbers).
+    workers : int
+        Threads for passes 2 and 3 (the compiled kernels release the GIL).
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
     state = initial_state(plan.form, source, plan.sample_rate, plan.channels, plan.gains.dd)
-    starts, extents = [], []
+    starts, extents, cache, cached_bytes = [], [], [], 0
     for index in range(len(plan.chunks)):
         starts.append(state)
-        state, extent = pass_extent(source, plan, index, state)
-        extents.append(extent)
+        start, stop = plan.chunks[index]
+        keep = cached_bytes + (stop - start) * 32 <= cache_bytes
+        states, ft, state = chunk_states(source, plan, index, state, force=keep)
+        cache.append((states, ft, None) if keep else None)
+        cached_bytes += (stop - start) * 32 if keep else 0
+        extents.append(velocity_extent(states, plan.first_row(index), plan.gains.augmented))
     vmax, mean_bias = combine_extents(extents)
     threshold = threshold_of(plan, vmax)
-    sums = empty_sums(plan.names)
-    for index, start_state in enumerate(starts):
-        sums = sums.merged(pass_sums(source, plan, index, start_state, threshold))
-    coef, mean = initial_fit(sums)
-    edges = edges_of(plan, sums)
-    cells, resid = None, None
-    for index, start_state in enumerate(starts):
-        c, r = pass_map(source, plan, index, start_state, threshold, coef, mean, edges)
-        cells, resid = (c, r) if cells is None else (cells + c, resid + r)
+    with ThreadPoolExecutor(max_workers=max(int(workers), 1)) as pool:
+        parts = pool.map(
+            lambda i: pass_sums(source, plan, i, starts[i], threshold, cache[i]),
+            range(len(starts)),
+        )
+        sums = empty_sums(plan.names)
+        for part in parts:
+            sums = sums.merged(part)
+        coef, mean = initial_fit(sums)
+        edges = edges_of(plan, sums)
+        maps = list(
+            pool.map(
+                lambda i: pass_map(
+                    source, plan, i, starts[i], threshold, coef, mean, edges, cache[i]
+                ),
+                range(len(starts)),
+            )
+        )
+    cells = sum(m[0] for m in maps)
+    resid = sum(m[1] for m in maps)
     return finish(plan, vmax, mean_bias, sums, coef, cells, resid, len(plan.chunks), "serial")
 
 
@@ -1082,7 +1115,8 @@ def identify_stream(
     **options
         ``shape`` (dict), ``test_frequency`` [Hz], ``gains``, ``augmented``, ``fit_on``,
         ``map_bins``, ``map_min_count``, ``sign_velocity_fraction``, as in
-        :func:`forcestate.pipeline.identify`.
+        :func:`forcestate.pipeline.identify`; ``cache_bytes`` (states kept between
+        passes, default 64 MiB) and ``workers`` (threads, default 1) of :func:`run_plan`.
 
     Returns
     -------
