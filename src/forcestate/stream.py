@@ -1122,11 +1122,13 @@ def identify_stream(
     -------
     StreamIdentification
     """
+    cache_bytes = int(options.pop("cache_bytes", DEFAULT_CACHE_BYTES))
+    workers = int(options.pop("workers", 1))
     opened = not isinstance(source, ArraySource)
     record = open_source(source) if opened else source
     try:
         plan = plan_identification(record, mass=mass, terms=terms, chunk_size=chunk_size, **options)
-        return run_plan(record, plan)
+        return run_plan(record, plan, cache_bytes=cache_bytes, workers=workers)
     finally:
         if opened:
             record.close()
