@@ -164,6 +164,9 @@ def run_method(method: str, data: dict) -> dict:
 
 def worker(method: str, n: int) -> None:
     folder = write_npy(n)
+    if method.startswith("forcestate"):
+        from forcestate import stream  # noqa: F401  (imports counted in the baseline)
+    baseline = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     data = {
         name: np.load(folder / f"{name}.npy") for name in ("force", "acceleration", "displacement")
     }
@@ -171,6 +174,7 @@ def worker(method: str, n: int) -> None:
     out = run_method(method, data)
     out["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     out["input_mb"] = input_bytes / 2**20
+    out["baseline_mb"] = baseline
     print(json.dumps(out))
 
 
@@ -182,6 +186,7 @@ def measure(method: str, n: int, timeout: float = 900) -> dict:
     out = json.loads(done.stdout.strip().splitlines()[-1])
     out.update(method=method, n=n, errors=errors(out["values"]))
     out["rss_ratio"] = out["peak_rss_mb"] / out["input_mb"]
+    out["rss_over_baseline_ratio"] = (out["peak_rss_mb"] - out["baseline_mb"]) / out["input_mb"]
     return out
 
 
@@ -319,8 +324,8 @@ def _subset_source(data):
 
 def table(rows: list, sims: list, hdf5: dict | None) -> str:
     lines = [
-        f"{'samples':>9} {'method':<20} {'wall s':>8} {'peak RSS MB':>11} {'RSS/input':>9}  "
-        + "  ".join(f"{'err ' + k:>9}" for k in TRUTH)
+        f"{'samples':>9} {'method':<20} {'wall s':>8} {'peak RSS MB':>11} {'RSS/input':>9} "
+        f"{'(-base)':>7}  " + "  ".join(f"{'err ' + k:>9}" for k in TRUTH)
     ]
     for r in rows:
         if "error" in r:
@@ -329,7 +334,7 @@ def table(rows: list, sims: list, hdf5: dict | None) -> str:
         errs = "  ".join(f"{r['errors'][k]:9.2e}" for k in TRUTH)
         lines.append(
             f"{r['n']:>9.0e} {r['method']:<20} {r['seconds']:8.3f} {r['peak_rss_mb']:11.0f} "
-            f"{r['rss_ratio']:9.2f}  {errs}"
+            f"{r['rss_ratio']:9.2f} {r['rss_over_baseline_ratio']:7.2f}  {errs}"
         )
     lines.append("")
     for s in sims:

@@ -1052,22 +1052,21 @@ def run_plan(
     plan : StreamPlan
         From :func:`plan_identification`.
     cache_bytes : int
-        Keep the estimated states of the first chunks of pass 1, up to this many
-        bytes, for passes 2 and 3 instead of recomputing them (same numbers).
+        Keep the estimated states of pass 1 for passes 2 and 3 instead of recomputing
+        them (same numbers) when the whole record needs at most this many bytes
+        (32 per sample).
     workers : int
         Threads for passes 2 and 3 (the compiled kernels release the GIL).
     """
     from concurrent.futures import ThreadPoolExecutor
 
     state = initial_state(plan.form, source, plan.sample_rate, plan.channels, plan.gains.dd)
-    starts, extents, cache, cached_bytes = [], [], [], 0
+    starts, extents, cache = [], [], []
     for index in range(len(plan.chunks)):
         starts.append(state)
-        start, stop = plan.chunks[index]
-        keep = cached_bytes + (stop - start) * 32 <= cache_bytes
+        keep = plan.n_samples * 32 <= cache_bytes
         states, ft, state = chunk_states(source, plan, index, state, force=keep)
         cache.append((states, ft, None) if keep else None)
-        cached_bytes += (stop - start) * 32 if keep else 0
         extents.append(velocity_extent(states, plan.first_row(index), plan.gains.augmented))
     vmax, mean_bias = combine_extents(extents)
     threshold = threshold_of(plan, vmax)
