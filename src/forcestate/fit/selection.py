@@ -9,10 +9,10 @@ over n samples,
     BIC = n_eff log(RSS / n) + k log(n_eff),      n_eff = n / tau,
 
 where tau is the integrated autocorrelation time of the residual (Geyer's
-initial positive sequence).  The residual of a force-state fit is strongly
-correlated (the estimator filters the noise), so the plain BIC with n_eff = n
-over-fits; tau is measured on the residual of the plain-BIC model, which
-contains every real term, and the search is then repeated with n_eff.
+initial positive sequence).  The residual of a force-state fit is correlated
+(the estimator filters the noise), so the plain BIC with n_eff = n over-fits;
+tau is measured once, on the residual of the whole library without its shape
+terms (every power, damper and friction term at once: close to the noise).
 
 Search
 ------
@@ -86,7 +86,12 @@ class CandidateScore:
     delta_bic: float
 
     def to_dict(self) -> dict:
-        return {"included": self.included, "delta_bic": self.delta_bic}
+        finite = bool(np.isfinite(self.delta_bic))
+        return {
+            "included": self.included,
+            "delta_bic": self.delta_bic if finite else None,
+            "degenerate": not finite,
+        }
 
 
 @dataclass(frozen=True)
@@ -188,7 +193,12 @@ class _Scorer:
         return np.column_stack(out) if out else np.empty((self.target.size, 0))
 
     def fit(self, names, shape, search=()):
-        """(rss, shape, residual) with the shape parameters in ``search`` re-optimised."""
+        """(rss, shape, residual) with the shape parameters in ``search`` re-optimised.
+
+        The rss is infinite when a searched shape value ends at a bound of its range:
+        the term then degenerates into a simpler one already in the library (k_db and
+        b_db into k1 and b1 as x_db -> 0, kappa into k1 or b1, f_s into f_f).
+        """
         names = tuple(names)
         needed = shape_names(names)
         shape = {k: v for k, v in shape.items() if k in needed}
@@ -204,6 +214,8 @@ class _Scorer:
             )
             residual = result.linear.residual
             shape = {k: result.shape[k] for k in needed}
+            if any(s.at_bound for s in result.searches):
+                return float("inf"), shape, residual
         else:
             design = self.columns(names, shape)
             if design.shape[1] == 0:
@@ -211,8 +223,8 @@ class _Scorer:
             else:
                 scale = np.sqrt(np.mean(design**2, axis=0))
                 scale[scale == 0] = 1.0
-                solution = np.linalg.lstsq(design / scale, self.target, rcond=None)[0]
-                residual = self.target - (design / scale) @ solution
+                basis, _ = np.linalg.qr(design / scale)
+                residual = self.target - basis @ (basis.T @ self.target)
         return float(residual @ residual), shape, residual
 
 
@@ -255,6 +267,8 @@ def _stepwise(scorer, library, n, n_eff, start, shape, path):
     has_extra = scorer.extra is not None
 
     def bic(rss, names):
+        if not np.isfinite(rss):
+            return float("inf")
         return n_eff * np.log(max(rss, 1e-300) / n) + _count(names, has_extra) * np.log(n_eff)
 
     current = _ordered(start, library)
@@ -324,16 +338,18 @@ def select_terms(
     """
     library = tuple(library)
     target = np.asarray(target, float)
-    ranges = {k: v for k, v in ranges.items() if isinstance(v, ShapeRange)}
+    ranges = {  # a coarser start grid keeps the many candidate searches affordable
+        k: ShapeRange(v.lower, v.upper, v.grid[::2], v.log_scale) for k, v in ranges.items()
+    }
     scorer = _Scorer(build_design, target, extra_column, ranges, library)
     n = target.size
     path: list = []
-    stage1, shape1, _, _ = _stepwise(scorer, library, n, float(n), (), {}, path)
-    _, _, residual = scorer.fit(stage1, shape1)
+    plain = tuple(n for n in library if not get_term(n).shape and n not in PAIR)
+    _, _, residual = scorer.fit(plain, {})
     tau = autocorrelation_time(residual)
     n_eff = max(n / tau, 2.0 * len(library))
-    path.append(f"| tau = {tau:.2f}")
-    chosen, shape, best, bic = _stepwise(scorer, library, n, n_eff, stage1, shape1, path)
+    path.append(f"tau = {tau:.2f}")
+    chosen, shape, best, bic = _stepwise(scorer, library, n, n_eff, (), {}, path)
     scores = []
     for move in _removals(chosen):
         names = tuple(x for x in chosen if x not in move)

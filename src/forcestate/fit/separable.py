@@ -127,6 +127,18 @@ class ShapeRange:
     log_scale: bool
 
 
+def projected_rss(design: np.ndarray, target: np.ndarray) -> float:
+    """|(I - P) y|^2 [N^2]: the residual sum of squares of the column-scaled design."""
+    if design.shape[1] == 0:
+        return float(target @ target)
+    scale = np.sqrt(np.mean(design**2, axis=0))
+    scale[scale == 0] = 1.0
+    basis, triangle = np.linalg.qr(design / scale)
+    keep = np.abs(np.diag(triangle)) > 1e-10 * np.max(np.abs(np.diag(triangle)))
+    residual = target - basis[:, keep] @ (basis[:, keep].T @ target)
+    return float(residual @ residual)
+
+
 def dominant_frequency(displacement: np.ndarray, sample_rate: float) -> float:
     """Frequency [Hz] of the largest spectral peak of the displacement."""
     spectrum = np.abs(np.fft.rfft(displacement - np.mean(displacement)))
@@ -219,12 +231,7 @@ def fit_separable(
 
     def rss(values: dict) -> float:
         counter[0] += 1
-        design = build_design({**shape, **values})
-        scale = np.sqrt(np.mean(design**2, axis=0))
-        scale[scale == 0] = 1.0
-        solution = np.linalg.lstsq(design / scale, target, rcond=None)[0]
-        residual = target - (design / scale) @ solution
-        return float(residual @ residual)
+        return projected_rss(build_design({**shape, **values}), target)
 
     free = list(ranges)
     current = {}

@@ -1,0 +1,50 @@
+"""Automatic term selection by stepwise BIC."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from forcestate.excitation import modulated_sine
+from forcestate.fit.selection import autocorrelation_time
+from forcestate.pipeline import identify
+from forcestate.simulate import measure, simulate
+
+
+def test_autocorrelation_time():
+    rng = np.random.default_rng(0)
+    white = rng.standard_normal(20000)
+    np.testing.assert_allclose(autocorrelation_time(white), 1.0, rtol=0.1, atol=0.0)
+    ar = np.empty_like(white)
+    ar[0] = 0.0
+    for i in range(1, ar.size):
+        ar[i] = 0.8 * ar[i - 1] + white[i]
+    # tau = (1 + rho) / (1 - rho) = 9 for an AR(1)
+    np.testing.assert_allclose(autocorrelation_time(ar), 9.0, rtol=0.2, atol=0.0)
+
+
+@pytest.mark.slow
+def test_auto_picks_the_cubic_joint():
+    excitation = modulated_sine(10.0, 100.0, 60, 2000.0)
+    truth = {"k1": 1e5, "b1": 20.0, "k3": 3e10}
+    sim = simulate(truth, 0.9, excitation.force, excitation.sample_rate)
+    recording = measure(
+        sim,
+        noise={"force": 0.005, "acceleration": 0.005, "displacement": 0.005},
+        rng=np.random.default_rng(0),
+    )
+    result = identify(recording, mass=0.9, terms="auto")
+    assert set(result.model.terms) == set(truth)
+    data = result.to_dict()
+    assert set(data["terms"]) == set(truth)
+    assert data["selection"]["scores"]["k3"]["included"]
+
+
+def test_auto_with_a_fixed_deadband_joint_reports_scores():
+    excitation = modulated_sine(8.0, 150.0, 30, 800.0)
+    truth = {"k_db": 1.0e5, "x_db": 5.0e-4}
+    sim = simulate(truth, 1.0, excitation.force, excitation.sample_rate)
+    result = identify(measure(sim), mass=1.0, terms="auto")
+    assert "k_db" in result.model.terms
+    np.testing.assert_allclose(result.model.values()["x_db"], 5e-4, rtol=0.01, atol=0.0)
+    assert "term selection" in result.selection.summary()

@@ -1,0 +1,109 @@
+"""Mass fit, HAC uncertainty, error analysis and warnings."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from forcestate.errors import InputError
+from forcestate.excitation import modulated_sine
+from forcestate.fit.uncertainty import hac_uncertainty, mass_sensitivity
+from forcestate.pipeline import identify
+from forcestate.simulate import measure, simulate
+
+MASS = 0.9
+CUBIC = {"k1": 1.0e5, "b1": 20.0, "k3": 3.0e10}
+FRICTION = {"k1": 1.0e5, "b1": 20.0, "f_f": 5.0}
+NOISE = {"force": 0.01, "acceleration": 0.01, "displacement": 0.01}
+
+
+@pytest.fixture(scope="module")
+def excitation():
+    return modulated_sine(10.0, 100.0, 60, 2000.0)
+
+
+@pytest.mark.parametrize("truth", [CUBIC, FRICTION], ids=["cubic", "friction"])
+def test_fit_mass_clean_within_half_percent(excitation, truth):
+    sim = simulate(truth, MASS, excitation.force, excitation.sample_rate)
+    result = identify(measure(sim), fit_mass=True, terms=tuple(truth))
+    np.testing.assert_allclose(result.model.mass.value, MASS, rtol=0.005, atol=0.0)
+    assert result.model.mass.stderr is not None and not result.model.mass.fixed
+
+
+@pytest.mark.parametrize("truth", [CUBIC, FRICTION], ids=["cubic", "friction"])
+def test_fit_mass_noisy_within_two_percent(excitation, truth):
+    sim = simulate(truth, MASS, excitation.force, excitation.sample_rate)
+    recording = measure(sim, noise=NOISE, rng=np.random.default_rng(3))
+    result = identify(recording, fit_mass=True, terms=tuple(truth))
+    np.testing.assert_allclose(result.model.mass.value, MASS, rtol=0.02, atol=0.0)
+
+
+def test_json_shape_and_error_analysis(excitation):
+    sim = simulate(CUBIC, MASS, excitation.force, excitation.sample_rate)
+    recording = measure(sim, noise=NOISE, rng=np.random.default_rng(1))
+    result = identify(recording, mass=MASS, terms="k1,b1,k3")
+    data = result.to_dict()
+    k1 = data["parameters"]["k1"]
+    assert set(k1) >= {"value", "stderr", "ci95", "unit"}
+    assert k1["ci95"][0] < k1["value"] < k1["ci95"][1]
+    assert "k3" in data["uncertainty"]["correlations"]["k1"]
+    analysis = data["error_analysis"]
+    assert 0 < analysis["inertial_force_ratio"] < 0.2
+    np.testing.assert_allclose(
+        analysis["natural_frequency"]["value"],
+        np.sqrt(CUBIC["k1"] / MASS) / (2 * np.pi),
+        rtol=0.01,
+        atol=0.0,
+    )
+    # F_T = F - M x'' with x'' ~ -omega^2 x: a heavier mass means a stiffer spring
+    assert analysis["propagated_mass_error"]["k1"] > 0
+    assert "95 % interval" in result.summary()
+
+
+def test_natural_frequency_warning():
+    excitation = modulated_sine(40.0, 100.0, 40, 4000.0)
+    sim = simulate({"k1": 1.0e5, "b1": 20.0}, MASS, excitation.force, excitation.sample_rate)
+    result = identify(measure(sim), mass=MASS, terms="k1,b1")
+    assert any("natural frequency" in w for w in result.warnings)
+
+
+def test_mass_arguments_are_checked(excitation):
+    sim = simulate(CUBIC, MASS, excitation.force, excitation.sample_rate)
+    with pytest.raises(InputError):
+        identify(measure(sim), terms="k1")
+    with pytest.raises(InputError):
+        identify(measure(sim), mass=MASS, fit_mass=True, terms="k1")
+
+
+def test_hac_reduces_to_ols_for_white_residuals():
+    rng = np.random.default_rng(5)
+    n = 4000
+    design = np.column_stack([np.ones(n), rng.standard_normal(n)])
+    residual = rng.standard_normal(n)
+    result = hac_uncertainty(
+        design, residual, np.zeros(2), ("a", "b"), sample_index=np.arange(n), n_total=n
+    )
+    ols = np.sqrt(np.diag(np.linalg.inv(design.T @ design)))
+    np.testing.assert_allclose(result.stderr, ols, rtol=0.1, atol=0.0)
+
+
+def test_hac_widens_for_correlated_residuals():
+    rng = np.random.default_rng(6)
+    n = 4000
+    white = rng.standard_normal(n)
+    correlated = np.convolve(white, np.ones(20) / np.sqrt(20), mode="same")
+    design = np.ones((n, 1))
+    result = hac_uncertainty(
+        design, correlated, np.zeros(1), ("a",), sample_index=np.arange(n), n_total=n
+    )
+    naive = np.std(correlated) / np.sqrt(n)
+    assert result.stderr[0] > 2.5 * naive
+
+
+def test_mass_sensitivity_of_a_linear_fit():
+    rng = np.random.default_rng(2)
+    x = rng.standard_normal(500)
+    acceleration = -4.0 * x + 0.1 * rng.standard_normal(500)
+    # F_T = F - M a with a = -4 x: dk/dM = 4 for the spring column
+    sens = mass_sensitivity(x[:, None], acceleration)
+    np.testing.assert_allclose(sens[0], 4.0, rtol=0.01, atol=0.0)
