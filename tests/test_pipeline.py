@@ -73,8 +73,8 @@ def test_result_serialises_with_the_documented_keys():
     assert "k1" in result.summary() and "N s/m" in result.summary()
 
 
-def test_missing_shape_parameter_is_explained():
+def test_unknown_shape_parameter_is_an_input_error():
     ex = modulated_sine(10.0, 100.0, 20, 1000.0)
     sim = simulate({"k1": 1e5}, 0.9, ex.force, ex.sample_rate)
-    with pytest.raises(InputError, match="x_db"):
-        identify(sim.to_recording(), mass=0.9, terms="k1,k_db")
+    with pytest.raises(InputError, match="x_zz"):
+        identify(sim.to_recording(), mass=0.9, terms="k1", shape={"x_zz": 1e-3})

@@ -409,7 +409,10 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="NAME=VALUE",
         help="fixed shape parameter, e.g. x_db=0.001",
     )
-    ide.add_argument("--estimator", default="observer", help="state estimator")
+    ide.add_argument("--estimator", default="smoother", choices=("smoother", "observer", "none"),
+                     help="state estimator: smoother (Kalman + RTS, any channels; default), "
+                     "observer (the paper's filter, needs acceleration and displacement), "
+                     "none (all states measured)")
     ide.add_argument("--fit-on", choices=("samples", "map"), default="samples")
     ide.add_argument("--bins", type=int, default=25, help="map cells per axis (default 25)")
     ide.add_argument(
