@@ -291,11 +291,12 @@ def cmd_demo(args) -> int:
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    table = table1_study()
+    tables = {name: table1_study(estimator=name) for name in ("observer", "smoother")}
     holdout = holdout_study(seed=args.seed)
-    text = table.summary() + "\n\n" + holdout.summary() + "\n"
+    text = "\n\n".join([*(t.summary() for t in tables.values()), holdout.summary()]) + "\n"
     atomic_write_text(out / "table1.txt", text)
-    write_json(out / "table1.json", {"table1": table.to_dict(), "holdout": holdout.to_dict()})
+    write_json(out / "table1.json", {"table1": {name: t.to_dict() for name, t in tables.items()},
+                                     "holdout": holdout.to_dict()})
     from forcestate.demo_figures import demo_report
     from forcestate.report import Section
 
