@@ -1,0 +1,291 @@
+"""Compiled (numba) kernels of the streaming identification (:mod:`forcestate.stream`).
+
+The observer recursion of one chunk with its carried state, the term bases keyed by a
+small integer code (``TERM_CODES``), the normal-equation accumulation and the fused
+map/residual pass.  All kernels release the GIL (``nogil``) and are cached on disk.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+_BLOCK = 2048  # rows per partial sum of the normal equations
+
+TERM_CODES = {"preload": 0, **{f"k{n}": n for n in range(1, 10)}}
+TERM_CODES.update({f"b{n}": 9 + n for n in range(1, 10)})
+TERM_CODES.update({"k_db": 19, "b_db": 20, "f_f": 21, "g": 22, "f_f_pos": 23})
+TERM_CODES.update({"f_f_neg": 24, "f_s": 25})
+
+
+# ----------------------------------------------------------------------------- kernels
+@numba.njit(cache=True, nogil=True)
+def _filter_block(u_ext, at_start, at_end, num, den, ad, cd, state, out):
+    """Run the observer over one chunk from ``state`` (advanced in place) into ``out``.
+
+    ``u_ext`` holds the raw inputs with two samples of either neighbour (shape
+    (n_inputs, n + 4)); ``at_start``/``at_end`` say the chunk begins/ends the record,
+    where the pre-correction uses the nearest centred second difference.  The
+    arithmetic is that of :func:`estimation.observer.run_lti`: one direct-form-II
+    transposed filter (``scipy.signal.lfilter``) per input/output pair, summed, plus
+    the free response of the initial state until it decays below 1e-17 of its size.
+    """
+    m, p, nb = num.shape
+    nz, n, length = nb - 1, ad.shape[0], u_ext.shape[1] - 4
+    free = m * p * nz
+    fx = state[free : free + n].copy()
+    nxt = np.empty(n)
+    for k in range(length):
+        for i in range(p):
+            out[k, i] = 0.0
+        centre = k + 2
+        if at_start and k == 0:
+            centre = 3
+        elif at_end and k == length - 1:
+            centre = k + 1
+        for j in range(m):
+            second = (u_ext[j, centre + 1] - 2.0 * u_ext[j, centre]) + u_ext[j, centre - 1]
+            x = u_ext[j, k + 2] - second / 12.0
+            for i in range(p):
+                z = (j * p + i) * nz
+                y = state[z] + num[j, i, 0] * x
+                for q in range(nz - 1):
+                    state[z + q] = state[z + q + 1] + x * num[j, i, q + 1] - y * den[q + 1]
+                state[z + nz - 1] = x * num[j, i, nz] - y * den[nz]
+                out[k, i] += y
+        if state[free + n + 1] > 0.0:
+            for i in range(p):
+                acc = 0.0
+                for r in range(n):
+                    acc += cd[i, r] * fx[r]
+                out[k, i] += acc
+            size = 0.0
+            for i in range(n):
+                acc = 0.0
+                for r in range(n):
+                    acc += ad[i, r] * fx[r]
+                nxt[i] = acc
+                size = max(size, abs(acc))
+            fx[:] = nxt
+            if size < 1e-17 * state[free + n]:
+                state[free + n + 1] = 0.0
+    state[free : free + n] = fx
+
+
+@numba.njit(cache=True, nogil=True)
+def _filter_block_233(u_ext, at_start, at_end, num, den, state, out):
+    """:func:`_filter_block` for 2 inputs, 3 outputs and 3 delays, in registers."""
+    length = u_ext.shape[1] - 4
+    a1, a2, a3 = den[1], den[2], den[3]
+    b = num.reshape(6, 4)
+    z = state[:18].copy().reshape(6, 3)
+    p00, p01, p02 = z[0, 0], z[0, 1], z[0, 2]
+    p10, p11, p12 = z[1, 0], z[1, 1], z[1, 2]
+    p20, p21, p22 = z[2, 0], z[2, 1], z[2, 2]
+    q00, q01, q02 = z[3, 0], z[3, 1], z[3, 2]
+    q10, q11, q12 = z[4, 0], z[4, 1], z[4, 2]
+    q20, q21, q22 = z[5, 0], z[5, 1], z[5, 2]
+    for k in range(length):
+        c = k + 2
+        if at_start and k == 0:
+            c = 3
+        elif at_end and k == length - 1:
+            c = k + 1
+        x = u_ext[0, k + 2] - ((u_ext[0, c + 1] - 2.0 * u_ext[0, c]) + u_ext[0, c - 1]) / 12.0
+        w = u_ext[1, k + 2] - ((u_ext[1, c + 1] - 2.0 * u_ext[1, c]) + u_ext[1, c - 1]) / 12.0
+        y0 = p00 + b[0, 0] * x
+        p00 = p01 + x * b[0, 1] - y0 * a1
+        p01 = p02 + x * b[0, 2] - y0 * a2
+        p02 = x * b[0, 3] - y0 * a3
+        y1 = p10 + b[1, 0] * x
+        p10 = p11 + x * b[1, 1] - y1 * a1
+        p11 = p12 + x * b[1, 2] - y1 * a2
+        p12 = x * b[1, 3] - y1 * a3
+        y2 = p20 + b[2, 0] * x
+        p20 = p21 + x * b[2, 1] - y2 * a1
+        p21 = p22 + x * b[2, 2] - y2 * a2
+        p22 = x * b[2, 3] - y2 * a3
+        e0 = q00 + b[3, 0] * w
+        q00 = q01 + w * b[3, 1] - e0 * a1
+        q01 = q02 + w * b[3, 2] - e0 * a2
+        q02 = w * b[3, 3] - e0 * a3
+        e1 = q10 + b[4, 0] * w
+        q10 = q11 + w * b[4, 1] - e1 * a1
+        q11 = q12 + w * b[4, 2] - e1 * a2
+        q12 = w * b[4, 3] - e1 * a3
+        e2 = q20 + b[5, 0] * w
+        q20 = q21 + w * b[5, 1] - e2 * a1
+        q21 = q22 + w * b[5, 2] - e2 * a2
+        q22 = w * b[5, 3] - e2 * a3
+        out[k, 0] = (0.0 + y0) + e0
+        out[k, 1] = (0.0 + y1) + e1
+        out[k, 2] = (0.0 + y2) + e2
+    values = (p00, p01, p02, p10, p11, p12, p20, p21, p22)
+    values2 = (q00, q01, q02, q10, q11, q12, q20, q21, q22)
+    for i in range(9):
+        state[i] = values[i]
+        state[9 + i] = values2[i]
+
+
+@numba.njit(cache=True, nogil=True)
+def _free_response(ad, cd, state, free, out):
+    """Add the initial state's free response to ``out`` while it is active."""
+    n = ad.shape[0]
+    fx = state[free : free + n].copy()
+    nxt = np.empty(n)
+    for k in range(out.shape[0]):
+        if state[free + n + 1] == 0.0:
+            break
+        for i in range(cd.shape[0]):
+            acc = 0.0
+            for r in range(n):
+                acc += cd[i, r] * fx[r]
+            out[k, i] += acc
+        size = 0.0
+        for i in range(n):
+            acc = 0.0
+            for r in range(n):
+                acc += ad[i, r] * fx[r]
+            nxt[i] = acc
+            size = max(size, abs(acc))
+        fx[:] = nxt
+        if size < 1e-17 * state[free + n]:
+            state[free + n + 1] = 0.0
+    state[free : free + n] = fx
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _basis(code, x, v, x_db, v_s):
+    if code == 0:
+        return 1.0
+    if code <= 18:
+        base = x if code <= 9 else v
+        value = base
+        for _ in range((code - 1) % 9):
+            value *= base
+        return value
+    sg = 1.0 if v > 0.0 else (-1.0 if v < 0.0 else 0.0)
+    if code == 19:
+        return x - x_db if x > x_db else (x + x_db if x < -x_db else 0.0)
+    if code == 20:
+        return v if abs(x) > x_db else 0.0
+    if code == 21:
+        return sg
+    if code == 22:
+        return abs(x) * sg
+    if code == 23:
+        return 1.0 if v > 0.0 else 0.0
+    if code == 24:
+        return -1.0 if v < 0.0 else 0.0
+    return sg * np.exp(-((v / v_s) ** 2))
+
+
+@numba.njit(cache=True, nogil=True)
+def _basis_rows(x, v, codes, x_db, v_s):
+    """Design columns of the coded terms, shape (n, n_terms) (for the cross-check)."""
+    out = np.empty((x.size, codes.size))
+    for k in range(x.size):
+        for j in range(codes.size):
+            out[k, j] = _basis(codes[j], x[k], v[k], x_db, v_s)
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _normal_equations(states, ft, first, threshold, codes, x_db, v_s, gram, cross, sums):
+    """Add the used rows of a chunk to G, A^T y; sums = [n, sum y, xmin, xmax, vmin, vmax]."""
+    p = codes.size
+    row = np.empty(p)
+    block_g = np.zeros((p, p))
+    block_c = np.zeros(p)
+    count, total = 0, 0.0
+    x_lo, x_hi, v_lo, v_hi = sums[2], sums[3], sums[4], sums[5]
+    in_block = 0
+    for k in range(first, ft.size):
+        x, v, y = states[k, 0], states[k, 1], ft[k]
+        if abs(v) < threshold:
+            continue
+        for j in range(p):
+            row[j] = _basis(codes[j], x, v, x_db, v_s)
+        for i in range(p):
+            block_c[i] += row[i] * y
+            for j in range(i + 1):
+                block_g[i, j] += row[i] * row[j]
+        count += 1
+        total += y
+        x_lo, x_hi = min(x_lo, x), max(x_hi, x)
+        v_lo, v_hi = min(v_lo, v), max(v_hi, v)
+        in_block += 1
+        if in_block == _BLOCK:
+            for i in range(p):
+                cross[i] += block_c[i]
+                block_c[i] = 0.0
+                for j in range(i + 1):
+                    gram[i, j] += block_g[i, j]
+                    block_g[i, j] = 0.0
+            in_block = 0
+    for i in range(p):
+        cross[i] += block_c[i]
+        for j in range(i + 1):
+            gram[i, j] += block_g[i, j]
+    sums[0] += count
+    sums[1] += total
+    sums[2], sums[3], sums[4], sums[5] = x_lo, x_hi, v_lo, v_hi
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _cell(value, edges, inverse_width):
+    # largest i with edges[i] <= value, as searchsorted(side="right") - 1
+    n = edges.size - 1
+    if value < edges[0]:
+        return -1
+    g = min(int((value - edges[0]) * inverse_width), n)
+    while g >= 0 and edges[g] > value:
+        g -= 1
+    while g < n and edges[g + 1] <= value:
+        g += 1
+    return g
+
+
+@numba.njit(cache=True, nogil=True)
+def _map_and_residual(
+    states, ft, first, threshold, codes, x_db, v_s, coef, mean, x_edges, v_edges, cells, resid
+):
+    """Map sums, per-cell column sums and residual sums of a chunk's used rows.
+
+    cells: (n_cells, 3 + n_terms) = count, sum F_T, sum F_T^2, column sums;
+    resid: (3 + n_terms,) = sum r^2, sum (y - mean)^2, sum y^2, A^T r.
+    """
+    p = codes.size
+    nx, nv = x_edges.size - 1, v_edges.size - 1
+    x_inv = nx / (x_edges[nx] - x_edges[0])
+    v_inv = nv / (v_edges[nv] - v_edges[0])
+    row = np.empty(p)
+    a_r = np.zeros(p)
+    rr, ss, yy = 0.0, 0.0, 0.0
+    for k in range(first, ft.size):
+        x, v, y = states[k, 0], states[k, 1], ft[k]
+        if abs(v) < threshold:
+            continue
+        r = y
+        for j in range(p):
+            row[j] = _basis(codes[j], x, v, x_db, v_s)
+            r -= row[j] * coef[j]
+        rr += r * r
+        ss += (y - mean) * (y - mean)
+        yy += y * y
+        for j in range(p):
+            a_r[j] += row[j] * r
+        ix, iv = _cell(x, x_edges, x_inv), _cell(v, v_edges, v_inv)
+        if ix < 0 or ix >= nx or iv < 0 or iv >= nv:
+            continue
+        c = ix * nv + iv
+        cells[c, 0] += 1.0
+        cells[c, 1] += y
+        cells[c, 2] += y * y
+        for j in range(p):
+            cells[c, 3 + j] += row[j]
+    resid[0] += rr
+    resid[1] += ss
+    resid[2] += yy
+    for j in range(p):
+        resid[3 + j] += a_r[j]

@@ -1,0 +1,356 @@
+"""Chunk sources and per-chunk pieces of the streaming identification.
+
+:class:`ArraySource` reads a record (arrays, HDF5 or Zarr) chunk by chunk; the
+observer's transfer-function form with its carried state; the transmitted force of a
+chunk; the sufficient statistics :class:`FitSums` of the linear fit and the per-chunk
+reductions that fill them (see :mod:`forcestate.stream`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from forcestate.errors import InputError
+from forcestate.estimation.observer import ObserverGains
+from forcestate.estimation.states import highest_test_frequency
+from forcestate.recording import check_sample_rate
+from forcestate.stream_kernels import (
+    TERM_CODES,
+    _filter_block,
+    _filter_block_233,
+    _free_response,
+    _map_and_residual,
+    _normal_equations,
+)
+
+EXACT_SPECTRUM_LIMIT = 1 << 22
+SPECTRUM_SEGMENT = 1 << 16
+
+
+# ----------------------------------------------------------------------------- sources
+class ArraySource:
+    """A record held in memory (SI arrays), read chunk by chunk.
+
+    Parameters
+    ----------
+    sample_rate : float
+        fs [Hz].
+    force, acceleration, displacement : ndarray, shape (n_samples,)
+        [N], [m/s^2], [m].
+    velocity : ndarray, shape (n_samples,), optional
+        [m/s].
+    """
+
+    def __init__(self, sample_rate, force, acceleration, displacement, velocity=None, name=""):
+        self.sample_rate = check_sample_rate(sample_rate, source=name or None)
+        self.arrays = {"force": force, "acceleration": acceleration, "displacement": displacement}
+        if velocity is not None:
+            self.arrays["velocity"] = velocity
+        self.name = name or "<memory>"
+        sizes = {key: np.shape(value) for key, value in self.arrays.items()}
+        if len({s for s in sizes.values()}) != 1 or len(sizes["force"]) != 1:
+            raise InputError(f"channels must be 1-D and equally long, got {sizes}", source=name)
+        self.n_samples = int(sizes["force"][0])
+
+    @property
+    def has_velocity(self) -> bool:
+        return "velocity" in self.arrays
+
+    def read(self, role: str, start: int, stop: int) -> np.ndarray:
+        return np.asarray(self.arrays[role][start:stop], dtype=float)
+
+    def close(self) -> None:
+        """Nothing to release for in-memory arrays."""
+
+
+def open_source(path) -> ArraySource:
+    """Open an HDF5 (``.h5``/``.hdf5``) or Zarr (``.zarr``) record for chunked reading.
+
+    The file holds 1-D datasets ``force`` [N], ``acceleration`` [m/s^2] and
+    ``displacement`` [m] (``velocity`` [m/s] optional) and an attribute
+    ``sample_rate`` [Hz] on the root.  Close it with ``source.close()``.
+    """
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix in (".h5", ".hdf5"):
+        import h5py
+
+        if not path.is_file():
+            raise InputError("no such file", source=str(path))
+        try:
+            handle = h5py.File(path, "r")
+        except OSError as exc:
+            raise InputError(f"not a readable HDF5 file ({exc})", source=str(path)) from None
+    elif suffix == ".zarr":
+        try:
+            import zarr
+        except ImportError:
+            raise InputError("reading Zarr needs the 'zarr' package", source=str(path)) from None
+        handle = zarr.open(str(path), mode="r")
+    else:
+        raise InputError("streaming reads .h5, .hdf5 or .zarr records", source=str(path))
+    missing = [role for role in ("force", "acceleration", "displacement") if role not in handle]
+    if missing or "sample_rate" not in handle.attrs:
+        what = ", ".join(missing + ([] if "sample_rate" in handle.attrs else ["attr sample_rate"]))
+        _close(handle)
+        raise InputError(f"the record lacks {what}", source=str(path))
+    roles = ("force", "acceleration", "displacement", "velocity")
+    source = ArraySource(
+        float(handle.attrs["sample_rate"]),
+        *(handle[role] if role in handle else None for role in roles),
+        name=str(path),
+    )
+    source.close = lambda: _close(handle)
+    return source
+
+
+def _close(handle) -> None:
+    close = getattr(handle, "close", None)
+    if close is not None:
+        close()
+
+
+# ----------------------------------------------------------------------------- pieces
+def chunk_inputs(source: ArraySource, start: int, stop: int, channels: tuple) -> tuple:
+    """Filter inputs of samples start:stop with two neighbours either side.
+
+    Returns
+    -------
+    u_ext : ndarray, shape (n_channels, stop - start + 4)
+        Placeholders (never used) beyond the ends of the record.
+    at_start, at_end : bool
+        Whether the chunk begins / ends the record.
+    """
+    lo, hi = max(start - 2, 0), min(stop + 2, source.n_samples)
+    rows = np.zeros((len(channels), stop - start + 4))
+    offset = 2 - (start - lo)
+    for i, role in enumerate(channels):
+        values = source.read(role, lo, hi)
+        rows[i, offset : offset + values.size] = values
+    return rows, start == 0, stop == source.n_samples
+
+
+@dataclass(frozen=True)
+class FilterForm:
+    """The observer as the transfer functions :func:`run_lti` applies.
+
+    Attributes
+    ----------
+    num : ndarray, shape (n_inputs, n_outputs, n_states + 1)
+        Numerators of each input/output pair.
+    den : ndarray, shape (n_states + 1,)
+        Common denominator (den[0] = 1).
+    ad, cd : ndarray
+        Discrete state and output matrices (free response of the initial state).
+
+    The carried state is a flat vector: the lfilter delays of every pair
+    (n_inputs * n_outputs * n_states), the free-response state (n_states), its
+    initial size and a flag that it is still being added.
+    """
+
+    num: np.ndarray
+    den: np.ndarray
+    ad: np.ndarray
+    cd: np.ndarray
+
+    def __post_init__(self):
+        for name in ("num", "den", "ad", "cd"):
+            object.__setattr__(self, name, np.ascontiguousarray(getattr(self, name), float))
+
+    @property
+    def n_delays(self) -> int:
+        return self.num.shape[0] * self.num.shape[1] * (self.num.shape[2] - 1)
+
+
+def filter_form(gains: ObserverGains) -> FilterForm:
+    """Transfer-function form of designed gains (as :func:`run_lti` builds it)."""
+    from scipy import signal
+
+    nums = []
+    den = None
+    for j in range(gains.bd.shape[1]):
+        num, den = signal.ss2tf(gains.ad, gains.bd[:, [j]], gains.cd, gains.dd[:, [j]])
+        nums.append(num)
+    den = np.asarray(den, dtype=float)
+    return FilterForm(np.array(nums) / den[0], den / den[0], gains.ad, gains.cd)
+
+
+def filter_chunk(form: FilterForm, u_ext, at_start, at_end, state) -> np.ndarray:
+    """Observer outputs of one chunk, shape (n, n_outputs); ``state`` is advanced in place."""
+    out = np.empty((u_ext.shape[1] - 4, form.cd.shape[0]))
+    if form.num.shape == (2, 3, 4):
+        _filter_block_233(u_ext, at_start, at_end, form.num, form.den, state, out)
+        _free_response(form.ad, form.cd, state, form.n_delays, out)
+    else:
+        _filter_block(u_ext, at_start, at_end, form.num, form.den, form.ad, form.cd, state, out)
+    if not (np.isfinite(out[-1]).all() and np.isfinite(state).all()):
+        raise InputError("the motion channels contain non-finite values (NaN or inf)")
+    return out
+
+
+def initial_state(form: FilterForm, source, sample_rate: float, channels: tuple, dd):
+    """The carried filter state at the first sample (as :func:`run_observer` starts).
+
+    With a first-order hold the internal state is x - Dd u_0 of the corrected first input.
+    """
+    head = source.read("displacement", 0, 2)
+    n = form.ad.shape[0]
+    x0 = np.zeros(n)
+    x0[0] = head[0]
+    if source.has_velocity:
+        x0[1] = source.read("velocity", 0, 1)[0]
+    else:
+        x0[1] = (head[1] - head[0]) * sample_rate
+    first = np.array([source.read(role, 0, 3) for role in channels])
+    x0 = x0 - dd @ (first[:, 0] - ((first[:, 2] - 2.0 * first[:, 1]) + first[:, 0]) / 12.0)
+    scale = np.max(np.abs(x0)) or 1.0
+    return np.concatenate([np.zeros(form.n_delays), x0, [scale, 1.0]])
+
+
+def transmitted_chunk(source, design, start, stop, states, mass) -> np.ndarray:
+    """F_T = F - M (a_m + bias) of a chunk [N]."""
+    force = source.read("force", start, stop)
+    acceleration = source.read("acceleration", start, stop)
+    if design.augmented:
+        acceleration = acceleration + states[:, 2]
+    ft = force - float(mass) * acceleration
+    if not np.isfinite(ft).all():
+        raise InputError("the force or acceleration channel contains non-finite values")
+    return ft
+
+
+def stream_frequency(source: ArraySource, chunk_size: int, fraction: float = 0.99) -> float:
+    """Highest test frequency [Hz] of the force (the in-memory rule, segment-averaged)."""
+    n = source.n_samples
+    if n <= EXACT_SPECTRUM_LIMIT:
+        return highest_test_frequency(source.read("force", 0, n), source.sample_rate, fraction)
+    power = np.zeros(SPECTRUM_SEGMENT // 2 + 1)
+    for start in range(0, n - SPECTRUM_SEGMENT + 1, SPECTRUM_SEGMENT):
+        segment = source.read("force", start, start + SPECTRUM_SEGMENT)
+        power += np.abs(np.fft.rfft(segment - segment.mean())) ** 2
+    if power.sum() == 0:
+        raise InputError("the force channel is constant; it carries no excitation")
+    freqs = np.fft.rfftfreq(SPECTRUM_SEGMENT, 1.0 / source.sample_rate)
+    cumulative = np.cumsum(power) / power.sum()
+    return float(freqs[min(np.searchsorted(cumulative, fraction), freqs.size - 1)]) or freqs[1]
+
+
+@dataclass(frozen=True)
+class FitSums:
+    """Sufficient statistics of the linear fit: add them across chunks or records.
+
+    Attributes
+    ----------
+    names : tuple of str
+        Term names, in column order.
+    gram : ndarray, shape (n_terms, n_terms)
+        A^T A of the raw (unscaled) used rows.
+    cross : ndarray, shape (n_terms,)
+        A^T y [N x column unit].
+    n_used : int
+        Rows accumulated.
+    target_sum : float
+        Sum of the target F_T [N].
+    extremes : ndarray, shape (4,)
+        min x, max x [m], min x', max x' [m/s] over the used rows.
+    """
+
+    names: tuple
+    gram: np.ndarray
+    cross: np.ndarray
+    n_used: int
+    target_sum: float
+    extremes: np.ndarray
+
+    def merged(self, other: FitSums) -> FitSums:
+        """Statistics of both row sets."""
+        if self.names != other.names:
+            raise InputError("fit statistics of different term lists cannot be merged")
+        lo = np.minimum(self.extremes, other.extremes)
+        hi = np.maximum(self.extremes, other.extremes)
+        return FitSums(
+            self.names,
+            self.gram + other.gram,
+            self.cross + other.cross,
+            self.n_used + other.n_used,
+            self.target_sum + other.target_sum,
+            np.array([lo[0], hi[1], lo[2], hi[3]]),
+        )
+
+    def scale(self) -> np.ndarray:
+        """RMS of each column, shape (n_terms,)."""
+        return np.sqrt(np.diag(self.gram) / max(self.n_used, 1))
+
+    def solve(self, correction=None) -> tuple:
+        """Column-scaled normal-equation solution.
+
+        Parameters
+        ----------
+        correction : ndarray, shape (n_terms,), optional
+            A^T r of a previous solution's residual; the result then refines it.
+
+        Returns
+        -------
+        coefficients : ndarray, shape (n_terms,)
+        singular : ndarray, shape (n_terms,)
+            Singular values of the scaled design.
+        """
+        n_terms = len(self.names)
+        if self.n_used <= n_terms:
+            raise InputError(f"only {self.n_used} usable rows for {n_terms} terms")
+        scale = self.scale()
+        zero = [self.names[i] for i in np.flatnonzero(scale == 0)]
+        if zero:
+            raise InputError(
+                f"term(s) {', '.join(zero)} are zero on every used sample; "
+                "the data cannot identify them"
+            )
+        scaled = self.gram / np.outer(scale, scale)
+        rhs = (self.cross if correction is None else correction) / scale
+        eigen = np.clip(np.linalg.eigvalsh(scaled)[::-1], 0.0, None)
+        solution = np.linalg.lstsq(scaled, rhs, rcond=None)[0]
+        return solution / scale, np.sqrt(eigen)
+
+
+def empty_sums(names: tuple) -> FitSums:
+    p = len(names)
+    extremes = np.array([np.inf, -np.inf, np.inf, -np.inf])
+    return FitSums(names, np.zeros((p, p)), np.zeros(p), 0, 0.0, extremes)
+
+
+def sums_of_chunk(states, ft, first, threshold, names, shape) -> FitSums:
+    """FitSums of one chunk's used rows (rows from ``first`` with |x'| >= threshold)."""
+    codes = _codes(names)
+    p = codes.size
+    gram, cross = np.zeros((p, p)), np.zeros(p)
+    sums = np.array([0.0, 0.0, np.inf, -np.inf, np.inf, -np.inf])
+    x_db, v_s = float(shape.get("x_db", 0.0)), float(shape.get("v_s", 1.0))
+    _normal_equations(states, ft, first, threshold, codes, x_db, v_s, gram, cross, sums)
+    gram = np.tril(gram) + np.tril(gram, -1).T
+    return FitSums(tuple(names), gram, cross, int(sums[0]), float(sums[1]), sums[2:].copy())
+
+
+def map_of_chunk(states, ft, first, threshold, names, shape, coef, mean, edges) -> tuple:
+    """(cells, resid) arrays of :func:`_map_and_residual` for one chunk."""
+    codes = _codes(names)
+    n_cells = (edges[0].size - 1) * (edges[1].size - 1)
+    cells = np.zeros((n_cells, 3 + codes.size))
+    resid = np.zeros(3 + codes.size)
+    x_db, v_s = float(shape.get("x_db", 0.0)), float(shape.get("v_s", 1.0))
+    _map_and_residual(
+        states, ft, first, threshold, codes, x_db, v_s, coef, mean, edges[0], edges[1], cells, resid
+    )
+    return cells, resid
+
+
+def _codes(names) -> np.ndarray:
+    unsupported = [name for name in names if name not in TERM_CODES]
+    if unsupported:
+        raise InputError(
+            f"term(s) {', '.join(unsupported)} are not supported by the streaming path; "
+            "use the in-memory identify"
+        )
+    return np.array([TERM_CODES[name] for name in names], dtype=np.int64)
