@@ -295,8 +295,10 @@ def cmd_demo(args) -> int:
     holdout = holdout_study(seed=args.seed)
     text = "\n\n".join([*(t.summary() for t in tables.values()), holdout.summary()]) + "\n"
     atomic_write_text(out / "table1.txt", text)
-    write_json(out / "table1.json", {"table1": {name: t.to_dict() for name, t in tables.items()},
-                                     "holdout": holdout.to_dict()})
+    write_json(
+        out / "table1.json",
+        {"table1": {name: t.to_dict() for name, t in tables.items()}, "holdout": holdout.to_dict()},
+    )
     from forcestate.demo_figures import demo_report
     from forcestate.report import Section
 
@@ -410,10 +412,14 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="NAME=VALUE",
         help="fixed shape parameter, e.g. x_db=0.001",
     )
-    ide.add_argument("--estimator", default="smoother", choices=("smoother", "observer", "none"),
-                     help="state estimator: smoother (Kalman + RTS, any channels; default), "
-                     "observer (the paper's filter, needs acceleration and displacement), "
-                     "none (all states measured)")
+    ide.add_argument(
+        "--estimator",
+        default="smoother",
+        choices=("smoother", "observer", "none"),
+        help="state estimator: smoother (Kalman + RTS, any channels; default), "
+        "observer (the paper's filter, needs acceleration and displacement), "
+        "none (all states measured)",
+    )
     ide.add_argument("--fit-on", choices=("samples", "map"), default="samples")
     ide.add_argument("--bins", type=int, default=25, help="map cells per axis (default 25)")
     ide.add_argument(
