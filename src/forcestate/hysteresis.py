@@ -35,327 +35,45 @@ Estimation
 
 Simulation
 ----------
-:func:`simulate_boucwen` integrates the model with classical RK4 and a fixed
-number of sub-steps per sample, the force interpolated between samples by a
-4-point cubic Lagrange polynomial (or given at the sub-step rate directly).
+The integrator and the parameter container live in :mod:`forcestate.boucwen_sim`
+and are re-exported here.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import numba
 import numpy as np
 from scipy import optimize
 
+from forcestate.boucwen_sim import (
+    PARAMETER_NAMES,
+    PARAMETER_UNITS,
+    BoucWenParameters,
+    BoucWenSimulation,
+    derivatives_from_displacement,
+    integrate_kernel,
+    periodic_dense_force,
+    simulate_boucwen,
+    z_in_time_kernel,
+)
 from forcestate.errors import InputError
 from forcestate.recording import check_sample_rate, check_signal
 
-PARAMETER_NAMES = ("m", "c", "k", "alpha", "beta_gamma", "beta_delta")
-PARAMETER_UNITS = {
-    "m": "kg",
-    "c": "N s/m",
-    "k": "N/m",
-    "alpha": "N/m",
-    "beta_gamma": "1/m",
-    "beta_delta": "1/m",
-    "beta": "1/m",
-    "gamma": "1",
-    "delta": "1",
-    "nu": "1",
-}
-
-
-@numba.njit(cache=True)
-def _z_rate(v, z, alpha, beta_gamma, beta_delta, nu):
-    az = abs(z)
-    if nu == 1.0:
-        return alpha * v - beta_gamma * abs(v) * z - beta_delta * v * az
-    power = az ** (nu - 1.0)
-    return alpha * v - beta_gamma * abs(v) * power * z - beta_delta * v * power * az
-
-
-@numba.njit(cache=True)
-def _lagrange(force, i, frac):
-    n = force.size
-    j = min(max(i - 1, 0), n - 4)
-    t = i + frac - j
-    f0, f1, f2, f3 = force[j], force[j + 1], force[j + 2], force[j + 3]
-    return (
-        -f0 * (t - 1.0) * (t - 2.0) * (t - 3.0) / 6.0
-        + f1 * t * (t - 2.0) * (t - 3.0) / 2.0
-        - f2 * t * (t - 1.0) * (t - 3.0) / 2.0
-        + f3 * t * (t - 1.0) * (t - 2.0) / 6.0
-    )
-
-
-@numba.njit(cache=True)
-def _rhs(y, v, z, u, m, c, k, alpha, bg, bd, nu):
-    return v, (u - c * v - k * y - z) / m, _z_rate(v, z, alpha, bg, bd, nu)
-
-
-@numba.njit(cache=True)
-def _integrate(force, dense, prm, dt, substeps, y0, v0, z0):
-    # prm = m, c, k, alpha, beta_gamma, beta_delta, nu
-    m, c, k, alpha, bg, bd, nu = prm[0], prm[1], prm[2], prm[3], prm[4], prm[5], prm[6]
-    n = force.size
-    ys = np.empty(n)
-    vs = np.empty(n)
-    zs = np.empty(n)
-    y, v, z = y0, v0, z0
-    ys[0], vs[0], zs[0] = y, v, z
-    h = dt / substeps
-    use_dense = dense.size == 2 * substeps * (n - 1) + 1
-    for i in range(n - 1):
-        for s in range(substeps):
-            if use_dense:
-                base = 2 * (i * substeps + s)
-                fa, fb, fc = dense[base], dense[base + 1], dense[base + 2]
-            else:
-                fa = _lagrange(force, i, s / substeps)
-                fb = _lagrange(force, i, (s + 0.5) / substeps)
-                fc = _lagrange(force, i, (s + 1.0) / substeps)
-            k1y, k1v, k1z = _rhs(y, v, z, fa, m, c, k, alpha, bg, bd, nu)
-            k2y, k2v, k2z = _rhs(
-                y + 0.5 * h * k1y,
-                v + 0.5 * h * k1v,
-                z + 0.5 * h * k1z,
-                fb,
-                m,
-                c,
-                k,
-                alpha,
-                bg,
-                bd,
-                nu,
-            )
-            k3y, k3v, k3z = _rhs(
-                y + 0.5 * h * k2y,
-                v + 0.5 * h * k2v,
-                z + 0.5 * h * k2z,
-                fb,
-                m,
-                c,
-                k,
-                alpha,
-                bg,
-                bd,
-                nu,
-            )
-            k4y, k4v, k4z = _rhs(
-                y + h * k3y, v + h * k3v, z + h * k3z, fc, m, c, k, alpha, bg, bd, nu
-            )
-            y += h * (k1y + 2.0 * k2y + 2.0 * k3y + k4y) / 6.0
-            v += h * (k1v + 2.0 * k2v + 2.0 * k3v + k4v) / 6.0
-            z += h * (k1z + 2.0 * k2z + 2.0 * k3z + k4z) / 6.0
-        ys[i + 1], vs[i + 1], zs[i + 1] = y, v, z
-    return ys, vs, zs
-
-
-@numba.njit(cache=True)
-def _z_in_time(velocity, dt, alpha, bg, bd, nu, substeps):
-    # z' = f(y', z) with y' interpolated between samples (cubic Lagrange)
-    n = velocity.size
-    zs = np.empty(n)
-    z = 0.0
-    zs[0] = z
-    h = dt / substeps
-    for i in range(n - 1):
-        for s in range(substeps):
-            va = _lagrange(velocity, i, s / substeps)
-            vb = _lagrange(velocity, i, (s + 0.5) / substeps)
-            vc = _lagrange(velocity, i, (s + 1.0) / substeps)
-            k1 = _z_rate(va, z, alpha, bg, bd, nu)
-            k2 = _z_rate(vb, z + 0.5 * h * k1, alpha, bg, bd, nu)
-            k3 = _z_rate(vb, z + 0.5 * h * k2, alpha, bg, bd, nu)
-            k4 = _z_rate(vc, z + h * k3, alpha, bg, bd, nu)
-            z += h * (k1 + 2.0 * k2 + 2.0 * k3 + k4) / 6.0
-        zs[i + 1] = z
-    return zs
-
-
-def _check_positive(value: float, name: str) -> float:
-    value = float(value)
-    if not np.isfinite(value) or value <= 0.0:
-        raise InputError(f"{name} must be finite and positive, got {value!r}")
-    return value
-
-
-@dataclass(frozen=True)
-class BoucWenParameters:
-    """Parameters of m y'' + c y' + k y + z = u with a Bouc-Wen memory state z.
-
-    Attributes
-    ----------
-    m : float
-        Mass [kg].
-    c : float
-        Viscous damping [N s/m].
-    k : float
-        Linear stiffness [N/m].
-    alpha : float
-        Initial hysteretic stiffness dz/dy at z = 0 [N/m].
-    beta_gamma, beta_delta : float
-        The identifiable products beta gamma and beta delta [N^(1-nu)/m].
-    nu : float
-        Exponent of the law (1 for the benchmark), fixed.
-    """
-
-    m: float
-    c: float
-    k: float
-    alpha: float
-    beta_gamma: float
-    beta_delta: float
-    nu: float = 1.0
-
-    def vector(self) -> np.ndarray:
-        """(m, c, k, alpha, beta_gamma, beta_delta, nu), shape (7,)."""
-        return np.array(
-            [self.m, self.c, self.k, self.alpha, self.beta_gamma, self.beta_delta, self.nu]
-        )
-
-    @classmethod
-    def from_classic(cls, m, c, k, alpha, beta, gamma, delta, nu=1.0) -> BoucWenParameters:
-        """From the textbook (alpha, beta, gamma, delta) form."""
-        return cls(m, c, k, alpha, beta * gamma, beta * delta, nu)
-
-    def classic(self, beta: float = 1e3) -> dict:
-        """beta, gamma, delta under the normalisation ``beta`` (only products are identifiable)."""
-        return {
-            "beta": float(beta),
-            "gamma": self.beta_gamma / beta,
-            "delta": self.beta_delta / beta,
-        }
-
-    def to_dict(self, beta: float = 1e3) -> dict:
-        values = {name: getattr(self, name) for name in (*PARAMETER_NAMES, "nu")}
-        values.update(self.classic(beta))
-        return {
-            name: {"value": float(value), "unit": PARAMETER_UNITS[name]}
-            for name, value in values.items()
-        }
-
-
-@dataclass(frozen=True)
-class BoucWenSimulation:
-    """Free-run response of a Bouc-Wen oscillator.
-
-    Attributes
-    ----------
-    displacement, velocity : ndarray, shape (n_samples,)
-        y [m] and y' [m/s].
-    hysteretic_force : ndarray, shape (n_samples,)
-        z [N].
-    sample_rate : float
-        fs [Hz].
-    """
-
-    displacement: np.ndarray
-    velocity: np.ndarray
-    hysteretic_force: np.ndarray
-    sample_rate: float
-
-
-def simulate_boucwen(
-    parameters: BoucWenParameters,
-    force,
-    sample_rate: float,
-    *,
-    substeps: int = 8,
-    initial_state=(0.0, 0.0, 0.0),
-    dense_force=None,
-) -> BoucWenSimulation:
-    """Integrate m y'' + c y' + k y + z = u with the Bouc-Wen law (RK4, fixed sub-steps).
-
-    Parameters
-    ----------
-    parameters : BoucWenParameters
-        The model.
-    force : array_like, shape (n_samples,)
-        Applied force u [N] at the samples.
-    sample_rate : float
-        fs [Hz].
-    substeps : int
-        RK4 steps per sample interval.
-    initial_state : (float, float, float)
-        y(0) [m], y'(0) [m/s], z(0) [N].
-    dense_force : array_like, shape (2 * substeps * (n_samples - 1) + 1,), optional
-        The force at every half sub-step (e.g. a band-limited interpolation of a
-        periodic input); otherwise cubic Lagrange interpolation of ``force``.
-
-    Returns
-    -------
-    BoucWenSimulation
-    """
-    sample_rate = check_sample_rate(sample_rate)
-    force = check_signal(force, name="force")
-    if force.size < 4:
-        raise InputError("the force needs at least 4 samples")
-    substeps = int(substeps)
-    if substeps < 1:
-        raise InputError(f"substeps must be at least 1, got {substeps}")
-    _check_positive(parameters.m, "mass m")
-    dense = np.empty(0) if dense_force is None else np.asarray(dense_force, dtype=float)
-    if dense.size and dense.size != 2 * substeps * (force.size - 1) + 1:
-        raise InputError("dense_force must have 2 * substeps * (n_samples - 1) + 1 samples")
-    y0, v0, z0 = (float(s) for s in initial_state)
-    ys, vs, zs = _integrate(
-        force, dense, parameters.vector(), 1.0 / sample_rate, substeps, y0, v0, z0
-    )
-    return BoucWenSimulation(ys, vs, zs, sample_rate)
-
-
-def periodic_dense_force(force, substeps: int, periods: int) -> np.ndarray:
-    """Band-limited (FFT) interpolation of one period of a periodic force, repeated.
-
-    Returns the force at every half sub-step of ``periods`` periods, the layout
-    :func:`simulate_boucwen` expects for ``dense_force`` with ``np.tile(force, periods)``.
-    """
-    force = np.asarray(force, dtype=float)
-    n = force.size
-    factor = 2 * int(substeps)
-    spectrum = np.fft.rfft(force)
-    fine = np.fft.irfft(spectrum, n * factor) * factor
-    return np.tile(fine, int(periods))[: factor * (n * int(periods) - 1) + 1]
-
-
-def derivatives_from_displacement(displacement, sample_rate: float, order: int = 8) -> tuple:
-    """Velocity and acceleration by central differences of high ``order`` (noise-free data).
-
-    Parameters
-    ----------
-    displacement : ndarray, shape (n_samples,)
-        y [m].
-    sample_rate : float
-        fs [Hz].
-    order : int
-        Even accuracy order of the stencils (2..12).
-
-    Returns
-    -------
-    velocity, acceleration : ndarray, shape (n_samples,)
-        [m/s], [m/s^2]; the first and last ``order // 2`` samples use one-sided copies
-        and should be discarded.
-    """
-    sample_rate = check_sample_rate(sample_rate)
-    if order % 2 or not 2 <= order <= 12:
-        raise InputError(f"order must be even, 2..12, got {order}")
-    y = np.asarray(displacement, dtype=float)
-    half = order // 2
-    offsets = np.arange(-half, half + 1)
-    vandermonde = np.vander(offsets, increasing=True).T.astype(float)
-    weights = []
-    for derivative in (1, 2):
-        rhs = np.zeros(offsets.size)
-        rhs[derivative] = float(np.prod(np.arange(1, derivative + 1)))
-        weights.append(np.linalg.solve(vandermonde, rhs))
-    padded = np.pad(y, half, mode="edge")
-    out = []
-    for derivative, w in zip((1, 2), weights, strict=True):
-        values = np.convolve(padded, w[::-1], mode="valid") * sample_rate**derivative
-        out.append(values)
-    return out[0], out[1]
+__all__ = [
+    "PARAMETER_NAMES",
+    "PARAMETER_UNITS",
+    "BoucWenFit",
+    "BoucWenParameters",
+    "BoucWenSimulation",
+    "derivatives_from_displacement",
+    "fit_equation_error",
+    "identify_boucwen",
+    "periodic_dense_force",
+    "refine_simulation_error",
+    "simulate_boucwen",
+    "simulation_error",
+]
 
 
 @dataclass(frozen=True)
@@ -431,7 +149,7 @@ class BoucWenFit:
 
 
 def _memory_state(velocity, sample_rate, theta, nu, substeps) -> np.ndarray:
-    return _z_in_time(velocity, 1.0 / sample_rate, theta[0], theta[1], theta[2], nu, substeps)
+    return z_in_time_kernel(velocity, 1.0 / sample_rate, theta[0], theta[1], theta[2], nu, substeps)
 
 
 def _equation_residual(theta, force, displacement, velocity, acceleration, used, nu, substeps, fs):
@@ -557,7 +275,7 @@ def refine_simulation_error(
         if values[0] <= 0:
             return np.full(y.size, big)
         p = BoucWenParameters(*values, nu=start.nu)
-        ys, _, _ = _integrate(
+        ys, _, _ = integrate_kernel(
             force, np.empty(0), p.vector(), 1.0 / sample_rate, substeps, 0.0, 0.0, 0.0
         )
         out = ys - y

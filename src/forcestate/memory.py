@@ -51,94 +51,46 @@ with a warning.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
-from scipy import optimize, signal, stats
 
 from forcestate.errors import InputError
 from forcestate.estimation import ESTIMATORS, estimate_states
 from forcestate.forcemap import transmitted_force
-from forcestate.recording import Recording, check_sample_rate
-from forcestate.terms import StateData, design_matrix, linear_memory_state, parse_terms
+from forcestate.memory_model import LinearMemoryModel, fit_linear_memory, model_planes
+from forcestate.memory_stats import (
+    ACF_THRESHOLD,
+    DependenceTest,
+    amplitude_bands,
+    chi2_test,
+    fit_plane,
+    forcing_frequency,
+    hac_covariance,
+    homogeneity_chi2,
+)
+from forcestate.recording import Recording
+from forcestate.terms import StateData, design_matrix, parse_terms
+
+__all__ = [
+    "ACF_THRESHOLD",
+    "DependenceTest",
+    "LinearMemoryModel",
+    "MemoryAnalysis",
+    "TestAnalysis",
+    "amplitude_bands",
+    "analyse_memory",
+    "analyse_test",
+    "forcing_frequency",
+    "hac_covariance",
+    "homogeneity_chi2",
+    "memory_figure",
+    "memory_report_html",
+]
 
 DEFAULT_SIGNIFICANCE = 0.01
 DEFAULT_AMPLITUDE_TERMS = ("preload", "k1", "b1", "k2", "k3", "b3")
-ACF_THRESHOLD = 0.05
 KINDS = ("none", "linear", "hysteretic")
-
-
-# ----------------------------------------------------------------------------- per record
-def forcing_frequency(force, sample_rate: float) -> float:
-    """Forcing frequency [Hz]: the peak of the Hann-windowed force spectrum.
-
-    Parameters
-    ----------
-    force : ndarray, shape (n_samples,)
-        Applied force [N].
-    sample_rate : float
-        fs [Hz].
-    """
-    sample_rate = check_sample_rate(sample_rate)
-    force = np.asarray(force, dtype=float)
-    spectrum = np.abs(np.fft.rfft((force - force.mean()) * np.hanning(force.size)))
-    if not np.any(spectrum[1:] > 0):
-        raise InputError("the force is constant; it has no forcing frequency")
-    peak = int(np.argmax(spectrum[1:])) + 1
-    shift = 0.0
-    if 1 <= peak < spectrum.size - 1 and np.all(spectrum[peak - 1 : peak + 2] > 0):
-        a, b, c = np.log(spectrum[peak - 1 : peak + 2])
-        denom = a - 2.0 * b + c
-        if denom < 0:
-            shift = 0.5 * (a - c) / denom
-    return float((peak + shift) * sample_rate / force.size)
-
-
-def hac_covariance(design: np.ndarray, residual: np.ndarray, lags: int | None = None):
-    """Newey-West (Bartlett) covariance of least-squares coefficients.
-
-    Parameters
-    ----------
-    design : ndarray, shape (n_rows, n_columns)
-        Regressors.
-    residual : ndarray, shape (n_rows,)
-        Least-squares residual.
-    lags : int, optional
-        Bandwidth; by default twice the lag where the residual's autocorrelation first
-        falls below 0.05 (at least 1, at most n_rows // 10).
-
-    Returns
-    -------
-    covariance : ndarray, shape (n_columns, n_columns)
-    lags : int
-    """
-    n = residual.size
-    if lags is None:
-        centred = residual - residual.mean()
-        spectrum = np.fft.rfft(centred, 2 * n)
-        acf = np.fft.irfft(np.abs(spectrum) ** 2)[:n]
-        acf = acf / acf[0] if acf[0] > 0 else acf
-        below = np.flatnonzero(acf < ACF_THRESHOLD)
-        first = int(below[0]) if below.size else n
-        lags = int(min(max(2 * first, 1), max(n // 10, 1)))
-    scores = design * residual[:, None]
-    meat = scores.T @ scores
-    for lag in range(1, lags + 1):
-        weight = 1.0 - lag / (lags + 1.0)
-        gamma = scores[lag:].T @ scores[:-lag]
-        meat += weight * (gamma + gamma.T)
-    bread = np.linalg.pinv(design.T @ design)
-    return bread @ meat @ bread, lags
-
-
-def _plane(columns: np.ndarray, target: np.ndarray) -> tuple:
-    scale = np.sqrt(np.mean(columns**2, axis=0))
-    scale[scale == 0] = 1.0
-    coef = np.linalg.lstsq(columns / scale, target, rcond=None)[0] / scale
-    residual = target - columns @ coef
-    cov, lags = hac_covariance(columns / scale, residual)
-    cov = cov / np.outer(scale, scale)
-    return coef, residual, cov, lags
 
 
 @dataclass(frozen=True)
@@ -285,14 +237,14 @@ def analyse_test(
     force = recording.force[u]
     ones = np.ones_like(x)
     if mass is None:
-        coef, residual, cov, lags = _plane(np.column_stack([x, v, ones, a]), force)
+        coef, residual, cov, lags = fit_plane(np.column_stack([x, v, ones, a]), force)
         mass_value, mass_err = float(coef[3]), float(np.sqrt(cov[3, 3]))
     else:
         mass_value = float(mass)
         if not np.isfinite(mass_value) or mass_value < 0:
             raise InputError(f"mass must be finite and non-negative, got {mass}")
         target = transmitted_force(force, a, mass_value)
-        coef, residual, cov, lags = _plane(np.column_stack([x, v, ones]), target)
+        coef, residual, cov, lags = fit_plane(np.column_stack([x, v, ones]), target)
         mass_err = None
     return TestAnalysis(
         file=recording.source,
@@ -313,82 +265,6 @@ def analyse_test(
     )
 
 
-# ----------------------------------------------------------------------------- statistics
-@dataclass(frozen=True)
-class DependenceTest:
-    """A chi-square test of whether differences exceed their uncertainties.
-
-    Attributes
-    ----------
-    name : str
-        ``"frequency"``, ``"amplitude"`` or ``"linear_memory_fit"``.
-    chi2 : float
-        Test statistic.
-    dof : int
-        Degrees of freedom.
-    p_value : float
-        Probability of a chi^2 at least this large when there is no dependence.
-    significant : bool
-        ``p_value < significance``.
-    """
-
-    name: str
-    chi2: float
-    dof: int
-    p_value: float
-    significant: bool
-
-    def to_dict(self) -> dict:
-        return {
-            "chi2": self.chi2,
-            "dof": self.dof,
-            "p_value": self.p_value,
-            "significant": self.significant,
-        }
-
-
-def _chi2_test(name: str, chi2: float, dof: int, significance: float) -> DependenceTest:
-    dof = int(max(dof, 1))
-    p_value = float(stats.chi2.sf(chi2, dof))
-    return DependenceTest(name, float(chi2), dof, p_value, bool(p_value < significance))
-
-
-def homogeneity_chi2(estimates, covariances) -> tuple:
-    """chi^2 of equal means: sum_i (theta_i - theta_bar)' C_i^-1 (theta_i - theta_bar).
-
-    Parameters
-    ----------
-    estimates : ndarray, shape (n_groups, n_parameters)
-    covariances : ndarray, shape (n_groups, n_parameters, n_parameters)
-
-    Returns
-    -------
-    chi2 : float
-    dof : int
-        (n_groups - 1) * n_parameters.
-    mean : ndarray, shape (n_parameters,)
-        Precision-weighted mean.
-    """
-    estimates = np.asarray(estimates, float)
-    precisions = [np.linalg.pinv(c) for c in np.asarray(covariances, float)]
-    total = np.sum(precisions, axis=0)
-    mean = np.linalg.pinv(total) @ np.sum(
-        [p @ e for p, e in zip(precisions, estimates, strict=True)], axis=0
-    )
-    chi2 = sum(
-        float((e - mean) @ p @ (e - mean)) for p, e in zip(precisions, estimates, strict=True)
-    )
-    return chi2, (estimates.shape[0] - 1) * estimates.shape[1], mean
-
-
-def amplitude_bands(displacement: np.ndarray, used: np.ndarray) -> np.ndarray:
-    """Label 0 (low) / 1 (high amplitude) per sample by the median displacement envelope."""
-    centred = displacement - np.mean(displacement[used])
-    envelope = np.abs(signal.hilbert(centred))
-    threshold = np.median(envelope[used])
-    return (envelope > threshold).astype(int)
-
-
 def _amplitude_chi2(prepared: _Prepared, mass: float, terms: tuple) -> tuple:
     u = prepared.used
     state = StateData(prepared.displacement, prepared.velocity, prepared.recording.sample_rate)
@@ -400,170 +276,11 @@ def _amplitude_chi2(prepared: _Prepared, mass: float, terms: tuple) -> tuple:
         rows = u & (bands == band)
         if rows.sum() <= 4 * len(terms):
             return 0.0, 0
-        coef, _, cov, _ = _plane(columns[rows], target[rows])
+        coef, _, cov, _ = fit_plane(columns[rows], target[rows])
         estimates.append(coef)
         covariances.append(cov)
     chi2, dof, _ = homogeneity_chi2(estimates, covariances)
     return chi2, dof
-
-
-# ----------------------------------------------------------------------------- linear memory
-@dataclass(frozen=True)
-class LinearMemoryModel:
-    """Joint linear-memory fit over all tests: F_T = k1 x + b1 x' + kappa q, q' + p q = x'.
-
-    Attributes
-    ----------
-    k1 : float
-        Spring [N/m].
-    b1 : float
-        Damper [N s/m].
-    kappa : float
-        Memory stiffness [N/m].
-    p : float
-        Inverse time constant of the memory state [1/s].
-    stderr : dict of str to float
-        Standard errors of k1, b1, kappa, p (inflated by the tests' HAC factors).
-    residual_ratio : tuple of float
-        Per test: RMS residual of the joint model over that of the test's own plane.
-    rms_residual : tuple of float
-        Per test: RMS residual of the joint model [N].
-    """
-
-    k1: float
-    b1: float
-    kappa: float
-    p: float
-    stderr: dict = field(default_factory=dict)
-    residual_ratio: tuple = ()
-    rms_residual: tuple = ()
-
-    def effective(self, frequency_hz) -> tuple:
-        """Steady-state (k_eff [N/m], b_eff [N s/m]) at the given frequencies [Hz]."""
-        w2 = (2.0 * np.pi * np.asarray(frequency_hz, float)) ** 2
-        k = self.k1 + self.kappa * w2 / (w2 + self.p**2)
-        b = self.b1 + self.kappa * self.p / (w2 + self.p**2)
-        return k, b
-
-    def to_dict(self) -> dict:
-        return {
-            "k1": self.k1,
-            "b1": self.b1,
-            "kappa": self.kappa,
-            "p": self.p,
-            "units": {"k1": "N/m", "b1": "N s/m", "kappa": "N/m", "p": "1/s"},
-            "stderr": dict(self.stderr),
-            "residual_ratio": list(self.residual_ratio),
-            "rms_residual": list(self.rms_residual),
-        }
-
-
-def _memory_design(prepared_list, p: float) -> list:
-    out = []
-    for prep in prepared_list:
-        q = linear_memory_state(prep.velocity, p, prep.recording.sample_rate)
-        u = prep.used
-        out.append(np.column_stack([prep.displacement[u], prep.velocity[u], q[u]]))
-    return out
-
-
-def _joint_solve(designs, targets, weights) -> tuple:
-    n_tests = len(designs)
-    blocks = []
-    for i, (design, w) in enumerate(zip(designs, weights, strict=True)):
-        offsets = np.zeros((design.shape[0], n_tests))
-        offsets[:, i] = 1.0
-        blocks.append(np.sqrt(w) * np.hstack([design, offsets]))
-    matrix = np.vstack(blocks)
-    rhs = np.concatenate([np.sqrt(w) * t for t, w in zip(targets, weights, strict=True)])
-    scale = np.sqrt(np.mean(matrix**2, axis=0))
-    scale[scale == 0] = 1.0
-    coef = np.linalg.lstsq(matrix / scale, rhs, rcond=None)[0] / scale
-    residual = rhs - matrix @ coef
-    return coef, residual, matrix
-
-
-def fit_linear_memory(prepared_list, masses, plane_residual_rms, frequencies) -> tuple:
-    """Joint fit of (k1, b1, kappa, p) with p by separable least squares on log p.
-
-    Returns
-    -------
-    model : LinearMemoryModel
-    coef : ndarray
-        (k1, b1, kappa, offsets...).
-    """
-    targets = [
-        transmitted_force(prep.recording.force, prep.acceleration, m)[prep.used]
-        for prep, m in zip(prepared_list, masses, strict=True)
-    ]
-    weights = [1.0 / max(r, 1e-300) ** 2 for r in plane_residual_rms]
-    omegas = 2.0 * np.pi * np.asarray(frequencies, float)
-
-    def cost(log_p):
-        _, residual, _ = _joint_solve(
-            _memory_design(prepared_list, np.exp(log_p)), targets, weights
-        )
-        return float(residual @ residual)
-
-    grid = np.linspace(np.log(omegas.min() / 30.0), np.log(omegas.max() * 30.0), 41)
-    costs = [cost(g) for g in grid]
-    best = int(np.argmin(costs))
-    lo, hi = grid[max(best - 1, 0)], grid[min(best + 1, grid.size - 1)]
-    result = optimize.minimize_scalar(
-        cost, bounds=(lo, hi), method="bounded", options={"xatol": 1e-7}
-    )
-    p = float(np.exp(result.x))
-    designs = _memory_design(prepared_list, p)
-    coef, residual, matrix = _joint_solve(designs, targets, weights)
-    # Gauss-Newton covariance of (k1, b1, kappa, p) with the offsets, numerical d/dp
-    step = 1e-4 * p
-    designs_plus = _memory_design(prepared_list, p + step)
-    dq = np.concatenate(
-        [
-            np.sqrt(w) * (dp[:, 2] - d[:, 2]) / step * coef[2]
-            for d, dp, w in zip(designs, designs_plus, weights, strict=True)
-        ]
-    )
-    jac = np.column_stack([matrix, dq])
-    dof = max(residual.size - jac.shape[1], 1)
-    sigma2 = float(residual @ residual) / dof
-    cov = sigma2 * np.linalg.pinv(jac.T @ jac)
-    ratios, rms = [], []
-    start = 0
-    for design, target, r_plane, i in zip(
-        designs, targets, plane_residual_rms, range(len(designs)), strict=True
-    ):
-        prediction = design @ coef[:3] + coef[3 + i]
-        test_rms = float(np.sqrt(np.mean((target - prediction) ** 2)))
-        rms.append(test_rms)
-        ratios.append(test_rms / r_plane if r_plane > 0 else float("nan"))
-        start += design.shape[0]
-    n_lin = 3 + len(designs)
-    errors = np.sqrt(np.abs(np.diag(cov)))
-    stderr = {
-        "k1": float(errors[0]),
-        "b1": float(errors[1]),
-        "kappa": float(errors[2]),
-        "p": float(errors[n_lin]),
-    }
-    model = LinearMemoryModel(
-        float(coef[0]), float(coef[1]), float(coef[2]), p, stderr, tuple(ratios), tuple(rms)
-    )
-    return model, coef
-
-
-def _model_planes(prepared_list, masses, model: LinearMemoryModel, coef) -> list:
-    """The plane (k_eff, b_eff) of the joint model's predicted F_T on each record."""
-    planes = []
-    for i, (prep, design) in enumerate(
-        zip(prepared_list, _memory_design(prepared_list, model.p), strict=True)
-    ):
-        prediction = design @ coef[:3] + coef[3 + i]
-        u = prep.used
-        x, v = prep.displacement[u], prep.velocity[u]
-        columns = np.column_stack([x, v, np.ones_like(x)])
-        planes.append(np.linalg.lstsq(columns, prediction, rcond=None)[0][:2])
-    return planes
 
 
 # ----------------------------------------------------------------------------- the analysis
@@ -715,7 +432,7 @@ def analyse_memory(
         chi2, dof, _ = homogeneity_chi2(
             [[t.k_eff, t.b_eff] for t in tests], [t.covariance for t in tests]
         )
-        freq_test = _chi2_test("frequency", chi2, dof, significance)
+        freq_test = chi2_test("frequency", chi2, dof, significance)
         spread = max(t.frequency_hz for t in tests) / min(t.frequency_hz for t in tests)
         if spread < 1.5:
             warnings.append(
@@ -727,7 +444,7 @@ def analyse_memory(
         c, d = _amplitude_chi2(prep, m, terms)
         chi2_amp += c
         dof_amp += d
-    amp_test = _chi2_test("amplitude", chi2_amp, dof_amp, significance)
+    amp_test = chi2_test("amplitude", chi2_amp, dof_amp, significance)
 
     model, model_test = None, None
     if freq_test is not None and freq_test.significant and len(tests) >= 3:
@@ -737,19 +454,19 @@ def analyse_memory(
             u = prep.used
             x, v = prep.displacement[u], prep.velocity[u]
             target = transmitted_force(prep.recording.force, prep.acceleration, m)[u]
-            coef, residual, cov, _ = _plane(np.column_stack([x, v, np.ones_like(x)]), target)
+            coef, residual, cov, _ = fit_plane(np.column_stack([x, v, np.ones_like(x)]), target)
             plane_rms.append(float(np.sqrt(np.mean(residual**2))))
             measured.append(coef[:2])
             covariances.append(cov[:2, :2])
         model, coef = fit_linear_memory(
             prepared, used_masses, plane_rms, [t.frequency_hz for t in tests]
         )
-        predicted = _model_planes(prepared, used_masses, model, coef)
+        predicted = model_planes(prepared, used_masses, model, coef)
         chi2 = sum(
             float((mp - pp) @ np.linalg.pinv(c) @ (mp - pp))
             for mp, pp, c in zip(measured, predicted, covariances, strict=True)
         )
-        model_test = _chi2_test("linear_memory_fit", chi2, 2 * len(tests) - 4, significance)
+        model_test = chi2_test("linear_memory_fit", chi2, 2 * len(tests) - 4, significance)
     elif freq_test is not None and freq_test.significant:
         warnings.append("frequency dependence found; a linear memory fit needs at least 3 tests")
 
