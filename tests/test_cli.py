@@ -127,3 +127,49 @@ def test_unknown_term_and_missing_option_are_one_line(simulated_csv, capsys):
     assert main(["identify", str(simulated_csv), "--terms", "k1"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2 and "unknown term 'zz'" in err[0] and "--mass" in err[1]
+
+
+def test_explicit_observer_gains(simulated_csv, tmp_path):
+    out = tmp_path / "observer.json"
+    code = main(
+        [
+            "identify",
+            str(simulated_csv),
+            "--mass",
+            "0.9",
+            "--terms",
+            "k1,b1,k3",
+            "--estimator",
+            "observer",
+            "--observer-gains",
+            "300,3e4,1e6",
+            "--json",
+            str(out),
+            "--quiet",
+        ]
+    )
+    assert code == 0
+    data = json.loads(out.read_text())
+    assert data["estimation"]["estimator"] == "observer"
+    np.testing.assert_allclose(
+        data["parameters"]["k1"]["value"],
+        1e5,
+        rtol=1e-4,
+        atol=0,
+        err_msg="k1 with explicit observer gains [N/m]",
+    )
+    assert (
+        main(
+            [
+                "identify",
+                str(simulated_csv),
+                "--mass",
+                "0.9",
+                "--terms",
+                "k1",
+                "--observer-gains",
+                "1,2,3",
+            ]
+        )
+        == 2
+    )

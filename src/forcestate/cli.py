@@ -7,6 +7,7 @@ line on stderr with exit code 2.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -180,6 +181,21 @@ def _identify_chunked(args) -> int:
     return 0
 
 
+def _observer_options(args) -> dict:
+    """Explicit observer gains from ``--observer-gains K1,K2[,K3]``."""
+    if args.observer_gains is None:
+        return {}
+    if args.estimator != "observer":
+        raise InputError("--observer-gains needs --estimator observer")
+    try:
+        gains = [float(value) for value in args.observer_gains.split(",")]
+    except ValueError:
+        raise InputError(
+            f"--observer-gains '{args.observer_gains}' is not a list of numbers"
+        ) from None
+    return {"gains": gains, "augmented": len(gains) == 3}
+
+
 def cmd_identify(args) -> int:
     from forcestate.io import read_recording, write_csv_rows, write_json
     from forcestate.io.options import input_files, input_options
@@ -197,6 +213,7 @@ def cmd_identify(args) -> int:
         terms=args.terms,
         shape=_key_values(args.shape, "--shape"),
         estimator=args.estimator,
+        estimator_options=_observer_options(args),
         fit_on=args.fit_on,
         map_bins=(args.bins, args.bins),
         sign_velocity_fraction=args.sign_velocity_fraction,
@@ -420,6 +437,12 @@ def build_parser() -> argparse.ArgumentParser:
         "observer (the paper's filter, needs acceleration and displacement), "
         "none (all states measured)",
     )
+    ide.add_argument(
+        "--observer-gains",
+        metavar="K1,K2[,K3]",
+        help="explicit continuous observer gains (three with the bias state, two without); "
+        "default: the paper's rule (error dynamics at 3x the test frequency, 5 %% in 20 steps)",
+    )
     ide.add_argument("--fit-on", choices=("samples", "map"), default="samples")
     ide.add_argument("--bins", type=int, default=25, help="map cells per axis (default 25)")
     ide.add_argument(
@@ -529,6 +552,10 @@ def main(argv=None) -> int:
     except InputError as exc:
         print(f"forcestate: error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:
+        # the reader of our output went away (e.g. `| head`): stop quietly
+        sys.stdout = open(os.devnull, "w")
+        return 0
     except OSError as exc:
         name = f" '{exc.filename}'" if exc.filename else ""
         print(f"forcestate: error:{name} {exc.strerror or exc}", file=sys.stderr)
