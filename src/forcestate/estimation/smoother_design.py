@@ -1,0 +1,347 @@
+"""Kinematic model and steady-state gain design of the Kalman filter and RTS smoother.
+
+See :mod:`forcestate.estimation.smoother` for the model.  The gains are designed once
+(``solve_discrete_are`` and one discrete Lyapunov equation) and carried, with their real
+modal forms, in a frozen :class:`SmootherGains`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import linalg
+
+from forcestate.errors import InputError
+from forcestate.recording import check_sample_rate
+
+CHANNELS = ("displacement", "velocity", "acceleration")
+_UNITS = {"displacement": "m", "velocity": "m/s", "acceleration": "m/s^2"}
+_ORDER = {"displacement": 0, "velocity": 1, "acceleration": 2}  # time derivative order
+
+
+@dataclass(frozen=True)
+class SmootherGains:
+    """A designed steady-state Kalman filter and RTS smoother.
+
+    Attributes
+    ----------
+    sample_rate : float
+        Sample rate fs [Hz].
+    channels : tuple of str
+        Measured channels, in the order of the measurement rows.
+    noise_std : tuple of float
+        Noise standard deviation of each channel [m], [m/s], [m/s^2].
+    jerk_intensity : float
+        White-jerk intensity q [m^2/s^5].
+    bias_state : bool
+        Whether the accelerometer-bias state is included.
+    bias_frequency, drift_frequency : float or None
+        Bias separation frequency f_b and drift high-pass cut-off f_c [Hz], when used.
+    transition : ndarray, shape (n_states, n_states)
+        Discrete transition F (SI).
+    observation : ndarray, shape (n_rows, n_states)
+        Measurement matrix H; a last row ``x = 0`` is the drift pseudo-measurement.
+    kalman_gain : ndarray, shape (n_states, n_rows)
+        Steady-state Kalman gain K (SI).
+    smoother_gain : ndarray, shape (n_states, n_states)
+        RTS gain G.
+    process_covariance : ndarray, shape (n_states, n_states)
+        Discrete process-noise covariance Q (SI).
+    predicted_covariance, filtered_covariance, smoothed_covariance : ndarray
+        Steady-state covariances P, P_f, P_s, shape (n_states, n_states) (SI).
+    settle_samples : int
+        Samples at each end where the estimates are filter quality, not smoother quality.
+    estimated : tuple of str
+        Which of ``noise_std`` (by channel name) and ``jerk_intensity`` were estimated.
+    """
+
+    sample_rate: float
+    channels: tuple
+    noise_std: tuple
+    jerk_intensity: float
+    bias_state: bool
+    bias_frequency: float | None
+    drift_frequency: float | None
+    transition: np.ndarray
+    observation: np.ndarray
+    kalman_gain: np.ndarray
+    smoother_gain: np.ndarray
+    process_covariance: np.ndarray
+    predicted_covariance: np.ndarray
+    filtered_covariance: np.ndarray
+    smoothed_covariance: np.ndarray
+    settle_samples: int
+    estimated: tuple = ()
+    _modal: dict = field(default_factory=dict, repr=False, compare=False)
+
+    @property
+    def n_states(self) -> int:
+        return self.transition.shape[0]
+
+    @property
+    def std(self) -> dict:
+        """Steady-state smoothed standard deviations [m], [m/s], [m/s^2] by state name."""
+        sd = np.sqrt(np.diag(self.smoothed_covariance))
+        out = {name: float(sd[i]) for i, name in enumerate(CHANNELS)}
+        if self.bias_state:
+            out["bias"] = float(sd[3])
+        return out
+
+    def to_dict(self) -> dict:
+        return {
+            "channels": list(self.channels),
+            "noise_std": {
+                name: {"value": value, "unit": _UNITS[name], "estimated": name in self.estimated}
+                for name, value in zip(self.channels, self.noise_std, strict=True)
+            },
+            "jerk_intensity": {
+                "value": self.jerk_intensity,
+                "unit": "m^2/s^5",
+                "estimated": "jerk_intensity" in self.estimated,
+            },
+            "bias_frequency": None
+            if self.bias_frequency is None
+            else {"value": self.bias_frequency, "unit": "Hz"},
+            "drift_frequency": None
+            if self.drift_frequency is None
+            else {"value": self.drift_frequency, "unit": "Hz"},
+            "settle_samples": self.settle_samples,
+            "std": self.std,
+        }
+
+
+def _positive(value, name: str) -> float:
+    try:
+        value = float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"{name} must be a number, got {value!r}") from None
+    if not np.isfinite(value) or value <= 0.0:
+        raise InputError(f"{name} must be finite and positive, got {value!r}")
+    return value
+
+
+def _real_modal(matrix: np.ndarray):
+    """Real block-diagonal form matrix = V B V^-1 as (V, V^-1, blocks)."""
+    values, vectors = np.linalg.eig(matrix)
+    columns, blocks, done = [], [], np.zeros(values.size, dtype=bool)
+    for i, lam in enumerate(values):
+        if done[i]:
+            continue
+        done[i] = True
+        if abs(lam.imag) <= 1e-13 * max(abs(lam), 1e-300):
+            blocks.append((len(columns), np.array([[lam.real]])))
+            columns.append(np.real(vectors[:, i]))
+            continue
+        partner = np.argmin(np.where(done, np.inf, np.abs(values - np.conj(lam))))
+        done[partner] = True
+        vec = vectors[:, i] if lam.imag > 0 else vectors[:, partner]
+        lam = lam if lam.imag > 0 else np.conj(lam)
+        blocks.append((len(columns), np.array([[lam.real, lam.imag], [-lam.imag, lam.real]])))
+        columns += [vec.real, vec.imag]
+    basis = np.column_stack(columns)
+    if np.linalg.cond(basis) > 1e10:
+        raise InputError("the smoother design is numerically defective; change the noise levels")
+    specs = []
+    for start, block in blocks:
+        if block.shape[0] == 1:
+            sos = np.array([[1.0, 0.0, 0.0, 1.0, -block[0, 0], 0.0]])
+        else:
+            sos = np.array([[1.0, 0.0, 0.0, 1.0, -np.trace(block), np.linalg.det(block)]])
+        specs.append((start, block, sos))
+    return basis, np.linalg.inv(basis), tuple(specs)
+
+
+def _decay_samples(specs, tolerance: float, faster_than: float = 0.0) -> int:
+    """Samples for the slowest mode decaying faster than ``faster_than`` [rad/sample]."""
+    rates = [-np.log(max(float(np.max(np.abs(np.linalg.eigvals(b)))), 1e-300)) for _, b, _ in specs]
+    rates = [r for r in rates if r > faster_than] or rates
+    return int(np.ceil(np.log(1.0 / tolerance) / max(min(rates), 1e-15)))
+
+
+def _transition(n: int) -> np.ndarray:
+    """Kinematic transition over one sample in scaled units (time in samples)."""
+    f = np.eye(n)
+    f[0, 1] = f[1, 2] = 1.0
+    f[0, 2] = 0.5
+    return f
+
+
+def _kalman(n: int, q_jerk: float, q_bias: float, hs: np.ndarray, rs: np.ndarray):
+    """Steady-state prediction covariance, Kalman gain and filter matrix (scaled units)."""
+    a = np.zeros((n, n))
+    a[0, 1] = a[1, 2] = 1.0
+    qc = np.zeros((n, n))
+    qc[2, 2] = q_jerk
+    if n == 4:
+        qc[3, 3] = q_bias
+    vanloan = linalg.expm(np.block([[-a, qc], [np.zeros((n, n)), a.T]]))
+    fs_ = vanloan[n:, n:].T
+    qd = fs_ @ vanloan[:n, n:]
+    qd = 0.5 * (qd + qd.T)
+    try:
+        pred = linalg.solve_discrete_are(fs_.T, hs.T, qd, rs)
+    except (np.linalg.LinAlgError, ValueError):
+        raise InputError(
+            "the smoother design failed (DARE); check the noise levels and jerk intensity"
+        ) from None
+    pred = 0.5 * (pred + pred.T)
+    ks = linalg.solve(hs @ pred @ hs.T + rs, hs @ pred, assume_a="pos").T
+    return pred, ks, (np.eye(n) - ks @ hs) @ fs_, qd
+
+
+def smoother_gains(
+    sample_rate: float,
+    noise_std: dict,
+    jerk_intensity: float,
+    *,
+    bias_frequency: float | None = None,
+    drift_frequency: float | None = None,
+    bias_state: bool | None = None,
+    estimated: tuple = (),
+    _filter_only: bool = False,
+) -> SmootherGains:
+    """Design the steady-state Kalman filter and RTS smoother.
+
+    Parameters
+    ----------
+    sample_rate : float
+        Sample rate fs [Hz].
+    noise_std : dict of str to float
+        Noise standard deviation per measured channel (``displacement`` [m], ``velocity``
+        [m/s], ``acceleration`` [m/s^2]); the keys are the measured channels.
+    jerk_intensity : float
+        White-jerk intensity q [m^2/s^5].
+    bias_frequency : float, optional
+        Bias separation frequency f_b [Hz]; needed with the bias state.
+    drift_frequency : float, optional
+        Drift high-pass cut-off f_c [Hz]; needed without a displacement channel.
+    bias_state : bool, optional
+        Include the accelerometer bias; default: when an acceleration is measured with a
+        displacement or velocity.
+    estimated : tuple of str
+        Names of the values that were estimated from data (reported only).
+
+    Returns
+    -------
+    SmootherGains
+    """
+    fs = check_sample_rate(sample_rate)
+    h = 1.0 / fs
+    channels = tuple(name for name in CHANNELS if name in noise_std)
+    unknown = set(noise_std) - set(CHANNELS)
+    if unknown or not channels:
+        raise InputError(
+            f"smoother channels must be a non-empty subset of {', '.join(CHANNELS)}"
+            f"; got {', '.join(map(str, noise_std)) or 'none'}"
+        )
+    sigma = np.array([_positive(noise_std[name], f"{name} noise std") for name in channels])
+    q = _positive(jerk_intensity, "jerk intensity")
+    if bias_state is None:
+        bias_state = "acceleration" in channels and len(channels) > 1
+    if bias_state and ("acceleration" not in channels or len(channels) == 1):
+        raise InputError("a bias state needs an acceleration and a displacement or velocity")
+    n = 4 if bias_state else 3
+    # scaled units: time in samples, lengths in c, so every matrix is O(1)
+    first = channels[0]
+    c = sigma[0] * h ** _ORDER[first]
+    scaled_sigma = np.array(
+        [s * h ** _ORDER[name] / c for s, name in zip(sigma, channels, strict=True)]
+    )
+    qs = q * h**5 / c**2
+    rows = []
+    for name in channels:
+        row = np.zeros(n)
+        row[_ORDER[name]] = 1.0
+        if name == "acceleration" and bias_state:
+            row[3] = 1.0
+        rows.append(row)
+    variances = list(scaled_sigma**2)
+    info = {name: 1.0 / s**2 for name, s in zip(channels, scaled_sigma, strict=True)}
+    wb = None
+    if bias_state:
+        wb = 2.0 * np.pi * _positive(bias_frequency, "bias frequency") * h
+    else:
+        bias_frequency = None
+    if "displacement" not in channels:
+        wc = 2.0 * np.pi * _positive(drift_frequency, "drift frequency") * h
+        pseudo = wc**2 * info.get("velocity", 0.0) + wc**4 * info.get("acceleration", 0.0)
+        row = np.zeros(n)
+        row[0] = 1.0
+        rows.append(row)
+        variances.append(1.0 / pseudo)
+    else:
+        drift_frequency = None
+    hs = np.array(rows)
+    rs = np.diag(variances)
+    q_bias = 0.0
+    if bias_state:
+        # first guess: bias spectrum = displacement/velocity-implied acceleration noise at wb,
+        # then scale (the bias pole moves as sqrt(q_b)) until the slowest pole sits at wb
+        lowfreq = info.get("displacement", 0.0) / wb**4 + info.get("velocity", 0.0) / wb**2
+        q_bias = wb**2 / lowfreq
+        for _ in range(8):
+            pred, ks, forward_matrix, _ = _kalman(n, qs, q_bias, hs, rs)
+            slowest = -np.log(np.max(np.abs(np.linalg.eigvals(forward_matrix))))
+            ratio = wb / max(slowest, 1e-300)
+            q_bias *= min(ratio**2, 1e8)
+            if abs(np.log(ratio)) < 1e-2:
+                break
+    pred, ks, forward_matrix, qd = _kalman(n, qs, q_bias, hs, rs)
+    fs_ = _transition(n)
+    filt = (np.eye(n) - ks @ hs) @ pred
+    v, v_inv, forward = _real_modal(forward_matrix)
+    slow = wb if bias_state else (wc if "displacement" not in channels else 0.0)
+    modal = {
+        "scale": c * h ** -np.array([0, 1, 2, 2][:n], dtype=float),
+        "input_scale": np.array([c * h ** -_ORDER[name] for name in channels]),
+        "v": v,
+        "v_inv": v_inv,
+        "forward": forward,
+        "forward_inputs": v_inv @ ks[:, : len(channels)],
+        "transition": fs_,
+        "observation": hs,
+        "n_measured": len(channels),
+        "innovation": hs @ pred @ hs.T + rs,
+        "warm": min(_decay_samples(forward, 1e-8), 1 << 20),
+    }
+    dmat = np.diag(modal["scale"])
+    gs = filt @ fs_.T @ np.linalg.inv(pred)
+    smoothed = np.full((n, n), np.nan)
+    settle = _decay_samples(forward, 1e-3, faster_than=1.5 * slow)
+    if not _filter_only:
+        w, w_inv, backward = _real_modal(gs)
+        smoothed = linalg.solve_discrete_lyapunov(gs, filt - gs @ pred @ gs.T)
+        smoothed = 0.5 * (smoothed + smoothed.T)
+        modal.update(
+            w=w,
+            backward=backward,
+            predicted=pred,
+            smoothed=smoothed,
+            backward_inputs=w_inv @ (np.eye(n) - gs @ fs_) @ v,
+            terminal=w_inv @ fs_ @ v,
+        )
+        # estimates near either end are filter quality over the smoother's memory; the slow
+        # bias/drift mode is left out (warm-started, its error is at the filter's level)
+        settle = max(settle, _decay_samples(backward, 1e-3, faster_than=1.5 * slow))
+    out_scale = np.diag(np.concatenate([modal["input_scale"], [c] * (hs.shape[0] - len(channels))]))
+    return SmootherGains(
+        sample_rate=fs,
+        channels=channels,
+        noise_std=tuple(float(s) for s in sigma),
+        jerk_intensity=q,
+        bias_state=bool(bias_state),
+        bias_frequency=None if bias_frequency is None else float(bias_frequency),
+        drift_frequency=None if drift_frequency is None else float(drift_frequency),
+        transition=dmat @ fs_ @ np.linalg.inv(dmat),
+        observation=hs,
+        kalman_gain=dmat @ ks @ np.linalg.inv(out_scale),
+        smoother_gain=dmat @ gs @ np.linalg.inv(dmat),
+        process_covariance=dmat @ qd @ dmat,
+        predicted_covariance=dmat @ pred @ dmat,
+        filtered_covariance=dmat @ filt @ dmat,
+        smoothed_covariance=dmat @ smoothed @ dmat,
+        settle_samples=int(settle),
+        estimated=tuple(estimated),
+        _modal=modal,
+    )
