@@ -244,7 +244,9 @@ def pass_map(source, plan, index, state, threshold, coef, mean, edges, cached=No
     """Pass 3 on one chunk: map cells and residual sums."""
     states, ft, _ = cached or chunk_states(source, plan, index, state)
     first = plan.first_row(index)
-    return map_of_chunk(states, ft, first, threshold, plan.names, plan.shape, coef, mean, edges)
+    names, shape = plan.names, plan.shape
+    column_sums = plan.fit_on == "map"
+    return map_of_chunk(states, ft, first, threshold, names, shape, coef, mean, edges, column_sums)
 
 
 def combine_extents(extents) -> tuple:

@@ -85,6 +85,13 @@ def _filter_block_233(u_ext, at_start, at_end, num, den, state, out):
     q00, q01, q02 = z[3, 0], z[3, 1], z[3, 2]
     q10, q11, q12 = z[4, 0], z[4, 1], z[4, 2]
     q20, q21, q22 = z[5, 0], z[5, 1], z[5, 2]
+    # coefficients in locals: the stores to out cannot alias them
+    b00, b01, b02, b03 = b[0, 0], b[0, 1], b[0, 2], b[0, 3]
+    b10, b11, b12, b13 = b[1, 0], b[1, 1], b[1, 2], b[1, 3]
+    b20, b21, b22, b23 = b[2, 0], b[2, 1], b[2, 2], b[2, 3]
+    b30, b31, b32, b33 = b[3, 0], b[3, 1], b[3, 2], b[3, 3]
+    b40, b41, b42, b43 = b[4, 0], b[4, 1], b[4, 2], b[4, 3]
+    b50, b51, b52, b53 = b[5, 0], b[5, 1], b[5, 2], b[5, 3]
     for k in range(length):
         c = k + 2
         if at_start and k == 0:
@@ -93,30 +100,30 @@ def _filter_block_233(u_ext, at_start, at_end, num, den, state, out):
             c = k + 1
         x = u_ext[0, k + 2] - ((u_ext[0, c + 1] - 2.0 * u_ext[0, c]) + u_ext[0, c - 1]) / 12.0
         w = u_ext[1, k + 2] - ((u_ext[1, c + 1] - 2.0 * u_ext[1, c]) + u_ext[1, c - 1]) / 12.0
-        y0 = p00 + b[0, 0] * x
-        p00 = p01 + x * b[0, 1] - y0 * a1
-        p01 = p02 + x * b[0, 2] - y0 * a2
-        p02 = x * b[0, 3] - y0 * a3
-        y1 = p10 + b[1, 0] * x
-        p10 = p11 + x * b[1, 1] - y1 * a1
-        p11 = p12 + x * b[1, 2] - y1 * a2
-        p12 = x * b[1, 3] - y1 * a3
-        y2 = p20 + b[2, 0] * x
-        p20 = p21 + x * b[2, 1] - y2 * a1
-        p21 = p22 + x * b[2, 2] - y2 * a2
-        p22 = x * b[2, 3] - y2 * a3
-        e0 = q00 + b[3, 0] * w
-        q00 = q01 + w * b[3, 1] - e0 * a1
-        q01 = q02 + w * b[3, 2] - e0 * a2
-        q02 = w * b[3, 3] - e0 * a3
-        e1 = q10 + b[4, 0] * w
-        q10 = q11 + w * b[4, 1] - e1 * a1
-        q11 = q12 + w * b[4, 2] - e1 * a2
-        q12 = w * b[4, 3] - e1 * a3
-        e2 = q20 + b[5, 0] * w
-        q20 = q21 + w * b[5, 1] - e2 * a1
-        q21 = q22 + w * b[5, 2] - e2 * a2
-        q22 = w * b[5, 3] - e2 * a3
+        y0 = p00 + b00 * x
+        p00 = p01 + x * b01 - y0 * a1
+        p01 = p02 + x * b02 - y0 * a2
+        p02 = x * b03 - y0 * a3
+        y1 = p10 + b10 * x
+        p10 = p11 + x * b11 - y1 * a1
+        p11 = p12 + x * b12 - y1 * a2
+        p12 = x * b13 - y1 * a3
+        y2 = p20 + b20 * x
+        p20 = p21 + x * b21 - y2 * a1
+        p21 = p22 + x * b22 - y2 * a2
+        p22 = x * b23 - y2 * a3
+        e0 = q00 + b30 * w
+        q00 = q01 + w * b31 - e0 * a1
+        q01 = q02 + w * b32 - e0 * a2
+        q02 = w * b33 - e0 * a3
+        e1 = q10 + b40 * w
+        q10 = q11 + w * b41 - e1 * a1
+        q11 = q12 + w * b42 - e1 * a2
+        q12 = w * b43 - e1 * a3
+        e2 = q20 + b50 * w
+        q20 = q21 + w * b51 - e2 * a1
+        q21 = q22 + w * b52 - e2 * a2
+        q22 = w * b53 - e2 * a3
         out[k, 0] = (0.0 + y0) + e0
         out[k, 1] = (0.0 + y1) + e1
         out[k, 2] = (0.0 + y2) + e2
@@ -191,42 +198,85 @@ def _basis_rows(x, v, codes, x_db, v_s):
 
 
 @numba.njit(cache=True, nogil=True)
-def _normal_equations(states, ft, first, threshold, codes, x_db, v_s, gram, cross, sums):
-    """Add the used rows of a chunk to G, A^T y; sums = [n, sum y, xmin, xmax, vmin, vmax]."""
-    p = codes.size
-    row = np.empty(p)
-    block_g = np.zeros((p, p))
-    block_c = np.zeros(p)
-    count, total = 0, 0.0
-    x_lo, x_hi, v_lo, v_hi = sums[2], sums[3], sums[4], sums[5]
-    in_block = 0
-    for k in range(first, ft.size):
-        x, v, y = states[k, 0], states[k, 1], ft[k]
+def _column(code, xs, vs, m, x_db, v_s, out):
+    """out[:m] = basis ``code`` of rows xs[:m], vs[:m] (one branch per column, not per row)."""
+    if 1 <= code <= 18:
+        base = xs if code <= 9 else vs
+        power = (code - 1) % 9 + 1
+        if power == 1:
+            for k in range(m):
+                out[k] = base[k]
+        elif power == 2:
+            for k in range(m):
+                out[k] = base[k] * base[k]
+        elif power == 3:
+            for k in range(m):
+                b = base[k]
+                out[k] = (b * b) * b
+        else:
+            for k in range(m):
+                value = base[k]
+                for _ in range(power - 1):
+                    value *= base[k]
+                out[k] = value
+    elif code == 21:
+        for k in range(m):
+            v = vs[k]
+            out[k] = 1.0 if v > 0.0 else (-1.0 if v < 0.0 else 0.0)
+    else:
+        for k in range(m):
+            out[k] = _basis(code, xs[k], vs[k], x_db, v_s)
+
+
+@numba.njit(cache=True, nogil=True)
+def _gather(states, ft, start, stop, threshold, xs, vs, ys):
+    """Copy the used rows (|x'| >= threshold) of start:stop into xs, vs, ys; returns their count."""
+    m = 0
+    for k in range(start, stop):
+        v = states[k, 1]
         if abs(v) < threshold:
             continue
+        xs[m], vs[m], ys[m] = states[k, 0], v, ft[k]
+        m += 1
+    return m
+
+
+@numba.njit(cache=True, nogil=True)
+def _normal_equations(states, ft, first, threshold, codes, x_db, v_s, gram, cross, sums):
+    """Add the used rows of a chunk to G, A^T y; sums = [n, sum y, xmin, xmax, vmin, vmax].
+
+    Rows are gathered in blocks of ``_BLOCK``; each block's design is built column by
+    column and its partial G and A^T y are added to the totals.
+    """
+    p = codes.size
+    xs, vs, ys = np.empty(_BLOCK), np.empty(_BLOCK), np.empty(_BLOCK)
+    design = np.empty((p, _BLOCK))
+    count, total = 0, 0.0
+    x_lo, x_hi, v_lo, v_hi = sums[2], sums[3], sums[4], sums[5]
+    for start in range(first, ft.size, _BLOCK):
+        m = _gather(states, ft, start, min(start + _BLOCK, ft.size), threshold, xs, vs, ys)
+        if m == 0:
+            continue
         for j in range(p):
-            row[j] = _basis(codes[j], x, v, x_db, v_s)
+            _column(codes[j], xs, vs, m, x_db, v_s, design[j])
         for i in range(p):
-            block_c[i] += row[i] * y
+            di = design[i]
+            acc = 0.0
+            for k in range(m):
+                acc += di[k] * ys[k]
+            cross[i] += acc
             for j in range(i + 1):
-                block_g[i, j] += row[i] * row[j]
-        count += 1
-        total += y
-        x_lo, x_hi = min(x_lo, x), max(x_hi, x)
-        v_lo, v_hi = min(v_lo, v), max(v_hi, v)
-        in_block += 1
-        if in_block == _BLOCK:
-            for i in range(p):
-                cross[i] += block_c[i]
-                block_c[i] = 0.0
-                for j in range(i + 1):
-                    gram[i, j] += block_g[i, j]
-                    block_g[i, j] = 0.0
-            in_block = 0
-    for i in range(p):
-        cross[i] += block_c[i]
-        for j in range(i + 1):
-            gram[i, j] += block_g[i, j]
+                dj = design[j]
+                acc = 0.0
+                for k in range(m):
+                    acc += di[k] * dj[k]
+                gram[i, j] += acc
+        for k in range(m):
+            x, v = xs[k], vs[k]
+            total += ys[k]
+            x_lo, x_hi = min(x_lo, x), max(x_hi, x)
+            v_lo, v_hi = min(v_lo, v), max(v_hi, v)
+        count += m
     sums[0] += count
     sums[1] += total
     sums[2], sums[3], sums[4], sums[5] = x_lo, x_hi, v_lo, v_hi
@@ -252,38 +302,52 @@ def _map_and_residual(
 ):
     """Map sums, per-cell column sums and residual sums of a chunk's used rows.
 
-    cells: (n_cells, 3 + n_terms) = count, sum F_T, sum F_T^2, column sums;
+    cells: (n_cells, 3 + n_terms) = count, sum F_T, sum F_T^2, column sums (the column
+    sums only when cells has those columns, i.e. for a fit on the map);
     resid: (3 + n_terms,) = sum r^2, sum (y - mean)^2, sum y^2, A^T r.
     """
     p = codes.size
+    column_sums = cells.shape[1] > 3
     nx, nv = x_edges.size - 1, v_edges.size - 1
     x_inv = nx / (x_edges[nx] - x_edges[0])
     v_inv = nv / (v_edges[nv] - v_edges[0])
-    row = np.empty(p)
+    xs, vs, ys, rs = np.empty(_BLOCK), np.empty(_BLOCK), np.empty(_BLOCK), np.empty(_BLOCK)
+    design = np.empty((p, _BLOCK))
     a_r = np.zeros(p)
     rr, ss, yy = 0.0, 0.0, 0.0
-    for k in range(first, ft.size):
-        x, v, y = states[k, 0], states[k, 1], ft[k]
-        if abs(v) < threshold:
+    for start in range(first, ft.size, _BLOCK):
+        m = _gather(states, ft, start, min(start + _BLOCK, ft.size), threshold, xs, vs, ys)
+        if m == 0:
             continue
-        r = y
+        for k in range(m):
+            rs[k] = ys[k]
         for j in range(p):
-            row[j] = _basis(codes[j], x, v, x_db, v_s)
-            r -= row[j] * coef[j]
-        rr += r * r
-        ss += (y - mean) * (y - mean)
-        yy += y * y
+            dj = design[j]
+            _column(codes[j], xs, vs, m, x_db, v_s, dj)
+            cj = coef[j]
+            for k in range(m):
+                rs[k] -= dj[k] * cj
         for j in range(p):
-            a_r[j] += row[j] * r
-        ix, iv = _cell(x, x_edges, x_inv), _cell(v, v_edges, v_inv)
-        if ix < 0 or ix >= nx or iv < 0 or iv >= nv:
-            continue
-        c = ix * nv + iv
-        cells[c, 0] += 1.0
-        cells[c, 1] += y
-        cells[c, 2] += y * y
-        for j in range(p):
-            cells[c, 3 + j] += row[j]
+            dj = design[j]
+            acc = 0.0
+            for k in range(m):
+                acc += dj[k] * rs[k]
+            a_r[j] += acc
+        for k in range(m):
+            y, r = ys[k], rs[k]
+            rr += r * r
+            ss += (y - mean) * (y - mean)
+            yy += y * y
+            ix, iv = _cell(xs[k], x_edges, x_inv), _cell(vs[k], v_edges, v_inv)
+            if ix < 0 or ix >= nx or iv < 0 or iv >= nv:
+                continue
+            c = ix * nv + iv
+            cells[c, 0] += 1.0
+            cells[c, 1] += y
+            cells[c, 2] += y * y
+            if column_sums:
+                for j in range(p):
+                    cells[c, 3 + j] += design[j, k]
     resid[0] += rr
     resid[1] += ss
     resid[2] += yy

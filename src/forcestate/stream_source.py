@@ -333,11 +333,17 @@ def sums_of_chunk(states, ft, first, threshold, names, shape) -> FitSums:
     return FitSums(tuple(names), gram, cross, int(sums[0]), float(sums[1]), sums[2:].copy())
 
 
-def map_of_chunk(states, ft, first, threshold, names, shape, coef, mean, edges) -> tuple:
-    """(cells, resid) arrays of :func:`_map_and_residual` for one chunk."""
+def map_of_chunk(
+    states, ft, first, threshold, names, shape, coef, mean, edges, column_sums=True
+) -> tuple:
+    """(cells, resid) arrays of :func:`_map_and_residual` for one chunk.
+
+    ``column_sums=False`` leaves out the per-cell design column sums (only a fit on the
+    map needs them): cells then has 3 columns.
+    """
     codes = _codes(names)
     n_cells = (edges[0].size - 1) * (edges[1].size - 1)
-    cells = np.zeros((n_cells, 3 + codes.size))
+    cells = np.zeros((n_cells, 3 + codes.size * bool(column_sums)))
     resid = np.zeros(3 + codes.size)
     x_db, v_s = float(shape.get("x_db", 0.0)), float(shape.get("v_s", 1.0))
     _map_and_residual(
