@@ -5,34 +5,67 @@ See :mod:`forcestate.estimation.smoother` for the method.
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 from scipy import signal
 
 from forcestate.errors import InputError
-from forcestate.estimation.smoother_design import _ORDER, CHANNELS, SmootherGains
+from forcestate.estimation.smoother_design import _ORDER, SmootherGains
 from forcestate.recording import check_signal
 
 BLOCK_SIZE = 1 << 16
 
 
-def _run_modal(specs, inputs: np.ndarray, state: np.ndarray) -> np.ndarray:
-    """w_k = B w_{k-1} + e_k for block-diagonal B, from w_{-1} = ``state``; inputs (n, N)."""
-    e = np.ascontiguousarray(inputs, dtype=float)  # modified in place: pass a fresh array
-    out = np.empty_like(e)
-    for start, block, sos in specs:
+def _run_block(start: int, block: np.ndarray, sos: np.ndarray, e: np.ndarray, out: np.ndarray):
+    """One 1x1 or 2x2 modal block: all-pole ``sosfilt`` plus a one-tap FIR, into ``out``."""
+    rows = slice(start, start + block.shape[0])
+    g = signal.sosfilt(sos, e[rows], axis=-1)
+    if block.shape[0] == 1:
+        out[rows] = g
+        return
+    (b11, b12), (b21, b22) = block
+    first, second = out[start], out[start + 1]
+    first[0], second[0] = g[0, 0], g[1, 0]
+    # w = adj(I - B z^-1) g: first = g0 + (b12 g1 - b22 g0) z^-1, second likewise
+    np.multiply(g[1, :-1], b12, out=first[1:])
+    first[1:] += g[0, 1:]
+    first[1:] -= b22 * g[0, :-1]
+    np.multiply(g[0, :-1], b21, out=second[1:])
+    second[1:] += g[1, 1:]
+    second[1:] -= b11 * g[1, :-1]
+
+
+def _run_modal(specs, inputs: np.ndarray, state: np.ndarray, pool=None, out=None) -> np.ndarray:
+    """w_k = B w_{k-1} + e_k for block-diagonal B, from w_{-1} = ``state``; inputs (n, N).
+
+    ``inputs`` is modified in place (pass a fresh array).  With a thread ``pool`` the
+    independent blocks run concurrently (``sosfilt`` releases the GIL).
+    """
+    e = np.ascontiguousarray(inputs, dtype=float)
+    out = np.empty_like(e) if out is None else out
+    for start, block, _ in specs:
         rows = slice(start, start + block.shape[0])
         e[rows, 0] += block @ state[rows]
-        g = signal.sosfilt(sos, e[rows], axis=-1)
-        if block.shape[0] == 1:
-            out[rows] = g
-            continue
-        (b11, b12), (b21, b22) = block
-        out[start] = g[0]
-        out[start, 1:] += b12 * g[1, :-1] - b22 * g[0, :-1]
-        out[start + 1] = g[1]
-        out[start + 1, 1:] += b21 * g[0, :-1] - b11 * g[1, :-1]
+    if pool is None or len(specs) == 1 or e.shape[1] < 4096:
+        for start, block, sos in specs:
+            _run_block(start, block, sos, e, out)
+        return out
+    # two groups of blocks with about equal row counts, one per thread
+    groups, rows = ([], []), [0, 0]
+    for spec in sorted(specs, key=lambda item: -item[1].shape[0]):
+        index = int(rows[1] < rows[0])
+        groups[index].append(spec)
+        rows[index] += spec[1].shape[0]
+
+    def run(group):
+        for start, block, sos in group:
+            _run_block(start, block, sos, e, out)
+
+    for future in [pool.submit(run, group) for group in groups if group]:
+        future.result()
     return out
 
 
@@ -68,9 +101,18 @@ def _scaled_inputs(
     return np.vstack(columns) / gains._modal["input_scale"][:, None] - offsets[:, None]
 
 
-def _forward(gains: SmootherGains, y: np.ndarray, state: np.ndarray) -> np.ndarray:
+def _pool(workers: int):
+    """A thread pool for the modal blocks, or a null context for one worker."""
+    if int(workers) <= 1:
+        return contextlib.nullcontext()
+    return ThreadPoolExecutor(max_workers=2, thread_name_prefix="forcestate-smoother")
+
+
+def _forward(
+    gains: SmootherGains, y: np.ndarray, state: np.ndarray, pool=None, out=None
+) -> np.ndarray:
     modal = gains._modal
-    return _run_modal(modal["forward"], modal["forward_inputs"] @ y, state)
+    return _run_modal(modal["forward"], modal["forward_inputs"] @ y, state, pool, out)
 
 
 def _warm_state(gains: SmootherGains, y: np.ndarray) -> np.ndarray:
@@ -91,13 +133,14 @@ def _warm_state(gains: SmootherGains, y: np.ndarray) -> np.ndarray:
     return modal["v_inv"] @ np.linalg.solve(modal["transition"], state0)
 
 
-def _backward(gains: SmootherGains, w: np.ndarray, state: np.ndarray | None):
+def _backward(gains: SmootherGains, w: np.ndarray, state: np.ndarray | None, pool=None):
     """Smoothed SI states (n, N) of a chunk and the carried backward state."""
     modal = gains._modal
     if state is None:
         state = modal["terminal"] @ w[:, -1]
-    u = _run_modal(modal["backward"], modal["backward_inputs"] @ w[:, ::-1], state)[:, ::-1]
-    return (modal["w"] @ u) * modal["scale"][:, None], u[:, 0]
+    inputs = modal["backward_inputs"] @ w[:, ::-1]
+    u = _run_modal(modal["backward"], inputs, state, pool)  # in reversed time
+    return (modal["scale"][:, None] * modal["w"]) @ u[:, ::-1], u[:, -1]
 
 
 def _result(gains: SmootherGains, states: np.ndarray) -> dict:
@@ -109,7 +152,9 @@ def _result(gains: SmootherGains, states: np.ndarray) -> dict:
     }
 
 
-def smooth_chunks(gains: SmootherGains, chunks: Sequence, *, keep_forward: bool = False):
+def smooth_chunks(
+    gains: SmootherGains, chunks: Sequence, *, keep_forward: bool = False, workers: int = 1
+):
     """Smooth a record given as a sequence of chunks, streaming it twice.
 
     Parameters
@@ -122,6 +167,8 @@ def smooth_chunks(gains: SmootherGains, chunks: Sequence, *, keep_forward: bool 
         slices works).  Every chunk is read twice: forward in order, then in reverse.
     keep_forward : bool
         Keep the forward states in memory instead of recomputing them on the second pass.
+    workers : int
+        Threads for the independent modal blocks (1: none; 2 or more: two).
 
     Yields
     ------
@@ -135,6 +182,11 @@ def smooth_chunks(gains: SmootherGains, chunks: Sequence, *, keep_forward: bool 
         raise InputError("these gains were designed for filtering only")
     if len(chunks) == 0:
         raise InputError("no chunks to smooth")
+    with _pool(workers) as pool:
+        yield from _smooth_chunks(gains, chunks, keep_forward, pool)
+
+
+def _smooth_chunks(gains: SmootherGains, chunks: Sequence, keep_forward: bool, pool):
     boundary, kept = [], []
     state = None
     offsets = _offsets(gains, chunks)
@@ -148,7 +200,7 @@ def smooth_chunks(gains: SmootherGains, chunks: Sequence, *, keep_forward: bool 
                 pieces.append(_scaled_inputs(gains, chunks[len(pieces)], offsets=offsets))
             state = _warm_state(gains, np.hstack(pieces))
         boundary.append(state)
-        w = _forward(gains, y, state)
+        w = _forward(gains, y, state, pool)
         state = w[:, -1]
         if keep_forward:
             kept.append(w)
@@ -158,10 +210,10 @@ def smooth_chunks(gains: SmootherGains, chunks: Sequence, *, keep_forward: bool 
             kept.pop()
             if keep_forward
             else _forward(
-                gains, _scaled_inputs(gains, chunks[index], offsets=offsets), boundary[index]
+                gains, _scaled_inputs(gains, chunks[index], offsets=offsets), boundary[index], pool
             )
         )
-        states, carried = _backward(gains, w, carried)
+        states, carried = _backward(gains, w, carried, pool)
         yield index, _result(gains, states)
 
 
@@ -172,6 +224,7 @@ def run_smoother(
     velocity=None,
     acceleration=None,
     block_size: int = BLOCK_SIZE,
+    workers: int = 2,
 ) -> dict:
     """Apply the designed smoother to whole records.
 
@@ -182,7 +235,9 @@ def run_smoother(
     displacement, velocity, acceleration : ndarray, shape (n_samples,), optional
         Measured channels [m], [m/s], [m/s^2]; exactly those in ``gains.channels``.
     block_size : int
-        Samples per internal block (memory use only; results agree to rounding).
+        Samples per internal block (cache use only; results agree to rounding).
+    workers : int
+        Threads for the independent modal blocks (1: none; 2 or more: two).
 
     Returns
     -------
@@ -205,14 +260,31 @@ def run_smoother(
     }
     if len(arrays) != len(gains.channels):
         _scaled_inputs(gains, given, offsets=np.zeros(0))  # raises naming the missing one
+    if gains._modal.get("backward") is None:
+        raise InputError("these gains were designed for filtering only")
+    modal = gains._modal
     n_samples = arrays[gains.channels[0]].size
-    keep_limit = 1 << 20  # longer records recompute the forward states (cache-friendlier)
+    for name, values in arrays.items():
+        if values.size != n_samples:
+            raise InputError(
+                f"has {values.size} samples but {gains.channels[0]} has {n_samples}", channel=name
+            )
+    y = np.empty((len(gains.channels), n_samples))
+    for i, name in enumerate(gains.channels):
+        np.divide(arrays[name], modal["input_scale"][i], out=y[i])
+    if gains.drift_frequency is not None:  # the means of velocity and acceleration
+        y -= y.mean(axis=1, keepdims=True)
     block_size = max(int(block_size), 1)
     starts = range(0, n_samples, block_size)
-    chunks = [{name: a[s : s + block_size] for name, a in arrays.items()} for s in starts]
+    forward = np.empty((gains.n_states, n_samples))
     out = np.empty((gains.n_states, n_samples))
-    for index, result in smooth_chunks(gains, chunks, keep_forward=n_samples <= keep_limit):
-        s = starts[index]
-        for i, name in enumerate((*CHANNELS, "bias")[: gains.n_states]):
-            out[i, s : s + block_size] = result[name]
+    with _pool(workers) as pool:
+        state = _warm_state(gains, y[:, : modal["warm"]])
+        for s in starts:
+            block = slice(s, s + block_size)
+            state = _forward(gains, y[:, block], state, pool, out=forward[:, block])[:, -1]
+        carried = None
+        for s in reversed(starts):
+            block = slice(s, s + block_size)
+            out[:, block], carried = _backward(gains, forward[:, block], carried, pool)
     return _result(gains, out)
