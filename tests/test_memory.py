@@ -165,3 +165,76 @@ def test_cli_memory_json_contract(tmp_path, memory_records):
     assert {"k1", "b1", "kappa", "p"} <= set(data["memory_model"])
     assert main(["memory", *paths, "--quiet"]) == 2
     assert main(["memory", *paths, "--mass", "1", "--fit-mass", "--quiet"]) == 2
+
+
+def test_homogeneity_chi2_keeps_precise_directions():
+    # parameters of very different scale (k3 ~ 1e10 N/m^3 beside a preload ~ 1 N): a pinv
+    # of the raw covariance drops the tiny eigenvalue that carries the difference
+    cov = np.array([np.diag([1e-20, 1.0])] * 2)
+    chi2, _, _ = homogeneity_chi2([[0.0, 0.0], [2e-10, 0.0]], cov)
+    np.testing.assert_allclose(chi2, 2.0, rtol=1e-9, err_msg="chi2 of scaled parameters")
+
+
+def bouc_wen_records(cases, seed=5):
+    from forcestate.hysteresis import BoucWenParameters, simulate_boucwen
+
+    params = BoucWenParameters.from_classic(1.0, 5.0, 5e4, 5e4, 1e3, 0.8, -1.1)
+    rng = np.random.default_rng(seed)
+    recs = []
+    for f, amplitude in cases:
+        ex = modulated_sine(f, amplitude, 20, 100.0 * f)
+        sim = simulate_boucwen(params, ex.force, ex.sample_rate, substeps=4)
+        x = sim.displacement
+        a = np.gradient(sim.velocity, 1.0 / ex.sample_rate)
+        recs.append(
+            Recording.from_arrays(
+                sample_rate=ex.sample_rate,
+                force=ex.force + 0.004 * np.std(ex.force) * rng.standard_normal(x.size),
+                displacement=x + 0.004 * np.std(x) * rng.standard_normal(x.size),
+                acceleration=a + 0.004 * np.std(a) * rng.standard_normal(x.size),
+            )
+        )
+    return params, recs
+
+
+def test_bouc_wen_loss_stiffness_is_rate_independent():
+    # two frequencies x two amplitudes: the loss stiffness omega b_eff grows with amplitude
+    # and is the same at both frequencies in every shared amplitude band
+    params, recs = bouc_wen_records([(1.0, 60.0), (1.0, 150.0), (8.0, 60.0), (8.0, 150.0)])
+    result = analyse_memory(recs, mass=params.m)
+    loss = result.loss_stiffness
+    assert result.kind == "hysteretic", result.summary()
+    assert loss.rate_independent_hysteresis, loss.summary()
+    assert loss.amplitude_test.significant and not loss.rate_test.significant
+    shared = np.isfinite(loss.loss_stiffness[0]) & np.isfinite(loss.loss_stiffness[2])
+    assert shared.sum() >= 2
+    np.testing.assert_allclose(
+        loss.loss_stiffness[2, shared],
+        loss.loss_stiffness[0, shared],
+        rtol=0.2,
+        err_msg="loss stiffness at 8 Hz vs 1 Hz, same amplitude bands",
+    )
+    data = result.to_dict()["loss_stiffness"]
+    assert data["rate_independent_hysteresis"] is True
+
+
+def test_linear_memory_loss_is_not_rate_independent(memory_records, plain_records):
+    memory = analyse_memory(memory_records, mass=MASS).loss_stiffness
+    assert memory.rate_test.significant and not memory.rate_independent_hysteresis
+    plain = analyse_memory(plain_records, mass=MASS).loss_stiffness
+    assert not plain.amplitude_test.significant, plain.summary()
+    # without memory the loss is omega b1 only
+    np.testing.assert_allclose(plain.viscous_damping, PLAIN["b1"], rtol=0.3, err_msg="b1")
+
+
+def test_mass_fitted_jointly_over_all_tests(plain_records):
+    result = analyse_memory(plain_records)
+    joint = result.joint_mass
+    assert joint is not None and joint.stderr > 0
+    # the per-test masses at 0.2 and 2 Hz are meaningless (-600 kg, -3 kg on this seed);
+    # the joint one follows the 20 Hz test, which the observer's states bias low by
+    # ~7-10 % (0.90, 0.93 kg on seeds 4, 5): a known limit, not a tolerance to tighten
+    np.testing.assert_allclose(joint.mass, MASS, rtol=0.15, err_msg="joint mass")
+    assert {t.mass for t in result.tests} == {joint.mass}
+    # the 0.2 Hz test carries almost no inertia, the 20 Hz test most of it
+    assert joint.inertia_ratio[0] < 0.01 < joint.inertia_ratio[2]

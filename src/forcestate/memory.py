@@ -51,14 +51,28 @@ with a warning.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from forcestate.errors import InputError
 from forcestate.estimation import ESTIMATORS, estimate_states
 from forcestate.forcemap import transmitted_force
-from forcestate.memory_model import LinearMemoryModel, fit_linear_memory, model_planes
+from forcestate.memory_loss import (
+    LossStiffnessCheck,
+    band_loss_stiffness,
+    common_band_edges,
+    displacement_envelope,
+    loss_stiffness_check,
+)
+from forcestate.memory_model import (
+    JointMass,
+    LinearMemoryModel,
+    fit_joint_mass,
+    fit_linear_memory,
+    model_planes,
+)
+from forcestate.memory_report import memory_figure, memory_report_html
 from forcestate.memory_stats import (
     ACF_THRESHOLD,
     DependenceTest,
@@ -306,6 +320,11 @@ class MemoryAnalysis:
         The model's predicted planes against the measured ones.
     significance : float
         Level alpha of the tests.
+    loss_stiffness : LossStiffnessCheck or None
+        Loss stiffness omega b_eff per (test, amplitude band) and the rate-independence
+        tests that tell hysteresis from linear memory.
+    joint_mass : JointMass or None
+        The mass fitted jointly over all tests (when it was not given).
     warnings : tuple of str
         Anything the user should know.
     """
@@ -318,6 +337,8 @@ class MemoryAnalysis:
     linear_memory: LinearMemoryModel | None
     linear_memory_test: DependenceTest | None
     significance: float
+    loss_stiffness: LossStiffnessCheck | None = None
+    joint_mass: JointMass | None = None
     warnings: tuple = ()
 
     def to_dict(self) -> dict:
@@ -333,6 +354,10 @@ class MemoryAnalysis:
                 if self.linear_memory_test is None
                 else self.linear_memory_test.to_dict(),
             },
+            "loss_stiffness": None
+            if self.loss_stiffness is None
+            else self.loss_stiffness.to_dict(),
+            "joint_mass": None if self.joint_mass is None else self.joint_mass.to_dict(),
             "warnings": list(self.warnings),
         }
         if self.memory_detected and self.kind == "linear" and self.linear_memory is not None:
@@ -361,6 +386,16 @@ class MemoryAnalysis:
                     else f"linear memory model vs planes: chi2 {test.chi2:.4g} on {test.dof} dof, "
                     f"p = {test.p_value:.3g}"
                 )
+        if self.loss_stiffness is not None:
+            lines.append(self.loss_stiffness.summary())
+        if self.joint_mass is not None:
+            j = self.joint_mass
+            lines.append(
+                f"mass fitted jointly over all tests: {j.mass:.6g} +- {j.stderr:.2g} kg "
+                "(inertia/applied force per test: "
+                + ", ".join(f"{r:.3g}" for r in j.inertia_ratio)
+                + ")"
+            )
         lines.append(f"memory: {self.kind}")
         m = self.linear_memory
         if m is not None:
@@ -375,6 +410,20 @@ class MemoryAnalysis:
             )
         lines += [f"warning: {w}" for w in self.warnings]
         return "\n".join(lines)
+
+
+def _loss_check(prepared, masses, frequencies, significance) -> LossStiffnessCheck:
+    envelopes = [displacement_envelope(p.displacement, p.used) for p in prepared]
+    edges = common_band_edges(envelopes, [p.used for p in prepared])
+    losses, variances = [], []
+    for prep, m, env, f in zip(prepared, masses, envelopes, frequencies, strict=True):
+        target = transmitted_force(prep.recording.force, prep.acceleration, m)
+        h, var = band_loss_stiffness(
+            prep.displacement, prep.velocity, target, prep.used, env, edges, f
+        )
+        losses.append(h)
+        variances.append(var)
+    return loss_stiffness_check(losses, variances, frequencies, significance, edges)
 
 
 def analyse_memory(
@@ -412,19 +461,32 @@ def analyse_memory(
     if not 0.0 < significance < 1.0:
         raise InputError(f"significance must be in (0, 1), got {significance}")
     terms = parse_terms(amplitude_terms)
-    prepared, tests = [], []
+    prepared = []
     for rec in recordings:
-        frequency = forcing_frequency(rec.force, rec.sample_rate)
-        prep = _prepare(rec, estimator, frequency)
-        prepared.append(prep)
-        tests.append(analyse_test(rec, mass=mass, prepared=prep))
+        prepared.append(_prepare(rec, estimator, forcing_frequency(rec.force, rec.sample_rate)))
     warnings = []
+    joint = None
     if mass is None:
-        masses = np.array([t.mass for t in tests])
-        errs = np.array([t.mass_stderr for t in tests])
-        joint_mass = float(np.sum(masses / errs**2) / np.sum(1.0 / errs**2))
+        joint = fit_joint_mass(prepared)
+        joint_mass = joint.mass
+        if max(joint.inertia_ratio) < 0.02:
+            warnings.append(
+                f"inertia is at most {max(joint.inertia_ratio):.2%} of the applied force in "
+                f"every test: the fitted mass {joint.mass:.4g} +- {joint.stderr:.2g} kg is "
+                "poorly determined; give --mass if it is known"
+            )
+        if not joint_mass > 0:
+            raise InputError(
+                f"the jointly fitted mass is {joint_mass:.4g} kg; give the mass with --mass"
+            )
     else:
         joint_mass = float(mass)
+    tests = [
+        analyse_test(rec, mass=joint_mass, prepared=prep)
+        for rec, prep in zip(recordings, prepared, strict=True)
+    ]
+    if joint is not None:
+        tests = [replace(t, mass_stderr=joint.stderr) for t in tests]
     used_masses = [joint_mass] * len(tests)
 
     freq_test = None
@@ -470,13 +532,21 @@ def analyse_memory(
     elif freq_test is not None and freq_test.significant:
         warnings.append("frequency dependence found; a linear memory fit needs at least 3 tests")
 
+    loss = _loss_check(prepared, used_masses, [t.frequency_hz for t in tests], significance)
     freq_dep = freq_test is not None and freq_test.significant
+    linear_ok = freq_dep and model_test is not None and not model_test.significant
     if not freq_dep and not amp_test.significant:
         kind = "none"
-    elif freq_dep and model_test is not None and not model_test.significant:
+    elif loss.rate_independent_hysteresis:
+        kind = "hysteretic"
+    elif linear_ok:
         kind = "linear"
     elif amp_test.significant:
         kind = "hysteretic"
+        warnings.append(
+            "amplitude dependence without a rate-independent loss stiffness (the loss "
+            "stiffness check is inconclusive or rejects omega c + H(amplitude))"
+        )
     else:
         kind = "linear"
         warnings.append("frequency dependence is not fully explained by one linear memory state")
@@ -489,49 +559,7 @@ def analyse_memory(
         linear_memory=model,
         linear_memory_test=model_test,
         significance=float(significance),
+        loss_stiffness=loss,
+        joint_mass=joint,
         warnings=tuple(warnings),
-    )
-
-
-def memory_figure(analysis: MemoryAnalysis):
-    """k_eff, b_eff against frequency and amplitude with 2-sigma bars (and the memory model)."""
-    from forcestate.plots.memory import effective_properties
-
-    tests = analysis.tests
-    curves = []
-    model = analysis.linear_memory
-    if model is not None and analysis.kind == "linear":
-        freqs = [t.frequency_hz for t in tests]
-        grid = np.geomspace(min(freqs) / 2.0, max(freqs) * 2.0, 200)
-        k, b = model.effective(grid)
-        curves.append(
-            {"label": "joint linear memory model", "frequency": grid, "k_eff": k, "b_eff": b}
-        )
-    return effective_properties(
-        [t.frequency_hz for t in tests],
-        [t.amplitude for t in tests],
-        [t.k_eff for t in tests],
-        [t.b_eff for t in tests],
-        k_eff_stderr=[t.k_eff_stderr for t in tests],
-        b_eff_stderr=[t.b_eff_stderr for t in tests],
-        model_curves=curves,
-    )
-
-
-def memory_report_html(analysis: MemoryAnalysis, *, dpi: int = 110) -> str:
-    """A self-contained HTML page: the summary table and the effective-property figure."""
-    import base64
-    import html
-
-    from forcestate.plots import figure_bytes
-
-    png = base64.b64encode(figure_bytes(memory_figure(analysis), "png", dpi=dpi)).decode("ascii")
-    return (
-        '<!DOCTYPE html>\n<html><head><meta charset="utf-8">'
-        "<title>forcestate memory analysis</title></head><body>\n"
-        f"<h1>Memory analysis: {html.escape(analysis.kind)}</h1>\n"
-        f"<pre>{html.escape(analysis.summary())}</pre>\n"
-        f'<figure><img alt="effective stiffness and damping" src="data:image/png;base64,{png}">'
-        "<figcaption>Effective stiffness and damping of each test, 2-sigma bars.</figcaption>"
-        "</figure>\n</body></html>\n"
     )

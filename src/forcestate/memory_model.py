@@ -172,3 +172,73 @@ def model_planes(prepared_list, masses, model: LinearMemoryModel, coef) -> list:
         columns = np.column_stack([x, v, np.ones_like(x)])
         planes.append(np.linalg.lstsq(columns, prediction, rcond=None)[0][:2])
     return planes
+
+
+@dataclass(frozen=True)
+class JointMass:
+    """One mass fitted jointly over all test records.
+
+    Attributes
+    ----------
+    mass : float
+        M [kg].
+    stderr : float
+        Its HAC standard error [kg].
+    inertia_ratio : tuple of float
+        Per test: RMS inertial force M a over RMS applied force (how much each test
+        tells about the mass).
+    """
+
+    mass: float
+    stderr: float
+    inertia_ratio: tuple
+
+    def to_dict(self) -> dict:
+        return {
+            "value": self.mass,
+            "stderr": self.stderr,
+            "unit": "kg",
+            "inertia_ratio": list(self.inertia_ratio),
+        }
+
+
+def fit_joint_mass(prepared_list) -> JointMass:
+    """Fit F = M a + k_i x + b_i x' + c_i with one M over all records (own plane per test).
+
+    Each record is weighted by the inverse residual variance of its own fit with a
+    per-test mass, so a noisy record does not dominate; the standard error is the
+    HAC (Newey-West) one of the stacked weighted regression.
+    """
+    from forcestate.memory_stats import fit_plane, hac_covariance
+
+    n_tests = len(prepared_list)
+    blocks, rhs, residual_rms = [], [], []
+    for i, prep in enumerate(prepared_list):
+        u = prep.used
+        x, v, a = prep.displacement[u], prep.velocity[u], prep.acceleration[u]
+        force = prep.recording.force[u]
+        own = np.column_stack([x, v, np.ones_like(x), a])
+        _, residual, _, _ = fit_plane(own, force)
+        sigma = max(float(np.sqrt(np.mean(residual**2))), 1e-300)
+        residual_rms.append(sigma)
+        block = np.zeros((x.size, 1 + 3 * n_tests))
+        block[:, 0] = a
+        block[:, 1 + 3 * i : 4 + 3 * i] = own[:, :3]
+        blocks.append(block / sigma)
+        rhs.append(force / sigma)
+    matrix, target = np.vstack(blocks), np.concatenate(rhs)
+    scale = np.sqrt(np.mean(matrix**2, axis=0))
+    scale[scale == 0] = 1.0
+    coef = np.linalg.lstsq(matrix / scale, target, rcond=None)[0] / scale
+    cov, _ = hac_covariance(matrix / scale, target - matrix @ coef)
+    mass = float(coef[0])
+    stderr = float(np.sqrt(abs(cov[0, 0])) / scale[0])
+    ratios = tuple(
+        float(
+            abs(mass)
+            * np.sqrt(np.mean(prep.acceleration[prep.used] ** 2))
+            / max(np.sqrt(np.mean(prep.recording.force[prep.used] ** 2)), 1e-300)
+        )
+        for prep in prepared_list
+    )
+    return JointMass(mass, stderr, ratios)

@@ -145,14 +145,23 @@ def homogeneity_chi2(estimates, covariances) -> tuple:
         Precision-weighted mean.
     """
     estimates = np.asarray(estimates, float)
-    precisions = [np.linalg.pinv(c) for c in np.asarray(covariances, float)]
+    covariances = np.asarray(covariances, float)
+    # work in coordinates scaled by the parameters' typical standard errors: a pinv of
+    # the raw covariance (columns x, x^3, 1 differ by orders of magnitude) would drop
+    # its smallest eigenvalues -- the best-determined directions, which carry the chi^2
+    scale = np.sqrt(np.mean(np.abs(np.diagonal(covariances, axis1=1, axis2=2)), axis=0))
+    scale[~(scale > 0)] = 1.0
+    scaled = estimates / scale
+    precisions = [
+        np.linalg.pinv(0.5 * (c + c.T) / np.outer(scale, scale), rcond=1e-12, hermitian=True)
+        for c in covariances
+    ]
     total = np.sum(precisions, axis=0)
-    mean = np.linalg.pinv(total) @ np.sum(
-        [p @ e for p, e in zip(precisions, estimates, strict=True)], axis=0
+    mean = np.linalg.pinv(total, hermitian=True) @ np.sum(
+        [p @ e for p, e in zip(precisions, scaled, strict=True)], axis=0
     )
-    chi2 = sum(
-        float((e - mean) @ p @ (e - mean)) for p, e in zip(precisions, estimates, strict=True)
-    )
+    chi2 = sum(float((e - mean) @ p @ (e - mean)) for p, e in zip(precisions, scaled, strict=True))
+    mean = mean * scale
     return chi2, (estimates.shape[0] - 1) * estimates.shape[1], mean
 
 
