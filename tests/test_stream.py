@@ -212,3 +212,57 @@ def test_cli_identify_chunk_size_and_dask(noisy_recording, tmp_path, capsys):
         )
         == 2
     )
+
+
+@pytest.mark.parametrize(
+    ("fit_on", "chunk_size", "cache_bytes"),
+    [("samples", 777, 0), ("map", 777, 1 << 30), ("samples", 1 << 20, 0)],
+)
+def test_smoother_stream_equals_in_memory(noisy_recording, fit_on, chunk_size, cache_bytes):
+    recording = _without_velocity(noisy_recording)
+    reference = identify(
+        recording, mass=0.9, terms=TERMS, fit_on=fit_on, estimator="smoother", uncertainty=False
+    )
+    streamed = identify_arrays(
+        recording.force,
+        recording.acceleration,
+        recording.displacement,
+        sample_rate=recording.sample_rate,
+        mass=0.9,
+        terms=TERMS,
+        fit_on=fit_on,
+        chunk_size=chunk_size,
+        estimator="smoother",
+        cache_bytes=cache_bytes,
+    )
+    _assert_same(reference, streamed, err=f"smoother {fit_on}/{chunk_size}/{cache_bytes}")
+    assert streamed.to_dict()["estimation"]["estimator"] == "smoother"
+
+
+def test_smoother_stream_with_velocity_channel(noisy_recording):
+    rec = noisy_recording
+    reference = identify(rec, mass=0.9, terms=TERMS, estimator="smoother", uncertainty=False)
+    streamed = identify_arrays(
+        rec.force,
+        rec.acceleration,
+        rec.displacement,
+        velocity=rec.velocity,
+        sample_rate=rec.sample_rate,
+        mass=0.9,
+        terms=TERMS,
+        chunk_size=500,
+        estimator="smoother",
+    )
+    _assert_same(reference, streamed, err="smoother with velocity")
+
+
+def test_smoother_stream_rejects_observer_options(noisy_recording):
+    rec = _without_velocity(noisy_recording)
+    arrays = (rec.force, rec.acceleration, rec.displacement)
+    common = {"sample_rate": rec.sample_rate, "mass": 0.9, "terms": TERMS}
+    with pytest.raises(InputError, match="observer"):
+        identify_arrays(*arrays, **common, estimator="smoother", test_frequency=10.0)
+    with pytest.raises(InputError, match="unknown smoother option"):
+        identify_arrays(*arrays, **common, estimator="smoother", estimator_options={"q": 1})
+    with pytest.raises(InputError, match="observer or the smoother"):
+        identify_arrays(*arrays, **common, estimator="none")

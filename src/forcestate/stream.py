@@ -78,10 +78,10 @@ class StreamPlan:
         Fixed shape parameters.
     mass : float
         M [kg].
-    gains : ObserverGains
+    gains : ObserverGains or SmootherGains
         The designed estimation filter.
-    form : FilterForm
-        Its transfer-function form.
+    form : FilterForm or None
+        The observer's transfer-function form (None for the smoother).
     channels : tuple of str
         Filter inputs in order (acceleration, displacement[, velocity]).
     chunks : tuple of (int, int)
@@ -103,7 +103,12 @@ class StreamPlan:
     source : str
         Name of the record.
     test_frequency : float
-        Highest test frequency used by the gain design [Hz].
+        Highest test frequency used by the observer design [Hz]; for the smoother the
+        frequency below which 1 % of the force power lies.
+    estimator : str
+        ``"observer"`` or ``"smoother"``.
+    warnings : tuple of str
+        Warnings of the estimator design.
     """
 
     names: tuple
@@ -122,6 +127,8 @@ class StreamPlan:
     sample_rate: float
     source: str
     test_frequency: float
+    estimator: str = "observer"
+    warnings: tuple = ()
 
     def first_row(self, index: int) -> int:
         """Rows of chunk ``index`` before this one are in the start-up transient."""
@@ -143,6 +150,8 @@ def plan_identification(
     map_bins=(25, 25),
     map_min_count: int = 3,
     sign_velocity_fraction: float = DEFAULT_SIGN_VELOCITY_FRACTION,
+    estimator: str = "observer",
+    estimator_options: dict | None = None,
 ) -> StreamPlan:
     """Validate the options and design the filter (see :func:`identify_stream`)."""
     from forcestate.terms import get_term
@@ -174,29 +183,52 @@ def plan_identification(
     sign = any(get_term(name).uses_sign for name in names)
     if sign and not 0.0 <= sign_velocity_fraction < 1.0:
         raise InputError("sign_velocity_fraction must be in [0, 1)")
+    bins = tuple(int(b) for b in np.broadcast_to(map_bins, (2,)))
+    common = {
+        "names": names,
+        "shape": shape,
+        "mass": mass,
+        "chunks": tuple((s, min(s + chunk_size, n)) for s in range(0, n, chunk_size)),
+        "sign_fraction": float(sign_velocity_fraction) if sign else None,
+        "map_bins": bins,
+        "map_min_count": int(map_min_count),
+        "fit_on": fit_on,
+        "n_samples": n,
+        "sample_rate": source.sample_rate,
+        "source": source.name,
+    }
+    if estimator == "smoother":
+        from forcestate.stream_smoother import design_stream_smoother, smoother_warnings
+
+        if gains is not None or test_frequency is not None:
+            raise InputError("gains and test_frequency are observer options, not the smoother's")
+        design, low = design_stream_smoother(source, estimator_options)
+        return StreamPlan(
+            gains=design,
+            form=None,
+            channels=design.channels,
+            settle_samples=min(design.settle_samples, n // 4),
+            test_frequency=low,
+            estimator="smoother",
+            warnings=tuple(smoother_warnings(design)),
+            **common,
+        )
+    if estimator != "observer":
+        raise InputError(f"the streaming path runs the observer or the smoother, not {estimator!r}")
+    if estimator_options:
+        raise InputError("give the observer's options (test_frequency, gains, augmented) directly")
     outputs = ("displacement", "velocity") if source.has_velocity else ("displacement",)
     f_max = test_frequency or stream_frequency(source, chunk_size)
     design = observer_gains(
         f_max, source.sample_rate, augmented=augmented, outputs=outputs, gains=gains
     )
-    bins = tuple(int(b) for b in np.broadcast_to(map_bins, (2,)))
     return StreamPlan(
-        names=names,
-        shape=shape,
-        mass=mass,
         gains=design,
         form=filter_form(design),
         channels=("acceleration", *outputs),
-        chunks=tuple((s, min(s + chunk_size, n)) for s in range(0, n, chunk_size)),
         settle_samples=min(design.settle_samples, n // 4),
-        sign_fraction=float(sign_velocity_fraction) if sign else None,
-        map_bins=bins,
-        map_min_count=int(map_min_count),
-        fit_on=fit_on,
-        n_samples=n,
-        sample_rate=source.sample_rate,
-        source=source.name,
         test_frequency=float(f_max),
+        **common,
     )
 
 
@@ -333,10 +365,10 @@ class StreamIdentification:
             **self.model.to_dict(),
             "fit": self.fit.to_dict(),
             "estimation": {
-                "estimator": "observer",
+                "estimator": self.options.get("estimator", "observer"),
                 "gains": self.gains.to_dict(),
                 "mean_bias": None
-                if not self.gains.augmented
+                if not getattr(self.gains, "augmented", getattr(self.gains, "bias_state", False))
                 else {"value": self.mean_bias, "unit": "m/s^2"},
                 "settle_samples": self.settle_samples,
             },
@@ -360,7 +392,8 @@ class StreamIdentification:
             "",
             f"fit on {f.n_used} {f.on} ({f.n_excluded} excluded): RMS residual "
             f"{f.rms_residual:.4g} N, R^2 {f.r2:.6f}, condition {f.condition_number:.3g}",
-            f"states: observer, {self.n_samples} samples streamed in "
+            f"states: {self.options.get('estimator', 'observer')}, "
+            f"{self.n_samples} samples streamed in "
             f"{self.options.get('n_chunks', '?')} chunks of {self.options.get('chunk_size')}",
             self.force_map.summary(),
         ]
@@ -415,7 +448,7 @@ def finish(
     for name, value in plan.shape.items():
         parameters[name] = Parameter(name, float(value), unit_of(name), fixed=True)
     model = IdentifiedModel(Parameter("mass", plan.mass, "kg", fixed=True), parameters, plan.names)
-    warnings = []
+    warnings = list(plan.warnings)
     if rank < p:
         warnings.append(
             f"the design is rank deficient ({rank} of {p}): some "
@@ -423,7 +456,7 @@ def finish(
         )
     options = {
         "terms": list(plan.names),
-        "estimator": "observer",
+        "estimator": plan.estimator,
         "fit_on": plan.fit_on,
         "map_bins": list(plan.map_bins),
         "map_min_count": plan.map_min_count,
@@ -470,6 +503,11 @@ def run_plan(
     """
     from concurrent.futures import ThreadPoolExecutor
 
+    if plan.estimator == "smoother":
+        from forcestate.stream_smoother import run_smoother_plan
+
+        pieces = run_smoother_plan(source, plan, cache_bytes=cache_bytes)
+        return finish(plan, *pieces, len(plan.chunks), "serial")
     state = initial_state(plan.form, source, plan.sample_rate, plan.channels, plan.gains.dd)
     starts, extents, cache = [], [], []
     for index in range(len(plan.chunks)):
@@ -506,7 +544,7 @@ def run_plan(
 def identify_stream(
     source, *, mass: float, terms="k1,b1", chunk_size=DEFAULT_CHUNK_SIZE, **options
 ):
-    """Identify a joint from a record read chunk by chunk (the observer estimator).
+    """Identify a joint from a record read chunk by chunk (observer or smoother states).
 
     Parameters
     ----------
@@ -524,7 +562,9 @@ def identify_stream(
     **options
         ``shape`` (dict), ``test_frequency`` [Hz], ``gains``, ``augmented``, ``fit_on``,
         ``map_bins``, ``map_min_count``, ``sign_velocity_fraction``, as in
-        :func:`forcestate.pipeline.identify`; ``cache_bytes`` (states kept between
+        :func:`forcestate.pipeline.identify`; ``estimator`` (``"observer"``, the default
+        here, or ``"smoother"``, see :mod:`forcestate.stream_smoother`) with
+        ``estimator_options`` for the smoother; ``cache_bytes`` (states kept between
         passes, default 64 MiB) and ``workers`` (threads, default 1) of :func:`run_plan`.
 
     Returns
