@@ -35,7 +35,7 @@ from scipy.optimize import least_squares
 from forcestate.errors import InputError
 from forcestate.model import IdentifiedModel, Parameter
 from forcestate.recording import check_sample_rate, check_signal
-from forcestate.simulate import simulate
+from forcestate.simulate import bandlimited_upsample, simulate
 from forcestate.terms import SHAPE_PARAMETERS
 
 DEFAULT_SUBSTEPS = 16
@@ -157,6 +157,7 @@ def refine_simulation(
     skip_samples: int | None = None,
     substeps: int = DEFAULT_SUBSTEPS,
     interpolation: str = "bandlimited",
+    upsample: int = 8,
     bound_factor: float = DEFAULT_BOUND_FACTOR,
     divergence_multiple: float = DEFAULT_DIVERGENCE_MULTIPLE,
     max_evaluations: int = 60,
@@ -184,6 +185,9 @@ def refine_simulation(
         Fixed RK4 sub-steps per sample.
     interpolation : str
         Force interpolation between samples (see :func:`forcestate.simulate.simulate`).
+    upsample : int
+        Fine samples per sample of the band-limited force (computed once, reused by
+        every simulation of the refinement).
     bound_factor : float
         Each parameter stays within this factor of its start (see module notes).
     divergence_multiple : float
@@ -226,9 +230,13 @@ def refine_simulation(
     options = {
         "substeps": int(substeps),
         "interpolation": interpolation,
+        "upsample": int(upsample),
         "bound_factor": bound_factor,
         "divergence_bound": bound,
     }
+
+    factor = int(upsample) if interpolation == "bandlimited" else 1
+    drive = bandlimited_upsample(force, factor) if factor > 1 else None
 
     def run(vector):
         trial = _with_values(model, names, vector, fixed_mass=False)
@@ -246,7 +254,9 @@ def refine_simulation(
             min_substeps=substeps,
             max_substeps=substeps,
             interpolation=interpolation,
+            upsample=factor,
             divergence_bound=bound,
+            drive=drive,
         )
         return np.nan_to_num(sim.displacement[skip_samples:] - target, nan=bound)
 

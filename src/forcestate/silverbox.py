@@ -188,9 +188,8 @@ def spectral_states(
     )
 
 
-def _filtered(columns: np.ndarray, response: np.ndarray) -> np.ndarray:
-    spectra = np.fft.rfft(columns, axis=0)
-    return np.fft.irfft(spectra * response[:, None], columns.shape[0], axis=0)
+def _filtered(spectra: np.ndarray, response: np.ndarray, n_samples: int) -> np.ndarray:
+    return np.fft.irfft(spectra * response[:, None], n_samples, axis=0)
 
 
 def fit_equation_error(
@@ -241,9 +240,14 @@ def fit_equation_error(
     omega = 2.0 * np.pi * np.fft.rfftfreq(states.n_samples, 1.0 / rate)
     response = np.ones(omega.size, dtype=complex)
     passes = 1 + (int(iterations) if weighting == "compliance" else 0)
-    for _ in range(passes):
-        a = _filtered(design, response)
-        b = _filtered(force[:, None], response)[:, 0]
+    n = states.n_samples
+    spectra = np.fft.rfft(np.column_stack([design, force]), axis=0) if passes > 1 else None
+    for index in range(passes):
+        if index == 0:
+            a, b = design, force
+        else:
+            filtered = _filtered(spectra, response, n)
+            a, b = filtered[:, :-1], filtered[:, -1]
         fit = fit_linear(a[keep], b[keep], columns, n_excluded=2 * states.settle_samples)
         values = fit.as_dict()
         if not values["mass"] > 0:
@@ -254,6 +258,124 @@ def fit_equation_error(
     parameters = {name: Parameter(name, values[name], unit_of(name)) for name in names}
     model = IdentifiedModel(Parameter("mass", values["mass"], "kg"), parameters, names)
     return model, fit.statistics
+
+
+def select_silverbox_terms(
+    force,
+    states: States,
+    *,
+    cutoff: float | None = None,
+    stride: int = 4,
+    library=None,
+):
+    """Choose the terms by stepwise BIC with the mass fitted (issue 4's ``--terms auto``).
+
+    Runs :func:`forcestate.fit.selection.select_terms` on the equation
+    F = M x'' + sum_j c_j phi_j(x, x') of the estimation data, with the acceleration as the
+    always-present mass column and the force low-passed as the states are.  The rows are
+    every ``stride``-th settled sample (the BIC counts n / tau effective samples, so the
+    thinning costs little information and saves most of the time).
+
+    Parameters
+    ----------
+    force : array_like, shape (n_samples,)
+        Applied force F [N] of the estimation data.
+    states : States
+        Its states (e.g. :func:`spectral_states`).
+    cutoff : float, optional
+        Low-pass cut-off [Hz] applied to the force.
+    stride : int
+        Keep every ``stride``-th settled sample (>= 1).
+    library : sequence of str, optional
+        Candidates; default :data:`forcestate.fit.selection.DEFAULT_LIBRARY`.
+
+    Returns
+    -------
+    Selection
+    """
+    from forcestate.fit.selection import DEFAULT_LIBRARY, select_terms
+    from forcestate.fit.separable import default_shape_range
+    from forcestate.terms import shape_names
+
+    if int(stride) < 1:
+        raise InputError(f"stride must be at least 1, got {stride}")
+    library = parse_terms(DEFAULT_LIBRARY if library is None else library)
+    force = check_signal(force, name="force", length=states.n_samples)
+    if cutoff is not None:
+        force = _lowpass_derivative(force, states.sample_rate, cutoff, 0)
+    rows = np.arange(states.settle_samples, states.n_samples - states.settle_samples)
+    rows = rows[:: int(stride)]
+    state = StateData(states.displacement, states.velocity, states.sample_rate)
+    ranges = {
+        name: default_shape_range(
+            name, states.displacement[rows], states.velocity[rows], states.sample_rate
+        )
+        for name in shape_names(library)
+    }
+    return select_terms(
+        lambda names, shape: design_matrix(names, state, shape)[rows],
+        force[rows],
+        ranges,
+        library=library,
+        extra_column=states.acceleration[rows],
+    )
+
+
+def silverbox_identification(force, states: States, model: IdentifiedModel, statistics, *, cutoff):
+    """An :class:`~forcestate.pipeline.Identification` of a Silverbox fit, for the plots.
+
+    The pipeline's identification with the same terms, fitted mass and states is the
+    frame (recording, sample mask, map grid); its model and fit statistics are replaced
+    by ``model`` and ``statistics`` (e.g. the compliance-weighted fit), and the
+    transmitted force F - M x'' and its map are recomputed with that model's mass.
+
+    Parameters
+    ----------
+    force : array_like, shape (n_samples,)
+        Applied force F [N] of the estimation data (low-passed here at ``cutoff``).
+    states : States
+        Its states (:func:`spectral_states`).
+    model : IdentifiedModel
+        The model to show (mass identified).
+    statistics : FitStatistics
+        Its fit statistics.
+    cutoff : float
+        Low-pass cut-off [Hz] of the states.
+
+    Returns
+    -------
+    Identification
+    """
+    from dataclasses import replace
+
+    from forcestate.forcemap import force_state_map
+    from forcestate.pipeline import identify
+    from forcestate.recording import Recording
+
+    force = _lowpass_derivative(
+        check_signal(force, name="force", length=states.n_samples), states.sample_rate, cutoff, 0
+    )
+    recording = Recording.from_arrays(
+        sample_rate=states.sample_rate,
+        force=force,
+        displacement=states.displacement,
+        source="Silverbox estimation data (force low-passed as the states)",
+    )
+    frame = identify(
+        recording, terms=",".join(model.terms), fit_mass=True, states=states, uncertainty=False
+    )
+    transmitted = force - model.mass.value * states.acceleration
+    used = frame.used
+    fmap = force_state_map(
+        states.displacement[used],
+        states.velocity[used],
+        transmitted[used],
+        edges=(frame.force_map.displacement_edges, frame.force_map.velocity_edges),
+        min_count=frame.force_map.min_count,
+    )
+    return replace(
+        frame, model=model, fit=statistics, transmitted_force=transmitted, force_map=fmap
+    )
 
 
 def rms(values) -> float:
@@ -319,6 +441,8 @@ __all__ = [
     "default_cutoff",
     "fit_equation_error",
     "load_silverbox",
+    "select_silverbox_terms",
+    "silverbox_identification",
     "silverbox_segments",
     "simulation_errors",
     "spectral_states",

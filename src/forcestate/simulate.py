@@ -121,12 +121,19 @@ def _force_kernel(x, v, q, prm):
         f += prm[_K_DB] * (x - half) + prm[_B_DB] * v
     elif x < -half:
         f += prm[_K_DB] * (x + half) + prm[_B_DB] * v
-    vreg = prm[_VREG]
-    sg = np.tanh(v / vreg) if vreg > 0.0 else np.sign(v)
-    f += (prm[_F_F] + prm[_G] * abs(x)) * sg
-    f += prm[_F_F_POS] * 0.5 * (1.0 + sg) - prm[_F_F_NEG] * 0.5 * (1.0 - sg)
-    if prm[_F_S] != 0.0:
-        f += prm[_F_S] * sg * np.exp(-((v / prm[_V_S]) ** 2))
+    if (
+        prm[_F_F] != 0.0
+        or prm[_G] != 0.0
+        or prm[_F_F_POS] != 0.0
+        or prm[_F_F_NEG] != 0.0
+        or prm[_F_S] != 0.0
+    ):
+        vreg = prm[_VREG]
+        sg = np.tanh(v / vreg) if vreg > 0.0 else np.sign(v)
+        f += (prm[_F_F] + prm[_G] * abs(x)) * sg
+        f += prm[_F_F_POS] * 0.5 * (1.0 + sg) - prm[_F_F_NEG] * 0.5 * (1.0 - sg)
+        if prm[_F_S] != 0.0:
+            f += prm[_F_S] * sg * np.exp(-((v / prm[_V_S]) ** 2))
     f += prm[_KAPPA] * q
     return f
 
@@ -187,24 +194,26 @@ def _integrate(force, mass, prm, dt, x0, v0, min_sub, max_sub, bound):
     subs[0] = 0
     vreg = prm[_VREG]
     h_min = dt / max_sub
+    fixed = min_sub == max_sub
     for i in range(n - 1):
-        # local natural frequency and damping rate of the smooth part of the model
-        dx = 1e-7 * (abs(x) + 1e-6)
-        dv = max(1e-7 * abs(v), 1e-9)
-        kx = (_force_kernel(x + dx, v, q, prm) - _force_kernel(x - dx, v, q, prm)) / (2 * dx)
-        kv = (_force_kernel(x, v + dv, q, prm) - _force_kernel(x, v - dv, q, prm)) / (2 * dv)
-        omega = np.sqrt(abs(kx) / mass + abs(prm[_KAPPA]) / mass)
-        rate = max(abs(kv) / mass, prm[_P])
         h_smooth = dt / min_sub
-        if omega > 0.0:
-            h_smooth = min(h_smooth, 0.05 / omega)
-        if rate > 0.0:
-            h_smooth = min(h_smooth, 0.5 / rate)
+        if not fixed:
+            # local natural frequency and damping rate of the smooth part of the model
+            dx = 1e-7 * (abs(x) + 1e-6)
+            dv = max(1e-7 * abs(v), 1e-9)
+            kx = (_force_kernel(x + dx, v, q, prm) - _force_kernel(x - dx, v, q, prm)) / (2 * dx)
+            kv = (_force_kernel(x, v + dv, q, prm) - _force_kernel(x, v - dv, q, prm)) / (2 * dv)
+            omega = np.sqrt(abs(kx) / mass + abs(prm[_KAPPA]) / mass)
+            rate = max(abs(kv) / mass, prm[_P])
+            if omega > 0.0:
+                h_smooth = min(h_smooth, 0.05 / omega)
+            if rate > 0.0:
+                h_smooth = min(h_smooth, 0.5 / rate)
         t = 0.0
         steps = 0
         while t < dt * (1.0 - 1e-12):
             h = min(h_smooth, dt - t)
-            if vreg > 0.0:
+            if vreg > 0.0 and not fixed:
                 level = _friction_level(x, prm)
                 if level > 0.0:
                     # resolve the regularised sign: its rate, and no step may carry the
@@ -349,6 +358,7 @@ def simulate(
     interpolation: str = "cubic",
     upsample: int = 8,
     divergence_bound: float | None = None,
+    drive: np.ndarray | None = None,
 ) -> Simulation:
     """Integrate M x'' + F_T(x, x', q) = F(t) from the given initial state.
 
@@ -379,6 +389,9 @@ def simulate(
     divergence_bound : float, optional
         Stop integrating once |x| exceeds this [m]; the rest of the response is NaN.
         Without it, a diverging simulation raises InputError.
+    drive : ndarray, shape ((n_samples - 1) * upsample + 1,), optional
+        ``bandlimited_upsample(force, upsample)`` computed once by the caller, for
+        repeated simulations under the same force (``"bandlimited"`` only).
 
     Returns
     -------
@@ -401,7 +414,10 @@ def simulate(
         raise InputError("need 1 <= min_substeps <= max_substeps")
     prm = pack_parameters(parameters, friction_velocity)
     factor = int(upsample) if interpolation == "bandlimited" else 1
-    drive = bandlimited_upsample(force, factor) if factor > 1 else force
+    if drive is None or factor == 1:
+        drive = bandlimited_upsample(force, factor) if factor > 1 else force
+    elif np.shape(drive) != ((force.size - 1) * factor + 1,):
+        raise InputError(f"drive must have {(force.size - 1) * factor + 1} samples")
     bound = np.inf if divergence_bound is None else float(divergence_bound)
     xs, vs, qs, subs = _integrate(
         drive,
