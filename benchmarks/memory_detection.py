@@ -112,6 +112,13 @@ def main(argv=None) -> int:
             f"{'y' if m['right'] else 'N':>3} | {n['kind']:>15} {n['frequency_p_value']:8.3f} "
             f"{n['amplitude_p_value']:8.3f} {'y' if n['right'] else 'N':>3}"
         )
+    for key in ("frequency_p_value", "amplitude_p_value"):
+        values = np.sort([r[key] for r in plain_rows])
+        print(
+            f"no-memory {key} (uniform on [0, 1] when the errors are right): "
+            f"quartiles {np.percentile(values, [25, 50, 75]).round(3).tolist()}, "
+            f"fraction < 0.05 {np.mean(values < 0.05):.2f}"
+        )
     memory_right = sum(r["right"] for r in memory_rows)
     plain_right = sum(r["right"] for r in plain_rows)
     floor = FLOOR * args.seeds / 20.0
