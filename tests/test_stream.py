@@ -266,3 +266,33 @@ def test_smoother_stream_rejects_observer_options(noisy_recording):
         identify_arrays(*arrays, **common, estimator="smoother", estimator_options={"q": 1})
     with pytest.raises(InputError, match="observer or the smoother"):
         identify_arrays(*arrays, **common, estimator="none")
+
+
+def test_cli_streams_large_hdf5_automatically(noisy_recording, tmp_path, capsys, monkeypatch):
+    h5py = pytest.importorskip("h5py")
+    import json
+
+    from forcestate import cli
+
+    rec = _without_velocity(noisy_recording)
+    path = tmp_path / "record.h5"
+    with h5py.File(path, "w") as handle:
+        handle.attrs["sample_rate"] = rec.sample_rate
+        for role in ("force", "acceleration", "displacement"):
+            handle.create_dataset(role, data=getattr(rec, role))
+    monkeypatch.setattr(cli, "STREAM_THRESHOLD_BYTES", 1024)
+    out = tmp_path / "out.json"
+    args = ["identify", str(path), "--mass", "0.9", "--terms", TERMS, "--json", str(out)]
+    assert cli.main(args) == 0
+    assert "streaming:" in capsys.readouterr().out
+    written = json.loads(out.read_text())
+    assert "streaming" in written["options"]
+    assert written["estimation"]["estimator"] == "smoother"
+    reference = identify(rec, mass=0.9, terms=TERMS, estimator="smoother", uncertainty=False)
+    for name, value in reference.model.values().items():
+        np.testing.assert_allclose(
+            written["parameters"][name]["value"], value, rtol=RTOL, atol=0, err_msg=name
+        )
+    # an option the streaming path does not support keeps the in-memory identify
+    assert cli.main(["identify", str(path), "--fit-mass", "--terms", TERMS]) == 0
+    assert "streaming:" not in capsys.readouterr().out

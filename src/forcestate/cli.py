@@ -147,13 +147,44 @@ def cmd_simulate(args) -> int:
     return 0
 
 
-def _identify_chunked(args) -> int:
+STREAM_THRESHOLD_BYTES = 1 << 30  # larger .h5/.hdf5 inputs are streamed automatically
+
+
+def _streams_automatically(args) -> bool:
+    """A large .h5/.hdf5 record in the streaming layout, with options streaming supports."""
+    from forcestate.stream import TERM_CODES
+
+    path = Path(args.data)
+    if path.suffix.lower() not in (".h5", ".hdf5") or not path.is_file():
+        return False
+    if path.stat().st_size <= STREAM_THRESHOLD_BYTES or args.estimator == "none":
+        return False
+    terms = [t.strip() for t in args.terms.split(",")]
+    if args.fit_mass or args.refine or args.report or args.plots or args.sample_rate:
+        return False
+    if args.channel or args.channel_map or args.format or args.lenient:
+        return False
+    if not all(t in TERM_CODES for t in terms):
+        return False
+    import h5py
+
+    try:
+        with h5py.File(path, "r") as handle:
+            roles = ("force", "acceleration", "displacement")
+            return all(r in handle for r in roles) and "sample_rate" in handle.attrs
+    except OSError:
+        return False
+
+
+def _identify_chunked(args, automatic: bool = False) -> int:
     """``identify --chunk-size N`` / ``--dask [ADDRESS]``: the streaming or Dask engine."""
     from forcestate.io import write_csv_rows, write_json
     from forcestate.stream import DEFAULT_CHUNK_SIZE, identify_stream
 
     if Path(args.data).suffix.lower() not in (".h5", ".hdf5", ".zarr"):
         raise InputError("--chunk-size and --dask read .h5, .hdf5 or .zarr records")
+    if args.estimator == "none":
+        raise InputError("--chunk-size and --dask run the smoother or the observer")
     options = {
         "mass": args.mass,
         "terms": args.terms,
@@ -162,7 +193,19 @@ def _identify_chunked(args) -> int:
         "map_bins": (args.bins, args.bins),
         "sign_velocity_fraction": args.sign_velocity_fraction,
         "chunk_size": args.chunk_size or DEFAULT_CHUNK_SIZE,
+        "estimator": args.estimator,
+        **_observer_options(args),
     }
+    note = None
+    if automatic:
+        size = Path(args.data).stat().st_size
+        note = (
+            f"streaming: {args.data} is {size / 2**30:.2f} GiB (over "
+            f"{STREAM_THRESHOLD_BYTES / 2**30:.3g} GiB), identified chunk by chunk with the "
+            f"{args.estimator} ({options['chunk_size']} samples a chunk; --chunk-size sets it)"
+        )
+        if not args.quiet:
+            print(note, flush=True)
     if args.dask is None:
         result = identify_stream(args.data, **options)
     else:
@@ -171,7 +214,10 @@ def _identify_chunked(args) -> int:
         with connect(args.dask or None):
             result = identify_dask(args.data, **options)
     if args.json:
-        write_json(args.json, result.to_dict())
+        out = result.to_dict()
+        if note:
+            out["options"]["streaming"] = note
+        write_json(args.json, out)
     if args.map_csv:
         header = ["displacement", "velocity", "count", "mean_transmitted_force"]
         header += ["std_transmitted_force", "hole"]
@@ -203,6 +249,8 @@ def cmd_identify(args) -> int:
 
     if args.chunk_size is not None or args.dask is not None:
         return _identify_chunked(args)
+    if _streams_automatically(args):
+        return _identify_chunked(args, automatic=True)
     recording = read_recording(args.data, **input_options(args))
     if args.mass is None and not args.fit_mass:
         raise InputError("give --mass KG, or --fit-mass to identify the mass")
@@ -472,7 +520,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--chunk-size",
         type=int,
         metavar="N",
-        help="stream an .h5/.hdf5/.zarr record N samples at a time (observer estimator)",
+        help="stream an .h5/.hdf5/.zarr record N samples at a time (smoother or observer); "
+        ".h5/.hdf5 records over 1 GiB are streamed automatically",
     )
     ide.add_argument(
         "--dask",

@@ -31,6 +31,7 @@ import numpy as np
 
 from forcestate.errors import InputError
 from forcestate.stream import (
+    DEFAULT_CACHE_BYTES,
     DEFAULT_CHUNK_SIZE,
     ArraySource,
     FitSums,
@@ -49,6 +50,7 @@ from forcestate.stream import (
     pass_map,
     pass_sums,
     plan_identification,
+    run_plan,
     threshold_of,
 )
 
@@ -162,17 +164,23 @@ def identify_dask(
         Samples per chunk (and per ``dask.array`` block).
     **options
         As :func:`forcestate.stream.identify_stream`.  Computation uses the active
-        Dask scheduler (a ``distributed.Client`` when one is running).
+        Dask scheduler (a ``distributed.Client`` when one is running).  With
+        ``estimator="smoother"`` the record is streamed serially on the client
+        (:func:`forcestate.stream.run_plan`; the smoother's backward pass runs
+        over the whole record), keeping ``cache_bytes`` of states (default 64 MiB).
 
     Returns
     -------
     StreamIdentification
     """
+    cache_bytes = int(options.pop("cache_bytes", DEFAULT_CACHE_BYTES))
     dask = _dask()
     opened = not isinstance(source, ArraySource)
     record = open_source(source) if opened else source
     try:
         plan = plan_identification(record, mass=mass, terms=terms, chunk_size=chunk_size, **options)
+        if plan.estimator == "smoother":  # a forward-backward recursion: streamed serially
+            return run_plan(record, plan, cache_bytes=cache_bytes)
         arrays = _channel_arrays(record, chunk_size)
         roles = [r for r in ROLES if r in ("force", *plan.channels)]
         first = initial_state(plan.form, record, plan.sample_rate, plan.channels, plan.gains.dd)
