@@ -172,3 +172,61 @@ def test_bad_inputs_raise_input_errors():
         run_smoother(gains, acceleration=np.zeros(100))
     with pytest.raises(InputError):
         design_smoother(SAMPLE_RATE)
+
+
+def test_mass_from_displacement_and_force_only():
+    mass, truth = 1.0, {"k1": 1e4, "b1": 2.0, "k3": 1e10}
+    f0 = np.sqrt(truth["k1"] / mass) / (2 * np.pi)
+    excitation = modulated_sine(f0 / 6, 10.0, 20, 100 * f0 / 6)
+    simulation = simulate(truth, mass, excitation.force, excitation.sample_rate)
+    recording = measure(simulation, roles=("force", "displacement"))
+    result = identify(recording, fit_mass=True, terms="k1,b1,k3")
+    assert result.states.estimator == "smoother"
+    np.testing.assert_allclose(result.model.mass.value, mass, rtol=1e-2, atol=0, err_msg="mass")
+    for name, value in truth.items():
+        np.testing.assert_allclose(
+            result.parameters[name].value, value, rtol=5e-3, atol=0, err_msg=name
+        )
+
+
+def test_two_threads_equal_one():
+    _, measured, noise = _motion(n_samples=50000, seed=7)
+    channels = ("displacement", "acceleration")
+    gains = smoother_gains(
+        SAMPLE_RATE, {name: noise[name] for name in channels}, 1e2, bias_frequency=1.0
+    )
+    data = {name: measured[name] for name in channels}
+    one = run_smoother(gains, workers=1, block_size=8192, **data)
+    two = run_smoother(gains, workers=2, block_size=8192, **data)
+    for name in (*CHANNELS, "bias"):
+        np.testing.assert_allclose(two[name], one[name], rtol=0, atol=0, err_msg=name)
+
+
+def test_doubling_dare_equals_the_schur_solution():
+    from scipy import linalg
+
+    from forcestate.estimation.smoother_design import _doubling_dare
+
+    gains = smoother_gains(
+        SAMPLE_RATE, {"displacement": 1e-5, "acceleration": 1e-2}, 1e2, bias_frequency=1.0
+    )
+    modal = gains._modal
+    f, h = modal["transition"], modal["observation"]
+    scale = np.diag(1.0 / modal["scale"])
+    q = scale @ gains.process_covariance @ scale
+    r = np.diag(np.diag(modal["innovation"] - h @ modal["predicted"] @ h.T))
+    schur = linalg.solve_discrete_are(f.T, h.T, q, r)
+    doubling = _doubling_dare(f.T, h.T, q, r)
+    np.testing.assert_allclose(
+        doubling, schur, rtol=0, atol=1e-9 * np.max(np.abs(schur)), err_msg="DARE"
+    )
+
+
+def test_acceleration_only_design_survives_a_wide_noise_scale():
+    # the drift pseudo-measurement is decades noisier than the accelerometer: the Schur DARE
+    # fails on some of these intensities, the doubling fallback does not
+    for log_q in np.arange(0.0, 4.01, 0.25):
+        gains = smoother_gains(
+            SAMPLE_RATE, {"acceleration": 0.03}, 9e-3 * 10.0**log_q, drift_frequency=1.0
+        )
+        assert np.all(np.isfinite(gains.smoothed_covariance)), log_q

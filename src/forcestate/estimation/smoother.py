@@ -53,13 +53,19 @@ high-pass of x, x' and x'' with its -6 dB cut-off at ``drift_frequency`` f_c = w
 and the result carries a warning saying so.
 """
 
+from forcestate.errors import InputError
 from forcestate.estimation.smoother_apply import BLOCK_SIZE, run_smoother, smooth_chunks
 from forcestate.estimation.smoother_design import _UNITS, CHANNELS, SmootherGains, smoother_gains
 from forcestate.estimation.smoother_noise import (
     design_smoother,
     lowest_test_frequency,
     noise_floor,
+    noise_level,
+    power_frequency,
+    spectral_noise_floor,
 )
+
+BAND_FRACTION = 0.999  # the excitation band: where this fraction of the force power lies
 
 __all__ = [
     "BLOCK_SIZE",
@@ -68,11 +74,25 @@ __all__ = [
     "design_smoother",
     "lowest_test_frequency",
     "noise_floor",
+    "noise_level",
+    "power_frequency",
     "run_smoother",
     "smooth_chunks",
     "smoother_gains",
     "smoother_states",
+    "spectral_noise_floor",
 ]
+
+
+SMOOTHER_OPTIONS = (
+    "noise_std",
+    "jerk_intensity",
+    "bias_frequency",
+    "drift_frequency",
+    "band_frequency",
+    "jerk_method",
+)
+_OBSERVER_OPTIONS = ("test_frequency", "gains", "augmented")
 
 
 def smoother_states(
@@ -82,26 +102,58 @@ def smoother_states(
     jerk_intensity: float | None = None,
     bias_frequency: float | None = None,
     drift_frequency: float | None = None,
+    band_frequency: float | None = None,
     jerk_method: str = "gcv",
-    **_unused,
+    **unknown,
 ):
     """Estimator adapter: :class:`~forcestate.estimation.states.States` from a recording.
 
-    The bias and drift frequencies default to 1/10 and 1/4 of the frequency below which
-    1 % of the force power lies.
+    Parameters
+    ----------
+    recording : Recording
+        Force plus any non-empty set of motion channels.
+    noise_std : dict of str to float, optional
+        Known noise standard deviations by channel [m], [m/s], [m/s^2].
+    jerk_intensity : float, optional
+        White-jerk intensity q [m^2/s^5]; chosen by GCV when not given.
+    bias_frequency, drift_frequency : float, optional
+        Bias separation and drift cut-off [Hz]; default 1/10 and 1/4 of the frequency below
+        which 1 % of the force power lies.
+    band_frequency : float, optional
+        Upper end of the excitation band [Hz] above which the noise floors are read;
+        default: the frequency below which 99.9 % of the force power lies.
+    jerk_method : str
+        ``"gcv"`` or ``"likelihood"``.
+
+    Raises
+    ------
+    InputError
+        For any other option (the observer's ``test_frequency``, ``gains`` and
+        ``augmented`` do not apply to the smoother).
     """
     from forcestate.estimation.states import States
 
+    if unknown:
+        name = sorted(unknown)[0]
+        hint = " (an observer option)" if name in _OBSERVER_OPTIONS else ""
+        raise InputError(
+            f"unknown smoother option '{name}'{hint}; the smoother takes "
+            + ", ".join(SMOOTHER_OPTIONS)
+        )
     channels = {name: recording.get(name) for name in CHANNELS if recording.get(name) is not None}
     low = lowest_test_frequency(recording.force, recording.sample_rate)
     bias_frequency = bias_frequency or 0.1 * low
     drift_frequency = drift_frequency or 0.25 * low
+    band_frequency = band_frequency or power_frequency(
+        recording.force, recording.sample_rate, BAND_FRACTION
+    )
     gains = design_smoother(
         recording.sample_rate,
         noise_std=noise_std,
         jerk_intensity=jerk_intensity,
         bias_frequency=bias_frequency,
         drift_frequency=drift_frequency,
+        band_frequency=band_frequency,
         jerk_method=jerk_method,
         **channels,
     )
@@ -113,9 +165,10 @@ def smoother_states(
             f"and the states are high-passed at {gains.drift_frequency:.4g} Hz "
             "(-6 dB, zero phase); motion below that frequency is lost"
         )
+    methods = dict(gains.noise_methods)
     if gains.estimated:
         levels = ", ".join(
-            f"{name} {value:.3g} {_UNITS[name]}"
+            f"{name} {value:.3g} {_UNITS[name]} ({methods.get(name, 'given')})"
             for name, value in zip(gains.channels, gains.noise_std, strict=True)
             if name in gains.estimated
         )
@@ -123,6 +176,12 @@ def smoother_states(
             f"smoother noise levels estimated from the data: {levels or 'none'}; "
             f"jerk intensity {gains.jerk_intensity:.3g} m^2/s^5"
             + (" (estimated)" if "jerk_intensity" in gains.estimated else "")
+        )
+    if "fourth difference" in methods.values():
+        warnings.append(
+            f"the force carries power up to {band_frequency:.4g} Hz, too near the Nyquist "
+            f"frequency {0.5 * recording.sample_rate:.4g} Hz to read a noise floor above it; "
+            "the fourth-difference noise levels may be over-estimated (give noise_std)"
         )
     std = gains.std
     return States(
@@ -138,4 +197,7 @@ def smoother_states(
         bias=result["bias"],
         settle_samples=min(gains.settle_samples, recording.n_samples // 4),
         warnings=tuple(warnings),
+        noise_levels=tuple(zip(gains.channels, gains.noise_std, strict=True)),
+        noise_methods=tuple((name, methods.get(name, "given")) for name in gains.channels),
+        jerk_intensity=gains.jerk_intensity,
     )

@@ -54,6 +54,9 @@ class SmootherGains:
         Samples at each end where the estimates are filter quality, not smoother quality.
     estimated : tuple of str
         Which of ``noise_std`` (by channel name) and ``jerk_intensity`` were estimated.
+    noise_methods : tuple of (str, str)
+        (channel, method) for each estimated noise level: ``"spectrum"`` (above the
+        excitation band) or ``"fourth difference"``.
     """
 
     sample_rate: float
@@ -73,6 +76,7 @@ class SmootherGains:
     smoothed_covariance: np.ndarray
     settle_samples: int
     estimated: tuple = ()
+    noise_methods: tuple = ()
     _modal: dict = field(default_factory=dict, repr=False, compare=False)
 
     @property
@@ -92,7 +96,12 @@ class SmootherGains:
         return {
             "channels": list(self.channels),
             "noise_std": {
-                name: {"value": value, "unit": _UNITS[name], "estimated": name in self.estimated}
+                name: {
+                    "value": value,
+                    "unit": _UNITS[name],
+                    "estimated": name in self.estimated,
+                    "method": dict(self.noise_methods).get(name, "given"),
+                }
                 for name, value in zip(self.channels, self.noise_std, strict=True)
             },
             "jerk_intensity": {
@@ -167,6 +176,35 @@ def _transition(n: int) -> np.ndarray:
     return f
 
 
+def _doubling_dare(a, b, q, r, max_iterations: int = 200) -> np.ndarray:
+    """X = a^T X a - a^T X b (r + b^T X b)^-1 b^T X a + q by structure-preserving doubling.
+
+    Quadratically convergent and robust where the Schur method of ``solve_discrete_are``
+    fails on a pseudo-measurement many decades noisier than the real ones.
+    """
+    n = a.shape[0]
+    ak, gk, hk = a.copy(), b @ linalg.solve(r, b.T, assume_a="pos"), q.copy()
+    for _ in range(max_iterations):
+        w = np.eye(n) + gk @ hk
+        w_a = np.linalg.solve(w, ak)
+        w_g = np.linalg.solve(w, gk)
+        h_next = hk + ak.T @ hk @ w_a
+        gk = gk + ak @ w_g @ ak.T
+        ak = ak @ w_a
+        gk, h_next = 0.5 * (gk + gk.T), 0.5 * (h_next + h_next.T)
+        change = np.max(np.abs(h_next - hk))
+        hk = h_next
+        if change <= 1e-14 * max(np.max(np.abs(hk)), 1e-300):
+            break
+    residual = a.T @ hk @ a - hk + q
+    residual -= a.T @ hk @ b @ linalg.solve(r + b.T @ hk @ b, b.T @ hk @ a)
+    if not np.all(np.isfinite(hk)) or np.max(np.abs(residual)) > 1e-8 * np.max(np.abs(hk)):
+        raise InputError(
+            "the smoother design failed (DARE); check the noise levels and jerk intensity"
+        )
+    return hk
+
+
 def _kalman(n: int, q_jerk: float, q_bias: float, hs: np.ndarray, rs: np.ndarray):
     """Steady-state prediction covariance, Kalman gain and filter matrix (scaled units)."""
     a = np.zeros((n, n))
@@ -182,9 +220,7 @@ def _kalman(n: int, q_jerk: float, q_bias: float, hs: np.ndarray, rs: np.ndarray
     try:
         pred = linalg.solve_discrete_are(fs_.T, hs.T, qd, rs)
     except (np.linalg.LinAlgError, ValueError):
-        raise InputError(
-            "the smoother design failed (DARE); check the noise levels and jerk intensity"
-        ) from None
+        pred = _doubling_dare(fs_.T, hs.T, qd, rs)  # the Schur method fails on wide scales
     pred = 0.5 * (pred + pred.T)
     ks = linalg.solve(hs @ pred @ hs.T + rs, hs @ pred, assume_a="pos").T
     return pred, ks, (np.eye(n) - ks @ hs) @ fs_, qd
@@ -199,6 +235,7 @@ def smoother_gains(
     drift_frequency: float | None = None,
     bias_state: bool | None = None,
     estimated: tuple = (),
+    noise_methods: tuple = (),
     _filter_only: bool = False,
 ) -> SmootherGains:
     """Design the steady-state Kalman filter and RTS smoother.
@@ -221,6 +258,8 @@ def smoother_gains(
         displacement or velocity.
     estimated : tuple of str
         Names of the values that were estimated from data (reported only).
+    noise_methods : tuple of (str, str)
+        How each estimated noise level was found (reported only).
 
     Returns
     -------
@@ -343,5 +382,6 @@ def smoother_gains(
         smoothed_covariance=dmat @ smoothed @ dmat,
         settle_samples=int(settle),
         estimated=tuple(estimated),
+        noise_methods=tuple(noise_methods),
         _modal=modal,
     )

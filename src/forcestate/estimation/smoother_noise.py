@@ -5,8 +5,10 @@ See :mod:`forcestate.estimation.smoother` for the method.
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
-from scipy import optimize
+from scipy import linalg, optimize, signal
 
 from forcestate.errors import InputError
 from forcestate.estimation.smoother_apply import (
@@ -38,7 +40,69 @@ def noise_floor(values: np.ndarray) -> float:
     return max(1.482602218505602 * mad / np.sqrt(70.0), floor)
 
 
-def lowest_test_frequency(force, sample_rate: float, fraction: float = 0.01) -> float:
+def spectral_noise_floor(
+    values: np.ndarray, sample_rate: float, band_frequency: float | None = None
+) -> float | None:
+    """White-noise standard deviation from the spectrum above the signal's band.
+
+    The median of the Welch power spectral density (Hann segments of at most 1024 samples,
+    at least 16 of them) over the frequencies above ``band_frequency``, times fs / 2.  The
+    median ignores spectral lines; a spectrum that falls off above the band (an
+    anti-alias filter) gives the level of its upper half.
+
+    Parameters
+    ----------
+    values : ndarray, shape (n_samples,)
+        One measured channel (SI).
+    sample_rate : float
+        Sample rate fs [Hz].
+    band_frequency : float, optional
+        Upper end of the signal's band [Hz]; default: 3/8 of fs.
+
+    Returns
+    -------
+    float or None
+        The standard deviation (SI), or None when fewer than 8 frequencies lie above the
+        band (the signal reaches the Nyquist frequency).
+    """
+    values = np.asarray(values, dtype=float)
+    segment = int(max(64, min(1024, values.size // 16)))
+    if values.size < 2 * segment:
+        return None
+    freqs, density = signal.welch(values, sample_rate, nperseg=segment, detrend="linear")
+    band = 0.375 * sample_rate if band_frequency is None else float(band_frequency)
+    above = density[(freqs > band) & (freqs < 0.5 * sample_rate)]
+    if above.size < 8:
+        return None
+    return float(np.sqrt(np.median(above) * 0.5 * sample_rate))
+
+
+def noise_level(
+    values: np.ndarray, sample_rate: float, band_frequency: float | None = None
+) -> tuple[float, str]:
+    """Noise standard deviation of one channel and how it was found.
+
+    The smaller of :func:`spectral_noise_floor` (above the signal's band) and
+    :func:`noise_floor` (fourth difference).  Both over-estimate when signal leaks into
+    them, never under-estimate white noise, so the smaller is the sanity bound of the
+    other.  The 4th-difference floor alone is used when no frequencies lie above the band.
+
+    Returns
+    -------
+    std : float
+        Noise standard deviation (SI).
+    method : str
+        ``"spectrum"`` or ``"fourth difference"``.
+    """
+    difference = noise_floor(values)
+    spectral = spectral_noise_floor(values, sample_rate, band_frequency)
+    if spectral is None or spectral >= difference:
+        return difference, "fourth difference"
+    floor = 1e-12 * float(np.sqrt(np.mean(np.square(values)))) or 1e-300
+    return max(spectral, floor), "spectrum"
+
+
+def power_frequency(force, sample_rate: float, fraction: float) -> float:
     """Frequency [Hz] below which ``fraction`` of the force's (mean-removed) power lies."""
     force = np.asarray(force, dtype=float)
     spectrum = np.abs(np.fft.rfft(force - np.mean(force))) ** 2
@@ -46,7 +110,13 @@ def lowest_test_frequency(force, sample_rate: float, fraction: float = 0.01) -> 
         raise InputError("the force channel is constant; it carries no excitation")
     freqs = np.fft.rfftfreq(force.size, 1.0 / sample_rate)
     cumulative = np.cumsum(spectrum) / spectrum.sum()
-    return float(max(freqs[np.searchsorted(cumulative, fraction)], freqs[1]))
+    index = min(int(np.searchsorted(cumulative, fraction)), freqs.size - 1)
+    return float(max(freqs[index], freqs[1]))
+
+
+def lowest_test_frequency(force, sample_rate: float, fraction: float = 0.01) -> float:
+    """Frequency [Hz] below which ``fraction`` of the force's (mean-removed) power lies."""
+    return power_frequency(force, sample_rate, fraction)
 
 
 def _log_likelihood(gains: SmootherGains, y: np.ndarray) -> float:
@@ -95,6 +165,7 @@ def design_smoother(
     drift_frequency: float | None = None,
     jerk_method: str = "gcv",
     likelihood_samples: int = 1 << 17,
+    band_frequency: float | None = None,
 ) -> SmootherGains:
     """Design the smoother for the channels given, estimating what is not given.
 
@@ -106,14 +177,20 @@ def design_smoother(
         Measured channels [m], [m/s], [m/s^2]; those given are used (at least one).
     noise_std : dict of str to float, optional
         Known noise standard deviations by channel; the others are estimated with
-        :func:`noise_floor`.
+        :func:`noise_level` (spectrum above ``band_frequency``, bounded by the
+        fourth-difference floor).
     jerk_intensity : float, optional
         White-jerk intensity q [m^2/s^5]; estimated by maximising the innovation
         likelihood (bounded search over log q) when not given.
     bias_frequency, drift_frequency : float, optional
         Bias separation and drift cut-off [Hz] (see the module notes); needed when used.
+    jerk_method : str
+        ``"gcv"`` (generalised cross-validation, default) or ``"likelihood"``.
     likelihood_samples : int
-        At most this many samples from the middle of the record enter the likelihood.
+        At most this many samples from the middle of the record enter the search.
+    band_frequency : float, optional
+        Upper end of the band carrying the excitation [Hz]; the noise floors are read
+        above it (default 3/8 of fs).
 
     Returns
     -------
@@ -133,11 +210,12 @@ def design_smoother(
             f"noise level given for {', '.join(sorted(unused))}, which is not measured"
         )
     estimated = [name for name in arrays if name not in noise_std]
-    noise = {
-        name: noise_std.get(name) or noise_floor(arrays[name])
-        for name in CHANNELS
-        if name in arrays
-    }
+    noise, methods = {}, {}
+    for name in CHANNELS:
+        if name in noise_std:
+            noise[name] = noise_std[name]
+        elif name in arrays:
+            noise[name], methods[name] = noise_level(arrays[name], fs, band_frequency)
     options = {"bias_frequency": bias_frequency, "drift_frequency": drift_frequency}
     if jerk_intensity is None:
         channels = [name for name in CHANNELS if name in arrays]
@@ -152,22 +230,50 @@ def design_smoother(
 
         def cost(log_q):
             try:
-                trial = smoother_gains(
-                    fs,
-                    noise,
-                    q_ref * 10.0**log_q,
-                    estimated=(),
-                    _filter_only=jerk_method == "likelihood",
-                    **options,
-                )
+                with warnings.catch_warnings():  # extreme trial bands are ill-conditioned
+                    warnings.simplefilter("ignore", linalg.LinAlgWarning)
+                    return _score(log_q)
             except InputError:
                 return np.inf
+
+        def _score(log_q):
+            trial = smoother_gains(
+                fs,
+                noise,
+                q_ref * 10.0**log_q,
+                estimated=(),
+                _filter_only=jerk_method == "likelihood",
+                **options,
+            )
             y = _scaled_inputs(trial, segment, offsets=_offsets(trial, [segment]))
             return -_log_likelihood(trial, y) if jerk_method == "likelihood" else _gcv(trial, y)
 
+        # log q from the smoother bandwidth b [rad/sample] of the first channel alone,
+        # b = 0.1 * 10^(log q / (6 - 2 order)); the score can have several local minima and
+        # degenerates as b passes the Nyquist frequency: a coarse grid over 3e-4 <= b <= pi,
+        # then a bounded 1-D search in the best cell
+        per_decade = 6.0 - 2.0 * order
+        grid = per_decade * (np.arange(-3.5, np.log10(np.pi) + 1e-9, 0.25) + 1.0)
+        top = per_decade * (np.log10(np.pi) + 1.0)
+        scores = np.array([cost(value) for value in grid])
+        if not np.any(np.isfinite(scores)):
+            raise InputError("no jerk intensity gives a usable smoother; give jerk_intensity")
+        index = int(np.argmin(np.where(np.isfinite(scores), scores, np.inf)))
+        step = 0.25 * per_decade
         best = optimize.minimize_scalar(
-            cost, bounds=(-14.0, 10.0), method="bounded", options={"xatol": 0.05}
+            cost,
+            bounds=(grid[index] - step, min(grid[index] + step, top)),
+            method="bounded",
+            options={"xatol": 0.02 * per_decade},
         )
-        jerk_intensity = q_ref * 10.0**best.x
+        log_q = best.x if best.fun <= scores[index] else grid[index]
+        jerk_intensity = q_ref * 10.0**log_q
         estimated.append("jerk_intensity")
-    return smoother_gains(fs, noise, jerk_intensity, estimated=tuple(estimated), **options)
+    return smoother_gains(
+        fs,
+        noise,
+        jerk_intensity,
+        estimated=tuple(estimated),
+        noise_methods=tuple(methods.items()),
+        **options,
+    )

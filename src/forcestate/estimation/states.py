@@ -10,6 +10,8 @@ from forcestate.errors import InputError
 from forcestate.estimation.observer import observer_gains, run_observer
 from forcestate.recording import Recording, Role
 
+_NOISE_UNITS = {"displacement": "m", "velocity": "m/s", "acceleration": "m/s^2"}
+
 
 @dataclass(frozen=True)
 class States:
@@ -37,6 +39,14 @@ class States:
         Leading samples still affected by the estimator's start-up transient.
     warnings : tuple of str
         Anything the user should know about these estimates.
+    noise_levels : tuple of (str, float)
+        (channel, noise standard deviation [m], [m/s], [m/s^2]) the estimator used, given
+        or estimated; empty when the estimator has no noise model.
+    noise_methods : tuple of (str, str)
+        (channel, how its noise level was found: ``"given"``, ``"spectrum"`` or
+        ``"fourth difference"``).
+    jerk_intensity : float or None
+        White-jerk intensity of the smoother's kinematic model [m^2/s^5].
     """
 
     displacement: np.ndarray
@@ -51,6 +61,9 @@ class States:
     bias: np.ndarray | None = None
     settle_samples: int = 0
     warnings: tuple = field(default_factory=tuple)
+    noise_levels: tuple = ()
+    noise_methods: tuple = ()
+    jerk_intensity: float | None = None
 
     @property
     def n_samples(self) -> int:
@@ -76,6 +89,17 @@ class States:
             if self.bias is None
             else {"value": float(np.mean(self.bias[self.settle_samples :])), "unit": "m/s^2"},
             "settle_samples": self.settle_samples,
+            "noise": {
+                name: {
+                    "value": float(value),
+                    "unit": _NOISE_UNITS.get(name, ""),
+                    "method": dict(self.noise_methods).get(name, "given"),
+                }
+                for name, value in self.noise_levels
+            },
+            "jerk_intensity": None
+            if self.jerk_intensity is None
+            else {"value": float(self.jerk_intensity), "unit": "m^2/s^5"},
             "warnings": list(self.warnings),
         }
 

@@ -1,0 +1,108 @@
+"""Noise levels of the smoother: spectral floor, sanity bound, reporting (issue 3)."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy import signal
+
+from forcestate.errors import InputError
+from forcestate.estimation import estimate_states
+from forcestate.estimation.smoother import noise_floor, noise_level, spectral_noise_floor
+from forcestate.excitation import modulated_sine
+from forcestate.pipeline import identify
+from forcestate.recording import Recording
+from forcestate.simulate import measure, simulate
+
+SAMPLE_RATE = 1000.0
+SILVERBOX = Path("/work/shared/data/silverbox/SNLS80mV.mat")
+
+
+def _band_limited(n_samples, band, seed):
+    """Unit-RMS random signal band-limited to ``band`` [Hz] (8th-order Butterworth)."""
+    rng = np.random.default_rng(seed)
+    sos = signal.butter(8, band, fs=SAMPLE_RATE, output="sos")
+    values = signal.sosfiltfilt(sos, rng.standard_normal(n_samples + 2000))[1000:-1000]
+    return values / np.sqrt(np.mean(values**2))
+
+
+def test_spectral_floor_reads_white_noise_above_a_wide_band():
+    # content up to 0.6 of Nyquist: the fourth difference sees the signal, the spectrum does not
+    n_samples, sigma = 40000, 1e-3
+    clean = _band_limited(n_samples, 300.0, seed=1)
+    noisy = clean + sigma * np.random.default_rng(2).standard_normal(n_samples)
+    spectral = spectral_noise_floor(noisy, SAMPLE_RATE, band_frequency=330.0)
+    np.testing.assert_allclose(spectral, sigma, rtol=0.05, atol=0, err_msg="spectral floor")
+    assert noise_floor(noisy) > 10 * sigma, "the 4th difference should be signal-dominated"
+    level, method = noise_level(noisy, SAMPLE_RATE, band_frequency=330.0)
+    assert method == "spectrum"
+    np.testing.assert_allclose(level, spectral, rtol=1e-12, atol=0, err_msg="noise_level")
+
+
+def test_fourth_difference_bounds_the_spectrum_and_takes_over_at_nyquist():
+    n_samples, sigma = 20000, 1e-2
+    rng = np.random.default_rng(3)
+    time = np.arange(n_samples) / SAMPLE_RATE
+    noisy = np.sin(2 * np.pi * 7.0 * time) + sigma * rng.standard_normal(n_samples)
+    difference = noise_floor(noisy)
+    np.testing.assert_allclose(difference, sigma, rtol=0.05, atol=0, err_msg="4th difference")
+    assert spectral_noise_floor(noisy, SAMPLE_RATE, band_frequency=499.9) is None
+    level, method = noise_level(noisy, SAMPLE_RATE, band_frequency=499.9)
+    assert (level, method) == (difference, "fourth difference")
+    level, _ = noise_level(noisy, SAMPLE_RATE)
+    assert level <= difference
+
+
+def _displacement_recording(noise=None):
+    mass, truth = 1.0, {"k1": 1e4, "b1": 2.0, "k3": 1e10}
+    f0 = np.sqrt(truth["k1"] / mass) / (2 * np.pi)
+    excitation = modulated_sine(f0 / 6, 10.0, 20, 100 * f0 / 6)
+    simulation = simulate(truth, mass, excitation.force, excitation.sample_rate)
+    return measure(
+        simulation, roles=("force", "displacement"), noise=noise, rng=np.random.default_rng(4)
+    )
+
+
+def test_noise_levels_are_reported_in_the_states():
+    recording = _displacement_recording(noise={"displacement": 0.01})
+    states = estimate_states(recording, "smoother")
+    ((name, value),) = states.noise_levels
+    assert name == "displacement"
+    expected = 0.01 * np.sqrt(np.mean(np.square(recording.displacement)))
+    np.testing.assert_allclose(value, expected, rtol=0.1, atol=0, err_msg="noise std")
+    report = states.to_dict()["noise"]["displacement"]
+    assert report["unit"] == "m"
+    assert report["method"] in ("spectrum", "fourth difference")
+    assert states.to_dict()["jerk_intensity"]["value"] == states.jerk_intensity > 0
+    given = estimate_states(recording, "smoother", noise_std={"displacement": 2e-6})
+    assert given.noise_levels == (("displacement", 2e-6),)
+    assert given.to_dict()["noise"]["displacement"]["method"] == "given"
+
+
+@pytest.mark.parametrize("option", ["test_frequency", "gains", "augmented", "cutoff"])
+def test_unknown_smoother_options_raise(option):
+    recording = _displacement_recording()
+    with pytest.raises(InputError, match=option):
+        estimate_states(recording, "smoother", **{option: 1.0})
+
+
+@pytest.mark.skipif(not SILVERBOX.is_file(), reason=f"Silverbox data not found at {SILVERBOX}")
+def test_silverbox_displacement_only_gives_a_positive_mass_and_cubic_stiffness():
+    from scipy.io import loadmat
+
+    data = loadmat(SILVERBOX)
+    estimation = slice(40650, 127400)
+    recording = Recording.from_arrays(
+        sample_rate=1e7 / 2**14,
+        force=data["V1"].ravel()[estimation],
+        displacement=data["V2"].ravel()[estimation],
+    )
+    result = identify(recording, fit_mass=True, terms="k1,b1,k3", estimator="smoother")
+    ((_, level),) = result.states.noise_levels
+    assert level < 1e-3, f"noise floor {level:.3g} V: signal read as noise"
+    # the spectral-differentiation fit (benchmarks/silverbox.py) gives M = 5.37e-6, k3 = 3.46
+    assert 5e-6 < result.model.mass.value < 6e-6, result.summary()
+    assert result.parameters["k3"].value > 0, result.summary()
+    np.testing.assert_allclose(
+        result.parameters["k1"].value, 1.0, rtol=0.05, atol=0, err_msg=result.summary()
+    )
