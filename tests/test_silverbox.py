@@ -13,6 +13,8 @@ from forcestate.silverbox import (
     default_cutoff,
     fit_equation_error,
     load_silverbox,
+    select_silverbox_terms,
+    silverbox_identification,
     silverbox_segments,
     simulation_errors,
     spectral_states,
@@ -20,6 +22,8 @@ from forcestate.silverbox import (
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "silverbox" / "SNLS80mV.mat"
 TERMS = "preload,k1,b1,k2,k3"
+# the benchmark's selection library: issue 4's library without shape-parameter terms
+SELECTION_LIBRARY = "preload,k1,k2,k3,k4,k5,b1,b2,b3,f_f,g,f_f_pos,f_f_neg"
 
 needs_data = pytest.mark.skipif(
     not DATA.is_file(), reason=f"Silverbox data not found at {DATA} (shared/data beside the repo)"
@@ -51,15 +55,66 @@ def test_spectral_states_differentiate_a_sine():
 
 
 @pytest.fixture(scope="module")
-def fitted():
+def estimation():
     if not DATA.is_file():
         pytest.skip(f"Silverbox data not found at {DATA}")
     data = load_silverbox(DATA)
     force, displacement = data.segment("estimation")
     cutoff = default_cutoff(force, data.sample_rate)
     states = spectral_states(displacement, data.sample_rate, cutoff=cutoff)
+    return data, force, states, cutoff
+
+
+@pytest.fixture(scope="module")
+def fitted(estimation):
+    data, force, states, cutoff = estimation
     model, _ = fit_equation_error(force, states, TERMS, cutoff=cutoff, weighting="compliance")
     return data, model
+
+
+@needs_data
+def test_bic_selection_with_the_mass_picks_a_hardening_cubic(estimation):
+    _, force, states, cutoff = estimation
+    selection = select_silverbox_terms(
+        force, states, cutoff=cutoff, stride=4, library=SELECTION_LIBRARY
+    )
+    assert "k3" in selection.terms, selection.summary()
+    model, _ = fit_equation_error(force, states, selection.terms, cutoff=cutoff)
+    assert model.parameters["k3"].value > 0, model.parameters["k3"]
+    assert model.mass.value > 0
+
+
+@needs_data
+def test_identification_for_the_report_carries_the_given_model(estimation):
+    _, force, states, cutoff = estimation
+    model, statistics = fit_equation_error(
+        force, states, TERMS, cutoff=cutoff, weighting="compliance"
+    )
+    shown = silverbox_identification(force, states, model, statistics, cutoff=cutoff)
+    assert shown.model is model and shown.fit is statistics
+    keep = slice(states.settle_samples, states.n_samples - states.settle_samples)
+    expected = default_lowpassed(force, states, cutoff) - model.mass.value * states.acceleration
+    np.testing.assert_allclose(
+        shown.transmitted_force[keep],
+        expected[keep],
+        rtol=0,
+        atol=1e-12,
+        err_msg="F_T must use the shown model's mass",
+    )
+    assert int(shown.force_map.count.sum()) == int(shown.used.sum())
+    np.testing.assert_allclose(
+        shown.force_map.total.sum(),
+        shown.transmitted_force[shown.used].sum(),
+        rtol=1e-9,
+        atol=1e-12,
+        err_msg="the map must bin the recomputed F_T",
+    )
+
+
+def default_lowpassed(force, states, cutoff):
+    spectrum = np.fft.rfft(force)
+    freqs = np.fft.rfftfreq(force.size, 1.0 / states.sample_rate)
+    return np.fft.irfft(spectrum * (freqs <= cutoff), force.size)
 
 
 @needs_data

@@ -186,3 +186,21 @@ def test_initial_state_from_measured_displacement_recovers_the_state():
         simulate_model(model, force, fs, initial="measured")
     with pytest.raises(InputError, match="initial must be"):
         simulate_model(model, force, fs, initial="guess")
+
+
+def test_precomputed_drive_and_fixed_substeps():
+    rng = np.random.default_rng(11)
+    fs, n, factor = 200.0, 800, 8
+    force = rng.standard_normal(n)
+    parameters, mass = {"k1": 500.0, "b1": 2.0, "k3": 1e5}, 0.3
+    options = {"interpolation": "bandlimited", "min_substeps": 16, "max_substeps": 16}
+    plain = simulate(parameters, mass, force, fs, **options)
+    cached = simulate(
+        parameters, mass, force, fs, **options, drive=bandlimited_upsample(force, factor)
+    )
+    np.testing.assert_allclose(
+        cached.displacement, plain.displacement, rtol=0, atol=0, err_msg="drive changes x"
+    )
+    assert np.all(plain.substeps[1:] == 16), "a fixed sub-step must give 16 steps per sample"
+    with pytest.raises(InputError, match="drive must have"):
+        simulate(parameters, mass, force, fs, **options, drive=np.zeros(n))
