@@ -7,7 +7,8 @@ beta is the accelerometer bias, a slow random walk, present when an acceleration
 measured together with a displacement or a velocity.  Any non-empty subset of
 displacement x_m = x, velocity v_m = x' and acceleration a_m = x'' + beta is measured, each
 with white noise of its own standard deviation.  The model is discretised exactly (Van
-Loan).  Its steady-state Kalman gain K comes from one ``solve_discrete_are``, the RTS
+Loan).  Its steady-state Kalman gain K comes from one ``solve_discrete_are`` (structure-
+preserving doubling where the Schur method fails on widely scaled noise levels), the RTS
 gain G = P_f F^T P^-1 and the smoothed covariance P_s from one discrete Lyapunov
 equation.  A fixed-interval smoother is zero-phase: no lag between states and force.
 
@@ -19,10 +20,12 @@ t_k = G t_{k+1} + (I - G F) s_k are linear time-invariant.  Both are put in real
 call on its inputs (all-pole section) plus a one-tap FIR.  The forward pass runs over
 time, the backward pass over reversed time.  A state carried between blocks enters as an
 impulse on the block's first input sample, so chunked and whole-record application agree
-to rounding.  :func:`smooth_chunks` streams a record that does not fit in memory in two
-passes: forward over the chunks keeping only the filter state at each chunk boundary, then
-over the chunks in reverse, recomputing each chunk's forward states from its boundary
-state and running the backward pass with the carried smoother state.
+to rounding.  The independent modal blocks run in two threads (``sosfilt`` releases the
+GIL); the whole-record path keeps the forward states.  :func:`smooth_chunks` streams a
+record that does not fit in memory in two passes: forward over the chunks keeping only
+the filter state at each chunk boundary, then over the chunks in reverse, recomputing
+each chunk's forward states from its boundary state and running the backward pass with
+the carried smoother state.
 
 Start and end
 -------------
@@ -34,10 +37,26 @@ the start carries only a filter-quality error instead of a start-up transient.
 
 Noise levels and jerk intensity
 -------------------------------
-Unknown noise standard deviations are estimated from each channel's high-frequency noise
-floor: the robust (MAD) standard deviation of the fourth difference divided by sqrt(70).
-An unknown jerk intensity maximises the innovation likelihood of the steady-state filter
-by a bounded 1-D search over log q.  Both are reported in :class:`SmootherGains`.
+An unknown noise standard deviation is read from the channel's spectrum above the band
+that carries the excitation (``band_frequency``, by default where 99.9 % of the force
+power lies): the median Welch density there times fs / 2 (:func:`spectral_noise_floor`).
+The robust fourth-difference floor (MAD of the fourth difference / sqrt(70),
+:func:`noise_floor`) is its sanity bound: signal leaking in can only raise either, so the
+smaller is used (:func:`noise_level`); the fourth difference alone when the band reaches
+the Nyquist frequency, with a warning.  (A record such as the Silverbox, with content up
+to 0.65 of Nyquist, makes the fourth difference read signal as noise: 2.4 mV instead of
+0.03 mV.)  An unknown jerk intensity minimises the generalised cross-validation score
+(or maximises the innovation likelihood) over log q: a coarse grid over smoother
+bandwidths from 3e-4 rad/sample to pi rad/sample (the score degenerates past Nyquist),
+then a bounded 1-D search in the best cell.  Both are reported in :class:`SmootherGains`
+and in the States (``noise_levels``, ``jerk_intensity``).
+
+Modules
+-------
+:mod:`~forcestate.estimation.smoother_design` (model and gains),
+:mod:`~forcestate.estimation.smoother_apply` (IIR application, chunks, threads) and
+:mod:`~forcestate.estimation.smoother_noise` (noise levels, jerk search); this module
+keeps the public names and the estimator adapter :func:`smoother_states`.
 
 Drift and bias
 --------------
