@@ -1,0 +1,204 @@
+"""The result of a streaming identification and its assembly from the reduced sums.
+
+:class:`StreamIdentification` (frozen; ``to_dict``, ``summary``) and :func:`finish`,
+which turns the pass reductions of :mod:`forcestate.stream` (observer or smoother) into
+parameters, fit statistics and the force-state map.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from forcestate.errors import InputError
+from forcestate.estimation.observer import ObserverGains
+from forcestate.fit.linear import FitStatistics, fit_linear
+from forcestate.forcemap import ForceStateMap, grid_edges
+from forcestate.model import IdentifiedModel, Parameter
+from forcestate.stream_source import FitSums
+from forcestate.terms import unit_of
+
+
+def edges_of(plan, sums: FitSums) -> tuple:
+    """Map grid spanning the used rows (as :func:`forcemap.grid_edges`)."""
+    if sums.n_used == 0:
+        raise InputError("no usable samples for the force-state map")
+    lo_hi = sums.extremes
+    return grid_edges(lo_hi[0:2], lo_hi[2:4], plan.map_bins)
+
+
+# ----------------------------------------------------------------------------- result
+@dataclass(frozen=True)
+class StreamIdentification:
+    """The result of a chunked identification (no per-sample arrays are kept).
+
+    Attributes
+    ----------
+    model : IdentifiedModel
+        Mass and parameters with units.
+    fit : FitStatistics
+        Goodness of fit.
+    force_map : ForceStateMap
+        The binned transmitted force.
+    sums : FitSums
+        The sufficient statistics of the sample fit (to pool records).
+    gains : ObserverGains
+        The estimation filter used.
+    n_samples : int
+        Samples in the record.
+    sample_rate : float
+        fs [Hz].
+    settle_samples : int
+        Leading samples left out (filter start-up).
+    mean_bias : float
+        Mean estimated accelerometer bias after the start-up [m/s^2].
+    source : str
+        The record.
+    options : dict
+        Options the identification ran with.
+    warnings : tuple of str
+        Warnings from the data and the fit.
+    """
+
+    model: IdentifiedModel
+    fit: FitStatistics
+    force_map: ForceStateMap
+    sums: FitSums
+    gains: ObserverGains
+    n_samples: int
+    sample_rate: float
+    settle_samples: int
+    mean_bias: float
+    source: str
+    options: dict = field(default_factory=dict)
+    warnings: tuple = ()
+
+    @property
+    def parameters(self) -> dict:
+        return self.model.parameters
+
+    def to_dict(self) -> dict:
+        from forcestate.pipeline import __version__
+
+        return {
+            "forcestate_version": __version__,
+            **self.model.to_dict(),
+            "fit": self.fit.to_dict(),
+            "estimation": {
+                "estimator": self.options.get("estimator", "observer"),
+                "gains": self.gains.to_dict(),
+                "mean_bias": None
+                if not getattr(self.gains, "augmented", getattr(self.gains, "bias_state", False))
+                else {"value": self.mean_bias, "unit": "m/s^2"},
+                "settle_samples": self.settle_samples,
+            },
+            "map": self.force_map.to_dict(),
+            "recording": {
+                "source": self.source,
+                "sample_rate": {"value": self.sample_rate, "unit": "Hz"},
+                "n_samples": self.n_samples,
+            },
+            "options": dict(self.options),
+            "warnings": list(self.warnings),
+        }
+
+    def summary(self) -> str:
+        """A readable parameter table with units and the fit statistics."""
+        lines = [f"{'parameter':<10} {'value':>14}  unit"]
+        for p in (self.model.mass, *self.model.parameters.values()):
+            lines.append(f"{p.name:<10} {p.value:14.6g}  {p.unit}{'  (fixed)' * p.fixed}")
+        f = self.fit
+        lines += [
+            "",
+            f"fit on {f.n_used} {f.on} ({f.n_excluded} excluded): RMS residual "
+            f"{f.rms_residual:.4g} N, R^2 {f.r2:.6f}, condition {f.condition_number:.3g}",
+            f"states: {self.options.get('estimator', 'observer')}, "
+            f"{self.n_samples} samples streamed in "
+            f"{self.options.get('n_chunks', '?')} chunks of {self.options.get('chunk_size')}",
+            self.force_map.summary(),
+        ]
+        return "\n".join(lines + [f"warning: {w}" for w in self.warnings])
+
+
+def finish(
+    plan, vmax, mean_bias, sums, coef, cells, resid, n_chunks, engine
+) -> StreamIdentification:
+    """Assemble the result from the reduced pass outputs."""
+    edges = edges_of(plan, sums)
+    nx, nv = plan.map_bins
+    count = np.rint(cells[:, 0]).astype(np.int64)
+    fmap = ForceStateMap(
+        edges[0],
+        edges[1],
+        count.reshape(nx, nv),
+        cells[:, 1].reshape(nx, nv),
+        cells[:, 2].reshape(nx, nv),
+        plan.map_min_count,
+    )
+    p = len(plan.names)
+    rr, ss_tot, yy, a_r = resid[0], resid[1], resid[2], resid[3:]
+    delta, singular = sums.solve(correction=a_r)
+    rr = max(rr - 2.0 * delta @ a_r + delta @ sums.gram @ delta, 0.0)
+    n_used = sums.n_used
+    tolerance = np.finfo(float).eps * max(n_used, p) * singular[0]
+    rank = int(np.sum(singular > tolerance))
+    if plan.fit_on == "samples":
+        coefficients = coef + delta
+        rms = float(np.sqrt(rr / n_used))
+        rms_target = float(np.sqrt(yy / n_used))
+        stats = FitStatistics(
+            rms,
+            1.0 - rr / ss_tot if ss_tot > 0 else float("nan"),
+            rms / rms_target if rms_target > 0 else float("nan"),
+            n_used,
+            plan.n_samples - n_used,
+            float(singular[0] / singular[-1]) if singular[-1] > 0 else float("inf"),
+            "samples",
+        )
+    else:
+        used = count >= plan.map_min_count
+        design = cells[used, 3:] / count[used, None]
+        target = cells[used, 1] / count[used]
+        fitted = fit_linear(design, target, plan.names, n_excluded=int((~used).sum()), on="map")
+        coefficients, stats, rank = fitted.coefficients, fitted.statistics, fitted.rank
+    parameters = {
+        name: Parameter(name, float(value), unit_of(name))
+        for name, value in zip(plan.names, coefficients, strict=True)
+    }
+    for name, value in plan.shape.items():
+        parameters[name] = Parameter(name, float(value), unit_of(name), fixed=True)
+    model = IdentifiedModel(Parameter("mass", plan.mass, "kg", fixed=True), parameters, plan.names)
+    warnings = list(plan.warnings)
+    if rank < p:
+        warnings.append(
+            f"the design is rank deficient ({rank} of {p}): some "
+            "terms are not identifiable from these data"
+        )
+    options = {
+        "terms": list(plan.names),
+        "estimator": plan.estimator,
+        "fit_on": plan.fit_on,
+        "map_bins": list(plan.map_bins),
+        "map_min_count": plan.map_min_count,
+        "sign_velocity_fraction": plan.sign_fraction,
+        "shape": dict(plan.shape),
+        "test_frequency": plan.test_frequency,
+        "chunk_size": plan.chunks[0][1] - plan.chunks[0][0],
+        "n_chunks": n_chunks,
+        "engine": engine,
+    }
+    return StreamIdentification(
+        model,
+        stats,
+        fmap,
+        sums,
+        plan.gains,
+        plan.n_samples,
+        plan.sample_rate,
+        plan.settle_samples,
+        float(mean_bias),
+        plan.source,
+        options,
+        tuple(warnings),
+    )
