@@ -292,7 +292,9 @@ def free_run_figure(context: dict):
             initial_samples=INITIAL_SAMPLES,
         )
         error = 1e3 * (sim.displacement - measured)
-        bottom.plot(time_axis, error, lw=0.5, label=f"{LABELS[key]} (RMS {rms(error):.3f} mV)")
+        bottom.plot(
+            time_axis, error, lw=0.5, alpha=0.8, label=f"{LABELS[key]} (RMS {rms(error):.3f} mV)"
+        )
     bottom.set_xlabel("time [s]")
     bottom.set_ylabel("free-run error [mV]")
     bottom.legend(loc="upper left", fontsize=8)
@@ -318,7 +320,11 @@ def write_benchmark_report(path: Path, result: dict, context: dict) -> Path:
     )
     header = ("model", *(f"{name} [mV]" for name in COLUMNS))
     sections = [
-        Section("Free-run results", table=(header, result_rows(result)), text=table(result)),
+        Section(
+            "Free-run results",
+            table=(header, result_rows(result)),
+            text="\n".join(table(result).splitlines()[-8:]),
+        ),
         Section(
             "What the rows mean",
             text="\n".join(f"{LABELS[k]}: {MEANINGS[k]}" for k in context["fits"]),
