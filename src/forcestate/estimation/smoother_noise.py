@@ -141,15 +141,14 @@ def _gcv(gains: SmootherGains, y: np.ndarray) -> float:
     m = modal["n_measured"]
     ss = np.vstack([states[name] for name in (*CHANNELS, "bias")[: gains.n_states]])
     fitted = modal["observation"][:m] @ (ss / modal["scale"][:, None])
-    weights = 1.0 / np.sqrt(
-        np.diag(
-            modal["innovation"] - modal["observation"] @ modal["predicted"] @ modal["observation"].T
-        )[:m]
-    )
+    # 1 / measurement noise std in scaled units (R itself: no cancellation of P - HPH^T)
+    weights = modal["input_scale"] / np.asarray(gains.noise_std)
     residual = (y - fitted) * weights[:, None]
     hat = np.sum(
         np.diag(modal["observation"] @ modal["smoothed"] @ modal["observation"].T)[:m] * weights**2
     )
+    if not np.isfinite(hat) or hat >= m:
+        return np.inf
     return float(np.mean(residual**2) / (1.0 - hat / m) ** 2)
 
 
