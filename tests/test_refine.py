@@ -77,3 +77,25 @@ def test_bad_input_raises():
         refine_simulation(start, force, displacement, FS, bound_factor=1.0)
     with pytest.raises(InputError, match="zero"):
         refine_simulation(start, force, 0 * displacement, FS)
+
+
+def test_refinement_converges_for_tiny_displacements():
+    # the stopping rules must not depend on the units of x: a 1e-7 m response
+    rng = np.random.default_rng(5)
+    time = np.arange(3000) / FS
+    force = 1e-4 * sum(
+        np.sin(2 * np.pi * f * time + rng.uniform(0, 2 * np.pi)) for f in (3.0, 7.0, 11.0, 17.0)
+    )
+    true = {"k1": 4.0e3, "b1": 3.0}
+    displacement = simulate(true, MASS, force, FS, interpolation="bandlimited").displacement
+    assert np.max(np.abs(displacement)) < 1e-6
+    start = _model({"k1": 3.6e3, "b1": 3.5}, 1.3)
+    result = refine_simulation(start, force, displacement, FS, skip_samples=0)
+    values = result.model.values()
+    for name, value in true.items():
+        np.testing.assert_allclose(
+            values[name], value, rtol=1e-3, atol=0, err_msg=f"{name} not recovered"
+        )
+    np.testing.assert_allclose(
+        result.model.mass.value, MASS, rtol=1e-3, atol=0, err_msg="mass not recovered"
+    )

@@ -266,12 +266,17 @@ def refine_simulation(
         return float("inf") if np.any(np.abs(error) >= bound) else value
 
     rms_start = rms(start)
-    # scale of each parameter: its contribution at the measured RMS amplitude
+    # the optimiser sees the error relative to the measured RMS amplitude, so its
+    # (absolute) gradient tolerance means the same for any units of x
     x_rms = float(np.sqrt(np.mean(measured**2)))
+
+    def relative(vector):
+        return run(vector) / x_rms
+
     scale = np.where(start != 0, np.abs(start), 1e-3 * x_rms)
     low, high = _bounds(start, names, bound_factor, scale)
     solution = least_squares(
-        run,
+        relative,
         start,
         bounds=(low, high),
         x_scale=scale,
