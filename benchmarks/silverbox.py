@@ -131,7 +131,7 @@ def run(data_path: Path, refine: bool = True, full_library: bool = False) -> tup
         stride=SELECTION_STRIDE,
         library=None if full_library else SELECTION_LIBRARY,
     )
-    auto_model, _ = fit_equation_error(force, states, auto.terms, cutoff=cutoff)
+    auto_model, _ = fit_equation_error(force, states, auto.terms, cutoff=cutoff, shape=auto.shape)
     clock = lap("term selection (BIC)", clock)
 
     selection = []

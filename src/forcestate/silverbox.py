@@ -200,6 +200,7 @@ def fit_equation_error(
     cutoff: float | None = None,
     weighting: str = "none",
     iterations: int = 3,
+    shape: dict | None = None,
 ) -> tuple:
     """Fit F = M x'' + sum_j c_j phi_j(x, x') with the mass as a linear coefficient.
 
@@ -218,6 +219,8 @@ def fit_equation_error(
         ``"none"`` (plain equation error) or ``"compliance"`` (see module notes).
     iterations : int
         Refits with the compliance filter of the previous fit.
+    shape : dict, optional
+        Values of the shape parameters the terms need (``{"x_db": 0.1}``), held fixed.
 
     Returns
     -------
@@ -234,7 +237,8 @@ def fit_equation_error(
     if cutoff is not None:
         force = _lowpass_derivative(force, rate, cutoff, 0)
     state = StateData(states.displacement, states.velocity, rate)
-    design = np.column_stack([states.acceleration, design_matrix(names, state)])
+    shape = {name: float(value) for name, value in (shape or {}).items()}
+    design = np.column_stack([states.acceleration, design_matrix(names, state, shape)])
     columns = ("mass", *names)
     keep = slice(states.settle_samples, states.n_samples - states.settle_samples)
     omega = 2.0 * np.pi * np.fft.rfftfreq(states.n_samples, 1.0 / rate)
@@ -256,6 +260,8 @@ def fit_equation_error(
             response = 1.0 / (-values["mass"] * omega**2 + 1j * values["b1"] * omega + values["k1"])
             response /= abs(response[0]) or 1.0
     parameters = {name: Parameter(name, values[name], unit_of(name)) for name in names}
+    for name, value in shape.items():
+        parameters[name] = Parameter(name, value, unit_of(name), fixed=True)
     model = IdentifiedModel(Parameter("mass", values["mass"], "kg"), parameters, names)
     return model, fit.statistics
 
