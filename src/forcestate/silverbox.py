@@ -24,6 +24,15 @@ filtered (every column and the force) by the compliance G(jw) = 1 / (M (jw)^2 + 
 residual G (F - M x'' - F_T) approximates the displacement error of a simulation, so the
 fit weights frequencies as the free-run error does (the Steiglitz-McBride idea); it is
 still a linear least-squares fit on the estimation data.
+
+Term selection and the report
+-----------------------------
+:func:`select_silverbox_terms` runs the stepwise BIC selection of
+:mod:`forcestate.fit.selection` (issue 4's ``--terms auto --fit-mass``) on the same
+equation, on every ``stride``-th settled sample.  :func:`silverbox_identification` wraps a
+fit in an :class:`~forcestate.pipeline.Identification` so that :mod:`forcestate.plots` and
+:func:`forcestate.report.write_report` can draw its force-state map and Fig. 10-style
+reconstruction (``benchmarks/silverbox.py --report OUT.html``).
 """
 
 from __future__ import annotations
