@@ -2,9 +2,10 @@
 
 Every measurement runs in a fresh subprocess that loads the input arrays (three
 float64 .npy files: force, acceleration, displacement) and reports its wall time
-and peak resident memory (``resource.getrusage(...).ru_maxrss``, which includes the
-interpreter and the loaded inputs); the ratio column divides it by the bytes of the
-three input arrays.  Times exclude loading the inputs and a warm-up call on 1e4
+and peak resident memory (``VmHWM`` of /proc/self/status, which includes the
+interpreter and the loaded inputs; ``ru_maxrss`` is not used because Linux carries
+the parent's high-water mark into a forked child); the ratio column divides it by
+the bytes of the three input arrays.  Times exclude loading the inputs and a warm-up call on 1e4
 samples (numba's cached JIT load).
 
 Data: prescribed motion x(t) = X env(t) sin(2 pi f t) (f = 10 Hz, fs = 1 kHz, a
@@ -17,6 +18,7 @@ forcestate's time (estimation + map + fit) is compared against the peers' fit al
 
     python benchmarks/scale.py                # sizes 1e5, 1e6, 1e7 and the simulation
     python benchmarks/scale.py --hdf5 1e8     # also stream a 1e8-sample HDF5 record
+    python benchmarks/scale.py --methods forcestate-stream-smoother --sizes 1e6
 """
 
 from __future__ import annotations
@@ -82,6 +84,18 @@ def write_npy(n: int) -> Path:
     return folder
 
 
+def peak_rss_mb() -> float:
+    """Peak resident memory of this process [MiB] (VmHWM; ru_maxrss where /proc is absent)."""
+    try:
+        with open("/proc/self/status") as handle:
+            for line in handle:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
 def errors(values: dict) -> dict:
     return {k: abs(values[k] / TRUTH[k] - 1.0) for k in TRUTH}
 
@@ -114,6 +128,12 @@ def run_method(method: str, data: dict) -> dict:
             test_frequency=TEST_FREQUENCY,
             chunk_size=1 << 16,
             workers=2,
+        )
+        return {"seconds": time.perf_counter() - start, "values": result.model.values()}
+    if method == "forcestate-stream-smoother":  # the package's default estimator, streamed
+        start = time.perf_counter()
+        result = stream.identify_arrays(
+            **data, sample_rate=RATE, mass=MASS, terms=TERMS, estimator="smoother"
         )
         return {"seconds": time.perf_counter() - start, "values": result.model.values()}
     if method == "forcestate-pipeline":
@@ -166,13 +186,13 @@ def worker(method: str, n: int) -> None:
     folder = write_npy(n)
     if method.startswith("forcestate"):
         from forcestate import stream  # noqa: F401  (imports counted in the baseline)
-    baseline = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    baseline = peak_rss_mb()
     data = {
         name: np.load(folder / f"{name}.npy") for name in ("force", "acceleration", "displacement")
     }
     input_bytes = sum(v.nbytes for v in data.values())
     out = run_method(method, data)
-    out["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    out["peak_rss_mb"] = peak_rss_mb()
     out["input_mb"] = input_bytes / 2**20
     out["baseline_mb"] = baseline
     print(json.dumps(out))
@@ -283,7 +303,7 @@ def stream_worker(path: str) -> None:
         path, mass=MASS, terms=TERMS, chunk_size=1 << 20, test_frequency=TEST_FREQUENCY
     )
     seconds = time.perf_counter() - start
-    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    rss = peak_rss_mb()
     subset = 1_000_000
     with h5py.File(path, "r") as handle:
         data = {name: handle[name][:subset] for name in ("force", "acceleration", "displacement")}
@@ -363,6 +383,9 @@ def main(argv=None) -> dict:
     parser.add_argument("--worker", nargs=2, metavar=("METHOD", "N"))
     parser.add_argument("--stream-worker", metavar="PATH")
     parser.add_argument("--sizes", default="1e5,1e6,1e7")
+    parser.add_argument(
+        "--repeat", type=int, default=3, help="runs of each method up to 1e6 samples (median)"
+    )
     parser.add_argument("--hdf5", type=float, default=0, help="also stream an HDF5 record")
     parser.add_argument(
         "--methods", default="forcestate-stream,forcestate-pipeline,numpy-lstsq,pysindy"
@@ -378,7 +401,9 @@ def main(argv=None) -> dict:
     for n in (int(float(s)) for s in args.sizes.split(",") if s):
         write_npy(n)
         for method in args.methods.split(","):
-            rows.append(measure(method, n))
+            runs = [measure(method, n) for _ in range(args.repeat if n <= 10**6 else 1)]
+            runs.sort(key=lambda r: r.get("seconds", float("inf")))
+            rows.append({**runs[len(runs) // 2], "repeats": [r.get("seconds") for r in runs]})
             print(rows[-1], flush=True)
     sims = simulation_throughput()
     hdf5 = stream_hdf5(int(args.hdf5)) if args.hdf5 else None
