@@ -138,9 +138,10 @@ def _backward(gains: SmootherGains, w: np.ndarray, state: np.ndarray | None, poo
     modal = gains._modal
     if state is None:
         state = modal["terminal"] @ w[:, -1]
-    inputs = modal["backward_inputs"] @ w[:, ::-1]
+    # matmul on a reversed view takes numpy's slow strided loop: reverse by a copy instead
+    inputs = modal["backward_inputs"] @ np.ascontiguousarray(w[:, ::-1])
     u = _run_modal(modal["backward"], inputs, state, pool)  # in reversed time
-    return (modal["scale"][:, None] * modal["w"]) @ u[:, ::-1], u[:, -1]
+    return ((modal["scale"][:, None] * modal["w"]) @ u)[:, ::-1], u[:, -1]
 
 
 def _result(gains: SmootherGains, states: np.ndarray) -> dict:
@@ -214,7 +215,7 @@ def _smooth_chunks(gains: SmootherGains, chunks: Sequence, keep_forward: bool, p
             )
         )
         states, carried = _backward(gains, w, carried, pool)
-        yield index, _result(gains, states)
+        yield index, _result(gains, np.ascontiguousarray(states))
 
 
 def run_smoother(
