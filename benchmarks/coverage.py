@@ -1,17 +1,25 @@
-"""Calibration of the HAC 95 % intervals of k1 and b1 over seeded noisy simulations.
+"""Calibration of the 95 % intervals of k1 and b1 over seeded noisy simulations.
 
-Run: ``.venv/bin/python benchmarks/coverage.py [--runs 60]``.  Prints the coverage
-table and writes benchmarks/results/coverage.json.  Floor: 90-99 % for each.
+Run: ``.venv/bin/python benchmarks/coverage.py [--runs 60]``.  A cubic joint
+(k1, b1, k3; M = 0.9 kg, modulated sine 10 Hz, 100 N, 60 cycles, 2 kHz) is
+measured with 1 % white noise on force, acceleration and displacement, and fitted
+with the true terms and the known mass.  Each seed's states are estimated once per
+smoother setting (the default GCV jerk intensity, and ``jerk_method="likelihood"``)
+and fitted with both covariances (batch means, the default, and Newey-West HAC).
+Prints coverage, mean and sd of z = (estimate - truth) / stderr per row and writes
+benchmarks/results/coverage.json.  Floor: 90-99 % for k1 and b1.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import time
 from pathlib import Path
 
 import numpy as np
 
+from forcestate.estimation import estimate_states
 from forcestate.excitation import modulated_sine
 from forcestate.io.atomic import atomic_write_text
 from forcestate.pipeline import identify
@@ -20,6 +28,8 @@ from forcestate.simulate import measure, simulate
 TRUTH = {"k1": 1.0e5, "b1": 20.0, "k3": 3.0e10}
 MASS = 0.9
 NOISE = 0.01
+SETTINGS = {"gcv (default)": {}, "likelihood": {"jerk_method": "likelihood"}}
+COVARIANCES = ("batch-means", "hac")
 
 
 def main(argv=None) -> int:
@@ -28,40 +38,65 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     excitation = modulated_sine(10.0, 100.0, 60, 2000.0)
     sim = simulate(TRUTH, MASS, excitation.force, excitation.sample_rate)
-    hits = {name: [] for name in ("k1", "b1", "k3")}
-    z = {name: [] for name in hits}
+    z = {(s, c): {n: [] for n in TRUTH} for s in SETTINGS for c in COVARIANCES}
+    start = time.perf_counter()
     for seed in range(args.runs):
         recording = measure(
             sim,
             noise={"force": NOISE, "acceleration": NOISE, "displacement": NOISE},
             rng=np.random.default_rng(seed),
         )
-        result = identify(recording, mass=MASS, terms=tuple(TRUTH))
-        for name in hits:
-            p = result.parameters[name]
-            hits[name].append(bool(p.ci95[0] <= TRUTH[name] <= p.ci95[1]))
-            z[name].append((p.value - TRUTH[name]) / p.stderr)
-    rows = {
-        name: {
-            "coverage": float(np.mean(hits[name])),
-            "mean_z": float(np.mean(z[name])),
-            "std_z": float(np.std(z[name])),
-        }
-        for name in hits
-    }
+        for setting, options in SETTINGS.items():
+            states = estimate_states(recording, "smoother", **options)
+            for cov in COVARIANCES:
+                result = identify(
+                    recording, mass=MASS, terms=tuple(TRUTH), states=states, covariance=cov
+                )
+                for name in TRUTH:
+                    p = result.parameters[name]
+                    half = 0.5 * (p.ci95[1] - p.ci95[0])
+                    # z in units of the interval half-width / critical value
+                    z[setting, cov][name].append(
+                        ((p.value - TRUTH[name]) / p.stderr, abs(p.value - TRUTH[name]) <= half)
+                    )
+    seconds = time.perf_counter() - start
+    rows = []
+    for (setting, cov), by_name in z.items():
+        for name, pairs in by_name.items():
+            zs = np.array([a for a, _ in pairs])
+            rows.append(
+                {
+                    "smoother": setting,
+                    "covariance": cov,
+                    "param": name,
+                    "coverage": float(np.mean([b for _, b in pairs])),
+                    "mean_z": float(np.mean(zs)),
+                    "std_z": float(np.std(zs)),
+                }
+            )
     print(f"95 % interval coverage over {args.runs} seeded runs ({100 * NOISE:.0f} % noise)")
-    print(f"{'param':<6} {'coverage':>9} {'mean z':>8} {'std z':>7}  floor 90-99 %")
-    for name, row in rows.items():
-        flag = "ok" if 0.90 <= row["coverage"] <= 0.99 else "OUT"
-        if name == "k3":
-            flag = "(info)"
+    print(
+        f"{'smoother':<14} {'covariance':<12} {'param':<6} {'coverage':>9} {'mean z':>8} "
+        f"{'std z':>7}  floor 90-99 %"
+    )
+    for row in rows:
+        ok = 0.90 <= row["coverage"] <= 0.99
+        flag = "(info)" if row["param"] == "k3" else ("ok" if ok else "OUT")
         print(
-            f"{name:<6} {100 * row['coverage']:8.1f}% {row['mean_z']:8.3f} "
-            f"{row['std_z']:7.3f}  {flag}"
+            f"{row['smoother']:<14} {row['covariance']:<12} {row['param']:<6} "
+            f"{100 * row['coverage']:8.1f}% {row['mean_z']:8.3f} {row['std_z']:7.3f}  {flag}"
         )
+    print(f"{seconds:.0f} s")
     out = Path(__file__).parent / "results" / "coverage.json"
     out.parent.mkdir(parents=True, exist_ok=True)
-    payload = {"runs": args.runs, "noise": NOISE, "truth": TRUTH, "mass": MASS, "rows": rows}
+    payload = {
+        "runs": args.runs,
+        "noise": NOISE,
+        "truth": TRUTH,
+        "mass": MASS,
+        "seconds": seconds,
+        "rows": rows,
+    }
     atomic_write_text(out, json.dumps(payload, indent=2))
     return 0
 

@@ -7,7 +7,7 @@ import pytest
 
 from forcestate.errors import InputError
 from forcestate.excitation import modulated_sine
-from forcestate.fit.uncertainty import hac_uncertainty, mass_sensitivity
+from forcestate.fit.uncertainty import batch_means_uncertainty, hac_uncertainty, mass_sensitivity
 from forcestate.pipeline import identify
 from forcestate.simulate import measure, simulate
 
@@ -107,3 +107,46 @@ def test_mass_sensitivity_of_a_linear_fit():
     # F_T = F - M a with a = -4 x: dk/dM = 4 for the spring column
     sens = mass_sensitivity(x[:, None], acceleration)
     np.testing.assert_allclose(sens[0], 4.0, rtol=0.01, atol=0.0)
+
+
+def _ar1(rng, n, rho):
+    noise = rng.standard_normal(n)
+    out = np.empty(n)
+    out[0] = noise[0]
+    for i in range(1, n):
+        out[i] = rho * out[i - 1] + np.sqrt(1 - rho**2) * noise[i]
+    return out
+
+
+def test_batch_means_intervals_cover_with_correlated_residuals():
+    rng = np.random.default_rng(11)
+    n, runs, slope = 3000, 300, 2.0
+    hits_batch, hits_white = [], []
+    for _ in range(runs):
+        x = np.sin(np.linspace(0, 40 * np.pi, n)) + 0.3 * _ar1(rng, n, 0.99)
+        y = slope * x + _ar1(rng, n, 0.9)
+        design = x[:, None]
+        beta = np.linalg.lstsq(design, y, rcond=None)[0]
+        residual = y - design @ beta
+        index = np.arange(n)
+        batch = batch_means_uncertainty(
+            design, residual, beta, ("s",), sample_index=index, n_total=n
+        )
+        white = hac_uncertainty(
+            design, residual, beta, ("s",), sample_index=index, n_total=n, bandwidth=0
+        )
+        hits_batch.append(batch.ci95[0, 0] <= slope <= batch.ci95[0, 1])
+        hits_white.append(white.ci95[0, 0] <= slope <= white.ci95[0, 1])
+    assert 0.91 <= np.mean(hits_batch) <= 0.985, f"batch-means coverage {np.mean(hits_batch)}"
+    assert np.mean(hits_white) < 0.8, "white-noise intervals should under-cover here"
+    assert batch.method == "batch-means" and batch.critical > 1.96
+
+
+def test_covariance_option_is_checked_and_reported(excitation):
+    sim = simulate(CUBIC, MASS, excitation.force, excitation.sample_rate)
+    recording = measure(sim, noise=NOISE, rng=np.random.default_rng(5))
+    with pytest.raises(InputError, match="covariance"):
+        identify(recording, mass=MASS, terms=tuple(CUBIC), covariance="bootstrap")
+    result = identify(recording, mass=MASS, terms=tuple(CUBIC), covariance="hac")
+    assert result.uncertainty.method == "hac"
+    assert result.to_dict()["options"]["covariance"] == "hac"

@@ -28,7 +28,12 @@ from forcestate.fit.linear import (
 )
 from forcestate.fit.selection import DEFAULT_LIBRARY, Selection, select_terms
 from forcestate.fit.separable import SeparableFit, default_shape_range, fit_separable
-from forcestate.fit.uncertainty import Uncertainty, hac_uncertainty, mass_sensitivity
+from forcestate.fit.uncertainty import (
+    Uncertainty,
+    batch_means_uncertainty,
+    hac_uncertainty,
+    mass_sensitivity,
+)
 from forcestate.forcemap import ForceStateMap, force_state_map, transmitted_force
 from forcestate.model import IdentifiedModel, Parameter
 from forcestate.planning import ErrorAnalysis, natural_frequency
@@ -232,6 +237,7 @@ def identify(
     uncertainty: bool = True,
     mass_uncertainty: float = 0.02,
     library=DEFAULT_LIBRARY,
+    covariance: str = "batch-means",
 ) -> Identification:
     """Identify the force components of a joint (and optionally its mass) from a recording.
 
@@ -270,6 +276,10 @@ def identify(
         Relative uncertainty of a fixed mass propagated into the parameters (0.02).
     library : sequence of str
         Candidates of ``terms="auto"``.
+    covariance : str
+        ``"batch-means"`` (30 contiguous batches, Student-t interval; default) or
+        ``"hac"`` (Newey-West with Andrews' bandwidth) for fits on samples; fits on
+        the map use the plain sandwich.
 
     Returns
     -------
@@ -287,6 +297,8 @@ def identify(
         fixed_mass = float(mass)
         if not np.isfinite(fixed_mass) or fixed_mass < 0:
             raise InputError(f"mass must be finite and non-negative, got {fixed_mass}")
+    if covariance not in ("batch-means", "hac"):
+        raise InputError(f"covariance must be 'batch-means' or 'hac', got '{covariance}'")
     if fit_on not in ("samples", "map"):
         raise InputError(f"fit_on must be 'samples' or 'map', got '{fit_on}'")
     shape = {name: float(value) for name, value in (shape or {}).items()}
@@ -399,15 +411,20 @@ def identify(
             bandwidth = None
         else:
             index, total, bandwidth = np.arange(fit.residual.size), fit.residual.size, 0
-        errors = hac_uncertainty(
-            jacobian,
-            fit.residual,
-            all_values,
-            all_names,
-            sample_index=index,
-            n_total=total,
-            bandwidth=bandwidth,
-        )
+        if on == "samples" and covariance == "batch-means":
+            errors = batch_means_uncertainty(
+                jacobian, fit.residual, all_values, all_names, sample_index=index, n_total=total
+            )
+        else:
+            errors = hac_uncertainty(
+                jacobian,
+                fit.residual,
+                all_values,
+                all_names,
+                sample_index=index,
+                n_total=total,
+                bandwidth=bandwidth,
+            )
     if not fit_mass and on == "samples":
         sens = mass_sensitivity(jacobian, acceleration[used])
         analysis_sensitivity = dict(zip(all_names, (float(s) for s in sens), strict=True))
@@ -485,6 +502,7 @@ def identify(
         "sign_velocity_fraction": sign_velocity_fraction,
         "shape": {k: v for k, v in shape.items() if k not in free},
         "mass_uncertainty": mass_uncertainty,
+        "covariance": covariance,
     }
     return Identification(
         model,

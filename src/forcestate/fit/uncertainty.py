@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 Z95 = 1.959963984540054
+N_BATCHES = 30
 
 
 @dataclass(frozen=True)
@@ -43,9 +44,12 @@ class Uncertainty:
     covariance : ndarray, shape (n_params, n_params)
         HAC covariance (SI units squared).
     bandwidth : int
-        Newey-West lag truncation L [samples].
+        Newey-West lag truncation L, or the batch length [samples].
     method : str
-        ``"hac"``.
+        ``"hac"`` or ``"batch-means"``.
+    critical : float
+        Two-sided 97.5 % quantile the interval uses: the normal one for HAC, Student's
+        t with n_batches - 1 degrees of freedom for batch means.
     """
 
     names: tuple
@@ -53,6 +57,7 @@ class Uncertainty:
     covariance: np.ndarray
     bandwidth: int
     method: str = "hac"
+    critical: float = Z95
 
     @property
     def stderr(self) -> np.ndarray:
@@ -62,7 +67,8 @@ class Uncertainty:
     def ci95(self) -> np.ndarray:
         """Intervals, shape (n_params, 2)."""
         se = self.stderr
-        return np.column_stack([self.values - Z95 * se, self.values + Z95 * se])
+        half = self.critical * se
+        return np.column_stack([self.values - half, self.values + half])
 
     @property
     def correlation(self) -> np.ndarray:
@@ -81,6 +87,7 @@ class Uncertainty:
         return {
             "method": self.method,
             "bandwidth_samples": self.bandwidth,
+            "critical_value": self.critical,
             "correlations": {
                 a: {b: float(corr[i, j]) for j, b in enumerate(self.names) if j != i}
                 for i, a in enumerate(self.names)
@@ -95,7 +102,13 @@ class Uncertainty:
             for j, b in enumerate(self.names)
             if j > i and abs(corr[i, j]) > 0.9
         ]
-        text = f"uncertainty: HAC (Newey-West, L = {self.bandwidth} samples)"
+        if self.method == "hac":
+            text = f"uncertainty: HAC (Newey-West, L = {self.bandwidth} samples)"
+        else:
+            text = (
+                f"uncertainty: batch means ({self.bandwidth}-sample batches, "
+                f"t quantile {self.critical:.3f})"
+            )
         return text + (f"; strong correlations: {', '.join(pairs)}" if pairs else "")
 
 
@@ -186,6 +199,74 @@ def hac_uncertainty(
     bread = np.linalg.pinv(scaled.T @ scaled)
     covariance = bread @ meat @ bread / np.outer(scale, scale)
     return Uncertainty(tuple(names), np.asarray(values, float), covariance, int(bandwidth))
+
+
+def batch_means_uncertainty(
+    jacobian: np.ndarray,
+    residual: np.ndarray,
+    values: np.ndarray,
+    names,
+    *,
+    sample_index: np.ndarray,
+    n_total: int,
+    n_batches: int = N_BATCHES,
+) -> Uncertainty:
+    """Batch-means sandwich covariance of a least-squares estimate.
+
+    The record is cut into ``n_batches`` contiguous batches; the long-run covariance
+    of the scores s_t = J_t r_t is B / (B - 1) sum_b (S_b - S_mean)(S_b - S_mean)^T
+    with S_b the score sum of batch b.  Unlike a plug-in Newey-West bandwidth this
+    needs no model of the residual's correlation, only batches much longer than its
+    correlation time, and the interval takes Student's t with B - 1 degrees of
+    freedom for the estimated long-run covariance.
+
+    Parameters
+    ----------
+    jacobian : ndarray, shape (n_used, n_params)
+        d(model force)/d(parameter) on the used samples.
+    residual : ndarray, shape (n_used,)
+        Target minus model [N].
+    values : ndarray, shape (n_params,)
+        The estimates.
+    names : sequence of str
+        Parameter names.
+    sample_index : ndarray of int, shape (n_used,)
+        Position of each used sample in the record.
+    n_total : int
+        Samples in the record.
+    n_batches : int
+        Batches B (at least 2; fewer when the record is short).
+
+    Returns
+    -------
+    Uncertainty
+    """
+    from scipy.stats import t as student_t
+
+    jacobian = np.asarray(jacobian, dtype=float)
+    scale = np.sqrt(np.mean(jacobian**2, axis=0))
+    scale[scale == 0] = 1.0
+    scaled = jacobian / scale
+    sample_index = np.asarray(sample_index)
+    scores = scaled * np.asarray(residual, dtype=float)[:, None]
+    n_batches = int(max(2, min(n_batches, sample_index.size // 8)))
+    edges = np.linspace(0, n_total, n_batches + 1)
+    batch = np.clip(np.searchsorted(edges, sample_index, side="right") - 1, 0, n_batches - 1)
+    sums = np.zeros((n_batches, scaled.shape[1]))
+    np.add.at(sums, batch, scores)
+    centred = sums - sums.mean(axis=0)
+    meat = n_batches / (n_batches - 1.0) * centred.T @ centred
+    bread = np.linalg.pinv(scaled.T @ scaled)
+    covariance = bread @ meat @ bread / np.outer(scale, scale)
+    critical = float(student_t.ppf(0.975, n_batches - 1))
+    return Uncertainty(
+        tuple(names),
+        np.asarray(values, float),
+        covariance,
+        round(n_total / n_batches),
+        "batch-means",
+        critical,
+    )
 
 
 def mass_sensitivity(jacobian: np.ndarray, acceleration: np.ndarray) -> np.ndarray:
