@@ -75,3 +75,23 @@ def test_batch_pools_sufficient_statistics(client, recordings):
     assert batch.pooled.n_used == sum(r.fit.n_used for r in batch.records)
     np.testing.assert_allclose(batch.coefficients["k1"], 1.0e5, rtol=0.02, atol=0, err_msg="k1")
     assert "pooled" in batch.summary()
+
+
+def test_smoother_record_streams_serially_and_batches(client, recordings):
+    from forcestate.distributed import identify_batch, identify_dask
+
+    rec = recordings[0]
+    reference = identify(rec, mass=0.9, terms=TERMS, estimator="smoother", uncertainty=False)
+    result = identify_dask(
+        _source(rec), mass=0.9, terms=TERMS, chunk_size=400, estimator="smoother"
+    )
+    assert result.options["estimator"] == "smoother"
+    got = result.model.values()
+    for name, value in reference.model.values().items():
+        np.testing.assert_allclose(got[name], value, rtol=1e-9, atol=0, err_msg=f"dask {name}")
+    batch = identify_batch(
+        [_source(r) for r in recordings], mass=0.9, terms=TERMS, estimator="smoother"
+    )
+    got = batch.records[0].model.values()
+    for name, value in reference.model.values().items():
+        np.testing.assert_allclose(got[name], value, rtol=1e-9, atol=0, err_msg=f"batch {name}")
