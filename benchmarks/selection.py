@@ -10,6 +10,10 @@ displacement.  The selector searches the whole library
 (:data:`forcestate.fit.selection.DEFAULT_LIBRARY`).  Not drawn: kappa (with one
 carrier frequency q is a combination of x and x', so kappa, p trade off against
 k1, b1) and f_f_pos/f_f_neg (an exact reparametrisation of preload + f_f).
+Scoring treats exactly equivalent models as a match: on the fitted samples (away
+from zero velocity) f_f_pos + f_f_neg spans the same functions as preload + f_f,
+so a chosen or true pair is rewritten as {preload, f_f} before the sets are
+compared (a chosen pair for a true f_f alone then counts as an extra preload).
 Prints the exact-set rate (floor 90 %) and the missed/extra count per term;
 writes benchmarks/results/selection.json.
 """
@@ -63,6 +67,15 @@ def random_joint(rng: np.random.Generator) -> dict:
     return joint
 
 
+def canonical(terms) -> set:
+    """The term set with the asymmetric friction pair written as preload + f_f."""
+    out = set(terms)
+    if {"f_f_pos", "f_f_neg"} <= out:
+        out -= {"f_f_pos", "f_f_neg"}
+        out |= {"preload", "f_f"}
+    return out
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--joints", type=int, default=30)
@@ -83,7 +96,7 @@ def main(argv=None) -> int:
         start = time.perf_counter()
         result = identify(recording, mass=MASS, terms="auto")
         seconds = time.perf_counter() - start
-        chosen = set(result.model.terms)
+        chosen = canonical(result.model.terms)
         for name in true_terms - chosen:
             missed[name] = missed.get(name, 0) + 1
         for name in chosen - true_terms:
@@ -93,7 +106,7 @@ def main(argv=None) -> int:
             {
                 "joint": joint,
                 "true": sorted(true_terms),
-                "chosen": sorted(chosen),
+                "chosen": sorted(result.model.terms),
                 "exact": exact,
                 "seconds": seconds,
             }
@@ -110,7 +123,15 @@ def main(argv=None) -> int:
         print(f"{name:<10} {missed.get(name, 0):7d} {extra.get(name, 0):7d}")
     out = Path(__file__).parent / "results" / "selection.json"
     out.parent.mkdir(parents=True, exist_ok=True)
-    payload = {"exact_rate": rate, "missed": missed, "extra": extra, "rows": rows}
+    total = float(sum(r["seconds"] for r in rows))
+    print(f"selection time: {total:.0f} s in all, {total / len(rows):.1f} s per joint")
+    payload = {
+        "exact_rate": rate,
+        "missed": missed,
+        "extra": extra,
+        "seconds": total,
+        "rows": rows,
+    }
     atomic_write_text(out, json.dumps(payload, indent=2))
     return 0
 
