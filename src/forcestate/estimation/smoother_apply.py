@@ -278,14 +278,13 @@ def run_smoother(
     block_size = max(int(block_size), 1)
     starts = range(0, n_samples, block_size)
     forward = np.empty((gains.n_states, n_samples))
-    out = np.empty((gains.n_states, n_samples))
     with _pool(workers) as pool:
         state = _warm_state(gains, y[:, : modal["warm"]])
         for s in starts:
             block = slice(s, s + block_size)
             state = _forward(gains, y[:, block], state, pool, out=forward[:, block])[:, -1]
         carried = None
-        for s in reversed(starts):
+        for s in reversed(starts):  # each block's smoothed states overwrite its forward ones
             block = slice(s, s + block_size)
-            out[:, block], carried = _backward(gains, forward[:, block], carried, pool)
-    return _result(gains, out)
+            forward[:, block], carried = _backward(gains, forward[:, block], carried, pool)
+    return _result(gains, forward)
