@@ -29,7 +29,9 @@ On samples away from zero velocity, f_f_pos 1[x'>0] - f_f_neg 1[x'<0] spans the
 same functions as preload + f_f sign(x') (f_f_pos = C + F_F, f_f_neg = F_F - C),
 so the two pairs are mutually exclusive: the pair (f_f_pos, f_f_neg) is one
 candidate, offered only when neither preload nor f_f is in the model, and it
-is never preferred on a tie.  b_db needs x_db, shared with k_db.
+is never preferred on a tie.  The backward step may also replace the pair by
+preload or by f_f alone (a pair added early, before the spring, can be one
+friction parameter too many).  b_db needs x_db, shared with k_db.
 """
 
 from __future__ import annotations
@@ -395,13 +397,21 @@ def _stepwise(scorer, library, n, n_eff, start, shape, path):
             for move in _removals(current):
                 names = tuple(n for n in current if n not in move)
                 r, sh, _ = scorer.fit(names, shape)
-                trials.append((bic(r, names), move, names, sh))
-            score, move, names, sh = min(trials, key=lambda t: t[0])
+                trials.append((bic(r, names), "-" + "+".join(move), names, sh))
+            if all(n in current for n in PAIR):  # the pair may be one friction term too many
+                rest = tuple(n for n in current if n not in PAIR)
+                for alternative in PAIR_ALTERNATIVE:
+                    if alternative in library:
+                        names = _ordered((*rest, alternative), library)
+                        r, sh, _ = scorer.fit(names, shape)
+                        label = f"-{'+'.join(PAIR)}+{alternative}"
+                        trials.append((bic(r, names), label, names, sh))
+            score, label, names, sh = min(trials, key=lambda t: t[0])
             if score >= best:
                 break
             rss, shape, _ = scorer.fit(names, sh, search=shape_names(names))
             current, best, changed = names, bic(rss, names), True
-            path.append("-" + "+".join(move))
+            path.append(label)
         if not changed:
             break
     return current, shape, best, bic
