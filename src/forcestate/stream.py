@@ -255,7 +255,9 @@ def chunk_states(source, plan: StreamPlan, index: int, state, force: bool = True
     states = filter_chunk(plan.form, u_ext, at_start, at_end, end)
     if not force:
         return states, None, end
-    return states, transmitted_chunk(source, plan.gains, start, stop, states, plan.mass), end
+    measured = u_ext[0, 2 : 2 + states.shape[0]]  # channels[0] is the acceleration
+    ft = transmitted_chunk(source, plan.gains, start, stop, states, plan.mass, measured)
+    return states, ft, end
 
 
 def velocity_extent(states, first: int, augmented: bool) -> np.ndarray:

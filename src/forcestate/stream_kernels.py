@@ -353,3 +353,16 @@ def _map_and_residual(
     resid[2] += yy
     for j in range(p):
         resid[3 + j] += a_r[j]
+
+
+@numba.njit(cache=True, nogil=True)
+def _transmitted(force, acceleration, states, mass, augmented, out):
+    """out = F - M (a_m [+ bias]) [N]; returns whether every value is finite."""
+    finite = True
+    for k in range(force.size):
+        a = acceleration[k] + states[k, 2] if augmented else acceleration[k]
+        value = force[k] - mass * a
+        out[k] = value
+        if not np.isfinite(value):
+            finite = False
+    return finite

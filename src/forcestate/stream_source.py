@@ -24,6 +24,7 @@ from forcestate.stream_kernels import (
     _free_response,
     _map_and_residual,
     _normal_equations,
+    _transmitted,
 )
 
 EXACT_SPECTRUM_LIMIT = 1 << 22
@@ -210,14 +211,13 @@ def initial_state(form: FilterForm, source, sample_rate: float, channels: tuple,
     return np.concatenate([np.zeros(form.n_delays), x0, [scale, 1.0]])
 
 
-def transmitted_chunk(source, design, start, stop, states, mass) -> np.ndarray:
-    """F_T = F - M (a_m + bias) of a chunk [N]."""
+def transmitted_chunk(source, design, start, stop, states, mass, acceleration=None) -> np.ndarray:
+    """F_T = F - M (a_m + bias) of a chunk [N] (``acceleration``: a_m if already read)."""
     force = source.read("force", start, stop)
-    acceleration = source.read("acceleration", start, stop)
-    if design.augmented:
-        acceleration = acceleration + states[:, 2]
-    ft = force - float(mass) * acceleration
-    if not np.isfinite(ft).all():
+    if acceleration is None:
+        acceleration = source.read("acceleration", start, stop)
+    ft = np.empty(force.size)
+    if not _transmitted(force, acceleration, states, float(mass), bool(design.augmented), ft):
         raise InputError("the force or acceleration channel contains non-finite values")
     return ft
 
