@@ -4,8 +4,10 @@ Run: ``.venv/bin/python benchmarks/coverage.py [--runs 60]``.  A cubic joint
 (k1, b1, k3; M = 0.9 kg, modulated sine 10 Hz, 100 N, 60 cycles, 2 kHz) is
 measured with 1 % white noise on force, acceleration and displacement, and fitted
 with the true terms and the known mass.  Each seed's states are estimated once per
-smoother setting (the default GCV jerk intensity, and ``jerk_method="likelihood"``)
-and fitted with both covariances (batch means, the default, and Newey-West HAC).
+smoother setting (the default GCV jerk intensity, and ``jerk_method="likelihood"``);
+rows: the default fit (batch-means covariance), the same with Newey-West HAC,
+with ``restore_gain=True`` (states divided by their measured in-band gain), and
+with the likelihood jerk intensity.
 Prints coverage, mean and sd of z = (estimate - truth) / stderr per row and writes
 benchmarks/results/coverage.json.  Floor: 90-99 % for k1 and b1.
 """
@@ -28,8 +30,13 @@ from forcestate.simulate import measure, simulate
 TRUTH = {"k1": 1.0e5, "b1": 20.0, "k3": 3.0e10}
 MASS = 0.9
 NOISE = 0.01
-SETTINGS = {"gcv (default)": {}, "likelihood": {"jerk_method": "likelihood"}}
-COVARIANCES = ("batch-means", "hac")
+SMOOTHERS = {"gcv": {}, "likelihood": {"jerk_method": "likelihood"}}
+CONFIGS = (  # label, smoother, restore_gain, covariance
+    ("default", "gcv", False, "batch-means"),
+    ("hac", "gcv", False, "hac"),
+    ("restore_gain", "gcv", True, "batch-means"),
+    ("likelihood jerk", "likelihood", False, "batch-means"),
+)
 
 
 def main(argv=None) -> int:
@@ -38,7 +45,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     excitation = modulated_sine(10.0, 100.0, 60, 2000.0)
     sim = simulate(TRUTH, MASS, excitation.force, excitation.sample_rate)
-    z = {(s, c): {n: [] for n in TRUTH} for s in SETTINGS for c in COVARIANCES}
+    z = {config: {n: [] for n in TRUTH} for config in CONFIGS}
     start = time.perf_counter()
     for seed in range(args.runs):
         recording = measure(
@@ -46,27 +53,31 @@ def main(argv=None) -> int:
             noise={"force": NOISE, "acceleration": NOISE, "displacement": NOISE},
             rng=np.random.default_rng(seed),
         )
-        for setting, options in SETTINGS.items():
-            states = estimate_states(recording, "smoother", **options)
-            for cov in COVARIANCES:
-                result = identify(
-                    recording, mass=MASS, terms=tuple(TRUTH), states=states, covariance=cov
-                )
-                for name in TRUTH:
-                    p = result.parameters[name]
-                    half = 0.5 * (p.ci95[1] - p.ci95[0])
-                    # z in units of the interval half-width / critical value
-                    z[setting, cov][name].append(
-                        ((p.value - TRUTH[name]) / p.stderr, abs(p.value - TRUTH[name]) <= half)
-                    )
+        states = {k: estimate_states(recording, "smoother", **o) for k, o in SMOOTHERS.items()}
+        for config in CONFIGS:
+            _, smoother, restore, cov = config
+            result = identify(
+                recording,
+                mass=MASS,
+                terms=tuple(TRUTH),
+                states=states[smoother],
+                covariance=cov,
+                restore_gain=restore,
+            )
+            for name in TRUTH:
+                p = result.parameters[name]
+                inside = bool(p.ci95[0] <= TRUTH[name] <= p.ci95[1])
+                z[config][name].append(((p.value - TRUTH[name]) / p.stderr, inside))
     seconds = time.perf_counter() - start
     rows = []
-    for (setting, cov), by_name in z.items():
+    for (label, smoother, restore, cov), by_name in z.items():
         for name, pairs in by_name.items():
             zs = np.array([a for a, _ in pairs])
             rows.append(
                 {
-                    "smoother": setting,
+                    "config": label,
+                    "smoother_jerk": smoother,
+                    "restore_gain": restore,
                     "covariance": cov,
                     "param": name,
                     "coverage": float(np.mean([b for _, b in pairs])),
@@ -76,14 +87,14 @@ def main(argv=None) -> int:
             )
     print(f"95 % interval coverage over {args.runs} seeded runs ({100 * NOISE:.0f} % noise)")
     print(
-        f"{'smoother':<14} {'covariance':<12} {'param':<6} {'coverage':>9} {'mean z':>8} "
+        f"{'config':<16} {'covariance':<12} {'param':<6} {'coverage':>9} {'mean z':>8} "
         f"{'std z':>7}  floor 90-99 %"
     )
     for row in rows:
         ok = 0.90 <= row["coverage"] <= 0.99
         flag = "(info)" if row["param"] == "k3" else ("ok" if ok else "OUT")
         print(
-            f"{row['smoother']:<14} {row['covariance']:<12} {row['param']:<6} "
+            f"{row['config']:<16} {row['covariance']:<12} {row['param']:<6} "
             f"{100 * row['coverage']:8.1f}% {row['mean_z']:8.3f} {row['std_z']:7.3f}  {flag}"
         )
     print(f"{seconds:.0f} s")

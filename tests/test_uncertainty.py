@@ -150,3 +150,31 @@ def test_covariance_option_is_checked_and_reported(excitation):
     result = identify(recording, mass=MASS, terms=tuple(CUBIC), covariance="hac")
     assert result.uncertainty.method == "hac"
     assert result.to_dict()["options"]["covariance"] == "hac"
+
+
+def test_band_gain_is_measured_and_undone():
+    from forcestate.estimation import States
+    from forcestate.fit.consistency import band_gain, restore_states
+    from forcestate.recording import Recording
+
+    rng = np.random.default_rng(8)
+    fs, n, curvature = 2000.0, 12000, 5e-8
+    t = np.arange(n) / fs
+    tones = [(10.0, 1.0), (30.0, 0.05), (50.0, 0.02)]
+    x = sum(a * np.sin(2 * np.pi * f * t) for f, a in tones)
+    shrunk = sum(
+        a * (1 - curvature * (2 * np.pi * f) ** 2) * np.sin(2 * np.pi * f * t) for f, a in tones
+    )
+    recording = Recording.from_arrays(
+        sample_rate=fs, force=x, displacement=x + 1e-4 * rng.standard_normal(n)
+    )
+    states = States(shrunk, shrunk, shrunk, fs, "smoother", ("displacement",), settle_samples=50)
+    gain = band_gain(recording, states)
+    assert gain is not None
+    np.testing.assert_allclose(gain.curvature, curvature, rtol=0.05, atol=0.0, err_msg="c")
+    restored = restore_states(states, gain)
+    middle = slice(500, n - 500)
+    np.testing.assert_allclose(
+        restored.displacement[middle], x[middle], rtol=0.0, atol=2e-5, err_msg="restored x"
+    )
+    assert np.max(np.abs(shrunk[middle] - x[middle])) > 1e-4  # the test can fail

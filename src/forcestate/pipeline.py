@@ -19,6 +19,7 @@ import numpy as np
 
 from forcestate.errors import InputError
 from forcestate.estimation import States, estimate_states
+from forcestate.fit.consistency import band_gain, restore_states
 from forcestate.fit.linear import (
     DEFAULT_SIGN_VELOCITY_FRACTION,
     FitStatistics,
@@ -238,6 +239,7 @@ def identify(
     mass_uncertainty: float = 0.02,
     library=DEFAULT_LIBRARY,
     covariance: str = "batch-means",
+    restore_gain: bool = False,
 ) -> Identification:
     """Identify the force components of a joint (and optionally its mass) from a recording.
 
@@ -280,6 +282,12 @@ def identify(
         ``"batch-means"`` (30 contiguous batches, Student-t interval; default) or
         ``"hac"`` (Newey-West with Andrews' bandwidth) for fits on samples; fits on
         the map use the plain sandwich.
+    restore_gain : bool
+        Divide smoothed states by their in-band gain G(omega) = 1 - c omega^2, measured
+        against the raw motion channels (:mod:`forcestate.fit.consistency`): removes
+        the bias of about one standard error that the smoother's shrinkage of the
+        harmonics of a nonlinear joint gives k1 and k3.  Off by default (the streamed
+        pipeline has no whole-record spectrum to measure G).
 
     Returns
     -------
@@ -307,6 +315,11 @@ def identify(
             raise InputError(f"unknown shape parameter '{name}'")
     if states is None:
         states = estimate_states(recording, estimator, **(estimator_options or {}))
+    gain = None
+    if restore_gain and states.estimator == "smoother":
+        gain = band_gain(recording, states)
+        if gain is not None:
+            states = restore_states(states, gain)
     acceleration = states.acceleration
     target = transmitted_force(recording.force, acceleration, fixed_mass)
     band = _band_filter(recording, states) if fit_mass else None
@@ -503,6 +516,8 @@ def identify(
         "shape": {k: v for k, v in shape.items() if k not in free},
         "mass_uncertainty": mass_uncertainty,
         "covariance": covariance,
+        "restore_gain": bool(restore_gain),
+        "band_gain": None if gain is None else gain.to_dict(),
     }
     return Identification(
         model,
