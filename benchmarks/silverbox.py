@@ -29,7 +29,8 @@ Term selection (issue 4)
 ------------------------
 The stepwise BIC selection of :mod:`forcestate.fit.selection` (as ``--terms auto
 --fit-mass``) runs on the estimation data over the library without shape-parameter terms
-(their 1-D searches make the full library take minutes here; ``--full-library`` runs it)
+(their 1-D searches cost about 20 s more at load 5 on 2 cores, too much for a 60 s
+budget under load; ``--full-library`` runs them, and also picks a hardening k3)
 and is reported as its own row: the chosen set and its cubic stiffness k3.
 
 Run: ``.venv/bin/python benchmarks/silverbox.py [--data PATH] [--no-refine]
