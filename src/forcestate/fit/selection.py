@@ -17,8 +17,11 @@ terms (every power, damper and friction term at once: close to the noise).
 Search
 ------
 Forward: add the candidate that lowers the BIC most, while any does.
-Backward: remove the term whose removal lowers it most, while any does; the two
-alternate until neither changes the set.  A candidate with a new shape
+Backward: remove the term whose removal lowers it most, while any does.
+Exchange: when neither changes the set, try every one-for-one swap of an
+included term for an excluded one (the greedy forward step can take a term such
+as kappa, which at one test frequency imitates k1 and b1 together, first and
+keep it); the three alternate until none changes the set.  A candidate with a new shape
 parameter is scored with that parameter found by variable projection
 (:mod:`forcestate.fit.separable`) and the other shape values held; once
 accepted, every shape value is re-optimised.
@@ -66,6 +69,7 @@ DEFAULT_LIBRARY = (
 )
 PAIR = ("f_f_pos", "f_f_neg")
 PAIR_ALTERNATIVE = ("preload", "f_f")
+STRIBECK = "f_s"
 MAX_STEPS = 40
 
 
@@ -333,8 +337,18 @@ def _count(names, has_extra) -> int:
     return len(names) + len(shape_names(names)) + int(has_extra)
 
 
+def _has_level(names) -> bool:
+    """A Coulomb level (f_f, or the asymmetric pair) is in ``names``."""
+    return "f_f" in names or all(n in names for n in PAIR)
+
+
 def _moves(current: tuple, library: tuple):
-    """Candidate additions (tuples of names) allowed from ``current``."""
+    """Candidate additions (tuples of names) allowed from ``current``.
+
+    The Stribeck excess f_s is offered only on top of a Coulomb level (f_f or the
+    pair): alone, f_s sign(x') exp(-(x'/v_s)^2) is a poor stand-in for f_f that the
+    greedy search can take first and not leave.
+    """
     out = []
     has_pair = any(n in current for n in PAIR)
     has_alt = any(n in current for n in PAIR_ALTERNATIVE)
@@ -343,6 +357,8 @@ def _moves(current: tuple, library: tuple):
             continue
         if name in PAIR_ALTERNATIVE and has_pair:
             continue
+        if name == STRIBECK and not _has_level(current):
+            continue
         out.append((name,))
     if all(n in library for n in PAIR) and not has_pair and not has_alt:
         out.append(PAIR)
@@ -350,13 +366,21 @@ def _moves(current: tuple, library: tuple):
 
 
 def _removals(current: tuple):
+    """Candidate removals; removing the Coulomb level takes f_s with it."""
     out = []
     for name in current:
         if name in PAIR:
-            if (PAIR,) not in [tuple(o) for o in out] and all(n in current for n in PAIR):
+            if PAIR not in out and all(n in current for n in PAIR):
                 out.append(PAIR)
         else:
             out.append((name,))
+    if STRIBECK in current:
+        out = [
+            (*move, STRIBECK)
+            if STRIBECK not in move and not _has_level(tuple(n for n in current if n not in move))
+            else move
+            for move in out
+        ]
     return out
 
 
@@ -401,7 +425,9 @@ def _stepwise(scorer, library, n, n_eff, start, shape, path):
             if all(n in current for n in PAIR):  # the pair may be one friction term too many
                 rest = tuple(n for n in current if n not in PAIR)
                 for alternative in PAIR_ALTERNATIVE:
-                    if alternative in library:
+                    if alternative in library and _has_level((*rest, alternative)) >= (
+                        STRIBECK in rest
+                    ):
                         names = _ordered((*rest, alternative), library)
                         r, sh, _ = scorer.fit(names, shape)
                         label = f"-{'+'.join(PAIR)}+{alternative}"
@@ -412,6 +438,24 @@ def _stepwise(scorer, library, n, n_eff, start, shape, path):
             rss, shape, _ = scorer.fit(names, sh, search=shape_names(names))
             current, best, changed = names, bic(rss, names), True
             path.append(label)
+        if not changed:  # exchange: one term (or the pair) out, another in
+            trials = []
+            for out_move in _removals(current):
+                rest = tuple(n for n in current if n not in out_move)
+                for in_move in _moves(rest, library):
+                    if set(in_move) & set(out_move):
+                        continue
+                    names = _ordered((*rest, *in_move), library)
+                    new = [x for x in shape_names(names) if x not in shape_names(rest)]
+                    r, sh, _ = scorer.fit(names, shape, search=new, base=rest)
+                    label = f"~{'+'.join(out_move)}>{'+'.join(in_move)}"
+                    trials.append((bic(r, names), label, names, sh))
+            if trials:
+                score, label, names, sh = min(trials, key=lambda t: t[0])
+                if score < best:
+                    rss, shape, _ = scorer.fit(names, sh, search=shape_names(names))
+                    current, best, changed = names, bic(rss, names), True
+                    path.append(label)
         if not changed:
             break
     return current, shape, best, bic
