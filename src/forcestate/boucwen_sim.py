@@ -25,6 +25,7 @@ import numpy as np
 
 from forcestate.errors import InputError
 from forcestate.recording import check_sample_rate, check_signal
+from forcestate.signals import cubic_lagrange
 
 PARAMETER_NAMES = ("m", "c", "k", "alpha", "beta_gamma", "beta_delta")
 PARAMETER_UNITS = {
@@ -51,20 +52,6 @@ def _z_rate(v, z, alpha, beta_gamma, beta_delta, nu):
 
 
 @numba.njit(cache=True)
-def _lagrange(force, i, frac):
-    n = force.size
-    j = min(max(i - 1, 0), n - 4)
-    t = i + frac - j
-    f0, f1, f2, f3 = force[j], force[j + 1], force[j + 2], force[j + 3]
-    return (
-        -f0 * (t - 1.0) * (t - 2.0) * (t - 3.0) / 6.0
-        + f1 * t * (t - 2.0) * (t - 3.0) / 2.0
-        - f2 * t * (t - 1.0) * (t - 3.0) / 2.0
-        + f3 * t * (t - 1.0) * (t - 2.0) / 6.0
-    )
-
-
-@numba.njit(cache=True)
 def _rhs(y, v, z, u, m, c, k, alpha, bg, bd, nu):
     return v, (u - c * v - k * y - z) / m, _z_rate(v, z, alpha, bg, bd, nu)
 
@@ -87,9 +74,9 @@ def integrate_kernel(force, dense, prm, dt, substeps, y0, v0, z0):
                 base = 2 * (i * substeps + s)
                 fa, fb, fc = dense[base], dense[base + 1], dense[base + 2]
             else:
-                fa = _lagrange(force, i, s / substeps)
-                fb = _lagrange(force, i, (s + 0.5) / substeps)
-                fc = _lagrange(force, i, (s + 1.0) / substeps)
+                fa = cubic_lagrange(force, i, s / substeps)
+                fb = cubic_lagrange(force, i, (s + 0.5) / substeps)
+                fc = cubic_lagrange(force, i, (s + 1.0) / substeps)
             k1y, k1v, k1z = _rhs(y, v, z, fa, m, c, k, alpha, bg, bd, nu)
             k2y, k2v, k2z = _rhs(
                 y + 0.5 * h * k1y,
@@ -137,9 +124,9 @@ def z_in_time_kernel(velocity, dt, alpha, bg, bd, nu, substeps):
     h = dt / substeps
     for i in range(n - 1):
         for s in range(substeps):
-            va = _lagrange(velocity, i, s / substeps)
-            vb = _lagrange(velocity, i, (s + 0.5) / substeps)
-            vc = _lagrange(velocity, i, (s + 1.0) / substeps)
+            va = cubic_lagrange(velocity, i, s / substeps)
+            vb = cubic_lagrange(velocity, i, (s + 0.5) / substeps)
+            vc = cubic_lagrange(velocity, i, (s + 1.0) / substeps)
             k1 = _z_rate(va, z, alpha, bg, bd, nu)
             k2 = _z_rate(vb, z + 0.5 * h * k1, alpha, bg, bd, nu)
             k3 = _z_rate(vb, z + 0.5 * h * k2, alpha, bg, bd, nu)

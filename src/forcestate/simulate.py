@@ -59,6 +59,7 @@ from scipy.interpolate import CubicSpline
 
 from forcestate.errors import InputError
 from forcestate.recording import Recording, Role, check_sample_rate, check_signal
+from forcestate.signals import cubic_lagrange
 from forcestate.terms import StateData, evaluate, split_parameters
 
 
@@ -139,21 +140,6 @@ def _force_kernel(x, v, q, prm):
 
 
 @numba.njit(cache=True)
-def _force_at(force, i, frac):
-    # 4-point cubic Lagrange interpolation between samples i and i+1
-    n = force.size
-    j = min(max(i - 1, 0), n - 4)
-    t = i + frac - j
-    f0, f1, f2, f3 = force[j], force[j + 1], force[j + 2], force[j + 3]
-    return (
-        -f0 * (t - 1.0) * (t - 2.0) * (t - 3.0) / 6.0
-        + f1 * t * (t - 2.0) * (t - 3.0) / 2.0
-        - f2 * t * (t - 1.0) * (t - 3.0) / 2.0
-        + f3 * t * (t - 1.0) * (t - 2.0) / 6.0
-    )
-
-
-@numba.njit(cache=True)
 def _rhs(x, v, q, f_applied, mass, prm):
     return v, (f_applied - _force_kernel(x, v, q, prm)) / mass, v - prm[_P] * q
 
@@ -167,9 +153,9 @@ def _friction_level(x, prm):
 
 @numba.njit(cache=True)
 def _rk4_step(x, v, q, t, h, i, dt, force, mass, prm):
-    fa = _force_at(force, i, t / dt)
-    fb = _force_at(force, i, (t + 0.5 * h) / dt)
-    fc = _force_at(force, i, (t + h) / dt)
+    fa = cubic_lagrange(force, i, t / dt)
+    fb = cubic_lagrange(force, i, (t + 0.5 * h) / dt)
+    fc = cubic_lagrange(force, i, (t + h) / dt)
     k1x, k1v, k1q = _rhs(x, v, q, fa, mass, prm)
     k2x, k2v, k2q = _rhs(x + 0.5 * h * k1x, v + 0.5 * h * k1v, q + 0.5 * h * k1q, fb, mass, prm)
     k3x, k3v, k3q = _rhs(x + 0.5 * h * k2x, v + 0.5 * h * k2v, q + 0.5 * h * k2q, fb, mass, prm)
@@ -222,7 +208,7 @@ def _integrate(force, mass, prm, dt, x0, v0, min_sub, max_sub, bound):
                     friction_rate = level / (mass * vreg) * sech2
                     if friction_rate > 0.0:
                         h = min(h, 0.5 / friction_rate)
-                    accel = abs(_rhs(x, v, q, _force_at(force, i, t / dt), mass, prm)[1])
+                    accel = abs(_rhs(x, v, q, cubic_lagrange(force, i, t / dt), mass, prm)[1])
                     if accel > 0.0:
                         h = min(h, 0.25 * (abs(v) + vreg) / accel)
             h = max(h, min(h_min, dt - t))
