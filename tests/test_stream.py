@@ -221,7 +221,13 @@ def test_cli_identify_chunk_size_and_dask(noisy_recording, tmp_path, capsys):
 def test_smoother_stream_equals_in_memory(noisy_recording, fit_on, chunk_size, cache_bytes):
     recording = _without_velocity(noisy_recording)
     reference = identify(
-        recording, mass=0.9, terms=TERMS, fit_on=fit_on, estimator="smoother", uncertainty=False
+        recording,
+        mass=0.9,
+        terms=TERMS,
+        fit_on=fit_on,
+        estimator="smoother",
+        uncertainty=False,
+        restore_gain=False,  # the streamed path does not restore the in-band gain
     )
     streamed = identify_arrays(
         recording.force,
@@ -241,7 +247,9 @@ def test_smoother_stream_equals_in_memory(noisy_recording, fit_on, chunk_size, c
 
 def test_smoother_stream_with_velocity_channel(noisy_recording):
     rec = noisy_recording
-    reference = identify(rec, mass=0.9, terms=TERMS, estimator="smoother", uncertainty=False)
+    reference = identify(
+        rec, mass=0.9, terms=TERMS, estimator="smoother", uncertainty=False, restore_gain=False
+    )
     streamed = identify_arrays(
         rec.force,
         rec.acceleration,
@@ -288,7 +296,9 @@ def test_cli_streams_large_hdf5_automatically(noisy_recording, tmp_path, capsys,
     written = json.loads(out.read_text())
     assert "streaming" in written["options"]
     assert written["estimation"]["estimator"] == "smoother"
-    reference = identify(rec, mass=0.9, terms=TERMS, estimator="smoother", uncertainty=False)
+    reference = identify(
+        rec, mass=0.9, terms=TERMS, estimator="smoother", uncertainty=False, restore_gain=False
+    )
     for name, value in reference.model.values().items():
         np.testing.assert_allclose(
             written["parameters"][name]["value"], value, rtol=RTOL, atol=0, err_msg=name

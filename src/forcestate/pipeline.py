@@ -239,7 +239,7 @@ def identify(
     mass_uncertainty: float = 0.02,
     library=DEFAULT_LIBRARY,
     covariance: str = "batch-means",
-    restore_gain: bool = False,
+    restore_gain: bool = True,
 ) -> Identification:
     """Identify the force components of a joint (and optionally its mass) from a recording.
 
@@ -286,8 +286,9 @@ def identify(
         Divide smoothed states by their in-band gain G(omega) = 1 - c omega^2, measured
         against the raw motion channels (:mod:`forcestate.fit.consistency`): removes
         the bias of about one standard error that the smoother's shrinkage of the
-        harmonics of a nonlinear joint gives k1 and k3.  Off by default (the streamed
-        pipeline has no whole-record spectrum to measure G).
+        harmonics of a nonlinear joint gives k1 and k3.  On by default (only the
+        smoother is affected); the streamed pipeline has no whole-record spectrum to
+        measure G and does not restore, so it equals ``restore_gain=False``.
 
     Returns
     -------
