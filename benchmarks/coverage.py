@@ -5,9 +5,9 @@ Run: ``.venv/bin/python benchmarks/coverage.py [--runs 60]``.  A cubic joint
 measured with 1 % white noise on force, acceleration and displacement, and fitted
 with the true terms and the known mass.  Each seed's states are estimated once per
 smoother setting (the default GCV jerk intensity, and ``jerk_method="likelihood"``);
-rows: the default fit (batch-means covariance), the same with Newey-West HAC,
-with ``restore_gain=True`` (states divided by their measured in-band gain), and
-with the likelihood jerk intensity.
+rows: the default fit (batch-means covariance, states divided by their measured
+in-band gain, ``restore_gain=True``), the same without the gain restoration, with
+Newey-West HAC, and with the likelihood jerk intensity.
 Prints coverage, mean and sd of z = (estimate - truth) / stderr per row and writes
 benchmarks/results/coverage.json.  Floor: 90-99 % for k1 and b1.
 """
@@ -32,10 +32,10 @@ MASS = 0.9
 NOISE = 0.01
 SMOOTHERS = {"gcv": {}, "likelihood": {"jerk_method": "likelihood"}}
 CONFIGS = (  # label, smoother, restore_gain, covariance
-    ("default", "gcv", False, "batch-means"),
-    ("hac", "gcv", False, "hac"),
-    ("restore_gain", "gcv", True, "batch-means"),
-    ("likelihood jerk", "likelihood", False, "batch-means"),
+    ("default", "gcv", True, "batch-means"),
+    ("no restore_gain", "gcv", False, "batch-means"),
+    ("hac", "gcv", True, "hac"),
+    ("likelihood jerk", "likelihood", True, "batch-means"),
 )
 
 
