@@ -23,13 +23,13 @@ from pathlib import Path
 import numpy as np
 
 from forcestate.errors import InputError
-from forcestate.hysteresis import (
+from forcestate.io import write_json
+from forcestate.memory.hysteresis import (
     BoucWenParameters,
     identify_boucwen,
     periodic_dense_force,
     simulate_boucwen,
 )
-from forcestate.io import write_json
 
 HERE = Path(__file__).resolve().parent
 DEFAULT_DATA = HERE.parent / ".." / "shared" / "data" / "boucwen"

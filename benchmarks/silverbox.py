@@ -51,7 +51,7 @@ from forcestate.errors import InputError
 from forcestate.freerun import simulate_model
 from forcestate.io import write_json
 from forcestate.refine import refine_simulation
-from forcestate.silverbox import (
+from forcestate.studies.silverbox import (
     PUBLISHED_RMS_MV,
     default_cutoff,
     fit_equation_error,
@@ -271,7 +271,7 @@ def free_run_figure(context: dict):
     """Measured arrow output and the free-run error of each fit against time."""
     from matplotlib.figure import Figure
 
-    from forcestate.silverbox import INITIAL_SAMPLES
+    from forcestate.studies.silverbox import INITIAL_SAMPLES
 
     data = context["data"]
     force, measured = data.segment("arrow")
@@ -309,7 +309,7 @@ def write_benchmark_report(path: Path, result: dict, context: dict) -> Path:
     uses that fit's mass); the refined parameters are in the refinement section.
     """
     from forcestate.report import Section, write_report
-    from forcestate.silverbox import silverbox_identification
+    from forcestate.studies.silverbox import silverbox_identification
 
     force, _ = context["data"].segment("estimation")
     identification = silverbox_identification(

@@ -2,7 +2,7 @@
 
 import pytest
 
-from forcestate.demo import PAPER_RMS_PERCENT, PAPER_TABLE1, table1_study
+from forcestate.studies.table1 import PAPER_RMS_PERCENT, PAPER_TABLE1, table1_study
 
 # floors of the issue: RMS error of K within 0.05 %, B within 0.5 %, K3 within 0.2 %
 FLOORS_PERCENT = {"k": 0.05, "b": 0.5, "k3": 0.2}

@@ -43,7 +43,7 @@ def _source(rec: Recording) -> ArraySource:
 
 
 def test_large_record_in_chunks_equals_in_memory(client, recordings):
-    from forcestate.distributed import identify_dask
+    from forcestate.stream.distributed import identify_dask
 
     rec = recordings[0]
     reference = identify(rec, mass=0.9, terms=TERMS, estimator="observer", uncertainty=False)
@@ -59,7 +59,7 @@ def test_large_record_in_chunks_equals_in_memory(client, recordings):
 
 
 def test_batch_pools_sufficient_statistics(client, recordings):
-    from forcestate.distributed import identify_batch
+    from forcestate.stream.distributed import identify_batch
 
     batch = identify_batch([_source(r) for r in recordings], mass=0.9, terms=TERMS, chunk_size=700)
     for rec, result in zip(recordings, batch.records, strict=True):
@@ -78,7 +78,7 @@ def test_batch_pools_sufficient_statistics(client, recordings):
 
 
 def test_smoother_record_streams_serially_and_batches(client, recordings):
-    from forcestate.distributed import identify_batch, identify_dask
+    from forcestate.stream.distributed import identify_batch, identify_dask
 
     rec = recordings[0]
     reference = identify(

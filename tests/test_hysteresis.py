@@ -7,7 +7,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from forcestate.errors import InputError
-from forcestate.hysteresis import (
+from forcestate.memory.hysteresis import (
     BoucWenParameters,
     derivatives_from_displacement,
     identify_boucwen,

@@ -112,7 +112,7 @@ def test_plain_joint_has_no_memory_and_consistent_planes(plain_records):
 def test_amplitude_dependent_hysteresis_is_hysteretic():
     # an elastoplastic-like memory: Bouc-Wen force added through the applied force is
     # not available in the simulator, so use records of the Bouc-Wen integrator
-    from forcestate.hysteresis import BoucWenParameters, simulate_boucwen
+    from forcestate.memory.hysteresis import BoucWenParameters, simulate_boucwen
 
     params = BoucWenParameters.from_classic(1.0, 5.0, 5e4, 5e4, 1e3, 0.8, -1.1)
     rng = np.random.default_rng(5)
@@ -176,7 +176,7 @@ def test_homogeneity_chi2_keeps_precise_directions():
 
 
 def bouc_wen_records(cases, seed=5):
-    from forcestate.hysteresis import BoucWenParameters, simulate_boucwen
+    from forcestate.memory.hysteresis import BoucWenParameters, simulate_boucwen
 
     params = BoucWenParameters.from_classic(1.0, 5.0, 5e4, 5e4, 1e3, 0.8, -1.1)
     rng = np.random.default_rng(seed)

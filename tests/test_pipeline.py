@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from forcestate.demo import HOLDOUT_JOINT, holdout_study
 from forcestate.errors import InputError
 from forcestate.excitation import modulated_sine
 from forcestate.pipeline import identify
 from forcestate.simulate import simulate
+from forcestate.studies.table1 import HOLDOUT_JOINT, holdout_study
 
 EXACT_CASES = {
     "cubic": {"k1": 1.0e5, "b1": 20.0, "k3": 3.0e10},

@@ -9,7 +9,7 @@ import pytest
 
 from forcestate.errors import InputError
 from forcestate.refine import refine_simulation
-from forcestate.silverbox import (
+from forcestate.studies.silverbox import (
     default_cutoff,
     fit_equation_error,
     load_silverbox,

@@ -209,7 +209,7 @@ def _identify_chunked(args, automatic: bool = False) -> int:
     if args.dask is None:
         result = identify_stream(args.data, **options)
     else:
-        from forcestate.distributed import connect, identify_dask
+        from forcestate.stream.distributed import connect, identify_dask
 
         with connect(args.dask or None):
             result = identify_dask(args.data, **options)
@@ -351,8 +351,8 @@ def cmd_plan(args) -> int:
 
 
 def cmd_demo(args) -> int:
-    from forcestate.demo import holdout_study, table1_study
     from forcestate.io import atomic_write_text, write_json
+    from forcestate.studies.table1 import holdout_study, table1_study
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -364,8 +364,8 @@ def cmd_demo(args) -> int:
         out / "table1.json",
         {"table1": {name: t.to_dict() for name, t in tables.items()}, "holdout": holdout.to_dict()},
     )
-    from forcestate.demo_figures import demo_report
     from forcestate.report import Section
+    from forcestate.studies.figures import demo_report
 
     demo_report(
         out, extra_sections=[Section("Table 1 and the noisy joint", text=text)], quiet=args.quiet

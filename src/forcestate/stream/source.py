@@ -17,7 +17,7 @@ from forcestate.errors import InputError
 from forcestate.estimation.observer import ObserverGains
 from forcestate.estimation.states import highest_test_frequency
 from forcestate.recording import check_sample_rate
-from forcestate.stream_kernels import (
+from forcestate.stream.kernels import (
     TERM_CODES,
     _filter_block,
     _filter_block_233,

@@ -17,17 +17,17 @@ Three passes read the record: (1) run the filter, record the state at each chunk
 start and find max |x'| (the friction threshold of :func:`fit.linear.sample_mask`);
 (2) the mask, the data range of the map grid and the normal equations; (3) the map,
 the residual sums and the refinement.  Passes 2 and 3 restart the filter at each
-chunk from its recorded state, which is also what :mod:`forcestate.distributed` does
+chunk from its recorded state, which is also what :mod:`forcestate.stream.distributed` does
 in parallel.  The results equal :func:`forcestate.pipeline.identify` with the
 observer to a relative 1e-9 (``tests/test_stream.py``).  With ``estimator="smoother"``
 the Kalman/RTS smoother streams the record forward and back
-(:mod:`forcestate.stream_smoother`), with the same three reductions and the same
+(:mod:`forcestate.stream.smoother`), with the same three reductions and the same
 equality to the in-memory path.
 
-The implementation is split into :mod:`forcestate.stream_kernels` (numba kernels),
-:mod:`forcestate.stream_source` (sources, filter form, :class:`FitSums`),
-:mod:`forcestate.stream_result` (:class:`StreamIdentification`, :func:`finish`) and
-:mod:`forcestate.stream_smoother`; the public names are importable from here.
+The implementation is split into :mod:`forcestate.stream.kernels` (numba kernels),
+:mod:`forcestate.stream.source` (sources, filter form, :class:`FitSums`),
+:mod:`forcestate.stream.result` (:class:`StreamIdentification`, :func:`finish`) and
+:mod:`forcestate.stream.smoother`; the public names are importable from here.
 
 Term bases are evaluated by a compiled kernel keyed by term name; every registered
 term except the memory term ``kappa`` is supported and is cross-checked against
@@ -46,9 +46,9 @@ import numpy as np
 from forcestate.errors import InputError
 from forcestate.estimation.observer import ObserverGains, observer_gains
 from forcestate.fit.linear import DEFAULT_SIGN_VELOCITY_FRACTION
-from forcestate.stream_kernels import TERM_CODES, _basis_rows, _free_response  # noqa: F401
-from forcestate.stream_result import StreamIdentification, edges_of, finish
-from forcestate.stream_source import (  # noqa: F401  (the public names of forcestate.stream)
+from forcestate.stream.kernels import TERM_CODES, _basis_rows, _free_response  # noqa: F401
+from forcestate.stream.result import StreamIdentification, edges_of, finish
+from forcestate.stream.source import (  # noqa: F401  (the public names of forcestate.stream)
     EXACT_SPECTRUM_LIMIT,
     SPECTRUM_SEGMENT,
     ArraySource,
@@ -205,7 +205,7 @@ def plan_identification(
         "source": source.name,
     }
     if estimator == "smoother":
-        from forcestate.stream_smoother import design_stream_smoother, smoother_warnings
+        from forcestate.stream.smoother import design_stream_smoother, smoother_warnings
 
         if gains is not None or test_frequency is not None:
             raise InputError("gains and test_frequency are observer options, not the smoother's")
@@ -329,7 +329,7 @@ def run_plan(
     from concurrent.futures import ThreadPoolExecutor
 
     if plan.estimator == "smoother":
-        from forcestate.stream_smoother import run_smoother_plan
+        from forcestate.stream.smoother import run_smoother_plan
 
         pieces = run_smoother_plan(source, plan, cache_bytes=cache_bytes)
         return finish(plan, *pieces, len(plan.chunks), "serial")
@@ -388,7 +388,7 @@ def identify_stream(
         ``shape`` (dict), ``test_frequency`` [Hz], ``gains``, ``augmented``, ``fit_on``,
         ``map_bins``, ``map_min_count``, ``sign_velocity_fraction``, as in
         :func:`forcestate.pipeline.identify`; ``estimator`` (``"observer"``, the default
-        here, or ``"smoother"``, see :mod:`forcestate.stream_smoother`) with
+        here, or ``"smoother"``, see :mod:`forcestate.stream.smoother`) with
         ``estimator_options`` for the smoother; ``cache_bytes`` (states kept between
         passes, default 64 MiB) and ``workers`` (threads, default 1) of :func:`run_plan`.
 

@@ -16,7 +16,7 @@ from forcestate.estimation.observer import ObserverGains
 from forcestate.fit.linear import FitStatistics, fit_linear
 from forcestate.forcemap import ForceStateMap, grid_edges
 from forcestate.model import IdentifiedModel, Parameter
-from forcestate.stream_source import FitSums
+from forcestate.stream.source import FitSums
 from forcestate.terms import unit_of
 
 

@@ -18,10 +18,10 @@ import html
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from forcestate.demo import StudySetup
 from forcestate.excitation import modulated_sine
 from forcestate.pipeline import identify
 from forcestate.simulate import measure, simulate
+from forcestate.studies.table1 import StudySetup
 
 
 @dataclass(frozen=True)

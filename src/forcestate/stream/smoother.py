@@ -36,7 +36,7 @@ from forcestate.estimation.smoother import (
     smooth_chunks,
 )
 from forcestate.fit.linear import NOISE_MULTIPLE
-from forcestate.stream_source import EXACT_SPECTRUM_LIMIT, empty_sums, map_of_chunk, sums_of_chunk
+from forcestate.stream.source import EXACT_SPECTRUM_LIMIT, empty_sums, map_of_chunk, sums_of_chunk
 
 
 class ChunkReader(Sequence):
@@ -156,9 +156,9 @@ def run_smoother_plan(source, plan, *, cache_bytes: int = 0):
     sums : FitSums
     coef : ndarray, shape (n_terms,)
     cells, resid : ndarray
-        Map and residual sums (see :func:`stream_kernels._map_and_residual`).
+        Map and residual sums (see :func:`forcestate.stream.kernels._map_and_residual`).
     """
-    from forcestate.stream import edges_of, initial_fit
+    from forcestate.stream.chunked import edges_of, initial_fit
 
     keep = plan.n_samples * 24 <= cache_bytes
     cache = {}

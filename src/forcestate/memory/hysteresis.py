@@ -35,7 +35,7 @@ Estimation
 
 Simulation
 ----------
-The integrator and the parameter container live in :mod:`forcestate.boucwen_sim`
+The integrator and the parameter container live in :mod:`forcestate.memory.boucwen_sim`
 and are re-exported here.
 """
 
@@ -46,7 +46,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import optimize
 
-from forcestate.boucwen_sim import (
+from forcestate.errors import InputError
+from forcestate.memory.boucwen_sim import (
     PARAMETER_NAMES,
     PARAMETER_UNITS,
     BoucWenParameters,
@@ -57,7 +58,6 @@ from forcestate.boucwen_sim import (
     simulate_boucwen,
     z_in_time_kernel,
 )
-from forcestate.errors import InputError
 from forcestate.recording import check_sample_rate, check_signal
 
 __all__ = [

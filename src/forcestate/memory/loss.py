@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import signal
 
-from forcestate.memory_stats import DependenceTest, chi2_test, fit_plane
+from forcestate.memory.stats import DependenceTest, chi2_test, fit_plane
 
 DEFAULT_BANDS = 4
 MIN_BAND_SAMPLES = 200

@@ -58,22 +58,22 @@ import numpy as np
 from forcestate.errors import InputError
 from forcestate.estimation import ESTIMATORS, estimate_states
 from forcestate.forcemap import transmitted_force
-from forcestate.memory_loss import (
-    LossStiffnessCheck,
-    band_loss_stiffness,
-    common_band_edges,
-    displacement_envelope,
-    loss_stiffness_check,
-)
-from forcestate.memory_model import (
+from forcestate.memory.linear import (
     JointMass,
     LinearMemoryModel,
     fit_joint_mass,
     fit_linear_memory,
     model_planes,
 )
-from forcestate.memory_report import memory_figure, memory_report_html
-from forcestate.memory_stats import (
+from forcestate.memory.loss import (
+    LossStiffnessCheck,
+    band_loss_stiffness,
+    common_band_edges,
+    displacement_envelope,
+    loss_stiffness_check,
+)
+from forcestate.memory.report import memory_figure, memory_report_html
+from forcestate.memory.stats import (
     ACF_THRESHOLD,
     DependenceTest,
     amplitude_bands,

@@ -209,7 +209,7 @@ def fit_joint_mass(prepared_list) -> JointMass:
     per-test mass, so a noisy record does not dominate; the standard error is the
     HAC (Newey-West) one of the stacked weighted regression.
     """
-    from forcestate.memory_stats import fit_plane, hac_covariance
+    from forcestate.memory.stats import fit_plane, hac_covariance
 
     n_tests = len(prepared_list)
     blocks, rhs, residual_rms = [], [], []

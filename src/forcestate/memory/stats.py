@@ -1,7 +1,7 @@
 """Statistics of the memory analysis: forcing frequency, HAC covariance, chi-square tests.
 
 Pure functions on numpy arrays used by :mod:`forcestate.memory` and
-:mod:`forcestate.memory_model`.
+:mod:`forcestate.memory.linear`.
 """
 
 from __future__ import annotations

@@ -6,7 +6,7 @@ The model is
     z' = alpha y' - beta (gamma |y'| |z|^(nu-1) z + delta y' |z|^nu),
 
 with the hysteretic force z [N] an unmeasured state.  Only alpha and the products
-beta gamma, beta delta are identifiable (see :mod:`forcestate.hysteresis`), so the
+beta gamma, beta delta are identifiable (see :mod:`forcestate.memory.hysteresis`), so the
 parameters are stored as (m, c, k, alpha, beta_gamma, beta_delta, nu).
 
 :func:`simulate_boucwen` integrates the model with classical RK4 and a fixed

@@ -1,0 +1,64 @@
+"""Streaming and distributed identification: records larger than memory.
+
+``chunked``      the three-pass streaming identification (:func:`identify_stream`,
+                 :func:`identify_arrays`) in memory bounded by the chunk size
+``kernels``      compiled (numba) filter, basis, normal-equation and map kernels
+``source``       chunk sources (HDF5, Zarr, arrays), the filter form, :class:`FitSums`
+``result``       :class:`StreamIdentification` and the final solve
+``smoother``     the Kalman/RTS smoother streamed forward and back
+``distributed``  Dask: a batch of records, or one record in chunks (optional extra)
+"""
+
+from forcestate.stream.chunked import (
+    DEFAULT_CACHE_BYTES,
+    DEFAULT_CHUNK_SIZE,
+    TERM_CODES,
+    ArraySource,
+    FitSums,
+    StreamIdentification,
+    StreamPlan,
+    _basis_rows,
+    _free_response,
+    combine_extents,
+    edges_of,
+    empty_sums,
+    finish,
+    identify_arrays,
+    identify_stream,
+    initial_fit,
+    initial_state,
+    open_source,
+    pass_extent,
+    pass_map,
+    pass_sums,
+    plan_identification,
+    run_plan,
+    threshold_of,
+)
+
+__all__ = [
+    "DEFAULT_CACHE_BYTES",
+    "DEFAULT_CHUNK_SIZE",
+    "TERM_CODES",
+    "ArraySource",
+    "FitSums",
+    "StreamIdentification",
+    "StreamPlan",
+    "_basis_rows",
+    "_free_response",
+    "combine_extents",
+    "edges_of",
+    "empty_sums",
+    "finish",
+    "identify_arrays",
+    "identify_stream",
+    "initial_fit",
+    "initial_state",
+    "open_source",
+    "pass_extent",
+    "pass_map",
+    "pass_sums",
+    "plan_identification",
+    "run_plan",
+    "threshold_of",
+]
