@@ -17,6 +17,7 @@ from forcestate.memory import (
     hac_covariance,
     homogeneity_chi2,
 )
+from forcestate.memory.stats import homogeneity_chi2_joint
 from forcestate.recording import Recording
 from forcestate.simulate import measure, simulate
 
@@ -230,11 +231,32 @@ def test_linear_memory_loss_is_not_rate_independent(memory_records, plain_record
 def test_mass_fitted_jointly_over_all_tests(plain_records):
     result = analyse_memory(plain_records)
     joint = result.joint_mass
-    assert joint is not None and joint.stderr > 0
-    # the per-test masses at 0.2 and 2 Hz are meaningless (-600 kg, -3 kg on this seed);
-    # the joint one follows the 20 Hz test, which the observer's states bias low by
-    # ~7-10 % (0.90, 0.93 kg on seeds 4, 5): a known limit, not a tolerance to tighten
-    np.testing.assert_allclose(joint.mass, MASS, rtol=0.15, err_msg="joint mass")
+    assert joint is not None and 0 < joint.stderr < 0.02, joint
+    # the mass comes from the smoother's states, low-passed at 10 x the test band (the
+    # observer's in-band state errors biased it to 0.90 kg on this seed); measured
+    # over seeds 0-9: mean 0.993, spread 0.006 kg, HAC stderr 0.008-0.013 kg
+    np.testing.assert_allclose(
+        joint.mass, MASS, rtol=0.0, atol=3.0 * joint.stderr, err_msg="joint mass, 3 stderr"
+    )
     assert {t.mass for t in result.tests} == {joint.mass}
     # the 0.2 Hz test carries almost no inertia, the 20 Hz test most of it
     assert joint.inertia_ratio[0] < 0.01 < joint.inertia_ratio[2]
+    # a memoryless joint is reported as memoryless with the mass fitted as well
+    assert not result.memory_detected and result.kind == "none", result.summary()
+    assert result.frequency_test.p_value > 0.01
+    k = np.array([t.k_eff for t in result.tests])
+    dk = np.array([t.k_eff_stderr for t in result.tests])
+    assert np.all(np.abs(k - PLAIN["k1"]) < 4 * dk), (k, dk)
+
+
+def test_joint_homogeneity_counts_shared_errors():
+    # two planes whose k differ by one standard deviation of a shared (fully correlated)
+    # error, as a common mass error moves them: chi^2 = 1, not the 200 of independent errors
+    shared = np.outer([1.0, 0.0, -1.0, 0.0], [1.0, 0.0, -1.0, 0.0])
+    cov = 1e-6 * np.eye(4) + shared
+    chi2, dof, _ = homogeneity_chi2_joint([[1.0, 0.0], [-1.0, 0.0]], cov)
+    assert dof == 2
+    np.testing.assert_allclose(chi2, 1.0, rtol=1e-3, err_msg="chi2 with a shared error")
+    # the same difference with independent errors of the same size is significant
+    chi2_indep, _, _ = homogeneity_chi2_joint([[1.0, 0.0], [-1.0, 0.0]], 1e-2 * np.eye(4))
+    np.testing.assert_allclose(chi2_indep, 200.0, rtol=1e-9, err_msg="independent chi2")

@@ -54,6 +54,7 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
+from scipy.linalg import block_diag
 
 from forcestate.errors import InputError
 from forcestate.estimation import ESTIMATORS, estimate_states
@@ -82,6 +83,7 @@ from forcestate.memory.stats import (
     forcing_frequency,
     hac_covariance,
     homogeneity_chi2,
+    homogeneity_chi2_joint,
 )
 from forcestate.recording import Recording
 from forcestate.terms import StateData, design_matrix, parse_terms
@@ -191,7 +193,13 @@ class _Prepared:
     estimator: str
 
 
-def _default_estimator(recording: Recording) -> str:
+def _default_estimator(recording: Recording, fit_mass: bool = False) -> str:
+    if fit_mass and "smoother" in ESTIMATORS:
+        # the observer's in-band state errors (about 1 % in x'' and 0.2 % in x at
+        # 0.4 % sensor noise) act as errors in variables on the nearly collinear
+        # columns x and x'' and bias a fitted mass low by 5-8 %; the smoother's are
+        # a few times smaller
+        return "smoother"
     if recording.acceleration is not None and recording.displacement is not None:
         return "observer"
     if "smoother" in ESTIMATORS:
@@ -204,8 +212,10 @@ def _default_estimator(recording: Recording) -> str:
     )
 
 
-def _prepare(recording: Recording, estimator: str | None, test_frequency: float) -> _Prepared:
-    name = estimator or _default_estimator(recording)
+def _prepare(
+    recording: Recording, estimator: str | None, test_frequency: float, fit_mass: bool = False
+) -> _Prepared:
+    name = estimator or _default_estimator(recording, fit_mass)
     options = {"test_frequency": test_frequency} if name == "observer" else {}
     states = estimate_states(recording, name, **options)
     used = states.valid_mask()
@@ -277,6 +287,17 @@ def analyse_test(
         n_used=int(u.sum()),
         estimator=prepared.estimator,
     )
+
+
+def _mass_sensitivity(prepared: _Prepared) -> np.ndarray:
+    """d(k_eff, b_eff)/dM of the plane of F - M x'' on (x, x', 1) [N/m/kg, N s/m/kg]."""
+    u = prepared.used
+    x, v = prepared.displacement[u], prepared.velocity[u]
+    columns = np.column_stack([x, v, np.ones_like(x)])
+    scale = np.sqrt(np.mean(columns**2, axis=0))
+    scale[scale == 0] = 1.0
+    beta = np.linalg.lstsq(columns / scale, prepared.acceleration[u], rcond=None)[0] / scale
+    return -beta[:2]
 
 
 def _amplitude_chi2(prepared: _Prepared, mass: float, terms: tuple) -> tuple:
@@ -467,7 +488,15 @@ def analyse_memory(
     warnings = []
     joint = None
     if mass is None:
-        joint = fit_joint_mass(prepared)
+        mass_prepared = prepared
+        if estimator is None:
+            mass_prepared = [
+                prep
+                if prep.estimator == _default_estimator(rec, fit_mass=True)
+                else _prepare(rec, None, forcing_frequency(rec.force, rec.sample_rate), True)
+                for rec, prep in zip(recordings, prepared, strict=True)
+            ]
+        joint = fit_joint_mass(mass_prepared)
         joint_mass = joint.mass
         if max(joint.inertia_ratio) < 0.02:
             warnings.append(
@@ -485,15 +514,33 @@ def analyse_memory(
         analyse_test(rec, mass=joint_mass, prepared=prep)
         for rec, prep in zip(recordings, prepared, strict=True)
     ]
+    plane_covariance = None
     if joint is not None:
-        tests = [replace(t, mass_stderr=joint.stderr) for t in tests]
+        # the mass uncertainty moves every plane at once (k_eff by about -omega^2 dM):
+        # it enters each test's errors and correlates the tests
+        sensitivity = np.concatenate([_mass_sensitivity(prep) for prep in prepared])
+        plane_covariance = block_diag(*[t.covariance for t in tests]) + joint.stderr**2 * (
+            np.outer(sensitivity, sensitivity)
+        )
+        tests = [
+            replace(
+                t,
+                k_eff_stderr=float(np.sqrt(plane_covariance[2 * i, 2 * i])),
+                b_eff_stderr=float(np.sqrt(plane_covariance[2 * i + 1, 2 * i + 1])),
+                covariance=plane_covariance[2 * i : 2 * i + 2, 2 * i : 2 * i + 2].copy(),
+                mass_stderr=joint.stderr,
+            )
+            for i, t in enumerate(tests)
+        ]
     used_masses = [joint_mass] * len(tests)
 
     freq_test = None
     if len(tests) > 1:
-        chi2, dof, _ = homogeneity_chi2(
-            [[t.k_eff, t.b_eff] for t in tests], [t.covariance for t in tests]
-        )
+        planes = [[t.k_eff, t.b_eff] for t in tests]
+        if plane_covariance is None:
+            chi2, dof, _ = homogeneity_chi2(planes, [t.covariance for t in tests])
+        else:
+            chi2, dof, _ = homogeneity_chi2_joint(planes, plane_covariance)
         freq_test = chi2_test("frequency", chi2, dof, significance)
         spread = max(t.frequency_hz for t in tests) / min(t.frequency_hz for t in tests)
         if spread < 1.5:

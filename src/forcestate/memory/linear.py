@@ -176,7 +176,7 @@ def model_planes(prepared_list, masses, model: LinearMemoryModel, coef) -> list:
 
 @dataclass(frozen=True)
 class JointMass:
-    """One mass fitted jointly over all test records.
+    """One mass fitted jointly over all test records, with each test's own plane.
 
     Attributes
     ----------
@@ -187,11 +187,25 @@ class JointMass:
     inertia_ratio : tuple of float
         Per test: RMS inertial force M a over RMS applied force (how much each test
         tells about the mass).
+    planes : ndarray, shape (n_tests, 2)
+        Per test (k_eff [N/m], b_eff [N s/m]) fitted together with the mass.
+    plane_covariance : ndarray, shape (2 n_tests, 2 n_tests)
+        Joint HAC covariance of the planes stacked test by test; it includes the mass
+        uncertainty, which moves every plane at once (k_eff by about -omega^2 dM).
+    lags : tuple of int
+        HAC bandwidth per test [samples].
+    band_hz : tuple of float or None
+        Per test: cut-off of the zero-phase low-pass applied to the force and every
+        column before the fit (None where none was applied) [Hz].
     """
 
     mass: float
     stderr: float
     inertia_ratio: tuple
+    planes: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    plane_covariance: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    lags: tuple = ()
+    band_hz: tuple = ()
 
     def to_dict(self) -> dict:
         return {
@@ -199,40 +213,108 @@ class JointMass:
             "stderr": self.stderr,
             "unit": "kg",
             "inertia_ratio": list(self.inertia_ratio),
+            "band_hz": list(self.band_hz),
         }
 
 
-def fit_joint_mass(prepared_list) -> JointMass:
+BAND_FACTOR = 10.0
+
+
+def band_limited(values: np.ndarray, used: np.ndarray, force, sample_rate: float) -> tuple:
+    """Zero-phase low-pass of the columns over the used span, 10 x above the test band.
+
+    A 4th-order Butterworth (forward-backward) at 10 x the frequency below which 99 %
+    of the force power lies; applied to the force and every design column alike it
+    keeps F = M a + k x + b x' + c exact and removes the state-estimate noise outside
+    the test band, which would otherwise act as errors in variables on the nearly
+    collinear columns x and a.
+
+    Parameters
+    ----------
+    values : ndarray, shape (n_samples, n_columns)
+        Force and columns.
+    used : ndarray of bool, shape (n_samples,)
+        Samples of the fit (the span from the first to the last is filtered).
+    force : ndarray, shape (n_samples,)
+        Applied force [N], for the test band.
+    sample_rate : float
+        fs [Hz].
+
+    Returns
+    -------
+    filtered : ndarray, shape (n_samples, n_columns)
+    cutoff : float or None
+        Cut-off [Hz], None when it would exceed 0.4 fs or the span is not finite.
+    """
+    from scipy import signal
+
+    from forcestate.estimation.states import highest_test_frequency
+
+    out = np.array(values, dtype=float, copy=True)
+    rows = np.flatnonzero(used)
+    cutoff = BAND_FACTOR * highest_test_frequency(force, sample_rate)
+    span = slice(rows[0], rows[-1] + 1)
+    if cutoff >= 0.4 * sample_rate or rows.size < 64 or not np.all(np.isfinite(out[span])):
+        return out, None
+    sos = signal.butter(4, cutoff, fs=sample_rate, output="sos")
+    out[span] = signal.sosfiltfilt(sos, out[span], axis=0)
+    return out, float(cutoff)
+
+
+def fit_joint_mass(prepared_list, *, band: bool = True) -> JointMass:
     """Fit F = M a + k_i x + b_i x' + c_i with one M over all records (own plane per test).
 
     Each record is weighted by the inverse residual variance of its own fit with a
-    per-test mass, so a noisy record does not dominate; the standard error is the
-    HAC (Newey-West) one of the stacked weighted regression.
+    per-test mass, so a noisy record does not dominate.  With ``band`` the force and
+    every column are low-passed alike (:func:`band_limited`).  The covariance is the
+    Newey-West one of the stacked weighted regression, the score autocovariance summed
+    within each record.
+
+    Parameters
+    ----------
+    prepared_list : sequence
+        Records with estimated states (``displacement``, ``velocity``,
+        ``acceleration``, ``used``, ``recording``).
+    band : bool
+        Low-pass the force and the columns above the test band first.
+
+    Returns
+    -------
+    JointMass
     """
-    from forcestate.memory.stats import fit_plane, hac_covariance
+    from forcestate.memory.stats import fit_plane, hac_covariance_blocks
 
     n_tests = len(prepared_list)
-    blocks, rhs, residual_rms = [], [], []
+    blocks, rhs, sizes, cutoffs = [], [], [], []
     for i, prep in enumerate(prepared_list):
         u = prep.used
-        x, v, a = prep.displacement[u], prep.velocity[u], prep.acceleration[u]
-        force = prep.recording.force[u]
-        own = np.column_stack([x, v, np.ones_like(x), a])
+        rec = prep.recording
+        values = np.column_stack(
+            [rec.force, prep.displacement, prep.velocity, np.ones(u.size), prep.acceleration]
+        )
+        if band:
+            values, cutoff = band_limited(values, u, rec.force, rec.sample_rate)
+        else:
+            cutoff = None
+        cutoffs.append(cutoff)
+        force, own = values[u, 0], values[u, 1:]
         _, residual, _, _ = fit_plane(own, force)
         sigma = max(float(np.sqrt(np.mean(residual**2))), 1e-300)
-        residual_rms.append(sigma)
-        block = np.zeros((x.size, 1 + 3 * n_tests))
-        block[:, 0] = a
+        block = np.zeros((force.size, 1 + 3 * n_tests))
+        block[:, 0] = own[:, 3]
         block[:, 1 + 3 * i : 4 + 3 * i] = own[:, :3]
         blocks.append(block / sigma)
         rhs.append(force / sigma)
+        sizes.append(force.size)
     matrix, target = np.vstack(blocks), np.concatenate(rhs)
     scale = np.sqrt(np.mean(matrix**2, axis=0))
     scale[scale == 0] = 1.0
     coef = np.linalg.lstsq(matrix / scale, target, rcond=None)[0] / scale
-    cov, _ = hac_covariance(matrix / scale, target - matrix @ coef)
+    cov, lags = hac_covariance_blocks(matrix / scale, target - matrix @ coef, sizes)
+    cov = cov / np.outer(scale, scale)
     mass = float(coef[0])
-    stderr = float(np.sqrt(abs(cov[0, 0])) / scale[0])
+    stderr = float(np.sqrt(abs(cov[0, 0])))
+    index = np.array([[1 + 3 * i, 2 + 3 * i] for i in range(n_tests)]).ravel()
     ratios = tuple(
         float(
             abs(mass)
@@ -241,4 +323,12 @@ def fit_joint_mass(prepared_list) -> JointMass:
         )
         for prep in prepared_list
     )
-    return JointMass(mass, stderr, ratios)
+    return JointMass(
+        mass,
+        stderr,
+        ratios,
+        planes=coef[index].reshape(n_tests, 2),
+        plane_covariance=cov[np.ix_(index, index)],
+        lags=tuple(int(lag) for lag in lags),
+        band_hz=tuple(cutoffs),
+    )

@@ -6,6 +6,7 @@ Pure functions on numpy arrays used by :mod:`forcestate.memory` and
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -42,6 +43,29 @@ def forcing_frequency(force, sample_rate: float) -> float:
     return float((peak + shift) * sample_rate / force.size)
 
 
+def hac_lags(residual: np.ndarray) -> int:
+    """Newey-West bandwidth: twice the lag where the residual's autocorrelation first
+    falls below 0.05 (at least 1, at most n_rows // 10)."""
+    n = residual.size
+    centred = residual - residual.mean()
+    spectrum = np.fft.rfft(centred, 2 * n)
+    acf = np.fft.irfft(np.abs(spectrum) ** 2)[:n]
+    acf = acf / acf[0] if acf[0] > 0 else acf
+    below = np.flatnonzero(acf < ACF_THRESHOLD)
+    first = int(below[0]) if below.size else n
+    return int(min(max(2 * first, 1), max(n // 10, 1)))
+
+
+def _hac_meat(design: np.ndarray, residual: np.ndarray, lags: int) -> np.ndarray:
+    scores = design * residual[:, None]
+    meat = scores.T @ scores
+    for lag in range(1, lags + 1):
+        weight = 1.0 - lag / (lags + 1.0)
+        gamma = scores[lag:].T @ scores[:-lag]
+        meat += weight * (gamma + gamma.T)
+    return meat
+
+
 def hac_covariance(design: np.ndarray, residual: np.ndarray, lags: int | None = None):
     """Newey-West (Bartlett) covariance of least-squares coefficients.
 
@@ -52,29 +76,49 @@ def hac_covariance(design: np.ndarray, residual: np.ndarray, lags: int | None = 
     residual : ndarray, shape (n_rows,)
         Least-squares residual.
     lags : int, optional
-        Bandwidth; by default twice the lag where the residual's autocorrelation first
-        falls below 0.05 (at least 1, at most n_rows // 10).
+        Bandwidth; by default :func:`hac_lags` of the residual.
 
     Returns
     -------
     covariance : ndarray, shape (n_columns, n_columns)
     lags : int
     """
-    n = residual.size
     if lags is None:
-        centred = residual - residual.mean()
-        spectrum = np.fft.rfft(centred, 2 * n)
-        acf = np.fft.irfft(np.abs(spectrum) ** 2)[:n]
-        acf = acf / acf[0] if acf[0] > 0 else acf
-        below = np.flatnonzero(acf < ACF_THRESHOLD)
-        first = int(below[0]) if below.size else n
-        lags = int(min(max(2 * first, 1), max(n // 10, 1)))
-    scores = design * residual[:, None]
-    meat = scores.T @ scores
-    for lag in range(1, lags + 1):
-        weight = 1.0 - lag / (lags + 1.0)
-        gamma = scores[lag:].T @ scores[:-lag]
-        meat += weight * (gamma + gamma.T)
+        lags = hac_lags(residual)
+    bread = np.linalg.pinv(design.T @ design)
+    return bread @ _hac_meat(design, residual, lags) @ bread, lags
+
+
+def hac_covariance_blocks(design: np.ndarray, residual: np.ndarray, sizes) -> tuple:
+    """Newey-West covariance of a regression stacked from independent records.
+
+    The score autocovariance is summed within each block of rows (one record each,
+    with its own bandwidth), never across the joins between records.
+
+    Parameters
+    ----------
+    design : ndarray, shape (n_rows, n_columns)
+        Stacked regressors.
+    residual : ndarray, shape (n_rows,)
+        Least-squares residual.
+    sizes : sequence of int
+        Rows per block, in stacking order (summing to n_rows).
+
+    Returns
+    -------
+    covariance : ndarray, shape (n_columns, n_columns)
+    lags : list of int
+        Bandwidth per block.
+    """
+    bounds = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
+    if bounds[-1] != residual.size:
+        raise InputError("block sizes do not add up to the number of rows")
+    meat = np.zeros((design.shape[1], design.shape[1]))
+    lags = []
+    for lo, hi in itertools.pairwise(bounds):
+        lag = hac_lags(residual[lo:hi])
+        lags.append(lag)
+        meat += _hac_meat(design[lo:hi], residual[lo:hi], lag)
     bread = np.linalg.pinv(design.T @ design)
     return bread @ meat @ bread, lags
 
@@ -163,6 +207,43 @@ def homogeneity_chi2(estimates, covariances) -> tuple:
     chi2 = sum(float((e - mean) @ p @ (e - mean)) for p, e in zip(precisions, scaled, strict=True))
     mean = mean * scale
     return chi2, (estimates.shape[0] - 1) * estimates.shape[1], mean
+
+
+def homogeneity_chi2_joint(estimates, covariance) -> tuple:
+    """chi^2 of equal means when the groups' estimates are correlated.
+
+    (theta - A mu)' C^-1 (theta - A mu) with the generalised-least-squares mean mu,
+    theta the groups' estimates stacked and C their joint covariance (e.g. planes that
+    share one fitted mass, whose uncertainty moves every plane at once).
+
+    Parameters
+    ----------
+    estimates : ndarray, shape (n_groups, n_parameters)
+    covariance : ndarray, shape (n_groups * n_parameters, n_groups * n_parameters)
+        Joint covariance of the estimates stacked group by group.
+
+    Returns
+    -------
+    chi2 : float
+    dof : int
+        (n_groups - 1) * n_parameters.
+    mean : ndarray, shape (n_parameters,)
+    """
+    estimates = np.asarray(estimates, float)
+    n_groups, n_par = estimates.shape
+    covariance = np.asarray(covariance, float)
+    if covariance.shape != (n_groups * n_par, n_groups * n_par):
+        raise InputError("the joint covariance does not match the estimates")
+    scale = np.sqrt(np.mean(np.abs(np.diag(covariance)).reshape(n_groups, n_par), axis=0))
+    scale[~(scale > 0)] = 1.0
+    theta = (estimates / scale).ravel()
+    full_scale = np.tile(scale, n_groups)
+    cov = covariance / np.outer(full_scale, full_scale)
+    precision = np.linalg.pinv(0.5 * (cov + cov.T), rcond=1e-12, hermitian=True)
+    design = np.tile(np.eye(n_par), (n_groups, 1))
+    mean = np.linalg.solve(design.T @ precision @ design, design.T @ precision @ theta)
+    r = theta - design @ mean
+    return float(r @ precision @ r), (n_groups - 1) * n_par, mean * scale
 
 
 def amplitude_bands(displacement: np.ndarray, used: np.ndarray) -> np.ndarray:
