@@ -71,8 +71,17 @@ def _assert_same(reference, streamed, *, err):
 
 
 @pytest.mark.parametrize("fit_on", ["samples", "map"])
-@pytest.mark.parametrize("chunk_size", [17, 1000, 1 << 20])
-def test_stream_equals_in_memory(noisy_recording, fit_on, chunk_size):
+@pytest.mark.parametrize(
+    ("chunk_size", "cache_bytes", "workers"),
+    [
+        (17, 0, 1),  # chunk walk, filter re-run in passes 2 and 3
+        (1000, 0, 2),
+        (1000, 1 << 30, 1),  # in memory: one span
+        (1 << 20, 1 << 30, 2),  # in memory: two spans, filter state carried across
+        (1000, 1 << 30, 7),
+    ],
+)
+def test_stream_equals_in_memory(noisy_recording, fit_on, chunk_size, cache_bytes, workers):
     recording = _without_velocity(noisy_recording)
     reference = identify(
         recording, mass=0.9, terms=TERMS, fit_on=fit_on, estimator="observer", uncertainty=False
@@ -86,8 +95,12 @@ def test_stream_equals_in_memory(noisy_recording, fit_on, chunk_size):
         terms=TERMS,
         fit_on=fit_on,
         chunk_size=chunk_size,
+        cache_bytes=cache_bytes,
+        workers=workers,
     )
-    _assert_same(reference, streamed, err=f"{fit_on}/{chunk_size}")
+    _assert_same(reference, streamed, err=f"{fit_on}/{chunk_size}/{cache_bytes}/{workers}")
+    engine = "threads" if cache_bytes else "serial"
+    assert streamed.to_dict()["options"]["engine"] == engine
 
 
 @pytest.mark.parametrize("augmented", [True, False])
@@ -111,9 +124,23 @@ def test_stream_with_velocity_channel_and_without_bias_state(noisy_recording, au
         mass=0.9,
         terms=TERMS,
         chunk_size=333,
+        workers=2,
         **options,
     )
     _assert_same(reference, streamed, err=f"velocity, augmented={augmented}")
+    chunked = identify_arrays(
+        rec.force,
+        rec.acceleration,
+        rec.displacement,
+        velocity=rec.velocity,
+        sample_rate=rec.sample_rate,
+        mass=0.9,
+        terms=TERMS,
+        chunk_size=333,
+        cache_bytes=0,
+        **options,
+    )
+    _assert_same(reference, chunked, err=f"velocity, chunks, augmented={augmented}")
 
 
 def test_hdf5_record_streams_like_arrays(noisy_recording, tmp_path):
@@ -135,8 +162,20 @@ def test_hdf5_record_streams_like_arrays(noisy_recording, tmp_path):
         mass=0.9,
         terms=TERMS,
         chunk_size=500,
+        cache_bytes=0,  # the same chunk walk as the file: equal to the last bit
     )
     assert from_file.model.values() == in_memory.model.values()
+    spans = identify_arrays(
+        rec.force,
+        rec.acceleration,
+        rec.displacement,
+        sample_rate=rec.sample_rate,
+        mass=0.9,
+        terms=TERMS,
+        workers=2,
+    )
+    _assert_same(from_file, spans, err="file chunks vs in-memory spans")
+    assert spans.to_dict()["options"]["engine"] == "threads"
     assert from_file.to_dict()["recording"]["n_samples"] == rec.n_samples
     assert "k3" in from_file.summary()
 

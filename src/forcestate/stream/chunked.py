@@ -322,9 +322,12 @@ def run_plan(
     cache_bytes : int
         Keep the estimated states of pass 1 for passes 2 and 3 instead of recomputing
         them (same numbers) when the whole record needs at most this many bytes
-        (32 per sample).
+        (32 per sample).  An in-memory record (numpy arrays) whose states fit is not
+        walked chunk by chunk: :func:`forcestate.stream.spans.run_spans` runs every pass
+        on one span per worker.
     workers : int
-        Threads for passes 2 and 3 (the compiled kernels release the GIL).
+        Threads for passes 2 and 3 (the compiled kernels release the GIL); for an
+        in-memory record, threads of every pass including the filter.
     """
     from concurrent.futures import ThreadPoolExecutor
 
@@ -333,6 +336,10 @@ def run_plan(
 
         pieces = run_smoother_plan(source, plan, cache_bytes=cache_bytes)
         return finish(plan, *pieces, len(plan.chunks), "serial")
+    from forcestate.stream.spans import in_memory, run_spans
+
+    if in_memory(source, plan, cache_bytes):
+        return run_spans(source, plan, workers)
     state = initial_state(plan.form, source, plan.sample_rate, plan.channels, plan.gains.dd)
     starts, extents, cache = [], [], []
     for index in range(len(plan.chunks)):

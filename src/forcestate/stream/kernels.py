@@ -241,12 +241,28 @@ def _gather(states, ft, start, stop, threshold, xs, vs, ys):
     return m
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _dot(a, b, m):
+    """sum a[:m] * b[:m] with four independent partial sums (instruction-level parallelism)."""
+    s0, s1, s2, s3 = 0.0, 0.0, 0.0, 0.0
+    top = m - m % 4
+    for k in range(0, top, 4):
+        s0 += a[k] * b[k]
+        s1 += a[k + 1] * b[k + 1]
+        s2 += a[k + 2] * b[k + 2]
+        s3 += a[k + 3] * b[k + 3]
+    for k in range(top, m):
+        s0 += a[k] * b[k]
+    return (s0 + s1) + (s2 + s3)
+
+
 @numba.njit(cache=True, nogil=True)
 def _normal_equations(states, ft, first, threshold, codes, x_db, v_s, gram, cross, sums):
     """Add the used rows of a chunk to G, A^T y; sums = [n, sum y, xmin, xmax, vmin, vmax].
 
     Rows are gathered in blocks of ``_BLOCK``; each block's design is built column by
-    column and its partial G and A^T y are added to the totals.
+    column and its partial G and A^T y (four-way split dot products) are added to the
+    totals.
     """
     p = codes.size
     xs, vs, ys = np.empty(_BLOCK), np.empty(_BLOCK), np.empty(_BLOCK)
@@ -261,19 +277,18 @@ def _normal_equations(states, ft, first, threshold, codes, x_db, v_s, gram, cros
             _column(codes[j], xs, vs, m, x_db, v_s, design[j])
         for i in range(p):
             di = design[i]
-            acc = 0.0
-            for k in range(m):
-                acc += di[k] * ys[k]
-            cross[i] += acc
+            cross[i] += _dot(di, ys, m)
             for j in range(i + 1):
-                dj = design[j]
-                acc = 0.0
-                for k in range(m):
-                    acc += di[k] * dj[k]
-                gram[i, j] += acc
+                gram[i, j] += _dot(di, design[j], m)
+        t0, t1 = 0.0, 0.0
+        for k in range(0, m - 1, 2):
+            t0 += ys[k]
+            t1 += ys[k + 1]
+        if m % 2:
+            t0 += ys[m - 1]
+        total += t0 + t1
         for k in range(m):
             x, v = xs[k], vs[k]
-            total += ys[k]
             x_lo, x_hi = min(x_lo, x), max(x_hi, x)
             v_lo, v_hi = min(v_lo, v), max(v_hi, v)
         count += m
@@ -312,6 +327,7 @@ def _map_and_residual(
     x_inv = nx / (x_edges[nx] - x_edges[0])
     v_inv = nv / (v_edges[nv] - v_edges[0])
     xs, vs, ys, rs = np.empty(_BLOCK), np.empty(_BLOCK), np.empty(_BLOCK), np.empty(_BLOCK)
+    centred = np.empty(_BLOCK)
     design = np.empty((p, _BLOCK))
     a_r = np.zeros(p)
     rr, ss, yy = 0.0, 0.0, 0.0
@@ -321,6 +337,7 @@ def _map_and_residual(
             continue
         for k in range(m):
             rs[k] = ys[k]
+            centred[k] = ys[k] - mean
         for j in range(p):
             dj = design[j]
             _column(codes[j], xs, vs, m, x_db, v_s, dj)
@@ -328,20 +345,16 @@ def _map_and_residual(
             for k in range(m):
                 rs[k] -= dj[k] * cj
         for j in range(p):
-            dj = design[j]
-            acc = 0.0
-            for k in range(m):
-                acc += dj[k] * rs[k]
-            a_r[j] += acc
+            a_r[j] += _dot(design[j], rs, m)
+        rr += _dot(rs, rs, m)
+        ss += _dot(centred, centred, m)
+        yy += _dot(ys, ys, m)
         for k in range(m):
-            y, r = ys[k], rs[k]
-            rr += r * r
-            ss += (y - mean) * (y - mean)
-            yy += y * y
             ix, iv = _cell(xs[k], x_edges, x_inv), _cell(vs[k], v_edges, v_inv)
             if ix < 0 or ix >= nx or iv < 0 or iv >= nv:
                 continue
             c = ix * nv + iv
+            y = ys[k]
             cells[c, 0] += 1.0
             cells[c, 1] += y
             cells[c, 2] += y * y
@@ -366,3 +379,62 @@ def _transmitted(force, acceleration, states, mass, augmented, out):
         if not np.isfinite(value):
             finite = False
     return finite
+
+
+@numba.njit(cache=True, nogil=True)
+def _delay_correction(den, delays, out):
+    """Add the zero-input response of the summed filter delays to ``out`` (in place).
+
+    ``delays`` (n_outputs, n_delays) holds, per output, the delays of its input/output
+    pairs summed: the difference between a span's true start state and the zero state
+    it was run from.  The response is added until it decays below 1e-17 of its start
+    size (as :func:`_free_response`); ``delays`` is advanced in place.
+    """
+    p, nz = delays.shape
+    size0 = 0.0
+    for i in range(p):
+        for q in range(nz):
+            size0 = max(size0, abs(delays[i, q]))
+    if size0 == 0.0:
+        return
+    for k in range(out.shape[0]):
+        size = 0.0
+        for i in range(p):
+            y = delays[i, 0]
+            out[k, i] += y
+            for q in range(nz - 1):
+                delays[i, q] = delays[i, q + 1] - y * den[q + 1]
+                size = max(size, abs(delays[i, q]))
+            delays[i, nz - 1] = -y * den[nz]
+            size = max(size, abs(delays[i, nz - 1]))
+        if size < 1e-17 * size0:
+            return
+
+
+@numba.njit(cache=True, nogil=True)
+def _transmitted_extent(force, acceleration, states, mass, augmented, first, out, extent):
+    """:func:`_transmitted` and, over rows from ``first``, extent = [max |x'|, sum bias, rows].
+
+    Returns 0, or 2 when an estimated state is not finite, else 1 when an F_T is not.
+    """
+    code = 0
+    vmax, b0, b1 = 0.0, 0.0, 0.0
+    for k in range(force.size):
+        bias = states[k, 2] if augmented else 0.0
+        value = force[k] - mass * (acceleration[k] + bias)
+        out[k] = value
+        v = states[k, 1]
+        if not (np.isfinite(v) and np.isfinite(states[k, 0]) and np.isfinite(bias)):
+            code = 2
+        elif code == 0 and not np.isfinite(value):
+            code = 1
+        if k >= first:
+            vmax = max(vmax, abs(v))
+            if k % 2:
+                b1 += bias
+            else:
+                b0 += bias
+    extent[0] = vmax
+    extent[1] = b0 + b1
+    extent[2] = max(force.size - first, 0)
+    return code

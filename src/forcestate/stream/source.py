@@ -179,9 +179,13 @@ def filter_form(gains: ObserverGains) -> FilterForm:
     return FilterForm(np.array(nums) / den[0], den / den[0], gains.ad, gains.cd)
 
 
-def filter_chunk(form: FilterForm, u_ext, at_start, at_end, state) -> np.ndarray:
-    """Observer outputs of one chunk, shape (n, n_outputs); ``state`` is advanced in place."""
-    out = np.empty((u_ext.shape[1] - 4, form.cd.shape[0]))
+def filter_chunk(form: FilterForm, u_ext, at_start, at_end, state, out=None) -> np.ndarray:
+    """Observer outputs of one chunk, shape (n, n_outputs); ``state`` is advanced in place.
+
+    ``out`` (C-contiguous, shape (n, n_outputs)) receives them when given.
+    """
+    if out is None:
+        out = np.empty((u_ext.shape[1] - 4, form.cd.shape[0]))
     if form.num.shape == (2, 3, 4):
         _filter_block_233(u_ext, at_start, at_end, form.num, form.den, state, out)
         _free_response(form.ad, form.cd, state, form.n_delays, out)

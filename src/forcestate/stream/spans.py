@@ -1,0 +1,200 @@
+"""In-memory records on several cores: the streaming identification in a few spans.
+
+When the record is held in memory as numpy arrays and its estimated states fit in the
+cache (``cache_bytes``, 32 bytes a sample), :func:`forcestate.stream.run_plan` hands it
+here instead of walking the chunks: the record is cut into one span per worker thread
+and every pass runs on the spans in parallel (the compiled kernels release the GIL).
+
+The observer filter carries state across span boundaries exactly by the scheme of
+:mod:`forcestate.stream.distributed`: the first span runs from the true initial
+state, the others from the zero state, all at once; a serial scan of the small
+boundary states gives each span's true start delays, and the difference, a
+zero-input response of the common denominator, is added to the span's outputs until
+it decays below 1e-17 of its start (:func:`kernels._delay_correction`).  The states are
+then kept, so passes 2 (normal equations) and 3 (map and residual sums) read them
+from memory without filtering again.  The results equal the chunked path up to
+rounding (``tests/test_stream.py``).
+"""
+
+from __future__ import annotations
+
+from concurrent.futures import ThreadPoolExecutor
+from itertools import pairwise
+
+import numpy as np
+
+from forcestate.errors import InputError
+from forcestate.stream.kernels import _delay_correction, _free_response, _transmitted_extent
+from forcestate.stream.result import StreamIdentification, edges_of, finish
+from forcestate.stream.source import (
+    ArraySource,
+    chunk_inputs,
+    empty_sums,
+    filter_chunk,
+    initial_state,
+    map_of_chunk,
+    sums_of_chunk,
+)
+
+MIN_SPAN = 1 << 12  # samples per span at least (shorter records use fewer threads)
+
+
+def in_memory(source: ArraySource, plan, cache_bytes: int) -> bool:
+    """Whether :func:`run_spans` applies: observer states of an in-memory record that fit."""
+    return (
+        plan.estimator == "observer"
+        and plan.n_samples * 32 <= cache_bytes
+        and type(source) is ArraySource
+        and all(isinstance(values, np.ndarray) for values in source.arrays.values())
+    )
+
+
+def span_bounds(n_samples: int, workers: int) -> tuple:
+    """(start, stop) of one span per worker, at least ``MIN_SPAN`` samples each."""
+    count = max(1, min(int(workers), n_samples // MIN_SPAN))
+    edges = [n_samples * i // count for i in range(count + 1)]
+    return tuple(pairwise(edges))
+
+
+def _delay_transition(den: np.ndarray) -> np.ndarray:
+    nz = den.size - 1
+    transition = np.zeros((nz, nz))
+    transition[:-1, 1:] = np.eye(nz - 1)
+    transition[:, 0] -= den[1:]
+    return transition
+
+
+def _filter_span(source, plan, bounds, state, out) -> np.ndarray:
+    """Filter samples start:stop into ``out`` from ``state`` (advanced in place)."""
+    start, stop = bounds
+    u_ext, at_start, at_end = chunk_inputs(source, start, stop, plan.channels)
+    filter_chunk(plan.form, u_ext, at_start, at_end, state, out)
+    return state
+
+
+def _start_states(plan, spans, first_state, ends) -> list:
+    """True start state of every span from span 0's start and the spans' end states.
+
+    ``ends[0]`` is span 0's true end; ``ends[s]`` for s > 0 the end of a zero-state run.
+    """
+    form = plan.form
+    nz = form.den.size - 1
+    transition = _delay_transition(form.den)
+    starts = [first_state, ends[0]]
+    for (start, stop), zero_end in zip(spans[1:-1], ends[1:-1], strict=True):
+        current = starts[-1]
+        power = np.linalg.matrix_power(transition, stop - start)
+        delays = current[: form.n_delays].reshape(-1, nz) @ power.T
+        nxt = current.copy()
+        nxt[: form.n_delays] = (delays + zero_end[: form.n_delays].reshape(-1, nz)).ravel()
+        n = form.ad.shape[0]
+        if nxt[form.n_delays + n + 1] > 0.0:
+            _free_response(form.ad, form.cd, nxt, form.n_delays, np.zeros((stop - start, n)))
+        starts.append(nxt)
+    return starts
+
+
+def _correct_span(plan, index, start_state, out) -> None:
+    """Add span ``index``'s true start state's response to its zero-state outputs."""
+    if index == 0:
+        return
+    form = plan.form
+    n_in, n_out, nb = form.num.shape
+    delays = start_state[: form.n_delays].reshape(n_in, n_out, nb - 1).sum(axis=0)
+    _delay_correction(form.den, np.ascontiguousarray(delays), out)
+    free = start_state.copy()
+    if free[form.n_delays + form.ad.shape[0] + 1] > 0.0:
+        _free_response(form.ad, form.cd, free, form.n_delays, out)
+
+
+def _transmit_span(source, plan, bounds, states, ft) -> np.ndarray:
+    """F_T of a span into ``ft`` and its velocity extent [max |x'|, sum bias, rows]."""
+    start, stop = bounds
+    first = min(max(plan.settle_samples - start, 0), stop - start)
+    extent = np.zeros(3)
+    code = _transmitted_extent(
+        source.read("force", start, stop),
+        source.read("acceleration", start, stop),
+        states,
+        float(plan.mass),
+        bool(plan.gains.augmented),
+        first,
+        ft,
+        extent,
+    )
+    if code == 2:
+        raise InputError("the motion channels contain non-finite values (NaN or inf)")
+    if code == 1:
+        raise InputError("the force or acceleration channel contains non-finite values")
+    return extent
+
+
+def run_spans(source: ArraySource, plan, workers: int = 1) -> StreamIdentification:
+    """The three passes on an in-memory record, one span per worker thread.
+
+    Parameters
+    ----------
+    source : ArraySource
+        The record, numpy arrays in memory.
+    plan : StreamPlan
+        From :func:`forcestate.stream.plan_identification` (observer).
+    workers : int
+        Threads (spans); each span has at least ``MIN_SPAN`` samples.
+
+    Returns
+    -------
+    StreamIdentification
+    """
+    from forcestate.stream.chunked import combine_extents, initial_fit, threshold_of
+
+    n = plan.n_samples
+    spans = span_bounds(n, workers)
+    states = np.empty((n, plan.form.cd.shape[0]))
+    ft = np.empty(n)
+    views = [(states[a:b], ft[a:b]) for a, b in spans]
+    first_state = initial_state(plan.form, source, plan.sample_rate, plan.channels, plan.gains.dd)
+    zero = np.zeros_like(first_state)
+    zero[-2] = 1.0  # free-response size (unused: its flag is 0)
+    firsts = [min(max(plan.settle_samples - a, 0), b - a) for a, b in spans]
+    with ThreadPoolExecutor(max_workers=len(spans)) as pool:
+
+        def run(function, *columns):
+            return list(pool.map(function, range(len(spans)), *columns))
+
+        ends = run(
+            lambda i: _filter_span(
+                source, plan, spans[i], (first_state if i == 0 else zero).copy(), views[i][0]
+            )
+        )
+        starts = _start_states(plan, spans, first_state, ends)
+
+        def transmit(i):
+            _correct_span(plan, i, starts[i], views[i][0])
+            return _transmit_span(source, plan, spans[i], *views[i])
+
+        vmax, mean_bias = combine_extents(run(transmit))
+        threshold = threshold_of(plan, vmax)
+        sums = empty_sums(plan.names)
+        for part in run(
+            lambda i: sums_of_chunk(*views[i], firsts[i], threshold, plan.names, plan.shape)
+        ):
+            sums = sums.merged(part)
+        coef, mean = initial_fit(sums)
+        edges = edges_of(plan, sums)
+        column_sums = plan.fit_on == "map"
+        maps = run(
+            lambda i: map_of_chunk(
+                *views[i],
+                firsts[i],
+                threshold,
+                plan.names,
+                plan.shape,
+                coef,
+                mean,
+                edges,
+                column_sums,
+            )
+        )
+    cells = sum(m[0] for m in maps)
+    resid = sum(m[1] for m in maps)
+    return finish(plan, vmax, mean_bias, sums, coef, cells, resid, len(spans), "threads")
