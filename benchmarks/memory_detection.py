@@ -8,7 +8,9 @@ observer, the mass known.  Right for the memory joint: memory detected, kind
 "linear", kappa and p within 5 %.  Right for the joint without memory (kappa = 0):
 no memory detected, and the chi-square homogeneity of (k_eff, b_eff) across tests
 is not significant (so they agree within their uncertainties).  Floor: 19/20 right
-for both.
+for both.  A third battery repeats the joint without memory with the mass fitted
+jointly over the tests (``--fit-mass``; the mass from the smoother's states): right
+when no memory is reported and the mass is within 3 of its standard errors of 1 kg.
 
 Run: ``.venv/bin/python benchmarks/memory_detection.py [--seeds 20]``.
 Writes ``benchmarks/results/memory_detection.json``.
@@ -26,6 +28,7 @@ import numpy as np
 from forcestate.excitation import modulated_sine
 from forcestate.io import write_json
 from forcestate.memory import analyse_memory
+from forcestate.memory.analysis import KINDS
 from forcestate.simulate import measure, simulate
 
 HERE = Path(__file__).resolve().parent
@@ -64,7 +67,7 @@ def main(argv=None) -> int:
     parser.add_argument("--seeds", type=int, default=20)
     args = parser.parse_args(argv)
     start = time.perf_counter()
-    memory_rows, plain_rows = [], []
+    memory_rows, plain_rows, fit_rows = [], [], []
     for seed in range(args.seeds):
         result = analyse_memory(
             test_records({"k1": K1, "b1": B1, "kappa": KAPPA, "p": P}, seed), mass=MASS
@@ -88,7 +91,22 @@ def main(argv=None) -> int:
                 "right": bool(right),
             }
         )
-        plain = analyse_memory(test_records({"k1": K1, "b1": B1}, seed + 1000), mass=MASS)
+        plain_records = test_records({"k1": K1, "b1": B1}, seed + 1000)
+        plain = analyse_memory(plain_records, mass=MASS)
+        fitted = analyse_memory(plain_records)
+        joint = fitted.joint_mass
+        fit_rows.append(
+            {
+                "seed": seed,
+                "kind": fitted.kind,
+                "mass": joint.mass,
+                "mass_stderr": joint.stderr,
+                "frequency_p_value": fitted.frequency_test.p_value,
+                "right": bool(
+                    not fitted.memory_detected and abs(joint.mass - MASS) < 3.0 * joint.stderr
+                ),
+            }
+        )
         agree = not plain.frequency_test.significant
         plain_rows.append(
             {
@@ -119,7 +137,15 @@ def main(argv=None) -> int:
             f"quartiles {np.percentile(values, [25, 50, 75]).round(3).tolist()}, "
             f"fraction < 0.05 {np.mean(values < 0.05):.2f}"
         )
+    masses = np.array([r["mass"] for r in fit_rows])
+    z = (masses - MASS) / np.array([r["mass_stderr"] for r in fit_rows])
+    print(
+        f"no-memory, mass fitted: mass mean {masses.mean():.4f} kg, spread {masses.std():.4f} kg, "
+        f"(M - 1)/stderr mean {z.mean():.2f}, rms {np.sqrt(np.mean(z**2)):.2f}; kinds "
+        + ", ".join(f"{k} {sum(r['kind'] == k for r in fit_rows)}" for k in KINDS)
+    )
     memory_right = sum(r["right"] for r in memory_rows)
+    fit_right = sum(r["right"] for r in fit_rows)
     plain_right = sum(r["right"] for r in plain_rows)
     floor = FLOOR * args.seeds / 20.0
     passed = memory_right >= floor and plain_right >= floor
@@ -127,6 +153,8 @@ def main(argv=None) -> int:
         f"\nlinear memory detected with kappa, p within 5 %: {memory_right}/{args.seeds}\n"
         f"no memory reported for the spring-damper, k_eff/b_eff consistent: "
         f"{plain_right}/{args.seeds}\n"
+        f"no memory with the mass fitted (--fit-mass), mass within 3 stderr: "
+        f"{fit_right}/{args.seeds} (reported, no floor)\n"
         f"floor {FLOOR}/20 for both: {'PASS' if passed else 'FAIL'} ({seconds:.0f} s)"
     )
     out = HERE / "results"
@@ -138,6 +166,8 @@ def main(argv=None) -> int:
             "no_memory_joint": plain_rows,
             "memory_right": memory_right,
             "no_memory_right": plain_right,
+            "no_memory_fit_mass": fit_rows,
+            "no_memory_fit_mass_right": fit_right,
             "seeds": args.seeds,
             "floor": FLOOR,
             "pass": passed,

@@ -27,7 +27,8 @@ Tests
 -----
 * Frequency (across tests): chi^2 = sum_i (theta_i - theta_bar)' C_i^-1 (theta_i - theta_bar)
   over theta = (k_eff, b_eff), with the precision-weighted mean theta_bar and
-  2 (n_tests - 1) degrees of freedom.
+  2 (n_tests - 1) degrees of freedom (with a fitted mass, the generalised form over
+  the tests' joint covariance).
 * Amplitude (within each test): the record's used samples are split at the median
   of the displacement envelope (Hilbert transform) and the coefficients of a
   memoryless map (``amplitude_terms``, by default preload, k1, b1, k2, k3, b3, so a
@@ -41,6 +42,19 @@ Tests
   2 n_tests - 4 degrees of freedom, and the per-test residual ratio
   (joint-model RMS residual / the test's own plane RMS residual, ~1 when the
   augmented map is frequency independent).
+
+Fitted mass (no ``mass`` given)
+-------------------------------
+One M over all tests with each test's own plane (``fit_joint_mass``), on the
+smoother's states (unless an estimator is named) with the force and every column
+low-passed alike at 10 x the test band.  With the observer's states the mass came
+out 5-8 % low (0.905 +- 0.017 kg against 1 kg): at a single test frequency x and
+x'' are nearly collinear, so the observer's in-band state errors (about 1 % of x''
+and 0.2 % of x at 0.4 % sensor noise, errors in variables) pull M down; the
+smoother's errors are a few times smaller (mean 0.993 kg, spread 0.006 kg over ten
+seeds).  The planes are those of F - M x'' on the analysis states; the mass's
+uncertainty moves every k_eff by about -omega^2 dM at once, so it is added to each
+test's covariance and correlates the tests in the frequency test.
 
 Decision (``significance`` alpha, default 0.01): no significant frequency or
 amplitude dependence -> ``"none"``; frequency dependence explained by the linear
@@ -64,15 +78,10 @@ from forcestate.memory.linear import (
     LinearMemoryModel,
     fit_joint_mass,
     fit_linear_memory,
+    mass_sensitivity,
     model_planes,
 )
-from forcestate.memory.loss import (
-    LossStiffnessCheck,
-    band_loss_stiffness,
-    common_band_edges,
-    displacement_envelope,
-    loss_stiffness_check,
-)
+from forcestate.memory.loss import LossStiffnessCheck, loss_check_over_tests
 from forcestate.memory.report import memory_figure, memory_report_html
 from forcestate.memory.stats import (
     ACF_THRESHOLD,
@@ -289,17 +298,6 @@ def analyse_test(
     )
 
 
-def _mass_sensitivity(prepared: _Prepared) -> np.ndarray:
-    """d(k_eff, b_eff)/dM of the plane of F - M x'' on (x, x', 1) [N/m/kg, N s/m/kg]."""
-    u = prepared.used
-    x, v = prepared.displacement[u], prepared.velocity[u]
-    columns = np.column_stack([x, v, np.ones_like(x)])
-    scale = np.sqrt(np.mean(columns**2, axis=0))
-    scale[scale == 0] = 1.0
-    beta = np.linalg.lstsq(columns / scale, prepared.acceleration[u], rcond=None)[0] / scale
-    return -beta[:2]
-
-
 def _amplitude_chi2(prepared: _Prepared, mass: float, terms: tuple) -> tuple:
     u = prepared.used
     state = StateData(prepared.displacement, prepared.velocity, prepared.recording.sample_rate)
@@ -433,20 +431,6 @@ class MemoryAnalysis:
         return "\n".join(lines)
 
 
-def _loss_check(prepared, masses, frequencies, significance) -> LossStiffnessCheck:
-    envelopes = [displacement_envelope(p.displacement, p.used) for p in prepared]
-    edges = common_band_edges(envelopes, [p.used for p in prepared])
-    losses, variances = [], []
-    for prep, m, env, f in zip(prepared, masses, envelopes, frequencies, strict=True):
-        target = transmitted_force(prep.recording.force, prep.acceleration, m)
-        h, var = band_loss_stiffness(
-            prep.displacement, prep.velocity, target, prep.used, env, edges, f
-        )
-        losses.append(h)
-        variances.append(var)
-    return loss_stiffness_check(losses, variances, frequencies, significance, edges)
-
-
 def analyse_memory(
     recordings,
     *,
@@ -462,8 +446,8 @@ def analyse_memory(
     recordings : sequence of Recording
         One record per test (force plus motion channels).
     mass : float, optional
-        Mass M [kg]; None fits it (a coefficient of the estimated acceleration) per test
-        and uses the precision-weighted mean for the memory analysis.
+        Mass M [kg]; None fits one mass jointly over all tests (see the module notes)
+        and uses it, with its uncertainty, for the memory analysis.
     estimator : str, optional
         State estimator for every record (default: observer with acceleration and
         displacement, else the smoother).
@@ -518,7 +502,7 @@ def analyse_memory(
     if joint is not None:
         # the mass uncertainty moves every plane at once (k_eff by about -omega^2 dM):
         # it enters each test's errors and correlates the tests
-        sensitivity = np.concatenate([_mass_sensitivity(prep) for prep in prepared])
+        sensitivity = np.concatenate([mass_sensitivity(prep) for prep in prepared])
         plane_covariance = block_diag(*[t.covariance for t in tests]) + joint.stderr**2 * (
             np.outer(sensitivity, sensitivity)
         )
@@ -579,7 +563,9 @@ def analyse_memory(
     elif freq_test is not None and freq_test.significant:
         warnings.append("frequency dependence found; a linear memory fit needs at least 3 tests")
 
-    loss = _loss_check(prepared, used_masses, [t.frequency_hz for t in tests], significance)
+    loss = loss_check_over_tests(
+        prepared, used_masses, [t.frequency_hz for t in tests], significance
+    )
     freq_dep = freq_test is not None and freq_test.significant
     linear_ok = freq_dep and model_test is not None and not model_test.significant
     if not freq_dep and not amp_test.significant:

@@ -332,3 +332,14 @@ def fit_joint_mass(prepared_list, *, band: bool = True) -> JointMass:
         lags=tuple(int(lag) for lag in lags),
         band_hz=tuple(cutoffs),
     )
+
+
+def mass_sensitivity(prepared) -> np.ndarray:
+    """d(k_eff, b_eff)/dM of the plane of F - M x'' on (x, x', 1) [N/m/kg, N s/m/kg]."""
+    u = prepared.used
+    x, v = prepared.displacement[u], prepared.velocity[u]
+    columns = np.column_stack([x, v, np.ones_like(x)])
+    scale = np.sqrt(np.mean(columns**2, axis=0))
+    scale[scale == 0] = 1.0
+    beta = np.linalg.lstsq(columns / scale, prepared.acceleration[u], rcond=None)[0] / scale
+    return -beta[:2]

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import signal
 
+from forcestate.forcemap import transmitted_force
 from forcestate.memory.stats import DependenceTest, chi2_test, fit_plane
 
 DEFAULT_BANDS = 4
@@ -228,3 +229,18 @@ def loss_stiffness_check(
         rate_test,
         viscous,
     )
+
+
+def loss_check_over_tests(prepared, masses, frequencies, significance) -> LossStiffnessCheck:
+    """Loss stiffness per (test, common amplitude band) of F - M x'' and its tests."""
+    envelopes = [displacement_envelope(p.displacement, p.used) for p in prepared]
+    edges = common_band_edges(envelopes, [p.used for p in prepared])
+    losses, variances = [], []
+    for prep, m, env, f in zip(prepared, masses, envelopes, frequencies, strict=True):
+        target = transmitted_force(prep.recording.force, prep.acceleration, m)
+        h, var = band_loss_stiffness(
+            prep.displacement, prep.velocity, target, prep.used, env, edges, f
+        )
+        losses.append(h)
+        variances.append(var)
+    return loss_stiffness_check(losses, variances, frequencies, significance, edges)
