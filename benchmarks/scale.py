@@ -19,6 +19,14 @@ forcestate's time (estimation + map + fit) is compared against the peers' fit al
     python benchmarks/scale.py                # sizes 1e5, 1e6, 1e7 and the simulation
     python benchmarks/scale.py --hdf5 1e8     # also stream a 1e8-sample HDF5 record
     python benchmarks/scale.py --methods forcestate-stream-smoother --sizes 1e6
+    # an older tree beside the current one: git archive REV src | tar -x -C /tmp/old
+    python benchmarks/scale.py --sizes 1e6 --baseline-src /tmp/old/src \
+        --methods forcestate-stream,forcestate-stream@base,pysindy
+
+Columns: wall and CPU seconds (CPU of the whole process, all threads), the 1-minute
+load average when the run started (the machine may be shared; compare rows of one
+run), peak RSS.  ``forcestate-stream`` uses ``--workers`` threads (default 2),
+``forcestate-stream-1t`` one.
 """
 
 from __future__ import annotations
@@ -112,14 +120,22 @@ def _used_states(data):
     return states.displacement[used], states.velocity[used], ft[used]
 
 
-def run_method(method: str, data: dict) -> dict:
-    """Time one method on loaded arrays; returns seconds and parameter values."""
+def run_method(method: str, data: dict, workers: int = 2) -> dict:
+    """Time one method on loaded arrays; returns seconds and parameter values.
+
+    ``forcestate-stream`` runs with ``workers`` threads (``forcestate-stream-1t``: one);
+    in-memory records whose states fit the cache (64 MiB, up to 2e6 samples) run on one
+    span per thread (:mod:`forcestate.stream.spans`), longer ones chunk by chunk.
+    """
     from forcestate import stream
 
-    if method == "forcestate-stream":
+    if method in ("forcestate-stream", "forcestate-stream-1t"):
+        threads = 1 if method.endswith("-1t") else workers
         small = {k: v[:10_000] for k, v in data.items()}
-        stream.identify_arrays(**small, sample_rate=RATE, mass=MASS, terms=TERMS, test_frequency=10)
-        start = time.perf_counter()
+        stream.identify_arrays(
+            **small, sample_rate=RATE, mass=MASS, terms=TERMS, test_frequency=10, workers=threads
+        )
+        start, cpu = time.perf_counter(), time.process_time()
         result = stream.identify_arrays(
             **data,
             sample_rate=RATE,
@@ -127,9 +143,13 @@ def run_method(method: str, data: dict) -> dict:
             terms=TERMS,
             test_frequency=TEST_FREQUENCY,
             chunk_size=1 << 16,
-            workers=2,
+            workers=threads,
         )
-        return {"seconds": time.perf_counter() - start, "values": result.model.values()}
+        return {
+            "seconds": time.perf_counter() - start,
+            "cpu_seconds": time.process_time() - cpu,
+            "values": result.model.values(),
+        }
     if method == "forcestate-stream-smoother":  # the package's default estimator, streamed
         start = time.perf_counter()
         result = stream.identify_arrays(
@@ -154,15 +174,19 @@ def run_method(method: str, data: dict) -> dict:
     x, v, ft = _used_states(data)
     del data
     if method == "numpy-lstsq":
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         design = np.column_stack([x, v, x**3, np.sign(v)])
         coef = np.linalg.lstsq(design, ft, rcond=None)[0]
         seconds = time.perf_counter() - start
-        return {"seconds": seconds, "values": dict(zip(TRUTH, coef.tolist(), strict=True))}
+        return {
+            "seconds": seconds,
+            "cpu_seconds": time.process_time() - cpu,
+            "values": dict(zip(TRUTH, coef.tolist(), strict=True)),
+        }
     if method == "pysindy":
         import pysindy as ps
 
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         library = ps.GeneralizedLibrary(
             [
                 ps.CustomLibrary([lambda z: z, lambda z: z**3], ["{}", "{}^3"]),
@@ -178,11 +202,15 @@ def run_method(method: str, data: dict) -> dict:
         seconds = time.perf_counter() - start
         coef = model.coefficients()[1]  # features: x, x^3, v, sign(v)
         values = {"k1": coef[0], "k3": coef[1], "b1": coef[2], "f_f": coef[3]}
-        return {"seconds": seconds, "values": {k: float(c) for k, c in values.items()}}
+        return {
+            "seconds": seconds,
+            "cpu_seconds": time.process_time() - cpu,
+            "values": {k: float(c) for k, c in values.items()},
+        }
     raise SystemExit(f"unknown method {method}")
 
 
-def worker(method: str, n: int) -> None:
+def worker(method: str, n: int, workers: int = 2) -> None:
     folder = write_npy(n)
     if method.startswith("forcestate"):
         from forcestate import stream  # noqa: F401  (imports counted in the baseline)
@@ -191,20 +219,32 @@ def worker(method: str, n: int) -> None:
         name: np.load(folder / f"{name}.npy") for name in ("force", "acceleration", "displacement")
     }
     input_bytes = sum(v.nbytes for v in data.values())
-    out = run_method(method, data)
+    out = run_method(method, data, workers)
     out["peak_rss_mb"] = peak_rss_mb()
     out["input_mb"] = input_bytes / 2**20
     out["baseline_mb"] = baseline
     print(json.dumps(out))
 
 
-def measure(method: str, n: int, timeout: float = 900) -> dict:
-    cmd = [sys.executable, __file__, "--worker", method, str(n)]
-    done = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, check=False)
+def measure(
+    method: str, n: int, timeout: float = 900, workers: int = 2, baseline: str = ""
+) -> dict:
+    """One fresh-process run; ``METHOD@base`` runs METHOD on the source tree ``baseline``."""
+    name, _, tag = method.partition("@")
+    env = dict(os.environ)
+    if tag:
+        if not baseline:
+            raise SystemExit(f"{method} needs --baseline-src")
+        env["PYTHONPATH"] = os.pathsep.join(filter(None, [baseline, env.get("PYTHONPATH")]))
+    cmd = [sys.executable, __file__, "--worker", name, str(n), "--workers", str(workers)]
+    load = os.getloadavg()[0]
+    done = subprocess.run(
+        cmd, capture_output=True, text=True, timeout=timeout, check=False, env=env
+    )
     if done.returncode != 0:
         return {"method": method, "n": n, "error": done.stderr.strip().splitlines()[-1:]}
     out = json.loads(done.stdout.strip().splitlines()[-1])
-    out.update(method=method, n=n, errors=errors(out["values"]))
+    out.update(method=method, n=n, errors=errors(out["values"]), load=load)
     out["rss_ratio"] = out["peak_rss_mb"] / out["input_mb"]
     out["rss_over_baseline_ratio"] = (out["peak_rss_mb"] - out["baseline_mb"]) / out["input_mb"]
     return out
@@ -344,8 +384,8 @@ def _subset_source(data):
 
 def table(rows: list, sims: list, hdf5: dict | None) -> str:
     lines = [
-        f"{'samples':>9} {'method':<20} {'wall s':>8} {'peak RSS MB':>11} {'RSS/input':>9} "
-        f"{'(-base)':>7}  " + "  ".join(f"{'err ' + k:>9}" for k in TRUTH)
+        f"{'samples':>9} {'method':<20} {'wall s':>8} {'cpu s':>7} {'load':>5} {'peak RSS MB':>11} "
+        f"{'RSS/input':>9} {'(-base)':>7}  " + "  ".join(f"{'err ' + k:>9}" for k in TRUTH)
     ]
     for r in rows:
         if "error" in r:
@@ -353,9 +393,24 @@ def table(rows: list, sims: list, hdf5: dict | None) -> str:
             continue
         errs = "  ".join(f"{r['errors'][k]:9.2e}" for k in TRUTH)
         lines.append(
-            f"{r['n']:>9.0e} {r['method']:<20} {r['seconds']:8.3f} {r['peak_rss_mb']:11.0f} "
+            f"{r['n']:>9.0e} {r['method']:<20} {r['seconds']:8.3f} "
+            f"{r.get('cpu_seconds', float('nan')):7.3f} {r['load']:5.2f} {r['peak_rss_mb']:11.0f} "
             f"{r['rss_ratio']:9.2f} {r['rss_over_baseline_ratio']:7.2f}  {errs}"
         )
+    lines.append("")
+    by_size = {}
+    for r in rows:
+        if "error" not in r:
+            by_size.setdefault(r["n"], {})[r["method"]] = r["seconds"]
+    for n, times in by_size.items():
+        peer = times.get("pysindy")
+        ratios = [
+            f"{m} {peer / t:.1f}x"
+            for m, t in times.items()
+            if peer and m.startswith("forcestate-stream")
+        ]
+        if ratios:
+            lines.append(f"{n:.0e}: pysindy wall / forcestate wall: " + ", ".join(ratios))
     lines.append("")
     for s in sims:
         lines.append(
@@ -387,12 +442,19 @@ def main(argv=None) -> dict:
         "--repeat", type=int, default=3, help="runs of each method up to 1e6 samples (median)"
     )
     parser.add_argument("--hdf5", type=float, default=0, help="also stream an HDF5 record")
+    parser.add_argument("--workers", type=int, default=2, help="threads of forcestate-stream")
+    parser.add_argument("--no-simulation", action="store_true", help="skip the simulation rows")
+    parser.add_argument(
+        "--baseline-src",
+        default="",
+        help="source tree (e.g. an unpacked `git archive REV src`/src) for METHOD@base rows",
+    )
     parser.add_argument(
         "--methods", default="forcestate-stream,forcestate-pipeline,numpy-lstsq,pysindy"
     )
     args = parser.parse_args(argv)
     if args.worker:
-        worker(args.worker[0], int(float(args.worker[1])))
+        worker(args.worker[0], int(float(args.worker[1])), args.workers)
         return {}
     if args.stream_worker:
         stream_worker(args.stream_worker)
@@ -401,16 +463,26 @@ def main(argv=None) -> dict:
     for n in (int(float(s)) for s in args.sizes.split(",") if s):
         write_npy(n)
         for method in args.methods.split(","):
-            runs = [measure(method, n) for _ in range(args.repeat if n <= 10**6 else 1)]
+            repeat = args.repeat if n <= 10**6 else 1
+            runs = [
+                measure(method, n, workers=args.workers, baseline=args.baseline_src)
+                for _ in range(repeat)
+            ]
             runs.sort(key=lambda r: r.get("seconds", float("inf")))
             rows.append({**runs[len(runs) // 2], "repeats": [r.get("seconds") for r in runs]})
             print(rows[-1], flush=True)
-    sims = simulation_throughput()
+    sims = [] if args.no_simulation else simulation_throughput()
     hdf5 = stream_hdf5(int(args.hdf5)) if args.hdf5 else None
     text = table(rows, sims, hdf5)
     print(text)
     RESULTS.mkdir(exist_ok=True)
-    report = {"identify": rows, "simulation": sims, "hdf5": hdf5, "cpus": os.cpu_count()}
+    report = {
+        "identify": rows,
+        "simulation": sims,
+        "hdf5": hdf5,
+        "cpus": os.cpu_count(),
+        "load_average": os.getloadavg(),
+    }
     from forcestate.io import write_json
 
     write_json(RESULTS / "scale.json", report)
