@@ -75,7 +75,16 @@ def _filter_block(u_ext, at_start, at_end, num, den, ad, cd, state, out):
 @numba.njit(cache=True, nogil=True)
 def _filter_block_233(u_ext, at_start, at_end, num, den, state, out):
     """:func:`_filter_block` for 2 inputs, 3 outputs and 3 delays, in registers."""
-    length = u_ext.shape[1] - 4
+    _filter_233(u_ext[0], u_ext[1], 2, u_ext.shape[1] - 4, at_start, at_end, num, den, state, out)
+
+
+@numba.njit(cache=True, nogil=True)
+def _filter_233(u0, u1, base, length, at_start, at_end, num, den, state, out):
+    """The 2-input, 3-output, 3-delay observer on samples base:base + length of u0, u1.
+
+    ``u0``/``u1`` are the two input channels with at least one sample either side of
+    the range unless it begins (``at_start``) or ends (``at_end``) the record.
+    """
     a1, a2, a3 = den[1], den[2], den[3]
     b = num.reshape(6, 4)
     z = state[:18].copy().reshape(6, 3)
@@ -93,13 +102,13 @@ def _filter_block_233(u_ext, at_start, at_end, num, den, state, out):
     b40, b41, b42, b43 = b[4, 0], b[4, 1], b[4, 2], b[4, 3]
     b50, b51, b52, b53 = b[5, 0], b[5, 1], b[5, 2], b[5, 3]
     for k in range(length):
-        c = k + 2
+        c = base + k
         if at_start and k == 0:
-            c = 3
+            c = base + 1
         elif at_end and k == length - 1:
-            c = k + 1
-        x = u_ext[0, k + 2] - ((u_ext[0, c + 1] - 2.0 * u_ext[0, c]) + u_ext[0, c - 1]) / 12.0
-        w = u_ext[1, k + 2] - ((u_ext[1, c + 1] - 2.0 * u_ext[1, c]) + u_ext[1, c - 1]) / 12.0
+            c = base + k - 1
+        x = u0[base + k] - ((u0[c + 1] - 2.0 * u0[c]) + u0[c - 1]) / 12.0
+        w = u1[base + k] - ((u1[c + 1] - 2.0 * u1[c]) + u1[c - 1]) / 12.0
         y0 = p00 + b00 * x
         p00 = p01 + x * b01 - y0 * a1
         p01 = p02 + x * b02 - y0 * a2

@@ -24,7 +24,12 @@ from itertools import pairwise
 import numpy as np
 
 from forcestate.errors import InputError
-from forcestate.stream.kernels import _delay_correction, _free_response, _transmitted_extent
+from forcestate.stream.kernels import (
+    _delay_correction,
+    _filter_233,
+    _free_response,
+    _transmitted_extent,
+)
 from forcestate.stream.result import StreamIdentification, edges_of, finish
 from forcestate.stream.source import (
     ArraySource,
@@ -67,9 +72,24 @@ def _delay_transition(den: np.ndarray) -> np.ndarray:
 def _filter_span(source, plan, bounds, state, out) -> np.ndarray:
     """Filter samples start:stop into ``out`` from ``state`` (advanced in place)."""
     start, stop = bounds
+    form = plan.form
+    inputs = [source.arrays[role] for role in plan.channels]
+    if form.num.shape == (2, 3, 4) and all(_plain(values) for values in inputs):
+        at_start, at_end = start == 0, stop == plan.n_samples
+        length = stop - start
+        _filter_233(*inputs, start, length, at_start, at_end, form.num, form.den, state, out)
+        _free_response(form.ad, form.cd, state, form.n_delays, out)
+        if not (np.isfinite(out[-1]).all() and np.isfinite(state).all()):
+            raise InputError("the motion channels contain non-finite values (NaN or inf)")
+        return state
     u_ext, at_start, at_end = chunk_inputs(source, start, stop, plan.channels)
-    filter_chunk(plan.form, u_ext, at_start, at_end, state, out)
+    filter_chunk(form, u_ext, at_start, at_end, state, out)
     return state
+
+
+def _plain(values) -> bool:
+    """A contiguous 1-D float64 array the compiled filter can read in place."""
+    return values.dtype == np.float64 and values.ndim == 1 and values.flags.c_contiguous
 
 
 def _start_states(plan, spans, first_state, ends) -> list:
