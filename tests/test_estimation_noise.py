@@ -8,7 +8,12 @@ from scipy import signal
 
 from forcestate.errors import InputError
 from forcestate.estimation import estimate_states
-from forcestate.estimation.smoother import noise_floor, noise_level, spectral_noise_floor
+from forcestate.estimation.smoother_noise import (
+    NO_BAND_METHOD,
+    noise_floor,
+    noise_level,
+    spectral_noise_floor,
+)
 from forcestate.excitation import modulated_sine
 from forcestate.pipeline import identify
 from forcestate.recording import Recording
@@ -48,7 +53,7 @@ def test_fourth_difference_bounds_the_spectrum_and_takes_over_at_nyquist():
     np.testing.assert_allclose(difference, sigma, rtol=0.05, atol=0, err_msg="4th difference")
     assert spectral_noise_floor(noisy, SAMPLE_RATE, band_frequency=499.9) is None
     level, method = noise_level(noisy, SAMPLE_RATE, band_frequency=499.9)
-    assert (level, method) == (difference, "fourth difference")
+    assert (level, method) == (difference, NO_BAND_METHOD)
     level, _ = noise_level(noisy, SAMPLE_RATE)
     assert level <= difference
 
@@ -72,7 +77,7 @@ def test_noise_levels_are_reported_in_the_states():
     np.testing.assert_allclose(value, expected, rtol=0.1, atol=0, err_msg="noise std")
     report = states.to_dict()["noise"]["displacement"]
     assert report["unit"] == "m"
-    assert report["method"] in ("spectrum", "fourth difference")
+    assert report["method"] in ("spectrum", "fourth difference", NO_BAND_METHOD)
     assert states.to_dict()["jerk_intensity"]["value"] == states.jerk_intensity > 0
     given = estimate_states(recording, "smoother", noise_std={"displacement": 2e-6})
     assert given.noise_levels == (("displacement", 2e-6),)

@@ -76,6 +76,7 @@ from forcestate.errors import InputError
 from forcestate.estimation.smoother_apply import BLOCK_SIZE, run_smoother, smooth_chunks
 from forcestate.estimation.smoother_design import _UNITS, CHANNELS, SmootherGains, smoother_gains
 from forcestate.estimation.smoother_noise import (
+    NO_BAND_METHOD,
     design_smoother,
     lowest_test_frequency,
     noise_floor,
@@ -196,7 +197,7 @@ def smoother_states(
             f"jerk intensity {gains.jerk_intensity:.3g} m^2/s^5"
             + (" (estimated)" if "jerk_intensity" in gains.estimated else "")
         )
-    if "fourth difference" in methods.values():
+    if NO_BAND_METHOD in methods.values():
         warnings.append(
             f"the force carries power up to {band_frequency:.4g} Hz, too near the Nyquist "
             f"frequency {0.5 * recording.sample_rate:.4g} Hz to read a noise floor above it; "

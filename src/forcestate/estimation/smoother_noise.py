@@ -77,6 +77,9 @@ def spectral_noise_floor(
     return float(np.sqrt(np.median(above) * 0.5 * sample_rate))
 
 
+NO_BAND_METHOD = "fourth difference (no band above the force)"
+
+
 def noise_level(
     values: np.ndarray, sample_rate: float, band_frequency: float | None = None
 ) -> tuple[float, str]:
@@ -92,11 +95,14 @@ def noise_level(
     std : float
         Noise standard deviation (SI).
     method : str
-        ``"spectrum"`` or ``"fourth difference"``.
+        ``"spectrum"``, ``"fourth difference"`` (the smaller of the two), or
+        ``NO_BAND_METHOD`` when no frequencies lie above the force's band.
     """
     difference = noise_floor(values)
     spectral = spectral_noise_floor(values, sample_rate, band_frequency)
-    if spectral is None or spectral >= difference:
+    if spectral is None:
+        return difference, NO_BAND_METHOD
+    if spectral >= difference:
         return difference, "fourth difference"
     floor = 1e-12 * float(np.sqrt(np.mean(np.square(values)))) or 1e-300
     return max(spectral, floor), "spectrum"
