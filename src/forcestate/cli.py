@@ -356,7 +356,9 @@ def cmd_demo(args) -> int:
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    tables = {name: table1_study(estimator=name) for name in ("observer", "smoother")}
+    tables = {
+        name: table1_study(estimator=name, quiet=args.quiet) for name in ("observer", "smoother")
+    }
     holdout = holdout_study(seed=args.seed)
     text = "\n\n".join([*(t.summary() for t in tables.values()), holdout.summary()]) + "\n"
     atomic_write_text(out / "table1.txt", text)
@@ -389,6 +391,7 @@ def cmd_memory(args) -> int:
         mass=None if args.fit_mass else args.mass,
         estimator=args.estimator,
         significance=args.significance,
+        quiet=args.quiet,
     )
     if args.json:
         from forcestate import __version__

@@ -94,6 +94,7 @@ from forcestate.memory.stats import (
     homogeneity_chi2,
     homogeneity_chi2_joint,
 )
+from forcestate.progress import progress
 from forcestate.recording import Recording
 from forcestate.terms import StateData, design_matrix, parse_terms
 
@@ -438,6 +439,7 @@ def analyse_memory(
     estimator: str | None = None,
     significance: float = DEFAULT_SIGNIFICANCE,
     amplitude_terms=DEFAULT_AMPLITUDE_TERMS,
+    quiet: bool = True,
 ) -> MemoryAnalysis:
     """Frequency and amplitude dependence of the force-state map over several tests.
 
@@ -455,6 +457,8 @@ def analyse_memory(
         Level alpha of every test (0 < alpha < 1).
     amplitude_terms : str or sequence of str
         Memoryless terms compared between amplitude halves.
+    quiet : bool
+        No progress bar (one is shown on a terminal otherwise).
 
     Returns
     -------
@@ -467,7 +471,7 @@ def analyse_memory(
         raise InputError(f"significance must be in (0, 1), got {significance}")
     terms = parse_terms(amplitude_terms)
     prepared = []
-    for rec in recordings:
+    for rec in progress(recordings, desc="estimating states", unit="test", quiet=quiet):
         prepared.append(_prepare(rec, estimator, forcing_frequency(rec.force, rec.sample_rate)))
     warnings = []
     joint = None

@@ -16,6 +16,7 @@ import numpy as np
 
 from forcestate.excitation import modulated_sine
 from forcestate.pipeline import identify
+from forcestate.progress import progress
 from forcestate.simulate import measure, simulate
 
 # Table 1 of Crawley & O'Donnell (1987): K_rel -> (K_meas/K_act, B_meas/B_act, K3_meas/K3_act)
@@ -175,7 +176,9 @@ class Table1Result:
         }
 
 
-def table1_study(setup: StudySetup | None = None, *, estimator: str | None = None) -> Table1Result:
+def table1_study(
+    setup: StudySetup | None = None, *, estimator: str | None = None, quiet: bool = True
+) -> Table1Result:
     """Simulate and identify the eight cubic-spring cases of Table 1.
 
     Parameters
@@ -184,6 +187,8 @@ def table1_study(setup: StudySetup | None = None, *, estimator: str | None = Non
         The base joint; the default is stated in :class:`StudySetup`.
     estimator : str, optional
         State estimator; the pipeline's default when None.
+    quiet : bool
+        No progress bar (one is shown on a terminal otherwise).
 
     Returns
     -------
@@ -194,7 +199,9 @@ def table1_study(setup: StudySetup | None = None, *, estimator: str | None = Non
     excitation = modulated_sine(f, setup.force_amplitude, setup.cycles, 100.0 * f)
     rows = []
     used_estimator = estimator
-    for k_rel in PAPER_TABLE1:
+    for k_rel in progress(
+        PAPER_TABLE1, desc=f"Table 1 ({estimator or 'default'})", unit="case", quiet=quiet
+    ):
         truth = {"k1": setup.stiffness, "b1": setup.damping}
         if k_rel > 0:
             truth["k3"] = k_rel * setup.cubic_base
