@@ -2,6 +2,7 @@
 
 ``chunked``      the three-pass streaming identification (:func:`identify_stream`,
                  :func:`identify_arrays`) in memory bounded by the chunk size
+``spans``        in-memory records: every pass on one span per thread, states kept
 ``kernels``      compiled (numba) filter, basis, normal-equation and map kernels
 ``source``       chunk sources (HDF5, Zarr, arrays), the filter form, :class:`FitSums`
 ``result``       :class:`StreamIdentification` and the final solve

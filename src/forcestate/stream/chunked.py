@@ -18,7 +18,10 @@ start and find max |x'| (the friction threshold of :func:`fit.linear.sample_mask
 (2) the mask, the data range of the map grid and the normal equations; (3) the map,
 the residual sums and the refinement.  Passes 2 and 3 restart the filter at each
 chunk from its recorded state, which is also what :mod:`forcestate.stream.distributed` does
-in parallel.  The results equal :func:`forcestate.pipeline.identify` with the
+in parallel.  A record held in memory whose states fit ``cache_bytes`` is not walked
+chunk by chunk: :mod:`forcestate.stream.spans` filters it once, on one span per worker
+thread (state carried across spans exactly), and runs passes 2 and 3 on the kept
+states.  The results equal :func:`forcestate.pipeline.identify` with the
 observer to a relative 1e-9 (``tests/test_stream.py``).  With ``estimator="smoother"``
 the Kalman/RTS smoother streams the record forward and back
 (:mod:`forcestate.stream.smoother`), with the same three reductions and the same

@@ -178,8 +178,10 @@ def run_spans(source: ArraySource, plan, workers: int = 1) -> StreamIdentificati
     firsts = [min(max(plan.settle_samples - a, 0), b - a) for a, b in spans]
     with ThreadPoolExecutor(max_workers=len(spans)) as pool:
 
-        def run(function, *columns):
-            return list(pool.map(function, range(len(spans)), *columns))
+        def run(function):
+            if len(spans) == 1:  # no thread hand-off for a single span
+                return [function(0)]
+            return list(pool.map(function, range(len(spans))))
 
         ends = run(
             lambda i: _filter_span(
