@@ -13,7 +13,11 @@ such a term is in the model (default fraction 5 %; the standard deviation is the
 estimator's, when it reports one), and always drops the estimator's start-up
 transient.  With 1 % sensor noise a 2 % threshold lets sign errors of the
 estimated velocity leak friction into the damper (b1 biased by +40 %); 5 %
-keeps the bias within 3 %.
+keeps the bias within 3 %.  The ``guard_samples`` (1) next to every dropped
+sample go too: at a stick-slip breakaway the acceleration jumps by f_s / M, the
+smoother spreads the jump, and the first sample past the threshold carries a
+force error of tens of N (measured: 2-20 N RMS against 0.3 N elsewhere on the
+Stribeck joints of ``benchmarks/selection.py``; no excess without sticking).
 """
 
 from __future__ import annotations
@@ -28,6 +32,7 @@ from forcestate.terms import get_term
 
 DEFAULT_SIGN_VELOCITY_FRACTION = 0.05
 NOISE_MULTIPLE = 3.0  # sign terms also skip |v| < 3 x the estimated velocity std
+DEFAULT_GUARD_SAMPLES = 1  # and the samples next to a skipped one (stick-slip transitions)
 
 
 @dataclass(frozen=True)
@@ -196,12 +201,14 @@ def sample_mask(
     tail_samples: int = 0,
     sign_velocity_fraction: float = DEFAULT_SIGN_VELOCITY_FRACTION,
     velocity_std: float | None = None,
+    guard_samples: int = DEFAULT_GUARD_SAMPLES,
 ) -> np.ndarray:
     """Samples used by the fit, shape (n_samples,), dtype bool.
 
     Drops the first ``settle_samples`` and last ``tail_samples`` (estimator transients),
     and, when any term uses sign(x'), every sample with
-    |x'| < max(``sign_velocity_fraction`` * max|x'|, 3 * ``velocity_std``).
+    |x'| < max(``sign_velocity_fraction`` * max|x'|, 3 * ``velocity_std``) together
+    with the ``guard_samples`` either side of every such sample.
     """
     mask = np.ones(velocity.size, dtype=bool)
     mask[:settle_samples] = False
@@ -213,7 +220,11 @@ def sample_mask(
         threshold = sign_velocity_fraction * np.max(np.abs(velocity[mask]))
         if velocity_std is not None:
             threshold = max(threshold, NOISE_MULTIPLE * velocity_std)
-        mask &= np.abs(velocity) >= threshold
+        low = np.abs(velocity) < threshold
+        if guard_samples > 0 and low.any():
+            width = 2 * int(guard_samples) + 1
+            low = np.convolve(low.astype(float), np.ones(width), mode="same") > 0.5
+        mask &= ~low
     return mask
 
 

@@ -9,7 +9,13 @@ on the profiled residual sum of squares RSS(theta) = |(I - P(theta)) y|^2.
 The search is bounded and starts from the data:
 
 * ``x_db`` [m]: a grid over quantiles of |x| (2 %..95 %), linear scale;
-* ``v_s`` [m/s]: a grid over quantiles of |x'| (2 %..90 %), log scale;
+* ``v_s`` [m/s]: a grid over quantiles of |x'| (2 %..90 %) and, below the smallest
+  fitted |x'| (the friction mask removes low velocities), a geometric grid down to
+  a quarter of it, log scale.  A Stribeck velocity below the mask threshold still
+  acts on the fitted samples through exp(-(x'/v_s)^2): with a stick-slip record
+  (ringing at the natural frequency after breakaway) the threshold, 5 % of max|x'|,
+  can exceed v_s, and a range starting at the 1 % quantile of |x'| put the true
+  value out of reach (the optimum then sat on the bound and selection dropped f_s);
 * ``p`` [1/s]: a log grid from omega_0 / 30 to 30 omega_0 around the dominant
   angular test frequency omega_0 (outside it the memory term is collinear with
   the spring, p -> 0, or the damper, p -> inf).
@@ -32,6 +38,7 @@ from forcestate.fit.linear import LinearFit, fit_linear
 
 GRID_POINTS = 24
 MAX_SWEEPS = 4
+V_S_BELOW_MASK = 4.0  # v_s is searched down to min|x'| / 4 of the fitted samples
 
 
 @dataclass(frozen=True)
@@ -173,9 +180,12 @@ def default_shape_range(
         return ShapeRange(0.0, float(np.quantile(magnitude, 0.95)), np.unique(grid), False)
     if name == "v_s":
         magnitude = np.abs(velocity)
-        grid = np.quantile(magnitude, np.linspace(0.02, 0.9, n_grid))
-        lower = float(np.quantile(magnitude, 0.01))
-        return ShapeRange(max(lower, 1e-12), float(np.max(magnitude)), np.unique(grid), True)
+        smallest = max(float(np.min(magnitude)), 1e-12)
+        lower = smallest / V_S_BELOW_MASK
+        below = np.geomspace(lower, smallest, n_grid // 4 + 2)[1:-1]
+        above = np.quantile(magnitude, np.linspace(0.02, 0.9, n_grid - below.size))
+        grid = np.unique(np.concatenate([below, above]))
+        return ShapeRange(lower, float(np.max(magnitude)), grid, True)
     if name == "p":
         if sample_rate is None:
             raise InputError("the memory term needs the sample rate")
