@@ -107,9 +107,9 @@ def _start_states(plan, spans, first_state, ends) -> list:
         delays = current[: form.n_delays].reshape(-1, nz) @ power.T
         nxt = current.copy()
         nxt[: form.n_delays] = (delays + zero_end[: form.n_delays].reshape(-1, nz)).ravel()
-        n = form.ad.shape[0]
-        if nxt[form.n_delays + n + 1] > 0.0:
-            _free_response(form.ad, form.cd, nxt, form.n_delays, np.zeros((stop - start, n)))
+        if nxt[form.n_delays + form.ad.shape[0] + 1] > 0.0:  # advance it across the span
+            scratch = np.zeros((stop - start, form.cd.shape[0]))
+            _free_response(form.ad, form.cd, nxt, form.n_delays, scratch)
         starts.append(nxt)
     return starts
 
