@@ -21,6 +21,8 @@ from forcestate.errors import InputError
 from forcestate.estimation import States, estimate_states
 from forcestate.fit.consistency import band_gain, restore_states
 from forcestate.fit.linear import (
+    AUTO_GUARD_SAMPLES,
+    DEFAULT_GUARD_SAMPLES,
     DEFAULT_SIGN_VELOCITY_FRACTION,
     FitStatistics,
     fit_linear,
@@ -269,7 +271,8 @@ def identify(
         Cells with fewer samples are holes.
     sign_velocity_fraction : float
         Samples with |x'| below this fraction of max |x'| are left out when a friction
-        term is in the model (always with ``terms="auto"``).
+        term is in the model (always with ``terms="auto"``, which also drops the
+        sample either side of each such sample; see :mod:`forcestate.fit.linear`).
     states : States, optional
         Already estimated states (skips estimation).
     uncertainty : bool
@@ -332,6 +335,7 @@ def identify(
         tail_samples=states.settle_samples if states.estimator == "smoother" else 0,
         sign_velocity_fraction=sign_velocity_fraction,
         velocity_std=states.velocity_std,
+        guard_samples=AUTO_GUARD_SAMPLES if auto else DEFAULT_GUARD_SAMPLES,
     )
     fmap = force_state_map(
         states.displacement[used],

@@ -13,11 +13,15 @@ such a term is in the model (default fraction 5 %; the standard deviation is the
 estimator's, when it reports one), and always drops the estimator's start-up
 transient.  With 1 % sensor noise a 2 % threshold lets sign errors of the
 estimated velocity leak friction into the damper (b1 biased by +40 %); 5 %
-keeps the bias within 3 %.  The ``guard_samples`` (1) next to every dropped
-sample go too: at a stick-slip breakaway the acceleration jumps by f_s / M, the
-smoother spreads the jump, and the first sample past the threshold carries a
-force error of tens of N (measured: 2-20 N RMS against 0.3 N elsewhere on the
-Stribeck joints of ``benchmarks/selection.py``; no excess without sticking).
+keeps the bias within 3 %.  With ``guard_samples`` (0 by default, 1 under
+automatic term selection) the samples next to every dropped sample go too: at a
+stick-slip breakaway the acceleration jumps by f_s / M, the smoother spreads the
+jump, and the first sample past the threshold carries a force error of tens of N
+(measured: 2-20 N RMS against 0.3 N elsewhere on the Stribeck joints of
+``benchmarks/selection.py``; no excess without sticking).  The guard halves the
+wrong extra terms of the selection battery; it is off for named terms because the
+streamed pipeline (:mod:`forcestate.stream`), which must equal the in-memory one,
+does not implement it yet.
 """
 
 from __future__ import annotations
@@ -32,7 +36,8 @@ from forcestate.terms import get_term
 
 DEFAULT_SIGN_VELOCITY_FRACTION = 0.05
 NOISE_MULTIPLE = 3.0  # sign terms also skip |v| < 3 x the estimated velocity std
-DEFAULT_GUARD_SAMPLES = 1  # and the samples next to a skipped one (stick-slip transitions)
+DEFAULT_GUARD_SAMPLES = 0  # samples next to a skipped one also dropped (see the notes)
+AUTO_GUARD_SAMPLES = 1  # the same under automatic term selection
 
 
 @dataclass(frozen=True)
