@@ -260,3 +260,25 @@ def test_joint_homogeneity_counts_shared_errors():
     # the same difference with independent errors of the same size is significant
     chi2_indep, _, _ = homogeneity_chi2_joint([[1.0, 0.0], [-1.0, 0.0]], 1e-2 * np.eye(4))
     np.testing.assert_allclose(chi2_indep, 200.0, rtol=1e-9, err_msg="independent chi2")
+
+
+def test_hac_meat_equals_the_direct_bartlett_sum():
+    # the FFT long-run covariance against the textbook lag loop
+    from forcestate.memory.stats import _hac_meat
+
+    rng = np.random.default_rng(11)
+    design = rng.normal(size=(500, 3))
+    residual = np.convolve(rng.normal(size=520), np.ones(8) / 8, mode="valid")[:500]
+    lags = 12
+    scores = design * residual[:, None]
+    direct = scores.T @ scores
+    for lag in range(1, lags + 1):
+        gamma = scores[lag:].T @ scores[:-lag]
+        direct += (1.0 - lag / (lags + 1.0)) * (gamma + gamma.T)
+    np.testing.assert_allclose(
+        _hac_meat(design, residual, lags),
+        direct,
+        rtol=1e-10,
+        atol=1e-12 * np.abs(direct).max(),
+        err_msg="Bartlett long-run covariance of the scores",
+    )

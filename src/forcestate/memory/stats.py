@@ -13,6 +13,7 @@ import numpy as np
 from scipy import signal, stats
 
 from forcestate.errors import InputError
+from forcestate.fit.uncertainty import long_run_covariance
 from forcestate.recording import check_sample_rate
 
 ACF_THRESHOLD = 0.05
@@ -57,13 +58,8 @@ def hac_lags(residual: np.ndarray) -> int:
 
 
 def _hac_meat(design: np.ndarray, residual: np.ndarray, lags: int) -> np.ndarray:
-    scores = design * residual[:, None]
-    meat = scores.T @ scores
-    for lag in range(1, lags + 1):
-        weight = 1.0 - lag / (lags + 1.0)
-        gamma = scores[lag:].T @ scores[:-lag]
-        meat += weight * (gamma + gamma.T)
-    return meat
+    # the Bartlett-weighted long-run covariance of the scores, shared with fit.uncertainty
+    return long_run_covariance(design * residual[:, None], int(lags))
 
 
 def hac_covariance(design: np.ndarray, residual: np.ndarray, lags: int | None = None):
