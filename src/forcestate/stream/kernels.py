@@ -101,14 +101,12 @@ def _filter_233(u0, u1, base, length, at_start, at_end, num, den, state, out):
     b30, b31, b32, b33 = b[3, 0], b[3, 1], b[3, 2], b[3, 3]
     b40, b41, b42, b43 = b[4, 0], b[4, 1], b[4, 2], b[4, 3]
     b50, b51, b52, b53 = b[5, 0], b[5, 1], b[5, 2], b[5, 3]
+    xb, wb = np.empty(_BLOCK), np.empty(_BLOCK)
     for k in range(length):
-        c = base + k
-        if at_start and k == 0:
-            c = base + 1
-        elif at_end and k == length - 1:
-            c = base + k - 1
-        x = u0[base + k] - ((u0[c + 1] - 2.0 * u0[c]) + u0[c - 1]) / 12.0
-        w = u1[base + k] - ((u1[c + 1] - 2.0 * u1[c]) + u1[c - 1]) / 12.0
+        j = k % _BLOCK
+        if j == 0:  # pre-correct the next block of both inputs (a loop that vectorizes)
+            _precorrect(u0, u1, base, k, min(k + _BLOCK, length), length, at_start, at_end, xb, wb)
+        x, w = xb[j], wb[j]
         y0 = p00 + b00 * x
         p00 = p01 + x * b01 - y0 * a1
         p01 = p02 + x * b02 - y0 * a2
@@ -141,6 +139,32 @@ def _filter_233(u0, u1, base, length, at_start, at_end, num, den, state, out):
     for i in range(9):
         state[i] = values[i]
         state[9 + i] = values2[i]
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _corrected(u, i, c):
+    return u[i] - ((u[c + 1] - 2.0 * u[c]) + u[c - 1]) / 12.0
+
+
+@numba.njit(cache=True, nogil=True)
+def _precorrect(u0, u1, base, lo, hi, length, at_start, at_end, xb, wb):
+    """xb, wb[:hi - lo] = pre-corrected u0, u1 of samples base + lo:base + hi.
+
+    The nearest centred second difference at the record's ends, as in :func:`_filter_233`.
+    """
+    first = 1 if (at_start and lo == 0) else lo
+    last = length - 1 if (at_end and hi == length) else hi
+    for k in range(first, last):
+        i = base + k
+        xb[k - lo] = _corrected(u0, i, i)
+        wb[k - lo] = _corrected(u1, i, i)
+    if last != hi:
+        i = base + length - 1
+        xb[last - lo] = _corrected(u0, i, i - 1)
+        wb[last - lo] = _corrected(u1, i, i - 1)
+    if first != lo:  # after the end's: a one-sample record uses the start's rule
+        xb[0] = _corrected(u0, base, base + 1)
+        wb[0] = _corrected(u1, base, base + 1)
 
 
 @numba.njit(cache=True, nogil=True)
