@@ -320,10 +320,16 @@ def _normal_equations(states, ft, first, threshold, codes, x_db, v_s, gram, cros
         if m % 2:
             t0 += ys[m - 1]
         total += t0 + t1
-        for k in range(m):
+        for k in range(m):  # min/max by branches (as Python's; rarely taken, so predicted)
             x, v = xs[k], vs[k]
-            x_lo, x_hi = min(x_lo, x), max(x_hi, x)
-            v_lo, v_hi = min(v_lo, v), max(v_hi, v)
+            if x < x_lo:
+                x_lo = x
+            if x > x_hi:
+                x_hi = x
+            if v < v_lo:
+                v_lo = v
+            if v > v_hi:
+                v_hi = v
         count += m
     sums[0] += count
     sums[1] += total
