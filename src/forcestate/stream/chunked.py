@@ -42,7 +42,7 @@ spectrum of the same rule, whose frequency resolution is fs / ``SPECTRUM_SEGMENT
 
 from __future__ import annotations
 
-from contextlib import nullcontext
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -75,28 +75,24 @@ from forcestate.terms import SHAPE_PARAMETERS, parse_terms, shape_names
 DEFAULT_CHUNK_SIZE = 1 << 18
 DEFAULT_CACHE_BYTES = 64 << 20  # estimated states kept between passes (32 bytes a sample)
 
-_BLAS = []  # the threadpoolctl controller, made on first use (None without threadpoolctl)
+
+@functools.cache
+def _blas_controller():
+    """The threadpoolctl controller of the loaded BLAS libraries (inspected once)."""
+    from threadpoolctl import ThreadpoolController
+
+    return ThreadpoolController()
 
 
 def single_threaded_blas():
-    """Context in which BLAS runs on one thread (a no-op without ``threadpoolctl``).
+    """Context in which BLAS runs on one thread.
 
     The streaming path's linear algebra is on tiny matrices (the 7 x 7 exponential of
     the filter design, the normal equations); a multi-threaded OpenBLAS wakes its
     threads for each call, which costs milliseconds when the cores are busy (the
     span threads, other processes).  The heavy work is in the numba kernels.
     """
-    if not _BLAS:
-        try:
-            from threadpoolctl import ThreadpoolController
-
-            _BLAS.append(ThreadpoolController())
-        except Exception:  # optional: any failure only skips the limit
-            _BLAS.append(None)
-    controller = _BLAS[0]
-    if controller is None:
-        return nullcontext()
-    return controller.limit(limits=1, user_api="blas")
+    return _blas_controller().limit(limits=1, user_api="blas")
 
 
 # ----------------------------------------------------------------------------- plan

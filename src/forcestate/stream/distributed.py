@@ -324,4 +324,6 @@ def connect(scheduler_address: str | None):
             raise InputError(
                 f"cannot reach the Dask scheduler {scheduler_address}: {exc}"
             ) from None
-    return Client(LocalCluster(n_workers=2, threads_per_worker=1, processes=False))
+    return Client(
+        LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None)
+    )
