@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from forcestate.excitation import modulated_sine
+from forcestate.fit.linear import breakaway_samples
 from forcestate.fit.selection import autocorrelation_time
 from forcestate.pipeline import identify
 from forcestate.simulate import measure, simulate
@@ -81,3 +82,28 @@ def test_projection_scorer_matches_a_direct_least_squares_fit():
     direct = target - design @ np.linalg.lstsq(design, target, rcond=None)[0]
     np.testing.assert_allclose(rss, direct @ direct, rtol=1e-9, atol=0.0, err_msg="rss")
     np.testing.assert_allclose(residual, direct, rtol=0.0, atol=1e-10, err_msg="residual")
+
+
+def test_breakaway_samples_finds_the_last_sample_of_each_stick():
+    velocity = np.concatenate([np.full(20, 1.0), np.zeros(15), np.full(20, -1.0)])
+    velocity = np.concatenate([velocity, np.zeros(3), np.full(20, 1.0)])  # a reversal
+    used = np.abs(velocity) > 0.5
+    index, direction = breakaway_samples(velocity, used, 0.01)
+    np.testing.assert_array_equal(index, [34])
+    np.testing.assert_array_equal(direction, [-1.0])
+
+
+def test_breakaway_forces_give_the_stribeck_excess_of_a_sticking_joint():
+    # the joint sticks most of the record and crosses v_s within about one sample:
+    # the slipping samples alone carry almost no f_s, the breakaway forces do
+    excitation = modulated_sine(10.0, 100.0, 60, 2000.0)
+    truth = {"k1": 1e5, "f_f": 11.9, "f_s": 37.0, "v_s": 0.009}
+    sim = simulate(truth, 0.9, excitation.force, excitation.sample_rate)
+    recording = measure(
+        sim,
+        noise={"force": 0.005, "acceleration": 0.005, "displacement": 0.005},
+        rng=np.random.default_rng(1015),
+    )
+    result = identify(recording, mass=0.9, terms="auto")
+    assert set(result.model.terms) == {"k1", "f_f", "f_s"}
+    assert any(step.startswith("stick rows") for step in result.selection.path)

@@ -25,6 +25,7 @@ from forcestate.fit.linear import (
     DEFAULT_GUARD_SAMPLES,
     DEFAULT_SIGN_VELOCITY_FRACTION,
     FitStatistics,
+    breakaway_samples,
     fit_linear,
     map_design,
     sample_mask,
@@ -43,6 +44,7 @@ from forcestate.planning import ErrorAnalysis, natural_frequency
 from forcestate.recording import Recording
 from forcestate.terms import (
     SHAPE_PARAMETERS,
+    Group,
     StateData,
     design_matrix,
     get_term,
@@ -207,6 +209,31 @@ def _filtered(band, columns):
     return columns if band is None else band(columns)
 
 
+def _stick_builder(states, stick, direction, fixed_shape):
+    """``build(names, shape)``: design rows at the breakaway samples with x' -> 0.
+
+    The velocity of each breakaway sample is replaced by a vanishing value of the
+    slip's sign, so the model there gives its static friction level.  Memory terms
+    (whose state is integrated over the record) are evaluated on the whole record.
+    """
+    at_rest = states.velocity.copy()
+    at_rest[stick] = direction * 1e-300
+    whole = StateData(states.displacement, at_rest, states.sample_rate)
+    rows = StateData(states.displacement[stick], at_rest[stick], states.sample_rate)
+
+    def build(names, shape):
+        shape = {**shape, **fixed_shape}
+        out = np.empty((stick.size, len(names)))
+        for j, name in enumerate(names):
+            if get_term(name).group == Group.MEMORY:
+                out[:, j] = design_matrix((name,), whole, shape)[stick, 0]
+            else:
+                out[:, j] = design_matrix((name,), rows, shape)[:, 0]
+        return out
+
+    return build
+
+
 def _velocity_reversals(velocity: np.ndarray, used: np.ndarray) -> int:
     signs = np.sign(velocity[used])
     return int(np.count_nonzero(np.diff(signs[signs != 0])))
@@ -359,12 +386,17 @@ def identify(
             extra = (acceleration if band is None else band(acceleration))[used]
         if fit_on == "map":
             raise InputError("terms='auto' fits on samples; use fit_on='samples'")
+        stick_rows = None
+        if not fit_mass:
+            stick, direction = breakaway_samples(states.velocity, used, states.velocity_std)
+            stick_rows = (_stick_builder(states, stick, direction, shape), target[stick])
         selection = select_terms(
             lambda ns, sh: _filtered(band, design_matrix(ns, state, {**sh, **shape}))[used],
             fit_target[used],
             ranges,
             library=names,
             extra_column=extra,
+            stick_rows=stick_rows,
         )
         names = selection.terms
         if not names:

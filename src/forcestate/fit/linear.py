@@ -38,6 +38,7 @@ DEFAULT_SIGN_VELOCITY_FRACTION = 0.05
 NOISE_MULTIPLE = 3.0  # sign terms also skip |v| < 3 x the estimated velocity std
 DEFAULT_GUARD_SAMPLES = 0  # samples next to a skipped one also dropped (see the notes)
 AUTO_GUARD_SAMPLES = 1  # the same under automatic term selection
+MIN_STICK_SAMPLES = 10  # shortest run of |x'| < 3 sigma_v taken as a stick
 
 
 @dataclass(frozen=True)
@@ -231,6 +232,52 @@ def sample_mask(
             low = np.convolve(low.astype(float), np.ones(width), mode="same") > 0.5
         mask &= ~low
     return mask
+
+
+def breakaway_samples(
+    velocity: np.ndarray,
+    used: np.ndarray,
+    velocity_std: float | None,
+    *,
+    min_stick: int = MIN_STICK_SAMPLES,
+) -> tuple:
+    """Last samples of the sticking intervals that end in a slip, and its direction.
+
+    A stick is a run of at least ``min_stick`` samples with |x'| < 3 ``velocity_std``
+    that is followed, before any fitted sample (``used``) of the other sign, by a
+    fitted sample: the slip that ends it.  During a stick the friction force is
+    whatever holds the joint; its largest magnitude, reached just before the
+    breakaway, is the static level, which the model gives at x' -> 0 in the
+    direction of the slip (f_f + f_s for Stribeck friction, f_f for Coulomb).  The
+    stick's largest |F_T| is at its last sample while the drive keeps loading it.
+
+    Returns
+    -------
+    index : ndarray of int
+        The last stick sample of every such stick.
+    direction : ndarray of float
+        sign(x') of the slip that follows (+1 or -1).
+    """
+    velocity = np.asarray(velocity, float)
+    if velocity_std is None or not velocity_std > 0:
+        return np.empty(0, int), np.empty(0)
+    low = np.abs(velocity) < NOISE_MULTIPLE * velocity_std
+    edges = np.diff(np.concatenate([[0], low.astype(int), [0]]))
+    starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+    fitted = np.flatnonzero(used)
+    index, direction = [], []
+    for start, end in zip(starts, ends, strict=True):
+        if end - start < min_stick or start == 0 or end >= velocity.size:
+            continue
+        after = fitted[np.searchsorted(fitted, end) :]
+        if after.size == 0 or after[0] - end > min_stick:
+            continue
+        sign = np.sign(velocity[after[0]])
+        if np.any(np.sign(velocity[end : after[0]]) != sign):  # a reversal, not a slip
+            continue
+        index.append(end - 1)
+        direction.append(float(sign))
+    return np.asarray(index, int), np.asarray(direction, float)
 
 
 def map_design(

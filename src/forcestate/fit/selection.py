@@ -26,6 +26,19 @@ parameter is scored with that parameter found by variable projection
 (:mod:`forcestate.fit.separable`) and the other shape values held; once
 accepted, every shape value is re-optimised.
 
+Breakaway rows
+--------------
+A joint with Stribeck friction that sticks crosses the Stribeck region within a
+sample or so, and the samples near zero velocity are not fitted: the slipping
+samples carry almost no f_s.  The sticks do.  During a stick the friction holds
+the joint, and its largest magnitude, just before the breakaway, is the static
+level (f_f + f_s; a Coulomb-only model says f_f).  With ``stick_rows`` the last
+sample of every stick joins the fit as one more independent observation, its
+design taken at x' -> 0 in the direction of the slip, weighted by the ratio of
+the noise levels (sigma_b measured once on the whole plain library).  There the
+f_s column is 1 whatever v_s, so a v_s at the lower end of its range (the
+Stribeck region all below the fitted samples) is no longer a degenerate f_s.
+
 Collinear alternatives
 ----------------------
 On samples away from zero velocity, f_f_pos 1[x'>0] - f_f_neg 1[x'<0] spans the
@@ -71,6 +84,7 @@ PAIR = ("f_f_pos", "f_f_neg")
 PAIR_ALTERNATIVE = ("preload", "f_f")
 STRIBECK = "f_s"
 MAX_STEPS = 40
+MIN_STICK_ROWS = 8
 
 
 @dataclass(frozen=True)
@@ -215,6 +229,7 @@ class _Scorer:
         plain = [n for n in library if not get_term(n).shape]
         self.plain = dict(zip(plain, build(tuple(plain), {}).T, strict=True)) if plain else {}
         self._bases = {}
+        self.open_below = set()  # shape names whose lower bound is not degenerate
 
     def columns(self, names, shape, *, extra=True):
         out = [self.plain[n] if n in self.plain else self.build((n,), shape)[:, 0] for n in names]
@@ -285,7 +300,9 @@ class _Scorer:
         shape.update(current)
         rss, out = evaluate(current)
         for name in search:
-            at_bound = at_bound or _near_bound(current[name], self.ranges[name])
+            at_bound = at_bound or _near_bound(
+                current[name], self.ranges[name], upper_only=name in self.open_below
+            )
         return (float("inf") if at_bound else rss), shape, out
 
 
@@ -298,10 +315,12 @@ def _to(value, shape_range):
     return float(np.log(value)) if shape_range.log_scale else float(value)
 
 
-def _near_bound(value, shape_range) -> bool:
+def _near_bound(value, shape_range, upper_only=False) -> bool:
     low = max(shape_range.lower, 1e-300) if shape_range.log_scale else shape_range.lower
     pos = _to(value, shape_range)
-    gap = min(pos - _to(low, shape_range), _to(shape_range.upper, shape_range) - pos)
+    gap = _to(shape_range.upper, shape_range) - pos
+    if not upper_only:
+        gap = min(gap, pos - _to(low, shape_range))
     return gap < 0.01 * _span(shape_range)
 
 
@@ -468,6 +487,7 @@ def select_terms(
     *,
     library=DEFAULT_LIBRARY,
     extra_column: np.ndarray | None = None,
+    stick_rows: tuple | None = None,
 ) -> Selection:
     """Choose the terms of a force-state model by stepwise BIC.
 
@@ -484,6 +504,12 @@ def select_terms(
         Candidate terms.
     extra_column : ndarray, shape (n_used,), optional
         A column always in the model (the acceleration, when the mass is fitted).
+    stick_rows : (callable, ndarray), optional
+        ``(build_stick(names, shape) -> ndarray (m, len(names)), stick_target)``:
+        the breakaway rows of :func:`breakaway_samples` (the design at the static
+        level, x' -> 0 in the direction of the slip).  They join the fitted samples
+        with weight sqrt(tau) sigma / sigma_b (sigma_b their residual scatter on the
+        whole plain library), each counting as one independent observation.
 
     Returns
     -------
@@ -500,6 +526,31 @@ def select_terms(
     plain = tuple(n for n in library if not get_term(n).shape and n not in PAIR)
     _, _, residual = scorer.fit(plain, {})
     tau = autocorrelation_time(residual)
+    m = 0
+    if stick_rows is not None and extra_column is None:
+        build_stick, stick_target = stick_rows
+        stick_target = np.asarray(stick_target, float)
+        m = stick_target.size
+        if m >= MIN_STICK_ROWS:
+            basis = _orthonormal(build_stick(plain, {}))
+            rest = stick_target - basis @ (basis.T @ stick_target)
+            dof = m - basis.shape[1]
+            sigma_b = np.sqrt(float(rest @ rest) / max(dof, 1))
+            sigma = np.sqrt(float(residual @ residual) / n)
+            m = m if dof >= MIN_STICK_ROWS // 2 and sigma_b > 0 and sigma > 0 else 0
+        else:
+            m = 0
+        if m:
+            weight = np.sqrt(tau) * sigma / sigma_b
+
+            def stacked(names, shape, build=build_design):
+                return np.vstack([build(names, shape), weight * build_stick(names, shape)])
+
+            target = np.concatenate([target, weight * stick_target])
+            scorer = _Scorer(stacked, target, None, ranges, library)
+            scorer.open_below = {"v_s"}
+            n = n + tau * m
+            path.append(f"stick rows = {m}, sigma_b = {sigma_b:.3g}")
     n_eff = max(n / tau, 2.0 * len(library))
     path.append(f"tau = {tau:.2f}")
     chosen, shape, best, bic = _stepwise(scorer, library, n, n_eff, (), {}, path)
