@@ -1,6 +1,6 @@
 """Calibration of the 95 % intervals of k1 and b1 over seeded noisy simulations.
 
-Run: ``.venv/bin/python benchmarks/coverage.py [--runs 60]``.  A cubic joint
+Run: ``.venv/bin/python benchmarks/interval_coverage.py [--runs 60]``.  A cubic joint
 (k1, b1, k3; M = 0.9 kg, modulated sine 10 Hz, 100 N, 60 cycles, 2 kHz) is
 measured with 1 % white noise on force, acceleration and displacement, and fitted
 with the true terms and the known mass.  Each seed's states are estimated once per
