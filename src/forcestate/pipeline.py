@@ -13,6 +13,7 @@ analysis of :mod:`forcestate.planning`.
 
 from __future__ import annotations
 
+import importlib.metadata
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -53,7 +54,10 @@ from forcestate.terms import (
     unit_of,
 )
 
-__version__ = "0.1.0"
+try:
+    __version__ = importlib.metadata.version("forcestate")
+except importlib.metadata.PackageNotFoundError:  # running from a source tree, not installed
+    __version__ = "unknown"
 
 CONDITION_WARNING = 1.0e4  # scaled-design condition number above which a warning is given
 CORRELATION_WARNING = 0.995
