@@ -154,6 +154,20 @@ def long_run_covariance(scores: np.ndarray, bandwidth: int) -> np.ndarray:
     return 0.5 * (out + out.T)
 
 
+def _column_scaled(jacobian) -> tuple:
+    """The Jacobian with unit-RMS columns, and the column RMS (zero columns kept at 1)."""
+    jacobian = np.asarray(jacobian, dtype=float)
+    scale = np.sqrt(np.mean(jacobian**2, axis=0))
+    scale[scale == 0] = 1.0
+    return jacobian / scale, scale
+
+
+def _sandwich(scaled: np.ndarray, scale: np.ndarray, meat: np.ndarray) -> np.ndarray:
+    """Sandwich covariance bread meat bread of the scaled problem, back in SI units."""
+    bread = np.linalg.pinv(scaled.T @ scaled)
+    return bread @ meat @ bread / np.outer(scale, scale)
+
+
 def hac_uncertainty(
     jacobian: np.ndarray,
     residual: np.ndarray,
@@ -187,17 +201,13 @@ def hac_uncertainty(
     -------
     Uncertainty
     """
-    jacobian = np.asarray(jacobian, dtype=float)
-    scale = np.sqrt(np.mean(jacobian**2, axis=0))
-    scale[scale == 0] = 1.0
-    scaled = jacobian / scale
+    scaled, scale = _column_scaled(jacobian)
     scores = np.zeros((n_total, scaled.shape[1]))
     scores[sample_index] = scaled * np.asarray(residual, dtype=float)[:, None]
     if bandwidth is None:
         bandwidth = andrews_bandwidth(scores)
     meat = long_run_covariance(scores, int(bandwidth))
-    bread = np.linalg.pinv(scaled.T @ scaled)
-    covariance = bread @ meat @ bread / np.outer(scale, scale)
+    covariance = _sandwich(scaled, scale, meat)
     return Uncertainty(tuple(names), np.asarray(values, float), covariance, int(bandwidth))
 
 
@@ -243,10 +253,7 @@ def batch_means_uncertainty(
     """
     from scipy.stats import t as student_t
 
-    jacobian = np.asarray(jacobian, dtype=float)
-    scale = np.sqrt(np.mean(jacobian**2, axis=0))
-    scale[scale == 0] = 1.0
-    scaled = jacobian / scale
+    scaled, scale = _column_scaled(jacobian)
     sample_index = np.asarray(sample_index)
     scores = scaled * np.asarray(residual, dtype=float)[:, None]
     n_batches = int(max(2, min(n_batches, sample_index.size // 8)))
@@ -256,8 +263,7 @@ def batch_means_uncertainty(
     np.add.at(sums, batch, scores)
     centred = sums - sums.mean(axis=0)
     meat = n_batches / (n_batches - 1.0) * centred.T @ centred
-    bread = np.linalg.pinv(scaled.T @ scaled)
-    covariance = bread @ meat @ bread / np.outer(scale, scale)
+    covariance = _sandwich(scaled, scale, meat)
     critical = float(student_t.ppf(0.975, n_batches - 1))
     return Uncertainty(
         tuple(names),
