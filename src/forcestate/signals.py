@@ -5,6 +5,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from forcestate.errors import InputError
+
 
 def fourth_order_hold(values: np.ndarray) -> np.ndarray:
     """Euler-Maclaurin pre-correction of a first-order-hold input, shape (n_samples,).
@@ -43,3 +45,23 @@ def cubic_lagrange(values, index, fraction):
         - f2 * t * (t - 1.0) * (t - 3.0) / 2.0
         + f3 * t * (t - 1.0) * (t - 2.0) / 6.0
     )
+
+
+def power_frequency(force, sample_rate: float, fraction: float) -> float:
+    """Frequency [Hz] below which ``fraction`` of the force's (mean-removed) power lies.
+
+    Never below the first non-zero bin of the record's spectrum.
+
+    Raises
+    ------
+    InputError
+        When the force is constant (it carries no excitation).
+    """
+    force = np.asarray(force, dtype=float)
+    spectrum = np.abs(np.fft.rfft(force - np.mean(force))) ** 2
+    if spectrum.sum() == 0:
+        raise InputError("the force channel is constant; it carries no excitation")
+    freqs = np.fft.rfftfreq(force.size, 1.0 / sample_rate)
+    cumulative = np.cumsum(spectrum) / spectrum.sum()
+    index = min(int(np.searchsorted(cumulative, fraction)), freqs.size - 1)
+    return float(max(freqs[index], freqs[1]))

@@ -25,6 +25,7 @@ from forcestate.estimation.smoother_design import (
     smoother_gains,
 )
 from forcestate.recording import check_sample_rate, check_signal
+from forcestate.signals import power_frequency
 
 
 def noise_floor(values: np.ndarray) -> float:
@@ -106,18 +107,6 @@ def noise_level(
         return difference, "fourth difference"
     floor = 1e-12 * float(np.sqrt(np.mean(np.square(values)))) or 1e-300
     return max(spectral, floor), "spectrum"
-
-
-def power_frequency(force, sample_rate: float, fraction: float) -> float:
-    """Frequency [Hz] below which ``fraction`` of the force's (mean-removed) power lies."""
-    force = np.asarray(force, dtype=float)
-    spectrum = np.abs(np.fft.rfft(force - np.mean(force))) ** 2
-    if spectrum.sum() == 0:
-        raise InputError("the force channel is constant; it carries no excitation")
-    freqs = np.fft.rfftfreq(force.size, 1.0 / sample_rate)
-    cumulative = np.cumsum(spectrum) / spectrum.sum()
-    index = min(int(np.searchsorted(cumulative, fraction)), freqs.size - 1)
-    return float(max(freqs[index], freqs[1]))
 
 
 def lowest_test_frequency(force, sample_rate: float, fraction: float = 0.01) -> float:

@@ -9,6 +9,7 @@ import numpy as np
 from forcestate.errors import InputError
 from forcestate.estimation.observer import observer_gains, run_observer
 from forcestate.recording import Recording, Role
+from forcestate.signals import power_frequency
 
 _NOISE_UNITS = {"displacement": "m", "velocity": "m/s", "acceleration": "m/s^2"}
 
@@ -105,13 +106,8 @@ class States:
 
 
 def highest_test_frequency(force: np.ndarray, sample_rate: float, fraction: float = 0.99):
-    """Frequency [Hz] below which ``fraction`` of the force's power lies."""
-    spectrum = np.abs(np.fft.rfft(force - np.mean(force))) ** 2
-    if spectrum.sum() == 0:
-        raise InputError("the force channel is constant; it carries no excitation")
-    freqs = np.fft.rfftfreq(force.size, 1.0 / sample_rate)
-    cumulative = np.cumsum(spectrum) / spectrum.sum()
-    return float(freqs[min(np.searchsorted(cumulative, fraction), freqs.size - 1)]) or freqs[1]
+    """Frequency [Hz] below which ``fraction`` of the force's power lies (default 99 %)."""
+    return power_frequency(force, sample_rate, fraction)
 
 
 def _observer(
