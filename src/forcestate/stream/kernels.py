@@ -84,66 +84,116 @@ def _filter_233(u0, u1, base, length, at_start, at_end, num, den, state, out):
 
     ``u0``/``u1`` are the two input channels with at least one sample either side of
     the range unless it begins (``at_start``) or ends (``at_end``) the record.
+
+    The six input/output pairs share the denominator, so each output is one
+    two-input filter: a four-tap FIR of the pre-corrected inputs (a loop that
+    vectorizes) followed by the third-order all-pole recursion.  The first three
+    samples run the direct-form-II-transposed recursion from the carried delays; the
+    delays after the last sample are rebuilt from the last three inputs and outputs.
+    Only each output's delays summed over the inputs matter, so they are returned in
+    the first input's slots (the second input's are zero).  Equal to :func:`_filter_block`
+    up to rounding (``tests/test_stream.py``).
     """
     a1, a2, a3 = den[1], den[2], den[3]
-    b = num.reshape(6, 4)
-    z = state[:18].copy().reshape(6, 3)
-    p00, p01, p02 = z[0, 0], z[0, 1], z[0, 2]
-    p10, p11, p12 = z[1, 0], z[1, 1], z[1, 2]
-    p20, p21, p22 = z[2, 0], z[2, 1], z[2, 2]
-    q00, q01, q02 = z[3, 0], z[3, 1], z[3, 2]
-    q10, q11, q12 = z[4, 0], z[4, 1], z[4, 2]
-    q20, q21, q22 = z[5, 0], z[5, 1], z[5, 2]
-    # coefficients in locals: the stores to out cannot alias them
-    b00, b01, b02, b03 = b[0, 0], b[0, 1], b[0, 2], b[0, 3]
-    b10, b11, b12, b13 = b[1, 0], b[1, 1], b[1, 2], b[1, 3]
-    b20, b21, b22, b23 = b[2, 0], b[2, 1], b[2, 2], b[2, 3]
-    b30, b31, b32, b33 = b[3, 0], b[3, 1], b[3, 2], b[3, 3]
-    b40, b41, b42, b43 = b[4, 0], b[4, 1], b[4, 2], b[4, 3]
-    b50, b51, b52, b53 = b[5, 0], b[5, 1], b[5, 2], b[5, 3]
-    xb, wb = np.empty(_BLOCK), np.empty(_BLOCK)
-    for k in range(length):
-        j = k % _BLOCK
-        if j == 0:  # pre-correct the next block of both inputs (a loop that vectorizes)
-            _precorrect(u0, u1, base, k, min(k + _BLOCK, length), length, at_start, at_end, xb, wb)
-        x, w = xb[j], wb[j]
-        y0 = p00 + b00 * x
-        p00 = p01 + x * b01 - y0 * a1
-        p01 = p02 + x * b02 - y0 * a2
-        p02 = x * b03 - y0 * a3
-        y1 = p10 + b10 * x
-        p10 = p11 + x * b11 - y1 * a1
-        p11 = p12 + x * b12 - y1 * a2
-        p12 = x * b13 - y1 * a3
-        y2 = p20 + b20 * x
-        p20 = p21 + x * b21 - y2 * a1
-        p21 = p22 + x * b22 - y2 * a2
-        p22 = x * b23 - y2 * a3
-        e0 = q00 + b30 * w
-        q00 = q01 + w * b31 - e0 * a1
-        q01 = q02 + w * b32 - e0 * a2
-        q02 = w * b33 - e0 * a3
-        e1 = q10 + b40 * w
-        q10 = q11 + w * b41 - e1 * a1
-        q11 = q12 + w * b42 - e1 * a2
-        q12 = w * b43 - e1 * a3
-        e2 = q20 + b50 * w
-        q20 = q21 + w * b51 - e2 * a1
-        q21 = q22 + w * b52 - e2 * a2
-        q22 = w * b53 - e2 * a3
-        out[k, 0] = (0.0 + y0) + e0
-        out[k, 1] = (0.0 + y1) + e1
-        out[k, 2] = (0.0 + y2) + e2
-    values = (p00, p01, p02, p10, p11, p12, p20, p21, p22)
-    values2 = (q00, q01, q02, q10, q11, q12, q20, q21, q22)
-    for i in range(9):
-        state[i] = values[i]
-        state[9 + i] = values2[i]
+    delays = np.empty((3, 3))  # per output, summed over the two inputs
+    for i in range(3):
+        for q in range(3):
+            delays[i, q] = state[i * 3 + q] + state[9 + i * 3 + q]
+    xb, wb = np.empty(_BLOCK + 3), np.empty(_BLOCK + 3)  # three samples of history first
+    fir = np.empty((3, _BLOCK))
+    history = np.zeros((3, 3))  # history[i, d]: output i, d + 1 samples before
+    xb[:3] = 0.0
+    wb[:3] = 0.0
+    head = min(3, length)
+    for lo in range(0, length, _BLOCK):
+        hi = min(lo + _BLOCK, length)
+        if lo > 0:
+            for d in range(3):  # (element by element: a slice copy would check overlap)
+                xb[d] = xb[_BLOCK + d]
+                wb[d] = wb[_BLOCK + d]
+        _precorrect(u0, u1, base, lo, hi, length, at_start, at_end, xb[3:], wb[3:])
+        first = 0
+        if lo == 0:
+            for k in range(head):
+                x, w = xb[3 + k], wb[3 + k]
+                for i in range(3):
+                    y = delays[i, 0] + (num[0, i, 0] * x + num[1, i, 0] * w)
+                    for q in range(2):
+                        step = x * num[0, i, q + 1] + w * num[1, i, q + 1]
+                        delays[i, q] = delays[i, q + 1] + step - y * den[q + 1]
+                    delays[i, 2] = (x * num[0, i, 3] + w * num[1, i, 3]) - y * den[3]
+                    out[k, i] = y
+                    for d in range(2, 0, -1):
+                        history[i, d] = history[i, d - 1]
+                    history[i, 0] = y
+            first = head
+        # on views from the first new sample: loops from 0 vectorize, from a variable do not
+        _fir_233(xb[first:], wb[first:], num, hi - lo - first, fir)
+        _poles_3(fir, hi - lo - first, a1, a2, a3, history, out[lo + first : hi])
+    if length > 3:  # delays after the last sample from the last three inputs and outputs
+        last = 3 + (length - 1) % _BLOCK  # the last sample's place in xb, wb
+        for i in range(3):
+            for q in range(3):
+                acc = 0.0
+                for r in range(q + 1, 4):
+                    back = r - q - 1
+                    step = num[0, i, r] * xb[last - back] + num[1, i, r] * wb[last - back]
+                    acc += step - den[r] * history[i, back]
+                delays[i, q] = acc
+    for i in range(3):
+        for q in range(3):
+            state[i * 3 + q] = delays[i, q]
+            state[9 + i * 3 + q] = 0.0
+
+
+@numba.njit(cache=True, nogil=True, fastmath={"contract"})
+def _fir_233(xb, wb, num, m, fir):
+    """fir[i, j] = sum_r num[0, i, r] xb[j + 3 - r] + num[1, i, r] wb[j + 3 - r], j < m."""
+    for i in range(3):
+        b0, b1, b2, b3 = num[0, i, 0], num[0, i, 1], num[0, i, 2], num[0, i, 3]
+        c0, c1, c2, c3 = num[1, i, 0], num[1, i, 1], num[1, i, 2], num[1, i, 3]
+        row = fir[i]
+        x0, x1, x2, x3 = xb[3:], xb[2:], xb[1:], xb[:]
+        w0, w1, w2, w3 = wb[3:], wb[2:], wb[1:], wb[:]
+        for j in range(m):
+            row[j] = ((b0 * x0[j] + b1 * x1[j]) + (b2 * x2[j] + b3 * x3[j])) + (
+                (c0 * w0[j] + c1 * w1[j]) + (c2 * w2[j] + c3 * w3[j])
+            )
+
+
+@numba.njit(cache=True, nogil=True, fastmath={"contract"})
+def _poles_3(fir, m, a1, a2, a3, history, out):
+    """out[j, i] = fir[i, j] - a1 y[j-1] - a2 y[j-2] - a3 y[j-3], j < m (history advanced)."""
+    y01, y02, y03 = history[0, 0], history[0, 1], history[0, 2]
+    y11, y12, y13 = history[1, 0], history[1, 1], history[1, 2]
+    y21, y22, y23 = history[2, 0], history[2, 1], history[2, 2]
+    f0, f1, f2 = fir[0], fir[1], fir[2]
+    for j in range(m):
+        # the previous output last: one multiply-add on the recursion's critical path
+        y0 = ((f0[j] - a3 * y03) - a2 * y02) - a1 * y01
+        y1 = ((f1[j] - a3 * y13) - a2 * y12) - a1 * y11
+        y2 = ((f2[j] - a3 * y23) - a2 * y22) - a1 * y21
+        y03, y02, y01 = y02, y01, y0
+        y13, y12, y11 = y12, y11, y1
+        y23, y22, y21 = y22, y21, y2
+        out[j, 0] = y0
+        out[j, 1] = y1
+        out[j, 2] = y2
+    history[0, 0], history[0, 1], history[0, 2] = y01, y02, y03
+    history[1, 0], history[1, 1], history[1, 2] = y11, y12, y13
+    history[2, 0], history[2, 1], history[2, 2] = y21, y22, y23
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
 def _corrected(u, i, c):
     return u[i] - ((u[c + 1] - 2.0 * u[c]) + u[c - 1]) / 12.0
+
+
+@numba.njit(cache=True, nogil=True)
+def _precorrect_run(view, out):
+    """out[k] = view[k + 1] - (second difference at k + 1) / 12 (no negative index: vectorizes)."""
+    for k in range(out.size):
+        out[k] = view[k + 1] - ((view[k + 2] - 2.0 * view[k + 1]) + view[k]) / 12.0
 
 
 @numba.njit(cache=True, nogil=True)
@@ -154,10 +204,9 @@ def _precorrect(u0, u1, base, lo, hi, length, at_start, at_end, xb, wb):
     """
     first = 1 if (at_start and lo == 0) else lo
     last = length - 1 if (at_end and hi == length) else hi
-    for k in range(first, last):
-        i = base + k
-        xb[k - lo] = _corrected(u0, i, i)
-        wb[k - lo] = _corrected(u1, i, i)
+    if last > first:
+        _precorrect_run(u0[base + first - 1 : base + last + 1], xb[first - lo : last - lo])
+        _precorrect_run(u1[base + first - 1 : base + last + 1], wb[first - lo : last - lo])
     if last != hi:
         i = base + length - 1
         xb[last - lo] = _corrected(u0, i, i - 1)
@@ -274,19 +323,14 @@ def _gather(states, ft, start, stop, threshold, xs, vs, ys):
     return m
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@numba.njit(cache=True, nogil=True, fastmath={"reassoc", "contract"})
 def _dot(a, b, m):
-    """sum a[:m] * b[:m] with four independent partial sums (instruction-level parallelism)."""
-    s0, s1, s2, s3 = 0.0, 0.0, 0.0, 0.0
-    top = m - m % 4
-    for k in range(0, top, 4):
-        s0 += a[k] * b[k]
-        s1 += a[k + 1] * b[k + 1]
-        s2 += a[k + 2] * b[k + 2]
-        s3 += a[k + 3] * b[k + 3]
-    for k in range(top, m):
-        s0 += a[k] * b[k]
-    return (s0 + s1) + (s2 + s3)
+    """sum a[:m] * b[:m], reassociated into vector partial sums (a numba-inlined copy
+    loses the vectorization, so it stays a call)."""
+    total = 0.0
+    for k in range(m):
+        total += a[k] * b[k]
+    return total
 
 
 @numba.njit(cache=True, nogil=True)
@@ -337,12 +381,9 @@ def _normal_equations(states, ft, first, threshold, codes, x_db, v_s, gram, cros
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def _cell(value, edges, inverse_width):
-    # largest i with edges[i] <= value, as searchsorted(side="right") - 1
-    n = edges.size - 1
-    if value < edges[0]:
-        return -1
-    g = min(int((value - edges[0]) * inverse_width), n)
+def _fix(value, edges, g, n):
+    # from a guess g in [-1, n]: the largest i with edges[i] <= value, as
+    # searchsorted(side="right") - 1 (-1 below edges[0])
     while g >= 0 and edges[g] > value:
         g -= 1
     while g < n and edges[g + 1] <= value:
@@ -350,9 +391,69 @@ def _cell(value, edges, inverse_width):
     return g
 
 
+def _guess_tolerance(edges) -> float:
+    """Bin-unit distance from an edge beyond which the uniform-spacing guess is exact.
+
+    Rounding in (value - e_0) n / (e_n - e_0) and in the linspace edges is a few ulps of
+    max(n, max |e| n / (e_n - e_0)) bin units; 64 ulps bounds it with a wide margin.
+    """
+    n = edges.size - 1
+    return (
+        64.0
+        * np.finfo(float).eps
+        * (n + max(abs(edges[0]), abs(edges[n])) * n / (edges[n] - edges[0]))
+    )
+
+
+@numba.njit(cache=True, nogil=True)
+def _cells(xs, vs, m, x_edges, v_edges, tolerance, index, flag):
+    """index[:m] = flat cell of each row (-1 outside): the rule of :func:`forcemap.cell_index`.
+
+    A branch-free loop (it vectorizes) guesses each bin from the uniform spacing and flags
+    the rows within ``tolerance`` bin units of an edge or of the grid's border; only
+    those are settled against the edges themselves.
+    """
+    nx, nv = x_edges.size - 1, v_edges.size - 1
+    x0, v0 = x_edges[0], v_edges[0]
+    x_inv = nx / (x_edges[nx] - x0)
+    v_inv = nv / (v_edges[nv] - v0)
+    low, high = tolerance, 1.0 - tolerance
+    flagged = 0
+    for k in range(m):
+        tx = min(max((xs[k] - x0) * x_inv, -1.0), nx)
+        tv = min(max((vs[k] - v0) * v_inv, -1.0), nv)
+        gx, gv = int(tx), int(tv)
+        fx, fv = tx - gx, tv - gv
+        near = (fx < low) | (fx > high) | (fv < low) | (fv > high)
+        outside = (tx < low) | (tx > nx - low) | (tv < low) | (tv > nv - low)
+        index[k] = gx * nv + gv
+        flag[k] = near | outside
+        flagged += near | outside
+    if flagged:
+        for k in range(m):
+            if flag[k]:
+                gx = int(min(max((xs[k] - x0) * x_inv, -1.0), nx))
+                gv = int(min(max((vs[k] - v0) * v_inv, -1.0), nv))
+                ix, iv = _fix(xs[k], x_edges, gx, nx), _fix(vs[k], v_edges, gv, nv)
+                index[k] = ix * nv + iv if (0 <= ix < nx and 0 <= iv < nv) else -1
+
+
 @numba.njit(cache=True, nogil=True)
 def _map_and_residual(
-    states, ft, first, threshold, codes, x_db, v_s, coef, mean, x_edges, v_edges, cells, resid
+    states,
+    ft,
+    first,
+    threshold,
+    codes,
+    x_db,
+    v_s,
+    coef,
+    mean,
+    x_edges,
+    v_edges,
+    tolerance,
+    cells,
+    resid,
 ):
     """Map sums, per-cell column sums and residual sums of a chunk's used rows.
 
@@ -362,9 +463,7 @@ def _map_and_residual(
     """
     p = codes.size
     column_sums = cells.shape[1] > 3
-    nx, nv = x_edges.size - 1, v_edges.size - 1
-    x_inv = nx / (x_edges[nx] - x_edges[0])
-    v_inv = nv / (v_edges[nv] - v_edges[0])
+    index, flag = np.empty(_BLOCK, np.int64), np.empty(_BLOCK, np.bool_)
     xs, vs, ys, rs = np.empty(_BLOCK), np.empty(_BLOCK), np.empty(_BLOCK), np.empty(_BLOCK)
     centred = np.empty(_BLOCK)
     design = np.empty((p, _BLOCK))
@@ -388,11 +487,11 @@ def _map_and_residual(
         rr += _dot(rs, rs, m)
         ss += _dot(centred, centred, m)
         yy += _dot(ys, ys, m)
+        _cells(xs, vs, m, x_edges, v_edges, tolerance, index, flag)
         for k in range(m):
-            ix, iv = _cell(xs[k], x_edges, x_inv), _cell(vs[k], v_edges, v_inv)
-            if ix < 0 or ix >= nx or iv < 0 or iv >= nv:
+            c = index[k]
+            if c < 0:
                 continue
-            c = ix * nv + iv
             y = ys[k]
             cells[c, 0] += 1.0
             cells[c, 1] += y

@@ -22,6 +22,7 @@ from forcestate.stream.kernels import (
     _filter_block,
     _filter_block_233,
     _free_response,
+    _guess_tolerance,
     _map_and_residual,
     _normal_equations,
     _transmitted,
@@ -350,8 +351,9 @@ def map_of_chunk(
     cells = np.zeros((n_cells, 3 + codes.size * bool(column_sums)))
     resid = np.zeros(3 + codes.size)
     x_db, v_s = float(shape.get("x_db", 0.0)), float(shape.get("v_s", 1.0))
+    tolerance = max(_guess_tolerance(edges[0]), _guess_tolerance(edges[1]))
     _map_and_residual(
-        states, ft, first, threshold, codes, x_db, v_s, coef, mean, edges[0], edges[1], cells, resid
+        states, ft, first, threshold, codes, x_db, v_s, coef, mean, *edges, tolerance, cells, resid
     )
     return cells, resid
 
