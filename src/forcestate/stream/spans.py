@@ -170,7 +170,9 @@ def run_spans(source: ArraySource, plan, workers: int = 1) -> StreamIdentificati
     n = plan.n_samples
     spans = span_bounds(n, workers)
     states = np.empty((n, plan.form.cd.shape[0]))
-    ft = np.empty(n)
+    # F_T overwrites the bias column once the extent has summed it: no second array to
+    # allocate (fresh pages cost as much as the pass) and one cache line a row
+    ft = states[:, -1] if plan.gains.augmented else np.empty(n)
     views = [(states[a:b], ft[a:b]) for a, b in spans]
     first_state = initial_state(plan.form, source, plan.sample_rate, plan.channels, plan.gains.dd)
     zero = np.zeros_like(first_state)
