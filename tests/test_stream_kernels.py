@@ -149,3 +149,35 @@ def test_dot_equals_numpy():
         np.testing.assert_allclose(
             _dot(a, b, m), a[:m] @ b[:m], rtol=1e-12, atol=1e-12 * m, err_msg=f"dot of {m}"
         )
+
+
+@pytest.mark.parametrize("decay_steps", [20.0, 2000.0, 20000.0])
+def test_two_input_filter_equals_lfilter_for_slow_observers(decay_steps):
+    """Poles up to 0.99985: the all-pole recursion stays within 1e-11 of scipy's lfilter."""
+    from scipy import signal
+
+    from forcestate.estimation.observer import observer_gains
+    from forcestate.stream.source import filter_form
+
+    form = filter_form(observer_gains(10.0, 1000.0, decay_steps=decay_steps))
+    rng = np.random.default_rng(2)
+    t = np.arange(50_000) / 1000.0
+    wave = np.sin(2 * np.pi * 10.0 * t)
+    acceleration = -3.9 * wave + 0.05 + 0.01 * rng.standard_normal(t.size)
+    displacement = 1e-3 * wave + 1e-6 * rng.standard_normal(t.size)
+    inputs = [acceleration, displacement]
+    state = np.zeros(form.n_delays + form.ad.shape[0] + 2)
+    out = np.empty((t.size, 3))
+    _filter_233(*inputs, 0, t.size, True, True, form.num, form.den, state, out)
+    expected = np.zeros((t.size, 3))
+    for j, u in enumerate(inputs):
+        second = np.empty_like(u)
+        second[1:-1] = (u[2:] - 2.0 * u[1:-1]) + u[:-2]
+        second[0], second[-1] = second[1], second[-2]  # nearest centred difference at the ends
+        for i in range(3):
+            expected[:, i] += signal.lfilter(form.num[j, i], form.den, u - second / 12.0)
+    scale = np.max(np.abs(expected), axis=0)
+    for i, name in enumerate(("displacement", "velocity", "bias")):
+        np.testing.assert_allclose(
+            out[:, i], expected[:, i], rtol=0, atol=1e-11 * scale[i], err_msg=f"{name} vs lfilter"
+        )
