@@ -132,9 +132,17 @@ def run_method(method: str, data: dict, workers: int = 2) -> dict:
     if method in ("forcestate-stream", "forcestate-stream-1t"):
         threads = 1 if method.endswith("-1t") else workers
         small = {k: v[:10_000] for k, v in data.items()}
-        stream.identify_arrays(
-            **small, sample_rate=RATE, mass=MASS, terms=TERMS, test_frequency=10, workers=threads
-        )
+        for cache_bytes in (64 << 20, 0):  # load both paths' kernels: spans and chunk walk
+            stream.identify_arrays(
+                **small,
+                sample_rate=RATE,
+                mass=MASS,
+                terms=TERMS,
+                test_frequency=10,
+                workers=threads,
+                chunk_size=4096,
+                cache_bytes=cache_bytes,
+            )
         start, cpu = time.perf_counter(), time.process_time()
         result = stream.identify_arrays(
             **data,

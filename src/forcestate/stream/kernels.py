@@ -3,6 +3,19 @@
 The observer recursion of one chunk with its carried state, the term bases keyed by a
 small integer code (``TERM_CODES``), the normal-equation accumulation and the fused
 map/residual pass.  All kernels release the GIL (``nogil``) and are cached on disk.
+
+Where the time goes, and what is done about it (1e6 samples, one thread, about 21 ms
+in all): the inner loops are written so that LLVM vectorizes them.  The observer of
+the usual two inputs and three outputs is a four-tap FIR per output (vectorized)
+followed by one third-order all-pole recursion with the previous output last on the
+critical path (:func:`_filter_233`), not six scalar direct-form-II sections; loops run
+from 0 on views, since a loop from a variable start or with negative indices does
+not vectorize; dot products are reassociated (``fastmath`` ``reassoc``/``contract``)
+and called, not inlined, which loses the vectorization; the map's cell index is a
+branch-free guess from the uniform spacing, settled against the edges only for rows
+within a rounding bound of an edge (:func:`_cells`).  The row gather and the extremes
+stay branchy: used rows come in long runs, so the branches are predicted, and the
+branch-free forms measured slower.
 """
 
 from __future__ import annotations

@@ -150,7 +150,9 @@ class FilterForm:
 
     The carried state is a flat vector: the lfilter delays of every pair
     (n_inputs * n_outputs * n_states), the free-response state (n_states), its
-    initial size and a flag that it is still being added.
+    initial size and a flag that it is still being added.  Only each output's delays
+    summed over the inputs matter; the two-input kernel keeps that sum in the first
+    input's slots.
     """
 
     num: np.ndarray
