@@ -60,6 +60,25 @@ def _assert_same(reference, streamed, *, err):
     assert streamed.fit.n_used == reference.fit.n_used, err
     assert streamed.fit.n_excluded == reference.fit.n_excluded, err
     np.testing.assert_array_equal(streamed.force_map.count, reference.force_map.count, err_msg=err)
+    if reference.uncertainty is None or reference.fit.on != "samples":
+        assert streamed.uncertainty is None or reference.uncertainty is None, err
+    else:  # batch means from the streamed batch sums equal the in-memory ones
+        assert streamed.uncertainty is not None, err
+        for name in expected:
+            ref, got = reference.model.parameters[name], streamed.model.parameters[name]
+            np.testing.assert_allclose(
+                got.stderr, ref.stderr, rtol=RTOL, atol=0, err_msg=f"{err} stderr {name}"
+            )
+            np.testing.assert_allclose(
+                got.ci95, ref.ci95, rtol=RTOL, atol=0, err_msg=f"{err} ci95 {name}"
+            )
+        np.testing.assert_allclose(
+            streamed.uncertainty.correlation,
+            reference.uncertainty.correlation,
+            rtol=0,
+            atol=1e-9,
+            err_msg=f"{err} correlations",
+        )
     for attr in ("total", "total_squares", "displacement_edges", "velocity_edges"):
         np.testing.assert_allclose(
             getattr(streamed.force_map, attr),
@@ -83,9 +102,7 @@ def _assert_same(reference, streamed, *, err):
 )
 def test_stream_equals_in_memory(noisy_recording, fit_on, chunk_size, cache_bytes, workers):
     recording = _without_velocity(noisy_recording)
-    reference = identify(
-        recording, mass=0.9, terms=TERMS, fit_on=fit_on, estimator="observer", uncertainty=False
-    )
+    reference = identify(recording, mass=0.9, terms=TERMS, fit_on=fit_on, estimator="observer")
     streamed = identify_arrays(
         recording.force,
         recording.acceleration,
@@ -265,7 +282,6 @@ def test_smoother_stream_equals_in_memory(noisy_recording, fit_on, chunk_size, c
         terms=TERMS,
         fit_on=fit_on,
         estimator="smoother",
-        uncertainty=False,
         restore_gain=False,  # the streamed path does not restore the in-band gain
     )
     streamed = identify_arrays(

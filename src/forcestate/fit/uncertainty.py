@@ -162,9 +162,12 @@ def _column_scaled(jacobian) -> tuple:
     return jacobian / scale, scale
 
 
-def _sandwich(scaled: np.ndarray, scale: np.ndarray, meat: np.ndarray) -> np.ndarray:
-    """Sandwich covariance bread meat bread of the scaled problem, back in SI units."""
-    bread = np.linalg.pinv(scaled.T @ scaled)
+def _sandwich(scaled_gram: np.ndarray, scale: np.ndarray, meat: np.ndarray) -> np.ndarray:
+    """Sandwich covariance bread meat bread of the scaled problem, back in SI units.
+
+    ``scaled_gram`` is J^T J of the column-scaled Jacobian; the bread its pseudo-inverse.
+    """
+    bread = np.linalg.pinv(scaled_gram)
     return bread @ meat @ bread / np.outer(scale, scale)
 
 
@@ -207,7 +210,7 @@ def hac_uncertainty(
     if bandwidth is None:
         bandwidth = andrews_bandwidth(scores)
     meat = long_run_covariance(scores, int(bandwidth))
-    covariance = _sandwich(scaled, scale, meat)
+    covariance = _sandwich(scaled.T @ scaled, scale, meat)
     return Uncertainty(tuple(names), np.asarray(values, float), covariance, int(bandwidth))
 
 
@@ -251,19 +254,60 @@ def batch_means_uncertainty(
     -------
     Uncertainty
     """
-    from scipy.stats import t as student_t
-
     scaled, scale = _column_scaled(jacobian)
     sample_index = np.asarray(sample_index)
     scores = scaled * np.asarray(residual, dtype=float)[:, None]
-    n_batches = int(max(2, min(n_batches, sample_index.size // 8)))
-    edges = np.linspace(0, n_total, n_batches + 1)
-    batch = np.clip(np.searchsorted(edges, sample_index, side="right") - 1, 0, n_batches - 1)
-    sums = np.zeros((n_batches, scaled.shape[1]))
-    np.add.at(sums, batch, scores)
+    bounds = batch_bounds(n_total, sample_index.size, n_batches)
+    batch = np.searchsorted(bounds, sample_index, side="right") - 1
+    sums = np.zeros((bounds.size - 1, scaled.shape[1]))
+    np.add.at(sums, np.clip(batch, 0, bounds.size - 2), scores)
+    return _batch_means(scaled.T @ scaled, scale, sums, values, names, n_total)
+
+
+def batch_bounds(n_total: int, n_used: int, n_batches: int = N_BATCHES) -> np.ndarray:
+    """First sample of every batch and the record's end, shape (B + 1,) of int.
+
+    B = ``n_batches``, fewer for fits of under 8 B samples (at least 2); sample t is in
+    batch b when bounds[b] <= t < bounds[b + 1] (the record cut into equal lengths).
+    """
+    count = int(max(2, min(n_batches, n_used // 8)))
+    return np.ceil(np.linspace(0, n_total, count + 1)).astype(np.int64)
+
+
+def batch_means_from_sums(
+    gram: np.ndarray, batch_scores: np.ndarray, values, names, *, n_used: int, n_total: int
+) -> Uncertainty:
+    """:func:`batch_means_uncertainty` from sufficient statistics (the streamed fit).
+
+    Parameters
+    ----------
+    gram : ndarray, shape (n_params, n_params)
+        J^T J of the used samples.
+    batch_scores : ndarray, shape (n_batches, n_params)
+        Score sums S_b = sum J_t r_t of the batches of :func:`batch_bounds`.
+    values : ndarray, shape (n_params,)
+        The estimates.
+    names : sequence of str
+        Parameter names.
+    n_used, n_total : int
+        Samples fitted and in the record.
+    """
+    gram = np.asarray(gram, dtype=float)
+    scale = np.sqrt(np.diag(gram) / max(n_used, 1))  # the column RMS of _column_scaled
+    scale[scale == 0] = 1.0
+    scaled_gram = gram / np.outer(scale, scale)
+    sums = np.asarray(batch_scores, dtype=float) / scale
+    return _batch_means(scaled_gram, scale, sums, values, names, n_total)
+
+
+def _batch_means(scaled_gram, scale, sums, values, names, n_total) -> Uncertainty:
+    """The batch-means sandwich from the scaled J^T J and the scaled batch score sums."""
+    from scipy.stats import t as student_t
+
+    n_batches = sums.shape[0]
     centred = sums - sums.mean(axis=0)
     meat = n_batches / (n_batches - 1.0) * centred.T @ centred
-    covariance = _sandwich(scaled, scale, meat)
+    covariance = _sandwich(scaled_gram, scale, meat)
     critical = float(student_t.ppf(0.975, n_batches - 1))
     return Uncertainty(
         tuple(names),

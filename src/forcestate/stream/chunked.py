@@ -310,7 +310,10 @@ def pass_map(source, plan, index, state, threshold, coef, mean, edges, cached=No
     first = plan.first_row(index)
     names, shape = plan.names, plan.shape
     column_sums = plan.fit_on == "map"
-    return map_of_chunk(states, ft, first, threshold, names, shape, coef, mean, edges, column_sums)
+    offset = plan.chunks[index][0]
+    return map_of_chunk(
+        states, ft, first, threshold, names, shape, coef, mean, edges, column_sums, offset
+    )
 
 
 def combine_extents(extents) -> tuple:

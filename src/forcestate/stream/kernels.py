@@ -472,10 +472,13 @@ def _map_and_residual(
 
     cells: (n_cells, 3 + n_terms) = count, sum F_T, sum F_T^2, column sums (the column
     sums only when cells has those columns, i.e. for a fit on the map);
-    resid: (3 + n_terms,) = sum r^2, sum (y - mean)^2, sum y^2, A^T r.
+    resid: (3 + n_terms [+ n_terms^2],) = sum r^2, sum (y - mean)^2, sum y^2, A^T r
+    [and the lower triangle of A^T A, row-major, when resid has room for it: the batch
+    statistics of the streamed uncertainty].
     """
     p = codes.size
     column_sums = cells.shape[1] > 3
+    with_gram = resid.size >= 3 + p + p * p
     index, flag = np.empty(_BLOCK, np.int64), np.empty(_BLOCK, np.bool_)
     xs, vs, ys, rs = np.empty(_BLOCK), np.empty(_BLOCK), np.empty(_BLOCK), np.empty(_BLOCK)
     centred = np.empty(_BLOCK)
@@ -497,6 +500,9 @@ def _map_and_residual(
                 rs[k] -= dj[k] * cj
         for j in range(p):
             a_r[j] += _dot(design[j], rs, m)
+            if with_gram:
+                for i in range(j, p):
+                    resid[3 + p + i * p + j] += _dot(design[i], design[j], m)
         rr += _dot(rs, rs, m)
         ss += _dot(centred, centred, m)
         yy += _dot(ys, ys, m)

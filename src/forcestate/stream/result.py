@@ -14,6 +14,7 @@ import numpy as np
 from forcestate.errors import InputError
 from forcestate.estimation.observer import ObserverGains
 from forcestate.fit.linear import FitStatistics, fit_linear
+from forcestate.fit.uncertainty import Uncertainty, batch_bounds, batch_means_from_sums
 from forcestate.forcemap import ForceStateMap, grid_edges
 from forcestate.model import IdentifiedModel, Parameter
 from forcestate.stream.source import FitSums
@@ -21,11 +22,16 @@ from forcestate.terms import unit_of
 
 
 def edges_of(plan, sums: FitSums) -> tuple:
-    """Map grid spanning the used rows (as :func:`forcemap.grid_edges`)."""
+    """Edges of pass 3: the map grid spanning the used rows (as :func:`forcemap.grid_edges`)
+    and, for a fit on samples, the batch bounds of the uncertainty [samples]
+    (:func:`fit.uncertainty.batch_bounds`)."""
     if sums.n_used == 0:
         raise InputError("no usable samples for the force-state map")
     lo_hi = sums.extremes
-    return grid_edges(lo_hi[0:2], lo_hi[2:4], plan.map_bins)
+    grid = grid_edges(lo_hi[0:2], lo_hi[2:4], plan.map_bins)
+    if plan.fit_on != "samples":
+        return grid
+    return (*grid, batch_bounds(plan.n_samples, sums.n_used))
 
 
 # ----------------------------------------------------------------------------- result
@@ -59,6 +65,9 @@ class StreamIdentification:
         Options the identification ran with.
     warnings : tuple of str
         Warnings from the data and the fit.
+    uncertainty : Uncertainty or None
+        Batch-means standard errors, intervals and correlations of the coefficients
+        (as the in-memory default; fits on samples), None for a fit on the map.
     """
 
     model: IdentifiedModel
@@ -73,6 +82,7 @@ class StreamIdentification:
     source: str
     options: dict = field(default_factory=dict)
     warnings: tuple = ()
+    uncertainty: Uncertainty | None = None
 
     @property
     def parameters(self) -> dict:
@@ -101,13 +111,15 @@ class StreamIdentification:
             },
             "options": dict(self.options),
             "warnings": list(self.warnings),
+            **({} if self.uncertainty is None else {"uncertainty": self.uncertainty.to_dict()}),
         }
 
     def summary(self) -> str:
         """A readable parameter table with units and the fit statistics."""
-        lines = [f"{'parameter':<10} {'value':>14}  unit"]
+        lines = [f"{'parameter':<10} {'value':>14} {'stderr':>11}  unit"]
         for p in (self.model.mass, *self.model.parameters.values()):
-            lines.append(f"{p.name:<10} {p.value:14.6g}  {p.unit}{'  (fixed)' * p.fixed}")
+            se = f"{p.stderr:11.3g}" if p.stderr is not None else " " * 11
+            lines.append(f"{p.name:<10} {p.value:14.6g} {se}  {p.unit}{'  (fixed)' * p.fixed}")
         f = self.fit
         lines += [
             "",
@@ -118,6 +130,8 @@ class StreamIdentification:
             f"{self.options.get('n_chunks', '?')} chunks of {self.options.get('chunk_size')}",
             self.force_map.summary(),
         ]
+        if self.uncertainty is not None:
+            lines.append(self.uncertainty.summary())
         return "\n".join(lines + [f"warning: {w}" for w in self.warnings])
 
 
@@ -137,7 +151,9 @@ def finish(
         plan.map_min_count,
     )
     p = len(plan.names)
-    rr, ss_tot, yy, a_r = resid[0], resid[1], resid[2], resid[3:]
+    batches = np.atleast_2d(resid)
+    total = batches.sum(axis=0)
+    rr, ss_tot, yy, a_r = total[0], total[1], total[2], total[3 : 3 + p]
     delta, singular = sums.solve(correction=a_r)
     rr = max(rr - 2.0 * delta @ a_r + delta @ sums.gram @ delta, 0.0)
     n_used = sums.n_used
@@ -162,9 +178,18 @@ def finish(
         target = cells[used, 1] / count[used]
         fitted = fit_linear(design, target, plan.names, n_excluded=int((~used).sum()), on="map")
         coefficients, stats, rank = fitted.coefficients, fitted.statistics, fitted.rank
+    errors = None
+    if plan.fit_on == "samples" and batches.shape[1] == 3 + p + p * p:
+        errors = _batch_uncertainty(plan, sums, batches, coefficients, delta)
+
+    def param(name, value):
+        if errors is None:
+            return Parameter(name, float(value), unit_of(name))
+        se, ci = errors.of(name)
+        return Parameter(name, float(value), unit_of(name), se, ci)
+
     parameters = {
-        name: Parameter(name, float(value), unit_of(name))
-        for name, value in zip(plan.names, coefficients, strict=True)
+        name: param(name, value) for name, value in zip(plan.names, coefficients, strict=True)
     }
     for name, value in plan.shape.items():
         parameters[name] = Parameter(name, float(value), unit_of(name), fixed=True)
@@ -201,4 +226,25 @@ def finish(
         plan.source,
         options,
         tuple(warnings),
+        errors,
+    )
+
+
+def _batch_uncertainty(plan, sums, batches, coefficients, delta) -> Uncertainty:
+    """Batch means of the scores at the final coefficients.
+
+    Pass 3 summed A^T r per batch at the first solution; the refinement ``delta`` moves
+    each batch's score sum by -G_b delta, with G_b the batch's A^T A (lower triangle).
+    """
+    p = len(plan.names)
+    lower = np.tril(batches[:, 3 + p :].reshape(-1, p, p))
+    grams = lower + np.transpose(np.tril(lower, -1), (0, 2, 1))
+    scores = batches[:, 3 : 3 + p] - grams @ delta
+    return batch_means_from_sums(
+        sums.gram,
+        scores,
+        coefficients,
+        plan.names,
+        n_used=sums.n_used,
+        n_total=plan.n_samples,
     )

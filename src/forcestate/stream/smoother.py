@@ -203,6 +203,7 @@ def run_smoother_plan(source, plan, *, cache_bytes: int = 0):
             mean,
             edges,
             plan.fit_on == "map",
+            offset=plan.chunks[index][0],
         )
         cells, resid = cells + c, resid + r
     return vmax, mean_bias, sums, coef, cells, resid

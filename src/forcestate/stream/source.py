@@ -341,22 +341,46 @@ def sums_of_chunk(states, ft, first, threshold, names, shape) -> FitSums:
 
 
 def map_of_chunk(
-    states, ft, first, threshold, names, shape, coef, mean, edges, column_sums=True
+    states, ft, first, threshold, names, shape, coef, mean, edges, column_sums=True, offset=0
 ) -> tuple:
     """(cells, resid) arrays of :func:`_map_and_residual` for one chunk.
 
-    ``column_sums=False`` leaves out the per-cell design column sums (only a fit on the
-    map needs them): cells then has 3 columns.
+    ``edges`` is (x edges, x' edges[, batch bounds]) (:func:`result.edges_of`); with the
+    batch bounds (samples, :func:`fit.uncertainty.batch_bounds`) the chunk, whose first
+    row is sample ``offset`` of the record, is cut at them and resid has one row per
+    batch, with the batch's A^T A after the residual sums (zero rows for batches not in
+    this chunk).  ``column_sums=False`` leaves out the per-cell design column sums
+    (only a fit on the map needs them): cells then has 3 columns.
     """
     codes = _codes(names)
+    p = codes.size
     n_cells = (edges[0].size - 1) * (edges[1].size - 1)
-    cells = np.zeros((n_cells, 3 + codes.size * bool(column_sums)))
-    resid = np.zeros(3 + codes.size)
+    cells = np.zeros((n_cells, 3 + p * bool(column_sums)))
     x_db, v_s = float(shape.get("x_db", 0.0)), float(shape.get("v_s", 1.0))
     tolerance = max(_guess_tolerance(edges[0]), _guess_tolerance(edges[1]))
-    _map_and_residual(
-        states, ft, first, threshold, codes, x_db, v_s, coef, mean, *edges, tolerance, cells, resid
-    )
+    bounds = edges[2] if len(edges) > 2 else np.array([0, offset + ft.size])
+    resid = np.zeros((bounds.size - 1, 3 + p + p * p * (len(edges) > 2)))
+    for batch in range(bounds.size - 1):  # the part of the chunk in each batch
+        lo = min(max(int(bounds[batch]) - offset, 0), ft.size)
+        hi = min(max(int(bounds[batch + 1]) - offset, 0), ft.size)
+        if hi <= max(lo, first):
+            continue
+        _map_and_residual(
+            states[lo:hi],
+            ft[lo:hi],
+            max(first - lo, 0),
+            threshold,
+            codes,
+            x_db,
+            v_s,
+            coef,
+            mean,
+            edges[0],
+            edges[1],
+            tolerance,
+            cells,
+            resid[batch],
+        )
     return cells, resid
 
 

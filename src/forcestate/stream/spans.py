@@ -217,6 +217,7 @@ def run_spans(source: ArraySource, plan, workers: int = 1) -> StreamIdentificati
                 mean,
                 edges,
                 column_sums,
+                spans[i][0],
             )
         )
     cells = sum(m[0] for m in maps)
