@@ -97,3 +97,56 @@ def test_smoother_record_streams_serially_and_batches(client, recordings):
     got = batch.records[0].model.values()
     for name, value in reference.model.values().items():
         np.testing.assert_allclose(got[name], value, rtol=1e-9, atol=0, err_msg=f"batch {name}")
+
+
+def test_batch_pools_the_uncertainty_of_every_record(client, recordings):
+    """Pooled batch means over both records' batches equal the in-memory batch means of
+    the two records end to end (equal lengths: 30 + 30 batches = 60 over the whole)."""
+    from forcestate.fit.linear import sample_mask
+    from forcestate.fit.uncertainty import batch_means_uncertainty
+    from forcestate.stream.distributed import identify_batch
+    from forcestate.terms import StateData, design_matrix
+
+    assert recordings[0].n_samples == recordings[1].n_samples
+    batch = identify_batch([_source(r) for r in recordings], mass=0.9, terms=TERMS)
+    assert batch.uncertainty is not None
+    names = tuple(TERMS.split(","))
+    coefficients = np.array([batch.coefficients[name] for name in names])
+    designs, targets, index, offset = [], [], [], 0
+    for rec in recordings:
+        ref = identify(rec, mass=0.9, terms=TERMS, estimator="observer", uncertainty=False)
+        used = sample_mask(ref.states.velocity, names, settle_samples=ref.states.settle_samples)
+        np.testing.assert_array_equal(used, ref.used, err_msg="used samples")
+        data = StateData(ref.states.displacement[used], ref.states.velocity[used], 1000.0)
+        designs.append(design_matrix(names, data, {}))
+        targets.append(ref.transmitted_force[used])
+        index.append(offset + np.flatnonzero(used))
+        offset += rec.n_samples
+    design = np.vstack(designs)
+    residual = np.concatenate(targets) - design @ coefficients
+    reference = batch_means_uncertainty(
+        design,
+        residual,
+        coefficients,
+        names,
+        sample_index=np.concatenate(index),
+        n_total=offset,
+        n_batches=60,
+    )
+    np.testing.assert_allclose(
+        batch.uncertainty.stderr, reference.stderr, rtol=1e-9, atol=0, err_msg="pooled stderr"
+    )
+    np.testing.assert_allclose(
+        batch.uncertainty.critical, reference.critical, rtol=1e-12, atol=0, err_msg="t quantile"
+    )
+    assert "+-" in batch.summary()
+    pooled = batch.to_dict()["pooled"]["parameters"]["k1"]
+    assert pooled["ci95"][0] < pooled["value"] < pooled["ci95"][1]
+    single = identify_batch([_source(recordings[0])], mass=0.9, terms=TERMS)
+    np.testing.assert_allclose(
+        single.uncertainty.stderr,
+        single.records[0].uncertainty.stderr,
+        rtol=1e-9,
+        atol=0,
+        err_msg="one record pooled alone",
+    )

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from forcestate.errors import InputError
+from forcestate.fit.uncertainty import Uncertainty, batch_means_from_sums
 from forcestate.stream import (
     DEFAULT_CACHE_BYTES,
     DEFAULT_CHUNK_SIZE,
@@ -234,36 +235,46 @@ class BatchIdentification:
         The pooled least-squares coefficients (SI units of each term).
     condition_number : float
         Condition number of the pooled column-scaled design.
+    uncertainty : Uncertainty or None
+        Batch-means uncertainty of the pooled coefficients over every record's batches
+        (None when a record was fitted on the map).
     """
 
     records: tuple
     pooled: FitSums
     coefficients: dict
     condition_number: float
+    uncertainty: Uncertainty | None = None
 
     def to_dict(self) -> dict:
         from forcestate.terms import unit_of
 
-        return {
-            "records": [r.to_dict() for r in self.records],
-            "pooled": {
-                "parameters": {
-                    name: {"value": value, "unit": unit_of(name)}
-                    for name, value in self.coefficients.items()
-                },
-                "n_used": self.pooled.n_used,
-                "condition_number": self.condition_number,
-            },
+        parameters = {}
+        for name, value in self.coefficients.items():
+            parameters[name] = {"value": value, "unit": unit_of(name)}
+            if self.uncertainty is not None:
+                stderr, ci95 = self.uncertainty.of(name)
+                parameters[name].update(stderr=stderr, ci95=list(ci95))
+        pooled = {
+            "parameters": parameters,
+            "n_used": self.pooled.n_used,
+            "condition_number": self.condition_number,
         }
+        if self.uncertainty is not None:
+            pooled["uncertainty"] = self.uncertainty.to_dict()
+        return {"records": [r.to_dict() for r in self.records], "pooled": pooled}
 
     def summary(self) -> str:
         lines = [f"{len(self.records)} records, {self.pooled.n_used} samples pooled"]
         for name, value in self.coefficients.items():
             values = [r.model.values()[name] for r in self.records]
+            se = f" +- {self.uncertainty.of(name)[0]:.3g}" if self.uncertainty else ""
             lines.append(
-                f"{name:<8} pooled {value:14.6g}   per record "
+                f"{name:<8} pooled {value:14.6g}{se}   per record "
                 f"{min(values):.6g} .. {max(values):.6g}"
             )
+        if self.uncertainty is not None:
+            lines.append(self.uncertainty.summary())
         return "\n".join(lines)
 
 
@@ -299,11 +310,24 @@ def identify_batch(
         pooled = pooled.merged(record.sums)
     coefficients, singular = pooled.solve()
     condition = float(singular[0] / singular[-1]) if singular[-1] > 0 else float("inf")
+    errors = None
+    if all(record.batches is not None for record in records):
+        # every record's batches at the pooled coefficients (each record cut into its own)
+        scores = np.vstack([record.batches.scores_at(coefficients) for record in records])
+        errors = batch_means_from_sums(
+            pooled.gram,
+            scores,
+            coefficients,
+            pooled.names,
+            n_used=pooled.n_used,
+            n_total=sum(record.n_samples for record in records),
+        )
     return BatchIdentification(
         tuple(records),
         pooled,
         dict(zip(pooled.names, (float(c) for c in coefficients), strict=True)),
         condition,
+        errors,
     )
 
 

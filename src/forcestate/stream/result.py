@@ -36,6 +36,33 @@ def edges_of(plan, sums: FitSums) -> tuple:
 
 # ----------------------------------------------------------------------------- result
 @dataclass(frozen=True)
+class BatchSums:
+    """Per-batch statistics of a streamed fit on samples (what pooling records needs).
+
+    Attributes
+    ----------
+    scores : ndarray, shape (n_batches, n_terms)
+        Score sums S_b = sum A_t r_t of each batch at the fitted coefficients.
+    grams : ndarray, shape (n_batches, n_terms, n_terms)
+        A^T A of each batch's used rows.
+    coefficients : ndarray, shape (n_terms,)
+        The coefficients the scores are taken at.
+    n_samples : int
+        Samples in the record (the batches cut it into equal lengths).
+    """
+
+    scores: np.ndarray
+    grams: np.ndarray
+    coefficients: np.ndarray
+    n_samples: int
+
+    def scores_at(self, coefficients) -> np.ndarray:
+        """S_b at other coefficients c: S_b - G_b (c - fitted), shape (n_batches, n_terms)."""
+        step = np.asarray(coefficients, float) - self.coefficients
+        return self.scores - self.grams @ step
+
+
+@dataclass(frozen=True)
 class StreamIdentification:
     """The result of a chunked identification (no per-sample arrays are kept).
 
@@ -68,6 +95,9 @@ class StreamIdentification:
     uncertainty : Uncertainty or None
         Batch-means standard errors, intervals and correlations of the coefficients
         (as the in-memory default; fits on samples), None for a fit on the map.
+    batches : BatchSums or None
+        The per-batch statistics behind ``uncertainty`` (pooled by
+        :func:`forcestate.stream.distributed.identify_batch`).
     """
 
     model: IdentifiedModel
@@ -83,6 +113,7 @@ class StreamIdentification:
     options: dict = field(default_factory=dict)
     warnings: tuple = ()
     uncertainty: Uncertainty | None = None
+    batches: BatchSums | None = None
 
     @property
     def parameters(self) -> dict:
@@ -178,9 +209,17 @@ def finish(
         target = cells[used, 1] / count[used]
         fitted = fit_linear(design, target, plan.names, n_excluded=int((~used).sum()), on="map")
         coefficients, stats, rank = fitted.coefficients, fitted.statistics, fitted.rank
-    errors = None
+    errors = batch_sums = None
     if plan.fit_on == "samples" and batches.shape[1] == 3 + p + p * p:
-        errors = _batch_uncertainty(plan, sums, batches, coefficients, delta)
+        batch_sums = _batch_sums(plan, batches, coef, coefficients)
+        errors = batch_means_from_sums(
+            sums.gram,
+            batch_sums.scores,
+            coefficients,
+            plan.names,
+            n_used=sums.n_used,
+            n_total=plan.n_samples,
+        )
 
     def param(name, value):
         if errors is None:
@@ -227,24 +266,20 @@ def finish(
         options,
         tuple(warnings),
         errors,
+        batch_sums,
     )
 
 
-def _batch_uncertainty(plan, sums, batches, coefficients, delta) -> Uncertainty:
-    """Batch means of the scores at the final coefficients.
+def _batch_sums(plan, batches, first, coefficients) -> BatchSums:
+    """Batch statistics at the final coefficients.
 
-    Pass 3 summed A^T r per batch at the first solution; the refinement ``delta`` moves
-    each batch's score sum by -G_b delta, with G_b the batch's A^T A (lower triangle).
+    Pass 3 summed A^T r per batch at the first solution ``first``; moving to the refined
+    ``coefficients`` changes each batch's score sum by -G_b (coefficients - first), with
+    G_b the batch's A^T A (its lower triangle from pass 3).
     """
     p = len(plan.names)
     lower = np.tril(batches[:, 3 + p :].reshape(-1, p, p))
     grams = lower + np.transpose(np.tril(lower, -1), (0, 2, 1))
-    scores = batches[:, 3 : 3 + p] - grams @ delta
-    return batch_means_from_sums(
-        sums.gram,
-        scores,
-        coefficients,
-        plan.names,
-        n_used=sums.n_used,
-        n_total=plan.n_samples,
-    )
+    at_first = BatchSums(batches[:, 3 : 3 + p], grams, np.asarray(first, float), plan.n_samples)
+    scores = at_first.scores_at(coefficients)
+    return BatchSums(scores, grams, np.asarray(coefficients, float), plan.n_samples)
