@@ -150,3 +150,55 @@ def test_batch_pools_the_uncertainty_of_every_record(client, recordings):
         atol=0,
         err_msg="one record pooled alone",
     )
+
+
+def test_cli_batch_reads_every_format_and_pools(client, recordings, tmp_path, capsys):
+    """``forcestate batch``: HDF5 streamed, NPZ read whole, each record in its own task."""
+    import json
+
+    h5py = pytest.importorskip("h5py")
+    from forcestate.cli import main
+
+    paths = []
+    for i, rec in enumerate(recordings):
+        path = tmp_path / f"rec{i}.h5"
+        with h5py.File(path, "w") as handle:
+            handle.attrs["sample_rate"] = rec.sample_rate
+            for role in ("force", "acceleration", "displacement"):
+                handle.create_dataset(role, data=getattr(rec, role))
+        paths.append(str(path))
+    npz = tmp_path / "rec2.npz"
+    np.savez(
+        npz, time=recordings[0].time, **{r.value: c.data for r, c in recordings[0].channels.items()}
+    )
+    paths.append(str(npz))
+    common = ["--mass", "0.9", "--terms", TERMS, "--estimator", "observer", "--quiet"]
+    out = tmp_path / "batch.json"
+    assert main(["batch", *paths, *common, "--json", str(out)]) == 0
+    data = json.loads(out.read_text())
+    assert [r["recording"]["source"] for r in data["records"]] == paths
+    from forcestate.io import read_recording
+
+    as_read = read_recording(npz)  # the NPZ's rate comes from its time column
+    for rec, got in zip([*recordings, as_read], data["records"], strict=True):
+        alone = identify_arrays(
+            rec.force,
+            rec.acceleration,
+            rec.displacement,
+            sample_rate=rec.sample_rate,
+            mass=0.9,
+            terms=TERMS,
+        )
+        for name, value in alone.model.values().items():
+            np.testing.assert_allclose(
+                got["parameters"][name]["value"], value, rtol=1e-9, atol=0, err_msg=name
+            )
+    pooled = data["pooled"]["parameters"]
+    assert {"value", "unit", "stderr", "ci95"} <= set(pooled["k1"])
+    on_cluster = tmp_path / "cluster.json"
+    address = client.scheduler.address
+    assert main(["batch", *paths, *common, "--dask", address, "--json", str(on_cluster)]) == 0
+    assert json.loads(on_cluster.read_text())["pooled"] == data["pooled"]
+    assert main(["batch", *paths, str(tmp_path / "missing.h5"), *common]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "missing.h5" in err[0], err

@@ -282,3 +282,22 @@ def test_hac_meat_equals_the_direct_bartlett_sum():
         atol=1e-12 * np.abs(direct).max(),
         err_msg="Bartlett long-run covariance of the scores",
     )
+
+
+def test_cli_memory_dask_equals_serial(tmp_path, memory_records):
+    pytest.importorskip("distributed")
+    paths = []
+    for i, rec in enumerate(memory_records):
+        path = tmp_path / f"test{i}.npz"
+        np.savez(path, time=rec.time, **{r.value: ch.data for r, ch in rec.channels.items()})
+        paths.append(str(path))
+    serial, tasks = tmp_path / "serial.json", tmp_path / "dask.json"
+    assert main(["memory", *paths, "--mass", "1", "--json", str(serial), "--quiet"]) == 0
+    assert main(["memory", *paths, "--mass", "1", "--json", str(tasks), "--dask", "--quiet"]) == 0
+    expected, got = json.loads(serial.read_text()), json.loads(tasks.read_text())
+    assert got["kind"] == expected["kind"]
+    for mine, theirs in zip(got["tests"], expected["tests"], strict=True):
+        for key in ("k_eff", "b_eff", "k_eff_stderr", "b_eff_stderr"):
+            np.testing.assert_allclose(
+                mine[key], theirs[key], rtol=1e-12, atol=0, err_msg=f"{theirs['file']} {key}"
+            )

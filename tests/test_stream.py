@@ -335,7 +335,7 @@ def test_cli_streams_large_hdf5_automatically(noisy_recording, tmp_path, capsys,
     h5py = pytest.importorskip("h5py")
     import json
 
-    from forcestate import cli
+    from forcestate import cli, cli_stream
 
     rec = _without_velocity(noisy_recording)
     path = tmp_path / "record.h5"
@@ -343,7 +343,7 @@ def test_cli_streams_large_hdf5_automatically(noisy_recording, tmp_path, capsys,
         handle.attrs["sample_rate"] = rec.sample_rate
         for role in ("force", "acceleration", "displacement"):
             handle.create_dataset(role, data=getattr(rec, role))
-    monkeypatch.setattr(cli, "STREAM_THRESHOLD_BYTES", 1024)
+    monkeypatch.setattr(cli_stream, "STREAM_THRESHOLD_BYTES", 1024)
     out = tmp_path / "out.json"
     args = ["identify", str(path), "--mass", "0.9", "--terms", TERMS, "--json", str(out)]
     assert cli.main(args) == 0

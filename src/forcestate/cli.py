@@ -13,6 +13,12 @@ from pathlib import Path
 
 import numpy as np
 
+from forcestate.cli_stream import (
+    add_batch_parser,
+    identify_chunked,
+    observer_options,
+    streams_automatically,
+)
 from forcestate.errors import InputError
 
 
@@ -147,110 +153,15 @@ def cmd_simulate(args) -> int:
     return 0
 
 
-STREAM_THRESHOLD_BYTES = 1 << 30  # larger .h5/.hdf5 inputs are streamed automatically
-
-
-def _streams_automatically(args) -> bool:
-    """A large .h5/.hdf5 record in the streaming layout, with options streaming supports."""
-    from forcestate.stream import TERM_CODES
-
-    path = Path(args.data)
-    if path.suffix.lower() not in (".h5", ".hdf5") or not path.is_file():
-        return False
-    if path.stat().st_size <= STREAM_THRESHOLD_BYTES or args.estimator == "none":
-        return False
-    terms = [t.strip() for t in args.terms.split(",")]
-    if args.fit_mass or args.refine or args.report or args.plots or args.sample_rate:
-        return False
-    if args.channel or args.channel_map or args.format or args.lenient:
-        return False
-    if not all(t in TERM_CODES for t in terms):
-        return False
-    import h5py
-
-    try:
-        with h5py.File(path, "r") as handle:
-            roles = ("force", "acceleration", "displacement")
-            return all(r in handle for r in roles) and "sample_rate" in handle.attrs
-    except OSError:
-        return False
-
-
-def _identify_chunked(args, automatic: bool = False) -> int:
-    """``identify --chunk-size N`` / ``--dask [ADDRESS]``: the streaming or Dask engine."""
-    from forcestate.io import write_csv_rows, write_json
-    from forcestate.stream import DEFAULT_CHUNK_SIZE, identify_stream
-
-    if Path(args.data).suffix.lower() not in (".h5", ".hdf5", ".zarr"):
-        raise InputError("--chunk-size and --dask read .h5, .hdf5 or .zarr records")
-    if args.estimator == "none":
-        raise InputError("--chunk-size and --dask run the smoother or the observer")
-    options = {
-        "mass": args.mass,
-        "terms": args.terms,
-        "shape": _key_values(args.shape, "--shape"),
-        "fit_on": args.fit_on,
-        "map_bins": (args.bins, args.bins),
-        "sign_velocity_fraction": args.sign_velocity_fraction,
-        "chunk_size": args.chunk_size or DEFAULT_CHUNK_SIZE,
-        "estimator": args.estimator,
-        **_observer_options(args),
-    }
-    note = None
-    if automatic:
-        size = Path(args.data).stat().st_size
-        note = (
-            f"streaming: {args.data} is {size / 2**30:.2f} GiB (over "
-            f"{STREAM_THRESHOLD_BYTES / 2**30:.3g} GiB), identified chunk by chunk with the "
-            f"{args.estimator} ({options['chunk_size']} samples a chunk; --chunk-size sets it)"
-        )
-        if not args.quiet:
-            print(note, flush=True)
-    if args.dask is None:
-        result = identify_stream(args.data, **options)
-    else:
-        from forcestate.stream.distributed import connect, identify_dask
-
-        with connect(args.dask or None):
-            result = identify_dask(args.data, **options)
-    if args.json:
-        out = result.to_dict()
-        if note:
-            out["options"]["streaming"] = note
-        write_json(args.json, out)
-    if args.map_csv:
-        header = ["displacement", "velocity", "count", "mean_transmitted_force"]
-        header += ["std_transmitted_force", "hole"]
-        write_csv_rows(args.map_csv, header, result.force_map.to_rows())
-    if not args.quiet:
-        print(result.summary())
-    return 0
-
-
-def _observer_options(args) -> dict:
-    """Explicit observer gains from ``--observer-gains K1,K2[,K3]``."""
-    if args.observer_gains is None:
-        return {}
-    if args.estimator != "observer":
-        raise InputError("--observer-gains needs --estimator observer")
-    try:
-        gains = [float(value) for value in args.observer_gains.split(",")]
-    except ValueError:
-        raise InputError(
-            f"--observer-gains '{args.observer_gains}' is not a list of numbers"
-        ) from None
-    return {"gains": gains, "augmented": len(gains) == 3}
-
-
 def cmd_identify(args) -> int:
     from forcestate.io import read_recording, write_csv_rows, write_json
     from forcestate.io.options import input_files, input_options
     from forcestate.pipeline import identify
 
     if args.chunk_size is not None or args.dask is not None:
-        return _identify_chunked(args)
-    if _streams_automatically(args):
-        return _identify_chunked(args, automatic=True)
+        return identify_chunked(args)
+    if streams_automatically(args):
+        return identify_chunked(args, automatic=True)
     recording = read_recording(args.data, **input_options(args))
     if args.mass is None and not args.fit_mass:
         raise InputError("give --mass KG, or --fit-mass to identify the mass")
@@ -261,7 +172,7 @@ def cmd_identify(args) -> int:
         terms=args.terms,
         shape=_key_values(args.shape, "--shape"),
         estimator=args.estimator,
-        estimator_options=_observer_options(args),
+        estimator_options=observer_options(args),
         fit_on=args.fit_on,
         map_bins=(args.bins, args.bins),
         sign_velocity_fraction=args.sign_velocity_fraction,
@@ -385,14 +296,22 @@ def cmd_memory(args) -> int:
 
     if (args.mass is None) == (not args.fit_mass):
         raise InputError("give exactly one of --mass KG and --fit-mass")
-    recordings = [read_recording(path, **input_options(args)) for path in args.data]
-    result = analyse_memory(
-        recordings,
-        mass=None if args.fit_mass else args.mass,
-        estimator=args.estimator,
-        significance=args.significance,
-        quiet=args.quiet,
-    )
+    options = {
+        "mass": None if args.fit_mass else args.mass,
+        "estimator": args.estimator,
+        "significance": args.significance,
+        "quiet": args.quiet,
+    }
+    if args.dask is None:
+        recordings = [read_recording(path, **input_options(args)) for path in args.data]
+        result = analyse_memory(recordings, **options)
+    else:  # every file read and its states estimated in its own task
+        from forcestate.stream.distributed import connect, map_tasks
+
+        with connect(args.dask or None):
+            jobs = [(path,) for path in args.data]
+            recordings = map_tasks(read_recording, jobs, **input_options(args))
+            result = analyse_memory(recordings, parallel=True, **options)
     if args.json:
         from forcestate import __version__
 
@@ -561,8 +480,18 @@ def build_parser() -> argparse.ArgumentParser:
     add_input_options(mem)
     mem.add_argument("--json", help="write the analysis as JSON")
     mem.add_argument("--report", help="write an HTML report with k_eff, b_eff vs f and amplitude")
+    mem.add_argument(
+        "--dask",
+        nargs="?",
+        const="",
+        metavar="SCHEDULER_ADDRESS",
+        help="read each record and estimate its states in a Dask task (a local 2-worker "
+        "cluster without an address)",
+    )
     mem.add_argument("--quiet", action="store_true")
     mem.set_defaults(func=cmd_memory)
+
+    add_batch_parser(sub)
 
     plan = sub.add_parser("plan", help="recommend a modulated-sine test for a joint")
     plan.add_argument("--mass", type=float, required=True, help="mass M [kg]")

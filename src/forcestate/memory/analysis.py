@@ -87,6 +87,7 @@ from forcestate.memory.stats import (
     ACF_THRESHOLD,
     DependenceTest,
     amplitude_bands,
+    amplitude_chi2,
     chi2_test,
     fit_plane,
     forcing_frequency,
@@ -96,7 +97,7 @@ from forcestate.memory.stats import (
 )
 from forcestate.progress import progress
 from forcestate.recording import Recording
-from forcestate.terms import StateData, design_matrix, parse_terms
+from forcestate.terms import parse_terms
 
 __all__ = [
     "ACF_THRESHOLD",
@@ -240,6 +241,17 @@ def _prepare(
     )
 
 
+def _prepare_all(jobs, parallel: bool, quiet: bool = True) -> list:
+    """_prepare(*job) of every job: one Dask task each, or in turn with a progress bar."""
+    if parallel:
+        from forcestate.stream.distributed import map_tasks
+
+        return map_tasks(_prepare, jobs)
+    return [
+        _prepare(*job) for job in progress(jobs, desc="estimating states", unit="test", quiet=quiet)
+    ]
+
+
 def analyse_test(
     recording: Recording,
     *,
@@ -297,24 +309,6 @@ def analyse_test(
         n_used=int(u.sum()),
         estimator=prepared.estimator,
     )
-
-
-def _amplitude_chi2(prepared: _Prepared, mass: float, terms: tuple) -> tuple:
-    u = prepared.used
-    state = StateData(prepared.displacement, prepared.velocity, prepared.recording.sample_rate)
-    columns = design_matrix(terms, state)
-    target = transmitted_force(prepared.recording.force, prepared.acceleration, mass)
-    bands = amplitude_bands(prepared.displacement, u)
-    estimates, covariances = [], []
-    for band in (0, 1):
-        rows = u & (bands == band)
-        if rows.sum() <= 4 * len(terms):
-            return 0.0, 0
-        coef, _, cov, _ = fit_plane(columns[rows], target[rows])
-        estimates.append(coef)
-        covariances.append(cov)
-    chi2, dof, _ = homogeneity_chi2(estimates, covariances)
-    return chi2, dof
 
 
 # ----------------------------------------------------------------------------- the analysis
@@ -440,6 +434,7 @@ def analyse_memory(
     significance: float = DEFAULT_SIGNIFICANCE,
     amplitude_terms=DEFAULT_AMPLITUDE_TERMS,
     quiet: bool = True,
+    parallel: bool = False,
 ) -> MemoryAnalysis:
     """Frequency and amplitude dependence of the force-state map over several tests.
 
@@ -459,6 +454,9 @@ def analyse_memory(
         Memoryless terms compared between amplitude halves.
     quiet : bool
         No progress bar (one is shown on a terminal otherwise).
+    parallel : bool
+        Estimate every record's states in its own ``dask.delayed`` task (on the active
+        Dask client, else Dask's threads; see :func:`forcestate.stream.distributed.map_tasks`).
 
     Returns
     -------
@@ -470,20 +468,21 @@ def analyse_memory(
     if not 0.0 < significance < 1.0:
         raise InputError(f"significance must be in (0, 1), got {significance}")
     terms = parse_terms(amplitude_terms)
-    prepared = []
-    for rec in progress(recordings, desc="estimating states", unit="test", quiet=quiet):
-        prepared.append(_prepare(rec, estimator, forcing_frequency(rec.force, rec.sample_rate)))
+    jobs = [(rec, estimator, forcing_frequency(rec.force, rec.sample_rate)) for rec in recordings]
+    prepared = _prepare_all(jobs, parallel, quiet)
     warnings = []
     joint = None
     if mass is None:
-        mass_prepared = prepared
-        if estimator is None:
-            mass_prepared = [
-                prep
-                if prep.estimator == _default_estimator(rec, fit_mass=True)
-                else _prepare(rec, None, forcing_frequency(rec.force, rec.sample_rate), True)
-                for rec, prep in zip(recordings, prepared, strict=True)
+        mass_prepared = list(prepared)
+        if estimator is None:  # the mass fit's own estimator where it differs
+            redo = [
+                i
+                for i, (rec, prep) in enumerate(zip(recordings, prepared, strict=True))
+                if prep.estimator != _default_estimator(rec, fit_mass=True)
             ]
+            again = _prepare_all([(jobs[i][0], None, jobs[i][2], True) for i in redo], parallel)
+            for i, prep in zip(redo, again, strict=True):
+                mass_prepared[i] = prep
         joint = fit_joint_mass(mass_prepared)
         joint_mass = joint.mass
         if max(joint.inertia_ratio) < 0.02:
@@ -538,7 +537,7 @@ def analyse_memory(
             )
     chi2_amp, dof_amp = 0.0, 0
     for prep, m in zip(prepared, used_masses, strict=True):
-        c, d = _amplitude_chi2(prep, m, terms)
+        c, d = amplitude_chi2(prep, m, terms)
         chi2_amp += c
         dof_amp += d
     amp_test = chi2_test("amplitude", chi2_amp, dof_amp, significance)

@@ -248,3 +248,26 @@ def amplitude_bands(displacement: np.ndarray, used: np.ndarray) -> np.ndarray:
     envelope = np.abs(signal.hilbert(centred))
     threshold = np.median(envelope[used])
     return (envelope > threshold).astype(int)
+
+
+def amplitude_chi2(prepared, mass: float, terms: tuple) -> tuple:
+    """(chi^2, dof) of the memoryless ``terms`` between the low- and high-amplitude halves
+    of one prepared test (``memory.analysis._Prepared``); (0, 0) when a half is too short."""
+    from forcestate.forcemap import transmitted_force
+    from forcestate.terms import StateData, design_matrix
+
+    u = prepared.used
+    state = StateData(prepared.displacement, prepared.velocity, prepared.recording.sample_rate)
+    columns = design_matrix(terms, state)
+    target = transmitted_force(prepared.recording.force, prepared.acceleration, mass)
+    bands = amplitude_bands(prepared.displacement, u)
+    estimates, covariances = [], []
+    for band in (0, 1):
+        rows = u & (bands == band)
+        if rows.sum() <= 4 * len(terms):
+            return 0.0, 0
+        coef, _, cov, _ = fit_plane(columns[rows], target[rows])
+        estimates.append(coef)
+        covariances.append(cov)
+    chi2, dof, _ = homogeneity_chi2(estimates, covariances)
+    return chi2, dof

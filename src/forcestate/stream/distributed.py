@@ -54,6 +54,7 @@ from forcestate.stream import (
     run_plan,
     threshold_of,
 )
+from forcestate.stream.source import record_source
 
 ROLES = ("force", "acceleration", "displacement", "velocity")
 
@@ -67,6 +68,15 @@ def _dask():
             "the Dask engine needs the optional extra: pip install 'forcestate[dask]'"
         ) from None
     return dask
+
+
+def map_tasks(function, arguments, **keywords) -> list:
+    """``function(*args, **keywords)`` for every ``args`` tuple, one ``dask.delayed`` task
+    each, computed together: on the active ``distributed`` client when there is one
+    (:func:`connect`), else on Dask's threads in this process.  Results in order."""
+    dask = _dask()
+    tasks = [dask.delayed(function)(*args, **keywords) for args in arguments]
+    return list(dask.compute(*tasks))
 
 
 class WindowSource(ArraySource):
@@ -278,17 +288,39 @@ class BatchIdentification:
         return "\n".join(lines)
 
 
+def _identify_record(source, read_options, **options) -> StreamIdentification:
+    """One record of a batch, opened (and read) where the task runs."""
+    if isinstance(source, ArraySource):
+        return identify_stream(source, **options)
+    record = record_source(source, read_options)
+    try:
+        return identify_stream(record, **options)
+    finally:
+        record.close()
+
+
 def identify_batch(
-    sources, *, mass: float, terms="k1,b1", chunk_size: int = DEFAULT_CHUNK_SIZE, **options
+    sources,
+    *,
+    mass: float,
+    terms="k1,b1",
+    chunk_size: int = DEFAULT_CHUNK_SIZE,
+    read_options: dict | None = None,
+    **options,
 ) -> BatchIdentification:
     """Identify many records in parallel (one ``dask.delayed`` task each) and pool them.
 
     Parameters
     ----------
     sources : sequence of str, Path or ArraySource
-        The records (see :func:`forcestate.stream.identify_stream`).
+        The records: HDF5/Zarr files in the streaming layout (read chunk by chunk), any
+        other readable file (read whole in its task, see
+        :func:`forcestate.stream.source.record_source`), or sources.
     mass, terms, chunk_size, **options
         As :func:`forcestate.stream.identify_stream`; the same for every record.
+    read_options : dict, optional
+        Keyword arguments of :func:`forcestate.io.read_recording` (channel map,
+        channels, format, strict, sample_rate) for the files read whole.
 
     Returns
     -------
@@ -299,8 +331,8 @@ def identify_batch(
     if not sources:
         raise InputError("no records to identify")
     tasks = [
-        dask.delayed(identify_stream)(
-            source, mass=mass, terms=terms, chunk_size=chunk_size, **options
+        dask.delayed(_identify_record)(
+            source, read_options, mass=mass, terms=terms, chunk_size=chunk_size, **options
         )
         for source in sources
     ]

@@ -109,6 +109,34 @@ def open_source(path) -> ArraySource:
     return source
 
 
+def record_source(path, read_options: dict | None = None) -> ArraySource:
+    """A record of any readable format as a source for the streaming identification.
+
+    An ``.h5``/``.hdf5``/``.zarr`` record in the streaming layout (see
+    :func:`open_source`), read without channel options, is opened for chunked reading;
+    any other file is read whole by :func:`forcestate.io.read_recording` with
+    ``read_options`` (channel map, channels, format, ...) and held in memory.
+    Close it with ``source.close()``.
+    """
+    path = Path(path)
+    if not read_options and path.suffix.lower() in (".h5", ".hdf5", ".zarr"):
+        try:
+            return open_source(path)
+        except InputError:  # not the streaming layout: read it as any other record
+            pass
+    from forcestate.io import read_recording
+
+    rec = read_recording(path, **(read_options or {}))
+    if rec.acceleration is None or rec.displacement is None:
+        raise InputError(
+            "the streaming identification needs force, acceleration and displacement channels",
+            source=str(path),
+        )
+    return ArraySource(
+        rec.sample_rate, rec.force, rec.acceleration, rec.displacement, rec.velocity, str(path)
+    )
+
+
 def _close(handle) -> None:
     close = getattr(handle, "close", None)
     if close is not None:

@@ -1,0 +1,187 @@
+"""The streaming and Dask commands of the CLI: ``identify --chunk-size/--dask`` and ``batch``.
+
+Parsing and writing only, as :mod:`forcestate.cli`; the engines are in
+:mod:`forcestate.stream`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from forcestate.errors import InputError
+
+
+def _key_values(items, what: str) -> dict:
+    from forcestate.cli import _key_values as parse
+
+    return parse(items, what)
+
+
+STREAM_THRESHOLD_BYTES = 1 << 30  # larger .h5/.hdf5 inputs are streamed automatically
+
+
+def streams_automatically(args) -> bool:
+    """A large .h5/.hdf5 record in the streaming layout, with options streaming supports."""
+    from forcestate.stream import TERM_CODES
+
+    path = Path(args.data)
+    if path.suffix.lower() not in (".h5", ".hdf5") or not path.is_file():
+        return False
+    if path.stat().st_size <= STREAM_THRESHOLD_BYTES or args.estimator == "none":
+        return False
+    terms = [t.strip() for t in args.terms.split(",")]
+    if args.fit_mass or args.refine or args.report or args.plots or args.sample_rate:
+        return False
+    if args.channel or args.channel_map or args.format or args.lenient:
+        return False
+    if not all(t in TERM_CODES for t in terms):
+        return False
+    import h5py
+
+    try:
+        with h5py.File(path, "r") as handle:
+            roles = ("force", "acceleration", "displacement")
+            return all(r in handle for r in roles) and "sample_rate" in handle.attrs
+    except OSError:
+        return False
+
+
+def identify_chunked(args, automatic: bool = False) -> int:
+    """``identify --chunk-size N`` / ``--dask [ADDRESS]``: the streaming or Dask engine."""
+    from forcestate.io import write_csv_rows, write_json
+    from forcestate.stream import DEFAULT_CHUNK_SIZE, identify_stream
+
+    if Path(args.data).suffix.lower() not in (".h5", ".hdf5", ".zarr"):
+        raise InputError("--chunk-size and --dask read .h5, .hdf5 or .zarr records")
+    if args.estimator == "none":
+        raise InputError("--chunk-size and --dask run the smoother or the observer")
+    options = {
+        "mass": args.mass,
+        "terms": args.terms,
+        "shape": _key_values(args.shape, "--shape"),
+        "fit_on": args.fit_on,
+        "map_bins": (args.bins, args.bins),
+        "sign_velocity_fraction": args.sign_velocity_fraction,
+        "chunk_size": args.chunk_size or DEFAULT_CHUNK_SIZE,
+        "estimator": args.estimator,
+        **observer_options(args),
+    }
+    note = None
+    if automatic:
+        size = Path(args.data).stat().st_size
+        note = (
+            f"streaming: {args.data} is {size / 2**30:.2f} GiB (over "
+            f"{STREAM_THRESHOLD_BYTES / 2**30:.3g} GiB), identified chunk by chunk with the "
+            f"{args.estimator} ({options['chunk_size']} samples a chunk; --chunk-size sets it)"
+        )
+        if not args.quiet:
+            print(note, flush=True)
+    if args.dask is None:
+        result = identify_stream(args.data, **options)
+    else:
+        from forcestate.stream.distributed import connect, identify_dask
+
+        with connect(args.dask or None):
+            result = identify_dask(args.data, **options)
+    if args.json:
+        out = result.to_dict()
+        if note:
+            out["options"]["streaming"] = note
+        write_json(args.json, out)
+    if args.map_csv:
+        header = ["displacement", "velocity", "count", "mean_transmitted_force"]
+        header += ["std_transmitted_force", "hole"]
+        write_csv_rows(args.map_csv, header, result.force_map.to_rows())
+    if not args.quiet:
+        print(result.summary())
+    return 0
+
+
+def observer_options(args) -> dict:
+    """Explicit observer gains from ``--observer-gains K1,K2[,K3]``."""
+    if args.observer_gains is None:
+        return {}
+    if args.estimator != "observer":
+        raise InputError("--observer-gains needs --estimator observer")
+    try:
+        gains = [float(value) for value in args.observer_gains.split(",")]
+    except ValueError:
+        raise InputError(
+            f"--observer-gains '{args.observer_gains}' is not a list of numbers"
+        ) from None
+    return {"gains": gains, "augmented": len(gains) == 3}
+
+
+def cmd_batch(args) -> int:
+    """``batch``: identify every record (one Dask task each) and pool them."""
+    from forcestate.io import write_json
+    from forcestate.io.options import input_options
+    from forcestate.stream import DEFAULT_CHUNK_SIZE
+    from forcestate.stream.distributed import connect, identify_batch
+
+    if args.estimator == "none":
+        raise InputError("batch runs the smoother or the observer")
+    options = {
+        "mass": args.mass,
+        "terms": args.terms,
+        "shape": _key_values(args.shape, "--shape"),
+        "fit_on": args.fit_on,
+        "map_bins": (args.bins, args.bins),
+        "sign_velocity_fraction": args.sign_velocity_fraction,
+        "chunk_size": args.chunk_size or DEFAULT_CHUNK_SIZE,
+        "estimator": args.estimator,
+        **observer_options(args),
+    }
+    read = input_options(args)
+    special = set(read) - {"channels", "strict"} or read["channels"] or not read["strict"]
+    read_options = read if special else None  # None: streaming-layout files stream
+    if args.dask is None:
+        result = identify_batch(args.data, read_options=read_options, **options)
+    else:
+        with connect(args.dask or None):
+            result = identify_batch(args.data, read_options=read_options, **options)
+    if args.json:
+        from forcestate import __version__
+
+        write_json(args.json, {"forcestate_version": __version__, **result.to_dict()})
+    if not args.quiet:
+        print(result.summary())
+    return 0
+
+
+def add_batch_parser(sub) -> None:
+    """The ``batch`` subcommand."""
+    from forcestate.io.options import add_input_options
+
+    bat = sub.add_parser(
+        "batch",
+        help="identify many records (one Dask task each) and pool their sufficient statistics",
+    )
+    bat.add_argument(
+        "data",
+        nargs="+",
+        help="recordings: .h5/.hdf5/.zarr in the streaming layout are read chunk by chunk, "
+        "other formats whole in their task",
+    )
+    bat.add_argument("--mass", type=float, required=True, help="mass M [kg]")
+    bat.add_argument("--terms", required=True, help="comma-separated term names, e.g. k1,b1,k3")
+    bat.add_argument("--shape", action="append", metavar="NAME=VALUE", help="fixed shape parameter")
+    bat.add_argument("--estimator", default="smoother", choices=("smoother", "observer"))
+    bat.add_argument("--observer-gains", metavar="K1,K2[,K3]", help="explicit observer gains")
+    bat.add_argument("--fit-on", choices=("samples", "map"), default="samples")
+    bat.add_argument("--bins", type=int, default=25, help="map cells per axis (default 25)")
+    bat.add_argument("--sign-velocity-fraction", type=float, default=0.05)
+    bat.add_argument("--chunk-size", type=int, metavar="N", help="samples a chunk")
+    bat.add_argument("--sample-rate", type=float, help="fs [Hz] when the files have no time")
+    add_input_options(bat)
+    bat.add_argument(
+        "--dask",
+        nargs="?",
+        const="",
+        metavar="SCHEDULER_ADDRESS",
+        help="run the records on a Dask cluster (a local 2-worker cluster without an "
+        "address; without --dask, Dask's threads in this process)",
+    )
+    bat.add_argument("--json", help="write the per-record and pooled results as JSON")
+    bat.add_argument("--quiet", action="store_true")
+    bat.set_defaults(func=cmd_batch)
