@@ -42,6 +42,12 @@ def _source(rec: Recording) -> ArraySource:
     return ArraySource(rec.sample_rate, rec.force, rec.acceleration, rec.displacement)
 
 
+def _alone(rec: Recording):
+    """The record identified on its own, in memory."""
+    arrays = (rec.force, rec.acceleration, rec.displacement)
+    return identify_arrays(*arrays, sample_rate=rec.sample_rate, mass=0.9, terms=TERMS)
+
+
 def test_large_record_in_chunks_equals_in_memory(client, recordings):
     from forcestate.stream.distributed import identify_dask
 
@@ -63,14 +69,7 @@ def test_batch_pools_sufficient_statistics(client, recordings):
 
     batch = identify_batch([_source(r) for r in recordings], mass=0.9, terms=TERMS, chunk_size=700)
     for rec, result in zip(recordings, batch.records, strict=True):
-        alone = identify_arrays(
-            rec.force,
-            rec.acceleration,
-            rec.displacement,
-            sample_rate=rec.sample_rate,
-            mass=0.9,
-            terms=TERMS,
-        )
+        alone = _alone(rec)
         assert result.model.values() == pytest.approx(alone.model.values(), rel=1e-12)
     assert batch.pooled.n_used == sum(r.fit.n_used for r in batch.records)
     np.testing.assert_allclose(batch.coefficients["k1"], 1.0e5, rtol=0.02, atol=0, err_msg="k1")
@@ -181,14 +180,7 @@ def test_cli_batch_reads_every_format_and_pools(client, recordings, tmp_path, ca
 
     as_read = read_recording(npz)  # the NPZ's rate comes from its time column
     for rec, got in zip([*recordings, as_read], data["records"], strict=True):
-        alone = identify_arrays(
-            rec.force,
-            rec.acceleration,
-            rec.displacement,
-            sample_rate=rec.sample_rate,
-            mass=0.9,
-            terms=TERMS,
-        )
+        alone = _alone(rec)
         for name, value in alone.model.values().items():
             np.testing.assert_allclose(
                 got["parameters"][name]["value"], value, rtol=1e-9, atol=0, err_msg=name

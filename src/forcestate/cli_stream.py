@@ -46,16 +46,11 @@ def streams_automatically(args) -> bool:
         return False
 
 
-def identify_chunked(args, automatic: bool = False) -> int:
-    """``identify --chunk-size N`` / ``--dask [ADDRESS]``: the streaming or Dask engine."""
-    from forcestate.io import write_csv_rows, write_json
-    from forcestate.stream import DEFAULT_CHUNK_SIZE, identify_stream
+def stream_options(args) -> dict:
+    """Keyword arguments of the streaming engines from ``identify``/``batch`` options."""
+    from forcestate.stream import DEFAULT_CHUNK_SIZE
 
-    if Path(args.data).suffix.lower() not in (".h5", ".hdf5", ".zarr"):
-        raise InputError("--chunk-size and --dask read .h5, .hdf5 or .zarr records")
-    if args.estimator == "none":
-        raise InputError("--chunk-size and --dask run the smoother or the observer")
-    options = {
+    return {
         "mass": args.mass,
         "terms": args.terms,
         "shape": _key_values(args.shape, "--shape"),
@@ -66,6 +61,18 @@ def identify_chunked(args, automatic: bool = False) -> int:
         "estimator": args.estimator,
         **observer_options(args),
     }
+
+
+def identify_chunked(args, automatic: bool = False) -> int:
+    """``identify --chunk-size N`` / ``--dask [ADDRESS]``: the streaming or Dask engine."""
+    from forcestate.io import write_csv_rows, write_json
+    from forcestate.stream import identify_stream
+
+    if Path(args.data).suffix.lower() not in (".h5", ".hdf5", ".zarr"):
+        raise InputError("--chunk-size and --dask read .h5, .hdf5 or .zarr records")
+    if args.estimator == "none":
+        raise InputError("--chunk-size and --dask run the smoother or the observer")
+    options = stream_options(args)
     note = None
     if automatic:
         size = Path(args.data).stat().st_size
@@ -116,22 +123,11 @@ def cmd_batch(args) -> int:
     """``batch``: identify every record (one Dask task each) and pool them."""
     from forcestate.io import write_json
     from forcestate.io.options import input_options
-    from forcestate.stream import DEFAULT_CHUNK_SIZE
     from forcestate.stream.distributed import connect, identify_batch
 
     if args.estimator == "none":
         raise InputError("batch runs the smoother or the observer")
-    options = {
-        "mass": args.mass,
-        "terms": args.terms,
-        "shape": _key_values(args.shape, "--shape"),
-        "fit_on": args.fit_on,
-        "map_bins": (args.bins, args.bins),
-        "sign_velocity_fraction": args.sign_velocity_fraction,
-        "chunk_size": args.chunk_size or DEFAULT_CHUNK_SIZE,
-        "estimator": args.estimator,
-        **observer_options(args),
-    }
+    options = stream_options(args)
     read = input_options(args)
     special = set(read) - {"channels", "strict"} or read["channels"] or not read["strict"]
     read_options = read if special else None  # None: streaming-layout files stream
