@@ -60,6 +60,37 @@ def _assert_same(reference, streamed, *, err):
     assert streamed.fit.n_used == reference.fit.n_used, err
     assert streamed.fit.n_excluded == reference.fit.n_excluded, err
     np.testing.assert_array_equal(streamed.force_map.count, reference.force_map.count, err_msg=err)
+    if reference.fit.on == "samples" and reference.analysis is not None:
+        got_analysis, ref_analysis = streamed.analysis, reference.analysis
+        assert got_analysis is not None, err
+        for name, value in ref_analysis.mass_sensitivity.items():
+            np.testing.assert_allclose(
+                got_analysis.mass_sensitivity[name],
+                value,
+                rtol=RTOL,
+                atol=0,
+                err_msg=f"{err} d{name}/dM",
+            )
+        for field in ("inertial_force_ratio", "natural_frequency", "mass_uncertainty"):
+            np.testing.assert_allclose(
+                getattr(got_analysis, field),
+                getattr(ref_analysis, field),
+                rtol=RTOL,
+                atol=0,
+                err_msg=f"{err} {field}",
+            )
+        frequency = ref_analysis.test_frequency
+        if hasattr(reference, "states"):  # streamed: the motion's RMS frequency, used rows
+            x, v = reference.states.displacement, reference.states.velocity
+            used = reference.used
+            frequency = np.sqrt(np.mean(v[used] ** 2) / np.mean(x[used] ** 2)) / (2 * np.pi)
+        np.testing.assert_allclose(
+            got_analysis.test_frequency,
+            frequency,
+            rtol=RTOL,
+            atol=0,
+            err_msg=f"{err} motion frequency",
+        )
     if reference.uncertainty is None or reference.fit.on != "samples":
         assert streamed.uncertainty is None or reference.uncertainty is None, err
     else:  # batch means from the streamed batch sums equal the in-memory ones

@@ -139,6 +139,8 @@ class StreamPlan:
         ``"observer"`` or ``"smoother"``.
     warnings : tuple of str
         Warnings of the estimator design.
+    mass_uncertainty : float
+        Relative uncertainty of the mass propagated by the error analysis (0.02).
     """
 
     names: tuple
@@ -159,6 +161,7 @@ class StreamPlan:
     test_frequency: float
     estimator: str = "observer"
     warnings: tuple = ()
+    mass_uncertainty: float = 0.02
 
     def first_row(self, index: int) -> int:
         """Rows of chunk ``index`` before this one are in the start-up transient."""
@@ -182,6 +185,7 @@ def plan_identification(
     sign_velocity_fraction: float = DEFAULT_SIGN_VELOCITY_FRACTION,
     estimator: str = "observer",
     estimator_options: dict | None = None,
+    mass_uncertainty: float = 0.02,
 ) -> StreamPlan:
     """Validate the options and design the filter (see :func:`identify_stream`)."""
     from forcestate.terms import get_term
@@ -193,6 +197,9 @@ def plan_identification(
         raise InputError(f"mass must be finite and non-negative, got {mass}")
     if fit_on not in ("samples", "map"):
         raise InputError(f"fit_on must be 'samples' or 'map', got '{fit_on}'")
+    mass_uncertainty = float(mass_uncertainty)
+    if not (np.isfinite(mass_uncertainty) and mass_uncertainty >= 0):
+        raise InputError(f"mass_uncertainty must be finite and >= 0, got {mass_uncertainty}")
     shape = {key: float(value) for key, value in (shape or {}).items()}
     for key in shape:
         if key not in SHAPE_PARAMETERS:
@@ -226,6 +233,7 @@ def plan_identification(
         "n_samples": n,
         "sample_rate": source.sample_rate,
         "source": source.name,
+        "mass_uncertainty": mass_uncertainty,
     }
     if estimator == "smoother":
         from forcestate.stream.smoother import design_stream_smoother, smoother_warnings
@@ -301,7 +309,9 @@ def pass_extent(source, plan, index, state) -> tuple:
 def pass_sums(source, plan, index, state, threshold, cached=None) -> FitSums:
     """Pass 2 on one chunk: the normal equations and data range of its used rows."""
     states, ft, _ = cached or chunk_states(source, plan, index, state)
-    return sums_of_chunk(states, ft, plan.first_row(index), threshold, plan.names, plan.shape)
+    force = source.read("force", *plan.chunks[index])
+    first = plan.first_row(index)
+    return sums_of_chunk(states, ft, first, threshold, plan.names, plan.shape, force)
 
 
 def pass_map(source, plan, index, state, threshold, coef, mean, edges, cached=None) -> tuple:

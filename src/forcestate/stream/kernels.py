@@ -336,6 +336,19 @@ def _gather(states, ft, start, stop, threshold, xs, vs, ys):
     return m
 
 
+@numba.njit(cache=True, nogil=True)
+def _gather_force(states, ft, force, start, stop, threshold, xs, vs, ys, fs):
+    """:func:`_gather` and the applied force F of the same rows into fs (one pass)."""
+    m = 0
+    for k in range(start, stop):
+        v = states[k, 1]
+        if abs(v) < threshold:
+            continue
+        xs[m], vs[m], ys[m], fs[m] = states[k, 0], v, ft[k], force[k]
+        m += 1
+    return m
+
+
 @numba.njit(cache=True, nogil=True, fastmath={"reassoc", "contract"})
 def _dot(a, b, m):
     """sum a[:m] * b[:m], reassociated into vector partial sums (a numba-inlined copy
@@ -347,20 +360,29 @@ def _dot(a, b, m):
 
 
 @numba.njit(cache=True, nogil=True)
-def _normal_equations(states, ft, first, threshold, codes, x_db, v_s, gram, cross, sums):
+def _normal_equations(
+    states, ft, force, first, threshold, codes, x_db, v_s, gram, cross, sums, inertia
+):
     """Add the used rows of a chunk to G, A^T y; sums = [n, sum y, xmin, xmax, vmin, vmax].
 
     Rows are gathered in blocks of ``_BLOCK``; each block's design is built column by
-    column and its partial G and A^T y (four-way split dot products) are added to the
-    totals.
+    column and its partial G and A^T y (vectorized dot products) are added to the
+    totals.  With the applied ``force`` (the chunk's F [N]; empty to skip), ``inertia``
+    gets [A^T (F - F_T), sum (F - F_T)^2, sum F^2, sum x^2, sum x'^2] of the used rows
+    (F - F_T = M x'': the mass-error analysis).
     """
     p = codes.size
     xs, vs, ys = np.empty(_BLOCK), np.empty(_BLOCK), np.empty(_BLOCK)
+    fs, inertial = np.empty(_BLOCK), np.empty(_BLOCK)
     design = np.empty((p, _BLOCK))
     count, total = 0, 0.0
     x_lo, x_hi, v_lo, v_hi = sums[2], sums[3], sums[4], sums[5]
     for start in range(first, ft.size, _BLOCK):
-        m = _gather(states, ft, start, min(start + _BLOCK, ft.size), threshold, xs, vs, ys)
+        stop = min(start + _BLOCK, ft.size)
+        if force.size:
+            m = _gather_force(states, ft, force, start, stop, threshold, xs, vs, ys, fs)
+        else:
+            m = _gather(states, ft, start, stop, threshold, xs, vs, ys)
         if m == 0:
             continue
         for j in range(p):
@@ -370,6 +392,15 @@ def _normal_equations(states, ft, first, threshold, codes, x_db, v_s, gram, cros
             cross[i] += _dot(di, ys, m)
             for j in range(i + 1):
                 gram[i, j] += _dot(di, design[j], m)
+        if force.size:
+            for k in range(m):
+                inertial[k] = fs[k] - ys[k]
+            for j in range(p):
+                inertia[j] += _dot(design[j], inertial, m)
+            inertia[p] += _dot(inertial, inertial, m)
+            inertia[p + 1] += _dot(fs, fs, m)
+            inertia[p + 2] += _dot(xs, xs, m)
+            inertia[p + 3] += _dot(vs, vs, m)
         t0, t1 = 0.0, 0.0
         for k in range(0, m - 1, 2):
             t0 += ys[k]

@@ -17,6 +17,7 @@ from forcestate.fit.linear import FitStatistics, fit_linear
 from forcestate.fit.uncertainty import Uncertainty, batch_bounds, batch_means_from_sums
 from forcestate.forcemap import ForceStateMap, grid_edges
 from forcestate.model import IdentifiedModel, Parameter
+from forcestate.planning import ErrorAnalysis, natural_frequency
 from forcestate.stream.source import FitSums
 from forcestate.terms import unit_of
 
@@ -98,6 +99,11 @@ class StreamIdentification:
     batches : BatchSums or None
         The per-batch statistics behind ``uncertainty`` (pooled by
         :func:`forcestate.stream.distributed.identify_batch`).
+    analysis : ErrorAnalysis or None
+        Mass-error propagation, inertial force ratio and natural frequency, as the
+        in-memory ``identify`` (fits on samples; the test frequency is the motion's
+        sqrt(mean x'^2 / mean x^2) / 2 pi over the used rows, where the in-memory
+        analysis takes the displacement spectrum's peak).
     """
 
     model: IdentifiedModel
@@ -114,6 +120,7 @@ class StreamIdentification:
     warnings: tuple = ()
     uncertainty: Uncertainty | None = None
     batches: BatchSums | None = None
+    analysis: ErrorAnalysis | None = None
 
     @property
     def parameters(self) -> dict:
@@ -143,6 +150,7 @@ class StreamIdentification:
             "options": dict(self.options),
             "warnings": list(self.warnings),
             **({} if self.uncertainty is None else {"uncertainty": self.uncertainty.to_dict()}),
+            **({} if self.analysis is None else {"error_analysis": self.analysis.to_dict()}),
         }
 
     def summary(self) -> str:
@@ -163,6 +171,8 @@ class StreamIdentification:
         ]
         if self.uncertainty is not None:
             lines.append(self.uncertainty.summary())
+        if self.analysis is not None:
+            lines.append(self.analysis.summary(self.model.values()))
         return "\n".join(lines + [f"warning: {w}" for w in self.warnings])
 
 
@@ -234,6 +244,18 @@ def finish(
         parameters[name] = Parameter(name, float(value), unit_of(name), fixed=True)
     model = IdentifiedModel(Parameter("mass", plan.mass, "kg", fixed=True), parameters, plan.names)
     warnings = list(plan.warnings)
+    analysis = None
+    if plan.fit_on == "samples" and sums.inertia[p + 1] > 0:
+        sensitivity = sums.mass_sensitivity(plan.mass) if plan.mass > 0 else np.zeros(p)
+        analysis = ErrorAnalysis(
+            float(plan.mass_uncertainty),
+            dict(zip(plan.names, (float(v) for v in sensitivity), strict=True)),
+            sums.inertial_force_ratio(),
+            natural_frequency(parameters["k1"].value if "k1" in parameters else None, plan.mass),
+            sums.motion_frequency(),
+            float(plan.mass),
+        )
+        warnings += analysis.warnings()
     if rank < p:
         warnings.append(
             f"the design is rank deficient ({rank} of {p}): some "
@@ -267,6 +289,7 @@ def finish(
         tuple(warnings),
         errors,
         batch_sums,
+        analysis,
     )
 
 

@@ -185,7 +185,9 @@ def run_smoother_plan(source, plan, *, cache_bytes: int = 0):
     sums = empty_sums(plan.names)
     for index, states, ft in chunks():
         lo, hi = used_range(plan, index)
-        part = sums_of_chunk(states[:hi], ft[:hi], lo, threshold, plan.names, plan.shape)
+        start = plan.chunks[index][0]
+        force = source.read("force", start, start + hi)
+        part = sums_of_chunk(states[:hi], ft[:hi], lo, threshold, plan.names, plan.shape, force)
         sums = sums.merged(part)
     coef, mean = initial_fit(sums)
     edges = edges_of(plan, sums)

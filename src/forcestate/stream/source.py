@@ -291,6 +291,10 @@ class FitSums:
         Sum of the target F_T [N].
     extremes : ndarray, shape (4,)
         min x, max x [m], min x', max x' [m/s] over the used rows.
+    inertia : ndarray, shape (n_terms + 4,)
+        A^T (F - F_T), sum (F - F_T)^2, sum F^2, sum x^2 and sum x'^2 over the used rows,
+        F - F_T = M x'' being the inertial force [N] (the error analysis; zeros when the
+        applied force was not given).
     """
 
     names: tuple
@@ -299,6 +303,7 @@ class FitSums:
     n_used: int
     target_sum: float
     extremes: np.ndarray
+    inertia: np.ndarray
 
     def merged(self, other: FitSums) -> FitSums:
         """Statistics of both row sets."""
@@ -313,6 +318,7 @@ class FitSums:
             self.n_used + other.n_used,
             self.target_sum + other.target_sum,
             np.array([lo[0], hi[1], lo[2], hi[3]]),
+            self.inertia + other.inertia,
         )
 
     def scale(self) -> np.ndarray:
@@ -349,23 +355,56 @@ class FitSums:
         solution = np.linalg.lstsq(scaled, rhs, rcond=None)[0]
         return solution / scale, np.sqrt(eigen)
 
+    def mass_sensitivity(self, mass: float) -> np.ndarray:
+        """d(coefficients)/dM for a fixed mass [SI per kg], shape (n_terms,).
+
+        F_T = F - M x'', so dM moves the target by -x'' dM and the coefficients by
+        -(A^T A)^-1 A^T x'' dM (as :func:`fit.uncertainty.mass_sensitivity`).
+        """
+        p = len(self.names)
+        scale = self.scale()
+        scale[scale == 0] = 1.0
+        scaled = self.gram / np.outer(scale, scale)
+        rhs = -self.inertia[:p] / float(mass) / scale
+        return np.linalg.lstsq(scaled, rhs, rcond=None)[0] / scale
+
+    def inertial_force_ratio(self) -> float:
+        """RMS(M x'') / RMS(F) over the used rows."""
+        p = len(self.names)
+        inertial, applied = self.inertia[p], self.inertia[p + 1]
+        return float(np.sqrt(inertial / applied)) if applied > 0 else float("nan")
+
+    def motion_frequency(self) -> float:
+        """sqrt(mean x'^2 / mean x^2) / (2 pi) over the used rows [Hz] (a sine's frequency)."""
+        p = len(self.names)
+        xx, vv = self.inertia[p + 2], self.inertia[p + 3]
+        return float(np.sqrt(vv / xx) / (2.0 * np.pi)) if xx > 0 else float("nan")
+
 
 def empty_sums(names: tuple) -> FitSums:
     p = len(names)
     extremes = np.array([np.inf, -np.inf, np.inf, -np.inf])
-    return FitSums(names, np.zeros((p, p)), np.zeros(p), 0, 0.0, extremes)
+    return FitSums(names, np.zeros((p, p)), np.zeros(p), 0, 0.0, extremes, np.zeros(p + 4))
 
 
-def sums_of_chunk(states, ft, first, threshold, names, shape) -> FitSums:
-    """FitSums of one chunk's used rows (rows from ``first`` with |x'| >= threshold)."""
+def sums_of_chunk(states, ft, first, threshold, names, shape, force=None) -> FitSums:
+    """FitSums of one chunk's used rows (rows from ``first`` with |x'| >= threshold).
+
+    ``force`` is the chunk's applied force F [N] for the inertia sums (omitted: zeros).
+    """
     codes = _codes(names)
     p = codes.size
-    gram, cross = np.zeros((p, p)), np.zeros(p)
+    gram, cross, inertia = np.zeros((p, p)), np.zeros(p), np.zeros(p + 4)
     sums = np.array([0.0, 0.0, np.inf, -np.inf, np.inf, -np.inf])
     x_db, v_s = float(shape.get("x_db", 0.0)), float(shape.get("v_s", 1.0))
-    _normal_equations(states, ft, first, threshold, codes, x_db, v_s, gram, cross, sums)
+    force = np.empty(0) if force is None else np.asarray(force, dtype=float)
+    _normal_equations(
+        states, ft, force, first, threshold, codes, x_db, v_s, gram, cross, sums, inertia
+    )
     gram = np.tril(gram) + np.tril(gram, -1).T
-    return FitSums(tuple(names), gram, cross, int(sums[0]), float(sums[1]), sums[2:].copy())
+    return FitSums(
+        tuple(names), gram, cross, int(sums[0]), float(sums[1]), sums[2:].copy(), inertia
+    )
 
 
 def map_of_chunk(

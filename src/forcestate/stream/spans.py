@@ -200,7 +200,14 @@ def run_spans(source: ArraySource, plan, workers: int = 1) -> StreamIdentificati
         threshold = threshold_of(plan, vmax)
         sums = empty_sums(plan.names)
         for part in run(
-            lambda i: sums_of_chunk(*views[i], firsts[i], threshold, plan.names, plan.shape)
+            lambda i: sums_of_chunk(
+                *views[i],
+                firsts[i],
+                threshold,
+                plan.names,
+                plan.shape,
+                source.read("force", *spans[i]),
+            )
         ):
             sums = sums.merged(part)
         coef, mean = initial_fit(sums)
