@@ -15,15 +15,17 @@ state, so a record is processed chunk by chunk and never held whole:
 
 Three passes read the record: (1) run the filter, record the state at each chunk
 start and find max |x'| (the friction threshold of :func:`fit.linear.sample_mask`);
-(2) the mask, the data range of the map grid and the normal equations; (3) the map,
-the residual sums and the refinement.  Passes 2 and 3 restart the filter at each
-chunk from its recorded state, which is also what :mod:`forcestate.stream.distributed` does
-in parallel.  A record held in memory whose states fit ``cache_bytes`` is not walked
-chunk by chunk: :mod:`forcestate.stream.spans` filters it once, on one span per worker
-thread (state carried across spans exactly), and runs passes 2 and 3 on the kept
-states.  The results equal :func:`forcestate.pipeline.identify` with the
-observer to a relative 1e-9 (``tests/test_stream.py``).  With ``estimator="smoother"``
-the Kalman/RTS smoother streams the record forward and back
+(2) the mask, the data range of the map grid, the normal equations and the inertia
+sums of the error analysis; (3) the map, the residual sums and the refinement, cut at
+the batch bounds of the batch-means uncertainty (per batch A^T r and A^T A).  Passes 2
+and 3 restart the filter at each chunk from its recorded state, which is also what
+:mod:`forcestate.stream.distributed` does in parallel.  A record held in memory whose
+states fit ``cache_bytes`` is not walked chunk by chunk: :mod:`forcestate.stream.spans`
+filters it once, on one span per worker thread (state carried across spans exactly),
+and runs passes 2 and 3 on the kept states.  The results equal
+:func:`forcestate.pipeline.identify` with the observer to a relative 1e-9
+(``tests/test_stream.py``), standard errors and error analysis included.  With
+``estimator="smoother"`` the Kalman/RTS smoother streams the record forward and back
 (:mod:`forcestate.stream.smoother`), with the same three reductions and the same
 equality to the in-memory path.
 
@@ -429,8 +431,8 @@ def identify_stream(
         Samples per chunk; memory is O(chunk_size), independent of the record length.
     **options
         ``shape`` (dict), ``test_frequency`` [Hz], ``gains``, ``augmented``, ``fit_on``,
-        ``map_bins``, ``map_min_count``, ``sign_velocity_fraction``, as in
-        :func:`forcestate.pipeline.identify`; ``estimator`` (``"observer"``, the default
+        ``map_bins``, ``map_min_count``, ``sign_velocity_fraction``, ``mass_uncertainty``,
+        as in :func:`forcestate.pipeline.identify`; ``estimator`` (``"observer"``, the default
         here, or ``"smoother"``, see :mod:`forcestate.stream.smoother`) with
         ``estimator_options`` for the smoother; ``cache_bytes`` (states kept between
         passes, default 64 MiB) and ``workers`` (threads, default 1) of :func:`run_plan`.
