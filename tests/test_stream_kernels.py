@@ -18,14 +18,8 @@ from forcestate.excitation import modulated_sine
 from forcestate.forcemap import cell_index, grid_edges
 from forcestate.simulate import measure, simulate
 from forcestate.stream.chunked import plan_identification
-from forcestate.stream.kernels import (
-    _BLOCK,
-    _cells,
-    _dot,
-    _filter_233,
-    _filter_block,
-    _guess_tolerance,
-)
+from forcestate.stream.kernels import _BLOCK, _cells, _dot, _guess_tolerance
+from forcestate.stream.observer_kernels import _filter_233, _filter_block
 from forcestate.stream.source import ArraySource, initial_state
 
 

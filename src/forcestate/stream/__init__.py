@@ -3,7 +3,8 @@
 ``chunked``      the three-pass streaming identification (:func:`identify_stream`,
                  :func:`identify_arrays`) in memory bounded by the chunk size
 ``spans``        in-memory records: every pass on one span per thread, states kept
-``kernels``      compiled (numba) filter, basis, normal-equation and map kernels
+``observer_kernels``  compiled (numba) observer recursion with carried state
+``kernels``      compiled basis, F_T, normal-equation and map kernels
 ``source``       chunk sources (HDF5, Zarr, arrays), the filter form, :class:`FitSums`
 ``result``       :class:`StreamIdentification` and the final solve
 ``smoother``     the Kalman/RTS smoother streamed forward and back

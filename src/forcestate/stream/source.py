@@ -19,14 +19,12 @@ from forcestate.estimation.states import highest_test_frequency
 from forcestate.recording import check_sample_rate
 from forcestate.stream.kernels import (
     TERM_CODES,
-    _filter_block,
-    _filter_block_233,
-    _free_response,
     _guess_tolerance,
     _map_and_residual,
     _normal_equations,
     _transmitted,
 )
+from forcestate.stream.observer_kernels import _filter_block, _filter_block_233, _free_response
 
 EXACT_SPECTRUM_LIMIT = 1 << 22
 SPECTRUM_SEGMENT = 1 << 16

@@ -10,7 +10,7 @@ The observer filter carries state across span boundaries exactly by the scheme o
 state, the others from the zero state, all at once; a serial scan of the small
 boundary states gives each span's true start delays, and the difference, a
 zero-input response of the common denominator, is added to the span's outputs until
-it decays below 1e-17 of its start (:func:`kernels._delay_correction`).  The states are
+it decays below 1e-17 of its start (:func:`observer_kernels._delay_correction`).  The states are
 then kept, so passes 2 (normal equations) and 3 (map and residual sums) read them
 from memory without filtering again.  The results equal the chunked path up to
 rounding (``tests/test_stream.py``).
@@ -24,12 +24,8 @@ from itertools import pairwise
 import numpy as np
 
 from forcestate.errors import InputError
-from forcestate.stream.kernels import (
-    _delay_correction,
-    _filter_233,
-    _free_response,
-    _transmitted_extent,
-)
+from forcestate.stream.kernels import _transmitted_extent
+from forcestate.stream.observer_kernels import _delay_correction, _filter_233, _free_response
 from forcestate.stream.result import StreamIdentification, edges_of, finish
 from forcestate.stream.source import (
     ArraySource,
