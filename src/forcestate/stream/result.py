@@ -48,14 +48,11 @@ class BatchSums:
         A^T A of each batch's used rows.
     coefficients : ndarray, shape (n_terms,)
         The coefficients the scores are taken at.
-    n_samples : int
-        Samples in the record (the batches cut it into equal lengths).
     """
 
     scores: np.ndarray
     grams: np.ndarray
     coefficients: np.ndarray
-    n_samples: int
 
     def scores_at(self, coefficients) -> np.ndarray:
         """S_b at other coefficients c: S_b - G_b (c - fitted), shape (n_batches, n_terms)."""
@@ -303,6 +300,6 @@ def _batch_sums(plan, batches, first, coefficients) -> BatchSums:
     p = len(plan.names)
     lower = np.tril(batches[:, 3 + p :].reshape(-1, p, p))
     grams = lower + np.transpose(np.tril(lower, -1), (0, 2, 1))
-    at_first = BatchSums(batches[:, 3 : 3 + p], grams, np.asarray(first, float), plan.n_samples)
+    at_first = BatchSums(batches[:, 3 : 3 + p], grams, np.asarray(first, float))
     scores = at_first.scores_at(coefficients)
-    return BatchSums(scores, grams, np.asarray(coefficients, float), plan.n_samples)
+    return BatchSums(scores, grams, np.asarray(coefficients, float))
