@@ -52,12 +52,19 @@ def test_large_record_in_chunks_equals_in_memory(client, recordings):
     from forcestate.stream.distributed import identify_dask
 
     rec = recordings[0]
-    reference = identify(rec, mass=0.9, terms=TERMS, estimator="observer", uncertainty=False)
+    reference = identify(rec, mass=0.9, terms=TERMS, estimator="observer")
     result = identify_dask(_source(rec), mass=0.9, terms=TERMS, chunk_size=400)
     assert result.options["n_chunks"] == 8
     got = result.model.values()
     for name, value in reference.model.values().items():
         np.testing.assert_allclose(got[name], value, rtol=1e-9, atol=0, err_msg=name)
+        np.testing.assert_allclose(
+            result.model.parameters[name].stderr,
+            reference.model.parameters[name].stderr,
+            rtol=1e-9,
+            atol=0,
+            err_msg=f"stderr {name}",
+        )
     np.testing.assert_allclose(
         result.fit.rms_residual, reference.fit.rms_residual, rtol=1e-9, atol=0, err_msg="rms"
     )
