@@ -33,10 +33,7 @@ def _filter_block(u_ext, at_start, at_end, num, den, ad, cd, state, out):
     the free response of the initial state until it decays below 1e-17 of its size.
     """
     m, p, nb = num.shape
-    nz, n, length = nb - 1, ad.shape[0], u_ext.shape[1] - 4
-    free = m * p * nz
-    fx = state[free : free + n].copy()
-    nxt = np.empty(n)
+    nz, length = nb - 1, u_ext.shape[1] - 4
     for k in range(length):
         for i in range(p):
             out[k, i] = 0.0
@@ -55,23 +52,7 @@ def _filter_block(u_ext, at_start, at_end, num, den, ad, cd, state, out):
                     state[z + q] = state[z + q + 1] + x * num[j, i, q + 1] - y * den[q + 1]
                 state[z + nz - 1] = x * num[j, i, nz] - y * den[nz]
                 out[k, i] += y
-        if state[free + n + 1] > 0.0:
-            for i in range(p):
-                acc = 0.0
-                for r in range(n):
-                    acc += cd[i, r] * fx[r]
-                out[k, i] += acc
-            size = 0.0
-            for i in range(n):
-                acc = 0.0
-                for r in range(n):
-                    acc += ad[i, r] * fx[r]
-                nxt[i] = acc
-                size = max(size, abs(acc))
-            fx[:] = nxt
-            if size < 1e-17 * state[free + n]:
-                state[free + n + 1] = 0.0
-    state[free : free + n] = fx
+    _free_response(ad, cd, state, m * p * nz, out)
 
 
 @numba.njit(cache=True, nogil=True)
