@@ -392,3 +392,55 @@ def test_cli_streams_large_hdf5_automatically(noisy_recording, tmp_path, capsys,
     # an option the streaming path does not support keeps the in-memory identify
     assert cli.main(["identify", str(path), "--fit-mass", "--terms", TERMS]) == 0
     assert "streaming:" not in capsys.readouterr().out
+
+
+def test_cli_streams_large_records_of_any_format(noisy_recording, tmp_path, capsys, monkeypatch):
+    """A record read whole (here NPZ) over the threshold is streamed from memory; so is
+    any format with --chunk-size."""
+    import json
+
+    from forcestate import cli, cli_stream
+    from forcestate.io import read_recording
+
+    rec = _without_velocity(noisy_recording)
+    path = tmp_path / "record.npz"
+    np.savez(
+        path,
+        time=np.arange(rec.n_samples) / rec.sample_rate,
+        force=rec.force,
+        acceleration=rec.acceleration,
+        displacement=rec.displacement,
+    )
+    as_read = read_recording(path)
+    reference = identify_arrays(
+        as_read.force,
+        as_read.acceleration,
+        as_read.displacement,
+        sample_rate=as_read.sample_rate,
+        mass=0.9,
+        terms=TERMS,
+        estimator="smoother",
+    )
+    monkeypatch.setattr(cli_stream, "STREAM_THRESHOLD_BYTES", 1024)
+    out = tmp_path / "auto.json"
+    args = ["identify", str(path), "--mass", "0.9", "--terms", TERMS]
+    assert cli.main([*args, "--json", str(out)]) == 0
+    assert "holds channels of" in capsys.readouterr().out
+    written = json.loads(out.read_text())
+    assert "streaming" in written["options"]
+    for name, value in reference.model.values().items():
+        np.testing.assert_allclose(
+            written["parameters"][name]["value"], value, rtol=RTOL, atol=0, err_msg=name
+        )
+    chunked = tmp_path / "chunked.json"
+    assert cli.main([*args, "--chunk-size", "500", "--quiet", "--json", str(chunked)]) == 0
+    got = json.loads(chunked.read_text())["parameters"]
+    for name, value in reference.model.values().items():
+        np.testing.assert_allclose(got[name]["value"], value, rtol=RTOL, atol=0, err_msg=name)
+    # the mass or a shape parameter fitted: the streaming engine cannot, so in memory
+    assert cli.main(["identify", str(path), "--fit-mass", "--terms", TERMS]) == 0
+    assert "streaming:" not in capsys.readouterr().out
+    assert cli.main([*args[:4], "--terms", "k1,b1,k_db"]) == 0
+    assert "streaming:" not in capsys.readouterr().out
+    assert cli.main([*args[:2], "--terms", TERMS, "--chunk-size", "500"]) == 2
+    assert "needs --mass" in capsys.readouterr().err

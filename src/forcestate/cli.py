@@ -18,6 +18,7 @@ from forcestate.cli_stream import (
     identify_chunked,
     observer_options,
     streams_automatically,
+    streams_loaded,
 )
 from forcestate.errors import InputError
 
@@ -165,6 +166,8 @@ def cmd_identify(args) -> int:
     recording = read_recording(args.data, **input_options(args))
     if args.mass is None and not args.fit_mass:
         raise InputError("give --mass KG, or --fit-mass to identify the mass")
+    if streams_loaded(args, recording):
+        return identify_chunked(args, automatic=True, recording=recording)
     result = identify(
         recording,
         mass=args.mass,
@@ -442,8 +445,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--chunk-size",
         type=int,
         metavar="N",
-        help="stream an .h5/.hdf5/.zarr record N samples at a time (smoother or observer); "
-        ".h5/.hdf5 records over 1 GiB are streamed automatically",
+        help="identify with the streaming engine, N samples a chunk (.h5/.hdf5/.zarr in the "
+        "streaming layout are read chunk by chunk, other formats whole); records over 1 GiB "
+        "are streamed automatically when the options allow",
     )
     ide.add_argument(
         "--dask",

@@ -17,24 +17,34 @@ def _key_values(items, what: str) -> dict:
     return parse(items, what)
 
 
-STREAM_THRESHOLD_BYTES = 1 << 30  # larger .h5/.hdf5 inputs are streamed automatically
+STREAM_THRESHOLD_BYTES = 1 << 30  # larger records are streamed automatically
+
+
+def _streamable(args) -> bool:
+    """The options ask for nothing the streaming engine lacks."""
+    from forcestate.stream import TERM_CODES
+
+    if args.estimator == "none" or args.mass is None:
+        return False
+    if args.fit_mass or args.refine or args.report or args.plots:
+        return False
+    terms = [t.strip() for t in args.terms.split(",")]
+    if not all(t in TERM_CODES for t in terms):
+        return False
+    from forcestate.terms import shape_names
+
+    given = _key_values(args.shape, "--shape")
+    return all(name in given for name in shape_names(terms))  # shape fits stay in memory
 
 
 def streams_automatically(args) -> bool:
     """A large .h5/.hdf5 record in the streaming layout, with options streaming supports."""
-    from forcestate.stream import TERM_CODES
-
     path = Path(args.data)
     if path.suffix.lower() not in (".h5", ".hdf5") or not path.is_file():
         return False
-    if path.stat().st_size <= STREAM_THRESHOLD_BYTES or args.estimator == "none":
+    if path.stat().st_size <= STREAM_THRESHOLD_BYTES or not _streamable(args):
         return False
-    terms = [t.strip() for t in args.terms.split(",")]
-    if args.fit_mass or args.refine or args.report or args.plots or args.sample_rate:
-        return False
-    if args.channel or args.channel_map or args.format or args.lenient:
-        return False
-    if not all(t in TERM_CODES for t in terms):
+    if args.channel or args.channel_map or args.format or args.lenient or args.sample_rate:
         return False
     import h5py
 
@@ -46,10 +56,31 @@ def streams_automatically(args) -> bool:
         return False
 
 
+def streams_loaded(args, recording) -> bool:
+    """A record read whole whose channels exceed the threshold, with streamable options:
+    the in-memory pipeline would need several times its size, the streamed one little."""
+    roles = (recording.force, recording.acceleration, recording.displacement)
+    if any(values is None for values in roles) or not _streamable(args):
+        return False
+    return sum(values.nbytes for values in roles) > STREAM_THRESHOLD_BYTES
+
+
+def read_options_of(args) -> dict | None:
+    """read_recording options given on the command line, None when there are none
+    (then an HDF5/Zarr record in the streaming layout is read chunk by chunk)."""
+    from forcestate.io.options import input_options
+
+    read = input_options(args)
+    special = set(read) - {"channels", "strict"} or read["channels"] or not read["strict"]
+    return read if special else None
+
+
 def stream_options(args) -> dict:
     """Keyword arguments of the streaming engines from ``identify``/``batch`` options."""
     from forcestate.stream import DEFAULT_CHUNK_SIZE
 
+    if args.mass is None:
+        raise InputError("the streaming engine needs --mass KG (it does not fit the mass)")
     return {
         "mass": args.mass,
         "terms": args.terms,
@@ -63,33 +94,49 @@ def stream_options(args) -> dict:
     }
 
 
-def identify_chunked(args, automatic: bool = False) -> int:
-    """``identify --chunk-size N`` / ``--dask [ADDRESS]``: the streaming or Dask engine."""
-    from forcestate.io import write_csv_rows, write_json
-    from forcestate.stream import identify_stream
+def identify_chunked(args, automatic: bool = False, recording=None) -> int:
+    """``identify --chunk-size N`` / ``--dask [ADDRESS]``: the streaming or Dask engine.
 
-    if Path(args.data).suffix.lower() not in (".h5", ".hdf5", ".zarr"):
-        raise InputError("--chunk-size and --dask read .h5, .hdf5 or .zarr records")
+    HDF5/Zarr records in the streaming layout are read chunk by chunk, any other
+    record whole (``recording``, when it has been read already).
+    """
+    from forcestate.io import write_csv_rows, write_json
+    from forcestate.stream import ArraySource, identify_stream
+    from forcestate.stream.source import record_source
+
     if args.estimator == "none":
         raise InputError("--chunk-size and --dask run the smoother or the observer")
     options = stream_options(args)
+    if recording is None:
+        source = record_source(args.data, read_options_of(args))
+    else:
+        arrays = (recording.force, recording.acceleration, recording.displacement)
+        source = ArraySource(recording.sample_rate, *arrays, recording.velocity, str(args.data))
     note = None
     if automatic:
-        size = Path(args.data).stat().st_size
+        size = (
+            Path(args.data).stat().st_size if recording is None else sum(a.nbytes for a in arrays)
+        )
+        what = "is" if recording is None else "holds channels of"
         note = (
-            f"streaming: {args.data} is {size / 2**30:.2f} GiB (over "
+            f"streaming: {args.data} {what} {size / 2**30:.2f} GiB (over "
             f"{STREAM_THRESHOLD_BYTES / 2**30:.3g} GiB), identified chunk by chunk with the "
             f"{args.estimator} ({options['chunk_size']} samples a chunk; --chunk-size sets it)"
         )
+        if args.estimator == "smoother":
+            note += "; the smoother's in-band gain is not restored when streaming"
         if not args.quiet:
             print(note, flush=True)
-    if args.dask is None:
-        result = identify_stream(args.data, **options)
-    else:
-        from forcestate.stream.distributed import connect, identify_dask
+    try:
+        if args.dask is None:
+            result = identify_stream(source, **options)
+        else:
+            from forcestate.stream.distributed import connect, identify_dask
 
-        with connect(args.dask or None):
-            result = identify_dask(args.data, **options)
+            with connect(args.dask or None):
+                result = identify_dask(source, **options)
+    finally:
+        source.close()
     if args.json:
         out = result.to_dict()
         if note:
@@ -122,15 +169,12 @@ def observer_options(args) -> dict:
 def cmd_batch(args) -> int:
     """``batch``: identify every record (one Dask task each) and pool them."""
     from forcestate.io import write_json
-    from forcestate.io.options import input_options
     from forcestate.stream.distributed import connect, identify_batch
 
     if args.estimator == "none":
         raise InputError("batch runs the smoother or the observer")
     options = stream_options(args)
-    read = input_options(args)
-    special = set(read) - {"channels", "strict"} or read["channels"] or not read["strict"]
-    read_options = read if special else None  # None: streaming-layout files stream
+    read_options = read_options_of(args)
     if args.dask is None:
         result = identify_batch(args.data, read_options=read_options, **options)
     else:
