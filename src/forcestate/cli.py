@@ -386,7 +386,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.set_defaults(func=cmd_simulate)
 
     ide = sub.add_parser("identify", help="identify a joint from a recording")
-    ide.add_argument("data", help="recording (.csv or .npz)")
+    ide.add_argument("data", help="recording (.csv, .npz, .h5, .mat, .uff, .tdms, .zarr)")
     ide.add_argument("--mass", type=float, help="mass M [kg] (required unless --fit-mass)")
     ide.add_argument(
         "--fit-mass", action="store_true", help="identify the mass M with the coefficients"
