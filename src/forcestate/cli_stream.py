@@ -40,6 +40,8 @@ def _streamable(args) -> bool:
 def streams_automatically(args) -> bool:
     """A large .h5/.hdf5 record in the streaming layout, with options streaming supports."""
     path = Path(args.data)
+    if path.suffix.lower() == ".zarr":  # only the streaming engine reads Zarr
+        return path.exists() and _streamable(args)
     if path.suffix.lower() not in (".h5", ".hdf5") or not path.is_file():
         return False
     if path.stat().st_size <= STREAM_THRESHOLD_BYTES or not _streamable(args):
@@ -114,15 +116,19 @@ def identify_chunked(args, automatic: bool = False, recording=None) -> int:
         source = ArraySource(recording.sample_rate, *arrays, recording.velocity, str(args.data))
     note = None
     if automatic:
-        size = (
-            Path(args.data).stat().st_size if recording is None else sum(a.nbytes for a in arrays)
+        how = (
+            f"identified chunk by chunk with the {args.estimator} "
+            f"({options['chunk_size']} samples a chunk; --chunk-size sets it)"
         )
-        what = "is" if recording is None else "holds channels of"
-        note = (
-            f"streaming: {args.data} {what} {size / 2**30:.2f} GiB (over "
-            f"{STREAM_THRESHOLD_BYTES / 2**30:.3g} GiB), identified chunk by chunk with the "
-            f"{args.estimator} ({options['chunk_size']} samples a chunk; --chunk-size sets it)"
-        )
+        if Path(args.data).suffix.lower() == ".zarr":
+            note = f"streaming: {args.data} is a Zarr record, {how}"
+        else:
+            loaded = recording is not None
+            size = sum(a.nbytes for a in arrays) if loaded else Path(args.data).stat().st_size
+            what = "holds channels of" if loaded else "is"
+            limit = STREAM_THRESHOLD_BYTES / 2**30
+            note = f"streaming: {args.data} {what} {size / 2**30:.2f} GiB (over {limit:.3g} GiB), "
+            note += how
         if args.estimator == "smoother":
             note += "; the smoother's in-band gain is not restored when streaming"
         if not args.quiet:
