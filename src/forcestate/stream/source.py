@@ -117,7 +117,9 @@ def record_source(path, read_options: dict | None = None) -> ArraySource:
     Close it with ``source.close()``.
     """
     path = Path(path)
-    if not read_options and path.suffix.lower() in (".h5", ".hdf5", ".zarr"):
+    if path.suffix.lower() == ".zarr":  # no other reader reads Zarr
+        return open_source(path)
+    if not read_options and path.suffix.lower() in (".h5", ".hdf5"):
         try:
             return open_source(path)
         except InputError:  # not the streaming layout: read it as any other record
