@@ -228,6 +228,34 @@ def test_hdf5_record_streams_like_arrays(noisy_recording, tmp_path):
     assert "k3" in from_file.summary()
 
 
+def test_zarr_record_streams_like_arrays(noisy_recording, tmp_path, capsys):
+    zarr = pytest.importorskip("zarr")
+    from forcestate.cli import main
+
+    rec = _without_velocity(noisy_recording)
+    path = tmp_path / "record.zarr"
+    group = zarr.open_group(str(path), mode="w")
+    group.attrs["sample_rate"] = rec.sample_rate
+    for role in ("force", "acceleration", "displacement"):
+        group.create_array(role, data=getattr(rec, role), chunks=(256,))
+    from_file = identify_stream(path, mass=0.9, terms=TERMS, chunk_size=500, cache_bytes=0)
+    in_memory = identify_arrays(
+        rec.force,
+        rec.acceleration,
+        rec.displacement,
+        sample_rate=rec.sample_rate,
+        mass=0.9,
+        terms=TERMS,
+        chunk_size=500,
+        cache_bytes=0,
+    )
+    assert from_file.model.values() == in_memory.model.values()
+    # the CLI streams a Zarr record whatever its size (no other reader reads Zarr)
+    args = ["identify", str(path), "--mass", "0.9", "--terms", TERMS, "--estimator", "observer"]
+    assert main(args) == 0
+    assert "is a Zarr record" in capsys.readouterr().out
+
+
 def test_compiled_bases_match_the_term_registry():
     rng = np.random.default_rng(0)
     x = rng.uniform(-2e-3, 2e-3, 500)
