@@ -458,7 +458,8 @@ def main(argv=None) -> dict:
         help="source tree (e.g. an unpacked `git archive REV src`/src) for METHOD@base rows",
     )
     parser.add_argument(
-        "--methods", default="forcestate-stream,forcestate-pipeline,numpy-lstsq,pysindy"
+        "--methods",
+        default="forcestate-stream,forcestate-stream-1t,forcestate-pipeline,numpy-lstsq,pysindy",
     )
     args = parser.parse_args(argv)
     if args.worker:
