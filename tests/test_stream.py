@@ -191,6 +191,19 @@ def test_stream_with_velocity_channel_and_without_bias_state(noisy_recording, au
     _assert_same(reference, chunked, err=f"velocity, chunks, augmented={augmented}")
 
 
+def _chunk_walk(rec):
+    """The record's arrays walked in the chunks the file tests read (equal to the last bit)."""
+    arrays = (rec.force, rec.acceleration, rec.displacement)
+    return identify_arrays(
+        *arrays,
+        sample_rate=rec.sample_rate,
+        mass=0.9,
+        terms=TERMS,
+        chunk_size=500,
+        cache_bytes=0,
+    )
+
+
 def test_hdf5_record_streams_like_arrays(noisy_recording, tmp_path):
     h5py = pytest.importorskip("h5py")
     rec = _without_velocity(noisy_recording)
@@ -202,17 +215,7 @@ def test_hdf5_record_streams_like_arrays(noisy_recording, tmp_path):
     from_file = identify_stream(
         path, mass=0.9, terms=TERMS, chunk_size=500, cache_bytes=0, workers=2
     )
-    in_memory = identify_arrays(
-        rec.force,
-        rec.acceleration,
-        rec.displacement,
-        sample_rate=rec.sample_rate,
-        mass=0.9,
-        terms=TERMS,
-        chunk_size=500,
-        cache_bytes=0,  # the same chunk walk as the file: equal to the last bit
-    )
-    assert from_file.model.values() == in_memory.model.values()
+    assert from_file.model.values() == _chunk_walk(rec).model.values()
     spans = identify_arrays(
         rec.force,
         rec.acceleration,
@@ -239,17 +242,7 @@ def test_zarr_record_streams_like_arrays(noisy_recording, tmp_path, capsys):
     for role in ("force", "acceleration", "displacement"):
         group.create_array(role, data=getattr(rec, role), chunks=(256,))
     from_file = identify_stream(path, mass=0.9, terms=TERMS, chunk_size=500, cache_bytes=0)
-    in_memory = identify_arrays(
-        rec.force,
-        rec.acceleration,
-        rec.displacement,
-        sample_rate=rec.sample_rate,
-        mass=0.9,
-        terms=TERMS,
-        chunk_size=500,
-        cache_bytes=0,
-    )
-    assert from_file.model.values() == in_memory.model.values()
+    assert from_file.model.values() == _chunk_walk(rec).model.values()
     # the CLI streams a Zarr record whatever its size (no other reader reads Zarr)
     args = ["identify", str(path), "--mass", "0.9", "--terms", TERMS, "--estimator", "observer"]
     assert main(args) == 0
