@@ -53,7 +53,6 @@ from forcestate.errors import InputError
 from forcestate.estimation.observer import ObserverGains, observer_gains
 from forcestate.fit.linear import DEFAULT_SIGN_VELOCITY_FRACTION
 from forcestate.stream.kernels import TERM_CODES, _basis_rows  # noqa: F401
-from forcestate.stream.observer_kernels import _free_response  # noqa: F401
 from forcestate.stream.result import StreamIdentification, edges_of, finish
 from forcestate.stream.source import (  # noqa: F401  (the public names of forcestate.stream)
     EXACT_SPECTRUM_LIMIT,

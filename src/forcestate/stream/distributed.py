@@ -38,7 +38,6 @@ from forcestate.stream import (
     FitSums,
     StreamIdentification,
     StreamPlan,
-    _free_response,
     combine_extents,
     edges_of,
     empty_sums,
@@ -54,6 +53,7 @@ from forcestate.stream import (
     run_plan,
     threshold_of,
 )
+from forcestate.stream.observer_kernels import carried_starts
 from forcestate.stream.source import record_source
 
 ROLES = ("force", "acceleration", "displacement", "velocity")
@@ -120,33 +120,9 @@ def _task_map(plan, index, state, threshold, coef, mean, edges, *blocks):
     return pass_map(_window(plan, index, *blocks), plan, index, state, threshold, coef, mean, edges)
 
 
-def delay_transition(den: np.ndarray) -> np.ndarray:
-    """Matrix T with z_{k+1} = T z_k of one direct-form-II-transposed filter at zero input."""
-    nz = den.size - 1
-    transition = np.zeros((nz, nz))
-    transition[:-1, 1:] = np.eye(nz - 1)
-    transition[:, 0] -= den[1:]
-    return transition
-
-
 def scan_states(plan: StreamPlan, first_state: np.ndarray, zero_ends) -> list:
     """Exact start state of every chunk from the zero-state chunk ends (pass 2 of 3)."""
-    form = plan.form
-    nz = form.den.size - 1
-    transition = delay_transition(form.den)
-    n = form.ad.shape[0]
-    states = [np.array(first_state, dtype=float)]
-    for index, zero_end in enumerate(zero_ends[:-1]):
-        start, stop = plan.chunks[index]
-        current = states[-1]
-        power = np.linalg.matrix_power(transition, stop - start)
-        delays = current[: form.n_delays].reshape(-1, nz) @ power.T + zero_end.reshape(-1, nz)
-        nxt = current.copy()
-        nxt[: form.n_delays] = delays.ravel()
-        if nxt[form.n_delays + n + 1] > 0.0:
-            _free_response(form.ad, form.cd, nxt, form.n_delays, np.zeros((stop - start, n)))
-        states.append(nxt)
-    return states
+    return carried_starts(plan.form, plan.chunks[:-1], first_state, zero_ends[:-1])
 
 
 def _channel_arrays(source, chunk_size: int) -> dict:

@@ -254,3 +254,45 @@ def _delay_correction(den, delays, out):
             size = max(size, abs(delays[i, nz - 1]))
         if size < 1e-17 * size0:
             return
+
+
+def carried_starts(form, bounds, start_state, zero_ends) -> list:
+    """True start states of consecutive sample ranges run in parallel from the zero state.
+
+    The state after range i is the start state carried across it at zero input (the
+    delays by the direct-form-II-transposed transition, the free response while it is
+    active) plus the end delays ``zero_ends[i]`` of range i's zero-state run; the first
+    range starts from ``start_state``.
+
+    Parameters
+    ----------
+    form : FilterForm
+        The observer's transfer-function form.
+    bounds : sequence of (int, int)
+        The ranges start:stop, in order.
+    start_state : ndarray
+        The carried state at the first range's start.
+    zero_ends : sequence of ndarray
+        Per range, the state (or its delays) at the end of its zero-state run.
+
+    Returns
+    -------
+    list of ndarray
+        The start state of every range and the state after the last, len(bounds) + 1.
+    """
+    nz = form.den.size - 1
+    transition = np.zeros((nz, nz))  # z_{k+1} = T z_k of one filter at zero input
+    transition[:-1, 1:] = np.eye(nz - 1)
+    transition[:, 0] -= form.den[1:]
+    starts = [np.array(start_state, dtype=float)]
+    for (start, stop), zero_end in zip(bounds, zero_ends, strict=True):
+        current = starts[-1]
+        power = np.linalg.matrix_power(transition, stop - start)
+        delays = current[: form.n_delays].reshape(-1, nz) @ power.T
+        nxt = current.copy()
+        nxt[: form.n_delays] = (delays + zero_end[: form.n_delays].reshape(-1, nz)).ravel()
+        if nxt[form.n_delays + form.ad.shape[0] + 1] > 0.0:  # advance it across the range
+            scratch = np.zeros((stop - start, form.cd.shape[0]))
+            _free_response(form.ad, form.cd, nxt, form.n_delays, scratch)
+        starts.append(nxt)
+    return starts

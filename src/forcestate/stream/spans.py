@@ -25,7 +25,12 @@ import numpy as np
 
 from forcestate.errors import InputError
 from forcestate.stream.kernels import _transmitted_extent
-from forcestate.stream.observer_kernels import _delay_correction, _filter_233, _free_response
+from forcestate.stream.observer_kernels import (
+    _delay_correction,
+    _filter_233,
+    _free_response,
+    carried_starts,
+)
 from forcestate.stream.result import StreamIdentification, edges_of, finish
 from forcestate.stream.source import (
     ArraySource,
@@ -57,14 +62,6 @@ def span_bounds(n_samples: int, workers: int) -> tuple:
     return tuple(pairwise(edges))
 
 
-def _delay_transition(den: np.ndarray) -> np.ndarray:
-    nz = den.size - 1
-    transition = np.zeros((nz, nz))
-    transition[:-1, 1:] = np.eye(nz - 1)
-    transition[:, 0] -= den[1:]
-    return transition
-
-
 def _filter_span(source, plan, bounds, state, out) -> np.ndarray:
     """Filter samples start:stop into ``out`` from ``state`` (advanced in place)."""
     start, stop = bounds
@@ -93,21 +90,8 @@ def _start_states(plan, spans, first_state, ends) -> list:
 
     ``ends[0]`` is span 0's true end; ``ends[s]`` for s > 0 the end of a zero-state run.
     """
-    form = plan.form
-    nz = form.den.size - 1
-    transition = _delay_transition(form.den)
-    starts = [first_state, ends[0]]
-    for (start, stop), zero_end in zip(spans[1:-1], ends[1:-1], strict=True):
-        current = starts[-1]
-        power = np.linalg.matrix_power(transition, stop - start)
-        delays = current[: form.n_delays].reshape(-1, nz) @ power.T
-        nxt = current.copy()
-        nxt[: form.n_delays] = (delays + zero_end[: form.n_delays].reshape(-1, nz)).ravel()
-        if nxt[form.n_delays + form.ad.shape[0] + 1] > 0.0:  # advance it across the span
-            scratch = np.zeros((stop - start, form.cd.shape[0]))
-            _free_response(form.ad, form.cd, nxt, form.n_delays, scratch)
-        starts.append(nxt)
-    return starts
+    later = carried_starts(plan.form, spans[1:-1], ends[0], ends[1:-1])
+    return [first_state, *later]
 
 
 def _correct_span(plan, index, start_state, out) -> None:
