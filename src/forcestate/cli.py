@@ -16,6 +16,7 @@ import numpy as np
 from forcestate.cli_stream import (
     add_batch_parser,
     identify_chunked,
+    key_values,
     observer_options,
     streams_automatically,
     streams_loaded,
@@ -28,19 +29,6 @@ class _Parser(argparse.ArgumentParser):
 
     def error(self, message):
         raise InputError(f"{self.prog}: {message}")
-
-
-def _key_values(items, what: str) -> dict:
-    out = {}
-    for item in items or []:
-        name, sep, value = item.partition("=")
-        if not sep:
-            raise InputError(f"{what} '{item}' must be NAME=VALUE")
-        try:
-            out[name.strip()] = float(value)
-        except ValueError:
-            raise InputError(f"{what} '{item}': '{value}' is not a number") from None
-    return out
 
 
 def _write_recording(path: Path, recording, extra: dict | None = None) -> None:
@@ -120,7 +108,7 @@ def cmd_simulate(args) -> int:
             f"give --model RESULT.json --input FORCE_FILE, or {', '.join(missing)} "
             "with --term NAME=VALUE"
         )
-    parameters = _key_values(args.term, "--term")
+    parameters = key_values(args.term, "--term")
     if not parameters:
         raise InputError("give at least one --term NAME=VALUE")
     rate = args.sample_rate or 100.0 * args.frequency
@@ -173,7 +161,7 @@ def cmd_identify(args) -> int:
         mass=args.mass,
         fit_mass=args.fit_mass,
         terms=args.terms,
-        shape=_key_values(args.shape, "--shape"),
+        shape=key_values(args.shape, "--shape"),
         estimator=args.estimator,
         estimator_options=observer_options(args),
         fit_on=args.fit_on,

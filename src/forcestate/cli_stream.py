@@ -11,10 +11,18 @@ from pathlib import Path
 from forcestate.errors import InputError
 
 
-def _key_values(items, what: str) -> dict:
-    from forcestate.cli import _key_values as parse
-
-    return parse(items, what)
+def key_values(items, what: str) -> dict:
+    """``NAME=VALUE`` options (``--shape``, ``--term``) as a dict of floats."""
+    out = {}
+    for item in items or []:
+        name, sep, value = item.partition("=")
+        if not sep:
+            raise InputError(f"{what} '{item}' must be NAME=VALUE")
+        try:
+            out[name.strip()] = float(value)
+        except ValueError:
+            raise InputError(f"{what} '{item}': '{value}' is not a number") from None
+    return out
 
 
 STREAM_THRESHOLD_BYTES = 1 << 30  # larger records are streamed automatically
@@ -33,7 +41,7 @@ def _streamable(args) -> bool:
         return False
     from forcestate.terms import shape_names
 
-    given = _key_values(args.shape, "--shape")
+    given = key_values(args.shape, "--shape")
     return all(name in given for name in shape_names(terms))  # shape fits stay in memory
 
 
@@ -86,7 +94,7 @@ def stream_options(args) -> dict:
     return {
         "mass": args.mass,
         "terms": args.terms,
-        "shape": _key_values(args.shape, "--shape"),
+        "shape": key_values(args.shape, "--shape"),
         "fit_on": args.fit_on,
         "map_bins": (args.bins, args.bins),
         "sign_velocity_fraction": args.sign_velocity_fraction,

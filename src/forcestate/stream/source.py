@@ -361,12 +361,7 @@ class FitSums:
         F_T = F - M x'', so dM moves the target by -x'' dM and the coefficients by
         -(A^T A)^-1 A^T x'' dM (as :func:`fit.uncertainty.mass_sensitivity`).
         """
-        p = len(self.names)
-        scale = self.scale()
-        scale[scale == 0] = 1.0
-        scaled = self.gram / np.outer(scale, scale)
-        rhs = -self.inertia[:p] / float(mass) / scale
-        return np.linalg.lstsq(scaled, rhs, rcond=None)[0] / scale
+        return self.solve(correction=-self.inertia[: len(self.names)] / float(mass))[0]
 
     def inertial_force_ratio(self) -> float:
         """RMS(M x'') / RMS(F) over the used rows."""
