@@ -97,27 +97,20 @@ def _column(code, xs, vs, m, x_db, v_s, out):
 
 
 @numba.njit(cache=True, nogil=True)
-def _gather(states, ft, start, stop, threshold, xs, vs, ys):
-    """Copy the used rows (|x'| >= threshold) of start:stop into xs, vs, ys; returns their count."""
+def _gather(states, ft, force, start, stop, threshold, xs, vs, ys, fs):
+    """Copy the used rows (|x'| >= threshold) of start:stop into xs, vs, ys; returns their count.
+
+    With ``force`` not empty, its values of the same rows go into fs.
+    """
+    with_force = force.size > 0
     m = 0
     for k in range(start, stop):
         v = states[k, 1]
         if abs(v) < threshold:
             continue
         xs[m], vs[m], ys[m] = states[k, 0], v, ft[k]
-        m += 1
-    return m
-
-
-@numba.njit(cache=True, nogil=True)
-def _gather_force(states, ft, force, start, stop, threshold, xs, vs, ys, fs):
-    """:func:`_gather` and the applied force F of the same rows into fs (one pass)."""
-    m = 0
-    for k in range(start, stop):
-        v = states[k, 1]
-        if abs(v) < threshold:
-            continue
-        xs[m], vs[m], ys[m], fs[m] = states[k, 0], v, ft[k], force[k]
+        if with_force:
+            fs[m] = force[k]
         m += 1
     return m
 
@@ -140,9 +133,9 @@ def _normal_equations(
 
     Rows are gathered in blocks of ``_BLOCK``; each block's design is built column by
     column and its partial G and A^T y (vectorized dot products) are added to the
-    totals.  With the applied ``force`` (the chunk's F [N]; empty to skip), ``inertia``
-    gets [A^T (F - F_T), sum (F - F_T)^2, sum F^2, sum x^2, sum x'^2] of the used rows
-    (F - F_T = M x'': the mass-error analysis).
+    totals; ``inertia`` gets [A^T (F - F_T), sum (F - F_T)^2, sum F^2, sum x^2, sum x'^2]
+    of the used rows, with ``force`` the chunk's applied force F [N] (F - F_T = M x'':
+    the error analysis).
     """
     p = codes.size
     xs, vs, ys = np.empty(_BLOCK), np.empty(_BLOCK), np.empty(_BLOCK)
@@ -152,10 +145,7 @@ def _normal_equations(
     x_lo, x_hi, v_lo, v_hi = sums[2], sums[3], sums[4], sums[5]
     for start in range(first, ft.size, _BLOCK):
         stop = min(start + _BLOCK, ft.size)
-        if force.size:
-            m = _gather_force(states, ft, force, start, stop, threshold, xs, vs, ys, fs)
-        else:
-            m = _gather(states, ft, start, stop, threshold, xs, vs, ys)
+        m = _gather(states, ft, force, start, stop, threshold, xs, vs, ys, fs)
         if m == 0:
             continue
         for j in range(p):
@@ -165,15 +155,14 @@ def _normal_equations(
             cross[i] += _dot(di, ys, m)
             for j in range(i + 1):
                 gram[i, j] += _dot(di, design[j], m)
-        if force.size:
-            for k in range(m):
-                inertial[k] = fs[k] - ys[k]
-            for j in range(p):
-                inertia[j] += _dot(design[j], inertial, m)
-            inertia[p] += _dot(inertial, inertial, m)
-            inertia[p + 1] += _dot(fs, fs, m)
-            inertia[p + 2] += _dot(xs, xs, m)
-            inertia[p + 3] += _dot(vs, vs, m)
+        for k in range(m):
+            inertial[k] = fs[k] - ys[k]
+        for j in range(p):
+            inertia[j] += _dot(design[j], inertial, m)
+        inertia[p] += _dot(inertial, inertial, m)
+        inertia[p + 1] += _dot(fs, fs, m)
+        inertia[p + 2] += _dot(xs, xs, m)
+        inertia[p + 3] += _dot(vs, vs, m)
         t0, t1 = 0.0, 0.0
         for k in range(0, m - 1, 2):
             t0 += ys[k]
@@ -284,13 +273,15 @@ def _map_and_residual(
     column_sums = cells.shape[1] > 3
     with_gram = resid.size >= 3 + p + p * p
     index, flag = np.empty(_BLOCK, np.int64), np.empty(_BLOCK, np.bool_)
+    no_force = np.empty(0)
     xs, vs, ys, rs = np.empty(_BLOCK), np.empty(_BLOCK), np.empty(_BLOCK), np.empty(_BLOCK)
     centred = np.empty(_BLOCK)
     design = np.empty((p, _BLOCK))
     a_r = np.zeros(p)
     rr, ss, yy = 0.0, 0.0, 0.0
     for start in range(first, ft.size, _BLOCK):
-        m = _gather(states, ft, start, min(start + _BLOCK, ft.size), threshold, xs, vs, ys)
+        stop = min(start + _BLOCK, ft.size)
+        m = _gather(states, ft, no_force, start, stop, threshold, xs, vs, ys, ys)
         if m == 0:
             continue
         for k in range(m):

@@ -293,8 +293,7 @@ class FitSums:
         min x, max x [m], min x', max x' [m/s] over the used rows.
     inertia : ndarray, shape (n_terms + 4,)
         A^T (F - F_T), sum (F - F_T)^2, sum F^2, sum x^2 and sum x'^2 over the used rows,
-        F - F_T = M x'' being the inertial force [N] (the error analysis; zeros when the
-        applied force was not given).
+        F - F_T = M x'' being the inertial force [N] (the error analysis).
     """
 
     names: tuple
@@ -382,17 +381,17 @@ def empty_sums(names: tuple) -> FitSums:
     return FitSums(names, np.zeros((p, p)), np.zeros(p), 0, 0.0, extremes, np.zeros(p + 4))
 
 
-def sums_of_chunk(states, ft, first, threshold, names, shape, force=None) -> FitSums:
+def sums_of_chunk(states, ft, first, threshold, names, shape, force) -> FitSums:
     """FitSums of one chunk's used rows (rows from ``first`` with |x'| >= threshold).
 
-    ``force`` is the chunk's applied force F [N] for the inertia sums (omitted: zeros).
+    ``force`` is the chunk's applied force F [N], for the inertia sums.
     """
     codes = _codes(names)
     p = codes.size
     gram, cross, inertia = np.zeros((p, p)), np.zeros(p), np.zeros(p + 4)
     sums = np.array([0.0, 0.0, np.inf, -np.inf, np.inf, -np.inf])
     x_db, v_s = float(shape.get("x_db", 0.0)), float(shape.get("v_s", 1.0))
-    force = np.empty(0) if force is None else np.asarray(force, dtype=float)
+    force = np.asarray(force, dtype=float)
     _normal_equations(
         states, ft, force, first, threshold, codes, x_db, v_s, gram, cross, sums, inertia
     )
