@@ -273,8 +273,12 @@ def plan_identification(
 
 
 # ----------------------------------------------------------------------------- passes
-def chunk_states(source, plan: StreamPlan, index: int, state, force: bool = True) -> tuple:
+def chunk_states(
+    source, plan: StreamPlan, index: int, state, force: bool = True, applied=None
+) -> tuple:
     """Observer outputs and F_T of chunk ``index`` started from ``state`` (a copy is used).
+
+    ``applied`` is the chunk's force F [N] when the caller has read it already.
 
     Returns
     -------
@@ -289,7 +293,7 @@ def chunk_states(source, plan: StreamPlan, index: int, state, force: bool = True
     if not force:
         return states, None, end
     measured = u_ext[0, 2 : 2 + states.shape[0]]  # channels[0] is the acceleration
-    ft = transmitted_chunk(source, plan.gains, start, stop, states, plan.mass, measured)
+    ft = transmitted_chunk(source, plan.gains, start, stop, states, plan.mass, measured, applied)
     return states, ft, end
 
 
@@ -310,8 +314,8 @@ def pass_extent(source, plan, index, state) -> tuple:
 
 def pass_sums(source, plan, index, state, threshold, cached=None) -> FitSums:
     """Pass 2 on one chunk: the normal equations and data range of its used rows."""
-    states, ft, _ = cached or chunk_states(source, plan, index, state)
-    force = source.read("force", *plan.chunks[index])
+    force = source.read("force", *plan.chunks[index])  # once: F_T and the inertia sums
+    states, ft, _ = cached or chunk_states(source, plan, index, state, applied=force)
     first = plan.first_row(index)
     return sums_of_chunk(states, ft, first, threshold, plan.names, plan.shape, force)
 

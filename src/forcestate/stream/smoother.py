@@ -129,7 +129,7 @@ def used_range(plan, index: int) -> tuple:
 
 
 def smoothed_chunks(source, plan):
-    """(index, states (n, 2) of x [m] and x' [m/s], F_T [N], bias sum) last-to-first."""
+    """(index, states (n, 2) of x [m] and x' [m/s], F_T [N], F [N], bias sum) last-to-first."""
     reader = ChunkReader(source, plan.chunks, plan.gains.channels)
     for index, estimate in smooth_chunks(plan.gains, reader):
         start, stop = plan.chunks[index]
@@ -141,7 +141,7 @@ def smoothed_chunks(source, plan):
         lo, hi = used_range(plan, index)
         bias = estimate.get("bias")
         bias_sum = float(bias[lo:hi].sum()) if bias is not None else 0.0
-        yield index, states, ft, bias_sum
+        yield index, states, ft, force, bias_sum
 
 
 def run_smoother_plan(source, plan, *, cache_bytes: int = 0):
@@ -163,7 +163,7 @@ def run_smoother_plan(source, plan, *, cache_bytes: int = 0):
     keep = plan.n_samples * 24 <= cache_bytes
     cache = {}
     vmax, bias_total, rows = 0.0, 0.0, 0
-    for index, states, ft, bias_sum in smoothed_chunks(source, plan):
+    for index, states, ft, _, bias_sum in smoothed_chunks(source, plan):
         lo, hi = used_range(plan, index)
         if hi > lo:
             vmax = max(vmax, float(np.max(np.abs(states[lo:hi, 1]))))
@@ -177,22 +177,25 @@ def run_smoother_plan(source, plan, *, cache_bytes: int = 0):
         threshold = max(plan.sign_fraction * vmax, NOISE_MULTIPLE * plan.gains.std["velocity"])
 
     def chunks():
+        """(index, states, F_T, F or None when the states were kept) of every chunk."""
         if keep:
-            yield from ((i, *cache[i]) for i in sorted(cache, reverse=True))
-        else:
-            yield from ((i, s, f) for i, s, f, _ in smoothed_chunks(source, plan))
+            yield from ((i, *cache[i], None) for i in sorted(cache, reverse=True))
+        else:  # smoothed again: the force it read comes along
+            yield from ((i, s, ft, f) for i, s, ft, f, _ in smoothed_chunks(source, plan))
 
     sums = empty_sums(plan.names)
-    for index, states, ft in chunks():
+    for index, states, ft, force in chunks():
         lo, hi = used_range(plan, index)
-        start = plan.chunks[index][0]
-        force = source.read("force", start, start + hi)
-        part = sums_of_chunk(states[:hi], ft[:hi], lo, threshold, plan.names, plan.shape, force)
+        if force is None:
+            start = plan.chunks[index][0]
+            force = source.read("force", start, start + hi)
+        args = (lo, threshold, plan.names, plan.shape, force[:hi])
+        part = sums_of_chunk(states[:hi], ft[:hi], *args)
         sums = sums.merged(part)
     coef, mean = initial_fit(sums)
     edges = edges_of(plan, sums)
     cells, resid = 0.0, 0.0
-    for index, states, ft in chunks():
+    for index, states, ft, _ in chunks():
         lo, hi = used_range(plan, index)
         c, r = map_of_chunk(
             states[:hi],

@@ -246,9 +246,12 @@ def initial_state(form: FilterForm, source, sample_rate: float, channels: tuple,
     return np.concatenate([np.zeros(form.n_delays), x0, [scale, 1.0]])
 
 
-def transmitted_chunk(source, design, start, stop, states, mass, acceleration=None) -> np.ndarray:
-    """F_T = F - M (a_m + bias) of a chunk [N] (``acceleration``: a_m if already read)."""
-    force = source.read("force", start, stop)
+def transmitted_chunk(
+    source, design, start, stop, states, mass, acceleration=None, force=None
+) -> np.ndarray:
+    """F_T = F - M (a_m + bias) of a chunk [N] (``acceleration``, ``force``: if already read)."""
+    if force is None:
+        force = source.read("force", start, stop)
     if acceleration is None:
         acceleration = source.read("acceleration", start, stop)
     ft = np.empty(force.size)
