@@ -13,6 +13,20 @@ from pathlib import Path
 
 import numpy as np
 
+from forcestate.cli_checks import (
+    BINS,
+    CHUNK,
+    FINITE,
+    FRACTION,
+    FRACTION_OPEN,
+    NON_NEGATIVE,
+    POSITIVE,
+    PROBABILITY,
+    SEED,
+    Terminated,
+    shape_values,
+    with_passivity_warnings,
+)
 from forcestate.cli_stream import (
     add_batch_parser,
     identify_chunked,
@@ -25,10 +39,16 @@ from forcestate.errors import InputError
 
 
 class _Parser(argparse.ArgumentParser):
-    """argparse with one-line errors and exit code 2."""
+    """argparse with one-line errors and exit code 2; ranged types show their range."""
 
     def error(self, message):
         raise InputError(f"{self.prog}: {message}")
+
+    def add_argument(self, *names, **options):
+        kind = options.get("type")
+        if hasattr(kind, "describe") and options.get("help"):
+            options["help"] = f"{options['help']}; allowed: {kind.describe()}"
+        return super().add_argument(*names, **options)
 
 
 def _write_recording(path: Path, recording, extra: dict | None = None) -> None:
@@ -43,24 +63,23 @@ def _write_recording(path: Path, recording, extra: dict | None = None) -> None:
         buffer = io.BytesIO()
         np.savez(buffer, **columns)
         atomic_write_bytes(path, buffer.getvalue())
+    elif path.suffix.lower() in (".h5", ".hdf5"):
+        from forcestate.io.hdf5 import streaming_layout_bytes
+
+        atomic_write_bytes(path, streaming_layout_bytes(columns, recording.sample_rate))
     else:
         write_csv_rows(path, list(columns), zip(*columns.values(), strict=True))
 
 
 def _simulate_model(args) -> int:
-    import json
-
-    from forcestate.freerun import read_force_file, simulate_model
+    from forcestate.freerun import simulate_model
     from forcestate.io.atomic import write_csv_rows
-    from forcestate.model import IdentifiedModel
+    from forcestate.io.forcefile import read_force_file
+    from forcestate.model import load_model
 
     if not args.input:
         raise InputError("--model needs --input FORCE_FILE")
-    try:
-        data = json.loads(Path(args.model).read_text(encoding="utf-8"))
-    except json.JSONDecodeError as exc:
-        raise InputError(f"not JSON ({exc.msg})", source=args.model) from None
-    model = IdentifiedModel.from_dict(data, source=args.model)
+    model, _ = load_model(args.model)
     force, rate, measured = read_force_file(args.input, sample_rate=args.sample_rate)
     initial = (args.initial or "rest").strip()
     options = {"initial": "rest"}
@@ -73,6 +92,8 @@ def _simulate_model(args) -> int:
             x0, v0 = (float(v) for v in initial.split(","))
         except ValueError:
             raise InputError("--initial must be rest, measured or X0,V0 (m, m/s)") from None
+        if not np.isfinite([x0, v0]).all():
+            raise InputError(f"--initial {initial}: X0 and V0 must be finite")
         options = {"initial_displacement": x0, "initial_velocity": v0}
     sim = simulate_model(model, force, rate, **options)
     columns = {
@@ -89,8 +110,11 @@ def _simulate_model(args) -> int:
 
 
 def cmd_simulate(args) -> int:
+    from forcestate.cli_checks import check_simulated_samples
     from forcestate.excitation import modulated_sine, sine_sweep
+    from forcestate.model import check_shape_value
     from forcestate.simulate import measure, simulate
+    from forcestate.terms import SHAPE_PARAMETERS, split_parameters
 
     if args.model:
         return _simulate_model(args)
@@ -109,9 +133,14 @@ def cmd_simulate(args) -> int:
             "with --term NAME=VALUE"
         )
     parameters = key_values(args.term, "--term")
+    split_parameters(parameters)
+    for name, value in parameters.items():
+        if name in SHAPE_PARAMETERS:
+            check_shape_value(name, value, source="--term")
     if not parameters:
         raise InputError("give at least one --term NAME=VALUE")
     rate = args.sample_rate or 100.0 * args.frequency
+    check_simulated_samples(args.cycles / args.frequency * rate, "--cycles with --sample-rate")
     if args.sweep_start is not None:
         excitation = sine_sweep(
             args.sweep_start, args.frequency, args.amplitude, args.cycles / args.frequency, rate
@@ -161,13 +190,14 @@ def cmd_identify(args) -> int:
         mass=args.mass,
         fit_mass=args.fit_mass,
         terms=args.terms,
-        shape=key_values(args.shape, "--shape"),
+        shape=shape_values(args),
         estimator=args.estimator,
         estimator_options=observer_options(args),
         fit_on=args.fit_on,
         map_bins=(args.bins, args.bins),
         sign_velocity_fraction=args.sign_velocity_fraction,
     )
+    result = with_passivity_warnings(result)
     refinement = None
     if args.refine == "simulation":
         from forcestate.refine import refine_simulation
@@ -211,21 +241,12 @@ def cmd_identify(args) -> int:
 
 
 def cmd_reconstruct(args) -> int:
-    import json
-
     from forcestate.io import read_recording, write_csv_rows, write_json
     from forcestate.io.options import input_files, input_options
-    from forcestate.model import IdentifiedModel
+    from forcestate.model import load_model
     from forcestate.reconstruct import reconstruct
 
-    try:
-        with open(args.model, encoding="utf-8") as stream:
-            saved = json.load(stream)
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise InputError(
-            f"not a JSON model ({exc.__class__.__name__})", source=args.model
-        ) from None
-    model = IdentifiedModel.from_dict(saved, source=args.model)
+    model, saved = load_model(args.model)
     recording = read_recording(args.data, **input_options(args))
     estimator = args.estimator or (saved.get("options") or {}).get("estimator") or "observer"
     result = reconstruct(model, recording, estimator=estimator, identified_ranges=saved.get("map"))
@@ -254,10 +275,10 @@ def cmd_plan(args) -> int:
 
 def cmd_demo(args) -> int:
     from forcestate.io import atomic_write_text, write_json
+    from forcestate.io.atomic import ensure_folder
     from forcestate.studies.table1 import holdout_study, table1_study
 
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = ensure_folder(Path(args.out))
     tables = {
         name: table1_study(estimator=name, quiet=args.quiet) for name in ("observer", "smoother")
     }
@@ -281,12 +302,21 @@ def cmd_demo(args) -> int:
 
 
 def cmd_memory(args) -> int:
+    from forcestate.cli_checks import duplicate_warnings, warn
     from forcestate.io import atomic_write_text, read_recording, write_json
     from forcestate.io.options import input_options
     from forcestate.memory import analyse_memory, memory_report_html
 
     if (args.mass is None) == (not args.fit_mass):
         raise InputError("give exactly one of --mass KG and --fit-mass")
+    if len(args.data) == 1:
+        warn(
+            [
+                "memory: a single record cannot show memory (give tests at several "
+                "frequencies or amplitudes); the answer 'no memory' means nothing here"
+            ]
+        )
+    warn(duplicate_warnings(args.data, "memory"))
     options = {
         "mass": None if args.fit_mass else args.mass,
         "estimator": args.estimator,
@@ -330,52 +360,55 @@ def build_parser() -> argparse.ArgumentParser:
         "--initial",
         help="with --model: rest (default), measured (first 50 displacement samples) or X0,V0",
     )
-    sim.add_argument("--mass", type=float, help="mass M [kg]")
+    sim.add_argument("--mass", type=POSITIVE, help="mass M [kg]")
     sim.add_argument(
         "--term",
         action="append",
         metavar="NAME=VALUE",
         help="a term coefficient or shape parameter (repeat)",
     )
-    sim.add_argument("--frequency", type=float, help="carrier frequency [Hz]")
-    sim.add_argument("--amplitude", type=float, help="peak force [N]")
-    sim.add_argument("--cycles", type=float, default=60, help="carrier cycles (default 60)")
-    sim.add_argument("--sample-rate", type=float, help="fs [Hz] (default 100 x frequency)")
+    sim.add_argument("--frequency", type=POSITIVE, help="carrier frequency [Hz]")
+    sim.add_argument("--amplitude", type=POSITIVE, help="peak force [N]")
+    sim.add_argument("--cycles", type=POSITIVE, default=60, help="carrier cycles (default 60)")
+    sim.add_argument("--sample-rate", type=POSITIVE, help="fs [Hz] (default 100 x frequency)")
     sim.add_argument(
         "--sweep-start",
-        type=float,
+        type=POSITIVE,
         help="linear sweep from this frequency [Hz] up to --frequency instead",
     )
     sim.add_argument(
-        "--noise", type=float, default=0.0, help="white noise on every channel, fraction of its RMS"
+        "--noise",
+        type=NON_NEGATIVE,
+        default=0.0,
+        help="white noise on every channel, fraction of its RMS",
     )
     sim.add_argument(
         "--bias",
-        type=float,
+        type=FINITE,
         default=0.0,
         help="accelerometer bias, fraction of the acceleration RMS",
     )
     sim.add_argument(
         "--resolution",
-        type=float,
+        type=FRACTION_OPEN,
         default=None,
         help="quantisation step, fraction of full scale (e.g. 2.5e-5)",
     )
     sim.add_argument("--velocity", action="store_true", help="also record a velocity channel")
     sim.add_argument(
         "--friction-velocity",
-        type=float,
+        type=POSITIVE,
         default=1e-5,
         help="regularisation velocity of sign(x') [m/s] (default 1e-5)",
     )
-    sim.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
+    sim.add_argument("--seed", type=SEED, default=0, help="noise seed (default 0)")
     sim.add_argument("--out", required=True, help="output .csv or .npz")
     sim.add_argument("--quiet", action="store_true")
     sim.set_defaults(func=cmd_simulate)
 
     ide = sub.add_parser("identify", help="identify a joint from a recording")
     ide.add_argument("data", help="recording (.csv, .npz, .h5, .mat, .uff, .tdms, .zarr)")
-    ide.add_argument("--mass", type=float, help="mass M [kg] (required unless --fit-mass)")
+    ide.add_argument("--mass", type=POSITIVE, help="mass M [kg] (required unless --fit-mass)")
     ide.add_argument(
         "--fit-mass", action="store_true", help="identify the mass M with the coefficients"
     )
@@ -405,14 +438,14 @@ def build_parser() -> argparse.ArgumentParser:
         "default: the paper's rule (error dynamics at 3x the test frequency, 5 %% in 20 steps)",
     )
     ide.add_argument("--fit-on", choices=("samples", "map"), default="samples")
-    ide.add_argument("--bins", type=int, default=25, help="map cells per axis (default 25)")
+    ide.add_argument("--bins", type=BINS, default=25, help="map cells per axis (default 25)")
     ide.add_argument(
         "--sign-velocity-fraction",
-        type=float,
+        type=FRACTION,
         default=0.05,
         help="friction fits skip |v| below this fraction of max |v| (0.05)",
     )
-    ide.add_argument("--sample-rate", type=float, help="fs [Hz] when the file has no time")
+    ide.add_argument("--sample-rate", type=POSITIVE, help="fs [Hz] when the file has no time")
     add_input_options(ide)
     ide.add_argument(
         "--refine",
@@ -431,7 +464,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ide.add_argument(
         "--chunk-size",
-        type=int,
+        type=CHUNK,
         metavar="N",
         help="identify with the streaming engine, N samples a chunk (.h5/.hdf5/.zarr in the "
         "streaming layout are read chunk by chunk, other formats whole); records over 1 GiB "
@@ -451,7 +484,7 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("model", help="model JSON written by 'identify --json'")
     rec.add_argument("data", help="recording (.csv, .npz, .h5, .mat, .uff, .tdms)")
     rec.add_argument("--estimator", help="state estimator (default: the model's)")
-    rec.add_argument("--sample-rate", type=float, help="fs [Hz] when the file has no time")
+    rec.add_argument("--sample-rate", type=POSITIVE, help="fs [Hz] when the file has no time")
     add_input_options(rec)
     rec.add_argument("--json", help="write the errors and provenance as JSON")
     rec.add_argument("--out", help="write the time series as CSV")
@@ -462,13 +495,16 @@ def build_parser() -> argparse.ArgumentParser:
         "memory", help="frequency/amplitude analysis of several tests: is there true memory?"
     )
     mem.add_argument("data", nargs="+", help="one recording per test")
-    mem.add_argument("--mass", type=float, help="mass M [kg]")
+    mem.add_argument("--mass", type=POSITIVE, help="mass M [kg]")
     mem.add_argument("--fit-mass", action="store_true", help="fit the mass from the data")
     mem.add_argument("--estimator", help="state estimator (default: observer, else smoother)")
     mem.add_argument(
-        "--significance", type=float, default=0.01, help="level of the chi-square tests (0.01)"
+        "--significance",
+        type=PROBABILITY,
+        default=0.01,
+        help="level of the chi-square tests (0.01)",
     )
-    mem.add_argument("--sample-rate", type=float, help="fs [Hz] when the files have no time")
+    mem.add_argument("--sample-rate", type=POSITIVE, help="fs [Hz] when the files have no time")
     add_input_options(mem)
     mem.add_argument("--json", help="write the analysis as JSON")
     mem.add_argument("--report", help="write an HTML report with k_eff, b_eff vs f and amplitude")
@@ -486,13 +522,13 @@ def build_parser() -> argparse.ArgumentParser:
     add_batch_parser(sub)
 
     plan = sub.add_parser("plan", help="recommend a modulated-sine test for a joint")
-    plan.add_argument("--mass", type=float, required=True, help="mass M [kg]")
+    plan.add_argument("--mass", type=POSITIVE, required=True, help="mass M [kg]")
     plan.add_argument(
-        "--stiffness", type=float, required=True, help="approximate stiffness k [N/m]"
+        "--stiffness", type=POSITIVE, required=True, help="approximate stiffness k [N/m]"
     )
     plan.add_argument(
         "--max-displacement",
-        type=float,
+        type=POSITIVE,
         default=1e-3,
         help="wanted peak displacement [m] (default 0.001)",
     )
@@ -502,10 +538,21 @@ def build_parser() -> argparse.ArgumentParser:
 
     demo = sub.add_parser("demo", help="reproduce the paper's simulation study")
     demo.add_argument("--out", default="demo-output", help="output folder")
-    demo.add_argument("--seed", type=int, default=1, help="seed of the noisy check")
+    demo.add_argument("--seed", type=SEED, default=1, help="seed of the noisy check")
     demo.add_argument("--quiet", action="store_true")
     demo.set_defaults(func=cmd_demo)
     return parser
+
+
+def _run(args) -> int:
+    """The command inside one output transaction, SIGTERM raising like SIGINT."""
+    from forcestate.cli_checks import extension_warnings, interruptible, output_transaction, warn
+
+    with interruptible():
+        transaction = output_transaction(args)
+        warn(extension_warnings(args))
+        with transaction:
+            return args.func(args)
 
 
 def main(argv=None) -> int:
@@ -521,10 +568,16 @@ def main(argv=None) -> int:
         if args.command is None:
             parser.print_help()
             return 2
-        return args.func(args)
+        return _run(args)
     except InputError as exc:
         print(f"forcestate: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("forcestate: interrupted (SIGINT); no output written", file=sys.stderr)
+        return 130
+    except Terminated:
+        print("forcestate: terminated (SIGTERM); no output written", file=sys.stderr)
+        return 143
     except BrokenPipeError:
         # the reader of our output went away (e.g. `| head`): stop quietly
         sys.stdout = open(os.devnull, "w")

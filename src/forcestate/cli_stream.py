@@ -6,8 +6,10 @@ Parsing and writing only, as :mod:`forcestate.cli`; the engines are in
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
+from forcestate.cli_checks import BINS, CHUNK, FRACTION, POSITIVE, shape_values
 from forcestate.errors import InputError
 
 
@@ -22,6 +24,8 @@ def key_values(items, what: str) -> dict:
             out[name.strip()] = float(value)
         except ValueError:
             raise InputError(f"{what} '{item}': '{value}' is not a number") from None
+        if not math.isfinite(out[name.strip()]):
+            raise InputError(f"{what} '{item}': the value must be finite")
     return out
 
 
@@ -85,6 +89,48 @@ def read_options_of(args) -> dict | None:
     return read if special else None
 
 
+def check_stream_record(path) -> None:
+    """Refuse, with one line, a record the streaming engine would open with a bad
+    ``sample_rate`` attribute (a string such as "900 Hz", an empty array) or a path
+    that is not a regular file (a Zarr record is a folder)."""
+    from forcestate.io.files import check_input_file
+    from forcestate.io.hdf5 import number_attribute
+
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix == ".zarr":
+        if not path.is_dir():
+            raise InputError("Zarr record not found", source=str(path))
+        import zarr
+
+        try:
+            attrs = dict(zarr.open(str(path), mode="r").attrs)
+        except Exception as exc:  # zarr raises many kinds for a broken store
+            raise InputError(
+                f"not a readable Zarr record ({type(exc).__name__})", source=str(path)
+            ) from None
+    else:
+        check_input_file(path, what="recording")
+        if suffix not in (".h5", ".hdf5"):
+            return
+        import h5py
+
+        try:
+            with h5py.File(path, "r") as handle:
+                attrs = {key: handle.attrs[key] for key in handle.attrs}
+        except OSError:
+            return  # not HDF5: the reader says so, naming the file
+    if "sample_rate" in attrs:
+        import numpy as np
+
+        number_attribute(
+            {"sample_rate": np.asarray(attrs["sample_rate"])},
+            "sample_rate",
+            source=str(path),
+            where="/",
+        )
+
+
 def stream_options(args) -> dict:
     """Keyword arguments of the streaming engines from ``identify``/``batch`` options."""
     from forcestate.stream import DEFAULT_CHUNK_SIZE
@@ -94,7 +140,7 @@ def stream_options(args) -> dict:
     return {
         "mass": args.mass,
         "terms": args.terms,
-        "shape": key_values(args.shape, "--shape"),
+        "shape": shape_values(args),
         "fit_on": args.fit_on,
         "map_bins": (args.bins, args.bins),
         "sign_velocity_fraction": args.sign_velocity_fraction,
@@ -118,6 +164,7 @@ def identify_chunked(args, automatic: bool = False, recording=None) -> int:
         raise InputError("--chunk-size and --dask run the smoother or the observer")
     options = stream_options(args)
     if recording is None:
+        check_stream_record(args.data)
         source = record_source(args.data, read_options_of(args))
     else:
         arrays = (recording.force, recording.acceleration, recording.displacement)
@@ -177,16 +224,24 @@ def observer_options(args) -> dict:
         raise InputError(
             f"--observer-gains '{args.observer_gains}' is not a list of numbers"
         ) from None
+    if len(gains) not in (2, 3) or not all(math.isfinite(g) and g > 0 for g in gains):
+        raise InputError(
+            f"--observer-gains '{args.observer_gains}' must be two or three finite gains > 0"
+        )
     return {"gains": gains, "augmented": len(gains) == 3}
 
 
 def cmd_batch(args) -> int:
     """``batch``: identify every record (one Dask task each) and pool them."""
+    from forcestate.cli_checks import duplicate_warnings, warn
     from forcestate.io import write_json
     from forcestate.stream.distributed import connect, identify_batch
 
     if args.estimator == "none":
         raise InputError("batch runs the smoother or the observer")
+    warn(duplicate_warnings(args.data, "batch"))
+    for path in args.data:
+        check_stream_record(path)
     options = stream_options(args)
     read_options = read_options_of(args)
     if args.dask is None:
@@ -217,16 +272,21 @@ def add_batch_parser(sub) -> None:
         help="recordings: .h5/.hdf5/.zarr in the streaming layout are read chunk by chunk, "
         "other formats whole in their task",
     )
-    bat.add_argument("--mass", type=float, required=True, help="mass M [kg]")
+    bat.add_argument("--mass", type=POSITIVE, required=True, help="mass M [kg]")
     bat.add_argument("--terms", required=True, help="comma-separated term names, e.g. k1,b1,k3")
     bat.add_argument("--shape", action="append", metavar="NAME=VALUE", help="fixed shape parameter")
     bat.add_argument("--estimator", default="smoother", choices=("smoother", "observer"))
     bat.add_argument("--observer-gains", metavar="K1,K2[,K3]", help="explicit observer gains")
     bat.add_argument("--fit-on", choices=("samples", "map"), default="samples")
-    bat.add_argument("--bins", type=int, default=25, help="map cells per axis (default 25)")
-    bat.add_argument("--sign-velocity-fraction", type=float, default=0.05)
-    bat.add_argument("--chunk-size", type=int, metavar="N", help="samples a chunk")
-    bat.add_argument("--sample-rate", type=float, help="fs [Hz] when the files have no time")
+    bat.add_argument("--bins", type=BINS, default=25, help="map cells per axis (default 25)")
+    bat.add_argument(
+        "--sign-velocity-fraction",
+        type=FRACTION,
+        default=0.05,
+        help="friction fits skip |v| below this fraction of max |v| (0.05)",
+    )
+    bat.add_argument("--chunk-size", type=CHUNK, metavar="N", help="samples a chunk")
+    bat.add_argument("--sample-rate", type=POSITIVE, help="fs [Hz] when the files have no time")
     add_input_options(bat)
     bat.add_argument(
         "--dask",

@@ -160,60 +160,11 @@ def simulate_model(
 
 
 def read_force_file(path, *, sample_rate: float | None = None) -> tuple:
-    """Force (and any displacement) of a CSV or NPZ file with a ``time`` column.
+    """Force [N], sample rate [Hz] and any displacement [m] of a force file.
 
-    Parameters
-    ----------
-    path : str or Path
-        CSV with a header row, or NPZ; columns ``time`` [s] (or ``sample_rate``
-        given), ``force`` [N] and optionally ``displacement`` [m].
-    sample_rate : float, optional
-        fs [Hz] when the file has no time column.
-
-    Returns
-    -------
-    (ndarray, float, ndarray or None)
-        Force, sample rate [Hz] and the measured displacement (None when absent).
+    The same readers and checks as ``identify``: see
+    :func:`forcestate.io.forcefile.read_force_file`.
     """
-    from pathlib import Path
+    from forcestate.io.forcefile import read_force_file as read
 
-    path = Path(path)
-    source = str(path)
-    if not path.is_file():
-        raise InputError("file not found", source=source)
-    if path.suffix.lower() == ".npz":
-        with np.load(path) as archive:
-            columns = {name: np.asarray(archive[name]) for name in archive.files}
-    else:
-        try:
-            table = np.genfromtxt(path, delimiter=",", names=True, dtype=float)
-        except ValueError as exc:
-            raise InputError(
-                f"not a numeric CSV with a header row ({exc})", source=source
-            ) from None
-        if table.dtype.names is None:
-            raise InputError("no header row", source=source)
-        columns = {name: np.atleast_1d(table[name]) for name in table.dtype.names}
-    if "force" not in columns:
-        raise InputError("missing column 'force'", source=source)
-    force = check_signal(columns["force"], name="force", source=source)
-    if "time" in columns:
-        time = check_signal(columns["time"], name="time", source=source, length=force.size)
-        steps = np.diff(time)
-        if steps.size == 0 or np.any(steps <= 0):
-            raise InputError("time must increase", source=source, channel="time")
-        rate = 1.0 / float(np.median(steps))
-        if np.any(np.abs(steps * rate - 1.0) > 1e-3):
-            raise InputError("time is not uniformly sampled", source=source, channel="time")
-    elif sample_rate is not None:
-        rate = check_sample_rate(sample_rate, source=source)
-    elif "sample_rate" in columns:
-        rate = check_sample_rate(float(np.ravel(columns["sample_rate"])[0]), source=source)
-    else:
-        raise InputError("no time column and no sample rate given", source=source)
-    displacement = None
-    if "displacement" in columns:
-        displacement = check_signal(
-            columns["displacement"], name="displacement", source=source, length=force.size
-        )
-    return force, rate, displacement
+    return read(path, sample_rate=sample_rate)

@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from forcestate.errors import InputError
-from forcestate.terms import SHAPE_PARAMETERS, StateData, evaluate, split_parameters, unit_of
+from forcestate.terms import SHAPE_PARAMETERS, TERMS, StateData, evaluate, shape_names, unit_of
 
 
 @dataclass(frozen=True)
@@ -48,20 +48,85 @@ class Parameter:
         return out
 
     @classmethod
-    def from_dict(cls, name: str, data: dict) -> Parameter:
-        try:
-            value = float(data["value"])
-        except (KeyError, TypeError, ValueError):
-            raise InputError(f"parameter '{name}' has no numeric 'value'") from None
+    def from_dict(cls, name: str, data: dict, *, source: str | None = None) -> Parameter:
+        """A parameter from its JSON entry, checked field by field (see :func:`check_model`)."""
+        field_name = f"parameters.{name}" if name != "mass" else "mass"
+        if not isinstance(data, dict):
+            raise InputError(f"'{field_name}' must be an object with a 'value'", source=source)
+        value = _finite(data.get("value"), f"{field_name}.value", source)
+        unit = data.get("unit", unit_of(name))
+        if not isinstance(unit, str):
+            raise InputError(f"'{field_name}.unit' must be a string", source=source)
+        stderr = data.get("stderr")
+        if stderr is not None:
+            stderr = _finite(stderr, f"{field_name}.stderr", source)
+            if stderr < 0:
+                raise InputError(f"'{field_name}.stderr' is negative", source=source)
         ci = data.get("ci95")
-        return cls(
-            name,
-            value,
-            data.get("unit", unit_of(name)),
-            data.get("stderr"),
-            tuple(ci) if ci is not None else None,
-            bool(data.get("fixed", False)),
+        if ci is not None:
+            if not isinstance(ci, (list, tuple)) or len(ci) != 2:
+                raise InputError(f"'{field_name}.ci95' must be [low, high]", source=source)
+            ci = tuple(_finite(v, f"{field_name}.ci95", source) for v in ci)
+        fixed = data.get("fixed", False)
+        if not isinstance(fixed, bool):
+            raise InputError(f"'{field_name}.fixed' must be true or false", source=source)
+        return cls(name, value, unit, stderr, ci, fixed)
+
+
+def _finite(value, field_name: str, source) -> float:
+    """A JSON number that is finite (bools, strings, null, NaN and inf refused)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise InputError(f"'{field_name}' must be a number, got {value!r:.40}", source=source)
+    value = float(value)
+    if not np.isfinite(value):
+        raise InputError(f"'{field_name}' must be finite, got {value}", source=source)
+    return value
+
+
+SHAPE_POSITIVE = {"x_db": False, "p": True, "v_s": True}  # strictly positive, else >= 0
+
+
+def check_shape_value(name: str, value: float, source=None) -> float:
+    """A shape parameter in its physical range: x_db >= 0 [m], p > 0 [1/s], v_s > 0 [m/s]."""
+    strict = SHAPE_POSITIVE.get(name, False)
+    if not np.isfinite(value) or value < 0 or (strict and value == 0):
+        bound = "> 0" if strict else ">= 0"
+        unit = SHAPE_PARAMETERS[name].unit if name in SHAPE_PARAMETERS else ""
+        raise InputError(
+            f"shape parameter '{name}' must be {bound} {unit}, got {value}", source=source
         )
+    return value
+
+
+def _check_ranges(saved: dict, source) -> None:
+    """The optional ``options`` and ``map`` entries that ``reconstruct`` reads."""
+    options = saved.get("options")
+    if options is not None:
+        if not isinstance(options, dict):
+            raise InputError("'options' must be an object", source=source)
+        estimator = options.get("estimator")
+        if estimator is not None and estimator not in ESTIMATOR_NAMES:
+            raise InputError(
+                f"'options.estimator' must be one of {', '.join(ESTIMATOR_NAMES)}", source=source
+            )
+    ranges = saved.get("map")
+    if ranges is None:
+        return
+    if not isinstance(ranges, dict):
+        raise InputError("'map' must be an object", source=source)
+    for key in ("displacement_range", "velocity_range"):
+        span = ranges.get(key)
+        if span is None:
+            continue
+        span = span.get("value") if isinstance(span, dict) else span
+        if not isinstance(span, (list, tuple)) or len(span) != 2:
+            raise InputError(f"'map.{key}' must be [low, high]", source=source)
+        low, high = (_finite(v, f"map.{key}", source) for v in span)
+        if low > high:
+            raise InputError(f"'map.{key}' has low > high", source=source)
+
+
+ESTIMATOR_NAMES = ("smoother", "observer", "none", "spectral")
 
 
 @dataclass(frozen=True)
@@ -106,15 +171,84 @@ class IdentifiedModel:
 
     @classmethod
     def from_dict(cls, data: dict, *, source: str | None = None) -> IdentifiedModel:
-        """Rebuild a model from the JSON written by ``identify``."""
-        try:
-            mass = Parameter.from_dict("mass", data["mass"])
-            raw = data["parameters"]
-            terms = tuple(data.get("terms", [n for n in raw if n not in SHAPE_PARAMETERS]))
-        except (KeyError, TypeError):
+        """Rebuild a model from the JSON written by ``identify``, validating its schema.
+
+        Raises
+        ------
+        InputError
+            One line naming ``source`` and the field: not an object, a missing or
+            non-finite value, an unknown term, a missing shape parameter, a mass <= 0.
+        """
+        if not isinstance(data, dict) or "mass" not in data or "parameters" not in data:
             raise InputError(
                 "not a forcestate model (needs 'mass' and 'parameters')", source=source
-            ) from None
-        parameters = {name: Parameter.from_dict(name, value) for name, value in raw.items()}
-        split_parameters({name: p.value for name, p in parameters.items()})
-        return cls(mass, parameters, terms)
+            )
+        mass = Parameter.from_dict("mass", data["mass"], source=source)
+        if mass.value <= 0:
+            raise InputError(f"'mass.value' must be > 0 kg, got {mass.value}", source=source)
+        raw = data["parameters"]
+        if not isinstance(raw, dict):
+            raise InputError("'parameters' must be an object of name: {value, unit}", source=source)
+        known = (*TERMS, *SHAPE_PARAMETERS)
+        for name in raw:
+            if name not in known:
+                raise InputError(
+                    f"'parameters' has unknown name '{name}'; valid: {', '.join(known)}",
+                    source=source,
+                )
+        parameters = {
+            name: Parameter.from_dict(name, value, source=source) for name, value in raw.items()
+        }
+        terms = data.get("terms", [n for n in raw if n not in SHAPE_PARAMETERS])
+        if not isinstance(terms, list) or not all(isinstance(t, str) for t in terms):
+            raise InputError("'terms' must be a list of term names", source=source)
+        for name in terms:
+            if name not in TERMS or name not in parameters:
+                raise InputError(f"'terms' lists '{name}', which has no coefficient", source=source)
+        for name in shape_names([n for n in parameters if n in TERMS]):
+            if name not in parameters:
+                raise InputError(
+                    f"'parameters.{name}' (a shape parameter) is missing", source=source
+                )
+            check_shape_value(name, parameters[name].value, source=source)
+        _check_ranges(data, source)
+        return cls(mass, parameters, tuple(terms))
+
+
+def load_model(path) -> tuple:
+    """Read and validate a model JSON (bounded, regular files only).
+
+    Parameters
+    ----------
+    path : str or Path
+        A JSON file written by ``identify --json``.
+
+    Returns
+    -------
+    (IdentifiedModel, dict)
+        The model and the whole parsed document (``options``, ``map`` checked).
+    """
+    from forcestate.io.files import read_json_file
+
+    saved = read_json_file(path, what="model")
+    return IdentifiedModel.from_dict(saved, source=str(path)), saved
+
+
+PASSIVE_TERMS = ("k1", "b1", "b_db", "k_db", "f_f", "f_f_pos", "f_f_neg")
+
+
+def passivity_warnings(model: IdentifiedModel) -> list:
+    """A warning for each stiffness, damping or friction of a passive joint below zero.
+
+    A negative linear stiffness or damping (or friction level) is what a force
+    channel of the wrong sign (a negative sensitivity, ``sign = -1`` forgotten) gives.
+    """
+    out = []
+    for name in PASSIVE_TERMS:
+        parameter = model.parameters.get(name)
+        if parameter is not None and parameter.value < 0:
+            out.append(
+                f"{name} = {parameter.value:.4g} {parameter.unit} is negative: implausible for a "
+                "passive joint (a force or motion channel of the wrong sign or sensitivity?)"
+            )
+    return out

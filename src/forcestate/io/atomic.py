@@ -1,36 +1,277 @@
-"""Atomic writers: write to a temporary file in the target folder, then rename."""
+"""Safe outputs: one transaction per run, atomic files, never a device replaced.
+
+Outside a transaction :func:`atomic_write_bytes` writes a temporary file next to
+the target and renames it.  Inside ``with OutputTransaction(...)`` every write is
+staged under a temporary name and all of them are renamed together when the block
+ends without an exception; an error or an interruption removes the temporaries and
+leaves every earlier file as it was.  ``-`` means standard output.  A path that is
+not a regular file (a device, FIFO, socket or a link to one) is never replaced.
+"""
 
 from __future__ import annotations
 
+import contextvars
 import csv
 import io
 import json
 import os
+import signal
+import stat
+import sys
 import tempfile
+import threading
 from pathlib import Path
 
 import numpy as np
 
 from forcestate.errors import InputError
 
+STDOUT = "-"
+_ACTIVE = contextvars.ContextVar("forcestate_output_transaction", default=None)
 
-def atomic_write_bytes(path, data: bytes) -> Path:
-    """Write ``data`` to ``path`` atomically; the file appears whole or not at all."""
-    path = Path(path)
-    folder = path.parent if str(path.parent) else Path(".")
-    if not folder.is_dir():
-        raise InputError(f"output folder '{folder}' does not exist", source=str(path))
-    handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
+
+def _umask_mode() -> int:
+    umask = os.umask(0)
+    os.umask(umask)
+    return 0o666 & ~umask
+
+
+def check_output_path(path, *, folder: bool = False, what: str = "output") -> Path:
+    """Refuse an output path that cannot or must not be written; return the path to write.
+
+    Parameters
+    ----------
+    path : str or Path
+        The path the user gave (``-`` is standard output, for files only).
+    folder : bool
+        True for an output folder (``--plots``, ``demo --out``), created when missing.
+    what : str
+        The option, for the message (``--json``).
+
+    Returns
+    -------
+    Path
+        The path to write: a link to a regular file is followed.
+
+    Raises
+    ------
+    InputError
+        Parent missing, a folder where a file is meant (or the reverse), a device,
+        FIFO or socket (or a link to one), a dangling link, a folder not writable.
+    """
+    text = str(path)
+    if text == STDOUT:
+        if folder:
+            raise InputError(f"{what} needs a folder, not '-' (standard output)")
+        return Path(STDOUT)
+    if not text.strip():
+        raise InputError(f"{what} is an empty path")
+    path = Path(text)
+    source = f"{what} {text}"
+    if path.is_symlink():
+        if not path.exists():
+            raise InputError("is a dangling symbolic link; refusing to write", source=source)
+        path = Path(os.path.realpath(path))
+    if path.exists():
+        mode = path.stat().st_mode
+        if folder and not stat.S_ISDIR(mode):
+            raise InputError("exists and is not a folder", source=source)
+        if not folder and stat.S_ISDIR(mode):
+            raise InputError("is a folder; give a file name", source=source)
+        if not folder and not stat.S_ISREG(mode):
+            raise InputError(
+                "is not a regular file (a device, FIFO or socket); refusing to replace it "
+                "(give a file name, or '-' for standard output)",
+                source=source,
+            )
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        raise InputError(f"output folder '{parent}' does not exist", source=source)
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise InputError(f"output folder '{parent}' is not writable", source=source)
+    return path
+
+
+def _same_file(a: Path, b) -> bool:
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return os.path.realpath(a) == os.path.realpath(b)
+
+
+class OutputTransaction:
+    """All outputs of one run: staged under temporary names, renamed together at the end.
+
+    Parameters
+    ----------
+    files : dict of str to path
+        Output files by option (``{"--json": "r.json"}``); None values are skipped.
+    folders : dict of str to path
+        Output folders by option (created at commit when missing).
+    inputs : iterable of path
+        Files the run reads: an output that is one of them is refused.
+    """
+
+    def __init__(self, files=None, folders=None, inputs=()):
+        self.targets = {}
+        seen = {}
+        for folder, entries in ((False, files or {}), (True, folders or {})):
+            for what, given in entries.items():
+                if given is None:
+                    continue
+                path = check_output_path(given, folder=folder, what=what)
+                key = str(path) if str(path) == STDOUT else os.path.realpath(path)
+                if key in seen:
+                    raise InputError(f"{what} and {seen[key]} name the same output '{given}'")
+                seen[key] = what
+                for source in inputs:
+                    if source and str(path) != STDOUT and Path(source).exists():
+                        if path.exists() and _same_file(path, source):
+                            raise InputError(f"{what} '{given}' is also an input of the run")
+                self.targets[what] = path
+        self._staged = []  # (temporary, final)
+        self._stdout = []
+        self._folders = []
+        self._token = None
+
+    def path(self, what: str) -> Path | None:
+        """The checked path of an output option (links followed), or None."""
+        return self.targets.get(what)
+
+    def ensure_folder(self, folder) -> Path:
+        """Note a folder to create at commit (files staged into it wait next to it)."""
+        folder = Path(folder)
+        if not folder.is_dir() and folder not in self._folders:
+            self._folders.append(folder)
+        return folder
+
+    def _staging_folder(self, folder: Path) -> Path:
+        while not folder.is_dir():  # a folder made at commit: stage next to it
+            folder = folder.parent
+        return folder
+
+    def stage(self, path, data: bytes) -> Path:
+        """Write ``data`` under a temporary name, to be renamed to ``path`` at commit."""
+        path = Path(path)
+        if str(path) == STDOUT:
+            self._stdout.append(data)
+            return path
+        path = check_output_path(path, what="output") if path.parent.is_dir() else path
+        folder = path.parent if str(path.parent) else Path(".")
+        if not folder.is_dir() and folder not in self._folders:
+            raise InputError(f"output folder '{folder}' does not exist", source=str(path))
+        temporary = _write_temporary(self._staging_folder(folder), path, data)
+        self._staged.append((temporary, path))
+        return path
+
+    def commit(self) -> None:
+        """Create the noted folders and rename every staged file, signals held off."""
+        held = _hold_signals()
+        try:
+            for folder in self._folders:
+                folder.mkdir(parents=True, exist_ok=True)
+            for temporary, final in self._staged:
+                _rename(temporary, final)
+            self._staged = []
+            for data in self._stdout:
+                _to_stdout(data)
+            self._stdout = []
+        finally:
+            _release_signals(held)
+            self.rollback()
+
+    def rollback(self) -> None:
+        """Remove every staged temporary file; the targets stay as they were."""
+        for temporary, _ in self._staged:
+            Path(temporary).unlink(missing_ok=True)
+        self._staged, self._stdout = [], []
+
+    def __enter__(self) -> OutputTransaction:
+        self._token = _ACTIVE.set(self)
+        return self
+
+    def __exit__(self, kind, value, traceback) -> None:
+        _ACTIVE.reset(self._token)
+        if kind is None:
+            self.commit()
+        else:
+            self.rollback()
+
+
+def _hold_signals():
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    return signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+
+
+def _release_signals(previous) -> None:
+    if previous is not None:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+
+
+def _write_temporary(folder: Path, path: Path, data: bytes) -> str:
+    try:
+        handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
+    except OSError as exc:
+        raise InputError(f"cannot write ({exc.strerror or exc})", source=str(path)) from None
     try:
         with os.fdopen(handle, "wb") as stream:
             stream.write(data)
             stream.flush()
             os.fsync(stream.fileno())
-        # mkstemp creates the file readable by its owner only; give it the usual mode
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(temporary, 0o666 & ~umask)
-        os.replace(temporary, path)
+        os.chmod(temporary, _umask_mode())  # mkstemp makes it owner-only
+    except OSError as exc:
+        Path(temporary).unlink(missing_ok=True)
+        raise InputError(f"cannot write ({exc.strerror or exc})", source=str(path)) from None
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
+    return temporary
+
+
+def _rename(temporary: str, final: Path) -> None:
+    try:
+        os.replace(temporary, final)
+    except OSError as exc:
+        Path(temporary).unlink(missing_ok=True)
+        raise InputError(f"cannot write ({exc.strerror or exc})", source=str(final)) from None
+
+
+def _to_stdout(data: bytes) -> None:
+    sys.stdout.flush()
+    buffer = getattr(sys.stdout, "buffer", None)
+    if buffer is None:
+        sys.stdout.write(data.decode("utf-8", errors="replace"))
+    else:
+        buffer.write(data)
+    sys.stdout.flush()
+
+
+def ensure_folder(folder) -> Path:
+    """Create an output folder now, or at commit when a transaction is running."""
+    transaction = _ACTIVE.get()
+    if transaction is not None:
+        return transaction.ensure_folder(folder)
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    return folder
+
+
+def atomic_write_bytes(path, data: bytes) -> Path:
+    """Write ``data`` to ``path`` whole or not at all (staged in a running transaction).
+
+    ``-`` writes to standard output; a device, FIFO or a link to one is refused.
+    """
+    transaction = _ACTIVE.get()
+    if transaction is not None:
+        return transaction.stage(path, data)
+    if str(path) == STDOUT:
+        _to_stdout(data)
+        return Path(STDOUT)
+    path = check_output_path(path)
+    temporary = _write_temporary(path.parent if str(path.parent) else Path("."), path, data)
+    try:
+        _rename(temporary, path)
     except BaseException:
         Path(temporary).unlink(missing_ok=True)
         raise

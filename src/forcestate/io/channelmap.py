@@ -31,7 +31,6 @@ Command-line entries override the file's, field by field.
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -72,9 +71,13 @@ class ChannelSpec:
     sensitivity_unit: str | None = None
     sign: float = 1.0
     offset: float = 0.0
+    given: frozenset = field(default=frozenset(), compare=False, repr=False)
 
     def merged(self, other: ChannelSpec) -> ChannelSpec:
         """This spec with every field ``other`` sets explicitly taking precedence."""
+        if other.given:  # parsed from a map or --channel: exactly the keys written
+            changes = {key: getattr(other, key) for key in other.given}
+            return replace(self, **changes, given=self.given | other.given)
         changes = {
             key: getattr(other, key)
             for key in ("channel", "unit", "sensitivity", "sensitivity_unit")
@@ -179,6 +182,7 @@ def spec_from_dict(role: str, entry, *, source: str) -> ChannelSpec:
         sensitivity_unit=entry.get("sensitivity_unit"),
         sign=_sign(entry.get("sign", 1.0), source, role),
         offset=_offset(entry.get("offset", 0.0), source, role),
+        given=frozenset(key for key in SPEC_KEYS if entry.get(key) not in (None, "")),
     )
 
 
@@ -206,18 +210,10 @@ def load_channel_map(path) -> ChannelMap:
     -------
     ChannelMap
     """
+    from forcestate.io.files import read_toml_file
+
     source = str(path)
-    try:
-        with open(path, "rb") as stream:
-            data = tomllib.load(stream)
-    except FileNotFoundError:
-        raise InputError("channel map not found", source=source) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(
-            f"cannot read channel map ({exc.__class__.__name__})", source=source
-        ) from None
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"not valid TOML: {exc}", source=source) from None
+    data = read_toml_file(path, what="channel map")
     return map_from_dict(data, source=source)
 
 

@@ -39,15 +39,39 @@ def text_of(value) -> str:
     return str(value)
 
 
-def _rate_from_attributes(attrs) -> float | None:
+def number_attribute(attrs, key: str, *, source: str, where: str = "") -> float:
+    """A numeric attribute holding one number, else a one-line InputError."""
+    value = np.asarray(attrs[key])
+    named = f"attribute '{key}'" + (f" of '{where}'" if where else "")
+    if value.dtype.kind not in "iuf" or value.size != 1:
+        shown = text_of(attrs[key]) if value.size else "an empty array"
+        raise InputError(f"{named} must be one number [Hz or s], got {shown[:40]!r}", source=source)
+    return float(value.reshape(-1)[0])
+
+
+def _rate_from_attributes(attrs, source: str = "", where: str = "") -> float | None:
     for key in RATE_ATTRIBUTES:
         if key in attrs:
-            return float(np.asarray(attrs[key]).reshape(-1)[0])
+            return number_attribute(attrs, key, source=source, where=where)
     for key in STEP_ATTRIBUTES:
         if key in attrs:
-            step = float(np.asarray(attrs[key]).reshape(-1)[0])
+            step = number_attribute(attrs, key, source=source, where=where)
             return 1.0 / step if step else float("nan")
     return None
+
+
+def streaming_layout_bytes(columns: dict, sample_rate: float) -> bytes:
+    """An HDF5 file in the streaming layout (one dataset a channel, ``sample_rate`` [Hz]
+    on the root) as bytes, for an atomic write."""
+    import io
+
+    h5py = import_h5py("HDF5 output")
+    buffer = io.BytesIO()
+    with h5py.File(buffer, "w") as handle:
+        handle.attrs["sample_rate"] = float(sample_rate)
+        for name, values in columns.items():
+            handle.create_dataset(name, data=np.asarray(values, float))
+    return buffer.getvalue()
 
 
 def hdf5_table(path) -> RawTable:
@@ -57,7 +81,7 @@ def hdf5_table(path) -> RawTable:
     channels, scalars = [], {}
     try:
         with h5py.File(path, "r") as handle:
-            file_rate = _rate_from_attributes(handle.attrs)
+            file_rate = _rate_from_attributes(handle.attrs, source, "/")
 
             def visit(name, item):
                 if not isinstance(item, h5py.Dataset) or item.dtype.kind not in "biuf":
@@ -73,9 +97,9 @@ def hdf5_table(path) -> RawTable:
                 unit = next(
                     (text_of(item.attrs[k]) for k in UNIT_ATTRIBUTES if k in item.attrs), ""
                 )
-                rate = _rate_from_attributes(item.attrs)
+                rate = _rate_from_attributes(item.attrs, source, name)
                 if rate is None and item.parent.name != "/":
-                    rate = _rate_from_attributes(item.parent.attrs)
+                    rate = _rate_from_attributes(item.parent.attrs, source, item.parent.name)
                 channels.append(
                     RawChannel(name, np.asarray(item[()], dtype=float).reshape(-1), unit, rate)
                 )

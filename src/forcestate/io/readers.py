@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 from forcestate.errors import InputError
 from forcestate.io.hdf5 import read_hdf5
 from forcestate.io.matlab import read_mat
@@ -53,9 +51,9 @@ def read_recording(path, *, format: str | None = None, **options) -> Recording:
     -------
     Recording
     """
-    path = Path(path)
-    if not path.is_file():
-        raise InputError("file not found", source=str(path))
+    from forcestate.io.files import check_input_file
+
+    path = check_input_file(path, what="recording")
     name = format or EXTENSIONS.get(path.suffix.lower())
     if name not in FORMATS:
         raise InputError(

@@ -135,14 +135,14 @@ def save_figures(figures: dict, folder, formats=("png",), *, dpi: int = 110) -> 
     list of Path
         The files written.
     """
-    from forcestate.io.atomic import atomic_write_bytes
+    from forcestate.io.atomic import atomic_write_bytes, ensure_folder
 
     formats = tuple(dict.fromkeys(formats))
     for fmt in formats:
         if fmt not in FORMATS:
             raise InputError(f"plot format must be one of {', '.join(FORMATS)}, got '{fmt}'")
     folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
+    ensure_folder(folder)
     written = []
     for stem, item in figures.items():
         figure = item[1] if isinstance(item, tuple) else item

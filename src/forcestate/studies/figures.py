@@ -138,12 +138,12 @@ def demo_report(out_dir, *, extra_sections=(), quiet: bool = True, write_pngs: b
         The report written.
     """
     from forcestate import plots
+    from forcestate.io.atomic import ensure_folder
     from forcestate.plots._data import display_map
     from forcestate.progress import progress
     from forcestate.report import Html, Section, identification_sections, write_report
 
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = ensure_folder(Path(out_dir))
     sections, surfaces, all_figures = [], {}, {}
     cases = demo_cases()
     for case in progress(cases, desc="demo figures", unit="joint", quiet=quiet):
