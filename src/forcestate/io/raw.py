@@ -143,7 +143,16 @@ def _convert(raw: RawChannel, spec: ChannelSpec, role, source: str) -> tuple:
         channel=raw.name,
     )
     values = validate.finite_values(raw.values, source=source, channel=raw.name)
-    return (values - spec.offset) * scale, unit, scale
+    if not (np.isfinite(scale) and scale != 0):
+        raise InputError(
+            f"the scale to SI ({unit or 'SI'}, sensitivity {spec.sensitivity}) is {scale:.3g}: "
+            "the sensitivity or unit over- or underflows",
+            source=source,
+            channel=raw.name,
+        )
+    with np.errstate(over="ignore", invalid="ignore"):
+        scaled = (values - spec.offset) * scale
+    return validate.finite_values(scaled, source=source, channel=raw.name), unit, scale
 
 
 def _time_base(table, chosen, time_raw, channel_map, n) -> tuple:

@@ -111,7 +111,14 @@ def uff_table(path) -> RawTable:
         if int(dataset.get("func_type", 0)) != TIME_RESPONSE:
             skipped += 1
             continue
-        channels.append(_channel(dataset, index, source))
+        try:
+            channels.append(_channel(dataset, index, source))
+        except InputError as exc:
+            if exc.source:
+                raise
+            raise InputError(f"dataset {index}: {exc}", source=source) from None
+        except (TypeError, ValueError) as exc:  # a field pyuff left unparsed
+            raise InputError(f"dataset {index} is malformed ({exc})", source=source) from None
     if skipped:
         warnings.append(f"{source}: skipped {skipped} dataset 58 that are not time responses")
     if not channels:

@@ -27,6 +27,9 @@ def _list_samples(indices: np.ndarray, limit: int = 5) -> str:
     return shown + (", ..." if indices.size > limit else "")
 
 
+MAX_MAGNITUDE = 1e150  # squares and products of larger values overflow float64
+
+
 def finite_values(values, *, source: str, channel: str) -> np.ndarray:
     """``values`` as a 1-D float array; NaN/inf are an error saying how many and where."""
     try:
@@ -43,6 +46,13 @@ def finite_values(values, *, source: str, channel: str) -> np.ndarray:
             )
     nan = np.isnan(array)
     inf = np.isinf(array)
+    if not (nan.any() or inf.any()) and array.size and np.abs(array).max() > MAX_MAGNITUDE:
+        raise InputError(
+            f"values up to {np.abs(array).max():.3g} overflow double-precision sums of squares "
+            f"(|value| must stay below {MAX_MAGNITUDE:.0e}); a wrong unit or scale?",
+            source=source,
+            channel=channel,
+        )
     if nan.any() or inf.any():
         where = np.flatnonzero(nan | inf)
         raise InputError(
@@ -73,7 +83,8 @@ def time_base(time: np.ndarray, *, source: str, channel: str = "time") -> tuple:
             channel=channel,
         )
     median = float(np.median(steps))
-    gaps = np.flatnonzero(steps > 1.5 * median)
+    ratio = steps / median  # a missing sample lands on the grid (2, 3... steps); jitter not
+    gaps = np.flatnonzero((ratio > 1.5) & (np.abs(ratio - np.round(ratio)) < 0.25))
     if gaps.size:
         raise InputError(
             f"time has {gaps.size} gap(s), the first after sample {int(gaps[0])} "
