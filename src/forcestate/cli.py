@@ -567,7 +567,7 @@ def main(argv=None) -> int:
             return 0
         if args.command is None:
             parser.print_help()
-            return 2
+            raise InputError("give a command (forcestate COMMAND --help for its options)")
         return _run(args)
     except InputError as exc:
         print(f"forcestate: error: {exc}", file=sys.stderr)
