@@ -51,7 +51,7 @@ def lab(tmp_path_factory):
         "negshape": {
             "parameters": {"k_db": {"value": 1.0}, "x_db": {"value": -1e-3}},
             "terms": ["k_db"],
-        },  # fmt: skip
+        },
         "terms": {"terms": "k1,b1"},
         "estimator": {"options": {"estimator": "magic"}},
         "ranges": {"map": {"displacement_range": [1.0]}},
@@ -145,6 +145,9 @@ def _corrupt(lab, tmp, fmt, how) -> str:
 CASES = []
 
 
+SMOOTHER_WARNING = (
+    "a RuntimeWarning from minimize_scalar in estimation/smoother_noise.py (not this issue's files)"
+)
 SLOW = {"out-all-ok", "out-fail-after-work", "mm-labelled-m-lenient-smoother", "terms-auto"}
 
 
@@ -197,8 +200,7 @@ case("mm-labelled-m-lenient", "identify {L}/mm.csv --mass 1 --terms k1 --lenient
 CASES.append(pytest.param(
     "identify {L}/mm.csv --mass 1 --terms k1 --lenient --quiet", 0, None, (), (), (),
     id="mm-labelled-m-lenient-smoother",
-    marks=[pytest.mark.slow, pytest.mark.xfail(strict=True, reason="a RuntimeWarning from minimize_scalar in "
-                            "estimation/smoother_noise.py (outside this issue's files)")],
+    marks=[pytest.mark.slow, pytest.mark.xfail(strict=True, reason=SMOOTHER_WARNING)],
 ))  # fmt: skip
 case("constant-channel", "identify {L}/const.csv --mass 1 --terms k1 --quiet", 2, "constant")
 case("nan-sample", "identify {L}/nan.csv --mass 1 --terms k1 --quiet", 2, "NaN")
@@ -436,7 +438,7 @@ SUBPROCESS_CASES = [
         "simulate --mass 1 --term k1=1 --frequency 1 --amplitude 1 --cycles 1e10 --out {T}/s.csv",
         2,
         [],
-    ),  # fmt: skip
+    ),
     ("identify {L}/rec.csv --mass 1 --terms k1,b1 --json {T}/dev", 2, [("device", "dev")]),
 ]
 
