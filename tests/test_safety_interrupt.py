@@ -18,15 +18,31 @@ import pytest
 from safety_support import snapshot, write_csv
 
 
-@pytest.mark.parametrize(("signum", "code", "word"), [(signal.SIGINT, 130, "SIGINT"),
-                                                      (signal.SIGTERM, 143, "SIGTERM")])  # fmt: skip
+@pytest.mark.parametrize(
+    ("signum", "code", "word"), [(signal.SIGINT, 130, "SIGINT"), (signal.SIGTERM, 143, "SIGTERM")]
+)
 def test_interrupted_identify_writes_nothing(tmp_path, signum, code, word):
     data = write_csv(tmp_path / "rec.csv")
     (tmp_path / "r.json").write_text("an earlier result")
     before = snapshot(tmp_path)
-    argv = [sys.executable, "-m", "forcestate.cli", "identify", str(data), "--mass", "1",
-            "--terms", "k1,b1", "--json", str(tmp_path / "r.json"), "--report",
-            str(tmp_path / "rep.html"), "--plots", str(tmp_path / "plots"), "--quiet"]  # fmt: skip
+    argv = [
+        sys.executable,
+        "-m",
+        "forcestate.cli",
+        "identify",
+        str(data),
+        "--mass",
+        "1",
+        "--terms",
+        "k1,b1",
+        "--json",
+        str(tmp_path / "r.json"),
+        "--report",
+        str(tmp_path / "rep.html"),
+        "--plots",
+        str(tmp_path / "plots"),
+        "--quiet",
+    ]
     process = subprocess.Popen(
         argv,
         stdout=subprocess.PIPE,
@@ -41,7 +57,7 @@ def test_interrupted_identify_writes_nothing(tmp_path, signum, code, word):
     assert process.poll() is None, f"the run ended before it could be interrupted\n{process.stderr}"
     assert glob.glob(staged), "no staged output appeared"
     process.send_signal(signum)
-    out, err = process.communicate(timeout=120)
+    _, err = process.communicate(timeout=120)
     assert process.returncode == code, err
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
     assert word in err and "no output written" in err

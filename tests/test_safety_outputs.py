@@ -59,8 +59,11 @@ def test_special_targets_are_refused_and_left_alone(tmp_path):
     os.mkfifo(tmp_path / "fifo")
     os.symlink(tmp_path / "fifo", tmp_path / "to_fifo")
     os.symlink(tmp_path / "nowhere", tmp_path / "dangling")
-    for name, words in (("fifo", "not a regular file"), ("to_fifo", "not a regular file"),
-                        ("dangling", "dangling")):  # fmt: skip
+    for name, words in (
+        ("fifo", "not a regular file"),
+        ("to_fifo", "not a regular file"),
+        ("dangling", "dangling"),
+    ):
         with pytest.raises(InputError, match=words):
             check_output_path(tmp_path / name, what="--json")
         with pytest.raises(InputError, match=words):
@@ -116,11 +119,18 @@ def test_channel_option_overrides_the_map_sign_field_by_field(tmp_path):
     restored, _ = _identify(
         tmp_path, "--channel-map", tmp_path / "map.toml", "--channel", "force=,sign=1"
     )
-    k1 = {name: r["parameters"]["k1"]["value"] for name, r in
-          (("plain", plain), ("flipped", flipped), ("restored", restored))}  # fmt: skip
+    k1 = {
+        name: r["parameters"]["k1"]["value"]
+        for name, r in (("plain", plain), ("flipped", flipped), ("restored", restored))
+    }
     np.testing.assert_allclose(k1["plain"], K1, rtol=1e-3, atol=0, err_msg="k1 [N/m], no map")
-    np.testing.assert_allclose(k1["restored"], k1["plain"], rtol=1e-12, atol=0,
-                               err_msg="--channel force=,sign=1 must undo the map's sign")  # fmt: skip
+    np.testing.assert_allclose(
+        k1["restored"],
+        k1["plain"],
+        rtol=1e-12,
+        atol=0,
+        err_msg="--channel force=,sign=1 must undo the map's sign",
+    )
     b1 = {
         "plain": plain["parameters"]["b1"]["value"],
         "flipped": flipped["parameters"]["b1"]["value"],
@@ -134,8 +144,20 @@ def test_a_negative_sensitivity_warns_of_negative_stiffness_and_damping(tmp_path
     assert result["parameters"]["b1"]["value"] < 0
     assert any("b1 = " in w and "passive joint" in w for w in result["warnings"])
     path = tmp_path / "rec.csv"
-    code, out, err, _ = run_cli(["identify", path, "--mass", "1", "--terms", "k1,b1",
-                                 "--estimator", "observer", "--channel", "force=force,sign=-1"])  # fmt: skip
+    code, out, err, _ = run_cli(
+        [
+            "identify",
+            path,
+            "--mass",
+            "1",
+            "--terms",
+            "k1,b1",
+            "--estimator",
+            "observer",
+            "--channel",
+            "force=force,sign=-1",
+        ]
+    )
     assert code == 0 and "implausible for a passive joint" in out, out + err
 
 
@@ -144,13 +166,34 @@ def test_warnings_for_one_memory_record_a_record_twice_and_a_wrong_extension(tmp
     os.symlink(path, tmp_path / "twin.csv")
     runs = {
         "a single record": ["memory", path, "--mass", "1", "--estimator", "observer"],
-        "counted twice": ["batch", path, tmp_path / "twin.csv", "--mass", "1", "--terms", "k1,b1",
-                          "--estimator", "observer"],  # fmt: skip
-        "is not CSV": ["simulate", "--mass", "1", "--term", "k1=4000", "--frequency", "10",
-                       "--amplitude", "10", "--cycles", "6", "--out", tmp_path / "s.json"],
-        "is not JSON": ["plan", "--mass", "1", "--stiffness", "4000", "--json",
-                        tmp_path / "p.txt"],  # fmt: skip
-    }  # fmt: skip
+        "counted twice": [
+            "batch",
+            path,
+            tmp_path / "twin.csv",
+            "--mass",
+            "1",
+            "--terms",
+            "k1,b1",
+            "--estimator",
+            "observer",
+        ],
+        "is not CSV": [
+            "simulate",
+            "--mass",
+            "1",
+            "--term",
+            "k1=4000",
+            "--frequency",
+            "10",
+            "--amplitude",
+            "10",
+            "--cycles",
+            "6",
+            "--out",
+            tmp_path / "s.json",
+        ],
+        "is not JSON": ["plan", "--mass", "1", "--stiffness", "4000", "--json", tmp_path / "p.txt"],
+    }
     for words, argv in runs.items():
         code, _, err, numeric = run_cli([*argv, "--quiet"])
         assert_clean(code, err, numeric, where=words)
@@ -158,13 +201,43 @@ def test_warnings_for_one_memory_record_a_record_twice_and_a_wrong_extension(tmp
 
 
 def test_simulate_writes_hdf5_that_identify_reads(tmp_path):
-    argv = ["simulate", "--mass", "1", "--term", f"k1={K1}", "--term", f"b1={B1}",
-            "--frequency", "10", "--amplitude", "10", "--cycles", "12", "--sample-rate", "400",
-            "--out", tmp_path / "s.h5", "--quiet"]  # fmt: skip
+    argv = [
+        "simulate",
+        "--mass",
+        "1",
+        "--term",
+        f"k1={K1}",
+        "--term",
+        f"b1={B1}",
+        "--frequency",
+        "10",
+        "--amplitude",
+        "10",
+        "--cycles",
+        "12",
+        "--sample-rate",
+        "400",
+        "--out",
+        tmp_path / "s.h5",
+        "--quiet",
+    ]
     assert run_cli(argv)[0] == 0
     assert (tmp_path / "s.h5").read_bytes()[:8] == b"\x89HDF\r\n\x1a\n", "not an HDF5 file"
-    code, _, err, _ = run_cli(["identify", tmp_path / "s.h5", "--mass", "1", "--terms", "k1,b1",
-                               "--estimator", "observer", "--json", tmp_path / "r.json", "--quiet"])  # fmt: skip
+    code, _, err, _ = run_cli(
+        [
+            "identify",
+            tmp_path / "s.h5",
+            "--mass",
+            "1",
+            "--terms",
+            "k1,b1",
+            "--estimator",
+            "observer",
+            "--json",
+            tmp_path / "r.json",
+            "--quiet",
+        ]
+    )
     assert code == 0, err
     k1 = json.loads((tmp_path / "r.json").read_text())["parameters"]["k1"]["value"]
     np.testing.assert_allclose(k1, K1, rtol=1e-3, atol=0, err_msg="k1 [N/m] from the .h5")
@@ -175,16 +248,20 @@ def test_simulate_input_reads_what_identify_reads(tmp_path):
     from forcestate.io import read_recording
 
     cols = columns()
-    path = write_csv(tmp_path / "f.csv", {**cols, "force": cols["force"] / 1e3},
-                     header=["time [s]", "force [kN]", "acceleration", "displacement"],
-                     encoding="utf-8-sig")  # fmt: skip
+    path = write_csv(
+        tmp_path / "f.csv",
+        {**cols, "force": cols["force"] / 1e3},
+        header=["time [s]", "force [kN]", "acceleration", "displacement"],
+        encoding="utf-8-sig",
+    )
     force, rate, displacement = read_force_file(path)
     recording = read_recording(path)
     np.testing.assert_allclose(force, recording.force, rtol=0, atol=0, err_msg="force [N]")
     np.testing.assert_allclose(force, cols["force"], rtol=1e-12, atol=1e-12, err_msg="kN -> N")
     np.testing.assert_allclose(rate, recording.sample_rate, rtol=1e-12, atol=0, err_msg="fs")
-    np.testing.assert_allclose(displacement, recording.displacement, rtol=0, atol=0,
-                               err_msg="displacement [m]")  # fmt: skip
+    np.testing.assert_allclose(
+        displacement, recording.displacement, rtol=0, atol=0, err_msg="displacement [m]"
+    )
 
 
 def test_help_shows_every_range():
