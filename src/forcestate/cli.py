@@ -19,7 +19,11 @@ from forcestate.cli_checks import (
     FINITE,
     FRACTION,
     FRACTION_OPEN,
+    MASS,
     NON_NEGATIVE,
+    PLAN_DISPLACEMENT,
+    PLAN_MASS,
+    PLAN_STIFFNESS,
     POSITIVE,
     PROBABILITY,
     SEED,
@@ -360,7 +364,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--initial",
         help="with --model: rest (default), measured (first 50 displacement samples) or X0,V0",
     )
-    sim.add_argument("--mass", type=POSITIVE, help="mass M [kg]")
+    sim.add_argument("--mass", type=MASS, help="mass M [kg]")
     sim.add_argument(
         "--term",
         action="append",
@@ -408,7 +412,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     ide = sub.add_parser("identify", help="identify a joint from a recording")
     ide.add_argument("data", help="recording (.csv, .npz, .h5, .mat, .uff, .tdms, .zarr)")
-    ide.add_argument("--mass", type=POSITIVE, help="mass M [kg] (required unless --fit-mass)")
+    ide.add_argument("--mass", type=MASS, help="mass M [kg] (required unless --fit-mass)")
     ide.add_argument(
         "--fit-mass", action="store_true", help="identify the mass M with the coefficients"
     )
@@ -495,7 +499,7 @@ def build_parser() -> argparse.ArgumentParser:
         "memory", help="frequency/amplitude analysis of several tests: is there true memory?"
     )
     mem.add_argument("data", nargs="+", help="one recording per test")
-    mem.add_argument("--mass", type=POSITIVE, help="mass M [kg]")
+    mem.add_argument("--mass", type=MASS, help="mass M [kg]")
     mem.add_argument("--fit-mass", action="store_true", help="fit the mass from the data")
     mem.add_argument("--estimator", help="state estimator (default: observer, else smoother)")
     mem.add_argument(
@@ -522,13 +526,13 @@ def build_parser() -> argparse.ArgumentParser:
     add_batch_parser(sub)
 
     plan = sub.add_parser("plan", help="recommend a modulated-sine test for a joint")
-    plan.add_argument("--mass", type=POSITIVE, required=True, help="mass M [kg]")
+    plan.add_argument("--mass", type=PLAN_MASS, required=True, help="mass M [kg]")
     plan.add_argument(
-        "--stiffness", type=POSITIVE, required=True, help="approximate stiffness k [N/m]"
+        "--stiffness", type=PLAN_STIFFNESS, required=True, help="approximate stiffness k [N/m]"
     )
     plan.add_argument(
         "--max-displacement",
-        type=POSITIVE,
+        type=PLAN_DISPLACEMENT,
         default=1e-3,
         help="wanted peak displacement [m] (default 0.001)",
     )

@@ -19,6 +19,7 @@ from pathlib import Path
 
 from forcestate.errors import InputError
 
+SMALLEST_NORMAL = 2.2250738585072014e-308
 MAX_BINS = 1000  # a map of 1000 x 1000 cells: 8 MB a statistic
 MAX_CHUNK = 1 << 30
 BYTES_PER_SIMULATED_SAMPLE = 8 * 24  # the simulator's and sensor model's arrays
@@ -34,6 +35,8 @@ def number(low=None, high=None, *, low_open=False, high_open=False, integer=Fals
             raise argparse.ArgumentTypeError(f"'{text}' is not a number") from None
         if not math.isfinite(value):
             raise argparse.ArgumentTypeError(f"'{text}' is not finite")
+        if value != 0 and abs(value) < SMALLEST_NORMAL:
+            raise argparse.ArgumentTypeError(f"{text} is below the smallest normal double")
         if integer:
             if value != int(value):
                 raise argparse.ArgumentTypeError(f"'{text}' is not a whole number")
@@ -62,6 +65,10 @@ FRACTION_OPEN = number(0, 1, low_open=True, high_open=True)
 PROBABILITY = number(0, 1, low_open=True, high_open=True)
 FINITE = number()
 BINS = number(2, MAX_BINS, integer=True)
+MASS = number(1e-12, 1e12)  # [kg]: beyond, M x'' and its squares overflow
+PLAN_MASS = number(1e-9, 1e9)  # [kg] a joint's moving mass, wide enough for any rig
+PLAN_STIFFNESS = number(1e-6, 1e15)  # [N/m]
+PLAN_DISPLACEMENT = number(1e-12, 10.0)  # [m]
 CHUNK = number(16, MAX_CHUNK, integer=True)
 SEED = number(0, 2**63 - 1, integer=True)
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from forcestate.cli_checks import BINS, CHUNK, FRACTION, POSITIVE, shape_values
+from forcestate.cli_checks import BINS, CHUNK, FRACTION, MASS, POSITIVE, shape_values
 from forcestate.errors import InputError
 
 
@@ -89,6 +89,9 @@ def read_options_of(args) -> dict | None:
     return read if special else None
 
 
+STREAM_ROLES = ("force", "acceleration", "displacement", "velocity")
+
+
 def check_stream_record(path) -> None:
     """Refuse, with one line, a record the streaming engine would open with a bad
     ``sample_rate`` attribute (a string such as "900 Hz", an empty array) or a path
@@ -104,11 +107,21 @@ def check_stream_record(path) -> None:
         import zarr
 
         try:
-            attrs = dict(zarr.open(str(path), mode="r").attrs)
-        except Exception as exc:  # zarr raises many kinds for a broken store
+            group = zarr.open(str(path), mode="r")
+            attrs = dict(group.attrs)
+            arrays = [(role, group[role]) for role in STREAM_ROLES if role in group]
+            shapes = {role: (array.shape, array.dtype.kind) for role, array in arrays}
+        except Exception as exc:  # zarr raises many kinds (JSON, Unicode, Type) for a broken store
             raise InputError(
                 f"not a readable Zarr record ({type(exc).__name__})", source=str(path)
             ) from None
+        for role, (shape, kind) in shapes.items():
+            if len(shape) != 1 or kind not in "biuf":
+                raise InputError(
+                    f"must be a 1-D numeric array, got shape {shape}",
+                    source=str(path),
+                    channel=role,
+                )
     else:
         check_input_file(path, what="recording")
         if suffix not in (".h5", ".hdf5"):
@@ -272,7 +285,7 @@ def add_batch_parser(sub) -> None:
         help="recordings: .h5/.hdf5/.zarr in the streaming layout are read chunk by chunk, "
         "other formats whole in their task",
     )
-    bat.add_argument("--mass", type=POSITIVE, required=True, help="mass M [kg]")
+    bat.add_argument("--mass", type=MASS, required=True, help="mass M [kg]")
     bat.add_argument("--terms", required=True, help="comma-separated term names, e.g. k1,b1,k3")
     bat.add_argument("--shape", action="append", metavar="NAME=VALUE", help="fixed shape parameter")
     bat.add_argument("--estimator", default="smoother", choices=("smoother", "observer"))

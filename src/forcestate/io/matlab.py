@@ -82,7 +82,7 @@ def mat_table(path) -> RawTable:
         data = sio.loadmat(path, simplify_cells=True)
     except NotImplementedError:
         return _v73_table(path, source)
-    except (OSError, ValueError, TypeError, EOFError, sio.matlab.MatReadError) as exc:
+    except (OSError, ValueError, TypeError, EOFError, IndexError, sio.matlab.MatReadError) as exc:
         with open(path, "rb") as stream:
             header = stream.read(128)
         if b"MATLAB 7.3" in header:
