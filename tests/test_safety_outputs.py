@@ -273,3 +273,21 @@ def test_help_shows_every_range():
     assert "allowed: >= 2 and <= 1000" in " ".join(text.split())
     assert "allowed: > 0" in " ".join(sub["simulate"].format_help().split())
     assert "allowed: > 0 and < 1" in " ".join(sub["memory"].format_help().split())
+
+
+def test_a_write_that_fails_names_the_path_given_not_the_temporary(tmp_path, monkeypatch):
+    import tempfile
+
+    def refuse(*args, **kwargs):
+        raise PermissionError(13, "Permission denied", str(tmp_path / ".r.json.abc.tmp"))
+
+    monkeypatch.setattr(tempfile, "mkstemp", refuse)
+    with pytest.raises(InputError) as caught:
+        atomic_write_text(tmp_path / "r.json", "x")
+    assert str(tmp_path / "r.json") in str(caught.value) and ".tmp" not in str(caught.value)
+    assert "Permission denied" in str(caught.value)
+
+
+def test_streamed_identification_also_warns_of_negative_damping(tmp_path):
+    result, _ = _identify(tmp_path, "--channel", "force=force,sign=-1", "--chunk-size", "200")
+    assert any("b1 = " in w and "passive joint" in w for w in result["warnings"])

@@ -19,11 +19,11 @@ from pathlib import Path
 import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from safety_support import assert_clean, run_cli, snapshot, write_all_formats
 
 from forcestate.errors import InputError
 from forcestate.io import read_recording
 from forcestate.model import IdentifiedModel
+from safety_support import assert_clean, run_cli, snapshot, write_all_formats
 
 SETTINGS = settings(
     max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]

@@ -9,7 +9,15 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from forcestate.cli_checks import BINS, CHUNK, FRACTION, MASS, POSITIVE, shape_values
+from forcestate.cli_checks import (
+    BINS,
+    CHUNK,
+    FRACTION,
+    MASS,
+    POSITIVE,
+    shape_values,
+    with_passivity_warnings,
+)
 from forcestate.errors import InputError
 
 
@@ -211,6 +219,7 @@ def identify_chunked(args, automatic: bool = False, recording=None) -> int:
                 result = identify_dask(source, **options)
     finally:
         source.close()
+    result = with_passivity_warnings(result)
     if args.json:
         out = result.to_dict()
         if note:
