@@ -291,3 +291,13 @@ def test_a_write_that_fails_names_the_path_given_not_the_temporary(tmp_path, mon
 def test_streamed_identification_also_warns_of_negative_damping(tmp_path):
     result, _ = _identify(tmp_path, "--channel", "force=force,sign=-1", "--chunk-size", "200")
     assert any("b1 = " in w and "passive joint" in w for w in result["warnings"])
+
+
+def test_a_link_to_an_open_file_descriptor_is_refused(tmp_path):
+    with open(tmp_path / "open.txt", "w") as stream:
+        os.symlink(f"/proc/self/fd/{stream.fileno()}", tmp_path / "fd.json")
+        with pytest.raises(InputError, match="open file descriptor"):
+            atomic_write_text(tmp_path / "fd.json", "x")
+        with pytest.raises(InputError, match="open file descriptor"):
+            check_output_path(f"/proc/self/fd/{stream.fileno()}", what="--json")
+    assert (tmp_path / "open.txt").read_text() == "" and (tmp_path / "fd.json").is_symlink()

@@ -373,7 +373,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sim.add_argument("--frequency", type=POSITIVE, help="carrier frequency [Hz]")
     sim.add_argument("--amplitude", type=POSITIVE, help="peak force [N]")
-    sim.add_argument("--cycles", type=POSITIVE, default=60, help="carrier cycles (default 60)")
+    sim.add_argument(
+        "--cycles",
+        type=POSITIVE,
+        default=60,
+        help="carrier cycles (default 60; the cycles x fs / f samples must fit in half the memory)",
+    )
     sim.add_argument("--sample-rate", type=POSITIVE, help="fs [Hz] (default 100 x frequency)")
     sim.add_argument(
         "--sweep-start",

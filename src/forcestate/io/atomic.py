@@ -15,6 +15,7 @@ import csv
 import io
 import json
 import os
+import re
 import signal
 import stat
 import sys
@@ -34,6 +35,23 @@ def _umask_mode() -> int:
     umask = os.umask(0)
     os.umask(umask)
     return 0o666 & ~umask
+
+
+_DESCRIPTORS = re.compile(
+    r"^/(proc/[^/]+/fd|dev/fd|proc/[^/]+/task/[^/]+/fd)/|^/dev/std(in|out|err)$"
+)
+
+
+def _names_a_descriptor(path: Path) -> bool:
+    """The path, or a link on its way, is a /proc/*/fd or /dev/fd entry (an open file)."""
+    current = Path(os.path.abspath(path))
+    for _ in range(40):
+        if _DESCRIPTORS.match(str(current)):
+            return True
+        if not current.is_symlink():
+            return False
+        current = Path(os.path.abspath(current.parent / os.readlink(current)))
+    return True  # a loop of links
 
 
 def check_output_path(path, *, folder: bool = False, what: str = "output") -> Path:
@@ -68,12 +86,19 @@ def check_output_path(path, *, folder: bool = False, what: str = "output") -> Pa
         raise InputError(f"{what} is an empty path")
     path = Path(text)
     source = f"{what} {text}"
-    if path.is_symlink():
-        if not path.exists():
-            raise InputError("is a dangling symbolic link; refusing to write", source=source)
-        path = Path(os.path.realpath(path))
-    if path.exists():
-        mode = path.stat().st_mode
+    if _names_a_descriptor(path):
+        raise InputError(
+            "names an open file descriptor (/proc/*/fd, /dev/fd, /dev/stdout); "
+            "give '-' for standard output",
+            source=source,
+        )
+    if path.is_symlink() or path.exists():
+        try:
+            mode = os.stat(path).st_mode  # through any link: what would be written into
+        except FileNotFoundError:
+            raise InputError(
+                "is a dangling symbolic link; refusing to write", source=source
+            ) from None
         if folder and not stat.S_ISDIR(mode):
             raise InputError("exists and is not a folder", source=source)
         if not folder and stat.S_ISDIR(mode):
@@ -84,6 +109,8 @@ def check_output_path(path, *, folder: bool = False, what: str = "output") -> Pa
                 "(give a file name, or '-' for standard output)",
                 source=source,
             )
+        if path.is_symlink():  # a link to a regular file (or folder): write through it
+            path = Path(os.path.realpath(path))
     parent = path.parent if str(path.parent) else Path(".")
     if not parent.is_dir():
         raise InputError(f"output folder '{parent}' does not exist", source=source)
