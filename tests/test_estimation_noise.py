@@ -18,6 +18,7 @@ from forcestate.excitation import modulated_sine
 from forcestate.pipeline import identify
 from forcestate.recording import Recording
 from forcestate.simulate import measure, simulate
+from references import best_linear_approximation
 
 SAMPLE_RATE = 1000.0
 SILVERBOX = Path("/work/shared/data/silverbox/SNLS80mV.mat")
@@ -105,9 +106,17 @@ def test_silverbox_displacement_only_gives_a_positive_mass_and_cubic_stiffness()
     result = identify(recording, fit_mass=True, terms="k1,b1,k3", estimator="smoother")
     ((_, level),) = result.states.noise_levels
     assert level < 1e-3, f"noise floor {level:.3g} V: signal read as noise"
-    # the spectral-differentiation fit (benchmarks/silverbox.py) gives M = 5.37e-6, k3 = 3.46
-    assert 5e-6 < result.model.mass.value < 6e-6, result.summary()
-    assert result.parameters["k3"].value > 0, result.summary()
-    np.testing.assert_allclose(
-        result.parameters["k1"].value, 1.0, rtol=0.05, atol=0, err_msg=result.summary()
+    # against scipy's best linear approximation (H1 = Pxy / Pxx, tests/references.py):
+    # the mass is its w^2 term (3 % for Welch's bias); its stiffness is the statistical
+    # linearisation k1 + 3 k3 E[x^2] of the cubic (exact for a Gaussian displacement, which
+    # a random-phase multisine nearly is: 3 %)
+    bla_k1, bla_mass = best_linear_approximation(
+        recording.force, recording.displacement, recording.sample_rate
     )
+    np.testing.assert_allclose(
+        result.model.mass.value, bla_mass, rtol=0.03, atol=0, err_msg=result.summary()
+    )
+    assert result.parameters["k3"].value > 0, result.summary()  # a hardening spring
+    x = recording.displacement - recording.displacement.mean()
+    linearised = result.parameters["k1"].value + 3 * result.parameters["k3"].value * np.mean(x**2)
+    np.testing.assert_allclose(linearised, bla_k1, rtol=0.03, atol=0, err_msg=result.summary())

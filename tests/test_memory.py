@@ -222,10 +222,16 @@ def test_bouc_wen_loss_stiffness_is_rate_independent():
 def test_linear_memory_loss_is_not_rate_independent(memory_records, plain_records):
     memory = analyse_memory(memory_records, mass=MASS).loss_stiffness
     assert memory.rate_test.significant and not memory.rate_independent_hysteresis
-    plain = analyse_memory(plain_records, mass=MASS).loss_stiffness
+    plain_result = analyse_memory(plain_records, mass=MASS)
+    plain = plain_result.loss_stiffness
     assert not plain.amplitude_test.significant, plain.summary()
-    # without memory the loss is omega b1 only
-    np.testing.assert_allclose(plain.viscous_damping, PLAIN["b1"], rtol=0.3, err_msg="b1")
+    # without memory the loss is omega b1 only: c within 3 standard errors of the true b1,
+    # the standard error being that of the most precise test's b_eff (the 20 Hz test,
+    # whose loss omega b_eff is the largest, dominates the fit of c; about 0.12 N s/m)
+    stderr = min(t.b_eff_stderr for t in plain_result.tests)
+    np.testing.assert_allclose(
+        plain.viscous_damping, PLAIN["b1"], rtol=0, atol=3 * stderr, err_msg="b1 [N s/m]"
+    )
 
 
 def test_mass_fitted_jointly_over_all_tests(plain_records):

@@ -36,9 +36,11 @@ def test_default_gains_follow_the_papers_rule():
         atol=0,
         err_msg="error-dynamics poles [1/s]",
     )
-    # the exponential part decays to 5 % in 20 time steps
+    # the paper's rule, read off the designed poles: the slowest error mode decays to 5 %
+    # in 20 time steps (exp(Re(p) 20 h) = 0.05)
+    slowest = np.max(np.real(design.poles))
     np.testing.assert_allclose(
-        np.exp(-sigma * 20 / FS), 0.05, rtol=1e-12, atol=0, err_msg="decay over 20 samples"
+        np.exp(slowest * 20 / FS), 0.05, rtol=1e-9, atol=0, err_msg="decay over 20 samples"
     )
     k1, k2, k3 = design.gains[:, 0]
     # characteristic polynomial s^3 + k1 s^2 + k2 s + k3

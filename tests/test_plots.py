@@ -22,10 +22,14 @@ from forcestate.terms import Group
 TRUTH = {"k1": 5.0e4, "k3": 5.0e10, "f_f": 8.0, "b1": 80.0}
 
 
+def _truth_simulation():
+    excitation = modulated_sine(10.0, 100.0, 12, 1000.0)
+    return simulate(TRUTH, 0.9, excitation.force, excitation.sample_rate)
+
+
 @pytest.fixture(scope="module")
 def result():
-    excitation = modulated_sine(10.0, 100.0, 12, 1000.0)
-    sim = simulate(TRUTH, 0.9, excitation.force, excitation.sample_rate)
+    sim = _truth_simulation()
     recording = measure(sim, resolution=1.0 / 40000.0)
     return identify(recording, mass=0.9, terms=tuple(TRUTH), map_bins=(12, 12))
 
@@ -39,19 +43,43 @@ def _labels(fig):
     return [text for text in out if text]
 
 
-def test_map_surface_keeps_holes_open():
+def test_map_surface_keeps_holes_open(monkeypatch):
+    from mpl_toolkits.mplot3d import Axes3D
+
     rng = np.random.default_rng(0)
     x = rng.uniform(-1e-3, 1e-3, 2000)
     v = rng.uniform(-0.1, 0.1, 2000)
     keep = (np.abs(x) > 3e-4) | (np.abs(v) > 0.03)  # a hole in the middle
     fmap = force_state_map(x[keep], v[keep], 1e5 * x[keep], bins=(10, 10))
-    assert fmap.holes.any()
+    drawn = []
+    original = Axes3D.plot_surface
+
+    def spy(self, xs, ys, zs, *args, **kwargs):
+        drawn.append((np.array(xs), np.array(ys), np.array(zs)))
+        return original(self, xs, ys, zs, *args, **kwargs)
+
+    monkeypatch.setattr(Axes3D, "plot_surface", spy)
     fig = plots.map_surface(fmap)
     assert isinstance(fig, Figure)
-    surface = fig.axes[0].collections[0]
-    # the surface data keep NaN where the map has holes (nothing interpolated)
-    assert np.isnan(fmap.mean).sum() == fmap.holes.sum()
-    assert surface is not None
+    ((xs, _, zs),) = drawn
+    # the hole cells, counted from the samples themselves (fewer than min_count per cell)
+    counts, _, _ = np.histogram2d(
+        x[keep], v[keep], bins=(fmap.displacement_edges, fmap.velocity_edges)
+    )
+    holes = counts < fmap.min_count
+    assert holes.sum() >= 4, holes.sum()
+    # matplotlib gets NaN exactly at the holes (nothing interpolated into them) and every
+    # other cell's mean 1e5 x [N] at its centre; cells are 2e-4 m wide, so the cell mean
+    # of 1e5 x is within 1e5 * 1e-4 = 10 N of 1e5 times the centre
+    np.testing.assert_array_equal(np.isnan(zs), holes, err_msg="holes left open")
+    scale = xs[-1, 0] / fmap.displacement_centres[-1]  # the axis' display unit (mm)
+    np.testing.assert_allclose(
+        zs[~holes],
+        1e5 * (xs / scale)[~holes],
+        rtol=0,
+        atol=10.0,
+        err_msg="surface height = cell mean of F_T [N]",
+    )
     labels = _labels(fig)
     assert any("[mm]" in t for t in labels) and any("[N]" in t for t in labels)
 
@@ -108,7 +136,19 @@ def test_reconstruction_adds_families_in_paper_order(result):
 
 def test_reconstruction_by_importance_and_bad_order(result):
     fig = plots.reconstruction(result, order="importance")
-    assert fig.axes[1].get_title().endswith("k1") or "k" in fig.axes[1].get_title()
+    titles = [ax.get_title() for ax in fig.axes if ax.get_visible()]
+    # the order expected from the true model on the simulator's own states: RMS of
+    # k1 x 31 N, k3 x^3 22 N, f_f sign(x') 8 N, b1 x' 3.5 N (gaps far above the fit error)
+    sim = _truth_simulation()
+    x, v = sim.displacement, sim.velocity
+    forces = {
+        "k1": TRUTH["k1"] * x,
+        "k3": TRUTH["k3"] * x**3,
+        "f_f": TRUTH["f_f"] * np.sign(v),
+        "b1": TRUTH["b1"] * v,
+    }
+    expected = sorted(forces, key=lambda n: -np.sqrt(np.mean(forces[n] ** 2)))
+    assert [t.split(": ")[-1] for t in titles[1:]] == expected, titles
     with pytest.raises(InputError):
         plots.reconstruction(result, order="alphabetical")
 

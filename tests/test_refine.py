@@ -64,8 +64,16 @@ def test_unstable_start_is_guarded():
     force, displacement = _record(n=1500)
     start = _model({"k1": -2.0e3, "b1": 3.0, "k3": -2.0e8}, MASS)  # diverges
     result = refine_simulation(start, force, displacement, FS, max_evaluations=10)
+    # closed form: M s^2 + b1 s + k1 with k1 < 0 has a real root > 0, so the free run of
+    # the start grows without bound and its error is reported as infinite
+    assert np.max(np.roots([MASS, 3.0, -2.0e3]).real) > 0
     assert result.rms_start == np.inf
-    assert np.isfinite(result.rms_refined) or not result.improved
+    # 10 evaluations do not find a stable model here: the start is returned unchanged,
+    # and not reported as an improvement
+    assert not result.improved
+    assert result.rms_refined == np.inf
+    assert result.model.values() == start.values()
+    assert "refinement not kept" in result.summary()
 
 
 def test_bad_input_raises():

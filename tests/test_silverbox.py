@@ -10,6 +10,7 @@ import pytest
 from forcestate.errors import InputError
 from forcestate.refine import refine_simulation
 from forcestate.studies.silverbox import (
+    PUBLISHED_RMS_MV,
     default_cutoff,
     fit_equation_error,
     load_silverbox,
@@ -19,6 +20,7 @@ from forcestate.studies.silverbox import (
     simulation_errors,
     spectral_states,
 )
+from references import best_linear_approximation
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "silverbox" / "SNLS80mV.mat"
 TERMS = "preload,k1,b1,k2,k3"
@@ -117,14 +119,28 @@ def default_lowpassed(force, states, cutoff):
     return np.fft.irfft(spectrum * (freqs <= cutoff), force.size)
 
 
+@pytest.fixture(scope="module")
+def linear_reference(estimation):
+    data, *_ = estimation
+    force, displacement = data.segment("estimation")
+    return best_linear_approximation(force, displacement, data.sample_rate)
+
+
 @needs_data
-def test_equation_error_fit_meets_the_floors(fitted):
+def test_equation_error_fit_meets_the_floors(fitted, linear_reference):
     data, model = fitted
     errors = simulation_errors(model, data, ("arrow", "arrow_no_extrapolation", "multisine_test"))
-    assert errors.rms["arrow"] <= 1.2e-3, errors.to_dict()
-    assert errors.rms["arrow_no_extrapolation"] <= 0.8e-3, errors.to_dict()
-    assert errors.rms["multisine_test"] <= 0.8e-3, errors.to_dict()
-    assert 5e-6 < model.mass.value < 6e-6
+    # floors: the published peers (studies.silverbox.PUBLISHED_RMS_MV, as tabulated in the
+    # README): better than the NARX model on every split and than SUBNET on the arrow
+    narx = {k: 1e-3 * v for k, v in PUBLISHED_RMS_MV["NARX"].items()}
+    for split in ("arrow", "arrow_no_extrapolation", "multisine_test"):
+        assert errors.rms[split] < narx[split], (split, errors.to_dict())
+    assert errors.rms["arrow"] < 1e-3 * PUBLISHED_RMS_MV["SUBNET"]["arrow"], errors.to_dict()
+    # the mass against scipy's best linear approximation: the mass is the w^2 term of the
+    # BLA, which the nonlinear stiffness barely moves; 3 % covers Welch's bias
+    np.testing.assert_allclose(
+        model.mass.value, linear_reference[1], rtol=0.03, atol=0, err_msg="Silverbox M [kg]"
+    )
 
 
 @needs_data

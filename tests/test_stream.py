@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pytest
 
@@ -17,6 +19,7 @@ from forcestate.stream import (
     identify_arrays,
     identify_stream,
 )
+from forcestate.stream.source import sums_of_chunk
 from forcestate.terms import StateData, design_matrix
 
 TRUTH = {"k1": 1.0e5, "b1": 20.0, "k3": 3.0e10, "f_f": 5.0}
@@ -24,10 +27,23 @@ TERMS = "k1,b1,k3,f_f"
 RTOL = 1e-9
 
 
+def _truth():
+    ex = modulated_sine(10.0, 100.0, 30, 1000.0)
+    return simulate(TRUTH, 0.9, ex.force, ex.sample_rate)
+
+
+@functools.cache
+def _true_motion_frequency():
+    """RMS frequency [Hz] of the true motion where abs(x') >= 5 % of its maximum."""
+    sim = _truth()
+    v, x = sim.velocity, sim.displacement
+    kept = np.abs(v) >= 0.05 * np.max(np.abs(v))
+    return float(np.sqrt(np.mean(v[kept] ** 2) / np.mean(x[kept] ** 2)) / (2 * np.pi))
+
+
 @pytest.fixture(scope="module")
 def noisy_recording():
-    ex = modulated_sine(10.0, 100.0, 30, 1000.0)
-    sim = simulate(TRUTH, 0.9, ex.force, ex.sample_rate)
+    sim = _truth()
     noise = {"force": 0.01, "acceleration": 0.01, "displacement": 0.01, "velocity": 0.01}
     roles = ("force", "acceleration", "displacement", "velocity")
     return measure(sim, roles=roles, noise=noise, rng=np.random.default_rng(3))
@@ -79,18 +95,26 @@ def _assert_same(reference, streamed, *, err):
                 atol=0,
                 err_msg=f"{err} {field}",
             )
-        frequency = ref_analysis.test_frequency
-        if hasattr(reference, "states"):  # streamed: the motion's RMS frequency, used rows
-            x, v = reference.states.displacement, reference.states.velocity
-            used = reference.used
-            frequency = np.sqrt(np.mean(v[used] ** 2) / np.mean(x[used] ** 2)) / (2 * np.pi)
-        np.testing.assert_allclose(
-            got_analysis.test_frequency,
-            frequency,
-            rtol=RTOL,
-            atol=0,
-            err_msg=f"{err} motion frequency",
-        )
+        if hasattr(reference, "states"):
+            # streamed: the RMS frequency of the motion on the fitted rows, checked against
+            # the simulator's true motion on the rows the friction rule keeps (abs(x') >=
+            # 5 % of its maximum); 1 % for the state estimates' noise and the rows that
+            # fall either side of the threshold
+            np.testing.assert_allclose(
+                got_analysis.test_frequency,
+                _true_motion_frequency(),
+                rtol=0.01,
+                atol=0,
+                err_msg=f"{err} motion frequency [Hz]",
+            )
+        else:  # two streamed results: the same definition, to rounding
+            np.testing.assert_allclose(
+                got_analysis.test_frequency,
+                ref_analysis.test_frequency,
+                rtol=RTOL,
+                atol=0,
+                err_msg=f"{err} motion frequency [Hz]",
+            )
     if reference.uncertainty is None or reference.fit.on != "samples":
         assert streamed.uncertainty is None or reference.uncertainty is None, err
     else:  # batch means from the streamed batch sums equal the in-memory ones
@@ -266,11 +290,67 @@ def test_compiled_bases_match_the_term_registry():
 
 
 def test_fit_sums_merge_adds_rows():
-    a = empty_sums(("k1",))
-    merged = a.merged(a)
-    assert merged.n_used == 0
+    """Two chunks' merged sums equal numpy's sums over all used rows at once."""
+    rng = np.random.default_rng(4)
+    n, threshold = 600, 0.01
+    x, v = rng.uniform(-2e-3, 2e-3, n), rng.uniform(-0.1, 0.1, n)
+    force, ft = rng.normal(0, 50, n), rng.normal(0, 40, n)
+    names, shape = ("preload", "k1", "b1", "k3", "f_f"), {}
+    states = np.column_stack([x, v, np.zeros(n)])
+    first, cut = 7, 250
+    head = sums_of_chunk(states[:cut], ft[:cut], first, threshold, names, shape, force[:cut])
+    tail = sums_of_chunk(states[cut:], ft[cut:], 0, threshold, names, shape, force[cut:])
+    merged = empty_sums(names).merged(head).merged(tail)
+    used = np.abs(v) >= threshold
+    used[:first] = False
+    a = np.column_stack([np.ones(n), x, v, x**3, np.sign(v)])[used]
+    inertial = (force - ft)[used]
+    assert merged.n_used == int(used.sum()), merged.n_used
+    scale = np.max(np.abs(a), axis=0)  # per column unit (N, m, m/s, m^3, 1)
+    np.testing.assert_allclose(
+        merged.gram / np.outer(scale, scale),
+        a.T @ a / np.outer(scale, scale),
+        rtol=1e-11,
+        atol=1e-11 * used.sum(),
+        err_msg="A^T A [column units squared]",
+    )
+    np.testing.assert_allclose(
+        merged.cross / scale,
+        a.T @ ft[used] / scale,
+        rtol=1e-11,
+        atol=1e-11 * used.sum() * 40,
+        err_msg="A^T F_T [N x column unit]",
+    )
+    np.testing.assert_allclose(
+        merged.target_sum, ft[used].sum(), rtol=0, atol=1e-9 * n * 40, err_msg="sum F_T [N]"
+    )
+    np.testing.assert_array_equal(
+        merged.extremes, [x[used].min(), x[used].max(), v[used].min(), v[used].max()]
+    )
+    p = len(names)
+    expected_inertia = [
+        *(a.T @ inertial),
+        inertial @ inertial,
+        force[used] @ force[used],
+        x[used] @ x[used],
+        v[used] @ v[used],
+    ]
+    np.testing.assert_allclose(
+        merged.inertia[p:],
+        expected_inertia[p:],
+        rtol=1e-11,
+        atol=0,
+        err_msg="sums of (M x'')^2 [N^2], F^2 [N^2], x^2 [m^2], x'^2 [m^2/s^2]",
+    )
+    np.testing.assert_allclose(
+        merged.inertia[:p] / scale,
+        np.asarray(expected_inertia[:p]) / scale,
+        rtol=1e-11,
+        atol=1e-11 * used.sum() * 60,
+        err_msg="A^T M x'' [N x column unit]",
+    )
     with pytest.raises(InputError, match="different term lists"):
-        a.merged(empty_sums(("b1",)))
+        merged.merged(empty_sums(("b1",)))
 
 
 def test_user_errors_are_input_errors(tmp_path):

@@ -97,21 +97,107 @@ def test_linear_memory_state_matches_analytic_response():
     )
 
 
+def closed_form(name, x, v, q, shape):
+    """Each term's basis written from the README's table, independently of terms.py."""
+    x_db, v_s = shape["x_db"], shape["v_s"]
+    if name == "preload":
+        return np.ones_like(x)
+    if name[0] in "kb" and name[1:].isdigit():
+        return (x if name[0] == "k" else v) ** int(name[1:])
+    outside = np.abs(x) > x_db
+    forms = {
+        "k_db": np.where(outside, x - np.sign(x) * x_db, 0.0),
+        "b_db": np.where(outside, v, 0.0),
+        "f_f": np.sign(v),
+        "g": np.abs(x) * np.sign(v),
+        "f_f_pos": np.where(v > 0, 1.0, 0.0),
+        "f_f_neg": np.where(v < 0, -1.0, 0.0),
+        "f_s": np.sign(v) * np.exp(-((v / v_s) ** 2)),
+        "kappa": q,
+    }
+    return forms[name]
+
+
+STATE_VALUES = st.floats(-2.0, 2.0, allow_nan=False, allow_subnormal=False)
+
+
 @settings(max_examples=40, deadline=None)
 @given(
-    coefficients=st.lists(st.floats(-1e3, 1e3, allow_nan=False), min_size=4, max_size=4),
+    x=st.lists(STATE_VALUES, min_size=1, max_size=30),
+    seed=st.integers(0, 2**31 - 1),
+    x_db=st.floats(0.01, 1.0),
+    v_s=st.floats(0.05, 2.0),
+)
+def test_every_basis_equals_its_closed_form(x, seed, x_db, v_s):
+    rng = np.random.default_rng(seed)
+    x = np.asarray(x)
+    v = rng.uniform(-2.0, 2.0, x.size)
+    v[rng.random(x.size) < 0.2] = 0.0  # sign(0) = 0 and the one-sided levels at rest
+    q = rng.normal(size=x.size)
+    shape = {"x_db": x_db, "v_s": v_s, "p": 3.0}
+    names = tuple(TERMS)
+    matrix = design_matrix(names, StateData(x, v, 100.0, memory_state=q), shape)
+    for j, name in enumerate(names):
+        np.testing.assert_allclose(
+            matrix[:, j],
+            closed_form(name, x, v, q, shape),
+            rtol=1e-12,  # x^9 with |x| <= 2 is exact to a few ulp
+            atol=0,
+            err_msg=f"basis of {name} [{unit_of(name)} per coefficient unit]",
+        )
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    coefficients=st.lists(st.floats(-1e3, 1e3, allow_nan=False), min_size=5, max_size=5),
     seed=st.integers(0, 2**31 - 1),
 )
-def test_evaluate_is_linear_in_the_coefficients(coefficients, seed):
+def test_evaluate_is_the_closed_form_model(coefficients, seed):
     rng = np.random.default_rng(seed)
-    state = StateData(rng.normal(size=50), rng.normal(size=50))
-    names = ["preload", "k1", "k3", "f_f"]
-    params = dict(zip(names, coefficients, strict=True))
-    expected = sum(c * design_matrix([n], state)[:, 0] for n, c in params.items())
+    x, v = rng.normal(size=50), rng.normal(size=50)
+    names = ["preload", "k1", "k3", "f_f", "k_db"]
+    params = {**dict(zip(names, coefficients, strict=True)), "x_db": 0.5}
+    shape = {"x_db": 0.5, "v_s": 1.0}
+    expected = sum(params[n] * closed_form(n, x, v, None, shape) for n in names)
+    scale = 1e3 * (1 + np.max(np.abs(x)) ** 3)  # size of the largest contribution [N]
     np.testing.assert_allclose(
-        evaluate(params, state),
+        evaluate(params, StateData(x, v)),
         expected,
-        rtol=1e-12,
-        atol=1e-9,
-        err_msg="F_T is the sum of coefficient times basis [N]",
+        rtol=0,
+        atol=1e-12 * scale,
+        err_msg="F_T = C + k1 x + k3 x^3 + f_f sign(x') + k_db (x - sign(x) x_db) [N]",
+    )
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    first=st.lists(st.floats(-1e3, 1e3, allow_nan=False), min_size=6, max_size=6),
+    second=st.lists(st.floats(-1e3, 1e3, allow_nan=False), min_size=6, max_size=6),
+    factor=st.floats(-10.0, 10.0, allow_nan=False),
+    seed=st.integers(0, 2**31 - 1),
+)
+def test_superposition_of_terms(first, second, factor, seed):
+    """F_T is linear in the coefficients at fixed shape values (the paper's Eq. 2)."""
+    rng = np.random.default_rng(seed)
+    state = StateData(rng.normal(size=40), rng.normal(size=40), 200.0)
+    names = ["preload", "k1", "b2", "g", "f_s", "kappa"]
+    shape = {"v_s": 0.7, "p": 4.0}
+    one = {**dict(zip(names, first, strict=True)), **shape}
+    two = {**dict(zip(names, second, strict=True)), **shape}
+    both = {**{n: a + b for n, a, b in zip(names, first, second, strict=True)}, **shape}
+    scaled = {**{n: factor * a for n, a in zip(names, first, strict=True)}, **shape}
+    size = 1e3 * np.max(np.abs(design_matrix(names, state, shape))) * len(names)
+    np.testing.assert_allclose(
+        evaluate(both, state),
+        evaluate(one, state) + evaluate(two, state),
+        rtol=0,
+        atol=1e-12 * size,
+        err_msg="F_T(a + b) = F_T(a) + F_T(b) [N]",
+    )
+    np.testing.assert_allclose(
+        evaluate(scaled, state),
+        factor * evaluate(one, state),
+        rtol=0,
+        atol=1e-12 * size * max(1.0, abs(factor)),
+        err_msg="F_T(c a) = c F_T(a) [N]",
     )

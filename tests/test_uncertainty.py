@@ -48,15 +48,36 @@ def test_json_shape_and_error_analysis(excitation):
     assert k1["ci95"][0] < k1["value"] < k1["ci95"][1]
     assert "k3" in data["uncertainty"]["correlations"]["k1"]
     analysis = data["error_analysis"]
-    assert 0 < analysis["inertial_force_ratio"] < 0.2
+    # RMS(M x'') / RMS(F) from the simulator's true acceleration and force; 2 % for the
+    # 1 % channel noise and the rows the fit leaves out
+    np.testing.assert_allclose(
+        analysis["inertial_force_ratio"],
+        np.sqrt(np.mean((MASS * sim.acceleration) ** 2) / np.mean(sim.force**2)),
+        rtol=0.02,
+        atol=0,
+        err_msg="inertial / applied force (RMS)",
+    )
     np.testing.assert_allclose(
         analysis["natural_frequency"]["value"],
         np.sqrt(CUBIC["k1"] / MASS) / (2 * np.pi),
         rtol=0.01,
         atol=0.0,
     )
-    # F_T = F - M x'' with x'' ~ -omega^2 x: a heavier mass means a stiffer spring
-    assert analysis["propagated_mass_error"]["k1"] > 0
+    # F_T = F - M x'' is linear in M and the fit is linear in F_T, so refitting the same
+    # states with M + 2 % moves every coefficient by exactly the propagated error (to the
+    # rounding of the two fits: 1e-7 of each coefficient, far below its 1 % stderr)
+    heavier = identify(
+        recording, mass=1.02 * MASS, terms="k1,b1,k3", states=result.states, uncertainty=False
+    )
+    for name in ("k1", "b1", "k3"):
+        np.testing.assert_allclose(
+            analysis["propagated_mass_error"][name],
+            heavier.parameters[name].value - result.parameters[name].value,
+            rtol=0,
+            atol=1e-7 * abs(result.parameters[name].value),
+            err_msg=f"{name} change for a +2 % mass error [{result.parameters[name].unit}]",
+        )
+    assert analysis["propagated_mass_error"]["k1"] > 0  # a heavier mass, a stiffer spring
     assert "95 % interval" in result.summary()
 
 
