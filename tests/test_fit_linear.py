@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from forcestate.errors import InputError
-from forcestate.fit.linear import fit_linear, sample_mask
+from forcestate.fit.linear import breakaway_samples, fit_linear, map_design, sample_mask
+from forcestate.forcemap import force_state_map
 
 
 def test_badly_scaled_columns_are_solved_to_machine_precision():
@@ -55,3 +56,130 @@ def test_unidentifiable_term_is_reported():
     design = np.column_stack([np.arange(10.0), np.zeros(10)])
     with pytest.raises(InputError, match="f_f"):
         fit_linear(design, np.arange(10.0), ["k1", "f_f"])
+
+
+def test_weighted_fit_equals_scipy_and_reports_its_figures():
+    from scipy.linalg import lstsq
+
+    rng = np.random.default_rng(11)
+    x, v = 1e-3 * rng.normal(size=300), 5e-2 * rng.normal(size=300)
+    design = np.column_stack([np.ones(300), x, v, x**3])
+    target = design @ [2.0, 1e5, 20.0, 3e10] + rng.normal(size=300)
+    weights = rng.uniform(0.5, 2.0, 300)
+    fit = fit_linear(
+        design, target, ("preload", "k1", "b1", "k3"), weights=weights, n_excluded=17, on="map"
+    )
+    expected = lstsq(design * weights[:, None], target * weights)[0]
+    np.testing.assert_allclose(
+        fit.coefficients, expected, rtol=1e-8, atol=0, err_msg="weighted least squares [SI]"
+    )
+    residual = target - design @ expected
+    np.testing.assert_allclose(
+        fit.residual, residual, rtol=0, atol=1e-9, err_msg="unweighted residual [N]"
+    )
+    rms = np.sqrt(np.mean(residual**2))
+    np.testing.assert_allclose(
+        fit.statistics.normalised_residual,
+        rms / np.sqrt(np.mean(target**2)),
+        rtol=1e-9,
+        atol=0,
+        err_msg="RMS residual / RMS target",
+    )
+    scale = np.sqrt(np.mean(design**2, axis=0))
+    np.testing.assert_allclose(fit.scale, scale, rtol=1e-12, atol=0, err_msg="column RMS")
+    np.testing.assert_allclose(
+        fit.statistics.condition_number,
+        np.linalg.cond(design / scale * weights[:, None]),
+        rtol=1e-9,
+        atol=0,
+        err_msg="condition number of the scaled weighted design",
+    )
+    assert fit.rank == 4 and fit.statistics.n_used == 300 and fit.statistics.n_excluded == 17
+    assert fit.statistics.on == "map"
+    assert fit.as_dict() == dict(zip(fit.names, map(float, fit.coefficients), strict=True))
+    assert list(fit.as_dict()) == ["preload", "k1", "b1", "k3"]
+    stats = fit.statistics.to_dict()
+    assert stats["rms_residual_unit"] == "N" and stats["n_excluded"] == 17
+    assert stats["on"] == "map" and stats["r2"] == fit.statistics.r2
+
+
+def test_rank_deficient_fit_and_constant_target():
+    design = np.column_stack([np.arange(6.0), 2 * np.arange(6.0)])  # two equal columns
+    fit = fit_linear(design, np.arange(6.0), ["k1", "k2"])
+    assert fit.rank == 1 and fit.statistics.condition_number > 1e12
+    constant = fit_linear(np.column_stack([np.ones(5)]), np.full(5, 3.0), ["preload"])
+    assert np.isnan(constant.statistics.r2), "R^2 undefined for a constant target"
+    zero = fit_linear(np.column_stack([np.ones(5)]), np.zeros(5), ["preload"])
+    assert np.isnan(zero.statistics.normalised_residual)
+    with pytest.raises(InputError, match="only 2 usable rows for 2 terms"):
+        fit_linear(np.ones((2, 2)), np.ones(2), ["k1", "b1"])
+
+
+def test_sample_mask_tail_guard_and_fraction():
+    v = np.linspace(-1.0, 1.0, 21)  # 0.1 m/s steps; v[10] = 0
+    tail = sample_mask(v, ["k1"], tail_samples=3)
+    np.testing.assert_array_equal(tail, np.arange(21) < 18)
+    # the threshold is 25 % of max |x'| over the samples kept after the transient
+    mask = sample_mask(v, ["f_f"], settle_samples=5, sign_velocity_fraction=0.25)
+    expected = (np.arange(21) >= 5) & (np.abs(v) >= 0.25 - 1e-12)
+    np.testing.assert_array_equal(mask, expected)
+    guarded = sample_mask(v, ["f_f"], sign_velocity_fraction=0.15, guard_samples=1)
+    np.testing.assert_array_equal(guarded, np.abs(v) > 0.25)  # one more either side
+    for fraction in (-0.1, 1.0):
+        with pytest.raises(InputError, match="sign_velocity_fraction"):
+            sample_mask(v, ["g"], sign_velocity_fraction=fraction)
+    assert sample_mask(v, ["f_f"], sign_velocity_fraction=0.0).all()
+
+
+def test_breakaway_samples_of_a_hand_made_stick_slip():
+    sigma = 0.01  # velocity std [m/s]: sticking is |x'| < 0.03
+    v = np.full(80, 0.5)
+    v[10:25] = 0.0  # a 15-sample stick, then a slip forwards
+    v[40:45] = 0.0  # too short to be a stick
+    v[55:70] = 0.0
+    v[70:] = -0.5  # a stick then a slip backwards
+    used = np.abs(v) > 0.1
+    index, direction = breakaway_samples(v, used, sigma)
+    np.testing.assert_array_equal(index, [24, 69])
+    np.testing.assert_array_equal(direction, [1.0, -1.0])
+    assert breakaway_samples(v, used, None)[0].size == 0
+    assert breakaway_samples(v, used, 0.0)[0].size == 0
+    # a stick at the record's start or end is not a breakaway; nor is one without a
+    # fitted sample within min_stick after it, nor a stick left through a reversal
+    start = v.copy()
+    start[:15] = 0.0
+    assert 14 not in breakaway_samples(start, np.abs(start) > 0.1, sigma)[0]
+    late = used.copy()
+    late[25:40] = False
+    assert 24 not in breakaway_samples(v, late, sigma)[0]
+    reversal = v.copy()
+    reversal[25:27] = -0.5
+    reversal_used = np.abs(reversal) > 0.1
+    reversal_used[25:27] = False
+    assert 24 not in breakaway_samples(reversal, reversal_used, sigma)[0]
+    index, _ = breakaway_samples(v, used, sigma, min_stick=16)
+    assert index.size == 0
+
+
+def test_map_design_is_the_cell_mean_of_every_column():
+    rng = np.random.default_rng(6)
+    x, v = rng.uniform(-1, 1, 500), rng.uniform(-1, 1, 500)
+    columns = np.column_stack([x, v, x**3])
+    target = 3 * x + rng.normal(size=500)
+    fmap = force_state_map(x, v, target, bins=(4, 3), min_count=30)
+    design, means, n_holes = map_design(fmap, x, v, columns, target)
+    rows, targets = [], []
+    for i in range(4):  # brute force, cell by cell
+        for j in range(3):
+            inside = (
+                (x >= fmap.displacement_edges[i])
+                & (x < fmap.displacement_edges[i + 1])
+                & (v >= fmap.velocity_edges[j])
+                & (v < fmap.velocity_edges[j + 1])
+            )
+            if inside.sum() >= 30:
+                rows.append(columns[inside].mean(axis=0))
+                targets.append(target[inside].mean())
+    np.testing.assert_allclose(design, rows, rtol=1e-12, atol=1e-15, err_msg="cell means")
+    np.testing.assert_allclose(means, targets, rtol=1e-12, atol=1e-12, err_msg="F_T means [N]")
+    assert n_holes == 12 - len(rows) and n_holes == int(fmap.holes.sum())

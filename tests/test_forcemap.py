@@ -1,10 +1,12 @@
 """Transmitted force and the force-state map."""
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from forcestate.forcemap import force_state_map, grid_edges, transmitted_force
+from forcestate.errors import InputError
+from forcestate.forcemap import cell_index, force_state_map, grid_edges, transmitted_force
 
 
 def test_transmitted_force_is_applied_minus_inertial():
@@ -47,3 +49,86 @@ def test_maps_of_two_parts_merge_into_the_map_of_the_whole(seed, split):
         parts.total, whole.total, rtol=1e-12, atol=1e-12, err_msg="per-cell sums of F_T [N]"
     )
     assert int(whole.count.sum()) == 200, "every sample falls in the grid spanning the data"
+
+
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), min_count=st.integers(1, 12))
+def test_map_equals_scipy_binned_statistics(seed, min_count):
+    from scipy.stats import binned_statistic_2d
+
+    rng = np.random.default_rng(seed)
+    x = 1e-3 * rng.normal(size=400)  # m
+    v = 5e-2 * rng.normal(size=400)  # m/s
+    f = 1e5 * x + rng.normal(size=400)  # N
+    fmap = force_state_map(x, v, f, bins=(7, 5), min_count=min_count)
+    edges = [fmap.displacement_edges, fmap.velocity_edges]
+    count = binned_statistic_2d(x, v, f, "count", bins=edges).statistic
+    mean = binned_statistic_2d(x, v, f, "mean", bins=edges).statistic
+
+    def sample_std(values):
+        return np.std(values, ddof=1) if values.size > 1 else np.nan
+
+    std = binned_statistic_2d(x, v, f, sample_std, bins=edges).statistic
+    np.testing.assert_array_equal(fmap.count, count)
+    holes = count < min_count
+    np.testing.assert_array_equal(fmap.holes, holes)
+    np.testing.assert_allclose(
+        fmap.mean, np.where(holes, np.nan, mean), rtol=1e-9, atol=1e-9, err_msg="mean [N]"
+    )
+    np.testing.assert_allclose(
+        fmap.std,
+        np.where(holes | (count < 2), np.nan, std),
+        rtol=1e-6,
+        atol=1e-9,
+        err_msg="std [N] (from sums of squares: 1e-6)",
+    )
+    assert fmap.hole_fraction == holes.mean()
+    rows = fmap.to_rows()
+    assert len(rows) == 35
+    centres = np.add.outer(edges[0][:-1], np.zeros(5)) + np.diff(edges[0])[:, None] / 2
+    for (xc, vc, n, m, s, hole), xi, vi, ni, mi, si, hi in zip(
+        rows,
+        centres.ravel(),
+        np.tile(0.5 * (edges[1][1:] + edges[1][:-1]), 7),
+        count.ravel(),
+        fmap.mean.ravel(),
+        fmap.std.ravel(),
+        holes.ravel(),
+        strict=True,
+    ):
+        np.testing.assert_allclose([xc, vc], [xi, vi], rtol=1e-12, atol=0, err_msg="centres")
+        assert n == ni and hole == hi and (m == mi or (np.isnan(m) and np.isnan(mi)))
+        assert s == si or (np.isnan(s) and np.isnan(si))
+    # the edges span the data with a relative margin of 1e-9
+    assert edges[0][0] < x.min() and edges[0][-1] > x.max()
+    np.testing.assert_allclose(
+        [edges[0][0], edges[0][-1]],
+        [x.min(), x.max()],
+        rtol=0,
+        atol=1e-8 * np.ptp(x),
+        err_msg="grid edges [m]",
+    )
+    data = fmap.to_dict()
+    assert data["shape"] == [7, 5] and data["min_count"] == min_count
+    assert data["displacement_range"] == {"value": [edges[0][0], edges[0][-1]], "unit": "m"}
+    assert data["velocity_range"] == {"value": [edges[1][0], edges[1][-1]], "unit": "m/s"}
+    assert fmap.summary() == (
+        f"force-state map 7 x 5 cells, 400 samples, {100 * holes.mean():.1f} % holes "
+        f"(cells with < {min_count} samples)"
+    )
+
+
+def test_samples_outside_the_grid_and_bad_arguments():
+    edges = (np.array([0.0, 1.0, 2.0]), np.array([0.0, 1.0]))
+    index = cell_index(np.array([-0.1, 0.0, 1.5, 2.0, 0.5]), np.array([0.5] * 4 + [1.0]), *edges)
+    np.testing.assert_array_equal(index, [-1, 0, 1, -1, -1])
+    fmap = force_state_map(np.array([0.5, 3.0]), np.array([0.5, 0.5]), np.ones(2), edges=edges)
+    assert int(fmap.count.sum()) == 1
+    with pytest.raises(InputError, match="min_count"):
+        force_state_map(np.zeros(3), np.zeros(3), np.zeros(3), min_count=0)
+    other = force_state_map(np.zeros(3), np.zeros(3), np.zeros(3), bins=2)
+    with pytest.raises(InputError, match="different grids"):
+        fmap.merged(other)
+    # a constant record still gets a grid of non-zero width around it
+    x_edges, v_edges = grid_edges(np.full(4, 2.0), np.zeros(4), 3)
+    assert x_edges.size == 4 and x_edges[0] < 2.0 < x_edges[-1] and v_edges[0] < 0 < v_edges[-1]

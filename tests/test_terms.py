@@ -8,9 +8,12 @@ from hypothesis import strategies as st
 from forcestate.errors import InputError
 from forcestate.terms import (
     TERMS,
+    Group,
     StateData,
+    _build_registry,
     design_matrix,
     evaluate,
+    get_term,
     linear_memory_state,
     parse_terms,
     shape_names,
@@ -201,3 +204,89 @@ def test_superposition_of_terms(first, second, factor, seed):
         atol=1e-12 * size * max(1.0, abs(factor)),
         err_msg="F_T(c a) = c F_T(a) [N]",
     )
+
+
+README_UNITS = {  # the README's table of term names
+    "preload": "N",
+    "k1": "N/m",
+    "b1": "N s/m",
+    "k_db": "N/m",
+    "b_db": "N s/m",
+    "f_f": "N",
+    "g": "N/m",
+    "f_f_pos": "N",
+    "f_f_neg": "N",
+    "f_s": "N",
+    "kappa": "N/m",
+    **{f"k{n}": f"N/m^{n}" for n in range(2, 10)},
+    **{f"b{n}": f"N s^{n}/m^{n}" for n in range(2, 10)},
+}
+
+
+def test_a_freshly_built_registry_is_the_readme_table():
+    """The registry as terms.py builds it (not the imported copy) against the README."""
+    registry = _build_registry()
+    assert set(registry) == set(README_UNITS)
+    assert list(registry)[:3] == ["preload", "k1", "b1"]
+    rng = np.random.default_rng(2)
+    x, v, q = rng.uniform(-2, 2, 64), rng.uniform(-2, 2, 64), rng.normal(size=64)
+    x[:4], v[4:8] = [0.5, -0.5, 0.3, -0.3], 0.0  # on the deadband edge, inside it, at rest
+    shape = {"x_db": 0.5, "v_s": 0.8, "p": 3.0}
+    state = StateData(x, v, 100.0, memory_state=q)
+    sign_terms = {"f_f", "g", "f_f_pos", "f_f_neg", "f_s"}
+    for name, term in registry.items():
+        assert term.name == name and term.unit == README_UNITS[name], name
+        assert term.uses_sign == (name in sign_terms), name
+        expected_group = (
+            Group.PRELOAD
+            if name == "preload"
+            else Group.MEMORY
+            if name == "kappa"
+            else Group.FRICTION
+            if name in sign_terms
+            else Group.STIFFNESS
+            if name.startswith("k")
+            else Group.DAMPING
+        )
+        assert term.group == expected_group, name
+        assert term.shape == {
+            "k_db": ("x_db",),
+            "b_db": ("x_db",),
+            "f_s": ("v_s",),
+            "kappa": ("p",),
+        }.get(name, ()), name
+        np.testing.assert_allclose(
+            np.asarray(term.basis(state, shape), dtype=float),
+            closed_form(name, x, v, q, shape),
+            rtol=1e-12,
+            atol=0,
+            err_msg=f"basis of {name}",
+        )
+    # the memory basis integrates q' + p q = x' itself when q is not given
+    integrated = registry["kappa"].basis(StateData(x, v, 100.0), shape)
+    np.testing.assert_allclose(
+        integrated,
+        linear_memory_state(v, 3.0, 100.0),
+        rtol=1e-12,
+        atol=0,
+        err_msg="memory state q [m]",
+    )
+
+
+def test_names_units_and_shape_checks():
+    assert unit_of("v_s") == "m/s" and unit_of("k_db") == "N/m"
+    assert shape_names(["b_db", "k_db", "f_s"]) == ("x_db", "v_s")
+    assert parse_terms(["k1", "b1"]) == ("k1", "b1")
+    with pytest.raises(InputError, match=r"unknown term 'q'; valid terms: preload, k1, b1"):
+        get_term("q")
+    with pytest.raises(InputError, match="unknown parameter 'zeta'"):
+        split_parameters({"k1": 1.0, "zeta": 2.0})
+    coefficients, shape = split_parameters({"k1": 1, "k_db": 2.0, "x_db": 3})
+    assert coefficients == {"k1": 1.0, "k_db": 2.0} and shape == {"x_db": 3.0}
+    assert all(type(value) is float for value in (*coefficients.values(), *shape.values()))
+    state = StateData(np.arange(3.0), np.ones(3))
+    np.testing.assert_array_equal(evaluate({}, state), np.zeros(3))
+    assert evaluate({"x_db": 1.0}, state).shape == (3,)
+    assert design_matrix([], state).shape == (3, 0)
+    with pytest.raises(InputError, match=r"shape parameter\(s\) v_s needed but not given"):
+        design_matrix(["f_s"], state, {"x_db": 1.0})

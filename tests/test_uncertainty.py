@@ -2,12 +2,22 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
 from forcestate.errors import InputError
 from forcestate.excitation import modulated_sine
-from forcestate.fit.uncertainty import batch_means_uncertainty, hac_uncertainty, mass_sensitivity
+from forcestate.fit.uncertainty import (
+    Uncertainty,
+    andrews_bandwidth,
+    batch_bounds,
+    batch_means_from_sums,
+    batch_means_uncertainty,
+    hac_uncertainty,
+    mass_sensitivity,
+)
 from forcestate.pipeline import identify
 from forcestate.simulate import measure, simulate
 
@@ -199,3 +209,171 @@ def test_band_gain_is_measured_and_undone():
         restored.displacement[middle], x[middle], rtol=0.0, atol=2e-5, err_msg="restored x"
     )
     assert np.max(np.abs(shrunk[middle] - x[middle])) > 1e-4  # the test can fail
+
+
+# --- the estimators against textbook formulas written out plainly -------------------------
+
+
+def _scores_problem(seed=0, n=400, k=3):
+    rng = np.random.default_rng(seed)
+    jacobian = rng.normal(size=(n, k)) * np.array([1e-3, 5e-2, 1e-9])[:k]  # m, m/s, m^3
+    residual = np.convolve(rng.normal(size=n + 9), np.ones(10) / 10, mode="valid")  # N
+    index = np.sort(rng.choice(n + 50, size=n, replace=False))
+    return jacobian, residual, index, n + 50
+
+
+def _textbook_newey_west(jacobian, residual, index, n_total, bandwidth):
+    """(J^T J)^-1 [sum_|l|<=L (1 - |l|/(L+1)) Gamma_l] (J^T J)^-1, scores on the time axis."""
+    scores = np.zeros((n_total, jacobian.shape[1]))
+    scores[index] = jacobian * residual[:, None]
+    meat = scores.T @ scores
+    for lag in range(1, bandwidth + 1):
+        gamma = scores[lag:].T @ scores[:-lag]
+        meat += (1 - lag / (bandwidth + 1)) * (gamma + gamma.T)
+    bread = np.linalg.inv(jacobian.T @ jacobian)
+    return bread @ meat @ bread
+
+
+@pytest.mark.parametrize("bandwidth", [0, 1, 7])
+def test_hac_equals_the_textbook_newey_west(bandwidth):
+    jacobian, residual, index, n_total = _scores_problem()
+    got = hac_uncertainty(
+        jacobian,
+        residual,
+        np.ones(3),
+        ("k1", "b1", "k3"),
+        sample_index=index,
+        n_total=n_total,
+        bandwidth=bandwidth,
+    )
+    expected = _textbook_newey_west(jacobian, residual, index, n_total, bandwidth)
+    scale = np.sqrt(np.outer(np.diag(expected), np.diag(expected)))  # per-parameter units
+    np.testing.assert_allclose(
+        got.covariance / scale,
+        expected / scale,
+        rtol=0,
+        atol=1e-10,
+        err_msg="HAC covariance / (stderr_i stderr_j)",
+    )
+    assert got.bandwidth == bandwidth and got.method == "hac"
+    np.testing.assert_allclose(
+        got.critical, 1.959963984540054, rtol=1e-15, atol=0, err_msg="normal 97.5 % quantile"
+    )
+
+
+def test_andrews_bandwidth_is_the_ar1_plug_in():
+    rng = np.random.default_rng(5)
+    n, rho = 5000, 0.8
+    column = np.zeros(n)
+    for t in range(1, n):
+        column[t] = rho * column[t - 1] + rng.normal()
+    a, b = column[1:], column[:-1]
+    r = (a @ b) / (b @ b)
+    s2 = np.mean((a - r * b) ** 2)
+    alpha = (4 * r**2 * s2**2 / ((1 - r) ** 6 * (1 + r) ** 2)) / (s2**2 / (1 - r) ** 4)
+    expected = int(min(np.ceil(1.1447 * (alpha * n) ** (1 / 3)), n // 4))  # Andrews (1991)
+    assert andrews_bandwidth(column[:, None]) == expected
+    assert andrews_bandwidth(np.zeros((50, 2))) == 0  # no score: no correlation to cover
+    # a strongly correlated short series is capped at n / 4
+    assert andrews_bandwidth(np.cumsum(rng.normal(size=(40, 1)), axis=0)) == 10
+
+
+@pytest.mark.parametrize("n_batches", [30, 4])
+def test_batch_means_equal_the_textbook_formula(n_batches):
+    from scipy.stats import t as student_t
+
+    jacobian, residual, index, n_total = _scores_problem(seed=2)
+    names = ("k1", "b1", "k3")
+    values = np.array([1e5, 20.0, 3e10])
+    got = batch_means_uncertainty(
+        jacobian,
+        residual,
+        values,
+        names,
+        sample_index=index,
+        n_total=n_total,
+        n_batches=n_batches,
+    )
+    count = min(n_batches, index.size // 8)
+    edges = np.ceil(np.linspace(0, n_total, count + 1))
+    sums = np.array(
+        [
+            (jacobian * residual[:, None])[(index >= lo) & (index < hi)].sum(axis=0)
+            for lo, hi in itertools.pairwise(edges)
+        ]
+    )
+    centred = sums - sums.mean(axis=0)
+    bread = np.linalg.inv(jacobian.T @ jacobian)
+    expected = bread @ (count / (count - 1) * centred.T @ centred) @ bread
+    se = np.sqrt(np.diag(expected))
+    np.testing.assert_allclose(
+        got.covariance / np.outer(se, se),
+        expected / np.outer(se, se),
+        rtol=0,
+        atol=1e-10,
+        err_msg="batch-means covariance / (stderr_i stderr_j)",
+    )
+    np.testing.assert_allclose(got.stderr, se, rtol=1e-10, atol=0, err_msg="stderr [SI]")
+    critical = student_t.ppf(0.975, count - 1)
+    np.testing.assert_allclose(got.critical, critical, rtol=1e-12, atol=0, err_msg="t quantile")
+    np.testing.assert_allclose(
+        got.ci95,
+        np.column_stack([values - critical * se, values + critical * se]),
+        rtol=1e-12,
+        atol=0,
+        err_msg="95 % intervals [SI]",
+    )
+    assert got.method == "batch-means" and got.bandwidth == round(n_total / count)
+    np.testing.assert_allclose(
+        got.correlation, expected / np.outer(se, se), rtol=0, atol=1e-10, err_msg="correlation"
+    )
+    stderr, (low, high) = got.of("b1")
+    assert (stderr, low, high) == (got.stderr[1], got.ci95[1, 0], got.ci95[1, 1])
+    data = got.to_dict()
+    assert data["method"] == "batch-means" and data["critical_value"] == got.critical
+    assert data["bandwidth_samples"] == got.bandwidth
+    assert data["correlations"]["k1"] == {"b1": got.correlation[0, 1], "k3": got.correlation[0, 2]}
+    assert f"{got.bandwidth}-sample batches, t quantile {critical:.3f}" in got.summary()
+    # the streamed form from J^T J and the batch score sums is the same estimator
+    streamed = batch_means_from_sums(
+        jacobian.T @ jacobian, sums, values, names, n_used=index.size, n_total=n_total
+    )
+    np.testing.assert_allclose(
+        streamed.covariance / np.outer(se, se),
+        expected / np.outer(se, se),
+        rtol=0,
+        atol=1e-10,
+        err_msg="batch means from sums",
+    )
+    assert streamed.critical == got.critical and streamed.bandwidth == got.bandwidth
+
+
+def test_batch_bounds_and_strong_correlations():
+    np.testing.assert_array_equal(
+        batch_bounds(100, 100, 30), [0, 9, 17, 25, 34, 42, 50, 59, 67, 75, 84, 92, 100]
+    )
+    np.testing.assert_array_equal(batch_bounds(10, 3, 30), [0, 5, 10])  # at least 2
+    cov = np.array([[1.0, 0.95, 0.0], [0.95, 1.0, 0.0], [0.0, 0.0, 4.0]])
+    u = Uncertainty(("k1", "k3", "b1"), np.zeros(3), cov, 12)
+    assert u.summary() == (
+        "uncertainty: HAC (Newey-West, L = 12 samples); strong correlations: k1~k3 +0.950"
+    )
+    zero = Uncertainty(("k1", "b1"), np.zeros(2), np.diag([1.0, 0.0]), 1)
+    assert np.isnan(zero.correlation[0, 1]) and zero.stderr[1] == 0.0
+    assert Uncertainty(("k1",), np.zeros(1), -np.eye(1), 1).stderr[0] == 0.0
+
+
+def test_mass_sensitivity_is_minus_the_regression_of_the_acceleration():
+    rng = np.random.default_rng(8)
+    jacobian = rng.normal(size=(300, 3)) * np.array([1e-3, 5e-2, 1e-9])
+    acceleration = rng.normal(size=300) * 40.0  # m/s^2
+    expected = -np.linalg.solve(jacobian.T @ jacobian, jacobian.T @ acceleration)
+    np.testing.assert_allclose(
+        mass_sensitivity(jacobian, acceleration),
+        expected,
+        rtol=1e-9,
+        atol=0,
+        err_msg="d(parameter)/dM [SI per kg]",
+    )
+    with_zero = np.column_stack([jacobian, np.zeros(300)])
+    assert mass_sensitivity(with_zero, acceleration)[3] == 0.0
