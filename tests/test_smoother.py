@@ -4,6 +4,8 @@ from itertools import combinations, pairwise
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from forcestate.errors import InputError
 from forcestate.estimation import design_smoother, run_smoother, smooth_chunks, smoother_gains
@@ -230,3 +232,99 @@ def test_acceleration_only_design_survives_a_wide_noise_scale():
             SAMPLE_RATE, {"acceleration": 0.03}, 9e-3 * 10.0**log_q, drift_frequency=1.0
         )
         assert np.all(np.isfinite(gains.smoothed_covariance)), log_q
+
+
+def _textbook_white_jerk(sample_rate, jerk_intensity, channels, noise_std):
+    """F, Q, H, R of the white-jerk kinematic model (x, x', x''), written from the textbook
+    (Bar-Shalom, Li & Kirubarajan 2001, sec. 6.3.3: the discretised Wiener-process
+    acceleration model), independent of smoother_design."""
+    h = 1.0 / sample_rate
+    f = np.array([[1.0, h, h * h / 2], [0.0, 1.0, h], [0.0, 0.0, 1.0]])
+    q = jerk_intensity * np.array(
+        [
+            [h**5 / 20, h**4 / 8, h**3 / 6],
+            [h**4 / 8, h**3 / 3, h**2 / 2],
+            [h**3 / 6, h**2 / 2, h],
+        ]
+    )
+    rows = {"displacement": 0, "velocity": 1, "acceleration": 2}
+    obs = np.eye(3)[[rows[name] for name in channels]]
+    r = np.diag(np.square([noise_std[name] for name in channels]))
+    return f, q, obs, r
+
+
+def _textbook_rts(f, q, obs, r, y, prior):
+    """Time-varying Kalman filter and RTS smoother, one sample at a time."""
+    n = f.shape[0]
+    mean, cov = np.zeros(n), prior
+    filtered, filtered_cov, predicted, predicted_cov = [], [], [], []
+    for sample in y:
+        predicted.append(mean)
+        predicted_cov.append(cov)
+        gain = cov @ obs.T @ np.linalg.inv(obs @ cov @ obs.T + r)
+        mean = mean + gain @ (sample - obs @ mean)
+        cov = (np.eye(n) - gain @ obs) @ cov
+        filtered.append(mean)
+        filtered_cov.append(cov)
+        mean, cov = f @ mean, f @ cov @ f.T + q
+    smoothed = [filtered[-1]]
+    for k in range(len(y) - 2, -1, -1):
+        g = filtered_cov[k] @ f.T @ np.linalg.inv(predicted_cov[k + 1])
+        smoothed.append(filtered[k] + g @ (smoothed[-1] - predicted[k + 1]))
+    return np.array(smoothed[::-1])
+
+
+@settings(max_examples=12, deadline=None)
+@given(
+    sample_rate=st.sampled_from([200.0, 1000.0, 5000.0]),
+    log_bandwidth=st.floats(np.log10(0.02), np.log10(0.1)),
+    channels=st.sampled_from(
+        [
+            ("displacement",),
+            ("displacement", "velocity"),
+            ("displacement", "acceleration"),
+            ("displacement", "velocity", "acceleration"),
+        ]
+    ),
+    noise_ratio=st.floats(0.003, 0.03),
+    seed=st.integers(0, 2**31 - 1),
+)
+def test_smoother_equals_a_textbook_rts_on_random_models(
+    sample_rate, log_bandwidth, channels, noise_ratio, seed
+):
+    """Random sample rates, jerk intensities, noise levels and channel sets, no bias state."""
+    from scipy.linalg import solve_discrete_are
+
+    rng = np.random.default_rng(seed)
+    n = 1500
+    time = np.arange(n) / sample_rate
+    omegas = 2 * np.pi * sample_rate * rng.uniform(0.001, 0.02, 3)
+    amplitudes = 1e-3 * rng.uniform(0.2, 1.0, 3)
+    phases = rng.uniform(0, 2 * np.pi, 3)
+    x = sum(a * np.sin(w * time + p) for a, w, p in zip(amplitudes, omegas, phases, strict=True))
+    v = sum(
+        a * w * np.cos(w * time + p) for a, w, p in zip(amplitudes, omegas, phases, strict=True)
+    )
+    acc = -sum(
+        a * w**2 * np.sin(w * time + p) for a, w, p in zip(amplitudes, omegas, phases, strict=True)
+    )
+    truth = {"displacement": x, "velocity": v, "acceleration": acc}
+    noise = {name: noise_ratio * _rms(truth[name]) for name in channels}
+    measured = {name: truth[name] + noise[name] * rng.standard_normal(n) for name in channels}
+    # the jerk intensity that puts the filter's bandwidth near the chosen fraction of fs
+    omega_b = 2 * np.pi * sample_rate * 10**log_bandwidth
+    jerk = noise["displacement"] ** 2 * omega_b**6 / sample_rate
+    gains = smoother_gains(sample_rate, noise, jerk, bias_state=False)
+    fast = run_smoother(gains, **measured)
+    f, q, obs, r = _textbook_white_jerk(sample_rate, jerk, channels, noise)
+    prior = solve_discrete_are(f.T, obs.T, q, r)  # steady-state predicted covariance
+    reference = _textbook_rts(f, q, obs, r, np.column_stack([measured[c] for c in channels]), prior)
+    middle = slice(n // 3, 2 * n // 3)  # the initial-mean transients have decayed
+    for i, name in enumerate(CHANNELS):
+        np.testing.assert_allclose(
+            fast[name][middle],
+            reference[middle, i],
+            rtol=0,
+            atol=1e-7 * _rms(truth[name]),
+            err_msg=f"{name} [SI], channels {channels}",
+        )
