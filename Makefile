@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 OUT ?= demo-output
 
-.PHONY: demo test test-all lint format bench clean
+.PHONY: demo test test-all lint format bench mutation clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -30,8 +30,15 @@ format: $(STAMP)
 	$(BIN)/ruff format src tests benchmarks
 	$(BIN)/ruff check --fix src tests benchmarks
 
+# mutation score of the core (terms, forcemap, fit/linear, fit/uncertainty, the readers):
+# see [tool.mutmut] in pyproject.toml; one worker, niced (about an hour on 2 cores)
+mutation: $(STAMP)
+	rm -rf mutants
+	nice -n 15 $(BIN)/mutmut run --max-children 1 || true
+	$(BIN)/python tests/mutation_score.py
+
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run_all.py
 
 clean:
-	rm -rf $(VENV) $(OUT) build src/*.egg-info
+	rm -rf $(VENV) $(OUT) build src/*.egg-info mutants

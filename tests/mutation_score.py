@@ -1,0 +1,72 @@
+"""Mutation score per module from a finished ``mutmut run`` (``make mutation``).
+
+Reads mutmut's result files (mutants/**/*.py.meta) and prints, per mutated module, the
+mutants killed (a test failed, or the mutant timed out: an infinite loop the suite
+stops), survived, and not reached by any selected test, and the score
+killed / (killed + survived + not reached).  ``--survivors`` lists the surviving mutants
+by name (``mutmut show NAME`` prints one's diff).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections import Counter
+from pathlib import Path
+
+from mutmut.stats import status_by_exit_code
+
+KILLED = {"killed", "timeout", "segfault", "caught by type check"}
+
+
+def tally(root: Path) -> dict:
+    """{module: Counter of statuses} and the surviving mutant names, from the meta files."""
+    counts, survivors = {}, []
+    for meta in sorted(root.rglob("*.py.meta")):
+        module = str(meta.relative_to(root)).removesuffix(".meta")
+        data = json.loads(meta.read_text())
+        counter = Counter()
+        for key, code in data["exit_code_by_key"].items():
+            status = status_by_exit_code[code]
+            counter[status] += 1
+            if status in ("survived", "no tests"):
+                survivors.append((key, status))
+        counts[module] = counter
+    return {"counts": counts, "survivors": survivors}
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--root", type=Path, default=Path("mutants/src"))
+    parser.add_argument("--survivors", action="store_true")
+    args = parser.parse_args(argv)
+    result = tally(args.root)
+    total = Counter()
+    print(
+        f"{'module':<28} {'mutants':>7} {'killed':>7} {'survived':>8} {'no test':>7} "
+        f"{'other':>5} {'score':>6}"
+    )
+    for module, counter in result["counts"].items():
+        killed = sum(counter[s] for s in KILLED)
+        survived, untested = counter["survived"], counter["no tests"]
+        other = sum(counter.values()) - killed - survived - untested
+        judged = killed + survived + untested
+        total.update(killed=killed, survived=survived, untested=untested, other=other)
+        print(
+            f"{module:<28} {sum(counter.values()):7d} {killed:7d} {survived:8d} "
+            f"{untested:7d} {other:5d} {100 * killed / max(judged, 1):5.1f}%"
+        )
+    judged = total["killed"] + total["survived"] + total["untested"]
+    print(
+        f"{'all':<28} {judged + total['other']:7d} {total['killed']:7d} "
+        f"{total['survived']:8d} {total['untested']:7d} {total['other']:5d} "
+        f"{100 * total['killed'] / max(judged, 1):5.1f}%"
+    )
+    if args.survivors:
+        for name, status in result["survivors"]:
+            print(f"{status:>9}  {name}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

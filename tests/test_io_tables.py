@@ -1,0 +1,290 @@
+"""Each reader's raw table against the arrays written with the format's own library.
+
+Exact: the numbers a file holds come back bit for bit (CSV through repr, which round
+trips a float), with the names, units and rates the file states, and every malformed
+file is one InputError naming the problem.
+"""
+
+from __future__ import annotations
+
+import h5py
+import numpy as np
+import pytest
+import scipy.io
+
+from forcestate.errors import InputError
+from forcestate.io import read_recording
+from forcestate.io.hdf5 import hdf5_table, text_of
+from forcestate.io.matlab import mat_table
+from forcestate.io.readers import EXTENSIONS, FORMATS
+from forcestate.io.tabular import csv_table, npz_table, split_header
+
+RNG = np.random.default_rng(7)
+FORCE = RNG.normal(0, 10, 50)
+DISPLACEMENT = RNG.normal(0, 1e-3, 50)
+
+
+def _by_name(table):
+    return {ch.name: ch for ch in table.channels}
+
+
+@pytest.mark.parametrize(
+    ("cell", "expected"),
+    [
+        ("displacement [mm]", ("displacement", "mm")),
+        ("acceleration (g)", ("acceleration", "g")),
+        ("  force  ", ("force", "")),
+        ("force [ kN ]", ("force", "kN")),
+        ("x []", ("x", "")),
+    ],
+)
+def test_split_header(cell, expected):
+    assert split_header(cell) == expected
+
+
+@pytest.mark.parametrize("delimiter", [",", ";", "\t"])
+def test_csv_columns_round_trip(tmp_path, delimiter):
+    path = tmp_path / "rec.csv"
+    lines = ["# a comment", delimiter.join(["force [kN]", "displacement (mm)", "time"])]
+    lines += [
+        delimiter.join([repr(float(f)), repr(float(x)), repr(i / 100)])
+        for i, (f, x) in enumerate(zip(FORCE, DISPLACEMENT, strict=True))
+    ]
+    path.write_text("\ufeff" + "\n".join([*lines[:3], "", "  # indented comment", *lines[3:]]))
+    table = csv_table(path)
+    assert table.names() == ["force", "displacement", "time"] and table.source == str(path)
+    channels = _by_name(table)
+    np.testing.assert_array_equal(channels["force"].values, FORCE)
+    np.testing.assert_array_equal(channels["displacement"].values, DISPLACEMENT)
+    assert (channels["force"].unit, channels["displacement"].unit) == ("kN", "mm")
+    assert channels["time"].unit == ""
+
+
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [
+        ("", "the file is empty"),
+        ("# only a comment\n", "the file is empty"),
+        ("force,displacement\n", "the file has a header but no data rows"),
+        ("force,,x\n1,2,3\n", "the header has an empty column name"),
+        ("force,x\n1,2\n3\n", "row 3 has 1 cells, the header has 2"),
+        ("force,x\n1,2\n3,abc\n", "non-numeric cell 'abc' in row 3"),
+    ],
+)
+def test_malformed_csv(tmp_path, text, match):
+    path = tmp_path / "bad.csv"
+    path.write_text(text)
+    with pytest.raises(InputError, match=match) as error:
+        csv_table(path)
+    assert str(path) in str(error.value)
+
+
+def test_binary_and_undecodable_csv(tmp_path):
+    path = tmp_path / "bin.csv"
+    path.write_bytes(b"force\x00,x\n1,2\n")
+    with pytest.raises(InputError, match="is a binary file, not CSV text"):
+        csv_table(path)
+    path.write_bytes(b"force,x\n\xff\xfe1,2\n")
+    with pytest.raises(InputError, match="cannot read file as UTF-8 text"):
+        csv_table(path)
+    single = tmp_path / "single.csv"
+    single.write_text("force\n1\n2\n")
+    assert csv_table(single).names() == ["force"]
+
+
+def test_npz_arrays_units_and_rate(tmp_path):
+    path = tmp_path / "rec.npz"
+    np.savez(
+        path,
+        force=FORCE,
+        Displacement=DISPLACEMENT[:, None],  # a column vector is a channel too
+        displacement_unit=np.array("mm"),
+        FS=np.array(256.0),
+        counts=np.arange(50, dtype=np.int16),
+    )
+    table = npz_table(path)
+    assert table.sample_rate == 256.0
+    channels = _by_name(table)
+    assert set(channels) == {"force", "Displacement", "counts"}
+    np.testing.assert_array_equal(channels["force"].values, FORCE)
+    np.testing.assert_array_equal(channels["Displacement"].values, DISPLACEMENT)
+    assert channels["Displacement"].unit == "mm" and channels["force"].unit == ""
+    assert channels["counts"].values.dtype == float
+    np.savez(path, force=FORCE, sampling_rate=np.array(100), force_unit=np.array(["kN"]))
+    table = npz_table(path)
+    assert table.sample_rate == 100.0 and _by_name(table)["force"].unit == "kN"
+    np.savez(path, force=FORCE, force_unit=np.array([], dtype="U1"))
+    assert _by_name(npz_table(path))["force"].unit == ""
+    assert npz_table(path).sample_rate is None
+
+
+@pytest.mark.parametrize(
+    ("arrays", "match"),
+    [
+        ({"force": FORCE, "sample_rate": np.array([1.0, 2.0])}, "'sample_rate' must be a single"),
+        ({"force": FORCE, "fs": np.array("fast")}, "'fs' must be a single number"),
+        ({"force": FORCE, "fs": np.array(np.nan)}, "sample_rate is NaN"),
+        ({"force": np.array(["a", "b"])}, "array has non-numeric dtype"),
+        ({"force": np.ones((3, 4))}, r"must be one-dimensional, got shape \(3, 4\)"),
+    ],
+)
+def test_malformed_npz(tmp_path, arrays, match):
+    path = tmp_path / "bad.npz"
+    np.savez(path, **arrays)
+    with pytest.raises(InputError, match=match):
+        npz_table(path)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    raises=TypeError,
+    reason="bug in io/tabular.py: with numpy 2 a single .npy array under an .npz name "
+    "raises TypeError (np.load returns an ndarray, no context manager), not InputError",
+)
+def test_a_single_npy_array_is_not_an_npz(tmp_path):
+    npy = tmp_path / "one.npz"
+    with open(npy, "wb") as stream:
+        np.save(stream, FORCE)
+    with pytest.raises(InputError, match=r"not an \.npz archive"):
+        npz_table(npy)
+
+
+def test_not_an_npz(tmp_path):
+    junk = tmp_path / "junk.npz"
+    junk.write_bytes(b"PK\x03\x04 not really a zip")
+    with pytest.raises(InputError, match=r"not a readable .npz file \(\w+\)"):
+        npz_table(junk)
+
+
+def test_hdf5_datasets_units_and_rates(tmp_path):
+    path = tmp_path / "rec.h5"
+    with h5py.File(path, "w") as handle:
+        handle.attrs["dt"] = 1 / 200.0
+        rig = handle.create_group("rig")
+        rig.attrs["sample_rate"] = 400.0
+        force = rig.create_dataset("force", data=FORCE)
+        force.attrs["units"] = np.bytes_(b"kN")
+        handle.create_dataset("displacement", data=DISPLACEMENT[:, None]).attrs["unit"] = "mm"
+        handle.create_dataset("image", data=np.ones((4, 5)))
+        handle.create_dataset("label", data="text")
+        handle.create_dataset("fs", data=123.0)
+    table = hdf5_table(path)
+    assert table.sample_rate == 200.0  # the file's own attribute comes before scalars
+    channels = _by_name(table)
+    assert set(channels) == {"rig/force", "displacement"}
+    np.testing.assert_array_equal(channels["rig/force"].values, FORCE)
+    np.testing.assert_array_equal(channels["displacement"].values, DISPLACEMENT)
+    assert channels["rig/force"].unit == "kN" and channels["displacement"].unit == "mm"
+    assert channels["rig/force"].sample_rate == 400.0  # from its group
+    assert channels["displacement"].sample_rate is None
+    with h5py.File(path, "a") as handle:
+        del handle.attrs["dt"]
+    assert hdf5_table(path).sample_rate == 123.0  # a scalar dataset named fs
+
+
+def test_hdf5_errors_and_attribute_text(tmp_path):
+    empty = tmp_path / "empty.h5"
+    with h5py.File(empty, "w") as handle:
+        handle.create_dataset("scalar", data=1.0)
+    with pytest.raises(InputError, match="no 1-D numeric datasets in the file"):
+        hdf5_table(empty)
+    junk = tmp_path / "junk.h5"
+    junk.write_bytes(b"not hdf5")
+    with pytest.raises(InputError, match="not a readable HDF5 file"):
+        hdf5_table(junk)
+    assert text_of(np.array([b"mm"])) == "mm"
+    assert text_of(np.array([], dtype="S1")) == ""
+    assert text_of(np.bytes_(b"m/s")) == "m/s" and text_of(3) == "3"
+    step = tmp_path / "step.h5"
+    with h5py.File(step, "w") as handle:
+        handle.attrs["dt"] = 0.0
+        handle.create_dataset("force", data=FORCE)
+    assert np.isnan(hdf5_table(step).sample_rate)
+
+
+def test_mat_v5_structs_units_and_rate(tmp_path):
+    path = tmp_path / "rec.mat"
+    scipy.io.savemat(
+        path,
+        {
+            "rig": {"force": FORCE, "Fs": 512.0, "force_unit": "kN"},
+            "displacement": DISPLACEMENT[:, None],
+            "image": np.ones((3, 4)),
+            "note": "text",
+        },
+    )
+    table = mat_table(path)
+    assert table.sample_rate == 512.0
+    channels = _by_name(table)
+    assert set(channels) == {"rig.force", "displacement"}
+    np.testing.assert_array_equal(channels["rig.force"].values, FORCE)
+    np.testing.assert_array_equal(channels["displacement"].values, DISPLACEMENT)
+    assert channels["rig.force"].unit == "kN" and channels["displacement"].unit == ""
+    only_text = tmp_path / "text.mat"
+    scipy.io.savemat(only_text, {"note": "text", "scalar": 1.0})
+    with pytest.raises(InputError, match="no numeric vector variables in the file"):
+        mat_table(only_text)
+    junk = tmp_path / "junk.mat"
+    junk.write_bytes(b"not a mat file at all" * 10)
+    with pytest.raises(InputError, match="not a readable MAT file"):
+        mat_table(junk)
+
+
+def test_mat_v73_layout(tmp_path):
+    path = tmp_path / "rec73.mat"
+    with h5py.File(path, "w", userblock_size=512) as handle:
+        handle.create_dataset("force", data=FORCE[None, :])
+        handle.create_dataset("fs", data=np.array([[1000.0]]))
+        unit = handle.create_dataset("force_unit", data=np.array([[ord(c)] for c in "kN"]))
+        unit.attrs["MATLAB_class"] = np.bytes_(b"char")
+        handle.create_dataset("#refs#/x", data=np.ones(5))
+    with open(path, "r+b") as stream:
+        stream.write(b"MATLAB 7.3 MAT-file".ljust(128, b" "))
+    table = mat_table(path)
+    channels = _by_name(table)
+    assert set(channels) == {"force"} and table.sample_rate == 1000.0
+    np.testing.assert_array_equal(channels["force"].values, FORCE)
+    assert channels["force"].unit == "kN"
+
+
+def test_every_extension_reaches_its_reader(tmp_path):
+    expected = {
+        ".csv": "csv",
+        ".txt": "csv",
+        ".tsv": "csv",
+        ".npz": "npz",
+        ".h5": "hdf5",
+        ".hdf5": "hdf5",
+        ".hdf": "hdf5",
+        ".mat": "mat",
+        ".uff": "uff",
+        ".unv": "uff",
+        ".uf": "uff",
+        ".tdms": "tdms",
+    }
+    assert expected == EXTENSIONS
+    assert set(FORMATS) == set(expected.values())
+    for name, reader in FORMATS.items():
+        assert (
+            reader.__name__
+            == {
+                "csv": "read_csv",
+                "npz": "read_npz",
+                "hdf5": "read_hdf5",
+                "mat": "read_mat",
+                "uff": "read_uff",
+                "tdms": "read_tdms",
+            }[name]
+        )
+    path = tmp_path / "REC.CSV"
+    path.write_text("force,x\n1,2\n")
+    with pytest.raises(InputError) as by_extension:
+        read_recording(path)
+    assert "displacement" in str(by_extension.value) or "acceleration" in str(by_extension.value)
+    with pytest.raises(InputError, match=r"not a readable \.npz file"):
+        read_recording(path, format="npz")
+    with pytest.raises(InputError, match=r"unsupported file type 'xls'; supported: \.csv, \.txt"):
+        read_recording(path, format="xls")
+    with pytest.raises(InputError, match=r"unsupported file type '\.xyz'"):
+        (tmp_path / "a.xyz").write_text("")
+        read_recording(tmp_path / "a.xyz")
