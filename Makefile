@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 OUT ?= demo-output
 
-.PHONY: demo test test-all lint format bench mutation clean
+.PHONY: demo test test-all lint format bench mutation mutation-sample clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -35,6 +35,14 @@ format: $(STAMP)
 mutation: $(STAMP)
 	rm -rf mutants
 	nice -n 15 $(BIN)/mutmut run --max-children 1 || true
+	$(BIN)/python tests/mutation_score.py
+
+# the same on a seeded 20 % sample of every module's mutants (about 40 min on 2 shared cores):
+# a first run with a pattern that matches nothing generates the mutants, then the sample runs
+mutation-sample: $(STAMP)
+	rm -rf mutants
+	$(BIN)/mutmut run --max-children 1 no-such-mutant >/dev/null 2>&1 || true
+	nice -n 15 $(BIN)/mutmut run --max-children 1 $$($(BIN)/python tests/mutation_sample.py) || true
 	$(BIN)/python tests/mutation_score.py
 
 bench: $(STAMP)

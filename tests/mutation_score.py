@@ -3,8 +3,10 @@
 Reads mutmut's result files (mutants/**/*.py.meta) and prints, per mutated module, the
 mutants killed (a test failed, or the mutant timed out: an infinite loop the suite
 stops), survived, and not reached by any selected test, and the score
-killed / (killed + survived + not reached).  ``--survivors`` lists the surviving mutants
-by name (``mutmut show NAME`` prints one's diff).
+killed / (killed + survived + not reached) with its Wilson 95 % interval (the sampling
+error when only a sample was run, ``make mutation-sample``; mutants not run are counted
+under "not run").  ``--survivors`` lists the surviving mutants by name (``mutmut show
+NAME`` prints one's diff).
 """
 
 from __future__ import annotations
@@ -14,9 +16,20 @@ import json
 from collections import Counter
 from pathlib import Path
 
+import numpy as np
 from mutmut.stats import status_by_exit_code
 
 KILLED = {"killed", "timeout", "segfault", "caught by type check"}
+
+
+def wilson(killed: int, total: int, z: float = 1.959963984540054) -> tuple:
+    """Wilson score interval of a binomial proportion (Wilson 1927)."""
+    if total == 0:
+        return float("nan"), float("nan")
+    p = killed / total
+    centre = (p + z * z / (2 * total)) / (1 + z * z / total)
+    half = z * np.sqrt(p * (1 - p) / total + z * z / (4 * total * total)) / (1 + z * z / total)
+    return centre - half, centre + half
 
 
 def tally(root: Path) -> dict:
@@ -33,6 +46,11 @@ def tally(root: Path) -> dict:
                 survivors.append((key, status))
         counts[module] = counter
     return {"counts": counts, "survivors": survivors}
+
+
+def _interval(killed: int, judged: int) -> str:
+    low, high = wilson(killed, judged)
+    return f"{100 * low:.1f}-{100 * high:.1f} %"
 
 
 def main(argv=None) -> int:

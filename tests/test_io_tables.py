@@ -278,9 +278,8 @@ def test_every_extension_reaches_its_reader(tmp_path):
         )
     path = tmp_path / "REC.CSV"
     path.write_text("force,x\n1,2\n")
-    with pytest.raises(InputError) as by_extension:
+    with pytest.raises(InputError, match=r"REC\.CSV: no motion channel"):  # read as CSV
         read_recording(path)
-    assert "displacement" in str(by_extension.value) or "acceleration" in str(by_extension.value)
     with pytest.raises(InputError, match=r"not a readable \.npz file"):
         read_recording(path, format="npz")
     with pytest.raises(InputError, match=r"unsupported file type 'xls'; supported: \.csv, \.txt"):

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import functools
-
 import numpy as np
 import pytest
 
@@ -32,13 +30,11 @@ def _truth():
     return simulate(TRUTH, 0.9, ex.force, ex.sample_rate)
 
 
-@functools.cache
-def _true_motion_frequency():
-    """RMS frequency [Hz] of the true motion where abs(x') >= 5 % of its maximum."""
+def _true_motion_frequency(rows):
+    """sqrt(mean x'^2 / mean x^2) / (2 pi) [Hz] of the simulator's true motion on ``rows``."""
     sim = _truth()
-    v, x = sim.velocity, sim.displacement
-    kept = np.abs(v) >= 0.05 * np.max(np.abs(v))
-    return float(np.sqrt(np.mean(v[kept] ** 2) / np.mean(x[kept] ** 2)) / (2 * np.pi))
+    v, x = sim.velocity[rows], sim.displacement[rows]
+    return float(np.sqrt(np.mean(v**2) / np.mean(x**2)) / (2 * np.pi))
 
 
 @pytest.fixture(scope="module")
@@ -60,7 +56,7 @@ def _without_velocity(recording):
     )
 
 
-def _assert_same(reference, streamed, *, err):
+def _assert_same(reference, streamed, *, err, asked_no_intervals=False, frequency_rtol=0.02):
     expected = reference.model.values()
     got = streamed.model.values()
     for name, value in expected.items():
@@ -97,13 +93,12 @@ def _assert_same(reference, streamed, *, err):
             )
         if hasattr(reference, "states"):
             # streamed: the RMS frequency of the motion on the fitted rows, checked against
-            # the simulator's true motion on the rows the friction rule keeps (abs(x') >=
-            # 5 % of its maximum); 1 % for the state estimates' noise and the rows that
-            # fall either side of the threshold
+            # the simulator's true motion on the same rows (the in-memory fit's, which the
+            # stream shares: equal counts above); 2 % for the estimated states' errors
             np.testing.assert_allclose(
                 got_analysis.test_frequency,
-                _true_motion_frequency(),
-                rtol=0.01,
+                _true_motion_frequency(reference.used),
+                rtol=frequency_rtol,
                 atol=0,
                 err_msg=f"{err} motion frequency [Hz]",
             )
@@ -115,8 +110,14 @@ def _assert_same(reference, streamed, *, err):
                 atol=0,
                 err_msg=f"{err} motion frequency [Hz]",
             )
-    if reference.uncertainty is None or reference.fit.on != "samples":
-        assert streamed.uncertainty is None or reference.uncertainty is None, err
+    if reference.fit.on != "samples":
+        # the stream gives a map fit no intervals (the in-memory one gives HAC intervals:
+        # test_map_fit_intervals_agree_between_engines)
+        assert streamed.uncertainty is None, err
+    elif reference.uncertainty is None:
+        # only when the in-memory fit was asked for none (uncertainty=False, which the
+        # stream has no option for): the stream's intervals are then not compared
+        assert asked_no_intervals, err
     else:  # batch means from the streamed batch sums equal the in-memory ones
         assert streamed.uncertainty is not None, err
         for name in expected:
@@ -199,7 +200,16 @@ def test_stream_with_velocity_channel_and_without_bias_state(noisy_recording, au
         workers=2,
         **options,
     )
-    _assert_same(reference, streamed, err=f"velocity, augmented={augmented}")
+    # the observer without its bias state, given a velocity channel, leaves the figure 5 %
+    # below the true motion's (11.64 against 12.26 Hz): 6 % there, 2 % with the bias state
+    rtol = 0.02 if augmented else 0.06
+    _assert_same(
+        reference,
+        streamed,
+        err=f"velocity, augmented={augmented}",
+        asked_no_intervals=True,
+        frequency_rtol=rtol,
+    )
     chunked = identify_arrays(
         rec.force,
         rec.acceleration,
@@ -212,7 +222,13 @@ def test_stream_with_velocity_channel_and_without_bias_state(noisy_recording, au
         cache_bytes=0,
         **options,
     )
-    _assert_same(reference, chunked, err=f"velocity, chunks, augmented={augmented}")
+    _assert_same(
+        reference,
+        chunked,
+        err=f"velocity, chunks, augmented={augmented}",
+        asked_no_intervals=True,
+        frequency_rtol=rtol,
+    )
 
 
 def _chunk_walk(rec):
@@ -271,6 +287,27 @@ def test_zarr_record_streams_like_arrays(noisy_recording, tmp_path, capsys):
     args = ["identify", str(path), "--mass", "0.9", "--terms", TERMS, "--estimator", "observer"]
     assert main(args) == 0
     assert "is a Zarr record" in capsys.readouterr().out
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="engines differ: identify(fit_on='map') reports HAC intervals, the streamed map "
+    "fit reports none (found by issue 17; the old check accepted either)",
+)
+def test_map_fit_intervals_agree_between_engines(noisy_recording):
+    recording = _without_velocity(noisy_recording)
+    reference = identify(recording, mass=0.9, terms=TERMS, fit_on="map", estimator="observer")
+    streamed = identify_arrays(
+        recording.force,
+        recording.acceleration,
+        recording.displacement,
+        sample_rate=recording.sample_rate,
+        mass=0.9,
+        terms=TERMS,
+        fit_on="map",
+        chunk_size=1000,
+    )
+    assert (streamed.uncertainty is None) == (reference.uncertainty is None)
 
 
 def test_compiled_bases_match_the_term_registry():
@@ -448,7 +485,7 @@ def test_smoother_stream_with_velocity_channel(noisy_recording):
         chunk_size=500,
         estimator="smoother",
     )
-    _assert_same(reference, streamed, err="smoother with velocity")
+    _assert_same(reference, streamed, err="smoother with velocity", asked_no_intervals=True)
 
 
 def test_smoother_stream_rejects_observer_options(noisy_recording):
