@@ -287,3 +287,114 @@ def test_every_extension_reaches_its_reader(tmp_path):
     with pytest.raises(InputError, match=r"unsupported file type '\.xyz'"):
         (tmp_path / "a.xyz").write_text("")
         read_recording(tmp_path / "a.xyz")
+
+
+def test_uff58_table_names_units_rates_and_warnings(tmp_path):
+    import pyuff
+
+    from forcestate.io.uff import uff_table
+    from test_io_formats import _uff_set
+
+    path = tmp_path / "rec.uff"
+    frf = {**_uff_set(FORCE, 512.0, 3, 1, 13, "N", "FRF"), "func_type": 4}
+    sets = [
+        _uff_set(FORCE, 512.0, 1, 3, 13, "kN", "Load"),
+        _uff_set(DISPLACEMENT, 512.0, 2, -2, 8, "", "Disp"),
+        frf,
+    ]
+    pyuff.UFF(str(path)).write_sets(sets, mode="overwrite")
+    table = uff_table(path)
+    channels = _by_name(table)
+    assert set(channels) == {"Load", "Disp"}
+    np.testing.assert_allclose(
+        channels["Load"].values, FORCE, rtol=1e-5, atol=0, err_msg="E13.5 ordinates [kN]"
+    )
+    assert channels["Load"].unit == "kN" and channels["Load"].role_hint == "force"
+    assert channels["Disp"].role_hint == "displacement" and channels["Disp"].unit == ""
+    assert channels["Load"].sample_rate == 512.0 and channels["Load"].start_time == 0.0
+    assert channels["Load"].description == ("UFF 58 set 0: node 1 +Z, ordinate type 13 (force)")
+    assert channels["Disp"].description.startswith("UFF 58 set 1: node 2 -Y, ordinate type 8")
+    assert table.warnings == (
+        f"{path}: skipped 1 dataset 58 that are not time responses",
+        f"{path}: channel 'Disp' has no unit label; assumed SI",
+    )
+
+
+def test_uff58_repeated_names_ms_abscissa_and_errors(tmp_path):
+    import pyuff
+
+    from forcestate.io.uff import uff_table
+    from test_io_formats import _uff_set
+
+    path = tmp_path / "rec.uff"
+    first = _uff_set(FORCE, 512.0, 1, 3, 13, "N", "Ch")
+    second = _uff_set(DISPLACEMENT, 512.0, 2, 1, 8, "m", "Ch")
+    for dataset in (first, second):  # the abscissa in milliseconds
+        dataset["x"] = dataset["x"] * 1e3
+        dataset["abscissa_axis_units_lab"] = "ms"
+    pyuff.UFF(str(path)).write_sets([first, second], mode="overwrite")
+    channels = _by_name(uff_table(path))
+    assert set(channels) == {"Ch@1+Z", "Ch@2+X"}
+    assert channels["Ch@1+Z"].sample_rate == 512.0
+    empty = tmp_path / "frf.uff"
+    pyuff.UFF(str(empty)).write_sets(
+        [{**_uff_set(FORCE, 512.0, 3, 1, 13, "N", "FRF"), "func_type": 4}], mode="overwrite"
+    )
+    with pytest.raises(InputError, match=r"no dataset 58 time responses \(function type 1\)"):
+        uff_table(empty)
+    junk = tmp_path / "junk.uff"
+    junk.write_text("    -1\n  58\nnot a dataset\n")  # pyuff finds no set in it
+    with pytest.raises(InputError, match=r"junk\.uff: no dataset 58 time responses"):
+        uff_table(junk)
+
+
+def test_tdms_table_channels_units_rates_and_errors(tmp_path):
+    from nptdms import ChannelObject, GroupObject, RootObject, TdmsWriter
+
+    from forcestate.io.tdms import tdms_table
+
+    path = tmp_path / "rec.tdms"
+    stamps = np.datetime64("2024-01-01T00:00:00") + (np.arange(50) * 2).astype("timedelta64[ms]")
+    with TdmsWriter(str(path)) as writer:
+        writer.write_segment(
+            [
+                RootObject({}),
+                GroupObject("Rig"),
+                ChannelObject(
+                    "Rig",
+                    "Load",
+                    FORCE,
+                    {"wf_increment": 0.002, "unit_string": "kN", "wf_start_offset": 0.5},
+                ),
+                ChannelObject("Rig", "LVDT", DISPLACEMENT, {"NI_UnitDescription": "mm"}),
+                ChannelObject("Rig", "time", stamps, {}),
+            ]
+        )
+    channels = _by_name(tdms_table(path))
+    assert set(channels) == {"Rig/Load", "Rig/LVDT", "Rig/time"}
+    np.testing.assert_array_equal(channels["Rig/Load"].values, FORCE)
+    assert channels["Rig/Load"].unit == "kN" and channels["Rig/LVDT"].unit == "mm"
+    np.testing.assert_allclose(
+        channels["Rig/Load"].sample_rate, 500.0, rtol=1e-12, atol=0, err_msg="1 / wf_increment [Hz]"
+    )
+    assert channels["Rig/Load"].start_time == 0.5 and channels["Rig/LVDT"].sample_rate is None
+    np.testing.assert_allclose(
+        channels["Rig/time"].values,
+        np.arange(50) * 0.002,
+        rtol=0,
+        atol=1e-12,
+        err_msg="timestamps as seconds from the first",
+    )
+    empty = tmp_path / "empty.tdms"
+    with TdmsWriter(str(empty)) as writer:
+        writer.write_segment([RootObject({})])
+    with pytest.raises(InputError, match="no channels in the file"):
+        tdms_table(empty)
+    junk = tmp_path / "junk.tdms"
+    junk.write_bytes(b"not a tdms file at all")  # npTDMS reads no segment from it
+    with pytest.raises(InputError, match=r"junk\.tdms: no channels in the file"):
+        tdms_table(junk)
+    truncated = tmp_path / "truncated.tdms"  # npTDMS drops the incomplete segment
+    truncated.write_bytes(path.read_bytes()[:40])
+    with pytest.raises(InputError, match=r"truncated\.tdms: no channels in the file"):
+        tdms_table(truncated)
