@@ -62,7 +62,7 @@ def main(argv=None) -> int:
     total = Counter()
     print(
         f"{'module':<28} {'mutants':>7} {'killed':>7} {'survived':>8} {'no test':>7} "
-        f"{'other':>5} {'score':>6}"
+        f"{'not run':>7} {'score':>6}  95 % interval"
     )
     for module, counter in result["counts"].items():
         killed = sum(counter[s] for s in KILLED)
@@ -72,13 +72,14 @@ def main(argv=None) -> int:
         total.update(killed=killed, survived=survived, untested=untested, other=other)
         print(
             f"{module:<28} {sum(counter.values()):7d} {killed:7d} {survived:8d} "
-            f"{untested:7d} {other:5d} {100 * killed / max(judged, 1):5.1f}%"
+            f"{untested:7d} {other:7d} {100 * killed / max(judged, 1):5.1f}%  "
+            f"{_interval(killed, judged)}"
         )
     judged = total["killed"] + total["survived"] + total["untested"]
     print(
         f"{'all':<28} {judged + total['other']:7d} {total['killed']:7d} "
-        f"{total['survived']:8d} {total['untested']:7d} {total['other']:5d} "
-        f"{100 * total['killed'] / max(judged, 1):5.1f}%"
+        f"{total['survived']:8d} {total['untested']:7d} {total['other']:7d} "
+        f"{100 * total['killed'] / max(judged, 1):5.1f}%  {_interval(total['killed'], judged)}"
     )
     if args.survivors:
         for name, status in result["survivors"]:

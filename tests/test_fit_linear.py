@@ -183,3 +183,23 @@ def test_map_design_is_the_cell_mean_of_every_column():
     np.testing.assert_allclose(design, rows, rtol=1e-12, atol=1e-15, err_msg="cell means")
     np.testing.assert_allclose(means, targets, rtol=1e-12, atol=1e-12, err_msg="F_T means [N]")
     assert n_holes == 12 - len(rows) and n_holes == int(fmap.holes.sum())
+
+
+def test_breakaway_boundaries():
+    sigma = 0.5  # sticking is |x'| < 1.5 m/s, exactly representable
+    v = np.full(40, 4.0)
+    v[5:15] = 1.5  # exactly at 3 sigma: not sticking
+    assert breakaway_samples(v, np.abs(v) > 2.0, sigma)[0].size == 0
+    v[5:15] = 0.0  # a 10-sample stick
+    used = np.abs(v) > 2.0
+    late = used.copy()
+    late[15:25] = False  # the first fitted sample after it is min_stick = 10 samples later
+    np.testing.assert_array_equal(breakaway_samples(v, late, sigma)[0], [14])
+    later = used.copy()
+    later[15:26] = False  # 11 samples later: the stick does not end in that slip
+    assert breakaway_samples(v, later, sigma)[0].size == 0
+    only_one = np.zeros(40, dtype=bool)
+    only_one[15] = True  # a single fitted sample after the stick still ends it
+    index, direction = breakaway_samples(v, only_one, sigma)
+    np.testing.assert_array_equal(index, [14])
+    assert direction.dtype == float and direction.tolist() == [1.0]

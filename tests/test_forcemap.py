@@ -48,6 +48,14 @@ def test_maps_of_two_parts_merge_into_the_map_of_the_whole(seed, split):
     np.testing.assert_allclose(
         parts.total, whole.total, rtol=1e-12, atol=1e-12, err_msg="per-cell sums of F_T [N]"
     )
+    np.testing.assert_allclose(
+        parts.total_squares,
+        whole.total_squares,
+        rtol=1e-12,
+        atol=1e-12,
+        err_msg="per-cell sums of F_T^2 [N^2]",
+    )
+    assert parts.min_count == whole.min_count
     assert int(whole.count.sum()) == 200, "every sample falls in the grid spanning the data"
 
 
@@ -127,8 +135,9 @@ def test_samples_outside_the_grid_and_bad_arguments():
     with pytest.raises(InputError, match="min_count"):
         force_state_map(np.zeros(3), np.zeros(3), np.zeros(3), min_count=0)
     other = force_state_map(np.zeros(3), np.zeros(3), np.zeros(3), bins=2)
-    with pytest.raises(InputError, match="different grids"):
+    with pytest.raises(InputError) as error:
         fmap.merged(other)
+    assert str(error.value) == "force-state maps on different grids cannot be merged"
     # a constant record still gets a grid of non-zero width around it
     x_edges, v_edges = grid_edges(np.full(4, 2.0), np.zeros(4), 3)
     assert x_edges.size == 4 and x_edges[0] < 2.0 < x_edges[-1] and v_edges[0] < 0 < v_edges[-1]

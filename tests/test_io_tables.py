@@ -284,9 +284,13 @@ def test_every_extension_reaches_its_reader(tmp_path):
         read_recording(path, format="npz")
     with pytest.raises(InputError, match=r"unsupported file type 'xls'; supported: \.csv, \.txt"):
         read_recording(path, format="xls")
-    with pytest.raises(InputError, match=r"unsupported file type '\.xyz'"):
-        (tmp_path / "a.xyz").write_text("")
+    (tmp_path / "a.xyz").write_text("")
+    with pytest.raises(InputError) as error:
         read_recording(tmp_path / "a.xyz")
+    assert str(error.value).startswith(f"{tmp_path / 'a.xyz'}: unsupported file type '.xyz'")
+    with pytest.raises(InputError) as error:
+        read_recording(tmp_path / "missing.csv")
+    assert str(error.value) == f"{tmp_path / 'missing.csv'}: file not found"
 
 
 def test_uff58_table_names_units_rates_and_warnings(tmp_path):
@@ -336,6 +340,17 @@ def test_uff58_repeated_names_ms_abscissa_and_errors(tmp_path):
     channels = _by_name(uff_table(path))
     assert set(channels) == {"Ch@1+Z", "Ch@2+X"}
     assert channels["Ch@1+Z"].sample_rate == 512.0
+    unnamed = _uff_set(FORCE, 512.0, 3, 2, 13, "NONE", "NONE")  # UFF's empty labels
+    pyuff.UFF(str(path)).write_sets([unnamed], mode="overwrite")
+    (channel,) = uff_table(path).channels
+    assert channel.name == "3+Y" and channel.unit == ""
+    complex_set = _uff_set(FORCE + 1j * FORCE, 512.0, 1, 3, 13, "N", "Load")
+    pyuff.UFF(str(path)).write_sets([complex_set], mode="overwrite")
+    with pytest.raises(InputError) as error:
+        uff_table(path)
+    assert str(error.value) == (
+        f"{path}: channel 'Load': has complex ordinates; a time response must be real"
+    )
     empty = tmp_path / "frf.uff"
     pyuff.UFF(str(empty)).write_sets(
         [{**_uff_set(FORCE, 512.0, 3, 1, 13, "N", "FRF"), "func_type": 4}], mode="overwrite"

@@ -290,3 +290,22 @@ def test_names_units_and_shape_checks():
     assert design_matrix([], state).shape == (3, 0)
     with pytest.raises(InputError, match=r"shape parameter\(s\) v_s needed but not given"):
         design_matrix(["f_s"], state, {"x_db": 1.0})
+
+
+def test_memory_state_accepts_any_positive_p_and_refuses_the_rest():
+    # p = 0.5 1/s (a 2 s memory) against the analytic response of q' + p q = cos(w t)
+    fs, p, w = 200.0, 0.5, 2 * np.pi * 2.0
+    t = np.arange(2000) / fs
+    exact = (p * np.cos(w * t) + w * np.sin(w * t) - p * np.exp(-p * t)) / (p**2 + w**2)
+    np.testing.assert_allclose(
+        linear_memory_state(np.cos(w * t), p, fs),
+        exact,
+        rtol=0,
+        atol=1e-5 * np.max(np.abs(exact)),
+        err_msg="memory state q [m] with p below 1 1/s",
+    )
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(InputError, match="p must be positive"):
+            linear_memory_state(np.ones(5), bad, fs)
+    with pytest.raises(InputError, match="a memory term needs the sample rate"):
+        linear_memory_state(np.ones(5), 1.0, None)
