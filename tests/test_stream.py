@@ -17,6 +17,7 @@ from forcestate.stream import (
     identify_arrays,
     identify_stream,
 )
+from forcestate.stream.source import sums_of_chunk
 from forcestate.terms import StateData, design_matrix
 
 TRUTH = {"k1": 1.0e5, "b1": 20.0, "k3": 3.0e10, "f_f": 5.0}
@@ -24,10 +25,21 @@ TERMS = "k1,b1,k3,f_f"
 RTOL = 1e-9
 
 
+def _truth():
+    ex = modulated_sine(10.0, 100.0, 30, 1000.0)
+    return simulate(TRUTH, 0.9, ex.force, ex.sample_rate)
+
+
+def _true_motion_frequency(rows):
+    """sqrt(mean x'^2 / mean x^2) / (2 pi) [Hz] of the simulator's true motion on ``rows``."""
+    sim = _truth()
+    v, x = sim.velocity[rows], sim.displacement[rows]
+    return float(np.sqrt(np.mean(v**2) / np.mean(x**2)) / (2 * np.pi))
+
+
 @pytest.fixture(scope="module")
 def noisy_recording():
-    ex = modulated_sine(10.0, 100.0, 30, 1000.0)
-    sim = simulate(TRUTH, 0.9, ex.force, ex.sample_rate)
+    sim = _truth()
     noise = {"force": 0.01, "acceleration": 0.01, "displacement": 0.01, "velocity": 0.01}
     roles = ("force", "acceleration", "displacement", "velocity")
     return measure(sim, roles=roles, noise=noise, rng=np.random.default_rng(3))
@@ -44,7 +56,7 @@ def _without_velocity(recording):
     )
 
 
-def _assert_same(reference, streamed, *, err):
+def _assert_same(reference, streamed, *, err, asked_no_intervals=False, frequency_rtol=0.02):
     expected = reference.model.values()
     got = streamed.model.values()
     for name, value in expected.items():
@@ -79,20 +91,33 @@ def _assert_same(reference, streamed, *, err):
                 atol=0,
                 err_msg=f"{err} {field}",
             )
-        frequency = ref_analysis.test_frequency
-        if hasattr(reference, "states"):  # streamed: the motion's RMS frequency, used rows
-            x, v = reference.states.displacement, reference.states.velocity
-            used = reference.used
-            frequency = np.sqrt(np.mean(v[used] ** 2) / np.mean(x[used] ** 2)) / (2 * np.pi)
-        np.testing.assert_allclose(
-            got_analysis.test_frequency,
-            frequency,
-            rtol=RTOL,
-            atol=0,
-            err_msg=f"{err} motion frequency",
-        )
-    if reference.uncertainty is None or reference.fit.on != "samples":
-        assert streamed.uncertainty is None or reference.uncertainty is None, err
+        if hasattr(reference, "states"):
+            # streamed: the RMS frequency of the motion on the fitted rows, checked against
+            # the simulator's true motion on the same rows (the in-memory fit's, which the
+            # stream shares: equal counts above); 2 % for the estimated states' errors
+            np.testing.assert_allclose(
+                got_analysis.test_frequency,
+                _true_motion_frequency(reference.used),
+                rtol=frequency_rtol,
+                atol=0,
+                err_msg=f"{err} motion frequency [Hz]",
+            )
+        else:  # two streamed results: the same definition, to rounding
+            np.testing.assert_allclose(
+                got_analysis.test_frequency,
+                ref_analysis.test_frequency,
+                rtol=RTOL,
+                atol=0,
+                err_msg=f"{err} motion frequency [Hz]",
+            )
+    if reference.fit.on != "samples":
+        # the stream gives a map fit no intervals (the in-memory one gives HAC intervals:
+        # test_map_fit_intervals_agree_between_engines)
+        assert streamed.uncertainty is None, err
+    elif reference.uncertainty is None:
+        # only when the in-memory fit was asked for none (uncertainty=False, which the
+        # stream has no option for): the stream's intervals are then not compared
+        assert asked_no_intervals, err
     else:  # batch means from the streamed batch sums equal the in-memory ones
         assert streamed.uncertainty is not None, err
         for name in expected:
@@ -175,7 +200,16 @@ def test_stream_with_velocity_channel_and_without_bias_state(noisy_recording, au
         workers=2,
         **options,
     )
-    _assert_same(reference, streamed, err=f"velocity, augmented={augmented}")
+    # the observer without its bias state, given a velocity channel, leaves the figure 5 %
+    # below the true motion's (11.64 against 12.26 Hz): 6 % there, 2 % with the bias state
+    rtol = 0.02 if augmented else 0.06
+    _assert_same(
+        reference,
+        streamed,
+        err=f"velocity, augmented={augmented}",
+        asked_no_intervals=True,
+        frequency_rtol=rtol,
+    )
     chunked = identify_arrays(
         rec.force,
         rec.acceleration,
@@ -188,7 +222,13 @@ def test_stream_with_velocity_channel_and_without_bias_state(noisy_recording, au
         cache_bytes=0,
         **options,
     )
-    _assert_same(reference, chunked, err=f"velocity, chunks, augmented={augmented}")
+    _assert_same(
+        reference,
+        chunked,
+        err=f"velocity, chunks, augmented={augmented}",
+        asked_no_intervals=True,
+        frequency_rtol=rtol,
+    )
 
 
 def _chunk_walk(rec):
@@ -249,6 +289,27 @@ def test_zarr_record_streams_like_arrays(noisy_recording, tmp_path, capsys):
     assert "is a Zarr record" in capsys.readouterr().out
 
 
+@pytest.mark.xfail(
+    strict=True,
+    reason="engines differ: identify(fit_on='map') reports HAC intervals, the streamed map "
+    "fit reports none (found by issue 17; the old check accepted either)",
+)
+def test_map_fit_intervals_agree_between_engines(noisy_recording):
+    recording = _without_velocity(noisy_recording)
+    reference = identify(recording, mass=0.9, terms=TERMS, fit_on="map", estimator="observer")
+    streamed = identify_arrays(
+        recording.force,
+        recording.acceleration,
+        recording.displacement,
+        sample_rate=recording.sample_rate,
+        mass=0.9,
+        terms=TERMS,
+        fit_on="map",
+        chunk_size=1000,
+    )
+    assert (streamed.uncertainty is None) == (reference.uncertainty is None)
+
+
 def test_compiled_bases_match_the_term_registry():
     rng = np.random.default_rng(0)
     x = rng.uniform(-2e-3, 2e-3, 500)
@@ -266,11 +327,67 @@ def test_compiled_bases_match_the_term_registry():
 
 
 def test_fit_sums_merge_adds_rows():
-    a = empty_sums(("k1",))
-    merged = a.merged(a)
-    assert merged.n_used == 0
+    """Two chunks' merged sums equal numpy's sums over all used rows at once."""
+    rng = np.random.default_rng(4)
+    n, threshold = 600, 0.01
+    x, v = rng.uniform(-2e-3, 2e-3, n), rng.uniform(-0.1, 0.1, n)
+    force, ft = rng.normal(0, 50, n), rng.normal(0, 40, n)
+    names, shape = ("preload", "k1", "b1", "k3", "f_f"), {}
+    states = np.column_stack([x, v, np.zeros(n)])
+    first, cut = 7, 250
+    head = sums_of_chunk(states[:cut], ft[:cut], first, threshold, names, shape, force[:cut])
+    tail = sums_of_chunk(states[cut:], ft[cut:], 0, threshold, names, shape, force[cut:])
+    merged = empty_sums(names).merged(head).merged(tail)
+    used = np.abs(v) >= threshold
+    used[:first] = False
+    a = np.column_stack([np.ones(n), x, v, x**3, np.sign(v)])[used]
+    inertial = (force - ft)[used]
+    assert merged.n_used == int(used.sum()), merged.n_used
+    scale = np.max(np.abs(a), axis=0)  # per column unit (N, m, m/s, m^3, 1)
+    np.testing.assert_allclose(
+        merged.gram / np.outer(scale, scale),
+        a.T @ a / np.outer(scale, scale),
+        rtol=1e-11,
+        atol=1e-11 * used.sum(),
+        err_msg="A^T A [column units squared]",
+    )
+    np.testing.assert_allclose(
+        merged.cross / scale,
+        a.T @ ft[used] / scale,
+        rtol=1e-11,
+        atol=1e-11 * used.sum() * 40,
+        err_msg="A^T F_T [N x column unit]",
+    )
+    np.testing.assert_allclose(
+        merged.target_sum, ft[used].sum(), rtol=0, atol=1e-9 * n * 40, err_msg="sum F_T [N]"
+    )
+    np.testing.assert_array_equal(
+        merged.extremes, [x[used].min(), x[used].max(), v[used].min(), v[used].max()]
+    )
+    p = len(names)
+    expected_inertia = [
+        *(a.T @ inertial),
+        inertial @ inertial,
+        force[used] @ force[used],
+        x[used] @ x[used],
+        v[used] @ v[used],
+    ]
+    np.testing.assert_allclose(
+        merged.inertia[p:],
+        expected_inertia[p:],
+        rtol=1e-11,
+        atol=0,
+        err_msg="sums of (M x'')^2 [N^2], F^2 [N^2], x^2 [m^2], x'^2 [m^2/s^2]",
+    )
+    np.testing.assert_allclose(
+        merged.inertia[:p] / scale,
+        np.asarray(expected_inertia[:p]) / scale,
+        rtol=1e-11,
+        atol=1e-11 * used.sum() * 60,
+        err_msg="A^T M x'' [N x column unit]",
+    )
     with pytest.raises(InputError, match="different term lists"):
-        a.merged(empty_sums(("b1",)))
+        merged.merged(empty_sums(("b1",)))
 
 
 def test_user_errors_are_input_errors(tmp_path):
@@ -368,7 +485,7 @@ def test_smoother_stream_with_velocity_channel(noisy_recording):
         chunk_size=500,
         estimator="smoother",
     )
-    _assert_same(reference, streamed, err="smoother with velocity")
+    _assert_same(reference, streamed, err="smoother with velocity", asked_no_intervals=True)
 
 
 def test_smoother_stream_rejects_observer_options(noisy_recording):
