@@ -152,12 +152,96 @@ def test_covariance_option_is_checked_and_reported(excitation):
     assert result.to_dict()["options"]["covariance"] == "hac"
 
 
-def test_band_gain_is_measured_and_undone():
-    from forcestate.estimation import States
-    from forcestate.fit.consistency import band_gain, restore_states
+def test_smoother_response_is_the_gain_of_the_smoother_run_on_a_tone():
+    """The designed gain against the smoother itself, run in time on a noise-free tone."""
+    from forcestate.estimation.smoother import run_smoother, smoother_gains
+    from forcestate.fit.consistency import smoother_response
+
+    fs, n = 1000.0, 100_000
+    t = np.arange(n) / fs
+    middle = slice(n // 4, 3 * n // 4)
+    for noise in ({"displacement": 1e-6, "acceleration": 1e-2}, {"acceleration": 1e-2}):
+        gains = smoother_gains(fs, noise, 1e3, bias_frequency=0.05, drift_frequency=0.1)
+        for f in (10.0, 90.0):
+            w = 2 * np.pi * f
+            true = {
+                "displacement": np.sin(w * t),
+                "velocity": w * np.cos(w * t),
+                "acceleration": -w * w * np.sin(w * t),
+            }
+            run = run_smoother(gains, **{name: true[name] for name in noise})
+            designed = smoother_response(gains, np.array([w]))
+            for name, values in true.items():
+                measured = np.dot(run[name][middle], values[middle]) / np.dot(
+                    values[middle], values[middle]
+                )
+                np.testing.assert_allclose(
+                    1.0 - np.real(designed[name][0]),
+                    1.0 - measured,
+                    rtol=1e-6,
+                    atol=1e-12,
+                    err_msg=f"shrinkage of {name} at {f} Hz with {sorted(noise)}",
+                )
+    assert 1.0 - measured > 1e-9  # the acceleration is shrunk a little: the test can fail
+
+
+def _measured_curvature(recording, states, snr_floor=1e3):
+    """c of 1 - G = c omega^2 measured from whole-record spectra: Re(S_est S_raw*) / |S_raw|^2."""
+    omegas, ratios, weights = [], [], []
+    for channel in ("displacement", "acceleration"):
+        trim = states.settle_samples
+        raw = getattr(recording, channel)[trim:-trim]
+        estimate = getattr(states, channel)[trim:-trim]
+        window = np.hanning(raw.size)
+        spec_raw = np.fft.rfft((raw - raw.mean()) * window)
+        spec_est = np.fft.rfft((estimate - estimate.mean()) * window)
+        power = np.abs(spec_raw) ** 2
+        floor = np.median(power[power.size // 2 :])
+        strong = power > snr_floor * floor
+        strong[0] = False
+        omegas.append(2 * np.pi * np.fft.rfftfreq(raw.size, 1 / states.sample_rate)[strong])
+        ratios.append(np.real(spec_est[strong] * np.conj(spec_raw[strong])) / power[strong])
+        weights.append(power[strong] / floor)
+    w, r, snr = (np.concatenate(v) for v in (omegas, ratios, weights))
+    return np.sum(snr * w**2 * (1 - r)) / np.sum(snr * w**4), w.max()
+
+
+def test_designed_band_gain_agrees_with_the_gain_measured_from_spectra():
+    """The designed gain against the one measured on the data (the former method)."""
+    from forcestate.estimation import estimate_states
+    from forcestate.fit.consistency import band_gain
     from forcestate.recording import Recording
 
     rng = np.random.default_rng(8)
+    fs, n = 1000.0, 60_000
+    t = np.arange(n) / fs
+    tones = [(10.0, 1e-3), (30.0, 3e-5), (50.0, 3e-6), (70.0, 5e-7)]  # a cubic joint's harmonics
+    x = sum(a * np.sin(2 * np.pi * f * t) for f, a in tones)
+    a = sum(-a * (2 * np.pi * f) ** 2 * np.sin(2 * np.pi * f * t) for f, a in tones)
+    for noise in (0.01, 0.001):
+        recording = Recording.from_arrays(
+            sample_rate=fs,
+            force=x,
+            displacement=x + noise * 1e-3 * rng.standard_normal(n),
+            acceleration=a + noise * np.std(a) * rng.standard_normal(n),
+        )
+        states = estimate_states(recording, "smoother")
+        gain = band_gain(recording, states)
+        assert gain is not None
+        curvature, edge = _measured_curvature(recording, states)
+        np.testing.assert_allclose(
+            gain.curvature, curvature, rtol=0.01, atol=0.0, err_msg=f"c at {noise:.0%} noise"
+        )
+        np.testing.assert_allclose(
+            gain.omega_max, edge, rtol=0.01, atol=0.0, err_msg=f"band edge at {noise:.0%} noise"
+        )
+        assert gain.curvature > 1e-9  # a shrinkage to restore: the test can fail
+
+
+def test_restore_states_undoes_a_quadratic_shrinkage():
+    from forcestate.estimation import States
+    from forcestate.fit.consistency import BandGain, restore_states
+
     fs, n, curvature = 2000.0, 12000, 5e-8
     t = np.arange(n) / fs
     tones = [(10.0, 1.0), (30.0, 0.05), (50.0, 0.02)]
@@ -165,16 +249,11 @@ def test_band_gain_is_measured_and_undone():
     shrunk = sum(
         a * (1 - curvature * (2 * np.pi * f) ** 2) * np.sin(2 * np.pi * f * t) for f, a in tones
     )
-    recording = Recording.from_arrays(
-        sample_rate=fs, force=x, displacement=x + 1e-4 * rng.standard_normal(n)
-    )
     states = States(shrunk, shrunk, shrunk, fs, "smoother", ("displacement",), settle_samples=50)
-    gain = band_gain(recording, states)
-    assert gain is not None
-    np.testing.assert_allclose(gain.curvature, curvature, rtol=0.05, atol=0.0, err_msg="c")
+    gain = BandGain(curvature, 2 * np.pi * 50.0, 3, ("displacement",))
     restored = restore_states(states, gain)
     middle = slice(500, n - 500)
     np.testing.assert_allclose(
-        restored.displacement[middle], x[middle], rtol=0.0, atol=2e-5, err_msg="restored x"
+        restored.displacement[middle], x[middle], rtol=0.0, atol=2e-6, err_msg="restored x"
     )
     assert np.max(np.abs(shrunk[middle] - x[middle])) > 1e-4  # the test can fail

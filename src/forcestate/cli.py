@@ -11,8 +11,6 @@ import os
 import sys
 from pathlib import Path
 
-import numpy as np
-
 from forcestate.cli_stream import (
     add_batch_parser,
     identify_chunked,
@@ -32,6 +30,8 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _write_recording(path: Path, recording, extra: dict | None = None) -> None:
+    import numpy as np
+
     from forcestate.io.atomic import atomic_write_bytes, write_csv_rows
 
     columns = {"time": recording.time}
@@ -89,6 +89,8 @@ def _simulate_model(args) -> int:
 
 
 def cmd_simulate(args) -> int:
+    import numpy as np
+
     from forcestate.excitation import modulated_sine, sine_sweep
     from forcestate.simulate import measure, simulate
 
@@ -304,7 +306,7 @@ def cmd_memory(args) -> int:
             recordings = map_tasks(read_recording, jobs, **input_options(args))
             result = analyse_memory(recordings, parallel=True, **options)
     if args.json:
-        from forcestate import __version__
+        from forcestate.version import __version__
 
         write_json(args.json, {"forcestate_version": __version__, **result.to_dict()})
     if args.report:
@@ -514,7 +516,7 @@ def main(argv=None) -> int:
     try:
         args = parser.parse_args(argv)
         if args.version:
-            from forcestate import __version__
+            from forcestate.version import __version__
 
             print(f"forcestate {__version__}")
             return 0

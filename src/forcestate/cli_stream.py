@@ -195,7 +195,7 @@ def cmd_batch(args) -> int:
         with connect(args.dask or None):
             result = identify_batch(args.data, read_options=read_options, **options)
     if args.json:
-        from forcestate import __version__
+        from forcestate.version import __version__
 
         write_json(args.json, {"forcestate_version": __version__, **result.to_dict()})
     if not args.quiet:

@@ -10,7 +10,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import signal
 
 from forcestate.errors import InputError
 from forcestate.recording import check_sample_rate
@@ -124,6 +123,8 @@ def sine_sweep(
     taper : float
         Fraction of the duration tapered in and out (Tukey window), 0 <= taper < 1.
     """
+    from scipy import signal
+
     start_frequency = _positive(start_frequency, "start frequency")
     end_frequency = _positive(end_frequency, "end frequency")
     amplitude = _positive(amplitude, "amplitude")

@@ -13,8 +13,8 @@ analysis of :mod:`forcestate.planning`.
 
 from __future__ import annotations
 
-import importlib.metadata
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -31,7 +31,6 @@ from forcestate.fit.linear import (
     map_design,
     sample_mask,
 )
-from forcestate.fit.selection import DEFAULT_LIBRARY, Selection, select_terms
 from forcestate.fit.separable import SeparableFit, default_shape_range, fit_separable
 from forcestate.fit.uncertainty import (
     Uncertainty,
@@ -53,11 +52,11 @@ from forcestate.terms import (
     shape_names,
     unit_of,
 )
+from forcestate.threads import on_one_blas_thread
+from forcestate.version import __version__
 
-try:
-    __version__ = importlib.metadata.version("forcestate")
-except importlib.metadata.PackageNotFoundError:  # running from a source tree, not installed
-    __version__ = "unknown"
+if TYPE_CHECKING:  # selection imports scipy.optimize: loaded when terms="auto" runs
+    from forcestate.fit.selection import Selection
 
 CONDITION_WARNING = 1.0e4  # scaled-design condition number above which a warning is given
 CORRELATION_WARNING = 0.995
@@ -254,6 +253,7 @@ def _jacobian(build_rows, shape, free, coefficients, design):
     return np.hstack(columns)
 
 
+@on_one_blas_thread
 def identify(
     recording: Recording,
     *,
@@ -270,7 +270,7 @@ def identify(
     states: States | None = None,
     uncertainty: bool = True,
     mass_uncertainty: float = 0.02,
-    library=DEFAULT_LIBRARY,
+    library=None,
     covariance: str = "batch-means",
     restore_gain: bool = True,
 ) -> Identification:
@@ -310,8 +310,8 @@ def identify(
         Compute HAC standard errors, intervals and correlations.
     mass_uncertainty : float
         Relative uncertainty of a fixed mass propagated into the parameters (0.02).
-    library : sequence of str
-        Candidates of ``terms="auto"``.
+    library : sequence of str, optional
+        Candidates of ``terms="auto"`` (default :data:`forcestate.fit.selection.DEFAULT_LIBRARY`).
     covariance : str
         ``"batch-means"`` (30 contiguous batches, Student-t interval; default) or
         ``"hac"`` (Newey-West with Andrews' bandwidth) for fits on samples; fits on
@@ -329,6 +329,10 @@ def identify(
     Identification
     """
     auto = isinstance(terms, str) and terms.strip() == "auto"
+    if auto:
+        from forcestate.fit.selection import DEFAULT_LIBRARY, select_terms
+
+        library = DEFAULT_LIBRARY if library is None else library
     names = parse_terms(library if auto else terms)
     if fit_mass:
         if mass is not None:

@@ -57,11 +57,67 @@ def power_frequency(force, sample_rate: float, fraction: float) -> float:
     InputError
         When the force is constant (it carries no excitation).
     """
+    return power_frequencies(force, sample_rate, (fraction,))[0]
+
+
+def power_frequencies(force, sample_rate: float, fractions) -> tuple:
+    """:func:`power_frequency` for each of ``fractions``, from one spectrum of the force."""
     force = np.asarray(force, dtype=float)
     spectrum = np.abs(np.fft.rfft(force - np.mean(force))) ** 2
     if spectrum.sum() == 0:
         raise InputError("the force channel is constant; it carries no excitation")
     freqs = np.fft.rfftfreq(force.size, 1.0 / sample_rate)
     cumulative = np.cumsum(spectrum) / spectrum.sum()
-    index = min(int(np.searchsorted(cumulative, fraction)), freqs.size - 1)
-    return float(max(freqs[index], freqs[1]))
+    out = []
+    for fraction in fractions:
+        index = min(int(np.searchsorted(cumulative, fraction)), freqs.size - 1)
+        out.append(float(max(freqs[index], freqs[1])))
+    return tuple(out)
+
+
+MAX_WELCH_SEGMENTS = 256  # spectra of longer records average this many segments spread over them
+
+
+def welch_density(
+    values: np.ndarray, sample_rate: float, segment: int, max_segments: int = MAX_WELCH_SEGMENTS
+) -> tuple[np.ndarray, np.ndarray]:
+    """One-sided Welch power spectral density, at a bounded cost whatever the record length.
+
+    ``scipy.signal.welch(values, sample_rate, nperseg=segment, detrend="linear")`` (periodic
+    Hann window, half-overlapping segments, each linearly detrended, mean of the
+    periodograms) when the record has at most ``max_segments`` segments; a longer record
+    averages ``max_segments`` of its segments, evenly spread over it.  In numpy, so the
+    smoother's design does not import scipy.signal.
+
+    Parameters
+    ----------
+    values : ndarray, shape (n_samples,)
+        One channel (SI), at least ``segment`` samples.
+    sample_rate : float
+        Sample rate fs [Hz].
+    segment : int
+        Samples per segment (even).
+    max_segments : int
+        Most segments averaged.
+
+    Returns
+    -------
+    freqs : ndarray, shape (segment // 2 + 1,)
+        Frequencies [Hz].
+    density : ndarray, shape (segment // 2 + 1,)
+        Power spectral density [unit^2 / Hz].
+    """
+    values = np.asarray(values, dtype=float)
+    step = segment - segment // 2  # scipy's default overlap, segment // 2
+    starts = np.arange(0, values.size - segment + 1, step)
+    if starts.size > max_segments:
+        starts = starts[np.linspace(0, starts.size - 1, max_segments).round().astype(int)]
+    pieces = values[starts[:, None] + np.arange(segment)]
+    ramp = np.arange(segment) - 0.5 * (segment - 1)
+    pieces -= pieces.mean(axis=1, keepdims=True)
+    pieces -= np.outer(pieces @ ramp / (ramp @ ramp), ramp)
+    window = 0.5 - 0.5 * np.cos(2.0 * np.pi * np.arange(segment) / segment)
+    power = np.abs(np.fft.rfft(pieces * window, axis=1)) ** 2
+    density = power.mean(axis=0) / (sample_rate * np.sum(window**2))
+    density[1 : (segment + 1) // 2] *= 2.0  # one-sided: all but DC (and Nyquist, even length)
+    return np.fft.rfftfreq(segment, 1.0 / sample_rate), density

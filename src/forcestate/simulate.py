@@ -54,8 +54,6 @@ from enum import IntEnum
 
 import numba
 import numpy as np
-from scipy import signal
-from scipy.interpolate import CubicSpline
 
 from forcestate.errors import InputError
 from forcestate.recording import Recording, Role, check_sample_rate, check_signal
@@ -310,6 +308,8 @@ def bandlimited_upsample(values, factor: int, *, half_width: int = BANDLIMITED_H
     ndarray, shape ((n_samples - 1) * factor + 1,)
         The interpolated signal; element ``k * factor`` equals ``values[k]``.
     """
+    from scipy import signal
+
     values = np.asarray(values, dtype=float)
     factor = int(factor)
     if factor < 1:
@@ -487,6 +487,8 @@ def measure(
     -------
     Recording
     """
+    from scipy.interpolate import CubicSpline
+
     noise, bias, delay = dict(noise or {}), dict(bias or {}), dict(delay or {})
     for option in (noise, bias, delay):
         for role in option:

@@ -42,7 +42,6 @@ from dataclasses import dataclass
 from enum import StrEnum
 
 import numpy as np
-from scipy import signal
 
 from forcestate.errors import InputError
 from forcestate.signals import fourth_order_hold
@@ -172,6 +171,8 @@ def linear_memory_state(
     w1 = (ph - 1.0 + decay) / (p * ph)
     w0 = (1.0 - decay) / p - w1
     velocity = fourth_order_hold(velocity)
+    from scipy import signal
+
     # initial filter state chosen so that q = 0 at the first sample (start from rest)
     state, _ = signal.lfilter([w1, w0], [1.0, -decay], velocity, zi=[-w1 * velocity[0]])
     return state

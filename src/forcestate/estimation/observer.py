@@ -32,7 +32,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import signal
 
 from forcestate.errors import InputError
 from forcestate.recording import check_sample_rate
@@ -134,6 +133,8 @@ def observer_gains(
     -------
     ObserverGains
     """
+    from scipy import signal
+
     sample_rate = check_sample_rate(sample_rate)
     outputs = tuple(outputs)
     if (
@@ -194,6 +195,8 @@ def run_lti(ad, bd, cd, dd, inputs: np.ndarray, initial_state: np.ndarray) -> np
     -------
     ndarray, shape (n_samples, p)
     """
+    from scipy import signal
+
     n_samples = inputs.shape[0]
     out = np.zeros((n_samples, cd.shape[0]))
     for j in range(bd.shape[1]):

@@ -16,11 +16,12 @@ Application as IIR filters
 --------------------------
 With constant gains the filter s_k = (I - K H) F s_{k-1} + K y_k and the smoother
 t_k = G t_{k+1} + (I - G F) s_k are linear time-invariant.  Both are put in real modal
-(block-diagonal) form; each 1x1 or 2x2 block is run with one ``scipy.signal.sosfilt``
-call on its inputs (all-pole section) plus a one-tap FIR.  The forward pass runs over
+(block-diagonal) form; each 1x1 or 2x2 block is run on its inputs as one all-pole section
+(a cached numba kernel, the recursion of ``scipy.signal.sosfilt``) plus a one-tap FIR.
+The forward pass runs over
 time, the backward pass over reversed time.  A state carried between blocks enters as an
 impulse on the block's first input sample, so chunked and whole-record application agree
-to rounding.  The independent modal blocks run in two threads (``sosfilt`` releases the
+to rounding.  The independent modal blocks run in two threads (the kernel releases the
 GIL); the whole-record path keeps the forward states.  :func:`smooth_chunks` streams a
 record that does not fit in memory in two passes: forward over the chunks keeping only
 the filter state at each chunk boundary, then over the chunks in reverse, recomputing
@@ -84,6 +85,7 @@ from forcestate.estimation.smoother_noise import (
     power_frequency,
     spectral_noise_floor,
 )
+from forcestate.signals import power_frequencies
 
 BAND_FRACTION = 0.999  # the excitation band: where this fraction of the force power lies
 
@@ -161,12 +163,10 @@ def smoother_states(
             + ", ".join(SMOOTHER_OPTIONS)
         )
     channels = {name: recording.get(name) for name in CHANNELS if recording.get(name) is not None}
-    low = lowest_test_frequency(recording.force, recording.sample_rate)
+    low, band = power_frequencies(recording.force, recording.sample_rate, (0.01, BAND_FRACTION))
     bias_frequency = bias_frequency or 0.1 * low
     drift_frequency = drift_frequency or 0.25 * low
-    band_frequency = band_frequency or power_frequency(
-        recording.force, recording.sample_rate, BAND_FRACTION
-    )
+    band_frequency = band_frequency or band
     gains = design_smoother(
         recording.sample_rate,
         noise_std=noise_std,
@@ -220,4 +220,5 @@ def smoother_states(
         noise_levels=tuple(zip(gains.channels, gains.noise_std, strict=True)),
         noise_methods=tuple((name, methods.get(name, "given")) for name in gains.channels),
         jerk_intensity=gains.jerk_intensity,
+        design=gains,
     )

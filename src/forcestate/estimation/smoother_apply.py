@@ -9,8 +9,8 @@ import contextlib
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 
+import numba
 import numpy as np
-from scipy import signal
 
 from forcestate.errors import InputError
 from forcestate.estimation.smoother_design import _ORDER, SmootherGains
@@ -19,10 +19,28 @@ from forcestate.recording import check_signal
 BLOCK_SIZE = 1 << 16
 
 
+@numba.njit(cache=True, nogil=True)
+def _all_pole(e, a1, a2, out):
+    """out[r, k] = e[r, k] - a1 out[r, k-1] - a2 out[r, k-2] from rest, each row r.
+
+    The all-pole second-order section of ``scipy.signal.sosfilt`` (direct form II
+    transposed, the same operations in the same order), compiled once and cached.
+    """
+    for r in range(e.shape[0]):
+        y1 = 0.0
+        y2 = 0.0
+        for k in range(e.shape[1]):
+            y = e[r, k] + (-a1 * y1 - a2 * y2)
+            out[r, k] = y
+            y2 = y1
+            y1 = y
+
+
 def _run_block(start: int, block: np.ndarray, sos: np.ndarray, e: np.ndarray, out: np.ndarray):
-    """One 1x1 or 2x2 modal block: all-pole ``sosfilt`` plus a one-tap FIR, into ``out``."""
+    """One 1x1 or 2x2 modal block: an all-pole section plus a one-tap FIR, into ``out``."""
     rows = slice(start, start + block.shape[0])
-    g = signal.sosfilt(sos, e[rows], axis=-1)
+    g = np.empty_like(e[rows])
+    _all_pole(e[rows], float(sos[0, 4]), float(sos[0, 5]), g)
     if block.shape[0] == 1:
         out[rows] = g
         return
@@ -42,7 +60,7 @@ def _run_modal(specs, inputs: np.ndarray, state: np.ndarray, pool=None, out=None
     """w_k = B w_{k-1} + e_k for block-diagonal B, from w_{-1} = ``state``; inputs (n, N).
 
     ``inputs`` is modified in place (pass a fresh array).  With a thread ``pool`` the
-    independent blocks run concurrently (``sosfilt`` releases the GIL).
+    independent blocks run concurrently (the kernel releases the GIL).
     """
     e = np.ascontiguousarray(inputs, dtype=float)
     out = np.empty_like(e) if out is None else out

@@ -8,7 +8,7 @@ from __future__ import annotations
 import warnings
 
 import numpy as np
-from scipy import linalg, optimize, signal
+from scipy import linalg
 
 from forcestate.errors import InputError
 from forcestate.estimation.smoother_apply import (
@@ -25,7 +25,8 @@ from forcestate.estimation.smoother_design import (
     smoother_gains,
 )
 from forcestate.recording import check_sample_rate, check_signal
-from forcestate.signals import power_frequency
+from forcestate.signals import power_frequency, welch_density
+from forcestate.threads import on_one_blas_thread
 
 
 def noise_floor(values: np.ndarray) -> float:
@@ -47,7 +48,8 @@ def spectral_noise_floor(
     """White-noise standard deviation from the spectrum above the signal's band.
 
     The median of the Welch power spectral density (Hann segments of at most 1024 samples,
-    at least 16 of them) over the frequencies above ``band_frequency``, times fs / 2.  The
+    at least 16 of them, at most 256 of them averaged: :func:`forcestate.signals.welch_density`)
+    over the frequencies above ``band_frequency``, times fs / 2.  The
     median ignores spectral lines; a spectrum that falls off above the band (an
     anti-alias filter) gives the level of its upper half.
 
@@ -70,7 +72,7 @@ def spectral_noise_floor(
     segment = int(max(64, min(1024, values.size // 16)))
     if values.size < 2 * segment:
         return None
-    freqs, density = signal.welch(values, sample_rate, nperseg=segment, detrend="linear")
+    freqs, density = welch_density(values, sample_rate, segment)
     band = 0.375 * sample_rate if band_frequency is None else float(band_frequency)
     above = density[(freqs > band) & (freqs < 0.5 * sample_rate)]
     if above.size < 8:
@@ -129,7 +131,13 @@ def _log_likelihood(gains: SmootherGains, y: np.ndarray) -> float:
 
 
 def _gcv(gains: SmootherGains, y: np.ndarray) -> float:
-    """Generalised cross-validation score of the smoother on the measured rows."""
+    """Generalised cross-validation score of the smoother on the measured rows.
+
+    Infinite for a trial design whose smoothed covariance is not positive (the Lyapunov
+    solve of an extreme trial band is singular to rounding: its states are not usable).
+    """
+    if not np.all(np.diag(gains._modal["smoothed"]) > 0.0):
+        return np.inf
     chunk = {name: y[i] * gains._modal["input_scale"][i] for i, name in enumerate(gains.channels)}
     _, states = next(smooth_chunks(gains, [chunk], keep_forward=True))
     modal = gains._modal
@@ -147,6 +155,7 @@ def _gcv(gains: SmootherGains, y: np.ndarray) -> float:
     return float(np.mean(residual**2) / (1.0 - hat / m) ** 2)
 
 
+@on_one_blas_thread
 def design_smoother(
     sample_rate: float,
     *,
@@ -190,6 +199,8 @@ def design_smoother(
     -------
     SmootherGains
     """
+    from scipy import optimize
+
     fs = check_sample_rate(sample_rate)
     if jerk_method not in ("gcv", "likelihood"):
         raise InputError(f"jerk_method must be 'gcv' or 'likelihood', got {jerk_method!r}")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -10,6 +11,10 @@ from forcestate.errors import InputError
 from forcestate.estimation.observer import observer_gains, run_observer
 from forcestate.recording import Recording, Role
 from forcestate.signals import power_frequency
+from forcestate.threads import on_one_blas_thread
+
+if TYPE_CHECKING:
+    from forcestate.estimation.smoother_design import SmootherGains
 
 _NOISE_UNITS = {"displacement": "m", "velocity": "m/s", "acceleration": "m/s^2"}
 
@@ -48,6 +53,9 @@ class States:
         ``"fourth difference"``).
     jerk_intensity : float or None
         White-jerk intensity of the smoother's kinematic model [m^2/s^5].
+    design : SmootherGains or None
+        The designed smoother that produced the states (its frequency response gives the
+        in-band gain restored by :mod:`forcestate.fit.consistency`); None otherwise.
     """
 
     displacement: np.ndarray
@@ -65,6 +73,7 @@ class States:
     noise_levels: tuple = ()
     noise_methods: tuple = ()
     jerk_intensity: float | None = None
+    design: SmootherGains | None = field(default=None, repr=False, compare=False)
 
     @property
     def n_samples(self) -> int:
@@ -173,6 +182,7 @@ ESTIMATORS = {
 }
 
 
+@on_one_blas_thread
 def estimate_states(recording: Recording, estimator: str = "smoother", **options) -> States:
     """Estimate (x, x', x'') from a recording's motion channels.
 

@@ -11,15 +11,20 @@ correlated with x and x^3, so k1 comes out high and k3 low by about one standard
 error in a 6 s record.  No covariance can cover that; the states must be
 restored.
 
-The gain is measured on the data: on every bin where a raw motion channel's
-power exceeds ``SNR_FLOOR`` times its noise floor (the median power of the upper
-half of its spectrum), the ratio Re(S_est S_raw^*) / |S_raw|^2 of the estimate's
-spectrum to the raw channel's is a measurement of G with variance ~ 1 / SNR.  A
-weighted least-squares fit of 1 - G = c omega^2 over all measured channels
-(weights SNR) gives c; the states are then divided by G(omega) with omega held
-at the highest fitted bin (zero phase, by FFT with mirror padding).  The
-smoothed trajectory is kinematically consistent (x'' of the smoothed x is the
-smoothed x''), so one G serves x, x' and x''.
+The gain is designed, not measured: the steady-state smoother is a linear
+time-invariant filter, and its response to a kinematically consistent sinusoid
+(displacement e^{j omega t}, velocity j omega e^{j omega t}, acceleration
+-omega^2 e^{j omega t} on the measured rows) is evaluated from its matrices
+(:func:`smoother_response`).  The band where it matters is read from the data: the
+bins where a raw motion channel's Welch power (bounded segments,
+:func:`forcestate.signals.welch_density`) exceeds ``SNR_FLOOR`` times its noise floor
+(the median power of the upper half of its spectrum).  A least-squares fit of
+1 - G = c omega^2 over those bins (weights SNR, G of the state of that channel)
+gives c, and omega_max is the highest of them.  The states are then multiplied by
+the zero-phase 5-tap FIR 1 + u + u^2, u = c (2 sin(omega h / 2) / h)^2, which is
+1 / G(omega) to third order in 1 - G in the band (and a gain of at most
+1 + u + u^2 at the Nyquist frequency, where the smoother has removed the content).
+Both steps cost O(n) with a bounded constant, whatever the record length.
 """
 
 from __future__ import annotations
@@ -28,7 +33,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-SNR_FLOOR = 1.0e3
+SNR_FLOOR = 1.0e3  # over the noise floor, in a spectrum of the whole record
+MIN_SEGMENT_SNR = 100.0  # over the noise floor, in the averaged spectrum of segments
 MAX_SHRINKAGE = 0.1
 CHANNELS = ("displacement", "velocity", "acceleration")
 
@@ -42,7 +48,7 @@ class BandGain:
     curvature : float
         c [s^2].
     omega_max : float
-        Highest fitted angular frequency [rad/s]; G is held above it.
+        Highest fitted angular frequency [rad/s] (the band edge reported).
     n_bins : int
         Spectral bins in the fit, over all channels.
     channels : tuple of str
@@ -55,9 +61,8 @@ class BandGain:
     channels: tuple
 
     def at(self, omega: np.ndarray) -> np.ndarray:
-        """G at angular frequencies ``omega`` [rad/s]."""
-        w = np.minimum(np.abs(np.asarray(omega, float)), self.omega_max)
-        return 1.0 - self.curvature * w**2
+        """The fitted G = 1 - c omega^2 at angular frequencies ``omega`` [rad/s]."""
+        return 1.0 - self.curvature * np.asarray(omega, float) ** 2
 
     def to_dict(self) -> dict:
         return {
@@ -69,79 +74,123 @@ class BandGain:
         }
 
 
-def _ratios(raw: np.ndarray, estimate: np.ndarray, sample_rate: float, trim: int):
-    n = raw.size
-    segment = slice(trim, n - trim) if n > 4 * trim + 64 else slice(0, n)
-    a = np.asarray(raw, float)[segment]
-    b = np.asarray(estimate, float)[segment]
-    window = np.hanning(a.size)
-    spec_a = np.fft.rfft((a - a.mean()) * window)
-    spec_b = np.fft.rfft((b - b.mean()) * window)
-    omega = 2 * np.pi * np.fft.rfftfreq(a.size, 1.0 / sample_rate)
-    power = np.abs(spec_a) ** 2
+def smoother_response(gains, omega: np.ndarray) -> dict:
+    """Gain of each smoothed state for a kinematically consistent sinusoid.
+
+    Parameters
+    ----------
+    gains : SmootherGains
+        The designed smoother.
+    omega : ndarray, shape (n_freq,)
+        Angular frequencies [rad/s], above zero and below the Nyquist frequency.
+
+    Returns
+    -------
+    dict of str to ndarray, shape (n_freq,), complex
+        ``displacement``, ``velocity``, ``acceleration``: the estimate of that state over
+        its true value when the motion is exp(j omega t) and the measured channels are
+        exactly its derivatives (the smoother's in-band gain; 1 for a perfect smoother).
+    """
+    modal = gains._modal
+    n, m = gains.n_states, len(gains.channels)
+    scale, rows = modal["scale"], modal["observation"]
+    # the steady-state recursions in scaled units (time in samples), as smoother_apply runs
+    # them; the rows past the measured ones are the drift pseudo-measurement x = 0 (scale c)
+    row_scale = np.concatenate([modal["input_scale"], np.full(rows.shape[0] - m, scale[0])])
+    kalman = gains.kalman_gain * row_scale[None, :] / scale[:, None]
+    smoother = gains.smoother_gain * scale[None, :] / scale[:, None]
+    transition = modal["transition"]
+    forward = (np.eye(n) - kalman @ rows) @ transition
+    theta = np.asarray(omega, float) / gains.sample_rate
+    z = np.exp(1j * theta)[:, None, None]
+    eye = np.eye(n)[None]
+    orders = np.array([CHANNELS.index(name) for name in gains.channels])
+    measured = (1j * theta[:, None]) ** orders[None, :]  # scaled rows: (j theta)^order x / c
+    filtered = np.linalg.solve(eye - forward[None] / z, kalman[None, :, :m] @ measured[..., None])
+    smoothed = np.linalg.solve(eye - smoother[None] * z, (eye - smoother @ transition) @ filtered)
+    smoothed = smoothed[..., 0]
+    return {name: smoothed[:, order] / (1j * theta) ** order for order, name in enumerate(CHANNELS)}
+
+
+def _strong_bins(raw: np.ndarray, sample_rate: float):
+    """Angular frequencies [rad/s] and SNR of the bins where ``raw`` stands above its floor.
+
+    A line's power over the noise floor grows with the segment length: the threshold is
+    ``SNR_FLOOR`` scaled from the whole record to one segment (the detection a spectrum of
+    the whole record would make), and at least ``MIN_SEGMENT_SNR``.
+    """
+    from forcestate.signals import welch_density
+
+    segment = 2 * int(min(4096, max(128, raw.size // 16)))
+    if raw.size < segment:
+        return np.zeros(0), np.zeros(0)
+    freqs, power = welch_density(raw, sample_rate, segment, max_segments=64)
     floor = max(float(np.median(power[power.size // 2 :])), 1e-300)
-    strong = power > SNR_FLOOR * floor
+    threshold = max(SNR_FLOOR * segment / raw.size, MIN_SEGMENT_SNR)
+    strong = power > threshold * floor
     strong[0] = False
-    ratio = np.real(spec_b[strong] * np.conj(spec_a[strong])) / power[strong]
-    return omega[strong], ratio, power[strong] / floor
+    return 2 * np.pi * freqs[strong], power[strong] / floor
 
 
 def band_gain(recording, states) -> BandGain | None:
-    """Measure the in-band gain of ``states`` against the raw motion channels.
+    """The in-band gain of the smoother that produced ``states``, over the record's band.
 
     Parameters
     ----------
     recording : Recording
-        The raw channels.
+        The raw channels (their spectra give the band).
     states : States
-        Their estimate.
+        Smoothed states carrying their design (``states.design``).
 
     Returns
     -------
     BandGain or None
-        None when fewer than three bins stand above the noise floor, a channel is
-        not finite, or the fitted shrinkage at the band edge exceeds ``MAX_SHRINKAGE``.
+        None when the states carry no smoother design, a channel is not finite, fewer
+        than three bins stand above the noise floor, or the fitted shrinkage at the band
+        edge exceeds ``MAX_SHRINKAGE``.
     """
-    omegas, ratios, weights, used = [], [], [], []
+    design = getattr(states, "design", None)
+    if design is None:
+        return None
+    omegas, shrinkage, weights, used = [], [], [], []
     for channel in CHANNELS:
         raw = getattr(recording, channel)
         if raw is None:
             continue
-        estimate = getattr(states, channel)
-        if not (np.all(np.isfinite(raw)) and np.all(np.isfinite(estimate))):
+        if not np.all(np.isfinite(raw)):
             return None
-        w, r, snr = _ratios(raw, estimate, states.sample_rate, states.settle_samples)
-        omegas.append(w)
-        ratios.append(r)
-        weights.append(snr)
+        w, snr = _strong_bins(raw, states.sample_rate)
+        if w.size:
+            omegas.append(w)
+            shrinkage.append(1.0 - np.real(smoother_response(design, w)[channel]))
+            weights.append(snr)
         used.append(channel)
     if not omegas:
         return None
-    w, r, snr = np.concatenate(omegas), np.concatenate(ratios), np.concatenate(weights)
+    w, r, snr = np.concatenate(omegas), np.concatenate(shrinkage), np.concatenate(weights)
     if w.size < 3:
         return None
     x = w**2
-    curvature = float(np.sum(snr * x * (1.0 - r)) / np.sum(snr * x * x))
+    curvature = float(np.sum(snr * x * r) / np.sum(snr * x * x))
     gain = BandGain(curvature, float(w.max()), int(w.size), tuple(used))
     if abs(1.0 - gain.at(np.array([gain.omega_max]))[0]) > MAX_SHRINKAGE:
         return None
     return gain
 
 
-def _divide(values: np.ndarray, gain: BandGain, sample_rate: float) -> np.ndarray:
-    values = np.asarray(values, float)
-    n = values.size
-    size = 1 << int(np.ceil(np.log2(2 * n)))
-    mean = float(values.mean())
-    padded = np.zeros(size)
-    padded[:n] = values - mean
-    padded[n : 2 * n] = (values - mean)[::-1]  # mirror: fewer edge effects
-    omega = 2 * np.pi * np.fft.rfftfreq(size, 1.0 / sample_rate)
-    return np.fft.irfft(np.fft.rfft(padded) / gain.at(omega), n=size)[:n] + mean
+def _restore(values: np.ndarray, gain: BandGain, sample_rate: float) -> np.ndarray:
+    """``values`` times the zero-phase FIR 1 + u + u^2, u = -c (second difference) / h^2."""
+    u = gain.curvature * sample_rate**2
+    # u applied twice: (-[1, -2, 1])^2 = [1, -4, 6, -4, 1]; ends padded by odd reflection
+    taps = np.array([0.0, 0.0, 1.0, 0.0, 0.0])
+    taps += u * np.array([0.0, -1.0, 2.0, -1.0, 0.0])
+    taps += u * u * np.array([1.0, -4.0, 6.0, -4.0, 1.0])
+    padded = np.pad(np.asarray(values, float), 2, mode="reflect", reflect_type="odd")
+    return np.convolve(padded, taps, mode="valid")
 
 
 def restore_states(states, gain: BandGain):
-    """States divided by G(omega) (zero phase); same fields otherwise.
+    """States divided by G(omega) (zero phase, to third order in 1 - G); same fields otherwise.
 
     Parameters
     ----------
@@ -157,7 +206,7 @@ def restore_states(states, gain: BandGain):
     fs = states.sample_rate
     return replace(
         states,
-        displacement=_divide(states.displacement, gain, fs),
-        velocity=_divide(states.velocity, gain, fs),
-        acceleration=_divide(states.acceleration, gain, fs),
+        displacement=_restore(states.displacement, gain, fs),
+        velocity=_restore(states.velocity, gain, fs),
+        acceleration=_restore(states.acceleration, gain, fs),
     )

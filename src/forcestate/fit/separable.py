@@ -31,7 +31,6 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import minimize_scalar
 
 from forcestate.errors import InputError
 from forcestate.fit.linear import LinearFit, fit_linear
@@ -234,6 +233,8 @@ def fit_separable(
     -------
     SeparableFit
     """
+    from scipy.optimize import minimize_scalar
+
     target = np.asarray(target, dtype=float)
     names = tuple(names)
     shape = dict(fixed_shape or {})

@@ -302,13 +302,13 @@ def batch_means_from_sums(
 
 def _batch_means(scaled_gram, scale, sums, values, names, n_total) -> Uncertainty:
     """The batch-means sandwich from the scaled J^T J and the scaled batch score sums."""
-    from scipy.stats import t as student_t
+    from scipy.special import stdtrit  # the Student-t quantile, without importing scipy.stats
 
     n_batches = sums.shape[0]
     centred = sums - sums.mean(axis=0)
     meat = n_batches / (n_batches - 1.0) * centred.T @ centred
     covariance = _sandwich(scaled_gram, scale, meat)
-    critical = float(student_t.ppf(0.975, n_batches - 1))
+    critical = float(stdtrit(n_batches - 1, 0.975))
     return Uncertainty(
         tuple(names),
         np.asarray(values, float),

@@ -44,7 +44,6 @@ spectrum of the same rule, whose frequency resolution is fs / ``SPECTRUM_SEGMENT
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -73,28 +72,10 @@ from forcestate.stream.source import (  # noqa: F401  (the public names of force
     transmitted_chunk,
 )
 from forcestate.terms import SHAPE_PARAMETERS, parse_terms, shape_names
+from forcestate.threads import single_threaded_blas
 
 DEFAULT_CHUNK_SIZE = 1 << 18
 DEFAULT_CACHE_BYTES = 64 << 20  # estimated states kept between passes (32 bytes a sample)
-
-
-@functools.cache
-def _blas_controller():
-    """The threadpoolctl controller of the loaded BLAS libraries (inspected once)."""
-    from threadpoolctl import ThreadpoolController
-
-    return ThreadpoolController()
-
-
-def single_threaded_blas():
-    """Context in which BLAS runs on one thread.
-
-    The streaming path's linear algebra is on tiny matrices (the 7 x 7 exponential of
-    the filter design, the normal equations); a multi-threaded OpenBLAS wakes its
-    threads for each call, which costs milliseconds when the cores are busy (the
-    span threads, other processes).  The heavy work is in the numba kernels.
-    """
-    return _blas_controller().limit(limits=1, user_api="blas")
 
 
 # ----------------------------------------------------------------------------- plan

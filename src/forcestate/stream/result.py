@@ -124,7 +124,7 @@ class StreamIdentification:
         return self.model.parameters
 
     def to_dict(self) -> dict:
-        from forcestate.pipeline import __version__
+        from forcestate.version import __version__
 
         return {
             "forcestate_version": __version__,

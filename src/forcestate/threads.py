@@ -1,0 +1,37 @@
+"""BLAS threads: the linear algebra of forcestate is on small matrices, run it on one thread."""
+
+from __future__ import annotations
+
+import functools
+
+
+@functools.cache
+def _blas_controller():
+    """The threadpoolctl controller of the loaded BLAS libraries (inspected once)."""
+    from threadpoolctl import ThreadpoolController
+
+    return ThreadpoolController()
+
+
+def single_threaded_blas():
+    """Context in which BLAS runs on one thread.
+
+    The estimator design and the fit do their linear algebra on tiny matrices (the 7 x 7
+    exponential of the Van Loan discretisation, the 4 x 4 Riccati equation, the normal
+    equations) or on tall thin ones; a multi-threaded OpenBLAS wakes its threads for each
+    call, which costs milliseconds a call when the cores are busy (measured: the smoother's
+    design on a 1e6-sample record took 10.9 s with the default threads on a loaded 2-core
+    machine, 1.7 s on one).  The heavy loops are numba kernels and FFTs, which are not BLAS.
+    """
+    return _blas_controller().limit(limits=1, user_api="blas")
+
+
+def on_one_blas_thread(function):
+    """Decorator: run ``function`` inside :func:`single_threaded_blas`."""
+
+    @functools.wraps(function)
+    def wrapper(*args, **kwargs):
+        with single_threaded_blas():
+            return function(*args, **kwargs)
+
+    return wrapper
