@@ -230,3 +230,26 @@ def test_acceleration_only_design_survives_a_wide_noise_scale():
             SAMPLE_RATE, {"acceleration": 0.03}, 9e-3 * 10.0**log_q, drift_frequency=1.0
         )
         assert np.all(np.isfinite(gains.smoothed_covariance)), log_q
+
+
+def test_welch_density_is_scipy_welch_and_bounded_on_long_records():
+    from scipy import signal
+
+    from forcestate.signals import welch_density
+
+    rng = np.random.default_rng(3)
+    for n, segment in ((5000, 256), (4001, 65)):
+        values = rng.standard_normal(n) + np.linspace(0.0, 3.0, n)
+        freqs, density = welch_density(values, 1000.0, segment)
+        ref_freqs, ref_density = signal.welch(values, 1000.0, nperseg=segment, detrend="linear")
+        np.testing.assert_array_equal(freqs, ref_freqs, err_msg="frequencies")
+        np.testing.assert_allclose(
+            density, ref_density, rtol=1e-12, atol=0.0, err_msg=f"density, {n} samples"
+        )
+    # a long white record: 256 of its 1953 segments still give its level within 2 %
+    sigma = 0.3
+    values = sigma * rng.standard_normal(1_000_000)
+    _, density = welch_density(values, 1000.0, 1024)
+    np.testing.assert_allclose(
+        np.median(density[1:-1]) * 500.0, sigma**2, rtol=0.02, atol=0.0, err_msg="white level"
+    )
