@@ -16,9 +16,8 @@ Application as IIR filters
 --------------------------
 With constant gains the filter s_k = (I - K H) F s_{k-1} + K y_k and the smoother
 t_k = G t_{k+1} + (I - G F) s_k are linear time-invariant.  Both are put in real modal
-(block-diagonal) form; each 1x1 or 2x2 block is run on its inputs as one all-pole section
-(a cached numba kernel, the recursion of ``scipy.signal.sosfilt``) plus a one-tap FIR.
-The forward pass runs over
+(block-diagonal) form; each 1x1 or 2x2 block is run as its own recursion (coupled form,
+a cached numba kernel).  The forward pass runs over
 time, the backward pass over reversed time.  A state carried between blocks enters as an
 impulse on the block's first input sample, so chunked and whole-record application agree
 to rounding.  The independent modal blocks run in two threads (the kernel releases the

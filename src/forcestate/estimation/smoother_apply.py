@@ -20,40 +20,37 @@ BLOCK_SIZE = 1 << 16
 
 
 @numba.njit(cache=True, nogil=True)
-def _all_pole(e, a1, a2, out):
-    """out[r, k] = e[r, k] - a1 out[r, k-1] - a2 out[r, k-2] from rest, each row r.
+def _block_recursion(e, start, size, b11, b12, b21, b22, out):
+    """w_k = B w_{k-1} + e_k from rest for one 1x1 (b11) or 2x2 real modal block B.
 
-    The all-pole second-order section of ``scipy.signal.sosfilt`` (direct form II
-    transposed, the same operations in the same order), compiled once and cached.
+    Rows ``start`` (and ``start + 1``) of ``e`` and ``out``; the coupled (real modal) form,
+    run directly, compiled once and cached.
     """
-    for r in range(e.shape[0]):
-        y1 = 0.0
-        y2 = 0.0
-        for k in range(e.shape[1]):
-            y = e[r, k] + (-a1 * y1 - a2 * y2)
-            out[r, k] = y
-            y2 = y1
-            y1 = y
-
-
-def _run_block(start: int, block: np.ndarray, sos: np.ndarray, e: np.ndarray, out: np.ndarray):
-    """One 1x1 or 2x2 modal block: an all-pole section plus a one-tap FIR, into ``out``."""
-    rows = slice(start, start + block.shape[0])
-    g = np.empty_like(e[rows])
-    _all_pole(e[rows], float(sos[0, 4]), float(sos[0, 5]), g)
-    if block.shape[0] == 1:
-        out[rows] = g
+    n = e.shape[1]
+    if size == 1:
+        w = 0.0
+        for k in range(n):
+            w = b11 * w + e[start, k]
+            out[start, k] = w
         return
-    (b11, b12), (b21, b22) = block
-    first, second = out[start], out[start + 1]
-    first[0], second[0] = g[0, 0], g[1, 0]
-    # w = adj(I - B z^-1) g: first = g0 + (b12 g1 - b22 g0) z^-1, second likewise
-    np.multiply(g[1, :-1], b12, out=first[1:])
-    first[1:] += g[0, 1:]
-    first[1:] -= b22 * g[0, :-1]
-    np.multiply(g[0, :-1], b21, out=second[1:])
-    second[1:] += g[1, 1:]
-    second[1:] -= b11 * g[1, :-1]
+    w0 = 0.0
+    w1 = 0.0
+    for k in range(n):
+        u0 = b11 * w0 + b12 * w1 + e[start, k]
+        u1 = b21 * w0 + b22 * w1 + e[start + 1, k]
+        out[start, k] = u0
+        out[start + 1, k] = u1
+        w0 = u0
+        w1 = u1
+
+
+def _run_block(start: int, block: np.ndarray, e: np.ndarray, out: np.ndarray):
+    """One 1x1 or 2x2 modal block of the recursion, rows ``start``... of ``e`` into ``out``."""
+    if block.shape[0] == 1:
+        _block_recursion(e, start, 1, float(block[0, 0]), 0.0, 0.0, 0.0, out)
+    else:
+        (b11, b12), (b21, b22) = block
+        _block_recursion(e, start, 2, float(b11), float(b12), float(b21), float(b22), out)
 
 
 def _run_modal(specs, inputs: np.ndarray, state: np.ndarray, pool=None, out=None) -> np.ndarray:
@@ -68,8 +65,8 @@ def _run_modal(specs, inputs: np.ndarray, state: np.ndarray, pool=None, out=None
         rows = slice(start, start + block.shape[0])
         e[rows, 0] += block @ state[rows]
     if pool is None or len(specs) == 1 or e.shape[1] < 4096:
-        for start, block, sos in specs:
-            _run_block(start, block, sos, e, out)
+        for start, block, _ in specs:
+            _run_block(start, block, e, out)
         return out
     # two groups of blocks with about equal row counts, one per thread
     groups, rows = ([], []), [0, 0]
@@ -79,8 +76,8 @@ def _run_modal(specs, inputs: np.ndarray, state: np.ndarray, pool=None, out=None
         rows[index] += spec[1].shape[0]
 
     def run(group):
-        for start, block, sos in group:
-            _run_block(start, block, sos, e, out)
+        for start, block, _ in group:
+            _run_block(start, block, e, out)
 
     for future in [pool.submit(run, group) for group in groups if group]:
         future.result()

@@ -143,7 +143,11 @@ def _convert(raw: RawChannel, spec: ChannelSpec, role, source: str) -> tuple:
         channel=raw.name,
     )
     values = validate.finite_values(raw.values, source=source, channel=raw.name)
-    return (values - spec.offset) * scale, unit, scale
+    if spec.offset == 0.0 and scale == 1.0:
+        return values, unit, scale
+    converted = values - spec.offset
+    converted *= scale
+    return converted, unit, scale
 
 
 def _time_base(table, chosen, time_raw, channel_map, n) -> tuple:

@@ -142,7 +142,7 @@ def npz_table(path) -> RawTable:
                 f"must be one-dimensional, got shape {value.shape}", source=source, channel=key
             )
         channels.append(
-            RawChannel(key, value.astype(float).reshape(-1), units.get(key.lower(), ""))
+            RawChannel(key, np.asarray(value, dtype=float).reshape(-1), units.get(key.lower(), ""))
         )
     if rate is not None and rate != rate:
         raise InputError("sample_rate is NaN", source=source)

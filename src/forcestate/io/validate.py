@@ -20,6 +20,7 @@ DISPLACEMENT_LIMITS = (1e-10, 1.0)  # plausible peak |x| of a joint [m]
 ACCELERATION_LIMITS = (1e-6, 1e5)  # plausible peak |x''| [m/s^2]
 KINEMATIC_ERROR = 4.0  # x'' and d^2x/dt^2 disagree by more than this factor: wrong units
 KINEMATIC_WARN = 1.5
+KINEMATIC_SAMPLES = 1 << 18  # the units check compares at most this many samples
 
 
 def _list_samples(indices: np.ndarray, limit: int = 5) -> str:
@@ -55,11 +56,26 @@ def finite_values(values, *, source: str, channel: str) -> np.ndarray:
     return array
 
 
+def _uniform_grid(time: np.ndarray) -> tuple:
+    """(step, start) of the least-squares line time ~ start + step * index [s].
+
+    The sums over the index are closed-form; times are taken relative to the first.
+    """
+    n = time.size
+    centre = 0.5 * (n - 1)
+    relative = time - time[0]
+    mean = float(relative.mean())
+    # sum_i (i - centre) (t_i - mean) = sum_i i t_i - centre n mean; sum_i (i - centre)^2:
+    spread = n * (n * n - 1.0) / 12.0
+    step = (float(np.dot(np.arange(n, dtype=float), relative)) - centre * n * mean) / spread
+    return step, float(time[0]) + mean - step * centre
+
+
 def time_base(time: np.ndarray, *, source: str, channel: str = "time") -> tuple:
     """Sample rate [Hz], start time [s] and warnings of a time column [s].
 
     The rate comes from a least-squares line through the times, so times printed with
-    few digits still give an accurate rate.
+    few digits still give an accurate rate (in closed form over the sample index, O(n)).
     """
     if time.size < 2:
         raise InputError("the time column has fewer than 2 samples", source=source, channel=channel)
@@ -81,9 +97,13 @@ def time_base(time: np.ndarray, *, source: str, channel: str = "time") -> tuple:
             source=source,
             channel=channel,
         )
-    index = np.arange(time.size, dtype=float)
-    step, start = np.polyfit(index, time, 1)
-    deviation = np.abs(time - (start + step * index)) / step
+    step, start = _uniform_grid(time)
+    deviation = np.arange(time.size, dtype=float)
+    deviation *= step
+    deviation += start
+    np.subtract(time, deviation, out=deviation)
+    np.abs(deviation, out=deviation)
+    deviation /= step
     worst = float(deviation.max())
     if worst > TIME_JITTER_ERROR:
         raise InputError(
@@ -225,8 +245,12 @@ def kinematic_ratio(displacement, acceleration, sample_rate: float) -> tuple:
 
     Returns (ratio, correlation): ratio = |A| / ((2 pi f)^2 |X|) summed over the strong
     bins (1 when the units agree); correlation = -Re(A X*) / (|A| |X|) (+1 when the
-    signs agree, -1 when one channel is inverted).
+    signs agree, -1 when one channel is inverted).  At most the middle
+    ``KINEMATIC_SAMPLES`` samples are compared, so the cost is bounded.
     """
+    start = max(0, (displacement.size - KINEMATIC_SAMPLES) // 2)
+    displacement = displacement[start : start + KINEMATIC_SAMPLES]
+    acceleration = acceleration[start : start + KINEMATIC_SAMPLES]
     window = np.hanning(displacement.size)
     spectrum_x = np.fft.rfft((displacement - displacement.mean()) * window)
     spectrum_a = np.fft.rfft((acceleration - acceleration.mean()) * window)
