@@ -241,3 +241,31 @@ def test_read_recording_dispatch_and_unknown_extension(tmp_path):
         read_recording(path)
     with pytest.raises(InputError, match="file not found"):
         read_recording(tmp_path / "missing.csv")
+
+
+def test_csv_fast_reader_equals_numpy_loadtxt_and_the_careful_reader(tmp_path):
+    """pyarrow's parse against numpy.loadtxt, and against the stdlib reader it falls back to."""
+    from forcestate.io import tabular
+
+    rng = np.random.default_rng(5)
+    data = rng.standard_normal((2000, 3)) * np.array([1e-3, 1e2, 1e5])
+    path = tmp_path / "fast.csv"
+    np.savetxt(
+        path, data, delimiter=";", header="force;acceleration (g);x", comments="", fmt="%.17g"
+    )
+    fast = tabular._arrow_table(path, str(path))
+    assert fast is not None, "a plain numeric CSV takes the fast reader"
+    reference = np.loadtxt(path, delimiter=";", skiprows=1)
+    rows = tabular._rows(path, str(path))
+    for j, channel in enumerate(fast.channels):
+        np.testing.assert_array_equal(channel.values, reference[:, j], err_msg=channel.name)
+        careful = np.array([float(row[j]) for row in rows[1:]])
+        np.testing.assert_array_equal(channel.values, careful, err_msg=f"{channel.name} (csv)")
+    assert [(c.name, c.unit) for c in fast.channels] == [
+        ("force", ""),
+        ("acceleration", "g"),
+        ("x", ""),
+    ]
+    # a comment line after the header sends the file to the careful reader
+    path.write_text(path.read_text() + "# end of test\n")
+    assert tabular._arrow_table(path, str(path)) is None

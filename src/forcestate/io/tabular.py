@@ -4,7 +4,10 @@ CSV: a header row naming the columns, one sample per row.  Headers are plain nam
 (``time, force, acceleration, displacement[, velocity]``, SI) or carry units as
 ``name [unit]`` or ``name (unit)`` (``displacement [mm]``, ``acceleration (g)``).
 Delimiters ``,``, ``;`` or tab; lines starting with ``#`` are comments.  A ``time``
-column [s] (uniform, increasing) or a stated sample rate [Hz].
+column [s] (uniform, increasing) or a stated sample rate [Hz].  The numbers are parsed by
+pyarrow's multi-threaded CSV reader; a file it does not take as it is (comment lines
+after the header, empty or non-numeric cells, ragged rows) is read again by the standard
+library's ``csv`` module, which names the cell at fault.
 
 NPZ: arrays with the same names; a scalar ``sample_rate`` (or ``fs``) [Hz] instead of
 ``time``; optional 0-d string arrays ``<name>_unit`` giving a channel's unit.
@@ -58,9 +61,74 @@ def _rows(path, source: str) -> list:
         raise InputError(f"malformed CSV: {exc}", source=source) from None
 
 
+def _header_line(data: bytes) -> tuple:
+    """(start, end) offsets of the header: the first line neither blank nor a ``#`` comment."""
+    start = 0
+    while start < len(data):
+        end = data.find(b"\n", start)
+        end = len(data) if end < 0 else end + 1
+        line = data[start:end].strip()
+        if line and not line.lstrip(b"\xef\xbb\xbf").startswith(b"#"):
+            return start, end
+        start = end
+    return 0, -1
+
+
+def _arrow_table(path, source: str) -> RawTable | None:
+    """The raw columns parsed by pyarrow, or None when the file needs the careful reader."""
+    import pyarrow as pa
+    from pyarrow import csv as arrow_csv
+
+    try:
+        with open(path, "rb") as stream:
+            data = stream.read()
+    except OSError:
+        return None
+    start, end = _header_line(data)
+    if end < 0 or b"\x00" in data or data.find(b"#", end) >= 0:
+        return None
+    try:
+        first = data[start:end].decode("utf-8-sig").strip()
+    except UnicodeDecodeError:
+        return None
+    if "\r" in first:  # old Mac line ends: the careful reader splits them
+        return None
+    delimiter = max((",", ";", "\t"), key=first.count)
+    if first.count(delimiter) == 0:
+        delimiter = ","
+    header = [split_header(cell) for cell in next(csv.reader([first], delimiter=delimiter))]
+    if any(not name for name, _ in header):
+        return None
+    keys = [f"column{j}" for j in range(len(header))]
+    try:
+        table = arrow_csv.read_csv(
+            pa.py_buffer(data[end:]),
+            read_options=arrow_csv.ReadOptions(column_names=keys),
+            parse_options=arrow_csv.ParseOptions(delimiter=delimiter),
+            convert_options=arrow_csv.ConvertOptions(
+                column_types=dict.fromkeys(keys, pa.float64()),
+                null_values=[],
+                strings_can_be_null=False,
+            ),
+        )
+    except (pa.ArrowInvalid, pa.ArrowTypeError):
+        return None
+    if table.num_rows == 0:
+        return None
+    del data
+    columns = [
+        RawChannel(name, table.column(key).to_numpy(), unit)
+        for key, (name, unit) in zip(keys, header, strict=True)
+    ]
+    return RawTable(tuple(columns), source)
+
+
 def csv_table(path) -> RawTable:
     """The raw columns of a CSV file (names and units from the header)."""
     source = str(path)
+    fast = _arrow_table(path, source)
+    if fast is not None:
+        return fast
     rows = _rows(path, source)
     header = [split_header(cell) for cell in rows[0]]
     if any(not name for name, _ in header):
