@@ -465,3 +465,56 @@ def test_cli_streams_large_records_of_any_format(noisy_recording, tmp_path, caps
     assert "streaming:" not in capsys.readouterr().out
     assert cli.main([*args[:2], "--terms", TERMS, "--chunk-size", "500"]) == 2
     assert "needs --mass" in capsys.readouterr().err
+
+
+def _write_h5(path, rec, scale=None):
+    h5py = pytest.importorskip("h5py")
+    with h5py.File(path, "w") as handle:
+        handle.attrs["sample_rate"] = rec.sample_rate
+        for role in ("force", "acceleration", "displacement"):
+            handle.create_dataset(role, data=getattr(rec, role) * (scale or {}).get(role, 1.0))
+
+
+def test_streamed_records_are_checked_as_records_read_whole(noisy_recording, tmp_path, capsys):
+    """A displacement in mm labelled m: the same one-line refusal in memory, streamed, batch."""
+    from forcestate.cli import main
+
+    path = tmp_path / "mm.h5"
+    _write_h5(path, _without_velocity(noisy_recording), {"displacement": 1e3})
+    base = ["--mass", "0.9", "--terms", TERMS, "--quiet"]
+    messages = []
+    for args in (
+        ["identify", str(path), *base],
+        ["identify", str(path), *base, "--chunk-size", "700"],
+        ["batch", str(path), *base],
+    ):
+        assert main(args) == 2, args
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1, err
+        messages.append(err[0])
+    assert "suggests mm vs m" in messages[0]
+    assert messages[1] == messages[0] == messages[2]
+
+
+@pytest.mark.parametrize(
+    ("extra", "phrase"),
+    [
+        (["--mass", "0.9", "--fit-mass"], "--fit-mass"),
+        (["--fit-mass"], "--fit-mass"),
+        (["--mass", "0.9", "--terms", "auto"], "--terms auto"),
+        (["--mass", "0.9", "--refine", "simulation"], "--refine"),
+        (["--mass", "0.9", "--estimator", "none"], "--estimator none"),
+    ],
+)
+def test_options_the_streaming_engine_lacks_are_refused(
+    noisy_recording, tmp_path, capsys, extra, phrase
+):
+    from forcestate.cli import main
+
+    path = tmp_path / "record.h5"
+    _write_h5(path, _without_velocity(noisy_recording))
+    args = ["identify", str(path), "--terms", TERMS, *extra, "--chunk-size", "700"]
+    assert main([*args, "--json", str(tmp_path / "out.json")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and phrase in err[0], err
+    assert not (tmp_path / "out.json").exists()

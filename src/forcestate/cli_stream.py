@@ -28,21 +28,44 @@ def key_values(items, what: str) -> dict:
 STREAM_THRESHOLD_BYTES = 1 << 30  # larger records are streamed automatically
 
 
-def _streamable(args) -> bool:
-    """The options ask for nothing the streaming engine lacks."""
+def unstreamed_option(args) -> str | None:
+    """The first identify option the streaming engine lacks, as a phrase; None if none."""
     from forcestate.stream import TERM_CODES
-
-    if args.estimator == "none" or args.mass is None:
-        return False
-    if args.fit_mass or args.refine or args.report or args.plots:
-        return False
-    terms = [t.strip() for t in args.terms.split(",")]
-    if not all(t in TERM_CODES for t in terms):
-        return False
     from forcestate.terms import shape_names
 
+    if args.estimator == "none":
+        return "--estimator none"
+    if args.fit_mass:
+        return "--fit-mass (the streamed fit takes a fixed --mass)"
+    for flag, value in (("--refine", args.refine), ("--report", args.report)):
+        if value:
+            return flag
+    if args.plots:
+        return "--plots"
+    terms = [t.strip() for t in args.terms.split(",")]
+    unknown = [t for t in terms if t not in TERM_CODES]
+    if unknown:
+        return f"--terms {','.join(unknown)} (streamed terms: {', '.join(TERM_CODES)})"
     given = key_values(args.shape, "--shape")
-    return all(name in given for name in shape_names(terms))  # shape fits stay in memory
+    free = [name for name in shape_names(terms) if name not in given]
+    if free:
+        return f"a fitted shape parameter ({', '.join(free)}; give it with --shape NAME=VALUE)"
+    return None
+
+
+def refuse_unstreamed(args) -> None:
+    """One-line refusal of ``--chunk-size``/``--dask`` with an option streaming lacks."""
+    missing = unstreamed_option(args)
+    if missing is not None:
+        raise InputError(
+            f"--chunk-size and --dask run the streaming engine, which does not do {missing}; "
+            "drop --chunk-size/--dask to identify in memory"
+        )
+
+
+def _streamable(args) -> bool:
+    """The options ask for nothing the streaming engine lacks."""
+    return args.mass is not None and unstreamed_option(args) is None
 
 
 def streams_automatically(args) -> bool:
@@ -114,8 +137,7 @@ def identify_chunked(args, automatic: bool = False, recording=None) -> int:
     from forcestate.stream import ArraySource, identify_stream
     from forcestate.stream.source import record_source
 
-    if args.estimator == "none":
-        raise InputError("--chunk-size and --dask run the smoother or the observer")
+    refuse_unstreamed(args)
     options = stream_options(args)
     if recording is None:
         source = record_source(args.data, read_options_of(args))

@@ -66,13 +66,66 @@ class ArraySource:
         """Nothing to release for in-memory arrays."""
 
 
+CHECKED_SAMPLES = 1 << 18  # a streamed record's checks read this many samples of each channel
+
+
 def open_source(path) -> ArraySource:
     """Open an HDF5 (``.h5``/``.hdf5``) or Zarr (``.zarr``) record for chunked reading.
 
     The file holds 1-D datasets ``force`` [N], ``acceleration`` [m/s^2] and
     ``displacement`` [m] (``velocity`` [m/s] optional) and an attribute
-    ``sample_rate`` [Hz] on the root.  Close it with ``source.close()``.
+    ``sample_rate`` [Hz] on the root.  The channels are checked as a record read whole
+    is (:func:`check_source`).  Close it with ``source.close()``.
     """
+    source = _open_layout(path)
+    try:
+        check_source(source)
+    except InputError:
+        source.close()
+        raise
+    return source
+
+
+def check_source(source: ArraySource) -> None:
+    """The checks of :func:`forcestate.io.raw.assemble` on a streamed record, same messages.
+
+    Finite values, a changing signal, the magnitudes of displacement and acceleration and
+    their kinematic consistency (a displacement in mm labelled m is refused), on the
+    middle ``CHECKED_SAMPLES`` samples of each channel (bounded cost whatever the size).
+
+    Raises
+    ------
+    InputError
+        As the in-memory reader does.
+    """
+    from forcestate.io import validate
+
+    n = source.n_samples
+    start = max(0, (n - CHECKED_SAMPLES) // 2)
+    stop = min(n, start + CHECKED_SAMPLES)
+    roles = ("force", "acceleration", "displacement", "velocity")
+    values = {
+        role: validate.finite_values(
+            source.read(role, start, stop), source=source.name, channel=role
+        )
+        for role in roles
+        if role != "velocity" or source.has_velocity
+    }
+    for role, data in values.items():
+        validate.check_not_constant(data, source=source.name, channel=role)
+    validate.check_kinematics(
+        values["displacement"],
+        values["acceleration"],
+        source.sample_rate,
+        source=source.name,
+        names=("displacement", "acceleration"),
+    )
+    by_role = {role: (role, data) for role, data in values.items()}
+    validate.check_magnitudes(by_role, source=source.name)
+
+
+def _open_layout(path) -> ArraySource:
+    """The HDF5/Zarr record in the streaming layout, opened, not checked."""
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix in (".h5", ".hdf5"):
@@ -121,9 +174,16 @@ def record_source(path, read_options: dict | None = None) -> ArraySource:
         return open_source(path)
     if not read_options and path.suffix.lower() in (".h5", ".hdf5"):
         try:
-            return open_source(path)
+            source = _open_layout(path)
         except InputError:  # not the streaming layout: read it as any other record
-            pass
+            source = None
+        if source is not None:
+            try:
+                check_source(source)
+            except InputError:
+                source.close()
+                raise
+            return source
     from forcestate.io import read_recording
 
     rec = read_recording(path, **(read_options or {}))
