@@ -12,7 +12,7 @@ from forcestate.simulate import measure, simulate
 from forcestate.stream import (
     TERM_CODES,
     ArraySource,
-    _basis_rows,
+    basis_rows,
     empty_sums,
     identify_arrays,
     identify_stream,
@@ -257,7 +257,7 @@ def test_compiled_bases_match_the_term_registry():
     names = tuple(TERM_CODES)
     codes = np.array([TERM_CODES[n] for n in names], dtype=np.int64)
     shape = {"x_db": 5e-4, "v_s": 0.02}
-    compiled = _basis_rows(x, v, codes, shape["x_db"], shape["v_s"])
+    compiled = basis_rows(x, v, codes, shape["x_db"], shape["v_s"])
     reference = design_matrix(names, StateData(x, v, 1000.0), shape)
     for j, name in enumerate(names):
         np.testing.assert_allclose(

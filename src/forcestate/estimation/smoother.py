@@ -73,6 +73,7 @@ and the result carries a warning saying so.
 """
 
 from forcestate.errors import InputError
+from forcestate.estimation.result import States
 from forcestate.estimation.smoother_apply import BLOCK_SIZE, run_smoother, smooth_chunks
 from forcestate.estimation.smoother_design import _UNITS, CHANNELS, SmootherGains, smoother_gains
 from forcestate.estimation.smoother_noise import (
@@ -152,8 +153,6 @@ def smoother_states(
         For any other option (the observer's ``test_frequency``, ``gains`` and
         ``augmented`` do not apply to the smoother).
     """
-    from forcestate.estimation.states import States
-
     if unknown:
         name = sorted(unknown)[0]
         hint = " (an observer option)" if name in _OBSERVER_OPTIONS else ""

@@ -2,116 +2,14 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
-
 import numpy as np
 
 from forcestate.errors import InputError
 from forcestate.estimation.observer import observer_gains, run_observer
+from forcestate.estimation.result import States
 from forcestate.recording import Recording, Role
 from forcestate.signals import power_frequency
 from forcestate.threads import on_one_blas_thread
-
-if TYPE_CHECKING:
-    from forcestate.estimation.smoother_design import SmootherGains
-
-_NOISE_UNITS = {"displacement": "m", "velocity": "m/s", "acceleration": "m/s^2"}
-
-
-@dataclass(frozen=True)
-class States:
-    """Estimated full state of the joint.
-
-    Attributes
-    ----------
-    displacement : ndarray, shape (n_samples,)
-        Estimated relative displacement x [m].
-    velocity : ndarray, shape (n_samples,)
-        Estimated relative velocity x' [m/s].
-    acceleration : ndarray, shape (n_samples,)
-        Estimated acceleration x'' [m/s^2].
-    sample_rate : float
-        Sample rate fs [Hz].
-    estimator : str
-        Which estimator produced them (``"observer"``, ``"smoother"``, ``"true"``).
-    channels : tuple of str
-        Measured channels used.
-    displacement_std, velocity_std, acceleration_std : float or None
-        Steady-state standard deviations of the estimates [m], [m/s], [m/s^2], when known.
-    bias : ndarray, shape (n_samples,) or None
-        Estimated accelerometer bias [m/s^2].
-    settle_samples : int
-        Leading samples still affected by the estimator's start-up transient.
-    warnings : tuple of str
-        Anything the user should know about these estimates.
-    noise_levels : tuple of (str, float)
-        (channel, noise standard deviation [m], [m/s], [m/s^2]) the estimator used, given
-        or estimated; empty when the estimator has no noise model.
-    noise_methods : tuple of (str, str)
-        (channel, how its noise level was found: ``"given"``, ``"spectrum"`` or
-        ``"fourth difference"``).
-    jerk_intensity : float or None
-        White-jerk intensity of the smoother's kinematic model [m^2/s^5].
-    design : SmootherGains or None
-        The designed smoother that produced the states (its frequency response gives the
-        in-band gain restored by :mod:`forcestate.fit.consistency`); None otherwise.
-    """
-
-    displacement: np.ndarray
-    velocity: np.ndarray
-    acceleration: np.ndarray
-    sample_rate: float
-    estimator: str
-    channels: tuple = ()
-    displacement_std: float | None = None
-    velocity_std: float | None = None
-    acceleration_std: float | None = None
-    bias: np.ndarray | None = None
-    settle_samples: int = 0
-    warnings: tuple = field(default_factory=tuple)
-    noise_levels: tuple = ()
-    noise_methods: tuple = ()
-    jerk_intensity: float | None = None
-    design: SmootherGains | None = field(default=None, repr=False, compare=False)
-
-    @property
-    def n_samples(self) -> int:
-        return self.displacement.size
-
-    def valid_mask(self) -> np.ndarray:
-        """True for samples past the start-up transient (and before the end, for smoothers)."""
-        mask = np.ones(self.n_samples, dtype=bool)
-        mask[: self.settle_samples] = False
-        return mask
-
-    def to_dict(self) -> dict:
-        def std(value, unit):
-            return None if value is None else {"value": value, "unit": unit}
-
-        return {
-            "estimator": self.estimator,
-            "channels": list(self.channels),
-            "displacement_std": std(self.displacement_std, "m"),
-            "velocity_std": std(self.velocity_std, "m/s"),
-            "acceleration_std": std(self.acceleration_std, "m/s^2"),
-            "mean_bias": None
-            if self.bias is None
-            else {"value": float(np.mean(self.bias[self.settle_samples :])), "unit": "m/s^2"},
-            "settle_samples": self.settle_samples,
-            "noise": {
-                name: {
-                    "value": float(value),
-                    "unit": _NOISE_UNITS.get(name, ""),
-                    "method": dict(self.noise_methods).get(name, "given"),
-                }
-                for name, value in self.noise_levels
-            },
-            "jerk_intensity": None
-            if self.jerk_intensity is None
-            else {"value": float(self.jerk_intensity), "unit": "m^2/s^5"},
-            "warnings": list(self.warnings),
-        }
 
 
 def highest_test_frequency(force: np.ndarray, sample_rate: float, fraction: float = 0.99):

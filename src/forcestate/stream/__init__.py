@@ -19,7 +19,6 @@ from forcestate.stream.chunked import (
     FitSums,
     StreamIdentification,
     StreamPlan,
-    _basis_rows,
     combine_extents,
     edges_of,
     empty_sums,
@@ -36,6 +35,7 @@ from forcestate.stream.chunked import (
     run_plan,
     threshold_of,
 )
+from forcestate.stream.kernels import basis_rows
 
 __all__ = [
     "DEFAULT_CACHE_BYTES",
@@ -45,7 +45,7 @@ __all__ = [
     "FitSums",
     "StreamIdentification",
     "StreamPlan",
-    "_basis_rows",
+    "basis_rows",
     "combine_extents",
     "edges_of",
     "empty_sums",

@@ -51,8 +51,9 @@ import numpy as np
 from forcestate.errors import InputError
 from forcestate.estimation.observer import ObserverGains, observer_gains
 from forcestate.fit.linear import DEFAULT_SIGN_VELOCITY_FRACTION
-from forcestate.stream.kernels import TERM_CODES, _basis_rows  # noqa: F401
+from forcestate.stream.kernels import TERM_CODES  # noqa: F401
 from forcestate.stream.result import StreamIdentification, edges_of, finish
+from forcestate.stream.smoother import design_stream_smoother, run_smoother_plan, smoother_warnings
 from forcestate.stream.source import (  # noqa: F401  (the public names of forcestate.stream)
     EXACT_SPECTRUM_LIMIT,
     SPECTRUM_SEGMENT,
@@ -61,16 +62,20 @@ from forcestate.stream.source import (  # noqa: F401  (the public names of force
     FitSums,
     _codes,
     chunk_inputs,
+    combine_extents,
     empty_sums,
     filter_chunk,
     filter_form,
+    initial_fit,
     initial_state,
     map_of_chunk,
     open_source,
     stream_frequency,
     sums_of_chunk,
+    threshold_of,
     transmitted_chunk,
 )
+from forcestate.stream.spans import in_memory, run_spans
 from forcestate.terms import SHAPE_PARAMETERS, parse_terms, shape_names
 from forcestate.threads import single_threaded_blas
 
@@ -219,8 +224,6 @@ def plan_identification(
         "mass_uncertainty": mass_uncertainty,
     }
     if estimator == "smoother":
-        from forcestate.stream.smoother import design_stream_smoother, smoother_warnings
-
         if gains is not None or test_frequency is not None:
             raise InputError("gains and test_frequency are observer options, not the smoother's")
         design, low = design_stream_smoother(source, estimator_options)
@@ -313,24 +316,6 @@ def pass_map(source, plan, index, state, threshold, coef, mean, edges, cached=No
     )
 
 
-def combine_extents(extents) -> tuple:
-    """(max |x'|, mean bias) from per-chunk :func:`velocity_extent` results."""
-    total = np.array([0.0, 0.0, 0.0])
-    for extent in extents:
-        total = np.array([max(total[0], extent[0]), total[1] + extent[1], total[2] + extent[2]])
-    return total[0], (total[1] / total[2] if total[2] else float("nan"))
-
-
-def threshold_of(plan: StreamPlan, vmax: float) -> float:
-    """|x'| below which used rows are dropped (0 without sign terms)."""
-    return 0.0 if plan.sign_fraction is None else plan.sign_fraction * vmax
-
-
-def initial_fit(sums: FitSums) -> tuple:
-    """(coefficients, mean target) of the first normal-equation solve."""
-    return sums.solve()[0], sums.target_sum / sums.n_used
-
-
 def run_plan(
     source: ArraySource, plan: StreamPlan, *, cache_bytes: int = 0, workers: int = 1
 ) -> StreamIdentification:
@@ -355,12 +340,8 @@ def run_plan(
     from concurrent.futures import ThreadPoolExecutor
 
     if plan.estimator == "smoother":
-        from forcestate.stream.smoother import run_smoother_plan
-
         pieces = run_smoother_plan(source, plan, cache_bytes=cache_bytes)
         return finish(plan, *pieces, len(plan.chunks), "serial")
-    from forcestate.stream.spans import in_memory, run_spans
-
     if in_memory(source, plan, cache_bytes):
         return run_spans(source, plan, workers)
     state = initial_state(plan.form, source, plan.sample_rate, plan.channels, plan.gains.dd)

@@ -56,7 +56,7 @@ def _basis(code, x, v, x_db, v_s):
 
 
 @numba.njit(cache=True, nogil=True)
-def _basis_rows(x, v, codes, x_db, v_s):
+def basis_rows(x, v, codes, x_db, v_s):
     """Design columns of the coded terms, shape (n, n_terms) (for the cross-check)."""
     out = np.empty((x.size, codes.size))
     for k in range(x.size):

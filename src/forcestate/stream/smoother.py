@@ -36,7 +36,14 @@ from forcestate.estimation.smoother import (
     smooth_chunks,
 )
 from forcestate.fit.linear import NOISE_MULTIPLE
-from forcestate.stream.source import EXACT_SPECTRUM_LIMIT, empty_sums, map_of_chunk, sums_of_chunk
+from forcestate.stream.result import edges_of
+from forcestate.stream.source import (
+    EXACT_SPECTRUM_LIMIT,
+    empty_sums,
+    initial_fit,
+    map_of_chunk,
+    sums_of_chunk,
+)
 
 
 class ChunkReader(Sequence):
@@ -158,8 +165,6 @@ def run_smoother_plan(source, plan, *, cache_bytes: int = 0):
     cells, resid : ndarray
         Map and residual sums (see :func:`forcestate.stream.kernels._map_and_residual`).
     """
-    from forcestate.stream.chunked import edges_of, initial_fit
-
     keep = plan.n_samples * 24 <= cache_bytes
     cache = {}
     vmax, bias_total, rows = 0.0, 0.0, 0

@@ -438,6 +438,24 @@ class FitSums:
         return float(np.sqrt(vv / xx) / (2.0 * np.pi)) if xx > 0 else float("nan")
 
 
+def combine_extents(extents) -> tuple:
+    """(max |x'|, mean bias) from per-chunk :func:`velocity_extent` results."""
+    total = np.array([0.0, 0.0, 0.0])
+    for extent in extents:
+        total = np.array([max(total[0], extent[0]), total[1] + extent[1], total[2] + extent[2]])
+    return total[0], (total[1] / total[2] if total[2] else float("nan"))
+
+
+def threshold_of(plan, vmax: float) -> float:
+    """|x'| below which used rows are dropped (0 without sign terms)."""
+    return 0.0 if plan.sign_fraction is None else plan.sign_fraction * vmax
+
+
+def initial_fit(sums: FitSums) -> tuple:
+    """(coefficients, mean target) of the first normal-equation solve."""
+    return sums.solve()[0], sums.target_sum / sums.n_used
+
+
 def empty_sums(names: tuple) -> FitSums:
     p = len(names)
     extremes = np.array([np.inf, -np.inf, np.inf, -np.inf])

@@ -35,11 +35,14 @@ from forcestate.stream.result import StreamIdentification, edges_of, finish
 from forcestate.stream.source import (
     ArraySource,
     chunk_inputs,
+    combine_extents,
     empty_sums,
     filter_chunk,
+    initial_fit,
     initial_state,
     map_of_chunk,
     sums_of_chunk,
+    threshold_of,
 )
 
 MIN_SPAN = 1 << 12  # samples per span at least (shorter records use fewer threads)
@@ -145,8 +148,6 @@ def run_spans(source: ArraySource, plan, workers: int = 1) -> StreamIdentificati
     -------
     StreamIdentification
     """
-    from forcestate.stream.chunked import combine_extents, initial_fit, threshold_of
-
     n = plan.n_samples
     spans = span_bounds(n, workers)
     states = np.empty((n, plan.form.cd.shape[0]))
