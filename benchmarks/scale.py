@@ -1,5 +1,11 @@
 """Performance and scale: identify on 1e5..1e7 samples, peers, simulation, 1e8 from HDF5.
 
+First, what a user runs (:mod:`benchmarks.user_path`): ``forcestate identify`` with its
+default options in a fresh process on .npz and .csv records (wall with start-up, peak
+RSS), and ``forcestate.identify`` with its defaults in process against PySINDy and numpy
+on the same record, each peer doing its own differentiation (``--user-sizes``).  The
+rows below that time the streaming engine's kernels on given states.
+
 Every measurement runs in a fresh subprocess that loads the input arrays (three
 float64 .npy files: force, acceleration, displacement) and reports its wall time
 and peak resident memory (``VmHWM`` of /proc/self/status, which includes the
@@ -453,6 +459,11 @@ def main(argv=None) -> dict:
     parser.add_argument("--workers", type=int, default=2, help="threads of forcestate-stream")
     parser.add_argument("--no-simulation", action="store_true", help="skip the simulation rows")
     parser.add_argument(
+        "--user-sizes",
+        default="1e6",
+        help="record lengths of the user-path rows (benchmarks/user_path.py; '' skips them)",
+    )
+    parser.add_argument(
         "--baseline-src",
         default="",
         help="source tree (e.g. an unpacked `git archive REV src`/src) for METHOD@base rows",
@@ -468,6 +479,16 @@ def main(argv=None) -> dict:
     if args.stream_worker:
         stream_worker(args.stream_worker)
         return {}
+    if args.user_sizes:  # first what a user runs: the CLI and the API with their defaults
+        subprocess.run(
+            [
+                sys.executable,
+                str(Path(__file__).with_name("user_path.py")),
+                "--sizes",
+                args.user_sizes,
+            ],
+            check=False,
+        )
     rows = []
     for n in (int(float(s)) for s in args.sizes.split(",") if s):
         write_npy(n)

@@ -1,0 +1,197 @@
+"""The path a user runs, timed: the CLI with default options in a fresh process, and
+``forcestate.identify`` with its defaults in process against PySINDy and numpy.
+
+Part of :mod:`benchmarks.scale` (which runs it first); alone::
+
+    python benchmarks/user_path.py                    # 1e6 samples, .npz and .csv
+    python benchmarks/user_path.py --sizes 1e6,1e7    # adds the 1e7-sample records
+
+CLI rows: ``forcestate identify REC --mass 0.9 --terms k1,b1,k3,f_f --json r.json``
+(also ``--terms auto`` and ``--fit-mass`` on the .npz), wall time of the whole process
+(interpreter start, imports, reading, identification, JSON) and its peak RSS (VmHWM read
+by the process at exit), in a fresh process per run; the records hold time, force,
+acceleration and displacement (benchmarks.scale's noisy prescribed motion).
+
+In-process rows, one fresh process, the same 1e6-sample record loaded once:
+``forcestate.identify(recording, mass=0.9, terms="k1,b1,k3,f_f")`` (defaults: smoother,
+gain restoration, batch-means uncertainty); PySINDy 2 on states [x, x'] with the force
+as control, the velocity from PySINDy's own finite differences of x,
+``STLSQ(threshold=0, normalize_columns=True)``, library [x, x^3 | x', sign(x') | u];
+numpy ``lstsq`` on the column-scaled design [x, x', x^3, sign(x')] with x', x'' from
+``numpy.gradient``.  Each peer's time includes its differentiation.  Parameters of the
+peers use the given mass (k = -M xi).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from scale import MASS, RATE, TERMS, TRUTH, errors, noisy
+
+DATA = Path(tempfile.gettempdir()) / "forcestate-user-path"
+CLI = (
+    "import sys\n"
+    "from forcestate.cli import main\n"
+    "code = main(sys.argv[1:])\n"
+    "peak = [l for l in open('/proc/self/status') if l.startswith('VmHWM')][0].split()[1]\n"
+    "print('PEAK_KB', peak, file=sys.stderr)\n"
+    "sys.exit(code)\n"
+)
+
+
+def record(n: int, suffix: str) -> Path:
+    """The benchmark record of ``n`` samples as .npz or .csv (written once)."""
+    path = DATA / f"rec{n}{suffix}"
+    if path.is_file():
+        return path
+    DATA.mkdir(parents=True, exist_ok=True)
+    columns = {"time": np.arange(n) / RATE, **noisy(0, n, seed=7)}
+    if suffix == ".npz":
+        np.savez(path, **columns)
+    else:
+        import pyarrow as pa
+        from pyarrow import csv
+
+        csv.write_csv(pa.table(columns), path)
+    return path
+
+
+def run_cli(path: Path, extra: tuple = ()) -> dict:
+    """``forcestate identify`` in a fresh process: wall time, peak RSS, the JSON values."""
+    out = DATA / "result.json"
+    args = ["identify", str(path), "--terms", TERMS, "--json", str(out), "--quiet", *extra]
+    if "--fit-mass" not in extra:
+        args[3:3] = ["--mass", str(MASS)]
+    load = os.getloadavg()[0]
+    start = time.perf_counter()
+    done = subprocess.run(
+        [sys.executable, "-c", CLI, *args], capture_output=True, text=True, check=False
+    )
+    seconds = time.perf_counter() - start
+    peak = [line for line in done.stderr.splitlines() if line.startswith("PEAK_KB")]
+    if done.returncode != 0 or not peak:
+        return {"error": done.stderr.strip().splitlines()[-1:]}
+    result = json.loads(out.read_text())
+    values = {k: p["value"] for k, p in result["parameters"].items() if k in TRUTH}
+    return {
+        "seconds": seconds,
+        "peak_rss_mb": int(peak[0].split()[1]) / 1024,
+        "input_mb": path.stat().st_size / 2**20,
+        "load": load,
+        "values": values,
+    }
+
+
+def in_process(n: int) -> list:
+    """forcestate.identify, PySINDy and numpy lstsq on one record, in this process."""
+    import pysindy as ps
+
+    import forcestate
+
+    with np.load(record(n, ".npz")) as archive:
+        data = {k: archive[k] for k in ("force", "acceleration", "displacement")}
+    small = forcestate.Recording.from_arrays(
+        sample_rate=RATE, **{k: v[:20_000] for k, v in data.items()}
+    )
+    forcestate.identify(small, mass=MASS, terms=TERMS)  # loads numba's cached kernels
+    rows = []
+    start = time.perf_counter()
+    rec = forcestate.Recording.from_arrays(sample_rate=RATE, **data)
+    result = forcestate.identify(rec, mass=MASS, terms=TERMS)
+    rows.append(("forcestate.identify (defaults)", time.perf_counter() - start, result))
+    x, force = data["displacement"], data["force"]
+    start = time.perf_counter()
+    v = ps.FiniteDifference()._differentiate(x[:, None], 1.0 / RATE)[:, 0]
+    library = ps.GeneralizedLibrary(
+        [
+            ps.CustomLibrary([lambda z: z, lambda z: z**3], ["{}", "{}^3"]),
+            ps.CustomLibrary([lambda z: z, lambda z: np.sign(z)], ["{}", "sign({})"]),
+            ps.CustomLibrary([lambda z: z], ["{}"]),
+        ],
+        inputs_per_library=[[0], [1], [2]],
+    )
+    model = ps.SINDy(
+        feature_library=library, optimizer=ps.STLSQ(threshold=0.0, normalize_columns=True)
+    )
+    model.fit(np.column_stack([x, v]), t=1.0 / RATE, u=force)
+    xi = model.coefficients()[1]  # x'' = xi . [x, x^3, x', sign(x'), u]
+    sindy = dict(zip(("k1", "k3", "b1", "f_f"), (-MASS * xi[:4]).tolist(), strict=True))
+    rows.append(("pysindy (own derivatives)", time.perf_counter() - start, sindy))
+    start = time.perf_counter()
+    v = np.gradient(x, 1.0 / RATE)
+    a = np.gradient(v, 1.0 / RATE)
+    design = np.column_stack([x, v, x**3, np.sign(v)])
+    scale = np.sqrt(np.mean(design**2, axis=0))
+    coef = np.linalg.lstsq(design / scale, force - MASS * a, rcond=None)[0] / scale
+    lstsq = dict(zip(("k1", "b1", "k3", "f_f"), coef.tolist(), strict=True))
+    rows.append(("numpy lstsq (gradient)", time.perf_counter() - start, lstsq))
+    out = []
+    for name, seconds, found in rows:
+        values = found if isinstance(found, dict) else found.model.values()
+        values = {k: float(values[k]) for k in TRUTH}
+        out.append({"method": name, "n": n, "seconds": seconds, "errors": errors(values)})
+    return out
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--sizes", default="1e6", help="comma-separated record lengths")
+    parser.add_argument("--worker", type=float, help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if args.worker:
+        print(json.dumps(in_process(int(args.worker))))
+        return 0
+    print("CLI, default options, fresh process (wall includes start-up and imports)")
+    print(
+        f"{'record':<22} {'options':<16} {'wall s':>7} {'peak MB':>8} {'input MB':>8} "
+        f"{'load':>5}  max |rel. error|"
+    )
+    rows = []
+    for n in (int(float(s)) for s in args.sizes.split(",")):
+        runs = [(".npz", ()), (".csv", ())]
+        if n <= 1_000_000:
+            runs += [(".npz", ("--terms", "auto")), (".npz", ("--fit-mass",))]
+        for suffix, extra in runs:
+            options = " ".join(extra) or "default"
+            row = run_cli(record(n, suffix), extra)
+            row.update(n=n, format=suffix, options=options)
+            rows.append(row)
+            if "error" in row:
+                print(f"{n:>9.0e} {suffix:<12} {options:<16} error: {row['error']}")
+                continue
+            worst = max((errors(row["values"]) or {"-": float("nan")}).values(), default=0)
+            print(
+                f"{n:>9.0e} {suffix:<12} {options:<16} {row['seconds']:7.2f} "
+                f"{row['peak_rss_mb']:8.0f} {row['input_mb']:8.0f} {row['load']:5.1f}  "
+                f"{worst:.2e}"
+            )
+    done = subprocess.run(
+        [sys.executable, __file__, "--worker", "1e6"], capture_output=True, text=True, check=False
+    )
+    peers = json.loads(done.stdout.strip().splitlines()[-1]) if done.returncode == 0 else []
+    print("\nIn process, 1e6 samples, one run (peers' times include their differentiation)")
+    reference = peers[0]["seconds"] if peers else float("nan")
+    for row in peers:
+        errs = " ".join(f"{k} {v:.2e}" for k, v in row["errors"].items())
+        print(
+            f"{row['method']:<32} {row['seconds']:7.2f} s  x{row['seconds'] / reference:5.2f}"
+            f"  {errs}"
+        )
+    results = Path(__file__).resolve().parent / "results"
+    results.mkdir(exist_ok=True)
+    (results / "user_path.json").write_text(json.dumps({"cli": rows, "in_process": peers}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
