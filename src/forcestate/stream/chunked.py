@@ -52,7 +52,7 @@ from forcestate.errors import InputError
 from forcestate.estimation.observer import ObserverGains, observer_gains
 from forcestate.fit.linear import DEFAULT_SIGN_VELOCITY_FRACTION
 from forcestate.stream.kernels import TERM_CODES  # noqa: F401
-from forcestate.stream.result import StreamIdentification, edges_of, finish
+from forcestate.stream.result import PassOutputs, StreamIdentification, edges_of, finish
 from forcestate.stream.smoother import design_stream_smoother, run_smoother_plan, smoother_warnings
 from forcestate.stream.source import (  # noqa: F401  (the public names of forcestate.stream)
     EXACT_SPECTRUM_LIMIT,
@@ -341,7 +341,7 @@ def run_plan(
 
     if plan.estimator == "smoother":
         pieces = run_smoother_plan(source, plan, cache_bytes=cache_bytes)
-        return finish(plan, *pieces, len(plan.chunks), "serial")
+        return finish(plan, PassOutputs(*pieces), n_chunks=len(plan.chunks), engine="serial")
     if in_memory(source, plan, cache_bytes):
         return run_spans(source, plan, workers)
     state = initial_state(plan.form, source, plan.sample_rate, plan.channels, plan.gains.dd)
@@ -374,7 +374,8 @@ def run_plan(
         )
     cells = sum(m[0] for m in maps)
     resid = sum(m[1] for m in maps)
-    return finish(plan, vmax, mean_bias, sums, coef, cells, resid, len(plan.chunks), "serial")
+    passes = PassOutputs(vmax, mean_bias, sums, coef, cells, resid)
+    return finish(plan, passes, n_chunks=len(plan.chunks), engine="serial")
 
 
 def identify_stream(

@@ -54,6 +54,7 @@ from forcestate.stream import (
     threshold_of,
 )
 from forcestate.stream.observer_kernels import carried_starts
+from forcestate.stream.result import PassOutputs
 from forcestate.stream.source import record_source
 
 ROLES = ("force", "acceleration", "displacement", "velocity")
@@ -201,7 +202,8 @@ def identify_dask(
         )
         cells = sum(m[0] for m in maps)
         resid = sum(m[1] for m in maps)
-        return finish(plan, vmax, mean_bias, sums, coef, cells, resid, len(plan.chunks), "dask")
+        passes = PassOutputs(vmax, mean_bias, sums, coef, cells, resid)
+        return finish(plan, passes, n_chunks=len(plan.chunks), engine="dask")
     finally:
         if opened:
             record.close()

@@ -173,10 +173,50 @@ class StreamIdentification:
         return "\n".join(lines + [f"warning: {w}" for w in self.warnings])
 
 
-def finish(
-    plan, vmax, mean_bias, sums, coef, cells, resid, n_chunks, engine
-) -> StreamIdentification:
-    """Assemble the result from the reduced pass outputs."""
+@dataclass(frozen=True)
+class PassOutputs:
+    """What the passes over a record reduce to, whichever engine ran them.
+
+    Attributes
+    ----------
+    vmax : float
+        Largest |x'| of the estimated states [m/s] (pass 1).
+    mean_bias : float
+        Mean estimated accelerometer bias [m/s^2] (NaN without the bias state).
+    sums : FitSums
+        Merged normal-equation sums of the used samples (pass 2).
+    coef : ndarray, shape (n_terms,)
+        Coefficients of the pass-2 solve (SI).
+    cells : ndarray, shape (n_cells, 3 + n_terms)
+        Map cell sums: count, sum F_T, sum F_T^2, design column sums (pass 3).
+    resid : ndarray, shape (n_batches, n_stats)
+        Per-batch residual sums and scores (pass 3).
+    """
+
+    vmax: float
+    mean_bias: float
+    sums: FitSums
+    coef: np.ndarray
+    cells: np.ndarray
+    resid: np.ndarray
+
+
+def finish(plan, passes: PassOutputs, *, n_chunks: int, engine: str) -> StreamIdentification:
+    """Assemble the result from the reduced pass outputs.
+
+    Parameters
+    ----------
+    plan : StreamPlan
+        The identification plan.
+    passes : PassOutputs
+        The merged outputs of the passes.
+    n_chunks : int
+        Chunks (or spans) the record was read in.
+    engine : str
+        ``"serial"``, ``"threads"`` or ``"dask"`` (reported in the options).
+    """
+    mean_bias, sums = passes.mean_bias, passes.sums
+    coef, cells, resid = passes.coef, passes.cells, passes.resid
     edges = edges_of(plan, sums)
     nx, nv = plan.map_bins
     count = np.rint(cells[:, 0]).astype(np.int64)

@@ -31,7 +31,7 @@ from forcestate.stream.observer_kernels import (
     _free_response,
     carried_starts,
 )
-from forcestate.stream.result import StreamIdentification, edges_of, finish
+from forcestate.stream.result import PassOutputs, StreamIdentification, edges_of, finish
 from forcestate.stream.source import (
     ArraySource,
     chunk_inputs,
@@ -210,4 +210,5 @@ def run_spans(source: ArraySource, plan, workers: int = 1) -> StreamIdentificati
         )
     cells = sum(m[0] for m in maps)
     resid = sum(m[1] for m in maps)
-    return finish(plan, vmax, mean_bias, sums, coef, cells, resid, len(spans), "threads")
+    passes = PassOutputs(vmax, mean_bias, sums, coef, cells, resid)
+    return finish(plan, passes, n_chunks=len(spans), engine="threads")
