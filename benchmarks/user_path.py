@@ -71,7 +71,7 @@ def run_cli(path: Path, extra: tuple = ()) -> dict:
     out = DATA / "result.json"
     args = ["identify", str(path), "--terms", TERMS, "--json", str(out), "--quiet", *extra]
     if "--fit-mass" not in extra:
-        args[3:3] = ["--mass", str(MASS)]
+        args[2:2] = ["--mass", str(MASS)]
     load = os.getloadavg()[0]
     start = time.perf_counter()
     done = subprocess.run(
