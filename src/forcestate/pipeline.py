@@ -317,12 +317,13 @@ def identify(
         ``"hac"`` (Newey-West with Andrews' bandwidth) for fits on samples; fits on
         the map use the plain sandwich.
     restore_gain : bool
-        Divide smoothed states by their in-band gain G(omega) = 1 - c omega^2, measured
-        against the raw motion channels (:mod:`forcestate.fit.consistency`): removes
-        the bias of about one standard error that the smoother's shrinkage of the
-        harmonics of a nonlinear joint gives k1 and k3.  On by default (only the
-        smoother is affected); the streamed pipeline has no whole-record spectrum to
-        measure G and does not restore, so it equals ``restore_gain=False``.
+        Divide smoothed states by their in-band gain G(omega) = 1 - c omega^2, designed
+        from the smoother's own frequency response over the band where the raw motion
+        channels carry power (:mod:`forcestate.fit.consistency`): removes the bias of
+        about one standard error that the smoother's shrinkage of the harmonics of a
+        nonlinear joint gives k1 and k3.  On by default (only the smoother is
+        affected); the streamed pipeline does not restore yet, so it equals
+        ``restore_gain=False``.
 
     Returns
     -------
@@ -421,7 +422,7 @@ def identify(
     def build_rows(values):
         return _fit_rows(build_columns(values), fit_target, used, fit_on, fmap, states)[0]
 
-    shape_fit = None
+    shape_fit = design = None
     on = "map" if fit_on == "map" else "samples"
     if ranges:
         _, rows_target, n_excl = _fit_rows(
@@ -459,7 +460,7 @@ def identify(
     free = tuple(ranges)
     errors = None
     analysis_sensitivity = {}
-    design_rows = build_rows(shape)
+    design_rows = design if not ranges else build_rows(shape)  # the fit's rows, not rebuilt
     jacobian = _jacobian(build_rows, shape, free, fit.coefficients, design_rows)
     all_names = (*labels, *free)
     all_values = np.array([*fit.coefficients, *(shape[k] for k in free)])

@@ -176,7 +176,7 @@ def fit_linear(
     n_rows, n_terms = design.shape
     if n_rows <= n_terms:
         raise InputError(f"only {n_rows} usable rows for {n_terms} terms")
-    scale = np.sqrt(np.mean(design**2, axis=0))
+    scale = np.sqrt(np.einsum("ij,ij->j", design, design) / n_rows)  # column RMS, no temporary
     zero = [names[i] for i in np.flatnonzero(scale == 0)]
     if zero:
         raise InputError(

@@ -157,7 +157,7 @@ def long_run_covariance(scores: np.ndarray, bandwidth: int) -> np.ndarray:
 def _column_scaled(jacobian) -> tuple:
     """The Jacobian with unit-RMS columns, and the column RMS (zero columns kept at 1)."""
     jacobian = np.asarray(jacobian, dtype=float)
-    scale = np.sqrt(np.mean(jacobian**2, axis=0))
+    scale = np.sqrt(np.einsum("ij,ij->j", jacobian, jacobian) / jacobian.shape[0])
     scale[scale == 0] = 1.0
     return jacobian / scale, scale
 
@@ -329,7 +329,8 @@ def mass_sensitivity(jacobian: np.ndarray, acceleration: np.ndarray) -> np.ndarr
     acceleration : ndarray, shape (n_used,)
         Estimated acceleration x'' [m/s^2] on the used samples.
     """
-    scale = np.sqrt(np.mean(jacobian**2, axis=0))
+    jacobian = np.asarray(jacobian, dtype=float)
+    scale = np.sqrt(np.einsum("ij,ij->j", jacobian, jacobian) / jacobian.shape[0])
     scale[scale == 0] = 1.0
     solution = np.linalg.lstsq(jacobian / scale, -np.asarray(acceleration, float), rcond=None)[0]
     return solution / scale
