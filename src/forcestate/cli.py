@@ -56,6 +56,8 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _write_recording(path: Path, recording, extra: dict | None = None) -> None:
+    import numpy as np
+
     from forcestate.io.atomic import atomic_write_bytes, write_csv_rows
 
     columns = {"time": recording.time}
@@ -338,7 +340,7 @@ def cmd_memory(args) -> int:
             recordings = map_tasks(read_recording, jobs, **input_options(args))
             result = analyse_memory(recordings, parallel=True, **options)
     if args.json:
-        from forcestate import __version__
+        from forcestate.version import __version__
 
         write_json(args.json, {"forcestate_version": __version__, **result.to_dict()})
     if args.report:
@@ -570,7 +572,7 @@ def main(argv=None) -> int:
     try:
         args = parser.parse_args(argv)
         if args.version:
-            from forcestate import __version__
+            from forcestate.version import __version__
 
             print(f"forcestate {__version__}")
             return 0

@@ -157,7 +157,7 @@ def long_run_covariance(scores: np.ndarray, bandwidth: int) -> np.ndarray:
 def _column_scaled(jacobian) -> tuple:
     """The Jacobian with unit-RMS columns, and the column RMS (zero columns kept at 1)."""
     jacobian = np.asarray(jacobian, dtype=float)
-    scale = np.sqrt(np.mean(jacobian**2, axis=0))
+    scale = np.sqrt(np.einsum("ij,ij->j", jacobian, jacobian) / jacobian.shape[0])
     scale[scale == 0] = 1.0
     return jacobian / scale, scale
 
@@ -302,13 +302,13 @@ def batch_means_from_sums(
 
 def _batch_means(scaled_gram, scale, sums, values, names, n_total) -> Uncertainty:
     """The batch-means sandwich from the scaled J^T J and the scaled batch score sums."""
-    from scipy.stats import t as student_t
+    from scipy.special import stdtrit  # the Student-t quantile, without importing scipy.stats
 
     n_batches = sums.shape[0]
     centred = sums - sums.mean(axis=0)
     meat = n_batches / (n_batches - 1.0) * centred.T @ centred
     covariance = _sandwich(scaled_gram, scale, meat)
-    critical = float(student_t.ppf(0.975, n_batches - 1))
+    critical = float(stdtrit(n_batches - 1, 0.975))
     return Uncertainty(
         tuple(names),
         np.asarray(values, float),
@@ -329,7 +329,8 @@ def mass_sensitivity(jacobian: np.ndarray, acceleration: np.ndarray) -> np.ndarr
     acceleration : ndarray, shape (n_used,)
         Estimated acceleration x'' [m/s^2] on the used samples.
     """
-    scale = np.sqrt(np.mean(jacobian**2, axis=0))
+    jacobian = np.asarray(jacobian, dtype=float)
+    scale = np.sqrt(np.einsum("ij,ij->j", jacobian, jacobian) / jacobian.shape[0])
     scale[scale == 0] = 1.0
     solution = np.linalg.lstsq(jacobian / scale, -np.asarray(acceleration, float), rcond=None)[0]
     return solution / scale

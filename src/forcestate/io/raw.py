@@ -150,8 +150,11 @@ def _convert(raw: RawChannel, spec: ChannelSpec, role, source: str) -> tuple:
             source=source,
             channel=raw.name,
         )
+    if spec.offset == 0.0 and scale == 1.0:
+        return values, unit, scale
     with np.errstate(over="ignore", invalid="ignore"):
-        scaled = (values - spec.offset) * scale
+        scaled = values - spec.offset
+        scaled *= scale
     return validate.finite_values(scaled, source=source, channel=raw.name), unit, scale
 
 

@@ -31,15 +31,18 @@ from forcestate.stream.observer_kernels import (
     _free_response,
     carried_starts,
 )
-from forcestate.stream.result import StreamIdentification, edges_of, finish
+from forcestate.stream.result import PassOutputs, StreamIdentification, edges_of, finish
 from forcestate.stream.source import (
     ArraySource,
     chunk_inputs,
+    combine_extents,
     empty_sums,
     filter_chunk,
+    initial_fit,
     initial_state,
     map_of_chunk,
     sums_of_chunk,
+    threshold_of,
 )
 
 MIN_SPAN = 1 << 12  # samples per span at least (shorter records use fewer threads)
@@ -145,8 +148,6 @@ def run_spans(source: ArraySource, plan, workers: int = 1) -> StreamIdentificati
     -------
     StreamIdentification
     """
-    from forcestate.stream.chunked import combine_extents, initial_fit, threshold_of
-
     n = plan.n_samples
     spans = span_bounds(n, workers)
     states = np.empty((n, plan.form.cd.shape[0]))
@@ -209,4 +210,5 @@ def run_spans(source: ArraySource, plan, workers: int = 1) -> StreamIdentificati
         )
     cells = sum(m[0] for m in maps)
     resid = sum(m[1] for m in maps)
-    return finish(plan, vmax, mean_bias, sums, coef, cells, resid, len(spans), "threads")
+    passes = PassOutputs(vmax, mean_bias, sums, coef, cells, resid)
+    return finish(plan, passes, n_chunks=len(spans), engine="threads")
