@@ -1,21 +1,23 @@
-"""Automatic term selection on seeded random joints (``terms="auto"``).
+"""Automatic term selection (``terms="auto"``) on two batteries of seeded random joints.
 
-Run: ``.venv/bin/python benchmarks/selection.py [--joints 30]``.  Each joint has
-k1 (or a deadband spring k_db with x_db) and each of b1, k2, k3, b3, preload,
-f_f, g, f_s (with v_s, only with f_f) with probability 0.35, with a random
-size: the damping ratio of b1 1-5 %, every other term an RMS force of 3-20 %
-of the spring's on a 1 mm, 10 Hz reference motion.  M = 0.9 kg, modulated sine
-at 10 Hz, 100 N, 60 cycles, 2 kHz; 0.5 % noise on force, acceleration and
-displacement.  The selector searches the whole library
-(:data:`forcestate.fit.selection.DEFAULT_LIBRARY`).  Not drawn: kappa (with one
-carrier frequency q is a combination of x and x', so kappa, p trade off against
-k1, b1) and f_f_pos/f_f_neg (an exact reparametrisation of preload + f_f).
-Scoring treats exactly equivalent models as a match: on the fitted samples (away
-from zero velocity) f_f_pos + f_f_neg spans the same functions as preload + f_f,
-so a chosen or true pair is rewritten as {preload, f_f} before the sets are
-compared (a chosen pair for a true f_f alone then counts as an extra preload).
-Prints the exact-set rate (floor 90 %) and the missed/extra count per term;
-writes benchmarks/results/selection.json.
+Run: ``.venv/bin/python benchmarks/selection.py [--battery independent|forcestate]``.
+
+``independent`` (default): joints integrated by :mod:`independent` (scipy LSODA,
+rtol 1e-10, a hybrid stick-slip integrator written apart from forcestate).  Each of
+``--joints`` (40) joints has a spring (k1, or a deadband spring k_db with x_db) and
+0-6 more terms drawn from preload, k2, k3, k4, k5, b1, b2, b3, b_db (with k_db only),
+f_f, g, f_s (with f_f only, v_s drawn), every one sized to carry 5-30 % of the
+spring's RMS force on the reference motion (1 mm at 10 Hz); M = 0.9 kg; modulated
+sine at 10 Hz, 30 cycles, 60 samples per cycle, peak force set for about 1 mm.
+Every joint is identified at noise 0, 0.5 % and 1.5 % of each channel's RMS (force,
+acceleration, displacement), with the mass given and with the mass fitted.  Not
+drawn: kappa (never chosen from one record) and f_f_pos/f_f_neg (an exact
+reparametrisation of preload + f_f; a chosen pair is compared as preload + f_f).
+
+``forcestate``: the earlier battery of 30 joints from :func:`forcestate.simulate`
+(0.5 % noise, mass given; floor 29/30).
+
+Writes benchmarks/results/selection[_forcestate].json.
 """
 
 from __future__ import annotations
@@ -30,8 +32,14 @@ import numpy as np
 from forcestate.excitation import modulated_sine
 from forcestate.io.atomic import atomic_write_text
 from forcestate.pipeline import identify
+from forcestate.recording import Recording
 from forcestate.simulate import measure, simulate
 from forcestate.terms import StateData, design_matrix
+
+try:
+    from benchmarks.independent import friction_level, noisy, simulate_joint, smooth_force
+except ImportError:  # run as a script from the benchmarks folder
+    from independent import friction_level, noisy, simulate_joint, smooth_force
 
 MASS = 0.9
 K1 = 1.0e5
@@ -76,11 +84,7 @@ def canonical(terms) -> set:
     return out
 
 
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--joints", type=int, default=30)
-    parser.add_argument("--seed", type=int, default=2024)
-    args = parser.parse_args(argv)
+def forcestate_battery(args) -> int:
     rng = np.random.default_rng(args.seed)
     excitation = modulated_sine(10.0, 100.0, 60, 2000.0)
     rows, missed, extra = [], {}, {}
@@ -121,7 +125,7 @@ def main(argv=None) -> int:
     print(f"{'term':<10} {'missed':>7} {'extra':>7}")
     for name in sorted(set(missed) | set(extra)):
         print(f"{name:<10} {missed.get(name, 0):7d} {extra.get(name, 0):7d}")
-    out = Path(__file__).parent / "results" / "selection.json"
+    out = Path(__file__).parent / "results" / "selection_forcestate.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     total = float(sum(r["seconds"] for r in rows))
     print(f"selection time: {total:.0f} s in all, {total / len(rows):.1f} s per joint")
@@ -134,6 +138,156 @@ def main(argv=None) -> int:
     }
     atomic_write_text(out, json.dumps(payload, indent=2))
     return 0
+
+
+INDEPENDENT_EXTRA = ("preload", "k2", "k3", "k4", "k5", "b1", "b2", "b3", "b_db", "f_f", "g", "f_s")
+FREQUENCY, AMPLITUDE, CYCLES, SAMPLES_PER_CYCLE = 10.0, 1e-3, 30, 60
+NOISE_LEVELS = (0.0, 0.005, 0.015)
+
+
+def _unit_column(name, x, v, x_db, v_s):
+    """The term's force per unit coefficient on the reference motion (written here)."""
+    if name == "preload":
+        return np.ones_like(x)
+    if name[0] in "kb" and name[1:].isdigit():
+        return (x if name[0] == "k" else v) ** int(name[1:])
+    if name == "b_db":
+        return np.where(np.abs(x) > x_db, v, 0.0)
+    if name == "f_f":
+        return np.sign(v)
+    if name == "g":
+        return np.abs(x) * np.sign(v)
+    if name == "f_s":
+        return np.sign(v) * np.exp(-((v / v_s) ** 2))
+    raise ValueError(name)
+
+
+def independent_joint(rng: np.random.Generator) -> dict:
+    """A random joint of 1-7 library terms, each 5-30 % of the spring's RMS force."""
+    omega = 2 * np.pi * FREQUENCY
+    t = np.linspace(0, 1 / FREQUENCY, 2001)[:-1]
+    x, v = AMPLITUDE * np.sin(omega * t), AMPLITUDE * omega * np.cos(omega * t)
+    joint = {}
+    if rng.random() < 0.75:
+        joint["k1"] = K1
+        spring = K1 * x
+    else:
+        joint["k_db"] = K1
+        joint["x_db"] = float(rng.uniform(0.15, 0.4) * AMPLITUDE)
+        spring = smooth_force(joint, x, 0 * x)
+    pool = [n for n in INDEPENDENT_EXTRA if n != "b_db" or "k_db" in joint]
+    count = int(rng.integers(0, 7))
+    drawn = list(rng.choice(pool, size=min(count, len(pool)), replace=False))
+    if "f_s" in drawn and "f_f" not in drawn:
+        drawn.remove("f_s")
+    if "f_s" in drawn:
+        joint["v_s"] = float(rng.uniform(0.1, 0.3) * AMPLITUDE * omega)
+    spring_rms = float(np.sqrt(np.mean(spring**2)))
+    for name in drawn:
+        column = _unit_column(name, x, v, joint.get("x_db"), joint.get("v_s"))
+        share = rng.uniform(0.05, 0.30)
+        sign = rng.choice((-1.0, 1.0)) if name in ("preload", "k2", "b2") else 1.0
+        joint[name] = float(sign * share * spring_rms / np.sqrt(np.mean(column**2)))
+    return joint
+
+
+def _peak_force(joint) -> float:
+    """Peak applied force for about AMPLITUDE at the carrier (quasi-static plus inertia)."""
+    omega = 2 * np.pi * FREQUENCY
+    t = np.linspace(0, 1 / FREQUENCY, 2001)
+    x, v = AMPLITUDE * np.sin(omega * t), AMPLITUDE * omega * np.cos(omega * t)
+    total = smooth_force(joint, x, v) - MASS * omega**2 * x
+    total = total + np.sign(v) * friction_level(joint, x, v)
+    return float(np.max(np.abs(total)))
+
+
+def _relative_errors(joint, result) -> dict:
+    values = result.model.values()
+    return {
+        name: float(abs(values[name] / joint[name] - 1))
+        for name in joint
+        if name in values and joint[name] != 0
+    }
+
+
+def independent_battery(args) -> int:
+    rng = np.random.default_rng(args.seed)
+    sample_rate = FREQUENCY * SAMPLES_PER_CYCLE
+    rows, redrawn = [], 0
+    for index in range(args.joints):
+        start = time.perf_counter()
+        for _attempt in range(20):  # a joint that runs away (softening) is drawn again
+            joint = independent_joint(rng)
+            sim = simulate_joint(joint, MASS, FREQUENCY, _peak_force(joint), CYCLES, sample_rate)
+            peak = np.max(np.abs(sim["displacement"]))
+            if np.isfinite(peak) and peak < 3 * AMPLITUDE:
+                break
+            redrawn += 1
+        true_terms = {n for n in joint if n not in ("x_db", "v_s")}
+        sim_seconds = time.perf_counter() - start
+        for noise in NOISE_LEVELS:
+            channels = noisy(sim, noise, np.random.default_rng(7000 + index))
+            recording = Recording.from_arrays(sample_rate=sample_rate, **channels)
+            for fit_mass in (False, True):
+                start = time.perf_counter()
+                kwargs = {"fit_mass": True} if fit_mass else {"mass": MASS}
+                result = identify(recording, terms="auto", **kwargs)
+                chosen = canonical(result.model.terms)
+                row = {
+                    "joint": joint,
+                    "noise": noise,
+                    "fit_mass": fit_mass,
+                    "true": sorted(true_terms),
+                    "chosen": sorted(result.model.terms),
+                    "exact": chosen == true_terms,
+                    "missed": sorted(true_terms - chosen),
+                    "extra": sorted(chosen - true_terms),
+                    "errors": _relative_errors(joint, result),
+                    "mass": result.model.mass.value,
+                    "seconds": time.perf_counter() - start,
+                    "simulation_seconds": sim_seconds,
+                }
+                rows.append(row)
+                print(
+                    f"{index:3d} noise {100 * noise:3.1f}% {'M fit ' if fit_mass else 'M given'} "
+                    f"{'ok ' if row['exact'] else 'BAD'} true {','.join(row['true']):<34} "
+                    f"missed {','.join(row['missed']) or '-':<12} extra "
+                    f"{','.join(row['extra']) or '-':<14} {row['seconds']:5.1f} s",
+                    flush=True,
+                )
+    table = independent_table(rows)
+    print(table)
+    print(f"joints drawn again after running away: {redrawn}")
+    out = Path(__file__).parent / "results" / "selection.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out, json.dumps({"table": table, "redrawn": redrawn, "rows": rows}, indent=2))
+    return 0
+
+
+def independent_table(rows) -> str:
+    """Markdown table: exact-set rate per noise level and mass mode."""
+    lines = ["| noise | mass given | mass fitted |", "|---|---|---|"]
+    for noise in sorted({r["noise"] for r in rows}):
+        cells = []
+        for fit_mass in (False, True):
+            group = [r for r in rows if r["noise"] == noise and r["fit_mass"] == fit_mass]
+            hits = sum(r["exact"] for r in group)
+            cells.append(f"{hits}/{len(group)} = {100 * hits / max(len(group), 1):.1f} %")
+        lines.append(f"| {100 * noise:.1f} % | {cells[0]} | {cells[1]} |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--battery", choices=("independent", "forcestate"), default="independent")
+    parser.add_argument("--joints", type=int, default=None)
+    parser.add_argument("--seed", type=int, default=2024)
+    args = parser.parse_args(argv)
+    if args.battery == "forcestate":
+        args.joints = 30 if args.joints is None else args.joints
+        return forcestate_battery(args)
+    args.joints = 40 if args.joints is None else args.joints
+    return independent_battery(args)
 
 
 if __name__ == "__main__":

@@ -393,7 +393,7 @@ def identify(
         stick_rows = None
         if not fit_mass:
             stick, direction = breakaway_samples(states.velocity, used, states.velocity_std)
-            stick_rows = (_stick_builder(states, stick, direction, shape), target[stick])
+            stick_rows = (_stick_builder(states, stick, direction, shape), target[stick], stick)
         selection = select_terms(
             lambda ns, sh: _filtered(band, design_matrix(ns, state, {**sh, **shape}))[used],
             fit_target[used],
@@ -401,6 +401,8 @@ def identify(
             library=names,
             extra_column=extra,
             stick_rows=stick_rows,
+            row_index=np.flatnonzero(used),
+            mass_force=None if fit_mass else mass_uncertainty * fixed_mass * acceleration[used],
         )
         names = selection.terms
         if not names:

@@ -1,30 +1,35 @@
-"""Automatic term selection: forward-backward stepwise regression with BIC.
+"""Automatic term selection: a stepwise BIC search, then the relevance rule.
 
-Criterion
----------
-For a candidate set with k fitted quantities (coefficients, free shape
-parameters, and the mass when it is fitted) and residual sum of squares RSS
-over n samples,
-
-    BIC = n_eff log(RSS / n) + k log(n_eff),      n_eff = n / tau,
-
-where tau is the integrated autocorrelation time of the residual (Geyer's
-initial positive sequence).  The residual of a force-state fit is correlated
-(the estimator filters the noise), so the plain BIC with n_eff = n over-fits;
-tau is measured once, on the residual of the whole library without its shape
-terms (every power, damper and friction term at once: close to the noise).
+The rule (what is selected)
+---------------------------
+The chosen set is the one in which every term passes the four tests of
+:mod:`forcestate.fit.relevance` and no excluded candidate does when added:
+its 95 % batch-means interval excludes zero; its unique force (the RMS force the
+fit loses without it) is at least 0.2 % of the RMS transmitted force and at least
+twice what the stated mass uncertainty (+-2 %) can put in the same direction;
+contiguous-block cross-validation prefers the model with it; and the first two
+hold again when the model is refitted on each half of the record.  Memory terms
+(kappa, p) are never candidates on a single record: at one test frequency a
+first-order memory state imitates a spring and a damper together; they are
+considered only by the joint fit of several records at different test
+frequencies (:mod:`forcestate.fit.joint`).
 
 Search
 ------
-Forward: add the candidate that lowers the BIC most, while any does.
-Backward: remove the term whose removal lowers it most, while any does.
-Exchange: when neither changes the set, try every one-for-one swap of an
-included term for an excluded one (the greedy forward step can take a term such
-as kappa, which at one test frequency imitates k1 and b1 together, first and
-keep it); the three alternate until none changes the set.  A candidate with a new shape
+The BIC stage proposes a set: for k fitted quantities (coefficients, free shape
+parameters, and the mass when it is fitted) and residual sum of squares RSS over
+n samples, BIC = n_eff log(RSS / n) + k log(n_eff), n_eff = n / tau, with tau the
+integrated autocorrelation time of the residual of the plain library (Geyer's
+initial positive sequence).  Forward: add the candidate that lowers the BIC most,
+while any does.  Backward: remove the term whose removal lowers it most, while
+any does.  Exchange: when neither changes the set, try every one-for-one swap;
+the three alternate until none changes the set.  A candidate with a new shape
 parameter is scored with that parameter found by variable projection
 (:mod:`forcestate.fit.separable`) and the other shape values held; once
-accepted, every shape value is re-optimised.
+accepted, every shape value is re-optimised.  The rule stage then alternates a
+prune (remove the failing term with the smallest margin, refit the shapes) and
+a grow (add the passing candidate with the largest unique force) until the set
+holds; the BIC alone never admits a term.
 
 Breakaway rows
 --------------
@@ -58,8 +63,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import minimize_scalar
 
+from forcestate.errors import InputError
+from forcestate.fit.relevance import DEFAULT_MIN_EFFECT, Evidence, Rows, evidence, halves_of
 from forcestate.fit.separable import MAX_SWEEPS, ShapeRange
-from forcestate.terms import get_term, shape_names
+from forcestate.terms import Group, get_term, shape_names
 
 DEFAULT_LIBRARY = (
     "preload",
@@ -76,10 +83,10 @@ DEFAULT_LIBRARY = (
     "f_f",
     "g",
     "f_s",
-    "kappa",
     "f_f_pos",
     "f_f_neg",
 )
+MEMORY_LIBRARY = ("kappa",)
 PAIR = ("f_f_pos", "f_f_neg")
 PAIR_ALTERNATIVE = ("preload", "f_f")
 STRIBECK = "f_s"
@@ -100,19 +107,26 @@ class CandidateScore:
     delta_bic : float
         BIC change of toggling it on the chosen set (removing an included term,
         adding an excluded one); positive means the choice is preferred by this much.
+    evidence : Evidence or None
+        The relevance tests on the chosen set (with the candidate added when it
+        is excluded); None when its shape search degenerates.
     """
 
     name: str
     included: bool
     delta_bic: float
+    evidence: Evidence | None = None
 
     def to_dict(self) -> dict:
         finite = bool(np.isfinite(self.delta_bic))
-        return {
+        out = {
             "included": self.included,
             "delta_bic": self.delta_bic if finite else None,
-            "degenerate": not finite,
+            "degenerate": not finite or self.evidence is None,
         }
+        if self.evidence is not None:
+            out.update(self.evidence.to_dict())
+        return out
 
 
 @dataclass(frozen=True)
@@ -137,6 +151,10 @@ class Selection:
         The steps taken (``+k3``, ``-b2``), both stages.
     library : tuple of str
         The candidates.
+    min_effect : float
+        Floor of a term's unique force, fraction of the RMS transmitted force.
+    notes : tuple of str
+        Candidates left out of the library and why.
     """
 
     terms: tuple
@@ -147,28 +165,50 @@ class Selection:
     scores: tuple
     path: tuple
     library: tuple
+    min_effect: float = DEFAULT_MIN_EFFECT
+    notes: tuple = ()
 
     def to_dict(self) -> dict:
         return {
-            "criterion": "BIC with n_eff = n / tau",
+            "criterion": (
+                "relevance: 95 % interval excludes zero; unique force >= "
+                f"{self.min_effect:g} of RMS F_T and >= 2 x the mass-uncertainty force; "
+                "block cross-validation; both halves (search: BIC, n_eff = n / tau)"
+            ),
             "chosen": list(self.terms),
             "shape": dict(self.shape),
             "bic": self.bic,
             "n_effective": self.n_effective,
             "autocorrelation_time_samples": self.autocorrelation_time,
+            "min_effect": self.min_effect,
             "scores": {s.name: s.to_dict() for s in self.scores},
             "path": list(self.path),
             "library": list(self.library),
+            "notes": list(self.notes),
         }
 
     def summary(self) -> str:
         lines = [
-            f"term selection (BIC, n_eff = {self.n_effective:.0f}, tau = "
-            f"{self.autocorrelation_time:.1f} samples): {', '.join(self.terms)}",
-            f"  {'candidate':<16} {'in':>3} {'dBIC':>11}",
+            f"term selection (relevance rule; BIC search, n_eff = {self.n_effective:.0f}, "
+            f"tau = {self.autocorrelation_time:.1f} samples): {', '.join(self.terms)}",
+            f"  {'candidate':<16} {'in':>3} {'dBIC':>11} {'unique F':>9} {'mass err':>9} "
+            f"{'CV gain':>9} {'halves':>6}  failed",
         ]
         for s in sorted(self.scores, key=lambda s: (not s.included, -s.delta_bic)):
-            lines.append(f"  {s.name:<16} {'yes' if s.included else '':>3} {s.delta_bic:11.4g}")
+            e = s.evidence
+            if e is None:
+                cells = f"{'-':>9} {'-':>9} {'-':>9} {'-':>6}  degenerate"
+            else:
+                mass = "-" if e.mass_effect is None else f"{100 * e.mass_effect:8.3g}%"
+                halves = "".join("y" if h else "n" for h in e.halves)
+                cells = (
+                    f"{100 * e.effect:8.3g}% {mass:>9} {e.cv_gain:9.3g} {halves:>6}  "
+                    f"{','.join(e.failed)}"
+                )
+            lines.append(
+                f"  {s.name:<16} {'yes' if s.included else '':>3} {s.delta_bic:11.4g} {cells}"
+            )
+        lines += [f"  note: {note}" for note in self.notes]
         if set(PAIR_ALTERNATIVE) <= set(self.terms):
             lines.append(
                 "  note: preload + f_f equals asymmetric friction "
@@ -480,6 +520,109 @@ def _stepwise(scorer, library, n, n_eff, start, shape, path):
     return current, shape, best, bic
 
 
+def _tester(scorer, rows, order):
+    """``test(names, shape, move) -> Evidence`` on the scorer's rows in record order."""
+
+    def test(names, shape, move):
+        design = scorer.columns(names, shape)[order]
+        return evidence(design, scorer.target[order], [names.index(m) for m in move], rows)
+
+    return test
+
+
+def _pair_step(chosen, shape, library, test):
+    """The friction pair as preload + f_f: keep only the parts that pass (or None)."""
+    if not all(n in chosen for n in PAIR) or not all(n in library for n in PAIR_ALTERNATIVE):
+        return None
+    rest = tuple(n for n in chosen if n not in PAIR)
+    both = _ordered((*rest, *PAIR_ALTERNATIVE), library)
+    verdict = {n: test(both, shape, (n,)) for n in PAIR_ALTERNATIVE}
+    failing = [n for n in PAIR_ALTERNATIVE if not verdict[n].relevant]
+    if not failing:
+        return None
+    keep = [n for n in PAIR_ALTERNATIVE if n not in failing]
+    if not keep:  # both fail: keep the stronger; the prune judges it next
+        keep = [max(PAIR_ALTERNATIVE, key=lambda n: verdict[n].effect)]
+    return _ordered((*rest, *keep), library), f"-{'+'.join(PAIR)}+{'+'.join(keep)}"
+
+
+def _apply_rule(scorer, library, chosen, shape, test, min_effect, path):
+    """Prune failing terms and grow passing candidates until the set holds."""
+    seen = {chosen}
+    for _ in range(MAX_STEPS):
+        while chosen:  # prune
+            swap = _pair_step(chosen, shape, library, test)
+            if swap is not None:
+                chosen = swap[0]
+                _, shape, _ = scorer.fit(chosen, shape, search=shape_names(chosen))
+                path.append(swap[1])
+                continue
+            verdict = {move: test(chosen, shape, move) for move in _removals(chosen)}
+            failing = [m for m, e in verdict.items() if not e.relevant]
+            if not failing:
+                break
+            worst = min(failing, key=lambda m: verdict[m].margin(min_effect))
+            chosen = tuple(n for n in chosen if n not in worst)
+            _, shape, _ = scorer.fit(chosen, shape, search=shape_names(chosen))
+            path.append(f"-{'+'.join(worst)} ({','.join(verdict[worst].failed)})")
+        trials = []  # grow
+        for move in _moves(chosen, library):
+            names = _ordered((*chosen, *move), library)
+            if names in seen:
+                continue
+            new = [s for s in shape_names(names) if s not in shape]
+            rss, trial_shape, _ = scorer.fit(names, shape, search=new, base=chosen)
+            if not np.isfinite(rss):
+                continue
+            verdict = test(names, trial_shape, move)
+            if verdict.relevant:
+                trials.append((verdict.effect, move, names, trial_shape))
+        if not trials:
+            break
+        _, move, chosen, shape = max(trials, key=lambda t: t[0])
+        seen.add(chosen)
+        _, shape, _ = scorer.fit(chosen, shape, search=shape_names(chosen))
+        path.append(f"+{'+'.join(move)} (relevant)")
+    return chosen, shape
+
+
+def _checked_library(library, allow_memory):
+    library = tuple(library)
+    memory = tuple(n for n in library if get_term(n).group == Group.MEMORY)
+    if memory and not allow_memory:
+        raise InputError(
+            f"memory term(s) {', '.join(memory)} are not chosen from a single record (at one "
+            "test frequency a memory state imitates a spring and a damper); give several "
+            "records at different frequencies, or name the terms"
+        )
+    return library
+
+
+def _stick_scorer(scorer, build_design, target, stick_rows, tau, residual, plain, ranges):
+    """The scorer with the breakaway rows appended, or None (see module docstring)."""
+    build_stick, stick_target = stick_rows[0], np.asarray(stick_rows[1], float)
+    m = stick_target.size
+    if m < MIN_STICK_ROWS:
+        return None
+    basis = _orthonormal(build_stick(plain, {}))
+    rest = stick_target - basis @ (basis.T @ stick_target)
+    dof = m - basis.shape[1]
+    sigma_b = np.sqrt(float(rest @ rest) / max(dof, 1))
+    sigma = np.sqrt(float(residual @ residual) / target.size)
+    if dof < MIN_STICK_ROWS // 2 or not sigma_b > 0 or not sigma > 0:
+        return None
+    weight = np.sqrt(tau) * sigma / sigma_b
+
+    def stacked(names, shape, build=build_design):
+        return np.vstack([build(names, shape), weight * build_stick(names, shape)])
+
+    out = _Scorer(
+        stacked, np.concatenate([target, weight * stick_target]), None, ranges, scorer.library
+    )
+    out.open_below = {"v_s"}
+    return out, m, sigma_b, weight
+
+
 def select_terms(
     build_design: Callable[[tuple, Mapping], np.ndarray],
     target: np.ndarray,
@@ -488,8 +631,13 @@ def select_terms(
     library=DEFAULT_LIBRARY,
     extra_column: np.ndarray | None = None,
     stick_rows: tuple | None = None,
+    row_index: np.ndarray | None = None,
+    row_group: np.ndarray | None = None,
+    mass_force: np.ndarray | None = None,
+    min_effect: float = DEFAULT_MIN_EFFECT,
+    allow_memory: bool = False,
 ) -> Selection:
-    """Choose the terms of a force-state model by stepwise BIC.
+    """Choose the terms of a force-state model (the rule of the module docstring).
 
     Parameters
     ----------
@@ -501,69 +649,104 @@ def select_terms(
     ranges : mapping of str to ShapeRange
         Search range of every shape parameter the library needs.
     library : sequence of str
-        Candidate terms.
+        Candidate terms (memory terms only with ``allow_memory``).
     extra_column : ndarray, shape (n_used,), optional
         A column always in the model (the acceleration, when the mass is fitted).
-    stick_rows : (callable, ndarray), optional
-        ``(build_stick(names, shape) -> ndarray (m, len(names)), stick_target)``:
-        the breakaway rows of :func:`breakaway_samples` (the design at the static
-        level, x' -> 0 in the direction of the slip).  They join the fitted samples
-        with weight sqrt(tau) sigma / sigma_b (sigma_b their residual scatter on the
-        whole plain library), each counting as one independent observation.
+    stick_rows : (callable, ndarray[, ndarray]), optional
+        ``(build_stick(names, shape) -> ndarray (m, len(names)), stick_target,
+        stick_index)``: the breakaway rows of :func:`breakaway_samples` (the design at
+        the static level, x' -> 0 in the direction of the slip) and their sample
+        positions.  They join the fitted samples with weight sqrt(tau) sigma /
+        sigma_b (sigma_b their residual scatter on the whole plain library), each
+        counting as one independent observation.
+    row_index : ndarray of int, shape (n_used,), optional
+        Sample position of each fitted row (default: consecutive); orders the rows
+        for the batches, the folds and the halves.
+    row_group : ndarray of int, shape (n_used,), optional
+        Record of each row in a joint fit (the halves are taken per record).
+    mass_force : ndarray, shape (n_used,), optional
+        dM x'' [N]: the force of the stated mass uncertainty on the fitted rows
+        (None with the mass fitted, or to skip that test).
+    min_effect : float
+        Floor of a term's unique force, fraction of the RMS transmitted force.
+    allow_memory : bool
+        Let memory terms be candidates (the joint fit of several records).
 
     Returns
     -------
     Selection
     """
-    library = tuple(library)
+    library = _checked_library(library, allow_memory)
     target = np.asarray(target, float)
     ranges = {  # a coarser start grid keeps the many candidate searches affordable
         k: ShapeRange(v.lower, v.upper, v.grid[::2], v.log_scale) for k, v in ranges.items()
     }
     scorer = _Scorer(build_design, target, extra_column, ranges, library)
+    scorer.library = library
     n = target.size
+    positions = np.arange(n) if row_index is None else np.asarray(row_index)
+    groups = np.zeros(n, int) if row_group is None else np.asarray(row_group)
+    mass_rows = None if mass_force is None or extra_column is not None else mass_force
     path: list = []
     plain = tuple(n for n in library if not get_term(n).shape and n not in PAIR)
     _, _, residual = scorer.fit(plain, {})
     tau = autocorrelation_time(residual)
-    m = 0
+    stacked = None
     if stick_rows is not None and extra_column is None:
-        build_stick, stick_target = stick_rows
-        stick_target = np.asarray(stick_target, float)
-        m = stick_target.size
-        if m >= MIN_STICK_ROWS:
-            basis = _orthonormal(build_stick(plain, {}))
-            rest = stick_target - basis @ (basis.T @ stick_target)
-            dof = m - basis.shape[1]
-            sigma_b = np.sqrt(float(rest @ rest) / max(dof, 1))
-            sigma = np.sqrt(float(residual @ residual) / n)
-            m = m if dof >= MIN_STICK_ROWS // 2 and sigma_b > 0 and sigma > 0 else 0
-        else:
-            m = 0
-        if m:
-            weight = np.sqrt(tau) * sigma / sigma_b
-
-            def stacked(names, shape, build=build_design):
-                return np.vstack([build(names, shape), weight * build_stick(names, shape)])
-
-            target = np.concatenate([target, weight * stick_target])
-            scorer = _Scorer(stacked, target, None, ranges, library)
-            scorer.open_below = {"v_s"}
-            n = n + tau * m
-            path.append(f"stick rows = {m}, sigma_b = {sigma_b:.3g}")
+        stacked = _stick_scorer(
+            scorer, build_design, target, stick_rows, tau, residual, plain, ranges
+        )
+    if stacked is not None:
+        scorer, m, sigma_b, _ = stacked
+        stick_index = stick_rows[2] if len(stick_rows) > 2 else np.full(m, positions.max())
+        positions = np.concatenate([positions, np.asarray(stick_index)])
+        groups = np.concatenate([groups, np.zeros(m, int)])
+        if mass_rows is not None:
+            mass_rows = np.concatenate([mass_rows, np.zeros(m)])
+        n = n + tau * m
+        path.append(f"stick rows = {m}, sigma_b = {sigma_b:.3g}")
     n_eff = max(n / tau, 2.0 * len(library))
     path.append(f"tau = {tau:.2f}")
     chosen, shape, best, bic = _stepwise(scorer, library, n, n_eff, (), {}, path)
+    path.append("rule:")
+    order = np.lexsort((positions, groups))
+    rows = Rows(
+        halves_of(positions, groups)[order],
+        None if mass_rows is None else np.asarray(mass_rows, float)[order],
+        min_effect,
+        extra_column is not None,
+    )
+    test = _tester(scorer, rows, order)
+    chosen, shape = _apply_rule(scorer, library, chosen, shape, test, min_effect, path)
+    rss, shape, _ = scorer.fit(chosen, shape)
+    best = bic(rss, chosen)
     scores = []
     for move in _removals(chosen):
         names = tuple(x for x in chosen if x not in move)
         r, _, _ = scorer.fit(names, shape)
-        scores.append(CandidateScore("+".join(move), True, float(bic(r, names) - best)))
+        verdict = test(chosen, shape, move)
+        scores.append(CandidateScore("+".join(move), True, float(bic(r, names) - best), verdict))
     for move in _moves(chosen, library):
         names = _ordered((*chosen, *move), library)
         new = [s for s in shape_names(names) if s not in shape]
-        r, _, _ = scorer.fit(names, shape, search=new, base=chosen)
-        scores.append(CandidateScore("+".join(move), False, float(bic(r, names) - best)))
+        r, trial_shape, _ = scorer.fit(names, shape, search=new, base=chosen)
+        verdict = test(names, trial_shape, move) if np.isfinite(r) else None
+        scores.append(CandidateScore("+".join(move), False, float(bic(r, names) - best), verdict))
+    notes = []
+    if not allow_memory:
+        notes.append(
+            "memory terms (kappa, p) are chosen only from several records at different "
+            "test frequencies"
+        )
     return Selection(
-        chosen, dict(shape), float(best), float(n_eff), tau, tuple(scores), tuple(path), library
+        chosen,
+        dict(shape),
+        float(best),
+        float(n_eff),
+        tau,
+        tuple(scores),
+        tuple(path),
+        library,
+        float(min_effect),
+        tuple(notes),
     )
