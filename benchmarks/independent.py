@@ -134,6 +134,8 @@ def simulate_joint(joint, mass, frequency, amplitude, cycles, sample_rate):
     stuck = np.zeros(t.size, bool)
     for piece in pieces:
         member = (t >= piece[1]) & (t <= piece[2])
+        if not member.any():
+            continue
         if piece[0] == "stick":
             x[member], v[member], stuck[member] = piece[3][0], 0.0, True
             if memory:

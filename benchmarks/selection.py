@@ -8,7 +8,7 @@ rtol 1e-10, a hybrid stick-slip integrator written apart from forcestate).  Each
 0-6 more terms drawn from preload, k2, k3, k4, k5, b1, b2, b3, b_db (with k_db only),
 f_f, g, f_s (with f_f only, v_s drawn), every one sized to carry 5-30 % of the
 spring's RMS force on the reference motion (1 mm at 10 Hz); M = 0.9 kg; modulated
-sine at 10 Hz, 30 cycles, 60 samples per cycle, peak force set for about 1 mm.
+sine at 10 Hz, 40 cycles, 100 samples per cycle, peak force set for about 1 mm.
 Every joint is identified at noise 0, 0.5 % and 1.5 % of each channel's RMS (force,
 acceleration, displacement), with the mass given and with the mass fitted.  Not
 drawn: kappa (never chosen from one record) and f_f_pos/f_f_neg (an exact
@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from forcestate.errors import InputError
 from forcestate.excitation import modulated_sine
 from forcestate.io.atomic import atomic_write_text
 from forcestate.pipeline import identify
@@ -141,7 +142,7 @@ def forcestate_battery(args) -> int:
 
 
 INDEPENDENT_EXTRA = ("preload", "k2", "k3", "k4", "k5", "b1", "b2", "b3", "b_db", "f_f", "g", "f_s")
-FREQUENCY, AMPLITUDE, CYCLES, SAMPLES_PER_CYCLE = 10.0, 1e-3, 30, 60
+FREQUENCY, AMPLITUDE, CYCLES, SAMPLES_PER_CYCLE = 10.0, 1e-3, 40, 100
 NOISE_LEVELS = (0.0, 0.005, 0.015)
 
 
@@ -231,19 +232,23 @@ def independent_battery(args) -> int:
             for fit_mass in (False, True):
                 start = time.perf_counter()
                 kwargs = {"fit_mass": True} if fit_mass else {"mass": MASS}
-                result = identify(recording, terms="auto", **kwargs)
-                chosen = canonical(result.model.terms)
+                try:
+                    result = identify(recording, terms="auto", **kwargs)
+                except InputError as exc:  # counted as a miss, with the reason
+                    result, failure = None, str(exc)
+                chosen = set() if result is None else canonical(result.model.terms)
                 row = {
                     "joint": joint,
                     "noise": noise,
                     "fit_mass": fit_mass,
                     "true": sorted(true_terms),
-                    "chosen": sorted(result.model.terms),
+                    "chosen": sorted(chosen),
                     "exact": chosen == true_terms,
                     "missed": sorted(true_terms - chosen),
                     "extra": sorted(chosen - true_terms),
-                    "errors": _relative_errors(joint, result),
-                    "mass": result.model.mass.value,
+                    "errors": {} if result is None else _relative_errors(joint, result),
+                    "mass": None if result is None else result.model.mass.value,
+                    "failure": None if result is not None else failure,
                     "seconds": time.perf_counter() - start,
                     "simulation_seconds": sim_seconds,
                 }

@@ -162,10 +162,10 @@ def _transmitted_rms(design, coefficients, target, has_extra):
     return float(np.sqrt(np.mean(force**2)))
 
 
-def _interval_and_effect(design, target, move, has_extra, min_effect):
+def _interval_and_effect(design, target, move, has_extra, min_effect, rest=None):
     """(coefficients, intervals, effect, interval ok, effect ok) of a move on some rows."""
     coefficients, residual = _lstsq(design, target)
-    rest = np.delete(design, move, axis=1)
+    rest = np.delete(design, move, axis=1) if rest is None else rest
     _, rest_residual = _lstsq(rest, target) if rest.shape[1] else (None, target)
     gain = max(float(rest_residual @ rest_residual - residual @ residual), 0.0)
     rms = _transmitted_rms(design, coefficients, target, has_extra)
@@ -204,7 +204,9 @@ def _mass_effect(design, move, mass_force, rms):
     return float(np.sqrt(float(along @ along) / mass_force.size) / rms) if rms > 0 else 0.0
 
 
-def evidence(design: np.ndarray, target: np.ndarray, move, rows: Rows) -> Evidence:
+def evidence(
+    design: np.ndarray, target: np.ndarray, move, rows: Rows, rest: np.ndarray | None = None
+) -> Evidence:
     """The four tests of the columns ``move`` of ``design``.
 
     Parameters
@@ -218,14 +220,18 @@ def evidence(design: np.ndarray, target: np.ndarray, move, rows: Rows) -> Eviden
         Column indices of the move under test.
     rows : Rows
         Halves, mass force and floor.
+    rest : ndarray, shape (n_rows, k - len(move)), optional
+        The design without the move, its shape parameters re-optimised (default:
+        ``design`` without the move's columns).
 
     Returns
     -------
     Evidence
     """
     move = list(move)
+    rest = np.delete(design, move, axis=1) if rest is None else rest
     coefficients, intervals, effect, excludes, above = _interval_and_effect(
-        design, target, move, rows.has_extra, rows.min_effect
+        design, target, move, rows.has_extra, rows.min_effect, rest
     )
     rms = _transmitted_rms(design, _lstsq(design, target)[0], target, rows.has_extra)
     failed = []
@@ -238,7 +244,6 @@ def evidence(design: np.ndarray, target: np.ndarray, move, rows: Rows) -> Eviden
         mass_effect = _mass_effect(design, move, rows.mass_force, rms)
         if effect < MASS_MARGIN * mass_effect:
             failed.append("mass")
-    rest = np.delete(design, move, axis=1)
     with_move, without = _cv_error(design, target), _cv_error(rest, target)
     cv_gain = 1.0 - with_move / without if without > 0 else 0.0
     if not cv_gain > 0:
@@ -250,7 +255,7 @@ def evidence(design: np.ndarray, target: np.ndarray, move, rows: Rows) -> Eviden
             halves.append(False)
             continue
         *_, ok_interval, ok_effect = _interval_and_effect(
-            design[member], target[member], move, rows.has_extra, rows.min_effect
+            design[member], target[member], move, rows.has_extra, rows.min_effect, rest[member]
         )
         halves.append(ok_interval and ok_effect)
     if not all(halves):

@@ -90,6 +90,7 @@ MEMORY_LIBRARY = ("kappa",)
 PAIR = ("f_f_pos", "f_f_neg")
 PAIR_ALTERNATIVE = ("preload", "f_f")
 STRIBECK = "f_s"
+SIMPLER = {"k_db": "k1", "b_db": "b1"}  # x_db -> 0 turns the first into the second
 MAX_STEPS = 40
 MIN_STICK_ROWS = 8
 
@@ -523,9 +524,24 @@ def _stepwise(scorer, library, n, n_eff, start, shape, path):
 def _tester(scorer, rows, order):
     """``test(names, shape, move) -> Evidence`` on the scorer's rows in record order."""
 
+    cache = {}
+
+    def rest_of(rest_names, shape):
+        """The design without the move, its shapes re-optimised (None: none to move)."""
+        needed = shape_names(rest_names)
+        key = (rest_names, tuple(sorted((k, shape[k]) for k in needed if k in shape)))
+        if needed and key not in cache:
+            if len(cache) > 32:
+                cache.clear()
+            rss, rest_shape, _ = scorer.fit(rest_names, shape, search=needed)
+            cache[key] = scorer.columns(rest_names, rest_shape)[order] if np.isfinite(rss) else None
+        return cache.get(key)
+
     def test(names, shape, move):
         design = scorer.columns(names, shape)[order]
-        return evidence(design, scorer.target[order], [names.index(m) for m in move], rows)
+        rest = rest_of(tuple(n for n in names if n not in move), shape)
+        index = [names.index(m) for m in move]
+        return evidence(design, scorer.target[order], index, rows, rest)
 
     return test
 
@@ -546,12 +562,29 @@ def _pair_step(chosen, shape, library, test):
     return _ordered((*rest, *keep), library), f"-{'+'.join(PAIR)}+{'+'.join(keep)}"
 
 
+def _simpler_step(chosen, shape, library, test):
+    """A deadband term that adds nothing to its plain counterpart becomes that term."""
+    for term, plain in SIMPLER.items():
+        if term in chosen and plain not in chosen and plain in library:
+            both = _ordered((*chosen, plain), library)
+            if not test(both, shape, (term,)).relevant:
+                names = _ordered((*(n for n in chosen if n != term), plain), library)
+                return names, f"~{term}>{plain}"
+    return None
+
+
 def _apply_rule(scorer, library, chosen, shape, test, min_effect, path):
     """Prune failing terms and grow passing candidates until the set holds."""
     seen = {chosen}
     for _ in range(MAX_STEPS):
         while chosen:  # prune
             swap = _pair_step(chosen, shape, library, test)
+            if swap is not None:
+                chosen = swap[0]
+                _, shape, _ = scorer.fit(chosen, shape, search=shape_names(chosen))
+                path.append(swap[1])
+                continue
+            swap = _simpler_step(chosen, shape, library, test)
             if swap is not None:
                 chosen = swap[0]
                 _, shape, _ = scorer.fit(chosen, shape, search=shape_names(chosen))

@@ -1,0 +1,346 @@
+"""One model fitted jointly over several records of the same joint.
+
+Each record keeps its own states (estimated, and gain-restored, record by record;
+a memory state q' + p q = x' integrated within its own record from rest); the
+design rows and the transmitted force of every record are stacked and one set of
+coefficients, shape parameters and (optionally) one mass is fitted to all of them.
+With ``terms="auto"`` the selection of :mod:`forcestate.fit.selection` runs on the
+stacked rows, its halves taken within each record, and the memory terms (kappa,
+p) are candidates: tests at several frequencies separate a memory state from rate
+dependence (at one frequency kappa q imitates a spring and a damper together).
+Intervals are batch means over the records end to end.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from forcestate.errors import InputError
+from forcestate.estimation import estimate_states
+from forcestate.fit.consistency import band_gain, restore_states
+from forcestate.fit.linear import AUTO_GUARD_SAMPLES, FitStatistics, fit_linear, sample_mask
+from forcestate.fit.selection import DEFAULT_LIBRARY, MEMORY_LIBRARY, Selection, select_terms
+from forcestate.fit.separable import ShapeRange, default_shape_range, fit_separable
+from forcestate.fit.uncertainty import Uncertainty, batch_means_uncertainty
+from forcestate.forcemap import transmitted_force
+from forcestate.model import IdentifiedModel, Parameter
+from forcestate.pipeline import Identification, __version__, _jacobian, identify
+from forcestate.terms import StateData, design_matrix, parse_terms, shape_names, unit_of
+
+JOINT_LIBRARY = (*DEFAULT_LIBRARY, *MEMORY_LIBRARY)
+
+
+@dataclass(frozen=True)
+class JointIdentification:
+    """A model identified jointly from several records.
+
+    Attributes
+    ----------
+    model : IdentifiedModel
+        The one model (mass, coefficients, shape values with intervals).
+    fit : FitStatistics
+        Goodness of fit over every record's rows.
+    records : tuple of Identification
+        Per record: its states, map and the joint model's fit on it (``model`` is
+        the joint model; ``fit`` its statistics on that record).
+    uncertainty : Uncertainty or None
+        Batch-means covariance over the records end to end.
+    selection : Selection or None
+        The term selection, with ``terms="auto"``.
+    options : dict
+        Options of the run.
+    warnings : tuple of str
+        Warnings of the records and of the joint fit.
+    """
+
+    model: IdentifiedModel
+    fit: FitStatistics
+    records: tuple
+    uncertainty: Uncertainty | None
+    selection: Selection | None
+    options: dict
+    warnings: tuple = ()
+
+    def to_dict(self) -> dict:
+        out = {
+            "forcestate_version": __version__,
+            **self.model.to_dict(),
+            "fit": self.fit.to_dict(),
+            "records": [
+                {
+                    "source": r.recording.source,
+                    "recording": r.recording.to_dict(),
+                    "estimation": r.states.to_dict(),
+                    "fit": r.fit.to_dict(),
+                    "map": r.force_map.to_dict(),
+                    "warnings": list(r.warnings),
+                }
+                for r in self.records
+            ],
+            "options": dict(self.options),
+            "warnings": list(self.warnings),
+        }
+        if self.uncertainty is not None:
+            out["uncertainty"] = self.uncertainty.to_dict()
+        if self.selection is not None:
+            out["selection"] = self.selection.to_dict()
+        return out
+
+    def summary(self) -> str:
+        lines = [f"joint fit of {len(self.records)} records: {', '.join(self.model.terms)}"]
+        lines.append(f"{'parameter':<10} {'value':>14} {'stderr':>11} {'95 % interval':>27}  unit")
+        for p in (self.model.mass, *self.model.parameters.values()):
+            fixed = "fixed" if p.fixed else ""
+            err = f"{p.stderr:11.4g}" if p.stderr is not None else f"{fixed:>11}"
+            ci = f"[{p.ci95[0]:.6g}, {p.ci95[1]:.6g}]" if p.ci95 is not None else ""
+            lines.append(f"{p.name:<10} {p.value:14.6g} {err} {ci:>27}  {p.unit}")
+        f = self.fit
+        lines.append(
+            f"fit on {f.n_used} samples of every record: RMS residual {f.rms_residual:.4g} N, "
+            f"R^2 {f.r2:.6f}, normalised residual {f.normalised_residual:.3g}"
+        )
+        for r in self.records:
+            lines.append(
+                f"  {r.recording.source}: {r.fit.n_used} samples at {r.recording.sample_rate:g} "
+                f"Hz, normalised residual {r.fit.normalised_residual:.3g}"
+            )
+        if self.selection is not None:
+            lines.append(self.selection.summary())
+        lines += [f"warning: {w}" for w in self.warnings]
+        return "\n".join(lines)
+
+
+def _statistics(residual, target, n_excluded, condition):
+    rss = float(residual @ residual)
+    centred = target - target.mean()
+    rms_target = float(np.sqrt(np.mean(target**2)))
+    rms = float(np.sqrt(rss / residual.size))
+    return FitStatistics(
+        rms,
+        1.0 - rss / float(centred @ centred) if centred.any() else float("nan"),
+        rms / rms_target if rms_target > 0 else float("nan"),
+        int(residual.size),
+        int(n_excluded),
+        float(condition),
+    )
+
+
+def _states(recording, estimator, restore_gain):
+    states = estimate_states(recording, estimator)
+    if restore_gain and states.estimator == "smoother":
+        gain = band_gain(recording, states)
+        if gain is not None:
+            states = restore_states(states, gain)
+    return states
+
+
+def _ranges(names, given, parts):
+    """Search ranges of the free shape parameters, spanning every record."""
+    out = {}
+    for name in shape_names(names):
+        if name in given:
+            continue
+        each = [
+            default_shape_range(name, s.displacement[u], s.velocity[u], s.sample_rate)
+            for s, u in parts
+        ]
+        lower = min(r.lower for r in each)
+        upper = max(r.upper for r in each)
+        grid = np.unique(np.concatenate([r.grid for r in each]))
+        grid = grid[(grid > lower) & (grid < upper)]
+        out[name] = ShapeRange(lower, upper, grid[:: max(grid.size // 24, 1)], each[0].log_scale)
+    return out
+
+
+def identify_joint(
+    recordings,
+    *,
+    mass: float | None = None,
+    fit_mass: bool = False,
+    terms="auto",
+    shape: dict | None = None,
+    estimator: str = "smoother",
+    sign_velocity_fraction: float = 0.05,
+    mass_uncertainty: float = 0.02,
+    library=JOINT_LIBRARY,
+    restore_gain: bool = True,
+    map_bins=(25, 25),
+) -> JointIdentification:
+    """Identify one model from several records of the same joint.
+
+    Parameters
+    ----------
+    recordings : sequence of Recording
+        Two or more records (each with force and motion channels).
+    mass : float, optional
+        Effective mass M [kg]; required unless ``fit_mass``.
+    fit_mass : bool
+        Fit one M [kg] to every record.
+    terms : str or sequence of str
+        Term names, or ``"auto"`` (memory terms are candidates).
+    shape : dict, optional
+        Fixed shape parameters.
+    estimator : str
+        State estimator of every record.
+    sign_velocity_fraction : float
+        Low-velocity samples left out with friction terms (see ``identify``).
+    mass_uncertainty : float
+        Stated relative uncertainty of a fixed mass (the selection's mass test).
+    library : sequence of str
+        Candidates of ``terms="auto"``.
+    restore_gain : bool
+        Restore each record's smoother gain (see ``identify``).
+    map_bins : int or (int, int)
+        Grid of each record's force-state map.
+
+    Returns
+    -------
+    JointIdentification
+    """
+    recordings = list(recordings)
+    if len(recordings) < 2:
+        raise InputError("a joint fit needs at least two records")
+    if fit_mass == (mass is not None):
+        raise InputError("give either a fixed mass or fit_mass, not both (nor neither)")
+    auto = isinstance(terms, str) and terms.strip() == "auto"
+    names = parse_terms(library if auto else terms)
+    shape = {k: float(v) for k, v in (shape or {}).items()}
+    given = dict(shape)
+    fixed_mass = 0.0 if fit_mass else float(mass)
+    parts, targets, accelerations, positions, groups = [], [], [], [], []
+    offset = 0
+    for k, recording in enumerate(recordings):
+        states = _states(recording, estimator, restore_gain)
+        used = sample_mask(
+            states.velocity,
+            names,
+            settle_samples=states.settle_samples,
+            tail_samples=states.settle_samples if states.estimator == "smoother" else 0,
+            sign_velocity_fraction=sign_velocity_fraction,
+            velocity_std=states.velocity_std,
+            guard_samples=AUTO_GUARD_SAMPLES,
+        )
+        parts.append((states, used))
+        targets.append(transmitted_force(recording.force, states.acceleration, fixed_mass)[used])
+        accelerations.append(states.acceleration[used])
+        positions.append(offset + np.flatnonzero(used))
+        groups.append(np.full(int(used.sum()), k))
+        offset += recording.n_samples
+    target = np.concatenate(targets)
+    acceleration = np.concatenate(accelerations)
+    position = np.concatenate(positions)
+
+    def build(term_names, values):
+        values = {**values, **given}
+        return np.vstack(
+            [
+                design_matrix(
+                    term_names, StateData(s.displacement, s.velocity, s.sample_rate), values
+                )[u]
+                for s, u in parts
+            ]
+        )
+
+    selection = None
+    if auto:
+        selection = select_terms(
+            build,
+            target,
+            _ranges(names, shape, parts),
+            library=names,
+            extra_column=acceleration if fit_mass else None,
+            row_index=position,
+            row_group=np.concatenate(groups),
+            mass_force=None if fit_mass else mass_uncertainty * fixed_mass * acceleration,
+            allow_memory=True,
+        )
+        names = selection.terms
+        if not names:
+            raise InputError("term selection found no term that explains the force")
+    labels = (*names, *(("mass",) if fit_mass else ()))
+    ranges = _ranges(names, shape, parts)
+
+    def build_rows(values):
+        columns = build(names, values)
+        return np.column_stack([columns, acceleration]) if fit_mass else columns
+
+    if ranges:
+        separable = fit_separable(build_rows, target, labels, ranges, fixed_shape=shape)
+        shape, linear = dict(separable.shape), separable.linear
+    else:
+        linear = fit_linear(build_rows(shape), target, labels)
+    coefficients = np.asarray(linear.coefficients, float)
+    free = tuple(ranges)
+    jacobian = _jacobian(build_rows, shape, free, coefficients, build_rows(shape))
+    residual = target - build_rows(shape) @ coefficients
+    all_names = (*labels, *free)
+    values = np.array([*coefficients, *(shape[k] for k in free)])
+    errors = batch_means_uncertainty(
+        jacobian, residual, values, all_names, sample_index=position, n_total=offset
+    )
+    model = _model(labels, coefficients, shape, free, errors, fit_mass, fixed_mass, names)
+    fitted_mass = model.mass.value
+    force_t = target + (fixed_mass - fitted_mass) * acceleration
+    condition = linear.statistics.condition_number
+    fit = _statistics(residual, force_t, 0, condition)
+    records = tuple(
+        _record_view(rec, states, model, shape, map_bins)
+        for rec, (states, _) in zip(recordings, parts, strict=True)
+    )
+    warnings = [f"{r.recording.source}: {w}" for r in records for w in r.warnings]
+    options = {
+        "terms": "auto" if auto else list(names),
+        "estimator": estimator,
+        "fit_mass": bool(fit_mass),
+        "shape": {k: v for k, v in shape.items() if k not in free},
+        "mass_uncertainty": mass_uncertainty,
+        "covariance": "batch-means",
+        "restore_gain": bool(restore_gain),
+        "records": len(recordings),
+    }
+    return JointIdentification(model, fit, records, errors, selection, options, tuple(warnings))
+
+
+def _model(labels, coefficients, shape, free, errors, fit_mass, fixed_mass, names):
+    def param(name, value, fixed=False):
+        if name in errors.names:
+            se, ci = errors.of(name)
+            return Parameter(name, float(value), unit_of(name), se, ci, fixed)
+        return Parameter(name, float(value), unit_of(name), fixed=fixed)
+
+    values = dict(zip(labels, coefficients, strict=True))
+    parameters = {name: param(name, values[name]) for name in names}
+    for name, value in shape.items():
+        parameters[name] = param(name, value, fixed=name not in free)
+    mass = (
+        param("mass", values["mass"])
+        if fit_mass
+        else Parameter("mass", fixed_mass, "kg", fixed=True)
+    )
+    return IdentifiedModel(mass, parameters, tuple(names))
+
+
+def _record_view(recording, states, model, shape, map_bins) -> Identification:
+    """One record's Identification carrying the joint model and its fit on this record."""
+    single = identify(
+        recording,
+        mass=model.mass.value,
+        terms=list(model.terms),
+        shape=shape,
+        states=states,
+        restore_gain=False,
+        uncertainty=False,
+        map_bins=map_bins,
+    )
+    force_t = transmitted_force(recording.force, states.acceleration, model.mass.value)
+    predicted = model.transmitted_force(states.displacement, states.velocity, states.sample_rate)
+    residual = (force_t - predicted)[single.used]
+    fit = _statistics(
+        residual,
+        force_t[single.used],
+        single.fit.n_excluded,
+        single.fit.condition_number,
+    )
+    return replace(single, model=model, fit=fit, transmitted_force=force_t)
