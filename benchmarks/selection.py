@@ -211,11 +211,12 @@ def _relative_errors(joint, result) -> dict:
     }
 
 
-def independent_battery(args) -> int:
-    rng = np.random.default_rng(args.seed)
+def run_independent(joints: int, seed: int) -> list:
+    """Rows of the independent battery (one per joint, noise level and mass mode)."""
+    rng = np.random.default_rng(seed)
     sample_rate = FREQUENCY * SAMPLES_PER_CYCLE
     rows, redrawn = [], 0
-    for index in range(args.joints):
+    for index in range(joints):
         start = time.perf_counter()
         for _attempt in range(20):  # a joint that runs away (softening) is drawn again
             joint = independent_joint(rng)
@@ -260,12 +261,17 @@ def independent_battery(args) -> int:
                     f"{','.join(row['extra']) or '-':<14} {row['seconds']:5.1f} s",
                     flush=True,
                 )
+    print(f"joints drawn again after running away: {redrawn}")
+    return rows
+
+
+def independent_battery(args) -> int:
+    rows = run_independent(args.joints, args.seed)
     table = independent_table(rows)
     print(table)
-    print(f"joints drawn again after running away: {redrawn}")
     out = Path(__file__).parent / "results" / "selection.json"
     out.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(out, json.dumps({"table": table, "redrawn": redrawn, "rows": rows}, indent=2))
+    atomic_write_text(out, json.dumps({"table": table, "rows": rows}, indent=2))
     return 0
 
 

@@ -1,8 +1,9 @@
-"""Automatic term selection by stepwise BIC."""
+"""Automatic term selection: the relevance rule, memory only across records, the CLI."""
 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from forcestate.excitation import modulated_sine
 from forcestate.fit.linear import breakaway_samples
@@ -107,3 +108,172 @@ def test_breakaway_forces_give_the_stribeck_excess_of_a_sticking_joint():
     result = identify(recording, mass=0.9, terms="auto")
     assert set(result.model.terms) == {"k1", "f_f", "f_s"}
     assert any(step.startswith("stick rows") for step in result.selection.path)
+
+
+def test_relevance_effect_matches_a_direct_refit():
+    # unique force = sqrt((RSS without - RSS with) / n) / RMS F_T, computed here directly
+    from forcestate.fit.relevance import Rows, evidence, halves_of
+
+    rng = np.random.default_rng(11)
+    n = 6000
+    t = np.linspace(0, 60, n)
+    x, v = np.sin(t), np.cos(t)
+    design = np.column_stack([x, v, x**3, np.sign(v)])
+    target = 100 * x + 3 * v + 2 * x**3 + 0.2 * rng.standard_normal(n)  # no friction
+    rows = Rows(halves_of(np.arange(n)), None)
+    full = np.linalg.lstsq(design, target, rcond=None)[0]
+    rss = np.sum((target - design @ full) ** 2)
+    for j, relevant in ((1, True), (2, True), (3, False)):
+        rest = np.delete(design, j, axis=1)
+        rss_rest = np.sum((target - rest @ np.linalg.lstsq(rest, target, rcond=None)[0]) ** 2)
+        expected = np.sqrt((rss_rest - rss) / n) / np.sqrt(np.mean(target**2))
+        found = evidence(design, target, [j], rows)
+        np.testing.assert_allclose(
+            found.effect, expected, rtol=1e-8, atol=1e-12, err_msg=f"unique force of {j}"
+        )
+        assert found.relevant == relevant, (j, found.failed)
+
+
+def test_mass_test_rejects_a_term_a_mass_error_would_make():
+    # x = sin t + 0.5 sin 3t, x'' = -sin t - 4.5 sin 3t: a 2 % error of M = 100 kg puts
+    # a force of amplitude 9 on sin 3t, more than twice the 8 sin 3t term carries
+    from forcestate.fit.relevance import Rows, evidence, halves_of
+
+    n = 8000
+    t = np.linspace(0, 80 * np.pi, n, endpoint=False)
+    x = np.sin(t) + 0.5 * np.sin(3 * t)
+    acceleration = -np.sin(t) - 4.5 * np.sin(3 * t)
+    column = np.sin(3 * t)
+    rng = np.random.default_rng(3)
+    target = 1000 * x + 8 * column + 0.01 * rng.standard_normal(n)
+    design = np.column_stack([x, column])
+    mass_force = 0.02 * 100.0 * acceleration
+    verdict = evidence(design, target, [1], Rows(halves_of(np.arange(n)), mass_force))
+    unique = column - x * (x @ column) / (x @ x)
+    expected = abs(unique @ mass_force) / np.linalg.norm(unique) / np.sqrt(n)
+    expected /= np.sqrt(np.mean((target) ** 2))
+    np.testing.assert_allclose(
+        verdict.mass_effect, expected, rtol=1e-6, atol=0.0, err_msg="mass-error force"
+    )
+    assert verdict.failed == ("mass",), verdict
+    clean = evidence(design, target, [1], Rows(halves_of(np.arange(n)), 0.1 * mass_force))
+    assert clean.relevant, clean
+
+
+def test_single_record_never_offers_memory():
+    from forcestate.errors import InputError
+
+    excitation = modulated_sine(2.0, 100.0, 30, 200.0)
+    truth = {"k1": 1e5, "b1": 5.0, "kappa": 2e4, "p": 2 * np.pi}
+    sim = simulate(truth, 0.1, excitation.force, excitation.sample_rate)
+    recording = measure(sim)
+    result = identify(recording, mass=0.1, terms="auto")
+    assert "kappa" not in result.model.terms
+    assert "kappa" not in result.to_dict()["selection"]["library"]
+    with pytest.raises(InputError, match="memory"):
+        identify(recording, mass=0.1, terms="auto", library=("k1", "b1", "kappa"))
+
+
+def test_auto_on_several_seeds_with_every_number_shown():
+    excitation = modulated_sine(10.0, 100.0, 40, 1000.0)
+    truth = {"k1": 1e5, "b1": 60.0, "k3": 3e10}
+    for seed in (21, 22):
+        sim = simulate(truth, 0.9, excitation.force, excitation.sample_rate)
+        noise = {"force": 0.01, "acceleration": 0.01, "displacement": 0.01}
+        recording = measure(sim, noise=noise, rng=np.random.default_rng(seed))
+        result = identify(recording, mass=0.9, terms="auto")
+        assert set(result.model.terms) == set(truth), (seed, result.selection.path)
+        scores = result.to_dict()["selection"]["scores"]
+        for name in truth:
+            assert scores[name]["relevant"] and scores[name]["stable_on_halves"] == [True, True]
+            lo, hi = scores[name]["ci95"][0]
+            assert lo * hi > 0, f"{name} interval contains zero"
+        assert not any(s["relevant"] for n, s in scores.items() if n not in truth)
+        given = identify(recording, mass=0.9, terms=",".join(truth))
+        for name, value in truth.items():  # the same tolerance as with the terms given
+            np.testing.assert_allclose(
+                result.model.values()[name],
+                given.model.values()[name],
+                rtol=3 * given.parameters[name].stderr / abs(value),
+                atol=0.0,
+                err_msg=f"{name}: auto against the terms given",
+            )
+
+
+def test_cli_auto_fit_mass_report_plots_json(tmp_path):
+    # the run that failed with "a memory term needs the sample rate"
+    import json
+
+    from forcestate.cli import main
+
+    for f in (5.0, 10.0, 20.0):
+        out = tmp_path / f"rec{f:g}.csv"
+        code = main(
+            [
+                "simulate", "--mass", "0.9", "--term", "k1=1e5", "--term", "b1=40",
+                "--term", "k3=3e10", "--term", "f_f=4", "--frequency", str(f),
+                "--amplitude", "100", "--cycles", "20", "--noise", "0.01",
+                "--seed", str(int(f)), "--out", str(out), "--quiet",
+            ]
+        )  # fmt: skip
+        assert code == 0
+    single = [str(tmp_path / "rec10.csv")]
+    joint = [str(tmp_path / f"rec{f:g}.csv") for f in (5.0, 10.0, 20.0)]
+    for k, files in enumerate((single, joint)):
+        args = [
+            "identify", *files, "--fit-mass", "--terms", "auto", "--quiet",
+            "--json", str(tmp_path / f"r{k}.json"), "--report", str(tmp_path / f"r{k}.html"),
+            "--plots", str(tmp_path / f"plots{k}"),
+        ]  # fmt: skip
+        assert main(args) == 0
+        data = json.loads((tmp_path / f"r{k}.json").read_text())
+        assert "kappa" not in data["terms"], data["selection"]["path"]
+        assert "selection" in data and data["selection"]["scores"]
+        html = (tmp_path / f"r{k}.html").read_text()
+        assert "unique F" in html
+        assert any((tmp_path / f"plots{k}").glob("*.png"))
+    assert len(data["records"]) == 3
+
+
+@pytest.mark.slow
+def test_joint_fit_finds_memory_across_three_frequencies():
+    from forcestate.multirecord import identify_joint
+
+    truth = {"k1": 1e5, "b1": 5.0, "kappa": 2e4, "p": 2 * np.pi}  # corner 1 Hz
+    records = []
+    for k, f in enumerate((0.2, 2.0, 20.0)):
+        excitation = modulated_sine(f, 100.0, 30, 100 * f)
+        sim = simulate(truth, 0.1, excitation.force, excitation.sample_rate)
+        noise = {"force": 0.005, "acceleration": 0.005, "displacement": 0.005}
+        records.append(measure(sim, noise=noise, rng=np.random.default_rng(k)))
+    result = identify_joint(records, mass=0.1)
+    assert set(result.model.terms) == {"k1", "b1", "kappa"}, result.selection.path
+    values = result.model.values()
+    for name in ("kappa", "p"):
+        np.testing.assert_allclose(values[name], truth[name], rtol=0.02, atol=0.0, err_msg=name)
+    plain = {"k1": 1e5, "b1": 20.0, "k3": 3e10}
+    records = []
+    for k, f in enumerate((2.0, 5.0, 10.0)):
+        excitation = modulated_sine(f, 100.0, 30, 100 * f)
+        sim = simulate(plain, 0.9, excitation.force, excitation.sample_rate)
+        noise = {"force": 0.005, "acceleration": 0.005, "displacement": 0.005}
+        records.append(measure(sim, noise=noise, rng=np.random.default_rng(10 + k)))
+    result = identify_joint(records, mass=0.9)
+    assert "kappa" not in result.model.terms, result.selection.path
+
+
+@pytest.mark.slow
+def test_independent_battery_at_reduced_size(tmp_path, monkeypatch):
+    import importlib
+    import sys
+    from pathlib import Path
+
+    folder = Path(__file__).parent.parent / "benchmarks"
+    monkeypatch.syspath_prepend(str(folder))
+    battery = importlib.import_module("selection")
+    monkeypatch.setattr(battery, "NOISE_LEVELS", (0.0, 0.015))
+    rows = battery.run_independent(joints=4, seed=99)
+    assert sys.modules["selection"] is battery
+    for fit_mass in (False,):
+        exact = [r["exact"] for r in rows if r["fit_mass"] == fit_mass]
+        assert sum(exact) >= 0.75 * len(exact), rows

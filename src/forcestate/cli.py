@@ -142,11 +142,81 @@ def cmd_simulate(args) -> int:
     return 0
 
 
+def _identify_records(args) -> int:
+    """``identify A B C``: one model fitted jointly over the records."""
+    from forcestate.io import read_recording, write_json
+    from forcestate.io.options import input_options
+    from forcestate.io.provenance import file_record
+    from forcestate.multirecord import identify_joint
+
+    refused = [
+        (args.chunk_size is not None or args.dask is not None, "--chunk-size/--dask"),
+        (args.refine is not None, "--refine"),
+        (args.map_csv is not None, "--map-csv"),
+        (args.fit_on != "samples", "--fit-on map"),
+        (args.observer_gains is not None, "--observer-gains"),
+    ]
+    for bad, flag in refused:
+        if bad:
+            raise InputError(f"{flag} is not available with several records (one joint fit)")
+    if (args.mass is None) == (not args.fit_mass):
+        raise InputError("give --mass KG, or --fit-mass to identify the mass")
+    recordings = [read_recording(path, **input_options(args)) for path in args.data]
+    terms = args.terms.strip()
+    result = identify_joint(
+        recordings,
+        mass=args.mass,
+        fit_mass=args.fit_mass,
+        terms=terms if terms == "auto" else [t.strip() for t in terms.split(",") if t.strip()],
+        shape=key_values(args.shape, "--shape"),
+        estimator=args.estimator,
+        sign_velocity_fraction=args.sign_velocity_fraction,
+        map_bins=(args.bins, args.bins),
+    )
+    if args.json:
+        inputs = [file_record(path, "data") for path in args.data]
+        if args.channel_map:
+            inputs.append(file_record(args.channel_map, "channel_map"))
+        write_json(args.json, {**result.to_dict(), "inputs": inputs})
+    if args.plots:
+        from forcestate.plots import identification_figures, save_figures
+
+        figures = {}
+        for k, record in enumerate(result.records):
+            for stem, item in identification_figures(record).items():
+                figures[f"record{k + 1}_{stem}"] = item
+        save_figures(figures, args.plots, ("png", args.plot_format))
+    if args.report:
+        from forcestate.report import Section, identification_sections, write_report
+
+        sections = [Section("Joint model and term selection", text=result.summary())]
+        figures = {}
+        for k, (path, record) in enumerate(zip(args.data, result.records, strict=True)):
+            sections += identification_sections(record, prefix=f"record {k + 1} ({path}): ")
+            from forcestate.plots import identification_figures
+
+            for stem, (caption, figure) in identification_figures(record).items():
+                figures[f"record{k + 1}_{stem}"] = (f"record {k + 1}: {caption}", figure)
+        write_report(
+            args.report,
+            title="Force-state identification report (joint fit of several records)",
+            extra_sections=sections,
+            figures=figures,
+            surfaces={f"record {k + 1}": r.force_map for k, r in enumerate(result.records)},
+        )
+    if not args.quiet:
+        print(result.summary())
+    return 0
+
+
 def cmd_identify(args) -> int:
     from forcestate.io import read_recording, write_csv_rows, write_json
     from forcestate.io.options import input_files, input_options
     from forcestate.pipeline import identify
 
+    if len(args.data) > 1:
+        return _identify_records(args)
+    args.data = args.data[0]
     if args.chunk_size is not None or args.dask is not None:
         return identify_chunked(args)
     if streams_automatically(args):
@@ -200,9 +270,14 @@ def cmd_identify(args) -> int:
 
         save_figures(identification_figures(result), args.plots, ("png", args.plot_format))
     if args.report:
-        from forcestate.report import write_report
+        from forcestate.report import Section, write_report
 
-        write_report(args.report, identification=result)
+        extra = (
+            []
+            if result.selection is None
+            else [Section("Term selection", text=result.selection.summary())]
+        )
+        write_report(args.report, identification=result, extra_sections=extra)
     if not args.quiet:
         print(result.summary())
         if refinement is not None:
@@ -374,7 +449,12 @@ def build_parser() -> argparse.ArgumentParser:
     sim.set_defaults(func=cmd_simulate)
 
     ide = sub.add_parser("identify", help="identify a joint from a recording")
-    ide.add_argument("data", help="recording (.csv, .npz, .h5, .mat, .uff, .tdms, .zarr)")
+    ide.add_argument(
+        "data",
+        nargs="+",
+        help="recording (.csv, .npz, .h5, .mat, .uff, .tdms, .zarr); several records of the "
+        "same joint give one model fitted jointly (memory terms only then with --terms auto)",
+    )
     ide.add_argument("--mass", type=float, help="mass M [kg] (required unless --fit-mass)")
     ide.add_argument(
         "--fit-mass", action="store_true", help="identify the mass M with the coefficients"

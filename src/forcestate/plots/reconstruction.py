@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from forcestate.plots._data import display_map, group_forces, settled
+from forcestate.plots._data import display_map, group_forces, has_memory, settled
 from forcestate.plots._style import (
     GROUP_COLOURS,
     MEASURED_COLOUR,
@@ -156,6 +156,10 @@ def stiffness_damping_curves(identification):
     """
     fmap = display_map(identification)
     model = identification.model
+    if has_memory(model):  # a memory force has no value at a fixed state: curves without it
+        kept = tuple(n for n in model.terms if TERMS[n].group != Group.MEMORY)
+        parameters = {n: p for n, p in model.parameters.items() if n in kept or n not in TERMS}
+        model = type(model)(model.mass, {k: v for k, v in parameters.items() if k != "p"}, kept)
     mean, std = fmap.mean, fmap.std
     xc, vc = fmap.displacement_centres, fmap.velocity_centres
     sx, ux = engineering_scale(fmap.displacement_edges, "m")
