@@ -7,7 +7,7 @@ import pytest
 
 from forcestate.excitation import modulated_sine
 from forcestate.fit.linear import breakaway_samples
-from forcestate.fit.selection import autocorrelation_time
+from forcestate.fit.scorer import autocorrelation_time
 from forcestate.pipeline import identify
 from forcestate.simulate import measure, simulate
 
@@ -66,7 +66,7 @@ def test_preload_joint_is_not_given_the_asymmetric_friction_pair():
 
 
 def test_projection_scorer_matches_a_direct_least_squares_fit():
-    from forcestate.fit.selection import _Scorer
+    from forcestate.fit.scorer import _Scorer
 
     rng = np.random.default_rng(4)
     n = 4000

@@ -284,7 +284,8 @@ def identify(
         Effective mass M [kg]; required unless ``fit_mass``.
     terms : str or sequence of str
         Term names (``"k1,b1,k3"``), or ``"auto"`` to choose them from ``library``
-        by stepwise BIC.
+        by the relevance rule of :mod:`forcestate.fit.selection` (memory terms are
+        never chosen from one record: see :mod:`forcestate.multirecord`).
     shape : dict, optional
         Fixed values of shape parameters (``{"x_db": 1e-3}``); the others the terms
         need are found by variable projection.
