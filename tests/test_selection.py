@@ -265,7 +265,6 @@ def test_joint_fit_finds_memory_across_three_frequencies():
 @pytest.mark.slow
 def test_independent_battery_at_reduced_size(tmp_path, monkeypatch):
     import importlib
-    import sys
     from pathlib import Path
 
     folder = Path(__file__).parent.parent / "benchmarks"
@@ -273,7 +272,5 @@ def test_independent_battery_at_reduced_size(tmp_path, monkeypatch):
     battery = importlib.import_module("selection")
     monkeypatch.setattr(battery, "NOISE_LEVELS", (0.0, 0.015))
     rows = battery.run_independent(joints=4, seed=99)
-    assert sys.modules["selection"] is battery
-    for fit_mass in (False,):
-        exact = [r["exact"] for r in rows if r["fit_mass"] == fit_mass]
-        assert sum(exact) >= 0.75 * len(exact), rows
+    exact = [r["exact"] for r in rows if not r["fit_mass"]]  # mass given
+    assert sum(exact) >= 0.75 * len(exact), [(r["true"], r["chosen"]) for r in rows]
