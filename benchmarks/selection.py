@@ -211,8 +211,12 @@ def _relative_errors(joint, result) -> dict:
     }
 
 
-def run_independent(joints: int, seed: int) -> list:
-    """Rows of the independent battery (one per joint, noise level and mass mode)."""
+def run_independent(joints: int, seed: int, first: int = 0) -> list:
+    """Rows of the independent battery (one per joint, noise level and mass mode).
+
+    Joints before ``first`` are drawn (and simulated, for the redraws) but not
+    identified, so a battery can be split over processes.
+    """
     rng = np.random.default_rng(seed)
     sample_rate = FREQUENCY * SAMPLES_PER_CYCLE
     rows, redrawn = [], 0
@@ -227,6 +231,8 @@ def run_independent(joints: int, seed: int) -> list:
             redrawn += 1
         true_terms = {n for n in joint if n not in ("x_db", "v_s")}
         sim_seconds = time.perf_counter() - start
+        if index < first:
+            continue
         for noise in NOISE_LEVELS:
             channels = noisy(sim, noise, np.random.default_rng(7000 + index))
             recording = Recording.from_arrays(sample_rate=sample_rate, **channels)
@@ -266,10 +272,11 @@ def run_independent(joints: int, seed: int) -> list:
 
 
 def independent_battery(args) -> int:
-    rows = run_independent(args.joints, args.seed)
+    rows = run_independent(args.joints, args.seed, args.first)
     table = independent_table(rows)
     print(table)
-    out = Path(__file__).parent / "results" / "selection.json"
+    suffix = f"_from{args.first}" if args.first else ""
+    out = Path(__file__).parent / "results" / f"selection{suffix}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out, json.dumps({"table": table, "rows": rows}, indent=2))
     return 0
@@ -293,6 +300,7 @@ def main(argv=None) -> int:
     parser.add_argument("--battery", choices=("independent", "forcestate"), default="independent")
     parser.add_argument("--joints", type=int, default=None)
     parser.add_argument("--seed", type=int, default=2024)
+    parser.add_argument("--first", type=int, default=0, help="identify joints from this index")
     args = parser.parse_args(argv)
     if args.battery == "forcestate":
         args.joints = 30 if args.joints is None else args.joints

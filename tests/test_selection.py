@@ -189,6 +189,10 @@ def test_auto_on_several_seeds_with_every_number_shown():
             lo, hi = scores[name]["ci95"][0]
             assert lo * hi > 0, f"{name} interval contains zero"
         assert not any(s["relevant"] for n, s in scores.items() if n not in truth)
+        assert not [w for w in result.warnings if "interval contains zero" in w]
+        for name in truth:  # the final fit's own interval (shape parameters refitted)
+            lo, hi = result.parameters[name].ci95
+            assert lo * hi > 0, f"{name}: final interval [{lo}, {hi}] contains zero"
         given = identify(recording, mass=0.9, terms=",".join(truth))
         for name, value in truth.items():  # the same tolerance as with the terms given
             np.testing.assert_allclose(

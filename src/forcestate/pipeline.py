@@ -548,6 +548,11 @@ def identify(
                         f"{a} and {errors.names[j]} are correlated {corr[i, j]:+.4f}: "
                         "the data hardly separate them"
                     )
+    if selection is not None and errors is not None:
+        for name in names:
+            low, high = errors.of(name)[1]
+            if low <= 0.0 <= high:
+                warnings.append(f"selected term {name}: its 95 % interval contains zero")
     warnings += analysis.warnings()
     options = {
         "terms": "auto" if auto else list(names),
