@@ -284,7 +284,8 @@ def identify(
         Effective mass M [kg]; required unless ``fit_mass``.
     terms : str or sequence of str
         Term names (``"k1,b1,k3"``), or ``"auto"`` to choose them from ``library``
-        by stepwise BIC.
+        by the relevance rule of :mod:`forcestate.fit.selection` (memory terms are
+        never chosen from one record: see :mod:`forcestate.multirecord`).
     shape : dict, optional
         Fixed values of shape parameters (``{"x_db": 1e-3}``); the others the terms
         need are found by variable projection.
@@ -398,7 +399,7 @@ def identify(
         stick_rows = None
         if not fit_mass:
             stick, direction = breakaway_samples(states.velocity, used, states.velocity_std)
-            stick_rows = (_stick_builder(states, stick, direction, shape), target[stick])
+            stick_rows = (_stick_builder(states, stick, direction, shape), target[stick], stick)
         selection = select_terms(
             lambda ns, sh: _filtered(band, design_matrix(ns, state, {**sh, **shape}))[used],
             fit_target[used],
@@ -406,6 +407,8 @@ def identify(
             library=names,
             extra_column=extra,
             stick_rows=stick_rows,
+            row_index=np.flatnonzero(used),
+            mass_force=None if fit_mass else mass_uncertainty * fixed_mass * acceleration[used],
         )
         names = selection.terms
         if not names:
@@ -550,6 +553,11 @@ def identify(
                         f"{a} and {errors.names[j]} are correlated {corr[i, j]:+.4f}: "
                         "the data hardly separate them"
                     )
+    if selection is not None and errors is not None:
+        for name in names:
+            low, high = errors.of(name)[1]
+            if low <= 0.0 <= high:
+                warnings.append(f"selected term {name}: its 95 % interval contains zero")
     warnings += analysis.warnings()
     options = {
         "terms": "auto" if auto else list(names),

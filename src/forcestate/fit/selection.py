@@ -1,30 +1,35 @@
-"""Automatic term selection: forward-backward stepwise regression with BIC.
+"""Automatic term selection: a stepwise BIC search, then the relevance rule.
 
-Criterion
----------
-For a candidate set with k fitted quantities (coefficients, free shape
-parameters, and the mass when it is fitted) and residual sum of squares RSS
-over n samples,
-
-    BIC = n_eff log(RSS / n) + k log(n_eff),      n_eff = n / tau,
-
-where tau is the integrated autocorrelation time of the residual (Geyer's
-initial positive sequence).  The residual of a force-state fit is correlated
-(the estimator filters the noise), so the plain BIC with n_eff = n over-fits;
-tau is measured once, on the residual of the whole library without its shape
-terms (every power, damper and friction term at once: close to the noise).
+The rule (what is selected)
+---------------------------
+The chosen set is the one in which every term passes the four tests of
+:mod:`forcestate.fit.relevance` and no excluded candidate does when added:
+its 95 % batch-means interval excludes zero; its unique force (the RMS force the
+fit loses without it) is at least 0.2 % of the RMS transmitted force and at least
+twice what the stated mass uncertainty (+-2 %) can put in the same direction;
+contiguous-block cross-validation prefers the model with it; and the first two
+hold again when the model is refitted on each half of the record.  Memory terms
+(kappa, p) are never candidates on a single record: at one test frequency a
+first-order memory state imitates a spring and a damper together; they are
+considered only by the joint fit of several records at different test
+frequencies (:mod:`forcestate.fit.joint`).
 
 Search
 ------
-Forward: add the candidate that lowers the BIC most, while any does.
-Backward: remove the term whose removal lowers it most, while any does.
-Exchange: when neither changes the set, try every one-for-one swap of an
-included term for an excluded one (the greedy forward step can take a term such
-as kappa, which at one test frequency imitates k1 and b1 together, first and
-keep it); the three alternate until none changes the set.  A candidate with a new shape
+The BIC stage proposes a set: for k fitted quantities (coefficients, free shape
+parameters, and the mass when it is fitted) and residual sum of squares RSS over
+n samples, BIC = n_eff log(RSS / n) + k log(n_eff), n_eff = n / tau, with tau the
+integrated autocorrelation time of the residual of the plain library (Geyer's
+initial positive sequence).  Forward: add the candidate that lowers the BIC most,
+while any does.  Backward: remove the term whose removal lowers it most, while
+any does.  Exchange: when neither changes the set, try every one-for-one swap;
+the three alternate until none changes the set.  A candidate with a new shape
 parameter is scored with that parameter found by variable projection
 (:mod:`forcestate.fit.separable`) and the other shape values held; once
-accepted, every shape value is re-optimised.
+accepted, every shape value is re-optimised.  The rule stage then alternates a
+prune (remove the failing term with the smallest margin, refit the shapes) and
+a grow (add the passing candidate with the largest unique force) until the set
+holds; the BIC alone never admits a term.
 
 Breakaway rows
 --------------
@@ -56,10 +61,12 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import minimize_scalar
 
-from forcestate.fit.separable import MAX_SWEEPS, ShapeRange
-from forcestate.terms import get_term, shape_names
+from forcestate.errors import InputError
+from forcestate.fit.relevance import DEFAULT_MIN_EFFECT, Evidence, Rows, evidence, halves_of
+from forcestate.fit.scorer import _orthonormal, _Scorer, autocorrelation_time
+from forcestate.fit.separable import ShapeRange
+from forcestate.terms import Group, get_term, shape_names
 
 DEFAULT_LIBRARY = (
     "preload",
@@ -76,13 +83,14 @@ DEFAULT_LIBRARY = (
     "f_f",
     "g",
     "f_s",
-    "kappa",
     "f_f_pos",
     "f_f_neg",
 )
+MEMORY_LIBRARY = ("kappa",)
 PAIR = ("f_f_pos", "f_f_neg")
 PAIR_ALTERNATIVE = ("preload", "f_f")
 STRIBECK = "f_s"
+SIMPLER = {"k_db": "k1", "b_db": "b1"}  # x_db -> 0 turns the first into the second
 MAX_STEPS = 40
 MIN_STICK_ROWS = 8
 
@@ -100,19 +108,26 @@ class CandidateScore:
     delta_bic : float
         BIC change of toggling it on the chosen set (removing an included term,
         adding an excluded one); positive means the choice is preferred by this much.
+    evidence : Evidence or None
+        The relevance tests on the chosen set (with the candidate added when it
+        is excluded); None when its shape search degenerates.
     """
 
     name: str
     included: bool
     delta_bic: float
+    evidence: Evidence | None = None
 
     def to_dict(self) -> dict:
         finite = bool(np.isfinite(self.delta_bic))
-        return {
+        out = {
             "included": self.included,
             "delta_bic": self.delta_bic if finite else None,
-            "degenerate": not finite,
+            "degenerate": not finite or self.evidence is None,
         }
+        if self.evidence is not None:
+            out.update(self.evidence.to_dict())
+        return out
 
 
 @dataclass(frozen=True)
@@ -137,6 +152,10 @@ class Selection:
         The steps taken (``+k3``, ``-b2``), both stages.
     library : tuple of str
         The candidates.
+    min_effect : float
+        Floor of a term's unique force, fraction of the RMS transmitted force.
+    notes : tuple of str
+        Candidates left out of the library and why.
     """
 
     terms: tuple
@@ -147,209 +166,56 @@ class Selection:
     scores: tuple
     path: tuple
     library: tuple
+    min_effect: float = DEFAULT_MIN_EFFECT
+    notes: tuple = ()
 
     def to_dict(self) -> dict:
         return {
-            "criterion": "BIC with n_eff = n / tau",
+            "criterion": (
+                "relevance: 95 % interval excludes zero; unique force >= "
+                f"{self.min_effect:g} of RMS F_T and >= 2 x the mass-uncertainty force; "
+                "block cross-validation; both halves (search: BIC, n_eff = n / tau)"
+            ),
             "chosen": list(self.terms),
             "shape": dict(self.shape),
             "bic": self.bic,
             "n_effective": self.n_effective,
             "autocorrelation_time_samples": self.autocorrelation_time,
+            "min_effect": self.min_effect,
             "scores": {s.name: s.to_dict() for s in self.scores},
             "path": list(self.path),
             "library": list(self.library),
+            "notes": list(self.notes),
         }
 
     def summary(self) -> str:
         lines = [
-            f"term selection (BIC, n_eff = {self.n_effective:.0f}, tau = "
-            f"{self.autocorrelation_time:.1f} samples): {', '.join(self.terms)}",
-            f"  {'candidate':<16} {'in':>3} {'dBIC':>11}",
+            f"term selection (relevance rule; BIC search, n_eff = {self.n_effective:.0f}, "
+            f"tau = {self.autocorrelation_time:.1f} samples): {', '.join(self.terms)}",
+            f"  {'candidate':<16} {'in':>3} {'dBIC':>11} {'unique F':>9} {'mass err':>9} "
+            f"{'CV gain':>9} {'halves':>6}  failed",
         ]
         for s in sorted(self.scores, key=lambda s: (not s.included, -s.delta_bic)):
-            lines.append(f"  {s.name:<16} {'yes' if s.included else '':>3} {s.delta_bic:11.4g}")
+            e = s.evidence
+            if e is None:
+                cells = f"{'-':>9} {'-':>9} {'-':>9} {'-':>6}  degenerate"
+            else:
+                mass = "-" if e.mass_effect is None else f"{100 * e.mass_effect:8.3g}%"
+                halves = "".join("y" if h else "n" for h in e.halves)
+                cells = (
+                    f"{100 * e.effect:8.3g}% {mass:>9} {e.cv_gain:9.3g} {halves:>6}  "
+                    f"{','.join(e.failed)}"
+                )
+            lines.append(
+                f"  {s.name:<16} {'yes' if s.included else '':>3} {s.delta_bic:11.4g} {cells}"
+            )
+        lines += [f"  note: {note}" for note in self.notes]
         if set(PAIR_ALTERNATIVE) <= set(self.terms):
             lines.append(
                 "  note: preload + f_f equals asymmetric friction "
                 "f_f_pos = C + F_F, f_f_neg = F_F - C"
             )
         return "\n".join(lines)
-
-
-def autocorrelation_time(residual: np.ndarray) -> float:
-    """Integrated autocorrelation time [samples], Geyer's initial positive sequence."""
-    r = np.asarray(residual, float) - np.mean(residual)
-    n = r.size
-    size = 1 << int(np.ceil(np.log2(2 * n)))
-    spectrum = np.fft.rfft(r, n=size)
-    acov = np.fft.irfft(spectrum * np.conj(spectrum), n=size)[:n] / n
-    if acov[0] <= 0:
-        return 1.0
-    rho = acov / acov[0]
-    tau = -1.0
-    for start in range(0, n - 1, 2):
-        pair = rho[start] + rho[start + 1]
-        if pair <= 0:
-            break
-        tau += 2.0 * pair
-    return float(max(tau, 1.0))
-
-
-def _orthonormal(design: np.ndarray, reference_scale: np.ndarray | None = None) -> np.ndarray:
-    """Orthonormal basis of the column space, shape (n_rows, rank).
-
-    Columns are scaled by ``reference_scale`` (their RMS when None) before the QR;
-    a direction whose |R_ii| is below 1e-10 sqrt(n_rows) is dropped (collinear).
-    """
-    n = design.shape[0]
-    if design.shape[1] == 0:
-        return np.empty((n, 0))
-    scale = np.sqrt(np.mean(design**2, axis=0)) if reference_scale is None else reference_scale
-    scale = np.where(scale > 0, scale, 1.0)
-    basis, triangle = np.linalg.qr(design / scale)
-    keep = np.abs(np.diag(triangle)) > 1e-10 * np.sqrt(n)
-    return basis[:, keep]
-
-
-class _Scorer:
-    """RSS of candidate sets by projection on cached bases (not part of the API).
-
-    A candidate is the current model (whose orthonormal basis Q and residual r are
-    cached) plus a few columns C: RSS = |r - Q2 Q2^T r|^2 with Q2 the basis of
-    C - Q Q^T C.  A shape search re-evaluates only the columns that depend on the
-    searched shape parameters, O(n k) per evaluation instead of a QR of the design.
-    """
-
-    def __init__(self, build, target, extra, ranges, library):
-        self.build = build
-        self.target = target
-        self.extra = extra
-        self.ranges = ranges
-        plain = [n for n in library if not get_term(n).shape]
-        self.plain = dict(zip(plain, build(tuple(plain), {}).T, strict=True)) if plain else {}
-        self._bases = {}
-        self.open_below = set()  # shape names whose lower bound is not degenerate
-
-    def columns(self, names, shape, *, extra=True):
-        out = [self.plain[n] if n in self.plain else self.build((n,), shape)[:, 0] for n in names]
-        if extra and self.extra is not None:
-            out.append(self.extra)
-        return np.column_stack(out) if out else np.empty((self.target.size, 0))
-
-    def _base(self, names, shape):
-        key = (names, tuple(sorted((k, shape[k]) for k in shape_names(names))))
-        if key not in self._bases:
-            if len(self._bases) > 64:
-                self._bases.clear()
-            basis = _orthonormal(self.columns(names, shape))
-            self._bases[key] = (basis, self.target - basis @ (basis.T @ self.target))
-        return self._bases[key]
-
-    @staticmethod
-    def _with(basis, residual, columns):
-        if columns.shape[1] == 0:
-            return float(residual @ residual), residual
-        scale = np.sqrt(np.mean(columns**2, axis=0))
-        extra = _orthonormal(columns - basis @ (basis.T @ columns), scale)
-        out = residual - extra @ (extra.T @ residual)
-        return float(out @ out), out
-
-    def fit(self, names, shape, search=(), base=None):
-        """(rss, shape, residual) with the shape parameters in ``search`` re-optimised.
-
-        ``base`` names the terms whose (cached) basis the candidate extends; the terms
-        outside it, and those depending on a searched shape parameter, are the varied
-        columns.  The rss is infinite when a searched shape value ends at a bound of
-        its range: the term then degenerates into a simpler one already in the
-        library (k_db and b_db into k1 and b1 as x_db -> 0, kappa into k1 or b1,
-        f_s into f_f).
-        """
-        names = tuple(names)
-        needed = shape_names(names)
-        shape = {k: v for k, v in shape.items() if k in needed}
-        search = [s for s in needed if s in search or s not in shape]
-        base = names if base is None else tuple(base)
-        fixed = tuple(n for n in names if n in base and not set(get_term(n).shape) & set(search))
-        varied = tuple(n for n in names if n not in fixed)
-        basis, residual = self._base(fixed, shape)
-
-        def evaluate(values):
-            columns = self.columns(varied, {**shape, **values}, extra=False)
-            return self._with(basis, residual, columns)
-
-        if not search:
-            rss, out = evaluate({})
-            return rss, shape, out
-        current = {}
-        for name in search:
-            grid = self.ranges[name].grid
-            current[name] = shape.get(name, float(grid[len(grid) // 2]))
-        at_bound = False
-        for _sweep in range(MAX_SWEEPS if len(search) > 1 else 1):
-            moved = 0.0
-            for name in search:
-                value, step = _search_one(
-                    lambda v, name=name: evaluate({**current, name: v})[0],
-                    self.ranges[name],
-                )
-                moved = max(moved, step(current[name]))
-                current[name] = value
-            if moved < 1e-6:
-                break
-        shape.update(current)
-        rss, out = evaluate(current)
-        for name in search:
-            at_bound = at_bound or _near_bound(
-                current[name], self.ranges[name], upper_only=name in self.open_below
-            )
-        return (float("inf") if at_bound else rss), shape, out
-
-
-def _span(shape_range):
-    low = max(shape_range.lower, 1e-300) if shape_range.log_scale else shape_range.lower
-    return _to(shape_range.upper, shape_range) - _to(low, shape_range)
-
-
-def _to(value, shape_range):
-    return float(np.log(value)) if shape_range.log_scale else float(value)
-
-
-def _near_bound(value, shape_range, upper_only=False) -> bool:
-    low = max(shape_range.lower, 1e-300) if shape_range.log_scale else shape_range.lower
-    pos = _to(value, shape_range)
-    gap = _to(shape_range.upper, shape_range) - pos
-    if not upper_only:
-        gap = min(gap, pos - _to(low, shape_range))
-    return gap < 0.01 * _span(shape_range)
-
-
-def _search_one(objective, shape_range):
-    """Grid then bounded Brent on one shape parameter: (value, fraction-of-range moved fn)."""
-    grid = shape_range.grid
-    profile = np.array([objective(float(g)) for g in grid])
-    best = int(np.argmin(profile))
-    lo = grid[best - 1] if best > 0 else shape_range.lower
-    hi = grid[best + 1] if best < grid.size - 1 else shape_range.upper
-    if shape_range.log_scale:
-        lo = max(lo, shape_range.lower, 1e-300)
-
-    def back(x):
-        return float(np.exp(x)) if shape_range.log_scale else float(x)
-
-    span = _span(shape_range)
-    result = minimize_scalar(
-        lambda x: objective(back(x)),
-        bounds=(_to(lo, shape_range), _to(hi, shape_range)),
-        method="bounded",
-        options={"xatol": 1e-6 * max(span, 1e-300)},
-    )
-    value = back(result.x) if result.fun <= profile[best] else float(grid[best])
-
-    def step(previous):
-        return abs(_to(value, shape_range) - _to(previous, shape_range)) / max(span, 1e-300)
-
-    return value, step
 
 
 def _count(names, has_extra) -> int:
@@ -480,6 +346,141 @@ def _stepwise(scorer, library, n, n_eff, start, shape, path):
     return current, shape, best, bic
 
 
+def _tester(scorer, rows, order):
+    """``test(names, shape, move) -> Evidence`` on the scorer's rows in record order."""
+
+    cache = {}
+
+    def rest_of(rest_names, shape):
+        """The design without the move, its shapes re-optimised (None: none to move)."""
+        needed = shape_names(rest_names)
+        key = (rest_names, tuple(sorted((k, shape[k]) for k in needed if k in shape)))
+        if needed and key not in cache:
+            if len(cache) > 32:
+                cache.clear()
+            rss, rest_shape, _ = scorer.fit(rest_names, shape, search=needed)
+            cache[key] = scorer.columns(rest_names, rest_shape)[order] if np.isfinite(rss) else None
+        return cache.get(key)
+
+    def test(names, shape, move):
+        design = scorer.columns(names, shape)[order]
+        rest = rest_of(tuple(n for n in names if n not in move), shape)
+        index = [names.index(m) for m in move]
+        return evidence(design, scorer.target[order], index, rows, rest)
+
+    return test
+
+
+def _pair_step(chosen, shape, library, test):
+    """The friction pair as preload + f_f: keep only the parts that pass (or None)."""
+    if not all(n in chosen for n in PAIR) or not all(n in library for n in PAIR_ALTERNATIVE):
+        return None
+    rest = tuple(n for n in chosen if n not in PAIR)
+    both = _ordered((*rest, *PAIR_ALTERNATIVE), library)
+    verdict = {n: test(both, shape, (n,)) for n in PAIR_ALTERNATIVE}
+    failing = [n for n in PAIR_ALTERNATIVE if not verdict[n].relevant]
+    if not failing:
+        return None
+    keep = [n for n in PAIR_ALTERNATIVE if n not in failing]
+    if not keep:  # both fail: keep the stronger; the prune judges it next
+        keep = [max(PAIR_ALTERNATIVE, key=lambda n: verdict[n].effect)]
+    return _ordered((*rest, *keep), library), f"-{'+'.join(PAIR)}+{'+'.join(keep)}"
+
+
+def _simpler_step(chosen, shape, library, test):
+    """A deadband term that adds nothing to its plain counterpart becomes that term."""
+    for term, plain in SIMPLER.items():
+        if term in chosen and plain not in chosen and plain in library:
+            both = _ordered((*chosen, plain), library)
+            if not test(both, shape, (term,)).relevant:
+                names = _ordered((*(n for n in chosen if n != term), plain), library)
+                return names, f"~{term}>{plain}"
+    return None
+
+
+def _apply_rule(scorer, library, chosen, shape, test, min_effect, path):
+    """Prune failing terms and grow passing candidates until the set holds."""
+    seen = {chosen}
+    for _ in range(MAX_STEPS):
+        while chosen:  # prune
+            swap = _pair_step(chosen, shape, library, test)
+            if swap is not None:
+                chosen = swap[0]
+                _, shape, _ = scorer.fit(chosen, shape, search=shape_names(chosen))
+                path.append(swap[1])
+                continue
+            swap = _simpler_step(chosen, shape, library, test)
+            if swap is not None:
+                chosen = swap[0]
+                _, shape, _ = scorer.fit(chosen, shape, search=shape_names(chosen))
+                path.append(swap[1])
+                continue
+            verdict = {move: test(chosen, shape, move) for move in _removals(chosen)}
+            failing = [m for m, e in verdict.items() if not e.relevant]
+            if not failing:
+                break
+            worst = min(failing, key=lambda m: verdict[m].margin(min_effect))
+            chosen = tuple(n for n in chosen if n not in worst)
+            _, shape, _ = scorer.fit(chosen, shape, search=shape_names(chosen))
+            path.append(f"-{'+'.join(worst)} ({','.join(verdict[worst].failed)})")
+        trials = []  # grow
+        for move in _moves(chosen, library):
+            names = _ordered((*chosen, *move), library)
+            if names in seen:
+                continue
+            new = [s for s in shape_names(names) if s not in shape]
+            rss, trial_shape, _ = scorer.fit(names, shape, search=new, base=chosen)
+            if not np.isfinite(rss):
+                continue
+            verdict = test(names, trial_shape, move)
+            if verdict.relevant:
+                trials.append((verdict.effect, move, names, trial_shape))
+        if not trials:
+            break
+        _, move, chosen, shape = max(trials, key=lambda t: t[0])
+        seen.add(chosen)
+        _, shape, _ = scorer.fit(chosen, shape, search=shape_names(chosen))
+        path.append(f"+{'+'.join(move)} (relevant)")
+    return chosen, shape
+
+
+def _checked_library(library, allow_memory):
+    library = tuple(library)
+    memory = tuple(n for n in library if get_term(n).group == Group.MEMORY)
+    if memory and not allow_memory:
+        raise InputError(
+            f"memory term(s) {', '.join(memory)} are not chosen from a single record (at one "
+            "test frequency a memory state imitates a spring and a damper); give several "
+            "records at different frequencies, or name the terms"
+        )
+    return library
+
+
+def _stick_scorer(scorer, build_design, target, stick_rows, tau, residual, plain, ranges):
+    """The scorer with the breakaway rows appended, or None (see module docstring)."""
+    build_stick, stick_target = stick_rows[0], np.asarray(stick_rows[1], float)
+    m = stick_target.size
+    if m < MIN_STICK_ROWS:
+        return None
+    basis = _orthonormal(build_stick(plain, {}))
+    rest = stick_target - basis @ (basis.T @ stick_target)
+    dof = m - basis.shape[1]
+    sigma_b = np.sqrt(float(rest @ rest) / max(dof, 1))
+    sigma = np.sqrt(float(residual @ residual) / target.size)
+    if dof < MIN_STICK_ROWS // 2 or not sigma_b > 0 or not sigma > 0:
+        return None
+    weight = np.sqrt(tau) * sigma / sigma_b
+
+    def stacked(names, shape, build=build_design):
+        return np.vstack([build(names, shape), weight * build_stick(names, shape)])
+
+    out = _Scorer(
+        stacked, np.concatenate([target, weight * stick_target]), None, ranges, scorer.library
+    )
+    out.open_below = {"v_s"}
+    return out, m, sigma_b, weight
+
+
 def select_terms(
     build_design: Callable[[tuple, Mapping], np.ndarray],
     target: np.ndarray,
@@ -488,8 +489,13 @@ def select_terms(
     library=DEFAULT_LIBRARY,
     extra_column: np.ndarray | None = None,
     stick_rows: tuple | None = None,
+    row_index: np.ndarray | None = None,
+    row_group: np.ndarray | None = None,
+    mass_force: np.ndarray | None = None,
+    min_effect: float = DEFAULT_MIN_EFFECT,
+    allow_memory: bool = False,
 ) -> Selection:
-    """Choose the terms of a force-state model by stepwise BIC.
+    """Choose the terms of a force-state model (the rule of the module docstring).
 
     Parameters
     ----------
@@ -501,69 +507,104 @@ def select_terms(
     ranges : mapping of str to ShapeRange
         Search range of every shape parameter the library needs.
     library : sequence of str
-        Candidate terms.
+        Candidate terms (memory terms only with ``allow_memory``).
     extra_column : ndarray, shape (n_used,), optional
         A column always in the model (the acceleration, when the mass is fitted).
-    stick_rows : (callable, ndarray), optional
-        ``(build_stick(names, shape) -> ndarray (m, len(names)), stick_target)``:
-        the breakaway rows of :func:`breakaway_samples` (the design at the static
-        level, x' -> 0 in the direction of the slip).  They join the fitted samples
-        with weight sqrt(tau) sigma / sigma_b (sigma_b their residual scatter on the
-        whole plain library), each counting as one independent observation.
+    stick_rows : (callable, ndarray[, ndarray]), optional
+        ``(build_stick(names, shape) -> ndarray (m, len(names)), stick_target,
+        stick_index)``: the breakaway rows of :func:`breakaway_samples` (the design at
+        the static level, x' -> 0 in the direction of the slip) and their sample
+        positions.  They join the fitted samples with weight sqrt(tau) sigma /
+        sigma_b (sigma_b their residual scatter on the whole plain library), each
+        counting as one independent observation.
+    row_index : ndarray of int, shape (n_used,), optional
+        Sample position of each fitted row (default: consecutive); orders the rows
+        for the batches, the folds and the halves.
+    row_group : ndarray of int, shape (n_used,), optional
+        Record of each row in a joint fit (the halves are taken per record).
+    mass_force : ndarray, shape (n_used,), optional
+        dM x'' [N]: the force of the stated mass uncertainty on the fitted rows
+        (None with the mass fitted, or to skip that test).
+    min_effect : float
+        Floor of a term's unique force, fraction of the RMS transmitted force.
+    allow_memory : bool
+        Let memory terms be candidates (the joint fit of several records).
 
     Returns
     -------
     Selection
     """
-    library = tuple(library)
+    library = _checked_library(library, allow_memory)
     target = np.asarray(target, float)
     ranges = {  # a coarser start grid keeps the many candidate searches affordable
         k: ShapeRange(v.lower, v.upper, v.grid[::2], v.log_scale) for k, v in ranges.items()
     }
     scorer = _Scorer(build_design, target, extra_column, ranges, library)
+    scorer.library = library
     n = target.size
+    positions = np.arange(n) if row_index is None else np.asarray(row_index)
+    groups = np.zeros(n, int) if row_group is None else np.asarray(row_group)
+    mass_rows = None if mass_force is None or extra_column is not None else mass_force
     path: list = []
     plain = tuple(n for n in library if not get_term(n).shape and n not in PAIR)
     _, _, residual = scorer.fit(plain, {})
     tau = autocorrelation_time(residual)
-    m = 0
+    stacked = None
     if stick_rows is not None and extra_column is None:
-        build_stick, stick_target = stick_rows
-        stick_target = np.asarray(stick_target, float)
-        m = stick_target.size
-        if m >= MIN_STICK_ROWS:
-            basis = _orthonormal(build_stick(plain, {}))
-            rest = stick_target - basis @ (basis.T @ stick_target)
-            dof = m - basis.shape[1]
-            sigma_b = np.sqrt(float(rest @ rest) / max(dof, 1))
-            sigma = np.sqrt(float(residual @ residual) / n)
-            m = m if dof >= MIN_STICK_ROWS // 2 and sigma_b > 0 and sigma > 0 else 0
-        else:
-            m = 0
-        if m:
-            weight = np.sqrt(tau) * sigma / sigma_b
-
-            def stacked(names, shape, build=build_design):
-                return np.vstack([build(names, shape), weight * build_stick(names, shape)])
-
-            target = np.concatenate([target, weight * stick_target])
-            scorer = _Scorer(stacked, target, None, ranges, library)
-            scorer.open_below = {"v_s"}
-            n = n + tau * m
-            path.append(f"stick rows = {m}, sigma_b = {sigma_b:.3g}")
+        stacked = _stick_scorer(
+            scorer, build_design, target, stick_rows, tau, residual, plain, ranges
+        )
+    if stacked is not None:
+        scorer, m, sigma_b, _ = stacked
+        stick_index = stick_rows[2] if len(stick_rows) > 2 else np.full(m, positions.max())
+        positions = np.concatenate([positions, np.asarray(stick_index)])
+        groups = np.concatenate([groups, np.zeros(m, int)])
+        if mass_rows is not None:
+            mass_rows = np.concatenate([mass_rows, np.zeros(m)])
+        n = n + tau * m
+        path.append(f"stick rows = {m}, sigma_b = {sigma_b:.3g}")
     n_eff = max(n / tau, 2.0 * len(library))
     path.append(f"tau = {tau:.2f}")
     chosen, shape, best, bic = _stepwise(scorer, library, n, n_eff, (), {}, path)
+    path.append("rule:")
+    order = np.lexsort((positions, groups))
+    rows = Rows(
+        halves_of(positions, groups)[order],
+        None if mass_rows is None else np.asarray(mass_rows, float)[order],
+        min_effect,
+        extra_column is not None,
+    )
+    test = _tester(scorer, rows, order)
+    chosen, shape = _apply_rule(scorer, library, chosen, shape, test, min_effect, path)
+    rss, shape, _ = scorer.fit(chosen, shape)
+    best = bic(rss, chosen)
     scores = []
     for move in _removals(chosen):
         names = tuple(x for x in chosen if x not in move)
         r, _, _ = scorer.fit(names, shape)
-        scores.append(CandidateScore("+".join(move), True, float(bic(r, names) - best)))
+        verdict = test(chosen, shape, move)
+        scores.append(CandidateScore("+".join(move), True, float(bic(r, names) - best), verdict))
     for move in _moves(chosen, library):
         names = _ordered((*chosen, *move), library)
         new = [s for s in shape_names(names) if s not in shape]
-        r, _, _ = scorer.fit(names, shape, search=new, base=chosen)
-        scores.append(CandidateScore("+".join(move), False, float(bic(r, names) - best)))
+        r, trial_shape, _ = scorer.fit(names, shape, search=new, base=chosen)
+        verdict = test(names, trial_shape, move) if np.isfinite(r) else None
+        scores.append(CandidateScore("+".join(move), False, float(bic(r, names) - best), verdict))
+    notes = []
+    if not allow_memory:
+        notes.append(
+            "memory terms (kappa, p) are chosen only from several records at different "
+            "test frequencies"
+        )
     return Selection(
-        chosen, dict(shape), float(best), float(n_eff), tau, tuple(scores), tuple(path), library
+        chosen,
+        dict(shape),
+        float(best),
+        float(n_eff),
+        tau,
+        tuple(scores),
+        tuple(path),
+        library,
+        float(min_effect),
+        tuple(notes),
     )
