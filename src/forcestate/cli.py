@@ -147,14 +147,22 @@ def cmd_identify(args) -> int:
     from forcestate.io.options import input_files, input_options
     from forcestate.pipeline import identify
 
+    in_memory = args.objective == "displacement" or args.estimator == "spectral"
+    if in_memory and (args.chunk_size is not None or args.dask is not None):
+        raise InputError(
+            "--objective displacement and --estimator spectral run in memory; "
+            "drop --chunk-size/--dask"
+        )
+    if args.estimator is None and args.objective == "equation":
+        args.estimator = "smoother"
     if args.chunk_size is not None or args.dask is not None:
         return identify_chunked(args)
-    if streams_automatically(args):
+    if not in_memory and streams_automatically(args):
         return identify_chunked(args, automatic=True)
     recording = read_recording(args.data, **input_options(args))
     if args.mass is None and not args.fit_mass:
         raise InputError("give --mass KG, or --fit-mass to identify the mass")
-    if streams_loaded(args, recording):
+    if not in_memory and streams_loaded(args, recording):
         return identify_chunked(args, automatic=True, recording=recording)
     result = identify(
         recording,
@@ -167,6 +175,7 @@ def cmd_identify(args) -> int:
         fit_on=args.fit_on,
         map_bins=(args.bins, args.bins),
         sign_velocity_fraction=args.sign_velocity_fraction,
+        objective=args.objective,
     )
     refinement = None
     if args.refine == "simulation":
@@ -392,11 +401,18 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ide.add_argument(
         "--estimator",
-        default="smoother",
-        choices=("smoother", "observer", "none"),
+        choices=("smoother", "observer", "none", "spectral"),
         help="state estimator: smoother (Kalman + RTS, any channels; default), "
         "observer (the paper's filter, needs acceleration and displacement), "
-        "none (all states measured)",
+        "none (all states measured), spectral (FFT derivatives of the displacement; the "
+        "default with --objective displacement on a displacement-only band-limited record)",
+    )
+    ide.add_argument(
+        "--objective",
+        choices=("equation", "displacement"),
+        default="equation",
+        help="fit objective: equation (force residual, default) or displacement "
+        "(compliance-weighted, approximates the free-run displacement error)",
     )
     ide.add_argument(
         "--observer-gains",

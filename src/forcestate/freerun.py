@@ -4,7 +4,9 @@ An identified model is tested by how well it reproduces measured motion when dri
 a measured force.  :func:`simulate_model` runs :func:`forcestate.simulate.simulate` on
 an :class:`~forcestate.model.IdentifiedModel`, with the force interpolated band-limited
 between samples by default, from rest or from an initial state fitted to the first
-samples of a measured displacement (:func:`initial_state_from_displacement`).
+samples of a measured displacement (:func:`initial_state_from_displacement`).  A model
+with the ``boucwen`` hysteresis term runs on the Bouc-Wen integrator
+(:func:`simulator_for`); its memory state starts at rest.
 """
 
 from __future__ import annotations
@@ -17,6 +19,17 @@ from forcestate.recording import check_sample_rate, check_signal
 from forcestate.simulate import Simulation, simulate
 
 INITIAL_STATES = ("rest", "measured")
+
+
+def simulator_for(parameters):
+    """The integrator of a parameter mapping: :func:`forcestate.simulate.simulate`, or
+    :func:`forcestate.memory.boucwen_sim.simulate_hysteretic` when it holds the
+    ``boucwen`` term (same call, same result class)."""
+    if "boucwen" in parameters:
+        from forcestate.memory.boucwen_sim import simulate_hysteretic
+
+        return simulate_hysteretic
+    return simulate
 
 
 def initial_state_from_displacement(
@@ -73,8 +86,10 @@ def initial_state_from_displacement(
     scale_v = float(np.max(np.abs(np.diff(head)))) * sample_rate or 1.0
     options = {**options, "divergence_bound": 1e3 * scale_x}
 
+    integrator = simulator_for(parameters)
+
     def residual(state):
-        sim = simulate(
+        sim = integrator(
             parameters,
             mass,
             drive,
@@ -148,7 +163,7 @@ def simulate_model(
             n_samples=initial_samples,
             **options,
         )
-    return simulate(
+    return simulator_for(parameters)(
         parameters,
         mass,
         force,

@@ -20,6 +20,7 @@ import numpy as np
 
 from forcestate.errors import InputError
 from forcestate.estimation import States, estimate_states
+from forcestate.estimation.spectral import band_force, default_estimator
 from forcestate.fit.consistency import band_gain, restore_states
 from forcestate.fit.linear import (
     AUTO_GUARD_SAMPLES,
@@ -31,6 +32,7 @@ from forcestate.fit.linear import (
     map_design,
     sample_mask,
 )
+from forcestate.fit.objective import OBJECTIVES, with_displacement_objective
 from forcestate.fit.selection import DEFAULT_LIBRARY, Selection, select_terms
 from forcestate.fit.separable import SeparableFit, default_shape_range, fit_separable
 from forcestate.fit.uncertainty import (
@@ -261,7 +263,7 @@ def identify(
     terms="k1,b1",
     shape: dict | None = None,
     fit_mass: bool = False,
-    estimator: str = "smoother",
+    estimator: str | None = "smoother",
     estimator_options: dict | None = None,
     fit_on: str = "samples",
     map_bins=(25, 25),
@@ -273,6 +275,7 @@ def identify(
     library=DEFAULT_LIBRARY,
     covariance: str = "batch-means",
     restore_gain: bool = True,
+    objective: str = "equation",
 ) -> Identification:
     """Identify the force components of a joint (and optionally its mass) from a recording.
 
@@ -290,8 +293,9 @@ def identify(
         need are found by variable projection.
     fit_mass : bool
         Identify M [kg] with the coefficients (M multiplies the estimated x'').
-    estimator : str
-        State estimator (see :func:`forcestate.estimation.estimate_states`).
+    estimator : str or None
+        State estimator (see :func:`forcestate.estimation.estimate_states`); None picks
+        the default (:func:`forcestate.estimation.spectral.default_estimator`).
     estimator_options : dict, optional
         Passed to the estimator.
     fit_on : str
@@ -323,6 +327,9 @@ def identify(
         harmonics of a nonlinear joint gives k1 and k3.  On by default (only the
         smoother is affected); the streamed pipeline has no whole-record spectrum to
         measure G and does not restore, so it equals ``restore_gain=False``.
+    objective : str
+        ``"equation"`` (force residual) or ``"displacement"`` (compliance-weighted, see
+        :mod:`forcestate.fit.objective`).
 
     Returns
     -------
@@ -348,22 +355,27 @@ def identify(
     for name in shape:
         if name not in SHAPE_PARAMETERS:
             raise InputError(f"unknown shape parameter '{name}'")
+    if objective not in OBJECTIVES:
+        raise InputError(f"objective must be one of {', '.join(OBJECTIVES)}, got '{objective}'")
+    if estimator is None:
+        estimator = default_estimator(recording, objective)
     if states is None:
         states = estimate_states(recording, estimator, **(estimator_options or {}))
+    force, cutoff = band_force(recording, states, estimator_options)
     gain = None
     if restore_gain and states.estimator == "smoother":
         gain = band_gain(recording, states)
         if gain is not None:
             states = restore_states(states, gain)
     acceleration = states.acceleration
-    target = transmitted_force(recording.force, acceleration, fixed_mass)
+    target = transmitted_force(force, acceleration, fixed_mass)
     band = _band_filter(recording, states) if fit_mass else None
     fit_target = target if band is None else band(target)
     used = sample_mask(
         states.velocity,
         names,
         settle_samples=states.settle_samples,
-        tail_samples=states.settle_samples if states.estimator == "smoother" else 0,
+        tail_samples=states.settle_samples if states.estimator in ("smoother", "spectral") else 0,
         sign_velocity_fraction=sign_velocity_fraction,
         velocity_std=states.velocity_std,
         guard_samples=AUTO_GUARD_SAMPLES if auto else DEFAULT_GUARD_SAMPLES,
@@ -442,7 +454,7 @@ def identify(
         fit = fit_linear(design, rows_target, labels, n_excluded=n_excl, on=on)
     values = dict(zip(labels, (float(c) for c in fit.coefficients), strict=True))
     fitted_mass = values.pop("mass") if fit_mass else fixed_mass
-    transmitted = transmitted_force(recording.force, acceleration, fitted_mass)
+    transmitted = transmitted_force(force, acceleration, fitted_mass)
     if fit_mass:
         fmap = force_state_map(
             states.displacement[used],
@@ -559,8 +571,10 @@ def identify(
         "covariance": covariance,
         "restore_gain": bool(restore_gain),
         "band_gain": None if gain is None else gain.to_dict(),
+        "objective": "equation",
+        "spectral_cutoff": cutoff,
     }
-    return Identification(
+    result = Identification(
         model,
         fit.statistics,
         states,
@@ -575,3 +589,4 @@ def identify(
         selection,
         shape_fit,
     )
+    return with_displacement_objective(result) if objective == "displacement" else result

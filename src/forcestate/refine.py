@@ -11,7 +11,10 @@ over the model's coefficients (and the mass, unless it is fixed) with
 ``scipy.optimize.least_squares`` (trust-region reflective, bounded).  The simulation
 uses a fixed RK4 sub-step (``substeps`` per sample) and band-limited force interpolation,
 so the error is a smooth function of the parameters and its finite-difference Jacobian
-is meaningful.  Shape parameters (x_db, p, v_s) stay fixed.
+is meaningful.  Shape parameters (x_db, p, v_s) stay fixed, except the Bouc-Wen
+law's ``beta_gamma`` and ``beta_delta``, which are refined with the coefficients (the
+hysteresis is what the simulation error sees best); a model with the ``boucwen`` term is
+simulated by :func:`forcestate.memory.boucwen_sim.simulate_hysteretic`.
 
 Guards
 ------
@@ -35,8 +38,10 @@ from scipy.optimize import least_squares
 from forcestate.errors import InputError
 from forcestate.model import IdentifiedModel, Parameter
 from forcestate.recording import check_sample_rate, check_signal
-from forcestate.simulate import bandlimited_upsample, simulate
+from forcestate.simulate import bandlimited_upsample
 from forcestate.terms import SHAPE_PARAMETERS
+
+REFINED_SHAPES = ("beta_gamma", "beta_delta")  # the Bouc-Wen law is refined with its alpha
 
 DEFAULT_SUBSTEPS = 16
 DEFAULT_BOUND_FACTOR = 10.0
@@ -217,7 +222,9 @@ def refine_simulation(
         raise InputError(f"skip_samples {skip_samples} leaves too few samples")
     x0 = float(measured[0] if initial_displacement is None else initial_displacement)
     names = (["mass"] if fit_mass else []) + [
-        name for name, p in model.parameters.items() if name not in SHAPE_PARAMETERS and not p.fixed
+        name
+        for name, p in model.parameters.items()
+        if (name not in SHAPE_PARAMETERS or name in REFINED_SHAPES) and not p.fixed
     ]
     if not names:
         raise InputError("the model has no free parameter to refine")
@@ -238,12 +245,16 @@ def refine_simulation(
     factor = int(upsample) if interpolation == "bandlimited" else 1
     drive = bandlimited_upsample(force, factor) if factor > 1 else None
 
+    from forcestate.freerun import simulator_for
+
+    integrator = simulator_for(model.parameters)
+
     def run(vector):
         trial = _with_values(model, names, vector, fixed_mass=False)
         mass = trial.mass.value
         if not mass > 0:
             return np.full(target.size, bound)
-        sim = simulate(
+        sim = integrator(
             trial.values(),
             mass,
             force,

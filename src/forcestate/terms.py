@@ -29,10 +29,14 @@ f_f_pos     friction level for x' > 0                       N
 f_f_neg     friction level for x' < 0 (force -f_f_neg)      N
 f_s         Stribeck excess f_s sign(x') exp(-(x'/v_s)^2)   N
 kappa       linear memory kappa q, q' + p q = x'            N/m
+boucwen     Bouc-Wen hysteresis alpha w,                    N/m
+            w' = x' - beta_gamma |x'| w - beta_delta x' |w|
 =========== =============================================== ==============
 
 Shape parameters: ``x_db`` [m] (deadband half-width), ``p`` [1/s] (memory inverse
-time constant), ``v_s`` [m/s] (Stribeck velocity).
+time constant), ``v_s`` [m/s] (Stribeck velocity), ``beta_gamma`` and ``beta_delta``
+[1/m] (the identifiable products of the Bouc-Wen law with nu = 1; the hysteretic force
+is z = alpha w, so z' = alpha x' - beta_gamma |x'| z - beta_delta x' |z| for alpha > 0).
 """
 
 from __future__ import annotations
@@ -81,6 +85,8 @@ SHAPE_PARAMETERS = {
     "x_db": ShapeParameter("x_db", "m", "deadband half-width"),
     "p": ShapeParameter("p", "1/s", "inverse time constant of the linear memory state"),
     "v_s": ShapeParameter("v_s", "m/s", "Stribeck velocity"),
+    "beta_gamma": ShapeParameter("beta_gamma", "1/m", "Bouc-Wen product beta gamma (nu = 1)"),
+    "beta_delta": ShapeParameter("beta_delta", "1/m", "Bouc-Wen product beta delta (nu = 1)"),
 }
 
 
@@ -198,6 +204,38 @@ def _memory(s: StateData, shape: Mapping) -> np.ndarray:
     return linear_memory_state(s.velocity, shape["p"], s.sample_rate)
 
 
+def hysteretic_state(velocity, beta_gamma: float, beta_delta: float, sample_rate) -> np.ndarray:
+    """Integrate the Bouc-Wen state w' = x' - beta_gamma |x'| w - beta_delta x' |w| from rest.
+
+    Parameters
+    ----------
+    velocity : ndarray, shape (n_samples,)
+        Relative velocity x' [m/s] (cubic between samples).
+    beta_gamma, beta_delta : float
+        Shape parameters [1/m].
+    sample_rate : float
+        fs [Hz].
+
+    Returns
+    -------
+    ndarray, shape (n_samples,)
+        w [m] (RK4, 2 steps a sample; see :mod:`forcestate.memory.boucwen_sim`).
+    """
+    from forcestate.memory.boucwen_sim import z_in_time_kernel
+
+    if sample_rate is None:
+        raise InputError("the boucwen term needs the sample rate")
+    velocity = np.ascontiguousarray(velocity, dtype=float)
+    w = z_in_time_kernel(velocity, 1.0 / sample_rate, 1.0, beta_gamma, beta_delta, 1.0, 2)
+    if not np.all(np.isfinite(w)) or np.max(np.abs(w)) > 1e150:
+        return np.zeros(velocity.size)  # a diverging trial law explains nothing
+    return w
+
+
+def _hysteresis(s: StateData, shape: Mapping) -> np.ndarray:
+    return hysteretic_state(s.velocity, shape["beta_gamma"], shape["beta_delta"], s.sample_rate)
+
+
 def _stribeck(s: StateData, shape: Mapping) -> np.ndarray:
     return np.sign(s.velocity) * np.exp(-((s.velocity / shape["v_s"]) ** 2))
 
@@ -293,6 +331,14 @@ def _build_registry() -> dict:
             Group.MEMORY,
             _memory,
             shape=("p",),
+        ),
+        Term(
+            "boucwen",
+            "N/m",
+            "Bouc-Wen hysteresis alpha w, w' = x' - beta_gamma |x'| w - beta_delta x' |w|",
+            Group.MEMORY,
+            _hysteresis,
+            shape=("beta_gamma", "beta_delta"),
         ),
     ]
     return {term.name: term for term in terms}

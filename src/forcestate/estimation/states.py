@@ -166,10 +166,17 @@ def _true(recording: Recording, **_unused) -> States:
     )
 
 
+def _spectral(recording: Recording, **options) -> States:
+    from forcestate.estimation.spectral import run_spectral
+
+    return run_spectral(recording, **options)
+
+
 ESTIMATORS = {
     "observer": _observer,
     "smoother": _smoother,
     "none": _true,
+    "spectral": _spectral,
 }
 
 
@@ -182,7 +189,8 @@ def estimate_states(recording: Recording, estimator: str = "smoother", **options
         Measured channels; which ones are used is decided from those present.
     estimator : str
         ``"observer"`` (the paper's filter), ``"smoother"`` (steady-state Kalman filter and
-        RTS smoother, any channels) or ``"none"`` (all states measured).
+        RTS smoother, any channels), ``"none"`` (all states measured) or ``"spectral"``
+        (FFT derivatives of the displacement, :mod:`forcestate.estimation.spectral`).
     **options
         Passed to the estimator (``test_frequency`` [Hz], ``gains``, ``augmented``).
 

@@ -192,6 +192,10 @@ def default_shape_range(
         omega = 2.0 * np.pi * dominant_frequency(displacement, sample_rate)
         lower, upper = omega / 30.0, min(30.0 * omega, 0.5 * np.pi * sample_rate)
         return ShapeRange(lower, upper, np.geomspace(lower, upper, n_grid)[1:-1], True)
+    if name in ("beta_gamma", "beta_delta"):
+        # Bouc-Wen products: |beta| w ~ 1 at saturation, w ~ the displacement amplitude
+        reach = 8.0 / max(float(np.max(np.abs(displacement))), 1e-300)
+        return ShapeRange(-reach, reach, np.linspace(-reach, reach, n_grid), False)
     raise InputError(f"no search range for shape parameter '{name}'")
 
 

@@ -26,6 +26,7 @@ import numpy as np
 from forcestate.errors import InputError
 from forcestate.recording import check_sample_rate, check_signal
 from forcestate.signals import cubic_lagrange
+from forcestate.simulate import _force_kernel
 
 PARAMETER_NAMES = ("m", "c", "k", "alpha", "beta_gamma", "beta_delta")
 PARAMETER_UNITS = {
@@ -318,3 +319,169 @@ def derivatives_from_displacement(displacement, sample_rate: float, order: int =
         values = np.convolve(padded, w[::-1], mode="valid") * sample_rate**derivative
         out.append(values)
     return out[0], out[1]
+
+
+# --- IdentifiedModel with the registry's ``boucwen`` term -------------------------------
+
+HYSTERESIS_TERM = "boucwen"
+HYSTERESIS_SHAPES = ("beta_gamma", "beta_delta")
+DEFAULT_HYSTERESIS_SUBSTEPS = 8
+
+
+@numba.njit(cache=True)
+def _hysteretic_rhs(x, v, w, f, mass, prm, alpha, bg, bd):
+    a = (f - _force_kernel(x, v, 0.0, prm) - alpha * w) / mass
+    return v, a, v - bg * abs(v) * w - bd * v * abs(w)
+
+
+@numba.njit(cache=True)
+def _hysteretic_integrate(drive, mass, prm, alpha, bg, bd, dt, substeps, x0, v0, bound):
+    n = drive.size
+    xs = np.empty(n)
+    vs = np.empty(n)
+    ws = np.empty(n)
+    x, v, w = x0, v0, 0.0
+    xs[0], vs[0], ws[0] = x, v, w
+    h = dt / substeps
+    for i in range(n - 1):
+        for s in range(substeps):
+            fa = cubic_lagrange(drive, i, s / substeps)
+            fb = cubic_lagrange(drive, i, (s + 0.5) / substeps)
+            fc = cubic_lagrange(drive, i, (s + 1.0) / substeps)
+            k1x, k1v, k1w = _hysteretic_rhs(x, v, w, fa, mass, prm, alpha, bg, bd)
+            k2x, k2v, k2w = _hysteretic_rhs(
+                x + 0.5 * h * k1x,
+                v + 0.5 * h * k1v,
+                w + 0.5 * h * k1w,
+                fb,
+                mass,
+                prm,
+                alpha,
+                bg,
+                bd,
+            )
+            k3x, k3v, k3w = _hysteretic_rhs(
+                x + 0.5 * h * k2x,
+                v + 0.5 * h * k2v,
+                w + 0.5 * h * k2w,
+                fb,
+                mass,
+                prm,
+                alpha,
+                bg,
+                bd,
+            )
+            k4x, k4v, k4w = _hysteretic_rhs(
+                x + h * k3x, v + h * k3v, w + h * k3w, fc, mass, prm, alpha, bg, bd
+            )
+            x += h * (k1x + 2.0 * k2x + 2.0 * k3x + k4x) / 6.0
+            v += h * (k1v + 2.0 * k2v + 2.0 * k3v + k4v) / 6.0
+            w += h * (k1w + 2.0 * k2w + 2.0 * k3w + k4w) / 6.0
+        xs[i + 1], vs[i + 1], ws[i + 1] = x, v, w
+        if not abs(x) <= bound:
+            xs[i + 1 :] = np.nan
+            vs[i + 1 :] = np.nan
+            ws[i + 1 :] = np.nan
+            break
+    return xs, vs, ws
+
+
+def is_hysteretic(parameters) -> bool:
+    """True when a parameter mapping (or model values) holds the ``boucwen`` term."""
+    return HYSTERESIS_TERM in parameters
+
+
+def simulate_hysteretic(
+    parameters: dict,
+    mass: float,
+    force,
+    sample_rate: float,
+    *,
+    initial_displacement: float = 0.0,
+    initial_velocity: float = 0.0,
+    friction_velocity: float = 1e-5,
+    min_substeps: int = DEFAULT_HYSTERESIS_SUBSTEPS,
+    max_substeps: int | None = None,
+    interpolation: str = "cubic",
+    upsample: int = 8,
+    divergence_bound: float | None = None,
+    drive: np.ndarray | None = None,
+):
+    """Free-run simulation of M x'' + F_T(x, x') + alpha w = F with the Bouc-Wen state w.
+
+    The same call as :func:`forcestate.simulate.simulate` for a parameter mapping with
+    the ``boucwen`` term (coefficient alpha [N/m], shapes ``beta_gamma``, ``beta_delta``
+    [1/m]); the other terms are evaluated by the simulator's compiled force kernel.  The
+    integrator is classical RK4 with a fixed sub-step: ``max(min_substeps, 8)`` steps a
+    sample (``max_substeps`` is accepted for the common signature and not needed: the
+    sub-step is fixed), the force cubic between samples of the (band-limited, with
+    ``interpolation="bandlimited"``) drive.  w starts at rest (w(0) = 0).
+
+    Returns
+    -------
+    Simulation
+        ``memory_state`` holds w [m]; ``transmitted_force`` includes alpha w.
+    """
+    from forcestate.simulate import (
+        INTERPOLATIONS,
+        Simulation,
+        _transmitted_series,
+        bandlimited_upsample,
+        pack_parameters,
+    )
+
+    sample_rate = check_sample_rate(sample_rate)
+    force = check_signal(force, name="force")
+    mass = _check_positive(mass, "mass")
+    if "kappa" in parameters:
+        raise InputError("the boucwen and kappa memory terms are not simulated together")
+    if interpolation not in INTERPOLATIONS:
+        raise InputError(f"interpolation must be one of {', '.join(INTERPOLATIONS)}")
+    rest = {
+        name: value
+        for name, value in parameters.items()
+        if name != HYSTERESIS_TERM and name not in HYSTERESIS_SHAPES
+    }
+    missing = [name for name in HYSTERESIS_SHAPES if name not in parameters]
+    if missing:
+        raise InputError(f"the boucwen term needs {', '.join(missing)}")
+    prm = pack_parameters(rest, friction_velocity)
+    alpha = float(parameters[HYSTERESIS_TERM])
+    bg, bd = (float(parameters[name]) for name in HYSTERESIS_SHAPES)
+    factor = int(upsample) if interpolation == "bandlimited" else 1
+    if drive is None or factor == 1:
+        drive = bandlimited_upsample(force, factor) if factor > 1 else force
+    elif np.shape(drive) != ((force.size - 1) * factor + 1,):
+        raise InputError(f"drive must have {(force.size - 1) * factor + 1} samples")
+    steps = max(1, -(-max(int(min_substeps), DEFAULT_HYSTERESIS_SUBSTEPS) // factor))
+    bound = np.inf if divergence_bound is None else float(divergence_bound)
+    xs, vs, ws = _hysteretic_integrate(
+        np.ascontiguousarray(drive, dtype=float),
+        mass,
+        prm,
+        alpha,
+        bg,
+        bd,
+        1.0 / (sample_rate * factor),
+        steps,
+        float(initial_displacement),
+        float(initial_velocity),
+        bound,
+    )
+    xs, vs, ws = xs[::factor], vs[::factor], ws[::factor]
+    if not np.all(np.isfinite(xs)) and divergence_bound is None:
+        raise InputError("the simulation diverged (unstable model or too large a force)")
+    ft = _transmitted_series(xs, vs, np.zeros_like(xs), prm) + alpha * ws
+    return Simulation(
+        sample_rate=sample_rate,
+        force=force,
+        displacement=xs,
+        velocity=vs,
+        acceleration=(force - ft) / mass,
+        transmitted_force=ft,
+        memory_state=ws,
+        mass=mass,
+        parameters=dict(parameters),
+        friction_velocity=friction_velocity,
+        substeps=np.full(xs.size, steps * factor),
+    )
