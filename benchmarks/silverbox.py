@@ -1,382 +1,227 @@
-"""Silverbox benchmark: free-run simulation errors of an identified force-state model.
+"""Silverbox benchmark through the CLI: free-run errors of identified force-state models.
 
-Identify from the multisine estimation part only (first 75 % of samples 40650:127400),
-with states estimated from the displacement alone and the mass fitted; simulate the
-arrow (full, and its first 32,000 samples "no extrapolation") and the multisine test
-set (last 25 %); print the RMS errors in mV beside the published ones.
+What a new user does, and nothing else: the multisine estimation part (first 75 % of
+samples 40650:127400) written as a CSV of time, force, displacement; ``forcestate
+identify`` on it; ``forcestate simulate --model ... --initial measured`` on each test
+set (the full arrow, its first 32,000 samples "no extrapolation", the multisine test
+set); the RMS errors in mV beside the published ones.  The commands are printed.
 
-Every choice is made on the estimation data: the low-pass cut-off (rule on the force
-spectrum), the term set (lowest free-run error on the estimation data among a few
-physical candidates), the equation-error weighting, and the refinement.  The initial
-state of each test simulation is fitted to the first 50 samples of its true output, as
-the benchmark allows.
+Every choice is made on the estimation data:
+- the state estimate: ``--objective displacement`` on this displacement-only,
+  band-limited record defaults to ``--estimator spectral`` (FFT derivatives, cut-off
+  from the estimation force's spectrum);
+- the term set: each candidate of :data:`CANDIDATE_TERMS` is identified with the
+  displacement objective and simulated on the estimation data itself (``simulate
+  --model --input estimation.csv --initial measured``); the lowest free-run error wins;
+- the refinement: ``--refine simulation`` on the estimation data, started from the
+  displacement-objective fit.
 
-What the rows mean
-------------------
-- *equation error, plain*: F = M x'' + sum c_j phi_j(x, x') solved by ordinary (column-
-  scaled) linear least squares on the spectral states: every sample's force residual
-  weighted equally.  This is the paper's fit with the mass as one more coefficient.
-- *equation error, compliance-weighted*: the same linear least-squares equation, every
-  column and the force filtered by the compliance 1 / (M (jw)^2 + b1 jw + k1) of the
-  previous pass (3 refits, Steiglitz-McBride), so the residual approximates the
-  displacement error.  Still a linear equation-error fit, no simulation inside.  This is
-  the fit that meets the issue's 1.2 mV floor; the plain one does not (see the table).
-- *simulation error*: ``identify --refine simulation`` started from the compliance-
-  weighted fit: the free-run displacement error on the estimation data minimised over
-  the mass and every coefficient (``scipy.optimize.least_squares``).
+Rows: *equation objective* (the paper's fit, default smoother states), *displacement
+objective* (compliance-weighted linear fit), *refined* (simulation error).
 
-Term selection (issue 4)
-------------------------
-The stepwise BIC selection of :mod:`forcestate.fit.selection` (as ``--terms auto
---fit-mass``) runs on the estimation data over the library without shape-parameter terms
-(their 1-D searches cost about 20 s more at load 5 on 2 cores, too much for a 60 s
-budget under load; ``--full-library`` runs them, and also picks a hardening k3)
-and is reported as its own row: the chosen set and its cubic stiffness k3.
-
-Run: ``.venv/bin/python benchmarks/silverbox.py [--data PATH] [--no-refine]
-[--report OUT.html] [--full-library]``.  Writes ``benchmarks/results/silverbox.json``.
+Run: ``.venv/bin/python benchmarks/silverbox.py [--data PATH] [--report OUT.html]``.
+Writes ``benchmarks/results/silverbox.json`` and work files in
+``benchmarks/results/silverbox_work/``.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import subprocess
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-from forcestate.errors import InputError
-from forcestate.freerun import simulate_model
-from forcestate.io import write_json
-from forcestate.refine import refine_simulation
-from forcestate.studies.silverbox import (
-    PUBLISHED_RMS_MV,
-    default_cutoff,
-    fit_equation_error,
-    load_silverbox,
-    rms,
-    select_silverbox_terms,
-    simulation_errors,
-    spectral_states,
-)
-
 HERE = Path(__file__).resolve().parent
 DEFAULT_DATA = HERE.parent / ".." / "shared" / "data" / "silverbox" / "SNLS80mV.mat"
 CANDIDATE_TERMS = (
-    "k1,b1",
-    "k1,b1,k3",
-    "k1,b1,k2,k3",
+    "preload,k1,b1,k3",
     "preload,k1,b1,k2,k3",
-    "preload,k1,b1,k2,k3,b2",
-    "preload,k1,b1,k2,k3,b3",
     "preload,k1,b1,k2,k3,k5",
+    "preload,k1,b1,k2,k3,b3",
+    "preload,k1,b1,k2,k3,b2,b3",
+    "preload,k1,b1,k2,k3,kappa",
 )
-SELECTION_LIBRARY = "preload,k1,k2,k3,k4,k5,b1,b2,b3,f_f,g,f_f_pos,f_f_neg"
-SELECTION_STRIDE = 4
-REFINE_SUBSTEPS = 8
 TEST_SETS = ("arrow", "arrow_no_extrapolation", "multisine_test")
-LABELS = {
-    "plain": "equation error, plain",
-    "compliance": "equation error, compliance-weighted",
-    "simulation": "simulation error (refined)",
+FLOORS_MV = {
+    "displacement": {"arrow": 0.45, "arrow_no_extrapolation": 0.3, "multisine_test": 0.3},
+    "refined": {"arrow": 0.30, "arrow_no_extrapolation": 0.3, "multisine_test": 0.3},
 }
-MEANINGS = {
-    "plain": "ordinary least squares on the force residual F - M x'' - F_T (paper's fit)",
-    "compliance": "same linear fit, residual filtered by the linear compliance (3 refits)",
-    "simulation": "free-run displacement error minimised, started from the weighted fit",
-}
-FLOORS_MV = {"arrow": 1.2, "arrow_no_extrapolation": 0.8, "multisine_test": 0.8}
+AIM_MV = 0.25
 
 
-def estimation_error(model, force, displacement, sample_rate, skip: int) -> float:
-    """RMS free-run error on the estimation data [m], started at x_m[0] and at rest."""
-    sim = simulate_model(
-        model,
-        force,
-        sample_rate,
-        initial_displacement=float(displacement[0]),
-        min_substeps=REFINE_SUBSTEPS,
-        max_substeps=REFINE_SUBSTEPS,
-    )
-    return rms((sim.displacement - displacement)[skip:])
+def forcestate(*arguments, commands: list) -> float:
+    """Run the CLI in a fresh process, record the command, return the wall time [s]."""
+    command = ["forcestate", *map(str, arguments)]
+    commands.append(" ".join(command))
+    executable = Path(sys.executable).with_name("forcestate")
+    start = time.perf_counter()
+    subprocess.run([str(executable), *command[1:]], check=True, stdout=subprocess.DEVNULL)
+    return time.perf_counter() - start
 
 
-def _load() -> list:
-    return [round(value, 2) for value in os.getloadavg()]
+def rms_error(simulated: Path, measured: Path) -> float:
+    """RMS free-run displacement error [V] of a simulate output against its test file."""
+    sim = np.genfromtxt(simulated, delimiter=",", names=True)["displacement"]
+    true = np.genfromtxt(measured, delimiter=",", names=True)["displacement"]
+    return float(np.sqrt(np.mean((sim - true) ** 2)))
 
 
-def run(data_path: Path, refine: bool = True, full_library: bool = False) -> tuple:
-    """Run the benchmark; returns (result dict, objects for the report)."""
-    start_time = time.perf_counter()
-    timings = {}
+def errors_of(model: Path, work: Path, names, commands: list) -> dict:
+    """RMS error [mV] of a model JSON on the named segment files."""
+    out = {}
+    for name in names:
+        result = work / f"{model.stem}_{name}.csv"
+        forcestate(
+            "simulate",
+            "--model",
+            model,
+            "--input",
+            work / f"{name}.csv",
+            "--initial",
+            "measured",
+            "--out",
+            result,
+            "--quiet",
+            commands=commands,
+        )
+        out[name] = 1e3 * rms_error(result, work / f"{name}.csv")
+    return out
 
-    def lap(name, since):
-        timings[name] = time.perf_counter() - since
-        return time.perf_counter()
+
+def run(data_path: Path, work: Path, report: Path | None = None) -> dict:
+    from forcestate.studies.silverbox import PUBLISHED_RMS_MV, load_silverbox, write_segment
+
+    work.mkdir(parents=True, exist_ok=True)
+    data = load_silverbox(data_path)
+    for name in ("estimation", *TEST_SETS):
+        write_segment(data, name, work / f"{name}.csv")
+    estimation = work / "estimation.csv"
+    commands, timings = [], {}
 
     clock = time.perf_counter()
-    data = load_silverbox(data_path)
-    force, displacement = data.segment("estimation")
-    fs = data.sample_rate
-    cutoff = default_cutoff(force, fs)
-    states = spectral_states(displacement, fs, cutoff=cutoff)
-    skip = 200
-    clock = lap("load and states", clock)
+    candidates = []
+    for index, terms in enumerate(CANDIDATE_TERMS):
+        model = work / f"candidate{index}.json"
+        forcestate(
+            "identify",
+            estimation,
+            "--fit-mass",
+            "--terms",
+            terms,
+            "--objective",
+            "displacement",
+            "--json",
+            model,
+            "--quiet",
+            commands=commands,
+        )
+        error = errors_of(model, work, ("estimation",), commands)["estimation"]
+        candidates.append({"terms": terms, "estimation_rms_mV": error})
+    terms = min(candidates, key=lambda c: c["estimation_rms_mV"])["terms"]
+    timings["term choice"] = time.perf_counter() - clock
 
-    auto = select_silverbox_terms(
-        force,
-        states,
-        cutoff=cutoff,
-        stride=SELECTION_STRIDE,
-        library=None if full_library else SELECTION_LIBRARY,
+    fits = {}
+    timings["equation"] = forcestate(
+        "identify",
+        estimation,
+        "--fit-mass",
+        "--terms",
+        terms,
+        "--json",
+        work / "equation.json",
+        "--quiet",
+        commands=commands,
     )
-    auto_model, _ = fit_equation_error(force, states, auto.terms, cutoff=cutoff, shape=auto.shape)
-    clock = lap("term selection (BIC)", clock)
-
-    selection = []
-    for terms in CANDIDATE_TERMS:
-        model, _ = fit_equation_error(force, states, terms, cutoff=cutoff, weighting="compliance")
-        selection.append((estimation_error(model, force, displacement, fs, skip), terms))
-    best_terms = min(selection)[1]
-    clock = lap("candidate term sets", clock)
-
-    fits, statistics = {}, {}
-    for weighting, key in (("none", "plain"), ("compliance", "compliance")):
-        model, stats = fit_equation_error(
-            force, states, best_terms, cutoff=cutoff, weighting=weighting
-        )
-        fits[key], statistics[key] = model, stats
-    clock = lap("equation-error fits", clock)
-    refinement = None
-    if refine:
-        refinement = refine_simulation(
-            fits["compliance"],
-            force,
-            displacement,
-            fs,
-            skip_samples=skip,
-            substeps=REFINE_SUBSTEPS,
-        )
-        fits["simulation"] = refinement.model
-        clock = lap("refinement", clock)
-
-    rows = {}
-    for key, model in fits.items():
-        errors = simulation_errors(model, data, (*TEST_SETS, "estimation"))
-        rows[LABELS[key]] = {"fit": key, "meaning": MEANINGS[key], "model": model.to_dict()}
-        rows[LABELS[key]].update(errors.to_dict())
-    lap("test-set simulations", clock)
-    auto_values = {name: p.value for name, p in auto_model.parameters.items()}
-    result = {
+    timings["displacement"] = forcestate(
+        "identify",
+        estimation,
+        "--fit-mass",
+        "--terms",
+        terms,
+        "--objective",
+        "displacement",
+        "--json",
+        work / "displacement.json",
+        "--quiet",
+        commands=commands,
+    )
+    refine = ["--refine", "simulation", "--json", work / "refined.json", "--quiet"]
+    if report is not None:
+        refine += ["--report", report]
+    timings["refined"] = forcestate(
+        "identify",
+        estimation,
+        "--fit-mass",
+        "--terms",
+        terms,
+        "--objective",
+        "displacement",
+        *refine,
+        commands=commands,
+    )
+    for key in ("equation", "displacement", "refined"):
+        fits[key] = errors_of(work / f"{key}.json", work, (*TEST_SETS, "estimation"), commands)
+    return {
         "data": str(data_path),
-        "cutoff_hz": cutoff,
-        "auto_terms": {
-            "library": list(auto.library),
-            "stride": SELECTION_STRIDE,
-            "chosen": list(auto.terms),
-            "k3": auto_values.get("k3"),
-            "mass": auto_model.mass.value,
-            "parameters": auto_values,
-            "selection": auto.to_dict(),
-        },
-        "term_selection": [
-            {"terms": t, "estimation_rms_mV": 1e3 * e} for e, t in sorted(selection)
-        ],
-        "terms": best_terms,
-        "fits": rows,
-        "refinement": None if refinement is None else refinement.to_dict(),
-        "published_rms_mV": PUBLISHED_RMS_MV,
+        "candidates": candidates,
+        "terms": terms,
+        "fits_rms_mV": fits,
         "floors_mV": FLOORS_MV,
+        "aim_mV": AIM_MV,
+        "published_rms_mV": PUBLISHED_RMS_MV,
+        "commands": commands,
         "timings_s": timings,
-        "elapsed_s": time.perf_counter() - start_time,
-        "load_average": _load(),
+        "load_average": [round(v, 2) for v in os.getloadavg()],
     }
-    context = {
-        "data": data,
-        "states": states,
-        "fits": fits,
-        "statistics": statistics,
-        "refinement": refinement,
-        "auto": auto,
-    }
-    return result, context
-
-
-COLUMNS = (*TEST_SETS, "estimation")
-
-
-def _cell(value: float, name: str) -> str:
-    floor = FLOORS_MV.get(name)
-    mark = "" if floor is None else (" ok" if value <= floor else " >floor")
-    return f"{value:.3f}{mark}"
-
-
-def result_rows(result: dict) -> list:
-    """(label, cells...) of the free-run table: our fits, then the published ones."""
-    rows = []
-    for label, row in result["fits"].items():
-        rows.append(("forcestate, " + label, *(_cell(row["rms_mV"][n], n) for n in COLUMNS)))
-    for label, values in PUBLISHED_RMS_MV.items():
-        rows.append(
-            ("published " + label, *(f"{values[n]:.2f}" if n in values else "-" for n in COLUMNS))
-        )
-    return rows
 
 
 def table(result: dict) -> str:
-    width = 46
-    head = f"{'model':<{width}}" + "".join(f"{name:>24}" for name in COLUMNS)
-    lines = [
-        f"Silverbox free-run RMS error [mV]; terms {result['terms']} (lowest free-run error "
-        f"on the estimation data), states low-passed at {result['cutoff_hz']:.1f} Hz",
-        head,
-    ]
-    for label, *cells in result_rows(result):
-        lines.append(f"{label:<{width}}" + "".join(f"{c:>24}" for c in cells))
-    floors = result["floors_mV"]
-    lines.append(
-        "floors (ok / >floor marked): "
-        + ", ".join(f"{name} <= {value} mV" for name, value in floors.items())
-        + "; the 1.2 mV arrow floor is the equation-error fit's"
-    )
-    lines.append("rows:")
-    for label, row in result["fits"].items():
-        lines.append(f"  {label}: {row['meaning']}")
-    auto = result["auto_terms"]
-    k3 = auto["k3"]
-    lines.append(
-        f"term selection (issue 4, stepwise BIC with the mass fitted, every "
-        f"{auto['stride']}th sample, library {','.join(auto['library'])}):"
-    )
-    lines.append(
-        f"  chosen {','.join(auto['chosen'])}; k3 = "
-        + (
-            "not chosen"
-            if k3 is None
-            else f"{k3:.4g} N/m^3 ({'hardening' if k3 > 0 else 'softening'})"
-        )
-        + f"; M = {auto['mass']:.4g} kg"
-    )
-    times = ", ".join(f"{name} {value:.1f} s" for name, value in result["timings_s"].items())
-    lines.append(
-        f"elapsed {result['elapsed_s']:.1f} s ({times}); load average "
-        f"{' '.join(str(v) for v in result['load_average'])} on {os.cpu_count()} cores"
-    )
+    columns = (*TEST_SETS, "estimation")
+    lines = ["commands (what a user types):", *(f"  {c}" for c in result["commands"]), ""]
+    lines.append("term sets (displacement objective, free-run RMS on the estimation data):")
+    for c in result["candidates"]:
+        lines.append(f"  {c['terms']:<32} {c['estimation_rms_mV']:.3f} mV")
+    lines.append(f"chosen: {result['terms']}")
+    lines.append("")
+    lines.append(f"{'Silverbox free-run RMS [mV]':<34}" + "".join(f"{n:>24}" for n in columns))
+    for key, row in result["fits_rms_mV"].items():
+        floors = result["floors_mV"].get(key, {})
+        cells = []
+        for name in columns:
+            mark = "" if name not in floors else (" ok" if row[name] <= floors[name] else " >floor")
+            cells.append(f"{row[name]:.3f}{mark}")
+        lines.append(f"{'forcestate, ' + key:<34}" + "".join(f"{c:>24}" for c in cells))
+    for label, values in result["published_rms_mV"].items():
+        cells = [f"{values[n]:.2f}" if n in values else "-" for n in columns]
+        lines.append(f"{'published ' + label:<34}" + "".join(f"{c:>24}" for c in cells))
+    for key, floors in result["floors_mV"].items():
+        lines.append(f"floors {key}: " + ", ".join(f"{n} <= {v} mV" for n, v in floors.items()))
+    times = ", ".join(f"{k} {v:.1f} s" for k, v in result["timings_s"].items())
+    lines.append(f"{times}; load average {' '.join(map(str, result['load_average']))}")
     return "\n".join(lines)
 
 
-def free_run_figure(context: dict):
-    """Measured arrow output and the free-run error of each fit against time."""
-    from matplotlib.figure import Figure
-
-    from forcestate.studies.silverbox import INITIAL_SAMPLES
-
-    data = context["data"]
-    force, measured = data.segment("arrow")
-    time_axis = data.segments["arrow"][0] / data.sample_rate + (
-        np.arange(measured.size) / data.sample_rate
-    )
-    figure = Figure(figsize=(10, 6), layout="constrained")
-    top, bottom = figure.subplots(2, 1, sharex=True)
-    top.plot(time_axis, 1e3 * measured, lw=0.5, color="0.3")
-    top.set_ylabel("measured output y [mV]")
-    top.set_title("Silverbox arrow (test): measured output and free-run errors")
-    for key, model in context["fits"].items():
-        sim = simulate_model(
-            model,
-            force,
-            data.sample_rate,
-            initial="measured",
-            measured_displacement=measured,
-            initial_samples=INITIAL_SAMPLES,
-        )
-        error = 1e3 * (sim.displacement - measured)
-        bottom.plot(
-            time_axis, error, lw=0.5, alpha=0.8, label=f"{LABELS[key]} (RMS {rms(error):.3f} mV)"
-        )
-    bottom.set_xlabel("time [s]")
-    bottom.set_ylabel("free-run error [mV]")
-    bottom.legend(loc="upper left", fontsize=8)
-    return figure
-
-
-def write_benchmark_report(path: Path, result: dict, context: dict) -> Path:
-    """The Silverbox report: map, Fig. 10-style reconstruction, free-run table.
-
-    The identification shown is the compliance-weighted equation-error fit (its map
-    uses that fit's mass); the refined parameters are in the refinement section.
-    """
-    from forcestate.report import Section, write_report
-    from forcestate.studies.silverbox import silverbox_identification
-
-    force, _ = context["data"].segment("estimation")
-    identification = silverbox_identification(
-        force,
-        context["states"],
-        context["fits"]["compliance"],
-        context["statistics"]["compliance"],
-        cutoff=result["cutoff_hz"],
-    )
-    header = ("model", *(f"{name} [mV]" for name in COLUMNS))
-    sections = [
-        Section(
-            "Free-run results",
-            table=(header, result_rows(result)),
-            text="\n".join(table(result).splitlines()[-8:]),
-        ),
-        Section(
-            "What the rows mean",
-            text="\n".join(f"{LABELS[k]}: {MEANINGS[k]}" for k in context["fits"]),
-        ),
-        Section("Term selection (stepwise BIC, mass fitted)", text=context["auto"].summary()),
-    ]
-    if context["refinement"] is not None:
-        sections.append(
-            Section("Simulation-error refinement", text=context["refinement"].summary())
-        )
-    figures = {"free_run_arrow": ("Free-run simulation of the arrow.", free_run_figure(context))}
-    return write_report(
-        path,
-        identification=identification,
-        title="Silverbox benchmark: force-state map and free-run simulation",
-        intro=(
-            "Identified from the multisine estimation part only, states from the "
-            "displacement alone, mass fitted.  Map and reconstruction: compliance-weighted "
-            "equation-error fit."
-        ),
-        extra_sections=sections,
-        figures=figures,
-    )
-
-
 def main(argv=None) -> int:
+    from forcestate.io import write_json
+
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, default=DEFAULT_DATA, help="SNLS80mV.mat")
-    parser.add_argument("--no-refine", action="store_true", help="skip the refinement")
-    parser.add_argument("--report", type=Path, help="write a self-contained HTML report")
-    parser.add_argument(
-        "--full-library", action="store_true", help="term selection over the whole library"
-    )
+    parser.add_argument("--report", type=Path, help="HTML report of the refined fit")
+    parser.add_argument("--work", type=Path, default=HERE / "results" / "silverbox_work")
     parser.add_argument("--out", type=Path, default=HERE / "results" / "silverbox.json")
     args = parser.parse_args(argv)
     if not args.data.is_file():
         print(f"Silverbox data not found at {args.data}; skipping", file=sys.stderr)
         return 0
-    try:
-        result, context = run(args.data, refine=not args.no_refine, full_library=args.full_library)
-        print(table(result))
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        write_json(args.out, result)
-        print(f"wrote {args.out}")
-        if args.report is not None:
-            clock = time.perf_counter()
-            write_benchmark_report(args.report, result, context)
-            print(f"wrote {args.report} in {time.perf_counter() - clock:.1f} s")
-    except InputError as exc:
-        print(f"silverbox: error: {exc}", file=sys.stderr)
-        return 2
+    result = run(args.data, args.work, args.report)
+    print(table(result))
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    write_json(args.out, result)
+    print(f"wrote {args.out}")
     return 0
 
 

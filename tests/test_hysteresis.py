@@ -106,8 +106,155 @@ def test_periodic_dense_force_layout():
     )
 
 
-def test_boucwen_benchmark_floor(shared_data):
+def boucwen_model_values(p=TRUE) -> dict:
+    return {
+        "k1": p.k,
+        "b1": p.c,
+        "boucwen": p.alpha,
+        "beta_gamma": p.beta_gamma,
+        "beta_delta": p.beta_delta,
+    }
+
+
+def test_boucwen_term_is_the_memory_state_over_alpha():
+    from forcestate.terms import StateData, design_matrix, unit_of
+
+    force = sweep_force(3000)
+    sim = simulate_boucwen(TRUE, force, FS, substeps=16)
+    state = StateData(sim.displacement, sim.velocity, FS)
+    shape = {"beta_gamma": TRUE.beta_gamma, "beta_delta": TRUE.beta_delta}
+    column = design_matrix(("boucwen",), state, shape)[:, 0]
+    np.testing.assert_allclose(
+        TRUE.alpha * column,
+        sim.hysteretic_force,
+        rtol=0,
+        # the basis integrates along the sampled velocity (cubic between samples, 15 to 37
+        # samples a period here), the simulator along the continuous one
+        atol=1e-2 * np.max(np.abs(sim.hysteretic_force)),
+        err_msg="alpha * w of the term must be the integrator's hysteretic force z",
+    )
+    assert unit_of("boucwen") == "N/m" and unit_of("beta_delta") == "1/m"
+
+
+def test_hysteretic_simulator_matches_solve_ivp_with_extra_terms():
+    from forcestate.memory.boucwen_sim import simulate_hysteretic
+
+    fs, n = 6000.0, 6000
+    t = np.arange(n) / fs
+    values = {**boucwen_model_values(), "k3": 2e9}
+
+    def force_at(time):
+        return 40.0 * np.sin(2 * np.pi * (20.0 * time + 15.0 * time**2))
+
+    def rhs(time, s):
+        y, v, z = s
+        zdot = TRUE.alpha * v - TRUE.beta_gamma * abs(v) * z - TRUE.beta_delta * v * abs(z)
+        spring = TRUE.k * y + values["k3"] * y**3
+        return [v, (force_at(time) - TRUE.c * v - spring - z) / TRUE.m, zdot]
+
+    ref = solve_ivp(rhs, (0, t[-1]), [0, 0, 0], t_eval=t, rtol=1e-11, atol=1e-14, max_step=2e-4)
+    sim = simulate_hysteretic(values, TRUE.m, force_at(t), fs, min_substeps=4)
+    scale = np.max(np.abs(ref.y[0]))
+    np.testing.assert_allclose(
+        sim.displacement, ref.y[0], rtol=0, atol=1e-5 * scale, err_msg="displacement"
+    )
+    np.testing.assert_allclose(
+        TRUE.alpha * sim.memory_state,
+        ref.y[2],
+        rtol=0,
+        atol=1e-5 * np.max(np.abs(ref.y[2])),
+        err_msg="hysteretic force z = alpha w",
+    )
+
+
+def test_hysteretic_simulator_refuses_kappa_with_boucwen():
+    from forcestate.memory.boucwen_sim import simulate_hysteretic
+
+    values = {**boucwen_model_values(), "kappa": 1.0, "p": 10.0}
+    with pytest.raises(InputError, match="kappa"):
+        simulate_hysteretic(values, 2.0, sweep_force(100), FS)
+
+
+def test_cli_identifies_and_simulates_boucwen(tmp_path):
+    """identify --terms k1,b1,boucwen --refine simulation recovers the system; simulate
+    --model reproduces the record."""
+    import json
+
+    from forcestate.cli import main
+    from forcestate.memory.boucwen_sim import simulate_hysteretic
+
+    rng = np.random.default_rng(3)
+    n_period = 2048
+    lines = np.arange(14, 410)  # 5.1-150 Hz at fs / n_period = 0.366 Hz
+    phase = rng.uniform(0, 2 * np.pi, lines.size)
+    t = np.arange(2 * n_period) / FS
+    force = np.cos(np.outer(t, 2 * np.pi * lines * FS / n_period) + phase).sum(axis=1)
+    force *= 50.0 / np.sqrt(np.mean(force**2))
+    y = simulate_hysteretic(
+        boucwen_model_values(), TRUE.m, force, FS, interpolation="bandlimited"
+    ).displacement
+    data = tmp_path / "est.csv"
+    np.savetxt(
+        data,
+        np.column_stack([t, force, y]),
+        delimiter=",",
+        header="time,force,displacement",
+        comments="",
+    )
+    out = tmp_path / "bw.json"
+    code = main(
+        [
+            "identify",
+            str(data),
+            "--fit-mass",
+            "--terms",
+            "k1,b1,boucwen",
+            "--refine",
+            "simulation",
+            "--json",
+            str(out),
+            "--quiet",
+        ]
+    )
+    assert code == 0
+    saved = json.loads(out.read_text())
+    expected = {
+        "k1": TRUE.k,
+        "b1": TRUE.c,
+        "boucwen": TRUE.alpha,
+        "beta_gamma": TRUE.beta_gamma,
+        "beta_delta": TRUE.beta_delta,
+    }
+    # the damping is the weakest: 1 % of its value; every stiffness-like quantity 0.1 %
+    tolerance = {"b1": 1e-2}
+    for name, value in expected.items():
+        np.testing.assert_allclose(
+            saved["parameters"][name]["value"], value, rtol=tolerance.get(name, 1e-3), err_msg=name
+        )
+    assert saved["parameters"]["beta_gamma"]["unit"] == "1/m"
+    np.testing.assert_allclose(saved["mass"]["value"], TRUE.m, rtol=1e-3, err_msg="mass")
+    sim = tmp_path / "sim.csv"
+    assert (
+        main(["simulate", "--model", str(out), "--input", str(data), "--out", str(sim), "--quiet"])
+        == 0
+    )
+    simulated = np.genfromtxt(sim, delimiter=",", names=True)["displacement"]
+    np.testing.assert_allclose(
+        simulated,
+        y,
+        rtol=0,
+        atol=1e-3 * np.max(np.abs(y)),
+        err_msg="simulate --model of the identified model",
+    )
+
+
+def test_true_parameters_reproduce_the_benchmark_records(shared_data):
+    """simulate --model's integrator on the published system against the benchmark's data."""
     from scipy.io import loadmat
+
+    from forcestate.freerun import simulate_model
+    from forcestate.model import IdentifiedModel, Parameter
+    from forcestate.terms import unit_of
 
     folder = shared_data / "boucwen"
     if not folder.is_dir():
@@ -116,11 +263,23 @@ def test_boucwen_benchmark_floor(shared_data):
     def load(name):
         return np.asarray(loadmat(folder / f"{name}.mat")[name], float).ravel()
 
-    u, y = load("uval_sinesweep"), load("yval_sinesweep")
-    um, ym = load("uval_multisine"), load("yval_multisine")
-    fit = identify_boucwen(u, y, FS, refine=False)
-    sim = simulate_boucwen(
-        fit.parameters, np.tile(um, 3), FS, substeps=8, dense_force=periodic_dense_force(um, 8, 3)
+    values = boucwen_model_values()
+    model = IdentifiedModel(
+        Parameter("mass", TRUE.m, "kg"),
+        {name: Parameter(name, v, unit_of(name)) for name, v in values.items()},
+        ("k1", "b1", "boucwen"),
     )
-    error = float(np.sqrt(np.mean((sim.displacement[-um.size :] - ym) ** 2)))
-    assert error < 1.87e-5, f"multisine RMS {error:.3g} m not below PNLSS 1.87e-5 m"
+    um, ym = load("uval_multisine"), load("yval_multisine")
+    sim = simulate_model(model, np.tile(um, 5), FS)
+    steady = sim.displacement[3 * um.size : 4 * um.size]
+    error = float(np.sqrt(np.mean((steady - ym) ** 2)))
+    assert error < 1e-6, f"multisine RMS {error:.3g} m of the true parameters"
+    # the sweep (153,000 samples from rest) differs from the benchmark's own integrator by
+    # 2.56e-6 m RMS; ours is converged there (8 and 32 sub-steps agree far below that)
+    u, y = load("uval_sinesweep"), load("yval_sinesweep")
+    coarse = simulate_model(model, u, FS, min_substeps=8).displacement
+    fine = simulate_model(model, u, FS, min_substeps=32).displacement
+    change = float(np.sqrt(np.mean((coarse - fine) ** 2)))
+    assert change < 2e-7, f"RK4 8 -> 32 sub-steps changes the sweep by {change:.3g} m RMS"
+    error = float(np.sqrt(np.mean((coarse - y) ** 2)))
+    assert error < 3e-6, f"sine-sweep RMS {error:.3g} m of the true parameters"

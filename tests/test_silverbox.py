@@ -1,4 +1,7 @@
-"""The Silverbox benchmark floors (skipped without the shared data folder)."""
+"""Spectral states, the displacement objective and the Silverbox floors through the CLI.
+
+The Silverbox tests skip without the shared data folder.
+"""
 
 from __future__ import annotations
 
@@ -8,22 +11,15 @@ import numpy as np
 import pytest
 
 from forcestate.errors import InputError
-from forcestate.refine import refine_simulation
-from forcestate.studies.silverbox import (
-    default_cutoff,
-    fit_equation_error,
-    load_silverbox,
-    select_silverbox_terms,
-    silverbox_identification,
-    silverbox_segments,
-    simulation_errors,
-    spectral_states,
-)
+from forcestate.estimation import estimate_states
+from forcestate.estimation.spectral import default_estimator, spectral_states
+from forcestate.fit.objective import compliance_weighted_fit
+from forcestate.recording import Recording
+from forcestate.simulate import simulate
+from forcestate.studies.silverbox import load_silverbox, silverbox_segments, write_segment
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "silverbox" / "SNLS80mV.mat"
 TERMS = "preload,k1,b1,k2,k3"
-# the benchmark's selection library: issue 4's library without shape-parameter terms
-SELECTION_LIBRARY = "preload,k1,k2,k3,k4,k5,b1,b2,b3,f_f,g,f_f_pos,f_f_neg"
 
 needs_data = pytest.mark.skipif(
     not DATA.is_file(), reason=f"Silverbox data not found at {DATA} (shared/data beside the repo)"
@@ -48,93 +44,112 @@ def test_spectral_states_differentiate_a_sine():
     t = np.arange(n) / fs
     w = 2 * np.pi * 61.0  # exactly periodic in the record: 800 periods
     states = spectral_states(np.sin(w * t), fs, cutoff=250.0, edge_samples=100)
-    np.testing.assert_allclose(states.velocity, w * np.cos(w * t), rtol=0, atol=1e-9 * w)
     np.testing.assert_allclose(
-        states.acceleration, -(w**2) * np.sin(w * t), rtol=0, atol=1e-8 * w**2
+        states.velocity, w * np.cos(w * t), rtol=0, atol=1e-9 * w, err_msg="velocity"
     )
-
-
-@pytest.fixture(scope="module")
-def estimation():
-    if not DATA.is_file():
-        pytest.skip(f"Silverbox data not found at {DATA}")
-    data = load_silverbox(DATA)
-    force, displacement = data.segment("estimation")
-    cutoff = default_cutoff(force, data.sample_rate)
-    states = spectral_states(displacement, data.sample_rate, cutoff=cutoff)
-    return data, force, states, cutoff
-
-
-@pytest.fixture(scope="module")
-def fitted(estimation):
-    data, force, states, cutoff = estimation
-    model, _ = fit_equation_error(force, states, TERMS, cutoff=cutoff, weighting="compliance")
-    return data, model
-
-
-@needs_data
-def test_bic_selection_with_the_mass_picks_a_hardening_cubic(estimation):
-    _, force, states, cutoff = estimation
-    selection = select_silverbox_terms(
-        force, states, cutoff=cutoff, stride=4, library=SELECTION_LIBRARY
-    )
-    assert "k3" in selection.terms, selection.summary()
-    model, _ = fit_equation_error(force, states, selection.terms, cutoff=cutoff)
-    assert model.parameters["k3"].value > 0, model.parameters["k3"]
-    assert model.mass.value > 0
-
-
-@needs_data
-def test_identification_for_the_report_carries_the_given_model(estimation):
-    _, force, states, cutoff = estimation
-    model, statistics = fit_equation_error(
-        force, states, TERMS, cutoff=cutoff, weighting="compliance"
-    )
-    shown = silverbox_identification(force, states, model, statistics, cutoff=cutoff)
-    assert shown.model is model and shown.fit is statistics
-    keep = slice(states.settle_samples, states.n_samples - states.settle_samples)
-    expected = default_lowpassed(force, states, cutoff) - model.mass.value * states.acceleration
     np.testing.assert_allclose(
-        shown.transmitted_force[keep],
-        expected[keep],
+        states.acceleration,
+        -(w**2) * np.sin(w * t),
         rtol=0,
-        atol=1e-12,
-        err_msg="F_T must use the shown model's mass",
-    )
-    assert int(shown.force_map.count.sum()) == int(shown.used.sum())
-    np.testing.assert_allclose(
-        shown.force_map.total.sum(),
-        shown.transmitted_force[shown.used].sum(),
-        rtol=1e-9,
-        atol=1e-12,
-        err_msg="the map must bin the recomputed F_T",
+        atol=1e-8 * w**2,
+        err_msg="acceleration",
     )
 
 
-def default_lowpassed(force, states, cutoff):
-    spectrum = np.fft.rfft(force)
-    freqs = np.fft.rfftfreq(force.size, 1.0 / states.sample_rate)
-    return np.fft.irfft(spectrum * (freqs <= cutoff), force.size)
+def _linear_record(roles=("force", "displacement")):
+    """Periodic multisine response of a linear oscillator (steady state, 4 periods)."""
+    fs, period = 500.0, 2000
+    rng = np.random.default_rng(5)
+    lines = np.arange(4, 240)  # 1-60 Hz
+    t = np.arange(5 * period) / fs
+    force = np.cos(np.outer(t, 2 * np.pi * lines * fs / period) + rng.uniform(0, 6.3, lines.size))
+    force = force.sum(axis=1)
+    values = {"k1": 4e4, "b1": 8.0}
+    sim = simulate(values, 1.5, force, fs, interpolation="bandlimited")
+    keep = slice(period, None)  # the transient from rest is gone after one period
+    data = {role: getattr(sim, role)[keep] for role in roles}
+    return Recording.from_arrays(sample_rate=fs, **data), values
+
+
+def test_spectral_is_the_default_only_for_displacement_only_records():
+    displacement_only, _ = _linear_record()
+    with_acceleration, _ = _linear_record(("force", "displacement", "acceleration"))
+    assert default_estimator(displacement_only, "displacement") == "spectral"
+    assert default_estimator(displacement_only, "equation") == "smoother"
+    assert default_estimator(with_acceleration, "displacement") == "smoother"
+
+
+def test_compliance_weighted_fit_recovers_an_exact_linear_model():
+    """When the model class is exact, the weighting cannot move the solution."""
+    recording, _ = _linear_record()
+    states = estimate_states(recording, "spectral", cutoff=70.0, edge_samples=200)
+    model, _ = compliance_weighted_fit(recording.force, states, "k1,b1")
+    np.testing.assert_allclose(model.mass.value, 1.5, rtol=1e-4, err_msg="mass [kg]")
+    np.testing.assert_allclose(model.parameters["k1"].value, 4e4, rtol=1e-4, err_msg="k1 [N/m]")
+    np.testing.assert_allclose(model.parameters["b1"].value, 8.0, rtol=1e-3, err_msg="b1 [N s/m]")
+    fixed, _ = compliance_weighted_fit(recording.force, states, "k1,b1", mass=1.5)
+    assert fixed.mass.fixed
+    np.testing.assert_allclose(fixed.parameters["k1"].value, 4e4, rtol=1e-4, err_msg="k1, M fixed")
+
+
+def test_displacement_objective_needs_k1_b1_only_for_its_filter():
+    recording, _ = _linear_record()
+    states = estimate_states(recording, "spectral", cutoff=70.0, edge_samples=200)
+    model, _ = compliance_weighted_fit(recording.force, states, "k1,b1,k3")
+    np.testing.assert_allclose(model.parameters["k3"].value, 0.0, atol=1e-2 * 4e4 / 1e-4**2)
+    with pytest.raises(InputError, match="iteration"):
+        compliance_weighted_fit(recording.force, states, "k1,b1", iterations=0)
+
+
+def test_cli_refuses_streaming_with_the_displacement_objective(tmp_path):
+    from forcestate.cli import main
+
+    recording, _ = _linear_record()
+    path = tmp_path / "rec.csv"
+    np.savetxt(
+        path,
+        np.column_stack([recording.time, recording.force, recording.displacement]),
+        delimiter=",",
+        header="time,force,displacement",
+        comments="",
+    )
+    args = ["identify", str(path), "--mass", "1.5", "--terms", "k1,b1", "--quiet"]
+    assert main([*args, "--objective", "displacement", "--chunk-size", "1000"]) == 2
+
+
+def _cli_errors(tmp_path, *identify_options) -> dict:
+    from forcestate.cli import main
+
+    data = load_silverbox(DATA)
+    for name in ("estimation", "arrow", "arrow_no_extrapolation", "multisine_test"):
+        write_segment(data, name, tmp_path / f"{name}.csv")
+    model = tmp_path / "model.json"
+    command = ["identify", str(tmp_path / "estimation.csv"), "--fit-mass", "--terms", TERMS]
+    assert main([*command, *identify_options, "--json", str(model), "--quiet"]) == 0
+    out = {}
+    for name in ("arrow", "arrow_no_extrapolation", "multisine_test"):
+        sim = tmp_path / f"sim_{name}.csv"
+        test = tmp_path / f"{name}.csv"
+        simulate_args = ["--input", str(test), "--initial", "measured", "--out", str(sim)]
+        assert main(["simulate", "--model", str(model), *simulate_args, "--quiet"]) == 0
+        simulated = np.genfromtxt(sim, delimiter=",", names=True)["displacement"]
+        measured = np.genfromtxt(test, delimiter=",", names=True)["displacement"]
+        out[name] = float(np.sqrt(np.mean((simulated - measured) ** 2)))
+    return out
 
 
 @needs_data
-def test_equation_error_fit_meets_the_floors(fitted):
-    data, model = fitted
-    errors = simulation_errors(model, data, ("arrow", "arrow_no_extrapolation", "multisine_test"))
-    assert errors.rms["arrow"] <= 1.2e-3, errors.to_dict()
-    assert errors.rms["arrow_no_extrapolation"] <= 0.8e-3, errors.to_dict()
-    assert errors.rms["multisine_test"] <= 0.8e-3, errors.to_dict()
-    assert 5e-6 < model.mass.value < 6e-6
+def test_displacement_objective_through_the_cli_meets_the_floors(tmp_path):
+    errors = _cli_errors(tmp_path, "--objective", "displacement")
+    assert errors["arrow"] <= 0.45e-3, errors
+    assert errors["arrow_no_extrapolation"] <= 0.35e-3, errors
+    assert errors["multisine_test"] <= 0.35e-3, errors
 
 
 @needs_data
-def test_refinement_lowers_the_arrow_error(fitted):
-    data, model = fitted
-    force, displacement = data.segment("estimation")
-    result = refine_simulation(
-        model, force[:20000], displacement[:20000], data.sample_rate, max_evaluations=25
-    )
-    assert result.improved
-    before = simulation_errors(model, data, ("arrow",)).rms["arrow"]
-    after = simulation_errors(result.model, data, ("arrow",)).rms["arrow"]
-    assert after < before, (before, after)
+@pytest.mark.slow
+def test_refined_displacement_objective_lowers_every_error(tmp_path):
+    errors = _cli_errors(tmp_path, "--objective", "displacement", "--refine", "simulation")
+    assert errors["arrow"] <= 0.40e-3, errors
+    assert errors["arrow_no_extrapolation"] <= 0.32e-3, errors
+    assert errors["multisine_test"] <= 0.31e-3, errors
