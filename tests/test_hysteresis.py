@@ -283,3 +283,48 @@ def test_true_parameters_reproduce_the_benchmark_records(shared_data):
     assert change < 2e-7, f"RK4 8 -> 32 sub-steps changes the sweep by {change:.3g} m RMS"
     error = float(np.sqrt(np.mean((coarse - y) ** 2)))
     assert error < 3e-6, f"sine-sweep RMS {error:.3g} m of the true parameters"
+
+
+def test_memory_offers_a_boucwen_model_for_hysteresis(tmp_path):
+    """forcestate memory: a hysteretic verdict comes with a fitted Bouc-Wen model."""
+    import json
+
+    from forcestate.cli import main
+    from forcestate.excitation import modulated_sine
+
+    params = BoucWenParameters.from_classic(1.0, 5.0, 5e4, 5e4, 1e3, 0.8, -1.1)
+    rng = np.random.default_rng(5)
+    files = []
+    for f in (1.0, 3.0, 9.0):
+        ex = modulated_sine(f, 150.0, 20, 100.0 * f)
+        sim = simulate_boucwen(params, ex.force, ex.sample_rate, substeps=4)
+        a = np.gradient(sim.velocity, 1.0 / ex.sample_rate)
+        noisy = [
+            s + 0.004 * np.std(s) * rng.standard_normal(s.size)
+            for s in (ex.force, sim.displacement, a)
+        ]
+        path = tmp_path / f"test_{f:g}.csv"
+        t = np.arange(ex.force.size) / ex.sample_rate
+        np.savetxt(
+            path,
+            np.column_stack([t, *noisy]),
+            delimiter=",",
+            header="time,force,displacement,acceleration",
+            comments="",
+        )
+        files.append(str(path))
+    out = tmp_path / "memory.json"
+    assert main(["memory", *files, "--mass", "1", "--json", str(out), "--quiet"]) == 0
+    saved = json.loads(out.read_text())
+    assert saved["kind"] == "hysteretic"
+    offer = saved["hysteresis_model"]
+    assert offer["terms"] == ["k1", "b1", "boucwen"] and "--terms k1,b1,boucwen" in offer["command"]
+    values = {name: p["value"] for name, p in offer["parameters"].items()}
+    # at small amplitude the joint is k + alpha stiff; the fit must carry that sum
+    np.testing.assert_allclose(
+        values["k1"] + values["boucwen"],
+        params.k + params.alpha,
+        rtol=0.1,
+        err_msg="k1 + alpha [N/m]",
+    )
+    assert offer["parameters"]["beta_gamma"]["unit"] == "1/m"

@@ -312,14 +312,20 @@ def cmd_memory(args) -> int:
             jobs = [(path,) for path in args.data]
             recordings = map_tasks(read_recording, jobs, **input_options(args))
             result = analyse_memory(recordings, parallel=True, **options)
+    from forcestate.memory.hysteresis import offer_hysteresis_model
+
+    offer = offer_hysteresis_model(result, recordings, mass=options["mass"])
     if args.json:
         from forcestate import __version__
 
-        write_json(args.json, {"forcestate_version": __version__, **result.to_dict()})
+        extra = {} if offer is None else {"hysteresis_model": offer.to_dict()}
+        write_json(args.json, {"forcestate_version": __version__, **result.to_dict(), **extra})
     if args.report:
         atomic_write_text(args.report, memory_report_html(result))
     if not args.quiet:
         print(result.summary())
+        if offer is not None:
+            print(offer.summary())
     return 0
 
 

@@ -365,3 +365,88 @@ def identify_boucwen(
     return BoucWenFit(
         adopted, first, eq_rms, sim_first, sim_rms, refined, normalisation_beta, tuple(warnings)
     )
+
+
+# --- the offer of ``forcestate memory`` -------------------------------------------------
+
+HYSTERESIS_TERMS = "k1,b1,boucwen"
+
+
+@dataclass(frozen=True)
+class HysteresisOffer:
+    """A Bouc-Wen model offered when the memory analysis finds rate-independent hysteresis.
+
+    Attributes
+    ----------
+    file : str
+        The record it was fitted to (the test of largest displacement amplitude).
+    model : IdentifiedModel
+        Equation-error fit of ``k1,b1,boucwen`` (the Bouc-Wen shape by variable
+        projection); mass as given to the analysis, or fitted.
+    rms_residual : float
+        RMS equation residual of that fit [N].
+    command : str
+        The ``forcestate identify`` command that fits it and refines it by the
+        simulation error.
+    """
+
+    file: str
+    model: object
+    rms_residual: float
+    command: str
+
+    def to_dict(self) -> dict:
+        return {
+            "file": self.file,
+            **self.model.to_dict(),
+            "rms_equation_residual": {"value": self.rms_residual, "unit": "N"},
+            "command": self.command,
+        }
+
+    def summary(self) -> str:
+        values = ", ".join(
+            f"{name} {p.value:.6g} {p.unit}" for name, p in self.model.parameters.items()
+        )
+        return (
+            f"rate-independent hysteresis: Bouc-Wen model offered (equation error on "
+            f"{self.file}): mass {self.model.mass.value:.6g} kg, {values}; "
+            f"RMS residual {self.rms_residual:.4g} N\n"
+            f"  refine it by the simulation error with: {self.command}"
+        )
+
+
+def offer_hysteresis_model(analysis, recordings, *, mass: float | None = None):
+    """The Bouc-Wen offer of a memory analysis whose verdict is ``hysteretic``.
+
+    Parameters
+    ----------
+    analysis : MemoryAnalysis
+        The analysis of ``recordings``.
+    recordings : sequence of Recording
+        The same records, in the same order.
+    mass : float, optional
+        The mass given to the analysis [kg]; None fits it.
+
+    Returns
+    -------
+    HysteresisOffer or None
+        None unless ``analysis.kind == "hysteretic"``.
+    """
+    from forcestate.pipeline import identify
+
+    if analysis.kind != "hysteretic":
+        return None
+    index = int(np.argmax([test.amplitude for test in analysis.tests]))
+    recording = recordings[index]
+    result = identify(
+        recording,
+        mass=mass,
+        fit_mass=mass is None,
+        terms=HYSTERESIS_TERMS,
+        uncertainty=False,
+    )
+    name = analysis.tests[index].file
+    how = "--fit-mass" if mass is None else f"--mass {mass:g}"
+    refine = " --refine simulation" if recording.displacement is not None else ""
+    command = f"forcestate identify {name} {how} --terms {HYSTERESIS_TERMS}{refine} --json MODEL"
+    return HysteresisOffer(name, result.model, float(result.fit.rms_residual), command)
