@@ -10,9 +10,9 @@ Every choice is made on the estimation data:
 - the state estimate: ``--objective displacement`` on this displacement-only,
   band-limited record defaults to ``--estimator spectral`` (FFT derivatives, cut-off
   from the estimation force's spectrum);
-- the term set: each candidate of :data:`CANDIDATE_TERMS` is identified with the
-  displacement objective and simulated on the estimation data itself (``simulate
-  --model --input estimation.csv --initial measured``); the lowest free-run error wins;
+- the term set: ``--terms auto`` (stepwise BIC over the default library, mass fitted);
+  the later runs repeat the chosen terms with their shape values fixed (``--shape``), so
+  the selection runs once;
 - the refinement: ``--refine simulation`` on the estimation data, started from the
   displacement-objective fit.
 
@@ -27,6 +27,7 @@ Writes ``benchmarks/results/silverbox.json`` and work files in
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import subprocess
 import sys
@@ -37,14 +38,6 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 DEFAULT_DATA = HERE.parent / ".." / "shared" / "data" / "silverbox" / "SNLS80mV.mat"
-CANDIDATE_TERMS = (
-    "preload,k1,b1,k3",
-    "preload,k1,b1,k2,k3",
-    "preload,k1,b1,k2,k3,k5",
-    "preload,k1,b1,k2,k3,b3",
-    "preload,k1,b1,k2,k3,b2,b3",
-    "preload,k1,b1,k2,k3,kappa",
-)
 TEST_SETS = ("arrow", "arrow_no_extrapolation", "multisine_test")
 FLOORS_MV = {
     "displacement": {"arrow": 0.45, "arrow_no_extrapolation": 0.3, "multisine_test": 0.3},
@@ -94,6 +87,7 @@ def errors_of(model: Path, work: Path, names, commands: list) -> dict:
 
 def run(data_path: Path, work: Path, report: Path | None = None) -> dict:
     from forcestate.studies.silverbox import PUBLISHED_RMS_MV, load_silverbox, write_segment
+    from forcestate.terms import SHAPE_PARAMETERS
 
     work.mkdir(parents=True, exist_ok=True)
     data = load_silverbox(data_path)
@@ -103,49 +97,34 @@ def run(data_path: Path, work: Path, report: Path | None = None) -> dict:
     commands, timings = [], {}
 
     clock = time.perf_counter()
-    candidates = []
-    for index, terms in enumerate(CANDIDATE_TERMS):
-        model = work / f"candidate{index}.json"
-        forcestate(
-            "identify",
-            estimation,
-            "--fit-mass",
-            "--terms",
-            terms,
-            "--objective",
-            "displacement",
-            "--json",
-            model,
-            "--quiet",
-            commands=commands,
-        )
-        error = errors_of(model, work, ("estimation",), commands)["estimation"]
-        candidates.append({"terms": terms, "estimation_rms_mV": error})
-    terms = min(candidates, key=lambda c: c["estimation_rms_mV"])["terms"]
-    timings["term choice"] = time.perf_counter() - clock
-
-    fits = {}
-    timings["equation"] = forcestate(
+    forcestate(
         "identify",
         estimation,
         "--fit-mass",
         "--terms",
-        terms,
-        "--json",
-        work / "equation.json",
-        "--quiet",
-        commands=commands,
-    )
-    timings["displacement"] = forcestate(
-        "identify",
-        estimation,
-        "--fit-mass",
-        "--terms",
-        terms,
+        "auto",
         "--objective",
         "displacement",
         "--json",
         work / "displacement.json",
+        "--quiet",
+        commands=commands,
+    )
+    timings["displacement (terms auto)"] = time.perf_counter() - clock
+    chosen = json.loads((work / "displacement.json").read_text(encoding="utf-8"))
+    terms = ",".join(chosen["terms"])
+    shapes = [
+        f"{name}={p['value']!r}"
+        for name, p in chosen["parameters"].items()
+        if name in SHAPE_PARAMETERS
+    ]
+    same = ["--fit-mass", "--terms", terms, *(x for v in shapes for x in ("--shape", v))]
+    timings["equation"] = forcestate(
+        "identify",
+        estimation,
+        *same,
+        "--json",
+        work / "equation.json",
         "--quiet",
         commands=commands,
     )
@@ -155,20 +134,19 @@ def run(data_path: Path, work: Path, report: Path | None = None) -> dict:
     timings["refined"] = forcestate(
         "identify",
         estimation,
-        "--fit-mass",
-        "--terms",
-        terms,
+        *same,
         "--objective",
         "displacement",
         *refine,
         commands=commands,
     )
+    fits = {}
     for key in ("equation", "displacement", "refined"):
         fits[key] = errors_of(work / f"{key}.json", work, (*TEST_SETS, "estimation"), commands)
     return {
         "data": str(data_path),
-        "candidates": candidates,
         "terms": terms,
+        "shape": shapes,
         "fits_rms_mV": fits,
         "floors_mV": FLOORS_MV,
         "aim_mV": AIM_MV,
@@ -182,10 +160,10 @@ def run(data_path: Path, work: Path, report: Path | None = None) -> dict:
 def table(result: dict) -> str:
     columns = (*TEST_SETS, "estimation")
     lines = ["commands (what a user types):", *(f"  {c}" for c in result["commands"]), ""]
-    lines.append("term sets (displacement objective, free-run RMS on the estimation data):")
-    for c in result["candidates"]:
-        lines.append(f"  {c['terms']:<32} {c['estimation_rms_mV']:.3f} mV")
-    lines.append(f"chosen: {result['terms']}")
+    lines.append(
+        f"terms chosen by stepwise BIC on the estimation data: {result['terms']} "
+        f"({', '.join(result['shape'])})"
+    )
     lines.append("")
     lines.append(f"{'Silverbox free-run RMS [mV]':<34}" + "".join(f"{n:>24}" for n in columns))
     for key, row in result["fits_rms_mV"].items():

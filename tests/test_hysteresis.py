@@ -328,3 +328,35 @@ def test_memory_offers_a_boucwen_model_for_hysteresis(tmp_path):
         err_msg="k1 + alpha [N/m]",
     )
     assert offer["parameters"]["beta_gamma"]["unit"] == "1/m"
+
+
+def test_boucwen_cycle_is_linear_at_small_amplitude_and_dissipates_at_large():
+    from forcestate.plots.memory import boucwen_cycle
+
+    small = 1e-3 / abs(TRUE.beta_delta)  # |beta| A = 1e-3: z = alpha x to first order
+    x, z = boucwen_cycle(TRUE.alpha, TRUE.beta_gamma, TRUE.beta_delta, small)
+    np.testing.assert_allclose(
+        z,
+        TRUE.alpha * x,
+        rtol=0,
+        atol=3e-3 * TRUE.alpha * small,
+        err_msg="small-amplitude loop is the spring alpha x",
+    )
+    x, z = boucwen_cycle(TRUE.alpha, TRUE.beta_gamma, TRUE.beta_delta, 1e-3)
+    area = abs(float(np.sum(0.5 * (z[1:] + z[:-1]) * np.diff(x))))  # dissipated energy [J]
+    assert area > 0.01 * TRUE.alpha * 1e-3**2, f"loop area {area:.3g} J"
+
+
+def test_report_draws_the_hysteresis_of_a_boucwen_fit(tmp_path):
+    from forcestate.memory.boucwen_sim import simulate_hysteretic
+    from forcestate.pipeline import identify
+    from forcestate.recording import Recording
+    from forcestate.report import write_report
+
+    force = sweep_force(6000)
+    sim = simulate_hysteretic(boucwen_model_values(), TRUE.m, force, FS)
+    recording = Recording.from_arrays(sample_rate=FS, force=force, displacement=sim.displacement)
+    result = identify(recording, mass=TRUE.m, terms="k1,b1,boucwen", uncertainty=False)
+    path = write_report(tmp_path / "r.html", identification=result, interactive=False)
+    text = path.read_text(encoding="utf-8")
+    assert "Hysteresis loops of the identified Bouc-Wen term" in text

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from forcestate.errors import InputError
+from forcestate.model import IdentifiedModel
 from forcestate.terms import SHAPE_PARAMETERS, TERMS
 
 _CSS = """
@@ -335,6 +336,8 @@ def render_report(
 
         for stem, item in make_figures(identification).items():
             all_figures.setdefault(stem, item)
+        if "boucwen" in identification.model.terms:
+            all_figures.setdefault("hysteresis", hysteresis_item(identification))
     if all_figures:
         sections.append(("Figures", _figures_html(all_figures, dpi)))
     maps = dict(surfaces or {})
@@ -381,6 +384,30 @@ def render_report(
         "after Crawley &amp; O'Donnell (AIAA J., 1987).</p>"
         f"{intro_html}<nav><ul>{toc}</ul></nav>\n{body}\n</body></html>\n"
     )
+
+
+def hysteresis_item(identification) -> tuple:
+    """(caption, Figure) of the ``boucwen`` term: loops and amplitude dependence.
+
+    The measured hysteretic force is F - M x'' minus the model's other terms, on the
+    samples of the fit.
+    """
+    from forcestate.plots.memory import hysteresis_figure
+
+    model, states, used = identification.model, identification.states, identification.used
+    values = model.values()
+    others = {n: v for n, v in values.items() if n != "boucwen"}
+    rest = IdentifiedModel(model.mass, {n: model.parameters[n] for n in others}, ())
+    measured = identification.transmitted_force - rest.transmitted_force(
+        states.displacement, states.velocity, states.sample_rate
+    )
+    figure = hysteresis_figure(values, states.displacement[used], measured[used])
+    caption = (
+        "Hysteresis loops of the identified Bouc-Wen term at four amplitudes over the "
+        "measured hysteretic force, and the loops' equivalent and loss stiffness against "
+        "amplitude."
+    )
+    return caption, figure
 
 
 def write_report(

@@ -25,7 +25,7 @@ import io
 from pathlib import Path
 
 from forcestate.errors import InputError
-from forcestate.plots._data import display_map
+from forcestate.plots._data import display_map, has_memory
 from forcestate.plots._style import GROUP_COLOURS, group_colour, term_colour
 from forcestate.plots.histories import state_trajectory, time_histories
 from forcestate.plots.maps import map_comparison, map_image, map_surface, residual_map
@@ -69,7 +69,7 @@ def identification_figures(identification) -> dict:
         Stem -> (caption, figure).
     """
     shown = display_map(identification)
-    return {
+    figures = {
         "time_histories": (
             "Applied force, measured displacement and estimated velocity (cf. Fig. 3).",
             time_histories(identification),
@@ -91,11 +91,13 @@ def identification_figures(identification) -> dict:
             "Force-displacement projection rebuilt family by family (cf. Fig. 10).",
             reconstruction(identification),
         ),
-        "stiffness_damping": (
+    }
+    if not has_memory(identification.model):  # a memory term has no curve in (x, x') alone
+        figures["stiffness_damping"] = (
             "Stiffness and damping curves: map slices with the fitted terms.",
             stiffness_damping_curves(identification),
-        ),
-    }
+        )
+    return figures
 
 
 def figure_bytes(figure, fmt: str = "png", *, dpi: int = 110) -> bytes:

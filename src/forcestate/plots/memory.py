@@ -130,3 +130,115 @@ def effective_properties(
     suffix = " (error bars: 2 standard errors)" if dk is not None or db is not None else ""
     fig.suptitle(title + suffix)
     return fig
+
+
+LOOP_FRACTIONS = (0.25, 0.5, 0.75, 1.0)
+LOOP_SAMPLES = 720  # per displacement cycle
+LOOP_CYCLES = 3
+
+
+def boucwen_cycle(alpha: float, beta_gamma: float, beta_delta: float, amplitude: float):
+    """The steady hysteresis loop of the ``boucwen`` term under x = A sin(theta).
+
+    The law is rate independent, so the loop depends on the amplitude alone; the state
+    is integrated from rest over three cycles and the last one returned.
+
+    Returns
+    -------
+    (ndarray, ndarray)
+        Displacement x [m] and hysteretic force alpha w [N] over one cycle, shape
+        (LOOP_SAMPLES + 1,) each.
+    """
+    from forcestate.terms import hysteretic_state
+
+    theta = np.linspace(0.0, 2.0 * np.pi * LOOP_CYCLES, LOOP_SAMPLES * LOOP_CYCLES + 1)
+    rate = LOOP_SAMPLES / (2.0 * np.pi)  # samples per radian: "time" is the phase
+    x = amplitude * np.sin(theta)
+    w = hysteretic_state(amplitude * np.cos(theta), beta_gamma, beta_delta, rate)
+    last = slice(LOOP_SAMPLES * (LOOP_CYCLES - 1), None)
+    return x[last], alpha * w[last]
+
+
+def hysteresis_figure(parameters: Mapping, displacement=None, hysteretic_force=None):
+    """Hysteresis loops of a fitted ``boucwen`` term and their amplitude dependence.
+
+    Parameters
+    ----------
+    parameters : mapping
+        Model values with ``boucwen`` [N/m], ``beta_gamma`` and ``beta_delta`` [1/m]
+        (and ``k1`` [N/m] for the total stiffness, when present).
+    displacement, hysteretic_force : array_like, shape (n_samples,), optional
+        The record's displacement [m] and the measured hysteretic force [N]
+        (F - M x'' minus the model's other terms), drawn behind the loops; their
+        largest |x| sets the amplitudes of the loops (else 1 mm).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Left: loops alpha w against x at 25, 50, 75 and 100 % of the amplitude.
+        Right: the loops' equivalent stiffness (in-phase first harmonic over A, plus
+        k1) and loss stiffness (quadrature first harmonic over A) against amplitude.
+    """
+    missing = [n for n in ("boucwen", "beta_gamma", "beta_delta") if n not in parameters]
+    if missing:
+        raise InputError(f"a hysteresis figure needs {', '.join(missing)}")
+    alpha = float(parameters["boucwen"])
+    bg, bd = float(parameters["beta_gamma"]), float(parameters["beta_delta"])
+    top = 1e-3
+    if displacement is not None:
+        top = float(np.max(np.abs(np.asarray(displacement, float)))) or top
+    sx, ux = engineering_scale([top], "m")
+    fig = new_figure((10.0, 4.5))
+    loops, curves = fig.subplots(1, 2)
+    if displacement is not None and hysteretic_force is not None:
+        loops.plot(
+            sx * np.asarray(displacement, float),
+            np.asarray(hysteretic_force, float),
+            ",",
+            color=MEASURED_COLOUR,
+            alpha=0.3,
+            label="measured",
+        )
+    for i, fraction in enumerate(LOOP_FRACTIONS):
+        x, z = boucwen_cycle(alpha, bg, bd, fraction * top)
+        loops.plot(
+            sx * x,
+            z,
+            color=LEVEL_COLOURS[i % len(LEVEL_COLOURS)],
+            linewidth=1.4,
+            label=f"A = {sx * fraction * top:.3g} {ux}",
+        )
+    loops.set_xlabel(label("displacement x", ux))
+    loops.set_ylabel(label("hysteretic force alpha w", "N"))
+    loops.grid(alpha=0.3)
+    loops.legend(fontsize=7)
+    amplitudes = np.linspace(0.05, 1.0, 20) * top
+    k_eq, k_loss = [], []
+    for amplitude in amplitudes:
+        x, z = boucwen_cycle(alpha, bg, bd, amplitude)
+        theta = np.linspace(0.0, 2.0 * np.pi, x.size)[:-1]
+        k_eq.append(2.0 * np.mean(z[:-1] * np.sin(theta)) / amplitude)
+        k_loss.append(2.0 * np.mean(z[:-1] * np.cos(theta)) / amplitude)
+    k1 = float(parameters.get("k1", 0.0))
+    curves.plot(
+        sx * amplitudes,
+        k1 + np.array(k_eq),
+        "o-",
+        ms=3,
+        color=GROUP_COLOURS[Group.STIFFNESS],
+        label="equivalent stiffness k1 + k_h",
+    )
+    curves.plot(
+        sx * amplitudes,
+        k_loss,
+        "s-",
+        ms=3,
+        color=GROUP_COLOURS[Group.MEMORY],
+        label="loss stiffness (loop area / pi A^2)",
+    )
+    curves.set_xlabel(label("displacement amplitude A", ux))
+    curves.set_ylabel(label("stiffness", "N/m"))
+    curves.grid(alpha=0.3)
+    curves.legend(fontsize=7)
+    fig.suptitle("Bouc-Wen hysteresis: loops and amplitude dependence (rate independent)")
+    return fig
