@@ -78,7 +78,8 @@ def _shape_values():
     return {"x_db": 2e-4, "p": 30.0, "v_s": 5e-3}
 
 
-@pytest.mark.parametrize("name", sorted(TERMS))
+# boucwen runs on its own integrator (memory.boucwen_sim), checked in test_hysteresis.py
+@pytest.mark.parametrize("name", sorted(set(TERMS) - {"boucwen"}))
 def test_kernel_matches_registry_away_from_zero_velocity(name):
     rng = np.random.default_rng(7)
     x = rng.uniform(-1e-3, 1e-3, 400)
