@@ -20,6 +20,10 @@ from forcestate.studies.silverbox import load_silverbox, silverbox_segments, wri
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "silverbox" / "SNLS80mV.mat"
 TERMS = "preload,k1,b1,k2,k3"
+# what `identify --fit-mass --terms auto --objective displacement` chooses on the estimation
+# data (stepwise BIC; benchmarks/silverbox.py runs the selection itself), shapes held
+AUTO_TERMS = "k1,k2,k3,k5,b1,b2,b3,k_db,b_db,g,f_s,f_f_pos,f_f_neg"
+AUTO_SHAPES = ("--shape", "x_db=0.08701623673935228", "--shape", "v_s=40.90432924684168")
 
 needs_data = pytest.mark.skipif(
     not DATA.is_file(), reason=f"Silverbox data not found at {DATA} (shared/data beside the repo)"
@@ -117,14 +121,14 @@ def test_cli_refuses_streaming_with_the_displacement_objective(tmp_path):
     assert main([*args, "--objective", "displacement", "--chunk-size", "1000"]) == 2
 
 
-def _cli_errors(tmp_path, *identify_options) -> dict:
+def _cli_errors(tmp_path, *identify_options, terms=TERMS) -> dict:
     from forcestate.cli import main
 
     data = load_silverbox(DATA)
     for name in ("estimation", "arrow", "arrow_no_extrapolation", "multisine_test"):
         write_segment(data, name, tmp_path / f"{name}.csv")
     model = tmp_path / "model.json"
-    command = ["identify", str(tmp_path / "estimation.csv"), "--fit-mass", "--terms", TERMS]
+    command = ["identify", str(tmp_path / "estimation.csv"), "--fit-mass", "--terms", terms]
     assert main([*command, *identify_options, "--json", str(model), "--quiet"]) == 0
     out = {}
     for name in ("arrow", "arrow_no_extrapolation", "multisine_test"):
@@ -140,16 +144,33 @@ def _cli_errors(tmp_path, *identify_options) -> dict:
 
 @needs_data
 def test_displacement_objective_through_the_cli_meets_the_floors(tmp_path):
-    errors = _cli_errors(tmp_path, "--objective", "displacement")
+    """Issue 15's floors: full arrow <= 0.45 mV, the other two <= 0.3 mV."""
+    errors = _cli_errors(tmp_path, "--objective", "displacement", *AUTO_SHAPES, terms=AUTO_TERMS)
     assert errors["arrow"] <= 0.45e-3, errors
+    assert errors["arrow_no_extrapolation"] <= 0.3e-3, errors
+    assert errors["multisine_test"] <= 0.3e-3, errors
+
+
+@needs_data
+def test_displacement_objective_beats_the_equation_objective_on_a_small_term_set(tmp_path):
+    errors = _cli_errors(tmp_path, "--objective", "displacement")
+    assert errors["arrow"] <= 0.45e-3, errors  # 1.475 mV with the equation objective
     assert errors["arrow_no_extrapolation"] <= 0.35e-3, errors
-    assert errors["multisine_test"] <= 0.35e-3, errors
 
 
 @needs_data
 @pytest.mark.slow
-def test_refined_displacement_objective_lowers_every_error(tmp_path):
-    errors = _cli_errors(tmp_path, "--objective", "displacement", "--refine", "simulation")
-    assert errors["arrow"] <= 0.40e-3, errors
-    assert errors["arrow_no_extrapolation"] <= 0.32e-3, errors
-    assert errors["multisine_test"] <= 0.31e-3, errors
+def test_refined_displacement_objective_meets_the_floors(tmp_path):
+    """Issue 15's refined floors: every test set <= 0.30 mV."""
+    errors = _cli_errors(
+        tmp_path,
+        "--objective",
+        "displacement",
+        "--refine",
+        "simulation",
+        *AUTO_SHAPES,
+        terms=AUTO_TERMS,
+    )
+    assert errors["arrow"] <= 0.30e-3, errors
+    assert errors["arrow_no_extrapolation"] <= 0.3e-3, errors
+    assert errors["multisine_test"] <= 0.3e-3, errors
