@@ -174,3 +174,13 @@ def test_refined_displacement_objective_meets_the_floors(tmp_path):
     assert errors["arrow"] <= 0.30e-3, errors
     assert errors["arrow_no_extrapolation"] <= 0.3e-3, errors
     assert errors["multisine_test"] <= 0.3e-3, errors
+
+
+def test_displacement_objective_refuses_a_map_fit():
+    from forcestate.pipeline import identify
+
+    recording, _ = _linear_record()
+    with pytest.raises(InputError, match="samples"):
+        identify(recording, mass=1.5, terms="k1,b1", objective="displacement", fit_on="map")
+    with pytest.raises(InputError, match="objective"):
+        identify(recording, mass=1.5, terms="k1,b1", objective="force")

@@ -357,6 +357,8 @@ def identify(
             raise InputError(f"unknown shape parameter '{name}'")
     if objective not in OBJECTIVES:
         raise InputError(f"objective must be one of {', '.join(OBJECTIVES)}, got '{objective}'")
+    if objective == "displacement" and fit_on != "samples":
+        raise InputError("the displacement objective fits on samples; drop --fit-on map")
     if estimator is None:
         estimator = default_estimator(recording, objective)
     if states is None:

@@ -17,7 +17,10 @@ fit of the same terms (or, when the terms lack ``k1`` or ``b1``, a linear M, b1,
 of the same states), its later passes the previous pass; the filter is applied by the FFT
 over the whole record and the samples within ``settle_samples`` of either end are left
 out.  Shape parameters (x_db, p, v_s, ...) are held at the values given (by the user, or
-found by the equation-error fit's variable projection).
+found by the equation-error fit's variable projection).  The filter mixes neighbouring
+samples, so this fit uses every sample between the edges: the friction mask
+(``sign_velocity_fraction``) applies to the equation-error stage (term selection, shape
+search) only.
 """
 
 from __future__ import annotations
