@@ -252,14 +252,22 @@ def cmd_identify(args) -> int:
     if len(args.data) > 1:
         return _identify_records(args)
     args.data = args.data[0]
+    in_memory = args.objective == "displacement" or args.estimator == "spectral"
+    if in_memory and (args.chunk_size is not None or args.dask is not None):
+        raise InputError(
+            "--objective displacement and --estimator spectral run in memory; "
+            "drop --chunk-size/--dask"
+        )
+    if args.estimator is None and args.objective == "equation":
+        args.estimator = "smoother"
     if args.chunk_size is not None or args.dask is not None:
         return identify_chunked(args)
-    if streams_automatically(args):
+    if not in_memory and streams_automatically(args):
         return identify_chunked(args, automatic=True)
     recording = read_recording(args.data, **input_options(args))
     if args.mass is None and not args.fit_mass:
         raise InputError("give --mass KG, or --fit-mass to identify the mass")
-    if streams_loaded(args, recording):
+    if not in_memory and streams_loaded(args, recording):
         return identify_chunked(args, automatic=True, recording=recording)
     result = identify(
         recording,
@@ -272,6 +280,7 @@ def cmd_identify(args) -> int:
         fit_on=args.fit_on,
         map_bins=(args.bins, args.bins),
         sign_velocity_fraction=args.sign_velocity_fraction,
+        objective=args.objective,
     )
     result = with_passivity_warnings(result)
     refinement = None
@@ -414,14 +423,20 @@ def cmd_memory(args) -> int:
             jobs = [(path,) for path in args.data]
             recordings = map_tasks(read_recording, jobs, **input_options(args))
             result = analyse_memory(recordings, parallel=True, **options)
+    from forcestate.memory.hysteresis import offer_hysteresis_model
+
+    offer = offer_hysteresis_model(result, recordings, mass=options["mass"])
     if args.json:
         from forcestate.version import __version__
 
-        write_json(args.json, {"forcestate_version": __version__, **result.to_dict()})
+        extra = {} if offer is None else {"hysteresis_model": offer.to_dict()}
+        write_json(args.json, {"forcestate_version": __version__, **result.to_dict(), **extra})
     if args.report:
         atomic_write_text(args.report, memory_report_html(result))
     if not args.quiet:
         print(result.summary())
+        if offer is not None:
+            print(offer.summary())
     return 0
 
 
@@ -516,11 +531,18 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ide.add_argument(
         "--estimator",
-        default="smoother",
-        choices=("smoother", "observer", "none"),
+        choices=("smoother", "observer", "none", "spectral"),
         help="state estimator: smoother (Kalman + RTS, any channels; default), "
         "observer (the paper's filter, needs acceleration and displacement), "
-        "none (all states measured)",
+        "none (all states measured), spectral (FFT derivatives of the displacement; the "
+        "default with --objective displacement on a displacement-only band-limited record)",
+    )
+    ide.add_argument(
+        "--objective",
+        choices=("equation", "displacement"),
+        default="equation",
+        help="fit objective: equation (force residual, default) or displacement "
+        "(compliance-weighted, approximates the free-run displacement error)",
     )
     ide.add_argument(
         "--observer-gains",
