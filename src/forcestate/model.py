@@ -83,15 +83,14 @@ def _finite(value, field_name: str, source) -> float:
     return value
 
 
-SHAPE_POSITIVE = {"x_db": False, "p": True, "v_s": True}  # strictly positive, else >= 0
-
-
 def check_shape_value(name: str, value: float, source=None) -> float:
-    """A shape parameter in its physical range: x_db >= 0 [m], p > 0 [1/s], v_s > 0 [m/s]."""
-    strict = SHAPE_POSITIVE.get(name, False)
-    if not np.isfinite(value) or value < 0 or (strict and value == 0):
-        bound = "> 0" if strict else ">= 0"
-        unit = SHAPE_PARAMETERS[name].unit if name in SHAPE_PARAMETERS else ""
+    """A shape parameter in its physical range (``ShapeParameter.domain`` in the registry)."""
+    spec = SHAPE_PARAMETERS.get(name)
+    domain = spec.domain if spec is not None else "non-negative"
+    bound = {"positive": "> 0", "non-negative": ">= 0", "real": "finite"}[domain]
+    outside = (domain == "positive" and value <= 0) or (domain == "non-negative" and value < 0)
+    if not np.isfinite(value) or outside:
+        unit = spec.unit if spec is not None else ""
         raise InputError(
             f"shape parameter '{name}' must be {bound} {unit}, got {value}", source=source
         )

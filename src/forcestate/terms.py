@@ -73,19 +73,26 @@ class ShapeParameter:
         SI unit.
     description : str
         What it is.
+    domain : str
+        Its physical range: ``"positive"`` (> 0), ``"non-negative"`` (>= 0) or ``"real"``.
     """
 
     name: str
     unit: str
     description: str
+    domain: str = "non-negative"
 
 
 SHAPE_PARAMETERS = {
     "x_db": ShapeParameter("x_db", "m", "deadband half-width"),
-    "p": ShapeParameter("p", "1/s", "inverse time constant of the linear memory state"),
-    "v_s": ShapeParameter("v_s", "m/s", "Stribeck velocity"),
-    "beta_gamma": ShapeParameter("beta_gamma", "1/m", "Bouc-Wen product beta gamma (nu = 1)"),
-    "beta_delta": ShapeParameter("beta_delta", "1/m", "Bouc-Wen product beta delta (nu = 1)"),
+    "p": ShapeParameter("p", "1/s", "inverse time constant of the linear memory state", "positive"),
+    "v_s": ShapeParameter("v_s", "m/s", "Stribeck velocity", "positive"),
+    "beta_gamma": ShapeParameter(
+        "beta_gamma", "1/m", "Bouc-Wen product beta gamma (nu = 1)", "real"
+    ),
+    "beta_delta": ShapeParameter(
+        "beta_delta", "1/m", "Bouc-Wen product beta delta (nu = 1)", "real"
+    ),
 }
 
 
