@@ -135,12 +135,6 @@ def test_malformed_npz(tmp_path, arrays, match):
         npz_table(path)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=TypeError,
-    reason="bug in io/tabular.py: with numpy 2 a single .npy array under an .npz name "
-    "raises TypeError (np.load returns an ndarray, no context manager), not InputError",
-)
 def test_a_single_npy_array_is_not_an_npz(tmp_path):
     npy = tmp_path / "one.npz"
     with open(npy, "wb") as stream:
@@ -290,7 +284,7 @@ def test_every_extension_reaches_its_reader(tmp_path):
     assert str(error.value).startswith(f"{tmp_path / 'a.xyz'}: unsupported file type '.xyz'")
     with pytest.raises(InputError) as error:
         read_recording(tmp_path / "missing.csv")
-    assert str(error.value) == f"{tmp_path / 'missing.csv'}: file not found"
+    assert str(error.value) == f"{tmp_path / 'missing.csv'}: recording not found (file not found)"
 
 
 def test_uff58_table_names_units_rates_and_warnings(tmp_path):

@@ -121,6 +121,10 @@ def closed_form(name, x, v, q, shape):
     return forms[name]
 
 
+# bases that integrate a state of their own over time; checked against their own closed
+# forms (test_boucwen_basis_on_a_constant_velocity_is_the_closed_form)
+INTEGRATED_STATE_TERMS = {"boucwen"}
+
 STATE_VALUES = st.floats(-2.0, 2.0, allow_nan=False, allow_subnormal=False)
 
 
@@ -138,7 +142,7 @@ def test_every_basis_equals_its_closed_form(x, seed, x_db, v_s):
     v[rng.random(x.size) < 0.2] = 0.0  # sign(0) = 0 and the one-sided levels at rest
     q = rng.normal(size=x.size)
     shape = {"x_db": x_db, "v_s": v_s, "p": 3.0}
-    names = tuple(TERMS)
+    names = tuple(name for name in TERMS if name not in INTEGRATED_STATE_TERMS)
     matrix = design_matrix(names, StateData(x, v, 100.0, memory_state=q), shape)
     for j, name in enumerate(names):
         np.testing.assert_allclose(
@@ -218,6 +222,7 @@ README_UNITS = {  # the README's table of term names
     "f_f_neg": "N",
     "f_s": "N",
     "kappa": "N/m",
+    "boucwen": "N/m",
     **{f"k{n}": f"N/m^{n}" for n in range(2, 10)},
     **{f"b{n}": f"N s^{n}/m^{n}" for n in range(2, 10)},
 }
@@ -241,7 +246,7 @@ def test_a_freshly_built_registry_is_the_readme_table():
             Group.PRELOAD
             if name == "preload"
             else Group.MEMORY
-            if name == "kappa"
+            if name in ("kappa", "boucwen")
             else Group.FRICTION
             if name in sign_terms
             else Group.STIFFNESS
@@ -254,7 +259,10 @@ def test_a_freshly_built_registry_is_the_readme_table():
             "b_db": ("x_db",),
             "f_s": ("v_s",),
             "kappa": ("p",),
+            "boucwen": ("beta_gamma", "beta_delta"),
         }.get(name, ()), name
+        if name in INTEGRATED_STATE_TERMS:
+            continue
         np.testing.assert_allclose(
             np.asarray(term.basis(state, shape), dtype=float),
             closed_form(name, x, v, q, shape),
@@ -309,3 +317,37 @@ def test_memory_state_accepts_any_positive_p_and_refuses_the_rest():
             linear_memory_state(np.ones(5), bad, fs)
     with pytest.raises(InputError, match="a memory term needs the sample rate"):
         linear_memory_state(np.ones(5), 1.0, None)
+
+
+@settings(max_examples=20, deadline=None)
+@given(
+    speed=st.floats(1e-3, 1.0),
+    beta_gamma=st.floats(-400.0, 900.0),
+    beta_delta=st.floats(-900.0, 900.0),
+)
+def test_boucwen_basis_on_a_constant_velocity_is_the_closed_form(speed, beta_gamma, beta_delta):
+    """From rest at constant x' = v0 > 0, w >= 0 and w' = v0 (1 - (bg + bd) w), so
+    w(t) = (1 - exp(-(bg + bd) v0 t)) / (bg + bd): a closed form the RK4 basis must meet."""
+    from hypothesis import assume
+
+    rate = beta_gamma + beta_delta
+    assume(rate > 1.0)  # bounded growth (w tends to 1 / rate)
+    fs = 2000.0
+    t = np.arange(400) / fs
+    velocity = np.full(t.size, speed)
+    basis = design_matrix(
+        ["boucwen"],
+        StateData(np.zeros(t.size), velocity, fs),
+        {"beta_gamma": beta_gamma, "beta_delta": beta_delta},
+    )[:, 0]
+    exact = -np.expm1(-rate * speed * t) / rate
+    # RK4 with h = 1/(2 fs): the relative error of the first sample is (h r v0)^4 / 120,
+    # and it only shrinks as w saturates; twice that bound
+    step = rate * speed / (2 * fs)
+    np.testing.assert_allclose(
+        basis,
+        exact,
+        rtol=2 * step**4 / 120 + 1e-12,
+        atol=1e-12 / rate,
+        err_msg=f"Bouc-Wen state w [m], bg={beta_gamma}, bd={beta_delta}, v0={speed}",
+    )

@@ -190,6 +190,8 @@ def _identify_records(args) -> int:
         (args.map_csv is not None, "--map-csv"),
         (args.fit_on != "samples", "--fit-on map"),
         (args.observer_gains is not None, "--observer-gains"),
+        (args.objective != "equation", "--objective displacement"),
+        (args.estimator == "spectral", "--estimator spectral"),
     ]
     for bad, flag in refused:
         if bad:
@@ -204,7 +206,7 @@ def _identify_records(args) -> int:
         fit_mass=args.fit_mass,
         terms=terms if terms == "auto" else [t.strip() for t in terms.split(",") if t.strip()],
         shape=key_values(args.shape, "--shape"),
-        estimator=args.estimator,
+        estimator=args.estimator or "smoother",
         sign_velocity_fraction=args.sign_velocity_fraction,
         map_bins=(args.bins, args.bins),
     )

@@ -371,7 +371,7 @@ def identify(
         states = estimate_states(recording, estimator, **(estimator_options or {}))
     force, cutoff = band_force(recording, states, estimator_options)
     gain = None
-    if restore_gain and states.estimator == "smoother":
+    if restore_gain and states.estimator == "smoother" and not states.gain_restored:
         gain = band_gain(recording, states)
         if gain is not None:
             states = restore_states(states, gain)

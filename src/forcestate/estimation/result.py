@@ -50,6 +50,9 @@ class States:
     design : SmootherGains or None
         The designed smoother that produced the states (its frequency response gives the
         in-band gain restored by :mod:`forcestate.fit.consistency`); None otherwise.
+    gain_restored : bool
+        True once the in-band gain has been divided out (``identify`` then does not
+        restore these states a second time when they are passed back to it).
     """
 
     displacement: np.ndarray
@@ -68,6 +71,7 @@ class States:
     noise_methods: tuple = ()
     jerk_intensity: float | None = None
     design: SmootherGains | None = field(default=None, repr=False, compare=False)
+    gain_restored: bool = False
 
     @property
     def n_samples(self) -> int:
@@ -104,5 +108,6 @@ class States:
             "jerk_intensity": None
             if self.jerk_intensity is None
             else {"value": float(self.jerk_intensity), "unit": "m^2/s^5"},
+            "gain_restored": self.gain_restored,
             "warnings": list(self.warnings),
         }

@@ -209,4 +209,5 @@ def restore_states(states, gain: BandGain):
         displacement=_restore(states.displacement, gain, fs),
         velocity=_restore(states.velocity, gain, fs),
         acceleration=_restore(states.acceleration, gain, fs),
+        gain_restored=True,
     )
