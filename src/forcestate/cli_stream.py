@@ -158,6 +158,14 @@ def stream_options(args) -> dict:
 
     if args.mass is None:
         raise InputError("the streaming engine needs --mass KG (it does not fit the mass)")
+    from forcestate.cli_checks import BYTES_PER_SIMULATED_SAMPLE, memory_bytes
+
+    limit = memory_bytes() // 2 // BYTES_PER_SIMULATED_SAMPLE
+    if args.chunk_size is not None and args.chunk_size > limit:
+        raise InputError(
+            f"--chunk-size {args.chunk_size}: at most {limit} samples a chunk fit in this "
+            "machine's memory"
+        )
     return {
         "mass": args.mass,
         "terms": args.terms,
