@@ -61,4 +61,6 @@ def test_interrupted_identify_writes_nothing(tmp_path, signum, code, word):
     assert process.returncode == code, err
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
     assert word in err and "no output written" in err
-    assert snapshot(tmp_path) == before, "an interrupted run changed its folder"
+    after = snapshot(tmp_path)
+    changed = sorted(set(after.items()) ^ set(before.items()))
+    assert after == before, f"an interrupted run changed its folder: {changed}\n{err}"

@@ -187,8 +187,9 @@ class OutputTransaction:
         folder = path.parent if str(path.parent) else Path(".")
         if not folder.is_dir() and folder not in self._folders:
             raise InputError(f"output folder '{folder}' does not exist", source=str(path))
-        temporary = _write_temporary(self._staging_folder(folder), path, data)
-        self._staged.append((temporary, path))
+        _write_temporary(
+            self._staging_folder(folder), path, data, lambda name: self._staged.append((name, path))
+        )
         return path
 
     def commit(self) -> None:
@@ -236,11 +237,17 @@ def _release_signals(previous) -> None:
         signal.pthread_sigmask(signal.SIG_SETMASK, previous)
 
 
-def _write_temporary(folder: Path, path: Path, data: bytes) -> str:
+def _write_temporary(folder: Path, path: Path, data: bytes, register) -> str:
+    """Write ``data`` to a new temporary file in ``folder``; ``register(name)`` is called
+    with signals held, so an interruption can never leave an unregistered temporary."""
+    held = _hold_signals()
     try:
         handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
+        register(temporary)
     except OSError as exc:
         raise InputError(f"cannot write ({exc.strerror or exc})", source=str(path)) from None
+    finally:
+        _release_signals(held)
     try:
         with os.fdopen(handle, "wb") as stream:
             stream.write(data)
@@ -250,9 +257,6 @@ def _write_temporary(folder: Path, path: Path, data: bytes) -> str:
     except OSError as exc:
         Path(temporary).unlink(missing_ok=True)
         raise InputError(f"cannot write ({exc.strerror or exc})", source=str(path)) from None
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
     return temporary
 
 
@@ -296,11 +300,14 @@ def atomic_write_bytes(path, data: bytes) -> Path:
         _to_stdout(data)
         return Path(STDOUT)
     path = check_output_path(path)
-    temporary = _write_temporary(path.parent if str(path.parent) else Path("."), path, data)
+    made = []
     try:
+        temporary = _write_temporary(path.parent if str(path.parent) else Path("."), path, data,
+                                     made.append)  # fmt: skip
         _rename(temporary, path)
     except BaseException:
-        Path(temporary).unlink(missing_ok=True)
+        for name in made:
+            Path(name).unlink(missing_ok=True)
         raise
     return path
 
