@@ -37,7 +37,7 @@ mutation: $(STAMP)
 	nice -n 15 $(BIN)/mutmut run --max-children 1 || true
 	$(BIN)/python tests/mutation_score.py
 
-# the same on a seeded 20 % sample of every module's mutants (about 40 min on 2 shared cores):
+# the same on a seeded 12 % sample of every module's mutants (about 30 min on 2 shared cores):
 # a first run with a pattern that matches nothing generates the mutants, then the sample runs
 mutation-sample: $(STAMP)
 	rm -rf mutants

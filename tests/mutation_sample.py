@@ -29,7 +29,7 @@ def sample(root: Path, fraction: float, seed: int = 17) -> list:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--root", type=Path, default=Path("mutants/src"))
-    parser.add_argument("--fraction", type=float, default=0.2)
+    parser.add_argument("--fraction", type=float, default=0.12)
     args = parser.parse_args(argv)
     print("\n".join(sample(args.root, args.fraction)))
     return 0

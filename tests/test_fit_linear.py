@@ -203,3 +203,45 @@ def test_breakaway_boundaries():
     index, direction = breakaway_samples(v, only_one, sigma)
     np.testing.assert_array_equal(index, [14])
     assert direction.dtype == float and direction.tolist() == [1.0]
+
+
+def test_statistics_keys_small_targets_and_messages():
+    rng = np.random.default_rng(12)
+    x = rng.normal(size=100)
+    target = 0.01 * x + 1e-4 * rng.normal(size=100)  # F_T of centinewtons: RMS below 1 N
+    fit = fit_linear(x[:, None], target, ["k1"])
+    residual = target - x * np.linalg.lstsq(x[:, None], target, rcond=None)[0][0]
+    np.testing.assert_allclose(
+        fit.statistics.normalised_residual,
+        np.sqrt(np.mean(residual**2) / np.mean(target**2)),
+        rtol=1e-9,
+        atol=0,
+        err_msg="normalised residual of a small force",
+    )
+    assert list(fit.statistics.to_dict()) == [
+        "rms_residual",
+        "rms_residual_unit",
+        "r2",
+        "normalised_residual",
+        "n_used",
+        "n_excluded",
+        "condition_number",
+        "on",
+    ]
+    with pytest.raises(InputError) as error:
+        sample_mask(np.ones(5), ["f_f"], sign_velocity_fraction=2.0)
+    assert str(error.value) == "sign_velocity_fraction must be in [0, 1)"
+    index, direction = breakaway_samples(np.zeros(5), np.ones(5, bool), None)
+    assert index.dtype.kind == "i" and direction.dtype == float
+
+
+def test_map_design_with_empty_cells_at_the_grid_end():
+    x = np.concatenate([np.full(10, 0.1), np.full(10, 0.4)])
+    v = np.concatenate([np.full(10, 0.1), np.full(10, 0.1)])
+    fmap = force_state_map(
+        x, v, x, edges=(np.array([0.0, 0.25, 0.5, 0.75, 1.0]), np.array([0.0, 0.5, 1.0]))
+    )
+    design, means, n_holes = map_design(fmap, x, v, np.column_stack([x]), x)
+    np.testing.assert_allclose(design[:, 0], [0.1, 0.4], rtol=1e-12, atol=0, err_msg="x [m]")
+    np.testing.assert_allclose(means, [0.1, 0.4], rtol=1e-12, atol=0, err_msg="F_T [N]")
+    assert n_holes == 6

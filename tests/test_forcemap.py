@@ -56,6 +56,8 @@ def test_maps_of_two_parts_merge_into_the_map_of_the_whole(seed, split):
         err_msg="per-cell sums of F_T^2 [N^2]",
     )
     assert parts.min_count == whole.min_count
+    np.testing.assert_array_equal(parts.displacement_edges, edges[0])
+    np.testing.assert_array_equal(parts.velocity_edges, edges[1])
     assert int(whole.count.sum()) == 200, "every sample falls in the grid spanning the data"
 
 

@@ -7,6 +7,8 @@ file is one InputError naming the problem.
 
 from __future__ import annotations
 
+import re
+
 import h5py
 import numpy as np
 import pytest
@@ -152,8 +154,11 @@ def test_a_single_npy_array_is_not_an_npz(tmp_path):
 def test_not_an_npz(tmp_path):
     junk = tmp_path / "junk.npz"
     junk.write_bytes(b"PK\x03\x04 not really a zip")
-    with pytest.raises(InputError, match=r"not a readable .npz file \(\w+\)"):
+    with pytest.raises(InputError) as error:
         npz_table(junk)
+    assert re.fullmatch(
+        rf"{re.escape(str(junk))}: not a readable \.npz file \(\w+\)", str(error.value)
+    )
 
 
 def test_hdf5_datasets_units_and_rates(tmp_path):
@@ -190,8 +195,9 @@ def test_hdf5_errors_and_attribute_text(tmp_path):
         hdf5_table(empty)
     junk = tmp_path / "junk.h5"
     junk.write_bytes(b"not hdf5")
-    with pytest.raises(InputError, match="not a readable HDF5 file"):
+    with pytest.raises(InputError) as error:
         hdf5_table(junk)
+    assert str(error.value).startswith(f"{junk}: not a readable HDF5 file")
     assert text_of(np.array([b"mm"])) == "mm"
     assert text_of(np.array([], dtype="S1")) == ""
     assert text_of(np.bytes_(b"m/s")) == "m/s" and text_of(3) == "3"
@@ -220,6 +226,9 @@ def test_mat_v5_structs_units_and_rate(tmp_path):
     np.testing.assert_array_equal(channels["rig.force"].values, FORCE)
     np.testing.assert_array_equal(channels["displacement"].values, DISPLACEMENT)
     assert channels["rig.force"].unit == "kN" and channels["displacement"].unit == ""
+    no_rate = tmp_path / "norate.mat"
+    scipy.io.savemat(no_rate, {"force": FORCE})
+    assert mat_table(no_rate).sample_rate is None
     only_text = tmp_path / "text.mat"
     scipy.io.savemat(only_text, {"note": "text", "scalar": 1.0})
     with pytest.raises(InputError, match="no numeric vector variables in the file"):
@@ -243,6 +252,7 @@ def test_mat_v73_layout(tmp_path):
     table = mat_table(path)
     channels = _by_name(table)
     assert set(channels) == {"force"} and table.sample_rate == 1000.0
+    assert table.source == str(path)
     np.testing.assert_array_equal(channels["force"].values, FORCE)
     assert channels["force"].unit == "kN"
 

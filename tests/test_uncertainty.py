@@ -274,6 +274,17 @@ def test_andrews_bandwidth_is_the_ar1_plug_in():
     expected = int(min(np.ceil(1.1447 * (alpha * n) ** (1 / 3)), n // 4))  # Andrews (1991)
     assert andrews_bandwidth(column[:, None]) == expected
     assert andrews_bandwidth(np.zeros((50, 2))) == 0  # no score: no correlation to cover
+    # two columns: the plug-in weighs each column's AR(1) by its innovation variance
+    other = 3.0 * rng.normal(size=n)
+    num = den = 0.0
+    for col in (column, other):
+        a, b = col[1:], col[:-1]
+        r = (a @ b) / (b @ b)
+        s2 = np.mean((a - r * b) ** 2)
+        num += 4 * r**2 * s2**2 / ((1 - r) ** 6 * (1 + r) ** 2)
+        den += s2**2 / (1 - r) ** 4
+    expected = int(min(np.ceil(1.1447 * (num / den * n) ** (1 / 3)), n // 4))
+    assert andrews_bandwidth(np.column_stack([column, other])) == expected
     # a strongly correlated short series is capped at n / 4
     assert andrews_bandwidth(np.cumsum(rng.normal(size=(40, 1)), axis=0)) == 10
 

@@ -1,0 +1,156 @@
+"""From raw tables to recordings: the time base, channel lookup and each reader's entry.
+
+Raw tables are built in memory from a known simulated record (tests/test_io_formats.py's
+``known``); the recordings must hold its arrays in SI and every conflict must be one
+InputError naming the file and the channel.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import h5py
+import numpy as np
+import pytest
+import pyuff
+import scipy.io
+
+from forcestate.errors import InputError
+from forcestate.io import read_hdf5, read_mat, read_uff
+from forcestate.io.hdf5 import hdf5_table
+from forcestate.io.raw import RawChannel, RawTable, finish
+from forcestate.io.tdms import tdms_table
+from test_io_formats import _uff_set, known
+
+FS = 512.0
+
+
+def _table(*extra, rate=None, source="mem.dat", **kwargs):
+    sim = known()
+    channels = [
+        RawChannel("force", sim.force, "N", rate, **kwargs),
+        RawChannel("displacement", sim.displacement, "m", rate, **kwargs),
+        *extra,
+    ]
+    return RawTable(tuple(channels), source)
+
+
+def test_time_column_in_a_stated_unit():
+    sim = known()
+    time = RawChannel("t", 1e3 * np.arange(sim.force.size) / FS)  # milliseconds
+    recording = finish(_table(time), channels=["time=t:ms"])
+    assert recording.sample_rate == pytest.approx(FS, rel=1e-9)
+    np.testing.assert_array_equal(recording.force, sim.force)
+    np.testing.assert_array_equal(recording.displacement, sim.displacement)
+    with pytest.raises(InputError) as error:
+        finish(_table(RawChannel("t", np.arange(10) / FS)), channels=["time=t"])
+    assert str(error.value) == (
+        f"mem.dat: channel 't': has 10 samples but force has {sim.force.size}"
+    )
+
+
+def test_channel_rates_agree_or_stop():
+    recording = finish(_table(rate=FS, start_time=0.25))
+    assert recording.sample_rate == FS
+    sim = known()
+    table = RawTable(
+        (
+            RawChannel("force", sim.force, "N", FS),
+            RawChannel("displacement", sim.displacement, "m", 2 * FS),
+        ),
+        "mem.dat",
+    )
+    with pytest.raises(InputError) as error:
+        finish(table)
+    assert str(error.value) == (
+        "mem.dat: channels have different sample rates: 'force' 512 Hz, 'displacement' 1024 Hz"
+    )
+    with pytest.raises(InputError) as error:
+        finish(_table(rate=FS), sample_rate=1000.0)
+    assert str(error.value) == (
+        "mem.dat: the file's channel metadata gives 512 Hz but a sample rate of 1000 Hz was stated"
+    )
+    with pytest.raises(InputError) as error:
+        finish(_table())
+    assert str(error.value).startswith("mem.dat: no time column and no sample rate")
+    assert finish(_table(), sample_rate=FS).sample_rate == FS
+
+
+def test_missing_channel_lists_what_the_file_has():
+    with pytest.raises(InputError) as error:
+        finish(_table(), channels=["force=load"])
+    assert str(error.value) == (
+        "mem.dat: channel 'force': no channel 'load' for force; the file has 'force', "
+        "'displacement'"
+    )
+
+
+def test_each_reader_passes_its_options(tmp_path):
+    sim = known()
+    h5 = tmp_path / "rec.h5"
+    with h5py.File(h5, "w") as handle:
+        handle.create_dataset("load", data=sim.force)
+        handle.create_dataset("displacement", data=sim.displacement)
+    recording = read_hdf5(h5, sample_rate=FS, channels=["force=load"])
+    np.testing.assert_array_equal(recording.force, sim.force)
+    mat = tmp_path / "rec.mat"
+    scipy.io.savemat(mat, {"load": sim.force, "displacement": sim.displacement})
+    recording = read_mat(mat, sample_rate=FS, channels=["force=load"])
+    np.testing.assert_array_equal(recording.force, sim.force)
+    assert recording.sample_rate == FS and recording.source == str(mat)
+    uff = tmp_path / "rec.uff"
+    pyuff.UFF(str(uff)).write_sets(
+        [
+            _uff_set(sim.force, FS, 1, 3, 13, "N", "Load"),
+            _uff_set(sim.displacement, FS, 2, 0, 8, "m", "Disp"),
+        ],
+        mode="overwrite",
+    )
+    recording = read_uff(uff, sample_rate=FS)
+    np.testing.assert_allclose(
+        recording.displacement,
+        sim.displacement,
+        rtol=1e-5,
+        atol=0,
+        err_msg="E13.5 displacement [m]",
+    )
+    from forcestate.io.uff import uff_table
+
+    assert uff_table(uff).channels[1].description == (
+        "UFF 58 set 1: node 2 scalar, ordinate type 8 (displacement)"
+    )
+    with pytest.raises(InputError, match="1000 Hz was stated"):
+        read_uff(uff, sample_rate=1000.0)
+
+
+def test_uff_unevenly_spaced_abscissa_in_ms(tmp_path):
+    from forcestate.io.uff import uff_table
+
+    sim = known()
+    path = tmp_path / "uneven.uff"
+    sets = []
+    for values, node, kind, name in ((sim.force, 1, 13, "Load"), (sim.displacement, 2, 8, "D")):
+        dataset = _uff_set(values, FS, node, 3, kind, "N" if kind == 13 else "m", name)
+        dataset["abscissa_spacing"] = 0  # the abscissa is listed, in ms
+        dataset["x"] = 1e3 * np.arange(values.size) / FS
+        dataset["abscissa_axis_units_lab"] = "ms"
+        sets.append(dataset)
+    pyuff.UFF(str(path)).write_sets(sets, mode="overwrite")
+    (load, _) = uff_table(path).channels
+    assert load.sample_rate == pytest.approx(FS, rel=1e-6)
+    assert load.start_time == 0.0
+
+
+def test_missing_optional_readers_are_input_errors(tmp_path, monkeypatch):
+    path = tmp_path / "x.h5"
+    path.write_bytes(b"")
+    monkeypatch.setitem(sys.modules, "h5py", None)
+    with pytest.raises(InputError) as error:
+        hdf5_table(path)
+    assert str(error.value) == f"{path}: reading HDF5 needs h5py: pip install 'forcestate[io]'"
+    monkeypatch.setitem(sys.modules, "nptdms", None)
+    with pytest.raises(InputError) as error:
+        tdms_table(tmp_path / "x.tdms")
+    assert str(error.value) == (
+        f"{tmp_path / 'x.tdms'}: reading TDMS needs npTDMS: pip install 'forcestate[io]'"
+    )
