@@ -63,29 +63,30 @@ def test_csv_columns_round_trip(tmp_path, delimiter):
 
 
 @pytest.mark.parametrize(
-    ("text", "match"),
+    ("text", "message"),
     [
         ("", "the file is empty"),
         ("# only a comment\n", "the file is empty"),
         ("force,displacement\n", "the file has a header but no data rows"),
         ("force,,x\n1,2,3\n", "the header has an empty column name"),
         ("force,x\n1,2\n3\n", "row 3 has 1 cells, the header has 2"),
-        ("force,x\n1,2\n3,abc\n", "non-numeric cell 'abc' in row 3"),
+        ("force,x\n1,2\n3,abc\n", "channel 'x': non-numeric cell 'abc' in row 3"),
     ],
 )
-def test_malformed_csv(tmp_path, text, match):
+def test_malformed_csv(tmp_path, text, message):
     path = tmp_path / "bad.csv"
     path.write_text(text)
-    with pytest.raises(InputError, match=match) as error:
+    with pytest.raises(InputError) as error:
         csv_table(path)
-    assert str(path) in str(error.value)
+    assert str(error.value) == f"{path}: {message}"
 
 
 def test_binary_and_undecodable_csv(tmp_path):
     path = tmp_path / "bin.csv"
     path.write_bytes(b"force\x00,x\n1,2\n")
-    with pytest.raises(InputError, match="is a binary file, not CSV text"):
+    with pytest.raises(InputError) as error:
         csv_table(path)
+    assert str(error.value) == f"{path}: is a binary file, not CSV text"
     path.write_bytes(b"force,x\n\xff\xfe1,2\n")
     with pytest.raises(InputError, match="cannot read file as UTF-8 text"):
         csv_table(path)
