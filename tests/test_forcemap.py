@@ -134,8 +134,9 @@ def test_samples_outside_the_grid_and_bad_arguments():
     np.testing.assert_array_equal(index, [-1, 0, 1, -1, -1])
     fmap = force_state_map(np.array([0.5, 3.0]), np.array([0.5, 0.5]), np.ones(2), edges=edges)
     assert int(fmap.count.sum()) == 1
-    with pytest.raises(InputError, match="min_count"):
+    with pytest.raises(InputError) as error:
         force_state_map(np.zeros(3), np.zeros(3), np.zeros(3), min_count=0)
+    assert str(error.value) == "min_count must be at least 1"
     other = force_state_map(np.zeros(3), np.zeros(3), np.zeros(3), bins=2)
     with pytest.raises(InputError) as error:
         fmap.merged(other)
