@@ -32,14 +32,30 @@ def wilson(killed: int, total: int, z: float = 1.959963984540054) -> tuple:
     return centre - half, centre + half
 
 
-def tally(root: Path) -> dict:
-    """{module: Counter of statuses} and the surviving mutant names, from the meta files."""
+def _codes(root: Path) -> dict:
+    """{module: {mutant: exit code}} from the meta files under ``root``."""
+    return {
+        str(meta.relative_to(root)).removesuffix(".meta"): json.loads(meta.read_text())[
+            "exit_code_by_key"
+        ]
+        for meta in sorted(root.rglob("*.py.meta"))
+    }
+
+
+def tally(root: Path, rerun: Path | None = None) -> dict:
+    """{module: Counter of statuses} and the surviving mutant names, from the meta files.
+
+    With ``rerun`` (a later run of some mutants, e.g. the survivors after new tests),
+    its results replace the first run's for the mutants it ran.
+    """
+    codes = _codes(root)
+    if rerun is not None:
+        for module, later in _codes(rerun).items():
+            codes[module].update({k: c for k, c in later.items() if c is not None})
     counts, survivors = {}, []
-    for meta in sorted(root.rglob("*.py.meta")):
-        module = str(meta.relative_to(root)).removesuffix(".meta")
-        data = json.loads(meta.read_text())
+    for module, by_key in codes.items():
         counter = Counter()
-        for key, code in data["exit_code_by_key"].items():
+        for key, code in by_key.items():
             status = status_by_exit_code[code]
             counter[status] += 1
             if status in ("survived", "no tests"):
@@ -56,9 +72,10 @@ def _interval(killed: int, judged: int) -> str:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--root", type=Path, default=Path("mutants/src"))
+    parser.add_argument("--rerun", type=Path, help="a later run whose results take over")
     parser.add_argument("--survivors", action="store_true")
     args = parser.parse_args(argv)
-    result = tally(args.root)
+    result = tally(args.root, args.rerun)
     total = Counter()
     print(
         f"{'module':<28} {'mutants':>7} {'killed':>7} {'survived':>8} {'no test':>7} "

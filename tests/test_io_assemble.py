@@ -154,3 +154,68 @@ def test_missing_optional_readers_are_input_errors(tmp_path, monkeypatch):
     assert str(error.value) == (
         f"{tmp_path / 'x.tdms'}: reading TDMS needs npTDMS: pip install 'forcestate[io]'"
     )
+
+
+def test_default_time_names_and_role_hints():
+    sim = known()
+    time = RawChannel("t", np.arange(sim.force.size) / FS)  # found as the time column
+    recording = finish(_table(time))
+    assert recording.sample_rate == pytest.approx(FS, rel=1e-9)
+    hinted = RawTable(
+        (
+            RawChannel("a", sim.force, "N", FS, role_hint="force"),
+            RawChannel("b", sim.force, "N", FS, role_hint="force"),
+            RawChannel("displacement", sim.displacement, "m", FS),
+        ),
+        "mem.dat",
+    )
+    with pytest.raises(InputError) as error:
+        finish(hinted)
+    assert str(error.value) == (
+        "mem.dat: 2 channels are force (a, b); choose one with --channel force=NAME"
+    )
+
+
+def test_assembly_messages_offsets_and_lengths():
+    sim = known()
+    with pytest.raises(InputError) as error:
+        finish(_table(), sample_rate=FS, channels=["displacement=force"])
+    assert str(error.value) == "mem.dat: channel 'force': is mapped to both force and displacement"
+    with pytest.raises(InputError) as error:
+        finish(RawTable((RawChannel("displacement", sim.displacement),), "mem.dat"))
+    assert str(error.value) == (
+        "mem.dat: missing column 'force' (no force channel); the file has displacement; "
+        "name one with --channel force=NAME"
+    )
+    short = RawTable(
+        (
+            RawChannel("force", sim.force[:100]),
+            RawChannel("displacement", sim.displacement[:99]),
+        ),
+        "mem.dat",
+    )
+    with pytest.raises(InputError) as error:
+        finish(short, sample_rate=FS)
+    assert str(error.value) == "mem.dat: channel 'displacement': has 99 samples but 'force' has 100"
+    with pytest.raises(InputError) as error:
+        finish(_table(), sample_rate=FS, channels=["displacement=displacement:furlong"])
+    assert str(error.value).startswith("mem.dat: channel 'displacement': ")
+    with pytest.raises(InputError) as error:
+        finish(_table())
+    assert str(error.value) == (
+        "mem.dat: no time column and no sample rate; give --sample-rate HZ "
+        "(or sample_rate in the channel map)"
+    )
+    started = finish(_table(rate=FS, start_time=0.25))
+    assert started.start_time == 0.25
+    offset = finish(
+        _table(), sample_rate=FS, channel_map={"displacement": {"unit": "mm", "offset": 2.0}}
+    )
+    np.testing.assert_allclose(
+        offset.displacement,
+        (sim.displacement - 2.0) * 1e-3,
+        rtol=1e-12,
+        atol=0,
+        err_msg="(x - offset) in mm to m",
+    )
+    assert offset.channels["displacement"].offset == pytest.approx(2e-3, rel=1e-12)

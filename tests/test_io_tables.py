@@ -248,12 +248,13 @@ def test_mat_v73_layout(tmp_path):
         unit = handle.create_dataset("force_unit", data=np.array([[ord(c)] for c in "kN"]))
         unit.attrs["MATLAB_class"] = np.bytes_(b"char")
         handle.create_dataset("#refs#/x", data=np.ones(5))
-    with open(path, "r+b") as stream:
-        stream.write(b"MATLAB 7.3 MAT-file".ljust(128, b" "))
-    table = mat_table(path)
-    channels = _by_name(table)
-    assert set(channels) == {"force"} and table.sample_rate == 1000.0
-    assert table.source == str(path)
+    for version in (b"  ", b"\x00\x02"):  # a bare text header, and MATLAB's own (v 2.0)
+        with open(path, "r+b") as stream:
+            stream.write(b"MATLAB 7.3 MAT-file".ljust(124, b" ") + version + b"IM")
+        table = mat_table(path)
+        channels = _by_name(table)
+        assert set(channels) == {"force"} and table.sample_rate == 1000.0
+        assert table.source == str(path)
     np.testing.assert_array_equal(channels["force"].values, FORCE)
     assert channels["force"].unit == "kN"
 
