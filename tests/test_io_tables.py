@@ -7,6 +7,8 @@ file is one InputError naming the problem.
 
 from __future__ import annotations
 
+import re
+
 import h5py
 import numpy as np
 import pytest
@@ -61,29 +63,30 @@ def test_csv_columns_round_trip(tmp_path, delimiter):
 
 
 @pytest.mark.parametrize(
-    ("text", "match"),
+    ("text", "message"),
     [
         ("", "the file is empty"),
         ("# only a comment\n", "the file is empty"),
         ("force,displacement\n", "the file has a header but no data rows"),
         ("force,,x\n1,2,3\n", "the header has an empty column name"),
         ("force,x\n1,2\n3\n", "row 3 has 1 cells, the header has 2"),
-        ("force,x\n1,2\n3,abc\n", "non-numeric cell 'abc' in row 3"),
+        ("force,x\n1,2\n3,abc\n", "channel 'x': non-numeric cell 'abc' in row 3"),
     ],
 )
-def test_malformed_csv(tmp_path, text, match):
+def test_malformed_csv(tmp_path, text, message):
     path = tmp_path / "bad.csv"
     path.write_text(text)
-    with pytest.raises(InputError, match=match) as error:
+    with pytest.raises(InputError) as error:
         csv_table(path)
-    assert str(path) in str(error.value)
+    assert str(error.value) == f"{path}: {message}"
 
 
 def test_binary_and_undecodable_csv(tmp_path):
     path = tmp_path / "bin.csv"
     path.write_bytes(b"force\x00,x\n1,2\n")
-    with pytest.raises(InputError, match="is a binary file, not CSV text"):
+    with pytest.raises(InputError) as error:
         csv_table(path)
+    assert str(error.value) == f"{path}: is a binary file, not CSV text"
     path.write_bytes(b"force,x\n\xff\xfe1,2\n")
     with pytest.raises(InputError, match="cannot read file as UTF-8 text"):
         csv_table(path)
@@ -146,8 +149,11 @@ def test_a_single_npy_array_is_not_an_npz(tmp_path):
 def test_not_an_npz(tmp_path):
     junk = tmp_path / "junk.npz"
     junk.write_bytes(b"PK\x03\x04 not really a zip")
-    with pytest.raises(InputError, match=r"not a readable .npz file \(\w+\)"):
+    with pytest.raises(InputError) as error:
         npz_table(junk)
+    assert re.fullmatch(
+        rf"{re.escape(str(junk))}: not a readable \.npz file \(\w+\)", str(error.value)
+    )
 
 
 def test_hdf5_datasets_units_and_rates(tmp_path):
@@ -184,8 +190,9 @@ def test_hdf5_errors_and_attribute_text(tmp_path):
         hdf5_table(empty)
     junk = tmp_path / "junk.h5"
     junk.write_bytes(b"not hdf5")
-    with pytest.raises(InputError, match="not a readable HDF5 file"):
+    with pytest.raises(InputError) as error:
         hdf5_table(junk)
+    assert str(error.value).startswith(f"{junk}: not a readable HDF5 file")
     assert text_of(np.array([b"mm"])) == "mm"
     assert text_of(np.array([], dtype="S1")) == ""
     assert text_of(np.bytes_(b"m/s")) == "m/s" and text_of(3) == "3"
@@ -214,6 +221,9 @@ def test_mat_v5_structs_units_and_rate(tmp_path):
     np.testing.assert_array_equal(channels["rig.force"].values, FORCE)
     np.testing.assert_array_equal(channels["displacement"].values, DISPLACEMENT)
     assert channels["rig.force"].unit == "kN" and channels["displacement"].unit == ""
+    no_rate = tmp_path / "norate.mat"
+    scipy.io.savemat(no_rate, {"force": FORCE})
+    assert mat_table(no_rate).sample_rate is None
     only_text = tmp_path / "text.mat"
     scipy.io.savemat(only_text, {"note": "text", "scalar": 1.0})
     with pytest.raises(InputError, match="no numeric vector variables in the file"):
@@ -232,11 +242,13 @@ def test_mat_v73_layout(tmp_path):
         unit = handle.create_dataset("force_unit", data=np.array([[ord(c)] for c in "kN"]))
         unit.attrs["MATLAB_class"] = np.bytes_(b"char")
         handle.create_dataset("#refs#/x", data=np.ones(5))
-    with open(path, "r+b") as stream:
-        stream.write(b"MATLAB 7.3 MAT-file".ljust(128, b" "))
-    table = mat_table(path)
-    channels = _by_name(table)
-    assert set(channels) == {"force"} and table.sample_rate == 1000.0
+    for version in (b"  ", b"\x00\x02"):  # a bare text header, and MATLAB's own (v 2.0)
+        with open(path, "r+b") as stream:
+            stream.write(b"MATLAB 7.3 MAT-file".ljust(124, b" ") + version + b"IM")
+        table = mat_table(path)
+        channels = _by_name(table)
+        assert set(channels) == {"force"} and table.sample_rate == 1000.0
+        assert table.source == str(path)
     np.testing.assert_array_equal(channels["force"].values, FORCE)
     assert channels["force"].unit == "kN"
 
