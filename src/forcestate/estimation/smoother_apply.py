@@ -61,11 +61,11 @@ def _run_modal(specs, inputs: np.ndarray, state: np.ndarray, pool=None, out=None
     """
     e = np.ascontiguousarray(inputs, dtype=float)
     out = np.empty_like(e) if out is None else out
-    for start, block, _ in specs:
+    for start, block in specs:
         rows = slice(start, start + block.shape[0])
         e[rows, 0] += block @ state[rows]
     if pool is None or len(specs) == 1 or e.shape[1] < 4096:
-        for start, block, _ in specs:
+        for start, block in specs:
             _run_block(start, block, e, out)
         return out
     # two groups of blocks with about equal row counts, one per thread
@@ -76,7 +76,7 @@ def _run_modal(specs, inputs: np.ndarray, state: np.ndarray, pool=None, out=None
         rows[index] += spec[1].shape[0]
 
     def run(group):
-        for start, block, _ in group:
+        for start, block in group:
             _run_block(start, block, e, out)
 
     for future in [pool.submit(run, group) for group in groups if group]:

@@ -151,19 +151,12 @@ def _real_modal(matrix: np.ndarray):
     basis = np.column_stack(columns)
     if np.linalg.cond(basis) > 1e10:
         raise InputError("the smoother design is numerically defective; change the noise levels")
-    specs = []
-    for start, block in blocks:
-        if block.shape[0] == 1:
-            sos = np.array([[1.0, 0.0, 0.0, 1.0, -block[0, 0], 0.0]])
-        else:
-            sos = np.array([[1.0, 0.0, 0.0, 1.0, -np.trace(block), np.linalg.det(block)]])
-        specs.append((start, block, sos))
-    return basis, np.linalg.inv(basis), tuple(specs)
+    return basis, np.linalg.inv(basis), tuple(blocks)
 
 
 def _decay_samples(specs, tolerance: float, faster_than: float = 0.0) -> int:
     """Samples for the slowest mode decaying faster than ``faster_than`` [rad/sample]."""
-    rates = [-np.log(max(float(np.max(np.abs(np.linalg.eigvals(b)))), 1e-300)) for _, b, _ in specs]
+    rates = [-np.log(max(float(np.max(np.abs(np.linalg.eigvals(b)))), 1e-300)) for _, b in specs]
     rates = [r for r in rates if r > faster_than] or rates
     return int(np.ceil(np.log(1.0 / tolerance) / max(min(rates), 1e-15)))
 

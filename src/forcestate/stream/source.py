@@ -77,7 +77,11 @@ def open_source(path) -> ArraySource:
     ``sample_rate`` [Hz] on the root.  The channels are checked as a record read whole
     is (:func:`check_source`).  Close it with ``source.close()``.
     """
-    source = _open_layout(path)
+    return _checked(_open_layout(path))
+
+
+def _checked(source: ArraySource) -> ArraySource:
+    """``source`` after :func:`check_source`; closed when a check fails."""
     try:
         check_source(source)
     except InputError:
@@ -178,12 +182,7 @@ def record_source(path, read_options: dict | None = None) -> ArraySource:
         except InputError:  # not the streaming layout: read it as any other record
             source = None
         if source is not None:
-            try:
-                check_source(source)
-            except InputError:
-                source.close()
-                raise
-            return source
+            return _checked(source)
     from forcestate.io import read_recording
 
     rec = read_recording(path, **(read_options or {}))
