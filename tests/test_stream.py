@@ -518,3 +518,32 @@ def test_options_the_streaming_engine_lacks_are_refused(
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and phrase in err[0], err
     assert not (tmp_path / "out.json").exists()
+
+
+def test_streamed_fit_equals_numpy_lstsq_on_the_column_scaled_design():
+    """The streamed normal-equation solve against a plain lstsq on the whole design, 1e5."""
+    ex = modulated_sine(10.0, 100.0, 1000, 1000.0)  # 1e5 samples
+    sim = simulate(TRUTH, 0.9, ex.force, ex.sample_rate)
+    noise = {"force": 0.01, "acceleration": 0.01, "displacement": 0.01}
+    recording = measure(sim, noise=noise, rng=np.random.default_rng(11))
+    reference = identify(recording, mass=0.9, terms=TERMS, estimator="observer")
+    streamed = identify_arrays(
+        recording.force,
+        recording.acceleration,
+        recording.displacement,
+        sample_rate=recording.sample_rate,
+        mass=0.9,
+        terms=TERMS,
+        chunk_size=7000,
+        cache_bytes=0,
+    )
+    states, used = reference.states, reference.used
+    design = design_matrix(
+        TERMS.split(","), StateData(states.displacement, states.velocity, states.sample_rate)
+    )[used]
+    target = (recording.force - 0.9 * states.acceleration)[used]
+    scale = np.sqrt(np.mean(design**2, axis=0))
+    coefficients = np.linalg.lstsq(design / scale, target, rcond=None)[0] / scale
+    got = streamed.model.values()
+    for name, value in zip(TERMS.split(","), coefficients, strict=True):
+        np.testing.assert_allclose(got[name], value, rtol=1e-9, atol=0, err_msg=name)
