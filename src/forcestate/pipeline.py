@@ -253,6 +253,47 @@ def _jacobian(build_rows, shape, free, coefficients, design):
     return np.hstack(columns)
 
 
+def _fit_warnings(fit, labels, names, velocity, used, shape_fit, errors) -> list:
+    """Warnings about the fit: rank, conditioning, friction, shape bounds, correlations."""
+    warnings = []
+    if fit.rank < len(labels):
+        warnings.append(
+            f"the design is rank deficient ({fit.rank} of {len(labels)}): some "
+            "terms are not identifiable from these data"
+        )
+    condition = fit.statistics.condition_number
+    if condition > CONDITION_WARNING:
+        warnings.append(
+            f"the design is ill-conditioned (condition number {condition:.3g} of the "
+            "column-scaled design): the coefficients trade off against each other"
+        )
+    reversals = _velocity_reversals(velocity, used)
+    sign_terms = [n for n in names if get_term(n).uses_sign]
+    if sign_terms and reversals < 2:
+        warnings.append(
+            f"friction term(s) {', '.join(sign_terms)} not identifiable: the fitted "
+            f"samples have {reversals} velocity reversal(s)"
+        )
+    if shape_fit is not None:
+        for search in shape_fit.searches:
+            if search.at_bound and not (search.name == "x_db" and search.value <= 0):
+                warnings.append(
+                    f"shape parameter {search.name} = {search.value:.4g} "
+                    f"{unit_of(search.name)} is at its search bound "
+                    f"[{search.lower:.4g}, {search.upper:.4g}]; it is poorly determined"
+                )
+    if errors is not None:
+        corr = errors.correlation
+        for i, a in enumerate(errors.names):
+            for j in range(i + 1, len(errors.names)):
+                if abs(corr[i, j]) > CORRELATION_WARNING:
+                    warnings.append(
+                        f"{a} and {errors.names[j]} are correlated {corr[i, j]:+.4f}: "
+                        "the data hardly separate them"
+                    )
+    return warnings
+
+
 @on_one_blas_thread
 def identify(
     recording: Recording,
@@ -514,43 +555,12 @@ def identify(
         dominant_frequency(states.displacement[used], states.sample_rate),
         float(fitted_mass),
     )
-    warnings = [*recording.warnings, *states.warnings]
-    if fit.rank < len(labels):
-        warnings.append(
-            f"the design is rank deficient ({fit.rank} of {len(labels)}): some "
-            "terms are not identifiable from these data"
-        )
-    condition = fit.statistics.condition_number
-    if condition > CONDITION_WARNING:
-        warnings.append(
-            f"the design is ill-conditioned (condition number {condition:.3g} of the "
-            "column-scaled design): the coefficients trade off against each other"
-        )
-    reversals = _velocity_reversals(states.velocity, used)
-    sign_terms = [n for n in names if get_term(n).uses_sign]
-    if sign_terms and reversals < 2:
-        warnings.append(
-            f"friction term(s) {', '.join(sign_terms)} not identifiable: the fitted "
-            f"samples have {reversals} velocity reversal(s)"
-        )
-    if shape_fit is not None:
-        for search in shape_fit.searches:
-            if search.at_bound and not (search.name == "x_db" and search.value <= 0):
-                warnings.append(
-                    f"shape parameter {search.name} = {search.value:.4g} "
-                    f"{unit_of(search.name)} is at its search bound "
-                    f"[{search.lower:.4g}, {search.upper:.4g}]; it is poorly determined"
-                )
-    if errors is not None:
-        corr = errors.correlation
-        for i, a in enumerate(errors.names):
-            for j in range(i + 1, len(errors.names)):
-                if abs(corr[i, j]) > CORRELATION_WARNING:
-                    warnings.append(
-                        f"{a} and {errors.names[j]} are correlated {corr[i, j]:+.4f}: "
-                        "the data hardly separate them"
-                    )
-    warnings += analysis.warnings()
+    warnings = [
+        *recording.warnings,
+        *states.warnings,
+        *_fit_warnings(fit, labels, names, states.velocity, used, shape_fit, errors),
+        *analysis.warnings(),
+    ]
     options = {
         "terms": "auto" if auto else list(names),
         "estimator": states.estimator,
