@@ -294,6 +294,31 @@ def _fit_warnings(fit, labels, names, velocity, used, shape_fit, errors) -> list
     return warnings
 
 
+def _parameter_errors(jacobian, residual, values, names, used, *, on: str, covariance: str):
+    """Batch-means (default) or HAC covariance of the fitted quantities.
+
+    Fits on samples place each residual at its sample index among all the record's samples
+    (``used`` is the mask of the fitted ones); fits on the map use the plain sandwich.
+    """
+    if on == "samples":
+        index, total, bandwidth = np.flatnonzero(used), used.size, None
+    else:
+        index, total, bandwidth = np.arange(residual.size), residual.size, 0
+    if on == "samples" and covariance == "batch-means":
+        return batch_means_uncertainty(
+            jacobian, residual, values, names, sample_index=index, n_total=total
+        )
+    return hac_uncertainty(
+        jacobian,
+        residual,
+        values,
+        names,
+        sample_index=index,
+        n_total=total,
+        bandwidth=bandwidth,
+    )
+
+
 @on_one_blas_thread
 def identify(
     recording: Recording,
@@ -506,25 +531,9 @@ def identify(
     all_names = (*labels, *free)
     all_values = np.array([*fit.coefficients, *(shape[k] for k in free)])
     if uncertainty:
-        if on == "samples":
-            index, total = np.flatnonzero(used), recording.n_samples
-            bandwidth = None
-        else:
-            index, total, bandwidth = np.arange(fit.residual.size), fit.residual.size, 0
-        if on == "samples" and covariance == "batch-means":
-            errors = batch_means_uncertainty(
-                jacobian, fit.residual, all_values, all_names, sample_index=index, n_total=total
-            )
-        else:
-            errors = hac_uncertainty(
-                jacobian,
-                fit.residual,
-                all_values,
-                all_names,
-                sample_index=index,
-                n_total=total,
-                bandwidth=bandwidth,
-            )
+        errors = _parameter_errors(
+            jacobian, fit.residual, all_values, all_names, used, on=on, covariance=covariance
+        )
     if not fit_mass and on == "samples":
         sens = mass_sensitivity(jacobian, acceleration[used])
         analysis_sensitivity = dict(zip(all_names, (float(s) for s in sens), strict=True))
