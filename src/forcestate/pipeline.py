@@ -253,6 +253,29 @@ def _jacobian(build_rows, shape, free, coefficients, design):
     return np.hstack(columns)
 
 
+def _checked_options(mass, fit_mass: bool, covariance: str, fit_on: str, shape) -> tuple:
+    """(fixed mass [kg], 0 when fitted; shape parameters as floats), or InputError."""
+    if fit_mass:
+        if mass is not None:
+            raise InputError("give either a fixed mass or fit_mass, not both")
+        fixed_mass = 0.0
+    else:
+        if mass is None:
+            raise InputError("a mass is needed (give --mass KG, or --fit-mass to identify it)")
+        fixed_mass = float(mass)
+        if not np.isfinite(fixed_mass) or fixed_mass < 0:
+            raise InputError(f"mass must be finite and non-negative, got {fixed_mass}")
+    if covariance not in ("batch-means", "hac"):
+        raise InputError(f"covariance must be 'batch-means' or 'hac', got '{covariance}'")
+    if fit_on not in ("samples", "map"):
+        raise InputError(f"fit_on must be 'samples' or 'map', got '{fit_on}'")
+    shape = {name: float(value) for name, value in (shape or {}).items()}
+    for name in shape:
+        if name not in SHAPE_PARAMETERS:
+            raise InputError(f"unknown shape parameter '{name}'")
+    return fixed_mass, shape
+
+
 def _fit_warnings(fit, labels, names, velocity, used, shape_fit, errors) -> list:
     """Warnings about the fit: rank, conditioning, friction, shape bounds, correlations."""
     warnings = []
@@ -401,24 +424,7 @@ def identify(
 
         library = DEFAULT_LIBRARY if library is None else library
     names = parse_terms(library if auto else terms)
-    if fit_mass:
-        if mass is not None:
-            raise InputError("give either a fixed mass or fit_mass, not both")
-        fixed_mass = 0.0
-    else:
-        if mass is None:
-            raise InputError("a mass is needed (give --mass KG, or --fit-mass to identify it)")
-        fixed_mass = float(mass)
-        if not np.isfinite(fixed_mass) or fixed_mass < 0:
-            raise InputError(f"mass must be finite and non-negative, got {fixed_mass}")
-    if covariance not in ("batch-means", "hac"):
-        raise InputError(f"covariance must be 'batch-means' or 'hac', got '{covariance}'")
-    if fit_on not in ("samples", "map"):
-        raise InputError(f"fit_on must be 'samples' or 'map', got '{fit_on}'")
-    shape = {name: float(value) for name, value in (shape or {}).items()}
-    for name in shape:
-        if name not in SHAPE_PARAMETERS:
-            raise InputError(f"unknown shape parameter '{name}'")
+    fixed_mass, shape = _checked_options(mass, fit_mass, covariance, fit_on, shape)
     if states is None:
         states = estimate_states(recording, estimator, **(estimator_options or {}))
     gain = None
