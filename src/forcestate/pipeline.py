@@ -253,6 +253,14 @@ def _jacobian(build_rows, shape, free, coefficients, design):
     return np.hstack(columns)
 
 
+def _parameter(name: str, value: float, errors, fixed: bool = False) -> Parameter:
+    """A fitted or fixed quantity with its unit, and its stderr and 95 % interval if known."""
+    if errors is not None and name in errors.names:
+        se, ci = errors.of(name)
+        return Parameter(name, float(value), unit_of(name), se, ci, fixed)
+    return Parameter(name, float(value), unit_of(name), fixed=fixed)
+
+
 def _checked_options(mass, fit_mass: bool, covariance: str, fit_on: str, shape) -> tuple:
     """(fixed mass [kg], 0 when fitted; shape parameters as floats), or InputError."""
     if fit_mass:
@@ -544,18 +552,12 @@ def identify(
         sens = mass_sensitivity(jacobian, acceleration[used])
         analysis_sensitivity = dict(zip(all_names, (float(s) for s in sens), strict=True))
 
-    def param(name, value, fixed=False):
-        if errors is not None and name in errors.names:
-            se, ci = errors.of(name)
-            return Parameter(name, float(value), unit_of(name), se, ci, fixed)
-        return Parameter(name, float(value), unit_of(name), fixed=fixed)
-
-    parameters = {name: param(name, values[name]) for name in names}
+    mass_parameter = Parameter("mass", fixed_mass, "kg", fixed=True)
+    if fit_mass:
+        mass_parameter = _parameter("mass", fitted_mass, errors)
+    parameters = {name: _parameter(name, values[name], errors) for name in names}
     for name, value in shape.items():
-        parameters[name] = param(name, value, fixed=name not in free)
-    mass_parameter = (
-        param("mass", fitted_mass) if fit_mass else Parameter("mass", fixed_mass, "kg", fixed=True)
-    )
+        parameters[name] = _parameter(name, value, errors, fixed=name not in free)
     model = IdentifiedModel(mass_parameter, parameters, tuple(names))
 
     inertial = float(np.sqrt(np.mean((fitted_mass * acceleration[used]) ** 2)))
