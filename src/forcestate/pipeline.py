@@ -255,6 +255,115 @@ def _jacobian(build_rows, shape, free, coefficients, design):
     return np.hstack(columns)
 
 
+def _parameter(name: str, value: float, errors, fixed: bool = False) -> Parameter:
+    """A fitted or fixed quantity with its unit, and its stderr and 95 % interval if known."""
+    if errors is not None and name in errors.names:
+        se, ci = errors.of(name)
+        return Parameter(name, float(value), unit_of(name), se, ci, fixed)
+    return Parameter(name, float(value), unit_of(name), fixed=fixed)
+
+
+def _selection_warnings(selection, names, errors) -> list:
+    """A term chosen by ``terms="auto"`` whose final 95 % interval contains zero."""
+    if selection is None or errors is None:
+        return []
+    out = []
+    for name in names:
+        low, high = errors.of(name)[1]
+        if low <= 0.0 <= high:
+            out.append(f"selected term {name}: its 95 % interval contains zero")
+    return out
+
+
+def _checked_options(mass, fit_mass: bool, covariance: str, fit_on: str, shape) -> tuple:
+    """(fixed mass [kg], 0 when fitted; shape parameters as floats), or InputError."""
+    if fit_mass:
+        if mass is not None:
+            raise InputError("give either a fixed mass or fit_mass, not both")
+        fixed_mass = 0.0
+    else:
+        if mass is None:
+            raise InputError("a mass is needed (give --mass KG, or --fit-mass to identify it)")
+        fixed_mass = float(mass)
+        if not np.isfinite(fixed_mass) or fixed_mass < 0:
+            raise InputError(f"mass must be finite and non-negative, got {fixed_mass}")
+    if covariance not in ("batch-means", "hac"):
+        raise InputError(f"covariance must be 'batch-means' or 'hac', got '{covariance}'")
+    if fit_on not in ("samples", "map"):
+        raise InputError(f"fit_on must be 'samples' or 'map', got '{fit_on}'")
+    shape = {name: float(value) for name, value in (shape or {}).items()}
+    for name in shape:
+        if name not in SHAPE_PARAMETERS:
+            raise InputError(f"unknown shape parameter '{name}'")
+    return fixed_mass, shape
+
+
+def _fit_warnings(fit, labels, names, velocity, used, shape_fit, errors) -> list:
+    """Warnings about the fit: rank, conditioning, friction, shape bounds, correlations."""
+    warnings = []
+    if fit.rank < len(labels):
+        warnings.append(
+            f"the design is rank deficient ({fit.rank} of {len(labels)}): some "
+            "terms are not identifiable from these data"
+        )
+    condition = fit.statistics.condition_number
+    if condition > CONDITION_WARNING:
+        warnings.append(
+            f"the design is ill-conditioned (condition number {condition:.3g} of the "
+            "column-scaled design): the coefficients trade off against each other"
+        )
+    reversals = _velocity_reversals(velocity, used)
+    sign_terms = [n for n in names if get_term(n).uses_sign]
+    if sign_terms and reversals < 2:
+        warnings.append(
+            f"friction term(s) {', '.join(sign_terms)} not identifiable: the fitted "
+            f"samples have {reversals} velocity reversal(s)"
+        )
+    if shape_fit is not None:
+        for search in shape_fit.searches:
+            if search.at_bound and not (search.name == "x_db" and search.value <= 0):
+                warnings.append(
+                    f"shape parameter {search.name} = {search.value:.4g} "
+                    f"{unit_of(search.name)} is at its search bound "
+                    f"[{search.lower:.4g}, {search.upper:.4g}]; it is poorly determined"
+                )
+    if errors is not None:
+        corr = errors.correlation
+        for i, a in enumerate(errors.names):
+            for j in range(i + 1, len(errors.names)):
+                if abs(corr[i, j]) > CORRELATION_WARNING:
+                    warnings.append(
+                        f"{a} and {errors.names[j]} are correlated {corr[i, j]:+.4f}: "
+                        "the data hardly separate them"
+                    )
+    return warnings
+
+
+def _parameter_errors(jacobian, residual, values, names, used, *, on: str, covariance: str):
+    """Batch-means (default) or HAC covariance of the fitted quantities.
+
+    Fits on samples place each residual at its sample index among all the record's samples
+    (``used`` is the mask of the fitted ones); fits on the map use the plain sandwich.
+    """
+    if on == "samples":
+        index, total, bandwidth = np.flatnonzero(used), used.size, None
+    else:
+        index, total, bandwidth = np.arange(residual.size), residual.size, 0
+    if on == "samples" and covariance == "batch-means":
+        return batch_means_uncertainty(
+            jacobian, residual, values, names, sample_index=index, n_total=total
+        )
+    return hac_uncertainty(
+        jacobian,
+        residual,
+        values,
+        names,
+        sample_index=index,
+        n_total=total,
+        bandwidth=bandwidth,
+    )
+
+
 @on_one_blas_thread
 def identify(
     recording: Recording,
@@ -343,24 +452,7 @@ def identify(
 
         library = DEFAULT_LIBRARY if library is None else library
     names = parse_terms(library if auto else terms)
-    if fit_mass:
-        if mass is not None:
-            raise InputError("give either a fixed mass or fit_mass, not both")
-        fixed_mass = 0.0
-    else:
-        if mass is None:
-            raise InputError("a mass is needed (give --mass KG, or --fit-mass to identify it)")
-        fixed_mass = float(mass)
-        if not np.isfinite(fixed_mass) or fixed_mass < 0:
-            raise InputError(f"mass must be finite and non-negative, got {fixed_mass}")
-    if covariance not in ("batch-means", "hac"):
-        raise InputError(f"covariance must be 'batch-means' or 'hac', got '{covariance}'")
-    if fit_on not in ("samples", "map"):
-        raise InputError(f"fit_on must be 'samples' or 'map', got '{fit_on}'")
-    shape = {name: float(value) for name, value in (shape or {}).items()}
-    for name in shape:
-        if name not in SHAPE_PARAMETERS:
-            raise InputError(f"unknown shape parameter '{name}'")
+    fixed_mass, shape = _checked_options(mass, fit_mass, covariance, fit_on, shape)
     if objective not in OBJECTIVES:
         raise InputError(f"objective must be one of {', '.join(OBJECTIVES)}, got '{objective}'")
     if objective == "displacement" and fit_on != "samples":
@@ -482,41 +574,19 @@ def identify(
     all_names = (*labels, *free)
     all_values = np.array([*fit.coefficients, *(shape[k] for k in free)])
     if uncertainty:
-        if on == "samples":
-            index, total = np.flatnonzero(used), recording.n_samples
-            bandwidth = None
-        else:
-            index, total, bandwidth = np.arange(fit.residual.size), fit.residual.size, 0
-        if on == "samples" and covariance == "batch-means":
-            errors = batch_means_uncertainty(
-                jacobian, fit.residual, all_values, all_names, sample_index=index, n_total=total
-            )
-        else:
-            errors = hac_uncertainty(
-                jacobian,
-                fit.residual,
-                all_values,
-                all_names,
-                sample_index=index,
-                n_total=total,
-                bandwidth=bandwidth,
-            )
+        errors = _parameter_errors(
+            jacobian, fit.residual, all_values, all_names, used, on=on, covariance=covariance
+        )
     if not fit_mass and on == "samples":
         sens = mass_sensitivity(jacobian, acceleration[used])
         analysis_sensitivity = dict(zip(all_names, (float(s) for s in sens), strict=True))
 
-    def param(name, value, fixed=False):
-        if errors is not None and name in errors.names:
-            se, ci = errors.of(name)
-            return Parameter(name, float(value), unit_of(name), se, ci, fixed)
-        return Parameter(name, float(value), unit_of(name), fixed=fixed)
-
-    parameters = {name: param(name, values[name]) for name in names}
+    mass_parameter = Parameter("mass", fixed_mass, "kg", fixed=True)
+    if fit_mass:
+        mass_parameter = _parameter("mass", fitted_mass, errors)
+    parameters = {name: _parameter(name, values[name], errors) for name in names}
     for name, value in shape.items():
-        parameters[name] = param(name, value, fixed=name not in free)
-    mass_parameter = (
-        param("mass", fitted_mass) if fit_mass else Parameter("mass", fixed_mass, "kg", fixed=True)
-    )
+        parameters[name] = _parameter(name, value, errors, fixed=name not in free)
     model = IdentifiedModel(mass_parameter, parameters, tuple(names))
 
     inertial = float(np.sqrt(np.mean((fitted_mass * acceleration[used]) ** 2)))
@@ -531,48 +601,13 @@ def identify(
         dominant_frequency(states.displacement[used], states.sample_rate),
         float(fitted_mass),
     )
-    warnings = [*recording.warnings, *states.warnings]
-    if fit.rank < len(labels):
-        warnings.append(
-            f"the design is rank deficient ({fit.rank} of {len(labels)}): some "
-            "terms are not identifiable from these data"
-        )
-    condition = fit.statistics.condition_number
-    if condition > CONDITION_WARNING:
-        warnings.append(
-            f"the design is ill-conditioned (condition number {condition:.3g} of the "
-            "column-scaled design): the coefficients trade off against each other"
-        )
-    reversals = _velocity_reversals(states.velocity, used)
-    sign_terms = [n for n in names if get_term(n).uses_sign]
-    if sign_terms and reversals < 2:
-        warnings.append(
-            f"friction term(s) {', '.join(sign_terms)} not identifiable: the fitted "
-            f"samples have {reversals} velocity reversal(s)"
-        )
-    if shape_fit is not None:
-        for search in shape_fit.searches:
-            if search.at_bound and not (search.name == "x_db" and search.value <= 0):
-                warnings.append(
-                    f"shape parameter {search.name} = {search.value:.4g} "
-                    f"{unit_of(search.name)} is at its search bound "
-                    f"[{search.lower:.4g}, {search.upper:.4g}]; it is poorly determined"
-                )
-    if errors is not None:
-        corr = errors.correlation
-        for i, a in enumerate(errors.names):
-            for j in range(i + 1, len(errors.names)):
-                if abs(corr[i, j]) > CORRELATION_WARNING:
-                    warnings.append(
-                        f"{a} and {errors.names[j]} are correlated {corr[i, j]:+.4f}: "
-                        "the data hardly separate them"
-                    )
-    if selection is not None and errors is not None:
-        for name in names:
-            low, high = errors.of(name)[1]
-            if low <= 0.0 <= high:
-                warnings.append(f"selected term {name}: its 95 % interval contains zero")
-    warnings += analysis.warnings()
+    warnings = [
+        *recording.warnings,
+        *states.warnings,
+        *_fit_warnings(fit, labels, names, states.velocity, used, shape_fit, errors),
+        *_selection_warnings(selection, names, errors),
+        *analysis.warnings(),
+    ]
     options = {
         "terms": "auto" if auto else list(names),
         "estimator": states.estimator,
