@@ -1,7 +1,7 @@
 """An integrator written apart from :mod:`forcestate.simulate`, for the selection battery.
 
 The joint M x'' = F(t) - F_T(x, x', q) is integrated with scipy ``solve_ivp`` (LSODA,
-rtol 1e-10), every force formula written here again (not taken from
+rtol 1e-10; Radau for a slip phase where LSODA fails), every force formula written here again (not taken from
 :mod:`forcestate.terms`).  Friction is handled as a hybrid system: a slip phase
 integrates with the slip direction fixed until x' = 0 (a terminal event); there the
 joint slips on if the non-friction force exceeds the static level
@@ -105,16 +105,19 @@ def simulate_joint(joint, mass, frequency, amplitude, cycles, sample_rate):
             direction = float(np.sign(force(time) - smooth_force(joint, x, 0.0)))
         if not has_friction(joint):
             direction = 1.0
-        sol = solve_ivp(
-            slip_rhs(direction if has_friction(joint) else 0.0),
-            (time, t[-1]),
-            state,
-            method="LSODA",
-            rtol=RTOL,
-            atol=atol,
-            dense_output=True,
-            events=stopping(direction) if has_friction(joint) else None,
-        )
+        for method in ("LSODA", "Radau"):  # Radau where LSODA gives up (a stiff joint)
+            sol = solve_ivp(
+                slip_rhs(direction if has_friction(joint) else 0.0),
+                (time, t[-1]),
+                state,
+                method=method,
+                rtol=RTOL,
+                atol=atol,
+                dense_output=True,
+                events=stopping(direction) if has_friction(joint) else None,
+            )
+            if sol.status != -1:
+                break
         pieces.append(("slip", time, sol.t[-1], sol.sol, direction))
         time, state = float(sol.t[-1]), sol.y[:, -1].copy()
         if has_friction(joint):
