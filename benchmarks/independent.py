@@ -2,7 +2,8 @@
 
 The joint M x'' = F(t) - F_T(x, x', q) is integrated with scipy ``solve_ivp`` (LSODA,
 rtol 1e-10; Radau for a slip phase where LSODA fails), every force formula written
-here again (not taken from :mod:`forcestate.terms`).  Friction is handled as a hybrid system: a slip phase
+here again (not taken from :mod:`forcestate.terms`).  Friction is handled as a hybrid
+system: a slip phase
 integrates with the slip direction fixed until x' = 0 (a terminal event); there the
 joint slips on if the non-friction force exceeds the static level
 f_f + f_s + g |x|, and otherwise sticks (x fixed, x'' = 0) until it does, the
