@@ -395,12 +395,15 @@ def identify(
         if not fit_mass:
             stick, direction = breakaway_samples(states.velocity, used, states.velocity_std)
             stick_rows = (_stick_builder(states, stick, direction, shape), target[stick], stick)
+        # selected on the unfiltered rows: the low-pass that keeps the fitted mass free of
+        # the accelerometer noise also spreads the force of the unfitted sticking samples
+        # (which no friction column describes) into the fitted ones
         selection = select_terms(
-            lambda ns, sh: _filtered(band, design_matrix(ns, state, {**sh, **shape}))[used],
-            fit_target[used],
+            lambda ns, sh: design_matrix(ns, state, {**sh, **shape})[used],
+            target[used],
             ranges,
             library=names,
-            extra_column=extra,
+            extra_column=None if extra is None else acceleration[used],
             stick_rows=stick_rows,
             row_index=np.flatnonzero(used),
             mass_force=None if fit_mass else mass_uncertainty * fixed_mass * acceleration[used],
