@@ -224,7 +224,13 @@ def run_independent(joints: int, seed: int, first: int = 0) -> list:
         start = time.perf_counter()
         for _attempt in range(20):  # a joint that runs away (softening) is drawn again
             joint = independent_joint(rng)
-            sim = simulate_joint(joint, MASS, FREQUENCY, _peak_force(joint), CYCLES, sample_rate)
+            try:
+                sim = simulate_joint(
+                    joint, MASS, FREQUENCY, _peak_force(joint), CYCLES, sample_rate
+                )
+            except RuntimeError:  # neither LSODA nor Radau integrates it: drawn again
+                redrawn += 1
+                continue
             peak = np.max(np.abs(sim["displacement"]))
             if np.isfinite(peak) and peak < 3 * AMPLITUDE:
                 break
