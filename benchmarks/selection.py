@@ -273,7 +273,7 @@ def run_independent(joints: int, seed: int, first: int = 0) -> list:
                     f"{','.join(row['extra']) or '-':<14} {row['seconds']:5.1f} s",
                     flush=True,
                 )
-    print(f"joints drawn again after running away: {redrawn}")
+    print(f"joints drawn again (ran away, or not integrable): {redrawn}")
     return rows
 
 
