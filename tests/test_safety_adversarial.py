@@ -145,9 +145,6 @@ def _corrupt(lab, tmp, fmt, how) -> str:
 CASES = []
 
 
-SMOOTHER_WARNING = (
-    "a RuntimeWarning from minimize_scalar in estimation/smoother_noise.py (not this issue's files)"
-)
 SLOW = {"out-all-ok", "out-fail-after-work", "mm-labelled-m-lenient-smoother", "terms-auto"}
 
 
@@ -197,11 +194,8 @@ case("jittered-time", "identify {L}/jitter.csv --mass 1 --terms k1 --quiet", 2,
 case("mm-labelled-m", "identify {L}/mm.csv --mass 1 --terms k1 --quiet", 2)
 case("mm-labelled-m-lenient", "identify {L}/mm.csv --mass 1 --terms k1 --lenient --estimator "
      "observer --quiet", 0)  # fmt: skip
-CASES.append(pytest.param(
-    "identify {L}/mm.csv --mass 1 --terms k1 --lenient --quiet", 0, None, (), (), (),
-    id="mm-labelled-m-lenient-smoother",
-    marks=[pytest.mark.slow, pytest.mark.xfail(strict=True, reason=SMOOTHER_WARNING)],
-))  # fmt: skip
+case("mm-labelled-m-lenient-smoother", "identify {L}/mm.csv --mass 1 --terms k1 --lenient "
+     "--quiet", 0)  # fmt: skip
 case("constant-channel", "identify {L}/const.csv --mass 1 --terms k1 --quiet", 2, "constant")
 case("nan-sample", "identify {L}/nan.csv --mass 1 --terms k1 --quiet", 2, "NaN")
 case("three-rows", "identify {L}/short.csv --mass 1 --terms k1 --quiet", 2, "samples")

@@ -265,8 +265,14 @@ def design_smoother(
             raise InputError("no jerk intensity gives a usable smoother; give jerk_intensity")
         index = int(np.argmin(np.where(np.isfinite(scores), scores, np.inf)))
         step = 0.25 * per_decade
+        worst = float(np.max(scores[np.isfinite(scores)]))
+
+        def finite_cost(log_q):  # the bounded search needs finite values to compare
+            value = cost(log_q)
+            return value if np.isfinite(value) else worst + abs(worst) + 1.0
+
         best = optimize.minimize_scalar(
-            cost,
+            finite_cost,
             bounds=(grid[index] - step, min(grid[index] + step, top)),
             method="bounded",
             options={"xatol": 0.02 * per_decade},
