@@ -296,7 +296,7 @@ def test_smoother_equals_a_textbook_rts_on_random_models(
     from scipy.linalg import solve_discrete_are
 
     rng = np.random.default_rng(seed)
-    n = 1500
+    n = 3000
     time = np.arange(n) / sample_rate
     omegas = 2 * np.pi * sample_rate * rng.uniform(0.001, 0.02, 3)
     amplitudes = 1e-3 * rng.uniform(0.2, 1.0, 3)
@@ -319,7 +319,10 @@ def test_smoother_equals_a_textbook_rts_on_random_models(
     f, q, obs, r = _textbook_white_jerk(sample_rate, jerk, channels, noise)
     prior = solve_discrete_are(f.T, obs.T, q, r)  # steady-state predicted covariance
     reference = _textbook_rts(f, q, obs, r, np.column_stack([measured[c] for c in channels]), prior)
-    middle = slice(n // 3, 2 * n // 3)  # the initial-mean transients have decayed
+    # 1250 samples from either end the transients of the two filters' different initial
+    # means have decayed (found by hypothesis: 1.7e-7 of the RMS still left at 500 samples
+    # for a 6 Hz bandwidth at 200 Hz with x and x' measured)
+    middle = slice(n // 2 - 250, n // 2 + 250)
     for i, name in enumerate(CHANNELS):
         np.testing.assert_allclose(
             fast[name][middle],
