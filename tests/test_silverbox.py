@@ -20,8 +20,9 @@ from forcestate.studies.silverbox import load_silverbox, silverbox_segments, wri
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "silverbox" / "SNLS80mV.mat"
 TERMS = "preload,k1,b1,k2,k3"
-# what `identify --fit-mass --terms auto --objective displacement` chooses on the estimation
-# data (stepwise BIC; benchmarks/silverbox.py runs the selection itself), shapes held
+# what the plain stepwise BIC search (before the relevance rule of issue 14) chose on the
+# estimation data with `--fit-mass --objective displacement`, kept as a fixed term list;
+# benchmarks/silverbox.py runs today's `--terms auto` itself. Shapes held
 AUTO_TERMS = "k1,k2,k3,k5,b1,b2,b3,k_db,b_db,g,f_s,f_f_pos,f_f_neg"
 AUTO_SHAPES = ("--shape", "x_db=0.08701623673935228", "--shape", "v_s=40.90432924684168")
 
