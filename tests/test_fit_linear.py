@@ -245,3 +245,32 @@ def test_map_design_with_empty_cells_at_the_grid_end():
     np.testing.assert_allclose(design[:, 0], [0.1, 0.4], rtol=1e-12, atol=0, err_msg="x [m]")
     np.testing.assert_allclose(means, [0.1, 0.4], rtol=1e-12, atol=0, err_msg="F_T [N]")
     assert n_holes == 6
+
+
+def test_r2_of_a_small_target_is_the_closed_form():
+    # a target of millinewtons: its total sum of squares is far below 1 N^2
+    rng = np.random.default_rng(11)
+    x = rng.uniform(-1, 1, 200)
+    target = 1e-3 * (2 * x + 0.1 * rng.normal(size=200))
+    fit = fit_linear(x[:, None], target, ["k1"])
+    residual = target - x * (x @ target / (x @ x))  # one-column least squares
+    ss_tot = np.sum((target - target.mean()) ** 2)
+    assert ss_tot < 1.0
+    np.testing.assert_allclose(
+        fit.statistics.r2, 1 - np.sum(residual**2) / ss_tot, rtol=1e-12, atol=0, err_msg="R^2"
+    )
+
+
+def test_breakaway_after_a_skipped_stick_is_still_found():
+    sigma = 0.01
+    v = np.full(80, 0.5)
+    v[10:25] = 0.0
+    v[40:45] = 0.0
+    v[55:70] = 0.0
+    v[70:] = -0.5
+    used = np.abs(v) > 0.1
+    late = used.copy()
+    late[25:40] = False  # the first stick has no fitted sample within min_stick after it
+    index, direction = breakaway_samples(v, late, sigma)
+    np.testing.assert_array_equal(index, [69])
+    np.testing.assert_array_equal(direction, [-1.0])

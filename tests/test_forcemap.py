@@ -144,3 +144,29 @@ def test_samples_outside_the_grid_and_bad_arguments():
     # a constant record still gets a grid of non-zero width around it
     x_edges, v_edges = grid_edges(np.full(4, 2.0), np.zeros(4), 3)
     assert x_edges.size == 4 and x_edges[0] < 2.0 < x_edges[-1] and v_edges[0] < 0 < v_edges[-1]
+
+
+def test_merge_keeps_min_count_and_dict_names_the_hole_fraction():
+    rng = np.random.default_rng(12)
+    x, v, f = rng.normal(size=(3, 300))
+    edges = grid_edges(x, v, (4, 4))
+    first = force_state_map(x[:100], v[:100], f[:100], edges=edges, min_count=7)
+    second = force_state_map(x[100:], v[100:], f[100:], edges=edges, min_count=7)
+    merged = first.merged(second)
+    assert merged.min_count == 7
+    whole = force_state_map(x, v, f, edges=edges, min_count=7)
+    np.testing.assert_array_equal(merged.holes, whole.holes)
+    data = merged.to_dict()
+    assert data["hole_fraction"] == float(np.mean(whole.count < 7))
+
+
+def test_grid_margin_is_relative_to_the_span():
+    # x in [-3, 1]: span 4 m, so the pad is 1e-9 * 4 m on each side
+    x_edges, _ = grid_edges(np.array([-3.0, 1.0]), np.array([0.0, 1.0]), 4)
+    np.testing.assert_allclose(
+        [x_edges[0], x_edges[-1]],
+        [-3.0 - 4e-9, 1.0 + 4e-9],
+        rtol=1e-15,
+        atol=0,
+        err_msg="padded grid edges [m]",
+    )

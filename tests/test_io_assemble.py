@@ -219,3 +219,128 @@ def test_assembly_messages_offsets_and_lengths():
         err_msg="(x - offset) in mm to m",
     )
     assert offset.channels["displacement"].offset == pytest.approx(2e-3, rel=1e-12)
+
+
+def test_channel_lookup_by_last_path_part_and_its_ambiguity():
+    sim = known()
+    nested = RawTable(
+        (
+            RawChannel("rig/cell/load", sim.force, "N"),
+            RawChannel("displacement", sim.displacement, "m"),
+        ),
+        "mem.dat",
+    )
+    recording = finish(nested, sample_rate=FS, channels=["force=load"])
+    assert recording.channels["force"].name == "rig/cell/load"
+    np.testing.assert_array_equal(recording.force, sim.force)
+    twice = RawTable(
+        (
+            RawChannel("a/load", sim.force, "N"),
+            RawChannel("b/load", sim.force, "N"),
+            RawChannel("displacement", sim.displacement, "m"),
+        ),
+        "mem.dat",
+    )
+    with pytest.raises(InputError) as error:
+        finish(twice, sample_rate=FS, channels=["force=load"])
+    assert str(error.value) == (
+        "mem.dat: channel 'force': 2 channels are named 'load' (a/load, b/load)"
+    )
+
+
+def test_scale_overflow_and_missing_motion_messages():
+    sim = known()
+    with pytest.raises(InputError) as error:
+        finish(
+            _table(),
+            sample_rate=FS,
+            channel_map={"force": {"unit": "V", "sensitivity": 1e-310, "sensitivity_unit": "mV/N"}},
+        )
+    assert str(error.value) == (
+        "mem.dat: channel 'force': the scale to SI (V, sensitivity 1e-310) is inf: "
+        "the sensitivity or unit over- or underflows"
+    )
+    table = RawTable((RawChannel("force", sim.force), RawChannel("x", sim.force)), "mem.dat")
+    with pytest.raises(InputError) as error:
+        finish(table, sample_rate=FS)
+    assert str(error.value) == (
+        "mem.dat: no motion channel (displacement, velocity or acceleration); "
+        "name one with --channel ROLE=NAME"
+    )
+
+
+def test_kinematic_check_names_both_channels():
+    sim = known()
+    # minus the second difference of x: x'' of the wrong sign
+    wrong_sign = -np.gradient(np.gradient(sim.displacement)) * FS**2
+    with pytest.raises(InputError) as error:
+        finish(_table(RawChannel("acceleration", wrong_sign, "m/s^2")), sample_rate=FS)
+    assert str(error.value) == (
+        "mem.dat: channels 'acceleration' (acceleration) and 'displacement' (displacement) "
+        "have opposite signs (x'' should equal d^2x/dt^2); give one of them sign = -1"
+    )
+
+
+def test_channel_rates_differing_by_exactly_the_tolerance_agree():
+    # RATE_RTOL = 1e-3: 1000 Hz and 1001 Hz differ by exactly 1e-3 of the lower
+    sim = known()
+    table = RawTable(
+        (
+            RawChannel("force", sim.force, "N", 1000.0),
+            RawChannel("displacement", sim.displacement, "m", 1001.0),
+        ),
+        "mem.dat",
+    )
+    assert finish(table).sample_rate == 1000.0
+    table = RawTable(
+        (
+            RawChannel("force", sim.force, "N", 1000.0),
+            RawChannel("displacement", sim.displacement, "m", 1001.001),
+        ),
+        "mem.dat",
+    )
+    with pytest.raises(InputError, match="channels have different sample rates"):
+        finish(table)
+
+
+@pytest.mark.parametrize("rate", [2000.01, 512.0, 2048.0, 44100.0, 1234.56])
+def test_uff_rate_recovered_from_six_digit_increment(rate):
+    from forcestate.io.uff import recover_rate
+
+    increment = float(f"{1 / rate:.5e}")  # what E13.5 keeps of 1 / rate
+    assert recover_rate(increment) == rate
+    # 2000 Hz is 2e-9 s off 4.99998e-4 s: four times the half digit, so not taken
+    assert recover_rate(4.99998e-4) == 2000.01
+
+
+def test_uff_time_axis_without_unit_label_and_unnamed_channels(tmp_path):
+    from forcestate.io.uff import _channel, uff_table
+
+    sim = known()
+    path = tmp_path / "nounit.uff"
+    load = _uff_set(sim.force, FS, 1, 3, 13, "N", "Load")
+    load["abscissa_axis_units_lab"] = "NONE"  # no time unit: seconds
+    pyuff.UFF(str(path)).write_sets([load], mode="overwrite")
+    (channel,) = uff_table(path).channels
+    assert channel.sample_rate == FS and channel.start_time == 0.0
+    # a set with no id1 is named by node and direction; an unknown direction is none
+    bare = {"data": sim.force, "abscissa_inc": 1 / FS}
+    assert _channel(bare, 1, "mem.uff").name == "0"
+    assert _channel({**bare, "rsp_node": 5, "rsp_dir": 9}, 1, "mem.uff").name == "5"
+    assert _channel({**bare, "rsp_node": 5, "rsp_dir": -2}, 1, "mem.uff").name == "5-Y"
+
+
+def test_uff_uneven_abscissa_error_names_the_channel(tmp_path):
+    from forcestate.io.uff import uff_table
+
+    sim = known()
+    path = tmp_path / "jumps.uff"
+    dataset = _uff_set(sim.force, FS, 1, 3, 13, "N", "Load")
+    dataset["abscissa_spacing"] = 0
+    time = np.arange(sim.force.size) / FS
+    time[100:] += 0.5  # a gap
+    dataset["x"] = time
+    pyuff.UFF(str(path)).write_sets([dataset], mode="overwrite")
+    with pytest.raises(InputError) as error:
+        uff_table(path)
+    assert str(error.value).startswith(f"{path}: channel 'Load': ")

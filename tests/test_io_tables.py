@@ -419,3 +419,81 @@ def test_tdms_table_channels_units_rates_and_errors(tmp_path):
     truncated.write_bytes(path.read_bytes()[:40])
     with pytest.raises(InputError, match=r"truncated\.tdms: no channels in the file"):
         tdms_table(truncated)
+
+
+def test_fast_csv_path_takes_plain_files_and_a_single_row(tmp_path):
+    from forcestate.io.tabular import _arrow_table
+
+    path = tmp_path / "one.csv"
+    path.write_text(f"force [N],x\n{float(FORCE[0])!r},{float(DISPLACEMENT[0])!r}\n")
+    fast = _arrow_table(path, str(path))
+    assert fast is not None, "a plain comma CSV with one data row is read by pyarrow"
+    channels = _by_name(fast)
+    np.testing.assert_array_equal(channels["force"].values, FORCE[:1])
+    np.testing.assert_array_equal(channels["x"].values, DISPLACEMENT[:1])
+    assert channels["force"].unit == "N"
+    careful = _by_name(csv_table(path))  # the same table whichever path reads it
+    np.testing.assert_array_equal(careful["x"].values, DISPLACEMENT[:1])
+
+
+def test_malformed_csv_and_npz_messages_name_file_and_channel(tmp_path):
+    path = tmp_path / "big.csv"
+    path.write_text('force,x\n1,"' + "a" * 200_000 + '"\n')  # beyond csv's field limit
+    with pytest.raises(InputError) as error:
+        csv_table(path)
+    assert str(error.value) == f"{path}: malformed CSV: field larger than field limit (131072)"
+    npz = tmp_path / "bad.npz"
+    np.savez(npz, force=np.ones((3, 4)))
+    with pytest.raises(InputError) as error:
+        npz_table(npz)
+    assert str(error.value) == (
+        f"{npz}: channel 'force': must be one-dimensional, got shape (3, 4)"
+    )
+
+
+def test_hdf5_attribute_messages_units_and_writer(tmp_path):
+    from forcestate.io.hdf5 import number_attribute, streaming_layout_bytes
+
+    assert text_of(np.array([b"mm", b"m"])) == "mm"  # the first of several
+    bad = tmp_path / "bad_rate.h5"
+    with h5py.File(bad, "w") as handle:
+        handle.attrs["sample_rate"] = "fast"
+        handle.create_dataset("force", data=FORCE)
+    with pytest.raises(InputError) as error:
+        hdf5_table(bad)
+    assert str(error.value) == (
+        f"{bad}: attribute 'sample_rate' of '/' must be one number [Hz or s], got 'fast'"
+    )
+    with pytest.raises(InputError) as error:
+        number_attribute({"fs": np.array([1.0, 2.0])}, "fs", source="x.h5")
+    assert str(error.value) == "x.h5: attribute 'fs' must be one number [Hz or s], got '1.0'"
+    # the streaming layout, read back with h5py itself and with the reader
+    written = tmp_path / "stream.h5"
+    written.write_bytes(streaming_layout_bytes({"force": FORCE, "x": np.arange(50)}, 256.0))
+    with h5py.File(written, "r") as handle:
+        assert handle.attrs["sample_rate"] == 256.0 and set(handle) == {"force", "x"}
+        np.testing.assert_array_equal(handle["force"][()], FORCE)
+        assert handle["x"].dtype == np.float64
+    table = hdf5_table(written)
+    assert table.sample_rate == 256.0
+    assert _by_name(table)["force"].unit == ""  # no unit attribute: no unit
+
+
+def test_mat_and_tdms_unreadable_files_name_the_file(tmp_path):
+    from forcestate.io.tdms import tdms_table
+
+    junk = tmp_path / "junk.mat"
+    junk.write_bytes(b"not a MAT file, just text " * 8)
+    with pytest.raises(InputError) as error:
+        mat_table(junk)
+    assert str(error.value).startswith(f"{junk}: not a readable MAT file (ValueError: ")
+    empty = tmp_path / "empty.mat"
+    scipy.io.savemat(empty, {"note": "text only"})
+    with pytest.raises(InputError) as error:
+        mat_table(empty)
+    assert str(error.value) == f"{empty}: no numeric vector variables in the file"
+    tdms = tmp_path / "junk.tdms"
+    tdms.write_bytes(b"TDSm" + bytes(40))
+    with pytest.raises(InputError) as error:
+        tdms_table(tdms)
+    assert str(error.value).startswith(f"{tdms}: not a readable TDMS file (ValueError: ")

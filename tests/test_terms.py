@@ -351,3 +351,37 @@ def test_boucwen_basis_on_a_constant_velocity_is_the_closed_form(speed, beta_gam
         atol=1e-12 / rate,
         err_msg=f"Bouc-Wen state w [m], bg={beta_gamma}, bd={beta_delta}, v0={speed}",
     )
+
+
+# the formula of each term as the README's term table states it (abs(a) written |a|)
+README_FORMULAS = {
+    "preload": "C",
+    "k1": "K_1 x",
+    "b1": "B_1 x'",
+    **{f"k{n}": f"K_{n} x^{n}" for n in range(2, 10)},
+    **{f"b{n}": f"B_{n} x'^{n}" for n in range(2, 10)},
+    "k_db": "k_db (x - sign(x) x_db) for |x| > x_db",
+    "b_db": "deadband damper b_db x' for |x| > x_db",
+    "f_f": "Coulomb friction F_F sign(x')",
+    "g": "g |x| sign(x')",
+    "f_f_pos": "friction level",
+    "f_f_neg": "friction level",
+    "f_s": "f_s sign(x') exp(-(x'/v_s)^2)",
+    "kappa": "kappa q",
+    "boucwen": "Bouc-Wen hysteresis alpha w, w' = x' - beta_gamma |x'| w - beta_delta x' |w|",
+}
+
+
+def test_every_description_states_the_readme_formula():
+    registry = _build_registry()
+    assert set(registry) == set(README_FORMULAS)
+    for name, term in registry.items():
+        assert isinstance(term.description, str), name
+        assert README_FORMULAS[name] in term.description, (name, term.description)
+
+
+def test_missing_shape_parameters_are_all_named():
+    state = StateData(np.zeros(3), np.zeros(3))
+    with pytest.raises(InputError) as error:
+        design_matrix(["k_db", "f_s"], state)
+    assert str(error.value) == "shape parameter(s) x_db, v_s needed but not given"
