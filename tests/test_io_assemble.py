@@ -344,3 +344,14 @@ def test_uff_uneven_abscissa_error_names_the_channel(tmp_path):
     with pytest.raises(InputError) as error:
         uff_table(path)
     assert str(error.value).startswith(f"{path}: channel 'Load': ")
+
+
+def test_missing_pyuff_is_an_input_error(tmp_path, monkeypatch):
+    from forcestate.io.uff import uff_table
+
+    path = tmp_path / "x.uff"
+    path.write_text("")
+    monkeypatch.setitem(sys.modules, "pyuff", None)
+    with pytest.raises(InputError) as error:
+        uff_table(path)
+    assert str(error.value) == f"{path}: reading UFF needs pyuff: pip install 'forcestate[io]'"
