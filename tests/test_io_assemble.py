@@ -343,7 +343,7 @@ def test_uff_uneven_abscissa_error_names_the_channel(tmp_path):
     pyuff.UFF(str(path)).write_sets([dataset], mode="overwrite")
     with pytest.raises(InputError) as error:
         uff_table(path)
-    assert str(error.value).startswith(f"{path}: channel 'Load': ")
+    assert str(error.value).startswith(f"{path}: channel 'Load': time is not uniformly sampled")
 
 
 def test_missing_pyuff_is_an_input_error(tmp_path, monkeypatch):
