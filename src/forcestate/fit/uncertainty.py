@@ -259,8 +259,10 @@ def batch_means_uncertainty(
     scores = scaled * np.asarray(residual, dtype=float)[:, None]
     bounds = batch_bounds(n_total, sample_index.size, n_batches)
     batch = np.searchsorted(bounds, sample_index, side="right") - 1
-    sums = np.zeros((bounds.size - 1, scaled.shape[1]))
-    np.add.at(sums, np.clip(batch, 0, bounds.size - 2), scores)
+    index = np.clip(batch, 0, bounds.size - 2)
+    sums = np.column_stack(  # per-column bincount: the same sequential sums as np.add.at
+        [np.bincount(index, weights=column, minlength=bounds.size - 1) for column in scores.T]
+    )
     return _batch_means(scaled.T @ scaled, scale, sums, values, names, n_total)
 
 
