@@ -39,27 +39,16 @@ def _motion(n_samples=8000, seed=0):
 
 
 def _reference_smoother(gains, measurements):
-    """Textbook time-varying Kalman filter + RTS smoother, one sample at a time."""
-    f, h, q = gains.transition, gains.observation, gains.process_covariance
-    r = np.diag(np.square(gains.noise_std))
-    n = gains.n_states
+    """Textbook time-varying Kalman filter + RTS smoother on the designed model."""
     y = np.vstack([measurements[name] for name in gains.channels]).T
-    mean, cov = np.zeros(n), 100.0 * gains.predicted_covariance
-    filtered, filtered_cov, predicted, predicted_cov = [], [], [], []
-    for sample in y:
-        predicted.append(mean)
-        predicted_cov.append(cov)
-        gain = cov @ h.T @ np.linalg.inv(h @ cov @ h.T + r)
-        mean = mean + gain @ (sample - h @ mean)
-        cov = (np.eye(n) - gain @ h) @ cov
-        filtered.append(mean)
-        filtered_cov.append(cov)
-        mean, cov = f @ mean, f @ cov @ f.T + q
-    smoothed = [filtered[-1]]
-    for k in range(len(y) - 2, -1, -1):
-        g = filtered_cov[k] @ f.T @ np.linalg.inv(predicted_cov[k + 1])
-        smoothed.append(filtered[k] + g @ (smoothed[-1] - predicted[k + 1]))
-    return np.array(smoothed[::-1]).T
+    return _textbook_rts(
+        gains.transition,
+        gains.process_covariance,
+        gains.observation,
+        np.diag(np.square(gains.noise_std)),
+        y,
+        100.0 * gains.predicted_covariance,
+    ).T
 
 
 @pytest.mark.parametrize("channels", [("displacement", "acceleration"), ("displacement",)])
