@@ -29,12 +29,13 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
+
+from cli_timing import forcestate
 
 HERE = Path(__file__).resolve().parent
 DEFAULT_DATA = HERE.parent / ".." / "shared" / "data" / "boucwen"
@@ -125,16 +126,6 @@ def write_csv(path: Path, **columns) -> None:
         header=",".join(names),
         comments="",
     )
-
-
-def forcestate(*arguments, commands: list) -> float:
-    """Run the CLI in a fresh process; record the command; return its wall time [s]."""
-    command = ["forcestate", *map(str, arguments)]
-    commands.append(" ".join(command))
-    executable = Path(sys.executable).with_name("forcestate")
-    start = time.perf_counter()
-    subprocess.run([str(executable), *command[1:]], check=True, stdout=subprocess.DEVNULL)
-    return time.perf_counter() - start
 
 
 def simulated(path: Path) -> np.ndarray:

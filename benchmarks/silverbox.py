@@ -29,12 +29,13 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
+
+from cli_timing import forcestate
 
 HERE = Path(__file__).resolve().parent
 DEFAULT_DATA = HERE.parent / ".." / "shared" / "data" / "silverbox" / "SNLS80mV.mat"
@@ -44,16 +45,6 @@ FLOORS_MV = {
     "refined": {"arrow": 0.30, "arrow_no_extrapolation": 0.3, "multisine_test": 0.3},
 }
 AIM_MV = 0.25
-
-
-def forcestate(*arguments, commands: list) -> float:
-    """Run the CLI in a fresh process, record the command, return the wall time [s]."""
-    command = ["forcestate", *map(str, arguments)]
-    commands.append(" ".join(command))
-    executable = Path(sys.executable).with_name("forcestate")
-    start = time.perf_counter()
-    subprocess.run([str(executable), *command[1:]], check=True, stdout=subprocess.DEVNULL)
-    return time.perf_counter() - start
 
 
 def rms_error(simulated: Path, measured: Path) -> float:
