@@ -403,13 +403,10 @@ def _apply_rule(scorer, library, chosen, shape, test, min_effect, path):
     seen = {chosen}
     for _ in range(MAX_STEPS):
         while chosen:  # prune
-            swap = _pair_step(chosen, shape, library, test)
-            if swap is not None:
-                chosen = swap[0]
-                _, shape, _ = scorer.fit(chosen, shape, search=shape_names(chosen))
-                path.append(swap[1])
-                continue
-            swap = _simpler_step(chosen, shape, library, test)
+            # a pair moved together first, then a simpler equivalent (tuples are truthy)
+            swap = _pair_step(chosen, shape, library, test) or _simpler_step(
+                chosen, shape, library, test
+            )
             if swap is not None:
                 chosen = swap[0]
                 _, shape, _ = scorer.fit(chosen, shape, search=shape_names(chosen))
