@@ -14,10 +14,8 @@ from pathlib import Path
 import numpy as np
 
 from forcestate.cli_checks import (
-    BINS,
     CHUNK,
     FINITE,
-    FRACTION,
     FRACTION_OPEN,
     MASS,
     NON_NEGATIVE,
@@ -33,6 +31,7 @@ from forcestate.cli_checks import (
 )
 from forcestate.cli_stream import (
     add_batch_parser,
+    add_fit_options,
     identify_chunked,
     key_values,
     observer_options,
@@ -552,14 +551,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="explicit continuous observer gains (three with the bias state, two without); "
         "default: the paper's rule (error dynamics at 3x the test frequency, 5 %% in 20 steps)",
     )
-    ide.add_argument("--fit-on", choices=("samples", "map"), default="samples")
-    ide.add_argument("--bins", type=BINS, default=25, help="map cells per axis (default 25)")
-    ide.add_argument(
-        "--sign-velocity-fraction",
-        type=FRACTION,
-        default=0.05,
-        help="friction fits skip |v| below this fraction of max |v| (0.05)",
-    )
+    add_fit_options(ide)
     ide.add_argument("--sample-rate", type=POSITIVE, help="fs [Hz] when the file has no time")
     add_input_options(ide)
     ide.add_argument(

@@ -310,6 +310,18 @@ def cmd_batch(args) -> int:
     return 0
 
 
+def add_fit_options(parser) -> None:
+    """The fit and map options that ``identify`` and ``batch`` share."""
+    parser.add_argument("--fit-on", choices=("samples", "map"), default="samples")
+    parser.add_argument("--bins", type=BINS, default=25, help="map cells per axis (default 25)")
+    parser.add_argument(
+        "--sign-velocity-fraction",
+        type=FRACTION,
+        default=0.05,
+        help="friction fits skip |v| below this fraction of max |v| (0.05)",
+    )
+
+
 def add_batch_parser(sub) -> None:
     """The ``batch`` subcommand."""
     from forcestate.io.options import add_input_options
@@ -329,14 +341,7 @@ def add_batch_parser(sub) -> None:
     bat.add_argument("--shape", action="append", metavar="NAME=VALUE", help="fixed shape parameter")
     bat.add_argument("--estimator", default="smoother", choices=("smoother", "observer"))
     bat.add_argument("--observer-gains", metavar="K1,K2[,K3]", help="explicit observer gains")
-    bat.add_argument("--fit-on", choices=("samples", "map"), default="samples")
-    bat.add_argument("--bins", type=BINS, default=25, help="map cells per axis (default 25)")
-    bat.add_argument(
-        "--sign-velocity-fraction",
-        type=FRACTION,
-        default=0.05,
-        help="friction fits skip |v| below this fraction of max |v| (0.05)",
-    )
+    add_fit_options(bat)
     bat.add_argument("--chunk-size", type=CHUNK, metavar="N", help="samples a chunk")
     bat.add_argument("--sample-rate", type=POSITIVE, help="fs [Hz] when the files have no time")
     add_input_options(bat)
