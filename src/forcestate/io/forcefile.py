@@ -13,11 +13,10 @@ import numpy as np
 from forcestate.errors import InputError
 from forcestate.io import validate
 from forcestate.io.channelmap import ChannelSpec, build_channel_map
-from forcestate.io.files import check_input_file
 from forcestate.io.hdf5 import hdf5_table
 from forcestate.io.matlab import mat_table
 from forcestate.io.raw import _check_duplicates, _convert, _default, _find, _time_base
-from forcestate.io.readers import EXTENSIONS
+from forcestate.io.readers import checked_format
 from forcestate.io.tabular import csv_table, npz_table
 from forcestate.io.tdms import tdms_table
 from forcestate.io.uff import uff_table
@@ -35,13 +34,7 @@ TABLES = {
 
 def raw_table(path, format: str | None = None):
     """The raw channels of a regular file, by its extension or ``format``."""
-    path = check_input_file(path, what="recording")
-    name = format or EXTENSIONS.get(path.suffix.lower())
-    if name not in TABLES:
-        raise InputError(
-            f"unsupported file type '{format or path.suffix}'; supported: {', '.join(EXTENSIONS)}",
-            source=str(path),
-        )
+    path, name = checked_format(path, format)
     return TABLES[name](path)
 
 

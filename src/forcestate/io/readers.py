@@ -51,6 +51,12 @@ def read_recording(path, *, format: str | None = None, **options) -> Recording:
     -------
     Recording
     """
+    path, name = checked_format(path, format)
+    return FORMATS[name](path, **options)
+
+
+def checked_format(path, format: str | None = None) -> tuple:
+    """(the checked regular file, its format name) from ``format`` or the extension."""
     from forcestate.io.files import check_input_file
 
     path = check_input_file(path, what="recording")
@@ -60,4 +66,4 @@ def read_recording(path, *, format: str | None = None, **options) -> Recording:
             f"unsupported file type '{format or path.suffix}'; supported: {', '.join(EXTENSIONS)}",
             source=str(path),
         )
-    return FORMATS[name](path, **options)
+    return path, name
