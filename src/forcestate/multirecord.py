@@ -21,13 +21,16 @@ from forcestate.errors import InputError
 from forcestate.estimation import estimate_states
 from forcestate.fit.consistency import band_gain, restore_states
 from forcestate.fit.linear import AUTO_GUARD_SAMPLES, FitStatistics, fit_linear, sample_mask
+from forcestate.fit.problem import fitted_parameter, jacobian
 from forcestate.fit.selection import DEFAULT_LIBRARY, MEMORY_LIBRARY, Selection, select_terms
 from forcestate.fit.separable import ShapeRange, default_shape_range, fit_separable
 from forcestate.fit.uncertainty import Uncertainty, batch_means_uncertainty
 from forcestate.forcemap import transmitted_force
+from forcestate.identification import Identification
 from forcestate.model import IdentifiedModel, Parameter
-from forcestate.pipeline import Identification, __version__, _jacobian, identify
-from forcestate.terms import StateData, design_matrix, parse_terms, shape_names, unit_of
+from forcestate.pipeline import identify
+from forcestate.terms import StateData, design_matrix, parse_terms, shape_names
+from forcestate.version import __version__
 
 JOINT_LIBRARY = (*DEFAULT_LIBRARY, *MEMORY_LIBRARY)
 
@@ -273,12 +276,12 @@ def identify_joint(
         linear = fit_linear(build_rows(shape), target, labels)
     coefficients = np.asarray(linear.coefficients, float)
     free = tuple(ranges)
-    jacobian = _jacobian(build_rows, shape, free, coefficients, build_rows(shape))
+    design_jacobian = jacobian(build_rows, shape, free, coefficients, build_rows(shape))
     residual = target - build_rows(shape) @ coefficients
     all_names = (*labels, *free)
     values = np.array([*coefficients, *(shape[k] for k in free)])
     errors = batch_means_uncertainty(
-        jacobian, residual, values, all_names, sample_index=position, n_total=offset
+        design_jacobian, residual, values, all_names, sample_index=position, n_total=offset
     )
     model = _model(labels, coefficients, shape, free, errors, fit_mass, fixed_mass, names)
     fitted_mass = model.mass.value
@@ -304,18 +307,12 @@ def identify_joint(
 
 
 def _model(labels, coefficients, shape, free, errors, fit_mass, fixed_mass, names):
-    def param(name, value, fixed=False):
-        if name in errors.names:
-            se, ci = errors.of(name)
-            return Parameter(name, float(value), unit_of(name), se, ci, fixed)
-        return Parameter(name, float(value), unit_of(name), fixed=fixed)
-
     values = dict(zip(labels, coefficients, strict=True))
-    parameters = {name: param(name, values[name]) for name in names}
+    parameters = {name: fitted_parameter(name, values[name], errors) for name in names}
     for name, value in shape.items():
-        parameters[name] = param(name, value, fixed=name not in free)
+        parameters[name] = fitted_parameter(name, value, errors, fixed=name not in free)
     mass = (
-        param("mass", values["mass"])
+        fitted_parameter("mass", values["mass"], errors)
         if fit_mass
         else Parameter("mass", fixed_mass, "kg", fixed=True)
     )

@@ -9,11 +9,21 @@ shape parameters theta not given by variable projection
 (:mod:`forcestate.fit.selection`), and attaches HAC standard errors, 95 %
 intervals and correlations (:mod:`forcestate.fit.uncertainty`) and the error
 analysis of :mod:`forcestate.planning`.
+
+:func:`identify` runs named steps, each a function of this module: the checked request
+(:func:`_request`), the states (:func:`_estimated_states`), the fitted rows
+(:func:`_fit_data`), the term selection (:func:`_selected`), the solve (:func:`_solve`),
+the uncertainty (:func:`_uncertainty`), the model and its error analysis
+(:func:`_model`, :func:`_analysis`) and the record of the options (:func:`_options`).
+The result class is :class:`forcestate.identification.Identification`; the rows, the
+Jacobian and the covariance are in :mod:`forcestate.fit.problem`, the warnings in
+:mod:`forcestate.fit.diagnostics`.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -21,258 +31,70 @@ import numpy as np
 from forcestate.errors import InputError
 from forcestate.estimation import States, estimate_states
 from forcestate.estimation.spectral import band_force, default_estimator
-from forcestate.fit.consistency import band_gain, restore_states
+from forcestate.fit.consistency import BandGain, band_gain, restore_states
+from forcestate.fit.diagnostics import fit_warnings, selection_warnings
 from forcestate.fit.linear import (
-    AUTO_GUARD_SAMPLES,
-    DEFAULT_GUARD_SAMPLES,
     DEFAULT_SIGN_VELOCITY_FRACTION,
-    FitStatistics,
+    LinearFit,
     breakaway_samples,
     fit_linear,
-    map_design,
-    sample_mask,
 )
 from forcestate.fit.objective import OBJECTIVES, with_displacement_objective
-from forcestate.fit.separable import SeparableFit, default_shape_range, fit_separable
-from forcestate.fit.uncertainty import (
-    Uncertainty,
-    batch_means_uncertainty,
-    hac_uncertainty,
-    mass_sensitivity,
+from forcestate.fit.problem import (
+    FitData,
+    fit_data,
+    fitted_parameter,
+    jacobian,
+    parameter_errors,
+    shape_ranges,
+    stick_builder,
 )
-from forcestate.forcemap import ForceStateMap, force_state_map, transmitted_force
+from forcestate.fit.separable import (
+    SeparableFit,
+    ShapeRange,
+    fit_separable,
+)
+from forcestate.fit.uncertainty import Uncertainty, mass_sensitivity
+from forcestate.forcemap import force_state_map, transmitted_force
+from forcestate.identification import Identification
 from forcestate.model import IdentifiedModel, Parameter
 from forcestate.planning import ErrorAnalysis, natural_frequency
 from forcestate.recording import Recording
-from forcestate.terms import (
-    SHAPE_PARAMETERS,
-    Group,
-    StateData,
-    design_matrix,
-    get_term,
-    parse_terms,
-    shape_names,
-    unit_of,
-)
+from forcestate.terms import SHAPE_PARAMETERS, StateData, design_matrix, parse_terms, shape_names
 from forcestate.threads import on_one_blas_thread
-from forcestate.version import __version__
 
 if TYPE_CHECKING:  # selection imports scipy.optimize: loaded when terms="auto" runs
     from forcestate.fit.selection import Selection
 
-CONDITION_WARNING = 1.0e4  # scaled-design condition number above which a warning is given
-CORRELATION_WARNING = 0.995
+__all__ = ["Identification", "identify"]
 
 
 @dataclass(frozen=True)
-class Identification:
-    """Everything an identification produced.
+class _Request:
+    """The checked options of one identification.
 
     Attributes
     ----------
-    model : IdentifiedModel
-        Mass and parameters with units (stderr and ci95 when estimated).
-    fit : FitStatistics
-        Goodness of fit.
-    states : States
-        The estimated states used.
-    transmitted_force : ndarray, shape (n_samples,)
-        F_T = F - M x'' [N] from the estimated acceleration (and the fitted M).
-    force_map : ForceStateMap
-        The binned transmitted force.
-    used : ndarray of bool, shape (n_samples,)
-        Samples that entered the fit.
-    recording : Recording
-        The input record.
-    options : dict
-        The options the identification ran with.
-    warnings : tuple of str
-        Warnings from the data, the estimator and the fit.
-    uncertainty : Uncertainty or None
-        HAC covariance of the fitted quantities.
-    analysis : ErrorAnalysis or None
-        Mass-error propagation, inertial force ratio, natural frequency.
-    selection : Selection or None
-        The term selection, with ``terms="auto"``.
-    shape_fit : SeparableFit or None
-        The shape-parameter search, when one ran.
+    auto : bool
+        Terms chosen by the selection (``terms="auto"``).
+    names : tuple of str
+        The terms given, or the candidate library with ``auto``.
+    fixed_mass : float
+        The given mass M [kg]; 0 when it is fitted.
+    fit_mass : bool
+        M fitted with the coefficients.
+    shape : dict of str to float
+        The shape parameters given (fixed).
+    fit_on : str
+        ``"samples"`` or ``"map"``.
     """
 
-    model: IdentifiedModel
-    fit: FitStatistics
-    states: States
-    transmitted_force: np.ndarray
-    force_map: ForceStateMap
-    used: np.ndarray
-    recording: Recording
-    options: dict = field(default_factory=dict)
-    warnings: tuple = ()
-    uncertainty: Uncertainty | None = None
-    analysis: ErrorAnalysis | None = None
-    selection: Selection | None = None
-    shape_fit: SeparableFit | None = None
-
-    @property
-    def parameters(self) -> dict:
-        return self.model.parameters
-
-    def model_transmitted_force(self) -> np.ndarray:
-        """F_T of the identified model on the estimated states [N]."""
-        return self.model.transmitted_force(
-            self.states.displacement, self.states.velocity, self.states.sample_rate
-        )
-
-    def to_dict(self) -> dict:
-        out = {
-            "forcestate_version": __version__,
-            **self.model.to_dict(),
-            "fit": self.fit.to_dict(),
-            "estimation": self.states.to_dict(),
-            "map": self.force_map.to_dict(),
-            "recording": self.recording.to_dict(),
-            "options": dict(self.options),
-            "warnings": list(self.warnings),
-        }
-        if self.uncertainty is not None:
-            out["uncertainty"] = self.uncertainty.to_dict()
-        if self.analysis is not None:
-            out["error_analysis"] = self.analysis.to_dict()
-        if self.selection is not None:
-            out["selection"] = self.selection.to_dict()
-        if self.shape_fit is not None:
-            out["shape_search"] = self.shape_fit.to_dict()
-        return out
-
-    def summary(self) -> str:
-        """A readable parameter table with units, intervals and the fit statistics."""
-        lines = [f"{'parameter':<10} {'value':>14} {'stderr':>11} {'95 % interval':>27}  unit"]
-        rows = [self.model.mass, *self.model.parameters.values()]
-        for p in rows:
-            err = (
-                f"{p.stderr:11.4g}" if p.stderr is not None else f"{'fixed' if p.fixed else '':>11}"
-            )
-            ci = f"[{p.ci95[0]:.6g}, {p.ci95[1]:.6g}]" if p.ci95 is not None else ""
-            lines.append(f"{p.name:<10} {p.value:14.6g} {err} {ci:>27}  {p.unit}")
-        f = self.fit
-        lines.append("")
-        lines.append(
-            f"fit on {f.n_used} {f.on} ({f.n_excluded} excluded): "
-            f"RMS residual {f.rms_residual:.4g} N, R^2 {f.r2:.6f}, "
-            f"normalised residual {f.normalised_residual:.3g}, "
-            f"condition {f.condition_number:.3g}"
-        )
-        lines.append(f"states: {self.states.estimator} from {', '.join(self.states.channels)}")
-        lines.append(self.force_map.summary())
-        if self.uncertainty is not None:
-            lines.append(self.uncertainty.summary())
-        if self.analysis is not None:
-            lines.append(self.analysis.summary(self.model.values()))
-        if self.selection is not None:
-            lines.append(self.selection.summary())
-        lines += [f"warning: {w}" for w in self.warnings]
-        return "\n".join(lines)
-
-
-def _fit_rows(columns, target, used, fit_on, fmap, states):
-    """Design and target rows of the fit (samples, or map cell means)."""
-    if fit_on == "samples":
-        return columns[used], target[used], int((~used).sum())
-    return map_design(
-        fmap, states.displacement[used], states.velocity[used], columns[used], target[used]
-    )
-
-
-def _band_filter(recording, states):
-    """Zero-phase low-pass above the test band, applied to target and columns alike.
-
-    With the mass fitted, white accelerometer noise in the x'' column biases M
-    toward zero (errors in variables), most where x'' is nearly collinear with x.
-    Filtering F and every design column by the same linear filter keeps the
-    equation exact and removes the noise outside the band: a 4th-order
-    Butterworth at 10 x the frequency below which 99 % of the force power lies
-    (at most 0.4 fs).
-    """
-    from scipy import signal
-
-    from forcestate.estimation.states import highest_test_frequency
-
-    cutoff = 10.0 * highest_test_frequency(recording.force, recording.sample_rate)
-    if cutoff >= 0.4 * recording.sample_rate:
-        return None
-    sos = signal.butter(4, cutoff, fs=recording.sample_rate, output="sos")
-    start = states.settle_samples
-
-    def apply(values):
-        out = np.array(values, dtype=float, copy=True)
-        out[start:] = signal.sosfiltfilt(sos, out[start:], axis=0)
-        return out
-
-    return apply
-
-
-def _filtered(band, columns):
-    return columns if band is None else band(columns)
-
-
-def _stick_builder(states, stick, direction, fixed_shape):
-    """``build(names, shape)``: design rows at the breakaway samples with x' -> 0.
-
-    The velocity of each breakaway sample is replaced by a vanishing value of the
-    slip's sign, so the model there gives its static friction level.  Memory terms
-    (whose state is integrated over the record) are evaluated on the whole record.
-    """
-    at_rest = states.velocity.copy()
-    at_rest[stick] = direction * 1e-300
-    whole = StateData(states.displacement, at_rest, states.sample_rate)
-    rows = StateData(states.displacement[stick], at_rest[stick], states.sample_rate)
-
-    def build(names, shape):
-        shape = {**shape, **fixed_shape}
-        out = np.empty((stick.size, len(names)))
-        for j, name in enumerate(names):
-            if get_term(name).group == Group.MEMORY:
-                out[:, j] = design_matrix((name,), whole, shape)[stick, 0]
-            else:
-                out[:, j] = design_matrix((name,), rows, shape)[:, 0]
-        return out
-
-    return build
-
-
-def _velocity_reversals(velocity: np.ndarray, used: np.ndarray) -> int:
-    signs = np.sign(velocity[used])
-    return int(np.count_nonzero(np.diff(signs[signs != 0])))
-
-
-def _jacobian(build_rows, shape, free, coefficients, design):
-    """d(model)/d(coefficients, free shapes) on the fit rows."""
-    columns = [design]
-    for name in free:
-        step = 1e-4 * max(abs(shape[name]), 1e-12)
-        up = build_rows({**shape, name: shape[name] + step}) @ coefficients
-        down = build_rows({**shape, name: max(shape[name] - step, 0.0)}) @ coefficients
-        columns.append(((up - down) / (shape[name] + step - max(shape[name] - step, 0.0)))[:, None])
-    return np.hstack(columns)
-
-
-def _parameter(name: str, value: float, errors, fixed: bool = False) -> Parameter:
-    """A fitted or fixed quantity with its unit, and its stderr and 95 % interval if known."""
-    if errors is not None and name in errors.names:
-        se, ci = errors.of(name)
-        return Parameter(name, float(value), unit_of(name), se, ci, fixed)
-    return Parameter(name, float(value), unit_of(name), fixed=fixed)
-
-
-def _selection_warnings(selection, names, errors) -> list:
-    """A term chosen by ``terms="auto"`` whose final 95 % interval contains zero."""
-    if selection is None or errors is None:
-        return []
-    out = []
-    for name in names:
-        low, high = errors.of(name)[1]
-        if low <= 0.0 <= high:
-            out.append(f"selected term {name}: its 95 % interval contains zero")
-    return out
+    auto: bool
+    names: tuple[str, ...]
+    fixed_mass: float
+    fit_mass: bool
+    shape: dict[str, float]
+    fit_on: str
 
 
 def _checked_options(mass, fit_mass: bool, covariance: str, fit_on: str, shape) -> tuple:
@@ -298,70 +120,242 @@ def _checked_options(mass, fit_mass: bool, covariance: str, fit_on: str, shape) 
     return fixed_mass, shape
 
 
-def _fit_warnings(fit, labels, names, velocity, used, shape_fit, errors) -> list:
-    """Warnings about the fit: rank, conditioning, friction, shape bounds, correlations."""
-    warnings = []
-    if fit.rank < len(labels):
-        warnings.append(
-            f"the design is rank deficient ({fit.rank} of {len(labels)}): some "
-            "terms are not identifiable from these data"
-        )
-    condition = fit.statistics.condition_number
-    if condition > CONDITION_WARNING:
-        warnings.append(
-            f"the design is ill-conditioned (condition number {condition:.3g} of the "
-            "column-scaled design): the coefficients trade off against each other"
-        )
-    reversals = _velocity_reversals(velocity, used)
-    sign_terms = [n for n in names if get_term(n).uses_sign]
-    if sign_terms and reversals < 2:
-        warnings.append(
-            f"friction term(s) {', '.join(sign_terms)} not identifiable: the fitted "
-            f"samples have {reversals} velocity reversal(s)"
-        )
-    if shape_fit is not None:
-        for search in shape_fit.searches:
-            if search.at_bound and not (search.name == "x_db" and search.value <= 0):
-                warnings.append(
-                    f"shape parameter {search.name} = {search.value:.4g} "
-                    f"{unit_of(search.name)} is at its search bound "
-                    f"[{search.lower:.4g}, {search.upper:.4g}]; it is poorly determined"
-                )
-    if errors is not None:
-        corr = errors.correlation
-        for i, a in enumerate(errors.names):
-            for j in range(i + 1, len(errors.names)):
-                if abs(corr[i, j]) > CORRELATION_WARNING:
-                    warnings.append(
-                        f"{a} and {errors.names[j]} are correlated {corr[i, j]:+.4f}: "
-                        "the data hardly separate them"
-                    )
-    return warnings
+def _request(
+    terms, library, mass, fit_mass: bool, covariance: str, fit_on: str, shape, objective: str
+) -> _Request:
+    """Step 1: the checked options (InputError on any bad one), before any numerics."""
+    auto = isinstance(terms, str) and terms.strip() == "auto"
+    if auto:
+        from forcestate.fit.selection import DEFAULT_LIBRARY
+
+        library = DEFAULT_LIBRARY if library is None else library
+    names = parse_terms(library if auto else terms)
+    fixed_mass, shape = _checked_options(mass, fit_mass, covariance, fit_on, shape)
+    if objective not in OBJECTIVES:
+        raise InputError(f"objective must be one of {', '.join(OBJECTIVES)}, got '{objective}'")
+    if objective == "displacement" and fit_on != "samples":
+        raise InputError("the displacement objective fits on samples; drop --fit-on map")
+    return _Request(auto, names, fixed_mass, bool(fit_mass), shape, fit_on)
 
 
-def _parameter_errors(jacobian, residual, values, names, used, *, on: str, covariance: str):
-    """Batch-means (default) or HAC covariance of the fitted quantities.
+def _estimated_states(
+    recording: Recording,
+    states: States | None,
+    estimator: str | None,
+    estimator_options: dict | None,
+    *,
+    objective: str,
+    restore_gain: bool,
+) -> tuple[States, np.ndarray, float | None, BandGain | None]:
+    """Step 2: (states, force [N], spectral cut-off [Hz] or None, the restored gain or None)."""
+    if estimator is None:
+        estimator = default_estimator(recording, objective)
+    if states is None:
+        states = estimate_states(recording, estimator, **(estimator_options or {}))
+    force, cutoff = band_force(recording, states, estimator_options)
+    gain = None
+    if restore_gain and states.estimator == "smoother" and not states.gain_restored:
+        gain = band_gain(recording, states)
+        if gain is not None:
+            states = restore_states(states, gain)
+    return states, force, cutoff, gain
 
-    Fits on samples place each residual at its sample index among all the record's samples
-    (``used`` is the mask of the fitted ones); fits on the map use the plain sandwich.
+
+def _selected(
+    data: FitData,
+    request: _Request,
+    ranges: dict[str, ShapeRange],
+    mass_uncertainty: float,
+) -> Selection:
+    """Step 4 (``terms="auto"``): the terms chosen from the candidate library.
+
+    Selected on the unfiltered rows: the low-pass that keeps the fitted mass free of the
+    accelerometer noise also spreads the force of the unfitted sticking samples (which no
+    friction column describes) into the fitted ones.
     """
-    if on == "samples":
-        index, total, bandwidth = np.flatnonzero(used), used.size, None
-    else:
-        index, total, bandwidth = np.arange(residual.size), residual.size, 0
-    if on == "samples" and covariance == "batch-means":
-        return batch_means_uncertainty(
-            jacobian, residual, values, names, sample_index=index, n_total=total
-        )
-    return hac_uncertainty(
-        jacobian,
-        residual,
-        values,
-        names,
-        sample_index=index,
-        n_total=total,
-        bandwidth=bandwidth,
+    from forcestate.fit.selection import select_terms
+
+    if request.fit_on == "map":
+        raise InputError("terms='auto' fits on samples; use fit_on='samples'")
+    states, used, target, shape = data.states, data.used, data.target, request.shape
+    acceleration = states.acceleration
+    stick_rows = None
+    if not request.fit_mass:
+        stick, direction = breakaway_samples(states.velocity, used, states.velocity_std)
+        stick_rows = (stick_builder(states, stick, direction, shape), target[stick], stick)
+    state = StateData(states.displacement, states.velocity, states.sample_rate)
+    selection = select_terms(
+        lambda ns, sh: design_matrix(ns, state, {**sh, **shape})[used],
+        target[used],
+        ranges,
+        library=request.names,
+        extra_column=acceleration[used] if request.fit_mass else None,
+        stick_rows=stick_rows,
+        row_index=np.flatnonzero(used),
+        mass_force=None
+        if request.fit_mass
+        else mass_uncertainty * request.fixed_mass * acceleration[used],
     )
+    if not selection.terms:
+        raise InputError("term selection found no term that explains the force")
+    return selection
+
+
+@dataclass(frozen=True)
+class _Solution:
+    """The solve of the fit rows.
+
+    Attributes
+    ----------
+    fit : LinearFit
+        The coefficients (and M last with a fitted mass) at the final shape values.
+    shape : dict of str to float
+        Every shape parameter's value, given or found [SI].
+    shape_fit : SeparableFit or None
+        The shape search, when one ran.
+    design : ndarray, shape (n_rows, n_labels)
+        The fit's design rows at ``shape``.
+    """
+
+    fit: LinearFit
+    shape: dict[str, float]
+    shape_fit: SeparableFit | None
+    design: np.ndarray
+
+
+def _solve(
+    data: FitData,
+    names: tuple[str, ...],
+    labels: tuple[str, ...],
+    ranges: dict[str, ShapeRange],
+    request: _Request,
+) -> _Solution:
+    """Step 5: linear least squares, and variable projection over the free shape values."""
+    shape, on = request.shape, data.on
+
+    def build_rows(values):
+        return data.rows(data.columns(names, values, request.fit_mass))[0]
+
+    if not ranges:
+        design, rows_target, n_excl = data.rows(data.columns(names, shape, request.fit_mass))
+        fit = fit_linear(design, rows_target, labels, n_excluded=n_excl, on=on)
+        return _Solution(fit, shape, None, design)
+    start = {**shape, **{k: r.grid[0] for k, r in ranges.items()}}
+    _, rows_target, n_excl = data.rows(data.columns(names, start, request.fit_mass))
+    shape_fit = fit_separable(
+        build_rows, rows_target, labels, ranges, fixed_shape=shape, n_excluded=n_excl
+    )
+    fit = shape_fit.linear
+    if on == "map":
+        fit = fit_linear(shape_fit.design, rows_target, labels, n_excluded=n_excl, on="map")
+    final = dict(shape_fit.shape)
+    return _Solution(fit, final, shape_fit, build_rows(final))
+
+
+def _uncertainty(
+    data: FitData,
+    solution: _Solution,
+    names: tuple[str, ...],
+    labels: tuple[str, ...],
+    free: tuple[str, ...],
+    request: _Request,
+    *,
+    uncertainty: bool,
+    covariance: str,
+) -> tuple[Uncertainty | None, dict[str, float]]:
+    """Step 6: (covariance of the fitted quantities or None, d(value)/d(M) of each [SI/kg])."""
+    fit, shape = solution.fit, solution.shape
+
+    def build_rows(values):
+        return data.rows(data.columns(names, values, request.fit_mass))[0]
+
+    jac = jacobian(build_rows, shape, free, fit.coefficients, solution.design)
+    all_names = (*labels, *free)
+    all_values = np.array([*fit.coefficients, *(shape[k] for k in free)])
+    errors = None
+    if uncertainty:
+        errors = parameter_errors(
+            jac, fit.residual, all_values, all_names, data.used, on=data.on, covariance=covariance
+        )
+    sensitivity = {}
+    if not request.fit_mass and data.on == "samples":
+        sens = mass_sensitivity(jac, data.states.acceleration[data.used])
+        sensitivity = dict(zip(all_names, (float(s) for s in sens), strict=True))
+    return errors, sensitivity
+
+
+def _model(
+    names: tuple[str, ...],
+    values: Mapping[str, float],
+    shape: Mapping[str, float],
+    free: tuple[str, ...],
+    fitted_mass: float,
+    errors: Uncertainty | None,
+    request: _Request,
+) -> IdentifiedModel:
+    """Step 7: the identified model, every quantity with its unit and interval."""
+    mass_parameter = Parameter("mass", request.fixed_mass, "kg", fixed=True)
+    if request.fit_mass:
+        mass_parameter = fitted_parameter("mass", fitted_mass, errors)
+    parameters = {name: fitted_parameter(name, values[name], errors) for name in names}
+    for name, value in shape.items():
+        parameters[name] = fitted_parameter(name, value, errors, fixed=name not in free)
+    return IdentifiedModel(mass_parameter, parameters, tuple(names))
+
+
+def _analysis(
+    recording: Recording,
+    data: FitData,
+    values: Mapping[str, float],
+    fitted_mass: float,
+    sensitivity: dict[str, float],
+    *,
+    fit_mass: bool,
+    mass_uncertainty: float,
+) -> ErrorAnalysis:
+    """Step 8: mass-error propagation, inertial force ratio, natural and motion frequency."""
+    from forcestate.fit.separable import dominant_frequency
+
+    states, used = data.states, data.used
+    inertial = float(np.sqrt(np.mean((fitted_mass * states.acceleration[used]) ** 2)))
+    applied = float(np.sqrt(np.mean(recording.force[used] ** 2)))
+    return ErrorAnalysis(
+        None if fit_mass else float(mass_uncertainty),
+        sensitivity,
+        inertial / applied if applied > 0 else float("nan"),
+        natural_frequency(values.get("k1"), fitted_mass),
+        dominant_frequency(states.displacement[used], states.sample_rate),
+        float(fitted_mass),
+    )
+
+
+def _options(
+    request: _Request,
+    names: tuple[str, ...],
+    states: States,
+    shape: Mapping[str, float],
+    free: tuple[str, ...],
+    gain: BandGain | None,
+    cutoff: float | None,
+    **given,
+) -> dict:
+    """Step 9: the options the identification ran with (the JSON ``options``)."""
+    return {
+        "terms": "auto" if request.auto else list(names),
+        "estimator": states.estimator,
+        "fit_on": request.fit_on,
+        "fit_mass": request.fit_mass,
+        "map_bins": list(np.broadcast_to(given["map_bins"], (2,)).tolist()),
+        "map_min_count": given["map_min_count"],
+        "sign_velocity_fraction": given["sign_velocity_fraction"],
+        "shape": {k: v for k, v in shape.items() if k not in free},
+        "mass_uncertainty": given["mass_uncertainty"],
+        "covariance": given["covariance"],
+        "restore_gain": bool(given["restore_gain"]),
+        "band_gain": None if gain is None else gain.to_dict(),
+        "objective": "equation",
+        "spectral_cutoff": cutoff,
+    }
 
 
 @on_one_blas_thread
@@ -446,200 +440,102 @@ def identify(
     -------
     Identification
     """
-    auto = isinstance(terms, str) and terms.strip() == "auto"
-    if auto:
-        from forcestate.fit.selection import DEFAULT_LIBRARY, select_terms
-
-        library = DEFAULT_LIBRARY if library is None else library
-    names = parse_terms(library if auto else terms)
-    fixed_mass, shape = _checked_options(mass, fit_mass, covariance, fit_on, shape)
-    if objective not in OBJECTIVES:
-        raise InputError(f"objective must be one of {', '.join(OBJECTIVES)}, got '{objective}'")
-    if objective == "displacement" and fit_on != "samples":
-        raise InputError("the displacement objective fits on samples; drop --fit-on map")
-    if estimator is None:
-        estimator = default_estimator(recording, objective)
-    if states is None:
-        states = estimate_states(recording, estimator, **(estimator_options or {}))
-    force, cutoff = band_force(recording, states, estimator_options)
-    gain = None
-    if restore_gain and states.estimator == "smoother" and not states.gain_restored:
-        gain = band_gain(recording, states)
-        if gain is not None:
-            states = restore_states(states, gain)
-    acceleration = states.acceleration
-    target = transmitted_force(force, acceleration, fixed_mass)
-    band = _band_filter(recording, states) if fit_mass else None
-    fit_target = target if band is None else band(target)
-    used = sample_mask(
-        states.velocity,
-        names,
-        settle_samples=states.settle_samples,
-        tail_samples=states.settle_samples if states.estimator in ("smoother", "spectral") else 0,
+    request = _request(terms, library, mass, fit_mass, covariance, fit_on, shape, objective)
+    states, force, cutoff, gain = _estimated_states(
+        recording,
+        states,
+        estimator,
+        estimator_options,
+        objective=objective,
+        restore_gain=restore_gain,
+    )
+    data = fit_data(
+        recording,
+        states,
+        force,
+        request.names,
+        auto=request.auto,
+        fixed_mass=request.fixed_mass,
+        fit_mass=request.fit_mass,
+        fit_on=request.fit_on,
         sign_velocity_fraction=sign_velocity_fraction,
-        velocity_std=states.velocity_std,
-        guard_samples=AUTO_GUARD_SAMPLES if auto else DEFAULT_GUARD_SAMPLES,
+        map_bins=map_bins,
+        map_min_count=map_min_count,
     )
-    fmap = force_state_map(
-        states.displacement[used],
-        states.velocity[used],
-        target[used],
-        bins=map_bins,
-        min_count=map_min_count,
-    )
-    state = StateData(states.displacement, states.velocity, states.sample_rate)
-    ranges = {
-        name: default_shape_range(
-            name, states.displacement[used], states.velocity[used], states.sample_rate
-        )
-        for name in shape_names(names)
-        if name not in shape
-    }
-    selection = None
-    if auto:
-        extra = None
-        if fit_mass:
-            extra = (acceleration if band is None else band(acceleration))[used]
-        if fit_on == "map":
-            raise InputError("terms='auto' fits on samples; use fit_on='samples'")
-        stick_rows = None
-        if not fit_mass:
-            stick, direction = breakaway_samples(states.velocity, used, states.velocity_std)
-            stick_rows = (_stick_builder(states, stick, direction, shape), target[stick], stick)
-        # selected on the unfiltered rows: the low-pass that keeps the fitted mass free of
-        # the accelerometer noise also spreads the force of the unfitted sticking samples
-        # (which no friction column describes) into the fitted ones
-        selection = select_terms(
-            lambda ns, sh: design_matrix(ns, state, {**sh, **shape})[used],
-            target[used],
-            ranges,
-            library=names,
-            extra_column=None if extra is None else acceleration[used],
-            stick_rows=stick_rows,
-            row_index=np.flatnonzero(used),
-            mass_force=None if fit_mass else mass_uncertainty * fixed_mass * acceleration[used],
-        )
+    ranges = shape_ranges(data, request.names, request.shape)
+    selection, names = None, request.names
+    if request.auto:
+        selection = _selected(data, request, ranges, mass_uncertainty)
         names = selection.terms
-        if not names:
-            raise InputError("term selection found no term that explains the force")
         ranges = {k: v for k, v in ranges.items() if k in shape_names(names)}
     labels = (*names, *(("mass",) if fit_mass else ()))
-
-    def build_columns(values):
-        columns = design_matrix(names, state, values)
-        if fit_mass:
-            columns = np.column_stack([columns, acceleration])
-        return columns if band is None else band(columns)
-
-    def build_rows(values):
-        return _fit_rows(build_columns(values), fit_target, used, fit_on, fmap, states)[0]
-
-    shape_fit = design = None
-    on = "map" if fit_on == "map" else "samples"
-    if ranges:
-        _, rows_target, n_excl = _fit_rows(
-            build_columns({**shape, **{k: r.grid[0] for k, r in ranges.items()}}),
-            fit_target,
-            used,
-            fit_on,
-            fmap,
-            states,
-        )
-        shape_fit = fit_separable(
-            build_rows, rows_target, labels, ranges, fixed_shape=shape, n_excluded=n_excl
-        )
-        shape = dict(shape_fit.shape)
-        fit = shape_fit.linear
-        if on == "map":
-            fit = fit_linear(shape_fit.design, rows_target, labels, n_excluded=n_excl, on="map")
-    else:
-        design, rows_target, n_excl = _fit_rows(
-            build_columns(shape), fit_target, used, fit_on, fmap, states
-        )
-        fit = fit_linear(design, rows_target, labels, n_excluded=n_excl, on=on)
-    values = dict(zip(labels, (float(c) for c in fit.coefficients), strict=True))
-    fitted_mass = values.pop("mass") if fit_mass else fixed_mass
-    transmitted = transmitted_force(force, acceleration, fitted_mass)
+    solution = _solve(data, names, labels, ranges, request)
+    values = dict(zip(labels, (float(c) for c in solution.fit.coefficients), strict=True))
+    fitted_mass = values.pop("mass") if fit_mass else request.fixed_mass
+    transmitted = transmitted_force(force, states.acceleration, fitted_mass)
+    fmap = data.fmap
     if fit_mass:
-        fmap = force_state_map(
-            states.displacement[used],
-            states.velocity[used],
-            transmitted[used],
-            bins=map_bins,
-            min_count=map_min_count,
-        )
-
+        used = data.used
+        x, v = states.displacement[used], states.velocity[used]
+        fmap = force_state_map(x, v, transmitted[used], bins=map_bins, min_count=map_min_count)
     free = tuple(ranges)
-    errors = None
-    analysis_sensitivity = {}
-    design_rows = design if not ranges else build_rows(shape)  # the fit's rows, not rebuilt
-    jacobian = _jacobian(build_rows, shape, free, fit.coefficients, design_rows)
-    all_names = (*labels, *free)
-    all_values = np.array([*fit.coefficients, *(shape[k] for k in free)])
-    if uncertainty:
-        errors = _parameter_errors(
-            jacobian, fit.residual, all_values, all_names, used, on=on, covariance=covariance
-        )
-    if not fit_mass and on == "samples":
-        sens = mass_sensitivity(jacobian, acceleration[used])
-        analysis_sensitivity = dict(zip(all_names, (float(s) for s in sens), strict=True))
-
-    mass_parameter = Parameter("mass", fixed_mass, "kg", fixed=True)
-    if fit_mass:
-        mass_parameter = _parameter("mass", fitted_mass, errors)
-    parameters = {name: _parameter(name, values[name], errors) for name in names}
-    for name, value in shape.items():
-        parameters[name] = _parameter(name, value, errors, fixed=name not in free)
-    model = IdentifiedModel(mass_parameter, parameters, tuple(names))
-
-    inertial = float(np.sqrt(np.mean((fitted_mass * acceleration[used]) ** 2)))
-    applied = float(np.sqrt(np.mean(recording.force[used] ** 2)))
-    from forcestate.fit.separable import dominant_frequency
-
-    analysis = ErrorAnalysis(
-        None if fit_mass else float(mass_uncertainty),
-        analysis_sensitivity,
-        inertial / applied if applied > 0 else float("nan"),
-        natural_frequency(values.get("k1"), fitted_mass),
-        dominant_frequency(states.displacement[used], states.sample_rate),
-        float(fitted_mass),
+    errors, sensitivity = _uncertainty(
+        data,
+        solution,
+        names,
+        labels,
+        free,
+        request,
+        uncertainty=uncertainty,
+        covariance=covariance,
     )
-    warnings = [
+    model = _model(names, values, solution.shape, free, fitted_mass, errors, request)
+    analysis = _analysis(
+        recording,
+        data,
+        values,
+        fitted_mass,
+        sensitivity,
+        fit_mass=fit_mass,
+        mass_uncertainty=mass_uncertainty,
+    )
+    warnings = (
         *recording.warnings,
         *states.warnings,
-        *_fit_warnings(fit, labels, names, states.velocity, used, shape_fit, errors),
-        *_selection_warnings(selection, names, errors),
+        *fit_warnings(
+            solution.fit, labels, names, states.velocity, data.used, solution.shape_fit, errors
+        ),
+        *selection_warnings(selection, names, errors),
         *analysis.warnings(),
-    ]
-    options = {
-        "terms": "auto" if auto else list(names),
-        "estimator": states.estimator,
-        "fit_on": fit_on,
-        "fit_mass": bool(fit_mass),
-        "map_bins": list(np.broadcast_to(map_bins, (2,)).tolist()),
-        "map_min_count": map_min_count,
-        "sign_velocity_fraction": sign_velocity_fraction,
-        "shape": {k: v for k, v in shape.items() if k not in free},
-        "mass_uncertainty": mass_uncertainty,
-        "covariance": covariance,
-        "restore_gain": bool(restore_gain),
-        "band_gain": None if gain is None else gain.to_dict(),
-        "objective": "equation",
-        "spectral_cutoff": cutoff,
-    }
-    result = Identification(
-        model,
-        fit.statistics,
+    )
+    options = _options(
+        request,
+        names,
         states,
-        transmitted,
-        fmap,
-        used,
-        recording,
-        options,
-        tuple(warnings),
-        errors,
-        analysis,
-        selection,
-        shape_fit,
+        solution.shape,
+        free,
+        gain,
+        cutoff,
+        map_bins=map_bins,
+        map_min_count=map_min_count,
+        sign_velocity_fraction=sign_velocity_fraction,
+        mass_uncertainty=mass_uncertainty,
+        covariance=covariance,
+        restore_gain=restore_gain,
+    )
+    result = Identification(
+        model=model,
+        fit=solution.fit.statistics,
+        states=states,
+        transmitted_force=transmitted,
+        force_map=fmap,
+        used=data.used,
+        recording=recording,
+        options=options,
+        warnings=warnings,
+        uncertainty=errors,
+        analysis=analysis,
+        selection=selection,
+        shape_fit=solution.shape_fit,
     )
     return with_displacement_objective(result) if objective == "displacement" else result

@@ -83,6 +83,7 @@ from forcestate.memory.linear import (
 )
 from forcestate.memory.loss import LossStiffnessCheck, loss_check_over_tests
 from forcestate.memory.report import memory_figure, memory_report_html
+from forcestate.memory.results import MemoryAnalysis, TestAnalysis
 from forcestate.memory.stats import (
     ACF_THRESHOLD,
     DependenceTest,
@@ -118,78 +119,6 @@ __all__ = [
 DEFAULT_SIGNIFICANCE = 0.01
 DEFAULT_AMPLITUDE_TERMS = ("preload", "k1", "b1", "k2", "k3", "b3")
 KINDS = ("none", "linear", "hysteretic")
-
-
-@dataclass(frozen=True)
-class TestAnalysis:
-    """The effective plane of one test record.
-
-    Attributes
-    ----------
-    file : str
-        Source of the record.
-    frequency_hz : float
-        Forcing frequency [Hz].
-    amplitude : float
-        Displacement amplitude, half the peak-to-peak over the used samples [m].
-    k_eff, b_eff : float
-        Effective stiffness [N/m] and damping [N s/m] of the plane.
-    k_eff_stderr, b_eff_stderr : float
-        Their HAC standard errors.
-    covariance : ndarray, shape (2, 2)
-        HAC covariance of (k_eff, b_eff).
-    mass : float
-        Mass used [kg] (given or fitted on this record).
-    mass_stderr : float or None
-        Standard error of a fitted mass [kg].
-    offset : float
-        Constant term of the plane [N].
-    rms_residual : float
-        RMS residual of the plane [N].
-    hac_lags : int
-        Bandwidth of the HAC covariance [samples].
-    n_used : int
-        Samples in the fit.
-    estimator : str
-        State estimator used.
-    """
-
-    file: str
-    frequency_hz: float
-    amplitude: float
-    k_eff: float
-    b_eff: float
-    k_eff_stderr: float
-    b_eff_stderr: float
-    covariance: np.ndarray
-    mass: float
-    mass_stderr: float | None
-    offset: float
-    rms_residual: float
-    hac_lags: int
-    n_used: int
-    estimator: str
-
-    def to_dict(self) -> dict:
-        return {
-            "file": self.file,
-            "frequency_hz": self.frequency_hz,
-            "amplitude": self.amplitude,
-            "amplitude_unit": "m",
-            "k_eff": self.k_eff,
-            "b_eff": self.b_eff,
-            "k_eff_stderr": self.k_eff_stderr,
-            "b_eff_stderr": self.b_eff_stderr,
-            "k_eff_unit": "N/m",
-            "b_eff_unit": "N s/m",
-            "mass": self.mass,
-            "mass_stderr": self.mass_stderr,
-            "offset": self.offset,
-            "rms_residual": self.rms_residual,
-            "hac_lags": self.hac_lags,
-            "n_used": self.n_used,
-            "estimator": self.estimator,
-        }
 
 
 @dataclass(frozen=True)
@@ -311,121 +240,6 @@ def analyse_test(
     )
 
 
-# ----------------------------------------------------------------------------- the analysis
-@dataclass(frozen=True)
-class MemoryAnalysis:
-    """Frequency and amplitude analysis of several test records.
-
-    Attributes
-    ----------
-    memory_detected : bool
-        Whether the map depends on frequency or amplitude beyond the uncertainties.
-    kind : str
-        ``"none"``, ``"linear"`` or ``"hysteretic"``.
-    tests : tuple of TestAnalysis
-        Per-record effective planes, in input order.
-    frequency_test : DependenceTest or None
-        Equality of (k_eff, b_eff) across tests (None for a single test).
-    amplitude_test : DependenceTest
-        Equality of the memoryless map between low- and high-amplitude halves.
-    linear_memory : LinearMemoryModel or None
-        The joint fit (when frequency dependence was found).
-    linear_memory_test : DependenceTest or None
-        The model's predicted planes against the measured ones.
-    significance : float
-        Level alpha of the tests.
-    loss_stiffness : LossStiffnessCheck or None
-        Loss stiffness omega b_eff per (test, amplitude band) and the rate-independence
-        tests that tell hysteresis from linear memory.
-    joint_mass : JointMass or None
-        The mass fitted jointly over all tests (when it was not given).
-    warnings : tuple of str
-        Anything the user should know.
-    """
-
-    memory_detected: bool
-    kind: str
-    tests: tuple
-    frequency_test: DependenceTest | None
-    amplitude_test: DependenceTest
-    linear_memory: LinearMemoryModel | None
-    linear_memory_test: DependenceTest | None
-    significance: float
-    loss_stiffness: LossStiffnessCheck | None = None
-    joint_mass: JointMass | None = None
-    warnings: tuple = ()
-
-    def to_dict(self) -> dict:
-        out = {
-            "memory_detected": self.memory_detected,
-            "kind": self.kind,
-            "tests": [t.to_dict() for t in self.tests],
-            "statistics": {
-                "significance": self.significance,
-                "frequency": None if self.frequency_test is None else self.frequency_test.to_dict(),
-                "amplitude": self.amplitude_test.to_dict(),
-                "linear_memory_fit": None
-                if self.linear_memory_test is None
-                else self.linear_memory_test.to_dict(),
-            },
-            "loss_stiffness": None
-            if self.loss_stiffness is None
-            else self.loss_stiffness.to_dict(),
-            "joint_mass": None if self.joint_mass is None else self.joint_mass.to_dict(),
-            "warnings": list(self.warnings),
-        }
-        if self.memory_detected and self.kind == "linear" and self.linear_memory is not None:
-            out["memory_model"] = self.linear_memory.to_dict()
-        return out
-
-    def summary(self) -> str:
-        lines = [
-            f"{'file':<28} {'f [Hz]':>9} {'ampl [m]':>10} {'k_eff [N/m]':>13} {'+-':>9} "
-            f"{'b_eff [N s/m]':>13} {'+-':>9}"
-        ]
-        for t in self.tests:
-            name = t.file if len(t.file) <= 28 else "..." + t.file[-25:]
-            lines.append(
-                f"{name:<28} {t.frequency_hz:9.4g} {t.amplitude:10.3e} {t.k_eff:13.6g} "
-                f"{t.k_eff_stderr:9.2g} {t.b_eff:13.6g} {t.b_eff_stderr:9.2g}"
-            )
-        lines.append("")
-        for test in (self.frequency_test, self.amplitude_test, self.linear_memory_test):
-            if test is not None:
-                lines.append(
-                    f"{test.name} dependence: chi2 {test.chi2:.4g} on {test.dof} dof, "
-                    f"p = {test.p_value:.3g} "
-                    f"({'significant' if test.significant else 'not significant'})"
-                    if test.name != "linear_memory_fit"
-                    else f"linear memory model vs planes: chi2 {test.chi2:.4g} on {test.dof} dof, "
-                    f"p = {test.p_value:.3g}"
-                )
-        if self.loss_stiffness is not None:
-            lines.append(self.loss_stiffness.summary())
-        if self.joint_mass is not None:
-            j = self.joint_mass
-            lines.append(
-                f"mass fitted jointly over all tests: {j.mass:.6g} +- {j.stderr:.2g} kg "
-                "(inertia/applied force per test: "
-                + ", ".join(f"{r:.3g}" for r in j.inertia_ratio)
-                + ")"
-            )
-        lines.append(f"memory: {self.kind}")
-        m = self.linear_memory
-        if m is not None:
-            lines.append(
-                f"joint linear memory fit: k1 {m.k1:.6g} +- {m.stderr['k1']:.2g} N/m, "
-                f"b1 {m.b1:.6g} +- {m.stderr['b1']:.2g} N s/m, kappa {m.kappa:.6g} +- "
-                f"{m.stderr['kappa']:.2g} N/m, p {m.p:.6g} +- {m.stderr['p']:.2g} 1/s"
-            )
-            lines.append(
-                "residual per test (joint augmented model / own plane): "
-                + ", ".join(f"{r:.3f}" for r in m.residual_ratio)
-            )
-        lines += [f"warning: {w}" for w in self.warnings]
-        return "\n".join(lines)
-
-
 def analyse_memory(
     recordings,
     *,
@@ -473,28 +287,9 @@ def analyse_memory(
     warnings = []
     joint = None
     if mass is None:
-        mass_prepared = list(prepared)
-        if estimator is None:  # the mass fit's own estimator where it differs
-            redo = [
-                i
-                for i, (rec, prep) in enumerate(zip(recordings, prepared, strict=True))
-                if prep.estimator != _default_estimator(rec, fit_mass=True)
-            ]
-            again = _prepare_all([(jobs[i][0], None, jobs[i][2], True) for i in redo], parallel)
-            for i, prep in zip(redo, again, strict=True):
-                mass_prepared[i] = prep
-        joint = fit_joint_mass(mass_prepared)
+        joint, mass_warnings = _joint_mass(jobs, prepared, estimator, parallel)
+        warnings += mass_warnings
         joint_mass = joint.mass
-        if max(joint.inertia_ratio) < 0.02:
-            warnings.append(
-                f"inertia is at most {max(joint.inertia_ratio):.2%} of the applied force in "
-                f"every test: the fitted mass {joint.mass:.4g} +- {joint.stderr:.2g} kg is "
-                "poorly determined; give --mass if it is known"
-            )
-        if not joint_mass > 0:
-            raise InputError(
-                f"the jointly fitted mass is {joint_mass:.4g} kg; give the mass with --mass"
-            )
     else:
         joint_mass = float(mass)
     tests = [
@@ -503,89 +298,22 @@ def analyse_memory(
     ]
     plane_covariance = None
     if joint is not None:
-        # the mass uncertainty moves every plane at once (k_eff by about -omega^2 dM):
-        # it enters each test's errors and correlates the tests
-        sensitivity = np.concatenate([mass_sensitivity(prep) for prep in prepared])
-        plane_covariance = block_diag(*[t.covariance for t in tests]) + joint.stderr**2 * (
-            np.outer(sensitivity, sensitivity)
-        )
-        tests = [
-            replace(
-                t,
-                k_eff_stderr=float(np.sqrt(plane_covariance[2 * i, 2 * i])),
-                b_eff_stderr=float(np.sqrt(plane_covariance[2 * i + 1, 2 * i + 1])),
-                covariance=plane_covariance[2 * i : 2 * i + 2, 2 * i : 2 * i + 2].copy(),
-                mass_stderr=joint.stderr,
-            )
-            for i, t in enumerate(tests)
-        ]
+        tests, plane_covariance = _with_mass_uncertainty(tests, prepared, joint)
     used_masses = [joint_mass] * len(tests)
-
     freq_test = None
     if len(tests) > 1:
-        planes = [[t.k_eff, t.b_eff] for t in tests]
-        if plane_covariance is None:
-            chi2, dof, _ = homogeneity_chi2(planes, [t.covariance for t in tests])
-        else:
-            chi2, dof, _ = homogeneity_chi2_joint(planes, plane_covariance)
-        freq_test = chi2_test("frequency", chi2, dof, significance)
-        spread = max(t.frequency_hz for t in tests) / min(t.frequency_hz for t in tests)
-        if spread < 1.5:
-            warnings.append(
-                f"the test frequencies span only a factor {spread:.2g}; memory needs "
-                "tests at clearly different frequencies"
-            )
-    chi2_amp, dof_amp = 0.0, 0
-    for prep, m in zip(prepared, used_masses, strict=True):
-        c, d = amplitude_chi2(prep, m, terms)
-        chi2_amp += c
-        dof_amp += d
-    amp_test = chi2_test("amplitude", chi2_amp, dof_amp, significance)
-
+        freq_test, spread_warnings = _frequency_test(tests, plane_covariance, significance)
+        warnings += spread_warnings
+    amp_test = _amplitude_test(prepared, used_masses, terms, significance)
     model, model_test = None, None
     if freq_test is not None and freq_test.significant and len(tests) >= 3:
-        # planes of the measured F_T with the joint mass, for a consistent comparison
-        plane_rms, measured, covariances = [], [], []
-        for prep, m in zip(prepared, used_masses, strict=True):
-            u = prep.used
-            x, v = prep.displacement[u], prep.velocity[u]
-            target = transmitted_force(prep.recording.force, prep.acceleration, m)[u]
-            coef, residual, cov, _ = fit_plane(np.column_stack([x, v, np.ones_like(x)]), target)
-            plane_rms.append(float(np.sqrt(np.mean(residual**2))))
-            measured.append(coef[:2])
-            covariances.append(cov[:2, :2])
-        model, coef = fit_linear_memory(
-            prepared, used_masses, plane_rms, [t.frequency_hz for t in tests]
-        )
-        predicted = model_planes(prepared, used_masses, model, coef)
-        chi2 = sum(
-            float((mp - pp) @ np.linalg.pinv(c) @ (mp - pp))
-            for mp, pp, c in zip(measured, predicted, covariances, strict=True)
-        )
-        model_test = chi2_test("linear_memory_fit", chi2, 2 * len(tests) - 4, significance)
+        model, model_test = _linear_memory(prepared, used_masses, tests, significance)
     elif freq_test is not None and freq_test.significant:
         warnings.append("frequency dependence found; a linear memory fit needs at least 3 tests")
-
     loss = loss_check_over_tests(
         prepared, used_masses, [t.frequency_hz for t in tests], significance
     )
-    freq_dep = freq_test is not None and freq_test.significant
-    linear_ok = freq_dep and model_test is not None and not model_test.significant
-    if not freq_dep and not amp_test.significant:
-        kind = "none"
-    elif loss.rate_independent_hysteresis:
-        kind = "hysteretic"
-    elif linear_ok:
-        kind = "linear"
-    elif amp_test.significant:
-        kind = "hysteretic"
-        warnings.append(
-            "amplitude dependence without a rate-independent loss stiffness (the loss "
-            "stiffness check is inconclusive or rejects omega c + H(amplitude))"
-        )
-    else:
-        kind = "linear"
-        warnings.append("frequency dependence is not fully explained by one linear memory state")
+    kind, decision_warnings = _decision(freq_test, amp_test, model_test, loss)
     return MemoryAnalysis(
         memory_detected=kind != "none",
         kind=kind,
@@ -597,5 +325,141 @@ def analyse_memory(
         significance=float(significance),
         loss_stiffness=loss,
         joint_mass=joint,
-        warnings=tuple(warnings),
+        warnings=tuple(warnings + decision_warnings),
     )
+
+
+# ----------------------------------------------------------------------------- its steps
+def _joint_mass(
+    jobs: list[tuple], prepared: list[_Prepared], estimator: str | None, parallel: bool
+) -> tuple[JointMass, list[str]]:
+    """One mass fitted over all tests (each on its mass-fit estimator's states), warnings."""
+    mass_prepared = list(prepared)
+    if estimator is None:  # the mass fit's own estimator where it differs
+        redo = [
+            i
+            for i, (job, prep) in enumerate(zip(jobs, prepared, strict=True))
+            if prep.estimator != _default_estimator(job[0], fit_mass=True)
+        ]
+        again = _prepare_all([(jobs[i][0], None, jobs[i][2], True) for i in redo], parallel)
+        for i, prep in zip(redo, again, strict=True):
+            mass_prepared[i] = prep
+    joint = fit_joint_mass(mass_prepared)
+    warnings = []
+    if max(joint.inertia_ratio) < 0.02:
+        warnings.append(
+            f"inertia is at most {max(joint.inertia_ratio):.2%} of the applied force in "
+            f"every test: the fitted mass {joint.mass:.4g} +- {joint.stderr:.2g} kg is "
+            "poorly determined; give --mass if it is known"
+        )
+    if not joint.mass > 0:
+        raise InputError(
+            f"the jointly fitted mass is {joint.mass:.4g} kg; give the mass with --mass"
+        )
+    return joint, warnings
+
+
+def _with_mass_uncertainty(
+    tests: list[TestAnalysis], prepared: list[_Prepared], joint: JointMass
+) -> tuple[list[TestAnalysis], np.ndarray]:
+    """The tests' plane errors with the fitted mass's uncertainty, and their joint covariance.
+
+    The mass uncertainty moves every plane at once (k_eff by about -omega^2 dM): it enters
+    each test's errors and correlates the tests.
+    """
+    sensitivity = np.concatenate([mass_sensitivity(prep) for prep in prepared])
+    plane_covariance = block_diag(*[t.covariance for t in tests]) + joint.stderr**2 * (
+        np.outer(sensitivity, sensitivity)
+    )
+    tests = [
+        replace(
+            t,
+            k_eff_stderr=float(np.sqrt(plane_covariance[2 * i, 2 * i])),
+            b_eff_stderr=float(np.sqrt(plane_covariance[2 * i + 1, 2 * i + 1])),
+            covariance=plane_covariance[2 * i : 2 * i + 2, 2 * i : 2 * i + 2].copy(),
+            mass_stderr=joint.stderr,
+        )
+        for i, t in enumerate(tests)
+    ]
+    return tests, plane_covariance
+
+
+def _frequency_test(
+    tests: list[TestAnalysis], plane_covariance: np.ndarray | None, significance: float
+) -> tuple[DependenceTest, list[str]]:
+    """Equality of (k_eff, b_eff) across the tests, and a warning on a narrow frequency span."""
+    planes = [[t.k_eff, t.b_eff] for t in tests]
+    if plane_covariance is None:
+        chi2, dof, _ = homogeneity_chi2(planes, [t.covariance for t in tests])
+    else:
+        chi2, dof, _ = homogeneity_chi2_joint(planes, plane_covariance)
+    test = chi2_test("frequency", chi2, dof, significance)
+    spread = max(t.frequency_hz for t in tests) / min(t.frequency_hz for t in tests)
+    warnings = []
+    if spread < 1.5:
+        warnings.append(
+            f"the test frequencies span only a factor {spread:.2g}; memory needs "
+            "tests at clearly different frequencies"
+        )
+    return test, warnings
+
+
+def _amplitude_test(
+    prepared: list[_Prepared], masses: list[float], terms: tuple[str, ...], significance: float
+) -> DependenceTest:
+    """The memoryless map of the low- against the high-amplitude half, chi^2 over tests."""
+    chi2_amp, dof_amp = 0.0, 0
+    for prep, m in zip(prepared, masses, strict=True):
+        c, d = amplitude_chi2(prep, m, terms)
+        chi2_amp += c
+        dof_amp += d
+    return chi2_test("amplitude", chi2_amp, dof_amp, significance)
+
+
+def _linear_memory(
+    prepared: list[_Prepared],
+    masses: list[float],
+    tests: list[TestAnalysis],
+    significance: float,
+) -> tuple[LinearMemoryModel, DependenceTest]:
+    """The joint linear memory fit and its test against the measured planes."""
+    # planes of the measured F_T with the joint mass, for a consistent comparison
+    plane_rms, measured, covariances = [], [], []
+    for prep, m in zip(prepared, masses, strict=True):
+        u = prep.used
+        x, v = prep.displacement[u], prep.velocity[u]
+        target = transmitted_force(prep.recording.force, prep.acceleration, m)[u]
+        coef, residual, cov, _ = fit_plane(np.column_stack([x, v, np.ones_like(x)]), target)
+        plane_rms.append(float(np.sqrt(np.mean(residual**2))))
+        measured.append(coef[:2])
+        covariances.append(cov[:2, :2])
+    model, coef = fit_linear_memory(prepared, masses, plane_rms, [t.frequency_hz for t in tests])
+    predicted = model_planes(prepared, masses, model, coef)
+    chi2 = sum(
+        float((mp - pp) @ np.linalg.pinv(c) @ (mp - pp))
+        for mp, pp, c in zip(measured, predicted, covariances, strict=True)
+    )
+    return model, chi2_test("linear_memory_fit", chi2, 2 * len(tests) - 4, significance)
+
+
+def _decision(
+    freq_test: DependenceTest | None,
+    amp_test: DependenceTest,
+    model_test: DependenceTest | None,
+    loss: LossStiffnessCheck,
+) -> tuple[str, list[str]]:
+    """The kind of memory (``none``, ``linear``, ``hysteretic``) and the caveats of the call."""
+    freq_dep = freq_test is not None and freq_test.significant
+    linear_ok = freq_dep and model_test is not None and not model_test.significant
+    if not freq_dep and not amp_test.significant:
+        return "none", []
+    if loss.rate_independent_hysteresis:
+        return "hysteretic", []
+    if linear_ok:
+        return "linear", []
+    if amp_test.significant:
+        return "hysteretic", [
+            "amplitude dependence without a rate-independent loss stiffness (the loss "
+            "stiffness check is inconclusive or rejects omega c + H(amplitude))"
+        ]
+    return "linear", ["frequency dependence is not fully explained by one linear memory state"]

@@ -1,0 +1,105 @@
+"""Warnings about a fit: rank, conditioning, friction, shape bounds, correlations, selection."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from forcestate.fit.linear import LinearFit
+from forcestate.fit.separable import SeparableFit
+from forcestate.fit.uncertainty import Uncertainty
+from forcestate.terms import get_term, unit_of
+
+__all__ = [
+    "CONDITION_WARNING",
+    "CORRELATION_WARNING",
+    "fit_warnings",
+    "selection_warnings",
+    "velocity_reversals",
+]
+
+CONDITION_WARNING = 1.0e4  # scaled-design condition number above which a warning is given
+CORRELATION_WARNING = 0.995
+
+
+def velocity_reversals(velocity: np.ndarray, used: np.ndarray) -> int:
+    """Sign changes of the non-zero velocities [m/s] among the used samples."""
+    signs = np.sign(velocity[used])
+    return int(np.count_nonzero(np.diff(signs[signs != 0])))
+
+
+def selection_warnings(selection, names: Sequence[str], errors: Uncertainty | None) -> list[str]:
+    """A term chosen by ``terms="auto"`` whose final 95 % interval contains zero."""
+    if selection is None or errors is None:
+        return []
+    out = []
+    for name in names:
+        low, high = errors.of(name)[1]
+        if low <= 0.0 <= high:
+            out.append(f"selected term {name}: its 95 % interval contains zero")
+    return out
+
+
+def _design_warnings(fit: LinearFit, n_labels: int) -> list[str]:
+    warnings = []
+    if fit.rank < n_labels:
+        warnings.append(
+            f"the design is rank deficient ({fit.rank} of {n_labels}): some "
+            "terms are not identifiable from these data"
+        )
+    condition = fit.statistics.condition_number
+    if condition > CONDITION_WARNING:
+        warnings.append(
+            f"the design is ill-conditioned (condition number {condition:.3g} of the "
+            "column-scaled design): the coefficients trade off against each other"
+        )
+    return warnings
+
+
+def _shape_warnings(shape_fit: SeparableFit | None) -> list[str]:
+    if shape_fit is None:
+        return []
+    return [
+        f"shape parameter {search.name} = {search.value:.4g} "
+        f"{unit_of(search.name)} is at its search bound "
+        f"[{search.lower:.4g}, {search.upper:.4g}]; it is poorly determined"
+        for search in shape_fit.searches
+        if search.at_bound and not (search.name == "x_db" and search.value <= 0)
+    ]
+
+
+def _correlation_warnings(errors: Uncertainty | None) -> list[str]:
+    if errors is None:
+        return []
+    warnings = []
+    corr = errors.correlation
+    for i, a in enumerate(errors.names):
+        for j in range(i + 1, len(errors.names)):
+            if abs(corr[i, j]) > CORRELATION_WARNING:
+                warnings.append(
+                    f"{a} and {errors.names[j]} are correlated {corr[i, j]:+.4f}: "
+                    "the data hardly separate them"
+                )
+    return warnings
+
+
+def fit_warnings(
+    fit: LinearFit,
+    labels: Sequence[str],
+    names: Sequence[str],
+    velocity: np.ndarray,
+    used: np.ndarray,
+    shape_fit: SeparableFit | None,
+    errors: Uncertainty | None,
+) -> list[str]:
+    """Warnings about the fit: rank, conditioning, friction, shape bounds, correlations."""
+    warnings = _design_warnings(fit, len(labels))
+    reversals = velocity_reversals(velocity, used)
+    sign_terms = [n for n in names if get_term(n).uses_sign]
+    if sign_terms and reversals < 2:
+        warnings.append(
+            f"friction term(s) {', '.join(sign_terms)} not identifiable: the fitted "
+            f"samples have {reversals} velocity reversal(s)"
+        )
+    return warnings + _shape_warnings(shape_fit) + _correlation_warnings(errors)

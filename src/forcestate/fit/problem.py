@@ -1,0 +1,314 @@
+"""The rows of an identification's fit: design and target rows, the band filter of a fitted
+mass, the breakaway rows of the term selection, the Jacobian and the covariance of the fitted
+quantities (:func:`forcestate.pipeline.identify` and :mod:`forcestate.multirecord`)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from forcestate.estimation.result import States
+from forcestate.fit.linear import (
+    AUTO_GUARD_SAMPLES,
+    DEFAULT_GUARD_SAMPLES,
+    map_design,
+    sample_mask,
+)
+from forcestate.fit.separable import ShapeRange, default_shape_range
+from forcestate.fit.uncertainty import Uncertainty, batch_means_uncertainty, hac_uncertainty
+from forcestate.forcemap import ForceStateMap, force_state_map, transmitted_force
+from forcestate.model import Parameter
+from forcestate.recording import Recording
+from forcestate.terms import Group, StateData, design_matrix, get_term, shape_names, unit_of
+
+__all__ = [
+    "FitData",
+    "band_filter",
+    "fit_data",
+    "fit_rows",
+    "fitted_parameter",
+    "jacobian",
+    "parameter_errors",
+    "shape_ranges",
+    "stick_builder",
+]
+
+
+@dataclass(frozen=True)
+class FitData:
+    """The states and rows one identification fits (made by :func:`fit_data`).
+
+    Attributes
+    ----------
+    states : States
+        The estimated (and gain-restored) states.
+    force : ndarray, shape (n_samples,)
+        Applied force F [N] (low-passed as spectral states are).
+    target : ndarray, shape (n_samples,)
+        F - M x'' [N] with the given mass (F with a fitted one).
+    fit_target : ndarray, shape (n_samples,)
+        The target the fit sees [N] (band-filtered with a fitted mass).
+    band : callable or None
+        The low-pass of target and columns with a fitted mass (:func:`band_filter`).
+    used : ndarray of bool, shape (n_samples,)
+        Samples that enter the fit.
+    fmap : ForceStateMap
+        The map of ``target`` on the used samples.
+    fit_on : str
+        ``"samples"`` or ``"map"``.
+    """
+
+    states: States
+    force: np.ndarray
+    target: np.ndarray
+    fit_target: np.ndarray
+    band: Callable[[np.ndarray], np.ndarray] | None
+    used: np.ndarray
+    fmap: ForceStateMap
+    fit_on: str
+
+    @property
+    def on(self) -> str:
+        return "map" if self.fit_on == "map" else "samples"
+
+    def columns(
+        self, names: Sequence[str], shape: Mapping[str, float], fit_mass: bool
+    ) -> np.ndarray:
+        """Design columns on every sample (with x'' last when the mass is fitted)."""
+        states = self.states
+        state = StateData(states.displacement, states.velocity, states.sample_rate)
+        columns = design_matrix(names, state, shape)
+        if fit_mass:
+            columns = np.column_stack([columns, states.acceleration])
+        return columns if self.band is None else self.band(columns)
+
+    def rows(self, columns: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+        """(design rows, target rows, rows left out) of the fit from ``columns``."""
+        return fit_rows(columns, self.fit_target, self.used, self.fit_on, self.fmap, self.states)
+
+
+def fit_rows(
+    columns: np.ndarray,
+    target: np.ndarray,
+    used: np.ndarray,
+    fit_on: str,
+    fmap: ForceStateMap,
+    states,
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """Design and target rows of the fit (samples, or map cell means), and the rows left out.
+
+    Parameters
+    ----------
+    columns : ndarray, shape (n_samples, n_columns)
+        Design columns on every sample.
+    target : ndarray, shape (n_samples,)
+        Fitted force [N] on every sample.
+    used : ndarray of bool, shape (n_samples,)
+        Samples that enter the fit.
+    fit_on : str
+        ``"samples"`` or ``"map"``.
+    fmap : ForceStateMap
+        The map whose cells give the rows of a fit on the map.
+    states : States
+        The estimated states (displacement [m], velocity [m/s]).
+    """
+    if fit_on == "samples":
+        return columns[used], target[used], int((~used).sum())
+    return map_design(
+        fmap, states.displacement[used], states.velocity[used], columns[used], target[used]
+    )
+
+
+def band_filter(recording, states) -> Callable[[np.ndarray], np.ndarray] | None:
+    """Zero-phase low-pass above the test band, applied to target and columns alike.
+
+    With the mass fitted, white accelerometer noise in the x'' column biases M
+    toward zero (errors in variables), most where x'' is nearly collinear with x.
+    Filtering F and every design column by the same linear filter keeps the
+    equation exact and removes the noise outside the band: a 4th-order
+    Butterworth at 10 x the frequency below which 99 % of the force power lies
+    (at most 0.4 fs).  None when that cut-off is above 0.4 fs.
+    """
+    from scipy import signal
+
+    from forcestate.estimation.states import highest_test_frequency
+
+    cutoff = 10.0 * highest_test_frequency(recording.force, recording.sample_rate)
+    if cutoff >= 0.4 * recording.sample_rate:
+        return None
+    sos = signal.butter(4, cutoff, fs=recording.sample_rate, output="sos")
+    start = states.settle_samples
+
+    def apply(values):
+        out = np.array(values, dtype=float, copy=True)
+        out[start:] = signal.sosfiltfilt(sos, out[start:], axis=0)
+        return out
+
+    return apply
+
+
+def stick_builder(
+    states, stick: np.ndarray, direction: np.ndarray, fixed_shape: Mapping[str, float]
+) -> Callable[[Sequence[str], Mapping[str, float]], np.ndarray]:
+    """``build(names, shape)``: design rows at the breakaway samples with x' -> 0.
+
+    The velocity of each breakaway sample is replaced by a vanishing value of the
+    slip's sign, so the model there gives its static friction level.  Memory terms
+    (whose state is integrated over the record) are evaluated on the whole record.
+    """
+    at_rest = states.velocity.copy()
+    at_rest[stick] = direction * 1e-300
+    whole = StateData(states.displacement, at_rest, states.sample_rate)
+    rows = StateData(states.displacement[stick], at_rest[stick], states.sample_rate)
+
+    def build(names, shape):
+        shape = {**shape, **fixed_shape}
+        out = np.empty((stick.size, len(names)))
+        for j, name in enumerate(names):
+            if get_term(name).group == Group.MEMORY:
+                out[:, j] = design_matrix((name,), whole, shape)[stick, 0]
+            else:
+                out[:, j] = design_matrix((name,), rows, shape)[:, 0]
+        return out
+
+    return build
+
+
+def jacobian(
+    build_rows: Callable[[Mapping[str, float]], np.ndarray],
+    shape: Mapping[str, float],
+    free: Sequence[str],
+    coefficients: np.ndarray,
+    design: np.ndarray,
+) -> np.ndarray:
+    """d(model)/d(coefficients, free shapes) on the fit rows, shape (n_rows, n_coef + n_free).
+
+    The shape columns are central differences of ``build_rows(shape) @ coefficients`` with a
+    relative step of 1e-4 (kept non-negative).
+    """
+    columns = [design]
+    for name in free:
+        step = 1e-4 * max(abs(shape[name]), 1e-12)
+        up = build_rows({**shape, name: shape[name] + step}) @ coefficients
+        down = build_rows({**shape, name: max(shape[name] - step, 0.0)}) @ coefficients
+        columns.append(((up - down) / (shape[name] + step - max(shape[name] - step, 0.0)))[:, None])
+    return np.hstack(columns)
+
+
+def parameter_errors(
+    jacobian: np.ndarray,
+    residual: np.ndarray,
+    values: np.ndarray,
+    names: Sequence[str],
+    used: np.ndarray,
+    *,
+    on: str,
+    covariance: str,
+) -> Uncertainty:
+    """Batch-means (default) or HAC covariance of the fitted quantities.
+
+    Fits on samples place each residual at its sample index among all the record's samples
+    (``used`` is the mask of the fitted ones); fits on the map use the plain sandwich.
+    """
+    if on == "samples":
+        index, total, bandwidth = np.flatnonzero(used), used.size, None
+    else:
+        index, total, bandwidth = np.arange(residual.size), residual.size, 0
+    if on == "samples" and covariance == "batch-means":
+        return batch_means_uncertainty(
+            jacobian, residual, values, names, sample_index=index, n_total=total
+        )
+    return hac_uncertainty(
+        jacobian,
+        residual,
+        values,
+        names,
+        sample_index=index,
+        n_total=total,
+        bandwidth=bandwidth,
+    )
+
+
+def fitted_parameter(
+    name: str, value: float, errors: Uncertainty | None, fixed: bool = False
+) -> Parameter:
+    """A fitted or fixed quantity with its unit, and its stderr and 95 % interval if known."""
+    if errors is not None and name in errors.names:
+        se, ci = errors.of(name)
+        return Parameter(name, float(value), unit_of(name), se, ci, fixed)
+    return Parameter(name, float(value), unit_of(name), fixed=fixed)
+
+
+def fit_data(
+    recording: Recording,
+    states: States,
+    force: np.ndarray,
+    names: Sequence[str],
+    *,
+    auto: bool,
+    fixed_mass: float,
+    fit_mass: bool,
+    fit_on: str,
+    sign_velocity_fraction: float,
+    map_bins,
+    map_min_count: int,
+) -> FitData:
+    """The target F - M x'' [N], the used samples and the map of the target on them.
+
+    Parameters
+    ----------
+    recording : Recording
+        The record (its force sets the band filter of a fitted mass).
+    states : States
+        The estimated states.
+    force : ndarray, shape (n_samples,)
+        Applied force F [N] (low-passed as spectral states are).
+    names : sequence of str
+        The terms (or the candidates of the selection, ``auto``).
+    auto : bool
+        Terms chosen by the selection (wider guard of friction samples).
+    fixed_mass : float
+        Given mass M [kg] (0 when fitted).
+    fit_mass : bool
+        M fitted: target and columns are band-filtered alike.
+    fit_on : str
+        ``"samples"`` or ``"map"``.
+    sign_velocity_fraction, map_bins, map_min_count
+        As :func:`forcestate.pipeline.identify`.
+    """
+    target = transmitted_force(force, states.acceleration, fixed_mass)
+    band = band_filter(recording, states) if fit_mass else None
+    used = sample_mask(
+        states.velocity,
+        names,
+        settle_samples=states.settle_samples,
+        tail_samples=states.settle_samples if states.estimator in ("smoother", "spectral") else 0,
+        sign_velocity_fraction=sign_velocity_fraction,
+        velocity_std=states.velocity_std,
+        guard_samples=AUTO_GUARD_SAMPLES if auto else DEFAULT_GUARD_SAMPLES,
+    )
+    fmap = force_state_map(
+        states.displacement[used],
+        states.velocity[used],
+        target[used],
+        bins=map_bins,
+        min_count=map_min_count,
+    )
+    fit_target = target if band is None else band(target)
+    return FitData(states, force, target, fit_target, band, used, fmap, fit_on)
+
+
+def shape_ranges(
+    data: FitData, names: Sequence[str], shape: Mapping[str, float]
+) -> dict[str, ShapeRange]:
+    """Search ranges of the shape parameters the terms need and the user did not give."""
+    states, used = data.states, data.used
+    return {
+        name: default_shape_range(
+            name, states.displacement[used], states.velocity[used], states.sample_rate
+        )
+        for name in shape_names(names)
+        if name not in shape
+    }
