@@ -178,9 +178,24 @@ def warn(messages) -> None:
         print(f"forcestate: warning: {message}", file=sys.stderr)
 
 
+def key_values(items, what: str) -> dict:
+    """``NAME=VALUE`` options (``--shape``, ``--term``) as a dict of floats."""
+    out = {}
+    for item in items or []:
+        name, sep, value = item.partition("=")
+        if not sep:
+            raise InputError(f"{what} '{item}' must be NAME=VALUE")
+        try:
+            out[name.strip()] = float(value)
+        except ValueError:
+            raise InputError(f"{what} '{item}': '{value}' is not a number") from None
+        if not math.isfinite(out[name.strip()]):
+            raise InputError(f"{what} '{item}': the value must be finite")
+    return out
+
+
 def shape_values(args) -> dict:
     """``--shape NAME=VALUE`` values, each in its physical range."""
-    from forcestate.cli_stream import key_values
     from forcestate.model import check_shape_value
     from forcestate.terms import SHAPE_PARAMETERS
 

@@ -9,13 +9,13 @@ from forcestate.cli_checks import (
     CHUNK,
     MASS,
     POSITIVE,
+    key_values,
     shape_values,
     with_passivity_warnings,
 )
 from forcestate.cli_stream import (
     add_fit_options,
     identify_chunked,
-    key_values,
     observer_options,
     streams_automatically,
     streams_loaded,

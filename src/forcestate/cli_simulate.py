@@ -13,8 +13,6 @@ from forcestate.cli_checks import (
     NON_NEGATIVE,
     POSITIVE,
     SEED,
-)
-from forcestate.cli_stream import (
     key_values,
 )
 from forcestate.errors import InputError

@@ -15,27 +15,11 @@ from forcestate.cli_checks import (
     FRACTION,
     MASS,
     POSITIVE,
+    key_values,
     shape_values,
     with_passivity_warnings,
 )
 from forcestate.errors import InputError
-
-
-def key_values(items, what: str) -> dict:
-    """``NAME=VALUE`` options (``--shape``, ``--term``) as a dict of floats."""
-    out = {}
-    for item in items or []:
-        name, sep, value = item.partition("=")
-        if not sep:
-            raise InputError(f"{what} '{item}' must be NAME=VALUE")
-        try:
-            out[name.strip()] = float(value)
-        except ValueError:
-            raise InputError(f"{what} '{item}': '{value}' is not a number") from None
-        if not math.isfinite(out[name.strip()]):
-            raise InputError(f"{what} '{item}': the value must be finite")
-    return out
-
 
 STREAM_THRESHOLD_BYTES = 1 << 30  # larger records are streamed automatically
 

@@ -24,6 +24,7 @@ from __future__ import annotations
 import numpy as np
 
 from forcestate.errors import InputError
+from forcestate.estimation.result import States
 from forcestate.recording import Recording, Role, check_sample_rate, check_signal
 
 DEFAULT_EDGE_SAMPLES = 1000
@@ -113,8 +114,6 @@ def spectral_states(
     States
         ``estimator="spectral"``; ``settle_samples = edge_samples``.
     """
-    from forcestate.estimation.states import States
-
     sample_rate = check_sample_rate(sample_rate)
     x = check_signal(displacement, name="displacement")
     if not 0 < cutoff <= sample_rate / 2:

@@ -113,8 +113,8 @@ class StreamIdentification:
     settle_samples: int
     mean_bias: float
     source: str
-    options: dict = field(default_factory=dict)
-    warnings: tuple = ()
+    options: dict[str, object] = field(default_factory=dict)
+    warnings: tuple[str, ...] = ()
     uncertainty: Uncertainty | None = None
     batches: BatchSums | None = None
     analysis: ErrorAnalysis | None = None
@@ -201,6 +201,125 @@ class PassOutputs:
     resid: np.ndarray
 
 
+def _stream_map(plan, sums: FitSums, cells: np.ndarray) -> ForceStateMap:
+    """The force-state map from the pass-3 cell sums (count, sum F_T, sum F_T^2)."""
+    edges = edges_of(plan, sums)
+    nx, nv = plan.map_bins
+    count = np.rint(cells[:, 0]).astype(np.int64)
+    return ForceStateMap(
+        edges[0],
+        edges[1],
+        count.reshape(nx, nv),
+        cells[:, 1].reshape(nx, nv),
+        cells[:, 2].reshape(nx, nv),
+        plan.map_min_count,
+    )
+
+
+def _solved(plan, passes: PassOutputs) -> tuple[np.ndarray, FitStatistics, int]:
+    """(coefficients, fit statistics, rank): the pass-2 solve refined by the pass-3 sums on
+    samples, or the fit of the map's cell means."""
+    sums, coef, cells = passes.sums, passes.coef, passes.cells
+    p = len(plan.names)
+    total = np.atleast_2d(passes.resid).sum(axis=0)
+    rr, ss_tot, yy, a_r = total[0], total[1], total[2], total[3 : 3 + p]
+    delta, singular = sums.solve(correction=a_r)
+    rr = max(rr - 2.0 * delta @ a_r + delta @ sums.gram @ delta, 0.0)
+    n_used = sums.n_used
+    tolerance = np.finfo(float).eps * max(n_used, p) * singular[0]
+    rank = int(np.sum(singular > tolerance))
+    if plan.fit_on != "samples":
+        count = np.rint(cells[:, 0]).astype(np.int64)
+        used = count >= plan.map_min_count
+        design = cells[used, 3:] / count[used, None]
+        target = cells[used, 1] / count[used]
+        fitted = fit_linear(design, target, plan.names, n_excluded=int((~used).sum()), on="map")
+        return fitted.coefficients, fitted.statistics, fitted.rank
+    rms = float(np.sqrt(rr / n_used))
+    rms_target = float(np.sqrt(yy / n_used))
+    stats = FitStatistics(
+        rms,
+        1.0 - rr / ss_tot if ss_tot > 0 else float("nan"),
+        rms / rms_target if rms_target > 0 else float("nan"),
+        n_used,
+        plan.n_samples - n_used,
+        float(singular[0] / singular[-1]) if singular[-1] > 0 else float("inf"),
+        "samples",
+    )
+    return coef + delta, stats, rank
+
+
+def _stream_errors(
+    plan, passes: PassOutputs, coefficients: np.ndarray
+) -> tuple[Uncertainty | None, BatchSums | None]:
+    """Batch-means uncertainty from the per-batch sums (fits on samples with batch Grams)."""
+    batches = np.atleast_2d(passes.resid)
+    p = len(plan.names)
+    if plan.fit_on != "samples" or batches.shape[1] != 3 + p + p * p:
+        return None, None
+    batch_sums = _batch_sums(plan, batches, passes.coef, coefficients)
+    errors = batch_means_from_sums(
+        passes.sums.gram,
+        batch_sums.scores,
+        coefficients,
+        plan.names,
+        n_used=passes.sums.n_used,
+        n_total=plan.n_samples,
+    )
+    return errors, batch_sums
+
+
+def _stream_model(plan, coefficients: np.ndarray, errors: Uncertainty | None) -> IdentifiedModel:
+    """The identified model: the coefficients with their intervals, the given shape values."""
+
+    def param(name, value):
+        if errors is None:
+            return Parameter(name, float(value), unit_of(name))
+        se, ci = errors.of(name)
+        return Parameter(name, float(value), unit_of(name), se, ci)
+
+    parameters = {
+        name: param(name, value) for name, value in zip(plan.names, coefficients, strict=True)
+    }
+    for name, value in plan.shape.items():
+        parameters[name] = Parameter(name, float(value), unit_of(name), fixed=True)
+    return IdentifiedModel(Parameter("mass", plan.mass, "kg", fixed=True), parameters, plan.names)
+
+
+def _stream_analysis(plan, sums: FitSums, model: IdentifiedModel) -> ErrorAnalysis | None:
+    """The error analysis of a fit on samples (None on the map or without applied force)."""
+    p = len(plan.names)
+    if plan.fit_on != "samples" or not sums.inertia[p + 1] > 0:
+        return None
+    sensitivity = sums.mass_sensitivity(plan.mass) if plan.mass > 0 else np.zeros(p)
+    k1 = model.parameters["k1"].value if "k1" in model.parameters else None
+    return ErrorAnalysis(
+        float(plan.mass_uncertainty),
+        dict(zip(plan.names, (float(v) for v in sensitivity), strict=True)),
+        sums.inertial_force_ratio(),
+        natural_frequency(k1, plan.mass),
+        sums.motion_frequency(),
+        float(plan.mass),
+    )
+
+
+def _stream_options(plan, *, n_chunks: int, engine: str) -> dict:
+    """The options the streamed identification ran with (the JSON ``options``)."""
+    return {
+        "terms": list(plan.names),
+        "estimator": plan.estimator,
+        "fit_on": plan.fit_on,
+        "map_bins": list(plan.map_bins),
+        "map_min_count": plan.map_min_count,
+        "sign_velocity_fraction": plan.sign_fraction,
+        "shape": dict(plan.shape),
+        "test_frequency": plan.test_frequency,
+        "chunk_size": plan.chunks[0][1] - plan.chunks[0][0],
+        "n_chunks": n_chunks,
+        "engine": engine,
+    }
+
+
 def finish(plan, passes: PassOutputs, *, n_chunks: int, engine: str) -> StreamIdentification:
     """Assemble the result from the reduced pass outputs.
 
@@ -215,118 +334,36 @@ def finish(plan, passes: PassOutputs, *, n_chunks: int, engine: str) -> StreamId
     engine : str
         ``"serial"``, ``"threads"`` or ``"dask"`` (reported in the options).
     """
-    mean_bias, sums = passes.mean_bias, passes.sums
-    coef, cells, resid = passes.coef, passes.cells, passes.resid
-    edges = edges_of(plan, sums)
-    nx, nv = plan.map_bins
-    count = np.rint(cells[:, 0]).astype(np.int64)
-    fmap = ForceStateMap(
-        edges[0],
-        edges[1],
-        count.reshape(nx, nv),
-        cells[:, 1].reshape(nx, nv),
-        cells[:, 2].reshape(nx, nv),
-        plan.map_min_count,
-    )
-    p = len(plan.names)
-    batches = np.atleast_2d(resid)
-    total = batches.sum(axis=0)
-    rr, ss_tot, yy, a_r = total[0], total[1], total[2], total[3 : 3 + p]
-    delta, singular = sums.solve(correction=a_r)
-    rr = max(rr - 2.0 * delta @ a_r + delta @ sums.gram @ delta, 0.0)
-    n_used = sums.n_used
-    tolerance = np.finfo(float).eps * max(n_used, p) * singular[0]
-    rank = int(np.sum(singular > tolerance))
-    if plan.fit_on == "samples":
-        coefficients = coef + delta
-        rms = float(np.sqrt(rr / n_used))
-        rms_target = float(np.sqrt(yy / n_used))
-        stats = FitStatistics(
-            rms,
-            1.0 - rr / ss_tot if ss_tot > 0 else float("nan"),
-            rms / rms_target if rms_target > 0 else float("nan"),
-            n_used,
-            plan.n_samples - n_used,
-            float(singular[0] / singular[-1]) if singular[-1] > 0 else float("inf"),
-            "samples",
-        )
-    else:
-        used = count >= plan.map_min_count
-        design = cells[used, 3:] / count[used, None]
-        target = cells[used, 1] / count[used]
-        fitted = fit_linear(design, target, plan.names, n_excluded=int((~used).sum()), on="map")
-        coefficients, stats, rank = fitted.coefficients, fitted.statistics, fitted.rank
-    errors = batch_sums = None
-    if plan.fit_on == "samples" and batches.shape[1] == 3 + p + p * p:
-        batch_sums = _batch_sums(plan, batches, coef, coefficients)
-        errors = batch_means_from_sums(
-            sums.gram,
-            batch_sums.scores,
-            coefficients,
-            plan.names,
-            n_used=sums.n_used,
-            n_total=plan.n_samples,
-        )
-
-    def param(name, value):
-        if errors is None:
-            return Parameter(name, float(value), unit_of(name))
-        se, ci = errors.of(name)
-        return Parameter(name, float(value), unit_of(name), se, ci)
-
-    parameters = {
-        name: param(name, value) for name, value in zip(plan.names, coefficients, strict=True)
-    }
-    for name, value in plan.shape.items():
-        parameters[name] = Parameter(name, float(value), unit_of(name), fixed=True)
-    model = IdentifiedModel(Parameter("mass", plan.mass, "kg", fixed=True), parameters, plan.names)
+    fmap = _stream_map(plan, passes.sums, passes.cells)
+    coefficients, stats, rank = _solved(plan, passes)
+    errors, batch_sums = _stream_errors(plan, passes, coefficients)
+    model = _stream_model(plan, coefficients, errors)
     warnings = list(plan.warnings)
-    analysis = None
-    if plan.fit_on == "samples" and sums.inertia[p + 1] > 0:
-        sensitivity = sums.mass_sensitivity(plan.mass) if plan.mass > 0 else np.zeros(p)
-        analysis = ErrorAnalysis(
-            float(plan.mass_uncertainty),
-            dict(zip(plan.names, (float(v) for v in sensitivity), strict=True)),
-            sums.inertial_force_ratio(),
-            natural_frequency(parameters["k1"].value if "k1" in parameters else None, plan.mass),
-            sums.motion_frequency(),
-            float(plan.mass),
-        )
+    analysis = _stream_analysis(plan, passes.sums, model)
+    if analysis is not None:
         warnings += analysis.warnings()
+    p = len(plan.names)
     if rank < p:
         warnings.append(
             f"the design is rank deficient ({rank} of {p}): some "
             "terms are not identifiable from these data"
         )
-    options = {
-        "terms": list(plan.names),
-        "estimator": plan.estimator,
-        "fit_on": plan.fit_on,
-        "map_bins": list(plan.map_bins),
-        "map_min_count": plan.map_min_count,
-        "sign_velocity_fraction": plan.sign_fraction,
-        "shape": dict(plan.shape),
-        "test_frequency": plan.test_frequency,
-        "chunk_size": plan.chunks[0][1] - plan.chunks[0][0],
-        "n_chunks": n_chunks,
-        "engine": engine,
-    }
     return StreamIdentification(
-        model,
-        stats,
-        fmap,
-        sums,
-        plan.gains,
-        plan.n_samples,
-        plan.sample_rate,
-        plan.settle_samples,
-        float(mean_bias),
-        plan.source,
-        options,
-        tuple(warnings),
-        errors,
-        batch_sums,
-        analysis,
+        model=model,
+        fit=stats,
+        force_map=fmap,
+        sums=passes.sums,
+        gains=plan.gains,
+        n_samples=plan.n_samples,
+        sample_rate=plan.sample_rate,
+        settle_samples=plan.settle_samples,
+        mean_bias=float(passes.mean_bias),
+        source=plan.source,
+        options=_stream_options(plan, n_chunks=n_chunks, engine=engine),
+        warnings=tuple(warnings),
+        uncertainty=errors,
+        batches=batch_sums,
+        analysis=analysis,
     )
 
 

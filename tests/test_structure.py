@@ -1,0 +1,166 @@
+"""The shape of the package: imports go one way (no cycles), no private names in ``__all__``.
+
+The import graph is read from the source with :mod:`ast` (nothing is imported): an edge
+A -> B for every ``import B``/``from B import ...`` in module A, at module level or inside a
+function alike (a deferred import that closes a cycle is still a cycle of the design), except
+the imports under ``if TYPE_CHECKING:``, which never run.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+PACKAGE = Path(__file__).resolve().parents[1] / "src" / "forcestate"
+
+
+def _module_name(path: Path) -> str:
+    parts = path.relative_to(PACKAGE.parent).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _modules() -> dict:
+    return {_module_name(p): p for p in sorted(PACKAGE.rglob("*.py"))}
+
+
+def _type_checking_nodes(tree: ast.AST) -> set:
+    """Ids of the nodes under ``if TYPE_CHECKING:`` (imports only for annotations)."""
+    skipped = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.If):
+            test = node.test
+            name = test.id if isinstance(test, ast.Name) else getattr(test, "attr", None)
+            if name == "TYPE_CHECKING":
+                skipped.update(id(inner) for stmt in node.body for inner in ast.walk(stmt))
+    return skipped
+
+
+def _imports_of(name: str, path: Path, modules: dict) -> set:
+    """The package modules ``name`` imports (a ``from P import m`` of a submodule counts as m)."""
+    tree = ast.parse(path.read_text(), filename=str(path))
+    skipped = _type_checking_nodes(tree)
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    out = set()
+    for node in ast.walk(tree):
+        if id(node) in skipped:
+            continue
+        if isinstance(node, ast.Import):
+            targets = [alias.name for alias in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                anchor = package.split(".")[: len(package.split(".")) - node.level + 1]
+                base = ".".join([*anchor, *([base] if base else [])])
+            targets = [base] + [f"{base}.{alias.name}" for alias in node.names]
+        else:
+            continue
+        out.update(t for t in targets if t in modules and t != name)
+    return out
+
+
+def import_graph() -> dict:
+    modules = _modules()
+    return {name: _imports_of(name, path, modules) for name, path in modules.items()}
+
+
+def _cycles(graph: dict) -> list:
+    """Strongly connected components with more than one module (Tarjan), sorted."""
+    index, low, stack, on_stack, found = {}, {}, [], set(), []
+    counter = [0]
+
+    def visit(node):
+        index[node] = low[node] = counter[0]
+        counter[0] += 1
+        stack.append(node)
+        on_stack.add(node)
+        for succ in graph[node]:
+            if succ not in index:
+                visit(succ)
+                low[node] = min(low[node], low[succ])
+            elif succ in on_stack:
+                low[node] = min(low[node], index[succ])
+        if low[node] == index[node]:
+            component = set()
+            while True:
+                member = stack.pop()
+                on_stack.discard(member)
+                component.add(member)
+                if member == node:
+                    break
+            if len(component) > 1:
+                found.append(sorted(component))
+
+    for node in sorted(graph):
+        if node not in index:
+            visit(node)
+    return sorted(found)
+
+
+def _package_parents(graph: dict) -> dict:
+    """The graph without the edges from a package's ``__init__`` to its own submodules.
+
+    A package re-exporting its submodules' names is the one allowed way down; a submodule
+    importing the package (``from forcestate.estimation import X`` inside
+    ``forcestate.estimation.smoother``) then closes a cycle and is reported.
+    """
+    return {
+        name: {t for t in targets if not t.startswith(name + ".")}
+        for name, targets in graph.items()
+    }
+
+
+def test_the_cycle_finder_finds_a_cycle():
+    graph = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}, "e": set()}
+    assert _cycles(graph) == [["a", "b", "c"]]
+    assert _cycles({"a": {"b"}, "b": set()}) == []
+
+
+def test_the_graph_sees_deferred_and_relative_imports():
+    graph = import_graph()
+    # pipeline imports fit.selection inside a function (terms="auto"): still an edge
+    assert "forcestate.fit.selection" in graph["forcestate.pipeline"]
+    assert "forcestate.terms" in graph["forcestate.model"]
+
+
+# The one cycle left: terms (the boucwen basis integrates w with memory.boucwen_sim's kernel)
+# -> memory.boucwen_sim (imports the simulator's force kernel) -> simulate -> terms.  It goes
+# when boucwen_sim takes the force kernel from forcestate.term_kernels (issue 15's file).
+KNOWN_CYCLES = [["forcestate.memory.boucwen_sim", "forcestate.simulate", "forcestate.terms"]]
+
+
+def test_no_import_cycles():
+    cycles = _cycles(_package_parents(import_graph()))
+    new = [c for c in cycles if c not in KNOWN_CYCLES]
+    assert new == [], f"import cycles in forcestate: {new}"
+
+
+@pytest.mark.xfail(strict=True, reason="terms -> memory.boucwen_sim -> simulate -> terms")
+def test_no_known_cycle_left():
+    assert _cycles(_package_parents(import_graph())) == []
+
+
+def _all_of(path: Path):
+    tree = ast.parse(path.read_text(), filename=str(path))
+    for node in tree.body:
+        targets = getattr(node, "targets", None) or [getattr(node, "target", None)]
+        for target in targets:
+            if isinstance(target, ast.Name) and target.id == "__all__":
+                return ast.literal_eval(node.value)
+    return None
+
+
+def test_no_private_names_in_all():
+    """No ``_name`` in any module's ``__all__`` (dunders such as ``__version__`` are public)."""
+    declared = {name: _all_of(path) for name, path in _modules().items()}
+    declared = {name: names for name, names in declared.items() if names is not None}
+    assert len(declared) >= 10, f"only {sorted(declared)} declare __all__"
+    private = {
+        name: [n for n in names if n.startswith("_") and not n.endswith("__")]
+        for name, names in declared.items()
+    }
+    private = {name: names for name, names in private.items() if names}
+    assert private == {}, f"private names in __all__: {private}"
+    twice = [name for name, names in declared.items() if len(set(names)) != len(names)]
+    assert twice == [], f"__all__ lists a name twice in {twice}"
