@@ -113,8 +113,9 @@ def closed_form(name, x, v, q, shape):
         "b_db": np.where(outside, v, 0.0),
         "f_f": np.sign(v),
         "g": np.abs(x) * np.sign(v),
-        "f_f_pos": np.where(v > 0, 1.0, 0.0),
-        "f_f_neg": np.where(v < 0, -1.0, 0.0),
+        # the half levels at rest (x' = 0): f_f_pos - f_f_neg pair is exactly preload + f_f
+        "f_f_pos": np.where(v > 0, 1.0, np.where(v < 0, 0.0, 0.5)),
+        "f_f_neg": np.where(v < 0, -1.0, np.where(v > 0, 0.0, -0.5)),
         "f_s": np.sign(v) * np.exp(-((v / v_s) ** 2)),
         "kappa": q,
     }

@@ -50,7 +50,6 @@ quantisation (a step of ``resolution`` times the channel's full scale, e.g.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from enum import IntEnum
 
 import numba
 import numpy as np
@@ -58,82 +57,55 @@ import numpy as np
 from forcestate.errors import InputError
 from forcestate.recording import Recording, Role, check_sample_rate, check_signal
 from forcestate.signals import cubic_lagrange
-from forcestate.terms import StateData, evaluate, split_parameters
+from forcestate.term_kernels import basis_value, kernel_code, sign_code
+from forcestate.terms import TERMS, Form, StateData, evaluate, get_term, split_parameters
 
-
-class Slot(IntEnum):
-    """Position of each parameter in the compiled kernel's parameter vector."""
-
-    PRELOAD = 0
-    K1 = 1  # K1..K9 at 1..9
-    B1 = 10  # B1..B9 at 10..18
-    K_DB = 19
-    X_DB = 20
-    B_DB = 21
-    F_F = 22
-    G = 23
-    F_F_POS = 24
-    F_F_NEG = 25
-    F_S = 26
-    V_S = 27
-    KAPPA = 28
-    P = 29
-    FRICTION_VELOCITY = 30
-
-
-N_SLOTS = 31
-_K1, _B1 = int(Slot.K1), int(Slot.B1)
-_PRELOAD, _K_DB, _X_DB, _B_DB = int(Slot.PRELOAD), int(Slot.K_DB), int(Slot.X_DB), int(Slot.B_DB)
-_F_F, _G, _F_F_POS, _F_F_NEG = int(Slot.F_F), int(Slot.G), int(Slot.F_F_POS), int(Slot.F_F_NEG)
-_F_S, _V_S, _KAPPA, _P = int(Slot.F_S), int(Slot.V_S), int(Slot.KAPPA), int(Slot.P)
-_VREG = int(Slot.FRICTION_VELOCITY)
-
-
-def _slot_of(name: str) -> int:
-    if len(name) == 2 and name[0] in "kb" and name[1].isdigit():
-        base = _K1 if name[0] == "k" else _B1
-        return base + int(name[1]) - 1
-    return int(Slot[name.upper()])
+# the compiled force kernel's parameter vector (pack_parameters): a header, then for every
+# active term (in registry order) its code (forcestate.term_kernels), coefficient and
+# whether it is a friction (sign) form
+_N_TERMS, _VREG, _X_DB, _V_S, _P, _HAS_SIGN, _MEMORY_GAIN = 0, 1, 2, 3, 4, 5, 6
+_FIRST, _STRIDE = 7, 3
 
 
 def pack_parameters(parameters: dict, friction_velocity: float) -> np.ndarray:
-    """Parameter vector of the compiled kernel from a name -> value mapping."""
+    """Parameter vector of the compiled kernel from a name -> value mapping.
+
+    Raises
+    ------
+    InputError
+        For an unknown name, a missing shape value, or a term that is not pointwise
+        (``boucwen``: :func:`forcestate.memory.boucwen_sim.simulate_hysteretic`).
+    """
     coefficients, shape = split_parameters(parameters)
-    vector = np.zeros(N_SLOTS)
-    for name, value in {**coefficients, **shape}.items():
-        vector[_slot_of(name)] = value
+    active = [(name, value) for name, value in coefficients.items() if value != 0.0]
+    order = {name: k for k, name in enumerate(TERMS)}
+    active.sort(key=lambda item: order[item[0]])
+    vector = np.zeros(_FIRST + _STRIDE * len(active))
+    vector[_N_TERMS] = len(active)
     vector[_VREG] = friction_velocity
+    vector[_X_DB], vector[_V_S], vector[_P] = (shape.get(k, 0.0) for k in ("x_db", "v_s", "p"))
+    for j, (name, value) in enumerate(active):
+        code = kernel_code(name)
+        at = _FIRST + _STRIDE * j
+        vector[at : at + _STRIDE] = code, value, float(sign_code(code))
+        vector[_HAS_SIGN] = max(vector[_HAS_SIGN], float(sign_code(code)))
+        if get_term(name).form == Form.MEMORY_STATE:
+            vector[_MEMORY_GAIN] += abs(value)
     return vector
 
 
 @numba.njit(cache=True)
 def _force_kernel(x, v, q, prm):
-    f = prm[_PRELOAD]
-    xn = x
-    vn = v
-    for n in range(9):
-        f += prm[_K1 + n] * xn + prm[_B1 + n] * vn
-        xn *= x
-        vn *= v
-    half = prm[_X_DB]
-    if x > half:
-        f += prm[_K_DB] * (x - half) + prm[_B_DB] * v
-    elif x < -half:
-        f += prm[_K_DB] * (x + half) + prm[_B_DB] * v
-    if (
-        prm[_F_F] != 0.0
-        or prm[_G] != 0.0
-        or prm[_F_F_POS] != 0.0
-        or prm[_F_F_NEG] != 0.0
-        or prm[_F_S] != 0.0
-    ):
+    """F_T(x, x', q) [N] of the packed model (sign(x') regularised by tanh(x'/v_reg))."""
+    sg = 0.0
+    if prm[_HAS_SIGN] != 0.0:
         vreg = prm[_VREG]
         sg = np.tanh(v / vreg) if vreg > 0.0 else np.sign(v)
-        f += (prm[_F_F] + prm[_G] * abs(x)) * sg
-        f += prm[_F_F_POS] * 0.5 * (1.0 + sg) - prm[_F_F_NEG] * 0.5 * (1.0 - sg)
-        if prm[_F_S] != 0.0:
-            f += prm[_F_S] * sg * np.exp(-((v / prm[_V_S]) ** 2))
-    f += prm[_KAPPA] * q
+    f = 0.0
+    x_db, v_s = prm[_X_DB], prm[_V_S]
+    for j in range(int(prm[_N_TERMS])):
+        at = _FIRST + _STRIDE * j
+        f += prm[at + 1] * basis_value(int(prm[at]), x, v, q, x_db, v_s, sg)
     return f
 
 
@@ -144,9 +116,17 @@ def _rhs(x, v, q, f_applied, mass, prm):
 
 @numba.njit(cache=True)
 def _friction_level(x, prm):
-    return (
-        abs(prm[_F_F]) + abs(prm[_G] * x) + abs(prm[_F_F_POS]) + abs(prm[_F_F_NEG]) + abs(prm[_F_S])
-    )
+    """Sum of |c_j| max over the sign of |basis_j(x, 0)| over the friction terms [N]."""
+    level = 0.0
+    x_db, v_s = prm[_X_DB], prm[_V_S]
+    for j in range(int(prm[_N_TERMS])):
+        at = _FIRST + _STRIDE * j
+        if prm[at + 2] != 0.0:
+            code = int(prm[at])
+            up = abs(basis_value(code, x, 0.0, 0.0, x_db, v_s, 1.0))
+            down = abs(basis_value(code, x, 0.0, 0.0, x_db, v_s, -1.0))
+            level += abs(prm[at + 1]) * max(up, down)
+    return level
 
 
 @numba.njit(cache=True)
@@ -187,7 +167,7 @@ def _integrate(force, mass, prm, dt, x0, v0, min_sub, max_sub, bound):
             dv = max(1e-7 * abs(v), 1e-9)
             kx = (_force_kernel(x + dx, v, q, prm) - _force_kernel(x - dx, v, q, prm)) / (2 * dx)
             kv = (_force_kernel(x, v + dv, q, prm) - _force_kernel(x, v - dv, q, prm)) / (2 * dv)
-            omega = np.sqrt(abs(kx) / mass + abs(prm[_KAPPA]) / mass)
+            omega = np.sqrt(abs(kx) / mass + prm[_MEMORY_GAIN] / mass)
             rate = max(abs(kv) / mass, prm[_P])
             if omega > 0.0:
                 h_smooth = min(h_smooth, 0.05 / omega)

@@ -25,8 +25,8 @@ k_db        deadband spring k_db (x -+ x_db) outside |x|<x_db N/m
 b_db        deadband damper b_db x' outside |x| < x_db      N s/m
 f_f         Coulomb friction F_F sign(x')                   N
 g           displacement-dependent friction g |x| sign(x')  N/m
-f_f_pos     friction level for x' > 0                       N
-f_f_neg     friction level for x' < 0 (force -f_f_neg)      N
+f_f_pos     friction level for x' > 0: (1 + sign x')/2      N
+f_f_neg     friction level for x' < 0: -(1 - sign x')/2     N
 f_s         Stribeck excess f_s sign(x') exp(-(x'/v_s)^2)   N
 kappa       linear memory kappa q, q' + p q = x'            N/m
 boucwen     Bouc-Wen hysteresis alpha w,                    N/m
@@ -37,13 +37,22 @@ Shape parameters: ``x_db`` [m] (deadband half-width), ``p`` [1/s] (memory invers
 time constant), ``v_s`` [m/s] (Stribeck velocity), ``beta_gamma`` and ``beta_delta``
 [1/m] (the identifiable products of the Bouc-Wen law with nu = 1; the hysteretic force
 is z = alpha w, so z' = alpha x' - beta_gamma |x'| z - beta_delta x' |z| for alpha > 0).
+
+Pointwise forms
+---------------
+Every term but ``boucwen`` is a pointwise function of (x, x', q) and the sign of x': its
+:class:`Form` and power.  The registry builds each term's numpy basis (the fit) from its
+form here, and :mod:`forcestate.term_kernels` compiles the same forms once (numba) for the
+streaming kernels and the simulator, keyed by :func:`kernel_code`; with the sign taken as
+``sign(x')`` the three agree to rounding (``tests/test_term_routes.py``).  The simulator
+passes the regularised sign tanh(x'/v_reg) instead.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
-from enum import StrEnum
+from enum import IntEnum, StrEnum
 
 import numpy as np
 
@@ -59,6 +68,29 @@ class Group(StrEnum):
     FRICTION = "friction"
     DAMPING = "damping"
     MEMORY = "memory"
+
+
+class Form(IntEnum):
+    """The pointwise formula of a basis (sg: the sign of x', or its regularisation).
+
+    The values are part of the compiled kernels' contract (:mod:`forcestate.term_kernels`
+    branches on them): change them only together with that module.
+    """
+
+    CONSTANT = 0  # 1
+    X_POWER = 1  # x^n
+    V_POWER = 2  # x'^n
+    DEADBAND_SPRING = 3  # x - x_db for x > x_db, x + x_db for x < -x_db, else 0
+    DEADBAND_DAMPER = 4  # x' for |x| > x_db, else 0
+    SIGN = 5  # sg
+    ABS_X_SIGN = 6  # |x| sg
+    POSITIVE = 7  # (1 + sg) / 2
+    NEGATIVE = 8  # -(1 - sg) / 2
+    STRIBECK = 9  # sg exp(-(x'/v_s)^2)
+    MEMORY_STATE = 10  # q
+
+
+SIGN_FORMS = frozenset({Form.SIGN, Form.ABS_X_SIGN, Form.POSITIVE, Form.NEGATIVE, Form.STRIBECK})
 
 
 @dataclass(frozen=True)
@@ -141,15 +173,21 @@ class Term:
     uses_sign : bool
         True when the basis jumps at zero velocity (friction); such terms are fit
         on samples away from zero velocity.
+    form : Form or None
+        The pointwise formula the compiled kernels evaluate (None: not pointwise).
+    power : int
+        The exponent n of the power forms (1 otherwise).
     """
 
     name: str
     unit: str
     description: str
     group: Group
-    basis: Callable
-    shape: tuple = ()
+    basis: Callable[[StateData, Mapping[str, float]], np.ndarray]
+    shape: tuple[str, ...] = ()
     uses_sign: bool = False
+    form: Form | None = None
+    power: int = 1
 
 
 def linear_memory_state(
@@ -191,16 +229,6 @@ def linear_memory_state(
     return state
 
 
-def _power(n: int, which: str) -> Callable:
-    if which == "x":
-        return lambda s, shape: s.displacement**n
-    return lambda s, shape: s.velocity**n
-
-
-def _outside(s: StateData, shape: Mapping) -> np.ndarray:
-    return np.abs(s.displacement) > shape["x_db"]
-
-
 def _deadband_spring(s: StateData, shape: Mapping) -> np.ndarray:
     x, half = s.displacement, shape["x_db"]
     return np.where(x > half, x - half, np.where(x < -half, x + half, 0.0))
@@ -210,6 +238,50 @@ def _memory(s: StateData, shape: Mapping) -> np.ndarray:
     if s.memory_state is not None:
         return s.memory_state
     return linear_memory_state(s.velocity, shape["p"], s.sample_rate)
+
+
+def _numpy_basis(form: Form, power: int) -> Callable[[StateData, Mapping], np.ndarray]:
+    """The vectorised basis of a pointwise form (sg = sign(x'))."""
+    if form == Form.X_POWER:
+        return lambda s, shape: s.displacement**power
+    if form == Form.V_POWER:
+        return lambda s, shape: s.velocity**power
+    return {
+        Form.CONSTANT: lambda s, shape: np.ones_like(s.displacement),
+        Form.DEADBAND_SPRING: _deadband_spring,
+        Form.DEADBAND_DAMPER: lambda s, shape: np.where(
+            np.abs(s.displacement) > shape["x_db"], s.velocity, 0.0
+        ),
+        Form.SIGN: lambda s, shape: np.sign(s.velocity),
+        Form.ABS_X_SIGN: lambda s, shape: np.abs(s.displacement) * np.sign(s.velocity),
+        Form.POSITIVE: lambda s, shape: 0.5 * (1.0 + np.sign(s.velocity)),
+        Form.NEGATIVE: lambda s, shape: -0.5 * (1.0 - np.sign(s.velocity)),
+        Form.STRIBECK: _stribeck,
+        Form.MEMORY_STATE: _memory,
+    }[form]
+
+
+def _pointwise(
+    name: str,
+    unit: str,
+    description: str,
+    group: Group,
+    form: Form,
+    power: int = 1,
+    shape: tuple[str, ...] = (),
+) -> Term:
+    """A term given by its pointwise form: its numpy basis is built from the form."""
+    return Term(
+        name,
+        unit,
+        description,
+        group,
+        _numpy_basis(form, power),
+        shape=shape,
+        uses_sign=form in SIGN_FORMS,
+        form=form,
+        power=power,
+    )
 
 
 def hysteretic_state(velocity, beta_gamma: float, beta_delta: float, sample_rate) -> np.ndarray:
@@ -250,94 +322,80 @@ def _stribeck(s: StateData, shape: Mapping) -> np.ndarray:
 
 def _build_registry() -> dict:
     terms = [
-        Term(
-            "preload",
-            "N",
-            "constant preload C",
-            Group.PRELOAD,
-            lambda s, shape: np.ones_like(s.displacement),
-        ),
-        Term("k1", "N/m", "linear spring K_1 x", Group.STIFFNESS, _power(1, "x")),
-        Term("b1", "N s/m", "linear damper B_1 x'", Group.DAMPING, _power(1, "v")),
+        _pointwise("preload", "N", "constant preload C", Group.PRELOAD, Form.CONSTANT),
+        _pointwise("k1", "N/m", "linear spring K_1 x", Group.STIFFNESS, Form.X_POWER, 1),
+        _pointwise("b1", "N s/m", "linear damper B_1 x'", Group.DAMPING, Form.V_POWER, 1),
     ]
     for n in range(2, 10):
         terms.append(
-            Term(f"k{n}", f"N/m^{n}", f"power spring K_{n} x^{n}", Group.STIFFNESS, _power(n, "x"))
+            _pointwise(
+                f"k{n}", f"N/m^{n}", f"power spring K_{n} x^{n}", Group.STIFFNESS, Form.X_POWER, n
+            )
         )
     for n in range(2, 10):
         terms.append(
-            Term(
+            _pointwise(
                 f"b{n}",
                 f"N s^{n}/m^{n}",
                 f"power damper B_{n} x'^{n}",
                 Group.DAMPING,
-                _power(n, "v"),
+                Form.V_POWER,
+                n,
             )
         )
     terms += [
-        Term(
+        _pointwise(
             "k_db",
             "N/m",
             "deadband spring k_db (x - sign(x) x_db) for |x| > x_db",
             Group.STIFFNESS,
-            _deadband_spring,
+            Form.DEADBAND_SPRING,
             shape=("x_db",),
         ),
-        Term(
+        _pointwise(
             "b_db",
             "N s/m",
             "deadband damper b_db x' for |x| > x_db",
             Group.DAMPING,
-            lambda s, shape: np.where(_outside(s, shape), s.velocity, 0.0),
+            Form.DEADBAND_DAMPER,
             shape=("x_db",),
         ),
-        Term(
-            "f_f",
-            "N",
-            "Coulomb friction F_F sign(x')",
-            Group.FRICTION,
-            lambda s, shape: np.sign(s.velocity),
-            uses_sign=True,
-        ),
-        Term(
+        _pointwise("f_f", "N", "Coulomb friction F_F sign(x')", Group.FRICTION, Form.SIGN),
+        _pointwise(
             "g",
             "N/m",
             "displacement-dependent friction g |x| sign(x')",
             Group.FRICTION,
-            lambda s, shape: np.abs(s.displacement) * np.sign(s.velocity),
-            uses_sign=True,
+            Form.ABS_X_SIGN,
         ),
-        Term(
+        _pointwise(
             "f_f_pos",
             "N",
-            "friction level for positive velocity",
+            "friction level for positive velocity, (1 + sign(x'))/2",
             Group.FRICTION,
-            lambda s, shape: (s.velocity > 0).astype(float),
-            uses_sign=True,
+            Form.POSITIVE,
         ),
-        Term(
+        _pointwise(
             "f_f_neg",
             "N",
-            "friction level for negative velocity (force -f_f_neg)",
+            "friction level for negative velocity (force -f_f_neg), -(1 - sign(x'))/2",
             Group.FRICTION,
-            lambda s, shape: -(s.velocity < 0).astype(float),
-            uses_sign=True,
+            Form.NEGATIVE,
         ),
-        Term(
+        _pointwise(
             "f_s",
             "N",
             "Stribeck excess friction f_s sign(x') exp(-(x'/v_s)^2)",
             Group.FRICTION,
-            _stribeck,
+            Form.STRIBECK,
             shape=("v_s",),
-            uses_sign=True,
         ),
-        Term(
+        _pointwise(
             "kappa",
             "N/m",
             "linear memory kappa q with q' + p q = x'",
             Group.MEMORY,
-            _memory,
+            Form.MEMORY_STATE,
             shape=("p",),
         ),
         Term(

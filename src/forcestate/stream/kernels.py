@@ -1,9 +1,10 @@
 """Compiled (numba) kernels of the fit and map passes (:mod:`forcestate.stream`).
 
-The term bases keyed by a small integer code (``TERM_CODES``), F_T and the velocity
-extent, the normal-equation accumulation and the fused map/residual pass; the observer
-recursion is in :mod:`forcestate.stream.observer_kernels`.  All kernels release the
-GIL (``nogil``) and are cached on disk.
+The term bases (the registry's compiled forms, :mod:`forcestate.term_kernels`, keyed by
+``TERM_CODES``: every pointwise term but the memory state), F_T and the velocity extent,
+the normal-equation accumulation and the fused map/residual pass; the observer recursion
+is in :mod:`forcestate.stream.observer_kernels`.  All kernels release the GIL (``nogil``)
+and are cached on disk.
 
 Where the time goes, and what is done about it (1e6 samples, one thread, about 23 ms
 in all with the filter): the inner loops are written so that LLVM vectorizes them.
@@ -20,39 +21,23 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from forcestate.term_kernels import POINTWISE, POWER_BITS, basis_value, kernel_code
+from forcestate.terms import Form, get_term
+
 _BLOCK = 2048  # rows per partial sum of the normal equations
 
-TERM_CODES = {"preload": 0, **{f"k{n}": n for n in range(1, 10)}}
-TERM_CODES.update({f"b{n}": 9 + n for n in range(1, 10)})
-TERM_CODES.update({"k_db": 19, "b_db": 20, "f_f": 21, "g": 22, "f_f_pos": 23})
-TERM_CODES.update({"f_f_neg": 24, "f_s": 25})
+# the streamed terms and their codes, from the registry (a memory state is not streamed)
+TERM_CODES = {
+    name: kernel_code(name) for name in POINTWISE if get_term(name).form != Form.MEMORY_STATE
+}
+_POWER_MASK = (1 << POWER_BITS) - 1
+_X_POWER, _V_POWER, _SIGN = int(Form.X_POWER), int(Form.V_POWER), int(Form.SIGN)
 
 
 # ----------------------------------------------------------------------------- kernels
 @numba.njit(cache=True, nogil=True, inline="always")
-def _basis(code, x, v, x_db, v_s):
-    if code == 0:
-        return 1.0
-    if code <= 18:
-        base = x if code <= 9 else v
-        value = base
-        for _ in range((code - 1) % 9):
-            value *= base
-        return value
-    sg = 1.0 if v > 0.0 else (-1.0 if v < 0.0 else 0.0)
-    if code == 19:
-        return x - x_db if x > x_db else (x + x_db if x < -x_db else 0.0)
-    if code == 20:
-        return v if abs(x) > x_db else 0.0
-    if code == 21:
-        return sg
-    if code == 22:
-        return abs(x) * sg
-    if code == 23:
-        return 1.0 if v > 0.0 else 0.0
-    if code == 24:
-        return -1.0 if v < 0.0 else 0.0
-    return sg * np.exp(-((v / v_s) ** 2))
+def _sign(v):
+    return 1.0 if v > 0.0 else (-1.0 if v < 0.0 else 0.0)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -61,16 +46,17 @@ def basis_rows(x, v, codes, x_db, v_s):
     out = np.empty((x.size, codes.size))
     for k in range(x.size):
         for j in range(codes.size):
-            out[k, j] = _basis(codes[j], x[k], v[k], x_db, v_s)
+            out[k, j] = basis_value(codes[j], x[k], v[k], 0.0, x_db, v_s, _sign(v[k]))
     return out
 
 
 @numba.njit(cache=True, nogil=True)
 def _column(code, xs, vs, m, x_db, v_s, out):
     """out[:m] = basis ``code`` of rows xs[:m], vs[:m] (one branch per column, not per row)."""
-    if 1 <= code <= 18:
-        base = xs if code <= 9 else vs
-        power = (code - 1) % 9 + 1
+    form = code >> POWER_BITS
+    if form == _X_POWER or form == _V_POWER:
+        base = xs if form == _X_POWER else vs
+        power = code & _POWER_MASK
         if power == 1:
             for k in range(m):
                 out[k] = base[k]
@@ -87,13 +73,12 @@ def _column(code, xs, vs, m, x_db, v_s, out):
                 for _ in range(power - 1):
                     value *= base[k]
                 out[k] = value
-    elif code == 21:
+    elif form == _SIGN:
         for k in range(m):
-            v = vs[k]
-            out[k] = 1.0 if v > 0.0 else (-1.0 if v < 0.0 else 0.0)
+            out[k] = _sign(vs[k])
     else:
         for k in range(m):
-            out[k] = _basis(code, xs[k], vs[k], x_db, v_s)
+            out[k] = basis_value(code, xs[k], vs[k], 0.0, x_db, v_s, _sign(vs[k]))
 
 
 @numba.njit(cache=True, nogil=True)
