@@ -124,16 +124,21 @@ def test_the_graph_sees_deferred_and_relative_imports():
     assert "forcestate.terms" in graph["forcestate.model"]
 
 
-# The one cycle left: terms (the boucwen basis integrates w with memory.boucwen_sim's kernel)
-# -> memory.boucwen_sim (imports the simulator's force kernel) -> simulate -> terms.  It goes
-# when boucwen_sim takes the force kernel from forcestate.term_kernels (issue 15's file).
-KNOWN_CYCLES = [["forcestate.memory.boucwen_sim", "forcestate.simulate", "forcestate.terms"]]
+# The one edge that closes a cycle today: terms (the boucwen basis integrates w with
+# memory.boucwen_sim's z_in_time_kernel) -> memory.boucwen_sim, which imports the simulator's
+# force kernel (-> simulate -> term_kernels -> terms).  It goes when the w integrator
+# (z_in_time_kernel, _z_rate: numba only) moves out of boucwen_sim into a module of its own
+# that terms imports (issue 15 owns boucwen_sim.py).
+KNOWN_EDGES = {("forcestate.terms", "forcestate.memory.boucwen_sim")}
 
 
 def test_no_import_cycles():
-    cycles = _cycles(_package_parents(import_graph()))
-    new = [c for c in cycles if c not in KNOWN_CYCLES]
-    assert new == [], f"import cycles in forcestate: {new}"
+    graph = _package_parents(import_graph())
+    for source, target in KNOWN_EDGES:
+        assert target in graph[source], f"{source} -> {target} is gone: drop it from KNOWN_EDGES"
+        graph[source] = graph[source] - {target}
+    cycles = _cycles(graph)
+    assert cycles == [], f"import cycles in forcestate: {cycles}"
 
 
 @pytest.mark.xfail(strict=True, reason="terms -> memory.boucwen_sim -> simulate -> terms")

@@ -159,3 +159,24 @@ def test_the_friction_pair_is_exactly_a_preload_and_coulomb():
     pair = design_matrix(("f_f_pos", "f_f_neg"), state) @ np.array([0.7, 0.3])
     levels = design_matrix(("preload", "f_f"), state) @ np.array([0.2, 0.5])
     np.testing.assert_allclose(pair, levels, rtol=1e-15, atol=1e-16, err_msg="friction pair")
+
+
+def test_one_transmitted_force_for_the_fit_and_the_stream():
+    """The stream's compiled F_T (with the estimated bias added to x'') is forcemap's F - M x''."""
+    from forcestate.forcemap import transmitted_force
+    from forcestate.stream.kernels import _transmitted, _transmitted_extent
+
+    rng = np.random.default_rng(17)
+    n, mass = 500, 0.9
+    force, acceleration = rng.normal(0, 20, n), rng.normal(0, 30, n)
+    states = np.column_stack([rng.normal(0, 1e-3, n), rng.normal(0, 0.1, n), rng.normal(0, 1, n)])
+    expected = transmitted_force(force, acceleration + states[:, 2], mass)
+    out, extent = np.empty(n), np.empty(3)
+    assert _transmitted_extent(force, acceleration, states, mass, True, 10, out, extent) == 0
+    np.testing.assert_array_equal(out, expected, err_msg="F_T of the extent pass")
+    assert _transmitted(force, acceleration, states, mass, True, out)
+    np.testing.assert_array_equal(out, expected, err_msg="F_T of the map pass")
+    assert _transmitted(force, acceleration, states, mass, False, out)
+    np.testing.assert_array_equal(
+        out, transmitted_force(force, acceleration, mass), err_msg="F_T without the bias state"
+    )

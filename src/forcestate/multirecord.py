@@ -220,7 +220,7 @@ def identify_joint(
             states.velocity,
             names,
             settle_samples=states.settle_samples,
-            tail_samples=states.settle_samples if states.estimator == "smoother" else 0,
+            tail_samples=states.tail_samples,
             sign_velocity_fraction=sign_velocity_fraction,
             velocity_std=states.velocity_std,
             guard_samples=AUTO_GUARD_SAMPLES,

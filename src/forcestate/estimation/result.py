@@ -13,6 +13,10 @@ if TYPE_CHECKING:
 _NOISE_UNITS = {"displacement": "m", "velocity": "m/s", "acceleration": "m/s^2"}
 
 
+# estimators whose estimate at a sample uses the samples after it: their end is a transient too
+TWO_SIDED = ("smoother", "spectral")
+
+
 @dataclass(frozen=True)
 class States:
     """Estimated full state of the joint.
@@ -77,10 +81,19 @@ class States:
     def n_samples(self) -> int:
         return self.displacement.size
 
+    @property
+    def tail_samples(self) -> int:
+        """Trailing samples of a two-sided estimator's end transient (``TWO_SIDED``), else 0."""
+        return self.settle_samples if self.estimator in TWO_SIDED else 0
+
     def valid_mask(self) -> np.ndarray:
-        """True for samples past the start-up transient (and before the end, for smoothers)."""
+        """True for samples past the start-up transient and, for a two-sided estimator
+        (smoother, spectral), before its end transient: the one rule of every user of the
+        states (the fit's :func:`forcestate.fit.linear.sample_mask` starts from it)."""
         mask = np.ones(self.n_samples, dtype=bool)
         mask[: self.settle_samples] = False
+        if self.tail_samples:
+            mask[self.n_samples - self.tail_samples :] = False
         return mask
 
     def to_dict(self) -> dict:

@@ -284,7 +284,7 @@ def fit_data(
         states.velocity,
         names,
         settle_samples=states.settle_samples,
-        tail_samples=states.settle_samples if states.estimator in ("smoother", "spectral") else 0,
+        tail_samples=states.tail_samples,
         sign_velocity_fraction=sign_velocity_fraction,
         velocity_std=states.velocity_std,
         guard_samples=AUTO_GUARD_SAMPLES if auto else DEFAULT_GUARD_SAMPLES,

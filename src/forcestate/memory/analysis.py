@@ -159,8 +159,6 @@ def _prepare(
     options = {"test_frequency": test_frequency} if name == "observer" else {}
     states = estimate_states(recording, name, **options)
     used = states.valid_mask()
-    if states.estimator == "smoother" and states.settle_samples:
-        used[-states.settle_samples :] = False
     if used.sum() < 32:
         raise InputError(
             "fewer than 32 samples after the estimator transient", source=recording.source

@@ -10,12 +10,8 @@ from forcestate.terms import SHAPE_PARAMETERS, TERMS, Group, StateData, evaluate
 
 
 def settled(identification) -> np.ndarray:
-    """Samples past the estimator's start-up transient (and its tail, for smoothers)."""
-    states = identification.states
-    mask = states.valid_mask()
-    if states.estimator == "smoother" and states.settle_samples:
-        mask[-states.settle_samples :] = False
-    return mask
+    """Samples past the estimator's transients (:meth:`States.valid_mask`)."""
+    return identification.states.valid_mask()
 
 
 def display_map(identification) -> ForceStateMap:

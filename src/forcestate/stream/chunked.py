@@ -52,7 +52,8 @@ from forcestate.errors import InputError
 from forcestate.estimation.observer import ObserverGains, observer_gains
 from forcestate.fit.linear import DEFAULT_SIGN_VELOCITY_FRACTION
 from forcestate.stream.kernels import TERM_CODES  # noqa: F401
-from forcestate.stream.result import PassOutputs, StreamIdentification, edges_of, finish
+from forcestate.stream.passes import run_passes
+from forcestate.stream.result import StreamIdentification, edges_of, finish  # noqa: F401
 from forcestate.stream.smoother import design_stream_smoother, run_smoother_plan, smoother_warnings
 from forcestate.stream.source import (  # noqa: F401  (the public names of forcestate.stream)
     EXACT_SPECTRUM_LIMIT,
@@ -340,8 +341,7 @@ def run_plan(
     from concurrent.futures import ThreadPoolExecutor
 
     if plan.estimator == "smoother":
-        pieces = run_smoother_plan(source, plan, cache_bytes=cache_bytes)
-        return finish(plan, PassOutputs(*pieces), n_chunks=len(plan.chunks), engine="serial")
+        return run_smoother_plan(source, plan, cache_bytes=cache_bytes)
     if in_memory(source, plan, cache_bytes):
         return run_spans(source, plan, workers)
     state = initial_state(plan.form, source, plan.sample_rate, plan.channels, plan.gains.dd)
@@ -352,30 +352,20 @@ def run_plan(
         states, ft, state = chunk_states(source, plan, index, state, force=keep)
         cache.append((states, ft, None) if keep else None)
         extents.append(velocity_extent(states, plan.first_row(index), plan.gains.augmented))
-    vmax, mean_bias = combine_extents(extents)
-    threshold = threshold_of(plan, vmax)
     with ThreadPoolExecutor(max_workers=max(int(workers), 1)) as pool:
-        parts = pool.map(
-            lambda i: pass_sums(source, plan, i, starts[i], threshold, cache[i]),
-            range(len(starts)),
-        )
-        sums = empty_sums(plan.names)
-        for part in parts:
-            sums = sums.merged(part)
-        coef, mean = initial_fit(sums)
-        edges = edges_of(plan, sums)
-        maps = list(
-            pool.map(
-                lambda i: pass_map(
-                    source, plan, i, starts[i], threshold, coef, mean, edges, cache[i]
-                ),
+        return run_passes(
+            plan,
+            extents,
+            lambda cut: pool.map(
+                lambda i: pass_sums(source, plan, i, starts[i], cut, cache[i]), range(len(starts))
+            ),
+            lambda cut, coef, mean, edges: pool.map(
+                lambda i: pass_map(source, plan, i, starts[i], cut, coef, mean, edges, cache[i]),
                 range(len(starts)),
-            )
+            ),
+            n_chunks=len(plan.chunks),
+            engine="serial",
         )
-    cells = sum(m[0] for m in maps)
-    resid = sum(m[1] for m in maps)
-    passes = PassOutputs(vmax, mean_bias, sums, coef, cells, resid)
-    return finish(plan, passes, n_chunks=len(plan.chunks), engine="serial")
 
 
 def identify_stream(

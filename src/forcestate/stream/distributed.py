@@ -38,12 +38,7 @@ from forcestate.stream import (
     FitSums,
     StreamIdentification,
     StreamPlan,
-    combine_extents,
-    edges_of,
-    empty_sums,
-    finish,
     identify_stream,
-    initial_fit,
     initial_state,
     open_source,
     pass_extent,
@@ -51,10 +46,9 @@ from forcestate.stream import (
     pass_sums,
     plan_identification,
     run_plan,
-    threshold_of,
 )
 from forcestate.stream.observer_kernels import carried_starts
-from forcestate.stream.result import PassOutputs
+from forcestate.stream.passes import run_passes
 from forcestate.stream.source import record_source
 
 ROLES = ("force", "acceleration", "displacement", "velocity")
@@ -184,26 +178,21 @@ def identify_dask(
         extents = dask.compute(
             *[delayed(_task_extent)(plan, i, starts[i], *b) for i, b in enumerate(blocks)]
         )
-        vmax, mean_bias = combine_extents(extents)
-        threshold = threshold_of(plan, vmax)
-        parts = dask.compute(
-            *[delayed(_task_sums)(plan, i, starts[i], threshold, *b) for i, b in enumerate(blocks)]
+        return run_passes(
+            plan,
+            extents,
+            lambda cut: dask.compute(
+                *[delayed(_task_sums)(plan, i, starts[i], cut, *b) for i, b in enumerate(blocks)]
+            ),
+            lambda cut, coef, mean, edges: dask.compute(
+                *[
+                    delayed(_task_map)(plan, i, starts[i], cut, coef, mean, edges, *b)
+                    for i, b in enumerate(blocks)
+                ]
+            ),
+            n_chunks=len(plan.chunks),
+            engine="dask",
         )
-        sums = empty_sums(plan.names)
-        for part in parts:
-            sums = sums.merged(part)
-        coef, mean = initial_fit(sums)
-        edges = edges_of(plan, sums)
-        maps = dask.compute(
-            *[
-                delayed(_task_map)(plan, i, starts[i], threshold, coef, mean, edges, *b)
-                for i, b in enumerate(blocks)
-            ]
-        )
-        cells = sum(m[0] for m in maps)
-        resid = sum(m[1] for m in maps)
-        passes = PassOutputs(vmax, mean_bias, sums, coef, cells, resid)
-        return finish(plan, passes, n_chunks=len(plan.chunks), engine="dask")
     finally:
         if opened:
             record.close()

@@ -305,13 +305,19 @@ def _map_and_residual(
         resid[3 + j] += a_r[j]
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def transmitted_value(force, acceleration, mass):
+    """F_T = F - M x'' [N] at one sample: :func:`forcestate.forcemap.transmitted_force`."""
+    return force - mass * acceleration
+
+
 @numba.njit(cache=True, nogil=True)
 def _transmitted(force, acceleration, states, mass, augmented, out):
     """out = F - M (a_m [+ bias]) [N]; returns whether every value is finite."""
     finite = True
     for k in range(force.size):
         a = acceleration[k] + states[k, 2] if augmented else acceleration[k]
-        value = force[k] - mass * a
+        value = transmitted_value(force[k], a, mass)
         out[k] = value
         if not np.isfinite(value):
             finite = False
@@ -328,7 +334,7 @@ def _transmitted_extent(force, acceleration, states, mass, augmented, first, out
     vmax, b0, b1 = 0.0, 0.0, 0.0
     for k in range(force.size):
         bias = states[k, 2] if augmented else 0.0
-        value = force[k] - mass * (acceleration[k] + bias)
+        value = transmitted_value(force[k], acceleration[k] + bias, mass)
         out[k] = value
         v = states[k, 1]
         if not (np.isfinite(v) and np.isfinite(states[k, 0]) and np.isfinite(bias)):

@@ -36,11 +36,10 @@ from forcestate.estimation.smoother import (
     smooth_chunks,
 )
 from forcestate.fit.linear import NOISE_MULTIPLE
-from forcestate.stream.result import edges_of
+from forcestate.forcemap import transmitted_force
+from forcestate.stream.passes import run_passes
 from forcestate.stream.source import (
     EXACT_SPECTRUM_LIMIT,
-    empty_sums,
-    initial_fit,
     map_of_chunk,
     sums_of_chunk,
 )
@@ -142,7 +141,7 @@ def smoothed_chunks(source, plan):
         start, stop = plan.chunks[index]
         states = np.column_stack([estimate["displacement"], estimate["velocity"]])
         force = source.read("force", start, stop)
-        ft = force - plan.mass * estimate["acceleration"]
+        ft = transmitted_force(force, estimate["acceleration"], plan.mass)
         if not np.isfinite(ft).all() or not np.isfinite(states).all():
             raise InputError("the record contains non-finite values (NaN or inf)")
         lo, hi = used_range(plan, index)
@@ -151,35 +150,34 @@ def smoothed_chunks(source, plan):
         yield index, states, ft, force, bias_sum
 
 
+def _smoother_threshold(plan, vmax: float) -> float:
+    """|x'| [m/s] below which used rows are dropped: the in-memory rule on smoothed states
+    (the fraction of max |x'|, at least NOISE_MULTIPLE velocity standard deviations)."""
+    if plan.sign_fraction is None:
+        return 0.0
+    return max(plan.sign_fraction * vmax, NOISE_MULTIPLE * plan.gains.std["velocity"])
+
+
 def run_smoother_plan(source, plan, *, cache_bytes: int = 0):
-    """The smoother passes of a plan; returns the reduced pieces of :func:`stream.finish`.
+    """The smoother passes of a plan (:func:`forcestate.stream.passes.run_passes`).
+
+    Pass 1 smooths the record forward and back and keeps the states when the whole record's
+    fit ``cache_bytes``; passes 2 and 3 take the kept states or smooth the record again.
 
     Returns
     -------
-    vmax : float
-        max |x'| over the used range [m/s].
-    mean_bias : float
-        Mean smoothed accelerometer bias over it [m/s^2] (nan without the bias state).
-    sums : FitSums
-    coef : ndarray, shape (n_terms,)
-    cells, resid : ndarray
-        Map and residual sums (see :func:`forcestate.stream.kernels._map_and_residual`).
+    StreamIdentification
     """
     keep = plan.n_samples * 24 <= cache_bytes
     cache = {}
-    vmax, bias_total, rows = 0.0, 0.0, 0
+    extents = []
     for index, states, ft, _, bias_sum in smoothed_chunks(source, plan):
         lo, hi = used_range(plan, index)
-        if hi > lo:
-            vmax = max(vmax, float(np.max(np.abs(states[lo:hi, 1]))))
-        bias_total += bias_sum
-        rows += hi - lo
+        vmax = float(np.max(np.abs(states[lo:hi, 1]))) if hi > lo else 0.0
+        rows = hi - lo if plan.gains.bias_state else 0  # no bias state: mean bias NaN
+        extents.append(np.array([vmax, bias_sum, rows]))
         if keep:
             cache[index] = (states, ft)
-    mean_bias = bias_total / rows if rows and plan.gains.bias_state else float("nan")
-    threshold = 0.0
-    if plan.sign_fraction is not None:
-        threshold = max(plan.sign_fraction * vmax, NOISE_MULTIPLE * plan.gains.std["velocity"])
 
     def chunks():
         """(index, states, F_T, F or None when the states were kept) of every chunk."""
@@ -188,32 +186,37 @@ def run_smoother_plan(source, plan, *, cache_bytes: int = 0):
         else:  # smoothed again: the force it read comes along
             yield from ((i, s, ft, f) for i, s, ft, f, _ in smoothed_chunks(source, plan))
 
-    sums = empty_sums(plan.names)
-    for index, states, ft, force in chunks():
-        lo, hi = used_range(plan, index)
-        if force is None:
-            start = plan.chunks[index][0]
-            force = source.read("force", start, start + hi)
-        args = (lo, threshold, plan.names, plan.shape, force[:hi])
-        part = sums_of_chunk(states[:hi], ft[:hi], *args)
-        sums = sums.merged(part)
-    coef, mean = initial_fit(sums)
-    edges = edges_of(plan, sums)
-    cells, resid = 0.0, 0.0
-    for index, states, ft, _ in chunks():
-        lo, hi = used_range(plan, index)
-        c, r = map_of_chunk(
-            states[:hi],
-            ft[:hi],
-            lo,
-            threshold,
-            plan.names,
-            plan.shape,
-            coef,
-            mean,
-            edges,
-            plan.fit_on == "map",
-            offset=plan.chunks[index][0],
-        )
-        cells, resid = cells + c, resid + r
-    return vmax, mean_bias, sums, coef, cells, resid
+    def sums_pass(cut):
+        for index, states, ft, force in chunks():
+            lo, hi = used_range(plan, index)
+            if force is None:
+                start = plan.chunks[index][0]
+                force = source.read("force", start, start + hi)
+            yield sums_of_chunk(states[:hi], ft[:hi], lo, cut, plan.names, plan.shape, force[:hi])
+
+    def map_pass(cut, coef, mean, edges):
+        for index, states, ft, _ in chunks():
+            lo, hi = used_range(plan, index)
+            yield map_of_chunk(
+                states[:hi],
+                ft[:hi],
+                lo,
+                cut,
+                plan.names,
+                plan.shape,
+                coef,
+                mean,
+                edges,
+                plan.fit_on == "map",
+                offset=plan.chunks[index][0],
+            )
+
+    return run_passes(
+        plan,
+        extents,
+        sums_pass,
+        map_pass,
+        n_chunks=len(plan.chunks),
+        engine="serial",
+        threshold=_smoother_threshold,
+    )

@@ -31,18 +31,15 @@ from forcestate.stream.observer_kernels import (
     _free_response,
     carried_starts,
 )
-from forcestate.stream.result import PassOutputs, StreamIdentification, edges_of, finish
+from forcestate.stream.passes import run_passes
+from forcestate.stream.result import StreamIdentification
 from forcestate.stream.source import (
     ArraySource,
     chunk_inputs,
-    combine_extents,
-    empty_sums,
     filter_chunk,
-    initial_fit,
     initial_state,
     map_of_chunk,
     sums_of_chunk,
-    threshold_of,
 )
 
 MIN_SPAN = 1 << 12  # samples per span at least (shorter records use fewer threads)
@@ -177,38 +174,34 @@ def run_spans(source: ArraySource, plan, workers: int = 1) -> StreamIdentificati
             _correct_span(plan, i, starts[i], views[i][0])
             return _transmit_span(source, plan, spans[i], *views[i])
 
-        vmax, mean_bias = combine_extents(run(transmit))
-        threshold = threshold_of(plan, vmax)
-        sums = empty_sums(plan.names)
-        for part in run(
-            lambda i: sums_of_chunk(
-                *views[i],
-                firsts[i],
-                threshold,
-                plan.names,
-                plan.shape,
-                source.read("force", *spans[i]),
-            )
-        ):
-            sums = sums.merged(part)
-        coef, mean = initial_fit(sums)
-        edges = edges_of(plan, sums)
         column_sums = plan.fit_on == "map"
-        maps = run(
-            lambda i: map_of_chunk(
-                *views[i],
-                firsts[i],
-                threshold,
-                plan.names,
-                plan.shape,
-                coef,
-                mean,
-                edges,
-                column_sums,
-                spans[i][0],
-            )
+        return run_passes(
+            plan,
+            run(transmit),
+            lambda cut: run(
+                lambda i: sums_of_chunk(
+                    *views[i],
+                    firsts[i],
+                    cut,
+                    plan.names,
+                    plan.shape,
+                    source.read("force", *spans[i]),
+                )
+            ),
+            lambda cut, coef, mean, edges: run(
+                lambda i: map_of_chunk(
+                    *views[i],
+                    firsts[i],
+                    cut,
+                    plan.names,
+                    plan.shape,
+                    coef,
+                    mean,
+                    edges,
+                    column_sums,
+                    spans[i][0],
+                )
+            ),
+            n_chunks=len(spans),
+            engine="threads",
         )
-    cells = sum(m[0] for m in maps)
-    resid = sum(m[1] for m in maps)
-    passes = PassOutputs(vmax, mean_bias, sums, coef, cells, resid)
-    return finish(plan, passes, n_chunks=len(spans), engine="threads")

@@ -1,0 +1,80 @@
+"""The pass sequence of the streamed identification, one definition for every engine.
+
+After its estimator pass (pass 1: the states chunk by chunk and each chunk's velocity
+extent), every engine (chunks in turn, :mod:`forcestate.stream.chunked`; spans on threads,
+:mod:`forcestate.stream.spans`; the streamed smoother, :mod:`forcestate.stream.smoother`;
+Dask tasks, :mod:`forcestate.stream.distributed`) runs the same reductions: the friction
+threshold from max |x'|, pass 2 (normal equations, data range, inertia sums) merged over the
+chunks, the first solve and the map grid, pass 3 (map cells, residual and batch sums) added
+over the chunks, and :func:`forcestate.stream.result.finish`.  An engine gives only how it
+runs a pass over its chunks.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+
+import numpy as np
+
+from forcestate.stream.result import PassOutputs, StreamIdentification, edges_of, finish
+from forcestate.stream.source import (
+    FitSums,
+    combine_extents,
+    empty_sums,
+    initial_fit,
+    threshold_of,
+)
+
+__all__ = ["run_passes"]
+
+SumsPass = Callable[[float], Iterable[FitSums]]
+MapPass = Callable[[float, np.ndarray, float, tuple], Iterable[tuple[np.ndarray, np.ndarray]]]
+
+
+def run_passes(
+    plan,
+    extents: Iterable[np.ndarray],
+    sums_pass: SumsPass,
+    map_pass: MapPass,
+    *,
+    n_chunks: int,
+    engine: str,
+    threshold: Callable[[object, float], float] = threshold_of,
+) -> StreamIdentification:
+    """Passes 2 and 3 and the result, from the per-chunk extents of pass 1.
+
+    Parameters
+    ----------
+    plan : StreamPlan
+        The identification plan.
+    extents : iterable of ndarray, shape (3,)
+        Per chunk [max |x'| [m/s], sum of the estimated bias [m/s^2], rows summed] of the
+        used rows (:func:`forcestate.stream.source.combine_extents`).
+    sums_pass : callable
+        ``sums_pass(threshold)``: each chunk's :class:`FitSums` (pass 2), in chunk order.
+    map_pass : callable
+        ``map_pass(threshold, coef, mean, edges)``: each chunk's (cells, resid) sums (pass 3).
+    n_chunks : int
+        Chunks (or spans) the record was read in.
+    engine : str
+        ``"serial"``, ``"threads"`` or ``"dask"`` (reported in the options).
+    threshold : callable
+        ``threshold(plan, vmax)``: |x'| [m/s] below which used rows are dropped.
+    """
+    vmax, mean_bias = combine_extents(extents)
+    cut = threshold(plan, vmax)
+    sums = empty_sums(plan.names)
+    for part in sums_pass(cut):
+        sums = sums.merged(part)
+    coef, mean = initial_fit(sums)
+    edges = edges_of(plan, sums)
+    maps = list(map_pass(cut, coef, mean, edges))
+    passes = PassOutputs(
+        vmax=vmax,
+        mean_bias=mean_bias,
+        sums=sums,
+        coef=coef,
+        cells=sum(m[0] for m in maps),
+        resid=sum(m[1] for m in maps),
+    )
+    return finish(plan, passes, n_chunks=n_chunks, engine=engine)
