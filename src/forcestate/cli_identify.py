@@ -213,11 +213,8 @@ def cmd_identify(args) -> int:
     return 0
 
 
-def add_identify_parser(sub) -> None:
-    """The ``identify`` command and its options."""
-    from forcestate.io.options import add_input_options
-
-    ide = sub.add_parser("identify", help="identify a joint from a recording")
+def _add_model_options(ide) -> None:
+    """The record and the model: terms, mass, shape values, estimator, objective."""
     ide.add_argument(
         "data",
         nargs="+",
@@ -260,14 +257,10 @@ def add_identify_parser(sub) -> None:
         help="explicit continuous observer gains (three with the bias state, two without); "
         "default: the paper's rule (error dynamics at 3x the test frequency, 5 %% in 20 steps)",
     )
-    add_fit_options(ide)
-    ide.add_argument("--sample-rate", type=POSITIVE, help="fs [Hz] when the file has no time")
-    add_input_options(ide)
-    ide.add_argument(
-        "--refine",
-        choices=("simulation",),
-        help="then minimise the free-run displacement error (reports both fits)",
-    )
+
+
+def _add_output_options(ide) -> None:
+    """What is written: JSON, map CSV, report, figures."""
     ide.add_argument("--json", help="write the result as JSON")
     ide.add_argument("--map-csv", help="write the force-state map as CSV")
     ide.add_argument("--report", metavar="OUT.html", help="write a self-contained HTML report")
@@ -278,6 +271,10 @@ def add_identify_parser(sub) -> None:
         default="png",
         help="also write the figures in this format (default png only)",
     )
+
+
+def _add_engine_options(ide) -> None:
+    """How the record is run: streamed in chunks, or on Dask."""
     ide.add_argument(
         "--chunk-size",
         type=CHUNK,
@@ -293,5 +290,23 @@ def add_identify_parser(sub) -> None:
         metavar="SCHEDULER_ADDRESS",
         help="run the chunks on Dask (a local 2-worker cluster without an address)",
     )
+
+
+def add_identify_parser(sub) -> None:
+    """The ``identify`` command and its options."""
+    from forcestate.io.options import add_input_options
+
+    ide = sub.add_parser("identify", help="identify a joint from a recording")
+    _add_model_options(ide)
+    add_fit_options(ide)
+    ide.add_argument("--sample-rate", type=POSITIVE, help="fs [Hz] when the file has no time")
+    add_input_options(ide)
+    ide.add_argument(
+        "--refine",
+        choices=("simulation",),
+        help="then minimise the free-run displacement error (reports both fits)",
+    )
+    _add_output_options(ide)
+    _add_engine_options(ide)
     ide.add_argument("--quiet", action="store_true")
     ide.set_defaults(func=cmd_identify)

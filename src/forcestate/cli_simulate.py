@@ -148,9 +148,8 @@ def cmd_simulate(args) -> int:
     return 0
 
 
-def add_simulate_parser(sub) -> None:
-    """The ``simulate`` command: a joint under a modulated sine or sweep, or a model."""
-    sim = sub.add_parser("simulate", help="simulate a joint under a modulated sine")
+def _add_joint_options(sim) -> None:
+    """The joint: a model JSON with its force file, or a mass and terms."""
     sim.add_argument("--model", help="identified model JSON (from identify --json)")
     sim.add_argument("--input", help="force file (.csv/.npz: time, force[, displacement])")
     sim.add_argument(
@@ -164,6 +163,10 @@ def add_simulate_parser(sub) -> None:
         metavar="NAME=VALUE",
         help="a term coefficient or shape parameter (repeat)",
     )
+
+
+def _add_excitation_options(sim) -> None:
+    """The excitation: modulated sine or sweep."""
     sim.add_argument("--frequency", type=POSITIVE, help="carrier frequency [Hz]")
     sim.add_argument("--amplitude", type=POSITIVE, help="peak force [N]")
     sim.add_argument(
@@ -178,6 +181,10 @@ def add_simulate_parser(sub) -> None:
         type=POSITIVE,
         help="linear sweep from this frequency [Hz] up to --frequency instead",
     )
+
+
+def _add_sensor_options(sim) -> None:
+    """The sensor model: noise, bias, resolution, channels, friction regularisation."""
     sim.add_argument(
         "--noise",
         type=NON_NEGATIVE,
@@ -203,6 +210,14 @@ def add_simulate_parser(sub) -> None:
         default=1e-5,
         help="regularisation velocity of sign(x') [m/s] (default 1e-5)",
     )
+
+
+def add_simulate_parser(sub) -> None:
+    """The ``simulate`` command: a joint under a modulated sine or sweep, or a model."""
+    sim = sub.add_parser("simulate", help="simulate a joint under a modulated sine")
+    _add_joint_options(sim)
+    _add_excitation_options(sim)
+    _add_sensor_options(sim)
     sim.add_argument("--seed", type=SEED, default=0, help="noise seed (default 0)")
     sim.add_argument("--out", required=True, help="output .csv or .npz")
     sim.add_argument("--quiet", action="store_true")

@@ -22,7 +22,6 @@ Jacobian and the covariance are in :mod:`forcestate.fit.problem`, the warnings i
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -71,7 +70,7 @@ __all__ = ["Identification", "identify"]
 
 @dataclass(frozen=True)
 class _Request:
-    """The checked options of one identification.
+    """The checked options of one identification (see :func:`identify` for each).
 
     Attributes
     ----------
@@ -84,9 +83,25 @@ class _Request:
     fit_mass : bool
         M fitted with the coefficients.
     shape : dict of str to float
-        The shape parameters given (fixed).
+        The shape parameters given (fixed) [SI].
     fit_on : str
         ``"samples"`` or ``"map"``.
+    objective : str
+        ``"equation"`` or ``"displacement"``.
+    map_bins : tuple of int
+        Grid of the force-state map.
+    map_min_count : int
+        Cells with fewer samples are holes.
+    sign_velocity_fraction : float
+        Friction samples' velocity floor, a fraction of max |x'|.
+    mass_uncertainty : float
+        Relative uncertainty of a fixed mass.
+    covariance : str
+        ``"batch-means"`` or ``"hac"``.
+    restore_gain : bool
+        Restore the smoother's in-band gain.
+    uncertainty : bool
+        Compute the covariance of the fitted quantities.
     """
 
     auto: bool
@@ -95,6 +110,24 @@ class _Request:
     fit_mass: bool
     shape: dict[str, float]
     fit_on: str
+    objective: str
+    map_bins: tuple[int, int]
+    map_min_count: int
+    sign_velocity_fraction: float
+    mass_uncertainty: float
+    covariance: str
+    restore_gain: bool
+    uncertainty: bool
+
+    def to_dict(self) -> dict:
+        """The options as the JSON ``options`` records them (before the fit's own)."""
+        return {
+            "fit_on": self.fit_on,
+            "fit_mass": self.fit_mass,
+            "map_bins": list(self.map_bins),
+            "map_min_count": self.map_min_count,
+            "sign_velocity_fraction": self.sign_velocity_fraction,
+        }
 
 
 def _checked_options(mass, fit_mass: bool, covariance: str, fit_on: str, shape) -> tuple:
@@ -120,9 +153,7 @@ def _checked_options(mass, fit_mass: bool, covariance: str, fit_on: str, shape) 
     return fixed_mass, shape
 
 
-def _request(
-    terms, library, mass, fit_mass: bool, covariance: str, fit_on: str, shape, objective: str
-) -> _Request:
+def _request(*, terms, library, mass, fit_mass: bool, shape, map_bins, **options) -> _Request:
     """Step 1: the checked options (InputError on any bad one), before any numerics."""
     auto = isinstance(terms, str) and terms.strip() == "auto"
     if auto:
@@ -130,12 +161,14 @@ def _request(
 
         library = DEFAULT_LIBRARY if library is None else library
     names = parse_terms(library if auto else terms)
-    fixed_mass, shape = _checked_options(mass, fit_mass, covariance, fit_on, shape)
+    fit_on, objective = options["fit_on"], options["objective"]
+    fixed_mass, shape = _checked_options(mass, fit_mass, options["covariance"], fit_on, shape)
     if objective not in OBJECTIVES:
         raise InputError(f"objective must be one of {', '.join(OBJECTIVES)}, got '{objective}'")
     if objective == "displacement" and fit_on != "samples":
         raise InputError("the displacement objective fits on samples; drop --fit-on map")
-    return _Request(auto, names, fixed_mass, bool(fit_mass), shape, fit_on)
+    bins = tuple(np.broadcast_to(map_bins, (2,)).tolist())
+    return _Request(auto, names, fixed_mass, bool(fit_mass), shape, map_bins=bins, **options)
 
 
 def _estimated_states(
@@ -143,31 +176,45 @@ def _estimated_states(
     states: States | None,
     estimator: str | None,
     estimator_options: dict | None,
-    *,
-    objective: str,
-    restore_gain: bool,
+    request: _Request,
 ) -> tuple[States, np.ndarray, float | None, BandGain | None]:
     """Step 2: (states, force [N], spectral cut-off [Hz] or None, the restored gain or None)."""
     if estimator is None:
-        estimator = default_estimator(recording, objective)
+        estimator = default_estimator(recording, request.objective)
     if states is None:
         states = estimate_states(recording, estimator, **(estimator_options or {}))
     force, cutoff = band_force(recording, states, estimator_options)
     gain = None
-    if restore_gain and states.estimator == "smoother" and not states.gain_restored:
+    if request.restore_gain and states.estimator == "smoother" and not states.gain_restored:
         gain = band_gain(recording, states)
         if gain is not None:
             states = restore_states(states, gain)
     return states, force, cutoff, gain
 
 
+def _rows_of(recording: Recording, states: States, force: np.ndarray, request: _Request):
+    """Step 3: the target, the used samples and their map (:func:`fit_data`)."""
+    return fit_data(
+        recording,
+        states,
+        force,
+        request.names,
+        auto=request.auto,
+        fixed_mass=request.fixed_mass,
+        fit_mass=request.fit_mass,
+        fit_on=request.fit_on,
+        sign_velocity_fraction=request.sign_velocity_fraction,
+        map_bins=request.map_bins,
+        map_min_count=request.map_min_count,
+    )
+
+
 def _selected(
     data: FitData,
     request: _Request,
     ranges: dict[str, ShapeRange],
-    mass_uncertainty: float,
 ) -> Selection:
-    """Step 4 (``terms="auto"``): the terms chosen from the candidate library.
+    """The terms chosen from the candidate library (``terms="auto"``).
 
     Selected on the unfiltered rows: the low-pass that keeps the fitted mass free of the
     accelerometer noise also spreads the force of the unfitted sticking samples (which no
@@ -194,11 +241,23 @@ def _selected(
         row_index=np.flatnonzero(used),
         mass_force=None
         if request.fit_mass
-        else mass_uncertainty * request.fixed_mass * acceleration[used],
+        else request.mass_uncertainty * request.fixed_mass * acceleration[used],
     )
     if not selection.terms:
         raise InputError("term selection found no term that explains the force")
     return selection
+
+
+def _chosen_terms(
+    data: FitData, request: _Request
+) -> tuple[Selection | None, tuple[str, ...], dict[str, ShapeRange]]:
+    """Step 4: (the selection or None, the terms, the search ranges of their free shapes)."""
+    ranges = shape_ranges(data, request.names, request.shape)
+    if not request.auto:
+        return None, request.names, ranges
+    selection = _selected(data, request, ranges)
+    names = selection.terms
+    return selection, names, {k: v for k, v in ranges.items() if k in shape_names(names)}
 
 
 @dataclass(frozen=True)
@@ -207,6 +266,12 @@ class _Solution:
 
     Attributes
     ----------
+    names : tuple of str
+        The terms fitted.
+    labels : tuple of str
+        The fitted quantities: the terms, then ``mass`` when it is fitted.
+    free : tuple of str
+        The shape parameters found by the search.
     fit : LinearFit
         The coefficients (and M last with a fitted mass) at the final shape values.
     shape : dict of str to float
@@ -217,31 +282,36 @@ class _Solution:
         The fit's design rows at ``shape``.
     """
 
+    names: tuple[str, ...]
+    labels: tuple[str, ...]
+    free: tuple[str, ...]
     fit: LinearFit
     shape: dict[str, float]
     shape_fit: SeparableFit | None
     design: np.ndarray
 
+    @property
+    def values(self) -> dict[str, float]:
+        """The fitted coefficients (and ``mass``) by name [SI]."""
+        return dict(zip(self.labels, (float(c) for c in self.fit.coefficients), strict=True))
+
 
 def _solve(
-    data: FitData,
-    names: tuple[str, ...],
-    labels: tuple[str, ...],
-    ranges: dict[str, ShapeRange],
-    request: _Request,
+    data: FitData, names: tuple[str, ...], ranges: dict[str, ShapeRange], request: _Request
 ) -> _Solution:
     """Step 5: linear least squares, and variable projection over the free shape values."""
-    shape, on = request.shape, data.on
+    shape, on, fit_mass = request.shape, data.on, request.fit_mass
+    labels, free = (*names, *(("mass",) if fit_mass else ())), tuple(ranges)
 
     def build_rows(values):
-        return data.rows(data.columns(names, values, request.fit_mass))[0]
+        return data.rows(data.columns(names, values, fit_mass))[0]
 
     if not ranges:
-        design, rows_target, n_excl = data.rows(data.columns(names, shape, request.fit_mass))
+        design, rows_target, n_excl = data.rows(data.columns(names, shape, fit_mass))
         fit = fit_linear(design, rows_target, labels, n_excluded=n_excl, on=on)
-        return _Solution(fit, shape, None, design)
+        return _Solution(names, labels, free, fit, shape, None, design)
     start = {**shape, **{k: r.grid[0] for k, r in ranges.items()}}
-    _, rows_target, n_excl = data.rows(data.columns(names, start, request.fit_mass))
+    _, rows_target, n_excl = data.rows(data.columns(names, start, fit_mass))
     shape_fit = fit_separable(
         build_rows, rows_target, labels, ranges, fixed_shape=shape, n_excluded=n_excl
     )
@@ -249,33 +319,31 @@ def _solve(
     if on == "map":
         fit = fit_linear(shape_fit.design, rows_target, labels, n_excluded=n_excl, on="map")
     final = dict(shape_fit.shape)
-    return _Solution(fit, final, shape_fit, build_rows(final))
+    return _Solution(names, labels, free, fit, final, shape_fit, build_rows(final))
 
 
 def _uncertainty(
-    data: FitData,
-    solution: _Solution,
-    names: tuple[str, ...],
-    labels: tuple[str, ...],
-    free: tuple[str, ...],
-    request: _Request,
-    *,
-    uncertainty: bool,
-    covariance: str,
+    data: FitData, solution: _Solution, request: _Request
 ) -> tuple[Uncertainty | None, dict[str, float]]:
     """Step 6: (covariance of the fitted quantities or None, d(value)/d(M) of each [SI/kg])."""
-    fit, shape = solution.fit, solution.shape
+    fit, shape, free = solution.fit, solution.shape, solution.free
 
     def build_rows(values):
-        return data.rows(data.columns(names, values, request.fit_mass))[0]
+        return data.rows(data.columns(solution.names, values, request.fit_mass))[0]
 
     jac = jacobian(build_rows, shape, free, fit.coefficients, solution.design)
-    all_names = (*labels, *free)
+    all_names = (*solution.labels, *free)
     all_values = np.array([*fit.coefficients, *(shape[k] for k in free)])
     errors = None
-    if uncertainty:
+    if request.uncertainty:
         errors = parameter_errors(
-            jac, fit.residual, all_values, all_names, data.used, on=data.on, covariance=covariance
+            jac,
+            fit.residual,
+            all_values,
+            all_names,
+            data.used,
+            on=data.on,
+            covariance=request.covariance,
         )
     sensitivity = {}
     if not request.fit_mass and data.on == "samples":
@@ -284,46 +352,38 @@ def _uncertainty(
     return errors, sensitivity
 
 
-def _model(
-    names: tuple[str, ...],
-    values: Mapping[str, float],
-    shape: Mapping[str, float],
-    free: tuple[str, ...],
-    fitted_mass: float,
-    errors: Uncertainty | None,
-    request: _Request,
-) -> IdentifiedModel:
+def _model(solution: _Solution, errors: Uncertainty | None, request: _Request) -> IdentifiedModel:
     """Step 7: the identified model, every quantity with its unit and interval."""
+    values = solution.values
     mass_parameter = Parameter("mass", request.fixed_mass, "kg", fixed=True)
     if request.fit_mass:
-        mass_parameter = fitted_parameter("mass", fitted_mass, errors)
-    parameters = {name: fitted_parameter(name, values[name], errors) for name in names}
-    for name, value in shape.items():
-        parameters[name] = fitted_parameter(name, value, errors, fixed=name not in free)
-    return IdentifiedModel(mass_parameter, parameters, tuple(names))
+        mass_parameter = fitted_parameter("mass", values["mass"], errors)
+    parameters = {name: fitted_parameter(name, values[name], errors) for name in solution.names}
+    for name, value in solution.shape.items():
+        fixed = name not in solution.free
+        parameters[name] = fitted_parameter(name, value, errors, fixed=fixed)
+    return IdentifiedModel(mass_parameter, parameters, tuple(solution.names))
 
 
 def _analysis(
     recording: Recording,
     data: FitData,
-    values: Mapping[str, float],
-    fitted_mass: float,
+    model: IdentifiedModel,
     sensitivity: dict[str, float],
-    *,
-    fit_mass: bool,
-    mass_uncertainty: float,
+    request: _Request,
 ) -> ErrorAnalysis:
     """Step 8: mass-error propagation, inertial force ratio, natural and motion frequency."""
     from forcestate.fit.separable import dominant_frequency
 
-    states, used = data.states, data.used
+    states, used, fitted_mass = data.states, data.used, model.mass.value
     inertial = float(np.sqrt(np.mean((fitted_mass * states.acceleration[used]) ** 2)))
     applied = float(np.sqrt(np.mean(recording.force[used] ** 2)))
+    k1 = model.parameters["k1"].value if "k1" in model.parameters else None
     return ErrorAnalysis(
-        None if fit_mass else float(mass_uncertainty),
+        None if request.fit_mass else float(request.mass_uncertainty),
         sensitivity,
         inertial / applied if applied > 0 else float("nan"),
-        natural_frequency(values.get("k1"), fitted_mass),
+        natural_frequency(k1, fitted_mass),
         dominant_frequency(states.displacement[used], states.sample_rate),
         float(fitted_mass),
     )
@@ -331,31 +391,65 @@ def _analysis(
 
 def _options(
     request: _Request,
-    names: tuple[str, ...],
+    solution: _Solution,
     states: States,
-    shape: Mapping[str, float],
-    free: tuple[str, ...],
     gain: BandGain | None,
     cutoff: float | None,
-    **given,
 ) -> dict:
     """Step 9: the options the identification ran with (the JSON ``options``)."""
     return {
-        "terms": "auto" if request.auto else list(names),
+        "terms": "auto" if request.auto else list(solution.names),
         "estimator": states.estimator,
-        "fit_on": request.fit_on,
-        "fit_mass": request.fit_mass,
-        "map_bins": list(np.broadcast_to(given["map_bins"], (2,)).tolist()),
-        "map_min_count": given["map_min_count"],
-        "sign_velocity_fraction": given["sign_velocity_fraction"],
-        "shape": {k: v for k, v in shape.items() if k not in free},
-        "mass_uncertainty": given["mass_uncertainty"],
-        "covariance": given["covariance"],
-        "restore_gain": bool(given["restore_gain"]),
+        **request.to_dict(),
+        "shape": {k: v for k, v in solution.shape.items() if k not in solution.free},
+        "mass_uncertainty": request.mass_uncertainty,
+        "covariance": request.covariance,
+        "restore_gain": bool(request.restore_gain),
         "band_gain": None if gain is None else gain.to_dict(),
         "objective": "equation",
         "spectral_cutoff": cutoff,
     }
+
+
+def _identification(recording, data, request, selection, solution, gain, cutoff):
+    """Steps 6-9 on the solved fit: uncertainty, model, analysis, warnings and the result."""
+    states, used = data.states, data.used
+    errors, sensitivity = _uncertainty(data, solution, request)
+    model = _model(solution, errors, request)
+    fitted_mass = model.mass.value
+    transmitted = transmitted_force(data.force, states.acceleration, fitted_mass)
+    fmap = data.fmap
+    if request.fit_mass:
+        x, v = states.displacement[used], states.velocity[used]
+        bins, min_count = request.map_bins, request.map_min_count
+        fmap = force_state_map(x, v, transmitted[used], bins=bins, min_count=min_count)
+    analysis = _analysis(recording, data, model, sensitivity, request)
+    names, shape_fit = solution.names, solution.shape_fit
+    fit_notes = fit_warnings(
+        solution.fit, solution.labels, names, states.velocity, used, shape_fit, errors
+    )
+    warnings = (
+        *recording.warnings,
+        *states.warnings,
+        *fit_notes,
+        *selection_warnings(selection, names, errors),
+        *analysis.warnings(),
+    )
+    return Identification(
+        model=model,
+        fit=solution.fit.statistics,
+        states=states,
+        transmitted_force=transmitted,
+        force_map=fmap,
+        used=used,
+        recording=recording,
+        options=_options(request, solution, states, gain, cutoff),
+        warnings=warnings,
+        uncertainty=errors,
+        analysis=analysis,
+        selection=selection,
+        shape_fit=shape_fit,
+    )
 
 
 @on_one_blas_thread
@@ -440,102 +534,27 @@ def identify(
     -------
     Identification
     """
-    request = _request(terms, library, mass, fit_mass, covariance, fit_on, shape, objective)
-    states, force, cutoff, gain = _estimated_states(
-        recording,
-        states,
-        estimator,
-        estimator_options,
-        objective=objective,
-        restore_gain=restore_gain,
-    )
-    data = fit_data(
-        recording,
-        states,
-        force,
-        request.names,
-        auto=request.auto,
-        fixed_mass=request.fixed_mass,
-        fit_mass=request.fit_mass,
-        fit_on=request.fit_on,
-        sign_velocity_fraction=sign_velocity_fraction,
-        map_bins=map_bins,
-        map_min_count=map_min_count,
-    )
-    ranges = shape_ranges(data, request.names, request.shape)
-    selection, names = None, request.names
-    if request.auto:
-        selection = _selected(data, request, ranges, mass_uncertainty)
-        names = selection.terms
-        ranges = {k: v for k, v in ranges.items() if k in shape_names(names)}
-    labels = (*names, *(("mass",) if fit_mass else ()))
-    solution = _solve(data, names, labels, ranges, request)
-    values = dict(zip(labels, (float(c) for c in solution.fit.coefficients), strict=True))
-    fitted_mass = values.pop("mass") if fit_mass else request.fixed_mass
-    transmitted = transmitted_force(force, states.acceleration, fitted_mass)
-    fmap = data.fmap
-    if fit_mass:
-        used = data.used
-        x, v = states.displacement[used], states.velocity[used]
-        fmap = force_state_map(x, v, transmitted[used], bins=map_bins, min_count=map_min_count)
-    free = tuple(ranges)
-    errors, sensitivity = _uncertainty(
-        data,
-        solution,
-        names,
-        labels,
-        free,
-        request,
-        uncertainty=uncertainty,
-        covariance=covariance,
-    )
-    model = _model(names, values, solution.shape, free, fitted_mass, errors, request)
-    analysis = _analysis(
-        recording,
-        data,
-        values,
-        fitted_mass,
-        sensitivity,
+    request = _request(
+        terms=terms,
+        library=library,
+        mass=mass,
         fit_mass=fit_mass,
-        mass_uncertainty=mass_uncertainty,
-    )
-    warnings = (
-        *recording.warnings,
-        *states.warnings,
-        *fit_warnings(
-            solution.fit, labels, names, states.velocity, data.used, solution.shape_fit, errors
-        ),
-        *selection_warnings(selection, names, errors),
-        *analysis.warnings(),
-    )
-    options = _options(
-        request,
-        names,
-        states,
-        solution.shape,
-        free,
-        gain,
-        cutoff,
+        shape=shape,
         map_bins=map_bins,
+        fit_on=fit_on,
+        objective=objective,
         map_min_count=map_min_count,
         sign_velocity_fraction=sign_velocity_fraction,
         mass_uncertainty=mass_uncertainty,
         covariance=covariance,
         restore_gain=restore_gain,
+        uncertainty=uncertainty,
     )
-    result = Identification(
-        model=model,
-        fit=solution.fit.statistics,
-        states=states,
-        transmitted_force=transmitted,
-        force_map=fmap,
-        used=data.used,
-        recording=recording,
-        options=options,
-        warnings=warnings,
-        uncertainty=errors,
-        analysis=analysis,
-        selection=selection,
-        shape_fit=solution.shape_fit,
+    states, force, cutoff, gain = _estimated_states(
+        recording, states, estimator, estimator_options, request
     )
+    data = _rows_of(recording, states, force, request)
+    selection, names, ranges = _chosen_terms(data, request)
+    solution = _solve(data, names, ranges, request)
+    result = _identification(recording, data, request, selection, solution, gain, cutoff)
     return with_displacement_objective(result) if objective == "displacement" else result
