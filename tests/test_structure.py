@@ -169,3 +169,81 @@ def test_no_private_names_in_all():
     assert private == {}, f"private names in __all__: {private}"
     twice = [name for name, names in declared.items() if len(set(names)) != len(names)]
     assert twice == [], f"__all__ lists a name twice in {twice}"
+
+
+# ----------------------------------------------------------------------------- sizes, hints
+MAX_MODULE_LINES = 620  # "modules under ~600 lines"
+# the functions issue 13 cut into named steps: their bodies (docstring excluded) fit a screen
+STEPPED = {
+    "forcestate.pipeline": ("identify",),
+    "forcestate.cli": ("build_parser",),
+    "forcestate.memory.analysis": ("analyse_memory",),
+    "forcestate.stream.result": ("finish",),
+}
+MAX_BODY_LINES = 65
+BARE = {"tuple", "dict", "list", "set", "object", "Callable", "Any"}
+# dataclass fields still typed by a bare container, in files other issues own (14, 15)
+UNTYPED_ELSEWHERE = {"forcestate.fit.selection", "forcestate.fit.relevance", "forcestate.refine"}
+
+
+def test_modules_stay_under_about_600_lines():
+    long = {
+        name: n
+        for name, path in _modules().items()
+        if (n := len(path.read_text().splitlines())) > MAX_MODULE_LINES
+    }
+    assert long == {}, f"modules over {MAX_MODULE_LINES} lines: {long}"
+
+
+def _body_lines(function: ast.FunctionDef) -> int:
+    first = function.body[0]
+    has_doc = isinstance(first, ast.Expr) and isinstance(
+        getattr(first, "value", None), ast.Constant
+    )
+    start = first.end_lineno + 1 if has_doc else first.lineno
+    return function.end_lineno - start + 1
+
+
+def test_the_stepped_functions_fit_on_a_screen():
+    modules = _modules()
+    sizes = {}
+    for module, names in STEPPED.items():
+        tree = ast.parse(modules[module].read_text())
+        found = {n.name: n for n in tree.body if isinstance(n, ast.FunctionDef)}
+        for name in names:
+            sizes[f"{module}.{name}"] = _body_lines(found[name])
+    too_long = {name: n for name, n in sizes.items() if n > MAX_BODY_LINES}
+    assert too_long == {}, f"bodies over {MAX_BODY_LINES} lines: {too_long}"
+
+
+def _bare(annotation) -> bool:
+    if isinstance(annotation, ast.Constant) and isinstance(annotation.value, str):
+        return _bare(ast.parse(annotation.value, mode="eval").body)
+    if isinstance(annotation, ast.BinOp):  # X | None
+        return _bare(annotation.left) or _bare(annotation.right)
+    name = getattr(annotation, "id", None) or getattr(annotation, "attr", None)
+    return name in BARE
+
+
+def test_dataclass_fields_say_what_they_hold():
+    """No dataclass field typed ``tuple``, ``dict``, ``object``... without what it holds."""
+    bare = []
+    for module, path in _modules().items():
+        if module in UNTYPED_ELSEWHERE:
+            continue
+        for cls in ast.walk(ast.parse(path.read_text())):
+            if isinstance(cls, ast.ClassDef) and any(
+                "dataclass" in ast.unparse(d) for d in cls.decorator_list
+            ):
+                bare += [
+                    f"{module}.{cls.name}.{ast.unparse(st.target)}: {ast.unparse(st.annotation)}"
+                    for st in cls.body
+                    if isinstance(st, ast.AnnAssign) and _bare(st.annotation)
+                ]
+    assert bare == [], f"dataclass fields with a bare type: {bare}"
+
+
+def test_the_hint_check_sees_a_bare_field():
+    tree = ast.parse("x: tuple\ny: tuple[str, ...]\nz: dict | None\nw: 'object'")
+    flags = [_bare(st.annotation) for st in tree.body]
+    assert flags == [True, False, True, True]

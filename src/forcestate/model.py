@@ -34,7 +34,7 @@ class Parameter:
     value: float
     unit: str
     stderr: float | None = None
-    ci95: tuple | None = None
+    ci95: tuple[float, float] | None = None
     fixed: bool = False
 
     def to_dict(self) -> dict:
@@ -143,8 +143,8 @@ class IdentifiedModel:
     """
 
     mass: Parameter
-    parameters: dict = field(default_factory=dict)
-    terms: tuple = ()
+    parameters: dict[str, Parameter] = field(default_factory=dict)
+    terms: tuple[str, ...] = ()
 
     def values(self) -> dict:
         """Coefficients and shape parameters as plain floats by name."""

@@ -60,11 +60,11 @@ class JointIdentification:
 
     model: IdentifiedModel
     fit: FitStatistics
-    records: tuple
+    records: tuple[Identification, ...]
     uncertainty: Uncertainty | None
     selection: Selection | None
-    options: dict
-    warnings: tuple = ()
+    options: dict[str, object]
+    warnings: tuple[str, ...] = ()
 
     def to_dict(self) -> dict:
         out = {

@@ -54,7 +54,7 @@ class ErrorAnalysis:
     """
 
     mass_uncertainty: float | None
-    mass_sensitivity: dict
+    mass_sensitivity: dict[str, float]
     inertial_force_ratio: float
     natural_frequency: float | None
     test_frequency: float

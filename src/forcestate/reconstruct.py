@@ -79,7 +79,7 @@ class Reconstruction:
     valid: np.ndarray
     force_relative_error: float
     transmitted_force_relative_error: float
-    warnings: tuple = field(default_factory=tuple)
+    warnings: tuple[str, ...] = field(default_factory=tuple)
 
     def series(self) -> dict:
         """The time series of :data:`SERIES_COLUMNS` by name, shapes (n_samples,), SI."""

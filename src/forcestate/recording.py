@@ -141,10 +141,10 @@ class Recording:
     """
 
     sample_rate: float
-    channels: dict
+    channels: dict[Role, Channel]
     start_time: float = 0.0
     source: str = "<memory>"
-    warnings: tuple = field(default_factory=tuple)
+    warnings: tuple[str, ...] = field(default_factory=tuple)
 
     def __post_init__(self):
         check_sample_rate(self.sample_rate, source=self.source)

@@ -14,7 +14,7 @@ from __future__ import annotations
 import base64
 import html
 import re
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -68,7 +68,7 @@ class Section:
     heading: str
     text: str | None = None
     html: str | None = None
-    table: tuple | None = None
+    table: tuple[Sequence[str], Sequence[Sequence]] | None = None
     figures: Mapping | None = field(default=None)
 
 

@@ -247,7 +247,7 @@ class Simulation:
     transmitted_force: np.ndarray
     memory_state: np.ndarray
     mass: float
-    parameters: dict = field(default_factory=dict)
+    parameters: dict[str, float] = field(default_factory=dict)
     friction_velocity: float = 1e-5
     substeps: np.ndarray | None = None
 

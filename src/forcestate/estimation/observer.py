@@ -62,7 +62,7 @@ class ObserverGains:
     poles: np.ndarray
     augmented: bool
     sample_rate: float
-    outputs: tuple
+    outputs: tuple[str, ...]
     ad: np.ndarray
     bd: np.ndarray
     cd: np.ndarray

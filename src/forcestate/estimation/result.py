@@ -64,15 +64,15 @@ class States:
     acceleration: np.ndarray
     sample_rate: float
     estimator: str
-    channels: tuple = ()
+    channels: tuple[str, ...] = ()
     displacement_std: float | None = None
     velocity_std: float | None = None
     acceleration_std: float | None = None
     bias: np.ndarray | None = None
     settle_samples: int = 0
-    warnings: tuple = field(default_factory=tuple)
-    noise_levels: tuple = ()
-    noise_methods: tuple = ()
+    warnings: tuple[str, ...] = field(default_factory=tuple)
+    noise_levels: tuple[tuple[str, float], ...] = ()
+    noise_methods: tuple[tuple[str, str], ...] = ()
     jerk_intensity: float | None = None
     design: SmootherGains | None = field(default=None, repr=False, compare=False)
     gain_restored: bool = False

@@ -60,8 +60,8 @@ class SmootherGains:
     """
 
     sample_rate: float
-    channels: tuple
-    noise_std: tuple
+    channels: tuple[str, ...]
+    noise_std: tuple[float, ...]
     jerk_intensity: float
     bias_state: bool
     bias_frequency: float | None
@@ -75,9 +75,9 @@ class SmootherGains:
     filtered_covariance: np.ndarray
     smoothed_covariance: np.ndarray
     settle_samples: int
-    estimated: tuple = ()
-    noise_methods: tuple = ()
-    _modal: dict = field(default_factory=dict, repr=False, compare=False)
+    estimated: tuple[str, ...] = ()
+    noise_methods: tuple[tuple[str, str], ...] = ()
+    _modal: dict[str, object] = field(default_factory=dict, repr=False, compare=False)
 
     @property
     def n_states(self) -> int:

@@ -58,7 +58,7 @@ class BandGain:
     curvature: float
     omega_max: float
     n_bins: int
-    channels: tuple
+    channels: tuple[str, ...]
 
     def at(self, omega: np.ndarray) -> np.ndarray:
         """The fitted G = 1 - c omega^2 at angular frequencies ``omega`` [rad/s]."""

@@ -104,7 +104,7 @@ class LinearFit:
         Numerical rank of the scaled design.
     """
 
-    names: tuple
+    names: tuple[str, ...]
     coefficients: np.ndarray
     residual: np.ndarray
     statistics: FitStatistics

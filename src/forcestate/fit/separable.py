@@ -100,8 +100,8 @@ class SeparableFit:
     """
 
     linear: LinearFit
-    shape: dict
-    searches: tuple
+    shape: dict[str, float]
+    searches: tuple[ShapeSearch, ...]
     design: np.ndarray
     evaluations: int
 

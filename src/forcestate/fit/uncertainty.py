@@ -52,7 +52,7 @@ class Uncertainty:
         t with n_batches - 1 degrees of freedom for batch means.
     """
 
-    names: tuple
+    names: tuple[str, ...]
     values: np.ndarray
     covariance: np.ndarray
     bandwidth: int

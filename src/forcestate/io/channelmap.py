@@ -107,7 +107,7 @@ class ChannelMap:
         Where the map came from.
     """
 
-    specs: dict = field(default_factory=dict)
+    specs: dict[str, ChannelSpec] = field(default_factory=dict)
     sample_rate: float | None = None
     source: str = "<options>"
 

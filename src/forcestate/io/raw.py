@@ -68,10 +68,10 @@ class RawTable:
         Anything the reader noticed.
     """
 
-    channels: tuple
+    channels: tuple[RawChannel, ...]
     source: str
     sample_rate: float | None = None
-    warnings: tuple = field(default_factory=tuple)
+    warnings: tuple[str, ...] = field(default_factory=tuple)
 
     def names(self) -> list:
         return [ch.name for ch in self.channels]

@@ -58,6 +58,7 @@ from forcestate.memory.boucwen_sim import (
     simulate_boucwen,
     z_in_time_kernel,
 )
+from forcestate.model import IdentifiedModel
 from forcestate.recording import check_sample_rate, check_signal
 
 __all__ = [
@@ -107,7 +108,7 @@ class BoucWenFit:
     simulation_rms: float
     refined: bool
     normalisation_beta: float = 1e3
-    warnings: tuple = field(default_factory=tuple)
+    warnings: tuple[str, ...] = field(default_factory=tuple)
 
     def to_dict(self) -> dict:
         return {
@@ -391,7 +392,7 @@ class HysteresisOffer:
     """
 
     file: str
-    model: object
+    model: IdentifiedModel
     rms_residual: float
     command: str
 

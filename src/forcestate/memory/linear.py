@@ -42,9 +42,9 @@ class LinearMemoryModel:
     b1: float
     kappa: float
     p: float
-    stderr: dict = field(default_factory=dict)
-    residual_ratio: tuple = ()
-    rms_residual: tuple = ()
+    stderr: dict[str, float] = field(default_factory=dict)
+    residual_ratio: tuple[float, ...] = ()
+    rms_residual: tuple[float, ...] = ()
 
     def effective(self, frequency_hz) -> tuple:
         """Steady-state (k_eff [N/m], b_eff [N s/m]) at the given frequencies [Hz]."""
@@ -201,11 +201,11 @@ class JointMass:
 
     mass: float
     stderr: float
-    inertia_ratio: tuple
+    inertia_ratio: tuple[float, ...]
     planes: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     plane_covariance: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
-    lags: tuple = ()
-    band_hz: tuple = ()
+    lags: tuple[int, ...] = ()
+    band_hz: tuple[float | None, ...] = ()
 
     def to_dict(self) -> dict:
         return {

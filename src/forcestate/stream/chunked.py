@@ -132,16 +132,16 @@ class StreamPlan:
         Relative uncertainty of the mass propagated by the error analysis (0.02).
     """
 
-    names: tuple
-    shape: dict
+    names: tuple[str, ...]
+    shape: dict[str, float]
     mass: float
     gains: ObserverGains
     form: FilterForm
-    channels: tuple
-    chunks: tuple
+    channels: tuple[str, ...]
+    chunks: tuple[tuple[int, int], ...]
     settle_samples: int
     sign_fraction: float | None
-    map_bins: tuple
+    map_bins: tuple[int, int]
     map_min_count: int
     fit_on: str
     n_samples: int
@@ -149,7 +149,7 @@ class StreamPlan:
     source: str
     test_frequency: float
     estimator: str = "observer"
-    warnings: tuple = ()
+    warnings: tuple[str, ...] = ()
     mass_uncertainty: float = 0.02
 
     def first_row(self, index: int) -> int:

@@ -217,9 +217,9 @@ class BatchIdentification:
         (None when a record was fitted on the map).
     """
 
-    records: tuple
+    records: tuple[StreamIdentification, ...]
     pooled: FitSums
-    coefficients: dict
+    coefficients: dict[str, float]
     condition_number: float
     uncertainty: Uncertainty | None = None
 

@@ -358,7 +358,7 @@ class FitSums:
         F - F_T = M x'' being the inertial force [N] (the error analysis).
     """
 
-    names: tuple
+    names: tuple[str, ...]
     gram: np.ndarray
     cross: np.ndarray
     n_used: int

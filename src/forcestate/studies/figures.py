@@ -31,13 +31,13 @@ class DemoCase:
     key: str
     heading: str
     description: str
-    truth: dict
+    truth: dict[str, float]
     mass: float
     frequency: float
     amplitude: float
     cycles: int = 60
     samples_per_cycle: int = 100
-    shape: dict = field(default_factory=dict)
+    shape: dict[str, float] = field(default_factory=dict)
 
 
 def demo_cases() -> tuple:

@@ -59,7 +59,7 @@ class SilverboxData:
     force: np.ndarray
     displacement: np.ndarray
     sample_rate: float
-    segments: dict
+    segments: dict[str, tuple[int, int]]
     source: str
 
     def segment(self, name: str) -> tuple:
@@ -141,7 +141,7 @@ class TestErrors:
         How the initial state was set (``"measured"``: from the first 50 output samples).
     """
 
-    rms: dict
+    rms: dict[str, float]
     initial: str
 
     def to_dict(self) -> dict:

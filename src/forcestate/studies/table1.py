@@ -105,7 +105,7 @@ class Table1Result:
     """The reproduced Table 1 with its summary statistics."""
 
     setup: StudySetup
-    rows: tuple
+    rows: tuple[StudyRow, ...]
     estimator: str
 
     def _ratios(self, column: str) -> np.ndarray:
@@ -227,8 +227,8 @@ def table1_study(
 class HoldoutResult:
     """A noisy friction joint recovered through the pipeline."""
 
-    truth: dict
-    identified: dict
+    truth: dict[str, float]
+    identified: dict[str, float]
     noise: float
     bias: float
     seed: int
