@@ -20,8 +20,8 @@ import numpy as np
 from forcestate.errors import InputError
 from forcestate.estimation import estimate_states
 from forcestate.fit.consistency import band_gain, restore_states
-from forcestate.fit.linear import AUTO_GUARD_SAMPLES, FitStatistics, fit_linear, sample_mask
-from forcestate.fit.problem import fitted_parameter, jacobian
+from forcestate.fit.linear import FitStatistics, fit_linear
+from forcestate.fit.problem import fitted_parameter, jacobian, used_samples
 from forcestate.fit.selection import DEFAULT_LIBRARY, MEMORY_LIBRARY, Selection, select_terms
 from forcestate.fit.separable import ShapeRange, default_shape_range, fit_separable
 from forcestate.fit.uncertainty import Uncertainty, batch_means_uncertainty
@@ -216,15 +216,8 @@ def identify_joint(
     offset = 0
     for k, recording in enumerate(recordings):
         states = _states(recording, estimator, restore_gain)
-        used = sample_mask(
-            states.velocity,
-            names,
-            settle_samples=states.settle_samples,
-            tail_samples=states.tail_samples,
-            sign_velocity_fraction=sign_velocity_fraction,
-            velocity_std=states.velocity_std,
-            guard_samples=AUTO_GUARD_SAMPLES,
-        )
+        # the selection's wide guard whatever the terms (as before this step was shared)
+        used = used_samples(states, names, sign_velocity_fraction=sign_velocity_fraction, auto=True)
         parts.append((states, used))
         targets.append(transmitted_force(recording.force, states.acceleration, fixed_mass)[used])
         accelerations.append(states.acceleration[used])

@@ -33,6 +33,7 @@ __all__ = [
     "parameter_errors",
     "shape_ranges",
     "stick_builder",
+    "used_samples",
 ]
 
 
@@ -87,6 +88,23 @@ class FitData:
     def rows(self, columns: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
         """(design rows, target rows, rows left out) of the fit from ``columns``."""
         return fit_rows(columns, self.fit_target, self.used, self.fit_on, self.fmap, self.states)
+
+
+def used_samples(
+    states: States, names: Sequence[str], *, sign_velocity_fraction: float, auto: bool
+) -> np.ndarray:
+    """The samples an identification fits, shape (n_samples,), bool: :func:`sample_mask` on
+    the states' transients (:meth:`States.valid_mask`) and velocity noise, with the wider
+    guard of the term selection when ``auto``."""
+    return sample_mask(
+        states.velocity,
+        names,
+        settle_samples=states.settle_samples,
+        tail_samples=states.tail_samples,
+        sign_velocity_fraction=sign_velocity_fraction,
+        velocity_std=states.velocity_std,
+        guard_samples=AUTO_GUARD_SAMPLES if auto else DEFAULT_GUARD_SAMPLES,
+    )
 
 
 def fit_rows(
@@ -280,15 +298,7 @@ def fit_data(
     """
     target = transmitted_force(force, states.acceleration, fixed_mass)
     band = band_filter(recording, states) if fit_mass else None
-    used = sample_mask(
-        states.velocity,
-        names,
-        settle_samples=states.settle_samples,
-        tail_samples=states.tail_samples,
-        sign_velocity_fraction=sign_velocity_fraction,
-        velocity_std=states.velocity_std,
-        guard_samples=AUTO_GUARD_SAMPLES if auto else DEFAULT_GUARD_SAMPLES,
-    )
+    used = used_samples(states, names, sign_velocity_fraction=sign_velocity_fraction, auto=auto)
     fmap = force_state_map(
         states.displacement[used],
         states.velocity[used],

@@ -52,7 +52,7 @@ from forcestate.errors import InputError
 from forcestate.estimation.observer import ObserverGains, observer_gains
 from forcestate.fit.linear import DEFAULT_SIGN_VELOCITY_FRACTION
 from forcestate.stream.kernels import TERM_CODES  # noqa: F401
-from forcestate.stream.passes import run_passes
+from forcestate.stream.passes import chunk_map, chunk_sums, run_passes
 from forcestate.stream.result import StreamIdentification, edges_of, finish  # noqa: F401
 from forcestate.stream.smoother import design_stream_smoother, run_smoother_plan, smoother_warnings
 from forcestate.stream.source import (  # noqa: F401  (the public names of forcestate.stream)
@@ -302,19 +302,14 @@ def pass_sums(source, plan, index, state, threshold, cached=None) -> FitSums:
     force = source.read("force", *plan.chunks[index])  # once: F_T and the inertia sums
     states, ft, _ = cached or chunk_states(source, plan, index, state, applied=force)
     first = plan.first_row(index)
-    return sums_of_chunk(states, ft, first, threshold, plan.names, plan.shape, force)
+    return chunk_sums(plan, states, ft, first, threshold, force)
 
 
 def pass_map(source, plan, index, state, threshold, coef, mean, edges, cached=None) -> tuple:
     """Pass 3 on one chunk: map cells and residual sums."""
     states, ft, _ = cached or chunk_states(source, plan, index, state)
-    first = plan.first_row(index)
-    names, shape = plan.names, plan.shape
-    column_sums = plan.fit_on == "map"
-    offset = plan.chunks[index][0]
-    return map_of_chunk(
-        states, ft, first, threshold, names, shape, coef, mean, edges, column_sums, offset
-    )
+    first, offset = plan.first_row(index), plan.chunks[index][0]
+    return chunk_map(plan, states, ft, first, threshold, coef, mean, edges, offset)
 
 
 def run_plan(

@@ -22,10 +22,12 @@ from forcestate.stream.source import (
     combine_extents,
     empty_sums,
     initial_fit,
+    map_of_chunk,
+    sums_of_chunk,
     threshold_of,
 )
 
-__all__ = ["run_passes"]
+__all__ = ["chunk_map", "chunk_sums", "run_passes"]
 
 SumsPass = Callable[[float], Iterable[FitSums]]
 MapPass = Callable[[float, np.ndarray, float, tuple], Iterable[tuple[np.ndarray, np.ndarray]]]
@@ -78,3 +80,32 @@ def run_passes(
         resid=sum(m[1] for m in maps),
     )
     return finish(plan, passes, n_chunks=n_chunks, engine=engine)
+
+
+def chunk_sums(
+    plan, states: np.ndarray, ft: np.ndarray, first: int, cut: float, force: np.ndarray
+) -> FitSums:
+    """Pass 2 on one chunk: the plan's terms on its states [m, m/s] and F_T [N], rows from
+    ``first`` with |x'| >= ``cut`` [m/s] (:func:`forcestate.stream.source.sums_of_chunk`)."""
+    return sums_of_chunk(states, ft, first, cut, plan.names, plan.shape, force)
+
+
+def chunk_map(
+    plan,
+    states: np.ndarray,
+    ft: np.ndarray,
+    first: int,
+    cut: float,
+    coef: np.ndarray,
+    mean: float,
+    edges: tuple,
+    offset: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Pass 3 on one chunk: (cells, resid) at the first solve ``coef`` on the map grid
+    ``edges``, the chunk starting at sample ``offset`` of the record
+    (:func:`forcestate.stream.source.map_of_chunk`)."""
+    column_sums = plan.fit_on == "map"
+    names, shape = plan.names, plan.shape
+    return map_of_chunk(
+        states, ft, first, cut, names, shape, coef, mean, edges, column_sums, offset=offset
+    )

@@ -37,11 +37,9 @@ from forcestate.estimation.smoother import (
 )
 from forcestate.fit.linear import NOISE_MULTIPLE
 from forcestate.forcemap import transmitted_force
-from forcestate.stream.passes import run_passes
+from forcestate.stream.passes import chunk_map, chunk_sums, run_passes
 from forcestate.stream.source import (
     EXACT_SPECTRUM_LIMIT,
-    map_of_chunk,
-    sums_of_chunk,
 )
 
 
@@ -192,24 +190,13 @@ def run_smoother_plan(source, plan, *, cache_bytes: int = 0):
             if force is None:
                 start = plan.chunks[index][0]
                 force = source.read("force", start, start + hi)
-            yield sums_of_chunk(states[:hi], ft[:hi], lo, cut, plan.names, plan.shape, force[:hi])
+            yield chunk_sums(plan, states[:hi], ft[:hi], lo, cut, force[:hi])
 
     def map_pass(cut, coef, mean, edges):
         for index, states, ft, _ in chunks():
             lo, hi = used_range(plan, index)
-            yield map_of_chunk(
-                states[:hi],
-                ft[:hi],
-                lo,
-                cut,
-                plan.names,
-                plan.shape,
-                coef,
-                mean,
-                edges,
-                plan.fit_on == "map",
-                offset=plan.chunks[index][0],
-            )
+            offset = plan.chunks[index][0]
+            yield chunk_map(plan, states[:hi], ft[:hi], lo, cut, coef, mean, edges, offset)
 
     return run_passes(
         plan,

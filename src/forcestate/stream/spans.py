@@ -31,15 +31,13 @@ from forcestate.stream.observer_kernels import (
     _free_response,
     carried_starts,
 )
-from forcestate.stream.passes import run_passes
+from forcestate.stream.passes import chunk_map, chunk_sums, run_passes
 from forcestate.stream.result import StreamIdentification
 from forcestate.stream.source import (
     ArraySource,
     chunk_inputs,
     filter_chunk,
     initial_state,
-    map_of_chunk,
-    sums_of_chunk,
 )
 
 MIN_SPAN = 1 << 12  # samples per span at least (shorter records use fewer threads)
@@ -174,33 +172,16 @@ def run_spans(source: ArraySource, plan, workers: int = 1) -> StreamIdentificati
             _correct_span(plan, i, starts[i], views[i][0])
             return _transmit_span(source, plan, spans[i], *views[i])
 
-        column_sums = plan.fit_on == "map"
         return run_passes(
             plan,
             run(transmit),
             lambda cut: run(
-                lambda i: sums_of_chunk(
-                    *views[i],
-                    firsts[i],
-                    cut,
-                    plan.names,
-                    plan.shape,
-                    source.read("force", *spans[i]),
+                lambda i: chunk_sums(
+                    plan, *views[i], firsts[i], cut, source.read("force", *spans[i])
                 )
             ),
             lambda cut, coef, mean, edges: run(
-                lambda i: map_of_chunk(
-                    *views[i],
-                    firsts[i],
-                    cut,
-                    plan.names,
-                    plan.shape,
-                    coef,
-                    mean,
-                    edges,
-                    column_sums,
-                    spans[i][0],
-                )
+                lambda i: chunk_map(plan, *views[i], firsts[i], cut, coef, mean, edges, spans[i][0])
             ),
             n_chunks=len(spans),
             engine="threads",
