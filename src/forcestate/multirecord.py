@@ -18,7 +18,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from forcestate.errors import InputError
-from forcestate.estimation import estimate_states
+from forcestate.estimation import States, estimate_states
 from forcestate.fit.consistency import band_gain, restore_states
 from forcestate.fit.linear import FitStatistics, fit_linear
 from forcestate.fit.problem import fitted_parameter, jacobian, used_samples
@@ -210,80 +210,18 @@ def identify_joint(
     auto = isinstance(terms, str) and terms.strip() == "auto"
     names = parse_terms(library if auto else terms)
     shape = {k: float(v) for k, v in (shape or {}).items()}
-    given = dict(shape)
     fixed_mass = 0.0 if fit_mass else float(mass)
-    parts, targets, accelerations, positions, groups = [], [], [], [], []
-    offset = 0
-    for k, recording in enumerate(recordings):
-        states = _states(recording, estimator, restore_gain)
-        # the selection's wide guard whatever the terms (as before this step was shared)
-        used = used_samples(states, names, sign_velocity_fraction=sign_velocity_fraction, auto=True)
-        parts.append((states, used))
-        targets.append(transmitted_force(recording.force, states.acceleration, fixed_mass)[used])
-        accelerations.append(states.acceleration[used])
-        positions.append(offset + np.flatnonzero(used))
-        groups.append(np.full(int(used.sum()), k))
-        offset += recording.n_samples
-    target = np.concatenate(targets)
-    acceleration = np.concatenate(accelerations)
-    position = np.concatenate(positions)
-
-    def build(term_names, values):
-        values = {**values, **given}
-        return np.vstack(
-            [
-                design_matrix(
-                    term_names, StateData(s.displacement, s.velocity, s.sample_rate), values
-                )[u]
-                for s, u in parts
-            ]
-        )
-
+    rows = _stacked_rows(
+        recordings, names, estimator, restore_gain, sign_velocity_fraction, fixed_mass, shape
+    )
     selection = None
     if auto:
-        selection = select_terms(
-            build,
-            target,
-            _ranges(names, shape, parts),
-            library=names,
-            extra_column=acceleration if fit_mass else None,
-            row_index=position,
-            row_group=np.concatenate(groups),
-            mass_force=None if fit_mass else mass_uncertainty * fixed_mass * acceleration,
-            allow_memory=True,
-        )
+        selection = _joint_selection(rows, names, shape, fit_mass, mass_uncertainty * fixed_mass)
         names = selection.terms
-        if not names:
-            raise InputError("term selection found no term that explains the force")
-    labels = (*names, *(("mass",) if fit_mass else ()))
-    ranges = _ranges(names, shape, parts)
-
-    def build_rows(values):
-        columns = build(names, values)
-        return np.column_stack([columns, acceleration]) if fit_mass else columns
-
-    if ranges:
-        separable = fit_separable(build_rows, target, labels, ranges, fixed_shape=shape)
-        shape, linear = dict(separable.shape), separable.linear
-    else:
-        linear = fit_linear(build_rows(shape), target, labels)
-    coefficients = np.asarray(linear.coefficients, float)
-    free = tuple(ranges)
-    design_jacobian = jacobian(build_rows, shape, free, coefficients, build_rows(shape))
-    residual = target - build_rows(shape) @ coefficients
-    all_names = (*labels, *free)
-    values = np.array([*coefficients, *(shape[k] for k in free)])
-    errors = batch_means_uncertainty(
-        design_jacobian, residual, values, all_names, sample_index=position, n_total=offset
-    )
-    model = _model(labels, coefficients, shape, free, errors, fit_mass, fixed_mass, names)
-    fitted_mass = model.mass.value
-    force_t = target + (fixed_mass - fitted_mass) * acceleration
-    condition = linear.statistics.condition_number
-    fit = _statistics(residual, force_t, 0, condition)
+    model, fit, errors, shape, free = _joint_fit(rows, names, shape, fit_mass, fixed_mass)
     records = tuple(
         _record_view(rec, states, model, shape, map_bins)
-        for rec, (states, _) in zip(recordings, parts, strict=True)
+        for rec, (states, _) in zip(recordings, rows.parts, strict=True)
     )
     warnings = [f"{r.recording.source}: {w}" for r in records for w in r.warnings]
     options = {
@@ -297,6 +235,130 @@ def identify_joint(
         "records": len(recordings),
     }
     return JointIdentification(model, fit, records, errors, selection, options, tuple(warnings))
+
+
+@dataclass(frozen=True)
+class _StackedRows:
+    """Every record's fitted rows, end to end.
+
+    Attributes
+    ----------
+    parts : tuple of (States, ndarray of bool)
+        Per record: its states and the samples it fits.
+    target : ndarray, shape (n_rows,)
+        F - M x'' [N] with the given mass (F with a fitted one).
+    acceleration : ndarray, shape (n_rows,)
+        The estimated x'' [m/s^2] of the rows.
+    position : ndarray of int, shape (n_rows,)
+        Each row's sample index in the records end to end.
+    group : ndarray of int, shape (n_rows,)
+        Each row's record.
+    n_total : int
+        Samples of all records.
+    given : dict of str to float
+        The shape values given (fixed) [SI].
+    """
+
+    parts: tuple[tuple[States, np.ndarray], ...]
+    target: np.ndarray
+    acceleration: np.ndarray
+    position: np.ndarray
+    group: np.ndarray
+    n_total: int
+    given: dict[str, float]
+
+    def design(self, term_names, values) -> np.ndarray:
+        """The stacked design rows of ``term_names`` at the shape ``values`` (given ones win)."""
+        values = {**values, **self.given}
+        return np.vstack(
+            [
+                design_matrix(
+                    term_names, StateData(s.displacement, s.velocity, s.sample_rate), values
+                )[u]
+                for s, u in self.parts
+            ]
+        )
+
+
+def _stacked_rows(
+    recordings, names, estimator, restore_gain, sign_velocity_fraction, fixed_mass, shape
+) -> _StackedRows:
+    """Each record's states (gain-restored) and fitted rows, stacked."""
+    parts, targets, accelerations, positions, groups = [], [], [], [], []
+    offset = 0
+    for k, recording in enumerate(recordings):
+        states = _states(recording, estimator, restore_gain)
+        # the selection's wide guard whatever the terms (as before this step was shared)
+        used = used_samples(states, names, sign_velocity_fraction=sign_velocity_fraction, auto=True)
+        parts.append((states, used))
+        targets.append(transmitted_force(recording.force, states.acceleration, fixed_mass)[used])
+        accelerations.append(states.acceleration[used])
+        positions.append(offset + np.flatnonzero(used))
+        groups.append(np.full(int(used.sum()), k))
+        offset += recording.n_samples
+    return _StackedRows(
+        tuple(parts),
+        np.concatenate(targets),
+        np.concatenate(accelerations),
+        np.concatenate(positions),
+        np.concatenate(groups),
+        offset,
+        dict(shape),
+    )
+
+
+def _joint_selection(rows: _StackedRows, names, shape, fit_mass: bool, mass_error: float):
+    """The terms chosen over the stacked rows (memory terms are candidates); ``mass_error``
+    is the stated uncertainty of a fixed mass [kg]."""
+    selection = select_terms(
+        rows.design,
+        rows.target,
+        _ranges(names, shape, rows.parts),
+        library=names,
+        extra_column=rows.acceleration if fit_mass else None,
+        row_index=rows.position,
+        row_group=rows.group,
+        mass_force=None if fit_mass else mass_error * rows.acceleration,
+        allow_memory=True,
+    )
+    if not selection.terms:
+        raise InputError("term selection found no term that explains the force")
+    return selection
+
+
+def _joint_fit(rows: _StackedRows, names, shape, fit_mass: bool, fixed_mass: float):
+    """(model, fit statistics, batch-means uncertainty, shape values, free shapes) of the
+    one model fitted to the stacked rows."""
+    labels = (*names, *(("mass",) if fit_mass else ()))
+    ranges = _ranges(names, shape, rows.parts)
+    target, acceleration = rows.target, rows.acceleration
+
+    def build_rows(values):
+        columns = rows.design(names, values)
+        return np.column_stack([columns, acceleration]) if fit_mass else columns
+
+    if ranges:
+        separable = fit_separable(build_rows, target, labels, ranges, fixed_shape=shape)
+        shape, linear = dict(separable.shape), separable.linear
+    else:
+        linear = fit_linear(build_rows(shape), target, labels)
+    coefficients = np.asarray(linear.coefficients, float)
+    free = tuple(ranges)
+    design_jacobian = jacobian(build_rows, shape, free, coefficients, build_rows(shape))
+    residual = target - build_rows(shape) @ coefficients
+    values = np.array([*coefficients, *(shape[k] for k in free)])
+    errors = batch_means_uncertainty(
+        design_jacobian,
+        residual,
+        values,
+        (*labels, *free),
+        sample_index=rows.position,
+        n_total=rows.n_total,
+    )
+    model = _model(labels, coefficients, shape, free, errors, fit_mass, fixed_mass, names)
+    force_t = target + (fixed_mass - model.mass.value) * acceleration
+    fit = _statistics(residual, force_t, 0, linear.statistics.condition_number)
+    return model, fit, errors, shape, free
 
 
 def _model(labels, coefficients, shape, free, errors, fit_mass, fixed_mass, names):
