@@ -104,14 +104,7 @@ class Identification:
 
     def summary(self) -> str:
         """A readable parameter table with units, intervals and the fit statistics."""
-        lines = [f"{'parameter':<10} {'value':>14} {'stderr':>11} {'95 % interval':>27}  unit"]
-        rows = [self.model.mass, *self.model.parameters.values()]
-        for p in rows:
-            err = (
-                f"{p.stderr:11.4g}" if p.stderr is not None else f"{'fixed' if p.fixed else '':>11}"
-            )
-            ci = f"[{p.ci95[0]:.6g}, {p.ci95[1]:.6g}]" if p.ci95 is not None else ""
-            lines.append(f"{p.name:<10} {p.value:14.6g} {err} {ci:>27}  {p.unit}")
+        lines = self.model.table_lines()
         f = self.fit
         lines.append("")
         lines.append(

@@ -150,6 +150,17 @@ class IdentifiedModel:
         """Coefficients and shape parameters as plain floats by name."""
         return {name: p.value for name, p in self.parameters.items()}
 
+    def table_lines(self) -> list[str]:
+        """The parameter table of a summary: name, value, stderr (or ``fixed``), 95 %
+        interval and unit, the mass first."""
+        lines = [f"{'parameter':<10} {'value':>14} {'stderr':>11} {'95 % interval':>27}  unit"]
+        for p in (self.mass, *self.parameters.values()):
+            fixed = "fixed" if p.fixed else ""
+            err = f"{p.stderr:11.4g}" if p.stderr is not None else f"{fixed:>11}"
+            ci = f"[{p.ci95[0]:.6g}, {p.ci95[1]:.6g}]" if p.ci95 is not None else ""
+            lines.append(f"{p.name:<10} {p.value:14.6g} {err} {ci:>27}  {p.unit}")
+        return lines
+
     def transmitted_force(self, displacement, velocity, sample_rate: float | None = None):
         """Model F_T [N] on given states, shape (n_samples,)."""
         state = StateData(np.asarray(displacement, float), np.asarray(velocity, float), sample_rate)

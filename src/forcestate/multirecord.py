@@ -93,12 +93,7 @@ class JointIdentification:
 
     def summary(self) -> str:
         lines = [f"joint fit of {len(self.records)} records: {', '.join(self.model.terms)}"]
-        lines.append(f"{'parameter':<10} {'value':>14} {'stderr':>11} {'95 % interval':>27}  unit")
-        for p in (self.model.mass, *self.model.parameters.values()):
-            fixed = "fixed" if p.fixed else ""
-            err = f"{p.stderr:11.4g}" if p.stderr is not None else f"{fixed:>11}"
-            ci = f"[{p.ci95[0]:.6g}, {p.ci95[1]:.6g}]" if p.ci95 is not None else ""
-            lines.append(f"{p.name:<10} {p.value:14.6g} {err} {ci:>27}  {p.unit}")
+        lines += self.model.table_lines()
         f = self.fit
         lines.append(
             f"fit on {f.n_used} samples of every record: RMS residual {f.rms_residual:.4g} N, "

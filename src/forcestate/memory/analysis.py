@@ -82,17 +82,13 @@ from forcestate.memory.linear import (
     model_planes,
 )
 from forcestate.memory.loss import LossStiffnessCheck, loss_check_over_tests
-from forcestate.memory.report import memory_figure, memory_report_html
 from forcestate.memory.results import MemoryAnalysis, TestAnalysis
 from forcestate.memory.stats import (
-    ACF_THRESHOLD,
     DependenceTest,
-    amplitude_bands,
     amplitude_chi2,
     chi2_test,
     fit_plane,
     forcing_frequency,
-    hac_covariance,
     homogeneity_chi2,
     homogeneity_chi2_joint,
 )
@@ -101,19 +97,13 @@ from forcestate.recording import Recording
 from forcestate.terms import parse_terms
 
 __all__ = [
-    "ACF_THRESHOLD",
-    "DependenceTest",
-    "LinearMemoryModel",
+    "DEFAULT_AMPLITUDE_TERMS",
+    "DEFAULT_SIGNIFICANCE",
+    "KINDS",
     "MemoryAnalysis",
     "TestAnalysis",
-    "amplitude_bands",
     "analyse_memory",
     "analyse_test",
-    "forcing_frequency",
-    "hac_covariance",
-    "homogeneity_chi2",
-    "memory_figure",
-    "memory_report_html",
 ]
 
 DEFAULT_SIGNIFICANCE = 0.01
