@@ -13,6 +13,7 @@ runs a pass over its chunks.
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -27,6 +28,9 @@ from forcestate.stream.source import (
     threshold_of,
 )
 
+if TYPE_CHECKING:  # the plan is made in stream.chunked, which imports this module
+    from forcestate.stream.chunked import StreamPlan
+
 __all__ = ["chunk_map", "chunk_sums", "run_passes"]
 
 SumsPass = Callable[[float], Iterable[FitSums]]
@@ -34,14 +38,14 @@ MapPass = Callable[[float, np.ndarray, float, tuple], Iterable[tuple[np.ndarray,
 
 
 def run_passes(
-    plan,
+    plan: StreamPlan,
     extents: Iterable[np.ndarray],
     sums_pass: SumsPass,
     map_pass: MapPass,
     *,
     n_chunks: int,
     engine: str,
-    threshold: Callable[[object, float], float] = threshold_of,
+    threshold: Callable[[StreamPlan, float], float] = threshold_of,
 ) -> StreamIdentification:
     """Passes 2 and 3 and the result, from the per-chunk extents of pass 1.
 
@@ -83,7 +87,7 @@ def run_passes(
 
 
 def chunk_sums(
-    plan, states: np.ndarray, ft: np.ndarray, first: int, cut: float, force: np.ndarray
+    plan: StreamPlan, states: np.ndarray, ft: np.ndarray, first: int, cut: float, force: np.ndarray
 ) -> FitSums:
     """Pass 2 on one chunk: the plan's terms on its states [m, m/s] and F_T [N], rows from
     ``first`` with |x'| >= ``cut`` [m/s] (:func:`forcestate.stream.source.sums_of_chunk`)."""
@@ -91,7 +95,7 @@ def chunk_sums(
 
 
 def chunk_map(
-    plan,
+    plan: StreamPlan,
     states: np.ndarray,
     ft: np.ndarray,
     first: int,

@@ -8,6 +8,7 @@ parameters, fit statistics and the force-state map.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -21,8 +22,11 @@ from forcestate.planning import ErrorAnalysis, natural_frequency
 from forcestate.stream.source import FitSums
 from forcestate.terms import unit_of
 
+if TYPE_CHECKING:  # the plan is made in stream.chunked, which imports this module
+    from forcestate.stream.chunked import StreamPlan
 
-def edges_of(plan, sums: FitSums) -> tuple:
+
+def edges_of(plan: StreamPlan, sums: FitSums) -> tuple:
     """Edges of pass 3: the map grid spanning the used rows (as :func:`forcemap.grid_edges`)
     and, for a fit on samples, the batch bounds of the uncertainty [samples]
     (:func:`fit.uncertainty.batch_bounds`)."""
@@ -201,7 +205,7 @@ class PassOutputs:
     resid: np.ndarray
 
 
-def _stream_map(plan, sums: FitSums, cells: np.ndarray) -> ForceStateMap:
+def _stream_map(plan: StreamPlan, sums: FitSums, cells: np.ndarray) -> ForceStateMap:
     """The force-state map from the pass-3 cell sums (count, sum F_T, sum F_T^2)."""
     edges = edges_of(plan, sums)
     nx, nv = plan.map_bins
@@ -216,7 +220,7 @@ def _stream_map(plan, sums: FitSums, cells: np.ndarray) -> ForceStateMap:
     )
 
 
-def _solved(plan, passes: PassOutputs) -> tuple[np.ndarray, FitStatistics, int]:
+def _solved(plan: StreamPlan, passes: PassOutputs) -> tuple[np.ndarray, FitStatistics, int]:
     """(coefficients, fit statistics, rank): the pass-2 solve refined by the pass-3 sums on
     samples, or the fit of the map's cell means."""
     sums, coef, cells = passes.sums, passes.coef, passes.cells
@@ -250,7 +254,7 @@ def _solved(plan, passes: PassOutputs) -> tuple[np.ndarray, FitStatistics, int]:
 
 
 def _stream_errors(
-    plan, passes: PassOutputs, coefficients: np.ndarray
+    plan: StreamPlan, passes: PassOutputs, coefficients: np.ndarray
 ) -> tuple[Uncertainty | None, BatchSums | None]:
     """Batch-means uncertainty from the per-batch sums (fits on samples with batch Grams)."""
     batches = np.atleast_2d(passes.resid)
@@ -269,7 +273,9 @@ def _stream_errors(
     return errors, batch_sums
 
 
-def _stream_model(plan, coefficients: np.ndarray, errors: Uncertainty | None) -> IdentifiedModel:
+def _stream_model(
+    plan: StreamPlan, coefficients: np.ndarray, errors: Uncertainty | None
+) -> IdentifiedModel:
     """The identified model: the coefficients with their intervals, the given shape values."""
 
     def param(name, value):
@@ -286,7 +292,9 @@ def _stream_model(plan, coefficients: np.ndarray, errors: Uncertainty | None) ->
     return IdentifiedModel(Parameter("mass", plan.mass, "kg", fixed=True), parameters, plan.names)
 
 
-def _stream_analysis(plan, sums: FitSums, model: IdentifiedModel) -> ErrorAnalysis | None:
+def _stream_analysis(
+    plan: StreamPlan, sums: FitSums, model: IdentifiedModel
+) -> ErrorAnalysis | None:
     """The error analysis of a fit on samples (None on the map or without applied force)."""
     p = len(plan.names)
     if plan.fit_on != "samples" or not sums.inertia[p + 1] > 0:
@@ -303,7 +311,7 @@ def _stream_analysis(plan, sums: FitSums, model: IdentifiedModel) -> ErrorAnalys
     )
 
 
-def _stream_options(plan, *, n_chunks: int, engine: str) -> dict:
+def _stream_options(plan: StreamPlan, *, n_chunks: int, engine: str) -> dict:
     """The options the streamed identification ran with (the JSON ``options``)."""
     return {
         "terms": list(plan.names),
@@ -320,7 +328,9 @@ def _stream_options(plan, *, n_chunks: int, engine: str) -> dict:
     }
 
 
-def finish(plan, passes: PassOutputs, *, n_chunks: int, engine: str) -> StreamIdentification:
+def finish(
+    plan: StreamPlan, passes: PassOutputs, *, n_chunks: int, engine: str
+) -> StreamIdentification:
     """Assemble the result from the reduced pass outputs.
 
     Parameters
@@ -367,7 +377,7 @@ def finish(plan, passes: PassOutputs, *, n_chunks: int, engine: str) -> StreamId
     )
 
 
-def _batch_sums(plan, batches, first, coefficients) -> BatchSums:
+def _batch_sums(plan: StreamPlan, batches, first, coefficients) -> BatchSums:
     """Batch statistics at the final coefficients.
 
     Pass 3 summed A^T r per batch at the first solution ``first``; moving to the refined
