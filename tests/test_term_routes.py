@@ -16,7 +16,7 @@ import pytest
 from forcestate.simulate import transmitted_force_of
 from forcestate.stream.kernels import TERM_CODES, basis_rows
 from forcestate.stream.source import sums_of_chunk
-from forcestate.term_kernels import POINTWISE, kernel_code, kernel_codes
+from forcestate.term_kernels import POINTWISE, basis_value, kernel_code, kernel_codes
 from forcestate.terms import TERMS, Form, StateData, design_matrix
 
 SHAPE = {"x_db": 4e-4, "v_s": 0.03, "p": 25.0}
@@ -180,3 +180,49 @@ def test_one_transmitted_force_for_the_fit_and_the_stream():
     np.testing.assert_array_equal(
         out, transmitted_force(force, acceleration, mass), err_msg="F_T without the bias state"
     )
+
+
+STALE = (
+    "compiled kernels disagree with forcestate/term_kernels.py as it is now: a numba cache "
+    "compiled before an edit of term_kernels.py (numba does not track the functions a cached "
+    "kernel inlines); delete src/forcestate/**/__pycache__/*.nb[ic] and run again"
+)
+
+
+def _fresh_basis(name, x, v, q):
+    """basis_value itself (compiled from term_kernels.py as it is now), sample by sample."""
+    code = kernel_code(name)
+    return np.array(
+        [
+            basis_value(code, a, b, c, SHAPE["x_db"], SHAPE["v_s"], float(np.sign(b)))
+            for a, b, c in zip(x, v, q, strict=True)
+        ]
+    )
+
+
+@pytest.mark.parametrize("name", POINTWISE)
+def test_compiled_form_is_the_closed_form(name):
+    x, v, q = (a[:300] for a in _states())
+    np.testing.assert_allclose(
+        _fresh_basis(name, x, v, q),
+        _closed_form(name, x, v, q),
+        rtol=RTOL,
+        atol=0,
+        err_msg=f"term_kernels.basis_value of {name}",
+    )
+
+
+def test_compiled_kernels_are_built_from_the_current_forms():
+    """The stream's columns and the simulator's force use basis_value as it is now."""
+    from forcestate.simulate import _force_kernel, pack_parameters
+
+    x, v, q = (a[:300] for a in _states(seed=18))
+    for name in TERM_CODES:
+        compiled = basis_rows(x, v, kernel_codes((name,)), SHAPE["x_db"], SHAPE["v_s"])[:, 0]
+        np.testing.assert_array_equal(compiled, _fresh_basis(name, x, v, 0 * q), err_msg=STALE)
+    for name in POINTWISE:
+        shape = {k: SHAPE[k] for k in TERMS[name].shape}
+        packed = pack_parameters({name: 1.0, **shape}, 0.0)
+        compiled = transmitted_force_of({name: 1.0, **shape}, x, v, memory_state=q)
+        fresh = [_force_kernel.py_func(a, b, c, packed) for a, b, c in zip(x, v, q, strict=True)]
+        np.testing.assert_array_equal(compiled, fresh, err_msg=f"{name}: {STALE}")

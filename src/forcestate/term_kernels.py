@@ -10,6 +10,11 @@ agree on every registry term.
 
 The sign enters as an argument ``sg``: the streaming kernels pass sign(x') exactly, the
 simulator its regularisation tanh(x' / v_reg).
+
+The kernels that inline :func:`basis_value` are cached on disk by numba in their own
+modules, and numba does not see an edit of this file from there: after changing a form,
+delete the ``*.nbi``/``*.nbc`` files under ``src/forcestate`` (a stale cache makes
+``tests/test_term_routes.py`` fail with that advice).
 """
 
 from __future__ import annotations
