@@ -4,8 +4,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
-
 from forcestate.cli_checks import (
     FINITE,
     FRACTION_OPEN,
@@ -41,6 +39,8 @@ def _write_recording(path: Path, recording, extra: dict | None = None) -> None:
 
 
 def _simulate_model(args) -> int:
+    import numpy as np
+
     from forcestate.freerun import simulate_model
     from forcestate.io.atomic import write_csv_rows
     from forcestate.io.forcefile import read_force_file
@@ -109,6 +109,8 @@ def _simulated_parameters(args) -> dict:
 
 def cmd_simulate(args) -> int:
     """``simulate``: a model under a force file, or a joint under a sine or sweep, measured."""
+    import numpy as np
+
     from forcestate.cli_checks import check_simulated_samples
     from forcestate.excitation import modulated_sine, sine_sweep
     from forcestate.simulate import measure, simulate
