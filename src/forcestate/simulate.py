@@ -310,6 +310,28 @@ def bandlimited_upsample(values, factor: int, *, half_width: int = BANDLIMITED_H
     return fine
 
 
+def _checked_inputs(
+    sample_rate, force, mass, friction_velocity, interpolation, min_substeps, max_substeps
+) -> tuple[float, np.ndarray, float]:
+    """(fs [Hz], force [N], M [kg]) checked, or InputError naming the bad option."""
+    sample_rate = check_sample_rate(sample_rate)
+    force = check_signal(force, name="force")
+    if force.size < 4:
+        raise InputError("the force needs at least 4 samples")
+    mass = float(mass)
+    if not np.isfinite(mass) or mass <= 0:
+        raise InputError(f"mass must be finite and positive, got {mass}")
+    if not friction_velocity > 0:
+        raise InputError("friction_velocity must be positive")
+    if interpolation not in INTERPOLATIONS:
+        raise InputError(
+            f"interpolation must be one of {', '.join(INTERPOLATIONS)}, got '{interpolation}'"
+        )
+    if int(min_substeps) < 1 or int(max_substeps) < int(min_substeps):
+        raise InputError("need 1 <= min_substeps <= max_substeps")
+    return sample_rate, force, mass
+
+
 def simulate(
     parameters: dict,
     mass: float,
@@ -363,21 +385,9 @@ def simulate(
     -------
     Simulation
     """
-    sample_rate = check_sample_rate(sample_rate)
-    force = check_signal(force, name="force")
-    if force.size < 4:
-        raise InputError("the force needs at least 4 samples")
-    mass = float(mass)
-    if not np.isfinite(mass) or mass <= 0:
-        raise InputError(f"mass must be finite and positive, got {mass}")
-    if not friction_velocity > 0:
-        raise InputError("friction_velocity must be positive")
-    if interpolation not in INTERPOLATIONS:
-        raise InputError(
-            f"interpolation must be one of {', '.join(INTERPOLATIONS)}, got '{interpolation}'"
-        )
-    if int(min_substeps) < 1 or int(max_substeps) < int(min_substeps):
-        raise InputError("need 1 <= min_substeps <= max_substeps")
+    sample_rate, force, mass = _checked_inputs(
+        sample_rate, force, mass, friction_velocity, interpolation, min_substeps, max_substeps
+    )
     prm = pack_parameters(parameters, friction_velocity)
     factor = int(upsample) if interpolation == "bandlimited" else 1
     if drive is None or factor == 1:
