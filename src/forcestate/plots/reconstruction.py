@@ -137,6 +137,67 @@ def _nearest_slices(centres, count: int = 2) -> list:
     return out[:count]
 
 
+def _slice_panel(ax, fmap, model, *, along_x: bool) -> None:
+    """One panel of :func:`stiffness_damping_curves`: the map's mean F_T [N] along x in the
+    two velocity columns nearest x' = 0 (``along_x``), or along x' in the two displacement
+    rows nearest x = 0, with the model there and the groups of terms it shows alone."""
+    sx, ux = engineering_scale(fmap.displacement_edges, "m")
+    sv, uv = engineering_scale(fmap.velocity_edges, "m/s")
+    xc, vc = fmap.displacement_centres, fmap.velocity_centres
+    if along_x:
+        centres, scale, unit, n_fine = xc, sx, ux, 400
+        other, other_name, other_edges = vc, "x'", fmap.velocity_edges
+        other_scale, other_unit = sv, uv
+        groups, axis = (Group.PRELOAD, Group.STIFFNESS), "displacement x"
+        title = "stiffness: slices near zero velocity"
+    else:
+        centres, scale, unit, n_fine = vc, sv, uv, 401
+        other, other_name, other_edges = xc, "x", fmap.displacement_edges
+        other_scale, other_unit = sx, ux
+        groups, axis = (Group.FRICTION, Group.DAMPING), "velocity x'"
+        title = "damping: slices near zero displacement"
+    fine = np.linspace(centres[0], centres[-1], n_fine)
+    for k, j in enumerate(_nearest_slices(other)):
+        mean = fmap.mean[:, j] if along_x else fmap.mean[j, :]
+        std = fmap.std[:, j] if along_x else fmap.std[j, :]
+        ax.errorbar(
+            scale * centres,
+            mean,
+            yerr=std,
+            fmt=("o", "s")[k],
+            ms=4,
+            capsize=2,
+            color=MEASURED_COLOUR,
+            mfc="white" if k else MEASURED_COLOUR,
+            label=f"map, {other_name} in {_cell(other_edges, j, other_scale)} {other_unit}",
+        )
+        at = np.full_like(fine, other[j])
+        total = model.transmitted_force(fine, at) if along_x else model.transmitted_force(at, fine)
+        ax.plot(
+            scale * fine,
+            total,
+            color="k",
+            linewidth=1.0,
+            linestyle="-" if k else "--",
+            label=f"model at {other_name} = {other_scale * other[j]:.2g} {other_unit}",
+        )
+    zero = np.zeros_like(fine)
+    parts = group_forces(model, fine, zero) if along_x else group_forces(model, zero, fine)
+    for group in groups:
+        if group in parts:
+            ax.plot(
+                scale * fine,
+                parts[group],
+                color=GROUP_COLOURS[group],
+                linewidth=2.0,
+                alpha=0.8,
+                label=f"{group.value} terms alone",
+            )
+    ax.set_xlabel(label(axis, unit))
+    ax.set_ylabel(label("F_T", "N"))
+    ax.set_title(title)
+
+
 def stiffness_damping_curves(identification):
     """Slices of the map near zero velocity (stiffness) and zero displacement (damping).
 
@@ -160,87 +221,10 @@ def stiffness_damping_curves(identification):
         kept = tuple(n for n in model.terms if TERMS[n].group != Group.MEMORY)
         parameters = {n: p for n, p in model.parameters.items() if n in kept or n not in TERMS}
         model = type(model)(model.mass, {k: v for k, v in parameters.items() if k != "p"}, kept)
-    mean, std = fmap.mean, fmap.std
-    xc, vc = fmap.displacement_centres, fmap.velocity_centres
-    sx, ux = engineering_scale(fmap.displacement_edges, "m")
-    sv, uv = engineering_scale(fmap.velocity_edges, "m/s")
     fig = new_figure((11.0, 4.5))
     left, right = fig.subplots(1, 2)
-    markers = ("o", "s")
-    x_fine = np.linspace(xc[0], xc[-1], 400)
-    for k, j in enumerate(_nearest_slices(vc)):
-        v = vc[j]
-        left.errorbar(
-            sx * xc,
-            mean[:, j],
-            yerr=std[:, j],
-            fmt=markers[k],
-            ms=4,
-            capsize=2,
-            color=MEASURED_COLOUR,
-            mfc="white" if k else MEASURED_COLOUR,
-            label=f"map, x' in {_cell(fmap.velocity_edges, j, sv)} {uv}",
-        )
-        total = model.transmitted_force(x_fine, np.full_like(x_fine, v))
-        left.plot(
-            sx * x_fine,
-            total,
-            color="k",
-            linewidth=1.0,
-            linestyle="-" if k else "--",
-            label=f"model at x' = {sv * v:.2g} {uv}",
-        )
-    parts = group_forces(model, x_fine, np.zeros_like(x_fine))
-    for group in (Group.PRELOAD, Group.STIFFNESS):
-        if group in parts:
-            left.plot(
-                sx * x_fine,
-                parts[group],
-                color=GROUP_COLOURS[group],
-                linewidth=2.0,
-                alpha=0.8,
-                label=f"{group.value} terms alone",
-            )
-    left.set_xlabel(label("displacement x", ux))
-    left.set_ylabel(label("F_T", "N"))
-    left.set_title("stiffness: slices near zero velocity")
-    v_fine = np.linspace(vc[0], vc[-1], 401)
-    for k, i in enumerate(_nearest_slices(xc)):
-        x = xc[i]
-        right.errorbar(
-            sv * vc,
-            mean[i, :],
-            yerr=std[i, :],
-            fmt=markers[k],
-            ms=4,
-            capsize=2,
-            color=MEASURED_COLOUR,
-            mfc="white" if k else MEASURED_COLOUR,
-            label=f"map, x in {_cell(fmap.displacement_edges, i, sx)} {ux}",
-        )
-        total = model.transmitted_force(np.full_like(v_fine, x), v_fine)
-        right.plot(
-            sv * v_fine,
-            total,
-            color="k",
-            linewidth=1.0,
-            linestyle="-" if k else "--",
-            label=f"model at x = {sx * x:.2g} {ux}",
-        )
-    parts = group_forces(model, np.zeros_like(v_fine), v_fine)
-    for group in (Group.FRICTION, Group.DAMPING):
-        if group in parts:
-            right.plot(
-                sv * v_fine,
-                parts[group],
-                color=GROUP_COLOURS[group],
-                linewidth=2.0,
-                alpha=0.8,
-                label=f"{group.value} terms alone",
-            )
-    right.set_xlabel(label("velocity x'", uv))
-    right.set_ylabel(label("F_T", "N"))
-    right.set_title("damping: slices near zero displacement")
+    _slice_panel(left, fmap, model, along_x=True)
+    _slice_panel(right, fmap, model, along_x=False)
     for ax in (left, right):
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, loc="upper left")
