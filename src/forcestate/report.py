@@ -312,24 +312,10 @@ def render_report(
     intro: str | None = None,
 ) -> str:
     """The report as one HTML string (see :func:`write_report`)."""
-    from forcestate import __version__
-
-    sections = []
     extra = _normalise_sections(extra_sections)
     if identification is not None:
         extra = identification_sections(identification) + extra
-    for section in extra:
-        body = []
-        if section.text is not None:
-            body.append(f"<pre>{_esc(section.text)}</pre>")
-        if section.html is not None:
-            body.append(str(section.html))
-        if section.table is not None:
-            header, rows = section.table
-            body.append(_table(header, rows))
-        if section.figures:
-            body.append(_figures_html(section.figures, dpi))
-        sections.append((section.heading, "\n".join(body)))
+    sections = [(section.heading, _section_html(section, dpi)) for section in extra]
     all_figures = dict(figures or {})
     if identification is not None and identification_figures:
         from forcestate.plots import identification_figures as make_figures
@@ -346,24 +332,47 @@ def render_report(
 
         maps.setdefault("Force-state map of this identification", display_map(identification))
     if maps and interactive:
-        if plotly_available():
-            blocks = [
-                _surface_html(name, fmap, include_js=(k == 0))
-                for k, (name, fmap) in enumerate(maps.items())
-            ]
-            note = (
-                '<p class="meta">Drag to rotate, scroll to zoom; gaps are holes of the map '
-                "(too few samples), never filled.</p>"
-            )
-            sections.append(("Interactive force-state map", note + "\n".join(blocks)))
-        else:
-            sections.append(
-                (
-                    "Interactive force-state map",
-                    "<p>Not included: install plotly (<code>pip install forcestate[report]"
-                    "</code>) for rotatable 3-D surfaces.</p>",
-                )
-            )
+        sections.append(("Interactive force-state map", _surfaces_html(maps)))
+    return _page(title, intro, sections)
+
+
+def _section_html(section: Section, dpi: int) -> str:
+    """The body of one section: its text, trusted HTML, table and figures, in that order."""
+    body = []
+    if section.text is not None:
+        body.append(f"<pre>{_esc(section.text)}</pre>")
+    if section.html is not None:
+        body.append(str(section.html))
+    if section.table is not None:
+        header, rows = section.table
+        body.append(_table(header, rows))
+    if section.figures:
+        body.append(_figures_html(section.figures, dpi))
+    return "\n".join(body)
+
+
+def _surfaces_html(maps: Mapping) -> str:
+    """The rotatable 3-D surfaces of the maps (plotly), or a note on how to get them."""
+    if not plotly_available():
+        return (
+            "<p>Not included: install plotly (<code>pip install forcestate[report]"
+            "</code>) for rotatable 3-D surfaces.</p>"
+        )
+    blocks = [
+        _surface_html(name, fmap, include_js=(k == 0))
+        for k, (name, fmap) in enumerate(maps.items())
+    ]
+    note = (
+        '<p class="meta">Drag to rotate, scroll to zoom; gaps are holes of the map '
+        "(too few samples), never filled.</p>"
+    )
+    return note + "\n".join(blocks)
+
+
+def _page(title: str, intro: str | None, sections: list[tuple[str, str]]) -> str:
+    """The whole page: title, provenance line, intro, table of contents and the sections."""
+    from forcestate import __version__
+
     used: set = set()
     slugs = [_slug(heading, used) for heading, _ in sections]
     toc = "".join(
