@@ -360,3 +360,64 @@ def test_report_draws_the_hysteresis_of_a_boucwen_fit(tmp_path):
     path = write_report(tmp_path / "r.html", identification=result, interactive=False)
     text = path.read_text(encoding="utf-8")
     assert "Hysteresis loops of the identified Bouc-Wen term" in text
+
+
+def _chirp(time):
+    return 40.0 * np.sin(2 * np.pi * (20.0 * time + 10.0 * time**2))
+
+
+@pytest.mark.parametrize("nu", [1.0, 1.5])
+def test_one_integrator_converges_to_solve_ivp(nu):
+    """Both entry points run one RK4 kernel; against DOP853 at rtol 1e-12 its error falls
+    with the sub-step (the |y'| kink at each reversal limits the order to about 2):
+    at 64 sub-steps a sample it was 3.6e-6 (nu = 1) and 2.5e-7 (nu = 1.5) of max |y|."""
+    n, substeps = 1500, 64
+    beta = 1e3 * TRUE.alpha ** (1.0 - nu)  # the same loop size in z for every nu
+    p = BoucWenParameters.from_classic(TRUE.m, TRUE.c, TRUE.k, TRUE.alpha, beta, 0.8, -1.1, nu)
+    t = np.arange(n) / FS
+
+    def rhs(time, s):
+        y, v, z = s
+        power = abs(z) ** (nu - 1.0)
+        zdot = p.alpha * v - p.beta_gamma * abs(v) * power * z - p.beta_delta * v * power * abs(z)
+        return [v, (_chirp(time) - p.c * v - p.k * y - z) / p.m, zdot]
+
+    ref = solve_ivp(rhs, (0, t[-1]), [0, 0, 0], t_eval=t, method="DOP853", rtol=1e-12, atol=1e-15)
+    errors = {}
+    for steps in (16, substeps):
+        dense = _chirp(np.arange(2 * steps * (n - 1) + 1) / (2 * steps * FS))
+        sim = simulate_boucwen(p, _chirp(t), FS, substeps=steps, dense_force=dense)
+        errors[steps] = np.max(np.abs(sim.displacement - ref.y[0]))
+    scale = np.max(np.abs(ref.y[0]))
+    np.testing.assert_allclose(
+        sim.displacement, ref.y[0], rtol=0, atol=1e-5 * scale, err_msg="y [m] vs solve_ivp"
+    )
+    np.testing.assert_allclose(
+        sim.hysteretic_force,
+        ref.y[2],
+        rtol=0,
+        atol=1e-5 * np.max(np.abs(ref.y[2])),
+        err_msg="z [N] vs solve_ivp",
+    )
+    assert errors[substeps] < errors[16] / 4, errors  # converges (order >= 1)
+
+
+def test_registry_form_and_classic_form_are_one_integration():
+    """simulate_hysteretic (M x'' + k1 x + b1 x' + alpha w) and simulate_boucwen
+    (m y'' + c y' + k y + z) of the same system agree to rounding: z = alpha w."""
+    from forcestate.memory.boucwen_sim import simulate_hysteretic
+
+    force = sweep_force(3000)
+    classic = simulate_boucwen(TRUE, force, FS, substeps=16)
+    registry = simulate_hysteretic(boucwen_model_values(), TRUE.m, force, FS, min_substeps=16)
+    scale = np.max(np.abs(classic.displacement))
+    np.testing.assert_allclose(
+        registry.displacement, classic.displacement, rtol=0, atol=1e-12 * scale, err_msg="x [m]"
+    )
+    np.testing.assert_allclose(
+        TRUE.alpha * registry.memory_state,
+        classic.hysteretic_force,
+        rtol=0,
+        atol=1e-12 * np.max(np.abs(classic.hysteretic_force)),
+        err_msg="alpha w [N] against z",
+    )

@@ -9,7 +9,9 @@ with the hysteretic force z [N] an unmeasured state.  Only alpha and the product
 beta gamma, beta delta are identifiable (see :mod:`forcestate.memory.hysteresis`), so the
 parameters are stored as (m, c, k, alpha, beta_gamma, beta_delta, nu).
 
-:func:`simulate_boucwen` integrates the model with classical RK4 and a fixed
+One compiled RK4 kernel (:func:`integrate_kernel`) integrates both forms: the
+(m, c, k, z) form of :func:`simulate_boucwen` and the registry form M x'' + F_T + alpha w of
+:func:`simulate_hysteretic`.  :func:`simulate_boucwen` integrates the model with a fixed
 number of sub-steps per sample, the force interpolated between samples by a
 4-point cubic Lagrange polynomial (or given at the half-sub-step rate directly).
 :func:`derivatives_from_displacement` gives high-order central-difference states of
@@ -53,66 +55,80 @@ def _z_rate(v, z, alpha, beta_gamma, beta_delta, nu):
 
 
 @numba.njit(cache=True)
-def _rhs(y, v, z, u, m, c, k, alpha, bg, bd, nu):
-    return v, (u - c * v - k * y - z) / m, _z_rate(v, z, alpha, bg, bd, nu)
+def _rhs(x, v, w, f, mass, prm, alpha, bg, bd, nu):
+    a = (f - _force_kernel(x, v, 0.0, prm) - alpha * w) / mass
+    return v, a, _z_rate(v, w, 1.0, bg, bd, nu)
 
 
 @numba.njit(cache=True)
-def integrate_kernel(force, dense, prm, dt, substeps, y0, v0, z0):
-    # prm = m, c, k, alpha, beta_gamma, beta_delta, nu
-    m, c, k, alpha, bg, bd, nu = prm[0], prm[1], prm[2], prm[3], prm[4], prm[5], prm[6]
-    n = force.size
-    ys = np.empty(n)
+def _drive_at(drive, dense, i, s, substeps, use_dense):
+    if use_dense:
+        base = 2 * (i * substeps + s)
+        return dense[base], dense[base + 1], dense[base + 2]
+    a = cubic_lagrange(drive, i, s / substeps)
+    b = cubic_lagrange(drive, i, (s + 0.5) / substeps)
+    return a, b, cubic_lagrange(drive, i, (s + 1.0) / substeps)
+
+
+@numba.njit(cache=True)
+def integrate_kernel(drive, dense, mass, prm, law, dt, substeps, start, bound):
+    """RK4 of M x'' + F_T(x, x') + alpha w = F, w' = x' - bg |x'| |w|^(nu-1) w - bd x' |w|^nu.
+
+    ``prm`` is the simulator's packed force-state vector (:func:`pack_parameters`),
+    ``law`` = (alpha [N/m], bg, bd, nu), ``start`` = (x0, v0, w0); the force is the
+    cubic interpolation of ``drive`` or, when it has 2 substeps (n - 1) + 1 values,
+    ``dense`` at every half sub-step.  Past ``bound`` on |x| the rest is NaN.
+    """
+    alpha, bg, bd, nu = law[0], law[1], law[2], law[3]
+    n = drive.size
+    xs = np.empty(n)
     vs = np.empty(n)
-    zs = np.empty(n)
-    y, v, z = y0, v0, z0
-    ys[0], vs[0], zs[0] = y, v, z
+    ws = np.empty(n)
+    x, v, w = start[0], start[1], start[2]
+    xs[0], vs[0], ws[0] = x, v, w
     h = dt / substeps
     use_dense = dense.size == 2 * substeps * (n - 1) + 1
     for i in range(n - 1):
         for s in range(substeps):
-            if use_dense:
-                base = 2 * (i * substeps + s)
-                fa, fb, fc = dense[base], dense[base + 1], dense[base + 2]
-            else:
-                fa = cubic_lagrange(force, i, s / substeps)
-                fb = cubic_lagrange(force, i, (s + 0.5) / substeps)
-                fc = cubic_lagrange(force, i, (s + 1.0) / substeps)
-            k1y, k1v, k1z = _rhs(y, v, z, fa, m, c, k, alpha, bg, bd, nu)
-            k2y, k2v, k2z = _rhs(
-                y + 0.5 * h * k1y,
+            fa, fb, fc = _drive_at(drive, dense, i, s, substeps, use_dense)
+            k1x, k1v, k1w = _rhs(x, v, w, fa, mass, prm, alpha, bg, bd, nu)
+            k2x, k2v, k2w = _rhs(
+                x + 0.5 * h * k1x,
                 v + 0.5 * h * k1v,
-                z + 0.5 * h * k1z,
+                w + 0.5 * h * k1w,
                 fb,
-                m,
-                c,
-                k,
+                mass,
+                prm,
                 alpha,
                 bg,
                 bd,
                 nu,
             )
-            k3y, k3v, k3z = _rhs(
-                y + 0.5 * h * k2y,
+            k3x, k3v, k3w = _rhs(
+                x + 0.5 * h * k2x,
                 v + 0.5 * h * k2v,
-                z + 0.5 * h * k2z,
+                w + 0.5 * h * k2w,
                 fb,
-                m,
-                c,
-                k,
+                mass,
+                prm,
                 alpha,
                 bg,
                 bd,
                 nu,
             )
-            k4y, k4v, k4z = _rhs(
-                y + h * k3y, v + h * k3v, z + h * k3z, fc, m, c, k, alpha, bg, bd, nu
+            k4x, k4v, k4w = _rhs(
+                x + h * k3x, v + h * k3v, w + h * k3w, fc, mass, prm, alpha, bg, bd, nu
             )
-            y += h * (k1y + 2.0 * k2y + 2.0 * k3y + k4y) / 6.0
+            x += h * (k1x + 2.0 * k2x + 2.0 * k3x + k4x) / 6.0
             v += h * (k1v + 2.0 * k2v + 2.0 * k3v + k4v) / 6.0
-            z += h * (k1z + 2.0 * k2z + 2.0 * k3z + k4z) / 6.0
-        ys[i + 1], vs[i + 1], zs[i + 1] = y, v, z
-    return ys, vs, zs
+            w += h * (k1w + 2.0 * k2w + 2.0 * k3w + k4w) / 6.0
+        xs[i + 1], vs[i + 1], ws[i + 1] = x, v, w
+        if not abs(x) <= bound:
+            xs[i + 1 :] = np.nan
+            vs[i + 1 :] = np.nan
+            ws[i + 1 :] = np.nan
+            break
+    return xs, vs, ws
 
 
 @numba.njit(cache=True)
@@ -220,6 +236,29 @@ class BoucWenSimulation:
     sample_rate: float
 
 
+def _packed(parameters: BoucWenParameters, initial_state) -> tuple:
+    """(prm, law, start) of :func:`integrate_kernel` for the (m, c, k, z) form.
+
+    With z = alpha w, z' = alpha y' - bg |y'| |z|^(nu-1) z - bd y' |z|^nu is the kernel's
+    w law with bg |alpha|^(nu-1) and bd |alpha|^(nu-1) sign(alpha) (the same values at
+    nu = 1, alpha > 0); with alpha = 0, z stays at rest.
+    """
+    from forcestate.simulate import pack_parameters
+
+    y0, v0, z0 = (float(s) for s in initial_state)
+    alpha = float(parameters.alpha)
+    if alpha == 0.0 and z0 != 0.0:
+        raise InputError("z(0) must be 0 when alpha is 0 (the hysteretic force stays at rest)")
+    nu = float(parameters.nu)
+    scale = abs(alpha) ** (nu - 1.0) if alpha != 0.0 else 0.0
+    law = np.array(
+        [alpha, parameters.beta_gamma * scale, parameters.beta_delta * scale * np.sign(alpha), nu]
+    )
+    prm = pack_parameters({"k1": float(parameters.k), "b1": float(parameters.c)}, 1e-5)
+    start = np.array([y0, v0, z0 / alpha if alpha != 0.0 else 0.0])
+    return prm, law, start
+
+
 def simulate_boucwen(
     parameters: BoucWenParameters,
     force,
@@ -262,10 +301,11 @@ def simulate_boucwen(
     dense = np.empty(0) if dense_force is None else np.asarray(dense_force, dtype=float)
     if dense.size and dense.size != 2 * substeps * (force.size - 1) + 1:
         raise InputError("dense_force must have 2 * substeps * (n_samples - 1) + 1 samples")
-    y0, v0, z0 = (float(s) for s in initial_state)
-    ys, vs, zs = integrate_kernel(
-        force, dense, parameters.vector(), 1.0 / sample_rate, substeps, y0, v0, z0
+    prm, law, start = _packed(parameters, initial_state)
+    ys, vs, ws = integrate_kernel(
+        force, dense, float(parameters.m), prm, law, 1.0 / sample_rate, substeps, start, np.inf
     )
+    zs = parameters.alpha * ws
     return BoucWenSimulation(ys, vs, zs, sample_rate)
 
 
@@ -326,64 +366,6 @@ def derivatives_from_displacement(displacement, sample_rate: float, order: int =
 HYSTERESIS_TERM = "boucwen"
 HYSTERESIS_SHAPES = ("beta_gamma", "beta_delta")
 DEFAULT_HYSTERESIS_SUBSTEPS = 8
-
-
-@numba.njit(cache=True)
-def _hysteretic_rhs(x, v, w, f, mass, prm, alpha, bg, bd):
-    a = (f - _force_kernel(x, v, 0.0, prm) - alpha * w) / mass
-    return v, a, v - bg * abs(v) * w - bd * v * abs(w)
-
-
-@numba.njit(cache=True)
-def _hysteretic_integrate(drive, mass, prm, alpha, bg, bd, dt, substeps, x0, v0, bound):
-    n = drive.size
-    xs = np.empty(n)
-    vs = np.empty(n)
-    ws = np.empty(n)
-    x, v, w = x0, v0, 0.0
-    xs[0], vs[0], ws[0] = x, v, w
-    h = dt / substeps
-    for i in range(n - 1):
-        for s in range(substeps):
-            fa = cubic_lagrange(drive, i, s / substeps)
-            fb = cubic_lagrange(drive, i, (s + 0.5) / substeps)
-            fc = cubic_lagrange(drive, i, (s + 1.0) / substeps)
-            k1x, k1v, k1w = _hysteretic_rhs(x, v, w, fa, mass, prm, alpha, bg, bd)
-            k2x, k2v, k2w = _hysteretic_rhs(
-                x + 0.5 * h * k1x,
-                v + 0.5 * h * k1v,
-                w + 0.5 * h * k1w,
-                fb,
-                mass,
-                prm,
-                alpha,
-                bg,
-                bd,
-            )
-            k3x, k3v, k3w = _hysteretic_rhs(
-                x + 0.5 * h * k2x,
-                v + 0.5 * h * k2v,
-                w + 0.5 * h * k2w,
-                fb,
-                mass,
-                prm,
-                alpha,
-                bg,
-                bd,
-            )
-            k4x, k4v, k4w = _hysteretic_rhs(
-                x + h * k3x, v + h * k3v, w + h * k3w, fc, mass, prm, alpha, bg, bd
-            )
-            x += h * (k1x + 2.0 * k2x + 2.0 * k3x + k4x) / 6.0
-            v += h * (k1v + 2.0 * k2v + 2.0 * k3v + k4v) / 6.0
-            w += h * (k1w + 2.0 * k2w + 2.0 * k3w + k4w) / 6.0
-        xs[i + 1], vs[i + 1], ws[i + 1] = x, v, w
-        if not abs(x) <= bound:
-            xs[i + 1 :] = np.nan
-            vs[i + 1 :] = np.nan
-            ws[i + 1 :] = np.nan
-            break
-    return xs, vs, ws
 
 
 def is_hysteretic(parameters) -> bool:
@@ -455,17 +437,15 @@ def simulate_hysteretic(
         raise InputError(f"drive must have {(force.size - 1) * factor + 1} samples")
     steps = max(1, -(-max(int(min_substeps), DEFAULT_HYSTERESIS_SUBSTEPS) // factor))
     bound = np.inf if divergence_bound is None else float(divergence_bound)
-    xs, vs, ws = _hysteretic_integrate(
+    xs, vs, ws = integrate_kernel(
         np.ascontiguousarray(drive, dtype=float),
+        np.empty(0),
         mass,
         prm,
-        alpha,
-        bg,
-        bd,
+        np.array([alpha, bg, bd, 1.0]),
         1.0 / (sample_rate * factor),
         steps,
-        float(initial_displacement),
-        float(initial_velocity),
+        np.array([float(initial_displacement), float(initial_velocity), 0.0]),
         bound,
     )
     xs, vs, ws = xs[::factor], vs[::factor], ws[::factor]

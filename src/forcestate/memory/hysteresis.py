@@ -53,7 +53,6 @@ from forcestate.memory.boucwen_sim import (
     BoucWenParameters,
     BoucWenSimulation,
     derivatives_from_displacement,
-    integrate_kernel,
     periodic_dense_force,
     simulate_boucwen,
     z_in_time_kernel,
@@ -275,10 +274,7 @@ def refine_simulation_error(
         if values[0] <= 0:
             return np.full(y.size, big)
         p = BoucWenParameters(*values, nu=start.nu)
-        ys, _, _ = integrate_kernel(
-            force, np.empty(0), p.vector(), 1.0 / sample_rate, substeps, 0.0, 0.0, 0.0
-        )
-        out = ys - y
+        out = simulate_boucwen(p, force, sample_rate, substeps=substeps).displacement - y
         if not np.all(np.isfinite(out)):
             return np.full(y.size, big)
         return out
