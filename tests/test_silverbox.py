@@ -20,11 +20,6 @@ from forcestate.studies.silverbox import load_silverbox, silverbox_segments, wri
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "silverbox" / "SNLS80mV.mat"
 TERMS = "preload,k1,b1,k2,k3"
-# what the plain stepwise BIC search (before the relevance rule of issue 14) chose on the
-# estimation data with `--fit-mass --objective displacement`, kept as a fixed term list;
-# benchmarks/silverbox.py runs today's `--terms auto` itself. Shapes held
-AUTO_TERMS = "k1,k2,k3,k5,b1,b2,b3,k_db,b_db,g,f_s,f_f_pos,f_f_neg"
-AUTO_SHAPES = ("--shape", "x_db=0.08701623673935228", "--shape", "v_s=40.90432924684168")
 
 needs_data = pytest.mark.skipif(
     not DATA.is_file(), reason=f"Silverbox data not found at {DATA} (shared/data beside the repo)"
@@ -106,6 +101,84 @@ def test_displacement_objective_needs_k1_b1_only_for_its_filter():
         compliance_weighted_fit(recording.force, states, "k1,b1", iterations=0)
 
 
+def test_selection_weighting_is_the_normalised_compliance():
+    """The rows the displacement objective's selection sees: every column filtered by
+    G(jw) / |G(0)| = k1 / (k1 + b1 jw - M w^2) of a linear fit (scipy.signal.freqs)."""
+    from scipy.signal import freqs
+
+    from forcestate.fit.objective import selection_weighting
+
+    recording, values = _linear_record()
+    states = estimate_states(recording, "spectral", cutoff=70.0, edge_samples=200)
+    weighting = selection_weighting(states, recording.force)
+    np.testing.assert_allclose(
+        [weighting.linear["mass"], weighting.linear["k1"], weighting.linear["b1"]],
+        [1.5, values["k1"], values["b1"]],
+        rtol=1e-3,
+        err_msg="linear fit the filter is made of (M [kg], k1 [N/m], b1 [N s/m])",
+    )
+    omega = 2 * np.pi * np.fft.rfftfreq(states.n_samples, 1 / states.sample_rate)
+    lin = weighting.linear
+    _, reference = freqs([lin["k1"]], [lin["mass"], lin["b1"], lin["k1"]], worN=omega)
+    np.testing.assert_allclose(
+        weighting.response, reference, rtol=1e-10, atol=0, err_msg="compliance response"
+    )
+    # for an exact linear model the filtered force G F / |G(0)| is k1 x: the weighted
+    # residual is in force units of the displacement error
+    displacement = states.displacement[weighting.positions]
+    force = weighting(recording.force)
+    np.testing.assert_allclose(
+        force / lin["k1"],
+        displacement,
+        rtol=0,
+        atol=2e-3 * np.max(np.abs(displacement)),
+        err_msg="G F / |G(0)| against k1 x [m]",
+    )
+    assert weighting.positions[0] >= states.settle_samples
+    with pytest.raises(InputError, match="samples"):
+        weighting(recording.force[:-1])
+
+
+def _selection_with(effects: dict, chosen: tuple):
+    from forcestate.fit.relevance import Evidence
+    from forcestate.fit.selection import CandidateScore, Selection
+
+    def score(name, effect, included):
+        evidence = Evidence((1.0,), ((0.5, 1.5),), effect, None, 0.1, (True, True), ())
+        return CandidateScore(name, included, 1.0, evidence)
+
+    scores = tuple(
+        score(n, e, n in chosen or n.split("+")[0] in chosen) for n, e in effects.items()
+    )
+    return Selection(chosen, {}, 0.0, 100.0, 1.0, scores, (), tuple(chosen))
+
+
+def test_holdout_ladder_drops_the_weakest_moves_down_to_the_default_floor():
+    from forcestate.fit.objective import holdout_ladder
+
+    effects = {"k1": 0.5, "k3": 0.01, "k2": 4e-4, "f_f_pos+f_f_neg": 2e-4, "b1": 0.3, "g": 1e-3}
+    selection = _selection_with(effects, ("k1", "k2", "k3", "b1", "g", "f_f_pos", "f_f_neg"))
+    ladder = holdout_ladder(selection, 2e-3)
+    assert ladder == (
+        ("k1", "k2", "k3", "b1", "g", "f_f_pos", "f_f_neg"),
+        ("k1", "k2", "k3", "b1", "g"),
+        ("k1", "k3", "b1", "g"),
+        ("k1", "k3", "b1"),
+    )
+
+
+def test_holdout_errors_prefer_the_true_terms():
+    """A linear record: k1, b1 simulate the hold-out to a tiny error, k1 alone cannot."""
+    from forcestate.fit.objective import holdout_errors
+
+    recording, _ = _linear_record()
+    states = estimate_states(recording, "spectral", cutoff=70.0, edge_samples=200)
+    right, wrong = holdout_errors(recording, recording.force, states, [("k1", "b1"), ("k1",)])
+    scale = np.sqrt(np.mean(recording.displacement**2))
+    assert right < 1e-3 * scale, (right, scale)
+    assert wrong > 10 * right, (right, wrong)
+
+
 def test_cli_refuses_streaming_with_the_displacement_objective(tmp_path):
     from forcestate.cli import main
 
@@ -144,12 +217,37 @@ def _cli_errors(tmp_path, *identify_options, terms=TERMS) -> dict:
 
 
 @needs_data
-def test_displacement_objective_through_the_cli_meets_the_floors(tmp_path):
-    """Issue 15's floors: full arrow <= 0.45 mV, the other two <= 0.3 mV."""
-    errors = _cli_errors(tmp_path, "--objective", "displacement", *AUTO_SHAPES, terms=AUTO_TERMS)
+@pytest.mark.slow
+def test_terms_auto_with_the_displacement_objective_meets_the_floors(tmp_path):
+    """Issue 15's floors through the CLI, terms chosen by ``--terms auto`` on the estimation
+    data: displacement objective full arrow <= 0.45 mV, the other two <= 0.3 mV; the same
+    terms (and shape values) refined by simulation error: every test set <= 0.30 mV."""
+    import json
+
+    errors = _cli_errors(tmp_path, "--objective", "displacement", terms="auto")
     assert errors["arrow"] <= 0.45e-3, errors
     assert errors["arrow_no_extrapolation"] <= 0.3e-3, errors
     assert errors["multisine_test"] <= 0.3e-3, errors
+    chosen = json.loads((tmp_path / "model.json").read_text(encoding="utf-8"))
+    assert "holdout" in chosen["options"], "the hold-out choice is recorded in the JSON"
+    shapes = [
+        x
+        for name, p in chosen["parameters"].items()
+        if name not in chosen["terms"]
+        for x in ("--shape", f"{name}={p['value']!r}")
+    ]
+    refined = _cli_errors(
+        tmp_path,
+        "--objective",
+        "displacement",
+        "--refine",
+        "simulation",
+        *shapes,
+        terms=",".join(chosen["terms"]),
+    )
+    assert refined["arrow"] <= 0.30e-3, refined
+    assert refined["arrow_no_extrapolation"] <= 0.3e-3, refined
+    assert refined["multisine_test"] <= 0.3e-3, refined
 
 
 @needs_data
@@ -157,24 +255,6 @@ def test_displacement_objective_beats_the_equation_objective_on_a_small_term_set
     errors = _cli_errors(tmp_path, "--objective", "displacement")
     assert errors["arrow"] <= 0.45e-3, errors  # 1.475 mV with the equation objective
     assert errors["arrow_no_extrapolation"] <= 0.35e-3, errors
-
-
-@needs_data
-@pytest.mark.slow
-def test_refined_displacement_objective_meets_the_floors(tmp_path):
-    """Issue 15's refined floors: every test set <= 0.30 mV."""
-    errors = _cli_errors(
-        tmp_path,
-        "--objective",
-        "displacement",
-        "--refine",
-        "simulation",
-        *AUTO_SHAPES,
-        terms=AUTO_TERMS,
-    )
-    assert errors["arrow"] <= 0.30e-3, errors
-    assert errors["arrow_no_extrapolation"] <= 0.3e-3, errors
-    assert errors["multisine_test"] <= 0.3e-3, errors
 
 
 def test_displacement_objective_refuses_a_map_fit():

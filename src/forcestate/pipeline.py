@@ -32,7 +32,13 @@ from forcestate.fit.linear import (
     map_design,
     sample_mask,
 )
-from forcestate.fit.objective import OBJECTIVES, with_displacement_objective
+from forcestate.fit.objective import (
+    OBJECTIVES,
+    SELECTION_MIN_EFFECT,
+    choose_by_holdout,
+    selection_rows,
+    with_displacement_objective,
+)
 from forcestate.fit.separable import SeparableFit, default_shape_range, fit_separable
 from forcestate.fit.uncertainty import (
     Uncertainty,
@@ -495,7 +501,7 @@ def identify(
         for name in shape_names(names)
         if name not in shape
     }
-    selection = None
+    selection = holdout = None
     if auto:
         extra = None
         if fit_mass:
@@ -506,23 +512,35 @@ def identify(
         if not fit_mass:
             stick, direction = breakaway_samples(states.velocity, used, states.velocity_std)
             stick_rows = (_stick_builder(states, stick, direction, shape), target[stick], stick)
-        # selected on the unfiltered rows: the low-pass that keeps the fitted mass free of
-        # the accelerometer noise also spreads the force of the unfitted sticking samples
-        # (which no friction column describes) into the fitted ones
+        # equation objective: selected on the unfiltered rows (the low-pass that keeps the
+        # fitted mass free of the accelerometer noise also spreads the force of the unfitted
+        # sticking samples, which no friction column describes, into the fitted ones);
+        # displacement objective: on the compliance-weighted rows (fit.objective)
+        rows = selection_rows(objective, states, target, used, None if fit_mass else fixed_mass)
         selection = select_terms(
-            lambda ns, sh: design_matrix(ns, state, {**sh, **shape})[used],
-            target[used],
+            lambda ns, sh: rows(design_matrix(ns, state, {**sh, **shape})),
+            rows(target),
             ranges,
             library=names,
-            extra_column=None if extra is None else acceleration[used],
-            stick_rows=stick_rows,
-            row_index=np.flatnonzero(used),
-            mass_force=None if fit_mass else mass_uncertainty * fixed_mass * acceleration[used],
+            extra_column=None if extra is None else rows(acceleration),
+            stick_rows=stick_rows if objective == "equation" else None,
+            row_index=rows.positions,
+            mass_force=None if fit_mass else rows(mass_uncertainty * fixed_mass * acceleration),
+            **({"min_effect": SELECTION_MIN_EFFECT} if objective == "displacement" else {}),
         )
         names = selection.terms
+        if objective == "displacement":  # the hold-out decides; shapes of the weighted domain
+            holdout = choose_by_holdout(
+                recording, force, states, selection, mass=None if fit_mass else fixed_mass
+            )
+            names = holdout["terms"]
+            shape = {
+                **{k: v for k, v in selection.shape.items() if k in shape_names(names)},
+                **shape,
+            }
         if not names:
             raise InputError("term selection found no term that explains the force")
-        ranges = {k: v for k, v in ranges.items() if k in shape_names(names)}
+        ranges = {k: v for k, v in ranges.items() if k in shape_names(names) and k not in shape}
     labels = (*names, *(("mass",) if fit_mass else ()))
 
     def build_columns(values):
@@ -626,6 +644,7 @@ def identify(
         "band_gain": None if gain is None else gain.to_dict(),
         "objective": "equation",
         "spectral_cutoff": cutoff,
+        **({"holdout": holdout} if holdout is not None else {}),
     }
     result = Identification(
         model,

@@ -25,7 +25,7 @@ search) only.
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -124,6 +124,228 @@ def compliance_weighted_fit(
         parameters[name] = Parameter(name, value, unit_of(name), fixed=True)
     mass_parameter = Parameter("mass", float(fitted_mass), "kg", fixed=not fit_mass)
     return IdentifiedModel(mass_parameter, parameters, names), fit.statistics
+
+
+@dataclass(frozen=True)
+class ComplianceWeighting:
+    """The compliance filter of the displacement objective as a map of whole-record columns.
+
+    ``weighting(columns)`` filters each column (shape (n_samples,) or (n_samples, k))
+    by the normalised compliance G(jw) / |G(0)| over the whole record (FFT) and returns
+    the rows between the edges, the domain in which :func:`compliance_weighted_fit`
+    measures its residual (force units: k1 times the displacement error).
+
+    Attributes
+    ----------
+    response : ndarray of complex, shape (n_samples // 2 + 1,)
+        G(jw) / |G(0)| on the rfft frequencies.
+    positions : ndarray of int, shape (n_rows,)
+        Sample positions kept (every sample ``edge`` or more from either end).
+    linear : dict of str to float
+        The linear part the filter is made of: ``mass`` [kg], ``b1`` [N s/m], ``k1`` [N/m].
+    n_samples : int
+        Length of the record the columns span.
+    """
+
+    response: np.ndarray
+    positions: np.ndarray
+    linear: dict
+    n_samples: int
+
+    def __call__(self, columns) -> np.ndarray:
+        columns = np.asarray(columns, dtype=float)
+        n = self.n_samples
+        if columns.shape[0] != n:
+            raise InputError(f"columns have {columns.shape[0]} samples, the filter {n}")
+        response = self.response if columns.ndim == 1 else self.response[:, None]
+        filtered = np.fft.irfft(np.fft.rfft(columns, axis=0) * response, n, axis=0)
+        return filtered[self.positions]
+
+
+@dataclass(frozen=True)
+class UsedRows:
+    """The equation objective's rows: ``rows(columns)`` is ``columns[used]``.
+
+    Attributes
+    ----------
+    used : ndarray of bool, shape (n_samples,)
+        The fitted samples.
+    """
+
+    used: np.ndarray
+
+    @property
+    def positions(self) -> np.ndarray:
+        return np.flatnonzero(self.used)
+
+    def __call__(self, columns) -> np.ndarray:
+        return np.asarray(columns, dtype=float)[self.used]
+
+
+def selection_rows(objective: str, states, target, used, mass: float | None):
+    """The rows (and their weighting) the term selection of ``objective`` fits.
+
+    ``equation``: the used samples unfiltered (:class:`UsedRows`); ``displacement``:
+    the compliance-filtered samples between the edges (:func:`selection_weighting`).
+    """
+    if objective == "displacement":
+        return selection_weighting(states, target, mass=mass)
+    return UsedRows(np.asarray(used, dtype=bool))
+
+
+def selection_weighting(states, target, *, mass: float | None = None) -> ComplianceWeighting:
+    """The compliance weighting the term selection of the displacement objective sees.
+
+    The filter is the first pass's of :func:`compliance_weighted_fit` when the terms
+    are not known yet: the compliance of a linear M, b1, k1 equation-error fit of the
+    same states (M fixed when ``mass`` is given), on the samples between the edges.
+    Feeding the filtered design and target to :func:`forcestate.fit.selection.select_terms`
+    makes its effect sizes, intervals and cross-validation judge each term by the
+    displacement error it removes, as the fit that follows weights it.
+
+    Parameters
+    ----------
+    states : States
+        Estimated states.
+    target : array_like, shape (n_samples,)
+        The fitted force [N]: F with the mass fitted, F - M x'' with it fixed.
+    mass : float, optional
+        Fixed mass M [kg]; None when it is fitted.
+
+    Returns
+    -------
+    ComplianceWeighting
+    """
+    target = np.asarray(target, dtype=float)
+    n = states.n_samples
+    edge = max(int(states.settle_samples), n // 200)
+    if n - 2 * edge < 16:
+        raise InputError(f"{n} samples are too few for the displacement objective")
+    keep = slice(edge, n - edge)
+    linear_states = np.column_stack([states.acceleration, states.velocity, states.displacement])
+    values = _auxiliary_linear(linear_states, target, keep, mass is None)
+    current_mass = values.get("mass", mass)
+    if not current_mass > 0:
+        raise InputError(f"the fitted mass is not positive ({current_mass:.4g} kg)")
+    omega = 2.0 * np.pi * np.fft.rfftfreq(n, 1.0 / states.sample_rate)
+    response = _linear_filter(values, current_mass, omega)
+    linear = {"mass": float(current_mass), "b1": float(values["b1"]), "k1": float(values["k1"])}
+    return ComplianceWeighting(response, np.arange(edge, n - edge), linear, n)
+
+
+SELECTION_MIN_EFFECT = 1.0e-4
+HOLDOUT_FRACTION = 0.2
+HOLDOUT_INITIAL_SAMPLES = 50
+
+
+def _part(states, stop: int):
+    """The states of the samples before ``stop``."""
+    cut = {
+        name: getattr(states, name)[:stop] for name in ("displacement", "velocity", "acceleration")
+    }
+    bias = None if states.bias is None else states.bias[:stop]
+    return replace(states, **cut, bias=bias, design=None)
+
+
+def holdout_ladder(selection, min_effect: float) -> tuple:
+    """Nested term sets of a selection: its set, then without its weakest move, ...
+
+    The included moves are removed in increasing order of their unique (weighted)
+    effect, while that effect is below ``min_effect``: the ladder runs from what the
+    proposal floor admitted down to what the default floor would have kept.
+
+    Returns
+    -------
+    tuple of tuple of str
+    """
+    effects = []
+    for score in selection.scores:
+        if score.included and score.evidence is not None:
+            effects.append((score.evidence.effect, tuple(score.name.split("+"))))
+    sets, current = [tuple(selection.terms)], list(selection.terms)
+    for effect, move in sorted(effects):
+        if effect >= min_effect or len(current) <= len(move):
+            break
+        current = [name for name in current if name not in move]
+        sets.append(tuple(current))
+    return tuple(sets)
+
+
+def holdout_errors(recording, force, states, candidates, *, mass=None, shape=None) -> tuple:
+    """Free-run RMS error [m] of each candidate set on the estimation record's last part.
+
+    Each set is fitted by :func:`compliance_weighted_fit` on the first 1 - HOLDOUT_FRACTION
+    of the samples (shape values held) and simulated, as ``simulate --initial measured``
+    does, under the measured force of the rest; a fit or a simulation that fails counts
+    as infinite.
+
+    Parameters
+    ----------
+    recording : Recording
+        The estimation record (its force and displacement drive and judge the simulation).
+    force : ndarray, shape (n_samples,)
+        The force the fit uses (low-passed as spectral states are).
+    states : States
+        Estimated states of the record.
+    candidates : sequence of sequence of str
+        Term sets.
+    mass : float, optional
+        Fixed mass [kg]; fitted when None.
+    shape : dict, optional
+        Shape values (those a set needs are used).
+
+    Returns
+    -------
+    tuple of float
+    """
+    from forcestate.freerun import simulate_model
+    from forcestate.terms import shape_names
+
+    n = states.n_samples
+    stop = round((1.0 - HOLDOUT_FRACTION) * n)
+    part = _part(states, stop)
+    measured = np.asarray(recording.displacement, dtype=float)[stop:]
+    errors = []
+    for names in candidates:
+        needed = {k: v for k, v in (shape or {}).items() if k in shape_names(names)}
+        try:
+            model, _ = compliance_weighted_fit(force[:stop], part, names, mass=mass, shape=needed)
+            sim = simulate_model(
+                model,
+                recording.force[stop:],
+                states.sample_rate,
+                initial="measured",
+                measured_displacement=measured,
+                initial_samples=HOLDOUT_INITIAL_SAMPLES,
+            )
+            errors.append(float(np.sqrt(np.mean((sim.displacement - measured) ** 2))))
+        except InputError:
+            errors.append(float("inf"))
+    return tuple(errors)
+
+
+def choose_by_holdout(recording, force, states, selection, *, mass=None) -> dict:
+    """The set of :func:`holdout_ladder` with the smallest :func:`holdout_errors`.
+
+    Returns
+    -------
+    dict
+        ``terms`` (the chosen tuple), ``candidates`` (each set with its hold-out RMS
+        error [m]) and ``fraction`` (the hold-out share of the record).
+    """
+    from forcestate.fit.relevance import DEFAULT_MIN_EFFECT  # scipy.stats: loaded here
+
+    ladder = holdout_ladder(selection, DEFAULT_MIN_EFFECT)
+    errors = holdout_errors(recording, force, states, ladder, mass=mass, shape=selection.shape)
+    best = int(np.argmin(errors))
+    return {
+        "terms": ladder[best],
+        "candidates": [
+            {"terms": list(names), "holdout_rms": {"value": error, "unit": "m"}}
+            for names, error in zip(ladder, errors, strict=True)
+        ],
+        "fraction": HOLDOUT_FRACTION,
+    }
 
 
 def with_displacement_objective(identification, *, iterations: int = DEFAULT_ITERATIONS):
