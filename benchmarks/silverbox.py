@@ -10,9 +10,10 @@ Every choice is made on the estimation data:
 - the state estimate: ``--objective displacement`` on this displacement-only,
   band-limited record defaults to ``--estimator spectral`` (FFT derivatives, cut-off
   from the estimation force's spectrum);
-- the term set: ``--terms auto`` (stepwise BIC over the default library, mass fitted);
-  the later runs repeat the chosen terms with their shape values fixed (``--shape``), so
-  the selection runs once;
+- the term set: ``--terms auto`` with ``--objective displacement`` (the selection on the
+  compliance-weighted design, its size chosen by a free run on the estimation record's
+  last 20 %, ``fit/objective.py``; mass fitted); the later runs repeat the chosen terms
+  with their shape values fixed (``--shape``), so the selection runs once;
 - the refinement: ``--refine simulation`` on the estimation data, started from the
   displacement-objective fit.
 
@@ -137,6 +138,10 @@ def run(data_path: Path, work: Path, report: Path | None = None) -> dict:
     return {
         "data": str(data_path),
         "terms": terms,
+        "holdout": [
+            (",".join(c["terms"]), 1e3 * c["holdout_rms"]["value"])
+            for c in chosen["options"]["holdout"]["candidates"]
+        ],
         "shape": shapes,
         "fits_rms_mV": fits,
         "floors_mV": FLOORS_MV,
@@ -152,9 +157,11 @@ def table(result: dict) -> str:
     columns = (*TEST_SETS, "estimation")
     lines = ["commands (what a user types):", *(f"  {c}" for c in result["commands"]), ""]
     lines.append(
-        f"terms chosen by stepwise BIC on the estimation data: {result['terms']} "
+        f"terms chosen by --terms auto on the estimation data: {result['terms']} "
         f"({', '.join(result['shape'])})"
     )
+    lines.append("hold-out free run (last 20 % of the estimation record) of the candidates:")
+    lines.extend(f"  {rms_mv:.3f} mV  {names}" for names, rms_mv in result["holdout"])
     lines.append("")
     lines.append(f"{'Silverbox free-run RMS [mV]':<34}" + "".join(f"{n:>24}" for n in columns))
     for key, row in result["fits_rms_mV"].items():

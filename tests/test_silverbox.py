@@ -179,6 +179,42 @@ def test_holdout_errors_prefer_the_true_terms():
     assert wrong > 10 * right, (right, wrong)
 
 
+@pytest.mark.parametrize("fit_mass", [True, False])
+def test_terms_auto_with_the_displacement_objective_finds_a_duffing_joint(fit_mass):
+    """Weighted selection then the hold-out: k1, b1, k3 of a noise-free Duffing record
+    (displacement only), the hold-out table in the options, mass fitted or given."""
+    from forcestate.pipeline import identify
+
+    fs, period = 500.0, 2000
+    rng = np.random.default_rng(7)
+    lines = np.arange(4, 240)
+    t = np.arange(5 * period) / fs
+    force = np.cos(np.outer(t, 2 * np.pi * lines * fs / period) + rng.uniform(0, 6.3, lines.size))
+    force = 3.0 * force.sum(axis=1) / np.sqrt(lines.size)
+    truth = {"k1": 4e4, "b1": 8.0, "k3": 4e9}
+    sim = simulate(truth, 1.5, force, fs, interpolation="bandlimited")
+    keep = slice(period, None)
+    recording = Recording.from_arrays(
+        sample_rate=fs, force=sim.force[keep], displacement=sim.displacement[keep]
+    )
+    mass = {"fit_mass": True} if fit_mass else {"mass": 1.5}
+    result = identify(
+        recording,
+        terms="auto",
+        objective="displacement",
+        library=("k1", "k2", "k3", "b1", "b3"),
+        uncertainty=False,
+        **mass,
+    )
+    assert result.model.terms == ("k1", "k3", "b1"), result.options["holdout"]
+    holdout = result.options["holdout"]
+    assert tuple(holdout["terms"]) == result.model.terms
+    assert holdout["candidates"][0]["terms"] == list(result.selection.terms)
+    values = result.model.values()
+    for name, value in truth.items():
+        np.testing.assert_allclose(values[name], value, rtol=2e-2, err_msg=name)
+
+
 def test_cli_refuses_streaming_with_the_displacement_objective(tmp_path):
     from forcestate.cli import main
 

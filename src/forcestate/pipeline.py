@@ -403,7 +403,9 @@ def identify(
     terms : str or sequence of str
         Term names (``"k1,b1,k3"``), or ``"auto"`` to choose them from ``library``
         by the relevance rule of :mod:`forcestate.fit.selection` (memory terms are
-        never chosen from one record: see :mod:`forcestate.multirecord`).
+        never chosen from one record: see :mod:`forcestate.multirecord`); with
+        ``objective="displacement"`` on the compliance-weighted rows, the set's size
+        chosen by a hold-out free run (:mod:`forcestate.fit.objective`).
     shape : dict, optional
         Fixed values of shape parameters (``{"x_db": 1e-3}``); the others the terms
         need are found by variable projection.
@@ -531,7 +533,12 @@ def identify(
         names = selection.terms
         if objective == "displacement":  # the hold-out decides; shapes of the weighted domain
             holdout = choose_by_holdout(
-                recording, force, states, selection, mass=None if fit_mass else fixed_mass
+                recording,
+                force,
+                states,
+                selection,
+                mass=None if fit_mass else fixed_mass,
+                shape=shape,
             )
             names = holdout["terms"]
             shape = {

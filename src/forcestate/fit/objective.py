@@ -21,6 +21,21 @@ found by the equation-error fit's variable projection).  The filter mixes neighb
 samples, so this fit uses every sample between the edges: the friction mask
 (``sign_velocity_fraction``) applies to the equation-error stage (term selection, shape
 search) only.
+
+Term selection (``--terms auto``) with this objective judges every term in the domain
+the objective fits: :func:`selection_weighting` filters the design columns and the target
+by the compliance of a linear M, b1, k1 fit of the same states and keeps the rows between
+the edges, and :func:`forcestate.fit.selection.select_terms` runs its search and its
+relevance tests on them, so a term's unique "force" there is k1 times the displacement it
+explains.  A free run is sensitive to terms far below the force-domain floor (0.2 % of the
+RMS force: a Silverbox term moving the displacement by 0.02 mV, 0.05 % of its RMS, still
+changes a 0.3 mV free-run error), so the selection proposes with the lower floor
+:data:`SELECTION_MIN_EFFECT` and the estimation data decide the size:
+:func:`choose_by_holdout` fits the proposed set and its nested subsets (the weakest move
+removed in turn, down to what the default floor keeps) on the first 80 % of the record and
+keeps the set whose free run (``simulate --initial measured``) has the smallest RMS error
+on the last 20 %.  The candidates and their hold-out errors are in the JSON
+(``options.holdout``).
 """
 
 from __future__ import annotations
@@ -233,8 +248,8 @@ def selection_weighting(states, target, *, mass: float | None = None) -> Complia
     return ComplianceWeighting(response, np.arange(edge, n - edge), linear, n)
 
 
-SELECTION_MIN_EFFECT = 1.0e-4
-HOLDOUT_FRACTION = 0.2
+SELECTION_MIN_EFFECT = 1.0e-4  # proposal floor of the weighted selection (of RMS k1 x)
+HOLDOUT_FRACTION = 0.2  # the last 20 % of the estimation record judge the free run
 HOLDOUT_INITIAL_SAMPLES = 50
 
 
@@ -324,8 +339,10 @@ def holdout_errors(recording, force, states, candidates, *, mass=None, shape=Non
     return tuple(errors)
 
 
-def choose_by_holdout(recording, force, states, selection, *, mass=None) -> dict:
+def choose_by_holdout(recording, force, states, selection, *, mass=None, shape=None) -> dict:
     """The set of :func:`holdout_ladder` with the smallest :func:`holdout_errors`.
+
+    ``shape`` holds shape values given by the user (they override the selection's).
 
     Returns
     -------
@@ -336,7 +353,8 @@ def choose_by_holdout(recording, force, states, selection, *, mass=None) -> dict
     from forcestate.fit.relevance import DEFAULT_MIN_EFFECT  # scipy.stats: loaded here
 
     ladder = holdout_ladder(selection, DEFAULT_MIN_EFFECT)
-    errors = holdout_errors(recording, force, states, ladder, mass=mass, shape=selection.shape)
+    values = {**selection.shape, **(shape or {})}
+    errors = holdout_errors(recording, force, states, ladder, mass=mass, shape=values)
     best = int(np.argmin(errors))
     return {
         "terms": ladder[best],
