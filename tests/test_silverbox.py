@@ -210,6 +210,7 @@ def test_terms_auto_with_the_displacement_objective_finds_a_duffing_joint(fit_ma
     holdout = result.options["holdout"]
     assert tuple(holdout["terms"]) == result.model.terms
     assert holdout["candidates"][0]["terms"] == list(result.selection.terms)
+    assert "* " in result.summary() and "free run on the last 20 %" in result.summary()
     values = result.model.values()
     for name, value in truth.items():
         np.testing.assert_allclose(values[name], value, rtol=2e-2, err_msg=name)

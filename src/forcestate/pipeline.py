@@ -36,6 +36,7 @@ from forcestate.fit.objective import (
     OBJECTIVES,
     SELECTION_MIN_EFFECT,
     choose_by_holdout,
+    holdout_summary,
     selection_rows,
     with_displacement_objective,
 )
@@ -175,6 +176,8 @@ class Identification:
             lines.append(self.analysis.summary(self.model.values()))
         if self.selection is not None:
             lines.append(self.selection.summary())
+        if "holdout" in self.options:
+            lines.append(holdout_summary(self.options["holdout"]))
         lines += [f"warning: {w}" for w in self.warnings]
         return "\n".join(lines)
 

@@ -366,6 +366,17 @@ def choose_by_holdout(recording, force, states, selection, *, mass=None, shape=N
     }
 
 
+def holdout_summary(holdout: dict) -> str:
+    """The hold-out table of :func:`choose_by_holdout` as text."""
+    share = round(100 * holdout["fraction"])
+    lines = [f"size chosen by a free run on the last {share} % of the record (RMS error):"]
+    for candidate in holdout["candidates"]:
+        mark = "*" if candidate["terms"] == list(holdout["terms"]) else " "
+        error = candidate["holdout_rms"]["value"]
+        lines.append(f" {mark} {error:11.4g} m  {','.join(candidate['terms'])}")
+    return "\n".join(lines)
+
+
 def with_displacement_objective(identification, *, iterations: int = DEFAULT_ITERATIONS):
     """An equation-error identification refitted with the displacement objective.
 
