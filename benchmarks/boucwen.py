@@ -172,6 +172,23 @@ def validation_errors(model: Path, work: Path, data: dict, commands: list, tag: 
     }
 
 
+def integrator_convergence(work: Path, data: dict, substeps: int = 64) -> dict:
+    """RMS difference [m] of the true model's ``simulate --model`` outputs from the same
+    public simulator (:func:`forcestate.freerun.simulate_model`, the CLI's defaults) at
+    ``substeps`` RK4 steps a sample: the error of the CLI's own integration."""
+    from forcestate.freerun import simulate_model
+    from forcestate.model import load_model
+
+    model = load_model(work / "true.json")[0]
+    out = {"substeps": substeps}
+    for tag, name in (("multisine", "u_multisine"), ("sinesweep", "u_sweep")):
+        force = np.tile(data[name], VALIDATION_PERIODS) if tag == "multisine" else data[name]
+        fine = simulate_model(model, force, SAMPLE_RATE, min_substeps=substeps).displacement
+        cli = simulated(work / f"true_{tag}.csv")
+        out[f"{tag}_rms_m"] = rms(cli - fine)
+    return out
+
+
 def run(folder: Path, work: Path, periods: int, seed: int) -> dict:
     work.mkdir(parents=True, exist_ok=True)
     data = {
@@ -221,6 +238,7 @@ def run(folder: Path, work: Path, periods: int, seed: int) -> dict:
         commands=commands,
     )
     generator_gap = rms(simulated(work / "true_estimation.csv") - displacement)
+    convergence = integrator_convergence(work, data)
     saved = json.loads((work / "boucwen.json").read_text(encoding="utf-8"))
     equation = saved["refinement"]["equation_error"]
     return {
@@ -234,6 +252,7 @@ def run(folder: Path, work: Path, periods: int, seed: int) -> dict:
         "identified": identified,
         "true_parameters": truth,
         "true_vs_generator_rms_m": generator_gap,
+        "integrator_convergence": convergence,
         "parameters": {name: p["value"] for name, p in saved["parameters"].items()},
         "mass": saved["mass"]["value"],
         "equation_error_parameters": {
@@ -273,6 +292,12 @@ def table(result: dict) -> str:
     lines.append(
         f"true parameters vs this script's odeint generator (estimation record): "
         f"{result['true_vs_generator_rms_m']:.3e} m"
+    )
+    conv = result["integrator_convergence"]
+    lines.append(
+        f"simulate --model (true parameters) against {conv['substeps']} RK4 sub-steps a "
+        f"sample: {conv['multisine_rms_m']:.3e} m multisine, {conv['sinesweep_rms_m']:.3e} m "
+        "sweep (the CLI's integration error)"
     )
     est = result["estimation_rms_m"]
     lines.append(

@@ -297,7 +297,8 @@ def holdout_errors(recording, force, states, candidates, *, mass=None, shape=Non
     Parameters
     ----------
     recording : Recording
-        The estimation record (its force and displacement drive and judge the simulation).
+        The estimation record (its force and displacement drive and judge the simulation;
+        without a displacement channel, the estimated displacement judges it).
     force : ndarray, shape (n_samples,)
         The force the fit uses (low-passed as spectral states are).
     states : States
@@ -319,7 +320,10 @@ def holdout_errors(recording, force, states, candidates, *, mass=None, shape=Non
     n = states.n_samples
     stop = round((1.0 - HOLDOUT_FRACTION) * n)
     part = _part(states, stop)
-    measured = np.asarray(recording.displacement, dtype=float)[stop:]
+    measured = recording.displacement
+    if measured is None:  # no displacement channel: the estimated one judges the free run
+        measured = states.displacement
+    measured = np.asarray(measured, dtype=float)[stop:]
     errors = []
     for names in candidates:
         needed = {k: v for k, v in (shape or {}).items() if k in shape_names(names)}
