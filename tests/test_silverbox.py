@@ -167,6 +167,15 @@ def test_holdout_ladder_drops_the_weakest_moves_down_to_the_default_floor():
     )
 
 
+def test_holdout_keeps_the_smallest_set_within_one_percent():
+    from forcestate.fit.objective import smallest_within
+
+    assert smallest_within([0.2207, 0.2208, 0.2236, 0.2345, 39.8]) == 1
+    assert smallest_within([0.223, 0.234, 0.296, 0.357]) == 0
+    assert smallest_within([np.inf, 0.3, 0.301]) == 2
+    assert smallest_within([np.inf, np.inf]) == 0  # nothing simulates: the proposal stands
+
+
 def test_holdout_errors_prefer_the_true_terms():
     """A linear record: k1, b1 simulate the hold-out to a tiny error, k1 alone cannot."""
     from forcestate.fit.objective import holdout_errors

@@ -33,8 +33,8 @@ changes a 0.3 mV free-run error), so the selection proposes with the lower floor
 :data:`SELECTION_MIN_EFFECT` and the estimation data decide the size:
 :func:`choose_by_holdout` fits the proposed set and its nested subsets (the weakest move
 removed in turn, down to what the default floor keeps) on the first 80 % of the record and
-keeps the set whose free run (``simulate --initial measured``) has the smallest RMS error
-on the last 20 %.  The candidates and their hold-out errors are in the JSON
+keeps the smallest set whose free run (``simulate --initial measured``) on the last 20 %
+has an RMS error within 1 % of the best.  The candidates and their hold-out errors are in the JSON
 (``options.holdout``).
 """
 
@@ -250,6 +250,7 @@ def selection_weighting(states, target, *, mass: float | None = None) -> Complia
 
 SELECTION_MIN_EFFECT = 1.0e-4  # proposal floor of the weighted selection (of RMS k1 x)
 HOLDOUT_FRACTION = 0.2  # the last 20 % of the estimation record judge the free run
+HOLDOUT_TOLERANCE = 0.01  # a set must beat the next smaller one by more than 1 %
 HOLDOUT_INITIAL_SAMPLES = 50
 
 
@@ -343,8 +344,20 @@ def holdout_errors(recording, force, states, candidates, *, mass=None, shape=Non
     return tuple(errors)
 
 
+def smallest_within(errors, tolerance: float = HOLDOUT_TOLERANCE) -> int:
+    """Index of the last (smallest) set of a ladder whose error is within ``tolerance``
+    (relative) of the best: a difference that small does not justify the larger set.
+    When no set simulates (every error infinite), the first (the proposal) stands."""
+    errors = np.asarray(errors, dtype=float)
+    best = float(np.min(errors))
+    if not np.isfinite(best):
+        return 0
+    return int(np.flatnonzero(errors <= (1.0 + tolerance) * best)[-1])
+
+
 def choose_by_holdout(recording, force, states, selection, *, mass=None, shape=None) -> dict:
-    """The set of :func:`holdout_ladder` with the smallest :func:`holdout_errors`.
+    """The smallest set of :func:`holdout_ladder` whose :func:`holdout_errors` is within
+    1 % of the best (:func:`smallest_within`).
 
     ``shape`` holds shape values given by the user (they override the selection's).
 
@@ -359,7 +372,7 @@ def choose_by_holdout(recording, force, states, selection, *, mass=None, shape=N
     ladder = holdout_ladder(selection, DEFAULT_MIN_EFFECT)
     values = {**selection.shape, **(shape or {})}
     errors = holdout_errors(recording, force, states, ladder, mass=mass, shape=values)
-    best = int(np.argmin(errors))
+    best = smallest_within(errors)
     return {
         "terms": ladder[best],
         "candidates": [
