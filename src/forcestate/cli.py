@@ -543,7 +543,9 @@ def build_parser() -> argparse.ArgumentParser:
         choices=("equation", "displacement"),
         default="equation",
         help="fit objective: equation (force residual, default) or displacement "
-        "(compliance-weighted, approximates the free-run displacement error)",
+        "(compliance-weighted, approximates the free-run displacement error; with "
+        "--terms auto the terms are judged on the weighted rows and the set's size by a "
+        "free run on the record's last 20 %%)",
     )
     ide.add_argument(
         "--observer-gains",
