@@ -56,7 +56,7 @@ def test_spectral_states_differentiate_a_sine():
     )
 
 
-def _linear_record(roles=("force", "displacement")):
+def _linear_record(roles=("force", "displacement"), damping=8.0):
     """Periodic multisine response of a linear oscillator (steady state, 4 periods)."""
     fs, period = 500.0, 2000
     rng = np.random.default_rng(5)
@@ -64,7 +64,7 @@ def _linear_record(roles=("force", "displacement")):
     t = np.arange(5 * period) / fs
     force = np.cos(np.outer(t, 2 * np.pi * lines * fs / period) + rng.uniform(0, 6.3, lines.size))
     force = force.sum(axis=1)
-    values = {"k1": 4e4, "b1": 8.0}
+    values = {"k1": 4e4, "b1": damping}
     sim = simulate(values, 1.5, force, fs, interpolation="bandlimited")
     keep = slice(period, None)  # the transient from rest is gone after one period
     data = {role: getattr(sim, role)[keep] for role in roles}
@@ -117,7 +117,8 @@ def test_selection_weighting_is_the_normalised_compliance():
         rtol=1e-3,
         err_msg="linear fit the filter is made of (M [kg], k1 [N/m], b1 [N s/m])",
     )
-    omega = 2 * np.pi * np.fft.rfftfreq(states.n_samples, 1 / states.sample_rate)
+    assert weighting.fft_length >= states.n_samples
+    omega = 2 * np.pi * np.fft.rfftfreq(weighting.fft_length, 1 / states.sample_rate)
     lin = weighting.linear
     _, reference = freqs([lin["k1"]], [lin["mass"], lin["b1"], lin["k1"]], worN=omega)
     np.testing.assert_allclose(
@@ -137,6 +138,40 @@ def test_selection_weighting_is_the_normalised_compliance():
     assert weighting.positions[0] >= states.settle_samples
     with pytest.raises(InputError, match="samples"):
         weighting(recording.force[:-1])
+
+
+def test_padded_weighting_equals_the_circular_filter_inside_the_edges():
+    """The zero-padded fast FFT changes only the transients the edges leave out: against
+    the plain circular filter of the record's own (slow) length, on the kept rows."""
+    from dataclasses import replace
+
+    from forcestate.fit.objective import _linear_filter, selection_weighting
+
+    recording, _ = _linear_record(damping=80.0)  # compliance decay time: 19 samples
+    cut = Recording.from_arrays(  # 7994 = 2 x 3997: no fast FFT length
+        sample_rate=recording.sample_rate,
+        force=recording.force[:7994],
+        displacement=recording.displacement[:7994],
+    )
+    states = estimate_states(cut, "spectral", cutoff=70.0, edge_samples=200)
+    padded = selection_weighting(states, cut.force)
+    assert padded.fft_length > states.n_samples
+    omega = 2 * np.pi * np.fft.rfftfreq(states.n_samples, 1 / states.sample_rate)
+    circular = replace(
+        padded,
+        response=_linear_filter(padded.linear, padded.linear["mass"], omega),
+        fft_length=states.n_samples,
+    )
+    for name, column in (("force", cut.force), ("x^3", states.displacement**3)):
+        reference = circular(column)
+        np.testing.assert_allclose(
+            padded(column),
+            reference,
+            rtol=0,
+            # both transients die as exp(-edge / 19 samples), about 3e-5 at the first row kept
+            atol=1e-4 * np.max(np.abs(reference)),
+            err_msg=f"weighted {name}",
+        )
 
 
 def _selection_with(effects: dict, chosen: tuple):

@@ -146,9 +146,13 @@ class ComplianceWeighting:
     """The compliance filter of the displacement objective as a map of whole-record columns.
 
     ``weighting(columns)`` filters each column (shape (n_samples,) or (n_samples, k))
-    by the normalised compliance G(jw) / |G(0)| over the whole record (FFT) and returns
-    the rows between the edges, the domain in which :func:`compliance_weighted_fit`
-    measures its residual (force units: k1 times the displacement error).
+    by the normalised compliance G(jw) / |G(0)| over the whole record and returns the
+    rows between the edges, the domain in which :func:`compliance_weighted_fit` measures
+    its residual (force units: k1 times the displacement error).  The FFT runs on the
+    record zero-padded to a fast length (``fft_length``, scipy's ``next_fast_len``: a
+    length with a large prime factor is 20-30 times slower, and the selection filters
+    thousands of columns); the padding only changes the start-up transient inside the
+    edges left out.
 
     Attributes
     ----------
@@ -160,12 +164,15 @@ class ComplianceWeighting:
         The linear part the filter is made of: ``mass`` [kg], ``b1`` [N s/m], ``k1`` [N/m].
     n_samples : int
         Length of the record the columns span.
+    fft_length : int
+        Length of the zero-padded FFT (>= n_samples).
     """
 
     response: np.ndarray
     positions: np.ndarray
     linear: dict
     n_samples: int
+    fft_length: int
 
     def __call__(self, columns) -> np.ndarray:
         columns = np.asarray(columns, dtype=float)
@@ -173,8 +180,8 @@ class ComplianceWeighting:
         if columns.shape[0] != n:
             raise InputError(f"columns have {columns.shape[0]} samples, the filter {n}")
         response = self.response if columns.ndim == 1 else self.response[:, None]
-        filtered = np.fft.irfft(np.fft.rfft(columns, axis=0) * response, n, axis=0)
-        return filtered[self.positions]
+        spectrum = np.fft.rfft(columns, n=self.fft_length, axis=0) * response
+        return np.fft.irfft(spectrum, self.fft_length, axis=0)[self.positions]
 
 
 @dataclass(frozen=True)
@@ -242,10 +249,13 @@ def selection_weighting(states, target, *, mass: float | None = None) -> Complia
     current_mass = values.get("mass", mass)
     if not current_mass > 0:
         raise InputError(f"the fitted mass is not positive ({current_mass:.4g} kg)")
-    omega = 2.0 * np.pi * np.fft.rfftfreq(n, 1.0 / states.sample_rate)
+    from scipy.fft import next_fast_len
+
+    length = next_fast_len(n, real=True)
+    omega = 2.0 * np.pi * np.fft.rfftfreq(length, 1.0 / states.sample_rate)
     response = _linear_filter(values, current_mass, omega)
     linear = {"mass": float(current_mass), "b1": float(values["b1"]), "k1": float(values["k1"])}
-    return ComplianceWeighting(response, np.arange(edge, n - edge), linear, n)
+    return ComplianceWeighting(response, np.arange(edge, n - edge), linear, n, length)
 
 
 SELECTION_MIN_EFFECT = 1.0e-4  # proposal floor of the weighted selection (of RMS k1 x)
