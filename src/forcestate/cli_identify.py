@@ -249,7 +249,9 @@ def _add_model_options(ide) -> None:
         choices=("equation", "displacement"),
         default="equation",
         help="fit objective: equation (force residual, default) or displacement "
-        "(compliance-weighted, approximates the free-run displacement error)",
+        "(compliance-weighted, approximates the free-run displacement error; with "
+        "--terms auto the terms are judged on the weighted rows and the set's size by a "
+        "free run on the record's last 20 %%)",
     )
     ide.add_argument(
         "--observer-gains",

@@ -121,5 +121,9 @@ class Identification:
             lines.append(self.analysis.summary(self.model.values()))
         if self.selection is not None:
             lines.append(self.selection.summary())
+        if "holdout" in self.options:
+            from forcestate.fit.objective import holdout_summary
+
+            lines.append(holdout_summary(self.options["holdout"]))
         lines += [f"warning: {w}" for w in self.warnings]
         return "\n".join(lines)

@@ -22,7 +22,7 @@ Jacobian and the covariance are in :mod:`forcestate.fit.problem`, the warnings i
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -38,7 +38,13 @@ from forcestate.fit.linear import (
     breakaway_samples,
     fit_linear,
 )
-from forcestate.fit.objective import OBJECTIVES, with_displacement_objective
+from forcestate.fit.objective import (
+    OBJECTIVES,
+    SELECTION_MIN_EFFECT,
+    choose_by_holdout,
+    selection_rows,
+    with_displacement_objective,
+)
 from forcestate.fit.problem import (
     FitData,
     fit_data,
@@ -216,9 +222,10 @@ def _selected(
 ) -> Selection:
     """The terms chosen from the candidate library (``terms="auto"``).
 
-    Selected on the unfiltered rows: the low-pass that keeps the fitted mass free of the
-    accelerometer noise also spreads the force of the unfitted sticking samples (which no
-    friction column describes) into the fitted ones.
+    Equation objective: selected on the unfiltered rows (the low-pass that keeps the
+    fitted mass free of the accelerometer noise also spreads the force of the unfitted
+    sticking samples, which no friction column describes, into the fitted ones).
+    Displacement objective: on the compliance-weighted rows (:mod:`forcestate.fit.objective`).
     """
     from forcestate.fit.selection import select_terms
 
@@ -226,22 +233,27 @@ def _selected(
         raise InputError("terms='auto' fits on samples; use fit_on='samples'")
     states, used, target, shape = data.states, data.used, data.target, request.shape
     acceleration = states.acceleration
+    equation = request.objective == "equation"
     stick_rows = None
-    if not request.fit_mass:
+    if not request.fit_mass and equation:
         stick, direction = breakaway_samples(states.velocity, used, states.velocity_std)
         stick_rows = (stick_builder(states, stick, direction, shape), target[stick], stick)
     state = StateData(states.displacement, states.velocity, states.sample_rate)
+    rows = selection_rows(
+        request.objective, states, target, used, None if request.fit_mass else request.fixed_mass
+    )
     selection = select_terms(
-        lambda ns, sh: design_matrix(ns, state, {**sh, **shape})[used],
-        target[used],
+        lambda ns, sh: rows(design_matrix(ns, state, {**sh, **shape})),
+        rows(target),
         ranges,
         library=request.names,
-        extra_column=acceleration[used] if request.fit_mass else None,
+        extra_column=rows(acceleration) if request.fit_mass else None,
         stick_rows=stick_rows,
-        row_index=np.flatnonzero(used),
+        row_index=rows.positions,
         mass_force=None
         if request.fit_mass
-        else request.mass_uncertainty * request.fixed_mass * acceleration[used],
+        else rows(request.mass_uncertainty * request.fixed_mass * acceleration),
+        **({} if equation else {"min_effect": SELECTION_MIN_EFFECT}),
     )
     if not selection.terms:
         raise InputError("term selection found no term that explains the force")
@@ -249,15 +261,34 @@ def _selected(
 
 
 def _chosen_terms(
-    data: FitData, request: _Request
-) -> tuple[Selection | None, tuple[str, ...], dict[str, ShapeRange]]:
-    """Step 4: (the selection or None, the terms, the search ranges of their free shapes)."""
+    recording: Recording, data: FitData, request: _Request
+) -> tuple[Selection | None, tuple[str, ...], dict[str, ShapeRange], dict | None, _Request]:
+    """Step 4: (the selection or None, the terms, the search ranges of their free shapes,
+    the hold-out choice of the displacement objective or None, the request with the
+    shape values the hold-out fixed)."""
     ranges = shape_ranges(data, request.names, request.shape)
     if not request.auto:
-        return None, request.names, ranges
+        return None, request.names, ranges, None, request
     selection = _selected(data, request, ranges)
-    names = selection.terms
-    return selection, names, {k: v for k, v in ranges.items() if k in shape_names(names)}
+    names, holdout = selection.terms, None
+    if request.objective == "displacement":  # the hold-out decides; shapes of the weighted rows
+        holdout = choose_by_holdout(
+            recording,
+            data.force,
+            data.states,
+            selection,
+            mass=None if request.fit_mass else request.fixed_mass,
+            shape=request.shape,
+        )
+        names = tuple(holdout["terms"])
+        if not names:
+            raise InputError("term selection found no term that explains the force")
+        kept = {k: v for k, v in selection.shape.items() if k in shape_names(names)}
+        request = replace(request, shape={**kept, **request.shape})
+    ranges = {
+        k: v for k, v in ranges.items() if k in shape_names(names) and k not in request.shape
+    }
+    return selection, names, ranges, holdout, request
 
 
 @dataclass(frozen=True)
@@ -554,7 +585,9 @@ def identify(
         recording, states, estimator, estimator_options, request
     )
     data = _rows_of(recording, states, force, request)
-    selection, names, ranges = _chosen_terms(data, request)
+    selection, names, ranges, holdout, request = _chosen_terms(recording, data, request)
     solution = _solve(data, names, ranges, request)
     result = _identification(recording, data, request, selection, solution, gain, cutoff)
+    if holdout is not None:
+        result = replace(result, options={**result.options, "holdout": holdout})
     return with_displacement_objective(result) if objective == "displacement" else result
