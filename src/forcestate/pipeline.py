@@ -285,9 +285,7 @@ def _chosen_terms(
             raise InputError("term selection found no term that explains the force")
         kept = {k: v for k, v in selection.shape.items() if k in shape_names(names)}
         request = replace(request, shape={**kept, **request.shape})
-    ranges = {
-        k: v for k, v in ranges.items() if k in shape_names(names) and k not in request.shape
-    }
+    ranges = {k: v for k, v in ranges.items() if k in shape_names(names) and k not in request.shape}
     return selection, names, ranges, holdout, request
 
 
