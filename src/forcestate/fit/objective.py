@@ -170,7 +170,7 @@ class ComplianceWeighting:
 
     response: np.ndarray
     positions: np.ndarray
-    linear: dict
+    linear: dict[str, float]
     n_samples: int
     fft_length: int
 
