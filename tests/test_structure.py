@@ -11,8 +11,6 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
-import pytest
-
 PACKAGE = Path(__file__).resolve().parents[1] / "src" / "forcestate"
 
 
@@ -124,12 +122,9 @@ def test_the_graph_sees_deferred_and_relative_imports():
     assert "forcestate.terms" in graph["forcestate.model"]
 
 
-# The one edge that closes a cycle today: terms (the boucwen basis integrates w with
-# memory.boucwen_sim's z_in_time_kernel) -> memory.boucwen_sim, which imports the simulator's
-# force kernel (-> simulate -> term_kernels -> terms).  It goes when the w integrator
-# (z_in_time_kernel, _z_rate: numba only) moves out of boucwen_sim into a module of its own
-# that terms imports (issue 15 owns boucwen_sim.py).
-KNOWN_EDGES = {("forcestate.terms", "forcestate.memory.boucwen_sim")}
+# Edges allowed to close a cycle (none today; the Bouc-Wen w integrator moved to
+# memory.boucwen_state so terms no longer reaches the simulator through boucwen_sim).
+KNOWN_EDGES: set[tuple[str, str]] = set()
 
 
 def test_no_import_cycles():
@@ -141,7 +136,6 @@ def test_no_import_cycles():
     assert cycles == [], f"import cycles in forcestate: {cycles}"
 
 
-@pytest.mark.xfail(strict=True, reason="terms -> memory.boucwen_sim -> simulate -> terms")
 def test_no_known_cycle_left():
     assert _cycles(_package_parents(import_graph())) == []
 

@@ -301,7 +301,7 @@ def hysteretic_state(velocity, beta_gamma: float, beta_delta: float, sample_rate
     ndarray, shape (n_samples,)
         w [m] (RK4, 2 steps a sample; see :mod:`forcestate.memory.boucwen_sim`).
     """
-    from forcestate.memory.boucwen_sim import z_in_time_kernel
+    from forcestate.memory.boucwen_state import z_in_time_kernel
 
     if sample_rate is None:
         raise InputError("the boucwen term needs the sample rate")

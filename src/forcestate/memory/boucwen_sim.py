@@ -26,6 +26,7 @@ import numba
 import numpy as np
 
 from forcestate.errors import InputError
+from forcestate.memory.boucwen_state import hysteretic_rate
 from forcestate.recording import check_sample_rate, check_signal
 from forcestate.signals import cubic_lagrange
 from forcestate.simulate import _force_kernel
@@ -46,18 +47,9 @@ PARAMETER_UNITS = {
 
 
 @numba.njit(cache=True)
-def _z_rate(v, z, alpha, beta_gamma, beta_delta, nu):
-    az = abs(z)
-    if nu == 1.0:
-        return alpha * v - beta_gamma * abs(v) * z - beta_delta * v * az
-    power = az ** (nu - 1.0)
-    return alpha * v - beta_gamma * abs(v) * power * z - beta_delta * v * power * az
-
-
-@numba.njit(cache=True)
 def _rhs(x, v, w, f, mass, prm, alpha, bg, bd, nu):
     a = (f - _force_kernel(x, v, 0.0, prm) - alpha * w) / mass
-    return v, a, _z_rate(v, w, 1.0, bg, bd, nu)
+    return v, a, hysteretic_rate(v, w, 1.0, bg, bd, nu)
 
 
 @numba.njit(cache=True)
@@ -129,28 +121,6 @@ def integrate_kernel(drive, dense, mass, prm, law, dt, substeps, start, bound):
             ws[i + 1 :] = np.nan
             break
     return xs, vs, ws
-
-
-@numba.njit(cache=True)
-def z_in_time_kernel(velocity, dt, alpha, bg, bd, nu, substeps):
-    # z' = f(y', z) with y' interpolated between samples (cubic Lagrange)
-    n = velocity.size
-    zs = np.empty(n)
-    z = 0.0
-    zs[0] = z
-    h = dt / substeps
-    for i in range(n - 1):
-        for s in range(substeps):
-            va = cubic_lagrange(velocity, i, s / substeps)
-            vb = cubic_lagrange(velocity, i, (s + 0.5) / substeps)
-            vc = cubic_lagrange(velocity, i, (s + 1.0) / substeps)
-            k1 = _z_rate(va, z, alpha, bg, bd, nu)
-            k2 = _z_rate(vb, z + 0.5 * h * k1, alpha, bg, bd, nu)
-            k3 = _z_rate(vb, z + 0.5 * h * k2, alpha, bg, bd, nu)
-            k4 = _z_rate(vc, z + h * k3, alpha, bg, bd, nu)
-            z += h * (k1 + 2.0 * k2 + 2.0 * k3 + k4) / 6.0
-        zs[i + 1] = z
-    return zs
 
 
 def _check_positive(value: float, name: str) -> float:

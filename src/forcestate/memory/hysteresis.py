@@ -55,8 +55,8 @@ from forcestate.memory.boucwen_sim import (
     derivatives_from_displacement,
     periodic_dense_force,
     simulate_boucwen,
-    z_in_time_kernel,
 )
+from forcestate.memory.boucwen_state import z_in_time_kernel
 from forcestate.model import IdentifiedModel
 from forcestate.recording import check_sample_rate, check_signal
 
