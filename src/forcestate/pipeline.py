@@ -448,7 +448,7 @@ def identify(
     """
     auto = isinstance(terms, str) and terms.strip() == "auto"
     if auto:
-        from forcestate.fit.selection import DEFAULT_LIBRARY, select_terms
+        from forcestate.fit.selection import DEFAULT_LIBRARY, select_terms, stick_velocity_scale
 
         library = DEFAULT_LIBRARY if library is None else library
     names = parse_terms(library if auto else terms)
@@ -504,7 +504,11 @@ def identify(
             raise InputError("terms='auto' fits on samples; use fit_on='samples'")
         stick_rows = None
         if not fit_mass:
-            stick, direction = breakaway_samples(states.velocity, used, states.velocity_std)
+            stick, direction = breakaway_samples(
+                states.velocity,
+                used,
+                stick_velocity_scale(states.velocity, used, states.velocity_std),
+            )
             stick_rows = (_stick_builder(states, stick, direction, shape), target[stick], stick)
         # selected on the unfiltered rows: the low-pass that keeps the fitted mass free of
         # the accelerometer noise also spreads the force of the unfitted sticking samples

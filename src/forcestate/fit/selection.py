@@ -93,6 +93,21 @@ STRIBECK = "f_s"
 SIMPLER = {"k_db": "k1", "b_db": "b1"}  # x_db -> 0 turns the first into the second
 MAX_STEPS = 40
 MIN_STICK_ROWS = 8
+STICK_RESOLUTION = 1e-3  # an estimated |x'| below this fraction of the peak is at rest
+
+
+def stick_velocity_scale(velocity, used, velocity_std):
+    """Velocity scale [m/s] below 3x which a sample counts as sticking (or None).
+
+    The estimator's velocity standard deviation, but at least ``STICK_RESOLUTION`` of
+    the peak |x'| on the fitted samples: on noise-free records sigma_v is a rounding
+    error (1e-12 m/s), while a smoothed velocity is only resolved to about 1e-4 of its
+    peak inside a stick, so no stick would be found.
+    """
+    if velocity_std is None:
+        return None
+    peak = float(np.max(np.abs(np.asarray(velocity)[used]), initial=0.0))
+    return max(float(velocity_std), STICK_RESOLUTION * peak)
 
 
 @dataclass(frozen=True)
