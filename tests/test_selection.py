@@ -65,7 +65,7 @@ def test_preload_joint_is_not_given_the_asymmetric_friction_pair():
     assert set(result.model.terms) == set(truth), result.selection.path
 
 
-def test_projection_scorer_matches_a_direct_least_squares_fit():
+def test_block_statistics_scorer_matches_a_direct_least_squares_fit():
     from forcestate.fit.scorer import _Scorer
 
     rng = np.random.default_rng(4)
@@ -78,7 +78,8 @@ def test_projection_scorer_matches_a_direct_least_squares_fit():
         return np.column_stack([columns[name] for name in names])
 
     scorer = _Scorer(build, target, None, {}, ("k1", "k3", "b1"))
-    rss, _, residual = scorer.fit(("k1", "k3", "b1"), {}, base=("k1",))
+    rss, _, _ = scorer.fit(("k1", "k3", "b1"), {}, base=("k1",))
+    residual = scorer.residual(("k1", "k3", "b1"), {})
     design = build(("k1", "k3", "b1"), {})
     direct = target - design @ np.linalg.lstsq(design, target, rcond=None)[0]
     np.testing.assert_allclose(rss, direct @ direct, rtol=1e-9, atol=0.0, err_msg="rss")

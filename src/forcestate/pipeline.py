@@ -513,8 +513,10 @@ def identify(
         # selected on the unfiltered rows: the low-pass that keeps the fitted mass free of
         # the accelerometer noise also spreads the force of the unfitted sticking samples
         # (which no friction column describes) into the fitted ones
+        # no memory term is a candidate on one record: the columns need only the used rows
+        used_state = StateData(states.displacement[used], states.velocity[used], state.sample_rate)
         selection = select_terms(
-            lambda ns, sh: design_matrix(ns, state, {**sh, **shape})[used],
+            lambda ns, sh: design_matrix(ns, used_state, {**sh, **shape}),
             target[used],
             ranges,
             library=names,

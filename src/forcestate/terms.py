@@ -192,9 +192,16 @@ def linear_memory_state(
 
 
 def _power(n: int, which: str) -> Callable:
-    if which == "x":
-        return lambda s, shape: s.displacement**n
-    return lambda s, shape: s.velocity**n
+    """x^n or x'^n by repeated multiplication (numpy's pow path is ~15x slower)."""
+
+    def basis(s, shape):
+        base = s.displacement if which == "x" else s.velocity
+        out = base * base if n > 1 else base.copy()
+        for _ in range(n - 2):
+            out *= base
+        return out
+
+    return basis
 
 
 def _outside(s: StateData, shape: Mapping) -> np.ndarray:

@@ -31,10 +31,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.stats import t as student_t
 
+from forcestate.fit.blockstats import Blocks, ColumnStats, rss, solve
+
 DEFAULT_MIN_EFFECT = 2.0e-3
 MASS_MARGIN = 2.0
-N_BATCHES = 30
-N_FOLDS = 5
 
 
 @dataclass(frozen=True)
@@ -131,77 +131,168 @@ def halves_of(positions: np.ndarray, groups: np.ndarray | None = None) -> np.nda
     return half
 
 
-def _lstsq(design, target):
-    scale = np.sqrt(np.mean(design**2, axis=0))
-    scale = np.where(scale > 0, scale, 1.0)
-    solution = np.linalg.lstsq(design / scale, target, rcond=None)[0]
-    solution = solution / (scale if solution.ndim == 1 else scale[:, None])
-    return solution, target - design @ solution
+@dataclass(frozen=True)
+class _Sums:
+    """Summed statistics of one column set over some cells."""
+
+    G: np.ndarray
+    g: np.ndarray
+    yy: float
+    n: float
+
+    @classmethod
+    def of(cls, cells, G, g, yy, count):
+        return cls(G[cells].sum(axis=0), g[cells].sum(axis=0), float(yy[cells].sum()), count)
+
+    def fit(self):
+        coefficients, _ = solve(self.G, self.g, self.n)
+        return coefficients, rss(self.G, self.g, self.yy, coefficients)
 
 
-def _intervals(design, residual, coefficients, n_batches=N_BATCHES):
-    """Batch-means 95 % intervals of least-squares coefficients (contiguous row batches)."""
-    n, k = design.shape
-    count = int(max(2, min(n_batches, n // 8)))
-    scale = np.sqrt(np.mean(design**2, axis=0))
+def _intervals(G, g, batch, coefficients, cells):
+    """Batch-means 95 % intervals from the per-cell statistics of ``cells``."""
+    labels, inverse = np.unique(batch[cells], return_inverse=True)
+    count = labels.size
+    k = coefficients.size
+    scores = np.zeros((count, k))
+    np.add.at(scores, inverse, g[cells] - G[cells] @ coefficients)
+    total = G[cells].sum(axis=0)
+    scale = np.sqrt(np.maximum(np.diag(total), 0.0))
     scale = np.where(scale > 0, scale, 1.0)
-    scaled = design / scale
-    batch = np.minimum((np.arange(n) * count) // n, count - 1)
-    sums = np.zeros((count, k))
-    np.add.at(sums, batch, scaled * residual[:, None])
-    centred = sums - sums.mean(axis=0)
-    meat = count / (count - 1.0) * centred.T @ centred
-    bread = np.linalg.pinv(scaled.T @ scaled)
+    centred = (scores - scores.mean(axis=0)) / scale
+    meat = count / max(count - 1.0, 1.0) * centred.T @ centred
+    bread = np.linalg.pinv(total / np.outer(scale, scale))
     covariance = bread @ meat @ bread / np.outer(scale, scale)
-    half = float(student_t.ppf(0.975, count - 1)) * np.sqrt(np.maximum(np.diag(covariance), 0))
+    quantile = float(student_t.ppf(0.975, max(count - 1, 1)))
+    half = quantile * np.sqrt(np.maximum(np.diag(covariance), 0.0))
     return np.column_stack([coefficients - half, coefficients + half])
 
 
-def _transmitted_rms(design, coefficients, target, has_extra):
-    force = target - design[:, -1] * coefficients[-1] if has_extra else target
-    return float(np.sqrt(np.mean(force**2)))
+def _transmitted_rms(sums: _Sums, coefficients, has_extra) -> float:
+    """RMS of the target with the always-present (last) column's force taken off."""
+    power = sums.yy
+    if has_extra:
+        c = coefficients[-1]
+        power = sums.yy - 2 * c * sums.g[-1] + c * c * sums.G[-1, -1]
+    return float(np.sqrt(max(power, 0.0) / max(sums.n, 1.0)))
 
 
-def _interval_and_effect(design, target, move, has_extra, min_effect, rest=None):
-    """(coefficients, intervals, effect, interval ok, effect ok) of a move on some rows."""
-    coefficients, residual = _lstsq(design, target)
-    rest = np.delete(design, move, axis=1) if rest is None else rest
-    _, rest_residual = _lstsq(rest, target) if rest.shape[1] else (None, target)
-    gain = max(float(rest_residual @ rest_residual - residual @ residual), 0.0)
-    rms = _transmitted_rms(design, coefficients, target, has_extra)
-    effect = np.sqrt(gain / target.size) / rms if rms > 0 else 0.0
-    intervals = _intervals(design, residual, coefficients)[move]
+def _wald_gain(G, coefficients, move) -> float:
+    """RSS lost by removing the columns ``move``: c_M' [(G^-1)_MM]^-1 c_M."""
+    scale = np.sqrt(np.maximum(np.diag(G), 0.0))
+    scale = np.where(scale > 0, scale, 1.0)
+    inverse = np.linalg.pinv(G / np.outer(scale, scale), rcond=1e-13, hermitian=True)
+    c = (coefficients * scale)[move]
+    block = inverse[np.ix_(move, move)]
+    return float(max(c @ np.linalg.lstsq(block, c, rcond=1e-13)[0], 0.0))
+
+
+def _interval_and_effect(full, rest, cells, move, has_extra, min_effect, blocks, batch, same):
+    """(coefficients, intervals, effect, interval ok, effect ok, rms) of a move on ``cells``.
+
+    ``batch`` labels the cells' batches of the interval.
+    """
+    count = float(blocks.count[cells].sum())
+    a, b = _Sums.of(cells, *full, count), _Sums.of(cells, *rest, count)
+    coefficients, rss_full = a.fit()
+    if same:  # rest = the set without the move: the Wald form, free of cancellation
+        gain = _wald_gain(a.G, coefficients, move)
+    else:
+        _, rss_rest = b.fit() if b.g.size else (None, b.yy)
+        gain = max(rss_rest - rss_full, 0.0)
+    rms = _transmitted_rms(a, coefficients, has_extra)
+    effect = float(np.sqrt(gain / count) / rms) if rms > 0 else 0.0
+    intervals = _intervals(full[0], full[1], batch, coefficients, cells)[move]
     excludes = bool(np.all((intervals[:, 0] > 0) | (intervals[:, 1] < 0)))
-    return coefficients, intervals, float(effect), excludes, bool(effect >= min_effect)
+    return coefficients, intervals, effect, excludes, bool(effect >= min_effect), rms
 
 
-def _cv_error(design, target, n_folds=N_FOLDS):
-    n = target.size
-    fold = np.minimum((np.arange(n) * n_folds) // n, n_folds - 1)
+def _cv_error(stats, blocks) -> float:
+    """Summed squared error of each fold predicted from a fit to the other folds."""
+    G, g, yy = stats
     total = 0.0
-    for k in range(n_folds):
-        test = fold == k
-        if design.shape[1]:
-            solution, _ = _lstsq(design[~test], target[~test])
-            error = target[test] - design[test] @ solution
+    for fold in np.unique(blocks.fold):
+        test = blocks.fold == fold
+        if g.shape[1]:
+            train = _Sums.of(~test, G, g, yy, float(blocks.count[~test].sum()))
+            coefficients, _ = train.fit()
+            total += rss(G[test].sum(0), g[test].sum(0), float(yy[test].sum()), coefficients)
         else:
-            error = target[test]
-        total += float(error @ error)
+            total += float(yy[test].sum())
     return total
 
 
-def _mass_effect(design, move, mass_force, rms):
-    rest = np.delete(design, move, axis=1)
-    unique = design[:, move]
-    if rest.shape[1]:
-        unique = unique - rest @ _lstsq(rest, unique)[0]
-    scale = np.sqrt(np.mean(unique**2, axis=0))
-    keep = scale > 1e-12 * max(float(scale.max(initial=0.0)), 1e-300)
-    if not np.any(keep):
-        return 0.0
-    basis, _ = np.linalg.qr(unique[:, keep] / scale[keep])
-    along = basis.T @ mass_force
-    return float(np.sqrt(float(along @ along) / mass_force.size) / rms) if rms > 0 else 0.0
+def _mass_effect(stats, keys, move, mass_key, rms, n):
+    """RMS of the mass-error force along the move's unique direction / RMS F_T.
+
+    The squared norm of the projection of dM x'' on the part of the move's columns
+    orthogonal to the others: the Wald form of regressing dM x'' on the set.
+    """
+    G, g, _ = stats.gram(list(keys), mass_key)
+    total = G.sum(axis=0)
+    coefficients, _ = solve(total, g.sum(axis=0), n)
+    along = _wald_gain(total, coefficients, move)
+    return float(np.sqrt(along / n) / rms) if rms > 0 else 0.0
+
+
+def evidence_from_stats(stats, keys, rest_keys, move, target_key, rows, mass_key=None):
+    """The four tests of ``move`` from per-cell statistics (see :func:`evidence`).
+
+    Parameters
+    ----------
+    stats : forcestate.fit.blockstats.ColumnStats
+        Statistics of the columns and the target on the fitted rows.
+    keys, rest_keys : sequence
+        Column keys of the set with the move (always-present column last when
+        ``rows.has_extra``) and of the set without it (shapes re-optimised).
+    move : sequence of int
+        Positions of the move's columns in ``keys``.
+    target_key, mass_key : hashable
+        Keys of the target and of the mass-error force (None: no mass test).
+    rows : Rows
+        The floor and whether the last column is always present.
+    """
+    move = list(move)
+    blocks = stats.blocks
+    same = list(rest_keys) == [k for j, k in enumerate(keys) if j not in move]
+    full, rest = stats.gram(keys, target_key), stats.gram(rest_keys, target_key)
+    everything = np.arange(blocks.n_cells)
+    coefficients, intervals, effect, excludes, above, rms = _interval_and_effect(
+        full, rest, everything, move, rows.has_extra, rows.min_effect, blocks, blocks.batch, same
+    )
+    failed = [] if excludes else ["interval"]
+    if not above:
+        failed.append("effect")
+    mass_effect = None
+    if mass_key is not None:
+        mass_effect = _mass_effect(stats, list(keys), move, mass_key, rms, blocks.n_rows)
+        if effect < MASS_MARGIN * mass_effect:
+            failed.append("mass")
+    with_move, without = _cv_error(full, blocks), _cv_error(rest, blocks)
+    cv_gain = 1.0 - with_move / without if without > 0 else 0.0
+    if not cv_gain > 0:
+        failed.append("cv")
+    halves = []
+    for h in (0, 1):
+        cells = np.flatnonzero(blocks.half == h)
+        if blocks.count[cells].sum() <= 2 * len(keys):
+            halves.append(False)
+            continue
+        *_, ok_interval, ok_effect, _ = _interval_and_effect(
+            full, rest, cells, move, rows.has_extra, rows.min_effect, blocks, blocks.fine, same
+        )
+        halves.append(ok_interval and ok_effect)
+    if not all(halves):
+        failed.append("halves")
+    return Evidence(
+        tuple(float(c) for c in coefficients[move]),
+        tuple((float(lo), float(hi)) for lo, hi in intervals),
+        effect,
+        mass_effect,
+        float(cv_gain),
+        tuple(halves),
+        tuple(failed),
+    )
 
 
 def evidence(
@@ -227,45 +318,22 @@ def evidence(
     Returns
     -------
     Evidence
+        Computed from the per-block statistics of the columns
+        (:mod:`forcestate.fit.blockstats`), as in the selection.
     """
     move = list(move)
-    rest = np.delete(design, move, axis=1) if rest is None else rest
-    coefficients, intervals, effect, excludes, above = _interval_and_effect(
-        design, target, move, rows.has_extra, rows.min_effect, rest
-    )
-    rms = _transmitted_rms(design, _lstsq(design, target)[0], target, rows.has_extra)
-    failed = []
-    if not excludes:
-        failed.append("interval")
-    if not above:
-        failed.append("effect")
-    mass_effect = None
+    design = np.asarray(design, float)
+    base = {("design", j): design[:, j] for j in range(design.shape[1])}
+    keys = [("design", j) for j in range(design.shape[1])]
+    if rest is None:
+        rest_keys = [k for j, k in enumerate(keys) if j not in move]
+    else:
+        rest = np.asarray(rest, float)
+        base.update({("rest", j): rest[:, j] for j in range(rest.shape[1])})
+        rest_keys = [("rest", j) for j in range(rest.shape[1])]
+    base["target"] = np.asarray(target, float)
     if rows.mass_force is not None:
-        mass_effect = _mass_effect(design, move, rows.mass_force, rms)
-        if effect < MASS_MARGIN * mass_effect:
-            failed.append("mass")
-    with_move, without = _cv_error(design, target), _cv_error(rest, target)
-    cv_gain = 1.0 - with_move / without if without > 0 else 0.0
-    if not cv_gain > 0:
-        failed.append("cv")
-    halves = []
-    for h in (0, 1):
-        member = rows.half == h
-        if np.count_nonzero(member) <= 2 * design.shape[1]:
-            halves.append(False)
-            continue
-        *_, ok_interval, ok_effect = _interval_and_effect(
-            design[member], target[member], move, rows.has_extra, rows.min_effect, rest[member]
-        )
-        halves.append(ok_interval and ok_effect)
-    if not all(halves):
-        failed.append("halves")
-    return Evidence(
-        tuple(float(c) for c in coefficients[move]),
-        tuple((float(lo), float(hi)) for lo, hi in intervals),
-        effect,
-        mass_effect,
-        float(cv_gain),
-        tuple(halves),
-        tuple(failed),
-    )
+        base["mass"] = np.asarray(rows.mass_force, float)
+    stats = ColumnStats(Blocks(rows.half), list(base), np.column_stack(list(base.values())))
+    mass_key = "mass" if rows.mass_force is not None else None
+    return evidence_from_stats(stats, keys, rest_keys, move, "target", rows, mass_key)

@@ -1,9 +1,9 @@
-"""RSS of candidate term sets by projection on cached QR bases (for the selection).
+"""RSS of candidate term sets from per-block statistics (for the selection).
 
 Used by :mod:`forcestate.fit.selection`: the integrated autocorrelation time of a
 residual, an orthonormal basis of a design's column space, and the scorer that
 evaluates a candidate set (with a 1-D grid-then-Brent search of each new shape
-parameter) in O(n k) per evaluation.
+parameter) by a small solve on the cached per-block statistics.
 """
 
 from __future__ import annotations
@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import minimize_scalar
 
+from forcestate.fit.blockstats import Blocks, ColumnStats, rss, solve
 from forcestate.fit.separable import MAX_SWEEPS
 from forcestate.terms import get_term, shape_names
 
@@ -50,98 +51,147 @@ def _orthonormal(design: np.ndarray, reference_scale: np.ndarray | None = None) 
     return basis[:, keep]
 
 
-class _Scorer:
-    """RSS of candidate sets by projection on cached bases (not part of the API).
+TARGET, EXTRA, MASS = ("target",), ("extra",), ("mass",)  # keys of the special columns
 
-    A candidate is the current model (whose orthonormal basis Q and residual r are
-    cached) plus a few columns C: RSS = |r - Q2 Q2^T r|^2 with Q2 the basis of
-    C - Q Q^T C.  A shape search re-evaluates only the columns that depend on the
-    searched shape parameters, O(n k) per evaluation instead of a QR of the design.
+
+class _Scorer:
+    """RSS of candidate sets from per-block statistics (not part of the API).
+
+    The columns that need no shape value (and the target, the always-present extra
+    column and the mass-error force) are summed per block in one pass
+    (:class:`forcestate.fit.blockstats.ColumnStats`); a term at a shape value is
+    built once, on first use, and cached by value.  A candidate's RSS is then a
+    small solve, whatever the number of rows.
+
+    Parameters
+    ----------
+    build : callable
+        ``build(names, shape) -> ndarray (n, len(names))``, rows as ``target``.
+    target : ndarray, shape (n,)
+    extra : ndarray, shape (n,) or None
+        Column always in the model (the acceleration, mass fitted).
+    ranges : mapping of str to ShapeRange
+    library : sequence of str
+    order : ndarray of int, shape (n,), optional
+        Record order of the rows (blocks, folds and halves follow it).
+    half : ndarray of int, shape (n,), optional
+        Half label of each row, in record order.
+    mass_force : ndarray, shape (n,), optional
+        dM x'' on the rows (the mass test).
+    plain : ndarray, shape (n, n_plain), optional
+        The library's shape-free columns, when already built (library order).
     """
 
-    def __init__(self, build, target, extra, ranges, library):
-        self.build = build
-        self.target = target
-        self.extra = extra
-        self.ranges = ranges
-        plain = [n for n in library if not get_term(n).shape]
-        self.plain = dict(zip(plain, build(tuple(plain), {}).T, strict=True)) if plain else {}
-        self._bases = {}
+    def __init__(
+        self,
+        build,
+        target,
+        extra,
+        ranges,
+        library,
+        *,
+        order=None,
+        half=None,
+        mass_force=None,
+        plain=None,
+    ):
+        n = target.size
+        self.build, self.target, self.extra, self.ranges = build, target, extra, ranges
+        self.library = tuple(library)
+        order = np.arange(n) if order is None else np.asarray(order)
+        self.order = None if np.array_equal(order, np.arange(n)) else order  # None: as given
+        self.blocks = Blocks(np.zeros(n, int) if half is None else half)
+        names = [name for name in self.library if not get_term(name).shape]
+        if plain is None:
+            plain = build(tuple(names), {}) if names else np.empty((n, 0))
+        keys = [(name, ()) for name in names]
+        parts = [plain]
+        for key, column in ((EXTRA, extra), (TARGET, target), (MASS, mass_force)):
+            if column is not None:
+                keys.append(key)
+                parts.append(np.asarray(column, float)[:, None])
+        matrix = np.hstack(parts)
+        self.stats = ColumnStats(
+            self.blocks,
+            keys,
+            matrix if self.order is None else matrix[self.order],
+            self._build_key,
+        )
         self.open_below = set()  # shape names whose lower bound is not degenerate
 
-    def columns(self, names, shape, *, extra=True):
-        out = [self.plain[n] if n in self.plain else self.build((n,), shape)[:, 0] for n in names]
+    def _build_key(self, key):
+        name, values = key
+        column = self.build((name,), dict(values))[:, 0]
+        return column if self.order is None else column[self.order]
+
+    def keys(self, names, shape, *, extra=True) -> list:
+        """Column keys of ``names`` at ``shape`` (the extra column last)."""
+        out = [(n, tuple((p, float(shape[p])) for p in get_term(n).shape)) for n in names]
         if extra and self.extra is not None:
-            out.append(self.extra)
-        return np.column_stack(out) if out else np.empty((self.target.size, 0))
+            out.append(EXTRA)
+        return out
 
-    def _base(self, names, shape):
-        key = (names, tuple(sorted((k, shape[k]) for k in shape_names(names))))
-        if key not in self._bases:
-            if len(self._bases) > 64:
-                self._bases.clear()
-            basis = _orthonormal(self.columns(names, shape))
-            self._bases[key] = (basis, self.target - basis @ (basis.T @ self.target))
-        return self._bases[key]
+    def rss(self, names, shape) -> float:
+        G, g, yy = self.stats.gram(self.keys(names, shape), TARGET)
+        total_G, total_g = G.sum(axis=0), g.sum(axis=0)
+        coefficients, _ = solve(total_G, total_g, self.blocks.n_rows)
+        return rss(total_G, total_g, float(yy.sum()), coefficients)
 
-    @staticmethod
-    def _with(basis, residual, columns):
-        if columns.shape[1] == 0:
-            return float(residual @ residual), residual
-        scale = np.sqrt(np.mean(columns**2, axis=0))
-        extra = _orthonormal(columns - basis @ (basis.T @ columns), scale)
-        out = residual - extra @ (extra.T @ residual)
-        return float(out @ out), out
+    def residual(self, names, shape) -> np.ndarray:
+        """Residual rows of the fit of ``names`` (input row order)."""
+        keys = self.keys(names, shape)
+        G, g, _ = self.stats.gram(keys, TARGET)
+        coefficients, _ = solve(G.sum(axis=0), g.sum(axis=0), self.blocks.n_rows)
+        columns = self.build(tuple(names), shape) if names else np.empty((self.target.size, 0))
+        if self.extra is not None:
+            columns = np.column_stack([columns, self.extra])
+        return self.target - columns @ coefficients
 
-    def fit(self, names, shape, search=(), base=None):
-        """(rss, shape, residual) with the shape parameters in ``search`` re-optimised.
+    def fit(self, names, shape, search=(), base=None, refine=True):
+        """(rss, shape, None) with the shape parameters in ``search`` re-optimised.
 
-        ``base`` names the terms whose (cached) basis the candidate extends; the terms
-        outside it, and those depending on a searched shape parameter, are the varied
-        columns.  The rss is infinite when a searched shape value ends at a bound of
-        its range: the term then degenerates into a simpler one already in the
-        library (k_db and b_db into k1 and b1 as x_db -> 0, kappa into k1 or b1,
-        f_s into f_f).
+        The rss is infinite when a searched shape value ends at a bound of its range:
+        the term then degenerates into a simpler one already in the library (k_db
+        and b_db into k1 and b1 as x_db -> 0, kappa into k1 or b1, f_s into f_f).
+        With ``refine`` False the search stays on the start grid (whose columns are
+        cached, so a search costs no pass over the rows), and a best value at the
+        first (unless the lower bound is open) or last grid point counts as at the
+        bound.  ``base`` is accepted for the call form of the earlier scorer.
         """
         names = tuple(names)
         needed = shape_names(names)
         shape = {k: v for k, v in shape.items() if k in needed}
         search = [s for s in needed if s in search or s not in shape]
-        base = names if base is None else tuple(base)
-        fixed = tuple(n for n in names if n in base and not set(get_term(n).shape) & set(search))
-        varied = tuple(n for n in names if n not in fixed)
-        basis, residual = self._base(fixed, shape)
 
         def evaluate(values):
-            columns = self.columns(varied, {**shape, **values}, extra=False)
-            return self._with(basis, residual, columns)
+            return self.rss(names, {**shape, **values})
 
         if not search:
-            rss, out = evaluate({})
-            return rss, shape, out
+            return evaluate({}), shape, None
         current = {}
         for name in search:
             grid = self.ranges[name].grid
             current[name] = shape.get(name, float(grid[len(grid) // 2]))
-        at_bound = False
         for _sweep in range(MAX_SWEEPS if len(search) > 1 else 1):
             moved = 0.0
             for name in search:
                 value, step = _search_one(
-                    lambda v, name=name: evaluate({**current, name: v})[0],
+                    lambda v, name=name: evaluate({**current, name: v}),
                     self.ranges[name],
+                    refine=refine,
                 )
                 moved = max(moved, step(current[name]))
                 current[name] = value
             if moved < 1e-6:
                 break
         shape.update(current)
-        rss, out = evaluate(current)
-        for name in search:
-            at_bound = at_bound or _near_bound(
-                current[name], self.ranges[name], upper_only=name in self.open_below
-            )
-        return (float("inf") if at_bound else rss), shape, out
+        at_bound = any(
+            _near_bound(current[name], self.ranges[name], upper_only=name in self.open_below)
+            if refine
+            else _at_grid_end(current[name], self.ranges[name], name in self.open_below)
+            for name in search
+        )
+        return (float("inf") if at_bound else evaluate(current)), shape, None
 
 
 def _span(shape_range):
@@ -162,11 +212,28 @@ def _near_bound(value, shape_range, upper_only=False) -> bool:
     return gap < 0.01 * _span(shape_range)
 
 
-def _search_one(objective, shape_range):
-    """Grid then bounded Brent on one shape parameter: (value, fraction-of-range moved fn)."""
+def _at_grid_end(value, shape_range, open_below) -> bool:
+    grid = shape_range.grid
+    return bool(value >= grid[-1] or (not open_below and value <= grid[0]))
+
+
+def _search_one(objective, shape_range, refine=True):
+    """Grid then bounded Brent on one shape parameter: (value, fraction-of-range moved fn).
+
+    Without ``refine`` the best grid value.
+    """
     grid = shape_range.grid
     profile = np.array([objective(float(g)) for g in grid])
     best = int(np.argmin(profile))
+    span = _span(shape_range)
+    if not refine:
+        value = float(grid[best])
+        return (
+            value,
+            lambda previous: (
+                abs(_to(value, shape_range) - _to(previous, shape_range)) / max(span, 1e-300)
+            ),
+        )
     lo = grid[best - 1] if best > 0 else shape_range.lower
     hi = grid[best + 1] if best < grid.size - 1 else shape_range.upper
     if shape_range.log_scale:
@@ -175,7 +242,6 @@ def _search_one(objective, shape_range):
     def back(x):
         return float(np.exp(x)) if shape_range.log_scale else float(x)
 
-    span = _span(shape_range)
     result = minimize_scalar(
         lambda x: objective(back(x)),
         bounds=(_to(lo, shape_range), _to(hi, shape_range)),

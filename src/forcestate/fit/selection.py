@@ -63,8 +63,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from forcestate.errors import InputError
-from forcestate.fit.relevance import DEFAULT_MIN_EFFECT, Evidence, Rows, evidence, halves_of
-from forcestate.fit.scorer import _orthonormal, _Scorer, autocorrelation_time
+from forcestate.fit.blockstats import solve
+from forcestate.fit.relevance import (
+    DEFAULT_MIN_EFFECT,
+    Evidence,
+    Rows,
+    evidence_from_stats,
+    halves_of,
+)
+from forcestate.fit.scorer import MASS, TARGET, _orthonormal, _Scorer, autocorrelation_time
 from forcestate.fit.separable import ShapeRange
 from forcestate.terms import Group, get_term, shape_names
 
@@ -297,7 +304,7 @@ def _stepwise(scorer, library, n, n_eff, start, shape, path):
         return n_eff * np.log(max(rss, 1e-300) / n) + _count(names, has_extra) * np.log(n_eff)
 
     current = _ordered(start, library)
-    rss, shape, _ = scorer.fit(current, shape, search=shape_names(current))
+    rss, shape, _ = scorer.fit(current, shape, search=shape_names(current), refine=False)
     best = bic(rss, current)
     for _ in range(MAX_STEPS):
         changed = False
@@ -306,21 +313,21 @@ def _stepwise(scorer, library, n, n_eff, start, shape, path):
             for move in _moves(current, library):
                 names = _ordered((*current, *move), library)
                 new = [s for s in shape_names(names) if s not in shape]
-                r, sh, _ = scorer.fit(names, shape, search=new, base=current)
+                r, sh, _ = scorer.fit(names, shape, search=new, refine=False)
                 trials.append((bic(r, names), len(move), move, names, sh))
             if not trials:
                 break
             score, _, move, names, sh = min(trials, key=lambda t: (t[0], t[1]))
             if score >= best:
                 break
-            rss, shape, _ = scorer.fit(names, sh, search=shape_names(names))
+            rss, shape, _ = scorer.fit(names, sh, search=shape_names(names), refine=False)
             current, best, changed = names, bic(rss, names), True
             path.append("+" + "+".join(move))
         while current:  # backward
             trials = []
             for move in _removals(current):
                 names = tuple(n for n in current if n not in move)
-                r, sh, _ = scorer.fit(names, shape)
+                r, sh, _ = scorer.fit(names, shape, refine=False)
                 trials.append((bic(r, names), "-" + "+".join(move), names, sh))
             if all(n in current for n in PAIR):  # the pair may be one friction term too many
                 rest = tuple(n for n in current if n not in PAIR)
@@ -329,13 +336,13 @@ def _stepwise(scorer, library, n, n_eff, start, shape, path):
                         STRIBECK in rest
                     ):
                         names = _ordered((*rest, alternative), library)
-                        r, sh, _ = scorer.fit(names, shape)
+                        r, sh, _ = scorer.fit(names, shape, refine=False)
                         label = f"-{'+'.join(PAIR)}+{alternative}"
                         trials.append((bic(r, names), label, names, sh))
             score, label, names, sh = min(trials, key=lambda t: t[0])
             if score >= best:
                 break
-            rss, shape, _ = scorer.fit(names, sh, search=shape_names(names))
+            rss, shape, _ = scorer.fit(names, sh, search=shape_names(names), refine=False)
             current, best, changed = names, bic(rss, names), True
             path.append(label)
         if not changed:  # exchange: one term (or the pair) out, another in
@@ -347,41 +354,50 @@ def _stepwise(scorer, library, n, n_eff, start, shape, path):
                         continue
                     names = _ordered((*rest, *in_move), library)
                     new = [x for x in shape_names(names) if x not in shape_names(rest)]
-                    r, sh, _ = scorer.fit(names, shape, search=new, base=rest)
+                    r, sh, _ = scorer.fit(names, shape, search=new, refine=False)
                     label = f"~{'+'.join(out_move)}>{'+'.join(in_move)}"
                     trials.append((bic(r, names), label, names, sh))
             if trials:
                 score, label, names, sh = min(trials, key=lambda t: t[0])
                 if score < best:
-                    rss, shape, _ = scorer.fit(names, sh, search=shape_names(names))
+                    rss, shape, _ = scorer.fit(names, sh, search=shape_names(names), refine=False)
                     current, best, changed = names, bic(rss, names), True
                     path.append(label)
         if not changed:
             break
+    rss, refined, _ = scorer.fit(current, shape, search=shape_names(current))  # refined
+    if np.isfinite(rss):
+        shape, best = refined, bic(rss, current)
     return current, shape, best, bic
 
 
-def _tester(scorer, rows, order):
-    """``test(names, shape, move) -> Evidence`` on the scorer's rows in record order."""
+def _tester(scorer, rows):
+    """``test(names, shape, move) -> Evidence`` from the scorer's per-block statistics."""
 
     cache = {}
 
     def rest_of(rest_names, shape):
-        """The design without the move, its shapes re-optimised (None: none to move)."""
+        """The shape of the set without the move, re-optimised (None: none to move)."""
         needed = shape_names(rest_names)
         key = (rest_names, tuple(sorted((k, shape[k]) for k in needed if k in shape)))
         if needed and key not in cache:
-            if len(cache) > 32:
+            if len(cache) > 256:
                 cache.clear()
             rss, rest_shape, _ = scorer.fit(rest_names, shape, search=needed)
-            cache[key] = scorer.columns(rest_names, rest_shape)[order] if np.isfinite(rss) else None
+            cache[key] = rest_shape if np.isfinite(rss) else None
         return cache.get(key)
 
     def test(names, shape, move):
-        design = scorer.columns(names, shape)[order]
-        rest = rest_of(tuple(n for n in names if n not in move), shape)
+        keys = scorer.keys(names, shape)
         index = [names.index(m) for m in move]
-        return evidence(design, scorer.target[order], index, rows, rest)
+        rest_names = tuple(n for n in names if n not in move)
+        rest_shape = rest_of(rest_names, shape)
+        if rest_shape is None:
+            rest_keys = [k for j, k in enumerate(keys) if j not in index]
+        else:
+            rest_keys = scorer.keys(rest_names, rest_shape)
+        mass = MASS if rows.mass_force is not None else None
+        return evidence_from_stats(scorer.stats, keys, rest_keys, index, TARGET, rows, mass)
 
     return test
 
@@ -441,10 +457,17 @@ def _apply_rule(scorer, library, chosen, shape, test, min_effect, path):
             if names in seen:
                 continue
             new = [s for s in shape_names(names) if s not in shape]
-            rss, trial_shape, _ = scorer.fit(names, shape, search=new, base=chosen)
+            # a new shape value is first taken on the start grid (no pass over the rows);
+            # a candidate that passes there is refined and tested again
+            rss, trial_shape, _ = scorer.fit(names, shape, search=new, refine=False)
             if not np.isfinite(rss):
                 continue
             verdict = test(names, trial_shape, move)
+            if verdict.relevant and new:
+                rss, trial_shape, _ = scorer.fit(names, trial_shape, search=new)
+                verdict = test(names, trial_shape, move) if np.isfinite(rss) else verdict
+                if not np.isfinite(rss):
+                    continue
             if verdict.relevant:
                 trials.append((verdict.effect, move, names, trial_shape))
         if not trials:
@@ -468,8 +491,12 @@ def _checked_library(library, allow_memory):
     return library
 
 
-def _stick_scorer(scorer, build_design, target, stick_rows, tau, residual, plain, ranges):
-    """The scorer with the breakaway rows appended, or None (see module docstring)."""
+def _stick_stack(build_design, target, stick_rows, tau, residual, plain):
+    """The fitted rows with the breakaway rows appended, or None (module docstring).
+
+    Returns ``(build, target, m, sigma_b, weight)``: the stacked design builder and
+    target, the number of breakaway rows, their scatter and their weight.
+    """
     build_stick, stick_target = stick_rows[0], np.asarray(stick_rows[1], float)
     m = stick_target.size
     if m < MIN_STICK_ROWS:
@@ -486,11 +513,20 @@ def _stick_scorer(scorer, build_design, target, stick_rows, tau, residual, plain
     def stacked(names, shape, build=build_design):
         return np.vstack([build(names, shape), weight * build_stick(names, shape)])
 
-    out = _Scorer(
-        stacked, np.concatenate([target, weight * stick_target]), None, ranges, scorer.library
-    )
-    out.open_below = {"v_s"}
-    return out, m, sigma_b, weight
+    return stacked, np.concatenate([target, weight * stick_target]), m, sigma_b, weight
+
+
+def _plain_residual(plain_columns, target, extra):
+    """Residual of the least-squares fit of the plain library (and the extra column).
+
+    Solved on the column-scaled normal equations (:func:`blockstats.solve`); the
+    residual only sets tau and the noise level of the breakaway rows.
+    """
+    columns = plain_columns if extra is None else np.column_stack([plain_columns, extra])
+    if columns.shape[1] == 0:
+        return target
+    coefficients, _ = solve(columns.T @ columns, columns.T @ target, target.size)
+    return target - columns @ coefficients
 
 
 def select_terms(
@@ -551,23 +587,23 @@ def select_terms(
     ranges = {  # a coarser start grid keeps the many candidate searches affordable
         k: ShapeRange(v.lower, v.upper, v.grid[::2], v.log_scale) for k, v in ranges.items()
     }
-    scorer = _Scorer(build_design, target, extra_column, ranges, library)
-    scorer.library = library
     n = target.size
     positions = np.arange(n) if row_index is None else np.asarray(row_index)
     groups = np.zeros(n, int) if row_group is None else np.asarray(row_group)
     mass_rows = None if mass_force is None or extra_column is not None else mass_force
     path: list = []
     plain = tuple(n for n in library if not get_term(n).shape and n not in PAIR)
-    _, _, residual = scorer.fit(plain, {})
+    every_plain = tuple(n for n in library if not get_term(n).shape)
+    plain_columns = build_design(every_plain, {}) if every_plain else np.empty((n, 0))
+    in_plain = [every_plain.index(name) for name in plain]
+    residual = _plain_residual(plain_columns[:, in_plain], target, extra_column)
     tau = autocorrelation_time(residual)
-    stacked = None
+    build, stacked = build_design, None
     if stick_rows is not None and extra_column is None:
-        stacked = _stick_scorer(
-            scorer, build_design, target, stick_rows, tau, residual, plain, ranges
-        )
+        stacked = _stick_stack(build_design, target, stick_rows, tau, residual, plain)
     if stacked is not None:
-        scorer, m, sigma_b, _ = stacked
+        build, target, m, sigma_b, weight = stacked
+        plain_columns = np.vstack([plain_columns, weight * stick_rows[0](every_plain, {})])
         stick_index = stick_rows[2] if len(stick_rows) > 2 else np.full(m, positions.max())
         positions = np.concatenate([positions, np.asarray(stick_index)])
         groups = np.concatenate([groups, np.zeros(m, int)])
@@ -575,18 +611,32 @@ def select_terms(
             mass_rows = np.concatenate([mass_rows, np.zeros(m)])
         n = n + tau * m
         path.append(f"stick rows = {m}, sigma_b = {sigma_b:.3g}")
+    order = np.lexsort((positions, groups))
+    half = halves_of(positions, groups)[order]
+    scorer = _Scorer(
+        build,
+        target,
+        extra_column,
+        ranges,
+        library,
+        order=order,
+        half=half,
+        mass_force=mass_rows,
+        plain=plain_columns,
+    )
+    if stacked is not None:
+        scorer.open_below = {"v_s"}
     n_eff = max(n / tau, 2.0 * len(library))
     path.append(f"tau = {tau:.2f}")
     chosen, shape, best, bic = _stepwise(scorer, library, n, n_eff, (), {}, path)
     path.append("rule:")
-    order = np.lexsort((positions, groups))
     rows = Rows(
-        halves_of(positions, groups)[order],
+        half,
         None if mass_rows is None else np.asarray(mass_rows, float)[order],
         min_effect,
         extra_column is not None,
     )
-    test = _tester(scorer, rows, order)
+    test = _tester(scorer, rows)
     chosen, shape = _apply_rule(scorer, library, chosen, shape, test, min_effect, path)
     rss, shape, _ = scorer.fit(chosen, shape)
     best = bic(rss, chosen)
@@ -599,7 +649,7 @@ def select_terms(
     for move in _moves(chosen, library):
         names = _ordered((*chosen, *move), library)
         new = [s for s in shape_names(names) if s not in shape]
-        r, trial_shape, _ = scorer.fit(names, shape, search=new, base=chosen)
+        r, trial_shape, _ = scorer.fit(names, shape, search=new, refine=False)
         verdict = test(names, trial_shape, move) if np.isfinite(r) else None
         scores.append(CandidateScore("+".join(move), False, float(bic(r, names) - best), verdict))
     notes = []

@@ -1,0 +1,200 @@
+"""Mergeable per-block sufficient statistics of a candidate library (for the selection).
+
+Every score the term selection needs (least-squares fits of candidate subsets, their
+batch-means intervals, the block cross-validation, the fits on each half, the force
+a mass error puts along a term) is a function of the per-block cross products
+X_b^T X_b, X_b^T y_b and y_b^T y_b of the library columns and the target.  They are
+computed once, in one pass over the rows, for the columns that do not depend on a
+shape parameter; a column at a new shape value (k_db at some x_db) costs one pass
+over the rows for its products with the others, and is cached by value.  A subset
+fit is then a solve on a (k x k) sub-Gram matrix, whatever the number of rows.
+
+Blocks
+------
+The rows are taken in record order (record by record in a joint fit) and cut into
+``2 B`` equal "fine" batches (B = 30, fewer when there are under 8 rows per batch);
+a fine batch that straddles the middle of a record (the halves) is split there.
+The B batches of the batch-means interval are the pairs of fine batches, the 5
+cross-validation folds are runs of 2B / 5 fine batches, and each half's own
+interval uses the fine batches inside it as its batches.
+
+Numerics
+--------
+Columns are scaled to unit RMS before a solve; a column whose part orthogonal to the
+columns before it has an RMS below ``COLLINEAR`` (relative) is dropped from that fit
+(pivoted in column order, like a QR that drops tiny |R_ii|).
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+
+import numpy as np
+
+N_BATCHES = 30
+N_FOLDS = 5
+COLLINEAR = 1e-6  # relative RMS of a column's new direction below which it is dropped
+CACHE_BYTES = 256 * 2**20  # row values of shape-dependent columns kept for cross products
+
+
+class Blocks:
+    """The cell structure of ``n`` rows in record order (see the module docstring).
+
+    Parameters
+    ----------
+    half : ndarray of int, shape (n,)
+        0 or 1: the half of its record each row lies in (rows in record order).
+    """
+
+    def __init__(self, half: np.ndarray):
+        half = np.asarray(half, int)
+        n = half.size
+        count = int(max(2, min(N_BATCHES, n // 8)))
+        fine = np.minimum((np.arange(n) * 2 * count) // max(n, 1), 2 * count - 1)
+        key = 2 * fine + half
+        self.starts = np.flatnonzero(np.r_[True, np.diff(key) != 0])
+        self.stops = np.r_[self.starts[1:], n]
+        self.fine = fine[self.starts]
+        self.half = half[self.starts]
+        self.batch = self.fine // 2
+        self.fold = (self.fine * N_FOLDS) // (2 * count)
+        self.count = (self.stops - self.starts).astype(float)
+        self.n_rows = n
+
+    @property
+    def n_cells(self) -> int:
+        return self.starts.size
+
+    def sums(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Per-cell sums of a * b, shape (n_cells,) (a, b in record order)."""
+        return np.add.reduceat(a * b, self.starts) if self.n_rows else np.zeros(0)
+
+    def cross(self, matrix: np.ndarray, column: np.ndarray) -> np.ndarray:
+        """Per-cell matrix^T column, shape (n_cells, matrix.shape[1])."""
+        out = np.empty((self.n_cells, matrix.shape[1]))
+        for i, (s, e) in enumerate(zip(self.starts, self.stops, strict=True)):
+            out[i] = column[s:e] @ matrix[s:e]
+        return out
+
+    def gram(self, matrix: np.ndarray) -> np.ndarray:
+        """Per-cell matrix^T matrix, shape (n_cells, k, k)."""
+        out = np.empty((self.n_cells, matrix.shape[1], matrix.shape[1]))
+        for i, (s, e) in enumerate(zip(self.starts, self.stops, strict=True)):
+            part = matrix[s:e]
+            out[i] = part.T @ part
+        return out
+
+
+class ColumnStats:
+    """Per-cell cross products of named columns, computed once per column.
+
+    Parameters
+    ----------
+    blocks : Blocks
+        Cell structure of the rows.
+    keys : sequence of hashable
+        Names of the columns known up front (the target among them).
+    base : ndarray, shape (n, len(keys))
+        Those columns, rows in record order; their products are formed in one pass.
+    builder : callable, optional
+        ``builder(key) -> ndarray (n,)`` in record order: a further column (a term
+        at a shape value), built when first asked for.
+    """
+
+    def __init__(self, blocks: Blocks, keys, base: np.ndarray, builder=None):
+        self.blocks = blocks
+        self.builder = builder
+        self.base_keys = list(keys)
+        self._index = {key: j for j, key in enumerate(self.base_keys)}
+        self._base = np.asarray(base, float)
+        self._base_gram = blocks.gram(self._base)
+        self._with_base = {}  # key -> (n_cells, n_base) products with the base columns
+        self._pairs = {}  # frozenset of two non-base keys -> (n_cells,)
+        self._rows = OrderedDict()  # non-base key -> row values (LRU)
+        self.passes = 0
+
+    def _column(self, key):
+        if key in self._index:
+            return self._base[:, self._index[key]]
+        if key in self._rows:
+            self._rows.move_to_end(key)
+            return self._rows[key]
+        column = np.ascontiguousarray(self.builder(key), dtype=float)
+        self.passes += 1
+        self._rows[key] = column
+        while len(self._rows) > 1 and len(self._rows) * column.nbytes > CACHE_BYTES:
+            self._rows.popitem(last=False)
+        if key not in self._with_base:
+            self._with_base[key] = self.blocks.cross(self._base, column)
+        return column
+
+    def _pair(self, a, b) -> np.ndarray:
+        ia, ib = self._index.get(a), self._index.get(b)
+        if ia is not None and ib is not None:
+            return self._base_gram[:, ia, ib]
+        if ia is not None or ib is not None:
+            other, j = (b, ia) if ia is not None else (a, ib)
+            if other not in self._with_base:
+                self._column(other)
+            return self._with_base[other][:, j]
+        key = frozenset((a, b))
+        if key not in self._pairs:
+            self._pairs[key] = self.blocks.sums(self._column(a), self._column(b))
+        return self._pairs[key]
+
+    def gram(self, keys, target) -> tuple:
+        """Per-cell (G, g, yy): X^T X (n_cells, k, k), X^T y (n_cells, k), y^T y (n_cells,)."""
+        keys = list(keys)
+        k, cells = len(keys), self.blocks.n_cells
+        for key in keys:  # products with the base in one pass per new column
+            if key not in self._index and key not in self._with_base:
+                self._column(key)
+        G = np.empty((cells, k, k))
+        for i, a in enumerate(keys):
+            for j in range(i, k):
+                G[:, i, j] = G[:, j, i] = self._pair(a, keys[j])
+        g = np.column_stack([self._pair(a, target) for a in keys]) if k else np.zeros((cells, 0))
+        return G, g, self._pair(target, target)
+
+
+def solve(G: np.ndarray, g: np.ndarray, n_rows: float) -> tuple:
+    """Least-squares coefficients and kept-column mask from summed G, g.
+
+    Columns are scaled to unit RMS; a column whose new direction has an RMS below
+    ``COLLINEAR`` is dropped (coefficient 0), pivoting in column order.
+    """
+    k = g.size
+    if k == 0:
+        return np.zeros(0), np.zeros(0, bool)
+    diag = np.diag(G).copy()
+    scale = np.sqrt(np.maximum(diag, 0.0) / max(n_rows, 1.0))
+    scale = np.where(scale > 0, scale, 1.0)
+    Gs = G / np.outer(scale, scale)
+    gs = g / scale
+    keep = np.zeros(k, bool)
+    L = np.zeros((k, k))
+    tol = COLLINEAR**2 * max(n_rows, 1.0)
+    kept = []
+    for j in range(k):
+        if kept:
+            Lk = L[np.ix_(kept, kept)]
+            row = np.linalg.solve(Lk, Gs[kept, j]) if kept else np.zeros(0)
+            pivot = Gs[j, j] - row @ row
+        else:
+            row, pivot = np.zeros(0), Gs[j, j]
+        if pivot > tol:
+            L[j, kept] = row
+            L[j, j] = np.sqrt(pivot)
+            kept.append(j)
+            keep[j] = True
+    coefficients = np.zeros(k)
+    if kept:
+        Lk = L[np.ix_(kept, kept)]
+        z = np.linalg.solve(Lk, gs[kept])
+        coefficients[kept] = np.linalg.solve(Lk.T, z)
+    return coefficients / scale, keep
+
+
+def rss(G: np.ndarray, g: np.ndarray, yy: float, coefficients: np.ndarray) -> float:
+    """Residual sum of squares y'y - 2 c'g + c'Gc (>= 0)."""
+    return float(max(yy - 2.0 * coefficients @ g + coefficients @ G @ coefficients, 0.0))
