@@ -30,6 +30,7 @@ from __future__ import annotations
 from collections import OrderedDict
 
 import numpy as np
+from scipy.linalg import solve_triangular
 
 N_BATCHES = 30
 N_FOLDS = 5
@@ -69,19 +70,30 @@ class Blocks:
         """Per-cell sums of a * b, shape (n_cells,) (a, b in record order)."""
         return np.add.reduceat(a * b, self.starts) if self.n_rows else np.zeros(0)
 
-    def cross(self, matrix: np.ndarray, column: np.ndarray) -> np.ndarray:
-        """Per-cell matrix^T column, shape (n_cells, matrix.shape[1])."""
-        out = np.empty((self.n_cells, matrix.shape[1]))
+    def cross(self, parts, column: np.ndarray) -> np.ndarray:
+        """Per-cell [parts]^T column, shape (n_cells, total columns of ``parts``)."""
+        out = np.empty((self.n_cells, sum(p.shape[1] for p in parts)))
         for i, (s, e) in enumerate(zip(self.starts, self.stops, strict=True)):
-            out[i] = column[s:e] @ matrix[s:e]
+            out[i] = np.concatenate([column[s:e] @ p[s:e] for p in parts])
         return out
 
-    def gram(self, matrix: np.ndarray) -> np.ndarray:
-        """Per-cell matrix^T matrix, shape (n_cells, k, k)."""
-        out = np.empty((self.n_cells, matrix.shape[1], matrix.shape[1]))
+    def gram(self, parts) -> np.ndarray:
+        """Per-cell [parts]^T [parts], shape (n_cells, k, k), k the total columns.
+
+        ``parts`` are 2-D arrays of the same rows (side by side); each cell's rows are
+        copied into one reused buffer, so no full-size matrix is formed.
+        """
+        k = sum(p.shape[1] for p in parts)
+        out = np.empty((self.n_cells, k, k))
+        longest = int(np.max(self.stops - self.starts, initial=0))
+        buffer = np.empty((longest, k))
         for i, (s, e) in enumerate(zip(self.starts, self.stops, strict=True)):
-            part = matrix[s:e]
-            out[i] = part.T @ part
+            chunk = buffer[: e - s]
+            j = 0
+            for p in parts:
+                chunk[:, j : j + p.shape[1]] = p[s:e]
+                j += p.shape[1]
+            out[i] = chunk.T @ chunk
         return out
 
 
@@ -94,8 +106,9 @@ class ColumnStats:
         Cell structure of the rows.
     keys : sequence of hashable
         Names of the columns known up front (the target among them).
-    base : ndarray, shape (n, len(keys))
-        Those columns, rows in record order; their products are formed in one pass.
+    base : sequence of ndarray, shape (n, k_i) each
+        Those columns, side by side, rows in record order; their products are
+        formed in one pass.
     builder : callable, optional
         ``builder(key) -> ndarray (n,)`` in record order: a further column (a term
         at a shape value), built when first asked for.
@@ -106,16 +119,21 @@ class ColumnStats:
         self.builder = builder
         self.base_keys = list(keys)
         self._index = {key: j for j, key in enumerate(self.base_keys)}
-        self._base = np.asarray(base, float)
-        self._base_gram = blocks.gram(self._base)
+        self._parts = [np.asarray(p, float) for p in base]
+        self._where = []  # (part, column) of each base key
+        for index, part in enumerate(self._parts):
+            self._where += [(index, j) for j in range(part.shape[1])]
+        self._base_gram = blocks.gram(self._parts)
         self._with_base = {}  # key -> (n_cells, n_base) products with the base columns
         self._pairs = {}  # frozenset of two non-base keys -> (n_cells,)
+        self._totals = {}  # (key, key) -> sum over the cells
         self._rows = OrderedDict()  # non-base key -> row values (LRU)
         self.passes = 0
 
     def _column(self, key):
         if key in self._index:
-            return self._base[:, self._index[key]]
+            part, j = self._where[self._index[key]]
+            return self._parts[part][:, j]
         if key in self._rows:
             self._rows.move_to_end(key)
             return self._rows[key]
@@ -125,7 +143,7 @@ class ColumnStats:
         while len(self._rows) > 1 and len(self._rows) * column.nbytes > CACHE_BYTES:
             self._rows.popitem(last=False)
         if key not in self._with_base:
-            self._with_base[key] = self.blocks.cross(self._base, column)
+            self._with_base[key] = self.blocks.cross(self._parts, column)
         return column
 
     def _pair(self, a, b) -> np.ndarray:
@@ -141,6 +159,23 @@ class ColumnStats:
         if key not in self._pairs:
             self._pairs[key] = self.blocks.sums(self._column(a), self._column(b))
         return self._pairs[key]
+
+    def total(self, keys, target) -> tuple:
+        """Summed over all cells: (G (k, k), g (k,), yy) (cached per pair)."""
+        keys = list(keys)
+        k = len(keys)
+        G = np.empty((k, k))
+        for i, a in enumerate(keys):
+            for j in range(i, k):
+                G[i, j] = G[j, i] = self._total(a, keys[j])
+        g = np.array([self._total(a, target) for a in keys])
+        return G, g, self._total(target, target)
+
+    def _total(self, a, b) -> float:
+        key = (a, b)
+        if key not in self._totals:
+            self._totals[key] = self._totals[(b, a)] = float(self._pair(a, b).sum())
+        return self._totals[key]
 
     def gram(self, keys, target) -> tuple:
         """Per-cell (G, g, yy): X^T X (n_cells, k, k), X^T y (n_cells, k), y^T y (n_cells,)."""
@@ -171,9 +206,16 @@ def solve(G: np.ndarray, g: np.ndarray, n_rows: float) -> tuple:
     scale = np.where(scale > 0, scale, 1.0)
     Gs = G / np.outer(scale, scale)
     gs = g / scale
+    tol = COLLINEAR**2 * max(n_rows, 1.0)
+    try:  # the common case: no column collinear, one Cholesky
+        L = np.linalg.cholesky(Gs)
+    except np.linalg.LinAlgError:
+        L = None
+    if L is not None and np.all(np.diag(L) ** 2 > tol):
+        z = solve_triangular(L, gs, lower=True)
+        return solve_triangular(L.T, z, lower=False) / scale, np.ones(k, bool)
     keep = np.zeros(k, bool)
     L = np.zeros((k, k))
-    tol = COLLINEAR**2 * max(n_rows, 1.0)
     kept = []
     for j in range(k):
         if kept:

@@ -334,6 +334,6 @@ def evidence(
     base["target"] = np.asarray(target, float)
     if rows.mass_force is not None:
         base["mass"] = np.asarray(rows.mass_force, float)
-    stats = ColumnStats(Blocks(rows.half), list(base), np.column_stack(list(base.values())))
+    stats = ColumnStats(Blocks(rows.half), list(base), [np.column_stack(list(base.values()))])
     mass_key = "mass" if rows.mass_force is not None else None
     return evidence_from_stats(stats, keys, rest_keys, move, "target", rows, mass_key)

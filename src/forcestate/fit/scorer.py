@@ -51,6 +51,7 @@ def _orthonormal(design: np.ndarray, reference_scale: np.ndarray | None = None) 
     return basis[:, keep]
 
 
+SEARCH_TOLERANCE = 1e-5  # Brent's tolerance, fraction of the range (the final fit refines)
 TARGET, EXTRA, MASS = ("target",), ("extra",), ("mass",)  # keys of the special columns
 
 
@@ -110,13 +111,9 @@ class _Scorer:
             if column is not None:
                 keys.append(key)
                 parts.append(np.asarray(column, float)[:, None])
-        matrix = np.hstack(parts)
-        self.stats = ColumnStats(
-            self.blocks,
-            keys,
-            matrix if self.order is None else matrix[self.order],
-            self._build_key,
-        )
+        if self.order is not None:
+            parts = [part[self.order] for part in parts]
+        self.stats = ColumnStats(self.blocks, keys, parts, self._build_key)
         self.open_below = set()  # shape names whose lower bound is not degenerate
 
     def _build_key(self, key):
@@ -132,10 +129,9 @@ class _Scorer:
         return out
 
     def rss(self, names, shape) -> float:
-        G, g, yy = self.stats.gram(self.keys(names, shape), TARGET)
-        total_G, total_g = G.sum(axis=0), g.sum(axis=0)
-        coefficients, _ = solve(total_G, total_g, self.blocks.n_rows)
-        return rss(total_G, total_g, float(yy.sum()), coefficients)
+        G, g, yy = self.stats.total(self.keys(names, shape), TARGET)
+        coefficients, _ = solve(G, g, self.blocks.n_rows)
+        return rss(G, g, yy, coefficients)
 
     def residual(self, names, shape) -> np.ndarray:
         """Residual rows of the fit of ``names`` (input row order)."""
@@ -246,7 +242,7 @@ def _search_one(objective, shape_range, refine=True):
         lambda x: objective(back(x)),
         bounds=(_to(lo, shape_range), _to(hi, shape_range)),
         method="bounded",
-        options={"xatol": 1e-6 * max(span, 1e-300)},
+        options={"xatol": SEARCH_TOLERANCE * max(span, 1e-300)},
     )
     value = back(result.x) if result.fun <= profile[best] else float(grid[best])
 

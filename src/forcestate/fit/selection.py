@@ -132,7 +132,8 @@ class CandidateScore:
         adding an excluded one); positive means the choice is preferred by this much.
     evidence : Evidence or None
         The relevance tests on the chosen set (with the candidate added when it
-        is excluded); None when its shape search degenerates.
+        is excluded); for a degenerate candidate (its shape value at an end of its
+        range) taken at that value.
     """
 
     name: str
@@ -145,10 +146,11 @@ class CandidateScore:
         out = {
             "included": self.included,
             "delta_bic": self.delta_bic if finite else None,
-            "degenerate": not finite or self.evidence is None,
+            "degenerate": not finite,
         }
         if self.evidence is not None:
             out.update(self.evidence.to_dict())
+        out["relevant"] = bool(out.get("relevant", False) and not out["degenerate"])
         return out
 
 
@@ -224,9 +226,10 @@ class Selection:
             else:
                 mass = "-" if e.mass_effect is None else f"{100 * e.mass_effect:8.3g}%"
                 halves = "".join("y" if h else "n" for h in e.halves)
+                failed = (*e.failed, *(() if np.isfinite(s.delta_bic) else ("degenerate",)))
                 cells = (
                     f"{100 * e.effect:8.3g}% {mass:>9} {e.cv_gain:9.3g} {halves:>6}  "
-                    f"{','.join(e.failed)}"
+                    f"{','.join(failed)}"
                 )
             lines.append(
                 f"  {s.name:<16} {'yes' if s.included else '':>3} {s.delta_bic:11.4g} {cells}"
@@ -304,7 +307,7 @@ def _stepwise(scorer, library, n, n_eff, start, shape, path):
         return n_eff * np.log(max(rss, 1e-300) / n) + _count(names, has_extra) * np.log(n_eff)
 
     current = _ordered(start, library)
-    rss, shape, _ = scorer.fit(current, shape, search=shape_names(current), refine=False)
+    rss, shape, _ = scorer.fit(current, shape, search=shape_names(current))
     best = bic(rss, current)
     for _ in range(MAX_STEPS):
         changed = False
@@ -320,8 +323,11 @@ def _stepwise(scorer, library, n, n_eff, start, shape, path):
             score, _, move, names, sh = min(trials, key=lambda t: (t[0], t[1]))
             if score >= best:
                 break
-            rss, shape, _ = scorer.fit(names, sh, search=shape_names(names), refine=False)
-            current, best, changed = names, bic(rss, names), True
+            new = [s for s in shape_names(names) if s not in shape]
+            rss, refined, _ = scorer.fit(names, sh, search=new)  # a new shape value refined
+            if np.isfinite(rss):
+                sh, score = refined, bic(rss, names)
+            current, best, changed, shape = names, score, True, sh
             path.append("+" + "+".join(move))
         while current:  # backward
             trials = []
@@ -342,8 +348,7 @@ def _stepwise(scorer, library, n, n_eff, start, shape, path):
             score, label, names, sh = min(trials, key=lambda t: t[0])
             if score >= best:
                 break
-            rss, shape, _ = scorer.fit(names, sh, search=shape_names(names), refine=False)
-            current, best, changed = names, bic(rss, names), True
+            current, best, changed, shape = names, score, True, sh
             path.append(label)
         if not changed:  # exchange: one term (or the pair) out, another in
             trials = []
@@ -360,8 +365,11 @@ def _stepwise(scorer, library, n, n_eff, start, shape, path):
             if trials:
                 score, label, names, sh = min(trials, key=lambda t: t[0])
                 if score < best:
-                    rss, shape, _ = scorer.fit(names, sh, search=shape_names(names), refine=False)
-                    current, best, changed = names, bic(rss, names), True
+                    new = [x for x in shape_names(names) if x not in shape]
+                    rss, refined, _ = scorer.fit(names, sh, search=new)
+                    if np.isfinite(rss):
+                        sh, score = refined, bic(rss, names)
+                    current, best, changed, shape = names, score, True, sh
                     path.append(label)
         if not changed:
             break
@@ -650,7 +658,7 @@ def select_terms(
         names = _ordered((*chosen, *move), library)
         new = [s for s in shape_names(names) if s not in shape]
         r, trial_shape, _ = scorer.fit(names, shape, search=new, refine=False)
-        verdict = test(names, trial_shape, move) if np.isfinite(r) else None
+        verdict = test(names, trial_shape, move)  # at the grid end when degenerate
         scores.append(CandidateScore("+".join(move), False, float(bic(r, names) - best), verdict))
     notes = []
     if not allow_memory:
