@@ -502,14 +502,12 @@ def identify(
             extra = (acceleration if band is None else band(acceleration))[used]
         if fit_on == "map":
             raise InputError("terms='auto' fits on samples; use fit_on='samples'")
-        stick_rows = None
-        if not fit_mass:
-            stick, direction = breakaway_samples(
-                states.velocity,
-                used,
-                stick_velocity_scale(states.velocity, used, states.velocity_std),
-            )
-            stick_rows = (_stick_builder(states, stick, direction, shape), target[stick], stick)
+        stick, direction = breakaway_samples(
+            states.velocity, used, stick_velocity_scale(states.velocity, used, states.velocity_std)
+        )
+        stick_rows = (_stick_builder(states, stick, direction, shape), target[stick], stick)
+        if fit_mass:  # the mass column on the breakaway rows (x'' there is about 0)
+            stick_rows = (*stick_rows, acceleration[stick])
         # selected on the unfiltered rows: the low-pass that keeps the fitted mass free of
         # the accelerometer noise also spreads the force of the unfitted sticking samples
         # (which no friction column describes) into the fitted ones

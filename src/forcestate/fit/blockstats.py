@@ -73,8 +73,16 @@ class Blocks:
     def cross(self, parts, column: np.ndarray) -> np.ndarray:
         """Per-cell [parts]^T column, shape (n_cells, total columns of ``parts``)."""
         out = np.empty((self.n_cells, sum(p.shape[1] for p in parts)))
-        for i, (s, e) in enumerate(zip(self.starts, self.stops, strict=True)):
-            out[i] = np.concatenate([column[s:e] @ p[s:e] for p in parts])
+        j = 0
+        for p in parts:  # a one-column part as a 1-D dot (matmul with (L, 1) is slow)
+            width = p.shape[1]
+            flat = p[:, 0] if width == 1 else None
+            for i, (s, e) in enumerate(zip(self.starts, self.stops, strict=True)):
+                if flat is None:
+                    out[i, j : j + width] = column[s:e] @ p[s:e]
+                else:
+                    out[i, j] = np.dot(column[s:e], flat[s:e])
+            j += width
         return out
 
     def gram(self, parts) -> np.ndarray:

@@ -566,11 +566,12 @@ def select_terms(
         Candidate terms (memory terms only with ``allow_memory``).
     extra_column : ndarray, shape (n_used,), optional
         A column always in the model (the acceleration, when the mass is fitted).
-    stick_rows : (callable, ndarray[, ndarray]), optional
+    stick_rows : (callable, ndarray[, ndarray[, ndarray]]), optional
         ``(build_stick(names, shape) -> ndarray (m, len(names)), stick_target,
-        stick_index)``: the breakaway rows of :func:`breakaway_samples` (the design at
-        the static level, x' -> 0 in the direction of the slip) and their sample
-        positions.  They join the fitted samples with weight sqrt(tau) sigma /
+        stick_index, stick_extra)``: the breakaway rows of :func:`breakaway_samples`
+        (the design at the static level, x' -> 0 in the direction of the slip), their
+        sample positions, and ``extra_column`` on them (needed, and used, only with
+        ``extra_column``).  They join the fitted samples with weight sqrt(tau) sigma /
         sigma_b (sigma_b their residual scatter on the whole plain library), each
         counting as one independent observation.
     row_index : ndarray of int, shape (n_used,), optional
@@ -607,11 +608,13 @@ def select_terms(
     residual = _plain_residual(plain_columns[:, in_plain], target, extra_column)
     tau = autocorrelation_time(residual)
     build, stacked = build_design, None
-    if stick_rows is not None and extra_column is None:
+    if stick_rows is not None and (extra_column is None or len(stick_rows) > 3):
         stacked = _stick_stack(build_design, target, stick_rows, tau, residual, plain)
     if stacked is not None:
         build, target, m, sigma_b, weight = stacked
         plain_columns = np.vstack([plain_columns, weight * stick_rows[0](every_plain, {})])
+        if extra_column is not None:  # the mass fitted: its column on the breakaway rows
+            extra_column = np.concatenate([extra_column, weight * np.asarray(stick_rows[3])])
         stick_index = stick_rows[2] if len(stick_rows) > 2 else np.full(m, positions.max())
         positions = np.concatenate([positions, np.asarray(stick_index)])
         groups = np.concatenate([groups, np.zeros(m, int)])
