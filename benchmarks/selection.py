@@ -17,6 +17,10 @@ reparametrisation of preload + f_f; a chosen pair is compared as preload + f_f).
 ``forcestate``: the earlier battery of 30 joints from :func:`forcestate.simulate`
 (0.5 % noise, mass given; floor 29/30).
 
+``timing``: ``forcestate identify rec.npz --mass 0.9 --terms auto --json r.json``
+against the same command with ``--terms k1,b1,k3,f_f`` on a 1e6-sample record (fresh
+process each, alternating, medians).
+
 Writes benchmarks/results/selection[_forcestate].json.
 """
 
@@ -301,13 +305,67 @@ def independent_table(rows) -> str:
     return "\n".join(lines)
 
 
+def timing_battery(args) -> int:
+    """``identify --terms auto`` against fixed terms on a 1e6-sample record, fresh processes.
+
+    The record is :mod:`user_path`'s (k1, b1, k3, f_f with 0.5 % noise); each command
+    runs ``--repeats`` times, alternating, and the medians and CPU load are printed.
+    """
+    import os
+    import tempfile
+
+    try:
+        from benchmarks.cli_timing import forcestate
+        from benchmarks.user_path import record
+    except ImportError:  # run as a script from the benchmarks folder
+        from cli_timing import forcestate
+        from user_path import record
+
+    path = record(int(args.samples), ".npz")
+    out = Path(tempfile.gettempdir()) / "forcestate-selection-timing.json"
+    commands: list = []
+    times: dict = {"k1,b1,k3,f_f": [], "auto": []}
+    for _ in range(args.repeats):
+        for terms in times:
+            load = os.getloadavg()[0]
+            seconds = forcestate(
+                "identify",
+                path,
+                "--mass",
+                0.9,
+                "--terms",
+                terms,
+                "--json",
+                out,
+                "--quiet",
+                commands=commands,
+            )
+            times[terms].append(seconds)
+            print(f"--terms {terms:<13} {seconds:6.2f} s (load {load:.1f})", flush=True)
+    fixed, auto = (float(np.median(times[t])) for t in times)
+    chosen = json.loads(out.read_text())["selection"]["chosen"]
+    print(
+        f"median: fixed terms {fixed:.2f} s, --terms auto {auto:.2f} s "
+        f"(+{auto - fixed:.2f} s; chosen {', '.join(chosen)})"
+    )
+    for command in dict.fromkeys(commands):
+        print("  " + command)
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--battery", choices=("independent", "forcestate"), default="independent")
+    parser.add_argument(
+        "--battery", choices=("independent", "forcestate", "timing"), default="independent"
+    )
+    parser.add_argument("--samples", type=float, default=1e6, help="timing: record length")
+    parser.add_argument("--repeats", type=int, default=3, help="timing: runs per command")
     parser.add_argument("--joints", type=int, default=None)
     parser.add_argument("--seed", type=int, default=2024)
     parser.add_argument("--first", type=int, default=0, help="identify joints from this index")
     args = parser.parse_args(argv)
+    if args.battery == "timing":
+        return timing_battery(args)
     if args.battery == "forcestate":
         args.joints = 30 if args.joints is None else args.joints
         return forcestate_battery(args)

@@ -111,6 +111,19 @@ def test_breakaway_forces_give_the_stribeck_excess_of_a_sticking_joint():
     assert any(step.startswith("stick rows") for step in result.selection.path)
 
 
+def test_noise_free_sticking_joint_keeps_its_stribeck_excess_mass_given_and_fitted():
+    # noise-free, sigma_v is a rounding error: sticks are found below 3e-3 of the peak
+    # speed (the resolution floor), and their breakaway rows carry f_s, in both modes
+    excitation = modulated_sine(10.0, 100.0, 60, 2000.0)
+    truth = {"k1": 1e5, "f_f": 11.9, "f_s": 37.0, "v_s": 0.009}
+    sim = simulate(truth, 0.9, excitation.force, excitation.sample_rate)
+    recording = measure(sim)
+    for kwargs in ({"mass": 0.9}, {"fit_mass": True}):
+        result = identify(recording, terms="auto", **kwargs)
+        assert set(result.model.terms) == {"k1", "f_f", "f_s"}, (kwargs, result.selection.path)
+        assert any(step.startswith("stick rows") for step in result.selection.path), kwargs
+
+
 def test_relevance_effect_matches_a_direct_refit():
     # unique force = sqrt((RSS without - RSS with) / n) / RMS F_T, computed here directly
     from forcestate.fit.relevance import Rows, evidence, halves_of
