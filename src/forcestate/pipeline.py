@@ -512,9 +512,14 @@ def identify(
         # the accelerometer noise also spreads the force of the unfitted sticking samples
         # (which no friction column describes) into the fitted ones
         # no memory term is a candidate on one record: the columns need only the used rows
-        used_state = StateData(states.displacement[used], states.velocity[used], state.sample_rate)
+        used_x, used_v = states.displacement[used], states.velocity[used]
+
+        def build_selection(ns, sh, rows=slice(None)):
+            part = StateData(used_x[rows], used_v[rows], state.sample_rate)
+            return design_matrix(ns, part, {**sh, **shape})
+
         selection = select_terms(
-            lambda ns, sh: design_matrix(ns, used_state, {**sh, **shape}),
+            build_selection,
             target[used],
             ranges,
             library=names,
@@ -522,6 +527,7 @@ def identify(
             stick_rows=stick_rows,
             row_index=np.flatnonzero(used),
             mass_force=None if fit_mass else mass_uncertainty * fixed_mass * acceleration[used],
+            pointwise=True,
         )
         names = selection.terms
         if not names:

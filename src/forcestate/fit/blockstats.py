@@ -35,7 +35,7 @@ from scipy.linalg import solve_triangular
 N_BATCHES = 30
 N_FOLDS = 5
 COLLINEAR = 1e-6  # relative RMS of a column's new direction below which it is dropped
-CACHE_BYTES = 256 * 2**20  # row values of shape-dependent columns kept for cross products
+CACHE_BYTES = 64 * 2**20  # row buffers of shape-dependent columns (cross products)
 
 
 class Blocks:
@@ -68,7 +68,9 @@ class Blocks:
 
     def sums(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         """Per-cell sums of a * b, shape (n_cells,) (a, b in record order)."""
-        return np.add.reduceat(a * b, self.starts) if self.n_rows else np.zeros(0)
+        return np.array(
+            [np.dot(a[s:e], b[s:e]) for s, e in zip(self.starts, self.stops, strict=True)]
+        )
 
     def cross(self, parts, column: np.ndarray) -> np.ndarray:
         """Per-cell [parts]^T column, shape (n_cells, total columns of ``parts``)."""
@@ -119,12 +121,17 @@ class ColumnStats:
         formed in one pass.
     builder : callable, optional
         ``builder(key) -> ndarray (n,)`` in record order: a further column (a term
-        at a shape value), built when first asked for.
+        at a shape value), built when first asked for; with ``chunked``,
+        ``builder(key, start, stop)`` gives rows start:stop only, and is called cell
+        by cell (the rows' buffers, at most ``CACHE_BYTES``, are reused).
+    chunked : bool
+        The builder takes a row range.
     """
 
-    def __init__(self, blocks: Blocks, keys, base: np.ndarray, builder=None):
+    def __init__(self, blocks: Blocks, keys, base, builder=None, chunked=False):
         self.blocks = blocks
         self.builder = builder
+        self.chunked = chunked
         self.base_keys = list(keys)
         self._index = {key: j for j, key in enumerate(self.base_keys)}
         self._parts = [np.asarray(p, float) for p in base]
@@ -145,11 +152,19 @@ class ColumnStats:
         if key in self._rows:
             self._rows.move_to_end(key)
             return self._rows[key]
-        column = np.ascontiguousarray(self.builder(key), dtype=float)
+        n = self.blocks.n_rows
+        slots = max(2, CACHE_BYTES // max(8 * n, 1))
+        if len(self._rows) >= slots:  # the least recently used row buffer is reused
+            column = self._rows.popitem(last=False)[1]
+        else:
+            column = np.empty(n)
+        if self.chunked:  # built cell by cell: small temporaries, no fresh pages
+            for s, e in zip(self.blocks.starts, self.blocks.stops, strict=True):
+                column[s:e] = self.builder(key, s, e)
+        else:
+            column[:] = self.builder(key)
         self.passes += 1
         self._rows[key] = column
-        while len(self._rows) > 1 and len(self._rows) * column.nbytes > CACHE_BYTES:
-            self._rows.popitem(last=False)
         if key not in self._with_base:
             self._with_base[key] = self.blocks.cross(self._parts, column)
         return column

@@ -81,6 +81,9 @@ class _Scorer:
         dM x'' on the rows (the mass test).
     plain : ndarray, shape (n, n_plain), optional
         The library's shape-free columns, when already built (library order).
+    pointwise : bool
+        ``build(names, shape, rows=...)`` accepts rows (a slice or index array): a
+        shape column is then built cell by cell.
     """
 
     def __init__(
@@ -95,6 +98,7 @@ class _Scorer:
         half=None,
         mass_force=None,
         plain=None,
+        pointwise=False,
     ):
         n = target.size
         self.build, self.target, self.extra, self.ranges = build, target, extra, ranges
@@ -113,8 +117,16 @@ class _Scorer:
                 parts.append(np.asarray(column, float)[:, None])
         if self.order is not None:
             parts = [part[self.order] for part in parts]
-        self.stats = ColumnStats(self.blocks, keys, parts, self._build_key)
+        self.pointwise = pointwise
+        builder = self._build_rows if pointwise else self._build_key
+        self.stats = ColumnStats(self.blocks, keys, parts, builder, chunked=pointwise)
         self.open_below = set()  # shape names whose lower bound is not degenerate
+
+    def _build_rows(self, key, start, stop):
+        """Rows start:stop (record order) of a term at a shape value."""
+        name, values = key
+        rows = slice(start, stop) if self.order is None else self.order[start:stop]
+        return self.build((name,), dict(values), rows=rows)[:, 0]
 
     def _build_key(self, key):
         name, values = key

@@ -518,23 +518,43 @@ def _stick_stack(build_design, target, stick_rows, tau, residual, plain):
         return None
     weight = np.sqrt(tau) * sigma / sigma_b
 
-    def stacked(names, shape, build=build_design):
-        return np.vstack([build(names, shape), weight * build_stick(names, shape)])
+    n_fit = target.size
+
+    def stacked(names, shape, build=build_design, rows=None):
+        if rows is None:
+            return np.vstack([build(names, shape), weight * build_stick(names, shape)])
+        if isinstance(rows, slice):
+            rows = np.arange(*rows.indices(n_fit + m))
+        rows = np.asarray(rows)
+        fitted = rows < n_fit
+        out = np.empty((rows.size, len(names)))
+        out[fitted] = build(names, shape, rows=rows[fitted])
+        if not fitted.all():
+            out[~fitted] = weight * build_stick(names, shape)[rows[~fitted] - n_fit]
+        return out
 
     return stacked, np.concatenate([target, weight * stick_target]), m, sigma_b, weight
 
 
-def _plain_residual(plain_columns, target, extra):
-    """Residual of the least-squares fit of the plain library (and the extra column).
+def _plain_residual(plain_columns, used, target, extra):
+    """Residual of the least-squares fit of the columns ``used`` (and the extra column).
 
-    Solved on the column-scaled normal equations (:func:`blockstats.solve`); the
-    residual only sets tau and the noise level of the breakaway rows.
+    Solved on the column-scaled normal equations (:func:`blockstats.solve`), without
+    copying the columns; the residual only sets tau and the noise of the breakaway rows.
     """
-    columns = plain_columns if extra is None else np.column_stack([plain_columns, extra])
-    if columns.shape[1] == 0:
+    if not used and extra is None:
         return target
-    coefficients, _ = solve(columns.T @ columns, columns.T @ target, target.size)
-    return target - columns @ coefficients
+    G, g = plain_columns.T @ plain_columns, plain_columns.T @ target
+    index = list(used)
+    if extra is not None:
+        cross = plain_columns.T @ extra
+        G = np.block([[G, cross[:, None]], [cross[None, :], np.array([[extra @ extra]])]])
+        g = np.append(g, extra @ target)
+        index.append(G.shape[0] - 1)
+    coefficients = np.zeros(G.shape[0])
+    coefficients[index] = solve(G[np.ix_(index, index)], g[index], target.size)[0]
+    residual = target - plain_columns @ coefficients[: plain_columns.shape[1]]
+    return residual if extra is None else residual - coefficients[-1] * extra
 
 
 def select_terms(
@@ -550,6 +570,7 @@ def select_terms(
     mass_force: np.ndarray | None = None,
     min_effect: float = DEFAULT_MIN_EFFECT,
     allow_memory: bool = False,
+    pointwise: bool = False,
 ) -> Selection:
     """Choose the terms of a force-state model (the rule of the module docstring).
 
@@ -586,6 +607,11 @@ def select_terms(
         Floor of a term's unique force, fraction of the RMS transmitted force.
     allow_memory : bool
         Let memory terms be candidates (the joint fit of several records).
+    pointwise : bool
+        ``build_design(names, shape, rows=...)`` also accepts ``rows`` (a slice or an
+        index array of the fitted rows) and returns those rows only (every column at
+        a row depends on that row alone): a column at a new shape value is then built
+        block by block into reused buffers, without fresh full-length arrays.
 
     Returns
     -------
@@ -605,7 +631,7 @@ def select_terms(
     every_plain = tuple(n for n in library if not get_term(n).shape)
     plain_columns = build_design(every_plain, {}) if every_plain else np.empty((n, 0))
     in_plain = [every_plain.index(name) for name in plain]
-    residual = _plain_residual(plain_columns[:, in_plain], target, extra_column)
+    residual = _plain_residual(plain_columns, in_plain, target, extra_column)
     tau = autocorrelation_time(residual)
     build, stacked = build_design, None
     if stick_rows is not None and (extra_column is None or len(stick_rows) > 3):
@@ -634,6 +660,7 @@ def select_terms(
         half=half,
         mass_force=mass_rows,
         plain=plain_columns,
+        pointwise=pointwise,
     )
     if stacked is not None:
         scorer.open_below = {"v_s"}
