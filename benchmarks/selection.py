@@ -312,6 +312,7 @@ def timing_battery(args) -> int:
     runs ``--repeats`` times, alternating, and the medians and CPU load are printed.
     """
     import os
+    import resource
     import tempfile
 
     try:
@@ -325,28 +326,29 @@ def timing_battery(args) -> int:
     out = Path(tempfile.gettempdir()) / "forcestate-selection-timing.json"
     commands: list = []
     times: dict = {"k1,b1,k3,f_f": [], "auto": []}
+    cpu: dict = {terms: [] for terms in times}
+    arguments = ("--mass", 0.9, "--json", out, "--quiet")
     for _ in range(args.repeats):
         for terms in times:
             load = os.getloadavg()[0]
-            seconds = forcestate(
-                "identify",
-                path,
-                "--mass",
-                0.9,
-                "--terms",
-                terms,
-                "--json",
-                out,
-                "--quiet",
-                commands=commands,
-            )
+            before = resource.getrusage(resource.RUSAGE_CHILDREN)
+            seconds = forcestate("identify", path, "--terms", terms, *arguments, commands=commands)
+            after = resource.getrusage(resource.RUSAGE_CHILDREN)
+            used = after.ru_utime - before.ru_utime, after.ru_stime - before.ru_stime
             times[terms].append(seconds)
-            print(f"--terms {terms:<13} {seconds:6.2f} s (load {load:.1f})", flush=True)
+            cpu[terms].append(used)
+            print(
+                f"--terms {terms:<13} {seconds:6.2f} s wall, {used[0]:5.2f} s user, "
+                f"{used[1]:5.2f} s sys (load {load:.1f})",
+                flush=True,
+            )
     fixed, auto = (float(np.median(times[t])) for t in times)
+    user = [float(np.median([u for u, _ in cpu[t]])) for t in times]
     chosen = json.loads(out.read_text())["selection"]["chosen"]
     print(
         f"median: fixed terms {fixed:.2f} s, --terms auto {auto:.2f} s "
-        f"(+{auto - fixed:.2f} s; chosen {', '.join(chosen)})"
+        f"(+{auto - fixed:.2f} s wall; user CPU {user[0]:.2f} / {user[1]:.2f} s, "
+        f"+{user[1] - user[0]:.2f} s; chosen {', '.join(chosen)})"
     )
     for command in dict.fromkeys(commands):
         print("  " + command)
