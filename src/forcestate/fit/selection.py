@@ -24,12 +24,20 @@ initial positive sequence).  Forward: add the candidate that lowers the BIC most
 while any does.  Backward: remove the term whose removal lowers it most, while
 any does.  Exchange: when neither changes the set, try every one-for-one swap;
 the three alternate until none changes the set.  A candidate with a new shape
-parameter is scored with that parameter found by variable projection
-(:mod:`forcestate.fit.separable`) and the other shape values held; once
-accepted, every shape value is re-optimised.  The rule stage then alternates a
-prune (remove the failing term with the smallest margin, refit the shapes) and
-a grow (add the passing candidate with the largest unique force) until the set
-holds; the BIC alone never admits a term.
+parameter is scored with that parameter at its best start-grid value (the other
+shape values held); a move that adds a shape parameter is refined by Brent when it
+is accepted, and the proposal's shape values once more at the end.  The rule stage
+then alternates a prune (remove the failing term with the smallest margin, refit
+the shapes) and a grow (add the passing candidate with the largest unique force; a
+candidate with a new shape parameter that passes on the grid is refined and tested
+again) until the set holds; the BIC alone never admits a term.
+
+Cost
+----
+Every fit is a small solve on per-block sufficient statistics of the library
+(:mod:`forcestate.fit.blockstats`): the shape-free columns, the target, the extra
+column and the mass-error force are summed per block in one pass; a column at a
+new shape value costs one pass (block by block with ``pointwise``) and is cached.
 
 Breakaway rows
 --------------
@@ -42,7 +50,11 @@ sample of every stick joins the fit as one more independent observation, its
 design taken at x' -> 0 in the direction of the slip, weighted by the ratio of
 the noise levels (sigma_b measured once on the whole plain library).  There the
 f_s column is 1 whatever v_s, so a v_s at the lower end of its range (the
-Stribeck region all below the fitted samples) is no longer a degenerate f_s.
+Stribeck region all below the fitted samples) is no longer a degenerate f_s.  With
+the mass fitted the breakaway rows carry their x'' (about 0) in the mass column.
+The caller finds the sticks with :func:`forcestate.fit.linear.breakaway_samples` at
+the velocity scale :func:`stick_velocity_scale` (sigma_v, at least 1e-3 of the peak
+|x'|: a noise-free record's sigma_v is a rounding error).
 
 Collinear alternatives
 ----------------------
@@ -58,22 +70,36 @@ friction parameter too many).  b_db needs x_db, shared with k_db.
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
 
 import numpy as np
 
 from forcestate.errors import InputError
-from forcestate.fit.blockstats import solve
 from forcestate.fit.relevance import (
     DEFAULT_MIN_EFFECT,
-    Evidence,
     Rows,
     evidence_from_stats,
     halves_of,
 )
-from forcestate.fit.scorer import MASS, TARGET, _orthonormal, _Scorer, autocorrelation_time
+from forcestate.fit.scorer import MASS, TARGET, _Scorer, autocorrelation_time
+from forcestate.fit.selection_result import PAIR_ALTERNATIVE, CandidateScore, Selection
 from forcestate.fit.separable import ShapeRange
+from forcestate.fit.sticks import (
+    STICK_RESOLUTION,
+    plain_residual,
+    stick_stack,
+    stick_velocity_scale,
+)
 from forcestate.terms import Group, get_term, shape_names
+
+__all__ = [
+    "DEFAULT_LIBRARY",
+    "MEMORY_LIBRARY",
+    "STICK_RESOLUTION",
+    "CandidateScore",
+    "Selection",
+    "select_terms",
+    "stick_velocity_scale",
+]
 
 DEFAULT_LIBRARY = (
     "preload",
@@ -95,152 +121,9 @@ DEFAULT_LIBRARY = (
 )
 MEMORY_LIBRARY = ("kappa",)
 PAIR = ("f_f_pos", "f_f_neg")
-PAIR_ALTERNATIVE = ("preload", "f_f")
 STRIBECK = "f_s"
 SIMPLER = {"k_db": "k1", "b_db": "b1"}  # x_db -> 0 turns the first into the second
 MAX_STEPS = 40
-MIN_STICK_ROWS = 8
-STICK_RESOLUTION = 1e-3  # an estimated |x'| below this fraction of the peak is at rest
-
-
-def stick_velocity_scale(velocity, used, velocity_std):
-    """Velocity scale [m/s] below 3x which a sample counts as sticking (or None).
-
-    The estimator's velocity standard deviation, but at least ``STICK_RESOLUTION`` of
-    the peak |x'| on the fitted samples: on noise-free records sigma_v is a rounding
-    error (1e-12 m/s), while a smoothed velocity is only resolved to about 1e-4 of its
-    peak inside a stick, so no stick would be found.
-    """
-    if velocity_std is None:
-        return None
-    peak = float(np.max(np.abs(np.asarray(velocity)[used]), initial=0.0))
-    return max(float(velocity_std), STICK_RESOLUTION * peak)
-
-
-@dataclass(frozen=True)
-class CandidateScore:
-    """Why a candidate is in or out.
-
-    Attributes
-    ----------
-    name : str
-        Term name (``f_f_pos+f_f_neg`` for the asymmetric friction pair).
-    included : bool
-        In the chosen set.
-    delta_bic : float
-        BIC change of toggling it on the chosen set (removing an included term,
-        adding an excluded one); positive means the choice is preferred by this much.
-    evidence : Evidence or None
-        The relevance tests on the chosen set (with the candidate added when it
-        is excluded); for a degenerate candidate (its shape value at an end of its
-        range) taken at that value.
-    """
-
-    name: str
-    included: bool
-    delta_bic: float
-    evidence: Evidence | None = None
-
-    def to_dict(self) -> dict:
-        finite = bool(np.isfinite(self.delta_bic))
-        out = {
-            "included": self.included,
-            "delta_bic": self.delta_bic if finite else None,
-            "degenerate": not finite,
-        }
-        if self.evidence is not None:
-            out.update(self.evidence.to_dict())
-        out["relevant"] = bool(out.get("relevant", False) and not out["degenerate"])
-        return out
-
-
-@dataclass(frozen=True)
-class Selection:
-    """Result of the term selection.
-
-    Attributes
-    ----------
-    terms : tuple of str
-        The chosen terms, in library order.
-    shape : dict of str to float
-        Their shape values.
-    bic : float
-        BIC of the chosen set.
-    n_effective : float
-        n_eff used in the BIC.
-    autocorrelation_time : float
-        tau [samples].
-    scores : tuple of CandidateScore
-        Every candidate's score on the chosen set.
-    path : tuple of str
-        The steps taken (``+k3``, ``-b2``), both stages.
-    library : tuple of str
-        The candidates.
-    min_effect : float
-        Floor of a term's unique force, fraction of the RMS transmitted force.
-    notes : tuple of str
-        Candidates left out of the library and why.
-    """
-
-    terms: tuple
-    shape: dict
-    bic: float
-    n_effective: float
-    autocorrelation_time: float
-    scores: tuple
-    path: tuple
-    library: tuple
-    min_effect: float = DEFAULT_MIN_EFFECT
-    notes: tuple = ()
-
-    def to_dict(self) -> dict:
-        return {
-            "criterion": (
-                "relevance: 95 % interval excludes zero; unique force >= "
-                f"{self.min_effect:g} of RMS F_T and >= 2 x the mass-uncertainty force; "
-                "block cross-validation; both halves (search: BIC, n_eff = n / tau)"
-            ),
-            "chosen": list(self.terms),
-            "shape": dict(self.shape),
-            "bic": self.bic,
-            "n_effective": self.n_effective,
-            "autocorrelation_time_samples": self.autocorrelation_time,
-            "min_effect": self.min_effect,
-            "scores": {s.name: s.to_dict() for s in self.scores},
-            "path": list(self.path),
-            "library": list(self.library),
-            "notes": list(self.notes),
-        }
-
-    def summary(self) -> str:
-        lines = [
-            f"term selection (relevance rule; BIC search, n_eff = {self.n_effective:.0f}, "
-            f"tau = {self.autocorrelation_time:.1f} samples): {', '.join(self.terms)}",
-            f"  {'candidate':<16} {'in':>3} {'dBIC':>11} {'unique F':>9} {'mass err':>9} "
-            f"{'CV gain':>9} {'halves':>6}  failed",
-        ]
-        for s in sorted(self.scores, key=lambda s: (not s.included, -s.delta_bic)):
-            e = s.evidence
-            if e is None:
-                cells = f"{'-':>9} {'-':>9} {'-':>9} {'-':>6}  degenerate"
-            else:
-                mass = "-" if e.mass_effect is None else f"{100 * e.mass_effect:8.3g}%"
-                halves = "".join("y" if h else "n" for h in e.halves)
-                failed = (*e.failed, *(() if np.isfinite(s.delta_bic) else ("degenerate",)))
-                cells = (
-                    f"{100 * e.effect:8.3g}% {mass:>9} {e.cv_gain:9.3g} {halves:>6}  "
-                    f"{','.join(failed)}"
-                )
-            lines.append(
-                f"  {s.name:<16} {'yes' if s.included else '':>3} {s.delta_bic:11.4g} {cells}"
-            )
-        lines += [f"  note: {note}" for note in self.notes]
-        if set(PAIR_ALTERNATIVE) <= set(self.terms):
-            lines.append(
-                "  note: preload + f_f equals asymmetric friction "
-                "f_f_pos = C + F_F, f_f_neg = F_F - C"
-            )
-        return "\n".join(lines)
 
 
 def _count(names, has_extra) -> int:
@@ -499,64 +382,6 @@ def _checked_library(library, allow_memory):
     return library
 
 
-def _stick_stack(build_design, target, stick_rows, tau, residual, plain):
-    """The fitted rows with the breakaway rows appended, or None (module docstring).
-
-    Returns ``(build, target, m, sigma_b, weight)``: the stacked design builder and
-    target, the number of breakaway rows, their scatter and their weight.
-    """
-    build_stick, stick_target = stick_rows[0], np.asarray(stick_rows[1], float)
-    m = stick_target.size
-    if m < MIN_STICK_ROWS:
-        return None
-    basis = _orthonormal(build_stick(plain, {}))
-    rest = stick_target - basis @ (basis.T @ stick_target)
-    dof = m - basis.shape[1]
-    sigma_b = np.sqrt(float(rest @ rest) / max(dof, 1))
-    sigma = np.sqrt(float(residual @ residual) / target.size)
-    if dof < MIN_STICK_ROWS // 2 or not sigma_b > 0 or not sigma > 0:
-        return None
-    weight = np.sqrt(tau) * sigma / sigma_b
-
-    n_fit = target.size
-
-    def stacked(names, shape, build=build_design, rows=None):
-        if rows is None:
-            return np.vstack([build(names, shape), weight * build_stick(names, shape)])
-        if isinstance(rows, slice):
-            rows = np.arange(*rows.indices(n_fit + m))
-        rows = np.asarray(rows)
-        fitted = rows < n_fit
-        out = np.empty((rows.size, len(names)))
-        out[fitted] = build(names, shape, rows=rows[fitted])
-        if not fitted.all():
-            out[~fitted] = weight * build_stick(names, shape)[rows[~fitted] - n_fit]
-        return out
-
-    return stacked, np.concatenate([target, weight * stick_target]), m, sigma_b, weight
-
-
-def _plain_residual(plain_columns, used, target, extra):
-    """Residual of the least-squares fit of the columns ``used`` (and the extra column).
-
-    Solved on the column-scaled normal equations (:func:`blockstats.solve`), without
-    copying the columns; the residual only sets tau and the noise of the breakaway rows.
-    """
-    if not used and extra is None:
-        return target
-    G, g = plain_columns.T @ plain_columns, plain_columns.T @ target
-    index = list(used)
-    if extra is not None:
-        cross = plain_columns.T @ extra
-        G = np.block([[G, cross[:, None]], [cross[None, :], np.array([[extra @ extra]])]])
-        g = np.append(g, extra @ target)
-        index.append(G.shape[0] - 1)
-    coefficients = np.zeros(G.shape[0])
-    coefficients[index] = solve(G[np.ix_(index, index)], g[index], target.size)[0]
-    residual = target - plain_columns @ coefficients[: plain_columns.shape[1]]
-    return residual if extra is None else residual - coefficients[-1] * extra
-
-
 def select_terms(
     build_design: Callable[[tuple, Mapping], np.ndarray],
     target: np.ndarray,
@@ -631,11 +456,11 @@ def select_terms(
     every_plain = tuple(n for n in library if not get_term(n).shape)
     plain_columns = build_design(every_plain, {}) if every_plain else np.empty((n, 0))
     in_plain = [every_plain.index(name) for name in plain]
-    residual = _plain_residual(plain_columns, in_plain, target, extra_column)
+    residual = plain_residual(plain_columns, in_plain, target, extra_column)
     tau = autocorrelation_time(residual)
     build, stacked = build_design, None
     if stick_rows is not None and (extra_column is None or len(stick_rows) > 3):
-        stacked = _stick_stack(build_design, target, stick_rows, tau, residual, plain)
+        stacked = stick_stack(build_design, target, stick_rows, tau, residual, plain)
     if stacked is not None:
         build, target, m, sigma_b, weight = stacked
         plain_columns = np.vstack([plain_columns, weight * stick_rows[0](every_plain, {})])
