@@ -65,7 +65,7 @@ def test_preload_joint_is_not_given_the_asymmetric_friction_pair():
     assert set(result.model.terms) == set(truth), result.selection.path
 
 
-def test_projection_scorer_matches_a_direct_least_squares_fit():
+def test_block_statistics_scorer_matches_a_direct_least_squares_fit():
     from forcestate.fit.scorer import _Scorer
 
     rng = np.random.default_rng(4)
@@ -78,7 +78,8 @@ def test_projection_scorer_matches_a_direct_least_squares_fit():
         return np.column_stack([columns[name] for name in names])
 
     scorer = _Scorer(build, target, None, {}, ("k1", "k3", "b1"))
-    rss, _, residual = scorer.fit(("k1", "k3", "b1"), {}, base=("k1",))
+    rss, _, _ = scorer.fit(("k1", "k3", "b1"), {}, base=("k1",))
+    residual = scorer.residual(("k1", "k3", "b1"), {})
     design = build(("k1", "k3", "b1"), {})
     direct = target - design @ np.linalg.lstsq(design, target, rcond=None)[0]
     np.testing.assert_allclose(rss, direct @ direct, rtol=1e-9, atol=0.0, err_msg="rss")
@@ -108,6 +109,19 @@ def test_breakaway_forces_give_the_stribeck_excess_of_a_sticking_joint():
     result = identify(recording, mass=0.9, terms="auto")
     assert set(result.model.terms) == {"k1", "f_f", "f_s"}
     assert any(step.startswith("stick rows") for step in result.selection.path)
+
+
+def test_noise_free_sticking_joint_keeps_its_stribeck_excess_mass_given_and_fitted():
+    # noise-free, sigma_v is a rounding error: sticks are found below 3e-3 of the peak
+    # speed (the resolution floor), and their breakaway rows carry f_s, in both modes
+    excitation = modulated_sine(10.0, 100.0, 60, 2000.0)
+    truth = {"k1": 1e5, "f_f": 11.9, "f_s": 37.0, "v_s": 0.009}
+    sim = simulate(truth, 0.9, excitation.force, excitation.sample_rate)
+    recording = measure(sim)
+    for kwargs in ({"mass": 0.9}, {"fit_mass": True}):
+        result = identify(recording, terms="auto", **kwargs)
+        assert set(result.model.terms) == {"k1", "f_f", "f_s"}, (kwargs, result.selection.path)
+        assert any(step.startswith("stick rows") for step in result.selection.path), kwargs
 
 
 def test_relevance_effect_matches_a_direct_refit():

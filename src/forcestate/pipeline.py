@@ -227,34 +227,53 @@ def _selected(
     sticking samples, which no friction column describes, into the fitted ones).
     Displacement objective: on the compliance-weighted rows (:mod:`forcestate.fit.objective`).
     """
-    from forcestate.fit.selection import select_terms
+    from forcestate.fit.selection import select_terms, stick_velocity_scale
 
     if request.fit_on == "map":
         raise InputError("terms='auto' fits on samples; use fit_on='samples'")
     states, used, target, shape = data.states, data.used, data.target, request.shape
-    acceleration = states.acceleration
-    equation = request.objective == "equation"
-    stick_rows = None
-    if not request.fit_mass and equation:
-        stick, direction = breakaway_samples(states.velocity, used, states.velocity_std)
+    acceleration, fixed_mass = states.acceleration, request.fixed_mass
+    mass_force = None if request.fit_mass else request.mass_uncertainty * fixed_mass * acceleration
+    if request.objective == "displacement":  # the compliance-weighted rows: not pointwise
+        state = StateData(states.displacement, states.velocity, states.sample_rate)
+        rows = selection_rows(
+            "displacement", states, target, used, None if request.fit_mass else fixed_mass
+        )
+        selection = select_terms(
+            lambda ns, sh: rows(design_matrix(ns, state, {**sh, **shape})),
+            rows(target),
+            ranges,
+            library=request.names,
+            extra_column=rows(acceleration) if request.fit_mass else None,
+            row_index=rows.positions,
+            mass_force=None if mass_force is None else rows(mass_force),
+            min_effect=SELECTION_MIN_EFFECT,
+        )
+    else:
+        stick, direction = breakaway_samples(
+            states.velocity, used, stick_velocity_scale(states.velocity, used, states.velocity_std)
+        )
         stick_rows = (stick_builder(states, stick, direction, shape), target[stick], stick)
-    state = StateData(states.displacement, states.velocity, states.sample_rate)
-    rows = selection_rows(
-        request.objective, states, target, used, None if request.fit_mass else request.fixed_mass
-    )
-    selection = select_terms(
-        lambda ns, sh: rows(design_matrix(ns, state, {**sh, **shape})),
-        rows(target),
-        ranges,
-        library=request.names,
-        extra_column=rows(acceleration) if request.fit_mass else None,
-        stick_rows=stick_rows,
-        row_index=rows.positions,
-        mass_force=None
-        if request.fit_mass
-        else rows(request.mass_uncertainty * request.fixed_mass * acceleration),
-        **({} if equation else {"min_effect": SELECTION_MIN_EFFECT}),
-    )
+        if request.fit_mass:  # the mass column on the breakaway rows (x'' there is about 0)
+            stick_rows = (*stick_rows, acceleration[stick])
+        # no memory term is a candidate on one record: the columns need only the used rows
+        used_x, used_v = states.displacement[used], states.velocity[used]
+
+        def build_selection(ns, sh, rows=slice(None)):
+            part = StateData(used_x[rows], used_v[rows], states.sample_rate)
+            return design_matrix(ns, part, {**sh, **shape})
+
+        selection = select_terms(
+            build_selection,
+            target[used],
+            ranges,
+            library=request.names,
+            extra_column=acceleration[used] if request.fit_mass else None,
+            stick_rows=stick_rows,
+            row_index=np.flatnonzero(used),
+            mass_force=None if mass_force is None else mass_force[used],
+            pointwise=True,
+        )
     if not selection.terms:
         raise InputError("term selection found no term that explains the force")
     return selection

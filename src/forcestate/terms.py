@@ -229,6 +229,19 @@ def linear_memory_state(
     return state
 
 
+def _power(n: int, which: str) -> Callable:
+    """x^n or x'^n by repeated multiplication (numpy's pow path is ~15x slower)."""
+
+    def basis(s, shape):
+        base = s.displacement if which == "x" else s.velocity
+        out = base * base if n > 1 else base.copy()
+        for _ in range(n - 2):
+            out *= base
+        return out
+
+    return basis
+
+
 def _deadband_spring(s: StateData, shape: Mapping) -> np.ndarray:
     x, half = s.displacement, shape["x_db"]
     return np.where(x > half, x - half, np.where(x < -half, x + half, 0.0))
@@ -243,9 +256,9 @@ def _memory(s: StateData, shape: Mapping) -> np.ndarray:
 def _numpy_basis(form: Form, power: int) -> Callable[[StateData, Mapping], np.ndarray]:
     """The vectorised basis of a pointwise form (sg = sign(x'))."""
     if form == Form.X_POWER:
-        return lambda s, shape: s.displacement**power
+        return _power(power, "x")
     if form == Form.V_POWER:
-        return lambda s, shape: s.velocity**power
+        return _power(power, "v")
     return {
         Form.CONSTANT: lambda s, shape: np.ones_like(s.displacement),
         Form.DEADBAND_SPRING: _deadband_spring,

@@ -24,12 +24,20 @@ initial positive sequence).  Forward: add the candidate that lowers the BIC most
 while any does.  Backward: remove the term whose removal lowers it most, while
 any does.  Exchange: when neither changes the set, try every one-for-one swap;
 the three alternate until none changes the set.  A candidate with a new shape
-parameter is scored with that parameter found by variable projection
-(:mod:`forcestate.fit.separable`) and the other shape values held; once
-accepted, every shape value is re-optimised.  The rule stage then alternates a
-prune (remove the failing term with the smallest margin, refit the shapes) and
-a grow (add the passing candidate with the largest unique force) until the set
-holds; the BIC alone never admits a term.
+parameter is scored with that parameter at its best start-grid value (the other
+shape values held); a move that adds a shape parameter is refined by Brent when it
+is accepted, and the proposal's shape values once more at the end.  The rule stage
+then alternates a prune (remove the failing term with the smallest margin, refit
+the shapes) and a grow (add the passing candidate with the largest unique force; a
+candidate with a new shape parameter that passes on the grid is refined and tested
+again) until the set holds; the BIC alone never admits a term.
+
+Cost
+----
+Every fit is a small solve on per-block sufficient statistics of the library
+(:mod:`forcestate.fit.blockstats`): the shape-free columns, the target, the extra
+column and the mass-error force are summed per block in one pass; a column at a
+new shape value costs one pass (block by block with ``pointwise``) and is cached.
 
 Breakaway rows
 --------------
@@ -42,7 +50,11 @@ sample of every stick joins the fit as one more independent observation, its
 design taken at x' -> 0 in the direction of the slip, weighted by the ratio of
 the noise levels (sigma_b measured once on the whole plain library).  There the
 f_s column is 1 whatever v_s, so a v_s at the lower end of its range (the
-Stribeck region all below the fitted samples) is no longer a degenerate f_s.
+Stribeck region all below the fitted samples) is no longer a degenerate f_s.  With
+the mass fitted the breakaway rows carry their x'' (about 0) in the mass column.
+The caller finds the sticks with :func:`forcestate.fit.linear.breakaway_samples` at
+the velocity scale :func:`stick_velocity_scale` (sigma_v, at least 1e-3 of the peak
+|x'|: a noise-free record's sigma_v is a rounding error).
 
 Collinear alternatives
 ----------------------
@@ -58,15 +70,36 @@ friction parameter too many).  b_db needs x_db, shared with k_db.
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
 
 import numpy as np
 
 from forcestate.errors import InputError
-from forcestate.fit.relevance import DEFAULT_MIN_EFFECT, Evidence, Rows, evidence, halves_of
-from forcestate.fit.scorer import _orthonormal, _Scorer, autocorrelation_time
+from forcestate.fit.relevance import (
+    DEFAULT_MIN_EFFECT,
+    Rows,
+    evidence_from_stats,
+    halves_of,
+)
+from forcestate.fit.scorer import MASS, TARGET, _Scorer, autocorrelation_time
+from forcestate.fit.selection_result import PAIR_ALTERNATIVE, CandidateScore, Selection
 from forcestate.fit.separable import ShapeRange
+from forcestate.fit.sticks import (
+    STICK_RESOLUTION,
+    plain_residual,
+    stick_stack,
+    stick_velocity_scale,
+)
 from forcestate.terms import Group, get_term, shape_names
+
+__all__ = [
+    "DEFAULT_LIBRARY",
+    "MEMORY_LIBRARY",
+    "STICK_RESOLUTION",
+    "CandidateScore",
+    "Selection",
+    "select_terms",
+    "stick_velocity_scale",
+]
 
 DEFAULT_LIBRARY = (
     "preload",
@@ -88,134 +121,9 @@ DEFAULT_LIBRARY = (
 )
 MEMORY_LIBRARY = ("kappa",)
 PAIR = ("f_f_pos", "f_f_neg")
-PAIR_ALTERNATIVE = ("preload", "f_f")
 STRIBECK = "f_s"
 SIMPLER = {"k_db": "k1", "b_db": "b1"}  # x_db -> 0 turns the first into the second
 MAX_STEPS = 40
-MIN_STICK_ROWS = 8
-
-
-@dataclass(frozen=True)
-class CandidateScore:
-    """Why a candidate is in or out.
-
-    Attributes
-    ----------
-    name : str
-        Term name (``f_f_pos+f_f_neg`` for the asymmetric friction pair).
-    included : bool
-        In the chosen set.
-    delta_bic : float
-        BIC change of toggling it on the chosen set (removing an included term,
-        adding an excluded one); positive means the choice is preferred by this much.
-    evidence : Evidence or None
-        The relevance tests on the chosen set (with the candidate added when it
-        is excluded); None when its shape search degenerates.
-    """
-
-    name: str
-    included: bool
-    delta_bic: float
-    evidence: Evidence | None = None
-
-    def to_dict(self) -> dict:
-        finite = bool(np.isfinite(self.delta_bic))
-        out = {
-            "included": self.included,
-            "delta_bic": self.delta_bic if finite else None,
-            "degenerate": not finite or self.evidence is None,
-        }
-        if self.evidence is not None:
-            out.update(self.evidence.to_dict())
-        return out
-
-
-@dataclass(frozen=True)
-class Selection:
-    """Result of the term selection.
-
-    Attributes
-    ----------
-    terms : tuple of str
-        The chosen terms, in library order.
-    shape : dict of str to float
-        Their shape values.
-    bic : float
-        BIC of the chosen set.
-    n_effective : float
-        n_eff used in the BIC.
-    autocorrelation_time : float
-        tau [samples].
-    scores : tuple of CandidateScore
-        Every candidate's score on the chosen set.
-    path : tuple of str
-        The steps taken (``+k3``, ``-b2``), both stages.
-    library : tuple of str
-        The candidates.
-    min_effect : float
-        Floor of a term's unique force, fraction of the RMS transmitted force.
-    notes : tuple of str
-        Candidates left out of the library and why.
-    """
-
-    terms: tuple
-    shape: dict
-    bic: float
-    n_effective: float
-    autocorrelation_time: float
-    scores: tuple
-    path: tuple
-    library: tuple
-    min_effect: float = DEFAULT_MIN_EFFECT
-    notes: tuple = ()
-
-    def to_dict(self) -> dict:
-        return {
-            "criterion": (
-                "relevance: 95 % interval excludes zero; unique force >= "
-                f"{self.min_effect:g} of RMS F_T and >= 2 x the mass-uncertainty force; "
-                "block cross-validation; both halves (search: BIC, n_eff = n / tau)"
-            ),
-            "chosen": list(self.terms),
-            "shape": dict(self.shape),
-            "bic": self.bic,
-            "n_effective": self.n_effective,
-            "autocorrelation_time_samples": self.autocorrelation_time,
-            "min_effect": self.min_effect,
-            "scores": {s.name: s.to_dict() for s in self.scores},
-            "path": list(self.path),
-            "library": list(self.library),
-            "notes": list(self.notes),
-        }
-
-    def summary(self) -> str:
-        lines = [
-            f"term selection (relevance rule; BIC search, n_eff = {self.n_effective:.0f}, "
-            f"tau = {self.autocorrelation_time:.1f} samples): {', '.join(self.terms)}",
-            f"  {'candidate':<16} {'in':>3} {'dBIC':>11} {'unique F':>9} {'mass err':>9} "
-            f"{'CV gain':>9} {'halves':>6}  failed",
-        ]
-        for s in sorted(self.scores, key=lambda s: (not s.included, -s.delta_bic)):
-            e = s.evidence
-            if e is None:
-                cells = f"{'-':>9} {'-':>9} {'-':>9} {'-':>6}  degenerate"
-            else:
-                mass = "-" if e.mass_effect is None else f"{100 * e.mass_effect:8.3g}%"
-                halves = "".join("y" if h else "n" for h in e.halves)
-                cells = (
-                    f"{100 * e.effect:8.3g}% {mass:>9} {e.cv_gain:9.3g} {halves:>6}  "
-                    f"{','.join(e.failed)}"
-                )
-            lines.append(
-                f"  {s.name:<16} {'yes' if s.included else '':>3} {s.delta_bic:11.4g} {cells}"
-            )
-        lines += [f"  note: {note}" for note in self.notes]
-        if set(PAIR_ALTERNATIVE) <= set(self.terms):
-            lines.append(
-                "  note: preload + f_f equals asymmetric friction "
-                "f_f_pos = C + F_F, f_f_neg = F_F - C"
-            )
-        return "\n".join(lines)
 
 
 def _count(names, has_extra) -> int:
@@ -291,21 +199,24 @@ def _stepwise(scorer, library, n, n_eff, start, shape, path):
             for move in _moves(current, library):
                 names = _ordered((*current, *move), library)
                 new = [s for s in shape_names(names) if s not in shape]
-                r, sh, _ = scorer.fit(names, shape, search=new, base=current)
+                r, sh, _ = scorer.fit(names, shape, search=new, refine=False)
                 trials.append((bic(r, names), len(move), move, names, sh))
             if not trials:
                 break
             score, _, move, names, sh = min(trials, key=lambda t: (t[0], t[1]))
             if score >= best:
                 break
-            rss, shape, _ = scorer.fit(names, sh, search=shape_names(names))
-            current, best, changed = names, bic(rss, names), True
+            new = [s for s in shape_names(names) if s not in shape]
+            rss, refined, _ = scorer.fit(names, sh, search=new)  # a new shape value refined
+            if np.isfinite(rss):
+                sh, score = refined, bic(rss, names)
+            current, best, changed, shape = names, score, True, sh
             path.append("+" + "+".join(move))
         while current:  # backward
             trials = []
             for move in _removals(current):
                 names = tuple(n for n in current if n not in move)
-                r, sh, _ = scorer.fit(names, shape)
+                r, sh, _ = scorer.fit(names, shape, refine=False)
                 trials.append((bic(r, names), "-" + "+".join(move), names, sh))
             if all(n in current for n in PAIR):  # the pair may be one friction term too many
                 rest = tuple(n for n in current if n not in PAIR)
@@ -314,14 +225,13 @@ def _stepwise(scorer, library, n, n_eff, start, shape, path):
                         STRIBECK in rest
                     ):
                         names = _ordered((*rest, alternative), library)
-                        r, sh, _ = scorer.fit(names, shape)
+                        r, sh, _ = scorer.fit(names, shape, refine=False)
                         label = f"-{'+'.join(PAIR)}+{alternative}"
                         trials.append((bic(r, names), label, names, sh))
             score, label, names, sh = min(trials, key=lambda t: t[0])
             if score >= best:
                 break
-            rss, shape, _ = scorer.fit(names, sh, search=shape_names(names))
-            current, best, changed = names, bic(rss, names), True
+            current, best, changed, shape = names, score, True, sh
             path.append(label)
         if not changed:  # exchange: one term (or the pair) out, another in
             trials = []
@@ -332,41 +242,53 @@ def _stepwise(scorer, library, n, n_eff, start, shape, path):
                         continue
                     names = _ordered((*rest, *in_move), library)
                     new = [x for x in shape_names(names) if x not in shape_names(rest)]
-                    r, sh, _ = scorer.fit(names, shape, search=new, base=rest)
+                    r, sh, _ = scorer.fit(names, shape, search=new, refine=False)
                     label = f"~{'+'.join(out_move)}>{'+'.join(in_move)}"
                     trials.append((bic(r, names), label, names, sh))
             if trials:
                 score, label, names, sh = min(trials, key=lambda t: t[0])
                 if score < best:
-                    rss, shape, _ = scorer.fit(names, sh, search=shape_names(names))
-                    current, best, changed = names, bic(rss, names), True
+                    new = [x for x in shape_names(names) if x not in shape]
+                    rss, refined, _ = scorer.fit(names, sh, search=new)
+                    if np.isfinite(rss):
+                        sh, score = refined, bic(rss, names)
+                    current, best, changed, shape = names, score, True, sh
                     path.append(label)
         if not changed:
             break
+    rss, refined, _ = scorer.fit(current, shape, search=shape_names(current))  # refined
+    if np.isfinite(rss):
+        shape, best = refined, bic(rss, current)
     return current, shape, best, bic
 
 
-def _tester(scorer, rows, order):
-    """``test(names, shape, move) -> Evidence`` on the scorer's rows in record order."""
+def _tester(scorer, rows):
+    """``test(names, shape, move) -> Evidence`` from the scorer's per-block statistics."""
 
     cache = {}
 
     def rest_of(rest_names, shape):
-        """The design without the move, its shapes re-optimised (None: none to move)."""
+        """The shape of the set without the move, re-optimised (None: none to move)."""
         needed = shape_names(rest_names)
         key = (rest_names, tuple(sorted((k, shape[k]) for k in needed if k in shape)))
         if needed and key not in cache:
-            if len(cache) > 32:
+            if len(cache) > 256:
                 cache.clear()
             rss, rest_shape, _ = scorer.fit(rest_names, shape, search=needed)
-            cache[key] = scorer.columns(rest_names, rest_shape)[order] if np.isfinite(rss) else None
+            cache[key] = rest_shape if np.isfinite(rss) else None
         return cache.get(key)
 
     def test(names, shape, move):
-        design = scorer.columns(names, shape)[order]
-        rest = rest_of(tuple(n for n in names if n not in move), shape)
+        keys = scorer.keys(names, shape)
         index = [names.index(m) for m in move]
-        return evidence(design, scorer.target[order], index, rows, rest)
+        rest_names = tuple(n for n in names if n not in move)
+        rest_shape = rest_of(rest_names, shape)
+        if rest_shape is None:
+            rest_keys = [k for j, k in enumerate(keys) if j not in index]
+        else:
+            rest_keys = scorer.keys(rest_names, rest_shape)
+        mass = MASS if rows.mass_force is not None else None
+        return evidence_from_stats(scorer.stats, keys, rest_keys, index, TARGET, rows, mass)
 
     return test
 
@@ -426,10 +348,17 @@ def _apply_rule(scorer, library, chosen, shape, test, min_effect, path):
             if names in seen:
                 continue
             new = [s for s in shape_names(names) if s not in shape]
-            rss, trial_shape, _ = scorer.fit(names, shape, search=new, base=chosen)
+            # a new shape value is first taken on the start grid (no pass over the rows);
+            # a candidate that passes there is refined and tested again
+            rss, trial_shape, _ = scorer.fit(names, shape, search=new, refine=False)
             if not np.isfinite(rss):
                 continue
             verdict = test(names, trial_shape, move)
+            if verdict.relevant and new:
+                rss, trial_shape, _ = scorer.fit(names, trial_shape, search=new)
+                verdict = test(names, trial_shape, move) if np.isfinite(rss) else verdict
+                if not np.isfinite(rss):
+                    continue
             if verdict.relevant:
                 trials.append((verdict.effect, move, names, trial_shape))
         if not trials:
@@ -453,31 +382,6 @@ def _checked_library(library, allow_memory):
     return library
 
 
-def _stick_scorer(scorer, build_design, target, stick_rows, tau, residual, plain, ranges):
-    """The scorer with the breakaway rows appended, or None (see module docstring)."""
-    build_stick, stick_target = stick_rows[0], np.asarray(stick_rows[1], float)
-    m = stick_target.size
-    if m < MIN_STICK_ROWS:
-        return None
-    basis = _orthonormal(build_stick(plain, {}))
-    rest = stick_target - basis @ (basis.T @ stick_target)
-    dof = m - basis.shape[1]
-    sigma_b = np.sqrt(float(rest @ rest) / max(dof, 1))
-    sigma = np.sqrt(float(residual @ residual) / target.size)
-    if dof < MIN_STICK_ROWS // 2 or not sigma_b > 0 or not sigma > 0:
-        return None
-    weight = np.sqrt(tau) * sigma / sigma_b
-
-    def stacked(names, shape, build=build_design):
-        return np.vstack([build(names, shape), weight * build_stick(names, shape)])
-
-    out = _Scorer(
-        stacked, np.concatenate([target, weight * stick_target]), None, ranges, scorer.library
-    )
-    out.open_below = {"v_s"}
-    return out, m, sigma_b, weight
-
-
 def select_terms(
     build_design: Callable[[tuple, Mapping], np.ndarray],
     target: np.ndarray,
@@ -491,6 +395,7 @@ def select_terms(
     mass_force: np.ndarray | None = None,
     min_effect: float = DEFAULT_MIN_EFFECT,
     allow_memory: bool = False,
+    pointwise: bool = False,
 ) -> Selection:
     """Choose the terms of a force-state model (the rule of the module docstring).
 
@@ -507,11 +412,12 @@ def select_terms(
         Candidate terms (memory terms only with ``allow_memory``).
     extra_column : ndarray, shape (n_used,), optional
         A column always in the model (the acceleration, when the mass is fitted).
-    stick_rows : (callable, ndarray[, ndarray]), optional
+    stick_rows : (callable, ndarray[, ndarray[, ndarray]]), optional
         ``(build_stick(names, shape) -> ndarray (m, len(names)), stick_target,
-        stick_index)``: the breakaway rows of :func:`breakaway_samples` (the design at
-        the static level, x' -> 0 in the direction of the slip) and their sample
-        positions.  They join the fitted samples with weight sqrt(tau) sigma /
+        stick_index, stick_extra)``: the breakaway rows of :func:`breakaway_samples`
+        (the design at the static level, x' -> 0 in the direction of the slip), their
+        sample positions, and ``extra_column`` on them (needed, and used, only with
+        ``extra_column``).  They join the fitted samples with weight sqrt(tau) sigma /
         sigma_b (sigma_b their residual scatter on the whole plain library), each
         counting as one independent observation.
     row_index : ndarray of int, shape (n_used,), optional
@@ -526,6 +432,11 @@ def select_terms(
         Floor of a term's unique force, fraction of the RMS transmitted force.
     allow_memory : bool
         Let memory terms be candidates (the joint fit of several records).
+    pointwise : bool
+        ``build_design(names, shape, rows=...)`` also accepts ``rows`` (a slice or an
+        index array of the fitted rows) and returns those rows only (every column at
+        a row depends on that row alone): a column at a new shape value is then built
+        block by block into reused buffers, without fresh full-length arrays.
 
     Returns
     -------
@@ -536,23 +447,25 @@ def select_terms(
     ranges = {  # a coarser start grid keeps the many candidate searches affordable
         k: ShapeRange(v.lower, v.upper, v.grid[::2], v.log_scale) for k, v in ranges.items()
     }
-    scorer = _Scorer(build_design, target, extra_column, ranges, library)
-    scorer.library = library
     n = target.size
     positions = np.arange(n) if row_index is None else np.asarray(row_index)
     groups = np.zeros(n, int) if row_group is None else np.asarray(row_group)
     mass_rows = None if mass_force is None or extra_column is not None else mass_force
     path: list = []
     plain = tuple(n for n in library if not get_term(n).shape and n not in PAIR)
-    _, _, residual = scorer.fit(plain, {})
+    every_plain = tuple(n for n in library if not get_term(n).shape)
+    plain_columns = build_design(every_plain, {}) if every_plain else np.empty((n, 0))
+    in_plain = [every_plain.index(name) for name in plain]
+    residual = plain_residual(plain_columns, in_plain, target, extra_column)
     tau = autocorrelation_time(residual)
-    stacked = None
-    if stick_rows is not None and extra_column is None:
-        stacked = _stick_scorer(
-            scorer, build_design, target, stick_rows, tau, residual, plain, ranges
-        )
+    build, stacked = build_design, None
+    if stick_rows is not None and (extra_column is None or len(stick_rows) > 3):
+        stacked = stick_stack(build_design, target, stick_rows, tau, residual, plain)
     if stacked is not None:
-        scorer, m, sigma_b, _ = stacked
+        build, target, m, sigma_b, weight = stacked
+        plain_columns = np.vstack([plain_columns, weight * stick_rows[0](every_plain, {})])
+        if extra_column is not None:  # the mass fitted: its column on the breakaway rows
+            extra_column = np.concatenate([extra_column, weight * np.asarray(stick_rows[3])])
         stick_index = stick_rows[2] if len(stick_rows) > 2 else np.full(m, positions.max())
         positions = np.concatenate([positions, np.asarray(stick_index)])
         groups = np.concatenate([groups, np.zeros(m, int)])
@@ -560,18 +473,33 @@ def select_terms(
             mass_rows = np.concatenate([mass_rows, np.zeros(m)])
         n = n + tau * m
         path.append(f"stick rows = {m}, sigma_b = {sigma_b:.3g}")
+    order = np.lexsort((positions, groups))
+    half = halves_of(positions, groups)[order]
+    scorer = _Scorer(
+        build,
+        target,
+        extra_column,
+        ranges,
+        library,
+        order=order,
+        half=half,
+        mass_force=mass_rows,
+        plain=plain_columns,
+        pointwise=pointwise,
+    )
+    if stacked is not None:
+        scorer.open_below = {"v_s"}
     n_eff = max(n / tau, 2.0 * len(library))
     path.append(f"tau = {tau:.2f}")
     chosen, shape, best, bic = _stepwise(scorer, library, n, n_eff, (), {}, path)
     path.append("rule:")
-    order = np.lexsort((positions, groups))
     rows = Rows(
-        halves_of(positions, groups)[order],
+        half,
         None if mass_rows is None else np.asarray(mass_rows, float)[order],
         min_effect,
         extra_column is not None,
     )
-    test = _tester(scorer, rows, order)
+    test = _tester(scorer, rows)
     chosen, shape = _apply_rule(scorer, library, chosen, shape, test, min_effect, path)
     rss, shape, _ = scorer.fit(chosen, shape)
     best = bic(rss, chosen)
@@ -584,8 +512,8 @@ def select_terms(
     for move in _moves(chosen, library):
         names = _ordered((*chosen, *move), library)
         new = [s for s in shape_names(names) if s not in shape]
-        r, trial_shape, _ = scorer.fit(names, shape, search=new, base=chosen)
-        verdict = test(names, trial_shape, move) if np.isfinite(r) else None
+        r, trial_shape, _ = scorer.fit(names, shape, search=new, refine=False)
+        verdict = test(names, trial_shape, move)  # at the grid end when degenerate
         scores.append(CandidateScore("+".join(move), False, float(bic(r, names) - best), verdict))
     notes = []
     if not allow_memory:

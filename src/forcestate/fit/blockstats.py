@@ -1,0 +1,265 @@
+"""Mergeable per-block sufficient statistics of a candidate library (for the selection).
+
+Every score the term selection needs (least-squares fits of candidate subsets, their
+batch-means intervals, the block cross-validation, the fits on each half, the force
+a mass error puts along a term) is a function of the per-block cross products
+X_b^T X_b, X_b^T y_b and y_b^T y_b of the library columns and the target.  They are
+computed once, in one pass over the rows, for the columns that do not depend on a
+shape parameter; a column at a new shape value (k_db at some x_db) costs one pass
+over the rows for its products with the others, and is cached by value.  A subset
+fit is then a solve on a (k x k) sub-Gram matrix, whatever the number of rows.
+
+Blocks
+------
+The rows are taken in record order (record by record in a joint fit) and cut into
+``2 B`` equal "fine" batches (B = 30, fewer when there are under 8 rows per batch);
+a fine batch that straddles the middle of a record (the halves) is split there.
+The B batches of the batch-means interval are the pairs of fine batches, the 5
+cross-validation folds are runs of 2B / 5 fine batches, and each half's own
+interval uses the fine batches inside it as its batches.
+
+Numerics
+--------
+Columns are scaled to unit RMS before a solve; a column whose part orthogonal to the
+columns before it has an RMS below ``COLLINEAR`` (relative) is dropped from that fit
+(pivoted in column order, like a QR that drops tiny |R_ii|).
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+
+import numpy as np
+from scipy.linalg import solve_triangular
+
+N_BATCHES = 30
+N_FOLDS = 5
+COLLINEAR = 1e-6  # relative RMS of a column's new direction below which it is dropped
+CACHE_BYTES = 64 * 2**20  # row buffers of shape-dependent columns (cross products)
+
+
+class Blocks:
+    """The cell structure of ``n`` rows in record order (see the module docstring).
+
+    Parameters
+    ----------
+    half : ndarray of int, shape (n,)
+        0 or 1: the half of its record each row lies in (rows in record order).
+    """
+
+    def __init__(self, half: np.ndarray):
+        half = np.asarray(half, int)
+        n = half.size
+        count = int(max(2, min(N_BATCHES, n // 8)))
+        fine = np.minimum((np.arange(n) * 2 * count) // max(n, 1), 2 * count - 1)
+        key = 2 * fine + half
+        self.starts = np.flatnonzero(np.r_[True, np.diff(key) != 0])
+        self.stops = np.r_[self.starts[1:], n]
+        self.fine = fine[self.starts]
+        self.half = half[self.starts]
+        self.batch = self.fine // 2
+        self.fold = (self.fine * N_FOLDS) // (2 * count)
+        self.count = (self.stops - self.starts).astype(float)
+        self.n_rows = n
+
+    @property
+    def n_cells(self) -> int:
+        return self.starts.size
+
+    def sums(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Per-cell sums of a * b, shape (n_cells,) (a, b in record order)."""
+        return np.array(
+            [np.dot(a[s:e], b[s:e]) for s, e in zip(self.starts, self.stops, strict=True)]
+        )
+
+    def cross(self, parts, column: np.ndarray) -> np.ndarray:
+        """Per-cell [parts]^T column, shape (n_cells, total columns of ``parts``)."""
+        out = np.empty((self.n_cells, sum(p.shape[1] for p in parts)))
+        j = 0
+        for p in parts:  # a one-column part as a 1-D dot (matmul with (L, 1) is slow)
+            width = p.shape[1]
+            flat = p[:, 0] if width == 1 else None
+            for i, (s, e) in enumerate(zip(self.starts, self.stops, strict=True)):
+                if flat is None:
+                    out[i, j : j + width] = column[s:e] @ p[s:e]
+                else:
+                    out[i, j] = np.dot(column[s:e], flat[s:e])
+            j += width
+        return out
+
+    def gram(self, parts) -> np.ndarray:
+        """Per-cell [parts]^T [parts], shape (n_cells, k, k), k the total columns.
+
+        ``parts`` are 2-D arrays of the same rows (side by side); each cell's rows are
+        copied into one reused buffer, so no full-size matrix is formed.
+        """
+        k = sum(p.shape[1] for p in parts)
+        out = np.empty((self.n_cells, k, k))
+        longest = int(np.max(self.stops - self.starts, initial=0))
+        buffer = np.empty((longest, k))
+        for i, (s, e) in enumerate(zip(self.starts, self.stops, strict=True)):
+            chunk = buffer[: e - s]
+            j = 0
+            for p in parts:
+                chunk[:, j : j + p.shape[1]] = p[s:e]
+                j += p.shape[1]
+            out[i] = chunk.T @ chunk
+        return out
+
+
+class ColumnStats:
+    """Per-cell cross products of named columns, computed once per column.
+
+    Parameters
+    ----------
+    blocks : Blocks
+        Cell structure of the rows.
+    keys : sequence of hashable
+        Names of the columns known up front (the target among them).
+    base : sequence of ndarray, shape (n, k_i) each
+        Those columns, side by side, rows in record order; their products are
+        formed in one pass.
+    builder : callable, optional
+        ``builder(key) -> ndarray (n,)`` in record order: a further column (a term
+        at a shape value), built when first asked for; with ``chunked``,
+        ``builder(key, start, stop)`` gives rows start:stop only, and is called cell
+        by cell (the rows' buffers, at most ``CACHE_BYTES``, are reused).
+    chunked : bool
+        The builder takes a row range.
+    """
+
+    def __init__(self, blocks: Blocks, keys, base, builder=None, chunked=False):
+        self.blocks = blocks
+        self.builder = builder
+        self.chunked = chunked
+        self.base_keys = list(keys)
+        self._index = {key: j for j, key in enumerate(self.base_keys)}
+        self._parts = [np.asarray(p, float) for p in base]
+        self._where = []  # (part, column) of each base key
+        for index, part in enumerate(self._parts):
+            self._where += [(index, j) for j in range(part.shape[1])]
+        self._base_gram = blocks.gram(self._parts)
+        self._with_base = {}  # key -> (n_cells, n_base) products with the base columns
+        self._pairs = {}  # frozenset of two non-base keys -> (n_cells,)
+        self._totals = {}  # (key, key) -> sum over the cells
+        self._rows = OrderedDict()  # non-base key -> row values (LRU)
+        self.passes = 0
+
+    def _column(self, key):
+        if key in self._index:
+            part, j = self._where[self._index[key]]
+            return self._parts[part][:, j]
+        if key in self._rows:
+            self._rows.move_to_end(key)
+            return self._rows[key]
+        n = self.blocks.n_rows
+        slots = max(2, CACHE_BYTES // max(8 * n, 1))
+        if len(self._rows) >= slots:  # the least recently used row buffer is reused
+            column = self._rows.popitem(last=False)[1]
+        else:
+            column = np.empty(n)
+        if self.chunked:  # built cell by cell: small temporaries, no fresh pages
+            for s, e in zip(self.blocks.starts, self.blocks.stops, strict=True):
+                column[s:e] = self.builder(key, s, e)
+        else:
+            column[:] = self.builder(key)
+        self.passes += 1
+        self._rows[key] = column
+        if key not in self._with_base:
+            self._with_base[key] = self.blocks.cross(self._parts, column)
+        return column
+
+    def _pair(self, a, b) -> np.ndarray:
+        ia, ib = self._index.get(a), self._index.get(b)
+        if ia is not None and ib is not None:
+            return self._base_gram[:, ia, ib]
+        if ia is not None or ib is not None:
+            other, j = (b, ia) if ia is not None else (a, ib)
+            if other not in self._with_base:
+                self._column(other)
+            return self._with_base[other][:, j]
+        key = frozenset((a, b))
+        if key not in self._pairs:
+            self._pairs[key] = self.blocks.sums(self._column(a), self._column(b))
+        return self._pairs[key]
+
+    def total(self, keys, target) -> tuple:
+        """Summed over all cells: (G (k, k), g (k,), yy) (cached per pair)."""
+        keys = list(keys)
+        k = len(keys)
+        G = np.empty((k, k))
+        for i, a in enumerate(keys):
+            for j in range(i, k):
+                G[i, j] = G[j, i] = self._total(a, keys[j])
+        g = np.array([self._total(a, target) for a in keys])
+        return G, g, self._total(target, target)
+
+    def _total(self, a, b) -> float:
+        key = (a, b)
+        if key not in self._totals:
+            self._totals[key] = self._totals[(b, a)] = float(self._pair(a, b).sum())
+        return self._totals[key]
+
+    def gram(self, keys, target) -> tuple:
+        """Per-cell (G, g, yy): X^T X (n_cells, k, k), X^T y (n_cells, k), y^T y (n_cells,)."""
+        keys = list(keys)
+        k, cells = len(keys), self.blocks.n_cells
+        for key in keys:  # products with the base in one pass per new column
+            if key not in self._index and key not in self._with_base:
+                self._column(key)
+        G = np.empty((cells, k, k))
+        for i, a in enumerate(keys):
+            for j in range(i, k):
+                G[:, i, j] = G[:, j, i] = self._pair(a, keys[j])
+        g = np.column_stack([self._pair(a, target) for a in keys]) if k else np.zeros((cells, 0))
+        return G, g, self._pair(target, target)
+
+
+def solve(G: np.ndarray, g: np.ndarray, n_rows: float) -> tuple:
+    """Least-squares coefficients and kept-column mask from summed G, g.
+
+    Columns are scaled to unit RMS; a column whose new direction has an RMS below
+    ``COLLINEAR`` is dropped (coefficient 0), pivoting in column order.
+    """
+    k = g.size
+    if k == 0:
+        return np.zeros(0), np.zeros(0, bool)
+    diag = np.diag(G).copy()
+    scale = np.sqrt(np.maximum(diag, 0.0) / max(n_rows, 1.0))
+    scale = np.where(scale > 0, scale, 1.0)
+    Gs = G / np.outer(scale, scale)
+    gs = g / scale
+    tol = COLLINEAR**2 * max(n_rows, 1.0)
+    try:  # the common case: no column collinear, one Cholesky
+        L = np.linalg.cholesky(Gs)
+    except np.linalg.LinAlgError:
+        L = None
+    if L is not None and np.all(np.diag(L) ** 2 > tol):
+        z = solve_triangular(L, gs, lower=True)
+        return solve_triangular(L.T, z, lower=False) / scale, np.ones(k, bool)
+    keep = np.zeros(k, bool)
+    L = np.zeros((k, k))
+    kept = []
+    for j in range(k):
+        if kept:
+            Lk = L[np.ix_(kept, kept)]
+            row = np.linalg.solve(Lk, Gs[kept, j]) if kept else np.zeros(0)
+            pivot = Gs[j, j] - row @ row
+        else:
+            row, pivot = np.zeros(0), Gs[j, j]
+        if pivot > tol:
+            L[j, kept] = row
+            L[j, j] = np.sqrt(pivot)
+            kept.append(j)
+            keep[j] = True
+    coefficients = np.zeros(k)
+    if kept:
+        Lk = L[np.ix_(kept, kept)]
+        z = np.linalg.solve(Lk, gs[kept])
+        coefficients[kept] = np.linalg.solve(Lk.T, z)
+    return coefficients / scale, keep
+
+
+def rss(G: np.ndarray, g: np.ndarray, yy: float, coefficients: np.ndarray) -> float:
+    """Residual sum of squares y'y - 2 c'g + c'Gc (>= 0)."""
+    return float(max(yy - 2.0 * coefficients @ g + coefficients @ G @ coefficients, 0.0))
