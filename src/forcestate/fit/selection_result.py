@@ -76,16 +76,16 @@ class Selection:
         Candidates left out of the library and why.
     """
 
-    terms: tuple
-    shape: dict
+    terms: tuple[str, ...]
+    shape: dict[str, float]
     bic: float
     n_effective: float
     autocorrelation_time: float
-    scores: tuple
-    path: tuple
-    library: tuple
+    scores: tuple[CandidateScore, ...]
+    path: tuple[str, ...]
+    library: tuple[str, ...]
     min_effect: float = DEFAULT_MIN_EFFECT
-    notes: tuple = ()
+    notes: tuple[str, ...] = ()
 
     def to_dict(self) -> dict:
         return {
