@@ -120,3 +120,36 @@ def test_silverbox_displacement_only_gives_a_positive_mass_and_cubic_stiffness()
     x = recording.displacement - recording.displacement.mean()
     linearised = result.parameters["k1"].value + 3 * result.parameters["k3"].value * np.mean(x**2)
     np.testing.assert_allclose(linearised, bla_k1, rtol=0.03, atol=0, err_msg=result.summary())
+
+
+def test_noise_floor_of_a_long_record_reads_bounded_blocks_and_finds_the_noise():
+    """Over 2^20 samples the floor reads 16 blocks of 2^16; it still finds sigma (the MAD of
+    2^20 fourth differences has a relative spread of about 0.2 %), and a record of 2^20
+    samples or fewer is read whole (the blocks of a short record are the record itself)."""
+    rng = np.random.default_rng(3)
+    sigma = 0.3
+    n = 3_000_000
+    slow = 5.0 * np.sin(2 * np.pi * 2.0 * np.arange(n) / SAMPLE_RATE)  # 2 Hz: no 4th diff
+    values = slow + sigma * rng.standard_normal(n)
+    np.testing.assert_allclose(
+        noise_floor(values), sigma, rtol=0.02, err_msg="noise std from the bounded blocks [-]"
+    )
+    short = values[: 1 << 20]
+    d4 = np.diff(short, 4)
+    whole = 1.482602218505602 * np.median(np.abs(d4 - np.median(d4))) / np.sqrt(70.0)
+    np.testing.assert_allclose(
+        noise_floor(short), whole, rtol=1e-12, err_msg="a record of 2^20 samples is read whole"
+    )
+
+
+def test_dominant_frequency_of_a_long_record_reads_its_middle():
+    from forcestate.fit.separable import dominant_frequency
+
+    n = 3_000_000
+    x = np.sin(2 * np.pi * 12.5 * np.arange(n) / SAMPLE_RATE)
+    np.testing.assert_allclose(
+        dominant_frequency(x, SAMPLE_RATE),
+        12.5,
+        atol=SAMPLE_RATE / 2**20,
+        err_msg="peak frequency [Hz] within the resolution of the middle 2^20 samples",
+    )

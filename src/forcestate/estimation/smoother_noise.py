@@ -28,6 +28,23 @@ from forcestate.recording import check_sample_rate, check_signal
 from forcestate.signals import power_frequency, welch_density
 from forcestate.threads import on_one_blas_thread
 
+FLOOR_SAMPLES = 1 << 20  # noise_floor reads at most this many samples
+FLOOR_BLOCKS = 16  # ... in this many evenly spaced blocks
+
+
+def bounded_blocks(values: np.ndarray, total: int = FLOOR_SAMPLES, blocks: int = FLOOR_BLOCKS):
+    """The record itself when it has at most ``total`` samples, else ``blocks`` evenly
+    spaced contiguous blocks of ``total // blocks`` samples, shape (blocks, total // blocks).
+
+    What the noise estimates read: a bounded cost whatever the record's length.
+    """
+    values = np.asarray(values, dtype=float)
+    if values.size <= total:
+        return values[None, :]
+    length = total // blocks
+    starts = np.linspace(0, values.size - length, blocks).astype(np.int64)
+    return np.stack([values[s : s + length] for s in starts])
+
 
 def noise_floor(values: np.ndarray) -> float:
     """White-noise standard deviation of a channel from its high-frequency floor.
@@ -35,10 +52,13 @@ def noise_floor(values: np.ndarray) -> float:
     The robust (MAD) standard deviation of the fourth difference, divided by sqrt(70)
     (the gain of the fourth difference on white noise).  The signal's own fourth
     difference is (w h)^4 of its amplitude, negligible at 10 or more samples per cycle.
+    Records longer than 2^20 samples are read in 16 evenly spaced blocks of 2^16
+    samples (:func:`bounded_blocks`; the fourth difference within each block).
     """
-    d4 = np.diff(np.asarray(values, dtype=float), 4)
+    blocks = bounded_blocks(values)
+    d4 = np.diff(blocks, 4, axis=1).ravel()
     mad = float(np.median(np.abs(d4 - np.median(d4))))
-    floor = 1e-12 * float(np.sqrt(np.mean(np.square(values)))) or 1e-300
+    floor = 1e-12 * float(np.sqrt(np.mean(np.square(blocks)))) or 1e-300
     return max(1.482602218505602 * mad / np.sqrt(70.0), floor)
 
 
@@ -107,7 +127,7 @@ def noise_level(
         return difference, NO_BAND_METHOD
     if spectral >= difference:
         return difference, "fourth difference"
-    floor = 1e-12 * float(np.sqrt(np.mean(np.square(values)))) or 1e-300
+    floor = 1e-12 * float(np.sqrt(np.mean(np.square(bounded_blocks(values))))) or 1e-300
     return max(spectral, floor), "spectrum"
 
 
@@ -167,7 +187,7 @@ def design_smoother(
     bias_frequency: float | None = None,
     drift_frequency: float | None = None,
     jerk_method: str = "gcv",
-    likelihood_samples: int = 1 << 17,
+    likelihood_samples: int = 1 << 15,
     band_frequency: float | None = None,
 ) -> SmootherGains:
     """Design the smoother for the channels given, estimating what is not given.
@@ -190,7 +210,8 @@ def design_smoother(
     jerk_method : str
         ``"gcv"`` (generalised cross-validation, default) or ``"likelihood"``.
     likelihood_samples : int
-        At most this many samples from the middle of the record enter the search.
+        At most this many samples from the middle of the record enter the search (2^15:
+        the score of a trial design then costs a few ms, whatever the record's length).
     band_frequency : float, optional
         Upper end of the band carrying the excitation [Hz]; the noise floors are read
         above it (default 3/8 of fs).

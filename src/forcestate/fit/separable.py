@@ -145,8 +145,18 @@ def projected_rss(design: np.ndarray, target: np.ndarray) -> float:
     return float(residual @ residual)
 
 
-def dominant_frequency(displacement: np.ndarray, sample_rate: float) -> float:
-    """Frequency [Hz] of the largest spectral peak of the displacement."""
+def dominant_frequency(
+    displacement: np.ndarray, sample_rate: float, max_samples: int = 1 << 20
+) -> float:
+    """Frequency [Hz] of the largest spectral peak of the displacement.
+
+    A record longer than ``max_samples`` is read on its middle ``max_samples`` samples
+    (a resolution of fs / 2^20, at a bounded cost).
+    """
+    displacement = np.asarray(displacement, dtype=float)
+    if displacement.size > max_samples:
+        start = (displacement.size - max_samples) // 2
+        displacement = displacement[start : start + max_samples]
     spectrum = np.abs(np.fft.rfft(displacement - np.mean(displacement)))
     freqs = np.fft.rfftfreq(displacement.size, 1.0 / sample_rate)
     spectrum[0] = 0.0
