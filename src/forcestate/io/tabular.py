@@ -22,6 +22,7 @@ import zipfile
 import numpy as np
 
 from forcestate.errors import InputError
+from forcestate.io.npzmap import mapped_npz
 from forcestate.io.raw import RawChannel, RawTable, finish
 from forcestate.recording import Recording
 
@@ -180,8 +181,10 @@ def npz_table(path) -> RawTable:
     """The raw arrays of an ``.npz`` file."""
     source = str(path)
     try:
-        with np.load(path, allow_pickle=False) as archive:
-            arrays = {key: archive[key] for key in archive.files}
+        arrays = mapped_npz(path)  # uncompressed members: views of the mapped file
+        if arrays is None:
+            with np.load(path, allow_pickle=False) as archive:
+                arrays = {key: archive[key] for key in archive.files}
     except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as exc:
         raise InputError(
             f"not a readable .npz file ({exc.__class__.__name__})", source=source

@@ -45,6 +45,11 @@ def finite_values(values, *, source: str, channel: str) -> np.ndarray:
                 source=source,
                 channel=channel,
             )
+    low, high = _extremes(array)
+    if np.isfinite(low) and np.isfinite(high):  # min and max propagate NaN and inf
+        peak = max(abs(low), abs(high))
+        if peak <= MAX_MAGNITUDE:
+            return array
     nan = np.isnan(array)
     inf = np.isinf(array)
     if not (nan.any() or inf.any()) and array.size and np.abs(array).max() > MAX_MAGNITUDE:
@@ -66,59 +71,109 @@ def finite_values(values, *, source: str, channel: str) -> np.ndarray:
     return array
 
 
+def _extremes(values: np.ndarray) -> tuple:
+    """(min, max) of an array as floats, NaN for an empty one (no temporaries)."""
+    if values.size == 0:
+        return float("nan"), float("nan")
+    return float(values.min()), float(values.max())
+
+
+TIME_CHUNK = 1 << 18  # the time checks walk the column in chunks of this many samples
+MEDIAN_STEPS = 1 << 20  # the median step is taken over at most this many steps
+
+
+def _chunks(n: int, size: int = TIME_CHUNK):
+    return ((lo, min(lo + size, n)) for lo in range(0, n, size))
+
+
 def _uniform_grid(time: np.ndarray) -> tuple:
     """(step, start) of the least-squares line time ~ start + step * index [s].
 
-    The sums over the index are closed-form; times are taken relative to the first.
+    The sums over the index are closed-form; times are taken relative to the first and
+    summed chunk by chunk (no temporaries the size of the record).
     """
     n = time.size
     centre = 0.5 * (n - 1)
-    relative = time - time[0]
-    mean = float(relative.mean())
+    total = weighted = 0.0
+    for lo, hi in _chunks(n):
+        relative = time[lo:hi] - time[0]
+        total += float(relative.sum())
+        weighted += float(np.dot(np.arange(lo, hi, dtype=float), relative))
+    mean = total / n
     # sum_i (i - centre) (t_i - mean) = sum_i i t_i - centre n mean; sum_i (i - centre)^2:
     spread = n * (n * n - 1.0) / 12.0
-    step = (float(np.dot(np.arange(n, dtype=float), relative)) - centre * n * mean) / spread
+    step = (weighted - centre * n * mean) / spread
     return step, float(time[0]) + mean - step * centre
+
+
+def _median_step(time: np.ndarray) -> float:
+    """Median of the time steps [s]: of all of them up to 2^20, else of 16 spread blocks."""
+    n = time.size
+    if n - 1 <= MEDIAN_STEPS:
+        return float(np.median(np.diff(time)))
+    length = MEDIAN_STEPS // 16
+    starts = np.linspace(0, n - length - 1, 16).astype(np.int64)
+    return float(np.median(np.concatenate([np.diff(time[s : s + length + 1]) for s in starts])))
+
+
+def _check_steps(time: np.ndarray, median: float, *, source: str, channel: str) -> None:
+    """Times must increase, and no step may be a whole number (2, 3...) of median steps."""
+    gaps, first = 0, None
+    for lo, hi in _chunks(time.size - 1):
+        steps = np.diff(time[lo : hi + 1])
+        bad = np.flatnonzero(steps <= 0)
+        if bad.size:
+            at = lo + int(bad[0]) + 1
+            raise InputError(
+                f"time is not increasing at sample {at} "
+                f"({time[at - 1]:.9g} s then {time[at]:.9g} s)",
+                source=source,
+                channel=channel,
+            )
+        ratio = steps / median  # a missing sample lands on the grid (2, 3... steps); jitter not
+        found = np.flatnonzero((ratio > 1.5) & (np.abs(ratio - np.round(ratio)) < 0.25))
+        if found.size and first is None:
+            first = (lo + int(found[0]), float(ratio[found[0]]))
+        gaps += found.size
+    if gaps:
+        raise InputError(
+            f"time has {gaps} gap(s), the first after sample {first[0]} "
+            f"({first[1]:.3g} steps long); samples are missing",
+            source=source,
+            channel=channel,
+        )
+
+
+def _worst_deviation(time: np.ndarray, step: float, start: float) -> tuple:
+    """(largest |time - grid| in steps, its sample) over the uniform grid start + step i."""
+    worst, where = -1.0, 0
+    for lo, hi in _chunks(time.size):
+        deviation = np.arange(lo, hi, dtype=float)
+        deviation *= step
+        deviation += start
+        np.subtract(time[lo:hi], deviation, out=deviation)
+        np.abs(deviation, out=deviation)
+        index = int(np.argmax(deviation))
+        if deviation[index] > worst:
+            worst, where = float(deviation[index]), lo + index
+    return worst / step, where
 
 
 def time_base(time: np.ndarray, *, source: str, channel: str = "time") -> tuple:
     """Sample rate [Hz], start time [s] and warnings of a time column [s].
 
     The rate comes from a least-squares line through the times, so times printed with
-    few digits still give an accurate rate (in closed form over the sample index, O(n)).
+    few digits still give an accurate rate (in closed form over the sample index, O(n),
+    in chunks of 2^18 samples).
     """
     if time.size < 2:
         raise InputError("the time column has fewer than 2 samples", source=source, channel=channel)
-    steps = np.diff(time)
-    if np.any(steps <= 0):
-        bad = int(np.flatnonzero(steps <= 0)[0]) + 1
-        raise InputError(
-            f"time is not increasing at sample {bad} "
-            f"({time[bad - 1]:.9g} s then {time[bad]:.9g} s)",
-            source=source,
-            channel=channel,
-        )
-    median = float(np.median(steps))
-    ratio = steps / median  # a missing sample lands on the grid (2, 3... steps); jitter not
-    gaps = np.flatnonzero((ratio > 1.5) & (np.abs(ratio - np.round(ratio)) < 0.25))
-    if gaps.size:
-        raise InputError(
-            f"time has {gaps.size} gap(s), the first after sample {int(gaps[0])} "
-            f"({steps[gaps[0]] / median:.3g} steps long); samples are missing",
-            source=source,
-            channel=channel,
-        )
+    _check_steps(time, _median_step(time), source=source, channel=channel)
     step, start = _uniform_grid(time)
-    deviation = np.arange(time.size, dtype=float)
-    deviation *= step
-    deviation += start
-    np.subtract(time, deviation, out=deviation)
-    np.abs(deviation, out=deviation)
-    deviation /= step
-    worst = float(deviation.max())
+    worst, where = _worst_deviation(time, step, start)
     if worst > TIME_JITTER_ERROR:
         raise InputError(
-            f"time is not uniformly sampled: sample {int(np.argmax(deviation))} is "
+            f"time is not uniformly sampled: sample {where} is "
             f"{worst:.2f} steps off a uniform grid of {step:.6g} s",
             source=source,
             channel=channel,
@@ -134,8 +189,8 @@ def time_base(time: np.ndarray, *, source: str, channel: str = "time") -> tuple:
 
 def check_not_constant(values: np.ndarray, *, source: str, channel: str) -> None:
     """A channel that does not change carries no information: an error."""
-    spread = float(np.ptp(values))
-    level = float(np.max(np.abs(values)))
+    low, high = _extremes(values)
+    spread, level = high - low, max(abs(low), abs(high))
     if spread == 0.0 or spread <= 1e-12 * level:
         raise InputError(
             f"is constant ({values[0]:.6g}); is the sensor connected?",
@@ -150,11 +205,11 @@ def check_clipping(values: np.ndarray, *, source: str, channel: str) -> list:
     Returns warnings for a few such samples; raises when more than
     ``CLIP_ERROR_FRACTION`` of the record is at the rails.
     """
-    spread = float(np.ptp(values))
-    tolerance = 1e-9 * spread
+    low, high = _extremes(values)
+    tolerance = 1e-9 * (high - low)
     stuck = 0
-    for rail in (values.max(), values.min()):
-        at = np.abs(values - rail) <= tolerance
+    # |x - rail| <= tolerance, one comparison each (every sample lies between the rails)
+    for at in (values >= high - tolerance, values <= low + tolerance):
         runs = at[1:] & at[:-1]  # two neighbours both on the rail
         if runs.any():
             stuck += int(at.sum())
@@ -172,18 +227,29 @@ def check_clipping(values: np.ndarray, *, source: str, channel: str) -> list:
 
 
 def count_cycles(values: np.ndarray) -> float:
-    """Excitation cycles: zero crossings of the mean-removed signal, with hysteresis."""
-    centred = values - np.mean(values)
-    level = 0.1 * float(np.std(centred))
+    """Excitation cycles: zero crossings of the mean-removed signal, with hysteresis.
+
+    Walks the record in chunks of 2^18 samples (no temporaries the size of the record).
+    """
+    values = np.asarray(values, dtype=float)
+    mean = float(np.mean(values))
+    squares = sum(float(np.sum((values[lo:hi] - mean) ** 2)) for lo, hi in _chunks(values.size))
+    level = 0.1 * float(np.sqrt(squares / values.size))
     if level == 0.0:
         return 0.0
-    state = np.zeros(centred.size, dtype=np.int8)
-    state[centred > level] = 1
-    state[centred < -level] = -1
-    signs = state[state != 0]
-    if signs.size < 2:
+    changes, last, seen = 0, 0, 0
+    for lo, hi in _chunks(values.size):
+        centred = values[lo:hi] - mean
+        signs = np.where(centred > level, 1, np.where(centred < -level, -1, 0))
+        signs = signs[signs != 0]
+        if signs.size == 0:
+            continue
+        seen += signs.size
+        changes += int(np.count_nonzero(np.diff(signs))) + int(last != 0 and signs[0] != last)
+        last = int(signs[-1])
+    if seen < 2:
         return 0.0
-    return float(np.count_nonzero(np.diff(signs))) / 2.0
+    return float(changes) / 2.0
 
 
 def check_cycles(force: np.ndarray, *, source: str, channel: str) -> list:
@@ -202,7 +268,7 @@ def check_cycles(force: np.ndarray, *, source: str, channel: str) -> list:
 
 
 def _magnitude(values, limits, what, unit, hint, *, source, channel, strict) -> list:
-    peak = float(np.max(np.abs(values)))
+    peak = max(abs(v) for v in _extremes(values))
     low, high = limits
     if low <= peak <= high:
         return []

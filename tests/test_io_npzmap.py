@@ -1,0 +1,54 @@
+"""The .npz reader maps uncompressed members instead of copying them (issue 13)."""
+
+import numpy as np
+
+from forcestate.io import read_npz
+from forcestate.io.npzmap import mapped_npz
+
+
+def _columns(n=4000):
+    rng = np.random.default_rng(5)
+    t = np.arange(n) / 1000.0
+    x = 1e-3 * np.sin(2 * np.pi * 10 * t)
+    return {
+        "time": t,
+        "force": 100 * np.sin(2 * np.pi * 10 * t) + rng.standard_normal(n),
+        "displacement": x,
+        "acceleration": -((2 * np.pi * 10) ** 2) * x,
+        "matrix": np.arange(12, dtype=np.int32).reshape(3, 4),
+        "fortran": np.asfortranarray(np.arange(6.0).reshape(2, 3)),
+    }
+
+
+def test_stored_members_are_read_only_views_equal_to_numpy_load(tmp_path):
+    path = tmp_path / "rec.npz"
+    columns = _columns()
+    np.savez(path, **columns)
+    mapped = mapped_npz(path)
+    assert mapped is not None, "np.savez stores its members: they should be mapped"
+    with np.load(path) as archive:
+        assert sorted(mapped) == sorted(archive.files)
+        for name in archive.files:
+            np.testing.assert_array_equal(mapped[name], archive[name], err_msg=name)
+            assert mapped[name].dtype == archive[name].dtype, name
+    assert not mapped["force"].flags.writeable, "a view of the file is read-only"
+
+
+def test_compressed_members_fall_back_to_numpy_load_with_the_same_recording(tmp_path):
+    columns = {k: v for k, v in _columns().items() if v.ndim == 1}
+    stored, packed = tmp_path / "a.npz", tmp_path / "b.npz"
+    np.savez(stored, **columns)
+    np.savez_compressed(packed, **columns)
+    assert mapped_npz(packed) is None, "a deflated member cannot be mapped"
+    first, second = read_npz(stored), read_npz(packed)
+    assert first.sample_rate == second.sample_rate
+    for role, channel in first.channels.items():
+        np.testing.assert_array_equal(
+            channel.data, second.channels[role].data, err_msg=f"{role.value} [SI]"
+        )
+
+
+def test_a_file_that_is_not_a_zip_is_left_to_numpy(tmp_path):
+    path = tmp_path / "x.npz"
+    path.write_bytes(b"not a zip archive at all")
+    assert mapped_npz(path) is None
