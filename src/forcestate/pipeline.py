@@ -364,6 +364,34 @@ def _parameter_errors(jacobian, residual, values, names, used, *, on: str, covar
     )
 
 
+def _chunkable(names, ranges, on, auto, band, covariance, objective) -> bool:
+    """Whether the fit can run on per-chunk statistics (:mod:`forcestate.fit.gram`):
+    given terms without memory or free shape parameters, on samples, batch means."""
+    memoryless = all(get_term(name).group != Group.MEMORY for name in names)
+    plain = covariance == "batch-means" and objective == "equation" and band is None
+    return memoryless and plain and not ranges and not auto and on == "samples"
+
+
+def _fit_chunked(names, state, shape, fit_mass, acceleration, target, used, uncertainty):
+    """:func:`forcestate.fit.gram.fit_in_chunks` of the terms (and the mass's x'' column)."""
+    from forcestate.fit.gram import fit_in_chunks
+
+    def columns(lo, hi):
+        piece = StateData(state.displacement[lo:hi], state.velocity[lo:hi], state.sample_rate)
+        block = design_matrix(names, piece, shape)
+        return np.column_stack([block, acceleration[lo:hi]]) if fit_mass else block
+
+    return fit_in_chunks(
+        columns,
+        target,
+        used,
+        (*names, *(("mass",) if fit_mass else ())),
+        n_excluded=int((~used).sum()),
+        acceleration=None if fit_mass else acceleration,
+        uncertainty=uncertainty,
+    )
+
+
 @on_one_blas_thread
 def identify(
     recording: Recording,
@@ -536,7 +564,12 @@ def identify(
 
     shape_fit = design = None
     on = "map" if fit_on == "map" else "samples"
-    if ranges:
+    chunked = _chunkable(names, ranges, on, auto, band, covariance, objective)
+    if chunked:  # fixed terms on samples: per-chunk statistics, no design of the record
+        fit = _fit_chunked(
+            names, state, shape, fit_mass, acceleration, fit_target, used, uncertainty
+        )
+    elif ranges:
         _, rows_target, n_excl = _fit_rows(
             build_columns({**shape, **{k: r.grid[0] for k, r in ranges.items()}}),
             fit_target,
@@ -572,17 +605,23 @@ def identify(
     free = tuple(ranges)
     errors = None
     analysis_sensitivity = {}
-    design_rows = design if not ranges else build_rows(shape)  # the fit's rows, not rebuilt
-    jacobian = _jacobian(build_rows, shape, free, fit.coefficients, design_rows)
     all_names = (*labels, *free)
-    all_values = np.array([*fit.coefficients, *(shape[k] for k in free)])
-    if uncertainty:
-        errors = _parameter_errors(
-            jacobian, fit.residual, all_values, all_names, used, on=on, covariance=covariance
-        )
-    if not fit_mass and on == "samples":
-        sens = mass_sensitivity(jacobian, acceleration[used])
-        analysis_sensitivity = dict(zip(all_names, (float(s) for s in sens), strict=True))
+    if chunked:
+        errors = fit.uncertainty
+        if fit.mass_sensitivity is not None:
+            sens = fit.mass_sensitivity
+            analysis_sensitivity = dict(zip(all_names, (float(s) for s in sens), strict=True))
+    else:
+        design_rows = design if not ranges else build_rows(shape)  # the fit's rows
+        jacobian = _jacobian(build_rows, shape, free, fit.coefficients, design_rows)
+        all_values = np.array([*fit.coefficients, *(shape[k] for k in free)])
+        if uncertainty:
+            errors = _parameter_errors(
+                jacobian, fit.residual, all_values, all_names, used, on=on, covariance=covariance
+            )
+        if not fit_mass and on == "samples":
+            sens = mass_sensitivity(jacobian, acceleration[used])
+            analysis_sensitivity = dict(zip(all_names, (float(s) for s in sens), strict=True))
 
     mass_parameter = Parameter("mass", fixed_mass, "kg", fixed=True)
     if fit_mass:
