@@ -153,3 +153,26 @@ def test_dominant_frequency_of_a_long_record_reads_its_middle():
         atol=SAMPLE_RATE / 2**20,
         err_msg="peak frequency [Hz] within the resolution of the middle 2^20 samples",
     )
+
+
+def test_power_frequencies_of_a_long_record_come_from_32_blocks():
+    """Over 2^21 samples the force's power spectrum is summed over 32 blocks of 2^16: the
+    frequencies below which 1 % and 99.9 % of the power lie stay those of the whole record
+    to within a few bins of fs / 2^16."""
+    from forcestate.signals import POWER_SAMPLES, power_frequencies
+
+    rng = np.random.default_rng(8)
+    n = 3 * POWER_SAMPLES // 2
+    t = np.arange(n) / SAMPLE_RATE
+    force = np.sin(2 * np.pi * 10.0 * t) + 0.2 * np.sin(2 * np.pi * 47.0 * t)
+    force += 0.01 * rng.standard_normal(n)
+    spectrum = np.abs(np.fft.rfft(force - force.mean())) ** 2  # the whole record's
+    freqs = np.fft.rfftfreq(n, 1.0 / SAMPLE_RATE)
+    cumulative = np.cumsum(spectrum) / spectrum.sum()
+    exact = [freqs[np.searchsorted(cumulative, f)] for f in (0.01, 0.999)]
+    np.testing.assert_allclose(
+        power_frequencies(force, SAMPLE_RATE, (0.01, 0.999)),
+        exact,
+        atol=4 * SAMPLE_RATE / 2**16,
+        err_msg="power fractions' frequencies [Hz]",
+    )

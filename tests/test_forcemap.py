@@ -170,3 +170,21 @@ def test_grid_margin_is_relative_to_the_span():
         atol=0,
         err_msg="padded grid edges [m]",
     )
+
+
+def test_cell_index_equals_a_binary_search_of_the_edges_including_values_on_edges():
+    from forcestate.forcemap import cell_index, grid_edges
+
+    rng = np.random.default_rng(11)
+    for _ in range(20):
+        n = int(rng.integers(50, 200_000))
+        x, v = rng.normal(0, rng.uniform(1e-6, 1), n), rng.normal(0, 1, n)
+        ex, ev = grid_edges(x, v, (int(rng.integers(1, 40)), int(rng.integers(1, 40))))
+        x[: ex.size] = ex  # every edge itself, and points outside the grid
+        v[: ev.size] = ev
+        x[-2:], v[-2:] = (ex[0] - 1.0, ex[-1] + 1.0), (ev[-1] + 1.0, ev[0] - 1.0)
+        ix = np.searchsorted(ex, x, side="right") - 1
+        iv = np.searchsorted(ev, v, side="right") - 1
+        inside = (ix >= 0) & (ix < ex.size - 1) & (iv >= 0) & (iv < ev.size - 1)
+        expected = np.where(inside, ix * (ev.size - 1) + iv, -1)
+        np.testing.assert_array_equal(cell_index(x, v, ex, ev), expected, err_msg="cell index")

@@ -50,7 +50,8 @@ def cubic_lagrange(values, index, fraction):
 def power_frequency(force, sample_rate: float, fraction: float) -> float:
     """Frequency [Hz] below which ``fraction`` of the force's (mean-removed) power lies.
 
-    Never below the first non-zero bin of the record's spectrum.
+    Never below the first non-zero bin of the spectrum (fs / n, or fs / 2^16 for records
+    over 2^21 samples, whose spectrum is summed over 32 blocks).
 
     Raises
     ------
@@ -60,13 +61,35 @@ def power_frequency(force, sample_rate: float, fraction: float) -> float:
     return power_frequencies(force, sample_rate, (fraction,))[0]
 
 
+POWER_SAMPLES = 1 << 21  # longer records: the power spectrum from POWER_BLOCKS blocks
+POWER_BLOCKS = 32
+POWER_BLOCK = 1 << 16
+
+
+def _power_spectrum(force: np.ndarray, sample_rate: float) -> tuple:
+    """(frequencies, power) of the mean-removed force: its periodogram, or for a record
+    over 2^21 samples the sum of the Hann-windowed periodograms of 32 evenly spread
+    2^16-sample blocks (a bounded cost; the resolution is then fs / 2^16)."""
+    mean = np.mean(force)
+    if force.size <= POWER_SAMPLES:
+        spectrum = np.abs(np.fft.rfft(force - mean)) ** 2
+        return np.fft.rfftfreq(force.size, 1.0 / sample_rate), spectrum
+    starts = np.linspace(0, force.size - POWER_BLOCK, POWER_BLOCKS).astype(np.int64)
+    window = np.hanning(POWER_BLOCK)  # a line leaks into +-2 bins, not into the whole band
+    spectrum = np.zeros(POWER_BLOCK // 2 + 1)
+    for start in starts:
+        block = (force[start : start + POWER_BLOCK] - mean) * window
+        spectrum += np.abs(np.fft.rfft(block)) ** 2
+    return np.fft.rfftfreq(POWER_BLOCK, 1.0 / sample_rate), spectrum
+
+
 def power_frequencies(force, sample_rate: float, fractions) -> tuple:
-    """:func:`power_frequency` for each of ``fractions``, from one spectrum of the force."""
+    """:func:`power_frequency` for each of ``fractions``, from one spectrum of the force
+    (:func:`_power_spectrum`: the whole record's up to 2^21 samples, else 32 blocks)."""
     force = np.asarray(force, dtype=float)
-    spectrum = np.abs(np.fft.rfft(force - np.mean(force))) ** 2
+    freqs, spectrum = _power_spectrum(force, sample_rate)
     if spectrum.sum() == 0:
         raise InputError("the force channel is constant; it carries no excitation")
-    freqs = np.fft.rfftfreq(force.size, 1.0 / sample_rate)
     cumulative = np.cumsum(spectrum) / spectrum.sum()
     out = []
     for fraction in fractions:

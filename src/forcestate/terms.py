@@ -191,10 +191,20 @@ def linear_memory_state(
     return state
 
 
+def _integer_power(values: np.ndarray, n: int) -> np.ndarray:
+    """values**n by repeated products (numpy's ``**`` calls ``pow`` for n > 2: 10x slower)."""
+    if n <= 2:
+        return values**n
+    out = values * values
+    for _ in range(n - 2):
+        out *= values
+    return out
+
+
 def _power(n: int, which: str) -> Callable:
     if which == "x":
-        return lambda s, shape: s.displacement**n
-    return lambda s, shape: s.velocity**n
+        return lambda s, shape: _integer_power(s.displacement, n)
+    return lambda s, shape: _integer_power(s.velocity, n)
 
 
 def _outside(s: StateData, shape: Mapping) -> np.ndarray:

@@ -186,7 +186,16 @@ def _restore(values: np.ndarray, gain: BandGain, sample_rate: float) -> np.ndarr
     taps += u * np.array([0.0, -1.0, 2.0, -1.0, 0.0])
     taps += u * u * np.array([1.0, -4.0, 6.0, -4.0, 1.0])
     padded = np.pad(np.asarray(values, float), 2, mode="reflect", reflect_type="odd")
-    return np.convolve(padded, taps, mode="valid")
+    # np.convolve(padded, taps, "valid") as five shifted products (numpy's convolve makes a
+    # call per output sample: 0.7 s for 1e7 samples), in cache-sized chunks
+    out = np.empty(padded.size - 4)
+    for lo in range(0, out.size, 1 << 16):
+        hi = min(lo + (1 << 16), out.size)
+        piece = out[lo:hi]
+        np.multiply(padded[lo:hi], taps[4], out=piece)
+        for k in (1, 2, 3, 4):
+            piece += taps[4 - k] * padded[lo + k : hi + k]
+    return out
 
 
 def restore_states(states, gain: BandGain):

@@ -223,10 +223,12 @@ def sample_mask(
     if any(get_term(name).uses_sign for name in terms):
         if not 0.0 <= sign_velocity_fraction < 1.0:
             raise InputError("sign_velocity_fraction must be in [0, 1)")
-        threshold = sign_velocity_fraction * np.max(np.abs(velocity[mask]))
+        kept = velocity[settle_samples : velocity.size - tail_samples]  # the mask so far
+        peak = max(abs(float(kept.min())), abs(float(kept.max()))) if kept.size else np.nan
+        threshold = sign_velocity_fraction * peak
         if velocity_std is not None:
             threshold = max(threshold, NOISE_MULTIPLE * velocity_std)
-        low = np.abs(velocity) < threshold
+        low = (velocity < threshold) & (velocity > -threshold)  # |x'| < threshold
         if guard_samples > 0 and low.any():
             width = 2 * int(guard_samples) + 1
             low = np.convolve(low.astype(float), np.ones(width), mode="same") > 0.5
