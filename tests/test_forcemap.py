@@ -188,3 +188,23 @@ def test_cell_index_equals_a_binary_search_of_the_edges_including_values_on_edge
         inside = (ix >= 0) & (ix < ex.size - 1) & (iv >= 0) & (iv < ev.size - 1)
         expected = np.where(inside, ix * (ev.size - 1) + iv, -1)
         np.testing.assert_array_equal(cell_index(x, v, ex, ev), expected, err_msg="cell index")
+
+
+def test_a_masked_map_equals_the_map_of_the_indexed_samples():
+    from forcestate.forcemap import force_state_map
+
+    rng = np.random.default_rng(12)
+    n = 200_003
+    x, v = rng.normal(0, 1e-3, n), rng.normal(0, 0.1, n)
+    force = 1e5 * x + 20 * v + rng.standard_normal(n)
+    mask = rng.random(n) > 0.3
+    whole = force_state_map(x[mask], v[mask], force[mask], bins=(17, 23))
+    masked = force_state_map(x, v, force, bins=(17, 23), mask=mask)
+    np.testing.assert_array_equal(masked.count, whole.count, err_msg="cell counts")
+    np.testing.assert_allclose(
+        masked.total, whole.total, rtol=1e-12, atol=1e-9, err_msg="cell force sums [N]"
+    )
+    np.testing.assert_allclose(
+        masked.squares, whole.squares, rtol=1e-12, err_msg="cell sums of squares [N^2]"
+    )
+    np.testing.assert_array_equal(masked.displacement_edges, whole.displacement_edges)

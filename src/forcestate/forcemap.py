@@ -199,6 +199,7 @@ def force_state_map(
     bins=(25, 25),
     edges: tuple | None = None,
     min_count: int = 3,
+    mask: np.ndarray | None = None,
 ) -> ForceStateMap:
     """Bin the transmitted force over a (x, x') grid.
 
@@ -216,6 +217,9 @@ def force_state_map(
         Explicit displacement and velocity edges.
     min_count : int
         Cells with fewer samples are holes.
+    mask : ndarray of bool, shape (n_samples,), optional
+        Only these samples are binned (as if the arrays were indexed by it, without the
+        copies: the record is walked in chunks of 2^16 samples, summing per cell).
 
     Returns
     -------
@@ -223,14 +227,41 @@ def force_state_map(
     """
     if min_count < 1:
         raise InputError("min_count must be at least 1")
-    x_edges, v_edges = edges if edges is not None else grid_edges(displacement, velocity, bins)
+    n = np.size(displacement)
+    step = 1 << 16
+
+    def pieces():
+        for lo in range(0, n, step):
+            keep = slice(None) if mask is None else mask[lo : lo + step]
+            yield (
+                np.asarray(displacement[lo : lo + step], float)[keep],
+                np.asarray(velocity[lo : lo + step], float)[keep],
+                np.asarray(transmitted[lo : lo + step], float)[keep],
+            )
+
+    if edges is None:
+        ranges = [(x.min(), x.max(), v.min(), v.max()) for x, v, _ in pieces() if x.size]
+        if not ranges:
+            raise InputError("no samples to map")
+        lows, highs = np.min(ranges, axis=0), np.max(ranges, axis=0)
+        edges = grid_edges(np.array([lows[0], highs[1]]), np.array([lows[2], highs[3]]), bins)
+    x_edges, v_edges = edges
     nx, nv = x_edges.size - 1, v_edges.size - 1
-    index = cell_index(displacement, velocity, x_edges, v_edges)
-    keep = index >= 0
     size = nx * nv
-    count = np.bincount(index[keep], minlength=size).reshape(nx, nv)
-    total = np.bincount(index[keep], weights=transmitted[keep], minlength=size).reshape(nx, nv)
-    squares = np.bincount(index[keep], weights=transmitted[keep] ** 2, minlength=size).reshape(
-        nx, nv
+    count, total, squares = np.zeros(size, np.int64), np.zeros(size), np.zeros(size)
+    for x, v, force in pieces():
+        index = cell_index(x, v, x_edges, v_edges)
+        keep = index >= 0
+        index, force = index[keep], force[keep]
+        count += np.bincount(index, minlength=size)
+        total += np.bincount(index, weights=force, minlength=size)
+        squares += np.bincount(index, weights=force**2, minlength=size)
+    shape = (nx, nv)
+    return ForceStateMap(
+        x_edges,
+        v_edges,
+        count.reshape(shape),
+        total.reshape(shape),
+        squares.reshape(shape),
+        min_count,
     )
-    return ForceStateMap(x_edges, v_edges, count, total, squares, min_count)

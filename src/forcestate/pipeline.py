@@ -487,14 +487,15 @@ def identify(
         raise InputError("the displacement objective fits on samples; drop --fit-on map")
     if estimator is None:
         estimator = default_estimator(recording, objective)
-    if states is None:
+    own_states = states is None  # estimated here: its arrays may be overwritten
+    if own_states:
         states = estimate_states(recording, estimator, **(estimator_options or {}))
     force, cutoff = band_force(recording, states, estimator_options)
     gain = None
     if restore_gain and states.estimator == "smoother" and not states.gain_restored:
         gain = band_gain(recording, states)
         if gain is not None:
-            states = restore_states(states, gain)
+            states = restore_states(states, gain, in_place=own_states)
     acceleration = states.acceleration
     target = transmitted_force(force, acceleration, fixed_mass)
     band = _band_filter(recording, states) if fit_mass else None
@@ -509,11 +510,12 @@ def identify(
         guard_samples=AUTO_GUARD_SAMPLES if auto else DEFAULT_GUARD_SAMPLES,
     )
     fmap = force_state_map(
-        states.displacement[used],
-        states.velocity[used],
-        target[used],
+        states.displacement,
+        states.velocity,
+        target,
         bins=map_bins,
         min_count=map_min_count,
+        mask=used,
     )
     state = StateData(states.displacement, states.velocity, states.sample_rate)
     ranges = {
@@ -592,14 +594,15 @@ def identify(
         fit = fit_linear(design, rows_target, labels, n_excluded=n_excl, on=on)
     values = dict(zip(labels, (float(c) for c in fit.coefficients), strict=True))
     fitted_mass = values.pop("mass") if fit_mass else fixed_mass
-    transmitted = transmitted_force(force, acceleration, fitted_mass)
+    transmitted = transmitted_force(force, acceleration, fitted_mass) if fit_mass else target
     if fit_mass:
         fmap = force_state_map(
-            states.displacement[used],
-            states.velocity[used],
-            transmitted[used],
+            states.displacement,
+            states.velocity,
+            transmitted,
             bins=map_bins,
             min_count=map_min_count,
+            mask=used,
         )
 
     free = tuple(ranges)

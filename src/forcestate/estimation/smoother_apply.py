@@ -285,19 +285,28 @@ def run_smoother(
             raise InputError(
                 f"has {values.size} samples but {gains.channels[0]} has {n_samples}", channel=name
             )
-    y = np.empty((len(gains.channels), n_samples))
-    for i, name in enumerate(gains.channels):
-        np.divide(arrays[name], modal["input_scale"][i], out=y[i])
+    columns = [arrays[name] for name in gains.channels]
+    means = np.zeros(len(columns))
     if gains.drift_frequency is not None:  # the means of velocity and acceleration
-        y -= y.mean(axis=1, keepdims=True)
+        means = np.array(
+            [np.mean(c / s) for c, s in zip(columns, modal["input_scale"], strict=True)]
+        )
+
+    def scaled(block):  # the scaled inputs of one block (no copy of the whole record)
+        y = np.empty((len(columns), len(range(n_samples)[block])))
+        for i, column in enumerate(columns):
+            np.divide(column[block], modal["input_scale"][i], out=y[i])
+            y[i] -= means[i]
+        return y
+
     block_size = max(int(block_size), 1)
     starts = range(0, n_samples, block_size)
     forward = np.empty((gains.n_states, n_samples))
     with _pool(workers) as pool:
-        state = _warm_state(gains, y[:, : modal["warm"]])
+        state = _warm_state(gains, scaled(slice(0, modal["warm"])))
         for s in starts:
             block = slice(s, s + block_size)
-            state = _forward(gains, y[:, block], state, pool, out=forward[:, block])[:, -1]
+            state = _forward(gains, scaled(block), state, pool, out=forward[:, block])[:, -1]
         carried = None
         for s in reversed(starts):  # each block's smoothed states overwrite its forward ones
             block = slice(s, s + block_size)

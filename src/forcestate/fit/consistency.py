@@ -178,27 +178,43 @@ def band_gain(recording, states) -> BandGain | None:
     return gain
 
 
-def _restore(values: np.ndarray, gain: BandGain, sample_rate: float) -> np.ndarray:
-    """``values`` times the zero-phase FIR 1 + u + u^2, u = -c (second difference) / h^2."""
+def _restore(values: np.ndarray, gain: BandGain, sample_rate: float, out=None) -> np.ndarray:
+    """``values`` times the zero-phase FIR 1 + u + u^2, u = -c (second difference) / h^2.
+
+    ``out`` may be ``values`` itself (in place): the record is walked in chunks of 2^16
+    samples, each filtered from a copy of its samples and the two either side.
+    """
     u = gain.curvature * sample_rate**2
     # u applied twice: (-[1, -2, 1])^2 = [1, -4, 6, -4, 1]; ends padded by odd reflection
     taps = np.array([0.0, 0.0, 1.0, 0.0, 0.0])
     taps += u * np.array([0.0, -1.0, 2.0, -1.0, 0.0])
     taps += u * u * np.array([1.0, -4.0, 6.0, -4.0, 1.0])
-    padded = np.pad(np.asarray(values, float), 2, mode="reflect", reflect_type="odd")
-    # np.convolve(padded, taps, "valid") as five shifted products (numpy's convolve makes a
-    # call per output sample: 0.7 s for 1e7 samples), in cache-sized chunks
-    out = np.empty(padded.size - 4)
-    for lo in range(0, out.size, 1 << 16):
-        hi = min(lo + (1 << 16), out.size)
+    values = np.asarray(values, float)
+    n = values.size
+    out = np.empty(n) if out is None else out
+    if n < 3:
+        padded = np.pad(values, 2, mode="reflect", reflect_type="odd")
+        out[:] = np.convolve(padded, taps, mode="valid")
+        return out
+    # numpy's odd reflection (np.pad(values, 2, "reflect", reflect_type="odd")) at each end
+    before = 2.0 * values[0] - values[[2, 1]]
+    after = 2.0 * values[-1] - values[[-2, -3]]
+    step = 1 << 16
+    for lo in range(0, n, step):
+        hi = min(lo + step, n)
+        right = values[hi : hi + 2] if hi + 2 <= n else np.concatenate([values[hi:], after])[:2]
+        window = np.concatenate([before, values[lo:hi], right])  # read before writing
+        before = window[-4:-2].copy()  # the chunk's last two samples, as they were
+        # np.convolve(padded, taps, "valid") as five shifted products (numpy's convolve
+        # makes a call per output sample: 0.7 s for 1e7 samples)
         piece = out[lo:hi]
-        np.multiply(padded[lo:hi], taps[4], out=piece)
+        np.multiply(window[: hi - lo], taps[4], out=piece)
         for k in (1, 2, 3, 4):
-            piece += taps[4 - k] * padded[lo + k : hi + k]
+            piece += taps[4 - k] * window[k : k + hi - lo]
     return out
 
 
-def restore_states(states, gain: BandGain):
+def restore_states(states, gain: BandGain, *, in_place: bool = False):
     """States divided by G(omega) (zero phase, to third order in 1 - G); same fields otherwise.
 
     Parameters
@@ -207,16 +223,23 @@ def restore_states(states, gain: BandGain):
         Smoothed states.
     gain : BandGain
         From :func:`band_gain`.
+    in_place : bool
+        Overwrite the arrays of ``states`` (which must be writeable and not needed as
+        they were) instead of allocating three new ones.
 
     Returns
     -------
     States
     """
     fs = states.sample_rate
+
+    def restored(values):
+        return _restore(values, gain, fs, out=values if in_place else None)
+
     return replace(
         states,
-        displacement=_restore(states.displacement, gain, fs),
-        velocity=_restore(states.velocity, gain, fs),
-        acceleration=_restore(states.acceleration, gain, fs),
+        displacement=restored(states.displacement),
+        velocity=restored(states.velocity),
+        acceleration=restored(states.acceleration),
         gain_restored=True,
     )

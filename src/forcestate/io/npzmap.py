@@ -34,8 +34,12 @@ def _member_offset(handle, info: zipfile.ZipInfo) -> int | None:
     return info.header_offset + _LOCAL_HEADER.size + fields[9] + fields[10]
 
 
-def _array_at(handle, buffer, offset: int, size: int) -> np.ndarray | None:
-    """The ``.npy`` array stored at ``offset`` (``size`` bytes), as a view of ``buffer``."""
+def _array_at(handle, offset: int, size: int) -> np.ndarray | None:
+    """The ``.npy`` array stored at ``offset`` (``size`` bytes), as a view of its own map.
+
+    Each member has its own mapping (from the page boundary below its data), so the pages
+    of a member that is no longer used (the time column, once checked) are released.
+    """
     fmt = np.lib.format
     handle.seek(offset)
     version = fmt.read_magic(handle)
@@ -51,7 +55,12 @@ def _array_at(handle, buffer, offset: int, size: int) -> np.ndarray | None:
     count = int(np.prod(shape, dtype=np.int64))
     if start + count * dtype.itemsize > offset + size:
         return None
-    flat = np.frombuffer(buffer, dtype=dtype, count=count, offset=start)
+    if count == 0:
+        return np.empty(shape, dtype=dtype)
+    base = start - start % mmap.ALLOCATIONGRANULARITY
+    length = start - base + count * dtype.itemsize
+    buffer = mmap.mmap(handle.fileno(), length, access=mmap.ACCESS_READ, offset=base)
+    flat = np.frombuffer(buffer, dtype=dtype, count=count, offset=start - base)
     return flat.reshape(shape, order="F" if fortran else "C")
 
 
@@ -77,22 +86,18 @@ def mapped_npz(path) -> dict | None:
             return None
         if not members or any(not m.filename.endswith(".npy") for m in members):
             return None
-        try:
-            buffer = mmap.mmap(handle.fileno(), 0, access=mmap.ACCESS_READ)
-        except (OSError, ValueError):  # an empty file, or one that cannot be mapped
-            return None
         arrays = {}
         for info in members:
             offset = _member_offset(handle, info)
-            array = None if offset is None else _safe_array(handle, buffer, offset, info)
+            array = None if offset is None else _safe_array(handle, offset, info)
             if array is None:
                 return None
             arrays[info.filename[: -len(".npy")]] = array
     return arrays
 
 
-def _safe_array(handle, buffer, offset: int, info: zipfile.ZipInfo):
+def _safe_array(handle, offset: int, info: zipfile.ZipInfo):
     try:
-        return _array_at(handle, buffer, offset, info.file_size)
-    except (ValueError, OSError, struct.error):  # a header numpy does not take
+        return _array_at(handle, offset, info.file_size)
+    except (ValueError, OSError, struct.error):  # a header numpy does not take, or no map
         return None
