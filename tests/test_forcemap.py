@@ -205,6 +205,6 @@ def test_a_masked_map_equals_the_map_of_the_indexed_samples():
         masked.total, whole.total, rtol=1e-12, atol=1e-9, err_msg="cell force sums [N]"
     )
     np.testing.assert_allclose(
-        masked.squares, whole.squares, rtol=1e-12, err_msg="cell sums of squares [N^2]"
+        masked.total_squares, whole.total_squares, rtol=1e-12, err_msg="cell sums of squares [N^2]"
     )
     np.testing.assert_array_equal(masked.displacement_edges, whole.displacement_edges)
