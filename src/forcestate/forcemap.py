@@ -157,6 +157,16 @@ def grid_edges(displacement, velocity, bins=(25, 25), margin: float = 1e-9) -> t
     return edges[0], edges[1]
 
 
+def masked_rms(values: np.ndarray, mask: np.ndarray) -> float:
+    """RMS of ``values[mask]`` (NaN when the mask is empty), walked in chunks: no copies."""
+    total, count = 0.0, 0
+    for lo in range(0, values.size, 1 << 16):
+        piece = values[lo : lo + (1 << 16)][mask[lo : lo + (1 << 16)]]
+        total += float(piece @ piece)
+        count += piece.size
+    return float(np.sqrt(total / count)) if count else float("nan")
+
+
 def _bin_of(values: np.ndarray, edges: np.ndarray) -> np.ndarray:
     """``searchsorted(edges, values, side="right") - 1`` for increasing, evenly spaced edges.
 

@@ -40,7 +40,7 @@ from forcestate.fit.uncertainty import (
     hac_uncertainty,
     mass_sensitivity,
 )
-from forcestate.forcemap import ForceStateMap, force_state_map, transmitted_force
+from forcestate.forcemap import ForceStateMap, force_state_map, masked_rms, transmitted_force
 from forcestate.model import IdentifiedModel, Parameter
 from forcestate.planning import ErrorAnalysis, natural_frequency
 from forcestate.recording import Recording
@@ -240,8 +240,15 @@ def _stick_builder(states, stick, direction, fixed_shape):
 
 
 def _velocity_reversals(velocity: np.ndarray, used: np.ndarray) -> int:
-    signs = np.sign(velocity[used])
-    return int(np.count_nonzero(np.diff(signs[signs != 0])))
+    """Sign changes of x' over the used samples (walked in chunks: no copies)."""
+    count, last = 0, 0.0
+    for lo in range(0, velocity.size, 1 << 16):
+        signs = np.sign(velocity[lo : lo + (1 << 16)][used[lo : lo + (1 << 16)]])
+        signs = signs[signs != 0]
+        if signs.size:
+            count += int(np.count_nonzero(np.diff(signs))) + int(last != 0 and signs[0] != last)
+            last = signs[-1]
+    return count
 
 
 def _jacobian(build_rows, shape, free, coefficients, design):
@@ -634,8 +641,8 @@ def identify(
         parameters[name] = _parameter(name, value, errors, fixed=name not in free)
     model = IdentifiedModel(mass_parameter, parameters, tuple(names))
 
-    inertial = float(np.sqrt(np.mean((fitted_mass * acceleration[used]) ** 2)))
-    applied = float(np.sqrt(np.mean(recording.force[used] ** 2)))
+    inertial = abs(fitted_mass) * masked_rms(acceleration, used)
+    applied = masked_rms(recording.force, used)
     from forcestate.fit.separable import dominant_frequency
 
     analysis = ErrorAnalysis(
@@ -643,7 +650,7 @@ def identify(
         analysis_sensitivity,
         inertial / applied if applied > 0 else float("nan"),
         natural_frequency(values.get("k1"), fitted_mass),
-        dominant_frequency(states.displacement[used], states.sample_rate),
+        dominant_frequency(states.displacement, states.sample_rate, mask=used),
         float(fitted_mass),
     )
     warnings = [

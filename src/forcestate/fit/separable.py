@@ -145,14 +145,36 @@ def projected_rss(design: np.ndarray, target: np.ndarray) -> float:
     return float(residual @ residual)
 
 
+def _middle_of_masked(values: np.ndarray, mask: np.ndarray, size: int) -> np.ndarray:
+    """``values[mask]``, or its middle ``size`` samples when longer, without the whole copy."""
+    step = 1 << 16
+    counts = [int(np.count_nonzero(mask[lo : lo + step])) for lo in range(0, mask.size, step)]
+    total = sum(counts)
+    first = max(0, (total - size) // 2)  # position of the first kept sample among the masked
+    pieces, seen = [], 0
+    for chunk, count in enumerate(counts):
+        if seen + count > first and seen < first + size:
+            lo = chunk * step
+            picked = values[lo : lo + step][mask[lo : lo + step]]
+            pieces.append(picked[max(0, first - seen) : first + size - seen])
+        seen += count
+    return np.concatenate(pieces) if pieces else np.empty(0)
+
+
 def dominant_frequency(
-    displacement: np.ndarray, sample_rate: float, max_samples: int = 1 << 20
+    displacement: np.ndarray,
+    sample_rate: float,
+    max_samples: int = 1 << 20,
+    mask: np.ndarray | None = None,
 ) -> float:
     """Frequency [Hz] of the largest spectral peak of the displacement.
 
     A record longer than ``max_samples`` is read on its middle ``max_samples`` samples
-    (a resolution of fs / 2^20, at a bounded cost).
+    (a resolution of fs / 2^20, at a bounded cost).  With ``mask`` (bool, shape
+    (n_samples,)) the record is ``displacement[mask]``, taken without copying all of it.
     """
+    if mask is not None:
+        displacement = _middle_of_masked(np.asarray(displacement, float), mask, max_samples)
     displacement = np.asarray(displacement, dtype=float)
     if displacement.size > max_samples:
         start = (displacement.size - max_samples) // 2
