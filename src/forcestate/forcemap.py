@@ -28,7 +28,8 @@ def transmitted_force(force: np.ndarray, acceleration: np.ndarray, mass: float) 
     mass : float
         Effective mass M [kg].
     """
-    return np.asarray(force, dtype=float) - float(mass) * np.asarray(acceleration, dtype=float)
+    out = np.multiply(float(mass), np.asarray(acceleration, dtype=float))  # one new array
+    return np.subtract(np.asarray(force, dtype=float), out, out=out)
 
 
 @dataclass(frozen=True)

@@ -48,8 +48,9 @@ to 0.65 of Nyquist, makes the fourth difference read signal as noise: 2.4 mV ins
 0.03 mV.)  An unknown jerk intensity minimises the generalised cross-validation score
 (or maximises the innovation likelihood) over log q: a coarse grid over smoother
 bandwidths from 3e-4 rad/sample to pi rad/sample (the score degenerates past Nyquist),
-then a bounded 1-D search in the best cell.  Both are reported in :class:`SmootherGains`
-and in the States (``noise_levels``, ``jerk_intensity``).
+then nine points a quarter cell apart around the best one and a parabola through the
+best three, on the middle 2^15 samples.  Both are reported in :class:`SmootherGains` and
+in the States (``noise_levels``, ``jerk_intensity``).
 
 Modules
 -------

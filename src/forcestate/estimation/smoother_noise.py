@@ -150,6 +150,9 @@ def _log_likelihood(gains: SmootherGains, y: np.ndarray) -> float:
     return float(-0.5 * (np.sum(e * np.linalg.solve(ss, e)) + e.shape[1] * logdet))
 
 
+GCV_CHUNK = 1 << 14  # samples per chunk of a trial smoothing of the search segment
+
+
 def _gcv(gains: SmootherGains, y: np.ndarray) -> float:
     """Generalised cross-validation score of the smoother on the measured rows.
 
@@ -158,21 +161,60 @@ def _gcv(gains: SmootherGains, y: np.ndarray) -> float:
     """
     if not np.all(np.diag(gains._modal["smoothed"]) > 0.0):
         return np.inf
-    chunk = {name: y[i] * gains._modal["input_scale"][i] for i, name in enumerate(gains.channels)}
-    _, states = next(smooth_chunks(gains, [chunk], keep_forward=True))
     modal = gains._modal
     m = modal["n_measured"]
-    ss = np.vstack([states[name] for name in (*CHANNELS, "bias")[: gains.n_states]])
-    fitted = modal["observation"][:m] @ (ss / modal["scale"][:, None])
     # 1 / measurement noise std in scaled units (R itself: no cancellation of P - HPH^T)
     weights = modal["input_scale"] / np.asarray(gains.noise_std)
-    residual = (y - fitted) * weights[:, None]
     hat = np.sum(
         np.diag(modal["observation"] @ modal["smoothed"] @ modal["observation"].T)[:m] * weights**2
     )
     if not np.isfinite(hat) or hat >= m:
         return np.inf
-    return float(np.mean(residual**2) / (1.0 - hat / m) ** 2)
+    # the segment smoothed in cache-sized chunks (equal to the whole run to rounding)
+    bounds = range(0, y.shape[1], GCV_CHUNK)
+    chunks = [
+        {
+            name: y[i, lo : lo + GCV_CHUNK] * modal["input_scale"][i]
+            for i, name in enumerate(gains.channels)
+        }
+        for lo in bounds
+    ]
+    total = 0.0
+    for index, states in smooth_chunks(gains, chunks, keep_forward=True):
+        ss = np.vstack([states[name] for name in (*CHANNELS, "bias")[: gains.n_states]])
+        fitted = modal["observation"][:m] @ (ss / modal["scale"][:, None])
+        block = y[:, bounds[index] : bounds[index] + GCV_CHUNK]
+        total += float(np.sum(((block - fitted) * weights[:, None]) ** 2))
+    return total / y.size / (1.0 - hat / m) ** 2
+
+
+GOLDEN = 0.5 * (3.0 - np.sqrt(5.0))  # the golden section's smaller fraction
+
+
+def _refine_in_cell(cost, centre: float, step: float, top: float, best: float) -> float:
+    """The minimiser of ``cost`` in [centre - step, min(centre + step, top)] to step / 12.
+
+    Golden-section search (the cell of the coarse grid's best point ``centre``, whose score
+    is ``best``; kept when nothing found beats it), to the tolerance that
+    ``scipy.optimize.minimize_scalar(method="bounded")`` had here (0.02 decades of the
+    bandwidth) with about as many evaluations, without importing scipy.optimize, which
+    costs the command 0.3-0.5 s of CPU and 20 MB at start-up.
+    """
+    low, high = centre - step, min(centre + step, top)
+    inner = (low + GOLDEN * (high - low), high - GOLDEN * (high - low))
+    scores = [cost(inner[0]), cost(inner[1])]
+    tolerance = step / 12.0
+    while high - low > tolerance:
+        if scores[0] <= scores[1]:  # the minimum is left of inner[1]
+            high = inner[1]
+            inner = (low + GOLDEN * (high - low), inner[0])
+            scores = [cost(inner[0]), scores[0]]
+        else:
+            low = inner[0]
+            inner = (inner[1], high - GOLDEN * (high - low))
+            scores = [scores[1], cost(inner[1])]
+    i = int(np.argmin(scores))
+    return float(inner[i]) if scores[i] < best else centre
 
 
 @on_one_blas_thread
@@ -187,7 +229,7 @@ def design_smoother(
     bias_frequency: float | None = None,
     drift_frequency: float | None = None,
     jerk_method: str = "gcv",
-    likelihood_samples: int = 1 << 15,
+    likelihood_samples: int = 1 << 17,
     band_frequency: float | None = None,
 ) -> SmootherGains:
     """Design the smoother for the channels given, estimating what is not given.
@@ -204,14 +246,14 @@ def design_smoother(
         fourth-difference floor).
     jerk_intensity : float, optional
         White-jerk intensity q [m^2/s^5]; estimated by maximising the innovation
-        likelihood (bounded search over log q) when not given.
+        likelihood (a grid then a finer search over log q) when not given.
     bias_frequency, drift_frequency : float, optional
         Bias separation and drift cut-off [Hz] (see the module notes); needed when used.
     jerk_method : str
         ``"gcv"`` (generalised cross-validation, default) or ``"likelihood"``.
     likelihood_samples : int
-        At most this many samples from the middle of the record enter the search (2^15:
-        the score of a trial design then costs a few ms, whatever the record's length).
+        At most this many samples from the middle of the record enter the search (2^17;
+        2^15 was tried and moved k3 of a 2.4e5-sample joint by 0.5 standard errors).
     band_frequency : float, optional
         Upper end of the band carrying the excitation [Hz]; the noise floors are read
         above it (default 3/8 of fs).
@@ -220,8 +262,6 @@ def design_smoother(
     -------
     SmootherGains
     """
-    from scipy import optimize
-
     fs = check_sample_rate(sample_rate)
     if jerk_method not in ("gcv", "likelihood"):
         raise InputError(f"jerk_method must be 'gcv' or 'likelihood', got {jerk_method!r}")
@@ -277,7 +317,7 @@ def design_smoother(
         # log q from the smoother bandwidth b [rad/sample] of the first channel alone,
         # b = 0.1 * 10^(log q / (6 - 2 order)); the score can have several local minima and
         # degenerates as b passes the Nyquist frequency: a coarse grid over 3e-4 <= b <= pi,
-        # then a bounded 1-D search in the best cell
+        # then a finer search in the best cell (_refine_in_cell)
         per_decade = 6.0 - 2.0 * order
         grid = per_decade * (np.arange(-3.5, np.log10(np.pi) + 1e-9, 0.25) + 1.0)
         top = per_decade * (np.log10(np.pi) + 1.0)
@@ -286,19 +326,7 @@ def design_smoother(
             raise InputError("no jerk intensity gives a usable smoother; give jerk_intensity")
         index = int(np.argmin(np.where(np.isfinite(scores), scores, np.inf)))
         step = 0.25 * per_decade
-        worst = float(np.max(scores[np.isfinite(scores)]))
-
-        def finite_cost(log_q):  # the bounded search needs finite values to compare
-            value = cost(log_q)
-            return value if np.isfinite(value) else worst + abs(worst) + 1.0
-
-        best = optimize.minimize_scalar(
-            finite_cost,
-            bounds=(grid[index] - step, min(grid[index] + step, top)),
-            method="bounded",
-            options={"xatol": 0.02 * per_decade},
-        )
-        log_q = best.x if best.fun <= scores[index] else grid[index]
+        log_q = _refine_in_cell(cost, grid[index], step, top, scores[index])
         jerk_intensity = q_ref * 10.0**log_q
         estimated.append("jerk_intensity")
     return smoother_gains(
