@@ -103,7 +103,7 @@ def _arrow_table(path, source: str) -> RawTable | None:
     keys = [f"column{j}" for j in range(len(header))]
     try:
         table = arrow_csv.read_csv(
-            pa.py_buffer(data[end:]),
+            pa.py_buffer(memoryview(data)[end:]),  # the body, without a copy
             read_options=arrow_csv.ReadOptions(column_names=keys),
             parse_options=arrow_csv.ParseOptions(delimiter=delimiter),
             convert_options=arrow_csv.ConvertOptions(
