@@ -27,6 +27,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -49,12 +50,32 @@ CLI = (
 )
 
 
+def _hdf5_record(n: int, path: Path, chunk: int = 1 << 20) -> Path:
+    """An HDF5 record in the streaming layout, written chunk by chunk (bounded memory)."""
+    import h5py
+
+    part = path.with_suffix(".part")
+    with h5py.File(part, "w") as handle:
+        handle.attrs["sample_rate"] = RATE
+        sets = {
+            name: handle.create_dataset(name, shape=(n,), dtype="f8", chunks=(chunk,))
+            for name in ("force", "acceleration", "displacement")
+        }
+        for lo in range(0, n, chunk):
+            for name, values in noisy(lo, min(lo + chunk, n), seed=11).items():
+                sets[name][lo : lo + values.size] = values
+    part.replace(path)
+    return path
+
+
 def record(n: int, suffix: str) -> Path:
-    """The benchmark record of ``n`` samples as .npz or .csv (written once)."""
+    """The benchmark record of ``n`` samples as .npz, .csv or .h5 (written once)."""
     path = DATA / f"rec{n}{suffix}"
     if path.is_file():
         return path
     DATA.mkdir(parents=True, exist_ok=True)
+    if suffix == ".h5":
+        return _hdf5_record(n, path)
     columns = {"time": np.arange(n) / RATE, **noisy(0, n, seed=7)}
     if suffix == ".npz":
         np.savez(path, **columns)
@@ -73,11 +94,14 @@ def run_cli(path: Path, extra: tuple = ()) -> dict:
     if "--fit-mass" not in extra:
         args[2:2] = ["--mass", str(MASS)]
     load = os.getloadavg()[0]
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
     done = subprocess.run(
         [sys.executable, "-c", CLI, *args], capture_output=True, text=True, check=False
     )
     seconds = time.perf_counter() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     peak = [line for line in done.stderr.splitlines() if line.startswith("PEAK_KB")]
     if done.returncode != 0 or not peak:
         return {"error": done.stderr.strip().splitlines()[-1:]}
@@ -85,11 +109,17 @@ def run_cli(path: Path, extra: tuple = ()) -> dict:
     values = {k: p["value"] for k, p in result["parameters"].items() if k in TRUTH}
     return {
         "seconds": seconds,
+        "cpu_seconds": cpu,
         "peak_rss_mb": int(peak[0].split()[1]) / 1024,
         "input_mb": path.stat().st_size / 2**20,
         "load": load,
         "values": values,
     }
+
+
+def _since(start: float, cpu: float) -> tuple:
+    """(wall, CPU) seconds since ``start`` (perf_counter) and ``cpu`` (process_time)."""
+    return time.perf_counter() - start, time.process_time() - cpu
 
 
 def in_process(n: int) -> list:
@@ -105,12 +135,12 @@ def in_process(n: int) -> list:
     )
     forcestate.identify(small, mass=MASS, terms=TERMS)  # loads numba's cached kernels
     rows = []
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     rec = forcestate.Recording.from_arrays(sample_rate=RATE, **data)
     result = forcestate.identify(rec, mass=MASS, terms=TERMS)
-    rows.append(("forcestate.identify (defaults)", time.perf_counter() - start, result))
+    rows.append(("forcestate.identify (defaults)", *_since(start, cpu), result))
     x, force = data["displacement"], data["force"]
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     v = ps.FiniteDifference()._differentiate(x[:, None], 1.0 / RATE)[:, 0]
     library = ps.GeneralizedLibrary(
         [
@@ -126,26 +156,37 @@ def in_process(n: int) -> list:
     model.fit(np.column_stack([x, v]), t=1.0 / RATE, u=force)
     xi = model.coefficients()[1]  # x'' = xi . [x, x^3, x', sign(x'), u]
     sindy = dict(zip(("k1", "k3", "b1", "f_f"), (-MASS * xi[:4]).tolist(), strict=True))
-    rows.append(("pysindy (own derivatives)", time.perf_counter() - start, sindy))
-    start = time.perf_counter()
+    rows.append(("pysindy (own derivatives)", *_since(start, cpu), sindy))
+    start, cpu = time.perf_counter(), time.process_time()
     v = np.gradient(x, 1.0 / RATE)
     a = np.gradient(v, 1.0 / RATE)
     design = np.column_stack([x, v, x**3, np.sign(v)])
     scale = np.sqrt(np.mean(design**2, axis=0))
     coef = np.linalg.lstsq(design / scale, force - MASS * a, rcond=None)[0] / scale
     lstsq = dict(zip(("k1", "b1", "k3", "f_f"), coef.tolist(), strict=True))
-    rows.append(("numpy lstsq (gradient)", time.perf_counter() - start, lstsq))
+    rows.append(("numpy lstsq (gradient)", *_since(start, cpu), lstsq))
     out = []
-    for name, seconds, found in rows:
+    for name, seconds, cpu_seconds, found in rows:
         values = found if isinstance(found, dict) else found.model.values()
         values = {k: float(values[k]) for k in TRUTH}
-        out.append({"method": name, "n": n, "seconds": seconds, "errors": errors(values)})
+        out.append(
+            {
+                "method": name,
+                "n": n,
+                "seconds": seconds,
+                "cpu_seconds": cpu_seconds,
+                "errors": errors(values),
+            }
+        )
     return out
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--sizes", default="1e6", help="comma-separated record lengths")
+    parser.add_argument(
+        "--hdf5", type=float, default=0, help="also an HDF5 record of this length (e.g. 1e8)"
+    )
     parser.add_argument("--worker", type=float, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.worker:
@@ -153,28 +194,32 @@ def main(argv=None) -> int:
         return 0
     print("CLI, default options, fresh process (wall includes start-up and imports)")
     print(
-        f"{'record':<22} {'options':<16} {'wall s':>7} {'peak MB':>8} {'input MB':>8} "
-        f"{'load':>5}  max |rel. error|"
+        f"{'record':<22} {'options':<16} {'wall s':>7} {'CPU s':>6} {'peak MB':>8} "
+        f"{'input MB':>8} {'load':>5}  max |rel. error|"
     )
     rows = []
-    for n in (int(float(s)) for s in args.sizes.split(",")):
+    jobs = []
+    for n in (int(float(s)) for s in args.sizes.split(",") if s):
         runs = [(".npz", ()), (".csv", ())]
         if n <= 1_000_000:
             runs += [(".npz", ("--terms", "auto")), (".npz", ("--fit-mass",))]
-        for suffix, extra in runs:
-            options = " ".join(extra) or "default"
-            row = run_cli(record(n, suffix), extra)
-            row.update(n=n, format=suffix, options=options)
-            rows.append(row)
-            if "error" in row:
-                print(f"{n:>9.0e} {suffix:<12} {options:<16} error: {row['error']}")
-                continue
-            worst = max((errors(row["values"]) or {"-": float("nan")}).values(), default=0)
-            print(
-                f"{n:>9.0e} {suffix:<12} {options:<16} {row['seconds']:7.2f} "
-                f"{row['peak_rss_mb']:8.0f} {row['input_mb']:8.0f} {row['load']:5.1f}  "
-                f"{worst:.2e}"
-            )
+        jobs += [(n, suffix, extra) for suffix, extra in runs]
+    if args.hdf5:
+        jobs.append((int(args.hdf5), ".h5", ()))
+    for n, suffix, extra in jobs:
+        options = " ".join(extra) or "default"
+        row = run_cli(record(n, suffix), extra)
+        row.update(n=n, format=suffix, options=options)
+        rows.append(row)
+        if "error" in row:
+            print(f"{n:>9.0e} {suffix:<12} {options:<16} error: {row['error']}")
+            continue
+        worst = max((errors(row["values"]) or {"-": float("nan")}).values(), default=0)
+        print(
+            f"{n:>9.0e} {suffix:<12} {options:<16} {row['seconds']:7.2f} "
+            f"{row['cpu_seconds']:6.2f} {row['peak_rss_mb']:8.0f} {row['input_mb']:8.0f} "
+            f"{row['load']:5.1f}  {worst:.2e}"
+        )
     done = subprocess.run(
         [sys.executable, __file__, "--worker", "1e6"], capture_output=True, text=True, check=False
     )
@@ -184,8 +229,8 @@ def main(argv=None) -> int:
     for row in peers:
         errs = " ".join(f"{k} {v:.2e}" for k, v in row["errors"].items())
         print(
-            f"{row['method']:<32} {row['seconds']:7.2f} s  x{row['seconds'] / reference:5.2f}"
-            f"  {errs}"
+            f"{row['method']:<32} {row['seconds']:7.2f} s (CPU {row['cpu_seconds']:5.2f} s)"
+            f"  x{row['seconds'] / reference:5.2f}  {errs}"
         )
     results = Path(__file__).resolve().parent / "results"
     results.mkdir(exist_ok=True)
