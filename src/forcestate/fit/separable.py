@@ -151,14 +151,17 @@ def _middle_of_masked(values: np.ndarray, mask: np.ndarray, size: int) -> np.nda
     counts = [int(np.count_nonzero(mask[lo : lo + step])) for lo in range(0, mask.size, step)]
     total = sum(counts)
     first = max(0, (total - size) // 2)  # position of the first kept sample among the masked
-    pieces, seen = [], 0
+    out = np.empty(min(size, total))
+    seen = filled = 0
     for chunk, count in enumerate(counts):
         if seen + count > first and seen < first + size:
             lo = chunk * step
             picked = values[lo : lo + step][mask[lo : lo + step]]
-            pieces.append(picked[max(0, first - seen) : first + size - seen])
+            piece = picked[max(0, first - seen) : first + size - seen]
+            out[filled : filled + piece.size] = piece
+            filled += piece.size
         seen += count
-    return np.concatenate(pieces) if pieces else np.empty(0)
+    return out
 
 
 def dominant_frequency(
@@ -173,14 +176,17 @@ def dominant_frequency(
     (a resolution of fs / 2^20, at a bounded cost).  With ``mask`` (bool, shape
     (n_samples,)) the record is ``displacement[mask]``, taken without copying all of it.
     """
-    if mask is not None:
-        displacement = _middle_of_masked(np.asarray(displacement, float), mask, max_samples)
-    displacement = np.asarray(displacement, dtype=float)
-    if displacement.size > max_samples:
-        start = (displacement.size - max_samples) // 2
-        displacement = displacement[start : start + max_samples]
-    spectrum = np.abs(np.fft.rfft(displacement - np.mean(displacement)))
-    freqs = np.fft.rfftfreq(displacement.size, 1.0 / sample_rate)
+    if mask is not None:  # a new array: centred in place
+        centred = _middle_of_masked(np.asarray(displacement, float), mask, max_samples)
+        centred -= np.mean(centred)
+    else:
+        displacement = np.asarray(displacement, dtype=float)
+        if displacement.size > max_samples:
+            start = (displacement.size - max_samples) // 2
+            displacement = displacement[start : start + max_samples]
+        centred = displacement - np.mean(displacement)
+    spectrum = np.abs(np.fft.rfft(centred))
+    freqs = np.fft.rfftfreq(centred.size, 1.0 / sample_rate)
     spectrum[0] = 0.0
     return float(freqs[int(np.argmax(spectrum))]) or float(freqs[1])
 
