@@ -217,7 +217,7 @@ def _smooth_chunks(gains: SmootherGains, chunks: Sequence, keep_forward: bool, p
             state = _warm_state(gains, np.hstack(pieces))
         boundary.append(state)
         w = _forward(gains, y, state, pool)
-        state = w[:, -1]
+        state = w[:, -1].copy()  # a view would keep the chunk's forward states alive
         if keep_forward:
             kept.append(w)
     carried = None
