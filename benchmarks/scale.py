@@ -23,7 +23,7 @@ samples (start-up and |x'| < 5 % max |x'| removed); only their fit is timed, so
 forcestate's time (estimation + map + fit) is compared against the peers' fit alone.
 
     python benchmarks/scale.py                # sizes 1e5, 1e6, 1e7 and the simulation
-    python benchmarks/scale.py --hdf5 1e8     # also stream a 1e8-sample HDF5 record
+    python benchmarks/scale.py --hdf5 1e8     # also a 1e8-sample HDF5 record (CLI + stream)
     python benchmarks/scale.py --methods forcestate-stream-smoother --sizes 1e6
     # an older tree beside the current one: git archive REV src | tar -x -C /tmp/old
     python benchmarks/scale.py --sizes 1e6 --baseline-src /tmp/old/src \
@@ -486,6 +486,8 @@ def main(argv=None) -> dict:
                 str(Path(__file__).with_name("user_path.py")),
                 "--sizes",
                 args.user_sizes,
+                "--hdf5",
+                str(args.hdf5),  # the CLI on the HDF5 record too (0: none)
             ],
             check=False,
         )

@@ -5,11 +5,13 @@ Part of :mod:`benchmarks.scale` (which runs it first); alone::
 
     python benchmarks/user_path.py                    # 1e6 samples, .npz and .csv
     python benchmarks/user_path.py --sizes 1e6,1e7    # adds the 1e7-sample records
+    python benchmarks/user_path.py --hdf5 1e8         # and a 1e8-sample HDF5 (streamed)
 
 CLI rows: ``forcestate identify REC --mass 0.9 --terms k1,b1,k3,f_f --json r.json``
 (also ``--terms auto`` and ``--fit-mass`` on the .npz), wall time of the whole process
-(interpreter start, imports, reading, identification, JSON) and its peak RSS (VmHWM read
-by the process at exit), in a fresh process per run; the records hold time, force,
+(interpreter start, imports, reading, identification, JSON), its CPU seconds (user + sys
+from the child's rusage; the machine may be shared, so compare CPU) and its peak RSS
+(VmHWM read by the process at exit), in a fresh process per run; the records hold time, force,
 acceleration and displacement (benchmarks.scale's noisy prescribed motion).
 
 In-process rows, one fresh process, the same 1e6-sample record loaded once:
