@@ -664,24 +664,3 @@ def test_streamed_fit_equals_numpy_lstsq_on_the_column_scaled_design():
     got = streamed.model.values()
     for name, value in zip(TERMS.split(","), coefficients, strict=True):
         np.testing.assert_allclose(got[name], value, rtol=1e-9, atol=0, err_msg=name)
-
-
-def test_spilled_smoother_states_give_the_numbers_of_smoothing_again(noisy_recording, monkeypatch):
-    """States that do not fit the cache are spilled to a temporary file and read back: the
-    result is that of the cache and of smoothing the record again for every reduction."""
-    import forcestate.stream.smoother as streamed
-
-    rec = _without_velocity(noisy_recording)
-    args = (rec.force, rec.acceleration, rec.displacement)
-    options = dict(
-        sample_rate=rec.sample_rate, mass=0.9, terms=TERMS, estimator="smoother", chunk_size=1000
-    )
-    spilled = identify_arrays(*args, cache_bytes=0, **options)
-    cached = identify_arrays(*args, cache_bytes=1 << 30, **options)
-    monkeypatch.setattr(streamed, "_open_spill", lambda plan: None)
-    again = identify_arrays(*args, cache_bytes=0, **options)
-    for other in (cached, again):
-        for name, value in spilled.model.values().items():
-            np.testing.assert_allclose(
-                value, other.model.values()[name], rtol=1e-12, err_msg=f"{name} [SI]"
-            )

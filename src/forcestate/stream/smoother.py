@@ -9,9 +9,7 @@ past the start-up and before the end transient (the friction threshold, with the
 smoother's velocity noise floor 3 x std as in :func:`fit.linear.sample_mask`), then the
 normal equations and data range, then the map and the exact residual sums.  When the
 states of the whole record fit in ``cache_bytes`` (24 bytes a sample) the smoother runs
-once and the later reductions read the cache; otherwise they are spilled to an anonymous
-temporary file and read back (the smoother then still runs once), or smoothed again for
-each reduction when no file can be written.
+once and the later reductions read the cache; otherwise it runs once per reduction.
 
 The gains are designed as :func:`estimation.smoother.smoother_states` designs them: the
 lowest test frequency of the force spectrum sets the bias/drift frequencies, the noise
@@ -23,7 +21,6 @@ longer records are designed from their middle ``EXACT_SPECTRUM_LIMIT`` samples.
 
 from __future__ import annotations
 
-import os
 from collections.abc import Sequence
 
 import numpy as np
@@ -154,47 +151,8 @@ def smoothed_chunks(source, plan):
         yield index, states, ft, force, bias_sum
 
 
-class _Spill:
-    """Smoothed states and F_T of every chunk in an anonymous temporary file (24 bytes a
-    sample: x, x', F_T), so the later reductions read them back instead of smoothing the
-    record again.  The file is deleted when closed; it lives in the page cache, not in the
-    process's memory."""
-
-    def __init__(self, plan):
-        import tempfile
-
-        self.chunks = plan.chunks
-        self.file = tempfile.TemporaryFile(prefix="forcestate-states-")
-
-    def write(self, index: int, states: np.ndarray, ft: np.ndarray) -> None:
-        start, stop = self.chunks[index]
-        block = np.empty((stop - start, 3))
-        block[:, :2], block[:, 2] = states, ft
-        os.pwrite(self.file.fileno(), block.tobytes(), 24 * start)
-
-    def read(self, index: int) -> tuple:
-        start, stop = self.chunks[index]
-        data = os.pread(self.file.fileno(), 24 * (stop - start), 24 * start)
-        block = np.frombuffer(data, dtype=float).reshape(stop - start, 3)
-        return np.ascontiguousarray(block[:, :2]), np.ascontiguousarray(block[:, 2])
-
-    def close(self) -> None:
-        self.file.close()
-
-
-def _open_spill(plan):
-    try:
-        return _Spill(plan)
-    except OSError:  # no writable temporary directory: smooth again instead
-        return None
-
-
-def run_smoother_plan(source, plan, *, cache_bytes: int = 0, spill: bool = True):
+def run_smoother_plan(source, plan, *, cache_bytes: int = 0):
     """The smoother passes of a plan; returns the reduced pieces of :func:`stream.finish`.
-
-    States that do not fit ``cache_bytes`` are spilled to a temporary file (``spill``;
-    :class:`_Spill`) and read back by the later reductions, or, with ``spill=False`` or
-    when the file cannot be written, smoothed again for each (the same numbers).
 
     Returns
     -------
@@ -209,15 +167,6 @@ def run_smoother_plan(source, plan, *, cache_bytes: int = 0, spill: bool = True)
     """
     keep = plan.n_samples * 24 <= cache_bytes
     cache = {}
-    store = None if keep or not spill else _open_spill(plan)
-    try:
-        return _smoother_passes(source, plan, keep, cache, store)
-    finally:
-        if store is not None:
-            store.close()
-
-
-def _smoother_passes(source, plan, keep, cache, store):
     vmax, bias_total, rows = 0.0, 0.0, 0
     for index, states, ft, _, bias_sum in smoothed_chunks(source, plan):
         lo, hi = used_range(plan, index)
@@ -227,12 +176,6 @@ def _smoother_passes(source, plan, keep, cache, store):
         rows += hi - lo
         if keep:
             cache[index] = (states, ft)
-        elif store is not None:
-            try:
-                store.write(index, states, ft)
-            except OSError:  # the disk is full: smooth again instead
-                store.close()
-                store = None
     mean_bias = bias_total / rows if rows and plan.gains.bias_state else float("nan")
     threshold = 0.0
     if plan.sign_fraction is not None:
@@ -242,8 +185,6 @@ def _smoother_passes(source, plan, keep, cache, store):
         """(index, states, F_T, F or None when the states were kept) of every chunk."""
         if keep:
             yield from ((i, *cache[i], None) for i in sorted(cache, reverse=True))
-        elif store is not None:  # in the order they were smoothed: the last chunk first
-            yield from ((i, *store.read(i), None) for i in reversed(range(len(plan.chunks))))
         else:  # smoothed again: the force it read comes along
             yield from ((i, s, ft, f) for i, s, ft, f, _ in smoothed_chunks(source, plan))
 
