@@ -164,6 +164,23 @@ def _middle_of_masked(values: np.ndarray, mask: np.ndarray, size: int) -> np.nda
     return out
 
 
+def _fast_length(n: int) -> int:
+    """The smallest 2^a 3^b 5^c >= n: a length numpy's FFT takes without Bluestein's
+    algorithm (which for a length with a large prime factor needs buffers of 2^22 complex
+    values and more: 100 MB for 7.7e5 samples)."""
+    best, two = 2 * n, 1
+    while two < best:
+        three = two
+        while three < best:
+            five = three
+            while five < n:
+                five *= 5
+            best = min(best, five)
+            three *= 3
+        two *= 2
+    return best
+
+
 def dominant_frequency(
     displacement: np.ndarray,
     sample_rate: float,
@@ -173,7 +190,9 @@ def dominant_frequency(
     """Frequency [Hz] of the largest spectral peak of the displacement.
 
     A record longer than ``max_samples`` is read on its middle ``max_samples`` samples
-    (a resolution of fs / 2^20, at a bounded cost).  With ``mask`` (bool, shape
+    (a resolution of fs / 2^20, at a bounded cost); the spectrum is that of the samples
+    zero-padded to :func:`_fast_length` (at most 7 % longer beyond 1000 samples: the same
+    spectrum sampled on a slightly finer grid).  With ``mask`` (bool, shape
     (n_samples,)) the record is ``displacement[mask]``, taken without copying all of it.
     """
     if mask is not None:  # a new array: centred in place
@@ -185,8 +204,9 @@ def dominant_frequency(
             start = (displacement.size - max_samples) // 2
             displacement = displacement[start : start + max_samples]
         centred = displacement - np.mean(displacement)
-    spectrum = np.abs(np.fft.rfft(centred))
-    freqs = np.fft.rfftfreq(centred.size, 1.0 / sample_rate)
+    length = _fast_length(centred.size)  # zero-padded to a fast FFT length
+    spectrum = np.abs(np.fft.rfft(centred, n=length))
+    freqs = np.fft.rfftfreq(length, 1.0 / sample_rate)
     spectrum[0] = 0.0
     return float(freqs[int(np.argmax(spectrum))]) or float(freqs[1])
 
