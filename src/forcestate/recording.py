@@ -69,8 +69,12 @@ def check_signal(
         raise InputError(
             f"must be one-dimensional, got shape {array.shape}", source=source, channel=name
         )
-    bad = ~np.isfinite(array)
-    if bad.any():
+    # one reduction, no temporaries: the sum is finite when every value is (a sum that
+    # overflows on finite values falls through to the element-wise check, which passes)
+    with np.errstate(over="ignore", invalid="ignore"):
+        total = np.add.reduce(array)
+    bad = None if np.isfinite(total) else ~np.isfinite(array)
+    if bad is not None and bad.any():
         where = np.flatnonzero(bad)
         raise InputError(
             f"{bad.sum()} non-finite value(s) (NaN or inf), first at sample {where[0]}",
