@@ -113,7 +113,12 @@ def _scaled_inputs(
             raise InputError(
                 f"has {column.size} samples but {gains.channels[0]} has {length}", channel=name
             )
-    return np.vstack(columns) / gains._modal["input_scale"][:, None] - offsets[:, None]
+    out = np.empty((len(columns), length))  # (column / scale) - offset, in one array
+    for i, column in enumerate(columns):
+        np.divide(column, gains._modal["input_scale"][i], out=out[i])
+        if offsets.size:
+            out[i] -= offsets[i]
+    return out
 
 
 def _pool(workers: int):
