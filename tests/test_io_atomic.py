@@ -22,3 +22,30 @@ def test_written_files_have_the_umask_mode_and_no_temporaries(tmp_path):
 def test_missing_folder_is_an_input_error(tmp_path):
     with pytest.raises(InputError, match="does not exist"):
         atomic_write_text(tmp_path / "nope" / "x.txt", "x")
+
+
+def test_a_signal_another_thread_takes_during_a_held_section_comes_after_it():
+    """With SIGINT blocked in the main thread the kernel hands it to another thread, and
+    Python would still raise in the main thread at its next bytecode: the held section
+    must run to its end and the KeyboardInterrupt come when it is released."""
+    import os
+    import signal
+    import threading
+
+    from forcestate.io.atomic import _hold_signals, _release_signals
+
+    held = _hold_signals()
+    reached = False
+    try:
+        sender = threading.Thread(target=os.kill, args=(os.getpid(), signal.SIGINT))
+        sender.start()
+        sender.join()
+        total = sum(range(10_000))  # bytecodes at which a handler would run
+        reached = total > 0
+    except KeyboardInterrupt:
+        _release_signals(held)
+        raise AssertionError("the signal interrupted the held section") from None
+    with pytest.raises(KeyboardInterrupt):
+        _release_signals(held)
+    assert reached
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler

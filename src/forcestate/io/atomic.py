@@ -205,8 +205,8 @@ class OutputTransaction:
                 _to_stdout(data)
             self._stdout = []
         finally:
+            self.rollback()  # before a held signal is sent again (its handler may raise)
             _release_signals(held)
-            self.rollback()
 
     def rollback(self) -> None:
         """Remove every staged temporary file; the targets stay as they were."""
@@ -226,15 +226,35 @@ class OutputTransaction:
             self.rollback()
 
 
+_HELD = (signal.SIGINT, signal.SIGTERM)
+
+
 def _hold_signals():
+    """Hold SIGINT and SIGTERM off until :func:`_release_signals`.
+
+    Blocking them in the main thread is not enough: the kernel then hands a signal to
+    another thread (BLAS, Arrow and numba keep some), and Python still runs the handler in
+    the main thread at its next bytecode.  So the handlers are replaced by ones that only
+    note the signal, which :func:`_release_signals` sends again once the real handlers are
+    back.
+    """
     if threading.current_thread() is not threading.main_thread():
         return None
-    return signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+    pending = []
+    handlers = {signum: signal.signal(signum, lambda n, _: pending.append(n)) for signum in _HELD}
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, set(_HELD))
+    return mask, handlers, pending
 
 
-def _release_signals(previous) -> None:
-    if previous is not None:
-        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+def _release_signals(held) -> None:
+    if held is None:
+        return
+    mask, handlers, pending = held
+    signal.pthread_sigmask(signal.SIG_SETMASK, mask)  # a blocked one is noted now
+    for signum, handler in handlers.items():
+        signal.signal(signum, handler)
+    for signum in dict.fromkeys(pending):  # the real handler runs now (and may raise)
+        signal.raise_signal(signum)
 
 
 def _write_temporary(folder: Path, path: Path, data: bytes, register) -> str:
