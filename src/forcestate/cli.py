@@ -664,9 +664,6 @@ def _run(args) -> int:
 
 def main(argv=None) -> int:
     """Entry point of ``forcestate``; returns the exit code."""
-    from forcestate.allocator import reuse_large_blocks
-
-    reuse_large_blocks()  # the command owns its process: reuse freed arrays' pages
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
