@@ -264,9 +264,14 @@ def force_state_map(
         index = cell_index(x, v, x_edges, v_edges)
         keep = index >= 0
         index, force = index[keep], force[keep]
-        count += np.bincount(index, minlength=size)
-        total += np.bincount(index, weights=force, minlength=size)
-        squares += np.bincount(index, weights=force**2, minlength=size)
+        cells = None
+        if size > 4 * index.size:  # a fine grid: count over the cells this chunk visits
+            cells, index = np.unique(index, return_inverse=True)
+        n_cells = size if cells is None else cells.size
+        where = slice(None) if cells is None else cells
+        count[where] += np.bincount(index, minlength=n_cells)
+        total[where] += np.bincount(index, weights=force, minlength=n_cells)
+        squares[where] += np.bincount(index, weights=force**2, minlength=n_cells)
     shape = (nx, nv)
     return ForceStateMap(
         x_edges,
