@@ -28,7 +28,8 @@ def transmitted_force(force: np.ndarray, acceleration: np.ndarray, mass: float) 
     mass : float
         Effective mass M [kg].
     """
-    return np.asarray(force, dtype=float) - float(mass) * np.asarray(acceleration, dtype=float)
+    out = np.multiply(float(mass), np.asarray(acceleration, dtype=float))  # one new array
+    return np.subtract(np.asarray(force, dtype=float), out, out=out)
 
 
 @dataclass(frozen=True)
@@ -157,13 +158,48 @@ def grid_edges(displacement, velocity, bins=(25, 25), margin: float = 1e-9) -> t
     return edges[0], edges[1]
 
 
+def masked_rms(values: np.ndarray, mask: np.ndarray) -> float:
+    """RMS of ``values[mask]`` (NaN when the mask is empty), walked in chunks: no copies."""
+    total, count = 0.0, 0
+    for lo in range(0, values.size, 1 << 16):
+        piece = values[lo : lo + (1 << 16)][mask[lo : lo + (1 << 16)]]
+        total += float(piece @ piece)
+        count += piece.size
+    return float(np.sqrt(total / count)) if count else float("nan")
+
+
+def _bin_of(values: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """``searchsorted(edges, values, side="right") - 1`` for increasing, evenly spaced edges.
+
+    The bin from arithmetic, then corrected by one where rounding put it beside the edge
+    (so a value on an edge lands exactly where ``searchsorted`` puts it); about 10x faster
+    than the binary search on long records.  Edges that are not even use the search.
+    """
+    n = edges.size - 1
+    width = (edges[-1] - edges[0]) / n
+    if n < 1 or not width > 0 or not np.allclose(np.diff(edges), width, rtol=1e-9, atol=0):
+        return np.searchsorted(edges, values, side="right") - 1
+    guess = np.floor((values - edges[0]) / width)
+    np.clip(guess, -1, n, out=guess)
+    index = guess.astype(np.int64)
+    padded = np.concatenate([[-np.inf], edges, [np.inf]])  # padded[i + 1] = edges[i]
+    index -= values < padded[index + 1]  # below its lower edge: one down
+    index += values >= padded[index + 2]  # at or above its upper edge: one up
+    return index
+
+
 def cell_index(displacement, velocity, displacement_edges, velocity_edges) -> np.ndarray:
     """Flat cell index of each sample, -1 outside the grid, shape (n_samples,)."""
     nx, nv = displacement_edges.size - 1, velocity_edges.size - 1
-    ix = np.searchsorted(displacement_edges, displacement, side="right") - 1
-    iv = np.searchsorted(velocity_edges, velocity, side="right") - 1
-    inside = (ix >= 0) & (ix < nx) & (iv >= 0) & (iv < nv)
-    return np.where(inside, ix * nv + iv, -1)
+    displacement, velocity = np.asarray(displacement, float), np.asarray(velocity, float)
+    out = np.empty(displacement.size, dtype=np.int64)
+    for lo in range(0, displacement.size, 1 << 16):
+        hi = lo + (1 << 16)
+        ix = _bin_of(displacement[lo:hi], displacement_edges)
+        iv = _bin_of(velocity[lo:hi], velocity_edges)
+        inside = (ix >= 0) & (ix < nx) & (iv >= 0) & (iv < nv)
+        out[lo:hi] = np.where(inside, ix * nv + iv, -1)
+    return out
 
 
 def force_state_map(
@@ -174,6 +210,7 @@ def force_state_map(
     bins=(25, 25),
     edges: tuple | None = None,
     min_count: int = 3,
+    mask: np.ndarray | None = None,
 ) -> ForceStateMap:
     """Bin the transmitted force over a (x, x') grid.
 
@@ -191,6 +228,9 @@ def force_state_map(
         Explicit displacement and velocity edges.
     min_count : int
         Cells with fewer samples are holes.
+    mask : ndarray of bool, shape (n_samples,), optional
+        Only these samples are binned (as if the arrays were indexed by it, without the
+        copies: the record is walked in chunks of 2^16 samples, summing per cell).
 
     Returns
     -------
@@ -198,14 +238,46 @@ def force_state_map(
     """
     if min_count < 1:
         raise InputError("min_count must be at least 1")
-    x_edges, v_edges = edges if edges is not None else grid_edges(displacement, velocity, bins)
+    n = np.size(displacement)
+    step = 1 << 16
+
+    def pieces():
+        for lo in range(0, n, step):
+            keep = slice(None) if mask is None else mask[lo : lo + step]
+            yield (
+                np.asarray(displacement[lo : lo + step], float)[keep],
+                np.asarray(velocity[lo : lo + step], float)[keep],
+                np.asarray(transmitted[lo : lo + step], float)[keep],
+            )
+
+    if edges is None:
+        ranges = [(x.min(), x.max(), v.min(), v.max()) for x, v, _ in pieces() if x.size]
+        if not ranges:
+            raise InputError("no samples to map")
+        lows, highs = np.min(ranges, axis=0), np.max(ranges, axis=0)
+        edges = grid_edges(np.array([lows[0], highs[1]]), np.array([lows[2], highs[3]]), bins)
+    x_edges, v_edges = edges
     nx, nv = x_edges.size - 1, v_edges.size - 1
-    index = cell_index(displacement, velocity, x_edges, v_edges)
-    keep = index >= 0
     size = nx * nv
-    count = np.bincount(index[keep], minlength=size).reshape(nx, nv)
-    total = np.bincount(index[keep], weights=transmitted[keep], minlength=size).reshape(nx, nv)
-    squares = np.bincount(index[keep], weights=transmitted[keep] ** 2, minlength=size).reshape(
-        nx, nv
+    count, total, squares = np.zeros(size, np.int64), np.zeros(size), np.zeros(size)
+    for x, v, force in pieces():
+        index = cell_index(x, v, x_edges, v_edges)
+        keep = index >= 0
+        index, force = index[keep], force[keep]
+        cells = None
+        if size > 4 * index.size:  # a fine grid: count over the cells this chunk visits
+            cells, index = np.unique(index, return_inverse=True)
+        n_cells = size if cells is None else cells.size
+        where = slice(None) if cells is None else cells
+        count[where] += np.bincount(index, minlength=n_cells)
+        total[where] += np.bincount(index, weights=force, minlength=n_cells)
+        squares[where] += np.bincount(index, weights=force**2, minlength=n_cells)
+    shape = (nx, nv)
+    return ForceStateMap(
+        x_edges,
+        v_edges,
+        count.reshape(shape),
+        total.reshape(shape),
+        squares.reshape(shape),
+        min_count,
     )
-    return ForceStateMap(x_edges, v_edges, count, total, squares, min_count)

@@ -30,29 +30,28 @@ import numpy as np
 from forcestate.errors import InputError
 from forcestate.estimation import States, estimate_states
 from forcestate.estimation.spectral import band_force, default_estimator
+from forcestate.fit.auto_terms import select_on_rows
 from forcestate.fit.consistency import BandGain, band_gain, restore_states
 from forcestate.fit.diagnostics import fit_warnings, selection_warnings
 from forcestate.fit.linear import (
     DEFAULT_SIGN_VELOCITY_FRACTION,
     LinearFit,
-    breakaway_samples,
     fit_linear,
 )
 from forcestate.fit.objective import (
     OBJECTIVES,
-    SELECTION_MIN_EFFECT,
     choose_by_holdout,
-    selection_rows,
     with_displacement_objective,
 )
 from forcestate.fit.problem import (
     FitData,
+    chunkable,
+    fit_chunked,
     fit_data,
     fitted_parameter,
     jacobian,
     parameter_errors,
     shape_ranges,
-    stick_builder,
 )
 from forcestate.fit.separable import (
     SeparableFit,
@@ -60,15 +59,20 @@ from forcestate.fit.separable import (
     fit_separable,
 )
 from forcestate.fit.uncertainty import Uncertainty, mass_sensitivity
-from forcestate.forcemap import force_state_map, transmitted_force
+from forcestate.forcemap import force_state_map, masked_rms, transmitted_force
 from forcestate.identification import Identification
 from forcestate.model import IdentifiedModel, Parameter
 from forcestate.planning import ErrorAnalysis, natural_frequency
 from forcestate.recording import Recording
-from forcestate.terms import SHAPE_PARAMETERS, StateData, design_matrix, parse_terms, shape_names
+from forcestate.terms import (
+    SHAPE_PARAMETERS,
+    parse_terms,
+    shape_names,
+)
 from forcestate.threads import on_one_blas_thread
 
 if TYPE_CHECKING:  # selection imports scipy.optimize: loaded when terms="auto" runs
+    from forcestate.fit.gram import ChunkedFit
     from forcestate.fit.selection import Selection
 
 __all__ = ["Identification", "identify"]
@@ -187,14 +191,15 @@ def _estimated_states(
     """Step 2: (states, force [N], spectral cut-off [Hz] or None, the restored gain or None)."""
     if estimator is None:
         estimator = default_estimator(recording, request.objective)
-    if states is None:
+    own_states = states is None  # estimated here: its arrays may be overwritten
+    if own_states:
         states = estimate_states(recording, estimator, **(estimator_options or {}))
     force, cutoff = band_force(recording, states, estimator_options)
     gain = None
     if request.restore_gain and states.estimator == "smoother" and not states.gain_restored:
         gain = band_gain(recording, states)
         if gain is not None:
-            states = restore_states(states, gain)
+            states = restore_states(states, gain, in_place=own_states)
     return states, force, cutoff, gain
 
 
@@ -215,70 +220,6 @@ def _rows_of(recording: Recording, states: States, force: np.ndarray, request: _
     )
 
 
-def _selected(
-    data: FitData,
-    request: _Request,
-    ranges: dict[str, ShapeRange],
-) -> Selection:
-    """The terms chosen from the candidate library (``terms="auto"``).
-
-    Equation objective: selected on the unfiltered rows (the low-pass that keeps the
-    fitted mass free of the accelerometer noise also spreads the force of the unfitted
-    sticking samples, which no friction column describes, into the fitted ones).
-    Displacement objective: on the compliance-weighted rows (:mod:`forcestate.fit.objective`).
-    """
-    from forcestate.fit.selection import select_terms, stick_velocity_scale
-
-    if request.fit_on == "map":
-        raise InputError("terms='auto' fits on samples; use fit_on='samples'")
-    states, used, target, shape = data.states, data.used, data.target, request.shape
-    acceleration, fixed_mass = states.acceleration, request.fixed_mass
-    mass_force = None if request.fit_mass else request.mass_uncertainty * fixed_mass * acceleration
-    if request.objective == "displacement":  # the compliance-weighted rows: not pointwise
-        state = StateData(states.displacement, states.velocity, states.sample_rate)
-        rows = selection_rows(
-            "displacement", states, target, used, None if request.fit_mass else fixed_mass
-        )
-        selection = select_terms(
-            lambda ns, sh: rows(design_matrix(ns, state, {**sh, **shape})),
-            rows(target),
-            ranges,
-            library=request.names,
-            extra_column=rows(acceleration) if request.fit_mass else None,
-            row_index=rows.positions,
-            mass_force=None if mass_force is None else rows(mass_force),
-            min_effect=SELECTION_MIN_EFFECT,
-        )
-    else:
-        stick, direction = breakaway_samples(
-            states.velocity, used, stick_velocity_scale(states.velocity, used, states.velocity_std)
-        )
-        stick_rows = (stick_builder(states, stick, direction, shape), target[stick], stick)
-        if request.fit_mass:  # the mass column on the breakaway rows (x'' there is about 0)
-            stick_rows = (*stick_rows, acceleration[stick])
-        # no memory term is a candidate on one record: the columns need only the used rows
-        used_x, used_v = states.displacement[used], states.velocity[used]
-
-        def build_selection(ns, sh, rows=slice(None)):
-            part = StateData(used_x[rows], used_v[rows], states.sample_rate)
-            return design_matrix(ns, part, {**sh, **shape})
-
-        selection = select_terms(
-            build_selection,
-            target[used],
-            ranges,
-            library=request.names,
-            extra_column=acceleration[used] if request.fit_mass else None,
-            stick_rows=stick_rows,
-            row_index=np.flatnonzero(used),
-            mass_force=None if mass_force is None else mass_force[used],
-            pointwise=True,
-        )
-    if not selection.terms:
-        raise InputError("term selection found no term that explains the force")
-    return selection
-
-
 def _chosen_terms(
     recording: Recording, data: FitData, request: _Request
 ) -> tuple[Selection | None, tuple[str, ...], dict[str, ShapeRange], dict | None, _Request]:
@@ -288,7 +229,16 @@ def _chosen_terms(
     ranges = shape_ranges(data, request.names, request.shape)
     if not request.auto:
         return None, request.names, ranges, None, request
-    selection = _selected(data, request, ranges)
+    selection = select_on_rows(
+        data,
+        ranges,
+        library=request.names,
+        shape=request.shape,
+        fit_on=request.fit_on,
+        objective=request.objective,
+        fixed_mass=None if request.fit_mass else request.fixed_mass,
+        mass_uncertainty=request.mass_uncertainty,
+    )
     names, holdout = selection.terms, None
     if request.objective == "displacement":  # the hold-out decides; shapes of the weighted rows
         holdout = choose_by_holdout(
@@ -320,23 +270,25 @@ class _Solution:
         The fitted quantities: the terms, then ``mass`` when it is fitted.
     free : tuple of str
         The shape parameters found by the search.
-    fit : LinearFit
-        The coefficients (and M last with a fitted mass) at the final shape values.
+    fit : LinearFit or ChunkedFit
+        The coefficients (and M last with a fitted mass) at the final shape values; a
+        :class:`~forcestate.fit.gram.ChunkedFit` (with its own uncertainty and mass
+        sensitivity) when the fit ran on per-chunk statistics.
     shape : dict of str to float
         Every shape parameter's value, given or found [SI].
     shape_fit : SeparableFit or None
         The shape search, when one ran.
-    design : ndarray, shape (n_rows, n_labels)
-        The fit's design rows at ``shape``.
+    design : ndarray, shape (n_rows, n_labels), or None
+        The fit's design rows at ``shape`` (None when fitted in chunks: never built).
     """
 
     names: tuple[str, ...]
     labels: tuple[str, ...]
     free: tuple[str, ...]
-    fit: LinearFit
+    fit: LinearFit | ChunkedFit
     shape: dict[str, float]
     shape_fit: SeparableFit | None
-    design: np.ndarray
+    design: np.ndarray | None
 
     @property
     def values(self) -> dict[str, float]:
@@ -354,6 +306,11 @@ def _solve(
     def build_rows(values):
         return data.rows(data.columns(names, values, fit_mass))[0]
 
+    plain = request.covariance == "batch-means" and request.objective == "equation"
+    if plain and not request.auto and not ranges and chunkable(data, names):
+        # given memoryless terms on samples: per-chunk statistics, no design of the record
+        fit = fit_chunked(data, names, shape, fit_mass, uncertainty=request.uncertainty)
+        return _Solution(names, labels, free, fit, shape, None, None)
     if not ranges:
         design, rows_target, n_excl = data.rows(data.columns(names, shape, fit_mass))
         fit = fit_linear(design, rows_target, labels, n_excluded=n_excl, on=on)
@@ -375,12 +332,16 @@ def _uncertainty(
 ) -> tuple[Uncertainty | None, dict[str, float]]:
     """Step 6: (covariance of the fitted quantities or None, d(value)/d(M) of each [SI/kg])."""
     fit, shape, free = solution.fit, solution.shape, solution.free
+    all_names = (*solution.labels, *free)
+    if solution.design is None:  # fitted in chunks: its own batch-means covariance
+        sens = fit.mass_sensitivity
+        sensitivity = {} if sens is None else dict(zip(all_names, map(float, sens), strict=True))
+        return fit.uncertainty, sensitivity
 
     def build_rows(values):
         return data.rows(data.columns(solution.names, values, request.fit_mass))[0]
 
     jac = jacobian(build_rows, shape, free, fit.coefficients, solution.design)
-    all_names = (*solution.labels, *free)
     all_values = np.array([*fit.coefficients, *(shape[k] for k in free)])
     errors = None
     if request.uncertainty:
@@ -424,15 +385,15 @@ def _analysis(
     from forcestate.fit.separable import dominant_frequency
 
     states, used, fitted_mass = data.states, data.used, model.mass.value
-    inertial = float(np.sqrt(np.mean((fitted_mass * states.acceleration[used]) ** 2)))
-    applied = float(np.sqrt(np.mean(recording.force[used] ** 2)))
+    inertial = abs(fitted_mass) * masked_rms(states.acceleration, used)
+    applied = masked_rms(recording.force, used)
     k1 = model.parameters["k1"].value if "k1" in model.parameters else None
     return ErrorAnalysis(
         None if request.fit_mass else float(request.mass_uncertainty),
         sensitivity,
         inertial / applied if applied > 0 else float("nan"),
         natural_frequency(k1, fitted_mass),
-        dominant_frequency(states.displacement[used], states.sample_rate),
+        dominant_frequency(states.displacement, states.sample_rate, mask=used),
         float(fitted_mass),
     )
 
@@ -465,12 +426,13 @@ def _identification(recording, data, request, selection, solution, gain, cutoff)
     errors, sensitivity = _uncertainty(data, solution, request)
     model = _model(solution, errors, request)
     fitted_mass = model.mass.value
-    transmitted = transmitted_force(data.force, states.acceleration, fitted_mass)
     fmap = data.fmap
+    transmitted = data.target  # F - M x'' with the given mass
     if request.fit_mass:
-        x, v = states.displacement[used], states.velocity[used]
+        transmitted = transmitted_force(data.force, states.acceleration, fitted_mass)
+        x, v = states.displacement, states.velocity
         bins, min_count = request.map_bins, request.map_min_count
-        fmap = force_state_map(x, v, transmitted[used], bins=bins, min_count=min_count)
+        fmap = force_state_map(x, v, transmitted, bins=bins, min_count=min_count, mask=used)
     analysis = _analysis(recording, data, model, sensitivity, request)
     names, shape_fit = solution.names, solution.shape_fit
     fit_notes = fit_warnings(

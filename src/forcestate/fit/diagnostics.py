@@ -24,9 +24,16 @@ CORRELATION_WARNING = 0.995
 
 
 def velocity_reversals(velocity: np.ndarray, used: np.ndarray) -> int:
-    """Sign changes of the non-zero velocities [m/s] among the used samples."""
-    signs = np.sign(velocity[used])
-    return int(np.count_nonzero(np.diff(signs[signs != 0])))
+    """Sign changes of the non-zero velocities [m/s] among the used samples (walked in
+    chunks: no copies of the record)."""
+    count, last, step = 0, 0.0, 1 << 16
+    for lo in range(0, velocity.size, step):
+        signs = np.sign(velocity[lo : lo + step][used[lo : lo + step]])
+        signs = signs[signs != 0]
+        if signs.size:
+            count += int(np.count_nonzero(np.diff(signs))) + int(last != 0 and signs[0] != last)
+            last = signs[-1]
+    return count
 
 
 def selection_warnings(selection, names: Sequence[str], errors: Uncertainty | None) -> list[str]:

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -23,9 +24,14 @@ from forcestate.model import Parameter
 from forcestate.recording import Recording
 from forcestate.terms import Group, StateData, design_matrix, get_term, shape_names, unit_of
 
+if TYPE_CHECKING:
+    from forcestate.fit.gram import ChunkedFit
+
 __all__ = [
     "FitData",
     "band_filter",
+    "chunkable",
+    "fit_chunked",
     "fit_data",
     "fit_rows",
     "fitted_parameter",
@@ -300,11 +306,12 @@ def fit_data(
     band = band_filter(recording, states) if fit_mass else None
     used = used_samples(states, names, sign_velocity_fraction=sign_velocity_fraction, auto=auto)
     fmap = force_state_map(
-        states.displacement[used],
-        states.velocity[used],
-        target[used],
+        states.displacement,
+        states.velocity,
+        target,
         bins=map_bins,
         min_count=map_min_count,
+        mask=used,
     )
     fit_target = target if band is None else band(target)
     return FitData(states, force, target, fit_target, band, used, fmap, fit_on)
@@ -322,3 +329,40 @@ def shape_ranges(
         for name in shape_names(names)
         if name not in shape
     }
+
+
+def chunkable(data: FitData, names: Sequence[str]) -> bool:
+    """Whether these terms' fit can run on per-chunk statistics (:func:`fit_chunked`): no
+    memory term, on samples, no band filter (the mass given or fitted without one). The
+    caller checks the rest: terms given, no free shape parameter, batch-means covariance."""
+    memoryless = all(get_term(name).group != Group.MEMORY for name in names)
+    return memoryless and data.band is None and data.on == "samples"
+
+
+def fit_chunked(
+    data: FitData,
+    names: tuple[str, ...],
+    shape: dict[str, float],
+    fit_mass: bool,
+    uncertainty: bool,
+) -> ChunkedFit:
+    """:func:`forcestate.fit.gram.fit_in_chunks` of the terms (and the mass's x'' column)."""
+    from forcestate.fit.gram import fit_in_chunks
+
+    states = data.states
+    acceleration = states.acceleration
+
+    def columns(lo, hi):
+        piece = StateData(states.displacement[lo:hi], states.velocity[lo:hi], states.sample_rate)
+        block = design_matrix(names, piece, shape)
+        return np.column_stack([block, acceleration[lo:hi]]) if fit_mass else block
+
+    return fit_in_chunks(
+        columns,
+        data.fit_target,
+        data.used,
+        (*names, *(("mass",) if fit_mass else ())),
+        n_excluded=int(data.used.size - np.count_nonzero(data.used)),
+        acceleration=None if fit_mass else acceleration,
+        uncertainty=uncertainty,
+    )

@@ -145,10 +145,68 @@ def projected_rss(design: np.ndarray, target: np.ndarray) -> float:
     return float(residual @ residual)
 
 
-def dominant_frequency(displacement: np.ndarray, sample_rate: float) -> float:
-    """Frequency [Hz] of the largest spectral peak of the displacement."""
-    spectrum = np.abs(np.fft.rfft(displacement - np.mean(displacement)))
-    freqs = np.fft.rfftfreq(displacement.size, 1.0 / sample_rate)
+def _middle_of_masked(values: np.ndarray, mask: np.ndarray, size: int) -> np.ndarray:
+    """``values[mask]``, or its middle ``size`` samples when longer, without the whole copy."""
+    step = 1 << 16
+    counts = [int(np.count_nonzero(mask[lo : lo + step])) for lo in range(0, mask.size, step)]
+    total = sum(counts)
+    first = max(0, (total - size) // 2)  # position of the first kept sample among the masked
+    out = np.empty(min(size, total))
+    seen = filled = 0
+    for chunk, count in enumerate(counts):
+        if seen + count > first and seen < first + size:
+            lo = chunk * step
+            picked = values[lo : lo + step][mask[lo : lo + step]]
+            piece = picked[max(0, first - seen) : first + size - seen]
+            out[filled : filled + piece.size] = piece
+            filled += piece.size
+        seen += count
+    return out
+
+
+def _fast_length(n: int) -> int:
+    """The smallest 2^a 3^b 5^c >= n: a length numpy's FFT takes without Bluestein's
+    algorithm (which for a length with a large prime factor needs buffers of 2^22 complex
+    values and more: 100 MB for 7.7e5 samples)."""
+    best, two = 2 * n, 1
+    while two < best:
+        three = two
+        while three < best:
+            five = three
+            while five < n:
+                five *= 5
+            best = min(best, five)
+            three *= 3
+        two *= 2
+    return best
+
+
+def dominant_frequency(
+    displacement: np.ndarray,
+    sample_rate: float,
+    max_samples: int = 1 << 20,
+    mask: np.ndarray | None = None,
+) -> float:
+    """Frequency [Hz] of the largest spectral peak of the displacement.
+
+    A record longer than ``max_samples`` is read on its middle ``max_samples`` samples
+    (a resolution of fs / 2^20, at a bounded cost); the spectrum is that of the samples
+    zero-padded to :func:`_fast_length` (at most 7 % longer beyond 1000 samples: the same
+    spectrum sampled on a slightly finer grid).  With ``mask`` (bool, shape
+    (n_samples,)) the record is ``displacement[mask]``, taken without copying all of it.
+    """
+    if mask is not None:  # a new array: centred in place
+        centred = _middle_of_masked(np.asarray(displacement, float), mask, max_samples)
+        centred -= np.mean(centred)
+    else:
+        displacement = np.asarray(displacement, dtype=float)
+        if displacement.size > max_samples:
+            start = (displacement.size - max_samples) // 2
+            displacement = displacement[start : start + max_samples]
+        centred = displacement - np.mean(displacement)
+    length = _fast_length(centred.size)  # zero-padded to a fast FFT length
+    spectrum = np.abs(np.fft.rfft(centred, n=length))
+    freqs = np.fft.rfftfreq(length, 1.0 / sample_rate)
     spectrum[0] = 0.0
     return float(freqs[int(np.argmax(spectrum))]) or float(freqs[1])
 

@@ -1,0 +1,90 @@
+"""The term-selection step of an identification (``terms="auto"``): the candidate library
+judged on the rows the objective fits (:func:`select_on_rows`, called by
+:func:`forcestate.pipeline.identify`; the rule itself is :mod:`forcestate.fit.selection`)."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from forcestate.errors import InputError
+from forcestate.fit.linear import breakaway_samples
+from forcestate.fit.objective import SELECTION_MIN_EFFECT, selection_rows
+from forcestate.fit.problem import FitData, stick_builder
+from forcestate.fit.separable import ShapeRange
+from forcestate.terms import StateData, design_matrix
+
+if TYPE_CHECKING:  # selection imports scipy: loaded when terms="auto" runs
+    from forcestate.fit.selection import Selection
+
+__all__ = ["select_on_rows"]
+
+
+def select_on_rows(
+    data: FitData,
+    ranges: Mapping[str, ShapeRange],
+    *,
+    library: Sequence[str],
+    shape: Mapping[str, float],
+    fit_on: str,
+    objective: str,
+    fixed_mass: float | None,
+    mass_uncertainty: float,
+) -> Selection:
+    """The terms chosen from the candidate library (``terms="auto"``).
+
+    Equation objective: selected on the unfiltered rows (the low-pass that keeps the
+    fitted mass free of the accelerometer noise also spreads the force of the unfitted
+    sticking samples, which no friction column describes, into the fitted ones).
+    Displacement objective: on the compliance-weighted rows (:mod:`forcestate.fit.objective`).
+    """
+    from forcestate.fit.selection import select_terms, stick_velocity_scale
+
+    if fit_on == "map":
+        raise InputError("terms='auto' fits on samples; use fit_on='samples'")
+    states, used, target = data.states, data.used, data.target
+    acceleration, fit_mass = states.acceleration, fixed_mass is None
+    mass_force = None if fit_mass else mass_uncertainty * fixed_mass * acceleration
+    if objective == "displacement":  # the compliance-weighted rows: not pointwise
+        state = StateData(states.displacement, states.velocity, states.sample_rate)
+        rows = selection_rows("displacement", states, target, used, fixed_mass)
+        selection = select_terms(
+            lambda ns, sh: rows(design_matrix(ns, state, {**sh, **shape})),
+            rows(target),
+            ranges,
+            library=library,
+            extra_column=rows(acceleration) if fit_mass else None,
+            row_index=rows.positions,
+            mass_force=None if mass_force is None else rows(mass_force),
+            min_effect=SELECTION_MIN_EFFECT,
+        )
+    else:
+        stick, direction = breakaway_samples(
+            states.velocity, used, stick_velocity_scale(states.velocity, used, states.velocity_std)
+        )
+        stick_rows = (stick_builder(states, stick, direction, shape), target[stick], stick)
+        if fit_mass:  # the mass column on the breakaway rows (x'' there is about 0)
+            stick_rows = (*stick_rows, acceleration[stick])
+        # no memory term is a candidate on one record: the columns need only the used rows
+        used_x, used_v = states.displacement[used], states.velocity[used]
+
+        def build_selection(ns, sh, rows=slice(None)):
+            part = StateData(used_x[rows], used_v[rows], states.sample_rate)
+            return design_matrix(ns, part, {**sh, **shape})
+
+        selection = select_terms(
+            build_selection,
+            target[used],
+            ranges,
+            library=library,
+            extra_column=acceleration[used] if fit_mass else None,
+            stick_rows=stick_rows,
+            row_index=np.flatnonzero(used),
+            mass_force=None if mass_force is None else mass_force[used],
+            pointwise=True,
+        )
+    if not selection.terms:
+        raise InputError("term selection found no term that explains the force")
+    return selection
