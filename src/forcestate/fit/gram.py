@@ -69,7 +69,7 @@ class ChunkedFit:
         ``"gram"`` (normal equations of the scaled design) or ``"tsqr"``.
     """
 
-    names: tuple
+    names: tuple[str, ...]
     coefficients: np.ndarray
     statistics: FitStatistics
     scale: np.ndarray
