@@ -31,6 +31,7 @@ def test_a_signal_another_thread_takes_during_a_held_section_comes_after_it():
     import os
     import signal
     import threading
+    import time
 
     from forcestate.io.atomic import _hold_signals, _release_signals
 
@@ -40,8 +41,14 @@ def test_a_signal_another_thread_takes_during_a_held_section_comes_after_it():
         sender = threading.Thread(target=os.kill, args=(os.getpid(), signal.SIGINT))
         sender.start()
         sender.join()
-        total = sum(range(10_000))  # bytecodes at which a handler would run
-        reached = total > 0
+        # the kernel may hand the signal to another thread a little later (other tests
+        # leave Dask and BLAS threads behind): wait, within the held section, until it came
+        pending = held[2]
+        for _ in range(2000):
+            if pending:
+                break
+            time.sleep(0.001)  # bytecodes at which a handler would run
+        reached = bool(pending)
     except KeyboardInterrupt:
         _release_signals(held)
         raise AssertionError("the signal interrupted the held section") from None
