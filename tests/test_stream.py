@@ -7,6 +7,7 @@ import pytest
 
 from forcestate.errors import InputError
 from forcestate.excitation import modulated_sine
+from forcestate.forcemap import cell_index
 from forcestate.pipeline import identify
 from forcestate.simulate import measure, simulate
 from forcestate.stream import (
@@ -110,15 +111,12 @@ def _assert_same(reference, streamed, *, err, asked_no_intervals=False, frequenc
                 atol=0,
                 err_msg=f"{err} motion frequency [Hz]",
             )
-    if reference.fit.on != "samples":
-        # the stream gives a map fit no intervals (the in-memory one gives HAC intervals:
-        # test_map_fit_intervals_agree_between_engines)
-        assert streamed.uncertainty is None, err
-    elif reference.uncertainty is None:
+    if reference.uncertainty is None:
         # only when the in-memory fit was asked for none (uncertainty=False, which the
         # stream has no option for): the stream's intervals are then not compared
         assert asked_no_intervals, err
-    else:  # batch means from the streamed batch sums equal the in-memory ones
+    else:  # batch means (samples) or the cell sandwich (map) equal the in-memory ones
+        assert streamed.uncertainty.method == reference.uncertainty.method, err
         assert streamed.uncertainty is not None, err
         for name in expected:
             ref, got = reference.model.parameters[name], streamed.model.parameters[name]
@@ -289,12 +287,9 @@ def test_zarr_record_streams_like_arrays(noisy_recording, tmp_path, capsys):
     assert "is a Zarr record" in capsys.readouterr().out
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="engines differ: identify(fit_on='map') reports HAC intervals, the streamed map "
-    "fit reports none (found by issue 17; the old check accepted either)",
-)
 def test_map_fit_intervals_agree_between_engines(noisy_recording):
+    """The streamed map fit reports the in-memory map fit's intervals (the sandwich over the
+    cell means, HAC with bandwidth 0), from the merged cell sums of 1000-sample chunks."""
     recording = _without_velocity(noisy_recording)
     reference = identify(recording, mass=0.9, terms=TERMS, fit_on="map", estimator="observer")
     streamed = identify_arrays(
@@ -307,7 +302,66 @@ def test_map_fit_intervals_agree_between_engines(noisy_recording):
         fit_on="map",
         chunk_size=1000,
     )
-    assert (streamed.uncertainty is None) == (reference.uncertainty is None)
+    assert reference.uncertainty is not None, "the in-memory map fit gives intervals"
+    assert streamed.uncertainty is not None, "the streamed map fit gives no intervals"
+    assert streamed.uncertainty.method == reference.uncertainty.method == "hac"
+    assert streamed.uncertainty.bandwidth == reference.uncertainty.bandwidth == 0
+    for name in TERMS.split(","):
+        ref, got = reference.model.parameters[name], streamed.model.parameters[name]
+        np.testing.assert_allclose(
+            got.value, ref.value, rtol=RTOL, atol=0, err_msg=f"map fit {name}"
+        )
+        np.testing.assert_allclose(
+            got.stderr, ref.stderr, rtol=RTOL, atol=0, err_msg=f"map fit stderr {name}"
+        )
+        np.testing.assert_allclose(
+            got.ci95, ref.ci95, rtol=RTOL, atol=0, err_msg=f"map fit ci95 {name}"
+        )
+    np.testing.assert_allclose(
+        streamed.uncertainty.correlation,
+        reference.uncertainty.correlation,
+        rtol=0,
+        atol=1e-9,
+        err_msg="map fit correlations",
+    )
+    # independent reference: the textbook HC0 sandwich (X'X)^-1 X' diag(r^2) X (X'X)^-1 on
+    # the cell means, formed here with numpy from the in-memory states and map
+    fmap, states, used = reference.force_map, reference.states, reference.used
+    cell = cell_index(
+        states.displacement[used],
+        states.velocity[used],
+        fmap.displacement_edges,
+        fmap.velocity_edges,
+    )
+    columns = design_matrix(
+        TERMS.split(","), StateData(states.displacement, states.velocity, states.sample_rate), {}
+    )[used]
+    count = fmap.count.ravel()
+    full = count >= fmap.min_count
+    inside = cell >= 0
+    design = (
+        np.column_stack(
+            [
+                np.bincount(cell[inside], weights=col[inside], minlength=count.size)
+                for col in columns.T
+            ]
+        )[full]
+        / count[full, None]
+    )
+    target = fmap.total.ravel()[full] / count[full]
+    scale = np.linalg.norm(design, axis=0)  # unit columns: the normal equations conditioned
+    unit = design / scale
+    coef = np.linalg.lstsq(unit, target, rcond=None)[0] / scale
+    residual = target - design @ coef
+    bread = np.linalg.inv(unit.T @ unit)
+    covariance = bread @ (unit.T * residual**2) @ unit @ bread / np.outer(scale, scale)
+    np.testing.assert_allclose(
+        [streamed.model.parameters[n].stderr for n in TERMS.split(",")],
+        np.sqrt(np.diag(covariance)),
+        rtol=1e-9,
+        atol=0,
+        err_msg="map fit stderr against the numpy HC0 sandwich",
+    )
 
 
 def test_compiled_bases_match_the_term_registry():

@@ -95,8 +95,9 @@ class StreamIdentification:
     warnings : tuple of str
         Warnings from the data and the fit.
     uncertainty : Uncertainty or None
-        Batch-means standard errors, intervals and correlations of the coefficients
-        (as the in-memory default; fits on samples), None for a fit on the map.
+        Standard errors, intervals and correlations of the coefficients, as in memory:
+        batch means for a fit on samples (None without the batch Grams), the sandwich
+        over the cells (HAC, bandwidth 0) for a fit on the map.
     batches : BatchSums or None
         The per-batch statistics behind ``uncertainty`` (pooled by
         :func:`forcestate.stream.distributed.identify_batch`).
@@ -220,6 +221,17 @@ def _stream_map(plan: StreamPlan, sums: FitSums, cells: np.ndarray) -> ForceStat
     )
 
 
+def _map_rows(plan: StreamPlan, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """(design, target, holes) of a fit on the map from the pass-3 cell sums: each cell of
+    at least ``map_min_count`` samples gives the means of its design columns and of F_T
+    [N], as :func:`forcestate.fit.linear.map_design` in memory."""
+    count = np.rint(cells[:, 0]).astype(np.int64)
+    used = count >= plan.map_min_count
+    design = cells[used, 3:] / count[used, None]
+    target = cells[used, 1] / count[used]
+    return design, target, int((~used).sum())
+
+
 def _solved(plan: StreamPlan, passes: PassOutputs) -> tuple[np.ndarray, FitStatistics, int]:
     """(coefficients, fit statistics, rank): the pass-2 solve refined by the pass-3 sums on
     samples, or the fit of the map's cell means."""
@@ -233,11 +245,8 @@ def _solved(plan: StreamPlan, passes: PassOutputs) -> tuple[np.ndarray, FitStati
     tolerance = np.finfo(float).eps * max(n_used, p) * singular[0]
     rank = int(np.sum(singular > tolerance))
     if plan.fit_on != "samples":
-        count = np.rint(cells[:, 0]).astype(np.int64)
-        used = count >= plan.map_min_count
-        design = cells[used, 3:] / count[used, None]
-        target = cells[used, 1] / count[used]
-        fitted = fit_linear(design, target, plan.names, n_excluded=int((~used).sum()), on="map")
+        design, target, n_holes = _map_rows(plan, cells)
+        fitted = fit_linear(design, target, plan.names, n_excluded=n_holes, on="map")
         return fitted.coefficients, fitted.statistics, fitted.rank
     rms = float(np.sqrt(rr / n_used))
     rms_target = float(np.sqrt(yy / n_used))
@@ -256,10 +265,13 @@ def _solved(plan: StreamPlan, passes: PassOutputs) -> tuple[np.ndarray, FitStati
 def _stream_errors(
     plan: StreamPlan, passes: PassOutputs, coefficients: np.ndarray
 ) -> tuple[Uncertainty | None, BatchSums | None]:
-    """Batch-means uncertainty from the per-batch sums (fits on samples with batch Grams)."""
+    """Batch-means uncertainty from the per-batch sums (fits on samples with batch Grams), or
+    the in-memory map fit's sandwich on the cell means (:func:`_map_errors`)."""
+    if plan.fit_on != "samples":
+        return _map_errors(plan, passes.cells, coefficients), None
     batches = np.atleast_2d(passes.resid)
     p = len(plan.names)
-    if plan.fit_on != "samples" or batches.shape[1] != 3 + p + p * p:
+    if batches.shape[1] != 3 + p + p * p:
         return None, None
     batch_sums = _batch_sums(plan, batches, passes.coef, coefficients)
     errors = batch_means_from_sums(
@@ -271,6 +283,20 @@ def _stream_errors(
         n_total=plan.n_samples,
     )
     return errors, batch_sums
+
+
+def _map_errors(plan: StreamPlan, cells: np.ndarray, coefficients: np.ndarray) -> Uncertainty:
+    """Covariance of a fit on the map: :func:`forcestate.fit.problem.parameter_errors` with
+    ``on="map"`` (HAC with bandwidth 0, the plain sandwich over the cells) on the cell-mean
+    design and residual, as the in-memory fit on the map."""
+    from forcestate.fit.problem import parameter_errors
+
+    design, target, _ = _map_rows(plan, cells)
+    residual = target - design @ coefficients
+    used = np.ones(residual.size, dtype=bool)  # every row of a map fit (unused there)
+    return parameter_errors(
+        design, residual, coefficients, plan.names, used, on="map", covariance="hac"
+    )
 
 
 def _stream_model(
