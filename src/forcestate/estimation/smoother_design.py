@@ -230,6 +230,7 @@ def smoother_gains(
     estimated: tuple = (),
     noise_methods: tuple = (),
     _filter_only: bool = False,
+    _bias_start: float | None = None,
 ) -> SmootherGains:
     """Design the steady-state Kalman filter and RTS smoother.
 
@@ -253,6 +254,9 @@ def smoother_gains(
         Names of the values that were estimated from data (reported only).
     noise_methods : tuple of (str, str)
         How each estimated noise level was found (reported only).
+    _bias_start : float, optional
+        First guess of the bias intensity of the pole placement (scaled units): a nearby
+        trial's ``_modal["q_bias"]`` in the jerk search, which then takes fewer steps.
 
     Returns
     -------
@@ -311,12 +315,12 @@ def smoother_gains(
         # first guess: bias spectrum = displacement/velocity-implied acceleration noise at wb,
         # then scale (the bias pole moves as sqrt(q_b)) until the slowest pole sits at wb
         lowfreq = info.get("displacement", 0.0) / wb**4 + info.get("velocity", 0.0) / wb**2
-        q_bias = wb**2 / lowfreq
+        q_bias = wb**2 / lowfreq if _bias_start is None else float(_bias_start)
         for _ in range(8):
             pred, ks, forward_matrix, _ = _kalman(n, qs, q_bias, hs, rs)
             slowest = -np.log(np.max(np.abs(np.linalg.eigvals(forward_matrix))))
             ratio = wb / max(slowest, 1e-300)
-            q_bias *= min(ratio**2, 1e8)
+            q_bias *= min(ratio, 1e4) ** 2  # at most 1e8 a step (no overflow)
             if abs(np.log(ratio)) < 1e-2:
                 break
     pred, ks, forward_matrix, qd = _kalman(n, qs, q_bias, hs, rs)
@@ -334,6 +338,7 @@ def smoother_gains(
         "transition": fs_,
         "observation": hs,
         "n_measured": len(channels),
+        "q_bias": q_bias,
         "innovation": hs @ pred @ hs.T + rs,
         "warm": min(_decay_samples(forward, 1e-8), 1 << 20),
     }

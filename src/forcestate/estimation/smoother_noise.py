@@ -188,11 +188,15 @@ def _gcv(gains: SmootherGains, y: np.ndarray) -> float:
     return total / y.size / (1.0 - hat / m) ** 2
 
 
+GRID_DECADES = 0.5  # coarse grid of the jerk search, in decades of the smoother bandwidth
+REFINE_DECADES = 0.25 / 12.0  # ... and the tolerance of its refinement in the best cell
 GOLDEN = 0.5 * (3.0 - np.sqrt(5.0))  # the golden section's smaller fraction
 
 
-def _refine_in_cell(cost, centre: float, step: float, top: float, best: float) -> float:
-    """The minimiser of ``cost`` in [centre - step, min(centre + step, top)] to step / 12.
+def _refine_in_cell(
+    cost, centre: float, step: float, top: float, best: float, tolerance: float
+) -> float:
+    """The minimiser of ``cost`` in [centre - step, min(centre + step, top)] to ``tolerance``.
 
     Golden-section search (the cell of the coarse grid's best point ``centre``, whose score
     is ``best``; kept when nothing found beats it), to the tolerance that
@@ -203,7 +207,6 @@ def _refine_in_cell(cost, centre: float, step: float, top: float, best: float) -
     low, high = centre - step, min(centre + step, top)
     inner = (low + GOLDEN * (high - low), high - GOLDEN * (high - low))
     scores = [cost(inner[0]), cost(inner[1])]
-    tolerance = step / 12.0
     while high - low > tolerance:
         if scores[0] <= scores[1]:  # the minimum is left of inner[1]
             high = inner[1]
@@ -294,6 +297,8 @@ def design_smoother(
         order = _ORDER[first]
         q_ref = 0.1 ** (6 - 2 * order) * noise[first] ** 2 * h ** (2 * order - 5)
 
+        placed = {}  # log q -> bias intensity of the trials with a finite score
+
         def cost(log_q):
             try:
                 with warnings.catch_warnings():  # extreme trial bands are ill-conditioned
@@ -303,30 +308,39 @@ def design_smoother(
                 return np.inf
 
         def _score(log_q):
+            # the refinement's pole placement starts from the nearest finite trial closer
+            # than a grid step (the grid itself starts cold: its extreme trials are not usable)
+            near = [key for key in placed if abs(key - log_q) < 0.99 * step]
+            start = placed[min(near, key=lambda key: abs(key - log_q))] if near else None
             trial = smoother_gains(
                 fs,
                 noise,
                 q_ref * 10.0**log_q,
                 estimated=(),
                 _filter_only=jerk_method == "likelihood",
+                _bias_start=start,
                 **options,
             )
             y = _scaled_inputs(trial, segment, offsets=_offsets(trial, [segment]))
-            return -_log_likelihood(trial, y) if jerk_method == "likelihood" else _gcv(trial, y)
+            score = -_log_likelihood(trial, y) if jerk_method == "likelihood" else _gcv(trial, y)
+            if np.isfinite(score) and "q_bias" in trial._modal:
+                placed[log_q] = trial._modal["q_bias"]
+            return score
 
         # log q from the smoother bandwidth b [rad/sample] of the first channel alone,
         # b = 0.1 * 10^(log q / (6 - 2 order)); the score can have several local minima and
         # degenerates as b passes the Nyquist frequency: a coarse grid over 3e-4 <= b <= pi,
         # then a finer search in the best cell (_refine_in_cell)
         per_decade = 6.0 - 2.0 * order
-        grid = per_decade * (np.arange(-3.5, np.log10(np.pi) + 1e-9, 0.25) + 1.0)
+        step = GRID_DECADES * per_decade
+        grid = per_decade * (np.arange(-3.5, np.log10(np.pi) + 1e-9, GRID_DECADES) + 1.0)
         top = per_decade * (np.log10(np.pi) + 1.0)
         scores = np.array([cost(value) for value in grid])
         if not np.any(np.isfinite(scores)):
             raise InputError("no jerk intensity gives a usable smoother; give jerk_intensity")
         index = int(np.argmin(np.where(np.isfinite(scores), scores, np.inf)))
-        step = 0.25 * per_decade
-        log_q = _refine_in_cell(cost, grid[index], step, top, scores[index])
+        tolerance = per_decade * REFINE_DECADES
+        log_q = _refine_in_cell(cost, grid[index], step, top, scores[index], tolerance)
         jerk_intensity = q_ref * 10.0**log_q
         estimated.append("jerk_intensity")
     return smoother_gains(
