@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import functools
+import os
+import sys
 
 
 @functools.cache
@@ -24,6 +26,22 @@ def single_threaded_blas():
     machine, 1.7 s on one).  The heavy loops are numba kernels and FFTs, which are not BLAS.
     """
     return _blas_controller().limit(limits=1, user_api="blas")
+
+
+def one_blas_thread_at_load() -> bool:
+    """Have OpenBLAS start one thread when it loads, for a process that runs forcestate.
+
+    For the command line, called before numpy is imported; a no-op (returns False) when
+    numpy is already loaded or ``OPENBLAS_NUM_THREADS`` is set (the user's choice wins).
+    Every BLAS call of identify runs inside :func:`single_threaded_blas` anyway, so the
+    worker threads that numpy's and scipy's OpenBLAS start at load are only a cost: about
+    0.2-0.3 CPU-s and 0.05-0.1 s of wall time per command on the 2-core machine (measured
+    on ``forcestate identify`` of a 2e4-sample record).
+    """
+    if "numpy" in sys.modules or "OPENBLAS_NUM_THREADS" in os.environ:
+        return False
+    os.environ["OPENBLAS_NUM_THREADS"] = "1"
+    return True
 
 
 def on_one_blas_thread(function):
