@@ -124,6 +124,44 @@ def test_noise_free_sticking_joint_keeps_its_stribeck_excess_mass_given_and_fitt
         assert any(step.startswith("stick rows") for step in result.selection.path), kwargs
 
 
+@pytest.mark.parametrize("fit_mass", [False, True])
+def test_chosen_terms_are_fitted_exactly_as_if_given(fit_mass):
+    # a friction joint with a Stribeck shape: auto's mask (wider guard, the library's
+    # sign-velocity cut) must not leak into the final fit of the chosen set
+    excitation = modulated_sine(10.0, 100.0, 60, 2000.0)
+    truth = {"k1": 1e5, "b1": 20.0, "f_f": 11.9, "f_s": 37.0, "v_s": 0.009}
+    sim = simulate(truth, 0.9, excitation.force, excitation.sample_rate)
+    recording = measure(
+        sim,
+        noise={"force": 0.005, "acceleration": 0.005, "displacement": 0.005},
+        rng=np.random.default_rng(3),
+    )
+    mass = {"fit_mass": True} if fit_mass else {"mass": 0.9}
+    auto = identify(recording, terms="auto", **mass)
+    chosen = [t for t in auto.model.terms]
+    given = identify(recording, terms=chosen, **mass)
+    assert np.array_equal(auto.used, given.used), "auto's final fit used another sample mask"
+    for name, parameter in given.model.parameters.items():
+        np.testing.assert_allclose(
+            auto.model.parameters[name].value,
+            parameter.value,
+            rtol=1e-10,
+            atol=0.0,
+            err_msg=f"{name}: auto's value differs from the run with the terms given",
+        )
+        if parameter.stderr is not None:
+            np.testing.assert_allclose(
+                auto.model.parameters[name].stderr,
+                parameter.stderr,
+                rtol=1e-10,
+                atol=0.0,
+                err_msg=f"{name}: auto's standard error differs from the given run's",
+            )
+    np.testing.assert_allclose(
+        auto.model.mass.value, given.model.mass.value, rtol=1e-10, atol=0.0, err_msg="mass [kg]"
+    )
+
+
 def test_relevance_effect_matches_a_direct_refit():
     # unique force = sqrt((RSS without - RSS with) / n) / RMS F_T, computed here directly
     from forcestate.fit.relevance import Rows, evidence, halves_of

@@ -495,7 +495,11 @@ def identify(
     terms : str or sequence of str
         Term names (``"k1,b1,k3"``), or ``"auto"`` to choose them from ``library``
         by the relevance rule of :mod:`forcestate.fit.selection` (memory terms are
-        never chosen from one record: see :mod:`forcestate.multirecord`).
+        never chosen from one record: see :mod:`forcestate.multirecord`); with
+        ``objective="displacement"`` judged on the compliance-weighted rows, the set's
+        size chosen by a hold-out free run (:mod:`forcestate.fit.objective`).  The
+        chosen terms are then fitted exactly as if they had been given (their own sample
+        mask and shape search), so their values and intervals are those of that run.
     shape : dict, optional
         Fixed values of shape parameters (``{"x_db": 1e-3}``); the others the terms
         need are found by variable projection.
@@ -565,7 +569,12 @@ def identify(
     )
     data = _rows_of(recording, states, force, request)
     selection, names, ranges, holdout, request = _chosen_terms(recording, data, request)
-    solution = _solve(data, names, ranges, request)
+    if request.auto:  # the chosen terms fitted as if given: their own mask and shape search
+        given = replace(request, auto=False, names=names)
+        data = _rows_of(recording, states, force, given)
+        solution = _solve(data, names, shape_ranges(data, names, given.shape), given)
+    else:
+        solution = _solve(data, names, ranges, request)
     result = _identification(recording, data, request, selection, solution, gain, cutoff)
     if holdout is not None:
         result = replace(result, options={**result.options, "holdout": holdout})
