@@ -718,3 +718,24 @@ def test_streamed_fit_equals_numpy_lstsq_on_the_column_scaled_design():
     got = streamed.model.values()
     for name, value in zip(TERMS.split(","), coefficients, strict=True):
         np.testing.assert_allclose(got[name], value, rtol=1e-9, atol=0, err_msg=name)
+
+
+@pytest.mark.parametrize(
+    ("options", "message"),
+    [
+        ({"mass": None}, "needs the mass"),
+        ({"mass": "heavy"}, "mass must be a number"),
+        ({"mass": 1.0, "fit_mass": True}, "fitting the mass"),
+        ({"mass": 1.0, "covariance": "hac"}, "choice of covariance"),
+        ({"mass": 1.0, "objective": "displacement"}, "displacement objective"),
+    ],
+)
+def test_streamed_api_refuses_what_it_lacks_with_an_input_error(options, message):
+    n = 2000
+    time = np.arange(n) / 1000.0
+    displacement = 1e-3 * np.sin(2 * np.pi * 5.0 * time)
+    acceleration = -((2 * np.pi * 5.0) ** 2) * displacement
+    with pytest.raises(InputError, match=message):
+        identify_arrays(
+            1e5 * displacement, acceleration, displacement, sample_rate=1000.0, **options
+        )

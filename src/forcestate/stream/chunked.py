@@ -363,6 +363,35 @@ def run_plan(
         )
 
 
+# options of forcestate.identify the streaming engine does not have: what each would need
+IN_MEMORY_ONLY = {
+    "fit_mass": "fitting the mass",
+    "covariance": "a choice of covariance (batch means on samples, HAC on the map)",
+    "objective": "the displacement objective",
+    "restore_gain": "the smoother's gain restoration",
+    "library": "term selection",
+    "states": "given states",
+    "uncertainty": "switching the uncertainty off",
+}
+
+
+def _check_streamed_options(mass, options: dict) -> None:
+    """One-line :class:`InputError` for a missing or non-numeric mass and for an option of
+    :func:`forcestate.pipeline.identify` the streaming engine lacks (never a TypeError)."""
+    if mass is None:
+        raise InputError("the streaming engine needs the mass (mass=M [kg]); it does not fit it")
+    try:
+        float(mass)
+    except (TypeError, ValueError):
+        raise InputError(f"mass must be a number [kg], got {mass!r}") from None
+    for name in options:
+        if name in IN_MEMORY_ONLY:
+            raise InputError(
+                f"the streaming engine does not support {IN_MEMORY_ONLY[name]} ({name}=); "
+                "use forcestate.identify on the record in memory"
+            )
+
+
 def identify_stream(
     source, *, mass: float, terms="k1,b1", chunk_size=DEFAULT_CHUNK_SIZE, **options
 ):
@@ -393,6 +422,7 @@ def identify_stream(
     -------
     StreamIdentification
     """
+    _check_streamed_options(mass, options)
     cache_bytes = int(options.pop("cache_bytes", DEFAULT_CACHE_BYTES))
     workers = int(options.pop("workers", 1))
     opened = not isinstance(source, ArraySource)
