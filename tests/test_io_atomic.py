@@ -24,35 +24,47 @@ def test_missing_folder_is_an_input_error(tmp_path):
         atomic_write_text(tmp_path / "nope" / "x.txt", "x")
 
 
+_HELD_SECTION_SCRIPT = """
+import os, signal, sys, threading, time
+from forcestate.io.atomic import _hold_signals, _release_signals
+
+held = _hold_signals()
+try:
+    sender = threading.Thread(target=os.kill, args=(os.getpid(), signal.SIGINT))
+    sender.start()
+    sender.join()
+    # the kernel may hand the signal to another thread a little later: wait for it,
+    # inside the held section (bytecodes at which a handler would run)
+    for _ in range(2000):
+        if held[2]:
+            break
+        time.sleep(0.001)
+    reached = bool(held[2])
+except KeyboardInterrupt:
+    print("interrupted inside the held section")
+    sys.exit(3)
+try:
+    _release_signals(held)
+except KeyboardInterrupt:
+    ok = reached and signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    print("raised after release" if ok else f"raised, reached={reached}")
+    sys.exit(0 if ok else 4)
+print(f"no KeyboardInterrupt after release (noted: {held[2]})")
+sys.exit(5)
+"""
+
+
 def test_a_signal_another_thread_takes_during_a_held_section_comes_after_it():
     """With SIGINT blocked in the main thread the kernel hands it to another thread, and
     Python would still raise in the main thread at its next bytecode: the held section
-    must run to its end and the KeyboardInterrupt come when it is released."""
-    import os
-    import signal
-    import threading
-    import time
+    must run to its end and the KeyboardInterrupt come when it is released.  Run in a
+    fresh interpreter, as the CLI always is (the test session's other threads and
+    handlers are not the command's)."""
+    import subprocess
+    import sys
 
-    from forcestate.io.atomic import _hold_signals, _release_signals
-
-    held = _hold_signals()
-    reached = False
-    try:
-        sender = threading.Thread(target=os.kill, args=(os.getpid(), signal.SIGINT))
-        sender.start()
-        sender.join()
-        # the kernel may hand the signal to another thread a little later (other tests
-        # leave Dask and BLAS threads behind): wait, within the held section, until it came
-        pending = held[2]
-        for _ in range(2000):
-            if pending:
-                break
-            time.sleep(0.001)  # bytecodes at which a handler would run
-        reached = bool(pending)
-    except KeyboardInterrupt:
-        _release_signals(held)
-        raise AssertionError("the signal interrupted the held section") from None
-    with pytest.raises(KeyboardInterrupt):
-        _release_signals(held)
-    assert reached
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    done = subprocess.run(
+        [sys.executable, "-c", _HELD_SECTION_SCRIPT], capture_output=True, text=True, timeout=60
+    )
+    assert done.returncode == 0, (done.returncode, done.stdout, done.stderr)
+    assert done.stdout.strip() == "raised after release"
