@@ -33,21 +33,21 @@ try:
     sender = threading.Thread(target=os.kill, args=(os.getpid(), signal.SIGINT))
     sender.start()
     sender.join()
-    # the kernel may hand the signal to another thread a little later: wait for it,
-    # inside the held section (bytecodes at which a handler would run)
-    for _ in range(2000):
+    # a thread without the block (BLAS keeps some) takes it and Python runs the noting
+    # handler at a later bytecode; with none, the kernel keeps it pending until the
+    # release: either way nothing may interrupt the section (bytecodes run meanwhile)
+    for _ in range(200):
         if held[2]:
             break
         time.sleep(0.001)
-    reached = bool(held[2])
 except KeyboardInterrupt:
     print("interrupted inside the held section")
     sys.exit(3)
 try:
     _release_signals(held)
 except KeyboardInterrupt:
-    ok = reached and signal.getsignal(signal.SIGINT) is signal.default_int_handler
-    print("raised after release" if ok else f"raised, reached={reached}")
+    ok = signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    print("raised after release" if ok else "raised, but the handler was not restored")
     sys.exit(0 if ok else 4)
 print(f"no KeyboardInterrupt after release (noted: {held[2]})")
 sys.exit(5)
