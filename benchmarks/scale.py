@@ -89,6 +89,24 @@ def noisy(start: int, stop: int, seed: int) -> dict:
     return out
 
 
+def write_hdf5(n: int, path: Path, chunk: int = 1 << 20) -> Path:
+    """An HDF5 record in the streaming layout, written chunk by chunk (bounded memory)."""
+    import h5py
+
+    part = path.with_suffix(".part")
+    with h5py.File(part, "w") as handle:
+        handle.attrs["sample_rate"] = RATE
+        sets = {
+            name: handle.create_dataset(name, shape=(n,), dtype="f8", chunks=(chunk,))
+            for name in ("force", "acceleration", "displacement")
+        }
+        for lo in range(0, n, chunk):
+            for name, values in noisy(lo, min(lo + chunk, n), seed=11).items():
+                sets[name][lo : lo + values.size] = values
+    part.replace(path)
+    return path
+
+
 def write_npy(n: int) -> Path:
     folder = DATA / f"n{n}"
     if not (folder / "displacement.npy").is_file():
@@ -314,7 +332,6 @@ def simulation_throughput() -> list:
 
 def stream_hdf5(n: int, chunk: int = 1 << 20) -> dict:
     """Generate an n-sample HDF5 record chunk-wise in /tmp, stream it, check a subset."""
-    import h5py
 
     free = shutil.disk_usage(tempfile.gettempdir()).free
     need = 3 * 8 * n * 1.2
@@ -323,15 +340,7 @@ def stream_hdf5(n: int, chunk: int = 1 << 20) -> dict:
     path = Path(tempfile.mkdtemp(prefix="forcestate-h5-")) / "record.h5"
     try:
         start = time.perf_counter()
-        with h5py.File(path, "w") as handle:
-            handle.attrs["sample_rate"] = RATE
-            sets = {
-                name: handle.create_dataset(name, shape=(n,), dtype="f8", chunks=(chunk,))
-                for name in ("force", "acceleration", "displacement")
-            }
-            for lo in range(0, n, chunk):
-                for name, values in noisy(lo, min(lo + chunk, n), seed=11).items():
-                    sets[name][lo : lo + values.size] = values
+        write_hdf5(n, path, chunk)
         generate = time.perf_counter() - start
         cmd = [sys.executable, __file__, "--stream-worker", str(path)]
         done = subprocess.run(cmd, capture_output=True, text=True, check=False, timeout=3600)

@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from scale import MASS, RATE, TERMS, TRUTH, errors, noisy
+from scale import MASS, RATE, TERMS, TRUTH, errors, noisy, write_hdf5
 
 DATA = Path(tempfile.gettempdir()) / "forcestate-user-path"
 CLI = (
@@ -52,24 +52,6 @@ CLI = (
 )
 
 
-def _hdf5_record(n: int, path: Path, chunk: int = 1 << 20) -> Path:
-    """An HDF5 record in the streaming layout, written chunk by chunk (bounded memory)."""
-    import h5py
-
-    part = path.with_suffix(".part")
-    with h5py.File(part, "w") as handle:
-        handle.attrs["sample_rate"] = RATE
-        sets = {
-            name: handle.create_dataset(name, shape=(n,), dtype="f8", chunks=(chunk,))
-            for name in ("force", "acceleration", "displacement")
-        }
-        for lo in range(0, n, chunk):
-            for name, values in noisy(lo, min(lo + chunk, n), seed=11).items():
-                sets[name][lo : lo + values.size] = values
-    part.replace(path)
-    return path
-
-
 def record(n: int, suffix: str) -> Path:
     """The benchmark record of ``n`` samples as .npz, .csv or .h5 (written once)."""
     path = DATA / f"rec{n}{suffix}"
@@ -77,7 +59,7 @@ def record(n: int, suffix: str) -> Path:
         return path
     DATA.mkdir(parents=True, exist_ok=True)
     if suffix == ".h5":
-        return _hdf5_record(n, path)
+        return write_hdf5(n, path)
     columns = {"time": np.arange(n) / RATE, **noisy(0, n, seed=7)}
     if suffix == ".npz":
         np.savez(path, **columns)
