@@ -306,24 +306,7 @@ def test_map_fit_intervals_agree_between_engines(noisy_recording):
     assert streamed.uncertainty is not None, "the streamed map fit gives no intervals"
     assert streamed.uncertainty.method == reference.uncertainty.method == "hac"
     assert streamed.uncertainty.bandwidth == reference.uncertainty.bandwidth == 0
-    for name in TERMS.split(","):
-        ref, got = reference.model.parameters[name], streamed.model.parameters[name]
-        np.testing.assert_allclose(
-            got.value, ref.value, rtol=RTOL, atol=0, err_msg=f"map fit {name}"
-        )
-        np.testing.assert_allclose(
-            got.stderr, ref.stderr, rtol=RTOL, atol=0, err_msg=f"map fit stderr {name}"
-        )
-        np.testing.assert_allclose(
-            got.ci95, ref.ci95, rtol=RTOL, atol=0, err_msg=f"map fit ci95 {name}"
-        )
-    np.testing.assert_allclose(
-        streamed.uncertainty.correlation,
-        reference.uncertainty.correlation,
-        rtol=0,
-        atol=1e-9,
-        err_msg="map fit correlations",
-    )
+    _assert_same(reference, streamed, err="map fit")  # values, stderr, ci95, correlations
     # independent reference: the textbook HC0 sandwich (X'X)^-1 X' diag(r^2) X (X'X)^-1 on
     # the cell means, formed here with numpy from the in-memory states and map
     fmap, states, used = reference.force_map, reference.states, reference.used
