@@ -222,16 +222,13 @@ def _rows_of(recording: Recording, states: States, force: np.ndarray, request: _
 
 def _chosen_terms(
     recording: Recording, data: FitData, request: _Request
-) -> tuple[Selection | None, tuple[str, ...], dict[str, ShapeRange], dict | None, _Request]:
-    """Step 4: (the selection or None, the terms, the search ranges of their free shapes,
-    the hold-out choice of the displacement objective or None, the request with the
-    shape values the hold-out fixed)."""
-    ranges = shape_ranges(data, request.names, request.shape)
-    if not request.auto:
-        return None, request.names, ranges, None, request
+) -> tuple[Selection, tuple[str, ...], dict | None, _Request]:
+    """Step 4, with ``terms="auto"``: (the selection, the chosen terms, the hold-out choice
+    of the displacement objective or None, the request with the shape values the hold-out
+    fixed)."""
     selection = select_on_rows(
         data,
-        ranges,
+        shape_ranges(data, request.names, request.shape),
         library=request.names,
         shape=request.shape,
         fit_on=request.fit_on,
@@ -254,8 +251,7 @@ def _chosen_terms(
             raise InputError("term selection found no term that explains the force")
         kept = {k: v for k, v in selection.shape.items() if k in shape_names(names)}
         request = replace(request, shape={**kept, **request.shape})
-    ranges = {k: v for k, v in ranges.items() if k in shape_names(names) and k not in request.shape}
-    return selection, names, ranges, holdout, request
+    return selection, names, holdout, request
 
 
 @dataclass(frozen=True)
@@ -568,13 +564,14 @@ def identify(
         recording, states, estimator, estimator_options, request
     )
     data = _rows_of(recording, states, force, request)
-    selection, names, ranges, holdout, request = _chosen_terms(recording, data, request)
-    if request.auto:  # the chosen terms fitted as if given: their own mask and shape search
+    selection = holdout = None
+    given = request
+    if request.auto:  # chosen, then fitted as if given: their own mask and shape search
+        selection, names, holdout, request = _chosen_terms(recording, data, request)
         given = replace(request, auto=False, names=names)
         data = _rows_of(recording, states, force, given)
-        solution = _solve(data, names, shape_ranges(data, names, given.shape), given)
-    else:
-        solution = _solve(data, names, ranges, request)
+    names = given.names
+    solution = _solve(data, names, shape_ranges(data, names, given.shape), given)
     result = _identification(recording, data, request, selection, solution, gain, cutoff)
     if holdout is not None:
         result = replace(result, options={**result.options, "holdout": holdout})
