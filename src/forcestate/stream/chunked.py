@@ -181,7 +181,12 @@ def plan_identification(
 
     names = parse_terms(terms)
     _codes(names)
-    mass = float(mass)
+    if mass is None:
+        raise InputError("the streaming engine needs the mass (mass=M [kg]); it does not fit it")
+    try:
+        mass = float(mass)
+    except (TypeError, ValueError):
+        raise InputError(f"mass must be a number [kg], got {mass!r}") from None
     if not np.isfinite(mass) or mass < 0:
         raise InputError(f"mass must be finite and non-negative, got {mass}")
     if fit_on not in ("samples", "map"):
@@ -375,15 +380,9 @@ IN_MEMORY_ONLY = {
 }
 
 
-def _check_streamed_options(mass, options: dict) -> None:
-    """One-line :class:`InputError` for a missing or non-numeric mass and for an option of
-    :func:`forcestate.pipeline.identify` the streaming engine lacks (never a TypeError)."""
-    if mass is None:
-        raise InputError("the streaming engine needs the mass (mass=M [kg]); it does not fit it")
-    try:
-        float(mass)
-    except (TypeError, ValueError):
-        raise InputError(f"mass must be a number [kg], got {mass!r}") from None
+def _refuse_in_memory_options(options: dict) -> None:
+    """One-line :class:`InputError` for an option of :func:`forcestate.pipeline.identify`
+    the streaming engine lacks (never a TypeError)."""
     for name in options:
         if name in IN_MEMORY_ONLY:
             raise InputError(
@@ -422,7 +421,7 @@ def identify_stream(
     -------
     StreamIdentification
     """
-    _check_streamed_options(mass, options)
+    _refuse_in_memory_options(options)
     cache_bytes = int(options.pop("cache_bytes", DEFAULT_CACHE_BYTES))
     workers = int(options.pop("workers", 1))
     opened = not isinstance(source, ArraySource)
