@@ -92,7 +92,7 @@ def _assert_same(reference, streamed, *, err, asked_no_intervals=False, frequenc
                 atol=0,
                 err_msg=f"{err} {field}",
             )
-        if hasattr(reference, "states"):
+        if reference.engine == "memory":
             # streamed: the RMS frequency of the motion on the fitted rows, checked against
             # the simulator's true motion on the same rows (the in-memory fit's, which the
             # stream shares: equal counts above); 2 % for the estimated states' errors
@@ -170,7 +170,7 @@ def test_stream_equals_in_memory(noisy_recording, fit_on, chunk_size, cache_byte
         workers=workers,
     )
     _assert_same(reference, streamed, err=f"{fit_on}/{chunk_size}/{cache_bytes}/{workers}")
-    engine = "threads" if cache_bytes else "serial"
+    engine = "threads" if cache_bytes else "chunked"
     assert streamed.to_dict()["options"]["engine"] == engine
 
 

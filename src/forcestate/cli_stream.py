@@ -192,6 +192,8 @@ def identify_chunked(args, automatic: bool = False, recording=None) -> int:
     HDF5/Zarr records in the streaming layout are read chunk by chunk, any other
     record whole (``recording``, when it has been read already).
     """
+    from dataclasses import replace
+
     from forcestate.io import write_csv_rows, write_json
     from forcestate.stream import ArraySource, identify_stream
     from forcestate.stream.source import record_source
@@ -203,7 +205,7 @@ def identify_chunked(args, automatic: bool = False, recording=None) -> int:
         source = record_source(args.data, read_options_of(args))
     else:
         arrays = (recording.force, recording.acceleration, recording.displacement)
-        source = ArraySource(recording.sample_rate, *arrays, recording.velocity, str(args.data))
+        source = ArraySource.of_recording(recording, str(args.data))
     note = None
     if automatic:
         how = (
@@ -234,11 +236,10 @@ def identify_chunked(args, automatic: bool = False, recording=None) -> int:
     finally:
         source.close()
     result = with_passivity_warnings(result)
-    if args.json:
-        out = result.to_dict()
-        if note:
-            out["options"]["streaming"] = note
-        write_json(args.json, out)
+    if note:
+        result = replace(result, options={**result.options, "streaming": note})
+    if args.json:  # the document of the in-memory run, as cli_identify writes it
+        write_json(args.json, {**result.to_dict(), "inputs": stream_inputs(args)})
     if args.map_csv:
         header = ["displacement", "velocity", "count", "mean_transmitted_force"]
         header += ["std_transmitted_force", "hole"]
@@ -246,6 +247,21 @@ def identify_chunked(args, automatic: bool = False, recording=None) -> int:
     if not args.quiet:
         print(result.summary())
     return 0
+
+
+def stream_inputs(args) -> list:
+    """The JSON ``inputs`` of a streamed run: the in-memory run's file records
+    (:func:`forcestate.io.options.input_files`); a Zarr record, a folder, has no digest."""
+    from forcestate.io.options import input_files
+    from forcestate.io.provenance import file_record
+
+    path = Path(args.data)
+    if not path.is_dir():
+        return input_files(args)
+    records = [{"path": str(path), "sha256": None, "bytes": None, "role": "data"}]
+    if args.channel_map:
+        records.append(file_record(args.channel_map, "channel_map"))
+    return records
 
 
 def observer_options(args) -> dict:

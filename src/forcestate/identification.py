@@ -1,4 +1,14 @@
-"""The result of an identification: :class:`Identification` (one record, in memory)."""
+"""The result of an identification, whichever engine ran it: :class:`Identification`.
+
+One frozen class and one JSON schema for the in-memory pipeline
+(:func:`forcestate.pipeline.identify`) and the streamed engines
+(:mod:`forcestate.stream`: chunks, threads, Dask).  A streamed run keeps no per-sample
+arrays: its ``states`` is a :class:`StateSummary` (the estimator's description) and its
+``recording`` a :class:`RecordSummary` (the record's description), which write the same
+JSON blocks as :class:`~forcestate.estimation.States` and
+:class:`~forcestate.recording.Recording`.  Every key of the document is present for every
+engine; what an engine cannot fill is ``null`` (the options list: :data:`OPTION_DEFAULTS`).
+"""
 
 from __future__ import annotations
 
@@ -7,6 +17,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from forcestate.errors import InputError
 from forcestate.estimation import States
 from forcestate.fit.linear import FitStatistics
 from forcestate.fit.separable import SeparableFit
@@ -18,14 +29,191 @@ from forcestate.recording import Recording
 from forcestate.version import __version__
 
 if TYPE_CHECKING:  # selection imports scipy.optimize: loaded when terms="auto" runs
+    from forcestate.estimation.observer import ObserverGains
+    from forcestate.estimation.smoother_design import SmootherGains
     from forcestate.fit.selection import Selection
+    from forcestate.stream.result import StreamStatistics
 
-__all__ = ["Identification"]
+__all__ = ["ENGINES", "OPTION_DEFAULTS", "Identification", "RecordSummary", "StateSummary"]
+
+ENGINES = ("memory", "chunked", "threads", "dask")
+
+# every key of the JSON "options", with the value an engine that does not set it records
+OPTION_DEFAULTS: dict[str, object] = {
+    "terms": None,
+    "estimator": None,
+    "fit_on": None,
+    "fit_mass": None,
+    "map_bins": None,
+    "map_min_count": None,
+    "sign_velocity_fraction": None,
+    "shape": None,
+    "mass_uncertainty": None,
+    "covariance": None,
+    "restore_gain": None,
+    "band_gain": None,
+    "objective": None,
+    "objective_iterations": None,
+    "holdout": None,
+    "spectral_cutoff": None,
+    "test_frequency": None,
+    "engine": "memory",
+    "chunk_size": None,
+    "n_chunks": None,
+    "streaming": None,
+}
+
+_NOISE_UNITS = {"displacement": "m", "velocity": "m/s", "acceleration": "m/s^2"}
+
+
+def _quantity(value, unit: str):
+    return None if value is None else {"value": float(value), "unit": unit}
+
+
+@dataclass(frozen=True)
+class StateSummary:
+    """What a streamed identification keeps of its estimated states (no per-sample arrays).
+
+    Attributes
+    ----------
+    estimator : str
+        ``"observer"`` or ``"smoother"``.
+    channels : tuple of str
+        Measured channels the estimator read.
+    sample_rate : float
+        fs [Hz].
+    settle_samples : int
+        Leading samples left out (the estimator's start-up transient).
+    mean_bias : float or None
+        Mean estimated accelerometer bias over the fitted stretch [m/s^2]; None without
+        a bias state.
+    displacement_std, velocity_std, acceleration_std : float or None
+        Steady-state standard deviations of the estimates [m], [m/s], [m/s^2], when known.
+    noise_levels : tuple of (str, float)
+        (channel, noise standard deviation [SI]) the estimator used.
+    noise_methods : tuple of (str, str)
+        (channel, how its noise level was found).
+    jerk_intensity : float or None
+        White-jerk intensity of the smoother's model [m^2/s^5].
+    warnings : tuple of str
+        Warnings of the estimator.
+    design : ObserverGains or SmootherGains
+        The designed estimation filter.
+    gain_restored : bool
+        Whether the smoother's in-band gain was divided out (never, streamed).
+    """
+
+    estimator: str
+    channels: tuple[str, ...]
+    sample_rate: float
+    settle_samples: int
+    mean_bias: float | None
+    design: ObserverGains | SmootherGains | None = field(default=None, repr=False)
+    displacement_std: float | None = None
+    velocity_std: float | None = None
+    acceleration_std: float | None = None
+    noise_levels: tuple[tuple[str, float], ...] = ()
+    noise_methods: tuple[tuple[str, str], ...] = ()
+    jerk_intensity: float | None = None
+    warnings: tuple[str, ...] = ()
+    gain_restored: bool = False
+
+    def to_dict(self) -> dict:
+        """The JSON ``estimation`` block, with the keys of :meth:`States.to_dict`."""
+        return {
+            "estimator": self.estimator,
+            "channels": list(self.channels),
+            "displacement_std": _quantity(self.displacement_std, "m"),
+            "velocity_std": _quantity(self.velocity_std, "m/s"),
+            "acceleration_std": _quantity(self.acceleration_std, "m/s^2"),
+            "mean_bias": _quantity(self.mean_bias, "m/s^2"),
+            "settle_samples": self.settle_samples,
+            "noise": {
+                name: {
+                    "value": float(value),
+                    "unit": _NOISE_UNITS.get(name, ""),
+                    "method": dict(self.noise_methods).get(name, "given"),
+                }
+                for name, value in self.noise_levels
+            },
+            "jerk_intensity": _quantity(self.jerk_intensity, "m^2/s^5"),
+            "gain_restored": self.gain_restored,
+            "warnings": list(self.warnings),
+        }
+
+
+@dataclass(frozen=True)
+class RecordSummary:
+    """What a streamed identification keeps of its record (no per-sample arrays).
+
+    Attributes
+    ----------
+    source : str
+        The record (a path or ``"<memory>"``).
+    sample_rate : float
+        fs [Hz].
+    n_samples : int
+        Samples in the record.
+    channels : tuple of dict
+        Each channel as :meth:`forcestate.recording.Channel.to_dict` writes it.
+    warnings : tuple of str
+        The reader's warnings about the data.
+    """
+
+    source: str
+    sample_rate: float
+    n_samples: int
+    channels: tuple[dict[str, object], ...] = ()
+    warnings: tuple[str, ...] = ()
+
+    @classmethod
+    def of(cls, recording: Recording) -> RecordSummary:
+        """The description of a record read whole."""
+        return cls(
+            recording.source,
+            float(recording.sample_rate),
+            int(recording.n_samples),
+            tuple(channel.to_dict() for channel in recording.channels.values()),
+            tuple(recording.warnings),
+        )
+
+    @classmethod
+    def of_layout(cls, source: str, sample_rate: float, n_samples: int, roles) -> RecordSummary:
+        """The description of a record in the streaming layout: SI channels named by role."""
+        from forcestate.recording import Role
+
+        channels = tuple(
+            {
+                "name": role,
+                "role": role,
+                "unit_in_file": Role(role).si_unit,
+                "unit": Role(role).si_unit,
+                "scale_to_si": 1.0,
+                "offset": 0.0,
+            }
+            for role in roles
+        )
+        return cls(source, float(sample_rate), int(n_samples), channels)
+
+    def to_dict(self) -> dict:
+        """The JSON ``recording`` block, with the keys of :meth:`Recording.to_dict`."""
+        return {
+            "source": self.source,
+            "sample_rate": {"value": self.sample_rate, "unit": "Hz"},
+            "n_samples": self.n_samples,
+            "channels": [dict(channel) for channel in self.channels],
+            "warnings": list(self.warnings),
+        }
+
+
+def complete_options(options: dict[str, object]) -> dict[str, object]:
+    """``options`` with every key of :data:`OPTION_DEFAULTS` (unset ones at their default)."""
+    return {**OPTION_DEFAULTS, **options}
 
 
 @dataclass(frozen=True)
 class Identification:
-    """Everything an identification produced.
+    """Everything an identification produced, in memory or streamed.
 
     Attributes
     ----------
@@ -33,74 +221,96 @@ class Identification:
         Mass and parameters with units (stderr and ci95 when estimated).
     fit : FitStatistics
         Goodness of fit.
-    states : States
-        The estimated states used.
-    transmitted_force : ndarray, shape (n_samples,)
-        F_T = F - M x'' [N] from the estimated acceleration (and the fitted M).
+    states : States or StateSummary
+        The estimated states used (in memory), or the estimator's description (streamed:
+        no per-sample arrays are kept).
+    transmitted_force : ndarray, shape (n_samples,), or None
+        F_T = F - M x'' [N] from the estimated acceleration (and the fitted M); None when
+        streamed.
     force_map : ForceStateMap
         The binned transmitted force.
-    used : ndarray of bool, shape (n_samples,)
-        Samples that entered the fit.
-    recording : Recording
-        The input record.
+    used : ndarray of bool, shape (n_samples,), or None
+        Samples that entered the fit; None when streamed.
+    recording : Recording or RecordSummary
+        The input record (in memory) or its description (streamed).
     options : dict
-        The options the identification ran with.
+        The options the identification ran with: every key of :data:`OPTION_DEFAULTS`,
+        ``engine`` one of :data:`ENGINES`.
     warnings : tuple of str
         Warnings from the data, the estimator and the fit.
     uncertainty : Uncertainty or None
-        HAC covariance of the fitted quantities.
+        Covariance of the fitted quantities.
     analysis : ErrorAnalysis or None
         Mass-error propagation, inertial force ratio, natural frequency.
     selection : Selection or None
         The term selection, with ``terms="auto"``.
     shape_fit : SeparableFit or None
         The shape-parameter search, when one ran.
+    statistics : StreamStatistics or None
+        A streamed fit's merged sufficient statistics and per-batch sums (what pooling
+        records needs, :func:`forcestate.stream.distributed.identify_batch`); None in memory.
     """
 
     model: IdentifiedModel
     fit: FitStatistics
-    states: States
-    transmitted_force: np.ndarray
+    states: States | StateSummary
+    transmitted_force: np.ndarray | None
     force_map: ForceStateMap
-    used: np.ndarray
-    recording: Recording
+    used: np.ndarray | None
+    recording: Recording | RecordSummary
     options: dict[str, object] = field(default_factory=dict)
     warnings: tuple[str, ...] = ()
     uncertainty: Uncertainty | None = None
     analysis: ErrorAnalysis | None = None
     selection: Selection | None = None
     shape_fit: SeparableFit | None = None
+    statistics: StreamStatistics | None = None
+
+    def __post_init__(self):
+        object.__setattr__(self, "options", complete_options(self.options))
 
     @property
     def parameters(self) -> dict[str, Parameter]:
         return self.model.parameters
 
+    @property
+    def engine(self) -> str:
+        """The engine that ran: one of :data:`ENGINES`."""
+        return str(self.options["engine"])
+
     def model_transmitted_force(self) -> np.ndarray:
-        """F_T of the identified model on the estimated states [N]."""
+        """F_T of the identified model on the estimated states [N] (in memory only)."""
+        if not isinstance(self.states, States):
+            raise InputError("a streamed identification keeps no states to evaluate the model on")
         return self.model.transmitted_force(
             self.states.displacement, self.states.velocity, self.states.sample_rate
         )
 
+    def _estimation(self) -> dict:
+        design = getattr(self.states, "design", None)
+        to_dict = getattr(design, "to_dict", None)
+        return {**self.states.to_dict(), "gains": None if to_dict is None else to_dict()}
+
     def to_dict(self) -> dict:
-        out = {
+        """The JSON document: the same keys whichever engine ran (``null`` when unknown)."""
+
+        def optional(value):
+            return None if value is None else value.to_dict()
+
+        return {
             "forcestate_version": __version__,
             **self.model.to_dict(),
             "fit": self.fit.to_dict(),
-            "estimation": self.states.to_dict(),
+            "estimation": self._estimation(),
             "map": self.force_map.to_dict(),
             "recording": self.recording.to_dict(),
             "options": dict(self.options),
             "warnings": list(self.warnings),
+            "uncertainty": optional(self.uncertainty),
+            "error_analysis": optional(self.analysis),
+            "selection": optional(self.selection),
+            "shape_search": optional(self.shape_fit),
         }
-        if self.uncertainty is not None:
-            out["uncertainty"] = self.uncertainty.to_dict()
-        if self.analysis is not None:
-            out["error_analysis"] = self.analysis.to_dict()
-        if self.selection is not None:
-            out["selection"] = self.selection.to_dict()
-        if self.shape_fit is not None:
-            out["shape_search"] = self.shape_fit.to_dict()
-        return out
 
     def summary(self) -> str:
         """A readable parameter table with units, intervals and the fit statistics."""
@@ -114,6 +324,8 @@ class Identification:
             f"condition {f.condition_number:.3g}"
         )
         lines.append(f"states: {self.states.estimator} from {', '.join(self.states.channels)}")
+        if self.engine != "memory":
+            lines.append(self._engine_line())
         lines.append(self.force_map.summary())
         if self.uncertainty is not None:
             lines.append(self.uncertainty.summary())
@@ -121,9 +333,20 @@ class Identification:
             lines.append(self.analysis.summary(self.model.values()))
         if self.selection is not None:
             lines.append(self.selection.summary())
-        if "holdout" in self.options:
+        if self.options["holdout"] is not None:
             from forcestate.fit.objective import holdout_summary
 
             lines.append(holdout_summary(self.options["holdout"]))
         lines += [f"warning: {w}" for w in self.warnings]
         return "\n".join(lines)
+
+    def _engine_line(self) -> str:
+        """How a streamed record was read: its pieces and their length."""
+        options, n = self.options, self.recording.n_samples
+        count = options["n_chunks"]
+        piece = "span" if self.engine == "threads" else "chunk"
+        pieces = f"{count} {piece}{'s' * (count != 1)}"
+        if self.engine == "threads":
+            pieces += " (one a thread)"
+        size = options["chunk_size"]
+        return f"engine: {self.engine}, {n} samples in {pieces} of at most {size} samples"

@@ -6,7 +6,7 @@
 ``observer_kernels``  compiled (numba) observer recursion with carried state
 ``kernels``      compiled basis, F_T, normal-equation and map kernels
 ``source``       chunk sources (HDF5, Zarr, arrays), the filter form, :class:`FitSums`
-``result``       :class:`StreamIdentification` and the final solve
+``result``       the final solve into :class:`forcestate.identification.Identification`
 ``smoother``     the Kalman/RTS smoother streamed forward and back
 ``distributed``  Dask: a batch of records, or one record in chunks (optional extra)
 """
@@ -17,8 +17,8 @@ from forcestate.stream.chunked import (
     TERM_CODES,
     ArraySource,
     FitSums,
-    StreamIdentification,
     StreamPlan,
+    StreamStatistics,
     combine_extents,
     edges_of,
     empty_sums,
@@ -43,8 +43,8 @@ __all__ = [
     "TERM_CODES",
     "ArraySource",
     "FitSums",
-    "StreamIdentification",
     "StreamPlan",
+    "StreamStatistics",
     "basis_rows",
     "combine_extents",
     "edges_of",

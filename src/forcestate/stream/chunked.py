@@ -31,8 +31,9 @@ equality to the in-memory path.
 
 The implementation is split into :mod:`forcestate.stream.kernels` (numba kernels),
 :mod:`forcestate.stream.source` (sources, filter form, :class:`FitSums`),
-:mod:`forcestate.stream.result` (:class:`StreamIdentification`, :func:`finish`) and
-:mod:`forcestate.stream.smoother`; the public names are importable from here.
+:mod:`forcestate.stream.result` (:func:`finish`, into the one result class
+:class:`forcestate.identification.Identification`) and :mod:`forcestate.stream.smoother`;
+the public names are importable from here.
 
 Term bases are evaluated by a compiled kernel keyed by term name; every registered
 term except the memory term ``kappa`` is supported and is cross-checked against
@@ -51,9 +52,10 @@ import numpy as np
 from forcestate.errors import InputError
 from forcestate.estimation.observer import ObserverGains, observer_gains
 from forcestate.fit.linear import DEFAULT_SIGN_VELOCITY_FRACTION
+from forcestate.identification import Identification, RecordSummary
 from forcestate.stream.kernels import TERM_CODES  # noqa: F401
 from forcestate.stream.passes import chunk_map, chunk_sums, run_passes
-from forcestate.stream.result import StreamIdentification, edges_of, finish  # noqa: F401
+from forcestate.stream.result import StreamStatistics, edges_of, finish  # noqa: F401
 from forcestate.stream.smoother import design_stream_smoother, run_smoother_plan, smoother_warnings
 from forcestate.stream.source import (  # noqa: F401  (the public names of forcestate.stream)
     EXACT_SPECTRUM_LIMIT,
@@ -130,6 +132,8 @@ class StreamPlan:
         Warnings of the estimator design.
     mass_uncertainty : float
         Relative uncertainty of the mass propagated by the error analysis (0.02).
+    record : RecordSummary or None
+        The record's description (channels, units, the reader's warnings) for the result.
     """
 
     names: tuple[str, ...]
@@ -151,6 +155,7 @@ class StreamPlan:
     estimator: str = "observer"
     warnings: tuple[str, ...] = ()
     mass_uncertainty: float = 0.02
+    record: RecordSummary | None = None
 
     def first_row(self, index: int) -> int:
         """Rows of chunk ``index`` before this one are in the start-up transient."""
@@ -228,6 +233,7 @@ def plan_identification(
         "sample_rate": source.sample_rate,
         "source": source.name,
         "mass_uncertainty": mass_uncertainty,
+        "record": source.describe(),
     }
     if estimator == "smoother":
         if gains is not None or test_frequency is not None:
@@ -319,7 +325,7 @@ def pass_map(source, plan, index, state, threshold, coef, mean, edges, cached=No
 
 def run_plan(
     source: ArraySource, plan: StreamPlan, *, cache_bytes: int = 0, workers: int = 1
-) -> StreamIdentification:
+) -> Identification:
     """The three passes over the chunks, in memory bounded by the chunk size.
 
     Parameters
@@ -364,7 +370,7 @@ def run_plan(
                 range(len(starts)),
             ),
             n_chunks=len(plan.chunks),
-            engine="serial",
+            engine="chunked",
         )
 
 
@@ -419,7 +425,7 @@ def identify_stream(
 
     Returns
     -------
-    StreamIdentification
+    Identification
     """
     _refuse_in_memory_options(options)
     cache_bytes = int(options.pop("cache_bytes", DEFAULT_CACHE_BYTES))
@@ -439,7 +445,7 @@ def identify_stream(
 
 def identify_arrays(
     force, acceleration, displacement, *, sample_rate, velocity=None, mass, terms="k1,b1", **options
-) -> StreamIdentification:
+) -> Identification:
     """:func:`identify_stream` on SI arrays in memory (no design matrix is formed).
 
     Parameters

@@ -31,12 +31,12 @@ import numpy as np
 
 from forcestate.errors import InputError
 from forcestate.fit.uncertainty import Uncertainty, batch_means_from_sums
+from forcestate.identification import Identification
 from forcestate.stream import (
     DEFAULT_CACHE_BYTES,
     DEFAULT_CHUNK_SIZE,
     ArraySource,
     FitSums,
-    StreamIdentification,
     StreamPlan,
     identify_stream,
     initial_state,
@@ -131,7 +131,7 @@ def _channel_arrays(source, chunk_size: int) -> dict:
 
 def identify_dask(
     source, *, mass: float, terms="k1,b1", chunk_size: int = DEFAULT_CHUNK_SIZE, **options
-) -> StreamIdentification:
+) -> Identification:
     """Identify one record as parallel ``dask.array`` chunks with exactly carried filter state.
 
     Parameters
@@ -153,7 +153,7 @@ def identify_dask(
 
     Returns
     -------
-    StreamIdentification
+    Identification
     """
     cache_bytes = int(options.pop("cache_bytes", DEFAULT_CACHE_BYTES))
     dask = _dask()
@@ -204,7 +204,7 @@ class BatchIdentification:
 
     Attributes
     ----------
-    records : tuple of StreamIdentification
+    records : tuple of Identification
         One result per input record, in input order.
     pooled : FitSums
         The records' sufficient statistics added together.
@@ -217,7 +217,7 @@ class BatchIdentification:
         (None when a record was fitted on the map).
     """
 
-    records: tuple[StreamIdentification, ...]
+    records: tuple[Identification, ...]
     pooled: FitSums
     coefficients: dict[str, float]
     condition_number: float
@@ -255,7 +255,7 @@ class BatchIdentification:
         return "\n".join(lines)
 
 
-def _identify_record(source, read_options, **options) -> StreamIdentification:
+def _identify_record(source, read_options, **options) -> Identification:
     """One record of a batch, opened (and read) where the task runs."""
     if isinstance(source, ArraySource):
         return identify_stream(source, **options)
@@ -304,22 +304,24 @@ def identify_batch(
         for source in sources
     ]
     records = dask.compute(*tasks)
-    pooled = records[0].sums
+    pooled = records[0].statistics.fit_sums
     for record in records[1:]:
-        pooled = pooled.merged(record.sums)
+        pooled = pooled.merged(record.statistics.fit_sums)
     coefficients, singular = pooled.solve()
     condition = float(singular[0] / singular[-1]) if singular[-1] > 0 else float("inf")
     errors = None
-    if all(record.batches is not None for record in records):
+    if all(record.statistics.batches is not None for record in records):
         # every record's batches at the pooled coefficients (each record cut into its own)
-        scores = np.vstack([record.batches.scores_at(coefficients) for record in records])
+        scores = np.vstack(
+            [record.statistics.batches.scores_at(coefficients) for record in records]
+        )
         errors = batch_means_from_sums(
             pooled.gram,
             scores,
             coefficients,
             pooled.names,
             n_used=pooled.n_used,
-            n_total=sum(record.n_samples for record in records),
+            n_total=sum(record.recording.n_samples for record in records),
         )
     return BatchIdentification(
         tuple(records),

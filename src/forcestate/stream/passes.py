@@ -17,7 +17,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from forcestate.stream.result import PassOutputs, StreamIdentification, edges_of, finish
+from forcestate.identification import Identification
+from forcestate.stream.result import PassOutputs, edges_of, finish
 from forcestate.stream.source import (
     FitSums,
     combine_extents,
@@ -46,7 +47,8 @@ def run_passes(
     n_chunks: int,
     engine: str,
     threshold: Callable[[StreamPlan, float], float] = threshold_of,
-) -> StreamIdentification:
+    chunk_size: int | None = None,
+) -> Identification:
     """Passes 2 and 3 and the result, from the per-chunk extents of pass 1.
 
     Parameters
@@ -66,6 +68,8 @@ def run_passes(
         ``"serial"``, ``"threads"`` or ``"dask"`` (reported in the options).
     threshold : callable
         ``threshold(plan, vmax)``: |x'| [m/s] below which used rows are dropped.
+    chunk_size : int, optional
+        Samples of the longest piece when the pieces are not the plan's chunks (spans).
     """
     vmax, mean_bias = combine_extents(extents)
     cut = threshold(plan, vmax)
@@ -83,7 +87,7 @@ def run_passes(
         cells=sum(m[0] for m in maps),
         resid=sum(m[1] for m in maps),
     )
-    return finish(plan, passes, n_chunks=n_chunks, engine=engine)
+    return finish(plan, passes, n_chunks=n_chunks, engine=engine, chunk_size=chunk_size)
 
 
 def chunk_sums(

@@ -1,22 +1,23 @@
-"""The result of a streaming identification and its assembly from the reduced sums.
+"""The assembly of a streamed identification from the reduced sums.
 
-:class:`StreamIdentification` (frozen; ``to_dict``, ``summary``) and :func:`finish`,
-which turns the pass reductions of :mod:`forcestate.stream` (observer or smoother) into
-parameters, fit statistics and the force-state map.
+:func:`finish` turns the pass reductions of :mod:`forcestate.stream` (observer or smoother)
+into the one result class of every engine, :class:`forcestate.identification.Identification`
+(parameters, fit statistics, the force-state map, the uncertainty and the error analysis),
+with :class:`StreamStatistics` (the sums that pool records) attached.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from forcestate.errors import InputError
-from forcestate.estimation.observer import ObserverGains
 from forcestate.fit.linear import FitStatistics, fit_linear
 from forcestate.fit.uncertainty import Uncertainty, batch_bounds, batch_means_from_sums
 from forcestate.forcemap import ForceStateMap, grid_edges
+from forcestate.identification import Identification, StateSummary
 from forcestate.model import IdentifiedModel, Parameter
 from forcestate.planning import ErrorAnalysis, natural_frequency
 from forcestate.stream.source import FitSums
@@ -65,117 +66,19 @@ class BatchSums:
 
 
 @dataclass(frozen=True)
-class StreamIdentification:
-    """The result of a chunked identification (no per-sample arrays are kept).
+class StreamStatistics:
+    """What a streamed fit keeps to be pooled with other records.
 
     Attributes
     ----------
-    model : IdentifiedModel
-        Mass and parameters with units.
-    fit : FitStatistics
-        Goodness of fit.
-    force_map : ForceStateMap
-        The binned transmitted force.
-    sums : FitSums
-        The sufficient statistics of the sample fit (to pool records).
-    gains : ObserverGains
-        The estimation filter used.
-    n_samples : int
-        Samples in the record.
-    sample_rate : float
-        fs [Hz].
-    settle_samples : int
-        Leading samples left out (filter start-up).
-    mean_bias : float
-        Mean estimated accelerometer bias after the start-up [m/s^2].
-    source : str
-        The record.
-    options : dict
-        Options the identification ran with.
-    warnings : tuple of str
-        Warnings from the data and the fit.
-    uncertainty : Uncertainty or None
-        Standard errors, intervals and correlations of the coefficients, as in memory:
-        batch means for a fit on samples (None without the batch Grams), the sandwich
-        over the cells (HAC, bandwidth 0) for a fit on the map.
+    fit_sums : FitSums
+        The merged normal-equation sums of the used samples.
     batches : BatchSums or None
-        The per-batch statistics behind ``uncertainty`` (pooled by
-        :func:`forcestate.stream.distributed.identify_batch`).
-    analysis : ErrorAnalysis or None
-        Mass-error propagation, inertial force ratio and natural frequency, as the
-        in-memory ``identify`` (fits on samples; the test frequency is the motion's
-        sqrt(mean x'^2 / mean x^2) / 2 pi over the used rows, where the in-memory
-        analysis takes the displacement spectrum's peak).
+        The per-batch statistics behind the batch-means uncertainty (None on the map).
     """
 
-    model: IdentifiedModel
-    fit: FitStatistics
-    force_map: ForceStateMap
-    sums: FitSums
-    gains: ObserverGains
-    n_samples: int
-    sample_rate: float
-    settle_samples: int
-    mean_bias: float
-    source: str
-    options: dict[str, object] = field(default_factory=dict)
-    warnings: tuple[str, ...] = ()
-    uncertainty: Uncertainty | None = None
+    fit_sums: FitSums
     batches: BatchSums | None = None
-    analysis: ErrorAnalysis | None = None
-
-    @property
-    def parameters(self) -> dict:
-        return self.model.parameters
-
-    def to_dict(self) -> dict:
-        from forcestate.version import __version__
-
-        return {
-            "forcestate_version": __version__,
-            **self.model.to_dict(),
-            "fit": self.fit.to_dict(),
-            "estimation": {
-                "estimator": self.options.get("estimator", "observer"),
-                "gains": self.gains.to_dict(),
-                "mean_bias": None
-                if not getattr(self.gains, "augmented", getattr(self.gains, "bias_state", False))
-                else {"value": self.mean_bias, "unit": "m/s^2"},
-                "settle_samples": self.settle_samples,
-            },
-            "map": self.force_map.to_dict(),
-            "recording": {
-                "source": self.source,
-                "sample_rate": {"value": self.sample_rate, "unit": "Hz"},
-                "n_samples": self.n_samples,
-            },
-            "options": dict(self.options),
-            "warnings": list(self.warnings),
-            **({} if self.uncertainty is None else {"uncertainty": self.uncertainty.to_dict()}),
-            **({} if self.analysis is None else {"error_analysis": self.analysis.to_dict()}),
-        }
-
-    def summary(self) -> str:
-        """A readable parameter table with units and the fit statistics."""
-        lines = [f"{'parameter':<10} {'value':>14} {'stderr':>11}  unit"]
-        for p in (self.model.mass, *self.model.parameters.values()):
-            se = f"{p.stderr:11.3g}" if p.stderr is not None else " " * 11
-            lines.append(f"{p.name:<10} {p.value:14.6g} {se}  {p.unit}{'  (fixed)' * p.fixed}")
-        f = self.fit
-        lines += [
-            "",
-            f"fit on {f.n_used} {f.on} ({f.n_excluded} excluded): RMS residual "
-            f"{f.rms_residual:.4g} N, R^2 {f.r2:.6f}, condition {f.condition_number:.3g}",
-            f"states: {self.options.get('estimator', 'observer')}, "
-            f"{self.n_samples} samples streamed in "
-            f"{self.options.get('n_chunks', '?')} chunks of {self.options.get('chunk_size')}",
-            self.force_map.summary(),
-        ]
-        if self.uncertainty is not None:
-            lines.append(self.uncertainty.summary())
-        if self.analysis is not None:
-            lines.append(self.analysis.summary(self.model.values()))
-        return "\n".join(lines + [f"warning: {w}" for w in self.warnings])
 
 
 @dataclass(frozen=True)
@@ -252,7 +155,7 @@ def _solved(plan: StreamPlan, passes: PassOutputs) -> tuple[np.ndarray, FitStati
     rms_target = float(np.sqrt(yy / n_used))
     stats = FitStatistics(
         rms,
-        1.0 - rr / ss_tot if ss_tot > 0 else float("nan"),
+        float(1.0 - rr / ss_tot) if ss_tot > 0 else float("nan"),
         rms / rms_target if rms_target > 0 else float("nan"),
         n_used,
         plan.n_samples - n_used,
@@ -321,15 +224,19 @@ def _stream_model(
 def _stream_analysis(
     plan: StreamPlan, sums: FitSums, model: IdentifiedModel
 ) -> ErrorAnalysis | None:
-    """The error analysis of a fit on samples (None on the map or without applied force)."""
+    """The error analysis (None without applied force); as in memory, the mass
+    sensitivity of the coefficients only for a fit on samples."""
     p = len(plan.names)
-    if plan.fit_on != "samples" or not sums.inertia[p + 1] > 0:
+    if not sums.inertia[p + 1] > 0:
         return None
-    sensitivity = sums.mass_sensitivity(plan.mass) if plan.mass > 0 else np.zeros(p)
+    sensitivity = {}
+    if plan.fit_on == "samples":
+        values = sums.mass_sensitivity(plan.mass) if plan.mass > 0 else np.zeros(p)
+        sensitivity = dict(zip(plan.names, (float(v) for v in values), strict=True))
     k1 = model.parameters["k1"].value if "k1" in model.parameters else None
     return ErrorAnalysis(
         float(plan.mass_uncertainty),
-        dict(zip(plan.names, (float(v) for v in sensitivity), strict=True)),
+        sensitivity,
         sums.inertial_force_ratio(),
         natural_frequency(k1, plan.mass),
         sums.motion_frequency(),
@@ -337,26 +244,69 @@ def _stream_analysis(
     )
 
 
-def _stream_options(plan: StreamPlan, *, n_chunks: int, engine: str) -> dict:
-    """The options the streamed identification ran with (the JSON ``options``)."""
+def _stream_options(plan: StreamPlan, *, n_chunks: int, chunk_size: int, engine: str) -> dict:
+    """The options the streamed identification ran with (the JSON ``options``; the keys the
+    stream has no choice of at the values it runs with)."""
     return {
         "terms": list(plan.names),
         "estimator": plan.estimator,
         "fit_on": plan.fit_on,
+        "fit_mass": False,
         "map_bins": list(plan.map_bins),
         "map_min_count": plan.map_min_count,
         "sign_velocity_fraction": plan.sign_fraction,
         "shape": dict(plan.shape),
+        "mass_uncertainty": plan.mass_uncertainty,
+        "covariance": "batch-means",
+        "restore_gain": False,
+        "objective": "equation",
         "test_frequency": plan.test_frequency,
-        "chunk_size": plan.chunks[0][1] - plan.chunks[0][0],
-        "n_chunks": n_chunks,
+        "chunk_size": int(chunk_size),
+        "n_chunks": int(n_chunks),
         "engine": engine,
     }
 
 
+def _state_summary(plan: StreamPlan, mean_bias: float) -> StateSummary:
+    """The estimator's description (:class:`StateSummary`) from the plan's design."""
+    design = plan.gains
+    common = {
+        "estimator": plan.estimator,
+        "channels": tuple(plan.channels),
+        "sample_rate": plan.sample_rate,
+        "settle_samples": plan.settle_samples,
+        "mean_bias": float(mean_bias) if np.isfinite(mean_bias) else None,
+        "design": design,
+        "warnings": tuple(plan.warnings),
+    }
+    if plan.estimator != "smoother":
+        return StateSummary(**common)
+    std = design.std
+    return StateSummary(
+        **common,
+        displacement_std=std["displacement"],
+        velocity_std=std["velocity"],
+        acceleration_std=std["acceleration"],
+        noise_levels=tuple(zip(design.channels, design.noise_std, strict=True)),
+        noise_methods=tuple(
+            (name, dict(design.noise_methods).get(name, "given")) for name in design.channels
+        ),
+        jerk_intensity=design.jerk_intensity,
+    )
+
+
+def _rank_warnings(rank: int, p: int) -> list[str]:
+    if rank >= p:
+        return []
+    return [
+        f"the design is rank deficient ({rank} of {p}): some "
+        "terms are not identifiable from these data"
+    ]
+
+
 def finish(
-    plan: StreamPlan, passes: PassOutputs, *, n_chunks: int, engine: str
-) -> StreamIdentification:
+    plan: StreamPlan, passes: PassOutputs, *, n_chunks: int, engine: str, chunk_size=None
+) -> Identification:
     """Assemble the result from the reduced pass outputs.
 
     Parameters
@@ -368,38 +318,33 @@ def finish(
     n_chunks : int
         Chunks (or spans) the record was read in.
     engine : str
-        ``"serial"``, ``"threads"`` or ``"dask"`` (reported in the options).
+        ``"chunked"``, ``"threads"`` or ``"dask"`` (reported in the options).
+    chunk_size : int, optional
+        Samples of the longest piece (default: the plan's chunk length).
     """
     fmap = _stream_map(plan, passes.sums, passes.cells)
     coefficients, stats, rank = _solved(plan, passes)
     errors, batch_sums = _stream_errors(plan, passes, coefficients)
     model = _stream_model(plan, coefficients, errors)
-    warnings = list(plan.warnings)
     analysis = _stream_analysis(plan, passes.sums, model)
+    warnings = [*plan.record.warnings, *plan.warnings]
     if analysis is not None:
         warnings += analysis.warnings()
-    p = len(plan.names)
-    if rank < p:
-        warnings.append(
-            f"the design is rank deficient ({rank} of {p}): some "
-            "terms are not identifiable from these data"
-        )
-    return StreamIdentification(
+    warnings += _rank_warnings(rank, len(plan.names))
+    size = plan.chunks[0][1] - plan.chunks[0][0] if chunk_size is None else chunk_size
+    return Identification(
         model=model,
         fit=stats,
+        states=_state_summary(plan, passes.mean_bias),
+        transmitted_force=None,
         force_map=fmap,
-        sums=passes.sums,
-        gains=plan.gains,
-        n_samples=plan.n_samples,
-        sample_rate=plan.sample_rate,
-        settle_samples=plan.settle_samples,
-        mean_bias=float(passes.mean_bias),
-        source=plan.source,
-        options=_stream_options(plan, n_chunks=n_chunks, engine=engine),
+        used=None,
+        recording=plan.record,
+        options=_stream_options(plan, n_chunks=n_chunks, chunk_size=size, engine=engine),
         warnings=tuple(warnings),
         uncertainty=errors,
-        batches=batch_sums,
         analysis=analysis,
+        statistics=StreamStatistics(passes.sums, batch_sums),
     )
 
 

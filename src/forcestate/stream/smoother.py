@@ -164,7 +164,7 @@ def run_smoother_plan(source, plan, *, cache_bytes: int = 0):
 
     Returns
     -------
-    StreamIdentification
+    Identification
     """
     keep = plan.n_samples * 24 <= cache_bytes
     cache = {}
@@ -204,6 +204,6 @@ def run_smoother_plan(source, plan, *, cache_bytes: int = 0):
         sums_pass,
         map_pass,
         n_chunks=len(plan.chunks),
-        engine="serial",
+        engine="chunked",
         threshold=_smoother_threshold,
     )

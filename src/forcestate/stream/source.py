@@ -44,6 +44,8 @@ class ArraySource:
         [m/s].
     """
 
+    description = None  # the RecordSummary of a record read whole (describe() otherwise)
+
     def __init__(self, sample_rate, force, acceleration, displacement, velocity=None, name=""):
         self.sample_rate = check_sample_rate(sample_rate, source=name or None)
         self.arrays = {"force": force, "acceleration": acceleration, "displacement": displacement}
@@ -54,6 +56,27 @@ class ArraySource:
         if len({s for s in sizes.values()}) != 1 or len(sizes["force"]) != 1:
             raise InputError(f"channels must be 1-D and equally long, got {sizes}", source=name)
         self.n_samples = int(sizes["force"][0])
+
+    @classmethod
+    def of_recording(cls, recording, name: str | None = None) -> ArraySource:
+        """The channels of a :class:`~forcestate.recording.Recording` read whole, with its
+        description (channels, units, the reader's warnings) for the result."""
+        from forcestate.identification import RecordSummary
+
+        arrays = (recording.force, recording.acceleration, recording.displacement)
+        source = cls(recording.sample_rate, *arrays, recording.velocity, name or recording.source)
+        source.description = RecordSummary.of(recording)
+        return source
+
+    def describe(self):
+        """The record's :class:`~forcestate.identification.RecordSummary`."""
+        from forcestate.identification import RecordSummary
+
+        if self.description is not None:
+            return self.description
+        roles = ("force", "acceleration", "displacement", "velocity")
+        present = [role for role in roles if role in self.arrays]
+        return RecordSummary.of_layout(self.name, self.sample_rate, self.n_samples, present)
 
     @property
     def has_velocity(self) -> bool:
@@ -191,9 +214,7 @@ def record_source(path, read_options: dict | None = None) -> ArraySource:
             "the streaming identification needs force, acceleration and displacement channels",
             source=str(path),
         )
-    return ArraySource(
-        rec.sample_rate, rec.force, rec.acceleration, rec.displacement, rec.velocity, str(path)
-    )
+    return ArraySource.of_recording(rec, str(path))
 
 
 def _close(handle) -> None:

@@ -24,6 +24,7 @@ from itertools import pairwise
 import numpy as np
 
 from forcestate.errors import InputError
+from forcestate.identification import Identification
 from forcestate.stream.kernels import _transmitted_extent
 from forcestate.stream.observer_kernels import (
     _delay_correction,
@@ -32,7 +33,6 @@ from forcestate.stream.observer_kernels import (
     carried_starts,
 )
 from forcestate.stream.passes import chunk_map, chunk_sums, run_passes
-from forcestate.stream.result import StreamIdentification
 from forcestate.stream.source import (
     ArraySource,
     chunk_inputs,
@@ -127,7 +127,7 @@ def _transmit_span(source, plan, bounds, states, ft) -> np.ndarray:
     return extent
 
 
-def run_spans(source: ArraySource, plan, workers: int = 1) -> StreamIdentification:
+def run_spans(source: ArraySource, plan, workers: int = 1) -> Identification:
     """The three passes on an in-memory record, one span per worker thread.
 
     Parameters
@@ -141,7 +141,7 @@ def run_spans(source: ArraySource, plan, workers: int = 1) -> StreamIdentificati
 
     Returns
     -------
-    StreamIdentification
+    Identification
     """
     n = plan.n_samples
     spans = span_bounds(n, workers)
@@ -185,4 +185,5 @@ def run_spans(source: ArraySource, plan, workers: int = 1) -> StreamIdentificati
             ),
             n_chunks=len(spans),
             engine="threads",
+            chunk_size=max(b - a for a, b in spans),
         )

@@ -1,0 +1,141 @@
+"""One result class and one JSON schema whichever engine ran (issue 13, one engine).
+
+The in-memory pipeline and the streamed engines (chunks, threads) return the same frozen
+:class:`forcestate.identification.Identification`; their documents have the same keys at
+every level, and what an engine cannot fill is ``null``, never missing.  The only keys
+filled on one side and ``null`` on the other are listed here, each with its reason.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from forcestate.excitation import modulated_sine
+from forcestate.identification import ENGINES, Identification, RecordSummary, StateSummary
+from forcestate.model import load_model
+from forcestate.pipeline import identify
+from forcestate.simulate import measure, simulate
+from forcestate.stream import ArraySource, identify_stream
+
+TRUTH = {"k1": 1.0e5, "b1": 20.0, "k3": 3.0e10, "f_f": 5.0}
+TERMS = "k1,b1,k3,f_f"
+
+# filled by the streamed run only: how the record was cut, and the observer's design
+# frequency (the in-memory observer keeps neither; its States has no observer gains)
+FILLED_WHEN_STREAMED = {".options.test_frequency", ".options.chunk_size", ".options.n_chunks"}
+OBSERVER_GAINS = {".estimation.gains"}  # in memory the observer's States keeps no design
+
+
+@pytest.fixture(scope="module")
+def recording():
+    ex = modulated_sine(10.0, 100.0, 30, 1000.0)  # 3001 samples
+    sim = simulate(TRUTH, 0.9, ex.force, ex.sample_rate)
+    noise = {"force": 0.01, "acceleration": 0.01, "displacement": 0.01}
+    return measure(sim, noise=noise, rng=np.random.default_rng(3))
+
+
+def one_sided_nulls(memory, streamed, path="") -> dict[str, str]:
+    """Paths where one document has ``null`` and the other a value ({path: side with null}),
+    after asserting that both have the same keys at every level (lists of objects
+    element by element)."""
+    if isinstance(memory, dict) and isinstance(streamed, dict):
+        assert memory.keys() == streamed.keys(), (path, sorted(set(memory) ^ set(streamed)))
+        out = {}
+        for key in memory:
+            out.update(one_sided_nulls(memory[key], streamed[key], f"{path}.{key}"))
+        return out
+    if (memory is None) != (streamed is None):
+        return {path: "memory" if memory is None else "streamed"}
+    if memory is None:
+        return {}
+    assert isinstance(memory, dict) == isinstance(streamed, dict), path
+    assert isinstance(memory, list) == isinstance(streamed, list), path
+    if isinstance(memory, list) and any(isinstance(item, dict) for item in memory + streamed):
+        assert len(memory) == len(streamed), path
+        out = {}
+        for k, (a, b) in enumerate(zip(memory, streamed, strict=True)):
+            out.update(one_sided_nulls(a, b, f"{path}[{k}]"))
+        return out
+    return {}
+
+
+@pytest.mark.parametrize("fit_on", ["samples", "map"])
+@pytest.mark.parametrize(
+    ("estimator", "chunk_size", "cache_bytes", "engine"),
+    [("observer", 1000, 0, "chunked"), ("observer", 700, 1 << 30, "threads"),
+     ("smoother", 1000, 0, "chunked")],
+)  # fmt: skip
+def test_streamed_and_in_memory_documents_have_one_schema(
+    recording, fit_on, estimator, chunk_size, cache_bytes, engine
+):
+    options = {"restore_gain": False} if estimator == "smoother" else {}
+    memory = identify(
+        recording, mass=0.9, terms=TERMS, estimator=estimator, fit_on=fit_on, **options
+    )
+    streamed = identify_stream(
+        ArraySource.of_recording(recording),
+        mass=0.9,
+        terms=TERMS,
+        estimator=estimator,
+        fit_on=fit_on,
+        chunk_size=chunk_size,
+        cache_bytes=cache_bytes,
+    )
+    assert type(streamed) is type(memory) is Identification
+    assert isinstance(streamed.states, StateSummary)
+    assert isinstance(streamed.recording, RecordSummary)
+    a, b = memory.to_dict(), streamed.to_dict()
+    expected = {path: "memory" for path in FILLED_WHEN_STREAMED}
+    if estimator == "observer":
+        expected.update({path: "memory" for path in OBSERVER_GAINS})
+    assert one_sided_nulls(a, b) == expected
+    assert (a["options"]["engine"], b["options"]["engine"]) == ("memory", engine)
+    assert set(ENGINES) >= {a["options"]["engine"], b["options"]["engine"]}
+    assert a["recording"] == b["recording"]  # the same record described the same way
+    json.dumps(b)  # plain JSON types only
+
+
+def test_cli_streamed_json_reads_as_the_in_memory_json(recording, tmp_path, capsys):
+    """``identify FILE --json`` and ``identify FILE --chunk-size N --json`` (the CLI's
+    defaults: smoother, gain restoration in memory) write one schema; the model JSON of
+    the streamed run loads as the in-memory one does (``simulate/reconstruct --model``)."""
+    from forcestate.cli import main
+
+    path = tmp_path / "rec.npz"
+    channels = {r.value: c.data for r, c in recording.channels.items()}
+    np.savez(path, time=recording.time, **channels)
+    common = ["identify", str(path), "--mass", "0.9", "--terms", TERMS]
+    assert main([*common, "--json", str(tmp_path / "memory.json")]) == 0
+    memory_text = capsys.readouterr().out
+    args = [*common, "--chunk-size", "1000", "--json", str(tmp_path / "streamed.json")]
+    assert main(args) == 0
+    streamed_text = capsys.readouterr().out
+    a = json.loads((tmp_path / "memory.json").read_text())
+    b = json.loads((tmp_path / "streamed.json").read_text())
+    expected = {path: "memory" for path in FILLED_WHEN_STREAMED}
+    expected[".options.band_gain"] = "streamed"  # the stream does not restore the gain yet
+    assert one_sided_nulls(a, b) == expected
+    assert a["inputs"] == b["inputs"]  # the same file, the same digest
+    model, _ = load_model(tmp_path / "streamed.json")
+    for name, value in model.values().items():
+        assert value == b["parameters"].get(name, b["mass"])["value"], name
+    # one summary function: the same lines, the streamed run's with its engine line
+    assert "engine: chunked, 3001 samples in 4 chunks of at most 1000 samples" in streamed_text
+    assert "engine:" not in memory_text
+    first = [line.split()[0] for line in memory_text.splitlines() if line.strip()][:6]
+    assert [line.split()[0] for line in streamed_text.splitlines() if line.strip()][:6] == first
+
+
+def test_streamed_summary_names_its_pieces(recording):
+    """The engine line counts the pieces actually run: chunks of the chunk size, or spans
+    of an in-memory record (3001 samples at chunk size 1000 is 4 chunks, or 1 span)."""
+    source = ArraySource.of_recording(recording)
+    common = {"mass": 0.9, "terms": TERMS, "chunk_size": 1000}
+    chunked = identify_stream(source, **common, cache_bytes=0)
+    spans = identify_stream(source, **common, workers=1)
+    assert (chunked.options["n_chunks"], chunked.options["chunk_size"]) == (4, 1000)
+    assert (spans.options["n_chunks"], spans.options["chunk_size"]) == (1, 3001)
+    assert "3001 samples in 1 span (one a thread) of at most 3001 samples" in spans.summary()
