@@ -564,8 +564,11 @@ def test_cli_streams_large_hdf5_automatically(noisy_recording, tmp_path, capsys,
         np.testing.assert_allclose(
             written["parameters"][name]["value"], value, rtol=RTOL, atol=0, err_msg=name
         )
-    # an option the streaming path does not support keeps the in-memory identify
+    # a fitted mass streams too; an option the streaming path does not support keeps the
+    # in-memory identify
     assert cli.main(["identify", str(path), "--fit-mass", "--terms", TERMS]) == 0
+    assert "streaming:" in capsys.readouterr().out
+    assert cli.main(["identify", str(path), "--mass", "0.9", "--terms", "auto"]) == 0
     assert "streaming:" not in capsys.readouterr().out
 
 
@@ -612,13 +615,14 @@ def test_cli_streams_large_records_of_any_format(noisy_recording, tmp_path, caps
     got = json.loads(chunked.read_text())["parameters"]
     for name, value in reference.model.values().items():
         np.testing.assert_allclose(got[name]["value"], value, rtol=RTOL, atol=0, err_msg=name)
-    # the mass or a shape parameter fitted: the streaming engine cannot, so in memory
+    # the mass fitted streams too; a shape parameter fitted: the streaming engine cannot,
+    # so in memory
     assert cli.main(["identify", str(path), "--fit-mass", "--terms", TERMS]) == 0
-    assert "streaming:" not in capsys.readouterr().out
+    assert "holds channels of" in capsys.readouterr().out
     assert cli.main([*args[:4], "--terms", "k1,b1,k_db"]) == 0
     assert "streaming:" not in capsys.readouterr().out
     assert cli.main([*args[:2], "--terms", TERMS, "--chunk-size", "500"]) == 2
-    assert "needs --mass" in capsys.readouterr().err
+    assert "give --mass KG, or --fit-mass" in capsys.readouterr().err
 
 
 def _write_h5(path, rec, scale=None):
@@ -654,7 +658,6 @@ def test_streamed_records_are_checked_as_records_read_whole(noisy_recording, tmp
     ("extra", "phrase"),
     [
         (["--mass", "0.9", "--fit-mass"], "--fit-mass"),
-        (["--fit-mass"], "--fit-mass"),
         (["--mass", "0.9", "--terms", "auto"], "--terms auto"),
         (["--mass", "0.9", "--refine", "simulation"], "--refine"),
         (["--mass", "0.9", "--estimator", "none"], "--estimator none"),
@@ -706,9 +709,9 @@ def test_streamed_fit_equals_numpy_lstsq_on_the_column_scaled_design():
 @pytest.mark.parametrize(
     ("options", "message"),
     [
-        ({"mass": None}, "needs the mass"),
+        ({"mass": None}, "a mass is needed"),
         ({"mass": "heavy"}, "mass must be a number"),
-        ({"mass": 1.0, "fit_mass": True}, "fitting the mass"),
+        ({"mass": 1.0, "fit_mass": True}, "not both"),
         ({"mass": 1.0, "covariance": "hac"}, "choice of covariance"),
         ({"mass": 1.0, "objective": "displacement"}, "displacement objective"),
     ],

@@ -31,8 +31,6 @@ def unstreamed_option(args) -> str | None:
 
     if args.estimator == "none":
         return "--estimator none"
-    if args.fit_mass:
-        return "--fit-mass (the streamed fit takes a fixed --mass)"
     for flag, value in (("--refine", args.refine), ("--report", args.report)):
         if value:
             return flag
@@ -61,7 +59,8 @@ def refuse_unstreamed(args) -> None:
 
 def _streamable(args) -> bool:
     """The options ask for nothing the streaming engine lacks."""
-    return args.mass is not None and unstreamed_option(args) is None
+    given = args.mass is not None or getattr(args, "fit_mass", False)
+    return given and unstreamed_option(args) is None
 
 
 def streams_automatically(args) -> bool:
@@ -163,8 +162,11 @@ def stream_options(args) -> dict:
     """Keyword arguments of the streaming engines from ``identify``/``batch`` options."""
     from forcestate.stream import DEFAULT_CHUNK_SIZE
 
-    if args.mass is None:
-        raise InputError("the streaming engine needs --mass KG (it does not fit the mass)")
+    fit_mass = bool(getattr(args, "fit_mass", False))  # batch has no --fit-mass
+    if fit_mass and args.mass is not None:
+        raise InputError("give either --mass KG or --fit-mass, not both")
+    if args.mass is None and not fit_mass:
+        raise InputError("give --mass KG, or --fit-mass to identify the mass")
     from forcestate.cli_checks import BYTES_PER_SIMULATED_SAMPLE, memory_bytes
 
     limit = memory_bytes() // 2 // BYTES_PER_SIMULATED_SAMPLE
@@ -175,6 +177,7 @@ def stream_options(args) -> dict:
         )
     return {
         "mass": args.mass,
+        "fit_mass": fit_mass,
         "terms": args.terms,
         "shape": shape_values(args),
         "fit_on": args.fit_on,

@@ -8,6 +8,7 @@
 ``source``       chunk sources (HDF5, Zarr, arrays), the filter form, :class:`FitSums`
 ``result``       the final solve into :class:`forcestate.identification.Identification`
 ``smoother``     the Kalman/RTS smoother streamed forward and back
+``massfit``      a fitted mass: the in-memory band filter on overlapping chunk windows
 ``distributed``  Dask: a batch of records, or one record in chunks (optional extra)
 """
 

@@ -27,7 +27,9 @@ and runs passes 2 and 3 on the kept states.  The results equal
 (``tests/test_stream.py``), standard errors and error analysis included.  With
 ``estimator="smoother"`` the Kalman/RTS smoother streams the record forward and back
 (:mod:`forcestate.stream.smoother`), with the same three reductions and the same
-equality to the in-memory path.
+equality to the in-memory path.  With ``fit_mass=True`` passes 2 and 3 run on the
+band-filtered rows of :mod:`forcestate.stream.massfit` (the in-memory filter of a fitted
+mass on overlapping windows of the chunks), with the same equality.
 
 The implementation is split into :mod:`forcestate.stream.kernels` (numba kernels),
 :mod:`forcestate.stream.source` (sources, filter form, :class:`FitSums`),
@@ -98,7 +100,7 @@ class StreamPlan:
     shape : dict
         Fixed shape parameters.
     mass : float
-        M [kg].
+        M [kg] (0 when fitted).
     gains : ObserverGains or SmootherGains
         The designed estimation filter.
     form : FilterForm or None
@@ -134,6 +136,9 @@ class StreamPlan:
         Relative uncertainty of the mass propagated by the error analysis (0.02).
     record : RecordSummary or None
         The record's description (channels, units, the reader's warnings) for the result.
+    fit_mass : bool
+        M is fitted with the coefficients (``mass`` is then 0: pass 1's F_T is F), on the
+        band-filtered rows of :mod:`forcestate.stream.massfit`.
     """
 
     names: tuple[str, ...]
@@ -156,6 +161,12 @@ class StreamPlan:
     warnings: tuple[str, ...] = ()
     mass_uncertainty: float = 0.02
     record: RecordSummary | None = None
+    fit_mass: bool = False
+
+    @property
+    def labels(self) -> tuple[str, ...]:
+        """The fitted quantities: the terms, then ``mass`` when it is fitted."""
+        return (*self.names, "mass") if self.fit_mass else self.names
 
     def first_row(self, index: int) -> int:
         """Rows of chunk ``index`` before this one are in the start-up transient."""
@@ -163,10 +174,27 @@ class StreamPlan:
         return min(max(self.settle_samples - start, 0), stop - start)
 
 
+def _checked_mass(mass, fit_mass: bool) -> float:
+    """The given mass M [kg] as a float (0 when it is fitted), or InputError."""
+    if fit_mass:
+        if mass is not None:
+            raise InputError("give either a fixed mass or fit_mass, not both")
+        return 0.0
+    if mass is None:
+        raise InputError("a mass is needed (mass=M [kg], or fit_mass=True to identify it)")
+    try:
+        mass = float(mass)
+    except (TypeError, ValueError):
+        raise InputError(f"mass must be a number [kg], got {mass!r}") from None
+    if not np.isfinite(mass) or mass < 0:
+        raise InputError(f"mass must be finite and non-negative, got {mass}")
+    return mass
+
+
 def plan_identification(
     source: ArraySource,
     *,
-    mass: float,
+    mass: float | None = None,
     terms,
     shape: dict | None = None,
     chunk_size: int = DEFAULT_CHUNK_SIZE,
@@ -180,20 +208,14 @@ def plan_identification(
     estimator: str = "observer",
     estimator_options: dict | None = None,
     mass_uncertainty: float = 0.02,
+    fit_mass: bool = False,
 ) -> StreamPlan:
     """Validate the options and design the filter (see :func:`identify_stream`)."""
     from forcestate.terms import get_term
 
     names = parse_terms(terms)
     _codes(names)
-    if mass is None:
-        raise InputError("the streaming engine needs the mass (mass=M [kg]); it does not fit it")
-    try:
-        mass = float(mass)
-    except (TypeError, ValueError):
-        raise InputError(f"mass must be a number [kg], got {mass!r}") from None
-    if not np.isfinite(mass) or mass < 0:
-        raise InputError(f"mass must be finite and non-negative, got {mass}")
+    mass = _checked_mass(mass, fit_mass)
     if fit_on not in ("samples", "map"):
         raise InputError(f"fit_on must be 'samples' or 'map', got '{fit_on}'")
     mass_uncertainty = float(mass_uncertainty)
@@ -234,6 +256,7 @@ def plan_identification(
         "source": source.name,
         "mass_uncertainty": mass_uncertainty,
         "record": source.describe(),
+        "fit_mass": bool(fit_mass),
     }
     if estimator == "smoother":
         if gains is not None or test_frequency is not None:
@@ -348,7 +371,7 @@ def run_plan(
 
     if plan.estimator == "smoother":
         return run_smoother_plan(source, plan, cache_bytes=cache_bytes)
-    if in_memory(source, plan, cache_bytes):
+    if in_memory(source, plan, cache_bytes) and not plan.fit_mass:
         return run_spans(source, plan, workers)
     state = initial_state(plan.form, source, plan.sample_rate, plan.channels, plan.gains.dd)
     starts, extents, cache = [], [], []
@@ -358,6 +381,8 @@ def run_plan(
         states, ft, state = chunk_states(source, plan, index, state, force=keep)
         cache.append((states, ft, None) if keep else None)
         extents.append(velocity_extent(states, plan.first_row(index), plan.gains.augmented))
+    if plan.fit_mass:
+        return _observer_mass_fit(source, plan, starts, extents, cache)
     with ThreadPoolExecutor(max_workers=max(int(workers), 1)) as pool:
         return run_passes(
             plan,
@@ -374,9 +399,46 @@ def run_plan(
         )
 
 
+def observer_rows(source, plan: StreamPlan, index: int, states) -> np.ndarray:
+    """Raw rows [x, x', x'', F] of chunk ``index`` from its observer states (x'' = a_m plus
+    the estimated bias, as :func:`forcestate.estimation.observer.run_observer`)."""
+    start, stop = plan.chunks[index]
+    acceleration = source.read("acceleration", start, stop)
+    if plan.gains.augmented:
+        acceleration = acceleration + states[:, 2]
+    force = source.read("force", start, stop)
+    return np.column_stack([states[:, 0], states[:, 1], acceleration, force])
+
+
+def _observer_mass_fit(source, plan: StreamPlan, starts, extents, cache) -> Identification:
+    """Passes 2 and 3 of a fitted mass (:mod:`forcestate.stream.massfit`) over the
+    observer's chunks, their states kept (``cache``) or filtered again from ``starts``."""
+    from forcestate.stream.massfit import band_of, run_mass_passes
+
+    def pieces():
+        for index in range(len(plan.chunks)):
+            kept = cache[index]
+            states = kept[0] if kept else chunk_states(source, plan, index, starts[index], False)[0]
+            yield index, observer_rows(source, plan, index, states)
+
+    def rows_range(index):
+        start, stop = plan.chunks[index]
+        return plan.first_row(index), stop - start
+
+    return run_mass_passes(
+        plan,
+        extents,
+        pieces,
+        rows_range,
+        band_of(source, plan),
+        threshold=threshold_of,
+        n_chunks=len(plan.chunks),
+        engine="chunked",
+    )
+
+
 # options of forcestate.identify the streaming engine does not have: what each would need
 IN_MEMORY_ONLY = {
-    "fit_mass": "fitting the mass",
     "covariance": "a choice of covariance (batch means on samples, HAC on the map)",
     "objective": "the displacement objective",
     "restore_gain": "the smoother's gain restoration",
@@ -398,7 +460,7 @@ def _refuse_in_memory_options(options: dict) -> None:
 
 
 def identify_stream(
-    source, *, mass: float, terms="k1,b1", chunk_size=DEFAULT_CHUNK_SIZE, **options
+    source, *, mass: float | None = None, terms="k1,b1", chunk_size=DEFAULT_CHUNK_SIZE, **options
 ):
     """Identify a joint from a record read chunk by chunk (observer or smoother states).
 
@@ -409,8 +471,10 @@ def identify_stream(
         ``force`` [N], ``acceleration`` [m/s^2], ``displacement`` [m] (``velocity``
         [m/s] optional) and a root attribute ``sample_rate`` [Hz]; or an
         :class:`ArraySource`.
-    mass : float
-        Effective mass M [kg].
+    mass : float, optional
+        Effective mass M [kg]; required unless ``fit_mass=True`` (an option), which
+        identifies M with the coefficients on band-filtered rows as in memory
+        (:mod:`forcestate.stream.massfit`; observer or smoother, not on Dask's observer).
     terms : str or sequence of str
         Term names (``"k1,b1,k3,f_f"``); every registered term but ``kappa``.
     chunk_size : int
@@ -444,7 +508,15 @@ def identify_stream(
 
 
 def identify_arrays(
-    force, acceleration, displacement, *, sample_rate, velocity=None, mass, terms="k1,b1", **options
+    force,
+    acceleration,
+    displacement,
+    *,
+    sample_rate,
+    velocity=None,
+    mass=None,
+    terms="k1,b1",
+    **options,
 ) -> Identification:
     """:func:`identify_stream` on SI arrays in memory (no design matrix is formed).
 
@@ -456,8 +528,8 @@ def identify_arrays(
         fs [Hz].
     velocity : ndarray, shape (n_samples,), optional
         [m/s].
-    mass : float
-        M [kg].
+    mass : float, optional
+        M [kg] (or ``fit_mass=True``).
     terms, **options
         As :func:`identify_stream` (with ``chunk_size``).
     """

@@ -130,7 +130,12 @@ def _channel_arrays(source, chunk_size: int) -> dict:
 
 
 def identify_dask(
-    source, *, mass: float, terms="k1,b1", chunk_size: int = DEFAULT_CHUNK_SIZE, **options
+    source,
+    *,
+    mass: float | None = None,
+    terms="k1,b1",
+    chunk_size: int = DEFAULT_CHUNK_SIZE,
+    **options,
 ) -> Identification:
     """Identify one record as parallel ``dask.array`` chunks with exactly carried filter state.
 
@@ -138,8 +143,9 @@ def identify_dask(
     ----------
     source : str, Path or ArraySource
         An HDF5/Zarr record (see :func:`forcestate.stream.open_source`) or arrays.
-    mass : float
-        Effective mass M [kg].
+    mass : float, optional
+        Effective mass M [kg] (``fit_mass=True`` only with the smoother, which runs
+        serially on the client; the observer's Dask chunks refuse it with one line).
     terms : str or sequence of str
         Term names.
     chunk_size : int
@@ -163,6 +169,11 @@ def identify_dask(
         plan = plan_identification(record, mass=mass, terms=terms, chunk_size=chunk_size, **options)
         if plan.estimator == "smoother":  # a forward-backward recursion: streamed serially
             return run_plan(record, plan, cache_bytes=cache_bytes)
+        if plan.fit_mass:
+            raise InputError(
+                "the Dask engine fits the observer's chunks with a given mass; fit the mass "
+                "streamed without Dask (--chunk-size) or with the smoother"
+            )
         arrays = _channel_arrays(record, chunk_size)
         roles = [r for r in ROLES if r in ("force", *plan.channels)]
         first = initial_state(plan.form, record, plan.sample_rate, plan.channels, plan.gains.dd)

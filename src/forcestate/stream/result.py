@@ -99,6 +99,10 @@ class PassOutputs:
         Map cell sums: count, sum F_T, sum F_T^2, design column sums (pass 3).
     resid : ndarray, shape (n_batches, n_stats)
         Per-batch residual sums and scores (pass 3).
+    mass_cells : ndarray, shape (n_cells, 5), or None
+        With a fitted mass: per cell sum F, sum F^2, sum x'', sum x'' F, sum x''^2 [SI], from
+        which the map of F - M x'' at the fitted M follows (``cells`` then holds the
+        band-filtered fit rows); None with a given mass.
     """
 
     vmax: float
@@ -107,19 +111,26 @@ class PassOutputs:
     coef: np.ndarray
     cells: np.ndarray
     resid: np.ndarray
+    mass_cells: np.ndarray | None = None
 
 
-def _stream_map(plan: StreamPlan, sums: FitSums, cells: np.ndarray) -> ForceStateMap:
-    """The force-state map from the pass-3 cell sums (count, sum F_T, sum F_T^2)."""
-    edges = edges_of(plan, sums)
+def _stream_map(plan: StreamPlan, passes: PassOutputs, mass: float) -> ForceStateMap:
+    """The force-state map from the pass-3 cell sums (count, sum F_T, sum F_T^2), or with a
+    fitted mass ``mass`` [kg] that of F_T = F - M x'' from the per-cell sums of F and x''."""
+    edges = edges_of(plan, passes.sums)
     nx, nv = plan.map_bins
+    cells = passes.cells
     count = np.rint(cells[:, 0]).astype(np.int64)
+    total, squares = cells[:, 1], cells[:, 2]
+    if passes.mass_cells is not None:
+        f, ff, a, af, aa = passes.mass_cells.T
+        total, squares = f - mass * a, ff - 2.0 * mass * af + mass * mass * aa
     return ForceStateMap(
         edges[0],
         edges[1],
         count.reshape(nx, nv),
-        cells[:, 1].reshape(nx, nv),
-        cells[:, 2].reshape(nx, nv),
+        total.reshape(nx, nv),
+        squares.reshape(nx, nv),
         plan.map_min_count,
     )
 
@@ -139,7 +150,7 @@ def _solved(plan: StreamPlan, passes: PassOutputs) -> tuple[np.ndarray, FitStati
     """(coefficients, fit statistics, rank): the pass-2 solve refined by the pass-3 sums on
     samples, or the fit of the map's cell means."""
     sums, coef, cells = passes.sums, passes.coef, passes.cells
-    p = len(plan.names)
+    p = len(plan.labels)
     total = np.atleast_2d(passes.resid).sum(axis=0)
     rr, ss_tot, yy, a_r = total[0], total[1], total[2], total[3 : 3 + p]
     delta, singular = sums.solve(correction=a_r)
@@ -149,7 +160,7 @@ def _solved(plan: StreamPlan, passes: PassOutputs) -> tuple[np.ndarray, FitStati
     rank = int(np.sum(singular > tolerance))
     if plan.fit_on != "samples":
         design, target, n_holes = _map_rows(plan, cells)
-        fitted = fit_linear(design, target, plan.names, n_excluded=n_holes, on="map")
+        fitted = fit_linear(design, target, plan.labels, n_excluded=n_holes, on="map")
         return fitted.coefficients, fitted.statistics, fitted.rank
     rms = float(np.sqrt(rr / n_used))
     rms_target = float(np.sqrt(yy / n_used))
@@ -173,7 +184,7 @@ def _stream_errors(
     if plan.fit_on != "samples":
         return _map_errors(plan, passes.cells, coefficients), None
     batches = np.atleast_2d(passes.resid)
-    p = len(plan.names)
+    p = len(plan.labels)
     if batches.shape[1] != 3 + p + p * p:
         return None, None
     batch_sums = _batch_sums(plan, batches, passes.coef, coefficients)
@@ -181,7 +192,7 @@ def _stream_errors(
         passes.sums.gram,
         batch_sums.scores,
         coefficients,
-        plan.names,
+        plan.labels,
         n_used=passes.sums.n_used,
         n_total=plan.n_samples,
     )
@@ -198,7 +209,7 @@ def _map_errors(plan: StreamPlan, cells: np.ndarray, coefficients: np.ndarray) -
     residual = target - design @ coefficients
     used = np.ones(residual.size, dtype=bool)  # every row of a map fit (unused there)
     return parameter_errors(
-        design, residual, coefficients, plan.names, used, on="map", covariance="hac"
+        design, residual, coefficients, plan.labels, used, on="map", covariance="hac"
     )
 
 
@@ -213,12 +224,14 @@ def _stream_model(
         se, ci = errors.of(name)
         return Parameter(name, float(value), unit_of(name), se, ci)
 
-    parameters = {
-        name: param(name, value) for name, value in zip(plan.names, coefficients, strict=True)
-    }
+    values = dict(zip(plan.labels, coefficients, strict=True))
+    parameters = {name: param(name, values[name]) for name in plan.names}
     for name, value in plan.shape.items():
         parameters[name] = Parameter(name, float(value), unit_of(name), fixed=True)
-    return IdentifiedModel(Parameter("mass", plan.mass, "kg", fixed=True), parameters, plan.names)
+    mass = Parameter("mass", plan.mass, "kg", fixed=True)
+    if plan.fit_mass:
+        mass = param("mass", values["mass"])
+    return IdentifiedModel(mass, parameters, plan.names)
 
 
 def _stream_analysis(
@@ -226,9 +239,11 @@ def _stream_analysis(
 ) -> ErrorAnalysis | None:
     """The error analysis (None without applied force); as in memory, the mass
     sensitivity of the coefficients only for a fit on samples."""
-    p = len(plan.names)
+    p = len(plan.labels)
     if not sums.inertia[p + 1] > 0:
         return None
+    if plan.fit_mass:
+        return _fitted_mass_analysis(sums, model)
     sensitivity = {}
     if plan.fit_on == "samples":
         values = sums.mass_sensitivity(plan.mass) if plan.mass > 0 else np.zeros(p)
@@ -244,6 +259,22 @@ def _stream_analysis(
     )
 
 
+def _fitted_mass_analysis(sums: FitSums, model: IdentifiedModel) -> ErrorAnalysis:
+    """The error analysis of a fitted mass, as in memory: no mass uncertainty to propagate,
+    the inertial force ratio |M| RMS(x'') / RMS(F) at the fitted M (the sums of a fitted
+    mass hold sum x''^2 where a given mass's hold sum (M x'')^2)."""
+    mass = model.mass.value
+    k1 = model.parameters["k1"].value if "k1" in model.parameters else None
+    return ErrorAnalysis(
+        None,
+        {},
+        abs(mass) * sums.inertial_force_ratio(),
+        natural_frequency(k1, mass),
+        sums.motion_frequency(),
+        float(mass),
+    )
+
+
 def _stream_options(plan: StreamPlan, *, n_chunks: int, chunk_size: int, engine: str) -> dict:
     """The options the streamed identification ran with (the JSON ``options``; the keys the
     stream has no choice of at the values it runs with)."""
@@ -251,7 +282,7 @@ def _stream_options(plan: StreamPlan, *, n_chunks: int, chunk_size: int, engine:
         "terms": list(plan.names),
         "estimator": plan.estimator,
         "fit_on": plan.fit_on,
-        "fit_mass": False,
+        "fit_mass": plan.fit_mass,
         "map_bins": list(plan.map_bins),
         "map_min_count": plan.map_min_count,
         "sign_velocity_fraction": plan.sign_fraction,
@@ -322,15 +353,15 @@ def finish(
     chunk_size : int, optional
         Samples of the longest piece (default: the plan's chunk length).
     """
-    fmap = _stream_map(plan, passes.sums, passes.cells)
     coefficients, stats, rank = _solved(plan, passes)
     errors, batch_sums = _stream_errors(plan, passes, coefficients)
     model = _stream_model(plan, coefficients, errors)
+    fmap = _stream_map(plan, passes, model.mass.value)
     analysis = _stream_analysis(plan, passes.sums, model)
     warnings = [*plan.record.warnings, *plan.warnings]
     if analysis is not None:
         warnings += analysis.warnings()
-    warnings += _rank_warnings(rank, len(plan.names))
+    warnings += _rank_warnings(rank, len(plan.labels))
     size = plan.chunks[0][1] - plan.chunks[0][0] if chunk_size is None else chunk_size
     return Identification(
         model=model,
@@ -355,7 +386,7 @@ def _batch_sums(plan: StreamPlan, batches, first, coefficients) -> BatchSums:
     ``coefficients`` changes each batch's score sum by -G_b (coefficients - first), with
     G_b the batch's A^T A (its lower triangle from pass 3).
     """
-    p = len(plan.names)
+    p = len(plan.labels)
     lower = np.tril(batches[:, 3 + p :].reshape(-1, p, p))
     grams = lower + np.transpose(np.tril(lower, -1), (0, 2, 1))
     at_first = BatchSums(batches[:, 3 : 3 + p], grams, np.asarray(first, float))

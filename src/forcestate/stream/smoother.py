@@ -133,7 +133,8 @@ def used_range(plan, index: int) -> tuple:
 
 
 def smoothed_chunks(source, plan):
-    """(index, states (n, 2) of x [m] and x' [m/s], F_T [N], F [N], bias sum) last-to-first."""
+    """(index, states (n, 2) of x [m] and x' [m/s], F_T [N], F [N], bias sum, x'' [m/s^2])
+    of every chunk, last-to-first."""
     reader = ChunkReader(source, plan.chunks, plan.gains.channels)
     for index, estimate in smooth_chunks(plan.gains, reader):
         start, stop = plan.chunks[index]
@@ -145,7 +146,7 @@ def smoothed_chunks(source, plan):
         lo, hi = used_range(plan, index)
         bias = estimate.get("bias")
         bias_sum = float(bias[lo:hi].sum()) if bias is not None else 0.0
-        yield index, states, ft, force, bias_sum
+        yield index, states, ft, force, bias_sum, estimate["acceleration"]
 
 
 def _smoother_threshold(plan, vmax: float) -> float:
@@ -154,6 +155,50 @@ def _smoother_threshold(plan, vmax: float) -> float:
     if plan.sign_fraction is None:
         return 0.0
     return max(plan.sign_fraction * vmax, NOISE_MULTIPLE * plan.gains.std["velocity"])
+
+
+def _extent(plan, index: int, states, bias_sum: float) -> np.ndarray:
+    """Pass 1 of one smoothed chunk: [max |x'|, bias sum, rows] over its used range."""
+    lo, hi = used_range(plan, index)
+    vmax = float(np.max(np.abs(states[lo:hi, 1]))) if hi > lo else 0.0
+    rows = hi - lo if plan.gains.bias_state else 0  # no bias state: mean bias NaN
+    return np.array([vmax, bias_sum, rows])
+
+
+def _smoother_mass_fit(source, plan, cache_bytes: int):
+    """A fitted mass on the smoothed chunks (:mod:`forcestate.stream.massfit`): rows
+    [x, x', x'', F] kept from pass 1 when the record's fit ``cache_bytes`` (32 bytes a
+    sample), else smoothed again for each pass."""
+    from forcestate.stream.massfit import band_of, run_mass_passes
+
+    keep = plan.n_samples * 32 <= cache_bytes
+    cache, extents = {}, []
+
+    def rows(states, force, acceleration):
+        return np.column_stack([states[:, 0], states[:, 1], acceleration, force])
+
+    for index, states, _, force, bias_sum, acceleration in smoothed_chunks(source, plan):
+        extents.append(_extent(plan, index, states, bias_sum))
+        if keep:
+            cache[index] = rows(states, force, acceleration)
+
+    def pieces():
+        if keep:
+            yield from ((i, cache[i]) for i in sorted(cache, reverse=True))
+        else:
+            for index, states, _, force, _, acceleration in smoothed_chunks(source, plan):
+                yield index, rows(states, force, acceleration)
+
+    return run_mass_passes(
+        plan,
+        extents,
+        pieces,
+        lambda index: used_range(plan, index),
+        band_of(source, plan),
+        threshold=_smoother_threshold,
+        n_chunks=len(plan.chunks),
+        engine="chunked",
+    )
 
 
 def run_smoother_plan(source, plan, *, cache_bytes: int = 0):
@@ -166,14 +211,13 @@ def run_smoother_plan(source, plan, *, cache_bytes: int = 0):
     -------
     Identification
     """
+    if plan.fit_mass:
+        return _smoother_mass_fit(source, plan, cache_bytes)
     keep = plan.n_samples * 24 <= cache_bytes
     cache = {}
     extents = []
-    for index, states, ft, _, bias_sum in smoothed_chunks(source, plan):
-        lo, hi = used_range(plan, index)
-        vmax = float(np.max(np.abs(states[lo:hi, 1]))) if hi > lo else 0.0
-        rows = hi - lo if plan.gains.bias_state else 0  # no bias state: mean bias NaN
-        extents.append(np.array([vmax, bias_sum, rows]))
+    for index, states, ft, _, bias_sum, _ in smoothed_chunks(source, plan):
+        extents.append(_extent(plan, index, states, bias_sum))
         if keep:
             cache[index] = (states, ft)
 
@@ -182,7 +226,7 @@ def run_smoother_plan(source, plan, *, cache_bytes: int = 0):
         if keep:
             yield from ((i, *cache[i], None) for i in sorted(cache, reverse=True))
         else:  # smoothed again: the force it read comes along
-            yield from ((i, s, ft, f) for i, s, ft, f, _ in smoothed_chunks(source, plan))
+            yield from ((i, s, ft, f) for i, s, ft, f, _, _ in smoothed_chunks(source, plan))
 
     def sums_pass(cut):
         for index, states, ft, force in chunks():

@@ -1,0 +1,286 @@
+"""Streamed identification with a fitted mass (``fit_mass=True``).
+
+The in-memory fit of the mass (:func:`forcestate.fit.problem.fit_data`) low-passes the
+force and every design column, x'' included, by one zero-phase band filter
+(:func:`forcestate.fit.problem.band_filter`, applied to samples ``settle:n`` of the record)
+before the least squares: the errors-in-variables bias of white accelerometer noise goes
+with the noise outside the band.  Streamed, each chunk's columns are filtered on a window
+reaching ``overlap`` samples either side of it (clipped to ``settle:n`` as the in-memory
+filter is), and its own rows of the filtered window are kept: ``overlap`` is the reach of
+the filter's impulse response down to rounding (:func:`filter_reach`, about 16 fs / fc for
+the 4th-order Butterworth), so the kept rows equal the whole-record filter's to rounding.
+
+Two passes over those rows (after the estimator's pass 1, which gives the friction
+threshold): the normal equations of the filtered design [terms | x''] against the filtered
+force (pass 2), then, at the first solve, the per-batch residual and score sums with the
+batch Grams, the map cells of the filtered rows and the sums that give the map of
+F - M x'' at the final mass (pass 3).  :func:`forcestate.stream.result.finish` refines the
+solve and assembles the result as for a given mass.  The engine gives the chunks' raw rows
+[x, x', x'', F] in chunk order, forward or backward (:data:`Pieces`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass
+from types import SimpleNamespace
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from forcestate.forcemap import cell_index
+from forcestate.identification import Identification
+from forcestate.stream.result import PassOutputs, edges_of, finish
+from forcestate.stream.source import FitSums, combine_extents, initial_fit
+from forcestate.terms import StateData, design_matrix
+
+if TYPE_CHECKING:
+    from forcestate.stream.chunked import StreamPlan
+
+__all__ = ["BandFilter", "band_of", "filter_reach", "filtered_chunks", "run_mass_passes"]
+
+# (chunk index, raw rows (n, 4) of x [m], x' [m/s], x'' [m/s^2], F [N]) of every chunk
+Pieces = Callable[[], Iterable[tuple[int, np.ndarray]]]
+# rows lo:hi of chunk ``index`` past the start-up (and before a two-sided estimator's end)
+RowsRange = Callable[[int], tuple[int, int]]
+
+REACH_MARGIN = 32  # samples beyond the impulse response's reach (sosfiltfilt's edge padding)
+
+
+@dataclass(frozen=True)
+class BandFilter:
+    """The band filter of a fitted mass and the overlap its windows need.
+
+    Attributes
+    ----------
+    apply : callable or None
+        ``apply(rows)``: rows (n, k) filtered along axis 0 by
+        :func:`forcestate.fit.problem.band_filter`'s zero-phase low-pass; None when the
+        in-memory fit has no filter (cut-off above 0.4 fs).
+    overlap : int
+        Samples either side of a chunk its filtered window reaches [samples].
+    """
+
+    apply: Callable[[np.ndarray], np.ndarray] | None
+    overlap: int
+
+
+def filter_reach(apply: Callable[[np.ndarray], np.ndarray]) -> int:
+    """Samples either side of an impulse over which ``apply``'s response exceeds rounding
+    (1e-16 of its peak), plus ``REACH_MARGIN`` [samples]."""
+    half = 1 << 12
+    while True:
+        probe = np.zeros(2 * half + 1)
+        probe[half] = 1.0
+        response = np.abs(apply(probe))
+        above = np.flatnonzero(response > np.finfo(float).eps * response.max())
+        reach = int(max(half - above[0], above[-1] - half))
+        if reach < half // 2 or half >= 1 << 24:
+            return reach + REACH_MARGIN
+        half *= 2
+
+
+def band_of(source, plan: StreamPlan) -> BandFilter:
+    """The in-memory band filter of a fitted mass (designed from the record's force by
+    :func:`forcestate.fit.problem.band_filter`), applied to whole windows."""
+    from forcestate.fit.problem import band_filter
+
+    record = SimpleNamespace(
+        force=source.read("force", 0, plan.n_samples), sample_rate=plan.sample_rate
+    )
+    apply = band_filter(record, SimpleNamespace(settle_samples=0))
+    if apply is None:
+        return BandFilter(None, 0)
+    return BandFilter(apply, filter_reach(apply))
+
+
+def _columns(plan: StreamPlan, raw: np.ndarray) -> np.ndarray:
+    """[terms | x'' | F] of raw rows [x, x', x'', F], shape (n, n_terms + 2)."""
+    state = StateData(raw[:, 0], raw[:, 1], plan.sample_rate)
+    return np.column_stack([design_matrix(plan.names, state, plan.shape), raw[:, 2:4]])
+
+
+def filtered_chunks(
+    plan: StreamPlan, pieces: Iterable[tuple[int, np.ndarray]], band: BandFilter
+) -> Iterator[tuple[int, np.ndarray, np.ndarray]]:
+    """(index, raw rows, filtered [terms | x'' | F]) of every chunk, in the order given.
+
+    Rows from the start-up ``plan.settle_samples`` on are the chunk's rows of its window
+    ``max(start - overlap, settle):min(stop + overlap, n)`` filtered by ``band``; earlier
+    rows are left as they are (as in memory).  ``pieces`` comes forward or backward in
+    chunk order; a chunk is filtered once its window's chunks have arrived and dropped
+    once no window needs it, so at most about 2 overlap / chunk + 3 chunks are held.
+    """
+    chunks, reach, settle = plan.chunks, band.overlap, plan.settle_samples
+    starts = np.array([start for start, _ in chunks])
+
+    def span(index):  # the chunks whose rows window ``index`` reads
+        start, stop = chunks[index]
+        lo, hi = max(start - reach, settle), min(stop + reach, plan.n_samples)
+        if band.apply is None or stop <= settle:
+            return index, index
+        return int(np.searchsorted(starts, lo, "right") - 1), int(
+            np.searchsorted(starts, hi - 1, "right") - 1
+        )
+
+    def ready(index):  # every chunk of the window has arrived
+        first, last = span(index)
+        return all(j in held for j in range(first, last + 1))
+
+    held, waiting, done = {}, [], set()
+    for index, raw in pieces:
+        held[index] = (raw, _columns(plan, raw))
+        waiting.append(index)
+        while waiting and ready(waiting[0]):
+            current = waiting.pop(0)
+            yield current, held[current][0], _window(plan, band, held, current, span(current))
+            done.add(current)
+            for j in [j for j in held if all(k in done for k in _readers(j, span, len(chunks)))]:
+                del held[j]
+
+
+def _readers(index: int, span, n_chunks: int) -> range:
+    """The chunks whose windows may read chunk ``index`` (its neighbours within reach)."""
+    lo = hi = index
+    while lo > 0 and span(lo - 1)[1] >= index:
+        lo -= 1
+    while hi < n_chunks - 1 and span(hi + 1)[0] <= index:
+        hi += 1
+    return range(lo, hi + 1)
+
+
+def _window(plan: StreamPlan, band: BandFilter, held: dict, index: int, chunks_read) -> np.ndarray:
+    """Chunk ``index``'s filtered columns from its window over the held chunks."""
+    start, stop = plan.chunks[index]
+    columns = held[index][1]
+    if band.apply is None or stop <= plan.settle_samples:
+        return columns
+    first_chunk, last_chunk = chunks_read
+    lo = max(start - band.overlap, plan.settle_samples)
+    hi = min(stop + band.overlap, plan.n_samples)
+    base = plan.chunks[first_chunk][0]
+    joined = np.concatenate([held[j][1] for j in range(first_chunk, last_chunk + 1)])
+    filtered = band.apply(joined[lo - base : hi - base])
+    out = columns.copy()
+    keep = max(start, plan.settle_samples)
+    out[keep - start :] = filtered[keep - lo : stop - lo]
+    return out
+
+
+def _used(plan: StreamPlan, raw: np.ndarray, rows: tuple[int, int], cut: float) -> np.ndarray:
+    """The chunk's used rows: within ``rows`` and |x'| >= cut [m/s], bool (n,)."""
+    used = np.zeros(raw.shape[0], dtype=bool)
+    used[rows[0] : rows[1]] = np.abs(raw[rows[0] : rows[1], 1]) >= cut
+    return used
+
+
+def _chunk_sums(plan: StreamPlan, raw, filtered, used) -> FitSums:
+    """Pass 2 of one chunk: normal equations of the filtered [terms | x''] against the
+    filtered F, the used rows' range of x and x', and [sum x''^2, sum F^2, sum x^2,
+    sum x'^2] of the raw used rows (the error analysis) after n_labels zeros."""
+    labels = plan.labels
+    design, target = filtered[used, : len(labels)], filtered[used, len(labels)]
+    x, v, a, f = (raw[used, k] for k in range(4))
+    if not used.any():
+        extremes = np.array([np.inf, -np.inf, np.inf, -np.inf])
+    else:
+        extremes = np.array([x.min(), x.max(), v.min(), v.max()])
+    inertia = np.concatenate([np.zeros(len(labels)), [a @ a, f @ f, x @ x, v @ v]])
+    return FitSums(
+        labels,
+        design.T @ design,
+        design.T @ target,
+        int(used.sum()),
+        float(target.sum()),
+        extremes,
+        inertia,
+    )
+
+
+def _chunk_cells(plan: StreamPlan, raw, filtered, used, coef, mean, edges, offset) -> tuple:
+    """Pass 3 of one chunk: (cells, batch sums, mass cells).
+
+    cells (n_cells, 3 + n_labels): count, sum and sum of squares of the filtered F, sums of
+    the filtered [terms | x''] (the rows of a fit on the map); batch sums (n_batches,
+    3 + n_labels + n_labels^2) as :func:`forcestate.stream.source.map_of_chunk`'s; mass cells
+    (n_cells, 5): sum F, sum F^2, sum x'', sum x'' F, sum x''^2 of the raw rows (the map of
+    F - M x'' at the final M).
+    """
+    p = len(plan.labels)
+    design, target = filtered[used, :p], filtered[used, p]
+    x, v, a, f = (raw[used, k] for k in range(4))
+    n_cells = (edges[0].size - 1) * (edges[1].size - 1)
+    cell = cell_index(x, v, edges[0], edges[1])
+    inside = cell >= 0
+    values = np.column_stack([np.ones(target.size), target, target**2, design])
+    cells = np.zeros((n_cells, 3 + p))
+    np.add.at(cells, cell[inside], values[inside])
+    mass_cells = np.zeros((n_cells, 5))
+    np.add.at(mass_cells, cell[inside], np.column_stack([f, f * f, a, a * f, a * a])[inside])
+    residual = target - design @ coef
+    bounds = edges[2] if len(edges) > 2 else np.array([0, plan.n_samples])
+    batch = np.searchsorted(bounds, offset + np.flatnonzero(used), "right") - 1
+    resid = np.zeros((bounds.size - 1, 3 + p + p * p))
+    for b in np.unique(batch):
+        rows = batch == b
+        d, r, y = design[rows], residual[rows], target[rows]
+        resid[b, :3] = [r @ r, (y - mean) @ (y - mean), y @ y]
+        resid[b, 3 : 3 + p] = d.T @ r
+        resid[b, 3 + p :] = (d.T @ d).ravel()
+    return cells, resid, mass_cells
+
+
+def run_mass_passes(
+    plan: StreamPlan,
+    extents: Iterable[np.ndarray],
+    pieces: Pieces,
+    rows_range: RowsRange,
+    band: BandFilter,
+    *,
+    threshold: Callable[[StreamPlan, float], float],
+    n_chunks: int,
+    engine: str,
+) -> Identification:
+    """Passes 2 and 3 of a fitted mass and the result, from the per-chunk extents of pass 1.
+
+    Parameters
+    ----------
+    plan : StreamPlan
+        The plan (``fit_mass``; its mass 0, so pass 1's F_T is F).
+    extents : iterable of ndarray, shape (3,)
+        Per chunk [max |x'|, sum of the bias, rows] of pass 1.
+    pieces : callable
+        ``pieces()``: (index, raw rows [x, x', x'', F]) of every chunk, forward or backward.
+    rows_range : callable
+        ``rows_range(index)``: rows lo:hi of the chunk that may be used.
+    band : BandFilter
+        From :func:`band_of`.
+    threshold : callable
+        ``threshold(plan, vmax)``: |x'| [m/s] below which used rows are dropped.
+    n_chunks : int
+        Chunks the record was read in.
+    engine : str
+        Reported in the options.
+    """
+    vmax, mean_bias = combine_extents(extents)
+    cut = threshold(plan, vmax)
+
+    def each(function):
+        for index, raw, filtered in filtered_chunks(plan, pieces(), band):
+            used = _used(plan, raw, rows_range(index), cut)
+            yield function(index, raw, filtered, used)
+
+    sums = None
+    for part in each(lambda i, raw, filtered, used: _chunk_sums(plan, raw, filtered, used)):
+        sums = part if sums is None else sums.merged(part)
+    coef, mean = initial_fit(sums)
+    edges = edges_of(plan, sums)
+    cells = resid = mass_cells = 0.0
+    for part in each(
+        lambda i, raw, filtered, used: _chunk_cells(
+            plan, raw, filtered, used, coef, mean, edges, plan.chunks[i][0]
+        )
+    ):
+        cells, resid, mass_cells = cells + part[0], resid + part[1], mass_cells + part[2]
+    passes = PassOutputs(vmax, mean_bias, sums, coef, cells, resid, mass_cells)
+    return finish(plan, passes, n_chunks=n_chunks, engine=engine)
