@@ -212,11 +212,13 @@ def _chunk_cells(plan: StreamPlan, raw, filtered, used, coef, mean, edges, offse
     n_cells = (edges[0].size - 1) * (edges[1].size - 1)
     cell = cell_index(x, v, edges[0], edges[1])
     inside = cell >= 0
-    values = np.column_stack([np.ones(target.size), target, target**2, design])
-    cells = np.zeros((n_cells, 3 + p))
-    np.add.at(cells, cell[inside], values[inside])
-    mass_cells = np.zeros((n_cells, 5))
-    np.add.at(mass_cells, cell[inside], np.column_stack([f, f * f, a, a * f, a * a])[inside])
+    cell = cell[inside]
+
+    def per_cell(*columns):
+        return np.column_stack([np.bincount(cell, c[inside], n_cells) for c in columns])
+
+    cells = per_cell(np.ones(target.size), target, target**2, *design.T)
+    mass_cells = per_cell(f, f * f, a, a * f, a * a)
     residual = target - design @ coef
     bounds = edges[2] if len(edges) > 2 else np.array([0, plan.n_samples])
     batch = np.searchsorted(bounds, offset + np.flatnonzero(used), "right") - 1
