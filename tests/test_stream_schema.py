@@ -139,3 +139,18 @@ def test_streamed_summary_names_its_pieces(recording):
     assert (chunked.options["n_chunks"], chunked.options["chunk_size"]) == (4, 1000)
     assert (spans.options["n_chunks"], spans.options["chunk_size"]) == (1, 3001)
     assert "3001 samples in 1 span (one a thread) of at most 3001 samples" in spans.summary()
+
+
+def test_dask_document_has_the_same_schema(recording):
+    """The Dask engine (its threads in this process) writes the same document too."""
+    pytest.importorskip("dask")
+    from forcestate.stream.distributed import identify_dask
+
+    memory = identify(recording, mass=0.9, terms=TERMS, estimator="observer")
+    streamed = identify_dask(
+        ArraySource.of_recording(recording), mass=0.9, terms=TERMS, chunk_size=800
+    )
+    expected = {path: "memory" for path in FILLED_WHEN_STREAMED | OBSERVER_GAINS}
+    assert one_sided_nulls(memory.to_dict(), streamed.to_dict()) == expected
+    assert streamed.options["engine"] == "dask"
+    assert "engine: dask, 3001 samples in 4 chunks of at most 800 samples" in streamed.summary()
