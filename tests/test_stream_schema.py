@@ -95,6 +95,8 @@ def test_streamed_and_in_memory_documents_have_one_schema(
     assert (a["options"]["engine"], b["options"]["engine"]) == ("memory", engine)
     assert set(ENGINES) >= {a["options"]["engine"], b["options"]["engine"]}
     assert a["recording"] == b["recording"]  # the same record described the same way
+    assert a["estimation"]["channels"] == b["estimation"]["channels"]
+    assert a["estimation"]["settle_samples"] == b["estimation"]["settle_samples"]
     json.dumps(b)  # plain JSON types only
 
 

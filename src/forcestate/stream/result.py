@@ -301,9 +301,11 @@ def _stream_options(plan: StreamPlan, *, n_chunks: int, chunk_size: int, engine:
 def _state_summary(plan: StreamPlan, mean_bias: float) -> StateSummary:
     """The estimator's description (:class:`StateSummary`) from the plan's design."""
     design = plan.gains
+    roles = [str(channel["role"]) for channel in plan.record.channels]
+    motion = tuple(role for role in roles if role != "force")  # as the in-memory States
     common = {
         "estimator": plan.estimator,
-        "channels": tuple(plan.channels),
+        "channels": motion or tuple(plan.channels),
         "sample_rate": plan.sample_rate,
         "settle_samples": plan.settle_samples,
         "mean_bias": float(mean_bias) if np.isfinite(mean_bias) else None,
