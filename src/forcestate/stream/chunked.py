@@ -413,7 +413,7 @@ def observer_rows(source, plan: StreamPlan, index: int, states) -> np.ndarray:
 def _observer_mass_fit(source, plan: StreamPlan, starts, extents, cache) -> Identification:
     """Passes 2 and 3 of a fitted mass (:mod:`forcestate.stream.massfit`) over the
     observer's chunks, their states kept (``cache``) or filtered again from ``starts``."""
-    from forcestate.stream.massfit import band_of, run_mass_passes
+    from forcestate.stream.massfit import band_of, mass_passes
 
     def pieces():
         for index in range(len(plan.chunks)):
@@ -425,15 +425,9 @@ def _observer_mass_fit(source, plan: StreamPlan, starts, extents, cache) -> Iden
         start, stop = plan.chunks[index]
         return plan.first_row(index), stop - start
 
-    return run_mass_passes(
-        plan,
-        extents,
-        pieces,
-        rows_range,
-        band_of(source, plan),
-        threshold=threshold_of,
-        n_chunks=len(plan.chunks),
-        engine="chunked",
+    sums_pass, map_pass = mass_passes(plan, pieces, rows_range, band_of(source, plan))
+    return run_passes(
+        plan, extents, sums_pass, map_pass, n_chunks=len(plan.chunks), engine="chunked"
     )
 
 

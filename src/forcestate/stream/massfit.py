@@ -10,13 +10,14 @@ filter is), and its own rows of the filtered window are kept: ``overlap`` is the
 the filter's impulse response down to rounding (:func:`filter_reach`, about 16 fs / fc for
 the 4th-order Butterworth), so the kept rows equal the whole-record filter's to rounding.
 
-Two passes over those rows (after the estimator's pass 1, which gives the friction
-threshold): the normal equations of the filtered design [terms | x''] against the filtered
-force (pass 2), then, at the first solve, the per-batch residual and score sums with the
-batch Grams, the map cells of the filtered rows and the sums that give the map of
-F - M x'' at the final mass (pass 3).  :func:`forcestate.stream.result.finish` refines the
-solve and assembles the result as for a given mass.  The engine gives the chunks' raw rows
-[x, x', x'', F] in chunk order, forward or backward (:data:`Pieces`).
+Passes 2 and 3 of :func:`forcestate.stream.passes.run_passes` (the one pass sequence of
+every engine) run on those rows (:func:`mass_passes`): the normal equations of the
+filtered design [terms | x''] against the filtered force (pass 2), then, at the first
+solve, the per-batch residual and score sums with the batch Grams, the map cells of the
+filtered rows and the sums that give the map of F - M x'' at the final mass (pass 3).
+:func:`forcestate.stream.result.finish` refines the solve and assembles the result as for
+a given mass.  The engine gives the chunks' raw rows [x, x', x'', F] in chunk order,
+forward or backward (:data:`Pieces`).
 """
 
 from __future__ import annotations
@@ -29,15 +30,13 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from forcestate.forcemap import cell_index
-from forcestate.identification import Identification
-from forcestate.stream.result import PassOutputs, edges_of, finish
-from forcestate.stream.source import FitSums, combine_extents, initial_fit
+from forcestate.stream.source import FitSums
 from forcestate.terms import StateData, design_matrix
 
 if TYPE_CHECKING:
     from forcestate.stream.chunked import StreamPlan
 
-__all__ = ["BandFilter", "band_of", "filter_reach", "filtered_chunks", "run_mass_passes"]
+__all__ = ["BandFilter", "band_of", "filter_reach", "filtered_chunks", "mass_passes"]
 
 # (chunk index, raw rows (n, 4) of x [m], x' [m/s], x'' [m/s^2], F [N]) of every chunk
 Pieces = Callable[[], Iterable[tuple[int, np.ndarray]]]
@@ -232,57 +231,43 @@ def _chunk_cells(plan: StreamPlan, raw, filtered, used, coef, mean, edges, offse
     return cells, resid, mass_cells
 
 
-def run_mass_passes(
-    plan: StreamPlan,
-    extents: Iterable[np.ndarray],
-    pieces: Pieces,
-    rows_range: RowsRange,
-    band: BandFilter,
-    *,
-    threshold: Callable[[StreamPlan, float], float],
-    n_chunks: int,
-    engine: str,
-) -> Identification:
-    """Passes 2 and 3 of a fitted mass and the result, from the per-chunk extents of pass 1.
+def mass_passes(
+    plan: StreamPlan, pieces: Pieces, rows_range: RowsRange, band: BandFilter
+) -> tuple[Callable, Callable]:
+    """(sums_pass, map_pass) of a fitted mass for :func:`forcestate.stream.passes.run_passes`.
 
     Parameters
     ----------
     plan : StreamPlan
         The plan (``fit_mass``; its mass 0, so pass 1's F_T is F).
-    extents : iterable of ndarray, shape (3,)
-        Per chunk [max |x'|, sum of the bias, rows] of pass 1.
     pieces : callable
         ``pieces()``: (index, raw rows [x, x', x'', F]) of every chunk, forward or backward.
     rows_range : callable
         ``rows_range(index)``: rows lo:hi of the chunk that may be used.
     band : BandFilter
         From :func:`band_of`.
-    threshold : callable
-        ``threshold(plan, vmax)``: |x'| [m/s] below which used rows are dropped.
-    n_chunks : int
-        Chunks the record was read in.
-    engine : str
-        Reported in the options.
+
+    Returns
+    -------
+    sums_pass : callable
+        ``sums_pass(cut)``: each chunk's :class:`FitSums` of the filtered rows (pass 2).
+    map_pass : callable
+        ``map_pass(cut, coef, mean, edges)``: each chunk's (cells, batch sums, mass cells)
+        (pass 3, :func:`_chunk_cells`).
     """
-    vmax, mean_bias = combine_extents(extents)
-    cut = threshold(plan, vmax)
 
-    def each(function):
+    def each(cut, function):
         for index, raw, filtered in filtered_chunks(plan, pieces(), band):
-            used = _used(plan, raw, rows_range(index), cut)
-            yield function(index, raw, filtered, used)
+            yield function(index, raw, filtered, _used(plan, raw, rows_range(index), cut))
 
-    sums = None
-    for part in each(lambda i, raw, filtered, used: _chunk_sums(plan, raw, filtered, used)):
-        sums = part if sums is None else sums.merged(part)
-    coef, mean = initial_fit(sums)
-    edges = edges_of(plan, sums)
-    cells = resid = mass_cells = 0.0
-    for part in each(
-        lambda i, raw, filtered, used: _chunk_cells(
-            plan, raw, filtered, used, coef, mean, edges, plan.chunks[i][0]
-        )
-    ):
-        cells, resid, mass_cells = cells + part[0], resid + part[1], mass_cells + part[2]
-    passes = PassOutputs(vmax, mean_bias, sums, coef, cells, resid, mass_cells)
-    return finish(plan, passes, n_chunks=n_chunks, engine=engine)
+    def sums_pass(cut):
+        return each(cut, lambda i, raw, filtered, used: _chunk_sums(plan, raw, filtered, used))
+
+    def map_pass(cut, coef, mean, edges):
+        def cells(index, raw, filtered, used):
+            offset = plan.chunks[index][0]
+            return _chunk_cells(plan, raw, filtered, used, coef, mean, edges, offset)
+
+        return each(cut, cells)
+
+    return sums_pass, map_pass

@@ -35,7 +35,7 @@ if TYPE_CHECKING:  # the plan is made in stream.chunked, which imports this modu
 __all__ = ["chunk_map", "chunk_sums", "run_passes"]
 
 SumsPass = Callable[[float], Iterable[FitSums]]
-MapPass = Callable[[float, np.ndarray, float, tuple], Iterable[tuple[np.ndarray, np.ndarray]]]
+MapPass = Callable[[float, np.ndarray, float, tuple], Iterable[tuple[np.ndarray, ...]]]
 
 
 def run_passes(
@@ -61,11 +61,12 @@ def run_passes(
     sums_pass : callable
         ``sums_pass(threshold)``: each chunk's :class:`FitSums` (pass 2), in chunk order.
     map_pass : callable
-        ``map_pass(threshold, coef, mean, edges)``: each chunk's (cells, resid) sums (pass 3).
+        ``map_pass(threshold, coef, mean, edges)``: each chunk's (cells, resid) sums (pass 3),
+        with a fitted mass (cells, resid, mass cells) (:mod:`forcestate.stream.massfit`).
     n_chunks : int
         Chunks (or spans) the record was read in.
     engine : str
-        ``"serial"``, ``"threads"`` or ``"dask"`` (reported in the options).
+        ``"chunked"``, ``"threads"`` or ``"dask"`` (reported in the options).
     threshold : callable
         ``threshold(plan, vmax)``: |x'| [m/s] below which used rows are dropped.
     chunk_size : int, optional
@@ -73,7 +74,7 @@ def run_passes(
     """
     vmax, mean_bias = combine_extents(extents)
     cut = threshold(plan, vmax)
-    sums = empty_sums(plan.names)
+    sums = empty_sums(plan.labels)
     for part in sums_pass(cut):
         sums = sums.merged(part)
     coef, mean = initial_fit(sums)
@@ -86,6 +87,7 @@ def run_passes(
         coef=coef,
         cells=sum(m[0] for m in maps),
         resid=sum(m[1] for m in maps),
+        mass_cells=sum(m[2] for m in maps) if plan.fit_mass else None,
     )
     return finish(plan, passes, n_chunks=n_chunks, engine=engine, chunk_size=chunk_size)
 

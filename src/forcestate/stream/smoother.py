@@ -169,7 +169,7 @@ def _smoother_mass_fit(source, plan, cache_bytes: int):
     """A fitted mass on the smoothed chunks (:mod:`forcestate.stream.massfit`): rows
     [x, x', x'', F] kept from pass 1 when the record's fit ``cache_bytes`` (32 bytes a
     sample), else smoothed again for each pass."""
-    from forcestate.stream.massfit import band_of, run_mass_passes
+    from forcestate.stream.massfit import band_of, mass_passes
 
     keep = plan.n_samples * 32 <= cache_bytes
     cache, extents = {}, []
@@ -189,15 +189,16 @@ def _smoother_mass_fit(source, plan, cache_bytes: int):
             for index, states, _, force, _, acceleration in smoothed_chunks(source, plan):
                 yield index, rows(states, force, acceleration)
 
-    return run_mass_passes(
+    band = band_of(source, plan)
+    sums_pass, map_pass = mass_passes(plan, pieces, lambda i: used_range(plan, i), band)
+    return run_passes(
         plan,
         extents,
-        pieces,
-        lambda index: used_range(plan, index),
-        band_of(source, plan),
-        threshold=_smoother_threshold,
+        sums_pass,
+        map_pass,
         n_chunks=len(plan.chunks),
         engine="chunked",
+        threshold=_smoother_threshold,
     )
 
 
