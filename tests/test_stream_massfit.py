@@ -194,3 +194,29 @@ def test_dask_fitted_mass(recording):
     assert_same_fitted_mass(reference, streamed, "dask smoother")
     with pytest.raises(InputError, match="given mass"):
         identify_dask(source, fit_mass=True, terms=TERMS, chunk_size=700, estimator="observer")
+
+
+def test_broadband_force_fits_the_mass_without_a_band_filter():
+    """A force whose band reaches past 0.04 fs has no band filter in memory (cut-off above
+    0.4 fs): the streamed fit then takes the raw rows, and still equals it."""
+    from forcestate.fit.problem import band_filter
+
+    force = 50.0 * np.random.default_rng(1).standard_normal(20000)  # white: up to fs / 2
+    sim = simulate({"k1": 1.0e5, "b1": 20.0, "k3": 3.0e10}, 0.9, force, 1000.0)
+    noise = {"force": 0.01, "acceleration": 0.01, "displacement": 0.01}
+    rec = measure(sim, noise=noise, rng=np.random.default_rng(3))
+    reference = identify(rec, fit_mass=True, terms="k1,b1,k3", estimator="observer")
+    assert band_filter(rec, reference.states) is None
+    source = ArraySource.of_recording(rec)
+    assert band_of(source, plan_identification(source, fit_mass=True, terms="k1")).apply is None
+    streamed = identify_stream(source, fit_mass=True, terms="k1,b1,k3", chunk_size=3000)
+    assert_same_fitted_mass(reference, streamed, "no band filter")
+
+
+def test_batch_refuses_a_fitted_mass(recording):
+    pytest.importorskip("dask")
+    from forcestate.stream.distributed import identify_batch
+
+    source = ArraySource.of_recording(recording)
+    with pytest.raises(InputError, match="given mass"):
+        identify_batch([source, source], mass=None, fit_mass=True, terms=TERMS)

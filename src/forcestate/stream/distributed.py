@@ -308,6 +308,8 @@ def identify_batch(
     sources = list(sources)
     if not sources:
         raise InputError("no records to identify")
+    if options.get("fit_mass"):
+        raise InputError("batch pools records fitted with a given mass; fit_mass is per record")
     tasks = [
         dask.delayed(_identify_record)(
             source, read_options, mass=mass, terms=terms, chunk_size=chunk_size, **options
