@@ -84,11 +84,10 @@ class JointIdentification:
             ],
             "options": dict(self.options),
             "warnings": list(self.warnings),
+            # present when not computed, as in an Identification's document
+            "uncertainty": None if self.uncertainty is None else self.uncertainty.to_dict(),
+            "selection": None if self.selection is None else self.selection.to_dict(),
         }
-        if self.uncertainty is not None:
-            out["uncertainty"] = self.uncertainty.to_dict()
-        if self.selection is not None:
-            out["selection"] = self.selection.to_dict()
         return out
 
     def summary(self) -> str:
