@@ -17,7 +17,7 @@ from forcestate.errors import InputError
 from forcestate.fit.linear import FitStatistics, fit_linear
 from forcestate.fit.uncertainty import Uncertainty, batch_bounds, batch_means_from_sums
 from forcestate.forcemap import ForceStateMap, grid_edges
-from forcestate.identification import Identification, StateSummary
+from forcestate.identification import Identification, RecordSummary, StateSummary
 from forcestate.model import IdentifiedModel, Parameter
 from forcestate.planning import ErrorAnalysis, natural_frequency
 from forcestate.stream.source import FitSums
@@ -298,10 +298,17 @@ def _stream_options(plan: StreamPlan, *, n_chunks: int, chunk_size: int, engine:
     }
 
 
+def _record(plan: StreamPlan) -> RecordSummary:
+    """The plan's record description (a bare one for a plan made without it)."""
+    if plan.record is not None:
+        return plan.record
+    return RecordSummary(plan.source, plan.sample_rate, plan.n_samples)
+
+
 def _state_summary(plan: StreamPlan, mean_bias: float) -> StateSummary:
     """The estimator's description (:class:`StateSummary`) from the plan's design."""
     design = plan.gains
-    roles = [str(channel["role"]) for channel in plan.record.channels]
+    roles = [str(channel["role"]) for channel in _record(plan).channels]
     motion = tuple(role for role in roles if role != "force")  # as the in-memory States
     common = {
         "estimator": plan.estimator,
@@ -360,7 +367,8 @@ def finish(
     model = _stream_model(plan, coefficients, errors)
     fmap = _stream_map(plan, passes, model.mass.value)
     analysis = _stream_analysis(plan, passes.sums, model)
-    warnings = [*plan.record.warnings, *plan.warnings]
+    record = _record(plan)
+    warnings = [*record.warnings, *plan.warnings]
     if analysis is not None:
         warnings += analysis.warnings()
     warnings += _rank_warnings(rank, len(plan.labels))
@@ -372,7 +380,7 @@ def finish(
         transmitted_force=None,
         force_map=fmap,
         used=None,
-        recording=plan.record,
+        recording=record,
         options=_stream_options(plan, n_chunks=n_chunks, chunk_size=size, engine=engine),
         warnings=tuple(warnings),
         uncertainty=errors,
