@@ -1,5 +1,5 @@
-"""A fitted mass streamed (``fit_mass=True``, ``--chunk-size N --fit-mass``) equals the
-in-memory fit: the band filter of :func:`forcestate.fit.problem.band_filter` applied to
+"""A fitted mass streamed (``fit_mass=True``, ``--chunk-size N --fit-mass``, ``--dask``)
+equals the in-memory fit: the band filter of :func:`forcestate.fit.problem.band_filter` applied to
 overlapping windows of the chunks, the normal equations of the filtered rows, one
 refinement (relative 1e-9 asked; the runs below agree to about 1e-13)."""
 
@@ -172,28 +172,38 @@ def test_cli_chunked_fit_mass_equals_in_memory(recording, tmp_path, capsys):
     assert main([*common, "--mass", "0.9", "--chunk-size", "500"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "not both" in err[0], err
-    assert main([*common, "--dask", "--json", str(tmp_path / "dask.json")]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "Dask" in err[0] and "given mass" in err[0], err
-    assert not (tmp_path / "dask.json").exists()
+    # on a 2-worker LocalCluster: one task a chunk, each reading its filter window
+    out = tmp_path / "dask.json"
+    assert main([*common, "--quiet", "--chunk-size", "300", "--dask", "--json", str(out)]) == 0
+    a, b = json.loads((tmp_path / "memory.json").read_text()), json.loads(out.read_text())
+    assert b["options"]["engine"] == "dask"
+    for name in ("mass", *TERMS.split(",")):
+        ref = a["mass"] if name == "mass" else a["parameters"][name]
+        got = b["mass"] if name == "mass" else b["parameters"][name]
+        for key in ("value", "stderr"):
+            _close(got[key], ref[key], f"--dask: {name} {key} [SI]")
 
 
-def test_dask_fitted_mass(recording):
-    """On Dask the smoother (streamed on the client) fits the mass as in memory; the
-    observer's Dask chunks refuse it with one InputError."""
+@pytest.mark.parametrize(("estimator", "chunk_size"), [("observer", 50), ("observer", 700),
+                                                     ("smoother", 700)])  # fmt: skip
+def test_dask_fitted_mass(recording, estimator, chunk_size):
+    """On Dask (its threads here; the CLI test runs a LocalCluster) the observer's chunks
+    run the fitted mass's passes as tasks, each reading the chunks of its filter window (about
+    9 at 50 samples a chunk); the smoother streams on the client.  Both equal memory."""
     pytest.importorskip("dask")
     from forcestate.stream.distributed import identify_dask
 
-    source = ArraySource.of_recording(recording)
-    reference = identify(
-        recording, fit_mass=True, terms=TERMS, estimator="smoother", restore_gain=False
-    )
+    options = {"restore_gain": False} if estimator == "smoother" else {}
+    reference = identify(recording, fit_mass=True, terms=TERMS, estimator=estimator, **options)
     streamed = identify_dask(
-        source, fit_mass=True, terms=TERMS, chunk_size=700, estimator="smoother"
+        ArraySource.of_recording(recording),
+        fit_mass=True,
+        terms=TERMS,
+        chunk_size=chunk_size,
+        estimator=estimator,
     )
-    assert_same_fitted_mass(reference, streamed, "dask smoother")
-    with pytest.raises(InputError, match="given mass"):
-        identify_dask(source, fit_mass=True, terms=TERMS, chunk_size=700, estimator="observer")
+    assert_same_fitted_mass(reference, streamed, f"dask {estimator}/{chunk_size}")
+    assert streamed.options["engine"] == ("dask" if estimator == "observer" else "chunked")
 
 
 def test_broadband_force_fits_the_mass_without_a_band_filter():

@@ -55,11 +55,6 @@ def refuse_unstreamed(args) -> None:
             f"--chunk-size and --dask run the streaming engine, which does not do {missing}; "
             "drop --chunk-size/--dask to identify in memory"
         )
-    if args.dask is not None and args.fit_mass and args.estimator == "observer":
-        raise InputError(  # before a cluster starts (the engine refuses it the same way)
-            "the Dask engine fits the observer's chunks with a given mass; fit the mass "
-            "streamed without Dask (--chunk-size) or with the smoother"
-        )
 
 
 def _streamable(args) -> bool:

@@ -144,8 +144,9 @@ def identify_dask(
     source : str, Path or ArraySource
         An HDF5/Zarr record (see :func:`forcestate.stream.open_source`) or arrays.
     mass : float, optional
-        Effective mass M [kg] (``fit_mass=True`` only with the smoother, which runs
-        serially on the client; the observer's Dask chunks refuse it with one line).
+        Effective mass M [kg], or ``fit_mass=True``: the observer's chunks then run the
+        band-filtered passes of :mod:`forcestate.stream.massfit` as Dask tasks, each
+        reading the chunks of its filter window.
     terms : str or sequence of str
         Term names.
     chunk_size : int
@@ -169,11 +170,6 @@ def identify_dask(
         plan = plan_identification(record, mass=mass, terms=terms, chunk_size=chunk_size, **options)
         if plan.estimator == "smoother":  # a forward-backward recursion: streamed serially
             return run_plan(record, plan, cache_bytes=cache_bytes)
-        if plan.fit_mass:
-            raise InputError(
-                "the Dask engine fits the observer's chunks with a given mass; fit the mass "
-                "streamed without Dask (--chunk-size) or with the smoother"
-            )
         arrays = _channel_arrays(record, chunk_size)
         roles = [r for r in ROLES if r in ("force", *plan.channels)]
         first = initial_state(plan.form, record, plan.sample_rate, plan.channels, plan.gains.dd)
@@ -189,6 +185,8 @@ def identify_dask(
         extents = dask.compute(
             *[delayed(_task_extent)(plan, i, starts[i], *b) for i, b in enumerate(blocks)]
         )
+        if plan.fit_mass:
+            return _dask_mass_fit(record, plan, blocks, starts, extents)
         return run_passes(
             plan,
             extents,
@@ -207,6 +205,57 @@ def identify_dask(
     finally:
         if opened:
             record.close()
+
+
+def _task_mass(plan, band, index, cut, solved, window_starts, *blocks):
+    """Pass 2 (``solved`` None) or 3 (``solved`` = (coef, mean, edges)) of a fitted mass on
+    chunk ``index``: the observer run over the chunks of its filter window from their exact
+    start states, the window filtered (:func:`forcestate.stream.massfit.chunk_pass`)."""
+    from forcestate.stream.chunked import chunk_states, observer_rows
+    from forcestate.stream.massfit import chunk_cells, chunk_pass, chunk_sums, window_span
+
+    first, last = window_span(plan, band, index)
+    k = len(blocks) // (last - first + 1)
+    raws = {}
+    for n, j in enumerate(range(first, last + 1)):
+        source = _window(plan, j, *blocks[n * k : (n + 1) * k])
+        states = chunk_states(source, plan, j, window_starts[n], force=False)[0]
+        raws[j] = observer_rows(source, plan, j, states)
+    start, stop = plan.chunks[index]
+    rows = (plan.first_row(index), stop - start)
+    raw, filtered, used = chunk_pass(plan, band, index, raws, rows, cut)
+    if solved is None:
+        return chunk_sums(plan, raw, filtered, used)
+    coef, mean, edges = solved
+    return chunk_cells(plan, raw, filtered, used, coef, mean, edges, start)
+
+
+def _dask_mass_fit(record, plan, blocks, starts, extents) -> Identification:
+    """Passes 2 and 3 of a fitted mass, one Dask task a chunk reading its window's chunks
+    (:mod:`forcestate.stream.massfit`), through :func:`forcestate.stream.passes.run_passes`."""
+    from forcestate.stream.massfit import band_of, window_span
+
+    dask = _dask()
+    band = band_of(record, plan)
+
+    def run(cut, solved):
+        tasks = []
+        for i in range(len(plan.chunks)):
+            first, last = window_span(plan, band, i)
+            window = range(first, last + 1)
+            flat = [block for j in window for block in blocks[j]]
+            window_starts = [starts[j] for j in window]
+            tasks.append(dask.delayed(_task_mass)(plan, band, i, cut, solved, window_starts, *flat))
+        return dask.compute(*tasks)
+
+    return run_passes(
+        plan,
+        extents,
+        lambda cut: run(cut, None),
+        lambda cut, coef, mean, edges: run(cut, (coef, mean, edges)),
+        n_chunks=len(plan.chunks),
+        engine="dask",
+    )
 
 
 @dataclass(frozen=True)

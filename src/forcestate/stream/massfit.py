@@ -22,6 +22,7 @@ forward or backward (:data:`Pieces`).
 
 from __future__ import annotations
 
+from bisect import bisect_right
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from types import SimpleNamespace
@@ -36,7 +37,17 @@ from forcestate.terms import StateData, design_matrix
 if TYPE_CHECKING:
     from forcestate.stream.chunked import StreamPlan
 
-__all__ = ["BandFilter", "band_of", "filter_reach", "filtered_chunks", "mass_passes"]
+__all__ = [
+    "BandFilter",
+    "band_of",
+    "chunk_cells",
+    "chunk_pass",
+    "chunk_sums",
+    "filter_reach",
+    "filtered_chunks",
+    "mass_passes",
+    "window_span",
+]
 
 # (chunk index, raw rows (n, 4) of x [m], x' [m/s], x'' [m/s^2], F [N]) of every chunk
 Pieces = Callable[[], Iterable[tuple[int, np.ndarray]]]
@@ -99,6 +110,29 @@ def _columns(plan: StreamPlan, raw: np.ndarray) -> np.ndarray:
     return np.column_stack([design_matrix(plan.names, state, plan.shape), raw[:, 2:4]])
 
 
+def window_span(plan: StreamPlan, band: BandFilter, index: int) -> tuple[int, int]:
+    """(first, last) chunk whose rows the filtered window of chunk ``index`` reads."""
+    start, stop = plan.chunks[index]
+    if band.apply is None or stop <= plan.settle_samples:
+        return index, index
+    lo = max(start - band.overlap, plan.settle_samples)
+    hi = min(stop + band.overlap, plan.n_samples)
+    starts = [first for first, _ in plan.chunks]
+    return bisect_right(starts, lo) - 1, bisect_right(starts, hi - 1) - 1
+
+
+def chunk_pass(
+    plan: StreamPlan, band: BandFilter, index: int, raws: dict, rows: tuple[int, int], cut: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(raw rows, filtered rows, used rows) of chunk ``index`` from the raw rows of the
+    chunks of its window (``raws``, by chunk index, :func:`window_span`): what a task of the
+    Dask engine computes for one chunk."""
+    held = {j: (raw, _columns(plan, raw)) for j, raw in raws.items()}
+    filtered = _window(plan, band, held, index, window_span(plan, band, index))
+    raw = raws[index]
+    return raw, filtered, _used(plan, raw, rows, cut)
+
+
 def filtered_chunks(
     plan: StreamPlan, pieces: Iterable[tuple[int, np.ndarray]], band: BandFilter
 ) -> Iterator[tuple[int, np.ndarray, np.ndarray]]:
@@ -110,17 +144,10 @@ def filtered_chunks(
     chunk order; a chunk is filtered once its window's chunks have arrived and dropped
     once no window needs it, so at most about 2 overlap / chunk + 3 chunks are held.
     """
-    chunks, reach, settle = plan.chunks, band.overlap, plan.settle_samples
-    starts = np.array([start for start, _ in chunks])
+    chunks = plan.chunks
 
-    def span(index):  # the chunks whose rows window ``index`` reads
-        start, stop = chunks[index]
-        lo, hi = max(start - reach, settle), min(stop + reach, plan.n_samples)
-        if band.apply is None or stop <= settle:
-            return index, index
-        return int(np.searchsorted(starts, lo, "right") - 1), int(
-            np.searchsorted(starts, hi - 1, "right") - 1
-        )
+    def span(index):
+        return window_span(plan, band, index)
 
     def ready(index):  # every chunk of the window has arrived
         first, last = span(index)
@@ -173,7 +200,7 @@ def _used(plan: StreamPlan, raw: np.ndarray, rows: tuple[int, int], cut: float) 
     return used
 
 
-def _chunk_sums(plan: StreamPlan, raw, filtered, used) -> FitSums:
+def chunk_sums(plan: StreamPlan, raw, filtered, used) -> FitSums:
     """Pass 2 of one chunk: normal equations of the filtered [terms | x''] against the
     filtered F, the used rows' range of x and x', and [sum x''^2, sum F^2, sum x^2,
     sum x'^2] of the raw used rows (the error analysis) after n_labels zeros."""
@@ -196,7 +223,7 @@ def _chunk_sums(plan: StreamPlan, raw, filtered, used) -> FitSums:
     )
 
 
-def _chunk_cells(plan: StreamPlan, raw, filtered, used, coef, mean, edges, offset) -> tuple:
+def chunk_cells(plan: StreamPlan, raw, filtered, used, coef, mean, edges, offset) -> tuple:
     """Pass 3 of one chunk: (cells, batch sums, mass cells).
 
     cells (n_cells, 3 + n_labels): count, sum and sum of squares of the filtered F, sums of
@@ -253,7 +280,7 @@ def mass_passes(
         ``sums_pass(cut)``: each chunk's :class:`FitSums` of the filtered rows (pass 2).
     map_pass : callable
         ``map_pass(cut, coef, mean, edges)``: each chunk's (cells, batch sums, mass cells)
-        (pass 3, :func:`_chunk_cells`).
+        (pass 3, :func:`chunk_cells`).
     """
 
     def each(cut, function):
@@ -261,12 +288,12 @@ def mass_passes(
             yield function(index, raw, filtered, _used(plan, raw, rows_range(index), cut))
 
     def sums_pass(cut):
-        return each(cut, lambda i, raw, filtered, used: _chunk_sums(plan, raw, filtered, used))
+        return each(cut, lambda i, raw, filtered, used: chunk_sums(plan, raw, filtered, used))
 
     def map_pass(cut, coef, mean, edges):
         def cells(index, raw, filtered, used):
             offset = plan.chunks[index][0]
-            return _chunk_cells(plan, raw, filtered, used, coef, mean, edges, offset)
+            return chunk_cells(plan, raw, filtered, used, coef, mean, edges, offset)
 
         return each(cut, cells)
 
