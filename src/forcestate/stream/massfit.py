@@ -22,7 +22,6 @@ forward or backward (:data:`Pieces`).
 
 from __future__ import annotations
 
-from bisect import bisect_right
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from types import SimpleNamespace
@@ -117,8 +116,9 @@ def window_span(plan: StreamPlan, band: BandFilter, index: int) -> tuple[int, in
         return index, index
     lo = max(start - band.overlap, plan.settle_samples)
     hi = min(stop + band.overlap, plan.n_samples)
-    starts = [first for first, _ in plan.chunks]
-    return bisect_right(starts, lo) - 1, bisect_right(starts, hi - 1) - 1
+    size = plan.chunks[0][1] - plan.chunks[0][0]  # every chunk but the last is this long
+    last = len(plan.chunks) - 1
+    return min(lo // size, last), min((hi - 1) // size, last)
 
 
 def chunk_pass(
