@@ -153,21 +153,22 @@ def band_filter(recording, states) -> Callable[[np.ndarray], np.ndarray] | None:
     Filtering F and every design column by the same linear filter keeps the
     equation exact and removes the noise outside the band: a 4th-order
     Butterworth at 10 x the frequency below which 99 % of the force power lies
-    (at most 0.4 fs).  None when that cut-off is above 0.4 fs.
+    (at most 0.4 fs), run forward and backward as ``scipy.signal.sosfiltfilt``
+    (:mod:`forcestate.zero_phase`, equal to it and without scipy.signal's import cost).
+    None when that cut-off is above 0.4 fs.
     """
-    from scipy import signal
-
     from forcestate.estimation.states import highest_test_frequency
+    from forcestate.zero_phase import butter_lowpass_sos, sosfiltfilt
 
     cutoff = 10.0 * highest_test_frequency(recording.force, recording.sample_rate)
     if cutoff >= 0.4 * recording.sample_rate:
         return None
-    sos = signal.butter(4, cutoff, fs=recording.sample_rate, output="sos")
+    sos = butter_lowpass_sos(4, cutoff, recording.sample_rate)
     start = states.settle_samples
 
     def apply(values):
         out = np.array(values, dtype=float, copy=True)
-        out[start:] = signal.sosfiltfilt(sos, out[start:], axis=0)
+        out[start:] = sosfiltfilt(sos, out[start:])
         return out
 
     return apply
