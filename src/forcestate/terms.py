@@ -502,8 +502,10 @@ def design_matrix(terms: Iterable[str], state: StateData, shape: Mapping | None 
     missing = [s for s in shape_names(names) if s not in shape]
     if missing:
         raise InputError(f"shape parameter(s) {', '.join(missing)} needed but not given")
-    columns = [np.asarray(get_term(name).basis(state, shape), dtype=float) for name in names]
-    return np.column_stack(columns) if columns else np.empty((state.displacement.size, 0))
+    out = np.empty((np.shape(state.displacement)[0], len(names)))
+    for j, name in enumerate(names):  # filled in place: no list of full-length temporaries
+        out[:, j] = get_term(name).basis(state, shape)
+    return out
 
 
 def evaluate(parameters: Mapping, state: StateData) -> np.ndarray:

@@ -75,16 +75,8 @@ class Blocks:
     def cross(self, parts, column: np.ndarray) -> np.ndarray:
         """Per-cell [parts]^T column, shape (n_cells, total columns of ``parts``)."""
         out = np.empty((self.n_cells, sum(p.shape[1] for p in parts)))
-        j = 0
-        for p in parts:  # a one-column part as a 1-D dot (matmul with (L, 1) is slow)
-            width = p.shape[1]
-            flat = p[:, 0] if width == 1 else None
-            for i, (s, e) in enumerate(zip(self.starts, self.stops, strict=True)):
-                if flat is None:
-                    out[i, j : j + width] = column[s:e] @ p[s:e]
-                else:
-                    out[i, j] = np.dot(column[s:e], flat[s:e])
-            j += width
+        for i, (s, e) in enumerate(zip(self.starts, self.stops, strict=True)):
+            out[i] = _cell_cross(parts, column[s:e], s, e)
         return out
 
     def gram(self, parts) -> np.ndarray:
@@ -107,6 +99,17 @@ class Blocks:
         return out
 
 
+def _cell_cross(parts, rows: np.ndarray, start: int, stop: int) -> np.ndarray:
+    """[parts]^T rows on the rows start:stop of the parts, shape (total columns,)."""
+    out = []
+    for p in parts:  # a one-column part as a 1-D dot (matmul with (L, 1) is slow)
+        if p.shape[1] == 1:
+            out.append([np.dot(rows, p[start:stop, 0])])
+        else:
+            out.append(rows @ p[start:stop])
+    return np.concatenate(out)
+
+
 class ColumnStats:
     """Per-cell cross products of named columns, computed once per column.
 
@@ -121,9 +124,10 @@ class ColumnStats:
         formed in one pass.
     builder : callable, optional
         ``builder(key) -> ndarray (n,)`` in record order: a further column (a term
-        at a shape value), built when first asked for; with ``chunked``,
-        ``builder(key, start, stop)`` gives rows start:stop only, and is called cell
-        by cell (the rows' buffers, at most ``CACHE_BYTES``, are reused).
+        at a shape value), built when first asked for (the rows' buffers, at most
+        ``CACHE_BYTES``, are reused); with ``chunked``, ``builder(key, start, stop)``
+        gives rows start:stop only, and is called cell by cell by :meth:`prepare`,
+        which forms every product a fit needs at once and keeps no full-length rows.
     chunked : bool
         The builder takes a row range.
     """
@@ -158,16 +162,50 @@ class ColumnStats:
             column = self._rows.popitem(last=False)[1]
         else:
             column = np.empty(n)
-        if self.chunked:  # built cell by cell: small temporaries, no fresh pages
-            for s, e in zip(self.blocks.starts, self.blocks.stops, strict=True):
-                column[s:e] = self.builder(key, s, e)
-        else:
-            column[:] = self.builder(key)
+        column[:] = self.builder(key)  # (chunked builders never come here: prepare)
         self.passes += 1
         self._rows[key] = column
         if key not in self._with_base:
             self._with_base[key] = self.blocks.cross(self._parts, column)
         return column
+
+    def prepare(self, groups) -> None:
+        """Products of the new columns of ``groups`` in one pass over the cells.
+
+        ``groups`` is a sequence of key lists (the keys of the fits about to be scored,
+        such as one candidate at every start-grid value of its shape parameter).  Every
+        key not yet known gets its products with the base columns, and every two keys
+        of a group their products, as :meth:`_column` and :meth:`_pair` would give them
+        one key at a time (the same dot products, so the same values), but cell by cell
+        for all the keys at once: each cell's base rows are read from memory once, not
+        once per key.  A no-op unless the builder takes a row range (``chunked``).
+        """
+        if not self.chunked:
+            return
+        new, pairs = {}, {}  # dicts as ordered sets
+        for keys in groups:
+            extra = [k for k in keys if k not in self._index]
+            new.update({k: None for k in extra if k not in self._with_base})
+            for i, a in enumerate(extra):
+                for b in extra[i:]:
+                    if frozenset((a, b)) not in self._pairs:
+                        pairs.setdefault(frozenset((a, b)), (a, b))
+        if not new and not pairs:
+            return
+        pairs = list(pairs.values())
+        built = list(dict.fromkeys([*new, *(k for pair in pairs for k in pair)]))
+        blocks, widths = self.blocks, [p.shape[1] for p in self._parts]
+        crossed = {key: np.empty((blocks.n_cells, sum(widths))) for key in new}
+        summed = {pair: np.empty(blocks.n_cells) for pair in pairs}
+        for i, (s, e) in enumerate(zip(blocks.starts, blocks.stops, strict=True)):
+            rows = {key: self.builder(key, s, e) for key in built}
+            for key in new:
+                crossed[key][i] = _cell_cross(self._parts, rows[key], s, e)
+            for a, b in pairs:
+                summed[(a, b)][i] = np.dot(rows[a], rows[b])
+        self.passes += len(built)
+        self._with_base.update(crossed)
+        self._pairs.update({frozenset(pair): value for pair, value in summed.items()})
 
     def _pair(self, a, b) -> np.ndarray:
         ia, ib = self._index.get(a), self._index.get(b)
@@ -176,16 +214,31 @@ class ColumnStats:
         if ia is not None or ib is not None:
             other, j = (b, ia) if ia is not None else (a, ib)
             if other not in self._with_base:
-                self._column(other)
+                self._learn([other])
             return self._with_base[other][:, j]
         key = frozenset((a, b))
         if key not in self._pairs:
-            self._pairs[key] = self.blocks.sums(self._column(a), self._column(b))
+            if self.chunked:
+                self.prepare([[a, b]])
+            else:
+                self._pairs[key] = self.blocks.sums(self._column(a), self._column(b))
         return self._pairs[key]
+
+    def _learn(self, keys) -> None:
+        """The products of ``keys`` with the base (cell by cell without full-length rows
+        when the builder takes a row range; else from the cached rows)."""
+        if self.chunked:
+            self.prepare([keys])
+            return
+        for key in keys:
+            if key not in self._index and key not in self._with_base:
+                self._column(key)
 
     def total(self, keys, target) -> tuple:
         """Summed over all cells: (G (k, k), g (k,), yy) (cached per pair)."""
         keys = list(keys)
+        if self.chunked:  # every missing product of the set in one pass over the cells
+            self.prepare([[*keys, target]])
         k = len(keys)
         G = np.empty((k, k))
         for i, a in enumerate(keys):
@@ -204,9 +257,7 @@ class ColumnStats:
         """Per-cell (G, g, yy): X^T X (n_cells, k, k), X^T y (n_cells, k), y^T y (n_cells,)."""
         keys = list(keys)
         k, cells = len(keys), self.blocks.n_cells
-        for key in keys:  # products with the base in one pass per new column
-            if key not in self._index and key not in self._with_base:
-                self._column(key)
+        self._learn(keys)  # products with the base: one pass per new column, or one in all
         G = np.empty((cells, k, k))
         for i, a in enumerate(keys):
             for j in range(i, k):
@@ -235,8 +286,8 @@ def solve(G: np.ndarray, g: np.ndarray, n_rows: float) -> tuple:
     except np.linalg.LinAlgError:
         L = None
     if L is not None and np.all(np.diag(L) ** 2 > tol):
-        z = solve_triangular(L, gs, lower=True)
-        return solve_triangular(L.T, z, lower=False) / scale, np.ones(k, bool)
+        z = solve_triangular(L, gs, lower=True, check_finite=False)  # finite: Cholesky ran
+        return solve_triangular(L.T, z, lower=False, check_finite=False) / scale, np.ones(k, bool)
     keep = np.zeros(k, bool)
     L = np.zeros((k, k))
     kept = []

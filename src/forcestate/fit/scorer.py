@@ -15,23 +15,42 @@ from forcestate.fit.blockstats import Blocks, ColumnStats, rss, solve
 from forcestate.fit.separable import MAX_SWEEPS
 from forcestate.terms import get_term, shape_names
 
+DIRECT_LAGS = 64  # autocovariances summed directly up to this lag, beyond by one FFT
 
-def autocorrelation_time(residual: np.ndarray) -> float:
-    """Integrated autocorrelation time [samples], Geyer's initial positive sequence."""
-    r = np.asarray(residual, float) - np.mean(residual)
+
+def _autocovariance(r: np.ndarray, lags: int | None) -> np.ndarray:
+    """sum_i r_i r_(i+k) / n for k < ``lags`` (every lag when None: by FFT)."""
     n = r.size
+    if lags is not None:
+        return np.array([np.dot(r[: n - k], r[k:]) for k in range(min(lags, n))]) / n
     size = 1 << int(np.ceil(np.log2(2 * n)))
     spectrum = np.fft.rfft(r, n=size)
-    acov = np.fft.irfft(spectrum * np.conj(spectrum), n=size)[:n] / n
-    if acov[0] <= 0:
-        return 1.0
-    rho = acov / acov[0]
-    tau = -1.0
-    for start in range(0, n - 1, 2):
-        pair = rho[start] + rho[start + 1]
-        if pair <= 0:
+    return np.fft.irfft(spectrum * np.conj(spectrum), n=size)[:n] / n
+
+
+def autocorrelation_time(residual: np.ndarray) -> float:
+    """Integrated autocorrelation time [samples], Geyer's initial positive sequence.
+
+    The sequence usually ends within a few lags: the first ``DIRECT_LAGS`` autocovariances
+    are dot products; a sequence that runs past them is redone on every lag from one
+    zero-padded FFT.
+    """
+    r = np.asarray(residual, float) - np.mean(residual)
+    n = r.size
+    for lags in (DIRECT_LAGS, None):
+        acov = _autocovariance(r, lags)
+        if acov[0] <= 0:
+            return 1.0
+        rho = acov / acov[0]
+        tau, ended = -1.0, False
+        for start in range(0, rho.size - 1, 2):
+            pair = rho[start] + rho[start + 1]
+            if pair <= 0:
+                ended = True
+                break
+            tau += 2.0 * pair
+        if ended or rho.size >= n:
             break
-        tau += 2.0 * pair
     return float(max(tau, 1.0))
 
 
@@ -183,6 +202,10 @@ class _Scorer:
         for _sweep in range(MAX_SWEEPS if len(search) > 1 else 1):
             moved = 0.0
             for name in search:
+                grid = self.ranges[name].grid  # its columns' products in one pass
+                self.stats.prepare(
+                    [self.keys(names, {**shape, **current, name: float(g)}) for g in grid]
+                )
                 value, step = _search_one(
                     lambda v, name=name: evaluate({**current, name: v}),
                     self.ranges[name],
