@@ -14,6 +14,7 @@ from forcestate.cli_checks import (
     with_passivity_warnings,
 )
 from forcestate.cli_stream import (
+    STREAM_THRESHOLD_BYTES,
     add_fit_options,
     identify_chunked,
     observer_options,
@@ -178,6 +179,14 @@ def _identify_in_memory(args, recording):
     return with_passivity_warnings(result)
 
 
+def _over_threshold(recording) -> bool:
+    """The record's channels exceed the streaming threshold: only then is
+    :func:`~forcestate.cli_stream.streams_loaded` asked (its check of the options
+    imports the streaming engine, 0.3 s that an in-memory run does not need)."""
+    roles = (recording.force, recording.acceleration, recording.displacement)
+    return sum(values.nbytes for values in roles if values is not None) > STREAM_THRESHOLD_BYTES
+
+
 def cmd_identify(args) -> int:
     """``identify``: several records jointly, streamed (asked for or by size), or in memory."""
     from forcestate.io import read_recording
@@ -201,7 +210,7 @@ def cmd_identify(args) -> int:
     recording = read_recording(args.data, **input_options(args))
     if args.mass is None and not args.fit_mass:
         raise InputError("give --mass KG, or --fit-mass to identify the mass")
-    if not in_memory and streams_loaded(args, recording):
+    if not in_memory and _over_threshold(recording) and streams_loaded(args, recording):
         return identify_chunked(args, automatic=True, recording=recording)
     result = _identify_in_memory(args, recording)
     refinement = _refined(args, result, recording)
