@@ -467,3 +467,37 @@ def test_mass_sensitivity_is_minus_the_regression_of_the_acceleration():
     )
     with_zero = np.column_stack([jacobian, np.zeros(300)])
     assert mass_sensitivity(with_zero, acceleration)[3] == 0.0
+
+
+@pytest.mark.parametrize("truth", [CUBIC, FRICTION], ids=["cubic", "friction"])
+def test_fitted_mass_equals_lstsq_of_the_scipy_filtered_design(excitation, truth):
+    """The fitted mass (per-chunk statistics of the band-filtered design) against an
+    independent reference: scipy's butter + sosfiltfilt on [columns | x''] and F, and a
+    column-scaled ``numpy.linalg.lstsq`` on the used samples."""
+    from scipy import signal
+
+    from forcestate.signals import power_frequency
+    from forcestate.terms import StateData, design_matrix
+
+    sim = simulate(truth, MASS, excitation.force, excitation.sample_rate)
+    recording = measure(sim, noise=NOISE, rng=np.random.default_rng(4))
+    result = identify(recording, fit_mass=True, terms=tuple(truth))
+    states, used, fs = result.states, result.used, recording.sample_rate
+    cutoff = 10.0 * power_frequency(recording.force, fs, 0.99)
+    sos = signal.butter(4, cutoff, fs=fs, output="sos")
+    state = StateData(states.displacement, states.velocity, fs)
+    design = np.column_stack([design_matrix(tuple(truth), state), states.acceleration])
+    start = states.settle_samples
+    design[start:] = signal.sosfiltfilt(sos, design[start:], axis=0)
+    force = np.array(recording.force, dtype=float)
+    force[start:] = signal.sosfiltfilt(sos, force[start:])
+    rows = design[used]
+    scale = np.sqrt(np.mean(rows**2, axis=0))
+    solution = np.linalg.lstsq(rows / scale, force[used], rcond=None)[0] / scale
+    fitted = [result.model.parameters[name].value for name in truth]
+    np.testing.assert_allclose(
+        fitted, solution[:-1], rtol=1e-9, atol=0, err_msg=f"coefficients {tuple(truth)} [SI]"
+    )
+    np.testing.assert_allclose(
+        result.model.mass.value, solution[-1], rtol=1e-9, atol=0, err_msg="mass [kg]"
+    )

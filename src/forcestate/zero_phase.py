@@ -110,6 +110,7 @@ def sosfiltfilt(sos: np.ndarray, values: np.ndarray) -> np.ndarray:
     Returns
     -------
     ndarray, the shape of ``values``
+        A new array (a view into the padded work array: one allocation in all).
     """
     values = np.asarray(values, dtype=float)
     pad = padding_length(sos)

@@ -86,9 +86,13 @@ class FitData:
         """Design columns on every sample (with x'' last when the mass is fitted)."""
         states = self.states
         state = StateData(states.displacement, states.velocity, states.sample_rate)
-        columns = design_matrix(names, state, shape)
-        if fit_mass:
-            columns = np.column_stack([columns, states.acceleration])
+        if fit_mass:  # filled column by column: no full-size temporary design
+            columns = np.empty((states.acceleration.size, len(names) + 1))
+            for j, name in enumerate(names):
+                columns[:, j] = design_matrix((name,), state, shape)[:, 0]
+            columns[:, -1] = states.acceleration
+        else:
+            columns = design_matrix(names, state, shape)
         return columns if self.band is None else self.band(columns)
 
     def rows(self, columns: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
@@ -167,6 +171,8 @@ def band_filter(recording, states) -> Callable[[np.ndarray], np.ndarray] | None:
     start = states.settle_samples
 
     def apply(values):
+        if start == 0:  # a fresh array (a view into the filter's padded one)
+            return sosfiltfilt(sos, values)
         out = np.array(values, dtype=float, copy=True)
         out[start:] = sosfiltfilt(sos, out[start:])
         return out
@@ -334,10 +340,10 @@ def shape_ranges(
 
 def chunkable(data: FitData, names: Sequence[str]) -> bool:
     """Whether these terms' fit can run on per-chunk statistics (:func:`fit_chunked`): no
-    memory term, on samples, no band filter (the mass given or fitted without one). The
-    caller checks the rest: terms given, no free shape parameter, batch-means covariance."""
+    memory term, on samples.  The caller checks the rest: terms given, no free shape
+    parameter, batch-means covariance."""
     memoryless = all(get_term(name).group != Group.MEMORY for name in names)
-    return memoryless and data.band is None and data.on == "samples"
+    return memoryless and data.on == "samples"
 
 
 def fit_chunked(
@@ -347,7 +353,10 @@ def fit_chunked(
     fit_mass: bool,
     uncertainty: bool,
 ) -> ChunkedFit:
-    """:func:`forcestate.fit.gram.fit_in_chunks` of the terms (and the mass's x'' column)."""
+    """:func:`forcestate.fit.gram.fit_in_chunks` of the terms (and the mass's x'' column).
+
+    Without a band filter the design is built chunk by chunk; with one (a fitted mass) the
+    filter runs over whole columns, so the filtered design is built once and sliced."""
     from forcestate.fit.gram import fit_in_chunks
 
     states = data.states
@@ -357,6 +366,12 @@ def fit_chunked(
         piece = StateData(states.displacement[lo:hi], states.velocity[lo:hi], states.sample_rate)
         block = design_matrix(names, piece, shape)
         return np.column_stack([block, acceleration[lo:hi]]) if fit_mass else block
+
+    if data.band is not None:
+        filtered = data.columns(names, shape, fit_mass)
+
+        def columns(lo, hi):
+            return filtered[lo:hi]
 
     return fit_in_chunks(
         columns,

@@ -124,6 +124,8 @@ def halves_of(positions: np.ndarray, groups: np.ndarray | None = None) -> np.nda
     """Half label (0, 1) of each row: below or above its record's median position."""
     positions = np.asarray(positions, float)
     groups = np.zeros(positions.size, int) if groups is None else np.asarray(groups)
+    if positions.size and groups.min() == groups.max():  # one record: no masks
+        return (positions > np.median(positions)).astype(int)
     half = np.zeros(positions.size, int)
     for g in np.unique(groups):
         member = groups == g

@@ -70,6 +70,20 @@ def _orthonormal(design: np.ndarray, reference_scale: np.ndarray | None = None) 
     return basis[:, keep]
 
 
+def _stacked_in_order(blocks: tuple, order: np.ndarray | None) -> np.ndarray:
+    """``np.vstack(blocks)[order]`` (``order`` None: as stacked), written into one array."""
+    if order is None:
+        return blocks[0] if len(blocks) == 1 else np.vstack(blocks)
+    rank = np.empty_like(order)
+    rank[order] = np.arange(order.size)
+    out = np.empty((order.size, blocks[0].shape[1]))
+    start = 0
+    for block in blocks:
+        out[rank[start : start + block.shape[0]]] = block
+        start += block.shape[0]
+    return out
+
+
 SEARCH_TOLERANCE = 1e-5  # Brent's tolerance, fraction of the range (the final fit refines)
 TARGET, EXTRA, MASS = ("target",), ("extra",), ("mass",)  # keys of the special columns
 
@@ -98,8 +112,9 @@ class _Scorer:
         Half label of each row, in record order.
     mass_force : ndarray, shape (n,), optional
         dM x'' on the rows (the mass test).
-    plain : ndarray, shape (n, n_plain), optional
-        The library's shape-free columns, when already built (library order).
+    plain : ndarray, shape (n, n_plain), or tuple of such row blocks, optional
+        The library's shape-free columns, when already built (library order); a tuple
+        of row blocks is stacked (taken in ``order``) in one allocation.
     pointwise : bool
         ``build(names, shape, rows=...)`` accepts rows (a slice or index array): a
         shape column is then built cell by cell.
@@ -129,13 +144,12 @@ class _Scorer:
         if plain is None:
             plain = build(tuple(names), {}) if names else np.empty((n, 0))
         keys = [(name, ()) for name in names]
-        parts = [plain]
+        parts = [_stacked_in_order(plain if isinstance(plain, tuple) else (plain,), self.order)]
         for key, column in ((EXTRA, extra), (TARGET, target), (MASS, mass_force)):
             if column is not None:
                 keys.append(key)
-                parts.append(np.asarray(column, float)[:, None])
-        if self.order is not None:
-            parts = [part[self.order] for part in parts]
+                column = np.asarray(column, float)[:, None]
+                parts.append(column if self.order is None else column[self.order])
         self.pointwise = pointwise
         builder = self._build_rows if pointwise else self._build_key
         self.stats = ColumnStats(self.blocks, keys, parts, builder, chunked=pointwise)

@@ -463,7 +463,7 @@ def select_terms(
         stacked = stick_stack(build_design, target, stick_rows, tau, residual, plain)
     if stacked is not None:
         build, target, m, sigma_b, weight = stacked
-        plain_columns = np.vstack([plain_columns, weight * stick_rows[0](every_plain, {})])
+        plain_columns = (plain_columns, weight * stick_rows[0](every_plain, {}))  # stacked once
         if extra_column is not None:  # the mass fitted: its column on the breakaway rows
             extra_column = np.concatenate([extra_column, weight * np.asarray(stick_rows[3])])
         stick_index = stick_rows[2] if len(stick_rows) > 2 else np.full(m, positions.max())
