@@ -1,4 +1,5 @@
-"""The command line starts OpenBLAS with one thread (forcestate.threads.one_blas_thread_at_load)."""
+"""The command line starts OpenBLAS with one thread and numpy without huge-page advice
+(forcestate.threads.one_blas_thread_at_load, small_pages_at_load)."""
 
 from __future__ import annotations
 
@@ -14,7 +15,10 @@ PROBE = (
     "import numpy\n"
     "from threadpoolctl import threadpool_info\n"
     "blas = [i['num_threads'] for i in threadpool_info() if i['user_api'] == 'blas']\n"
-    "print(json.dumps({'env': os.environ.get('OPENBLAS_NUM_THREADS'), 'blas': blas}))\n"
+    "from numpy._core.multiarray import _set_madvise_hugepage\n"
+    "hugepage = _set_madvise_hugepage(True)  # returns the setting numpy started with\n"
+    "print(json.dumps({'env': os.environ.get('OPENBLAS_NUM_THREADS'), 'blas': blas,\n"
+    "                  'hugepage': hugepage}))\n"
 )
 
 
@@ -36,3 +40,12 @@ def test_users_openblas_threads_are_kept():
     seen = _probe({**os.environ, "OPENBLAS_NUM_THREADS": "2"})
     assert seen["env"] == "2", seen
     assert all(n == 2 for n in seen["blas"]), seen
+
+
+def test_cli_loads_numpy_without_huge_page_advice():
+    env = {k: v for k, v in os.environ.items() if k != "NUMPY_MADVISE_HUGEPAGE"}
+    assert _probe(env)["hugepage"] is False
+
+
+def test_users_huge_page_choice_is_kept():
+    assert _probe({**os.environ, "NUMPY_MADVISE_HUGEPAGE": "1"})["hugepage"] is True

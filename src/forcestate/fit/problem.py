@@ -329,13 +329,11 @@ def shape_ranges(
 ) -> dict[str, ShapeRange]:
     """Search ranges of the shape parameters the terms need and the user did not give."""
     states, used = data.states, data.used
-    return {
-        name: default_shape_range(
-            name, states.displacement[used], states.velocity[used], states.sample_rate
-        )
-        for name in shape_names(names)
-        if name not in shape
-    }
+    free = [name for name in shape_names(names) if name not in shape]
+    if not free:
+        return {}
+    x, v = states.displacement[used], states.velocity[used]  # taken once for all
+    return {name: default_shape_range(name, x, v, states.sample_rate) for name in free}
 
 
 def chunkable(data: FitData, names: Sequence[str]) -> bool:

@@ -231,10 +231,9 @@ def default_shape_range(
     n_grid : int
         Points of the start grid.
     """
-    if name == "x_db":
-        magnitude = np.abs(displacement)
-        grid = np.quantile(magnitude, np.linspace(0.02, 0.9, n_grid))
-        return ShapeRange(0.0, float(np.quantile(magnitude, 0.95)), np.unique(grid), False)
+    if name == "x_db":  # the grid's quantiles and the bound's from one partition
+        levels = np.quantile(np.abs(displacement), [*np.linspace(0.02, 0.9, n_grid), 0.95])
+        return ShapeRange(0.0, float(levels[-1]), np.unique(levels[:-1]), False)
     if name == "v_s":
         magnitude = np.abs(velocity)
         smallest = max(float(np.min(magnitude)), 1e-12)
