@@ -97,3 +97,49 @@ def test_stick_velocity_scale_has_a_resolution_floor():
         stick_velocity_scale(velocity, used, 1e-12), STICK_RESOLUTION * peak, rtol=1e-12, atol=0
     )
     assert stick_velocity_scale(velocity, used, 0.05) == 0.05
+
+
+def test_shape_columns_built_cell_by_cell_equal_direct_products():
+    """Columns at shape values (a deadband at several half-widths) from a row-range
+    builder (``prepare``: a grid in one pass, no full-length rows) against per-cell
+    products of the whole columns computed directly, and against the whole-column
+    builder."""
+    design, target = _problem()
+    x = design[:, 0]
+    blocks = Blocks(halves_of(np.arange(target.size)))
+
+    def deadband(key, start=0, stop=None):
+        half = key[1]
+        rows = x[start:stop]
+        return np.where(rows > half, rows - half, np.where(rows < -half, rows + half, 0.0))
+
+    base = [design[:, :2], target[:, None]]
+    keys = ["a", "b", "y"]
+    chunked = ColumnStats(blocks, keys, base, deadband, chunked=True)
+    whole = ColumnStats(blocks, keys, base, lambda key: deadband(key), chunked=False)
+    grid = [("db", h) for h in (0.05, 0.2, 0.5)]
+    chunked.prepare([["a", key, "y"] for key in grid])
+    cells = list(zip(blocks.starts, blocks.stops, strict=True))
+    for key in grid:
+        column = deadband(key)
+        for other, values in (("a", design[:, 0]), ("b", design[:, 1]), ("y", target)):
+            direct = np.array([column[s:e] @ values[s:e] for s, e in cells])
+            np.testing.assert_allclose(
+                chunked.gram([key, other], "y")[0][:, 0, 1],
+                direct,
+                rtol=1e-12,
+                atol=1e-12,
+                err_msg=f"{key} x {other} per cell [1]",
+            )
+        both = [key, ("db", 0.3)]  # a pair of two shape columns, asked for later
+        for stats in (chunked, whole):
+            G, g, yy = stats.total([*both, "b"], "y")
+            other = deadband(("db", 0.3))
+            np.testing.assert_allclose(
+                G[0, 1], column @ other, rtol=1e-12, atol=0, err_msg=f"{both} total [1]"
+            )
+        np.testing.assert_array_equal(
+            chunked.total([*both, "b"], "y")[0],
+            whole.total([*both, "b"], "y")[0],
+            err_msg="cell by cell and whole columns: the same dot products",
+        )

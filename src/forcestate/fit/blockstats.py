@@ -6,7 +6,9 @@ a mass error puts along a term) is a function of the per-block cross products
 X_b^T X_b, X_b^T y_b and y_b^T y_b of the library columns and the target.  They are
 computed once, in one pass over the rows, for the columns that do not depend on a
 shape parameter; a column at a new shape value (k_db at some x_db) costs one pass
-over the rows for its products with the others, and is cached by value.  A subset
+over the rows for its products with the others (with a builder that takes a row range,
+the columns of a candidate's whole start grid share one pass, cell by cell, and no
+full-length column is kept), and is cached by value.  A subset
 fit is then a solve on a (k x k) sub-Gram matrix, whatever the number of rows.
 
 Blocks

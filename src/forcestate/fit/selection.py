@@ -37,7 +37,8 @@ Cost
 Every fit is a small solve on per-block sufficient statistics of the library
 (:mod:`forcestate.fit.blockstats`): the shape-free columns, the target, the extra
 column and the mass-error force are summed per block in one pass; a column at a
-new shape value costs one pass (block by block with ``pointwise``) and is cached.
+new shape value costs one pass (block by block with ``pointwise``, where a candidate's
+start-grid columns share one pass) and its products are cached.
 
 Breakaway rows
 --------------
