@@ -133,7 +133,7 @@ def test_shape_columns_built_cell_by_cell_equal_direct_products():
             )
         both = [key, ("db", 0.3)]  # a pair of two shape columns, asked for later
         for stats in (chunked, whole):
-            G, g, yy = stats.total([*both, "b"], "y")
+            G = stats.total([*both, "b"], "y")[0]
             other = deadband(("db", 0.3))
             np.testing.assert_allclose(
                 G[0, 1], column @ other, rtol=1e-12, atol=0, err_msg=f"{both} total [1]"
