@@ -5,6 +5,7 @@ Parse, call, write, as :mod:`forcestate.cli`; the streamed run is in :mod:`force
 
 from __future__ import annotations
 
+from forcestate import cli_stream
 from forcestate.cli_checks import (
     CHUNK,
     MASS,
@@ -14,7 +15,6 @@ from forcestate.cli_checks import (
     with_passivity_warnings,
 )
 from forcestate.cli_stream import (
-    STREAM_THRESHOLD_BYTES,
     add_fit_options,
     identify_chunked,
     observer_options,
@@ -184,7 +184,8 @@ def _over_threshold(recording) -> bool:
     :func:`~forcestate.cli_stream.streams_loaded` asked (its check of the options
     imports the streaming engine, 0.3 s that an in-memory run does not need)."""
     roles = (recording.force, recording.acceleration, recording.displacement)
-    return sum(values.nbytes for values in roles if values is not None) > STREAM_THRESHOLD_BYTES
+    size = sum(values.nbytes for values in roles if values is not None)
+    return size > cli_stream.STREAM_THRESHOLD_BYTES  # read at the call: one threshold
 
 
 def cmd_identify(args) -> int:
