@@ -24,6 +24,42 @@ def test_autocorrelation_time():
     np.testing.assert_allclose(autocorrelation_time(ar), 9.0, rtol=0.2, atol=0.0)
 
 
+def _geyer_by_loops(series):
+    """Geyer's initial positive sequence from autocovariances summed lag by lag."""
+    r = series - series.mean()
+    acov0 = r @ r
+    tau = -1.0
+    for start in range(0, r.size - 1, 2):
+        pair = (r[: r.size - start] @ r[start:] + r[: r.size - start - 1] @ r[start + 1 :]) / acov0
+        if pair <= 0:
+            break
+        tau += 2.0 * pair
+    return max(tau, 1.0)
+
+
+@pytest.mark.parametrize("rho", [0.3, 0.8, 0.99], ids=["short", "medium", "long"])
+def test_autocorrelation_time_equals_the_lag_by_lag_sum(rho):
+    """Both routes of autocorrelation_time (direct lags; the FFT past DIRECT_LAGS, which
+    an AR(1) with rho = 0.99, tau = 199, needs) against the textbook loop."""
+    from forcestate.fit import scorer
+
+    rng = np.random.default_rng(2)
+    white = rng.standard_normal(20000)
+    ar = np.empty_like(white)
+    ar[0] = white[0]
+    for i in range(1, ar.size):
+        ar[i] = rho * ar[i - 1] + white[i]
+    np.testing.assert_allclose(
+        scorer.autocorrelation_time(ar),
+        _geyer_by_loops(ar),
+        rtol=1e-10,
+        atol=0,
+        err_msg=f"tau of an AR(1), rho = {rho} [samples]",
+    )
+    if rho > 0.9:  # the sequence runs past the direct lags
+        assert _geyer_by_loops(ar) > 2 * scorer.DIRECT_LAGS
+
+
 def test_auto_picks_the_cubic_joint():
     excitation = modulated_sine(10.0, 100.0, 60, 2000.0)
     truth = {"k1": 1e5, "b1": 20.0, "k3": 3e10}

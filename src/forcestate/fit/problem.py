@@ -360,12 +360,14 @@ def fit_chunked(
     states = data.states
     acceleration = states.acceleration
 
-    def columns(lo, hi):
+    def built(lo, hi):
         piece = StateData(states.displacement[lo:hi], states.velocity[lo:hi], states.sample_rate)
         block = design_matrix(names, piece, shape)
         return np.column_stack([block, acceleration[lo:hi]]) if fit_mass else block
 
-    if data.band is not None:
+    if data.band is None:
+        columns = built
+    else:
         filtered = data.columns(names, shape, fit_mass)
 
         def columns(lo, hi):
