@@ -86,9 +86,13 @@ class FitData:
         """Design columns on every sample (with x'' last when the mass is fitted)."""
         states = self.states
         state = StateData(states.displacement, states.velocity, states.sample_rate)
-        columns = design_matrix(names, state, shape)
-        if fit_mass:
-            columns = np.column_stack([columns, states.acceleration])
+        if fit_mass:  # filled column by column: no full-size temporary design
+            columns = np.empty((states.acceleration.size, len(names) + 1))
+            for j, name in enumerate(names):
+                columns[:, j] = design_matrix((name,), state, shape)[:, 0]
+            columns[:, -1] = states.acceleration
+        else:
+            columns = design_matrix(names, state, shape)
         return columns if self.band is None else self.band(columns)
 
     def rows(self, columns: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
@@ -153,21 +157,24 @@ def band_filter(recording, states) -> Callable[[np.ndarray], np.ndarray] | None:
     Filtering F and every design column by the same linear filter keeps the
     equation exact and removes the noise outside the band: a 4th-order
     Butterworth at 10 x the frequency below which 99 % of the force power lies
-    (at most 0.4 fs).  None when that cut-off is above 0.4 fs.
+    (at most 0.4 fs), run forward and backward as ``scipy.signal.sosfiltfilt``
+    (:mod:`forcestate.zero_phase`, equal to it and without scipy.signal's import cost).
+    None when that cut-off is above 0.4 fs.
     """
-    from scipy import signal
-
     from forcestate.estimation.states import highest_test_frequency
+    from forcestate.zero_phase import butter_lowpass_sos, sosfiltfilt
 
     cutoff = 10.0 * highest_test_frequency(recording.force, recording.sample_rate)
     if cutoff >= 0.4 * recording.sample_rate:
         return None
-    sos = signal.butter(4, cutoff, fs=recording.sample_rate, output="sos")
+    sos = butter_lowpass_sos(4, cutoff, recording.sample_rate)
     start = states.settle_samples
 
     def apply(values):
+        if start == 0:  # a fresh array (a view into the filter's padded one)
+            return sosfiltfilt(sos, values)
         out = np.array(values, dtype=float, copy=True)
-        out[start:] = signal.sosfiltfilt(sos, out[start:], axis=0)
+        out[start:] = sosfiltfilt(sos, out[start:])
         return out
 
     return apply
@@ -322,21 +329,19 @@ def shape_ranges(
 ) -> dict[str, ShapeRange]:
     """Search ranges of the shape parameters the terms need and the user did not give."""
     states, used = data.states, data.used
-    return {
-        name: default_shape_range(
-            name, states.displacement[used], states.velocity[used], states.sample_rate
-        )
-        for name in shape_names(names)
-        if name not in shape
-    }
+    free = [name for name in shape_names(names) if name not in shape]
+    if not free:
+        return {}
+    x, v = states.displacement[used], states.velocity[used]  # taken once for all
+    return {name: default_shape_range(name, x, v, states.sample_rate) for name in free}
 
 
 def chunkable(data: FitData, names: Sequence[str]) -> bool:
     """Whether these terms' fit can run on per-chunk statistics (:func:`fit_chunked`): no
-    memory term, on samples, no band filter (the mass given or fitted without one). The
-    caller checks the rest: terms given, no free shape parameter, batch-means covariance."""
+    memory term, on samples.  The caller checks the rest: terms given, no free shape
+    parameter, batch-means covariance."""
     memoryless = all(get_term(name).group != Group.MEMORY for name in names)
-    return memoryless and data.band is None and data.on == "samples"
+    return memoryless and data.on == "samples"
 
 
 def fit_chunked(
@@ -346,16 +351,27 @@ def fit_chunked(
     fit_mass: bool,
     uncertainty: bool,
 ) -> ChunkedFit:
-    """:func:`forcestate.fit.gram.fit_in_chunks` of the terms (and the mass's x'' column)."""
+    """:func:`forcestate.fit.gram.fit_in_chunks` of the terms (and the mass's x'' column).
+
+    Without a band filter the design is built chunk by chunk; with one (a fitted mass) the
+    filter runs over whole columns, so the filtered design is built once and sliced."""
     from forcestate.fit.gram import fit_in_chunks
 
     states = data.states
     acceleration = states.acceleration
 
-    def columns(lo, hi):
+    def built(lo, hi):
         piece = StateData(states.displacement[lo:hi], states.velocity[lo:hi], states.sample_rate)
         block = design_matrix(names, piece, shape)
         return np.column_stack([block, acceleration[lo:hi]]) if fit_mass else block
+
+    if data.band is None:
+        columns = built
+    else:
+        filtered = data.columns(names, shape, fit_mass)
+
+        def columns(lo, hi):
+            return filtered[lo:hi]
 
     return fit_in_chunks(
         columns,

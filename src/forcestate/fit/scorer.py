@@ -15,23 +15,42 @@ from forcestate.fit.blockstats import Blocks, ColumnStats, rss, solve
 from forcestate.fit.separable import MAX_SWEEPS
 from forcestate.terms import get_term, shape_names
 
+DIRECT_LAGS = 64  # autocovariances summed directly up to this lag, beyond by one FFT
 
-def autocorrelation_time(residual: np.ndarray) -> float:
-    """Integrated autocorrelation time [samples], Geyer's initial positive sequence."""
-    r = np.asarray(residual, float) - np.mean(residual)
+
+def _autocovariance(r: np.ndarray, lags: int | None) -> np.ndarray:
+    """sum_i r_i r_(i+k) / n for k < ``lags`` (every lag when None: by FFT)."""
     n = r.size
+    if lags is not None:
+        return np.array([np.dot(r[: n - k], r[k:]) for k in range(min(lags, n))]) / n
     size = 1 << int(np.ceil(np.log2(2 * n)))
     spectrum = np.fft.rfft(r, n=size)
-    acov = np.fft.irfft(spectrum * np.conj(spectrum), n=size)[:n] / n
-    if acov[0] <= 0:
-        return 1.0
-    rho = acov / acov[0]
-    tau = -1.0
-    for start in range(0, n - 1, 2):
-        pair = rho[start] + rho[start + 1]
-        if pair <= 0:
+    return np.fft.irfft(spectrum * np.conj(spectrum), n=size)[:n] / n
+
+
+def autocorrelation_time(residual: np.ndarray) -> float:
+    """Integrated autocorrelation time [samples], Geyer's initial positive sequence.
+
+    The sequence usually ends within a few lags: the first ``DIRECT_LAGS`` autocovariances
+    are dot products; a sequence that runs past them is redone on every lag from one
+    zero-padded FFT.
+    """
+    r = np.asarray(residual, float) - np.mean(residual)
+    n = r.size
+    for lags in (DIRECT_LAGS, None):
+        acov = _autocovariance(r, lags)
+        if acov[0] <= 0:
+            return 1.0
+        rho = acov / acov[0]
+        tau, ended = -1.0, False
+        for start in range(0, rho.size - 1, 2):
+            pair = rho[start] + rho[start + 1]
+            if pair <= 0:
+                ended = True
+                break
+            tau += 2.0 * pair
+        if ended or rho.size >= n:
             break
-        tau += 2.0 * pair
     return float(max(tau, 1.0))
 
 
@@ -49,6 +68,20 @@ def _orthonormal(design: np.ndarray, reference_scale: np.ndarray | None = None) 
     basis, triangle = np.linalg.qr(design / scale)
     keep = np.abs(np.diag(triangle)) > 1e-10 * np.sqrt(n)
     return basis[:, keep]
+
+
+def _stacked_in_order(blocks: tuple, order: np.ndarray | None) -> np.ndarray:
+    """``np.vstack(blocks)[order]`` (``order`` None: as stacked), written into one array."""
+    if order is None:
+        return blocks[0] if len(blocks) == 1 else np.vstack(blocks)
+    rank = np.empty_like(order)
+    rank[order] = np.arange(order.size)
+    out = np.empty((order.size, blocks[0].shape[1]))
+    start = 0
+    for block in blocks:
+        out[rank[start : start + block.shape[0]]] = block
+        start += block.shape[0]
+    return out
 
 
 SEARCH_TOLERANCE = 1e-5  # Brent's tolerance, fraction of the range (the final fit refines)
@@ -79,8 +112,9 @@ class _Scorer:
         Half label of each row, in record order.
     mass_force : ndarray, shape (n,), optional
         dM x'' on the rows (the mass test).
-    plain : ndarray, shape (n, n_plain), optional
-        The library's shape-free columns, when already built (library order).
+    plain : ndarray, shape (n, n_plain), or tuple of such row blocks, optional
+        The library's shape-free columns, when already built (library order); a tuple
+        of row blocks is stacked (taken in ``order``) in one allocation.
     pointwise : bool
         ``build(names, shape, rows=...)`` accepts rows (a slice or index array): a
         shape column is then built cell by cell.
@@ -110,13 +144,12 @@ class _Scorer:
         if plain is None:
             plain = build(tuple(names), {}) if names else np.empty((n, 0))
         keys = [(name, ()) for name in names]
-        parts = [plain]
+        parts = [_stacked_in_order(plain if isinstance(plain, tuple) else (plain,), self.order)]
         for key, column in ((EXTRA, extra), (TARGET, target), (MASS, mass_force)):
             if column is not None:
                 keys.append(key)
-                parts.append(np.asarray(column, float)[:, None])
-        if self.order is not None:
-            parts = [part[self.order] for part in parts]
+                column = np.asarray(column, float)[:, None]
+                parts.append(column if self.order is None else column[self.order])
         self.pointwise = pointwise
         builder = self._build_rows if pointwise else self._build_key
         self.stats = ColumnStats(self.blocks, keys, parts, builder, chunked=pointwise)
@@ -183,6 +216,10 @@ class _Scorer:
         for _sweep in range(MAX_SWEEPS if len(search) > 1 else 1):
             moved = 0.0
             for name in search:
+                grid = self.ranges[name].grid  # its columns' products in one pass
+                self.stats.prepare(
+                    [self.keys(names, {**shape, **current, name: float(g)}) for g in grid]
+                )
                 value, step = _search_one(
                     lambda v, name=name: evaluate({**current, name: v}),
                     self.ranges[name],

@@ -37,7 +37,8 @@ Cost
 Every fit is a small solve on per-block sufficient statistics of the library
 (:mod:`forcestate.fit.blockstats`): the shape-free columns, the target, the extra
 column and the mass-error force are summed per block in one pass; a column at a
-new shape value costs one pass (block by block with ``pointwise``) and is cached.
+new shape value costs one pass (block by block with ``pointwise``, where a candidate's
+start-grid columns share one pass) and its products are cached.
 
 Breakaway rows
 --------------
@@ -463,7 +464,7 @@ def select_terms(
         stacked = stick_stack(build_design, target, stick_rows, tau, residual, plain)
     if stacked is not None:
         build, target, m, sigma_b, weight = stacked
-        plain_columns = np.vstack([plain_columns, weight * stick_rows[0](every_plain, {})])
+        plain_columns = (plain_columns, weight * stick_rows[0](every_plain, {}))  # stacked once
         if extra_column is not None:  # the mass fitted: its column on the breakaway rows
             extra_column = np.concatenate([extra_column, weight * np.asarray(stick_rows[3])])
         stick_index = stick_rows[2] if len(stick_rows) > 2 else np.full(m, positions.max())
