@@ -198,8 +198,41 @@ def _doubling_dare(a, b, q, r, max_iterations: int = 200) -> np.ndarray:
     return hk
 
 
-def _kalman(n: int, q_jerk: float, q_bias: float, hs: np.ndarray, rs: np.ndarray):
-    """Steady-state prediction covariance, Kalman gain and filter matrix (scaled units)."""
+def _eigen_dare(a, b, q, r) -> np.ndarray | None:
+    """X = a^T X a - a^T X b (r + b^T X b)^-1 b^T X a + q from the stable eigenvectors.
+
+    The eigenvector method (Laub 1979, for an invertible ``a``) on the 2n x 2n symplectic
+    matrix: 0.1 ms for n = 4 where ``solve_discrete_are`` takes about 1 ms, to 1e-9 or
+    better relative.  None when its residual is not at rounding level (nearly coincident
+    reciprocal eigenvalues); the caller then takes the Schur method.
+    """
+    n = a.shape[0]
+    g = b @ np.linalg.solve(r, b.T)
+    a_inv_t = np.linalg.inv(a).T
+    symplectic = np.block([[a + g @ a_inv_t @ q, -g @ a_inv_t], [-a_inv_t @ q, a_inv_t]])
+    values, vectors = np.linalg.eig(symplectic)
+    stable = np.argsort(np.abs(values))[:n]
+    try:
+        x = np.real(np.linalg.solve(vectors[:n, stable].T, vectors[n:, stable].T).T)
+    except np.linalg.LinAlgError:
+        return None
+    x = 0.5 * (x + x.T)
+    residual = a.T @ x @ a - x + q
+    residual -= a.T @ x @ b @ np.linalg.solve(r + b.T @ x @ b, b.T @ x @ a)
+    scale = max(float(np.max(np.abs(x))), 1e-300)
+    if not np.all(np.isfinite(x)) or np.max(np.abs(residual)) > 1e-10 * scale:
+        return None
+    return x
+
+
+def _kalman(
+    n: int, q_jerk: float, q_bias: float, hs: np.ndarray, rs: np.ndarray, fast: bool = False
+):
+    """Steady-state prediction covariance, Kalman gain and filter matrix (scaled units).
+
+    ``fast``: the Riccati equation by the eigenvector method first (:func:`_eigen_dare`;
+    the trial designs of the jerk search), else by ``solve_discrete_are``.
+    """
     a = np.zeros((n, n))
     a[0, 1] = a[1, 2] = 1.0
     qc = np.zeros((n, n))
@@ -210,13 +243,145 @@ def _kalman(n: int, q_jerk: float, q_bias: float, hs: np.ndarray, rs: np.ndarray
     fs_ = vanloan[n:, n:].T
     qd = fs_ @ vanloan[:n, n:]
     qd = 0.5 * (qd + qd.T)
-    try:
-        pred = linalg.solve_discrete_are(fs_.T, hs.T, qd, rs)
-    except (np.linalg.LinAlgError, ValueError):
-        pred = _doubling_dare(fs_.T, hs.T, qd, rs)  # the Schur method fails on wide scales
+    pred = _eigen_dare(fs_.T, hs.T, qd, rs) if fast else None
+    if pred is None:
+        try:
+            pred = linalg.solve_discrete_are(fs_.T, hs.T, qd, rs)
+        except (np.linalg.LinAlgError, ValueError):
+            pred = _doubling_dare(fs_.T, hs.T, qd, rs)  # the Schur method fails on wide scales
     pred = 0.5 * (pred + pred.T)
     ks = linalg.solve(hs @ pred @ hs.T + rs, hs @ pred, assume_a="pos").T
     return pred, ks, (np.eye(n) - ks @ hs) @ fs_, qd
+
+
+@dataclass(frozen=True)
+class ScaledModel:
+    """The smoother's model in scaled units (time in samples, lengths in ``length_scale``).
+
+    Attributes
+    ----------
+    channels : tuple of str
+        Measured channels, in the order of the measurement rows.
+    sigma : ndarray, shape (n_channels,)
+        Noise standard deviations (SI).
+    n_states : int
+        3, or 4 with the bias state.
+    length_scale : float
+        c [m]: the first channel's noise in displacement units over one sample.
+    jerk : float
+        Scaled jerk intensity q h^5 / c^2.
+    observation : ndarray, shape (n_rows, n_states)
+        Measurement rows (the drift pseudo-measurement last, without displacement).
+    noise_covariance : ndarray, shape (n_rows, n_rows)
+        Scaled measurement noise covariance R (diagonal).
+    bias_rate, drift_rate : float or None
+        w_b and w_c [rad/sample], when used.
+    info : dict of str to float
+        1 / scaled noise variance by channel.
+    """
+
+    channels: tuple[str, ...]
+    sigma: np.ndarray
+    n_states: int
+    length_scale: float
+    jerk: float
+    observation: np.ndarray
+    noise_covariance: np.ndarray
+    bias_rate: float | None
+    drift_rate: float | None
+    info: dict
+
+    @property
+    def slow_rate(self) -> float:
+        """The slow bias or drift rate [rad/sample] (0 when neither is modelled)."""
+        return self.bias_rate or self.drift_rate or 0.0
+
+
+def scaled_model(
+    sample_rate: float,
+    noise_std: dict,
+    jerk_intensity: float,
+    *,
+    bias_frequency: float | None = None,
+    drift_frequency: float | None = None,
+    bias_state: bool | None = None,
+) -> ScaledModel:
+    """The checked model of :func:`smoother_gains` in scaled units (same parameters)."""
+    h = 1.0 / check_sample_rate(sample_rate)
+    channels = tuple(name for name in CHANNELS if name in noise_std)
+    unknown = set(noise_std) - set(CHANNELS)
+    if unknown or not channels:
+        raise InputError(
+            f"smoother channels must be a non-empty subset of {', '.join(CHANNELS)}"
+            f"; got {', '.join(map(str, noise_std)) or 'none'}"
+        )
+    sigma = np.array([_positive(noise_std[name], f"{name} noise std") for name in channels])
+    q = _positive(jerk_intensity, "jerk intensity")
+    if bias_state is None:
+        bias_state = "acceleration" in channels and len(channels) > 1
+    if bias_state and ("acceleration" not in channels or len(channels) == 1):
+        raise InputError("a bias state needs an acceleration and a displacement or velocity")
+    n = 4 if bias_state else 3
+    # scaled units: time in samples, lengths in c, so every matrix is O(1)
+    c = sigma[0] * h ** _ORDER[channels[0]]
+    scaled_sigma = np.array(
+        [s * h ** _ORDER[name] / c for s, name in zip(sigma, channels, strict=True)]
+    )
+    rows = []
+    for name in channels:
+        row = np.zeros(n)
+        row[_ORDER[name]] = 1.0
+        if name == "acceleration" and bias_state:
+            row[3] = 1.0
+        rows.append(row)
+    variances = list(scaled_sigma**2)
+    info = {name: 1.0 / s**2 for name, s in zip(channels, scaled_sigma, strict=True)}
+    wb = wc = None
+    if bias_state:
+        wb = 2.0 * np.pi * _positive(bias_frequency, "bias frequency") * h
+    if "displacement" not in channels:
+        wc = 2.0 * np.pi * _positive(drift_frequency, "drift frequency") * h
+        pseudo = wc**2 * info.get("velocity", 0.0) + wc**4 * info.get("acceleration", 0.0)
+        row = np.zeros(n)
+        row[0] = 1.0
+        rows.append(row)
+        variances.append(1.0 / pseudo)
+    return ScaledModel(
+        channels=channels,
+        sigma=sigma,
+        n_states=n,
+        length_scale=float(c),
+        jerk=q * h**5 / c**2,
+        observation=np.array(rows),
+        noise_covariance=np.diag(variances),
+        bias_rate=wb,
+        drift_rate=wc,
+        info=info,
+    )
+
+
+def placed_kalman(model: ScaledModel, bias_start: float | None = None, fast: bool = False):
+    """Kalman design with the bias intensity placing the slowest pole at w_b.
+
+    First guess: bias spectrum = displacement/velocity-implied acceleration noise at w_b
+    (or ``bias_start``), then scaled (the bias pole moves as sqrt(q_b)) until the slowest
+    pole sits at w_b.  Returns ``(pred, ks, forward_matrix, qd, q_bias)`` (scaled units).
+    """
+    n, hs, rs = model.n_states, model.observation, model.noise_covariance
+    q_bias = 0.0
+    if model.bias_rate is not None:
+        wb, info = model.bias_rate, model.info
+        lowfreq = info.get("displacement", 0.0) / wb**4 + info.get("velocity", 0.0) / wb**2
+        q_bias = wb**2 / lowfreq if bias_start is None else float(bias_start)
+        for _ in range(8):
+            pred, ks, forward_matrix, _ = _kalman(n, model.jerk, q_bias, hs, rs, fast)
+            slowest = -np.log(np.max(np.abs(np.linalg.eigvals(forward_matrix))))
+            ratio = wb / max(slowest, 1e-300)
+            q_bias *= min(ratio, 1e4) ** 2  # at most 1e8 a step (no overflow)
+            if abs(np.log(ratio)) < 1e-2:
+                break
+    pred, ks, forward_matrix, qd = _kalman(n, model.jerk, q_bias, hs, rs, fast)
+    return pred, ks, forward_matrix, qd, q_bias
 
 
 def smoother_gains(
@@ -264,70 +429,24 @@ def smoother_gains(
     """
     fs = check_sample_rate(sample_rate)
     h = 1.0 / fs
-    channels = tuple(name for name in CHANNELS if name in noise_std)
-    unknown = set(noise_std) - set(CHANNELS)
-    if unknown or not channels:
-        raise InputError(
-            f"smoother channels must be a non-empty subset of {', '.join(CHANNELS)}"
-            f"; got {', '.join(map(str, noise_std)) or 'none'}"
-        )
-    sigma = np.array([_positive(noise_std[name], f"{name} noise std") for name in channels])
-    q = _positive(jerk_intensity, "jerk intensity")
-    if bias_state is None:
-        bias_state = "acceleration" in channels and len(channels) > 1
-    if bias_state and ("acceleration" not in channels or len(channels) == 1):
-        raise InputError("a bias state needs an acceleration and a displacement or velocity")
-    n = 4 if bias_state else 3
-    # scaled units: time in samples, lengths in c, so every matrix is O(1)
-    first = channels[0]
-    c = sigma[0] * h ** _ORDER[first]
-    scaled_sigma = np.array(
-        [s * h ** _ORDER[name] / c for s, name in zip(sigma, channels, strict=True)]
+    model = scaled_model(
+        fs,
+        noise_std,
+        jerk_intensity,
+        bias_frequency=bias_frequency,
+        drift_frequency=drift_frequency,
+        bias_state=bias_state,
     )
-    qs = q * h**5 / c**2
-    rows = []
-    for name in channels:
-        row = np.zeros(n)
-        row[_ORDER[name]] = 1.0
-        if name == "acceleration" and bias_state:
-            row[3] = 1.0
-        rows.append(row)
-    variances = list(scaled_sigma**2)
-    info = {name: 1.0 / s**2 for name, s in zip(channels, scaled_sigma, strict=True)}
-    wb = None
-    if bias_state:
-        wb = 2.0 * np.pi * _positive(bias_frequency, "bias frequency") * h
-    else:
-        bias_frequency = None
-    if "displacement" not in channels:
-        wc = 2.0 * np.pi * _positive(drift_frequency, "drift frequency") * h
-        pseudo = wc**2 * info.get("velocity", 0.0) + wc**4 * info.get("acceleration", 0.0)
-        row = np.zeros(n)
-        row[0] = 1.0
-        rows.append(row)
-        variances.append(1.0 / pseudo)
-    else:
-        drift_frequency = None
-    hs = np.array(rows)
-    rs = np.diag(variances)
-    q_bias = 0.0
-    if bias_state:
-        # first guess: bias spectrum = displacement/velocity-implied acceleration noise at wb,
-        # then scale (the bias pole moves as sqrt(q_b)) until the slowest pole sits at wb
-        lowfreq = info.get("displacement", 0.0) / wb**4 + info.get("velocity", 0.0) / wb**2
-        q_bias = wb**2 / lowfreq if _bias_start is None else float(_bias_start)
-        for _ in range(8):
-            pred, ks, forward_matrix, _ = _kalman(n, qs, q_bias, hs, rs)
-            slowest = -np.log(np.max(np.abs(np.linalg.eigvals(forward_matrix))))
-            ratio = wb / max(slowest, 1e-300)
-            q_bias *= min(ratio, 1e4) ** 2  # at most 1e8 a step (no overflow)
-            if abs(np.log(ratio)) < 1e-2:
-                break
-    pred, ks, forward_matrix, qd = _kalman(n, qs, q_bias, hs, rs)
+    channels, sigma, n, hs = model.channels, model.sigma, model.n_states, model.observation
+    rs, c, q = model.noise_covariance, model.length_scale, _positive(jerk_intensity, "jerk")
+    bias_state = n == 4
+    bias_frequency = bias_frequency if bias_state else None
+    drift_frequency = drift_frequency if model.drift_rate is not None else None
+    pred, ks, forward_matrix, qd, q_bias = placed_kalman(model, _bias_start)
     fs_ = _transition(n)
     filt = (np.eye(n) - ks @ hs) @ pred
     v, v_inv, forward = _real_modal(forward_matrix)
-    slow = wb if bias_state else (wc if "displacement" not in channels else 0.0)
+    slow = model.slow_rate
     modal = {
         "scale": c * h ** -np.array([0, 1, 2, 2][:n], dtype=float),
         "input_scale": np.array([c * h ** -_ORDER[name] for name in channels]),
