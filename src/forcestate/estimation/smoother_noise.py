@@ -16,13 +16,20 @@ from forcestate.estimation.smoother_apply import (
     _offsets,
     _scaled_inputs,
     _warm_state,
-    smooth_chunks,
 )
 from forcestate.estimation.smoother_design import (
     _ORDER,
     CHANNELS,
     SmootherGains,
+    scaled_model,
     smoother_gains,
+)
+from forcestate.estimation.smoother_gcv import (
+    TIME_DOMAIN_SAMPLES,
+    frequency_gcv,
+    segment_spectrum,
+    time_domain_gcv,
+    trial_design,
 )
 from forcestate.recording import check_sample_rate, check_signal
 from forcestate.signals import power_frequency, welch_density
@@ -150,44 +157,6 @@ def _log_likelihood(gains: SmootherGains, y: np.ndarray) -> float:
     return float(-0.5 * (np.sum(e * np.linalg.solve(ss, e)) + e.shape[1] * logdet))
 
 
-GCV_CHUNK = 1 << 14  # samples per chunk of a trial smoothing of the search segment
-
-
-def _gcv(gains: SmootherGains, y: np.ndarray) -> float:
-    """Generalised cross-validation score of the smoother on the measured rows.
-
-    Infinite for a trial design whose smoothed covariance is not positive (the Lyapunov
-    solve of an extreme trial band is singular to rounding: its states are not usable).
-    """
-    if not np.all(np.diag(gains._modal["smoothed"]) > 0.0):
-        return np.inf
-    modal = gains._modal
-    m = modal["n_measured"]
-    # 1 / measurement noise std in scaled units (R itself: no cancellation of P - HPH^T)
-    weights = modal["input_scale"] / np.asarray(gains.noise_std)
-    hat = np.sum(
-        np.diag(modal["observation"] @ modal["smoothed"] @ modal["observation"].T)[:m] * weights**2
-    )
-    if not np.isfinite(hat) or hat >= m:
-        return np.inf
-    # the segment smoothed in cache-sized chunks (equal to the whole run to rounding)
-    bounds = range(0, y.shape[1], GCV_CHUNK)
-    chunks = [
-        {
-            name: y[i, lo : lo + GCV_CHUNK] * modal["input_scale"][i]
-            for i, name in enumerate(gains.channels)
-        }
-        for lo in bounds
-    ]
-    total = 0.0
-    for index, states in smooth_chunks(gains, chunks, keep_forward=True):
-        ss = np.vstack([states[name] for name in (*CHANNELS, "bias")[: gains.n_states]])
-        fitted = modal["observation"][:m] @ (ss / modal["scale"][:, None])
-        block = y[:, bounds[index] : bounds[index] + GCV_CHUNK]
-        total += float(np.sum(((block - fitted) * weights[:, None]) ** 2))
-    return total / y.size / (1.0 - hat / m) ** 2
-
-
 GRID_DECADES = 0.5  # coarse grid of the jerk search, in decades of the smoother bandwidth
 REFINE_DECADES = 0.25 / 12.0  # ... and the tolerance of its refinement in the best cell
 GOLDEN = 0.5 * (3.0 - np.sqrt(5.0))  # the golden section's smaller fraction
@@ -253,7 +222,10 @@ def design_smoother(
     bias_frequency, drift_frequency : float, optional
         Bias separation and drift cut-off [Hz] (see the module notes); needed when used.
     jerk_method : str
-        ``"gcv"`` (generalised cross-validation, default) or ``"likelihood"``.
+        ``"gcv"`` (generalised cross-validation, default) or ``"likelihood"``.  The GCV
+        score of a segment longer than 2^14 samples is computed in the frequency domain
+        from one transform of the segment (:mod:`forcestate.estimation.smoother_gcv`), of
+        a shorter one by smoothing it.
     likelihood_samples : int
         At most this many samples from the middle of the record enter the search (2^17;
         2^15 was tried and moved k3 of a 2.4e5-sample joint by 0.5 standard errors).
@@ -304,27 +276,47 @@ def design_smoother(
                 with warnings.catch_warnings():  # extreme trial bands are ill-conditioned
                     warnings.simplefilter("ignore", linalg.LinAlgWarning)
                     return _score(log_q)
-            except InputError:
+            except (InputError, np.linalg.LinAlgError):
                 return np.inf
+
+        method = jerk_method
+        if method == "gcv" and segment[first].size > TIME_DOMAIN_SAMPLES:
+            method = "spectral gcv"  # the segment's spectrum, once for all the trials
+            drift = "displacement" not in segment
+            centred = [
+                segment[name] - (np.mean(segment[name]) if drift else 0.0) for name in channels
+            ]
+            spectrum = segment_spectrum(
+                np.vstack(
+                    [values / noise[name] for values, name in zip(centred, channels, strict=True)]
+                )
+            )
 
         def _score(log_q):
             # the refinement's pole placement starts from the nearest finite trial closer
             # than a grid step (the grid itself starts cold: its extreme trials are not usable)
             near = [key for key in placed if abs(key - log_q) < 0.99 * step]
             start = placed[min(near, key=lambda key: abs(key - log_q))] if near else None
-            trial = smoother_gains(
-                fs,
-                noise,
-                q_ref * 10.0**log_q,
-                estimated=(),
-                _filter_only=jerk_method == "likelihood",
-                _bias_start=start,
-                **options,
-            )
-            y = _scaled_inputs(trial, segment, offsets=_offsets(trial, [segment]))
-            score = -_log_likelihood(trial, y) if jerk_method == "likelihood" else _gcv(trial, y)
-            if np.isfinite(score) and "q_bias" in trial._modal:
-                placed[log_q] = trial._modal["q_bias"]
+            q = q_ref * 10.0**log_q
+            if method == "spectral gcv":
+                trial = trial_design(scaled_model(fs, noise, q, **options), start)
+                score, q_bias = frequency_gcv(trial, spectrum), trial.q_bias
+            else:
+                trial = smoother_gains(
+                    fs,
+                    noise,
+                    q,
+                    estimated=(),
+                    _filter_only=method == "likelihood",
+                    _bias_start=start,
+                    **options,
+                )
+                y = _scaled_inputs(trial, segment, offsets=_offsets(trial, [segment]))
+                gcv = method == "gcv"
+                score = time_domain_gcv(trial, y) if gcv else -_log_likelihood(trial, y)
+                q_bias = trial._modal["q_bias"]
+            if np.isfinite(score):
+                placed[log_q] = q_bias
             return score
 
         # log q from the smoother bandwidth b [rad/sample] of the first channel alone,
