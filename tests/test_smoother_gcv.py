@@ -1,4 +1,8 @@
-"""The jerk search's GCV score in the frequency domain (issue 13), against the time domain."""
+"""The jerk search's GCV score from the segment's spectrum (issue 13), against the time domain.
+
+The reference is the score of the segment smoothed whole (``time_domain_gcv``: the
+smoother's own warm start, RTS end and chunked application, as the search ran before).
+"""
 
 from __future__ import annotations
 
@@ -51,33 +55,53 @@ def _frequency_score(q, measured, noise):
     return gcv.frequency_gcv(trial, gcv.segment_spectrum(whitened))
 
 
-@pytest.mark.parametrize(
-    "channels", [("displacement", "acceleration"), ("displacement",), ("velocity", "acceleration")]
-)
-def test_frequency_gcv_equals_the_time_domain_gcv_on_a_long_segment(channels):
-    """Both scores on 2^17 samples of a stationary multisine, over the bandwidths searched."""
-    measured, noise = _multisine(1 << 17, seed=3, channels=channels)
-    first = channels[0]
+def _tones(n_samples: int, noise: float, seed: int):
+    """A 10 Hz tone and its weak harmonics (a cubic joint's), measured with little noise."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n_samples) / FS
+    tones = [(10.0, 1e-3), (30.0, 3e-5), (50.0, 3e-6), (70.0, 5e-7)]
+    x = sum(a * np.sin(2 * np.pi * f * t) for f, a in tones)
+    acc = sum(-a * (2 * np.pi * f) ** 2 * np.sin(2 * np.pi * f * t) for f, a in tones)
+    std = {"displacement": noise * 1e-3, "acceleration": noise * np.std(acc)}
+    measured = {
+        "displacement": x + std["displacement"] * rng.standard_normal(n_samples),
+        "acceleration": acc + std["acceleration"] * rng.standard_normal(n_samples),
+    }
+    return measured, std
+
+
+CASES = {
+    "multisine x,a": lambda: _multisine(1 << 17, 3),
+    "multisine x": lambda: _multisine(1 << 17, 3, ("displacement",)),
+    "multisine v,a (drift)": lambda: _multisine(1 << 17, 3, ("velocity", "acceleration")),
+    "tones at 0.1 % noise": lambda: _tones(60_000, 1e-3, 8),
+    "short multisine x": lambda: _multisine(6000, 4, ("displacement",)),
+}
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_spectral_gcv_equals_the_time_domain_gcv(case):
+    """Both scores over the bandwidths searched, on long and short, clean and noisy records."""
+    measured, noise = CASES[case]()
+    first = next(iter(noise))
     order = {"displacement": 0, "velocity": 1, "acceleration": 2}[first]
     q_ref = 0.1 ** (6 - 2 * order) * noise[first] ** 2 * FS ** (5 - 2 * order)
     per_decade = 6 - 2 * order
-    scores = []
-    for decades in (-1.0, -0.5, 0.0, 0.5):  # smoother bandwidth 0.01 to 0.3 rad/sample
+    compared = 0
+    for decades in (-1.5, -1.0, -0.5, 0.0, 0.5):  # smoother bandwidth 0.003-0.3 rad/sample
         q = q_ref * 10.0 ** (per_decade * (decades + 1.0))
-        time_score = _time_domain_score(q, measured, noise)
-        frequency_score = _frequency_score(q, measured, noise)
-        scores.append((time_score, frequency_score))
-        # the tapers weight the ends less and the smoother's ends are filter quality:
-        # a few 1e-3 of the score on 2^17 samples
+        spectral = _frequency_score(q, measured, noise)
+        if spectral is None:  # the design's memory is over a sixth of the segment
+            continue
+        compared += 1
+        # the periodogram summed over bands: a few 1e-6 of the score
         np.testing.assert_allclose(
-            frequency_score,
-            time_score,
-            rtol=5e-3,
-            err_msg=f"GCV score at bandwidth 10^{decades - 1:g} rad/sample, {channels}",
+            spectral,
+            _time_domain_score(q, measured, noise),
+            rtol=2e-5,
+            err_msg=f"GCV score at bandwidth 10^{decades - 1:g} rad/sample, {case}",
         )
-    time_best = int(np.argmin([s[0] for s in scores]))
-    frequency_best = int(np.argmin([s[1] for s in scores]))
-    assert time_best == frequency_best, f"the two scores order the bandwidths differently: {scores}"
+    assert compared >= 3, f"only {compared} bandwidths short enough for the edge runs"
 
 
 def test_measurement_response_is_the_smoother_run_on_a_tone():
@@ -113,17 +137,15 @@ def test_measurement_response_is_the_smoother_run_on_a_tone():
                 )
 
 
-def test_segment_spectrum_keeps_the_tapered_energy():
-    """Parseval: the band sums of the cross-periodogram's trace = the tapered energy."""
+def test_segment_spectrum_keeps_the_energy():
+    """Parseval: the band sums of the cross-periodogram's trace = the segment's energy."""
     rng = np.random.default_rng(5)
     for n in (4097, 1 << 15):
         z = rng.standard_normal((2, n)) * np.array([[1.0], [3.0]])
         spectrum = gcv.segment_spectrum(z)
-        taper = gcv.raised_cosine_taper(n)
-        energy = np.sum((z * taper) ** 2)
         np.testing.assert_allclose(
             np.real(np.einsum("kii->", spectrum.cross)),
-            energy,
+            np.sum(z**2),
             rtol=1e-12,
             err_msg=f"Parseval over {n} samples",
         )
@@ -161,20 +183,20 @@ def test_eigenvector_dare_equals_the_schur_solution(q):
     )
 
 
-def test_spectral_search_finds_the_time_domain_jerk_intensity(monkeypatch):
-    """design_smoother on 2^17 samples: the spectral GCV against the time-domain GCV."""
-    measured, noise = _multisine(1 << 17, seed=11)
-    spectral = design_smoother(FS, **measured, noise_std=noise, **OPTIONS)
-    monkeypatch.setattr(gcv, "TIME_DOMAIN_SAMPLES", 1 << 20)
+@pytest.mark.parametrize("case", ["multisine x,a", "tones at 0.1 % noise"])
+def test_the_search_finds_the_jerk_intensity_of_the_time_domain_search(case, monkeypatch):
+    """design_smoother with the spectral score against the same search smoothing each trial."""
     import forcestate.estimation.smoother_noise as noise_module
 
-    monkeypatch.setattr(noise_module, "TIME_DOMAIN_SAMPLES", 1 << 20)
+    measured, noise = CASES[case]()
+    spectral = design_smoother(FS, **measured, noise_std=noise, **OPTIONS)
+    monkeypatch.setattr(noise_module, "frequency_gcv", lambda trial, spectrum: None)
     timed = design_smoother(FS, **measured, noise_std=noise, **OPTIONS)
-    # jerk intensity goes as bandwidth^6 with a displacement channel: 0.02 decades of
-    # bandwidth (the search's tolerance) is 0.12 decades of q
+    # the scores agree to a few 1e-6, the search's tolerance is 0.02 decades of bandwidth
+    # (0.12 decades of q): the same trials win
     np.testing.assert_allclose(
-        np.log10(spectral.jerk_intensity),
-        np.log10(timed.jerk_intensity),
-        atol=0.12,
-        err_msg="log10 jerk intensity [m^2/s^5], spectral vs time-domain GCV",
+        spectral.jerk_intensity,
+        timed.jerk_intensity,
+        rtol=1e-9,
+        err_msg=f"jerk intensity [m^2/s^5], spectral vs time-domain GCV, {case}",
     )

@@ -230,19 +230,30 @@ def _kalman(
 ):
     """Steady-state prediction covariance, Kalman gain and filter matrix (scaled units).
 
-    ``fast``: the Riccati equation by the eigenvector method first (:func:`_eigen_dare`;
-    the trial designs of the jerk search), else by ``solve_discrete_are``.
+    ``fast`` (the trial designs of the jerk search): the process noise in closed form
+    instead of by Van Loan's matrix exponential (equal to rounding) and the Riccati
+    equation by the eigenvector method first (:func:`_eigen_dare`), else by
+    ``solve_discrete_are``.
     """
-    a = np.zeros((n, n))
-    a[0, 1] = a[1, 2] = 1.0
-    qc = np.zeros((n, n))
-    qc[2, 2] = q_jerk
-    if n == 4:
-        qc[3, 3] = q_bias
-    vanloan = linalg.expm(np.block([[-a, qc], [np.zeros((n, n)), a.T]]))
-    fs_ = vanloan[n:, n:].T
-    qd = fs_ @ vanloan[:n, n:]
-    qd = 0.5 * (qd + qd.T)
+    if fast:  # the exact discretisation of white jerk (and bias rate) over one sample
+        fs_ = _transition(n)
+        qd = np.zeros((n, n))
+        qd[:3, :3] = q_jerk * np.array(
+            [[1 / 20, 1 / 8, 1 / 6], [1 / 8, 1 / 3, 1 / 2], [1 / 6, 1 / 2, 1.0]]
+        )
+        if n == 4:
+            qd[3, 3] = q_bias
+    else:
+        a = np.zeros((n, n))
+        a[0, 1] = a[1, 2] = 1.0
+        qc = np.zeros((n, n))
+        qc[2, 2] = q_jerk
+        if n == 4:
+            qc[3, 3] = q_bias
+        vanloan = linalg.expm(np.block([[-a, qc], [np.zeros((n, n)), a.T]]))
+        fs_ = vanloan[n:, n:].T
+        qd = fs_ @ vanloan[:n, n:]
+        qd = 0.5 * (qd + qd.T)
     pred = _eigen_dare(fs_.T, hs.T, qd, rs) if fast else None
     if pred is None:
         try:
@@ -250,7 +261,10 @@ def _kalman(
         except (np.linalg.LinAlgError, ValueError):
             pred = _doubling_dare(fs_.T, hs.T, qd, rs)  # the Schur method fails on wide scales
     pred = 0.5 * (pred + pred.T)
-    ks = linalg.solve(hs @ pred @ hs.T + rs, hs @ pred, assume_a="pos").T
+    if fast:
+        ks = np.linalg.solve(hs @ pred @ hs.T + rs, hs @ pred).T
+    else:
+        ks = linalg.solve(hs @ pred @ hs.T + rs, hs @ pred, assume_a="pos").T
     return pred, ks, (np.eye(n) - ks @ hs) @ fs_, qd
 
 

@@ -7,30 +7,30 @@ trial intensity q by the GCV score of the smoother on a segment of the record,
 
 r_k the measured minus the fitted measurement (H times the smoothed state) and
 trace(hat) = trace(H P_s H^T R^-1) the steady-state influence of a sample on its own fit.
-The steady-state smoother is linear and time-invariant: the whitened residual of the
-measurement rows is (I - T(theta)) applied to the whitened measurements, T the m x m
-transfer matrix from the measured rows to their fitted values (forward filter, then
-RTS pass), so the residual sum is a quadratic form in the segment's spectrum:
+The steady-state smoother is linear and time-invariant: on the segment's periodic
+extension the whitened residual is (I - T(theta)) applied to the whitened measurements,
+T the m x m transfer matrix from the measured rows to their fitted values (forward
+filter, then RTS pass), and its sum of squares a quadratic form in the segment's
+periodogram (Parseval):
 
-    sum_k |r_k|^2 = sum over rfft bins of trace((I - T) S (I - T)^H),
+    sum_k |r_k|^2 = sum over rfft bins of trace((I - T) S (I - T)^H).
 
-S the cross-spectral (periodogram) matrix of the whitened segment (Parseval).  The
-segment is transformed once (:func:`segment_spectrum`); each trial then costs a 4 x 4
-design and T at about two thousand frequencies, not a smoothing of the segment.
+The segment is transformed once (:func:`segment_spectrum`); the periodogram is summed over
+bands (single bins up to ``SINGLE_BINS``, then bands of 1/``BAND_BINS`` relative width,
+T evaluated at each band's power-weighted mean frequency): the error is that of the
+spectral lines sharing a band where T varies, 4e-5 of the score of a 25-tone record with
+single bins only up to 1024 and a few 1e-9 with them up to 4096.
 
-A segment of at most ``TIME_DOMAIN_SAMPLES`` is scored in the time domain instead
-(:func:`time_domain_gcv`: the segment smoothed, with the smoother's own start and end),
-where a trial costs less than 5 ms anyway and the approximations below are least good
-(the tapers and the smoother's filter-quality ends are a larger part of a short segment).
-
-Two approximations, both checked against the time-domain score in the tests:
-
-- The segment is tapered at each end (a raised cosine over ``TAPER_FRACTION`` of it) so
-  that the periodic wrap of the transform does not put a step into the residual; the
-  score is the taper-weighted mean of r_k^2 (weights are ~1 except in the tapers).
-- The periodogram is summed over bands: single bins up to ``BAND_BINS`` and bands of
-  1/``BAND_BINS`` relative width above, T evaluated at each band's power-weighted mean
-  frequency (the first-order error in T's slope cancels; the second is ~1e-5).
+The periodic extension differs from the segment smoothed on its own only near the two
+ends: there the segment's smoothing has its warm start and its RTS end (filter-quality
+estimates), the periodic one the wrap from the last sample to the first.  Those ends are
+run in the time domain (:func:`edge_correction`): the periodic residual over ``Z`` samples
+either side of the wrap is replaced by the residual of the segment's own smoothing over
+its first and last ``Z`` samples, ``Z`` the samples over which the slowest mode of the
+filter and smoother decays to 1e-8.  The score is then that of the time-domain
+smoothing (:func:`time_domain_gcv`) to a few 1e-6, at a cost bounded by the smoother's
+memory, not the segment's length.  A trial design whose memory is more than 1/``EDGE_RUNS``
+of the segment is scored by smoothing the segment whole instead.
 """
 
 from __future__ import annotations
@@ -40,23 +40,28 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import linalg
 
-from forcestate.estimation.smoother_apply import smooth_chunks
+from forcestate.errors import InputError
+from forcestate.estimation.smoother_apply import _run_modal, smooth_chunks
 from forcestate.estimation.smoother_design import (
+    _ORDER,
     CHANNELS,
     ScaledModel,
     SmootherGains,
+    _decay_samples,
+    _real_modal,
     _transition,
     placed_kalman,
 )
 
-TIME_DOMAIN_SAMPLES = 1 << 14  # segments up to this long are scored in the time domain
-TAPER_FRACTION = 1.0 / 64.0  # raised-cosine taper at each end of the segment
-BAND_BINS = 1024  # single rfft bins up to this index, then bands of 1/BAND_BINS relative width
+EDGE_DECAY = 1e-10  # the edge runs span the decay of the slowest mode to this
+EDGE_RUNS = 6  # ... and are used on segments at least this many such spans long
+SINGLE_BINS = 4096  # single rfft bins up to this index (lines: 40 Hz at 1 kHz and 2^17)
+BAND_BINS = 1024  # ... then bands of 1/BAND_BINS relative width
 
 
 @dataclass(frozen=True)
 class SegmentSpectrum:
-    """Band-summed cross-periodogram of a whitened, tapered segment.
+    """A whitened segment and its band-summed cross-periodogram.
 
     Attributes
     ----------
@@ -64,63 +69,52 @@ class SegmentSpectrum:
         Power-weighted mean frequency of each band [rad/sample].
     cross : ndarray, shape (n_bands, m, m), complex
         Sum over the band's rfft bins of c_k Z_k Z_k^H / N (c_k = 2 for the bins standing
-        for a negative-frequency twin), Z the rfft of the whitened tapered channels.
-    weight : float
-        Sum over samples and channels of the squared taper (the residual's normaliser).
+        for a negative-frequency twin), Z the rfft of the whitened channels.
+    segment : ndarray, shape (m, n_samples)
+        The whitened channels (each measured channel over its noise standard deviation).
     """
 
     theta: np.ndarray
     cross: np.ndarray
-    weight: float
+    segment: np.ndarray
 
 
-def raised_cosine_taper(n_samples: int, fraction: float = TAPER_FRACTION) -> np.ndarray:
-    """Weights, shape (n_samples,): 1 in the middle, a raised cosine over the end fractions."""
-    length = int(n_samples * fraction)
-    taper = np.ones(n_samples)
-    if length > 0:
-        ramp = 0.5 * (1.0 - np.cos(np.pi * (np.arange(length) + 0.5) / length))
-        taper[:length] = ramp
-        taper[n_samples - length :] = ramp[::-1]
-    return taper
+def band_edges(n_bins: int, single: int = SINGLE_BINS, per_band: int = BAND_BINS) -> np.ndarray:
+    """Start indices of the bands over ``n_bins`` rfft bins.
 
-
-def band_edges(n_bins: int, band_bins: int = BAND_BINS) -> np.ndarray:
-    """Start indices of the bands over ``n_bins`` rfft bins (single bins, then ~k/band_bins)."""
-    edges = list(range(min(n_bins, band_bins)))
+    Single bins up to index ``single``, then bands of about 1/``per_band`` relative width.
+    """
+    edges = list(range(min(n_bins, single)))
     k = len(edges)
     while k < n_bins:
         edges.append(k)
-        k += max(1, k // band_bins)
+        k += max(1, k // per_band)
     return np.array(edges, dtype=np.int64)
 
 
-def segment_spectrum(whitened: np.ndarray, fraction: float = TAPER_FRACTION) -> SegmentSpectrum:
+def segment_spectrum(whitened: np.ndarray) -> SegmentSpectrum:
     """The band-summed cross-periodogram of ``whitened``, shape (m, n_samples).
 
     ``whitened`` holds each measured channel over its noise standard deviation (with its
     mean removed where the smoother removes it).
     """
-    m, n = whitened.shape
-    taper = raised_cosine_taper(n, fraction)
-    spectrum = np.fft.rfft(whitened * taper, axis=1)  # (m, n_bins)
-    n_bins = spectrum.shape[1]
+    whitened = np.ascontiguousarray(whitened, dtype=float)
+    n = whitened.shape[1]
+    spectrum = np.fft.rfft(whitened, axis=1).T  # (n_bins, m)
+    n_bins = spectrum.shape[0]
     twin = np.full(n_bins, 2.0)  # bins standing for themselves and their negative twin
     twin[0] = 1.0
     if n % 2 == 0:
         twin[-1] = 1.0
-    per_bin = (twin / n)[:, None, None] * spectrum.T[:, :, None] * spectrum.T.conj()[:, None, :]
+    per_bin = (twin / n)[:, None, None] * spectrum[:, :, None] * spectrum.conj()[:, None, :]
     edges = band_edges(n_bins)
-    cross = np.add.reduceat(per_bin, edges, axis=0)
     power = np.real(np.einsum("kii->k", per_bin))
     theta = 2.0 * np.pi * np.arange(n_bins) / n
     band_power = np.add.reduceat(power, edges)
-    band_moment = np.add.reduceat(power * theta, edges)
-    counts = np.diff(np.append(edges, n_bins))
-    mean_theta = np.add.reduceat(theta, edges) / counts
+    mean_theta = np.add.reduceat(theta, edges) / np.diff(np.append(edges, n_bins))
     safe = np.where(band_power > 0.0, band_power, 1.0)
-    centroid = np.where(band_power > 0.0, band_moment / safe, mean_theta)
-    return SegmentSpectrum(theta=centroid, cross=cross, weight=float(m * np.sum(taper**2)))
+    centroid = np.where(band_power > 0.0, np.add.reduceat(power * theta, edges) / safe, mean_theta)
+    return SegmentSpectrum(centroid, np.add.reduceat(per_bin, edges, axis=0), whitened)
 
 
 @dataclass(frozen=True)
@@ -192,11 +186,89 @@ def measurement_response(trial: TrialDesign, theta: np.ndarray) -> np.ndarray:
     return (poles.reshape(-1, n * n) @ coefficients).reshape(-1, m, m)
 
 
-def frequency_gcv(trial: TrialDesign, spectrum: SegmentSpectrum) -> float:
+def _forward_run(modal, kalman: np.ndarray, y: np.ndarray, state: np.ndarray) -> np.ndarray:
+    """Filtered states s_j = A s_{j-1} + K y_j over ``y`` (m, L) from s_{-1} = ``state``."""
+    basis, inverse, blocks = modal
+    return basis @ _run_modal(blocks, inverse @ kalman @ y, inverse @ state)
+
+
+def _backward_run(modal, blend: np.ndarray, filtered: np.ndarray, after: np.ndarray):
+    """Smoothed states t_j = G t_{j+1} + (I - G F) s_j over ``filtered``, t_L = ``after``."""
+    basis, inverse, blocks = modal
+    inputs = inverse @ blend @ np.ascontiguousarray(filtered[:, ::-1])
+    return (basis @ _run_modal(blocks, inputs, inverse @ after))[:, ::-1]
+
+
+def _warm_start(trial: TrialDesign, modal, y: np.ndarray, length: int) -> np.ndarray:
+    """s_{-1} of the segment's smoothing: the filter run backwards over its first samples.
+
+    As :func:`forcestate.estimation.smoother_apply._warm_state` (time reversed, x' -> -x').
+    """
+    n = trial.model.n_states
+    transition = _transition(n)
+    reverse = y[:, length - 1 :: -1].copy()
+    guess = np.zeros(n)
+    for i, name in enumerate(trial.model.channels):
+        sign = -1.0 if name == "velocity" else 1.0
+        reverse[i] *= sign
+        guess[_ORDER[name]] = sign * reverse[i, 0]
+    m = len(trial.model.channels)
+    start = np.linalg.solve(transition, guess)
+    end = _forward_run(modal, trial.kalman[:, :m], reverse, start)[:, -1]
+    flip = np.ones(n)
+    flip[1] = -1.0
+    return np.linalg.solve(transition, flip * end)
+
+
+def edge_correction(trial: TrialDesign, spectrum: SegmentSpectrum) -> float | None:
+    """Whitened residual sum of the segment's own ends minus that of the periodic wrap.
+
+    Over the ``Z`` samples either side of the wrap (``Z`` the decay of the slowest mode to
+    ``EDGE_DECAY``), each run with ``Z`` more samples before and after for its transients.
+    None when the segment is shorter than ``EDGE_RUNS`` such spans.
+    """
+    model = trial.model
+    m, n = len(model.channels), model.n_states
+    forward, backward = _real_modal(trial.forward), _real_modal(trial.smoother)
+    span = max(_decay_samples(forward[2], EDGE_DECAY), _decay_samples(backward[2], EDGE_DECAY))
+    total = spectrum.segment.shape[1]
+    if EDGE_RUNS * span > total:
+        return None
+    noise = np.sqrt(np.diag(model.noise_covariance)[:m])
+    y = spectrum.segment * noise[:, None]  # scaled units
+    kalman, rows = trial.kalman[:, :m], model.observation[:m]
+    blend = np.eye(n) - trial.smoother @ _transition(n)
+
+    def squares(states, data):
+        return float(np.sum(((data - rows @ states) / noise[:, None]) ** 2))
+
+    z = p = span
+    # the periodic extension around the wrap: index i is sample i - (z + 2p) mod N
+    wrapped = np.hstack([y[:, total - z - 2 * p :], y[:, : z + 2 * p]])
+    filtered = _forward_run(forward, kalman, wrapped, np.zeros(n))
+    smoothed = _backward_run(backward, blend, filtered, np.zeros(n))
+    periodic = squares(smoothed[:, 2 * p : 2 * p + 2 * z], wrapped[:, 2 * p : 2 * p + 2 * z])
+    # the segment's first z samples: warm start, then the periodic state z + p samples in
+    warm = min(_decay_samples(forward[2], 1e-8), 1 << 20, total)
+    head = y[:, : z + p]
+    head_filtered = _forward_run(forward, kalman, head, _warm_start(trial, forward, y, warm))
+    head_smoothed = _backward_run(backward, blend, head_filtered, smoothed[:, 2 * z + 3 * p])
+    start = squares(head_smoothed[:, :z], head[:, :z])
+    # its last z samples: the periodic filter state z + p samples before the end, RTS end
+    tail = y[:, total - z - p :]
+    tail_filtered = _forward_run(forward, kalman, tail, filtered[:, p - 1])
+    after = _transition(n) @ tail_filtered[:, -1]  # t_N = F s_{N-1}: t_{N-1} = s_{N-1}
+    tail_smoothed = _backward_run(backward, blend, tail_filtered, after)
+    end = squares(tail_smoothed[:, p:], tail[:, p:])
+    return start + end - periodic
+
+
+def frequency_gcv(trial: TrialDesign, spectrum: SegmentSpectrum) -> float | None:
     """GCV score of ``trial`` on the segment summarised by ``spectrum``.
 
     Infinite for a design whose smoothed covariance is not positive (the Lyapunov solve of
-    an extreme trial band is singular to rounding) or whose influence trace reaches m.
+    an extreme trial band is singular to rounding) or whose influence trace reaches m;
+    None when the segment is too short for the edge runs (score it in the time domain).
     """
     if not np.all(np.diag(trial.smoothed) > 0.0):
         return np.inf
@@ -207,14 +279,20 @@ def frequency_gcv(trial: TrialDesign, spectrum: SegmentSpectrum) -> float:
     hat = float(np.sum(np.diag(rows @ trial.smoothed @ rows.T) / noise**2))
     if not np.isfinite(hat) or hat >= m:
         return np.inf
+    try:
+        edges = edge_correction(trial, spectrum)
+    except InputError:  # a modal form too ill-conditioned to run: not a usable design
+        return np.inf
+    if edges is None:
+        return None
     response = measurement_response(trial, spectrum.theta)
     error = np.eye(m)[None] - response * (noise[None, :] / noise[:, None])[None]  # whitened
     # sum over bands of trace(E S E^H) = sum of S_jl (E^H E)_lj
     gram = np.sum(error[:, :, :, None].conj() * error[:, :, None, :], axis=1)  # (E^H E)
-    residual = float(np.real(np.sum(gram * np.swapaxes(spectrum.cross, 1, 2))))
+    residual = float(np.real(np.sum(gram * np.swapaxes(spectrum.cross, 1, 2)))) + edges
     if not np.isfinite(residual):
         return np.inf
-    return residual / spectrum.weight / (1.0 - hat / m) ** 2
+    return residual / spectrum.segment.size / (1.0 - hat / m) ** 2
 
 
 GCV_CHUNK = 1 << 14  # samples per chunk of a time-domain trial smoothing

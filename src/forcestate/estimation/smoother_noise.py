@@ -25,7 +25,6 @@ from forcestate.estimation.smoother_design import (
     smoother_gains,
 )
 from forcestate.estimation.smoother_gcv import (
-    TIME_DOMAIN_SAMPLES,
     frequency_gcv,
     segment_spectrum,
     time_domain_gcv,
@@ -53,6 +52,20 @@ def bounded_blocks(values: np.ndarray, total: int = FLOOR_SAMPLES, blocks: int =
     return np.stack([values[s : s + length] for s in starts])
 
 
+def _median(values: np.ndarray) -> float:
+    """``numpy.median`` of a finite 1-D array, to the bit, partitioning ``values`` in place.
+
+    One selection (the upper middle element; the lower one is the largest below it)
+    where ``numpy.median`` asks ``partition`` for both: a fifth of its time at 1e6 samples.
+    """
+    k = values.size // 2
+    values.partition(k)
+    upper = values[k]
+    if values.size % 2:
+        return float(upper)
+    return float((np.max(values[:k]) + upper) / 2.0)
+
+
 def noise_floor(values: np.ndarray) -> float:
     """White-noise standard deviation of a channel from its high-frequency floor.
 
@@ -64,7 +77,7 @@ def noise_floor(values: np.ndarray) -> float:
     """
     blocks = bounded_blocks(values)
     d4 = np.diff(blocks, 4, axis=1).ravel()
-    mad = float(np.median(np.abs(d4 - np.median(d4))))
+    mad = _median(np.abs(d4 - _median(d4.copy())))
     floor = 1e-12 * float(np.sqrt(np.mean(np.square(blocks)))) or 1e-300
     return max(1.482602218505602 * mad / np.sqrt(70.0), floor)
 
@@ -223,9 +236,9 @@ def design_smoother(
         Bias separation and drift cut-off [Hz] (see the module notes); needed when used.
     jerk_method : str
         ``"gcv"`` (generalised cross-validation, default) or ``"likelihood"``.  The GCV
-        score of a segment longer than 2^14 samples is computed in the frequency domain
-        from one transform of the segment (:mod:`forcestate.estimation.smoother_gcv`), of
-        a shorter one by smoothing it.
+        score is computed from one transform of the segment and time-domain runs over its
+        ends (:mod:`forcestate.estimation.smoother_gcv`; equal to smoothing the segment
+        whole, to a few 1e-6).
     likelihood_samples : int
         At most this many samples from the middle of the record enter the search (2^17;
         2^15 was tried and moved k3 of a 2.4e5-sample joint by 0.5 standard errors).
@@ -280,7 +293,7 @@ def design_smoother(
                 return np.inf
 
         method = jerk_method
-        if method == "gcv" and segment[first].size > TIME_DOMAIN_SAMPLES:
+        if method == "gcv":
             method = "spectral gcv"  # the segment's spectrum, once for all the trials
             drift = "displacement" not in segment
             centred = [
@@ -298,10 +311,11 @@ def design_smoother(
             near = [key for key in placed if abs(key - log_q) < 0.99 * step]
             start = placed[min(near, key=lambda key: abs(key - log_q))] if near else None
             q = q_ref * 10.0**log_q
-            if method == "spectral gcv":
+            score = None
+            if method == "spectral gcv":  # None: the segment is short for this design
                 trial = trial_design(scaled_model(fs, noise, q, **options), start)
                 score, q_bias = frequency_gcv(trial, spectrum), trial.q_bias
-            else:
+            if score is None:
                 trial = smoother_gains(
                     fs,
                     noise,
@@ -312,7 +326,7 @@ def design_smoother(
                     **options,
                 )
                 y = _scaled_inputs(trial, segment, offsets=_offsets(trial, [segment]))
-                gcv = method == "gcv"
+                gcv = method != "likelihood"
                 score = time_domain_gcv(trial, y) if gcv else -_log_likelihood(trial, y)
                 q_bias = trial._modal["q_bias"]
             if np.isfinite(score):
