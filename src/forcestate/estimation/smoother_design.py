@@ -303,7 +303,7 @@ class ScaledModel:
     noise_covariance: np.ndarray
     bias_rate: float | None
     drift_rate: float | None
-    info: dict
+    info: dict[str, float]
 
     @property
     def slow_rate(self) -> float:
