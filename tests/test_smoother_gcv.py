@@ -6,14 +6,16 @@ smoother's own warm start, RTS end and chunked application, as the search ran be
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 from scipy import linalg
 
-from forcestate.estimation import design_smoother, run_smoother, smoother_gains
+from forcestate.estimation import design_smoother, run_smoother, smooth_chunks, smoother_gains
 from forcestate.estimation import smoother_gcv as gcv
 from forcestate.estimation.smoother_apply import _offsets, _scaled_inputs
-from forcestate.estimation.smoother_design import _eigen_dare, scaled_model
+from forcestate.estimation.smoother_design import CHANNELS, _eigen_dare, scaled_model
 
 FS = 1000.0
 NOISE = {"displacement": 2e-6, "acceleration": 1e-2}
@@ -40,19 +42,60 @@ def _multisine(n_samples: int, seed: int, channels=("displacement", "acceleratio
     }, {name: noise[name] for name in channels}
 
 
+GCV_CHUNK = 1 << 14  # samples per chunk of the reference's smoothing
+
+
+def _time_domain_gcv(gains, y):
+    """The search's former score, as it was: the segment smoothed (in chunks) with the
+    smoother's warm start and RTS end, on scaled measurements ``y``, shape (m, N)."""
+    if not np.all(np.diag(gains._modal["smoothed"]) > 0.0):
+        return np.inf
+    modal = gains._modal
+    m = modal["n_measured"]
+    # 1 / measurement noise std in scaled units (R itself: no cancellation of P - HPH^T)
+    weights = modal["input_scale"] / np.asarray(gains.noise_std)
+    hat = np.sum(
+        np.diag(modal["observation"] @ modal["smoothed"] @ modal["observation"].T)[:m] * weights**2
+    )
+    if not np.isfinite(hat) or hat >= m:
+        return np.inf
+    bounds = range(0, y.shape[1], GCV_CHUNK)
+    chunks = [
+        {
+            name: y[i, lo : lo + GCV_CHUNK] * modal["input_scale"][i]
+            for i, name in enumerate(gains.channels)
+        }
+        for lo in bounds
+    ]
+    total = 0.0
+    for index, states in smooth_chunks(gains, chunks, keep_forward=True):
+        ss = np.vstack([states[name] for name in (*CHANNELS, "bias")[: gains.n_states]])
+        fitted = modal["observation"][:m] @ (ss / modal["scale"][:, None])
+        block = y[:, bounds[index] : bounds[index] + GCV_CHUNK]
+        total += float(np.sum(((block - fitted) * weights[:, None]) ** 2))
+    return total / y.size / (1.0 - hat / m) ** 2
+
+
 def _time_domain_score(q, measured, noise):
     gains = smoother_gains(FS, noise, q, **OPTIONS)
     y = _scaled_inputs(gains, measured, offsets=_offsets(gains, [measured]))
-    return gcv.time_domain_gcv(gains, y)
+    return _time_domain_gcv(gains, y)
 
 
-def _frequency_score(q, measured, noise):
+def _spectrum(measured, noise):
     drift = "displacement" not in measured
     whitened = np.vstack(
         [(measured[k] - (np.mean(measured[k]) if drift else 0.0)) / noise[k] for k in noise]
     )
-    trial = gcv.trial_design(scaled_model(FS, noise, q, **OPTIONS))
-    return gcv.frequency_gcv(trial, gcv.segment_spectrum(whitened))
+    return gcv.segment_spectrum(whitened)
+
+
+def _trial(q, noise):
+    return gcv.trial_design(scaled_model(FS, noise, q, **OPTIONS))
+
+
+def _frequency_score(q, measured, noise):
+    return gcv.frequency_gcv(_trial(q, noise), _spectrum(measured, noise))
 
 
 def _tones(n_samples: int, noise: float, seed: int):
@@ -90,10 +133,10 @@ def test_spectral_gcv_equals_the_time_domain_gcv(case):
     compared = 0
     for decades in (-1.5, -1.0, -0.5, 0.0, 0.5):  # smoother bandwidth 0.003-0.3 rad/sample
         q = q_ref * 10.0 ** (per_decade * (decades + 1.0))
+        trial = _trial(q, noise)
+        if gcv.edge_correction(trial, _spectrum(measured, noise)) is not None:
+            compared += 1  # else the design's memory is over a sixth of the segment
         spectral = _frequency_score(q, measured, noise)
-        if spectral is None:  # the design's memory is over a sixth of the segment
-            continue
-        compared += 1
         # the periodogram summed over bands: a few 1e-6 of the score
         np.testing.assert_allclose(
             spectral,
@@ -102,6 +145,8 @@ def test_spectral_gcv_equals_the_time_domain_gcv(case):
             err_msg=f"GCV score at bandwidth 10^{decades - 1:g} rad/sample, {case}",
         )
     assert compared >= 3, f"only {compared} bandwidths short enough for the edge runs"
+    if case == "short multisine x":  # the whole-run path is compared too
+        assert compared < 5, "every design took the edge runs on 6000 samples"
 
 
 def test_measurement_response_is_the_smoother_run_on_a_tone():
@@ -183,14 +228,27 @@ def test_eigenvector_dare_equals_the_schur_solution(q):
     )
 
 
-@pytest.mark.parametrize("case", ["multisine x,a", "tones at 0.1 % noise"])
+@pytest.mark.parametrize("case", ["multisine x,a", "tones at 0.1 % noise", "short multisine x"])
 def test_the_search_finds_the_jerk_intensity_of_the_time_domain_search(case, monkeypatch):
     """design_smoother with the spectral score against the same search smoothing each trial."""
     import forcestate.estimation.smoother_noise as noise_module
 
     measured, noise = CASES[case]()
     spectral = design_smoother(FS, **measured, noise_std=noise, **OPTIONS)
-    monkeypatch.setattr(noise_module, "frequency_gcv", lambda trial, spectrum: None)
+
+    def designed(model, start=None):  # the former trial: smoother_gains, then smoothing
+        q = model.jerk * model.length_scale**2 * FS**5
+        gains = smoother_gains(
+            FS, dict(zip(model.channels, model.sigma, strict=True)), q, _bias_start=start, **OPTIONS
+        )
+        return SimpleNamespace(gains=gains, model=model, q_bias=gains._modal["q_bias"])
+
+    def scored(trial, spectrum):
+        scale = np.sqrt(np.diag(trial.model.noise_covariance)[: len(trial.model.channels)])
+        return _time_domain_gcv(trial.gains, spectrum.segment * scale[:, None])
+
+    monkeypatch.setattr(noise_module, "trial_design", designed)
+    monkeypatch.setattr(noise_module, "frequency_gcv", scored)
     timed = design_smoother(FS, **measured, noise_std=noise, **OPTIONS)
     # the scores agree to a few 1e-6, the search's tolerance is 0.02 decades of bandwidth
     # (0.12 decades of q): the same trials win

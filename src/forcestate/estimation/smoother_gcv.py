@@ -28,9 +28,9 @@ run in the time domain (:func:`edge_correction`): the periodic residual over ``Z
 either side of the wrap is replaced by the residual of the segment's own smoothing over
 its first and last ``Z`` samples, ``Z`` the samples over which the slowest mode of the
 filter and smoother decays to 1e-8.  The score is then that of the time-domain
-smoothing (:func:`time_domain_gcv`) to a few 1e-6, at a cost bounded by the smoother's
+smoothing to a few 1e-6 (tests/test_smoother_gcv.py), at a cost bounded by the smoother's
 memory, not the segment's length.  A trial design whose memory is more than 1/``EDGE_RUNS``
-of the segment is scored by smoothing the segment whole instead.
+of the segment is scored by smoothing the segment whole instead (:func:`segment_residual`).
 """
 
 from __future__ import annotations
@@ -41,12 +41,10 @@ import numpy as np
 from scipy import linalg
 
 from forcestate.errors import InputError
-from forcestate.estimation.smoother_apply import _run_modal, smooth_chunks
+from forcestate.estimation.smoother_apply import _run_modal
 from forcestate.estimation.smoother_design import (
     _ORDER,
-    CHANNELS,
     ScaledModel,
-    SmootherGains,
     _decay_samples,
     _real_modal,
     _transition,
@@ -220,6 +218,23 @@ def _warm_start(trial: TrialDesign, modal, y: np.ndarray, length: int) -> np.nda
     return np.linalg.solve(transition, flip * end)
 
 
+def segment_residual(trial: TrialDesign, spectrum: SegmentSpectrum) -> float:
+    """Whitened residual sum of the segment smoothed whole: warm start, filter, RTS pass.
+
+    For a design whose memory is too long for :func:`edge_correction`.
+    """
+    model = trial.model
+    m, n = len(model.channels), model.n_states
+    forward, backward = _real_modal(trial.forward), _real_modal(trial.smoother)
+    noise = np.sqrt(np.diag(model.noise_covariance)[:m])
+    y = spectrum.segment * noise[:, None]  # scaled units
+    warm = min(_decay_samples(forward[2], 1e-8), 1 << 20, y.shape[1])
+    filtered = _forward_run(forward, trial.kalman[:, :m], y, _warm_start(trial, forward, y, warm))
+    blend = np.eye(n) - trial.smoother @ _transition(n)
+    smoothed = _backward_run(backward, blend, filtered, _transition(n) @ filtered[:, -1])
+    return float(np.sum(((y - model.observation[:m] @ smoothed) / noise[:, None]) ** 2))
+
+
 def edge_correction(trial: TrialDesign, spectrum: SegmentSpectrum) -> float | None:
     """Whitened residual sum of the segment's own ends minus that of the periodic wrap.
 
@@ -263,12 +278,14 @@ def edge_correction(trial: TrialDesign, spectrum: SegmentSpectrum) -> float | No
     return start + end - periodic
 
 
-def frequency_gcv(trial: TrialDesign, spectrum: SegmentSpectrum) -> float | None:
+def frequency_gcv(trial: TrialDesign, spectrum: SegmentSpectrum) -> float:
     """GCV score of ``trial`` on the segment summarised by ``spectrum``.
 
-    Infinite for a design whose smoothed covariance is not positive (the Lyapunov solve of
-    an extreme trial band is singular to rounding) or whose influence trace reaches m;
-    None when the segment is too short for the edge runs (score it in the time domain).
+    The periodic residual from the band-summed periodogram plus :func:`edge_correction`,
+    or, for a design whose memory is over 1/``EDGE_RUNS`` of the segment, the segment
+    smoothed whole (:func:`segment_residual`).  Infinite for a design whose smoothed
+    covariance is not positive (the Lyapunov solve of an extreme trial band is singular
+    to rounding), whose influence trace reaches m, or whose modal form is defective.
     """
     if not np.all(np.diag(trial.smoothed) > 0.0):
         return np.inf
@@ -281,52 +298,21 @@ def frequency_gcv(trial: TrialDesign, spectrum: SegmentSpectrum) -> float | None
         return np.inf
     try:
         edges = edge_correction(trial, spectrum)
+        if edges is None:
+            residual = segment_residual(trial, spectrum)
+        else:
+            residual = _periodic_residual(trial, spectrum, noise) + edges
     except InputError:  # a modal form too ill-conditioned to run: not a usable design
         return np.inf
-    if edges is None:
-        return None
-    response = measurement_response(trial, spectrum.theta)
-    error = np.eye(m)[None] - response * (noise[None, :] / noise[:, None])[None]  # whitened
-    # sum over bands of trace(E S E^H) = sum of S_jl (E^H E)_lj
-    gram = np.sum(error[:, :, :, None].conj() * error[:, :, None, :], axis=1)  # (E^H E)
-    residual = float(np.real(np.sum(gram * np.swapaxes(spectrum.cross, 1, 2)))) + edges
     if not np.isfinite(residual):
         return np.inf
     return residual / spectrum.segment.size / (1.0 - hat / m) ** 2
 
 
-GCV_CHUNK = 1 << 14  # samples per chunk of a time-domain trial smoothing
-
-
-def time_domain_gcv(gains: SmootherGains, y: np.ndarray) -> float:
-    """The GCV score of the designed smoother on scaled measurements ``y``, shape (m, N).
-
-    The segment smoothed (chunks of ``GCV_CHUNK``, equal to the whole run to rounding)
-    with the smoother's warm start and RTS end; infinite where :func:`frequency_gcv` is.
-    """
-    if not np.all(np.diag(gains._modal["smoothed"]) > 0.0):
-        return np.inf
-    modal = gains._modal
-    m = modal["n_measured"]
-    # 1 / measurement noise std in scaled units (R itself: no cancellation of P - HPH^T)
-    weights = modal["input_scale"] / np.asarray(gains.noise_std)
-    hat = np.sum(
-        np.diag(modal["observation"] @ modal["smoothed"] @ modal["observation"].T)[:m] * weights**2
-    )
-    if not np.isfinite(hat) or hat >= m:
-        return np.inf
-    bounds = range(0, y.shape[1], GCV_CHUNK)
-    chunks = [
-        {
-            name: y[i, lo : lo + GCV_CHUNK] * modal["input_scale"][i]
-            for i, name in enumerate(gains.channels)
-        }
-        for lo in bounds
-    ]
-    total = 0.0
-    for index, states in smooth_chunks(gains, chunks, keep_forward=True):
-        ss = np.vstack([states[name] for name in (*CHANNELS, "bias")[: gains.n_states]])
-        fitted = modal["observation"][:m] @ (ss / modal["scale"][:, None])
-        block = y[:, bounds[index] : bounds[index] + GCV_CHUNK]
-        total += float(np.sum(((block - fitted) * weights[:, None]) ** 2))
-    return total / y.size / (1.0 - hat / m) ** 2
+def _periodic_residual(trial: TrialDesign, spectrum: SegmentSpectrum, noise) -> float:
+    """Sum over bands of trace(E S E^H), E = I - T whitened: the periodic residual."""
+    m = noise.size
+    response = measurement_response(trial, spectrum.theta)
+    error = np.eye(m)[None] - response * (noise[None, :] / noise[:, None])[None]
+    gram = np.sum(error[:, :, :, None].conj() * error[:, :, None, :], axis=1)  # E^H E
+    return float(np.real(np.sum(gram * np.swapaxes(spectrum.cross, 1, 2))))

@@ -27,7 +27,6 @@ from forcestate.estimation.smoother_design import (
 from forcestate.estimation.smoother_gcv import (
     frequency_gcv,
     segment_spectrum,
-    time_domain_gcv,
     trial_design,
 )
 from forcestate.recording import check_sample_rate, check_signal
@@ -292,9 +291,7 @@ def design_smoother(
             except (InputError, np.linalg.LinAlgError):
                 return np.inf
 
-        method = jerk_method
-        if method == "gcv":
-            method = "spectral gcv"  # the segment's spectrum, once for all the trials
+        if jerk_method == "gcv":  # the segment's spectrum, once for all the trials
             drift = "displacement" not in segment
             centred = [
                 segment[name] - (np.mean(segment[name]) if drift else 0.0) for name in channels
@@ -311,24 +308,15 @@ def design_smoother(
             near = [key for key in placed if abs(key - log_q) < 0.99 * step]
             start = placed[min(near, key=lambda key: abs(key - log_q))] if near else None
             q = q_ref * 10.0**log_q
-            score = None
-            if method == "spectral gcv":  # None: the segment is short for this design
+            if jerk_method == "gcv":
                 trial = trial_design(scaled_model(fs, noise, q, **options), start)
                 score, q_bias = frequency_gcv(trial, spectrum), trial.q_bias
-            if score is None:
+            else:
                 trial = smoother_gains(
-                    fs,
-                    noise,
-                    q,
-                    estimated=(),
-                    _filter_only=method == "likelihood",
-                    _bias_start=start,
-                    **options,
+                    fs, noise, q, estimated=(), _filter_only=True, _bias_start=start, **options
                 )
                 y = _scaled_inputs(trial, segment, offsets=_offsets(trial, [segment]))
-                gcv = method != "likelihood"
-                score = time_domain_gcv(trial, y) if gcv else -_log_likelihood(trial, y)
-                q_bias = trial._modal["q_bias"]
+                score, q_bias = -_log_likelihood(trial, y), trial._modal["q_bias"]
             if np.isfinite(score):
                 placed[log_q] = q_bias
             return score
