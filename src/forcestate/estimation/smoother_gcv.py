@@ -1,0 +1,318 @@
+"""Generalised cross-validation of a trial smoother design, in the frequency domain.
+
+The jerk search (:func:`forcestate.estimation.smoother_noise.design_smoother`) scores each
+trial intensity q by the GCV score of the smoother on a segment of the record,
+
+    GCV(q) = mean over samples and channels of (r_k / sigma)^2 / (1 - trace(hat) / m)^2,
+
+r_k the measured minus the fitted measurement (H times the smoothed state) and
+trace(hat) = trace(H P_s H^T R^-1) the steady-state influence of a sample on its own fit.
+The steady-state smoother is linear and time-invariant: on the segment's periodic
+extension the whitened residual is (I - T(theta)) applied to the whitened measurements,
+T the m x m transfer matrix from the measured rows to their fitted values (forward
+filter, then RTS pass), and its sum of squares a quadratic form in the segment's
+periodogram (Parseval):
+
+    sum_k |r_k|^2 = sum over rfft bins of trace((I - T) S (I - T)^H).
+
+The segment is transformed once (:func:`segment_spectrum`); the periodogram is summed over
+bands (single bins up to ``SINGLE_BINS``, then bands of 1/``BAND_BINS`` relative width,
+T evaluated at each band's power-weighted mean frequency): the error is that of the
+spectral lines sharing a band where T varies, 4e-5 of the score of a 25-tone record with
+single bins only up to 1024 and a few 1e-9 with them up to 4096.
+
+The periodic extension differs from the segment smoothed on its own only near the two
+ends: there the segment's smoothing has its warm start and its RTS end (filter-quality
+estimates), the periodic one the wrap from the last sample to the first.  Those ends are
+run in the time domain (:func:`edge_correction`): the periodic residual over ``Z`` samples
+either side of the wrap is replaced by the residual of the segment's own smoothing over
+its first and last ``Z`` samples, ``Z`` the samples over which the slowest mode of the
+filter and smoother decays to 1e-8.  The score is then that of the time-domain
+smoothing to a few 1e-6 (tests/test_smoother_gcv.py), at a cost bounded by the smoother's
+memory, not the segment's length.  A trial design whose memory is more than 1/``EDGE_RUNS``
+of the segment is scored by smoothing the segment whole instead (:func:`segment_residual`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import linalg
+
+from forcestate.errors import InputError
+from forcestate.estimation.smoother_apply import _run_modal
+from forcestate.estimation.smoother_design import (
+    _ORDER,
+    ScaledModel,
+    _decay_samples,
+    _real_modal,
+    _transition,
+    placed_kalman,
+)
+
+EDGE_DECAY = 1e-10  # the edge runs span the decay of the slowest mode to this
+EDGE_RUNS = 6  # ... and are used on segments at least this many such spans long
+SINGLE_BINS = 4096  # single rfft bins up to this index (lines: 40 Hz at 1 kHz and 2^17)
+BAND_BINS = 1024  # ... then bands of 1/BAND_BINS relative width
+
+
+@dataclass(frozen=True)
+class SegmentSpectrum:
+    """A whitened segment and its band-summed cross-periodogram.
+
+    Attributes
+    ----------
+    theta : ndarray, shape (n_bands,)
+        Power-weighted mean frequency of each band [rad/sample].
+    cross : ndarray, shape (n_bands, m, m), complex
+        Sum over the band's rfft bins of c_k Z_k Z_k^H / N (c_k = 2 for the bins standing
+        for a negative-frequency twin), Z the rfft of the whitened channels.
+    segment : ndarray, shape (m, n_samples)
+        The whitened channels (each measured channel over its noise standard deviation).
+    """
+
+    theta: np.ndarray
+    cross: np.ndarray
+    segment: np.ndarray
+
+
+def band_edges(n_bins: int, single: int = SINGLE_BINS, per_band: int = BAND_BINS) -> np.ndarray:
+    """Start indices of the bands over ``n_bins`` rfft bins.
+
+    Single bins up to index ``single``, then bands of about 1/``per_band`` relative width.
+    """
+    edges = list(range(min(n_bins, single)))
+    k = len(edges)
+    while k < n_bins:
+        edges.append(k)
+        k += max(1, k // per_band)
+    return np.array(edges, dtype=np.int64)
+
+
+def segment_spectrum(whitened: np.ndarray) -> SegmentSpectrum:
+    """The band-summed cross-periodogram of ``whitened``, shape (m, n_samples).
+
+    ``whitened`` holds each measured channel over its noise standard deviation (with its
+    mean removed where the smoother removes it).
+    """
+    whitened = np.ascontiguousarray(whitened, dtype=float)
+    n = whitened.shape[1]
+    spectrum = np.fft.rfft(whitened, axis=1).T  # (n_bins, m)
+    n_bins = spectrum.shape[0]
+    twin = np.full(n_bins, 2.0)  # bins standing for themselves and their negative twin
+    twin[0] = 1.0
+    if n % 2 == 0:
+        twin[-1] = 1.0
+    per_bin = (twin / n)[:, None, None] * spectrum[:, :, None] * spectrum.conj()[:, None, :]
+    edges = band_edges(n_bins)
+    power = np.real(np.einsum("kii->k", per_bin))
+    theta = 2.0 * np.pi * np.arange(n_bins) / n
+    band_power = np.add.reduceat(power, edges)
+    mean_theta = np.add.reduceat(theta, edges) / np.diff(np.append(edges, n_bins))
+    safe = np.where(band_power > 0.0, band_power, 1.0)
+    centroid = np.where(band_power > 0.0, np.add.reduceat(power * theta, edges) / safe, mean_theta)
+    return SegmentSpectrum(centroid, np.add.reduceat(per_bin, edges, axis=0), whitened)
+
+
+@dataclass(frozen=True)
+class TrialDesign:
+    """What the GCV score needs of a trial design (scaled units: time in samples).
+
+    Attributes
+    ----------
+    model : ScaledModel
+        The model designed for.
+    kalman : ndarray, shape (n_states, n_rows)
+        Steady-state Kalman gain K.
+    forward : ndarray, shape (n_states, n_states)
+        Filter matrix (I - K H) F.
+    smoother : ndarray, shape (n_states, n_states)
+        RTS gain G.
+    smoothed : ndarray, shape (n_states, n_states)
+        Steady-state smoothed covariance P_s.
+    q_bias : float
+        Bias intensity of the pole placement (scaled), a warm start for nearby trials.
+    """
+
+    model: ScaledModel
+    kalman: np.ndarray
+    forward: np.ndarray
+    smoother: np.ndarray
+    smoothed: np.ndarray
+    q_bias: float
+
+
+def trial_design(model: ScaledModel, bias_start: float | None = None) -> TrialDesign:
+    """Kalman gain, RTS gain and smoothed covariance of ``model`` (as in ``smoother_gains``).
+
+    The Riccati equation by the eigenvector method (``placed_kalman(fast=True)``); none of
+    the modal forms the application needs.
+    """
+    pred, ks, forward, _, q_bias = placed_kalman(model, bias_start, fast=True)
+    n, hs = model.n_states, model.observation
+    transition = _transition(n)
+    filt = (np.eye(n) - ks @ hs) @ pred
+    gain = filt @ transition.T @ np.linalg.inv(pred)
+    smoothed = linalg.solve_discrete_lyapunov(gain, filt - gain @ pred @ gain.T)
+    smoothed = 0.5 * (smoothed + smoothed.T)
+    return TrialDesign(model, ks, forward, gain, smoothed, float(q_bias))
+
+
+def measurement_response(trial: TrialDesign, theta: np.ndarray) -> np.ndarray:
+    """T(theta): measured rows to fitted measurements, shape (n_freq, m, m), scaled units.
+
+    The forward filter (I - A e^{-j theta})^-1 K, then the RTS pass
+    (I - G e^{j theta})^-1 (I - G F), then H, each through the eigenvectors of A and G:
+    T = sum over eigenvalue pairs (i, j) of C_ij / ((1 - mu_i z)(1 - lambda_j / z)), with
+    C_ij = (H U)[:, i] (U^-1 (I - G F) V)[i, j] (V^-1 K)[j, :], one matrix product over
+    all frequencies.
+    """
+    model = trial.model
+    m, n = len(model.channels), model.n_states
+    rows = model.observation[:m]
+    values_f, vectors_f = np.linalg.eig(trial.forward)
+    values_s, vectors_s = np.linalg.eig(trial.smoother)
+    into_f = np.linalg.solve(vectors_f, trial.kalman[:, :m])  # (n, m)
+    between = np.linalg.solve(vectors_s, (np.eye(n) - trial.smoother @ _transition(n)) @ vectors_f)
+    out_s = rows @ vectors_s  # (m, n)
+    coefficients = np.einsum("ai,ij,jb->ijab", out_s, between, into_f).reshape(n * n, m * m)
+    z = np.exp(1j * np.asarray(theta, float))[:, None]
+    poles = (1.0 / (1.0 - values_s[None, :] * z))[:, :, None] * (
+        1.0 / (1.0 - values_f[None, :] / z)
+    )[:, None, :]
+    return (poles.reshape(-1, n * n) @ coefficients).reshape(-1, m, m)
+
+
+def _forward_run(modal, kalman: np.ndarray, y: np.ndarray, state: np.ndarray) -> np.ndarray:
+    """Filtered states s_j = A s_{j-1} + K y_j over ``y`` (m, L) from s_{-1} = ``state``."""
+    basis, inverse, blocks = modal
+    return basis @ _run_modal(blocks, inverse @ kalman @ y, inverse @ state)
+
+
+def _backward_run(modal, blend: np.ndarray, filtered: np.ndarray, after: np.ndarray):
+    """Smoothed states t_j = G t_{j+1} + (I - G F) s_j over ``filtered``, t_L = ``after``."""
+    basis, inverse, blocks = modal
+    inputs = inverse @ blend @ np.ascontiguousarray(filtered[:, ::-1])
+    return (basis @ _run_modal(blocks, inputs, inverse @ after))[:, ::-1]
+
+
+def _warm_start(trial: TrialDesign, modal, y: np.ndarray, length: int) -> np.ndarray:
+    """s_{-1} of the segment's smoothing: the filter run backwards over its first samples.
+
+    As :func:`forcestate.estimation.smoother_apply._warm_state` (time reversed, x' -> -x').
+    """
+    n = trial.model.n_states
+    transition = _transition(n)
+    reverse = y[:, length - 1 :: -1].copy()
+    guess = np.zeros(n)
+    for i, name in enumerate(trial.model.channels):
+        sign = -1.0 if name == "velocity" else 1.0
+        reverse[i] *= sign
+        guess[_ORDER[name]] = sign * reverse[i, 0]
+    m = len(trial.model.channels)
+    start = np.linalg.solve(transition, guess)
+    end = _forward_run(modal, trial.kalman[:, :m], reverse, start)[:, -1]
+    flip = np.ones(n)
+    flip[1] = -1.0
+    return np.linalg.solve(transition, flip * end)
+
+
+def segment_residual(trial: TrialDesign, spectrum: SegmentSpectrum) -> float:
+    """Whitened residual sum of the segment smoothed whole: warm start, filter, RTS pass.
+
+    For a design whose memory is too long for :func:`edge_correction`.
+    """
+    model = trial.model
+    m, n = len(model.channels), model.n_states
+    forward, backward = _real_modal(trial.forward), _real_modal(trial.smoother)
+    noise = np.sqrt(np.diag(model.noise_covariance)[:m])
+    y = spectrum.segment * noise[:, None]  # scaled units
+    warm = min(_decay_samples(forward[2], 1e-8), 1 << 20, y.shape[1])
+    filtered = _forward_run(forward, trial.kalman[:, :m], y, _warm_start(trial, forward, y, warm))
+    blend = np.eye(n) - trial.smoother @ _transition(n)
+    smoothed = _backward_run(backward, blend, filtered, _transition(n) @ filtered[:, -1])
+    return float(np.sum(((y - model.observation[:m] @ smoothed) / noise[:, None]) ** 2))
+
+
+def edge_correction(trial: TrialDesign, spectrum: SegmentSpectrum) -> float | None:
+    """Whitened residual sum of the segment's own ends minus that of the periodic wrap.
+
+    Over the ``Z`` samples either side of the wrap (``Z`` the decay of the slowest mode to
+    ``EDGE_DECAY``), each run with ``Z`` more samples before and after for its transients.
+    None when the segment is shorter than ``EDGE_RUNS`` such spans.
+    """
+    model = trial.model
+    m, n = len(model.channels), model.n_states
+    forward, backward = _real_modal(trial.forward), _real_modal(trial.smoother)
+    span = max(_decay_samples(forward[2], EDGE_DECAY), _decay_samples(backward[2], EDGE_DECAY))
+    total = spectrum.segment.shape[1]
+    if EDGE_RUNS * span > total:
+        return None
+    noise = np.sqrt(np.diag(model.noise_covariance)[:m])
+    y = spectrum.segment * noise[:, None]  # scaled units
+    kalman, rows = trial.kalman[:, :m], model.observation[:m]
+    blend = np.eye(n) - trial.smoother @ _transition(n)
+
+    def squares(states, data):
+        return float(np.sum(((data - rows @ states) / noise[:, None]) ** 2))
+
+    z = p = span
+    # the periodic extension around the wrap: index i is sample i - (z + 2p) mod N
+    wrapped = np.hstack([y[:, total - z - 2 * p :], y[:, : z + 2 * p]])
+    filtered = _forward_run(forward, kalman, wrapped, np.zeros(n))
+    smoothed = _backward_run(backward, blend, filtered, np.zeros(n))
+    periodic = squares(smoothed[:, 2 * p : 2 * p + 2 * z], wrapped[:, 2 * p : 2 * p + 2 * z])
+    # the segment's first z samples: warm start, then the periodic state z + p samples in
+    warm = min(_decay_samples(forward[2], 1e-8), 1 << 20, total)
+    head = y[:, : z + p]
+    head_filtered = _forward_run(forward, kalman, head, _warm_start(trial, forward, y, warm))
+    head_smoothed = _backward_run(backward, blend, head_filtered, smoothed[:, 2 * z + 3 * p])
+    start = squares(head_smoothed[:, :z], head[:, :z])
+    # its last z samples: the periodic filter state z + p samples before the end, RTS end
+    tail = y[:, total - z - p :]
+    tail_filtered = _forward_run(forward, kalman, tail, filtered[:, p - 1])
+    after = _transition(n) @ tail_filtered[:, -1]  # t_N = F s_{N-1}: t_{N-1} = s_{N-1}
+    tail_smoothed = _backward_run(backward, blend, tail_filtered, after)
+    end = squares(tail_smoothed[:, p:], tail[:, p:])
+    return start + end - periodic
+
+
+def frequency_gcv(trial: TrialDesign, spectrum: SegmentSpectrum) -> float:
+    """GCV score of ``trial`` on the segment summarised by ``spectrum``.
+
+    The periodic residual from the band-summed periodogram plus :func:`edge_correction`,
+    or, for a design whose memory is over 1/``EDGE_RUNS`` of the segment, the segment
+    smoothed whole (:func:`segment_residual`).  Infinite for a design whose smoothed
+    covariance is not positive (the Lyapunov solve of an extreme trial band is singular
+    to rounding), whose influence trace reaches m, or whose modal form is defective.
+    """
+    if not np.all(np.diag(trial.smoothed) > 0.0):
+        return np.inf
+    model = trial.model
+    m = len(model.channels)
+    rows = model.observation[:m]
+    noise = np.sqrt(np.diag(model.noise_covariance)[:m])  # scaled noise std of each row
+    hat = float(np.sum(np.diag(rows @ trial.smoothed @ rows.T) / noise**2))
+    if not np.isfinite(hat) or hat >= m:
+        return np.inf
+    try:
+        edges = edge_correction(trial, spectrum)
+        if edges is None:
+            residual = segment_residual(trial, spectrum)
+        else:
+            residual = _periodic_residual(trial, spectrum, noise) + edges
+    except InputError:  # a modal form too ill-conditioned to run: not a usable design
+        return np.inf
+    if not np.isfinite(residual):
+        return np.inf
+    return residual / spectrum.segment.size / (1.0 - hat / m) ** 2
+
+
+def _periodic_residual(trial: TrialDesign, spectrum: SegmentSpectrum, noise) -> float:
+    """Sum over bands of trace(E S E^H), E = I - T whitened: the periodic residual."""
+    m = noise.size
+    response = measurement_response(trial, spectrum.theta)
+    error = np.eye(m)[None] - response * (noise[None, :] / noise[:, None])[None]
+    gram = np.sum(error[:, :, :, None].conj() * error[:, :, None, :], axis=1)  # E^H E
+    return float(np.real(np.sum(gram * np.swapaxes(spectrum.cross, 1, 2))))
