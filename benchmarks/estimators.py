@@ -96,19 +96,13 @@ def throughput(n_samples: int = 10_000_000, n_loop: int = 100_000) -> dict:
         sample_rate, {"displacement": 1e-5, "acceleration": 0.16}, 1e3, bias_frequency=1.0
     )
     run_smoother(gains, displacement=displacement[:100_000], acceleration=acceleration[:100_000])
-    timings = {}
-    for workers in (1, 2):
-        best, cpu, load = np.inf, np.inf, []
-        for _ in range(3):
-            load.append(os.getloadavg()[0])
-            start, start_cpu = time.perf_counter(), time.process_time()
-            run_smoother(
-                gains, displacement=displacement, acceleration=acceleration, workers=workers
-            )
-            best = min(best, time.perf_counter() - start)
-            cpu = min(cpu, time.process_time() - start_cpu)
-        timings[workers] = {"seconds": best, "cpu_seconds": cpu, "load_average": max(load)}
-    best, cpu = timings[2]["seconds"], timings[2]["cpu_seconds"]
+    best, cpu, load = np.inf, np.inf, []
+    for _ in range(3):
+        load.append(os.getloadavg()[0])
+        start, start_cpu = time.perf_counter(), time.process_time()
+        run_smoother(gains, displacement=displacement, acceleration=acceleration)
+        best = min(best, time.perf_counter() - start)
+        cpu = min(cpu, time.process_time() - start_cpu)
     start = time.perf_counter()
     fast = run_smoother(
         gains, displacement=displacement[:n_loop], acceleration=acceleration[:n_loop]
@@ -125,8 +119,7 @@ def throughput(n_samples: int = 10_000_000, n_loop: int = 100_000) -> dict:
         "n_samples": n_samples,
         "seconds": best,
         "cpu_seconds": cpu,
-        "load_average": timings[2]["load_average"],
-        "threads": {str(k): v for k, v in timings.items()},
+        "load_average": max(load),
         "samples_per_second": n_samples / best,
         "loop_samples": n_loop,
         "loop_seconds": loop,
@@ -164,15 +157,10 @@ def main() -> dict:
     )
     tp = results["throughput"]
     print(
-        f"throughput (2 threads): {tp['n_samples']:.3g} samples of {{a,x}} in "
+        f"throughput (one thread): {tp['n_samples']:.3g} samples of {{a,x}} in "
         f"{tp['seconds']:.3f} s "
         f"wall, {tp['cpu_seconds']:.3f} s CPU ({tp['samples_per_second']:.3g} samples/s; target "
         f"< 1.5 s; load average {tp['load_average']:.1f} on {os.cpu_count()} cores)"
-    )
-    one = tp["threads"]["1"]
-    print(
-        f"  one thread: {one['seconds']:.3f} s wall, {one['cpu_seconds']:.3f} s CPU "
-        f"(load average {one['load_average']:.1f})"
     )
     print(
         f"per-sample Python Kalman smoother on {tp['loop_samples']} samples: "

@@ -180,17 +180,19 @@ def test_mass_from_displacement_and_force_only():
         )
 
 
-def test_two_threads_equal_one():
+def test_the_block_size_changes_nothing():
+    """The forward pass carries its state from block to block: any block size gives the
+    same arithmetic, and so the same states to the last bit."""
     _, measured, noise = _motion(n_samples=50000, seed=7)
     channels = ("displacement", "acceleration")
     gains = smoother_gains(
         SAMPLE_RATE, {name: noise[name] for name in channels}, 1e2, bias_frequency=1.0
     )
     data = {name: measured[name] for name in channels}
-    one = run_smoother(gains, workers=1, block_size=8192, **data)
-    two = run_smoother(gains, workers=2, block_size=8192, **data)
+    small = run_smoother(gains, block_size=777, **data)
+    whole = run_smoother(gains, block_size=10**6, **data)
     for name in (*CHANNELS, "bias"):
-        np.testing.assert_allclose(two[name], one[name], rtol=0, atol=0, err_msg=name)
+        np.testing.assert_allclose(small[name], whole[name], rtol=0, atol=0, err_msg=name)
 
 
 def test_doubling_dare_equals_the_schur_solution():

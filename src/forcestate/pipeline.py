@@ -62,6 +62,7 @@ from forcestate.fit.uncertainty import Uncertainty, mass_sensitivity
 from forcestate.forcemap import force_state_map, masked_rms, transmitted_force
 from forcestate.identification import Identification
 from forcestate.model import IdentifiedModel, Parameter
+from forcestate.pages import small_pages
 from forcestate.planning import ErrorAnalysis, natural_frequency
 from forcestate.recording import Recording
 from forcestate.terms import (
@@ -459,6 +460,7 @@ def _identification(recording, data, request, selection, solution, gain, cutoff)
 
 
 @on_one_blas_thread
+@small_pages()  # record-sized arrays on small pages (see forcestate.pages)
 def identify(
     recording: Recording,
     *,

@@ -16,12 +16,12 @@ Application as IIR filters
 --------------------------
 With constant gains the filter s_k = (I - K H) F s_{k-1} + K y_k and the smoother
 t_k = G t_{k+1} + (I - G F) s_k are linear time-invariant.  Both are put in real modal
-(block-diagonal) form; each 1x1 or 2x2 block is run as its own recursion (coupled form,
-a cached numba kernel).  The forward pass runs over
-time, the backward pass over reversed time.  A state carried between blocks enters as an
-impulse on the block's first input sample, so chunked and whole-record application agree
-to rounding.  The independent modal blocks run in two threads (the kernel releases the
-GIL); the whole-record path keeps the forward states.  :func:`smooth_chunks` streams a
+(block-diagonal) form of 1x1 and 2x2 blocks (coupled form), all advanced in one loop of a
+cached numba kernel, the input products fused into it.  The forward pass runs over time,
+the backward pass over reversed time; a state carried between chunks starts the next one,
+so chunked and whole-record application agree to rounding.  The whole-record path writes
+the forward states into one array and the backward pass overwrites it in place with the
+smoothed states.  :func:`smooth_chunks` streams a
 record that does not fit in memory in two passes: forward over the chunks keeping only
 the filter state at each chunk boundary, then over the chunks in reverse, recomputing
 each chunk's forward states from its boundary state and running the backward pass with
@@ -55,7 +55,7 @@ in the States (``noise_levels``, ``jerk_intensity``).
 Modules
 -------
 :mod:`~forcestate.estimation.smoother_design` (model and gains),
-:mod:`~forcestate.estimation.smoother_apply` (IIR application, chunks, threads) and
+:mod:`~forcestate.estimation.smoother_apply` (IIR application, chunks) and
 :mod:`~forcestate.estimation.smoother_noise` (noise levels, jerk search); this module
 keeps the public names and the estimator adapter :func:`smoother_states`.
 

@@ -30,6 +30,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from forcestate.errors import InputError
@@ -42,6 +43,7 @@ from forcestate.fit.uncertainty import (
 )
 
 CHUNK = 1 << 16  # samples per chunk of the design
+PILOT_SPANS, PILOT_SIZE = 8, 1 << 13  # spans of the pilot fit the pass expands about
 GRAM_CONDITION = 1.0e4  # above this condition of the scaled design the solve uses TSQR
 
 
@@ -122,6 +124,108 @@ def _solve_tsqr(columns, target, used, extra, scale, n_terms, size) -> tuple:
     return right[keep].T @ (projected / singular[keep, None]), int(keep.sum()), singular
 
 
+def _pilot(columns, target, used, n_terms: int) -> tuple:
+    """(coefficients, target mean) of a column-scaled lstsq on a few short spans spread
+    over the record (the whole record when it is short): the point the pass expands about."""
+    n = used.size
+    if n <= PILOT_SPANS * PILOT_SIZE:
+        spans = [(0, n)]
+    else:
+        starts = np.linspace(0, n - PILOT_SIZE, PILOT_SPANS).astype(np.int64)
+        spans = [(int(s), int(s) + PILOT_SIZE) for s in starts]
+    design = [np.asarray(columns(lo, hi), dtype=float)[used[lo:hi]] for lo, hi in spans]
+    design = np.vstack(design)
+    y = np.concatenate([target[lo:hi][used[lo:hi]] for lo, hi in spans])
+    if y.size == 0:
+        return np.zeros(n_terms), 0.0
+    scale = np.sqrt(np.einsum("ij,ij->j", design, design) / y.size)
+    scale[scale == 0] = 1.0
+    solution = np.linalg.lstsq(design / scale, y, rcond=None)[0]
+    return solution / scale, float(np.mean(y))
+
+
+BLOCK_ROWS = 256  # used rows gathered per block of the Gram kernel (its columns in L1)
+
+
+@numba.njit(cache=True, nogil=True, fastmath={"reassoc", "contract"})
+def _dot(a, b, count):  # pragma: no cover
+    """sum(a[:count] * b[:count]), vectorised (the order of the sum is the compiler's)."""
+    total = 0.0
+    for k in range(count):
+        total += a[k] * b[k]
+    return total
+
+
+@numba.njit(cache=True, nogil=True)
+def _flush(block, count, grams, batch):  # pragma: no cover
+    """Add the Gram matrix (upper triangle) of the block's first ``count`` rows to a batch."""
+    width = block.shape[0]
+    for i in range(width):
+        for j in range(i, width):
+            grams[batch, i, j] += _dot(block[i], block[j], count)
+
+
+@numba.njit(cache=True, nogil=True)
+def _accumulate(design, target, extra, used, start, mean, first, bounds, grams):  # pragma: no cover
+    """Add the outer products (upper triangle) of each used row's [x | y - x.start |
+    y - mean (| a)] to the Gram matrix of its batch, gathering ``BLOCK_ROWS`` rows at a time
+    column by column; rows are samples first, first + 1, ...  ``extra`` of length 0: no
+    column a.  Returns the sum of y - mean over the used rows."""
+    rows, n_terms = design.shape
+    width = grams.shape[1]
+    block = np.empty((width, BLOCK_ROWS))
+    count, batch, total = 0, 0, 0.0
+    for k in range(rows):
+        if not used[k]:
+            continue
+        if first + k >= bounds[batch + 1]:
+            _flush(block, count, grams, batch)
+            count = 0
+            while first + k >= bounds[batch + 1]:
+                batch += 1
+        fitted = 0.0
+        for j in range(n_terms):
+            block[j, count] = design[k, j]
+            fitted += design[k, j] * start[j]
+        block[n_terms, count] = target[k] - fitted
+        block[n_terms + 1, count] = target[k] - mean
+        if extra.size:
+            block[n_terms + 2, count] = extra[k]
+        total += block[n_terms + 1, count]
+        count += 1
+        if count == BLOCK_ROWS:
+            _flush(block, count, grams, batch)
+            count = 0
+    _flush(block, count, grams, batch)
+    return total
+
+
+def _pass(columns, target, used, extra, start, mean, bounds, size) -> tuple:
+    """One pass: the Gram matrix of [X | r0 | y - mean (| a)] over the used samples of each
+    batch of ``bounds`` (r0 = y - X ``start``), shape (B, w, w), and the sum of y - mean."""
+    n_terms, n = start.size, used.size
+    width = n_terms + 2 + (extra is not None)
+    grams = np.zeros((bounds.size - 1, width, width))
+    none = np.zeros(0)
+    total = 0.0
+    for lo, hi in _chunks(n, size):
+        design = np.ascontiguousarray(columns(lo, hi), dtype=float)
+        total += _accumulate(
+            design,
+            target[lo:hi],
+            none if extra is None else extra[lo:hi],
+            used[lo:hi],
+            start,
+            float(mean),
+            lo,
+            bounds,
+            grams,
+        )
+    upper = np.triu(np.ones((width, width), dtype=bool), 1)
+    grams.transpose(0, 2, 1)[:, upper] = grams[:, upper]
+    return grams, total
+
+
 def fit_in_chunks(
     columns: Callable,
     target: np.ndarray,
@@ -163,16 +267,14 @@ def fit_in_chunks(
     n_terms = len(names)
     used = np.asarray(used, dtype=bool)
     target = np.asarray(target, dtype=float)
-    n_used = int(used.sum())
+    n_used = int(np.count_nonzero(used))
     if n_used <= n_terms:
         raise InputError(f"only {n_used} usable rows for {n_terms} terms")
     size = max(int(chunk_size), 1)
-    width = n_terms + 1 + (acceleration is not None)
-    gram, sums = np.zeros((width, width)), np.zeros(width)
-    for lo, hi in _chunks(used.size, size):
-        rows = _rows(columns, target, used, acceleration, lo, hi)
-        gram += rows.T @ rows
-        sums += rows.sum(axis=0)
+    start, mean = _pilot(columns, target, used, n_terms)
+    bounds = batch_bounds(used.size, n_used, n_batches)
+    grams, total = _pass(columns, target, used, acceleration, start, mean, bounds, size)
+    gram = grams.sum(axis=0)
     scale = np.sqrt(np.diag(gram) / n_used)
     zero = [names[i] for i in np.flatnonzero(scale[:n_terms] == 0)]
     if zero:
@@ -181,19 +283,23 @@ def fit_in_chunks(
             "the data cannot identify them"
         )
     scale[n_terms:] = 1.0  # the right-hand sides stay in their units
-    solution, rank, singular = _solve_gram(gram, n_terms, n_used, scale)
+    rhs = [n_terms] + ([n_terms + 2] if acceleration is not None else [])
+    solve = np.r_[:n_terms, rhs]  # [X | r0 (| a)]: the correction to the pilot's coefficients
+    solution, rank, singular = _solve_gram(
+        gram[np.ix_(solve, solve)], n_terms, n_used, scale[solve]
+    )
+    step = solution[:, 0] / scale[:n_terms]
     solver = "gram"
     condition = float(singular[0] / singular[-1]) if singular[-1] > 0 else float("inf")
     if not condition <= GRAM_CONDITION:
         solver = "tsqr"
         solution, rank, singular = _solve_tsqr(
-            columns, target, used, acceleration, scale, n_terms, size
+            columns, target, used, acceleration, scale[solve], n_terms, size
         )
+        step = solution[:, 0] / scale[:n_terms] - start
         condition = float(singular[0] / singular[-1]) if singular[-1] > 0 else float("inf")
-    coefficients = solution[:, 0] / scale[:n_terms]
-    statistics, batch_sums = _residual_pass(
-        columns, target, used, coefficients, sums[n_terms] / n_used, n_batches, size, uncertainty
-    )
+    coefficients = start + step
+    statistics = _statistics(gram, step, total, mean, n_used)
     stats = FitStatistics(
         statistics["rms"],
         statistics["r2"],
@@ -205,9 +311,11 @@ def fit_in_chunks(
     )
     errors = None
     if uncertainty:
+        # S_b = X_b^T r = X_b^T r0 - X_b^T X_b (c - start), per batch
+        scores = grams[:, :n_terms, n_terms] - grams[:, :n_terms, :n_terms] @ step
         errors = batch_means_from_sums(
             gram[:n_terms, :n_terms],
-            batch_sums,
+            scores,
             coefficients,
             names,
             n_used=n_used,
@@ -221,32 +329,23 @@ def fit_in_chunks(
     )
 
 
-def _residual_pass(columns, target, used, coefficients, mean, n_batches, size, batches):
-    """Residual sums of squares and (with ``batches``) the batch score sums S_b."""
-    n_terms = coefficients.size
-    bounds = batch_bounds(used.size, int(used.sum()), n_batches)
-    n_b = bounds.size - 1
-    batch_sums = np.zeros((n_b, n_terms))
-    rss = tss = yss = 0.0
-    for lo, hi in _chunks(used.size, size):
-        keep = used[lo:hi]
-        design = np.asarray(columns(lo, hi), dtype=float)[keep]
-        y = target[lo:hi][keep]
-        residual = y - design @ coefficients
-        rss += float(residual @ residual)
-        tss += float(np.sum((y - mean) ** 2))
-        yss += float(y @ y)
-        if batches and residual.size:
-            index = lo + np.flatnonzero(keep)
-            batch = np.clip(np.searchsorted(bounds, index, side="right") - 1, 0, n_b - 1)
-            scores = design * residual[:, None]
-            for j in range(n_terms):
-                batch_sums[:, j] += np.bincount(batch, weights=scores[:, j], minlength=n_b)
-    n_used = int(used.sum())
+def _statistics(gram, step, total, mean, n_used) -> dict:
+    """RMS residual, R^2 and normalised residual from the pass's Gram matrix.
+
+    With r = r0 - X step: r^T r = r0^T r0 - 2 step^T X^T r0 + step^T X^T X step, each term
+    small beside the target's (r0 is already the residual of a near solution); the target's
+    sums are about its pilot mean, so neither sum cancels.
+    """
+    n_terms = step.size
+    xx, xr = gram[:n_terms, :n_terms], gram[:n_terms, n_terms]
+    rss = max(float(gram[n_terms, n_terms] - 2.0 * step @ xr + step @ xx @ step), 0.0)
+    centred = float(gram[n_terms + 1, n_terms + 1])  # sum of (y - mean)^2
+    tss = centred - total * total / n_used
+    yss = centred + 2.0 * mean * total + n_used * mean * mean
     rms = float(np.sqrt(rss / n_used))
-    rms_target = float(np.sqrt(yss / n_used))
+    rms_target = float(np.sqrt(max(yss, 0.0) / n_used))
     return {
         "rms": rms,
         "r2": 1.0 - rss / tss if tss > 0 else float("nan"),
         "normalised": rms / rms_target if rms_target > 0 else float("nan"),
-    }, batch_sums
+    }

@@ -8,6 +8,7 @@ from forcestate.io.matlab import read_mat
 from forcestate.io.tabular import read_csv, read_npz
 from forcestate.io.tdms import read_tdms
 from forcestate.io.uff import read_uff
+from forcestate.pages import small_pages
 from forcestate.recording import Recording
 
 FORMATS = {
@@ -34,6 +35,7 @@ EXTENSIONS = {
 }
 
 
+@small_pages()  # record-sized arrays on small pages (see forcestate.pages)
 def read_recording(path, *, format: str | None = None, **options) -> Recording:
     """Read a recording, choosing the reader from the file's extension.
 
