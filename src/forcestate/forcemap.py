@@ -159,46 +159,48 @@ def grid_edges(displacement, velocity, bins=(25, 25), margin: float = 1e-9) -> t
 
 
 def masked_rms(values: np.ndarray, mask: np.ndarray) -> float:
-    """RMS of ``values[mask]`` (NaN when the mask is empty), walked in chunks: no copies."""
-    total, count = 0.0, 0
-    for lo in range(0, values.size, 1 << 16):
-        piece = values[lo : lo + (1 << 16)][mask[lo : lo + (1 << 16)]]
-        total += float(piece @ piece)
-        count += piece.size
+    """RMS of ``values[mask]`` (NaN when the mask is empty), in one compiled pass: no copies."""
+    from forcestate.map_kernels import masked_squares
+
+    values = _samples(values)
+    mask = np.asarray(mask, dtype=bool).reshape(-1)
+    if mask.size != values.size:
+        raise InputError(f"{values.size} values but a mask of {mask.size}")
+    total, count = masked_squares(values, mask)
     return float(np.sqrt(total / count)) if count else float("nan")
 
 
-def _bin_of(values: np.ndarray, edges: np.ndarray) -> np.ndarray:
-    """``searchsorted(edges, values, side="right") - 1`` for increasing, evenly spaced edges.
-
-    The bin from arithmetic, then corrected by one where rounding put it beside the edge
-    (so a value on an edge lands exactly where ``searchsorted`` puts it); about 10x faster
-    than the binary search on long records.  Edges that are not even use the search.
-    """
+def _even(edges: np.ndarray) -> bool:
+    """Whether the edges are increasing and evenly spaced (the cell from arithmetic)."""
     n = edges.size - 1
-    width = (edges[-1] - edges[0]) / n
-    if n < 1 or not width > 0 or not np.allclose(np.diff(edges), width, rtol=1e-9, atol=0):
-        return np.searchsorted(edges, values, side="right") - 1
-    guess = np.floor((values - edges[0]) / width)
-    np.clip(guess, -1, n, out=guess)
-    index = guess.astype(np.int64)
-    padded = np.concatenate([[-np.inf], edges, [np.inf]])  # padded[i + 1] = edges[i]
-    index -= values < padded[index + 1]  # below its lower edge: one down
-    index += values >= padded[index + 2]  # at or above its upper edge: one up
-    return index
+    width = (edges[-1] - edges[0]) / n if n >= 1 else 0.0
+    return bool(n >= 1 and width > 0 and np.allclose(np.diff(edges), width, rtol=1e-9, atol=0))
+
+
+def _grid(displacement_edges, velocity_edges) -> tuple:
+    """The edges as float arrays, each with its evenness (the arguments of the kernels)."""
+    x_edges = np.ascontiguousarray(displacement_edges, dtype=float)
+    v_edges = np.ascontiguousarray(velocity_edges, dtype=float)
+    return x_edges, _even(x_edges), v_edges, _even(v_edges)
+
+
+def _samples(values) -> np.ndarray:
+    return np.ascontiguousarray(values, dtype=float).reshape(-1)
 
 
 def cell_index(displacement, velocity, displacement_edges, velocity_edges) -> np.ndarray:
-    """Flat cell index of each sample, -1 outside the grid, shape (n_samples,)."""
-    nx, nv = displacement_edges.size - 1, velocity_edges.size - 1
-    displacement, velocity = np.asarray(displacement, float), np.asarray(velocity, float)
-    out = np.empty(displacement.size, dtype=np.int64)
-    for lo in range(0, displacement.size, 1 << 16):
-        hi = lo + (1 << 16)
-        ix = _bin_of(displacement[lo:hi], displacement_edges)
-        iv = _bin_of(velocity[lo:hi], velocity_edges)
-        inside = (ix >= 0) & (ix < nx) & (iv >= 0) & (iv < nv)
-        out[lo:hi] = np.where(inside, ix * nv + iv, -1)
+    """Flat cell index of each sample, -1 outside the grid, shape (n_samples,).
+
+    Sample k is in cell ix * n_v + iv with ix = ``searchsorted(displacement_edges, x_k,
+    side="right") - 1`` (likewise iv): on evenly spaced edges found from arithmetic and
+    corrected by one where rounding put it beside an edge (a compiled loop,
+    :mod:`forcestate.map_kernels`), so a value on an edge lands where the search puts it.
+    """
+    from forcestate.map_kernels import cells
+
+    x, v = _samples(displacement), _samples(velocity)
+    out = np.empty(x.size, dtype=np.int64)
+    cells(x, v, *_grid(displacement_edges, velocity_edges), out)
     return out
 
 
@@ -230,48 +232,33 @@ def force_state_map(
         Cells with fewer samples are holes.
     mask : ndarray of bool, shape (n_samples,), optional
         Only these samples are binned (as if the arrays were indexed by it, without the
-        copies: the record is walked in chunks of 2^16 samples, summing per cell).
+        copies: one compiled pass for the range, one for the cell sums).
 
     Returns
     -------
     ForceStateMap
     """
+    from forcestate.map_kernels import cell_sums, masked_range
+
     if min_count < 1:
         raise InputError("min_count must be at least 1")
-    n = np.size(displacement)
-    step = 1 << 16
-
-    def pieces():
-        for lo in range(0, n, step):
-            keep = slice(None) if mask is None else mask[lo : lo + step]
-            yield (
-                np.asarray(displacement[lo : lo + step], float)[keep],
-                np.asarray(velocity[lo : lo + step], float)[keep],
-                np.asarray(transmitted[lo : lo + step], float)[keep],
-            )
-
+    x, v, force = _samples(displacement), _samples(velocity), _samples(transmitted)
+    keep = np.zeros(0, dtype=bool) if mask is None else np.asarray(mask, dtype=bool).reshape(-1)
+    sizes = {x.size, v.size, force.size} | ({keep.size} if mask is not None else set())
+    if len(sizes) != 1:
+        raise InputError(
+            f"displacement, velocity, force (and mask) differ in length: {sorted(sizes)}"
+        )
     if edges is None:
-        ranges = [(x.min(), x.max(), v.min(), v.max()) for x, v, _ in pieces() if x.size]
-        if not ranges:
+        lo_x, hi_x, lo_v, hi_v, count = masked_range(x, v, keep)
+        if not count:
             raise InputError("no samples to map")
-        lows, highs = np.min(ranges, axis=0), np.max(ranges, axis=0)
-        edges = grid_edges(np.array([lows[0], highs[1]]), np.array([lows[2], highs[3]]), bins)
+        edges = grid_edges(np.array([lo_x, hi_x]), np.array([lo_v, hi_v]), bins)
     x_edges, v_edges = edges
-    nx, nv = x_edges.size - 1, v_edges.size - 1
+    nx, nv = np.size(x_edges) - 1, np.size(v_edges) - 1
     size = nx * nv
     count, total, squares = np.zeros(size, np.int64), np.zeros(size), np.zeros(size)
-    for x, v, force in pieces():
-        index = cell_index(x, v, x_edges, v_edges)
-        keep = index >= 0
-        index, force = index[keep], force[keep]
-        cells = None
-        if size > 4 * index.size:  # a fine grid: count over the cells this chunk visits
-            cells, index = np.unique(index, return_inverse=True)
-        n_cells = size if cells is None else cells.size
-        where = slice(None) if cells is None else cells
-        count[where] += np.bincount(index, minlength=n_cells)
-        total[where] += np.bincount(index, weights=force, minlength=n_cells)
-        squares[where] += np.bincount(index, weights=force**2, minlength=n_cells)
+    cell_sums(x, v, force, keep, *_grid(x_edges, v_edges), count, total, squares)
     shape = (nx, nv)
     return ForceStateMap(
         x_edges,
