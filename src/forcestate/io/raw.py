@@ -133,6 +133,7 @@ def _check_duplicates(table: RawTable) -> None:
 
 
 def _convert(raw: RawChannel, spec: ChannelSpec, role, source: str) -> tuple:
+    """(SI values, unit label, scale to SI, (min, max) of the SI values) of a raw channel."""
     unit = spec.unit if spec.unit is not None else raw.unit
     scale = spec.sign * scale_to_si(
         unit,
@@ -142,7 +143,7 @@ def _convert(raw: RawChannel, spec: ChannelSpec, role, source: str) -> tuple:
         source=source,
         channel=raw.name,
     )
-    values = validate.finite_values(raw.values, source=source, channel=raw.name)
+    values, extremes = validate.finite_extremes(raw.values, source=source, channel=raw.name)
     if not (np.isfinite(scale) and scale != 0):
         raise InputError(
             f"the scale to SI ({unit or 'SI'}, sensitivity {spec.sensitivity}) is {scale:.3g}: "
@@ -151,11 +152,12 @@ def _convert(raw: RawChannel, spec: ChannelSpec, role, source: str) -> tuple:
             channel=raw.name,
         )
     if spec.offset == 0.0 and scale == 1.0:
-        return values, unit, scale
+        return values, unit, scale, extremes
     with np.errstate(over="ignore", invalid="ignore"):
         scaled = values - spec.offset
         scaled *= scale
-    return validate.finite_values(scaled, source=source, channel=raw.name), unit, scale
+    scaled, extremes = validate.finite_extremes(scaled, source=source, channel=raw.name)
+    return scaled, unit, scale, extremes
 
 
 def _time_base(table, chosen, time_raw, channel_map, n) -> tuple:
@@ -165,7 +167,7 @@ def _time_base(table, chosen, time_raw, channel_map, n) -> tuple:
     if time_raw is not None:
         spec = channel_map.get("time") if channel_map else None
         spec = spec or ChannelSpec("time")
-        time, _, _ = _convert(time_raw, spec, "time", source)
+        time = _convert(time_raw, spec, "time", source)[0]
         if time.size != n:
             raise InputError(
                 f"has {time.size} samples but force has {n}", source=source, channel=time_raw.name
@@ -198,6 +200,30 @@ def _time_base(table, chosen, time_raw, channel_map, n) -> tuple:
             source=source,
         )
     return rate, start, warnings
+
+
+def _checks(channels: dict, extremes: dict, rate: float, source: str, strict: bool) -> list:
+    """The warnings of the SI channels' checks (constant, clipped, cycles, kinematics,
+    magnitudes), or the InputError of the first that fails; ``extremes`` by role."""
+    warnings = []
+    for role, channel in channels.items():
+        validate.check_not_constant(
+            channel.data, source=source, channel=channel.name, extremes=extremes[role]
+        )
+        warnings += validate.check_clipping(
+            channel.data, source=source, channel=channel.name, extremes=extremes[role]
+        )
+    force = channels[Role.FORCE]
+    warnings += validate.check_cycles(force.data, source=source, channel=force.name)
+    if Role.DISPLACEMENT in channels and Role.ACCELERATION in channels:
+        x, a = channels[Role.DISPLACEMENT], channels[Role.ACCELERATION]
+        warnings += validate.check_kinematics(
+            x.data, a.data, rate, source=source, names=(x.name, a.name), strict=strict
+        )
+    by_role = {role.value: (ch.name, ch.data) for role, ch in channels.items()}
+    by_value = {role.value: extremes[role] for role in channels}
+    warnings += validate.check_magnitudes(by_role, source=source, strict=strict, extremes=by_value)
+    return warnings
 
 
 def assemble(
@@ -252,12 +278,12 @@ def assemble(
             )
         users[raw.name] = role
     time_raw = picked.pop("time", None)
-    channels = {}
+    channels, extremes = {}, {}
     n = None
     for role_name, raw in picked.items():
         role = Role(role_name)
         spec = (channel_map.get(role_name) if channel_map else None) or ChannelSpec(role_name)
-        data, unit, scale = _convert(raw, spec, role, source)
+        data, unit, scale, extremes[role] = _convert(raw, spec, role, source)
         if n is not None and data.size != n:
             raise InputError(
                 f"has {data.size} samples but '{picked['force'].name}' has {n}",
@@ -270,19 +296,7 @@ def assemble(
     if n < 16:
         raise InputError(f"only {n} samples; at least 16 are needed", source=source)
     rate, start, warnings = _time_base(table, list(picked.values()), time_raw, channel_map, n)
-    warnings = [*table.warnings, *warnings]
-    for channel in channels.values():
-        validate.check_not_constant(channel.data, source=source, channel=channel.name)
-        warnings += validate.check_clipping(channel.data, source=source, channel=channel.name)
-    force = channels[Role.FORCE]
-    warnings += validate.check_cycles(force.data, source=source, channel=force.name)
-    if Role.DISPLACEMENT in channels and Role.ACCELERATION in channels:
-        x, a = channels[Role.DISPLACEMENT], channels[Role.ACCELERATION]
-        warnings += validate.check_kinematics(
-            x.data, a.data, rate, source=source, names=(x.name, a.name), strict=strict
-        )
-    by_role = {role.value: (ch.name, ch.data) for role, ch in channels.items()}
-    warnings += validate.check_magnitudes(by_role, source=source, strict=strict)
+    warnings = [*table.warnings, *warnings, *_checks(channels, extremes, rate, source, strict)]
     return Recording(
         sample_rate=rate,
         channels=channels,

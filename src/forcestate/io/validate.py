@@ -33,6 +33,12 @@ MAX_MAGNITUDE = 1e150  # squares and products of larger values overflow float64
 
 def finite_values(values, *, source: str, channel: str) -> np.ndarray:
     """``values`` as a 1-D float array; NaN/inf are an error saying how many and where."""
+    return finite_extremes(values, source=source, channel=channel)[0]
+
+
+def finite_extremes(values, *, source: str, channel: str) -> tuple:
+    """(``values`` as a 1-D float array, its (min, max)) as :func:`finite_values` checks
+    them: the extremes come from that check, for the checks that need them next."""
     try:
         array = np.asarray(values, dtype=float)
     except (TypeError, ValueError):
@@ -49,7 +55,7 @@ def finite_values(values, *, source: str, channel: str) -> np.ndarray:
     if np.isfinite(low) and np.isfinite(high):  # min and max propagate NaN and inf
         peak = max(abs(low), abs(high))
         if peak <= MAX_MAGNITUDE:
-            return array
+            return array, (low, high)
     nan = np.isnan(array)
     inf = np.isinf(array)
     if not (nan.any() or inf.any()) and array.size and np.abs(array).max() > MAX_MAGNITUDE:
@@ -78,32 +84,7 @@ def _extremes(values: np.ndarray) -> tuple:
     return float(values.min()), float(values.max())
 
 
-TIME_CHUNK = 1 << 18  # the time checks walk the column in chunks of this many samples
 MEDIAN_STEPS = 1 << 20  # the median step is taken over at most this many steps
-
-
-def _chunks(n: int, size: int = TIME_CHUNK):
-    return ((lo, min(lo + size, n)) for lo in range(0, n, size))
-
-
-def _uniform_grid(time: np.ndarray) -> tuple:
-    """(step, start) of the least-squares line time ~ start + step * index [s].
-
-    The sums over the index are closed-form; times are taken relative to the first and
-    summed chunk by chunk (no temporaries the size of the record).
-    """
-    n = time.size
-    centre = 0.5 * (n - 1)
-    total = weighted = 0.0
-    for lo, hi in _chunks(n):
-        relative = time[lo:hi] - time[0]
-        total += float(relative.sum())
-        weighted += float(np.dot(np.arange(lo, hi, dtype=float), relative))
-    mean = total / n
-    # sum_i (i - centre) (t_i - mean) = sum_i i t_i - centre n mean; sum_i (i - centre)^2:
-    spread = n * (n * n - 1.0) / 12.0
-    step = (weighted - centre * n * mean) / spread
-    return step, float(time[0]) + mean - step * centre
 
 
 def _median_step(time: np.ndarray) -> float:
@@ -116,61 +97,55 @@ def _median_step(time: np.ndarray) -> float:
     return float(np.median(np.concatenate([np.diff(time[s : s + length + 1]) for s in starts])))
 
 
-def _check_steps(time: np.ndarray, median: float, *, source: str, channel: str) -> None:
-    """Times must increase, and no step may be a whole number (2, 3...) of median steps."""
-    gaps, first = 0, None
-    for lo, hi in _chunks(time.size - 1):
-        steps = np.diff(time[lo : hi + 1])
-        bad = np.flatnonzero(steps <= 0)
-        if bad.size:
-            at = lo + int(bad[0]) + 1
-            raise InputError(
-                f"time is not increasing at sample {at} "
-                f"({time[at - 1]:.9g} s then {time[at]:.9g} s)",
-                source=source,
-                channel=channel,
-            )
-        ratio = steps / median  # a missing sample lands on the grid (2, 3... steps); jitter not
-        found = np.flatnonzero((ratio > 1.5) & (np.abs(ratio - np.round(ratio)) < 0.25))
-        if found.size and first is None:
-            first = (lo + int(found[0]), float(ratio[found[0]]))
-        gaps += found.size
-    if gaps:
+def _checked_steps(time: np.ndarray, *, source: str, channel: str) -> tuple:
+    """(step [s], start [s]) of the least-squares line time ~ start + step * index, after
+    checking that the times increase and that no step is a whole number (2, 3...) of
+    median steps (a missing sample lands on the grid; jitter does not).
+
+    One compiled pass over the steps (:func:`~forcestate.io.validate_kernels.time_steps`);
+    the sums over the index in the line's normal equations are closed-form.
+    """
+    from forcestate.io.validate_kernels import time_steps
+
+    time = np.ascontiguousarray(time, dtype=float)
+    bad, gaps, first, ratio, total, weighted = time_steps(time, _median_step(time))
+    if bad >= 0:
         raise InputError(
-            f"time has {gaps} gap(s), the first after sample {first[0]} "
-            f"({first[1]:.3g} steps long); samples are missing",
+            f"time is not increasing at sample {bad} "
+            f"({time[bad - 1]:.9g} s then {time[bad]:.9g} s)",
             source=source,
             channel=channel,
         )
-
-
-def _worst_deviation(time: np.ndarray, step: float, start: float) -> tuple:
-    """(largest |time - grid| in steps, its sample) over the uniform grid start + step i."""
-    worst, where = -1.0, 0
-    for lo, hi in _chunks(time.size):
-        deviation = np.arange(lo, hi, dtype=float)
-        deviation *= step
-        deviation += start
-        np.subtract(time[lo:hi], deviation, out=deviation)
-        np.abs(deviation, out=deviation)
-        index = int(np.argmax(deviation))
-        if deviation[index] > worst:
-            worst, where = float(deviation[index]), lo + index
-    return worst / step, where
+    if gaps:
+        raise InputError(
+            f"time has {gaps} gap(s), the first after sample {first} "
+            f"({ratio:.3g} steps long); samples are missing",
+            source=source,
+            channel=channel,
+        )
+    n = time.size
+    centre, mean = 0.5 * (n - 1), total / n
+    # sum_i (i - centre) (t_i - mean) = sum_i i t_i - centre n mean; sum_i (i - centre)^2:
+    spread = n * (n * n - 1.0) / 12.0
+    step = (weighted - centre * n * mean) / spread
+    return step, float(time[0]) + mean - step * centre
 
 
 def time_base(time: np.ndarray, *, source: str, channel: str = "time") -> tuple:
     """Sample rate [Hz], start time [s] and warnings of a time column [s].
 
     The rate comes from a least-squares line through the times, so times printed with
-    few digits still give an accurate rate (in closed form over the sample index, O(n),
-    in chunks of 2^18 samples).
+    few digits still give an accurate rate (in closed form over the sample index, O(n):
+    one compiled pass for the steps and the line's sums, one for the deviation from it).
     """
+    from forcestate.io.validate_kernels import worst_deviation
+
     if time.size < 2:
         raise InputError("the time column has fewer than 2 samples", source=source, channel=channel)
-    _check_steps(time, _median_step(time), source=source, channel=channel)
-    step, start = _uniform_grid(time)
-    worst, where = _worst_deviation(time, step, start)
+    time = np.ascontiguousarray(time, dtype=float)
+    step, start = _checked_steps(time, source=source, channel=channel)
+    worst, where = worst_deviation(time, step, start)
+    worst /= step
     if worst > TIME_JITTER_ERROR:
         raise InputError(
             f"time is not uniformly sampled: sample {where} is "
@@ -187,9 +162,14 @@ def time_base(time: np.ndarray, *, source: str, channel: str = "time") -> tuple:
     return 1.0 / step, float(time[0]), warnings
 
 
-def check_not_constant(values: np.ndarray, *, source: str, channel: str) -> None:
-    """A channel that does not change carries no information: an error."""
-    low, high = _extremes(values)
+def check_not_constant(
+    values: np.ndarray, *, source: str, channel: str, extremes: tuple | None = None
+) -> None:
+    """A channel that does not change carries no information: an error.
+
+    ``extremes``: the channel's (min, max) when already known (else computed).
+    """
+    low, high = _extremes(values) if extremes is None else extremes
     spread, level = high - low, max(abs(low), abs(high))
     if spread == 0.0 or spread <= 1e-12 * level:
         raise InputError(
@@ -199,27 +179,30 @@ def check_not_constant(values: np.ndarray, *, source: str, channel: str) -> None
         )
 
 
-def check_clipping(values: np.ndarray, *, source: str, channel: str) -> list:
+def check_clipping(
+    values: np.ndarray, *, source: str, channel: str, extremes: tuple | None = None
+) -> list:
     """Samples stuck at the extreme values in flat runs mean a saturated sensor.
 
     Returns warnings for a few such samples; raises when more than
-    ``CLIP_ERROR_FRACTION`` of the record is at the rails.
+    ``CLIP_ERROR_FRACTION`` of the record is at the rails.  ``extremes``: the channel's
+    (min, max) when already known (else computed).
     """
-    low, high = _extremes(values)
+    from forcestate.io.validate_kernels import rail_samples
+
+    low, high = _extremes(values) if extremes is None else extremes
     tolerance = 1e-9 * (high - low)
-    stuck = 0
-    # |x - rail| <= tolerance, one comparison each (every sample lies between the rails)
-    for at in (values >= high - tolerance, values <= low + tolerance):
-        runs = at[1:] & at[:-1]  # two neighbours both on the rail
-        if runs.any():
-            stuck += int(at.sum())
+    # |x - rail| <= tolerance, one comparison each (every sample lies between the rails); a
+    # rail counts when two neighbours both sit on it
+    values = np.ascontiguousarray(values, dtype=float)
+    stuck = sum(rail_samples(values, low + tolerance, high - tolerance))
     if stuck == 0:
         return []
     fraction = stuck / values.size
     if fraction > CLIP_ERROR_FRACTION and stuck >= 4:
         raise InputError(
             f"is clipped: {stuck} samples ({100 * fraction:.2g} %) sit at the extreme values "
-            f"{values.min():.6g} / {values.max():.6g}; the sensor or its range saturated",
+            f"{low:.6g} / {high:.6g}; the sensor or its range saturated",
             source=source,
             channel=channel,
         )
@@ -229,24 +212,17 @@ def check_clipping(values: np.ndarray, *, source: str, channel: str) -> list:
 def count_cycles(values: np.ndarray) -> float:
     """Excitation cycles: zero crossings of the mean-removed signal, with hysteresis.
 
-    Walks the record in chunks of 2^18 samples (no temporaries the size of the record).
+    A crossing is a change of side between consecutive samples more than a tenth of the
+    RMS from the mean; compiled passes, no temporaries the size of the record.
     """
-    values = np.asarray(values, dtype=float)
+    from forcestate.io.validate_kernels import centred_squares, sign_changes
+
+    values = np.ascontiguousarray(values, dtype=float)
     mean = float(np.mean(values))
-    squares = sum(float(np.sum((values[lo:hi] - mean) ** 2)) for lo, hi in _chunks(values.size))
-    level = 0.1 * float(np.sqrt(squares / values.size))
+    level = 0.1 * float(np.sqrt(centred_squares(values, mean) / values.size))
     if level == 0.0:
         return 0.0
-    changes, last, seen = 0, 0, 0
-    for lo, hi in _chunks(values.size):
-        centred = values[lo:hi] - mean
-        signs = np.where(centred > level, 1, np.where(centred < -level, -1, 0))
-        signs = signs[signs != 0]
-        if signs.size == 0:
-            continue
-        seen += signs.size
-        changes += int(np.count_nonzero(np.diff(signs))) + int(last != 0 and signs[0] != last)
-        last = int(signs[-1])
+    changes, seen = sign_changes(values, mean, level)
     if seen < 2:
         return 0.0
     return float(changes) / 2.0
@@ -267,8 +243,8 @@ def check_cycles(force: np.ndarray, *, source: str, channel: str) -> list:
     return []
 
 
-def _magnitude(values, limits, what, unit, hint, *, source, channel, strict) -> list:
-    peak = max(abs(v) for v in _extremes(values))
+def _magnitude(values, limits, what, unit, hint, *, source, channel, strict, extremes) -> list:
+    peak = max(abs(v) for v in (_extremes(values) if extremes is None else extremes))
     low, high = limits
     if low <= peak <= high:
         return []
@@ -281,14 +257,19 @@ def _magnitude(values, limits, what, unit, hint, *, source, channel, strict) -> 
     return [f"{source}: channel '{channel}': {message}"]
 
 
-def check_magnitudes(channels: dict, *, source: str, strict: bool = True) -> list:
+def check_magnitudes(
+    channels: dict, *, source: str, strict: bool = True, extremes: dict | None = None
+) -> list:
     """Displacement and acceleration magnitudes that suggest a wrong unit.
 
     Parameters
     ----------
     channels : dict of str to (name, ndarray)
         SI data by role name.
+    extremes : dict of str to (float, float), optional
+        (min, max) of the data by role name, where already known.
     """
+    extremes = extremes or {}
     warnings = []
     if "displacement" in channels:
         name, values = channels["displacement"]
@@ -301,6 +282,7 @@ def check_magnitudes(channels: dict, *, source: str, strict: bool = True) -> lis
             source=source,
             channel=name,
             strict=strict,
+            extremes=extremes.get("displacement"),
         )
     if "acceleration" in channels:
         name, values = channels["acceleration"]
@@ -313,6 +295,7 @@ def check_magnitudes(channels: dict, *, source: str, strict: bool = True) -> lis
             source=source,
             channel=name,
             strict=strict,
+            extremes=extremes.get("acceleration"),
         )
     return warnings
 
