@@ -181,8 +181,8 @@ def band_gain(recording, states) -> BandGain | None:
 def _restore(values: np.ndarray, gain: BandGain, sample_rate: float, out=None) -> np.ndarray:
     """``values`` times the zero-phase FIR 1 + u + u^2, u = -c (second difference) / h^2.
 
-    ``out`` may be ``values`` itself (in place): the record is walked in chunks of 2^16
-    samples, each filtered from a copy of its samples and the two either side.
+    ``out`` may be ``values`` itself (in place): one compiled pass that keeps the two
+    samples behind as they were (:func:`~forcestate.fit.restore_kernel.five_taps`).
     """
     u = gain.curvature * sample_rate**2
     # u applied twice: (-[1, -2, 1])^2 = [1, -4, 6, -4, 1]; ends padded by odd reflection
@@ -196,21 +196,14 @@ def _restore(values: np.ndarray, gain: BandGain, sample_rate: float, out=None) -
         padded = np.pad(values, 2, mode="reflect", reflect_type="odd")
         out[:] = np.convolve(padded, taps, mode="valid")
         return out
+    from forcestate.fit.restore_kernel import five_taps
+
     # numpy's odd reflection (np.pad(values, 2, "reflect", reflect_type="odd")) at each end
     before = 2.0 * values[0] - values[[2, 1]]
     after = 2.0 * values[-1] - values[[-2, -3]]
-    step = 1 << 16
-    for lo in range(0, n, step):
-        hi = min(lo + step, n)
-        right = values[hi : hi + 2] if hi + 2 <= n else np.concatenate([values[hi:], after])[:2]
-        window = np.concatenate([before, values[lo:hi], right])  # read before writing
-        before = window[-4:-2].copy()  # the chunk's last two samples, as they were
-        # np.convolve(padded, taps, "valid") as five shifted products (numpy's convolve
-        # makes a call per output sample: 0.7 s for 1e7 samples)
-        piece = out[lo:hi]
-        np.multiply(window[: hi - lo], taps[4], out=piece)
-        for k in (1, 2, 3, 4):
-            piece += taps[4 - k] * window[k : k + hi - lo]
+    # np.convolve(padded, taps, "valid") in one compiled pass (numpy's convolve makes a call
+    # per output sample: 0.7 s for 1e7 samples), the products summed in its order
+    five_taps(np.ascontiguousarray(values), taps, before, after, out)
     return out
 
 
