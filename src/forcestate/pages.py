@@ -44,3 +44,37 @@ def small_pages():
         yield
     finally:
         _set_madvise_hugepage(previous)
+
+
+def _mapping_of(array):
+    """The ``mmap.mmap`` an array is a view of (through its bases), or None."""
+    import mmap
+
+    base, seen = array, 0
+    while base is not None and seen < 16:
+        if isinstance(base, mmap.mmap):
+            return base
+        base = base.obj if isinstance(base, memoryview) else getattr(base, "base", None)
+        seen += 1
+    return None
+
+
+def release_pages(array) -> bool:
+    """Drop this process's resident pages of an array mapped from a file; True if it was.
+
+    For a view of a read-only file mapping (the ``.npz`` members of
+    :mod:`forcestate.io.npzmap`) the pages leave the process's resident set
+    (``madvise(MADV_DONTNEED)``) but stay in the page cache: a later read faults them back
+    in from there, with the same values.  Arrays that are not file mappings are left alone.
+    """
+    import mmap
+
+    mapping = _mapping_of(array)
+    advice = getattr(mmap, "MADV_DONTNEED", None)
+    if mapping is None or advice is None or mapping.closed:
+        return False
+    try:
+        mapping.madvise(advice)
+    except (OSError, ValueError):
+        return False
+    return True

@@ -62,7 +62,7 @@ from forcestate.fit.uncertainty import Uncertainty, mass_sensitivity
 from forcestate.forcemap import force_state_map, masked_rms, transmitted_force
 from forcestate.identification import Identification
 from forcestate.model import IdentifiedModel, Parameter
-from forcestate.pages import small_pages
+from forcestate.pages import release_pages, small_pages
 from forcestate.planning import ErrorAnalysis, natural_frequency
 from forcestate.recording import Recording
 from forcestate.terms import (
@@ -201,6 +201,8 @@ def _estimated_states(
         gain = band_gain(recording, states)
         if gain is not None:
             states = restore_states(states, gain, in_place=own_states)
+    for role in recording.motion_roles:  # read from here on only by figures, if at all
+        release_pages(recording.get(role))
     return states, force, cutoff, gain
 
 
