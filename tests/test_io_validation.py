@@ -173,3 +173,37 @@ def test_cli_prints_one_line_and_exits_2(tmp_path, capsys):
     assert code == 2
     assert err.count("\n") == 1 and err.startswith("forcestate: error:") and "sample(s) 7" in err
     assert not out.exists()
+
+
+def test_time_base_equals_a_least_squares_line_and_the_checks_equal_plain_numpy():
+    """Independent references: numpy.polyfit for the rate and start, and whole-array numpy
+    for the clipping count and the hysteresis crossings of the compiled passes."""
+    from forcestate.io import validate
+
+    rng = np.random.default_rng(3)
+    n, fs = 300_001, 2500.0
+    time = 12.5 + np.arange(n) / fs + 0.004 / fs * rng.standard_normal(n)  # 0.4 % jitter
+    rate, start, warnings = validate.time_base(time, source="x")
+    slope, intercept = np.polyfit(np.arange(n, dtype=float), time, 1)
+    np.testing.assert_allclose(rate, 1.0 / slope, rtol=1e-12, err_msg="rate [Hz] vs polyfit")
+    np.testing.assert_allclose(start, time[0], rtol=0, atol=0, err_msg="start [s]")
+    worst = np.max(np.abs(time - (intercept + slope * np.arange(n)))) / slope
+    assert warnings == [
+        f"x: time jitters by up to {100 * worst:.1f} % of a step; treated as uniform at "
+        f"{1.0 / slope:.6g} Hz"
+    ]
+    signal = np.sin(2 * np.pi * 3.0 * np.arange(n) / fs) + 0.01 * rng.standard_normal(n)
+    signal[1000:1010] = signal.max()  # a flat run at the upper rail
+    low, high = signal.min(), signal.max()
+    tolerance = 1e-9 * (high - low)
+    at = signal >= high - tolerance
+    expected = int(at.sum()) if (at[1:] & at[:-1]).any() else 0
+    at = signal <= low + tolerance
+    expected += int(at.sum()) if (at[1:] & at[:-1]).any() else 0
+    found = validate.check_clipping(signal, source="x", channel="force")
+    assert found == [f"x: channel 'force' may be clipped ({expected} samples at its extremes)"]
+    centred = signal - signal.mean()
+    level = 0.1 * np.sqrt(np.mean(centred**2))
+    signs = np.where(centred > level, 1, np.where(centred < -level, -1, 0))
+    signs = signs[signs != 0]
+    assert validate.count_cycles(signal) == np.count_nonzero(np.diff(signs)) / 2.0
