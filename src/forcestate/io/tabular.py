@@ -26,6 +26,11 @@ from forcestate.io.npzmap import mapped_npz
 from forcestate.io.raw import RawChannel, RawTable, finish
 from forcestate.recording import Recording
 
+# pyarrow's CSV parse on its own thread pool costs here (2 cores shared) 2-6x the wall and
+# CPU time of one thread on a 70 MB file (1.2-2.3 s against 0.38 s wall, 0.6-1.1 against 0.18
+# CPU s), the pool's start included; one thread reads 4 MiB blocks below THREADED_BYTES
+THREADED_BYTES = 256 << 20
+BLOCK_BYTES = 4 << 20
 _HEADER = re.compile(r"^\s*(?P<name>.*?)\s*(?:[\[(](?P<unit>[^\])]*)[\])])?\s*$")
 RATE_NAMES = ("sample_rate", "fs", "sampling_rate")
 
@@ -104,7 +109,11 @@ def _arrow_table(path, source: str) -> RawTable | None:
     try:
         table = arrow_csv.read_csv(
             pa.py_buffer(memoryview(data)[end:]),  # the body, without a copy
-            read_options=arrow_csv.ReadOptions(column_names=keys),
+            read_options=arrow_csv.ReadOptions(
+                column_names=keys,
+                use_threads=len(data) > THREADED_BYTES,
+                block_size=BLOCK_BYTES,
+            ),
             parse_options=arrow_csv.ParseOptions(delimiter=delimiter),
             convert_options=arrow_csv.ConvertOptions(
                 column_types=dict.fromkeys(keys, pa.float64()),
