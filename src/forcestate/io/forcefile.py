@@ -78,7 +78,7 @@ def read_force_file(
     for role in ("force", "displacement"):
         if role in picked:
             spec = (mapping.get(role) if mapping else None) or ChannelSpec(role)
-            out[role], _, _ = _convert(picked[role], spec, Role(role), source)
+            out[role] = _convert(picked[role], spec, Role(role), source)[0]
     n = out["force"].size
     if "displacement" in out and out["displacement"].size != n:
         raise InputError(

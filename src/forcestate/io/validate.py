@@ -74,7 +74,7 @@ def finite_extremes(values, *, source: str, channel: str) -> tuple:
             source=source,
             channel=channel,
         )
-    return array
+    return array, (low, high)  # empty: NaN extremes, refused by the checks that need them
 
 
 def _extremes(values: np.ndarray) -> tuple:
