@@ -325,17 +325,17 @@ def run_smoother(
         for i, (column, scale) in enumerate(zip(columns, modal["input_scale"], strict=True)):
             means[i] = sum(float(np.sum(column[s : s + block_size] / scale)) for s in starts)
         means /= n_samples
-    buffer = np.empty((len(columns), min(block_size, n_samples)))
+    buffer = np.empty(len(columns) * min(block_size, n_samples))
 
-    def scaled(lo, hi, out):  # the scaled inputs of samples lo:hi, into ``out``
-        y = out[:, : hi - lo]
+    def scaled(lo, hi, out):  # the scaled inputs of samples lo:hi, C-ordered in ``out``
+        y = out[: len(columns) * (hi - lo)].reshape(len(columns), hi - lo)
         for i, column in enumerate(columns):
             np.divide(column[lo:hi], modal["input_scale"][i], out=y[i])
             y[i] -= means[i]
         return y
 
     warm = min(modal["warm"], n_samples)
-    state = _warm_state(gains, scaled(0, warm, np.empty((len(columns), warm))))
+    state = _warm_state(gains, scaled(0, warm, np.empty(len(columns) * warm)))
     states = np.empty((gains.n_states, n_samples))
     operands = _operands(gains, "forward")
     state = _state4(state, gains.n_states)
