@@ -159,3 +159,31 @@ def test_identify_defaults_equal_a_plain_lstsq_on_its_own_states():
         rtol=1e-9,
         err_msg="identify's coefficients [SI] vs lstsq on its states",
     )
+
+
+def test_a_noise_free_fit_and_a_far_pilot_still_equal_lstsq():
+    """The single pass expands about a pilot fit on a few spans: on an exact model (the
+    residual at rounding level) and on a record whose early spans mislead the pilot (a
+    column that is zero there), the result is still the whole design's lstsq."""
+    columns, _, used, _ = _problem(seed=5)
+    truth = np.array([1e5, 20.0, 3e10, 5.0])
+    exact = columns @ truth
+    fit = fit_in_chunks(lambda lo, hi: columns[lo:hi], exact, used, tuple("abcd"), n_excluded=0)
+    np.testing.assert_allclose(fit.coefficients, truth, rtol=1e-9, err_msg="noise-free [SI]")
+    assert fit.statistics.rms_residual <= 1e-9 * np.sqrt(np.mean(exact[used] ** 2))
+    skewed = columns.copy()
+    skewed[: N // 2, 1] = 0.0  # b1's column absent from the first half
+    rng = np.random.default_rng(6)
+    target = skewed @ truth + rng.standard_normal(N)
+    fit = fit_in_chunks(lambda lo, hi: skewed[lo:hi], target, used, tuple("abcd"), n_excluded=0)
+    coefficients, _, _ = _plain_lstsq(skewed, target, used)
+    np.testing.assert_allclose(
+        fit.coefficients, coefficients, rtol=1e-10, err_msg="coefficients [SI] vs lstsq"
+    )
+    residual = target[used] - skewed[used] @ coefficients
+    np.testing.assert_allclose(
+        fit.statistics.rms_residual,
+        np.sqrt(np.mean(residual**2)),
+        rtol=1e-10,
+        err_msg="RMS residual [N]",
+    )

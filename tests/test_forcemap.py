@@ -208,3 +208,28 @@ def test_a_masked_map_equals_the_map_of_the_indexed_samples():
         masked.total_squares, whole.total_squares, rtol=1e-12, err_msg="cell sums of squares [N^2]"
     )
     np.testing.assert_array_equal(masked.displacement_edges, whole.displacement_edges)
+
+
+def test_a_masked_map_on_uneven_edges_equals_the_map_of_the_kept_samples():
+    """The compiled pass skips masked samples and bins by search on uneven edges: the same
+    sums as numpy's bincount of the kept samples' searchsorted cells."""
+    rng = np.random.default_rng(11)
+    x, v, f = rng.normal(size=(3, 50_000))
+    keep = rng.random(50_000) > 0.3
+    x_edges = np.array([-4.0, -1.0, -0.2, 0.0, 0.5, 4.0])  # uneven
+    v_edges = np.linspace(-4.0, 4.0, 8)
+    fmap = force_state_map(x, v, f, edges=(x_edges, v_edges), mask=keep)
+    ix = np.searchsorted(x_edges, x[keep], side="right") - 1
+    iv = np.searchsorted(v_edges, v[keep], side="right") - 1
+    inside = (ix >= 0) & (ix < 5) & (iv >= 0) & (iv < 7)
+    cell = (ix * 7 + iv)[inside]
+    np.testing.assert_array_equal(fmap.count.ravel(), np.bincount(cell, minlength=35))
+    np.testing.assert_allclose(
+        fmap.total.ravel(),
+        np.bincount(cell, weights=f[keep][inside], minlength=35),
+        rtol=1e-12,
+        atol=1e-9,
+        err_msg="per-cell sums of F_T [N]",
+    )
+    with pytest.raises(InputError, match="differ in length"):
+        force_state_map(x, v, f, edges=(x_edges, v_edges), mask=keep[:-1])
