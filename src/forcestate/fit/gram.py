@@ -4,25 +4,31 @@ A fit of fixed terms on samples, F_T ~ X c, needs of the design X (n_used x p) o
 column-scaled Gram matrix, X^T y, y^T y and, for the batch-means uncertainty, the score
 sums S_b = sum_{t in b} X_t r_t of the batches of :func:`~forcestate.fit.uncertainty.
 batch_bounds`.  :func:`fit_in_chunks` builds X chunk by chunk (``CHUNK`` samples, from a
-callable) and makes two passes:
+callable) and makes one pass:
 
-1. the Gram matrix of [X | y | a] (a: the estimated acceleration, for the mass
-   sensitivity -pinv(X) a of a fixed mass) and the column sums;
-2. after solving, the residual r = y - X c of each chunk: its sums of squares and the
-   batch score sums.
+0. a pilot fit c0 (column-scaled ``lstsq``) on eight 8192-sample spans spread over the
+   record (the whole record when it is shorter), and the mean m0 of their y;
+1. per batch b, the Gram matrix G_b of [X | r0 | y - m0 | a] over its used rows, with
+   r0 = y - X c0 (a: the estimated acceleration, for the mass sensitivity -pinv(X) a of a
+   fixed mass), summed by a compiled kernel that gathers 256 used rows at a time.
+
+The solve gives the correction d = c - c0 from G = sum_b G_b and X^T r0; then
+r^T r = r0^T r0 - 2 d^T X^T r0 + d^T X^T X d and S_b = X_b^T r0 - X_b^T X_b d.  Because r0
+is already the residual of a near solution, neither cancels as the raw sums would (X^T y
+and X^T X c agree to many digits when the fit is good); the target's sums are about m0.
 
 Solve: with the columns scaled to unit RMS (as :func:`~forcestate.fit.linear.fit_linear`
 does), the scaled Gram G = D^-1 X^T X D^-1 has eigenvalues s_i^2, the squared singular
 values of the scaled design; the rank counts s_i > eps max(n, p) s_max (numpy's
-``lstsq`` rule) and c = D^-1 V diag(1/s^2) V^T D^-1 X^T y over them.  The normal
+``lstsq`` rule) and d = D^-1 V diag(1/s^2) V^T D^-1 X^T r0 over them.  The normal
 equations lose accuracy as the square of the condition number, so when the scaled design's
-condition exceeds ``GRAM_CONDITION`` (1e4, where the fit already warns) the first pass is
-repeated as a TSQR: the R factor of [X | y | a] merged chunk by chunk (QR of the stacked
+condition exceeds ``GRAM_CONDITION`` (1e4, where the fit already warns) a second pass
+solves by TSQR: the R factor of [X | y | a] merged chunk by chunk (QR of the stacked
 triangles), solved like ``lstsq`` on the small triangle; the result then agrees with a
 ``lstsq`` of the whole design to rounding whatever the conditioning.
 
 Memory: a few chunks of p columns, whatever the record's length; time: the p-column
-design is built twice, each time in cache-sized pieces.
+design is built once (twice with TSQR), in cache-sized pieces.
 """
 
 from __future__ import annotations
