@@ -1,5 +1,5 @@
-"""The command line starts OpenBLAS with one thread and numpy without huge-page advice
-(forcestate.threads.one_blas_thread_at_load, small_pages_at_load)."""
+"""The command line starts OpenBLAS with one thread (forcestate.threads.one_blas_thread_at_load)
+and runs its command without numpy's huge-page advice (forcestate.pages.small_pages)."""
 
 from __future__ import annotations
 
@@ -12,6 +12,19 @@ PROBE = (
     "import json, os, sys\n"
     "from forcestate.cli import main\n"
     "main(['--version'])\n"
+    "from forcestate import cli\n"
+    "seen = {}\n"
+    "def probe(args):\n"
+    "    try:\n"
+    "        from numpy._core.multiarray import _set_madvise_hugepage as advice\n"
+    "    except ImportError:  # numpy 1.26\n"
+    "        from numpy.core.multiarray import _set_madvise_hugepage as advice\n"
+    "    seen['during'] = advice(False)  # the setting the command runs with\n"
+    "    advice(seen['during'])\n"
+    "    return 0\n"
+    "args = cli.build_parser().parse_args(['--version'])\n"
+    "args.func, args.json, args.report, args.plots = probe, None, None, None\n"
+    "cli._run(args)\n"
     "import numpy\n"
     "from threadpoolctl import threadpool_info\n"
     "blas = [i['num_threads'] for i in threadpool_info() if i['user_api'] == 'blas']\n"
@@ -19,9 +32,9 @@ PROBE = (
     "    from numpy._core.multiarray import _set_madvise_hugepage\n"
     "except ImportError:  # numpy 1.26\n"
     "    from numpy.core.multiarray import _set_madvise_hugepage\n"
-    "hugepage = _set_madvise_hugepage(True)  # returns the setting numpy started with\n"
+    "after = _set_madvise_hugepage(True)  # the setting restored after the command\n"
     "print(json.dumps({'env': os.environ.get('OPENBLAS_NUM_THREADS'), 'blas': blas,\n"
-    "                  'hugepage': hugepage}))\n"
+    "                  'during': seen['during'], 'after': after}))\n"
 )
 
 
@@ -45,10 +58,13 @@ def test_users_openblas_threads_are_kept():
     assert all(n == 2 for n in seen["blas"]), seen
 
 
-def test_cli_loads_numpy_without_huge_page_advice():
+def test_cli_runs_its_command_without_huge_page_advice():
     env = {k: v for k, v in os.environ.items() if k != "NUMPY_MADVISE_HUGEPAGE"}
-    assert _probe(env)["hugepage"] is False
+    seen = _probe(env)
+    assert seen["during"] is False, seen
+    assert seen["after"] is True, seen  # numpy's default, restored after the command
 
 
 def test_users_huge_page_choice_is_kept():
-    assert _probe({**os.environ, "NUMPY_MADVISE_HUGEPAGE": "1"})["hugepage"] is True
+    seen = _probe({**os.environ, "NUMPY_MADVISE_HUGEPAGE": "1"})
+    assert seen["during"] is True, seen

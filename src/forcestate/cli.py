@@ -25,7 +25,7 @@ from forcestate.cli_identify import add_identify_parser
 from forcestate.cli_simulate import add_simulate_parser
 from forcestate.cli_stream import add_batch_parser
 from forcestate.errors import InputError
-from forcestate.threads import one_blas_thread_at_load, small_pages_at_load
+from forcestate.threads import one_blas_thread_at_load
 
 
 class _Parser(argparse.ArgumentParser):
@@ -247,18 +247,18 @@ def build_parser() -> argparse.ArgumentParser:
 def _run(args) -> int:
     """The command inside one output transaction, SIGTERM raising like SIGINT."""
     from forcestate.cli_checks import extension_warnings, interruptible, output_transaction, warn
+    from forcestate.pages import small_pages
 
     with interruptible():
         transaction = output_transaction(args)
         warn(extension_warnings(args))
-        with transaction:
+        with transaction, small_pages():  # record-sized arrays on small pages
             return args.func(args)
 
 
 def main(argv=None) -> int:
     """Entry point of ``forcestate``; returns the exit code."""
     one_blas_thread_at_load()  # before build_parser imports numpy
-    small_pages_at_load()
     parser = build_parser()
     try:
         args = parser.parse_args(argv)

@@ -45,25 +45,6 @@ def one_blas_thread_at_load() -> bool:
     return True
 
 
-def small_pages_at_load() -> bool:
-    """Have numpy allocate its large arrays on ordinary pages, for a process that runs
-    forcestate: sets ``NUMPY_MADVISE_HUGEPAGE=0`` before numpy is imported.
-
-    numpy advises the kernel to back every array over 4 MB with transparent huge pages.
-    Where a huge page is costly to find (fragmented memory, a VM whose memory is reclaimed
-    by DAMON, as on the benchmark machine) the first touch of each new array stalls: 300 MB
-    of fresh arrays took 0.36-2.3 s with the advice and 0.22-0.26 s without it, and the
-    term selection of a 1e6-sample record 1.2-1.6 CPU-s with it, 0.92-0.98 without (the
-    sys-time spikes of --fit-mass runs, up to 1.5 s, went away).  The record is read
-    once or a few times, so the TLB gain of huge pages is small.  A no-op (returns False)
-    when numpy is already loaded or the variable is set (the user's choice wins).
-    """
-    if "numpy" in sys.modules or "NUMPY_MADVISE_HUGEPAGE" in os.environ:
-        return False
-    os.environ["NUMPY_MADVISE_HUGEPAGE"] = "0"
-    return True
-
-
 def on_one_blas_thread(function):
     """Decorator: run ``function`` inside :func:`single_threaded_blas`."""
 

@@ -113,6 +113,21 @@ def _state4(state, n: int) -> np.ndarray:
     return out
 
 
+def _run_modal(specs, inputs: np.ndarray, state: np.ndarray) -> np.ndarray:
+    """w_k = B w_{k-1} + e_k for the block-diagonal B of ``specs``, from w_{-1} = ``state``.
+
+    ``inputs`` e, shape (n, N), in modal coordinates; the forward kernel with an identity
+    input matrix (its products with the zeros and ones are exact), for the jerk search's
+    runs over a segment's ends (:mod:`forcestate.estimation.smoother_gcv`).
+    """
+    e = np.ascontiguousarray(inputs, dtype=float)
+    n = e.shape[0]
+    out = np.empty_like(e)
+    identity = _padded(np.eye(n), 4, n)
+    _forward_kernel(e, identity, _dense_blocks(specs, n), _state4(state, n), out, 0)
+    return out
+
+
 def _offsets(gains: SmootherGains, chunks: Sequence) -> np.ndarray:
     """Record means of velocity and acceleration removed when there is no displacement."""
     offsets = np.zeros(len(gains.channels))
