@@ -52,3 +52,24 @@ def test_a_file_that_is_not_a_zip_is_left_to_numpy(tmp_path):
     path = tmp_path / "x.npz"
     path.write_bytes(b"not a zip archive at all")
     assert mapped_npz(path) is None
+
+
+def test_a_member_whose_local_header_lies_past_the_end_is_left_to_numpy(tmp_path):
+    """A damaged central directory (found by hypothesis): no struct.error from the map."""
+    import struct
+
+    from forcestate.errors import InputError
+
+    path = tmp_path / "damaged.npz"
+    np.savez(path, force=np.arange(10.0))
+    data = bytearray(path.read_bytes())
+    entry = data.rfind(b"PK\x01\x02")  # the central directory entry of the member
+    struct.pack_into("<I", data, entry + 42, len(data) - 5)  # its local header's offset
+    path.write_bytes(bytes(data))
+    assert mapped_npz(path) is None
+    try:
+        read_npz(path)
+    except InputError as error:
+        assert "damaged.npz" in str(error), str(error)
+    else:
+        raise AssertionError("a damaged archive was read without an error")

@@ -28,7 +28,10 @@ def _member_offset(handle, info: zipfile.ZipInfo) -> int | None:
     if info.compress_type != zipfile.ZIP_STORED or info.flag_bits & 0x1:
         return None
     handle.seek(info.header_offset)
-    fields = _LOCAL_HEADER.unpack(handle.read(_LOCAL_HEADER.size))
+    header = handle.read(_LOCAL_HEADER.size)
+    if len(header) != _LOCAL_HEADER.size:  # a truncated archive: numpy.load names it
+        return None
+    fields = _LOCAL_HEADER.unpack(header)
     if fields[0] != _LOCAL_SIGNATURE:
         return None
     return info.header_offset + _LOCAL_HEADER.size + fields[9] + fields[10]
