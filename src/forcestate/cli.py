@@ -246,13 +246,20 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _run(args) -> int:
     """The command inside one output transaction, SIGTERM raising like SIGINT."""
-    from forcestate.cli_checks import extension_warnings, interruptible, output_transaction, warn
+    from forcestate.cli_checks import (
+        extension_warnings,
+        input_digests,
+        interruptible,
+        output_transaction,
+        warn,
+    )
     from forcestate.pages import small_pages
 
     with interruptible():
         transaction = output_transaction(args)
         warn(extension_warnings(args))
-        with transaction, small_pages():  # record-sized arrays on small pages
+        # record-sized arrays on small pages; the inputs' SHA-256 for --json hashed meanwhile
+        with transaction, small_pages(), input_digests(args):
             return args.func(args)
 
 

@@ -124,6 +124,22 @@ def _inputs(args) -> list:
     return [str(p) for p in paths]
 
 
+DIGESTED_COMMANDS = ("identify", "reconstruct")  # their --json lists the inputs' SHA-256
+
+
+def input_digests(args):
+    """A context hashing the inputs in a background thread while the command runs,
+    when its ``--json`` will list their SHA-256 (:func:`forcestate.io.provenance.
+    digests_in_background`); a context doing nothing otherwise."""
+    from contextlib import nullcontext
+
+    if args.command not in DIGESTED_COMMANDS or getattr(args, "json", None) is None:
+        return nullcontext()
+    from forcestate.io.provenance import digests_in_background
+
+    return digests_in_background(_inputs(args))
+
+
 def output_transaction(args):
     """The checked outputs of a command as a transaction (nothing written yet).
 
