@@ -12,7 +12,10 @@ and peak resident memory (``VmHWM`` of /proc/self/status, which includes the
 interpreter and the loaded inputs; ``ru_maxrss`` is not used because Linux carries
 the parent's high-water mark into a forked child); the ratio column divides it by
 the bytes of the three input arrays.  Times exclude loading the inputs and a warm-up call on 1e4
-samples (numba's cached JIT load).
+samples (numba's cached JIT load).  The children run without ``PYTHONDONTWRITEBYTECODE``
+(set in the developers' shells; a user's installed package loads its ``.pyc`` files) and
+forcestate's modules are compiled once before the first timing
+(:mod:`benchmarks.cli_timing`).
 
 Data: prescribed motion x(t) = X env(t) sin(2 pi f t) (f = 10 Hz, fs = 1 kHz, a
 raised-cosine envelope every 20 s), x', x'' analytic, F = M x'' + k1 x + b1 x' +
@@ -49,6 +52,9 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from cli_timing import user_environment, warm_bytecode
 
 TRUTH = {"k1": 1.0e5, "b1": 20.0, "k3": 3.0e10, "f_f": 5.0}
 MASS = 0.9
@@ -263,7 +269,7 @@ def measure(
 ) -> dict:
     """One fresh-process run; ``METHOD@base`` runs METHOD on the source tree ``baseline``."""
     name, _, tag = method.partition("@")
-    env = dict(os.environ)
+    env = user_environment()
     if tag:
         if not baseline:
             raise SystemExit(f"{method} needs --baseline-src")
@@ -343,7 +349,9 @@ def stream_hdf5(n: int, chunk: int = 1 << 20) -> dict:
         write_hdf5(n, path, chunk)
         generate = time.perf_counter() - start
         cmd = [sys.executable, __file__, "--stream-worker", str(path)]
-        done = subprocess.run(cmd, capture_output=True, text=True, check=False, timeout=3600)
+        done = subprocess.run(
+            cmd, capture_output=True, text=True, check=False, timeout=3600, env=user_environment()
+        )
         if done.returncode != 0:
             return {"error": done.stderr.strip().splitlines()[-1:]}
         out = json.loads(done.stdout.strip().splitlines()[-1])
@@ -488,6 +496,7 @@ def main(argv=None) -> dict:
     if args.stream_worker:
         stream_worker(args.stream_worker)
         return {}
+    warm_bytecode()  # forcestate's .pyc files, as an installed package has them
     if args.user_sizes:  # first what a user runs: the CLI and the API with their defaults
         subprocess.run(
             [
@@ -497,8 +506,11 @@ def main(argv=None) -> dict:
                 args.user_sizes,
                 "--hdf5",
                 str(args.hdf5),  # the CLI on the HDF5 record too (0: none)
+                "--repeat",
+                str(args.repeat),
             ],
             check=False,
+            env=user_environment(),
         )
     rows = []
     for n in (int(float(s)) for s in args.sizes.split(",") if s):

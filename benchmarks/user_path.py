@@ -11,8 +11,14 @@ CLI rows: ``forcestate identify REC --mass 0.9 --terms k1,b1,k3,f_f --json r.jso
 (also ``--terms auto`` and ``--fit-mass`` on the .npz), wall time of the whole process
 (interpreter start, imports, reading, identification, JSON), its CPU seconds (user + sys
 from the child's rusage; the machine may be shared, so compare CPU) and its peak RSS
-(VmHWM read by the process at exit), in a fresh process per run; the records hold time, force,
-acceleration and displacement (benchmarks.scale's noisy prescribed motion).
+(VmHWM read by the process at exit), each the median of ``--repeat`` runs (default 3) in
+a fresh process each, with the 1-minute load average at the row's start and end; the
+records hold time, force, acceleration and displacement (benchmarks.scale's noisy
+prescribed motion).  The children run with the user's ordinary environment for
+bytecode: ``PYTHONDONTWRITEBYTECODE`` (set in the developers' shells, where it makes
+every fresh process compile forcestate's ~60 modules, 0.05-0.1 CPU-s) is dropped from
+their environment, and forcestate's modules are compiled once before the first timing
+(:mod:`benchmarks.cli_timing`), as an installed package has its ``.pyc`` files.
 
 In-process rows, one fresh process, the same 1e6-sample record loaded once:
 ``forcestate.identify(recording, mass=0.9, terms="k1,b1,k3,f_f")`` (defaults: smoother,
@@ -39,6 +45,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from cli_timing import user_environment, warm_bytecode
 from scale import MASS, RATE, TERMS, TRUTH, errors, noisy, write_hdf5
 
 DATA = Path(tempfile.gettempdir()) / "forcestate-user-path"
@@ -71,17 +78,20 @@ def record(n: int, suffix: str) -> Path:
     return path
 
 
-def run_cli(path: Path, extra: tuple = ()) -> dict:
-    """``forcestate identify`` in a fresh process: wall time, peak RSS, the JSON values."""
+def _run_once(path: Path, extra: tuple) -> dict:
+    """One ``forcestate identify`` in a fresh process: wall, CPU, peak RSS, JSON values."""
     out = DATA / "result.json"
     args = ["identify", str(path), "--terms", TERMS, "--json", str(out), "--quiet", *extra]
     if "--fit-mass" not in extra:
         args[2:2] = ["--mass", str(MASS)]
-    load = os.getloadavg()[0]
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
     done = subprocess.run(
-        [sys.executable, "-c", CLI, *args], capture_output=True, text=True, check=False
+        [sys.executable, "-c", CLI, *args],
+        capture_output=True,
+        text=True,
+        check=False,
+        env=user_environment(),
     )
     seconds = time.perf_counter() - start
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -95,9 +105,30 @@ def run_cli(path: Path, extra: tuple = ()) -> dict:
         "seconds": seconds,
         "cpu_seconds": cpu,
         "peak_rss_mb": int(peak[0].split()[1]) / 1024,
-        "input_mb": path.stat().st_size / 2**20,
-        "load": load,
         "values": values,
+    }
+
+
+def run_cli(path: Path, extra: tuple = (), repeat: int = 3) -> dict:
+    """``forcestate identify`` in ``repeat`` fresh processes: the median of each of wall,
+    CPU (user + sys) and peak RSS, every run's values, the load average (1 min) at the
+    start and the end."""
+    load_start = os.getloadavg()[0]
+    runs = [_run_once(path, extra) for _ in range(repeat)]
+    failed = [run for run in runs if "error" in run]
+    if failed:
+        return failed[0]
+    medians = {
+        key: float(np.median([run[key] for run in runs]))
+        for key in ("seconds", "cpu_seconds", "peak_rss_mb")
+    }
+    return {
+        **medians,
+        "runs": [{k: run[k] for k in medians} for run in runs],
+        "input_mb": path.stat().st_size / 2**20,
+        "load": load_start,
+        "load_end": os.getloadavg()[0],
+        "values": runs[len(runs) // 2]["values"],
     }
 
 
@@ -171,15 +202,23 @@ def main(argv=None) -> int:
     parser.add_argument(
         "--hdf5", type=float, default=0, help="also an HDF5 record of this length (e.g. 1e8)"
     )
+    parser.add_argument(
+        "--repeat", type=int, default=3, help="fresh-process runs of each CLI row (median)"
+    )
     parser.add_argument("--worker", type=float, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.worker:
         print(json.dumps(in_process(int(args.worker))))
         return 0
-    print("CLI, default options, fresh process (wall includes start-up and imports)")
+    warm_bytecode()  # forcestate's .pyc files, as an installed package has them
+    print(
+        f"CLI, default options, fresh process, median of {args.repeat} runs (wall includes "
+        "start-up and imports; CPU = user + sys; load = 1-min average at the row's start "
+        "and end)"
+    )
     print(
         f"{'record':<22} {'options':<16} {'wall s':>7} {'CPU s':>6} {'peak MB':>8} "
-        f"{'input MB':>8} {'load':>5}  max |rel. error|"
+        f"{'input MB':>8} {'load':>9}  max |rel. error|"
     )
     rows = []
     jobs = []
@@ -192,7 +231,7 @@ def main(argv=None) -> int:
         jobs.append((int(args.hdf5), ".h5", ()))
     for n, suffix, extra in jobs:
         options = " ".join(extra) or "default"
-        row = run_cli(record(n, suffix), extra)
+        row = run_cli(record(n, suffix), extra, args.repeat)
         row.update(n=n, format=suffix, options=options)
         rows.append(row)
         if "error" in row:
@@ -202,10 +241,14 @@ def main(argv=None) -> int:
         print(
             f"{n:>9.0e} {suffix:<12} {options:<16} {row['seconds']:7.2f} "
             f"{row['cpu_seconds']:6.2f} {row['peak_rss_mb']:8.0f} {row['input_mb']:8.0f} "
-            f"{row['load']:5.1f}  {worst:.2e}"
+            f"{row['load']:4.1f}-{row['load_end']:<4.1f}  {worst:.2e}"
         )
     done = subprocess.run(
-        [sys.executable, __file__, "--worker", "1e6"], capture_output=True, text=True, check=False
+        [sys.executable, __file__, "--worker", "1e6"],
+        capture_output=True,
+        text=True,
+        check=False,
+        env=user_environment(),
     )
     peers = json.loads(done.stdout.strip().splitlines()[-1]) if done.returncode == 0 else []
     print("\nIn process, 1e6 samples, one run (peers' times include their differentiation)")
