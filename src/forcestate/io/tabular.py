@@ -80,18 +80,50 @@ def _header_line(data: bytes) -> tuple:
     return 0, -1
 
 
-def _arrow_table(path, source: str) -> RawTable | None:
-    """The raw columns parsed by pyarrow, or None when the file needs the careful reader."""
-    import pyarrow as pa
-    from pyarrow import csv as arrow_csv
+def _mapped(path):
+    """The file mapped read-only (``mmap.mmap``), or None when it cannot be (empty, unreadable)."""
+    import mmap
 
     try:
         with open(path, "rb") as stream:
-            data = stream.read()
-    except OSError:
+            return mmap.mmap(stream.fileno(), 0, access=mmap.ACCESS_READ)
+    except (OSError, ValueError):
         return None
+
+
+def _column_values(column) -> np.ndarray:
+    """A float64 column of pyarrow chunks as one numpy array (one copy, numpy's pages)."""
+    out = np.empty(len(column))
+    offset = 0
+    for chunk in column.chunks:
+        values = chunk.to_numpy(zero_copy_only=True)  # float64 without nulls: a view
+        out[offset : offset + values.size] = values
+        offset += values.size
+    return out
+
+
+def _arrow_table(path, source: str) -> RawTable | None:
+    """The raw columns parsed by pyarrow, or None when the file needs the careful reader.
+
+    The file is mapped, not read into a buffer (its pages come from the page cache: no
+    fresh 70 MB for a 1e6-row record), and parsed in 4 MiB blocks.
+    """
+    data = _mapped(path)
+    if data is None:
+        return None
+    try:
+        return _parsed(data, source)
+    finally:
+        data.close()
+
+
+def _parsed(data, source: str) -> RawTable | None:
+    """:func:`_arrow_table` of the mapped file ``data``."""
+    import pyarrow as pa
+    from pyarrow import csv as arrow_csv
+
     start, end = _header_line(data)
-    if end < 0 or b"\x00" in data or data.find(b"#", end) >= 0:
+    if end < 0 or data.find(b"\x00") >= 0 or data.find(b"#", end) >= 0:
         return None
     try:
         first = data[start:end].decode("utf-8-sig").strip()
@@ -106,28 +138,28 @@ def _arrow_table(path, source: str) -> RawTable | None:
     if any(not name for name, _ in header):
         return None
     keys = [f"column{j}" for j in range(len(header))]
-    try:
-        table = arrow_csv.read_csv(
-            pa.py_buffer(memoryview(data)[end:]),  # the body, without a copy
-            read_options=arrow_csv.ReadOptions(
-                column_names=keys,
-                use_threads=len(data) > THREADED_BYTES,
-                block_size=BLOCK_BYTES,
-            ),
-            parse_options=arrow_csv.ParseOptions(delimiter=delimiter),
-            convert_options=arrow_csv.ConvertOptions(
-                column_types=dict.fromkeys(keys, pa.float64()),
-                null_values=[],
-                strings_can_be_null=False,
-            ),
-        )
-    except (pa.ArrowInvalid, pa.ArrowTypeError):
-        return None
+    with memoryview(data) as body:  # released before the map is closed
+        try:
+            table = arrow_csv.read_csv(
+                pa.py_buffer(body[end:]),  # the body, without a copy
+                read_options=arrow_csv.ReadOptions(
+                    column_names=keys,
+                    use_threads=len(data) > THREADED_BYTES,
+                    block_size=BLOCK_BYTES,
+                ),
+                parse_options=arrow_csv.ParseOptions(delimiter=delimiter),
+                convert_options=arrow_csv.ConvertOptions(
+                    column_types=dict.fromkeys(keys, pa.float64()),
+                    null_values=[],
+                    strings_can_be_null=False,
+                ),
+            )
+        except (pa.ArrowInvalid, pa.ArrowTypeError):
+            return None
     if table.num_rows == 0:
         return None
-    del data
     columns = [
-        RawChannel(name, table.column(key).to_numpy(), unit)
+        RawChannel(name, _column_values(table.column(key)), unit)
         for key, (name, unit) in zip(keys, header, strict=True)
     ]
     return RawTable(tuple(columns), source)
