@@ -9,6 +9,8 @@ dataset named ``sample_rate`` or ``fs``, or a ``time`` dataset [s].
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 
 from forcestate.errors import InputError
@@ -60,6 +62,110 @@ def _rate_from_attributes(attrs, source: str = "", where: str = "") -> float | N
     return None
 
 
+class DirectSpans:
+    """Spans of an uncompressed, native-order numeric 1-D HDF5 dataset read straight from
+    the file with ``os.preadv`` into the result (no HDF5 selection, no chunk cache).
+
+    :func:`direct_spans` gives one when the layout allows (contiguous, or chunked with
+    every chunk stored and no filter, in a file without a user block), None otherwise.
+    Spans equal ``dataset[start:stop]`` converted to float64.
+
+    Parameters
+    ----------
+    path : str
+        The file.
+    dtype : numpy.dtype
+        The dataset's (native byte order).
+    n_samples : int
+        Its length.
+    chunk : int
+        Samples a stored chunk (``n_samples`` when contiguous).
+    offsets : list of int
+        File offset [bytes] of each chunk, in sample order.
+    """
+
+    def __init__(self, path, dtype, n_samples: int, chunk: int, offsets: list):
+        self.dtype, self.n_samples, self.chunk = np.dtype(dtype), int(n_samples), int(chunk)
+        self.offsets, self.path = offsets, str(path)
+        self._fd = os.open(path, os.O_RDONLY)
+
+    def read(self, start: int, stop: int, out: np.ndarray | None = None) -> np.ndarray:
+        """Samples ``start:stop`` as float64, shape (stop - start,) (into ``out`` if given)."""
+        start, stop = max(int(start), 0), min(int(stop), self.n_samples)
+        count = max(stop - start, 0)
+        out = np.empty(count) if out is None else out[:count]
+        raw = out if self.dtype == np.float64 else np.empty(count, self.dtype)
+        view = memoryview(raw).cast("B")
+        size, done = self.dtype.itemsize, 0
+        while start < stop:
+            index = start // self.chunk
+            end = min(stop, (index + 1) * self.chunk)
+            piece = view[done * size : (done + end - start) * size]
+            where = self.offsets[index] + (start - index * self.chunk) * size
+            if os.preadv(self._fd, [piece], where) != len(piece):
+                raise InputError("the file ends inside a dataset (truncated?)", source=self.path)
+            done, start = done + end - start, end
+        if raw is not out:
+            out[...] = raw
+        return out
+
+    def close(self) -> None:
+        if self._fd >= 0:
+            os.close(self._fd)
+            self._fd = -1
+
+
+def _chunk_offsets(dataset) -> list | None:
+    """File offsets of every chunk of a chunked dataset in order, None when one is missing
+    or filtered."""
+    chunk = dataset.chunks[0]
+    expected = -(-dataset.shape[0] // chunk)
+    found = {}
+
+    def note(info):
+        found[info.chunk_offset[0] // chunk] = (info.byte_offset, info.filter_mask)
+
+    if hasattr(dataset.id, "chunk_iter"):
+        dataset.id.chunk_iter(note)
+    elif dataset.id.get_num_chunks() <= 4096:  # get_chunk_info is linear in the chunks
+        for index in range(dataset.id.get_num_chunks()):
+            note(dataset.id.get_chunk_info(index))
+    if len(found) != expected or any(mask for _, mask in found.values()):
+        return None
+    return [found[index][0] for index in range(expected)]
+
+
+def direct_spans(dataset) -> DirectSpans | None:
+    """A :class:`DirectSpans` of an open h5py dataset, or None when HDF5 must read it."""
+    if dataset.ndim != 1 or dataset.dtype.kind not in "iuf" or not dataset.dtype.isnative:
+        return None
+    if dataset.file.userblock_size or dataset.is_virtual or dataset.external:
+        return None
+    if dataset.chunks is None:
+        offset = dataset.id.get_offset()
+        offsets = None if offset is None else [offset]
+        chunk = max(dataset.shape[0], 1)
+    elif dataset.compression or dataset.id.get_create_plist().get_nfilters():
+        return None
+    else:
+        offsets, chunk = _chunk_offsets(dataset), dataset.chunks[0]
+    if not offsets:
+        return None
+    return DirectSpans(dataset.file.filename, dataset.dtype, dataset.shape[0], chunk, offsets)
+
+
+def read_dataset(dataset) -> np.ndarray:
+    """A 1-D (or (n, 1)/(1, n)) numeric dataset whole as float64, straight from the file
+    when its layout allows (:func:`direct_spans`), else through h5py."""
+    spans = direct_spans(dataset) if dataset.ndim == 1 else None
+    if spans is None:
+        return np.asarray(dataset[()], dtype=float).reshape(-1)
+    try:
+        return spans.read(0, dataset.shape[0])
+    finally:
+        spans.close()
+
+
 def streaming_layout_bytes(columns: dict, sample_rate: float) -> bytes:
     """An HDF5 file in the streaming layout (one dataset a channel, ``sample_rate`` [Hz]
     on the root) as bytes, for an atomic write."""
@@ -100,9 +206,7 @@ def hdf5_table(path) -> RawTable:
                 rate = _rate_from_attributes(item.attrs, source, name)
                 if rate is None and item.parent.name != "/":
                     rate = _rate_from_attributes(item.parent.attrs, source, item.parent.name)
-                channels.append(
-                    RawChannel(name, np.asarray(item[()], dtype=float).reshape(-1), unit, rate)
-                )
+                channels.append(RawChannel(name, read_dataset(item), unit, rate))
 
             handle.visititems(visit)
     except OSError as exc:
