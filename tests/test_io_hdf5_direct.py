@@ -84,3 +84,31 @@ def test_table_reads_the_datasets_as_h5py(tmp_path):
         for channel in table.channels:
             expected = handle[channel.name][()].astype(float)
             np.testing.assert_array_equal(channel.values, expected, err_msg=channel.name)
+
+
+def test_spans_slice_and_pickle_like_the_dataset(tmp_path):
+    import pickle
+
+    path = tmp_path / "r.h5"
+    with h5py.File(path, "w") as handle:
+        handle.create_dataset("x", data=_values("f4"), chunks=(700,))
+    with h5py.File(path, "r") as handle:
+        dataset = handle["x"]
+        spans = direct_spans(dataset)
+        expected = dataset[()].astype(float)
+    assert np.shape(spans) == (N,) and spans.dtype == np.float64 and len(spans) == N
+    np.testing.assert_array_equal(spans[650:2100], expected[650:2100], err_msg="slice")
+    np.testing.assert_array_equal(spans[(slice(-50, None),)], expected[-50:], err_msg="tuple")
+    np.testing.assert_array_equal(spans[30:10], expected[30:10], err_msg="empty")
+    with pytest.raises(TypeError, match="one slice without a step"):
+        spans[::2]
+    again = pickle.loads(pickle.dumps(spans))
+    spans.close()
+    np.testing.assert_array_equal(again[0:N], expected, err_msg="after pickling")
+    dask_array = pytest.importorskip("dask.array")
+    np.testing.assert_array_equal(
+        dask_array.from_array(again, chunks=999).compute(scheduler="synchronous"),
+        expected,
+        err_msg="dask.array.from_array",
+    )
+    again.close()

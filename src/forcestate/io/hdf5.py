@@ -68,14 +68,17 @@ class DirectSpans:
 
     :func:`direct_spans` gives one when the layout allows (contiguous, or chunked with
     every chunk stored and no filter, in a file without a user block), None otherwise.
-    Spans equal ``dataset[start:stop]`` converted to float64.
+    Spans equal ``dataset[start:stop]`` converted to float64.  It slices like the dataset
+    (``spans[lo:hi]``, ``spans[(slice(lo, hi),)]``; ``shape``, ``dtype`` float64, ``ndim``)
+    and pickles by path (the file is opened again), so it can stand in for the h5py
+    dataset of a streamed record (``dask.array.from_array`` included).
 
     Parameters
     ----------
     path : str
         The file.
     dtype : numpy.dtype
-        The dataset's (native byte order).
+        The dataset's stored dtype (native byte order), ``stored_dtype``.
     n_samples : int
         Its length.
     chunk : int
@@ -85,18 +88,41 @@ class DirectSpans:
     """
 
     def __init__(self, path, dtype, n_samples: int, chunk: int, offsets: list):
-        self.dtype, self.n_samples, self.chunk = np.dtype(dtype), int(n_samples), int(chunk)
+        self.stored_dtype, self.n_samples = np.dtype(dtype), int(n_samples)
+        self.chunk = int(chunk)
         self.offsets, self.path = offsets, str(path)
         self._fd = os.open(path, os.O_RDONLY)
+
+    shape = property(lambda self: (self.n_samples,))
+    ndim = 1
+    size = property(lambda self: self.n_samples)
+
+    dtype = np.dtype(np.float64)  # of the spans read (the stored one: ``stored_dtype``)
+
+    def __len__(self) -> int:
+        return self.n_samples
+
+    def __reduce__(self):
+        arguments = (self.path, self.stored_dtype, self.n_samples, self.chunk, self.offsets)
+        return (DirectSpans, arguments)
+
+    def __getitem__(self, key) -> np.ndarray:
+        if isinstance(key, tuple) and len(key) == 1:
+            key = key[0]
+        if not isinstance(key, slice) or key.step not in (None, 1):
+            raise TypeError(f"DirectSpans takes one slice without a step, got {key!r}")
+        start, stop, _ = key.indices(self.n_samples)
+        return self.read(start, max(start, stop))
 
     def read(self, start: int, stop: int, out: np.ndarray | None = None) -> np.ndarray:
         """Samples ``start:stop`` as float64, shape (stop - start,) (into ``out`` if given)."""
         start, stop = max(int(start), 0), min(int(stop), self.n_samples)
         count = max(stop - start, 0)
         out = np.empty(count) if out is None else out[:count]
-        raw = out if self.dtype == np.float64 else np.empty(count, self.dtype)
+        stored = self.stored_dtype
+        raw = out if stored == np.float64 else np.empty(count, stored)
         view = memoryview(raw).cast("B")
-        size, done = self.dtype.itemsize, 0
+        size, done = stored.itemsize, 0
         while start < stop:
             index = start // self.chunk
             end = min(stop, (index + 1) * self.chunk)
@@ -110,9 +136,12 @@ class DirectSpans:
         return out
 
     def close(self) -> None:
-        if self._fd >= 0:
+        """Close the file (also when the object is collected)."""
+        if getattr(self, "_fd", -1) >= 0:
             os.close(self._fd)
             self._fd = -1
+
+    __del__ = close
 
 
 def _chunk_offsets(dataset) -> list | None:
