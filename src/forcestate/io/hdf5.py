@@ -183,6 +183,13 @@ def direct_spans(dataset) -> DirectSpans | None:
     return DirectSpans(dataset.file.filename, dataset.dtype, dataset.shape[0], chunk, offsets)
 
 
+def direct_or_dataset(dataset):
+    """The dataset's :class:`DirectSpans` when its layout allows, else the dataset itself
+    (for a streamed record's source: both slice alike)."""
+    spans = direct_spans(dataset)
+    return dataset if spans is None else spans
+
+
 def read_dataset(dataset) -> np.ndarray:
     """A 1-D (or (n, 1)/(1, n)) numeric dataset whole as float64, straight from the file
     when its layout allows (:func:`direct_spans`), else through h5py."""
