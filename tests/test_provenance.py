@@ -94,3 +94,29 @@ def test_identify_json_inputs_hash_in_the_background(tmp_path):
             "role": "data",
         }
     ]
+
+
+def test_record_changed_during_identify_is_one_line_and_writes_nothing(
+    tmp_path, monkeypatch, capsys
+):
+    from forcestate import cli_identify
+    from forcestate.cli import main
+    from safety_support import columns
+
+    data = tmp_path / "rec.npz"
+    np.savez(data, **columns())
+    out = tmp_path / "r.json"
+    identify = cli_identify._identify_in_memory
+
+    def identify_then_touch(args, recording):
+        result = identify(args, recording)
+        with open(data, "ab") as stream:  # another program appends to the record
+            stream.write(b"late samples")
+        return result
+
+    monkeypatch.setattr(cli_identify, "_identify_in_memory", identify_then_touch)
+    argv = ["identify", str(data), "--mass", "1", "--terms", "k1,b1", "--json", str(out)]
+    assert main([*argv, "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "rec.npz" in err[0] and "changed during the run" in err[0], err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["rec.npz"], "an output was written"
