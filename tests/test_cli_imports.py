@@ -58,7 +58,7 @@ def _loaded(args) -> list:
     [
         (["--mass", "0.9", "--terms", "k1,b1,k3,f_f"], []),
         (["--fit-mass", "--terms", "k1,b1,k3,f_f"], []),
-        (["--mass", "0.9", "--terms", "auto"], ["scipy.optimize"]),
+        (["--mass", "0.9", "--terms", "auto"], []),
     ],
 )
 def test_in_memory_identify_loads_only_its_path(record, tmp_path, options, allowed):

@@ -9,9 +9,9 @@ parameter) by a small solve on the cached per-block statistics.
 from __future__ import annotations
 
 import numpy as np
-from scipy.optimize import minimize_scalar
 
 from forcestate.fit.blockstats import Blocks, ColumnStats, rss, solve
+from forcestate.fit.bounded import minimize_bounded
 from forcestate.fit.separable import MAX_SWEEPS
 from forcestate.terms import get_term, shape_names
 
@@ -287,11 +287,10 @@ def _search_one(objective, shape_range, refine=True):
     def back(x):
         return float(np.exp(x)) if shape_range.log_scale else float(x)
 
-    result = minimize_scalar(
+    result = minimize_bounded(
         lambda x: objective(back(x)),
-        bounds=(_to(lo, shape_range), _to(hi, shape_range)),
-        method="bounded",
-        options={"xatol": SEARCH_TOLERANCE * max(span, 1e-300)},
+        (_to(lo, shape_range), _to(hi, shape_range)),
+        xatol=SEARCH_TOLERANCE * max(span, 1e-300),
     )
     value = back(result.x) if result.fun <= profile[best] else float(grid[best])
 

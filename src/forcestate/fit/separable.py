@@ -21,7 +21,8 @@ The search is bounded and starts from the data:
   the spring, p -> 0, or the damper, p -> inf).
 
 The best grid point brackets a bounded Brent search
-(``scipy.optimize.minimize_scalar``); several shape parameters are refined by
+(:func:`forcestate.fit.bounded.minimize_bounded`, scipy's ``minimize_scalar(method="bounded")``
+step for step); several shape parameters are refined by
 cyclic coordinate searches until no value moves by more than 1e-7 of its range.
 """
 
@@ -33,6 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from forcestate.errors import InputError
+from forcestate.fit.bounded import minimize_bounded
 from forcestate.fit.linear import LinearFit, fit_linear
 
 GRID_POINTS = 24
@@ -294,8 +296,6 @@ def fit_separable(
     -------
     SeparableFit
     """
-    from scipy.optimize import minimize_scalar
-
     target = np.asarray(target, dtype=float)
     names = tuple(names)
     shape = dict(fixed_shape or {})
@@ -332,13 +332,12 @@ def fit_separable(
             if rng_.log_scale:
                 lo = max(lo, rng_.lower, 1e-300)
             a, b = _to_search(lo, rng_.log_scale), _to_search(hi, rng_.log_scale)
-            result = minimize_scalar(
+            result = minimize_bounded(
                 lambda s, name=name, log=rng_.log_scale: rss(
                     {**current, name: _from_search(s, log)}
                 ),
-                bounds=(a, b),
-                method="bounded",
-                options={"xatol": 1e-9 * max(spans[name], 1e-300)},
+                (a, b),
+                xatol=1e-9 * max(spans[name], 1e-300),
             )
             value = _from_search(result.x, rng_.log_scale)
             if result.fun > profile[best]:
