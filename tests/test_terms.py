@@ -386,3 +386,28 @@ def test_missing_shape_parameters_are_all_named():
     with pytest.raises(InputError) as error:
         design_matrix(["k_db", "f_s"], state)
     assert str(error.value) == "shape parameter(s) x_db, v_s needed but not given"
+
+
+@pytest.mark.parametrize("half", [0.0, 5e-4, 1e-3, 1e-2])
+def test_deadband_spring_equals_the_three_way_definition_bit_for_bit(half):
+    rng = np.random.default_rng(11)
+    x = 1e-3 * rng.standard_normal(10_007)
+    x[:5] = [1e-3, -1e-3, 0.0, -0.0, 2e-3]  # on the gap's edges and signed zeros
+    state = StateData(x, np.zeros_like(x), 1000.0)
+    reference = np.where(x > half, x - half, np.where(x < -half, x + half, 0.0))
+    found = get_term("k_db").basis(state, {"x_db": half})
+    np.testing.assert_array_equal(
+        found.view(np.int64), reference.view(np.int64), err_msg=f"k_db at x_db = {half} m"
+    )
+
+
+@pytest.mark.parametrize("v_s", [1e-3, 0.05, 0.3])
+def test_stribeck_equals_its_formula_bit_for_bit(v_s):
+    v = 0.1 * np.random.default_rng(12).standard_normal(10_007)
+    v[:2] = [0.0, -0.0]
+    state = StateData(np.zeros_like(v), v, 1000.0)
+    reference = np.sign(v) * np.exp(-((v / v_s) ** 2))
+    found = get_term("f_s").basis(state, {"v_s": v_s})
+    np.testing.assert_array_equal(
+        found.view(np.int64), reference.view(np.int64), err_msg=f"f_s at v_s = {v_s} m/s"
+    )

@@ -243,8 +243,22 @@ def _power(n: int, which: str) -> Callable:
 
 
 def _deadband_spring(s: StateData, shape: Mapping) -> np.ndarray:
-    x, half = s.displacement, shape["x_db"]
-    return np.where(x > half, x - half, np.where(x < -half, x + half, 0.0))
+    """x - clip(x, -x_db, x_db): x - x_db above the gap, x + x_db below it, 0 inside (the
+    same values as the three-way ``where``, in two passes instead of five)."""
+    x, half = np.asarray(s.displacement, dtype=float), shape["x_db"]
+    if not half >= 0.0:
+        return np.where(x > half, x - half, np.where(x < -half, x + half, 0.0))
+    out = np.clip(x, -half, half)
+    return np.subtract(x, out, out=out)
+
+
+def _stribeck(s: StateData, shape: Mapping) -> np.ndarray:
+    """sign(x') exp(-(x'/v_s)^2), each operation in one buffer (no temporaries)."""
+    out = np.divide(s.velocity, shape["v_s"])
+    np.multiply(out, out, out=out)
+    np.negative(out, out=out)
+    np.exp(out, out=out)
+    return np.multiply(np.sign(s.velocity), out, out=out)
 
 
 def _memory(s: StateData, shape: Mapping) -> np.ndarray:
@@ -327,10 +341,6 @@ def hysteretic_state(velocity, beta_gamma: float, beta_delta: float, sample_rate
 
 def _hysteresis(s: StateData, shape: Mapping) -> np.ndarray:
     return hysteretic_state(s.velocity, shape["beta_gamma"], shape["beta_delta"], s.sample_rate)
-
-
-def _stribeck(s: StateData, shape: Mapping) -> np.ndarray:
-    return np.sign(s.velocity) * np.exp(-((s.velocity / shape["v_s"]) ** 2))
 
 
 def _build_registry() -> dict:
