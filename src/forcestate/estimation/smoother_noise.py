@@ -76,7 +76,9 @@ def noise_floor(values: np.ndarray) -> float:
     """
     blocks = bounded_blocks(values)
     d4 = np.diff(blocks, 4, axis=1).ravel()
-    mad = _median(np.abs(d4 - _median(d4.copy())))
+    centre = _median(d4.copy())
+    np.abs(np.subtract(d4, centre, out=d4), out=d4)  # the deviations, in place
+    mad = _median(d4)
     floor = 1e-12 * float(np.sqrt(np.mean(np.square(blocks)))) or 1e-300
     return max(1.482602218505602 * mad / np.sqrt(70.0), floor)
 
