@@ -176,3 +176,21 @@ def test_power_frequencies_of_a_long_record_come_from_32_blocks():
         atol=4 * SAMPLE_RATE / 2**16,
         err_msg="power fractions' frequencies [Hz]",
     )
+
+
+@pytest.mark.parametrize("scale", [1.0, 1e-9, 0.0])
+def test_noise_floor_bound_equals_the_rms_formula(scale):
+    """The floor's shortcut (RMS formed only when it can bind) gives max(estimate,
+    1e-12 RMS, 1e-300) for estimates above, at and below the floor."""
+    from forcestate.estimation.smoother_noise import _floored
+
+    values = scale * np.random.default_rng(3).standard_normal((1, 4096))
+    rms_floor = 1e-12 * float(np.sqrt(np.mean(np.square(values)))) or 1e-300
+    for estimate in (0.0, 1e-300, 0.5 * rms_floor, rms_floor, 2.0 * rms_floor, 1e-3):
+        np.testing.assert_allclose(
+            _floored(estimate, values),
+            max(estimate, rms_floor),
+            rtol=0,
+            atol=0,
+            err_msg=f"floored noise level of {estimate} at signal scale {scale}",
+        )

@@ -79,8 +79,19 @@ def noise_floor(values: np.ndarray) -> float:
     centre = _median(d4.copy())
     np.abs(np.subtract(d4, centre, out=d4), out=d4)  # the deviations, in place
     mad = _median(d4)
-    floor = 1e-12 * float(np.sqrt(np.mean(np.square(blocks)))) or 1e-300
-    return max(1.482602218505602 * mad / np.sqrt(70.0), floor)
+    return _floored(1.482602218505602 * mad / np.sqrt(70.0), blocks)
+
+
+def _floored(estimate: float, blocks: np.ndarray) -> float:
+    """max(estimate, 1e-12 x the RMS of ``blocks``, 1e-300): the floor of a noise level.
+
+    The RMS (a squared copy of the blocks) is formed only when the floor could bind: it
+    never exceeds the peak magnitude, two passes without a copy.
+    """
+    peak = max(float(np.max(blocks)), -float(np.min(blocks)))
+    if estimate > 1e-300 and estimate > 1.000001e-12 * peak:
+        return estimate
+    return max(estimate, 1e-12 * float(np.sqrt(np.mean(np.square(blocks)))) or 1e-300)
 
 
 def spectral_noise_floor(
@@ -148,8 +159,7 @@ def noise_level(
         return difference, NO_BAND_METHOD
     if spectral >= difference:
         return difference, "fourth difference"
-    floor = 1e-12 * float(np.sqrt(np.mean(np.square(bounded_blocks(values))))) or 1e-300
-    return max(spectral, floor), "spectrum"
+    return _floored(spectral, bounded_blocks(values)), "spectrum"
 
 
 def lowest_test_frequency(force, sample_rate: float, fraction: float = 0.01) -> float:
