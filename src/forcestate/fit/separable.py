@@ -34,7 +34,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from forcestate.errors import InputError
-from forcestate.fit.bounded import minimize_bounded
 from forcestate.fit.linear import LinearFit, fit_linear
 
 GRID_POINTS = 24
@@ -296,6 +295,8 @@ def fit_separable(
     -------
     SeparableFit
     """
+    from forcestate.fit.bounded import minimize_bounded  # only a shape search needs it
+
     target = np.asarray(target, dtype=float)
     names = tuple(names)
     shape = dict(fixed_shape or {})
