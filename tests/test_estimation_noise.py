@@ -123,9 +123,10 @@ def test_silverbox_displacement_only_gives_a_positive_mass_and_cubic_stiffness()
 
 
 def test_noise_floor_of_a_long_record_reads_bounded_blocks_and_finds_the_noise():
-    """Over 2^20 samples the floor reads 16 blocks of 2^16; it still finds sigma (the MAD of
-    2^20 fourth differences has a relative spread of about 0.2 %), and a record of 2^20
-    samples or fewer is read whole (the blocks of a short record are the record itself)."""
+    """Over 2^18 samples the floor reads 16 evenly spaced blocks of 2^14; it still finds
+    sigma (the MAD of 2^18 fourth differences has a relative spread of about 0.4 %), the
+    blocks' value is the MAD of their own fourth differences (numpy's median, written out
+    here), and a record of 2^18 samples or fewer is read whole."""
     rng = np.random.default_rng(3)
     sigma = 0.3
     n = 3_000_000
@@ -134,11 +135,21 @@ def test_noise_floor_of_a_long_record_reads_bounded_blocks_and_finds_the_noise()
     np.testing.assert_allclose(
         noise_floor(values), sigma, rtol=0.02, err_msg="noise std from the bounded blocks [-]"
     )
-    short = values[: 1 << 20]
-    d4 = np.diff(short, 4)
-    whole = 1.482602218505602 * np.median(np.abs(d4 - np.median(d4))) / np.sqrt(70.0)
+
+    def mad_sigma(pieces):
+        d4 = np.concatenate([np.diff(piece, 4) for piece in pieces])
+        return 1.482602218505602 * np.median(np.abs(d4 - np.median(d4))) / np.sqrt(70.0)
+
+    starts = np.linspace(0, n - (1 << 14), 16).astype(np.int64)
     np.testing.assert_allclose(
-        noise_floor(short), whole, rtol=1e-12, err_msg="a record of 2^20 samples is read whole"
+        noise_floor(values),
+        mad_sigma([values[s : s + (1 << 14)] for s in starts]),
+        rtol=1e-12,
+        err_msg="a long record: the MAD over 16 blocks of 2^14 samples",
+    )
+    short = values[: 1 << 18]
+    np.testing.assert_allclose(
+        noise_floor(short), mad_sigma([short]), rtol=1e-12, err_msg="2^18 samples read whole"
     )
 
 

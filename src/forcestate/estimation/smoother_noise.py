@@ -33,7 +33,7 @@ from forcestate.recording import check_sample_rate, check_signal
 from forcestate.signals import power_frequency, welch_density
 from forcestate.threads import on_one_blas_thread
 
-FLOOR_SAMPLES = 1 << 20  # noise_floor reads at most this many samples
+FLOOR_SAMPLES = 1 << 18  # noise_floor reads at most this many samples (MAD spread ~0.4 %)
 FLOOR_BLOCKS = 16  # ... in this many evenly spaced blocks
 
 
@@ -71,7 +71,7 @@ def noise_floor(values: np.ndarray) -> float:
     The robust (MAD) standard deviation of the fourth difference, divided by sqrt(70)
     (the gain of the fourth difference on white noise).  The signal's own fourth
     difference is (w h)^4 of its amplitude, negligible at 10 or more samples per cycle.
-    Records longer than 2^20 samples are read in 16 evenly spaced blocks of 2^16
+    Records longer than 2^18 samples are read in 16 evenly spaced blocks of 2^14
     samples (:func:`bounded_blocks`; the fourth difference within each block).
     """
     blocks = bounded_blocks(values)
