@@ -33,7 +33,7 @@ from forcestate.recording import check_sample_rate, check_signal
 from forcestate.signals import power_frequency, welch_density
 from forcestate.threads import on_one_blas_thread
 
-FLOOR_SAMPLES = 1 << 20  # noise_floor reads at most this many samples
+FLOOR_SAMPLES = 1 << 18  # noise_floor reads at most this many samples (MAD spread ~0.4 %)
 FLOOR_BLOCKS = 16  # ... in this many evenly spaced blocks
 
 
@@ -71,14 +71,27 @@ def noise_floor(values: np.ndarray) -> float:
     The robust (MAD) standard deviation of the fourth difference, divided by sqrt(70)
     (the gain of the fourth difference on white noise).  The signal's own fourth
     difference is (w h)^4 of its amplitude, negligible at 10 or more samples per cycle.
-    Records longer than 2^20 samples are read in 16 evenly spaced blocks of 2^16
+    Records longer than 2^18 samples are read in 16 evenly spaced blocks of 2^14
     samples (:func:`bounded_blocks`; the fourth difference within each block).
     """
     blocks = bounded_blocks(values)
     d4 = np.diff(blocks, 4, axis=1).ravel()
-    mad = _median(np.abs(d4 - _median(d4.copy())))
-    floor = 1e-12 * float(np.sqrt(np.mean(np.square(blocks)))) or 1e-300
-    return max(1.482602218505602 * mad / np.sqrt(70.0), floor)
+    centre = _median(d4.copy())
+    np.abs(np.subtract(d4, centre, out=d4), out=d4)  # the deviations, in place
+    mad = _median(d4)
+    return _floored(1.482602218505602 * mad / np.sqrt(70.0), blocks)
+
+
+def _floored(estimate: float, blocks: np.ndarray) -> float:
+    """max(estimate, 1e-12 x the RMS of ``blocks``, 1e-300): the floor of a noise level.
+
+    The RMS (a squared copy of the blocks) is formed only when the floor could bind: it
+    never exceeds the peak magnitude, two passes without a copy.
+    """
+    peak = max(float(np.max(blocks)), -float(np.min(blocks)))
+    if estimate > 1e-300 and estimate > 1.000001e-12 * peak:
+        return estimate
+    return max(estimate, 1e-12 * float(np.sqrt(np.mean(np.square(blocks)))) or 1e-300)
 
 
 def spectral_noise_floor(
@@ -146,8 +159,7 @@ def noise_level(
         return difference, NO_BAND_METHOD
     if spectral >= difference:
         return difference, "fourth difference"
-    floor = 1e-12 * float(np.sqrt(np.mean(np.square(bounded_blocks(values))))) or 1e-300
-    return max(spectral, floor), "spectrum"
+    return _floored(spectral, bounded_blocks(values)), "spectrum"
 
 
 def lowest_test_frequency(force, sample_rate: float, fraction: float = 0.01) -> float:
