@@ -23,10 +23,9 @@ from forcestate.stream import ArraySource, identify_stream
 TRUTH = {"k1": 1.0e5, "b1": 20.0, "k3": 3.0e10, "f_f": 5.0}
 TERMS = "k1,b1,k3,f_f"
 
-# filled by the streamed run only: how the record was cut, and the observer's design
-# frequency (the in-memory observer keeps neither; its States has no observer gains)
-FILLED_WHEN_STREAMED = {".options.test_frequency", ".options.chunk_size", ".options.n_chunks"}
-OBSERVER_GAINS = {".estimation.gains"}  # in memory the observer's States keeps no design
+# every engine fills the same keys: how the record was cut (in memory: one piece of the
+# record's length), the observer's design frequency and gains (in memory its States carry
+# the design); the contents are compared leaf by leaf in tests/test_stream_content.py
 
 
 @pytest.fixture(scope="module")
@@ -88,10 +87,7 @@ def test_streamed_and_in_memory_documents_have_one_schema(
     assert isinstance(streamed.states, StateSummary)
     assert isinstance(streamed.recording, RecordSummary)
     a, b = memory.to_dict(), streamed.to_dict()
-    expected = {path: "memory" for path in FILLED_WHEN_STREAMED}
-    if estimator == "observer":
-        expected.update({path: "memory" for path in OBSERVER_GAINS})
-    assert one_sided_nulls(a, b) == expected
+    assert one_sided_nulls(a, b) == {}
     assert (a["options"]["engine"], b["options"]["engine"]) == ("memory", engine)
     assert set(ENGINES) >= {a["options"]["engine"], b["options"]["engine"]}
     assert a["recording"] == b["recording"]  # the same record described the same way
@@ -117,9 +113,8 @@ def test_cli_streamed_json_reads_as_the_in_memory_json(recording, tmp_path, caps
     streamed_text = capsys.readouterr().out
     a = json.loads((tmp_path / "memory.json").read_text())
     b = json.loads((tmp_path / "streamed.json").read_text())
-    expected = {path: "memory" for path in FILLED_WHEN_STREAMED}
-    expected[".options.band_gain"] = "streamed"  # the stream does not restore the gain yet
-    assert one_sided_nulls(a, b) == expected
+    # the only one: the stream does not restore the gain yet
+    assert one_sided_nulls(a, b) == {".options.band_gain": "streamed"}
     assert a["inputs"] == b["inputs"]  # the same file, the same digest
     model, _ = load_model(tmp_path / "streamed.json")
     for name, value in model.values().items():
@@ -152,7 +147,6 @@ def test_dask_document_has_the_same_schema(recording):
     streamed = identify_dask(
         ArraySource.of_recording(recording), mass=0.9, terms=TERMS, chunk_size=800
     )
-    expected = {path: "memory" for path in FILLED_WHEN_STREAMED | OBSERVER_GAINS}
-    assert one_sided_nulls(memory.to_dict(), streamed.to_dict()) == expected
+    assert one_sided_nulls(memory.to_dict(), streamed.to_dict()) == {}
     assert streamed.options["engine"] == "dask"
     assert "engine: dask, 3001 samples in 4 chunks of at most 800 samples" in streamed.summary()

@@ -211,6 +211,20 @@ def complete_options(options: dict[str, object]) -> dict[str, object]:
     return {**OPTION_DEFAULTS, **options}
 
 
+def memory_options(states, recording) -> dict[str, object]:
+    """What an in-memory run used, in the options every engine records: the record read
+    in one piece (``chunk_size`` its length, ``n_chunks`` 1) and the observer's design
+    frequency ``test_frequency`` [Hz] (None for other estimators, as streamed)."""
+    n_samples = getattr(recording, "n_samples", None)
+    frequency = getattr(getattr(states, "design", None), "test_frequency", None)
+    observer = getattr(states, "estimator", None) == "observer"
+    return {
+        "chunk_size": None if n_samples is None else int(n_samples),
+        "n_chunks": None if n_samples is None else 1,
+        "test_frequency": float(frequency) if observer and frequency is not None else None,
+    }
+
+
 @dataclass(frozen=True)
 class Identification:
     """Everything an identification produced, in memory or streamed.
@@ -267,7 +281,12 @@ class Identification:
     statistics: StreamStatistics | None = None
 
     def __post_init__(self):
-        object.__setattr__(self, "options", complete_options(self.options))
+        options = self.options
+        if options.get("engine", "memory") == "memory":  # what the in-memory run used
+            unset = {k: v for k, v in memory_options(self.states, self.recording).items()
+                     if options.get(k) is None}  # fmt: skip
+            options = {**options, **unset}
+        object.__setattr__(self, "options", complete_options(options))
 
     @property
     def parameters(self) -> dict[str, Parameter]:

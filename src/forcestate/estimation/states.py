@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from forcestate.errors import InputError
-from forcestate.estimation.observer import observer_gains, run_observer
+from forcestate.estimation.observer import ObserverGains, observer_gains, run_observer
 from forcestate.estimation.result import States
 from forcestate.recording import Recording, Role
 from forcestate.signals import power_frequency
@@ -15,6 +17,26 @@ from forcestate.threads import on_one_blas_thread
 def highest_test_frequency(force: np.ndarray, sample_rate: float, fraction: float = 0.99):
     """Frequency [Hz] below which ``fraction`` of the force's power lies (default 99 %)."""
     return power_frequency(force, sample_rate, fraction)
+
+
+@dataclass(frozen=True)
+class DesignedObserver(ObserverGains):
+    """The observer's gains with the test frequency they were designed for.
+
+    Attributes
+    ----------
+    test_frequency : float
+        f_max [Hz] the poles were placed from (given, or :func:`highest_test_frequency`);
+        the JSON ``options.test_frequency`` of every engine.
+    """
+
+    test_frequency: float = float("nan")
+
+    @classmethod
+    def of(cls, gains: ObserverGains, test_frequency: float) -> DesignedObserver:
+        """``gains`` with the frequency ``test_frequency`` [Hz] it was designed for."""
+        fields = {name: getattr(gains, name) for name in ObserverGains.__dataclass_fields__}
+        return cls(**fields, test_frequency=float(test_frequency))
 
 
 def _observer(
@@ -31,6 +53,7 @@ def _observer(
     design = observer_gains(
         f_max, recording.sample_rate, augmented=augmented, outputs=outputs, gains=gains
     )
+    design = DesignedObserver.of(design, f_max)
     result = run_observer(
         design, recording.acceleration, recording.displacement, recording.velocity
     )
@@ -43,6 +66,7 @@ def _observer(
         channels=tuple(role.value for role in recording.motion_roles),
         bias=result["bias"],
         settle_samples=min(design.settle_samples, recording.n_samples // 4),
+        design=design,  # written as estimation.gains; the gain restoration reads smoothers only
     )
 
 

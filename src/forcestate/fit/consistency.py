@@ -145,12 +145,13 @@ def band_gain(recording, states) -> BandGain | None:
     Returns
     -------
     BandGain or None
-        None when the states carry no smoother design, a channel is not finite, fewer
+        None when the states carry no smoother design (the observer's states carry the
+        observer's, which has no in-band gain to restore), a channel is not finite, fewer
         than three bins stand above the noise floor, or the fitted shrinkage at the band
         edge exceeds ``MAX_SHRINKAGE``.
     """
     design = getattr(states, "design", None)
-    if design is None:
+    if design is None or states.estimator != "smoother":
         return None
     omegas, shrinkage, weights, used = [], [], [], []
     for channel in CHANNELS:

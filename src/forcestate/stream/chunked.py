@@ -261,7 +261,7 @@ def plan_identification(
     if estimator == "smoother":
         if gains is not None or test_frequency is not None:
             raise InputError("gains and test_frequency are observer options, not the smoother's")
-        design, low = design_stream_smoother(source, estimator_options)
+        design, low, band = design_stream_smoother(source, estimator_options)
         return StreamPlan(
             gains=design,
             form=None,
@@ -269,7 +269,7 @@ def plan_identification(
             settle_samples=min(design.settle_samples, n // 4),
             test_frequency=low,
             estimator="smoother",
-            warnings=tuple(smoother_warnings(design)),
+            warnings=tuple(smoother_warnings(design, band)),
             **common,
         )
     if estimator != "observer":

@@ -289,9 +289,12 @@ def _stream_options(plan: StreamPlan, *, n_chunks: int, chunk_size: int, engine:
         "shape": dict(plan.shape),
         "mass_uncertainty": plan.mass_uncertainty,
         "covariance": "batch-means",
-        "restore_gain": False,
+        # as the in-memory default records it: asked (an observer has no gain to restore),
+        # but not done on a streamed smoother
+        "restore_gain": plan.estimator != "smoother",
         "objective": "equation",
-        "test_frequency": plan.test_frequency,
+        # the observer's design frequency [Hz] (an observer option; null for the smoother)
+        "test_frequency": plan.test_frequency if plan.estimator == "observer" else None,
         "chunk_size": int(chunk_size),
         "n_chunks": int(n_chunks),
         "engine": engine,

@@ -35,6 +35,8 @@ from forcestate.estimation.smoother import (
     power_frequency,
     smooth_chunks,
 )
+from forcestate.estimation.smoother_design import _UNITS
+from forcestate.estimation.smoother_noise import NO_BAND_METHOD
 from forcestate.fit.linear import NOISE_MULTIPLE
 from forcestate.forcemap import transmitted_force
 from forcestate.stream.passes import chunk_map, chunk_sums, run_passes
@@ -84,6 +86,8 @@ def design_stream_smoother(source, estimator_options: dict | None = None) -> tup
     gains : SmootherGains
     lowest_frequency : float
         Frequency below which 1 % of the force power lies [Hz].
+    band_frequency : float
+        Upper end of the excitation band [Hz] (given, or 99.9 % of the force power).
     """
     options = dict(estimator_options or {})
     unknown = sorted(set(options) - set(SMOOTHER_OPTIONS))
@@ -109,18 +113,47 @@ def design_stream_smoother(source, estimator_options: dict | None = None) -> tup
         jerk_method=options.get("jerk_method", "gcv"),
         **channels,
     )
-    return gains, float(low)
+    return gains, float(low), float(band)
 
 
-def smoother_warnings(gains) -> list:
-    """The data warning the in-memory smoother adapter gives (drift high-pass)."""
-    if gains.drift_frequency is None:
-        return []
-    return [
-        f"no displacement channel: the mean {'/'.join(gains.channels)} was removed "
-        f"and the states are high-passed at {gains.drift_frequency:.4g} Hz "
-        "(-6 dB, zero phase); motion below that frequency is lost"
-    ]
+def smoother_warnings(gains, band_frequency: float) -> list:
+    """The data warnings the in-memory smoother adapter gives
+    (:func:`forcestate.estimation.smoother.smoother_states`): the drift high-pass, the
+    noise levels estimated from the data, a band too near the Nyquist frequency.
+
+    Parameters
+    ----------
+    gains : SmootherGains
+        The designed smoother.
+    band_frequency : float
+        Upper end of the excitation band the noise floors were read above [Hz].
+    """
+    warnings = []
+    if gains.drift_frequency is not None:
+        warnings.append(
+            f"no displacement channel: the mean {'/'.join(gains.channels)} was removed "
+            f"and the states are high-passed at {gains.drift_frequency:.4g} Hz "
+            "(-6 dB, zero phase); motion below that frequency is lost"
+        )
+    methods = dict(gains.noise_methods)
+    if gains.estimated:
+        levels = ", ".join(
+            f"{name} {value:.3g} {_UNITS[name]} ({methods.get(name, 'given')})"
+            for name, value in zip(gains.channels, gains.noise_std, strict=True)
+            if name in gains.estimated
+        )
+        warnings.append(
+            f"smoother noise levels estimated from the data: {levels or 'none'}; "
+            f"jerk intensity {gains.jerk_intensity:.3g} m^2/s^5"
+            + (" (estimated)" if "jerk_intensity" in gains.estimated else "")
+        )
+    if NO_BAND_METHOD in methods.values():
+        warnings.append(
+            f"the force carries power up to {band_frequency:.4g} Hz, too near the Nyquist "
+            f"frequency {0.5 * gains.sample_rate:.4g} Hz to read a noise floor above it; "
+            "the fourth-difference noise levels may be over-estimated (give noise_std)"
+        )
+    return warnings
 
 
 def used_range(plan, index: int) -> tuple:
@@ -143,9 +176,9 @@ def smoothed_chunks(source, plan):
         ft = transmitted_force(force, estimate["acceleration"], plan.mass)
         if not np.isfinite(ft).all() or not np.isfinite(states).all():
             raise InputError("the record contains non-finite values (NaN or inf)")
-        lo, hi = used_range(plan, index)
-        bias = estimate.get("bias")
-        bias_sum = float(bias[lo:hi].sum()) if bias is not None else 0.0
+        lo, _ = used_range(plan, index)
+        bias = estimate.get("bias")  # summed past the start-up to the end, as States.to_dict
+        bias_sum = float(bias[lo:].sum()) if bias is not None else 0.0
         yield index, states, ft, force, bias_sum, estimate["acceleration"]
 
 
@@ -158,10 +191,12 @@ def _smoother_threshold(plan, vmax: float) -> float:
 
 
 def _extent(plan, index: int, states, bias_sum: float) -> np.ndarray:
-    """Pass 1 of one smoothed chunk: [max |x'|, bias sum, rows] over its used range."""
+    """Pass 1 of one smoothed chunk: [max |x'|, bias sum, rows]: max |x'| over its used
+    range, the bias summed past the start-up to the record's end (the in-memory
+    ``estimation.mean_bias``: :meth:`forcestate.estimation.States.to_dict`)."""
     lo, hi = used_range(plan, index)
     vmax = float(np.max(np.abs(states[lo:hi, 1]))) if hi > lo else 0.0
-    rows = hi - lo if plan.gains.bias_state else 0  # no bias state: mean bias NaN
+    rows = len(states) - lo if plan.gains.bias_state else 0  # no bias state: mean bias NaN
     return np.array([vmax, bias_sum, rows])
 
 
