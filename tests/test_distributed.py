@@ -87,9 +87,7 @@ def test_smoother_record_streams_serially_and_batches(client, recordings):
     from forcestate.stream.distributed import identify_batch, identify_dask
 
     rec = recordings[0]
-    reference = identify(
-        rec, mass=0.9, terms=TERMS, estimator="smoother", uncertainty=False, restore_gain=False
-    )
+    reference = identify(rec, mass=0.9, terms=TERMS, estimator="smoother", uncertainty=False)
     result = identify_dask(
         _source(rec), mass=0.9, terms=TERMS, chunk_size=400, estimator="smoother"
     )

@@ -487,8 +487,7 @@ def test_smoother_stream_equals_in_memory(noisy_recording, fit_on, chunk_size, c
         mass=0.9,
         terms=TERMS,
         fit_on=fit_on,
-        estimator="smoother",
-        restore_gain=False,  # the streamed path does not restore the in-band gain
+        estimator="smoother",  # the in-band gain restored by both (the default)
     )
     streamed = identify_arrays(
         recording.force,
@@ -508,9 +507,7 @@ def test_smoother_stream_equals_in_memory(noisy_recording, fit_on, chunk_size, c
 
 def test_smoother_stream_with_velocity_channel(noisy_recording):
     rec = noisy_recording
-    reference = identify(
-        rec, mass=0.9, terms=TERMS, estimator="smoother", uncertainty=False, restore_gain=False
-    )
+    reference = identify(rec, mass=0.9, terms=TERMS, estimator="smoother", uncertainty=False)
     streamed = identify_arrays(
         rec.force,
         rec.acceleration,
@@ -557,9 +554,7 @@ def test_cli_streams_large_hdf5_automatically(noisy_recording, tmp_path, capsys,
     written = json.loads(out.read_text())
     assert "streaming" in written["options"]
     assert written["estimation"]["estimator"] == "smoother"
-    reference = identify(
-        rec, mass=0.9, terms=TERMS, estimator="smoother", uncertainty=False, restore_gain=False
-    )
+    reference = identify(rec, mass=0.9, terms=TERMS, estimator="smoother", uncertainty=False)
     for name, value in reference.model.values().items():
         np.testing.assert_allclose(
             written["parameters"][name]["value"], value, rtol=RTOL, atol=0, err_msg=name

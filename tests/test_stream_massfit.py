@@ -78,10 +78,8 @@ def assert_same_fitted_mass(reference, streamed, err):
 def test_streamed_fitted_mass_equals_in_memory(
     recording, estimator, fit_on, chunk_size, cache_bytes
 ):
-    options = {"restore_gain": False} if estimator == "smoother" else {}
-    reference = identify(
-        recording, fit_mass=True, terms=TERMS, estimator=estimator, fit_on=fit_on, **options
-    )
+    # the defaults of both: the smoother's in-band gain restored
+    reference = identify(recording, fit_mass=True, terms=TERMS, estimator=estimator, fit_on=fit_on)
     streamed = identify_stream(
         ArraySource.of_recording(recording),
         fit_mass=True,
@@ -193,8 +191,7 @@ def test_dask_fitted_mass(recording, estimator, chunk_size):
     pytest.importorskip("dask")
     from forcestate.stream.distributed import identify_dask
 
-    options = {"restore_gain": False} if estimator == "smoother" else {}
-    reference = identify(recording, fit_mass=True, terms=TERMS, estimator=estimator, **options)
+    reference = identify(recording, fit_mass=True, terms=TERMS, estimator=estimator)
     streamed = identify_dask(
         ArraySource.of_recording(recording),
         fit_mass=True,

@@ -70,10 +70,7 @@ def one_sided_nulls(memory, streamed, path="") -> dict[str, str]:
 def test_streamed_and_in_memory_documents_have_one_schema(
     recording, fit_on, estimator, chunk_size, cache_bytes, engine
 ):
-    options = {"restore_gain": False} if estimator == "smoother" else {}
-    memory = identify(
-        recording, mass=0.9, terms=TERMS, estimator=estimator, fit_on=fit_on, **options
-    )
+    memory = identify(recording, mass=0.9, terms=TERMS, estimator=estimator, fit_on=fit_on)
     streamed = identify_stream(
         ArraySource.of_recording(recording),
         mass=0.9,
@@ -98,7 +95,7 @@ def test_streamed_and_in_memory_documents_have_one_schema(
 
 def test_cli_streamed_json_reads_as_the_in_memory_json(recording, tmp_path, capsys):
     """``identify FILE --json`` and ``identify FILE --chunk-size N --json`` (the CLI's
-    defaults: smoother, gain restoration in memory) write one schema; the model JSON of
+    defaults: smoother, gain restoration) write one schema; the model JSON of
     the streamed run loads as the in-memory one does (``simulate/reconstruct --model``)."""
     from forcestate.cli import main
 
@@ -113,8 +110,7 @@ def test_cli_streamed_json_reads_as_the_in_memory_json(recording, tmp_path, caps
     streamed_text = capsys.readouterr().out
     a = json.loads((tmp_path / "memory.json").read_text())
     b = json.loads((tmp_path / "streamed.json").read_text())
-    # the only one: the stream does not restore the gain yet
-    assert one_sided_nulls(a, b) == {".options.band_gain": "streamed"}
+    assert one_sided_nulls(a, b) == {}  # the stream restores the smoother's gain too
     assert a["inputs"] == b["inputs"]  # the same file, the same digest
     model, _ = load_model(tmp_path / "streamed.json")
     for name, value in model.values().items():

@@ -224,8 +224,6 @@ def identify_chunked(args, automatic: bool = False, recording=None) -> int:
             limit = STREAM_THRESHOLD_BYTES / 2**30
             note = f"streaming: {args.data} {what} {size / 2**30:.2f} GiB (over {limit:.3g} GiB), "
             note += how
-        if args.estimator == "smoother":
-            note += "; the smoother's in-band gain is not restored when streaming"
         if not args.quiet:
             print(note, flush=True)
     try:

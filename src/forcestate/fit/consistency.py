@@ -179,17 +179,39 @@ def band_gain(recording, states) -> BandGain | None:
     return gain
 
 
+def _taps(gain: BandGain, sample_rate: float) -> np.ndarray:
+    """The 5 taps of 1 + u + u^2, u = -c (second difference) / h^2."""
+    u = gain.curvature * sample_rate**2
+    # u applied twice: (-[1, -2, 1])^2 = [1, -4, 6, -4, 1]
+    taps = np.array([0.0, 0.0, 1.0, 0.0, 0.0])
+    taps += u * np.array([0.0, -1.0, 2.0, -1.0, 0.0])
+    taps += u * u * np.array([1.0, -4.0, 6.0, -4.0, 1.0])
+    return taps
+
+
+def restore_piece(values, gain: BandGain, sample_rate: float, before, after, out=None):
+    """The restoration of a stretch of a longer record: ``values`` (shape (n,), n >= 1) times
+    the FIR of :func:`restore_states`, given the two samples before it and the two after it
+    in the record (``before``: values[-2], values[-1]; ``after``: values[n], values[n + 1];
+    past a record end, its odd reflection as :func:`restore_states` pads).  Pieces restored
+    with their context join into the restoration of the whole record, sample for sample
+    (the streamed smoother's chunks, :mod:`forcestate.stream.smoother`)."""
+    from forcestate.fit.restore_kernel import five_taps
+
+    values = np.ascontiguousarray(values, dtype=float)
+    out = np.empty(values.size) if out is None else out
+    before, after = np.asarray(before, float), np.asarray(after, float)
+    five_taps(values, _taps(gain, sample_rate), before, after, out)
+    return out
+
+
 def _restore(values: np.ndarray, gain: BandGain, sample_rate: float, out=None) -> np.ndarray:
     """``values`` times the zero-phase FIR 1 + u + u^2, u = -c (second difference) / h^2.
 
     ``out`` may be ``values`` itself (in place): one compiled pass that keeps the two
     samples behind as they were (:func:`~forcestate.fit.restore_kernel.five_taps`).
     """
-    u = gain.curvature * sample_rate**2
-    # u applied twice: (-[1, -2, 1])^2 = [1, -4, 6, -4, 1]; ends padded by odd reflection
-    taps = np.array([0.0, 0.0, 1.0, 0.0, 0.0])
-    taps += u * np.array([0.0, -1.0, 2.0, -1.0, 0.0])
-    taps += u * u * np.array([1.0, -4.0, 6.0, -4.0, 1.0])
+    taps = _taps(gain, sample_rate)  # the ends padded by odd reflection
     values = np.asarray(values, float)
     n = values.size
     out = np.empty(n) if out is None else out
@@ -197,15 +219,12 @@ def _restore(values: np.ndarray, gain: BandGain, sample_rate: float, out=None) -
         padded = np.pad(values, 2, mode="reflect", reflect_type="odd")
         out[:] = np.convolve(padded, taps, mode="valid")
         return out
-    from forcestate.fit.restore_kernel import five_taps
-
-    # numpy's odd reflection (np.pad(values, 2, "reflect", reflect_type="odd")) at each end
-    before = 2.0 * values[0] - values[[2, 1]]
-    after = 2.0 * values[-1] - values[[-2, -3]]
+    # numpy's odd reflection (np.pad(values, 2, "reflect", reflect_type="odd")) at each end;
     # np.convolve(padded, taps, "valid") in one compiled pass (numpy's convolve makes a call
     # per output sample: 0.7 s for 1e7 samples), the products summed in its order
-    five_taps(np.ascontiguousarray(values), taps, before, after, out)
-    return out
+    before = 2.0 * values[0] - values[[2, 1]]
+    after = 2.0 * values[-1] - values[[-2, -3]]
+    return restore_piece(values, gain, sample_rate, before, after, out=out)
 
 
 def restore_states(states, gain: BandGain, *, in_place: bool = False):

@@ -15,6 +15,8 @@ __all__ = [
     "CONDITION_WARNING",
     "CORRELATION_WARNING",
     "fit_warnings",
+    "motion_frequency",
+    "rms_frequency",
     "selection_warnings",
     "velocity_reversals",
 ]
@@ -34,6 +36,35 @@ def velocity_reversals(velocity: np.ndarray, used: np.ndarray) -> int:
             count += int(np.count_nonzero(np.diff(signs))) + int(last != 0 and signs[0] != last)
             last = signs[-1]
     return count
+
+
+def rms_frequency(sum_vv: float, sum_xx: float) -> float:
+    """sqrt(sum x'^2 / sum x^2) / (2 pi) [Hz] from the sums over the used rows (NaN when
+    sum x^2 is 0): a sine's frequency, Rice's mean zero-crossing rate of a random motion."""
+    return float(np.sqrt(sum_vv / sum_xx) / (2.0 * np.pi)) if sum_xx > 0 else float("nan")
+
+
+def motion_frequency(displacement: np.ndarray, velocity: np.ndarray, used: np.ndarray) -> float:
+    """The error analysis's test frequency [Hz]: :func:`rms_frequency` of the used samples.
+
+    One definition for every engine: the streamed engines add sum x^2 and sum x'^2 of
+    each chunk's used rows (:meth:`forcestate.stream.source.FitSums.motion_frequency`),
+    so the value is the same whatever the chunking, at O(n) cost with no spectrum.
+
+    Parameters
+    ----------
+    displacement, velocity : ndarray, shape (n_samples,)
+        Estimated x [m] and x' [m/s].
+    used : ndarray of bool, shape (n_samples,)
+        The fitted samples.
+    """
+    sum_xx = sum_vv = 0.0
+    step = 1 << 16  # walked in chunks: no copies of the record
+    for lo in range(0, displacement.size, step):
+        keep = used[lo : lo + step]
+        x, v = displacement[lo : lo + step][keep], velocity[lo : lo + step][keep]
+        sum_xx, sum_vv = sum_xx + float(x @ x), sum_vv + float(v @ v)
+    return rms_frequency(sum_vv, sum_xx)
 
 
 def selection_warnings(selection, names: Sequence[str], errors: Uncertainty | None) -> list[str]:

@@ -53,6 +53,7 @@ import numpy as np
 
 from forcestate.errors import InputError
 from forcestate.estimation.observer import ObserverGains, observer_gains
+from forcestate.fit.consistency import BandGain
 from forcestate.fit.linear import DEFAULT_SIGN_VELOCITY_FRACTION
 from forcestate.identification import Identification, RecordSummary
 from forcestate.stream.kernels import TERM_CODES  # noqa: F401
@@ -139,6 +140,10 @@ class StreamPlan:
     fit_mass : bool
         M is fitted with the coefficients (``mass`` is then 0: pass 1's F_T is F), on the
         band-filtered rows of :mod:`forcestate.stream.massfit`.
+    restore_gain : bool
+        The smoother's in-band gain restoration was asked (as ``forcestate.identify``).
+    band_gain : BandGain or None
+        The smoother's in-band gain divided out of its chunks (None: not restored).
     """
 
     names: tuple[str, ...]
@@ -162,6 +167,8 @@ class StreamPlan:
     mass_uncertainty: float = 0.02
     record: RecordSummary | None = None
     fit_mass: bool = False
+    restore_gain: bool = True
+    band_gain: BandGain | None = None
 
     @property
     def labels(self) -> tuple[str, ...]:
@@ -209,6 +216,7 @@ def plan_identification(
     estimator_options: dict | None = None,
     mass_uncertainty: float = 0.02,
     fit_mass: bool = False,
+    restore_gain: bool = True,
 ) -> StreamPlan:
     """Validate the options and design the filter (see :func:`identify_stream`)."""
     from forcestate.terms import get_term
@@ -257,11 +265,14 @@ def plan_identification(
         "mass_uncertainty": mass_uncertainty,
         "record": source.describe(),
         "fit_mass": bool(fit_mass),
+        "restore_gain": bool(restore_gain),
     }
     if estimator == "smoother":
         if gains is not None or test_frequency is not None:
             raise InputError("gains and test_frequency are observer options, not the smoother's")
-        design, low, band = design_stream_smoother(source, estimator_options)
+        design, low, band, gain = design_stream_smoother(
+            source, estimator_options, restore_gain=bool(restore_gain)
+        )
         return StreamPlan(
             gains=design,
             form=None,
@@ -270,6 +281,7 @@ def plan_identification(
             test_frequency=low,
             estimator="smoother",
             warnings=tuple(smoother_warnings(design, band)),
+            band_gain=gain,
             **common,
         )
     if estimator != "observer":
@@ -435,7 +447,6 @@ def _observer_mass_fit(source, plan: StreamPlan, starts, extents, cache) -> Iden
 IN_MEMORY_ONLY = {
     "covariance": "a choice of covariance (batch means on samples, HAC on the map)",
     "objective": "the displacement objective",
-    "restore_gain": "the smoother's gain restoration",
     "library": "term selection",
     "states": "given states",
     "uncertainty": "switching the uncertainty off",

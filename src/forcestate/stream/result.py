@@ -289,9 +289,8 @@ def _stream_options(plan: StreamPlan, *, n_chunks: int, chunk_size: int, engine:
         "shape": dict(plan.shape),
         "mass_uncertainty": plan.mass_uncertainty,
         "covariance": "batch-means",
-        # as the in-memory default records it: asked (an observer has no gain to restore),
-        # but not done on a streamed smoother
-        "restore_gain": plan.estimator != "smoother",
+        "restore_gain": plan.restore_gain,  # as asked (an observer has no gain to restore)
+        "band_gain": None if plan.band_gain is None else plan.band_gain.to_dict(),
         "objective": "equation",
         # the observer's design frequency [Hz] (an observer option; null for the smoother)
         "test_frequency": plan.test_frequency if plan.estimator == "observer" else None,
@@ -321,6 +320,7 @@ def _state_summary(plan: StreamPlan, mean_bias: float) -> StateSummary:
         "mean_bias": float(mean_bias) if np.isfinite(mean_bias) else None,
         "design": design,
         "warnings": tuple(plan.warnings),
+        "gain_restored": plan.band_gain is not None,
     }
     if plan.estimator != "smoother":
         return StateSummary(**common)

@@ -69,7 +69,24 @@ class ChunkReader(Sequence):
         return {name: self.source.read(name, start, stop) for name in self.channels}
 
 
-def design_stream_smoother(source, estimator_options: dict | None = None) -> tuple:
+def stream_band_gain(channels: dict, gains, sample_rate: float):
+    """The in-band gain to restore (:func:`forcestate.fit.consistency.band_gain`) from the
+    raw motion channels the design read (the whole record up to ``EXACT_SPECTRUM_LIMIT``
+    samples, as in memory; else its middle), or None."""
+    from types import SimpleNamespace
+
+    from forcestate.fit.consistency import CHANNELS as GAIN_CHANNELS
+    from forcestate.fit.consistency import band_gain
+    from forcestate.identification import StateSummary
+
+    raw = SimpleNamespace(**{name: channels.get(name) for name in GAIN_CHANNELS})
+    smoothed = StateSummary("smoother", tuple(gains.channels), sample_rate, 0, None, gains)
+    return band_gain(raw, smoothed)
+
+
+def design_stream_smoother(
+    source, estimator_options: dict | None = None, restore_gain: bool = False
+) -> tuple:
     """Smoother gains for a streamed record, as the in-memory adapter designs them.
 
     Parameters
@@ -88,6 +105,8 @@ def design_stream_smoother(source, estimator_options: dict | None = None) -> tup
         Frequency below which 1 % of the force power lies [Hz].
     band_frequency : float
         Upper end of the excitation band [Hz] (given, or 99.9 % of the force power).
+    gain : BandGain or None
+        With ``restore_gain``, the in-band gain to divide out (:func:`stream_band_gain`).
     """
     options = dict(estimator_options or {})
     unknown = sorted(set(options) - set(SMOOTHER_OPTIONS))
@@ -113,7 +132,8 @@ def design_stream_smoother(source, estimator_options: dict | None = None) -> tup
         jerk_method=options.get("jerk_method", "gcv"),
         **channels,
     )
-    return gains, float(low), float(band)
+    gain = stream_band_gain(channels, gains, source.sample_rate) if restore_gain else None
+    return gains, float(low), float(band), gain
 
 
 def smoother_warnings(gains, band_frequency: float) -> list:
@@ -165,11 +185,75 @@ def used_range(plan, index: int) -> tuple:
     return lo, hi
 
 
+RESTORED = ("displacement", "velocity", "acceleration")
+
+
+def _after(head: np.ndarray, tail: np.ndarray, stop: int, n: int) -> np.ndarray:
+    """The two samples after a piece ending at ``stop`` of an ``n``-sample record: the
+    record's (``head``, the first ones after it, as many as there are) and past its end
+    the odd reflection :func:`forcestate.fit.consistency.restore_states` pads with
+    (``tail``: the record's last three samples)."""
+    reflected = 2.0 * tail[-1] - tail[[-2, -3]]
+    return np.concatenate([head, reflected])[:2] if stop < n else reflected
+
+
+def restored_chunks(pieces, chunks, gain, sample_rate: float):
+    """The smoothed chunks (yielded last-to-first) with the in-band gain divided out.
+
+    Each chunk's x, x', x'' go through the FIR of
+    :func:`forcestate.fit.consistency.restore_states` with two samples of the smoothed
+    record either side (the neighbouring chunks', or the odd reflection at a record end),
+    so the chunks join into the in-memory restoration of the whole record, sample for
+    sample.  A chunk is given out once the chunk before it is smoothed (one chunk held).
+
+    Parameters
+    ----------
+    pieces : iterable of (int, dict)
+        (index, estimate) from :func:`forcestate.estimation.smoother.smooth_chunks`.
+    chunks : tuple of (int, int)
+        The plan's sample ranges (every one but the last at least 3 samples).
+    gain : BandGain
+        The designed gain (:func:`forcestate.fit.consistency.band_gain`).
+    sample_rate : float
+        fs [Hz].
+    """
+    from forcestate.fit.consistency import restore_piece
+
+    n = chunks[-1][1]
+    held = None  # (index, estimate) waiting for the two samples before it
+    head = {name: np.zeros(0) for name in RESTORED}  # the samples after the held chunk
+    tail = {name: np.zeros(0) for name in RESTORED}  # the record's last three samples
+
+    def release(index, estimate, before_of):
+        stop = chunks[index][1]
+        out = dict(estimate)
+        for name in RESTORED:
+            raw = estimate[name]
+            after = _after(head[name], tail[name], stop, n)
+            out[name] = restore_piece(raw, gain, sample_rate, before_of(name), after)
+            head[name] = np.concatenate([raw[:2], head[name]])[:2]
+        return index, out
+
+    for index, estimate in pieces:
+        for name in RESTORED:
+            if tail[name].size < 3:
+                tail[name] = np.concatenate([estimate[name], tail[name]])[-3:]
+        if held is not None:
+            yield release(*held, lambda name, e=estimate: e[name][-2:])
+        held = (index, estimate)
+    if held is not None:  # the first chunk: the odd reflection before the record
+        first = held[1]
+        yield release(*held, lambda name: 2.0 * first[name][0] - first[name][[2, 1]])
+
+
 def smoothed_chunks(source, plan):
     """(index, states (n, 2) of x [m] and x' [m/s], F_T [N], F [N], bias sum, x'' [m/s^2])
     of every chunk, last-to-first."""
     reader = ChunkReader(source, plan.chunks, plan.gains.channels)
-    for index, estimate in smooth_chunks(plan.gains, reader):
+    pieces = smooth_chunks(plan.gains, reader)
+    if plan.band_gain is not None:
+        pieces = restored_chunks(pieces, plan.chunks, plan.band_gain, plan.sample_rate)
+    for index, estimate in pieces:
         start, stop = plan.chunks[index]
         states = np.column_stack([estimate["displacement"], estimate["velocity"]])
         force = source.read("force", start, stop)

@@ -452,10 +452,12 @@ class FitSums:
         return float(np.sqrt(inertial / applied)) if applied > 0 else float("nan")
 
     def motion_frequency(self) -> float:
-        """sqrt(mean x'^2 / mean x^2) / (2 pi) over the used rows [Hz] (a sine's frequency)."""
+        """sqrt(mean x'^2 / mean x^2) / (2 pi) over the used rows [Hz]: the error analysis's
+        test frequency of every engine (:func:`forcestate.fit.diagnostics.motion_frequency`)."""
+        from forcestate.fit.diagnostics import rms_frequency
+
         p = len(self.names)
-        xx, vv = self.inertia[p + 2], self.inertia[p + 3]
-        return float(np.sqrt(vv / xx) / (2.0 * np.pi)) if xx > 0 else float("nan")
+        return rms_frequency(self.inertia[p + 3], self.inertia[p + 2])
 
 
 def combine_extents(extents) -> tuple:
