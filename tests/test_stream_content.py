@@ -219,3 +219,34 @@ def test_motion_frequency_of_a_sine_is_its_frequency():
     expected = np.sqrt(np.sum(v[100:] ** 2) / np.sum(x[100:] ** 2)) / (2 * np.pi)
     np.testing.assert_allclose(masked, expected, rtol=1e-12, atol=0, err_msg="masked f [Hz]")
     assert math.isnan(motion_frequency(np.zeros(10), np.ones(10), np.ones(10, bool)))
+
+
+def test_segmented_design_frequency_is_one_definition(recording, monkeypatch):
+    """Past ``EXACT_SPECTRUM_LIMIT`` samples (lowered here to 1000, segments of 256) the
+    observer's design frequency is the segment-averaged one in memory and streamed alike,
+    the documents equal leaf by leaf, and the frequency is that of scipy's Welch spectrum
+    with the same segments (boxcar, no overlap, mean removed)."""
+    from scipy.signal import welch
+
+    import forcestate.estimation.states as states_module
+
+    monkeypatch.setattr(states_module, "EXACT_SPECTRUM_LIMIT", 1000)
+    monkeypatch.setattr(states_module, "SPECTRUM_SEGMENT", 256)
+    common = {"mass": 0.9, "terms": TERMS, "estimator": "observer"}
+    memory = identify(recording, **common)
+    streamed = identify_stream(ArraySource.of_recording(recording), **common, chunk_size=500)
+    assert_one_result(memory, streamed, "segmented design frequency")
+    n_used = recording.n_samples // 256 * 256  # the whole segments
+    freqs, density = welch(
+        recording.force[:n_used], recording.sample_rate, window="boxcar", nperseg=256,
+        noverlap=0, detrend="constant",
+    )  # fmt: skip
+    density[1:-1] /= 2.0  # scipy's one-sided doubling (all but DC and Nyquist)
+    cumulative = np.cumsum(density) / density.sum()
+    expected = freqs[np.searchsorted(cumulative, 0.99)]
+    np.testing.assert_allclose(
+        memory.options["test_frequency"], expected, rtol=1e-12, atol=0,
+        err_msg="design frequency [Hz] against scipy.signal.welch",
+    )  # fmt: skip
+    whole = states_module.power_frequency(recording.force, recording.sample_rate, 0.99)
+    assert memory.options["test_frequency"] != whole  # the segmented path ran

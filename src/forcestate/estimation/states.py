@@ -13,10 +13,48 @@ from forcestate.recording import Recording, Role
 from forcestate.signals import power_frequency
 from forcestate.threads import on_one_blas_thread
 
+EXACT_SPECTRUM_LIMIT = 1 << 22  # records up to this long: the spectrum of the whole force
+SPECTRUM_SEGMENT = 1 << 16  # longer ones: the mean periodogram of segments this long
+
+
+def segment_power_frequency(read, n_samples: int, sample_rate: float, fraction: float) -> float:
+    """Frequency [Hz] below which ``fraction`` of the force's power lies, read in pieces.
+
+    The one definition of every engine (the observer's design frequency): the spectrum
+    of the whole force up to ``EXACT_SPECTRUM_LIMIT`` samples
+    (:func:`forcestate.signals.power_frequency`); past that the mean periodogram of its
+    consecutive ``SPECTRUM_SEGMENT``-sample segments (each mean-removed), at a cost that
+    does not grow faster than the record.
+
+    Parameters
+    ----------
+    read : callable
+        ``read(start, stop)``: the force [N] of samples start:stop, shape (stop - start,).
+    n_samples : int
+        Length of the record.
+    sample_rate : float
+        fs [Hz].
+    fraction : float
+        Share of the power below the returned frequency.
+    """
+    if n_samples <= EXACT_SPECTRUM_LIMIT:
+        return power_frequency(read(0, n_samples), sample_rate, fraction)
+    power = np.zeros(SPECTRUM_SEGMENT // 2 + 1)
+    for start in range(0, n_samples - SPECTRUM_SEGMENT + 1, SPECTRUM_SEGMENT):
+        segment = np.asarray(read(start, start + SPECTRUM_SEGMENT), dtype=float)
+        power += np.abs(np.fft.rfft(segment - segment.mean())) ** 2
+    if power.sum() == 0:
+        raise InputError("the force channel is constant; it carries no excitation")
+    freqs = np.fft.rfftfreq(SPECTRUM_SEGMENT, 1.0 / sample_rate)
+    cumulative = np.cumsum(power) / power.sum()
+    return float(freqs[min(np.searchsorted(cumulative, fraction), freqs.size - 1)]) or freqs[1]
+
 
 def highest_test_frequency(force: np.ndarray, sample_rate: float, fraction: float = 0.99):
-    """Frequency [Hz] below which ``fraction`` of the force's power lies (default 99 %)."""
-    return power_frequency(force, sample_rate, fraction)
+    """Frequency [Hz] below which ``fraction`` of the force's power lies (default 99 %):
+    :func:`segment_power_frequency` of the force in memory."""
+    force = np.asarray(force)
+    return segment_power_frequency(lambda a, b: force[a:b], force.size, sample_rate, fraction)
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,11 @@ import numpy as np
 
 from forcestate.errors import InputError
 from forcestate.estimation.observer import ObserverGains
-from forcestate.estimation.states import highest_test_frequency
+from forcestate.estimation.states import (  # noqa: F401  (the stream's spectrum limits)
+    EXACT_SPECTRUM_LIMIT,
+    SPECTRUM_SEGMENT,
+    segment_power_frequency,
+)
 from forcestate.recording import check_sample_rate
 from forcestate.stream.kernels import (
     TERM_CODES,
@@ -25,9 +29,6 @@ from forcestate.stream.kernels import (
     _transmitted,
 )
 from forcestate.stream.observer_kernels import _filter_block, _filter_block_233, _free_response
-
-EXACT_SPECTRUM_LIMIT = 1 << 22
-SPECTRUM_SEGMENT = 1 << 16
 
 
 # ----------------------------------------------------------------------------- sources
@@ -341,19 +342,14 @@ def transmitted_chunk(
 
 
 def stream_frequency(source: ArraySource, chunk_size: int, fraction: float = 0.99) -> float:
-    """Highest test frequency [Hz] of the force (the in-memory rule, segment-averaged)."""
-    n = source.n_samples
-    if n <= EXACT_SPECTRUM_LIMIT:
-        return highest_test_frequency(source.read("force", 0, n), source.sample_rate, fraction)
-    power = np.zeros(SPECTRUM_SEGMENT // 2 + 1)
-    for start in range(0, n - SPECTRUM_SEGMENT + 1, SPECTRUM_SEGMENT):
-        segment = source.read("force", start, start + SPECTRUM_SEGMENT)
-        power += np.abs(np.fft.rfft(segment - segment.mean())) ** 2
-    if power.sum() == 0:
-        raise InputError("the force channel is constant; it carries no excitation")
-    freqs = np.fft.rfftfreq(SPECTRUM_SEGMENT, 1.0 / source.sample_rate)
-    cumulative = np.cumsum(power) / power.sum()
-    return float(freqs[min(np.searchsorted(cumulative, fraction), freqs.size - 1)]) or freqs[1]
+    """Highest test frequency [Hz] of the force: the in-memory definition
+    (:func:`forcestate.estimation.states.segment_power_frequency`) read from the source."""
+    return segment_power_frequency(
+        lambda start, stop: source.read("force", start, stop),
+        source.n_samples,
+        source.sample_rate,
+        fraction,
+    )
 
 
 @dataclass(frozen=True)
