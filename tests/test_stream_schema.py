@@ -2,8 +2,8 @@
 
 The in-memory pipeline and the streamed engines (chunks, threads) return the same frozen
 :class:`forcestate.identification.Identification`; their documents have the same keys at
-every level, and what an engine cannot fill is ``null``, never missing.  The only keys
-filled on one side and ``null`` on the other are listed here, each with its reason.
+every level, and what an engine cannot fill is ``null``, never missing; no key is filled
+on one side and ``null`` on the other.
 """
 
 from __future__ import annotations

@@ -100,7 +100,7 @@ class StateSummary:
     design : ObserverGains or SmootherGains
         The designed estimation filter.
     gain_restored : bool
-        Whether the smoother's in-band gain was divided out (never, streamed).
+        Whether the smoother's in-band gain was divided out of the streamed chunks.
     """
 
     estimator: str

@@ -40,9 +40,11 @@ the public names are importable from here.
 Term bases are evaluated by a compiled kernel keyed by term name; every registered
 term except the memory term ``kappa`` is supported and is cross-checked against
 :func:`forcestate.terms.design_matrix` in the tests.  With ``test_frequency`` not
-given, records of up to ``EXACT_SPECTRUM_LIMIT`` samples use the in-memory rule
-(:func:`estimation.states.highest_test_frequency`); longer ones a segment-averaged
-spectrum of the same rule, whose frequency resolution is fs / ``SPECTRUM_SEGMENT``.
+given, the observer is designed for the in-memory rule read from the source
+(:func:`estimation.states.segment_power_frequency`: the whole force's spectrum up to
+``EXACT_SPECTRUM_LIMIT`` samples, a segment-averaged one past that).  With the smoother
+(``restore_gain``, the default) its in-band gain is divided out of the smoothed chunks as
+in memory (:func:`forcestate.stream.smoother.restored_chunks`).
 """
 
 from __future__ import annotations
