@@ -250,3 +250,25 @@ def test_segmented_design_frequency_is_one_definition(recording, monkeypatch):
     )  # fmt: skip
     whole = states_module.power_frequency(recording.force, recording.sample_rate, 0.99)
     assert memory.options["test_frequency"] != whole  # the segmented path ran
+
+
+def test_design_warnings_and_options_without_friction_equal_the_in_memory_ones(recording):
+    """A displacement offset of 10 mm (a 1.7 mm motion) makes k1 and k3 nearly collinear:
+    the correlation warning, and the options of a model without a sign term (its friction
+    threshold fraction recorded as given), come out of every engine alike."""
+    from forcestate.recording import Recording
+
+    shifted = Recording.from_arrays(
+        sample_rate=recording.sample_rate,
+        force=recording.force,
+        acceleration=recording.acceleration,
+        displacement=recording.displacement + 0.01,
+    )
+    common = {"mass": 0.9, "terms": "k1,k3,b1", "estimator": "observer"}
+    memory = identify(shifted, **common)
+    assert any("k1 and k3 are correlated" in w for w in memory.warnings), memory.warnings
+    for chunk_size in (17, 1000):
+        streamed = identify_stream(
+            ArraySource.of_recording(shifted), **common, chunk_size=chunk_size, cache_bytes=0
+        )
+        assert_one_result(memory, streamed, f"offset record, chunks of {chunk_size}")

@@ -14,6 +14,8 @@ from forcestate.terms import get_term, unit_of
 __all__ = [
     "CONDITION_WARNING",
     "CORRELATION_WARNING",
+    "correlation_warnings",
+    "design_warnings",
     "fit_warnings",
     "motion_frequency",
     "rms_frequency",
@@ -79,14 +81,14 @@ def selection_warnings(selection, names: Sequence[str], errors: Uncertainty | No
     return out
 
 
-def _design_warnings(fit: LinearFit, n_labels: int) -> list[str]:
+def design_warnings(rank: int, condition: float, n_labels: int) -> list[str]:
+    """Rank deficiency and ill-conditioning of the column-scaled design (every engine)."""
     warnings = []
-    if fit.rank < n_labels:
+    if rank < n_labels:
         warnings.append(
-            f"the design is rank deficient ({fit.rank} of {n_labels}): some "
+            f"the design is rank deficient ({rank} of {n_labels}): some "
             "terms are not identifiable from these data"
         )
-    condition = fit.statistics.condition_number
     if condition > CONDITION_WARNING:
         warnings.append(
             f"the design is ill-conditioned (condition number {condition:.3g} of the "
@@ -107,7 +109,8 @@ def _shape_warnings(shape_fit: SeparableFit | None) -> list[str]:
     ]
 
 
-def _correlation_warnings(errors: Uncertainty | None) -> list[str]:
+def correlation_warnings(errors: Uncertainty | None) -> list[str]:
+    """Pairs of fitted quantities correlated beyond ``CORRELATION_WARNING`` (every engine)."""
     if errors is None:
         return []
     warnings = []
@@ -132,7 +135,7 @@ def fit_warnings(
     errors: Uncertainty | None,
 ) -> list[str]:
     """Warnings about the fit: rank, conditioning, friction, shape bounds, correlations."""
-    warnings = _design_warnings(fit, len(labels))
+    warnings = design_warnings(fit.rank, fit.statistics.condition_number, len(labels))
     reversals = velocity_reversals(velocity, used)
     sign_terms = [n for n in names if get_term(n).uses_sign]
     if sign_terms and reversals < 2:
@@ -140,4 +143,4 @@ def fit_warnings(
             f"friction term(s) {', '.join(sign_terms)} not identifiable: the fitted "
             f"samples have {reversals} velocity reversal(s)"
         )
-    return warnings + _shape_warnings(shape_fit) + _correlation_warnings(errors)
+    return warnings + _shape_warnings(shape_fit) + correlation_warnings(errors)

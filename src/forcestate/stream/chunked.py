@@ -144,6 +144,9 @@ class StreamPlan:
         band-filtered rows of :mod:`forcestate.stream.massfit`.
     restore_gain : bool
         The smoother's in-band gain restoration was asked (as ``forcestate.identify``).
+    sign_velocity_fraction : float
+        The friction threshold fraction as given (recorded in the options, as in memory,
+        also without a sign term).
     band_gain : BandGain or None
         The smoother's in-band gain divided out of its chunks (None: not restored).
     """
@@ -171,6 +174,7 @@ class StreamPlan:
     fit_mass: bool = False
     restore_gain: bool = True
     band_gain: BandGain | None = None
+    sign_velocity_fraction: float = DEFAULT_SIGN_VELOCITY_FRACTION
 
     @property
     def labels(self) -> tuple[str, ...]:
@@ -258,6 +262,7 @@ def plan_identification(
         "mass": mass,
         "chunks": tuple((s, min(s + chunk_size, n)) for s in range(0, n, chunk_size)),
         "sign_fraction": float(sign_velocity_fraction) if sign else None,
+        "sign_velocity_fraction": float(sign_velocity_fraction),
         "map_bins": bins,
         "map_min_count": int(map_min_count),
         "fit_on": fit_on,

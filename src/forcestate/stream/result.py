@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from forcestate.errors import InputError
+from forcestate.fit.diagnostics import correlation_warnings, design_warnings
 from forcestate.fit.linear import FitStatistics, fit_linear
 from forcestate.fit.uncertainty import Uncertainty, batch_bounds, batch_means_from_sums
 from forcestate.forcemap import ForceStateMap, grid_edges
@@ -285,7 +286,7 @@ def _stream_options(plan: StreamPlan, *, n_chunks: int, chunk_size: int, engine:
         "fit_mass": plan.fit_mass,
         "map_bins": list(plan.map_bins),
         "map_min_count": plan.map_min_count,
-        "sign_velocity_fraction": plan.sign_fraction,
+        "sign_velocity_fraction": plan.sign_velocity_fraction,
         "shape": dict(plan.shape),
         "mass_uncertainty": plan.mass_uncertainty,
         "covariance": "batch-means",
@@ -338,15 +339,6 @@ def _state_summary(plan: StreamPlan, mean_bias: float) -> StateSummary:
     )
 
 
-def _rank_warnings(rank: int, p: int) -> list[str]:
-    if rank >= p:
-        return []
-    return [
-        f"the design is rank deficient ({rank} of {p}): some "
-        "terms are not identifiable from these data"
-    ]
-
-
 def finish(
     plan: StreamPlan, passes: PassOutputs, *, n_chunks: int, engine: str, chunk_size=None
 ) -> Identification:
@@ -371,10 +363,12 @@ def finish(
     fmap = _stream_map(plan, passes, model.mass.value)
     analysis = _stream_analysis(plan, passes.sums, model)
     record = _record(plan)
+    # in the in-memory order: data, estimator, design, correlations, error analysis
     warnings = [*record.warnings, *plan.warnings]
+    warnings += design_warnings(rank, stats.condition_number, len(plan.labels))
+    warnings += correlation_warnings(errors)
     if analysis is not None:
         warnings += analysis.warnings()
-    warnings += _rank_warnings(rank, len(plan.labels))
     size = plan.chunks[0][1] - plan.chunks[0][0] if chunk_size is None else chunk_size
     return Identification(
         model=model,
