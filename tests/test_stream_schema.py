@@ -2,8 +2,8 @@
 
 The in-memory pipeline and the streamed engines (chunks, threads) return the same frozen
 :class:`forcestate.identification.Identification`; their documents have the same keys at
-every level, and what an engine cannot fill is ``null``, never missing.  The only keys
-filled on one side and ``null`` on the other are listed here, each with its reason.
+every level, and what an engine cannot fill is ``null``, never missing; no key is filled
+on one side and ``null`` on the other.
 """
 
 from __future__ import annotations
@@ -23,10 +23,9 @@ from forcestate.stream import ArraySource, identify_stream
 TRUTH = {"k1": 1.0e5, "b1": 20.0, "k3": 3.0e10, "f_f": 5.0}
 TERMS = "k1,b1,k3,f_f"
 
-# filled by the streamed run only: how the record was cut, and the observer's design
-# frequency (the in-memory observer keeps neither; its States has no observer gains)
-FILLED_WHEN_STREAMED = {".options.test_frequency", ".options.chunk_size", ".options.n_chunks"}
-OBSERVER_GAINS = {".estimation.gains"}  # in memory the observer's States keeps no design
+# every engine fills the same keys: how the record was cut (in memory: one piece of the
+# record's length), the observer's design frequency and gains (in memory its States carry
+# the design); the contents are compared leaf by leaf in tests/test_stream_content.py
 
 
 @pytest.fixture(scope="module")
@@ -71,10 +70,7 @@ def one_sided_nulls(memory, streamed, path="") -> dict[str, str]:
 def test_streamed_and_in_memory_documents_have_one_schema(
     recording, fit_on, estimator, chunk_size, cache_bytes, engine
 ):
-    options = {"restore_gain": False} if estimator == "smoother" else {}
-    memory = identify(
-        recording, mass=0.9, terms=TERMS, estimator=estimator, fit_on=fit_on, **options
-    )
+    memory = identify(recording, mass=0.9, terms=TERMS, estimator=estimator, fit_on=fit_on)
     streamed = identify_stream(
         ArraySource.of_recording(recording),
         mass=0.9,
@@ -88,10 +84,7 @@ def test_streamed_and_in_memory_documents_have_one_schema(
     assert isinstance(streamed.states, StateSummary)
     assert isinstance(streamed.recording, RecordSummary)
     a, b = memory.to_dict(), streamed.to_dict()
-    expected = {path: "memory" for path in FILLED_WHEN_STREAMED}
-    if estimator == "observer":
-        expected.update({path: "memory" for path in OBSERVER_GAINS})
-    assert one_sided_nulls(a, b) == expected
+    assert one_sided_nulls(a, b) == {}
     assert (a["options"]["engine"], b["options"]["engine"]) == ("memory", engine)
     assert set(ENGINES) >= {a["options"]["engine"], b["options"]["engine"]}
     assert a["recording"] == b["recording"]  # the same record described the same way
@@ -102,7 +95,7 @@ def test_streamed_and_in_memory_documents_have_one_schema(
 
 def test_cli_streamed_json_reads_as_the_in_memory_json(recording, tmp_path, capsys):
     """``identify FILE --json`` and ``identify FILE --chunk-size N --json`` (the CLI's
-    defaults: smoother, gain restoration in memory) write one schema; the model JSON of
+    defaults: smoother, gain restoration) write one schema; the model JSON of
     the streamed run loads as the in-memory one does (``simulate/reconstruct --model``)."""
     from forcestate.cli import main
 
@@ -117,9 +110,7 @@ def test_cli_streamed_json_reads_as_the_in_memory_json(recording, tmp_path, caps
     streamed_text = capsys.readouterr().out
     a = json.loads((tmp_path / "memory.json").read_text())
     b = json.loads((tmp_path / "streamed.json").read_text())
-    expected = {path: "memory" for path in FILLED_WHEN_STREAMED}
-    expected[".options.band_gain"] = "streamed"  # the stream does not restore the gain yet
-    assert one_sided_nulls(a, b) == expected
+    assert one_sided_nulls(a, b) == {}  # the stream restores the smoother's gain too
     assert a["inputs"] == b["inputs"]  # the same file, the same digest
     model, _ = load_model(tmp_path / "streamed.json")
     for name, value in model.values().items():
@@ -152,7 +143,6 @@ def test_dask_document_has_the_same_schema(recording):
     streamed = identify_dask(
         ArraySource.of_recording(recording), mass=0.9, terms=TERMS, chunk_size=800
     )
-    expected = {path: "memory" for path in FILLED_WHEN_STREAMED | OBSERVER_GAINS}
-    assert one_sided_nulls(memory.to_dict(), streamed.to_dict()) == expected
+    assert one_sided_nulls(memory.to_dict(), streamed.to_dict()) == {}
     assert streamed.options["engine"] == "dask"
     assert "engine: dask, 3001 samples in 4 chunks of at most 800 samples" in streamed.summary()

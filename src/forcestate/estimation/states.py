@@ -2,19 +2,79 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from forcestate.errors import InputError
-from forcestate.estimation.observer import observer_gains, run_observer
+from forcestate.estimation.observer import ObserverGains, observer_gains, run_observer
 from forcestate.estimation.result import States
 from forcestate.recording import Recording, Role
 from forcestate.signals import power_frequency
 from forcestate.threads import on_one_blas_thread
 
+EXACT_SPECTRUM_LIMIT = 1 << 22  # records up to this long: the spectrum of the whole force
+SPECTRUM_SEGMENT = 1 << 16  # longer ones: the mean periodogram of segments this long
+
+
+def segment_power_frequency(read, n_samples: int, sample_rate: float, fraction: float) -> float:
+    """Frequency [Hz] below which ``fraction`` of the force's power lies, read in pieces.
+
+    The one definition of every engine (the observer's design frequency): the spectrum
+    of the whole force up to ``EXACT_SPECTRUM_LIMIT`` samples
+    (:func:`forcestate.signals.power_frequency`); past that the mean periodogram of its
+    consecutive ``SPECTRUM_SEGMENT``-sample segments (each mean-removed), at a cost that
+    does not grow faster than the record.
+
+    Parameters
+    ----------
+    read : callable
+        ``read(start, stop)``: the force [N] of samples start:stop, shape (stop - start,).
+    n_samples : int
+        Length of the record.
+    sample_rate : float
+        fs [Hz].
+    fraction : float
+        Share of the power below the returned frequency.
+    """
+    if n_samples <= EXACT_SPECTRUM_LIMIT:
+        return power_frequency(read(0, n_samples), sample_rate, fraction)
+    power = np.zeros(SPECTRUM_SEGMENT // 2 + 1)
+    for start in range(0, n_samples - SPECTRUM_SEGMENT + 1, SPECTRUM_SEGMENT):
+        segment = np.asarray(read(start, start + SPECTRUM_SEGMENT), dtype=float)
+        power += np.abs(np.fft.rfft(segment - segment.mean())) ** 2
+    if power.sum() == 0:
+        raise InputError("the force channel is constant; it carries no excitation")
+    freqs = np.fft.rfftfreq(SPECTRUM_SEGMENT, 1.0 / sample_rate)
+    cumulative = np.cumsum(power) / power.sum()
+    return float(freqs[min(np.searchsorted(cumulative, fraction), freqs.size - 1)]) or freqs[1]
+
 
 def highest_test_frequency(force: np.ndarray, sample_rate: float, fraction: float = 0.99):
-    """Frequency [Hz] below which ``fraction`` of the force's power lies (default 99 %)."""
-    return power_frequency(force, sample_rate, fraction)
+    """Frequency [Hz] below which ``fraction`` of the force's power lies (default 99 %):
+    :func:`segment_power_frequency` of the force in memory."""
+    force = np.asarray(force)
+    return segment_power_frequency(lambda a, b: force[a:b], force.size, sample_rate, fraction)
+
+
+@dataclass(frozen=True)
+class DesignedObserver(ObserverGains):
+    """The observer's gains with the test frequency they were designed for.
+
+    Attributes
+    ----------
+    test_frequency : float
+        f_max [Hz] the poles were placed from (given, or :func:`highest_test_frequency`);
+        the JSON ``options.test_frequency`` of every engine.
+    """
+
+    test_frequency: float = float("nan")
+
+    @classmethod
+    def of(cls, gains: ObserverGains, test_frequency: float) -> DesignedObserver:
+        """``gains`` with the frequency ``test_frequency`` [Hz] it was designed for."""
+        fields = {name: getattr(gains, name) for name in ObserverGains.__dataclass_fields__}
+        return cls(**fields, test_frequency=float(test_frequency))
 
 
 def _observer(
@@ -31,6 +91,7 @@ def _observer(
     design = observer_gains(
         f_max, recording.sample_rate, augmented=augmented, outputs=outputs, gains=gains
     )
+    design = DesignedObserver.of(design, f_max)
     result = run_observer(
         design, recording.acceleration, recording.displacement, recording.velocity
     )
@@ -43,6 +104,7 @@ def _observer(
         channels=tuple(role.value for role in recording.motion_roles),
         bias=result["bias"],
         settle_samples=min(design.settle_samples, recording.n_samples // 4),
+        design=design,  # written as estimation.gains; the gain restoration reads smoothers only
     )
 
 

@@ -14,7 +14,11 @@ from forcestate.terms import get_term, unit_of
 __all__ = [
     "CONDITION_WARNING",
     "CORRELATION_WARNING",
+    "correlation_warnings",
+    "design_warnings",
     "fit_warnings",
+    "motion_frequency",
+    "rms_frequency",
     "selection_warnings",
     "velocity_reversals",
 ]
@@ -36,6 +40,35 @@ def velocity_reversals(velocity: np.ndarray, used: np.ndarray) -> int:
     return count
 
 
+def rms_frequency(sum_vv: float, sum_xx: float) -> float:
+    """sqrt(sum x'^2 / sum x^2) / (2 pi) [Hz] from the sums over the used rows (NaN when
+    sum x^2 is 0): a sine's frequency, Rice's mean zero-crossing rate of a random motion."""
+    return float(np.sqrt(sum_vv / sum_xx) / (2.0 * np.pi)) if sum_xx > 0 else float("nan")
+
+
+def motion_frequency(displacement: np.ndarray, velocity: np.ndarray, used: np.ndarray) -> float:
+    """The error analysis's test frequency [Hz]: :func:`rms_frequency` of the used samples.
+
+    One definition for every engine: the streamed engines add sum x^2 and sum x'^2 of
+    each chunk's used rows (:meth:`forcestate.stream.source.FitSums.motion_frequency`),
+    so the value is the same whatever the chunking, at O(n) cost with no spectrum.
+
+    Parameters
+    ----------
+    displacement, velocity : ndarray, shape (n_samples,)
+        Estimated x [m] and x' [m/s].
+    used : ndarray of bool, shape (n_samples,)
+        The fitted samples.
+    """
+    sum_xx = sum_vv = 0.0
+    step = 1 << 16  # walked in chunks: no copies of the record
+    for lo in range(0, displacement.size, step):
+        keep = used[lo : lo + step]
+        x, v = displacement[lo : lo + step][keep], velocity[lo : lo + step][keep]
+        sum_xx, sum_vv = sum_xx + float(x @ x), sum_vv + float(v @ v)
+    return rms_frequency(sum_vv, sum_xx)
+
+
 def selection_warnings(selection, names: Sequence[str], errors: Uncertainty | None) -> list[str]:
     """A term chosen by ``terms="auto"`` whose final 95 % interval contains zero."""
     if selection is None or errors is None:
@@ -48,14 +81,14 @@ def selection_warnings(selection, names: Sequence[str], errors: Uncertainty | No
     return out
 
 
-def _design_warnings(fit: LinearFit, n_labels: int) -> list[str]:
+def design_warnings(rank: int, condition: float, n_labels: int) -> list[str]:
+    """Rank deficiency and ill-conditioning of the column-scaled design (every engine)."""
     warnings = []
-    if fit.rank < n_labels:
+    if rank < n_labels:
         warnings.append(
-            f"the design is rank deficient ({fit.rank} of {n_labels}): some "
+            f"the design is rank deficient ({rank} of {n_labels}): some "
             "terms are not identifiable from these data"
         )
-    condition = fit.statistics.condition_number
     if condition > CONDITION_WARNING:
         warnings.append(
             f"the design is ill-conditioned (condition number {condition:.3g} of the "
@@ -76,7 +109,8 @@ def _shape_warnings(shape_fit: SeparableFit | None) -> list[str]:
     ]
 
 
-def _correlation_warnings(errors: Uncertainty | None) -> list[str]:
+def correlation_warnings(errors: Uncertainty | None) -> list[str]:
+    """Pairs of fitted quantities correlated beyond ``CORRELATION_WARNING`` (every engine)."""
     if errors is None:
         return []
     warnings = []
@@ -101,7 +135,7 @@ def fit_warnings(
     errors: Uncertainty | None,
 ) -> list[str]:
     """Warnings about the fit: rank, conditioning, friction, shape bounds, correlations."""
-    warnings = _design_warnings(fit, len(labels))
+    warnings = design_warnings(fit.rank, fit.statistics.condition_number, len(labels))
     reversals = velocity_reversals(velocity, used)
     sign_terms = [n for n in names if get_term(n).uses_sign]
     if sign_terms and reversals < 2:
@@ -109,4 +143,4 @@ def fit_warnings(
             f"friction term(s) {', '.join(sign_terms)} not identifiable: the fitted "
             f"samples have {reversals} velocity reversal(s)"
         )
-    return warnings + _shape_warnings(shape_fit) + _correlation_warnings(errors)
+    return warnings + _shape_warnings(shape_fit) + correlation_warnings(errors)

@@ -40,9 +40,11 @@ the public names are importable from here.
 Term bases are evaluated by a compiled kernel keyed by term name; every registered
 term except the memory term ``kappa`` is supported and is cross-checked against
 :func:`forcestate.terms.design_matrix` in the tests.  With ``test_frequency`` not
-given, records of up to ``EXACT_SPECTRUM_LIMIT`` samples use the in-memory rule
-(:func:`estimation.states.highest_test_frequency`); longer ones a segment-averaged
-spectrum of the same rule, whose frequency resolution is fs / ``SPECTRUM_SEGMENT``.
+given, the observer is designed for the in-memory rule read from the source
+(:func:`estimation.states.segment_power_frequency`: the whole force's spectrum up to
+``EXACT_SPECTRUM_LIMIT`` samples, a segment-averaged one past that).  With the smoother
+(``restore_gain``, the default) its in-band gain is divided out of the smoothed chunks as
+in memory (:func:`forcestate.stream.smoother.restored_chunks`).
 """
 
 from __future__ import annotations
@@ -53,6 +55,7 @@ import numpy as np
 
 from forcestate.errors import InputError
 from forcestate.estimation.observer import ObserverGains, observer_gains
+from forcestate.fit.consistency import BandGain
 from forcestate.fit.linear import DEFAULT_SIGN_VELOCITY_FRACTION
 from forcestate.identification import Identification, RecordSummary
 from forcestate.stream.kernels import TERM_CODES  # noqa: F401
@@ -139,6 +142,13 @@ class StreamPlan:
     fit_mass : bool
         M is fitted with the coefficients (``mass`` is then 0: pass 1's F_T is F), on the
         band-filtered rows of :mod:`forcestate.stream.massfit`.
+    restore_gain : bool
+        The smoother's in-band gain restoration was asked (as ``forcestate.identify``).
+    sign_velocity_fraction : float
+        The friction threshold fraction as given (recorded in the options, as in memory,
+        also without a sign term).
+    band_gain : BandGain or None
+        The smoother's in-band gain divided out of its chunks (None: not restored).
     """
 
     names: tuple[str, ...]
@@ -162,6 +172,9 @@ class StreamPlan:
     mass_uncertainty: float = 0.02
     record: RecordSummary | None = None
     fit_mass: bool = False
+    restore_gain: bool = True
+    band_gain: BandGain | None = None
+    sign_velocity_fraction: float = DEFAULT_SIGN_VELOCITY_FRACTION
 
     @property
     def labels(self) -> tuple[str, ...]:
@@ -209,6 +222,7 @@ def plan_identification(
     estimator_options: dict | None = None,
     mass_uncertainty: float = 0.02,
     fit_mass: bool = False,
+    restore_gain: bool = True,
 ) -> StreamPlan:
     """Validate the options and design the filter (see :func:`identify_stream`)."""
     from forcestate.terms import get_term
@@ -248,6 +262,7 @@ def plan_identification(
         "mass": mass,
         "chunks": tuple((s, min(s + chunk_size, n)) for s in range(0, n, chunk_size)),
         "sign_fraction": float(sign_velocity_fraction) if sign else None,
+        "sign_velocity_fraction": float(sign_velocity_fraction),
         "map_bins": bins,
         "map_min_count": int(map_min_count),
         "fit_on": fit_on,
@@ -257,11 +272,14 @@ def plan_identification(
         "mass_uncertainty": mass_uncertainty,
         "record": source.describe(),
         "fit_mass": bool(fit_mass),
+        "restore_gain": bool(restore_gain),
     }
     if estimator == "smoother":
         if gains is not None or test_frequency is not None:
             raise InputError("gains and test_frequency are observer options, not the smoother's")
-        design, low = design_stream_smoother(source, estimator_options)
+        design, low, band, gain = design_stream_smoother(
+            source, estimator_options, restore_gain=bool(restore_gain)
+        )
         return StreamPlan(
             gains=design,
             form=None,
@@ -269,7 +287,8 @@ def plan_identification(
             settle_samples=min(design.settle_samples, n // 4),
             test_frequency=low,
             estimator="smoother",
-            warnings=tuple(smoother_warnings(design)),
+            warnings=tuple(smoother_warnings(design, band)),
+            band_gain=gain,
             **common,
         )
     if estimator != "observer":
@@ -435,7 +454,6 @@ def _observer_mass_fit(source, plan: StreamPlan, starts, extents, cache) -> Iden
 IN_MEMORY_ONLY = {
     "covariance": "a choice of covariance (batch means on samples, HAC on the map)",
     "objective": "the displacement objective",
-    "restore_gain": "the smoother's gain restoration",
     "library": "term selection",
     "states": "given states",
     "uncertainty": "switching the uncertainty off",

@@ -35,6 +35,8 @@ from forcestate.estimation.smoother import (
     power_frequency,
     smooth_chunks,
 )
+from forcestate.estimation.smoother_design import _UNITS
+from forcestate.estimation.smoother_noise import NO_BAND_METHOD
 from forcestate.fit.linear import NOISE_MULTIPLE
 from forcestate.forcemap import transmitted_force
 from forcestate.stream.passes import chunk_map, chunk_sums, run_passes
@@ -67,7 +69,24 @@ class ChunkReader(Sequence):
         return {name: self.source.read(name, start, stop) for name in self.channels}
 
 
-def design_stream_smoother(source, estimator_options: dict | None = None) -> tuple:
+def stream_band_gain(channels: dict, gains, sample_rate: float):
+    """The in-band gain to restore (:func:`forcestate.fit.consistency.band_gain`) from the
+    raw motion channels the design read (the whole record up to ``EXACT_SPECTRUM_LIMIT``
+    samples, as in memory; else its middle), or None."""
+    from types import SimpleNamespace
+
+    from forcestate.fit.consistency import CHANNELS as GAIN_CHANNELS
+    from forcestate.fit.consistency import band_gain
+    from forcestate.identification import StateSummary
+
+    raw = SimpleNamespace(**{name: channels.get(name) for name in GAIN_CHANNELS})
+    smoothed = StateSummary("smoother", tuple(gains.channels), sample_rate, 0, None, gains)
+    return band_gain(raw, smoothed)
+
+
+def design_stream_smoother(
+    source, estimator_options: dict | None = None, restore_gain: bool = False
+) -> tuple:
     """Smoother gains for a streamed record, as the in-memory adapter designs them.
 
     Parameters
@@ -84,6 +103,10 @@ def design_stream_smoother(source, estimator_options: dict | None = None) -> tup
     gains : SmootherGains
     lowest_frequency : float
         Frequency below which 1 % of the force power lies [Hz].
+    band_frequency : float
+        Upper end of the excitation band [Hz] (given, or 99.9 % of the force power).
+    gain : BandGain or None
+        With ``restore_gain``, the in-band gain to divide out (:func:`stream_band_gain`).
     """
     options = dict(estimator_options or {})
     unknown = sorted(set(options) - set(SMOOTHER_OPTIONS))
@@ -109,18 +132,48 @@ def design_stream_smoother(source, estimator_options: dict | None = None) -> tup
         jerk_method=options.get("jerk_method", "gcv"),
         **channels,
     )
-    return gains, float(low)
+    gain = stream_band_gain(channels, gains, source.sample_rate) if restore_gain else None
+    return gains, float(low), float(band), gain
 
 
-def smoother_warnings(gains) -> list:
-    """The data warning the in-memory smoother adapter gives (drift high-pass)."""
-    if gains.drift_frequency is None:
-        return []
-    return [
-        f"no displacement channel: the mean {'/'.join(gains.channels)} was removed "
-        f"and the states are high-passed at {gains.drift_frequency:.4g} Hz "
-        "(-6 dB, zero phase); motion below that frequency is lost"
-    ]
+def smoother_warnings(gains, band_frequency: float) -> list:
+    """The data warnings the in-memory smoother adapter gives
+    (:func:`forcestate.estimation.smoother.smoother_states`): the drift high-pass, the
+    noise levels estimated from the data, a band too near the Nyquist frequency.
+
+    Parameters
+    ----------
+    gains : SmootherGains
+        The designed smoother.
+    band_frequency : float
+        Upper end of the excitation band the noise floors were read above [Hz].
+    """
+    warnings = []
+    if gains.drift_frequency is not None:
+        warnings.append(
+            f"no displacement channel: the mean {'/'.join(gains.channels)} was removed "
+            f"and the states are high-passed at {gains.drift_frequency:.4g} Hz "
+            "(-6 dB, zero phase); motion below that frequency is lost"
+        )
+    methods = dict(gains.noise_methods)
+    if gains.estimated:
+        levels = ", ".join(
+            f"{name} {value:.3g} {_UNITS[name]} ({methods.get(name, 'given')})"
+            for name, value in zip(gains.channels, gains.noise_std, strict=True)
+            if name in gains.estimated
+        )
+        warnings.append(
+            f"smoother noise levels estimated from the data: {levels or 'none'}; "
+            f"jerk intensity {gains.jerk_intensity:.3g} m^2/s^5"
+            + (" (estimated)" if "jerk_intensity" in gains.estimated else "")
+        )
+    if NO_BAND_METHOD in methods.values():
+        warnings.append(
+            f"the force carries power up to {band_frequency:.4g} Hz, too near the Nyquist "
+            f"frequency {0.5 * gains.sample_rate:.4g} Hz to read a noise floor above it; "
+            "the fourth-difference noise levels may be over-estimated (give noise_std)"
+        )
+    return warnings
 
 
 def used_range(plan, index: int) -> tuple:
@@ -132,20 +185,84 @@ def used_range(plan, index: int) -> tuple:
     return lo, hi
 
 
+RESTORED = ("displacement", "velocity", "acceleration")
+
+
+def _after(head: np.ndarray, tail: np.ndarray, stop: int, n: int) -> np.ndarray:
+    """The two samples after a piece ending at ``stop`` of an ``n``-sample record: the
+    record's (``head``, the first ones after it, as many as there are) and past its end
+    the odd reflection :func:`forcestate.fit.consistency.restore_states` pads with
+    (``tail``: the record's last three samples)."""
+    reflected = 2.0 * tail[-1] - tail[[-2, -3]]
+    return np.concatenate([head, reflected])[:2] if stop < n else reflected
+
+
+def restored_chunks(pieces, chunks, gain, sample_rate: float):
+    """The smoothed chunks (yielded last-to-first) with the in-band gain divided out.
+
+    Each chunk's x, x', x'' go through the FIR of
+    :func:`forcestate.fit.consistency.restore_states` with two samples of the smoothed
+    record either side (the neighbouring chunks', or the odd reflection at a record end),
+    so the chunks join into the in-memory restoration of the whole record, sample for
+    sample.  A chunk is given out once the chunk before it is smoothed (one chunk held).
+
+    Parameters
+    ----------
+    pieces : iterable of (int, dict)
+        (index, estimate) from :func:`forcestate.estimation.smoother.smooth_chunks`.
+    chunks : tuple of (int, int)
+        The plan's sample ranges (every one but the last at least 3 samples).
+    gain : BandGain
+        The designed gain (:func:`forcestate.fit.consistency.band_gain`).
+    sample_rate : float
+        fs [Hz].
+    """
+    from forcestate.fit.consistency import restore_piece
+
+    n = chunks[-1][1]
+    held = None  # (index, estimate) waiting for the two samples before it
+    head = {name: np.zeros(0) for name in RESTORED}  # the samples after the held chunk
+    tail = {name: np.zeros(0) for name in RESTORED}  # the record's last three samples
+
+    def release(index, estimate, before_of):
+        stop = chunks[index][1]
+        out = dict(estimate)
+        for name in RESTORED:
+            raw = estimate[name]
+            after = _after(head[name], tail[name], stop, n)
+            out[name] = restore_piece(raw, gain, sample_rate, before_of(name), after)
+            head[name] = np.concatenate([raw[:2], head[name]])[:2]
+        return index, out
+
+    for index, estimate in pieces:
+        for name in RESTORED:
+            if tail[name].size < 3:
+                tail[name] = np.concatenate([estimate[name], tail[name]])[-3:]
+        if held is not None:
+            yield release(*held, lambda name, e=estimate: e[name][-2:])
+        held = (index, estimate)
+    if held is not None:  # the first chunk: the odd reflection before the record
+        first = held[1]
+        yield release(*held, lambda name: 2.0 * first[name][0] - first[name][[2, 1]])
+
+
 def smoothed_chunks(source, plan):
     """(index, states (n, 2) of x [m] and x' [m/s], F_T [N], F [N], bias sum, x'' [m/s^2])
     of every chunk, last-to-first."""
     reader = ChunkReader(source, plan.chunks, plan.gains.channels)
-    for index, estimate in smooth_chunks(plan.gains, reader):
+    pieces = smooth_chunks(plan.gains, reader)
+    if plan.band_gain is not None:
+        pieces = restored_chunks(pieces, plan.chunks, plan.band_gain, plan.sample_rate)
+    for index, estimate in pieces:
         start, stop = plan.chunks[index]
         states = np.column_stack([estimate["displacement"], estimate["velocity"]])
         force = source.read("force", start, stop)
         ft = transmitted_force(force, estimate["acceleration"], plan.mass)
         if not np.isfinite(ft).all() or not np.isfinite(states).all():
             raise InputError("the record contains non-finite values (NaN or inf)")
-        lo, hi = used_range(plan, index)
-        bias = estimate.get("bias")
-        bias_sum = float(bias[lo:hi].sum()) if bias is not None else 0.0
+        lo, _ = used_range(plan, index)
+        bias = estimate.get("bias")  # summed past the start-up to the end, as States.to_dict
+        bias_sum = float(bias[lo:].sum()) if bias is not None else 0.0
         yield index, states, ft, force, bias_sum, estimate["acceleration"]
 
 
@@ -158,10 +275,12 @@ def _smoother_threshold(plan, vmax: float) -> float:
 
 
 def _extent(plan, index: int, states, bias_sum: float) -> np.ndarray:
-    """Pass 1 of one smoothed chunk: [max |x'|, bias sum, rows] over its used range."""
+    """Pass 1 of one smoothed chunk: [max |x'|, bias sum, rows]: max |x'| over its used
+    range, the bias summed past the start-up to the record's end (the in-memory
+    ``estimation.mean_bias``: :meth:`forcestate.estimation.States.to_dict`)."""
     lo, hi = used_range(plan, index)
     vmax = float(np.max(np.abs(states[lo:hi, 1]))) if hi > lo else 0.0
-    rows = hi - lo if plan.gains.bias_state else 0  # no bias state: mean bias NaN
+    rows = len(states) - lo if plan.gains.bias_state else 0  # no bias state: mean bias NaN
     return np.array([vmax, bias_sum, rows])
 
 
