@@ -28,10 +28,8 @@ RTOL = 1e-9
 ENGINE = {".options.engine"}
 CUT = {".options.chunk_size", ".options.n_chunks"}  # the record read in several pieces
 # the error analysis's test frequency: one definition, fit.diagnostics.motion_frequency
-# (the streamed sums' rms_frequency); pipeline._analysis (another helper's file) still
-# takes the displacement spectrum's peak until its one-line hook calls motion_frequency.
+# (the streamed sums' rms_frequency; pipeline._analysis calls it on the states).
 # Checked below: the streamed value is motion_frequency of the in-memory states.
-AWAITING_PIPELINE_HOOK = {".error_analysis.test_frequency.value"}
 
 
 @pytest.fixture(scope="module")
@@ -90,8 +88,8 @@ def differing_leaves(a: dict, b: dict) -> set[str]:
 
 
 def assert_one_result(memory, streamed, err: str) -> None:
-    """Every leaf equal but the listed ones; the awaiting one by its definition."""
-    expected = ENGINE | AWAITING_PIPELINE_HOOK
+    """Every leaf equal but the listed ones; the test frequency also by its definition."""
+    expected = set(ENGINE)
     if streamed.options["n_chunks"] != 1:
         expected |= CUT
     got = differing_leaves(memory.to_dict(), streamed.to_dict())

@@ -381,7 +381,7 @@ def _analysis(
     request: _Request,
 ) -> ErrorAnalysis:
     """Step 8: mass-error propagation, inertial force ratio, natural and motion frequency."""
-    from forcestate.fit.separable import dominant_frequency
+    from forcestate.fit.diagnostics import motion_frequency
 
     states, used, fitted_mass = data.states, data.used, model.mass.value
     inertial = abs(fitted_mass) * masked_rms(states.acceleration, used)
@@ -392,7 +392,7 @@ def _analysis(
         sensitivity,
         inertial / applied if applied > 0 else float("nan"),
         natural_frequency(k1, fitted_mass),
-        dominant_frequency(states.displacement, states.sample_rate, mask=used),
+        motion_frequency(states.displacement, states.velocity, used),
         float(fitted_mass),
     )
 
@@ -538,8 +538,7 @@ def identify(
         channels carry power (:mod:`forcestate.fit.consistency`): removes the bias of
         about one standard error that the smoother's shrinkage of the harmonics of a
         nonlinear joint gives k1 and k3.  On by default (only the smoother is
-        affected); the streamed pipeline does not restore yet, so it equals
-        ``restore_gain=False``.
+        affected), in memory and streamed alike.
     objective : str
         ``"equation"`` (force residual) or ``"displacement"`` (compliance-weighted, see
         :mod:`forcestate.fit.objective`).

@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:
+    from forcestate.estimation.observer import ObserverGains
     from forcestate.estimation.smoother_design import SmootherGains
 
 _NOISE_UNITS = {"displacement": "m", "velocity": "m/s", "acceleration": "m/s^2"}
@@ -74,7 +75,7 @@ class States:
     noise_levels: tuple[tuple[str, float], ...] = ()
     noise_methods: tuple[tuple[str, str], ...] = ()
     jerk_intensity: float | None = None
-    design: SmootherGains | None = field(default=None, repr=False, compare=False)
+    design: SmootherGains | ObserverGains | None = field(default=None, repr=False, compare=False)
     gain_restored: bool = False
 
     @property

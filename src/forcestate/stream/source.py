@@ -179,12 +179,21 @@ def _open_layout(path) -> ArraySource:
         _close(handle)
         raise InputError(f"the record lacks {what}", source=str(path))
     roles = ("force", "acceleration", "displacement", "velocity")
-    source = ArraySource(
-        float(handle.attrs["sample_rate"]),
-        *(handle[role] if role in handle else None for role in roles),
-        name=str(path),
-    )
-    source.close = lambda: _close(handle)
+    columns = [handle[role] if role in handle else None for role in roles]
+    direct = []  # plain stored HDF5 datasets, read straight from the file
+    if suffix in (".h5", ".hdf5"):
+        from forcestate.io.hdf5 import direct_or_dataset
+
+        columns = [None if c is None else direct_or_dataset(c) for c in columns]
+        direct = [c for c in columns if c is not None and not isinstance(c, h5py.Dataset)]
+    source = ArraySource(float(handle.attrs["sample_rate"]), *columns, name=str(path))
+
+    def close():
+        for spans in direct:
+            spans.close()
+        _close(handle)
+
+    source.close = close
     return source
 
 
