@@ -20,7 +20,9 @@ every fresh process compile forcestate's ~60 modules, 0.05-0.1 CPU-s) is dropped
 their environment, and forcestate's modules are compiled once before the first timing
 (:mod:`benchmarks.cli_timing`), as an installed package has its ``.pyc`` files.
 
-In-process rows, one fresh process, the same 1e6-sample record loaded once:
+In-process rows, one fresh process, the same 1e6-sample record loaded once; each method's
+first call (which pays what loads lazily: numba's cached kernels, PySINDy's first-use
+costs) and the median of ``--repeat`` calls after it:
 ``forcestate.identify(recording, mass=0.9, terms="k1,b1,k3,f_f")`` (defaults: smoother,
 gain restoration, batch-means uncertainty); PySINDy 2 on states [x, x'] with the force
 as control, the velocity from PySINDy's own finite differences of x,
@@ -137,57 +139,77 @@ def _since(start: float, cpu: float) -> tuple:
     return time.perf_counter() - start, time.process_time() - cpu
 
 
-def in_process(n: int) -> list:
-    """forcestate.identify, PySINDy and numpy lstsq on one record, in this process."""
+def _timed(job, repeat: int) -> tuple:
+    """(first call's wall, median wall and CPU of the ``repeat`` calls after it, result)."""
+    start, cpu = time.perf_counter(), time.process_time()
+    found = job()
+    first = _since(start, cpu)[0]
+    walls, cpus = [], []
+    for _ in range(max(int(repeat), 1)):
+        start, cpu = time.perf_counter(), time.process_time()
+        found = job()
+        wall, cpu = _since(start, cpu)
+        walls.append(wall)
+        cpus.append(cpu)
+    return first, float(np.median(walls)), float(np.median(cpus)), found
+
+
+def in_process(n: int, repeat: int = 3) -> list:
+    """forcestate.identify, PySINDy and numpy lstsq on one record, in this process: each
+    method's first call (what loads lazily: numba's cached kernels, PySINDy's and
+    scikit-learn's first-use costs) and the median of the ``repeat`` calls after it."""
     import pysindy as ps
 
     import forcestate
 
     with np.load(record(n, ".npz")) as archive:
         data = {k: archive[k] for k in ("force", "acceleration", "displacement")}
-    small = forcestate.Recording.from_arrays(
-        sample_rate=RATE, **{k: v[:20_000] for k, v in data.items()}
-    )
-    forcestate.identify(small, mass=MASS, terms=TERMS)  # loads numba's cached kernels
-    rows = []
-    start, cpu = time.perf_counter(), time.process_time()
-    rec = forcestate.Recording.from_arrays(sample_rate=RATE, **data)
-    result = forcestate.identify(rec, mass=MASS, terms=TERMS)
-    rows.append(("forcestate.identify (defaults)", *_since(start, cpu), result))
+
+    def ours():
+        rec = forcestate.Recording.from_arrays(sample_rate=RATE, **data)
+        return forcestate.identify(rec, mass=MASS, terms=TERMS).model.values()
+
     x, force = data["displacement"], data["force"]
-    start, cpu = time.perf_counter(), time.process_time()
-    v = ps.FiniteDifference()._differentiate(x[:, None], 1.0 / RATE)[:, 0]
-    library = ps.GeneralizedLibrary(
-        [
-            ps.CustomLibrary([lambda z: z, lambda z: z**3], ["{}", "{}^3"]),
-            ps.CustomLibrary([lambda z: z, lambda z: np.sign(z)], ["{}", "sign({})"]),
-            ps.CustomLibrary([lambda z: z], ["{}"]),
-        ],
-        inputs_per_library=[[0], [1], [2]],
-    )
-    model = ps.SINDy(
-        feature_library=library, optimizer=ps.STLSQ(threshold=0.0, normalize_columns=True)
-    )
-    model.fit(np.column_stack([x, v]), t=1.0 / RATE, u=force)
-    xi = model.coefficients()[1]  # x'' = xi . [x, x^3, x', sign(x'), u]
-    sindy = dict(zip(("k1", "k3", "b1", "f_f"), (-MASS * xi[:4]).tolist(), strict=True))
-    rows.append(("pysindy (own derivatives)", *_since(start, cpu), sindy))
-    start, cpu = time.perf_counter(), time.process_time()
-    v = np.gradient(x, 1.0 / RATE)
-    a = np.gradient(v, 1.0 / RATE)
-    design = np.column_stack([x, v, x**3, np.sign(v)])
-    scale = np.sqrt(np.mean(design**2, axis=0))
-    coef = np.linalg.lstsq(design / scale, force - MASS * a, rcond=None)[0] / scale
-    lstsq = dict(zip(("k1", "b1", "k3", "f_f"), coef.tolist(), strict=True))
-    rows.append(("numpy lstsq (gradient)", *_since(start, cpu), lstsq))
+
+    def pysindy():
+        v = ps.FiniteDifference()._differentiate(x[:, None], 1.0 / RATE)[:, 0]
+        library = ps.GeneralizedLibrary(
+            [
+                ps.CustomLibrary([lambda z: z, lambda z: z**3], ["{}", "{}^3"]),
+                ps.CustomLibrary([lambda z: z, lambda z: np.sign(z)], ["{}", "sign({})"]),
+                ps.CustomLibrary([lambda z: z], ["{}"]),
+            ],
+            inputs_per_library=[[0], [1], [2]],
+        )
+        model = ps.SINDy(
+            feature_library=library, optimizer=ps.STLSQ(threshold=0.0, normalize_columns=True)
+        )
+        model.fit(np.column_stack([x, v]), t=1.0 / RATE, u=force)
+        xi = model.coefficients()[1]  # x'' = xi . [x, x^3, x', sign(x'), u]
+        return dict(zip(("k1", "k3", "b1", "f_f"), (-MASS * xi[:4]).tolist(), strict=True))
+
+    def lstsq():
+        v = np.gradient(x, 1.0 / RATE)
+        a = np.gradient(v, 1.0 / RATE)
+        design = np.column_stack([x, v, x**3, np.sign(v)])
+        scale = np.sqrt(np.mean(design**2, axis=0))
+        coef = np.linalg.lstsq(design / scale, force - MASS * a, rcond=None)[0] / scale
+        return dict(zip(("k1", "b1", "k3", "f_f"), coef.tolist(), strict=True))
+
+    jobs = {
+        "forcestate.identify (defaults)": ours,
+        "pysindy (own derivatives)": pysindy,
+        "numpy lstsq (gradient)": lstsq,
+    }
     out = []
-    for name, seconds, cpu_seconds, found in rows:
-        values = found if isinstance(found, dict) else found.model.values()
-        values = {k: float(values[k]) for k in TRUTH}
+    for name, job in jobs.items():
+        first, seconds, cpu_seconds, found = _timed(job, repeat)
+        values = {k: float(found[k]) for k in TRUTH}
         out.append(
             {
                 "method": name,
                 "n": n,
+                "first_call_seconds": first,
                 "seconds": seconds,
                 "cpu_seconds": cpu_seconds,
                 "errors": errors(values),
@@ -208,7 +230,7 @@ def main(argv=None) -> int:
     parser.add_argument("--worker", type=float, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.worker:
-        print(json.dumps(in_process(int(args.worker))))
+        print(json.dumps(in_process(int(args.worker), args.repeat)))
         return 0
     warm_bytecode()  # forcestate's .pyc files, as an installed package has them
     print(
@@ -244,20 +266,25 @@ def main(argv=None) -> int:
             f"{row['load']:4.1f}-{row['load_end']:<4.1f}  {worst:.2e}"
         )
     done = subprocess.run(
-        [sys.executable, __file__, "--worker", "1e6"],
+        [sys.executable, __file__, "--worker", "1e6", "--repeat", str(args.repeat)],
         capture_output=True,
         text=True,
         check=False,
         env=user_environment(),
     )
     peers = json.loads(done.stdout.strip().splitlines()[-1]) if done.returncode == 0 else []
-    print("\nIn process, 1e6 samples, one run (peers' times include their differentiation)")
+    print(
+        f"\nIn process, 1e6 samples: first call, then the median of {args.repeat} calls after "
+        "it (peers' times include their differentiation; ratios to forcestate's)"
+    )
+    first = peers[0]["first_call_seconds"] if peers else float("nan")
     reference = peers[0]["seconds"] if peers else float("nan")
     for row in peers:
         errs = " ".join(f"{k} {v:.2e}" for k, v in row["errors"].items())
         print(
-            f"{row['method']:<32} {row['seconds']:7.2f} s (CPU {row['cpu_seconds']:5.2f} s)"
-            f"  x{row['seconds'] / reference:5.2f}  {errs}"
+            f"{row['method']:<32} first {row['first_call_seconds']:6.2f} s "
+            f"x{row['first_call_seconds'] / first:5.2f} | {row['seconds']:6.2f} s "
+            f"(CPU {row['cpu_seconds']:5.2f} s) x{row['seconds'] / reference:5.2f}  {errs}"
         )
     results = Path(__file__).resolve().parent / "results"
     results.mkdir(exist_ok=True)
