@@ -103,6 +103,7 @@ __all__ = [
     "smooth_chunks",
     "smoother_gains",
     "smoother_states",
+    "smoother_warnings",
     "spectral_noise_floor",
 ]
 
@@ -116,6 +117,46 @@ SMOOTHER_OPTIONS = (
     "jerk_method",
 )
 _OBSERVER_OPTIONS = ("test_frequency", "gains", "augmented")
+
+
+def smoother_warnings(gains, band_frequency: float) -> list:
+    """The smoother's data warnings, in memory (:func:`smoother_states`) and streamed:
+    the drift high-pass, the noise levels estimated from the data, a band too near the
+    Nyquist frequency.
+
+    Parameters
+    ----------
+    gains : SmootherGains
+        The designed smoother.
+    band_frequency : float
+        Upper end of the excitation band the noise floors were read above [Hz].
+    """
+    warnings = []
+    if gains.drift_frequency is not None:
+        warnings.append(
+            f"no displacement channel: the mean {'/'.join(gains.channels)} was removed "
+            f"and the states are high-passed at {gains.drift_frequency:.4g} Hz "
+            "(-6 dB, zero phase); motion below that frequency is lost"
+        )
+    methods = dict(gains.noise_methods)
+    if gains.estimated:
+        levels = ", ".join(
+            f"{name} {value:.3g} {_UNITS[name]} ({methods.get(name, 'given')})"
+            for name, value in zip(gains.channels, gains.noise_std, strict=True)
+            if name in gains.estimated
+        )
+        warnings.append(
+            f"smoother noise levels estimated from the data: {levels or 'none'}; "
+            f"jerk intensity {gains.jerk_intensity:.3g} m^2/s^5"
+            + (" (estimated)" if "jerk_intensity" in gains.estimated else "")
+        )
+    if NO_BAND_METHOD in methods.values():
+        warnings.append(
+            f"the force carries power up to {band_frequency:.4g} Hz, too near the Nyquist "
+            f"frequency {0.5 * gains.sample_rate:.4g} Hz to read a noise floor above it; "
+            "the fourth-difference noise levels may be over-estimated (give noise_std)"
+        )
+    return warnings
 
 
 def smoother_states(
@@ -177,31 +218,8 @@ def smoother_states(
         **channels,
     )
     result = run_smoother(gains, **channels)
-    warnings = []
-    if gains.drift_frequency is not None:
-        warnings.append(
-            f"no displacement channel: the mean {'/'.join(channels)} was removed "
-            f"and the states are high-passed at {gains.drift_frequency:.4g} Hz "
-            "(-6 dB, zero phase); motion below that frequency is lost"
-        )
+    warnings = smoother_warnings(gains, band_frequency)
     methods = dict(gains.noise_methods)
-    if gains.estimated:
-        levels = ", ".join(
-            f"{name} {value:.3g} {_UNITS[name]} ({methods.get(name, 'given')})"
-            for name, value in zip(gains.channels, gains.noise_std, strict=True)
-            if name in gains.estimated
-        )
-        warnings.append(
-            f"smoother noise levels estimated from the data: {levels or 'none'}; "
-            f"jerk intensity {gains.jerk_intensity:.3g} m^2/s^5"
-            + (" (estimated)" if "jerk_intensity" in gains.estimated else "")
-        )
-    if NO_BAND_METHOD in methods.values():
-        warnings.append(
-            f"the force carries power up to {band_frequency:.4g} Hz, too near the Nyquist "
-            f"frequency {0.5 * recording.sample_rate:.4g} Hz to read a noise floor above it; "
-            "the fourth-difference noise levels may be over-estimated (give noise_std)"
-        )
     std = gains.std
     return States(
         displacement=result["displacement"],

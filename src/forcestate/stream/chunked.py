@@ -55,13 +55,14 @@ import numpy as np
 
 from forcestate.errors import InputError
 from forcestate.estimation.observer import ObserverGains, observer_gains
+from forcestate.estimation.smoother import smoother_warnings
 from forcestate.fit.consistency import BandGain
 from forcestate.fit.linear import DEFAULT_SIGN_VELOCITY_FRACTION
 from forcestate.identification import Identification, RecordSummary
 from forcestate.stream.kernels import TERM_CODES  # noqa: F401
 from forcestate.stream.passes import chunk_map, chunk_sums, run_passes
 from forcestate.stream.result import StreamStatistics, edges_of, finish  # noqa: F401
-from forcestate.stream.smoother import design_stream_smoother, run_smoother_plan, smoother_warnings
+from forcestate.stream.smoother import design_stream_smoother, run_smoother_plan
 from forcestate.stream.source import (  # noqa: F401  (the public names of forcestate.stream)
     EXACT_SPECTRUM_LIMIT,
     SPECTRUM_SEGMENT,

@@ -35,8 +35,6 @@ from forcestate.estimation.smoother import (
     power_frequency,
     smooth_chunks,
 )
-from forcestate.estimation.smoother_design import _UNITS
-from forcestate.estimation.smoother_noise import NO_BAND_METHOD
 from forcestate.fit.linear import NOISE_MULTIPLE
 from forcestate.forcemap import transmitted_force
 from forcestate.stream.passes import chunk_map, chunk_sums, run_passes
@@ -134,46 +132,6 @@ def design_stream_smoother(
     )
     gain = stream_band_gain(channels, gains, source.sample_rate) if restore_gain else None
     return gains, float(low), float(band), gain
-
-
-def smoother_warnings(gains, band_frequency: float) -> list:
-    """The data warnings the in-memory smoother adapter gives
-    (:func:`forcestate.estimation.smoother.smoother_states`): the drift high-pass, the
-    noise levels estimated from the data, a band too near the Nyquist frequency.
-
-    Parameters
-    ----------
-    gains : SmootherGains
-        The designed smoother.
-    band_frequency : float
-        Upper end of the excitation band the noise floors were read above [Hz].
-    """
-    warnings = []
-    if gains.drift_frequency is not None:
-        warnings.append(
-            f"no displacement channel: the mean {'/'.join(gains.channels)} was removed "
-            f"and the states are high-passed at {gains.drift_frequency:.4g} Hz "
-            "(-6 dB, zero phase); motion below that frequency is lost"
-        )
-    methods = dict(gains.noise_methods)
-    if gains.estimated:
-        levels = ", ".join(
-            f"{name} {value:.3g} {_UNITS[name]} ({methods.get(name, 'given')})"
-            for name, value in zip(gains.channels, gains.noise_std, strict=True)
-            if name in gains.estimated
-        )
-        warnings.append(
-            f"smoother noise levels estimated from the data: {levels or 'none'}; "
-            f"jerk intensity {gains.jerk_intensity:.3g} m^2/s^5"
-            + (" (estimated)" if "jerk_intensity" in gains.estimated else "")
-        )
-    if NO_BAND_METHOD in methods.values():
-        warnings.append(
-            f"the force carries power up to {band_frequency:.4g} Hz, too near the Nyquist "
-            f"frequency {0.5 * gains.sample_rate:.4g} Hz to read a noise floor above it; "
-            "the fourth-difference noise levels may be over-estimated (give noise_std)"
-        )
-    return warnings
 
 
 def used_range(plan, index: int) -> tuple:
