@@ -19,6 +19,7 @@ import numpy as np
 
 from forcestate.errors import InputError
 from forcestate.estimation import States
+from forcestate.estimation.result import estimation_block
 from forcestate.fit.linear import FitStatistics
 from forcestate.fit.separable import SeparableFit
 from forcestate.fit.uncertainty import Uncertainty
@@ -62,12 +63,6 @@ OPTION_DEFAULTS: dict[str, object] = {
     "n_chunks": None,
     "streaming": None,
 }
-
-_NOISE_UNITS = {"displacement": "m", "velocity": "m/s", "acceleration": "m/s^2"}
-
-
-def _quantity(value, unit: str):
-    return None if value is None else {"value": float(value), "unit": unit}
 
 
 @dataclass(frozen=True)
@@ -119,27 +114,8 @@ class StateSummary:
     gain_restored: bool = False
 
     def to_dict(self) -> dict:
-        """The JSON ``estimation`` block, with the keys of :meth:`States.to_dict`."""
-        return {
-            "estimator": self.estimator,
-            "channels": list(self.channels),
-            "displacement_std": _quantity(self.displacement_std, "m"),
-            "velocity_std": _quantity(self.velocity_std, "m/s"),
-            "acceleration_std": _quantity(self.acceleration_std, "m/s^2"),
-            "mean_bias": _quantity(self.mean_bias, "m/s^2"),
-            "settle_samples": self.settle_samples,
-            "noise": {
-                name: {
-                    "value": float(value),
-                    "unit": _NOISE_UNITS.get(name, ""),
-                    "method": dict(self.noise_methods).get(name, "given"),
-                }
-                for name, value in self.noise_levels
-            },
-            "jerk_intensity": _quantity(self.jerk_intensity, "m^2/s^5"),
-            "gain_restored": self.gain_restored,
-            "warnings": list(self.warnings),
-        }
+        """The JSON ``estimation`` block, as :meth:`States.to_dict` writes it."""
+        return estimation_block(self, self.mean_bias)
 
 
 @dataclass(frozen=True)

@@ -14,6 +14,36 @@ if TYPE_CHECKING:
 _NOISE_UNITS = {"displacement": "m", "velocity": "m/s", "acceleration": "m/s^2"}
 
 
+def _quantity(value, unit: str):
+    return None if value is None else {"value": float(value), "unit": unit}
+
+
+def estimation_block(states, mean_bias: float | None) -> dict:
+    """The JSON ``estimation`` block of :class:`States` or of a streamed run's
+    :class:`forcestate.identification.StateSummary` (the same attributes), with the mean
+    accelerometer bias [m/s^2] (None without a bias state)."""
+    return {
+        "estimator": states.estimator,
+        "channels": list(states.channels),
+        "displacement_std": _quantity(states.displacement_std, "m"),
+        "velocity_std": _quantity(states.velocity_std, "m/s"),
+        "acceleration_std": _quantity(states.acceleration_std, "m/s^2"),
+        "mean_bias": _quantity(mean_bias, "m/s^2"),
+        "settle_samples": states.settle_samples,
+        "noise": {
+            name: {
+                "value": float(value),
+                "unit": _NOISE_UNITS.get(name, ""),
+                "method": dict(states.noise_methods).get(name, "given"),
+            }
+            for name, value in states.noise_levels
+        },
+        "jerk_intensity": _quantity(states.jerk_intensity, "m^2/s^5"),
+        "gain_restored": states.gain_restored,
+        "warnings": list(states.warnings),
+    }
+
+
 # estimators whose estimate at a sample uses the samples after it: their end is a transient too
 TWO_SIDED = ("smoother", "spectral")
 
@@ -98,30 +128,5 @@ class States:
         return mask
 
     def to_dict(self) -> dict:
-        def std(value, unit):
-            return None if value is None else {"value": value, "unit": unit}
-
-        return {
-            "estimator": self.estimator,
-            "channels": list(self.channels),
-            "displacement_std": std(self.displacement_std, "m"),
-            "velocity_std": std(self.velocity_std, "m/s"),
-            "acceleration_std": std(self.acceleration_std, "m/s^2"),
-            "mean_bias": None
-            if self.bias is None
-            else {"value": float(np.mean(self.bias[self.settle_samples :])), "unit": "m/s^2"},
-            "settle_samples": self.settle_samples,
-            "noise": {
-                name: {
-                    "value": float(value),
-                    "unit": _NOISE_UNITS.get(name, ""),
-                    "method": dict(self.noise_methods).get(name, "given"),
-                }
-                for name, value in self.noise_levels
-            },
-            "jerk_intensity": None
-            if self.jerk_intensity is None
-            else {"value": float(self.jerk_intensity), "unit": "m^2/s^5"},
-            "gain_restored": self.gain_restored,
-            "warnings": list(self.warnings),
-        }
+        mean_bias = None if self.bias is None else float(np.mean(self.bias[self.settle_samples :]))
+        return estimation_block(self, mean_bias)
