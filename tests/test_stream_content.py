@@ -15,13 +15,10 @@ import numpy as np
 import pytest
 
 from forcestate.estimation import States
-from forcestate.excitation import modulated_sine
 from forcestate.fit.diagnostics import motion_frequency
 from forcestate.pipeline import identify
-from forcestate.simulate import measure, simulate
 from forcestate.stream import ArraySource, identify_stream
 
-TRUTH = {"k1": 1.0e5, "b1": 20.0, "k3": 3.0e10, "f_f": 5.0}
 TERMS = "k1,b1,k3,f_f"
 RTOL = 1e-9
 
@@ -30,14 +27,6 @@ CUT = {".options.chunk_size", ".options.n_chunks"}  # the record read in several
 # the error analysis's test frequency: one definition, fit.diagnostics.motion_frequency
 # (the streamed sums' rms_frequency; pipeline._analysis calls it on the states).
 # Checked below: the streamed value is motion_frequency of the in-memory states.
-
-
-@pytest.fixture(scope="module")
-def recording():
-    ex = modulated_sine(10.0, 100.0, 30, 1000.0)  # 3001 samples
-    sim = simulate(TRUTH, 0.9, ex.force, ex.sample_rate)
-    noise = {"force": 0.01, "acceleration": 0.01, "displacement": 0.01}
-    return measure(sim, noise=noise, rng=np.random.default_rng(3))
 
 
 @pytest.fixture(scope="module")
@@ -109,10 +98,10 @@ CASES = [("observer", "samples"), ("observer", "map"), ("smoother", "samples"),
 
 
 @pytest.mark.parametrize(("estimator", "fit_on"), CASES)
-def test_chunked_and_threads_documents_equal_the_in_memory_one(recording, estimator, fit_on):
+def test_chunked_and_threads_documents_equal_the_in_memory_one(stream_recording, estimator, fit_on):
     common = {"mass": 0.9, "terms": TERMS, "estimator": estimator, "fit_on": fit_on}
-    memory = identify(recording, **common)  # defaults: gain restored on the smoother
-    source = ArraySource.of_recording(recording)
+    memory = identify(stream_recording, **common)  # defaults: gain restored on the smoother
+    source = ArraySource.of_recording(stream_recording)
     for chunk_size in (17, 1000, 1 << 20):
         streamed = identify_stream(source, **common, chunk_size=chunk_size, cache_bytes=0)
         assert streamed.engine == "chunked"
@@ -125,10 +114,10 @@ def test_chunked_and_threads_documents_equal_the_in_memory_one(recording, estima
         assert memory.states.gain_restored and memory.options["band_gain"] is not None
 
 
-def test_fitted_mass_documents_equal_the_in_memory_one(recording):
+def test_fitted_mass_documents_equal_the_in_memory_one(stream_recording):
     """``fit_mass`` with the defaults (smoother, gain restored) at two chunk sizes."""
-    memory = identify(recording, fit_mass=True, terms=TERMS)
-    source = ArraySource.of_recording(recording)
+    memory = identify(stream_recording, fit_mass=True, terms=TERMS)
+    source = ArraySource.of_recording(stream_recording)
     for chunk_size in (333, 1 << 20):
         streamed = identify_stream(
             source, fit_mass=True, terms=TERMS, chunk_size=chunk_size, estimator="smoother"
@@ -137,23 +126,23 @@ def test_fitted_mass_documents_equal_the_in_memory_one(recording):
 
 
 @pytest.mark.parametrize("estimator", ["observer", "smoother"])
-def test_dask_document_equals_the_in_memory_one(client, recording, estimator):
+def test_dask_document_equals_the_in_memory_one(client, stream_recording, estimator):
     """Dask on a 2-worker LocalCluster: the observer's chunks run as tasks, the smoother
     streams on the client (its engine then reads ``chunked``)."""
     from forcestate.stream.distributed import identify_dask
 
     common = {"mass": 0.9, "terms": TERMS, "estimator": estimator}
-    memory = identify(recording, **common)
-    streamed = identify_dask(ArraySource.of_recording(recording), **common, chunk_size=400)
+    memory = identify(stream_recording, **common)
+    streamed = identify_dask(ArraySource.of_recording(stream_recording), **common, chunk_size=400)
     assert streamed.engine == ("dask" if estimator == "observer" else "chunked")
     assert streamed.options["n_chunks"] == 8
     assert_one_result(memory, streamed, f"dask {estimator}")
 
 
-def test_leaf_comparison_sees_a_changed_leaf(recording):
+def test_leaf_comparison_sees_a_changed_leaf(stream_recording):
     """The comparison is not blind: one parameter moved by 1e-8 relative, a changed
     warning and an extra key are each reported."""
-    memory = identify(recording, mass=0.9, terms=TERMS, estimator="observer").to_dict()
+    memory = identify(stream_recording, mass=0.9, terms=TERMS, estimator="observer").to_dict()
     moved = {**memory, "parameters": {**memory["parameters"]}}
     k1 = dict(moved["parameters"]["k1"])
     k1["value"] *= 1.0 + 1e-8
@@ -219,7 +208,7 @@ def test_motion_frequency_of_a_sine_is_its_frequency():
     assert math.isnan(motion_frequency(np.zeros(10), np.ones(10), np.ones(10, bool)))
 
 
-def test_segmented_design_frequency_is_one_definition(recording, monkeypatch):
+def test_segmented_design_frequency_is_one_definition(stream_recording, monkeypatch):
     """Past ``EXACT_SPECTRUM_LIMIT`` samples (lowered here to 1000, segments of 256) the
     observer's design frequency is the segment-averaged one in memory and streamed alike,
     the documents equal leaf by leaf, and the frequency is that of scipy's Welch spectrum
@@ -231,12 +220,12 @@ def test_segmented_design_frequency_is_one_definition(recording, monkeypatch):
     monkeypatch.setattr(states_module, "EXACT_SPECTRUM_LIMIT", 1000)
     monkeypatch.setattr(states_module, "SPECTRUM_SEGMENT", 256)
     common = {"mass": 0.9, "terms": TERMS, "estimator": "observer"}
-    memory = identify(recording, **common)
-    streamed = identify_stream(ArraySource.of_recording(recording), **common, chunk_size=500)
+    memory = identify(stream_recording, **common)
+    streamed = identify_stream(ArraySource.of_recording(stream_recording), **common, chunk_size=500)
     assert_one_result(memory, streamed, "segmented design frequency")
-    n_used = recording.n_samples // 256 * 256  # the whole segments
+    n_used = stream_recording.n_samples // 256 * 256  # the whole segments
     freqs, density = welch(
-        recording.force[:n_used], recording.sample_rate, window="boxcar", nperseg=256,
+        stream_recording.force[:n_used], stream_recording.sample_rate, window="boxcar", nperseg=256,
         noverlap=0, detrend="constant",
     )  # fmt: skip
     density[1:-1] /= 2.0  # scipy's one-sided doubling (all but DC and Nyquist)
@@ -246,21 +235,23 @@ def test_segmented_design_frequency_is_one_definition(recording, monkeypatch):
         memory.options["test_frequency"], expected, rtol=1e-12, atol=0,
         err_msg="design frequency [Hz] against scipy.signal.welch",
     )  # fmt: skip
-    whole = states_module.power_frequency(recording.force, recording.sample_rate, 0.99)
+    whole = states_module.power_frequency(
+        stream_recording.force, stream_recording.sample_rate, 0.99
+    )
     assert memory.options["test_frequency"] != whole  # the segmented path ran
 
 
-def test_design_warnings_and_options_without_friction_equal_the_in_memory_ones(recording):
+def test_design_warnings_and_options_without_friction_equal_the_in_memory_ones(stream_recording):
     """A displacement offset of 10 mm (a 1.7 mm motion) makes k1 and k3 nearly collinear:
     the correlation warning, and the options of a model without a sign term (its friction
     threshold fraction recorded as given), come out of every engine alike."""
     from forcestate.recording import Recording
 
     shifted = Recording.from_arrays(
-        sample_rate=recording.sample_rate,
-        force=recording.force,
-        acceleration=recording.acceleration,
-        displacement=recording.displacement + 0.01,
+        sample_rate=stream_recording.sample_rate,
+        force=stream_recording.force,
+        acceleration=stream_recording.acceleration,
+        displacement=stream_recording.displacement + 0.01,
     )
     common = {"mass": 0.9, "terms": "k1,k3,b1", "estimator": "observer"}
     memory = identify(shifted, **common)

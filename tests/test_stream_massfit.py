@@ -11,24 +11,14 @@ import numpy as np
 import pytest
 
 from forcestate.errors import InputError
-from forcestate.excitation import modulated_sine
 from forcestate.pipeline import identify
 from forcestate.simulate import measure, simulate
 from forcestate.stream import ArraySource, identify_stream, plan_identification
 from forcestate.stream.massfit import BandFilter, band_of, filtered_chunks
 from forcestate.terms import StateData, design_matrix
 
-TRUTH = {"k1": 1.0e5, "b1": 20.0, "k3": 3.0e10, "f_f": 5.0}
 TERMS = "k1,b1,k3,f_f"
 RTOL = 1e-9
-
-
-@pytest.fixture(scope="module")
-def recording():
-    ex = modulated_sine(10.0, 100.0, 30, 1000.0)  # 3001 samples
-    sim = simulate(TRUTH, 0.9, ex.force, ex.sample_rate)
-    noise = {"force": 0.01, "acceleration": 0.01, "displacement": 0.01}
-    return measure(sim, noise=noise, rng=np.random.default_rng(3))
 
 
 def _close(got, expected, err, rtol=RTOL, atol=0.0):
@@ -76,12 +66,14 @@ def assert_same_fitted_mass(reference, streamed, err):
     [(17, 0), (333, 1 << 30), (1000, 0), (1 << 20, 0)],  # windows over up to 20 chunks
 )
 def test_streamed_fitted_mass_equals_in_memory(
-    recording, estimator, fit_on, chunk_size, cache_bytes
+    stream_recording, estimator, fit_on, chunk_size, cache_bytes
 ):
     # the defaults of both: the smoother's in-band gain restored
-    reference = identify(recording, fit_mass=True, terms=TERMS, estimator=estimator, fit_on=fit_on)
+    reference = identify(
+        stream_recording, fit_mass=True, terms=TERMS, estimator=estimator, fit_on=fit_on
+    )
     streamed = identify_stream(
-        ArraySource.of_recording(recording),
+        ArraySource.of_recording(stream_recording),
         fit_mass=True,
         terms=TERMS,
         estimator=estimator,
@@ -92,23 +84,23 @@ def test_streamed_fitted_mass_equals_in_memory(
     assert_same_fitted_mass(reference, streamed, f"{estimator}/{fit_on}/{chunk_size}")
 
 
-def test_streamed_fitted_mass_equals_numpy_lstsq_on_the_filtered_design(recording):
+def test_streamed_fitted_mass_equals_numpy_lstsq_on_the_filtered_design(stream_recording):
     """Against a plain column-scaled lstsq on the whole record's band-filtered design
     [terms | x''] and force (the in-memory filter over samples settle:n, used rows)."""
     from forcestate.fit.problem import band_filter
 
-    reference = identify(recording, fit_mass=True, terms=TERMS, estimator="observer")
+    reference = identify(stream_recording, fit_mass=True, terms=TERMS, estimator="observer")
     states, used = reference.states, reference.used
-    band = band_filter(recording, states)
+    band = band_filter(stream_recording, states)
     columns = design_matrix(
         TERMS.split(","), StateData(states.displacement, states.velocity, states.sample_rate)
     )
     design = band(np.column_stack([columns, states.acceleration]))[used]
-    target = band(recording.force)[used]
+    target = band(stream_recording.force)[used]
     scale = np.sqrt(np.mean(design**2, axis=0))
     expected = np.linalg.lstsq(design / scale, target, rcond=None)[0] / scale
     streamed = identify_stream(
-        ArraySource.of_recording(recording), fit_mass=True, terms=TERMS, chunk_size=400
+        ArraySource.of_recording(stream_recording), fit_mass=True, terms=TERMS, chunk_size=400
     )
     got = [*(streamed.parameters[n].value for n in TERMS.split(",")), streamed.model.mass.value]
     for name, value, want in zip([*TERMS.split(","), "mass"], got, expected, strict=True):
@@ -117,10 +109,12 @@ def test_streamed_fitted_mass_equals_numpy_lstsq_on_the_filtered_design(recordin
 
 @pytest.mark.parametrize("chunk_size", [16, 64, 500])
 @pytest.mark.parametrize("backward", [False, True])
-def test_windowed_band_filter_equals_the_whole_record_filter(recording, chunk_size, backward):
+def test_windowed_band_filter_equals_the_whole_record_filter(
+    stream_recording, chunk_size, backward
+):
     """The chunks' filtered rows, arriving forward or backward, equal the band filter on the
     whole record's samples settle:n (rows before settle unfiltered), to rounding."""
-    source = ArraySource.of_recording(recording)
+    source = ArraySource.of_recording(stream_recording)
     plan = plan_identification(source, fit_mass=True, terms="k1,k3", chunk_size=chunk_size)
     band = band_of(source, plan)
     assert band.apply is not None and band.overlap > 64  # a window spans several chunks
@@ -147,13 +141,17 @@ def test_windowed_band_filter_equals_the_whole_record_filter(recording, chunk_si
         np.testing.assert_array_equal(filtered[:, 2:], rows[:, 2:])
 
 
-def test_cli_chunked_fit_mass_equals_in_memory(recording, tmp_path, capsys):
+def test_cli_chunked_fit_mass_equals_in_memory(stream_recording, tmp_path, capsys):
     """``identify FILE --fit-mass --estimator observer`` and the same with ``--chunk-size``
     (no gain restoration with the observer: the same method on both engines)."""
     from forcestate.cli import main
 
     path = tmp_path / "rec.npz"
-    np.savez(path, time=recording.time, **{r.value: c.data for r, c in recording.channels.items()})
+    np.savez(
+        path,
+        time=stream_recording.time,
+        **{r.value: c.data for r, c in stream_recording.channels.items()},
+    )
     common = ["identify", str(path), "--fit-mass", "--terms", TERMS, "--estimator", "observer"]
     assert main([*common, "--quiet", "--json", str(tmp_path / "memory.json")]) == 0
     for size in ("100", "1000"):
@@ -184,16 +182,16 @@ def test_cli_chunked_fit_mass_equals_in_memory(recording, tmp_path, capsys):
 
 @pytest.mark.parametrize(("estimator", "chunk_size"), [("observer", 50), ("observer", 700),
                                                      ("smoother", 700)])  # fmt: skip
-def test_dask_fitted_mass(recording, estimator, chunk_size):
+def test_dask_fitted_mass(stream_recording, estimator, chunk_size):
     """On Dask (its threads here; the CLI test runs a LocalCluster) the observer's chunks
     run the fitted mass's passes as tasks, each reading the chunks of its filter window (about
     9 at 50 samples a chunk); the smoother streams on the client.  Both equal memory."""
     pytest.importorskip("dask")
     from forcestate.stream.distributed import identify_dask
 
-    reference = identify(recording, fit_mass=True, terms=TERMS, estimator=estimator)
+    reference = identify(stream_recording, fit_mass=True, terms=TERMS, estimator=estimator)
     streamed = identify_dask(
-        ArraySource.of_recording(recording),
+        ArraySource.of_recording(stream_recording),
         fit_mass=True,
         terms=TERMS,
         chunk_size=chunk_size,
@@ -220,10 +218,10 @@ def test_broadband_force_fits_the_mass_without_a_band_filter():
     assert_same_fitted_mass(reference, streamed, "no band filter")
 
 
-def test_batch_refuses_a_fitted_mass(recording):
+def test_batch_refuses_a_fitted_mass(stream_recording):
     pytest.importorskip("dask")
     from forcestate.stream.distributed import identify_batch
 
-    source = ArraySource.of_recording(recording)
+    source = ArraySource.of_recording(stream_recording)
     with pytest.raises(InputError, match="given mass"):
         identify_batch([source, source], mass=None, fit_mass=True, terms=TERMS)

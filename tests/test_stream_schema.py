@@ -13,27 +13,16 @@ import json
 import numpy as np
 import pytest
 
-from forcestate.excitation import modulated_sine
 from forcestate.identification import ENGINES, Identification, RecordSummary, StateSummary
 from forcestate.model import load_model
 from forcestate.pipeline import identify
-from forcestate.simulate import measure, simulate
 from forcestate.stream import ArraySource, identify_stream
 
-TRUTH = {"k1": 1.0e5, "b1": 20.0, "k3": 3.0e10, "f_f": 5.0}
 TERMS = "k1,b1,k3,f_f"
 
 # every engine fills the same keys: how the record was cut (in memory: one piece of the
 # record's length), the observer's design frequency and gains (in memory its States carry
 # the design); the contents are compared leaf by leaf in tests/test_stream_content.py
-
-
-@pytest.fixture(scope="module")
-def recording():
-    ex = modulated_sine(10.0, 100.0, 30, 1000.0)  # 3001 samples
-    sim = simulate(TRUTH, 0.9, ex.force, ex.sample_rate)
-    noise = {"force": 0.01, "acceleration": 0.01, "displacement": 0.01}
-    return measure(sim, noise=noise, rng=np.random.default_rng(3))
 
 
 def one_sided_nulls(memory, streamed, path="") -> dict[str, str]:
@@ -68,11 +57,11 @@ def one_sided_nulls(memory, streamed, path="") -> dict[str, str]:
      ("smoother", 1000, 0, "chunked")],
 )  # fmt: skip
 def test_streamed_and_in_memory_documents_have_one_schema(
-    recording, fit_on, estimator, chunk_size, cache_bytes, engine
+    stream_recording, fit_on, estimator, chunk_size, cache_bytes, engine
 ):
-    memory = identify(recording, mass=0.9, terms=TERMS, estimator=estimator, fit_on=fit_on)
+    memory = identify(stream_recording, mass=0.9, terms=TERMS, estimator=estimator, fit_on=fit_on)
     streamed = identify_stream(
-        ArraySource.of_recording(recording),
+        ArraySource.of_recording(stream_recording),
         mass=0.9,
         terms=TERMS,
         estimator=estimator,
@@ -93,15 +82,15 @@ def test_streamed_and_in_memory_documents_have_one_schema(
     json.dumps(b)  # plain JSON types only
 
 
-def test_cli_streamed_json_reads_as_the_in_memory_json(recording, tmp_path, capsys):
+def test_cli_streamed_json_reads_as_the_in_memory_json(stream_recording, tmp_path, capsys):
     """``identify FILE --json`` and ``identify FILE --chunk-size N --json`` (the CLI's
     defaults: smoother, gain restoration) write one schema; the model JSON of
     the streamed run loads as the in-memory one does (``simulate/reconstruct --model``)."""
     from forcestate.cli import main
 
     path = tmp_path / "rec.npz"
-    channels = {r.value: c.data for r, c in recording.channels.items()}
-    np.savez(path, time=recording.time, **channels)
+    channels = {r.value: c.data for r, c in stream_recording.channels.items()}
+    np.savez(path, time=stream_recording.time, **channels)
     common = ["identify", str(path), "--mass", "0.9", "--terms", TERMS]
     assert main([*common, "--json", str(tmp_path / "memory.json")]) == 0
     memory_text = capsys.readouterr().out
@@ -122,10 +111,10 @@ def test_cli_streamed_json_reads_as_the_in_memory_json(recording, tmp_path, caps
     assert [line.split()[0] for line in streamed_text.splitlines() if line.strip()][:6] == first
 
 
-def test_streamed_summary_names_its_pieces(recording):
+def test_streamed_summary_names_its_pieces(stream_recording):
     """The engine line counts the pieces actually run: chunks of the chunk size, or spans
     of an in-memory record (3001 samples at chunk size 1000 is 4 chunks, or 1 span)."""
-    source = ArraySource.of_recording(recording)
+    source = ArraySource.of_recording(stream_recording)
     common = {"mass": 0.9, "terms": TERMS, "chunk_size": 1000}
     chunked = identify_stream(source, **common, cache_bytes=0)
     spans = identify_stream(source, **common, workers=1)
@@ -134,14 +123,14 @@ def test_streamed_summary_names_its_pieces(recording):
     assert "3001 samples in 1 span (one a thread) of at most 3001 samples" in spans.summary()
 
 
-def test_dask_document_has_the_same_schema(recording):
+def test_dask_document_has_the_same_schema(stream_recording):
     """The Dask engine (its threads in this process) writes the same document too."""
     pytest.importorskip("dask")
     from forcestate.stream.distributed import identify_dask
 
-    memory = identify(recording, mass=0.9, terms=TERMS, estimator="observer")
+    memory = identify(stream_recording, mass=0.9, terms=TERMS, estimator="observer")
     streamed = identify_dask(
-        ArraySource.of_recording(recording), mass=0.9, terms=TERMS, chunk_size=800
+        ArraySource.of_recording(stream_recording), mass=0.9, terms=TERMS, chunk_size=800
     )
     assert one_sided_nulls(memory.to_dict(), streamed.to_dict()) == {}
     assert streamed.options["engine"] == "dask"
