@@ -37,17 +37,24 @@ def _axis(values, lo, hi, edges, even, out):  # pragma: no cover
 
 
 @numba.njit(cache=True, nogil=True)
+def _block_cells(x, v, lo, hi, x_edges, x_even, v_edges, v_even, ix, iv, out):  # pragma: no cover
+    """out[k - lo] = flat cell (ix * n_v + iv) of sample k for k in lo:hi, -1 outside the
+    grid; ``ix`` and ``iv`` are the axes' index buffers (at least hi - lo long)."""
+    nx, nv = x_edges.size - 1, v_edges.size - 1
+    _axis(x, lo, hi, x_edges, x_even, ix)
+    _axis(v, lo, hi, v_edges, v_even, iv)
+    for k in range(hi - lo):
+        a, b = ix[k], iv[k]
+        out[k] = a * nv + b if (0 <= a < nx and 0 <= b < nv) else -1
+
+
+@numba.njit(cache=True, nogil=True)
 def cells(x, v, x_edges, x_even, v_edges, v_even, out):  # pragma: no cover
     """out[k] = flat cell (ix * n_v + iv) of sample k, -1 outside the grid."""
-    nx, nv = x_edges.size - 1, v_edges.size - 1
     ix, iv = np.empty(BLOCK, np.int64), np.empty(BLOCK, np.int64)
     for lo in range(0, x.size, BLOCK):
         hi = min(lo + BLOCK, x.size)
-        _axis(x, lo, hi, x_edges, x_even, ix)
-        _axis(v, lo, hi, v_edges, v_even, iv)
-        for k in range(hi - lo):
-            a, b = ix[k], iv[k]
-            out[lo + k] = a * nv + b if (0 <= a < nx and 0 <= b < nv) else -1
+        _block_cells(x, v, lo, hi, x_edges, x_even, v_edges, v_even, ix, iv, out[lo:hi])
 
 
 @numba.njit(cache=True, nogil=True)
@@ -85,19 +92,15 @@ def cell_sums(
     Samples outside the grid, or where ``mask`` is False (size 0: every sample), are left
     out.
     """
-    nx, nv = x_edges.size - 1, v_edges.size - 1
     ix, iv = np.empty(BLOCK, np.int64), np.empty(BLOCK, np.int64)
+    flat = np.empty(BLOCK, np.int64)
     for lo in range(0, x.size, BLOCK):
         hi = min(lo + BLOCK, x.size)
-        _axis(x, lo, hi, x_edges, x_even, ix)
-        _axis(v, lo, hi, v_edges, v_even, iv)
+        _block_cells(x, v, lo, hi, x_edges, x_even, v_edges, v_even, ix, iv, flat)
         for k in range(hi - lo):
-            if mask.size and not mask[lo + k]:
+            cell = flat[k]
+            if cell < 0 or (mask.size and not mask[lo + k]):
                 continue
-            a, b = ix[k], iv[k]
-            if a < 0 or a >= nx or b < 0 or b >= nv:
-                continue
-            cell = a * nv + b
             value = force[lo + k]
             count[cell] += 1
             total[cell] += value
