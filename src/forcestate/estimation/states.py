@@ -20,11 +20,12 @@ SPECTRUM_SEGMENT = 1 << 16  # longer ones: the mean periodogram of segments this
 def segment_power_frequency(read, n_samples: int, sample_rate: float, fraction: float) -> float:
     """Frequency [Hz] below which ``fraction`` of the force's power lies, read in pieces.
 
-    The one definition of every engine (the observer's design frequency): the spectrum
-    of the whole force up to ``EXACT_SPECTRUM_LIMIT`` samples
-    (:func:`forcestate.signals.power_frequency`); past that the mean periodogram of its
-    consecutive ``SPECTRUM_SEGMENT``-sample segments (each mean-removed), at a cost that
-    does not grow faster than the record.
+    The one definition of every engine (the observer's design frequency): up to
+    ``EXACT_SPECTRUM_LIMIT`` samples the force is read whole and
+    :func:`forcestate.signals.power_frequency` takes its spectrum (the whole record's
+    periodogram up to 2^21 samples, its 32 Hann-windowed blocks beyond); past that the
+    mean periodogram of its consecutive ``SPECTRUM_SEGMENT``-sample segments (each
+    mean-removed), at a cost that does not grow faster than the record.
 
     Parameters
     ----------

@@ -41,8 +41,9 @@ Term bases are evaluated by a compiled kernel keyed by term name; every register
 term except the memory term ``kappa`` is supported and is cross-checked against
 :func:`forcestate.terms.design_matrix` in the tests.  With ``test_frequency`` not
 given, the observer is designed for the in-memory rule read from the source
-(:func:`estimation.states.segment_power_frequency`: the whole force's spectrum up to
-``EXACT_SPECTRUM_LIMIT`` samples, a segment-averaged one past that).  With the smoother
+(:func:`estimation.states.segment_power_frequency`: the force read whole up to
+``EXACT_SPECTRUM_LIMIT`` samples and its spectrum taken as in memory, a
+segment-averaged one past that).  With the smoother
 (``restore_gain``, the default) its in-band gain is divided out of the smoothed chunks as
 in memory (:func:`forcestate.stream.smoother.restored_chunks`).
 """
