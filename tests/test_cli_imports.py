@@ -73,3 +73,29 @@ def test_streamed_identify_still_loads_the_engine(record, tmp_path):
     options = ["--mass", "0.9", "--terms", "k1,b1", "--chunk-size", "8192"]
     loaded = _loaded(["identify", str(record), *options, "--json", str(out), "--quiet"])
     assert "forcestate.stream" in loaded, loaded
+
+
+def test_version_loads_neither_numpy_nor_metadata():
+    """``forcestate --version`` parses and prints: no numpy, no reader, no importlib.metadata
+    (the version is written once, in forcestate/version.py, and pyproject reads it there)."""
+    probe = (
+        "import json, sys\n"
+        "from forcestate.cli import main\n"
+        "code = main(['--version'])\n"
+        "names = ('numpy', 'importlib.metadata', 'forcestate.io.atomic', 'forcestate.io.readers')\n"
+        "print(json.dumps({'code': code, 'loaded': [n for n in names if n in sys.modules]}))\n"
+    )
+    done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
+    lines = done.stdout.strip().splitlines()
+    seen = json.loads(lines[-1])
+    assert seen == {"code": 0, "loaded": []}, seen
+    assert lines[0].startswith("forcestate "), lines
+
+
+def test_version_is_the_installed_metadata():
+    """The one version string is what pip installed (pyproject's dynamic version)."""
+    import importlib.metadata
+
+    import forcestate
+
+    assert importlib.metadata.version("forcestate") == forcestate.__version__

@@ -241,3 +241,12 @@ def test_the_hint_check_sees_a_bare_field():
     tree = ast.parse("x: tuple\ny: tuple[str, ...]\nz: dict | None\nw: 'object'")
     flags = [_bare(st.annotation) for st in tree.body]
     assert flags == [True, False, True, True]
+
+
+def test_io_exports_what_it_names():
+    """forcestate.io's lazy names (PEP 562) are exactly its ``__all__``, and each resolves."""
+    import forcestate.io as io_package
+
+    assert sorted(io_package.__all__) == sorted(io_package._HOME), "io.__all__ and its homes"
+    for name in io_package.__all__:
+        assert getattr(io_package, name) is not None, name

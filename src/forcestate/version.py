@@ -1,10 +1,9 @@
-"""The installed version of forcestate (light: the CLI's ``--version`` imports only this)."""
+"""The version of forcestate, the one place it is written.
 
-from __future__ import annotations
+``pyproject.toml`` reads it from here (``[tool.setuptools.dynamic]``, without importing the
+package), so the installed metadata and ``forcestate.__version__`` cannot disagree, and
+neither ``import forcestate`` nor ``forcestate --version`` imports ``importlib.metadata``
+(0.2-0.3 s of stdlib imports on this machine).
+"""
 
-import importlib.metadata
-
-try:
-    __version__ = importlib.metadata.version("forcestate")
-except importlib.metadata.PackageNotFoundError:  # running from a source tree, not installed
-    __version__ = "unknown"
+__version__ = "0.1.0"
