@@ -27,6 +27,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from forcestate.fit.student import t_quantile
+
 Z95 = 1.959963984540054
 N_BATCHES = 30
 
@@ -304,13 +306,11 @@ def batch_means_from_sums(
 
 def _batch_means(scaled_gram, scale, sums, values, names, n_total) -> Uncertainty:
     """The batch-means sandwich from the scaled J^T J and the scaled batch score sums."""
-    from scipy.special import stdtrit  # the Student-t quantile, without importing scipy.stats
-
     n_batches = sums.shape[0]
     centred = sums - sums.mean(axis=0)
     meat = n_batches / (n_batches - 1.0) * centred.T @ centred
     covariance = _sandwich(scaled_gram, scale, meat)
-    critical = float(stdtrit(n_batches - 1, 0.975))
+    critical = t_quantile(n_batches - 1, 0.975)
     return Uncertainty(
         tuple(names),
         np.asarray(values, float),
