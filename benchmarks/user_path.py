@@ -7,6 +7,8 @@ Part of :mod:`benchmarks.scale` (which runs it first); alone::
     python benchmarks/user_path.py --sizes 1e6,1e7    # adds the 1e7-sample records
     python benchmarks/user_path.py --hdf5 1e8         # and a 1e8-sample HDF5 (streamed)
 
+Start-up rows: ``forcestate --version`` and ``import forcestate``, fresh processes.
+
 CLI rows: ``forcestate identify REC --mass 0.9 --terms k1,b1,k3,f_f --json r.json``
 (also ``--terms auto`` and ``--fit-mass`` on the .npz), wall time of the whole process
 (interpreter start, imports, reading, identification, JSON), its CPU seconds (user + sys
@@ -132,6 +134,31 @@ def run_cli(path: Path, extra: tuple = (), repeat: int = 3) -> dict:
         "load_end": os.getloadavg()[0],
         "values": runs[len(runs) // 2]["values"],
     }
+
+
+STARTUP = {
+    "forcestate --version": (
+        "-c",
+        "import sys; from forcestate.cli import main; sys.exit(main(['--version']))",
+    ),
+    "import forcestate": ("-c", "import forcestate"),
+}
+
+
+def start_up(repeat: int = 3) -> dict:
+    """Wall seconds of ``forcestate --version`` and ``import forcestate`` in fresh processes
+    (the median of ``repeat``; the issue's floor is 0.5 s for each)."""
+    medians = {}
+    for name, command in STARTUP.items():
+        walls = []
+        for _ in range(repeat):
+            start = time.perf_counter()
+            subprocess.run(
+                [sys.executable, *command], check=True, capture_output=True, env=user_environment()
+            )
+            walls.append(time.perf_counter() - start)
+        medians[name] = float(np.median(walls))
+    return medians
 
 
 def _since(start: float, cpu: float) -> tuple:
@@ -265,6 +292,10 @@ def main(argv=None) -> int:
             f"{row['cpu_seconds']:6.2f} {row['peak_rss_mb']:8.0f} {row['input_mb']:8.0f} "
             f"{row['load']:4.1f}-{row['load_end']:<4.1f}  {worst:.2e}"
         )
+    startup = start_up(args.repeat)
+    print(f"\nStart-up, fresh process, median of {args.repeat} (floor 0.5 s each)")
+    for name, seconds in startup.items():
+        print(f"{name:<32} {seconds:6.2f} s")
     done = subprocess.run(
         [sys.executable, __file__, "--worker", "1e6", "--repeat", str(args.repeat)],
         capture_output=True,
@@ -288,7 +319,9 @@ def main(argv=None) -> int:
         )
     results = Path(__file__).resolve().parent / "results"
     results.mkdir(exist_ok=True)
-    (results / "user_path.json").write_text(json.dumps({"cli": rows, "in_process": peers}))
+    (results / "user_path.json").write_text(
+        json.dumps({"cli": rows, "start_up": startup, "in_process": peers})
+    )
     return 0
 
 
