@@ -7,125 +7,34 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-import numba
 import numpy as np
 
 from forcestate.errors import InputError
 from forcestate.estimation.smoother_design import _ORDER, SmootherGains
+from forcestate.estimation.smoother_scan import apply_matrix, block_poles, modal_scan
 from forcestate.recording import check_signal
 
 BLOCK_SIZE = 1 << 16
-
-
-def _dense_blocks(specs, n: int) -> np.ndarray:
-    """The block-diagonal B as a dense (4, 4) matrix (zero-padded past ``n`` states)."""
-    matrix = np.zeros((4, 4))
-    for start, block in specs:
-        size = block.shape[0]
-        matrix[start : start + size, start : start + size] = block
-    return matrix
-
-
-def _padded(matrix: np.ndarray, rows: int = 4, columns: int = 4) -> np.ndarray:
-    out = np.zeros((rows, columns))
-    out[: matrix.shape[0], : matrix.shape[1]] = matrix
-    return out
-
-
-@numba.njit(cache=True, nogil=True, inline="always")
-def _step(b, w0, w1, w2, w3, d0, d1, d2, d3):  # pragma: no cover
-    """B w + d for a block-diagonal 4 x 4 B of 1x1 and 2x2 blocks, summed in pairs:
-    (b_i0 w0 + b_i1 w1) + (b_i2 w2 + b_i3 w3), which with the zeros of B is exactly each
-    block's own b_ii w_i + b_ij w_j, on a chain two additions deep."""
-    return (
-        ((b[0, 0] * w0 + b[0, 1] * w1) + (b[0, 2] * w2 + b[0, 3] * w3)) + d0,
-        ((b[1, 0] * w0 + b[1, 1] * w1) + (b[1, 2] * w2 + b[1, 3] * w3)) + d1,
-        ((b[2, 0] * w0 + b[2, 1] * w1) + (b[2, 2] * w2 + b[2, 3] * w3)) + d2,
-        ((b[3, 0] * w0 + b[3, 1] * w1) + (b[3, 2] * w2 + b[3, 3] * w3)) + d3,
-    )
-
-
-@numba.njit(cache=True, nogil=True)
-def _forward_kernel(y, inputs, blocks, state, out, offset):  # pragma: no cover
-    """w_k = B w_{k-1} + K y_k from w_{-1} = ``state`` into ``out[:, offset + k]``; the last w.
-
-    ``y`` (m, length) scaled measurements, ``inputs`` K (4, m) and ``blocks`` B (4, 4)
-    zero-padded past the ``out.shape[0]`` states: every modal block advances in the same
-    loop (their chains overlap), the input product fused into it (no array of inputs).
-    """
-    m, length = y.shape
-    n = out.shape[0]
-    w0, w1, w2, w3 = state[0], state[1], state[2], state[3]
-    for k in range(length):
-        d0 = d1 = d2 = d3 = 0.0
-        for j in range(m):
-            value = y[j, k]
-            d0 += inputs[0, j] * value
-            d1 += inputs[1, j] * value
-            d2 += inputs[2, j] * value
-            d3 += inputs[3, j] * value
-        w0, w1, w2, w3 = _step(blocks, w0, w1, w2, w3, d0, d1, d2, d3)
-        out[0, offset + k] = w0
-        out[1, offset + k] = w1
-        out[2, offset + k] = w2
-        if n == 4:
-            out[3, offset + k] = w3
-    return np.array([w0, w1, w2, w3])
-
-
-@numba.njit(cache=True, nogil=True)
-def _backward_kernel(w, inputs, blocks, output, state):  # pragma: no cover
-    """The backward recursion over ``w`` (n, N) in reverse time, overwriting it in place.
-
-    At each k from N - 1 down to 0: u = B u + J w[:, k] (from u = ``state``), then
-    w[:, k] = C u; J = ``inputs``, B = ``blocks``, C = ``output``, each (4, 4) zero-padded
-    past the n states.  Returns the last u (the state at sample 0), shape (4,).
-    """
-    n, length = w.shape
-    u0, u1, u2, u3 = state[0], state[1], state[2], state[3]
-    for k in range(length - 1, -1, -1):
-        x0, x1, x2 = w[0, k], w[1, k], w[2, k]
-        x3 = w[3, k] if n == 4 else 0.0
-        d0 = inputs[0, 0] * x0 + inputs[0, 1] * x1 + inputs[0, 2] * x2 + inputs[0, 3] * x3
-        d1 = inputs[1, 0] * x0 + inputs[1, 1] * x1 + inputs[1, 2] * x2 + inputs[1, 3] * x3
-        d2 = inputs[2, 0] * x0 + inputs[2, 1] * x1 + inputs[2, 2] * x2 + inputs[2, 3] * x3
-        d3 = inputs[3, 0] * x0 + inputs[3, 1] * x1 + inputs[3, 2] * x2 + inputs[3, 3] * x3
-        u0, u1, u2, u3 = _step(blocks, u0, u1, u2, u3, d0, d1, d2, d3)
-        w[0, k] = output[0, 0] * u0 + output[0, 1] * u1 + output[0, 2] * u2 + output[0, 3] * u3
-        w[1, k] = output[1, 0] * u0 + output[1, 1] * u1 + output[1, 2] * u2 + output[1, 3] * u3
-        w[2, k] = output[2, 0] * u0 + output[2, 1] * u1 + output[2, 2] * u2 + output[2, 3] * u3
-        if n == 4:
-            w[3, k] = output[3, 0] * u0 + output[3, 1] * u1 + output[3, 2] * u2 + output[3, 3] * u3
-    return np.array([u0, u1, u2, u3])
-
-
-def _operands(gains: SmootherGains, direction: str) -> tuple:
-    """(inputs, B) of the forward or backward kernel, zero-padded to 4 states."""
-    modal = gains._modal
-    inputs = modal[f"{direction}_inputs"]
-    return _padded(inputs, 4, inputs.shape[1]), _dense_blocks(modal[direction], gains.n_states)
-
-
-def _state4(state, n: int) -> np.ndarray:
-    """A modal state of n entries zero-padded to the kernels' 4."""
-    out = np.zeros(4)
-    out[:n] = np.asarray(state, dtype=float)[:n]
-    return out
+SCAN_SEGMENT = 1 << 16  # samples per numpy scan (fixed: the result does not depend on block_size)
+NUMBA_SAMPLES = None  # records this long run the numba kernels (None: never); see _uses_numba
 
 
 def _run_modal(specs, inputs: np.ndarray, state: np.ndarray) -> np.ndarray:
     """w_k = B w_{k-1} + e_k for the block-diagonal B of ``specs``, from w_{-1} = ``state``.
 
-    ``inputs`` e, shape (n, N), in modal coordinates; the forward kernel with an identity
-    input matrix (its products with the zeros and ones are exact), for the jerk search's
-    runs over a segment's ends (:mod:`forcestate.estimation.smoother_gcv`).
+    ``inputs`` e, shape (n, N), in modal coordinates (numpy scans,
+    :mod:`forcestate.estimation.smoother_scan`), for the jerk search's runs over a segment's
+    ends (:mod:`forcestate.estimation.smoother_gcv`).
     """
-    e = np.ascontiguousarray(inputs, dtype=float)
-    n = e.shape[0]
+    e = np.asarray(inputs, dtype=float)
     out = np.empty_like(e)
-    identity = _padded(np.eye(n), 4, n)
-    _forward_kernel(e, identity, _dense_blocks(specs, n), _state4(state, n), out, 0)
+    modal_scan(block_poles(specs), e, np.asarray(state, dtype=float), out)
     return out
+
+
+def _uses_numba(n_samples: int) -> bool:
+    """Whether a record of ``n_samples`` runs the numba kernels (see ``NUMBA_SAMPLES``)."""
+    return NUMBA_SAMPLES is not None and n_samples >= NUMBA_SAMPLES
 
 
 def _offsets(gains: SmootherGains, chunks: Sequence) -> np.ndarray:
@@ -168,9 +77,20 @@ def _scaled_inputs(
 def _forward(gains: SmootherGains, y: np.ndarray, state: np.ndarray, out=None) -> np.ndarray:
     """Forward modal states (n, N) of the scaled inputs ``y`` (m, N) from w_{-1} = ``state``."""
     out = np.empty((gains.n_states, y.shape[1])) if out is None else out
-    y = np.ascontiguousarray(y, dtype=float)
-    _forward_kernel(y, *_operands(gains, "forward"), _state4(state, gains.n_states), out, 0)
+    modal = gains._modal
+    apply_matrix(modal["forward_inputs"], np.asarray(y, dtype=float), out=out)
+    _forward_scan(block_poles(modal["forward"]), out, state)
     return out
+
+
+def _forward_scan(poles, values: np.ndarray, state: np.ndarray) -> np.ndarray:
+    """The forward recursion over ``values`` (n, N), its inputs on entry and its states on
+    return, segment by segment of ``SCAN_SEGMENT`` samples from the first; the last state."""
+    state = np.asarray(state, dtype=float)
+    for lo in range(0, values.shape[1], SCAN_SEGMENT):
+        part = values[:, lo : lo + SCAN_SEGMENT]
+        state = modal_scan(poles, part, state, part)
+    return state
 
 
 def _warm_state(gains: SmootherGains, y: np.ndarray) -> np.ndarray:
@@ -193,15 +113,23 @@ def _warm_state(gains: SmootherGains, y: np.ndarray) -> np.ndarray:
 
 def _backward(gains: SmootherGains, w: np.ndarray, state: np.ndarray | None):
     """Smoothed SI states (n, N) of a chunk, written over its forward states ``w``, and the
-    carried backward state (``state`` None: the RTS terminal condition at the chunk's end)."""
+    carried backward state (``state`` None: the RTS terminal condition at the chunk's end).
+
+    Segment by segment of ``SCAN_SEGMENT`` samples from the end: u_k = B u_{k+1} + J w_k
+    in reversed time, then w_k = C u_k.
+    """
     modal = gains._modal
     if state is None:
         state = modal["terminal"] @ w[:, -1]
-    n = gains.n_states
-    output = _padded(modal["scale"][:, None] * modal["w"])
-    inputs, blocks = _operands(gains, "backward")
-    carried = _backward_kernel(w, inputs, blocks, output, _state4(state, n))
-    return w, carried[:n]
+    state = np.asarray(state, dtype=float)
+    output = modal["scale"][:, None] * modal["w"]
+    inputs, poles = modal["backward_inputs"], block_poles(modal["backward"])
+    for hi in range(w.shape[1], 0, -SCAN_SEGMENT):
+        lo = max(hi - SCAN_SEGMENT, 0)
+        drive = apply_matrix(inputs, w[:, lo:hi][:, ::-1])
+        state = modal_scan(poles, drive, state, drive)
+        apply_matrix(output, drive, out=w[:, lo:hi][:, ::-1])
+    return w, state
 
 
 def _result(gains: SmootherGains, states: np.ndarray) -> dict:
@@ -352,10 +280,29 @@ def run_smoother(
     warm = min(modal["warm"], n_samples)
     state = _warm_state(gains, scaled(0, warm, np.empty(len(columns) * warm)))
     states = np.empty((gains.n_states, n_samples))
-    operands = _operands(gains, "forward")
-    state = _state4(state, gains.n_states)
-    for lo in starts:
+    if _uses_numba(n_samples):
+        _numba_pass(gains, scaled, buffer, starts, block_size, state, states)
+        return _result(gains, states)
+    for lo in starts:  # the recursion's inputs, then the recursion over them in place
         hi = min(lo + block_size, n_samples)
-        state = _forward_kernel(scaled(lo, hi, buffer), *operands, state, states, lo)
+        apply_matrix(modal["forward_inputs"], scaled(lo, hi, buffer), out=states[:, lo:hi])
+    _forward_scan(block_poles(modal["forward"]), states, state)
     _backward(gains, states, None)
     return _result(gains, states)
+
+
+def _numba_pass(gains: SmootherGains, scaled, buffer, starts, block_size, state, states):
+    """Forward and backward passes of :func:`run_smoother` by the numba kernels."""
+    from forcestate.estimation import smoother_numba as kernels  # numba only on this path
+
+    modal, n = gains._modal, gains.n_states
+    n_samples = states.shape[1]
+    operands = kernels.operands(modal["forward_inputs"], modal["forward"], n)
+    state = kernels.state4(state, n)
+    for lo in starts:
+        hi = min(lo + block_size, n_samples)
+        state = kernels._forward_kernel(scaled(lo, hi, buffer), *operands, state, states, lo)
+    output = kernels._padded(modal["scale"][:, None] * modal["w"])
+    inputs, blocks = kernels.operands(modal["backward_inputs"], modal["backward"], n)
+    terminal = kernels.state4(modal["terminal"] @ states[:, -1], n)
+    kernels._backward_kernel(states, inputs, blocks, output, terminal)
