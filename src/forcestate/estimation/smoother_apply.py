@@ -11,7 +11,7 @@ import numpy as np
 
 from forcestate.errors import InputError
 from forcestate.estimation.smoother_design import _ORDER, SmootherGains
-from forcestate.estimation.smoother_scan import apply_matrix, block_poles, modal_scan
+from forcestate.estimation.smoother_scan import block_poles, modal_scan, small_product
 from forcestate.recording import check_signal
 
 BLOCK_SIZE = 1 << 16
@@ -78,19 +78,13 @@ def _forward(gains: SmootherGains, y: np.ndarray, state: np.ndarray, out=None) -
     """Forward modal states (n, N) of the scaled inputs ``y`` (m, N) from w_{-1} = ``state``."""
     out = np.empty((gains.n_states, y.shape[1])) if out is None else out
     modal = gains._modal
-    apply_matrix(modal["forward_inputs"], np.asarray(y, dtype=float), out=out)
-    _forward_scan(block_poles(modal["forward"]), out, state)
+    y = np.asarray(y, dtype=float)
+    poles, state = block_poles(modal["forward"]), np.asarray(state, dtype=float)
+    for lo in range(0, y.shape[1], SCAN_SEGMENT):
+        hi = min(lo + SCAN_SEGMENT, y.shape[1])
+        drive = small_product(modal["forward_inputs"], y[:, lo:hi])
+        state = modal_scan(poles, drive, state, out[:, lo:hi])
     return out
-
-
-def _forward_scan(poles, values: np.ndarray, state: np.ndarray) -> np.ndarray:
-    """The forward recursion over ``values`` (n, N), its inputs on entry and its states on
-    return, segment by segment of ``SCAN_SEGMENT`` samples from the first; the last state."""
-    state = np.asarray(state, dtype=float)
-    for lo in range(0, values.shape[1], SCAN_SEGMENT):
-        part = values[:, lo : lo + SCAN_SEGMENT]
-        state = modal_scan(poles, part, state, part)
-    return state
 
 
 def _warm_state(gains: SmootherGains, y: np.ndarray) -> np.ndarray:
@@ -126,9 +120,10 @@ def _backward(gains: SmootherGains, w: np.ndarray, state: np.ndarray | None):
     inputs, poles = modal["backward_inputs"], block_poles(modal["backward"])
     for hi in range(w.shape[1], 0, -SCAN_SEGMENT):
         lo = max(hi - SCAN_SEGMENT, 0)
-        drive = apply_matrix(inputs, w[:, lo:hi][:, ::-1])
-        state = modal_scan(poles, drive, state, drive)
-        apply_matrix(output, drive, out=w[:, lo:hi][:, ::-1])
+        drive = small_product(inputs, w[:, lo:hi])
+        reverse = drive[:, ::-1]  # the scan runs over reversed views, no copies
+        state = modal_scan(poles, reverse, state, reverse)
+        small_product(output, drive, out=w[:, lo:hi])
     return w, state
 
 
@@ -283,10 +278,12 @@ def run_smoother(
     if _uses_numba(n_samples):
         _numba_pass(gains, scaled, buffer, starts, block_size, state, states)
         return _result(gains, states)
-    for lo in starts:  # the recursion's inputs, then the recursion over them in place
-        hi = min(lo + block_size, n_samples)
-        apply_matrix(modal["forward_inputs"], scaled(lo, hi, buffer), out=states[:, lo:hi])
-    _forward_scan(block_poles(modal["forward"]), states, state)
+    poles = block_poles(modal["forward"])
+    buffer = np.empty(len(columns) * min(SCAN_SEGMENT, n_samples))
+    for lo in range(0, n_samples, SCAN_SEGMENT):  # fixed segments: block_size changes nothing
+        hi = min(lo + SCAN_SEGMENT, n_samples)
+        drive = small_product(modal["forward_inputs"], scaled(lo, hi, buffer))
+        state = modal_scan(poles, drive, state, states[:, lo:hi])
     _backward(gains, states, None)
     return _result(gains, states)
 

@@ -23,34 +23,40 @@ These are pure numpy functions of arrays (no state, no numba).
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 BLOCK_GROWTH = 1e3  # bound on |lam|^-L inside a block: the partial sums' growth
 BLOCK_PHASE = 64.0  # bound on |arg lam| L [rad]: the powers' phase error ~ eps * this
+MAX_BLOCK = 1 << 14  # bound on L (the powers' length) for poles nearer 1
 NEGLIGIBLE = 1e-17  # a contribution times |lam|^s below this fraction is dropped
 DOUBLING_SPAN = 64  # poles with |lam|^64 < NEGLIGIBLE run by doubling (6 passes at most)
+_MAX_DEPTH = 6  # levels of block-end plans (each level's L >= 2; |lam| = 1 never ends)
 
 
-def _powers(lam: complex, exponents: np.ndarray) -> np.ndarray:
+class ScanPlan(NamedTuple):
+    """How :func:`first_order_scan` runs one pole (from :func:`scan_plan`).
+
+    ``span``: samples of memory of a doubling scan (0 for lam = 0; None when blocked);
+    ``length`` L, ``up`` lam^j and ``down`` lam^-j (j = 0 .. L-1) of a blocked scan, whose
+    block ends run by the plan ``carry`` of lam^L.
+    """
+
+    pole: float | complex
+    span: int | None
+    length: int = 0
+    up: np.ndarray | None = None
+    down: np.ndarray | None = None
+    carry: ScanPlan | None = None
+
+
+def _powers(lam, exponents):
     """lam ** exponents, real for a real lam; |lam|^j exp(i j arg lam) for a complex one
     (the complex power of numpy goes through log and exp with the same rounding)."""
     if isinstance(lam, complex):
-        return np.abs(lam) ** exponents * np.exp(1j * np.angle(lam) * exponents)
+        return abs(lam) ** exponents * np.exp(1j * np.angle(lam) * exponents)
     return lam**exponents
-
-
-def _doubling(lam, drive: np.ndarray, start, span: int) -> np.ndarray:
-    """Scan by recursive doubling over ``span`` samples of memory (see the module)."""
-    values = np.empty(drive.size + 1, dtype=np.result_type(drive, lam))
-    values[0] = start
-    values[1:] = drive
-    shift, factor = 1, lam
-    while shift < values.size:
-        values[shift:] += factor * values[:-shift]
-        if 2 * shift >= span:  # every output now holds the terms up to lam^(2 shift - 1)
-            break
-        shift, factor = 2 * shift, factor * factor
-    return values[1:]
 
 
 def _doubling_span(magnitude: float) -> int:
@@ -60,60 +66,145 @@ def _doubling_span(magnitude: float) -> int:
     return int(np.ceil(np.log(NEGLIGIBLE) / np.log(magnitude)))
 
 
-def first_order_scan(lam, drive: np.ndarray, start=0.0) -> np.ndarray:
+def scan_plan(lam, depth: int = 0) -> ScanPlan:
+    """The plan of the pole ``lam`` (float or complex, per sample) for :func:`first_order_scan`:
+    doubling for a fast pole, blocks of L samples otherwise, their ends by the plan of lam^L
+    (``depth`` levels of it at most: |lam^L| <= 1e-3 for a pole not capped by ``MAX_BLOCK``,
+    so one or two levels end in doubling)."""
+    lam = complex(lam) if isinstance(lam, complex) else float(lam)
+    magnitude = abs(lam)
+    if magnitude < 1.0:
+        span = _doubling_span(magnitude)
+        if span <= DOUBLING_SPAN:
+            return ScanPlan(lam, span)
+    rate = abs(np.log(magnitude)) if magnitude > 0.0 else np.inf
+    phase = abs(np.angle(lam)) if isinstance(lam, complex) else 0.0
+    length = min(
+        MAX_BLOCK, np.log(BLOCK_GROWTH) / max(rate, 1e-300), BLOCK_PHASE / max(phase, 1e-300)
+    )
+    length = max(int(length), 2)
+    exponents = np.arange(length, dtype=float)
+    carry = None
+    if depth < _MAX_DEPTH:
+        carry = scan_plan(_powers(lam, float(length)), depth + 1)
+    return ScanPlan(lam, None, length, _powers(lam, exponents), _powers(lam, -exponents), carry)
+
+
+def _same_view(a: np.ndarray, b: np.ndarray) -> bool:
+    """Whether two arrays are the same elements of memory in the same order."""
+    return (
+        a.shape == b.shape
+        and a.strides == b.strides
+        and a.dtype == b.dtype
+        and a.__array_interface__["data"][0] == b.__array_interface__["data"][0]
+    )
+
+
+def _loop(lam, drive: np.ndarray, start) -> np.ndarray:
+    """w_k = lam w_{k-1} + d_k one sample at a time (for the few block ends of a pole on
+    the unit circle past ``_MAX_DEPTH`` levels)."""
+    out = np.empty_like(drive)
+    for k, value in enumerate(drive):
+        start = lam * start + value
+        out[k] = start
+    return out
+
+
+def _doubling(plan: ScanPlan, values: np.ndarray) -> np.ndarray:
+    """Scan ``values`` (the inputs, the start folded into the first) in place by doubling."""
+    size = values.size
+    shift, factor = 1, plan.pole
+    term = np.empty_like(values)
+    while shift < size:
+        np.multiply(values[:-shift], factor, out=term[: size - shift])
+        values[shift:] += term[: size - shift]
+        if 2 * shift >= plan.span:  # every output now holds the terms up to lam^(2 shift - 1)
+            break
+        shift, factor = 2 * shift, factor * factor
+    return values
+
+
+def _block(plan: ScanPlan, drive: np.ndarray, start, out: np.ndarray) -> None:
+    """One block shorter than L: lam^j (cumsum(lam^-j d) + lam start) into ``out``."""
+    size = drive.size
+    local = np.multiply(drive, plan.down[:size])
+    np.cumsum(local, out=local)
+    local += plan.pole * start
+    np.multiply(local, plan.up[:size], out=out)
+
+
+def _blocked(plan: ScanPlan, drive: np.ndarray, start, out: np.ndarray) -> None:
+    """The blocked scan of ``drive`` from ``start`` into ``out`` (see the module)."""
+    size, length = drive.size, plan.length
+    full = size // length * length
+    if full:
+        blocks = full // length
+        local = np.multiply(drive[:full].reshape(blocks, length), plan.down)
+        np.cumsum(local, axis=1, out=local)  # lam^-j times the zero-start solution
+        entering = np.empty(blocks, dtype=local.dtype)  # the state before each block
+        entering[0] = start
+        if blocks > 1:
+            ends = local[:-1, -1] * plan.up[-1]
+            if plan.carry is None:  # a pole on the unit circle: the block ends one by one
+                entering[1:] = _loop(plan.up[-1] * plan.pole, ends, entering[0])
+            else:
+                entering[1:] = first_order_scan(plan.carry, ends, start)
+        local += (plan.pole * entering)[:, None]
+        target = out[:full]
+        view = target.reshape(blocks, length)  # a view unless ``out`` is oddly strided
+        if np.may_share_memory(view, target):
+            np.multiply(local, plan.up, out=view)
+        else:
+            local *= plan.up
+            target[...] = local.reshape(-1)
+        start = out[full - 1]
+    if full < size:
+        _block(plan, drive[full:], start, out[full:])
+
+
+def first_order_scan(lam, drive: np.ndarray, start=0.0, out=None) -> np.ndarray:
     """w_k = lam w_{k-1} + d_k for k = 0 .. N-1 from w_{-1} = ``start``.
 
     Parameters
     ----------
-    lam : float or complex
-        The pole (dimensionless, per sample); |lam| <= 1 keeps the recursion stable.
+    lam : float, complex or ScanPlan
+        The pole (dimensionless, per sample; |lam| <= 1 keeps the recursion stable), or its
+        :func:`scan_plan` (to reuse the powers over many calls).
     drive : ndarray, shape (N,)
         The inputs d_k, real or complex (same units as w).
     start : float or complex
         The state before the first sample.
+    out : ndarray, shape (N,), optional
+        Receives the states (may be ``drive``); of the result's dtype.
 
     Returns
     -------
     ndarray, shape (N,)
-        The states w_k, complex when ``lam``, ``drive`` or ``start`` is.
+        The states w_k, complex when the pole, ``drive`` or ``start`` is.
     """
+    plan = lam if isinstance(lam, ScanPlan) else scan_plan(lam)
     drive = np.asarray(drive)
-    if isinstance(lam, complex) or np.iscomplexobj(drive) or isinstance(start, complex):
-        lam, drive, start = complex(lam), drive.astype(complex, copy=False), complex(start)
-    else:
-        lam, drive, start = float(lam), drive.astype(float, copy=False), float(start)
-    size = drive.size
-    magnitude = abs(lam)
-    if size == 0:
-        return drive.copy()
-    if magnitude == 0.0:
-        return drive.copy()
-    span = _doubling_span(magnitude) if magnitude < 1.0 else size + 1
-    if span <= DOUBLING_SPAN:
-        return _doubling(lam, drive, start, span)
-    rate = abs(np.log(magnitude))
-    phase = abs(np.angle(lam)) if isinstance(lam, complex) else 0.0
-    length = min(size, np.log(BLOCK_GROWTH) / max(rate, 1e-300), BLOCK_PHASE / max(phase, 1e-300))
-    length = max(int(length), 2)
-    blocks = -(-size // length)
-    padded = np.zeros(blocks * length, dtype=drive.dtype)
-    padded[:size] = drive
-    padded = padded.reshape(blocks, length)
-    exponents = np.arange(length, dtype=float)
-    up = _powers(lam, exponents)  # lam^j, j = 0 .. L-1
-    down = _powers(lam, -exponents)  # lam^-j
-    local = np.cumsum(padded * down, axis=1)
-    local *= up  # zero-start solution inside each block
-    entering = np.empty(blocks, dtype=local.dtype)  # the state before each block
-    entering[0] = start
-    if blocks > 1:
-        entering[1:] = first_order_scan(_powers(lam, float(length)), local[:-1, -1], start)
-    local += entering[:, None] * (up * lam)[None, :]
-    return local.reshape(-1)[:size]
+    complex_ = isinstance(plan.pole, complex) or np.iscomplexobj(drive)
+    complex_ = complex_ or isinstance(start, complex)
+    dtype = complex if complex_ else float
+    start = dtype(start)
+    if out is None:
+        out = np.empty(drive.size, dtype=dtype)
+    if drive.size == 0:
+        return out
+    if plan.span is not None:
+        if not _same_view(out, drive):
+            out[...] = drive
+        out[0] += plan.pole * start
+        if plan.span > 1:
+            _doubling(plan, out)
+        return out
+    _blocked(plan, drive, start, out)
+    return out
 
 
 def block_poles(specs) -> tuple:
-    """The scalar recursions of a block-diagonal modal matrix.
+    """The scalar recursions of a block-diagonal modal matrix, planned.
 
     Parameters
     ----------
@@ -122,21 +213,22 @@ def block_poles(specs) -> tuple:
 
     Returns
     -------
-    tuple of (int, int, complex or float, ndarray or None)
-        (start, size, pole, basis): a 1x1 block's real pole; a coupled 2x2 block's complex
-        pole a - i b in z = w_0 + i w_1 (basis None); any other 2x2 block its two
-        eigenvalues and eigenvector basis V (pole an array, w = Re V z).
+    tuple of (int, int, tuple of ScanPlan, ndarray or None)
+        (start, size, plans, basis): a 1x1 block's real pole; a coupled 2x2 block
+        [[a, b], [-b, a]]'s complex pole a - i b in z = w_0 + i w_1 (basis None); any other
+        2x2 block its two eigenvalues and eigenvector basis V (w = Re V z).
     """
     poles = []
     for start, block in specs:
         block = np.asarray(block, dtype=float)
         if block.shape == (1, 1):
-            poles.append((start, 1, float(block[0, 0]), None))
+            poles.append((start, 1, (scan_plan(float(block[0, 0])),), None))
         elif block[0, 0] == block[1, 1] and block[0, 1] == -block[1, 0]:
-            poles.append((start, 2, complex(block[0, 0], -block[0, 1]), None))
+            poles.append((start, 2, (scan_plan(complex(block[0, 0], -block[0, 1])),), None))
         else:
             values, basis = np.linalg.eig(block)
-            poles.append((start, 2, values.astype(complex), basis.astype(complex)))
+            plans = tuple(scan_plan(complex(value)) for value in values)
+            poles.append((start, 2, plans, basis.astype(complex)))
     return tuple(poles)
 
 
@@ -159,46 +251,30 @@ def modal_scan(poles, drive: np.ndarray, state: np.ndarray, out: np.ndarray) -> 
     ndarray, shape (n,)
         The last state w_{N-1} (``state`` when N = 0).
     """
-    for start, size, pole, basis in poles:
-        rows = slice(start, start + size)
+    size_n = drive.shape[1]
+    for start, size, plans, basis in poles:
         if size == 1:
-            out[start] = first_order_scan(pole, drive[start], state[start])
+            first_order_scan(plans[0], drive[start], float(state[start]), out=out[start])
         elif basis is None:
-            z = first_order_scan(
-                pole, drive[start] + 1j * drive[start + 1], complex(state[start], state[start + 1])
-            )
+            z = np.empty(size_n, dtype=complex)
+            z.real, z.imag = drive[start], drive[start + 1]
+            first_order_scan(plans[0], z, complex(state[start], state[start + 1]), out=z)
             out[start], out[start + 1] = z.real, z.imag
         else:
+            rows = slice(start, start + size)
             inverse = np.linalg.inv(basis)
             z0, z1 = inverse @ drive[rows], inverse @ state[rows]
-            z = np.stack([first_order_scan(p, d, s) for p, d, s in zip(pole, z0, z1, strict=True)])
+            z = np.stack([first_order_scan(p, d, s) for p, d, s in zip(plans, z0, z1, strict=True)])
             out[rows] = (basis @ z).real
-    return out[:, -1].copy() if out.shape[1] else np.array(state, dtype=float)
+    return out[:, -1].copy() if size_n else np.array(state, dtype=float)
 
 
-def apply_matrix(matrix: np.ndarray, values: np.ndarray, out: np.ndarray | None = None):
-    """matrix @ values for a small matrix (at most 4 x 4) and values (k, N), column by column
-    in a fixed order of additions: each column's result depends only on that column (a BLAS
-    product may sum in an order that depends on the array's length and alignment), so the
-    smoother's result does not depend on its block size.
+def small_product(matrix: np.ndarray, values: np.ndarray, out: np.ndarray | None = None):
+    """matrix @ values for a small matrix (r, k <= 4) and long values (k, N).
 
-    Parameters
-    ----------
-    matrix : ndarray, shape (r, k)
-    values : ndarray, shape (k, N)
-    out : ndarray, shape (r, N), optional
-        Receives the product; must not overlap ``values``.
-
-    Returns
-    -------
-    ndarray, shape (r, N)
+    By ``numpy.einsum`` rather than ``matmul``: matmul calls BLAS, whose worker threads
+    wake for each call (slow on a busy machine unless the caller limited BLAS to one
+    thread), and einsum's loop is faster on these shapes anyway (0.56 ms against 0.86 ms
+    for 4 x 4 @ 4 x 65536 on one thread).
     """
-    rows, inner = matrix.shape
-    out = np.empty((rows, values.shape[1])) if out is None else out
-    term = np.empty(values.shape[1])
-    for i in range(rows):
-        np.multiply(values[0], matrix[i, 0], out=out[i])
-        for j in range(1, inner):
-            np.multiply(values[j], matrix[i, j], out=term)
-            out[i] += term
-    return out
+    return np.einsum("ij,jk->ik", matrix, values, out=out)
