@@ -169,20 +169,17 @@ def _names(gains):
     return ("displacement", "velocity", "acceleration") + (("bias",) if gains.bias_state else ())
 
 
-def _numba_states(gains, channels):
+def _numba_states(gains, channels, monkeypatch):
     """run_smoother on the numba kernels (the reference)."""
-    saved = smoother_apply.NUMBA_SAMPLES
-    smoother_apply.NUMBA_SAMPLES = 1
-    try:
+    with monkeypatch.context() as patch:
+        patch.setattr(smoother_apply, "NUMBA_SAMPLES", 1)
         return run_smoother(gains, **channels)
-    finally:
-        smoother_apply.NUMBA_SAMPLES = saved
 
 
-def test_run_smoother_numpy_equals_the_numba_kernels(record):
+def test_run_smoother_numpy_equals_the_numba_kernels(record, monkeypatch):
     gains, channels = record
     assert not smoother_apply._uses_numba(60_000)
-    new, old = run_smoother(gains, **channels), _numba_states(gains, channels)
+    new, old = run_smoother(gains, **channels), _numba_states(gains, channels, monkeypatch)
     for name in _names(gains):
         _close(new[name], old[name], name)
 

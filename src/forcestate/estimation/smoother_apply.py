@@ -16,7 +16,13 @@ from forcestate.recording import check_signal
 
 BLOCK_SIZE = 1 << 16
 SCAN_SEGMENT = 1 << 16  # samples per numpy scan (fixed: the result does not depend on block_size)
-NUMBA_SAMPLES = None  # records this long run the numba kernels (None: never); see _uses_numba
+# Records of at least this many samples run the numba kernels (smoother_numba), shorter ones
+# the numpy scans (smoother_scan).  Measured on the 2-core VM, run_smoother of a
+# displacement + acceleration record (4 states), CPU s: numpy 0.11-0.14 at 1e6 and
+# 1.4-1.8 at 1e7; numba 0.03-0.05 at 1e6 and 0.55-0.9 at 1e7 once loaded, but loading
+# costs ~1 CPU s once per process (import numba ~0.5 s, first dispatch of the cached
+# kernels ~0.4 s).  The two break even near 1e7-1.5e7 samples; past 2e7 numba saves.
+NUMBA_SAMPLES = 20_000_000
 
 
 def _run_modal(specs, inputs: np.ndarray, state: np.ndarray) -> np.ndarray:
@@ -34,7 +40,7 @@ def _run_modal(specs, inputs: np.ndarray, state: np.ndarray) -> np.ndarray:
 
 def _uses_numba(n_samples: int) -> bool:
     """Whether a record of ``n_samples`` runs the numba kernels (see ``NUMBA_SAMPLES``)."""
-    return NUMBA_SAMPLES is not None and n_samples >= NUMBA_SAMPLES
+    return n_samples >= NUMBA_SAMPLES
 
 
 def _offsets(gains: SmootherGains, chunks: Sequence) -> np.ndarray:

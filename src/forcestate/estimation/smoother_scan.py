@@ -90,16 +90,6 @@ def scan_plan(lam, depth: int = 0) -> ScanPlan:
     return ScanPlan(lam, None, length, _powers(lam, exponents), _powers(lam, -exponents), carry)
 
 
-def _same_view(a: np.ndarray, b: np.ndarray) -> bool:
-    """Whether two arrays are the same elements of memory in the same order."""
-    return (
-        a.shape == b.shape
-        and a.strides == b.strides
-        and a.dtype == b.dtype
-        and a.__array_interface__["data"][0] == b.__array_interface__["data"][0]
-    )
-
-
 def _loop(lam, drive: np.ndarray, start) -> np.ndarray:
     """w_k = lam w_{k-1} + d_k one sample at a time (for the few block ends of a pole on
     the unit circle past ``_MAX_DEPTH`` levels)."""
@@ -193,7 +183,7 @@ def first_order_scan(lam, drive: np.ndarray, start=0.0, out=None) -> np.ndarray:
     if drive.size == 0:
         return out
     if plan.span is not None:
-        if not _same_view(out, drive):
+        if out is not drive:
             out[...] = drive
         out[0] += plan.pole * start
         if plan.span > 1:
@@ -254,7 +244,10 @@ def modal_scan(poles, drive: np.ndarray, state: np.ndarray, out: np.ndarray) -> 
     size_n = drive.shape[1]
     for start, size, plans, basis in poles:
         if size == 1:
-            first_order_scan(plans[0], drive[start], float(state[start]), out=out[start])
+            row = out[start]
+            if out is not drive:
+                row[...] = drive[start]
+            first_order_scan(plans[0], row, float(state[start]), out=row)
         elif basis is None:
             z = np.empty(size_n, dtype=complex)
             z.real, z.imag = drive[start], drive[start + 1]
