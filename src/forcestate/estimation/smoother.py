@@ -16,8 +16,11 @@ Application as IIR filters
 --------------------------
 With constant gains the filter s_k = (I - K H) F s_{k-1} + K y_k and the smoother
 t_k = G t_{k+1} + (I - G F) s_k are linear time-invariant.  Both are put in real modal
-(block-diagonal) form of 1x1 and 2x2 blocks (coupled form), all advanced in one loop of a
-cached numba kernel, the input products fused into it.  The forward pass runs over time,
+(block-diagonal) form of 1x1 and 2x2 blocks (coupled form): each block is a scalar
+first-order recursion (complex for a 2x2 block), run by numpy scans
+(:mod:`~forcestate.estimation.smoother_scan`, exact to rounding) on segments of 2^16
+samples, or past ``NUMBA_SAMPLES`` samples by cached numba kernels that advance every block
+in one loop (:mod:`~forcestate.estimation.smoother_numba`).  The forward pass runs over time,
 the backward pass over reversed time; a state carried between chunks starts the next one,
 so chunked and whole-record application agree to rounding.  The whole-record path writes
 the forward states into one array and the backward pass overwrites it in place with the

@@ -1,6 +1,9 @@
 """Application of the designed smoother as IIR filters, whole records or chunk by chunk.
 
-See :mod:`forcestate.estimation.smoother` for the method.
+See :mod:`forcestate.estimation.smoother` for the method.  The recursions run as numpy
+scans (:mod:`forcestate.estimation.smoother_scan`); numba (the kernels of
+:mod:`forcestate.estimation.smoother_numba`) is imported only for records of
+``NUMBA_SAMPLES`` samples or more.
 """
 
 from __future__ import annotations
@@ -239,9 +242,11 @@ def run_smoother(
 ) -> dict:
     """Apply the designed smoother to whole records.
 
-    The forward pass runs block by block (the scaled inputs of one block at a time) into
-    one (n_states, n_samples) array; the backward pass then overwrites it in place with the
-    smoothed states, in one reverse sweep: the record's only full-length array.
+    The forward pass runs segment by segment (the scaled inputs of one segment at a time)
+    into one (n_states, n_samples) array; the backward pass then overwrites it in place
+    with the smoothed states, in one reverse sweep: the record's only full-length array.
+    The recursions are numpy scans on segments of ``SCAN_SEGMENT`` samples, or the numba
+    kernels on blocks of ``block_size`` for records of ``NUMBA_SAMPLES`` samples or more.
 
     Parameters
     ----------
@@ -250,7 +255,8 @@ def run_smoother(
     displacement, velocity, acceleration : ndarray, shape (n_samples,), optional
         Measured channels [m], [m/s], [m/s^2]; exactly those in ``gains.channels``.
     block_size : int
-        Samples per block of scaled inputs (cache use only; the result does not depend on it).
+        Samples per block of scaled inputs of the numba kernels (cache use only; the result
+        does not depend on it).
 
     Returns
     -------
