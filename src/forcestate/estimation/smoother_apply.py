@@ -20,11 +20,12 @@ from forcestate.recording import check_signal
 BLOCK_SIZE = 1 << 16
 SCAN_SEGMENT = 1 << 16  # samples per numpy scan (fixed: the result does not depend on block_size)
 # Records of at least this many samples run the numba kernels (smoother_numba), shorter ones
-# the numpy scans (smoother_scan).  Measured on the 2-core VM, run_smoother of a
-# displacement + acceleration record (4 states), CPU s: numpy 0.11-0.14 at 1e6 and
-# 1.4-1.8 at 1e7; numba 0.03-0.05 at 1e6 and 0.55-0.9 at 1e7 once loaded, but loading
-# costs ~1 CPU s once per process (import numba ~0.5 s, first dispatch of the cached
-# kernels ~0.4 s).  The two break even near 1e7-1.5e7 samples; past 2e7 numba saves.
+# the numpy scans (smoother_scan).  Measured on the 2-core VM (shared, load 2-8), CPU s of
+# run_smoother on a displacement + acceleration record (4 states): numpy 0.11-0.26 at 1e6
+# and 1.4-2.4 at 1e7; numba 0.03-0.05 at 1e6 and 0.4-0.9 at 1e7 once loaded, but loading
+# costs ~1 CPU s once per process (import numba ~0.5 s, first dispatch of the cached kernels
+# 0.4-0.6 s).  Fresh process at 1e7: numba 1.5-1.9, numpy 1.4-2.4 (break-even, and numpy
+# keeps numba out of the process); past 2e7 numba's fixed cost is clearly repaid.
 NUMBA_SAMPLES = 20_000_000
 
 
