@@ -5,13 +5,15 @@ The smoother's modal matrices are block-diagonal with 1x1 and 2x2 blocks
 first-order recursion, each 2x2 block in coupled form [[a, b], [-b, a]] a complex one in
 z = w_0 + i w_1 with lam = a - i b (any other 2x2 block after its eigendecomposition).
 numpy has no recursion primitive (``scipy.signal.lfilter`` has one, but importing
-scipy.signal imports scipy.linalg and costs ~0.4 s, more than the recursion at 1e6
-samples); so each recursion runs as a scan:
+scipy.signal imports scipy.linalg, ~0.4 s alone, more than the recursion at 1e6 samples);
+so each recursion runs as a scan:
 
 * a slow pole, blocked: the samples in blocks of L, inside a block the zero-start solution
   lam^j cumsum(lam^-j d) (L chosen so that |lam|^-L stays below ``BLOCK_GROWTH`` and the
-  phase of lam^L below ``BLOCK_PHASE`` rad: the powers and partial sums then carry a
-  relative error of a few ulp times log L), the state entering each block by the same
+  phase of lam^L below ``BLOCK_PHASE`` rad, so the powers neither overflow nor lose
+  phase; the sequential partial sums then carry at most ~L ulp, measured below 1e-12 of
+  the largest state against a plain loop and the numba kernels), the state entering each
+  block by the same
   scan over the N / L block ends with the pole lam^L, then added as carry * lam^(j+1);
 * a fast pole (|lam|^T below ``NEGLIGIBLE`` within T <= ``DOUBLING_SPAN`` samples), by
   recursive doubling: w[s:] += lam^s w[:-s] for s = 1, 2, 4, ... until lam^s is negligible
