@@ -1,107 +1,150 @@
-"""Compiled (numba) loops of the force-state map: the cell of a sample and the cell sums.
+"""Vectorised (numpy) passes of the force-state map: the cell of a sample and the cell sums.
 
-Kept apart from :mod:`forcestate.forcemap` so that importing the map's classes does not
-load numba.  The cell rule is :func:`forcestate.forcemap.cell_index`'s: on evenly spaced
-edges the bin from arithmetic, floor((value - e_0) / width), then moved by one where
-rounding put it beside an edge, so that a value on an edge lands where
-``searchsorted(edges, value, side="right") - 1`` puts it; uneven edges use the search.
+The cell rule is :func:`forcestate.forcemap.cell_index`'s: on evenly spaced edges the bin
+from arithmetic, floor((value - e_0) / width), then moved by one where rounding put it
+beside an edge, so that a value on an edge lands where ``searchsorted(edges, value,
+side="right") - 1`` puts it; uneven edges use the search.  Each pass runs in blocks of
+``BLOCK`` samples (temporaries of a few hundred kB).  These were numba loops; numpy per
+block is within ~1.5x of them at 1e7 samples, and a run that imports no numba saves ~1 s
+of start-up.  The cell sums add each block's :func:`numpy.bincount` (samples in order
+within a cell) to the totals: the counts are exact, the sums within a few ulp.
 """
 
 from __future__ import annotations
 
-import numba
 import numpy as np
 
-BLOCK = 4096  # samples binned per block (two small index buffers)
+BLOCK = 1 << 15  # samples binned per block (its buffers: a few of 256 kB, reused)
 
 
-@numba.njit(cache=True, nogil=True)
-def _axis(values, lo, hi, edges, even, out):  # pragma: no cover
-    """out[k - lo] = searchsorted(edges, values[k], side="right") - 1 for k in lo:hi,
-    from arithmetic when ``even`` (a loop of its own: a call per sample is far slower)."""
-    n = edges.size - 1
-    if not even:
-        for k in range(lo, hi):
-            out[k - lo] = np.searchsorted(edges, values[k], side="right") - 1
-        return
-    first = edges[0]
-    width = (edges[n] - first) / n
-    for k in range(lo, hi):
-        value = values[k]
-        index = int(min(max(np.floor((value - first) / width), -1.0), float(n)))
-        if index >= 0 and value < edges[index]:  # below its lower edge: one down
-            index -= 1
-        if index < n and value >= edges[index + 1]:  # at or above its upper edge: one up
-            index += 1
-        out[k - lo] = index
+class _Binner:
+    """The cell rule over blocks of up to ``BLOCK`` samples, with buffers made once per
+    call of a pass (fresh temporaries per block cost page faults: twice the time here).
+
+    An axis gives j = searchsorted(edges, value, side="right") in 0 .. n + 1 (index + 1),
+    on even edges from floor((value - e_0) / width) + 1, then one down where the value is
+    below ext[j] and one up where it is at or above ext[j + 1], ext = [nan, edges, nan]
+    (NaN compares False: no move past the ends).  A table of the (n_x + 2) (n_v + 2)
+    pairs (j_x, j_v) gives the flat cell, or ``outside`` for the pairs off the grid.
+    """
+
+    def __init__(self, x_edges, x_even, v_edges, v_even, size, outside=-1):
+        self.axes = [(x_edges, x_even), (v_edges, v_even)]
+        nx, nv = x_edges.size - 1, v_edges.size - 1
+        self.stride = nv + 2
+        table = np.full((nx + 2, nv + 2), outside, dtype=np.int64)
+        table[1:-1, 1:-1] = np.arange(nx * nv).reshape(nx, nv)
+        self.table = table.reshape(-1)
+        self.work = np.empty(size)
+        self.flag = np.empty(size, dtype=bool)
+        self.index = np.empty(size, dtype=np.int64), np.empty(size, dtype=np.int64)
+
+    def _axis(self, values, edges, even, out):
+        """out[:] = searchsorted(edges, values, side="right") (NaN: 0, outside either way)."""
+        m, n = values.size, edges.size - 1
+        work, flag = self.work[:m], self.flag[:m]
+        if not even:
+            out[:] = np.searchsorted(edges, values, side="right")
+            out[np.isnan(values)] = 0
+            return
+        first = edges[0]
+        width = (edges[n] - first) / n
+        np.subtract(values, first, out=work)
+        np.divide(work, width, out=work)
+        np.floor(work, out=work)
+        np.fmax(work, -1.0, out=work)  # fmax/fmin: NaN -> -1, below the grid
+        np.fmin(work, float(n), out=work)
+        np.add(work, 1.0, out=work)
+        np.copyto(out, work, casting="unsafe")  # whole numbers 0 .. n + 1
+        ext = np.concatenate([[np.nan], edges, [np.nan]])
+        np.take(ext, out, out=work)  # the lower edge of the cell: below it, one down
+        np.less(values, work, out=flag)
+        np.subtract(out, flag, out=out)
+        np.take(ext[1:], out, out=work)  # the upper edge: at or above it, one up
+        np.greater_equal(values, work, out=flag)
+        np.add(out, flag, out=out)
+
+    def cells(self, x, v, keep=None):
+        """The flat cells of the block ``x``, ``v`` (a view of a buffer, shape (m,));
+        ``keep`` (bool, shape (m,)): samples where it is False get index ``size`` of the
+        table's outside value as well (the caller's dump)."""
+        m = x.size
+        jx, jv = self.index[0][:m], self.index[1][:m]
+        self._axis(x, *self.axes[0], jx)
+        self._axis(v, *self.axes[1], jv)
+        np.multiply(jx, self.stride, out=jx)
+        np.add(jx, jv, out=jx)
+        if keep is not None:
+            np.logical_not(keep, out=self.flag[:m])
+            np.copyto(jx, 0, where=self.flag[:m])  # (0, 0): off the grid
+        np.take(self.table, jx, out=jv)
+        return jv
 
 
-@numba.njit(cache=True, nogil=True)
-def _block_cells(x, v, lo, hi, x_edges, x_even, v_edges, v_even, ix, iv, out):  # pragma: no cover
-    """out[k - lo] = flat cell (ix * n_v + iv) of sample k for k in lo:hi, -1 outside the
-    grid; ``ix`` and ``iv`` are the axes' index buffers (at least hi - lo long)."""
-    nx, nv = x_edges.size - 1, v_edges.size - 1
-    _axis(x, lo, hi, x_edges, x_even, ix)
-    _axis(v, lo, hi, v_edges, v_even, iv)
-    for k in range(hi - lo):
-        a, b = ix[k], iv[k]
-        out[k] = a * nv + b if (0 <= a < nx and 0 <= b < nv) else -1
+def cells(x, v, x_edges, x_even, v_edges, v_even, out) -> None:
+    """out[k] = flat cell (ix * n_v + iv) of sample k, -1 outside the grid.
 
-
-@numba.njit(cache=True, nogil=True)
-def cells(x, v, x_edges, x_even, v_edges, v_even, out):  # pragma: no cover
-    """out[k] = flat cell (ix * n_v + iv) of sample k, -1 outside the grid."""
-    ix, iv = np.empty(BLOCK, np.int64), np.empty(BLOCK, np.int64)
+    ``x`` [m] and ``v`` [m/s]: shape (n_samples,); the edges increasing, shapes
+    (n_x + 1,) and (n_v + 1,), each with whether it is evenly spaced; ``out`` int64,
+    shape (n_samples,).
+    """
+    binner = _Binner(x_edges, x_even, v_edges, v_even, min(BLOCK, x.size))
     for lo in range(0, x.size, BLOCK):
         hi = min(lo + BLOCK, x.size)
-        _block_cells(x, v, lo, hi, x_edges, x_even, v_edges, v_even, ix, iv, out[lo:hi])
+        out[lo:hi] = binner.cells(x[lo:hi], v[lo:hi])
 
 
-@numba.njit(cache=True, nogil=True)
-def masked_range(x, v, mask):  # pragma: no cover
-    """(min x, max x, min v, max v, count) over the samples where ``mask`` (all: size 0)."""
+def masked_range(x, v, mask) -> tuple:
+    """(min x, max x, min v, max v, count) over the samples where ``mask`` (all: size 0).
+
+    ``x`` and ``v``: shape (n_samples,); (inf, -inf, inf, -inf, 0) when none is selected;
+    the extremes propagate NaN.
+    """
+    if not mask.size:
+        if not x.size:
+            return np.inf, -np.inf, np.inf, -np.inf, 0
+        return float(x.min()), float(x.max()), float(v.min()), float(v.max()), int(x.size)
     lo_x, hi_x, lo_v, hi_v = np.inf, -np.inf, np.inf, -np.inf
     count = 0
-    for k in range(x.size):
-        if mask.size and not mask[k]:
+    for lo in range(0, x.size, BLOCK):
+        keep = mask[lo : lo + BLOCK]
+        chosen = int(np.count_nonzero(keep))
+        if not chosen:
             continue
-        lo_x, hi_x = min(lo_x, x[k]), max(hi_x, x[k])
-        lo_v, hi_v = min(lo_v, v[k]), max(hi_v, v[k])
-        count += 1
+        xs, vs = x[lo : lo + BLOCK][keep], v[lo : lo + BLOCK][keep]
+        lo_x, hi_x = min(lo_x, float(xs.min())), max(hi_x, float(xs.max()))
+        lo_v, hi_v = min(lo_v, float(vs.min())), max(hi_v, float(vs.max()))
+        count += chosen
     return lo_x, hi_x, lo_v, hi_v, count
 
 
-@numba.njit(cache=True, nogil=True)
-def masked_squares(values, mask):  # pragma: no cover
-    """(sum of values[k]^2, count) over the samples where ``mask``."""
+def masked_squares(values, mask) -> tuple:
+    """(sum of values[k]^2, count) over the samples where ``mask`` (both shape (n,))."""
     total = 0.0
     count = 0
-    for k in range(values.size):
-        if mask[k]:
-            total += values[k] * values[k]
-            count += 1
+    for lo in range(0, values.size, BLOCK):
+        chosen = values[lo : lo + BLOCK][mask[lo : lo + BLOCK]]
+        total += float(np.dot(chosen, chosen))
+        count += chosen.size
     return total, count
 
 
-@numba.njit(cache=True, nogil=True)
-def cell_sums(
-    x, v, force, mask, x_edges, x_even, v_edges, v_even, count, total, squares
-):  # pragma: no cover
+def cell_sums(x, v, force, mask, x_edges, x_even, v_edges, v_even, count, total, squares) -> None:
     """Add each sample's count, F_T and F_T^2 to its cell (flat arrays of n_x * n_v).
 
-    Samples outside the grid, or where ``mask`` is False (size 0: every sample), are left
-    out.
+    ``x`` [m], ``v`` [m/s], ``force`` [N] and ``mask``: shape (n_samples,); samples
+    outside the grid, or where ``mask`` is False (size 0: every sample), are left out.
+    ``count`` (int64), ``total`` [N] and ``squares`` [N^2] are added to in place.
     """
-    ix, iv = np.empty(BLOCK, np.int64), np.empty(BLOCK, np.int64)
-    flat = np.empty(BLOCK, np.int64)
+    size = count.size
+    binner = _Binner(x_edges, x_even, v_edges, v_even, min(BLOCK, x.size), outside=size)
+    squared = np.empty(min(BLOCK, x.size))
     for lo in range(0, x.size, BLOCK):
         hi = min(lo + BLOCK, x.size)
-        _block_cells(x, v, lo, hi, x_edges, x_even, v_edges, v_even, ix, iv, flat)
-        for k in range(hi - lo):
-            cell = flat[k]
-            if cell < 0 or (mask.size and not mask[lo + k]):
-                continue
-            value = force[lo + k]
-            count[cell] += 1
-            total[cell] += value
-            squares[cell] += value * value
+        flat = binner.cells(x[lo:hi], v[lo:hi], mask[lo:hi] if mask.size else None)
+        values = force[lo:hi]
+        np.multiply(values, values, out=squared[: hi - lo])
+        # bin ``size``: the samples off the grid or masked out
+        count += np.bincount(flat, minlength=size + 1)[:size]
+        total += np.bincount(flat, weights=values, minlength=size + 1)[:size]
+        squares += np.bincount(flat, weights=squared[: hi - lo], minlength=size + 1)[:size]

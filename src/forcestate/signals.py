@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import numba
 import numpy as np
 
 from forcestate.errors import InputError
@@ -28,23 +27,14 @@ def fourth_order_hold(values: np.ndarray) -> np.ndarray:
     return corrected
 
 
-@numba.njit(cache=True)
-def cubic_lagrange(values, index, fraction):
-    """Value between samples ``index`` and ``index + 1`` by 4-point cubic Lagrange.
+def __getattr__(name: str):
+    """``cubic_lagrange`` (numba) from :mod:`forcestate.signals_kernels`, imported when
+    asked for: the helpers here are numpy, and importing them does not load numba."""
+    if name == "cubic_lagrange":
+        from forcestate.signals_kernels import cubic_lagrange
 
-    ``fraction`` in [0, 1] is the position between the two samples; the four nearest
-    samples inside the record are used (one-sided at the ends).  Local error O(h^4).
-    """
-    n = values.size
-    j = min(max(index - 1, 0), n - 4)
-    t = index + fraction - j
-    f0, f1, f2, f3 = values[j], values[j + 1], values[j + 2], values[j + 3]
-    return (
-        -f0 * (t - 1.0) * (t - 2.0) * (t - 3.0) / 6.0
-        + f1 * t * (t - 2.0) * (t - 3.0) / 2.0
-        - f2 * t * (t - 1.0) * (t - 3.0) / 2.0
-        + f3 * t * (t - 1.0) * (t - 2.0) / 6.0
-    )
+        return cubic_lagrange
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def power_frequency(force, sample_rate: float, fraction: float) -> float:

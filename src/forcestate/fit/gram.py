@@ -10,7 +10,7 @@ callable) and makes one pass:
    record (the whole record when it is shorter), and the mean m0 of their y;
 1. per batch b, the Gram matrix G_b of [X | r0 | y - m0 | a] over its used rows, with
    r0 = y - X c0 (a: the estimated acceleration, for the mass sensitivity -pinv(X) a of a
-   fixed mass), summed by a compiled kernel that gathers 256 used rows at a time.
+   fixed mass), the used rows of a chunk gathered and multiplied by BLAS (X_b^T X_b).
 
 The solve gives the correction d = c - c0 from G = sum_b G_b and X^T r0; then
 r^T r = r0^T r0 - 2 d^T X^T r0 + d^T X^T X d and S_b = X_b^T r0 - X_b^T X_b d.  Because r0
@@ -36,7 +36,6 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 
 from forcestate.errors import InputError
@@ -150,60 +149,39 @@ def _pilot(columns, target, used, n_terms: int) -> tuple:
     return solution / scale, float(np.mean(y))
 
 
-BLOCK_ROWS = 256  # used rows gathered per block of the Gram kernel (its columns in L1)
+def _chunk_grams(design, target, extra, used, start, mean, first, bounds, grams, work) -> float:
+    """Add the Gram matrix of the used rows' [x | y - x.start | y - mean (| a)] of one
+    chunk (rows are samples first, first + 1, ...) to the Gram matrix of each row's batch
+    (``grams``, shape (B, w, w), upper triangle only); ``extra`` None: no column a;
+    ``work``: a buffer of shape (w, at least the chunk's rows).  Returns the sum of
+    y - mean over the used rows.
 
-
-@numba.njit(cache=True, nogil=True, fastmath={"reassoc", "contract"})
-def _dot(a, b, count):  # pragma: no cover
-    """sum(a[:count] * b[:count]), vectorised (the order of the sum is the compiler's)."""
-    total = 0.0
-    for k in range(count):
-        total += a[k] * b[k]
-    return total
-
-
-@numba.njit(cache=True, nogil=True)
-def _flush(block, count, grams, batch):  # pragma: no cover
-    """Add the Gram matrix (upper triangle) of the block's first ``count`` rows to a batch."""
-    width = block.shape[0]
-    for i in range(width):
-        for j in range(i, width):
-            grams[batch, i, j] += _dot(block[i], block[j], count)
-
-
-@numba.njit(cache=True, nogil=True)
-def _accumulate(design, target, extra, used, start, mean, first, bounds, grams):  # pragma: no cover
-    """Add the outer products (upper triangle) of each used row's [x | y - x.start |
-    y - mean (| a)] to the Gram matrix of its batch, gathering ``BLOCK_ROWS`` rows at a time
-    column by column; rows are samples first, first + 1, ...  ``extra`` of length 0: no
-    column a.  Returns the sum of y - mean over the used rows."""
-    rows, n_terms = design.shape
-    width = grams.shape[1]
-    block = np.empty((width, BLOCK_ROWS))
-    count, batch, total = 0, 0, 0.0
-    for k in range(rows):
-        if not used[k]:
-            continue
-        if first + k >= bounds[batch + 1]:
-            _flush(block, count, grams, batch)
-            count = 0
-            while first + k >= bounds[batch + 1]:
-                batch += 1
-        fitted = 0.0
-        for j in range(n_terms):
-            block[j, count] = design[k, j]
-            fitted += design[k, j] * start[j]
-        block[n_terms, count] = target[k] - fitted
-        block[n_terms + 1, count] = target[k] - mean
-        if extra.size:
-            block[n_terms + 2, count] = extra[k]
-        total += block[n_terms + 1, count]
-        count += 1
-        if count == BLOCK_ROWS:
-            _flush(block, count, grams, batch)
-            count = 0
-    _flush(block, count, grams, batch)
-    return total
+    The used rows are gathered as the columns of a (w, m) block B, and each batch's adds
+    G[i, i:] += B[i:] @ B[i] (w matrix-vector products: OpenBLAS's syrk or gemm of a few
+    columns takes three times as long here).
+    This was a numba kernel; at 1e7 samples numpy takes ~1.5x its time but the run then
+    imports no numba (~1 s of start-up).
+    """
+    keep = np.flatnonzero(used)
+    if keep.size == 0:
+        return 0.0
+    n_terms, width = start.size, grams.shape[1]
+    every = keep.size == used.size
+    rows = design if every else np.take(design, keep, axis=0)
+    block = work[:, : keep.size]
+    block[:n_terms] = rows.T
+    y = target if every else np.take(target, keep)
+    np.subtract(y, start @ block[:n_terms], out=block[n_terms])
+    np.subtract(y, mean, out=block[n_terms + 1])
+    if extra is not None:
+        block[n_terms + 2] = extra if every else np.take(extra, keep)
+    # the used rows of each batch: rows splits[b]:splits[b + 1] of the block are in batch b
+    splits = np.searchsorted(first + keep, bounds)
+    for batch in np.flatnonzero(np.diff(splits)):
+        part = block[:, splits[batch] : splits[batch + 1]]
+        for i in range(width):
+            grams[batch, i, i:] += part[i:] @ part[i]
+    return float(np.sum(block[n_terms + 1]))
 
 
 def _pass(columns, target, used, extra, start, mean, bounds, size) -> tuple:
@@ -212,20 +190,21 @@ def _pass(columns, target, used, extra, start, mean, bounds, size) -> tuple:
     n_terms, n = start.size, used.size
     width = n_terms + 2 + (extra is not None)
     grams = np.zeros((bounds.size - 1, width, width))
-    none = np.zeros(0)
+    work = np.empty((width, min(size, n)))  # one buffer for every chunk: no page faults
     total = 0.0
     for lo, hi in _chunks(n, size):
-        design = np.ascontiguousarray(columns(lo, hi), dtype=float)
-        total += _accumulate(
+        design = np.asarray(columns(lo, hi), dtype=float)
+        total += _chunk_grams(
             design,
             target[lo:hi],
-            none if extra is None else extra[lo:hi],
+            None if extra is None else extra[lo:hi],
             used[lo:hi],
             start,
             float(mean),
             lo,
             bounds,
             grams,
+            work,
         )
     upper = np.triu(np.ones((width, width), dtype=bool), 1)
     grams.transpose(0, 2, 1)[:, upper] = grams[:, upper]

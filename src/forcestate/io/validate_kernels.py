@@ -1,115 +1,137 @@
-"""Compiled (numba) passes of the record checks of :mod:`forcestate.io.validate`.
+"""Vectorised (numpy) passes of the record checks of :mod:`forcestate.io.validate`.
 
-Each is one O(n) loop over a channel, with no temporaries the size of the record; the
-checks' rules and messages stay in :mod:`~forcestate.io.validate` (which imports this
-module when it runs a check, so that importing the readers does not load numba).  Sums run
-in blocks of ``BLOCK`` samples whose partial sums are then added, which keeps their
-rounding near that of numpy's pairwise sums.
+Each is one O(n) pass over a channel in blocks of ``BLOCK`` samples, so the temporaries
+stay a few hundred kB whatever the record's length; the checks' rules and messages stay
+in :mod:`~forcestate.io.validate`.  These were numba loops; numpy within a block is as fast
+at 1e7 samples (a few ms per pass) and a run that imports no numba saves ~1 s of start-up
+(``import numba`` and the first dispatch of its cached kernels).  The integer results
+(counts, first positions) are those of the loops exactly; the sums are blocked (pairwise
+within numpy's reductions, compensated across blocks), within a few ulp of the exact sum.
 """
 
 from __future__ import annotations
 
-import numba
+import math
+
 import numpy as np
 
-BLOCK = 4096
+BLOCK = 1 << 16  # samples per block of a pass (its temporaries: a few arrays of 512 kB)
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
-def _add(total, compensation, value):  # pragma: no cover
-    """Neumaier's compensated sum: (total, compensation) after adding ``value``."""
-    new = total + value
-    if abs(total) >= abs(value):
-        compensation += (total - new) + value
-    else:
-        compensation += (value - new) + total
-    return new, compensation
+def _blocks(n: int, size: int = BLOCK):
+    return ((lo, min(lo + size, n)) for lo in range(0, n, size))
 
 
-@numba.njit(cache=True, nogil=True)
-def time_steps(time, median):  # pragma: no cover
+def time_steps(time: np.ndarray, median: float) -> tuple:
     """One pass over the steps of a time column [s] and its least-squares sums.
 
-    Returns (first non-increasing sample or -1, gaps, first gap's step index or -1, that
-    gap's length in median steps, sum_i (t_i - t_0), sum_i i (t_i - t_0)).  A gap is a step
-    of more than 1.5 median steps within 0.25 of a whole number of them.  The sums are
-    compensated (Neumaier): the rate from them is within an ulp or so of the exact line's.
+    Parameters
+    ----------
+    time : ndarray, shape (n_samples,)
+        Times t_i [s], n_samples >= 1.
+    median : float
+        The median step [s].
+
+    Returns
+    -------
+    tuple
+        (first non-increasing sample or -1, gaps, first gap's step index or -1, that gap's
+        length in median steps, sum_i (t_i - t_0) [s], sum_i i (t_i - t_0) [s]).  A gap is
+        a step of more than 1.5 median steps within 0.25 of a whole number of them; the
+        gaps are those before the first non-increasing sample, where the pass stops (the
+        sums then run up to that sample).  The sums add the blocks' pairwise sums with
+        :func:`math.fsum`.
     """
     n = time.size
     start = time[0]
     gaps, first_gap, first_ratio = 0, -1, 0.0
-    total = total_c = weighted = weighted_c = 0.0
-    for i in range(n):
-        relative = time[i] - start
-        total, total_c = _add(total, total_c, relative)
-        weighted, weighted_c = _add(weighted, weighted_c, i * relative)
-        if i == 0:
-            continue
-        step = time[i] - time[i - 1]
-        if not step > 0:
-            return i, gaps, first_gap, first_ratio, total + total_c, weighted + weighted_c
-        ratio = step / median
-        if ratio > 1.5 and abs(ratio - np.round(ratio)) < 0.25:
-            if first_gap < 0:
-                first_gap, first_ratio = i - 1, ratio
-            gaps += 1
-    return -1, gaps, first_gap, first_ratio, total + total_c, weighted + weighted_c
+    totals, weighted = [], []
+    for lo, hi in _blocks(n):
+        steps = np.diff(time[max(lo - 1, 0) : hi])  # the steps into samples max(lo, 1):hi
+        first = max(lo, 1)
+        bad = np.flatnonzero(~(steps > 0))
+        # the pass stops at the first non-increasing sample, which is summed, its step not
+        stop = hi if bad.size == 0 else first + int(bad[0])
+        ratio = steps[: stop - first] / median
+        gap = (ratio > 1.5) & (np.abs(ratio - np.round(ratio)) < 0.25)
+        count = int(np.count_nonzero(gap))
+        if count and first_gap < 0:
+            where = int(np.argmax(gap))
+            first_gap, first_ratio = first + where - 1, float(ratio[where])
+        gaps += count
+        end = min(stop + 1, hi)
+        relative = time[lo:end] - start
+        totals.append(float(np.sum(relative)))
+        weighted.append(float(np.dot(np.arange(lo, end, dtype=float), relative)))
+        if bad.size:
+            return stop, gaps, first_gap, first_ratio, math.fsum(totals), math.fsum(weighted)
+    return -1, gaps, first_gap, first_ratio, math.fsum(totals), math.fsum(weighted)
 
 
-@numba.njit(cache=True, nogil=True)
-def worst_deviation(time, step, start):  # pragma: no cover
-    """(largest |t_i - (start + step i)| [s], its sample i), the first where several tie."""
+def worst_deviation(time: np.ndarray, step: float, start: float) -> tuple:
+    """(largest |t_i - (start + step i)| [s], its sample i), the first where several tie.
+
+    ``time``: shape (n_samples,) [s]; ``step`` [s] and ``start`` [s] the line's.  A NaN
+    deviation never counts as the largest (-1.0, 0 when every one is NaN or there are none).
+    """
     worst, where = -1.0, 0
-    for i in range(time.size):
-        deviation = abs(time[i] - (i * step + start))
-        if deviation > worst:
-            worst, where = deviation, i
+    for lo, hi in _blocks(time.size):
+        deviation = np.abs(time[lo:hi] - (np.arange(lo, hi, dtype=float) * step + start))
+        deviation[np.isnan(deviation)] = -np.inf
+        k = int(np.argmax(deviation))
+        if deviation[k] > worst:
+            worst, where = float(deviation[k]), lo + k
     return worst, where
 
 
-@numba.njit(cache=True, nogil=True)
-def rail_samples(values, low, high):  # pragma: no cover
+def rail_samples(values: np.ndarray, low: float, high: float) -> tuple:
     """Samples at or beyond the rails (``>= high`` and ``<= low``), each counted only when
-    two neighbours somewhere sit on that rail: (count at the upper, count at the lower)."""
+    two neighbours somewhere sit on that rail: (count at the upper, count at the lower).
+
+    ``values``: shape (n_samples,); ``low`` and ``high`` in its unit (NaN sits on neither).
+    """
     upper = lower = 0
     upper_run = lower_run = False
     previous_upper = previous_lower = False
-    for k in range(values.size):
-        at_upper = values[k] >= high
-        at_lower = values[k] <= low
-        upper += at_upper
-        lower += at_lower
-        upper_run |= at_upper and previous_upper
-        lower_run |= at_lower and previous_lower
-        previous_upper, previous_lower = at_upper, at_lower
+    for lo, hi in _blocks(values.size):
+        block = values[lo:hi]
+        at_upper, at_lower = block >= high, block <= low
+        upper += int(np.count_nonzero(at_upper))
+        lower += int(np.count_nonzero(at_lower))
+        upper_run = upper_run or bool(
+            (previous_upper and at_upper[0]) or np.any(at_upper[1:] & at_upper[:-1])
+        )
+        lower_run = lower_run or bool(
+            (previous_lower and at_lower[0]) or np.any(at_lower[1:] & at_lower[:-1])
+        )
+        previous_upper, previous_lower = bool(at_upper[-1]), bool(at_lower[-1])
     return (upper if upper_run else 0), (lower if lower_run else 0)
 
 
-@numba.njit(cache=True, nogil=True)
-def centred_squares(values, mean):  # pragma: no cover
-    """sum_k (values[k] - mean)^2."""
-    total = 0.0
-    for lo in range(0, values.size, BLOCK):
-        block = 0.0
-        for k in range(lo, min(lo + BLOCK, values.size)):
-            centred = values[k] - mean
-            block += centred * centred
-        total += block
-    return total
+def centred_squares(values: np.ndarray, mean: float) -> float:
+    """sum_k (values[k] - mean)^2 of ``values`` (shape (n_samples,)), in its unit squared."""
+    totals = []
+    for lo, hi in _blocks(values.size):
+        centred = values[lo:hi] - mean
+        totals.append(float(np.dot(centred, centred)))
+    return math.fsum(totals)
 
 
-@numba.njit(cache=True, nogil=True)
-def sign_changes(values, mean, level):  # pragma: no cover
+def sign_changes(values: np.ndarray, mean: float, level: float) -> tuple:
     """(changes, seen): of the samples more than ``level`` from ``mean`` (seen), how many
-    times the side changes from one such sample to the next (hysteresis crossings)."""
+    times the side changes from one such sample to the next (hysteresis crossings).
+
+    ``values``: shape (n_samples,); ``mean`` and ``level`` in its unit.
+    """
     changes, seen, last = 0, 0, 0
-    for k in range(values.size):
-        centred = values[k] - mean
-        sign = 1 if centred > level else (-1 if centred < -level else 0)
-        if sign == 0:
+    for lo, hi in _blocks(values.size):
+        centred = values[lo:hi] - mean
+        above = centred[(centred > level) | (centred < -level)] > 0  # the side of each
+        if above.size == 0:
             continue
-        seen += 1
-        if last != 0 and sign != last:
-            changes += 1
-        last = sign
+        seen += above.size
+        changes += int(np.count_nonzero(above[1:] != above[:-1]))
+        side = 1 if above[0] else -1
+        changes += last != 0 and side != last
+        last = 1 if above[-1] else -1
     return changes, seen
