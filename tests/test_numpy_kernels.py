@@ -134,6 +134,36 @@ def test_cells_equal_the_loop_and_the_search(n, even):
     np.testing.assert_array_equal(got, np.where(inside, ix * 21 + iv, -1), err_msg="vs search")
 
 
+@pytest.mark.parametrize(
+    "edges, arithmetic",
+    [
+        (np.linspace(100.0, 100.01, 26), True),  # far from zero: rounding of |e_0|
+        (np.linspace(-1.0, 1.0, 26) + 8e-12 * np.linspace(0, 1, 26) ** 2, True),  # near even
+        (np.linspace(-1e-300, 1e-300, 4), True),  # tiny widths
+        (np.linspace(-1e-309, 1e-309, 3), False),  # subnormal: the scale overflows
+        (np.linspace(0.0, 1.0, 2), True),
+    ],
+)
+def test_values_on_and_beside_edges_land_where_the_search_puts_them(edges, arithmetic):
+    from forcestate.forcemap import _even
+    from forcestate.map_kernels import _arithmetic
+
+    even = _even(edges)
+    assert (_arithmetic(edges, even) is not None) == arithmetic, "the path taken"
+    values = np.concatenate(
+        [edges, np.nextafter(edges, np.inf), np.nextafter(edges, -np.inf), edges[:-1] / 2]
+    )
+    v_edges = np.array([-1.0, 1.0])
+    got, old = np.empty(values.size, np.int64), np.empty(values.size, np.int64)
+    cells(values, np.zeros(values.size), edges, even, v_edges, True, got)
+    if arithmetic:
+        reference.cells(values, np.zeros(values.size), edges, even, v_edges, True, old)
+        np.testing.assert_array_equal(got, old, err_msg="cells vs the numba loop")
+    ix = np.searchsorted(edges, values, side="right") - 1
+    want = np.where((ix >= 0) & (ix < edges.size - 1), ix, -1)
+    np.testing.assert_array_equal(got, want, err_msg="cells vs searchsorted")
+
+
 def test_nan_and_huge_samples_fall_outside_the_grid():
     grid = _grid(4, 3, True)
     x = np.array([np.nan, 0.0, 1e300, -1e300, 0.0, np.inf])

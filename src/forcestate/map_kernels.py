@@ -3,11 +3,14 @@
 The cell rule is :func:`forcestate.forcemap.cell_index`'s: on evenly spaced edges the bin
 from arithmetic, floor((value - e_0) / width), then moved by one where rounding put it
 beside an edge, so that a value on an edge lands where ``searchsorted(edges, value,
-side="right") - 1`` puts it; uneven edges use the search.  Each pass runs in blocks of
-``BLOCK`` samples (temporaries of a few hundred kB).  These were numba loops; numpy per
-block is within ~1.5x of them at 1e7 samples, and a run that imports no numba saves ~1 s
-of start-up.  The cell sums add each block's :func:`numpy.bincount` (samples in order
-within a cell) to the totals: the counts are exact, the sums within a few ulp.
+side="right") - 1`` puts it; uneven edges use the search (:class:`_Binner`).  Each pass
+runs in blocks of ``BLOCK`` samples with buffers made once (a few of 256 kB).  These were
+numba loops; numpy takes about twice their time (0.06 against 0.03 CPU-s for the map's
+passes at 1e6 samples, 0.6 against 0.3 at 1e7), but a run that imports no numba saves
+~1 s of start-up (``import numba`` and the first dispatch of its cached kernels), more
+than numba saves even at 1e7.  The cell sums add each block's :func:`numpy.bincount`
+(samples in order within a cell) to the totals: the counts are exact, the sums within a
+few ulp.
 """
 
 from __future__ import annotations
@@ -17,19 +20,53 @@ import numpy as np
 BLOCK = 1 << 15  # samples binned per block (its buffers: a few of 256 kB, reused)
 
 
+EDGE_SLACK = 1e-9  # evenly spaced edges (forcemap._even) may stray this much of a width each
+
+
+def _slack(edges: np.ndarray) -> float:
+    """Bound, in cell widths, on |(value - e_0) / width computed - the position of value
+    among the actual edges|: their deviation from the arithmetic grid (``EDGE_SLACK`` per
+    edge, accumulating) and the rounding of the arithmetic (a few ulp of |e_0|, |e_n|)."""
+    n = edges.size - 1
+    with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
+        width = (edges[n] - edges[0]) / n
+        scale = (abs(edges[0]) + abs(edges[n])) / width + n
+        return float(EDGE_SLACK * n + 64.0 * np.finfo(float).eps * scale)
+
+
+def _arithmetic(edges: np.ndarray, even: bool) -> tuple | None:
+    """(n / (e_n - e_0), 1 - slack - e_0 n / (e_n - e_0)) of even edges whose slack
+    (:func:`_slack`) is under 1/4 of a width and whose scale is finite; else None."""
+    if not even:
+        return None
+    n = edges.size - 1
+    slack = _slack(edges)
+    with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
+        scale = n / (edges[n] - edges[0])
+        offset = 1.0 - slack - edges[0] * scale
+    if not (slack < 0.25 and np.isfinite(scale) and np.isfinite(offset)):
+        return None
+    return float(scale), float(offset)
+
+
 class _Binner:
     """The cell rule over blocks of up to ``BLOCK`` samples, with buffers made once per
     call of a pass (fresh temporaries per block cost page faults: twice the time here).
 
-    An axis gives j = searchsorted(edges, value, side="right") in 0 .. n + 1 (index + 1),
-    on even edges from floor((value - e_0) / width) + 1, then one down where the value is
-    below ext[j] and one up where it is at or above ext[j + 1], ext = [nan, edges, nan]
-    (NaN compares False: no move past the ends).  A table of the (n_x + 2) (n_v + 2)
-    pairs (j_x, j_v) gives the flat cell, or ``outside`` for the pairs off the grid.
+    An axis gives j = searchsorted(edges, value, side="right") in 0 .. n + 1 (index + 1).
+    On even edges j0 = floor((value - e_0) / width - s) + 1, with s the bound of
+    :func:`_slack` (< 1/4 of a width), is j or j - 1, never more: one up where the value is
+    at or above ext[j0] (ext = [edges, nan]; NaN compares False, no move past the end)
+    makes it j.  Uneven edges (or a slack of 1/4 width or more) use the search.  A table
+    of the (n_x + 2) (n_v + 2) pairs (j_x, j_v) gives the flat cell, or ``outside`` for
+    the pairs off the grid.
     """
 
     def __init__(self, x_edges, x_even, v_edges, v_even, size, outside=-1):
-        self.axes = [(x_edges, x_even), (v_edges, v_even)]
+        self.axes = [
+            (edges, _arithmetic(edges, even), np.r_[edges, np.nan])
+            for edges, even in ((x_edges, x_even), (v_edges, v_even))
+        ]
         nx, nv = x_edges.size - 1, v_edges.size - 1
         self.stride = nv + 2
         table = np.full((nx + 2, nv + 2), outside, dtype=np.int64)
@@ -39,30 +76,23 @@ class _Binner:
         self.flag = np.empty(size, dtype=bool)
         self.index = np.empty(size, dtype=np.int64), np.empty(size, dtype=np.int64)
 
-    def _axis(self, values, edges, even, out):
-        """out[:] = searchsorted(edges, values, side="right") (NaN: 0, outside either way)."""
+    def _axis(self, values, edges, arithmetic, upper, out):
+        """out[:] = searchsorted(edges, values, side="right") (NaN: 0 or n + 1, outside)."""
         m, n = values.size, edges.size - 1
         work, flag = self.work[:m], self.flag[:m]
-        if not even:
+        if arithmetic is None:
             out[:] = np.searchsorted(edges, values, side="right")
-            out[np.isnan(values)] = 0
             return
-        first = edges[0]
-        width = (edges[n] - first) / n
-        np.subtract(values, first, out=work)
-        np.divide(work, width, out=work)
+        scale, offset = arithmetic
+        np.multiply(values, scale, out=work)  # (value - e_0) / width - s + 1
+        np.add(work, offset, out=work)
         np.floor(work, out=work)
-        np.fmax(work, -1.0, out=work)  # fmax/fmin: NaN -> -1, below the grid
-        np.fmin(work, float(n), out=work)
-        np.add(work, 1.0, out=work)
+        np.fmax(work, 0.0, out=work)  # fmax/fmin: NaN -> 0, below the grid
+        np.fmin(work, float(n + 1), out=work)
         np.copyto(out, work, casting="unsafe")  # whole numbers 0 .. n + 1
-        ext = np.concatenate([[np.nan], edges, [np.nan]])
-        np.take(ext, out, out=work)  # the lower edge of the cell: below it, one down
-        np.less(values, work, out=flag)
-        np.subtract(out, flag, out=out)
-        np.take(ext[1:], out, out=work)  # the upper edge: at or above it, one up
-        np.greater_equal(values, work, out=flag)
-        np.add(out, flag, out=out)
+        np.take(upper, out, out=work, mode="clip")  # the cell's upper edge: at or above it,
+        np.greater_equal(values, work, out=flag)  # one up
+        np.add(out, 1, out=out, where=flag)
 
     def cells(self, x, v, keep=None):
         """The flat cells of the block ``x``, ``v`` (a view of a buffer, shape (m,));
@@ -100,22 +130,17 @@ def masked_range(x, v, mask) -> tuple:
     ``x`` and ``v``: shape (n_samples,); (inf, -inf, inf, -inf, 0) when none is selected;
     the extremes propagate NaN.
     """
-    if not mask.size:
-        if not x.size:
-            return np.inf, -np.inf, np.inf, -np.inf, 0
-        return float(x.min()), float(x.max()), float(v.min()), float(v.max()), int(x.size)
-    lo_x, hi_x, lo_v, hi_v = np.inf, -np.inf, np.inf, -np.inf
-    count = 0
-    for lo in range(0, x.size, BLOCK):
-        keep = mask[lo : lo + BLOCK]
-        chosen = int(np.count_nonzero(keep))
-        if not chosen:
-            continue
-        xs, vs = x[lo : lo + BLOCK][keep], v[lo : lo + BLOCK][keep]
-        lo_x, hi_x = min(lo_x, float(xs.min())), max(hi_x, float(xs.max()))
-        lo_v, hi_v = min(lo_v, float(vs.min())), max(hi_v, float(vs.max()))
-        count += chosen
-    return lo_x, hi_x, lo_v, hi_v, count
+    count = int(np.count_nonzero(mask)) if mask.size else int(x.size)
+    if not count:
+        return np.inf, -np.inf, np.inf, -np.inf, 0
+    where = mask if mask.size else True  # numpy's reductions skip the other samples
+    return (
+        float(np.min(x, where=where, initial=np.inf)),
+        float(np.max(x, where=where, initial=-np.inf)),
+        float(np.min(v, where=where, initial=np.inf)),
+        float(np.max(v, where=where, initial=-np.inf)),
+        count,
+    )
 
 
 def masked_squares(values, mask) -> tuple:
