@@ -159,7 +159,7 @@ def grid_edges(displacement, velocity, bins=(25, 25), margin: float = 1e-9) -> t
 
 
 def masked_rms(values: np.ndarray, mask: np.ndarray) -> float:
-    """RMS of ``values[mask]`` (NaN when the mask is empty), in one compiled pass: no copies."""
+    """RMS of ``values[mask]`` (NaN when the mask is empty), in one blocked pass: no copies."""
     from forcestate.map_kernels import masked_squares
 
     values = _samples(values)
@@ -193,7 +193,7 @@ def cell_index(displacement, velocity, displacement_edges, velocity_edges) -> np
 
     Sample k is in cell ix * n_v + iv with ix = ``searchsorted(displacement_edges, x_k,
     side="right") - 1`` (likewise iv): on evenly spaced edges found from arithmetic and
-    corrected by one where rounding put it beside an edge (a compiled loop,
+    corrected by one where rounding put it beside an edge (blocked numpy passes,
     :mod:`forcestate.map_kernels`), so a value on an edge lands where the search puts it.
     """
     from forcestate.map_kernels import cells
@@ -232,7 +232,7 @@ def force_state_map(
         Cells with fewer samples are holes.
     mask : ndarray of bool, shape (n_samples,), optional
         Only these samples are binned (as if the arrays were indexed by it, without the
-        copies: one compiled pass for the range, one for the cell sums).
+        copies: one pass for the range, one blocked pass for the cell sums).
 
     Returns
     -------

@@ -159,8 +159,9 @@ def _chunk_grams(design, target, extra, used, start, mean, first, bounds, grams,
     The used rows are gathered as the columns of a (w, m) block B, and each batch's adds
     G[i, i:] += B[i:] @ B[i] (w matrix-vector products: OpenBLAS's syrk or gemm of a few
     columns takes three times as long here).
-    This was a numba kernel; at 1e7 samples numpy takes ~1.5x its time but the run then
-    imports no numba (~1 s of start-up).
+    This was a numba kernel; numpy takes about twice its time (0.04 against 0.02 CPU-s at
+    1e6 samples, 0.35 against 0.2 at 1e7), but the run then imports no numba, whose
+    import and first dispatch cost ~1 s.
     """
     keep = np.flatnonzero(used)
     if keep.size == 0:

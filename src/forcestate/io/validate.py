@@ -102,7 +102,7 @@ def _checked_steps(time: np.ndarray, *, source: str, channel: str) -> tuple:
     checking that the times increase and that no step is a whole number (2, 3...) of
     median steps (a missing sample lands on the grid; jitter does not).
 
-    One compiled pass over the steps (:func:`~forcestate.io.validate_kernels.time_steps`);
+    One blocked pass over the steps (:func:`~forcestate.io.validate_kernels.time_steps`);
     the sums over the index in the line's normal equations are closed-form.
     """
     from forcestate.io.validate_kernels import time_steps
@@ -136,7 +136,7 @@ def time_base(time: np.ndarray, *, source: str, channel: str = "time") -> tuple:
 
     The rate comes from a least-squares line through the times, so times printed with
     few digits still give an accurate rate (in closed form over the sample index, O(n):
-    one compiled pass for the steps and the line's sums, one for the deviation from it).
+    one blocked pass for the steps and the line's sums, one for the deviation from it).
     """
     from forcestate.io.validate_kernels import worst_deviation
 
@@ -213,7 +213,7 @@ def count_cycles(values: np.ndarray) -> float:
     """Excitation cycles: zero crossings of the mean-removed signal, with hysteresis.
 
     A crossing is a change of side between consecutive samples more than a tenth of the
-    RMS from the mean; compiled passes, no temporaries the size of the record.
+    RMS from the mean; blocked passes, no temporaries the size of the record.
     """
     from forcestate.io.validate_kernels import centred_squares, sign_changes
 

@@ -2,9 +2,10 @@
 
 Each is one O(n) pass over a channel in blocks of ``BLOCK`` samples, so the temporaries
 stay a few hundred kB whatever the record's length; the checks' rules and messages stay
-in :mod:`~forcestate.io.validate`.  These were numba loops; numpy within a block is as fast
-at 1e7 samples (a few ms per pass) and a run that imports no numba saves ~1 s of start-up
-(``import numba`` and the first dispatch of its cached kernels).  The integer results
+in :mod:`~forcestate.io.validate`.  These were numba loops; numpy takes ~1.5x their time
+(0.02 against 0.014 CPU-s for the five passes at 1e6 samples, 0.19 against 0.12 at 1e7),
+and a run that imports no numba saves ~1 s of start-up (``import numba`` and the first
+dispatch of its cached kernels).  The integer results
 (counts, first positions) are those of the loops exactly; the sums are blocked (pairwise
 within numpy's reductions, compensated across blocks), within a few ulp of the exact sum.
 """
