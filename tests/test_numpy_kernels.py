@@ -291,3 +291,34 @@ def test_property_passes_equal_the_loops_on_any_values(values, bins, even):
     cells(finite_values, swapped * 0 + 0.1, edges, even, edges, True, got)
     reference.cells(finite_values, swapped * 0 + 0.1, edges, even, edges, True, old)
     np.testing.assert_array_equal(got, old, err_msg="cells")
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.lists(st.sampled_from([1.0, 1.0, 1.0, 1.001, 2.0, 3.0, 2.6, 0.0, -1.0]), max_size=60),
+    st.floats(0.0, 1e3, allow_nan=False),
+)
+def test_property_time_passes_equal_the_loops_on_any_steps(steps, start):
+    time = start + np.cumsum(np.r_[0.0, steps]) * 1e-3
+    _same_steps(time, 1e-3)
+    line = kernels.worst_deviation(time, 1e-3, start)
+    assert line == reference.worst_deviation(time, 1e-3, start), "worst deviation, sample"
+    np.testing.assert_allclose(
+        kernels.centred_squares(time, start),
+        reference.centred_squares(time, start),
+        rtol=SUM_RTOL,
+        atol=0,
+        err_msg="centred squares [s^2]",
+    )
+
+
+def test_a_time_column_of_mostly_repeated_times_is_refused_as_not_increasing():
+    # median step 0: the numba loop divided by it (ZeroDivisionError); the pass does not
+    from forcestate.errors import InputError
+    from forcestate.io.validate import time_base
+
+    with pytest.raises(InputError) as error:
+        time_base(np.array([0.0, 1.0, 1.0, 1.0, 1.0]), source="f.csv")
+    assert str(error.value) == (
+        "f.csv: channel 'time': time is not increasing at sample 2 (1 s then 1 s)"
+    )

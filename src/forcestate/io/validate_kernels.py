@@ -53,8 +53,9 @@ def time_steps(time: np.ndarray, median: float) -> tuple:
         bad = np.flatnonzero(~(steps > 0))
         # the pass stops at the first non-increasing sample, which is summed, its step not
         stop = hi if bad.size == 0 else first + int(bad[0])
-        ratio = steps[: stop - first] / median
-        gap = (ratio > 1.5) & (np.abs(ratio - np.round(ratio)) < 0.25)
+        with np.errstate(divide="ignore", invalid="ignore"):  # a zero median: as the loop
+            ratio = steps[: stop - first] / median
+            gap = (ratio > 1.5) & (np.abs(ratio - np.round(ratio)) < 0.25)
         count = int(np.count_nonzero(gap))
         if count and first_gap < 0:
             where = int(np.argmax(gap))
