@@ -7,10 +7,12 @@ side="right") - 1`` puts it; uneven edges use the search (:class:`_Binner`).  Ea
 runs in blocks of ``BLOCK`` samples with buffers made once (a few of 256 kB).  These were
 numba loops; numpy takes about twice their time (0.06 against 0.03 CPU-s for the map's
 passes at 1e6 samples, 0.6 against 0.3 at 1e7), but a run that imports no numba saves
-~1 s of start-up (``import numba`` and the first dispatch of its cached kernels), more
-than numba saves even at 1e7.  The cell sums add each block's :func:`numpy.bincount`
-(samples in order within a cell) to the totals: the counts are exact, the sums within a
-few ulp.
+~1.7 CPU-s of start-up (``import numba`` 0.75-0.95, the first dispatch of a cached kernel
+~0.9), more than numba saves even at 1e7 (~0.5 CPU-s over this module's, the record
+checks', the Gram and the restoration passes together; the break-even is near 3e7
+samples), so there is no numba branch for long records.  The cell sums add each block's
+:func:`numpy.bincount` (samples in order within a cell) to the totals: the counts are
+exact, the sums within a few ulp.
 """
 
 from __future__ import annotations

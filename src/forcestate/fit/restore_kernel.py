@@ -1,8 +1,9 @@
 """The five-tap filter of the gain restoration (:mod:`forcestate.fit.consistency`), in numpy.
 
 It was a numba loop; numpy in blocks of ``BLOCK`` samples takes the same products and sums
-them in the same order (bitwise the same result), and a run that imports no numba saves
-~1 s of start-up.  ``numpy.convolve`` is not used: it makes a call per output sample
+them in the same order (bitwise the same result) in about twice its time (0.06 against
+0.03 CPU-s per channel of 1e7 samples), and a run that imports no numba saves ~1.7 CPU-s
+of start-up.  ``numpy.convolve`` is not used: it makes a call per output sample
 (0.7 s for 1e7 samples).
 """
 
