@@ -1,8 +1,15 @@
 """Kinematic model and steady-state gain design of the Kalman filter and RTS smoother.
 
 See :mod:`forcestate.estimation.smoother` for the model.  The gains are designed once
-(``solve_discrete_are`` and one discrete Lyapunov equation) and carried, with their real
+(one discrete Riccati and one discrete Lyapunov equation) and carried, with their real
 modal forms, in a frozen :class:`SmootherGains`.
+
+Only numpy on the default path: the process noise in closed form (equal to Van Loan's
+matrix exponential to rounding), the Riccati equation by the eigenvector method with a
+residual check (scipy's ``solve_discrete_are``, imported lazily, only when that check
+fails) and the Lyapunov equation by scipy's own direct method for small matrices
+(:func:`discrete_lyapunov`).  Importing ``scipy.linalg`` costs a fresh command 0.4-0.55 s
+of CPU on the test machine; the tests compare each piece with scipy.
 """
 
 from __future__ import annotations
@@ -10,7 +17,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import linalg
 
 from forcestate.errors import InputError
 from forcestate.recording import check_sample_rate
@@ -176,7 +182,7 @@ def _doubling_dare(a, b, q, r, max_iterations: int = 200) -> np.ndarray:
     fails on a pseudo-measurement many decades noisier than the real ones.
     """
     n = a.shape[0]
-    ak, gk, hk = a.copy(), b @ linalg.solve(r, b.T, assume_a="pos"), q.copy()
+    ak, gk, hk = a.copy(), b @ np.linalg.solve(r, b.T), q.copy()
     for _ in range(max_iterations):
         w = np.eye(n) + gk @ hk
         w_a = np.linalg.solve(w, ak)
@@ -190,7 +196,7 @@ def _doubling_dare(a, b, q, r, max_iterations: int = 200) -> np.ndarray:
         if change <= 1e-14 * max(np.max(np.abs(hk)), 1e-300):
             break
     residual = a.T @ hk @ a - hk + q
-    residual -= a.T @ hk @ b @ linalg.solve(r + b.T @ hk @ b, b.T @ hk @ a)
+    residual -= a.T @ hk @ b @ np.linalg.solve(r + b.T @ hk @ b, b.T @ hk @ a)
     if not np.all(np.isfinite(hk)) or np.max(np.abs(residual)) > 1e-8 * np.max(np.abs(hk)):
         raise InputError(
             "the smoother design failed (DARE); check the noise levels and jerk intensity"
@@ -225,46 +231,72 @@ def _eigen_dare(a, b, q, r) -> np.ndarray | None:
     return x
 
 
+def process_noise(n: int, q_jerk: float, q_bias: float) -> tuple[np.ndarray, np.ndarray]:
+    """Transition F and process-noise covariance Q over one sample (scaled units).
+
+    The exact discretisation of white jerk of intensity ``q_jerk`` (and, with ``n = 4``,
+    a bias random walk of intensity ``q_bias``) in closed form: Q = q [[1/20, 1/8, 1/6],
+    [1/8, 1/3, 1/2], [1/6, 1/2, 1]] (time in samples), equal to Van Loan's matrix
+    exponential (``scipy.linalg.expm``) to rounding (tests/test_smoother_linalg.py).
+
+    Returns
+    -------
+    transition : ndarray, shape (n, n)
+    covariance : ndarray, shape (n, n)
+    """
+    qd = np.zeros((n, n))
+    qd[:3, :3] = q_jerk * np.array(
+        [[1 / 20, 1 / 8, 1 / 6], [1 / 8, 1 / 3, 1 / 2], [1 / 6, 1 / 2, 1.0]]
+    )
+    if n == 4:
+        qd[3, 3] = q_bias
+    return _transition(n), qd
+
+
+def discrete_lyapunov(a: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """X = a X a^T + q for a small real ``a`` (n < 10), by the direct Kronecker solve.
+
+    What ``scipy.linalg.solve_discrete_lyapunov`` does for n < 10 (its ``direct`` method:
+    (I - a (x) a) vec X = vec q, one LAPACK ``gesv``), here with numpy so the design does
+    not import scipy.linalg; equal to scipy's to rounding (tests/test_smoother_linalg.py).
+
+    Parameters
+    ----------
+    a : ndarray, shape (n, n)
+    q : ndarray, shape (n, n)
+
+    Returns
+    -------
+    ndarray, shape (n, n)
+    """
+    lhs = np.eye(a.shape[0] ** 2) - np.kron(a, a)
+    return np.linalg.solve(lhs, q.reshape(-1)).reshape(q.shape)
+
+
 def _kalman(
     n: int, q_jerk: float, q_bias: float, hs: np.ndarray, rs: np.ndarray, fast: bool = False
 ):
     """Steady-state prediction covariance, Kalman gain and filter matrix (scaled units).
 
-    ``fast`` (the trial designs of the jerk search): the process noise in closed form
-    instead of by Van Loan's matrix exponential (equal to rounding) and the Riccati
-    equation by the eigenvector method first (:func:`_eigen_dare`), else by
-    ``solve_discrete_are``.
+    The process noise in closed form (:func:`process_noise`), the Riccati equation by the
+    eigenvector method (:func:`_eigen_dare`) when its residual is at rounding level, else
+    by doubling (:func:`_doubling_dare`, numpy), else by
+    ``scipy.linalg.solve_discrete_are`` (imported here, only then).  The extreme trial
+    bands of the jerk search (scaled jerk 1e-21) take doubling, which agrees with the
+    Schur method there to 2e-7 of the largest entry (scores 6e4 times the best).
+    ``fast`` is accepted for the callers of the jerk search and changes nothing.
     """
-    if fast:  # the exact discretisation of white jerk (and bias rate) over one sample
-        fs_ = _transition(n)
-        qd = np.zeros((n, n))
-        qd[:3, :3] = q_jerk * np.array(
-            [[1 / 20, 1 / 8, 1 / 6], [1 / 8, 1 / 3, 1 / 2], [1 / 6, 1 / 2, 1.0]]
-        )
-        if n == 4:
-            qd[3, 3] = q_bias
-    else:
-        a = np.zeros((n, n))
-        a[0, 1] = a[1, 2] = 1.0
-        qc = np.zeros((n, n))
-        qc[2, 2] = q_jerk
-        if n == 4:
-            qc[3, 3] = q_bias
-        vanloan = linalg.expm(np.block([[-a, qc], [np.zeros((n, n)), a.T]]))
-        fs_ = vanloan[n:, n:].T
-        qd = fs_ @ vanloan[:n, n:]
-        qd = 0.5 * (qd + qd.T)
-    pred = _eigen_dare(fs_.T, hs.T, qd, rs) if fast else None
-    if pred is None:
+    fs_, qd = process_noise(n, q_jerk, q_bias)
+    pred = _eigen_dare(fs_.T, hs.T, qd, rs)
+    if pred is None:  # nearly coincident reciprocal eigenvalues (the extreme trial bands)
         try:
+            pred = _doubling_dare(fs_.T, hs.T, qd, rs)
+        except InputError:  # its residual check failed: the Schur method, lazily imported
+            from scipy import linalg  # only here: its import costs 0.4-0.55 s
+
             pred = linalg.solve_discrete_are(fs_.T, hs.T, qd, rs)
-        except (np.linalg.LinAlgError, ValueError):
-            pred = _doubling_dare(fs_.T, hs.T, qd, rs)  # the Schur method fails on wide scales
     pred = 0.5 * (pred + pred.T)
-    if fast:
-        ks = np.linalg.solve(hs @ pred @ hs.T + rs, hs @ pred).T
-    else:
-        ks = linalg.solve(hs @ pred @ hs.T + rs, hs @ pred, assume_a="pos").T
+    ks = np.linalg.solve(hs @ pred @ hs.T + rs, hs @ pred).T
     return pred, ks, (np.eye(n) - ks @ hs) @ fs_, qd
 
 
@@ -481,7 +513,7 @@ def smoother_gains(
     settle = _decay_samples(forward, 1e-3, faster_than=1.5 * slow)
     if not _filter_only:
         w, w_inv, backward = _real_modal(gs)
-        smoothed = linalg.solve_discrete_lyapunov(gs, filt - gs @ pred @ gs.T)
+        smoothed = discrete_lyapunov(gs, filt - gs @ pred @ gs.T)
         smoothed = 0.5 * (smoothed + smoothed.T)
         modal.update(
             w=w,

@@ -38,7 +38,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import linalg
 
 from forcestate.errors import InputError
 from forcestate.estimation.smoother_apply import _run_modal
@@ -48,6 +47,7 @@ from forcestate.estimation.smoother_design import (
     _decay_samples,
     _real_modal,
     _transition,
+    discrete_lyapunov,
     placed_kalman,
 )
 
@@ -154,7 +154,7 @@ def trial_design(model: ScaledModel, bias_start: float | None = None) -> TrialDe
     transition = _transition(n)
     filt = (np.eye(n) - ks @ hs) @ pred
     gain = filt @ transition.T @ np.linalg.inv(pred)
-    smoothed = linalg.solve_discrete_lyapunov(gain, filt - gain @ pred @ gain.T)
+    smoothed = discrete_lyapunov(gain, filt - gain @ pred @ gain.T)
     smoothed = 0.5 * (smoothed + smoothed.T)
     return TrialDesign(model, ks, forward, gain, smoothed, float(q_bias))
 

@@ -8,7 +8,6 @@ from __future__ import annotations
 import warnings
 
 import numpy as np
-from scipy import linalg
 
 from forcestate.errors import InputError
 from forcestate.estimation.smoother_apply import (
@@ -298,7 +297,11 @@ def design_smoother(
         def cost(log_q):
             try:
                 with warnings.catch_warnings():  # extreme trial bands are ill-conditioned
-                    warnings.simplefilter("ignore", linalg.LinAlgWarning)
+                    # scipy.linalg.LinAlgWarning (a RuntimeWarning) of the Riccati fallback,
+                    # by its message: scipy.linalg is not imported to name its class
+                    warnings.filterwarnings(
+                        "ignore", message="Ill-conditioned matrix", category=RuntimeWarning
+                    )
                     return _score(log_q)
             except (InputError, np.linalg.LinAlgError):
                 return np.inf
