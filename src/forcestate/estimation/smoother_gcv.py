@@ -70,11 +70,14 @@ class SegmentSpectrum:
         for a negative-frequency twin), Z the rfft of the whitened channels.
     segment : ndarray, shape (m, n_samples)
         The whitened channels (each measured channel over its noise standard deviation).
+    phasor : ndarray, shape (n_bands,), complex
+        e^{j theta}, for every trial's response.
     """
 
     theta: np.ndarray
     cross: np.ndarray
     segment: np.ndarray
+    phasor: np.ndarray
 
 
 def band_edges(n_bins: int, single: int = SINGLE_BINS, per_band: int = BAND_BINS) -> np.ndarray:
@@ -112,7 +115,8 @@ def segment_spectrum(whitened: np.ndarray) -> SegmentSpectrum:
     mean_theta = np.add.reduceat(theta, edges) / np.diff(np.append(edges, n_bins))
     safe = np.where(band_power > 0.0, band_power, 1.0)
     centroid = np.where(band_power > 0.0, np.add.reduceat(power * theta, edges) / safe, mean_theta)
-    return SegmentSpectrum(centroid, np.add.reduceat(per_bin, edges, axis=0), whitened)
+    cross = np.add.reduceat(per_bin, edges, axis=0)
+    return SegmentSpectrum(centroid, cross, whitened, np.exp(1j * centroid))
 
 
 @dataclass(frozen=True)
@@ -159,6 +163,37 @@ def trial_design(model: ScaledModel, bias_start: float | None = None) -> TrialDe
     return TrialDesign(model, ks, forward, gain, smoothed, float(q_bias))
 
 
+def _response_terms(trial: TrialDesign, row_scale: np.ndarray, column_scale: np.ndarray):
+    """Eigenvalues of G and A and the pole-pair coefficients of T (see
+    :func:`measurement_response`), the rows of T multiplied by ``row_scale`` and its
+    columns by ``column_scale``: ``(values_s, values_f, coefficients)``, coefficients of
+    shape (n_states, n_states * m * m) indexed [j, (i, a, b)]."""
+    model = trial.model
+    m, n = len(model.channels), model.n_states
+    rows = model.observation[:m]
+    values_f, vectors_f = np.linalg.eig(trial.forward)
+    values_s, vectors_s = np.linalg.eig(trial.smoother)
+    into_f = np.linalg.solve(vectors_f, trial.kalman[:, :m]) * column_scale[None, :]  # (n, m)
+    between = np.linalg.solve(vectors_s, (np.eye(n) - trial.smoother @ _transition(n)) @ vectors_f)
+    out_s = (rows @ vectors_s) * row_scale[:, None]  # (m, n)
+    coefficients = np.einsum("ai,ij,jb->jiab", out_s, between, into_f).reshape(n, n * m * m)
+    return values_s, values_f, coefficients
+
+
+def _response(terms, phasor: np.ndarray, m: int) -> np.ndarray:
+    """T at the unit phasors ``phasor`` = e^{j theta} from :func:`_response_terms`,
+    shape (n_freq, m, m): sum over i of 1/(1 - mu_i z) times (sum over j of
+    1/(1 - lambda_j / z) C_ij), the inner sums one matrix product over all frequencies."""
+    values_s, values_f, coefficients = terms
+    mm = m * m
+    inner = (1.0 / (1.0 - np.multiply.outer(phasor.conj(), values_f))) @ coefficients
+    outer = 1.0 / (1.0 - np.multiply.outer(phasor, values_s))
+    response = outer[:, :1] * inner[:, :mm]
+    for i in range(1, values_s.size):
+        response += outer[:, i : i + 1] * inner[:, i * mm : (i + 1) * mm]
+    return response.reshape(-1, m, m)
+
+
 def measurement_response(trial: TrialDesign, theta: np.ndarray) -> np.ndarray:
     """T(theta): measured rows to fitted measurements, shape (n_freq, m, m), scaled units.
 
@@ -168,20 +203,10 @@ def measurement_response(trial: TrialDesign, theta: np.ndarray) -> np.ndarray:
     C_ij = (H U)[:, i] (U^-1 (I - G F) V)[i, j] (V^-1 K)[j, :], one matrix product over
     all frequencies.
     """
-    model = trial.model
-    m, n = len(model.channels), model.n_states
-    rows = model.observation[:m]
-    values_f, vectors_f = np.linalg.eig(trial.forward)
-    values_s, vectors_s = np.linalg.eig(trial.smoother)
-    into_f = np.linalg.solve(vectors_f, trial.kalman[:, :m])  # (n, m)
-    between = np.linalg.solve(vectors_s, (np.eye(n) - trial.smoother @ _transition(n)) @ vectors_f)
-    out_s = rows @ vectors_s  # (m, n)
-    coefficients = np.einsum("ai,ij,jb->ijab", out_s, between, into_f).reshape(n * n, m * m)
-    z = np.exp(1j * np.asarray(theta, float))[:, None]
-    poles = (1.0 / (1.0 - values_s[None, :] * z))[:, :, None] * (
-        1.0 / (1.0 - values_f[None, :] / z)
-    )[:, None, :]
-    return (poles.reshape(-1, n * n) @ coefficients).reshape(-1, m, m)
+    m = len(trial.model.channels)
+    ones = np.ones(m)
+    phasor = np.exp(1j * np.asarray(theta, float))
+    return _response(_response_terms(trial, ones, ones), phasor, m)
 
 
 def _forward_run(modal, kalman: np.ndarray, y: np.ndarray, state: np.ndarray) -> np.ndarray:
@@ -250,28 +275,31 @@ def edge_correction(trial: TrialDesign, spectrum: SegmentSpectrum) -> float | No
     if EDGE_RUNS * span > total:
         return None
     noise = np.sqrt(np.diag(model.noise_covariance)[:m])
-    y = spectrum.segment * noise[:, None]  # scaled units
+    z = p = span
+    # only the segment's first and last z + 2p samples are read, in scaled units
+    first = spectrum.segment[:, : z + 2 * p] * noise[:, None]
+    last = spectrum.segment[:, total - z - 2 * p :] * noise[:, None]
     kalman, rows = trial.kalman[:, :m], model.observation[:m]
     blend = np.eye(n) - trial.smoother @ _transition(n)
 
     def squares(states, data):
         return float(np.sum(((data - rows @ states) / noise[:, None]) ** 2))
 
-    z = p = span
     # the periodic extension around the wrap: index i is sample i - (z + 2p) mod N
-    wrapped = np.hstack([y[:, total - z - 2 * p :], y[:, : z + 2 * p]])
+    wrapped = np.hstack([last, first])
     filtered = _forward_run(forward, kalman, wrapped, np.zeros(n))
     smoothed = _backward_run(backward, blend, filtered, np.zeros(n))
     periodic = squares(smoothed[:, 2 * p : 2 * p + 2 * z], wrapped[:, 2 * p : 2 * p + 2 * z])
     # the segment's first z samples: warm start, then the periodic state z + p samples in
     warm = min(_decay_samples(forward[2], 1e-8), 1 << 20, total)
-    head = y[:, : z + p]
-    head_filtered = _forward_run(forward, kalman, head, _warm_start(trial, forward, y, warm))
+    head = first[:, : z + p]
+    head_filtered = _forward_run(forward, kalman, head, _warm_start(trial, forward, first, warm))
     head_smoothed = _backward_run(backward, blend, head_filtered, smoothed[:, 2 * z + 3 * p])
     start = squares(head_smoothed[:, :z], head[:, :z])
-    # its last z samples: the periodic filter state z + p samples before the end, RTS end
-    tail = y[:, total - z - p :]
-    tail_filtered = _forward_run(forward, kalman, tail, filtered[:, p - 1])
+    # its last z samples: the periodic filter run from z + p samples before the end (the
+    # periodic run itself over them: the same state and inputs), then the RTS end
+    tail = last[:, p:]
+    tail_filtered = filtered[:, p : z + 2 * p]
     after = _transition(n) @ tail_filtered[:, -1]  # t_N = F s_{N-1}: t_{N-1} = s_{N-1}
     tail_smoothed = _backward_run(backward, blend, tail_filtered, after)
     end = squares(tail_smoothed[:, p:], tail[:, p:])
@@ -310,9 +338,18 @@ def frequency_gcv(trial: TrialDesign, spectrum: SegmentSpectrum) -> float:
 
 
 def _periodic_residual(trial: TrialDesign, spectrum: SegmentSpectrum, noise) -> float:
-    """Sum over bands of trace(E S E^H), E = I - T whitened: the periodic residual."""
+    """Sum over bands of trace(E S E^H), E = I - T whitened: the periodic residual.
+
+    E S by columns of E (m broadcast products, cheaper than numpy's batched matmul of
+    2 x 2 matrices), then the trace as one ``vdot``.
+    """
     m = noise.size
-    response = measurement_response(trial, spectrum.theta)
-    error = np.eye(m)[None] - response * (noise[None, :] / noise[:, None])[None]
-    gram = np.sum(error[:, :, :, None].conj() * error[:, :, None, :], axis=1)  # E^H E
-    return float(np.real(np.sum(gram * np.swapaxes(spectrum.cross, 1, 2))))
+    whitened = _response(_response_terms(trial, 1.0 / noise, noise), spectrum.phasor, m)
+    error = np.negative(whitened, out=whitened)
+    for i in range(m):
+        error[:, i, i] += 1.0
+    cross = spectrum.cross
+    product = error[:, :, :1] * cross[:, None, 0, :]
+    for j in range(1, m):
+        product += error[:, :, j : j + 1] * cross[:, None, j, :]
+    return float(np.real(np.vdot(error.ravel(), product.ravel())))
