@@ -160,9 +160,17 @@ def _real_modal(matrix: np.ndarray):
     return basis, np.linalg.inv(basis), tuple(blocks)
 
 
+def _block_magnitude(block: np.ndarray) -> float:
+    """|eigenvalue| of a 1x1 block or a 2x2 coupled block [[a, b], [-b, a]]: hypot(a, b)
+    (what ``numpy.linalg.eigvals`` gives to an ulp, at a tenth of its cost)."""
+    if block.shape[0] == 1:
+        return abs(float(block[0, 0]))
+    return float(np.hypot(block[0, 0], block[0, 1]))
+
+
 def _decay_samples(specs, tolerance: float, faster_than: float = 0.0) -> int:
     """Samples for the slowest mode decaying faster than ``faster_than`` [rad/sample]."""
-    rates = [-np.log(max(float(np.max(np.abs(np.linalg.eigvals(b)))), 1e-300)) for _, b in specs]
+    rates = [-np.log(max(_block_magnitude(b), 1e-300)) for _, b in specs]
     rates = [r for r in rates if r > faster_than] or rates
     return int(np.ceil(np.log(1.0 / tolerance) / max(min(rates), 1e-15)))
 
@@ -215,7 +223,12 @@ def _eigen_dare(a, b, q, r) -> np.ndarray | None:
     n = a.shape[0]
     g = b @ np.linalg.solve(r, b.T)
     a_inv_t = np.linalg.inv(a).T
-    symplectic = np.block([[a + g @ a_inv_t @ q, -g @ a_inv_t], [-a_inv_t @ q, a_inv_t]])
+    g_a = g @ a_inv_t
+    symplectic = np.empty((2 * n, 2 * n))  # [[a + g a^-T q, -g a^-T], [-a^-T q, a^-T]]
+    symplectic[:n, :n] = a + g_a @ q
+    symplectic[:n, n:] = -g_a
+    symplectic[n:, :n] = -a_inv_t @ q
+    symplectic[n:, n:] = a_inv_t
     values, vectors = np.linalg.eig(symplectic)
     stable = np.argsort(np.abs(values))[:n]
     try:
