@@ -237,7 +237,8 @@ def _warm_start(trial: TrialDesign, modal, y: np.ndarray, length: int) -> np.nda
         guess[_ORDER[name]] = sign * reverse[i, 0]
     m = len(trial.model.channels)
     start = np.linalg.solve(transition, guess)
-    end = _forward_run(modal, trial.kalman[:, :m], reverse, start)[:, -1]
+    basis, inverse, blocks = modal
+    end = basis @ _run_modal(blocks, inverse @ trial.kalman[:, :m] @ reverse, inverse @ start)[:, -1]
     flip = np.ones(n)
     flip[1] = -1.0
     return np.linalg.solve(transition, flip * end)
@@ -279,29 +280,44 @@ def edge_correction(trial: TrialDesign, spectrum: SegmentSpectrum) -> float | No
     # only the segment's first and last z + 2p samples are read, in scaled units
     first = spectrum.segment[:, : z + 2 * p] * noise[:, None]
     last = spectrum.segment[:, total - z - 2 * p :] * noise[:, None]
-    kalman, rows = trial.kalman[:, :m], model.observation[:m]
-    blend = np.eye(n) - trial.smoother @ _transition(n)
+    # the runs in modal coordinates: forward u_j = B_f u_{j-1} + V^-1 K y_j (filtered states
+    # V u), backward v_j = B_s v_{j+1} + W^-1 (I - G F) V u_j (smoothed states W v), and
+    # only the fitted measurements H W v formed over the samples
+    (basis_f, inverse_f, blocks_f), (basis_s, inverse_s, blocks_s) = forward, backward
+    transition = _transition(n)
+    into = inverse_f @ trial.kalman[:, :m]
+    between = inverse_s @ (np.eye(n) - trial.smoother @ transition) @ basis_f
+    out = model.observation[:m] @ basis_s
+    weights = 1.0 / noise[:, None]
 
-    def squares(states, data):
-        return float(np.sum(((data - rows @ states) / noise[:, None]) ** 2))
+    def filtered_run(data, start):  # modal filtered states over ``data`` from u_{-1}
+        return _run_modal(blocks_f, into @ data, start)
+
+    def smoothed_run(modal_filtered, after):  # modal smoothed states, v_L = ``after``
+        inputs = between @ np.ascontiguousarray(modal_filtered[:, ::-1])
+        return _run_modal(blocks_s, inputs, after)[:, ::-1]
+
+    def squares(modal_smoothed, data):
+        return float(np.sum(((data - out @ modal_smoothed) * weights) ** 2))
 
     # the periodic extension around the wrap: index i is sample i - (z + 2p) mod N
     wrapped = np.hstack([last, first])
-    filtered = _forward_run(forward, kalman, wrapped, np.zeros(n))
-    smoothed = _backward_run(backward, blend, filtered, np.zeros(n))
+    filtered = filtered_run(wrapped, np.zeros(n))
+    smoothed = smoothed_run(filtered, np.zeros(n))
     periodic = squares(smoothed[:, 2 * p : 2 * p + 2 * z], wrapped[:, 2 * p : 2 * p + 2 * z])
     # the segment's first z samples: warm start, then the periodic state z + p samples in
     warm = min(_decay_samples(forward[2], 1e-8), 1 << 20, total)
     head = first[:, : z + p]
-    head_filtered = _forward_run(forward, kalman, head, _warm_start(trial, forward, first, warm))
-    head_smoothed = _backward_run(backward, blend, head_filtered, smoothed[:, 2 * z + 3 * p])
+    head_start = inverse_f @ _warm_start(trial, forward, first, warm)
+    head_smoothed = smoothed_run(filtered_run(head, head_start), smoothed[:, 2 * z + 3 * p])
     start = squares(head_smoothed[:, :z], head[:, :z])
     # its last z samples: the periodic filter run from z + p samples before the end (the
     # periodic run itself over them: the same state and inputs), then the RTS end
+    # t_N = F s_{N-1} (so that t_{N-1} = s_{N-1})
     tail = last[:, p:]
     tail_filtered = filtered[:, p : z + 2 * p]
-    after = _transition(n) @ tail_filtered[:, -1]  # t_N = F s_{N-1}: t_{N-1} = s_{N-1}
-    tail_smoothed = _backward_run(backward, blend, tail_filtered, after)
+    after = inverse_s @ (transition @ (basis_f @ tail_filtered[:, -1]))
+    tail_smoothed = smoothed_run(tail_filtered, after)
     end = squares(tail_smoothed[:, p:], tail[:, p:])
     return start + end - periodic
 
