@@ -238,7 +238,8 @@ def _warm_start(trial: TrialDesign, modal, y: np.ndarray, length: int) -> np.nda
     m = len(trial.model.channels)
     start = np.linalg.solve(transition, guess)
     basis, inverse, blocks = modal
-    end = basis @ _run_modal(blocks, inverse @ trial.kalman[:, :m] @ reverse, inverse @ start)[:, -1]
+    inputs = inverse @ trial.kalman[:, :m] @ reverse
+    end = basis @ _run_modal(blocks, inputs, inverse @ start)[:, -1]  # only the last state
     flip = np.ones(n)
     flip[1] = -1.0
     return np.linalg.solve(transition, flip * end)
