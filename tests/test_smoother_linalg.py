@@ -219,3 +219,72 @@ def test_default_design_does_not_import_scipy_linalg():
     )
     line = next(row for row in out.stdout.splitlines() if row.startswith("OURS"))
     assert line == "OURS ", f"forcestate modules importing scipy.linalg: {line[5:]}"
+
+
+# design_smoother on the seeded multisine of tests/test_smoother_gcv.py (2^16 samples,
+# seed 5) as the design computed it with scipy.linalg and the former GCV code (commit
+# 246f98d): jerk intensity [m^2/s^5], K[0, 0] (SI), smoothed velocity std [m/s]
+FORMER_DESIGNS = {
+    ("displacement", "acceleration"): (
+        4.086738520436799,
+        0.13752582189616838,
+        3.866353521556066e-05,
+    ),
+    ("velocity", "acceleration"): (
+        2.258360954758088,
+        0.0009107233260303712,
+        3.9467981047025884e-05,
+    ),
+    ("acceleration",): (0.9644470558806293, 2.4419358751441e-07, 9.342499522122115e-05),
+    ("displacement",): (82.63072592180085, 0.6492338430104252, 0.0003095469067352431),
+}
+
+
+@pytest.mark.parametrize("channels", list(FORMER_DESIGNS))
+def test_design_equals_the_former_scipy_design(channels):
+    from test_smoother_gcv import _multisine
+
+    from forcestate.estimation import design_smoother
+
+    measured, noise = _multisine(1 << 16, 5, channels)
+    gains = design_smoother(FS, noise_std=noise, **OPTIONS, **measured)
+    jerk, gain, velocity_std = FORMER_DESIGNS[channels]
+    np.testing.assert_allclose(
+        gains.jerk_intensity, jerk, rtol=1e-12, err_msg="jerk intensity (the search's choice)"
+    )
+    np.testing.assert_allclose(
+        gains.kalman_gain[0, 0], gain, rtol=1e-9, err_msg="Kalman gain K[0, 0]"
+    )
+    np.testing.assert_allclose(
+        gains.std["velocity"], velocity_std, rtol=1e-9, err_msg="smoothed velocity std"
+    )
+
+
+def test_design_reads_a_bounded_part_of_long_records(monkeypatch):
+    """The jerk search's segment and the noise floors' blocks do not grow with the record:
+    the design's cost is independent of the record's length."""
+    from test_smoother_gcv import _multisine
+
+    from forcestate.estimation import design_smoother, smoother_gcv, smoother_noise
+
+    seen = {"segment": [], "floor": []}
+    spectrum, blocks = smoother_gcv.segment_spectrum, smoother_noise.bounded_blocks
+
+    def spy_spectrum(whitened):
+        seen["segment"].append(whitened.shape[1])
+        return spectrum(whitened)
+
+    def spy_blocks(values, *args, **kwargs):
+        out = blocks(values, *args, **kwargs)
+        seen["floor"].append(out.size)
+        return out
+
+    monkeypatch.setattr(smoother_noise, "segment_spectrum", spy_spectrum)
+    monkeypatch.setattr(smoother_noise, "bounded_blocks", spy_blocks)
+    for n_samples in (1 << 19, 1 << 21):
+        measured, noise = _multisine(n_samples, 5)
+        design_smoother(
+            FS, noise_std={"acceleration": noise["acceleration"]}, **OPTIONS, **measured
+        )
+    assert seen["segment"] == [1 << 17, 1 << 17], "jerk-search segment length [samples]"
+    assert max(seen["floor"]) <= smoother_noise.FLOOR_SAMPLES, "noise-floor samples read"

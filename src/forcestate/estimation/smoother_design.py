@@ -212,13 +212,14 @@ def _doubling_dare(a, b, q, r, max_iterations: int = 200) -> np.ndarray:
     return hk
 
 
-def _eigen_dare(a, b, q, r) -> np.ndarray | None:
+def _eigen_dare(a, b, q, r, tolerance: float = 1e-10) -> np.ndarray | None:
     """X = a^T X a - a^T X b (r + b^T X b)^-1 b^T X a + q from the stable eigenvectors.
 
     The eigenvector method (Laub 1979, for an invertible ``a``) on the 2n x 2n symplectic
     matrix: 0.1 ms for n = 4 where ``solve_discrete_are`` takes about 1 ms, to 1e-9 or
-    better relative.  None when its residual is not at rounding level (nearly coincident
-    reciprocal eigenvalues); the caller then takes the Schur method.
+    better relative.  None when its residual exceeds ``tolerance`` of the solution's
+    largest entry (nearly coincident reciprocal eigenvalues); the caller then takes
+    another method.
     """
     n = a.shape[0]
     g = b @ np.linalg.solve(r, b.T)
@@ -239,7 +240,7 @@ def _eigen_dare(a, b, q, r) -> np.ndarray | None:
     residual = a.T @ x @ a - x + q
     residual -= a.T @ x @ b @ np.linalg.solve(r + b.T @ x @ b, b.T @ x @ a)
     scale = max(float(np.max(np.abs(x))), 1e-300)
-    if not np.all(np.isfinite(x)) or np.max(np.abs(residual)) > 1e-10 * scale:
+    if not np.all(np.isfinite(x)) or np.max(np.abs(residual)) > tolerance * scale:
         return None
     return x
 
@@ -297,10 +298,13 @@ def _kalman(
     ``scipy.linalg.solve_discrete_are`` (imported here, only then).  The extreme trial
     bands of the jerk search (scaled jerk 1e-21) take doubling, which agrees with the
     Schur method there to 2e-7 of the largest entry (scores 6e4 times the best).
-    ``fast`` is accepted for the callers of the jerk search and changes nothing.
+    ``fast`` (the trial designs of the jerk search): the eigenvector solution is kept
+    with a residual up to 1e-10 of its largest entry; the final design keeps it only up
+    to 1e-13 and otherwise takes doubling (an acceleration-only design: eigenvectors
+    2e-11, doubling 2e-15, 1.6e-9 apart).
     """
     fs_, qd = process_noise(n, q_jerk, q_bias)
-    pred = _eigen_dare(fs_.T, hs.T, qd, rs)
+    pred = _eigen_dare(fs_.T, hs.T, qd, rs, 1e-10 if fast else 1e-13)
     if pred is None:  # nearly coincident reciprocal eigenvalues (the extreme trial bands)
         try:
             pred = _doubling_dare(fs_.T, hs.T, qd, rs)
