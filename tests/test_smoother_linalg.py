@@ -242,9 +242,8 @@ FORMER_DESIGNS = {
 
 @pytest.mark.parametrize("channels", list(FORMER_DESIGNS))
 def test_design_equals_the_former_scipy_design(channels):
-    from test_smoother_gcv import _multisine
-
     from forcestate.estimation import design_smoother
+    from test_smoother_gcv import _multisine
 
     measured, noise = _multisine(1 << 16, 5, channels)
     gains = design_smoother(FS, noise_std=noise, **OPTIONS, **measured)
@@ -263,9 +262,8 @@ def test_design_equals_the_former_scipy_design(channels):
 def test_design_reads_a_bounded_part_of_long_records(monkeypatch):
     """The jerk search's segment and the noise floors' blocks do not grow with the record:
     the design's cost is independent of the record's length."""
-    from test_smoother_gcv import _multisine
-
     from forcestate.estimation import design_smoother, smoother_gcv, smoother_noise
+    from test_smoother_gcv import _multisine
 
     seen = {"segment": [], "floor": []}
     spectrum, blocks = smoother_gcv.segment_spectrum, smoother_noise.bounded_blocks
