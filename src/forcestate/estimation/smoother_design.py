@@ -6,9 +6,9 @@ modal forms, in a frozen :class:`SmootherGains`.
 
 Only numpy on the default path: the process noise in closed form (equal to Van Loan's
 matrix exponential to rounding), the Riccati equation by the eigenvector method with a
-residual check (scipy's ``solve_discrete_are``, imported lazily, only when that check
-fails) and the Lyapunov equation by scipy's own direct method for small matrices
-(:func:`discrete_lyapunov`).  Importing ``scipy.linalg`` costs a fresh command 0.4-0.55 s
+residual check (structure-preserving doubling when that check fails, and scipy's
+``solve_discrete_are``, imported lazily, only when doubling fails too) and the Lyapunov
+equation by scipy's own direct method for small matrices (:func:`discrete_lyapunov`).  Importing ``scipy.linalg`` costs a fresh command 0.4-0.55 s
 of CPU on the test machine; the tests compare each piece with scipy.
 """
 
