@@ -8,8 +8,9 @@ Only numpy on the default path: the process noise in closed form (equal to Van L
 matrix exponential to rounding), the Riccati equation by the eigenvector method with a
 residual check (structure-preserving doubling when that check fails, and scipy's
 ``solve_discrete_are``, imported lazily, only when doubling fails too) and the Lyapunov
-equation by scipy's own direct method for small matrices (:func:`discrete_lyapunov`).  Importing ``scipy.linalg`` costs a fresh command 0.4-0.55 s
-of CPU on the test machine; the tests compare each piece with scipy.
+equation by scipy's own direct method for small matrices (:func:`discrete_lyapunov`).
+Importing ``scipy.linalg`` costs a fresh command 0.4-0.55 s of CPU on the test machine;
+the tests compare each piece with scipy.
 """
 
 from __future__ import annotations
