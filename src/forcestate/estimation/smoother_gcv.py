@@ -38,7 +38,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import linalg
 
 from forcestate.errors import InputError
 from forcestate.estimation.smoother_apply import _run_modal
@@ -48,6 +47,7 @@ from forcestate.estimation.smoother_design import (
     _decay_samples,
     _real_modal,
     _transition,
+    discrete_lyapunov,
     placed_kalman,
 )
 
@@ -70,11 +70,14 @@ class SegmentSpectrum:
         for a negative-frequency twin), Z the rfft of the whitened channels.
     segment : ndarray, shape (m, n_samples)
         The whitened channels (each measured channel over its noise standard deviation).
+    phasor : ndarray, shape (n_bands,), complex
+        e^{j theta}, for every trial's response.
     """
 
     theta: np.ndarray
     cross: np.ndarray
     segment: np.ndarray
+    phasor: np.ndarray
 
 
 def band_edges(n_bins: int, single: int = SINGLE_BINS, per_band: int = BAND_BINS) -> np.ndarray:
@@ -112,7 +115,8 @@ def segment_spectrum(whitened: np.ndarray) -> SegmentSpectrum:
     mean_theta = np.add.reduceat(theta, edges) / np.diff(np.append(edges, n_bins))
     safe = np.where(band_power > 0.0, band_power, 1.0)
     centroid = np.where(band_power > 0.0, np.add.reduceat(power * theta, edges) / safe, mean_theta)
-    return SegmentSpectrum(centroid, np.add.reduceat(per_bin, edges, axis=0), whitened)
+    cross = np.add.reduceat(per_bin, edges, axis=0)
+    return SegmentSpectrum(centroid, cross, whitened, np.exp(1j * centroid))
 
 
 @dataclass(frozen=True)
@@ -154,9 +158,40 @@ def trial_design(model: ScaledModel, bias_start: float | None = None) -> TrialDe
     transition = _transition(n)
     filt = (np.eye(n) - ks @ hs) @ pred
     gain = filt @ transition.T @ np.linalg.inv(pred)
-    smoothed = linalg.solve_discrete_lyapunov(gain, filt - gain @ pred @ gain.T)
+    smoothed = discrete_lyapunov(gain, filt - gain @ pred @ gain.T)
     smoothed = 0.5 * (smoothed + smoothed.T)
     return TrialDesign(model, ks, forward, gain, smoothed, float(q_bias))
+
+
+def _response_terms(trial: TrialDesign, row_scale: np.ndarray, column_scale: np.ndarray):
+    """Eigenvalues of G and A and the pole-pair coefficients of T (see
+    :func:`measurement_response`), the rows of T multiplied by ``row_scale`` and its
+    columns by ``column_scale``: ``(values_s, values_f, coefficients)``, coefficients of
+    shape (n_states, n_states * m * m) indexed [j, (i, a, b)]."""
+    model = trial.model
+    m, n = len(model.channels), model.n_states
+    rows = model.observation[:m]
+    values_f, vectors_f = np.linalg.eig(trial.forward)
+    values_s, vectors_s = np.linalg.eig(trial.smoother)
+    into_f = np.linalg.solve(vectors_f, trial.kalman[:, :m]) * column_scale[None, :]  # (n, m)
+    between = np.linalg.solve(vectors_s, (np.eye(n) - trial.smoother @ _transition(n)) @ vectors_f)
+    out_s = (rows @ vectors_s) * row_scale[:, None]  # (m, n)
+    coefficients = np.einsum("ai,ij,jb->jiab", out_s, between, into_f).reshape(n, n * m * m)
+    return values_s, values_f, coefficients
+
+
+def _response(terms, phasor: np.ndarray, m: int) -> np.ndarray:
+    """T at the unit phasors ``phasor`` = e^{j theta} from :func:`_response_terms`,
+    shape (n_freq, m, m): sum over i of 1/(1 - mu_i z) times (sum over j of
+    1/(1 - lambda_j / z) C_ij), the inner sums one matrix product over all frequencies."""
+    values_s, values_f, coefficients = terms
+    mm = m * m
+    inner = (1.0 / (1.0 - np.multiply.outer(phasor.conj(), values_f))) @ coefficients
+    outer = 1.0 / (1.0 - np.multiply.outer(phasor, values_s))
+    response = outer[:, :1] * inner[:, :mm]
+    for i in range(1, values_s.size):
+        response += outer[:, i : i + 1] * inner[:, i * mm : (i + 1) * mm]
+    return response.reshape(-1, m, m)
 
 
 def measurement_response(trial: TrialDesign, theta: np.ndarray) -> np.ndarray:
@@ -168,20 +203,10 @@ def measurement_response(trial: TrialDesign, theta: np.ndarray) -> np.ndarray:
     C_ij = (H U)[:, i] (U^-1 (I - G F) V)[i, j] (V^-1 K)[j, :], one matrix product over
     all frequencies.
     """
-    model = trial.model
-    m, n = len(model.channels), model.n_states
-    rows = model.observation[:m]
-    values_f, vectors_f = np.linalg.eig(trial.forward)
-    values_s, vectors_s = np.linalg.eig(trial.smoother)
-    into_f = np.linalg.solve(vectors_f, trial.kalman[:, :m])  # (n, m)
-    between = np.linalg.solve(vectors_s, (np.eye(n) - trial.smoother @ _transition(n)) @ vectors_f)
-    out_s = rows @ vectors_s  # (m, n)
-    coefficients = np.einsum("ai,ij,jb->ijab", out_s, between, into_f).reshape(n * n, m * m)
-    z = np.exp(1j * np.asarray(theta, float))[:, None]
-    poles = (1.0 / (1.0 - values_s[None, :] * z))[:, :, None] * (
-        1.0 / (1.0 - values_f[None, :] / z)
-    )[:, None, :]
-    return (poles.reshape(-1, n * n) @ coefficients).reshape(-1, m, m)
+    m = len(trial.model.channels)
+    ones = np.ones(m)
+    phasor = np.exp(1j * np.asarray(theta, float))
+    return _response(_response_terms(trial, ones, ones), phasor, m)
 
 
 def _forward_run(modal, kalman: np.ndarray, y: np.ndarray, state: np.ndarray) -> np.ndarray:
@@ -212,7 +237,9 @@ def _warm_start(trial: TrialDesign, modal, y: np.ndarray, length: int) -> np.nda
         guess[_ORDER[name]] = sign * reverse[i, 0]
     m = len(trial.model.channels)
     start = np.linalg.solve(transition, guess)
-    end = _forward_run(modal, trial.kalman[:, :m], reverse, start)[:, -1]
+    basis, inverse, blocks = modal
+    inputs = inverse @ trial.kalman[:, :m] @ reverse
+    end = basis @ _run_modal(blocks, inputs, inverse @ start)[:, -1]  # only the last state
     flip = np.ones(n)
     flip[1] = -1.0
     return np.linalg.solve(transition, flip * end)
@@ -250,30 +277,48 @@ def edge_correction(trial: TrialDesign, spectrum: SegmentSpectrum) -> float | No
     if EDGE_RUNS * span > total:
         return None
     noise = np.sqrt(np.diag(model.noise_covariance)[:m])
-    y = spectrum.segment * noise[:, None]  # scaled units
-    kalman, rows = trial.kalman[:, :m], model.observation[:m]
-    blend = np.eye(n) - trial.smoother @ _transition(n)
-
-    def squares(states, data):
-        return float(np.sum(((data - rows @ states) / noise[:, None]) ** 2))
-
     z = p = span
+    # only the segment's first and last z + 2p samples are read, in scaled units
+    first = spectrum.segment[:, : z + 2 * p] * noise[:, None]
+    last = spectrum.segment[:, total - z - 2 * p :] * noise[:, None]
+    # the runs in modal coordinates: forward u_j = B_f u_{j-1} + V^-1 K y_j (filtered states
+    # V u), backward v_j = B_s v_{j+1} + W^-1 (I - G F) V u_j (smoothed states W v), and
+    # only the fitted measurements H W v formed over the samples
+    (basis_f, inverse_f, blocks_f), (basis_s, inverse_s, blocks_s) = forward, backward
+    transition = _transition(n)
+    into = inverse_f @ trial.kalman[:, :m]
+    between = inverse_s @ (np.eye(n) - trial.smoother @ transition) @ basis_f
+    out = model.observation[:m] @ basis_s
+    weights = 1.0 / noise[:, None]
+
+    def filtered_run(data, start):  # modal filtered states over ``data`` from u_{-1}
+        return _run_modal(blocks_f, into @ data, start)
+
+    def smoothed_run(modal_filtered, after):  # modal smoothed states, v_L = ``after``
+        inputs = between @ np.ascontiguousarray(modal_filtered[:, ::-1])
+        return _run_modal(blocks_s, inputs, after)[:, ::-1]
+
+    def squares(modal_smoothed, data):
+        return float(np.sum(((data - out @ modal_smoothed) * weights) ** 2))
+
     # the periodic extension around the wrap: index i is sample i - (z + 2p) mod N
-    wrapped = np.hstack([y[:, total - z - 2 * p :], y[:, : z + 2 * p]])
-    filtered = _forward_run(forward, kalman, wrapped, np.zeros(n))
-    smoothed = _backward_run(backward, blend, filtered, np.zeros(n))
+    wrapped = np.hstack([last, first])
+    filtered = filtered_run(wrapped, np.zeros(n))
+    smoothed = smoothed_run(filtered, np.zeros(n))
     periodic = squares(smoothed[:, 2 * p : 2 * p + 2 * z], wrapped[:, 2 * p : 2 * p + 2 * z])
     # the segment's first z samples: warm start, then the periodic state z + p samples in
     warm = min(_decay_samples(forward[2], 1e-8), 1 << 20, total)
-    head = y[:, : z + p]
-    head_filtered = _forward_run(forward, kalman, head, _warm_start(trial, forward, y, warm))
-    head_smoothed = _backward_run(backward, blend, head_filtered, smoothed[:, 2 * z + 3 * p])
+    head = first[:, : z + p]
+    head_start = inverse_f @ _warm_start(trial, forward, first, warm)
+    head_smoothed = smoothed_run(filtered_run(head, head_start), smoothed[:, 2 * z + 3 * p])
     start = squares(head_smoothed[:, :z], head[:, :z])
-    # its last z samples: the periodic filter state z + p samples before the end, RTS end
-    tail = y[:, total - z - p :]
-    tail_filtered = _forward_run(forward, kalman, tail, filtered[:, p - 1])
-    after = _transition(n) @ tail_filtered[:, -1]  # t_N = F s_{N-1}: t_{N-1} = s_{N-1}
-    tail_smoothed = _backward_run(backward, blend, tail_filtered, after)
+    # its last z samples: the periodic filter run from z + p samples before the end (the
+    # periodic run itself over them: the same state and inputs), then the RTS end
+    # t_N = F s_{N-1} (so that t_{N-1} = s_{N-1})
+    tail = last[:, p:]
+    tail_filtered = filtered[:, p : z + 2 * p]
+    after = inverse_s @ (transition @ (basis_f @ tail_filtered[:, -1]))
+    tail_smoothed = smoothed_run(tail_filtered, after)
     end = squares(tail_smoothed[:, p:], tail[:, p:])
     return start + end - periodic
 
@@ -310,9 +355,18 @@ def frequency_gcv(trial: TrialDesign, spectrum: SegmentSpectrum) -> float:
 
 
 def _periodic_residual(trial: TrialDesign, spectrum: SegmentSpectrum, noise) -> float:
-    """Sum over bands of trace(E S E^H), E = I - T whitened: the periodic residual."""
+    """Sum over bands of trace(E S E^H), E = I - T whitened: the periodic residual.
+
+    E S by columns of E (m broadcast products, cheaper than numpy's batched matmul of
+    2 x 2 matrices), then the trace as one ``vdot``.
+    """
     m = noise.size
-    response = measurement_response(trial, spectrum.theta)
-    error = np.eye(m)[None] - response * (noise[None, :] / noise[:, None])[None]
-    gram = np.sum(error[:, :, :, None].conj() * error[:, :, None, :], axis=1)  # E^H E
-    return float(np.real(np.sum(gram * np.swapaxes(spectrum.cross, 1, 2))))
+    whitened = _response(_response_terms(trial, 1.0 / noise, noise), spectrum.phasor, m)
+    error = np.negative(whitened, out=whitened)
+    for i in range(m):
+        error[:, i, i] += 1.0
+    cross = spectrum.cross
+    product = error[:, :, :1] * cross[:, None, 0, :]
+    for j in range(1, m):
+        product += error[:, :, j : j + 1] * cross[:, None, j, :]
+    return float(np.real(np.vdot(error.ravel(), product.ravel())))
