@@ -3,6 +3,9 @@
 Each run is a fresh interpreter: the modules a command loads are those its path uses.
 The streaming engine (``forcestate.stream``, 0.3 s with its kernels) is not loaded by an
 in-memory run, and scipy.signal (0.7-0.9 CPU-s: it loads scipy.stats) by none of these.
+The default run (given mass, fixed terms) loads neither numba (0.5-0.9 CPU-s to import,
+about as much again for the first dispatch of its cached kernels) nor scipy.linalg or
+scipy.special (0.3-0.7 CPU-s of scipy's array-API layer on the 2-core test machine).
 """
 
 from __future__ import annotations
@@ -18,7 +21,8 @@ PROBE = (
     "import json, sys\n"
     "from forcestate.cli import main\n"
     "code = main(sys.argv[1:])\n"
-    "names = ('forcestate.stream', 'scipy.signal', 'scipy.stats', 'scipy.optimize')\n"
+    "names = ('forcestate.stream', 'scipy.signal', 'scipy.stats', 'scipy.optimize',\n"
+    "         'numba', 'scipy.linalg', 'scipy.special', 'scipy')\n"
     "print(json.dumps({'code': code, 'loaded': [n for n in names if n in sys.modules]}))\n"
 )
 
@@ -57,8 +61,10 @@ def _loaded(args) -> list:
     ("options", "allowed"),
     [
         (["--mass", "0.9", "--terms", "k1,b1,k3,f_f"], []),
-        (["--fit-mass", "--terms", "k1,b1,k3,f_f"], []),
-        (["--mass", "0.9", "--terms", "auto"], []),
+        # the band filter's recursion is a numba kernel, and numba loads scipy.linalg
+        (["--fit-mass", "--terms", "k1,b1,k3,f_f"], ["numba", "scipy", "scipy.linalg"]),
+        # the selection's triangular solves and t quantiles
+        (["--mass", "0.9", "--terms", "auto"], ["scipy", "scipy.linalg", "scipy.special"]),
     ],
 )
 def test_in_memory_identify_loads_only_its_path(record, tmp_path, options, allowed):
