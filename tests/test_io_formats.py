@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import io
 
 import h5py
 import numpy as np
@@ -269,3 +270,19 @@ def test_csv_fast_reader_equals_numpy_loadtxt_and_the_careful_reader(tmp_path):
     # a comment line after the header sends the file to the careful reader
     path.write_text(path.read_text() + "# end of test\n")
     assert tabular._arrow_table(path, str(path)) is None
+
+
+def test_mat_with_a_damaged_element_tag_is_refused_in_one_line(tmp_path):
+    """Three bytes overwritten inside a v5 element (found by the reader fuzz test): scipy's
+    loadmat raises UnboundLocalError there; read_recording says it in one line."""
+    buffer = io.BytesIO()
+    rng = np.random.default_rng(0)
+    scipy.io.savemat(buffer, {"time": np.arange(50.0) / 100, "force": rng.standard_normal(50)})
+    data = buffer.getvalue()
+    path = tmp_path / "damaged.mat"
+    path.write_bytes(data[:143] + bytes.fromhex("17969a") + data[146:])
+    with pytest.raises(InputError) as info:
+        read_recording(path)
+    message = str(info.value)
+    assert str(path) in message and "\n" not in message, message
+    assert "not a readable MAT file" in message, message

@@ -82,7 +82,17 @@ def mat_table(path) -> RawTable:
         data = sio.loadmat(path, simplify_cells=True)
     except NotImplementedError:
         return _v73_table(path, source)
-    except (OSError, ValueError, TypeError, EOFError, IndexError, sio.matlab.MatReadError) as exc:
+    # scipy's reader fails on corrupt files with many types (UnboundLocalError: scipy 1.17's
+    # _read_sub_array on a damaged element tag); each is this file's fault, said in one line
+    except (
+        OSError,
+        ValueError,
+        TypeError,
+        EOFError,
+        IndexError,
+        UnboundLocalError,
+        sio.matlab.MatReadError,
+    ) as exc:
         with open(path, "rb") as stream:
             header = stream.read(128)
         if b"MATLAB 7.3" in header:
