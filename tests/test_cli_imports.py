@@ -63,8 +63,8 @@ def _loaded(args) -> list:
         (["--mass", "0.9", "--terms", "k1,b1,k3,f_f"], []),
         # the band filter's recursion is a numba kernel, and numba loads scipy.linalg
         (["--fit-mass", "--terms", "k1,b1,k3,f_f"], ["numba", "scipy", "scipy.linalg"]),
-        # the selection's triangular solves and t quantiles
-        (["--mass", "0.9", "--terms", "auto"], ["scipy", "scipy.linalg", "scipy.special"]),
+        # the selection's triangular solves (fit/blockstats)
+        (["--mass", "0.9", "--terms", "auto"], ["scipy", "scipy.linalg"]),
     ],
 )
 def test_in_memory_identify_loads_only_its_path(record, tmp_path, options, allowed):

@@ -29,9 +29,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.special import stdtrit  # the Student-t quantile, without importing scipy.stats
 
 from forcestate.fit.blockstats import Blocks, ColumnStats, rss, solve
+from forcestate.fit.student import t_quantile
 
 DEFAULT_MIN_EFFECT = 2.0e-3
 MASS_MARGIN = 2.0
@@ -165,7 +165,7 @@ def _intervals(G, g, batch, coefficients, cells):
     meat = count / max(count - 1.0, 1.0) * centred.T @ centred
     bread = np.linalg.pinv(total / np.outer(scale, scale))
     covariance = bread @ meat @ bread / np.outer(scale, scale)
-    quantile = float(stdtrit(max(count - 1, 1), 0.975))
+    quantile = t_quantile(max(count - 1, 1), 0.975)
     half = quantile * np.sqrt(np.maximum(np.diag(covariance), 0.0))
     return np.column_stack([coefficients - half, coefficients + half])
 

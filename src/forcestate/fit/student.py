@@ -6,7 +6,8 @@ integer degrees of freedom a batch count gives, the t distribution's CDF is a fi
 of powers of cos(theta) (Abramowitz & Stegun 26.7.3-4), so the quantile is found to
 rounding by safeguarded Newton steps on it; above :data:`CLOSED_FORM_MAX_DOF` degrees of
 freedom (and for non-integer ones) scipy's ``stdtrit`` is used. Tested against
-``stdtrit`` to 1e-13 relative (tests/test_student.py).
+``stdtrit`` to 1e-12 relative (tests/test_student.py). Both batch-means intervals use it:
+the fit's (:mod:`forcestate.fit.uncertainty`) and the selection's (:mod:`forcestate.fit.relevance`).
 """
 
 from __future__ import annotations
