@@ -38,7 +38,7 @@ def _run_modal(specs, inputs: np.ndarray, state: np.ndarray) -> np.ndarray:
     """
     e = np.asarray(inputs, dtype=float)
     out = np.empty_like(e)
-    modal_scan(block_poles(specs), e, np.asarray(state, dtype=float), out)
+    modal_scan(block_poles(specs, limit=e.shape[1]), e, np.asarray(state, dtype=float), out)
     return out
 
 
@@ -89,7 +89,8 @@ def _forward(gains: SmootherGains, y: np.ndarray, state: np.ndarray, out=None) -
     out = np.empty((gains.n_states, y.shape[1])) if out is None else out
     modal = gains._modal
     y = np.asarray(y, dtype=float)
-    poles, state = block_poles(modal["forward"]), np.asarray(state, dtype=float)
+    limit = min(SCAN_SEGMENT, y.shape[1])
+    poles, state = block_poles(modal["forward"], limit), np.asarray(state, dtype=float)
     for lo in range(0, y.shape[1], SCAN_SEGMENT):
         hi = min(lo + SCAN_SEGMENT, y.shape[1])
         drive = small_product(modal["forward_inputs"], y[:, lo:hi])
@@ -127,7 +128,8 @@ def _backward(gains: SmootherGains, w: np.ndarray, state: np.ndarray | None):
         state = modal["terminal"] @ w[:, -1]
     state = np.asarray(state, dtype=float)
     output = modal["scale"][:, None] * modal["w"]
-    inputs, poles = modal["backward_inputs"], block_poles(modal["backward"])
+    limit = min(SCAN_SEGMENT, w.shape[1])
+    inputs, poles = modal["backward_inputs"], block_poles(modal["backward"], limit)
     for hi in range(w.shape[1], 0, -SCAN_SEGMENT):
         lo = max(hi - SCAN_SEGMENT, 0)
         drive = small_product(inputs, w[:, lo:hi])
@@ -291,7 +293,7 @@ def run_smoother(
     if _uses_numba(n_samples):
         _numba_pass(gains, scaled, buffer, starts, block_size, state, states)
         return _result(gains, states)
-    poles = block_poles(modal["forward"])
+    poles = block_poles(modal["forward"], min(SCAN_SEGMENT, n_samples))
     buffer = np.empty(len(columns) * min(SCAN_SEGMENT, n_samples))
     for lo in range(0, n_samples, SCAN_SEGMENT):  # fixed segments: block_size changes nothing
         hi = min(lo + SCAN_SEGMENT, n_samples)

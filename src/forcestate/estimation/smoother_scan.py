@@ -25,6 +25,8 @@ These are pure numpy functions of arrays (no state, no numba).
 
 from __future__ import annotations
 
+import cmath
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -57,39 +59,51 @@ def _powers(lam, exponents):
     """lam ** exponents, real for a real lam; |lam|^j exp(i j arg lam) for a complex one
     (the complex power of numpy goes through log and exp with the same rounding)."""
     if isinstance(lam, complex):
-        return abs(lam) ** exponents * np.exp(1j * np.angle(lam) * exponents)
+        return abs(lam) ** exponents * np.exp(1j * cmath.phase(lam) * exponents)
     return lam**exponents
+
+
+def _up_down(lam, length: int) -> tuple:
+    """lam^j and lam^-j for j = 0 .. length - 1 (as :func:`_powers`; the phase factors of
+    a complex lam by one exp, lam^-j's being its conjugate: cos is even and sin odd)."""
+    exponents = np.arange(length, dtype=float)
+    if isinstance(lam, complex):
+        phase = np.exp(1j * cmath.phase(lam) * exponents)
+        magnitude = abs(lam)
+        return magnitude**exponents * phase, magnitude ** (-exponents) * phase.conj()
+    return lam**exponents, lam ** (-exponents)
 
 
 def _doubling_span(magnitude: float) -> int:
     """Samples after which |lam|^s < NEGLIGIBLE (0 for lam = 0)."""
     if magnitude == 0.0:
         return 0
-    return int(np.ceil(np.log(NEGLIGIBLE) / np.log(magnitude)))
+    return math.ceil(math.log(NEGLIGIBLE) / math.log(magnitude))
 
 
-def scan_plan(lam, depth: int = 0) -> ScanPlan:
+def scan_plan(lam, depth: int = 0, limit: int | None = None) -> ScanPlan:
     """The plan of the pole ``lam`` (float or complex, per sample) for :func:`first_order_scan`:
     doubling for a fast pole, blocks of L samples otherwise, their ends by the plan of lam^L
     (``depth`` levels of it at most: |lam^L| <= 1e-3 for a pole not capped by ``MAX_BLOCK``,
-    so one or two levels end in doubling)."""
+    so one or two levels end in doubling).  ``limit``: the longest run the plan will scan;
+    L is capped to it (a short run computes only the powers it uses, in one block)."""
     lam = complex(lam) if isinstance(lam, complex) else float(lam)
     magnitude = abs(lam)
     if magnitude < 1.0:
         span = _doubling_span(magnitude)
         if span <= DOUBLING_SPAN:
             return ScanPlan(lam, span)
-    rate = abs(np.log(magnitude)) if magnitude > 0.0 else np.inf
-    phase = abs(np.angle(lam)) if isinstance(lam, complex) else 0.0
+    rate = abs(math.log(magnitude)) if magnitude > 0.0 else math.inf
+    phase = abs(cmath.phase(lam)) if isinstance(lam, complex) else 0.0
     length = min(
-        MAX_BLOCK, np.log(BLOCK_GROWTH) / max(rate, 1e-300), BLOCK_PHASE / max(phase, 1e-300)
+        MAX_BLOCK, math.log(BLOCK_GROWTH) / max(rate, 1e-300), BLOCK_PHASE / max(phase, 1e-300)
     )
-    length = max(int(length), 2)
-    exponents = np.arange(length, dtype=float)
+    length = max(int(min(length, limit or length)), 2)
     carry = None
     if depth < _MAX_DEPTH:
-        carry = scan_plan(_powers(lam, float(length)), depth + 1)
-    return ScanPlan(lam, None, length, _powers(lam, exponents), _powers(lam, -exponents), carry)
+        carry_limit = None if limit is None else limit // length + 1
+        carry = scan_plan(_powers(lam, float(length)), depth + 1, carry_limit)
+    return ScanPlan(lam, None, length, *_up_down(lam, length), carry)
 
 
 def _loop(lam, drive: np.ndarray, start) -> np.ndarray:
@@ -119,10 +133,10 @@ def _doubling(plan: ScanPlan, values: np.ndarray) -> np.ndarray:
 def _block(plan: ScanPlan, drive: np.ndarray, start, out: np.ndarray) -> None:
     """One block shorter than L: lam^j (cumsum(lam^-j d) + lam start) into ``out``."""
     size = drive.size
-    local = np.multiply(drive, plan.down[:size])
-    np.cumsum(local, out=local)
-    local += plan.pole * start
-    np.multiply(local, plan.up[:size], out=out)
+    np.multiply(drive, plan.down[:size], out=out)
+    np.cumsum(out, out=out)
+    out += plan.pole * start
+    out *= plan.up[:size]
 
 
 def _blocked(plan: ScanPlan, drive: np.ndarray, start, out: np.ndarray) -> None:
@@ -131,24 +145,26 @@ def _blocked(plan: ScanPlan, drive: np.ndarray, start, out: np.ndarray) -> None:
     full = size // length * length
     if full:
         blocks = full // length
-        local = np.multiply(drive[:full].reshape(blocks, length), plan.down)
-        np.cumsum(local, axis=1, out=local)  # lam^-j times the zero-start solution
-        entering = np.empty(blocks, dtype=local.dtype)  # the state before each block
+        target = out[:full]
+        view = target.reshape(blocks, length)  # a view unless ``out`` is oddly strided
+        if not np.may_share_memory(view, target):
+            view = np.empty((blocks, length), dtype=out.dtype)
+        # lam^-j times the zero-start solution, block by block, in place in ``out``
+        np.multiply(drive[:full].reshape(blocks, length), plan.down, out=view)
+        np.cumsum(view, axis=1, out=view)
+        entering = np.empty(blocks, dtype=view.dtype)  # the state before each block
         entering[0] = start
         if blocks > 1:
-            ends = local[:-1, -1] * plan.up[-1]
+            ends = view[:-1, -1] * plan.up[-1]
             if plan.carry is None:  # a pole on the unit circle: the block ends one by one
                 entering[1:] = _loop(plan.up[-1] * plan.pole, ends, entering[0])
             else:
                 entering[1:] = first_order_scan(plan.carry, ends, start)
-        local += (plan.pole * entering)[:, None]
-        target = out[:full]
-        view = target.reshape(blocks, length)  # a view unless ``out`` is oddly strided
-        if np.may_share_memory(view, target):
-            np.multiply(local, plan.up, out=view)
-        else:
-            local *= plan.up
-            target[...] = local.reshape(-1)
+        entering *= plan.pole
+        view += entering[:, None]
+        view *= plan.up
+        if not np.may_share_memory(view, target):
+            target[...] = view.reshape(-1)
         start = out[full - 1]
     if full < size:
         _block(plan, drive[full:], start, out[full:])
@@ -195,13 +211,15 @@ def first_order_scan(lam, drive: np.ndarray, start=0.0, out=None) -> np.ndarray:
     return out
 
 
-def block_poles(specs) -> tuple:
+def block_poles(specs, limit: int | None = None) -> tuple:
     """The scalar recursions of a block-diagonal modal matrix, planned.
 
     Parameters
     ----------
     specs : sequence of (int, ndarray)
         (first state index, block) pairs, each block (1, 1) or (2, 2).
+    limit : int, optional
+        The longest run (samples) the plans will scan (see :func:`scan_plan`).
 
     Returns
     -------
@@ -214,12 +232,13 @@ def block_poles(specs) -> tuple:
     for start, block in specs:
         block = np.asarray(block, dtype=float)
         if block.shape == (1, 1):
-            poles.append((start, 1, (scan_plan(float(block[0, 0])),), None))
+            poles.append((start, 1, (scan_plan(float(block[0, 0]), limit=limit),), None))
         elif block[0, 0] == block[1, 1] and block[0, 1] == -block[1, 0]:
-            poles.append((start, 2, (scan_plan(complex(block[0, 0], -block[0, 1])),), None))
+            pole = complex(block[0, 0], -block[0, 1])
+            poles.append((start, 2, (scan_plan(pole, limit=limit),), None))
         else:
             values, basis = np.linalg.eig(block)
-            plans = tuple(scan_plan(complex(value)) for value in values)
+            plans = tuple(scan_plan(complex(value), limit=limit) for value in values)
             poles.append((start, 2, plans, basis.astype(complex)))
     return tuple(poles)
 
@@ -247,9 +266,7 @@ def modal_scan(poles, drive: np.ndarray, state: np.ndarray, out: np.ndarray) -> 
     for start, size, plans, basis in poles:
         if size == 1:
             row = out[start]
-            if out is not drive:
-                row[...] = drive[start]
-            first_order_scan(plans[0], row, float(state[start]), out=row)
+            first_order_scan(plans[0], row if out is drive else drive[start], state[start], out=row)
         elif basis is None:
             z = np.empty(size_n, dtype=complex)
             z.real, z.imag = drive[start], drive[start + 1]
