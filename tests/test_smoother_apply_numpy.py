@@ -10,7 +10,12 @@ from hypothesis import strategies as st
 
 from forcestate.estimation import smoother_apply, smoother_numba
 from forcestate.estimation.smoother import design_smoother, run_smoother, smooth_chunks
-from forcestate.estimation.smoother_scan import block_poles, first_order_scan, modal_scan
+from forcestate.estimation.smoother_scan import (
+    block_poles,
+    first_order_scan,
+    modal_scan,
+    scan_plan,
+)
 
 STATE_RTOL = 1e-12  # relative to the largest |state| of the run (rounding, not method error)
 
@@ -230,3 +235,50 @@ def test_the_in_memory_smoother_does_not_load_its_numba_kernels():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False", out.stdout + out.stderr
+
+
+@pytest.mark.parametrize("lam", [0.7, 0.6357 - 0.2553j, 0.9968, -0.999, 0.99 * np.exp(0.3j)])
+@pytest.mark.parametrize("limit", [5, 300, 4096])
+def test_plans_capped_and_tiled_to_the_run_equal_the_loop(lam, limit):
+    """A plan capped to a short run (one block) or tiled over it (flat products) scans the
+    run, and any shorter one, as the loop does."""
+    rng = np.random.default_rng(4)
+    plan = scan_plan(lam, limit=limit)
+    assert plan.length <= max(limit, 2), "the block is capped to the run"
+    for size in (limit, limit - 3, 1):
+        drive = rng.standard_normal(size)
+        if isinstance(lam, complex):
+            drive = drive + 1j * rng.standard_normal(size)
+        start = 2.0 - 1.0j if isinstance(lam, complex) else 2.0
+        _close(first_order_scan(plan, drive, start), _loop(lam, drive, start), f"{lam} {size}")
+
+
+def test_short_run_modal_equals_the_loop(record):
+    """The jerk search's short runs (a plan capped to the run) against the definition."""
+    gains, _ = record
+    rng = np.random.default_rng(5)
+    for key in ("forward", "backward"):
+        specs = gains._modal[key]
+        for length in (1, 17, 300, 3000):
+            drive = rng.standard_normal((gains.n_states, length))
+            state = rng.standard_normal(gains.n_states)
+            _close(
+                smoother_apply._run_modal(specs, drive, state),
+                _loop_modal(specs, drive, state),
+                f"{key} {length}",
+            )
+
+
+def test_threaded_passes_are_bit_identical_to_one_thread(record, monkeypatch):
+    """With a pool the modes and the products' column halves run concurrently: the same
+    arithmetic on the same numbers, so the same bits."""
+    gains, channels = record
+    with monkeypatch.context() as patch:
+        patch.setattr(smoother_apply, "THREADS", 1)
+        one = run_smoother(gains, **channels)
+    with monkeypatch.context() as patch:
+        patch.setattr(smoother_apply, "THREADS", 2)
+        patch.setattr(smoother_apply, "THREAD_SAMPLES", 1)
+        two = run_smoother(gains, **channels)
+    for name in _names(gains):
+        np.testing.assert_array_equal(two[name], one[name], err_msg=f"{name}: threads")

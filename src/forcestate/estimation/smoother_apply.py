@@ -8,6 +8,8 @@ scans (:mod:`forcestate.estimation.smoother_scan`); numba (the kernels of
 
 from __future__ import annotations
 
+import concurrent.futures
+import contextlib
 from collections.abc import Sequence
 
 import numpy as np
@@ -27,6 +29,8 @@ SCAN_SEGMENT = 1 << 16  # samples per numpy scan (fixed: the result does not dep
 # 0.4-0.6 s).  Fresh process at 1e7: numba 1.5-1.9, numpy 1.4-2.4 (break-even, and numpy
 # keeps numba out of the process); past 2e7 numba's fixed cost is clearly repaid.
 NUMBA_SAMPLES = 20_000_000
+THREADS = 1  # workers of run_smoother's numpy passes (see the note above)
+THREAD_SAMPLES = 1 << 18  # records shorter than this run on the calling thread
 
 
 def _run_modal(specs, inputs: np.ndarray, state: np.ndarray) -> np.ndarray:
@@ -116,12 +120,13 @@ def _warm_state(gains: SmootherGains, y: np.ndarray) -> np.ndarray:
     return modal["v_inv"] @ np.linalg.solve(modal["transition"], state0)
 
 
-def _backward(gains: SmootherGains, w: np.ndarray, state: np.ndarray | None):
+def _backward(gains: SmootherGains, w: np.ndarray, state: np.ndarray | None, pool=None):
     """Smoothed SI states (n, N) of a chunk, written over its forward states ``w``, and the
     carried backward state (``state`` None: the RTS terminal condition at the chunk's end).
 
     Segment by segment of ``SCAN_SEGMENT`` samples from the end: u_k = B u_{k+1} + J w_k
-    in reversed time, then w_k = C u_k.
+    in reversed time, then w_k = C u_k; ``pool`` (an Executor) runs the modes and the
+    products' column halves concurrently (the same result bit for bit).
     """
     modal = gains._modal
     if state is None:
@@ -132,10 +137,10 @@ def _backward(gains: SmootherGains, w: np.ndarray, state: np.ndarray | None):
     inputs, poles = modal["backward_inputs"], block_poles(modal["backward"], limit)
     for hi in range(w.shape[1], 0, -SCAN_SEGMENT):
         lo = max(hi - SCAN_SEGMENT, 0)
-        drive = small_product(inputs, w[:, lo:hi])
+        drive = small_product(inputs, w[:, lo:hi], pool=pool)
         reverse = drive[:, ::-1]  # the scan runs over reversed views, no copies
-        state = modal_scan(poles, reverse, state, reverse)
-        small_product(output, drive, out=w[:, lo:hi])
+        state = modal_scan(poles, reverse, state, reverse, pool)
+        small_product(output, drive, out=w[:, lo:hi], pool=pool)
     return w, state
 
 
@@ -295,12 +300,21 @@ def run_smoother(
         return _result(gains, states)
     poles = block_poles(modal["forward"], min(SCAN_SEGMENT, n_samples))
     buffer = np.empty(len(columns) * min(SCAN_SEGMENT, n_samples))
-    for lo in range(0, n_samples, SCAN_SEGMENT):  # fixed segments: block_size changes nothing
-        hi = min(lo + SCAN_SEGMENT, n_samples)
-        drive = small_product(modal["forward_inputs"], scaled(lo, hi, buffer))
-        state = modal_scan(poles, drive, state, states[:, lo:hi])
-    _backward(gains, states, None)
+    with _threads(n_samples) as pool:
+        for lo in range(0, n_samples, SCAN_SEGMENT):  # fixed segments: block_size changes nothing
+            hi = min(lo + SCAN_SEGMENT, n_samples)
+            drive = small_product(modal["forward_inputs"], scaled(lo, hi, buffer), pool=pool)
+            state = modal_scan(poles, drive, state, states[:, lo:hi], pool)
+        _backward(gains, states, None, pool)
     return _result(gains, states)
+
+
+def _threads(n_samples: int):
+    """A pool of ``THREADS`` workers for a record of ``THREAD_SAMPLES`` samples or more
+    (the numpy loops release the GIL), else a context yielding None (the calling thread)."""
+    if THREADS < 2 or n_samples < THREAD_SAMPLES:
+        return contextlib.nullcontext()
+    return concurrent.futures.ThreadPoolExecutor(max_workers=THREADS)
 
 
 def _numba_pass(gains: SmootherGains, scaled, buffer, starts, block_size, state, states):

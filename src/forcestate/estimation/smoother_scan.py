@@ -36,6 +36,8 @@ BLOCK_PHASE = 64.0  # bound on |arg lam| L [rad]: the powers' phase error ~ eps 
 MAX_BLOCK = 1 << 14  # bound on L (the powers' length) for poles nearer 1
 NEGLIGIBLE = 1e-17  # a contribution times |lam|^s below this fraction is dropped
 DOUBLING_SPAN = 64  # poles with |lam|^64 < NEGLIGIBLE run by doubling (6 passes at most)
+PARALLEL_SAMPLES = 1 << 12  # shorter runs stay on the calling thread (dispatch ~20 us)
+TILE_BELOW = 512  # plans of shorter L keep their powers tiled over the run (flat products)
 _MAX_DEPTH = 6  # levels of block-end plans (each level's L >= 2; |lam| = 1 never ends)
 
 
@@ -43,8 +45,8 @@ class ScanPlan(NamedTuple):
     """How :func:`first_order_scan` runs one pole (from :func:`scan_plan`).
 
     ``span``: samples of memory of a doubling scan (0 for lam = 0; None when blocked);
-    ``length`` L, ``up`` lam^j and ``down`` lam^-j (j = 0 .. L-1) of a blocked scan, whose
-    block ends run by the plan ``carry`` of lam^L.
+    ``length`` L, ``up`` lam^j and ``down`` lam^-j (j = 0 .. L-1, repeated over the run for
+    a short L) of a blocked scan, whose block ends run by the plan ``carry`` of lam^L.
     """
 
     pole: float | complex
@@ -103,7 +105,11 @@ def scan_plan(lam, depth: int = 0, limit: int | None = None) -> ScanPlan:
     if depth < _MAX_DEPTH:
         carry_limit = None if limit is None else limit // length + 1
         carry = scan_plan(_powers(lam, float(length)), depth + 1, carry_limit)
-    return ScanPlan(lam, None, length, *_up_down(lam, length), carry)
+    up, down = _up_down(lam, length)
+    if limit and length < TILE_BELOW and limit >= 2 * length:  # tiled over the run
+        tiles = limit // length
+        up, down = np.tile(up, tiles), np.tile(down, tiles)
+    return ScanPlan(lam, None, length, up, down, carry)
 
 
 def _loop(lam, drive: np.ndarray, start) -> np.ndarray:
@@ -140,31 +146,42 @@ def _block(plan: ScanPlan, drive: np.ndarray, start, out: np.ndarray) -> None:
 
 
 def _blocked(plan: ScanPlan, drive: np.ndarray, start, out: np.ndarray) -> None:
-    """The blocked scan of ``drive`` from ``start`` into ``out`` (see the module)."""
+    """The blocked scan of ``drive`` from ``start`` into ``out`` (see the module).
+
+    In place in ``out`` (a 1-D array, so its blocks are a (blocks, L) view at any stride).
+    When the plan's powers are tiled over the run (short L), the products with them and
+    the blocks' entering states run over the samples flat: numpy's broadcast over rows
+    of a few samples costs about three times the flat loop.
+    """
     size, length = drive.size, plan.length
     full = size // length * length
     if full:
         blocks = full // length
         target = out[:full]
-        view = target.reshape(blocks, length)  # a view unless ``out`` is oddly strided
-        if not np.may_share_memory(view, target):
-            view = np.empty((blocks, length), dtype=out.dtype)
-        # lam^-j times the zero-start solution, block by block, in place in ``out``
-        np.multiply(drive[:full].reshape(blocks, length), plan.down, out=view)
+        view = target.reshape(blocks, length)
+        flat = plan.up.size >= full
+        # lam^-j times the zero-start solution, block by block
+        if flat:
+            np.multiply(drive[:full], plan.down[:full], out=target)
+        else:
+            np.multiply(drive[:full].reshape(blocks, length), plan.down[:length], out=view)
         np.cumsum(view, axis=1, out=view)
         entering = np.empty(blocks, dtype=view.dtype)  # the state before each block
         entering[0] = start
+        last = plan.up[length - 1]
         if blocks > 1:
-            ends = view[:-1, -1] * plan.up[-1]
+            ends = view[:-1, -1] * last
             if plan.carry is None:  # a pole on the unit circle: the block ends one by one
-                entering[1:] = _loop(plan.up[-1] * plan.pole, ends, entering[0])
+                entering[1:] = _loop(last * plan.pole, ends, entering[0])
             else:
                 entering[1:] = first_order_scan(plan.carry, ends, start)
         entering *= plan.pole
-        view += entering[:, None]
-        view *= plan.up
-        if not np.may_share_memory(view, target):
-            target[...] = view.reshape(-1)
+        if flat:
+            target += np.repeat(entering, length)
+            target *= plan.up[:full]
+        else:
+            view += entering[:, None]
+            view *= plan.up[:length]
         start = out[full - 1]
     if full < size:
         _block(plan, drive[full:], start, out[full:])
@@ -243,7 +260,28 @@ def block_poles(specs, limit: int | None = None) -> tuple:
     return tuple(poles)
 
 
-def modal_scan(poles, drive: np.ndarray, state: np.ndarray, out: np.ndarray) -> np.ndarray:
+def _scan_block(block, drive: np.ndarray, state: np.ndarray, out: np.ndarray) -> None:
+    """One (start, size, plans, basis) entry of :func:`block_poles` over its rows."""
+    start, size, plans, basis = block
+    if size == 1:
+        row = out[start]
+        first_order_scan(plans[0], row if out is drive else drive[start], state[start], out=row)
+    elif basis is None:
+        z = np.empty(drive.shape[1], dtype=complex)
+        z.real, z.imag = drive[start], drive[start + 1]
+        first_order_scan(plans[0], z, complex(state[start], state[start + 1]), out=z)
+        out[start], out[start + 1] = z.real, z.imag
+    else:
+        rows = slice(start, start + size)
+        inverse = np.linalg.inv(basis)
+        z0, z1 = inverse @ drive[rows], inverse @ state[rows]
+        z = np.stack([first_order_scan(p, d, s) for p, d, s in zip(plans, z0, z1, strict=True)])
+        out[rows] = (basis @ z).real
+
+
+def modal_scan(
+    poles, drive: np.ndarray, state: np.ndarray, out: np.ndarray, pool=None
+) -> np.ndarray:
     """w_k = B w_{k-1} + e_k for the block-diagonal B of ``poles`` (:func:`block_poles`).
 
     Parameters
@@ -256,6 +294,9 @@ def modal_scan(poles, drive: np.ndarray, state: np.ndarray, out: np.ndarray) -> 
         w_{-1}.
     out : ndarray, shape (n, N)
         Receives the states w_k (may be ``drive`` itself).
+    pool : concurrent.futures.Executor, optional
+        Runs the blocks (independent recursions on their own rows) concurrently: numpy
+        releases the GIL in its loops.  The result is the same bit for bit.
 
     Returns
     -------
@@ -263,30 +304,35 @@ def modal_scan(poles, drive: np.ndarray, state: np.ndarray, out: np.ndarray) -> 
         The last state w_{N-1} (``state`` when N = 0).
     """
     size_n = drive.shape[1]
-    for start, size, plans, basis in poles:
-        if size == 1:
-            row = out[start]
-            first_order_scan(plans[0], row if out is drive else drive[start], state[start], out=row)
-        elif basis is None:
-            z = np.empty(size_n, dtype=complex)
-            z.real, z.imag = drive[start], drive[start + 1]
-            first_order_scan(plans[0], z, complex(state[start], state[start + 1]), out=z)
-            out[start], out[start + 1] = z.real, z.imag
-        else:
-            rows = slice(start, start + size)
-            inverse = np.linalg.inv(basis)
-            z0, z1 = inverse @ drive[rows], inverse @ state[rows]
-            z = np.stack([first_order_scan(p, d, s) for p, d, s in zip(plans, z0, z1, strict=True)])
-            out[rows] = (basis @ z).real
+    if pool is None or len(poles) < 2 or size_n < PARALLEL_SAMPLES:
+        for block in poles:
+            _scan_block(block, drive, state, out)
+    else:
+        jobs = [pool.submit(_scan_block, block, drive, state, out) for block in poles]
+        for job in jobs:
+            job.result()
     return out[:, -1].copy() if size_n else np.array(state, dtype=float)
 
 
-def small_product(matrix: np.ndarray, values: np.ndarray, out: np.ndarray | None = None):
+def small_product(
+    matrix: np.ndarray, values: np.ndarray, out: np.ndarray | None = None, pool=None
+) -> np.ndarray:
     """matrix @ values for a small matrix (r, k <= 4) and long values (k, N).
 
     By ``numpy.einsum`` rather than ``matmul``: matmul calls BLAS, whose worker threads
     wake for each call (slow on a busy machine unless the caller limited BLAS to one
     thread), and einsum's loop is faster on these shapes anyway (0.56 ms against 0.86 ms
-    for 4 x 4 @ 4 x 65536 on one thread).
+    for 4 x 4 @ 4 x 65536 on one thread).  ``pool`` (an Executor): the two halves of the
+    columns concurrently (each column's sum is the same, bit for bit).
     """
-    return np.einsum("ij,jk->ik", matrix, values, out=out)
+    size_n = values.shape[1]
+    if pool is None or size_n < PARALLEL_SAMPLES:
+        return np.einsum("ij,jk->ik", matrix, values, out=out)
+    if out is None:
+        out = np.empty((matrix.shape[0], size_n), dtype=np.result_type(matrix, values))
+    half = size_n // 2
+    parts = (slice(0, half), slice(half, size_n))
+    jobs = [pool.submit(np.einsum, "ij,jk->ik", matrix, values[:, s], out=out[:, s]) for s in parts]
+    for job in jobs:
+        job.result()
+    return out
