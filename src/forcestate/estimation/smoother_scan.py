@@ -38,6 +38,7 @@ NEGLIGIBLE = 1e-17  # a contribution times |lam|^s below this fraction is droppe
 DOUBLING_SPAN = 64  # poles with |lam|^64 < NEGLIGIBLE run by doubling (6 passes at most)
 PARALLEL_SAMPLES = 1 << 12  # shorter runs stay on the calling thread (dispatch ~20 us)
 TILE_BELOW = 512  # plans of shorter L keep their powers tiled over the run (flat products)
+TILE_RUN = 1 << 14  # ... when they scan runs of this many samples (the tiling costs ~ a pass)
 _MAX_DEPTH = 6  # levels of block-end plans (each level's L >= 2; |lam| = 1 never ends)
 
 
@@ -66,14 +67,24 @@ def _powers(lam, exponents):
 
 
 def _up_down(lam, length: int) -> tuple:
-    """lam^j and lam^-j for j = 0 .. length - 1 (as :func:`_powers`; the phase factors of
-    a complex lam by one exp, lam^-j's being its conjugate: cos is even and sin odd)."""
+    """lam^j and lam^-j for j = 0 .. length - 1 (lam != 0).
+
+    As exp(+-j log|lam|) (numpy's exp is vectorised, its power a libm call per element,
+    ~20 times slower): the exponent's rounding is j |log lam| eps <= log(BLOCK_GROWTH) eps,
+    so each power carries a few ulp.  The sign of a negative lam alternates; the phase
+    factors of a complex lam come from one exp, lam^-j's being their conjugate (cos is
+    even and sin odd).
+    """
     exponents = np.arange(length, dtype=float)
+    rate = math.log(abs(lam))
+    up, down = np.exp(rate * exponents), np.exp(-rate * exponents)
     if isinstance(lam, complex):
         phase = np.exp(1j * cmath.phase(lam) * exponents)
-        magnitude = abs(lam)
-        return magnitude**exponents * phase, magnitude ** (-exponents) * phase.conj()
-    return lam**exponents, lam ** (-exponents)
+        return up * phase, down * phase.conj()
+    if lam < 0.0:
+        up[1::2] *= -1.0
+        down[1::2] *= -1.0
+    return up, down
 
 
 def _doubling_span(magnitude: float) -> int:
@@ -106,7 +117,7 @@ def scan_plan(lam, depth: int = 0, limit: int | None = None) -> ScanPlan:
         carry_limit = None if limit is None else limit // length + 1
         carry = scan_plan(_powers(lam, float(length)), depth + 1, carry_limit)
     up, down = _up_down(lam, length)
-    if limit and length < TILE_BELOW and limit >= 2 * length:  # tiled over the run
+    if limit and length < TILE_BELOW and limit >= TILE_RUN:  # tiled over the run
         tiles = limit // length
         up, down = np.tile(up, tiles), np.tile(down, tiles)
     return ScanPlan(lam, None, length, up, down, carry)
