@@ -239,8 +239,8 @@ def test_the_in_memory_smoother_does_not_load_its_numba_kernels():
 
 @pytest.mark.parametrize("lam", [0.7, 0.6357 - 0.2553j, 0.9968, -0.999, 0.99 * np.exp(0.3j)])
 @pytest.mark.parametrize("limit", [5, 300, 4096, 20_000])
-def test_plans_capped_and_tiled_to_the_run_equal_the_loop(lam, limit):
-    """A plan capped to a short run (one block) or tiled over it (flat products) scans the
+def test_plans_capped_to_the_run_equal_the_loop(lam, limit):
+    """A plan capped to a short run (one block, or fewer powers than uncapped) scans the
     run, and any shorter one, as the loop does."""
     rng = np.random.default_rng(4)
     plan = scan_plan(lam, limit=limit)

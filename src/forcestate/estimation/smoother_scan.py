@@ -37,8 +37,6 @@ MAX_BLOCK = 1 << 14  # bound on L (the powers' length) for poles nearer 1
 NEGLIGIBLE = 1e-17  # a contribution times |lam|^s below this fraction is dropped
 DOUBLING_SPAN = 64  # poles with |lam|^64 < NEGLIGIBLE run by doubling (6 passes at most)
 PARALLEL_SAMPLES = 1 << 12  # shorter runs stay on the calling thread (dispatch ~20 us)
-TILE_BELOW = 512  # plans of shorter L keep their powers tiled over the run (flat products)
-TILE_RUN = 1 << 14  # ... when they scan runs of this many samples (the tiling costs ~ a pass)
 _MAX_DEPTH = 6  # levels of block-end plans (each level's L >= 2; |lam| = 1 never ends)
 
 
@@ -46,8 +44,8 @@ class ScanPlan(NamedTuple):
     """How :func:`first_order_scan` runs one pole (from :func:`scan_plan`).
 
     ``span``: samples of memory of a doubling scan (0 for lam = 0; None when blocked);
-    ``length`` L, ``up`` lam^j and ``down`` lam^-j (j = 0 .. L-1, repeated over the run for
-    a short L) of a blocked scan, whose block ends run by the plan ``carry`` of lam^L.
+    ``length`` L, ``up`` lam^j and ``down`` lam^-j (j = 0 .. L-1) of a blocked scan, whose
+    block ends run by the plan ``carry`` of lam^L.
     """
 
     pole: float | complex
@@ -116,11 +114,7 @@ def scan_plan(lam, depth: int = 0, limit: int | None = None) -> ScanPlan:
     if depth < _MAX_DEPTH:
         carry_limit = None if limit is None else limit // length + 1
         carry = scan_plan(_powers(lam, float(length)), depth + 1, carry_limit)
-    up, down = _up_down(lam, length)
-    if limit and length < TILE_BELOW and limit >= TILE_RUN:  # tiled over the run
-        tiles = limit // length
-        up, down = np.tile(up, tiles), np.tile(down, tiles)
-    return ScanPlan(lam, None, length, up, down, carry)
+    return ScanPlan(lam, None, length, *_up_down(lam, length), carry)
 
 
 def _loop(lam, drive: np.ndarray, start) -> np.ndarray:
@@ -157,42 +151,27 @@ def _block(plan: ScanPlan, drive: np.ndarray, start, out: np.ndarray) -> None:
 
 
 def _blocked(plan: ScanPlan, drive: np.ndarray, start, out: np.ndarray) -> None:
-    """The blocked scan of ``drive`` from ``start`` into ``out`` (see the module).
-
-    In place in ``out`` (a 1-D array, so its blocks are a (blocks, L) view at any stride).
-    When the plan's powers are tiled over the run (short L), the products with them and
-    the blocks' entering states run over the samples flat: numpy's broadcast over rows
-    of a few samples costs about three times the flat loop.
-    """
+    """The blocked scan of ``drive`` from ``start`` into ``out`` (see the module), in place
+    in ``out`` (a 1-D array, so its blocks are a (blocks, L) view at any stride)."""
     size, length = drive.size, plan.length
     full = size // length * length
     if full:
         blocks = full // length
-        target = out[:full]
-        view = target.reshape(blocks, length)
-        flat = plan.up.size >= full
+        view = out[:full].reshape(blocks, length)
         # lam^-j times the zero-start solution, block by block
-        if flat:
-            np.multiply(drive[:full], plan.down[:full], out=target)
-        else:
-            np.multiply(drive[:full].reshape(blocks, length), plan.down[:length], out=view)
+        np.multiply(drive[:full].reshape(blocks, length), plan.down, out=view)
         np.cumsum(view, axis=1, out=view)
         entering = np.empty(blocks, dtype=view.dtype)  # the state before each block
         entering[0] = start
-        last = plan.up[length - 1]
         if blocks > 1:
-            ends = view[:-1, -1] * last
+            ends = view[:-1, -1] * plan.up[-1]
             if plan.carry is None:  # a pole on the unit circle: the block ends one by one
-                entering[1:] = _loop(last * plan.pole, ends, entering[0])
+                entering[1:] = _loop(plan.up[-1] * plan.pole, ends, entering[0])
             else:
                 entering[1:] = first_order_scan(plan.carry, ends, start)
         entering *= plan.pole
-        if flat:
-            target += np.repeat(entering, length)
-            target *= plan.up[:full]
-        else:
-            view += entering[:, None]
-            view *= plan.up[:length]
+        view += entering[:, None]
+        view *= plan.up
         start = out[full - 1]
     if full < size:
         _block(plan, drive[full:], start, out[full:])
