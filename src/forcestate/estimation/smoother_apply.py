@@ -23,13 +23,18 @@ BLOCK_SIZE = 1 << 16
 SCAN_SEGMENT = 1 << 16  # samples per numpy scan (fixed: the result does not depend on block_size)
 # Records of at least this many samples run the numba kernels (smoother_numba), shorter ones
 # the numpy scans (smoother_scan).  Measured on the 2-core VM (shared, load 2-8), CPU s of
-# run_smoother on a displacement + acceleration record (4 states): numpy 0.11-0.26 at 1e6
-# and 1.4-2.4 at 1e7; numba 0.03-0.05 at 1e6 and 0.4-0.9 at 1e7 once loaded, but loading
+# run_smoother on a displacement + acceleration record (4 states): numpy 0.12-0.15 at 1e6
+# and 2.1-2.9 at 1e7; numba 0.03-0.05 at 1e6 and 0.4-1.7 at 1e7 once loaded, but loading
 # costs ~1 CPU s once per process (import numba ~0.5 s, first dispatch of the cached kernels
-# 0.4-0.6 s).  Fresh process at 1e7: numba 1.5-1.9, numpy 1.4-2.4 (break-even, and numpy
-# keeps numba out of the process); past 2e7 numba's fixed cost is clearly repaid.
+# 0.4-0.6 s).  Fresh process, numpy against numba: 2.1-2.4 / 2.3-3.0 at 1e7, 2.2-2.8 /
+# 2.5-2.9 at 1.4e7, 2.6-3.3 / 2.7-3.5 at 1.7e7 (break-even), 5.1 / 2.8-3.9 at 2e7.
 NUMBA_SAMPLES = 20_000_000
-THREADS = 1  # workers of run_smoother's numpy passes (see the note above)
+# Workers of run_smoother's numpy passes: with 2, the modes' scans and the products' column
+# halves run on two threads (numpy releases the GIL in its loops; the same bits).  On the
+# shared 2-core VM (load 4-6) that cost CPU and gained no wall: 1e6 0.19-0.24 CPU s against
+# 0.17-0.28 on one thread, 1e7 2.9-3.2 CPU s / 4.3 s wall against 2.2-2.5 / 3.0-3.7.  So one
+# thread by default; 2 may pay on an idle multi-core machine.
+THREADS = 1
 THREAD_SAMPLES = 1 << 18  # records shorter than this run on the calling thread
 
 
@@ -253,8 +258,9 @@ def run_smoother(
     The forward pass runs segment by segment (the scaled inputs of one segment at a time)
     into one (n_states, n_samples) array; the backward pass then overwrites it in place
     with the smoothed states, in one reverse sweep: the record's only full-length array.
-    The recursions are numpy scans on segments of ``SCAN_SEGMENT`` samples, or the numba
-    kernels on blocks of ``block_size`` for records of ``NUMBA_SAMPLES`` samples or more.
+    The recursions are numpy scans on segments of ``SCAN_SEGMENT`` samples (on ``THREADS``
+    threads for records of ``THREAD_SAMPLES`` or more), or the numba kernels on blocks of
+    ``block_size`` for records of ``NUMBA_SAMPLES`` samples or more.
 
     Parameters
     ----------
