@@ -8,7 +8,6 @@ scans (:mod:`forcestate.estimation.smoother_scan`); numba (the kernels of
 
 from __future__ import annotations
 
-import concurrent.futures
 import contextlib
 from collections.abc import Sequence
 
@@ -320,7 +319,9 @@ def _threads(n_samples: int):
     (the numpy loops release the GIL), else a context yielding None (the calling thread)."""
     if THREADS < 2 or n_samples < THREAD_SAMPLES:
         return contextlib.nullcontext()
-    return concurrent.futures.ThreadPoolExecutor(max_workers=THREADS)
+    from concurrent.futures import ThreadPoolExecutor  # only when threads run
+
+    return ThreadPoolExecutor(max_workers=THREADS)
 
 
 def _numba_pass(gains: SmootherGains, scaled, buffer, starts, block_size, state, states):
