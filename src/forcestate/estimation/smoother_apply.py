@@ -8,6 +8,7 @@ scans (:mod:`forcestate.estimation.smoother_scan`); numba (the kernels of
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Sequence
 
 import numpy as np
@@ -21,12 +22,19 @@ BLOCK_SIZE = 1 << 16
 SCAN_SEGMENT = 1 << 16  # samples per numpy scan (fixed: the result does not depend on block_size)
 # Records of at least this many samples run the numba kernels (smoother_numba), shorter ones
 # the numpy scans (smoother_scan).  Measured on the 2-core VM (shared, load 2-8), CPU s of
-# run_smoother on a displacement + acceleration record (4 states): numpy 0.11-0.26 at 1e6
-# and 1.4-2.4 at 1e7; numba 0.03-0.05 at 1e6 and 0.4-0.9 at 1e7 once loaded, but loading
+# run_smoother on a displacement + acceleration record (4 states): numpy 0.12-0.15 at 1e6
+# and 2.1-2.9 at 1e7; numba 0.03-0.05 at 1e6 and 0.4-1.7 at 1e7 once loaded, but loading
 # costs ~1 CPU s once per process (import numba ~0.5 s, first dispatch of the cached kernels
-# 0.4-0.6 s).  Fresh process at 1e7: numba 1.5-1.9, numpy 1.4-2.4 (break-even, and numpy
-# keeps numba out of the process); past 2e7 numba's fixed cost is clearly repaid.
+# 0.4-0.6 s).  Fresh process, numpy against numba: 2.1-2.4 / 2.3-3.0 at 1e7, 2.2-2.8 /
+# 2.5-2.9 at 1.4e7, 2.6-3.3 / 2.7-3.5 at 1.7e7 (break-even), 5.1 / 2.8-3.9 at 2e7.
 NUMBA_SAMPLES = 20_000_000
+# Workers of run_smoother's numpy passes: with 2, the modes' scans and the products' column
+# halves run on two threads (numpy releases the GIL in its loops; the same bits).  On the
+# shared 2-core VM (load 4-6) that cost CPU and gained no wall: 1e6 0.19-0.24 CPU s against
+# 0.17-0.28 on one thread, 1e7 2.9-3.2 CPU s / 4.3 s wall against 2.2-2.5 / 3.0-3.7.  So one
+# thread by default; 2 may pay on an idle multi-core machine.
+THREADS = 1
+THREAD_SAMPLES = 1 << 18  # records shorter than this run on the calling thread
 
 
 def _run_modal(specs, inputs: np.ndarray, state: np.ndarray) -> np.ndarray:
@@ -38,7 +46,7 @@ def _run_modal(specs, inputs: np.ndarray, state: np.ndarray) -> np.ndarray:
     """
     e = np.asarray(inputs, dtype=float)
     out = np.empty_like(e)
-    modal_scan(block_poles(specs), e, np.asarray(state, dtype=float), out)
+    modal_scan(block_poles(specs, limit=e.shape[1]), e, np.asarray(state, dtype=float), out)
     return out
 
 
@@ -89,7 +97,8 @@ def _forward(gains: SmootherGains, y: np.ndarray, state: np.ndarray, out=None) -
     out = np.empty((gains.n_states, y.shape[1])) if out is None else out
     modal = gains._modal
     y = np.asarray(y, dtype=float)
-    poles, state = block_poles(modal["forward"]), np.asarray(state, dtype=float)
+    limit = min(SCAN_SEGMENT, y.shape[1])
+    poles, state = block_poles(modal["forward"], limit), np.asarray(state, dtype=float)
     for lo in range(0, y.shape[1], SCAN_SEGMENT):
         hi = min(lo + SCAN_SEGMENT, y.shape[1])
         drive = small_product(modal["forward_inputs"], y[:, lo:hi])
@@ -115,25 +124,27 @@ def _warm_state(gains: SmootherGains, y: np.ndarray) -> np.ndarray:
     return modal["v_inv"] @ np.linalg.solve(modal["transition"], state0)
 
 
-def _backward(gains: SmootherGains, w: np.ndarray, state: np.ndarray | None):
+def _backward(gains: SmootherGains, w: np.ndarray, state: np.ndarray | None, pool=None):
     """Smoothed SI states (n, N) of a chunk, written over its forward states ``w``, and the
     carried backward state (``state`` None: the RTS terminal condition at the chunk's end).
 
     Segment by segment of ``SCAN_SEGMENT`` samples from the end: u_k = B u_{k+1} + J w_k
-    in reversed time, then w_k = C u_k.
+    in reversed time, then w_k = C u_k; ``pool`` (an Executor) runs the modes and the
+    products' column halves concurrently (the same result bit for bit).
     """
     modal = gains._modal
     if state is None:
         state = modal["terminal"] @ w[:, -1]
     state = np.asarray(state, dtype=float)
     output = modal["scale"][:, None] * modal["w"]
-    inputs, poles = modal["backward_inputs"], block_poles(modal["backward"])
+    limit = min(SCAN_SEGMENT, w.shape[1])
+    inputs, poles = modal["backward_inputs"], block_poles(modal["backward"], limit)
     for hi in range(w.shape[1], 0, -SCAN_SEGMENT):
         lo = max(hi - SCAN_SEGMENT, 0)
-        drive = small_product(inputs, w[:, lo:hi])
+        drive = small_product(inputs, w[:, lo:hi], pool=pool)
         reverse = drive[:, ::-1]  # the scan runs over reversed views, no copies
-        state = modal_scan(poles, reverse, state, reverse)
-        small_product(output, drive, out=w[:, lo:hi])
+        state = modal_scan(poles, reverse, state, reverse, pool)
+        small_product(output, drive, out=w[:, lo:hi], pool=pool)
     return w, state
 
 
@@ -246,8 +257,9 @@ def run_smoother(
     The forward pass runs segment by segment (the scaled inputs of one segment at a time)
     into one (n_states, n_samples) array; the backward pass then overwrites it in place
     with the smoothed states, in one reverse sweep: the record's only full-length array.
-    The recursions are numpy scans on segments of ``SCAN_SEGMENT`` samples, or the numba
-    kernels on blocks of ``block_size`` for records of ``NUMBA_SAMPLES`` samples or more.
+    The recursions are numpy scans on segments of ``SCAN_SEGMENT`` samples (on ``THREADS``
+    threads for records of ``THREAD_SAMPLES`` or more), or the numba kernels on blocks of
+    ``block_size`` for records of ``NUMBA_SAMPLES`` samples or more.
 
     Parameters
     ----------
@@ -291,14 +303,25 @@ def run_smoother(
     if _uses_numba(n_samples):
         _numba_pass(gains, scaled, buffer, starts, block_size, state, states)
         return _result(gains, states)
-    poles = block_poles(modal["forward"])
+    poles = block_poles(modal["forward"], min(SCAN_SEGMENT, n_samples))
     buffer = np.empty(len(columns) * min(SCAN_SEGMENT, n_samples))
-    for lo in range(0, n_samples, SCAN_SEGMENT):  # fixed segments: block_size changes nothing
-        hi = min(lo + SCAN_SEGMENT, n_samples)
-        drive = small_product(modal["forward_inputs"], scaled(lo, hi, buffer))
-        state = modal_scan(poles, drive, state, states[:, lo:hi])
-    _backward(gains, states, None)
+    with _threads(n_samples) as pool:
+        for lo in range(0, n_samples, SCAN_SEGMENT):  # fixed segments: block_size changes nothing
+            hi = min(lo + SCAN_SEGMENT, n_samples)
+            drive = small_product(modal["forward_inputs"], scaled(lo, hi, buffer), pool=pool)
+            state = modal_scan(poles, drive, state, states[:, lo:hi], pool)
+        _backward(gains, states, None, pool)
     return _result(gains, states)
+
+
+def _threads(n_samples: int):
+    """A pool of ``THREADS`` workers for a record of ``THREAD_SAMPLES`` samples or more
+    (the numpy loops release the GIL), else a context yielding None (the calling thread)."""
+    if THREADS < 2 or n_samples < THREAD_SAMPLES:
+        return contextlib.nullcontext()
+    from concurrent.futures import ThreadPoolExecutor  # only when threads run
+
+    return ThreadPoolExecutor(max_workers=THREADS)
 
 
 def _numba_pass(gains: SmootherGains, scaled, buffer, starts, block_size, state, states):

@@ -25,6 +25,8 @@ These are pure numpy functions of arrays (no state, no numba).
 
 from __future__ import annotations
 
+import cmath
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -34,6 +36,7 @@ BLOCK_PHASE = 64.0  # bound on |arg lam| L [rad]: the powers' phase error ~ eps 
 MAX_BLOCK = 1 << 14  # bound on L (the powers' length) for poles nearer 1
 NEGLIGIBLE = 1e-17  # a contribution times |lam|^s below this fraction is dropped
 DOUBLING_SPAN = 64  # poles with |lam|^64 < NEGLIGIBLE run by doubling (6 passes at most)
+PARALLEL_SAMPLES = 1 << 12  # shorter runs stay on the calling thread (dispatch ~20 us)
 _MAX_DEPTH = 6  # levels of block-end plans (each level's L >= 2; |lam| = 1 never ends)
 
 
@@ -57,39 +60,61 @@ def _powers(lam, exponents):
     """lam ** exponents, real for a real lam; |lam|^j exp(i j arg lam) for a complex one
     (the complex power of numpy goes through log and exp with the same rounding)."""
     if isinstance(lam, complex):
-        return abs(lam) ** exponents * np.exp(1j * np.angle(lam) * exponents)
+        return abs(lam) ** exponents * np.exp(1j * cmath.phase(lam) * exponents)
     return lam**exponents
+
+
+def _up_down(lam, length: int) -> tuple:
+    """lam^j and lam^-j for j = 0 .. length - 1 (lam != 0).
+
+    As exp(+-j log|lam|) (numpy's exp is vectorised, its power a libm call per element,
+    ~20 times slower): the exponent's rounding is j |log lam| eps <= log(BLOCK_GROWTH) eps,
+    so each power carries a few ulp.  The sign of a negative lam alternates; the phase
+    factors of a complex lam come from one exp, lam^-j's being their conjugate (cos is
+    even and sin odd).
+    """
+    exponents = np.arange(length, dtype=float)
+    rate = math.log(abs(lam))
+    up, down = np.exp(rate * exponents), np.exp(-rate * exponents)
+    if isinstance(lam, complex):
+        phase = np.exp(1j * cmath.phase(lam) * exponents)
+        return up * phase, down * phase.conj()
+    if lam < 0.0:
+        up[1::2] *= -1.0
+        down[1::2] *= -1.0
+    return up, down
 
 
 def _doubling_span(magnitude: float) -> int:
     """Samples after which |lam|^s < NEGLIGIBLE (0 for lam = 0)."""
     if magnitude == 0.0:
         return 0
-    return int(np.ceil(np.log(NEGLIGIBLE) / np.log(magnitude)))
+    return math.ceil(math.log(NEGLIGIBLE) / math.log(magnitude))
 
 
-def scan_plan(lam, depth: int = 0) -> ScanPlan:
+def scan_plan(lam, depth: int = 0, limit: int | None = None) -> ScanPlan:
     """The plan of the pole ``lam`` (float or complex, per sample) for :func:`first_order_scan`:
     doubling for a fast pole, blocks of L samples otherwise, their ends by the plan of lam^L
     (``depth`` levels of it at most: |lam^L| <= 1e-3 for a pole not capped by ``MAX_BLOCK``,
-    so one or two levels end in doubling)."""
+    so one or two levels end in doubling).  ``limit``: the longest run the plan will scan;
+    L is capped to it (a short run computes only the powers it uses, in one block)."""
     lam = complex(lam) if isinstance(lam, complex) else float(lam)
     magnitude = abs(lam)
     if magnitude < 1.0:
         span = _doubling_span(magnitude)
         if span <= DOUBLING_SPAN:
             return ScanPlan(lam, span)
-    rate = abs(np.log(magnitude)) if magnitude > 0.0 else np.inf
-    phase = abs(np.angle(lam)) if isinstance(lam, complex) else 0.0
+    rate = abs(math.log(magnitude)) if magnitude > 0.0 else math.inf
+    phase = abs(cmath.phase(lam)) if isinstance(lam, complex) else 0.0
     length = min(
-        MAX_BLOCK, np.log(BLOCK_GROWTH) / max(rate, 1e-300), BLOCK_PHASE / max(phase, 1e-300)
+        MAX_BLOCK, math.log(BLOCK_GROWTH) / max(rate, 1e-300), BLOCK_PHASE / max(phase, 1e-300)
     )
-    length = max(int(length), 2)
-    exponents = np.arange(length, dtype=float)
+    length = max(int(min(length, limit or length)), 2)
     carry = None
     if depth < _MAX_DEPTH:
-        carry = scan_plan(_powers(lam, float(length)), depth + 1)
-    return ScanPlan(lam, None, length, _powers(lam, exponents), _powers(lam, -exponents), carry)
+        carry_limit = None if limit is None else limit // length + 1
+        carry = scan_plan(_powers(lam, float(length)), depth + 1, carry_limit)
+    return ScanPlan(lam, None, length, *_up_down(lam, length), carry)
 
 
 def _loop(lam, drive: np.ndarray, start) -> np.ndarray:
@@ -119,36 +144,34 @@ def _doubling(plan: ScanPlan, values: np.ndarray) -> np.ndarray:
 def _block(plan: ScanPlan, drive: np.ndarray, start, out: np.ndarray) -> None:
     """One block shorter than L: lam^j (cumsum(lam^-j d) + lam start) into ``out``."""
     size = drive.size
-    local = np.multiply(drive, plan.down[:size])
-    np.cumsum(local, out=local)
-    local += plan.pole * start
-    np.multiply(local, plan.up[:size], out=out)
+    np.multiply(drive, plan.down[:size], out=out)
+    np.cumsum(out, out=out)
+    out += plan.pole * start
+    out *= plan.up[:size]
 
 
 def _blocked(plan: ScanPlan, drive: np.ndarray, start, out: np.ndarray) -> None:
-    """The blocked scan of ``drive`` from ``start`` into ``out`` (see the module)."""
+    """The blocked scan of ``drive`` from ``start`` into ``out`` (see the module), in place
+    in ``out`` (a 1-D array, so its blocks are a (blocks, L) view at any stride)."""
     size, length = drive.size, plan.length
     full = size // length * length
     if full:
         blocks = full // length
-        local = np.multiply(drive[:full].reshape(blocks, length), plan.down)
-        np.cumsum(local, axis=1, out=local)  # lam^-j times the zero-start solution
-        entering = np.empty(blocks, dtype=local.dtype)  # the state before each block
+        view = out[:full].reshape(blocks, length)
+        # lam^-j times the zero-start solution, block by block
+        np.multiply(drive[:full].reshape(blocks, length), plan.down, out=view)
+        np.cumsum(view, axis=1, out=view)
+        entering = np.empty(blocks, dtype=view.dtype)  # the state before each block
         entering[0] = start
         if blocks > 1:
-            ends = local[:-1, -1] * plan.up[-1]
+            ends = view[:-1, -1] * plan.up[-1]
             if plan.carry is None:  # a pole on the unit circle: the block ends one by one
                 entering[1:] = _loop(plan.up[-1] * plan.pole, ends, entering[0])
             else:
                 entering[1:] = first_order_scan(plan.carry, ends, start)
-        local += (plan.pole * entering)[:, None]
-        target = out[:full]
-        view = target.reshape(blocks, length)  # a view unless ``out`` is oddly strided
-        if np.may_share_memory(view, target):
-            np.multiply(local, plan.up, out=view)
-        else:
-            local *= plan.up
-            target[...] = local.reshape(-1)
+        entering *= plan.pole
+        view += entering[:, None]
+        view *= plan.up
         start = out[full - 1]
     if full < size:
         _block(plan, drive[full:], start, out[full:])
@@ -195,13 +218,15 @@ def first_order_scan(lam, drive: np.ndarray, start=0.0, out=None) -> np.ndarray:
     return out
 
 
-def block_poles(specs) -> tuple:
+def block_poles(specs, limit: int | None = None) -> tuple:
     """The scalar recursions of a block-diagonal modal matrix, planned.
 
     Parameters
     ----------
     specs : sequence of (int, ndarray)
         (first state index, block) pairs, each block (1, 1) or (2, 2).
+    limit : int, optional
+        The longest run (samples) the plans will scan (see :func:`scan_plan`).
 
     Returns
     -------
@@ -214,17 +239,39 @@ def block_poles(specs) -> tuple:
     for start, block in specs:
         block = np.asarray(block, dtype=float)
         if block.shape == (1, 1):
-            poles.append((start, 1, (scan_plan(float(block[0, 0])),), None))
+            poles.append((start, 1, (scan_plan(float(block[0, 0]), limit=limit),), None))
         elif block[0, 0] == block[1, 1] and block[0, 1] == -block[1, 0]:
-            poles.append((start, 2, (scan_plan(complex(block[0, 0], -block[0, 1])),), None))
+            pole = complex(block[0, 0], -block[0, 1])
+            poles.append((start, 2, (scan_plan(pole, limit=limit),), None))
         else:
             values, basis = np.linalg.eig(block)
-            plans = tuple(scan_plan(complex(value)) for value in values)
+            plans = tuple(scan_plan(complex(value), limit=limit) for value in values)
             poles.append((start, 2, plans, basis.astype(complex)))
     return tuple(poles)
 
 
-def modal_scan(poles, drive: np.ndarray, state: np.ndarray, out: np.ndarray) -> np.ndarray:
+def _scan_block(block, drive: np.ndarray, state: np.ndarray, out: np.ndarray) -> None:
+    """One (start, size, plans, basis) entry of :func:`block_poles` over its rows."""
+    start, size, plans, basis = block
+    if size == 1:
+        row = out[start]
+        first_order_scan(plans[0], row if out is drive else drive[start], state[start], out=row)
+    elif basis is None:
+        z = np.empty(drive.shape[1], dtype=complex)
+        z.real, z.imag = drive[start], drive[start + 1]
+        first_order_scan(plans[0], z, complex(state[start], state[start + 1]), out=z)
+        out[start], out[start + 1] = z.real, z.imag
+    else:
+        rows = slice(start, start + size)
+        inverse = np.linalg.inv(basis)
+        z0, z1 = inverse @ drive[rows], inverse @ state[rows]
+        z = np.stack([first_order_scan(p, d, s) for p, d, s in zip(plans, z0, z1, strict=True)])
+        out[rows] = (basis @ z).real
+
+
+def modal_scan(
+    poles, drive: np.ndarray, state: np.ndarray, out: np.ndarray, pool=None
+) -> np.ndarray:
     """w_k = B w_{k-1} + e_k for the block-diagonal B of ``poles`` (:func:`block_poles`).
 
     Parameters
@@ -237,6 +284,9 @@ def modal_scan(poles, drive: np.ndarray, state: np.ndarray, out: np.ndarray) -> 
         w_{-1}.
     out : ndarray, shape (n, N)
         Receives the states w_k (may be ``drive`` itself).
+    pool : concurrent.futures.Executor, optional
+        Runs the blocks (independent recursions on their own rows) concurrently: numpy
+        releases the GIL in its loops.  The result is the same bit for bit.
 
     Returns
     -------
@@ -244,32 +294,35 @@ def modal_scan(poles, drive: np.ndarray, state: np.ndarray, out: np.ndarray) -> 
         The last state w_{N-1} (``state`` when N = 0).
     """
     size_n = drive.shape[1]
-    for start, size, plans, basis in poles:
-        if size == 1:
-            row = out[start]
-            if out is not drive:
-                row[...] = drive[start]
-            first_order_scan(plans[0], row, float(state[start]), out=row)
-        elif basis is None:
-            z = np.empty(size_n, dtype=complex)
-            z.real, z.imag = drive[start], drive[start + 1]
-            first_order_scan(plans[0], z, complex(state[start], state[start + 1]), out=z)
-            out[start], out[start + 1] = z.real, z.imag
-        else:
-            rows = slice(start, start + size)
-            inverse = np.linalg.inv(basis)
-            z0, z1 = inverse @ drive[rows], inverse @ state[rows]
-            z = np.stack([first_order_scan(p, d, s) for p, d, s in zip(plans, z0, z1, strict=True)])
-            out[rows] = (basis @ z).real
+    if pool is None or len(poles) < 2 or size_n < PARALLEL_SAMPLES:
+        for block in poles:
+            _scan_block(block, drive, state, out)
+    else:
+        jobs = [pool.submit(_scan_block, block, drive, state, out) for block in poles]
+        for job in jobs:
+            job.result()
     return out[:, -1].copy() if size_n else np.array(state, dtype=float)
 
 
-def small_product(matrix: np.ndarray, values: np.ndarray, out: np.ndarray | None = None):
+def small_product(
+    matrix: np.ndarray, values: np.ndarray, out: np.ndarray | None = None, pool=None
+) -> np.ndarray:
     """matrix @ values for a small matrix (r, k <= 4) and long values (k, N).
 
     By ``numpy.einsum`` rather than ``matmul``: matmul calls BLAS, whose worker threads
     wake for each call (slow on a busy machine unless the caller limited BLAS to one
     thread), and einsum's loop is faster on these shapes anyway (0.56 ms against 0.86 ms
-    for 4 x 4 @ 4 x 65536 on one thread).
+    for 4 x 4 @ 4 x 65536 on one thread).  ``pool`` (an Executor): the two halves of the
+    columns concurrently (each column's sum is the same, bit for bit).
     """
-    return np.einsum("ij,jk->ik", matrix, values, out=out)
+    size_n = values.shape[1]
+    if pool is None or size_n < PARALLEL_SAMPLES:
+        return np.einsum("ij,jk->ik", matrix, values, out=out)
+    if out is None:
+        out = np.empty((matrix.shape[0], size_n), dtype=np.result_type(matrix, values))
+    half = size_n // 2
+    parts = (slice(0, half), slice(half, size_n))
+    jobs = [pool.submit(np.einsum, "ij,jk->ik", matrix, values[:, s], out=out[:, s]) for s in parts]
+    for job in jobs:
+        job.result()
+    return out
