@@ -5,7 +5,9 @@ stay a few hundred kB whatever the record's length; the checks' rules and messag
 in :mod:`~forcestate.io.validate`.  These were numba loops; numpy takes ~1.5x their time
 (0.02 against 0.014 CPU-s for the five passes at 1e6 samples, 0.19 against 0.12 at 1e7),
 and a run that imports no numba saves ~1 s of start-up (``import numba`` and the first
-dispatch of its cached kernels).  The integer results
+dispatch of its cached kernels).  Each pass makes its block buffers once and writes into
+them (``out=``): fresh temporaries per block cost page faults, 1.5-2x the time.  The
+integer results
 (counts, first positions) are those of the loops exactly; the sums are blocked (pairwise
 within numpy's reductions, compensated across blocks), within a few ulp of the exact sum.
 """
@@ -21,6 +23,11 @@ BLOCK = 1 << 16  # samples per block of a pass (its temporaries: a few arrays of
 
 def _blocks(n: int, size: int = BLOCK):
     return ((lo, min(lo + size, n)) for lo in range(0, n, size))
+
+
+def _index(size: int) -> np.ndarray:
+    """0, 1, ..., size - 1 as floats (a block's sample index, less the block's start)."""
+    return np.arange(size, dtype=float)
 
 
 def time_steps(time: np.ndarray, median: float) -> tuple:
@@ -42,30 +49,54 @@ def time_steps(time: np.ndarray, median: float) -> tuple:
         gaps are those before the first non-increasing sample, where the pass stops (the
         sums then run up to that sample).  The sums add the blocks' pairwise sums with
         :func:`math.fsum`.
+
+    Notes
+    -----
+    The buffers are made once (fresh block temporaries cost page faults, 3x the time), and
+    with a positive finite median only the steps over 1.4 median steps (a superset of
+    those with step / median > 1.5) get the whole-number test.
     """
     n = time.size
     start = time[0]
     gaps, first_gap, first_ratio = 0, -1, 0.0
     totals, weighted = [], []
+    size = min(BLOCK, n)
+    index, steps, relative = _index(size + 1), np.empty(size), np.empty(size + 1)
+    flag = np.empty(size, dtype=bool)
+    normal = np.isfinite(median) and median >= np.finfo(float).tiny
+    screen = 1.4 * median if normal else None
     for lo, hi in _blocks(n):
-        steps = np.diff(time[max(lo - 1, 0) : hi])  # the steps into samples max(lo, 1):hi
         first = max(lo, 1)
-        bad = np.flatnonzero(~(steps > 0))
-        # the pass stops at the first non-increasing sample, which is summed, its step not
-        stop = hi if bad.size == 0 else first + int(bad[0])
-        with np.errstate(divide="ignore", invalid="ignore"):  # a zero median: as the loop
-            ratio = steps[: stop - first] / median
-            gap = (ratio > 1.5) & (np.abs(ratio - np.round(ratio)) < 0.25)
-        count = int(np.count_nonzero(gap))
-        if count and first_gap < 0:
-            where = int(np.argmax(gap))
-            first_gap, first_ratio = first + where - 1, float(ratio[where])
+        m = hi - first  # the steps into samples first:hi
+        np.subtract(time[first:hi], time[first - 1 : hi - 1], out=steps[:m])
+        np.greater(steps[:m], 0, out=flag[:m])
+        stop = hi
+        if not flag[:m].all():  # the pass stops at the first non-increasing sample
+            stop = first + int(np.argmin(flag[:m]))
+        m = stop - first
+        count = 0
+        if screen is None:
+            candidates = np.arange(m)
+        else:
+            np.greater(steps[:m], screen, out=flag[:m])
+            candidates = np.flatnonzero(flag[:m])
+        if candidates.size:
+            with np.errstate(divide="ignore", invalid="ignore"):  # a zero median: as the loop
+                ratio = steps[candidates] / median
+                gap = (ratio > 1.5) & (np.abs(ratio - np.round(ratio)) < 0.25)
+            count = int(np.count_nonzero(gap))
+            if count and first_gap < 0:
+                where = int(np.argmax(gap))
+                first_gap, first_ratio = first + int(candidates[where]) - 1, float(ratio[where])
         gaps += count
         end = min(stop + 1, hi)
-        relative = time[lo:end] - start
-        totals.append(float(np.sum(relative)))
-        weighted.append(float(np.dot(np.arange(lo, end, dtype=float), relative)))
-        if bad.size:
+        block = relative[: end - lo]
+        np.subtract(time[lo:end], start, out=block)
+        totals.append(float(np.sum(block)))
+        position = steps[: end - lo]  # its steps are used up
+        np.add(index[: end - lo], lo, out=position)  # whole numbers: exactly lo, lo + 1, ...
+        weighted.append(float(np.dot(position, block)))
+        if stop < hi:
             return stop, gaps, first_gap, first_ratio, math.fsum(totals), math.fsum(weighted)
     return -1, gaps, first_gap, first_ratio, math.fsum(totals), math.fsum(weighted)
 
@@ -77,12 +108,21 @@ def worst_deviation(time: np.ndarray, step: float, start: float) -> tuple:
     deviation never counts as the largest (-1.0, 0 when every one is NaN or there are none).
     """
     worst, where = -1.0, 0
+    size = min(BLOCK, time.size)
+    index, deviation = _index(size), np.empty(size)
     for lo, hi in _blocks(time.size):
-        deviation = np.abs(time[lo:hi] - (np.arange(lo, hi, dtype=float) * step + start))
-        deviation[np.isnan(deviation)] = -np.inf
-        k = int(np.argmax(deviation))
-        if deviation[k] > worst:
-            worst, where = float(deviation[k]), lo + k
+        block = deviation[: hi - lo]
+        np.add(index[: hi - lo], lo, out=block)  # exactly lo, lo + 1, ...
+        np.multiply(block, step, out=block)
+        np.add(block, start, out=block)
+        np.subtract(time[lo:hi], block, out=block)
+        np.abs(block, out=block)
+        k = int(np.argmax(block))  # the first NaN, when there is one
+        if np.isnan(block[k]):
+            block[np.isnan(block)] = -np.inf
+            k = int(np.argmax(block))
+        if block[k] > worst:
+            worst, where = float(block[k]), lo + k
     return worst, where
 
 
@@ -91,31 +131,37 @@ def rail_samples(values: np.ndarray, low: float, high: float) -> tuple:
     two neighbours somewhere sit on that rail: (count at the upper, count at the lower).
 
     ``values``: shape (n_samples,); ``low`` and ``high`` in its unit (NaN sits on neither).
+    Buffers made once; the neighbours are looked at only in blocks with a sample on the
+    rail, until a rail's first pair is found.
     """
-    upper = lower = 0
-    upper_run = lower_run = False
-    previous_upper = previous_lower = False
+    counts = [0, 0]
+    runs = [False, False]
+    previous = [False, False]
+    size = min(BLOCK, values.size)
+    at, pair = np.empty(size, dtype=bool), np.empty(max(size - 1, 0), dtype=bool)
     for lo, hi in _blocks(values.size):
         block = values[lo:hi]
-        at_upper, at_lower = block >= high, block <= low
-        upper += int(np.count_nonzero(at_upper))
-        lower += int(np.count_nonzero(at_lower))
-        upper_run = upper_run or bool(
-            (previous_upper and at_upper[0]) or np.any(at_upper[1:] & at_upper[:-1])
-        )
-        lower_run = lower_run or bool(
-            (previous_lower and at_lower[0]) or np.any(at_lower[1:] & at_lower[:-1])
-        )
-        previous_upper, previous_lower = bool(at_upper[-1]), bool(at_lower[-1])
-    return (upper if upper_run else 0), (lower if lower_run else 0)
+        m = hi - lo
+        for side, (compare, rail) in enumerate(((np.greater_equal, high), (np.less_equal, low))):
+            flags = at[:m]
+            compare(block, rail, out=flags)
+            count = int(np.count_nonzero(flags))
+            counts[side] += count
+            if count and not runs[side]:
+                np.logical_and(flags[1:], flags[:-1], out=pair[: m - 1])
+                runs[side] = bool((previous[side] and flags[0]) or pair[: m - 1].any())
+            previous[side] = bool(flags[-1])
+    return (counts[0] if runs[0] else 0), (counts[1] if runs[1] else 0)
 
 
 def centred_squares(values: np.ndarray, mean: float) -> float:
     """sum_k (values[k] - mean)^2 of ``values`` (shape (n_samples,)), in its unit squared."""
     totals = []
+    centred = np.empty(min(BLOCK, values.size))
     for lo, hi in _blocks(values.size):
-        centred = values[lo:hi] - mean
-        totals.append(float(np.dot(centred, centred)))
+        block = centred[: hi - lo]
+        np.subtract(values[lo:hi], mean, out=block)
+        totals.append(float(np.dot(block, block)))
     return math.fsum(totals)
 
 
@@ -126,9 +172,17 @@ def sign_changes(values: np.ndarray, mean: float, level: float) -> tuple:
     ``values``: shape (n_samples,); ``mean`` and ``level`` in its unit.
     """
     changes, seen, last = 0, 0, 0
+    size = min(BLOCK, values.size)
+    centred, far, below = np.empty(size), np.empty(size, dtype=bool), np.empty(size, dtype=bool)
     for lo, hi in _blocks(values.size):
-        centred = values[lo:hi] - mean
-        above = centred[(centred > level) | (centred < -level)] > 0  # the side of each
+        m = hi - lo
+        block = centred[:m]
+        np.subtract(values[lo:hi], mean, out=block)
+        np.greater(block, level, out=far[:m])
+        np.less(block, -level, out=below[:m])
+        np.logical_or(far[:m], below[:m], out=far[:m])
+        np.greater(block, 0, out=below[:m])
+        above = below[:m][far[:m]]  # the side of each
         if above.size == 0:
             continue
         seen += above.size
