@@ -130,28 +130,19 @@ def masked_range(x, v, mask) -> tuple:
     """(min x, max x, min v, max v, count) over the samples where ``mask`` (all: size 0).
 
     ``x`` and ``v``: shape (n_samples,); (inf, -inf, inf, -inf, 0) when none is selected;
-    the extremes propagate NaN.  In blocks of ``BLOCK``: a block wholly selected takes the
-    plain (vectorised) reductions, any other its selected samples gathered (a reduction
-    with ``where=`` is not vectorised: 4-5x the time); min and max are exact either way.
+    the extremes propagate NaN.
     """
     count = int(np.count_nonzero(mask)) if mask.size else int(x.size)
     if not count:
         return np.inf, -np.inf, np.inf, -np.inf, 0
-    if not mask.size:
-        return float(np.min(x)), float(np.max(x)), float(np.min(v)), float(np.max(v)), count
-    low_x = low_v = np.inf
-    high_x = high_v = -np.inf
-    for lo in range(0, x.size, BLOCK):
-        keep = mask[lo : lo + BLOCK]
-        xb, vb = x[lo : lo + BLOCK], v[lo : lo + BLOCK]
-        if not keep.all():
-            if not keep.any():
-                continue
-            xb, vb = xb[keep], vb[keep]
-        # np.minimum/maximum of floats propagate NaN as the whole-record reductions do
-        low_x, high_x = np.minimum(low_x, np.min(xb)), np.maximum(high_x, np.max(xb))
-        low_v, high_v = np.minimum(low_v, np.min(vb)), np.maximum(high_v, np.max(vb))
-    return float(low_x), float(high_x), float(low_v), float(high_v), count
+    where = mask if mask.size else True  # numpy's reductions skip the other samples
+    return (
+        float(np.min(x, where=where, initial=np.inf)),
+        float(np.max(x, where=where, initial=-np.inf)),
+        float(np.min(v, where=where, initial=np.inf)),
+        float(np.max(v, where=where, initial=-np.inf)),
+        count,
+    )
 
 
 def masked_squares(values, mask) -> tuple:
