@@ -153,31 +153,36 @@ def _chunk_grams(design, target, extra, used, start, mean, first, bounds, grams,
     """Add the Gram matrix of the used rows' [x | y - x.start | y - mean (| a)] of one
     chunk (rows are samples first, first + 1, ...) to the Gram matrix of each row's batch
     (``grams``, shape (B, w, w), upper triangle only); ``extra`` None: no column a;
-    ``work``: a buffer of shape (w, at least the chunk's rows).  Returns the sum of
-    y - mean over the used rows.
+    ``work``: buffers, shape (w, at least the chunk's rows) and (the chunk's rows,) bool.
+    Returns the sum of y - mean over the used rows.
 
-    The used rows are gathered as the columns of a (w, m) block B, and each batch's adds
-    G[i, i:] += B[i:] @ B[i] (w matrix-vector products: OpenBLAS's syrk or gemm of a few
-    columns takes three times as long here).
+    The chunk's rows are the columns of a (w, m) block B, with the columns of the unused
+    rows set to zero (exact zeros add nothing: no gather of the used rows, which took
+    twice the products' time), and each batch's adds G[i, i:] += B[i:] @ B[i] (w
+    matrix-vector products: OpenBLAS's syrk or gemm of a few columns takes twice as long
+    here, on sub-blocks too).
     This was a numba kernel; numpy takes about twice its time (0.04 against 0.02 CPU-s at
     1e6 samples, 0.35 against 0.2 at 1e7), but the run then imports no numba, whose
     import and first dispatch cost ~1 s.
     """
-    keep = np.flatnonzero(used)
-    if keep.size == 0:
+    buffer, unused = work
+    m = used.size
+    n_used = int(np.count_nonzero(used))
+    if n_used == 0:
         return 0.0
     n_terms, width = start.size, grams.shape[1]
-    every = keep.size == used.size
-    rows = design if every else np.take(design, keep, axis=0)
-    block = work[:, : keep.size]
-    block[:n_terms] = rows.T
-    y = target if every else np.take(target, keep)
-    np.subtract(y, start @ block[:n_terms], out=block[n_terms])
-    np.subtract(y, mean, out=block[n_terms + 1])
+    block = buffer[:, :m]
+    block[:n_terms] = design.T
+    np.matmul(start, block[:n_terms], out=block[n_terms])
+    np.subtract(target, block[n_terms], out=block[n_terms])
+    np.subtract(target, mean, out=block[n_terms + 1])
     if extra is not None:
-        block[n_terms + 2] = extra if every else np.take(extra, keep)
-    # the used rows of each batch: rows splits[b]:splits[b + 1] of the block are in batch b
-    splits = np.searchsorted(first + keep, bounds)
+        block[n_terms + 2] = extra
+    if n_used < m:
+        np.logical_not(used, out=unused[:m])
+        np.copyto(block, 0.0, where=unused[:m])  # every row of the block (broadcast)
+    # the samples of each batch: columns splits[b]:splits[b + 1] of the block are in batch b
+    splits = np.clip(bounds - first, 0, m)
     for batch in np.flatnonzero(np.diff(splits)):
         part = block[:, splits[batch] : splits[batch + 1]]
         for i in range(width):
@@ -191,7 +196,8 @@ def _pass(columns, target, used, extra, start, mean, bounds, size) -> tuple:
     n_terms, n = start.size, used.size
     width = n_terms + 2 + (extra is not None)
     grams = np.zeros((bounds.size - 1, width, width))
-    work = np.empty((width, min(size, n)))  # one buffer for every chunk: no page faults
+    # one set of buffers for every chunk: no page faults
+    work = np.empty((width, min(size, n))), np.empty(min(size, n), dtype=bool)
     total = 0.0
     for lo, hi in _chunks(n, size):
         design = np.asarray(columns(lo, hi), dtype=float)
