@@ -88,10 +88,11 @@ class _Binner:
         scale, offset = arithmetic
         np.multiply(values, scale, out=work)  # (value - e_0) / width - s + 1
         np.add(work, offset, out=work)
-        np.floor(work, out=work)
         np.fmax(work, 0.0, out=work)  # fmax/fmin: NaN -> 0, below the grid
         np.fmin(work, float(n + 1), out=work)
-        np.copyto(out, work, casting="unsafe")  # whole numbers 0 .. n + 1
+        # 0 .. n + 1, truncated: the floor of these non-negative values (floor(w) < 0 and
+        # 0 <= w < 1 both give 0 after the clamp, as floor then clamp does)
+        np.copyto(out, work, casting="unsafe")
         np.take(upper, out, out=work, mode="clip")  # the cell's upper edge: at or above it,
         np.greater_equal(values, work, out=flag)  # one up
         np.add(out, 1, out=out, where=flag)
