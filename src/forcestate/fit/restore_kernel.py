@@ -32,7 +32,7 @@ def five_taps(values, taps, before, after, out) -> None:
     """
     n = values.size
     padded = np.empty(min(n, BLOCK) + 4)  # values[lo - 2 : hi + 2] of a block lo:hi
-    total, product = np.empty(min(n, BLOCK)), np.empty(min(n, BLOCK))
+    product = np.empty(min(n, BLOCK))
     padded[:2] = before
     for lo in range(0, n, BLOCK):
         hi = min(lo + BLOCK, n)
@@ -41,9 +41,11 @@ def five_taps(values, taps, before, after, out) -> None:
         ahead = values[hi : hi + 2]  # not written yet; past the end, ``after``
         padded[m + 2 : m + 2 + ahead.size] = ahead
         padded[m + 2 + ahead.size : m + 4] = after[: 2 - ahead.size]
-        np.multiply(padded[:m], taps[4], out=total[:m])
+        # summed straight into out[lo:hi]: the block is in ``padded`` and its two ahead
+        # are read, so writing it changes no sample still to be read
+        total = out[lo:hi]
+        np.multiply(padded[:m], taps[4], out=total)
         for j in (1, 2, 3, 4):
             np.multiply(taps[4 - j], padded[j : j + m], out=product[:m])
-            total[:m] += product[:m]
+            total += product[:m]
         padded[:2] = padded[m : m + 2]  # the next block's two behind, as they were
-        out[lo:hi] = total[:m]
