@@ -55,6 +55,24 @@ def test_time_steps_equal_the_loop_on_clean_gapped_and_broken_times(n):
         _same_steps(broken, 1e-3)
 
 
+@pytest.mark.parametrize("median", [-1e-3, np.nan, np.inf, 5e-324, 1e-310])
+def test_time_steps_without_a_normal_median_test_every_step_as_the_loop(median):
+    rng = np.random.default_rng(7)
+    time = _times(3 * BOUNDARY + 5, rng)
+    time[BOUNDARY + 2 :] += 2e-3  # a gap of three steps
+    _same_steps(time, median)
+
+
+def test_time_steps_count_steps_just_over_one_and_a_half_medians_as_the_loop():
+    """Steps at the edge of the 1.4-median screen and of the 1.5 ratio: same gaps."""
+    median = 1e-3
+    edges = np.array([1.4, np.nextafter(1.4, 2), 1.5, np.nextafter(1.5, 2), 1.76, 2.0, 2.26])
+    steps = np.full(3 * BOUNDARY, median)
+    steps[5 : 5 + edges.size] = edges * median
+    steps[BOUNDARY - 3 : BOUNDARY - 3 + edges.size] = edges * median  # across a block end
+    _same_steps(np.concatenate([[0.0], np.cumsum(steps)]), median)
+
+
 @pytest.mark.parametrize("n", LENGTHS)
 def test_worst_deviation_is_the_loops_value_and_first_sample(n):
     rng = np.random.default_rng(n + 1)
@@ -253,6 +271,37 @@ def test_gram_pass_equals_the_compiled_one(n, size, with_extra):
     np.testing.assert_array_equal(grams, grams.transpose(0, 2, 1), err_msg="symmetric")
     spread = np.sqrt(old_grams[:, 5, 5].sum() * used.sum())
     np.testing.assert_allclose(total, old_total, rtol=0, atol=SUM_RTOL * spread, err_msg="sum")
+
+
+def test_gram_pass_ignores_non_finite_values_on_unused_rows():
+    """The unused rows are zeroed in the block, not multiplied by 0: NaN/inf there add
+    nothing, and the Gram matrices and the sum are those of finite values there."""
+    n, size = 70_001, 1000
+    rng = np.random.default_rng(3)
+    x = rng.standard_normal(n)
+    design = np.column_stack([x, 0.1 * x**3, np.sign(x), np.ones(n)])
+    target = design @ [2.0, -1.0, 0.3, 0.5] + 0.01 * rng.standard_normal(n)
+    extra = rng.standard_normal(n)
+    used = rng.random(n) < 0.9
+    start, mean = np.array([1.9, -1.1, 0.25, 0.45]), 0.3
+    bounds = batch_bounds(n, int(used.sum()))
+    clean = gram._pass(lambda lo, hi: design[lo:hi], target, used, extra, start, mean, bounds, size)
+    dirty_design, dirty_target, dirty_extra = design.copy(), target.copy(), extra.copy()
+    dirty_design[~used, 1] = np.inf
+    dirty_target[~used] = np.nan
+    dirty_extra[~used] = -np.inf
+    dirty = gram._pass(
+        lambda lo, hi: dirty_design[lo:hi],
+        dirty_target,
+        used,
+        dirty_extra,
+        start,
+        mean,
+        bounds,
+        size,
+    )
+    np.testing.assert_array_equal(dirty[0], clean[0], err_msg="per-batch Gram")
+    np.testing.assert_equal(dirty[1], clean[1], err_msg="sum of y - mean [N]")
 
 
 @pytest.mark.parametrize("n", [1, 2, 3, 4, BLOCK - 1, BLOCK, BLOCK + 1, 2 * BLOCK + 3])

@@ -81,7 +81,7 @@ def time_steps(time: np.ndarray, median: float) -> tuple:
             np.greater(steps[:m], screen, out=flag[:m])
             candidates = np.flatnonzero(flag[:m])
         if candidates.size:
-            with np.errstate(divide="ignore", invalid="ignore"):  # a zero median: as the loop
+            with np.errstate(divide="ignore", over="ignore", invalid="ignore"):  # as the loop
                 ratio = steps[candidates] / median
                 gap = (ratio > 1.5) & (np.abs(ratio - np.round(ratio)) < 0.25)
             count = int(np.count_nonzero(gap))
