@@ -163,7 +163,8 @@ def _chunk_grams(design, target, extra, used, start, mean, first, bounds, grams,
     here, on sub-blocks too).
     This was a numba kernel; numpy takes about twice its time (0.04 against 0.02 CPU-s at
     1e6 samples, 0.35 against 0.2 at 1e7), but the run then imports no numba, whose
-    import and first dispatch cost ~1 s.
+    import and first dispatch cost ~1 s.  Zeroing instead of gathering: the pass over a
+    given design of 1e7 samples (8 % unused) 0.45 CPU-s against 0.52-0.55 (a loaded VM).
     """
     buffer, unused = work
     m = used.size

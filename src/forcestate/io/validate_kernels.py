@@ -6,7 +6,9 @@ in :mod:`~forcestate.io.validate`.  These were numba loops; numpy takes ~1.5x th
 (0.02 against 0.014 CPU-s for the five passes at 1e6 samples, 0.19 against 0.12 at 1e7),
 and a run that imports no numba saves ~1 s of start-up (``import numba`` and the first
 dispatch of its cached kernels).  Each pass makes its block buffers once and writes into
-them (``out=``): fresh temporaries per block cost page faults, 1.5-2x the time.  The
+them (``out=``): fresh temporaries per block cost page faults, 1.5-2x the time (the
+record checks of a 1e7-sample record: 0.49 CPU-s with fresh temporaries, 0.31 with the
+buffers, the gap test screened and the rail pairs looked for only until found).  The
 integer results
 (counts, first positions) are those of the loops exactly; the sums are blocked (pairwise
 within numpy's reductions, compensated across blocks), within a few ulp of the exact sum.
