@@ -14,8 +14,15 @@ from scipy import linalg
 
 from forcestate.estimation import design_smoother, run_smoother, smooth_chunks, smoother_gains
 from forcestate.estimation import smoother_gcv as gcv
-from forcestate.estimation.smoother_apply import _offsets, _scaled_inputs
-from forcestate.estimation.smoother_design import CHANNELS, _eigen_dare, scaled_model
+from forcestate.estimation.smoother_apply import _offsets, _run_modal, _scaled_inputs
+from forcestate.estimation.smoother_design import (
+    CHANNELS,
+    _decay_samples,
+    _eigen_dare,
+    _real_modal,
+    _transition,
+    scaled_model,
+)
 
 FS = 1000.0
 NOISE = {"displacement": 2e-6, "acceleration": 1e-2}
@@ -258,3 +265,139 @@ def test_the_search_finds_the_jerk_intensity_of_the_time_domain_search(case, mon
         rtol=1e-9,
         err_msg=f"jerk intensity [m^2/s^5], spectral vs time-domain GCV, {case}",
     )
+
+
+def _edge_correction_runs(trial, spectrum):
+    """The edge correction as it was before its closed form (the reference): every end run
+    sample by sample (the warm start's reverse filter, the head's filter and RTS pass, the
+    tail's RTS pass from the RTS end, the periodic runs over the whole 6 Z wrap)."""
+    model = trial.model
+    m, n = len(model.channels), model.n_states
+    forward, backward = _real_modal(trial.forward), _real_modal(trial.smoother)
+    span = max(
+        _decay_samples(forward[2], gcv.EDGE_DECAY), _decay_samples(backward[2], gcv.EDGE_DECAY)
+    )
+    total = spectrum.segment.shape[1]
+    if gcv.EDGE_RUNS * span > total:
+        return None
+    noise = np.sqrt(np.diag(model.noise_covariance)[:m])
+    z = p = span
+    first = spectrum.segment[:, : z + 2 * p] * noise[:, None]
+    last = spectrum.segment[:, total - z - 2 * p :] * noise[:, None]
+    (basis_f, inverse_f, blocks_f), (basis_s, inverse_s, blocks_s) = forward, backward
+    transition = _transition(n)
+    into = inverse_f @ trial.kalman[:, :m]
+    between = inverse_s @ (np.eye(n) - trial.smoother @ transition) @ basis_f
+    out = model.observation[:m] @ basis_s
+    weights = 1.0 / noise[:, None]
+
+    def filtered_run(data, start):
+        return _run_modal(blocks_f, into @ data, start)
+
+    def smoothed_run(modal_filtered, after):
+        inputs = between @ np.ascontiguousarray(modal_filtered[:, ::-1])
+        return _run_modal(blocks_s, inputs, after)[:, ::-1]
+
+    def squares(modal_smoothed, data):
+        return float(np.sum(((data - out @ modal_smoothed) * weights) ** 2))
+
+    wrapped = np.hstack([last, first])
+    filtered = filtered_run(wrapped, np.zeros(n))
+    smoothed = smoothed_run(filtered, np.zeros(n))
+    periodic = squares(smoothed[:, 2 * p : 2 * p + 2 * z], wrapped[:, 2 * p : 2 * p + 2 * z])
+    warm = min(_decay_samples(forward[2], 1e-8), 1 << 20, total)
+    head = first[:, : z + p]
+    head_start = inverse_f @ gcv._warm_start(trial, forward, first, warm)
+    head_smoothed = smoothed_run(filtered_run(head, head_start), smoothed[:, 2 * z + 3 * p])
+    start = squares(head_smoothed[:, :z], head[:, :z])
+    tail = last[:, p:]
+    tail_filtered = filtered[:, p : z + 2 * p]
+    after = inverse_s @ (transition @ (basis_f @ tail_filtered[:, -1]))
+    tail_smoothed = smoothed_run(tail_filtered, after)
+    end = squares(tail_smoothed[:, p:], tail[:, p:])
+    return start + end - periodic, start + end + periodic
+
+
+def _random_stable_design(rng, channels):
+    """A trial design of random noise levels, jerk intensity and slow rates (stable)."""
+    noise = {name: float(10.0 ** rng.uniform(-1, 1)) * NOISE_SCALE[name] for name in channels}
+    q = float(10.0 ** rng.uniform(-1, 7))
+    options = {
+        "bias_frequency": float(10.0 ** rng.uniform(-0.5, 0.5)),
+        "drift_frequency": float(10.0 ** rng.uniform(-0.3, 0.5)),
+    }
+    return gcv.trial_design(scaled_model(FS, noise, q, **options)), noise
+
+
+NOISE_SCALE = {"displacement": 2e-6, "velocity": 2e-4, "acceleration": 1e-2}
+CHANNEL_SETS = [("displacement", "acceleration"), ("displacement",), ("velocity", "acceleration")]
+
+
+@pytest.mark.parametrize("clean", [False, True], ids=["noisy", "noise-free"])
+def test_closed_form_edge_correction_equals_the_end_runs(clean):
+    """The closed-form ends against the runs sample by sample, on random stable designs."""
+    rng = np.random.default_rng(21)
+    compared = 0
+    for trial_index in range(12):
+        channels = CHANNEL_SETS[trial_index % len(CHANNEL_SETS)]
+        trial, noise = _random_stable_design(rng, channels)
+        measured, _ = _multisine(1 << 16, 30 + trial_index, channels)
+        if clean:  # the multisine without its noise: the residuals are the smoother's bias
+            truth_rng = np.random.default_rng(30 + trial_index)
+            measured = _noise_free_multisine(1 << 16, truth_rng, channels)
+        spectrum = _spectrum(measured, noise)
+        reference = _edge_correction_runs(trial, spectrum)
+        closed = gcv.edge_correction(trial, spectrum)
+        if reference is None:
+            assert closed is None, "the closed form ran a design too long for the segment"
+            continue
+        compared += 1
+        difference, magnitude = reference
+        # the correction is a difference of sums over 2 Z samples: its rounding is that of
+        # the sums (magnitude), the runs' own rounding a few 1e-15 of the states
+        np.testing.assert_allclose(
+            closed,
+            difference,
+            rtol=1e-10,
+            atol=1e-10 * magnitude,
+            err_msg=f"edge correction (whitened squares), design {trial_index} {channels}",
+        )
+    assert compared >= 8, f"only {compared} designs short enough for the edge runs"
+
+
+def _noise_free_multisine(n_samples, rng, channels):
+    """The motion of :func:`_multisine` without measurement noise (its own random tones)."""
+    t = np.arange(n_samples) / FS
+    freqs = rng.uniform(1.0, 40.0, 25)
+    phases = rng.uniform(0.0, 2 * np.pi, freqs.size)
+    amps = 1e-4 / np.sqrt(freqs)
+    w = 2 * np.pi * freqs
+    arg = w[:, None] * t[None, :] + phases[:, None]
+    truth = {
+        "displacement": amps @ np.sin(arg),
+        "velocity": (amps * w) @ np.cos(arg),
+        "acceleration": -(amps * w * w) @ np.sin(arg) + 3e-3,
+    }
+    return {name: truth[name] for name in channels}
+
+
+def test_closed_form_warm_start_equals_the_reverse_run():
+    """The warm start's reverse filter end state in closed form against the run."""
+    rng = np.random.default_rng(4)
+    for trial_index in range(6):
+        channels = CHANNEL_SETS[trial_index % len(CHANNEL_SETS)]
+        trial, noise = _random_stable_design(rng, channels)
+        measured, _ = _multisine(20_000, 50 + trial_index, channels)
+        scale = np.sqrt(np.diag(trial.model.noise_covariance)[: len(channels)])
+        y = _spectrum(measured, noise).segment * scale[:, None]
+        forward = _real_modal(trial.forward)
+        length = min(_decay_samples(forward[2], 1e-8), y.shape[1])
+        reference = gcv._warm_start(trial, forward, y, length)
+        closed = gcv._filter_end(trial, gcv._eigen(trial), y, length)
+        np.testing.assert_allclose(
+            closed,
+            reference,
+            rtol=1e-10,
+            atol=1e-10 * np.max(np.abs(reference)),
+            err_msg=f"warm-start state (scaled units), design {trial_index} {channels}",
+        )

@@ -163,7 +163,42 @@ def trial_design(model: ScaledModel, bias_start: float | None = None) -> TrialDe
     return TrialDesign(model, ks, forward, gain, smoothed, float(q_bias))
 
 
-def _response_terms(trial: TrialDesign, row_scale: np.ndarray, column_scale: np.ndarray):
+def _powers(values: np.ndarray, count: int) -> np.ndarray:
+    """values[:, None] ** arange(count) for complex ``values`` with |values| <= 1, shape
+    (n, count): the products of two tables of sqrt(count) powers each, |v|^k e^{j k arg v}
+    (rounding a few ulp beyond the k roundings of arg v and |v| that a recursion over k
+    samples carries as well), one complex product per entry."""
+    width = max(1, int(np.ceil(np.sqrt(count))))
+    rows = -(-count // width)
+    magnitude, phase = np.abs(values)[:, None], np.angle(values)[:, None]
+    fine = np.arange(width, dtype=float)
+    coarse = width * np.arange(rows, dtype=float)
+    small = magnitude**fine * np.exp(1j * phase * fine)
+    large = magnitude**coarse * np.exp(1j * phase * coarse)
+    table = large[:, :, None] * small[:, None, :]
+    return table.reshape(values.size, rows * width)[:, :count]
+
+
+@dataclass(frozen=True)
+class _Eigen:
+    """Eigenvalues and eigenvectors of a trial's filter matrix A and RTS gain G (complex),
+    computed once for its periodic residual and its edge correction."""
+
+    values_f: np.ndarray
+    vectors_f: np.ndarray
+    values_s: np.ndarray
+    vectors_s: np.ndarray
+
+
+def _eigen(trial: TrialDesign) -> _Eigen:
+    values_f, vectors_f = np.linalg.eig(trial.forward)
+    values_s, vectors_s = np.linalg.eig(trial.smoother)
+    return _Eigen(values_f, vectors_f, values_s, vectors_s)
+
+
+def _response_terms(
+    trial: TrialDesign, row_scale: np.ndarray, column_scale: np.ndarray, eigen=None
+):
     """Eigenvalues of G and A and the pole-pair coefficients of T (see
     :func:`measurement_response`), the rows of T multiplied by ``row_scale`` and its
     columns by ``column_scale``: ``(values_s, values_f, coefficients)``, coefficients of
@@ -171,8 +206,9 @@ def _response_terms(trial: TrialDesign, row_scale: np.ndarray, column_scale: np.
     model = trial.model
     m, n = len(model.channels), model.n_states
     rows = model.observation[:m]
-    values_f, vectors_f = np.linalg.eig(trial.forward)
-    values_s, vectors_s = np.linalg.eig(trial.smoother)
+    eigen = _eigen(trial) if eigen is None else eigen
+    values_f, vectors_f = eigen.values_f, eigen.vectors_f
+    values_s, vectors_s = eigen.values_s, eigen.vectors_s
     into_f = np.linalg.solve(vectors_f, trial.kalman[:, :m]) * column_scale[None, :]  # (n, m)
     between = np.linalg.solve(vectors_s, (np.eye(n) - trial.smoother @ _transition(n)) @ vectors_f)
     out_s = (rows @ vectors_s) * row_scale[:, None]  # (m, n)
@@ -262,12 +298,53 @@ def segment_residual(trial: TrialDesign, spectrum: SegmentSpectrum) -> float:
     return float(np.sum(((y - model.observation[:m] @ smoothed) / noise[:, None]) ** 2))
 
 
-def edge_correction(trial: TrialDesign, spectrum: SegmentSpectrum) -> float | None:
+def _filter_end(
+    trial: TrialDesign, eigen: _Eigen, y: np.ndarray, length: int, powers=None
+) -> np.ndarray:
+    """s_{-1} of the segment's smoothing (as :func:`_warm_start`), the reverse filter's last
+    state in closed form: V (lam^L (V^-1 s_start) + sum_t lam^t V^-1 K y'_t), y' the first
+    ``length`` samples of ``y`` (m, N) with the velocity's sign flipped (the run's inputs
+    in reverse order, t = 0 the first sample); ``powers``: lam^t for t = 0 .. ``length``
+    or more (:func:`_powers`), when the caller has them."""
+    length = min(length, y.shape[1])
+    model = trial.model
+    n, m = model.n_states, len(model.channels)
+    transition = _transition(n)
+    signs = np.array([-1.0 if name == "velocity" else 1.0 for name in model.channels])
+    guess = np.zeros(n)
+    for i, name in enumerate(model.channels):
+        guess[_ORDER[name]] = signs[i] * y[i, length - 1]
+    start = np.linalg.solve(transition, guess)
+    lam, vectors = eigen.values_f, eigen.vectors_f
+    into = np.linalg.solve(vectors, trial.kalman[:, :m] * signs[None, :])  # (n, m)
+    powers = _powers(lam, length) if powers is None else powers[:, :length]
+    weighted = y[:, :length] @ powers.T  # (m, n): sum_t y_t lam^t
+    modal = lam**length * np.linalg.solve(vectors, start) + np.einsum("la,al->l", into, weighted)
+    end = np.real(vectors @ modal)
+    flip = np.ones(n)
+    flip[1] = -1.0
+    return np.linalg.solve(transition, flip * end)
+
+
+def edge_correction(
+    trial: TrialDesign, spectrum: SegmentSpectrum, eigen: _Eigen | None = None
+) -> float | None:
     """Whitened residual sum of the segment's own ends minus that of the periodic wrap.
 
     Over the ``Z`` samples either side of the wrap (``Z`` the decay of the slowest mode to
     ``EDGE_DECAY``), each run with ``Z`` more samples before and after for its transients.
     None when the segment is shorter than ``EDGE_RUNS`` such spans.
+
+    Two runs over the measurements: the filter over the periodic extension around the
+    wrap (6 Z samples) and the RTS pass over its last 4 Z.  The segment's own ends differ
+    from them only by free responses (the warm start's filtered state at the segment's
+    start, the RTS end t_N = F s_{N-1} at its end), sums of eigenvalue powers, in closed
+    form: with A = V diag(lam) V^-1 and G = U diag(mu) U^-1, a filtered difference
+    V lam^(k+1) c gives the smoothed difference U e_j,
+    e_j = P lam^(j+1) - (P lam^(L+1)) mu^(L-j), P_il = (U^-1 (I - G F) V)_il c_l /
+    (1 - mu_i lam_l), over the L = 2 Z samples of the head run; the warm start's reverse
+    filter, a single end state, is a power-weighted sum (:func:`_filter_end`).  Equal to
+    running each end (tests/test_smoother_gcv.py keeps those runs as the reference).
     """
     model = trial.model
     m, n = len(model.channels), model.n_states
@@ -276,51 +353,52 @@ def edge_correction(trial: TrialDesign, spectrum: SegmentSpectrum) -> float | No
     total = spectrum.segment.shape[1]
     if EDGE_RUNS * span > total:
         return None
+    eigen = _eigen(trial) if eigen is None else eigen
     noise = np.sqrt(np.diag(model.noise_covariance)[:m])
-    z = p = span
-    # only the segment's first and last z + 2p samples are read, in scaled units
-    first = spectrum.segment[:, : z + 2 * p] * noise[:, None]
-    last = spectrum.segment[:, total - z - 2 * p :] * noise[:, None]
-    # the runs in modal coordinates: forward u_j = B_f u_{j-1} + V^-1 K y_j (filtered states
-    # V u), backward v_j = B_s v_{j+1} + W^-1 (I - G F) V u_j (smoothed states W v), and
-    # only the fitted measurements H W v formed over the samples
+    z = span
+    # only the segment's first and last 3 z samples are read, in scaled units
+    first = spectrum.segment[:, : 3 * z] * noise[:, None]
+    last = spectrum.segment[:, total - 3 * z :] * noise[:, None]
+    # the runs in real modal coordinates: forward u_j = B_f u_{j-1} + V^-1 K y_j (filtered
+    # states V u), backward v_j = B_s v_{j+1} + W^-1 (I - G F) V u_j (smoothed states W v)
     (basis_f, inverse_f, blocks_f), (basis_s, inverse_s, blocks_s) = forward, backward
     transition = _transition(n)
+    blend = np.eye(n) - trial.smoother @ transition
     into = inverse_f @ trial.kalman[:, :m]
-    between = inverse_s @ (np.eye(n) - trial.smoother @ transition) @ basis_f
-    out = model.observation[:m] @ basis_s
+    rows = model.observation[:m]
     weights = 1.0 / noise[:, None]
-
-    def filtered_run(data, start):  # modal filtered states over ``data`` from u_{-1}
-        return _run_modal(blocks_f, into @ data, start)
-
-    def smoothed_run(modal_filtered, after):  # modal smoothed states, v_L = ``after``
-        inputs = between @ np.ascontiguousarray(modal_filtered[:, ::-1])
-        return _run_modal(blocks_s, inputs, after)[:, ::-1]
-
-    def squares(modal_smoothed, data):
-        return float(np.sum(((data - out @ modal_smoothed) * weights) ** 2))
-
-    # the periodic extension around the wrap: index i is sample i - (z + 2p) mod N
+    # the periodic extension around the wrap: index i is sample i - 3 z mod N; filtered
+    # from rest 2 z samples before the first residual, smoothed from rest 2 z after the last
     wrapped = np.hstack([last, first])
-    filtered = filtered_run(wrapped, np.zeros(n))
-    smoothed = smoothed_run(filtered, np.zeros(n))
-    periodic = squares(smoothed[:, 2 * p : 2 * p + 2 * z], wrapped[:, 2 * p : 2 * p + 2 * z])
-    # the segment's first z samples: warm start, then the periodic state z + p samples in
-    warm = min(_decay_samples(forward[2], 1e-8), 1 << 20, total)
-    head = first[:, : z + p]
-    head_start = inverse_f @ _warm_start(trial, forward, first, warm)
-    head_smoothed = smoothed_run(filtered_run(head, head_start), smoothed[:, 2 * z + 3 * p])
-    start = squares(head_smoothed[:, :z], head[:, :z])
-    # its last z samples: the periodic filter run from z + p samples before the end (the
-    # periodic run itself over them: the same state and inputs), then the RTS end
-    # t_N = F s_{N-1} (so that t_{N-1} = s_{N-1})
-    tail = last[:, p:]
-    tail_filtered = filtered[:, p : z + 2 * p]
-    after = inverse_s @ (transition @ (basis_f @ tail_filtered[:, -1]))
-    tail_smoothed = smoothed_run(tail_filtered, after)
-    end = squares(tail_smoothed[:, p:], tail[:, p:])
-    return start + end - periodic
+    filtered = _run_modal(blocks_f, into @ wrapped, np.zeros(n))  # wrapped 0 .. 6 z
+    inputs = (inverse_s @ blend @ basis_f) @ filtered[:, : 2 * z - 1 : -1]
+    smoothed = _run_modal(blocks_s, inputs, np.zeros(n))[:, ::-1]  # wrapped 2 z .. 6 z
+    residual = (wrapped[:, 2 * z : 4 * z] - (rows @ basis_s) @ smoothed[:, : 2 * z]) * weights
+    periodic = float(np.sum(residual**2))
+    vectors_s, mu = eigen.vectors_s, eigen.values_s
+    out = rows @ vectors_s  # fitted measurements of U-coordinates (m, n)
+    # the segment's first z samples (wrapped 3 z .. 4 z): the head run from the warm start
+    # over wrapped 3 z .. 5 z, its RTS pass from the periodic smoothed state at 5 z
+    lam, vectors_f = eigen.values_f, eigen.vectors_f
+    warm = min(_decay_samples(forward[2], 1e-8), 1 << 20, total)  # (< z: 1e-8 < EDGE_DECAY)
+    lam_powers = _powers(lam, max(z, warm) + 1)  # lam^0 .. lam^z: the warm start's, the head's
+    mu_powers = _powers(mu, z + 1)[:, :0:-1]  # mu^z .. mu^1: the tail's (and the head's)
+    filtered_gap = _filter_end(trial, eigen, first, warm, lam_powers)
+    c = np.linalg.solve(vectors_f, filtered_gap - basis_f @ filtered[:, 3 * z - 1])
+    length = 2 * z
+    coupling = np.linalg.solve(vectors_s, blend @ vectors_f) * c[None, :]
+    coupling /= 1.0 - np.multiply.outer(mu, lam)
+    # e_j = P lam^(j+1) - (P lam^(2z+1)) mu^z mu^(z-j), j = 0 .. z-1
+    late = (coupling @ lam ** (length + 1)) * mu**z
+    head = (out @ coupling) @ lam_powers[:, 1:] - (out * late[None, :]) @ mu_powers
+    start_sum = float(np.sum((residual[:, z:] - np.real(head) * weights) ** 2))
+    # its last z samples (wrapped 2 z .. 3 z): the periodic filter, then the RTS end
+    # t_N = F s_{N-1} in place of the periodic smoothed state at 3 z
+    after = transition @ (basis_f @ filtered[:, 3 * z - 1])
+    smoothed_gap = np.linalg.solve(vectors_s, after - basis_s @ smoothed[:, z])
+    tail = (out * smoothed_gap[None, :]) @ mu_powers
+    end_sum = float(np.sum((residual[:, :z] - np.real(tail) * weights) ** 2))
+    return start_sum + end_sum - periodic
 
 
 def frequency_gcv(trial: TrialDesign, spectrum: SegmentSpectrum) -> float:
@@ -342,11 +420,12 @@ def frequency_gcv(trial: TrialDesign, spectrum: SegmentSpectrum) -> float:
     if not np.isfinite(hat) or hat >= m:
         return np.inf
     try:
-        edges = edge_correction(trial, spectrum)
+        eigen = _eigen(trial)
+        edges = edge_correction(trial, spectrum, eigen)
         if edges is None:
             residual = segment_residual(trial, spectrum)
         else:
-            residual = _periodic_residual(trial, spectrum, noise) + edges
+            residual = _periodic_residual(trial, spectrum, noise, eigen) + edges
     except InputError:  # a modal form too ill-conditioned to run: not a usable design
         return np.inf
     if not np.isfinite(residual):
@@ -354,14 +433,17 @@ def frequency_gcv(trial: TrialDesign, spectrum: SegmentSpectrum) -> float:
     return residual / spectrum.segment.size / (1.0 - hat / m) ** 2
 
 
-def _periodic_residual(trial: TrialDesign, spectrum: SegmentSpectrum, noise) -> float:
+def _periodic_residual(
+    trial: TrialDesign, spectrum: SegmentSpectrum, noise, eigen: _Eigen | None = None
+) -> float:
     """Sum over bands of trace(E S E^H), E = I - T whitened: the periodic residual.
 
     E S by columns of E (m broadcast products, cheaper than numpy's batched matmul of
     2 x 2 matrices), then the trace as one ``vdot``.
     """
     m = noise.size
-    whitened = _response(_response_terms(trial, 1.0 / noise, noise), spectrum.phasor, m)
+    terms = _response_terms(trial, 1.0 / noise, noise, eigen)
+    whitened = _response(terms, spectrum.phasor, m)
     error = np.negative(whitened, out=whitened)
     for i in range(m):
         error[:, i, i] += 1.0
