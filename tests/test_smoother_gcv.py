@@ -401,3 +401,48 @@ def test_closed_form_warm_start_equals_the_reverse_run():
             atol=1e-10 * np.max(np.abs(reference)),
             err_msg=f"warm-start state (scaled units), design {trial_index} {channels}",
         )
+
+
+def _double_sum_response(trial, phasor, row_scale, column_scale):
+    """T as the double sum over eigenvalue pairs (the former evaluation, the reference):
+    sum_ij C_ij / ((1 - mu_i z)(1 - lambda_j / z))."""
+    model = trial.model
+    m, n = len(model.channels), model.n_states
+    values_f, vectors_f = np.linalg.eig(trial.forward)
+    values_s, vectors_s = np.linalg.eig(trial.smoother)
+    into_f = np.linalg.solve(vectors_f, trial.kalman[:, :m]) * column_scale[None, :]
+    between = np.linalg.solve(vectors_s, (np.eye(n) - trial.smoother @ _transition(n)) @ vectors_f)
+    out_s = (model.observation[:m] @ vectors_s) * row_scale[:, None]
+    coefficients = np.einsum("ai,ij,jb->ijab", out_s, between, into_f)
+    outer = 1.0 / (1.0 - np.multiply.outer(phasor, values_s))
+    inner = 1.0 / (1.0 - np.multiply.outer(phasor.conj(), values_f))
+    return np.einsum("ki,kj,ijab->kab", outer, inner, coefficients)
+
+
+def test_partial_fraction_response_equals_the_double_sum():
+    """T in partial fractions against the double sum, and the periodic residual with it."""
+    rng = np.random.default_rng(9)
+    for trial_index in range(9):
+        channels = CHANNEL_SETS[trial_index % len(CHANNEL_SETS)]
+        trial, noise = _random_stable_design(rng, channels)
+        measured, _ = _multisine(1 << 15, 60 + trial_index, channels)
+        spectrum = _spectrum(measured, noise)
+        m = len(channels)
+        scale = np.sqrt(np.diag(trial.model.noise_covariance)[:m])
+        reference = _double_sum_response(trial, spectrum.phasor, 1.0 / scale, scale)
+        closed = gcv._response(gcv._response_terms(trial, 1.0 / scale, scale), spectrum.phasor, m)
+        np.testing.assert_allclose(
+            closed,
+            reference,
+            rtol=0.0,
+            atol=1e-12 * max(1.0, np.max(np.abs(reference))),
+            err_msg=f"T (whitened, dimensionless), design {trial_index} {channels}",
+        )
+        error = np.eye(m) - reference
+        periodic = np.real(np.einsum("kab,kbc,kac->", error, spectrum.cross, error.conj()))
+        np.testing.assert_allclose(
+            gcv._periodic_residual(trial, spectrum, scale),
+            periodic,
+            rtol=1e-10,
+            err_msg=f"periodic residual (whitened squares), design {trial_index} {channels}",
+        )

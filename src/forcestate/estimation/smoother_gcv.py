@@ -199,10 +199,17 @@ def _eigen(trial: TrialDesign) -> _Eigen:
 def _response_terms(
     trial: TrialDesign, row_scale: np.ndarray, column_scale: np.ndarray, eigen=None
 ):
-    """Eigenvalues of G and A and the pole-pair coefficients of T (see
-    :func:`measurement_response`), the rows of T multiplied by ``row_scale`` and its
-    columns by ``column_scale``: ``(values_s, values_f, coefficients)``, coefficients of
-    shape (n_states, n_states * m * m) indexed [j, (i, a, b)]."""
+    """The partial fractions of T (see :func:`measurement_response`), the rows of T
+    multiplied by ``row_scale`` and its columns by ``column_scale``:
+    ``(values_s, values_f, residues, constant)``, T(z) = sum_i D_i / (1 - mu_i z) +
+    sum_j E_j / (1 - lambda_j / z) - F with ``residues`` the rows D_i then E_j, shape
+    (2 n_states, m * m), and ``constant`` F, shape (m * m,).
+
+    1 / ((1 - mu z)(1 - lambda / z)) = (1 / (1 - mu z) + 1 / (1 - lambda / z) - 1) /
+    (1 - mu lambda), so D_i = sum_j C_ij / (1 - mu_i lambda_j), E_j = sum_i C_ij /
+    (1 - mu_i lambda_j), F = sum_ij C_ij / (1 - mu_i lambda_j): 2 n terms a frequency in
+    place of n^2 (equal to the double sum to a few 1e-14 of T, tests/test_smoother_gcv.py).
+    """
     model = trial.model
     m, n = len(model.channels), model.n_states
     rows = model.observation[:m]
@@ -212,21 +219,27 @@ def _response_terms(
     into_f = np.linalg.solve(vectors_f, trial.kalman[:, :m]) * column_scale[None, :]  # (n, m)
     between = np.linalg.solve(vectors_s, (np.eye(n) - trial.smoother @ _transition(n)) @ vectors_f)
     out_s = (rows @ vectors_s) * row_scale[:, None]  # (m, n)
-    coefficients = np.einsum("ai,ij,jb->jiab", out_s, between, into_f).reshape(n, n * m * m)
-    return values_s, values_f, coefficients
+    weighted = between / (1.0 - np.multiply.outer(values_s, values_f))
+    left = weighted @ into_f  # (n, m): D_i = outer(out_s[:, i], left[i])
+    right = out_s @ weighted  # (m, n): E_j = outer(right[:, j], into_f[j])
+    residues = np.concatenate(
+        [
+            (out_s.T[:, :, None] * left[:, None, :]).reshape(n, m * m),
+            (right.T[:, :, None] * into_f[:, None, :]).reshape(n, m * m),
+        ]
+    )
+    return values_s, values_f, residues, (out_s @ left).reshape(m * m)
 
 
 def _response(terms, phasor: np.ndarray, m: int) -> np.ndarray:
     """T at the unit phasors ``phasor`` = e^{j theta} from :func:`_response_terms`,
-    shape (n_freq, m, m): sum over i of 1/(1 - mu_i z) times (sum over j of
-    1/(1 - lambda_j / z) C_ij), the inner sums one matrix product over all frequencies."""
-    values_s, values_f, coefficients = terms
-    mm = m * m
-    inner = (1.0 / (1.0 - np.multiply.outer(phasor.conj(), values_f))) @ coefficients
-    outer = 1.0 / (1.0 - np.multiply.outer(phasor, values_s))
-    response = outer[:, :1] * inner[:, :mm]
-    for i in range(1, values_s.size):
-        response += outer[:, i : i + 1] * inner[:, i * mm : (i + 1) * mm]
+    shape (n_freq, m, m): one matrix product over all frequencies."""
+    values_s, values_f, residues, constant = terms
+    products = np.concatenate(
+        [np.multiply.outer(phasor, values_s), np.multiply.outer(phasor.conj(), values_f)], axis=1
+    )
+    response = np.reciprocal(np.subtract(1.0, products, out=products), out=products) @ residues
+    response -= constant
     return response.reshape(-1, m, m)
 
 
@@ -236,8 +249,8 @@ def measurement_response(trial: TrialDesign, theta: np.ndarray) -> np.ndarray:
     The forward filter (I - A e^{-j theta})^-1 K, then the RTS pass
     (I - G e^{j theta})^-1 (I - G F), then H, each through the eigenvectors of A and G:
     T = sum over eigenvalue pairs (i, j) of C_ij / ((1 - mu_i z)(1 - lambda_j / z)), with
-    C_ij = (H U)[:, i] (U^-1 (I - G F) V)[i, j] (V^-1 K)[j, :], one matrix product over
-    all frequencies.
+    C_ij = (H U)[:, i] (U^-1 (I - G F) V)[i, j] (V^-1 K)[j, :], in partial fractions
+    (:func:`_response_terms`), one matrix product over all frequencies.
     """
     m = len(trial.model.channels)
     ones = np.ones(m)
