@@ -137,9 +137,10 @@ def _positive(value, name: str) -> float:
     return value
 
 
-def _real_modal(matrix: np.ndarray):
-    """Real block-diagonal form matrix = V B V^-1 as (V, V^-1, blocks)."""
-    values, vectors = np.linalg.eig(matrix)
+def _real_modal(matrix: np.ndarray, eig: tuple | None = None):
+    """Real block-diagonal form matrix = V B V^-1 as (V, V^-1, blocks); ``eig``: the
+    ``numpy.linalg.eig`` of ``matrix`` when the caller has it."""
+    values, vectors = np.linalg.eig(matrix) if eig is None else eig
     columns, blocks, done = [], [], np.zeros(values.size, dtype=bool)
     for i, lam in enumerate(values):
         if done[i]:
@@ -213,19 +214,27 @@ def _doubling_dare(a, b, q, r, max_iterations: int = 200) -> np.ndarray:
     return hk
 
 
-def _eigen_dare(a, b, q, r, tolerance: float = 1e-10) -> np.ndarray | None:
+def _dare_constants(a, b, r) -> tuple:
+    """(g, a^-T, g a^-T), g = b r^-1 b^T: what :func:`_eigen_dare` forms from ``a``, ``b``
+    and ``r`` alone, for calls that share them (the pole placement's)."""
+    g = b @ np.linalg.solve(r, b.T)
+    a_inv_t = np.linalg.inv(a).T
+    return g, a_inv_t, g @ a_inv_t
+
+
+def _eigen_dare(
+    a, b, q, r, tolerance: float = 1e-10, constants: tuple | None = None
+) -> np.ndarray | None:
     """X = a^T X a - a^T X b (r + b^T X b)^-1 b^T X a + q from the stable eigenvectors.
 
     The eigenvector method (Laub 1979, for an invertible ``a``) on the 2n x 2n symplectic
     matrix: 0.1 ms for n = 4 where ``solve_discrete_are`` takes about 1 ms, to 1e-9 or
     better relative.  None when its residual exceeds ``tolerance`` of the solution's
     largest entry (nearly coincident reciprocal eigenvalues); the caller then takes
-    another method.
+    another method.  ``constants``: :func:`_dare_constants` of ``a``, ``b``, ``r``.
     """
     n = a.shape[0]
-    g = b @ np.linalg.solve(r, b.T)
-    a_inv_t = np.linalg.inv(a).T
-    g_a = g @ a_inv_t
+    g, a_inv_t, g_a = _dare_constants(a, b, r) if constants is None else constants
     symplectic = np.empty((2 * n, 2 * n))  # [[a + g a^-T q, -g a^-T], [-a^-T q, a^-T]]
     symplectic[:n, :n] = a + g_a @ q
     symplectic[:n, n:] = -g_a
@@ -289,7 +298,13 @@ def discrete_lyapunov(a: np.ndarray, q: np.ndarray) -> np.ndarray:
 
 
 def _kalman(
-    n: int, q_jerk: float, q_bias: float, hs: np.ndarray, rs: np.ndarray, fast: bool = False
+    n: int,
+    q_jerk: float,
+    q_bias: float,
+    hs: np.ndarray,
+    rs: np.ndarray,
+    fast: bool = False,
+    constants: tuple | None = None,
 ):
     """Steady-state prediction covariance, Kalman gain and filter matrix (scaled units).
 
@@ -302,10 +317,11 @@ def _kalman(
     ``fast`` (the trial designs of the jerk search): the eigenvector solution is kept
     with a residual up to 1e-10 of its largest entry; the final design keeps it only up
     to 1e-13 and otherwise takes doubling (an acceleration-only design: eigenvectors
-    2e-11, doubling 2e-15, 1.6e-9 apart).
+    2e-11, doubling 2e-15, 1.6e-9 apart).  ``constants``: :func:`_dare_constants` of
+    (F^T, H^T, R), shared by the pole placement's calls.
     """
     fs_, qd = process_noise(n, q_jerk, q_bias)
-    pred = _eigen_dare(fs_.T, hs.T, qd, rs, 1e-10 if fast else 1e-13)
+    pred = _eigen_dare(fs_.T, hs.T, qd, rs, 1e-10 if fast else 1e-13, constants)
     if pred is None:  # nearly coincident reciprocal eigenvalues (the extreme trial bands)
         try:
             pred = _doubling_dare(fs_.T, hs.T, qd, rs)
@@ -432,19 +448,20 @@ def placed_kalman(model: ScaledModel, bias_start: float | None = None, fast: boo
     pole sits at w_b.  Returns ``(pred, ks, forward_matrix, qd, q_bias)`` (scaled units).
     """
     n, hs, rs = model.n_states, model.observation, model.noise_covariance
+    constants = _dare_constants(_transition(n).T, hs.T, rs)
     q_bias = 0.0
     if model.bias_rate is not None:
         wb, info = model.bias_rate, model.info
         lowfreq = info.get("displacement", 0.0) / wb**4 + info.get("velocity", 0.0) / wb**2
         q_bias = wb**2 / lowfreq if bias_start is None else float(bias_start)
         for _ in range(8):
-            pred, ks, forward_matrix, _ = _kalman(n, model.jerk, q_bias, hs, rs, fast)
+            pred, ks, forward_matrix, _ = _kalman(n, model.jerk, q_bias, hs, rs, fast, constants)
             slowest = -np.log(np.max(np.abs(np.linalg.eigvals(forward_matrix))))
             ratio = wb / max(slowest, 1e-300)
             q_bias *= min(ratio, 1e4) ** 2  # at most 1e8 a step (no overflow)
             if abs(np.log(ratio)) < 1e-2:
                 break
-    pred, ks, forward_matrix, qd = _kalman(n, model.jerk, q_bias, hs, rs, fast)
+    pred, ks, forward_matrix, qd = _kalman(n, model.jerk, q_bias, hs, rs, fast, constants)
     return pred, ks, forward_matrix, qd, q_bias
 
 

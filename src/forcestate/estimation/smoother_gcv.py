@@ -235,9 +235,10 @@ def _response(terms, phasor: np.ndarray, m: int) -> np.ndarray:
     """T at the unit phasors ``phasor`` = e^{j theta} from :func:`_response_terms`,
     shape (n_freq, m, m): one matrix product over all frequencies."""
     values_s, values_f, residues, constant = terms
-    products = np.concatenate(
-        [np.multiply.outer(phasor, values_s), np.multiply.outer(phasor.conj(), values_f)], axis=1
-    )
+    n_s = values_s.size
+    products = np.empty((phasor.size, n_s + values_f.size), dtype=complex)
+    np.multiply(phasor[:, None], values_s, out=products[:, :n_s])
+    np.multiply(phasor.conj()[:, None], values_f, out=products[:, n_s:])
     response = np.reciprocal(np.subtract(1.0, products, out=products), out=products) @ residues
     response -= constant
     return response.reshape(-1, m, m)
@@ -361,12 +362,13 @@ def edge_correction(
     """
     model = trial.model
     m, n = len(model.channels), model.n_states
-    forward, backward = _real_modal(trial.forward), _real_modal(trial.smoother)
+    eigen = _eigen(trial) if eigen is None else eigen
+    forward = _real_modal(trial.forward, (eigen.values_f, eigen.vectors_f))
+    backward = _real_modal(trial.smoother, (eigen.values_s, eigen.vectors_s))
     span = max(_decay_samples(forward[2], EDGE_DECAY), _decay_samples(backward[2], EDGE_DECAY))
     total = spectrum.segment.shape[1]
     if EDGE_RUNS * span > total:
         return None
-    eigen = _eigen(trial) if eigen is None else eigen
     noise = np.sqrt(np.diag(model.noise_covariance)[:m])
     z = span
     # only the segment's first and last 3 z samples are read, in scaled units
