@@ -215,11 +215,11 @@ def _doubling_dare(a, b, q, r, max_iterations: int = 200) -> np.ndarray:
 
 
 def _dare_constants(a, b, r) -> tuple:
-    """(g, a^-T, g a^-T), g = b r^-1 b^T: what :func:`_eigen_dare` forms from ``a``, ``b``
+    """(a^-T, g a^-T), g = b r^-1 b^T: what :func:`_eigen_dare` forms from ``a``, ``b``
     and ``r`` alone, for calls that share them (the pole placement's)."""
     g = b @ np.linalg.solve(r, b.T)
     a_inv_t = np.linalg.inv(a).T
-    return g, a_inv_t, g @ a_inv_t
+    return a_inv_t, g @ a_inv_t
 
 
 def _eigen_dare(
@@ -234,7 +234,7 @@ def _eigen_dare(
     another method.  ``constants``: :func:`_dare_constants` of ``a``, ``b``, ``r``.
     """
     n = a.shape[0]
-    g, a_inv_t, g_a = _dare_constants(a, b, r) if constants is None else constants
+    a_inv_t, g_a = _dare_constants(a, b, r) if constants is None else constants
     symplectic = np.empty((2 * n, 2 * n))  # [[a + g a^-T q, -g a^-T], [-a^-T q, a^-T]]
     symplectic[:n, :n] = a + g_a @ q
     symplectic[:n, n:] = -g_a
