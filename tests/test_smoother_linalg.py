@@ -286,3 +286,41 @@ def test_design_reads_a_bounded_part_of_long_records(monkeypatch):
         )
     assert seen["segment"] == [1 << 17, 1 << 17], "jerk-search segment length [samples]"
     assert max(seen["floor"]) <= smoother_noise.FLOOR_SAMPLES, "noise-floor samples read"
+
+
+# design_smoother estimating everything (noise levels and jerk intensity) on the seeded
+# multisine (300 000 samples, seed 7) as the per-sample edge runs and the double-sum T
+# computed it (before their closed forms): jerk intensity [m^2/s^5], K[0, 0] (SI),
+# smoothed velocity std [m/s]
+ESTIMATED_DESIGNS = {
+    ("displacement", "acceleration"): (
+        4.10173422638002,
+        0.13748714101780354,
+        3.871794825399047e-05,
+    ),
+    ("velocity", "acceleration"): (
+        1.7805608097265206,
+        0.0009101851899594985,
+        3.793237123959957e-05,
+    ),
+}
+
+
+@pytest.mark.parametrize("channels", list(ESTIMATED_DESIGNS))
+def test_estimated_design_equals_the_design_before_the_closed_forms(channels):
+    from forcestate.estimation import design_smoother
+    from test_smoother_gcv import _multisine
+
+    measured, _ = _multisine(300_000, 7, channels)
+    gains = design_smoother(FS, **OPTIONS, **measured)
+    assert gains.estimated == (*channels, "jerk_intensity"), "what the design estimated"
+    jerk, gain, velocity_std = ESTIMATED_DESIGNS[channels]
+    np.testing.assert_allclose(
+        gains.jerk_intensity, jerk, rtol=1e-12, err_msg="jerk intensity (the search's choice)"
+    )
+    np.testing.assert_allclose(
+        gains.kalman_gain[0, 0], gain, rtol=1e-9, err_msg="Kalman gain K[0, 0]"
+    )
+    np.testing.assert_allclose(
+        gains.std["velocity"], velocity_std, rtol=1e-9, err_msg="smoothed velocity std"
+    )
