@@ -26,9 +26,9 @@ ends: there the segment's smoothing has its warm start and its RTS end (filter-q
 estimates), the periodic one the wrap from the last sample to the first.  Those ends are
 run in the time domain (:func:`edge_correction`: two runs over the wrap, the ends' own
 warm start and RTS end as free responses in closed form): the periodic residual over
-``Z`` samples either side of the wrap is replaced by the residual of the segment's own smoothing over
-its first and last ``Z`` samples, ``Z`` the samples over which the slowest mode of the
-filter and smoother decays to 1e-8.  The score is then that of the time-domain
+``Z`` samples either side of the wrap is replaced by the residual of the segment's own
+smoothing over its first and last ``Z`` samples, ``Z`` the samples over which the
+slowest mode of the filter and smoother decays to 1e-8.  The score is then that of the time-domain
 smoothing to a few 1e-6 (tests/test_smoother_gcv.py), at a cost bounded by the smoother's
 memory, not the segment's length.  A trial design whose memory is more than 1/``EDGE_RUNS``
 of the segment is scored by smoothing the segment whole instead (:func:`segment_residual`).
