@@ -29,9 +29,10 @@ warm start and RTS end as free responses in closed form): the periodic residual 
 ``Z`` samples either side of the wrap is replaced by the residual of the segment's own
 smoothing over its first and last ``Z`` samples, ``Z`` the samples over which the
 slowest mode of the filter and smoother decays to ``EDGE_DECAY``.  The score is then that
-of the time-domain smoothing to a few 1e-6 (tests/test_smoother_gcv.py), at a cost bounded by the smoother's
-memory, not the segment's length.  A trial design whose memory is more than 1/``EDGE_RUNS``
-of the segment is scored by smoothing the segment whole instead (:func:`segment_residual`).
+of the time-domain smoothing to a few 1e-6 (tests/test_smoother_gcv.py), at a cost
+bounded by the smoother's memory, not the segment's length.  A trial design whose memory
+is more than 1/``EDGE_RUNS`` of the segment is scored by smoothing the segment whole
+instead (:func:`segment_residual`).
 """
 
 from __future__ import annotations
