@@ -64,6 +64,27 @@ class Blocks:
         self.count = (self.stops - self.starts).astype(float)
         self.n_rows = n
 
+    @classmethod
+    def split(cls, n: int, n_first: int) -> Blocks:
+        """The cells of ``n`` rows whose first ``n_first`` lie in half 0, without a
+        per-row array (the streamed selection): the same cells as ``Blocks(half)``."""
+        self = cls.__new__(cls)
+        count = int(max(2, min(N_BATCHES, n // 8)))
+        span = 2 * count
+        # fine(i) = i 2c // n steps up at i = ceil(j n / 2c); the half at n_first
+        steps = [(j * n + span - 1) // span for j in range(1, span)]
+        starts = np.unique(np.array([0, *steps, n_first], dtype=np.int64))
+        starts = starts[(starts < n) | (starts == 0)]
+        self.starts = starts
+        self.stops = np.r_[starts[1:], n].astype(starts.dtype)
+        self.fine = np.minimum((starts * span) // max(n, 1), span - 1)
+        self.half = (starts >= n_first).astype(int)
+        self.batch = self.fine // 2
+        self.fold = (self.fine * N_FOLDS) // span
+        self.count = (self.stops - self.starts).astype(float)
+        self.n_rows = n
+        return self
+
     @property
     def n_cells(self) -> int:
         return self.starts.size
@@ -135,16 +156,32 @@ class ColumnStats:
     """
 
     def __init__(self, blocks: Blocks, keys, base, builder=None, chunked=False):
+        parts = [np.asarray(p, float) for p in base]
+        self._start(blocks, keys, parts, blocks.gram(parts), builder, chunked)
+
+    @classmethod
+    def of_cells(cls, blocks: Blocks, keys, cell_gram: np.ndarray) -> ColumnStats:
+        """Statistics from per-cell products merged elsewhere (the streamed selection).
+
+        ``cell_gram`` (n_cells, k, k) holds the products of the ``keys`` columns in
+        each cell of ``blocks``; there is no builder, so every key a fit asks for must
+        be one of ``keys``.
+        """
+        self = cls.__new__(cls)
+        self._start(blocks, keys, [], np.asarray(cell_gram, float), None, False)
+        return self
+
+    def _start(self, blocks, keys, parts, base_gram, builder, chunked) -> None:
         self.blocks = blocks
         self.builder = builder
         self.chunked = chunked
         self.base_keys = list(keys)
         self._index = {key: j for j, key in enumerate(self.base_keys)}
-        self._parts = [np.asarray(p, float) for p in base]
+        self._parts = parts
         self._where = []  # (part, column) of each base key
         for index, part in enumerate(self._parts):
             self._where += [(index, j) for j in range(part.shape[1])]
-        self._base_gram = blocks.gram(self._parts)
+        self._base_gram = base_gram
         self._with_base = {}  # key -> (n_cells, n_base) products with the base columns
         self._pairs = {}  # frozenset of two non-base keys -> (n_cells,)
         self._totals = {}  # (key, key) -> sum over the cells

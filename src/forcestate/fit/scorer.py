@@ -38,19 +38,34 @@ def autocorrelation_time(residual: np.ndarray) -> float:
     r = np.asarray(residual, float) - np.mean(residual)
     n = r.size
     for lags in (DIRECT_LAGS, None):
-        acov = _autocovariance(r, lags)
-        if acov[0] <= 0:
-            return 1.0
-        rho = acov / acov[0]
-        tau, ended = -1.0, False
-        for start in range(0, rho.size - 1, 2):
-            pair = rho[start] + rho[start + 1]
-            if pair <= 0:
-                ended = True
-                break
-            tau += 2.0 * pair
-        if ended or rho.size >= n:
+        tau = time_from_autocovariance(_autocovariance(r, lags), n)
+        if tau is not None:
+            return tau
+    return 1.0  # not reached: every lag ends the sequence
+
+
+def time_from_autocovariance(acov: np.ndarray, n_rows: int) -> float | None:
+    """Geyer's initial positive sequence from the autocovariances ``acov`` [samples].
+
+    ``acov[k]`` is the lag-k autocovariance of a mean-free series of ``n_rows`` rows
+    (lags 0 .. len(acov) - 1).  None when the sequence has not ended within the lags
+    given and they are fewer than ``n_rows`` (more lags are needed).  The one rule of
+    the in-memory residual (:func:`autocorrelation_time`) and of the streamed one, whose
+    autocovariances are merged from per-chunk lagged sums
+    (:mod:`forcestate.fit.selection_stats`).
+    """
+    if acov[0] <= 0:
+        return 1.0
+    rho = acov / acov[0]
+    tau, ended = -1.0, False
+    for start in range(0, rho.size - 1, 2):
+        pair = rho[start] + rho[start + 1]
+        if pair <= 0:
+            ended = True
             break
+        tau += 2.0 * pair
+    if not ended and rho.size < n_rows:
+        return None
     return float(max(tau, 1.0))
 
 
@@ -154,6 +169,20 @@ class _Scorer:
         builder = self._build_rows if pointwise else self._build_key
         self.stats = ColumnStats(self.blocks, keys, parts, builder, chunked=pointwise)
         self.open_below = set()  # shape names whose lower bound is not degenerate
+
+    @classmethod
+    def of_stats(cls, stats: ColumnStats, *, has_extra: bool, ranges, library) -> _Scorer:
+        """A scorer on statistics merged elsewhere (the streamed selection), no rows.
+
+        Only shape-free candidates: a term at a new shape value would need a pass over
+        the rows, which this scorer does not have.
+        """
+        self = cls.__new__(cls)
+        self.build, self.target, self.ranges = None, None, ranges
+        self.extra = EXTRA if has_extra else None  # only tested against None
+        self.library, self.order, self.blocks = tuple(library), None, stats.blocks
+        self.pointwise, self.stats, self.open_below = False, stats, set()
+        return self
 
     def _build_rows(self, key, start, stop):
         """Rows start:stop (record order) of a term at a shape value."""

@@ -490,16 +490,43 @@ def select_terms(
     )
     if stacked is not None:
         scorer.open_below = {"v_s"}
-    n_eff = max(n / tau, 2.0 * len(library))
-    path.append(f"tau = {tau:.2f}")
-    chosen, shape, best, bic = _stepwise(scorer, library, n, n_eff, (), {}, path)
-    path.append("rule:")
     rows = Rows(
         half,
         None if mass_rows is None else np.asarray(mass_rows, float)[order],
         min_effect,
         extra_column is not None,
     )
+    return search_terms(scorer, library, n, tau, rows, path, allow_memory=allow_memory)
+
+
+def search_terms(scorer, library, n, tau, rows, path, *, allow_memory=False) -> Selection:
+    """The search and the rule on a scorer's statistics (the rows are no longer needed).
+
+    The one search of the in-memory selection (:func:`select_terms`) and of the streamed
+    one (:func:`forcestate.fit.selection_stats.select_from_chunks`).
+
+    Parameters
+    ----------
+    scorer : _Scorer
+        The per-block statistics of the candidate library.
+    library : tuple of str
+        Candidate terms (checked).
+    n : float
+        Rows of the BIC (fitted rows plus tau per breakaway row).
+    tau : float
+        Autocorrelation time of the plain library's residual [samples].
+    rows : Rows
+        The floor, the mass test (``rows.mass_force`` not None) and the extra column.
+    path : list of str
+        The search path so far (appended to).
+    allow_memory : bool
+        Memory terms were candidates.
+    """
+    min_effect = rows.min_effect
+    n_eff = max(n / tau, 2.0 * len(library))
+    path.append(f"tau = {tau:.2f}")
+    chosen, shape, best, bic = _stepwise(scorer, library, n, n_eff, (), {}, path)
+    path.append("rule:")
     test = _tester(scorer, rows)
     chosen, shape = _apply_rule(scorer, library, chosen, shape, test, min_effect, path)
     rss, shape, _ = scorer.fit(chosen, shape)

@@ -39,17 +39,11 @@ def stick_stack(build_design, target, stick_rows, tau, residual, plain):
     target, the number of breakaway rows, their scatter and their weight.
     """
     build_stick, stick_target = stick_rows[0], np.asarray(stick_rows[1], float)
-    m = stick_target.size
-    if m < MIN_STICK_ROWS:
-        return None
-    basis = _orthonormal(build_stick(plain, {}))
-    rest = stick_target - basis @ (basis.T @ stick_target)
-    dof = m - basis.shape[1]
-    sigma_b = np.sqrt(float(rest @ rest) / max(dof, 1))
     sigma = np.sqrt(float(residual @ residual) / target.size)
-    if dof < MIN_STICK_ROWS // 2 or not sigma_b > 0 or not sigma > 0:
+    weighted = stick_weight(build_stick, stick_target, plain, tau, sigma)
+    if weighted is None:
         return None
-    weight = np.sqrt(tau) * sigma / sigma_b
+    m, sigma_b, weight = weighted
 
     n_fit = target.size
 
@@ -67,6 +61,25 @@ def stick_stack(build_design, target, stick_rows, tau, residual, plain):
         return out
 
     return stacked, np.concatenate([target, weight * stick_target]), m, sigma_b, weight
+
+
+def stick_weight(build_stick, stick_target, plain, tau, sigma):
+    """(m, sigma_b, weight) of the breakaway rows, or None when they are too few.
+
+    ``sigma`` [N] is the RMS residual of the plain library on the fitted rows, ``tau``
+    its autocorrelation time; the rows weigh sqrt(tau) sigma / sigma_b (sigma_b their
+    scatter about the plain library), as :func:`stick_stack` stacks them.
+    """
+    m = stick_target.size
+    if m < MIN_STICK_ROWS:
+        return None
+    basis = _orthonormal(build_stick(plain, {}))
+    rest = stick_target - basis @ (basis.T @ stick_target)
+    dof = m - basis.shape[1]
+    sigma_b = np.sqrt(float(rest @ rest) / max(dof, 1))
+    if dof < MIN_STICK_ROWS // 2 or not sigma_b > 0 or not sigma > 0:
+        return None
+    return m, sigma_b, np.sqrt(tau) * sigma / sigma_b
 
 
 def plain_residual(plain_columns, used, target, extra):
