@@ -37,6 +37,8 @@ def unstreamed_option(args) -> str | None:
     if args.plots:
         return "--plots"
     terms = [t.strip() for t in args.terms.split(",")]
+    if terms == ["auto"]:  # forcestate.fit.selection_stats has the statistics, not wired here
+        return "--terms auto (term selection; select in memory, then stream the chosen terms)"
     unknown = [t for t in terms if t not in TERM_CODES]
     if unknown:
         return f"--terms {','.join(unknown)} (streamed terms: {', '.join(TERM_CODES)})"
