@@ -6,9 +6,9 @@ the in-memory ``terms="auto"`` selection are taken once (the pipeline's FitData)
 :func:`forcestate.fit.selection_stats.select_from_chunks` (``--chunk-size`` samples a
 chunk, default 262144) run on them: CPU seconds (process time) and the peak of the
 numpy/Python allocations during each call (tracemalloc), the chosen terms and the
-largest relative difference of the JSON numbers (cv_gain apart: 1 - a ratio, compared
-absolutely).  ``--library shape-free`` (default) or ``default`` (x_db, v_s searched, one
-pass over the chunks per value)::
+largest relative difference of the JSON numbers (cv_gain, 1 - a ratio, and delta_bic, a
+difference of two BIC values, apart: compared absolutely).  ``--library shape-free``
+(default) or ``default`` (x_db, v_s searched, one pass over the chunks per value)::
 
     python benchmarks/selection_stats.py [--record PATH] [--library default]
 """
@@ -108,13 +108,18 @@ def main() -> None:
         f"{streamed.terms}"
     )
     got = dict(_numbers(streamed.to_dict()))
-    worst, worst_cv = (0.0, ""), (0.0, "")
+    worst = {"relative": (0.0, ""), "delta_bic": (0.0, ""), "cv_gain": (0.0, "")}
     for path, value in _numbers(memory.to_dict()):
-        if path.endswith("cv_gain"):
-            worst_cv = max(worst_cv, (abs(got[path] - value), path))
+        kind = next((k for k in ("delta_bic", "cv_gain") if path.endswith(k)), "relative")
+        if kind != "relative":  # differences of near-equal numbers: compared absolutely
+            worst[kind] = max(worst[kind], (abs(got[path] - value), path))
         elif value != 0:
-            worst = max(worst, (abs(got[path] - value) / abs(value), path))
-    print(f"largest relative difference {worst[0]:.2e} ({worst[1]}); cv_gain {worst_cv[0]:.2e}")
+            worst[kind] = max(worst[kind], (abs(got[path] - value) / abs(value), path))
+    print(
+        "largest difference: relative {:.2e} ({}); delta_bic {:.2e} ({}); cv_gain {:.2e}".format(
+            *worst["relative"], *worst["delta_bic"], worst["cv_gain"][0]
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -319,13 +319,14 @@ def select_from_chunks(
     min_effect: float = DEFAULT_MIN_EFFECT,
 ) -> Selection:
     """The selection of :func:`forcestate.fit.auto_terms.select_on_rows` (equation
-    objective) from two passes over a record's chunks.
+    objective) from two passes over a record's chunks, and one more per shape value the
+    search tries (module docstring).
 
     Parameters
     ----------
     chunks : callable
         ``chunks()`` gives the record's :class:`SelectionChunk` in record order; it is
-        called twice (two passes).  Every chunk has ``extra`` (mass fitted) or not alike,
+        called once per pass.  Every chunk has ``extra`` (mass fitted) or not alike,
         and ``mass_force`` alike.
     sample_rate : float
         fs [Hz].
@@ -378,9 +379,8 @@ def select_from_chunks(
     k_fit = p + int(has_extra)  # the target's column follows
     coefficients = np.zeros(k_fit)
     if index:
-        coefficients[index] = solve(gram[np.ix_(index, index)], gram[index, k_fit], float(n_used))[
-            0
-        ]
+        fitted, _ = solve(gram[np.ix_(index, index)], gram[index, k_fit], float(n_used))
+        coefficients[index] = fitted
     plain_rss = rss(gram[:k_fit, :k_fit], gram[:k_fit, k_fit], gram[k_fit, k_fit], coefficients)
     stick_index, direction, stick_x, stick_target, stick_extra = scanner.sticks()
     stick_state = SimpleNamespace(
