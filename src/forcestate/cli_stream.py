@@ -37,8 +37,8 @@ def unstreamed_option(args) -> str | None:
     if args.plots:
         return "--plots"
     terms = [t.strip() for t in args.terms.split(",")]
-    if terms == ["auto"]:  # forcestate.fit.selection_stats has the statistics, not wired here
-        return "--terms auto (term selection; select in memory, then stream the chosen terms)"
+    if terms == ["auto"]:  # streamed selection: forcestate.stream.autoselect
+        return _unstreamed_selection(args)
     unknown = [t for t in terms if t not in TERM_CODES]
     if unknown:
         return f"--terms {','.join(unknown)} (streamed terms: {', '.join(TERM_CODES)})"
@@ -46,6 +46,22 @@ def unstreamed_option(args) -> str | None:
     free = [name for name in shape_names(terms) if name not in given]
     if free:
         return f"a fitted shape parameter ({', '.join(free)}; give it with --shape NAME=VALUE)"
+    return None
+
+
+def _unstreamed_selection(args) -> str | None:
+    """What the streamed ``--terms auto`` lacks among the options, as a phrase; None if none:
+    it runs on samples, in order (not on Dask), with every candidate's shape given."""
+    from forcestate.stream.autoselect import free_shape_names, library_of
+
+    if getattr(args, "dask", None) is not None:
+        return "--terms auto on Dask (the selection reads the chunks in order; drop --dask)"
+    if args.fit_on != "samples":
+        return "--terms auto with --fit-on map (the selection fits on samples)"
+    free = free_shape_names(library_of(), key_values(args.shape, "--shape"))
+    if free:
+        values = " ".join(f"--shape {name}=VALUE" for name in free)
+        return f"--terms auto with a searched shape parameter ({', '.join(free)}; give {values})"
     return None
 
 

@@ -59,6 +59,7 @@ def select_on_rows(
             row_index=rows.positions,
             mass_force=None if mass_force is None else rows(mass_force),
             min_effect=SELECTION_MIN_EFFECT,
+            shape=shape,
         )
     else:
         stick, direction = breakaway_samples(
@@ -84,6 +85,7 @@ def select_on_rows(
             row_index=np.flatnonzero(used),
             mass_force=None if mass_force is None else mass_force[used],
             pointwise=True,
+            shape=shape,
         )
     if not selection.terms:
         raise InputError("term selection found no term that explains the force")

@@ -169,6 +169,7 @@ class _Scorer:
         builder = self._build_rows if pointwise else self._build_key
         self.stats = ColumnStats(self.blocks, keys, parts, builder, chunked=pointwise)
         self.open_below = set()  # shape names whose lower bound is not degenerate
+        self.held = {}  # shape values given: held there, never searched
 
     @classmethod
     def of_stats(cls, stats: ColumnStats, *, has_extra: bool, ranges, library) -> _Scorer:
@@ -182,6 +183,7 @@ class _Scorer:
         self.extra = EXTRA if has_extra else None  # only tested against None
         self.library, self.order, self.blocks = tuple(library), None, stats.blocks
         self.pointwise, self.stats, self.open_below = False, stats, set()
+        self.held = {}
         return self
 
     def _build_rows(self, key, start, stop):
@@ -230,8 +232,9 @@ class _Scorer:
         """
         names = tuple(names)
         needed = shape_names(names)
-        shape = {k: v for k, v in shape.items() if k in needed}
-        search = [s for s in needed if s in search or s not in shape]
+        held = {k: v for k, v in self.held.items() if k in needed}
+        shape = {**{k: v for k, v in shape.items() if k in needed}, **held}
+        search = [s for s in needed if (s in search or s not in shape) and s not in held]
 
         def evaluate(values):
             return self.rss(names, {**shape, **values})

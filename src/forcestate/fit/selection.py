@@ -397,6 +397,7 @@ def select_terms(
     min_effect: float = DEFAULT_MIN_EFFECT,
     allow_memory: bool = False,
     pointwise: bool = False,
+    shape: Mapping[str, float] | None = None,
 ) -> Selection:
     """Choose the terms of a force-state model (the rule of the module docstring).
 
@@ -438,6 +439,9 @@ def select_terms(
         index array of the fitted rows) and returns those rows only (every column at
         a row depends on that row alone): a column at a new shape value is then built
         block by block into reused buffers, without fresh full-length arrays.
+    shape : mapping of str to float, optional
+        Shape values given [SI]: held at these values, never searched (``ranges``
+        need not hold them; ``build_design`` builds their columns with them).
 
     Returns
     -------
@@ -490,6 +494,7 @@ def select_terms(
     )
     if stacked is not None:
         scorer.open_below = {"v_s"}
+    scorer.held = {k: float(v) for k, v in (shape or {}).items()}
     rows = Rows(
         half,
         None if mass_rows is None else np.asarray(mass_rows, float)[order],

@@ -339,7 +339,7 @@ def select_from_chunks(
         Search range of every shape parameter the library needs (as in memory:
         :func:`forcestate.fit.problem.shape_ranges`).
     shape : mapping of str to float, optional
-        Shape values given (held in every column).
+        Shape values given: held in every column, never searched (no range needed).
     min_effect : float
         Floor of a term's unique force, fraction of the RMS transmitted force.
 
@@ -353,7 +353,7 @@ def select_from_chunks(
     ranges = {  # the in-memory selection's coarser start grid
         k: ShapeRange(v.lower, v.upper, v.grid[::2], v.log_scale) for k, v in (ranges or {}).items()
     }
-    missing = [name for name in shape_names(library) if name not in ranges]
+    missing = [n for n in shape_names(library) if n not in ranges and n not in fixed_shape]
     if missing:
         raise InputError(f"term selection needs a search range of {', '.join(missing)}")
     every_plain = tuple(n for n in library if not get_term(n).shape)
@@ -451,6 +451,7 @@ def select_from_chunks(
     scorer = _Scorer.of_stats(stats, has_extra=has_extra, ranges=ranges, library=library)
     if stacked:
         scorer.open_below = {"v_s"}
+    scorer.held = {k: float(v) for k, v in fixed_shape.items()}
     rows = Rows(None, np.empty(0) if has_mass else None, min_effect, has_extra)
     return search_terms(scorer, library, n_bic, tau, rows, path)
 

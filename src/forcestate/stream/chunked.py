@@ -490,7 +490,10 @@ def identify_stream(
         identifies M with the coefficients on band-filtered rows as in memory
         (:mod:`forcestate.stream.massfit`; observer or smoother, not on Dask's observer).
     terms : str or sequence of str
-        Term names (``"k1,b1,k3,f_f"``); every registered term but ``kappa``.
+        Term names (``"k1,b1,k3,f_f"``); every registered term but ``kappa``; or
+        ``"auto"``: the terms chosen from the candidates (option ``candidates``, default
+        :data:`forcestate.fit.selection.DEFAULT_LIBRARY`) by the streamed selection of
+        :mod:`forcestate.stream.autoselect`, every shape parameter given in ``shape``.
     chunk_size : int
         Samples per chunk; memory is O(chunk_size), independent of the record length.
     **options
@@ -510,8 +513,20 @@ def identify_stream(
     workers = int(options.pop("workers", 1))
     opened = not isinstance(source, ArraySource)
     record = open_source(source) if opened else source
+    auto = isinstance(terms, str) and terms.strip() == "auto"
+    library = options.pop("candidates", None)
     try:
         with single_threaded_blas():
+            if auto:  # the candidates' plan, then the chosen terms' (stream.autoselect)
+                from forcestate.stream.autoselect import identify_auto, library_of
+
+                library = library_of(library)
+                plan = plan_identification(
+                    record, mass=mass, terms=library, chunk_size=chunk_size, **options
+                )
+                return identify_auto(
+                    record, plan, library=library, cache_bytes=cache_bytes, workers=workers
+                )
             plan = plan_identification(
                 record, mass=mass, terms=terms, chunk_size=chunk_size, **options
             )

@@ -162,6 +162,11 @@ def identify_dask(
     -------
     Identification
     """
+    if isinstance(terms, str) and terms.strip() == "auto":
+        raise InputError(
+            "term selection reads the chunks in order and does not run on Dask; "
+            "use identify_stream (terms='auto')"
+        )
     cache_bytes = int(options.pop("cache_bytes", DEFAULT_CACHE_BYTES))
     dask = _dask()
     opened = not isinstance(source, ArraySource)

@@ -1,0 +1,195 @@
+"""Streamed term selection (``terms="auto"``): the candidates judged chunk by chunk, then
+the chosen terms fitted by the streamed fixed-term passes.
+
+The selection reads, per chunk and in record order, what the in-memory selection
+(:func:`forcestate.fit.auto_terms.select_on_rows`, equation objective) reads on the whole
+record: x, x', the target (F_T with a given mass, F with the mass fitted), the used
+samples of the selection's mask (:func:`forcestate.fit.problem.used_samples` with
+``auto``: the start-up and, for the smoother, the end transient dropped; the friction
+floor max(fraction x max |x'|, 3 sigma_v) with the guard of one sample either side, read
+across chunk bounds from the neighbouring chunks' first and last sample), x'' (the
+extra column of a fitted mass) or dM x'' (the stated mass uncertainty's force), and the
+stick velocity scale (:func:`forcestate.fit.sticks.stick_velocity_scale`).  These go to
+:func:`forcestate.fit.selection_stats.select_from_chunks`, whose result equals the
+in-memory selection to the order of the sums.  The chosen terms are then fitted by
+:func:`forcestate.stream.chunked.run_plan` on the plan with those terms, which is the
+in-memory fit of the chosen terms (the in-memory identify refits them as if given).
+
+Every shape parameter of the candidates must be given: a shape value searched on a grid
+agrees with the in-memory search only to ~1e-7 (:mod:`forcestate.fit.selection_stats`).
+The observer's chunks are filtered again for each pass from the states recorded at the
+chunk starts (memory bounded by the chunk size).  The smoother yields its chunks
+last-to-first, so its selection rows (x, x', x'', F_T: 32 bytes a sample) are kept for
+the record-ordered passes of the selection.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from forcestate.errors import InputError
+from forcestate.fit.linear import NOISE_MULTIPLE
+from forcestate.terms import get_term, parse_terms, shape_names
+
+__all__ = ["identify_auto", "library_of"]
+
+
+def library_of(library=None) -> tuple[str, ...]:
+    """The candidate terms: ``library`` or the in-memory default
+    (:data:`forcestate.fit.selection.DEFAULT_LIBRARY`)."""
+    from forcestate.fit.selection import DEFAULT_LIBRARY
+
+    return parse_terms(DEFAULT_LIBRARY if library is None else library)
+
+
+def free_shape_names(library, shape) -> list[str]:
+    """Shape parameters the candidates need that ``shape`` does not give."""
+    return [name for name in shape_names(library) if name not in (shape or {})]
+
+
+def _observer_pieces(source, plan):
+    """(first sample, x, x', x'', F_T) of every chunk in record order, filtered anew."""
+    from forcestate.stream.chunked import chunk_states, initial_state, observer_rows
+
+    def pieces():
+        state = initial_state(plan.form, source, plan.sample_rate, plan.channels, plan.gains.dd)
+        for index, (start, _) in enumerate(plan.chunks):
+            states, ft, state = chunk_states(source, plan, index, state)
+            rows = observer_rows(source, plan, index, states)
+            yield start, rows[:, 0], rows[:, 1], rows[:, 2], ft
+
+    return pieces
+
+
+def _smoother_pieces(source, plan):
+    """(first sample, x, x', x'', F_T) of every chunk in record order (kept: the smoother
+    gives its chunks last-to-first)."""
+    from forcestate.stream.smoother import smoothed_chunks
+
+    kept = {}
+    for index, states, ft, _, _, acceleration in smoothed_chunks(source, plan):
+        kept[index] = (plan.chunks[index][0], states[:, 0], states[:, 1], acceleration, ft)
+
+    def pieces():
+        yield from (kept[index] for index in sorted(kept))
+
+    return pieces
+
+
+def _selection_chunks(pieces, plan, threshold: float, fit_mass: bool, mass_force_scale: float):
+    """``chunks()`` of :func:`select_from_chunks`: the selection's mask per chunk, its
+    one-sample guard read across the chunk bounds."""
+    from forcestate.fit.selection_stats import SelectionChunk
+
+    n, settle = plan.n_samples, plan.settle_samples
+    tail = settle if plan.estimator == "smoother" else 0
+
+    def low_of(v):
+        return (v < threshold) & (v > -threshold)
+
+    def chunks():
+        held, before = None, False  # the previous piece; its last sample was low
+        for piece in [*pieces(), None]:
+            if held is not None:
+                first, x, v, acceleration, target = held
+                low = low_of(v)
+                after = bool(low_of(piece[2][:1]).any()) if piece is not None else False
+                padded = np.concatenate([[before], low, [after]])
+                guarded = padded[:-2] | padded[1:-1] | padded[2:]
+                position = first + np.arange(v.size)
+                used = ~guarded & (position >= settle) & (position < n - tail)
+                yield SelectionChunk(
+                    first,
+                    x,
+                    v,
+                    target,
+                    used,
+                    extra=acceleration if fit_mass else None,
+                    mass_force=None if fit_mass else mass_force_scale * acceleration,
+                )
+                before = bool(low[-1])
+            held = piece
+
+    return chunks
+
+
+def identify_auto(source, plan, *, library, cache_bytes: int, workers: int):
+    """The streamed ``terms="auto"``: the selection on the candidates' plan ``plan``, then
+    the chosen terms fitted by :func:`forcestate.stream.chunked.run_plan`.
+
+    Parameters
+    ----------
+    source : ArraySource
+        The record.
+    plan : StreamPlan
+        The plan of the candidate terms ``library`` (every shape parameter given).
+    library : tuple of str
+        The candidate terms.
+    cache_bytes, workers : int
+        As :func:`forcestate.stream.chunked.run_plan`, for the fit of the chosen terms.
+
+    Returns
+    -------
+    Identification
+        With the selection attached, ``options.terms`` "auto" and the selection's warnings
+        in the in-memory order (before the error analysis's).
+    """
+    from forcestate.fit.diagnostics import selection_warnings
+    from forcestate.fit.selection_stats import select_from_chunks
+    from forcestate.fit.sticks import STICK_RESOLUTION
+    from forcestate.stream.chunked import run_plan
+
+    if plan.fit_on != "samples":
+        raise InputError("terms='auto' fits on samples; use fit_on='samples'")
+    free = free_shape_names(library, plan.shape)
+    if free:
+        raise InputError(
+            f"streamed term selection needs every shape parameter given ({', '.join(free)}; "
+            "give them with --shape NAME=VALUE)"
+        )
+    smoother = plan.estimator == "smoother"
+    pieces = (_smoother_pieces if smoother else _observer_pieces)(source, plan)
+    settle = plan.settle_samples
+    tail = settle if smoother else 0
+    vmax = 0.0
+    for first, _, v, _, _ in pieces():  # the in-memory peak: past the transients
+        lo, hi = max(settle - first, 0), min(plan.n_samples - tail - first, v.size)
+        if hi > lo:
+            vmax = max(vmax, float(np.max(np.abs(v[lo:hi]))))
+    velocity_std = float(plan.gains.std["velocity"]) if smoother else None
+    threshold = plan.sign_velocity_fraction * vmax
+    if velocity_std is not None:
+        threshold = max(threshold, NOISE_MULTIPLE * velocity_std)
+    scale_force = 0.0 if plan.fit_mass else plan.mass_uncertainty * plan.mass
+    chunks = _selection_chunks(pieces, plan, threshold, plan.fit_mass, scale_force)
+    velocity_scale = None
+    if velocity_std is not None:  # stick_velocity_scale: the peak |x'| of the used samples
+        peak = 0.0
+        for chunk in chunks():
+            if chunk.used.any():
+                peak = max(peak, float(np.max(np.abs(chunk.velocity[chunk.used]))))
+        velocity_scale = max(velocity_std, STICK_RESOLUTION * peak)
+    selection = select_from_chunks(
+        chunks,
+        sample_rate=plan.sample_rate,
+        library=library,
+        velocity_scale=velocity_scale,
+        shape=plan.shape,
+    )
+    names = tuple(selection.terms)
+    if not names:
+        raise InputError("term selection found no term that explains the force")
+    sign = any(get_term(name).uses_sign for name in names)
+    chosen = replace(plan, names=names, sign_fraction=plan.sign_velocity_fraction if sign else None)
+    result = run_plan(source, chosen, cache_bytes=cache_bytes, workers=workers)
+    analysis = () if result.analysis is None else tuple(result.analysis.warnings())
+    fitted = result.warnings[: len(result.warnings) - len(analysis)]
+    noted = selection_warnings(selection, names, result.uncertainty)
+    return replace(
+        result,
+        selection=selection,
+        options={**result.options, "terms": "auto"},
+        warnings=(*fitted, *noted, *analysis),
+    )
