@@ -653,7 +653,7 @@ def test_streamed_records_are_checked_as_records_read_whole(noisy_recording, tmp
     ("extra", "phrase"),
     [
         (["--mass", "0.9", "--fit-mass"], "--fit-mass"),
-        (["--mass", "0.9", "--terms", "auto"], "--terms auto"),
+        (["--mass", "0.9", "--terms", "auto"], "--terms auto with a searched shape parameter"),
         (["--mass", "0.9", "--refine", "simulation"], "--refine"),
         (["--mass", "0.9", "--estimator", "none"], "--estimator none"),
     ],

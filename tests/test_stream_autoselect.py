@@ -126,3 +126,20 @@ def test_api_refusals(stream_recording):
         )
     with pytest.raises(InputError, match="does not run on Dask"):
         identify_dask(source, mass=0.9, terms="auto")
+    with pytest.raises(InputError, match="candidates of terms='auto'"):
+        identify_stream(source, mass=0.9, terms="k1,b1", library=("k1", "b1"))
+
+
+def test_api_library_streamed_equals_in_memory(stream_recording):
+    """``identify_stream(terms="auto", library=...)`` as ``forcestate.identify``."""
+    from forcestate.pipeline import identify
+    from forcestate.stream import ArraySource, identify_stream
+
+    common = {"mass": 0.9, "terms": "auto", "estimator": "observer", "shape": {"x_db": 1e-4}}
+    library = ("k1", "k2", "k3", "b1", "k_db", "f_f")
+    memory = identify(stream_recording, library=library, **common).to_dict()
+    streamed = identify_stream(
+        ArraySource.of_recording(stream_recording), library=library, chunk_size=500, **common
+    ).to_dict()
+    assert streamed["selection"]["library"] == list(library)
+    _assert_same_document(memory, streamed, "library, chunks of 500")

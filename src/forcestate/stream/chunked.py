@@ -456,7 +456,6 @@ def _observer_mass_fit(source, plan: StreamPlan, starts, extents, cache) -> Iden
 IN_MEMORY_ONLY = {
     "covariance": "a choice of covariance (batch means on samples, HAC on the map)",
     "objective": "the displacement objective",
-    "library": "term selection",
     "states": "given states",
     "uncertainty": "switching the uncertainty off",
 }
@@ -491,7 +490,7 @@ def identify_stream(
         (:mod:`forcestate.stream.massfit`; observer or smoother, not on Dask's observer).
     terms : str or sequence of str
         Term names (``"k1,b1,k3,f_f"``); every registered term but ``kappa``; or
-        ``"auto"``: the terms chosen from the candidates (option ``candidates``, default
+        ``"auto"``: the terms chosen from the candidates (option ``library``, default
         :data:`forcestate.fit.selection.DEFAULT_LIBRARY`) by the streamed selection of
         :mod:`forcestate.stream.autoselect`, every shape parameter given in ``shape``.
     chunk_size : int
@@ -511,10 +510,12 @@ def identify_stream(
     _refuse_in_memory_options(options)
     cache_bytes = int(options.pop("cache_bytes", DEFAULT_CACHE_BYTES))
     workers = int(options.pop("workers", 1))
+    auto = isinstance(terms, str) and terms.strip() == "auto"
+    library = options.pop("library", None)
+    if library is not None and not auto:
+        raise InputError("library is the candidates of terms='auto'; give terms='auto'")
     opened = not isinstance(source, ArraySource)
     record = open_source(source) if opened else source
-    auto = isinstance(terms, str) and terms.strip() == "auto"
-    library = options.pop("candidates", None)
     try:
         with single_threaded_blas():
             if auto:  # the candidates' plan, then the chosen terms' (stream.autoselect)
