@@ -32,6 +32,10 @@ searched shape value is the argmin of a flat RSS found by Brent: a relative roun
 eps of the RSS moves it by about sqrt(eps), so shape values agree to ~1e-7 and what
 depends on them (cv_gain to ~1e-11 absolute) accordingly; the chosen terms are the same.
 
+A shape value given (``shape``) is held in every column and never searched: the
+candidates' numbers then agree as shape-free ones do (what the CLI's streamed
+``--terms auto`` needs, :mod:`forcestate.stream.autoselect`).
+
 Limits (refused with one line): the residual's autocorrelation sequence must end within
 ``STREAM_LAGS`` lags (in memory every lag is summed by FFT); memory terms are never
 candidates on one record.
