@@ -49,20 +49,6 @@ def free_shape_names(library, shape) -> list[str]:
     return [name for name in shape_names(library) if name not in (shape or {})]
 
 
-def _observer_pieces(source, plan):
-    """(first sample, x, x', x'', F_T) of every chunk in record order, filtered anew."""
-    from forcestate.stream.chunked import chunk_states, initial_state, observer_rows
-
-    def pieces():
-        state = initial_state(plan.form, source, plan.sample_rate, plan.channels, plan.gains.dd)
-        for index, (start, _) in enumerate(plan.chunks):
-            states, ft, state = chunk_states(source, plan, index, state)
-            rows = observer_rows(source, plan, index, states)
-            yield start, rows[:, 0], rows[:, 1], rows[:, 2], ft
-
-    return pieces
-
-
 def _smoother_pieces(source, plan):
     """(first sample, x, x', x'', F_T) of every chunk in record order (kept: the smoother
     gives its chunks last-to-first)."""
@@ -115,9 +101,9 @@ def _selection_chunks(pieces, plan, threshold: float, fit_mass: bool, mass_force
     return chunks
 
 
-def identify_auto(source, plan, *, library, cache_bytes: int, workers: int):
+def identify_auto(source, plan, *, library, observer_pieces, fit):
     """The streamed ``terms="auto"``: the selection on the candidates' plan ``plan``, then
-    the chosen terms fitted by :func:`forcestate.stream.chunked.run_plan`.
+    the chosen terms fitted by ``fit`` (the engine's passes).
 
     Parameters
     ----------
@@ -127,8 +113,14 @@ def identify_auto(source, plan, *, library, cache_bytes: int, workers: int):
         The plan of the candidate terms ``library`` (every shape parameter given).
     library : tuple of str
         The candidate terms.
-    cache_bytes, workers : int
-        As :func:`forcestate.stream.chunked.run_plan`, for the fit of the chosen terms.
+    observer_pieces : callable
+        ``observer_pieces(source, plan)() -> iterable of (first sample, x [m], x' [m/s],
+        x'' [m/s^2], F_T [N])``, the observer's chunks in record order
+        (:func:`forcestate.stream.chunked.observer_pieces`; given by the engine, which
+        imports this module).
+    fit : callable
+        ``fit(plan) -> Identification``: the streamed fit of a plan's terms
+        (:func:`forcestate.stream.chunked.run_plan`).
 
     Returns
     -------
@@ -139,7 +131,6 @@ def identify_auto(source, plan, *, library, cache_bytes: int, workers: int):
     from forcestate.fit.diagnostics import selection_warnings
     from forcestate.fit.selection_stats import select_from_chunks
     from forcestate.fit.sticks import STICK_RESOLUTION
-    from forcestate.stream.chunked import run_plan
 
     if plan.fit_on != "samples":
         raise InputError("terms='auto' fits on samples; use fit_on='samples'")
@@ -150,7 +141,7 @@ def identify_auto(source, plan, *, library, cache_bytes: int, workers: int):
             "give them with --shape NAME=VALUE)"
         )
     smoother = plan.estimator == "smoother"
-    pieces = (_smoother_pieces if smoother else _observer_pieces)(source, plan)
+    pieces = (_smoother_pieces if smoother else observer_pieces)(source, plan)
     settle = plan.settle_samples
     tail = settle if smoother else 0
     vmax = 0.0
@@ -183,7 +174,7 @@ def identify_auto(source, plan, *, library, cache_bytes: int, workers: int):
         raise InputError("term selection found no term that explains the force")
     sign = any(get_term(name).uses_sign for name in names)
     chosen = replace(plan, names=names, sign_fraction=plan.sign_velocity_fraction if sign else None)
-    result = run_plan(source, chosen, cache_bytes=cache_bytes, workers=workers)
+    result = fit(chosen)
     analysis = () if result.analysis is None else tuple(result.analysis.warnings())
     fitted = result.warnings[: len(result.warnings) - len(analysis)]
     noted = selection_warnings(selection, names, result.uncertainty)

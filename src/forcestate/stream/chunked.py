@@ -431,6 +431,21 @@ def observer_rows(source, plan: StreamPlan, index: int, states) -> np.ndarray:
     return np.column_stack([states[:, 0], states[:, 1], acceleration, force])
 
 
+def observer_pieces(source, plan: StreamPlan):
+    """``pieces()``: (first sample, x [m], x' [m/s], x'' [m/s^2], F_T [N]) of every chunk
+    in record order, the observer run anew at each call (the streamed term selection,
+    :mod:`forcestate.stream.autoselect`)."""
+
+    def pieces():
+        state = initial_state(plan.form, source, plan.sample_rate, plan.channels, plan.gains.dd)
+        for index, (start, _) in enumerate(plan.chunks):
+            states, ft, state = chunk_states(source, plan, index, state)
+            rows = observer_rows(source, plan, index, states)
+            yield start, rows[:, 0], rows[:, 1], rows[:, 2], ft
+
+    return pieces
+
+
 def _observer_mass_fit(source, plan: StreamPlan, starts, extents, cache) -> Identification:
     """Passes 2 and 3 of a fitted mass (:mod:`forcestate.stream.massfit`) over the
     observer's chunks, their states kept (``cache``) or filtered again from ``starts``."""
@@ -526,7 +541,13 @@ def identify_stream(
                     record, mass=mass, terms=library, chunk_size=chunk_size, **options
                 )
                 return identify_auto(
-                    record, plan, library=library, cache_bytes=cache_bytes, workers=workers
+                    record,
+                    plan,
+                    library=library,
+                    observer_pieces=observer_pieces,
+                    fit=lambda chosen: run_plan(
+                        record, chosen, cache_bytes=cache_bytes, workers=workers
+                    ),
                 )
             plan = plan_identification(
                 record, mass=mass, terms=terms, chunk_size=chunk_size, **options
