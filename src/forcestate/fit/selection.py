@@ -397,6 +397,7 @@ def select_terms(
     min_effect: float = DEFAULT_MIN_EFFECT,
     allow_memory: bool = False,
     pointwise: bool = False,
+    shape: Mapping[str, float] | None = None,
 ) -> Selection:
     """Choose the terms of a force-state model (the rule of the module docstring).
 
@@ -438,6 +439,9 @@ def select_terms(
         index array of the fitted rows) and returns those rows only (every column at
         a row depends on that row alone): a column at a new shape value is then built
         block by block into reused buffers, without fresh full-length arrays.
+    shape : mapping of str to float, optional
+        Shape values given [SI]: held at these values, never searched (``ranges``
+        need not hold them; ``build_design`` builds their columns with them).
 
     Returns
     -------
@@ -490,16 +494,44 @@ def select_terms(
     )
     if stacked is not None:
         scorer.open_below = {"v_s"}
-    n_eff = max(n / tau, 2.0 * len(library))
-    path.append(f"tau = {tau:.2f}")
-    chosen, shape, best, bic = _stepwise(scorer, library, n, n_eff, (), {}, path)
-    path.append("rule:")
+    scorer.held = {k: float(v) for k, v in (shape or {}).items()}
     rows = Rows(
         half,
         None if mass_rows is None else np.asarray(mass_rows, float)[order],
         min_effect,
         extra_column is not None,
     )
+    return search_terms(scorer, library, n, tau, rows, path, allow_memory=allow_memory)
+
+
+def search_terms(scorer, library, n, tau, rows, path, *, allow_memory=False) -> Selection:
+    """The search and the rule on a scorer's statistics (the rows are no longer needed).
+
+    The one search of the in-memory selection (:func:`select_terms`) and of the streamed
+    one (:func:`forcestate.fit.selection_stats.select_from_chunks`).
+
+    Parameters
+    ----------
+    scorer : _Scorer
+        The per-block statistics of the candidate library.
+    library : tuple of str
+        Candidate terms (checked).
+    n : float
+        Rows of the BIC (fitted rows plus tau per breakaway row).
+    tau : float
+        Autocorrelation time of the plain library's residual [samples].
+    rows : Rows
+        The floor, the mass test (``rows.mass_force`` not None) and the extra column.
+    path : list of str
+        The search path so far (appended to).
+    allow_memory : bool
+        Memory terms were candidates.
+    """
+    min_effect = rows.min_effect
+    n_eff = max(n / tau, 2.0 * len(library))
+    path.append(f"tau = {tau:.2f}")
+    chosen, shape, best, bic = _stepwise(scorer, library, n, n_eff, (), {}, path)
+    path.append("rule:")
     test = _tester(scorer, rows)
     chosen, shape = _apply_rule(scorer, library, chosen, shape, test, min_effect, path)
     rss, shape, _ = scorer.fit(chosen, shape)

@@ -431,6 +431,21 @@ def observer_rows(source, plan: StreamPlan, index: int, states) -> np.ndarray:
     return np.column_stack([states[:, 0], states[:, 1], acceleration, force])
 
 
+def observer_pieces(source, plan: StreamPlan):
+    """``pieces()``: (first sample, x [m], x' [m/s], x'' [m/s^2], F_T [N]) of every chunk
+    in record order, the observer run anew at each call (the streamed term selection,
+    :mod:`forcestate.stream.autoselect`)."""
+
+    def pieces():
+        state = initial_state(plan.form, source, plan.sample_rate, plan.channels, plan.gains.dd)
+        for index, (start, _) in enumerate(plan.chunks):
+            states, ft, state = chunk_states(source, plan, index, state)
+            rows = observer_rows(source, plan, index, states)
+            yield start, rows[:, 0], rows[:, 1], rows[:, 2], ft
+
+    return pieces
+
+
 def _observer_mass_fit(source, plan: StreamPlan, starts, extents, cache) -> Identification:
     """Passes 2 and 3 of a fitted mass (:mod:`forcestate.stream.massfit`) over the
     observer's chunks, their states kept (``cache``) or filtered again from ``starts``."""
@@ -456,7 +471,6 @@ def _observer_mass_fit(source, plan: StreamPlan, starts, extents, cache) -> Iden
 IN_MEMORY_ONLY = {
     "covariance": "a choice of covariance (batch means on samples, HAC on the map)",
     "objective": "the displacement objective",
-    "library": "term selection",
     "states": "given states",
     "uncertainty": "switching the uncertainty off",
 }
@@ -490,7 +504,10 @@ def identify_stream(
         identifies M with the coefficients on band-filtered rows as in memory
         (:mod:`forcestate.stream.massfit`; observer or smoother, not on Dask's observer).
     terms : str or sequence of str
-        Term names (``"k1,b1,k3,f_f"``); every registered term but ``kappa``.
+        Term names (``"k1,b1,k3,f_f"``); every registered term but ``kappa``; or
+        ``"auto"``: the terms chosen from the candidates (option ``library``, default
+        :data:`forcestate.fit.selection.DEFAULT_LIBRARY`) by the streamed selection of
+        :mod:`forcestate.stream.autoselect`, every shape parameter given in ``shape``.
     chunk_size : int
         Samples per chunk; memory is O(chunk_size), independent of the record length.
     **options
@@ -508,10 +525,30 @@ def identify_stream(
     _refuse_in_memory_options(options)
     cache_bytes = int(options.pop("cache_bytes", DEFAULT_CACHE_BYTES))
     workers = int(options.pop("workers", 1))
+    auto = isinstance(terms, str) and terms.strip() == "auto"
+    library = options.pop("library", None)
+    if library is not None and not auto:
+        raise InputError("library is the candidates of terms='auto'; give terms='auto'")
     opened = not isinstance(source, ArraySource)
     record = open_source(source) if opened else source
     try:
         with single_threaded_blas():
+            if auto:  # the candidates' plan, then the chosen terms' (stream.autoselect)
+                from forcestate.stream.autoselect import identify_auto, library_of
+
+                library = library_of(library)
+                plan = plan_identification(
+                    record, mass=mass, terms=library, chunk_size=chunk_size, **options
+                )
+                return identify_auto(
+                    record,
+                    plan,
+                    library=library,
+                    observer_pieces=observer_pieces,
+                    fit=lambda chosen: run_plan(
+                        record, chosen, cache_bytes=cache_bytes, workers=workers
+                    ),
+                )
             plan = plan_identification(
                 record, mass=mass, terms=terms, chunk_size=chunk_size, **options
             )
