@@ -12,7 +12,14 @@ from forcestate.fit.auto_terms import select_on_rows
 from forcestate.fit.blockstats import Blocks
 from forcestate.fit.linear import breakaway_samples
 from forcestate.fit.relevance import halves_of
-from forcestate.fit.scorer import _autocovariance, autocorrelation_time, time_from_autocovariance
+from forcestate.fit.scorer import (
+    SEARCH_TOLERANCE,
+    _autocovariance,
+    _span,
+    _to,
+    autocorrelation_time,
+    time_from_autocovariance,
+)
 from forcestate.fit.selection import DEFAULT_LIBRARY, stick_velocity_scale
 from forcestate.fit.selection_stats import (
     STREAM_LAGS,
@@ -241,8 +248,16 @@ def test_selection_from_chunks_with_shape_candidates_picks_the_in_memory_set(fit
         assert got.terms == reference.terms, size
         assert got.path == reference.path, size
         for name, value in reference.shape.items():
+            # a searched value is Brent's stopping point: two searches whose objectives
+            # differ at rounding may stop anywhere within its tolerance, SEARCH_TOLERANCE
+            # of the range in the search's own coordinate (log for v_s)
+            shape_range = ranges[name]
             np.testing.assert_allclose(
-                got.shape[name], value, rtol=1e-6, atol=0, err_msg=f"{name}, chunks of {size}"
+                _to(got.shape[name], shape_range),
+                _to(value, shape_range),
+                rtol=0,
+                atol=SEARCH_TOLERANCE * _span(shape_range),
+                err_msg=f"{name} in the search coordinate, chunks of {size}",
             )
         document, expected = got.to_dict(), reference.to_dict()
         document["shape"] = expected["shape"]  # compared above
