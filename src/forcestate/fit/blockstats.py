@@ -221,17 +221,9 @@ class ColumnStats:
         """
         if not self.chunked:
             return
-        new, pairs = {}, {}  # dicts as ordered sets
-        for keys in groups:
-            extra = [k for k in keys if k not in self._index]
-            new.update({k: None for k in extra if k not in self._with_base})
-            for i, a in enumerate(extra):
-                for b in extra[i:]:
-                    if frozenset((a, b)) not in self._pairs:
-                        pairs.setdefault(frozenset((a, b)), (a, b))
+        new, pairs = self._unknown(groups)
         if not new and not pairs:
             return
-        pairs = list(pairs.values())
         built = list(dict.fromkeys([*new, *(k for pair in pairs for k in pair)]))
         blocks, widths = self.blocks, [p.shape[1] for p in self._parts]
         crossed = {key: np.empty((blocks.n_cells, sum(widths))) for key in new}
@@ -245,6 +237,20 @@ class ColumnStats:
         self.passes += len(built)
         self._with_base.update(crossed)
         self._pairs.update({frozenset(pair): value for pair, value in summed.items()})
+
+    def _unknown(self, groups) -> tuple:
+        """(new keys, new key pairs) that ``groups`` of keys need and are not yet known:
+        the keys without a cross-product with the base columns and the pairs of new keys
+        without their cell products, each in first-seen order."""
+        new, pairs = {}, {}  # dicts as ordered sets
+        for keys in groups:
+            extra = [k for k in keys if k not in self._index]
+            new.update({k: None for k in extra if k not in self._with_base})
+            for i, a in enumerate(extra):
+                for b in extra[i:]:
+                    if frozenset((a, b)) not in self._pairs:
+                        pairs.setdefault(frozenset((a, b)), (a, b))
+        return list(new), list(pairs.values())
 
     def _pair(self, a, b) -> np.ndarray:
         ia, ib = self._index.get(a), self._index.get(b)

@@ -526,18 +526,10 @@ class _PassStats(ColumnStats):
     reader: _ShapePass
 
     def prepare(self, groups) -> None:
-        new, pairs = {}, {}
-        for keys in groups:
-            extra = [k for k in keys if k not in self._index]
-            new.update({k: None for k in extra if k not in self._with_base})
-            for i, a in enumerate(extra):
-                for b in extra[i:]:
-                    if frozenset((a, b)) not in self._pairs:
-                        pairs.setdefault(frozenset((a, b)), (a, b))
+        new, pairs = self._unknown(groups)
         if not new and not pairs:
             return
-        pairs = list(pairs.values())
-        crossed, summed = self.reader.products(self.blocks, list(new), pairs)
+        crossed, summed = self.reader.products(self.blocks, new, pairs)
         self.passes += 1
         self._with_base.update(crossed)
         self._pairs.update({frozenset(pair): value for pair, value in summed.items()})
