@@ -173,3 +173,21 @@ def test_explicit_observer_gains(simulated_csv, tmp_path):
         )
         == 2
     )
+
+
+def test_python_dash_m_runs_the_same_command():
+    """``python -m forcestate`` is the ``forcestate`` command: same output, same codes."""
+    import forcestate
+
+    done = subprocess.run(
+        [sys.executable, "-m", "forcestate", "--version"], capture_output=True, text=True
+    )
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == f"forcestate {forcestate.__version__}"
+    bad = subprocess.run(
+        [sys.executable, "-m", "forcestate", "identify", "no-such-file.npz", "--mass", "1"],
+        capture_output=True,
+        text=True,
+    )
+    assert bad.returncode == 2
+    assert len(bad.stderr.strip().splitlines()) == 1, bad.stderr

@@ -38,3 +38,23 @@ def test_sample_rate_validator():
     for bad in (0, -1, float("nan"), "x"):
         with pytest.raises(InputError):
             check_sample_rate(bad)
+
+
+@pytest.mark.parametrize(
+    ("entry", "bad", "hint"),
+    [
+        ("identify", {"force": np.ones(100), "displacement": np.ones(100)}, "from_arrays"),
+        ("identify", "record.npz", "read_recording"),
+        ("estimate_states", (np.ones(100), np.ones(100)), "from_arrays"),
+    ],
+)
+def test_public_entry_points_refuse_a_non_recording_in_one_line(entry, bad, hint):
+    """A dict, path or tuple where a Recording belongs: one line naming the call, the type
+    and how to build a Recording (it used to be an AttributeError deep in the smoother)."""
+    import forcestate
+
+    with pytest.raises(InputError, match=f"{entry} needs a forcestate.Recording") as info:
+        getattr(forcestate, entry)(bad)
+    assert type(bad).__name__ in str(info.value)
+    assert hint in str(info.value)
+    assert "\n" not in str(info.value)

@@ -64,7 +64,7 @@ from forcestate.identification import Identification
 from forcestate.model import IdentifiedModel, Parameter
 from forcestate.pages import release_pages, small_pages
 from forcestate.planning import ErrorAnalysis, natural_frequency
-from forcestate.recording import Recording
+from forcestate.recording import Recording, check_recording
 from forcestate.terms import (
     SHAPE_PARAMETERS,
     parse_terms,
@@ -547,6 +547,7 @@ def identify(
     -------
     Identification
     """
+    recording = check_recording(recording, caller="identify")
     request = _request(
         terms=terms,
         library=library,

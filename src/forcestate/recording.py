@@ -57,6 +57,26 @@ def check_sample_rate(sample_rate: float, *, source: str | None = None) -> float
     return rate
 
 
+def check_recording(recording, *, caller: str) -> Recording:
+    """``recording`` if it is a :class:`Recording`, else a one-line :class:`InputError`.
+
+    ``caller`` names the public function in the message (a dict of arrays, a path or a
+    tuple given where a record belongs would otherwise fail deep inside with an
+    ``AttributeError``).
+    """
+    if isinstance(recording, Recording):
+        return recording
+    hint = (
+        "read a file with forcestate.io.read_recording(path)"
+        if isinstance(recording, (str, bytes)) or hasattr(recording, "__fspath__")
+        else "build one with forcestate.Recording.from_arrays(sample_rate=..., force=..., "
+        "displacement=..., acceleration=...)"
+    )
+    raise InputError(
+        f"{caller} needs a forcestate.Recording, got {type(recording).__name__}; {hint}"
+    )
+
+
 def check_signal(
     values, *, name: str, source: str | None = None, length: int | None = None
 ) -> np.ndarray:

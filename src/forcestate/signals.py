@@ -27,6 +27,36 @@ def fourth_order_hold(values: np.ndarray) -> np.ndarray:
     return corrected
 
 
+def median(values: np.ndarray, *, overwrite: bool = False) -> float:
+    """``float(numpy.median(values))`` of a 1-D array, bit for bit, by one partition.
+
+    ``numpy.median``'s NaN check (``numpy.lib._utils_impl._median_nancheck``) imports
+    ``numpy.ma`` on first use, 15-20 ms of every fresh command, and it asks ``partition``
+    for both middle elements; here one selection places the upper middle element (and the
+    largest, NaN sorting last as in numpy), and the lower one of an even size is the
+    largest before it: about a fifth less time at 1e6 values.  NaN when any value is NaN.
+
+    Parameters
+    ----------
+    values : ndarray, shape (n,)
+        Values [any unit], n >= 1.
+    overwrite : bool
+        Partition ``values`` itself (a float64 array) instead of a copy.
+    """
+    values = np.asarray(values, dtype=float).ravel()
+    n = values.size
+    if n == 0:
+        raise InputError("the median of no values is undefined")
+    part = values if overwrite else values.copy()
+    half = n // 2
+    part.partition([half, n - 1])
+    if np.isnan(part[-1]):
+        return float("nan")
+    if n % 2:
+        return float(part[half])
+    return float((np.max(part[:half]) + part[half]) / 2.0)
+
+
 def __getattr__(name: str):
     """``cubic_lagrange`` (numba) from :mod:`forcestate.signals_kernels`, imported when
     asked for: the helpers here are numpy, and importing them does not load numba."""

@@ -29,7 +29,7 @@ from forcestate.estimation.smoother_gcv import (
     trial_design,
 )
 from forcestate.recording import check_sample_rate, check_signal
-from forcestate.signals import power_frequency, welch_density
+from forcestate.signals import median, power_frequency, welch_density
 from forcestate.threads import on_one_blas_thread
 
 FLOOR_SAMPLES = 1 << 18  # noise_floor reads at most this many samples (MAD spread ~0.4 %)
@@ -50,20 +50,6 @@ def bounded_blocks(values: np.ndarray, total: int = FLOOR_SAMPLES, blocks: int =
     return np.stack([values[s : s + length] for s in starts])
 
 
-def _median(values: np.ndarray) -> float:
-    """``numpy.median`` of a finite 1-D array, to the bit, partitioning ``values`` in place.
-
-    One selection (the upper middle element; the lower one is the largest below it)
-    where ``numpy.median`` asks ``partition`` for both: a fifth of its time at 1e6 samples.
-    """
-    k = values.size // 2
-    values.partition(k)
-    upper = values[k]
-    if values.size % 2:
-        return float(upper)
-    return float((np.max(values[:k]) + upper) / 2.0)
-
-
 def noise_floor(values: np.ndarray) -> float:
     """White-noise standard deviation of a channel from its high-frequency floor.
 
@@ -75,9 +61,9 @@ def noise_floor(values: np.ndarray) -> float:
     """
     blocks = bounded_blocks(values)
     d4 = np.diff(blocks, 4, axis=1).ravel()
-    centre = _median(d4.copy())
+    centre = median(d4)
     np.abs(np.subtract(d4, centre, out=d4), out=d4)  # the deviations, in place
-    mad = _median(d4)
+    mad = median(d4, overwrite=True)
     return _floored(1.482602218505602 * mad / np.sqrt(70.0), blocks)
 
 
@@ -128,7 +114,7 @@ def spectral_noise_floor(
     above = density[(freqs > band) & (freqs < 0.5 * sample_rate)]
     if above.size < 8:
         return None
-    return float(np.sqrt(np.median(above) * 0.5 * sample_rate))
+    return float(np.sqrt(median(above) * 0.5 * sample_rate))
 
 
 NO_BAND_METHOD = "fourth difference (no band above the force)"

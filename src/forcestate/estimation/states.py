@@ -9,7 +9,7 @@ import numpy as np
 from forcestate.errors import InputError
 from forcestate.estimation.observer import ObserverGains, observer_gains, run_observer
 from forcestate.estimation.result import States
-from forcestate.recording import Recording, Role
+from forcestate.recording import Recording, Role, check_recording
 from forcestate.signals import power_frequency
 from forcestate.threads import on_one_blas_thread
 
@@ -169,6 +169,7 @@ def estimate_states(recording: Recording, estimator: str = "smoother", **options
     -------
     States
     """
+    recording = check_recording(recording, caller="estimate_states")
     try:
         function = ESTIMATORS[estimator]
     except KeyError:

@@ -119,13 +119,13 @@ def _strong_bins(raw: np.ndarray, sample_rate: float):
     ``SNR_FLOOR`` scaled from the whole record to one segment (the detection a spectrum of
     the whole record would make), and at least ``MIN_SEGMENT_SNR``.
     """
-    from forcestate.signals import welch_density
+    from forcestate.signals import median, welch_density
 
     segment = 2 * int(min(4096, max(128, raw.size // 16)))
     if raw.size < segment:
         return np.zeros(0), np.zeros(0)
     freqs, power = welch_density(raw, sample_rate, segment, max_segments=64)
-    floor = max(float(np.median(power[power.size // 2 :])), 1e-300)
+    floor = max(median(power[power.size // 2 :]), 1e-300)
     threshold = max(SNR_FLOOR * segment / raw.size, MIN_SEGMENT_SNR)
     strong = power > threshold * floor
     strong[0] = False

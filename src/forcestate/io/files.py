@@ -12,7 +12,6 @@ from __future__ import annotations
 import json
 import os
 import stat
-import tomllib
 from pathlib import Path
 
 from forcestate.errors import InputError
@@ -113,6 +112,8 @@ def read_json_file(path, *, what: str = "JSON file", limit: int = JSON_LIMIT_BYT
 
 def read_toml_file(path, *, what: str = "channel map", limit: int = TOML_LIMIT_BYTES) -> dict:
     """Parse a bounded TOML file; one-line errors naming the file."""
+    import tomllib  # only channel maps need it: not loaded by every command
+
     source = str(path)
     text = _text(read_bounded_bytes(path, limit, what=what), source, what)
     try:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from forcestate.errors import InputError
+from forcestate.signals import median
 
 TIME_JITTER_ERROR = 0.25  # deviation from a uniform grid, fraction of a step, that is an error
 TIME_JITTER_WARN = 0.01  # ... and that is worth a warning
@@ -91,10 +92,11 @@ def _median_step(time: np.ndarray) -> float:
     """Median of the time steps [s]: of all of them up to 2^20, else of 16 spread blocks."""
     n = time.size
     if n - 1 <= MEDIAN_STEPS:
-        return float(np.median(np.diff(time)))
+        return median(np.diff(time), overwrite=True)
     length = MEDIAN_STEPS // 16
     starts = np.linspace(0, n - length - 1, 16).astype(np.int64)
-    return float(np.median(np.concatenate([np.diff(time[s : s + length + 1]) for s in starts])))
+    steps = np.concatenate([np.diff(time[s : s + length + 1]) for s in starts])
+    return median(steps, overwrite=True)
 
 
 def _checked_steps(time: np.ndarray, *, source: str, channel: str) -> tuple:
