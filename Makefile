@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 OUT ?= demo-output
 
-.PHONY: demo test test-all lint format bench mutation mutation-sample clean
+.PHONY: demo test test-all fuzz lint format bench mutation mutation-sample clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -21,6 +21,9 @@ test: $(STAMP)
 
 test-all: $(STAMP)
 	$(BIN)/python -m pytest -q -m ""
+
+fuzz: $(STAMP)  # the property tests with new random examples (make test draws fixed ones)
+	HYPOTHESIS_PROFILE=explore $(BIN)/python -m pytest -q -m "" tests/test_safety_properties.py tests/test_properties.py tests/test_cli_fuzz.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks

@@ -73,3 +73,24 @@ def test_a_member_whose_local_header_lies_past_the_end_is_left_to_numpy(tmp_path
         assert "damaged.npz" in str(error), str(error)
     else:
         raise AssertionError("a damaged archive was read without an error")
+
+
+def test_a_zip_version_zipfile_cannot_read_is_a_one_line_refusal(tmp_path):
+    """A damaged 'version needed to extract' (found by hypothesis: zipfile raises
+    NotImplementedError "zip file version 6.4"), refused in one line, no traceback."""
+    import struct
+
+    import pytest
+
+    from forcestate.errors import InputError
+
+    path = tmp_path / "version.npz"
+    np.savez(path, force=np.arange(10.0))
+    data = bytearray(path.read_bytes())
+    entry = data.rfind(b"PK\x01\x02")
+    struct.pack_into("<H", data, entry + 6, 64)  # version needed to extract: 6.4
+    path.write_bytes(bytes(data))
+    assert mapped_npz(path) is None
+    with pytest.raises(InputError, match="not a readable .npz file") as info:
+        read_npz(path)
+    assert str(path) in str(info.value) and "\n" not in str(info.value)

@@ -37,3 +37,14 @@ def test_a_held_shape_value_is_not_searched_and_gives_the_fit_at_that_value():
     np.testing.assert_allclose(
         rss, expected[0], rtol=1e-9, atol=0, err_msg="RSS [N^2] at the held x_db"
     )
+
+
+def test_a_held_shape_value_is_not_counted_as_a_fitted_quantity_in_the_bic():
+    """k of the BIC counts the searched shape parameters only: a value the user gave is
+    not fitted (before, ``--shape x_db=...`` still paid log(n_eff) for x_db)."""
+    from forcestate.fit.selection import _count
+
+    assert _count(("k1", "k_db"), False) == 3, "k1, k_db and the searched x_db"
+    assert _count(("k1", "k_db"), False, held=("x_db",)) == 2, "x_db given: not fitted"
+    assert _count(("k1", "k_db"), True, held=("x_db",)) == 3, "plus the fitted mass"
+    assert _count(("k1", "b1"), False, held=("x_db",)) == 2, "a held value of no term"

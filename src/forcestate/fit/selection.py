@@ -16,9 +16,9 @@ frequencies (:mod:`forcestate.fit.joint`).
 
 Search
 ------
-The BIC stage proposes a set: for k fitted quantities (coefficients, free shape
-parameters, and the mass when it is fitted) and residual sum of squares RSS over
-n samples, BIC = n_eff log(RSS / n) + k log(n_eff), n_eff = n / tau, with tau the
+The BIC stage proposes a set: for k fitted quantities (coefficients, searched shape
+parameters (a shape value given is held and not counted), and the mass when it is
+fitted) and residual sum of squares RSS over n samples, BIC = n_eff log(RSS / n) + k log(n_eff), n_eff = n / tau, with tau the
 integrated autocorrelation time of the residual of the plain library (Geyer's
 initial positive sequence).  Forward: add the candidate that lowers the BIC most,
 while any does.  Backward: remove the term whose removal lowers it most, while
@@ -127,8 +127,10 @@ SIMPLER = {"k_db": "k1", "b_db": "b1"}  # x_db -> 0 turns the first into the sec
 MAX_STEPS = 40
 
 
-def _count(names, has_extra) -> int:
-    return len(names) + len(shape_names(names)) + int(has_extra)
+def _count(names, has_extra, held=()) -> int:
+    """Fitted quantities of a set: its coefficients, its shape parameters that are searched
+    (not those ``held`` at given values) and the mass when it is fitted."""
+    return len(names) + sum(s not in held for s in shape_names(names)) + int(has_extra)
 
 
 def _has_level(names) -> bool:
@@ -184,11 +186,13 @@ def _ordered(names, library) -> tuple:
 
 def _stepwise(scorer, library, n, n_eff, start, shape, path):
     has_extra = scorer.extra is not None
+    held = tuple(scorer.held)
 
     def bic(rss, names):
         if not np.isfinite(rss):
             return float("inf")
-        return n_eff * np.log(max(rss, 1e-300) / n) + _count(names, has_extra) * np.log(n_eff)
+        k = _count(names, has_extra, held)
+        return n_eff * np.log(max(rss, 1e-300) / n) + k * np.log(n_eff)
 
     current = _ordered(start, library)
     rss, shape, _ = scorer.fit(current, shape, search=shape_names(current))

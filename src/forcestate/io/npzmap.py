@@ -85,8 +85,8 @@ def mapped_npz(path) -> dict | None:
         try:
             with zipfile.ZipFile(handle) as archive:
                 members = archive.infolist()
-        except (zipfile.BadZipFile, OSError, ValueError):
-            return None
+        except (zipfile.BadZipFile, OSError, ValueError, NotImplementedError):
+            return None  # NotImplementedError: a zip feature or version zipfile lacks
         if not members or any(not m.filename.endswith(".npy") for m in members):
             return None
         arrays = {}

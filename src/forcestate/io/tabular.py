@@ -230,6 +230,8 @@ def npz_table(path) -> RawTable:
         raise InputError(
             f"not a readable .npz file ({exc.__class__.__name__})", source=source
         ) from None
+    except NotImplementedError as exc:  # zipfile: a version or compression it cannot read
+        raise InputError(f"not a readable .npz file ({exc})", source=source) from None
     except (AttributeError, TypeError):  # np.load gave one array: a .npy file renamed
         raise InputError("not an .npz archive (a single .npy array?)", source=source) from None
     units, rate = {}, None
