@@ -91,6 +91,6 @@ def test_a_zip_version_zipfile_cannot_read_is_a_one_line_refusal(tmp_path):
     struct.pack_into("<H", data, entry + 6, 64)  # version needed to extract: 6.4
     path.write_bytes(bytes(data))
     assert mapped_npz(path) is None
-    with pytest.raises(InputError, match="not a readable .npz file") as info:
+    with pytest.raises(InputError, match=r"not a readable \.npz file") as info:
         read_npz(path)
     assert str(path) in str(info.value) and "\n" not in str(info.value)
