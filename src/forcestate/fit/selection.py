@@ -19,8 +19,9 @@ Search
 The BIC stage proposes a set: for k fitted quantities (coefficients, searched shape
 parameters (a shape value given is held and not counted), and the mass when it is
 fitted) and residual sum of squares RSS over n samples,
-BIC = n_eff log(RSS / n) + k log(n_eff), n_eff = n / tau, with tau the integrated autocorrelation time of the residual of the plain library (Geyer's
-initial positive sequence).  Forward: add the candidate that lowers the BIC most,
+BIC = n_eff log(RSS / n) + k log(n_eff), n_eff = n / tau, with tau the integrated
+autocorrelation time of the residual of the plain library (Geyer's initial positive
+sequence).  Forward: add the candidate that lowers the BIC most,
 while any does.  Backward: remove the term whose removal lowers it most, while
 any does.  Exchange: when neither changes the set, try every one-for-one swap;
 the three alternate until none changes the set.  A candidate with a new shape
