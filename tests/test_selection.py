@@ -131,6 +131,7 @@ def test_breakaway_samples_finds_the_last_sample_of_each_stick():
     np.testing.assert_array_equal(direction, [-1.0])
 
 
+@pytest.mark.slow  # ~30-45 s; the noise-free sticking joint below runs the same path in make test
 def test_breakaway_forces_give_the_stribeck_excess_of_a_sticking_joint():
     # the joint sticks most of the record and crosses v_s within about one sample:
     # the slipping samples alone carry almost no f_s, the breakaway forces do
@@ -160,7 +161,8 @@ def test_noise_free_sticking_joint_keeps_its_stribeck_excess_mass_given_and_fitt
         assert any(step.startswith("stick rows") for step in result.selection.path), kwargs
 
 
-@pytest.mark.parametrize("fit_mass", [False, True])
+# ~40 s each; the fitted mass in make test-all (slow)
+@pytest.mark.parametrize("fit_mass", [False, pytest.param(True, marks=pytest.mark.slow)])
 def test_chosen_terms_are_fitted_exactly_as_if_given(fit_mass):
     # a friction joint with a Stribeck shape: auto's mask (wider guard, the library's
     # sign-velocity cut) must not leak into the final fit of the chosen set
@@ -292,6 +294,7 @@ def test_auto_on_several_seeds_with_every_number_shown():
             )
 
 
+@pytest.mark.slow  # 60-100 s: three records selected jointly, with the report and plots
 def test_cli_auto_fit_mass_report_plots_json(tmp_path):
     # the run that failed with "a memory term needs the sample rate"
     import json

@@ -204,7 +204,13 @@ def _assert_same_document(got, ref, path="", cv_atol=1e-12):
         assert got == ref, (path, got, ref)
 
 
-@pytest.mark.parametrize("fit_mass", [False, True], ids=["mass-given", "mass-fitted"])
+# ~35-65 s each; the fitted mass in make test-all (slow), and streamed with a fitted mass
+# through the CLI in make test (tests/test_stream_autoselect.py)
+@pytest.mark.parametrize(
+    "fit_mass",
+    [False, pytest.param(True, marks=pytest.mark.slow)],
+    ids=["mass-given", "mass-fitted"],
+)
 def test_selection_from_chunks_equals_the_in_memory_selection(fit_mass):
     data, options = _sticking_rows(fit_mass)
     reference = select_on_rows(data, {}, **options)

@@ -180,8 +180,10 @@ def test_cli_chunked_fit_mass_equals_in_memory(stream_recording, tmp_path, capsy
             _close(got[key], ref[key], f"--dask: {name} {key} [SI]")
 
 
-@pytest.mark.parametrize(("estimator", "chunk_size"), [("observer", 50), ("observer", 700),
-                                                     ("smoother", 700)])  # fmt: skip
+# 50-sample chunks on Dask: ~800 tasks, about a minute; in make test-all (slow)
+@pytest.mark.parametrize(("estimator", "chunk_size"), [
+    pytest.param("observer", 50, marks=pytest.mark.slow), ("observer", 700), ("smoother", 700),
+])  # fmt: skip
 def test_dask_fitted_mass(stream_recording, estimator, chunk_size):
     """On Dask (its threads here; the CLI test runs a LocalCluster) the observer's chunks
     run the fitted mass's passes as tasks, each reading the chunks of its filter window (about
