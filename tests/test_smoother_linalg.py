@@ -324,3 +324,27 @@ def test_estimated_design_equals_the_design_before_the_closed_forms(channels):
     np.testing.assert_allclose(
         gains.std["velocity"], velocity_std, rtol=1e-9, err_msg="smoothed velocity std"
     )
+
+
+@pytest.mark.parametrize(
+    ("channels", "missing"),
+    [(("displacement", "acceleration"), "bias_frequency"), (("acceleration",), "drift_frequency")],
+)
+def test_design_names_a_missing_frequency_instead_of_failing_every_trial(channels, missing):
+    """``design_smoother`` without the frequency its model needs: that one line (before, every
+    jerk trial was refused and the message was "no jerk intensity gives a usable smoother")."""
+    from forcestate.errors import InputError
+    from forcestate.estimation import design_smoother
+
+    rng = np.random.default_rng(4)
+    t = np.arange(4096) / 1000.0
+    x = 1e-3 * np.sin(2 * np.pi * 10 * t)
+    signals = {"displacement": x + 1e-6 * rng.standard_normal(t.size),
+               "acceleration": -((2 * np.pi * 10) ** 2) * x + 1e-2 * rng.standard_normal(t.size)}  # fmt: skip
+    given = {name: signals[name] for name in channels}
+    with pytest.raises(InputError, match=f"^{missing} \\[Hz\\] is needed") as info:
+        design_smoother(1000.0, **given)
+    assert "\n" not in str(info.value)
+    other = "drift_frequency" if missing == "bias_frequency" else "bias_frequency"
+    gains = design_smoother(1000.0, **given, **{missing: 1.0, other: 1.0})
+    assert gains.jerk_intensity > 0, "with the frequency given the design runs"

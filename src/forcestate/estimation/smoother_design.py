@@ -418,8 +418,19 @@ def scaled_model(
     info = {name: 1.0 / s**2 for name, s in zip(channels, scaled_sigma, strict=True)}
     wb = wc = None
     if bias_state:
+        if bias_frequency is None:
+            raise InputError(
+                "bias_frequency [Hz] is needed: the acceleration bias state is separated "
+                "below it (smoother_states uses 0.1 x the force's lowest frequency)"
+            )
         wb = 2.0 * np.pi * _positive(bias_frequency, "bias frequency") * h
     if "displacement" not in channels:
+        if drift_frequency is None:
+            raise InputError(
+                "drift_frequency [Hz] is needed without a displacement channel: the "
+                "integrated motion is high-passed there (smoother_states uses 0.25 x the "
+                "force's lowest frequency)"
+            )
         wc = 2.0 * np.pi * _positive(drift_frequency, "drift frequency") * h
         pseudo = wc**2 * info.get("velocity", 0.0) + wc**4 * info.get("acceleration", 0.0)
         row = np.zeros(n)

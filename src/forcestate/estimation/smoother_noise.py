@@ -278,6 +278,9 @@ def design_smoother(
         order = _ORDER[first]
         q_ref = 0.1 ** (6 - 2 * order) * noise[first] ** 2 * h ** (2 * order - 5)
 
+        # the options' own errors (a bias state without bias_frequency, a drift without
+        # drift_frequency) once, here: inside the search a refused trial only scores inf
+        scaled_model(fs, noise, q_ref, **options)
         placed = {}  # log q -> bias intensity of the trials with a finite score
 
         def cost(log_q):
