@@ -339,8 +339,10 @@ def test_design_names_a_missing_frequency_instead_of_failing_every_trial(channel
     rng = np.random.default_rng(4)
     t = np.arange(4096) / 1000.0
     x = 1e-3 * np.sin(2 * np.pi * 10 * t)
-    signals = {"displacement": x + 1e-6 * rng.standard_normal(t.size),
-               "acceleration": -((2 * np.pi * 10) ** 2) * x + 1e-2 * rng.standard_normal(t.size)}  # fmt: skip
+    signals = {
+        "displacement": x + 1e-6 * rng.standard_normal(t.size),
+        "acceleration": -((2 * np.pi * 10) ** 2) * x + 1e-2 * rng.standard_normal(t.size),
+    }
     given = {name: signals[name] for name in channels}
     with pytest.raises(InputError, match=f"^{missing} \\[Hz\\] is needed") as info:
         design_smoother(1000.0, **given)
