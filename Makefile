@@ -22,8 +22,8 @@ test: $(STAMP)
 test-all: $(STAMP)
 	$(BIN)/python -m pytest -q -m ""
 
-fuzz: $(STAMP)  # the property tests with new random examples (make test draws fixed ones)
-	HYPOTHESIS_PROFILE=explore $(BIN)/python -m pytest -q -m "" tests/test_safety_properties.py tests/test_properties.py tests/test_cli_fuzz.py
+fuzz: $(STAMP)  # make test with new random examples in the property tests (make test's are fixed)
+	HYPOTHESIS_PROFILE=explore $(BIN)/python -m pytest -q
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks
