@@ -31,11 +31,8 @@ def unstreamed_option(args) -> str | None:
 
     if args.estimator == "none":
         return "--estimator none"
-    for flag, value in (("--refine", args.refine), ("--report", args.report)):
-        if value:
-            return flag
-    if args.plots:
-        return "--plots"
+    if args.refine:
+        return "--refine"
     terms = [t.strip() for t in args.terms.split(",")]
     if terms == ["auto"]:  # streamed selection: forcestate.stream.autoselect
         return _unstreamed_selection(args)
@@ -252,20 +249,49 @@ def identify_chunked(args, automatic: bool = False, recording=None) -> int:
 
             with connect(args.dask or None):
                 result = identify_dask(source, **options)
+        result = with_passivity_warnings(result)
+        if note:
+            result = replace(result, options={**result.options, "streaming": note})
+        if args.json:  # the document of the in-memory run, as cli_identify writes it
+            write_json(args.json, {**result.to_dict(), "inputs": stream_inputs(args)})
+        if args.map_csv:
+            header = ["displacement", "velocity", "count", "mean_transmitted_force"]
+            header += ["std_transmitted_force", "hole"]
+            write_csv_rows(args.map_csv, header, result.force_map.to_rows())
+        if args.plots or args.report:
+            start = 0.0 if recording is None else float(recording.start_time)
+            write_stream_figures(args, source, result, options, start_time=start)
     finally:
         source.close()
-    result = with_passivity_warnings(result)
-    if note:
-        result = replace(result, options={**result.options, "streaming": note})
-    if args.json:  # the document of the in-memory run, as cli_identify writes it
-        write_json(args.json, {**result.to_dict(), "inputs": stream_inputs(args)})
-    if args.map_csv:
-        header = ["displacement", "velocity", "count", "mean_transmitted_force"]
-        header += ["std_transmitted_force", "hole"]
-        write_csv_rows(args.map_csv, header, result.force_map.to_rows())
     if not args.quiet:
         print(result.summary())
     return 0
+
+
+def write_stream_figures(args, source, result, options: dict, *, start_time: float = 0.0):
+    """``--plots DIR`` and ``--report R.html`` of a streamed run: one more pass over the
+    record (:func:`forcestate.stream.display.display_sample`, also after ``--dask``: run
+    here, chunk by chunk in order, on the same source) gives the figures' states; the
+    report's tables and warnings are the streamed result's.  Written atomically as the
+    in-memory run writes them (:func:`forcestate.plots.save_figures`,
+    :func:`forcestate.report.write_report`)."""
+    from forcestate.stream.display import display_plan, display_sample, displayed
+
+    plan = display_plan(source, result, options)
+    display = displayed(result, display_sample(source, plan, result), start_time=start_time)
+    if args.plots:
+        from forcestate.plots import identification_figures, save_figures
+
+        save_figures(identification_figures(display), args.plots, ("png", args.plot_format))
+    if args.report:
+        from forcestate.report import Section, write_report
+
+        extra = (
+            []
+            if result.selection is None
+            else [Section("Term selection", text=result.selection.summary())]
+        )
+        write_report(args.report, identification=result, extra_sections=extra, display=display)
 
 
 def stream_inputs(args) -> list:

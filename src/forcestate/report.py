@@ -226,7 +226,7 @@ def _normalise_sections(extra_sections) -> list:
     return out
 
 
-def identification_sections(identification, *, prefix: str = "") -> list:
+def identification_sections(identification, *, prefix: str = "", display=None) -> list:
     """The tables of an identification as report sections.
 
     Parameters
@@ -235,6 +235,9 @@ def identification_sections(identification, *, prefix: str = "") -> list:
         Result of :func:`forcestate.pipeline.identify`.
     prefix : str
         Put in front of every heading (e.g. ``"Fig. 10 joint: "``).
+    display : Identification, optional
+        What the figures of a streamed ``identification`` are drawn from
+        (:func:`forcestate.stream.display.displayed`); the tables stay ``identification``'s.
 
     Returns
     -------
@@ -245,6 +248,19 @@ def identification_sections(identification, *, prefix: str = "") -> list:
 
     f = identification.fit
     states, rec, fmap = identification.states, identification.recording, identification.force_map
+    shown = identification if display is None else display
+    every = getattr(shown, "sample_every", 1)
+    sampled = (
+        []
+        if every <= 1
+        else [
+            (
+                "figures drawn from",
+                f"one sample in {every} for the time histories, trajectory and "
+                "reconstruction; the maps from every sample",
+            )
+        ]
+    )
     parts = [
         (
             "Parameters",
@@ -284,8 +300,9 @@ def identification_sections(identification, *, prefix: str = "") -> list:
                     ("force-state map (fit)", fmap.summary()),
                     (
                         "force-state map (figures, all settled samples)",
-                        display_map(identification).summary(),
+                        display_map(shown).summary(),
                     ),
+                    *sampled,
                     ("terms", ", ".join(identification.model.terms)),
                 ],
             ),
@@ -310,27 +327,29 @@ def render_report(
     identification_figures: bool = True,
     dpi: int = 100,
     intro: str | None = None,
+    display=None,
 ) -> str:
     """The report as one HTML string (see :func:`write_report`)."""
     extra = _normalise_sections(extra_sections)
     if identification is not None:
-        extra = identification_sections(identification) + extra
+        extra = identification_sections(identification, display=display) + extra
+    shown = identification if display is None else display
     sections = [(section.heading, _section_html(section, dpi)) for section in extra]
     all_figures = dict(figures or {})
     if identification is not None and identification_figures:
         from forcestate.plots import identification_figures as make_figures
 
-        for stem, item in make_figures(identification).items():
+        for stem, item in make_figures(shown).items():
             all_figures.setdefault(stem, item)
         if "boucwen" in identification.model.terms:
-            all_figures.setdefault("hysteresis", hysteresis_item(identification))
+            all_figures.setdefault("hysteresis", hysteresis_item(shown))
     if all_figures:
         sections.append(("Figures", _figures_html(all_figures, dpi)))
     maps = dict(surfaces or {})
     if identification is not None:
         from forcestate.plots._data import display_map
 
-        maps.setdefault("Force-state map of this identification", display_map(identification))
+        maps.setdefault("Force-state map of this identification", display_map(shown))
     if maps and interactive:
         sections.append(("Interactive force-state map", _surfaces_html(maps)))
     return _page(title, intro, sections)
@@ -431,6 +450,7 @@ def write_report(
     identification_figures: bool = True,
     dpi: int = 100,
     intro: str | None = None,
+    display=None,
 ):
     """Write one self-contained HTML report, atomically.
 
@@ -459,6 +479,10 @@ def write_report(
         Resolution of the embedded PNGs.
     intro : str, optional
         A paragraph under the title.
+    display : Identification, optional
+        What the figures of a streamed ``identification`` (no per-sample states) are
+        drawn from: :func:`forcestate.stream.display.displayed`.  The tables, statistics
+        and warnings are ``identification``'s.
 
     Returns
     -------
@@ -477,5 +501,6 @@ def write_report(
         identification_figures=identification_figures,
         dpi=dpi,
         intro=intro,
+        display=display,
     )
     return atomic_write_text(path, text)

@@ -25,7 +25,7 @@ import io
 from pathlib import Path
 
 from forcestate.errors import InputError
-from forcestate.plots._data import display_map, has_memory
+from forcestate.plots._data import display_map, has_memory, sample_note
 from forcestate.plots._style import GROUP_COLOURS, group_colour, term_colour
 from forcestate.plots.histories import state_trajectory, time_histories
 from forcestate.plots.maps import map_comparison, map_image, map_surface, residual_map
@@ -69,32 +69,40 @@ def identification_figures(identification) -> dict:
         Stem -> (caption, figure).
     """
     shown = display_map(identification)
+    sampled = sample_note(identification)  # streamed: the states are every k-th sample
+    whole = " Binned over every sample of the record." if sampled else ""
     figures = {
         "time_histories": (
-            "Applied force, measured displacement and estimated velocity (cf. Fig. 3).",
+            "Applied force, measured displacement and estimated velocity (cf. Fig. 3)." + sampled,
             time_histories(identification),
         ),
         "state_trajectory": (
-            "State-space trajectory over the map grid; grey cells are holes.",
+            "State-space trajectory over the map grid; grey cells are holes."
+            + sampled
+            + (" The holes are those of every sample." if sampled else ""),
             state_trajectory(identification),
         ),
         "map_surface": (
-            "Force-state map of every settled sample; holes are left open.",
+            "Force-state map of every settled sample; holes are left open." + whole,
             map_surface(shown),
         ),
-        "map_image": ("The map seen from above and the samples per cell.", map_image(shown)),
+        "map_image": (
+            "The map seen from above and the samples per cell." + whole,
+            map_image(shown),
+        ),
         "map_comparison": (
-            "Measured map, the fitted model's surface and the residual map.",
+            "Measured map, the fitted model's surface and the residual map." + whole,
             map_comparison(identification),
         ),
         "reconstruction": (
-            "Force-displacement projection rebuilt family by family (cf. Fig. 10).",
+            "Force-displacement projection rebuilt family by family (cf. Fig. 10)."
+            + (sampled and sampled[:-1] + "; its RMS residuals are of those samples."),
             reconstruction(identification),
         ),
     }
     if not has_memory(identification.model):  # a memory term has no curve in (x, x') alone
         figures["stiffness_damping"] = (
-            "Stiffness and damping curves: map slices with the fitted terms.",
+            "Stiffness and damping curves: map slices with the fitted terms." + whole,
             stiffness_damping_curves(identification),
         )
     return figures

@@ -10,8 +10,21 @@ from forcestate.terms import SHAPE_PARAMETERS, TERMS, Group, StateData, evaluate
 
 
 def settled(identification) -> np.ndarray:
-    """Samples past the estimator's transients (:meth:`States.valid_mask`)."""
-    return identification.states.valid_mask()
+    """Samples past the estimator's transients (:meth:`States.valid_mask`); of a streamed
+    result's display sample, its own settled samples
+    (:class:`forcestate.stream.display.DisplayIdentification`)."""
+    kept = getattr(identification, "settled_mask", None)
+    return identification.states.valid_mask() if kept is None else kept
+
+
+def sample_note(identification) -> str:
+    """A caption's note on a streamed result's display sample (one sample in k of the
+    record), else ""."""
+    every = getattr(identification, "sample_every", 1)
+    if every <= 1:
+        return ""
+    n = identification.record_samples
+    return f" One sample in {every} of the record's {n} is shown (every {every}-th)."
 
 
 def display_map(identification) -> ForceStateMap:

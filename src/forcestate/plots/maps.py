@@ -148,7 +148,11 @@ def map_image(fmap: ForceStateMap, *, title: str = "Force-state map"):
 
 
 def residual_map(identification) -> ForceStateMap:
-    """Per-cell mean of the sample residual F_T - F_T,model on the display grid."""
+    """Per-cell mean of the sample residual F_T - F_T,model on the display grid (a
+    streamed result's display sample: summed over every settled sample of the record)."""
+    full = getattr(identification, "full_residual_map", None)
+    if full is not None:
+        return full
     keep = settled(identification)
     states = identification.states
     residual = identification.transmitted_force - identification.model_transmitted_force()
