@@ -33,8 +33,17 @@ def display_map(identification) -> ForceStateMap:
     The identification's own map leaves out the samples near zero velocity when a
     friction term is fitted; for looking at the data (the friction step) every
     settled sample is binned, on the same grid and with the same hole threshold.
+    A streamed result's display sample gives the map it summed over every settled sample
+    of the record (:func:`forcestate.stream.display.display_sample`): the decimated
+    sample is not re-binned (that would open false holes).  A streamed result without
+    one (no per-sample states) shows its fit's map.
     """
+    full = getattr(identification, "full_display_map", None)
+    if full is not None:
+        return full
     fmap = identification.force_map
+    if identification.transmitted_force is None:
+        return fmap
     keep = settled(identification)
     states = identification.states
     return force_state_map(
