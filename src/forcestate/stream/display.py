@@ -15,16 +15,16 @@ smoother's :func:`forcestate.stream.smoother.smoothed_chunks`, as
   residual F_T - F_T,model, both summed over every sample of the record, so the map
   figures have no holes the decimation would make.
 
-Memory is bounded by the chunk size plus the sample (``max_points`` samples of 9
-arrays, 14 MB at the default 2e5).  :func:`displayed` turns the result and its sample
+Memory is bounded by the chunk size plus the sample (``max_points`` samples of about
+ten arrays, ~15 MB at the default 2e5).  :func:`displayed` turns the result and its sample
 into a :class:`DisplayIdentification` the figure code of :mod:`forcestate.plots` reads
 unchanged.
 
 ``DEFAULT_MAX_POINTS`` = 2e5: the time histories are 9 inches wide (about 1000 pixels at
 110 dpi), so 2e5 points are ~200 a pixel column, far more than the eye resolves, while a
 drawn line of 2e5 points renders in well under a second; the scatter of the trajectory
-stays rasterized.  The sample costs 72 bytes a point (1.4e7 bytes), small beside the
-chunk buffers.
+stays rasterized.  The sample costs about 70 bytes a point (1.4e7 bytes), small beside
+the chunk buffers.
 """
 
 from __future__ import annotations
@@ -241,7 +241,7 @@ def display_sample(source, plan, result, max_points: int = DEFAULT_MAX_POINTS) -
             model = result.model.transmitted_force(x, v, plan.sample_rate)
             shown.add(x, v, ft, settled)
             residual.add(x, v, ft - model, settled)
-        pick = slice((-first) % every, None, every)
+        pick = np.arange((-first) % every, x.size, every)  # copies: no view keeps a chunk
         channels = {"force": force[pick]}
         for role in roles[1:]:
             channels[role] = source.read(role, first, stop)[pick]
