@@ -13,7 +13,7 @@ from forcestate.stream.display import display_plan, display_sample, displayed
 
 TERMS = "k1,b1,k3,f_f"
 RTOL = 1e-9  # the streamed engine equals the in-memory pipeline to this (tests/test_stream.py)
-MAX_POINTS = 1000  # 3001 samples: one in 4 kept
+MAX_POINTS = 1000  # 3001 samples: one in 5 kept (the least prime >= 4)
 
 
 def _streamed(recording, estimator, fit_mass, terms=TERMS, **extra):
@@ -48,8 +48,8 @@ def test_sample_equals_the_in_memory_states_at_its_samples(stream_recording, est
     )
     sample = display_sample(source, plan, result, max_points=MAX_POINTS)
     at = sample.positions
-    assert sample.every == 4 and at.size <= MAX_POINTS
-    np.testing.assert_array_equal(at, np.arange(0, rec.n_samples, 4), err_msg="positions")
+    assert sample.every == 5 and at.size <= MAX_POINTS
+    np.testing.assert_array_equal(at, np.arange(0, rec.n_samples, 5), err_msg="positions")
     states = reference.states
     _close(sample.displacement, states.displacement[at], f"{estimator}: x [m]")
     _close(sample.velocity, states.velocity[at], f"{estimator}: x' [m/s]")
@@ -78,19 +78,41 @@ def test_display_identification_draws_every_figure_and_says_it_is_sampled(stream
     source, result, plan = _streamed(stream_recording, "observer", False)
     sample = display_sample(source, plan, result, max_points=MAX_POINTS)
     shown = displayed(result, sample, start_time=2.5)
-    assert shown.recording.sample_rate == pytest.approx(stream_recording.sample_rate / 4, rel=1e-15)
+    assert shown.recording.sample_rate == pytest.approx(stream_recording.sample_rate / 5, rel=1e-15)
     np.testing.assert_allclose(
-        shown.recording.time[:3], 2.5 + np.array([0, 4, 8]) / stream_recording.sample_rate,
+        shown.recording.time[:3], 2.5 + np.array([0, 5, 10]) / stream_recording.sample_rate,
         rtol=1e-15, atol=0, err_msg="time [s] of the sample",
     )  # fmt: skip
     figures = identification_figures(shown)
     for stem in ("time_histories", "reconstruction"):
-        assert "One sample in 4 of the record's 3001" in figures[stem][0], stem
+        assert "One sample in 5 of the record's 3001" in figures[stem][0], stem
     assert "every sample of the record" in figures["map_surface"][0]
     html = render_report(identification=result, display=shown, interactive=False)
-    assert "one sample in 4" in html
+    assert "one sample in 5" in html
     assert '<td>samples</td><td class="num">3001</td>' in html  # the record's, not the sample's
     assert "k3" in html and "Parameters" in html
+
+
+@pytest.mark.parametrize("n", [16, 3001, 200_000, 200_001, 10_000_000, 123_456_789])
+def test_sample_step_is_a_prime_that_keeps_at_most_max_points(n):
+    from forcestate.stream.display import DEFAULT_MAX_POINTS, sample_step
+
+    k = sample_step(n, DEFAULT_MAX_POINTS)
+    assert -(-n // k) <= DEFAULT_MAX_POINTS
+    if n <= DEFAULT_MAX_POINTS:
+        assert k == 1
+    else:
+        assert k >= -(-n // DEFAULT_MAX_POINTS)
+        assert all(k % d for d in range(2, k)), k
+
+
+def test_sample_step_visits_every_phase_of_a_whole_sample_period():
+    """A 10 Hz sine at 1 kHz (100 samples a period), 1e7 samples: k = 50 would keep two
+    phases; the prime k keeps all 100."""
+    from forcestate.stream.display import DEFAULT_MAX_POINTS, sample_step
+
+    k = sample_step(10_000_000, DEFAULT_MAX_POINTS)
+    assert np.unique(np.arange(0, 10_000_000, k) % 100).size == 100
 
 
 def _write_h5(path, rec):

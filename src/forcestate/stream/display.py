@@ -6,7 +6,8 @@ state generators (the observer's :func:`forcestate.stream.chunked.observer_piece
 smoother's :func:`forcestate.stream.smoother.smoothed_chunks`, as
 :mod:`forcestate.stream.autoselect` reads them), and keeps
 
-* every k-th sample (k = ceil(n / ``max_points``)) of time, the measured channels, x, x',
+* every k-th sample (k the least prime >= ceil(n / ``max_points``), :func:`sample_step`)
+  of time, the measured channels, x, x',
   x'', F_T and the fit's mask (the streamed passes' rule: past the start-up and, for the
   smoother, before the end transient, and |x'| >= the friction threshold computed from
   max |x'| of every settled sample, as :func:`forcestate.stream.passes.run_passes` does);
@@ -45,6 +46,7 @@ __all__ = [
     "display_plan",
     "display_sample",
     "displayed",
+    "sample_step",
 ]
 
 DEFAULT_MAX_POINTS = 200_000
@@ -199,6 +201,25 @@ class _CellSums:
         return ForceStateMap(*self.edges, self.count, self.total, self.squares, self.min_count)
 
 
+def sample_step(n_samples: int, max_points: int) -> int:
+    """k of the display sample: the least prime >= ceil(n / max_points) (1 when every
+    sample fits).
+
+    A record's excitation often has a whole number of samples a period (a 10 Hz sine
+    at 1 kHz: 100); a k that shares a factor with it keeps only some phases (every 50th
+    sample of that sine falls on two phases near the zero crossings, and the time
+    histories and the trajectory show noise).  A prime k visits every phase of any
+    period it does not divide.
+    """
+    least = max(1, math.ceil(n_samples / max_points))
+    if least == 1:
+        return 1
+    k = max(least, 2)
+    while any(k % d == 0 for d in range(2, math.isqrt(k) + 1)):
+        k += 1
+    return k
+
+
 def display_sample(source, plan, result, max_points: int = DEFAULT_MAX_POINTS) -> DisplaySample:
     """One pass over the record: every k-th sample and the full-record display maps.
 
@@ -211,7 +232,7 @@ def display_sample(source, plan, result, max_points: int = DEFAULT_MAX_POINTS) -
     result : Identification
         The streamed result (its model, fitted mass and map grid).
     max_points : int
-        At most this many samples are kept: k = ceil(n / max_points).
+        At most this many samples are kept: k >= ceil(n / max_points) (:func:`sample_step`).
 
     Returns
     -------
@@ -221,7 +242,7 @@ def display_sample(source, plan, result, max_points: int = DEFAULT_MAX_POINTS) -
     if max_points < 16:
         raise InputError(f"max_points must be at least 16, got {max_points}")
     n = plan.n_samples
-    every = max(1, math.ceil(n / max_points))
+    every = sample_step(n, max_points)
     settle = plan.settle_samples
     tail = settle if plan.estimator == "smoother" else 0
     mass = float(result.model.mass.value)
