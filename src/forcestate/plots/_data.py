@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from forcestate.errors import InputError
@@ -25,6 +27,18 @@ def sample_note(identification) -> str:
         return ""
     n = identification.record_samples
     return f" One sample in {every} of the record's {n} is shown (every {every}-th)."
+
+
+def prime_step(least: int) -> int:
+    """The least prime >= ``least`` (1 for ``least`` <= 1): a decimation step that keeps
+    every phase of a signal with a whole number of samples a period it does not divide
+    (a step sharing a factor with the period keeps only some phases)."""
+    if least <= 1:
+        return 1
+    step = max(int(least), 2)
+    while any(step % d == 0 for d in range(2, math.isqrt(step) + 1)):
+        step += 1
+    return step
 
 
 def display_map(identification) -> ForceStateMap:

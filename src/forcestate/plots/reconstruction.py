@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from forcestate.plots._data import display_map, group_forces, has_memory, settled
+from forcestate.plots._data import display_map, group_forces, has_memory, prime_step, settled
 from forcestate.plots._style import (
     GROUP_COLOURS,
     MEASURED_COLOUR,
@@ -64,7 +64,8 @@ def reconstruction(identification, *, order: str = "group", max_points: int = 20
         damping, memory; see :class:`~forcestate.terms.Group`); ``"importance"``
         adds single terms by decreasing RMS force.
     max_points : int
-        Longest line drawn per panel (the settled samples are decimated to it).
+        Longest line drawn per panel (the settled samples are decimated to it, every k-th
+        with k the least prime >= their count / max_points: no period aliased).
 
     Returns
     -------
@@ -74,7 +75,7 @@ def reconstruction(identification, *, order: str = "group", max_points: int = 20
         with the RMS of what is still unexplained.
     """
     keep = np.flatnonzero(settled(identification))
-    step = max(1, keep.size // max_points)
+    step = prime_step(-(-keep.size // max_points))  # no aliasing of whole-sample periods
     keep = keep[::step]
     x = identification.states.displacement[keep]
     measured = identification.transmitted_force[keep]

@@ -90,7 +90,7 @@ class DisplaySample:
     n_samples: int
     sample_rate: float
     positions: np.ndarray
-    measured: dict
+    measured: dict[str, np.ndarray]
     displacement: np.ndarray
     velocity: np.ndarray
     acceleration: np.ndarray
@@ -203,7 +203,7 @@ class _CellSums:
 
 def sample_step(n_samples: int, max_points: int) -> int:
     """k of the display sample: the least prime >= ceil(n / max_points) (1 when every
-    sample fits).
+    sample fits; :func:`forcestate.plots._data.prime_step`).
 
     A record's excitation often has a whole number of samples a period (a 10 Hz sine
     at 1 kHz: 100); a k that shares a factor with it keeps only some phases (every 50th
@@ -211,13 +211,9 @@ def sample_step(n_samples: int, max_points: int) -> int:
     histories and the trajectory show noise).  A prime k visits every phase of any
     period it does not divide.
     """
-    least = max(1, math.ceil(n_samples / max_points))
-    if least == 1:
-        return 1
-    k = max(least, 2)
-    while any(k % d == 0 for d in range(2, math.isqrt(k) + 1)):
-        k += 1
-    return k
+    from forcestate.plots._data import prime_step
+
+    return prime_step(math.ceil(n_samples / max_points))
 
 
 def display_sample(source, plan, result, max_points: int = DEFAULT_MAX_POINTS) -> DisplaySample:
