@@ -181,3 +181,21 @@ def test_streamed_auto_terms_write_figures(stream_recording, tmp_path):
     assert "Term selection" in html
     for name in chosen:
         assert f"<td>{name}</td>" in html, name
+
+
+def test_dask_run_draws_its_figures_from_a_pass_in_order(stream_recording, tmp_path):
+    """--dask: the chunks on Dask, then the display pass here on the same source; its
+    figures equal the chunked run's (the same states, the same result)."""
+    pytest.importorskip("distributed")
+    from forcestate.cli import main
+
+    data = tmp_path / "record.h5"
+    _write_h5(data, stream_recording)
+    base = ["identify", str(data), "--mass", "0.9", "--terms", TERMS, "--quiet"]
+    base += ["--estimator", "observer", "--chunk-size", "700"]
+    assert main([*base, "--plots", str(tmp_path / "chunked")]) == 0
+    assert main([*base, "--dask", "--plots", str(tmp_path / "dask")]) == 0
+    stems = sorted(p.name for p in (tmp_path / "chunked").iterdir())
+    assert stems and sorted(p.name for p in (tmp_path / "dask").iterdir()) == stems
+    figure = "time_histories.png"  # drawn from the states alone: byte for byte the same
+    assert (tmp_path / "dask" / figure).read_bytes() == (tmp_path / "chunked" / figure).read_bytes()
