@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from forcestate.errors import InputError
@@ -10,8 +12,33 @@ from forcestate.terms import SHAPE_PARAMETERS, TERMS, Group, StateData, evaluate
 
 
 def settled(identification) -> np.ndarray:
-    """Samples past the estimator's transients (:meth:`States.valid_mask`)."""
-    return identification.states.valid_mask()
+    """Samples past the estimator's transients (:meth:`States.valid_mask`); of a streamed
+    result's display sample, its own settled samples
+    (:class:`forcestate.stream.display.DisplayIdentification`)."""
+    kept = getattr(identification, "settled_mask", None)
+    return identification.states.valid_mask() if kept is None else kept
+
+
+def sample_note(identification) -> str:
+    """A caption's note on a streamed result's display sample (one sample in k of the
+    record), else ""."""
+    every = getattr(identification, "sample_every", 1)
+    if every <= 1:
+        return ""
+    n = identification.record_samples
+    return f" One sample in {every} of the record's {n} is shown (every {every}-th)."
+
+
+def prime_step(least: int) -> int:
+    """The least prime >= ``least`` (1 for ``least`` <= 1): a decimation step that keeps
+    every phase of a signal with a whole number of samples a period it does not divide
+    (a step sharing a factor with the period keeps only some phases)."""
+    if least <= 1:
+        return 1
+    step = max(int(least), 2)
+    while any(step % d == 0 for d in range(2, math.isqrt(step) + 1)):
+        step += 1
+    return step
 
 
 def display_map(identification) -> ForceStateMap:
@@ -20,8 +47,17 @@ def display_map(identification) -> ForceStateMap:
     The identification's own map leaves out the samples near zero velocity when a
     friction term is fitted; for looking at the data (the friction step) every
     settled sample is binned, on the same grid and with the same hole threshold.
+    A streamed result's display sample gives the map it summed over every settled sample
+    of the record (:func:`forcestate.stream.display.display_sample`): the decimated
+    sample is not re-binned (that would open false holes).  A streamed result without
+    one (no per-sample states) shows its fit's map.
     """
+    full = getattr(identification, "full_display_map", None)
+    if full is not None:
+        return full
     fmap = identification.force_map
+    if identification.transmitted_force is None:
+        return fmap
     keep = settled(identification)
     states = identification.states
     return force_state_map(
