@@ -137,7 +137,9 @@ def _leaves(document, path=""):
 
 # ~20 s each (two figure sets); the smoother's in make test-all (slow): its display
 # sample is checked against the in-memory states above in make test
-@pytest.mark.parametrize("estimator", ["observer", pytest.param("smoother", marks=pytest.mark.slow)])
+@pytest.mark.parametrize(
+    "estimator", ["observer", pytest.param("smoother", marks=pytest.mark.slow)]
+)
 def test_streamed_cli_writes_the_in_memory_figures_and_report(
     stream_recording, tmp_path, estimator
 ):
