@@ -17,6 +17,7 @@ __all__ = [
     "correlation_warnings",
     "design_warnings",
     "fit_warnings",
+    "friction_warnings",
     "motion_frequency",
     "rms_frequency",
     "selection_warnings",
@@ -97,6 +98,18 @@ def design_warnings(rank: int, condition: float, n_labels: int) -> list[str]:
     return warnings
 
 
+def friction_warnings(names: Sequence[str], reversals: int) -> list[str]:
+    """Sign (friction) terms fitted on fewer than 2 velocity reversals (every engine;
+    ``reversals`` from :func:`velocity_reversals` or the streamed sums' count)."""
+    sign_terms = [n for n in names if get_term(n).uses_sign]
+    if sign_terms and reversals < 2:
+        return [
+            f"friction term(s) {', '.join(sign_terms)} not identifiable: the fitted "
+            f"samples have {reversals} velocity reversal(s)"
+        ]
+    return []
+
+
 def _shape_warnings(shape_fit: SeparableFit | None) -> list[str]:
     if shape_fit is None:
         return []
@@ -136,11 +149,5 @@ def fit_warnings(
 ) -> list[str]:
     """Warnings about the fit: rank, conditioning, friction, shape bounds, correlations."""
     warnings = design_warnings(fit.rank, fit.statistics.condition_number, len(labels))
-    reversals = velocity_reversals(velocity, used)
-    sign_terms = [n for n in names if get_term(n).uses_sign]
-    if sign_terms and reversals < 2:
-        warnings.append(
-            f"friction term(s) {', '.join(sign_terms)} not identifiable: the fitted "
-            f"samples have {reversals} velocity reversal(s)"
-        )
+    warnings += friction_warnings(names, velocity_reversals(velocity, used))
     return warnings + _shape_warnings(shape_fit) + correlation_warnings(errors)

@@ -19,13 +19,21 @@ Every shape parameter of the candidates must be given: a shape value searched on
 agrees with the in-memory search only to ~1e-7 (:mod:`forcestate.fit.selection_stats`).
 The observer's chunks are filtered again for each pass from the states recorded at the
 chunk starts (memory bounded by the chunk size).  The smoother yields its chunks
-last-to-first, so its selection rows (x, x', x'', F_T: 32 bytes a sample) are kept for
-the record-ordered passes of the selection.
+last-to-first, so its selection rows (x, x', x'', F_T: 32 bytes a sample) are spilled to
+one temporary file at their record offsets and read back one chunk at a time in record
+order for the passes of the selection (memory bounded by the chunk size, disk 32 bytes a
+sample; the file is unlinked from the start, so it goes with its handle, also on an
+error or a kill).
 """
 
 from __future__ import annotations
 
+import os
+import shutil
+import tempfile
+from contextlib import contextmanager
 from dataclasses import replace
+from itertools import chain
 
 import numpy as np
 
@@ -49,19 +57,92 @@ def free_shape_names(library, shape) -> list[str]:
     return [name for name in shape_names(library) if name not in (shape or {})]
 
 
-def _smoother_pieces(source, plan):
-    """(first sample, x, x', x'', F_T) of every chunk in record order (kept: the smoother
-    gives its chunks last-to-first)."""
+SPILL_COLUMNS = 4  # x [m], x' [m/s], x'' [m/s^2], F_T [N] of a sample, float64 each
+SPILL_SAMPLE_BYTES = 8 * SPILL_COLUMNS
+
+
+def _no_room(directory: str, needed: int, reason: str) -> InputError:
+    return InputError(
+        f"the smoother's term selection spills {needed} bytes ({SPILL_SAMPLE_BYTES} a sample) "
+        f"to the temporary directory {directory}, which failed ({reason}); free space "
+        "there or point TMPDIR at a larger disk"
+    )
+
+
+def _write_at(spill, values: np.ndarray, offset: int) -> None:
+    """Write the bytes of contiguous ``values`` at byte ``offset`` of the raw file ``spill``."""
+    view = memoryview(values).cast("B")
+    spill.seek(offset)
+    while view.nbytes:
+        view = view[spill.write(view) :]
+
+
+def _read_at(spill, out: np.ndarray, offset: int) -> None:
+    """Fill contiguous ``out`` from byte ``offset`` of the raw file ``spill``."""
+    view = memoryview(out).cast("B")
+    spill.seek(offset)
+    while view.nbytes:
+        count = spill.readinto(view)
+        if not count:
+            raise InputError("the term selection's spill file ended early")
+        view = view[count:]
+
+
+@contextmanager
+def _smoother_pieces(source, plan, directory=None):
+    """``pieces()`` -> (first sample, x [m], x' [m/s], x'' [m/s^2], F_T [N]) of every
+    chunk in record order, the smoother's last-to-first chunks spilled to a file.
+
+    Each chunk's rows go to one temporary file (:func:`tempfile.TemporaryFile`, unlinked
+    from the start: removed when the context exits, on an error too) as four contiguous
+    float64 columns at byte ``SPILL_SAMPLE_BYTES * start``; ``pieces()`` reads them back
+    one chunk at a time into fresh arrays (the values bit for bit), so memory stays a few
+    chunks whatever the record length.
+
+    Parameters
+    ----------
+    source : ArraySource
+        The record.
+    plan : StreamPlan
+        The smoother's plan of the candidate terms.
+    directory : str or Path, optional
+        Where the file goes (default :func:`tempfile.gettempdir`, i.e. TMPDIR).
+
+    Raises
+    ------
+    InputError
+        The directory lacks room for ``SPILL_SAMPLE_BYTES * n_samples`` bytes (checked
+        first, and a failed write: a full disk).
+    """
     from forcestate.stream.smoother import smoothed_chunks
 
-    kept = {}
-    for index, states, ft, _, _, acceleration in smoothed_chunks(source, plan):
-        kept[index] = (plan.chunks[index][0], states[:, 0], states[:, 1], acceleration, ft)
+    directory = tempfile.gettempdir() if directory is None else os.fspath(directory)
+    needed = SPILL_SAMPLE_BYTES * plan.n_samples
+    try:
+        free = shutil.disk_usage(directory).free
+        spill = tempfile.TemporaryFile(dir=directory, buffering=0)
+    except OSError as exc:
+        raise _no_room(directory, needed, exc.strerror or str(exc)) from None
+    with spill:
+        if free < needed:
+            raise _no_room(directory, needed, f"{free} bytes free")
+        for index, states, ft, _, _, acceleration in smoothed_chunks(source, plan):
+            start, stop = plan.chunks[index]
+            columns = (states[:, 0], states[:, 1], acceleration, ft)
+            for j, column in enumerate(columns):
+                offset = SPILL_SAMPLE_BYTES * start + 8 * (stop - start) * j
+                try:
+                    _write_at(spill, np.ascontiguousarray(column, dtype=np.float64), offset)
+                except OSError as exc:
+                    raise _no_room(directory, needed, exc.strerror or str(exc)) from None
 
-    def pieces():
-        yield from (kept[index] for index in sorted(kept))
+        def pieces():
+            for start, stop in plan.chunks:
+                rows = np.empty((SPILL_COLUMNS, stop - start))
+                _read_at(spill, rows, SPILL_SAMPLE_BYTES * start)
+                yield start, rows[0], rows[1], rows[2], rows[3]
 
-    return pieces
+        yield pieces
 
 
 def _selection_chunks(pieces, plan, threshold: float, fit_mass: bool, mass_force_scale: float):
@@ -77,7 +158,7 @@ def _selection_chunks(pieces, plan, threshold: float, fit_mass: bool, mass_force
 
     def chunks():
         held, before = None, False  # the previous piece; its last sample was low
-        for piece in [*pieces(), None]:
+        for piece in chain(pieces(), [None]):  # one piece ahead, not the record
             if held is not None:
                 first, x, v, acceleration, target = held
                 low = low_of(v)
@@ -129,8 +210,6 @@ def identify_auto(source, plan, *, library, observer_pieces, fit):
         in the in-memory order (before the error analysis's).
     """
     from forcestate.fit.diagnostics import selection_warnings
-    from forcestate.fit.selection_stats import select_from_chunks
-    from forcestate.fit.sticks import STICK_RESOLUTION
 
     if plan.fit_on != "samples":
         raise InputError("terms='auto' fits on samples; use fit_on='samples'")
@@ -140,8 +219,35 @@ def identify_auto(source, plan, *, library, observer_pieces, fit):
             f"streamed term selection needs every shape parameter given ({', '.join(free)}; "
             "give them with --shape NAME=VALUE)"
         )
+    if plan.estimator == "smoother":
+        with _smoother_pieces(source, plan) as pieces:
+            selection = _select(pieces, plan, library)
+    else:
+        selection = _select(observer_pieces(source, plan), plan, library)
+    names = tuple(selection.terms)
+    if not names:
+        raise InputError("term selection found no term that explains the force")
+    sign = any(get_term(name).uses_sign for name in names)
+    chosen = replace(plan, names=names, sign_fraction=plan.sign_velocity_fraction if sign else None)
+    result = fit(chosen)
+    analysis = () if result.analysis is None else tuple(result.analysis.warnings())
+    fitted = result.warnings[: len(result.warnings) - len(analysis)]
+    noted = selection_warnings(selection, names, result.uncertainty)
+    return replace(
+        result,
+        selection=selection,
+        options={**result.options, "terms": "auto"},
+        warnings=(*fitted, *noted, *analysis),
+    )
+
+
+def _select(pieces, plan, library):
+    """The selection of :func:`select_from_chunks` on the chunks ``pieces()`` (record
+    order) of the candidates' plan."""
+    from forcestate.fit.selection_stats import select_from_chunks
+    from forcestate.fit.sticks import STICK_RESOLUTION
+
     smoother = plan.estimator == "smoother"
-    pieces = (_smoother_pieces if smoother else observer_pieces)(source, plan)
     settle = plan.settle_samples
     tail = settle if smoother else 0
     vmax = 0.0
@@ -162,25 +268,10 @@ def identify_auto(source, plan, *, library, observer_pieces, fit):
             if chunk.used.any():
                 peak = max(peak, float(np.max(np.abs(chunk.velocity[chunk.used]))))
         velocity_scale = max(velocity_std, STICK_RESOLUTION * peak)
-    selection = select_from_chunks(
+    return select_from_chunks(
         chunks,
         sample_rate=plan.sample_rate,
         library=library,
         velocity_scale=velocity_scale,
         shape=plan.shape,
-    )
-    names = tuple(selection.terms)
-    if not names:
-        raise InputError("term selection found no term that explains the force")
-    sign = any(get_term(name).uses_sign for name in names)
-    chosen = replace(plan, names=names, sign_fraction=plan.sign_velocity_fraction if sign else None)
-    result = fit(chosen)
-    analysis = () if result.analysis is None else tuple(result.analysis.warnings())
-    fitted = result.warnings[: len(result.warnings) - len(analysis)]
-    noted = selection_warnings(selection, names, result.uncertainty)
-    return replace(
-        result,
-        selection=selection,
-        options={**result.options, "terms": "auto"},
-        warnings=(*fitted, *noted, *analysis),
     )

@@ -357,7 +357,7 @@ def pass_sums(source, plan, index, state, threshold, cached=None) -> FitSums:
     force = source.read("force", *plan.chunks[index])  # once: F_T and the inertia sums
     states, ft, _ = cached or chunk_states(source, plan, index, state, applied=force)
     first = plan.first_row(index)
-    return chunk_sums(plan, states, ft, first, threshold, force)
+    return chunk_sums(plan, states, ft, first, threshold, force, plan.chunks[index][0])
 
 
 def pass_map(source, plan, index, state, threshold, coef, mean, edges, cached=None) -> tuple:

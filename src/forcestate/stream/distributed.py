@@ -230,7 +230,7 @@ def _task_mass(plan, band, index, cut, solved, window_starts, *blocks):
     rows = (plan.first_row(index), stop - start)
     raw, filtered, used = chunk_pass(plan, band, index, raws, rows, cut)
     if solved is None:
-        return chunk_sums(plan, raw, filtered, used)
+        return chunk_sums(plan, raw, filtered, used, start)
     coef, mean, edges = solved
     return chunk_cells(plan, raw, filtered, used, coef, mean, edges, start)
 

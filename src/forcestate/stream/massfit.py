@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from forcestate.forcemap import cell_index
-from forcestate.stream.source import FitSums
+from forcestate.stream.source import FitSums, sign_run
 from forcestate.terms import StateData, design_matrix
 
 if TYPE_CHECKING:
@@ -200,10 +200,11 @@ def _used(plan: StreamPlan, raw: np.ndarray, rows: tuple[int, int], cut: float) 
     return used
 
 
-def chunk_sums(plan: StreamPlan, raw, filtered, used) -> FitSums:
+def chunk_sums(plan: StreamPlan, raw, filtered, used, offset: int = 0) -> FitSums:
     """Pass 2 of one chunk: normal equations of the filtered [terms | x''] against the
     filtered F, the used rows' range of x and x', and [sum x''^2, sum F^2, sum x^2,
-    sum x'^2] of the raw used rows (the error analysis) after n_labels zeros."""
+    sum x'^2] of the raw used rows (the error analysis) after n_labels zeros, and their
+    velocity reversals (``offset``: the record index [samples] of the chunk's first row)."""
     labels = plan.labels
     design, target = filtered[used, : len(labels)], filtered[used, len(labels)]
     x, v, a, f = (raw[used, k] for k in range(4))
@@ -220,6 +221,7 @@ def chunk_sums(plan: StreamPlan, raw, filtered, used) -> FitSums:
         float(target.sum()),
         extremes,
         inertia,
+        sign_run(raw[:, 1], used, offset),
     )
 
 
@@ -288,7 +290,10 @@ def mass_passes(
             yield function(index, raw, filtered, _used(plan, raw, rows_range(index), cut))
 
     def sums_pass(cut):
-        return each(cut, lambda i, raw, filtered, used: chunk_sums(plan, raw, filtered, used))
+        def sums(index, raw, filtered, used):
+            return chunk_sums(plan, raw, filtered, used, plan.chunks[index][0])
+
+        return each(cut, sums)
 
     def map_pass(cut, coef, mean, edges):
         def cells(index, raw, filtered, used):

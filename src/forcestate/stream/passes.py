@@ -93,11 +93,18 @@ def run_passes(
 
 
 def chunk_sums(
-    plan: StreamPlan, states: np.ndarray, ft: np.ndarray, first: int, cut: float, force: np.ndarray
+    plan: StreamPlan,
+    states: np.ndarray,
+    ft: np.ndarray,
+    first: int,
+    cut: float,
+    force: np.ndarray,
+    offset: int = 0,
 ) -> FitSums:
     """Pass 2 on one chunk: the plan's terms on its states [m, m/s] and F_T [N], rows from
-    ``first`` with |x'| >= ``cut`` [m/s] (:func:`forcestate.stream.source.sums_of_chunk`)."""
-    return sums_of_chunk(states, ft, first, cut, plan.names, plan.shape, force)
+    ``first`` with |x'| >= ``cut`` [m/s] (:func:`forcestate.stream.source.sums_of_chunk`),
+    the chunk's first row being sample ``offset`` of the record."""
+    return sums_of_chunk(states, ft, first, cut, plan.names, plan.shape, force, offset)
 
 
 def chunk_map(

@@ -14,7 +14,11 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from forcestate.errors import InputError
-from forcestate.fit.diagnostics import correlation_warnings, design_warnings
+from forcestate.fit.diagnostics import (
+    correlation_warnings,
+    design_warnings,
+    friction_warnings,
+)
 from forcestate.fit.linear import FitStatistics, fit_linear
 from forcestate.fit.uncertainty import Uncertainty, batch_bounds, batch_means_from_sums
 from forcestate.forcemap import ForceStateMap, grid_edges
@@ -363,9 +367,10 @@ def finish(
     fmap = _stream_map(plan, passes, model.mass.value)
     analysis = _stream_analysis(plan, passes.sums, model)
     record = _record(plan)
-    # in the in-memory order: data, estimator, design, correlations, error analysis
+    # in the in-memory order: data, estimator, design, friction, correlations, error analysis
     warnings = [*record.warnings, *plan.warnings]
     warnings += design_warnings(rank, stats.condition_number, len(plan.labels))
+    warnings += friction_warnings(plan.names, passes.sums.velocity_reversals)
     warnings += correlation_warnings(errors)
     if analysis is not None:
         warnings += analysis.warnings()

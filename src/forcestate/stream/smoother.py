@@ -312,7 +312,8 @@ def run_smoother_plan(source, plan, *, cache_bytes: int = 0):
             if force is None:
                 start = plan.chunks[index][0]
                 force = source.read("force", start, start + hi)
-            yield chunk_sums(plan, states[:hi], ft[:hi], lo, cut, force[:hi])
+            offset = plan.chunks[index][0]
+            yield chunk_sums(plan, states[:hi], ft[:hi], lo, cut, force[:hi], offset)
 
     def map_pass(cut, coef, mean, edges):
         for index, states, ft, _ in chunks():

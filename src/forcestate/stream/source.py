@@ -362,6 +362,76 @@ def stream_frequency(source: ArraySource, chunk_size: int, fraction: float = 0.9
 
 
 @dataclass(frozen=True)
+class SignRun:
+    """The velocity reversals of a run of used samples, mergeable across chunks.
+
+    :func:`forcestate.fit.diagnostics.velocity_reversals` counts the sign changes of the
+    non-zero velocities among the used samples of the whole record; a run keeps that
+    count over its own samples and the first and last non-zero used velocity (record
+    index and sign), so that runs merged in any order of adjacent pieces (chunks
+    forward, the smoother's chunks backward, Dask tasks in order) give the whole
+    record's count.
+
+    Attributes
+    ----------
+    reversals : int
+        Sign changes within the run.
+    first, last : int
+        Record indices [samples] of the first and last non-zero used velocity (-1: none).
+    first_sign, last_sign : float
+        Their signs (``np.sign``: -1.0 or 1.0; 0.0 when the run has none).
+    """
+
+    reversals: int = 0
+    first: int = -1
+    last: int = -1
+    first_sign: float = 0.0
+    last_sign: float = 0.0
+
+    def merged(self, other: SignRun) -> SignRun:
+        """The run of both pieces: ``other`` goes first when its samples all precede
+        ``self``'s, else after (adjacent chunks either way; records pooled in turn)."""
+        if other.first < 0:
+            return self
+        if self.first < 0:
+            return other
+        before, after = (other, self) if other.last < self.first else (self, other)
+        change = int(before.last_sign != after.first_sign)
+        return SignRun(
+            before.reversals + after.reversals + change,
+            before.first,
+            after.last,
+            before.first_sign,
+            after.last_sign,
+        )
+
+
+def sign_run(velocity: np.ndarray, used: np.ndarray, offset: int = 0) -> SignRun:
+    """The :class:`SignRun` of one chunk, as :func:`~forcestate.fit.diagnostics.
+    velocity_reversals` reads it: signs of the used velocities, zeros dropped.
+
+    Parameters
+    ----------
+    velocity : ndarray, shape (n,)
+        x' [m/s] of the chunk's rows.
+    used : ndarray of bool, shape (n,)
+        The chunk's used rows.
+    offset : int
+        Record index [samples] of the chunk's first row.
+    """
+    index = np.flatnonzero(used)
+    signs = np.sign(velocity[index])
+    nonzero = signs != 0
+    if not nonzero.all():
+        index, signs = index[nonzero], signs[nonzero]
+    if signs.size == 0:
+        return SignRun()
+    changes = int(np.count_nonzero(signs[1:] != signs[:-1]))
+    first, last = int(offset + index[0]), int(offset + index[-1])
+    return SignRun(changes, first, last, float(signs[0]), float(signs[-1]))
+
+
+@dataclass(frozen=True)
 class FitSums:
     """Sufficient statistics of the linear fit: add them across chunks or records.
 
@@ -382,6 +452,8 @@ class FitSums:
     inertia : ndarray, shape (n_terms + 4,)
         A^T (F - F_T), sum (F - F_T)^2, sum F^2, sum x^2 and sum x'^2 over the used rows,
         F - F_T = M x'' being the inertial force [N] (the error analysis).
+    signs : SignRun
+        The velocity reversals of the used rows (the friction diagnostic).
     """
 
     names: tuple[str, ...]
@@ -391,6 +463,13 @@ class FitSums:
     target_sum: float
     extremes: np.ndarray
     inertia: np.ndarray
+    signs: SignRun = SignRun()
+
+    @property
+    def velocity_reversals(self) -> int:
+        """Sign changes of the non-zero used velocities (as
+        :func:`forcestate.fit.diagnostics.velocity_reversals` on the whole record)."""
+        return self.signs.reversals
 
     def merged(self, other: FitSums) -> FitSums:
         """Statistics of both row sets."""
@@ -406,6 +485,7 @@ class FitSums:
             self.target_sum + other.target_sum,
             np.array([lo[0], hi[1], lo[2], hi[3]]),
             self.inertia + other.inertia,
+            self.signs.merged(other.signs),
         )
 
     def scale(self) -> np.ndarray:
@@ -489,10 +569,11 @@ def empty_sums(names: tuple) -> FitSums:
     return FitSums(names, np.zeros((p, p)), np.zeros(p), 0, 0.0, extremes, np.zeros(p + 4))
 
 
-def sums_of_chunk(states, ft, first, threshold, names, shape, force) -> FitSums:
+def sums_of_chunk(states, ft, first, threshold, names, shape, force, offset=0) -> FitSums:
     """FitSums of one chunk's used rows (rows from ``first`` with |x'| >= threshold).
 
-    ``force`` is the chunk's applied force F [N], for the inertia sums.
+    ``force`` is the chunk's applied force F [N], for the inertia sums; ``offset`` the
+    record index [samples] of the chunk's first row (the reversal count's order).
     """
     codes = _codes(names)
     p = codes.size
@@ -504,8 +585,10 @@ def sums_of_chunk(states, ft, first, threshold, names, shape, force) -> FitSums:
         states, ft, force, first, threshold, codes, x_db, v_s, gram, cross, sums, inertia
     )
     gram = np.tril(gram) + np.tril(gram, -1).T
+    velocity = states[first:, 1]
+    signs = sign_run(velocity, np.abs(velocity) >= threshold, offset + first)
     return FitSums(
-        tuple(names), gram, cross, int(sums[0]), float(sums[1]), sums[2:].copy(), inertia
+        tuple(names), gram, cross, int(sums[0]), float(sums[1]), sums[2:].copy(), inertia, signs
     )
 
 

@@ -177,7 +177,7 @@ def run_spans(source: ArraySource, plan, workers: int = 1) -> Identification:
             run(transmit),
             lambda cut: run(
                 lambda i: chunk_sums(
-                    plan, *views[i], firsts[i], cut, source.read("force", *spans[i])
+                    plan, *views[i], firsts[i], cut, source.read("force", *spans[i]), spans[i][0]
                 )
             ),
             lambda cut, coef, mean, edges: run(
