@@ -7,6 +7,8 @@ with fewer than 2 reversals gives the in-memory warnings list in every engine.
 
 from __future__ import annotations
 
+from itertools import pairwise
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -43,7 +45,7 @@ def split_records(draw):
 
 
 def _pieces(velocity, used, cuts):
-    return [sign_run(velocity[a:b], used[a:b], a) for a, b in zip(cuts[:-1], cuts[1:])]
+    return [sign_run(velocity[a:b], used[a:b], a) for a, b in pairwise(cuts)]
 
 
 @settings(max_examples=300, deadline=None)
