@@ -15,8 +15,7 @@ import numpy as np
 import pytest
 
 from forcestate.errors import InputError
-from forcestate.stream import ArraySource
-from forcestate.stream import autoselect
+from forcestate.stream import ArraySource, autoselect
 from forcestate.stream.autoselect import SPILL_SAMPLE_BYTES, _smoother_pieces, library_of
 from forcestate.stream.chunked import plan_identification
 from forcestate.stream.smoother import smoothed_chunks
