@@ -367,9 +367,9 @@ class SignRun:
 
     :func:`forcestate.fit.diagnostics.velocity_reversals` counts the sign changes of the
     non-zero velocities among the used samples of the whole record; a run keeps that
-    count over its own samples and the first and last non-zero used velocity (record
-    index and sign), so that runs merged in any order of adjacent pieces (chunks
-    forward, the smoother's chunks backward, Dask tasks in order) give the whole
+    count over its own samples, the signs of its first and last non-zero used velocity
+    and the samples it spans, so that runs merged in any order of adjacent pieces
+    (chunks forward, the smoother's chunks backward, Dask tasks in order) give the whole
     record's count.
 
     Attributes
@@ -377,9 +377,10 @@ class SignRun:
     reversals : int
         Sign changes within the run.
     first, last : int
-        Record indices [samples] of the first and last non-zero used velocity (-1: none).
+        Record indices [samples] of the first and last row the run spans (-1: a run with
+        no non-zero used velocity, which merges as nothing).
     first_sign, last_sign : float
-        Their signs (``np.sign``: -1.0 or 1.0; 0.0 when the run has none).
+        The signs (-1.0 or 1.0) of its first and last non-zero used velocity (0.0: none).
     """
 
     reversals: int = 0
@@ -408,27 +409,26 @@ class SignRun:
 
 def sign_run(velocity: np.ndarray, used: np.ndarray, offset: int = 0) -> SignRun:
     """The :class:`SignRun` of one chunk, as :func:`~forcestate.fit.diagnostics.
-    velocity_reversals` reads it: signs of the used velocities, zeros dropped.
+    velocity_reversals` reads it: signs of the used velocities, zeros (and -0.0) dropped.
 
     Parameters
     ----------
     velocity : ndarray, shape (n,)
-        x' [m/s] of the chunk's rows.
+        x' [m/s] of the chunk's rows (finite: the engines refuse non-finite states).
     used : ndarray of bool, shape (n,)
         The chunk's used rows.
     offset : int
         Record index [samples] of the chunk's first row.
     """
-    index = np.flatnonzero(used)
-    signs = np.sign(velocity[index])
-    nonzero = signs != 0
-    if not nonzero.all():
-        index, signs = index[nonzero], signs[nonzero]
-    if signs.size == 0:
+    values = velocity[used]
+    if values.size and not values.all():
+        values = values[values != 0]
+    if values.size == 0:
         return SignRun()
-    changes = int(np.count_nonzero(signs[1:] != signs[:-1]))
-    first, last = int(offset + index[0]), int(offset + index[-1])
-    return SignRun(changes, first, last, float(signs[0]), float(signs[-1]))
+    negative = np.signbit(values)  # the sign of a non-zero value (a bool: cheaper)
+    changes = int(np.count_nonzero(negative[1:] != negative[:-1]))
+    signs = -1.0 if negative[0] else 1.0, -1.0 if negative[-1] else 1.0
+    return SignRun(changes, int(offset), int(offset + velocity.size - 1), *signs)
 
 
 @dataclass(frozen=True)
