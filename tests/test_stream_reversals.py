@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 from forcestate.fit.diagnostics import friction_warnings, velocity_reversals
 from forcestate.pipeline import identify
 from forcestate.stream import identify_arrays
-from forcestate.stream.source import SignRun, sign_run
+from forcestate.stream.signs import SignRun, sign_run
 
 TERMS = "k1,b1,k3,f_f"
 TRUTH = {"k1": 1.0e5, "b1": 20.0, "k3": 3.0e10, "f_f": 5.0}

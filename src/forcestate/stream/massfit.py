@@ -30,7 +30,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from forcestate.forcemap import cell_index
-from forcestate.stream.source import FitSums, sign_run
+from forcestate.stream.signs import sign_run
+from forcestate.stream.source import FitSums
 from forcestate.terms import StateData, design_matrix
 
 if TYPE_CHECKING:
