@@ -3,7 +3,8 @@
 :class:`ArraySource` reads a record (arrays, HDF5 or Zarr) chunk by chunk; the
 observer's transfer-function form with its carried state; the transmitted force of a
 chunk; the sufficient statistics :class:`FitSums` of the linear fit and the per-chunk
-reductions that fill them (see :mod:`forcestate.stream`).
+reductions that fill them (see :mod:`forcestate.stream`); the velocity reversals in them
+are :class:`forcestate.stream.signs.SignRun`.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from forcestate.stream.kernels import (
     _transmitted,
 )
 from forcestate.stream.observer_kernels import _filter_block, _filter_block_233, _free_response
+from forcestate.stream.signs import NO_SIGNS, SignRun, sign_run
 
 
 # ----------------------------------------------------------------------------- sources
@@ -382,6 +384,8 @@ class FitSums:
     inertia : ndarray, shape (n_terms + 4,)
         A^T (F - F_T), sum (F - F_T)^2, sum F^2, sum x^2 and sum x'^2 over the used rows,
         F - F_T = M x'' being the inertial force [N] (the error analysis).
+    signs : SignRun
+        The velocity reversals of the used rows (the friction diagnostic).
     """
 
     names: tuple[str, ...]
@@ -391,6 +395,13 @@ class FitSums:
     target_sum: float
     extremes: np.ndarray
     inertia: np.ndarray
+    signs: SignRun = NO_SIGNS
+
+    @property
+    def velocity_reversals(self) -> int:
+        """Sign changes of the non-zero used velocities (as
+        :func:`forcestate.fit.diagnostics.velocity_reversals` on the whole record)."""
+        return self.signs.reversals
 
     def merged(self, other: FitSums) -> FitSums:
         """Statistics of both row sets."""
@@ -406,6 +417,7 @@ class FitSums:
             self.target_sum + other.target_sum,
             np.array([lo[0], hi[1], lo[2], hi[3]]),
             self.inertia + other.inertia,
+            self.signs.merged(other.signs),
         )
 
     def scale(self) -> np.ndarray:
@@ -489,10 +501,11 @@ def empty_sums(names: tuple) -> FitSums:
     return FitSums(names, np.zeros((p, p)), np.zeros(p), 0, 0.0, extremes, np.zeros(p + 4))
 
 
-def sums_of_chunk(states, ft, first, threshold, names, shape, force) -> FitSums:
+def sums_of_chunk(states, ft, first, threshold, names, shape, force, offset=0) -> FitSums:
     """FitSums of one chunk's used rows (rows from ``first`` with |x'| >= threshold).
 
-    ``force`` is the chunk's applied force F [N], for the inertia sums.
+    ``force`` is the chunk's applied force F [N], for the inertia sums; ``offset`` the
+    record index [samples] of the chunk's first row (the reversal count's order).
     """
     codes = _codes(names)
     p = codes.size
@@ -504,8 +517,10 @@ def sums_of_chunk(states, ft, first, threshold, names, shape, force) -> FitSums:
         states, ft, force, first, threshold, codes, x_db, v_s, gram, cross, sums, inertia
     )
     gram = np.tril(gram) + np.tril(gram, -1).T
+    velocity = states[first:, 1]
+    signs = sign_run(velocity, np.abs(velocity) >= threshold, offset + first)
     return FitSums(
-        tuple(names), gram, cross, int(sums[0]), float(sums[1]), sums[2:].copy(), inertia
+        tuple(names), gram, cross, int(sums[0]), float(sums[1]), sums[2:].copy(), inertia, signs
     )
 
 
