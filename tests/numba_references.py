@@ -284,3 +284,21 @@ def five_taps(values, taps, before, after, out):  # pragma: no cover
         total += taps[0] * ahead2
         out[k] = total
         back2, back1 = back1, here
+
+
+# forcestate.zero_phase (the band filter of a fitted mass), before its modal form in numpy
+@numba.njit(cache=True, nogil=True)
+def sosfilt_columns(sos, values, zi, backward):  # pragma: no cover - compiled
+    """Filter every column of ``values`` (n, m) in place, last row first with
+    ``backward``, from the section states ``zi`` (m, n_sections, 2): scipy's sosfilt."""
+    n, m = values.shape
+    for step in range(n):
+        i = n - 1 - step if backward else step
+        for col in range(m):
+            current = values[i, col]
+            for s in range(sos.shape[0]):
+                new = sos[s, 0] * current + zi[col, s, 0]
+                zi[col, s, 0] = sos[s, 1] * current - sos[s, 4] * new + zi[col, s, 1]
+                zi[col, s, 1] = sos[s, 2] * current - sos[s, 5] * new
+                current = new
+            values[i, col] = current

@@ -61,8 +61,8 @@ def _loaded(args) -> list:
     ("options", "allowed"),
     [
         (["--mass", "0.9", "--terms", "k1,b1,k3,f_f"], []),
-        # the band filter's recursion is a numba kernel, and numba loads scipy.linalg
-        (["--fit-mass", "--terms", "k1,b1,k3,f_f"], ["numba", "scipy", "scipy.linalg"]),
+        # the band filter (forcestate.zero_phase) is numpy: no numba, no scipy
+        (["--fit-mass", "--terms", "k1,b1,k3,f_f"], []),
         # the selection's triangular solves (fit/blockstats)
         (["--mass", "0.9", "--terms", "auto"], ["scipy", "scipy.linalg"]),
     ],
