@@ -84,7 +84,7 @@ def sosfilt_zi(sos: np.ndarray) -> np.ndarray:
     return zi
 
 
-def _section_modes(section: np.ndarray) -> tuple[float, complex, complex]:
+def _section_modes(section: np.ndarray) -> tuple[float, complex, complex, complex]:
     """(c0, r, p, log p) of one second-order section with a complex-conjugate pole pair:
     H(z) = c0 + r / (1 - p z^-1) + conj(r) / (1 - conj(p) z^-1).
 
