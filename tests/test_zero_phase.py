@@ -267,3 +267,18 @@ def test_sections_without_complex_poles_are_refused():
     sos = np.array([[1.0, 0.0, 0.0, 1.0, -0.5, 0.0]])  # one real pole at 0.5
     with pytest.raises(ValueError, match="complex-conjugate poles"):
         sosfiltfilt(sos, np.ones(100))
+
+
+def test_double_double_reference_is_exact_to_about_1e_31():
+    """The reference's arithmetic itself: c (h + l) + (H + L) against exact rationals."""
+    from fractions import Fraction
+
+    rng = np.random.default_rng(11)
+    for _ in range(200):
+        c, h, big = rng.standard_normal(3) * 10.0 ** rng.integers(-3, 4, size=3)
+        low, add_low = h * 1e-17 * rng.standard_normal(), big * 1e-17 * rng.standard_normal()
+        high_out, low_out = _dd_axpy(c, h, low, big, add_low)
+        exact = Fraction(c) * (Fraction(h) + Fraction(low)) + Fraction(big) + Fraction(add_low)
+        error = abs(Fraction(high_out) + Fraction(low_out) - exact)
+        size = abs(Fraction(c) * Fraction(h)) + abs(Fraction(big))
+        assert error <= Fraction(1, 10**31) * size, float(error / size)
