@@ -3,9 +3,10 @@
 Each run is a fresh interpreter: the modules a command loads are those its path uses.
 The streaming engine (``forcestate.stream``, 0.3 s with its kernels) is not loaded by an
 in-memory run, and scipy.signal (0.7-0.9 CPU-s: it loads scipy.stats) by none of these.
-The default run (given mass, fixed terms) loads neither numba (0.5-0.9 CPU-s to import,
-about as much again for the first dispatch of its cached kernels) nor scipy.linalg or
-scipy.special (0.3-0.7 CPU-s of scipy's array-API layer on the 2-core test machine).
+The default run (given mass, fixed terms), ``--fit-mass`` and ``--terms auto`` load
+neither numba (0.5-0.9 CPU-s to import, about as much again for the first dispatch of its
+cached kernels) nor scipy.linalg or scipy.special (0.3-0.7 CPU-s of scipy's array-API layer
+on the 2-core test machine).
 """
 
 from __future__ import annotations
@@ -63,8 +64,8 @@ def _loaded(args) -> list:
         (["--mass", "0.9", "--terms", "k1,b1,k3,f_f"], []),
         # the band filter (forcestate.zero_phase) is numpy: no numba, no scipy
         (["--fit-mass", "--terms", "k1,b1,k3,f_f"], []),
-        # the selection's triangular solves (fit/blockstats)
-        (["--mass", "0.9", "--terms", "auto"], ["scipy", "scipy.linalg"]),
+        # the selection's solves (fit/blockstats) are numpy's
+        (["--mass", "0.9", "--terms", "auto"], []),
     ],
 )
 def test_in_memory_identify_loads_only_its_path(record, tmp_path, options, allowed):

@@ -32,7 +32,6 @@ from __future__ import annotations
 from collections import OrderedDict
 
 import numpy as np
-from scipy.linalg import solve_triangular
 
 N_BATCHES = 30
 N_FOLDS = 5
@@ -331,8 +330,10 @@ def solve(G: np.ndarray, g: np.ndarray, n_rows: float) -> tuple:
     except np.linalg.LinAlgError:
         L = None
     if L is not None and np.all(np.diag(L) ** 2 > tol):
-        z = solve_triangular(L, gs, lower=True, check_finite=False)  # finite: Cholesky ran
-        return solve_triangular(L.T, z, lower=False, check_finite=False) / scale, np.ones(k, bool)
+        # the two triangular solves by numpy's LU (k is a few tens at most: the O(k^3) is
+        # nothing beside the import of scipy.linalg, 0.2-0.5 s of a fresh --terms auto run)
+        z = np.linalg.solve(L, gs)
+        return np.linalg.solve(L.T, z) / scale, np.ones(k, bool)
     keep = np.zeros(k, bool)
     L = np.zeros((k, k))
     kept = []
