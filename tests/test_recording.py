@@ -9,7 +9,8 @@ from forcestate.recording import Recording, Role, check_sample_rate
 
 def test_from_arrays_and_accessors():
     n = 100
-    rec = Recording.from_arrays(sample_rate=50.0, force=np.ones(n), displacement=np.zeros(n))
+    ramp = np.linspace(-1.0, 1.0, n)
+    rec = Recording.from_arrays(sample_rate=50.0, force=ramp, displacement=1e-3 * ramp)
     assert rec.n_samples == n
     assert rec.motion_roles == (Role.DISPLACEMENT,)
     assert rec.acceleration is None
@@ -58,3 +59,17 @@ def test_public_entry_points_refuse_a_non_recording_in_one_line(entry, bad, hint
     assert type(bad).__name__ in str(info.value)
     assert hint in str(info.value)
     assert "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize("dead", ["force", "displacement", "acceleration"])
+def test_from_arrays_refuses_a_constant_channel_as_the_file_readers_do(dead):
+    """A channel that never changes (a disconnected sensor): the readers' one-line error,
+    from the API too (before, a constant displacement reached the smoother and failed as
+    "jerk intensity must be finite and positive, got 0.0")."""
+    n = 200
+    wave = np.sin(np.linspace(0.0, 20.0, n))
+    channels = {"force": wave, "displacement": 1e-3 * wave, "acceleration": -wave}
+    channels[dead] = np.full(n, 0.25)
+    with pytest.raises(InputError, match="is constant") as info:
+        Recording.from_arrays(sample_rate=100.0, **channels)
+    assert f"channel '{dead}'" in str(info.value) and "\n" not in str(info.value)

@@ -221,19 +221,25 @@ class Recording:
             Role.VELOCITY: velocity,
             Role.ACCELERATION: acceleration,
         }
+        from forcestate.io.validate import check_not_constant
+
         channels = {}
         for role, values in given.items():
             if values is None:
                 continue
             data = check_signal(values, name=role.value, source=source)
             channels[role] = Channel(name=role.value, role=role, data=data)
-        return cls(
+        recording = cls(
             sample_rate=sample_rate,
             channels=channels,
             start_time=float(start_time),
             source=source,
             warnings=tuple(warnings),
         )
+        # as every file reader does: a constant channel is a disconnected sensor
+        for role, channel in channels.items():
+            check_not_constant(channel.data, source=source, channel=role.value)
+        return recording
 
     @property
     def n_samples(self) -> int:

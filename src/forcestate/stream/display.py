@@ -310,7 +310,7 @@ def displayed(result, sample: DisplaySample, *, start_time: float = 0.0):
     from dataclasses import fields
 
     from forcestate.estimation import States
-    from forcestate.recording import Recording
+    from forcestate.recording import Channel, Recording, Role
 
     summary = result.states
     rate = sample.sample_rate / sample.every
@@ -334,12 +334,17 @@ def displayed(result, sample: DisplaySample, *, start_time: float = 0.0):
         design=summary.design,
         gain_restored=summary.gain_restored,
     )
-    recording = Recording.from_arrays(
+    # the constructor, not from_arrays: a sample of a validated record is not re-judged
+    # (every k-th sample of a rarely-changing channel may be constant)
+    recording = Recording(
         sample_rate=rate,
+        channels={
+            Role(name): Channel(name=name, role=Role(name), data=np.asarray(data, dtype=float))
+            for name, data in sample.measured.items()
+        },
         start_time=float(start_time),
         source=result.recording.source,
         warnings=tuple(result.recording.warnings),
-        **sample.measured,
     )
     own = {f.name: getattr(result, f.name) for f in fields(Identification)}
     own.update(
