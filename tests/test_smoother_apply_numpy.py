@@ -216,6 +216,30 @@ def test_chunked_equals_whole_and_block_size_does_not_matter(record):
         _close(joined, whole[name], f"chunks {name}")
 
 
+@pytest.mark.parametrize("keep_forward", [False, True])
+def test_streamed_chunks_of_a_long_record_run_the_numba_kernels(record, monkeypatch, keep_forward):
+    """From NUMBA_SAMPLES on (lowered here), smooth_chunks runs every chunk on the numba
+    kernels, carrying both recursions' states across the chunk bounds: equal to the whole
+    record on the numba kernels and to the numpy chunks."""
+    gains, channels = record
+    n = channels["acceleration"].size
+    edges = [0, 5_000, 5_001, 31_000, n]
+    chunks = [{k: v[lo:hi] for k, v in channels.items()} for lo, hi in itertools.pairwise(edges)]
+    numpy_pieces = dict(smooth_chunks(gains, chunks, keep_forward=keep_forward))
+    whole = _numba_states(gains, channels, monkeypatch)
+    with monkeypatch.context() as patch:
+        patch.setattr(smoother_apply, "NUMBA_SAMPLES", n)
+        kernels = smoother_apply._chunk_kernels(gains, n)
+        assert isinstance(kernels, smoother_apply._NumbaChunks)
+        assert isinstance(smoother_apply._chunk_kernels(gains, n - 1), smoother_apply._NumpyChunks)
+        streamed = dict(smooth_chunks(gains, chunks, keep_forward=keep_forward, record_samples=n))
+    for name in _names(gains):
+        joined = np.concatenate([streamed[i][name] for i in range(len(chunks))])
+        _close(joined, whole[name], f"numba chunks against the numba record: {name}")
+        by_numpy = np.concatenate([numpy_pieces[i][name] for i in range(len(chunks))])
+        _close(joined, by_numpy, f"numba chunks against the numpy chunks: {name}")
+
+
 def test_the_in_memory_smoother_does_not_load_its_numba_kernels():
     """run_smoother and the jerk search run numpy only: the numba kernels' module (and so
     their first dispatch) stays unloaded.  (numba itself may still come in through other

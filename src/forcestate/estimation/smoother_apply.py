@@ -157,7 +157,13 @@ def _result(gains: SmootherGains, states: np.ndarray) -> dict:
     }
 
 
-def smooth_chunks(gains: SmootherGains, chunks: Sequence, *, keep_forward: bool = False):
+def smooth_chunks(
+    gains: SmootherGains,
+    chunks: Sequence,
+    *,
+    keep_forward: bool = False,
+    record_samples: int | None = None,
+):
     """Smooth a record given as a sequence of chunks, streaming it twice.
 
     Parameters
@@ -170,6 +176,10 @@ def smooth_chunks(gains: SmootherGains, chunks: Sequence, *, keep_forward: bool 
         slices works).  Every chunk is read twice: forward in order, then in reverse.
     keep_forward : bool
         Keep the forward states in memory instead of recomputing them on the second pass.
+    record_samples : int, optional
+        The record's length: from ``NUMBA_SAMPLES`` samples on, every chunk runs the numba
+        kernels, as :func:`run_smoother` does on such a record (states equal to the numpy
+        scans' within rounding, 1e-12 of max |state|); None or fewer: the numpy scans.
 
     Yields
     ------
@@ -183,10 +193,63 @@ def smooth_chunks(gains: SmootherGains, chunks: Sequence, *, keep_forward: bool 
         raise InputError("these gains were designed for filtering only")
     if len(chunks) == 0:
         raise InputError("no chunks to smooth")
-    yield from _smooth_chunks(gains, chunks, keep_forward)
+    kernels = _chunk_kernels(gains, record_samples)
+    yield from _smooth_chunks(gains, chunks, keep_forward, kernels)
 
 
-def _smooth_chunks(gains: SmootherGains, chunks: Sequence, keep_forward: bool):
+class _NumpyChunks:
+    """Forward and backward recursions of one chunk by the numpy scans."""
+
+    def __init__(self, gains: SmootherGains):
+        self.gains = gains
+
+    def forward(self, y: np.ndarray, state: np.ndarray) -> np.ndarray:
+        return _forward(self.gains, y, state)
+
+    def backward(self, w: np.ndarray, state: np.ndarray | None):
+        return _backward(self.gains, w, state)
+
+
+class _NumbaChunks:
+    """The same recursions of one chunk by the numba kernels (``_numba_pass``'s operands)."""
+
+    def __init__(self, gains: SmootherGains):
+        from forcestate.estimation import smoother_numba  # numba only on this path
+
+        modal, n = gains._modal, gains.n_states
+        self.gains, self.kernels, self.n = gains, smoother_numba, n
+        self.forward_operands = smoother_numba.operands(
+            modal["forward_inputs"], modal["forward"], n
+        )
+        self.backward_operands = smoother_numba.operands(
+            modal["backward_inputs"], modal["backward"], n
+        )
+        self.output = smoother_numba._padded(modal["scale"][:, None] * modal["w"])
+
+    def forward(self, y: np.ndarray, state: np.ndarray) -> np.ndarray:
+        out = np.empty((self.n, y.shape[1]))
+        y = np.ascontiguousarray(y, dtype=float)
+        state4 = self.kernels.state4(state, self.n)
+        self.kernels._forward_kernel(y, *self.forward_operands, state4, out, 0)
+        return out
+
+    def backward(self, w: np.ndarray, state: np.ndarray | None):
+        if state is None:  # the RTS terminal condition at the record's end
+            state = self.gains._modal["terminal"] @ w[:, -1]
+        state4 = self.kernels.state4(state, self.n)
+        inputs, blocks = self.backward_operands
+        first = self.kernels._backward_kernel(w, inputs, blocks, self.output, state4)
+        return w, first[: self.n]
+
+
+def _chunk_kernels(gains: SmootherGains, record_samples: int | None):
+    """The recursions a streamed record of ``record_samples`` samples runs on."""
+    if record_samples is not None and _uses_numba(int(record_samples)):
+        return _NumbaChunks(gains)
+    return _NumpyChunks(gains)
+
+
+def _smooth_chunks(gains: SmootherGains, chunks: Sequence, keep_forward: bool, kernels):
     boundary, kept = [], []
     state = None
     offsets = _offsets(gains, chunks)
@@ -200,7 +263,7 @@ def _smooth_chunks(gains: SmootherGains, chunks: Sequence, keep_forward: bool):
                 pieces.append(_scaled_inputs(gains, chunks[len(pieces)], offsets=offsets))
             state = _warm_state(gains, np.hstack(pieces))
         boundary.append(state)
-        w = _forward(gains, y, state)
+        w = kernels.forward(y, state)
         state = w[:, -1].copy()  # a view would keep the chunk's forward states alive
         if keep_forward:
             kept.append(w)
@@ -209,11 +272,11 @@ def _smooth_chunks(gains: SmootherGains, chunks: Sequence, keep_forward: bool):
         w = (
             kept.pop()
             if keep_forward
-            else _forward(
-                gains, _scaled_inputs(gains, chunks[index], offsets=offsets), boundary[index]
+            else kernels.forward(
+                _scaled_inputs(gains, chunks[index], offsets=offsets), boundary[index]
             )
         )
-        states, carried = _backward(gains, w, carried)
+        states, carried = kernels.backward(w, carried)
         yield index, _result(gains, states)
 
 

@@ -208,7 +208,7 @@ def smoothed_chunks(source, plan):
     """(index, states (n, 2) of x [m] and x' [m/s], F_T [N], F [N], bias sum, x'' [m/s^2])
     of every chunk, last-to-first."""
     reader = ChunkReader(source, plan.chunks, plan.gains.channels)
-    pieces = smooth_chunks(plan.gains, reader)
+    pieces = smooth_chunks(plan.gains, reader, record_samples=plan.n_samples)
     if plan.band_gain is not None:
         pieces = restored_chunks(pieces, plan.chunks, plan.band_gain, plan.sample_rate)
     for index, estimate in pieces:
