@@ -83,6 +83,20 @@ def test_batch_pools_sufficient_statistics(client, recordings):
     assert "pooled" in batch.summary()
 
 
+def test_batch_summary_shows_every_records_warnings(client, recordings):
+    """The batch summary (what ``forcestate batch`` prints) carries each record's own
+    warnings, named by record (before, they were only in the JSON)."""
+    from forcestate.stream.distributed import identify_batch
+
+    sources = [_source(r) for r in recordings]
+    batch = identify_batch(sources, mass=0.9, terms=TERMS, chunk_size=700, estimator="smoother")
+    lines = batch.summary().splitlines()
+    assert any(record.warnings for record in batch.records), "the smoother notes its noise levels"
+    for number, record in enumerate(batch.records, start=1):
+        for message in record.warnings:
+            assert f"warning: record {number} ({record.recording.source}): {message}" in lines
+
+
 def test_smoother_record_streams_serially_and_batches(client, recordings):
     from forcestate.stream.distributed import identify_batch, identify_dask
 

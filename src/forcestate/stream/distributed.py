@@ -317,6 +317,9 @@ class BatchIdentification:
             )
         if self.uncertainty is not None:
             lines.append(self.uncertainty.summary())
+        for number, record in enumerate(self.records, start=1):  # each record's own warnings
+            where = f"record {number} ({record.recording.source})"
+            lines += [f"warning: {where}: {message}" for message in record.warnings]
         return "\n".join(lines)
 
 
