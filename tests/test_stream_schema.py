@@ -111,6 +111,36 @@ def test_cli_streamed_json_reads_as_the_in_memory_json(stream_recording, tmp_pat
     assert [line.split()[0] for line in streamed_text.splitlines() if line.strip()][:6] == first
 
 
+@pytest.mark.parametrize(
+    ("extra", "leaf"),
+    [
+        (["--estimator", "observer", "--observer-gains", "100,1000"], ("estimation", "mean_bias")),
+        (["--terms", "k1,b1,k3,f_f,f_f_pos,f_f_neg"], ("fit", "condition_number")),
+    ],
+)
+def test_cli_engines_agree_on_the_leaves_an_audit_found_one_sided(
+    stream_recording, tmp_path, extra, leaf
+):
+    """A 2-gain observer has no bias state: its mean bias is null streamed too (was
+    {"value": 0.0}); a rank-deficient design's condition number is infinite (JSON null) in
+    memory too (was lstsq's 9.4e15 against the stream's inf), with the same warnings."""
+    from forcestate.cli import main
+
+    path = tmp_path / "rec.npz"
+    channels = {r.value: c.data for r, c in stream_recording.channels.items()}
+    np.savez(path, time=stream_recording.time, **channels)
+    if "--terms" not in extra:
+        extra = ["--terms", TERMS, *extra]
+    common = ["identify", str(path), "--mass", "0.9", *extra, "--quiet"]
+    assert main([*common, "--json", str(tmp_path / "memory.json")]) == 0
+    assert main([*common, "--chunk-size", "1000", "--json", str(tmp_path / "streamed.json")]) == 0
+    a = json.loads((tmp_path / "memory.json").read_text())
+    b = json.loads((tmp_path / "streamed.json").read_text())
+    assert one_sided_nulls(a, b) == {}
+    assert a[leaf[0]][leaf[1]] is None and b[leaf[0]][leaf[1]] is None, leaf
+    assert a["warnings"] == b["warnings"]
+
+
 def test_streamed_summary_names_its_pieces(stream_recording):
     """The engine line counts the pieces actually run: chunks of the chunk size, or spans
     of an in-memory record (3001 samples at chunk size 1000 is 4 chunks, or 1 span)."""

@@ -39,7 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from forcestate.errors import InputError
-from forcestate.fit.linear import FitStatistics
+from forcestate.fit.linear import FitStatistics, condition_of
 from forcestate.fit.uncertainty import (
     N_BATCHES,
     Uncertainty,
@@ -291,6 +291,7 @@ def fit_in_chunks(
         )
         step = solution[:, 0] / scale[:n_terms] - start
         condition = float(singular[0] / singular[-1]) if singular[-1] > 0 else float("inf")
+    condition = condition_of(singular, rank)  # infinite when rank deficient, as every engine
     coefficients = start + step
     statistics = _statistics(gram, step, total, mean, n_used)
     stats = FitStatistics(

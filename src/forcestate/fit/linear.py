@@ -135,6 +135,14 @@ def fit_statistics(
     )
 
 
+def condition_of(singular: np.ndarray, rank: int) -> float:
+    """Condition number of the column-scaled design from its singular values, infinite
+    when the design is rank deficient (every engine reports the same number)."""
+    if rank < len(singular) or singular[-1] <= 0:
+        return float("inf")
+    return float(singular[0] / singular[-1])
+
+
 def fit_linear(
     design: np.ndarray,
     target: np.ndarray,
@@ -192,7 +200,7 @@ def fit_linear(
     solution, _, rank, singular = np.linalg.lstsq(scaled, rhs, rcond=None)
     coefficients = solution / scale
     residual = target - design @ coefficients
-    condition = float(singular[0] / singular[-1]) if singular[-1] > 0 else float("inf")
+    condition = condition_of(singular, int(rank))
     stats = fit_statistics(
         target, residual, n_excluded=n_excluded, condition_number=condition, on=on
     )

@@ -338,12 +338,14 @@ def chunk_states(
 
 
 def velocity_extent(states, first: int, augmented: bool) -> np.ndarray:
-    """[max |x'|, sum of bias, rows] over rows from ``first`` of a chunk."""
+    """[max |x'|, sum of bias, rows of bias] over rows from ``first`` of a chunk (no bias
+    state: no bias rows, so the record's mean bias is null, as in memory)."""
     tail = states[first:]
     if tail.shape[0] == 0:
         return np.zeros(3)
-    bias = float(tail[:, 2].sum()) if augmented else 0.0
-    return np.array([float(np.max(np.abs(tail[:, 1]))), bias, tail.shape[0]])
+    if not augmented:
+        return np.array([float(np.max(np.abs(tail[:, 1]))), 0.0, 0.0])
+    return np.array([float(np.max(np.abs(tail[:, 1]))), float(tail[:, 2].sum()), tail.shape[0]])
 
 
 def pass_extent(source, plan, index, state) -> tuple:

@@ -349,5 +349,5 @@ def _transmitted_extent(force, acceleration, states, mass, augmented, first, out
                 b0 += bias
     extent[0] = vmax
     extent[1] = b0 + b1
-    extent[2] = max(force.size - first, 0)
+    extent[2] = max(force.size - first, 0) if augmented else 0  # no bias state: no bias rows
     return code

@@ -19,7 +19,7 @@ from forcestate.fit.diagnostics import (
     design_warnings,
     friction_warnings,
 )
-from forcestate.fit.linear import FitStatistics, fit_linear
+from forcestate.fit.linear import FitStatistics, condition_of, fit_linear
 from forcestate.fit.uncertainty import Uncertainty, batch_bounds, batch_means_from_sums
 from forcestate.forcemap import ForceStateMap, grid_edges
 from forcestate.identification import Identification, RecordSummary, StateSummary
@@ -175,7 +175,7 @@ def _solved(plan: StreamPlan, passes: PassOutputs) -> tuple[np.ndarray, FitStati
         rms / rms_target if rms_target > 0 else float("nan"),
         n_used,
         plan.n_samples - n_used,
-        float(singular[0] / singular[-1]) if singular[-1] > 0 else float("inf"),
+        condition_of(singular, rank),
         "samples",
     )
     return coef + delta, stats, rank
