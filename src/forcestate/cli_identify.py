@@ -10,7 +10,6 @@ from forcestate.cli_checks import (
     CHUNK,
     MASS,
     POSITIVE,
-    key_values,
     shape_values,
     with_passivity_warnings,
 )
@@ -98,7 +97,7 @@ def _identify_records(args) -> int:
         mass=args.mass,
         fit_mass=args.fit_mass,
         terms=terms if terms == "auto" else [t.strip() for t in terms.split(",") if t.strip()],
-        shape=key_values(args.shape, "--shape"),
+        shape=shape_values(args),
         estimator=args.estimator or "smoother",
         sign_velocity_fraction=args.sign_velocity_fraction,
         map_bins=(args.bins, args.bins),

@@ -97,6 +97,34 @@ def check_shape_value(name: str, value: float, source=None) -> float:
     return value
 
 
+def checked_shapes(shape: dict | None, names, *, source=None) -> dict:
+    """Given shape parameters as floats, each known, in its physical range and used by one
+    of the terms ``names`` (the candidate library for a term selection); else InputError."""
+    out = {}
+    needed = shape_names(names)
+    for name, value in (shape or {}).items():
+        if name not in SHAPE_PARAMETERS:
+            raise InputError(
+                f"unknown shape parameter '{name}'; valid: {', '.join(SHAPE_PARAMETERS)}",
+                source=source,
+            )
+        try:
+            number = float(value)
+        except (TypeError, ValueError):
+            raise InputError(
+                f"shape parameter '{name}' must be a number, got {value!r}", source=source
+            ) from None
+        out[name] = check_shape_value(name, number, source=source)
+        if name not in needed:
+            users = [t for t, spec in TERMS.items() if name in spec.shape]
+            raise InputError(
+                f"shape parameter '{name}' is given but no fitted term uses it "
+                f"(it shapes {', '.join(users)})",
+                source=source,
+            )
+    return out
+
+
 def _check_ranges(saved: dict, source) -> None:
     """The optional ``options`` and ``map`` entries that ``reconstruct`` reads."""
     options = saved.get("options")

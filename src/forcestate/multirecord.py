@@ -27,7 +27,7 @@ from forcestate.fit.separable import ShapeRange, default_shape_range, fit_separa
 from forcestate.fit.uncertainty import Uncertainty, batch_means_uncertainty
 from forcestate.forcemap import transmitted_force
 from forcestate.identification import Identification
-from forcestate.model import IdentifiedModel, Parameter
+from forcestate.model import IdentifiedModel, Parameter, checked_shapes
 from forcestate.pipeline import identify
 from forcestate.terms import StateData, design_matrix, parse_terms, shape_names
 from forcestate.version import __version__
@@ -203,7 +203,7 @@ def identify_joint(
         raise InputError("give either a fixed mass or fit_mass, not both (nor neither)")
     auto = isinstance(terms, str) and terms.strip() == "auto"
     names = parse_terms(library if auto else terms)
-    shape = {k: float(v) for k, v in (shape or {}).items()}
+    shape = checked_shapes(shape, names)
     fixed_mass = 0.0 if fit_mass else float(mass)
     rows = _stacked_rows(
         recordings, names, estimator, restore_gain, sign_velocity_fraction, fixed_mass, shape

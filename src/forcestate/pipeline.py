@@ -61,12 +61,11 @@ from forcestate.fit.separable import (
 from forcestate.fit.uncertainty import Uncertainty, mass_sensitivity
 from forcestate.forcemap import force_state_map, masked_rms, transmitted_force
 from forcestate.identification import Identification
-from forcestate.model import IdentifiedModel, Parameter
+from forcestate.model import IdentifiedModel, Parameter, checked_shapes
 from forcestate.pages import release_pages, small_pages
 from forcestate.planning import ErrorAnalysis, natural_frequency
 from forcestate.recording import Recording, check_recording
 from forcestate.terms import (
-    SHAPE_PARAMETERS,
     parse_terms,
     shape_names,
 )
@@ -157,10 +156,6 @@ def _checked_options(mass, fit_mass: bool, covariance: str, fit_on: str, shape) 
         raise InputError(f"covariance must be 'batch-means' or 'hac', got '{covariance}'")
     if fit_on not in ("samples", "map"):
         raise InputError(f"fit_on must be 'samples' or 'map', got '{fit_on}'")
-    shape = {name: float(value) for name, value in (shape or {}).items()}
-    for name in shape:
-        if name not in SHAPE_PARAMETERS:
-            raise InputError(f"unknown shape parameter '{name}'")
     return fixed_mass, shape
 
 
@@ -174,6 +169,7 @@ def _request(*, terms, library, mass, fit_mass: bool, shape, map_bins, **options
     names = parse_terms(library if auto else terms)
     fit_on, objective = options["fit_on"], options["objective"]
     fixed_mass, shape = _checked_options(mass, fit_mass, options["covariance"], fit_on, shape)
+    shape = checked_shapes(shape, names)
     if objective not in OBJECTIVES:
         raise InputError(f"objective must be one of {', '.join(OBJECTIVES)}, got '{objective}'")
     if objective == "displacement" and fit_on != "samples":

@@ -60,6 +60,7 @@ from forcestate.estimation.smoother import smoother_warnings
 from forcestate.fit.consistency import BandGain
 from forcestate.fit.linear import DEFAULT_SIGN_VELOCITY_FRACTION
 from forcestate.identification import Identification, RecordSummary
+from forcestate.model import checked_shapes
 from forcestate.stream.kernels import TERM_CODES  # noqa: F401
 from forcestate.stream.passes import chunk_map, chunk_sums, run_passes
 from forcestate.stream.result import StreamStatistics, edges_of, finish  # noqa: F401
@@ -86,7 +87,7 @@ from forcestate.stream.source import (  # noqa: F401  (the public names of force
     transmitted_chunk,
 )
 from forcestate.stream.spans import in_memory, run_spans
-from forcestate.terms import SHAPE_PARAMETERS, parse_terms, shape_names
+from forcestate.terms import parse_terms, shape_names
 from forcestate.threads import single_threaded_blas
 
 DEFAULT_CHUNK_SIZE = 1 << 18
@@ -237,10 +238,7 @@ def plan_identification(
     mass_uncertainty = float(mass_uncertainty)
     if not (np.isfinite(mass_uncertainty) and mass_uncertainty >= 0):
         raise InputError(f"mass_uncertainty must be finite and >= 0, got {mass_uncertainty}")
-    shape = {key: float(value) for key, value in (shape or {}).items()}
-    for key in shape:
-        if key not in SHAPE_PARAMETERS:
-            raise InputError(f"unknown shape parameter '{key}'")
+    shape = checked_shapes(shape, names)
     missing = [s for s in shape_names(names) if s not in shape]
     if missing:
         raise InputError(

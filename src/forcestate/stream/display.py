@@ -144,11 +144,15 @@ def display_plan(source, result, options: dict):
         The keyword arguments the engine ran with (:func:`forcestate.cli_stream.stream_options`).
     """
     from forcestate.stream.chunked import plan_identification
+    from forcestate.terms import shape_names
 
     kept = {k: v for k, v in options.items() if k not in ("terms", "cache_bytes", "workers")}
     if kept.get("estimator", "observer") == "observer" and "gains" not in kept:
         # the observer's design frequency as the engine found it: no second spectrum
         kept.setdefault("test_frequency", result.options["test_frequency"])
+    if kept.get("shape"):  # after terms="auto": the shapes of the chosen terms only
+        needed = shape_names(result.model.terms)
+        kept["shape"] = {name: value for name, value in kept["shape"].items() if name in needed}
     plan = plan_identification(source, terms=result.model.terms, **kept)
     if plan.settle_samples != result.states.settle_samples:
         raise InputError("the display pass's estimator differs from the identification's")
