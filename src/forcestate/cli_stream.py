@@ -22,6 +22,7 @@ from forcestate.cli_checks import (
 from forcestate.errors import InputError
 
 STREAM_THRESHOLD_BYTES = 1 << 30  # larger records are streamed automatically
+ZARR_ONLY_STREAMED = "a Zarr record is read by the streaming engine only, which does not do {}"
 
 
 def unstreamed_option(args) -> str | None:
@@ -65,6 +66,8 @@ def _unstreamed_selection(args) -> str | None:
 def refuse_unstreamed(args) -> None:
     """One-line refusal of ``--chunk-size``/``--dask`` with an option streaming lacks."""
     missing = unstreamed_option(args)
+    if missing is not None and Path(args.data).suffix.lower() == ".zarr":
+        raise InputError(ZARR_ONLY_STREAMED.format(missing), source=str(args.data))
     if missing is not None:
         raise InputError(
             f"--chunk-size and --dask run the streaming engine, which does not do {missing}; "
@@ -82,7 +85,9 @@ def streams_automatically(args) -> bool:
     """A large .h5/.hdf5 record in the streaming layout, with options streaming supports."""
     path = Path(args.data)
     if path.suffix.lower() == ".zarr":  # only the streaming engine reads Zarr
-        return path.exists() and _streamable(args)
+        if path.is_dir():
+            refuse_unstreamed(args)  # the missing mass: stream_options says so
+        return path.is_dir()
     if path.suffix.lower() not in (".h5", ".hdf5") or not path.is_file():
         return False
     if path.stat().st_size <= STREAM_THRESHOLD_BYTES or not _streamable(args):

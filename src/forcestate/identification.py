@@ -158,12 +158,13 @@ class RecordSummary:
         """The description of a record in the streaming layout: SI channels named by role."""
         from forcestate.recording import Role
 
+        roles = [role for role in Role if role.value in roles]  # a record read whole's order
         channels = tuple(
             {
-                "name": role,
-                "role": role,
-                "unit_in_file": Role(role).si_unit,
-                "unit": Role(role).si_unit,
+                "name": role.value,
+                "role": role.value,
+                "unit_in_file": role.si_unit,
+                "unit": role.si_unit,
                 "scale_to_si": 1.0,
                 "offset": 0.0,
             }

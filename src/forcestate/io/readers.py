@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from forcestate.errors import InputError
 from forcestate.io.hdf5 import read_hdf5
 from forcestate.io.matlab import read_mat
@@ -61,6 +63,12 @@ def checked_format(path, format: str | None = None) -> tuple:
     """(the checked regular file, its format name) from ``format`` or the extension."""
     from forcestate.io.files import check_input_file
 
+    if Path(path).suffix.lower() == ".zarr" and Path(path).is_dir():
+        raise InputError(
+            "a Zarr record is read by the streaming engine only (identify or batch, one "
+            "record at a time, with the options it supports), never whole",
+            source=str(path),
+        )
     path = check_input_file(path, what="recording")
     name = format or EXTENSIONS.get(path.suffix.lower())
     if name not in FORMATS:

@@ -9,7 +9,7 @@ are :class:`forcestate.stream.signs.SignRun`.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -29,6 +29,7 @@ from forcestate.stream.kernels import (
     _normal_equations,
     _transmitted,
 )
+from forcestate.stream.layout import check_stated_rate, si_columns, zarr_options
 from forcestate.stream.observer_kernels import _filter_block, _filter_block_233, _free_response
 from forcestate.stream.signs import NO_SIGNS, SignRun, sign_run
 
@@ -95,33 +96,44 @@ class ArraySource:
 CHECKED_SAMPLES = 1 << 18  # a streamed record's checks read this many samples of each channel
 
 
-def open_source(path) -> ArraySource:
+def open_source(path, sample_rate: float | None = None, strict: bool = True) -> ArraySource:
     """Open an HDF5 (``.h5``/``.hdf5``) or Zarr (``.zarr``) record for chunked reading.
 
-    The file holds 1-D datasets ``force`` [N], ``acceleration`` [m/s^2] and
-    ``displacement`` [m] (``velocity`` [m/s] optional) and an attribute
-    ``sample_rate`` [Hz] on the root.  The channels are checked as a record read whole
-    is (:func:`check_source`).  Close it with ``source.close()``.
+    1-D datasets ``force``, ``acceleration``, ``displacement`` (``velocity`` optional),
+    in the units their ``unit`` attributes state, as read whole (:mod:`.layout`; none: SI),
+    and ``sample_rate`` [Hz] on the root, which a stated ``sample_rate`` must agree with.
+    Checked as a record read whole is (:func:`check_source`; ``strict=False``, as
+    ``--lenient``: magnitudes are warnings).  Close it with ``source.close()``.
     """
-    return _checked(_open_layout(path))
+    return _checked(_open_layout(path), strict, sample_rate)
 
 
-def _checked(source: ArraySource) -> ArraySource:
-    """``source`` after :func:`check_source`; closed when a check fails."""
+def _checked(source: ArraySource, strict: bool = True, sample_rate=None) -> ArraySource:
+    """``source`` after :func:`check_source` (its warnings in its description) and the
+    check of a stated ``sample_rate`` [Hz]; closed when a check fails."""
     try:
-        check_source(source)
+        check_stated_rate(source.sample_rate, sample_rate, source.name)
+        warnings = check_source(source, strict)
     except InputError:
         source.close()
         raise
+    if warnings:
+        described = source.describe()
+        source.description = replace(described, warnings=(*described.warnings, *warnings))
     return source
 
 
-def check_source(source: ArraySource) -> None:
+def check_source(source: ArraySource, strict: bool = True) -> list:
     """The checks of :func:`forcestate.io.raw.assemble` on a streamed record, same messages.
 
     Finite values, a changing signal, the magnitudes of displacement and acceleration and
     their kinematic consistency (a displacement in mm labelled m is refused), on the
     middle ``CHECKED_SAMPLES`` samples of each channel (bounded cost whatever the size).
+
+    Returns
+    -------
+    list of str
+        The warnings of the checks (with ``strict=False``, what would refuse otherwise).
 
     Raises
     ------
@@ -143,15 +155,16 @@ def check_source(source: ArraySource) -> None:
     }
     for role, data in values.items():
         validate.check_not_constant(data, source=source.name, channel=role)
-    validate.check_kinematics(
+    warnings = validate.check_kinematics(
         values["displacement"],
         values["acceleration"],
         source.sample_rate,
         source=source.name,
         names=("displacement", "acceleration"),
+        strict=strict,
     )
     by_role = {role: (role, data) for role, data in values.items()}
-    validate.check_magnitudes(by_role, source=source.name)
+    return warnings + validate.check_magnitudes(by_role, source=source.name, strict=strict)
 
 
 def _open_layout(path) -> ArraySource:
@@ -181,20 +194,28 @@ def _open_layout(path) -> ArraySource:
         _close(handle)
         raise InputError(f"the record lacks {what}", source=str(path))
     roles = ("force", "acceleration", "displacement", "velocity")
-    columns = [handle[role] if role in handle else None for role in roles]
-    direct = []  # plain stored HDF5 datasets, read straight from the file
+    stored = {role: handle[role] for role in roles if role in handle}
+    columns, direct = dict(stored), []  # direct: HDF5 datasets read straight from the file
     if suffix in (".h5", ".hdf5"):
         from forcestate.io.hdf5 import direct_or_dataset
 
-        columns = [None if c is None else direct_or_dataset(c) for c in columns]
-        direct = [c for c in columns if c is not None and not isinstance(c, h5py.Dataset)]
-    source = ArraySource(float(handle.attrs["sample_rate"]), *columns, name=str(path))
+        columns = {role: direct_or_dataset(column) for role, column in columns.items()}
+        direct = [c for c in columns.values() if not isinstance(c, h5py.Dataset)]
 
     def close():
         for spans in direct:
             spans.close()
         _close(handle)
 
+    try:
+        columns, channels = si_columns(columns, stored, str(path))  # the stated units
+        source = ArraySource(float(handle.attrs["sample_rate"]), **columns, name=str(path))
+    except InputError:
+        close()
+        raise
+    from forcestate.identification import RecordSummary
+
+    source.description = RecordSummary(source.name, source.sample_rate, source.n_samples, channels)
     source.close = close
     return source
 
@@ -210,7 +231,7 @@ def record_source(path, read_options: dict | None = None) -> ArraySource:
     """
     path = Path(path)
     if path.suffix.lower() == ".zarr":  # no other reader reads Zarr
-        return open_source(path)
+        return open_source(path, *zarr_options(path, read_options))
     if not read_options and path.suffix.lower() in (".h5", ".hdf5"):
         try:
             source = _open_layout(path)

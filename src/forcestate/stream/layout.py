@@ -1,0 +1,145 @@
+"""Units and reader options of a record in the streaming layout (HDF5 or Zarr).
+
+A dataset's unit is read by the in-memory HDF5 reader's rule
+(:data:`forcestate.io.hdf5.UNIT_ATTRIBUTES`, converted by
+:func:`forcestate.io.units.scale_to_si`, same table and same errors); a column whose
+unit is not SI is read through :class:`ScaledColumn`, which scales each span to SI as it
+is read.  :func:`zarr_options` checks the reader options given for a Zarr record (only
+the in-memory readers take a channel map, ``--channel`` or ``--format``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from forcestate.errors import InputError
+from forcestate.io.hdf5 import UNIT_ATTRIBUTES, text_of
+from forcestate.io.units import normalise_unit, scale_to_si
+from forcestate.recording import Role
+
+# read_recording's options a Zarr record cannot take, with their command-line names
+INAPPLICABLE = {"channels": "--channel", "channel_map": "--channel-map", "format": "--format"}
+
+
+class ScaledColumn:
+    """A stored 1-D column read in SI: ``column[key] * scale`` as float64.
+
+    It slices, pickles and reports ``shape``/``ndim``/``dtype`` like the column, so it
+    stands in for it in a streamed source (``dask.array.from_array`` included).
+
+    Parameters
+    ----------
+    column : h5py.Dataset, zarr.Array or DirectSpans
+        The values as stored (in the file's unit).
+    scale : float
+        SI value = scale * stored value.
+    """
+
+    dtype = np.dtype(np.float64)
+    ndim = 1
+
+    def __init__(self, column, scale: float):
+        self.column, self.scale = column, float(scale)
+
+    shape = property(lambda self: tuple(self.column.shape))
+    size = property(lambda self: int(self.column.shape[0]))
+
+    def __len__(self) -> int:
+        return int(self.column.shape[0])
+
+    def __getitem__(self, key) -> np.ndarray:
+        values = np.asarray(self.column[key], dtype=float)
+        return values * self.scale  # as the in-memory reader converts: (v - 0) * scale
+
+
+def stored_unit(column) -> str:
+    """The unit a dataset states (its ``unit``/``units``/``unit_string`` attribute), ''
+    when none (SI), as :func:`forcestate.io.hdf5.hdf5_table` reads it."""
+    attrs = getattr(column, "attrs", None)
+    if attrs is None:
+        return ""
+    return next((text_of(attrs[key]) for key in UNIT_ATTRIBUTES if key in attrs), "")
+
+
+def si_columns(columns: dict, datasets: dict, source: str) -> tuple:
+    """The columns in SI and the description of each channel.
+
+    Parameters
+    ----------
+    columns : dict
+        role -> the column as read (the dataset, or its :class:`DirectSpans`).
+    datasets : dict
+        role -> the HDF5 dataset or Zarr array, whose attributes state its unit
+        (:func:`stored_unit`).
+    source : str
+        The record, for the messages.
+
+    Returns
+    -------
+    scaled : dict
+        role -> the column, wrapped in a :class:`ScaledColumn` when its unit is not SI.
+    channels : tuple of dict
+        In :class:`~forcestate.recording.Role` order (as a record read whole lists them),
+        each as :meth:`forcestate.recording.Channel.to_dict` writes it.
+
+    Raises
+    ------
+    InputError
+        An unknown unit, or one of another dimension than the channel's role (the
+        in-memory reader's messages).
+    """
+    scaled, described = {}, {}
+    for role_name, column in columns.items():
+        role, unit = Role(role_name), stored_unit(datasets[role_name])
+        scale = scale_to_si(unit, role, source=source, channel=role_name)
+        scaled[role_name] = column if scale == 1.0 else ScaledColumn(column, scale)
+        described[role_name] = {
+            "name": role_name,
+            "role": role.value,
+            "unit_in_file": unit if normalise_unit(unit) else role.si_unit,
+            "unit": role.si_unit,
+            "scale_to_si": scale,
+            "offset": 0.0,
+        }
+    channels = tuple(described[role.value] for role in Role if role.value in described)
+    return scaled, channels
+
+
+def zarr_options(path, read_options: dict | None) -> tuple:
+    """(stated sample rate [Hz] or None, strict) of the reader options of a Zarr record.
+
+    Raises
+    ------
+    InputError
+        ``--channel``, ``--channel-map`` or ``--format`` given (a Zarr record is read in
+        the streaming layout), or an option no reader takes.
+    """
+    options = dict(read_options or {})
+    given = [INAPPLICABLE[key] for key in INAPPLICABLE if options.get(key)]
+    unknown = sorted(set(options) - {*INAPPLICABLE, "sample_rate", "strict"})
+    if given or unknown:
+        names = "/".join(given + unknown)
+        verb = "does" if len(given + unknown) == 1 else "do"
+        raise InputError(
+            f"a Zarr record is read in the streaming layout (datasets force, acceleration, "
+            f"displacement[, velocity] with their unit attributes); {names} {verb} not apply",
+            source=str(path),
+        )
+    return options.get("sample_rate"), bool(options.get("strict", True))
+
+
+def check_stated_rate(rate: float, stated, source: str) -> None:
+    """A stated sample rate must agree with the file's, as for a record read whole
+    (:func:`forcestate.io.raw.assemble`: same tolerance, same message)."""
+    from forcestate.io.raw import RATE_RTOL
+    from forcestate.recording import check_sample_rate
+
+    if stated is None:
+        return
+    stated = check_sample_rate(stated, source="--sample-rate")
+    if not np.isclose(rate, stated, rtol=RATE_RTOL):
+        raise InputError(
+            f"the file's sample rate gives {rate:.6g} Hz but a sample rate of "
+            f"{stated:.6g} Hz was stated",
+            source=source,
+        )
