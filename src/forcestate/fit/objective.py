@@ -457,7 +457,9 @@ def with_displacement_objective(identification, *, iterations: int = DEFAULT_ITE
     warnings = (
         *identification.warnings,
         "displacement objective: the coefficients minimise the compliance-filtered "
-        "residual; no intervals are given for them",
+        "residual over every sample between the record's edges (a filtered residual has no "
+        "low-velocity rows to drop: the sign-velocity fraction shapes the map only); no "
+        "intervals are given for them",
     )
     options = {
         **identification.options,
