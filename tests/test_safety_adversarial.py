@@ -241,6 +241,8 @@ case("chunk-ok", ID + " --chunk-size 200 --estimator observer", 0)
 for flag in ("--estimator magic", "--fit-on cells", "--refine free", "--plot-format gif",
              "--format xls", "--unknown-flag"):  # fmt: skip
     case(f"choice-{flag.split()[0][2:]}", ID + f" {flag}", 2)
+case("plot-format-without-plots", ID + " --plot-format svg", 2, "give --plots DIR")
+case("shape-unused", ID + " --shape x_db=0.001", 2, "no fitted term uses it")
 for value in ("bad", "force=nope", "force=,sign=2", "speed=force", "force=force,gain=2"):
     case(f"channel-{value}", ID + f" --channel {value}", 2)
 case("channel-sign-override", ID + " --channel-map {L}/map.toml --channel force=,sign=1", 0)

@@ -78,7 +78,7 @@ def _write_records_outputs(args, result) -> None:
         for k, record in enumerate(result.records):
             for stem, item in identification_figures(record).items():
                 figures[f"record{k + 1}_{stem}"] = item
-        save_figures(figures, args.plots, ("png", args.plot_format))
+        save_figures(figures, args.plots, ("png", args.plot_format or "png"))
     if args.report:
         _write_records_report(args, result)
 
@@ -146,7 +146,7 @@ def _write_outputs(args, result, refinement) -> None:
     if args.plots:
         from forcestate.plots import identification_figures, save_figures
 
-        save_figures(identification_figures(result), args.plots, ("png", args.plot_format))
+        save_figures(identification_figures(result), args.plots, ("png", args.plot_format or "png"))
     if args.report:
         from forcestate.report import Section, write_report
 
@@ -192,6 +192,8 @@ def cmd_identify(args) -> int:
     from forcestate.io import read_recording
     from forcestate.io.options import input_options
 
+    if args.plot_format is not None and not args.plots:
+        raise InputError("--plot-format names the figures' format; give --plots DIR too")
     if len(args.data) > 1:
         return _identify_records(args)
     args.data = args.data[0]
@@ -279,8 +281,8 @@ def _add_output_options(ide) -> None:
     ide.add_argument(
         "--plot-format",
         choices=("png", "svg", "pdf"),
-        default="png",
-        help="also write the figures in this format (default png only)",
+        default=None,
+        help="with --plots: also write the figures in this format (default png only)",
     )
 
 

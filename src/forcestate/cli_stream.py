@@ -287,7 +287,9 @@ def write_stream_figures(args, source, result, options: dict, *, start_time: flo
     if args.plots:
         from forcestate.plots import identification_figures, save_figures
 
-        save_figures(identification_figures(display), args.plots, ("png", args.plot_format))
+        save_figures(
+            identification_figures(display), args.plots, ("png", args.plot_format or "png")
+        )
     if args.report:
         from forcestate.report import Section, write_report
 
