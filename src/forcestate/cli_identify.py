@@ -155,6 +155,13 @@ def _write_outputs(args, result, refinement) -> None:
             if result.selection is None
             else [Section("Term selection", text=result.selection.summary())]
         )
+        if refinement is not None:  # the JSON's top-level parameters are the refined ones
+            note = (
+                "The JSON's top-level parameters are the simulation-error values when the "
+                "refinement is kept; the tables and figures above show the equation-error fit."
+            )
+            text = f"{refinement.summary()}\n\n{note}"
+            extra.append(Section("Refinement by simulation error (--refine simulation)", text=text))
         write_report(args.report, identification=result, extra_sections=extra)
 
 
