@@ -411,3 +411,18 @@ def test_stribeck_equals_its_formula_bit_for_bit(v_s):
     np.testing.assert_array_equal(
         found.view(np.int64), reference.view(np.int64), err_msg=f"f_s at v_s = {v_s} m/s"
     )
+
+
+def test_stribeck_of_a_tiny_velocity_scale_is_its_limit_without_a_warning():
+    """v_s = 1e-300: (x'/v_s)^2 overflows to inf, exp(-inf) = 0 exactly; before, numpy
+    printed an overflow RuntimeWarning ahead of the one-line error that follows."""
+    import warnings
+
+    from forcestate.terms import StateData, design_matrix
+
+    velocity = np.linspace(-1.0, 1.0, 5)
+    state = StateData(1e-3 * velocity, velocity, 1000.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        column = design_matrix(("f_s",), state, {"v_s": 1e-300})[:, 0]
+    np.testing.assert_array_equal(column, np.zeros(5), err_msg="the v_s -> 0 limit")

@@ -253,9 +253,11 @@ def _deadband_spring(s: StateData, shape: Mapping) -> np.ndarray:
 
 
 def _stribeck(s: StateData, shape: Mapping) -> np.ndarray:
-    """sign(x') exp(-(x'/v_s)^2), each operation in one buffer (no temporaries)."""
-    out = np.divide(s.velocity, shape["v_s"])
-    np.multiply(out, out, out=out)
+    """sign(x') exp(-(x'/v_s)^2), each operation in one buffer (no temporaries); a tiny v_s
+    overflows (x'/v_s)^2 to inf, whose exp(-inf) = 0 is the exact limit (no warning)."""
+    with np.errstate(over="ignore"):
+        out = np.divide(s.velocity, shape["v_s"])
+        np.multiply(out, out, out=out)
     np.negative(out, out=out)
     np.exp(out, out=out)
     return np.multiply(np.sign(s.velocity), out, out=out)
