@@ -19,12 +19,10 @@ TERMS = "k1,b1,k3,f_f"
 
 @pytest.fixture(scope="module")
 def client():
-    cluster = distributed.LocalCluster(
-        n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None
-    )
-    with distributed.Client(cluster) as connected:
+    from forcestate.stream.distributed import connect
+
+    with connect(None) as connected:  # the CLI's local 2-worker cluster
         yield connected
-    cluster.close()
 
 
 @pytest.fixture(scope="module")

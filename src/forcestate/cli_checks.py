@@ -235,6 +235,15 @@ def with_passivity_warnings(result):
     return replace(result, warnings=(*result.warnings, *extra)) if extra else result
 
 
+def with_batch_passivity_warnings(batch):
+    """``batch`` (:class:`forcestate.stream.distributed.BatchIdentification`) with the
+    warnings of :func:`with_passivity_warnings` on every record and on the pooled fit."""
+    from dataclasses import replace
+
+    records = tuple(with_passivity_warnings(record) for record in batch.records)
+    return with_passivity_warnings(replace(batch, records=records))
+
+
 class Terminated(BaseException):
     """SIGTERM arrived (a BaseException, as KeyboardInterrupt: no ``except Exception`` eats it)."""
 

@@ -93,7 +93,7 @@ def _identify_records(args) -> int:
     _refuse_for_records(args)
     recordings = [read_recording(path, **input_options(args)) for path in args.data]
     terms = args.terms.strip()
-    result = identify_joint(
+    result = identify_joint(  # the negative-coefficient warnings of a single record's fit
         recordings,
         mass=args.mass,
         fit_mass=args.fit_mass,
@@ -103,6 +103,7 @@ def _identify_records(args) -> int:
         sign_velocity_fraction=args.sign_velocity_fraction,
         map_bins=(args.bins, args.bins),
     )
+    result = with_passivity_warnings(result)
     _write_records_outputs(args, result)
     if not args.quiet:
         print(result.summary())
@@ -300,7 +301,8 @@ def _add_engine_options(ide) -> None:
         nargs="?",
         const="",
         metavar="SCHEDULER_ADDRESS",
-        help="run the chunks on Dask (a local 2-worker cluster without an address)",
+        help="run the observer's chunks on Dask (a local 2-worker cluster without an "
+        "address); the smoother's passes run in order on this machine, without Dask",
     )
 
 

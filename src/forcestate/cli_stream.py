@@ -17,6 +17,8 @@ from forcestate.cli_checks import (
     POSITIVE,
     key_values,
     shape_values,
+    warn,
+    with_batch_passivity_warnings,
     with_passivity_warnings,
 )
 from forcestate.errors import InputError
@@ -204,6 +206,12 @@ def stream_options(args) -> dict:
     }
 
 
+SMOOTHER_ON_DASK = (
+    "--dask: the smoother's forward and backward passes run over the chunks in order, "
+    "on this machine; no Dask cluster is used (--estimator observer runs its chunks on Dask)"
+)
+
+
 def identify_chunked(args, automatic: bool = False, recording=None) -> int:
     """``identify --chunk-size N`` / ``--dask [ADDRESS]``: the streaming or Dask engine.
 
@@ -242,7 +250,13 @@ def identify_chunked(args, automatic: bool = False, recording=None) -> int:
         if not args.quiet:
             print(note, flush=True)
     try:
-        if args.dask is None:
+        if args.dask is None or args.estimator == "smoother":
+            if args.dask is not None:
+                if args.dask:  # an address that is not one is refused all the same
+                    from forcestate.stream.distributed import check_address
+
+                    check_address(args.dask)
+                warn([SMOOTHER_ON_DASK])
             result = identify_stream(source, **options)
         else:
             from forcestate.stream.distributed import connect, identify_dask
@@ -330,7 +344,7 @@ def observer_options(args) -> dict:
 
 def cmd_batch(args) -> int:
     """``batch``: identify every record (one Dask task each) and pool them."""
-    from forcestate.cli_checks import duplicate_warnings, warn
+    from forcestate.cli_checks import duplicate_warnings
     from forcestate.io import write_json
     from forcestate.stream.distributed import connect, identify_batch
 
@@ -346,6 +360,7 @@ def cmd_batch(args) -> int:
     else:
         with connect(args.dask or None):
             result = identify_batch(args.data, read_options=read_options, **options)
+    result = with_batch_passivity_warnings(result)
     if args.json:
         from forcestate.version import __version__
 

@@ -152,6 +152,8 @@ def observer_gains(
         k = k.reshape(n, len(outputs))
         if k.shape != (n, len(outputs)):
             raise InputError(f"explicit observer gains must have shape ({n}, {len(outputs)})")
+        if not np.all(np.isfinite(k)):
+            raise InputError(f"observer gains {_named(k)} must be finite")
     else:
         f_max = float(highest_frequency)
         if not f_max > 0:
@@ -169,14 +171,57 @@ def observer_gains(
             spread = [complex(-sigma, omega), complex(-sigma, -omega), -1.1 * sigma][:n]
             k = signal.place_poles(a.T, c.T, spread).gain_matrix.T
     closed = a - k @ c
-    poles = np.linalg.eigvals(closed)
-    if np.any(np.real(poles) >= 0):
-        raise InputError("observer gains give unstable error dynamics")
+    poles = _checked_poles(closed, k)
     inputs = np.hstack([b, k])
-    ad, bd, cd, dd, _ = signal.cont2discrete(
-        (closed, inputs, np.eye(n), np.zeros((n, inputs.shape[1]))), 1.0 / sample_rate, method="foh"
-    )
+    with np.errstate(all="ignore"):  # an overflow is refused below, naming the gains
+        ad, bd, cd, dd, _ = signal.cont2discrete(
+            (closed, inputs, np.eye(n), np.zeros((n, inputs.shape[1]))),
+            1.0 / sample_rate,
+            method="foh",
+        )
+    _check_discretised(k, sample_rate, ad, bd, dd)
     return ObserverGains(k, poles, augmented, sample_rate, outputs, ad, bd, cd, dd)
+
+
+# a discretised pole of a stable design may round to just above 1 for very stiff gains
+# (1e20: 1 + 1.1e-12); past this it grows by more than 0.1 % in 1e6 samples
+DISCRETE_RADIUS_TOLERANCE = 1e-9
+
+
+def _named(gains: np.ndarray) -> str:
+    """The gains as the user gives them, e.g. ``[1e+50, 1e+50]``."""
+    return "[" + ", ".join(f"{value:.6g}" for value in np.ravel(gains)) + "]"
+
+
+def _checked_poles(closed: np.ndarray, gains: np.ndarray) -> np.ndarray:
+    """Continuous poles of the error dynamics A - K C; an InputError naming the gains
+    when they are not finite (gains near the largest double overflow) or not stable."""
+    unstable = InputError(f"observer gains {_named(gains)} give unstable error dynamics")
+    if not np.all(np.isfinite(closed)):
+        raise unstable
+    try:
+        with np.errstate(all="ignore"):
+            poles = np.linalg.eigvals(closed)
+    except np.linalg.LinAlgError:  # overflow inside the eigenvalue iteration
+        raise unstable from None
+    if not np.all(np.isfinite(poles)) or np.any(np.real(poles) >= 0):
+        raise unstable
+    return poles
+
+
+def _check_discretised(gains, sample_rate, ad, bd, dd) -> None:
+    """Refuse, naming the gains, a discretisation that overflowed (gains of about 1e45 and
+    more at 1 kHz: the matrix exponential of A - K C over a sample) or whose error
+    dynamics are unstable once sampled."""
+    problem = None
+    if not all(np.all(np.isfinite(m)) for m in (ad, bd, dd)):
+        problem = "overflow when discretised"
+    elif np.max(np.abs(np.linalg.eigvals(ad))) > 1.0 + DISCRETE_RADIUS_TOLERANCE:
+        problem = "give unstable error dynamics when discretised"
+    if problem is not None:
+        raise InputError(
+            f"observer gains {_named(gains)} {problem} at {sample_rate:g} Hz; give smaller gains"
+        )
 
 
 def run_lti(ad, bd, cd, dd, inputs: np.ndarray, initial_state: np.ndarray) -> np.ndarray:

@@ -25,6 +25,8 @@ The results equal the in-memory path to a relative 1e-9 (``tests/test_distribute
 
 from __future__ import annotations
 
+import logging
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -280,6 +282,8 @@ class BatchIdentification:
     uncertainty : Uncertainty or None
         Batch-means uncertainty of the pooled coefficients over every record's batches
         (None when a record was fitted on the map).
+    warnings : tuple of str
+        Warnings about the pooled fit (each record's own are in its ``warnings``).
     """
 
     records: tuple[Identification, ...]
@@ -287,6 +291,25 @@ class BatchIdentification:
     coefficients: dict[str, float]
     condition_number: float
     uncertainty: Uncertainty | None = None
+    warnings: tuple[str, ...] = ()
+
+    @property
+    def model(self):
+        """The pooled coefficients as an :class:`forcestate.model.IdentifiedModel` (the
+        records' mass and given shape values; standard errors when estimated)."""
+        from forcestate.model import IdentifiedModel, Parameter
+        from forcestate.terms import unit_of
+
+        first = self.records[0].model
+        parameters = {}
+        for name, value in self.coefficients.items():
+            stderr = ci95 = None
+            if self.uncertainty is not None:
+                stderr, ci95 = self.uncertainty.of(name)
+            parameters[name] = Parameter(name, value, unit_of(name), stderr, ci95)
+        for name, parameter in first.parameters.items():  # the shape values, as given
+            parameters.setdefault(name, parameter)
+        return IdentifiedModel(first.mass, parameters, tuple(self.coefficients))
 
     def to_dict(self) -> dict:
         from forcestate.terms import unit_of
@@ -304,6 +327,7 @@ class BatchIdentification:
         }
         if self.uncertainty is not None:
             pooled["uncertainty"] = self.uncertainty.to_dict()
+        pooled["warnings"] = list(self.warnings)
         return {"records": [r.to_dict() for r in self.records], "pooled": pooled}
 
     def summary(self) -> str:
@@ -317,6 +341,7 @@ class BatchIdentification:
             )
         if self.uncertainty is not None:
             lines.append(self.uncertainty.summary())
+        lines += [f"warning: pooled: {message}" for message in self.warnings]
         for number, record in enumerate(self.records, start=1):  # each record's own warnings
             where = f"record {number} ({record.recording.source})"
             lines += [f"warning: {where}: {message}" for message in record.warnings]
@@ -402,23 +427,109 @@ def identify_batch(
     )
 
 
-def connect(scheduler_address: str | None):
-    """A ``distributed.Client`` for an address (``None``/empty: a local 2-worker cluster).
+QUIET_LOGGERS = "distributed"  # this logger and its children, while connect() holds a client
 
-    The caller closes it (``with connect(...) as client:``).
+
+@contextmanager
+def quiet_distributed_logs():
+    """While inside, the ``distributed`` loggers print only CRITICAL records.
+
+    A task that fails on bad input (a NaN in a channel, a too-short record) raises its
+    one-line :class:`InputError` in this process; the workers would log it first with
+    their traceback ("Compute Failed") and warn about the tasks cancelled after it.
+    Every level changed here is restored on leaving.
+    """
+    manager = logging.Logger.manager
+    names = [QUIET_LOGGERS] + [
+        name
+        for name, logger in list(manager.loggerDict.items())
+        if name.startswith(QUIET_LOGGERS + ".")
+        and isinstance(logger, logging.Logger)
+        and logger.level != logging.NOTSET  # the others inherit the parent's level
+    ]
+    loggers = [logging.getLogger(name) for name in names]
+    levels = [logger.level for logger in loggers]
+    for logger in loggers:
+        logger.setLevel(logging.CRITICAL)
+    try:
+        yield
+    finally:
+        for logger, level in zip(loggers, levels, strict=True):
+            logger.setLevel(level)
+
+
+def _malformed(address: str, exc: Exception) -> InputError:
+    return InputError(
+        f"not a Dask scheduler address: {address!r} ({exc}); give HOST:PORT or tcp://HOST:PORT"
+    )
+
+
+def check_address(scheduler_address: str) -> None:
+    """Refuse, naming it, a scheduler address that does not parse (no port, an unknown
+    scheme), without connecting to it (InputError)."""
+    _dask()
+    try:
+        from distributed.comm.addressing import get_address_host_port
+    except ImportError:
+        raise InputError("--dask needs dask.distributed: pip install 'forcestate[dask]'") from None
+    try:
+        get_address_host_port(scheduler_address)
+    except ValueError as exc:
+        raise _malformed(scheduler_address, exc) from None
+
+
+# the scheduler's HTTP server (health and metrics routes; no dashboard) on a free
+# loopback port: its default, 8787, may be taken and bind on every interface
+LOCAL_HTTP_ADDRESS = "127.0.0.1:0"
+
+
+@contextmanager
+def connect(scheduler_address: str | None):
+    """A ``distributed.Client`` for an address (``None``/empty: a local 2-worker cluster),
+    as a context: ``with connect(address) as client: ...``.
+
+    Leaving the context closes the client and the local cluster.  While inside, the
+    ``distributed`` loggers are quiet (:func:`quiet_distributed_logs`): a task's failure
+    reaches the caller as its own exception, not as worker log lines on stderr.  The local
+    cluster runs no dashboard, and its scheduler's HTTP server listens on a free loopback
+    port (never 8787, which another cluster may hold).
+
+    Raises
+    ------
+    InputError
+        The address is malformed (no port, an unknown scheme) or the scheduler cannot be
+        reached, naming the address; or distributed is not installed.
     """
     _dask()
     try:
         from distributed import Client, LocalCluster
     except ImportError:
         raise InputError("--dask needs dask.distributed: pip install 'forcestate[dask]'") from None
-    if scheduler_address:
-        try:
-            return Client(scheduler_address, timeout=10)
-        except OSError as exc:
-            raise InputError(
-                f"cannot reach the Dask scheduler {scheduler_address}: {exc}"
-            ) from None
-    return Client(
-        LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None)
-    )
+    with quiet_distributed_logs():
+        if scheduler_address:
+            try:
+                client = Client(scheduler_address, timeout=10)
+            except ValueError as exc:  # parsing: "missing port number", "unknown address scheme"
+                raise _malformed(scheduler_address, exc) from None
+            except TypeError as exc:  # a scheme this installation cannot use (tls without
+                # a TLS configuration, ucx without its package)
+                raise InputError(
+                    f"cannot connect to the Dask scheduler {scheduler_address!r} "
+                    f"with this installation's configuration ({exc})"
+                ) from None
+            except OSError as exc:
+                raise InputError(
+                    f"cannot reach the Dask scheduler {scheduler_address}: {exc}"
+                ) from None
+            with client:
+                yield client
+            return
+        cluster = LocalCluster(
+            n_workers=2,
+            threads_per_worker=1,
+            processes=False,
+            dashboard_address=LOCAL_HTTP_ADDRESS,
+            scheduler_kwargs={"dashboard": False},
+        )
+        with cluster, Client(cluster) as client:
+            yield client
