@@ -243,6 +243,10 @@ for flag in ("--estimator magic", "--fit-on cells", "--refine free", "--plot-for
     case(f"choice-{flag.split()[0][2:]}", ID + f" {flag}", 2)
 case("plot-format-without-plots", ID + " --plot-format svg", 2, "give --plots DIR")
 case("shape-unused", ID + " --shape x_db=0.001", 2, "no fitted term uses it")
+case("shape-twice", "identify {L}/rec.csv --mass 1 --terms k1,b1,k_db --estimator observer"
+     " --shape x_db=0.001 --shape x_db=0.002 --quiet", 2, "x_db is given twice")  # fmt: skip
+case("terms-empty-name-chunked", "identify {L}/rec.csv --mass 1 --terms k1,,b1 --estimator"
+     " observer --chunk-size 1000 --quiet", 0)  # fmt: skip
 for value in ("bad", "force=nope", "force=,sign=2", "speed=force", "force=force,gain=2"):
     case(f"channel-{value}", ID + f" --channel {value}", 2)
 case("channel-sign-override", ID + " --channel-map {L}/map.toml --channel force=,sign=1", 0)

@@ -301,3 +301,13 @@ def test_a_link_to_an_open_file_descriptor_is_refused(tmp_path):
         with pytest.raises(InputError, match="open file descriptor"):
             check_output_path(f"/proc/self/fd/{stream.fileno()}", what="--json")
     assert (tmp_path / "open.txt").read_text() == "" and (tmp_path / "fd.json").is_symlink()
+
+
+def test_joint_identify_warns_of_a_record_named_twice(tmp_path):
+    path = write_csv(tmp_path / "rec.csv")
+    os.symlink(path, tmp_path / "twin.csv")
+    argv = ["identify", path, tmp_path / "twin.csv", "--mass", "1", "--terms", "k1,b1"]
+    code, _, err, numeric = run_cli([*argv, "--estimator", "observer", "--quiet"])
+    assert_clean(code, err, numeric, where="identify twice")
+    assert code == 0, err
+    assert f"forcestate: warning: identify: {tmp_path / 'twin.csv'} is the same record" in err, err

@@ -201,6 +201,8 @@ def key_values(items, what: str) -> dict:
         name, sep, value = item.partition("=")
         if not sep:
             raise InputError(f"{what} '{item}' must be NAME=VALUE")
+        if name.strip() in out:
+            raise InputError(f"{what} {name.strip()} is given twice; give it once")
         try:
             out[name.strip()] = float(value)
         except ValueError:

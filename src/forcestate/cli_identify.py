@@ -10,7 +10,9 @@ from forcestate.cli_checks import (
     CHUNK,
     MASS,
     POSITIVE,
+    duplicate_warnings,
     shape_values,
+    warn,
     with_passivity_warnings,
 )
 from forcestate.cli_stream import (
@@ -90,6 +92,7 @@ def _identify_records(args) -> int:
     from forcestate.multirecord import identify_joint
 
     _refuse_for_records(args)
+    warn(duplicate_warnings(args.data, "identify"))
     recordings = [read_recording(path, **input_options(args)) for path in args.data]
     terms = args.terms.strip()
     result = identify_joint(  # the negative-coefficient warnings of a single record's fit

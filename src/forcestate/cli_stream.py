@@ -36,7 +36,7 @@ def unstreamed_option(args) -> str | None:
         return "--estimator none"
     if args.refine:
         return "--refine"
-    terms = [t.strip() for t in args.terms.split(",")]
+    terms = [t.strip() for t in args.terms.split(",") if t.strip()]  # as terms.parse_terms
     if terms == ["auto"]:  # streamed selection: forcestate.stream.autoselect
         return _unstreamed_selection(args)
     unknown = [t for t in terms if t not in TERM_CODES]
