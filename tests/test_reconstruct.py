@@ -98,3 +98,42 @@ def test_cli_reconstruct_bad_model(tmp_path, capsys, text):
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.startswith("forcestate: error:")
     assert not out.exists()
+
+
+def test_cli_reconstruct_uses_the_given_observer_gains(tmp_path, capsys):
+    """--observer-gains reaches the observer (the errors equal the API's with those gains and
+    differ from the designed gains') and the JSON records them; without the observer: refused."""
+    first, second = record(5.0, 10.0), record(3.0, 6.0)
+    model = identify(first, mass=1.0, terms="k1,b1,k3", estimator="observer").model
+    model_path, data_path = tmp_path / "model.json", tmp_path / "b.npz"
+    model_path.write_text(json.dumps({**model.to_dict(), "options": {"estimator": "observer"}}))
+    np.savez(
+        data_path,
+        time=np.arange(second.n_samples) / second.sample_rate,
+        force=second.force,
+        acceleration=second.acceleration,
+        displacement=second.displacement,
+    )
+    gains = [150.0, 9000.0]
+    out = tmp_path / "rec.json"
+    argv = ["reconstruct", str(model_path), str(data_path), "--quiet"]
+    assert main([*argv, "--observer-gains", "150,9000", "--json", str(out)]) == 0
+    document = json.loads(out.read_text())
+    assert document["estimation"]["gains"]["gains"] == [[150.0], [9000.0]]
+    from forcestate.io import read_recording
+
+    read = read_recording(str(data_path))  # the CLI's record, time base included
+    given = reconstruct(model, read, estimator_options={"gains": gains, "augmented": False})
+    designed = reconstruct(model, read)
+    np.testing.assert_allclose(
+        document["force_relative_error"],
+        given.force_relative_error,
+        rtol=1e-9,
+        atol=0,
+        err_msg="force relative error with the given gains, CLI against API",
+    )
+    assert given.force_relative_error != designed.force_relative_error
+    capsys.readouterr()
+    smoother = [*argv, "--estimator", "smoother", "--observer-gains", "150,9000"]
+    assert main(smoother) == 2
+    assert "--observer-gains needs --estimator observer" in capsys.readouterr().err

@@ -23,7 +23,7 @@ from forcestate.cli_checks import (
 )
 from forcestate.cli_identify import add_identify_parser
 from forcestate.cli_simulate import add_simulate_parser
-from forcestate.cli_stream import add_batch_parser
+from forcestate.cli_stream import add_batch_parser, observer_options
 from forcestate.errors import InputError
 from forcestate.threads import one_blas_thread_at_load
 
@@ -48,9 +48,16 @@ def cmd_reconstruct(args) -> int:
     from forcestate.reconstruct import reconstruct
 
     model, saved = load_model(args.model)
+    args.estimator = args.estimator or (saved.get("options") or {}).get("estimator") or "observer"
+    gains = observer_options(args)  # --observer-gains: refused unless the observer runs
     recording = read_recording(args.data, **input_options(args))
-    estimator = args.estimator or (saved.get("options") or {}).get("estimator") or "observer"
-    result = reconstruct(model, recording, estimator=estimator, identified_ranges=saved.get("map"))
+    result = reconstruct(
+        model,
+        recording,
+        estimator=args.estimator,
+        estimator_options=gains,
+        identified_ranges=saved.get("map"),
+    )
     if args.json:
         inputs = input_files(args, ("model", args.model))
         write_json(args.json, {**result.to_dict(), "inputs": inputs})
@@ -159,6 +166,12 @@ def _add_reconstruct_parser(sub) -> None:
     rec.add_argument("model", help="model JSON written by 'identify --json'")
     rec.add_argument("data", help="recording (.csv, .npz, .h5, .mat, .uff, .tdms)")
     rec.add_argument("--estimator", help="state estimator (default: the model's)")
+    rec.add_argument(
+        "--observer-gains",
+        metavar="K1,K2[,K3]",
+        help="explicit continuous observer gains (as identify's); default: designed for "
+        "this record's test frequency",
+    )
     rec.add_argument("--sample-rate", type=POSITIVE, help="fs [Hz] when the file has no time")
     add_input_options(rec)
     rec.add_argument("--json", help="write the errors and provenance as JSON")

@@ -19,7 +19,7 @@ import numpy as np
 
 from forcestate.errors import InputError
 from forcestate.estimation import States
-from forcestate.estimation.result import estimation_block
+from forcestate.estimation.result import estimation_block, estimation_document
 from forcestate.fit.linear import FitStatistics
 from forcestate.fit.separable import SeparableFit
 from forcestate.fit.uncertainty import Uncertainty
@@ -282,11 +282,6 @@ class Identification:
             self.states.displacement, self.states.velocity, self.states.sample_rate
         )
 
-    def _estimation(self) -> dict:
-        design = getattr(self.states, "design", None)
-        to_dict = getattr(design, "to_dict", None)
-        return {**self.states.to_dict(), "gains": None if to_dict is None else to_dict()}
-
     def to_dict(self) -> dict:
         """The JSON document: the same keys whichever engine ran (``null`` when unknown)."""
 
@@ -297,7 +292,7 @@ class Identification:
             "forcestate_version": __version__,
             **self.model.to_dict(),
             "fit": self.fit.to_dict(),
-            "estimation": self._estimation(),
+            "estimation": estimation_document(self.states),
             "map": self.force_map.to_dict(),
             "recording": self.recording.to_dict(),
             "options": dict(self.options),

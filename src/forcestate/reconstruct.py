@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from forcestate.estimation import States, estimate_states
+from forcestate.estimation.result import estimation_document
 from forcestate.forcemap import transmitted_force
 from forcestate.model import IdentifiedModel
 from forcestate.recording import Recording
@@ -107,7 +108,7 @@ class Reconstruction:
             },
             "n_samples_used": int(self.valid.sum()),
             "model": self.model.to_dict(),
-            "estimation": self.states.to_dict(),
+            "estimation": estimation_document(self.states),
             "recording": self.recording.to_dict(),
             "warnings": list(self.warnings),
         }

@@ -44,6 +44,14 @@ def estimation_block(states, mean_bias: float | None) -> dict:
     }
 
 
+def estimation_document(states) -> dict:
+    """``states.to_dict()`` with the estimator's ``gains`` (its design's ``to_dict()``;
+    None when it has none): the ``estimation`` block of identify's and reconstruct's JSON."""
+    design = getattr(states, "design", None)
+    to_dict = getattr(design, "to_dict", None)
+    return {**states.to_dict(), "gains": None if to_dict is None else to_dict()}
+
+
 # estimators whose estimate at a sample uses the samples after it: their end is a transient too
 TWO_SIDED = ("smoother", "spectral")
 
