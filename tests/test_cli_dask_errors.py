@@ -196,3 +196,19 @@ def test_joint_fit_warns_of_negative_coefficients(records, tmp_path, capsys):
     for name in negative:
         assert any(w.startswith(f"{name} = ") for w in document["warnings"]), document["warnings"]
         assert f"warning: {name} = " in summary, summary
+
+
+@pytest.mark.parametrize("address", ["localhost", "tcp://127.0.0.1:1"])
+def test_a_failed_connection_leaves_the_default_scheduler_alone(address):
+    """After a malformed or unreachable address, dask.compute runs as before (a Client that
+    fails to start has set itself as the default scheduler already)."""
+    import dask
+
+    from forcestate.stream.distributed import connect
+
+    before = dask.config.get("scheduler", None)
+    with pytest.raises(InputError):
+        with connect(address):
+            pass
+    assert dask.config.get("scheduler", None) == before
+    assert dask.compute(dask.delayed(sum)([1, 2]))[0] == 3

@@ -478,6 +478,25 @@ def check_address(scheduler_address: str) -> None:
         raise _malformed(scheduler_address, exc) from None
 
 
+@contextmanager
+def _scheduler_config_kept_on_failure():
+    """Restore dask's ``scheduler`` setting when the body raises: a ``Client`` that fails to
+    connect has already made itself the default scheduler, and every later
+    ``dask.compute`` in the process would ask for that absent client."""
+    import dask
+
+    missing = object()
+    before = dask.config.config.get("scheduler", missing)
+    try:
+        yield
+    except BaseException:
+        if before is missing:
+            dask.config.config.pop("scheduler", None)
+        else:
+            dask.config.config["scheduler"] = before
+        raise
+
+
 # the scheduler's HTTP server (health and metrics routes; no dashboard) on a free
 # loopback port: its default, 8787, may be taken and bind on every interface
 LOCAL_HTTP_ADDRESS = "127.0.0.1:0"
@@ -507,8 +526,10 @@ def connect(scheduler_address: str | None):
         raise InputError("--dask needs dask.distributed: pip install 'forcestate[dask]'") from None
     with quiet_distributed_logs():
         if scheduler_address:
+            check_address(scheduler_address)
             try:
-                client = Client(scheduler_address, timeout=10)
+                with _scheduler_config_kept_on_failure():
+                    client = Client(scheduler_address, timeout=10)
             except ValueError as exc:  # parsing: "missing port number", "unknown address scheme"
                 raise _malformed(scheduler_address, exc) from None
             except TypeError as exc:  # a scheme this installation cannot use (tls without
