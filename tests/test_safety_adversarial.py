@@ -332,7 +332,7 @@ for flag, value in (("--cycles", "1e10"), ("--cycles", "0"), ("--cycles", "nan")
                     ("--friction-velocity", "0"), ("--seed", "-1"), ("--sweep-start", "-1"),
                     ("--bias", "nan")):  # fmt: skip
     case(f"sim{flag}-{value}", f"{SIM} {flag} {value} --out {{T}}/s.csv --quiet", 2, flag)
-for term, words in (("k1=nan", "finite"), ("zz=1", "unknown"), ("k1", "NAME=VALUE"),
+for term, words in (("k3=nan", "finite"), ("zz=1", "unknown"), ("k1", "NAME=VALUE"),
                     ("k_db=1", "x_db"), ("x_db=-1", "x_db")):  # fmt: skip
     case(f"sim-term-{term}", f"{SIM} --term {term} --out {{T}}/s.csv --quiet", 2, words)
 case("sim-tiny", "simulate --mass 1 --term k1=1 --frequency 10 --amplitude 1 --cycles 0.001 "

@@ -92,8 +92,8 @@ def _identify_records(args) -> int:
     from forcestate.multirecord import identify_joint
 
     _refuse_for_records(args)
-    warn(duplicate_warnings(args.data, "identify"))
     recordings = [read_recording(path, **input_options(args)) for path in args.data]
+    warn(duplicate_warnings(args.data, "identify"))  # once every record has been read
     terms = args.terms.strip()
     result = identify_joint(  # the negative-coefficient warnings of a single record's fit
         recordings,

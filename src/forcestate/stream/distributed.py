@@ -469,11 +469,15 @@ def check_address(scheduler_address: str) -> None:
     scheme), without connecting to it (InputError)."""
     _dask()
     try:
-        from distributed.comm.addressing import get_address_host_port
+        from distributed.comm.addressing import get_address_host_port, parse_address
+        from distributed.comm.registry import get_backend
     except ImportError:
         raise InputError("--dask needs dask.distributed: pip install 'forcestate[dask]'") from None
     try:
-        get_address_host_port(scheduler_address)
+        scheme, _ = parse_address(scheduler_address)
+        get_backend(scheme)  # an unknown scheme
+        if scheme != "inproc":  # an in-process scheduler's address has no port
+            get_address_host_port(scheduler_address)
     except ValueError as exc:
         raise _malformed(scheduler_address, exc) from None
 
