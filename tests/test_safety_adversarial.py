@@ -243,6 +243,8 @@ for flag in ("--estimator magic", "--fit-on cells", "--refine free", "--plot-for
     case(f"choice-{flag.split()[0][2:]}", ID + f" {flag}", 2)
 case("plot-format-without-plots", ID + " --plot-format svg", 2, "give --plots DIR")
 case("shape-unused", ID + " --shape x_db=0.001", 2, "no fitted term uses it")
+case("mass-and-fit-mass", ID + " --fit-mass", 2, "give either --mass KG or --fit-mass, not both")
+case("auto-on-map", ID.replace("k1,b1", "auto") + " --fit-on map", 2, "drop --fit-on map")
 case("shape-twice", "identify {L}/rec.csv --mass 1 --terms k1,b1,k_db --estimator observer"
      " --shape x_db=0.001 --shape x_db=0.002 --quiet", 2, "x_db is given twice")  # fmt: skip
 case("terms-empty-name-chunked", "identify {L}/rec.csv --mass 1 --terms k1,,b1 --estimator"

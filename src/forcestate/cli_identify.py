@@ -223,6 +223,10 @@ def cmd_identify(args) -> int:
     recording = read_recording(args.data, **input_options(args))
     if args.mass is None and not args.fit_mass:
         raise InputError("give --mass KG, or --fit-mass to identify the mass")
+    if args.mass is not None and args.fit_mass:  # the API's own words name its arguments
+        raise InputError("give either --mass KG or --fit-mass, not both")
+    if args.terms.strip() == "auto" and args.fit_on == "map":
+        raise InputError("--terms auto selects on the samples; drop --fit-on map")
     if not in_memory and _over_threshold(recording) and streams_loaded(args, recording):
         return identify_chunked(args, automatic=True, recording=recording)
     result = _identify_in_memory(args, recording)
