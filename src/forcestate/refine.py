@@ -127,6 +127,7 @@ class Refinement:
 
 
 def _with_values(model: IdentifiedModel, names, values, fixed_mass: bool) -> IdentifiedModel:
+    """A copy of ``model`` with the parameters ``names`` set to ``values``."""
     updates = dict(zip(names, (float(v) for v in values), strict=True))
     mass = model.mass
     if "mass" in updates:
@@ -139,6 +140,7 @@ def _with_values(model: IdentifiedModel, names, values, fixed_mass: bool) -> Ide
 
 
 def _bounds(start: np.ndarray, names, factor: float, scale: np.ndarray):
+    """Lower and upper bounds of each parameter around its start (see module notes)."""
     low = np.empty_like(start)
     high = np.empty_like(start)
     for i, (name, value) in enumerate(zip(names, start, strict=True)):
@@ -206,34 +208,15 @@ def refine_simulation(
     -------
     Refinement
     """
-    sample_rate = check_sample_rate(sample_rate)
-    force = check_signal(force, name="force")
-    measured = check_signal(displacement, name="displacement", length=force.size)
-    if force.size < 20:
-        raise InputError("simulation-error refinement needs at least 20 samples")
-    if not bound_factor > 1.0:
-        raise InputError(f"bound_factor must exceed 1, got {bound_factor}")
+    sample_rate, force, measured = _checked_record(force, displacement, sample_rate, bound_factor)
     if fit_mass is None:
         fit_mass = not model.mass.fixed
-    if skip_samples is None:
-        skip_samples = max(50, force.size // 50)
-    skip_samples = int(skip_samples)
-    if not 0 <= skip_samples < force.size - 10:
-        raise InputError(f"skip_samples {skip_samples} leaves too few samples")
+    skip_samples = _checked_skip_samples(skip_samples, force.size)
     x0 = float(measured[0] if initial_displacement is None else initial_displacement)
-    names = (["mass"] if fit_mass else []) + [
-        name
-        for name, p in model.parameters.items()
-        if (name not in SHAPE_PARAMETERS or name in REFINED_SHAPES) and not p.fixed
-    ]
-    if not names:
-        raise InputError("the model has no free parameter to refine")
-    values = model.values()
-    start = np.array([model.mass.value if n == "mass" else values[n] for n in names])
+    names = _free_names(model, fit_mass)
+    start = _start_vector(model, names)
     target = measured[skip_samples:]
-    bound = divergence_multiple * float(np.max(np.abs(measured)))
-    if not bound > 0:
-        raise InputError("the measured displacement is zero; nothing to refine against")
+    bound = _divergence_bound(measured, divergence_multiple)
     options = {
         "substeps": int(substeps),
         "interpolation": interpolation,
@@ -241,10 +224,120 @@ def refine_simulation(
         "bound_factor": bound_factor,
         "divergence_bound": bound,
     }
+    simulation_options = _simulation_options(
+        force,
+        initial_displacement=x0,
+        initial_velocity=initial_velocity,
+        friction_velocity=friction_velocity,
+        substeps=substeps,
+        interpolation=interpolation,
+        upsample=upsample,
+        divergence_bound=bound,
+    )
+    run = _error_function(
+        model, names, force, sample_rate, target, skip_samples, bound, simulation_options
+    )
+    rms_start = _rms_error(run(start), bound)
+    solution = _fit_simulation_error(run, start, names, measured, bound_factor, max_evaluations)
+    rms_refined = _rms_error(run(solution.x), bound)
+    return _refinement(
+        model, names, fit_mass, solution, rms_start, rms_refined, skip_samples, options
+    )
 
+
+def _checked_record(force, displacement, sample_rate: float, bound_factor: float):
+    """Checked sample rate [Hz], force [N] and measured displacement [m] of the record.
+
+    Also refuses a record of fewer than 20 samples and a ``bound_factor`` not above 1.
+    """
+    sample_rate = check_sample_rate(sample_rate)
+    force = check_signal(force, name="force")
+    measured = check_signal(displacement, name="displacement", length=force.size)
+    if force.size < 20:
+        raise InputError("simulation-error refinement needs at least 20 samples")
+    if not bound_factor > 1.0:
+        raise InputError(f"bound_factor must exceed 1, got {bound_factor}")
+    return sample_rate, force, measured
+
+
+def _checked_skip_samples(skip_samples: int | None, n_samples: int) -> int:
+    """Leading samples left out of the error: default 2 % of the record, at least 50."""
+    if skip_samples is None:
+        skip_samples = max(50, n_samples // 50)
+    skip_samples = int(skip_samples)
+    if not 0 <= skip_samples < n_samples - 10:
+        raise InputError(f"skip_samples {skip_samples} leaves too few samples")
+    return skip_samples
+
+
+def _free_names(model: IdentifiedModel, fit_mass: bool) -> list:
+    """The adjusted parameters in optimiser order: the mass (if fitted), then every free
+    coefficient and refined shape parameter of the model."""
+    names = (["mass"] if fit_mass else []) + [
+        name
+        for name, p in model.parameters.items()
+        if (name not in SHAPE_PARAMETERS or name in REFINED_SHAPES) and not p.fixed
+    ]
+    if not names:
+        raise InputError("the model has no free parameter to refine")
+    return names
+
+
+def _start_vector(model: IdentifiedModel, names) -> np.ndarray:
+    """The model's values of ``names`` (mass [kg] included) as the optimiser's start."""
+    values = model.values()
+    return np.array([model.mass.value if n == "mass" else values[n] for n in names])
+
+
+def _divergence_bound(measured: np.ndarray, divergence_multiple: float) -> float:
+    """|x| [m] beyond which a simulation is stopped: a multiple of max |x_m|."""
+    bound = divergence_multiple * float(np.max(np.abs(measured)))
+    if not bound > 0:
+        raise InputError("the measured displacement is zero; nothing to refine against")
+    return bound
+
+
+def _simulation_options(
+    force: np.ndarray,
+    *,
+    initial_displacement: float,
+    initial_velocity: float,
+    friction_velocity: float,
+    substeps: int,
+    interpolation: str,
+    upsample: int,
+    divergence_bound: float,
+) -> dict:
+    """Keyword arguments of every simulation of the refinement (fixed RK4 sub-steps; the
+    band-limited force [N] upsampled once and reused)."""
     factor = int(upsample) if interpolation == "bandlimited" else 1
     drive = bandlimited_upsample(force, factor) if factor > 1 else None
+    return {
+        "initial_displacement": initial_displacement,
+        "initial_velocity": initial_velocity,
+        "friction_velocity": friction_velocity,
+        "min_substeps": substeps,
+        "max_substeps": substeps,
+        "interpolation": interpolation,
+        "upsample": factor,
+        "divergence_bound": divergence_bound,
+        "drive": drive,
+    }
 
+
+def _error_function(
+    model: IdentifiedModel,
+    names,
+    force: np.ndarray,
+    sample_rate: float,
+    target: np.ndarray,
+    skip_samples: int,
+    bound: float,
+    simulation_options: dict,
+):
+    """The free-run displacement error x_sim[k] - x_m[k] [m], k >= skip_samples, as a
+    function of the parameter vector; a non-positive mass or a diverged (nan) sample
+    counts as ``bound``."""
     from forcestate.freerun import simulator_for
 
     integrator = simulator_for(model.parameters)
@@ -254,29 +347,22 @@ def refine_simulation(
         mass = trial.mass.value
         if not mass > 0:
             return np.full(target.size, bound)
-        sim = integrator(
-            trial.values(),
-            mass,
-            force,
-            sample_rate,
-            initial_displacement=x0,
-            initial_velocity=initial_velocity,
-            friction_velocity=friction_velocity,
-            min_substeps=substeps,
-            max_substeps=substeps,
-            interpolation=interpolation,
-            upsample=factor,
-            divergence_bound=bound,
-            drive=drive,
-        )
+        sim = integrator(trial.values(), mass, force, sample_rate, **simulation_options)
         return np.nan_to_num(sim.displacement[skip_samples:] - target, nan=bound)
 
-    def rms(vector) -> float:
-        error = run(vector)
-        value = float(np.sqrt(np.mean(error**2)))
-        return float("inf") if np.any(np.abs(error) >= bound) else value
+    return run
 
-    rms_start = rms(start)
+
+def _rms_error(error: np.ndarray, bound: float) -> float:
+    """RMS of a free-run error [m]; inf when any sample reached the divergence bound."""
+    value = float(np.sqrt(np.mean(error**2)))
+    return float("inf") if np.any(np.abs(error) >= bound) else value
+
+
+def _fit_simulation_error(
+    run, start: np.ndarray, names, measured: np.ndarray, bound_factor: float, max_evaluations
+):
+    """Bounded trust-region least squares of the free-run error from ``start``."""
     # the optimiser sees the error relative to the measured RMS amplitude, so its
     # (absolute) gradient tolerance means the same for any units of x
     x_rms = float(np.sqrt(np.mean(measured**2)))
@@ -286,7 +372,7 @@ def refine_simulation(
 
     scale = np.where(start != 0, np.abs(start), 1e-3 * x_rms)
     low, high = _bounds(start, names, bound_factor, scale)
-    solution = least_squares(
+    return least_squares(
         relative,
         start,
         bounds=(low, high),
@@ -297,7 +383,12 @@ def refine_simulation(
         xtol=1e-10,
         ftol=1e-10,
     )
-    rms_refined = rms(solution.x)
+
+
+def _refinement(
+    model, names, fit_mass, solution, rms_start, rms_refined, skip_samples, options
+) -> Refinement:
+    """The result: the refined model if its error is below the start's, else the start."""
     improved = rms_refined < rms_start
     refined = _with_values(model, names, solution.x, fixed_mass=not fit_mass) if improved else model
     return Refinement(
