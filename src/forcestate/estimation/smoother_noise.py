@@ -249,10 +249,40 @@ def design_smoother(
     fs = check_sample_rate(sample_rate)
     if jerk_method not in ("gcv", "likelihood"):
         raise InputError(f"jerk_method must be 'gcv' or 'likelihood', got {jerk_method!r}")
+    arrays = _measured_channels(displacement, velocity, acceleration)
+    noise, methods, estimated = _noise_levels(arrays, noise_std, fs, band_frequency)
+    options = {"bias_frequency": bias_frequency, "drift_frequency": drift_frequency}
+    if jerk_intensity is None:
+        jerk_intensity = _searched_jerk_intensity(
+            fs, arrays, noise, options, jerk_method, likelihood_samples
+        )
+        estimated.append("jerk_intensity")
+    return smoother_gains(
+        fs,
+        noise,
+        jerk_intensity,
+        estimated=tuple(estimated),
+        noise_methods=tuple(methods.items()),
+        **options,
+    )
+
+
+def _measured_channels(displacement, velocity, acceleration) -> dict:
+    """The motion channels given, checked, by name in the order displacement, velocity,
+    acceleration; one line when none is given."""
     given = {"displacement": displacement, "velocity": velocity, "acceleration": acceleration}
     arrays = {name: check_signal(v, name=name) for name, v in given.items() if v is not None}
     if not arrays:
         raise InputError("the smoother needs at least one motion channel")
+    return arrays
+
+
+def _noise_levels(arrays: dict, noise_std: dict | None, fs: float, band_frequency) -> tuple:
+    """(noise, methods, estimated): the noise standard deviation of every measured channel
+    (SI, in the order of ``CHANNELS``), given or from :func:`noise_level`; how each
+    estimated one was found; and the names of the estimated channels (a list, the jerk
+    intensity appended when it is searched).  One line for a level given for a channel
+    not measured."""
     noise_std = dict(noise_std or {})
     unused = set(noise_std) - set(arrays)
     if unused:
@@ -266,86 +296,104 @@ def design_smoother(
             noise[name] = noise_std[name]
         elif name in arrays:
             noise[name], methods[name] = noise_level(arrays[name], fs, band_frequency)
-    options = {"bias_frequency": bias_frequency, "drift_frequency": drift_frequency}
-    if jerk_intensity is None:
-        channels = [name for name in CHANNELS if name in arrays]
-        n_samples = arrays[channels[0]].size
-        start = max(0, (n_samples - likelihood_samples) // 2)
-        segment = {name: arrays[name][start : start + likelihood_samples] for name in channels}
-        # reference intensity: q at which the first channel alone gives a 0.1 rad/sample band
-        first = channels[0]
-        h = 1.0 / fs
-        order = _ORDER[first]
-        q_ref = 0.1 ** (6 - 2 * order) * noise[first] ** 2 * h ** (2 * order - 5)
+    return noise, methods, estimated
 
-        # the options' own errors (a bias state without bias_frequency, a drift without
-        # drift_frequency) once, here: inside the search a refused trial only scores inf
-        scaled_model(fs, noise, q_ref, **options)
-        placed = {}  # log q -> bias intensity of the trials with a finite score
 
-        def cost(log_q):
-            try:
-                with warnings.catch_warnings():  # extreme trial bands are ill-conditioned
-                    # scipy.linalg.LinAlgWarning (a RuntimeWarning) of the Riccati fallback,
-                    # by its message: scipy.linalg is not imported to name its class
-                    warnings.filterwarnings(
-                        "ignore", message="Ill-conditioned matrix", category=RuntimeWarning
-                    )
-                    return _score(log_q)
-            except (InputError, np.linalg.LinAlgError):
-                return np.inf
+def _searched_jerk_intensity(
+    fs: float, arrays: dict, noise: dict, options: dict, jerk_method: str, likelihood_samples: int
+) -> float:
+    """The white-jerk intensity q [m^2/s^5] of the best score on the record's middle
+    segment (at most ``likelihood_samples`` samples): a coarse grid over log q, then a
+    finer search in the best cell (:func:`_best_log_intensity`)."""
+    channels = [name for name in CHANNELS if name in arrays]
+    n_samples = arrays[channels[0]].size
+    start = max(0, (n_samples - likelihood_samples) // 2)
+    segment = {name: arrays[name][start : start + likelihood_samples] for name in channels}
+    # reference intensity: q at which the first channel alone gives a 0.1 rad/sample band
+    first = channels[0]
+    h = 1.0 / fs
+    order = _ORDER[first]
+    q_ref = 0.1 ** (6 - 2 * order) * noise[first] ** 2 * h ** (2 * order - 5)
 
-        if jerk_method == "gcv":  # the segment's spectrum, once for all the trials
-            drift = "displacement" not in segment
-            centred = [
-                segment[name] - (np.mean(segment[name]) if drift else 0.0) for name in channels
-            ]
-            spectrum = segment_spectrum(
-                np.vstack(
-                    [values / noise[name] for values, name in zip(centred, channels, strict=True)]
-                )
-            )
+    # the options' own errors (a bias state without bias_frequency, a drift without
+    # drift_frequency) once, here: inside the search a refused trial only scores inf
+    scaled_model(fs, noise, q_ref, **options)
+    spectrum = None
+    if jerk_method == "gcv":  # the segment's spectrum, once for all the trials
+        spectrum = _whitened_spectrum(segment, channels, noise)
+    per_decade = 6.0 - 2.0 * order
+    step = GRID_DECADES * per_decade
+    cost = _trial_cost(fs, noise, options, q_ref, step, jerk_method, segment, spectrum)
+    log_q = _best_log_intensity(cost, per_decade, step)
+    return q_ref * 10.0**log_q
 
-        def _score(log_q):
-            # the refinement's pole placement starts from the nearest finite trial closer
-            # than a grid step (the grid itself starts cold: its extreme trials are not usable)
-            near = [key for key in placed if abs(key - log_q) < 0.99 * step]
-            start = placed[min(near, key=lambda key: abs(key - log_q))] if near else None
-            q = q_ref * 10.0**log_q
-            if jerk_method == "gcv":
-                trial = trial_design(scaled_model(fs, noise, q, **options), start)
-                score, q_bias = frequency_gcv(trial, spectrum), trial.q_bias
-            else:
-                trial = smoother_gains(
-                    fs, noise, q, estimated=(), _filter_only=True, _bias_start=start, **options
-                )
-                y = _scaled_inputs(trial, segment, offsets=_offsets(trial, [segment]))
-                score, q_bias = -_log_likelihood(trial, y), trial._modal["q_bias"]
-            if np.isfinite(score):
-                placed[log_q] = q_bias
-            return score
 
-        # log q from the smoother bandwidth b [rad/sample] of the first channel alone,
-        # b = 0.1 * 10^(log q / (6 - 2 order)); the score can have several local minima and
-        # degenerates as b passes the Nyquist frequency: a coarse grid over 3e-4 <= b <= pi,
-        # then a finer search in the best cell (_refine_in_cell)
-        per_decade = 6.0 - 2.0 * order
-        step = GRID_DECADES * per_decade
-        grid = per_decade * (np.arange(-3.5, np.log10(np.pi) + 1e-9, GRID_DECADES) + 1.0)
-        top = per_decade * (np.log10(np.pi) + 1.0)
-        scores = np.array([cost(value) for value in grid])
-        if not np.any(np.isfinite(scores)):
-            raise InputError("no jerk intensity gives a usable smoother; give jerk_intensity")
-        index = int(np.argmin(np.where(np.isfinite(scores), scores, np.inf)))
-        tolerance = per_decade * REFINE_DECADES
-        log_q = _refine_in_cell(cost, grid[index], step, top, scores[index], tolerance)
-        jerk_intensity = q_ref * 10.0**log_q
-        estimated.append("jerk_intensity")
-    return smoother_gains(
-        fs,
-        noise,
-        jerk_intensity,
-        estimated=tuple(estimated),
-        noise_methods=tuple(methods.items()),
-        **options,
+def _whitened_spectrum(segment: dict, channels: list, noise: dict):
+    """:func:`segment_spectrum` of the segment's channels divided by their noise levels
+    (each mean-removed first when there is no displacement: the drift model's input)."""
+    drift = "displacement" not in segment
+    centred = [segment[name] - (np.mean(segment[name]) if drift else 0.0) for name in channels]
+    return segment_spectrum(
+        np.vstack([values / noise[name] for values, name in zip(centred, channels, strict=True)])
     )
+
+
+def _trial_cost(fs, noise, options, q_ref, step, jerk_method, segment, spectrum):
+    """The search's cost of a trial log10(q / q_ref): the GCV score on the whitened
+    ``spectrum`` or minus the innovation log-likelihood on ``segment``; inf for a trial
+    refused (an InputError or a LinAlgError), the ill-conditioning warnings of extreme
+    trial bands silenced.  Each trial's pole placement starts from the nearest finite
+    trial closer than ``step`` (the intensities placed are kept by the cost itself)."""
+    placed = {}  # log q -> bias intensity of the trials with a finite score
+
+    def cost(log_q):
+        try:
+            with warnings.catch_warnings():  # extreme trial bands are ill-conditioned
+                # scipy.linalg.LinAlgWarning (a RuntimeWarning) of the Riccati fallback,
+                # by its message: scipy.linalg is not imported to name its class
+                warnings.filterwarnings(
+                    "ignore", message="Ill-conditioned matrix", category=RuntimeWarning
+                )
+                return _score(log_q)
+        except (InputError, np.linalg.LinAlgError):
+            return np.inf
+
+    def _score(log_q):
+        # the refinement's pole placement starts from the nearest finite trial closer
+        # than a grid step (the grid itself starts cold: its extreme trials are not usable)
+        near = [key for key in placed if abs(key - log_q) < 0.99 * step]
+        start = placed[min(near, key=lambda key: abs(key - log_q))] if near else None
+        q = q_ref * 10.0**log_q
+        if jerk_method == "gcv":
+            trial = trial_design(scaled_model(fs, noise, q, **options), start)
+            score, q_bias = frequency_gcv(trial, spectrum), trial.q_bias
+        else:
+            trial = smoother_gains(
+                fs, noise, q, estimated=(), _filter_only=True, _bias_start=start, **options
+            )
+            y = _scaled_inputs(trial, segment, offsets=_offsets(trial, [segment]))
+            score, q_bias = -_log_likelihood(trial, y), trial._modal["q_bias"]
+        if np.isfinite(score):
+            placed[log_q] = q_bias
+        return score
+
+    return cost
+
+
+def _best_log_intensity(cost, per_decade: float, step: float) -> float:
+    """The log10(q / q_ref) of the least ``cost``: a coarse grid, then the best cell refined.
+
+    log q from the smoother bandwidth b [rad/sample] of the first channel alone,
+    b = 0.1 * 10^(log q / (6 - 2 order)) (``per_decade`` = 6 - 2 order); the score can
+    have several local minima and degenerates as b passes the Nyquist frequency: a coarse
+    grid over 3e-4 <= b <= pi (``step`` apart), then a finer search in the best cell
+    (:func:`_refine_in_cell`).  One line when no trial of the grid is usable.
+    """
+    grid = per_decade * (np.arange(-3.5, np.log10(np.pi) + 1e-9, GRID_DECADES) + 1.0)
+    top = per_decade * (np.log10(np.pi) + 1.0)
+    scores = np.array([cost(value) for value in grid])
+    if not np.any(np.isfinite(scores)):
+        raise InputError("no jerk intensity gives a usable smoother; give jerk_intensity")
+    index = int(np.argmin(np.where(np.isfinite(scores), scores, np.inf)))
+    tolerance = per_decade * REFINE_DECADES
+    return _refine_in_cell(cost, grid[index], step, top, scores[index], tolerance)

@@ -10,8 +10,9 @@ quantities are formed chunk by chunk, in two passes over the record:
 
 1. per chunk: the used rows as runs (positions), the Gram matrix of the plain library,
    the extra column and the target (the plain fit), and the candidate sticks
-   (:class:`_StickScanner`, the rule of :func:`forcestate.fit.linear.breakaway_samples`
-   with the run and its look-ahead carried across chunk boundaries);
+   (:mod:`forcestate.fit.selection_sticks`, the rule of
+   :func:`forcestate.fit.linear.breakaway_samples` with the run and its look-ahead
+   carried across chunk boundaries);
 2. per chunk, at the plain fit: the residual's lagged sums up to ``DIRECT_LAGS``
    (:class:`LagSums`, merged with the few rows either side of a boundary) and the
    cross products of the rows in each cell, the cell of a row known from its rank.
@@ -46,13 +47,11 @@ from __future__ import annotations
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from itertools import pairwise
-from types import SimpleNamespace
 
 import numpy as np
 
 from forcestate.errors import InputError
 from forcestate.fit.blockstats import Blocks, ColumnStats, rss, solve
-from forcestate.fit.linear import MIN_STICK_SAMPLES, NOISE_MULTIPLE
 from forcestate.fit.relevance import DEFAULT_MIN_EFFECT, Rows
 from forcestate.fit.scorer import (
     DIRECT_LAGS,
@@ -64,8 +63,13 @@ from forcestate.fit.scorer import (
 )
 from forcestate.fit.selection import PAIR, _checked_library, search_terms
 from forcestate.fit.selection_result import Selection
+from forcestate.fit.selection_sticks import (
+    _candidate_sticks,
+    _Sticks,
+    _StickScanner,
+    _weighted_sticks,
+)
 from forcestate.fit.separable import ShapeRange
-from forcestate.fit.sticks import stick_weight
 from forcestate.terms import StateData, design_matrix, get_term, shape_names
 
 __all__ = ["LagSums", "SelectionChunk", "select_from_chunks"]
@@ -206,86 +210,6 @@ class _UsedRuns:
         return np.where(run >= 0, self.before[safe] + inside, 0)
 
 
-class _StickScanner:
-    """:func:`forcestate.fit.linear.breakaway_samples` chunk by chunk (the same rule).
-
-    A low run (|x'| < NOISE_MULTIPLE scale) of at least ``min_stick`` samples, not at the
-    record's start or end, is a stick when a fitted sample follows within ``min_stick``
-    samples of its end with no sign change before it; its last sample is the breakaway
-    row.  The open run and each candidate's look-ahead are carried across chunks.
-    """
-
-    def __init__(self, scale: float | None, min_stick: int = MIN_STICK_SAMPLES):
-        self.scale = scale if scale is not None and scale > 0 else None
-        self.min_stick = min_stick
-        self.look = min_stick + 1  # samples end .. end + min_stick
-        self.run_start = None
-        self.last = None  # (x, target, extra) of the previous chunk's last sample
-        self.candidates = []
-
-    def feed(self, chunk: SelectionChunk) -> None:
-        if self.scale is None:
-            return
-        v, used = np.asarray(chunk.velocity, float), np.asarray(chunk.used, bool)
-        for cand in self.candidates:  # look-ahead through the boundary
-            need = self.look - cand["v"].size
-            if need > 0:
-                cand["v"] = np.concatenate([cand["v"], v[:need]])
-                cand["used"] = np.concatenate([cand["used"], used[:need]])
-        low = np.abs(v) < NOISE_MULTIPLE * self.scale
-        edges = np.diff(np.concatenate([[int(self.run_start is not None)], low.astype(np.int8)]))
-        events = sorted(
-            [(int(i), 1) for i in np.flatnonzero(edges == 1)]
-            + [(int(i), -1) for i in np.flatnonzero(edges == -1)]
-        )
-        first = chunk.first
-        for local, kind in events:
-            if kind == 1:
-                self.run_start = first + local
-                continue
-            start, end = self.run_start, first + local
-            self.run_start = None
-            if end - start < self.min_stick or start == 0:
-                continue
-            if local > 0:
-                extra = None if chunk.extra is None else float(chunk.extra[local - 1])
-                at = (
-                    float(chunk.displacement[local - 1]),
-                    float(chunk.target[local - 1]),
-                    extra,
-                )
-            else:
-                at = self.last
-            self.candidates.append(
-                {
-                    "index": end - 1,
-                    "at": at,
-                    "v": v[local : local + self.look].copy(),
-                    "used": used[local : local + self.look].copy(),
-                }
-            )
-        extra = None if chunk.extra is None else float(chunk.extra[-1])
-        self.last = (float(chunk.displacement[-1]), float(chunk.target[-1]), extra)
-
-    def sticks(self) -> tuple:
-        """(index, direction, x, target, extra) of the breakaway rows, in record order."""
-        out = []
-        for cand in self.candidates:
-            fitted = np.flatnonzero(cand["used"])
-            if fitted.size == 0 or fitted[0] > self.min_stick:
-                continue
-            after = int(fitted[0])
-            sign = np.sign(cand["v"][after])
-            if np.any(np.sign(cand["v"][:after]) != sign):  # a reversal, not a slip
-                continue
-            out.append((cand["index"], float(sign), *cand["at"]))
-        if not out:
-            return np.empty(0, int), np.empty(0), np.empty(0), np.empty(0), np.empty(0)
-        index, direction, x, target, extra = zip(*out, strict=True)
-        extra = np.array([np.nan if e is None else e for e in extra])
-        return np.array(index), np.array(direction), np.array(x), np.array(target), extra
-
-
 def _columns(chunk: SelectionChunk, names, sample_rate) -> tuple:
     """The used rows' columns [library, extra, target(, mass)] and their positions."""
     used = np.asarray(chunk.used, bool)
@@ -354,17 +278,82 @@ def select_from_chunks(
     """
     library = _checked_library(library, False)
     fixed_shape = dict(shape or {})
-    ranges = {  # the in-memory selection's coarser start grid
+    ranges = _start_ranges(library, ranges, fixed_shape)
+    every_plain = tuple(n for n in library if not get_term(n).shape)
+    plain = tuple(n for n in every_plain if n not in PAIR)
+    fit = _plain_fit(chunks, sample_rate, every_plain, plain, velocity_scale)  # pass 1
+    sticks = _candidate_sticks(fit, plain, sample_rate, fixed_shape)
+    n_rows = fit.n_used + sticks.positions.size
+    blocks = Blocks.split(n_rows, _first_half(fit.runs, sticks.positions, n_rows))
+    cells, lags = _residual_pass(chunks, sample_rate, every_plain, fit, sticks, blocks)  # pass 2
+    tau = _residual_time(lags, fit.n_used)
+    n_bic, path, stick_base, weight = _weighted_sticks(sticks, fit, every_plain, plain, tau, lags)
+    if sticks.stacked:
+        _cell_products(cells, blocks, sticks.ranks, stick_base)
+    reader = _ShapePass(
+        chunks,
+        sample_rate,
+        fixed_shape,
+        every_plain,
+        rows=(fit.runs, sticks.positions, sticks.ranks),
+        stick=(sticks.build, weight) if sticks.stacked else None,
+        has_mass=fit.has_mass,
+    )
+    reader.stick_base = stick_base
+    scorer = _chunked_scorer(blocks, cells, reader, fit, sticks.stacked, ranges, library)
+    rows = Rows(None, np.empty(0) if fit.has_mass else None, min_effect, fit.has_extra)
+    return search_terms(scorer, library, n_bic, tau, rows, path)
+
+
+def _start_ranges(library, ranges, fixed_shape) -> dict:
+    """The search ranges on the in-memory selection's coarser start grid (every other
+    point); one line naming the shape parameters with neither a range nor a value."""
+    ranges = {
         k: ShapeRange(v.lower, v.upper, v.grid[::2], v.log_scale) for k, v in (ranges or {}).items()
     }
     missing = [n for n in shape_names(library) if n not in ranges and n not in fixed_shape]
     if missing:
         raise InputError(f"term selection needs a search range of {', '.join(missing)}")
-    every_plain = tuple(n for n in library if not get_term(n).shape)
-    plain = tuple(n for n in every_plain if n not in PAIR)
+    return ranges
+
+
+@dataclass(frozen=True)
+class _PlainFit:
+    """What pass 1 gives (:func:`_plain_fit`).
+
+    Attributes
+    ----------
+    runs : _UsedRuns
+        The used samples, frozen.
+    scanner : _StickScanner
+        The candidate sticks, every chunk fed.
+    has_extra, has_mass : bool
+        Whether the chunks carry the extra column (mass fitted) and the mass-error force.
+    n_used : int
+        Used samples.
+    coefficients : ndarray, shape (n_plain + has_extra,)
+        The plain fit over every shape-free column (then the extra one); zero for a pair's
+        columns, which the plain library leaves out.
+    rss : float
+        Its residual sum of squares [N^2].
+    """
+
+    runs: _UsedRuns
+    scanner: _StickScanner
+    has_extra: bool
+    has_mass: bool
+    n_used: int
+    coefficients: np.ndarray
+    rss: float
+
+
+def _plain_fit(chunks, sample_rate, every_plain, plain, velocity_scale) -> _PlainFit:
+    """Pass 1: the used runs, the candidate sticks and the Gram matrix of the columns
+    [every shape-free, extra, target], then the plain library's fit from it.  One line
+    when the record has no sample or no fitted sample."""
     runs, scanner = _UsedRuns(), _StickScanner(velocity_scale)
     gram, has_extra, has_mass = None, None, None
-    for chunk in chunks():  # pass 1: the plain fit, the used runs, the sticks
+    for chunk in chunks():
         has_extra = chunk.extra is not None
         has_mass = chunk.mass_force is not None and not has_extra
         runs.add(np.asarray(chunk.used, bool), chunk.first)
@@ -386,78 +375,66 @@ def select_from_chunks(
         fitted, _ = solve(gram[np.ix_(index, index)], gram[index, k_fit], float(n_used))
         coefficients[index] = fitted
     plain_rss = rss(gram[:k_fit, :k_fit], gram[:k_fit, k_fit], gram[k_fit, k_fit], coefficients)
-    stick_index, direction, stick_x, stick_target, stick_extra = scanner.sticks()
-    stick_state = SimpleNamespace(
-        displacement=stick_x, velocity=np.zeros(stick_x.size), sample_rate=sample_rate
-    )
-    from forcestate.fit.problem import stick_builder
+    return _PlainFit(runs, scanner, has_extra, has_mass, n_used, coefficients, plain_rss)
 
-    build_stick = stick_builder(stick_state, np.arange(stick_x.size), direction, fixed_shape)
-    sigma_guess = np.sqrt(plain_rss / n_used)
-    stacked = stick_weight(build_stick, stick_target, plain, 1.0, sigma_guess) is not None
-    m = stick_target.size if stacked else 0
-    n_rows = n_used + m
-    stick_rank = runs.at_most(stick_index[:m]) + np.arange(m)
-    blocks = Blocks.split(n_rows, _first_half(runs, stick_index[:m], n_rows))
-    width = k_fit + 1 + int(has_mass)
+
+def _ranks(runs: _UsedRuns, sticks: np.ndarray, first: int, positions: np.ndarray):
+    """The ranks among all the rows (used and breakaway, in position order) of a chunk's
+    used rows at ``positions``, the chunk starting at sample ``first``."""
+    before = int(runs.at_most(first - 1)) if first > 0 else 0
+    return before + np.arange(positions.size) + np.searchsorted(sticks, positions)
+
+
+def _residual_pass(chunks, sample_rate, every_plain, fit: _PlainFit, sticks: _Sticks, blocks):
+    """Pass 2, at the plain fit: the residual's :class:`LagSums` and each cell's products of
+    the used rows' columns [every shape-free, extra, target(, mass)], shape
+    (n_cells, width, width) (the breakaway rows not yet added)."""
+    p = len(every_plain)
+    coefficients = fit.coefficients
+    width = coefficients.size + 1 + int(fit.has_mass)
     cells = np.zeros((blocks.n_cells, width, width))
     lags = None
-    for chunk in chunks():  # pass 2: the residual's lagged sums, the cells' products
+    for chunk in chunks():
         parts, positions = _columns(chunk, every_plain, sample_rate)
         residual = parts[-1][:, 0] - parts[0] @ coefficients[:p]  # as plain_residual
-        if has_extra:
+        if fit.has_extra:
             residual = residual - coefficients[-1] * parts[1][:, 0]
         piece = LagSums.of(residual)
         lags = piece if lags is None else lags.merged(piece)
-        if has_mass:
+        if fit.has_mass:
             parts.append(np.asarray(chunk.mass_force, float)[np.asarray(chunk.used, bool)][:, None])
-        before = int(runs.at_most(chunk.first - 1)) if chunk.first > 0 else 0
-        ranks = before + np.arange(positions.size) + np.searchsorted(stick_index[:m], positions)
+        ranks = _ranks(fit.runs, sticks.positions, chunk.first, positions)
         _cell_products(cells, blocks, ranks, np.hstack(parts))
+    return cells, lags
+
+
+def _residual_time(lags: LagSums, n_used: int) -> float:
+    """The plain residual's autocorrelation time tau [samples]; one line when its
+    autocorrelation runs past the lags summed."""
     tau = time_from_autocovariance(lags.autocovariance(), n_used)
     if tau is None:
         raise InputError(
             f"the residual's autocorrelation runs past {STREAM_LAGS} lags, which streamed "
             "term selection does not sum; select in memory"
         )
-    path: list = []
-    weighted = stick_weight(build_stick, stick_target, plain, tau, np.sqrt(lags.lagged[0] / n_used))
-    if (weighted is not None) != stacked:
-        raise InputError("the plain library's residual vanishes; select in memory")
-    n_bic, stick_base, weight = float(n_used), None, None
-    if stacked:
-        _, sigma_b, weight = weighted
-        stick_rows = [weight * build_stick(every_plain, {})]
-        if has_extra:
-            stick_rows.append(weight * stick_extra[:, None])
-        stick_rows.append(weight * stick_target[:, None])
-        if has_mass:
-            stick_rows.append(np.zeros((m, 1)))
-        stick_base = np.hstack(stick_rows)
-        _cell_products(cells, blocks, stick_rank, stick_base)
-        n_bic = n_used + tau * m
-        path.append(f"stick rows = {m}, sigma_b = {sigma_b:.3g}")
+    return tau
+
+
+def _chunked_scorer(blocks, cells, reader, fit: _PlainFit, stacked, ranges, library) -> _Scorer:
+    """The in-memory search's scorer on the cells' products, a shape column's products
+    read by one more pass (``reader``)."""
+    every_plain = reader.every_plain
     keys = [(name, ()) for name in every_plain]
-    keys += [EXTRA] if has_extra else []
-    keys += [TARGET] + ([MASS] if has_mass else [])
+    keys += [EXTRA] if fit.has_extra else []
+    keys += [TARGET] + ([MASS] if fit.has_mass else [])
     stats = _PassStats.of_cells(blocks, keys, cells)
-    stats.reader = _ShapePass(
-        chunks,
-        sample_rate,
-        fixed_shape,
-        every_plain,
-        rows=(runs, stick_index[:m], stick_rank),
-        stick=(build_stick, weight) if stacked else None,
-        has_mass=has_mass,
-    )
-    stats.reader.stick_base = stick_base
+    stats.reader = reader
     stats.chunked = True
-    scorer = _Scorer.of_stats(stats, has_extra=has_extra, ranges=ranges, library=library)
+    scorer = _Scorer.of_stats(stats, has_extra=fit.has_extra, ranges=ranges, library=library)
     if stacked:
         scorer.open_below = {"v_s"}
-    scorer.held = {k: float(v) for k, v in fixed_shape.items()}
-    rows = Rows(None, np.empty(0) if has_mass else None, min_effect, has_extra)
-    return search_terms(scorer, library, n_bic, tau, rows, path)
+    scorer.held = {k: float(v) for k, v in reader.fixed_shape.items()}
+    return scorer
 
 
 class _ShapePass:
@@ -489,8 +466,7 @@ class _ShapePass:
                 key: design_matrix((key[0],), state, {**dict(key[1]), **self.fixed_shape})[:, 0]
                 for key in built
             }
-            before = int(self.runs.at_most(chunk.first - 1)) if chunk.first > 0 else 0
-            ranks = before + np.arange(positions.size) + np.searchsorted(self.sticks, positions)
+            ranks = _ranks(self.runs, self.sticks, chunk.first, positions)
             self._add(blocks, ranks, base, columns, new, pairs, crossed, summed)
         if self.stick is not None:
             build_stick, weight = self.stick
