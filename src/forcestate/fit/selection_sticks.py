@@ -10,7 +10,7 @@ them in memory.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from types import SimpleNamespace
 from typing import TYPE_CHECKING
@@ -122,7 +122,7 @@ class _Sticks:
         (none when not stacked).
     """
 
-    build: Callable
+    build: Callable[[Sequence[str], Mapping[str, float]], np.ndarray]
     target: np.ndarray
     extra: np.ndarray
     stacked: bool
