@@ -84,7 +84,9 @@ def _streamable(args) -> bool:
 
 
 def streams_automatically(args) -> bool:
-    """A large .h5/.hdf5 record in the streaming layout, with options streaming supports."""
+    """A large .h5/.hdf5 record in the streaming layout, or one its --channel,
+    --channel-map, --sample-rate or --lenient map without reading its values
+    (:func:`forcestate.stream.mapped.streams_mapped`), with options streaming supports."""
     path = Path(args.data)
     if path.suffix.lower() == ".zarr":  # only the streaming engine reads Zarr
         if path.is_dir():
@@ -94,8 +96,13 @@ def streams_automatically(args) -> bool:
         return False
     if path.stat().st_size <= STREAM_THRESHOLD_BYTES or not _streamable(args):
         return False
-    if args.channel or args.channel_map or args.format or args.lenient or args.sample_rate:
+    if args.format:
         return False
+    read_options = read_options_of(args)
+    if read_options is not None:  # --channel, --channel-map, --sample-rate, --lenient
+        from forcestate.stream.mapped import streams_mapped
+
+        return streams_mapped(path, read_options)
     import h5py
 
     try:
@@ -220,7 +227,8 @@ SMOOTHER_ON_DASK = (
 def identify_chunked(args, automatic: bool = False, recording=None) -> int:
     """``identify --chunk-size N`` / ``--dask [ADDRESS]``: the streaming or Dask engine.
 
-    HDF5/Zarr records in the streaming layout are read chunk by chunk, any other
+    HDF5/Zarr records in the streaming layout, and HDF5 records their channel options
+    map unread (:mod:`forcestate.stream.mapped`), are read chunk by chunk, any other
     record whole (``recording``, when it has been read already).
     """
     from dataclasses import replace

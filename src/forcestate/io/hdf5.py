@@ -216,37 +216,40 @@ def streaming_layout_bytes(columns: dict, sample_rate: float) -> bytes:
     return buffer.getvalue()
 
 
-def hdf5_table(path) -> RawTable:
-    """The raw 1-D numeric datasets of an HDF5 file."""
-    source = str(path)
+def table_of(handle, source: str, read=read_dataset) -> RawTable:
+    """The raw 1-D numeric datasets of an open HDF5 file.
+
+    Parameters
+    ----------
+    handle : h5py.File
+        The open file.
+    source : str
+        The file, for the messages.
+    read : callable
+        Gives a channel's values from its dataset: read whole by default
+        (:func:`read_dataset`); the identity keeps the datasets unread, so the channels
+        can be picked by name alone (:func:`forcestate.io.raw.pick_channels`).
+    """
     h5py = import_h5py(source)
     channels, scalars = [], {}
-    try:
-        with h5py.File(path, "r") as handle:
-            file_rate = _rate_from_attributes(handle.attrs, source, "/")
+    file_rate = _rate_from_attributes(handle.attrs, source, "/")
 
-            def visit(name, item):
-                if not isinstance(item, h5py.Dataset) or item.dtype.kind not in "biuf":
-                    return
-                if item.size == 1:
-                    scalars[name.rsplit("/", 1)[-1].lower()] = float(
-                        np.asarray(item[()]).ravel()[0]
-                    )
-                    return
-                shape = item.shape
-                if len(shape) != 1 and not (len(shape) == 2 and 1 in shape):
-                    return
-                unit = next(
-                    (text_of(item.attrs[k]) for k in UNIT_ATTRIBUTES if k in item.attrs), ""
-                )
-                rate = _rate_from_attributes(item.attrs, source, name)
-                if rate is None and item.parent.name != "/":
-                    rate = _rate_from_attributes(item.parent.attrs, source, item.parent.name)
-                channels.append(RawChannel(name, read_dataset(item), unit, rate))
+    def visit(name, item):
+        if not isinstance(item, h5py.Dataset) or item.dtype.kind not in "biuf":
+            return
+        if item.size == 1:
+            scalars[name.rsplit("/", 1)[-1].lower()] = float(np.asarray(item[()]).ravel()[0])
+            return
+        shape = item.shape
+        if len(shape) != 1 and not (len(shape) == 2 and 1 in shape):
+            return
+        unit = next((text_of(item.attrs[k]) for k in UNIT_ATTRIBUTES if k in item.attrs), "")
+        rate = _rate_from_attributes(item.attrs, source, name)
+        if rate is None and item.parent.name != "/":
+            rate = _rate_from_attributes(item.parent.attrs, source, item.parent.name)
+        channels.append(RawChannel(name, read(item), unit, rate))
 
-            handle.visititems(visit)
-    except OSError as exc:
-        raise InputError(f"not a readable HDF5 file ({exc})", source=source) from None
+    handle.visititems(visit)
     rate = file_rate
     for key in RATE_ATTRIBUTES:
         if rate is None and key in scalars:
@@ -254,6 +257,17 @@ def hdf5_table(path) -> RawTable:
     if not channels:
         raise InputError("no 1-D numeric datasets in the file", source=source)
     return RawTable(tuple(channels), source, sample_rate=rate)
+
+
+def hdf5_table(path) -> RawTable:
+    """The raw 1-D numeric datasets of an HDF5 file, read whole."""
+    source = str(path)
+    h5py = import_h5py(source)
+    try:
+        with h5py.File(path, "r") as handle:
+            return table_of(handle, source)
+    except OSError as exc:
+        raise InputError(f"not a readable HDF5 file ({exc})", source=source) from None
 
 
 def read_hdf5(path, **options) -> Recording:

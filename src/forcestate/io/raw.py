@@ -30,7 +30,8 @@ class RawChannel:
     name : str
         Name in the file (for nested formats, the path, e.g. ``"group/force"``).
     values : ndarray, shape (n_samples,)
-        The stored numbers (any unit; may hold NaN, checked later).
+        The stored numbers (any unit; may hold NaN, checked later); or the file's dataset
+        unread, to pick channels by name (:func:`pick_channels`).
     unit : str
         Unit label stored with the channel (empty: unknown, taken as SI).
     sample_rate : float or None
@@ -132,8 +133,17 @@ def _check_duplicates(table: RawTable) -> None:
         seen.add(key)
 
 
-def _convert(raw: RawChannel, spec: ChannelSpec, role, source: str) -> tuple:
-    """(SI values, unit label, scale to SI, (min, max) of the SI values) of a raw channel."""
+def spec_of(channel_map: ChannelMap | None, role: str) -> ChannelSpec:
+    """The map's spec of ``role``, or the default one (the role's own name, SI)."""
+    return (channel_map.get(role) if channel_map else None) or ChannelSpec(role)
+
+
+def si_scale(raw: RawChannel, spec: ChannelSpec, role, source: str) -> tuple:
+    """(unit label, scale to SI) of a raw channel under its spec; reads no values.
+
+    SI value = (stored value - ``spec.offset``) * scale, the scale including the sign and
+    the sensitivity (:func:`forcestate.io.units.scale_to_si`, whose errors it raises).
+    """
     unit = spec.unit if spec.unit is not None else raw.unit
     scale = spec.sign * scale_to_si(
         unit,
@@ -143,14 +153,32 @@ def _convert(raw: RawChannel, spec: ChannelSpec, role, source: str) -> tuple:
         source=source,
         channel=raw.name,
     )
-    values, extremes = validate.finite_extremes(raw.values, source=source, channel=raw.name)
+    return unit, scale
+
+
+def check_scale(scale: float, unit: str, spec: ChannelSpec, source: str, name: str) -> None:
+    """Refuse a scale to SI that over- or underflowed (not finite, or zero)."""
     if not (np.isfinite(scale) and scale != 0):
         raise InputError(
             f"the scale to SI ({unit or 'SI'}, sensitivity {spec.sensitivity}) is {scale:.3g}: "
             "the sensitivity or unit over- or underflows",
             source=source,
-            channel=raw.name,
+            channel=name,
         )
+
+
+def si_channel(raw: RawChannel, role: Role, data, unit: str, scale: float, spec) -> Channel:
+    """The :class:`Channel` of SI ``data`` read from ``raw`` (its unit label, scale and
+    offset in SI, as a recording lists them)."""
+    label = unit if normalise_unit(unit) else role.si_unit
+    return Channel(raw.name, role, data, label, scale, spec.offset * scale)
+
+
+def _convert(raw: RawChannel, spec: ChannelSpec, role, source: str) -> tuple:
+    """(SI values, unit label, scale to SI, (min, max) of the SI values) of a raw channel."""
+    unit, scale = si_scale(raw, spec, role, source)
+    values, extremes = validate.finite_extremes(raw.values, source=source, channel=raw.name)
+    check_scale(scale, unit, spec, source, raw.name)
     if spec.offset == 0.0 and scale == 1.0:
         return values, unit, scale, extremes
     with np.errstate(over="ignore", invalid="ignore"):
@@ -165,9 +193,7 @@ def _time_base(table, chosen, time_raw, channel_map, n) -> tuple:
     stated = None if channel_map is None else channel_map.sample_rate
     warnings = []
     if time_raw is not None:
-        spec = channel_map.get("time") if channel_map else None
-        spec = spec or ChannelSpec("time")
-        time = _convert(time_raw, spec, "time", source)[0]
+        time = _convert(time_raw, spec_of(channel_map, "time"), "time", source)[0]
         if time.size != n:
             raise InputError(
                 f"has {time.size} samples but force has {n}", source=source, channel=time_raw.name
@@ -226,25 +252,23 @@ def _checks(channels: dict, extremes: dict, rate: float, source: str, strict: bo
     return warnings
 
 
-def assemble(
-    table: RawTable, channel_map: ChannelMap | None = None, *, strict: bool = True
-) -> Recording:
-    """Map, convert, validate: the :class:`Recording` of a file's raw channels.
+def pick_channels(table: RawTable, channel_map: ChannelMap | None) -> dict:
+    """Which raw channel is each role (``time`` included), by the map or the defaults.
 
-    Parameters
-    ----------
-    table : RawTable
-        What the reader extracted.
-    channel_map : ChannelMap, optional
-        Which channel is which role, in which unit.  Without one, channels named after
-        the roles (``force``, ``acceleration``, ...) or declared by the format are used.
-    strict : bool
-        When True, magnitudes and kinematic inconsistencies that suggest a wrong unit
-        are errors; when False they are warnings.
+    The names alone decide (no values are read), so the table's channels may hold the
+    file's datasets unread.
 
     Returns
     -------
-    Recording
+    dict
+        Role name -> :class:`RawChannel`, in the order ``time``, then
+        :class:`~forcestate.recording.Role`'s.
+
+    Raises
+    ------
+    InputError
+        Duplicate names, a mapped name not found or ambiguous, no force or no motion
+        channel, one channel mapped to two roles.
     """
     source = table.source
     _check_duplicates(table)
@@ -277,25 +301,62 @@ def assemble(
                 f"is mapped to both {users[raw.name]} and {role}", source=source, channel=raw.name
             )
         users[raw.name] = role
+    return picked
+
+
+def check_length(size: int, n: int | None, force: RawChannel, raw: RawChannel, source) -> None:
+    """Refuse a channel of ``size`` samples when the channels before it have ``n``."""
+    if n is not None and size != n:
+        raise InputError(
+            f"has {size} samples but '{force.name}' has {n}", source=source, channel=raw.name
+        )
+
+
+def check_enough(n: int, source: str) -> None:
+    """Refuse a record of fewer than 16 samples."""
+    if n < 16:
+        raise InputError(f"only {n} samples; at least 16 are needed", source=source)
+
+
+def time_base(table: RawTable, picked: dict, time_raw, channel_map, n: int) -> tuple:
+    """(fs [Hz], start time [s], warnings) of the picked channels (see :func:`assemble`);
+    without a time channel (``time_raw`` None) no values are read."""
+    return _time_base(table, list(picked.values()), time_raw, channel_map, n)
+
+
+def assemble(
+    table: RawTable, channel_map: ChannelMap | None = None, *, strict: bool = True
+) -> Recording:
+    """Map, convert, validate: the :class:`Recording` of a file's raw channels.
+
+    Parameters
+    ----------
+    table : RawTable
+        What the reader extracted.
+    channel_map : ChannelMap, optional
+        Which channel is which role, in which unit.  Without one, channels named after
+        the roles (``force``, ``acceleration``, ...) or declared by the format are used.
+    strict : bool
+        When True, magnitudes and kinematic inconsistencies that suggest a wrong unit
+        are errors; when False they are warnings.
+
+    Returns
+    -------
+    Recording
+    """
+    source = table.source
+    picked = pick_channels(table, channel_map)
     time_raw = picked.pop("time", None)
     channels, extremes = {}, {}
     n = None
     for role_name, raw in picked.items():
-        role = Role(role_name)
-        spec = (channel_map.get(role_name) if channel_map else None) or ChannelSpec(role_name)
+        role, spec = Role(role_name), spec_of(channel_map, role_name)
         data, unit, scale, extremes[role] = _convert(raw, spec, role, source)
-        if n is not None and data.size != n:
-            raise InputError(
-                f"has {data.size} samples but '{picked['force'].name}' has {n}",
-                source=source,
-                channel=raw.name,
-            )
+        check_length(data.size, n, picked["force"], raw, source)
         n = data.size
-        label = unit if normalise_unit(unit) else role.si_unit
-        channels[role] = Channel(raw.name, role, data, label, scale, spec.offset * scale)
-    if n < 16:
-        raise InputError(f"only {n} samples; at least 16 are needed", source=source)
-    rate, start, warnings = _time_base(table, list(picked.values()), time_raw, channel_map, n)
+        channels[role] = si_channel(raw, role, data, unit, scale, spec)
+    check_enough(n, source)
+    rate, start, warnings = time_base(table, picked, time_raw, channel_map, n)
     warnings = [*table.warnings, *warnings, *_checks(channels, extremes, rate, source, strict)]
     return Recording(
         sample_rate=rate,

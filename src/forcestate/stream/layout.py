@@ -22,24 +22,28 @@ INAPPLICABLE = {"channels": "--channel", "channel_map": "--channel-map", "format
 
 
 class ScaledColumn:
-    """A stored 1-D column read in SI: ``column[key] * scale`` as float64.
+    """A stored 1-D column read in SI: ``(column[key] - offset) * scale`` as float64.
 
-    It slices, pickles and reports ``shape``/``ndim``/``dtype`` like the column, so it
-    stands in for it in a streamed source (``dask.array.from_array`` included).
+    The order of operations of the in-memory reader (:func:`forcestate.io.raw._convert`:
+    the offset subtracted, then the product), so a span equals the record read whole
+    bitwise.  It slices, pickles and reports ``shape``/``ndim``/``dtype`` like the column,
+    so it stands in for it in a streamed source (``dask.array.from_array`` included).
 
     Parameters
     ----------
     column : h5py.Dataset, zarr.Array or DirectSpans
         The values as stored (in the file's unit).
     scale : float
-        SI value = scale * stored value.
+        SI value = scale * (stored value - offset) [SI unit per file unit].
+    offset : float
+        Zero reading in the file's unit (0: none).
     """
 
     dtype = np.dtype(np.float64)
     ndim = 1
 
-    def __init__(self, column, scale: float):
-        self.column, self.scale = column, float(scale)
+    def __init__(self, column, scale: float, offset: float = 0.0):
+        self.column, self.scale, self.offset = column, float(scale), float(offset)
 
     shape = property(lambda self: tuple(self.column.shape))
     size = property(lambda self: int(self.column.shape[0]))
@@ -49,7 +53,10 @@ class ScaledColumn:
 
     def __getitem__(self, key) -> np.ndarray:
         values = np.asarray(self.column[key], dtype=float)
-        return values * self.scale  # as the in-memory reader converts: (v - 0) * scale
+        with np.errstate(over="ignore", invalid="ignore"):
+            scaled = values - self.offset
+            scaled *= self.scale
+        return scaled
 
 
 def stored_unit(column) -> str:
@@ -59,6 +66,13 @@ def stored_unit(column) -> str:
     if attrs is None:
         return ""
     return next((text_of(attrs[key]) for key in UNIT_ATTRIBUTES if key in attrs), "")
+
+
+def channel_names(source) -> dict:
+    """Role name -> the name of its channel in the file, as the source's description lists
+    them (a role's own name when not listed), for the messages of its checks."""
+    described = {channel["role"]: channel["name"] for channel in source.describe().channels}
+    return {role.value: role.value for role in Role} | described
 
 
 def si_columns(columns: dict, datasets: dict, source: str) -> tuple:

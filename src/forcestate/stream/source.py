@@ -29,7 +29,7 @@ from forcestate.stream.kernels import (
     _normal_equations,
     _transmitted,
 )
-from forcestate.stream.layout import check_stated_rate, si_columns, zarr_options
+from forcestate.stream.layout import channel_names, check_stated_rate, si_columns, zarr_options
 from forcestate.stream.observer_kernels import _filter_block, _filter_block_233, _free_response
 from forcestate.stream.signs import NO_SIGNS, SignRun, sign_run
 
@@ -146,24 +146,25 @@ def check_source(source: ArraySource, strict: bool = True) -> list:
     start = max(0, (n - CHECKED_SAMPLES) // 2)
     stop = min(n, start + CHECKED_SAMPLES)
     roles = ("force", "acceleration", "displacement", "velocity")
+    name = channel_names(source)  # the file's names, as the messages read whole
     values = {
         role: validate.finite_values(
-            source.read(role, start, stop), source=source.name, channel=role
+            source.read(role, start, stop), source=source.name, channel=name[role]
         )
         for role in roles
         if role != "velocity" or source.has_velocity
     }
     for role, data in values.items():
-        validate.check_not_constant(data, source=source.name, channel=role)
+        validate.check_not_constant(data, source=source.name, channel=name[role])
     warnings = validate.check_kinematics(
         values["displacement"],
         values["acceleration"],
         source.sample_rate,
         source=source.name,
-        names=("displacement", "acceleration"),
+        names=(name["displacement"], name["acceleration"]),
         strict=strict,
     )
-    by_role = {role: (role, data) for role, data in values.items()}
+    by_role = {role: (name[role], data) for role, data in values.items()}
     return warnings + validate.check_magnitudes(by_role, source=source.name, strict=strict)
 
 
@@ -224,21 +225,20 @@ def record_source(path, read_options: dict | None = None) -> ArraySource:
     """A record of any readable format as a source for the streaming identification.
 
     An ``.h5``/``.hdf5``/``.zarr`` record in the streaming layout (see
-    :func:`open_source`), read without channel options, is opened for chunked reading;
-    any other file is read whole by :func:`forcestate.io.read_recording` with
-    ``read_options`` (channel map, channels, format, ...) and held in memory.
-    Close it with ``source.close()``.
+    :func:`open_source`), read without channel options, is opened for chunked reading, as
+    is an HDF5 record whose ``read_options`` map it unread (:mod:`.mapped`); any other
+    file is read whole by :func:`forcestate.io.read_recording` with ``read_options``
+    (channel map, channels, format, ...) and held in memory.  Close it with ``close()``.
     """
     path = Path(path)
     if path.suffix.lower() == ".zarr":  # no other reader reads Zarr
         return open_source(path, *zarr_options(path, read_options))
-    if not read_options and path.suffix.lower() in (".h5", ".hdf5"):
-        try:
-            source = _open_layout(path)
-        except InputError:  # not the streaming layout: read it as any other record
-            source = None
+    if path.suffix.lower() in (".h5", ".hdf5"):
+        from forcestate.stream.mapped import open_hdf5_record
+
+        source = open_hdf5_record(path, read_options)  # None: read it whole
         if source is not None:
-            return _checked(source)
+            return source
     from forcestate.io import read_recording
 
     rec = read_recording(path, **(read_options or {}))
