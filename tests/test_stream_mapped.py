@@ -115,7 +115,7 @@ def test_mapped_hdf5_streams_as_read_whole(recording, daq, no_whole_read, chunk_
     from forcestate.io.readers import read_recording  # not the one no_whole_read refuses
     from forcestate.stream import identify_stream
     from forcestate.stream.layout import ScaledColumn
-    from forcestate.stream.source import record_source
+    from forcestate.stream.mapped import record_source
 
     whole = read_recording(daq, channels=list(CHANNELS))
     reference = forcestate.identify(whole, mass=MASS, terms=TERMS, estimator="observer")
@@ -190,8 +190,7 @@ def test_cli_mapped_runs_equal_in_memory(recording, daq, tmp_path, capsys):
 
 def test_mapped_source_reads_no_whole_record(daq, no_whole_read):
     """Through the API and `streams_mapped`: the mapping resolves without a whole read."""
-    from forcestate.stream.mapped import streams_mapped
-    from forcestate.stream.source import record_source
+    from forcestate.stream.mapped import record_source, streams_mapped
 
     assert streams_mapped(daq, OPTIONS)
     record_source(daq, OPTIONS).close()
@@ -212,7 +211,7 @@ def test_bad_mapping_is_refused_alike(daq, capsys, channels, phrase):
     same one line streamed (API and CLI, refused before any read) and in memory."""
     from forcestate.cli import main
     from forcestate.io import read_recording
-    from forcestate.stream.source import record_source
+    from forcestate.stream.mapped import record_source
 
     with pytest.raises(InputError) as whole:
         read_recording(daq, channels=list(channels))
@@ -268,8 +267,7 @@ def test_records_needing_a_whole_read_fall_back(recording, tmp_path, layout, opt
     import forcestate
     from forcestate.io import read_recording
     from forcestate.stream import identify_stream
-    from forcestate.stream.mapped import streams_mapped
-    from forcestate.stream.source import record_source
+    from forcestate.stream.mapped import record_source, streams_mapped
 
     path = _write_daq(tmp_path / "daq.h5", recording, **layout)
     assert not streams_mapped(path, options)
@@ -313,7 +311,7 @@ def test_large_mapped_record_streams_automatically(recording, daq, tmp_path, cap
 
 def test_zarr_refusal_of_channel_options_is_unchanged(recording, tmp_path):
     zarr = pytest.importorskip("zarr", reason="zarr is not installed")
-    from forcestate.stream.source import record_source
+    from forcestate.stream.mapped import record_source
 
     path = tmp_path / "rec.zarr"
     group = zarr.open_group(str(path), mode="w")

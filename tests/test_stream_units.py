@@ -200,7 +200,7 @@ def test_zarr_refuses_the_options_it_cannot_take(recording, tmp_path, capsys):
 
 def test_zarr_reader_options_through_the_api(recording, tmp_path):
     _zarr()
-    from forcestate.stream.source import record_source
+    from forcestate.stream.mapped import record_source
 
     path = _write(tmp_path / "rec.zarr", recording)
     with pytest.raises(InputError, match=r"--channel/--format do not apply"):

@@ -235,7 +235,7 @@ def identify_chunked(args, automatic: bool = False, recording=None) -> int:
 
     from forcestate.io import write_csv_rows, write_json
     from forcestate.stream import ArraySource, identify_stream
-    from forcestate.stream.source import record_source
+    from forcestate.stream.mapped import record_source
 
     refuse_unstreamed(args)
     options = stream_options(args)

@@ -49,9 +49,9 @@ from forcestate.stream import (
     plan_identification,
     run_plan,
 )
+from forcestate.stream.mapped import record_source
 from forcestate.stream.observer_kernels import carried_starts
 from forcestate.stream.passes import run_passes
-from forcestate.stream.source import record_source
 
 ROLES = ("force", "acceleration", "displacement", "velocity")
 
@@ -375,7 +375,7 @@ def identify_batch(
     sources : sequence of str, Path or ArraySource
         The records: HDF5/Zarr files in the streaming layout (read chunk by chunk), any
         other readable file (read whole in its task, see
-        :func:`forcestate.stream.source.record_source`), or sources.
+        :func:`forcestate.stream.mapped.record_source`), or sources.
     mass, terms, chunk_size, **options
         As :func:`forcestate.stream.identify_stream`; the same for every record.
     read_options : dict, optional

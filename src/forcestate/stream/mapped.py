@@ -12,16 +12,24 @@ then reads each span in SI, equal to the record read whole bitwise.
 When the time base needs a time dataset, a role is a 2-D dataset, acceleration or
 displacement is missing, or the options name another format (or one no reader takes),
 :func:`resolve` gives None and the record is read whole: never a different result.
+:func:`record_source` opens a record of any format for the streaming engines this way
+(chunk by chunk where it can, else read whole and held).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from forcestate.errors import InputError
+from forcestate.stream.layout import zarr_options
+from forcestate.stream.source import ArraySource, _checked, _open_layout, open_source
+
+if TYPE_CHECKING:
+    import h5py
 
 STREAMED_OPTIONS = frozenset({"channels", "channel_map", "sample_rate", "strict", "format"})
 NEEDED_ROLES = ("force", "acceleration", "displacement")  # what the streaming engine reads
@@ -47,11 +55,11 @@ class Mapping:
         record read whole.
     """
 
-    datasets: dict
-    scales: dict
+    datasets: dict[str, h5py.Dataset]
+    scales: dict[str, tuple[float, float]]
     sample_rate: float
     n_samples: int
-    channels: tuple
+    channels: tuple[dict[str, object], ...]
 
 
 def streamable_options(read_options: dict | None) -> bool:
@@ -176,7 +184,6 @@ def open_mapped(path, read_options: dict | None):
     from forcestate.identification import RecordSummary
     from forcestate.io.hdf5 import direct_or_dataset
     from forcestate.stream.layout import ScaledColumn
-    from forcestate.stream.source import ArraySource
 
     if not streamable_options(read_options):
         return None
@@ -220,8 +227,6 @@ def open_hdf5_record(path, read_options: dict | None = None):
     when it must be read whole: without options, in the streaming layout
     (:func:`forcestate.stream.source.open_source`); with them, when :func:`resolve`
     maps it unread."""
-    from forcestate.stream.source import _checked, _open_layout
-
     if not read_options:
         try:
             source = _open_layout(Path(path))
@@ -230,3 +235,31 @@ def open_hdf5_record(path, read_options: dict | None = None):
         return _checked(source)
     source = open_mapped(path, read_options)
     return None if source is None else _checked(source, bool(read_options.get("strict", True)))
+
+
+def record_source(path, read_options: dict | None = None) -> ArraySource:
+    """A record of any readable format as a source for the streaming identification.
+
+    An ``.h5``/``.hdf5``/``.zarr`` record in the streaming layout (see
+    :func:`forcestate.stream.source.open_source`), read without channel options, is
+    opened for chunked reading, as is an HDF5 record whose ``read_options`` map it unread
+    (:func:`open_hdf5_record`); any other file is read whole by
+    :func:`forcestate.io.read_recording` with ``read_options`` (channel map, channels,
+    format, ...) and held in memory.  Close it with ``close()``.
+    """
+    path = Path(path)
+    if path.suffix.lower() == ".zarr":  # no other reader reads Zarr
+        return open_source(path, *zarr_options(path, read_options))
+    if path.suffix.lower() in (".h5", ".hdf5"):
+        source = open_hdf5_record(path, read_options)  # None: read it whole
+        if source is not None:
+            return source
+    from forcestate.io import read_recording
+
+    rec = read_recording(path, **(read_options or {}))
+    if rec.acceleration is None or rec.displacement is None:
+        raise InputError(
+            "the streaming identification needs force, acceleration and displacement channels",
+            source=str(path),
+        )
+    return ArraySource.of_recording(rec, str(path))

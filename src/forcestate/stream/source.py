@@ -29,7 +29,7 @@ from forcestate.stream.kernels import (
     _normal_equations,
     _transmitted,
 )
-from forcestate.stream.layout import channel_names, check_stated_rate, si_columns, zarr_options
+from forcestate.stream.layout import channel_names, check_stated_rate, si_columns
 from forcestate.stream.observer_kernels import _filter_block, _filter_block_233, _free_response
 from forcestate.stream.signs import NO_SIGNS, SignRun, sign_run
 
@@ -219,35 +219,6 @@ def _open_layout(path) -> ArraySource:
     source.description = RecordSummary(source.name, source.sample_rate, source.n_samples, channels)
     source.close = close
     return source
-
-
-def record_source(path, read_options: dict | None = None) -> ArraySource:
-    """A record of any readable format as a source for the streaming identification.
-
-    An ``.h5``/``.hdf5``/``.zarr`` record in the streaming layout (see
-    :func:`open_source`), read without channel options, is opened for chunked reading, as
-    is an HDF5 record whose ``read_options`` map it unread (:mod:`.mapped`); any other
-    file is read whole by :func:`forcestate.io.read_recording` with ``read_options``
-    (channel map, channels, format, ...) and held in memory.  Close it with ``close()``.
-    """
-    path = Path(path)
-    if path.suffix.lower() == ".zarr":  # no other reader reads Zarr
-        return open_source(path, *zarr_options(path, read_options))
-    if path.suffix.lower() in (".h5", ".hdf5"):
-        from forcestate.stream.mapped import open_hdf5_record
-
-        source = open_hdf5_record(path, read_options)  # None: read it whole
-        if source is not None:
-            return source
-    from forcestate.io import read_recording
-
-    rec = read_recording(path, **(read_options or {}))
-    if rec.acceleration is None or rec.displacement is None:
-        raise InputError(
-            "the streaming identification needs force, acceleration and displacement channels",
-            source=str(path),
-        )
-    return ArraySource.of_recording(rec, str(path))
 
 
 def _close(handle) -> None:
