@@ -327,7 +327,7 @@ def chunk_states(
     start, stop = plan.chunks[index]
     u_ext, at_start, at_end = chunk_inputs(source, start, stop, plan.channels)
     end = np.array(state, dtype=float)
-    states = filter_chunk(plan.form, u_ext, at_start, at_end, end)
+    states = filter_chunk(plan.form, u_ext, at_start, at_end, end, where=(source, start, stop))
     if not force:
         return states, None, end
     measured = u_ext[0, 2 : 2 + states.shape[0]]  # channels[0] is the acceleration

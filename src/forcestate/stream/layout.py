@@ -75,6 +75,32 @@ def channel_names(source) -> dict:
     return {role.value: role.value for role in Role} | described
 
 
+def refuse_non_finite(source, start: int, stop: int) -> None:
+    """Raise the InputError of a chunk ``start:stop`` whose pass met NaN or inf, naming
+    the file, the channel and the first such sample (counting from 0, as a record read
+    whole is refused); when every channel is finite there, the estimate itself diverged."""
+    names = channel_names(source)
+    for role in ("force", "acceleration", "displacement", "velocity"):
+        if role not in source.arrays:
+            continue
+        values = source.read(role, start, stop)
+        bad = ~np.isfinite(values)
+        if bad.any():
+            count, nan = int(np.count_nonzero(bad)), int(np.count_nonzero(np.isnan(values)))
+            raise InputError(
+                f"{count} non-finite value(s) ({nan} NaN, {count - nan} inf) in samples "
+                f"{start}-{stop - 1}, the first at sample {start + int(np.argmax(bad))} "
+                "(counting from 0)",
+                source=source.name,
+                channel=names[role],
+            )
+    raise InputError(
+        f"the state estimate is not finite in samples {start}-{stop - 1}, where every channel "
+        "is: the estimator diverged (check the observer gains and the channels' units)",
+        source=source.name,
+    )
+
+
 def si_columns(columns: dict, datasets: dict, source: str) -> tuple:
     """The columns in SI and the description of each channel.
 

@@ -37,6 +37,7 @@ from forcestate.estimation.smoother import (
 )
 from forcestate.fit.linear import NOISE_MULTIPLE
 from forcestate.forcemap import transmitted_force
+from forcestate.stream.layout import refuse_non_finite
 from forcestate.stream.passes import chunk_map, chunk_sums, run_passes
 from forcestate.stream.source import (
     EXACT_SPECTRUM_LIMIT,
@@ -64,7 +65,12 @@ class ChunkReader(Sequence):
 
     def __getitem__(self, index: int) -> dict:
         start, stop = self.chunks[index]
-        return {name: self.source.read(name, start, stop) for name in self.channels}
+        chunk = {name: self.source.read(name, start, stop) for name in self.channels}
+        with np.errstate(over="ignore", invalid="ignore"):  # one reduction per channel
+            finite = all(np.isfinite(np.add.reduce(values)) for values in chunk.values())
+        if not finite and not all(np.isfinite(values).all() for values in chunk.values()):
+            refuse_non_finite(self.source, start, stop)  # naming the file, channel, sample
+        return chunk
 
 
 def stream_band_gain(channels: dict, gains, sample_rate: float):
@@ -116,6 +122,8 @@ def design_stream_smoother(
     present = [name for name in CHANNELS if name in source.arrays]
     channels = {name: source.read(name, lo, hi) for name in present}
     force = source.read("force", lo, hi)
+    if not all(np.isfinite(values).all() for values in (force, *channels.values())):
+        refuse_non_finite(source, lo, hi)  # the designed-on samples, named as a pass names them
     low = lowest_test_frequency(force, source.sample_rate)
     band = options.get("band_frequency") or power_frequency(
         force, source.sample_rate, BAND_FRACTION
@@ -217,7 +225,7 @@ def smoothed_chunks(source, plan):
         force = source.read("force", start, stop)
         ft = transmitted_force(force, estimate["acceleration"], plan.mass)
         if not np.isfinite(ft).all() or not np.isfinite(states).all():
-            raise InputError("the record contains non-finite values (NaN or inf)")
+            refuse_non_finite(source, start, stop)
         lo, _ = used_range(plan, index)
         bias = estimate.get("bias")  # summed past the start-up to the end, as States.to_dict
         bias_sum = float(bias[lo:].sum()) if bias is not None else 0.0

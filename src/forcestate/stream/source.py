@@ -29,7 +29,12 @@ from forcestate.stream.kernels import (
     _normal_equations,
     _transmitted,
 )
-from forcestate.stream.layout import channel_names, check_stated_rate, si_columns
+from forcestate.stream.layout import (
+    channel_names,
+    check_stated_rate,
+    refuse_non_finite,
+    si_columns,
+)
 from forcestate.stream.observer_kernels import _filter_block, _filter_block_233, _free_response
 from forcestate.stream.signs import NO_SIGNS, SignRun, sign_run
 
@@ -294,10 +299,14 @@ def filter_form(gains: ObserverGains) -> FilterForm:
     return FilterForm(np.array(nums) / den[0], den / den[0], gains.ad, gains.cd)
 
 
-def filter_chunk(form: FilterForm, u_ext, at_start, at_end, state, out=None) -> np.ndarray:
+def filter_chunk(
+    form: FilterForm, u_ext, at_start, at_end, state, out=None, where=None
+) -> np.ndarray:
     """Observer outputs of one chunk, shape (n, n_outputs); ``state`` is advanced in place.
 
-    ``out`` (C-contiguous, shape (n, n_outputs)) receives them when given.
+    ``out`` (C-contiguous, shape (n, n_outputs)) receives them when given; ``where``
+    (source, start, stop) names the chunk when its outputs are not finite
+    (:func:`refuse_non_finite`).
     """
     if out is None:
         out = np.empty((u_ext.shape[1] - 4, form.cd.shape[0]))
@@ -307,6 +316,8 @@ def filter_chunk(form: FilterForm, u_ext, at_start, at_end, state, out=None) -> 
     else:
         _filter_block(u_ext, at_start, at_end, form.num, form.den, form.ad, form.cd, state, out)
     if not (np.isfinite(out[-1]).all() and np.isfinite(state).all()):
+        if where is not None:
+            refuse_non_finite(*where)
         raise InputError("the motion channels contain non-finite values (NaN or inf)")
     return out
 
@@ -340,7 +351,7 @@ def transmitted_chunk(
         acceleration = source.read("acceleration", start, stop)
     ft = np.empty(force.size)
     if not _transmitted(force, acceleration, states, float(mass), bool(design.augmented), ft):
-        raise InputError("the force or acceleration channel contains non-finite values")
+        refuse_non_finite(source, start, stop)
     return ft
 
 

@@ -23,9 +23,9 @@ from itertools import pairwise
 
 import numpy as np
 
-from forcestate.errors import InputError
 from forcestate.identification import Identification
 from forcestate.stream.kernels import _transmitted_extent
+from forcestate.stream.layout import refuse_non_finite
 from forcestate.stream.observer_kernels import (
     _delay_correction,
     _filter_233,
@@ -71,10 +71,10 @@ def _filter_span(source, plan, bounds, state, out) -> np.ndarray:
         _filter_233(*inputs, start, length, at_start, at_end, form.num, form.den, state, out)
         _free_response(form.ad, form.cd, state, form.n_delays, out)
         if not (np.isfinite(out[-1]).all() and np.isfinite(state).all()):
-            raise InputError("the motion channels contain non-finite values (NaN or inf)")
+            refuse_non_finite(source, start, stop)
         return state
     u_ext, at_start, at_end = chunk_inputs(source, start, stop, plan.channels)
-    filter_chunk(form, u_ext, at_start, at_end, state, out)
+    filter_chunk(form, u_ext, at_start, at_end, state, out, where=(source, start, stop))
     return state
 
 
@@ -120,10 +120,8 @@ def _transmit_span(source, plan, bounds, states, ft) -> np.ndarray:
         ft,
         extent,
     )
-    if code == 2:
-        raise InputError("the motion channels contain non-finite values (NaN or inf)")
-    if code == 1:
-        raise InputError("the force or acceleration channel contains non-finite values")
+    if code in (1, 2):  # 1: force or acceleration, 2: the motion estimate
+        refuse_non_finite(source, start, stop)
     return extent
 
 
