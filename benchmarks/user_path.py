@@ -6,6 +6,7 @@ Part of :mod:`benchmarks.scale` (which runs it first); alone::
     python benchmarks/user_path.py                    # 1e6 samples, .npz and .csv
     python benchmarks/user_path.py --sizes 1e6,1e7    # adds the 1e7-sample records
     python benchmarks/user_path.py --hdf5 1e8         # and a 1e8-sample HDF5 (streamed)
+    python benchmarks/user_path.py --daq 5e7          # and a DAQ's HDF5 read with --channel
 
 Start-up rows: ``forcestate --version`` and ``import forcestate``, fresh processes.
 
@@ -63,12 +64,47 @@ CLI = (
 )
 
 
+# a DAQ's HDF5: the rig's dataset names and units, read with --channel (role: name, unit,
+# stored value per SI value)
+DAQ_CHANNELS = {
+    "force": ("Load", "kN", 1e-3),
+    "acceleration": ("Accel Z", "g", 1 / 9.80665),
+    "displacement": ("LVDT", "mm", 1e3),
+}
+DAQ_OPTIONS = tuple(
+    option
+    for role, (name, _, _) in DAQ_CHANNELS.items()
+    for option in ("--channel", f"{role}={name}")
+)
+
+
+def write_daq(n: int, path: Path, chunk: int = 1 << 20) -> Path:
+    """The benchmark record as a DAQ would write it (:data:`DAQ_CHANNELS`), chunk by chunk."""
+    import h5py
+
+    part = path.with_suffix(".part")
+    with h5py.File(part, "w") as handle:
+        handle.attrs["sample_rate"] = RATE
+        sets = {}
+        for role, (name, unit, _) in DAQ_CHANNELS.items():
+            sets[role] = handle.create_dataset(name, shape=(n,), dtype="f8", chunks=(chunk,))
+            sets[role].attrs["unit"] = unit
+        for lo in range(0, n, chunk):
+            for role, values in noisy(lo, min(lo + chunk, n), seed=11).items():
+                sets[role][lo : lo + values.size] = values * DAQ_CHANNELS[role][2]
+    part.replace(path)
+    return path
+
+
 def record(n: int, suffix: str) -> Path:
-    """The benchmark record of ``n`` samples as .npz, .csv or .h5 (written once)."""
+    """The benchmark record of ``n`` samples as .npz, .csv, .h5 or a DAQ's .h5 (``.daq.h5``,
+    :func:`write_daq`), written once."""
     path = DATA / f"rec{n}{suffix}"
     if path.is_file():
         return path
     DATA.mkdir(parents=True, exist_ok=True)
+    if suffix == ".daq.h5":
+        return write_daq(n, path)
     if suffix == ".h5":
         return write_hdf5(n, path)
     columns = {"time": np.arange(n) / RATE, **noisy(0, n, seed=7)}
@@ -252,6 +288,12 @@ def main(argv=None) -> int:
         "--hdf5", type=float, default=0, help="also an HDF5 record of this length (e.g. 1e8)"
     )
     parser.add_argument(
+        "--daq",
+        type=float,
+        default=0,
+        help="also a DAQ's HDF5 record of this length, read with --channel (e.g. 5e7)",
+    )
+    parser.add_argument(
         "--repeat", type=int, default=3, help="fresh-process runs of each CLI row (median)"
     )
     parser.add_argument("--worker", type=float, help=argparse.SUPPRESS)
@@ -278,8 +320,10 @@ def main(argv=None) -> int:
         jobs += [(n, suffix, extra) for suffix, extra in runs]
     if args.hdf5:
         jobs.append((int(args.hdf5), ".h5", ()))
+    if args.daq:
+        jobs.append((int(args.daq), ".daq.h5", DAQ_OPTIONS))
     for n, suffix, extra in jobs:
-        options = " ".join(extra) or "default"
+        options = "--channel x3" if extra == DAQ_OPTIONS else " ".join(extra) or "default"
         row = run_cli(record(n, suffix), extra, args.repeat)
         row.update(n=n, format=suffix, options=options)
         rows.append(row)
