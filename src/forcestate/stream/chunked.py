@@ -34,7 +34,8 @@ mass on overlapping windows of the chunks), with the same equality.
 The implementation is split into :mod:`forcestate.stream.kernels` (numba kernels),
 :mod:`forcestate.stream.source` (sources, filter form, :class:`FitSums`),
 :mod:`forcestate.stream.result` (:func:`finish`, into the one result class
-:class:`forcestate.identification.Identification`) and :mod:`forcestate.stream.smoother`;
+:class:`forcestate.identification.Identification`), :mod:`forcestate.stream.smoother` and
+:mod:`forcestate.stream.plan_steps` (the option checks of :func:`plan_identification`);
 the public names are importable from here.
 
 Term bases are evaluated by a compiled kernel keyed by term name; every registered
@@ -60,9 +61,9 @@ from forcestate.estimation.smoother import smoother_warnings
 from forcestate.fit.consistency import BandGain
 from forcestate.fit.linear import DEFAULT_SIGN_VELOCITY_FRACTION
 from forcestate.identification import Identification, RecordSummary
-from forcestate.model import checked_shapes
 from forcestate.stream.kernels import TERM_CODES  # noqa: F401
 from forcestate.stream.passes import chunk_map, chunk_sums, run_passes
+from forcestate.stream.plan_steps import checked_chunks, checked_model_options, map_and_sign_fields
 from forcestate.stream.result import StreamStatistics, edges_of, finish  # noqa: F401
 from forcestate.stream.smoother import design_stream_smoother, run_smoother_plan
 from forcestate.stream.source import (  # noqa: F401  (the public names of forcestate.stream)
@@ -87,7 +88,6 @@ from forcestate.stream.source import (  # noqa: F401  (the public names of force
     transmitted_chunk,
 )
 from forcestate.stream.spans import in_memory, run_spans
-from forcestate.terms import parse_terms, shape_names
 from forcestate.threads import single_threaded_blas
 
 DEFAULT_CHUNK_SIZE = 1 << 18
@@ -190,23 +190,6 @@ class StreamPlan:
         return min(max(self.settle_samples - start, 0), stop - start)
 
 
-def _checked_mass(mass, fit_mass: bool) -> float:
-    """The given mass M [kg] as a float (0 when it is fitted), or InputError."""
-    if fit_mass:
-        if mass is not None:
-            raise InputError("give either a fixed mass or fit_mass, not both")
-        return 0.0
-    if mass is None:
-        raise InputError("a mass is needed (mass=M [kg], or fit_mass=True to identify it)")
-    try:
-        mass = float(mass)
-    except (TypeError, ValueError):
-        raise InputError(f"mass must be a number [kg], got {mass!r}") from None
-    if not np.isfinite(mass) or mass < 0:
-        raise InputError(f"mass must be finite and non-negative, got {mass}")
-    return mass
-
-
 def plan_identification(
     source: ArraySource,
     *,
@@ -228,45 +211,18 @@ def plan_identification(
     restore_gain: bool = True,
 ) -> StreamPlan:
     """Validate the options and design the filter (see :func:`identify_stream`)."""
-    from forcestate.terms import get_term
-
-    names = parse_terms(terms)
-    _codes(names)
-    mass = _checked_mass(mass, fit_mass)
-    if fit_on not in ("samples", "map"):
-        raise InputError(f"fit_on must be 'samples' or 'map', got '{fit_on}'")
-    mass_uncertainty = float(mass_uncertainty)
-    if not (np.isfinite(mass_uncertainty) and mass_uncertainty >= 0):
-        raise InputError(f"mass_uncertainty must be finite and >= 0, got {mass_uncertainty}")
-    shape = checked_shapes(shape, names)
-    missing = [s for s in shape_names(names) if s not in shape]
-    if missing:
-        raise InputError(
-            f"terms need shape parameter(s) {', '.join(missing)}; give them with --shape NAME=VALUE"
-        )
-    chunk_size = int(chunk_size)
-    if chunk_size < 16:
-        raise InputError(f"chunk size must be at least 16 samples, got {chunk_size}")
-    n = source.n_samples
-    if n < 16:
-        raise InputError(f"only {n} samples; at least 16 are needed", source=source.name)
-    if int(map_min_count) < 1:
-        raise InputError(f"min_count must be at least 1, got {map_min_count}")
-    sign = any(get_term(name).uses_sign for name in names)
-    if sign and not 0.0 <= sign_velocity_fraction < 1.0:
-        raise InputError("sign_velocity_fraction must be in [0, 1)")
-    bins = tuple(int(b) for b in np.broadcast_to(map_bins, (2,)))
+    names, shape, mass, mass_uncertainty = checked_model_options(
+        terms, shape, mass, fit_mass=fit_mass, fit_on=fit_on, mass_uncertainty=mass_uncertainty
+    )
+    chunk_size, chunks = checked_chunks(source, chunk_size)
     common = {
         "names": names,
         "shape": shape,
         "mass": mass,
-        "chunks": tuple((s, min(s + chunk_size, n)) for s in range(0, n, chunk_size)),
-        "sign_fraction": float(sign_velocity_fraction) if sign else None,
-        "sign_velocity_fraction": float(sign_velocity_fraction),
-        "map_bins": bins,
-        "map_min_count": int(map_min_count),
+        "chunks": chunks,
+        **map_and_sign_fields(names, map_bins, map_min_count, sign_velocity_fraction),
         "fit_on": fit_on,
-        "n_samples": n,
+        "n_samples": source.n_samples,
         "sample_rate": source.sample_rate,
         "source": source.name,
         "mass_uncertainty": mass_uncertainty,
@@ -275,26 +231,43 @@ def plan_identification(
         "restore_gain": bool(restore_gain),
     }
     if estimator == "smoother":
-        if gains is not None or test_frequency is not None:
-            raise InputError("gains and test_frequency are observer options, not the smoother's")
-        design, low, band, gain = design_stream_smoother(
-            source, estimator_options, restore_gain=bool(restore_gain)
-        )
-        return StreamPlan(
-            gains=design,
-            form=None,
-            channels=design.channels,
-            settle_samples=min(design.settle_samples, n // 4),
-            test_frequency=low,
-            estimator="smoother",
-            warnings=tuple(smoother_warnings(design, band)),
-            band_gain=gain,
-            **common,
-        )
+        return _smoother_plan(source, common, gains, test_frequency, estimator_options)
     if estimator != "observer":
         raise InputError(f"the streaming path runs the observer or the smoother, not {estimator!r}")
     if estimator_options:
         raise InputError("give the observer's options (test_frequency, gains, augmented) directly")
+    return _observer_plan(source, common, chunk_size, test_frequency, gains, augmented)
+
+
+def _smoother_plan(
+    source: ArraySource, common: dict, gains, test_frequency, estimator_options
+) -> StreamPlan:
+    """The plan of the streamed smoother: its design (:func:`design_stream_smoother`) on
+    the fields every plan shares (``common``); the observer's options refused."""
+    if gains is not None or test_frequency is not None:
+        raise InputError("gains and test_frequency are observer options, not the smoother's")
+    design, low, band, gain = design_stream_smoother(
+        source, estimator_options, restore_gain=common["restore_gain"]
+    )
+    return StreamPlan(
+        gains=design,
+        form=None,
+        channels=design.channels,
+        settle_samples=min(design.settle_samples, common["n_samples"] // 4),
+        test_frequency=low,
+        estimator="smoother",
+        warnings=tuple(smoother_warnings(design, band)),
+        band_gain=gain,
+        **common,
+    )
+
+
+def _observer_plan(
+    source: ArraySource, common: dict, chunk_size: int, test_frequency, gains, augmented
+) -> StreamPlan:
+    """The plan of the observer: its gains designed for ``test_frequency`` [Hz] (the force's
+    highest test frequency read from the source when not given) or taken as given, corrected
+    by the displacement and, when recorded, the velocity; on the fields ``common``."""
     outputs = ("displacement", "velocity") if source.has_velocity else ("displacement",)
     f_max = test_frequency or stream_frequency(source, chunk_size)
     design = observer_gains(
@@ -304,7 +277,7 @@ def plan_identification(
         gains=design,
         form=filter_form(design),
         channels=("acceleration", *outputs),
-        settle_samples=min(design.settle_samples, n // 4),
+        settle_samples=min(design.settle_samples, common["n_samples"] // 4),
         test_frequency=float(f_max),
         **common,
     )
