@@ -173,6 +173,11 @@ STEPPED = {
     "forcestate.cli": ("build_parser",),
     "forcestate.memory.analysis": ("analyse_memory",),
     "forcestate.stream.result": ("finish",),
+    # cut into steps in the seventh round
+    "forcestate.refine": ("refine_simulation",),
+    "forcestate.fit.selection_stats": ("select_from_chunks",),
+    "forcestate.estimation.smoother_noise": ("design_smoother",),
+    "forcestate.stream.chunked": ("plan_identification",),
 }
 MAX_BODY_LINES = 65
 BARE = {"tuple", "dict", "list", "set", "object", "Callable", "Any"}
