@@ -72,6 +72,7 @@ friction parameter too many).  b_db needs x_db, shared with k_db.
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
+from functools import partial
 
 import numpy as np
 
@@ -185,7 +186,9 @@ def _ordered(names, library) -> tuple:
     return tuple(n for n in library if n in names)
 
 
-def _stepwise(scorer, library, n, n_eff, start, shape, path):
+def _bic_of(scorer, n, n_eff):
+    """``bic(rss, names)``: n_eff log(RSS / n) + k log(n_eff), k of :func:`_count` (the mass
+    counted with the scorer's extra column, its held shape values not); inf for RSS not finite."""
     has_extra = scorer.extra is not None
     held = tuple(scorer.held)
 
@@ -195,73 +198,96 @@ def _stepwise(scorer, library, n, n_eff, start, shape, path):
         k = _count(names, has_extra, held)
         return n_eff * np.log(max(rss, 1e-300) / n) + k * np.log(n_eff)
 
+    return bic
+
+
+def _additions(scorer, library, bic, current, shape):
+    """Forward trials ``(bic, size, label, names, shape)``, a new shape value on the grid."""
+    trials = []
+    for move in _moves(current, library):
+        names = _ordered((*current, *move), library)
+        new = [s for s in shape_names(names) if s not in shape]
+        r, sh, _ = scorer.fit(names, shape, search=new, refine=False)
+        trials.append((bic(r, names), len(move), "+" + "+".join(move), names, sh))
+    return trials
+
+
+def _deletions(scorer, library, bic, current, shape):
+    """Backward trials ``(bic, 0, label, names, shape)``: every removal, and the friction pair
+    replaced by preload or by f_f alone (the pair may be one friction term too many)."""
+    trials = []
+    for move in _removals(current):
+        names = tuple(n for n in current if n not in move)
+        r, sh, _ = scorer.fit(names, shape, refine=False)
+        trials.append((bic(r, names), 0, "-" + "+".join(move), names, sh))
+    if all(n in current for n in PAIR):
+        rest = tuple(n for n in current if n not in PAIR)
+        for alternative in PAIR_ALTERNATIVE:
+            if alternative in library and _has_level((*rest, alternative)) >= (STRIBECK in rest):
+                names = _ordered((*rest, alternative), library)
+                r, sh, _ = scorer.fit(names, shape, refine=False)
+                label = f"-{'+'.join(PAIR)}+{alternative}"
+                trials.append((bic(r, names), 0, label, names, sh))
+    return trials
+
+
+def _swaps(scorer, library, bic, current, shape):
+    """Exchange trials ``(bic, 0, label, names, shape)``: one term (or the pair) out, another
+    in, a new shape value on the grid."""
+    trials = []
+    for out_move in _removals(current):
+        rest = tuple(n for n in current if n not in out_move)
+        for in_move in _moves(rest, library):
+            if set(in_move) & set(out_move):
+                continue
+            names = _ordered((*rest, *in_move), library)
+            new = [x for x in shape_names(names) if x not in shape_names(rest)]
+            r, sh, _ = scorer.fit(names, shape, search=new, refine=False)
+            label = f"~{'+'.join(out_move)}>{'+'.join(in_move)}"
+            trials.append((bic(r, names), 0, label, names, sh))
+    return trials
+
+
+def _descend(scorer, bic, trials_of, state, path, *, refine, repeat=True):
+    """Move ``state`` (names, shape, bic) to the lowest-BIC trial of ``trials_of(names, shape)``
+    (the smaller move on a tie) while that lowers the BIC, once unless ``repeat``; ``refine``:
+    a new shape value refined by Brent (the grid's kept if that fails).  -> (state, moved)."""
+    moved = False
+    while trials := trials_of(*state[:2]):
+        score, _, label, names, trial_shape = min(trials, key=lambda t: (t[0], t[1]))
+        if score >= state[2]:
+            break
+        if refine:
+            new = [s for s in shape_names(names) if s not in state[1]]
+            rss, refined, _ = scorer.fit(names, trial_shape, search=new)
+            if np.isfinite(rss):
+                trial_shape, score = refined, bic(rss, names)
+        state, moved = (names, trial_shape, score), True
+        path.append(label)
+        if not repeat:
+            break
+    return state, moved
+
+
+def _stepwise(scorer, library, n, n_eff, start, shape, path):
+    """The BIC stage from the set ``start`` (module docstring): forward, backward and, when
+    neither moves, exchange steps until none does; then the proposal's shape values refined.
+    Returns (names, shape, BIC, ``bic(rss, names)``); the moves go to ``path``."""
+    bic = _bic_of(scorer, n, n_eff)
+    forward, backward, exchange = (
+        partial(trials, scorer, library, bic) for trials in (_additions, _deletions, _swaps)
+    )
     current = _ordered(start, library)
     rss, shape, _ = scorer.fit(current, shape, search=shape_names(current))
-    best = bic(rss, current)
+    state = (current, shape, bic(rss, current))
     for _ in range(MAX_STEPS):
-        changed = False
-        while True:  # forward
-            trials = []
-            for move in _moves(current, library):
-                names = _ordered((*current, *move), library)
-                new = [s for s in shape_names(names) if s not in shape]
-                r, sh, _ = scorer.fit(names, shape, search=new, refine=False)
-                trials.append((bic(r, names), len(move), move, names, sh))
-            if not trials:
+        state, added = _descend(scorer, bic, forward, state, path, refine=True)
+        state, removed = _descend(scorer, bic, backward, state, path, refine=False)
+        if not (added or removed):
+            state, swapped = _descend(scorer, bic, exchange, state, path, refine=True, repeat=False)
+            if not swapped:
                 break
-            score, _, move, names, sh = min(trials, key=lambda t: (t[0], t[1]))
-            if score >= best:
-                break
-            new = [s for s in shape_names(names) if s not in shape]
-            rss, refined, _ = scorer.fit(names, sh, search=new)  # a new shape value refined
-            if np.isfinite(rss):
-                sh, score = refined, bic(rss, names)
-            current, best, changed, shape = names, score, True, sh
-            path.append("+" + "+".join(move))
-        while current:  # backward
-            trials = []
-            for move in _removals(current):
-                names = tuple(n for n in current if n not in move)
-                r, sh, _ = scorer.fit(names, shape, refine=False)
-                trials.append((bic(r, names), "-" + "+".join(move), names, sh))
-            if all(n in current for n in PAIR):  # the pair may be one friction term too many
-                rest = tuple(n for n in current if n not in PAIR)
-                for alternative in PAIR_ALTERNATIVE:
-                    if alternative in library and _has_level((*rest, alternative)) >= (
-                        STRIBECK in rest
-                    ):
-                        names = _ordered((*rest, alternative), library)
-                        r, sh, _ = scorer.fit(names, shape, refine=False)
-                        label = f"-{'+'.join(PAIR)}+{alternative}"
-                        trials.append((bic(r, names), label, names, sh))
-            score, label, names, sh = min(trials, key=lambda t: t[0])
-            if score >= best:
-                break
-            current, best, changed, shape = names, score, True, sh
-            path.append(label)
-        if not changed:  # exchange: one term (or the pair) out, another in
-            trials = []
-            for out_move in _removals(current):
-                rest = tuple(n for n in current if n not in out_move)
-                for in_move in _moves(rest, library):
-                    if set(in_move) & set(out_move):
-                        continue
-                    names = _ordered((*rest, *in_move), library)
-                    new = [x for x in shape_names(names) if x not in shape_names(rest)]
-                    r, sh, _ = scorer.fit(names, shape, search=new, refine=False)
-                    label = f"~{'+'.join(out_move)}>{'+'.join(in_move)}"
-                    trials.append((bic(r, names), label, names, sh))
-            if trials:
-                score, label, names, sh = min(trials, key=lambda t: t[0])
-                if score < best:
-                    new = [x for x in shape_names(names) if x not in shape]
-                    rss, refined, _ = scorer.fit(names, sh, search=new)
-                    if np.isfinite(rss):
-                        sh, score = refined, bic(rss, names)
-                    current, best, changed, shape = names, score, True, sh
-                    path.append(label)
-        if not changed:
-            break
+    current, shape, best = state
     rss, refined, _ = scorer.fit(current, shape, search=shape_names(current))  # refined
     if np.isfinite(rss):
         shape, best = refined, bic(rss, current)

@@ -264,6 +264,81 @@ def _from_search(value, log_scale):
     return float(np.exp(value)) if log_scale else float(value)
 
 
+def _search_low(rng: ShapeRange) -> float:
+    """The lower bound on the search scale (log(max(lower, 1e-300)) on a log scale)."""
+    return _to_search(max(rng.lower, 1e-300), rng.log_scale) if rng.log_scale else rng.lower
+
+
+def _search_span(rng: ShapeRange) -> float:
+    """Width of the search range on the search scale."""
+    return _to_search(rng.upper, rng.log_scale) - _search_low(rng)
+
+
+def _start_values(ranges: Mapping) -> dict:
+    """Start of the search: every shape parameter at the middle point of its grid."""
+    return {name: float(ranges[name].grid[len(ranges[name].grid) // 2]) for name in ranges}
+
+
+def _line_search(rss, name: str, rng: ShapeRange, current: dict, span: float):
+    """One coordinate of the search, the others held at ``current``.
+
+    The RSS on the start grid, then a bounded Brent search between the neighbours of its
+    best point (the bounds at the ends); the grid point when Brent finds no lower RSS.
+    Returns (value, RSS profile on the grid [N^2]).
+    """
+    from forcestate.fit.bounded import minimize_bounded  # only a shape search needs it
+
+    grid = rng.grid
+    profile = np.array([rss({**current, name: float(g)}) for g in grid])
+    best = int(np.argmin(profile))
+    lo = grid[best - 1] if best > 0 else rng.lower
+    hi = grid[best + 1] if best < grid.size - 1 else rng.upper
+    if rng.log_scale:
+        lo = max(lo, rng.lower, 1e-300)
+    a, b = _to_search(lo, rng.log_scale), _to_search(hi, rng.log_scale)
+    result = minimize_bounded(
+        lambda s: rss({**current, name: _from_search(s, rng.log_scale)}),
+        (a, b),
+        xatol=1e-9 * max(span, 1e-300),
+    )
+    value = _from_search(result.x, rng.log_scale)
+    if result.fun > profile[best]:
+        value = float(grid[best])
+    return value, profile
+
+
+def _coordinate_search(rss, ranges: Mapping, start: dict, spans: dict):
+    """Cyclic line searches from ``start`` until no value moves by 1e-7 of its span
+    (at most ``MAX_SWEEPS`` sweeps; one for a single parameter).
+
+    Returns (values, last RSS profile of each parameter on its grid).
+    """
+    current = dict(start)
+    profiles = {}
+    for _sweep in range(MAX_SWEEPS if len(ranges) > 1 else 1):
+        moved = 0.0
+        for name in ranges:
+            log_scale = ranges[name].log_scale
+            value, profiles[name] = _line_search(rss, name, ranges[name], current, spans[name])
+            step = abs(_to_search(value, log_scale) - _to_search(current[name], log_scale))
+            moved = max(moved, step / spans[name])
+            current[name] = value
+        if moved < 1e-7:
+            break
+    return current, profiles
+
+
+def _shape_search(name: str, rng: ShapeRange, value: float, profile, span: float) -> ShapeSearch:
+    """The record of one searched parameter (at a bound: within 1 % of ``span`` of one)."""
+    pos = _to_search(value, rng.log_scale)
+    high = _to_search(rng.upper, rng.log_scale)
+    at_bound = min(pos - _search_low(rng), high - pos) < 0.01 * span
+    grid = np.asarray(rng.grid, float)
+    return ShapeSearch(
+        name, value, rng.lower, rng.upper, rng.log_scale, grid, profile, bool(at_bound)
+    )
+
+
 def fit_separable(
     build_design: Callable[[Mapping], np.ndarray],
     target: np.ndarray,
@@ -295,8 +370,6 @@ def fit_separable(
     -------
     SeparableFit
     """
-    from forcestate.fit.bounded import minimize_bounded  # only a shape search needs it
-
     target = np.asarray(target, dtype=float)
     names = tuple(names)
     shape = dict(fixed_shape or {})
@@ -306,71 +379,14 @@ def fit_separable(
         counter[0] += 1
         return projected_rss(build_design({**shape, **values}), target)
 
-    free = list(ranges)
-    current = {}
-    for name in free:  # start: each grid's best point, the others at mid-grid
-        grid = ranges[name].grid
-        current[name] = float(grid[len(grid) // 2])
-    profiles = {}
-    spans = {
-        n: _to_search(ranges[n].upper, ranges[n].log_scale)
-        - _to_search(
-            max(ranges[n].lower, 1e-300) if ranges[n].log_scale else ranges[n].lower,
-            ranges[n].log_scale,
-        )
-        for n in free
-    }
-    for _sweep in range(MAX_SWEEPS if len(free) > 1 else 1):
-        moved = 0.0
-        for name in free:
-            rng_ = ranges[name]
-            grid = rng_.grid
-            profile = np.array([rss({**current, name: float(g)}) for g in grid])
-            profiles[name] = profile
-            best = int(np.argmin(profile))
-            lo = grid[best - 1] if best > 0 else rng_.lower
-            hi = grid[best + 1] if best < grid.size - 1 else rng_.upper
-            if rng_.log_scale:
-                lo = max(lo, rng_.lower, 1e-300)
-            a, b = _to_search(lo, rng_.log_scale), _to_search(hi, rng_.log_scale)
-            result = minimize_bounded(
-                lambda s, name=name, log=rng_.log_scale: rss(
-                    {**current, name: _from_search(s, log)}
-                ),
-                (a, b),
-                xatol=1e-9 * max(spans[name], 1e-300),
-            )
-            value = _from_search(result.x, rng_.log_scale)
-            if result.fun > profile[best]:
-                value = float(grid[best])
-            moved = max(
-                moved,
-                abs(_to_search(value, rng_.log_scale) - _to_search(current[name], rng_.log_scale))
-                / spans[name],
-            )
-            current[name] = value
-        if moved < 1e-7:
-            break
+    start_values = _start_values(ranges)
+    spans = {name: _search_span(ranges[name]) for name in ranges}
+    current, profiles = _coordinate_search(rss, ranges, start_values, spans)
     shape.update(current)
     design = build_design(shape)
     linear = fit_linear(design, target, names, n_excluded=n_excluded)
-    searches = []
-    for name in free:
-        rng_ = ranges[name]
-        pos = _to_search(current[name], rng_.log_scale)
-        low = _to_search(max(rng_.lower, 1e-300), rng_.log_scale) if rng_.log_scale else rng_.lower
-        high = _to_search(rng_.upper, rng_.log_scale)
-        at_bound = min(pos - low, high - pos) < 0.01 * spans[name]
-        searches.append(
-            ShapeSearch(
-                name,
-                current[name],
-                rng_.lower,
-                rng_.upper,
-                rng_.log_scale,
-                np.asarray(rng_.grid, float),
-                profiles[name],
-                bool(at_bound),
-            )
-        )
-    return SeparableFit(linear, shape, tuple(searches), design, counter[0])
+    searches = tuple(
+        _shape_search(name, ranges[name], current[name], profiles[name], spans[name])
+        for name in ranges
+    )
+    return SeparableFit(linear, shape, searches, design, counter[0])
