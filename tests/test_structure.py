@@ -178,6 +178,8 @@ STEPPED = {
     "forcestate.fit.selection_stats": ("select_from_chunks",),
     "forcestate.estimation.smoother_noise": ("design_smoother",),
     "forcestate.stream.chunked": ("plan_identification",),
+    "forcestate.fit.selection": ("_stepwise",),
+    "forcestate.fit.separable": ("fit_separable",),
 }
 MAX_BODY_LINES = 65
 BARE = {"tuple", "dict", "list", "set", "object", "Callable", "Any"}
