@@ -178,7 +178,7 @@ STEPPED = {
     "forcestate.fit.selection_stats": ("select_from_chunks",),
     "forcestate.estimation.smoother_noise": ("design_smoother",),
     "forcestate.stream.chunked": ("plan_identification",),
-    "forcestate.fit.selection": ("_stepwise",),
+    "forcestate.fit.selection": ("_stepwise", "select_terms"),
     "forcestate.fit.separable": ("fit_separable",),
 }
 MAX_BODY_LINES = 65

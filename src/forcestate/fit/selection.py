@@ -88,9 +88,10 @@ from forcestate.fit.selection_result import PAIR_ALTERNATIVE, CandidateScore, Se
 from forcestate.fit.separable import ShapeRange
 from forcestate.fit.sticks import (
     STICK_RESOLUTION,
+    fitted_rows,
     plain_residual,
-    stick_stack,
     stick_velocity_scale,
+    with_stick_rows,
 )
 from forcestate.terms import Group, get_term, shape_names
 
@@ -352,47 +353,59 @@ def _simpler_step(chosen, shape, library, test):
     return None
 
 
+def _prune(scorer, library, chosen, shape, test, min_effect, path):
+    """Remove failing terms (a pair moved together, a simpler equivalent first) until all pass."""
+    while chosen:
+        # a pair moved together first, then a simpler equivalent (tuples are truthy)
+        swap = _pair_step(chosen, shape, library, test) or _simpler_step(
+            chosen, shape, library, test
+        )
+        if swap is not None:
+            chosen = swap[0]
+            _, shape, _ = scorer.fit(chosen, shape, search=shape_names(chosen))
+            path.append(swap[1])
+            continue
+        verdict = {move: test(chosen, shape, move) for move in _removals(chosen)}
+        failing = [m for m, e in verdict.items() if not e.relevant]
+        if not failing:
+            break
+        worst = min(failing, key=lambda m: verdict[m].margin(min_effect))
+        chosen = tuple(n for n in chosen if n not in worst)
+        _, shape, _ = scorer.fit(chosen, shape, search=shape_names(chosen))
+        path.append(f"-{'+'.join(worst)} ({','.join(verdict[worst].failed)})")
+    return chosen, shape
+
+
+def _passing(scorer, library, chosen, shape, test, seen):
+    """The candidates not in ``seen`` that pass when added: (effect, move, names, shape)."""
+    trials = []
+    for move in _moves(chosen, library):
+        names = _ordered((*chosen, *move), library)
+        if names in seen:
+            continue
+        new = [s for s in shape_names(names) if s not in shape]
+        # a new shape value is first taken on the start grid (no pass over the rows);
+        # a candidate that passes there is refined and tested again
+        rss, trial_shape, _ = scorer.fit(names, shape, search=new, refine=False)
+        if not np.isfinite(rss):
+            continue
+        verdict = test(names, trial_shape, move)
+        if verdict.relevant and new:
+            rss, trial_shape, _ = scorer.fit(names, trial_shape, search=new)
+            if not np.isfinite(rss):
+                continue
+            verdict = test(names, trial_shape, move)
+        if verdict.relevant:
+            trials.append((verdict.effect, move, names, trial_shape))
+    return trials
+
+
 def _apply_rule(scorer, library, chosen, shape, test, min_effect, path):
     """Prune failing terms and grow passing candidates until the set holds."""
     seen = {chosen}
     for _ in range(MAX_STEPS):
-        while chosen:  # prune
-            # a pair moved together first, then a simpler equivalent (tuples are truthy)
-            swap = _pair_step(chosen, shape, library, test) or _simpler_step(
-                chosen, shape, library, test
-            )
-            if swap is not None:
-                chosen = swap[0]
-                _, shape, _ = scorer.fit(chosen, shape, search=shape_names(chosen))
-                path.append(swap[1])
-                continue
-            verdict = {move: test(chosen, shape, move) for move in _removals(chosen)}
-            failing = [m for m, e in verdict.items() if not e.relevant]
-            if not failing:
-                break
-            worst = min(failing, key=lambda m: verdict[m].margin(min_effect))
-            chosen = tuple(n for n in chosen if n not in worst)
-            _, shape, _ = scorer.fit(chosen, shape, search=shape_names(chosen))
-            path.append(f"-{'+'.join(worst)} ({','.join(verdict[worst].failed)})")
-        trials = []  # grow
-        for move in _moves(chosen, library):
-            names = _ordered((*chosen, *move), library)
-            if names in seen:
-                continue
-            new = [s for s in shape_names(names) if s not in shape]
-            # a new shape value is first taken on the start grid (no pass over the rows);
-            # a candidate that passes there is refined and tested again
-            rss, trial_shape, _ = scorer.fit(names, shape, search=new, refine=False)
-            if not np.isfinite(rss):
-                continue
-            verdict = test(names, trial_shape, move)
-            if verdict.relevant and new:
-                rss, trial_shape, _ = scorer.fit(names, trial_shape, search=new)
-                verdict = test(names, trial_shape, move) if np.isfinite(rss) else verdict
-                if not np.isfinite(rss):
-                    continue
-            if verdict.relevant:
-                trials.append((verdict.effect, move, names, trial_shape))
+        chosen, shape = _prune(scorer, library, chosen, shape, test, min_effect, path)
+        trials = _passing(scorer, library, chosen, shape, test, seen)
         if not trials:
             break
         _, move, chosen, shape = max(trials, key=lambda t: t[0])
@@ -483,56 +496,43 @@ def select_terms(
     ranges = {  # a coarser start grid keeps the many candidate searches affordable
         k: ShapeRange(v.lower, v.upper, v.grid[::2], v.log_scale) for k, v in ranges.items()
     }
-    n = target.size
-    positions = np.arange(n) if row_index is None else np.asarray(row_index)
-    groups = np.zeros(n, int) if row_group is None else np.asarray(row_group)
-    mass_rows = None if mass_force is None or extra_column is not None else mass_force
-    path: list = []
     plain = tuple(n for n in library if not get_term(n).shape and n not in PAIR)
     every_plain = tuple(n for n in library if not get_term(n).shape)
-    plain_columns = build_design(every_plain, {}) if every_plain else np.empty((n, 0))
+    fitted = fitted_rows(
+        build_design, target, every_plain, extra_column, row_index, row_group, mass_force
+    )
     in_plain = [every_plain.index(name) for name in plain]
-    residual = plain_residual(plain_columns, in_plain, target, extra_column)
+    residual = plain_residual(fitted.plain_columns, in_plain, target, extra_column)
     tau = autocorrelation_time(residual)
-    build, stacked = build_design, None
-    if stick_rows is not None and (extra_column is None or len(stick_rows) > 3):
-        stacked = stick_stack(build_design, target, stick_rows, tau, residual, plain)
-    if stacked is not None:
-        build, target, m, sigma_b, weight = stacked
-        plain_columns = (plain_columns, weight * stick_rows[0](every_plain, {}))  # stacked once
-        if extra_column is not None:  # the mass fitted: its column on the breakaway rows
-            extra_column = np.concatenate([extra_column, weight * np.asarray(stick_rows[3])])
-        stick_index = stick_rows[2] if len(stick_rows) > 2 else np.full(m, positions.max())
-        positions = np.concatenate([positions, np.asarray(stick_index)])
-        groups = np.concatenate([groups, np.zeros(m, int)])
-        if mass_rows is not None:
-            mass_rows = np.concatenate([mass_rows, np.zeros(m)])
-        n = n + tau * m
-        path.append(f"stick rows = {m}, sigma_b = {sigma_b:.3g}")
-    order = np.lexsort((positions, groups))
-    half = halves_of(positions, groups)[order]
+    path: list = []
+    rows = with_stick_rows(fitted, stick_rows, tau, residual, plain, every_plain, path)
+    scorer, test_rows = _scorer_of(rows, ranges, library, min_effect, pointwise, shape)
+    return search_terms(
+        scorer, library, rows.n_bic, tau, test_rows, path, allow_memory=allow_memory
+    )
+
+
+def _scorer_of(rows, ranges, library, min_effect, pointwise, shape):
+    """The scorer of the rows (in record order) and the :class:`Rows` of their tests."""
+    order = np.lexsort((rows.positions, rows.groups))
+    half = halves_of(rows.positions, rows.groups)[order]
     scorer = _Scorer(
-        build,
-        target,
-        extra_column,
+        rows.build,
+        rows.target,
+        rows.extra_column,
         ranges,
         library,
         order=order,
         half=half,
-        mass_force=mass_rows,
-        plain=plain_columns,
+        mass_force=rows.mass_force,
+        plain=rows.plain_columns,
         pointwise=pointwise,
     )
-    if stacked is not None:
+    if rows.n_stick:
         scorer.open_below = {"v_s"}
     scorer.held = {k: float(v) for k, v in (shape or {}).items()}
-    rows = Rows(
-        half,
-        None if mass_rows is None else np.asarray(mass_rows, float)[order],
-        min_effect,
-        extra_column is not None,
-    )
-    return search_terms(scorer, library, n, tau, rows, path, allow_memory=allow_memory)
+    mass = None if rows.mass_force is None else np.asarray(rows.mass_force, float)[order]
+    return scorer, Rows(half, mass, min_effect, rows.extra_column is not None)
 
 
 def search_terms(scorer, library, n, tau, rows, path, *, allow_memory=False) -> Selection:

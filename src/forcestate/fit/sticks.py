@@ -1,13 +1,16 @@
-"""Breakaway rows of sticking joints for the term selection.
+"""Breakaway rows of sticking joints for the term selection, and the rows they join.
 
 A joint with Stribeck friction that sticks crosses the Stribeck region within a
 sample or so, and the samples near zero velocity are not fitted.  The last sample
 of every stick (found by :func:`forcestate.fit.linear.breakaway_samples` at the
 velocity scale :func:`stick_velocity_scale`) joins the selection's rows at the
-static level; see :mod:`forcestate.fit.selection`.
+static level (:func:`with_stick_rows`); see :mod:`forcestate.fit.selection`.
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -16,6 +19,100 @@ from forcestate.fit.scorer import _orthonormal
 
 MIN_STICK_ROWS = 8
 STICK_RESOLUTION = 1e-3  # an estimated |x'| below this fraction of the peak is at rest
+
+
+@dataclass(frozen=True)
+class ScoredRows:
+    """The rows the term selection scores: the fitted samples, then any breakaway rows.
+
+    Attributes
+    ----------
+    build : callable
+        ``build(names, shape[, rows=...]) -> ndarray (n_rows, len(names))``: the design.
+    target : ndarray, shape (n_rows,)
+        Fitted force [N] (the breakaway rows weighted).
+    plain_columns : ndarray or (ndarray, ndarray)
+        The shape-free columns: on all the rows, or on the fitted and the breakaway rows.
+    extra_column : ndarray, shape (n_rows,) or None
+        The column always in the model (the acceleration [m/s^2], mass fitted).
+    positions : ndarray of int, shape (n_rows,)
+        Sample position of each row.
+    groups : ndarray of int, shape (n_rows,)
+        Record of each row.
+    mass_force : ndarray, shape (n_rows,) or None
+        dM x'' [N] on the rows (0 on the breakaway rows; None: no mass test).
+    n_bic : int or float
+        Rows of the BIC: the fitted rows, plus tau per breakaway row.
+    n_stick : int
+        Breakaway rows stacked (0: none).
+    """
+
+    build: Callable[..., np.ndarray]
+    target: np.ndarray
+    plain_columns: np.ndarray | tuple[np.ndarray, np.ndarray]
+    extra_column: np.ndarray | None
+    positions: np.ndarray
+    groups: np.ndarray
+    mass_force: np.ndarray | None
+    n_bic: int | float
+    n_stick: int = 0
+
+
+def fitted_rows(build_design, target, every_plain, extra_column, row_index, row_group, mass_force):
+    """The fitted samples as :class:`ScoredRows`, before any breakaway rows.
+
+    The arguments of :func:`forcestate.fit.selection.select_terms` (``target`` a float
+    array); ``every_plain`` names the shape-free columns built once here.
+    """
+    n = target.size
+    return ScoredRows(
+        build_design,
+        target,
+        build_design(every_plain, {}) if every_plain else np.empty((n, 0)),
+        extra_column,
+        np.arange(n) if row_index is None else np.asarray(row_index),
+        np.zeros(n, int) if row_group is None else np.asarray(row_group),
+        None if mass_force is None or extra_column is not None else mass_force,
+        n,
+    )
+
+
+def with_stick_rows(rows, stick_rows, tau, residual, plain, every_plain, path):
+    """``rows`` with the breakaway rows stacked after them, or ``rows`` itself (module docstring).
+
+    ``stick_rows`` is :func:`forcestate.fit.selection.select_terms`'s argument (ignored
+    without its x'' when the mass is fitted); ``tau`` [samples] and ``residual`` [N] are
+    those of the ``plain`` library on the fitted rows, ``every_plain`` the names of
+    ``rows.plain_columns``.  A stack is noted in ``path``.
+    """
+    if stick_rows is None or (rows.extra_column is not None and len(stick_rows) <= 3):
+        return rows
+    stacked = stick_stack(rows.build, rows.target, stick_rows, tau, residual, plain)
+    if stacked is None:
+        return rows
+    build, target, m, sigma_b, weight = stacked
+    plain_columns = (rows.plain_columns, weight * stick_rows[0](every_plain, {}))  # stacked once
+    extra_column = rows.extra_column
+    if extra_column is not None:  # the mass fitted: its column on the breakaway rows
+        extra_column = np.concatenate([extra_column, weight * np.asarray(stick_rows[3])])
+    stick_index = stick_rows[2] if len(stick_rows) > 2 else np.full(m, rows.positions.max())
+    positions = np.concatenate([rows.positions, np.asarray(stick_index)])
+    groups = np.concatenate([rows.groups, np.zeros(m, int)])
+    mass_force = rows.mass_force
+    if mass_force is not None:
+        mass_force = np.concatenate([mass_force, np.zeros(m)])
+    path.append(f"stick rows = {m}, sigma_b = {sigma_b:.3g}")
+    return ScoredRows(
+        build,
+        target,
+        plain_columns,
+        extra_column,
+        positions,
+        groups,
+        mass_force,
+        rows.n_bic + tau * m,
+        m,
+    )
 
 
 def stick_velocity_scale(velocity, used, velocity_std):
