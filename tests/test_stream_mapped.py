@@ -309,7 +309,9 @@ def test_large_mapped_record_streams_automatically(recording, daq, tmp_path, cap
         assert out.startswith(expected), (name, out[:200])
 
 
-def test_zarr_refusal_of_channel_options_is_unchanged(recording, tmp_path):
+def test_zarr_takes_channel_options_and_refuses_format(recording, tmp_path):
+    """A Zarr record is mapped by --channel (tests/test_stream_zarr_mapped.py); --format
+    and a name it lacks are refused in one line."""
     zarr = pytest.importorskip("zarr", reason="zarr is not installed")
     from forcestate.stream.mapped import record_source
 
@@ -318,5 +320,14 @@ def test_zarr_refusal_of_channel_options_is_unchanged(recording, tmp_path):
     group.attrs["sample_rate"] = FS
     for role in ("force", "acceleration", "displacement"):
         group.create_array(role, data=getattr(recording, role), chunks=(256,))
-    with pytest.raises(InputError, match=r"--channel does not apply"):
-        record_source(path, {"channels": ("force=force",), "strict": True})
+    source = record_source(path, {"channels": ("force=force",), "strict": True})
+    try:
+        np.testing.assert_array_equal(
+            source.read("force", 0, 300), recording.force[:300], err_msg="force mapped"
+        )
+    finally:
+        source.close()
+    with pytest.raises(InputError, match=r"--format does not apply"):
+        record_source(path, {"channels": ("force=force",), "format": "hdf5", "strict": True})
+    with pytest.raises(InputError, match=r"no channel 'Load' for force"):
+        record_source(path, {"channels": ("force=Load",), "strict": True})

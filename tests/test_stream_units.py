@@ -168,18 +168,21 @@ def test_bad_units_are_refused_alike(recording, tmp_path, capsys, unit, phrase):
 
 
 def test_zarr_refuses_the_options_it_cannot_take(recording, tmp_path, capsys):
-    """--channel / --channel-map / --format / a disagreeing --sample-rate: one line, exit 2;
-    an agreeing --sample-rate and --lenient are honoured."""
+    """--format / a disagreeing --sample-rate / a --channel or --channel-map naming an
+    array it lacks: one line, exit 2; an agreeing --sample-rate, --lenient, --channel
+    and --channel-map naming its arrays are honoured."""
     _zarr()
     from forcestate.cli import main
 
     path = _write(tmp_path / "rec.zarr", recording)
     toml = tmp_path / "map.toml"
-    toml.write_text('[force]\nchannel = "force"\nunit = "kN"\n')
+    toml.write_text('[force]\nchannel = "force"\n')
+    unknown = tmp_path / "unknown.toml"
+    unknown.write_text('[force]\nchannel = "Load"\n')
     base = ["--mass", "0.9", "--terms", TERMS, "--quiet"]
     refused = {
-        "--channel does not apply": ["--channel", "force=force:kN", "--lenient"],
-        "--channel-map does not apply": ["--channel-map", str(toml)],
+        "channel 'force': no channel 'Lod' for force": ["--channel", "force=Lod", "--lenient"],
+        "channel 'force': no channel 'Load' for force": ["--channel-map", str(unknown)],
         "--format does not apply": ["--format", "hdf5"],
         "the file's sample rate gives 1000 Hz but a sample rate of 500 Hz was stated": [
             "--sample-rate",
@@ -193,7 +196,8 @@ def test_zarr_refuses_the_options_it_cannot_take(recording, tmp_path, capsys):
             assert code == 2 and len(err) == 1, (command, extra, err)
             assert f"{path}: " in err[0] and phrase in err[0], (command, extra, err)
             assert not out.exists()
-    for extra in (["--sample-rate", "1000"], ["--lenient"]):
+    honoured = (["--sample-rate", "1000"], ["--lenient"], ["--channel", "force=force"])
+    for extra in (*honoured, ["--channel-map", str(toml)]):
         code, err = _run(main, capsys, ["identify", str(path), *base, *extra])
         assert code == 0, (extra, err)
 
@@ -203,7 +207,7 @@ def test_zarr_reader_options_through_the_api(recording, tmp_path):
     from forcestate.stream.mapped import record_source
 
     path = _write(tmp_path / "rec.zarr", recording)
-    with pytest.raises(InputError, match=r"--channel/--format do not apply"):
+    with pytest.raises(InputError, match=r"--format does not apply"):
         record_source(path, {"channels": ("force=force",), "format": "hdf5", "strict": True})
     with pytest.raises(InputError, match="500 Hz was stated"):
         record_source(path, {"channels": (), "strict": True, "sample_rate": 500.0})

@@ -135,10 +135,13 @@ def read_options_of(args) -> dict | None:
 STREAM_ROLES = ("force", "acceleration", "displacement", "velocity")
 
 
-def check_stream_record(path) -> None:
+def check_stream_record(path, read_options: dict | None = None) -> None:
     """Refuse, with one line, a record the streaming engine would open with a bad
     ``sample_rate`` attribute (a string such as "900 Hz", an empty array) or a path
-    that is not a regular file (a Zarr record is a folder)."""
+    that is not a regular file (a Zarr record is a folder); a Zarr record's arrays named
+    after the roles must be 1-D and numeric unless ``read_options`` map its channels
+    (then the mapping checks the arrays it picks,
+    :func:`forcestate.stream.mapped.open_zarr_mapped`)."""
     from forcestate.io.files import check_input_file
     from forcestate.io.hdf5 import number_attribute
 
@@ -149,10 +152,13 @@ def check_stream_record(path) -> None:
             raise InputError("Zarr record not found", source=str(path))
         import zarr
 
+        options = read_options or {}
+        roles = () if options.get("channels") or options.get("channel_map") else STREAM_ROLES
+
         try:
             group = zarr.open(str(path), mode="r")
             attrs = dict(group.attrs)
-            arrays = [(role, group[role]) for role in STREAM_ROLES if role in group]
+            arrays = [(role, group[role]) for role in roles if role in group]
             shapes = {role: (array.shape, array.dtype.kind) for role, array in arrays}
         except Exception as exc:  # zarr raises many kinds (JSON, Unicode, Type) for a broken store
             raise InputError(
@@ -240,7 +246,7 @@ def identify_chunked(args, automatic: bool = False, recording=None) -> int:
     refuse_unstreamed(args)
     options = stream_options(args)
     if recording is None:
-        check_stream_record(args.data)
+        check_stream_record(args.data, read_options_of(args))
         source = record_source(args.data, read_options_of(args))
     else:
         arrays = (recording.force, recording.acceleration, recording.displacement)
@@ -366,10 +372,10 @@ def cmd_batch(args) -> int:
     if args.estimator == "none":
         raise InputError("batch runs the smoother or the observer")
     warn(duplicate_warnings(args.data, "batch"))
-    for path in args.data:
-        check_stream_record(path)
-    options = stream_options(args)
     read_options = read_options_of(args)
+    for path in args.data:
+        check_stream_record(path, read_options)
+    options = stream_options(args)
     if args.dask is None:
         result = identify_batch(args.data, read_options=read_options, **options)
     else:

@@ -4,8 +4,9 @@ A dataset's unit is read by the in-memory HDF5 reader's rule
 (:data:`forcestate.io.hdf5.UNIT_ATTRIBUTES`, converted by
 :func:`forcestate.io.units.scale_to_si`, same table and same errors); a column whose
 unit is not SI is read through :class:`ScaledColumn`, which scales each span to SI as it
-is read.  :func:`zarr_options` checks the reader options given for a Zarr record (only
-the in-memory readers take a channel map, ``--channel`` or ``--format``).
+is read.  :func:`zarr_options` checks the reader options given for a Zarr record (it
+takes ``--channel``/``--channel-map``, :func:`forcestate.stream.mapped.open_zarr_mapped`,
+``--sample-rate`` and ``--lenient``; ``--format`` names an in-memory reader).
 """
 
 from __future__ import annotations
@@ -18,7 +19,8 @@ from forcestate.io.units import normalise_unit, scale_to_si
 from forcestate.recording import Role
 
 # read_recording's options a Zarr record cannot take, with their command-line names
-INAPPLICABLE = {"channels": "--channel", "channel_map": "--channel-map", "format": "--format"}
+INAPPLICABLE = {"format": "--format"}
+ZARR_OPTIONS = frozenset({"channels", "channel_map", "sample_rate", "strict"})  # it takes these
 
 
 class ScaledColumn:
@@ -148,21 +150,24 @@ def si_columns(columns: dict, datasets: dict, source: str) -> tuple:
 def zarr_options(path, read_options: dict | None) -> tuple:
     """(stated sample rate [Hz] or None, strict) of the reader options of a Zarr record.
 
+    ``channels``/``channel_map`` are taken as given (the caller maps the record with
+    them, :func:`forcestate.stream.mapped.open_zarr_mapped`).
+
     Raises
     ------
     InputError
-        ``--channel``, ``--channel-map`` or ``--format`` given (a Zarr record is read in
-        the streaming layout), or an option no reader takes.
+        ``--format`` given (no in-memory reader reads Zarr), or an option no reader takes.
     """
     options = dict(read_options or {})
     given = [INAPPLICABLE[key] for key in INAPPLICABLE if options.get(key)]
-    unknown = sorted(set(options) - {*INAPPLICABLE, "sample_rate", "strict"})
+    unknown = sorted(set(options) - {*INAPPLICABLE, *ZARR_OPTIONS})
     if given or unknown:
         names = "/".join(given + unknown)
         verb = "does" if len(given + unknown) == 1 else "do"
         raise InputError(
-            f"a Zarr record is read in the streaming layout (datasets force, acceleration, "
-            f"displacement[, velocity] with their unit attributes); {names} {verb} not apply",
+            "a Zarr record is read by the streaming engine only (arrays force, acceleration, "
+            "displacement[, velocity], or those --channel/--channel-map name); "
+            f"{names} {verb} not apply",
             source=str(path),
         )
     return options.get("sample_rate"), bool(options.get("strict", True))

@@ -1,4 +1,4 @@
-"""HDF5 records read with reader options, streamed when the mapping resolves unread.
+"""HDF5 and Zarr records read with reader options, streamed when the mapping resolves unread.
 
 A DAQ file's datasets carry the rig's names (``Load`` in kN, ``Accel Z`` in g, ``LVDT``
 in mm); ``--channel``/``--channel-map`` say which is which.  :func:`resolve` picks each
@@ -12,6 +12,9 @@ then reads each span in SI, equal to the record read whole bitwise.
 When the time base needs a time dataset, a role is a 2-D dataset, acceleration or
 displacement is missing, or the options name another format (or one no reader takes),
 :func:`resolve` gives None and the record is read whole: never a different result.
+A Zarr record (a ``.zarr`` folder) is mapped by the same rules (:func:`resolve_table`
+on :func:`zarr_table_of`, its arrays unread) in :func:`open_zarr_mapped`; no reader reads
+it whole, so a mapping that would need a whole read is refused in one line, naming why.
 :func:`record_source` opens a record of any format for the streaming engines this way
 (chunk by chunk where it can, else read whole and held).
 """
@@ -30,6 +33,7 @@ from forcestate.stream.source import ArraySource, _checked, _open_layout, open_s
 
 if TYPE_CHECKING:
     import h5py
+    import zarr
 
 STREAMED_OPTIONS = frozenset({"channels", "channel_map", "sample_rate", "strict", "format"})
 NEEDED_ROLES = ("force", "acceleration", "displacement")  # what the streaming engine reads
@@ -37,13 +41,13 @@ NEEDED_ROLES = ("force", "acceleration", "displacement")  # what the streaming e
 
 @dataclass(frozen=True)
 class Mapping:
-    """How a mapped HDF5 record reads in SI, its values unread.
+    """How a mapped HDF5 or Zarr record reads in SI, its values unread.
 
     Attributes
     ----------
     datasets : dict
-        Role name -> the open h5py dataset (1-D), in :class:`~forcestate.recording.Role`
-        order.
+        Role name -> the open h5py dataset or zarr array (1-D), in
+        :class:`~forcestate.recording.Role` order.
     scales : dict
         Role name -> (scale to SI, offset [file unit]): SI = (stored - offset) * scale.
     sample_rate : float
@@ -55,7 +59,7 @@ class Mapping:
         record read whole.
     """
 
-    datasets: dict[str, h5py.Dataset]
+    datasets: dict[str, h5py.Dataset | zarr.Array]
     scales: dict[str, tuple[float, float]]
     sample_rate: float
     n_samples: int
@@ -86,12 +90,42 @@ def resolve(handle, source: str, read_options: dict | None) -> Mapping | None:
     Raises
     ------
     InputError
+        What :func:`resolve_table` raises.
+    """
+    from forcestate.io.hdf5 import table_of
+
+    table = table_of(handle, source, read=lambda dataset: dataset)  # names, units, rates
+    mapping = resolve_table(table, read_options)
+    return mapping if isinstance(mapping, Mapping) else None
+
+
+def resolve_table(table, read_options: dict | None) -> Mapping | str:
+    """The :class:`Mapping` of a table of unread 1-D columns under ``read_options``, or
+    why it cannot be read unread (a phrase): the in-memory reader's rules, for every
+    format the streaming engine reads (HDF5: :func:`resolve`; Zarr: :func:`open_zarr_mapped`).
+
+    Parameters
+    ----------
+    table : forcestate.io.raw.RawTable
+        The record's channels, each :class:`~forcestate.io.raw.RawChannel` holding its
+        stored column unread (an h5py dataset or a zarr array) as ``values``.
+    read_options : dict
+        As :func:`resolve` takes them.
+
+    Returns
+    -------
+    Mapping or str
+        The mapping; or, when the values would have to be read (a time column for the
+        time base, a 2-D column, a role the streaming engine needs not mapped), the reason.
+
+    Raises
+    ------
+    InputError
         What the in-memory reader raises before it reads the values: a name not found,
         an ambiguous or duplicate name, an unknown unit or one of another dimension,
         unequal lengths, a rate attribute that disagrees with the stated rate, ...
     """
     from forcestate.io.channelmap import build_channel_map
-    from forcestate.io.hdf5 import table_of
     from forcestate.io.raw import (
         check_enough,
         check_length,
@@ -104,16 +138,22 @@ def resolve(handle, source: str, read_options: dict | None) -> Mapping | None:
     )
     from forcestate.recording import Role
 
-    options = dict(read_options or {})
-    table = table_of(handle, source, read=lambda dataset: dataset)  # names, units, rates
+    options, source = dict(read_options or {}), table.source
     channel_map = build_channel_map(
         options.get("channel_map"), options.get("channels", ()), options.get("sample_rate")
     )
     picked = pick_channels(table, channel_map)
-    if "time" in picked or any(role not in picked for role in NEEDED_ROLES):
-        return None  # a time dataset to read, or the whole read's own refusal
-    if any(raw.values.ndim != 1 for raw in picked.values()):
-        return None  # an (n, 1) or (1, n) dataset: read whole, squeezed
+    if "time" in picked:
+        return f"its time base would be read from the time column '{picked['time'].name}'"
+    missing = [role for role in NEEDED_ROLES if role not in picked]
+    if missing:
+        return (
+            f"no {missing[0]} channel (the streaming identification needs force, "
+            f"acceleration and displacement; name one with --channel {missing[0]}=NAME)"
+        )
+    two_d = [raw for raw in picked.values() if raw.values.ndim != 1]
+    if two_d:  # an (n, 1) or (1, n) column: read whole, squeezed
+        return f"'{two_d[0].name}' has shape {tuple(two_d[0].values.shape)}, not 1-D"
     scales, channels, n = {}, [], None
     for role_name, raw in picked.items():
         role, spec = Role(role_name), spec_of(channel_map, role_name)
@@ -127,7 +167,7 @@ def resolve(handle, source: str, read_options: dict | None) -> Mapping | None:
     check_enough(n, source)
     rate, start, _ = time_base(table, picked, None, channel_map, n)  # no warnings unread
     if start != 0.0:
-        return None
+        return f"its first sample is at {start:.6g} s, not 0"
     datasets = {role: raw.values for role, raw in picked.items()}
     return Mapping(datasets, scales, float(rate), n, tuple(channels))
 
@@ -181,9 +221,7 @@ def open_mapped(path, read_options: dict | None):
         in a :class:`~forcestate.stream.layout.ScaledColumn` unless already SI; its
         description the channels of the record read whole.  Close it with ``close()``.
     """
-    from forcestate.identification import RecordSummary
     from forcestate.io.hdf5 import direct_or_dataset
-    from forcestate.stream.layout import ScaledColumn
 
     if not streamable_options(read_options):
         return None
@@ -204,21 +242,155 @@ def open_mapped(path, read_options: dict | None):
             spans.close()
         handle.close()
 
+    return mapped_source(mapping, str(path), stored, close)
+
+
+def mapped_source(mapping: Mapping, name: str, stored: dict | None = None, close=None):
+    """The unchecked :class:`ArraySource` of a :class:`Mapping`.
+
+    Parameters
+    ----------
+    mapping : Mapping
+        The resolved record.
+    name : str
+        The record, for the messages.
+    stored : dict, optional
+        Role -> the column to read (default ``mapping.datasets``; for HDF5 their
+        :class:`~forcestate.io.hdf5.DirectSpans` where the layout allows).
+    close : callable, optional
+        Releases the file (called when the source cannot be built, and by its
+        ``close()``).
+
+    Returns
+    -------
+    ArraySource
+        Each column in a :class:`~forcestate.stream.layout.ScaledColumn` unless already
+        SI; its description the channels of the record read whole.
+    """
+    from forcestate.identification import RecordSummary
+    from forcestate.stream.layout import ScaledColumn
+
+    stored = mapping.datasets if stored is None else stored
     columns = {}
     for role, column in stored.items():
         scale, offset = mapping.scales[role]
         plain = scale == 1.0 and offset == 0.0  # as read whole: the values unchanged
         columns[role] = column if plain else ScaledColumn(column, scale, offset)
     try:
-        source = ArraySource(mapping.sample_rate, **columns, name=str(path))
+        source = ArraySource(mapping.sample_rate, **columns, name=name)
     except InputError:
-        close()
+        if close is not None:
+            close()
         raise
     source.description = RecordSummary(
         source.name, source.sample_rate, source.n_samples, mapping.channels
     )
-    source.close = close
+    if close is not None:
+        source.close = close
     return source
+
+
+def _zarr_group(path):
+    """The open Zarr group of a ``.zarr`` folder, and its members sorted by path (as
+    h5py visits an HDF5 file), with one-line refusals."""
+    path = Path(path)
+    if not path.is_dir():
+        raise InputError("Zarr record not found", source=str(path))
+    try:
+        import zarr
+    except ImportError:
+        raise InputError("reading Zarr needs the 'zarr' package", source=str(path)) from None
+    try:
+        group = zarr.open_group(str(path), mode="r")
+        return group, _arrays_of(group)
+    except Exception as exc:  # zarr raises many kinds (JSON, Unicode, Type) for a broken store
+        raise InputError(
+            f"not a readable Zarr record ({type(exc).__name__})", source=str(path)
+        ) from None
+
+
+def _arrays_of(group) -> list:
+    """(path, zarr.Array) of every array of a Zarr group, sorted by path."""
+    import zarr
+
+    members = sorted(group.members(max_depth=None), key=lambda item: item[0].split("/"))
+    return [(name, item) for name, item in members if isinstance(item, zarr.Array)]
+
+
+def zarr_table_of(group, source: str, members=None):
+    """The 1-D numeric arrays of an open Zarr group, unread, as
+    :func:`forcestate.io.hdf5.table_of` lists an HDF5 file's datasets.
+
+    Names are the array paths (``"rig/Load"``); the unit is the ``unit``/``units``/
+    ``unit_string`` attribute (:func:`forcestate.stream.layout.stored_unit`); the sample
+    rate [Hz] an array's (or its group's) rate attribute, else the root's, else a scalar
+    array named ``sample_rate``/``fs``/``sampling_rate``
+    (:func:`forcestate.io.hdf5._rate_from_attributes`: ``sample_rate``, ``fs``, ...
+    [Hz] or ``dt``, ``wf_increment``, ... [s]).
+
+    Parameters
+    ----------
+    group : zarr.Group
+        The open record.
+    source : str
+        The record, for the messages.
+    members : list of (str, zarr.Array), optional
+        Its arrays by path, in order (default: every array of the group, sorted by path).
+
+    Returns
+    -------
+    forcestate.io.raw.RawTable
+        Each :class:`~forcestate.io.raw.RawChannel` holding its array unread (1-D, or
+        (n, 1)/(1, n) as the HDF5 reader lists them).
+    """
+    from forcestate.io.hdf5 import RATE_ATTRIBUTES, _rate_from_attributes
+    from forcestate.io.raw import RawChannel, RawTable
+    from forcestate.stream.layout import stored_unit
+
+    channels, scalars = [], {}
+    for name, array in _arrays_of(group) if members is None else members:
+        if array.dtype.kind not in "biuf":
+            continue
+        if array.size == 1:
+            scalars[name.rsplit("/", 1)[-1].lower()] = float(np.asarray(array[...]).ravel()[0])
+            continue
+        shape = array.shape
+        if len(shape) != 1 and not (len(shape) == 2 and 1 in shape):
+            continue
+        rate = _rate_from_attributes(array.attrs, source, name)
+        if rate is None and "/" in name:
+            parent = name.rsplit("/", 1)[0]
+            rate = _rate_from_attributes(group[parent].attrs, source, f"/{parent}")
+        channels.append(RawChannel(name, array, stored_unit(array), rate))
+    rate = _rate_from_attributes(group.attrs, source, "/")
+    for key in RATE_ATTRIBUTES:
+        if rate is None and key in scalars:
+            rate = scalars[key]
+    if not channels:
+        raise InputError("no 1-D numeric arrays in the Zarr record", source=source)
+    return RawTable(tuple(channels), source, sample_rate=rate)
+
+
+def open_zarr_mapped(path, read_options: dict | None) -> ArraySource:
+    """A Zarr record under ``--channel``/``--channel-map`` options as an unchecked
+    chunked source: each role's array picked, scaled and offset by :func:`resolve_table`.
+
+    Raises
+    ------
+    InputError
+        What :func:`resolve_table` raises; or, when the mapping cannot be read unread (a
+        time array for the time base, a 2-D array, ...), why: a Zarr record has no
+        whole-file reader to fall back to.
+    """
+    group, members = _zarr_group(path)
+    mapping = resolve_table(zarr_table_of(group, str(path), members), read_options)
+    if isinstance(mapping, str):
+        raise InputError(
+            "a Zarr record is streamed, never read whole, and this one cannot be read "
+            f"unread: {mapping}",
+            source=str(path),
+        )
+    return mapped_source(mapping, str(path))
 
 
 def open_hdf5_record(path, read_options: dict | None = None):
@@ -243,13 +415,20 @@ def record_source(path, read_options: dict | None = None) -> ArraySource:
     An ``.h5``/``.hdf5``/``.zarr`` record in the streaming layout (see
     :func:`forcestate.stream.source.open_source`), read without channel options, is
     opened for chunked reading, as is an HDF5 record whose ``read_options`` map it unread
-    (:func:`open_hdf5_record`); any other file is read whole by
+    (:func:`open_hdf5_record`) and a Zarr record with ``channels``/``channel_map``
+    (:func:`open_zarr_mapped`, which refuses a mapping it cannot read unread; ``format``
+    is refused for Zarr, :func:`forcestate.stream.layout.zarr_options`); any other file is
+    read whole by
     :func:`forcestate.io.read_recording` with ``read_options`` (channel map, channels,
     format, ...) and held in memory.  Close it with ``close()``.
     """
     path = Path(path)
     if path.suffix.lower() == ".zarr":  # no other reader reads Zarr
-        return open_source(path, *zarr_options(path, read_options))
+        sample_rate, strict = zarr_options(path, read_options)
+        options = read_options or {}
+        if options.get("channels") or options.get("channel_map"):
+            return _checked(open_zarr_mapped(path, read_options), strict)
+        return open_source(path, sample_rate, strict)
     if path.suffix.lower() in (".h5", ".hdf5"):
         source = open_hdf5_record(path, read_options)  # None: read it whole
         if source is not None:
