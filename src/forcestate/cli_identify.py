@@ -308,8 +308,9 @@ def _add_engine_options(ide) -> None:
         type=CHUNK,
         metavar="N",
         help="identify with the streaming engine, N samples a chunk (.h5/.hdf5/.zarr in the "
-        "streaming layout are read chunk by chunk, other formats whole); records over 1 GiB "
-        "are streamed automatically when the options allow",
+        "streaming layout, or mapped by --channel/--channel-map with the sample rate an "
+        "attribute or given, are read chunk by chunk, other formats whole); records over "
+        "1 GiB are streamed automatically when the options allow",
     )
     ide.add_argument(
         "--dask",

@@ -414,8 +414,9 @@ def add_batch_parser(sub) -> None:
     bat.add_argument(
         "data",
         nargs="+",
-        help="recordings: .h5/.hdf5/.zarr in the streaming layout are read chunk by chunk, "
-        "other formats whole in their task",
+        help="recordings: .h5/.hdf5/.zarr in the streaming layout, or mapped by "
+        "--channel/--channel-map with the sample rate an attribute or given, are read chunk "
+        "by chunk, other formats whole in their task",
     )
     bat.add_argument("--mass", type=MASS, required=True, help="mass M [kg]")
     bat.add_argument("--terms", required=True, help="comma-separated term names, e.g. k1,b1,k3")
