@@ -6,6 +6,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import time
 
 import numpy as np
 import pytest
@@ -67,12 +68,38 @@ def test_file_vanished_after_its_hash_is_refused(tmp_path):
             sha256_of(path)
 
 
-def test_thread_stops_when_the_block_ends(tmp_path):
+_SHA256 = hashlib.sha256
+
+
+class _SlowSha256:
+    """hashlib.sha256 taking 1 ms a block: the thread cannot finish before it is stopped,
+    however the scheduler shares the GIL (the test failed once when it could)."""
+
+    blocks = 0  # hashed by any instance
+
+    def __init__(self):
+        self._digest = _SHA256()
+
+    def update(self, data):
+        time.sleep(1e-3)
+        self._digest.update(data)
+        type(self).blocks += 1
+
+    def hexdigest(self):
+        return self._digest.hexdigest()
+
+
+def test_thread_stops_when_the_block_ends(tmp_path, monkeypatch):
     path = _random_file(tmp_path / "rec.bin", 4_000_000)
-    digests = BackgroundDigests([path], block_bytes=16)  # ~250000 blocks: still running
+    monkeypatch.setattr(provenance.hashlib, "sha256", _SlowSha256)
+    digests = BackgroundDigests([path], block_bytes=16)  # 250000 blocks of 1 ms: running
     digests.start()
+    deadline = time.monotonic() + 10.0
+    while _SlowSha256.blocks == 0 and time.monotonic() < deadline:  # hashing has begun
+        time.sleep(1e-3)
     digests.stop()
     assert not digests._thread.is_alive()
+    assert 0 < _SlowSha256.blocks < 250_000
     assert digests.take(path) is None  # stopped before the end: not a digest
 
 
