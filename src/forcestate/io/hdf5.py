@@ -216,47 +216,73 @@ def streaming_layout_bytes(columns: dict, sample_rate: float) -> bytes:
     return buffer.getvalue()
 
 
-def table_of(handle, source: str, read=read_dataset) -> RawTable:
-    """The raw 1-D numeric datasets of an open HDF5 file.
+def unit_attribute(attrs) -> str:
+    """The unit a dataset or array states (its ``unit``/``units``/``unit_string``
+    attribute), '' when none (SI)."""
+    return next((text_of(attrs[key]) for key in UNIT_ATTRIBUTES if key in attrs), "")
+
+
+def table_of_arrays(
+    arrays, root_attrs, source: str, *, read=read_dataset, what: str = "datasets in the file"
+) -> RawTable:
+    """The raw 1-D numeric columns among a record's arrays: the rules of an HDF5 file's
+    datasets, which the streamed Zarr reader shares.
 
     Parameters
     ----------
-    handle : h5py.File
-        The open file.
+    arrays : iterable of (str, array, (attrs, str) or None)
+        Each array's path, the array (h5py dataset or zarr array: ``dtype``, ``size``,
+        ``shape``, ``attrs``) and its group's attributes and name when not the root.
+    root_attrs : mapping
+        The root's attributes (a rate there applies to every channel without its own).
     source : str
-        The file, for the messages.
+        The record, for the messages.
     read : callable
-        Gives a channel's values from its dataset: read whole by default
-        (:func:`read_dataset`); the identity keeps the datasets unread, so the channels
-        can be picked by name alone (:func:`forcestate.io.raw.pick_channels`).
+        Gives a channel's values from its array: read whole by default
+        (:func:`read_dataset`); the identity keeps them unread, so the channels can be
+        picked by name alone (:func:`forcestate.io.raw.pick_channels`).
+    what : str
+        What the record holds, for the message when none qualifies.
     """
-    h5py = import_h5py(source)
     channels, scalars = [], {}
-    file_rate = _rate_from_attributes(handle.attrs, source, "/")
-
-    def visit(name, item):
-        if not isinstance(item, h5py.Dataset) or item.dtype.kind not in "biuf":
-            return
-        if item.size == 1:
-            scalars[name.rsplit("/", 1)[-1].lower()] = float(np.asarray(item[()]).ravel()[0])
-            return
-        shape = item.shape
+    file_rate = _rate_from_attributes(root_attrs, source, "/")
+    for name, array, parent in arrays:
+        if array.dtype.kind not in "biuf":
+            continue
+        if array.size == 1:
+            scalars[name.rsplit("/", 1)[-1].lower()] = float(np.asarray(array[...]).ravel()[0])
+            continue
+        shape = array.shape
         if len(shape) != 1 and not (len(shape) == 2 and 1 in shape):
-            return
-        unit = next((text_of(item.attrs[k]) for k in UNIT_ATTRIBUTES if k in item.attrs), "")
-        rate = _rate_from_attributes(item.attrs, source, name)
-        if rate is None and item.parent.name != "/":
-            rate = _rate_from_attributes(item.parent.attrs, source, item.parent.name)
-        channels.append(RawChannel(name, read(item), unit, rate))
-
-    handle.visititems(visit)
+            continue
+        rate = _rate_from_attributes(array.attrs, source, name)
+        if rate is None and parent is not None:
+            rate = _rate_from_attributes(parent[0], source, parent[1])
+        channels.append(RawChannel(name, read(array), unit_attribute(array.attrs), rate))
     rate = file_rate
     for key in RATE_ATTRIBUTES:
         if rate is None and key in scalars:
             rate = scalars[key]
     if not channels:
-        raise InputError("no 1-D numeric datasets in the file", source=source)
+        raise InputError(f"no 1-D numeric {what}", source=source)
     return RawTable(tuple(channels), source, sample_rate=rate)
+
+
+def table_of(handle, source: str, read=read_dataset) -> RawTable:
+    """The raw 1-D numeric datasets of an open HDF5 file, in visiting order
+    (:func:`table_of_arrays`; ``read`` as there)."""
+    h5py = import_h5py(source)
+    datasets = []
+
+    def visit(name, item):
+        if isinstance(item, h5py.Dataset):
+            parent = item.parent
+            datasets.append(
+                (name, item, None if parent.name == "/" else (parent.attrs, parent.name))
+            )
+
+    handle.visititems(visit)
+    return table_of_arrays(datasets, handle.attrs, source, read=read)
 
 
 def hdf5_table(path) -> RawTable:

@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from forcestate.errors import InputError
-from forcestate.io.hdf5 import UNIT_ATTRIBUTES, text_of
+from forcestate.io.hdf5 import unit_attribute
 from forcestate.io.units import normalise_unit, scale_to_si
 from forcestate.recording import Role
 
@@ -65,9 +65,7 @@ def stored_unit(column) -> str:
     """The unit a dataset states (its ``unit``/``units``/``unit_string`` attribute), ''
     when none (SI), as :func:`forcestate.io.hdf5.hdf5_table` reads it."""
     attrs = getattr(column, "attrs", None)
-    if attrs is None:
-        return ""
-    return next((text_of(attrs[key]) for key in UNIT_ATTRIBUTES if key in attrs), "")
+    return "" if attrs is None else unit_attribute(attrs)
 
 
 def channel_names(source) -> dict:

@@ -343,32 +343,16 @@ def zarr_table_of(group, source: str, members=None):
         Each :class:`~forcestate.io.raw.RawChannel` holding its array unread (1-D, or
         (n, 1)/(1, n) as the HDF5 reader lists them).
     """
-    from forcestate.io.hdf5 import RATE_ATTRIBUTES, _rate_from_attributes
-    from forcestate.io.raw import RawChannel, RawTable
-    from forcestate.stream.layout import stored_unit
+    from forcestate.io.hdf5 import table_of_arrays
 
-    channels, scalars = [], {}
+    arrays = []
     for name, array in _arrays_of(group) if members is None else members:
-        if array.dtype.kind not in "biuf":
-            continue
-        if array.size == 1:
-            scalars[name.rsplit("/", 1)[-1].lower()] = float(np.asarray(array[...]).ravel()[0])
-            continue
-        shape = array.shape
-        if len(shape) != 1 and not (len(shape) == 2 and 1 in shape):
-            continue
-        rate = _rate_from_attributes(array.attrs, source, name)
-        if rate is None and "/" in name:
-            parent = name.rsplit("/", 1)[0]
-            rate = _rate_from_attributes(group[parent].attrs, source, f"/{parent}")
-        channels.append(RawChannel(name, array, stored_unit(array), rate))
-    rate = _rate_from_attributes(group.attrs, source, "/")
-    for key in RATE_ATTRIBUTES:
-        if rate is None and key in scalars:
-            rate = scalars[key]
-    if not channels:
-        raise InputError("no 1-D numeric arrays in the Zarr record", source=source)
-    return RawTable(tuple(channels), source, sample_rate=rate)
+        parent = name.rsplit("/", 1)[0] if "/" in name else None
+        at = None if parent is None else (group[parent].attrs, f"/{parent}")
+        arrays.append((name, array, at))
+    return table_of_arrays(
+        arrays, group.attrs, source, read=lambda array: array, what="arrays in the Zarr record"
+    )
 
 
 def open_zarr_mapped(path, read_options: dict | None) -> ArraySource:
