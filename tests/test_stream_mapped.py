@@ -30,12 +30,17 @@ CHANNELS = (
 OPTIONS = {"channels": CHANNELS, "strict": True}
 
 
-@pytest.fixture(scope="module")
-def recording():
-    ex = modulated_sine(10.0, 100.0, 50, FS)  # 5001 samples
+def simulated_record():
+    """The cubic + Coulomb joint of these tests, 5001 noisy samples."""
+    ex = modulated_sine(10.0, 100.0, 50, FS)
     sim = simulate({"k1": 1.0e5, "b1": 20.0, "k3": 3.0e10, "f_f": 5.0}, MASS, ex.force, FS)
     noise = {"force": 0.01, "acceleration": 0.01, "displacement": 0.01}
     return measure(sim, noise=noise, rng=np.random.default_rng(7))
+
+
+@pytest.fixture(scope="module")
+def recording():
+    return simulated_record()
 
 
 def _write_daq(path, recording, *, rate_attribute=True, time=False, column_shape=None):
@@ -100,6 +105,19 @@ def _run(main, capsys, args):
     code = main(args)
     captured = capsys.readouterr()
     return code, captured.err.strip().splitlines(), captured.out
+
+
+def cli_documents(main, capsys, tmp_path, runs: dict) -> dict:
+    """Each run's ``--json`` document by name (a ``batch`` run's only record); every run
+    must succeed."""
+    documents = {}
+    for name, args in runs.items():
+        out = tmp_path / f"{name}.json"
+        code, err, _ = _run(main, capsys, [*args, "--json", str(out)])
+        assert code == 0, (name, err)
+        document = json.loads(out.read_text())
+        documents[name] = document["records"][0] if args[0] == "batch" else document
+    return documents
 
 
 def _channel_args(channels=CHANNELS):
@@ -167,13 +185,7 @@ def test_cli_mapped_runs_equal_in_memory(recording, daq, tmp_path, capsys):
         "map": ["identify", str(daq), *base, "--channel-map", str(toml), "--chunk-size", "1000"],
         "batch": ["batch", str(daq), *base, *_channel_args(), "--chunk-size", "1000"],
     }
-    documents = {}
-    for name, args in runs.items():
-        out = tmp_path / f"{name}.json"
-        code, err, _ = _run(main, capsys, [*args, "--json", str(out)])
-        assert code == 0, (name, err)
-        documents[name] = json.loads(out.read_text())
-    documents["batch"] = documents["batch"]["records"][0]
+    documents = cli_documents(main, capsys, tmp_path, runs)
     reference = documents["memory"]
     names = sorted(reference["parameters"])
     for name, document in documents.items():

@@ -12,8 +12,6 @@ import numpy as np
 import pytest
 
 from forcestate.errors import InputError
-from forcestate.excitation import modulated_sine
-from forcestate.simulate import measure, simulate
 from test_stream_mapped import (
     CHANNELS,
     FS,
@@ -26,6 +24,8 @@ from test_stream_mapped import (
     _channel_args,
     _run,
     _write_daq,
+    cli_documents,
+    simulated_record,
 )
 
 h5py = pytest.importorskip("h5py")
@@ -34,10 +34,7 @@ zarr = pytest.importorskip("zarr", reason="zarr is not installed")
 
 @pytest.fixture(scope="module")
 def recording():
-    ex = modulated_sine(10.0, 100.0, 50, FS)  # 5001 samples
-    sim = simulate({"k1": 1.0e5, "b1": 20.0, "k3": 3.0e10, "f_f": 5.0}, MASS, ex.force, FS)
-    noise = {"force": 0.01, "acceleration": 0.01, "displacement": 0.01}
-    return measure(sim, noise=noise, rng=np.random.default_rng(7))
+    return simulated_record()
 
 
 def _zarr_of(h5_path, path, *, two_d=False):
@@ -130,13 +127,7 @@ def test_cli_zarr_mapped_equals_hdf5(daq, store, tmp_path, capsys):
         "zarr map": ["identify", str(store), *base, "--channel-map", str(toml)],
         "zarr batch": ["batch", str(store), *base, *_channel_args()],
     }
-    documents = {}
-    for name, args in runs.items():
-        out = tmp_path / f"{name}.json"
-        code, err, _ = _run(main, capsys, [*args, "--json", str(out)])
-        assert code == 0, (name, err)
-        documents[name] = json.loads(out.read_text())
-    documents["zarr batch"] = documents["zarr batch"]["records"][0]
+    documents = cli_documents(main, capsys, tmp_path, runs)
     reference = documents["hdf5"]
     names = sorted(reference["parameters"])
     for name, document in documents.items():
