@@ -38,16 +38,10 @@ def _save(path, rec, force=None, n=None):
 
 
 @pytest.fixture(scope="module")
-def records(tmp_path_factory):
-    """A good record, one with a NaN force sample, a too-short one and one whose force
-    sign is flipped (negative stiffness): paths by name."""
-    from forcestate.excitation import modulated_sine
-    from forcestate.simulate import measure, simulate
-
-    ex = modulated_sine(10.0, 100.0, 30, FS)
-    sim = simulate({"k1": 1.0e5, "b1": 20.0, "k3": 3.0e10, "f_f": 5.0}, 0.9, ex.force, FS)
-    noise = {"force": 0.01, "acceleration": 0.01, "displacement": 0.01}
-    rec = measure(sim, noise=noise, rng=np.random.default_rng(1))
+def records(tmp_path_factory, stream_recording):
+    """A good record (conftest's cubic + Coulomb joint), one with a NaN force sample, a
+    too-short one and one whose force sign is flipped (negative stiffness): paths by name."""
+    rec = stream_recording
     folder = tmp_path_factory.mktemp("dask_errors")
     nan_force = rec.force.copy()
     nan_force[100] = np.nan

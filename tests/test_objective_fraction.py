@@ -9,14 +9,8 @@ import pytest
 
 
 @pytest.fixture(scope="module")
-def recording():
-    from forcestate.excitation import modulated_sine
-    from forcestate.simulate import measure, simulate
-
-    ex = modulated_sine(10.0, 100.0, 30, 1000.0)
-    sim = simulate({"k1": 1.0e5, "b1": 20.0, "k3": 3.0e10, "f_f": 5.0}, 0.9, ex.force, 1000.0)
-    noise = {"force": 0.01, "acceleration": 0.01, "displacement": 0.01}
-    return measure(sim, noise=noise, rng=np.random.default_rng(1))
+def recording(stream_recording):
+    return stream_recording  # conftest's cubic + Coulomb joint
 
 
 def test_the_fraction_shapes_the_map_only_and_the_warning_says_so(recording):

@@ -43,14 +43,8 @@ def test_large_but_representable_gains_still_run(gains):
 
 
 @pytest.fixture(scope="module")
-def record(tmp_path_factory):
-    from forcestate.excitation import modulated_sine
-    from forcestate.simulate import measure, simulate
-
-    ex = modulated_sine(10.0, 100.0, 30, FS)
-    sim = simulate({"k1": 1.0e5, "b1": 20.0, "k3": 3.0e10, "f_f": 5.0}, 0.9, ex.force, FS)
-    noise = {"force": 0.01, "acceleration": 0.01, "displacement": 0.01}
-    rec = measure(sim, noise=noise, rng=np.random.default_rng(1))
+def record(tmp_path_factory, stream_recording):
+    rec = stream_recording  # conftest's cubic + Coulomb joint
     path = tmp_path_factory.mktemp("gains") / "rec.npz"
     np.savez(
         path,

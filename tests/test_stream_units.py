@@ -9,8 +9,6 @@ import numpy as np
 import pytest
 
 from forcestate.errors import InputError
-from forcestate.excitation import modulated_sine
-from forcestate.simulate import measure, simulate
 
 h5py = pytest.importorskip("h5py")
 
@@ -21,11 +19,8 @@ STORED = {"force": (1e-3, "kN"), "acceleration": (1.0, None), "displacement": (1
 
 
 @pytest.fixture(scope="module")
-def recording():
-    ex = modulated_sine(10.0, 100.0, 30, 1000.0)
-    sim = simulate({"k1": 1.0e5, "b1": 20.0, "k3": 3.0e10, "f_f": 5.0}, 0.9, ex.force, 1000.0)
-    noise = {"force": 0.01, "acceleration": 0.01, "displacement": 0.01}
-    return measure(sim, noise=noise, rng=np.random.default_rng(1))
+def recording(stream_recording):
+    return stream_recording  # conftest's cubic + Coulomb joint
 
 
 def _zarr():
