@@ -227,25 +227,6 @@ def shape_values(args) -> dict:
     return shape
 
 
-def with_passivity_warnings(result):
-    """``result`` with a warning for each negative stiffness, damping or friction."""
-    from dataclasses import replace
-
-    from forcestate.model import passivity_warnings
-
-    extra = passivity_warnings(result.model)
-    return replace(result, warnings=(*result.warnings, *extra)) if extra else result
-
-
-def with_batch_passivity_warnings(batch):
-    """``batch`` (:class:`forcestate.stream.distributed.BatchIdentification`) with the
-    warnings of :func:`with_passivity_warnings` on every record and on the pooled fit."""
-    from dataclasses import replace
-
-    records = tuple(with_passivity_warnings(record) for record in batch.records)
-    return with_passivity_warnings(replace(batch, records=records))
-
-
 class Terminated(BaseException):
     """SIGTERM arrived (a BaseException, as KeyboardInterrupt: no ``except Exception`` eats it)."""
 

@@ -13,7 +13,6 @@ from forcestate.cli_checks import (
     duplicate_warnings,
     shape_values,
     warn,
-    with_passivity_warnings,
 )
 from forcestate.cli_stream import (
     add_fit_options,
@@ -95,7 +94,7 @@ def _identify_records(args) -> int:
     recordings = [read_recording(path, **input_options(args)) for path in args.data]
     warn(duplicate_warnings(args.data, "identify"))  # once every record has been read
     terms = args.terms.strip()
-    result = identify_joint(  # the negative-coefficient warnings of a single record's fit
+    result = identify_joint(  # with the joint model's negative-coefficient warnings
         recordings,
         mass=args.mass,
         fit_mass=args.fit_mass,
@@ -105,7 +104,6 @@ def _identify_records(args) -> int:
         sign_velocity_fraction=args.sign_velocity_fraction,
         map_bins=(args.bins, args.bins),
     )
-    result = with_passivity_warnings(result)
     _write_records_outputs(args, result)
     if not args.quiet:
         print(result.summary())
@@ -173,7 +171,7 @@ def _identify_in_memory(args, recording):
     """:func:`forcestate.pipeline.identify` with the command's options."""
     from forcestate.pipeline import identify
 
-    result = identify(
+    return identify(
         recording,
         mass=args.mass,
         fit_mass=args.fit_mass,
@@ -186,7 +184,6 @@ def _identify_in_memory(args, recording):
         sign_velocity_fraction=args.sign_velocity_fraction,
         objective=args.objective,
     )
-    return with_passivity_warnings(result)
 
 
 def _over_threshold(recording) -> bool:

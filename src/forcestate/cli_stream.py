@@ -18,8 +18,6 @@ from forcestate.cli_checks import (
     key_values,
     shape_values,
     warn,
-    with_batch_passivity_warnings,
-    with_passivity_warnings,
 )
 from forcestate.errors import InputError
 
@@ -282,7 +280,6 @@ def identify_chunked(args, automatic: bool = False, recording=None) -> int:
 
             with connect(args.dask or None):
                 result = identify_dask(source, **options)
-        result = with_passivity_warnings(result)
         if note:
             result = replace(result, options={**result.options, "streaming": note})
         if args.json:  # the document of the in-memory run, as cli_identify writes it
@@ -381,7 +378,6 @@ def cmd_batch(args) -> int:
     else:
         with connect(args.dask or None):
             result = identify_batch(args.data, read_options=read_options, **options)
-    result = with_batch_passivity_warnings(result)
     if args.json:
         from forcestate.version import __version__
 

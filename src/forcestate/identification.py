@@ -228,7 +228,8 @@ class Identification:
         The options the identification ran with: every key of :data:`OPTION_DEFAULTS`,
         ``engine`` one of :data:`ENGINES`.
     warnings : tuple of str
-        Warnings from the data, the estimator and the fit.
+        Warnings from the data, the estimator and the fit, last those of a negative
+        stiffness, damping or friction (:func:`forcestate.model.passivity_warnings`).
     uncertainty : Uncertainty or None
         Covariance of the fitted quantities.
     analysis : ErrorAnalysis or None

@@ -290,3 +290,14 @@ def passivity_warnings(model: IdentifiedModel) -> list:
                 "passive joint (a force or motion channel of the wrong sign or sensitivity?)"
             )
     return out
+
+
+def without_passivity_warnings(warnings, model: IdentifiedModel) -> tuple:
+    """``warnings`` less the :func:`passivity_warnings` of ``model``.
+
+    For a result derived from another with a new model (the displacement objective's
+    refit, a joint fit's per-record view): the warnings about the old model's signs no
+    longer apply, and the new model's are added where the new result is built.
+    """
+    stale = set(passivity_warnings(model))
+    return tuple(message for message in warnings if message not in stale)

@@ -27,7 +27,13 @@ from forcestate.fit.separable import ShapeRange, default_shape_range, fit_separa
 from forcestate.fit.uncertainty import Uncertainty, batch_means_uncertainty
 from forcestate.forcemap import transmitted_force
 from forcestate.identification import Identification
-from forcestate.model import IdentifiedModel, Parameter, checked_shapes
+from forcestate.model import (
+    IdentifiedModel,
+    Parameter,
+    checked_shapes,
+    passivity_warnings,
+    without_passivity_warnings,
+)
 from forcestate.pipeline import identify
 from forcestate.terms import StateData, design_matrix, parse_terms, shape_names
 from forcestate.version import __version__
@@ -55,7 +61,8 @@ class JointIdentification:
     options : dict
         Options of the run.
     warnings : tuple of str
-        Warnings of the records and of the joint fit.
+        Warnings of the records and of the joint fit (the joint model's negative
+        coefficients, :func:`forcestate.model.passivity_warnings`; not the records' own).
     """
 
     model: IdentifiedModel
@@ -218,6 +225,7 @@ def identify_joint(
         for rec, (states, _) in zip(recordings, rows.parts, strict=True)
     )
     warnings = [f"{r.recording.source}: {w}" for r in records for w in r.warnings]
+    warnings += passivity_warnings(model)  # of the joint model, once (not per record)
     options = {
         "terms": "auto" if auto else list(names),
         "estimator": estimator,
@@ -389,4 +397,7 @@ def _record_view(recording, states, model, shape, map_bins) -> Identification:
         single.fit.n_excluded,
         single.fit.condition_number,
     )
-    return replace(single, model=model, fit=fit, transmitted_force=force_t)
+    # the record's own fit's negative coefficients are not the joint model's (those are
+    # the joint result's warnings)
+    warnings = without_passivity_warnings(single.warnings, single.model)
+    return replace(single, model=model, fit=fit, transmitted_force=force_t, warnings=warnings)

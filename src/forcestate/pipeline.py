@@ -61,7 +61,7 @@ from forcestate.fit.separable import (
 from forcestate.fit.uncertainty import Uncertainty, mass_sensitivity
 from forcestate.forcemap import force_state_map, masked_rms, transmitted_force
 from forcestate.identification import Identification
-from forcestate.model import IdentifiedModel, Parameter, checked_shapes
+from forcestate.model import IdentifiedModel, Parameter, checked_shapes, passivity_warnings
 from forcestate.pages import release_pages, small_pages
 from forcestate.planning import ErrorAnalysis, natural_frequency
 from forcestate.recording import Recording, check_recording
@@ -439,6 +439,7 @@ def _identification(recording, data, request, selection, solution, gain, cutoff)
         *fit_notes,
         *selection_warnings(selection, names, errors),
         *analysis.warnings(),
+        *passivity_warnings(model),  # last, as every engine's result (stream.result.finish)
     )
     return Identification(
         model=model,

@@ -46,7 +46,12 @@ import numpy as np
 
 from forcestate.errors import InputError
 from forcestate.fit.linear import fit_linear
-from forcestate.model import IdentifiedModel, Parameter
+from forcestate.model import (
+    IdentifiedModel,
+    Parameter,
+    passivity_warnings,
+    without_passivity_warnings,
+)
 from forcestate.terms import StateData, design_matrix, parse_terms, unit_of
 
 OBJECTIVES = ("equation", "displacement")
@@ -454,12 +459,13 @@ def with_displacement_objective(identification, *, iterations: int = DEFAULT_ITE
         edges=(old_map.displacement_edges, old_map.velocity_edges),
         min_count=old_map.min_count,
     )
-    warnings = (
-        *identification.warnings,
+    warnings = (  # the negative coefficients of the new model, not of the one refitted
+        *without_passivity_warnings(identification.warnings, model),
         "displacement objective: the coefficients minimise the compliance-filtered "
         "residual over every sample between the record's edges (a filtered residual has no "
         "low-velocity rows to drop: the sign-velocity fraction shapes the map only); no "
         "intervals are given for them",
+        *passivity_warnings(new_model),
     )
     options = {
         **identification.options,

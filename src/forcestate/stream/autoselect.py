@@ -39,6 +39,7 @@ import numpy as np
 
 from forcestate.errors import InputError
 from forcestate.fit.linear import NOISE_MULTIPLE
+from forcestate.model import passivity_warnings
 from forcestate.terms import get_term, parse_terms, shape_names
 
 __all__ = ["identify_auto", "library_of"]
@@ -230,14 +231,17 @@ def identify_auto(source, plan, *, library, observer_pieces, fit):
     sign = any(get_term(name).uses_sign for name in names)
     chosen = replace(plan, names=names, sign_fraction=plan.sign_velocity_fraction if sign else None)
     result = fit(chosen)
+    # the result's warnings end with the error analysis's and the negative coefficients'
+    # (stream.result.finish); the selection's go before them, as in memory
     analysis = () if result.analysis is None else tuple(result.analysis.warnings())
-    fitted = result.warnings[: len(result.warnings) - len(analysis)]
+    tail = (*analysis, *passivity_warnings(result.model))
+    fitted = result.warnings[: len(result.warnings) - len(tail)]
     noted = selection_warnings(selection, names, result.uncertainty)
     return replace(
         result,
         selection=selection,
         options={**result.options, "terms": "auto"},
-        warnings=(*fitted, *noted, *analysis),
+        warnings=(*fitted, *noted, *tail),
     )
 
 

@@ -27,13 +27,14 @@ from __future__ import annotations
 
 import logging
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from forcestate.errors import InputError
 from forcestate.fit.uncertainty import Uncertainty, batch_means_from_sums
 from forcestate.identification import Identification
+from forcestate.model import passivity_warnings
 from forcestate.stream import (
     DEFAULT_CACHE_BYTES,
     DEFAULT_CHUNK_SIZE,
@@ -283,7 +284,9 @@ class BatchIdentification:
         Batch-means uncertainty of the pooled coefficients over every record's batches
         (None when a record was fitted on the map).
     warnings : tuple of str
-        Warnings about the pooled fit (each record's own are in its ``warnings``).
+        Warnings about the pooled fit: its negative coefficients
+        (:func:`forcestate.model.passivity_warnings`; each record's own are in its
+        ``warnings``).
     """
 
     records: tuple[Identification, ...]
@@ -418,13 +421,14 @@ def identify_batch(
             n_used=pooled.n_used,
             n_total=sum(record.recording.n_samples for record in records),
         )
-    return BatchIdentification(
+    batch = BatchIdentification(
         tuple(records),
         pooled,
         dict(zip(pooled.names, (float(c) for c in coefficients), strict=True)),
         condition,
         errors,
-    )
+    )  # each record's negative coefficients are its own warnings (stream.result.finish)
+    return replace(batch, warnings=tuple(passivity_warnings(batch.model)))
 
 
 QUIET_LOGGERS = "distributed"  # this logger and its children, while connect() holds a client

@@ -23,7 +23,7 @@ from forcestate.fit.linear import FitStatistics, condition_of, fit_linear
 from forcestate.fit.uncertainty import Uncertainty, batch_bounds, batch_means_from_sums
 from forcestate.forcemap import ForceStateMap, grid_edges
 from forcestate.identification import Identification, RecordSummary, StateSummary
-from forcestate.model import IdentifiedModel, Parameter
+from forcestate.model import IdentifiedModel, Parameter, passivity_warnings
 from forcestate.planning import ErrorAnalysis, natural_frequency
 from forcestate.stream.source import FitSums
 from forcestate.terms import unit_of
@@ -367,13 +367,15 @@ def finish(
     fmap = _stream_map(plan, passes, model.mass.value)
     analysis = _stream_analysis(plan, passes.sums, model)
     record = _record(plan)
-    # in the in-memory order: data, estimator, design, friction, correlations, error analysis
+    # in the in-memory order: data, estimator, design, friction, correlations, error
+    # analysis, then the negative coefficients of a passive joint
     warnings = [*record.warnings, *plan.warnings]
     warnings += design_warnings(rank, stats.condition_number, len(plan.labels))
     warnings += friction_warnings(plan.names, passes.sums.velocity_reversals)
     warnings += correlation_warnings(errors)
     if analysis is not None:
         warnings += analysis.warnings()
+    warnings += passivity_warnings(model)
     size = plan.chunks[0][1] - plan.chunks[0][0] if chunk_size is None else chunk_size
     return Identification(
         model=model,
