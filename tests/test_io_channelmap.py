@@ -11,6 +11,7 @@ import pytest
 from forcestate import modulated_sine, simulate
 from forcestate.errors import InputError
 from forcestate.io import (
+    build_channel_map,
     file_record,
     load_channel_map,
     parse_channel_option,
@@ -183,3 +184,119 @@ def test_file_record_sha256(tmp_path):
         "bytes": 10,
         "role": "data",
     }
+
+
+@pytest.mark.parametrize(
+    ("unit", "role", "factor"),
+    [
+        ("MN", Role.FORCE, 1e6),  # mega: it used to be lower-cased to mN (1e9 off)
+        ("Mn", Role.FORCE, 1e6),  # its M is a prefix: mega, whatever the case of the n
+        ("mn", Role.FORCE, 1e-3),
+        ("KN", Role.FORCE, 1e3),  # K is no SI prefix: the harmless upper case of kN
+        ("kn", Role.FORCE, 1e3),
+        ("CM", Role.DISPLACEMENT, 1e-2),
+        ("mM", Role.DISPLACEMENT, 1e-3),
+        ("UM", Role.DISPLACEMENT, 1e-6),
+        ("M/S", Role.VELOCITY, 1.0),
+        ("M/S2", Role.ACCELERATION, 1.0),
+        ("G", Role.ACCELERATION, STANDARD_GRAVITY),  # a lone G is no prefix
+        ("LBF", Role.FORCE, POUND_FORCE),
+        ("MIN", "time", 60.0),  # 'in' takes no SI prefix: MIN is the minute
+        ("S", "time", 1.0),
+    ],
+)
+def test_unit_case_never_changes_a_prefix(unit, role, factor):
+    np.testing.assert_allclose(
+        scale_to_si(unit, role), factor, rtol=1e-12, atol=0, err_msg=f"{unit} as {role}"
+    )
+
+
+@pytest.mark.parametrize(
+    ("unit", "role", "readings"),
+    [
+        ("MM", Role.DISPLACEMENT, "'Mm' (mega-m) or 'mm' (milli-m)"),
+        ("Mm", Role.DISPLACEMENT, "'Mm' (mega-m) or 'mm' (milli-m)"),
+        ("MM/S", Role.VELOCITY, "'Mm/s' (mega-m/s) or 'mm/s' (milli-m/s)"),
+        ("MG", Role.ACCELERATION, "'Mg' (mega-g) or 'mg' (milli-g)"),
+        ("GN", Role.ACCELERATION, "'GN' (giga-N) or 'gn' (acceleration)"),
+        ("MS", "time", "'Ms' (mega-s) or 'ms' (milli-s)"),
+    ],
+)
+def test_a_case_with_two_readings_is_refused_naming_both(unit, role, readings):
+    """'MM' was read as mm, 'MV' as mV: lower-cased before the lookup, an SI prefix's
+    upper case (mega, giga) silently became another prefix."""
+    with pytest.raises(InputError) as error:
+        scale_to_si(unit, role, channel="LVDT")
+    assert str(error.value) == (
+        f"channel 'LVDT': unit '{unit}' is ambiguous: {readings}; write it in its exact case"
+    )
+
+
+def test_a_voltage_in_mega_case_is_refused_not_read_as_millivolts():
+    with pytest.raises(InputError, match=r"'MV' \(mega-V\) or 'mV' \(milli-V\)"):
+        scale_to_si("MV", Role.FORCE, sensitivity="2.25 mV/N")
+    np.testing.assert_allclose(
+        scale_to_si("mv", Role.FORCE, sensitivity="2.25 mv/N"),
+        1 / 2.25,
+        rtol=1e-12,
+        atol=0,
+        err_msg="mv is mV",
+    )
+
+
+def test_force_in_meganewton_read_from_a_csv_header(tmp_path):
+    sim = known()
+    path = tmp_path / "mn.csv"
+    rows = ["time,force [MN],displacement [mm]"]
+    for t, f, x in zip(sim.time, sim.force, sim.displacement, strict=True):
+        rows.append(f"{float(t)!r},{float(f / 1e6)!r},{float(x * 1e3)!r}")
+    path.write_text("\n".join(rows) + "\n")
+    recording = read_csv(path)
+    np.testing.assert_allclose(
+        recording.force, sim.force, rtol=1e-12, atol=0, err_msg="force from MN"
+    )
+    assert recording.channels[Role.FORCE].to_dict()["scale_to_si"] == 1e6
+    path.write_text(path.read_text().replace("[mm]", "[MM]"))
+    with pytest.raises(InputError) as error:
+        read_csv(path)
+    assert str(error.value) == (
+        f"{path}: channel 'displacement': unit 'MM' is ambiguous: 'Mm' (mega-m) or "
+        "'mm' (milli-m); write it in its exact case"
+    )
+
+
+def test_an_ambiguous_unit_after_the_colon_is_a_unit_not_part_of_the_name():
+    spec = parse_channel_option("displacement=LVDT:MM")
+    assert (spec.channel, spec.unit) == ("LVDT", "MM")
+
+
+def test_a_role_given_twice_on_the_command_line_is_refused(tmp_path):
+    """The last one used to win silently (N vs kN), or a second entry with no name
+    dropped the first one's name (then: missing column 'force')."""
+    for twice in (
+        ["force=Load:N", "force=Load:kN"],
+        ["force=Load:kN", "force=,sign=-1"],
+        ["force=Load", "displacement=LVDT:mm", "force=Load"],
+    ):
+        with pytest.raises(InputError) as error:
+            build_channel_map(None, twice)
+        assert str(error.value) == "--channel force given twice; give each role once", twice
+    rig = tmp_path / "rig.toml"
+    rig.write_text('[force]\nchannel = "Load cell"\nunit = "kN"\n')
+    merged = build_channel_map(rig, ["force=:N", "displacement=LVDT:mm"])
+    force = merged.get("force")  # the map's entry, overridden field by field
+    assert (force.channel, force.unit) == ("Load cell", "N")
+    assert merged.get("displacement").unit == "mm"
+
+
+def test_cli_refuses_a_repeated_channel_in_one_line(tmp_path, capsys):
+    from forcestate.cli import main
+
+    data = tmp_path / "daq.csv"
+    _daq_csv(data, known())
+    args = ["identify", str(data), "--mass", "1", "--terms", "k1", "--quiet"]
+    repeated = ["--channel", "force=Load cell:V", "--channel", "force=Load cell:mV"]
+    capsys.readouterr()
+    assert main([*args, *repeated]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["forcestate: error: --channel force given twice; give each role once"], err

@@ -286,3 +286,22 @@ def test_mat_with_a_damaged_element_tag_is_refused_in_one_line(tmp_path):
     message = str(info.value)
     assert str(path) in message and "\n" not in message, message
     assert "not a readable MAT file" in message, message
+
+
+def test_a_damaged_tdms_is_one_line_without_nptdms_log_lines(tmp_path, caplog):
+    """npTDMS logged (and its console handler printed) "[nptdms.reader WARNING] ..."
+    lines before the error; they are silenced during the read, and only then."""
+    import logging
+
+    path = tmp_path / "damaged.tdms"
+    path.write_bytes(b"TDSm" + bytes(range(200)))  # a lead-in, then nonsense
+    reader = logging.getLogger("nptdms.reader")
+    filters = list(reader.filters)
+    with caplog.at_level(logging.DEBUG):
+        with pytest.raises(InputError) as error:
+            read_tdms(path)
+        assert str(error.value) == f"{path}: no channels in the file"
+        assert [r for r in caplog.records if r.name.startswith("nptdms")] == []
+        assert reader.filters == filters  # the silence ends with the read
+        reader.warning("after the read")
+    assert [r.getMessage() for r in caplog.records] == ["after the read"]

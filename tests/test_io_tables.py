@@ -71,6 +71,8 @@ def test_csv_columns_round_trip(tmp_path, delimiter):
         ("force,,x\n1,2,3\n", "the header has an empty column name"),
         ("force,x\n1,2\n3\n", "row 3 has 1 cells, the header has 2"),
         ("force,x\n1,2\n3,abc\n", "channel 'x': non-numeric cell 'abc' in row 3"),
+        # Python's float() reads digit separators ('1_0' is 10): not a number in a CSV
+        ("force,x\n1,2\n3,1_0\n", "channel 'x': non-numeric cell '1_0' in row 3"),
     ],
 )
 def test_malformed_csv(tmp_path, text, message):
@@ -122,12 +124,35 @@ def test_npz_arrays_units_and_rate(tmp_path):
 
 
 @pytest.mark.parametrize(
+    "unit",
+    [np.bytes_(b"kN"), np.array(b"kN"), np.array([b"kN"]), np.array("kN"), np.array(["kN"])],
+    ids=["np.bytes_", "0-d S", "1-element S", "0-d U", "1-element U"],
+)
+def test_npz_unit_text_in_bytes_or_str(tmp_path, unit):
+    """A bytes unit used to be str(np.bytes_): "unknown unit 'b'kN''"."""
+    path = tmp_path / "rec.npz"
+    np.savez(path, force=FORCE, force_unit=unit)
+    assert _by_name(npz_table(path))["force"].unit == "kN"
+
+
+def test_npz_non_numeric_arrays_are_kept_unread_not_refused(tmp_path):
+    """A note or label array is listed as it is stored (the HDF5 and TDMS readers skip
+    what is not picked); it used to refuse the whole record."""
+    path = tmp_path / "rec.npz"
+    note = np.array(["hello"])
+    np.savez(path, force=FORCE, note=note, when=np.arange(3).astype("datetime64[s]"))
+    channels = _by_name(npz_table(path))
+    assert set(channels) == {"force", "note", "when"}
+    np.testing.assert_array_equal(channels["note"].values, note)
+    assert channels["when"].values.dtype.kind == "M"
+
+
+@pytest.mark.parametrize(
     ("arrays", "match"),
     [
         ({"force": FORCE, "sample_rate": np.array([1.0, 2.0])}, "'sample_rate' must be a single"),
         ({"force": FORCE, "fs": np.array("fast")}, "'fs' must be a single number"),
         ({"force": FORCE, "fs": np.array(np.nan)}, "sample_rate is NaN"),
-        ({"force": np.array(["a", "b"])}, "array has non-numeric dtype"),
         ({"force": np.ones((3, 4))}, r"must be one-dimensional, got shape \(3, 4\)"),
     ],
 )
@@ -180,6 +205,23 @@ def test_hdf5_datasets_units_and_rates(tmp_path):
     with h5py.File(path, "a") as handle:
         del handle.attrs["dt"]
     assert hdf5_table(path).sample_rate == 123.0  # a scalar dataset named fs
+
+
+def test_hdf5_one_element_datasets_are_channels_unless_rates(tmp_path):
+    """A 1-sample record said "no 1-D numeric datasets in the file": every one-element
+    array was taken for a scalar; only 0-d arrays and rate names are."""
+    path = tmp_path / "one.h5"
+    with h5py.File(path, "w") as handle:
+        for name in ("force", "displacement"):
+            handle.create_dataset(name, data=[1.5])
+        handle.create_dataset("fs", data=[200.0])  # a rate in a one-element array
+        handle.create_dataset("gain", data=2.0)  # 0-d: a scalar, no channel
+    table = hdf5_table(path)
+    assert table.names() == ["displacement", "force"] and table.sample_rate == 200.0
+    np.testing.assert_array_equal(_by_name(table)["force"].values, [1.5])
+    with pytest.raises(InputError) as error:
+        read_recording(path)
+    assert str(error.value) == f"{path}: only 1 samples; at least 16 are needed"
 
 
 def test_hdf5_errors_and_attribute_text(tmp_path):

@@ -207,3 +207,41 @@ def test_time_base_equals_a_least_squares_line_and_the_checks_equal_plain_numpy(
     signs = np.where(centred > level, 1, np.where(centred < -level, -1, 0))
     signs = signs[signs != 0]
     assert validate.count_cycles(signal) == np.count_nonzero(np.diff(signs)) / 2.0
+
+
+def test_npz_unused_text_array_is_skipped_and_a_picked_one_refused(tmp_path):
+    """An unused string array refused the whole record ("channel 'note': array has
+    non-numeric dtype <U5"); now only a picked one is, with the same words."""
+    path = tmp_path / "rec.npz"
+    cols = columns()
+    np.savez(path, **cols, note=np.array("hello"), flags=np.zeros(3, bool))
+    recording = read_npz(path)
+    np.testing.assert_array_equal(recording.force, cols["force"], err_msg="force")
+    np.savez(path, **columns(force=known().force.astype(str)), note=np.array("hello"))
+    with pytest.raises(InputError) as error:
+        read_npz(path)
+    assert str(error.value) == f"{path}: channel 'force': array has non-numeric dtype <U32"
+    np.savez(path, **columns(), note=np.array("hello"))
+    with pytest.raises(InputError, match="channel 'note': array has non-numeric dtype <U5"):
+        read_npz(path, channels=["force=note"])
+    np.savez(path, **columns(displacement=known().displacement + 0j))
+    with pytest.raises(InputError, match="channel 'displacement': array has non-numeric dtype"):
+        read_npz(path)
+
+
+@pytest.mark.parametrize("factor", [1e-200, 2.0**-700, 1e-300, 1e140])
+def test_count_cycles_does_not_depend_on_the_unit(factor):
+    """A force scaled by 1e-200 counted 0 cycles (its squares underflowed)."""
+    from forcestate.io import validate
+
+    force = known().force
+    cycles = validate.count_cycles(force)
+    assert cycles >= 10
+    assert validate.count_cycles(force * factor) == cycles, factor
+    assert validate.check_cycles(force * factor, source="x", channel="force") == []
+
+
+def test_tiny_force_in_a_csv_is_refused_for_its_size_not_for_no_cycles(tmp_path):
+    cols = {k: v if k == "time" else v * 1e-200 for k, v in columns().items()}
+    with pytest.raises(InputError, match=r"peak displacement .* implausibly small"):
+        read_csv(write_csv(tmp_path / "tiny.csv", cols))

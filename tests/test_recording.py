@@ -73,3 +73,61 @@ def test_from_arrays_refuses_a_constant_channel_as_the_file_readers_do(dead):
     with pytest.raises(InputError, match="is constant") as info:
         Recording.from_arrays(sample_rate=100.0, **channels)
     assert f"channel '{dead}'" in str(info.value) and "\n" not in str(info.value)
+
+
+def _wave(n: int = 200) -> dict:
+    wave = np.sin(np.linspace(0.0, 20.0, n))
+    return {"force": wave, "displacement": 1e-3 * wave, "acceleration": -wave}
+
+
+@pytest.mark.parametrize(
+    ("role", "change", "message"),
+    [
+        ("force", lambda v: v + 1j * v, r"is complex \(complex128\)"),
+        ("force", lambda v: v + 0j, r"is complex \(complex128\)"),  # cast with a warning before
+        ("displacement", lambda v: v > 0, "is boolean"),
+        ("acceleration", lambda v: v.astype(str), "array has non-numeric dtype <U32"),
+        ("force", lambda v: list(v.astype(str)), "array has non-numeric dtype <U"),
+        ("force", lambda v: v * 1e200, r"values up to 1e\+200 overflow .* below 1e\+150"),
+        ("displacement", lambda v: v * 1e200, r"values up to 1e\+197 overflow"),
+        ("acceleration", lambda v: -v * 1e160, r"values up to 1e\+160 overflow"),
+    ],
+)
+def test_from_arrays_applies_the_readers_rules(role, change, message):
+    """Complex arrays were cut to their real part, bools and numeric text converted,
+    |values| of 1e200 let through to overflow in the fit (or fail naming no channel)."""
+    import warnings
+
+    channels = _wave()
+    channels[role] = change(channels[role])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no ComplexWarning on the way
+        with pytest.raises(InputError, match=message) as info:
+            Recording.from_arrays(sample_rate=100.0, **channels)
+    assert f"channel '{role}'" in str(info.value) and "\n" not in str(info.value)
+
+
+def test_from_arrays_takes_the_magnitude_limit_itself_and_ints():
+    channels = _wave()
+    limit = 1e150 * channels["force"] / np.abs(channels["force"]).max()
+    recording = Recording.from_arrays(sample_rate=100.0, **{**channels, "force": limit})
+    assert np.abs(recording.force).max() == 1e150
+    counts = np.round(1000 * channels["force"]).astype(np.int32)
+    recording = Recording.from_arrays(sample_rate=100.0, **{**channels, "force": counts})
+    np.testing.assert_array_equal(recording.force, counts.astype(float), err_msg="int force")
+
+
+@pytest.mark.parametrize(
+    ("start", "message"),
+    [
+        ("abc", "start time 'abc' is not a number"),
+        (None, "start time None is not a number"),
+        (float("nan"), "start time must be finite, got nan s"),
+        (float("inf"), "start time must be finite, got inf s"),
+    ],
+)
+def test_from_arrays_refuses_a_start_time_that_is_not_a_finite_number(start, message):
+    with pytest.raises(InputError) as info:
+        Recording.from_arrays(sample_rate=100.0, start_time=start, **_wave())
+    assert str(info.value) == f"<memory>: {message}"
+    assert Recording.from_arrays(sample_rate=100.0, start_time="2.5", **_wave()).start_time == 2.5

@@ -80,32 +80,67 @@ def check_recording(recording, *, caller: str) -> Recording:
 def check_signal(
     values, *, name: str, source: str | None = None, length: int | None = None
 ) -> np.ndarray:
-    """Return ``values`` as a finite 1-D float array or raise a one-line InputError."""
+    """Return ``values`` as a finite 1-D float array or raise a one-line InputError.
+
+    The file readers' rules: numbers only (complex, boolean, text and date arrays are
+    refused, not converted), finite, and no |value| above
+    :data:`forcestate.io.validate.MAX_MAGNITUDE` (whose squares overflow).
+    """
+    from forcestate.io.validate import MAX_MAGNITUDE, too_large
+
+    given = values if isinstance(values, np.ndarray) else np.asarray(values)
+    kind = given.dtype.kind
+    if kind == "c":
+        raise InputError(
+            f"is complex ({given.dtype}); a measured signal is real (pass its real part "
+            "if the imaginary one is noise)",
+            source=source,
+            channel=name,
+        )
+    if kind == "b":
+        raise InputError(
+            "is boolean; a measured signal is numbers (convert it if 0/1 is meant)",
+            source=source,
+            channel=name,
+        )
+    if kind not in "iufO":
+        raise InputError(f"array has non-numeric dtype {given.dtype}", source=source, channel=name)
     try:
-        array = np.asarray(values, dtype=float)
+        array = np.asarray(given, dtype=float)
     except (TypeError, ValueError):
         raise InputError("contains non-numeric values", source=source, channel=name) from None
     if array.ndim != 1:
         raise InputError(
             f"must be one-dimensional, got shape {array.shape}", source=source, channel=name
         )
-    # one reduction, no temporaries: the sum is finite when every value is (a sum that
-    # overflows on finite values falls through to the element-wise check, which passes)
-    with np.errstate(over="ignore", invalid="ignore"):
-        total = np.add.reduce(array)
-    bad = None if np.isfinite(total) else ~np.isfinite(array)
-    if bad is not None and bad.any():
+    # two reductions, no temporaries: min and max propagate NaN and inf
+    low, high = (float(array.min()), float(array.max())) if array.size else (0.0, 0.0)
+    if not (np.isfinite(low) and np.isfinite(high)):
+        bad = ~np.isfinite(array)
         where = np.flatnonzero(bad)
         raise InputError(
-            f"{bad.sum()} non-finite value(s) (NaN or inf), first at sample {where[0]}",
+            f"{where.size} non-finite value(s) (NaN or inf), first at sample {where[0]}",
             source=source,
             channel=name,
         )
+    if max(-low, high) > MAX_MAGNITUDE:
+        raise too_large(max(-low, high), source=source, channel=name)
     if length is not None and array.size != length:
         raise InputError(
             f"has {array.size} samples but the record has {length}", source=source, channel=name
         )
     return array
+
+
+def check_start_time(start_time, *, source: str | None = None) -> float:
+    """``start_time`` [s] as a finite float, else a one-line InputError."""
+    try:
+        start = float(start_time)
+    except (TypeError, ValueError):
+        raise InputError(f"start time {start_time!r} is not a number", source=source) from None
+    if not np.isfinite(start):
+        raise InputError(f"start time must be finite, got {start!r} s", source=source)
+    return start
 
 
 @dataclass(frozen=True)
@@ -232,7 +267,7 @@ class Recording:
         recording = cls(
             sample_rate=sample_rate,
             channels=channels,
-            start_time=float(start_time),
+            start_time=check_start_time(start_time, source=source),
             source=source,
             warnings=tuple(warnings),
         )

@@ -26,7 +26,8 @@ A rig's map is written once, in TOML::
 
 The same on the command line: ``--channel force=Load cell:mV,sensitivity=2.25 mV/N,sign=-1``
 (``ROLE=NAME[:UNIT][,KEY=VALUE...]``; an empty NAME keeps the default name).
-Command-line entries override the file's, field by field.
+Command-line entries override the file's, field by field; a role given twice on the
+command line is refused (as TOML refuses a table declared twice).
 """
 
 from __future__ import annotations
@@ -257,6 +258,8 @@ def build_channel_map(
     """Combine a map file (or ChannelMap, or dict), ``--channel`` options and a stated rate.
 
     Returns None when nothing was given (readers then use the roles' own names).
+    A role in ``channel_options`` twice is an InputError; one there and in the map is
+    the map's entry overridden field by field.
     """
     if channel_map is None:
         base = None
@@ -271,6 +274,11 @@ def build_channel_map(
     specs = [
         parse_channel_option(item) if isinstance(item, str) else item for item in channel_options
     ]
+    given = set()
+    for spec in specs:  # the last would silently win: refused, as a repeated --shape is
+        if spec.role in given:
+            raise InputError(f"--channel {spec.role} given twice; give each role once")
+        given.add(spec.role)
     if specs:
         extra = ChannelMap({spec.role: spec for spec in specs}, None, "--channel")
         base = extra if base is None else base.merged(extra)

@@ -226,7 +226,9 @@ def table_of_arrays(
     arrays, root_attrs, source: str, *, read=read_dataset, what: str = "datasets in the file"
 ) -> RawTable:
     """The raw 1-D numeric columns among a record's arrays: the rules of an HDF5 file's
-    datasets, which the streamed Zarr reader shares.
+    datasets, which the streamed Zarr reader shares.  A scalar (0-d) array, or a
+    one-element one named as a rate (``sample_rate``, ``fs``), is no channel; any other
+    one-element array is a channel of one sample.
 
     Parameters
     ----------
@@ -249,9 +251,10 @@ def table_of_arrays(
     for name, array, parent in arrays:
         if array.dtype.kind not in "biuf":
             continue
-        if array.size == 1:
-            scalars[name.rsplit("/", 1)[-1].lower()] = float(np.asarray(array[...]).ravel()[0])
-            continue
+        key = name.rsplit("/", 1)[-1].lower()
+        if array.size == 1 and (key in RATE_ATTRIBUTES or len(array.shape) == 0):
+            scalars[key] = float(np.asarray(array[...]).ravel()[0])
+            continue  # a 1-sample channel stays one (refused as too short, if picked)
         shape = array.shape
         if len(shape) != 1 and not (len(shape) == 2 and 1 in shape):
             continue

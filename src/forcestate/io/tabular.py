@@ -22,6 +22,7 @@ import zipfile
 import numpy as np
 
 from forcestate.errors import InputError
+from forcestate.io.hdf5 import text_of
 from forcestate.io.npzmap import mapped_npz
 from forcestate.io.raw import RawChannel, RawTable, finish
 from forcestate.recording import Recording
@@ -189,6 +190,8 @@ def csv_table(path) -> RawTable:
         values = np.empty(len(body))
         for i, row in enumerate(body):
             try:
+                if "_" in row[j]:  # float() takes Python's digit separators: '1_0' is 10
+                    raise ValueError(row[j])
                 values[i] = float(row[j])
             except ValueError:
                 raise InputError(
@@ -219,7 +222,14 @@ def read_csv(path, **options) -> Recording:
 
 
 def npz_table(path) -> RawTable:
-    """The raw arrays of an ``.npz`` file."""
+    """The raw arrays of an ``.npz`` file.
+
+    Numeric arrays are channels as float64; a non-numeric one (a note, a label) is kept
+    as it is stored, so a record that never picks it reads as the HDF5 and TDMS readers
+    read theirs, and one that does is refused when its values are checked
+    (:func:`forcestate.io.validate.finite_extremes`: "array has non-numeric dtype").
+    A ``<name>_unit`` array is text (str or bytes, 0-d or one element).
+    """
     source = str(path)
     try:
         arrays = mapped_npz(path)  # uncompressed members: views of the mapped file
@@ -238,7 +248,7 @@ def npz_table(path) -> RawTable:
     for key in list(arrays):
         value = arrays[key]
         if key.lower().endswith("_unit") and value.dtype.kind in "US":
-            units[key[: -len("_unit")].lower()] = str(value.reshape(-1)[0]) if value.size else ""
+            units[key[: -len("_unit")].lower()] = text_of(value)
             del arrays[key]
         elif key.lower() in RATE_NAMES:
             if value.dtype.kind not in "iuf" or value.size != 1:
@@ -247,10 +257,9 @@ def npz_table(path) -> RawTable:
             del arrays[key]
     channels = []
     for key, value in arrays.items():
-        if value.dtype.kind not in "biuf":
-            raise InputError(
-                f"array has non-numeric dtype {value.dtype}", source=source, channel=key
-            )
+        if value.dtype.kind not in "biuf":  # kept as it is: refused only if picked
+            channels.append(RawChannel(key, value, units.get(key.lower(), "")))
+            continue
         if value.ndim != 1 and not (value.ndim == 2 and 1 in value.shape):
             raise InputError(
                 f"must be one-dimensional, got shape {value.shape}", source=source, channel=key

@@ -8,6 +8,9 @@ unique).  The unit comes from the ``unit_string`` property, the sample rate from
 
 from __future__ import annotations
 
+import contextlib
+import logging
+
 import numpy as np
 
 from forcestate.errors import InputError
@@ -22,6 +25,54 @@ def _values(channel) -> np.ndarray:
     return data
 
 
+class _Silence(logging.Filter):
+    """Drops every record (npTDMS's own console lines during a read)."""
+
+    def filter(self, record) -> bool:
+        return False
+
+
+@contextlib.contextmanager
+def quiet_loggers(package: str):
+    """Nothing logged by ``package``'s loggers (``nptdms``, ``nptdms.reader``, ...) inside
+    the block: a filter of its own on each, removed afterwards (levels and handlers are
+    left alone, and overlapping blocks each remove only their own filter)."""
+    silence = _Silence()
+    known = list(logging.root.manager.loggerDict.items())  # placeholders included
+    loggers = [
+        logger
+        for name, logger in known
+        if name.split(".")[0] == package and isinstance(logger, logging.Logger)
+    ]
+    for logger in loggers:
+        logger.addFilter(silence)
+    try:
+        yield
+    finally:
+        for logger in loggers:
+            logger.removeFilter(silence)
+
+
+def _channels(tdms) -> list:
+    """The :class:`RawChannel` of every channel of a read ``TdmsFile``, group by group."""
+    channels = []
+    for group in tdms.groups():
+        for channel in group.channels():
+            props = channel.properties
+            increment = props.get("wf_increment")
+            rate = 1.0 / float(increment) if increment else None
+            channels.append(
+                RawChannel(
+                    f"{group.name}/{channel.name}",
+                    _values(channel),
+                    str(props.get("unit_string", props.get("NI_UnitDescription", "")) or ""),
+                    rate,
+                    float(props.get("wf_start_offset", 0.0) or 0.0),
+                )
+            )
+    return channels
+
+
 def tdms_table(path) -> RawTable:
     """The raw channels of a TDMS file."""
     source = str(path)
@@ -32,22 +83,8 @@ def tdms_table(path) -> RawTable:
             "reading TDMS needs npTDMS: pip install 'forcestate[io]'", source=source
         ) from None
     try:
-        tdms = TdmsFile.read(str(path))
-        channels = []
-        for group in tdms.groups():
-            for channel in group.channels():
-                props = channel.properties
-                increment = props.get("wf_increment")
-                rate = 1.0 / float(increment) if increment else None
-                channels.append(
-                    RawChannel(
-                        f"{group.name}/{channel.name}",
-                        _values(channel),
-                        str(props.get("unit_string", props.get("NI_UnitDescription", "")) or ""),
-                        rate,
-                        float(props.get("wf_start_offset", 0.0) or 0.0),
-                    )
-                )
+        with quiet_loggers("nptdms"):  # a damaged file: its warnings, then our one line
+            channels = _channels(TdmsFile.read(str(path)))
     except InputError:
         raise
     except Exception as exc:

@@ -5,6 +5,12 @@ time).  A channel whose unit has the dimension of its role converts by a factor;
 channel in volts (V, mV, uV) needs a sensitivity such as ``"10.2 mV/g"`` or
 ``"2.25 mV/N"``.  Spelling is forgiving: ``um``, ``µm`` and ``micron`` are the same,
 as are ``m/s^2``, ``m/s2``, ``m/s**2`` and ``m/s²``.
+
+Case: a unit is looked up in its exact case first (``MN`` is the meganewton, ``mN`` the
+millinewton).  Another case is accepted only when it cannot change an SI prefix: ``KN``
+is kN and ``mv`` is mV (``K`` and ``v`` are no prefixes), but ``MM`` could be Mm (mega)
+or mm (milli), ``MV`` MV or mV and ``GN`` giganewton or gn (standard gravity): those are
+refused in one line naming both readings, to be written in their exact case.
 """
 
 from __future__ import annotations
@@ -28,13 +34,14 @@ ROLE_DIMENSION = {
     "time": "time",
 }
 
-# normalised (lower-case) spelling -> (dimension, factor to SI)
+# each unit in its own case (after :func:`normalise_unit`) -> (dimension, factor to SI)
 UNITS = {
     # force [N]
-    "n": ("force", 1.0),
+    "N": ("force", 1.0),
     "newton": ("force", 1.0),
-    "mn": ("force", 1e-3),
-    "kn": ("force", 1e3),
+    "mN": ("force", 1e-3),
+    "kN": ("force", 1e3),
+    "MN": ("force", 1e6),
     "lbf": ("force", POUND_FORCE),
     "lb": ("force", POUND_FORCE),
     "kip": ("force", 1e3 * POUND_FORCE),
@@ -70,9 +77,9 @@ UNITS = {
     "in/s^2": ("acceleration", INCH),
     "ft/s^2": ("acceleration", FOOT),
     # voltage [V]
-    "v": ("voltage", 1.0),
-    "mv": ("voltage", 1e-3),
-    "uv": ("voltage", 1e-6),
+    "V": ("voltage", 1.0),
+    "mV": ("voltage", 1e-3),
+    "uV": ("voltage", 1e-6),
     # time [s]
     "s": ("time", 1.0),
     "sec": ("time", 1.0),
@@ -80,43 +87,94 @@ UNITS = {
     "us": ("time", 1e-6),
     "min": ("time", 60.0),
 }
+# the SI prefixes by symbol (µ written u), and the metric units one may precede, by their
+# lower-case spelling: a spelling that starts with a prefix letter followed by one of
+# them reads as that prefix, whatever the table holds in another case ('MM': mega-m)
+SI_PREFIXES = {
+    **{"Y": "yotta", "Z": "zetta", "E": "exa", "P": "peta", "T": "tera", "G": "giga"},
+    **{"M": "mega", "k": "kilo", "h": "hecto", "d": "deci", "c": "centi", "m": "milli"},
+    **{"u": "micro", "n": "nano", "p": "pico", "f": "femto", "a": "atto", "z": "zepto"},
+    "y": "yocto",
+}
+PREFIXED_UNITS = {"n": "N", "m": "m", "s": "s", "v": "V", "g": "g", "m/s": "m/s", "m/s^2": "m/s^2"}
 
 SI_SPELLING = {"force": "N", "length": "m", "velocity": "m/s", "acceleration": "m/s^2"}
 SI_SPELLING.update({"voltage": "V", "time": "s"})
 
 
 def normalise_unit(unit: str) -> str:
-    """A canonical lower-case spelling of ``unit`` (``"µm"`` -> ``"um"``, ``"m/s²"`` -> ...)."""
-    text = str(unit).strip().lower()
+    """A canonical spelling of ``unit`` in its own case (``"µm"`` -> ``"um"``,
+    ``"m/s²"`` -> ``"m/s^2"``); ``""`` for SI (``""``, ``"-"``, ``"none"``, ``"SI"``, ``"EU"``)."""
+    text = str(unit).strip()
     for micro in ("µ", "μ"):
         text = text.replace(micro, "u")
     text = text.replace("²", "^2").replace("**", "^").replace(" ", "")
-    text = re.sub(r"/s2$", "/s^2", text)
-    text = re.sub(r"/sec", "/s", text)
-    text = text.replace("meter", "m").replace("metre", "m")
-    if text in ("", "-", "none", "si", "eu"):
+    text = re.sub(r"/s2$", "/s^2", text, flags=re.IGNORECASE)
+    text = re.sub(r"/sec", "/s", text, flags=re.IGNORECASE)
+    text = re.sub(r"met(er|re)", "m", text, flags=re.IGNORECASE)
+    if text.lower() in ("", "-", "none", "si", "eu"):
         return ""
     return text
 
 
+def _reading(spelling: str) -> str:
+    """``'mm' (milli-m)``: a unit spelling with its prefix named, for a message."""
+    prefix, rest = spelling[:1], spelling[1:]
+    if prefix in SI_PREFIXES and rest.lower() in PREFIXED_UNITS:
+        return f"'{spelling}' ({SI_PREFIXES[prefix]}-{PREFIXED_UNITS[rest.lower()]})"
+    return f"'{spelling}' ({UNITS[spelling][0]})" if spelling in UNITS else f"'{spelling}'"
+
+
+def table_key(unit: str) -> tuple:
+    """(the table's spelling of ``unit`` or None, the readings that make it ambiguous).
+
+    The exact case first; else the one spelling equal but for case, unless the change
+    of case would change an SI prefix: a spelling that starts with a prefix letter
+    followed by a metric unit (``MM``, ``GN``, ``MV``) keeps that prefix, so only the
+    table's spellings with the same first letter qualify (``Mn`` -> MN, ``mn`` -> mN);
+    when none does, the readings are its prefixed one and the table's.
+    """
+    text = normalise_unit(unit)
+    if text in UNITS:
+        return text, ()
+    same = [key for key in UNITS if key.lower() == text.lower()]
+    prefix, rest = text[:1], text[1:].lower()
+    if prefix in SI_PREFIXES and rest in PREFIXED_UNITS:
+        kept = [key for key in same if key[0] == prefix]
+        if not kept and same:
+            return None, (prefix + PREFIXED_UNITS[rest], *same)
+        same = kept
+    if len(same) > 1:
+        return None, tuple(same)
+    return (same[0] if same else None), ()
+
+
 def unit_dimension(unit: str, *, source: str | None = None, channel: str | None = None):
-    """(dimension, factor to SI) of ``unit``; raises InputError for an unknown unit."""
-    key = normalise_unit(unit)
-    try:
-        return UNITS[key]
-    except KeyError:
+    """(dimension, factor to SI) of ``unit``; raises InputError for an unknown unit or a
+    spelling whose case leaves two readings (:func:`table_key`)."""
+    key, readings = table_key(unit)
+    if readings:
+        shown = " or ".join(_reading(spelling) for spelling in readings)
         raise InputError(
-            f"unknown unit '{unit}'; known: N, kN, lbf, m, mm, um, in, m/s, mm/s, in/s, "
+            f"unit '{unit}' is ambiguous: {shown}; write it in its exact case",
+            source=source,
+            channel=channel,
+        )
+    if key is None:
+        raise InputError(
+            f"unknown unit '{unit}'; known: N, kN, MN, lbf, m, mm, um, in, m/s, mm/s, in/s, "
             "m/s^2, g, V, mV (with a sensitivity), s, ms",
             source=source,
             channel=channel,
-        ) from None
+        )
+    return UNITS[key]
 
 
 def is_known_unit(unit: str) -> bool:
-    """True when ``unit`` is in the table (the empty string counts as SI)."""
-    key = normalise_unit(unit)
-    return key == "" or key in UNITS
+    """True when ``unit`` is in the table, or one of its spellings that
+    :func:`unit_dimension` refuses as ambiguous (the empty string counts as SI)."""
+    key, readings = table_key(unit)
+    return not normalise_unit(unit) or key is not None or bool(readings)
 
 
 def parse_sensitivity(value, unit: str | None = None, *, source=None, channel=None) -> tuple:

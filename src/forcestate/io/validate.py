@@ -7,6 +7,8 @@ the problem; warnings are returned as strings and end up in ``Recording.warnings
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from forcestate.errors import InputError
@@ -30,6 +32,17 @@ def _list_samples(indices: np.ndarray, limit: int = 5) -> str:
 
 
 MAX_MAGNITUDE = 1e150  # squares and products of larger values overflow float64
+NUMERIC_KINDS = "biuf"  # numpy dtype kinds a reader takes as numbers (bool as 0/1)
+
+
+def too_large(peak: float, *, source: str | None, channel: str) -> InputError:
+    """The error for a channel whose largest |value| ``peak`` exceeds ``MAX_MAGNITUDE``."""
+    return InputError(
+        f"values up to {peak:.3g} overflow double-precision sums of squares "
+        f"(|value| must stay below {MAX_MAGNITUDE:.0e}); a wrong unit or scale?",
+        source=source,
+        channel=channel,
+    )
 
 
 def finite_values(values, *, source: str, channel: str) -> np.ndarray:
@@ -39,7 +52,15 @@ def finite_values(values, *, source: str, channel: str) -> np.ndarray:
 
 def finite_extremes(values, *, source: str, channel: str) -> tuple:
     """(``values`` as a 1-D float array, its (min, max)) as :func:`finite_values` checks
-    them: the extremes come from that check, for the checks that need them next."""
+    them: the extremes come from that check, for the checks that need them next.
+
+    An array of another dtype than numbers (text, dates, complex) is refused as it is,
+    before any conversion (numeric text would otherwise be parsed, complex cut to its
+    real part).
+    """
+    dtype = getattr(values, "dtype", None)
+    if getattr(dtype, "kind", "f") not in NUMERIC_KINDS + "O":
+        raise InputError(f"array has non-numeric dtype {dtype}", source=source, channel=channel)
     try:
         array = np.asarray(values, dtype=float)
     except (TypeError, ValueError):
@@ -60,12 +81,7 @@ def finite_extremes(values, *, source: str, channel: str) -> tuple:
     nan = np.isnan(array)
     inf = np.isinf(array)
     if not (nan.any() or inf.any()) and array.size and np.abs(array).max() > MAX_MAGNITUDE:
-        raise InputError(
-            f"values up to {np.abs(array).max():.3g} overflow double-precision sums of squares "
-            f"(|value| must stay below {MAX_MAGNITUDE:.0e}); a wrong unit or scale?",
-            source=source,
-            channel=channel,
-        )
+        raise too_large(float(np.abs(array).max()), source=source, channel=channel)
     if nan.any() or inf.any():
         where = np.flatnonzero(nan | inf)
         raise InputError(
@@ -215,13 +231,21 @@ def count_cycles(values: np.ndarray) -> float:
     """Excitation cycles: zero crossings of the mean-removed signal, with hysteresis.
 
     A crossing is a change of side between consecutive samples more than a tenth of the
-    RMS from the mean; blocked passes, no temporaries the size of the record.
+    RMS from the mean; blocked passes, no temporaries the size of the record.  The count
+    does not depend on the unit: the squares of the RMS are summed scaled by the power of
+    two that brings the range near 1 (exactly, so the RMS of ordinary values is the same
+    bit for bit, and a force of 1e-200 N does not underflow to no cycles).
     """
     from forcestate.io.validate_kernels import centred_squares, sign_changes
 
     values = np.ascontiguousarray(values, dtype=float)
+    low, high = _extremes(values)
+    if not high > low:  # constant (or empty, NaN): no crossings
+        return 0.0
+    scale = math.ldexp(1.0, -math.frexp(high - low)[1])  # 1 for an infinite range
     mean = float(np.mean(values))
-    level = 0.1 * float(np.sqrt(centred_squares(values, mean) / values.size))
+    rms = float(np.sqrt(centred_squares(values, mean, scale) / values.size)) / scale
+    level = 0.1 * rms
     if level == 0.0:
         return 0.0
     changes, seen = sign_changes(values, mean, level)

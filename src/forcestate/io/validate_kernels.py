@@ -156,13 +156,17 @@ def rail_samples(values: np.ndarray, low: float, high: float) -> tuple:
     return (counts[0] if runs[0] else 0), (counts[1] if runs[1] else 0)
 
 
-def centred_squares(values: np.ndarray, mean: float) -> float:
-    """sum_k (values[k] - mean)^2 of ``values`` (shape (n_samples,)), in its unit squared."""
+def centred_squares(values: np.ndarray, mean: float, scale: float = 1.0) -> float:
+    """sum_k ((values[k] - mean) * scale)^2 of ``values`` (shape (n_samples,)), in its unit
+    squared times ``scale``^2 (a power of two keeps the sum exact but for the scaling, and
+    out of underflow for tiny values)."""
     totals = []
     centred = np.empty(min(BLOCK, values.size))
     for lo, hi in _blocks(values.size):
         block = centred[: hi - lo]
         np.subtract(values[lo:hi], mean, out=block)
+        if scale != 1.0:
+            np.multiply(block, scale, out=block)
         totals.append(float(np.dot(block, block)))
     return math.fsum(totals)
 
