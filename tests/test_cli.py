@@ -191,3 +191,125 @@ def test_python_dash_m_runs_the_same_command():
     )
     assert bad.returncode == 2
     assert len(bad.stderr.strip().splitlines()) == 1, bad.stderr
+
+
+def _run_into_closed_pipe(argv, cwd):
+    """``python -m forcestate ARGV`` with standard output a pipe whose reader has gone (as
+    ``| head`` after its line, or ``| true``): every write to it fails (EPIPE)."""
+    import os
+
+    read_end, write_end = os.pipe()
+    os.close(read_end)
+    try:
+        return subprocess.run(
+            [sys.executable, "-m", "forcestate", *map(str, argv)],
+            stdout=write_end,
+            stderr=subprocess.PIPE,
+            text=True,
+            cwd=cwd,
+            timeout=600,
+        )
+    finally:
+        os.close(write_end)
+
+
+@pytest.fixture(scope="module")
+def pipe_inputs(tmp_path_factory):
+    """Two small records (CSV) and a model identified from the first, for the pipe runs."""
+    from safety_support import write_csv
+
+    folder = tmp_path_factory.mktemp("pipe")
+    first = write_csv(folder / "rec.csv")
+    second = write_csv(folder / "rec2.csv")
+    model = folder / "model.json"
+    argv = ["identify", first, "--mass", "1", "--terms", "k1,b1", "--json", model, "--quiet"]
+    assert main([str(a) for a in argv]) == 0
+    return {"rec": first, "rec2": second, "model": model}
+
+
+SUMMARY_RUNS = {  # command -> (argv with {name} placeholders, the files it writes)
+    "simulate": (
+        "simulate --mass 1 --term k1=4000 --frequency 10 --amplitude 10 --cycles 6 --out s.csv",
+        ("s.csv",),
+    ),
+    "identify": (
+        "identify {rec} --mass 1 --terms k1,b1 --json i.json --map-csv m.csv",
+        ("i.json", "m.csv"),
+    ),
+    "identify streamed": (
+        "identify {rec} --mass 1 --terms k1,b1 --chunk-size 256 --json c.json",
+        ("c.json",),
+    ),
+    "identify joint": ("identify {rec} {rec2} --mass 1 --terms k1,b1 --json j.json", ("j.json",)),
+    "identify --json -": (
+        "identify {rec} --mass 1 --terms k1,b1 --json - --map-csv d.csv",
+        ("d.csv",),
+    ),
+    "reconstruct": ("reconstruct {model} {rec} --json r.json --out r.csv", ("r.json", "r.csv")),
+    "memory": ("memory {rec} --mass 1 --json mem.json", ("mem.json",)),
+    "batch": ("batch {rec} {rec2} --mass 1 --terms k1,b1 --json b.json", ("b.json",)),
+    "plan": ("plan --mass 1 --stiffness 4000 --json p.json", ("p.json",)),
+}
+
+
+@pytest.mark.parametrize("command", list(SUMMARY_RUNS))
+def test_a_closed_stdout_never_loses_the_outputs(command, pipe_inputs, tmp_path):
+    """B5: the reader of standard output gone (``| true``, ``| head -1``) must not undo the
+    outputs: every file is written whole, the exit code is 0 and stderr stays clean."""
+    template, written = SUMMARY_RUNS[command]
+    argv = template.format(**{k: str(v) for k, v in pipe_inputs.items()}).split()
+    done = _run_into_closed_pipe(argv, tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert "Traceback" not in done.stderr and "Exception ignored" not in done.stderr, done.stderr
+    for name in written:
+        path = tmp_path / name
+        assert path.is_file(), f"{command}: {name} lost when stdout's reader went away"
+        text = path.read_text()
+        if name.endswith(".json"):
+            assert json.loads(text), f"{command}: {name} is empty"
+        else:
+            assert len(text.splitlines()) > 2, f"{command}: {name} is incomplete"
+    assert not list(tmp_path.glob(".*.tmp")), "a staged temporary was left behind"
+
+
+class _OutputProbe:
+    """A standard output that notes, at its first write, whether the files exist."""
+
+    def __init__(self, paths):
+        self.paths, self.existed, self.text = paths, None, []
+
+    def write(self, text):
+        if self.existed is None:
+            self.existed = [path.is_file() for path in self.paths]
+        self.text.append(text)
+        return len(text)
+
+    def flush(self):
+        pass
+
+
+@pytest.mark.parametrize("command", ["identify", "plan"])
+def test_the_summary_is_printed_after_the_outputs_are_committed(
+    command, pipe_inputs, tmp_path, monkeypatch
+):
+    template, written = SUMMARY_RUNS[command]
+    argv = template.format(**{k: str(v) for k, v in pipe_inputs.items()}).split()
+    paths = [tmp_path / name for name in written]
+    argv = [str(tmp_path / a) if a in written else a for a in argv]
+    probe = _OutputProbe(paths)
+    monkeypatch.setattr(sys, "stdout", probe)
+    assert main(argv) == 0
+    assert probe.text, "no summary printed"
+    assert probe.existed == [True] * len(paths), "the summary came before the outputs"
+
+
+def test_batch_refuses_terms_auto_before_any_work(tmp_path, capsys):
+    """B11: pooling adds up statistics of one term list; ``--terms auto`` (a selection per
+    record) is refused at once, in one line saying why, before any record is read."""
+    missing = [tmp_path / "not-read-a.h5", tmp_path / "not-read-b.h5"]
+    argv = ["batch", *map(str, missing), "--mass", "1", "--terms", " auto ", "--json", "b.json"]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("forcestate: error:"), err
+    assert "--terms" in err[0] and "pooled" in err[0] and "term list" in err[0], err
+    assert not (tmp_path / "b.json").exists()

@@ -307,3 +307,88 @@ def test_cli_memory_dask_equals_serial(tmp_path, memory_records):
             np.testing.assert_allclose(
                 mine[key], theirs[key], rtol=1e-12, atol=0, err_msg=f"{theirs['file']} {key}"
             )
+
+
+def test_one_hysteretic_record_is_undetermined_not_hysteretic():
+    """B12: one record shows amplitude dependence, but rate independence (hysteresis) needs
+    two test frequencies: the verdict says so instead of 'hysteretic' against its warning."""
+    params, recs = bouc_wen_records([(3.0, 150.0)])
+    result = analyse_memory(recs, mass=params.m)
+    assert result.amplitude_test.significant and result.loss_stiffness.rate_test is None
+    assert result.kind == "undetermined" and result.memory_detected, result.summary()
+    assert any("two or more frequencies" in w for w in result.warnings), result.warnings
+    assert not any("'none'" in w for w in result.warnings), result.warnings
+    assert "memory: undetermined (chi-square tests at level 0.01)" in result.summary()
+
+
+def test_one_memoryless_record_warns_that_none_cannot_rule_out_linear_memory():
+    result = analyse_memory(records(PLAIN, 4, frequencies=(2.0,)), mass=MASS)
+    assert result.kind == "none" and not result.memory_detected, result.summary()
+    assert [w for w in result.warnings if w.startswith("a single record")], result.warnings
+
+
+def _loss(amplitude_p, rate_p, significance=0.01):
+    from forcestate.memory.loss import LossStiffnessCheck
+    from forcestate.memory.stats import DependenceTest
+
+    def test(name, p):
+        return None if p is None else DependenceTest(name, 1.0, 1, p, p < significance)
+
+    edges, cells = np.array([1e-4, 2e-4, 4e-4]), np.ones((2, 2))
+    return LossStiffnessCheck(
+        edges, cells, cells, test("loss_amplitude", amplitude_p), test("rate", rate_p), 0.0
+    )
+
+
+@pytest.mark.parametrize(
+    ("loss", "reason"),
+    [
+        (_loss(1e-9, 1e-4), "rejects the rate-independent form"),
+        (_loss(1e-9, None), "two or more frequencies"),
+        (_loss(0.5, 0.5), "does not change with amplitude"),
+        (_loss(None, None), "could not be compared"),
+    ],
+)
+def test_amplitude_dependence_without_hysteresis_is_undetermined(loss, reason):
+    """B12: 'hysteretic' only when the loss stiffness check shows it; otherwise the kind is
+    undetermined and the one warning says why (no verdict against its own warning)."""
+    from forcestate.memory.analysis import _decision
+    from forcestate.memory.stats import DependenceTest
+
+    amplitude = DependenceTest("amplitude", 300.0, 6, 1e-50, True)
+    kind, warnings = _decision(None, amplitude, None, loss)
+    assert kind == "undetermined", (kind, warnings)
+    assert len(warnings) == 1 and reason in warnings[0], warnings
+    confirmed = _loss(1e-9, 0.4)
+    assert confirmed.rate_independent_hysteresis
+    assert _decision(None, amplitude, None, confirmed) == ("hysteretic", [])
+
+
+def test_cli_memory_records_the_options_it_used(tmp_path, capsys):
+    """B12: the JSON records the significance level, the estimator asked for and each
+    test's estimator options and estimation block; the one-record warning fits any answer."""
+    _, recs = bouc_wen_records([(3.0, 150.0)])
+    path = tmp_path / "one.npz"
+    rec = recs[0]
+    np.savez(path, time=rec.time, **{r.value: ch.data for r, ch in rec.channels.items()})
+    out = tmp_path / "memory.json"
+    argv = ["memory", str(path), "--mass", "1", "--significance", "0.02", "--json", str(out)]
+    assert main([*argv, "--quiet"]) == 0
+    err = capsys.readouterr().err
+    assert "a single record tests amplitude dependence only" in err
+    assert "means nothing" not in err, err
+    data = json.loads(out.read_text())
+    assert data["kind"] == "undetermined" and data["memory_detected"] is True
+    options = data["options"]
+    assert options["significance"] == 0.02 == data["statistics"]["significance"]
+    assert options["estimator"] is None and options["mass"] == 1.0 and not options["fit_mass"]
+    assert options["amplitude_terms"] == ["preload", "k1", "b1", "k2", "k3", "b3"]
+    test = data["tests"][0]
+    assert test["estimator"] == "observer"  # acceleration and displacement measured
+    np.testing.assert_allclose(
+        test["estimator_options"]["test_frequency"],
+        test["frequency_hz"],
+        rtol=1e-12,
+        err_msg="the observer's design frequency [Hz]",
+    )
+    assert test["estimation"]["estimator"] == "observer" and test["estimation"]["gains"]

@@ -7,7 +7,6 @@ line on stderr with exit code 2.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from pathlib import Path
 
@@ -20,6 +19,8 @@ from forcestate.cli_checks import (
     PROBABILITY,
     SEED,
     Terminated,
+    say,
+    silence_stdout,
 )
 from forcestate.cli_identify import add_identify_parser
 from forcestate.cli_simulate import add_simulate_parser
@@ -65,7 +66,7 @@ def cmd_reconstruct(args) -> int:
         series = result.series()
         write_csv_rows(args.out, list(series), zip(*series.values(), strict=True))
     if not args.quiet:
-        print(result.summary())
+        say(result.summary())
     return 0
 
 
@@ -77,7 +78,7 @@ def cmd_plan(args) -> int:
     if args.json:
         write_json(args.json, plan.to_dict())
     if not args.quiet:
-        print(plan.summary())
+        say(plan.summary())
     return 0
 
 
@@ -104,8 +105,8 @@ def cmd_demo(args) -> int:
         out, extra_sections=[Section("Table 1 and the noisy joint", text=text)], quiet=args.quiet
     )
     if not args.quiet:
-        print(text)
-        print(f"results written to {out}/ (report: {out / 'report.html'})")
+        say(text)
+        say(f"results written to {out}/ (report: {out / 'report.html'})")
     return 0
 
 
@@ -117,11 +118,12 @@ def cmd_memory(args) -> int:
 
     if (args.mass is None) == (not args.fit_mass):
         raise InputError("give exactly one of --mass KG and --fit-mass")
-    if len(args.data) == 1:
+    if len(args.data) == 1:  # true whatever the answer; the analysis's warnings fit it
         warn(
             [
-                "memory: a single record cannot show memory (give tests at several "
-                "frequencies or amplitudes); the answer 'no memory' means nothing here"
+                "memory: a single record tests amplitude dependence only: neither frequency "
+                "dependence (linear memory) nor a rate-independent loss (hysteresis) can be "
+                "shown without tests at several frequencies"
             ]
         )
     warn(duplicate_warnings(args.data, "memory"))
@@ -152,9 +154,9 @@ def cmd_memory(args) -> int:
     if args.report:
         atomic_write_text(args.report, memory_report_html(result))
     if not args.quiet:
-        print(result.summary())
+        say(result.summary())
         if offer is not None:
-            print(offer.summary())
+            say(offer.summary())
     return 0
 
 
@@ -258,12 +260,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _run(args) -> int:
-    """The command inside one output transaction, SIGTERM raising like SIGINT."""
+    """The command inside one output transaction, SIGTERM raising like SIGINT; its
+    summary printed once the transaction has committed (the outputs are on disk)."""
     from forcestate.cli_checks import (
         extension_warnings,
         input_digests,
         interruptible,
         output_transaction,
+        summary_after_commit,
         warn,
     )
     from forcestate.pages import small_pages
@@ -272,7 +276,7 @@ def _run(args) -> int:
         transaction = output_transaction(args)
         warn(extension_warnings(args))
         # record-sized arrays on small pages; the inputs' SHA-256 for --json hashed meanwhile
-        with transaction, small_pages(), input_digests(args):
+        with summary_after_commit(), transaction, small_pages(), input_digests(args):
             return args.func(args)
 
 
@@ -301,8 +305,9 @@ def main(argv=None) -> int:
         print("forcestate: terminated (SIGTERM); no output written", file=sys.stderr)
         return 143
     except BrokenPipeError:
-        # the reader of our output went away (e.g. `| head`): stop quietly
-        sys.stdout = open(os.devnull, "w")
+        # the reader of standard output went away (e.g. `| head`) while `--json -` or
+        # `--out -` was written at the commit, the files already renamed: stop quietly
+        silence_stdout()
         return 0
     except OSError as exc:
         name = f" '{exc.filename}'" if exc.filename else ""

@@ -3,12 +3,17 @@
 Option types refuse a value outside its range where it is parsed (the range is in
 ``--help``); :func:`output_transaction` checks every output path of a command and
 stages its writes (:class:`forcestate.io.atomic.OutputTransaction`);
-:func:`interruptible` turns SIGTERM into an exception the CLI reports like SIGINT.
+:func:`interruptible` turns SIGTERM into an exception the CLI reports like SIGINT;
+:func:`say` holds a command's summary until its outputs are committed
+(:func:`summary_after_commit`), and a reader of standard output that went away (a
+broken pipe, ``| head``) never undoes the outputs.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextvars
+import io
 import math
 import os
 import signal
@@ -71,6 +76,26 @@ PLAN_STIFFNESS = number(1e-6, 1e15)  # [N/m]
 PLAN_DISPLACEMENT = number(1e-12, 10.0)  # [m]
 CHUNK = number(16, MAX_CHUNK, integer=True)
 SEED = number(0, 2**63 - 1, integer=True)
+
+
+def batch_terms(text: str) -> str:
+    """An argparse type: ``batch --terms``, a list of term names (``auto`` refused).
+
+    The pooled fit adds up every record's sufficient statistics of one term list; a
+    selection per record may choose different lists, which cannot be added up, and
+    would be found only after every record had been identified.
+    """
+    if [name.strip() for name in text.split(",") if name.strip()] == ["auto"]:
+        raise argparse.ArgumentTypeError(
+            "'auto' cannot be pooled: batch adds up every record's fit statistics of one "
+            "term list, and each record's own selection may choose a different one; give "
+            "the terms (e.g. those 'forcestate identify RECORD --terms auto' chooses), or "
+            "select on all records at once with 'forcestate identify A B ... --terms auto'"
+        )
+    return text
+
+
+batch_terms.describe = lambda: "comma-separated term names (not auto)"
 
 
 def ranged(help_text: str, kind) -> str:
@@ -225,6 +250,61 @@ def shape_values(args) -> dict:
             )
         check_shape_value(name, value, source="--shape")
     return shape
+
+
+_PENDING_SUMMARY = contextvars.ContextVar("forcestate_pending_summary", default=None)
+
+
+def silence_stdout() -> None:
+    """Standard output goes to the null device from here on: its reader went away.
+
+    The descriptor itself is redirected (not only ``sys.stdout`` replaced), so the text
+    still buffered and every later write, also the interpreter's flush at exit, succeed.
+    """
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, sys.stdout.fileno())
+    except (AttributeError, ValueError, OSError, io.UnsupportedOperation):
+        sys.stdout = open(os.devnull, "w")  # no descriptor: a stand-in
+    finally:
+        os.close(devnull)
+
+
+def print_stdout(text: str) -> None:
+    """Print ``text`` on standard output; a reader that went away is not an error."""
+    try:
+        print(text, flush=True)
+    except BrokenPipeError:
+        silence_stdout()
+
+
+def say(text: str, *, now: bool = False) -> None:
+    """Print a command's ``text`` on standard output once its outputs are on disk.
+
+    Inside :func:`summary_after_commit` the text waits until the run's output
+    transaction has committed; ``now`` prints at once (a note before long work).  A
+    broken pipe never raises: the run goes on and writes its outputs.
+    """
+    pending = _PENDING_SUMMARY.get()
+    if pending is None or now:
+        print_stdout(text)
+    else:
+        pending.append(text)
+
+
+@contextmanager
+def summary_after_commit():
+    """While inside, :func:`say` holds its texts; they are printed when the block ends
+    without an exception (after the output transaction inside it has committed), and
+    dropped with an error (no output was written)."""
+    pending = []
+    token = _PENDING_SUMMARY.set(pending)
+    try:
+        yield
+    finally:
+        _PENDING_SUMMARY.reset(token)
+    for text in pending:
+        print_stdout(text)
 
 
 class Terminated(BaseException):

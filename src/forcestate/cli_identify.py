@@ -11,6 +11,7 @@ from forcestate.cli_checks import (
     MASS,
     POSITIVE,
     duplicate_warnings,
+    say,
     shape_values,
     warn,
 )
@@ -106,7 +107,7 @@ def _identify_records(args) -> int:
     )
     _write_records_outputs(args, result)
     if not args.quiet:
-        print(result.summary())
+        say(result.summary())
     return 0
 
 
@@ -230,9 +231,9 @@ def cmd_identify(args) -> int:
     refinement = _refined(args, result, recording)
     _write_outputs(args, result, refinement)
     if not args.quiet:
-        print(result.summary())
+        say(result.summary())
         if refinement is not None:
-            print("\n" + refinement.summary())
+            say("\n" + refinement.summary())
     return 0
 
 

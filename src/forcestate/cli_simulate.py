@@ -12,6 +12,7 @@ from forcestate.cli_checks import (
     POSITIVE,
     SEED,
     key_values,
+    say,
 )
 from forcestate.errors import InputError
 
@@ -74,7 +75,7 @@ def _simulate_model(args) -> int:
     }
     write_csv_rows(args.out, list(columns), zip(*columns.values(), strict=True))
     if not args.quiet:
-        print(f"simulated {force.size} samples at {rate:g} Hz; wrote {args.out}")
+        say(f"simulated {force.size} samples at {rate:g} Hz; wrote {args.out}")
     return 0
 
 
@@ -146,7 +147,7 @@ def cmd_simulate(args) -> int:
     )
     _write_recording(Path(args.out), recording)
     if not args.quiet:
-        print(f"wrote {recording.n_samples} samples at {rate:g} Hz to {args.out}")
+        say(f"wrote {recording.n_samples} samples at {rate:g} Hz to {args.out}")
     return 0
 
 

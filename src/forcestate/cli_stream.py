@@ -15,7 +15,9 @@ from forcestate.cli_checks import (
     FRACTION,
     MASS,
     POSITIVE,
+    batch_terms,
     key_values,
+    say,
     shape_values,
     warn,
 )
@@ -265,7 +267,7 @@ def identify_chunked(args, automatic: bool = False, recording=None) -> int:
             note = f"streaming: {args.data} {what} {size / 2**30:.2f} GiB (over {limit:.3g} GiB), "
             note += how
         if not args.quiet:
-            print(note, flush=True)
+            say(note, now=True)
     try:
         if args.dask is None or args.estimator == "smoother":
             if args.dask is not None:
@@ -294,7 +296,7 @@ def identify_chunked(args, automatic: bool = False, recording=None) -> int:
     finally:
         source.close()
     if not args.quiet:
-        print(result.summary())
+        say(result.summary())
     return 0
 
 
@@ -383,7 +385,7 @@ def cmd_batch(args) -> int:
 
         write_json(args.json, {"forcestate_version": __version__, **result.to_dict()})
     if not args.quiet:
-        print(result.summary())
+        say(result.summary())
     return 0
 
 
@@ -415,7 +417,7 @@ def add_batch_parser(sub) -> None:
         "by chunk, other formats whole in their task",
     )
     bat.add_argument("--mass", type=MASS, required=True, help="mass M [kg]")
-    bat.add_argument("--terms", required=True, help="comma-separated term names, e.g. k1,b1,k3")
+    bat.add_argument("--terms", required=True, type=batch_terms, help="e.g. k1,b1,k3")
     bat.add_argument("--shape", action="append", metavar="NAME=VALUE", help="fixed shape parameter")
     bat.add_argument("--estimator", default="smoother", choices=("smoother", "observer"))
     bat.add_argument("--observer-gains", metavar="K1,K2[,K3]", help="explicit observer gains")

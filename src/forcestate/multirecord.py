@@ -20,12 +20,12 @@ import numpy as np
 from forcestate.errors import InputError
 from forcestate.estimation import States, estimate_states
 from forcestate.fit.consistency import band_gain, restore_states
-from forcestate.fit.linear import FitStatistics, fit_linear
+from forcestate.fit.linear import AUTO_GUARD_SAMPLES, FitStatistics, fit_linear
 from forcestate.fit.problem import fitted_parameter, jacobian, used_samples
 from forcestate.fit.selection import DEFAULT_LIBRARY, MEMORY_LIBRARY, Selection, select_terms
 from forcestate.fit.separable import ShapeRange, default_shape_range, fit_separable
 from forcestate.fit.uncertainty import Uncertainty, batch_means_uncertainty
-from forcestate.forcemap import transmitted_force
+from forcestate.forcemap import force_state_map, transmitted_force
 from forcestate.identification import Identification
 from forcestate.model import (
     IdentifiedModel,
@@ -39,6 +39,7 @@ from forcestate.terms import StateData, design_matrix, parse_terms, shape_names
 from forcestate.version import __version__
 
 JOINT_LIBRARY = (*DEFAULT_LIBRARY, *MEMORY_LIBRARY)
+MAP_MIN_COUNT = 3  # cells of a record's map with fewer samples are holes (as identify's)
 
 
 @dataclass(frozen=True)
@@ -189,7 +190,10 @@ def identify_joint(
     estimator : str
         State estimator of every record.
     sign_velocity_fraction : float
-        Low-velocity samples left out with friction terms (see ``identify``).
+        Samples with |x'| below this fraction of max |x'| are left out when a friction
+        term is a candidate or given, with the sample either side of each (the guard of
+        the term selection, whatever the terms): in the joint fit and in every record's
+        statistics and map alike.
     mass_uncertainty : float
         Stated relative uncertainty of a fixed mass (the selection's mass test).
     library : sequence of str
@@ -221,8 +225,8 @@ def identify_joint(
         names = selection.terms
     model, fit, errors, shape, free = _joint_fit(rows, names, shape, fit_mass, fixed_mass)
     records = tuple(
-        _record_view(rec, states, model, shape, map_bins)
-        for rec, (states, _) in zip(recordings, rows.parts, strict=True)
+        _record_view(rec, states, used, model, shape, map_bins, sign_velocity_fraction)
+        for rec, (states, used) in zip(recordings, rows.parts, strict=True)
     )
     warnings = [f"{r.recording.source}: {w}" for r in records for w in r.warnings]
     warnings += passivity_warnings(model)  # of the joint model, once (not per record)
@@ -231,6 +235,11 @@ def identify_joint(
         "estimator": estimator,
         "fit_mass": bool(fit_mass),
         "shape": {k: v for k, v in shape.items() if k not in free},
+        "sign_velocity_fraction": float(sign_velocity_fraction),
+        # every record's rows: the selection's mask (its wider guard) whatever the terms
+        "sign_velocity_guard_samples": AUTO_GUARD_SAMPLES,
+        "map_bins": list(np.broadcast_to(map_bins, (2,)).tolist()),
+        "map_min_count": MAP_MIN_COUNT,
         "mass_uncertainty": mass_uncertainty,
         "covariance": "batch-means",
         "restore_gain": bool(restore_gain),
@@ -359,7 +368,8 @@ def _joint_fit(rows: _StackedRows, names, shape, fit_mass: bool, fixed_mass: flo
     )
     model = _model(labels, coefficients, shape, free, errors, fit_mass, fixed_mass, names)
     force_t = target + (fixed_mass - model.mass.value) * acceleration
-    fit = _statistics(residual, force_t, 0, linear.statistics.condition_number)
+    n_excluded = rows.n_total - residual.size  # every record's samples the fit left out
+    fit = _statistics(residual, force_t, n_excluded, linear.statistics.condition_number)
     return model, fit, errors, shape, free
 
 
@@ -376,8 +386,16 @@ def _model(labels, coefficients, shape, free, errors, fit_mass, fixed_mass, name
     return IdentifiedModel(mass, parameters, tuple(names))
 
 
-def _record_view(recording, states, model, shape, map_bins) -> Identification:
-    """One record's Identification carrying the joint model and its fit on this record."""
+def _record_view(
+    recording, states, used, model, shape, map_bins, sign_velocity_fraction
+) -> Identification:
+    """One record's Identification carrying the joint model and its fit on this record.
+
+    Its fit statistics and force-state map are those of the samples the joint fit used of
+    this record (``used``: the joint fit's sign-velocity floor and guard), so the records'
+    sample counts add up to the joint fit's; the condition number is that of the joint
+    terms' design on those samples.
+    """
     single = identify(
         recording,
         mass=model.mass.value,
@@ -387,17 +405,33 @@ def _record_view(recording, states, model, shape, map_bins) -> Identification:
         restore_gain=False,
         uncertainty=False,
         map_bins=map_bins,
+        map_min_count=MAP_MIN_COUNT,
+        sign_velocity_fraction=sign_velocity_fraction,
     )
+    data = StateData(states.displacement, states.velocity, states.sample_rate)
     force_t = transmitted_force(recording.force, states.acceleration, model.mass.value)
     predicted = model.transmitted_force(states.displacement, states.velocity, states.sample_rate)
-    residual = (force_t - predicted)[single.used]
-    fit = _statistics(
-        residual,
-        force_t[single.used],
-        single.fit.n_excluded,
-        single.fit.condition_number,
+    residual = (force_t - predicted)[used]
+    design = design_matrix(model.terms, data, shape)[used]
+    condition = fit_linear(design, force_t[used], model.terms).statistics.condition_number
+    fit = _statistics(residual, force_t[used], int(used.size - used.sum()), condition)
+    force_map = force_state_map(
+        states.displacement,
+        states.velocity,
+        force_t,
+        bins=map_bins,
+        min_count=MAP_MIN_COUNT,
+        mask=used,
     )
     # the record's own fit's negative coefficients are not the joint model's (those are
     # the joint result's warnings)
     warnings = without_passivity_warnings(single.warnings, single.model)
-    return replace(single, model=model, fit=fit, transmitted_force=force_t, warnings=warnings)
+    return replace(
+        single,
+        model=model,
+        fit=fit,
+        transmitted_force=force_t,
+        force_map=force_map,
+        used=used,
+        warnings=warnings,
+    )

@@ -57,10 +57,19 @@ uncertainty moves every k_eff by about -omega^2 dM at once, so it is added to ea
 test's covariance and correlates the tests in the frequency test.
 
 Decision (``significance`` alpha, default 0.01): no significant frequency or
-amplitude dependence -> ``"none"``; frequency dependence explained by the linear
-memory model -> ``"linear"``; otherwise amplitude dependence -> ``"hysteretic"``;
-unexplained frequency dependence without amplitude dependence -> ``"linear"``
-with a warning.
+amplitude dependence -> ``"none"``; an amplitude-dependent, rate-independent loss
+stiffness (:mod:`forcestate.memory.loss`) -> ``"hysteretic"``; frequency dependence
+explained by the linear memory model -> ``"linear"``; amplitude dependence that neither
+explains -> ``"undetermined"``, with a warning saying why (the loss stiffness does not
+change with amplitude, its rate independence needs two test frequencies, or it is
+rejected): a nonlinearity the amplitude terms lack changes the map with amplitude as
+well; frequency dependence without amplitude dependence -> ``"linear"`` (with a warning
+when the one-state model does not explain it).  One record cannot show frequency
+dependence: ``"none"`` then comes with that warning.
+
+The result's ``options`` record what the analysis used (the mass or its fit, the
+estimator asked for, the level, the amplitude terms, the loss bands); each test records
+its estimator, the estimator's options and its ``estimation`` block as ``identify``'s.
 """
 
 from __future__ import annotations
@@ -72,6 +81,7 @@ from scipy.linalg import block_diag
 
 from forcestate.errors import InputError
 from forcestate.estimation import ESTIMATORS, estimate_states
+from forcestate.estimation.result import estimation_document
 from forcestate.forcemap import transmitted_force
 from forcestate.memory.linear import (
     JointMass,
@@ -81,9 +91,15 @@ from forcestate.memory.linear import (
     mass_sensitivity,
     model_planes,
 )
-from forcestate.memory.loss import LossStiffnessCheck, loss_check_over_tests
+from forcestate.memory.loss import (
+    DEFAULT_BANDS,
+    MIN_BAND_SAMPLES,
+    LossStiffnessCheck,
+    loss_check_over_tests,
+)
 from forcestate.memory.results import MemoryAnalysis, TestAnalysis
 from forcestate.memory.stats import (
+    ACF_THRESHOLD,
     DependenceTest,
     amplitude_chi2,
     chi2_test,
@@ -108,7 +124,7 @@ __all__ = [
 
 DEFAULT_SIGNIFICANCE = 0.01
 DEFAULT_AMPLITUDE_TERMS = ("preload", "k1", "b1", "k2", "k3", "b3")
-KINDS = ("none", "linear", "hysteretic")
+KINDS = ("none", "linear", "hysteretic", "undetermined")
 
 
 @dataclass(frozen=True)
@@ -121,6 +137,8 @@ class _Prepared:
     acceleration: np.ndarray
     used: np.ndarray
     estimator: str
+    estimator_options: dict[str, float]
+    estimation: dict[str, object]
 
 
 def _default_estimator(recording: Recording, fit_mass: bool = False) -> str:
@@ -154,7 +172,14 @@ def _prepare(
             "fewer than 32 samples after the estimator transient", source=recording.source
         )
     return _Prepared(
-        recording, states.displacement, states.velocity, states.acceleration, used, name
+        recording,
+        states.displacement,
+        states.velocity,
+        states.acceleration,
+        used,
+        name,
+        options,
+        estimation_document(states),
     )
 
 
@@ -225,6 +250,8 @@ def analyse_test(
         hac_lags=int(lags),
         n_used=int(u.sum()),
         estimator=prepared.estimator,
+        estimator_options=dict(prepared.estimator_options),
+        estimation=prepared.estimation,
     )
 
 
@@ -274,10 +301,22 @@ def analyse_memory(
     prepared = _prepare_all(jobs, parallel, quiet)
     warnings = []
     joint = None
+    options = {
+        "mass": None if mass is None else float(mass),
+        "fit_mass": mass is None,
+        "estimator": estimator,  # None: the default of each record (its tests' "estimator")
+        "significance": float(significance),
+        "amplitude_terms": list(terms),
+        "loss_bands": DEFAULT_BANDS,
+        "loss_min_band_samples": MIN_BAND_SAMPLES,
+        "covariance": "hac",  # Newey-West, Bartlett; bandwidth from the residual's ACF
+        "hac_acf_threshold": ACF_THRESHOLD,
+    }
     if mass is None:
-        joint, mass_warnings = _joint_mass(jobs, prepared, estimator, parallel)
+        joint, mass_warnings, mass_estimators = _joint_mass(jobs, prepared, estimator, parallel)
         warnings += mass_warnings
         joint_mass = joint.mass
+        options["mass_estimators"] = mass_estimators
     else:
         joint_mass = float(mass)
     tests = [
@@ -301,7 +340,7 @@ def analyse_memory(
     loss = loss_check_over_tests(
         prepared, used_masses, [t.frequency_hz for t in tests], significance
     )
-    kind, decision_warnings = _decision(freq_test, amp_test, model_test, loss)
+    kind, decision_warnings = _decision(freq_test, amp_test, model_test, loss, terms)
     return MemoryAnalysis(
         memory_detected=kind != "none",
         kind=kind,
@@ -314,14 +353,16 @@ def analyse_memory(
         loss_stiffness=loss,
         joint_mass=joint,
         warnings=tuple(warnings + decision_warnings),
+        options=options,
     )
 
 
 # ----------------------------------------------------------------------------- its steps
 def _joint_mass(
     jobs: list[tuple], prepared: list[_Prepared], estimator: str | None, parallel: bool
-) -> tuple[JointMass, list[str]]:
-    """One mass fitted over all tests (each on its mass-fit estimator's states), warnings."""
+) -> tuple[JointMass, list[str], list[str]]:
+    """One mass fitted over all tests (each on its mass-fit estimator's states), warnings,
+    and the estimator of each test's mass-fit states."""
     mass_prepared = list(prepared)
     if estimator is None:  # the mass fit's own estimator where it differs
         redo = [
@@ -344,7 +385,7 @@ def _joint_mass(
         raise InputError(
             f"the jointly fitted mass is {joint.mass:.4g} kg; give the mass with --mass"
         )
-    return joint, warnings
+    return joint, warnings, [prep.estimator for prep in mass_prepared]
 
 
 def _with_mass_uncertainty(
@@ -430,24 +471,62 @@ def _linear_memory(
     return model, chi2_test("linear_memory_fit", chi2, 2 * len(tests) - 4, significance)
 
 
+def _loss_verdict(loss: LossStiffnessCheck) -> str:
+    """Why the loss stiffness check does not show rate-independent hysteresis, a phrase."""
+    if loss.amplitude_test is None:
+        return "the loss stiffness could not be compared between amplitude bands"
+    if not loss.amplitude_test.significant:
+        return (
+            "the loss stiffness omega b_eff does not change with amplitude "
+            f"(p = {loss.amplitude_test.p_value:.3g})"
+        )
+    if loss.rate_test is None:
+        return (
+            "whether the loss stiffness is rate independent (hysteresis) needs tests at "
+            "two or more frequencies"
+        )
+    return (
+        "the loss stiffness rejects the rate-independent form omega c + H(amplitude) "
+        f"(p = {loss.rate_test.p_value:.3g})"
+    )
+
+
 def _decision(
     freq_test: DependenceTest | None,
     amp_test: DependenceTest,
     model_test: DependenceTest | None,
     loss: LossStiffnessCheck,
+    amplitude_terms=DEFAULT_AMPLITUDE_TERMS,
 ) -> tuple[str, list[str]]:
-    """The kind of memory (``none``, ``linear``, ``hysteretic``) and the caveats of the call."""
+    """The kind of dependence (:data:`KINDS`) and the caveats of the call, never at odds
+    with it: ``hysteretic`` only when the loss stiffness check shows it."""
     freq_dep = freq_test is not None and freq_test.significant
     linear_ok = freq_dep and model_test is not None and not model_test.significant
     if not freq_dep and not amp_test.significant:
+        if freq_test is None:  # one record: the frequency test cannot run
+            return "none", [
+                "a single record tests amplitude dependence only: 'none' does not rule "
+                "out linear memory, which changes the effective stiffness and damping "
+                "with frequency (give tests at several frequencies)"
+            ]
         return "none", []
     if loss.rate_independent_hysteresis:
         return "hysteretic", []
     if linear_ok:
         return "linear", []
     if amp_test.significant:
-        return "hysteretic", [
-            "amplitude dependence without a rate-independent loss stiffness (the loss "
-            "stiffness check is inconclusive or rejects omega c + H(amplitude))"
+        unexplained = (
+            "; no linear memory state explains the frequency dependence either" if freq_dep else ""
+        )
+        return "undetermined", [
+            f"the map depends on amplitude, but {_loss_verdict(loss)}{unexplained}: the "
+            "kind is undetermined, not shown to be hysteresis (a nonlinearity the "
+            f"amplitude terms {', '.join(amplitude_terms)} lack changes the map with "
+            "amplitude as well)"
         ]
-    return "linear", ["frequency dependence is not fully explained by one linear memory state"]
+    if model_test is None:  # fewer than 3 tests: the warning of the missing fit is given
+        return "linear", []
+    return "linear", [
+        "frequency dependence is not fully explained by one linear memory state "
+        f"(the model's planes against the measured ones: p = {model_test.p_value:.3g})"
+    ]

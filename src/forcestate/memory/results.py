@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -45,6 +45,10 @@ class TestAnalysis:
         Samples in the fit.
     estimator : str
         State estimator used.
+    estimator_options : dict
+        The options the estimator ran with (the observer's ``test_frequency`` [Hz]).
+    estimation : dict or None
+        The estimator's ``estimation`` block (noise levels, gains), as ``identify``'s JSON.
     """
 
     file: str
@@ -62,6 +66,8 @@ class TestAnalysis:
     hac_lags: int
     n_used: int
     estimator: str
+    estimator_options: dict[str, float] = field(default_factory=dict)
+    estimation: dict[str, object] | None = None
 
     def to_dict(self) -> dict:
         return {
@@ -82,6 +88,8 @@ class TestAnalysis:
             "hac_lags": self.hac_lags,
             "n_used": self.n_used,
             "estimator": self.estimator,
+            "estimator_options": dict(self.estimator_options),
+            "estimation": self.estimation,
         }
 
 
@@ -92,9 +100,12 @@ class MemoryAnalysis:
     Attributes
     ----------
     memory_detected : bool
-        Whether the map depends on frequency or amplitude beyond the uncertainties.
+        Whether the map depends on frequency or amplitude beyond the uncertainties
+        (``kind`` says whether memory explains it).
     kind : str
-        ``"none"``, ``"linear"`` or ``"hysteretic"``.
+        ``"none"``, ``"linear"``, ``"hysteretic"`` (a rate-independent loss stiffness
+        growing with amplitude), or ``"undetermined"`` (a dependence that neither linear
+        memory nor rate-independent hysteresis explains; the warnings say why).
     tests : tuple of TestAnalysis
         Per-record effective planes, in input order.
     frequency_test : DependenceTest or None
@@ -114,6 +125,10 @@ class MemoryAnalysis:
         The mass fitted jointly over all tests (when it was not given).
     warnings : tuple of str
         Anything the user should know.
+    options : dict
+        What the analysis used: the mass (or ``fit_mass`` and the mass fit's estimators),
+        the estimator asked for (None: each record's default), the significance level,
+        the amplitude terms, the loss-stiffness bands and the covariance.
     """
 
     memory_detected: bool
@@ -127,6 +142,7 @@ class MemoryAnalysis:
     loss_stiffness: LossStiffnessCheck | None = None
     joint_mass: JointMass | None = None
     warnings: tuple[str, ...] = ()
+    options: dict[str, object] = field(default_factory=dict)
 
     def to_dict(self) -> dict:
         out = {
@@ -145,6 +161,7 @@ class MemoryAnalysis:
             if self.loss_stiffness is None
             else self.loss_stiffness.to_dict(),
             "joint_mass": None if self.joint_mass is None else self.joint_mass.to_dict(),
+            "options": dict(self.options),
             "warnings": list(self.warnings),
         }
         if self.memory_detected and self.kind == "linear" and self.linear_memory is not None:
@@ -183,7 +200,7 @@ class MemoryAnalysis:
                 + ", ".join(f"{r:.3g}" for r in j.inertia_ratio)
                 + ")"
             )
-        lines.append(f"memory: {self.kind}")
+        lines.append(f"memory: {self.kind} (chi-square tests at level {self.significance:g})")
         m = self.linear_memory
         if m is not None:
             lines.append(
