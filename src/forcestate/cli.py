@@ -45,9 +45,10 @@ def cmd_reconstruct(args) -> int:
     from forcestate.io import read_recording, write_csv_rows, write_json
     from forcestate.io.options import input_files, input_options
     from forcestate.model import load_model
-    from forcestate.reconstruct import reconstruct
+    from forcestate.reconstruct import reconstruct, recorded_sign_velocity_fraction
 
     model, saved = load_model(args.model)
+    fraction = recorded_sign_velocity_fraction(saved, source=args.model)  # identify's mask
     args.estimator = args.estimator or (saved.get("options") or {}).get("estimator") or "observer"
     gains = observer_options(args)  # --observer-gains: refused unless the observer runs
     recording = read_recording(args.data, **input_options(args))
@@ -57,6 +58,7 @@ def cmd_reconstruct(args) -> int:
         estimator=args.estimator,
         estimator_options=gains,
         identified_ranges=saved.get("map"),
+        sign_velocity_fraction=fraction,
     )
     if args.json:
         inputs = input_files(args, ("model", args.model))
@@ -174,8 +176,12 @@ def _add_reconstruct_parser(sub) -> None:
     )
     rec.add_argument("--sample-rate", type=POSITIVE, help="fs [Hz] when the file has no time")
     add_input_options(rec)
-    rec.add_argument("--json", help="write the errors and provenance as JSON")
-    rec.add_argument("--out", help="write the time series as CSV")
+    rec.add_argument(
+        "--json",
+        help="write the errors (on identify's sample mask, from the model's "
+        "options.sign_velocity_fraction, and on all samples) and provenance as JSON",
+    )
+    rec.add_argument("--out", help="write the time series (with both sample masks) as CSV")
     rec.add_argument("--quiet", action="store_true")
     rec.set_defaults(func=cmd_reconstruct)
 
