@@ -198,9 +198,10 @@ def test_stream_with_velocity_channel_and_without_bias_state(noisy_recording, au
         workers=2,
         **options,
     )
-    # the observer without its bias state, given a velocity channel, leaves the figure 5 %
-    # below the true motion's (11.64 against 12.26 Hz): 6 % there, 2 % with the bias state
-    rtol = 0.02 if augmented else 0.06
+    # with a velocity channel each measurement corrects its own state: the figure is
+    # within 0.1 % of the true motion's (12.242 against 12.251 Hz without the bias state;
+    # 5 % below, 11.64 Hz, with the pole-placed gains this design replaced)
+    rtol = 0.02
     _assert_same(
         reference,
         streamed,

@@ -168,9 +168,9 @@ def _add_reconstruct_parser(sub) -> None:
     rec.add_argument("--estimator", help="state estimator (default: the model's)")
     rec.add_argument(
         "--observer-gains",
-        metavar="K1,K2[,K3]",
-        help="explicit continuous observer gains (as identify's); default: designed for "
-        "this record's test frequency",
+        metavar="K1,K2[,...]",
+        help="explicit continuous observer gains (as identify's: 3 or 2 values, 6 or 4 on a "
+        "record with a velocity channel); default: designed for this record's test frequency",
     )
     rec.add_argument("--sample-rate", type=POSITIVE, help="fs [Hz] when the file has no time")
     add_input_options(rec)

@@ -278,9 +278,14 @@ def _add_model_options(ide) -> None:
     )
     ide.add_argument(
         "--observer-gains",
-        metavar="K1,K2[,K3]",
-        help="explicit continuous observer gains (three with the bias state, two without); "
-        "default: the paper's rule (error dynamics at 3x the test frequency, 5 %% in 20 steps)",
+        metavar="K1,K2[,...]",
+        help="explicit continuous observer gains: on a displacement record K1,K2,K3 (> 0, "
+        "the error polynomial s^3 + K1 s^2 + K2 s + K3, with the bias state) or K1,K2 (without "
+        "it); on a displacement+velocity record 6 values (4 without the bias state), the "
+        "gains of rows x, x', bias by columns displacement, velocity, read row by row (as the "
+        "JSON estimation.gains); default: the paper's rule (error dynamics at 3x the test "
+        "frequency, 5 %% in 20 steps; with a velocity channel each channel corrects its own "
+        "state at the same poles)",
     )
 
 

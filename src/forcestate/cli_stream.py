@@ -342,7 +342,9 @@ def stream_inputs(args) -> list:
 
 
 def observer_options(args) -> dict:
-    """Explicit observer gains from ``--observer-gains K1,K2[,K3]``."""
+    """Explicit observer gains from ``--observer-gains``: K1,K2[,K3] for a displacement
+    channel, 4 or 6 values (row by row) for displacement and velocity
+    (:func:`forcestate.estimation.observer.observer_gains` checks them against the record)."""
     if args.observer_gains is None:
         return {}
     if args.estimator != "observer":
@@ -353,11 +355,14 @@ def observer_options(args) -> dict:
         raise InputError(
             f"--observer-gains '{args.observer_gains}' is not a list of numbers"
         ) from None
-    if len(gains) not in (2, 3) or not all(math.isfinite(g) and g > 0 for g in gains):
+    positive = len(gains) > 3 or all(g > 0 for g in gains)  # with velocity: any sign
+    if len(gains) not in (2, 3, 4, 6) or not all(math.isfinite(g) for g in gains) or not positive:
         raise InputError(
-            f"--observer-gains '{args.observer_gains}' must be two or three finite gains > 0"
+            f"--observer-gains '{args.observer_gains}' must be 3 finite gains > 0 (2 without "
+            "the bias state) for a displacement channel, or 6 finite gains (4 without it) "
+            "for displacement+velocity"
         )
-    return {"gains": gains, "augmented": len(gains) == 3}
+    return {"gains": gains, "augmented": len(gains) in (3, 6)}
 
 
 def cmd_batch(args) -> int:
@@ -418,7 +423,12 @@ def add_batch_parser(sub) -> None:
     bat.add_argument("--terms", required=True, help="comma-separated term names, e.g. k1,b1,k3")
     bat.add_argument("--shape", action="append", metavar="NAME=VALUE", help="fixed shape parameter")
     bat.add_argument("--estimator", default="smoother", choices=("smoother", "observer"))
-    bat.add_argument("--observer-gains", metavar="K1,K2[,K3]", help="explicit observer gains")
+    bat.add_argument(
+        "--observer-gains",
+        metavar="K1,K2[,...]",
+        help="explicit observer gains, as identify's (6 or 4 values on records with a "
+        "velocity channel)",
+    )
     add_fit_options(bat)
     bat.add_argument("--chunk-size", type=CHUNK, metavar="N", help="samples a chunk")
     bat.add_argument("--sample-rate", type=POSITIVE, help="fs [Hz] when the files have no time")

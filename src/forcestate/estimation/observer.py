@@ -16,6 +16,23 @@ the highest test frequency and to 5 % of its initial value in 20 time steps,
 i.e. poles at -sigma +- j omega_e and -sigma with omega_e = 3 * 2 pi f_max and
 sigma = ln(20) / (20 h).  Without the bias state the poles are -sigma +- j omega_e.
 
+With a measured velocity (outputs displacement and velocity) each measurement corrects
+its own state: the velocity and the bias are corrected by the velocity alone, with the
+paper's two-state filter one integration up (v' = a_m + eta, eta' = 0, y = x'_m; error
+poles -sigma +- j omega_e: gains 2 sigma and sigma^2 + omega_e^2), and the displacement
+by the displacement alone, with the decay rate of the rule (pole -sigma):
+
+    K = [[sigma, 0], [0, 2 sigma], [0, sigma^2 + omega_e^2]]   (rows x, x', eta;
+                                                               columns x_m, x'_m)
+
+so the error poles are those of the displacement-only design.  Without the bias state
+K = [[sigma, 0], [0, sigma]] (both poles -sigma).  A general pole placement with two
+outputs is not unique, and the one it used to pick (scipy's place_poles) fed the
+velocity innovation into the displacement with a gain of about -66 (at 1 kHz, 10 Hz):
+the first-order hold's error at every friction stick (where the acceleration jumps
+between samples) then moved the displacement estimate by up to 40 % of its amplitude
+(11 % RMS error where the displacement-only design has 0.17 %).
+
 The continuous observer is discretised exactly for inputs that are linear between
 samples (first-order hold) and applied as an IIR filter (scipy.signal.lfilter).
 A first-order hold integrates a sampled sinusoid with a relative gain error of
@@ -126,8 +143,11 @@ def observer_gains(
     decay_fraction, decay_steps : float
         The error decays to ``decay_fraction`` in ``decay_steps`` samples (paper: 5 %, 20).
     gains : array_like, optional
-        Explicit continuous gains K, shape (n_states,) or (n_states, n_outputs);
-        overrides the rule.
+        Explicit continuous gains K, overriding the rule: shape (n_states, n_outputs)
+        (rows x, x'[, eta], columns displacement[, velocity]) or those values flat, row
+        by row (the order of :meth:`ObserverGains.to_dict`'s ``gains``): 3 values (2
+        without the bias state) for a displacement, 6 (4) for a displacement and a
+        velocity.
 
     Returns
     -------
@@ -146,30 +166,20 @@ def observer_gains(
     a, b, c = _matrices(augmented, outputs)
     n = a.shape[0]
     if gains is not None:
-        k = np.asarray(gains, dtype=float)
-        if k.size != n * len(outputs):
-            raise InputError(f"explicit observer gains must have shape ({n}, {len(outputs)})")
-        k = k.reshape(n, len(outputs))
-        if k.shape != (n, len(outputs)):
-            raise InputError(f"explicit observer gains must have shape ({n}, {len(outputs)})")
-        if not np.all(np.isfinite(k)):
-            raise InputError(f"observer gains {_named(k)} must be finite")
+        k = _explicit_gains(gains, augmented, outputs)
     else:
         f_max = float(highest_frequency)
         if not f_max > 0:
             raise InputError("the highest test frequency must be positive")
         omega = frequency_factor * 2.0 * np.pi * f_max
         sigma = np.log(1.0 / decay_fraction) / (decay_steps / sample_rate)
-        poles = [complex(-sigma, omega), complex(-sigma, -omega)]
-        if augmented:
-            poles.append(-sigma)
         if len(outputs) == 1:
-            coeffs = np.real(np.poly(poles))[1:]
-            k = coeffs.reshape(n, 1)
+            poles = [complex(-sigma, omega), complex(-sigma, -omega)]
+            if augmented:
+                poles.append(-sigma)
+            k = np.real(np.poly(poles))[1:].reshape(n, 1)
         else:
-            # distinct real parts keep place_poles well posed with two outputs
-            spread = [complex(-sigma, omega), complex(-sigma, -omega), -1.1 * sigma][:n]
-            k = signal.place_poles(a.T, c.T, spread).gain_matrix.T
+            k = velocity_channel_gains(sigma, omega, augmented)
     closed = a - k @ c
     poles = _checked_poles(closed, k)
     inputs = np.hstack([b, k])
@@ -181,6 +191,63 @@ def observer_gains(
         )
     _check_discretised(k, sample_rate, ad, bd, dd)
     return ObserverGains(k, poles, augmented, sample_rate, outputs, ad, bd, cd, dd)
+
+
+def velocity_channel_gains(sigma: float, omega: float, augmented: bool = True) -> np.ndarray:
+    """Default gains K with displacement and velocity measured.
+
+    Each measurement corrects its own state (see the module docstring): the velocity
+    loop is the paper's two-state filter with error poles -sigma +- j omega, the
+    displacement loop has the pole -sigma; without the bias state both poles are -sigma.
+
+    Parameters
+    ----------
+    sigma : float
+        Decay rate of the error [1/s] (paper: ln(20) / (20 h)).
+    omega : float
+        Error-dynamics frequency [rad/s] (paper: 3 * 2 pi f_max).
+    augmented : bool
+        Include the accelerometer-bias state.
+
+    Returns
+    -------
+    ndarray, shape (3, 2) or (2, 2)
+        Rows x, x'[, eta]; columns displacement, velocity ([1/s], [1]; [1/s^2], [1/s];
+        [1/s^3], [1/s^2]).
+    """
+    if not augmented:
+        return np.array([[sigma, 0.0], [0.0, sigma]])
+    return np.array([[sigma, 0.0], [0.0, 2.0 * sigma], [0.0, sigma**2 + omega**2]])
+
+
+def _explicit_gains(gains, augmented: bool, outputs: tuple) -> np.ndarray:
+    """Explicit gains as an (n_states, n_outputs) array; an InputError in one line,
+    naming the count the channels need, when they do not fit."""
+    n, m = (3 if augmented else 2), len(outputs)
+    k = np.asarray(gains, dtype=float)
+    fits = k.size == n * m and (k.ndim <= 1 or k.shape == (n, m))
+    if not fits:
+        raise InputError(_count_message(k, outputs))
+    k = k.reshape(n, m)
+    if not np.all(np.isfinite(k)):
+        raise InputError(f"observer gains {_named(k)} must be finite")
+    return k
+
+
+def _count_message(given: np.ndarray, outputs: tuple) -> str:
+    """What explicit gains a record with these measured outputs takes, in one line."""
+    what = f"{given.size} values" if given.ndim <= 1 else f"shape {given.shape}"
+    if len(outputs) == 1:
+        return (
+            "observer gains for a displacement channel are 3 values k1,k2,k3 (with the bias "
+            f"state) or 2 values k1,k2 (without it, augmented=False); {what} given"
+        )
+    return (
+        "observer gains for displacement+velocity channels are 6 values (3 states x 2 "
+        "channels, row by row: x from displacement, x from velocity, x' from displacement, "
+        "x' from velocity, bias from displacement, bias from velocity) or 4 values (2 "
+        f"states x 2 channels, without the bias state, augmented=False); {what} given"
+    )
 
 
 # a discretised pole of a stable design may round to just above 1 for very stiff gains
