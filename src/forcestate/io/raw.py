@@ -232,12 +232,18 @@ def _checks(channels: dict, extremes: dict, rate: float, source: str, strict: bo
     """The warnings of the SI channels' checks (constant, clipped, cycles, kinematics,
     magnitudes), or the InputError of the first that fails; ``extremes`` by role."""
     warnings = []
+    measured = channels.get(Role.ACCELERATION)
     for role, channel in channels.items():
         validate.check_not_constant(
             channel.data, source=source, channel=channel.name, extremes=extremes[role]
         )
         warnings += validate.check_clipping(
-            channel.data, source=source, channel=channel.name, extremes=extremes[role]
+            channel.data,
+            source=source,
+            channel=channel.name,
+            extremes=extremes[role],
+            role=role,
+            acceleration=None if measured is None else measured.data,
         )
     force = channels[Role.FORCE]
     warnings += validate.check_cycles(force.data, source=source, channel=force.name)

@@ -19,6 +19,7 @@ TIME_JITTER_WARN = 0.01  # ... and that is worth a warning
 MIN_CYCLES = 2.0  # fewer excitation cycles than this cannot fill a force-state map
 FEW_CYCLES = 5.0
 CLIP_ERROR_FRACTION = 0.005  # samples stuck at the rails, fraction of the record
+REST_FRACTION = 0.5  # |x'' - mean| below this fraction of its RMS: the joint is at rest
 DISPLACEMENT_LIMITS = (1e-10, 1.0)  # plausible peak |x| of a joint [m]
 ACCELERATION_LIMITS = (1e-6, 1e5)  # plausible peak |x''| [m/s^2]
 KINEMATIC_ERROR = 4.0  # x'' and d^2x/dt^2 disagree by more than this factor: wrong units
@@ -198,13 +199,73 @@ def check_not_constant(
 
 
 def check_clipping(
-    values: np.ndarray, *, source: str, channel: str, extremes: tuple | None = None
+    values: np.ndarray,
+    *,
+    source: str,
+    channel: str,
+    extremes: tuple | None = None,
+    role: str | None = None,
+    acceleration: np.ndarray | None = None,
 ) -> list:
     """Samples stuck at the extreme values in flat runs mean a saturated sensor.
 
     Returns warnings for a few such samples; raises when more than
-    ``CLIP_ERROR_FRACTION`` of the record is at the rails.  ``extremes``: the channel's
-    (min, max) when already known (else computed).
+    ``CLIP_ERROR_FRACTION`` of the record is at the rails.  A rail is the channel's
+    minimum or maximum (within 1e-9 of its range); its samples count when two
+    neighbouring samples both sit on it.
+
+    A displacement (``role="displacement"``) may sit still at its extreme without a
+    saturated sensor: a stuck joint (stick-slip friction) holds it at the level where it
+    stopped, for as long as the force stays below the breakaway force.  The force keeps
+    changing through a stop as it does through a clipped plateau, so only the motion
+    tells the two apart, and the velocity is zero at a turning point either way; the
+    acceleration is not.  So a displacement's rail samples count only where the body is
+    seen moving:
+
+    - with the measured ``acceleration`` (the same samples) [m/s^2]: the rail samples
+      where |x'' - mean(x'')| exceeds ``REST_FRACTION`` of the RMS of x'' about its
+      mean, kept when two neighbouring samples are both on the rail and both moving.  A
+      clipped plateau hides a turning point, where the acceleration of an oscillation is
+      near its largest; a stop has x'' = 0 (the mean removes an accelerometer's bias).
+      Samples where the reading sits on the top quantisation step while the joint
+      creeps into its stop count too, as they did before: a few give a warning.
+    - without one: all of a rail's samples, when two or more separate excursions of
+      the displacement beyond its mid-range reach that rail.  A stuck joint stops at a
+      level that differs from stick to stick (as the peaks of a modulated excitation
+      differ), so it holds the extreme on one excursion; a sensor at its rail returns
+      the same value on every excursion beyond it.  A rail reached once is not counted:
+      without an acceleration it cannot be told from a stop (and a rail that cuts more
+      than a sliver off the largest swing cuts the neighbouring swings too).  A stop at
+      the same level on every cycle (constant-amplitude forcing, noise-free data) is
+      then taken for a rail.
+
+    A refusal stays one whatever ``strict`` elsewhere (``--lenient`` relaxes only the
+    magnitudes that suggest a wrong unit).
+
+    Parameters
+    ----------
+    values : ndarray, shape (n_samples,)
+        The channel's SI data.
+    source, channel : str
+        The file and the channel's name, for the messages.
+    extremes : tuple of float, optional
+        The channel's (min, max) when already known (else computed).
+    role : str, optional
+        The channel's role (a :class:`~forcestate.recording.Role` or its value); only
+        ``"displacement"`` changes the rule.
+    acceleration : ndarray, shape (n_samples,), optional
+        With a displacement: the measured acceleration of the same samples [m/s^2]
+        (not one derived from the displacement, which would be still where it is).
+
+    Returns
+    -------
+    list of str
+        One warning when some samples count but no more than ``CLIP_ERROR_FRACTION``.
+
+    Raises
+    ------
+    InputError
+        More than ``CLIP_ERROR_FRACTION`` of the samples (and at least 4) count.
     """
     from forcestate.io.validate_kernels import rail_samples
 
@@ -213,18 +274,64 @@ def check_clipping(
     # |x - rail| <= tolerance, one comparison each (every sample lies between the rails); a
     # rail counts when two neighbours both sit on it
     values = np.ascontiguousarray(values, dtype=float)
-    stuck = sum(rail_samples(values, low + tolerance, high - tolerance))
+    rails = (low + tolerance, high - tolerance)
+    stuck = rail_samples(values, *rails)
+    why = ""
+    if sum(stuck) and role == "displacement":
+        stuck, why = _displacement_rails(values, rails, stuck, acceleration)
+    stuck = sum(stuck)
     if stuck == 0:
         return []
     fraction = stuck / values.size
     if fraction > CLIP_ERROR_FRACTION and stuck >= 4:
         raise InputError(
             f"is clipped: {stuck} samples ({100 * fraction:.2g} %) sit at the extreme values "
-            f"{low:.6g} / {high:.6g}; the sensor or its range saturated",
+            f"{low:.6g} / {high:.6g}{why}; the sensor or its range saturated",
             source=source,
             channel=channel,
         )
     return [f"{source}: channel '{channel}' may be clipped ({stuck} samples at its extremes)"]
+
+
+def _displacement_rails(values, rails, stuck, acceleration) -> tuple:
+    """((upper, lower) rail samples of a displacement that count, the reason for the
+    message) by :func:`check_clipping`'s rule; ``stuck`` the (upper, lower) flat-run
+    counts of :func:`~forcestate.io.validate_kernels.rail_samples`."""
+    from forcestate.io.validate_kernels import moving_rail_samples, rail_excursions
+
+    low, high = rails
+    if acceleration is None:
+        reached = rail_excursions(values, low, high, 0.5 * (low + high))
+        counted = tuple(
+            count if visits >= 2 else 0 for count, visits in zip(stuck, reached, strict=True)
+        )
+        return counted, " on separate excursions"
+    acceleration = np.ascontiguousarray(acceleration, dtype=float)
+    if acceleration.shape != values.shape:
+        raise ValueError(
+            f"acceleration has shape {acceleration.shape}, the displacement {values.shape}"
+        )
+    mean, rms = _mean_and_rms(acceleration, _extremes(acceleration))
+    counted = moving_rail_samples(values, low, high, acceleration, mean, REST_FRACTION * rms)
+    return counted, " while the acceleration shows the joint moving"
+
+
+def _mean_and_rms(values: np.ndarray, extremes: tuple) -> tuple:
+    """(mean, RMS about the mean) of a non-empty contiguous float array whose (min, max)
+    are ``extremes``, in its unit; the RMS is 0.0 for a constant array.
+
+    The squares are summed scaled by the power of two that brings the range near 1
+    (exactly, so the RMS of ordinary values is the same bit for bit, and a force of
+    1e-200 N does not underflow to 0).
+    """
+    from forcestate.io.validate_kernels import centred_squares
+
+    low, high = extremes
+    mean = float(np.mean(values))
+    if not high > low:
+        return mean, 0.0
+    scale = math.ldexp(1.0, -math.frexp(high - low)[1])  # 1 for an infinite range
+    return mean, float(np.sqrt(centred_squares(values, mean, scale) / values.size)) / scale
 
 
 def count_cycles(values: np.ndarray) -> float:
@@ -236,15 +343,13 @@ def count_cycles(values: np.ndarray) -> float:
     two that brings the range near 1 (exactly, so the RMS of ordinary values is the same
     bit for bit, and a force of 1e-200 N does not underflow to no cycles).
     """
-    from forcestate.io.validate_kernels import centred_squares, sign_changes
+    from forcestate.io.validate_kernels import sign_changes
 
     values = np.ascontiguousarray(values, dtype=float)
     low, high = _extremes(values)
     if not high > low:  # constant (or empty, NaN): no crossings
         return 0.0
-    scale = math.ldexp(1.0, -math.frexp(high - low)[1])  # 1 for an infinite range
-    mean = float(np.mean(values))
-    rms = float(np.sqrt(centred_squares(values, mean, scale) / values.size)) / scale
+    mean, rms = _mean_and_rms(values, (low, high))
     level = 0.1 * rms
     if level == 0.0:
         return 0.0

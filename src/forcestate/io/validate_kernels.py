@@ -128,6 +128,33 @@ def worst_deviation(time: np.ndarray, step: float, start: float) -> tuple:
     return worst, where
 
 
+def _flagged_samples(n: int, flag) -> tuple:
+    """(count at the upper rail, count at the lower) of the samples ``flag`` marks, each
+    side's count kept only when two neighbours somewhere are both marked (else 0).
+
+    ``flag(lo, hi, side, out)`` writes the marks of samples ``lo:hi`` of side 0 (upper) or
+    1 (lower) into the bool array ``out``.  The neighbours are looked at only in blocks
+    with a mark, until a side's first pair is found.
+    """
+    counts = [0, 0]
+    runs = [False, False]
+    previous = [False, False]
+    size = min(BLOCK, n)
+    at, pair = np.empty(size, dtype=bool), np.empty(max(size - 1, 0), dtype=bool)
+    for lo, hi in _blocks(n):
+        m = hi - lo
+        for side in (0, 1):
+            flags = at[:m]
+            flag(lo, hi, side, flags)
+            count = int(np.count_nonzero(flags))
+            counts[side] += count
+            if count and not runs[side]:
+                np.logical_and(flags[1:], flags[:-1], out=pair[: m - 1])
+                runs[side] = bool((previous[side] and flags[0]) or pair[: m - 1].any())
+            previous[side] = bool(flags[-1])
+    return (counts[0] if runs[0] else 0), (counts[1] if runs[1] else 0)
+
+
 def rail_samples(values: np.ndarray, low: float, high: float) -> tuple:
     """Samples at or beyond the rails (``>= high`` and ``<= low``), each counted only when
     two neighbours somewhere sit on that rail: (count at the upper, count at the lower).
@@ -136,24 +163,76 @@ def rail_samples(values: np.ndarray, low: float, high: float) -> tuple:
     Buffers made once; the neighbours are looked at only in blocks with a sample on the
     rail, until a rail's first pair is found.
     """
-    counts = [0, 0]
-    runs = [False, False]
-    previous = [False, False]
+
+    def on_rail(lo, hi, side, out):
+        compare, rail = (np.greater_equal, high) if side == 0 else (np.less_equal, low)
+        compare(values[lo:hi], rail, out=out)
+
+    return _flagged_samples(values.size, on_rail)
+
+
+def moving_rail_samples(
+    values: np.ndarray, low: float, high: float, motion: np.ndarray, centre: float, level: float
+) -> tuple:
+    """Samples on a rail of ``values`` where ``|motion - centre| > level``, counted as
+    :func:`rail_samples` counts: (count at the upper, count at the lower), each kept only
+    when two neighbouring samples are both on that rail and both moving.
+
+    ``values`` and ``motion``: shape (n_samples,), ``motion`` a second channel of the same
+    samples (the acceleration of a displacement), ``centre`` and ``level`` in its unit.
+    ``motion`` is read only in blocks with a sample on the rail.
+    """
     size = min(BLOCK, values.size)
-    at, pair = np.empty(size, dtype=bool), np.empty(max(size - 1, 0), dtype=bool)
+    deviation, moving = np.empty(size), np.empty(size, dtype=bool)
+
+    def on_rail_moving(lo, hi, side, out):
+        compare, rail = (np.greater_equal, high) if side == 0 else (np.less_equal, low)
+        compare(values[lo:hi], rail, out=out)
+        if out.any():
+            m = hi - lo
+            np.subtract(motion[lo:hi], centre, out=deviation[:m])
+            np.abs(deviation[:m], out=deviation[:m])
+            np.greater(deviation[:m], level, out=moving[:m])
+            np.logical_and(out, moving[:m], out=out)
+
+    return _flagged_samples(values.size, on_rail_moving)
+
+
+def rail_excursions(values: np.ndarray, low: float, high: float, middle: float) -> tuple:
+    """How many separate excursions reach each rail: (upper, lower).
+
+    An upper excursion is a maximal run of samples ``> middle``; it reaches the rail when
+    one of its samples is ``>= high`` (lower: ``< middle`` and ``<= low``).  ``values``:
+    shape (n_samples,); ``low <= middle <= high`` in its unit (NaN is on no side).
+    Numbered by a cumulative sum of the excursions' starts within each block, carried
+    across blocks; buffers made once.
+    """
+    counts = [0, 0]
+    inside = [False, False]  # the block's last sample was beyond the middle
+    held = [False, False]  # ... and its excursion already reached the rail
+    size = min(BLOCK, values.size)
+    beyond, at, start = (np.empty(size, dtype=bool) for _ in range(3))
+    number = np.empty(size, dtype=np.int64)
+    sides = ((np.greater, np.greater_equal, high), (np.less, np.less_equal, low))
     for lo, hi in _blocks(values.size):
-        block = values[lo:hi]
-        m = hi - lo
-        for side, (compare, rail) in enumerate(((np.greater_equal, high), (np.less_equal, low))):
-            flags = at[:m]
-            compare(block, rail, out=flags)
-            count = int(np.count_nonzero(flags))
-            counts[side] += count
-            if count and not runs[side]:
-                np.logical_and(flags[1:], flags[:-1], out=pair[: m - 1])
-                runs[side] = bool((previous[side] and flags[0]) or pair[: m - 1].any())
-            previous[side] = bool(flags[-1])
-    return (counts[0] if runs[0] else 0), (counts[1] if runs[1] else 0)
+        block, m = values[lo:hi], hi - lo
+        for side, (outside, on, rail) in enumerate(sides):
+            outside(block, middle, out=beyond[:m])
+            on(block, rail, out=at[:m])
+            np.logical_not(beyond[: m - 1], out=start[1:m])
+            np.logical_and(start[1:m], beyond[1:m], out=start[1:m])
+            start[0] = beyond[0] and not inside[side]
+            np.cumsum(start[:m], out=number[:m])  # 0: the excursion going on at lo
+            reached = number[:m][at[:m]]
+            last = int(number[m - 1])
+            if reached.size:
+                counts[side] += 1 + int(np.count_nonzero(reached[1:] != reached[:-1]))
+                counts[side] -= bool(reached[0] == 0 and held[side])  # counted before lo
+                held[side] = bool(reached[-1] == last and beyond[m - 1])
+            else:
+                held[side] = held[side] and last == 0 and bool(beyond[m - 1])
+            inside[side] = bool(beyond[m - 1])
+    return counts[0], counts[1]
 
 
 def centred_squares(values: np.ndarray, mean: float, scale: float = 1.0) -> float:
