@@ -92,7 +92,7 @@ def main(argv=None) -> int:
             }
         )
         plain_records = test_records({"k1": K1, "b1": B1}, seed + 1000)
-        plain = analyse_memory(plain_records, mass=MASS)
+        plain = analyse_memory(plain_records, mass=MASS, estimator="observer")
         fitted = analyse_memory(plain_records)
         joint = fitted.joint_mass
         fit_rows.append(

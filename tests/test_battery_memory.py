@@ -36,7 +36,9 @@ def _print(capsys, lines):
 def test_linear_memory_is_detected_over_20_seeds(capsys):
     right, kappa_err, p_err = 0, [], []
     for seed in range(SEEDS):
-        result = analyse_memory(bench.test_records(MEMORY, seed), mass=bench.MASS)
+        result = analyse_memory(
+            bench.test_records(MEMORY, seed), mass=bench.MASS, estimator="observer"
+        )
         model = result.linear_memory
         if model is None:
             continue
@@ -64,7 +66,7 @@ def test_no_memory_is_reported_for_a_spring_damper_over_20_seeds(capsys):
     plain_right, fit_right, masses, z, p_values = 0, 0, [], [], []
     for seed in range(SEEDS):
         records = bench.test_records(PLAIN, seed + 1000)
-        plain = analyse_memory(records, mass=bench.MASS)
+        plain = analyse_memory(records, mass=bench.MASS, estimator="observer")
         p_values.append(plain.frequency_test.p_value)
         plain_right += bool(not plain.memory_detected and not plain.frequency_test.significant)
         fitted = analyse_memory(records)

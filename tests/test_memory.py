@@ -100,14 +100,18 @@ def test_memory_joint_detected_and_identified(memory_records):
     assert k_eff[0] < k_eff[1] < k_eff[2]
 
 
-def test_plain_joint_has_no_memory_and_consistent_planes(plain_records):
-    result = analyse_memory(plain_records, mass=MASS)
+@pytest.mark.parametrize("estimator", ["observer", None])
+def test_plain_joint_has_no_memory_and_consistent_planes(plain_records, estimator):
+    result = analyse_memory(plain_records, mass=MASS, estimator=estimator)
     assert not result.memory_detected and result.kind == "none", result.summary()
     assert "memory_model" not in result.to_dict()
     k = np.array([t.k_eff for t in result.tests])
     dk = np.array([t.k_eff_stderr for t in result.tests])
     assert np.all(np.abs(k - PLAIN["k1"]) < 4 * dk + 1e-3 * PLAIN["k1"])
-    assert result.frequency_test.p_value > 0.01
+    if estimator == "observer":  # at 100 samples a cycle its planes agree within their errors
+        assert result.frequency_test.p_value > 0.01
+    # the smoother's (the default's) differ by a few 1e-4 of the dynamic stiffness
+    assert result.frequency_test.effect < 1e-3, result.summary()
 
 
 def test_amplitude_dependent_hysteresis_is_hysteretic():
@@ -249,10 +253,12 @@ def test_mass_fitted_jointly_over_all_tests(plain_records):
     assert joint.inertia_ratio[0] < 0.01 < joint.inertia_ratio[2]
     # a memoryless joint is reported as memoryless with the mass fitted as well
     assert not result.memory_detected and result.kind == "none", result.summary()
-    assert result.frequency_test.p_value > 0.01
+    assert result.frequency_test.p_value > 0.01, result.summary()
+    # the smoother's planes (the default's) are off by up to 6e-4 of k1 at 100 samples a
+    # cycle and 0.4 % noise, several HAC errors (the observer's were within 4)
     k = np.array([t.k_eff for t in result.tests])
     dk = np.array([t.k_eff_stderr for t in result.tests])
-    assert np.all(np.abs(k - PLAIN["k1"]) < 4 * dk), (k, dk)
+    assert np.all(np.abs(k - PLAIN["k1"]) < 4 * dk + 1e-3 * PLAIN["k1"]), (k, dk)
 
 
 def test_joint_homogeneity_counts_shared_errors():
@@ -318,7 +324,7 @@ def test_one_hysteretic_record_is_undetermined_not_hysteretic():
     assert result.kind == "undetermined" and result.memory_detected, result.summary()
     assert any("two or more frequencies" in w for w in result.warnings), result.warnings
     assert not any("'none'" in w for w in result.warnings), result.warnings
-    assert "memory: undetermined (chi-square tests at level 0.01)" in result.summary()
+    assert "memory: undetermined (chi-square tests at level 0.01, " in result.summary()
 
 
 def test_one_memoryless_record_warns_that_none_cannot_rule_out_linear_memory():
@@ -373,6 +379,7 @@ def test_cli_memory_records_the_options_it_used(tmp_path, capsys):
     np.savez(path, time=rec.time, **{r.value: ch.data for r, ch in rec.channels.items()})
     out = tmp_path / "memory.json"
     argv = ["memory", str(path), "--mass", "1", "--significance", "0.02", "--json", str(out)]
+    argv += ["--estimator", "observer", "--margin", "0.02"]
     assert main([*argv, "--quiet"]) == 0
     err = capsys.readouterr().err
     assert "a single record tests amplitude dependence only" in err
@@ -381,10 +388,11 @@ def test_cli_memory_records_the_options_it_used(tmp_path, capsys):
     assert data["kind"] == "undetermined" and data["memory_detected"] is True
     options = data["options"]
     assert options["significance"] == 0.02 == data["statistics"]["significance"]
-    assert options["estimator"] is None and options["mass"] == 1.0 and not options["fit_mass"]
+    assert options["estimator"] == "observer" and options["mass"] == 1.0
+    assert not options["fit_mass"] and options["margin"] == 0.02
     assert options["amplitude_terms"] == ["preload", "k1", "b1", "k2", "k3", "b3"]
     test = data["tests"][0]
-    assert test["estimator"] == "observer"  # acceleration and displacement measured
+    assert test["estimator"] == "observer"
     np.testing.assert_allclose(
         test["estimator_options"]["test_frequency"],
         test["frequency_hz"],

@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 from forcestate.cli_checks import (
+    FRACTION,
     MASS,
     PLAN_DISPLACEMENT,
     PLAN_MASS,
@@ -131,6 +132,7 @@ def cmd_memory(args) -> int:
         "mass": None if args.fit_mass else args.mass,
         "estimator": args.estimator,
         "significance": args.significance,
+        "margin": args.margin,
         "quiet": args.quiet,
     }
     if args.dask is None:
@@ -192,12 +194,23 @@ def _add_memory_parser(sub) -> None:
     mem.add_argument("data", nargs="+", help="one recording per test")
     mem.add_argument("--mass", type=MASS, help="mass M [kg]")
     mem.add_argument("--fit-mass", action="store_true", help="fit the mass from the data")
-    mem.add_argument("--estimator", help="state estimator (default: observer, else smoother)")
+    mem.add_argument(
+        "--estimator", help="state estimator (default: smoother; observer: the paper's filter)"
+    )
     mem.add_argument(
         "--significance",
         type=PROBABILITY,
         default=0.01,
         help="level of the chi-square tests (0.01)",
+    )
+    mem.add_argument(
+        "--margin",
+        type=FRACTION,
+        default=0.01,
+        metavar="FRACTION",
+        help="equivalence margin: differences up to this fraction of the dynamic stiffness "
+        "|k_eff + i omega b_eff| (of the RMS force for the amplitude test) count as none "
+        "even when statistically significant (0.01; 0: the chi-square tests alone)",
     )
     mem.add_argument("--sample-rate", type=POSITIVE, help="fs [Hz] when the files have no time")
     add_input_options(mem)

@@ -56,6 +56,19 @@ seeds).  The planes are those of F - M x'' on the analysis states; the mass's
 uncertainty moves every k_eff by about -omega^2 dM at once, so it is added to each
 test's covariance and correlates the tests in the frequency test.
 
+Practical significance (``margin``, default 0.01): every test above counts only when its
+chi^2 is significant and the difference it measures is larger than the equivalence
+margin, relative to the joint's force: for the planes (frequency test, the linear memory
+model's planes) the largest |dk_eff + i omega db_eff| / |k_eff + i omega b_eff| over the
+tests; for the amplitude test the RMS force the two halves' maps differ by over the RMS
+F_T; for the loss stiffness the largest |h - mean h| (or model residual) over |K*|.  On a
+clean record the HAC errors are nearly zero, and the estimator's systematic error alone
+(noise-free spring-damper at 0.2, 2, 20 Hz: chi^2 1.1e5 on 4 dof with relative
+differences 1.4e-7) would otherwise be called memory.  Memory that changes the dynamic
+stiffness by less than the margin is reported as ``"none"``; 0 restores the chi-square
+tests alone.  Each test's JSON records its ``relative_difference``, ``margin`` and
+``statistically_significant``.
+
 Decision (``significance`` alpha, default 0.01): no significant frequency or
 amplitude dependence -> ``"none"``; an amplitude-dependent, rate-independent loss
 stiffness (:mod:`forcestate.memory.loss`) -> ``"hysteretic"``; frequency dependence
@@ -67,8 +80,12 @@ well; frequency dependence without amplitude dependence -> ``"linear"`` (with a 
 when the one-state model does not explain it).  One record cannot show frequency
 dependence: ``"none"`` then comes with that warning.
 
+The states come from the smoother by default (``identify``'s default): the paper's
+observer biases the damping (noise-free 3.98 of 5 N s/m at 0.2 Hz, -33.7 +- 1.9 at 0.4 %
+noise), it stays available as ``estimator="observer"``.
+
 The result's ``options`` record what the analysis used (the mass or its fit, the
-estimator asked for, the level, the amplitude terms, the loss bands); each test records
+estimator asked for, the level, the margin, the amplitude terms, the loss bands); each test records
 its estimator, the estimator's options and its ``estimation`` block as ``identify``'s.
 """
 
@@ -103,10 +120,12 @@ from forcestate.memory.stats import (
     DependenceTest,
     amplitude_chi2,
     chi2_test,
+    dynamic_stiffness,
     fit_plane,
     forcing_frequency,
     homogeneity_chi2,
     homogeneity_chi2_joint,
+    relative_plane_difference,
 )
 from forcestate.progress import progress
 from forcestate.recording import Recording
@@ -114,6 +133,7 @@ from forcestate.terms import parse_terms
 
 __all__ = [
     "DEFAULT_AMPLITUDE_TERMS",
+    "DEFAULT_MARGIN",
     "DEFAULT_SIGNIFICANCE",
     "KINDS",
     "MemoryAnalysis",
@@ -123,6 +143,7 @@ __all__ = [
 ]
 
 DEFAULT_SIGNIFICANCE = 0.01
+DEFAULT_MARGIN = 0.01
 DEFAULT_AMPLITUDE_TERMS = ("preload", "k1", "b1", "k2", "k3", "b3")
 KINDS = ("none", "linear", "hysteretic", "undetermined")
 
@@ -142,16 +163,13 @@ class _Prepared:
 
 
 def _default_estimator(recording: Recording, fit_mass: bool = False) -> str:
-    if fit_mass and "smoother" in ESTIMATORS:
-        # the observer's in-band state errors (about 1 % in x'' and 0.2 % in x at
-        # 0.4 % sensor noise) act as errors in variables on the nearly collinear
-        # columns x and x'' and bias a fitted mass low by 5-8 %; the smoother's are
-        # a few times smaller
+    """The smoother (``identify``'s default; see the module notes), else the observer; the
+    same for the mass fit (``fit_mass``): the observer's errors bias a fitted mass 5-8 % low."""
+    del fit_mass
+    if "smoother" in ESTIMATORS:
         return "smoother"
     if recording.acceleration is not None and recording.displacement is not None:
         return "observer"
-    if "smoother" in ESTIMATORS:
-        return "smoother"
     present = ", ".join(role.value for role in recording.motion_roles)
     raise InputError(
         f"needs acceleration and displacement channels (found {present}); "
@@ -210,8 +228,7 @@ def analyse_test(
     mass : float, optional
         Mass M [kg]; None fits it as a coefficient of the estimated acceleration.
     estimator : str, optional
-        State estimator; by default the observer when acceleration and displacement
-        are measured, else the smoother.
+        State estimator; by default the smoother (as ``identify``'s).
 
     Returns
     -------
@@ -262,6 +279,7 @@ def analyse_memory(
     estimator: str | None = None,
     significance: float = DEFAULT_SIGNIFICANCE,
     amplitude_terms=DEFAULT_AMPLITUDE_TERMS,
+    margin: float = DEFAULT_MARGIN,
     quiet: bool = True,
     parallel: bool = False,
 ) -> MemoryAnalysis:
@@ -275,12 +293,17 @@ def analyse_memory(
         Mass M [kg]; None fits one mass jointly over all tests (see the module notes)
         and uses it, with its uncertainty, for the memory analysis.
     estimator : str, optional
-        State estimator for every record (default: observer with acceleration and
-        displacement, else the smoother).
+        State estimator for every record (default: the smoother, as ``identify``'s;
+        ``"observer"`` is the paper's filter, which biases the damping).
     significance : float
         Level alpha of every test (0 < alpha < 1).
     amplitude_terms : str or sequence of str
         Memoryless terms compared between amplitude halves.
+    margin : float
+        Equivalence margin [-] (0 <= margin < 1): a difference is a dependence only when
+        it is statistically significant and larger than this fraction of the joint's
+        dynamic stiffness |k_eff + i omega b_eff| (of the RMS transmitted force for the
+        amplitude test); see the module notes.  0 judges on the chi-square tests alone.
     quiet : bool
         No progress bar (one is shown on a terminal otherwise).
     parallel : bool
@@ -296,22 +319,14 @@ def analyse_memory(
         raise InputError("give at least one test record")
     if not 0.0 < significance < 1.0:
         raise InputError(f"significance must be in (0, 1), got {significance}")
+    if not 0.0 <= margin < 1.0:
+        raise InputError(f"margin must be in [0, 1), got {margin}")
     terms = parse_terms(amplitude_terms)
     jobs = [(rec, estimator, forcing_frequency(rec.force, rec.sample_rate)) for rec in recordings]
     prepared = _prepare_all(jobs, parallel, quiet)
     warnings = []
     joint = None
-    options = {
-        "mass": None if mass is None else float(mass),
-        "fit_mass": mass is None,
-        "estimator": estimator,  # None: the default of each record (its tests' "estimator")
-        "significance": float(significance),
-        "amplitude_terms": list(terms),
-        "loss_bands": DEFAULT_BANDS,
-        "loss_min_band_samples": MIN_BAND_SAMPLES,
-        "covariance": "hac",  # Newey-West, Bartlett; bandwidth from the residual's ACF
-        "hac_acf_threshold": ACF_THRESHOLD,
-    }
+    options = _options(mass, estimator, significance, margin, terms)
     if mass is None:
         joint, mass_warnings, mass_estimators = _joint_mass(jobs, prepared, estimator, parallel)
         warnings += mass_warnings
@@ -329,17 +344,15 @@ def analyse_memory(
     used_masses = [joint_mass] * len(tests)
     freq_test = None
     if len(tests) > 1:
-        freq_test, spread_warnings = _frequency_test(tests, plane_covariance, significance)
+        freq_test, spread_warnings = _frequency_test(tests, plane_covariance, significance, margin)
         warnings += spread_warnings
-    amp_test = _amplitude_test(prepared, used_masses, terms, significance)
+    amp_test = _amplitude_test(prepared, used_masses, terms, significance, margin)
     model, model_test = None, None
     if freq_test is not None and freq_test.significant and len(tests) >= 3:
-        model, model_test = _linear_memory(prepared, used_masses, tests, significance)
+        model, model_test = _linear_memory(prepared, used_masses, tests, significance, margin)
     elif freq_test is not None and freq_test.significant:
         warnings.append("frequency dependence found; a linear memory fit needs at least 3 tests")
-    loss = loss_check_over_tests(
-        prepared, used_masses, [t.frequency_hz for t in tests], significance
-    )
+    loss = _loss_check(prepared, used_masses, tests, significance, margin)
     kind, decision_warnings = _decision(freq_test, amp_test, model_test, loss, terms)
     return MemoryAnalysis(
         memory_detected=kind != "none",
@@ -358,6 +371,37 @@ def analyse_memory(
 
 
 # ----------------------------------------------------------------------------- its steps
+def _options(mass, estimator, significance: float, margin: float, terms) -> dict:
+    """What the analysis uses, for the result's ``options``."""
+    return {
+        "mass": None if mass is None else float(mass),
+        "fit_mass": mass is None,
+        "estimator": estimator,  # None: the default of each record (its tests' "estimator")
+        "significance": float(significance),
+        "margin": float(margin),  # relative equivalence margin of every test
+        "amplitude_terms": list(terms),
+        "loss_bands": DEFAULT_BANDS,
+        "loss_min_band_samples": MIN_BAND_SAMPLES,
+        "covariance": "hac",  # Newey-West, Bartlett; bandwidth from the residual's ACF
+        "hac_acf_threshold": ACF_THRESHOLD,
+    }
+
+
+def _loss_check(
+    prepared: list[_Prepared],
+    masses: list[float],
+    tests: list[TestAnalysis],
+    significance: float,
+    margin: float,
+) -> LossStiffnessCheck:
+    """The loss stiffness check, its differences judged against each test's |K*|."""
+    frequencies = [t.frequency_hz for t in tests]
+    scale = dynamic_stiffness([t.k_eff for t in tests], [t.b_eff for t in tests], frequencies)
+    return loss_check_over_tests(
+        prepared, masses, frequencies, significance, stiffness_scale=scale, margin=margin
+    )
+
+
 def _joint_mass(
     jobs: list[tuple], prepared: list[_Prepared], estimator: str | None, parallel: bool
 ) -> tuple[JointMass, list[str], list[str]]:
@@ -414,15 +458,19 @@ def _with_mass_uncertainty(
 
 
 def _frequency_test(
-    tests: list[TestAnalysis], plane_covariance: np.ndarray | None, significance: float
+    tests: list[TestAnalysis],
+    plane_covariance: np.ndarray | None,
+    significance: float,
+    margin: float,
 ) -> tuple[DependenceTest, list[str]]:
     """Equality of (k_eff, b_eff) across the tests, and a warning on a narrow frequency span."""
     planes = [[t.k_eff, t.b_eff] for t in tests]
     if plane_covariance is None:
-        chi2, dof, _ = homogeneity_chi2(planes, [t.covariance for t in tests])
+        chi2, dof, mean = homogeneity_chi2(planes, [t.covariance for t in tests])
     else:
-        chi2, dof, _ = homogeneity_chi2_joint(planes, plane_covariance)
-    test = chi2_test("frequency", chi2, dof, significance)
+        chi2, dof, mean = homogeneity_chi2_joint(planes, plane_covariance)
+    effect = relative_plane_difference(planes, mean, [t.frequency_hz for t in tests])
+    test = chi2_test("frequency", chi2, dof, significance, effect, margin)
     spread = max(t.frequency_hz for t in tests) / min(t.frequency_hz for t in tests)
     warnings = []
     if spread < 1.5:
@@ -434,15 +482,21 @@ def _frequency_test(
 
 
 def _amplitude_test(
-    prepared: list[_Prepared], masses: list[float], terms: tuple[str, ...], significance: float
+    prepared: list[_Prepared],
+    masses: list[float],
+    terms: tuple[str, ...],
+    significance: float,
+    margin: float,
 ) -> DependenceTest:
-    """The memoryless map of the low- against the high-amplitude half, chi^2 over tests."""
-    chi2_amp, dof_amp = 0.0, 0
+    """The memoryless map of the low- against the high-amplitude half, chi^2 over tests
+    (its size: the largest RMS force difference of the two maps over the RMS F_T)."""
+    chi2_amp, dof_amp, effect = 0.0, 0, 0.0
     for prep, m in zip(prepared, masses, strict=True):
-        c, d = amplitude_chi2(prep, m, terms)
+        c, d, e = amplitude_chi2(prep, m, terms, with_effect=True)
         chi2_amp += c
         dof_amp += d
-    return chi2_test("amplitude", chi2_amp, dof_amp, significance)
+        effect = max(effect, e)
+    return chi2_test("amplitude", chi2_amp, dof_amp, significance, effect, margin)
 
 
 def _linear_memory(
@@ -450,6 +504,7 @@ def _linear_memory(
     masses: list[float],
     tests: list[TestAnalysis],
     significance: float,
+    margin: float,
 ) -> tuple[LinearMemoryModel, DependenceTest]:
     """The joint linear memory fit and its test against the measured planes."""
     # planes of the measured F_T with the joint mass, for a consistent comparison
@@ -468,7 +523,10 @@ def _linear_memory(
         float((mp - pp) @ np.linalg.pinv(c) @ (mp - pp))
         for mp, pp, c in zip(measured, predicted, covariances, strict=True)
     )
-    return model, chi2_test("linear_memory_fit", chi2, 2 * len(tests) - 4, significance)
+    effect = relative_plane_difference(measured, predicted, [t.frequency_hz for t in tests])
+    return model, chi2_test(
+        "linear_memory_fit", chi2, 2 * len(tests) - 4, significance, effect, margin
+    )
 
 
 def _loss_verdict(loss: LossStiffnessCheck) -> str:
@@ -478,7 +536,13 @@ def _loss_verdict(loss: LossStiffnessCheck) -> str:
     if not loss.amplitude_test.significant:
         return (
             "the loss stiffness omega b_eff does not change with amplitude "
-            f"(p = {loss.amplitude_test.p_value:.3g})"
+            f"(p = {loss.amplitude_test.p_value:.3g}"
+            + (
+                f", within the {loss.amplitude_test.margin:.3g} margin"
+                if loss.amplitude_test.below_margin
+                else ""
+            )
+            + ")"
         )
     if loss.rate_test is None:
         return (

@@ -17,6 +17,10 @@ chi-square tests follow:
 * ``rate_independence``: h_ij = omega_i c + H_j (one viscous c, one H per band) by
   weighted least squares; significant when the loss is not rate independent.  Needs
   at least two test frequencies.
+
+Either counts only beyond the equivalence margin as well (given the tests' dynamic
+stiffness |K*_i| = |k_eff + i omega b_eff|): the largest |h_ij - mean_i h| (or
+model residual) over |K*_i| must exceed it, so estimation error alone is no dependence.
 """
 
 from __future__ import annotations
@@ -160,18 +164,32 @@ class LossStiffnessCheck:
         ):
             lines.append(
                 f"  test {i + 1}: "
-                + ", ".join(f"{h:.4g} +- {e:.2g}" for h, e in zip(row, err, strict=True))
+                + ", ".join(
+                    f"{h:.4g} +- {e:.2g}"
+                    if np.isfinite(h) and np.isfinite(e)
+                    else f"not estimated (< {MIN_BAND_SAMPLES} samples)"
+                    for h, e in zip(row, err, strict=True)
+                )
             )
         for test in (self.amplitude_test, self.rate_test):
             if test is not None:
                 lines.append(
                     f"{test.name}: chi2 {test.chi2:.4g} on {test.dof} dof, p = {test.p_value:.3g}"
+                    + ("" if test.effect is None else f", largest difference {test.effect:.3g}")
+                    + (f" ({test.verdict()})" if test.below_margin else "")
                 )
         return "\n".join(lines)
 
 
 def loss_stiffness_check(
-    loss, variance, frequencies_hz, significance: float, band_edges
+    loss,
+    variance,
+    frequencies_hz,
+    significance: float,
+    band_edges,
+    *,
+    stiffness_scale=None,
+    margin: float = 0.0,
 ) -> LossStiffnessCheck:
     """The two chi-square tests on a (test x band) table of loss stiffness.
 
@@ -184,6 +202,11 @@ def loss_stiffness_check(
     significance : float
         Level alpha.
     band_edges : ndarray, shape (n_bands + 1,)
+    stiffness_scale : ndarray, shape (n_tests,), optional
+        Each test's dynamic stiffness |K*| [N/m]; with it a test is significant only when
+        its largest difference relative to |K*| exceeds ``margin``.
+    margin : float
+        Equivalence margin [-].
 
     Returns
     -------
@@ -193,15 +216,29 @@ def loss_stiffness_check(
     variance = np.asarray(variance, float)
     omegas = 2.0 * np.pi * np.asarray(frequencies_hz, float)
     ok = np.isfinite(loss) & np.isfinite(variance) & (variance > 0)
+    scale = None if stiffness_scale is None else np.asarray(stiffness_scale, float)
     # within each record: h equal across bands
-    chi2_amp, dof_amp = 0.0, 0
+    chi2_amp, dof_amp, effect_amp = 0.0, 0, 0.0
     for i in range(loss.shape[0]):
         h, w = loss[i, ok[i]], 1.0 / variance[i, ok[i]]
         if h.size >= 2:
             mean = np.sum(w * h) / np.sum(w)
             chi2_amp += float(np.sum(w * (h - mean) ** 2))
             dof_amp += h.size - 1
-    amp_test = chi2_test("loss_amplitude", chi2_amp, dof_amp, significance) if dof_amp else None
+            if scale is not None:
+                effect_amp = max(effect_amp, float(np.max(np.abs(h - mean)) / scale[i]))
+    amp_test = (
+        chi2_test(
+            "loss_amplitude",
+            chi2_amp,
+            dof_amp,
+            significance,
+            None if scale is None else effect_amp,
+            margin,
+        )
+        if dof_amp
+        else None
+    )
     # across records: h_ij = omega_i c + H_j
     rate_test, viscous = None, None
     rows, cols = np.nonzero(ok)
@@ -217,8 +254,16 @@ def loss_stiffness_check(
         rhs = loss[rows, cols] * sqrt_w
         coef = np.linalg.lstsq(matrix, rhs, rcond=None)[0]
         residual = rhs - matrix @ coef
+        effect = None
+        if scale is not None:
+            effect = float(np.max(np.abs(residual / sqrt_w) / scale[rows]))
         rate_test = chi2_test(
-            "rate_independence", float(residual @ residual), rows.size - n_params, significance
+            "rate_independence",
+            float(residual @ residual),
+            rows.size - n_params,
+            significance,
+            effect,
+            margin,
         )
         viscous = float(coef[0])
     return LossStiffnessCheck(
@@ -231,8 +276,12 @@ def loss_stiffness_check(
     )
 
 
-def loss_check_over_tests(prepared, masses, frequencies, significance) -> LossStiffnessCheck:
-    """Loss stiffness per (test, common amplitude band) of F - M x'' and its tests."""
+def loss_check_over_tests(
+    prepared, masses, frequencies, significance, *, stiffness_scale=None, margin: float = 0.0
+) -> LossStiffnessCheck:
+    """Loss stiffness per (test, common amplitude band) of F - M x'' and its tests (with the
+    tests' dynamic stiffness |K*| [N/m] and the equivalence margin, see
+    :func:`loss_stiffness_check`)."""
     envelopes = [displacement_envelope(p.displacement, p.used) for p in prepared]
     edges = common_band_edges(envelopes, [p.used for p in prepared])
     losses, variances = [], []
@@ -243,4 +292,12 @@ def loss_check_over_tests(prepared, masses, frequencies, significance) -> LossSt
         )
         losses.append(h)
         variances.append(var)
-    return loss_stiffness_check(losses, variances, frequencies, significance, edges)
+    return loss_stiffness_check(
+        losses,
+        variances,
+        frequencies,
+        significance,
+        edges,
+        stiffness_scale=stiffness_scale,
+        margin=margin,
+    )

@@ -182,13 +182,14 @@ class MemoryAnalysis:
         lines.append("")
         for test in (self.frequency_test, self.amplitude_test, self.linear_memory_test):
             if test is not None:
+                size = "" if test.effect is None else f", largest difference {test.effect:.3g}"
                 lines.append(
                     f"{test.name} dependence: chi2 {test.chi2:.4g} on {test.dof} dof, "
-                    f"p = {test.p_value:.3g} "
-                    f"({'significant' if test.significant else 'not significant'})"
+                    f"p = {test.p_value:.3g}{size} ({test.verdict()})"
                     if test.name != "linear_memory_fit"
                     else f"linear memory model vs planes: chi2 {test.chi2:.4g} on {test.dof} dof, "
-                    f"p = {test.p_value:.3g}"
+                    f"p = {test.p_value:.3g}{size}"
+                    + (f" ({test.verdict()})" if test.below_margin else "")
                 )
         if self.loss_stiffness is not None:
             lines.append(self.loss_stiffness.summary())
@@ -200,9 +201,19 @@ class MemoryAnalysis:
                 + ", ".join(f"{r:.3g}" for r in j.inertia_ratio)
                 + ")"
             )
-        lines.append(f"memory: {self.kind} (chi-square tests at level {self.significance:g})")
+        margin = self.options.get("margin")
+        within = "" if margin is None else f", differences within {margin:.3g} count as none"
+        lines.append(
+            f"memory: {self.kind} (chi-square tests at level {self.significance:g}{within})"
+        )
         m = self.linear_memory
-        if m is not None:
+        if m is not None and self.kind != "linear":
+            lines.append(
+                f"joint linear memory fit: not a model of this joint (the verdict is "
+                f"{self.kind}, not linear; its k1 {m.k1:.4g} N/m, kappa {m.kappa:.4g} N/m, "
+                f"p {m.p:.4g} 1/s are not results)"
+            )
+        elif m is not None:
             lines.append(
                 f"joint linear memory fit: k1 {m.k1:.6g} +- {m.stderr['k1']:.2g} N/m, "
                 f"b1 {m.b1:.6g} +- {m.stderr['b1']:.2g} N s/m, kappa {m.kappa:.6g} +- "

@@ -131,12 +131,19 @@ def fit_plane(columns: np.ndarray, target: np.ndarray) -> tuple:
 
 @dataclass(frozen=True)
 class DependenceTest:
-    """A chi-square test of whether differences exceed their uncertainties.
+    """A chi-square test of whether differences exceed their uncertainties and a margin.
+
+    A difference counts only when it is both statistically significant (``p_value``
+    below the level) and practically significant: its size ``effect``, relative to the
+    joint's dynamic stiffness (or force) scale, exceeds the equivalence ``margin``.  On
+    clean records the standard errors are nearly zero, and differences of estimation
+    and rounding error alone would otherwise be "significant".
 
     Attributes
     ----------
     name : str
-        ``"frequency"``, ``"amplitude"`` or ``"linear_memory_fit"``.
+        ``"frequency"``, ``"amplitude"``, ``"linear_memory_fit"``, ``"loss_amplitude"``
+        or ``"rate_independence"``.
     chi2 : float
         Test statistic.
     dof : int
@@ -144,7 +151,15 @@ class DependenceTest:
     p_value : float
         Probability of a chi^2 at least this large when there is no dependence.
     significant : bool
-        ``p_value < significance``.
+        ``statistically_significant`` and ``effect`` above ``margin`` (an effect of None
+        is not compared).
+    effect : float or None
+        The largest difference the test measures, relative to the scale it is judged on
+        (see :func:`relative_plane_difference`) [-].
+    margin : float
+        The equivalence margin: relative differences up to it count as none [-].
+    statistically_significant : bool or None
+        ``p_value < significance`` (None: the same as ``significant``).
     """
 
     name: str
@@ -152,6 +167,26 @@ class DependenceTest:
     dof: int
     p_value: float
     significant: bool
+    effect: float | None = None
+    margin: float = 0.0
+    statistically_significant: bool | None = None
+
+    @property
+    def below_margin(self) -> bool:
+        """Statistically significant, but no larger than the equivalence margin."""
+        return bool(self.statistically_significant and not self.significant)
+
+    def verdict(self) -> str:
+        """'significant', 'not significant', or why a significant chi^2 does not count."""
+        if self.significant:
+            return "significant"
+        if self.below_margin:
+            return (
+                f"statistically significant, but the largest difference "
+                f"{100 * self.effect:.2g} % is within the {100 * self.margin:.3g} % margin: "
+                "not significant"
+            )
+        return "not significant"
 
     def to_dict(self) -> dict:
         return {
@@ -159,13 +194,96 @@ class DependenceTest:
             "dof": self.dof,
             "p_value": self.p_value,
             "significant": self.significant,
+            "statistically_significant": self.significant
+            if self.statistically_significant is None
+            else self.statistically_significant,
+            "relative_difference": self.effect,
+            "margin": self.margin,
         }
 
 
-def chi2_test(name: str, chi2: float, dof: int, significance: float) -> DependenceTest:
+def chi2_test(
+    name: str,
+    chi2: float,
+    dof: int,
+    significance: float,
+    effect: float | None = None,
+    margin: float = 0.0,
+) -> DependenceTest:
+    """The chi^2 test at level ``significance``, significant only with ``effect > margin``.
+
+    Parameters
+    ----------
+    name : str
+    chi2 : float
+    dof : int
+        Degrees of freedom (at least 1 is used).
+    significance : float
+        Level alpha.
+    effect : float, optional
+        Relative size of the largest difference [-]; None: judged on chi^2 alone.
+    margin : float
+        Equivalence margin [-] (relative differences up to it count as none).
+    """
     dof = int(max(dof, 1))
     p_value = float(stats.chi2.sf(chi2, dof))
-    return DependenceTest(name, float(chi2), dof, p_value, bool(p_value < significance))
+    statistical = bool(p_value < significance)
+    effect = None if effect is None else float(effect)
+    practical = effect is None or not effect <= margin  # a NaN effect does not hide a chi^2
+    return DependenceTest(
+        name,
+        float(chi2),
+        dof,
+        p_value,
+        statistical and practical,
+        effect,
+        float(margin),
+        statistical,
+    )
+
+
+def dynamic_stiffness(k_eff, b_eff, frequency_hz) -> np.ndarray:
+    """|K*| = |k_eff + i omega b_eff| [N/m]: the force per displacement amplitude of a plane.
+
+    Parameters
+    ----------
+    k_eff : array_like
+        Effective stiffness [N/m].
+    b_eff : array_like
+        Effective damping [N s/m].
+    frequency_hz : array_like
+        Test frequency [Hz].
+    """
+    omega = 2.0 * np.pi * np.asarray(frequency_hz, float)
+    return np.hypot(np.asarray(k_eff, float), omega * np.asarray(b_eff, float))
+
+
+def relative_plane_difference(planes, references, frequencies_hz) -> float:
+    """Largest |dk + i omega db| / |K*| over tests: plane differences as a fraction of the force.
+
+    A plane (k_eff, b_eff) at frequency omega and amplitude A carries the force
+    (k_eff + i omega b_eff) A; a change (dk, db) changes it by (dk + i omega db) A.
+
+    Parameters
+    ----------
+    planes : array_like, shape (n_tests, 2)
+        Each test's (k_eff [N/m], b_eff [N s/m]).
+    references : array_like, shape (n_tests, 2) or (2,)
+        What each is compared with (a common mean, a model's planes).
+    frequencies_hz : array_like, shape (n_tests,)
+        Test frequencies [Hz].
+
+    Returns
+    -------
+    float
+        The largest relative difference [-].
+    """
+    planes = np.asarray(planes, float)
+    diff = planes - np.broadcast_to(np.asarray(references, float), planes.shape)
+    frequencies_hz = np.asarray(frequencies_hz, float)
+    change = dynamic_stiffness(diff[:, 0], diff[:, 1], frequencies_hz)
+    scale = dynamic_stiffness(planes[:, 0], planes[:, 1], frequencies_hz)
+    return float(np.max(change / scale))
 
 
 def homogeneity_chi2(estimates, covariances) -> tuple:
@@ -250,9 +368,14 @@ def amplitude_bands(displacement: np.ndarray, used: np.ndarray) -> np.ndarray:
     return (envelope > threshold).astype(int)
 
 
-def amplitude_chi2(prepared, mass: float, terms: tuple) -> tuple:
+def amplitude_chi2(prepared, mass: float, terms: tuple, *, with_effect: bool = False) -> tuple:
     """(chi^2, dof) of the memoryless ``terms`` between the low- and high-amplitude halves
-    of one prepared test (``memory.analysis._Prepared``); (0, 0) when a half is too short."""
+    of one prepared test (``memory.analysis._Prepared``); (0, 0) when a half is too short.
+
+    With ``with_effect``, also the size of the difference: the RMS over the used samples of
+    the force the two halves' maps differ by, relative to the RMS of F_T about its mean
+    (0.0 when a half is too short).
+    """
     from forcestate.forcemap import transmitted_force
     from forcestate.terms import StateData, design_matrix
 
@@ -265,9 +388,13 @@ def amplitude_chi2(prepared, mass: float, terms: tuple) -> tuple:
     for band in (0, 1):
         rows = u & (bands == band)
         if rows.sum() <= 4 * len(terms):
-            return 0.0, 0
+            return (0.0, 0, 0.0) if with_effect else (0.0, 0)
         coef, _, cov, _ = fit_plane(columns[rows], target[rows])
         estimates.append(coef)
         covariances.append(cov)
     chi2, dof, _ = homogeneity_chi2(estimates, covariances)
-    return chi2, dof
+    if not with_effect:
+        return chi2, dof
+    change = columns[u] @ (estimates[1] - estimates[0])
+    scale = np.sqrt(np.mean((target[u] - np.mean(target[u])) ** 2))
+    return chi2, dof, float(np.sqrt(np.mean(change**2)) / scale)
