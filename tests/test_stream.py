@@ -440,7 +440,7 @@ def test_user_errors_are_input_errors(tmp_path):
     path = tmp_path / "partial.h5"
     with h5py.File(path, "w") as handle:
         handle.create_dataset("force", data=np.ones(n))
-    with pytest.raises(InputError, match="lacks"):
+    with pytest.raises(InputError, match="no motion channel"):  # as read whole
         identify_stream(path, mass=1.0, terms="k1")
 
 

@@ -268,14 +268,13 @@ def test_wrong_unit_magnitude_is_refused_alike(recording, tmp_path, capsys):
 @pytest.mark.parametrize(
     ("layout", "options"),
     [
-        ({"rate_attribute": False, "time": True}, OPTIONS),  # the rate from a time dataset
         ({"column_shape": "n1"}, OPTIONS),  # LVDT of shape (n, 1)
         ({}, {**OPTIONS, "format": "csv"}),  # another reader (which refuses the file)
     ],
 )
 def test_records_needing_a_whole_read_fall_back(recording, tmp_path, layout, options):
-    """A time dataset, a 2-D column, another format: read whole, the in-memory result
-    (or its refusal) unchanged."""
+    """A 2-D column, another format: read whole, the in-memory result (or its refusal)
+    unchanged (a time dataset is read in spans: tests/test_stream_time_column.py)."""
     import forcestate
     from forcestate.io import read_recording
     from forcestate.stream import identify_stream
@@ -304,8 +303,9 @@ def test_records_needing_a_whole_read_fall_back(recording, tmp_path, layout, opt
 
 def test_large_mapped_record_streams_automatically(recording, daq, tmp_path, capsys, monkeypatch):
     """Over the size threshold, `identify --channel ...` streams the file (no
-    --chunk-size) when the mapping resolves; with a time dataset or --format it is read
-    whole first (then streamed from memory, as any large record read whole)."""
+    --chunk-size) when the mapping resolves, its time base from a time dataset too; with
+    --format it is read whole first (then streamed from memory, as any large record read
+    whole)."""
     import forcestate.cli_stream as cli_stream
     from forcestate.cli import main
 
@@ -317,7 +317,8 @@ def test_large_mapped_record_streams_automatically(recording, daq, tmp_path, cap
         args = ["identify", str(path), "--mass", str(MASS), "--terms", TERMS, *extra]
         code, err, out = _run(main, capsys, [*args, *_channel_args()])
         assert code == 0, (name, err)
-        expected = f"streaming: {path} is " if name == "file" else f"streaming: {path} holds"
+        whole = name == "read whole"
+        expected = f"streaming: {path} holds" if whole else f"streaming: {path} is "
         assert out.startswith(expected), (name, out[:200])
 
 

@@ -70,8 +70,7 @@ def test_hdf5_units_are_read_alike_streamed_and_in_memory(recording, tmp_path, u
     same file, and the source reads SI values."""
     from forcestate.io import read_recording
     from forcestate.pipeline import identify
-    from forcestate.stream import identify_stream
-    from forcestate.stream.source import open_source
+    from forcestate.stream import identify_stream, open_source
 
     path = _write(tmp_path / "rec.h5", recording, unit_key=unit_key)
     whole = read_recording(path)

@@ -170,17 +170,15 @@ def test_bad_zarr_mapping_is_refused_in_one_line(daq, store, capsys, channels, p
 
 
 def test_unmappable_zarr_is_refused_naming_why(daq, recording, tmp_path, capsys):
-    """A time array for the time base, a 2-D array, a role not mapped: one line naming
-    the reason (no whole reader to fall back to), exit 2."""
+    """A 2-D array, a role not mapped: one line naming the reason (no whole reader to
+    fall back to), exit 2 (a time array is read in spans:
+    tests/test_stream_time_column.py)."""
     from forcestate.cli import main
     from forcestate.stream.mapped import record_source
 
-    timed = _zarr_of(daq, tmp_path / "timed.zarr")
-    zarr.open_group(str(timed), mode="a").create_array("time", data=np.arange(5001) / FS)
     column = _zarr_of(daq, tmp_path / "column.zarr", two_d=True)
     plain = _zarr_of(daq, tmp_path / "plain.zarr")
     cases = {
-        "its time base would be read from the time column 'time'": (timed, CHANNELS),
         "'LVDT' has shape (5001, 1), not 1-D": (column, CHANNELS),
         "no acceleration channel": (plain, (CHANNELS[0], CHANNELS[2])),
     }

@@ -82,8 +82,8 @@ def _streamable(args) -> bool:
 
 
 def streams_automatically(args) -> bool:
-    """A large .h5/.hdf5 record in the streaming layout, or one its --channel,
-    --channel-map, --sample-rate or --lenient map without reading its values
+    """A large .h5/.hdf5 record its --channel, --channel-map, --sample-rate or --lenient
+    (none: the datasets named after the roles) map without reading its values
     (:func:`forcestate.stream.mapped.streams_mapped`), with options streaming supports."""
     path = Path(args.data)
     if path.suffix.lower() == ".zarr":  # only the streaming engine reads Zarr
@@ -96,19 +96,9 @@ def streams_automatically(args) -> bool:
         return False
     if args.format:
         return False
-    read_options = read_options_of(args)
-    if read_options is not None:  # --channel, --channel-map, --sample-rate, --lenient
-        from forcestate.stream.mapped import streams_mapped
+    from forcestate.stream.mapped import streams_mapped
 
-        return streams_mapped(path, read_options)
-    import h5py
-
-    try:
-        with h5py.File(path, "r") as handle:
-            roles = ("force", "acceleration", "displacement")
-            return all(r in handle for r in roles) and "sample_rate" in handle.attrs
-    except OSError:
-        return False
+    return streams_mapped(path, read_options_of(args) or {})
 
 
 def streams_loaded(args, recording) -> bool:
@@ -130,65 +120,17 @@ def read_options_of(args) -> dict | None:
     return read if special else None
 
 
-STREAM_ROLES = ("force", "acceleration", "displacement", "velocity")
-
-
-def check_stream_record(path, read_options: dict | None = None) -> None:
-    """Refuse, with one line, a record the streaming engine would open with a bad
-    ``sample_rate`` attribute (a string such as "900 Hz", an empty array) or a path
-    that is not a regular file (a Zarr record is a folder); a Zarr record's arrays named
-    after the roles must be 1-D and numeric unless ``read_options`` map its channels
-    (then the mapping checks the arrays it picks,
-    :func:`forcestate.stream.mapped.open_zarr_mapped`)."""
+def check_stream_record(path) -> None:
+    """Refuse, with one line, a path that is not a record file (a Zarr record is a
+    folder), before any record of a batch is identified; what it holds is checked when it
+    is opened, as a record read whole is (:func:`forcestate.stream.mapped.record_source`)."""
     from forcestate.io.files import check_input_file
-    from forcestate.io.hdf5 import number_attribute
 
     path = Path(path)
-    suffix = path.suffix.lower()
-    if suffix == ".zarr":
-        if not path.is_dir():
-            raise InputError("Zarr record not found", source=str(path))
-        import zarr
-
-        options = read_options or {}
-        roles = () if options.get("channels") or options.get("channel_map") else STREAM_ROLES
-
-        try:
-            group = zarr.open(str(path), mode="r")
-            attrs = dict(group.attrs)
-            arrays = [(role, group[role]) for role in roles if role in group]
-            shapes = {role: (array.shape, array.dtype.kind) for role, array in arrays}
-        except Exception as exc:  # zarr raises many kinds (JSON, Unicode, Type) for a broken store
-            raise InputError(
-                f"not a readable Zarr record ({type(exc).__name__})", source=str(path)
-            ) from None
-        for role, (shape, kind) in shapes.items():
-            if len(shape) != 1 or kind not in "biuf":
-                raise InputError(
-                    f"must be a 1-D numeric array, got shape {shape}",
-                    source=str(path),
-                    channel=role,
-                )
-    else:
+    if path.suffix.lower() != ".zarr":
         check_input_file(path, what="recording")
-        if suffix not in (".h5", ".hdf5"):
-            return
-        import h5py
-
-        try:
-            with h5py.File(path, "r") as handle:
-                attrs = {key: handle.attrs[key] for key in handle.attrs}
-        except OSError:
-            return  # not HDF5: the reader says so, naming the file
-    if "sample_rate" in attrs:
-        import numpy as np
-
-        number_attribute(
-            {"sample_rate": np.asarray(attrs["sample_rate"])},
-            "sample_rate",
-            source=str(path),
-            where="/",
-        )
+    elif not path.is_dir():
+        raise InputError("Zarr record not found", source=str(path))
 
 
 def stream_options(args) -> dict:
@@ -244,7 +186,7 @@ def identify_chunked(args, automatic: bool = False, recording=None) -> int:
     refuse_unstreamed(args)
     options = stream_options(args)
     if recording is None:
-        check_stream_record(args.data, read_options_of(args))
+        check_stream_record(args.data)
         source = record_source(args.data, read_options_of(args))
     else:
         arrays = (recording.force, recording.acceleration, recording.displacement)
@@ -289,7 +231,7 @@ def identify_chunked(args, automatic: bool = False, recording=None) -> int:
             header += ["std_transmitted_force", "hole"]
             write_csv_rows(args.map_csv, header, result.force_map.to_rows())
         if args.plots or args.report:
-            start = 0.0 if recording is None else float(recording.start_time)
+            start = float(source.start_time)  # the time base's (a time column's first)
             write_stream_figures(args, source, result, options, start_time=start)
     finally:
         source.close()
@@ -371,7 +313,7 @@ def cmd_batch(args) -> int:
     warn(duplicate_warnings(args.data, "batch"))
     read_options = read_options_of(args)
     for path in args.data:
-        check_stream_record(path, read_options)
+        check_stream_record(path)
     options = stream_options(args)
     if args.dask is None:
         result = identify_batch(args.data, read_options=read_options, **options)

@@ -19,6 +19,7 @@ from forcestate.recording import MOTION_ROLES, Channel, Recording, Role, check_s
 
 TIME_NAMES = ("time", "t", "times")
 RATE_RTOL = 1e-3  # a stated rate and the file's time base must agree this well
+TIME_UNIT_RATE = 20.0  # [Hz] an unlabelled time column giving less is probably not in s
 
 
 @dataclass(frozen=True)
@@ -188,26 +189,92 @@ def _convert(raw: RawChannel, spec: ChannelSpec, role, source: str) -> tuple:
     return scaled, unit, scale, extremes
 
 
-def _time_base(table, chosen, time_raw, channel_map, n) -> tuple:
+def _stated_rates(table: RawTable, chosen) -> list:
+    """(channel name or None, rate [Hz]) of the rate each chosen channel states: its own,
+    or the file's (name None) for the channels without one, listed once."""
+    rates = [(ch.name, ch.sample_rate) for ch in chosen if ch.sample_rate is not None]
+    inherits = len(rates) < len(chosen)
+    if table.sample_rate is not None and inherits:
+        rates.append((None, table.sample_rate))
+    return rates
+
+
+def _checked_rates(rates: list, source: str) -> list:
+    """``rates`` after refusing a rate that is not finite and positive (a negative or zero
+    step: ``wf_increment`` < 0, ``dt`` = 0), naming the channel that states it."""
+    for name, rate in rates:
+        if name is None:
+            check_sample_rate(rate, source=source)
+        elif not (np.isfinite(rate) and rate > 0):
+            raise InputError(
+                f"states a sample rate of {rate:.6g} Hz; it must be finite and positive",
+                source=source,
+                channel=name,
+            )
+    return rates
+
+
+def _by(name) -> str:
+    return "by the file" if name is None else f"by channel '{name}'"
+
+
+def _time_column_rate(table, chosen, time_raw, channel_map, time, n) -> tuple:
+    """(fs [Hz], start [s], warnings) of a time column, which every rate the file states
+    for the chosen channels must agree with; ``time``: its SI values (read whole here
+    when None; or a column read in spans, :class:`forcestate.stream.checks.SpanColumn`)."""
+    source = table.source
+    spec = spec_of(channel_map, "time")
+    if time is None:
+        time = _convert(time_raw, spec, "time", source)[0]
+    if time.size != n:
+        raise InputError(
+            f"has {time.size} samples but force has {n}", source=source, channel=time_raw.name
+        )
+    rate, start, warnings = validate.time_base(time, source=source, channel=time_raw.name)
+    origin = f"the time column '{time_raw.name}'"
+    stated = _checked_rates(_stated_rates(table, chosen), source)
+    for name, value in stated:
+        if not np.isclose(rate, value, rtol=RATE_RTOL):
+            raise InputError(
+                f"{origin} gives {rate:.6g} Hz but a sample rate of {value:.6g} Hz was stated "
+                f"{_by(name)}",
+                source=source,
+            )
+    unit = spec.unit if spec.unit is not None else time_raw.unit
+    confirmed = stated or (channel_map is not None and channel_map.sample_rate is not None)
+    if rate < TIME_UNIT_RATE and not normalise_unit(unit) and not confirmed:
+        warnings = [
+            *warnings,
+            f"{source}: the time column '{time_raw.name}' states no unit and gives "
+            f"{rate:.6g} Hz; if it is not in seconds, state its unit "
+            f"(e.g. --channel time={time_raw.name}:ms)",
+        ]
+    return rate, start, warnings
+
+
+def _time_base(table, chosen, time_raw, channel_map, n, time=None) -> tuple:
     source = table.source
     stated = None if channel_map is None else channel_map.sample_rate
     warnings = []
     if time_raw is not None:
-        time = _convert(time_raw, spec_of(channel_map, "time"), "time", source)[0]
-        if time.size != n:
-            raise InputError(
-                f"has {time.size} samples but force has {n}", source=source, channel=time_raw.name
-            )
-        rate, start, warnings = validate.time_base(time, source=source, channel=time_raw.name)
+        rate, start, warnings = _time_column_rate(table, chosen, time_raw, channel_map, time, n)
         origin = f"the time column '{time_raw.name}'"
     else:
-        rates = {ch.name: ch.sample_rate for ch in chosen if ch.sample_rate is not None}
+        rates = _checked_rates(_stated_rates(table, chosen), source)
+        own = [(name, rate) for name, rate in rates if name is not None]
         if rates:
-            values = np.array(list(rates.values()))
+            values = np.array([rate for _, rate in rates])
             if np.ptp(values) > RATE_RTOL * values.min():
-                listed = ", ".join(f"'{k}' {v:.6g} Hz" for k, v in rates.items())
+                inherited = dict(rates).get(None)
+                listed = ", ".join(
+                    f"'{ch.name}' {ch.sample_rate:.6g} Hz"
+                    if ch.sample_rate is not None
+                    else f"'{ch.name}' {inherited:.6g} Hz (the file's)"
+                    for ch in chosen
+                )
                 raise InputError(f"channels have different sample rates: {listed}", source=source)
-            rate, origin = float(values[0]), "the file's channel metadata"
+        if own:
+            rate, origin = float(own[0][1]), "the file's channel metadata"
             start = float(chosen[0].start_time)
         elif table.sample_rate is not None:
             rate, start, origin = table.sample_rate, 0.0, "the file's sample rate"
@@ -228,9 +295,14 @@ def _time_base(table, chosen, time_raw, channel_map, n) -> tuple:
     return rate, start, warnings
 
 
-def _checks(channels: dict, extremes: dict, rate: float, source: str, strict: bool) -> list:
+def check_channels(channels: dict, extremes: dict, rate: float, source: str, strict: bool) -> list:
     """The warnings of the SI channels' checks (constant, clipped, cycles, kinematics,
-    magnitudes), or the InputError of the first that fails; ``extremes`` by role."""
+    magnitudes), or the InputError of the first that fails; ``extremes`` by role.
+
+    ``channels``: :class:`~forcestate.recording.Role` -> :class:`Channel`, whose data may
+    be a column read in spans (a streamed record's, :mod:`forcestate.stream.checks`): every
+    check passes over it in blocks, or reads its middle (the kinematics).
+    """
     warnings = []
     for role, channel in channels.items():
         validate.check_not_constant(
@@ -318,10 +390,16 @@ def check_enough(n: int, source: str) -> None:
         raise InputError(f"only {n} samples; at least 16 are needed", source=source)
 
 
-def time_base(table: RawTable, picked: dict, time_raw, channel_map, n: int) -> tuple:
+def time_base(table: RawTable, picked: dict, time_raw, channel_map, n: int, time=None) -> tuple:
     """(fs [Hz], start time [s], warnings) of the picked channels (see :func:`assemble`);
-    without a time channel (``time_raw`` None) no values are read."""
-    return _time_base(table, list(picked.values()), time_raw, channel_map, n)
+    without a time channel (``time_raw`` None) no values are read.
+
+    With one, the rate comes from its values (``time``: the SI time column already read
+    and checked finite, e.g. a streamed record's read in spans; None: read here), and
+    every rate the file states for the picked channels (their own, or the file's they
+    inherit) must agree with it, as a stated ``--sample-rate`` must.
+    """
+    return _time_base(table, list(picked.values()), time_raw, channel_map, n, time)
 
 
 def assemble(
@@ -357,7 +435,11 @@ def assemble(
         channels[role] = si_channel(raw, role, data, unit, scale, spec)
     check_enough(n, source)
     rate, start, warnings = time_base(table, picked, time_raw, channel_map, n)
-    warnings = [*table.warnings, *warnings, *_checks(channels, extremes, rate, source, strict)]
+    warnings = [
+        *table.warnings,
+        *warnings,
+        *check_channels(channels, extremes, rate, source, strict),
+    ]
     return Recording(
         sample_rate=rate,
         channels=channels,

@@ -59,23 +59,61 @@ def finite_extremes(values, *, source: str, channel: str) -> tuple:
             return array, (low, high)
     nan = np.isnan(array)
     inf = np.isinf(array)
-    if not (nan.any() or inf.any()) and array.size and np.abs(array).max() > MAX_MAGNITUDE:
-        raise InputError(
-            f"values up to {np.abs(array).max():.3g} overflow double-precision sums of squares "
-            f"(|value| must stay below {MAX_MAGNITUDE:.0e}); a wrong unit or scale?",
-            source=source,
-            channel=channel,
-        )
-    if nan.any() or inf.any():
-        where = np.flatnonzero(nan | inf)
-        raise InputError(
-            f"{where.size} non-finite value(s) ({int(nan.sum())} NaN, {int(inf.sum())} inf) "
-            f"of {array.size}, "
-            f"at sample(s) {_list_samples(where)} (counting from 0)",
-            source=source,
-            channel=channel,
-        )
+    where = np.flatnonzero(nan | inf)
+    peak = max(abs(low), abs(high))  # of finite values when ``where`` is empty
+    check_value_counts(
+        array.size, int(nan.sum()), int(inf.sum()), where, peak, source=source, channel=channel
+    )
     return array, (low, high)  # empty: NaN extremes, refused by the checks that need them
+
+
+def check_value_counts(
+    size: int, nan: int, inf: int, where, peak: float, *, source: str, channel: str
+) -> None:
+    """The refusal of :func:`finite_values` from a channel's counts, wherever they come from
+    (a record read whole, or one read in spans by :mod:`forcestate.stream.checks`).
+
+    Parameters
+    ----------
+    size : int
+        Values in the channel.
+    nan, inf : int
+        How many are NaN / infinite.
+    where : ndarray of int
+        The first positions of those (at least 6 of them when there are more than 5).
+    peak : float
+        The largest |value| when every value is finite (in the channel's unit).
+
+    Raises
+    ------
+    InputError
+        Non-finite values (how many and where), or a peak over ``MAX_MAGNITUDE``.
+    """
+    if not (nan or inf):
+        if size and peak > MAX_MAGNITUDE:
+            raise InputError(
+                f"values up to {peak:.3g} overflow double-precision sums of squares "
+                f"(|value| must stay below {MAX_MAGNITUDE:.0e}); a wrong unit or scale?",
+                source=source,
+                channel=channel,
+            )
+        return
+    raise InputError(
+        f"{nan + inf} non-finite value(s) ({nan} NaN, {inf} inf) of {size}, "
+        f"at sample(s) {_list_samples(np.asarray(where))} (counting from 0)",
+        source=source,
+        channel=channel,
+    )
+
+
+def float_column(values):
+    """``values`` as a C-contiguous float array, or as it is when it is a column read in
+    spans (``read_in_spans``: :class:`forcestate.stream.checks.SpanColumn`): the blocked
+    passes of the checks slice it as they go, so a streamed record is checked whole
+    without being held."""
+    if getattr(values, "read_in_spans", False):
+        return values
+    return np.ascontiguousarray(values, dtype=float)
 
 
 def _extremes(values: np.ndarray) -> tuple:
@@ -109,7 +147,7 @@ def _checked_steps(time: np.ndarray, *, source: str, channel: str) -> tuple:
     """
     from forcestate.io.validate_kernels import time_steps
 
-    time = np.ascontiguousarray(time, dtype=float)
+    time = float_column(time)
     bad, gaps, first, ratio, total, weighted = time_steps(time, _median_step(time))
     if bad >= 0:
         raise InputError(
@@ -144,7 +182,7 @@ def time_base(time: np.ndarray, *, source: str, channel: str = "time") -> tuple:
 
     if time.size < 2:
         raise InputError("the time column has fewer than 2 samples", source=source, channel=channel)
-    time = np.ascontiguousarray(time, dtype=float)
+    time = float_column(time)
     step, start = _checked_steps(time, source=source, channel=channel)
     worst, where = worst_deviation(time, step, start)
     worst /= step
@@ -196,7 +234,7 @@ def check_clipping(
     tolerance = 1e-9 * (high - low)
     # |x - rail| <= tolerance, one comparison each (every sample lies between the rails); a
     # rail counts when two neighbours both sit on it
-    values = np.ascontiguousarray(values, dtype=float)
+    values = float_column(values)
     stuck = sum(rail_samples(values, low + tolerance, high - tolerance))
     if stuck == 0:
         return []
@@ -219,7 +257,7 @@ def count_cycles(values: np.ndarray) -> float:
     """
     from forcestate.io.validate_kernels import centred_squares, sign_changes
 
-    values = np.ascontiguousarray(values, dtype=float)
+    values = float_column(values)
     mean = float(np.mean(values))
     level = 0.1 * float(np.sqrt(centred_squares(values, mean) / values.size))
     if level == 0.0:

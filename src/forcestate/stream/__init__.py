@@ -6,6 +6,8 @@
 ``observer_kernels``  compiled (numba) observer recursion with carried state
 ``kernels``      compiled basis, F_T, normal-equation and map kernels
 ``source``       chunk sources (HDF5, Zarr, arrays), the filter form, :class:`FitSums`
+``mapped``       HDF5/Zarr records opened by the in-memory reader's rules, unread
+``checks``       the in-memory reader's checks on a record read in spans
 ``result``       the final solve into :class:`forcestate.identification.Identification`
 ``smoother``     the Kalman/RTS smoother streamed forward and back
 ``massfit``      a fitted mass: the in-memory band filter on overlapping chunk windows

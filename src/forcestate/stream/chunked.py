@@ -62,6 +62,7 @@ from forcestate.fit.consistency import BandGain
 from forcestate.fit.linear import DEFAULT_SIGN_VELOCITY_FRACTION
 from forcestate.identification import Identification, RecordSummary
 from forcestate.stream.kernels import TERM_CODES  # noqa: F401
+from forcestate.stream.mapped import open_source
 from forcestate.stream.passes import chunk_map, chunk_sums, run_passes
 from forcestate.stream.plan_steps import checked_chunks, checked_model_options, map_and_sign_fields
 from forcestate.stream.result import StreamStatistics, edges_of, finish  # noqa: F401
@@ -81,7 +82,6 @@ from forcestate.stream.source import (  # noqa: F401  (the public names of force
     initial_fit,
     initial_state,
     map_of_chunk,
-    open_source,
     stream_frequency,
     sums_of_chunk,
     threshold_of,

@@ -1,12 +1,13 @@
-"""Units and reader options of a record in the streaming layout (HDF5 or Zarr).
+"""SI columns and reader options of a streamed record (HDF5 or Zarr).
 
-A dataset's unit is read by the in-memory HDF5 reader's rule
-(:data:`forcestate.io.hdf5.UNIT_ATTRIBUTES`, converted by
-:func:`forcestate.io.units.scale_to_si`, same table and same errors); a column whose
-unit is not SI is read through :class:`ScaledColumn`, which scales each span to SI as it
-is read.  :func:`zarr_options` checks the reader options given for a Zarr record (it
-takes ``--channel``/``--channel-map``, :func:`forcestate.stream.mapped.open_zarr_mapped`,
-``--sample-rate`` and ``--lenient``; ``--format`` names an in-memory reader).
+A dataset's unit and scale are read by the in-memory reader's rules
+(:func:`forcestate.stream.mapped.resolve_table`); a column whose unit is not SI is read
+through :class:`ScaledColumn`, which scales each span to SI as it is read.
+:func:`refuse_non_finite` names the first NaN or inf a chunk pass meets (a source built
+from arrays is not checked before).  :func:`zarr_options` checks the reader options
+given for a Zarr record (it takes ``--channel``/``--channel-map``,
+:func:`forcestate.stream.mapped.open_zarr_mapped`, ``--sample-rate`` and ``--lenient``;
+``--format`` names an in-memory reader).
 """
 
 from __future__ import annotations
@@ -14,8 +15,6 @@ from __future__ import annotations
 import numpy as np
 
 from forcestate.errors import InputError
-from forcestate.io.hdf5 import unit_attribute
-from forcestate.io.units import normalise_unit, scale_to_si
 from forcestate.recording import Role
 
 # read_recording's options a Zarr record cannot take, with their command-line names
@@ -61,13 +60,6 @@ class ScaledColumn:
         return scaled
 
 
-def stored_unit(column) -> str:
-    """The unit a dataset states (its ``unit``/``units``/``unit_string`` attribute), ''
-    when none (SI), as :func:`forcestate.io.hdf5.hdf5_table` reads it."""
-    attrs = getattr(column, "attrs", None)
-    return "" if attrs is None else unit_attribute(attrs)
-
-
 def channel_names(source) -> dict:
     """Role name -> the name of its channel in the file, as the source's description lists
     them (a role's own name when not listed), for the messages of its checks."""
@@ -101,50 +93,6 @@ def refuse_non_finite(source, start: int, stop: int) -> None:
     )
 
 
-def si_columns(columns: dict, datasets: dict, source: str) -> tuple:
-    """The columns in SI and the description of each channel.
-
-    Parameters
-    ----------
-    columns : dict
-        role -> the column as read (the dataset, or its :class:`DirectSpans`).
-    datasets : dict
-        role -> the HDF5 dataset or Zarr array, whose attributes state its unit
-        (:func:`stored_unit`).
-    source : str
-        The record, for the messages.
-
-    Returns
-    -------
-    scaled : dict
-        role -> the column, wrapped in a :class:`ScaledColumn` when its unit is not SI.
-    channels : tuple of dict
-        In :class:`~forcestate.recording.Role` order (as a record read whole lists them),
-        each as :meth:`forcestate.recording.Channel.to_dict` writes it.
-
-    Raises
-    ------
-    InputError
-        An unknown unit, or one of another dimension than the channel's role (the
-        in-memory reader's messages).
-    """
-    scaled, described = {}, {}
-    for role_name, column in columns.items():
-        role, unit = Role(role_name), stored_unit(datasets[role_name])
-        scale = scale_to_si(unit, role, source=source, channel=role_name)
-        scaled[role_name] = column if scale == 1.0 else ScaledColumn(column, scale)
-        described[role_name] = {
-            "name": role_name,
-            "role": role.value,
-            "unit_in_file": unit if normalise_unit(unit) else role.si_unit,
-            "unit": role.si_unit,
-            "scale_to_si": scale,
-            "offset": 0.0,
-        }
-    channels = tuple(described[role.value] for role in Role if role.value in described)
-    return scaled, channels
-
-
 def zarr_options(path, read_options: dict | None) -> tuple:
     """(stated sample rate [Hz] or None, strict) of the reader options of a Zarr record.
 
@@ -169,20 +117,3 @@ def zarr_options(path, read_options: dict | None) -> tuple:
             source=str(path),
         )
     return options.get("sample_rate"), bool(options.get("strict", True))
-
-
-def check_stated_rate(rate: float, stated, source: str) -> None:
-    """A stated sample rate must agree with the file's, as for a record read whole
-    (:func:`forcestate.io.raw.assemble`: same tolerance, same message)."""
-    from forcestate.io.raw import RATE_RTOL
-    from forcestate.recording import check_sample_rate
-
-    if stated is None:
-        return
-    stated = check_sample_rate(stated, source="--sample-rate")
-    if not np.isclose(rate, stated, rtol=RATE_RTOL):
-        raise InputError(
-            f"the file's sample rate gives {rate:.6g} Hz but a sample rate of "
-            f"{stated:.6g} Hz was stated",
-            source=source,
-        )

@@ -1,35 +1,43 @@
-"""HDF5 and Zarr records read with reader options, streamed when the mapping resolves unread.
+"""HDF5 and Zarr records streamed chunk by chunk, mapped by the in-memory reader's rules.
 
 A DAQ file's datasets carry the rig's names (``Load`` in kN, ``Accel Z`` in g, ``LVDT``
-in mm); ``--channel``/``--channel-map`` say which is which.  :func:`resolve` picks each
-role's dataset by the in-memory reader's rules, on the file's datasets unread
-(:func:`forcestate.io.hdf5.table_of`, :func:`forcestate.io.raw.pick_channels`), takes
-its scale and offset to SI as that reader does (:func:`forcestate.io.raw.si_scale`) and
-the sample rate from the attributes or the stated rate
-(:func:`forcestate.io.raw.time_base`); :class:`~forcestate.stream.layout.ScaledColumn`
-then reads each span in SI, equal to the record read whole bitwise.
+in mm); ``--channel``/``--channel-map`` say which is which; without them the datasets
+named after the roles are taken (the streaming layout), as the in-memory reader takes
+them.  :func:`resolve` picks each role's dataset by that reader's rules, on the file's
+datasets unread (:func:`forcestate.io.hdf5.table_of`,
+:func:`forcestate.io.raw.pick_channels`: numeric 1-D datasets only, an ambiguous name
+refused), takes its scale and offset to SI as that reader does
+(:func:`forcestate.io.raw.si_scale`) and the sample rate from the attributes or the stated
+rate (:func:`forcestate.io.raw.time_base`); :class:`~forcestate.stream.layout.ScaledColumn`
+then reads each span in SI, equal to the record read whole bitwise.  A time dataset is
+read in spans for the time base (the in-memory rules on it,
+:mod:`forcestate.stream.checks`), and every opened record is checked as a record read
+whole is (:func:`checked_source`).
 
-When the time base needs a time dataset, a role is a 2-D dataset, acceleration or
-displacement is missing, or the options name another format (or one no reader takes),
-:func:`resolve` gives None and the record is read whole: never a different result.
-A Zarr record (a ``.zarr`` folder) is mapped by the same rules (:func:`resolve_table`
-on :func:`zarr_table_of`, its arrays unread) in :func:`open_zarr_mapped`; no reader reads
-it whole, so a mapping that would need a whole read is refused in one line, naming why.
-:func:`record_source` opens a record of any format for the streaming engines this way
-(chunk by chunk where it can, else read whole and held).
+When a role is a 2-D dataset, acceleration or displacement is missing, or the options
+name another format (or one no reader takes), :func:`resolve` gives None and the record
+is read whole: never a different result.  A Zarr record (a ``.zarr`` folder) is mapped
+by the same rules (:func:`resolve_table` on :func:`zarr_table_of`, its arrays unread) in
+:func:`open_zarr_mapped`; no reader reads it whole, so a mapping that would need a whole
+read is refused in one line, naming why.  :func:`record_source` opens a record of any
+format for the streaming engines this way (chunk by chunk where it can, else read whole
+and held); :func:`open_source` an HDF5 or Zarr record.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from forcestate.errors import InputError
-from forcestate.stream.layout import zarr_options
-from forcestate.stream.source import ArraySource, _checked, _open_layout, open_source
+from forcestate.stream.checks import check_columns
+from forcestate.stream.layout import ScaledColumn, zarr_options
+from forcestate.stream.source import ArraySource
 
 if TYPE_CHECKING:
     import h5py
@@ -47,23 +55,37 @@ class Mapping:
     ----------
     datasets : dict
         Role name -> the open h5py dataset or zarr array (1-D), in
-        :class:`~forcestate.recording.Role` order.
+        :class:`~forcestate.recording.Role` order; and ``"time"`` -> the time column's
+        when the time base is read from one.
     scales : dict
-        Role name -> (scale to SI, offset [file unit]): SI = (stored - offset) * scale.
-    sample_rate : float
-        fs [Hz].
+        The same keys -> (scale to SI, offset [file unit]): SI = (stored - offset) * scale.
+    sample_rate : float or None
+        fs [Hz] (None: the time column gives it, :attr:`time_base`).
     n_samples : int
         Samples of every channel.
     channels : tuple of dict
         Each channel as :meth:`forcestate.recording.Channel.to_dict` writes it for the
         record read whole.
+    start_time : float
+        Time of the first sample [s] (without a time column).
+    time_name : str or None
+        The time column's name in the file.
+    time_base : callable or None
+        ``time_base(time=column)`` -> (fs [Hz], start [s], warnings) of the SI time
+        column read in spans (:func:`forcestate.io.raw.time_base`).
+    warnings : tuple of str
+        The reader's warnings about the table.
     """
 
     datasets: dict[str, h5py.Dataset | zarr.Array]
     scales: dict[str, tuple[float, float]]
-    sample_rate: float
+    sample_rate: float | None
     n_samples: int
     channels: tuple[dict[str, object], ...]
+    start_time: float = 0.0
+    time_name: str | None = None
+    time_base: Callable[..., tuple] | None = None
+    warnings: tuple[str, ...] = ()
 
 
 def streamable_options(read_options: dict | None) -> bool:
@@ -115,15 +137,16 @@ def resolve_table(table, read_options: dict | None) -> Mapping | str:
     Returns
     -------
     Mapping or str
-        The mapping; or, when the values would have to be read (a time column for the
-        time base, a 2-D column, a role the streaming engine needs not mapped), the reason.
+        The mapping; or, when the values would have to be read whole (a 2-D column, a
+        role the streaming engine needs not mapped), the reason.
 
     Raises
     ------
     InputError
         What the in-memory reader raises before it reads the values: a name not found,
         an ambiguous or duplicate name, an unknown unit or one of another dimension,
-        unequal lengths, a rate attribute that disagrees with the stated rate, ...
+        unequal lengths, too few samples, a rate attribute that disagrees with the stated
+        rate or another, ...
     """
     from forcestate.io.channelmap import build_channel_map
     from forcestate.io.raw import (
@@ -143,15 +166,15 @@ def resolve_table(table, read_options: dict | None) -> Mapping | str:
         options.get("channel_map"), options.get("channels", ()), options.get("sample_rate")
     )
     picked = pick_channels(table, channel_map)
-    if "time" in picked:
-        return f"its time base would be read from the time column '{picked['time'].name}'"
+    time_raw = picked.pop("time", None)
     missing = [role for role in NEEDED_ROLES if role not in picked]
     if missing:
         return (
             f"no {missing[0]} channel (the streaming identification needs force, "
             f"acceleration and displacement; name one with --channel {missing[0]}=NAME)"
         )
-    two_d = [raw for raw in picked.values() if raw.values.ndim != 1]
+    columns = [*picked.values(), *([] if time_raw is None else [time_raw])]
+    two_d = [raw for raw in columns if raw.values.ndim != 1]
     if two_d:  # an (n, 1) or (1, n) column: read whole, squeezed
         return f"'{two_d[0].name}' has shape {tuple(two_d[0].values.shape)}, not 1-D"
     scales, channels, n = {}, [], None
@@ -165,11 +188,19 @@ def resolve_table(table, read_options: dict | None) -> Mapping | str:
         scales[role_name] = (scale, spec.offset)
         channels.append(si_channel(raw, role, np.empty(0), unit, scale, spec).to_dict())
     check_enough(n, source)
-    rate, start, _ = time_base(table, picked, None, channel_map, n)  # no warnings unread
-    if start != 0.0:
-        return f"its first sample is at {start:.6g} s, not 0"
     datasets = {role: raw.values for role, raw in picked.items()}
-    return Mapping(datasets, scales, float(rate), n, tuple(channels))
+    if time_raw is None:
+        rate, start, _ = time_base(table, picked, None, channel_map, n)  # no warnings unread
+        channels = tuple(channels)
+        return Mapping(datasets, scales, float(rate), n, channels, start, warnings=table.warnings)
+    spec = spec_of(channel_map, "time")
+    unit, scale = si_scale(time_raw, spec, "time", source)
+    check_scale(scale, unit, spec, source, time_raw.name)
+    datasets["time"], scales["time"] = time_raw.values, (scale, spec.offset)
+    timing = partial(time_base, table, picked, time_raw, channel_map, n)
+    return Mapping(
+        datasets, scales, None, n, tuple(channels), 0.0, time_raw.name, timing, table.warnings
+    )
 
 
 def _open(path, read_options) -> tuple:
@@ -210,16 +241,23 @@ def streams_mapped(path, read_options: dict | None) -> bool:
         handle.close()
 
 
+def strict_of(read_options: dict | None) -> bool:
+    """Whether magnitudes and kinematics refuse (``strict``, the default; ``--lenient``
+    makes them warnings), as :func:`forcestate.io.read_recording` takes it."""
+    return bool((read_options or {}).get("strict", True))
+
+
 def open_mapped(path, read_options: dict | None):
-    """The HDF5 record under ``read_options`` as an unchecked chunked source, or None
-    when it must be read whole.
+    """The HDF5 record under ``read_options`` as a checked chunked source, or None when it
+    must be read whole.
 
     Returns
     -------
     ArraySource or None
         Its columns the datasets (or their :class:`~forcestate.io.hdf5.DirectSpans`),
-        in a :class:`~forcestate.stream.layout.ScaledColumn` unless already SI; its
-        description the channels of the record read whole.  Close it with ``close()``.
+        in a :class:`~forcestate.stream.layout.ScaledColumn` unless already SI; checked
+        and described as the record read whole (:func:`checked_source`).  Close it with
+        ``close()``.
     """
     from forcestate.io.hdf5 import direct_or_dataset
 
@@ -234,19 +272,21 @@ def open_mapped(path, read_options: dict | None):
     if mapping is None:
         handle.close()
         return None
-    stored = {role: direct_or_dataset(dataset) for role, dataset in mapping.datasets.items()}
-    direct = [c for role, c in stored.items() if c is not mapping.datasets[role]]
+    stored = {key: direct_or_dataset(dataset) for key, dataset in mapping.datasets.items()}
+    direct = [c for key, c in stored.items() if c is not mapping.datasets[key]]
 
     def close():
         for spans in direct:
             spans.close()
         handle.close()
 
-    return mapped_source(mapping, str(path), stored, close)
+    return checked_source(mapping, str(path), stored, close, strict=strict_of(read_options))
 
 
-def mapped_source(mapping: Mapping, name: str, stored: dict | None = None, close=None):
-    """The unchecked :class:`ArraySource` of a :class:`Mapping`.
+def checked_source(
+    mapping: Mapping, name: str, stored: dict | None = None, close=None, *, strict: bool = True
+) -> ArraySource:
+    """The :class:`ArraySource` of a :class:`Mapping`, checked as the record read whole is.
 
     Parameters
     ----------
@@ -255,36 +295,51 @@ def mapped_source(mapping: Mapping, name: str, stored: dict | None = None, close
     name : str
         The record, for the messages.
     stored : dict, optional
-        Role -> the column to read (default ``mapping.datasets``; for HDF5 their
-        :class:`~forcestate.io.hdf5.DirectSpans` where the layout allows).
+        The mapping's keys -> the column to read (default ``mapping.datasets``; for HDF5
+        their :class:`~forcestate.io.hdf5.DirectSpans` where the layout allows).
     close : callable, optional
-        Releases the file (called when the source cannot be built, and by its
+        Releases the file (called when a check refuses the record, and by the source's
         ``close()``).
+    strict : bool
+        Magnitudes and kinematics refuse (else they are warnings).
 
     Returns
     -------
     ArraySource
         Each column in a :class:`~forcestate.stream.layout.ScaledColumn` unless already
-        SI; its description the channels of the record read whole.
+        SI; its description the channels of the record read whole and the warnings of
+        its checks (:func:`forcestate.stream.checks.check_columns`); its ``start_time``
+        [s] the time base's.
+
+    Raises
+    ------
+    InputError
+        The in-memory reader's refusal (the file released first).
     """
     from forcestate.identification import RecordSummary
-    from forcestate.stream.layout import ScaledColumn
 
     stored = mapping.datasets if stored is None else stored
     columns = {}
-    for role, column in stored.items():
-        scale, offset = mapping.scales[role]
+    for key, column in stored.items():
+        scale, offset = mapping.scales[key]
         plain = scale == 1.0 and offset == 0.0  # as read whole: the values unchanged
-        columns[role] = column if plain else ScaledColumn(column, scale, offset)
+        columns[key] = column if plain else ScaledColumn(column, scale, offset)
+    names = {channel["role"]: channel["name"] for channel in mapping.channels}
+    names["time"] = mapping.time_name
+    timing = mapping.time_base or (mapping.sample_rate, mapping.start_time, [])
+    roles = {key: column for key, column in columns.items() if key != "time"}
     try:
-        source = ArraySource(mapping.sample_rate, **columns, name=name)
-    except InputError:
+        rate, start, warnings = check_columns(columns, names, name, timing=timing, strict=strict)
+        source = ArraySource(rate, **roles, name=name)
+    except Exception:
         if close is not None:
             close()
         raise
+    warnings = tuple(dict.fromkeys([*mapping.warnings, *warnings]))
     source.description = RecordSummary(
-        source.name, source.sample_rate, source.n_samples, mapping.channels
+        source.name, source.sample_rate, source.n_samples, mapping.channels, warnings
     )
+    source.start_time = float(start)
     if close is not None:
         source.close = close
     return source
@@ -322,7 +377,7 @@ def zarr_table_of(group, source: str, members=None):
     :func:`forcestate.io.hdf5.table_of` lists an HDF5 file's datasets.
 
     Names are the array paths (``"rig/Load"``); the unit is the ``unit``/``units``/
-    ``unit_string`` attribute (:func:`forcestate.stream.layout.stored_unit`); the sample
+    ``unit_string`` attribute (:func:`forcestate.io.hdf5.unit_attribute`); the sample
     rate [Hz] an array's (or its group's) rate attribute, else the root's, else a scalar
     array named ``sample_rate``/``fs``/``sampling_rate``
     (:func:`forcestate.io.hdf5._rate_from_attributes`: ``sample_rate``, ``fs``, ...
@@ -356,14 +411,15 @@ def zarr_table_of(group, source: str, members=None):
 
 
 def open_zarr_mapped(path, read_options: dict | None) -> ArraySource:
-    """A Zarr record under ``--channel``/``--channel-map`` options as an unchecked
-    chunked source: each role's array picked, scaled and offset by :func:`resolve_table`.
+    """A Zarr record as a checked chunked source (:func:`checked_source`): each role's
+    array picked (the arrays named after the roles, or those ``--channel``/
+    ``--channel-map`` name), scaled and offset by :func:`resolve_table`.
 
     Raises
     ------
     InputError
-        What :func:`resolve_table` raises; or, when the mapping cannot be read unread (a
-        time array for the time base, a 2-D array, ...), why: a Zarr record has no
+        What :func:`resolve_table` and the checks raise; or, when the mapping cannot be
+        read unread (a 2-D array, a role not mapped, ...), why: a Zarr record has no
         whole-file reader to fall back to.
     """
     group, members = _zarr_group(path)
@@ -374,45 +430,33 @@ def open_zarr_mapped(path, read_options: dict | None) -> ArraySource:
             f"unread: {mapping}",
             source=str(path),
         )
-    return mapped_source(mapping, str(path))
+    return checked_source(mapping, str(path), strict=strict_of(read_options))
 
 
 def open_hdf5_record(path, read_options: dict | None = None):
     """An ``.h5``/``.hdf5`` record opened for chunked reading and checked
-    (:func:`forcestate.stream.source.check_source`, ``strict`` from the options), or None
-    when it must be read whole: without options, in the streaming layout
-    (:func:`forcestate.stream.source.open_source`); with them, when :func:`resolve`
-    maps it unread."""
-    if not read_options:
-        try:
-            source = _open_layout(Path(path))
-        except InputError:  # not the streaming layout: read it as any other record
-            return None
-        return _checked(source)
-    source = open_mapped(path, read_options)
-    return None if source is None else _checked(source, bool(read_options.get("strict", True)))
+    (:func:`checked_source`, ``strict`` from the options), or None when it must be read
+    whole: mapped by ``read_options`` (none: the datasets named after the roles) when
+    :func:`resolve` maps it unread."""
+    return open_mapped(path, read_options or {})
 
 
 def record_source(path, read_options: dict | None = None) -> ArraySource:
     """A record of any readable format as a source for the streaming identification.
 
-    An ``.h5``/``.hdf5``/``.zarr`` record in the streaming layout (see
-    :func:`forcestate.stream.source.open_source`), read without channel options, is
-    opened for chunked reading, as is an HDF5 record whose ``read_options`` map it unread
-    (:func:`open_hdf5_record`) and a Zarr record with ``channels``/``channel_map``
-    (:func:`open_zarr_mapped`, which refuses a mapping it cannot read unread; ``format``
-    is refused for Zarr, :func:`forcestate.stream.layout.zarr_options`); any other file is
-    read whole by
+    An ``.h5``/``.hdf5`` record is opened for chunked reading when its ``read_options``
+    (none: the datasets named after the roles, the streaming layout) map it unread
+    (:func:`open_hdf5_record`), as is a ``.zarr`` record (:func:`open_zarr_mapped`, which
+    refuses a mapping it cannot read unread; ``format`` is refused for Zarr,
+    :func:`forcestate.stream.layout.zarr_options`); any other file is read whole by
     :func:`forcestate.io.read_recording` with ``read_options`` (channel map, channels,
-    format, ...) and held in memory.  Close it with ``close()``.
+    format, ...) and held in memory.  Either way it is checked as a record read whole
+    (same refusals, same warnings).  Close it with ``close()``.
     """
     path = Path(path)
     if path.suffix.lower() == ".zarr":  # no other reader reads Zarr
-        sample_rate, strict = zarr_options(path, read_options)
-        options = read_options or {}
-        if options.get("channels") or options.get("channel_map"):
-            return _checked(open_zarr_mapped(path, read_options), strict)
-        return open_source(path, sample_rate, strict)
+        zarr_options(path, read_options)  # the options it cannot take, refused
+        return open_zarr_mapped(path, read_options)
     if path.suffix.lower() in (".h5", ".hdf5"):
         source = open_hdf5_record(path, read_options)  # None: read it whole
         if source is not None:
@@ -426,3 +470,24 @@ def record_source(path, read_options: dict | None = None) -> ArraySource:
             source=str(path),
         )
     return ArraySource.of_recording(rec, str(path))
+
+
+def open_source(path, sample_rate: float | None = None, strict: bool = True) -> ArraySource:
+    """Open an HDF5 (``.h5``/``.hdf5``) or Zarr (``.zarr``) record for chunked reading.
+
+    1-D datasets ``force``, ``acceleration``, ``displacement`` (``velocity`` optional),
+    in the units their ``unit`` attributes state, as read whole (:mod:`.layout`; none: SI),
+    and the sample rate [Hz] of the attributes (``sample_rate`` on the root, ...) or a
+    ``time`` dataset, which a stated ``sample_rate`` must agree with (or gives it, when
+    the file states none).  Checked as a record read whole is (:func:`checked_source`;
+    ``strict=False``, as ``--lenient``: magnitudes are warnings); an HDF5 record that
+    cannot be read in chunks (a 2-D column) is read whole.  Close it with
+    ``source.close()``.
+    """
+    path = Path(path)
+    if path.suffix.lower() not in (".h5", ".hdf5", ".zarr"):
+        raise InputError("streaming reads .h5, .hdf5 or .zarr records", source=str(path))
+    options = {"strict": bool(strict)}
+    if sample_rate is not None:
+        options["sample_rate"] = sample_rate
+    return record_source(path, options)

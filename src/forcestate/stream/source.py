@@ -1,16 +1,16 @@
 """Chunk sources and per-chunk pieces of the streaming identification.
 
-:class:`ArraySource` reads a record (arrays, HDF5 or Zarr) chunk by chunk; the
-observer's transfer-function form with its carried state; the transmitted force of a
-chunk; the sufficient statistics :class:`FitSums` of the linear fit and the per-chunk
-reductions that fill them (see :mod:`forcestate.stream`); the velocity reversals in them
-are :class:`forcestate.stream.signs.SignRun`.
+:class:`ArraySource` reads a record (arrays, HDF5 or Zarr, opened and checked by
+:mod:`forcestate.stream.mapped`) chunk by chunk; the observer's transfer-function form
+with its carried state; the transmitted force of a chunk; the sufficient statistics
+:class:`FitSums` of the linear fit and the per-chunk reductions that fill them (see
+:mod:`forcestate.stream`); the velocity reversals in them are
+:class:`forcestate.stream.signs.SignRun`.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
-from pathlib import Path
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -29,12 +29,7 @@ from forcestate.stream.kernels import (
     _normal_equations,
     _transmitted,
 )
-from forcestate.stream.layout import (
-    channel_names,
-    check_stated_rate,
-    refuse_non_finite,
-    si_columns,
-)
+from forcestate.stream.layout import refuse_non_finite
 from forcestate.stream.observer_kernels import _filter_block, _filter_block_233, _free_response
 from forcestate.stream.signs import NO_SIGNS, SignRun, sign_run
 
@@ -54,6 +49,7 @@ class ArraySource:
     """
 
     description = None  # the RecordSummary of a record read whole (describe() otherwise)
+    start_time = 0.0  # time of the first sample [s] (the figures' time axis)
 
     def __init__(self, sample_rate, force, acceleration, displacement, velocity=None, name=""):
         self.sample_rate = check_sample_rate(sample_rate, source=name or None)
@@ -75,6 +71,7 @@ class ArraySource:
         arrays = (recording.force, recording.acceleration, recording.displacement)
         source = cls(recording.sample_rate, *arrays, recording.velocity, name or recording.source)
         source.description = RecordSummary.of(recording)
+        source.start_time = float(recording.start_time)
         return source
 
     def describe(self):
@@ -96,140 +93,6 @@ class ArraySource:
 
     def close(self) -> None:
         """Nothing to release for in-memory arrays."""
-
-
-CHECKED_SAMPLES = 1 << 18  # a streamed record's checks read this many samples of each channel
-
-
-def open_source(path, sample_rate: float | None = None, strict: bool = True) -> ArraySource:
-    """Open an HDF5 (``.h5``/``.hdf5``) or Zarr (``.zarr``) record for chunked reading.
-
-    1-D datasets ``force``, ``acceleration``, ``displacement`` (``velocity`` optional),
-    in the units their ``unit`` attributes state, as read whole (:mod:`.layout`; none: SI),
-    and ``sample_rate`` [Hz] on the root, which a stated ``sample_rate`` must agree with.
-    Checked as a record read whole is (:func:`check_source`; ``strict=False``, as
-    ``--lenient``: magnitudes are warnings).  Close it with ``source.close()``.
-    """
-    return _checked(_open_layout(path), strict, sample_rate)
-
-
-def _checked(source: ArraySource, strict: bool = True, sample_rate=None) -> ArraySource:
-    """``source`` after :func:`check_source` (its warnings in its description) and the
-    check of a stated ``sample_rate`` [Hz]; closed when a check fails."""
-    try:
-        check_stated_rate(source.sample_rate, sample_rate, source.name)
-        warnings = check_source(source, strict)
-    except InputError:
-        source.close()
-        raise
-    if warnings:
-        described = source.describe()
-        source.description = replace(described, warnings=(*described.warnings, *warnings))
-    return source
-
-
-def check_source(source: ArraySource, strict: bool = True) -> list:
-    """The checks of :func:`forcestate.io.raw.assemble` on a streamed record, same messages.
-
-    Finite values, a changing signal, the magnitudes of displacement and acceleration and
-    their kinematic consistency (a displacement in mm labelled m is refused), on the
-    middle ``CHECKED_SAMPLES`` samples of each channel (bounded cost whatever the size).
-
-    Returns
-    -------
-    list of str
-        The warnings of the checks (with ``strict=False``, what would refuse otherwise).
-
-    Raises
-    ------
-    InputError
-        As the in-memory reader does.
-    """
-    from forcestate.io import validate
-
-    n = source.n_samples
-    start = max(0, (n - CHECKED_SAMPLES) // 2)
-    stop = min(n, start + CHECKED_SAMPLES)
-    roles = ("force", "acceleration", "displacement", "velocity")
-    name = channel_names(source)  # the file's names, as the messages read whole
-    values = {
-        role: validate.finite_values(
-            source.read(role, start, stop), source=source.name, channel=name[role]
-        )
-        for role in roles
-        if role != "velocity" or source.has_velocity
-    }
-    for role, data in values.items():
-        validate.check_not_constant(data, source=source.name, channel=name[role])
-    warnings = validate.check_kinematics(
-        values["displacement"],
-        values["acceleration"],
-        source.sample_rate,
-        source=source.name,
-        names=(name["displacement"], name["acceleration"]),
-        strict=strict,
-    )
-    by_role = {role: (name[role], data) for role, data in values.items()}
-    return warnings + validate.check_magnitudes(by_role, source=source.name, strict=strict)
-
-
-def _open_layout(path) -> ArraySource:
-    """The HDF5/Zarr record in the streaming layout, opened, not checked."""
-    path = Path(path)
-    suffix = path.suffix.lower()
-    if suffix in (".h5", ".hdf5"):
-        import h5py
-
-        if not path.is_file():
-            raise InputError("no such file", source=str(path))
-        try:
-            handle = h5py.File(path, "r")
-        except OSError as exc:
-            raise InputError(f"not a readable HDF5 file ({exc})", source=str(path)) from None
-    elif suffix == ".zarr":
-        try:
-            import zarr
-        except ImportError:
-            raise InputError("reading Zarr needs the 'zarr' package", source=str(path)) from None
-        handle = zarr.open(str(path), mode="r")
-    else:
-        raise InputError("streaming reads .h5, .hdf5 or .zarr records", source=str(path))
-    missing = [role for role in ("force", "acceleration", "displacement") if role not in handle]
-    if missing or "sample_rate" not in handle.attrs:
-        what = ", ".join(missing + ([] if "sample_rate" in handle.attrs else ["attr sample_rate"]))
-        _close(handle)
-        raise InputError(f"the record lacks {what}", source=str(path))
-    roles = ("force", "acceleration", "displacement", "velocity")
-    stored = {role: handle[role] for role in roles if role in handle}
-    columns, direct = dict(stored), []  # direct: HDF5 datasets read straight from the file
-    if suffix in (".h5", ".hdf5"):
-        from forcestate.io.hdf5 import direct_or_dataset
-
-        columns = {role: direct_or_dataset(column) for role, column in columns.items()}
-        direct = [c for c in columns.values() if not isinstance(c, h5py.Dataset)]
-
-    def close():
-        for spans in direct:
-            spans.close()
-        _close(handle)
-
-    try:
-        columns, channels = si_columns(columns, stored, str(path))  # the stated units
-        source = ArraySource(float(handle.attrs["sample_rate"]), **columns, name=str(path))
-    except InputError:
-        close()
-        raise
-    from forcestate.identification import RecordSummary
-
-    source.description = RecordSummary(source.name, source.sample_rate, source.n_samples, channels)
-    source.close = close
-    return source
-
-
-def _close(handle) -> None:
-    close = getattr(handle, "close", None)
-    if close is not None:
-        close()
 
 
 # ----------------------------------------------------------------------------- pieces
