@@ -281,3 +281,29 @@ def test_zarr_without_a_rate_takes_sample_rate_as_hdf5(stream_recording, tmp_pat
     rated = write_zarr(tmp_path / "rated.zarr", columns)
     code, errors, _ = run(capsys, ["identify", rated, *BASE, "--sample-rate", "500"])
     assert code == 2 and "gives 1000 Hz but a sample rate of 500 Hz was stated" in errors[0]
+
+
+def test_a_stuck_joint_is_not_clipped_streamed_either(tmp_path, capsys):
+    """A stick-slip joint still at its displacement peaks (the explorer's fsq2 record,
+    0.64 % of its samples on the rails) is accepted streamed as read whole: the streamed
+    checks take the clipping rule's measured acceleration too, read in spans; a record
+    whose displacement really is clipped is refused alike."""
+    from test_io_clipping import _clip, _stick_columns
+
+    columns = {k: v for k, v in _stick_columns().items() if k != "time"}
+    rate = {"sample_rate": 2000.0}
+    path = write_h5(tmp_path / "stick.h5", columns, attrs=rate)
+    argv = ["--mass", "1.2", "--terms", "k1,b1,f_f"]
+    whole = run(capsys, ["identify", path, *argv])
+    assert whole[0] == 0, whole[1]
+    for extra in (["--chunk-size", "700"], ["--chunk-size", "4096"]):
+        code, errors, document = run(capsys, ["identify", path, *argv, *extra])
+        assert code == 0, (extra, errors)
+        assert document["recording"]["warnings"] == whole[2]["recording"]["warnings"], extra
+        assert not [w for w in document["warnings"] if "clipped" in w], document["warnings"]
+    clipped = {**columns, "displacement": _clip(columns["displacement"], 0.9)}
+    path = write_h5(tmp_path / "clipped.h5", clipped, attrs=rate)
+    whole = run(capsys, ["identify", path, *argv])
+    assert whole[0] == 2 and "clipped" in whole[1][0], whole[1]
+    code, errors, _ = run(capsys, ["identify", path, *argv, "--chunk-size", "700"])
+    assert (code, errors) == (whole[0], whole[1]), errors
