@@ -91,7 +91,7 @@ def test_streamed_fitted_mass_equals_numpy_lstsq_on_the_filtered_design(stream_r
 
     reference = identify(stream_recording, fit_mass=True, terms=TERMS, estimator="observer")
     states, used = reference.states, reference.used
-    band = band_filter(stream_recording, states)
+    band = band_filter(stream_recording, states, used)
     columns = design_matrix(
         TERMS.split(","), StateData(states.displacement, states.velocity, states.sample_rate)
     )
@@ -113,31 +113,38 @@ def test_windowed_band_filter_equals_the_whole_record_filter(
     stream_recording, chunk_size, backward
 ):
     """The chunks' filtered rows, arriving forward or backward, equal the band filter on the
-    whole record's samples settle:n (rows before settle unfiltered), to rounding."""
+    whole record's samples settle:n (rows before settle unfiltered; the rows outside the
+    fit, here a random fifth, zeroed first), to rounding."""
     source = ArraySource.of_recording(stream_recording)
     plan = plan_identification(source, fit_mass=True, terms="k1,k3", chunk_size=chunk_size)
     band = band_of(source, plan)
     assert band.apply is not None and band.overlap > 64  # a window spans several chunks
     rng = np.random.default_rng(5)
     raw = rng.standard_normal((plan.n_samples, 4))
+    mask = rng.random(plan.n_samples) > 0.2
+
+    def used_rows(index, rows):
+        return mask[slice(*plan.chunks[index])]
+
     order = range(len(plan.chunks))
     order = reversed(order) if backward else order
     pieces = ((i, raw[slice(*plan.chunks[i])]) for i in order)
     got = np.empty((plan.n_samples, 2))
     seen = []
-    for index, rows, filtered in filtered_chunks(plan, pieces, band):
+    for index, rows, filtered, used in filtered_chunks(plan, pieces, band, used_rows):
         np.testing.assert_array_equal(rows, raw[slice(*plan.chunks[index])])
+        np.testing.assert_array_equal(used, mask[slice(*plan.chunks[index])])
         got[slice(*plan.chunks[index])] = filtered[:, 2:]  # x'', F after the 2 term columns
         seen.append(index)
     assert sorted(seen) == list(range(len(plan.chunks)))
     settle = plan.settle_samples
     expected = raw[:, 2:].copy()
-    expected[settle:] = band.apply(expected[settle:])
+    expected[settle:] = band.apply(expected[settle:], mask[settle:])
     scale = np.max(np.abs(expected))
     _close(got, expected, f"chunk {chunk_size}", rtol=0, atol=1e-13 * scale)
     unfiltered = BandFilter(None, 0)
     pieces = ((i, raw[slice(*plan.chunks[i])]) for i in range(len(plan.chunks)))
-    for _, rows, filtered in filtered_chunks(plan, pieces, unfiltered):
+    for _, rows, filtered, _ in filtered_chunks(plan, pieces, unfiltered, used_rows):
         np.testing.assert_array_equal(filtered[:, 2:], rows[:, 2:])
 
 
@@ -213,7 +220,7 @@ def test_broadband_force_fits_the_mass_without_a_band_filter():
     noise = {"force": 0.01, "acceleration": 0.01, "displacement": 0.01}
     rec = measure(sim, noise=noise, rng=np.random.default_rng(3))
     reference = identify(rec, fit_mass=True, terms="k1,b1,k3", estimator="observer")
-    assert band_filter(rec, reference.states) is None
+    assert band_filter(rec, reference.states, reference.used) is None
     source = ArraySource.of_recording(rec)
     assert band_of(source, plan_identification(source, fit_mass=True, terms="k1")).apply is None
     streamed = identify_stream(source, fit_mass=True, terms="k1,b1,k3", chunk_size=3000)

@@ -472,7 +472,8 @@ def test_mass_sensitivity_is_minus_the_regression_of_the_acceleration():
 @pytest.mark.parametrize("truth", [CUBIC, FRICTION], ids=["cubic", "friction"])
 def test_fitted_mass_equals_lstsq_of_the_scipy_filtered_design(excitation, truth):
     """The fitted mass (per-chunk statistics of the band-filtered design) against an
-    independent reference: scipy's butter + sosfiltfilt on [columns | x''] and F, and a
+    independent reference: scipy's butter + sosfiltfilt on [columns | x''] and F with the
+    unused samples zeroed first (the rows where the equation holds, ``band_filter``), and a
     column-scaled ``numpy.linalg.lstsq`` on the used samples."""
     from scipy import signal
 
@@ -488,9 +489,10 @@ def test_fitted_mass_equals_lstsq_of_the_scipy_filtered_design(excitation, truth
     state = StateData(states.displacement, states.velocity, fs)
     design = np.column_stack([design_matrix(tuple(truth), state), states.acceleration])
     start = states.settle_samples
-    design[start:] = signal.sosfiltfilt(sos, design[start:], axis=0)
+    keep = used[start:]
+    design[start:] = signal.sosfiltfilt(sos, design[start:] * keep[:, None], axis=0)
     force = np.array(recording.force, dtype=float)
-    force[start:] = signal.sosfiltfilt(sos, force[start:])
+    force[start:] = signal.sosfiltfilt(sos, force[start:] * keep)
     rows = design[used]
     scale = np.sqrt(np.mean(rows**2, axis=0))
     solution = np.linalg.lstsq(rows / scale, force[used], rcond=None)[0] / scale

@@ -30,12 +30,14 @@ if TYPE_CHECKING:
 __all__ = [
     "FitData",
     "band_filter",
+    "band_sos",
     "chunkable",
     "fit_chunked",
     "fit_data",
     "fit_rows",
     "fitted_parameter",
     "jacobian",
+    "masked_band",
     "parameter_errors",
     "shape_ranges",
     "stick_builder",
@@ -149,7 +151,46 @@ def fit_rows(
     )
 
 
-def band_filter(recording, states) -> Callable[[np.ndarray], np.ndarray] | None:
+def band_sos(recording) -> np.ndarray | None:
+    """Second-order sections of the band filter of a fitted mass (:func:`band_filter`): a
+    4th-order Butterworth low-pass at 10 x the frequency below which 99 % of the force power
+    lies, shape (2, 6); None when that cut-off is at or above 0.4 fs (no filter)."""
+    from forcestate.estimation.states import highest_test_frequency
+    from forcestate.zero_phase import butter_lowpass_sos
+
+    cutoff = 10.0 * highest_test_frequency(recording.force, recording.sample_rate)
+    if cutoff >= 0.4 * recording.sample_rate:
+        return None
+    return butter_lowpass_sos(4, cutoff, recording.sample_rate)
+
+
+def masked_band(sos: np.ndarray, values: np.ndarray, used: np.ndarray) -> np.ndarray:
+    """The zero-phase low-pass of ``values`` with every row outside ``used`` set to zero first.
+
+    Parameters
+    ----------
+    sos : ndarray, shape (n_sections, 6)
+        The filter (:func:`band_sos`).
+    values : ndarray, shape (n_samples,) or (n_samples, n_columns)
+        Target or design columns [any unit].
+    used : ndarray of bool, shape (n_samples,)
+        The rows where the fitted equation holds.
+
+    Returns
+    -------
+    ndarray, the shape of ``values``
+        A new array, ``sosfiltfilt(sos, values * used)`` (:mod:`forcestate.zero_phase`): a
+        linear map that reads only the used rows, so wherever target = columns @ c holds on
+        them, the filtered target equals the filtered columns @ c on every row.
+    """
+    from forcestate.zero_phase import sosfiltfilt
+
+    values = np.asarray(values, dtype=float)
+    used = np.asarray(used, dtype=bool)
+    return sosfiltfilt(sos, np.where(used if values.ndim == 1 else used[:, None], values, 0.0))
+
+
+def band_filter(recording, states, used: np.ndarray) -> Callable[[np.ndarray], np.ndarray] | None:
     """Zero-phase low-pass above the test band, applied to target and columns alike.
 
     With the mass fitted, white accelerometer noise in the x'' column biases M
@@ -158,23 +199,28 @@ def band_filter(recording, states) -> Callable[[np.ndarray], np.ndarray] | None:
     equation exact and removes the noise outside the band: a 4th-order
     Butterworth at 10 x the frequency below which 99 % of the force power lies
     (at most 0.4 fs), run forward and backward as ``scipy.signal.sosfiltfilt``
-    (:mod:`forcestate.zero_phase`, equal to it and without scipy.signal's import cost).
-    None when that cut-off is above 0.4 fs.
-    """
-    from forcestate.estimation.states import highest_test_frequency
-    from forcestate.zero_phase import butter_lowpass_sos, sosfiltfilt
+    (:mod:`forcestate.zero_phase`, equal to it and without scipy.signal's import cost)
+    over samples ``settle:n``.  None when that cut-off is above 0.4 fs.
 
-    cutoff = 10.0 * highest_test_frequency(recording.force, recording.sample_rate)
-    if cutoff >= 0.4 * recording.sample_rate:
+    Exact only where the equation holds: the rows left out of the fit (``used`` False:
+    friction samples near zero velocity, where the model's F_F sign(x') is not the sticking
+    force, and the estimators' transients) are set to zero in target and columns before the
+    filter (:func:`masked_band`), so they do not spread into the fitted rows.  (Filtered
+    over every sample, the sticking force's mismatch of up to 2 F_F leaked into the rows
+    within the impulse response's reach of every reversal, where x'' is largest: on a
+    noise-free Coulomb joint tested at 3 Hz the fitted mass came out 4.9 kg for 0.9 kg.)
+    """
+    sos = band_sos(recording)
+    if sos is None:
         return None
-    sos = butter_lowpass_sos(4, cutoff, recording.sample_rate)
     start = states.settle_samples
+    used = np.asarray(used, dtype=bool)
 
     def apply(values):
-        if start == 0:  # a fresh array (a view into the filter's padded one)
-            return sosfiltfilt(sos, values)
+        if start == 0:  # a fresh array
+            return masked_band(sos, values, used)
         out = np.array(values, dtype=float, copy=True)
-        out[start:] = sosfiltfilt(sos, out[start:])
+        out[start:] = masked_band(sos, out[start:], used[start:])
         return out
 
     return apply
@@ -303,15 +349,16 @@ def fit_data(
     fixed_mass : float
         Given mass M [kg] (0 when fitted).
     fit_mass : bool
-        M fitted: target and columns are band-filtered alike.
+        M fitted: target and columns are band-filtered alike, on the used samples only
+        (:func:`band_filter`).
     fit_on : str
         ``"samples"`` or ``"map"``.
     sign_velocity_fraction, map_bins, map_min_count
         As :func:`forcestate.pipeline.identify`.
     """
     target = transmitted_force(force, states.acceleration, fixed_mass)
-    band = band_filter(recording, states) if fit_mass else None
     used = used_samples(states, names, sign_velocity_fraction=sign_velocity_fraction, auto=auto)
+    band = band_filter(recording, states, used) if fit_mass else None
     fmap = force_state_map(
         states.displacement,
         states.velocity,

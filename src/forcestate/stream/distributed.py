@@ -229,9 +229,12 @@ def _task_mass(plan, band, index, cut, solved, window_starts, *blocks):
         source = _window(plan, j, *blocks[n * k : (n + 1) * k])
         states = chunk_states(source, plan, j, window_starts[n], force=False)[0]
         raws[j] = observer_rows(source, plan, j, states)
-    start, stop = plan.chunks[index]
-    rows = (plan.first_row(index), stop - start)
-    raw, filtered, used = chunk_pass(plan, band, index, raws, rows, cut)
+    start = plan.chunks[index][0]
+
+    def rows_range(j):
+        return plan.first_row(j), plan.chunks[j][1] - plan.chunks[j][0]
+
+    raw, filtered, used = chunk_pass(plan, band, index, raws, rows_range, cut)
     if solved is None:
         return chunk_sums(plan, raw, filtered, used, start)
     coef, mean, edges = solved

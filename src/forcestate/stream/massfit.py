@@ -2,13 +2,15 @@
 
 The in-memory fit of the mass (:func:`forcestate.fit.problem.fit_data`) low-passes the
 force and every design column, x'' included, by one zero-phase band filter
-(:func:`forcestate.fit.problem.band_filter`, applied to samples ``settle:n`` of the record)
+(:func:`forcestate.fit.problem.band_filter`, applied to samples ``settle:n`` of the record,
+the rows left out of the fit set to zero first: :func:`forcestate.fit.problem.masked_band`)
 before the least squares: the errors-in-variables bias of white accelerometer noise goes
 with the noise outside the band.  Streamed, each chunk's columns are filtered on a window
 reaching ``overlap`` samples either side of it (clipped to ``settle:n`` as the in-memory
-filter is), and its own rows of the filtered window are kept: ``overlap`` is the reach of
-the filter's impulse response down to rounding (:func:`filter_reach`, about 16 fs / fc for
-the 4th-order Butterworth), so the kept rows equal the whole-record filter's to rounding.
+filter is, its rows outside the fit zeroed alike), and its own rows of the filtered window
+are kept: ``overlap`` is the reach of the filter's impulse response down to rounding
+(:func:`filter_reach`, about 16 fs / fc for the 4th-order Butterworth), so the kept rows
+equal the whole-record filter's to rounding.
 
 Passes 2 and 3 of :func:`forcestate.stream.passes.run_passes` (the one pass sequence of
 every engine) run on those rows (:func:`mass_passes`): the normal equations of the
@@ -53,6 +55,8 @@ __all__ = [
 Pieces = Callable[[], Iterable[tuple[int, np.ndarray]]]
 # rows lo:hi of chunk ``index`` past the start-up (and before a two-sided estimator's end)
 RowsRange = Callable[[int], tuple[int, int]]
+# the used rows (bool, (n,)) of chunk ``index`` from its raw rows
+UsedRows = Callable[[int, np.ndarray], np.ndarray]
 
 REACH_MARGIN = 32  # samples beyond the impulse response's reach (sosfiltfilt's edge padding)
 
@@ -64,9 +68,10 @@ class BandFilter:
     Attributes
     ----------
     apply : callable or None
-        ``apply(rows)``: rows (n, k) filtered along axis 0 by
-        :func:`forcestate.fit.problem.band_filter`'s zero-phase low-pass; None when the
-        in-memory fit has no filter (cut-off above 0.4 fs).
+        ``apply(rows, used)``: rows (n, k) filtered along axis 0 by
+        :func:`forcestate.fit.problem.band_filter`'s zero-phase low-pass, the rows outside
+        ``used`` (bool, (n,)) set to zero first (:func:`forcestate.fit.problem.masked_band`);
+        None when the in-memory fit has no filter (cut-off above 0.4 fs).
     overlap : int
         Samples either side of a chunk its filtered window reaches [samples].
     """
@@ -75,14 +80,14 @@ class BandFilter:
     overlap: int
 
 
-def filter_reach(apply: Callable[[np.ndarray], np.ndarray]) -> int:
+def filter_reach(apply: Callable[[np.ndarray, np.ndarray], np.ndarray]) -> int:
     """Samples either side of an impulse over which ``apply``'s response exceeds rounding
     (1e-16 of its peak), plus ``REACH_MARGIN`` [samples]."""
     half = 1 << 12
     while True:
         probe = np.zeros(2 * half + 1)
         probe[half] = 1.0
-        response = np.abs(apply(probe))
+        response = np.abs(apply(probe, np.ones(probe.size, dtype=bool)))
         above = np.flatnonzero(response > np.finfo(float).eps * response.max())
         reach = int(max(half - above[0], above[-1] - half))
         if reach < half // 2 or half >= 1 << 24:
@@ -93,14 +98,18 @@ def filter_reach(apply: Callable[[np.ndarray], np.ndarray]) -> int:
 def band_of(source, plan: StreamPlan) -> BandFilter:
     """The in-memory band filter of a fitted mass (designed from the record's force by
     :func:`forcestate.fit.problem.band_filter`), applied to whole windows."""
-    from forcestate.fit.problem import band_filter
+    from forcestate.fit.problem import band_sos, masked_band
 
     record = SimpleNamespace(
         force=source.read("force", 0, plan.n_samples), sample_rate=plan.sample_rate
     )
-    apply = band_filter(record, SimpleNamespace(settle_samples=0))
-    if apply is None:
+    sos = band_sos(record)
+    if sos is None:
         return BandFilter(None, 0)
+
+    def apply(rows, used):
+        return masked_band(sos, rows, used)
+
     return BandFilter(apply, filter_reach(apply))
 
 
@@ -123,27 +132,36 @@ def window_span(plan: StreamPlan, band: BandFilter, index: int) -> tuple[int, in
 
 
 def chunk_pass(
-    plan: StreamPlan, band: BandFilter, index: int, raws: dict, rows: tuple[int, int], cut: float
+    plan: StreamPlan, band: BandFilter, index: int, raws: dict, rows_range: RowsRange, cut: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(raw rows, filtered rows, used rows) of chunk ``index`` from the raw rows of the
-    chunks of its window (``raws``, by chunk index, :func:`window_span`): what a task of the
-    Dask engine computes for one chunk."""
-    held = {j: (raw, _columns(plan, raw)) for j, raw in raws.items()}
+    chunks of its window (``raws``, by chunk index, :func:`window_span`; ``rows_range(j)``
+    the rows of chunk j that may be used): what a task of the Dask engine computes for one
+    chunk."""
+    held = {
+        j: (raw, _columns(plan, raw), _used(plan, raw, rows_range(j), cut))
+        for j, raw in raws.items()
+    }
     filtered = _window(plan, band, held, index, window_span(plan, band, index))
-    raw = raws[index]
-    return raw, filtered, _used(plan, raw, rows, cut)
+    raw, _, used = held[index]
+    return raw, filtered, used
 
 
 def filtered_chunks(
-    plan: StreamPlan, pieces: Iterable[tuple[int, np.ndarray]], band: BandFilter
-) -> Iterator[tuple[int, np.ndarray, np.ndarray]]:
-    """(index, raw rows, filtered [terms | x'' | F]) of every chunk, in the order given.
+    plan: StreamPlan,
+    pieces: Iterable[tuple[int, np.ndarray]],
+    band: BandFilter,
+    used_rows: UsedRows,
+) -> Iterator[tuple[int, np.ndarray, np.ndarray, np.ndarray]]:
+    """(index, raw rows, filtered [terms | x'' | F], used rows) of every chunk, in the order
+    given (``used_rows(index, raw)``: the chunk's used rows, bool (n,)).
 
     Rows from the start-up ``plan.settle_samples`` on are the chunk's rows of its window
-    ``max(start - overlap, settle):min(stop + overlap, n)`` filtered by ``band``; earlier
-    rows are left as they are (as in memory).  ``pieces`` comes forward or backward in
-    chunk order; a chunk is filtered once its window's chunks have arrived and dropped
-    once no window needs it, so at most about 2 overlap / chunk + 3 chunks are held.
+    ``max(start - overlap, settle):min(stop + overlap, n)`` filtered by ``band`` (the
+    window's unused rows zeroed first); earlier rows are left as they are (as in memory).
+    ``pieces`` comes forward or backward in chunk order; a chunk is filtered once its
+    window's chunks have arrived and dropped once no window needs it, so at most about
+    2 overlap / chunk + 3 chunks are held.
     """
     chunks = plan.chunks
 
@@ -156,11 +174,12 @@ def filtered_chunks(
 
     held, waiting, done = {}, [], set()
     for index, raw in pieces:
-        held[index] = (raw, _columns(plan, raw))
+        held[index] = (raw, _columns(plan, raw), used_rows(index, raw))
         waiting.append(index)
         while waiting and ready(waiting[0]):
             current = waiting.pop(0)
-            yield current, held[current][0], _window(plan, band, held, current, span(current))
+            raw_rows, _, used = held[current]
+            yield current, raw_rows, _window(plan, band, held, current, span(current)), used
             done.add(current)
             for j in [j for j in held if all(k in done for k in _readers(j, span, len(chunks)))]:
                 del held[j]
@@ -187,7 +206,8 @@ def _window(plan: StreamPlan, band: BandFilter, held: dict, index: int, chunks_r
     hi = min(stop + band.overlap, plan.n_samples)
     base = plan.chunks[first_chunk][0]
     joined = np.concatenate([held[j][1] for j in range(first_chunk, last_chunk + 1)])
-    filtered = band.apply(joined[lo - base : hi - base])
+    used = np.concatenate([held[j][2] for j in range(first_chunk, last_chunk + 1)])
+    filtered = band.apply(joined[lo - base : hi - base], used[lo - base : hi - base])
     out = columns.copy()
     keep = max(start, plan.settle_samples)
     out[keep - start :] = filtered[keep - lo : stop - lo]
@@ -287,8 +307,11 @@ def mass_passes(
     """
 
     def each(cut, function):
-        for index, raw, filtered in filtered_chunks(plan, pieces(), band):
-            yield function(index, raw, filtered, _used(plan, raw, rows_range(index), cut))
+        def used_rows(index, raw):
+            return _used(plan, raw, rows_range(index), cut)
+
+        for index, raw, filtered, used in filtered_chunks(plan, pieces(), band, used_rows):
+            yield function(index, raw, filtered, used)
 
     def sums_pass(cut):
         def sums(index, raw, filtered, used):
