@@ -4,7 +4,14 @@ import numpy as np
 import pytest
 
 from forcestate.errors import InputError
-from forcestate.fit.linear import breakaway_samples, fit_linear, map_design, sample_mask
+from forcestate.fit.linear import (
+    RANK_TOLERANCE,
+    breakaway_samples,
+    fit_linear,
+    map_design,
+    numerical_rank,
+    sample_mask,
+)
 from forcestate.forcemap import force_state_map
 
 
@@ -113,6 +120,34 @@ def test_rank_deficient_fit_and_constant_target():
     assert np.isnan(zero.statistics.normalised_residual)
     with pytest.raises(InputError, match="only 2 usable rows for 2 terms"):
         fit_linear(np.ones((2, 2)), np.ones(2), ["k1", "b1"])
+
+
+@pytest.mark.parametrize("n_rows", [10_000, 100_000])
+def test_rank_of_an_exactly_collinear_design_whatever_the_chunking(n_rows):
+    """The Gram-derived singular values of [x, x, x', x^3] (summed over chunks of any size)
+    and the SVD of the design give the same rank, 3 of 4: the Gram's rounding (about sqrt(eps)
+    of the largest singular value) stays below the rule's 10 sqrt(eps)."""
+    rng = np.random.default_rng(1)
+    t = np.arange(n_rows) / 1000.0
+    x = 1e-3 * np.sin(2 * np.pi * 10 * t) * np.sin(np.pi * t / t[-1])
+    x = x + 1e-5 * rng.standard_normal(n_rows)
+    design = np.column_stack([x, x, np.gradient(x, t), x**3])
+    for chunk in (17, 1000, 4096, 7777, 30000, n_rows):
+        gram = sum(block.T @ block for block in np.array_split(design, -(-n_rows // chunk)))
+        scale = np.sqrt(np.diag(gram) / n_rows)
+        eigen = np.linalg.eigvalsh(gram / np.outer(scale, scale))
+        singular = np.sqrt(np.clip(eigen, 0.0, None))
+        assert singular.min() < 0.2 * RANK_TOLERANCE * singular.max(), f"chunk {chunk}"
+        assert numerical_rank(singular) == 3, f"chunk {chunk}: Gram rank"
+    fit = fit_linear(design, design @ np.array([1e5, 0.0, 20.0, 3e10]), ["a", "b", "c", "d"])
+    assert fit.rank == 3 and fit.statistics.condition_number == np.inf, "in memory"
+
+
+def test_rank_rule_keeps_a_well_conditioned_design_and_drops_past_its_tolerance():
+    assert numerical_rank(np.array([1.0, 1e-3, 1e-6])) == 3
+    assert numerical_rank(np.array([1.0, 2.0 * RANK_TOLERANCE])) == 2
+    assert numerical_rank(np.array([1.0, 0.5 * RANK_TOLERANCE])) == 1
+    assert numerical_rank(np.array([0.0, 0.0])) == 0 and numerical_rank(np.array([])) == 0
 
 
 def test_sample_mask_tail_guard_and_fraction():

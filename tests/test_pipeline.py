@@ -78,3 +78,45 @@ def test_unknown_shape_parameter_is_an_input_error():
     sim = simulate({"k1": 1e5}, 0.9, ex.force, ex.sample_rate)
     with pytest.raises(InputError, match="x_zz"):
         identify(sim.to_recording(), mass=0.9, terms="k1", shape={"x_zz": 1e-3})
+
+
+def test_exactly_collinear_terms_are_rank_deficient_in_every_engine(stream_recording):
+    """k1 and k_db with x_db = 0 are one column: in memory and streamed in chunks of any
+    size, the design is rank deficient (2 of 3) with an infinite condition number, k1 and
+    k_db have no finite standard error (none in the JSON), and b1, which the data do
+    identify, keeps the stderr of the fit with k1 alone (the streamed Gram's rounding gave
+    a condition number of 1.6e8 and finite stderrs of 275 N/m to k1 and k_db)."""
+    from forcestate.model import Parameter
+    from forcestate.stream import ArraySource, identify_stream
+
+    options = {"mass": 0.9, "terms": "k1,k_db,b1", "shape": {"x_db": 0.0}}
+    options["estimator"] = "smoother"  # both engines' states the same
+    alone = identify(stream_recording, mass=0.9, terms="k1,b1", estimator="smoother")
+    results = {"memory": identify(stream_recording, **options)}
+    for chunk_size in (250, 1000, 3001):
+        source = ArraySource.of_recording(stream_recording)
+        results[chunk_size] = identify_stream(source, chunk_size=chunk_size, **options)
+    for engine, result in results.items():
+        err = f"engine {engine}"
+        assert result.fit.condition_number == np.inf, err
+        assert any("rank deficient (2 of 3)" in w for w in result.warnings), err
+        for name in ("k1", "k_db"):
+            parameter = result.parameters[name]
+            assert parameter.stderr == np.inf, f"{err}: {name} stderr"
+            entry = parameter.to_dict()
+            assert "stderr" not in entry and "ci95" not in entry, f"{err}: {name} JSON"
+            assert Parameter.from_dict(name, entry).stderr is None, f"{err}: {name} reloaded"
+        np.testing.assert_allclose(
+            result.parameters["b1"].stderr,
+            alone.parameters["b1"].stderr,
+            rtol=1e-6,
+            atol=0,
+            err_msg=f"{err}: b1 stderr [N s/m] against the fit with k1 alone",
+        )
+        np.testing.assert_allclose(
+            result.parameters["k1"].value + result.parameters["k_db"].value,
+            alone.parameters["k1"].value,
+            rtol=1e-6,
+            atol=0,
+            err_msg=f"{err}: k1 + k_db [N/m], the identified combination",
+        )

@@ -38,10 +38,12 @@ class Parameter:
     fixed: bool = False
 
     def to_dict(self) -> dict:
+        """The JSON entry; a non-finite stderr or interval (a parameter the data do not
+        identify, :mod:`forcestate.fit.uncertainty`) is left out, as one not estimated."""
         out = {"value": self.value, "unit": self.unit}
-        if self.stderr is not None:
+        if self.stderr is not None and np.isfinite(self.stderr):
             out["stderr"] = self.stderr
-        if self.ci95 is not None:
+        if self.ci95 is not None and np.all(np.isfinite(self.ci95)):
             out["ci95"] = [float(self.ci95[0]), float(self.ci95[1])]
         if self.fixed:
             out["fixed"] = True

@@ -19,8 +19,10 @@ and X^T X c agree to many digits when the fit is good); the target's sums are ab
 
 Solve: with the columns scaled to unit RMS (as :func:`~forcestate.fit.linear.fit_linear`
 does), the scaled Gram G = D^-1 X^T X D^-1 has eigenvalues s_i^2, the squared singular
-values of the scaled design; the rank counts s_i > eps max(n, p) s_max (numpy's
-``lstsq`` rule) and d = D^-1 V diag(1/s^2) V^T D^-1 X^T r0 over them.  The normal
+values of the scaled design; d = D^-1 V diag(1/s^2) V^T D^-1 X^T r0 over those with
+s_i > eps max(n, p) s_max (numpy's ``lstsq`` rule).  The rank reported is that of every
+engine (:func:`~forcestate.fit.linear.numerical_rank`: s_i above 10 sqrt(eps) s_max, what
+Gram-derived singular values resolve), so it does not depend on the chunking.  The normal
 equations lose accuracy as the square of the condition number, so when the scaled design's
 condition exceeds ``GRAM_CONDITION`` (1e4, where the fit already warns) a second pass
 solves by TSQR: the R factor of [X | y | a] merged chunk by chunk (QR of the stacked
@@ -39,7 +41,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from forcestate.errors import InputError
-from forcestate.fit.linear import FitStatistics, condition_of
+from forcestate.fit.linear import FitStatistics, condition_of, numerical_rank
 from forcestate.fit.uncertainty import (
     N_BATCHES,
     Uncertainty,
@@ -291,6 +293,7 @@ def fit_in_chunks(
         )
         step = solution[:, 0] / scale[:n_terms] - start
         condition = float(singular[0] / singular[-1]) if singular[-1] > 0 else float("inf")
+    rank = numerical_rank(singular)  # the rule of every engine, whatever the solver
     condition = condition_of(singular, rank)  # infinite when rank deficient, as every engine
     coefficients = start + step
     statistics = _statistics(gram, step, total, mean, n_used)

@@ -22,6 +22,16 @@ jump, and the first sample past the threshold carries a force error of tens of N
 wrong extra terms of the selection battery; it is off for named terms because the
 streamed pipeline (:mod:`forcestate.stream`), which must equal the in-memory one,
 does not implement it yet.
+
+Rank: one rule for every engine (:func:`numerical_rank`).  A streamed fit knows the design
+only through its Gram matrix X^T X, whose eigenvalues s_i^2 carry an absolute rounding error
+of a few eps s_max^2: its singular values resolve only down to about sqrt(eps) s_max
+(measured: an exactly collinear pair of columns gives s_min between 0 and 1.2 sqrt(eps)
+s_max, depending on how the record is cut into chunks).  The rank therefore counts the
+singular values above ``RANK_TOLERANCE`` = 10 sqrt(eps) (1.5e-7) of the largest, whether
+they come from an SVD of the design (in memory) or from a Gram matrix (streamed, chunked):
+a design whose column-scaled condition number exceeds 6.7e6 is rank deficient in every
+engine and every chunking.
 """
 
 from __future__ import annotations
@@ -39,6 +49,8 @@ NOISE_MULTIPLE = 3.0  # sign terms also skip |v| < 3 x the estimated velocity st
 DEFAULT_GUARD_SAMPLES = 0  # samples next to a skipped one also dropped (see the notes)
 AUTO_GUARD_SAMPLES = 1  # the same under automatic term selection
 MIN_STICK_SAMPLES = 10  # shortest run of |x'| < 3 sigma_v taken as a stick
+# singular values of the column-scaled design below this fraction of the largest are zero
+RANK_TOLERANCE = 10.0 * float(np.sqrt(np.finfo(float).eps))
 
 
 @dataclass(frozen=True)
@@ -135,6 +147,15 @@ def fit_statistics(
     )
 
 
+def numerical_rank(singular: np.ndarray) -> int:
+    """Rank of the column-scaled design from its singular values (any order): those above
+    ``RANK_TOLERANCE`` times the largest (the rule of every engine, see the module notes)."""
+    singular = np.asarray(singular, dtype=float)
+    if singular.size == 0 or not np.max(singular) > 0:
+        return 0
+    return int(np.count_nonzero(singular > RANK_TOLERANCE * np.max(singular)))
+
+
 def condition_of(singular: np.ndarray, rank: int) -> float:
     """Condition number of the column-scaled design from its singular values, infinite
     when the design is rank deficient (every engine reports the same number)."""
@@ -197,10 +218,11 @@ def fit_linear(
         w = np.asarray(weights, dtype=float)
         scaled = scaled * w[:, None]
         rhs = target * w
-    solution, _, rank, singular = np.linalg.lstsq(scaled, rhs, rcond=None)
+    solution, _, _, singular = np.linalg.lstsq(scaled, rhs, rcond=None)
     coefficients = solution / scale
     residual = target - design @ coefficients
-    condition = condition_of(singular, int(rank))
+    rank = numerical_rank(singular)
+    condition = condition_of(singular, rank)
     stats = fit_statistics(
         target, residual, n_excluded=n_excluded, condition_number=condition, on=on
     )

@@ -16,6 +16,12 @@ lags.  The bandwidth L follows Andrews (1991): an AR(1) is fitted to each score
 column and L = 1.1447 (alpha n)^(1/3) for the Bartlett kernel, limited to n / 4.
 The 95 % interval is value +- 1.96 stderr.
 
+A rank-deficient Jacobian (its column-scaled singular values below the rank rule of every
+engine, :func:`forcestate.fit.linear.numerical_rank`) leaves some combinations of the
+parameters unidentified: every parameter with a component in that null space gets an
+infinite standard error (its covariances NaN) instead of the pseudo-inverse's finite one,
+which described only the minimum-norm split of the unidentified combination.
+
 The same module propagates an uncertainty in a fixed mass: with
 F_T = F - M x'', a mass error dM changes the fitted parameters by
 -pinv(J) x'' dM.
@@ -27,10 +33,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from forcestate.fit.linear import numerical_rank
 from forcestate.fit.student import t_quantile
 
 Z95 = 1.959963984540054
 N_BATCHES = 30
+NULL_COMPONENT = 1e-6  # a parameter with a larger null-space component is not identified
 
 
 @dataclass(frozen=True)
@@ -168,9 +176,27 @@ def _sandwich(scaled_gram: np.ndarray, scale: np.ndarray, meat: np.ndarray) -> n
     """Sandwich covariance bread meat bread of the scaled problem, back in SI units.
 
     ``scaled_gram`` is J^T J of the column-scaled Jacobian; the bread its pseudo-inverse.
+    When J is rank deficient (:func:`forcestate.fit.linear.numerical_rank` of the square
+    roots of the eigenvalues), the bread is the inverse on the identified directions and
+    every parameter with a component above ``NULL_COMPONENT`` in the others gets an infinite
+    variance and NaN covariances.
     """
-    bread = np.linalg.pinv(scaled_gram)
-    return bread @ meat @ bread / np.outer(scale, scale)
+    scaled_gram = np.asarray(scaled_gram, dtype=float)
+    values, vectors = np.linalg.eigh(scaled_gram)  # ascending
+    singular = np.sqrt(np.clip(values, 0.0, None))
+    rank = numerical_rank(singular)
+    if rank == values.size:
+        bread = np.linalg.pinv(scaled_gram)
+        return bread @ meat @ bread / np.outer(scale, scale)
+    kept = vectors[:, values.size - rank :]
+    bread = (kept / values[values.size - rank :]) @ kept.T
+    covariance = bread @ meat @ bread / np.outer(scale, scale)
+    null = vectors[:, : values.size - rank]
+    unidentified = np.max(np.abs(null), axis=1) > NULL_COMPONENT
+    covariance[unidentified, :] = np.nan
+    covariance[:, unidentified] = np.nan
+    covariance[unidentified, unidentified] = np.inf
+    return covariance
 
 
 def hac_uncertainty(

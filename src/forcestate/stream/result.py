@@ -19,7 +19,7 @@ from forcestate.fit.diagnostics import (
     design_warnings,
     friction_warnings,
 )
-from forcestate.fit.linear import FitStatistics, condition_of, fit_linear
+from forcestate.fit.linear import FitStatistics, condition_of, fit_linear, numerical_rank
 from forcestate.fit.uncertainty import Uncertainty, batch_bounds, batch_means_from_sums
 from forcestate.forcemap import ForceStateMap, grid_edges
 from forcestate.identification import Identification, RecordSummary, StateSummary
@@ -153,7 +153,11 @@ def _map_rows(plan: StreamPlan, cells: np.ndarray) -> tuple[np.ndarray, np.ndarr
 
 def _solved(plan: StreamPlan, passes: PassOutputs) -> tuple[np.ndarray, FitStatistics, int]:
     """(coefficients, fit statistics, rank): the pass-2 solve refined by the pass-3 sums on
-    samples, or the fit of the map's cell means."""
+    samples, or the fit of the map's cell means.  The rank is the in-memory rule
+    (:func:`forcestate.fit.linear.numerical_rank`) on the merged Gram's singular values,
+    which resolve only to about sqrt(eps) of the largest: whatever the chunking, an exactly
+    collinear design is rank deficient (an eps-level tolerance counted the Gram's rounding
+    as a singular value in some chunkings and not in others)."""
     sums, coef, cells = passes.sums, passes.coef, passes.cells
     p = len(plan.labels)
     total = np.atleast_2d(passes.resid).sum(axis=0)
@@ -161,8 +165,7 @@ def _solved(plan: StreamPlan, passes: PassOutputs) -> tuple[np.ndarray, FitStati
     delta, singular = sums.solve(correction=a_r)
     rr = max(rr - 2.0 * delta @ a_r + delta @ sums.gram @ delta, 0.0)
     n_used = sums.n_used
-    tolerance = np.finfo(float).eps * max(n_used, p) * singular[0]
-    rank = int(np.sum(singular > tolerance))
+    rank = numerical_rank(singular)
     if plan.fit_on != "samples":
         design, target, n_holes = _map_rows(plan, cells)
         fitted = fit_linear(design, target, plan.labels, n_excluded=n_holes, on="map")
