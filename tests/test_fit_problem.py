@@ -106,3 +106,7 @@ def test_fitted_mass_of_a_noise_free_coulomb_joint_at_3_hz_with_the_smoother():
     np.testing.assert_allclose(
         result.parameters["b1"].value, 20.0, rtol=1e-3, atol=0, err_msg="b1 [N s/m] at 3 Hz"
     )
+    ratio = result.analysis.inertial_force_ratio
+    assert 0.005 < ratio < 0.05, ratio
+    notes = [w for w in result.warnings if w.startswith("the fitted mass rests on")]
+    assert len(notes) == 1 and f"{1.0 / ratio:.3g} e" in notes[0], result.warnings

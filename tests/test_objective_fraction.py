@@ -1,11 +1,19 @@
-"""The displacement objective fits every sample between the record's edges: the
-sign-velocity fraction cannot drop rows of a filtered residual, and the result says so
-(the audit found the option silently without effect on the coefficients)."""
+"""The displacement objective leaves out the samples the equation-error fit leaves out: they
+are zeroed in every column and in the force before the compliance filter (a filtered
+residual has no rows to drop, the filter mixes neighbouring samples), so the friction
+velocity floor (``sign_velocity_fraction``) decides what the objective sees, and the
+sticking force of a friction joint, which no F_F sign(x') column describes, does not enter."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+
+from forcestate.excitation import modulated_sine
+from forcestate.pipeline import identify
+from forcestate.simulate import simulate
+
+COULOMB = {"k1": 1.0e5, "b1": 20.0, "k3": 3.0e10, "f_f": 5.0}
 
 
 @pytest.fixture(scope="module")
@@ -13,9 +21,7 @@ def recording(stream_recording):
     return stream_recording  # conftest's cubic + Coulomb joint
 
 
-def test_the_fraction_shapes_the_map_only_and_the_warning_says_so(recording):
-    from forcestate.pipeline import identify
-
+def test_the_fraction_decides_the_fitted_samples_and_the_warning_says_so(recording):
     runs = {
         fraction: identify(
             recording,
@@ -27,11 +33,29 @@ def test_the_fraction_shapes_the_map_only_and_the_warning_says_so(recording):
         for fraction in (0.05, 0.3)
     }
     low, high = runs[0.05], runs[0.3]
-    for name, value in low.model.values().items():
-        np.testing.assert_allclose(
-            high.model.values()[name], value, rtol=0, atol=0, err_msg=f"{name}: same rows"
-        )
+    assert low.used.sum() > high.used.sum()
     assert low.force_map.count.sum() > high.force_map.count.sum()  # the map drops more
+    assert low.model.values()["b1"] != high.model.values()["b1"], "other samples zeroed"
     for result in runs.values():
         notes = [w for w in result.warnings if w.startswith("displacement objective")]
-        assert len(notes) == 1 and "the sign-velocity fraction shapes the map only" in notes[0]
+        assert len(notes) == 1 and "zeroed before the filter" in notes[0]
+        np.testing.assert_allclose(
+            result.model.values()["f_f"], 5.0, rtol=0.05, atol=0, err_msg="f_f [N], 1 % noise"
+        )
+
+
+def test_displacement_objective_on_a_noise_free_coulomb_joint():
+    """Noise-free cubic + Coulomb joint, 10 Hz: the displacement objective recovers every
+    coefficient as the equation-error fit does (with the sticks in the filtered residual it
+    gave k1 101840 N/m, b1 14.0 N s/m, k3 2.38e10 N/m^3 and F_F 3.74 N)."""
+    excitation = modulated_sine(10.0, 100.0, 100, 1000.0)
+    sim = simulate(COULOMB, 0.9, excitation.force, excitation.sample_rate)
+    result = identify(sim.to_recording(), mass=0.9, terms=tuple(COULOMB), objective="displacement")
+    for name, value in COULOMB.items():
+        np.testing.assert_allclose(
+            result.parameters[name].value,
+            value,
+            rtol=1e-3,
+            atol=0,
+            err_msg=f"{name} [SI], displacement objective",
+        )

@@ -120,3 +120,44 @@ def test_exactly_collinear_terms_are_rank_deficient_in_every_engine(stream_recor
             atol=0,
             err_msg=f"{err}: k1 + k_db [N/m], the identified combination",
         )
+
+
+@pytest.fixture(scope="module")
+def deadband_recording():
+    """k1, b1, a deadband spring (k_db 2e5 N/m past x_db 0.3 mm) and Coulomb friction, 10 Hz
+    modulated sine, 3001 samples at 1 kHz, 1 % noise on every channel (seed 3)."""
+    from forcestate.simulate import measure
+
+    truth = {"k1": 1.0e5, "b1": 20.0, "k_db": 2.0e5, "x_db": 3.0e-4, "f_f": 5.0}
+    excitation = modulated_sine(10.0, 100.0, 30, 1000.0)
+    sim = simulate(truth, 0.9, excitation.force, excitation.sample_rate)
+    noise = {"force": 0.01, "acceleration": 0.01, "displacement": 0.01}
+    return measure(sim, noise=noise, rng=np.random.default_rng(3))
+
+
+@pytest.mark.parametrize("terms", ["k1,b1,k_db,f_f", "auto"])
+def test_displacement_objective_reports_an_estimated_shape_as_estimated(deadband_recording, terms):
+    """x_db found from the data (by the shape search, or held from the term selection of
+    the displacement objective) is not ``fixed`` and not in ``options.shape`` (both recorded
+    it as given); a given x_db is."""
+    result = identify(deadband_recording, mass=0.9, terms=terms, objective="displacement")
+    assert "k_db" in result.model.terms, result.model.terms
+    x_db = result.parameters["x_db"]
+    assert not x_db.fixed and "fixed" not in x_db.to_dict(), f"{terms}: x_db estimated"
+    assert result.options["shape"] == {}, f"{terms}: no shape given"
+    np.testing.assert_allclose(x_db.value, 3.0e-4, rtol=0.01, atol=0, err_msg="x_db [m]")
+    given = identify(
+        deadband_recording, mass=0.9, terms=terms, objective="displacement", shape={"x_db": 3e-4}
+    )
+    assert given.parameters["x_db"].fixed and given.options["shape"] == {"x_db": 3e-4}, terms
+
+
+def test_auto_terms_drop_the_given_shapes_of_terms_not_chosen(stream_recording):
+    """--terms auto --shape x_db=...: the cubic + Coulomb joint chooses no deadband term, so
+    the model has no x_db (it was kept as a fixed parameter of no term); the options keep
+    the value given to the selection."""
+    result = identify(stream_recording, mass=0.9, terms="auto", shape={"x_db": 3e-4})
+    assert "k_db" not in result.model.terms and "b_db" not in result.model.terms
+    assert "x_db" not in result.parameters, list(result.parameters)
+    assert result.options["shape"] == {"x_db": 3e-4}
+    assert "x_db" not in result.to_dict()["parameters"]

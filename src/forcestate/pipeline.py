@@ -47,6 +47,7 @@ from forcestate.fit.problem import (
     FitData,
     chunkable,
     fit_chunked,
+    fit_coverage,
     fit_data,
     fitted_parameter,
     jacobian,
@@ -93,7 +94,8 @@ class _Request:
     fit_mass : bool
         M fitted with the coefficients.
     shape : dict of str to float
-        The shape parameters given (fixed) [SI].
+        The shape parameters held fixed [SI]: given, or (``estimated_shape``) found by the
+        term selection.
     fit_on : str
         ``"samples"`` or ``"map"``.
     objective : str
@@ -112,6 +114,9 @@ class _Request:
         Restore the smoother's in-band gain.
     uncertainty : bool
         Compute the covariance of the fitted quantities.
+    estimated_shape : tuple of str
+        The names in ``shape`` whose values the term selection of the displacement
+        objective found (held in the fit, but estimated: not the user's, not ``fixed``).
     """
 
     auto: bool
@@ -128,6 +133,7 @@ class _Request:
     covariance: str
     restore_gain: bool
     uncertainty: bool
+    estimated_shape: tuple[str, ...] = ()
 
     def to_dict(self) -> dict:
         """The options as the JSON ``options`` records them (before the fit's own)."""
@@ -244,12 +250,14 @@ def _chosen_terms(
             selection,
             mass=None if request.fit_mass else request.fixed_mass,
             shape=request.shape,
+            used=data.used,
         )
         names = tuple(holdout["terms"])
         if not names:
             raise InputError("term selection found no term that explains the force")
         kept = {k: v for k, v in selection.shape.items() if k in shape_names(names)}
-        request = replace(request, shape={**kept, **request.shape})
+        estimated = tuple(k for k in kept if k not in request.shape)
+        request = replace(request, shape={**kept, **request.shape}, estimated_shape=estimated)
     return selection, names, holdout, request
 
 
@@ -363,8 +371,8 @@ def _model(solution: _Solution, errors: Uncertainty | None, request: _Request) -
     if request.fit_mass:
         mass_parameter = fitted_parameter("mass", values["mass"], errors)
     parameters = {name: fitted_parameter(name, values[name], errors) for name in solution.names}
-    for name, value in solution.shape.items():
-        fixed = name not in solution.free
+    for name, value in solution.shape.items():  # fixed: given by the user
+        fixed = name not in solution.free and name not in request.estimated_shape
         parameters[name] = fitted_parameter(name, value, errors, fixed=fixed)
     return IdentifiedModel(mass_parameter, parameters, tuple(solution.names))
 
@@ -400,12 +408,17 @@ def _options(
     gain: BandGain | None,
     cutoff: float | None,
 ) -> dict:
-    """Step 9: the options the identification ran with (the JSON ``options``)."""
+    """Step 9: the options the identification ran with (the JSON ``options``): ``shape``
+    the values the user gave (with ``terms="auto"`` also those of terms not chosen), not
+    those found by a shape search or held from the term selection."""
+    estimated = (*solution.free, *request.estimated_shape)
+    given = {k: v for k, v in solution.shape.items() if k not in estimated}
+    given.update({k: v for k, v in request.shape.items() if k not in estimated})
     return {
         "terms": "auto" if request.auto else list(solution.names),
         "estimator": states.estimator,
         **request.to_dict(),
-        "shape": {k: v for k, v in solution.shape.items() if k not in solution.free},
+        "shape": given,
         "mass_uncertainty": request.mass_uncertainty,
         "covariance": request.covariance,
         "restore_gain": bool(request.restore_gain),
@@ -433,6 +446,8 @@ def _identification(recording, data, request, selection, solution, gain, cutoff)
     fit_notes = fit_warnings(
         solution.fit, solution.labels, names, states.velocity, used, shape_fit, errors
     )
+    n_fitted = len(solution.labels) + len(solution.free)
+    fit_notes += fit_coverage(data, solution.fit.statistics, n_fitted, names, request)
     warnings = (
         *recording.warnings,
         *states.warnings,
@@ -569,7 +584,8 @@ def identify(
     given = request
     if request.auto:  # chosen, then fitted as if given: their own mask and shape search
         selection, names, holdout, request = _chosen_terms(recording, data, request)
-        given = replace(request, auto=False, names=names)
+        used_shape = {k: v for k, v in request.shape.items() if k in shape_names(names)}
+        given = replace(request, auto=False, names=names, shape=used_shape)  # no orphan shapes
         data = _rows_of(recording, states, force, given)
     names = given.names
     solution = _solve(data, names, shape_ranges(data, names, given.shape), given)

@@ -28,6 +28,7 @@ import numpy as np
 from forcestate.errors import InputError
 
 FREQUENCY_WARNING_RATIO = 1.0 / 3.0  # test frequency above f_n / 3 is warned about
+FITTED_MASS_RATIO = 0.05  # a fitted mass on a smaller inertial share of F is warned about
 PLAN_FREQUENCY_RATIO = 1.0 / 6.0
 PLAN_SAMPLES_PER_CYCLE = 100
 PLAN_CYCLES = 60
@@ -82,6 +83,14 @@ class ErrorAnalysis:
             out.append(
                 f"the inertial force is {100 * self.inertial_force_ratio:.0f} % of the "
                 "applied force (RMS); a mass error enters F_T almost one to one"
+            )
+        ratio = self.inertial_force_ratio
+        if self.mass_uncertainty is None and 0.0 < ratio < FITTED_MASS_RATIO:
+            out.append(
+                f"the fitted mass rests on an inertial force of {100 * ratio:.2g} % of the "
+                f"applied force (RMS): a relative error e of the force the estimated states "
+                f"give moves it by about e / {ratio:.2g} = {1.0 / ratio:.3g} e, a bias its "
+                "interval does not include (a test nearer f_n / 6 determines the mass better)"
             )
         return out
 

@@ -14,7 +14,10 @@ from forcestate.terms import get_term, unit_of
 __all__ = [
     "CONDITION_WARNING",
     "CORRELATION_WARNING",
+    "MIN_KEPT_SHARE",
+    "MIN_ROWS_PER_PARAMETER",
     "correlation_warnings",
+    "coverage_warnings",
     "design_warnings",
     "fit_warnings",
     "friction_warnings",
@@ -26,6 +29,9 @@ __all__ = [
 
 CONDITION_WARNING = 1.0e4  # scaled-design condition number above which a warning is given
 CORRELATION_WARNING = 0.995
+MIN_ROWS_PER_PARAMETER = 10  # fewer fit rows (samples or map cells) a parameter: a warning
+MIN_KEPT_SHARE = 0.1  # the sign-velocity floor keeps less of the valid samples: a warning
+MIN_MAPPED_SHARE = 0.5  # the map's fitted cells hold less of the used samples: a warning
 
 
 def velocity_reversals(velocity: np.ndarray, used: np.ndarray) -> int:
@@ -135,6 +141,63 @@ def correlation_warnings(errors: Uncertainty | None) -> list[str]:
                     f"{a} and {errors.names[j]} are correlated {corr[i, j]:+.4f}: "
                     "the data hardly separate them"
                 )
+    return warnings
+
+
+def coverage_warnings(
+    n_rows: int,
+    n_params: int,
+    *,
+    on: str,
+    n_used: int,
+    n_valid: int,
+    sign_fraction: float | None,
+    fmap=None,
+) -> list[str]:
+    """Fits resting on too few rows, or on a small part of the record (every fit on samples
+    or on the map, in memory).
+
+    Parameters
+    ----------
+    n_rows : int
+        Rows of the fit: samples, or map cells of at least ``min_count`` samples.
+    n_params : int
+        Fitted quantities (coefficients, a fitted mass, free shape parameters).
+    on : str
+        ``"samples"`` or ``"map"``.
+    n_used : int
+        Samples that entered the fit (on the map: that were mapped).
+    n_valid : int
+        Samples past the estimators' transients.
+    sign_fraction : float or None
+        The sign-velocity fraction when a friction term set a velocity floor, else None.
+    fmap : ForceStateMap, optional
+        The map of a fit on the map (its cells' counts).
+    """
+    warnings = []
+    what = "map cells" if on == "map" else "samples"
+    if n_rows < MIN_ROWS_PER_PARAMETER * n_params:
+        warnings.append(
+            f"the fit rests on {n_rows} {what} for {n_params} fitted quantities (fewer than "
+            f"{MIN_ROWS_PER_PARAMETER} each): its values and intervals are unreliable"
+        )
+    if sign_fraction is not None and n_valid > 0 and n_used < MIN_KEPT_SHARE * n_valid:
+        warnings.append(
+            f"the friction velocity floor ({sign_fraction:g} of max |x'|) keeps "
+            f"{n_used} of {n_valid} samples ({100 * n_used / n_valid:.3g} %): the fit sees "
+            "only the fastest part of the motion (lower the sign-velocity fraction)"
+        )
+    if on == "map" and fmap is not None:
+        count = np.asarray(fmap.count)
+        mapped = int(count[count >= fmap.min_count].sum())
+        total = int(count.sum())
+        if total > 0 and mapped < MIN_MAPPED_SHARE * total:
+            holes = 100.0 * float(np.mean(count < fmap.min_count))
+            warnings.append(
+                f"the fit on the map uses {n_rows} cells holding {mapped} of the {total} "
+                f"mapped samples ({holes:.1f} % of the {count.size} cells are holes, fewer "
+                f"than {fmap.min_count} samples): too fine a grid for these data (fewer bins)"
+            )
     return warnings
 
 

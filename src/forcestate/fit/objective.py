@@ -18,9 +18,15 @@ of the same states), its later passes the previous pass; the filter is applied b
 over the whole record and the samples within ``settle_samples`` of either end are left
 out.  Shape parameters (x_db, p, v_s, ...) are held at the values given (by the user, or
 found by the equation-error fit's variable projection).  The filter mixes neighbouring
-samples, so this fit uses every sample between the edges: the friction mask
-(``sign_velocity_fraction``) applies to the equation-error stage (term selection, shape
-search) only.
+samples, so leaving filtered rows out would not remove what the samples outside the fit
+contribute: instead the samples the equation-error fit leaves out (``used`` False: the
+friction velocity floor of ``sign_velocity_fraction``, where the sticking force is not the
+model's F_F sign(x')) are set to zero in every column and in the force before the filter.
+The filter is linear and reads only the fitted samples, so wherever the model holds on
+them the filtered equation holds on every row between the edges, all of which are fitted
+(as :func:`forcestate.fit.problem.masked_band` for the band filter of a fitted mass).
+Without that, a noise-free Coulomb joint's sticks gave b1 14.0 N s/m for 20 and F_F 3.7 N
+for 5, a free run 60 times worse than the equation-error fit's.
 
 Term selection (``--terms auto``) with this objective judges every term in the domain
 the objective fits: :func:`selection_weighting` filters the design columns and the target
@@ -78,6 +84,7 @@ def compliance_weighted_fit(
     mass: float | None = None,
     shape: dict | None = None,
     iterations: int = DEFAULT_ITERATIONS,
+    used: np.ndarray | None = None,
 ) -> tuple:
     """Fit F = M x'' + sum_j c_j phi_j(x, x') weighted by the linear compliance.
 
@@ -95,6 +102,9 @@ def compliance_weighted_fit(
         Values of the shape parameters the terms need, held fixed.
     iterations : int
         Refits with the compliance filter of the previous pass (>= 1).
+    used : ndarray of bool, shape (n_samples,), optional
+        The samples where the model holds (the equation-error fit's); the others are
+        zeroed in every column and in the force before the filter.  Default: all.
 
     Returns
     -------
@@ -119,14 +129,22 @@ def compliance_weighted_fit(
     if n - 2 * edge < 4 * len(columns):
         raise InputError(f"{n} samples are too few for the displacement objective")
     keep = slice(edge, n - edge)
+    fitted = np.ones(n, dtype=bool) if used is None else np.asarray(used, dtype=bool)
+    if fitted.shape != (n,):
+        raise InputError("the used-sample mask and the states differ in length")
+    first = np.zeros(n, dtype=bool)  # the first (unfiltered) pass: fitted samples only
+    first[keep] = fitted[keep]
+    if np.count_nonzero(first) < 4 * len(columns):
+        raise InputError(f"{np.count_nonzero(first)} fitted samples are too few for the fit")
     omega = 2.0 * np.pi * np.fft.rfftfreq(n, 1.0 / rate)
-    spectra = np.fft.rfft(np.column_stack([design, target]), axis=0)
+    rows = np.column_stack([design, target])
+    spectra = np.fft.rfft(np.where(fitted[:, None], rows, 0.0), axis=0)
     linear_states = np.column_stack([states.acceleration, states.velocity, states.displacement])
     values = dict(
-        zip(columns, fit_linear(design[keep], target[keep], columns).coefficients, strict=True)
+        zip(columns, fit_linear(design[first], target[first], columns).coefficients, strict=True)
     )
     if not {"k1", "b1"} <= set(names):
-        values = {**_auxiliary_linear(linear_states, target, keep, fit_mass), **values}
+        values = {**_auxiliary_linear(linear_states, target, first, fit_mass), **values}
     for _ in range(int(iterations)):
         current_mass = values["mass"] if fit_mass else float(mass)
         if not current_mass > 0:
@@ -150,14 +168,14 @@ def compliance_weighted_fit(
 class ComplianceWeighting:
     """The compliance filter of the displacement objective as a map of whole-record columns.
 
-    ``weighting(columns)`` filters each column (shape (n_samples,) or (n_samples, k))
-    by the normalised compliance G(jw) / |G(0)| over the whole record and returns the
-    rows between the edges, the domain in which :func:`compliance_weighted_fit` measures
-    its residual (force units: k1 times the displacement error).  The FFT runs on the
-    record zero-padded to a fast length (``fft_length``, scipy's ``next_fast_len``: a
-    length with a large prime factor is 20-30 times slower, and the selection filters
-    thousands of columns); the padding only changes the start-up transient inside the
-    edges left out.
+    ``weighting(columns)`` filters each column (shape (n_samples,) or (n_samples, k)),
+    its samples outside ``fitted`` set to zero first, by the normalised compliance
+    G(jw) / |G(0)| over the whole record and returns the rows between the edges, the
+    domain in which :func:`compliance_weighted_fit` measures its residual (force units:
+    k1 times the displacement error).  The FFT runs on the record zero-padded to a fast
+    length (``fft_length``, scipy's ``next_fast_len``: a length with a large prime factor
+    is 20-30 times slower, and the selection filters thousands of columns); the padding
+    only changes the start-up transient inside the edges left out.
 
     Attributes
     ----------
@@ -171,6 +189,9 @@ class ComplianceWeighting:
         Length of the record the columns span.
     fft_length : int
         Length of the zero-padded FFT (>= n_samples).
+    fitted : ndarray of bool, shape (n_samples,), or None
+        The samples where the model holds (the others zeroed before the filter, as in
+        :func:`compliance_weighted_fit`); None: all.
     """
 
     response: np.ndarray
@@ -178,12 +199,16 @@ class ComplianceWeighting:
     linear: dict[str, float]
     n_samples: int
     fft_length: int
+    fitted: np.ndarray | None = None
 
     def __call__(self, columns) -> np.ndarray:
         columns = np.asarray(columns, dtype=float)
         n = self.n_samples
         if columns.shape[0] != n:
             raise InputError(f"columns have {columns.shape[0]} samples, the filter {n}")
+        if self.fitted is not None:
+            mask = self.fitted if columns.ndim == 1 else self.fitted[:, None]
+            columns = np.where(mask, columns, 0.0)
         response = self.response if columns.ndim == 1 else self.response[:, None]
         spectrum = np.fft.rfft(columns, n=self.fft_length, axis=0) * response
         return np.fft.irfft(spectrum, self.fft_length, axis=0)[self.positions]
@@ -216,11 +241,13 @@ def selection_rows(objective: str, states, target, used, mass: float | None):
     the compliance-filtered samples between the edges (:func:`selection_weighting`).
     """
     if objective == "displacement":
-        return selection_weighting(states, target, mass=mass)
+        return selection_weighting(states, target, mass=mass, used=used)
     return UsedRows(np.asarray(used, dtype=bool))
 
 
-def selection_weighting(states, target, *, mass: float | None = None) -> ComplianceWeighting:
+def selection_weighting(
+    states, target, *, mass: float | None = None, used: np.ndarray | None = None
+) -> ComplianceWeighting:
     """The compliance weighting the term selection of the displacement objective sees.
 
     The filter is the first pass's of :func:`compliance_weighted_fit` when the terms
@@ -238,6 +265,9 @@ def selection_weighting(states, target, *, mass: float | None = None) -> Complia
         The fitted force [N]: F with the mass fitted, F - M x'' with it fixed.
     mass : float, optional
         Fixed mass M [kg]; None when it is fitted.
+    used : ndarray of bool, shape (n_samples,), optional
+        The samples where the model holds (the others are zeroed before the filter, as in
+        :func:`compliance_weighted_fit`); default all.
 
     Returns
     -------
@@ -248,7 +278,9 @@ def selection_weighting(states, target, *, mass: float | None = None) -> Complia
     edge = max(int(states.settle_samples), n // 200)
     if n - 2 * edge < 16:
         raise InputError(f"{n} samples are too few for the displacement objective")
-    keep = slice(edge, n - edge)
+    fitted = None if used is None else np.asarray(used, dtype=bool)
+    keep = np.zeros(n, dtype=bool)  # the linear fit of the filter: fitted samples only
+    keep[edge : n - edge] = True if fitted is None else fitted[edge : n - edge]
     linear_states = np.column_stack([states.acceleration, states.velocity, states.displacement])
     values = _auxiliary_linear(linear_states, target, keep, mass is None)
     current_mass = values.get("mass", mass)
@@ -260,7 +292,7 @@ def selection_weighting(states, target, *, mass: float | None = None) -> Complia
     omega = 2.0 * np.pi * np.fft.rfftfreq(length, 1.0 / states.sample_rate)
     response = _linear_filter(values, current_mass, omega)
     linear = {"mass": float(current_mass), "b1": float(values["b1"]), "k1": float(values["k1"])}
-    return ComplianceWeighting(response, np.arange(edge, n - edge), linear, n, length)
+    return ComplianceWeighting(response, np.arange(edge, n - edge), linear, n, length, fitted)
 
 
 SELECTION_MIN_EFFECT = 1.0e-4  # proposal floor of the weighted selection (of RMS k1 x)
@@ -302,7 +334,9 @@ def holdout_ladder(selection, min_effect: float) -> tuple:
     return tuple(sets)
 
 
-def holdout_errors(recording, force, states, candidates, *, mass=None, shape=None) -> tuple:
+def holdout_errors(
+    recording, force, states, candidates, *, mass=None, shape=None, used=None
+) -> tuple:
     """Free-run RMS error [m] of each candidate set on the estimation record's last part.
 
     Each set is fitted by :func:`compliance_weighted_fit` on the first 1 - HOLDOUT_FRACTION
@@ -325,6 +359,8 @@ def holdout_errors(recording, force, states, candidates, *, mass=None, shape=Non
         Fixed mass [kg]; fitted when None.
     shape : dict, optional
         Shape values (those a set needs are used).
+    used : ndarray of bool, shape (n_samples,), optional
+        The samples where the model holds (:func:`compliance_weighted_fit`); default all.
 
     Returns
     -------
@@ -336,6 +372,7 @@ def holdout_errors(recording, force, states, candidates, *, mass=None, shape=Non
     n = states.n_samples
     stop = round((1.0 - HOLDOUT_FRACTION) * n)
     part = _part(states, stop)
+    fitted = None if used is None else np.asarray(used, dtype=bool)[:stop]
     measured = recording.displacement
     if measured is None:  # no displacement channel: the estimated one judges the free run
         measured = states.displacement
@@ -344,7 +381,9 @@ def holdout_errors(recording, force, states, candidates, *, mass=None, shape=Non
     for names in candidates:
         needed = {k: v for k, v in (shape or {}).items() if k in shape_names(names)}
         try:
-            model, _ = compliance_weighted_fit(force[:stop], part, names, mass=mass, shape=needed)
+            model, _ = compliance_weighted_fit(
+                force[:stop], part, names, mass=mass, shape=needed, used=fitted
+            )
             sim = simulate_model(
                 model,
                 recording.force[stop:],
@@ -370,11 +409,14 @@ def smallest_within(errors, tolerance: float = HOLDOUT_TOLERANCE) -> int:
     return int(np.flatnonzero(errors <= (1.0 + tolerance) * best)[-1])
 
 
-def choose_by_holdout(recording, force, states, selection, *, mass=None, shape=None) -> dict:
+def choose_by_holdout(
+    recording, force, states, selection, *, mass=None, shape=None, used=None
+) -> dict:
     """The smallest set of :func:`holdout_ladder` whose :func:`holdout_errors` is within
     1 % of the best (:func:`smallest_within`).
 
-    ``shape`` holds shape values given by the user (they override the selection's).
+    ``shape`` holds shape values given by the user (they override the selection's);
+    ``used`` the samples where the model holds (the selection's).
 
     Returns
     -------
@@ -386,7 +428,7 @@ def choose_by_holdout(recording, force, states, selection, *, mass=None, shape=N
 
     ladder = holdout_ladder(selection, DEFAULT_MIN_EFFECT)
     values = {**selection.shape, **(shape or {})}
-    errors = holdout_errors(recording, force, states, ladder, mass=mass, shape=values)
+    errors = holdout_errors(recording, force, states, ladder, mass=mass, shape=values, used=used)
     best = smallest_within(errors)
     return {
         "terms": ladder[best],
@@ -448,7 +490,13 @@ def with_displacement_objective(identification, *, iterations: int = DEFAULT_ITE
         mass=None if fit_mass else model.mass.value,
         shape=shape,
         iterations=iterations,
+        used=identification.used,
     )
+    held = {  # the shape values held: given (fixed) or estimated, as the equation stage says
+        name: Parameter(name, value, unit_of(name), fixed=model.parameters[name].fixed)
+        for name, value in shape.items()
+    }
+    new_model = replace(new_model, parameters={**new_model.parameters, **held})
     transmitted = transmitted_force(force, states.acceleration, new_model.mass.value)
     used = identification.used
     old_map = identification.force_map
@@ -462,9 +510,9 @@ def with_displacement_objective(identification, *, iterations: int = DEFAULT_ITE
     warnings = (  # the negative coefficients of the new model, not of the one refitted
         *without_passivity_warnings(identification.warnings, model),
         "displacement objective: the coefficients minimise the compliance-filtered "
-        "residual over every sample between the record's edges (a filtered residual has no "
-        "low-velocity rows to drop: the sign-velocity fraction shapes the map only); no "
-        "intervals are given for them",
+        "residual between the record's edges, the samples the equation-error fit leaves out "
+        "(friction velocity floor, transients) zeroed before the filter; no intervals are "
+        "given for them",
         *passivity_warnings(new_model),
     )
     options = {

@@ -33,6 +33,7 @@ __all__ = [
     "band_sos",
     "chunkable",
     "fit_chunked",
+    "fit_coverage",
     "fit_data",
     "fit_rows",
     "fitted_parameter",
@@ -381,6 +382,27 @@ def shape_ranges(
         return {}
     x, v = states.displacement[used], states.velocity[used]  # taken once for all
     return {name: default_shape_range(name, x, v, states.sample_rate) for name in free}
+
+
+def fit_coverage(
+    data: FitData, statistics, n_fitted: int, names: Sequence[str], request
+) -> list[str]:
+    """:func:`forcestate.fit.diagnostics.coverage_warnings` of a solved fit: too few rows
+    for its ``n_fitted`` quantities, a friction floor (``request.sign_velocity_fraction``,
+    with a sign term in ``names``) keeping little of the record, a map whose fitted cells
+    hold few of the samples (``statistics``: the fit's :class:`FitStatistics`)."""
+    from forcestate.fit.diagnostics import coverage_warnings
+
+    friction = any(get_term(name).uses_sign for name in names)
+    return coverage_warnings(
+        statistics.n_used,
+        n_fitted,
+        on=statistics.on,
+        n_used=int(np.count_nonzero(data.used)),
+        n_valid=int(np.count_nonzero(data.states.valid_mask())),
+        sign_fraction=request.sign_velocity_fraction if friction else None,
+        fmap=data.fmap if statistics.on == "map" else None,
+    )
 
 
 def chunkable(data: FitData, names: Sequence[str]) -> bool:

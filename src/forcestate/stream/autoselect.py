@@ -229,7 +229,13 @@ def identify_auto(source, plan, *, library, observer_pieces, fit):
     if not names:
         raise InputError("term selection found no term that explains the force")
     sign = any(get_term(name).uses_sign for name in names)
-    chosen = replace(plan, names=names, sign_fraction=plan.sign_velocity_fraction if sign else None)
+    used_shape = {k: v for k, v in plan.shape.items() if k in shape_names(names)}  # as memory
+    chosen = replace(
+        plan,
+        names=names,
+        shape=used_shape,
+        sign_fraction=plan.sign_velocity_fraction if sign else None,
+    )
     result = fit(chosen)
     # the result's warnings end with the error analysis's and the negative coefficients'
     # (stream.result.finish); the selection's go before them, as in memory
@@ -240,7 +246,7 @@ def identify_auto(source, plan, *, library, observer_pieces, fit):
     return replace(
         result,
         selection=selection,
-        options={**result.options, "terms": "auto"},
+        options={**result.options, "terms": "auto", "shape": dict(plan.shape)},
         warnings=(*fitted, *noted, *tail),
     )
 
