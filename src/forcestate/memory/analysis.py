@@ -45,16 +45,17 @@ Tests
 
 Fitted mass (no ``mass`` given)
 -------------------------------
-One M over all tests with each test's own plane (``fit_joint_mass``), on the
-smoother's states (unless an estimator is named) with the force and every column
-low-passed alike at 10 x the test band.  With the observer's states the mass came
-out 5-8 % low (0.905 +- 0.017 kg against 1 kg): at a single test frequency x and
-x'' are nearly collinear, so the observer's in-band state errors (about 1 % of x''
-and 0.2 % of x at 0.4 % sensor noise, errors in variables) pull M down; the
-smoother's errors are a few times smaller (mean 0.993 kg, spread 0.006 kg over ten
-seeds).  The planes are those of F - M x'' on the analysis states; the mass's
-uncertainty moves every k_eff by about -omega^2 dM at once, so it is added to each
-test's covariance and correlates the tests in the frequency test.
+One M over all tests, each with its own plane and Coulomb level F_i sign(x')
+(``fit_joint_mass``; without it a noise-free Coulomb joint's 0.9 kg came out 0.43 kg), on
+identify's samples for a friction fit (none near zero velocity) of the smoother's states
+(unless an estimator is named), force and columns low-passed alike at 10 x the test band
+with the left-out samples zeroed first (``fit.problem.masked_band``).  With the observer's
+states the mass came out 5-8 % low (0.905 +- 0.017 kg against 1 kg): at a single test
+frequency x and x'' are nearly collinear, so the observer's in-band state errors (about 1 %
+of x'' and 0.2 % of x at 0.4 % sensor noise, errors in variables) pull M down; the
+smoother's errors are a few times smaller (mean 0.993 kg, spread 0.006 kg over ten seeds).
+The planes are those of F - M x'' on the analysis states; the mass's uncertainty moves every
+k_eff by about -omega^2 dM at once: added to each test's covariance, it correlates them.
 
 Practical significance (``margin``, default 0.01): every test above counts only when its
 chi^2 is significant and the difference it measures is larger than the equivalence
@@ -105,6 +106,7 @@ from forcestate.memory.linear import (
     LinearMemoryModel,
     fit_joint_mass,
     fit_linear_memory,
+    mass_fit_samples,
     mass_sensitivity,
     model_planes,
 )
@@ -150,13 +152,14 @@ KINDS = ("none", "linear", "hysteretic", "undetermined")
 
 @dataclass(frozen=True)
 class _Prepared:
-    """A record's estimated states and used samples (internal)."""
+    """A record's estimated states, valid samples and the mass fit's (internal)."""
 
     recording: Recording
     displacement: np.ndarray
     velocity: np.ndarray
     acceleration: np.ndarray
     used: np.ndarray
+    mass_used: np.ndarray
     estimator: str
     estimator_options: dict[str, float]
     estimation: dict[str, object]
@@ -195,6 +198,7 @@ def _prepare(
         states.velocity,
         states.acceleration,
         used,
+        mass_fit_samples(states),
         name,
         options,
         estimation_document(states),

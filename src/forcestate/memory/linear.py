@@ -188,7 +188,8 @@ class JointMass:
         Per test: RMS inertial force M a over RMS applied force (how much each test
         tells about the mass).
     planes : ndarray, shape (n_tests, 2)
-        Per test (k_eff [N/m], b_eff [N s/m]) fitted together with the mass.
+        Per test (k [N/m], b [N s/m]) fitted together with the mass and the test's Coulomb
+        level (not the effective plane, whose b_eff includes the friction's share).
     plane_covariance : ndarray, shape (2 n_tests, 2 n_tests)
         Joint HAC covariance of the planes stacked test by test; it includes the mass
         uncertainty, which moves every plane at once (k_eff by about -omega^2 dM).
@@ -196,7 +197,7 @@ class JointMass:
         HAC bandwidth per test [samples].
     band_hz : tuple of float or None
         Per test: cut-off of the zero-phase low-pass applied to the force and every
-        column before the fit (None where none was applied) [Hz].
+        column, on the fitted samples, before the fit (None where none was applied) [Hz].
     """
 
     mass: float
@@ -217,64 +218,84 @@ class JointMass:
         }
 
 
-BAND_FACTOR = 10.0
+FRICTION_TERM = "f_f"  # the mass fit's per-test Coulomb level F_F sign(x')
 
 
-def band_limited(values: np.ndarray, used: np.ndarray, force, sample_rate: float) -> tuple:
-    """Zero-phase low-pass of the columns over the used span, 10 x above the test band.
+def mass_fit_samples(states) -> np.ndarray:
+    """The samples the mass fit uses, shape (n_samples,), bool: identify's
+    (:func:`forcestate.fit.problem.used_samples`) for a fit with the Coulomb term ``f_f``,
+    the estimators' transients and every sample near zero velocity (within
+    ``DEFAULT_SIGN_VELOCITY_FRACTION`` of the peak |x'| or 3 velocity noise levels, and the
+    guard samples either side) left out, where a sticking joint's force is not F_F sign(x')."""
+    from forcestate.fit.linear import DEFAULT_SIGN_VELOCITY_FRACTION
+    from forcestate.fit.problem import used_samples
+
+    return used_samples(
+        states,
+        (FRICTION_TERM,),
+        sign_velocity_fraction=DEFAULT_SIGN_VELOCITY_FRACTION,
+        auto=False,
+    )
+
+
+def band_limited(values: np.ndarray, used: np.ndarray, recording) -> tuple:
+    """Zero-phase low-pass of the columns on the used samples, 10 x above the test band.
 
     A 4th-order Butterworth (forward-backward) at 10 x the frequency below which 99 %
-    of the force power lies; applied to the force and every design column alike it
-    keeps F = M a + k x + b x' + c exact and removes the state-estimate noise outside
-    the test band, which would otherwise act as errors in variables on the nearly
-    collinear columns x and a.
+    of the force power lies (:func:`forcestate.fit.problem.band_sos`, identify's); applied
+    to the force and every design column alike it keeps F = M a + k x + b x' + F_F sign(x')
+    + c exact and removes the state-estimate noise outside the test band, which would
+    otherwise act as errors in variables on the nearly collinear columns x and a.  The rows
+    outside ``used`` are set to zero first (:func:`forcestate.fit.problem.masked_band`), so
+    the sticking force near zero velocity, which the model does not describe, does not
+    spread into the fitted rows.
 
     Parameters
     ----------
     values : ndarray, shape (n_samples, n_columns)
         Force and columns.
     used : ndarray of bool, shape (n_samples,)
-        Samples of the fit (the span from the first to the last is filtered).
-    force : ndarray, shape (n_samples,)
-        Applied force [N], for the test band.
-    sample_rate : float
-        fs [Hz].
+        Samples of the fit (:func:`mass_fit_samples`).
+    recording : Recording
+        The record (force [N] for the test band, fs [Hz]).
 
     Returns
     -------
     filtered : ndarray, shape (n_samples, n_columns)
     cutoff : float or None
-        Cut-off [Hz], None when it would exceed 0.4 fs or the span is not finite.
+        Cut-off [Hz], None when it would exceed 0.4 fs, fewer than 64 samples are used or
+        a used value is not finite (the values are returned unfiltered).
     """
-    from scipy import signal
-
     from forcestate.estimation.states import highest_test_frequency
+    from forcestate.fit.problem import band_sos, masked_band
 
     out = np.array(values, dtype=float, copy=True)
-    rows = np.flatnonzero(used)
-    cutoff = BAND_FACTOR * highest_test_frequency(force, sample_rate)
-    span = slice(rows[0], rows[-1] + 1)
-    if cutoff >= 0.4 * sample_rate or rows.size < 64 or not np.all(np.isfinite(out[span])):
+    sos = band_sos(recording)
+    if sos is None or np.count_nonzero(used) < 64 or not np.all(np.isfinite(out[used])):
         return out, None
-    sos = signal.butter(4, cutoff, fs=sample_rate, output="sos")
-    out[span] = signal.sosfiltfilt(sos, out[span], axis=0)
-    return out, float(cutoff)
+    cutoff = 10.0 * highest_test_frequency(recording.force, recording.sample_rate)
+    return masked_band(sos, out, used), float(cutoff)
 
 
 def fit_joint_mass(prepared_list, *, band: bool = True) -> JointMass:
-    """Fit F = M a + k_i x + b_i x' + c_i with one M over all records (own plane per test).
+    """Fit F = M a + k_i x + b_i x' + F_i sign(x') + c_i with one M over all records.
 
-    Each record is weighted by the inverse residual variance of its own fit with a
-    per-test mass, so a noisy record does not dominate.  With ``band`` the force and
-    every column are low-passed alike (:func:`band_limited`).  The covariance is the
-    Newey-West one of the stacked weighted regression, the score autocovariance summed
-    within each record.
+    Each test has its own plane and Coulomb level F_i (zero on a joint without friction):
+    left out, a friction force's harmonics, which the response's acceleration shares, bias
+    M (on noise-free records of k1 = 1e5 N/m, b1 = 20 N s/m, F_F = 5 N and M = 0.9 kg at 3,
+    10 and 30 Hz the plane alone gave 1.30, 0.97 and 0.17 kg, low-passed 11.8, 1.01 and
+    0.20 kg).  The fit reads the samples away from zero velocity
+    (``prepared.mass_used``, :func:`mass_fit_samples`).  Each record is weighted by the
+    inverse residual variance of its own fit with a per-test mass, so a noisy record does
+    not dominate.  With ``band`` the force and every column are low-passed alike on those
+    samples (:func:`band_limited`).  The covariance is the Newey-West one of the stacked
+    weighted regression, the score autocovariance summed within each record.
 
     Parameters
     ----------
     prepared_list : sequence
         Records with estimated states (``displacement``, ``velocity``,
-        ``acceleration``, ``used``, ``recording``).
+        ``acceleration``, ``used``, ``mass_used``, ``recording``).
     band : bool
         Low-pass the force and the columns above the test band first.
 
@@ -282,27 +303,46 @@ def fit_joint_mass(prepared_list, *, band: bool = True) -> JointMass:
     -------
     JointMass
     """
+    from forcestate.errors import InputError
     from forcestate.memory.stats import fit_plane, hac_covariance_blocks
+    from forcestate.terms import StateData, design_matrix
 
     n_tests = len(prepared_list)
+    width = 4  # k_i, b_i, c_i, F_i per test
     blocks, rhs, sizes, cutoffs = [], [], [], []
     for i, prep in enumerate(prepared_list):
-        u = prep.used
+        u = prep.mass_used
         rec = prep.recording
+        if np.count_nonzero(u) < 32:
+            raise InputError(
+                "fewer than 32 samples away from zero velocity for the mass fit; "
+                "give the mass with --mass",
+                source=rec.source,
+            )
+        sign = design_matrix(
+            (FRICTION_TERM,), StateData(displacement=prep.displacement, velocity=prep.velocity)
+        )[:, 0]
         values = np.column_stack(
-            [rec.force, prep.displacement, prep.velocity, np.ones(u.size), prep.acceleration]
+            [
+                rec.force,
+                prep.displacement,
+                prep.velocity,
+                np.ones(u.size),
+                sign,
+                prep.acceleration,
+            ]
         )
         if band:
-            values, cutoff = band_limited(values, u, rec.force, rec.sample_rate)
+            values, cutoff = band_limited(values, u, rec)
         else:
             cutoff = None
         cutoffs.append(cutoff)
         force, own = values[u, 0], values[u, 1:]
         _, residual, _, _ = fit_plane(own, force)
         sigma = max(float(np.sqrt(np.mean(residual**2))), 1e-300)
-        block = np.zeros((force.size, 1 + 3 * n_tests))
-        block[:, 0] = own[:, 3]
-        block[:, 1 + 3 * i : 4 + 3 * i] = own[:, :3]
+        block = np.zeros((force.size, 1 + width * n_tests))
+        block[:, 0] = own[:, width]
+        block[:, 1 + width * i : 1 + width * (i + 1)] = own[:, :width]
         blocks.append(block / sigma)
         rhs.append(force / sigma)
         sizes.append(force.size)
@@ -314,7 +354,7 @@ def fit_joint_mass(prepared_list, *, band: bool = True) -> JointMass:
     cov = cov / np.outer(scale, scale)
     mass = float(coef[0])
     stderr = float(np.sqrt(abs(cov[0, 0])))
-    index = np.array([[1 + 3 * i, 2 + 3 * i] for i in range(n_tests)]).ravel()
+    index = np.array([[1 + width * i, 2 + width * i] for i in range(n_tests)]).ravel()
     ratios = tuple(
         float(
             abs(mass)
