@@ -119,7 +119,7 @@ def _shape_warnings(shape_fit: SeparableFit | None) -> list[str]:
         f"[{search.lower:.4g}, {search.upper:.4g}]; it is poorly determined"
         for search in shape_fit.searches
         if search.at_bound and not (search.name == "x_db" and search.value <= 0)
-    ]
+    ] + list(shape_fit.warnings)
 
 
 def correlation_warnings(errors: Uncertainty | None) -> list[str]:

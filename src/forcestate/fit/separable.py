@@ -22,8 +22,13 @@ The search is bounded and starts from the data:
 
 The best grid point brackets a bounded Brent search
 (:func:`forcestate.fit.bounded.minimize_bounded`, scipy's ``minimize_scalar(method="bounded")``
-step for step); several shape parameters are refined by
-cyclic coordinate searches until no value moves by more than 1e-7 of its range.
+step for step); several shape parameters are refined by cyclic coordinate searches until
+no value moves by more than 1e-7 of its range (at most ``MAX_SWEEPS`` sweeps), then
+searched jointly to convergence by Levenberg-Marquardt on the profiled residual
+(:func:`forcestate.fit.shape_newton.refine_jointly`): correlated shapes (Bouc-Wen's
+``beta_gamma`` and ``beta_delta``) leave the coordinate search far from the optimum.
+A joint search that does not converge within its budget says so in
+:attr:`SeparableFit.warnings` ("shape search not converged: ...").
 """
 
 from __future__ import annotations
@@ -35,9 +40,11 @@ import numpy as np
 
 from forcestate.errors import InputError
 from forcestate.fit.linear import LinearFit, fit_linear
+from forcestate.fit.shape_newton import STEP_TOLERANCE, JointRefinement, refine_jointly
 
 GRID_POINTS = 24
-MAX_SWEEPS = 4
+MAX_SWEEPS = 4  # coordinate sweeps before the joint search (and in the selection's scorer)
+RSS_ROUNDING = 1e-24  # an RSS below this fraction of |y|^2 is rounding: converged there
 V_S_BELOW_MASK = 4.0  # v_s is searched down to min|x'| / 4 of the fitted samples
 
 
@@ -58,7 +65,8 @@ class ShapeSearch:
     grid : ndarray, shape (n_grid,)
         Start grid (SI).
     profile : ndarray, shape (n_grid,)
-        RSS on the grid with the other shape parameters at their optimum [N^2].
+        RSS on the grid with the other shape parameters at their values of the last
+        coordinate sweep (their optimum for a single parameter) [N^2].
     at_bound : bool
         True when the optimum lies within 1 % of the search range of a bound
         (the shape parameter is then poorly determined by the data).
@@ -98,6 +106,8 @@ class SeparableFit:
         The design at the optimum.
     evaluations : int
         Linear solves performed.
+    joint : JointRefinement or None
+        The joint search of several shape parameters (None for one).
     """
 
     linear: LinearFit
@@ -105,13 +115,40 @@ class SeparableFit:
     searches: tuple[ShapeSearch, ...]
     design: np.ndarray
     evaluations: int
+    joint: JointRefinement | None = None
+
+    @property
+    def converged(self) -> bool:
+        """False when the joint search ended before its convergence test was met."""
+        return self.joint is None or self.joint.converged
+
+    @property
+    def warnings(self) -> tuple[str, ...]:
+        """The warning ``shape search not converged: ...`` when it did not; else none."""
+        if self.converged:
+            return ()
+        names = ", ".join(s.name for s in self.searches)
+        return (
+            f"shape search not converged: {self.joint.reason}; the remaining Gauss-Newton "
+            f"step of ({names}) is {self.joint.step_in_errors:.3g} standard errors (below "
+            f"{STEP_TOLERANCE:g} when converged), so these shape values and the "
+            "coefficients may lie outside their intervals",
+        )
 
     def to_dict(self) -> dict:
-        return {
+        out = {
             "shape": dict(self.shape),
             "searches": {s.name: s.to_dict() for s in self.searches},
             "evaluations": self.evaluations,
         }
+        if self.joint is not None:
+            out["joint_search"] = {
+                "converged": self.joint.converged,
+                "iterations": self.joint.iterations,
+                "step_in_standard_errors": self.joint.step_in_errors,
+                "reason": self.joint.reason,
+            }
+        return out
 
 
 @dataclass(frozen=True)
@@ -134,15 +171,20 @@ class ShapeRange:
     log_scale: bool
 
 
-def projected_rss(design: np.ndarray, target: np.ndarray) -> float:
-    """|(I - P) y|^2 [N^2]: the residual sum of squares of the column-scaled design."""
+def projected_residual(design: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """(I - P) y [N]: the residual of the column-scaled design, shape (n_rows,)."""
     if design.shape[1] == 0:
-        return float(target @ target)
+        return target
     scale = np.sqrt(np.mean(design**2, axis=0))
     scale[scale == 0] = 1.0
     basis, triangle = np.linalg.qr(design / scale)
     keep = np.abs(np.diag(triangle)) > 1e-10 * np.max(np.abs(np.diag(triangle)))
-    residual = target - basis[:, keep] @ (basis[:, keep].T @ target)
+    return target - basis[:, keep] @ (basis[:, keep].T @ target)
+
+
+def projected_rss(design: np.ndarray, target: np.ndarray) -> float:
+    """|(I - P) y|^2 [N^2]: the residual sum of squares of the column-scaled design."""
+    residual = projected_residual(design, target)
     return float(residual @ residual)
 
 
@@ -328,6 +370,39 @@ def _coordinate_search(rss, ranges: Mapping, start: dict, spans: dict):
     return current, profiles
 
 
+def _fractions(values: Mapping, ranges: Mapping, spans: Mapping) -> np.ndarray:
+    """The values as fractions of their search ranges (on the search scale)."""
+    return np.array(
+        [
+            (_to_search(values[name], ranges[name].log_scale) - _search_low(ranges[name]))
+            / spans[name]
+            for name in ranges
+        ]
+    )
+
+
+def _values_at(fractions: np.ndarray, ranges: Mapping, spans: Mapping) -> dict:
+    """The shape values at ``fractions`` of their search ranges, within the bounds."""
+    values = {}
+    for name, fraction in zip(ranges, fractions, strict=True):
+        rng = ranges[name]
+        value = _from_search(_search_low(rng) + fraction * spans[name], rng.log_scale)
+        values[name] = min(max(value, rng.lower), rng.upper)
+    return values
+
+
+def _joint_search(residual, ranges: Mapping, current: dict, spans: Mapping, rss_floor: float):
+    """Levenberg-Marquardt over every shape parameter from the coordinate search's
+    ``current``: (values, JointRefinement); ``current`` itself when no step was taken."""
+    joint = refine_jointly(
+        lambda u: residual(_values_at(u, ranges, spans)),
+        _fractions(current, ranges, spans),
+        rss_floor=rss_floor,
+    )
+    values = _values_at(joint.position, ranges, spans) if joint.iterations else dict(current)
+    return values, joint
+
+
 def _shape_search(name: str, rng: ShapeRange, value: float, profile, span: float) -> ShapeSearch:
     """The record of one searched parameter (at a bound: within 1 % of ``span`` of one)."""
     pos = _to_search(value, rng.log_scale)
@@ -375,13 +450,21 @@ def fit_separable(
     shape = dict(fixed_shape or {})
     counter = [0]
 
-    def rss(values: dict) -> float:
+    def residual(values: dict) -> np.ndarray:
         counter[0] += 1
-        return projected_rss(build_design({**shape, **values}), target)
+        return projected_residual(build_design({**shape, **values}), target)
+
+    def rss(values: dict) -> float:
+        r = residual(values)
+        return float(r @ r)
 
     start_values = _start_values(ranges)
     spans = {name: _search_span(ranges[name]) for name in ranges}
     current, profiles = _coordinate_search(rss, ranges, start_values, spans)
+    joint = None
+    if len(ranges) > 1:
+        floor = RSS_ROUNDING * float(target @ target)
+        current, joint = _joint_search(residual, ranges, current, spans, floor)
     shape.update(current)
     design = build_design(shape)
     linear = fit_linear(design, target, names, n_excluded=n_excluded)
@@ -389,4 +472,4 @@ def fit_separable(
         _shape_search(name, ranges[name], current[name], profiles[name], spans[name])
         for name in ranges
     )
-    return SeparableFit(linear, shape, searches, design, counter[0])
+    return SeparableFit(linear, shape, searches, design, counter[0], joint)
