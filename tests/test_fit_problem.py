@@ -110,3 +110,34 @@ def test_fitted_mass_of_a_noise_free_coulomb_joint_at_3_hz_with_the_smoother():
     assert 0.005 < ratio < 0.05, ratio
     notes = [w for w in result.warnings if w.startswith("the fitted mass rests on")]
     assert len(notes) == 1 and f"{1.0 / ratio:.3g} e" in notes[0], result.warnings
+
+
+def test_jacobian_differences_a_negative_real_shape_about_itself():
+    """A shape of the ``"real"`` domain (Bouc-Wen's beta_delta) below zero is differenced
+    about its value: the old lower point was clamped at 0, which made the column the
+    secant between 0 and the value (here the slope of a quadratic at -1100 came out as
+    the mean slope over [-1100, 0])."""
+    from forcestate.fit.problem import jacobian
+
+    grid = np.linspace(-1.0, 1.0, 7)
+
+    def rows(shape):  # one column, the model value b^2 * grid: d/db = 2 b grid
+        return (shape["beta_delta"] ** 2 * grid)[:, None]
+
+    shape = {"beta_delta": -1100.0}
+    columns = jacobian(rows, shape, ["beta_delta"], np.array([1.0]), rows(shape))
+    np.testing.assert_allclose(
+        columns[:, 1],
+        2.0 * shape["beta_delta"] * grid,
+        rtol=1e-9,
+        atol=1e-9,
+        err_msg="d(model)/d(beta_delta) at a negative beta_delta",
+    )
+    # a non-negative shape near 0 keeps its lower point at 0 (x_db: a width)
+    near_zero = {"x_db": 1e-5}
+
+    def width_rows(shape):
+        return (np.sqrt(shape["x_db"]) * grid)[:, None]
+
+    width = jacobian(width_rows, near_zero, ["x_db"], np.array([1.0]), width_rows(near_zero))
+    assert np.all(np.isfinite(width)), "x_db differenced inside its domain"

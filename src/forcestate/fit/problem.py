@@ -22,7 +22,15 @@ from forcestate.fit.uncertainty import Uncertainty, batch_means_uncertainty, hac
 from forcestate.forcemap import ForceStateMap, force_state_map, transmitted_force
 from forcestate.model import Parameter
 from forcestate.recording import Recording
-from forcestate.terms import Group, StateData, design_matrix, get_term, shape_names, unit_of
+from forcestate.terms import (
+    SHAPE_PARAMETERS,
+    Group,
+    StateData,
+    design_matrix,
+    get_term,
+    shape_names,
+    unit_of,
+)
 
 if TYPE_CHECKING:
     from forcestate.fit.gram import ChunkedFit
@@ -264,14 +272,20 @@ def jacobian(
     """d(model)/d(coefficients, free shapes) on the fit rows, shape (n_rows, n_coef + n_free).
 
     The shape columns are central differences of ``build_rows(shape) @ coefficients`` with a
-    relative step of 1e-4 (kept non-negative).
+    relative step of 1e-4; the lower point is kept at or above 0 only for a shape whose
+    domain (:data:`forcestate.terms.SHAPE_PARAMETERS`) is not ``"real"`` (a negative
+    ``beta_delta`` is differenced about itself, not between 0 and its value).
     """
     columns = [design]
     for name in free:
-        step = 1e-4 * max(abs(shape[name]), 1e-12)
-        up = build_rows({**shape, name: shape[name] + step}) @ coefficients
-        down = build_rows({**shape, name: max(shape[name] - step, 0.0)}) @ coefficients
-        columns.append(((up - down) / (shape[name] + step - max(shape[name] - step, 0.0)))[:, None])
+        value = shape[name]
+        step = 1e-4 * max(abs(value), 1e-12)
+        low = value - step
+        if SHAPE_PARAMETERS[name].domain != "real":
+            low = max(low, 0.0)
+        up = build_rows({**shape, name: value + step}) @ coefficients
+        down = build_rows({**shape, name: low}) @ coefficients
+        columns.append(((up - down) / (value + step - low))[:, None])
     return np.hstack(columns)
 
 
