@@ -115,3 +115,15 @@ def test_no_warning_on_clean_or_low_noise_records(noise_fraction):
     record, _ = _spring_damper(noise_fraction)
     found = _bias_warnings(record)
     assert not found, f"unexpected warning: {found}"
+
+
+def test_observer_states_and_identify_carry_the_warning():
+    """The in-memory observer attaches the warning to its states and to identify's result;
+    none on a clean record."""
+    record, _ = _spring_damper(0.004)
+    states = estimate_states(record, "observer")
+    assert states.warnings == tuple(_bias_warnings(record)), states.warnings
+    result = identify(record, mass=MASS, terms=["k1", "b1"], estimator="observer")
+    assert any(w.startswith("observer velocity carries") for w in result.warnings)
+    clean, _ = _spring_damper(0.0)
+    assert not estimate_states(clean, "observer").warnings

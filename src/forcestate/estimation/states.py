@@ -96,6 +96,7 @@ def _observer(
     result = run_observer(
         design, recording.acceleration, recording.displacement, recording.velocity
     )
+    settle = min(design.settle_samples, recording.n_samples // 4)
     return States(
         displacement=result["displacement"],
         velocity=result["velocity"],
@@ -104,8 +105,27 @@ def _observer(
         estimator="observer",
         channels=tuple(role.value for role in recording.motion_roles),
         bias=result["bias"],
-        settle_samples=min(design.settle_samples, recording.n_samples // 4),
+        settle_samples=settle,
+        warnings=tuple(_observer_warnings(recording, design, result, settle)),
         design=design,  # written as estimation.gains; the gain restoration reads smoothers only
+    )
+
+
+def _observer_warnings(recording: Recording, design, result: dict, settle: int) -> list[str]:
+    """:func:`forcestate.estimation.observer_noise.observer_noise_warnings` of an observer
+    run, the channels' noise levels from the smoother's estimator
+    (:func:`forcestate.estimation.smoother_noise.noise_level`)."""
+    from forcestate.estimation.observer_noise import observer_noise_warnings
+    from forcestate.estimation.smoother_noise import noise_level
+
+    channels = ("acceleration", *design.outputs)
+    noise = {
+        name: noise_level(getattr(recording, name), recording.sample_rate)[0] for name in channels
+    }
+    used = np.zeros(recording.n_samples, dtype=bool)
+    used[settle:] = True
+    return observer_noise_warnings(
+        design, noise, result["displacement"], result["velocity"], recording.force, used
     )
 
 
