@@ -143,14 +143,18 @@ def test_cli_engines_agree_on_the_leaves_an_audit_found_one_sided(
 
 def test_streamed_summary_names_its_pieces(stream_recording):
     """The engine line counts the pieces actually run: chunks of the chunk size, or spans
-    of an in-memory record (3001 samples at chunk size 1000 is 4 chunks, or 1 span)."""
+    of an in-memory record, which honour the chunk size too (3001 samples at chunk size
+    1000 is 4 chunks or 4 spans; at chunk size 4096 one span of the record)."""
     source = ArraySource.of_recording(stream_recording)
     common = {"mass": 0.9, "terms": TERMS, "chunk_size": 1000}
     chunked = identify_stream(source, **common, cache_bytes=0)
     spans = identify_stream(source, **common, workers=1)
+    whole = identify_stream(source, **{**common, "chunk_size": 4096}, workers=1)
     assert (chunked.options["n_chunks"], chunked.options["chunk_size"]) == (4, 1000)
-    assert (spans.options["n_chunks"], spans.options["chunk_size"]) == (1, 3001)
-    assert "3001 samples in 1 span (one a thread) of at most 3001 samples" in spans.summary()
+    assert (spans.options["n_chunks"], spans.options["chunk_size"]) == (4, 1000)
+    assert (whole.options["n_chunks"], whole.options["chunk_size"]) == (1, 3001)
+    assert "3001 samples in 4 spans of at most 1000 samples" in spans.summary()
+    assert "3001 samples in 1 span of at most 3001 samples" in whole.summary()
 
 
 def test_dask_document_has_the_same_schema(stream_recording):

@@ -338,7 +338,5 @@ class Identification:
         count = options["n_chunks"]
         piece = "span" if self.engine == "threads" else "chunk"
         pieces = f"{count} {piece}{'s' * (count != 1)}"
-        if self.engine == "threads":
-            pieces += " (one a thread)"
         size = options["chunk_size"]
         return f"engine: {self.engine}, {n} samples in {pieces} of at most {size} samples"

@@ -26,9 +26,17 @@ of 6e-4).  :func:`observer_noise_warnings` evaluates Delta for the record's equi
 linear joint (the measured force regressed on the estimated displacement and velocity);
 the inertia term needs the mass, which the estimator does not know, and is left out (it
 adds to the bias on the paper's design: M cov(e_v, e_a) > 0).
+
+Every engine gives the same warning: the regression is taken from the
+:class:`StateMoments` of (x, x', F) over the samples past the start-up transient, which
+the streamed engines (chunks, threads, Dask) merge across their chunks
+(:func:`moment_warnings`), and the channels' noise levels are read from the same
+bounded middle segment of the record (:func:`segment_noise_levels`).
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -115,6 +123,95 @@ def linear_coefficient_bias(
     return np.linalg.solve(state_covariance, right)
 
 
+@dataclass(frozen=True)
+class StateMoments:
+    """Count, means and centred sums of products of (x [m], x' [m/s], F [N]) over a set of
+    samples, mergeable across chunks (the pairwise update of Chan, Golub and LeVeque), so
+    the equivalent linear joint of :func:`moment_warnings` is one definition for the record
+    read whole and read in chunks.
+
+    Attributes
+    ----------
+    count : int
+        Samples.
+    mean : ndarray, shape (3,)
+        Means of x, x', F.
+    centred : ndarray, shape (3, 3)
+        Sums over the samples of the products of the deviations from the means.
+    """
+
+    count: int
+    mean: np.ndarray
+    centred: np.ndarray
+
+    @classmethod
+    def of(cls, displacement, velocity, force) -> StateMoments:
+        """The moments of these samples (1-D arrays of one length)."""
+        rows = np.vstack([displacement, velocity, force]).astype(float, copy=False)
+        if rows.shape[1] == 0:
+            return NO_MOMENTS
+        mean = rows.mean(axis=1)
+        deviations = rows - mean[:, None]
+        return cls(rows.shape[1], mean, deviations @ deviations.T)
+
+    def merged(self, other: StateMoments) -> StateMoments:
+        """The moments of both sample sets."""
+        if other.count == 0:
+            return self
+        if self.count == 0:
+            return other
+        count = self.count + other.count
+        step = other.mean - self.mean
+        mean = self.mean + step * (other.count / count)
+        spread = np.outer(step, step) * (self.count * other.count / count)
+        return StateMoments(count, mean, self.centred + other.centred + spread)
+
+
+NO_MOMENTS = StateMoments(0, np.zeros(3), np.zeros((3, 3)))
+
+
+def middle_segment(n_samples: int, limit: int) -> tuple[int, int]:
+    """Samples lo:hi of the middle ``limit`` samples of a record (the whole record when
+    shorter): the segment the streamed smoother designs on and every engine reads the
+    observer's noise levels from (``limit``: ``EXACT_SPECTRUM_LIMIT`` of
+    :mod:`forcestate.estimation.states`)."""
+    lo = max(0, (n_samples - limit) // 2)
+    return lo, min(n_samples, lo + limit)
+
+
+def segment_noise_levels(read, channels, n_samples: int, sample_rate: float, limit: int) -> dict:
+    """Noise standard deviation (SI) of each channel on :func:`middle_segment`, by
+    :func:`forcestate.estimation.smoother_noise.noise_level`.
+
+    Parameters
+    ----------
+    read : callable
+        ``read(name, lo, hi)``: samples lo:hi of channel ``name`` (SI).
+    channels : sequence of str
+        The filter's channels (acceleration, displacement[, velocity]).
+    n_samples : int
+        Length of the record.
+    sample_rate : float
+        fs [Hz].
+    limit : int
+        Samples of the segment at most (``EXACT_SPECTRUM_LIMIT``).
+
+    Returns
+    -------
+    dict of str to float
+        NaN for a channel whose segment is not finite (no warning is then given).
+    """
+    from forcestate.estimation.smoother_noise import noise_level
+
+    lo, hi = middle_segment(n_samples, limit)
+    levels = {}
+    for name in channels:
+        values = np.asarray(read(name, lo, hi), dtype=float)
+        finite = bool(np.isfinite(values).all())
+        levels[name] = noise_level(values, sample_rate)[0] if finite else float("nan")
+    return levels
+
+
 def observer_noise_warnings(
     gains: ObserverGains,
     noise_std: dict,
@@ -142,16 +239,37 @@ def observer_noise_warnings(
     Returns
     -------
     list of str
+        :func:`moment_warnings` of these samples' :class:`StateMoments`.
+    """
+    used = slice(None) if used is None else used
+    moments = StateMoments.of(displacement[used], velocity[used], np.asarray(force)[used])
+    return moment_warnings(gains, noise_std, moments)
+
+
+def moment_warnings(gains: ObserverGains, noise_std: dict, moments: StateMoments) -> list[str]:
+    """The damping-bias warning from the moments of the settled samples (every engine).
+
+    Parameters
+    ----------
+    gains : ObserverGains
+        The designed filter.
+    noise_std : dict of str to float
+        Noise standard deviation of the measured channels (SI).
+    moments : StateMoments
+        Of the observer's x, x' and the measured F over the samples past the start-up
+        transient.
+
+    Returns
+    -------
+    list of str
         One warning when the damping of the record's equivalent linear joint (F on x, x')
         is predicted biased by more than ``DAMPING_BIAS_WARNING``; empty otherwise.
     """
+    if moments.count == 0 or not all(np.isfinite(list(noise_std.values()))):
+        return []
     errors = observer_error_covariance(gains, noise_std)[:2, :2]
-    used = slice(None) if used is None else used
-    states = np.vstack([displacement[used], velocity[used]])
-    states = states - states.mean(axis=1, keepdims=True)
-    measured = np.asarray(force, dtype=float)[used]
-    state_covariance = states @ states.T / states.shape[1]
-    coupling = states @ (measured - measured.mean()) / states.shape[1]
+    state_covariance = moments.centred[:2, :2] / moments.count
+    coupling = moments.centred[:2, 2] / moments.count
     try:
         stiffness, damping = np.linalg.solve(state_covariance, coupling)
         bias = linear_coefficient_bias(state_covariance, errors, [stiffness, damping])

@@ -111,17 +111,27 @@ def _observer(
     )
 
 
+def observer_noise_levels(read, channels, n_samples: int, sample_rate: float) -> dict:
+    """The observer's channels' noise levels (SI) on the middle ``EXACT_SPECTRUM_LIMIT``
+    samples (:func:`forcestate.estimation.observer_noise.segment_noise_levels`): one
+    definition for the record read whole and streamed (``read(name, lo, hi)``)."""
+    from forcestate.estimation.observer_noise import segment_noise_levels
+
+    return segment_noise_levels(read, channels, n_samples, sample_rate, EXACT_SPECTRUM_LIMIT)
+
+
 def _observer_warnings(recording: Recording, design, result: dict, settle: int) -> list[str]:
     """:func:`forcestate.estimation.observer_noise.observer_noise_warnings` of an observer
-    run, the channels' noise levels from the smoother's estimator
-    (:func:`forcestate.estimation.smoother_noise.noise_level`)."""
+    run on the samples past ``settle``, the channels' noise levels on the segment every
+    engine reads them from (:func:`forcestate.estimation.observer_noise.segment_noise_levels`)."""
     from forcestate.estimation.observer_noise import observer_noise_warnings
-    from forcestate.estimation.smoother_noise import noise_level
 
-    channels = ("acceleration", *design.outputs)
-    noise = {
-        name: noise_level(getattr(recording, name), recording.sample_rate)[0] for name in channels
-    }
+    noise = observer_noise_levels(
+        lambda name, lo, hi: getattr(recording, name)[lo:hi],
+        ("acceleration", *design.outputs),
+        recording.n_samples,
+        recording.sample_rate,
+    )
     used = np.zeros(recording.n_samples, dtype=bool)
     used[settle:] = True
     return observer_noise_warnings(

@@ -58,6 +58,7 @@ import numpy as np
 from forcestate.errors import InputError
 from forcestate.estimation.observer import ObserverGains, observer_gains
 from forcestate.estimation.smoother import smoother_warnings
+from forcestate.estimation.states import observer_noise_levels
 from forcestate.fit.consistency import BandGain
 from forcestate.fit.linear import DEFAULT_SIGN_VELOCITY_FRACTION
 from forcestate.identification import Identification, RecordSummary
@@ -152,6 +153,10 @@ class StreamPlan:
         also without a sign term).
     band_gain : BandGain or None
         The smoother's in-band gain divided out of its chunks (None: not restored).
+    noise_levels : tuple of (str, float)
+        The observer's channels' noise standard deviations (SI) on the segment of
+        :func:`forcestate.estimation.observer_noise.segment_noise_levels` (its damping-bias
+        warning); empty for the smoother.
     """
 
     names: tuple[str, ...]
@@ -178,6 +183,7 @@ class StreamPlan:
     restore_gain: bool = True
     band_gain: BandGain | None = None
     sign_velocity_fraction: float = DEFAULT_SIGN_VELOCITY_FRACTION
+    noise_levels: tuple[tuple[str, float], ...] = ()
 
     @property
     def labels(self) -> tuple[str, ...]:
@@ -273,12 +279,15 @@ def _observer_plan(
     design = observer_gains(
         f_max, source.sample_rate, augmented=augmented, outputs=outputs, gains=gains
     )
+    channels = ("acceleration", *outputs)
+    noise = observer_noise_levels(source.read, channels, source.n_samples, source.sample_rate)
     return StreamPlan(
         gains=design,
         form=filter_form(design),
-        channels=("acceleration", *outputs),
+        channels=channels,
         settle_samples=min(design.settle_samples, common["n_samples"] // 4),
         test_frequency=float(f_max),
+        noise_levels=tuple(noise.items()),
         **common,
     )
 

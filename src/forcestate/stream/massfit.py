@@ -31,6 +31,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from forcestate.estimation.observer_noise import StateMoments
 from forcestate.forcemap import cell_index
 from forcestate.stream.signs import sign_run
 from forcestate.stream.source import FitSums
@@ -225,7 +226,8 @@ def chunk_sums(plan: StreamPlan, raw, filtered, used, offset: int = 0) -> FitSum
     """Pass 2 of one chunk: normal equations of the filtered [terms | x''] against the
     filtered F, the used rows' range of x and x', and [sum x''^2, sum F^2, sum x^2,
     sum x'^2] of the raw used rows (the error analysis) after n_labels zeros, and their
-    velocity reversals (``offset``: the record index [samples] of the chunk's first row)."""
+    velocity reversals (``offset``: the record index [samples] of the chunk's first row);
+    for the observer, the StateMoments of the raw x, x', F past the start-up transient."""
     labels = plan.labels
     design, target = filtered[used, : len(labels)], filtered[used, len(labels)]
     x, v, a, f = (raw[used, k] for k in range(4))
@@ -234,6 +236,8 @@ def chunk_sums(plan: StreamPlan, raw, filtered, used, offset: int = 0) -> FitSum
     else:
         extremes = np.array([x.min(), x.max(), v.min(), v.max()])
     inertia = np.concatenate([np.zeros(len(labels)), [a @ a, f @ f, x @ x, v @ v]])
+    first = min(max(plan.settle_samples - offset, 0), raw.shape[0])
+    settled = raw[first:] if plan.estimator == "observer" else raw[:0]
     return FitSums(
         labels,
         design.T @ design,
@@ -243,6 +247,7 @@ def chunk_sums(plan: StreamPlan, raw, filtered, used, offset: int = 0) -> FitSum
         extremes,
         inertia,
         sign_run(raw[:, 1], used, offset),
+        StateMoments.of(settled[:, 0], settled[:, 1], settled[:, 3]),
     )
 
 

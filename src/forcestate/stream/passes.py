@@ -13,10 +13,12 @@ runs a pass over its chunks.
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable
+from dataclasses import replace
 from typing import TYPE_CHECKING
 
 import numpy as np
 
+from forcestate.estimation.observer_noise import StateMoments
 from forcestate.identification import Identification
 from forcestate.stream.result import PassOutputs, edges_of, finish
 from forcestate.stream.source import (
@@ -103,8 +105,13 @@ def chunk_sums(
 ) -> FitSums:
     """Pass 2 on one chunk: the plan's terms on its states [m, m/s] and F_T [N], rows from
     ``first`` with |x'| >= ``cut`` [m/s] (:func:`forcestate.stream.source.sums_of_chunk`),
-    the chunk's first row being sample ``offset`` of the record."""
-    return sums_of_chunk(states, ft, first, cut, plan.names, plan.shape, force, offset)
+    the chunk's first row being sample ``offset`` of the record; for the observer with the
+    :class:`StateMoments` of its rows from ``first`` (the damping-bias warning)."""
+    sums = sums_of_chunk(states, ft, first, cut, plan.names, plan.shape, force, offset)
+    if plan.estimator != "observer":
+        return sums
+    moments = StateMoments.of(states[first:, 0], states[first:, 1], np.asarray(force)[first:])
+    return replace(sums, moments=moments)
 
 
 def chunk_map(

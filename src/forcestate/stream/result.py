@@ -16,6 +16,7 @@ import numpy as np
 from forcestate.errors import InputError
 from forcestate.fit.diagnostics import (
     correlation_warnings,
+    coverage_warnings,
     design_warnings,
     friction_warnings,
 )
@@ -315,8 +316,21 @@ def _record(plan: StreamPlan) -> RecordSummary:
     return RecordSummary(plan.source, plan.sample_rate, plan.n_samples)
 
 
-def _state_summary(plan: StreamPlan, mean_bias: float) -> StateSummary:
-    """The estimator's description (:class:`StateSummary`) from the plan's design."""
+def _estimator_warnings(plan: StreamPlan, sums: FitSums) -> tuple[str, ...]:
+    """The estimator's warnings: the plan's, and for the observer the damping bias its
+    shared noise causes (:func:`forcestate.estimation.observer_noise.moment_warnings` on the
+    merged moments of the settled samples), as the in-memory observer's states carry."""
+    if plan.estimator != "observer":
+        return tuple(plan.warnings)
+    from forcestate.estimation.observer_noise import moment_warnings
+
+    bias = moment_warnings(plan.gains, dict(plan.noise_levels), sums.moments)
+    return (*plan.warnings, *bias)
+
+
+def _state_summary(plan: StreamPlan, mean_bias: float, warnings: tuple) -> StateSummary:
+    """The estimator's description (:class:`StateSummary`) from the plan's design, with
+    the estimator's ``warnings``."""
     design = plan.gains
     roles = [str(channel["role"]) for channel in _record(plan).channels]
     motion = tuple(role for role in roles if role != "force")  # as the in-memory States
@@ -327,7 +341,7 @@ def _state_summary(plan: StreamPlan, mean_bias: float) -> StateSummary:
         "settle_samples": plan.settle_samples,
         "mean_bias": float(mean_bias) if np.isfinite(mean_bias) else None,
         "design": design,
-        "warnings": tuple(plan.warnings),
+        "warnings": tuple(warnings),
         "gain_restored": plan.band_gain is not None,
     }
     if plan.estimator != "smoother":
@@ -343,6 +357,26 @@ def _state_summary(plan: StreamPlan, mean_bias: float) -> StateSummary:
             (name, dict(design.noise_methods).get(name, "given")) for name in design.channels
         ),
         jerk_intensity=design.jerk_intensity,
+    )
+
+
+def _coverage(
+    plan: StreamPlan, sums: FitSums, stats: FitStatistics, fmap: ForceStateMap
+) -> list[str]:
+    """:func:`forcestate.fit.diagnostics.coverage_warnings` from the merged sums, as the
+    in-memory :func:`forcestate.fit.problem.fit_coverage`: the fit's rows for its fitted
+    quantities (the stream's shape parameters are given), the used samples of the
+    valid ones (past the start-up transient and, for the smoother, before the end one)
+    with a friction floor, the map's cells."""
+    tail = plan.settle_samples if plan.estimator == "smoother" else 0
+    return coverage_warnings(
+        stats.n_used,
+        len(plan.labels),
+        on=stats.on,
+        n_used=sums.n_used,
+        n_valid=max(plan.n_samples - plan.settle_samples - tail, 0),
+        sign_fraction=plan.sign_fraction,
+        fmap=fmap if stats.on == "map" else None,
     )
 
 
@@ -372,10 +406,12 @@ def finish(
     record = _record(plan)
     # in the in-memory order: data, estimator, design, friction, correlations, error
     # analysis, then the negative coefficients of a passive joint
-    warnings = [*record.warnings, *plan.warnings]
+    estimator = _estimator_warnings(plan, passes.sums)
+    warnings = [*record.warnings, *estimator]
     warnings += design_warnings(rank, stats.condition_number, len(plan.labels))
     warnings += friction_warnings(plan.names, passes.sums.velocity_reversals)
     warnings += correlation_warnings(errors)
+    warnings += _coverage(plan, passes.sums, stats, fmap)
     if analysis is not None:
         warnings += analysis.warnings()
     warnings += passivity_warnings(model)
@@ -383,7 +419,7 @@ def finish(
     return Identification(
         model=model,
         fit=stats,
-        states=_state_summary(plan, passes.mean_bias),
+        states=_state_summary(plan, passes.mean_bias, estimator),
         transmitted_force=None,
         force_map=fmap,
         used=None,

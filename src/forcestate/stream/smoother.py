@@ -26,6 +26,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from forcestate.errors import InputError
+from forcestate.estimation.observer_noise import middle_segment
 from forcestate.estimation.smoother import (
     BAND_FRACTION,
     CHANNELS,
@@ -117,8 +118,7 @@ def design_stream_smoother(
     if unknown:
         raise InputError(f"unknown smoother option(s) {', '.join(unknown)}")
     n = source.n_samples
-    lo = max(0, (n - EXACT_SPECTRUM_LIMIT) // 2)
-    hi = min(n, lo + EXACT_SPECTRUM_LIMIT)
+    lo, hi = middle_segment(n, EXACT_SPECTRUM_LIMIT)
     present = [name for name in CHANNELS if name in source.arrays]
     channels = {name: source.read(name, lo, hi) for name in present}
     force = source.read("force", lo, hi)

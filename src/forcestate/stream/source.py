@@ -16,6 +16,7 @@ import numpy as np
 
 from forcestate.errors import InputError
 from forcestate.estimation.observer import ObserverGains
+from forcestate.estimation.observer_noise import NO_MOMENTS, StateMoments
 from forcestate.estimation.states import (  # noqa: F401  (the stream's spectrum limits)
     EXACT_SPECTRUM_LIMIT,
     SPECTRUM_SEGMENT,
@@ -252,6 +253,10 @@ class FitSums:
         F - F_T = M x'' being the inertial force [N] (the error analysis).
     signs : SignRun
         The velocity reversals of the used rows (the friction diagnostic).
+    moments : StateMoments
+        Of the observer's x, x' and F over every row past the start-up transient (the
+        damping-bias warning, :func:`forcestate.estimation.observer_noise.moment_warnings`;
+        empty for the smoother).
     """
 
     names: tuple[str, ...]
@@ -262,6 +267,7 @@ class FitSums:
     extremes: np.ndarray
     inertia: np.ndarray
     signs: SignRun = NO_SIGNS
+    moments: StateMoments = NO_MOMENTS
 
     @property
     def velocity_reversals(self) -> int:
@@ -284,6 +290,7 @@ class FitSums:
             np.array([lo[0], hi[1], lo[2], hi[3]]),
             self.inertia + other.inertia,
             self.signs.merged(other.signs),
+            self.moments.merged(other.moments),
         )
 
     def scale(self) -> np.ndarray:

@@ -3,7 +3,8 @@
 When the record is held in memory as numpy arrays and its estimated states fit in the
 cache (``cache_bytes``, 32 bytes a sample), :func:`forcestate.stream.run_plan` hands it
 here instead of walking the chunks: the record is cut into one span per worker thread
-and every pass runs on the spans in parallel (the compiled kernels release the GIL).
+(or into the plan's chunks, when the chunk size cuts it finer) and every pass runs on
+the spans in parallel (the compiled kernels release the GIL).
 
 The observer filter carries state across span boundaries exactly by the scheme of
 :mod:`forcestate.stream.distributed`: the first span runs from the true initial
@@ -53,9 +54,13 @@ def in_memory(source: ArraySource, plan, cache_bytes: int) -> bool:
     )
 
 
-def span_bounds(n_samples: int, workers: int) -> tuple:
-    """(start, stop) of one span per worker, at least ``MIN_SPAN`` samples each."""
+def span_bounds(n_samples: int, workers: int, chunks=()) -> tuple:
+    """(start, stop) of the spans: the plan's ``chunks`` when they cut the record finer
+    than one span per worker (the chunk size is honoured: no span is longer than a
+    chunk), else one span per worker, at least ``MIN_SPAN`` samples each."""
     count = max(1, min(int(workers), n_samples // MIN_SPAN))
+    if len(chunks) > count:
+        return tuple((int(start), int(stop)) for start, stop in chunks)
     edges = [n_samples * i // count for i in range(count + 1)]
     return tuple(pairwise(edges))
 
@@ -135,14 +140,15 @@ def run_spans(source: ArraySource, plan, workers: int = 1) -> Identification:
     plan : StreamPlan
         From :func:`forcestate.stream.plan_identification` (observer).
     workers : int
-        Threads (spans); each span has at least ``MIN_SPAN`` samples.
+        Threads; one span each (at least ``MIN_SPAN`` samples), or the plan's chunks
+        when there are more of them (:func:`span_bounds`).
 
     Returns
     -------
     Identification
     """
     n = plan.n_samples
-    spans = span_bounds(n, workers)
+    spans = span_bounds(n, workers, plan.chunks)
     states = np.empty((n, plan.form.cd.shape[0]))
     # F_T overwrites the bias column once the extent has summed it: no second array to
     # allocate (fresh pages cost as much as the pass) and one cache line a row
@@ -152,11 +158,12 @@ def run_spans(source: ArraySource, plan, workers: int = 1) -> Identification:
     zero = np.zeros_like(first_state)
     zero[-2] = 1.0  # free-response size (unused: its flag is 0)
     firsts = [min(max(plan.settle_samples - a, 0), b - a) for a, b in spans]
-    with ThreadPoolExecutor(max_workers=len(spans)) as pool:
+    threads = max(1, min(int(workers), len(spans)))
+    with ThreadPoolExecutor(max_workers=threads) as pool:
 
         def run(function):
-            if len(spans) == 1:  # no thread hand-off for a single span
-                return [function(0)]
+            if threads == 1:  # no thread hand-off on one thread
+                return [function(i) for i in range(len(spans))]
             return list(pool.map(function, range(len(spans))))
 
         ends = run(
