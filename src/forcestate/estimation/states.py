@@ -96,6 +96,7 @@ def _observer(
     result = run_observer(
         design, recording.acceleration, recording.displacement, recording.velocity
     )
+    settle = min(design.settle_samples, recording.n_samples // 4)
     return States(
         displacement=result["displacement"],
         velocity=result["velocity"],
@@ -104,8 +105,37 @@ def _observer(
         estimator="observer",
         channels=tuple(role.value for role in recording.motion_roles),
         bias=result["bias"],
-        settle_samples=min(design.settle_samples, recording.n_samples // 4),
+        settle_samples=settle,
+        warnings=tuple(_observer_warnings(recording, design, result, settle)),
         design=design,  # written as estimation.gains; the gain restoration reads smoothers only
+    )
+
+
+def observer_noise_levels(read, channels, n_samples: int, sample_rate: float) -> dict:
+    """The observer's channels' noise levels (SI) on the middle ``EXACT_SPECTRUM_LIMIT``
+    samples (:func:`forcestate.estimation.observer_noise.segment_noise_levels`): one
+    definition for the record read whole and streamed (``read(name, lo, hi)``)."""
+    from forcestate.estimation.observer_noise import segment_noise_levels
+
+    return segment_noise_levels(read, channels, n_samples, sample_rate, EXACT_SPECTRUM_LIMIT)
+
+
+def _observer_warnings(recording: Recording, design, result: dict, settle: int) -> list[str]:
+    """:func:`forcestate.estimation.observer_noise.observer_noise_warnings` of an observer
+    run on the samples past ``settle``, the channels' noise levels on the segment every
+    engine reads them from (:func:`forcestate.estimation.observer_noise.segment_noise_levels`)."""
+    from forcestate.estimation.observer_noise import observer_noise_warnings
+
+    noise = observer_noise_levels(
+        lambda name, lo, hi: getattr(recording, name)[lo:hi],
+        ("acceleration", *design.outputs),
+        recording.n_samples,
+        recording.sample_rate,
+    )
+    used = np.zeros(recording.n_samples, dtype=bool)
+    used[settle:] = True
+    return observer_noise_warnings(
+        design, noise, result["displacement"], result["velocity"], recording.force, used
     )
 
 
