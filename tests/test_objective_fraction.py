@@ -59,3 +59,39 @@ def test_displacement_objective_on_a_noise_free_coulomb_joint():
             atol=0,
             err_msg=f"{name} [SI], displacement objective",
         )
+
+
+def test_negligible_friction_keeps_every_sample_in_the_filtered_residual():
+    """A joint whose friction terms carry under ``STICK_SHARE`` of F_T (here none: a
+    spring-damper fitted with an f_f column) is fitted on every sample, as before the
+    sticks were zeroed: zeroing the friction floor at every reversal for a friction term
+    of a percent cost the Silverbox's ``--terms auto`` its free-run floor (0.36 mV for
+    0.30).  A Coulomb joint (F_F 5 N, ~10 % of F_T) has its floor zeroed."""
+    from forcestate.fit.objective import STICK_SHARE, stick_rows
+
+    excitation = modulated_sine(10.0, 100.0, 40, 1000.0)
+    plain = {"k1": 1.0e5, "b1": 20.0, "k3": 3.0e10}
+    runs = {}
+    for name, truth in (("plain", plain), ("coulomb", COULOMB)):
+        sim = simulate(truth, 0.9, excitation.force, excitation.sample_rate)
+        equation = identify(sim.to_recording(), mass=0.9, terms="k1,b1,k3,f_f")
+        result = identify(
+            sim.to_recording(), mass=0.9, terms="k1,b1,k3,f_f", objective="displacement"
+        )
+        runs[name] = (stick_rows(equation), result)
+    kept, plain_result = runs["plain"]
+    assert kept is None, f"friction under {STICK_SHARE:.0%} of F_T: every sample"
+    notes = [w for w in plain_result.warnings if w.startswith("displacement objective")]
+    assert len(notes) == 1 and "over every sample" in notes[0], notes
+    kept, coulomb_result = runs["coulomb"]
+    assert kept is not None and not kept.all(), "the Coulomb joint's floor is zeroed"
+    notes = [w for w in coulomb_result.warnings if w.startswith("displacement objective")]
+    assert len(notes) == 1 and "zeroed before the filter" in notes[0], notes
+    for name, value in plain.items():
+        np.testing.assert_allclose(
+            plain_result.parameters[name].value,
+            value,
+            rtol=1e-3,
+            atol=0,
+            err_msg=f"{name} [SI], spring-damper fitted on every sample",
+        )

@@ -250,7 +250,6 @@ def _chosen_terms(
             selection,
             mass=None if request.fit_mass else request.fixed_mass,
             shape=request.shape,
-            used=data.used,
         )
         names = tuple(holdout["terms"])
         if not names:

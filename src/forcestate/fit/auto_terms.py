@@ -49,7 +49,7 @@ def select_on_rows(
     mass_force = None if fit_mass else mass_uncertainty * fixed_mass * acceleration
     if objective == "displacement":  # the compliance-weighted rows: not pointwise
         state = StateData(states.displacement, states.velocity, states.sample_rate)
-        rows = selection_rows("displacement", states, target, used, fixed_mass)
+        rows = selection_rows("displacement", states, target, None, fixed_mass)
         selection = select_terms(
             lambda ns, sh: rows(design_matrix(ns, state, {**sh, **shape})),
             rows(target),

@@ -58,7 +58,7 @@ from forcestate.model import (
     passivity_warnings,
     without_passivity_warnings,
 )
-from forcestate.terms import StateData, design_matrix, parse_terms, unit_of
+from forcestate.terms import Group, StateData, design_matrix, get_term, parse_terms, unit_of
 
 OBJECTIVES = ("equation", "displacement")
 DEFAULT_ITERATIONS = 3
@@ -451,6 +451,40 @@ def holdout_summary(holdout: dict) -> str:
     return "\n".join(lines)
 
 
+STICK_SHARE = 0.05  # friction's RMS share of F_T above which its sticks are zeroed
+
+
+def stick_rows(identification):
+    """The samples the displacement objective keeps before its filter (the others zeroed),
+    or None for every sample.
+
+    The equation-error fit's samples (``used``: without the friction velocity floor) when
+    its friction terms carry more than ``STICK_SHARE`` of the RMS transmitted force on
+    them: a joint that sticks, where the model's F_F sign(x') is not the sticking force
+    (a noise-free Coulomb joint, friction 9.6 % of F_T, fitted through its sticks gave b1
+    14.0 N s/m for 20).  Otherwise every sample: a joint sticks at a reversal while its
+    force changes by 2 F_F, so friction of a few percent of the force sticks it for a
+    small part of the friction floor, and zeroing the floor's samples at every reversal
+    changes the compliance-filtered residual for little gain (the Silverbox's
+    `--terms auto` choice, f_f and f_s at 1.3 % of F_T, lost its free-run floor: 0.36 mV
+    for 0.30 without extrapolation).
+    """
+    model, states, used = identification.model, identification.states, identification.used
+    friction = [name for name in model.terms if get_term(name).group == Group.FRICTION]
+    if not friction or used is None or not np.any(used):
+        return None
+    state = StateData(states.displacement[used], states.velocity[used], states.sample_rate)
+    values = model.values()
+    shape = {name: values[name] for name in values if name not in model.terms}
+    force = design_matrix(friction, state, shape) @ np.array([values[n] for n in friction])
+    transmitted = (
+        np.asarray(identification.recording.force)[used]
+        - model.mass.value * states.acceleration[used]
+    )
+    share = float(np.sqrt(np.mean(force**2)) / max(np.sqrt(np.mean(transmitted**2)), 1e-300))
+    return used if share > STICK_SHARE else None
+
+
 def with_displacement_objective(identification, *, iterations: int = DEFAULT_ITERATIONS):
     """An equation-error identification refitted with the displacement objective.
 
@@ -483,6 +517,7 @@ def with_displacement_objective(identification, *, iterations: int = DEFAULT_ITE
 
         force = spectral_lowpass(force, states.sample_rate, cutoff)
     shape = {n: p.value for n, p in model.parameters.items() if n not in model.terms}
+    kept = stick_rows(identification)
     new_model, statistics = compliance_weighted_fit(
         force,
         states,
@@ -490,7 +525,7 @@ def with_displacement_objective(identification, *, iterations: int = DEFAULT_ITE
         mass=None if fit_mass else model.mass.value,
         shape=shape,
         iterations=iterations,
-        used=identification.used,
+        used=kept,
     )
     held = {  # the shape values held: given (fixed) or estimated, as the equation stage says
         name: Parameter(name, value, unit_of(name), fixed=model.parameters[name].fixed)
@@ -510,9 +545,13 @@ def with_displacement_objective(identification, *, iterations: int = DEFAULT_ITE
     warnings = (  # the negative coefficients of the new model, not of the one refitted
         *without_passivity_warnings(identification.warnings, model),
         "displacement objective: the coefficients minimise the compliance-filtered "
-        "residual between the record's edges, the samples the equation-error fit leaves out "
-        "(friction velocity floor, transients) zeroed before the filter; no intervals are "
-        "given for them",
+        "residual between the record's edges"
+        + (
+            ", the samples of the friction velocity floor (sticks) zeroed before the filter"
+            if kept is not None
+            else " over every sample"
+        )
+        + "; no intervals are given for them",
         *passivity_warnings(new_model),
     )
     options = {
