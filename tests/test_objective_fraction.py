@@ -95,3 +95,42 @@ def test_negligible_friction_keeps_every_sample_in_the_filtered_residual():
             atol=0,
             err_msg=f"{name} [SI], spring-damper fitted on every sample",
         )
+
+
+def test_terms_auto_zeroes_the_sticks_of_a_joint_that_sticks():
+    """``--terms auto --fit-mass --objective displacement`` on a Coulomb joint: the sticks
+    are zeroed for every candidate when the equation-error choice's friction carries over
+    ``STICK_SHARE`` of F_T (``selection_stick_rows``), so the selection keeps f_f (with
+    the sticks in every candidate's filtered residual it chose b3, b_db and g in its
+    place); a spring-damper's selection keeps every sample."""
+    excitation = modulated_sine(10.0, 100.0, 40, 1000.0)
+    sim = simulate(COULOMB, 0.9, excitation.force, excitation.sample_rate)
+    result = identify(sim.to_recording(), fit_mass=True, terms="auto", objective="displacement")
+    assert set(COULOMB) <= set(result.model.terms), result.model.terms
+    assert not {"b_db", "g", "b3"} & set(result.model.terms), result.model.terms
+    np.testing.assert_allclose(
+        result.model.mass.value, 0.9, rtol=2e-2, atol=0, err_msg="mass [kg], auto"
+    )
+
+
+def test_selection_stick_rows_follows_the_friction_share():
+    import forcestate.pipeline as pipeline
+
+    excitation = modulated_sine(10.0, 100.0, 40, 1000.0)
+    seen = {}
+    original = pipeline.selection_stick_rows
+
+    def spy(*args, **keywords):
+        seen["kept"] = original(*args, **keywords)
+        return seen["kept"]
+
+    for name, truth in (("plain", {"k1": 1.0e5, "b1": 20.0, "k3": 3.0e10}), ("coulomb", COULOMB)):
+        sim = simulate(truth, 0.9, excitation.force, excitation.sample_rate)
+        pipeline.selection_stick_rows = spy
+        try:
+            identify(sim.to_recording(), mass=0.9, terms="auto", objective="displacement")
+        finally:
+            pipeline.selection_stick_rows = original
+        seen[name] = seen.pop("kept")
+    assert seen["plain"] is None, "a spring-damper's selection keeps every sample"
+    assert seen["coulomb"] is not None and not seen["coulomb"].all(), "the sticks zeroed"

@@ -30,7 +30,7 @@ import numpy as np
 from forcestate.errors import InputError
 from forcestate.estimation import States, estimate_states
 from forcestate.estimation.spectral import band_force, default_estimator
-from forcestate.fit.auto_terms import select_on_rows
+from forcestate.fit.auto_terms import select_on_rows, selection_stick_rows
 from forcestate.fit.consistency import BandGain, band_gain, restore_states
 from forcestate.fit.diagnostics import fit_warnings, selection_warnings
 from forcestate.fit.linear import (
@@ -231,15 +231,14 @@ def _chosen_terms(
     """Step 4, with ``terms="auto"``: (the selection, the chosen terms, the hold-out choice
     of the displacement objective or None, the request with the shape values the hold-out
     fixed)."""
+    ranges = shape_ranges(data, request.names, request.shape)
+    fixed_mass = None if request.fit_mass else request.fixed_mass
+    common = {"library": request.names, "shape": request.shape, "fixed_mass": fixed_mass}
+    common["mass_uncertainty"] = request.mass_uncertainty
+    displacement = request.objective == "displacement"  # its sticks zeroed if it sticks
+    rows_kept = selection_stick_rows(data, ranges, **common) if displacement else None
     selection = select_on_rows(
-        data,
-        shape_ranges(data, request.names, request.shape),
-        library=request.names,
-        shape=request.shape,
-        fit_on=request.fit_on,
-        objective=request.objective,
-        fixed_mass=None if request.fit_mass else request.fixed_mass,
-        mass_uncertainty=request.mass_uncertainty,
+        data, ranges, fit_on=request.fit_on, objective=request.objective, kept=rows_kept, **common
     )
     names, holdout = selection.terms, None
     if request.objective == "displacement":  # the hold-out decides; shapes of the weighted rows
@@ -248,8 +247,9 @@ def _chosen_terms(
             data.force,
             data.states,
             selection,
-            mass=None if request.fit_mass else request.fixed_mass,
+            mass=fixed_mass,
             shape=request.shape,
+            used=rows_kept,
         )
         names = tuple(holdout["terms"])
         if not names:

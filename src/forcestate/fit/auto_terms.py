@@ -10,16 +10,16 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from forcestate.errors import InputError
-from forcestate.fit.linear import breakaway_samples
-from forcestate.fit.objective import SELECTION_MIN_EFFECT, selection_rows
+from forcestate.fit.linear import breakaway_samples, fit_linear
+from forcestate.fit.objective import SELECTION_MIN_EFFECT, selection_rows, sticks
 from forcestate.fit.problem import FitData, stick_builder
 from forcestate.fit.separable import ShapeRange
-from forcestate.terms import StateData, design_matrix
+from forcestate.terms import Group, StateData, design_matrix, get_term
 
 if TYPE_CHECKING:  # selection imports scipy: loaded when terms="auto" runs
     from forcestate.fit.selection import Selection
 
-__all__ = ["select_on_rows"]
+__all__ = ["select_on_rows", "selection_stick_rows"]
 
 
 def select_on_rows(
@@ -32,8 +32,12 @@ def select_on_rows(
     objective: str,
     fixed_mass: float | None,
     mass_uncertainty: float,
+    kept: np.ndarray | None = None,
 ) -> Selection:
     """The terms chosen from the candidate library (``terms="auto"``).
+
+    ``kept``: the samples the displacement objective keeps before its filter (the others
+    zeroed; :func:`selection_stick_rows`), None for every sample.
 
     Equation objective: selected on the unfiltered rows (the low-pass that keeps the
     fitted mass free of the accelerometer noise also spreads the force of the unfitted
@@ -49,7 +53,7 @@ def select_on_rows(
     mass_force = None if fit_mass else mass_uncertainty * fixed_mass * acceleration
     if objective == "displacement":  # the compliance-weighted rows: not pointwise
         state = StateData(states.displacement, states.velocity, states.sample_rate)
-        rows = selection_rows("displacement", states, target, None, fixed_mass)
+        rows = selection_rows("displacement", states, target, kept, fixed_mass)
         selection = select_terms(
             lambda ns, sh: rows(design_matrix(ns, state, {**sh, **shape})),
             rows(target),
@@ -90,3 +94,52 @@ def select_on_rows(
     if not selection.terms:
         raise InputError("term selection found no term that explains the force")
     return selection
+
+
+def selection_stick_rows(
+    data: FitData,
+    ranges: Mapping[str, ShapeRange],
+    *,
+    library: Sequence[str],
+    shape: Mapping[str, float],
+    fixed_mass: float | None,
+    mass_uncertainty: float,
+) -> np.ndarray | None:
+    """The samples the displacement objective's selection keeps before its filter:
+    ``data.used`` (the friction velocity floor left out) when the equation-error
+    selection's friction terms carry more than the objective's stick share of F_T
+    (:func:`forcestate.fit.objective.sticks`: a joint that sticks), else None (every
+    sample).  Decided once, before the candidates are judged, so every candidate of the
+    selection and of its hold-out ladder sees the same rows: zeroing the floor for a
+    joint without friction made the Silverbox's choice b_db, g and asymmetric friction;
+    not zeroing it for a Coulomb joint chose b3, b_db and g in place of f_f.
+    """
+    choice = select_on_rows(
+        data,
+        ranges,
+        library=library,
+        shape=shape,
+        fit_on="samples",
+        objective="equation",
+        fixed_mass=fixed_mass,
+        mass_uncertainty=mass_uncertainty,
+    )
+    friction = [name for name in choice.terms if get_term(name).group == Group.FRICTION]
+    if not friction:
+        return None
+    states, used = data.states, data.used
+    state = StateData(states.displacement[used], states.velocity[used], states.sample_rate)
+    design = design_matrix(choice.terms, state, {**choice.shape, **shape})
+    labels = list(choice.terms)
+    if fixed_mass is None:  # the target is the applied force: the mass a column
+        design = np.column_stack([design, states.acceleration[used]])
+        labels.append("mass")
+    coefficients = fit_linear(design, data.target[used], labels).coefficients
+    values = dict(zip(labels, coefficients, strict=True))
+    force = design[:, [labels.index(name) for name in friction]] @ np.array(
+        [values[name] for name in friction]
+    )
+    transmitted = data.target[used] - (
+        values["mass"] * states.acceleration[used] if fixed_mass is None else 0.0
+    )
+    return used if sticks(force, transmitted) else None

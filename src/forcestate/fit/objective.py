@@ -481,8 +481,15 @@ def stick_rows(identification):
         np.asarray(identification.recording.force)[used]
         - model.mass.value * states.acceleration[used]
     )
-    share = float(np.sqrt(np.mean(force**2)) / max(np.sqrt(np.mean(transmitted**2)), 1e-300))
-    return used if share > STICK_SHARE else None
+    return used if sticks(force, transmitted) else None
+
+
+def sticks(friction_force: np.ndarray, transmitted_force: np.ndarray) -> bool:
+    """Whether a fit's friction force [N] carries more than ``STICK_SHARE`` of the RMS
+    transmitted force [N] (both on the fitted samples): a joint whose sticks the
+    displacement objective zeroes (:func:`stick_rows`)."""
+    rms = float(np.sqrt(np.mean(np.square(transmitted_force))))
+    return float(np.sqrt(np.mean(np.square(friction_force)))) > STICK_SHARE * max(rms, 1e-300)
 
 
 def with_displacement_objective(identification, *, iterations: int = DEFAULT_ITERATIONS):
