@@ -160,15 +160,24 @@ def fit_rows(
     )
 
 
-def band_sos(recording) -> np.ndarray | None:
-    """Second-order sections of the band filter of a fitted mass (:func:`band_filter`): a
-    4th-order Butterworth low-pass at 10 x the frequency below which 99 % of the force power
-    lies, shape (2, 6); None when that cut-off is at or above 0.4 fs (no filter)."""
+def band_cutoff(recording) -> float | None:
+    """Cut-off [Hz] of the band filter of a fitted mass (:func:`band_filter`): 10 x the
+    frequency below which 99 % of the force power lies; None when that is at or above
+    0.4 fs (no filter)."""
     from forcestate.estimation.states import highest_test_frequency
-    from forcestate.zero_phase import butter_lowpass_sos
 
     cutoff = 10.0 * highest_test_frequency(recording.force, recording.sample_rate)
-    if cutoff >= 0.4 * recording.sample_rate:
+    return None if cutoff >= 0.4 * recording.sample_rate else float(cutoff)
+
+
+def band_sos(recording, cutoff: float | None = None) -> np.ndarray | None:
+    """Second-order sections of the band filter of a fitted mass: a 4th-order Butterworth
+    low-pass at :func:`band_cutoff` (or at ``cutoff`` [Hz], that one already found), shape
+    (2, 6); None when there is no filter."""
+    from forcestate.zero_phase import butter_lowpass_sos
+
+    cutoff = band_cutoff(recording) if cutoff is None else cutoff
+    if cutoff is None:
         return None
     return butter_lowpass_sos(4, cutoff, recording.sample_rate)
 

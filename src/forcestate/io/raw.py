@@ -318,7 +318,9 @@ def check_channels(channels: dict, extremes: dict, rate: float, source: str, str
             acceleration=None if measured is None else measured.data,
         )
     force = channels[Role.FORCE]
-    warnings += validate.check_cycles(force.data, source=source, channel=force.name)
+    warnings += validate.check_cycles(
+        force.data, source=source, channel=force.name, extremes=extremes[Role.FORCE]
+    )
     if Role.DISPLACEMENT in channels and Role.ACCELERATION in channels:
         x, a = channels[Role.DISPLACEMENT], channels[Role.ACCELERATION]
         warnings += validate.check_kinematics(

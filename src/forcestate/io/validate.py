@@ -372,19 +372,20 @@ def _mean_and_rms(values: np.ndarray, extremes: tuple) -> tuple:
     return mean, float(np.sqrt(centred_squares(values, mean, scale) / values.size)) / scale
 
 
-def count_cycles(values: np.ndarray) -> float:
+def count_cycles(values: np.ndarray, extremes: tuple | None = None) -> float:
     """Excitation cycles: zero crossings of the mean-removed signal, with hysteresis.
 
     A crossing is a change of side between consecutive samples more than a tenth of the
     RMS from the mean; blocked passes, no temporaries the size of the record.  The count
     does not depend on the unit: the squares of the RMS are summed scaled by the power of
     two that brings the range near 1 (exactly, so the RMS of ordinary values is the same
-    bit for bit, and a force of 1e-200 N does not underflow to no cycles).
+    bit for bit, and a force of 1e-200 N does not underflow to no cycles).  ``extremes``:
+    the (min, max) when known (the reader's), else found here.
     """
     from forcestate.io.validate_kernels import sign_changes
 
     values = float_column(values)
-    low, high = _extremes(values)
+    low, high = _extremes(values) if extremes is None else extremes
     if not high > low:  # constant (or empty, NaN): no crossings
         return 0.0
     mean, rms = _mean_and_rms(values, (low, high))
@@ -397,9 +398,12 @@ def count_cycles(values: np.ndarray) -> float:
     return float(changes) / 2.0
 
 
-def check_cycles(force: np.ndarray, *, source: str, channel: str) -> list:
-    """Too few excitation cycles cannot fill a force-state map."""
-    cycles = count_cycles(force)
+def check_cycles(
+    force: np.ndarray, *, source: str, channel: str, extremes: tuple | None = None
+) -> list:
+    """Too few excitation cycles cannot fill a force-state map (``extremes``: the force's
+    (min, max) when known, as for :func:`check_clipping`)."""
+    cycles = count_cycles(force, extremes)
     if cycles < MIN_CYCLES:
         raise InputError(
             f"only {cycles:g} excitation cycle(s); the force-state map needs at least "

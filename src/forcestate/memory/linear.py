@@ -266,15 +266,13 @@ def band_limited(values: np.ndarray, used: np.ndarray, recording) -> tuple:
         Cut-off [Hz], None when it would exceed 0.4 fs, fewer than 64 samples are used or
         a used value is not finite (the values are returned unfiltered).
     """
-    from forcestate.estimation.states import highest_test_frequency
-    from forcestate.fit.problem import band_sos, masked_band
+    from forcestate.fit.problem import band_cutoff, band_sos, masked_band
 
     out = np.array(values, dtype=float, copy=True)
-    sos = band_sos(recording)
-    if sos is None or np.count_nonzero(used) < 64 or not np.all(np.isfinite(out[used])):
+    cutoff = band_cutoff(recording)
+    if cutoff is None or np.count_nonzero(used) < 64 or not np.all(np.isfinite(out[used])):
         return out, None
-    cutoff = 10.0 * highest_test_frequency(recording.force, recording.sample_rate)
-    return masked_band(sos, out, used), float(cutoff)
+    return masked_band(band_sos(recording, cutoff), out, used), cutoff
 
 
 def fit_joint_mass(prepared_list, *, band: bool = True) -> JointMass:
